@@ -1,0 +1,93 @@
+"""``simppi-robot``: the 1 kHz robot loop over the MuJoCo FR3 (a real FR3 adapter comes later)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from shared.cli import add_common_arguments, build_config, run_main, setup_logging, write_json
+from shared.errors import ConfigError
+from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule, load_goals
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="simppi-robot",
+        description="The robot side: reads the plant, sends its state to the solver over ZeroMQ, applies the "
+                    "returned acceleration with the paper's PD law (eq. 39-40, Pinocchio dynamics) at 1 kHz, "
+                    "and counts latency, deadline misses and brakes.",
+        epilog="Example: simppi-robot --endpoint tcp://solver-host:5555 --mode realtime --duration 10 "
+               "--goal 0.65 0.1 0.65 0 1 0 0 --json robot.json")
+    add_common_arguments(p)
+    p.add_argument("--mode", choices=["realtime", "lockstep"], help="realtime (wall clock, default) or lockstep "
+                   "(simulated time advances only when the command arrives)")
+    p.add_argument("--duration", type=float, default=10.0, help="run length [s] (default 10)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--goal", type=float, nargs=7, metavar=("X", "Y", "Z", "QW", "QX", "QY", "QZ"),
+                   help="one goal pose: position [m] and quaternion (w, x, y, z); default the paper's Fig. 11 "
+                        "target 0.65 0.1 0.65 0 1 0 0")
+    g.add_argument("--goals", metavar="FILE", help="a timed goal sequence, TOML [[goal]] tables (t, position, "
+                                                   "quaternion)")
+    p.add_argument("--start-q", type=float, nargs=7, metavar="Q", help="start configuration [rad] (default the "
+                   "FR3 ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
+    p.add_argument("--deadline-us", type=float, help="how long a tick waits for its command [us] (default 800)")
+    p.add_argument("--plant", choices=["mujoco"], default="mujoco", help="the plant (default mujoco)")
+    return p
+
+
+def schedule_from_args(args: argparse.Namespace) -> GoalSchedule:
+    if args.goals:
+        return GoalSchedule(load_goals(args.goals))
+    if args.goal:
+        return GoalSchedule([Goal(0.0, tuple(args.goal[:3]), tuple(args.goal[3:]))])
+    return GoalSchedule([Goal(0.0, FIG11_POSITION, FIG11_QUATERNION)])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.log_level)
+    if not args.duration > 0:
+        raise ConfigError("--duration", args.duration, "a duration > 0 [s]")
+    cfg = build_config(args, {"robot.endpoint": args.endpoint, "robot.mode": args.mode,
+                              "robot.start_q": args.start_q, "robot.deadline_us": args.deadline_us})
+    schedule = schedule_from_args(args)
+
+    from robot_side.link import SolverLink
+    from robot_side.loop import RobotLoop
+    from robot_side.plants.mujoco_plant import MujocoPlant
+    from shared.robot_model import RobotModel
+
+    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
+    link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes)
+    loop = RobotLoop(cfg, model, plant, link, schedule)
+    signal.signal(signal.SIGINT, lambda *_: loop.stop())
+    signal.signal(signal.SIGTERM, lambda *_: loop.stop())
+    try:
+        summary = loop.run(args.duration)
+    finally:
+        link.close()
+    write_json(args.json, summary)
+    r = summary["robot"]
+    print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; rtt p50 "
+          f"{r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max {r['rtt_us']['max']:.0f} us; "
+          f"deadline misses {r['deadline_misses']} (longest run {r['max_consecutive_misses']}), late commands "
+          f"{r['late_commands']}, overruns {r['tick_overruns']}, brakes {r['brake_events']}, rejected "
+          f"{r['rejected']}", flush=True)
+    for i, g in enumerate(summary["goals"]):
+        t = g["convergence_time_s"]
+        print(f"  goal {i}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "")
+              + f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad", flush=True)
+    if summary["aborted"]:
+        print(f"simppi-robot: aborted: {summary['aborted']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def entry() -> None:
+    sys.exit(run_main(main))
+
+
+if __name__ == "__main__":
+    entry()

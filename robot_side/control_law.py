@@ -1,0 +1,84 @@
+"""The paper's joint-space control law (eq. 39-40) and the braking law, with Pinocchio dynamics.
+
+eq. 39:  tau_d = M(q) {kp (theta_d - theta) + kv (dtheta_d - dtheta)} + h(q, dq)
+eq. 40:  dtheta_d = dtheta + ddtheta_d dt,   theta_d = theta + dtheta dt + ddtheta_d dt^2 / 2
+
+``form = "as_written"`` integrates eq. 40 from the measured state (the default, NOTES.md);
+``form = "integrated_reference"`` integrates (theta_d, dtheta_d) from their own previous values, reset to the
+measured state by :meth:`ControlLaw.reset` (at start and after a brake).
+The torque returned includes gravity (h); a real FR3 adds gravity itself, so its adapter subtracts it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from shared.config import BrakeConfig, LawConfig
+from shared.robot_model import RobotModel
+
+
+class Dynamics:
+    """M(q) and h(q, dq) of the robot model (Pinocchio ``crba`` and ``nonLinearEffects``)."""
+
+    def __init__(self, model: RobotModel) -> None:
+        self.model = model.pinocchio_model()
+        self.data = self.model.createData()
+        self._mass = np.zeros((self.model.nv, self.model.nv))
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q), symmetric (crba fills the upper triangle only). Returns an internal buffer."""
+        upper = pin.crba(self.model, self.data, q)
+        np.copyto(self._mass, upper)
+        lower = np.tril_indices_from(self._mass, -1)
+        self._mass[lower] = self._mass.T[lower]
+        return self._mass
+
+    def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """h(q, dq): gravity, Coriolis and centrifugal torques."""
+        return pin.nonLinearEffects(self.model, self.data, q, dq)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        return pin.computeGeneralizedGravity(self.model, self.data, q)
+
+
+class ControlLaw:
+    """Eq. 39-40 plus the brake, for one control period ``dt_s``."""
+
+    def __init__(self, model: RobotModel, law: LawConfig, brake: BrakeConfig, dt_s: float) -> None:
+        self.law = law
+        self.brake = brake
+        self.dt = dt_s
+        self.dynamics = Dynamics(model)
+        self._q_ref = np.zeros(model.dof)
+        self._dq_ref = np.zeros(model.dof)
+
+    def reset(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """Restart the integrated reference from the measured state."""
+        self._q_ref[:] = q
+        self._dq_ref[:] = dq
+
+    def desired_state(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(theta_d, dtheta_d) of eq. 40 for the configured form."""
+        dt = self.dt
+        if self.law.form == "as_written":
+            return q + dq * dt + 0.5 * ddq_d * dt * dt, dq + ddq_d * dt
+        # integrated reference: velocity first, then position with the new velocity (the prose of section IV-A)
+        self._dq_ref += ddq_d * dt
+        self._q_ref += self._dq_ref * dt
+        return self._q_ref.copy(), self._dq_ref.copy()
+
+    def torque(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray) -> np.ndarray:
+        """tau_d of eq. 39 (gravity included) for the reference acceleration ``ddq_d``."""
+        q_d, dq_d = self.desired_state(q, dq, ddq_d)
+        accel = self.law.kp * (q_d - q) + self.law.kv * (dq_d - dq)
+        return self.dynamics.mass_matrix(q) @ accel + self.dynamics.bias(q, dq)
+
+    def brake_torque(self, q: np.ndarray, dq: np.ndarray, q_hold: np.ndarray | None) -> np.ndarray:
+        """Joint damping to rest (acceleration -kd dq), then a PD hold on ``q_hold`` once given."""
+        b = self.brake
+        if q_hold is None:
+            accel = -b.kd * dq
+        else:
+            accel = b.hold_kp * (q_hold - q) - b.hold_kv * dq
+        return self.dynamics.mass_matrix(q) @ accel + self.dynamics.bias(q, dq)

@@ -1,0 +1,95 @@
+"""The robot's end of the ZeroMQ link: a DEALER socket that sends states and collects commands by deadline.
+
+The robot never blocks on the network past its deadline: sends are non-blocking (a full or unconnected queue
+counts as a failed send), and waiting uses ``select`` on the socket's file descriptor for sub-millisecond timeouts.
+"""
+
+from __future__ import annotations
+
+import select
+import time
+from typing import NamedTuple
+
+import zmq
+
+from shared.protocol import CommandMsg, RejectCounter, StateMsg, decode, encode_state
+
+
+class Collected(NamedTuple):
+    """Commands received while waiting for one seq."""
+
+    on_time: CommandMsg | None  # the command for the awaited seq, if it came before the deadline
+    late: CommandMsg | None  # the newest command for an earlier seq that came meanwhile
+
+
+class SolverLink:
+    """DEALER socket connected to the solver's ROUTER."""
+
+    def __init__(self, endpoint: str, max_bytes: int = 1024, context: zmq.Context | None = None) -> None:
+        self.context = context or zmq.Context.instance()
+        self.socket = self.context.socket(zmq.DEALER)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.setsockopt(zmq.IMMEDIATE, 1)  # queue nothing for a solver that is not connected
+        self.socket.setsockopt(zmq.SNDHWM, 8)
+        self.socket.setsockopt(zmq.RCVHWM, 256)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # a peer sending more is disconnected by ZeroMQ
+        self.socket.connect(endpoint)
+        self.fd = self.socket.getsockopt(zmq.FD)
+        self.max_bytes = max_bytes
+        self.rejects = RejectCounter("robot")
+        self.send_failed = 0
+        self.received = 0
+
+    def close(self) -> None:
+        self.socket.close(linger=0)
+
+    def send(self, state: StateMsg) -> bool:
+        """Send without blocking; False (and counted) when the solver is not connected or its queue is full."""
+        try:
+            self.socket.send(encode_state(state), zmq.NOBLOCK)
+            return True
+        except zmq.Again:
+            self.send_failed += 1
+            return False
+
+    def _readable(self, timeout_s: float) -> bool:
+        # ZMQ_FD is edge-triggered: always ask ZMQ_EVENTS before sleeping on the descriptor.
+        if self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            return True
+        if timeout_s > 0:
+            select.select([self.fd], [], [], timeout_s)
+        return bool(self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN)
+
+    def _drain(self):
+        """Yield every valid command now queued; bad ones are counted and dropped."""
+        while True:
+            try:
+                data = self.socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            decoded = decode(data, "command", self.max_bytes)
+            if decoded.message is None:
+                self.rejects.add(decoded.reason, decoded.detail)
+                continue
+            self.received += 1
+            yield decoded.message, time.monotonic_ns()
+
+    def collect(self, seq: int, deadline_ns: int, on_receive) -> Collected:
+        """Wait until the command for ``seq`` arrives or ``deadline_ns`` (monotonic) passes.
+
+        ``on_receive(command, t_recv_ns)`` is called for every valid command (for latency accounting) and returns
+        whether it is usable (e.g. not from a future or too-old seq).
+        """
+        late = None
+        while True:
+            for cmd, t_recv in self._drain():
+                if not on_receive(cmd, t_recv):
+                    continue
+                if cmd.seq == seq:
+                    return Collected(cmd, late)
+                if cmd.seq < seq and (late is None or cmd.seq > late.seq):
+                    late = cmd
+            remaining = (deadline_ns - time.monotonic_ns()) / 1e9
+            if remaining <= 0:
+                return Collected(None, late)
+            self._readable(remaining)

@@ -1,0 +1,275 @@
+"""The robot's control loop: read the plant, send the state, take the command by the deadline, apply eq. 39-40.
+
+Two clocks:
+
+* ``realtime``: tick k starts at t0 + k * period on the wall clock (absolute scheduling: sleep until shortly
+  before, then spin); the tick waits for its command until ``deadline_us`` after its start. Jitter (start later
+  than scheduled) and overruns (tick work past its period) are counted.
+* ``lockstep``: the plant advances only when that tick's command has arrived, so a run is deterministic on any
+  CPU; a command later than ``lockstep_timeout_s`` aborts the run.
+
+A tick whose own command misses its deadline is a deadline miss: the acceleration in use stays, or is replaced by
+a late command for an earlier state that arrived meanwhile (no older than ``max_command_age_ticks``). After
+``brake_after_misses`` consecutive ticks without any new command the arm brakes (joint damping to rest, then a hold)
+until ``resume_after_commands`` ticks in a row bring new commands.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot_side.control_law import ControlLaw
+from robot_side.link import SolverLink
+from robot_side.plants.base import Plant
+from robot_side.tracking import ConvergenceTracker, FrameKinematics, pose_errors
+from shared.config import Config
+from shared.errors import SimppiError
+from shared.geometry import rotation_from_quat_wxyz
+from shared.goals import GoalSchedule
+from shared.protocol import CommandMsg, StateMsg
+from shared.robot_model import RobotModel
+from shared.stats import LatencyStats, RunLength
+
+log = logging.getLogger(__name__)
+
+
+class SolverTimeout(SimppiError):
+    """The solver did not answer in time where the loop cannot go on without it (startup, lockstep)."""
+
+
+@dataclass
+class LoopCounters:
+    """Everything the loop counts, reported in its summary."""
+
+    ticks: int = 0
+    misses: RunLength = field(default_factory=RunLength)  # deadline misses (the tick's own command not in time)
+    late_commands: int = 0  # commands for an earlier state, adopted when they arrived
+    stale_commands: int = 0  # commands older than max_command_age_ticks, or already superseded: dropped
+    future_commands: int = 0  # commands for a seq not yet sent: dropped
+    tick_overruns: int = 0
+    brake_events: int = 0
+    brake_ticks: int = 0
+    torque_clamps: int = 0  # ticks on which some joint torque hit its limit
+    joint_limit_violations: int = 0  # ticks with some joint outside its position limit
+    ticks_without_command: RunLength = field(default_factory=RunLength)
+
+
+class RobotLoop:
+    """The 1 kHz loop over one plant and one solver link."""
+
+    def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: SolverLink,
+                 schedule: GoalSchedule) -> None:
+        self.cfg = cfg
+        self.rc = cfg.robot
+        self.plant = plant
+        self.link = link
+        self.schedule = schedule
+        self.law = ControlLaw(model, cfg.law, cfg.brake, self.rc.period_s)
+        self.kin = FrameKinematics(model)
+        self.limits = model.limits
+        self.tau_max = model.limits.tau_max_nm
+        self.goal_rots = [rotation_from_quat_wxyz(q) for q in schedule.quaternions]
+        self.counters = LoopCounters()
+        self.rtt = LatencyStats()
+        self.jitter = LatencyStats()
+        self.tracker = ConvergenceTracker()
+        self.aborted: str | None = None
+        self._send_ns = np.zeros(4096, dtype=np.int64)  # send time by seq % 4096, for round-trip times
+        self._ddq = np.zeros(plant.dof)  # acceleration in use
+        self._ddq_seq = -1  # seq of the command in use
+        self._braking = False
+        self._hold_q: np.ndarray | None = None
+        self._fresh_in_row = 0
+        self._stop = False
+        self.duration_s = 0.0
+
+    # -- commands -------------------------------------------------------------------------------------------------
+
+    def _on_receive(self, seq_now: int):
+        max_age = self.rc.max_command_age_ticks
+
+        def accept(cmd: CommandMsg, t_recv_ns: int) -> bool:
+            if cmd.seq > seq_now:
+                self.counters.future_commands += 1
+                return False
+            self.rtt.record_us((t_recv_ns - self._send_ns[cmd.seq % len(self._send_ns)]) / 1e3)
+            if cmd.seq <= self._ddq_seq or cmd.seq < seq_now - max_age:
+                self.counters.stale_commands += 1
+                return False
+            return True
+
+        return accept
+
+    def _adopt(self, cmd: CommandMsg) -> None:
+        self._ddq[:] = cmd.ddq
+        self._ddq_seq = cmd.seq
+
+    def stop(self) -> None:
+        """Ask the loop to end after the current tick (signal handlers call this)."""
+        self._stop = True
+
+    # -- one tick -------------------------------------------------------------------------------------------------
+
+    def _state(self, seq: int, q: np.ndarray, dq: np.ndarray, goal: int) -> StateMsg:
+        t = time.monotonic_ns()
+        self._send_ns[seq % len(self._send_ns)] = t
+        return StateMsg(seq=seq, t_send_ns=t, q=q, dq=dq, goal_pos=self.schedule.positions[goal],
+                        goal_quat=self.schedule.quaternions[goal], goal_id=goal)
+
+    def _track(self, t_s: float, q: np.ndarray, goal: int) -> None:
+        rot, pos = self.kin.pose(q)
+        pos_err, ori_err = pose_errors(rot, pos, self.goal_rots[goal], self.schedule.positions[goal])
+        self.tracker.update(t_s, goal, pos_err, ori_err)
+        if np.any(q < self.limits.lower_rad) or np.any(q > self.limits.upper_rad):
+            self.counters.joint_limit_violations += 1
+
+    def _control(self, q: np.ndarray, dq: np.ndarray, fresh: bool) -> np.ndarray:
+        c, rc = self.counters, self.rc
+        if fresh:
+            c.ticks_without_command.clear()
+            self._fresh_in_row += 1
+        else:
+            c.ticks_without_command.hit()
+            self._fresh_in_row = 0
+        if not self._braking and c.ticks_without_command.current >= rc.brake_after_misses:
+            self._braking = True
+            self._hold_q = None
+            c.brake_events += 1
+            log.warning("no command for %d ticks: braking", c.ticks_without_command.current)
+        elif self._braking and self._fresh_in_row >= rc.resume_after_commands:
+            self._braking = False
+            self.law.reset(q, dq)
+            log.info("commands are back: resuming")
+        if self._braking:
+            c.brake_ticks += 1
+            if self._hold_q is None and np.max(np.abs(dq)) < self.cfg.brake.rest_speed:
+                self._hold_q = q.copy()
+            tau = self.law.brake_torque(q, dq, self._hold_q)
+        else:
+            tau = self.law.torque(q, dq, self._ddq)
+        clipped = np.clip(tau, -self.tau_max, self.tau_max)
+        if np.any(clipped != tau):
+            c.torque_clamps += 1
+        return clipped
+
+    # -- the loop -------------------------------------------------------------------------------------------------
+
+    def _first_command(self, q: np.ndarray, dq: np.ndarray) -> CommandMsg:
+        """Send state 0 until the solver is connected, then wait for its answer (startup timeout)."""
+        deadline = time.monotonic_ns() + int(self.rc.startup_timeout_s * 1e9)
+        state = self._state(0, q, dq, 0)
+        while not self.link.send(state):
+            if time.monotonic_ns() > deadline or self._stop:
+                raise SolverTimeout(f"no solver reachable at {self.rc.endpoint} within "
+                                    f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
+            time.sleep(0.01)
+            state = self._state(0, q, dq, 0)
+        self.link.send_failed = 0  # failures while the solver was not yet up are not link faults
+        got = self.link.collect(0, deadline, self._on_receive(0))
+        if got.on_time is None:
+            raise SolverTimeout(f"the solver at {self.rc.endpoint} did not answer the first state within "
+                                f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
+        return got.on_time
+
+    def run(self, duration_s: float) -> dict:
+        """Run for ``duration_s`` of plant time (realtime: also wall time); returns the summary."""
+        rc, c = self.rc, self.counters
+        period_ns = int(round(rc.period_s * 1e9))
+        n_ticks = int(round(duration_s / rc.period_s))
+        self.plant.reset(np.asarray(rc.start_q))
+        q, dq, t_s = self.plant.read()
+        self.law.reset(q, dq)
+        self._adopt(self._first_command(q, dq))
+        realtime = rc.mode == "realtime"
+        deadline_ns = int(rc.deadline_us * 1e3)
+        spin_ns = int(rc.spin_us * 1e3)
+        t0 = time.monotonic_ns()
+        wall0 = t0
+        try:
+            for k in range(n_ticks):
+                if self._stop:
+                    self.aborted = "stopped by signal"
+                    break
+                scheduled = t0 + k * period_ns
+                if realtime and k > 0:
+                    _sleep_until(scheduled, spin_ns)
+                    self.jitter.record_us((time.monotonic_ns() - scheduled) / 1e3)
+                q, dq, t_s = self.plant.read()
+                goal = self.schedule.index_at(k * rc.period_s)
+                self._track(k * rc.period_s, q, goal)
+                fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
+                if k > 0:
+                    self.link.send(self._state(k, q, dq, goal))
+                    if realtime:
+                        got = self.link.collect(k, scheduled + deadline_ns, self._on_receive(k))
+                    else:
+                        got = self.link.collect(k, time.monotonic_ns() + int(rc.lockstep_timeout_s * 1e9),
+                                                self._on_receive(k))
+                        if got.on_time is None:
+                            raise SolverTimeout(f"lockstep: no command for tick {k} within "
+                                                f"{rc.lockstep_timeout_s} s (robot.lockstep_timeout_s)")
+                    if got.on_time is not None:
+                        self._adopt(got.on_time)
+                        c.misses.clear()
+                        fresh = True
+                        if got.late is not None:  # superseded by the on-time one
+                            c.stale_commands += 1
+                    else:
+                        c.misses.hit()
+                        if got.late is not None:
+                            self._adopt(got.late)
+                            c.late_commands += 1
+                            fresh = True
+                tau = self._control(q, dq, fresh)
+                self.plant.apply(tau)
+                c.ticks += 1
+                if realtime and time.monotonic_ns() > scheduled + period_ns:
+                    c.tick_overruns += 1
+        except SolverTimeout as exc:
+            self.aborted = str(exc)
+            log.error("%s", exc)
+        self.duration_s = c.ticks * rc.period_s
+        self.wall_s = (time.monotonic_ns() - wall0) / 1e9
+        return self.summary()
+
+    def summary(self) -> dict:
+        c = self.counters
+        return {
+            "mode": self.rc.mode,
+            "duration_s": round(self.duration_s, 6),
+            "goals": self.tracker.results(self.schedule.goals),
+            "robot": {
+                "ticks": c.ticks,
+                "wall_s": round(getattr(self, "wall_s", 0.0), 3),
+                "rtt_us": self.rtt.summary(),
+                "deadline_misses": c.misses.total,
+                "max_consecutive_misses": c.misses.longest,
+                "late_commands": c.late_commands,
+                "stale_commands": c.stale_commands,
+                "future_commands": c.future_commands,
+                "max_ticks_without_command": c.ticks_without_command.longest,
+                "tick_overruns": c.tick_overruns,
+                "jitter_us": self.jitter.summary(),
+                "brake_events": c.brake_events,
+                "brake_ticks": c.brake_ticks,
+                "torque_clamps": c.torque_clamps,
+                "send_failed": self.link.send_failed,
+                "rejected": self.link.rejects.total,
+                "rejected_by_reason": self.link.rejects.summary()["by_reason"],
+            },
+            "joint_limit_violations": c.joint_limit_violations,
+            "aborted": self.aborted,
+        }
+
+
+def _sleep_until(target_ns: int, spin_ns: int) -> None:
+    """Sleep until ``spin_ns`` before ``target_ns``, then spin (on 2 cores a long spin starves the solver)."""
+    remaining = target_ns - time.monotonic_ns()
+    if remaining > spin_ns:
+        time.sleep((remaining - spin_ns) / 1e9)
+    while time.monotonic_ns() < target_ns:
+        pass

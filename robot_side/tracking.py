@@ -1,0 +1,83 @@
+"""Goal errors and convergence, as the loopback summary reports them.
+
+Position error = distance from the controlled frame to the goal [m]; orientation error = rotation angle of
+R_goal^T R [rad]. A goal is converged when both errors are under the band (1 mm, 0.01 rad) and stay there until the
+goal changes; its convergence time is from the goal's start to entering the band for good.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from shared.geometry import rotation_angle
+from shared.robot_model import RobotModel
+
+POS_BAND_M = 1e-3
+ORI_BAND_RAD = 0.01
+
+
+class FrameKinematics:
+    """Pose of the controlled frame from Pinocchio (the robot side's own model)."""
+
+    def __init__(self, model: RobotModel) -> None:
+        self.model = model.pinocchio_model()
+        self.data = self.model.createData()
+        self.frame_id = model.frame_id()
+
+    def pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pin.forwardKinematics(self.model, self.data, q)
+        placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
+        return placement.rotation, placement.translation
+
+
+@dataclass
+class GoalRecord:
+    start_s: float
+    in_band_since: float | None = None
+    last_pos_err: float = float("nan")
+    last_ori_err: float = float("nan")
+    samples: int = 0
+
+
+@dataclass
+class ConvergenceTracker:
+    """Per-goal convergence bookkeeping, fed once per tick."""
+
+    pos_band_m: float = POS_BAND_M
+    ori_band_rad: float = ORI_BAND_RAD
+    records: list[GoalRecord] = field(default_factory=list)
+
+    def update(self, t_s: float, goal_index: int, pos_err: float, ori_err: float) -> None:
+        while len(self.records) <= goal_index:
+            self.records.append(GoalRecord(start_s=t_s))
+        rec = self.records[goal_index]
+        rec.samples += 1
+        rec.last_pos_err, rec.last_ori_err = pos_err, ori_err
+        if pos_err < self.pos_band_m and ori_err < self.ori_band_rad:
+            if rec.in_band_since is None:
+                rec.in_band_since = t_s
+        else:
+            rec.in_band_since = None
+
+    def results(self, goals) -> list[dict]:
+        out = []
+        for i, goal in enumerate(goals):
+            rec = self.records[i] if i < len(self.records) else None
+            converged = rec is not None and rec.in_band_since is not None
+            out.append({
+                "position": list(goal.position),
+                "quaternion": list(goal.quaternion),
+                "converged": bool(converged),
+                "convergence_time_s": round(rec.in_band_since - rec.start_s, 4) if converged else None,
+                "final_pos_err_m": float(rec.last_pos_err) if rec else None,
+                "final_ori_err_rad": float(rec.last_ori_err) if rec else None,
+            })
+        return out
+
+
+def pose_errors(rot: np.ndarray, pos: np.ndarray, goal_rot: np.ndarray, goal_pos: np.ndarray) -> tuple[float, float]:
+    """(|p - p_goal| [m], angle of R_goal^T R [rad])."""
+    return float(np.linalg.norm(pos - goal_pos)), rotation_angle(goal_rot, rot)

@@ -1,0 +1,52 @@
+"""Command-line pieces both sides share: config file + overrides, JSON output, logging, clean errors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+from shared.config import Config, load_config
+from shared.errors import SimppiError
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="TOML configuration file (see shared/config.py)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="override one configuration value, TOML syntax (repeatable), e.g. mppi.samples=256")
+    parser.add_argument("--endpoint", help="ZeroMQ endpoint (default tcp://127.0.0.1:5555)")
+    parser.add_argument("--json", metavar="PATH", help="write this side's summary as JSON at exit")
+    parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+                        help="logging level (default WARNING)")
+
+
+def build_config(args: argparse.Namespace, values: dict[str, Any]) -> Config:
+    return load_config(args.config, args.overrides, values)
+
+
+def write_json(path: str | None, data: dict) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+
+
+def _jsonable(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def run_main(main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
+    """Run a CLI main; a SimppiError (bad config, bad flag, timeout) prints one clear line and exits 2."""
+    try:
+        return main(argv)
+    except SimppiError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level), format="%(asctime)s %(name)s %(levelname)s: %(message)s")

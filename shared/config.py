@@ -1,0 +1,436 @@
+"""All parameters of simppi in one validated configuration: frozen dataclasses, a TOML file, flag overrides.
+
+One file configures both sides; each side reads the sections it needs. A value is validated where it is defined
+(``__post_init__``), and a bad one raises :class:`~shared.errors.ConfigError` naming the dotted field and what
+would be valid, before anything moves.
+
+Layout (TOML tables)::
+
+    [model]            robot model: controlled frame, limit set
+    [mppi]             samples, steps, noise, temperature, ... (paper Algorithm 2, eq. 24-25)
+    [horizon]          dynamic time horizon (eq. 26-27)
+    [cost.tracking]    eq. 28          [cost.damping]  eq. 29       [cost.limits]  eq. 31-33
+    [server]           solver side: endpoint, device, budget
+    [robot]            robot side: loop mode, deadlines, brake
+    [law]              control law eq. 39-40
+    [plant]            the simulated plant's joint dynamics
+
+Overrides are ``section.field=value`` strings, the value in TOML syntax (``mppi.samples=256``,
+``mppi.sigma=[1,1,1,1,2,2,2]``, ``law.form="integrated_reference"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, get_type_hints
+
+from shared.errors import ConfigError
+from shared.robot_model import LIMIT_SETS, READY_Q
+
+NJ = 7  # joints of the FR3
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# validation helpers: each raises ConfigError(dotted field, value, what is valid)
+
+
+def _check_number(section: str, name: str, value: Any, lo: float | None = None, hi: float | None = None,
+                  lo_open: bool = False, integer: bool = False) -> None:
+    kind = "an integer" if integer else "a number"
+    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok_type or not math.isfinite(value):
+        raise ConfigError(f"{section}.{name}", value, _range_text(kind, lo, hi, lo_open))
+    if lo is not None and (value < lo or (lo_open and value == lo)):
+        raise ConfigError(f"{section}.{name}", value, _range_text(kind, lo, hi, lo_open))
+    if hi is not None and value > hi:
+        raise ConfigError(f"{section}.{name}", value, _range_text(kind, lo, hi, lo_open))
+
+
+def _range_text(kind: str, lo: float | None, hi: float | None, lo_open: bool) -> str:
+    if lo is not None and hi is not None:
+        return f"{kind} in {'(' if lo_open else '['}{lo}, {hi}]"
+    if lo is not None:
+        return f"{kind} {'>' if lo_open else '>='} {lo}"
+    if hi is not None:
+        return f"{kind} <= {hi}"
+    return f"a finite {kind}"
+
+
+def _check_vector(section: str, name: str, value: Any, n: int = NJ, lo: float | None = None,
+                  lo_open: bool = False) -> tuple[float, ...]:
+    valid = f"a list of {n} finite numbers" + (f" {'>' if lo_open else '>='} {lo}" if lo is not None else "")
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise ConfigError(f"{section}.{name}", value, valid)
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"{section}.{name}", value, valid)
+        if lo is not None and (v < lo or (lo_open and v == lo)):
+            raise ConfigError(f"{section}.{name}", value, valid)
+    return tuple(float(v) for v in value)
+
+
+def _check_choice(section: str, name: str, value: Any, choices: Iterable[str]) -> None:
+    choices = tuple(choices)
+    if value not in choices:
+        raise ConfigError(f"{section}.{name}", value, f"one of {choices}")
+
+
+def _check_bool(section: str, name: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{section}.{name}", value, "true or false")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# sections
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The robot model both sides use."""
+
+    frame: str = "panda_link8"  # controlled frame; the flange by default (NOTES.md), e.g. "panda_hand_tcp"
+    limits: str = "fr3"  # "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.frame, str) or not self.frame:
+            raise ConfigError("model.frame", self.frame, "the name of a frame of the FR3 model")
+        _check_choice("model", "limits", self.limits, LIMIT_SETS)
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """Single-instance MPPI (paper Algorithm 2, section III-A/B, eq. 24-25)."""
+
+    samples: int = 128  # N rollouts, one of them the zero offset (section IV-B)
+    steps: int = 64  # K prediction steps in all
+    coarse_steps: int = 10  # K2 steps of dt2 at the end; the first K1 = K - K2 use dt1 (section IV-B: 54 + 10)
+    dt1_s: float = 0.001  # step of the first segment [s], the robot's control period
+    # Standard deviation of the constant acceleration offsets du_n per joint [rad/s^2] at the shortest horizon
+    # (t_K = K dt1), and at the longest (dt2 = horizon.dt2_max_s); in between log(sigma) is interpolated linearly
+    # in log(t_K). The paper gives no value; equal vectors give a constant sigma.
+    sigma: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 4.0, 4.0, 4.0)
+    sigma_long: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.6, 0.6, 0.6)
+    temperature: float = 1.0  # lambda of eq. 25 (paper: 1)
+    exploration: float = 1.0  # v of eq. 24 (Upsilon = sqrt(v) I); 1 makes the du^T R du term vanish
+    # Diagonal of the control-cost matrix R of eq. 24 [1/(rad/s^2)^2].
+    control_cost: tuple[float, ...] = (0.01,) * NJ
+    discount: float = 0.99  # gamma of the per-step discount gamma^k (section IV-B)
+    ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, ../shared/facts/FR3.md)
+    seed: int = 0  # random seed of the sampler
+    # The warm start u*_prev is reset to zero after this long without a state [s], or on a new robot session.
+    warm_start_timeout_s: float = 0.05
+
+    @property
+    def fine_steps(self) -> int:
+        """K1, the steps of dt1."""
+        return self.steps - self.coarse_steps
+
+    def __post_init__(self) -> None:
+        s = "mppi"
+        _check_number(s, "samples", self.samples, 2, 1 << 16, integer=True)
+        _check_number(s, "steps", self.steps, 1, 4096, integer=True)
+        _check_number(s, "coarse_steps", self.coarse_steps, 0, self.steps, integer=True)
+        _check_number(s, "dt1_s", self.dt1_s, 0.0, 1.0, lo_open=True)
+        object.__setattr__(self, "sigma", _check_vector(s, "sigma", self.sigma, lo=0.0, lo_open=True))
+        object.__setattr__(self, "sigma_long", _check_vector(s, "sigma_long", self.sigma_long, lo=0.0,
+                                                             lo_open=True))
+        _check_number(s, "temperature", self.temperature, 0.0, lo_open=True)
+        _check_number(s, "exploration", self.exploration, 0.0, lo_open=True)
+        object.__setattr__(self, "control_cost", _check_vector(s, "control_cost", self.control_cost, lo=0.0))
+        _check_number(s, "discount", self.discount, 0.0, 1.0, lo_open=True)
+        _check_number(s, "ddq_max", self.ddq_max, 0.0, lo_open=True)
+        _check_number(s, "seed", self.seed, 0, 2**31 - 1, integer=True)
+        _check_number(s, "warm_start_timeout_s", self.warm_start_timeout_s, 0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class HorizonConfig:
+    """Dynamic time horizon (section III-C, eq. 26-27; NOTES.md gives the corrected eq. 27)."""
+
+    mode: str = "dynamic"  # "dynamic" (eq. 27) or "fixed" (dt2 = fixed_dt2_s, as in Fig. 11/12's Case 1)
+    dt2_max_s: float = 0.25  # max(dt_k2) [s] (section IV-B: 1 ms ... 250 ms)
+    fixed_dt2_s: float = 0.02  # dt2 in "fixed" mode [s]
+    e_b1: float = 0.6  # eB1 of eq. 27
+    e_b2: float = 0.0125  # eB2 of eq. 27
+    ori_weight: float = 0.1  # gamma of eq. 26 (weight of e_ori in e_cur; not given by the paper)
+
+    def __post_init__(self) -> None:
+        s = "horizon"
+        _check_choice(s, "mode", self.mode, ("dynamic", "fixed"))
+        _check_number(s, "dt2_max_s", self.dt2_max_s, 0.0, 10.0, lo_open=True)
+        _check_number(s, "fixed_dt2_s", self.fixed_dt2_s, 0.0, 10.0, lo_open=True)
+        _check_number(s, "e_b2", self.e_b2, 0.0)
+        _check_number(s, "e_b1", self.e_b1, self.e_b2, lo_open=True)
+        _check_number(s, "ori_weight", self.ori_weight, 0.0)
+
+
+@dataclass(frozen=True)
+class TrackingCost:
+    """Goal tracking, eq. 28 (weights and bounds are not given by the paper: chosen here)."""
+
+    w_pos: float = 100.0  # weight of e_pos (L1 position error [m])
+    w_ori: float = 10.0  # weight of e_ori (sum of |R_goal - R| entries)
+    rho_goal: float = 10.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
+    b1_m: float = 0.01  # inner bound on e_pos [m]
+    b2_m: float = 0.1  # outer bound on e_pos [m]
+
+    def __post_init__(self) -> None:
+        s = "cost.tracking"
+        for name in ("w_pos", "w_ori", "rho_goal"):
+            _check_number(s, name, getattr(self, name), 0.0)
+        _check_number(s, "b1_m", self.b1_m, 0.0)
+        _check_number(s, "b2_m", self.b2_m, self.b1_m)
+
+
+@dataclass(frozen=True)
+class DampingCost:
+    """Damping near the goal, eq. 29: rho_v * sum_i |dtheta_i| when e_cur <= b3."""
+
+    enabled: bool = True
+    rho_v: float = 1.0
+    b3: float = 0.05  # threshold on the measured e_cur (eq. 26)
+
+    def __post_init__(self) -> None:
+        s = "cost.damping"
+        _check_bool(s, "enabled", self.enabled)
+        _check_number(s, "rho_v", self.rho_v, 0.0)
+        _check_number(s, "b3", self.b3, 0.0)
+
+
+@dataclass(frozen=True)
+class LimitCost:
+    """Joint position and velocity limits, eq. 31-33 (direction-aware eq. 32, NOTES.md)."""
+
+    enabled: bool = True
+    rho_lim: float = 1000.0  # per joint beyond a position or velocity limit
+    rho_v: float = 10.0  # times the velocity pushing further beyond a position limit [1/(rad/s)]
+
+    def __post_init__(self) -> None:
+        s = "cost.limits"
+        _check_bool(s, "enabled", self.enabled)
+        _check_number(s, "rho_lim", self.rho_lim, 0.0)
+        _check_number(s, "rho_v", self.rho_v, 0.0)
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    tracking: TrackingCost = field(default_factory=TrackingCost)
+    damping: DampingCost = field(default_factory=DampingCost)
+    limits: LimitCost = field(default_factory=LimitCost)
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """The solver process."""
+
+    endpoint: str = "tcp://127.0.0.1:5555"  # bound by the solver, connected to by the robot
+    device: str = "auto"  # "auto" (cuda:0 if present, else cpu), "cpu" or "cuda:N"
+    budget_us: float = 1000.0  # a solve longer than this is counted as over budget [us]
+    max_message_bytes: int = 1024  # larger messages are rejected unread
+
+    def __post_init__(self) -> None:
+        s = "server"
+        _check_endpoint(s, self.endpoint, wildcard_port=True)
+        if not isinstance(self.device, str) or not (
+            self.device in ("auto", "cpu", "cuda")
+            or (self.device.startswith("cuda:") and self.device[5:].isdigit())
+        ):
+            raise ConfigError("server.device", self.device, "'auto', 'cpu', 'cuda' or 'cuda:N'")
+        _check_number(s, "budget_us", self.budget_us, 0.0, lo_open=True)
+        _check_number(s, "max_message_bytes", self.max_message_bytes, 64, 1 << 20, integer=True)
+
+
+def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False) -> None:
+    valid = "a ZeroMQ endpoint such as 'tcp://127.0.0.1:5555', 'tcp://*:5555' or 'ipc:///tmp/simppi'"
+    if wildcard_port:
+        valid += " (the solver may bind port '*': any free port)"
+    if not isinstance(endpoint, str) or "://" not in endpoint:
+        raise ConfigError(f"{section}.endpoint", endpoint, valid)
+    transport, _, address = endpoint.partition("://")
+    if transport not in ("tcp", "ipc", "inproc") or not address:
+        raise ConfigError(f"{section}.endpoint", endpoint, valid)
+    if transport == "tcp":
+        host, sep, port = address.rpartition(":")
+        if wildcard_port and port == "*":
+            return
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"{section}.endpoint", endpoint, valid)
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The robot process: the 1 kHz loop."""
+
+    endpoint: str = "tcp://127.0.0.1:5555"  # the solver's endpoint
+    mode: str = "realtime"  # "realtime" (wall clock) or "lockstep" (sim time advances when the command arrives)
+    period_s: float = 0.001  # control period [s]
+    deadline_us: float = 800.0  # a tick waits this long after its start for its command [us]
+    # Brake after this many consecutive ticks without any usable new command (on time or late).
+    brake_after_misses: int = 20
+    # A command for a state older than this many ticks is discarded, not applied.
+    max_command_age_ticks: int = 5
+    # Fresh (on-time) commands needed in a row to leave the brake.
+    resume_after_commands: int = 1
+    startup_timeout_s: float = 120.0  # wait this long for the solver's first answer
+    lockstep_timeout_s: float = 30.0  # in lockstep, give up when one command takes longer than this
+    spin_us: float = 150.0  # realtime: sleep until this long before the next tick, then spin
+    start_q: tuple[float, ...] = READY_Q  # start configuration [rad]
+
+    def __post_init__(self) -> None:
+        s = "robot"
+        _check_endpoint(s, self.endpoint)
+        _check_choice(s, "mode", self.mode, ("realtime", "lockstep"))
+        _check_number(s, "period_s", self.period_s, 1e-4, 0.1)
+        _check_number(s, "deadline_us", self.deadline_us, 0.0, self.period_s * 1e6, lo_open=True)
+        _check_number(s, "brake_after_misses", self.brake_after_misses, 1, integer=True)
+        _check_number(s, "max_command_age_ticks", self.max_command_age_ticks, 0, integer=True)
+        _check_number(s, "resume_after_commands", self.resume_after_commands, 1, integer=True)
+        _check_number(s, "startup_timeout_s", self.startup_timeout_s, 0.0, lo_open=True)
+        _check_number(s, "lockstep_timeout_s", self.lockstep_timeout_s, 0.0, lo_open=True)
+        _check_number(s, "spin_us", self.spin_us, 0.0, self.period_s * 1e6)
+        object.__setattr__(self, "start_q", _check_vector(s, "start_q", self.start_q))
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """Control law eq. 39-40: tau = M(q) (kp (theta_d - theta) + kv (dtheta_d - dtheta)) + h(q, dq).
+
+    form = "as_written": eq. 40 integrates from the measured state, so the law reduces to
+    M (kp (dt dtheta + dt^2/2 ddtheta_d) + kv dt ddtheta_d) + h; kv = 1/dt realises the acceleration.
+    form = "integrated_reference": theta_d, dtheta_d integrate from their own previous values (reset to the
+    measured state at start and after a brake), and the PD tracks that reference.
+    """
+
+    form: str = "as_written"
+    kp: float = 0.0  # [1/s^2]
+    kv: float = 1000.0  # [1/s]
+
+    def __post_init__(self) -> None:
+        s = "law"
+        _check_choice(s, "form", self.form, ("as_written", "integrated_reference"))
+        _check_number(s, "kp", self.kp, 0.0)
+        _check_number(s, "kv", self.kv, 0.0)
+
+
+@dataclass(frozen=True)
+class BrakeConfig:
+    """Braking to rest and holding (robot side, independent of the solver)."""
+
+    kd: float = 20.0  # braking acceleration = -kd * dq [1/s]
+    hold_kp: float = 400.0  # holding PD once at rest [1/s^2]
+    hold_kv: float = 40.0  # [1/s]
+    rest_speed: float = 0.01  # max |dq| counted as at rest [rad/s]
+
+    def __post_init__(self) -> None:
+        s = "brake"
+        for name in ("kd", "hold_kp", "hold_kv", "rest_speed"):
+            _check_number(s, name, getattr(self, name), 0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Joint dynamics of the simulated plant (not of the controller's model)."""
+
+    damping: float = 0.003  # [Nm s/rad], franka_description
+    armature: float = 0.0  # [kg m^2]
+    frictionloss: float = 0.0  # [Nm]
+
+    def __post_init__(self) -> None:
+        for name in ("damping", "armature", "frictionloss"):
+            _check_number("plant", name, getattr(self, name), 0.0)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    mppi: MPPIConfig = field(default_factory=MPPIConfig)
+    horizon: HorizonConfig = field(default_factory=HorizonConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    server: ServerConfig = field(default_factory=ServerConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    law: LawConfig = field(default_factory=LawConfig)
+    brake: BrakeConfig = field(default_factory=BrakeConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# loading
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    """Instantiate dataclass ``cls`` from a (possibly partial) nested dict, naming unknown keys."""
+    if not isinstance(data, dict):
+        raise ConfigError(prefix or "config", data, "a table")
+    hints = get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
+        raise ConfigError(key, data[unknown[0]], f"a known key: one of {sorted(names)}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = _build(hint, value, f"{prefix}.{name}" if prefix else name)
+        else:
+            kwargs[name] = tuple(value) if isinstance(value, list) else value
+    return cls(**kwargs)
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = data
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(dotted, value, "a field, not a table")
+    node[parts[-1]] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split ``section.field=value`` (value in TOML syntax; a bare word is taken as a string)."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key or "." not in key:
+        raise ConfigError("--set", text, "section.field=value, e.g. mppi.samples=256")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
+                values: dict[str, Any] | None = None) -> Config:
+    """Build the configuration from defaults, then a TOML file, then ``section.field=value`` overrides, then
+    ``values`` (dotted keys, as set by specific command-line flags). Raises ConfigError on anything invalid."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError as exc:
+            raise ConfigError("--config", str(path), "an existing TOML file") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("--config", str(path), f"valid TOML ({exc})") from exc
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(data, key, value)
+    for key, value in (values or {}).items():
+        if value is not None:
+            _set_dotted(data, key, value)
+    try:
+        return _build(Config, data, "")
+    except TypeError as exc:  # a wrongly typed table somewhere
+        raise ConfigError("config", data, f"tables and values of the documented layout ({exc})") from exc
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """The configuration as a plain nested dict (for logs and JSON summaries)."""
+    return dataclasses.asdict(cfg)

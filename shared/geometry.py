@@ -1,0 +1,23 @@
+"""Small rotation helpers shared by both sides. Quaternions are (w, x, y, z) everywhere (NOTES.md)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def rotation_from_quat_wxyz(quat) -> np.ndarray:
+    """Rotation matrix of a quaternion (w, x, y, z); the quaternion is normalised first."""
+    w, x, y, z = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rotation_angle(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
+    """Angle [rad] of the rotation R_a^T R_b, in [0, pi]."""
+    cos = (np.trace(rot_a.T @ rot_b) - 1.0) / 2.0
+    return math.acos(min(1.0, max(-1.0, float(cos))))

@@ -1,0 +1,235 @@
+"""The wire protocol between the robot and the solver: versioned msgpack maps, defined and validated here only.
+
+Two messages cross the link:
+
+* ``state`` (robot -> solver), once per control tick::
+
+    {"type": "state", "version": 1, "seq": int, "t_send_ns": int,
+     "q": [7 x float], "dq": [7 x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int}
+
+  ``t_send_ns`` is the robot's monotonic clock; ``goal_quat`` is (w, x, y, z), unit length within 1e-3.
+
+* ``command`` (solver -> robot), the answer to one state::
+
+    {"type": "command", "version": 1, "seq": int, "ddq": [7 x float], "t_recv_ns": int, "t_send_ns": int,
+     "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int}
+
+  ``seq`` is the answered state's; the two times are the solver's monotonic clock; ``status`` holds
+  :class:`Status` flags.
+
+Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
+:class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import msgpack
+import numpy as np
+
+PROTOCOL_VERSION = 1
+DEFAULT_MAX_BYTES = 1024  # size cap of one message; both messages encode to about 300 bytes
+DOF = 7
+QUAT_NORM_TOLERANCE = 1e-3
+
+log = logging.getLogger(__name__)
+
+
+class Status(enum.IntFlag):
+    """Flags of a command's ``status``."""
+
+    OK = 0
+    NO_FINITE_SAMPLE = 1  # no rollout had a finite cost: ddq is the warm start unchanged
+    OVER_BUDGET = 2  # the solve took longer than the solver's budget
+    WARM_START_RESET = 4  # the warm start was reset before this solve (new robot session or a gap)
+
+
+class Reject(enum.Enum):
+    """Why a received message was rejected."""
+
+    TOO_LARGE = "too_large"
+    NOT_MSGPACK = "not_msgpack"
+    NOT_A_MAP = "not_a_map"
+    BAD_VERSION = "bad_version"
+    WRONG_TYPE = "wrong_type"
+    MISSING_FIELD = "missing_field"
+    UNKNOWN_FIELD = "unknown_field"
+    BAD_FIELD = "bad_field"  # wrong Python type or out of range
+    BAD_SHAPE = "bad_shape"
+    NON_FINITE = "non_finite"
+    BAD_QUATERNION = "bad_quaternion"
+
+
+def _readonly(values: Any, n: int) -> np.ndarray:
+    a = np.array(values, dtype=np.float64).reshape(n)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, slots=True)
+class StateMsg:
+    """The robot's state and goal at one tick. Arrays are float64 and read-only."""
+
+    seq: int
+    t_send_ns: int
+    q: np.ndarray  # [rad]
+    dq: np.ndarray  # [rad/s]
+    goal_pos: np.ndarray  # [m], base frame
+    goal_quat: np.ndarray  # (w, x, y, z), unit
+    goal_id: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", _readonly(self.q, DOF))
+        object.__setattr__(self, "dq", _readonly(self.dq, DOF))
+        object.__setattr__(self, "goal_pos", _readonly(self.goal_pos, 3))
+        object.__setattr__(self, "goal_quat", _readonly(self.goal_quat, 4))
+
+
+@dataclass(frozen=True, slots=True)
+class CommandMsg:
+    """The solver's answer to the state with the same ``seq``."""
+
+    seq: int
+    ddq: np.ndarray  # reference joint acceleration [rad/s^2]
+    t_recv_ns: int  # solver clock: state received
+    t_send_ns: int  # solver clock: command sent
+    solve_us: float
+    horizon_s: float  # predicted time span t_K
+    dt2_s: float  # eq. 27
+    status: int  # Status flags
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "ddq", _readonly(self.ddq, DOF))
+
+
+class Decoded(NamedTuple):
+    """Result of :func:`decode`: a message, or a reject reason with a detail."""
+
+    message: StateMsg | CommandMsg | None
+    reason: Reject | None = None
+    detail: str = ""
+
+
+_STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q": DOF, "dq": DOF, "goal_pos": 3,
+                 "goal_quat": 4, "goal_id": int}
+_COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": DOF, "t_recv_ns": int, "t_send_ns": int,
+                   "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int}
+_FIELDS = {"state": _STATE_FIELDS, "command": _COMMAND_FIELDS}
+_INT_MAX = 2**63 - 1
+
+
+def encode_state(msg: StateMsg) -> bytes:
+    return msgpack.packb({
+        "type": "state", "version": PROTOCOL_VERSION, "seq": msg.seq, "t_send_ns": msg.t_send_ns,
+        "q": msg.q.tolist(), "dq": msg.dq.tolist(), "goal_pos": msg.goal_pos.tolist(),
+        "goal_quat": msg.goal_quat.tolist(), "goal_id": msg.goal_id,
+    })
+
+
+def encode_command(msg: CommandMsg) -> bytes:
+    return msgpack.packb({
+        "type": "command", "version": PROTOCOL_VERSION, "seq": msg.seq, "ddq": msg.ddq.tolist(),
+        "t_recv_ns": msg.t_recv_ns, "t_send_ns": msg.t_send_ns, "solve_us": float(msg.solve_us),
+        "horizon_s": float(msg.horizon_s), "dt2_s": float(msg.dt2_s), "status": int(msg.status),
+    })
+
+
+class _Bad(Exception):
+    def __init__(self, reason: Reject, detail: str) -> None:
+        self.reason = reason
+        self.detail = detail
+
+
+def _check_value(name: str, kind: Any, value: Any) -> Any:
+    if isinstance(kind, int) and not isinstance(kind, bool):  # a float vector of this length
+        if not isinstance(value, list):
+            raise _Bad(Reject.BAD_FIELD, f"{name} must be a list of {kind} numbers, got {type(value).__name__}")
+        if len(value) != kind:
+            raise _Bad(Reject.BAD_SHAPE, f"{name} must have {kind} values, got {len(value)}")
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise _Bad(Reject.BAD_FIELD, f"{name} must hold numbers, got {type(v).__name__}")
+            if not math.isfinite(v):
+                raise _Bad(Reject.NON_FINITE, f"{name} holds {v}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= _INT_MAX:
+            raise _Bad(Reject.BAD_FIELD, f"{name} must be an integer in [0, 2^63), got {value!r:.40}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise _Bad(Reject.BAD_FIELD, f"{name} must be a number, got {type(value).__name__}")
+        if not math.isfinite(value):
+            raise _Bad(Reject.NON_FINITE, f"{name} is {value}")
+        if value < 0:
+            raise _Bad(Reject.BAD_FIELD, f"{name} must be >= 0, got {value}")
+        return float(value)
+    return value
+
+
+def decode(data: bytes, expect: str, max_bytes: int = DEFAULT_MAX_BYTES) -> Decoded:
+    """Decode and validate one message of kind ``expect`` ("state" or "command"). Never raises."""
+    try:
+        return _decode(data, expect, max_bytes)
+    except _Bad as bad:
+        return Decoded(None, bad.reason, bad.detail)
+
+
+def _decode(data: bytes, expect: str, max_bytes: int) -> Decoded:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise _Bad(Reject.NOT_MSGPACK, f"expected bytes, got {type(data).__name__}")
+    if len(data) > max_bytes:
+        raise _Bad(Reject.TOO_LARGE, f"{len(data)} bytes > {max_bytes}")
+    try:
+        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True,
+                              max_str_len=64, max_bin_len=0, max_ext_len=0, max_array_len=16, max_map_len=16)
+    except Exception as exc:  # the decoder's whole failure surface: truncated, extra data, limits, bad UTF-8...
+        raise _Bad(Reject.NOT_MSGPACK, f"{type(exc).__name__}: {exc}"[:120]) from None
+    if not isinstance(obj, dict):
+        raise _Bad(Reject.NOT_A_MAP, f"top level is {type(obj).__name__}")
+    if obj.get("version") != PROTOCOL_VERSION:
+        raise _Bad(Reject.BAD_VERSION, f"version {obj.get('version')!r:.40}, this side speaks {PROTOCOL_VERSION}")
+    if obj.get("type") != expect:
+        raise _Bad(Reject.WRONG_TYPE, f"type {obj.get('type')!r:.40}, expected {expect!r}")
+    fields = _FIELDS[expect]
+    missing = [k for k in fields if k not in obj]
+    if missing:
+        raise _Bad(Reject.MISSING_FIELD, f"missing {missing}")
+    unknown = [k for k in obj if k not in fields]
+    if unknown:
+        raise _Bad(Reject.UNKNOWN_FIELD, f"unknown {[str(k)[:20] for k in unknown]}")
+    values = {k: _check_value(k, kind, obj[k]) for k, kind in fields.items() if k not in ("type", "version")}
+    if expect == "state":
+        norm = math.sqrt(sum(v * v for v in values["goal_quat"]))
+        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+            raise _Bad(Reject.BAD_QUATERNION, f"goal_quat has norm {norm:.6g}, expected 1 within "
+                                              f"{QUAT_NORM_TOLERANCE}")
+        values["goal_quat"] = [v / norm for v in values["goal_quat"]]
+        return Decoded(StateMsg(**values))
+    return Decoded(CommandMsg(**values))
+
+
+class RejectCounter:
+    """Counts rejected messages by reason and logs them without flooding (the first few, then every 1000th)."""
+
+    def __init__(self, side: str, log_first: int = 5) -> None:
+        self.side = side
+        self.log_first = log_first
+        self.counts: dict[str, int] = {r.value: 0 for r in Reject}
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def add(self, reason: Reject, detail: str) -> None:
+        n = self.counts[reason.value] = self.counts[reason.value] + 1
+        if n <= self.log_first or n % 1000 == 0:
+            log.warning("%s rejected a message (%s, #%d): %s", self.side, reason.value, n, detail)
+
+    def summary(self) -> dict[str, Any]:
+        return {"total": self.total, "by_reason": {k: v for k, v in self.counts.items() if v}}

@@ -1,0 +1,70 @@
+"""``simppi-solver``: the GPU (or CPU) single-instance MPPI solver process."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from shared.cli import add_common_arguments, build_config, run_main, setup_logging, write_json
+from shared.robot_model import READY_Q, RobotModel
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="simppi-solver",
+        description="Single-instance MPPI solver (paper Algorithm 2 in NVIDIA Warp). Binds a ZeroMQ ROUTER "
+                    "socket, answers each robot state with the optimal joint acceleration, and prints its "
+                    "statistics on SIGINT/SIGTERM.",
+        epilog="Example: simppi-solver --endpoint tcp://*:5555 --device cuda:0 --json solver.json")
+    add_common_arguments(p)
+    p.add_argument("--device", help="Warp device: auto (default; cuda:0 if present), cpu, cuda, cuda:N")
+    p.add_argument("--samples", type=int, help="N rollouts (default 128)")
+    p.add_argument("--steps", type=int, help="K prediction steps (default 64)")
+    p.add_argument("--budget-us", type=float, help="solve-time budget [us]; longer solves are counted")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.log_level)
+    cfg = build_config(args, {"server.endpoint": args.endpoint, "server.device": args.device,
+                              "mppi.samples": args.samples, "mppi.steps": args.steps,
+                              "server.budget_us": args.budget_us})
+    # Heavy imports after the configuration is known to be valid: a bad flag fails fast.
+    from shared.geometry import rotation_from_quat_wxyz
+    from shared.goals import fig11_goal
+    from solver_side.planner import Planner, resolve_device
+    from solver_side.server import SolverServer
+
+    device = resolve_device(cfg.server.device)
+    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    planner = Planner(cfg, model.kinematic_chain(), device)
+    goal = fig11_goal()  # warm-up solve: compiles (or loads) the kernels before the socket opens
+    planner.solve(READY_Q, [0.0] * 7, goal.position, rotation_from_quat_wxyz(goal.quaternion))
+    planner.reset()
+    server = SolverServer(cfg, planner)
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    print(f"simppi-solver: ready on {server.endpoint} (device {device}, N={cfg.mppi.samples}, "
+          f"K={cfg.mppi.steps})", flush=True)
+    try:
+        server.serve()
+    finally:
+        summary = server.summary()
+        server.close()
+        write_json(args.json, {"solver": summary})
+        s = summary["solve_us"]
+        print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
+              f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; stale dropped {summary['stale_dropped']}, "
+              f"rejected {summary['rejected']}, over budget {summary['over_budget']}, "
+              f"send failed {summary['send_failed']}", flush=True)
+    return 0
+
+
+def entry() -> None:
+    sys.exit(run_main(main))
+
+
+if __name__ == "__main__":
+    entry()

@@ -1,0 +1,121 @@
+"""Cost terms of section III-D as Warp functions (float64), one per equation.
+
+Each term is a function of one predicted step; the rollout kernel writes each term's discounted value into its
+own slot (index order = ``solver_side.reference.TERM_NAMES``), so a new term (the self-collision network,
+manipulability and centering of eq. 34-38) is one more function here, one more slot, its reference twin and its
+configuration.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from shared.config import Config
+from solver_side.kernels.kinematics import HALF, ZERO
+
+TERM_TRACKING = wp.constant(0)
+TERM_DAMPING = wp.constant(1)
+TERM_LIMIT_POS = wp.constant(2)
+TERM_LIMIT_VEL = wp.constant(3)
+N_TERMS = 4
+
+
+@wp.struct
+class CostParams:
+    """Weights and thresholds of every term (constant for a run)."""
+
+    w_pos: wp.float64
+    w_ori: wp.float64
+    rho_goal: wp.float64
+    b1: wp.float64
+    b2: wp.float64
+    damping_on: int
+    rho_v_damp: wp.float64
+    b3: wp.float64
+    limits_on: int
+    rho_lim: wp.float64
+    rho_v_lim: wp.float64
+    discount: wp.float64
+
+
+def make_cost_params(cfg: Config) -> CostParams:
+    c = cfg.cost
+    p = CostParams()
+    p.w_pos = c.tracking.w_pos
+    p.w_ori = c.tracking.w_ori
+    p.rho_goal = c.tracking.rho_goal
+    p.b1 = c.tracking.b1_m
+    p.b2 = c.tracking.b2_m
+    p.damping_on = int(c.damping.enabled)
+    p.rho_v_damp = c.damping.rho_v
+    p.b3 = c.damping.b3
+    p.limits_on = int(c.limits.enabled)
+    p.rho_lim = c.limits.rho_lim
+    p.rho_v_lim = c.limits.rho_v
+    p.discount = cfg.mppi.discount
+    return p
+
+
+@wp.func
+def position_error_l1(pos: wp.vec3d, goal_pos: wp.vec3d) -> wp.float64:
+    """e_pos of eq. 26: |e_x| + |e_y| + |e_z|."""
+    d = pos - goal_pos
+    return wp.abs(d[0]) + wp.abs(d[1]) + wp.abs(d[2])
+
+
+@wp.func
+def orientation_error_entrywise(rot: wp.mat33d, goal_rot: wp.mat33d) -> wp.float64:
+    """e_ori of eq. 26: sum_ij |R_goal_ij - R_ij|."""
+    e = ZERO
+    for a in range(3):
+        for b in range(3):
+            e += wp.abs(goal_rot[a, b] - rot[a, b])
+    return e
+
+
+@wp.func
+def tracking_cost(e_pos: wp.float64, e_ori: wp.float64, p: CostParams) -> wp.float64:
+    """Eq. 28: piecewise in the predicted e_pos, with rho_goal^2 / rho_goal added outside b2 / b1."""
+    if e_pos > p.b2:
+        return p.w_pos * e_pos + p.w_ori * e_ori + p.rho_goal * p.rho_goal
+    if e_pos > p.b1:
+        return p.w_pos * e_pos + p.w_ori * e_ori + p.rho_goal
+    return HALF * p.w_pos * e_pos + p.w_ori * e_ori
+
+
+@wp.func
+def damping_cost(abs_dq_sum: wp.float64, e_cur: wp.float64, p: CostParams) -> wp.float64:
+    """Eq. 29: rho_v * sum_i |dtheta_i| once the measured e_cur <= b3."""
+    if p.damping_on == 0 or e_cur > p.b3:
+        return ZERO
+    return p.rho_v_damp * abs_dq_sum
+
+
+@wp.func
+def limit_position_cost(theta: wp.float64, dtheta: wp.float64, lower: wp.float64, upper: wp.float64,
+                        p: CostParams) -> wp.float64:
+    """Eq. 32 for one joint, direction-aware (NOTES.md): rho_lim + rho_v * (velocity pushing further out)."""
+    if p.limits_on == 0:
+        return ZERO
+    if theta >= upper:
+        return p.rho_lim + p.rho_v_lim * wp.max(dtheta, ZERO)
+    if theta <= lower:
+        return p.rho_lim + p.rho_v_lim * wp.max(-dtheta, ZERO)
+    return ZERO
+
+
+@wp.func
+def limit_velocity_cost(dtheta: wp.float64, dq_max: wp.float64, p: CostParams) -> wp.float64:
+    """Eq. 33 for one joint: rho_lim when |dtheta| >= dtheta_max."""
+    if p.limits_on == 0:
+        return ZERO
+    if wp.abs(dtheta) >= dq_max:
+        return p.rho_lim
+    return ZERO
+
+
+@wp.func
+def discount_factor(p: CostParams, k: int) -> wp.float64:
+    """gamma^k for the 1-based step index k (section IV-B)."""
+    return wp.pow(p.discount, wp.float64(k))
+

@@ -1,0 +1,80 @@
+"""Dynamic time horizon (section III-C): e_cur of eq. 26 on the measured pose, dt2 of eq. 27, the step times."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from shared.config import Config
+from solver_side.kernels.costs import orientation_error_entrywise, position_error_l1
+from solver_side.kernels.kinematics import ZERO, Chain, link_position, link_rotation
+from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON, goal_position, goal_rotation,
+                                        measured_q)
+
+
+@wp.struct
+class HorizonParams:
+    fixed: int  # 1: dt2 = fixed_dt2 (no eq. 27)
+    steps: int  # K
+    fine_steps: int  # K1
+    dt1: wp.float64
+    dt2_max: wp.float64
+    fixed_dt2: wp.float64
+    e_b1: wp.float64
+    e_b2: wp.float64
+    ori_weight: wp.float64  # gamma of eq. 26
+
+
+def make_horizon_params(cfg: Config) -> HorizonParams:
+    h, m = cfg.horizon, cfg.mppi
+    p = HorizonParams()
+    p.fixed = int(h.mode == "fixed")
+    p.steps = m.steps
+    p.fine_steps = m.fine_steps
+    p.dt1 = m.dt1_s
+    p.dt2_max = h.dt2_max_s
+    p.fixed_dt2 = h.fixed_dt2_s
+    p.e_b1 = h.e_b1
+    p.e_b2 = h.e_b2
+    p.ori_weight = h.ori_weight
+    return p
+
+
+@wp.func
+def dynamic_dt2(e_cur: wp.float64, p: HorizonParams) -> wp.float64:
+    """Eq. 27 (as NOTES.md reads it): dt2_max above eB1, a parabola down to dt1 at eB2, dt1 below."""
+    if p.fixed == 1:
+        return p.fixed_dt2
+    if e_cur > p.e_b1:
+        return p.dt2_max
+    if e_cur > p.e_b2:
+        d = e_cur - p.e_b1
+        w = p.e_b2 - p.e_b1
+        return p.dt2_max - (p.dt2_max - p.dt1) / (w * w) * d * d
+    return p.dt1
+
+
+@wp.kernel
+def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=wp.float64),
+                   step_time: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64)):
+    """One thread: FK of the measured state, e_cur (eq. 26), dt2 (eq. 27), t_k = elapsed time of step k."""
+    rot = wp.identity(n=3, dtype=wp.float64)
+    pos = wp.vec3d(ZERO, ZERO, ZERO)
+    for j in range(chain.dof):
+        pos = link_position(rot, pos, chain, j)
+        rot = link_rotation(rot, chain, j, measured_q(state, j))
+    pos = pos + rot * chain.tip_pos
+    rot = rot * chain.tip_rot
+    e_cur = position_error_l1(pos, goal_position(state, chain.dof)) + p.ori_weight * orientation_error_entrywise(
+        rot, goal_rotation(state, chain.dof))
+    dt2 = dynamic_dt2(e_cur, p)
+    t = ZERO
+    for k in range(p.steps):
+        if k < p.fine_steps:
+            t += p.dt1
+        else:
+            t += dt2
+        step_time[k] = t
+    base = chain.dof
+    result[base + RESULT_E_CUR] = e_cur
+    result[base + RESULT_DT2] = dt2
+    result[base + RESULT_HORIZON] = t

@@ -1,0 +1,48 @@
+"""Layout of the two packed buffers that cross between host and device each solve (one copy each way).
+
+state  = [q (dof), dq (dof), goal position (3), goal rotation (9, row-major)]
+result = [u* (dof), e_cur, dt2, horizon t_K, min S~, finite flag]
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+STATE_EXTRA = 12  # goal position + rotation
+RESULT_E_CUR = wp.constant(0)
+RESULT_DT2 = wp.constant(1)
+RESULT_HORIZON = wp.constant(2)
+RESULT_MIN_COST = wp.constant(3)
+RESULT_FINITE = wp.constant(4)
+RESULT_EXTRA = 5
+
+
+def state_size(dof: int) -> int:
+    return 2 * dof + STATE_EXTRA
+
+
+def result_size(dof: int) -> int:
+    return dof + RESULT_EXTRA
+
+
+@wp.func
+def measured_q(state: wp.array(dtype=wp.float64), j: int) -> wp.float64:
+    return state[j]
+
+
+@wp.func
+def measured_dq(state: wp.array(dtype=wp.float64), dof: int, j: int) -> wp.float64:
+    return state[dof + j]
+
+
+@wp.func
+def goal_position(state: wp.array(dtype=wp.float64), dof: int) -> wp.vec3d:
+    b = 2 * dof
+    return wp.vec3d(state[b], state[b + 1], state[b + 2])
+
+
+@wp.func
+def goal_rotation(state: wp.array(dtype=wp.float64), dof: int) -> wp.mat33d:
+    b = 2 * dof + 3
+    return wp.mat33d(state[b], state[b + 1], state[b + 2], state[b + 3], state[b + 4], state[b + 5],
+                     state[b + 6], state[b + 7], state[b + 8])

@@ -1,0 +1,58 @@
+"""Single-instance sampling (section III-A): one constant acceleration offset du_n per rollout, sample 0 zero."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from shared.config import Config
+from solver_side.kernels.kinematics import ONE, ZERO
+from solver_side.kernels.layout import RESULT_HORIZON
+
+
+@wp.struct
+class SampleParams:
+    t_min: wp.float64  # shortest horizon K dt1 [s]
+    t_max: wp.float64  # longest horizon K1 dt1 + (K - K1) dt2_max [s]
+
+
+def make_sample_params(cfg: Config) -> SampleParams:
+    m, h = cfg.mppi, cfg.horizon
+    p = SampleParams()
+    p.t_min = m.steps * m.dt1_s
+    p.t_max = m.fine_steps * m.dt1_s + (m.steps - m.fine_steps) * h.dt2_max_s
+    return p
+
+
+@wp.func
+def horizon_sigma(sigma: wp.float64, sigma_long: wp.float64, horizon: wp.float64, p: SampleParams) -> wp.float64:
+    """sigma at t_min, sigma_long at t_max, log-linear in the horizon between (reference.sample_sigma)."""
+    f = ZERO
+    if p.t_max > p.t_min:
+        f = wp.clamp(wp.log(horizon / p.t_min) / wp.log(p.t_max / p.t_min), ZERO, ONE)
+    return wp.pow(sigma, ONE - f) * wp.pow(sigma_long, f)
+
+
+@wp.kernel
+def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=wp.float64),
+                   sigma_long: wp.array(dtype=wp.float64), p: SampleParams, result: wp.array(dtype=wp.float64),
+                   du: wp.array2d(dtype=wp.float64)):
+    """du[n, j] ~ N(0, s_j^2) with s_j = horizon_sigma(this solve's horizon), du[0, :] = 0. Thread (n, j).
+
+    ``seed`` = [base seed, solve counter] lives on the device, so a captured graph draws new samples each replay:
+    the counter is hashed into a per-solve seed, and (n, j) picks the stream within it.
+    """
+    n, j = wp.tid()
+    if n == 0:
+        du[n, j] = ZERO
+        return
+    dof = du.shape[1]
+    s = horizon_sigma(sigma[j], sigma_long[j], result[dof + RESULT_HORIZON], p)
+    solve_state = wp.rand_init(seed[0], seed[1])
+    state = wp.rand_init(wp.randi(solve_state), n * dof + j)
+    du[n, j] = s * wp.float64(wp.randn(state))
+
+
+@wp.kernel
+def advance_seed(seed: wp.array(dtype=wp.int32)):
+    """Next solve draws new samples."""
+    seed[1] = seed[1] + 1

@@ -1,0 +1,183 @@
+"""The single-instance MPPI planner (paper Algorithm 2): allocate once, then set_state / optimize / action.
+
+Everything that changes per solve (state, goal, warm start, seed) lives in device arrays, so the same sequence of
+launches can be replayed as a graph; nothing is allocated after construction.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+import warp as wp
+
+from shared.config import Config
+from shared.errors import ConfigError
+from shared.robot_model import KinematicChain
+from solver_side.kernels.costs import N_TERMS, make_cost_params
+from solver_side.kernels.horizon import horizon_kernel, make_horizon_params
+from solver_side.kernels.kinematics import make_chain
+from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_FINITE, RESULT_HORIZON, RESULT_MIN_COST,
+                                        result_size, state_size)
+from solver_side.kernels.rollout import rollout_kernel
+from solver_side.kernels.sampling import advance_seed, make_sample_params, sample_offsets
+from solver_side.kernels.update import UpdateParams, reduce_kernel, update_kernel
+
+
+
+class PlanResult(NamedTuple):
+    """What one solve returns."""
+
+    ddq: np.ndarray  # (dof,) optimal joint acceleration u* [rad/s^2]
+    e_cur: float  # eq. 26 on the measured state
+    dt2_s: float  # eq. 27
+    horizon_s: float  # t_K, the predicted time span [s]
+    min_cost: float  # min_n S~_n
+    finite: bool  # some sample had a finite cost
+
+
+def resolve_device(name: str) -> str:
+    """'auto' -> 'cuda:0' when a CUDA device exists, else 'cpu'; 'cuda' -> 'cuda:0'; others checked to exist."""
+    wp.init()
+    n_cuda = wp.get_cuda_device_count()
+    if name == "auto":
+        return "cuda:0" if n_cuda > 0 else "cpu"
+    if name == "cuda":
+        name = "cuda:0"
+    if name == "cpu":
+        return name
+    index = int(name.split(":")[1])
+    if index >= n_cuda:
+        raise ConfigError("server.device", name, f"'cpu' or one of cuda:0..cuda:{n_cuda - 1}" if n_cuda
+                          else "'cpu' or 'auto' (no CUDA device is present)")
+    return name
+
+
+class Planner:
+    """Single-instance MPPI on one Warp device.
+
+    Args:
+        cfg: the configuration (sections mppi, horizon, cost).
+        chain: the robot's kinematic chain (``RobotModel.kinematic_chain()``).
+        device: a Warp device name ("cpu", "cuda:0", ...), already resolved.
+    """
+
+    def __init__(self, cfg: Config, chain: KinematicChain, device: str = "cpu") -> None:
+        m = cfg.mppi
+        self.cfg = cfg
+        self.device = device
+        self.dof = chain.dof
+        self.samples = m.samples
+        self.steps = m.steps
+        for name in ("sigma", "sigma_long", "control_cost"):
+            if len(getattr(m, name)) != self.dof:
+                raise ConfigError(f"mppi.{name}", getattr(m, name), f"{self.dof} values, one per joint")
+        with wp.ScopedDevice(device):
+            self._chain = make_chain(chain, device)
+            self._cost_params = make_cost_params(cfg)
+            self._horizon_params = make_horizon_params(cfg)
+            self._update_params = UpdateParams()
+            self._update_params.temperature = m.temperature
+            self._update_params.exploration = m.exploration
+            self._update_params.ddq_max = m.ddq_max
+            self._sigma = wp.array(np.asarray(m.sigma), dtype=wp.float64)
+            self._sigma_long = wp.array(np.asarray(m.sigma_long), dtype=wp.float64)
+            self._sample_params = make_sample_params(cfg)
+            self._control_cost = wp.array(np.asarray(m.control_cost), dtype=wp.float64)
+            self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
+            self._state = wp.zeros(state_size(self.dof), dtype=wp.float64)
+            self._result = wp.zeros(result_size(self.dof), dtype=wp.float64)
+            self._u = wp.zeros(self.dof, dtype=wp.float64)
+            self._du = wp.zeros((self.samples, self.dof), dtype=wp.float64)
+            self._step_time = wp.zeros(self.steps, dtype=wp.float64)
+            self._terms = wp.zeros((self.samples, self.steps, N_TERMS), dtype=wp.float64)
+            self._term_totals = wp.zeros((self.samples, N_TERMS), dtype=wp.float64)
+            self._costs = wp.zeros(self.samples, dtype=wp.float64)
+            self._compensated = wp.zeros(self.samples, dtype=wp.float64)
+            self._weights = wp.zeros(self.samples, dtype=wp.float64)
+        pinned = device != "cpu"
+        self._state_host = wp.zeros(state_size(self.dof), dtype=wp.float64, device="cpu", pinned=pinned)
+        self._result_host = wp.zeros(result_size(self.dof), dtype=wp.float64, device="cpu", pinned=pinned)
+        self._state_view = self._state_host.numpy()
+        self._result_view = self._result_host.numpy()
+
+    # -- the planner interface -------------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the warm start (u*_prev = 0)."""
+        self._u.zero_()
+
+    def set_state(self, q: np.ndarray, dq: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray) -> None:
+        """Stage the measured state and the goal (position [m], rotation matrix) for the next solve."""
+        d = self.dof
+        v = self._state_view
+        v[:d] = q
+        v[d:2 * d] = dq
+        v[2 * d:2 * d + 3] = goal_pos
+        v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
+
+    def optimize(self) -> None:
+        """One solve: copy in, horizon, sample, rollout + cost, reduce, update, copy out."""
+        dev = self.device
+        wp.copy(self._state, self._state_host)
+        wp.launch(horizon_kernel, dim=1, inputs=[self._chain, self._horizon_params, self._state, self._step_time,
+                                                 self._result], device=dev)
+        wp.launch(sample_offsets, dim=(self.samples, self.dof),
+                  inputs=[self._seed, self._sigma, self._sigma_long, self._sample_params, self._result, self._du],
+                  device=dev)
+        wp.launch(rollout_kernel, dim=(self.samples, self.steps),
+                  inputs=[self._chain, self._cost_params, self._state, self._u, self._du, self._step_time,
+                          self._result, self._terms], device=dev)
+        wp.launch(reduce_kernel, dim=self.samples,
+                  inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
+                          self._term_totals, self._costs, self._compensated], device=dev)
+        wp.launch(update_kernel, dim=self.dof,
+                  inputs=[self._compensated, self._du, self._update_params, self._u, self._weights, self._result],
+                  device=dev)
+        wp.launch(advance_seed, dim=1, inputs=[self._seed], device=dev)
+        wp.copy(self._result_host, self._result)
+        if dev != "cpu":
+            wp.synchronize_device(dev)
+
+    def action(self) -> PlanResult:
+        """The result of the last :meth:`optimize`."""
+        r, d = self._result_view, self.dof
+        return PlanResult(
+            ddq=r[:d].copy(),
+            e_cur=float(r[d + RESULT_E_CUR]),
+            dt2_s=float(r[d + RESULT_DT2]),
+            horizon_s=float(r[d + RESULT_HORIZON]),
+            min_cost=float(r[d + RESULT_MIN_COST]),
+            finite=bool(r[d + RESULT_FINITE] > 0.5),
+        )
+
+    def solve(self, q, dq, goal_pos, goal_rot) -> PlanResult:
+        """set_state + optimize + action."""
+        self.set_state(q, dq, goal_pos, goal_rot)
+        self.optimize()
+        return self.action()
+
+    # -- diagnostics (copies; not for the hot path) -----------------------------------------------------------------
+
+    @property
+    def warm_start(self) -> np.ndarray:
+        return self._u.numpy().copy()
+
+    def set_warm_start(self, u: np.ndarray) -> None:
+        self._u.assign(np.asarray(u, dtype=np.float64))
+
+    def last_samples(self) -> np.ndarray:
+        """du of the last solve, (N, dof)."""
+        return self._du.numpy().copy()
+
+    def last_costs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(S_n, S~_n, per-term totals (N, T), normalised weights) of the last solve."""
+        return (self._costs.numpy().copy(), self._compensated.numpy().copy(), self._term_totals.numpy().copy(),
+                self._weights.numpy().copy())
+
+    def timed_solve(self, q, dq, goal_pos, goal_rot) -> tuple[PlanResult, float]:
+        """A solve and its wall time [us]."""
+        t0 = time.perf_counter_ns()
+        result = self.solve(q, dq, goal_pos, goal_rot)
+        return result, (time.perf_counter_ns() - t0) / 1e3

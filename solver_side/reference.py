@@ -1,0 +1,170 @@
+"""The NumPy twin of the Warp kernels: the same rollout, costs and update, written plainly and vectorised.
+
+It exists to check the kernels (tests compare both on fresh random inputs) and to read the method in one place.
+It takes the sampled offsets ``du`` as an input, so that kernel and reference see the same samples.
+Equation numbers are the paper's (../shared/paper/000_9f75f036917755fb.txt); readings follow NOTES.md.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from shared.config import Config
+from shared.robot_model import KinematicChain
+
+# Indices of the per-term cost totals (also used by the kernels).
+TERM_NAMES: tuple[str, ...] = ("tracking", "damping", "limit_pos", "limit_vel")
+N_TERMS = len(TERM_NAMES)
+
+
+class ReferenceResult(NamedTuple):
+    u: np.ndarray  # (nj,) new optimal acceleration u* [rad/s^2] (eq. 25, clamped)
+    costs: np.ndarray  # (N,) S_n, discounted sum of step costs (eq. 18)
+    compensated: np.ndarray  # (N,) S~_n (eq. 24), non-finite as +inf
+    term_costs: np.ndarray  # (N, N_TERMS) per-term share of S_n
+    weights: np.ndarray  # (N,) normalised w_n
+    e_cur: float  # eq. 26 on the measured state
+    dt2_s: float  # eq. 27
+    horizon_s: float  # t_K, the predicted time span
+    finite: bool  # False when no sample had a finite cost (u is then the warm start unchanged)
+
+
+def joint_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotation by ``angle`` (any shape) about the unit ``axis``: Rodrigues' formula, shape angle.shape+(3, 3)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    s = np.sin(angle)[..., None, None]
+    c = np.cos(angle)[..., None, None]
+    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+
+
+def forward_kinematics(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of the controlled frame for joint angles ``q`` (..., nj): rotation (..., 3, 3), position (..., 3)."""
+    batch = q.shape[:-1]
+    rot = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
+    pos = np.zeros(batch + (3,))
+    for j in range(chain.dof):
+        pos = pos + np.einsum("...ab,b->...a", rot, chain.placement_pos_m[j])
+        rot = rot @ chain.placement_rot[j] @ joint_rotation(chain.axis[j], q[..., j])
+    pos = pos + np.einsum("...ab,b->...a", rot, chain.tip_pos_m)
+    return rot @ chain.tip_rot, pos
+
+
+def pose_errors(rot: np.ndarray, pos: np.ndarray, goal_rot: np.ndarray, goal_pos: np.ndarray):
+    """Eq. 26: e_pos = L1 norm of the position error, e_ori = sum_ij |R_goal_ij - R_ij|."""
+    e_pos = np.abs(pos - goal_pos).sum(axis=-1)
+    e_ori = np.abs(goal_rot - rot).sum(axis=(-2, -1))
+    return e_pos, e_ori
+
+
+def dynamic_dt2(e_cur: float, cfg: Config) -> float:
+    """Eq. 27 as NOTES.md reads it: dt2_max above eB1, dt1 below eB2, a parabola between (continuous)."""
+    h, dt1 = cfg.horizon, cfg.mppi.dt1_s
+    if h.mode == "fixed":
+        return h.fixed_dt2_s
+    if e_cur > h.e_b1:
+        return h.dt2_max_s
+    if e_cur > h.e_b2:
+        return h.dt2_max_s - (h.dt2_max_s - dt1) / (h.e_b2 - h.e_b1) ** 2 * (e_cur - h.e_b1) ** 2
+    return dt1
+
+
+def step_times(dt2: float, cfg: Config) -> np.ndarray:
+    """Elapsed prediction time t_k, k = 1..K: K1 steps of dt1, then K - K1 steps of dt2 (NOTES.md, eq. 16)."""
+    m = cfg.mppi
+    steps = np.where(np.arange(m.steps) < m.fine_steps, m.dt1_s, dt2)
+    return np.cumsum(steps)
+
+
+def sample_sigma(horizon_s: float, cfg: Config) -> np.ndarray:
+    """Per-joint standard deviation of du for this solve (a choice of simppi; the paper gives no sigma).
+
+    sigma at the shortest horizon t_min = K dt1, sigma_long at the longest t_max = K1 dt1 + (K - K1) dt2_max,
+    geometric in between: log sigma is linear in log t_K.
+    """
+    m, h = cfg.mppi, cfg.horizon
+    t_min = m.steps * m.dt1_s
+    t_max = m.fine_steps * m.dt1_s + (m.steps - m.fine_steps) * h.dt2_max_s
+    f = 0.0 if t_max <= t_min else min(1.0, max(0.0, np.log(horizon_s / t_min) / np.log(t_max / t_min)))
+    return np.asarray(m.sigma) ** (1.0 - f) * np.asarray(m.sigma_long) ** f
+
+
+def rollout(q0: np.ndarray, dq0: np.ndarray, accel: np.ndarray, t: np.ndarray):
+    """Eq. 16: theta_k = theta_0 + t_k dtheta_0 + t_k^2/2 a_n, dtheta_k = dtheta_0 + t_k a_n.
+
+    accel: (N, nj) constant accelerations a_n = u + du_n; t: (K,). Returns (N, K, nj) positions and velocities.
+    """
+    tk = t[None, :, None]
+    a = accel[:, None, :]
+    theta = q0 + tk * dq0 + 0.5 * tk * tk * a
+    dtheta = dq0 + tk * a
+    return theta, dtheta
+
+
+def tracking_cost(e_pos: np.ndarray, e_ori: np.ndarray, cfg: Config) -> np.ndarray:
+    """Eq. 28, piecewise in the predicted e_pos."""
+    c = cfg.cost.tracking
+    base = c.w_pos * e_pos + c.w_ori * e_ori
+    return np.where(e_pos > c.b2_m, base + c.rho_goal**2,
+                    np.where(e_pos > c.b1_m, base + c.rho_goal, 0.5 * c.w_pos * e_pos + c.w_ori * e_ori))
+
+
+def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config) -> np.ndarray:
+    """Eq. 29: rho_v * sum_i |dtheta_i| once the measured e_cur <= b3, else 0."""
+    c = cfg.cost.damping
+    if not c.enabled or e_cur > c.b3:
+        return np.zeros(dtheta.shape[:-1])
+    return c.rho_v * np.abs(dtheta).sum(axis=-1)
+
+
+def limit_costs(theta: np.ndarray, dtheta: np.ndarray, chain: KinematicChain, cfg: Config):
+    """Eq. 32 (direction-aware, NOTES.md) and eq. 33, each summed over joints."""
+    c = cfg.cost.limits
+    shape = theta.shape[:-1]
+    if not c.enabled:
+        return np.zeros(shape), np.zeros(shape)
+    above = theta >= chain.upper_rad
+    below = theta <= chain.lower_rad
+    pos = np.where(above, c.rho_lim + c.rho_v * np.maximum(dtheta, 0.0),
+                   np.where(below, c.rho_lim + c.rho_v * np.maximum(-dtheta, 0.0), 0.0))
+    vel = np.where(np.abs(dtheta) >= chain.dq_max_rad_s, c.rho_lim, 0.0)
+    return pos.sum(axis=-1), vel.sum(axis=-1)
+
+
+def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, goal_pos: np.ndarray,
+          goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray) -> ReferenceResult:
+    """One solve of paper Algorithm 2 given the sampled offsets ``du`` (N, nj)."""
+    m = cfg.mppi
+    rot0, pos0 = forward_kinematics(chain, q0)
+    e_pos0, e_ori0 = pose_errors(rot0, pos0, goal_rot, goal_pos)
+    e_cur = float(e_pos0 + cfg.horizon.ori_weight * e_ori0)  # eq. 26
+    dt2 = dynamic_dt2(e_cur, cfg)  # eq. 27
+    t = step_times(dt2, cfg)
+
+    theta, dtheta = rollout(q0, dq0, u[None, :] + du, t)  # eq. 16 with Algorithm 3-1's u* + du_n
+    rot, pos = forward_kinematics(chain, theta)
+    e_pos, e_ori = pose_errors(rot, pos, goal_rot, goal_pos)
+    lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)
+    terms = np.stack([tracking_cost(e_pos, e_ori, cfg), damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel],
+                     axis=-1)  # (N, K, T); their sum is c_{n,t_k} of eq. 12
+    discount = m.discount ** np.arange(1, m.steps + 1)  # gamma^k, k = 1..K
+    term_costs = (terms * discount[None, :, None]).sum(axis=1)  # (N, T)
+    costs = term_costs.sum(axis=1)  # eq. 18
+
+    r = np.asarray(m.control_cost)
+    comp = (0.5 * (1.0 - 1.0 / m.exploration) * np.einsum("nj,j,nj->n", du, r, du)
+            + du @ (r * u) + 0.5 * u @ (r * u))
+    compensated = costs + comp  # eq. 24
+    compensated = np.where(np.isfinite(compensated), compensated, np.inf)  # NaN never wins
+
+    finite = bool(np.isfinite(compensated).any())
+    if finite:
+        w = np.exp(-(compensated - compensated.min()) / m.temperature)  # eq. 25
+        w = w / w.sum()
+        u_new = np.clip(u + w @ du, -m.ddq_max, m.ddq_max)
+    else:
+        w = np.zeros(du.shape[0])
+        u_new = u.copy()
+    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite)
+

@@ -1,0 +1,45 @@
+"""Shared fixtures: the robot model, the Warp devices to test on, fresh random generators."""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import numpy as np
+import pytest
+
+from shared.robot_model import RobotModel
+
+
+@pytest.fixture(scope="session")
+def model() -> RobotModel:
+    return RobotModel()
+
+
+@pytest.fixture(scope="session")
+def chain(model):
+    return model.kinematic_chain()
+
+
+def warp_devices() -> list[str]:
+    """CPU always; CUDA devices when present (the same kernels run on both)."""
+    import warp as wp
+
+    import solver_side  # noqa: F401  (quiet warp)
+
+    wp.init()
+    return ["cpu"] + [f"cuda:{i}" for i in range(wp.get_cuda_device_count())]
+
+
+@pytest.fixture
+def rng(request) -> np.random.Generator:
+    """A fresh generator per test; the seed is printed so a failure can be replayed (SIMPPI_TEST_SEED)."""
+    seed = int(os.environ.get("SIMPPI_TEST_SEED", np.random.SeedSequence().entropy % 2**32))
+    print(f"{request.node.name}: SIMPPI_TEST_SEED={seed}")
+    return np.random.default_rng(seed)
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

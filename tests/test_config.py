@@ -1,0 +1,89 @@
+"""Configuration: defaults are valid, files and overrides apply, and every bad value names its field."""
+
+from __future__ import annotations
+
+import pytest
+
+from shared.config import Config, load_config, parse_override
+from shared.errors import ConfigError
+
+
+def test_defaults_follow_the_paper():
+    """N = 128, K = 64 = 54 + 10, dt1 = 1 ms, dt2 <= 250 ms, eB1 = 0.6, eB2 = 0.0125, gamma = 0.99, lambda = 1."""
+    cfg = load_config()
+    assert (cfg.mppi.samples, cfg.mppi.steps, cfg.mppi.fine_steps, cfg.mppi.coarse_steps) == (128, 64, 54, 10)
+    assert cfg.mppi.dt1_s == 0.001 and cfg.horizon.dt2_max_s == 0.25
+    assert (cfg.horizon.e_b1, cfg.horizon.e_b2) == (0.6, 0.0125)
+    assert cfg.mppi.discount == 0.99 and cfg.mppi.temperature == 1.0
+
+
+def test_file_then_overrides_then_flags(tmp_path):
+    """A TOML file sets values, --set overrides it, and explicit flag values override both."""
+    path = tmp_path / "c.toml"
+    path.write_text('[mppi]\nsamples = 64\nsigma = [1, 1, 1, 1, 1, 1, 1]\n[cost.tracking]\nw_pos = 5.0\n'
+                    '[law]\nform = "integrated_reference"\n')
+    cfg = load_config(path, ["mppi.samples=96", "cost.limits.rho_lim=5"], {"mppi.steps": 32})
+    assert cfg.mppi.samples == 96 and cfg.mppi.steps == 32
+    assert cfg.mppi.sigma == (1.0,) * 7
+    assert cfg.cost.tracking.w_pos == 5.0 and cfg.cost.limits.rho_lim == 5
+    assert cfg.law.form == "integrated_reference"
+
+
+@pytest.mark.parametrize("override, field", [
+    ("mppi.samples=0", "mppi.samples"),
+    ("mppi.samples=1.5", "mppi.samples"),
+    ("mppi.sigma=[1, 2]", "mppi.sigma"),
+    ("mppi.sigma=[1, 1, 1, 1, 1, 1, -1]", "mppi.sigma"),
+    ("mppi.temperature=0", "mppi.temperature"),
+    ("mppi.discount=1.5", "mppi.discount"),
+    ("mppi.coarse_steps=100", "mppi.coarse_steps"),
+    ("horizon.mode=\"adaptive\"", "horizon.mode"),
+    ("horizon.e_b1=0.001", "horizon.e_b1"),
+    ("cost.tracking.b2_m=0.001", "cost.tracking.b2_m"),
+    ("cost.damping.enabled=1", "cost.damping.enabled"),
+    ("server.device=\"gpu\"", "server.device"),
+    ("server.endpoint=\"localhost\"", "server.endpoint"),
+    ("robot.endpoint=\"tcp://127.0.0.1:*\"", "robot.endpoint"),
+    ("robot.mode=\"fast\"", "robot.mode"),
+    ("robot.deadline_us=2000", "robot.deadline_us"),
+    ("robot.start_q=[0, 0, 0]", "robot.start_q"),
+    ("law.form=\"other\"", "law.form"),
+    ("mppi.no_such_field=1", "mppi.no_such_field"),
+    ("nosection.x=1", "nosection"),
+])
+def test_bad_value_names_field_and_valid_range(override, field):
+    """Each invalid value raises ConfigError naming the dotted field and what would be valid."""
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=[override])
+    assert err.value.field == field
+    assert "expected" in str(err.value) and field in str(err.value)
+
+
+def test_override_syntax():
+    """--set takes section.field=value with a TOML value; a bare word is a string."""
+    assert parse_override("mppi.samples=256") == ("mppi.samples", 256)
+    assert parse_override("law.form=integrated_reference") == ("law.form", "integrated_reference")
+    with pytest.raises(ConfigError):
+        parse_override("samples=256")
+
+
+def test_missing_and_malformed_files(tmp_path):
+    """A missing or malformed file is a ConfigError naming --config."""
+    with pytest.raises(ConfigError, match="--config"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mppi\n")
+    with pytest.raises(ConfigError, match="--config"):
+        load_config(bad)
+
+
+def test_config_is_frozen():
+    """Configurations cannot be changed after validation."""
+    cfg = Config()
+    with pytest.raises(Exception):
+        cfg.mppi.samples = 3  # type: ignore[misc]
+
+
+def test_solver_may_bind_any_port():
+    """The solver endpoint may use port '*' (any free port)."""
+    assert load_config(overrides=['server.endpoint="tcp://127.0.0.1:*"']).server.endpoint.endswith(":*")

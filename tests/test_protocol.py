@@ -1,0 +1,160 @@
+"""The wire protocol: round trips, every kind of bad message rejected with its reason, garbage never raises."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shared.protocol import (PROTOCOL_VERSION, CommandMsg, Reject, RejectCounter, StateMsg, decode, encode_command,
+                             encode_state)
+
+
+def a_state(rng=None) -> StateMsg:
+    rng = rng or np.random.default_rng(0)
+    quat = rng.normal(size=4)
+    return StateMsg(seq=int(rng.integers(0, 2**40)), t_send_ns=int(rng.integers(0, 2**62)), q=rng.normal(size=7),
+                    dq=rng.normal(size=7), goal_pos=rng.normal(size=3), goal_quat=quat / np.linalg.norm(quat),
+                    goal_id=3)
+
+
+def a_command(rng=None) -> CommandMsg:
+    rng = rng or np.random.default_rng(0)
+    return CommandMsg(seq=12, ddq=rng.normal(size=7), t_recv_ns=5, t_send_ns=9, solve_us=123.5, horizon_s=2.554,
+                      dt2_s=0.25, status=4)
+
+
+def state_map() -> dict:
+    return msgpack.unpackb(encode_state(a_state()))
+
+
+def test_state_round_trip(rng):
+    """A state decodes to exactly what was encoded."""
+    msg = a_state(rng)
+    got = decode(encode_state(msg), "state").message
+    assert got.seq == msg.seq and got.t_send_ns == msg.t_send_ns and got.goal_id == msg.goal_id
+    for name in ("q", "dq", "goal_pos", "goal_quat"):
+        np.testing.assert_allclose(getattr(got, name), getattr(msg, name), rtol=0, atol=1e-15)
+
+
+def test_command_round_trip(rng):
+    """A command decodes to exactly what was encoded."""
+    msg = a_command(rng)
+    got = decode(encode_command(msg), "command").message
+    np.testing.assert_array_equal(got.ddq, msg.ddq)
+    assert (got.seq, got.t_recv_ns, got.t_send_ns, got.solve_us, got.horizon_s, got.dt2_s, got.status) == (
+        12, 5, 9, 123.5, 2.554, 0.25, 4)
+
+
+def test_message_arrays_are_read_only():
+    """Decoded arrays cannot be modified by the receiver."""
+    msg = decode(encode_state(a_state()), "state").message
+    with pytest.raises(ValueError):
+        msg.q[0] = 1.0
+
+
+def test_messages_fit_the_size_cap():
+    """Both messages encode well under the 1024-byte cap."""
+    assert len(encode_state(a_state())) < 400 and len(encode_command(a_command())) < 400
+
+
+def _mutated(**changes) -> bytes:
+    m = state_map()
+    for k, v in changes.items():
+        if v is _DELETE:
+            del m[k]
+        else:
+            m[k] = v
+    return msgpack.packb(m)
+
+
+_DELETE = object()
+
+
+@pytest.mark.parametrize("data, reason", [
+    (b"\x00" * 2000, Reject.TOO_LARGE),
+    (b"\xc1", Reject.NOT_MSGPACK),  # never-used msgpack byte
+    (msgpack.packb(state_map())[:-3], Reject.NOT_MSGPACK),  # truncated
+    (msgpack.packb(state_map()) + b"\x01", Reject.NOT_MSGPACK),  # trailing data
+    (msgpack.packb([1, 2, 3]), Reject.NOT_A_MAP),
+    (_mutated(version=PROTOCOL_VERSION + 1), Reject.BAD_VERSION),
+    (_mutated(version=_DELETE), Reject.BAD_VERSION),
+    (_mutated(type="command"), Reject.WRONG_TYPE),
+    (_mutated(goal_id=_DELETE), Reject.MISSING_FIELD),
+    (_mutated(extra=1), Reject.UNKNOWN_FIELD),
+    (_mutated(seq=-1), Reject.BAD_FIELD),
+    (_mutated(seq=1.5), Reject.BAD_FIELD),
+    (_mutated(seq=True), Reject.BAD_FIELD),
+    (_mutated(q="0000000"), Reject.BAD_FIELD),
+    (_mutated(q=[0.0] * 6), Reject.BAD_SHAPE),
+    (_mutated(q=[0.0] * 8), Reject.BAD_SHAPE),
+    (_mutated(dq=[0.0] * 6 + ["x"]), Reject.BAD_FIELD),
+    (_mutated(dq=[0.0] * 6 + [math.nan]), Reject.NON_FINITE),
+    (_mutated(goal_pos=[math.inf, 0.0, 0.0]), Reject.NON_FINITE),
+    (_mutated(goal_quat=[0.0, 0.0, 0.0, 0.0]), Reject.BAD_QUATERNION),
+    (_mutated(goal_quat=[1.0, 1.0, 0.0, 0.0]), Reject.BAD_QUATERNION),
+])
+def test_each_kind_of_bad_state_is_rejected_with_its_reason(data, reason):
+    """Every bad state is rejected, with the expected reason and a detail."""
+    got = decode(data, "state")
+    assert got.message is None and got.reason is reason and got.detail
+
+
+def test_bad_command_fields_are_rejected():
+    """A command with a negative solve time or a NaN acceleration is rejected."""
+    m = msgpack.unpackb(encode_command(a_command()))
+    assert decode(msgpack.packb({**m, "solve_us": -1.0}), "command").reason is Reject.BAD_FIELD
+    assert decode(msgpack.packb({**m, "ddq": [0.0] * 6 + [math.nan]}), "command").reason is Reject.NON_FINITE
+    assert decode(msgpack.packb(m), "state").reason is Reject.WRONG_TYPE
+
+
+def test_near_unit_quaternion_is_normalised():
+    """A quaternion within the tolerance of unit norm is accepted and normalised."""
+    got = decode(_mutated(goal_quat=[0.0, 1.0005, 0.0, 0.0]), "state").message
+    np.testing.assert_allclose(got.goal_quat, [0.0, 1.0, 0.0, 0.0])
+
+
+def test_reject_counter_counts_by_reason():
+    """The counter tallies each reason."""
+    c = RejectCounter("test")
+    c.add(Reject.NON_FINITE, "x")
+    c.add(Reject.NON_FINITE, "y")
+    c.add(Reject.TOO_LARGE, "z")
+    assert c.total == 3 and c.summary()["by_reason"] == {"non_finite": 2, "too_large": 1}
+
+
+json_like = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats(allow_nan=True) | st.text(max_size=20) | st.binary(max_size=20),
+    lambda children: st.lists(children, max_size=10) | st.dictionaries(st.text(max_size=10), children, max_size=10),
+    max_leaves=30)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=1500))
+def test_random_bytes_never_raise(data):
+    """Arbitrary bytes decode to a message or a reject, never an exception."""
+    for kind in ("state", "command"):
+        got = decode(data, kind)
+        assert (got.message is None) == (got.reason is not None)
+
+
+@settings(max_examples=200, deadline=None)
+@given(json_like)
+def test_random_msgpack_values_never_raise(value):
+    """Any msgpack value decodes to a reject (or, by chance, a valid message), never an exception."""
+    data = msgpack.packb(value)
+    for kind in ("state", "command"):
+        got = decode(data, kind)
+        assert (got.message is None) == (got.reason is not None)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(sorted(state_map())), json_like)
+def test_any_single_field_replaced_is_handled(key, value):
+    """Replacing one field of a valid state with anything never raises; a changed field is valid or rejected."""
+    got = decode(msgpack.packb({**state_map(), key: value}), "state")
+    assert (got.message is None) == (got.reason is not None)
