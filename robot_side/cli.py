@@ -31,7 +31,7 @@ def parser() -> argparse.ArgumentParser:
                                                    "quaternion)")
     p.add_argument("--start-q", type=float, nargs=7, metavar="Q", help="start configuration [rad] (default the "
                    "FR3 ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
-    p.add_argument("--deadline-us", type=float, help="how long a tick waits for its command [us] (default 800)")
+    p.add_argument("--deadline-us", type=float, help="how long a tick waits for its command [us] (default 700)")
     p.add_argument("--plant", choices=["mujoco"], default="mujoco", help="the plant (default mujoco)")
     return p
 

@@ -7,6 +7,10 @@ eq. 40:  dtheta_d = dtheta + ddtheta_d dt,   theta_d = theta + dtheta dt + ddthe
 ``form = "integrated_reference"`` integrates (theta_d, dtheta_d) from their own previous values, reset to the
 measured state by :meth:`ControlLaw.reset` (at start and after a brake).
 The torque returned includes gravity (h); a real FR3 adds gravity itself, so its adapter subtracts it.
+
+M(q) a + h(q, dq) is exactly the inverse dynamics of the acceleration a, so the torque is computed by one
+recursive Newton-Euler pass (Pinocchio ``rnea``), about 1 us, instead of forming M and h (tests check that both
+agree).
 """
 
 from __future__ import annotations
@@ -41,6 +45,10 @@ class Dynamics:
     def gravity(self, q: np.ndarray) -> np.ndarray:
         return pin.computeGeneralizedGravity(self.model, self.data, q)
 
+    def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, accel: np.ndarray) -> np.ndarray:
+        """M(q) accel + h(q, dq) by RNEA."""
+        return pin.rnea(self.model, self.data, q, dq, accel)
+
 
 class ControlLaw:
     """Eq. 39-40 plus the brake, for one control period ``dt_s``."""
@@ -72,7 +80,7 @@ class ControlLaw:
         """tau_d of eq. 39 (gravity included) for the reference acceleration ``ddq_d``."""
         q_d, dq_d = self.desired_state(q, dq, ddq_d)
         accel = self.law.kp * (q_d - q) + self.law.kv * (dq_d - dq)
-        return self.dynamics.mass_matrix(q) @ accel + self.dynamics.bias(q, dq)
+        return self.dynamics.inverse_dynamics(q, dq, accel)
 
     def brake_torque(self, q: np.ndarray, dq: np.ndarray, q_hold: np.ndarray | None) -> np.ndarray:
         """Joint damping to rest (acceleration -kd dq), then a PD hold on ``q_hold`` once given."""
@@ -81,4 +89,4 @@ class ControlLaw:
             accel = -b.kd * dq
         else:
             accel = b.hold_kp * (q_hold - q) - b.hold_kv * dq
-        return self.dynamics.mass_matrix(q) @ accel + self.dynamics.bias(q, dq)
+        return self.dynamics.inverse_dynamics(q, dq, accel)

@@ -46,6 +46,7 @@ class LoopCounters:
     """Everything the loop counts, reported in its summary."""
 
     ticks: int = 0
+    on_time_commands: int = 0  # ticks whose own command arrived by the deadline (tick 0 uses the startup answer)
     misses: RunLength = field(default_factory=RunLength)  # deadline misses (the tick's own command not in time)
     late_commands: int = 0  # commands for an earlier state, adopted when they arrived
     stale_commands: int = 0  # commands older than max_command_age_ticks, or already superseded: dropped
@@ -151,10 +152,10 @@ class RobotLoop:
             tau = self.law.brake_torque(q, dq, self._hold_q)
         else:
             tau = self.law.torque(q, dq, self._ddq)
-        clipped = np.clip(tau, -self.tau_max, self.tau_max)
-        if np.any(clipped != tau):
+        if np.any(np.abs(tau) > self.tau_max):
             c.torque_clamps += 1
-        return clipped
+            tau = np.clip(tau, -self.tau_max, self.tau_max)
+        return tau
 
     # -- the loop -------------------------------------------------------------------------------------------------
 
@@ -200,7 +201,6 @@ class RobotLoop:
                     self.jitter.record_us((time.monotonic_ns() - scheduled) / 1e3)
                 q, dq, t_s = self.plant.read()
                 goal = self.schedule.index_at(k * rc.period_s)
-                self._track(k * rc.period_s, q, goal)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
                 if k > 0:
                     self.link.send(self._state(k, q, dq, goal))
@@ -214,6 +214,7 @@ class RobotLoop:
                                                 f"{rc.lockstep_timeout_s} s (robot.lockstep_timeout_s)")
                     if got.on_time is not None:
                         self._adopt(got.on_time)
+                        c.on_time_commands += 1
                         c.misses.clear()
                         fresh = True
                         if got.late is not None:  # superseded by the on-time one
@@ -227,6 +228,7 @@ class RobotLoop:
                 tau = self._control(q, dq, fresh)
                 self.plant.apply(tau)
                 c.ticks += 1
+                self._track(k * rc.period_s, q, goal)  # bookkeeping after the torque is out
                 if realtime and time.monotonic_ns() > scheduled + period_ns:
                     c.tick_overruns += 1
         except SolverTimeout as exc:
@@ -246,6 +248,7 @@ class RobotLoop:
                 "ticks": c.ticks,
                 "wall_s": round(getattr(self, "wall_s", 0.0), 3),
                 "rtt_us": self.rtt.summary(),
+                "on_time_commands": c.on_time_commands,
                 "deadline_misses": c.misses.total,
                 "max_consecutive_misses": c.misses.longest,
                 "late_commands": c.late_commands,

@@ -113,7 +113,7 @@ class MPPIConfig:
     # (t_K = K dt1), and at the longest (dt2 = horizon.dt2_max_s); in between log(sigma) is interpolated linearly
     # in log(t_K). The paper gives no value; equal vectors give a constant sigma.
     sigma: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 4.0, 4.0, 4.0)
-    sigma_long: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.6, 0.6, 0.6)
+    sigma_long: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.4)
     temperature: float = 1.0  # lambda of eq. 25 (paper: 1)
     exploration: float = 1.0  # v of eq. 24 (Upsilon = sqrt(v) I); 1 makes the du^T R du term vanish
     # Diagonal of the control-cost matrix R of eq. 24 [1/(rad/s^2)^2].
@@ -121,8 +121,10 @@ class MPPIConfig:
     discount: float = 0.99  # gamma of the per-step discount gamma^k (section IV-B)
     ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, ../shared/facts/FR3.md)
     seed: int = 0  # random seed of the sampler
-    # The warm start u*_prev is reset to zero after this long without a state [s], or on a new robot session.
-    warm_start_timeout_s: float = 0.05
+    # The warm start u*_prev is reset to zero when the state's seq jumps by more than this many ticks (the solver
+    # missed that much of the motion), or on a new robot session. Counted in ticks, not seconds, so that a
+    # lockstep run stays deterministic however slow the machine.
+    warm_start_max_gap: int = 50
 
     @property
     def fine_steps(self) -> int:
@@ -144,7 +146,7 @@ class MPPIConfig:
         _check_number(s, "discount", self.discount, 0.0, 1.0, lo_open=True)
         _check_number(s, "ddq_max", self.ddq_max, 0.0, lo_open=True)
         _check_number(s, "seed", self.seed, 0, 2**31 - 1, integer=True)
-        _check_number(s, "warm_start_timeout_s", self.warm_start_timeout_s, 0.0, lo_open=True)
+        _check_number(s, "warm_start_max_gap", self.warm_start_max_gap, 1, integer=True)
 
 
 @dataclass(frozen=True)
@@ -156,7 +158,7 @@ class HorizonConfig:
     fixed_dt2_s: float = 0.02  # dt2 in "fixed" mode [s]
     e_b1: float = 0.6  # eB1 of eq. 27
     e_b2: float = 0.0125  # eB2 of eq. 27
-    ori_weight: float = 0.1  # gamma of eq. 26 (weight of e_ori in e_cur; not given by the paper)
+    ori_weight: float = 0.02  # gamma of eq. 26 (weight of e_ori in e_cur; not given by the paper)
 
     def __post_init__(self) -> None:
         s = "horizon"
@@ -172,9 +174,9 @@ class HorizonConfig:
 class TrackingCost:
     """Goal tracking, eq. 28 (weights and bounds are not given by the paper: chosen here)."""
 
-    w_pos: float = 100.0  # weight of e_pos (L1 position error [m])
+    w_pos: float = 300.0  # weight of e_pos (L1 position error [m])
     w_ori: float = 10.0  # weight of e_ori (sum of |R_goal - R| entries)
-    rho_goal: float = 10.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
+    rho_goal: float = 20.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
     b1_m: float = 0.01  # inner bound on e_pos [m]
     b2_m: float = 0.1  # outer bound on e_pos [m]
 
@@ -191,7 +193,7 @@ class DampingCost:
     """Damping near the goal, eq. 29: rho_v * sum_i |dtheta_i| when e_cur <= b3."""
 
     enabled: bool = True
-    rho_v: float = 1.0
+    rho_v: float = 0.1  # [1/(rad/s)]
     b3: float = 0.05  # threshold on the measured e_cur (eq. 26)
 
     def __post_init__(self) -> None:
@@ -268,7 +270,7 @@ class RobotConfig:
     endpoint: str = "tcp://127.0.0.1:5555"  # the solver's endpoint
     mode: str = "realtime"  # "realtime" (wall clock) or "lockstep" (sim time advances when the command arrives)
     period_s: float = 0.001  # control period [s]
-    deadline_us: float = 800.0  # a tick waits this long after its start for its command [us]
+    deadline_us: float = 700.0  # a tick waits this long after its start for its command [us]
     # Brake after this many consecutive ticks without any usable new command (on time or late).
     brake_after_misses: int = 20
     # A command for a state older than this many ticks is discarded, not applied.

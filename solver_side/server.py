@@ -3,7 +3,7 @@
 A ROUTER survives a lost or late reply (no REQ/REP lockstep to break). Each turn of the loop drains every queued
 message, validates each, keeps the newest valid state and counts the older ones as stale drops, solves it and
 replies to its sender. A state from a new robot session (another socket identity, or a seq that goes back), or
-after a gap longer than ``mppi.warm_start_timeout_s``, resets the warm start.
+one whose seq jumped by more than ``mppi.warm_start_max_gap`` ticks, resets the warm start.
 """
 
 from __future__ import annotations
@@ -46,7 +46,6 @@ class SolverServer:
         self.warm_start_resets = 0
         self._peer: bytes | None = None
         self._last_seq = -1
-        self._last_state_ns = 0
         self._running = True
 
     def stop(self) -> None:
@@ -78,10 +77,9 @@ class SolverServer:
 
     def _warm_start(self, identity: bytes, state: StateMsg, t_recv: int) -> int:
         """Reset the warm start on a new session or after a gap; returns the status flag it set."""
-        gap = (t_recv - self._last_state_ns) / 1e9
         new_session = identity != self._peer or state.seq <= self._last_seq
-        reset = new_session or gap > self.cfg.mppi.warm_start_timeout_s
-        self._peer, self._last_seq, self._last_state_ns = identity, state.seq, t_recv
+        reset = new_session or state.seq - self._last_seq > self.cfg.mppi.warm_start_max_gap
+        self._peer, self._last_seq = identity, state.seq
         if reset:
             self.planner.reset()
             self.warm_start_resets += 1

@@ -1,0 +1,132 @@
+"""End to end: the solver and the robot as real subprocesses over tcp://127.0.0.1, and their command lines."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import free_tcp_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def env() -> dict:
+    e = dict(os.environ)
+    e["PYTHONPATH"] = str(ROOT) + os.pathsep + e.get("PYTHONPATH", "")
+    return e
+
+
+def loopback(tmp_path, *args) -> dict:
+    out = tmp_path / "summary.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "loopback_sim.py"), "--device", "cpu",
+                           "--json", str(out), *args], env=env(), cwd=ROOT, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return json.loads(out.read_text())
+
+
+def test_lockstep_converges_to_the_fig11_target_within_5_s(tmp_path):
+    """Lockstep over localhost: the flange reaches the Fig. 11 pose within 1 mm / 0.01 rad in <= 5 s of simulated
+    time and stays there; every tick got its command; no joint left its limits."""
+    s = loopback(tmp_path, "--mode", "lockstep", "--duration", "6")
+    goal = s["goals"][0]
+    assert goal["position"] == [0.65, 0.1, 0.65] and goal["quaternion"] == [0.0, 1.0, 0.0, 0.0]
+    assert goal["converged"] and goal["convergence_time_s"] <= 5.0
+    assert goal["final_pos_err_m"] <= 1e-3 and goal["final_ori_err_rad"] <= 0.01
+    r, sv = s["robot"], s["solver"]
+    assert s["mode"] == "lockstep" and s["duration_s"] == 6.0 and r["ticks"] == 6000
+    assert r["deadline_misses"] == 0 and r["on_time_commands"] == 5999 and r["brake_events"] == 0
+    assert r["rejected"] == 0 and sv["rejected"] == 0 and sv["stale_dropped"] == 0
+    assert sv["solves"] == 6000 and sv["device"] == "cpu"
+    assert s["joint_limit_violations"] == 0
+
+
+def test_lockstep_is_deterministic(tmp_path):
+    """Two lockstep runs give identical trajectories (same errors to the last digit)."""
+    a = loopback(tmp_path, "--mode", "lockstep", "--duration", "0.4")
+    b = loopback(tmp_path, "--mode", "lockstep", "--duration", "0.4")
+    assert a["goals"] == b["goals"]
+
+
+def test_realtime_runs_and_accounts_for_every_tick(tmp_path):
+    """Realtime on this machine: every tick is either on time or a counted deadline miss, and the counts agree
+    between the two sides."""
+    s = loopback(tmp_path, "--mode", "realtime", "--duration", "2")
+    r, sv = s["robot"], s["solver"]
+    assert s["mode"] == "realtime" and r["ticks"] == 2000 and s["aborted"] is None
+    assert r["on_time_commands"] + r["deadline_misses"] == r["ticks"] - 1
+    assert r["max_consecutive_misses"] <= r["deadline_misses"]
+    assert r["rtt_us"]["count"] <= sv["solves"] and sv["solves"] + sv["stale_dropped"] <= 2000
+    assert r["jitter_us"]["count"] == 1999 and r["rejected"] == 0 and sv["rejected"] == 0
+    assert s["joint_limit_violations"] == 0
+
+
+def test_robot_brakes_when_the_solver_stops_and_resumes_when_it_returns(tmp_path):
+    """SIGSTOP of the solver mid-motion makes the robot brake (counted); after SIGCONT it resumes and finishes."""
+    port = free_tcp_port()
+    solver = subprocess.Popen([sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--endpoint",
+                               f"tcp://127.0.0.1:{port}", "--json", str(tmp_path / "solver.json")],
+                              env=env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert "ready on" in solver.stdout.readline()
+        robot = subprocess.Popen([sys.executable, "-m", "robot_side.cli", "--endpoint", f"tcp://127.0.0.1:{port}",
+                                  "--mode", "realtime", "--duration", "3", "--json", str(tmp_path / "robot.json")],
+                                 env=env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        time.sleep(3.0)  # robot start-up (imports, first answer) and about a second of motion
+        solver.send_signal(signal.SIGSTOP)
+        time.sleep(0.3)
+        solver.send_signal(signal.SIGCONT)
+        out, _ = robot.communicate(timeout=120)
+        assert robot.returncode == 0, out
+    finally:
+        solver.send_signal(signal.SIGCONT)
+        solver.send_signal(signal.SIGTERM)
+        solver.communicate(timeout=60)
+    r = json.loads((tmp_path / "robot.json").read_text())
+    assert r["robot"]["brake_events"] >= 1 and r["robot"]["brake_ticks"] >= 1
+    assert r["robot"]["max_ticks_without_command"] >= 20
+    assert r["robot"]["brake_ticks"] < r["robot"]["ticks"]  # it came back
+    assert r["joint_limit_violations"] == 0
+    solver_summary = json.loads((tmp_path / "solver.json").read_text())["solver"]
+    assert solver_summary["warm_start_resets"] >= 2  # the session start and the jump after the stop
+
+
+@pytest.mark.parametrize("cmd, field", [
+    (["robot_side.cli", "--set", "mppi.samples=0"], "mppi.samples"),
+    (["robot_side.cli", "--deadline-us", "5000"], "robot.deadline_us"),
+    (["robot_side.cli", "--goal", "0.5", "0", "0.5", "2", "0", "0", "0"], "goal.quaternion"),
+    (["robot_side.cli", "--goals", "/no/such/goals.toml"], "--goals"),
+    (["robot_side.cli", "--duration", "-1"], "--duration"),
+    (["robot_side.cli", "--set", "model.frame=\"no_frame\""], "no_frame"),
+    (["solver_side.cli", "--device", "gpu"], "server.device"),
+    (["solver_side.cli", "--set", "horizon.e_b2=2.0"], "horizon.e_b1"),
+    (["solver_side.cli", "--endpoint", "tcp://nowhere"], "server.endpoint"),
+])
+def test_bad_flags_fail_before_anything_moves(cmd, field):
+    """A bad flag or configuration exits with code 2 and a message naming the field."""
+    proc = subprocess.run([sys.executable, "-m", *cmd], env=env(), cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert field in proc.stderr and "error:" in proc.stderr
+
+
+def test_goal_file_sequence(tmp_path):
+    """A TOML goal sequence is followed: both goals are reported with their own convergence."""
+    goals = tmp_path / "goals.toml"
+    goals.write_text("[[goal]]\nt = 0.0\nposition = [0.65, 0.1, 0.65]\nquaternion = [0.0, 1.0, 0.0, 0.0]\n"
+                     "[[goal]]\nt = 0.3\nposition = [0.5, 0.0, 0.6]\nquaternion = [0.0, 1.0, 0.0, 0.0]\n")
+    s = loopback(tmp_path, "--mode", "lockstep", "--duration", "0.5", "--goals", str(goals))
+    assert [g["position"] for g in s["goals"]] == [[0.65, 0.1, 0.65], [0.5, 0.0, 0.6]]
+    assert all(g["final_pos_err_m"] > 0 for g in s["goals"])
+
+
+def test_free_port_picker():
+    """The helper finds a bindable localhost port."""
+    assert 0 < free_tcp_port() < 65536

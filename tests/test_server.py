@@ -1,0 +1,206 @@
+"""The solver server and the robot link over real ZeroMQ sockets on 127.0.0.1."""
+
+from __future__ import annotations
+
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+
+from robot_side.link import SolverLink
+from shared.config import load_config
+from shared.protocol import CommandMsg, StateMsg, Status, decode, encode_command, encode_state
+from shared.robot_model import READY_Q
+from solver_side.planner import Planner
+from solver_side.server import SolverServer
+from tests.conftest import free_tcp_port
+
+
+@pytest.fixture
+def endpoint():
+    return f"tcp://127.0.0.1:{free_tcp_port()}"
+
+
+@pytest.fixture
+def server(endpoint, chain):
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"'])
+    srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
+    yield srv
+    srv.close()
+    srv.context.term()
+
+
+def state(seq: int, q=READY_Q) -> StateMsg:
+    return StateMsg(seq=seq, t_send_ns=time.monotonic_ns(), q=q, dq=np.zeros(7), goal_pos=[0.65, 0.1, 0.65],
+                    goal_quat=[0.0, 1.0, 0.0, 0.0], goal_id=0)
+
+
+def connected_dealer(endpoint: str, context: zmq.Context) -> zmq.Socket:
+    s = context.socket(zmq.DEALER)
+    s.setsockopt(zmq.LINGER, 0)
+    s.connect(endpoint)
+    return s
+
+
+def serve_until(server: SolverServer, solves: int, timeout_s: float = 10.0) -> None:
+    end = time.monotonic() + timeout_s
+    while server.solves < solves and time.monotonic() < end:
+        server.serve_once(50)
+    assert server.solves >= solves
+
+
+def reply(sock: zmq.Socket, timeout_ms: int = 5000) -> CommandMsg:
+    assert sock.poll(timeout_ms), "no reply"
+    got = decode(sock.recv(), "command")
+    assert got.message is not None, got
+    return got.message
+
+
+def test_state_is_answered_with_its_seq(server, endpoint):
+    """A valid state gets a command with the same seq, a finite acceleration and timing fields."""
+    sock = connected_dealer(endpoint, server.context)
+    sock.send(encode_state(state(3)))
+    serve_until(server, 1)
+    cmd = reply(sock)
+    assert cmd.seq == 3 and np.all(np.isfinite(cmd.ddq))
+    assert cmd.t_send_ns >= cmd.t_recv_ns and cmd.solve_us > 0 and 0.064 <= cmd.horizon_s <= 2.555
+    assert server.summary()["solve_us"]["count"] == 1
+    sock.close()
+
+
+def test_only_the_newest_queued_state_is_solved(server, endpoint):
+    """States queued while the solver was busy are dropped as stale; only the newest is answered."""
+    sock = connected_dealer(endpoint, server.context)
+    for seq in range(5):
+        sock.send(encode_state(state(seq)))
+    time.sleep(0.2)  # let all five arrive before the server drains its queue
+    serve_until(server, 1)
+    assert reply(sock).seq == 4
+    assert server.stale_dropped == 4
+    assert not sock.poll(100)
+    sock.close()
+
+
+def test_bad_messages_are_rejected_counted_and_serving_goes_on(server, endpoint):
+    """Garbage, a wrong type, a NaN state, an oversized and a multi-frame message are all counted; then a good
+    state is still answered."""
+    sock = connected_dealer(endpoint, server.context)
+    good = msgpack.unpackb(encode_state(state(1)))
+    sock.send(b"\xc1garbage")
+    sock.send(msgpack.packb({**good, "type": "command"}))
+    sock.send(msgpack.packb({**good, "q": [float("nan")] * 7}))
+    sock.send(b"\x00" * 5000)
+    sock.send_multipart([b"a", b"b"])
+    time.sleep(0.2)
+    server.serve_once(50)
+    assert server.rejects.total == 5 and server.solves == 0
+    assert server.rejects.summary()["by_reason"] == {"not_msgpack": 2, "wrong_type": 1, "non_finite": 1,
+                                                     "too_large": 1}
+    sock.send(encode_state(state(2)))
+    serve_until(server, 1)
+    assert reply(sock).seq == 2
+    sock.close()
+
+
+def test_lost_reply_is_counted_and_the_next_client_is_served(server, endpoint):
+    """A robot that vanishes before its reply costs a counted failed send, nothing else."""
+    gone = connected_dealer(endpoint, server.context)
+    gone.send(encode_state(state(0)))
+    time.sleep(0.2)
+    gone.close()
+    time.sleep(0.2)
+    serve_until(server, 1)
+    assert server.send_failed == 1
+    sock = connected_dealer(endpoint, server.context)
+    sock.send(encode_state(state(0)))
+    serve_until(server, 2)
+    assert reply(sock).seq == 0
+    sock.close()
+
+
+def test_warm_start_resets_on_new_session_seq_going_back_and_gaps(server, endpoint):
+    """A new socket identity, a seq that does not increase, or a jump past warm_start_max_gap resets the warm
+    start (status flag); small gaps (stale drops) do not."""
+    sock = connected_dealer(endpoint, server.context)
+    statuses = []
+    for seq in (0, 1, 3, 2, 100, 151, 201):
+        sock.send(encode_state(state(seq)))
+        serve_until(server, server.solves + 1)
+        statuses.append(reply(sock).status)
+    other = connected_dealer(endpoint, server.context)
+    other.send(encode_state(state(3)))
+    serve_until(server, server.solves + 1)
+    statuses.append(reply(other).status)
+    reset = [bool(s & Status.WARM_START_RESET) for s in statuses]
+    assert reset == [True, False, False, True, True, True, False, True]
+    assert server.warm_start_resets == 5
+    sock.close()
+    other.close()
+
+
+def test_solves_over_budget_are_flagged(endpoint, chain):
+    """With a 1 us budget every solve is counted over budget and flagged in its status."""
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.budget_us=1"])
+    srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
+    sock = connected_dealer(endpoint, srv.context)
+    sock.send(encode_state(state(0)))
+    serve_until(srv, 1)
+    assert reply(sock).status & Status.OVER_BUDGET and srv.over_budget == 1
+    sock.close()
+    srv.close()
+
+
+# -- the robot's link -------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def fake_solver(endpoint):
+    """A real ROUTER socket the test drives by hand, standing in the solver's place."""
+    ctx = zmq.Context()
+    router = ctx.socket(zmq.ROUTER)
+    router.setsockopt(zmq.LINGER, 0)
+    router.bind(endpoint)
+    yield router
+    router.close()
+    ctx.term()
+
+
+def command(seq: int, ddq=None) -> bytes:
+    return encode_command(CommandMsg(seq=seq, ddq=np.zeros(7) if ddq is None else ddq, t_recv_ns=1, t_send_ns=2,
+                                     solve_us=10.0, horizon_s=0.1, dt2_s=0.001, status=0))
+
+
+def test_link_collects_on_time_late_and_rejects(fake_solver, endpoint):
+    """The link returns the awaited command, keeps the newest late one, and counts garbage."""
+    link = SolverLink(endpoint)
+    deadline = time.monotonic_ns() + 5_000_000_000
+    while not link.send(state(5)):
+        time.sleep(0.01)
+    identity, payload = fake_solver.recv_multipart()
+    assert decode(payload, "state").message.seq == 5
+    fake_solver.send_multipart([identity, command(3)])
+    fake_solver.send_multipart([identity, b"not msgpack"])
+    fake_solver.send_multipart([identity, command(4, np.ones(7))])
+    fake_solver.send_multipart([identity, command(5, np.full(7, 2.0))])
+    seen = []
+    got = link.collect(5, deadline, lambda cmd, t: seen.append(cmd.seq) or True)
+    assert got.on_time.seq == 5 and got.late.seq == 4 and seen == [3, 4, 5]
+    assert link.rejects.total == 1
+    link.close()
+
+
+def test_link_gives_up_at_the_deadline(fake_solver, endpoint):
+    """Without an answer the link returns (None, None) once the deadline passes."""
+    link = SolverLink(endpoint)
+    got = link.collect(1, time.monotonic_ns() + 20_000_000, lambda cmd, t: True)
+    assert got.on_time is None and got.late is None
+    link.close()
+
+
+def test_link_send_fails_without_a_solver():
+    """With no solver listening a send fails immediately and is counted (nothing queues up)."""
+    link = SolverLink(f"tcp://127.0.0.1:{free_tcp_port()}")
+    assert not link.send(state(0)) and link.send_failed == 1
+    link.close()
