@@ -60,17 +60,23 @@ def _range_text(kind: str, lo: float | None, hi: float | None, lo_open: bool) ->
     return f"a finite {kind}"
 
 
-def _check_vector(section: str, name: str, value: Any, n: int = NJ, lo: float | None = None,
-                  lo_open: bool = False) -> tuple[float, ...]:
+def check_vector(field: str, value: Any, n: int = NJ, lo: float | None = None,
+                 lo_open: bool = False) -> tuple[float, ...]:
+    """``value`` as a tuple of ``n`` finite floats (each above ``lo`` if given), else ConfigError for ``field``."""
     valid = f"a list of {n} finite numbers" + (f" {'>' if lo_open else '>='} {lo}" if lo is not None else "")
     if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ConfigError(f"{section}.{name}", value, valid)
+        raise ConfigError(field, value, valid)
     for v in value:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"{section}.{name}", value, valid)
+            raise ConfigError(field, value, valid)
         if lo is not None and (v < lo or (lo_open and v == lo)):
-            raise ConfigError(f"{section}.{name}", value, valid)
+            raise ConfigError(field, value, valid)
     return tuple(float(v) for v in value)
+
+
+def _check_vector(section: str, name: str, value: Any, n: int = NJ, lo: float | None = None,
+                  lo_open: bool = False) -> tuple[float, ...]:
+    return check_vector(f"{section}.{name}", value, n, lo, lo_open)
 
 
 def _check_choice(section: str, name: str, value: Any, choices: Iterable[str]) -> None:
@@ -408,19 +414,22 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, value
 
 
+def read_toml(path: str | Path, flag: str) -> dict[str, Any]:
+    """Parse a TOML file; a missing or malformed file is a ConfigError naming ``flag``."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError(flag, str(path), "an existing TOML file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(flag, str(path), f"valid TOML ({exc})") from exc
+
+
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
                 values: dict[str, Any] | None = None) -> Config:
     """Build the configuration from defaults, then a TOML file, then ``section.field=value`` overrides, then
     ``values`` (dotted keys, as set by specific command-line flags). Raises ConfigError on anything invalid."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError as exc:
-            raise ConfigError("--config", str(path), "an existing TOML file") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("--config", str(path), f"valid TOML ({exc})") from exc
+    data: dict[str, Any] = read_toml(path, "--config") if path is not None else {}
     for text in overrides:
         key, value = parse_override(text)
         _set_dotted(data, key, value)

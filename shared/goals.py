@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import bisect
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
+from shared.config import check_vector, read_toml
 from shared.errors import ConfigError
 
 # The paper's Fig. 11 target: position [0.65, 0.1, 0.65] m, quaternion (w, x, y, z) = (0, 1, 0, 0).
@@ -41,23 +41,13 @@ class Goal:
                 or self.t_s < 0:
             raise ConfigError(f"{where}.t", self.t_s, "a finite time >= 0 [s]")
         object.__setattr__(self, "t_s", float(self.t_s))
-        object.__setattr__(self, "position", _vector(f"{where}.position", self.position, 3))
-        quat = _vector(f"{where}.quaternion", self.quaternion, 4)
+        object.__setattr__(self, "position", check_vector(f"{where}.position", self.position, 3))
+        quat = check_vector(f"{where}.quaternion", self.quaternion, 4)
         norm = math.sqrt(sum(v * v for v in quat))
         if abs(norm - 1.0) > QUAT_TOLERANCE:
             raise ConfigError(f"{where}.quaternion", self.quaternion,
                               f"a unit quaternion (w, x, y, z), norm within {QUAT_TOLERANCE} of 1 (got {norm:.6g})")
         object.__setattr__(self, "quaternion", tuple(v / norm for v in quat))
-
-
-def _vector(field: str, value: Any, n: int) -> tuple[float, ...]:
-    valid = f"a list of {n} finite numbers"
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ConfigError(field, value, valid)
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(field, value, valid)
-    return tuple(float(v) for v in value)
 
 
 def fig11_goal() -> Goal:
@@ -66,13 +56,7 @@ def fig11_goal() -> Goal:
 
 def load_goals(path: str | Path) -> tuple[Goal, ...]:
     """Read a TOML goal file; the goals must start at t = 0 and their times strictly increase."""
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ConfigError("--goals", str(path), "an existing TOML file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("--goals", str(path), f"valid TOML ({exc})") from exc
+    data = read_toml(path, "--goals")
     entries = data.get("goal")
     if not isinstance(entries, list) or not entries:
         raise ConfigError("--goals", str(path), "a file with one or more [[goal]] tables")

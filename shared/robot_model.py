@@ -98,9 +98,12 @@ _FR3_INERTIALS: dict[str, tuple[float, tuple[float, ...], tuple[float, ...]]] = 
          8.744070223226438e-05, 5.993190599659971e-05),
     ),
     "panda_hand": (0.6544, (-0.0000376, 0.0119128, 0.0207260), (0.00186, 0.0, 0.0, 0.00030, -0.00002, 0.00174)),
-    "panda_leftfinger": (0.0291, (0.0, 0.0152850, 0.0219675), (0.00000849, 0.0, 0.0, 0.00000853, -0.00000106, 0.00000177)),
-    # The right finger is the left one turned half a turn about z (franka_description mirrors it).
-    "panda_rightfinger": (0.0291, (0.0, -0.0152850, 0.0219675), (0.00000849, 0.0, 0.0, 0.00000853, 0.00000106, 0.00000177)),
+    "panda_leftfinger": (0.0291, (0.0, 0.0152850, 0.0219675),
+                         (0.00000849, 0.0, 0.0, 0.00000853, -0.00000106, 0.00000177)),
+    # Our derivation, not a franka_description number: the right finger's collision shapes in this URDF are the
+    # left's mirrored in y, so its com is too (y -> -y flips iyz; ixy = ixz = 0).
+    "panda_rightfinger": (0.0291, (0.0, -0.0152850, 0.0219675),
+                          (0.00000849, 0.0, 0.0, 0.00000853, 0.00000106, 0.00000177)),
 }
 
 
@@ -159,7 +162,7 @@ def fr3_urdf(limit_set: str = "fr3") -> str:
             ET.SubElement(inertial, "origin", xyz=_fmt(com), rpy="0 0 0")
             ET.SubElement(inertial, "mass", value=repr(mass))
             keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
-            ET.SubElement(inertial, "inertia", {k: repr(v) for k, v in zip(keys, inertia)})
+            ET.SubElement(inertial, "inertia", {k: repr(v) for k, v in zip(keys, inertia, strict=True)})
     for joint in root.iter("joint"):
         name = joint.get("name")
         if name in FINGER_JOINTS:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from shared.config import Config, load_config, parse_override
@@ -80,7 +82,7 @@ def test_missing_and_malformed_files(tmp_path):
 def test_config_is_frozen():
     """Configurations cannot be changed after validation."""
     cfg = Config()
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.mppi.samples = 3  # type: ignore[misc]
 
 

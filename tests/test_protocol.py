@@ -128,7 +128,8 @@ def test_reject_counter_counts_by_reason():
 
 
 json_like = st.recursive(
-    st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats(allow_nan=True) | st.text(max_size=20) | st.binary(max_size=20),
+    st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats(allow_nan=True) | st.text(max_size=20)
+    | st.binary(max_size=20),
     lambda children: st.lists(children, max_size=10) | st.dictionaries(st.text(max_size=10), children, max_size=10),
     max_leaves=30)
 
