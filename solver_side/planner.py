@@ -105,8 +105,10 @@ class Planner:
     # -- the planner interface -------------------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Forget the warm start (u*_prev = 0)."""
+        """Forget the warm start (u*_prev = 0) and rewind the sample stream to the configured seed's start, so
+        that a new session draws the same samples whatever ran before it (e.g. the start-up warm-up solve)."""
         self._u.zero_()
+        self._seed.assign(np.array([self.cfg.mppi.seed, 0], dtype=np.int32))
 
     def set_state(self, q: np.ndarray, dq: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray) -> None:
         """Stage the measured state and the goal (position [m], rotation matrix) for the next solve."""

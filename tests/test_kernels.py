@@ -140,12 +140,18 @@ def test_update_clamps_to_ddq_max(device, chain, rng):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_reset_zeroes_the_warm_start(device, chain):
-    """reset() forgets u*_prev."""
+def test_reset_zeroes_the_warm_start_and_rewinds_the_samples(device, chain, rng):
+    """reset() forgets u*_prev and makes the next solve draw the same samples as a fresh planner's first."""
     planner = Planner(load_config(), chain, device)
+    q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
+    planner.solve(q, dq, goal_pos, goal_rot)
+    first = planner.last_samples()
+    planner.solve(q, dq, goal_pos, goal_rot)
     planner.set_warm_start(np.ones(chain.dof))
     planner.reset()
     np.testing.assert_array_equal(planner.warm_start, 0.0)
+    planner.solve(q, dq, goal_pos, goal_rot)
+    np.testing.assert_array_equal(planner.last_samples(), first)
 
 
 def test_warp_rollout_positions_match_numerical_integration(chain, rng):
