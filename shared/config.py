@@ -10,6 +10,7 @@ Layout (TOML tables)::
     [mppi]             samples, steps, noise, temperature, ... (paper Algorithm 2, eq. 24-25)
     [horizon]          dynamic time horizon (eq. 26-27)
     [cost.tracking]    eq. 28          [cost.damping]  eq. 29       [cost.limits]  eq. 31-33
+    [cost.self_collision] eq. 34       [cost.manipulability] eq. 35  [cost.centering] eq. 36-37
     [server]           solver side: endpoint, device, budget
     [robot]            robot side: loop mode, deadlines, brake
     [law]              control law eq. 39-40
@@ -180,6 +181,7 @@ class HorizonConfig:
 class TrackingCost:
     """Goal tracking, eq. 28 (weights and bounds are not given by the paper: chosen here)."""
 
+    enabled: bool = True
     w_pos: float = 300.0  # weight of e_pos (L1 position error [m])
     w_ori: float = 10.0  # weight of e_ori (sum of |R_goal - R| entries)
     rho_goal: float = 20.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
@@ -188,6 +190,7 @@ class TrackingCost:
 
     def __post_init__(self) -> None:
         s = "cost.tracking"
+        _check_bool(s, "enabled", self.enabled)
         for name in ("w_pos", "w_ori", "rho_goal"):
             _check_number(s, name, getattr(self, name), 0.0)
         _check_number(s, "b1_m", self.b1_m, 0.0)
@@ -225,10 +228,62 @@ class LimitCost:
 
 
 @dataclass(frozen=True)
+class SelfCollisionCost:
+    """Self-collision, eq. 34: rho when the network (shared.self_collision) predicts a collision."""
+
+    enabled: bool = True
+    rho: float = 1000.0  # rho_self-coll
+    network: str = ""  # weights file; "" = the one shipped in shared/data/self_collision.npz
+
+    def __post_init__(self) -> None:
+        s = "cost.self_collision"
+        _check_bool(s, "enabled", self.enabled)
+        _check_number(s, "rho", self.rho, 0.0)
+        if not isinstance(self.network, str):
+            raise ConfigError(f"{s}.network", self.network, "a path to a weights file, or \"\" for the shipped one")
+
+
+@dataclass(frozen=True)
+class ManipulabilityCost:
+    """Manipulability, eq. 35: w_mani * (1 - sqrt(det(J J^T)))."""
+
+    enabled: bool = True
+    w: float = 10.0  # w_mani
+
+    def __post_init__(self) -> None:
+        _check_bool("cost.manipulability", "enabled", self.enabled)
+        _check_number("cost.manipulability", "w", self.w, 0.0)
+
+
+@dataclass(frozen=True)
+class CenteringCost:
+    """Joint centering, eq. 36-37: w_cen * sum_i (theta_cen_i - theta_i)^2, theta_cen the middle of the limits."""
+
+    enabled: bool = True
+    w: float = 0.1  # w_cen [1/rad^2]
+
+    def __post_init__(self) -> None:
+        _check_bool("cost.centering", "enabled", self.enabled)
+        _check_number("cost.centering", "w", self.w, 0.0)
+
+
+@dataclass(frozen=True)
 class CostConfig:
+    """All cost terms. ``fine_stride``: the self-collision (eq. 34) and manipulability (eq. 35) terms, which change
+    little within the 1 ms steps, are evaluated at every fine_stride-th step of the dt1 segment (and at the
+    segment's last step), each standing for the steps since the previous evaluation; the dt2 steps are all
+    evaluated. 1 = every step, the paper's plain sum (eq. 18)."""
+
+    fine_stride: int = 6
     tracking: TrackingCost = field(default_factory=TrackingCost)
     damping: DampingCost = field(default_factory=DampingCost)
     limits: LimitCost = field(default_factory=LimitCost)
+    self_collision: SelfCollisionCost = field(default_factory=SelfCollisionCost)
+    manipulability: ManipulabilityCost = field(default_factory=ManipulabilityCost)
+    centering: CenteringCost = field(default_factory=CenteringCost)
+
+    def __post_init__(self) -> None:
+        _check_number("cost", "fine_stride", self.fine_stride, 1, 1000, integer=True)
 
 
 @dataclass(frozen=True)

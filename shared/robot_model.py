@@ -188,7 +188,8 @@ class KinematicChain(NamedTuple):
     """A serial chain of revolute joints as the solver sees it (all arrays float64).
 
     ``T_base_tip(q) = prod_j [placement_j * Rot(axis_j, q_j)] * tip``, with ``placement_j`` the pose of joint
-    j's frame in joint j-1's frame (Pinocchio's ``jointPlacements``).
+    j's frame in joint j-1's frame (Pinocchio's ``jointPlacements``). :meth:`z_aligned` gives the same chain with
+    every axis turned onto z (the kernels' form).
     """
 
     placement_rot: np.ndarray  # (nj, 3, 3)
@@ -203,6 +204,35 @@ class KinematicChain(NamedTuple):
     @property
     def dof(self) -> int:
         return self.axis.shape[0]
+
+    def z_aligned(self) -> KinematicChain:
+        """The same kinematics with every joint axis along z.
+
+        With Q_j a rotation taking z onto axis_j, Rot(axis_j, q) = Q_j Rz(q) Q_j^T, so folding Q_j into placement j
+        and Q_j^T into placement j+1 (or the tip) leaves T_base_tip(q) unchanged. Joint frames turn by Q_j; their
+        origins and z axes in the world are the joints' origins and axes.
+        """
+        rots, poss = [], []
+        prev = np.eye(3)
+        for j in range(self.dof):
+            q_j = _rotation_z_to(self.axis[j])
+            rots.append(prev.T @ self.placement_rot[j] @ q_j)
+            poss.append(prev.T @ self.placement_pos_m[j])
+            prev = q_j
+        z = np.tile([0.0, 0.0, 1.0], (self.dof, 1))
+        return self._replace(placement_rot=np.array(rots), placement_pos_m=np.array(poss), axis=z,
+                             tip_rot=prev.T @ self.tip_rot, tip_pos_m=prev.T @ self.tip_pos_m)
+
+
+def _rotation_z_to(axis: np.ndarray) -> np.ndarray:
+    """A rotation matrix whose third column is the unit vector ``axis`` (identity for z)."""
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    if np.allclose(a, [0.0, 0.0, 1.0]):
+        return np.eye(3)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, a)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(a, x), a])
 
 
 _AXES = {"RX": (1.0, 0.0, 0.0), "RY": (0.0, 1.0, 0.0), "RZ": (0.0, 0.0, 1.0)}

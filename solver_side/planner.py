@@ -15,6 +15,7 @@ import warp as wp
 from shared.config import Config
 from shared.errors import ConfigError
 from shared.robot_model import KinematicChain
+from shared.self_collision import SelfCollisionNet
 from solver_side.kernels.costs import N_TERMS, make_cost_params
 from solver_side.kernels.horizon import horizon_kernel, make_horizon_params
 from solver_side.kernels.kinematics import make_chain
@@ -22,6 +23,7 @@ from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_FINITE,
                                         result_size, state_size)
 from solver_side.kernels.rollout import rollout_kernel
 from solver_side.kernels.sampling import advance_seed, make_sample_params, sample_offsets
+from solver_side.kernels.self_collision import MAX_DOF, make_net_params, rollout_preactivation_kernel
 from solver_side.kernels.update import UpdateParams, reduce_kernel, update_kernel
 
 
@@ -61,9 +63,12 @@ class Planner:
         cfg: the configuration (sections mppi, horizon, cost).
         chain: the robot's kinematic chain (``RobotModel.kinematic_chain()``).
         device: a Warp device name ("cpu", "cuda:0", ...), already resolved.
+        net: the self-collision network; by default loaded from ``cost.self_collision.network`` (or the shipped
+            file) when that term is enabled.
     """
 
-    def __init__(self, cfg: Config, chain: KinematicChain, device: str = "cpu") -> None:
+    def __init__(self, cfg: Config, chain: KinematicChain, device: str = "cpu",
+                 net: SelfCollisionNet | None = None) -> None:
         m = cfg.mppi
         self.cfg = cfg
         self.device = device
@@ -73,9 +78,22 @@ class Planner:
         for name in ("sigma", "sigma_long", "control_cost"):
             if len(getattr(m, name)) != self.dof:
                 raise ConfigError(f"mppi.{name}", getattr(m, name), f"{self.dof} values, one per joint")
+        if self.dof > MAX_DOF:
+            raise ConfigError("model", chain.dof, f"a chain of at most {MAX_DOF} joints")
+        sc = cfg.cost.self_collision
+        if sc.enabled and net is None:
+            net = SelfCollisionNet.load(sc.network) if sc.network else SelfCollisionNet.load()
+        if sc.enabled and net.w1.shape[0] != self.dof:
+            raise ConfigError("cost.self_collision.enabled", True, f"false for a {self.dof}-joint chain (the "
+                              f"network takes {net.w1.shape[0]} joint angles)")
+        self.net = net if sc.enabled else None
         with wp.ScopedDevice(device):
             self._chain = make_chain(chain, device)
             self._cost_params = make_cost_params(cfg)
+            self._net_params = make_net_params(self.net, self.dof, device)
+            hidden = self._net_params.b1.shape[0]
+            self._net_shared = wp.zeros((2, hidden), dtype=wp.float64)
+            self._net_per_sample = wp.zeros((self.samples, hidden), dtype=wp.float64)
             self._horizon_params = make_horizon_params(cfg)
             self._update_params = UpdateParams()
             self._update_params.temperature = m.temperature
@@ -128,9 +146,14 @@ class Planner:
         wp.launch(sample_offsets, dim=(self.samples, self.dof),
                   inputs=[self._seed, self._sigma, self._sigma_long, self._sample_params, self._result, self._du],
                   device=dev)
+        if self.net is not None:
+            wp.launch(rollout_preactivation_kernel, dim=(self.samples, self._net_per_sample.shape[1]),
+                      inputs=[self._net_params, self._state, self._u, self._du, self._net_shared,
+                              self._net_per_sample], device=dev)
         wp.launch(rollout_kernel, dim=(self.samples, self.steps),
-                  inputs=[self._chain, self._cost_params, self._state, self._u, self._du, self._step_time,
-                          self._result, self._terms], device=dev)
+                  inputs=[self._chain, self._cost_params, self._net_params, self._state, self._u, self._du,
+                          self._step_time, self._result, self._net_shared, self._net_per_sample, self._terms],
+                  device=dev)
         wp.launch(reduce_kernel, dim=self.samples,
                   inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
                           self._term_totals, self._costs, self._compensated], device=dev)

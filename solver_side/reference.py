@@ -13,9 +13,11 @@ import numpy as np
 
 from shared.config import Config
 from shared.robot_model import KinematicChain
+from shared.self_collision import SelfCollisionNet
 
 # Indices of the per-term cost totals (also used by the kernels).
-TERM_NAMES: tuple[str, ...] = ("tracking", "damping", "limit_pos", "limit_vel")
+TERM_NAMES: tuple[str, ...] = ("tracking", "damping", "limit_pos", "limit_vel", "self_collision", "manipulability",
+                               "centering")
 N_TERMS = len(TERM_NAMES)
 
 
@@ -41,14 +43,35 @@ def joint_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 def forward_kinematics(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pose of the controlled frame for joint angles ``q`` (..., nj): rotation (..., 3, 3), position (..., 3)."""
+    rot, pos, _, _ = forward_kinematics_with_joints(chain, q)
+    return rot, pos
+
+
+def forward_kinematics_with_joints(chain: KinematicChain, q: np.ndarray):
+    """Frame pose plus every joint's world axis and origin, (..., nj, 3) each."""
     batch = q.shape[:-1]
     rot = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
     pos = np.zeros(batch + (3,))
+    axes, origins = [], []
     for j in range(chain.dof):
         pos = pos + np.einsum("...ab,b->...a", rot, chain.placement_pos_m[j])
         rot = rot @ chain.placement_rot[j] @ joint_rotation(chain.axis[j], q[..., j])
+        axes.append(np.einsum("...ab,b->...a", rot, chain.axis[j]))
+        origins.append(pos)
     pos = pos + np.einsum("...ab,b->...a", rot, chain.tip_pos_m)
-    return rot @ chain.tip_rot, pos
+    return rot @ chain.tip_rot, pos, np.stack(axes, axis=-2), np.stack(origins, axis=-2)
+
+
+def jacobian(axes: np.ndarray, origins: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """6 x nj geometric Jacobian at the frame origin, world-aligned: columns (z_j x (tip - o_j), z_j)."""
+    linear = np.cross(axes, tip[..., None, :] - origins)
+    return np.concatenate([linear, axes], axis=-1).swapaxes(-1, -2)
+
+
+def manipulability(axes: np.ndarray, origins: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """sqrt(det(J J^T)) (eq. 35), 0 where J J^T is singular."""
+    j = jacobian(axes, origins, tip)
+    return np.sqrt(np.maximum(np.linalg.det(j @ j.swapaxes(-1, -2)), 0.0))
 
 
 def pose_errors(rot: np.ndarray, pos: np.ndarray, goal_rot: np.ndarray, goal_pos: np.ndarray):
@@ -105,6 +128,8 @@ def rollout(q0: np.ndarray, dq0: np.ndarray, accel: np.ndarray, t: np.ndarray):
 def tracking_cost(e_pos: np.ndarray, e_ori: np.ndarray, cfg: Config) -> np.ndarray:
     """Eq. 28, piecewise in the predicted e_pos."""
     c = cfg.cost.tracking
+    if not c.enabled:
+        return np.zeros(e_pos.shape)
     base = c.w_pos * e_pos + c.w_ori * e_ori
     return np.where(e_pos > c.b2_m, base + c.rho_goal**2,
                     np.where(e_pos > c.b1_m, base + c.rho_goal, 0.5 * c.w_pos * e_pos + c.w_ori * e_ori))
@@ -132,9 +157,42 @@ def limit_costs(theta: np.ndarray, dtheta: np.ndarray, chain: KinematicChain, cf
     return pos.sum(axis=-1), vel.sum(axis=-1)
 
 
+def self_collision_cost(theta: np.ndarray, net: SelfCollisionNet | None, cfg: Config) -> np.ndarray:
+    """Eq. 34: rho where the network predicts a collision."""
+    c = cfg.cost.self_collision
+    if not c.enabled:
+        return np.zeros(theta.shape[:-1])
+    return np.where(net.colliding(theta), c.rho, 0.0)
+
+
+def manipulability_cost(m: np.ndarray, cfg: Config) -> np.ndarray:
+    """Eq. 35: w_mani (1 - sqrt(det(J J^T)))."""
+    c = cfg.cost.manipulability
+    return c.w * (1.0 - m) if c.enabled else np.zeros(m.shape)
+
+
+def centering_cost(theta: np.ndarray, chain: KinematicChain, cfg: Config) -> np.ndarray:
+    """Eq. 36-37: w_cen sum_i (theta_cen_i - theta_i)^2, theta_cen = (theta_max + theta_min) / 2."""
+    c = cfg.cost.centering
+    if not c.enabled:
+        return np.zeros(theta.shape[:-1])
+    center = 0.5 * (chain.upper_rad + chain.lower_rad)
+    return c.w * ((center - theta) ** 2).sum(axis=-1)
+
+
+def strided_weights(cfg: Config) -> np.ndarray:
+    """(K,) how many steps the self-collision and manipulability values at each step stand for (CostConfig)."""
+    k1, stride = cfg.mppi.fine_steps, cfg.cost.fine_stride
+    step = np.arange(1, cfg.mppi.steps + 1)
+    fine = np.where(step % stride == 0, stride, np.where(step == k1, k1 % stride, 0))
+    return np.where(step > k1, 1, fine).astype(np.float64)
+
+
 def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, goal_pos: np.ndarray,
-          goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray) -> ReferenceResult:
-    """One solve of paper Algorithm 2 given the sampled offsets ``du`` (N, nj)."""
+          goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None
+          ) -> ReferenceResult:
+    """One solve of paper Algorithm 2 given the sampled offsets ``du`` (N, nj) and, when the self-collision term
+    is on, the network."""
     m = cfg.mppi
     rot0, pos0 = forward_kinematics(chain, q0)
     e_pos0, e_ori0 = pose_errors(rot0, pos0, goal_rot, goal_pos)
@@ -143,10 +201,14 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     t = step_times(dt2, cfg)
 
     theta, dtheta = rollout(q0, dq0, u[None, :] + du, t)  # eq. 16 with Algorithm 3-1's u* + du_n
-    rot, pos = forward_kinematics(chain, theta)
+    rot, pos, axes, origins = forward_kinematics_with_joints(chain, theta)
     e_pos, e_ori = pose_errors(rot, pos, goal_rot, goal_pos)
     lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)
-    terms = np.stack([tracking_cost(e_pos, e_ori, cfg), damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel],
+    mani = manipulability(axes, origins, pos) if cfg.cost.manipulability.enabled else np.zeros(e_pos.shape)
+    stride_w = strided_weights(cfg)[None, :]
+    terms = np.stack([tracking_cost(e_pos, e_ori, cfg), damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel,
+                      stride_w * self_collision_cost(theta, net, cfg), stride_w * manipulability_cost(mani, cfg),
+                      centering_cost(theta, chain, cfg)],
                      axis=-1)  # (N, K, T); their sum is c_{n,t_k} of eq. 12
     discount = m.discount ** np.arange(1, m.steps + 1)  # gamma^k, k = 1..K
     term_costs = (terms * discount[None, :, None]).sum(axis=1)  # (N, T)

@@ -33,6 +33,10 @@ CONFIGS = [
     ["horizon.mode=\"fixed\"", "horizon.fixed_dt2_s=0.02", "mppi.exploration=2.0", "mppi.temperature=0.3"],
     ["mppi.samples=37", "mppi.steps=20", "mppi.coarse_steps=5", "cost.damping.b3=10.0", "mppi.discount=0.9"],
     ["cost.limits.enabled=false", "cost.damping.enabled=false", "mppi.control_cost=[0.5,0.1,0.2,0.3,1,2,3]"],
+    ["cost.tracking.enabled=false", "cost.self_collision.rho=7.0", "cost.manipulability.w=300.0",
+     "cost.centering.w=3.0", "cost.fine_stride=1"],
+    ["cost.fine_stride=7", "mppi.steps=30", "mppi.coarse_steps=5", "cost.manipulability.w=50.0"],
+    ["cost.self_collision.enabled=false", "cost.manipulability.enabled=false", "cost.centering.enabled=false"],
 ]
 
 
@@ -47,7 +51,7 @@ def test_solve_matches_reference(device, overrides, chain, rng):
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         du = planner.last_samples()
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du)
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
         costs, compensated, terms, weights = planner.last_costs()
         np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
         np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-4)
@@ -75,7 +79,7 @@ def test_dynamic_horizon_matches_reference_across_e_cur(device, mode, chain, rng
         goal_rot = rot @ rotation_from_quat_wxyz(np.concatenate([[1.0], rng.normal(0.0, scale, 3)]))
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples())
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net)
         assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9, abs=1e-12)
         assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
         assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
@@ -169,3 +173,14 @@ def test_warp_rollout_positions_match_numerical_integration(chain, rng):
         np.testing.assert_allclose(theta[:, k], q, atol=1e-12)
         np.testing.assert_allclose(dtheta[:, k], dq, atol=1e-12)
     wp.synchronize()
+
+
+def test_strided_weights_cover_every_step():
+    """The expensive terms' weights sum to K whatever the stride, and stride 1 weights every step once."""
+    for stride, steps, coarse in ((1, 64, 10), (6, 64, 10), (7, 30, 5), (100, 64, 10), (4, 10, 10)):
+        cfg = load_config(overrides=[f"cost.fine_stride={stride}", f"mppi.steps={steps}",
+                                     f"mppi.coarse_steps={coarse}"])
+        w = ref.strided_weights(cfg)
+        assert w.sum() == steps and w.shape == (steps,)
+        assert np.all(w[steps - coarse:] == 1)
+    np.testing.assert_array_equal(ref.strided_weights(load_config(overrides=["cost.fine_stride=1"])), 1.0)

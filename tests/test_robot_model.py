@@ -160,3 +160,20 @@ def test_wide_limit_set_is_selectable():
     """limit_set='fr3_wide' gives the robot system >= 5.9.0 limits."""
     lim = RobotModel(limit_set="fr3_wide").limits
     assert lim.upper_rad[0] == 2.9007 and lim.lower_rad[5] == 0.4398
+
+
+def test_z_aligned_chain_has_the_same_kinematics(chain, rng):
+    """Turning arbitrary joint axes onto z (what the kernels assume) leaves the frame pose and the joints' world axes
+    unchanged, on the Warp kernel and the NumPy twin."""
+    from solver_side import reference as ref
+
+    axes = rng.normal(size=(7, 3))
+    tilted = chain._replace(axis=axes / np.linalg.norm(axes, axis=1, keepdims=True))
+    qs = rng.uniform(-3, 3, size=(50, 7))
+    r0, p0, a0, o0 = ref.forward_kinematics_with_joints(tilted, qs)
+    r1, p1, a1, o1 = ref.forward_kinematics_with_joints(tilted.z_aligned(), qs)
+    for x, y in ((r0, r1), (p0, p1), (a0, a1), (o0, o1)):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+    r2, p2 = forward_kinematics(make_chain(tilted, "cpu"), qs, "cpu")
+    np.testing.assert_allclose(r2, r0, atol=1e-12)
+    np.testing.assert_allclose(p2, p0, atol=1e-12)

@@ -1,9 +1,8 @@
 """Cost terms of section III-D as Warp functions (float64), one per equation.
 
 Each term is a function of one predicted step; the rollout kernel writes each term's discounted value into its
-own slot (index order = ``solver_side.reference.TERM_NAMES``), so a new term (the self-collision network,
-manipulability and centering of eq. 34-38) is one more function here, one more slot, its reference twin and its
-configuration.
+own slot (index order = ``solver_side.reference.TERM_NAMES``), so a new term is one more function here, one more
+slot, its reference twin and its configuration.
 """
 
 from __future__ import annotations
@@ -11,19 +10,24 @@ from __future__ import annotations
 import warp as wp
 
 from shared.config import Config
-from solver_side.kernels.kinematics import HALF, ZERO
+from solver_side.kernels.kinematics import HALF, ONE, ZERO
+
 
 TERM_TRACKING = wp.constant(0)
 TERM_DAMPING = wp.constant(1)
 TERM_LIMIT_POS = wp.constant(2)
 TERM_LIMIT_VEL = wp.constant(3)
-N_TERMS = 4
+TERM_SELF_COLLISION = wp.constant(4)
+TERM_MANIPULABILITY = wp.constant(5)
+TERM_CENTERING = wp.constant(6)
+N_TERMS = 7
 
 
 @wp.struct
 class CostParams:
     """Weights and thresholds of every term (constant for a run)."""
 
+    tracking_on: int
     w_pos: wp.float64
     w_ori: wp.float64
     rho_goal: wp.float64
@@ -35,12 +39,21 @@ class CostParams:
     limits_on: int
     rho_lim: wp.float64
     rho_v_lim: wp.float64
+    self_collision_on: int
+    rho_self_collision: wp.float64
+    manipulability_on: int
+    w_mani: wp.float64
+    centering_on: int
+    w_cen: wp.float64
     discount: wp.float64
+    fine_steps: int  # K1
+    fine_stride: int
 
 
 def make_cost_params(cfg: Config) -> CostParams:
     c = cfg.cost
     p = CostParams()
+    p.tracking_on = int(c.tracking.enabled)
     p.w_pos = c.tracking.w_pos
     p.w_ori = c.tracking.w_ori
     p.rho_goal = c.tracking.rho_goal
@@ -52,7 +65,15 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.limits_on = int(c.limits.enabled)
     p.rho_lim = c.limits.rho_lim
     p.rho_v_lim = c.limits.rho_v
+    p.self_collision_on = int(c.self_collision.enabled)
+    p.rho_self_collision = c.self_collision.rho
+    p.manipulability_on = int(c.manipulability.enabled)
+    p.w_mani = c.manipulability.w
+    p.centering_on = int(c.centering.enabled)
+    p.w_cen = c.centering.w
     p.discount = cfg.mppi.discount
+    p.fine_steps = cfg.mppi.fine_steps
+    p.fine_stride = c.fine_stride
     return p
 
 
@@ -76,6 +97,8 @@ def orientation_error_entrywise(rot: wp.mat33d, goal_rot: wp.mat33d) -> wp.float
 @wp.func
 def tracking_cost(e_pos: wp.float64, e_ori: wp.float64, p: CostParams) -> wp.float64:
     """Eq. 28: piecewise in the predicted e_pos, with rho_goal^2 / rho_goal added outside b2 / b1."""
+    if p.tracking_on == 0:
+        return ZERO
     if e_pos > p.b2:
         return p.w_pos * e_pos + p.w_ori * e_ori + p.rho_goal * p.rho_goal
     if e_pos > p.b1:
@@ -111,6 +134,43 @@ def limit_velocity_cost(dtheta: wp.float64, dq_max: wp.float64, p: CostParams) -
         return ZERO
     if wp.abs(dtheta) >= dq_max:
         return p.rho_lim
+    return ZERO
+
+
+@wp.func
+def self_collision_cost(logit_margin: wp.float64, p: CostParams) -> wp.float64:
+    """Eq. 34: rho_self-coll when the network's logit margin says "colliding" (computed only when enabled)."""
+    if logit_margin >= ZERO:
+        return p.rho_self_collision
+    return ZERO
+
+
+@wp.func
+def manipulability_cost(m: wp.float64, p: CostParams) -> wp.float64:
+    """Eq. 35: w_mani (1 - sqrt(det(J J^T)))."""
+    return p.w_mani * (ONE - m)
+
+
+@wp.func
+def centering_term(theta: wp.float64, lower: wp.float64, upper: wp.float64) -> wp.float64:
+    """One joint of eq. 36 with eq. 37's theta_cen = (theta_max + theta_min) / 2, unweighted."""
+    d = HALF * (upper + lower) - theta
+    return d * d
+
+
+@wp.func
+def strided_weight(p: CostParams, k: int) -> wp.float64:
+    """How many steps the expensive terms' value at 0-based step k stands for (0: not evaluated there).
+
+    A dt2 step stands for itself; in the dt1 segment every fine_stride-th step (1-based) stands for fine_stride
+    steps and its last step for the remainder (CostConfig.fine_stride; reference.strided_weights)."""
+    if k >= p.fine_steps:
+        return ONE
+    step = k + 1
+    if step % p.fine_stride == 0:
+        return wp.float64(p.fine_stride)
+    if step == p.fine_steps:
+        return wp.float64(p.fine_steps % p.fine_stride)
     return ZERO
 
 

@@ -8,6 +8,7 @@ from shared.config import Config
 from solver_side.kernels.costs import orientation_error_entrywise, position_error_l1
 from solver_side.kernels.kinematics import ZERO, Chain, link_position, link_rotation
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON, goal_position, goal_rotation,
+
                                         measured_q)
 
 
@@ -53,7 +54,7 @@ def dynamic_dt2(e_cur: wp.float64, p: HorizonParams) -> wp.float64:
     return p.dt1
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=wp.float64),
                    step_time: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64)):
     """One thread: FK of the measured state, e_cur (eq. 26), dt2 (eq. 27), t_k = elapsed time of step k."""

@@ -11,6 +11,7 @@ import warp as wp
 
 from shared.robot_model import KinematicChain
 
+
 f8 = wp.float64
 ZERO = wp.constant(wp.float64(0.0))
 ONE = wp.constant(wp.float64(1.0))
@@ -23,7 +24,7 @@ class Chain:
 
     placement_rot: wp.array(dtype=wp.mat33d)
     placement_pos: wp.array(dtype=wp.vec3d)
-    axis: wp.array(dtype=wp.vec3d)
+    axis: wp.array(dtype=wp.vec3d)  # all (0, 0, 1): make_chain aligns the joints with z
     tip_rot: wp.mat33d
     tip_pos: wp.vec3d
     lower: wp.array(dtype=wp.float64)
@@ -33,7 +34,8 @@ class Chain:
 
 
 def make_chain(chain: KinematicChain, device) -> Chain:
-    """Copy a kinematic chain to ``device``."""
+    """Copy a kinematic chain to ``device``, every joint axis turned onto z (KinematicChain.z_aligned)."""
+    chain = chain.z_aligned()
     c = Chain()
     c.placement_rot = wp.array(chain.placement_rot, dtype=wp.mat33d, device=device)
     c.placement_pos = wp.array(chain.placement_pos_m, dtype=wp.vec3d, device=device)
@@ -48,24 +50,24 @@ def make_chain(chain: KinematicChain, device) -> Chain:
 
 
 @wp.func
-def axis_rotation(axis: wp.vec3d, angle: wp.float64) -> wp.mat33d:
-    """Rotation by ``angle`` about the unit ``axis`` (Rodrigues: I + s K + (1 - c) K^2)."""
+def link_rotation(rot: wp.mat33d, chain: Chain, j: int, angle: wp.float64) -> wp.mat33d:
+    """World rotation of joint j's frame past its joint, given the world rotation ``rot`` of joint j-1.
+
+    M = rot * placement_j, then M * Rz(angle) mixes M's first two columns (the joint axis is z)."""
+    m = rot * chain.placement_rot[j]
     s = wp.sin(angle)
-    c = ONE - wp.cos(angle)
-    x = axis[0]
-    y = axis[1]
-    z = axis[2]
+    c = wp.cos(angle)
     return wp.mat33d(
-        ONE - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y,
-        c * x * y + s * z, ONE - c * (x * x + z * z), c * y * z - s * x,
-        c * x * z - s * y, c * y * z + s * x, ONE - c * (x * x + y * y),
+        c * m[0, 0] + s * m[0, 1], c * m[0, 1] - s * m[0, 0], m[0, 2],
+        c * m[1, 0] + s * m[1, 1], c * m[1, 1] - s * m[1, 0], m[1, 2],
+        c * m[2, 0] + s * m[2, 1], c * m[2, 1] - s * m[2, 0], m[2, 2],
     )
 
 
 @wp.func
-def link_rotation(rot: wp.mat33d, chain: Chain, j: int, angle: wp.float64) -> wp.mat33d:
-    """World rotation of joint j's frame past its joint, given the world rotation ``rot`` of joint j-1."""
-    return rot * chain.placement_rot[j] * axis_rotation(chain.axis[j], angle)
+def joint_axis(rot: wp.mat33d) -> wp.vec3d:
+    """World axis of a joint from its frame's world rotation (the frame's z column)."""
+    return wp.vec3d(rot[0, 2], rot[1, 2], rot[2, 2])
 
 
 @wp.func
@@ -74,7 +76,7 @@ def link_position(rot: wp.mat33d, pos: wp.vec3d, chain: Chain, j: int) -> wp.vec
     return pos + rot * chain.placement_pos[j]
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def fk_kernel(chain: Chain, q: wp.array2d(dtype=wp.float64), out_rot: wp.array(dtype=wp.mat33d),
               out_pos: wp.array(dtype=wp.vec3d)):
     """Pose of the controlled frame for each row of ``q`` (used by tests and diagnostics)."""

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import warp as wp
 
+
 STATE_EXTRA = 12  # goal position + rotation
 RESULT_E_CUR = wp.constant(0)
 RESULT_DT2 = wp.constant(1)

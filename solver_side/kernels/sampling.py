@@ -32,7 +32,7 @@ def horizon_sigma(sigma: wp.float64, sigma_long: wp.float64, horizon: wp.float64
     return wp.pow(sigma, ONE - f) * wp.pow(sigma_long, f)
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=wp.float64),
                    sigma_long: wp.array(dtype=wp.float64), p: SampleParams, result: wp.array(dtype=wp.float64),
                    du: wp.array2d(dtype=wp.float64)):
@@ -52,7 +52,7 @@ def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=wp.floa
     du[n, j] = s * wp.float64(wp.randn(state))
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def advance_seed(seed: wp.array(dtype=wp.int32)):
     """Next solve draws new samples."""
     seed[1] = seed[1] + 1

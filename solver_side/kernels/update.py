@@ -7,6 +7,7 @@ import warp as wp
 from solver_side.kernels.kinematics import HALF, ONE, ZERO
 from solver_side.kernels.layout import RESULT_FINITE, RESULT_MIN_COST
 
+
 INF = wp.constant(wp.float64(float("inf")))
 
 
@@ -17,7 +18,7 @@ class UpdateParams:
     ddq_max: wp.float64  # clamp of u*
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def reduce_kernel(terms: wp.array3d(dtype=wp.float64), u: wp.array(dtype=wp.float64),
                   du: wp.array2d(dtype=wp.float64), control_cost: wp.array(dtype=wp.float64),
                   p: UpdateParams, term_totals: wp.array2d(dtype=wp.float64),
@@ -46,7 +47,7 @@ def reduce_kernel(terms: wp.array3d(dtype=wp.float64), u: wp.array(dtype=wp.floa
     compensated[n] = s_tilde
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=wp.float64), p: UpdateParams,
                   u: wp.array(dtype=wp.float64), weights: wp.array(dtype=wp.float64),
                   result: wp.array(dtype=wp.float64)):

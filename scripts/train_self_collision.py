@@ -1,0 +1,173 @@
+#!/usr/bin/env python3
+"""Train the FR3 self-collision network (paper section III-D.3, eq. 34) and ship it in the package.
+
+1. Data: configurations sampled uniformly within the joint limits, plus as many again near the collision
+   boundary (uniform samples within 5 cm of contact, perturbed by 0.05 rad), each labelled by the exact distance
+   between the link collision shapes (shared.self_collision.CollisionChecker: Pinocchio + coal). A separate
+   uniform set and boundary set, drawn with other seeds, are held out for the final measurement.
+2. Training: joint angles -> Linear(7, H) -> ReLU -> Linear(H, 2) -> softmax, cross-entropy weighted towards the
+   colliding class, Adam with a cosine schedule, fixed seeds (PyTorch, CPU).
+3. Threshold: the largest p(colliding) threshold that keeps the recall of the colliding class at or above
+   --recall on the uniform part of the validation split.
+4. Measurement on the held-out sets; the weights, threshold and metrics go to shared/data/self_collision.npz.
+
+Needs the training extra: pip install -e '.[train]'.
+
+    python scripts/train_self_collision.py                 # the shipped network (about 20 min on 2 cores)
+    python scripts/train_self_collision.py --quick         # a small smoke run, written to /tmp
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from shared.robot_model import RobotModel  # noqa: E402
+from shared.self_collision import WEIGHTS_PATH, CollisionChecker, SelfCollisionNet  # noqa: E402
+
+_checker: CollisionChecker | None = None
+
+
+def _init_worker() -> None:
+    global _checker
+    _checker = CollisionChecker()
+
+
+def _distances(qs: np.ndarray) -> np.ndarray:
+    return _checker.distances(qs)
+
+
+def label(pool, qs: np.ndarray, desc: str) -> np.ndarray:
+    from tqdm import tqdm
+
+    chunks = np.array_split(qs, max(1, len(qs) // 2000))
+    out = []
+    for d in tqdm(pool.imap(_distances, chunks), total=len(chunks), desc=desc, unit="chunk"):
+        out.append(d)
+    return np.concatenate(out)
+
+
+def sample_sets(pool, n: int, seed: int, tag: str):
+    """n uniform configurations and n near the boundary, with their exact distances."""
+    lim = RobotModel().limits
+    rng = np.random.default_rng(seed)
+    q_uniform = rng.uniform(lim.lower_rad, lim.upper_rad, size=(n, 7))
+    d_uniform = label(pool, q_uniform, f"{tag} uniform")
+    near = q_uniform[np.abs(d_uniform) < 0.05]
+    picks = near[rng.integers(0, len(near), n)]
+    q_boundary = np.clip(picks + rng.normal(0.0, 0.05, picks.shape), lim.lower_rad, lim.upper_rad)
+    d_boundary = label(pool, q_boundary, f"{tag} boundary")
+    return q_uniform, d_uniform, q_boundary, d_boundary
+
+
+def metrics(net: SelfCollisionNet, q: np.ndarray, d: np.ndarray) -> dict:
+    pred = net.colliding(q)
+    truth = d < 0.0
+    tp = int(np.sum(pred & truth))
+    return {"samples": int(len(q)), "colliding_fraction": round(float(truth.mean()), 4),
+            "recall_colliding": round(tp / max(1, int(truth.sum())), 4),
+            "precision_colliding": round(tp / max(1, int(pred.sum())), 4),
+            "accuracy": round(float(np.mean(pred == truth)), 4)}
+
+
+def train(q: np.ndarray, colliding: np.ndarray, hidden: int, epochs: int, seed: int, lim) -> SelfCollisionNet:
+    import torch
+    from tqdm import tqdm
+
+    torch.manual_seed(seed)
+    mid = (lim.upper_rad + lim.lower_rad) / 2.0
+    half = (lim.upper_rad - lim.lower_rad) / 2.0
+    x = torch.tensor((q - mid) / half, dtype=torch.float32)
+    y = torch.tensor(colliding.astype(np.int64))
+    net = torch.nn.Sequential(torch.nn.Linear(7, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, 2))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
+    loss_fn = torch.nn.CrossEntropyLoss(weight=torch.tensor([1.0, 3.0]))
+    gen = torch.Generator().manual_seed(seed)
+    for _ in tqdm(range(epochs), desc="training", unit="epoch"):
+        order = torch.randperm(len(x), generator=gen)
+        for i in range(0, len(x), 1024):
+            batch = order[i:i + 1024]
+            opt.zero_grad()
+            loss_fn(net(x[batch]), y[batch]).backward()
+            opt.step()
+        sched.step()
+    layers = [m for m in net if isinstance(m, torch.nn.Linear)]
+    as_np = lambda t: t.detach().numpy().astype(np.float64)  # noqa: E731
+    return SelfCollisionNet(w1=as_np(layers[0].weight).T.copy(), b1=as_np(layers[0].bias),
+                            w2=as_np(layers[1].weight).T.copy(), b2=as_np(layers[1].bias), q_mid=mid, q_half=half,
+                            threshold=0.5, metrics={})
+
+
+def calibrate(net: SelfCollisionNet, q: np.ndarray, colliding: np.ndarray, recall: float) -> SelfCollisionNet:
+    """Largest threshold keeping the recall of the colliding class >= ``recall`` on (q, colliding)."""
+    p = net.probability(q[colliding])
+    threshold = float(np.quantile(p, 1.0 - recall, method="lower"))
+    return SelfCollisionNet(**{**net.__dict__, "threshold": threshold})
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--samples", type=int, default=600_000, help="uniform training samples (as many again near "
+                    "the boundary); default 600000")
+    ap.add_argument("--test-samples", type=int, default=100_000, help="held-out uniform samples (and as many "
+                    "near the boundary); default 100000")
+    ap.add_argument("--hidden", type=int, default=128, help="hidden units (default 128)")
+    ap.add_argument("--epochs", type=int, default=40, help="training epochs (default 40)")
+    ap.add_argument("--recall", type=float, default=0.993, help="validation recall the threshold keeps (0.993)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of sampling and training (default 0)")
+    ap.add_argument("--workers", type=int, default=2, help="labelling processes (default 2)")
+    ap.add_argument("--out", default=str(WEIGHTS_PATH), help=f"weights file (default {WEIGHTS_PATH})")
+    ap.add_argument("--quick", action="store_true", help="20000 samples, 3 epochs, written to /tmp (smoke test)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.samples, args.test_samples, args.epochs = 20_000, 5_000, 3
+        if args.out == str(WEIGHTS_PATH):
+            args.out = "/tmp/self_collision_quick.npz"
+    t0 = time.time()
+    lim = RobotModel().limits
+    with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker) as pool:
+        qu, du, qb, db = sample_sets(pool, args.samples, args.seed, "train")
+        tu, tdu, tb, tdb = sample_sets(pool, args.test_samples, args.seed + 1000, "held-out")
+    q = np.concatenate([qu, qb])
+    d = np.concatenate([du, db])
+    rng = np.random.default_rng(args.seed)
+    order = rng.permutation(len(q))
+    n_val = len(q) // 10
+    val, fit = order[:n_val], order[n_val:]
+    net = train(q[fit], d[fit] < 0.0, args.hidden, args.epochs, args.seed, lim)
+    val_uniform = val[val < len(qu)]  # the threshold is set on the uniform part, the distribution measured below
+    net = calibrate(net, q[val_uniform], d[val_uniform] < 0.0, args.recall)
+    import torch
+
+    result = {
+        "held_out_uniform": metrics(net, tu, tdu),
+        "held_out_boundary": metrics(net, tb, tdb),
+        "validation_uniform": metrics(net, q[val_uniform], d[val_uniform]),
+        "threshold": round(net.threshold, 6),
+        "hidden": args.hidden, "epochs": args.epochs, "train_samples": int(len(fit)), "seed": args.seed,
+        "recall_target": args.recall, "label": "colliding when the exact shape distance < 0 (Pinocchio + coal)",
+        "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
+        "command": " ".join(["python", "scripts/train_self_collision.py",
+                             *(argv if argv is not None else sys.argv[1:])]),
+        "seconds": round(time.time() - t0, 1),
+    }
+    net = SelfCollisionNet(**{**net.__dict__, "metrics": result})
+    net.save(args.out)
+    print(json.dumps(result, indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
