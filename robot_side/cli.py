@@ -6,6 +6,8 @@ import argparse
 import signal
 import sys
 
+import numpy as np
+
 from shared.cli import add_common_arguments, build_config, run_main, setup_logging, write_json
 from shared.errors import ConfigError
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule, load_goals
@@ -33,6 +35,8 @@ def parser() -> argparse.ArgumentParser:
                    "FR3 ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
     p.add_argument("--deadline-us", type=float, help="how long a tick waits for its command [us] (default 700)")
     p.add_argument("--plant", choices=["mujoco"], default="mujoco", help="the plant (default mujoco)")
+    p.add_argument("--trace", metavar="PATH", help="write a per-tick trace (state, command, errors, "
+                   "manipulability, contacts) as .npz at exit")
     return p
 
 
@@ -61,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
     plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes)
-    loop = RobotLoop(cfg, model, plant, link, schedule)
+    loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace))
     signal.signal(signal.SIGINT, lambda *_: loop.stop())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop())
     try:
@@ -69,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         link.close()
     write_json(args.json, summary)
+    if args.trace:
+        np.savez_compressed(args.trace, **loop.trace)
     r = summary["robot"]
     print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; rtt p50 "
           f"{r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max {r['rtt_us']['max']:.0f} us; "

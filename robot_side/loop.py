@@ -63,7 +63,7 @@ class RobotLoop:
     """The 1 kHz loop over one plant and one solver link."""
 
     def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: SolverLink,
-                 schedule: GoalSchedule) -> None:
+                 schedule: GoalSchedule, trace: bool = False) -> None:
         self.cfg = cfg
         self.rc = cfg.robot
         self.plant = plant
@@ -87,6 +87,13 @@ class RobotLoop:
         self._fresh_in_row = 0
         self._stop = False
         self.duration_s = 0.0
+        self.min_manipulability = float("inf")
+        self.contact_ticks = 0
+        self.max_contacts = 0
+        self._contact_count = getattr(plant, "contact_count", None)
+        self._trace_on = trace
+        self.trace: dict[str, np.ndarray] = {}
+        self._cmd_horizon = (float("nan"), float("nan"))  # (dt2, t_K) of the command in use
 
     # -- commands -------------------------------------------------------------------------------------------------
 
@@ -108,6 +115,7 @@ class RobotLoop:
     def _adopt(self, cmd: CommandMsg) -> None:
         self._ddq[:] = cmd.ddq
         self._ddq_seq = cmd.seq
+        self._cmd_horizon = (cmd.dt2_s, cmd.horizon_s)
 
     def stop(self) -> None:
         """Ask the loop to end after the current tick (signal handlers call this)."""
@@ -121,12 +129,36 @@ class RobotLoop:
         return StateMsg(seq=seq, t_send_ns=t, q=q, dq=dq, goal_pos=self.schedule.positions[goal],
                         goal_quat=self.schedule.quaternions[goal], goal_id=goal)
 
-    def _track(self, t_s: float, q: np.ndarray, goal: int) -> None:
-        rot, pos = self.kin.pose(q)
+    def _track(self, k: int, t_s: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, goal: int,
+               on_time: bool) -> None:
+        """Per-tick bookkeeping after the torque is out: errors, limits, manipulability, contacts, trace."""
+        rot, pos, mani = self.kin.pose_and_manipulability(q)
         pos_err, ori_err = pose_errors(rot, pos, self.goal_rots[goal], self.schedule.positions[goal])
         self.tracker.update(t_s, goal, pos_err, ori_err)
         if np.any(q < self.limits.lower_rad) or np.any(q > self.limits.upper_rad):
             self.counters.joint_limit_violations += 1
+        self.min_manipulability = min(self.min_manipulability, mani)
+        contacts = self._contact_count() if self._contact_count is not None else 0
+        if contacts:
+            self.contact_ticks += 1
+            self.max_contacts = max(self.max_contacts, contacts)
+        if self._trace_on:
+            tr = self.trace
+            tr["t_s"][k] = t_s
+            tr["q"][k], tr["dq"][k], tr["ddq_ref"][k], tr["tau"][k] = q, dq, self._ddq, tau
+            tr["pos"][k], tr["rot"][k] = pos, rot
+            tr["goal"][k], tr["pos_err"][k], tr["ori_err"][k] = goal, pos_err, ori_err
+            tr["manipulability"][k], tr["contacts"][k] = mani, contacts
+            tr["braking"][k], tr["on_time"][k] = self._braking, on_time
+            tr["dt2_s"][k], tr["horizon_s"][k] = self._cmd_horizon
+
+    def _allocate_trace(self, n: int) -> None:
+        dof = self.plant.dof
+        shapes = {"t_s": (), "q": (dof,), "dq": (dof,), "ddq_ref": (dof,), "tau": (dof,), "pos": (3,),
+                  "rot": (3, 3), "goal": (), "pos_err": (), "ori_err": (), "manipulability": (), "contacts": (),
+                  "braking": (), "on_time": (), "dt2_s": (), "horizon_s": ()}
+        ints = {"goal", "contacts", "braking", "on_time"}
+        self.trace = {k: np.zeros((n, *v), dtype=np.int32 if k in ints else np.float64) for k, v in shapes.items()}
 
     def _control(self, q: np.ndarray, dq: np.ndarray, fresh: bool) -> np.ndarray:
         c, rc = self.counters, self.rc
@@ -181,6 +213,8 @@ class RobotLoop:
         rc, c = self.rc, self.counters
         period_ns = int(round(rc.period_s * 1e9))
         n_ticks = int(round(duration_s / rc.period_s))
+        if self._trace_on:
+            self._allocate_trace(n_ticks)
         self.plant.reset(np.asarray(rc.start_q))
         q, dq, t_s = self.plant.read()
         self.law.reset(q, dq)
@@ -202,6 +236,7 @@ class RobotLoop:
                 q, dq, t_s = self.plant.read()
                 goal = self.schedule.index_at(k * rc.period_s)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
+                on_time = fresh
                 if k > 0:
                     self.link.send(self._state(k, q, dq, goal))
                     if realtime:
@@ -215,6 +250,7 @@ class RobotLoop:
                     if got.on_time is not None:
                         self._adopt(got.on_time)
                         c.on_time_commands += 1
+                        on_time = True
                         c.misses.clear()
                         fresh = True
                         if got.late is not None:  # superseded by the on-time one
@@ -228,13 +264,14 @@ class RobotLoop:
                 tau = self._control(q, dq, fresh)
                 self.plant.apply(tau)
                 c.ticks += 1
-                self._track(k * rc.period_s, q, goal)  # bookkeeping after the torque is out
+                self._track(k, k * rc.period_s, q, dq, tau, goal, on_time)  # after the torque is out
                 if realtime and time.monotonic_ns() > scheduled + period_ns:
                     c.tick_overruns += 1
         except SolverTimeout as exc:
             self.aborted = str(exc)
             log.error("%s", exc)
         self.duration_s = c.ticks * rc.period_s
+        self.trace = {k: v[:c.ticks] for k, v in self.trace.items()}
         self.wall_s = (time.monotonic_ns() - wall0) / 1e9
         return self.summary()
 
@@ -265,6 +302,9 @@ class RobotLoop:
                 "rejected_by_reason": self.link.rejects.summary()["by_reason"],
             },
             "joint_limit_violations": c.joint_limit_violations,
+            "min_manipulability": round(self.min_manipulability, 6) if c.ticks else None,
+            "contact_ticks": self.contact_ticks,
+            "max_contacts": self.max_contacts,
             "aborted": self.aborted,
         }
 

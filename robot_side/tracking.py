@@ -32,6 +32,13 @@ class FrameKinematics:
         placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
         return placement.rotation, placement.translation
 
+    def pose_and_manipulability(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Frame pose and sqrt(det(J J^T)) of its world-aligned Jacobian (eq. 35's measure), from one pass."""
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL_WORLD_ALIGNED)
+        placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
+        det = float(np.linalg.det(jac @ jac.T))
+        return placement.rotation, placement.translation, float(np.sqrt(max(det, 0.0)))
+
 
 @dataclass
 class GoalRecord:

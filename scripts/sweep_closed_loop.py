@@ -51,11 +51,14 @@ def run_case(overrides: list[str], goal_pos, seed: int, duration_s: float) -> di
     n = int(round(duration_s / cfg.robot.period_s))
     tail = []
     violations = 0
+    min_mani = float("inf")
     for k in range(n):
         q, dq, _ = plant.read()
         u = planner.solve(q, dq, goal.position, goal_rot).ddq
         plant.apply(np.clip(law.torque(q, dq, u), -tau_max, tau_max))
-        pos_err, ori_err = pose_errors(*kin.pose(q), goal_rot, np.asarray(goal.position))
+        rot, pos, mani = kin.pose_and_manipulability(q)
+        min_mani = min(min_mani, mani)
+        pos_err, ori_err = pose_errors(rot, pos, goal_rot, np.asarray(goal.position))
         tracker.update(k * cfg.robot.period_s, 0, pos_err, ori_err)
         violations += bool(np.any(q < lim.lower_rad) or np.any(q > lim.upper_rad))
         if k >= n - int(1.0 / cfg.robot.period_s):
@@ -66,12 +69,12 @@ def run_case(overrides: list[str], goal_pos, seed: int, duration_s: float) -> di
             "tail_pos_err_mm": round(float(t[:, 1].max()) * 1e3, 3),
             "tail_ori_err_rad": round(float(t[:, 2].max()), 4),
             "tail_jitter": round(float(np.sqrt(np.mean(t[:, 0] ** 2))), 2),
-            "joint_limit_violations": violations}
+            "joint_limit_violations": violations, "min_manipulability": round(min_mani, 4)}
 
 
 def _job(args):
-    ci, overrides, duration = args
-    pos, seed = CASES[ci]
+    ci, overrides, duration, cases = args
+    pos, seed = cases[ci]
     return ci, tuple(overrides), run_case(list(overrides), pos, seed, duration)
 
 
@@ -82,24 +85,28 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=6.0, help="seconds per case (default 6)")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.add_argument("--json", metavar="PATH", help="write all results as JSON")
+    p.add_argument("--case", type=float, nargs=4, action="append", metavar=("X", "Y", "Z", "SEED"),
+                   help="replace the four cases by these goal positions (pointing down) and seeds (repeatable)")
     args = p.parse_args(argv)
+    cases = [((c[0], c[1], c[2]), int(c[3])) for c in args.case] if args.case else CASES
     configs = [json.loads(c) for c in args.config] or [[]]
-    jobs = [(ci, tuple(c), args.duration) for c in configs for ci in range(len(CASES))]
+    jobs = [(ci, tuple(c), args.duration, cases) for c in configs for ci in range(len(cases))]
     results: dict[tuple, dict[int, dict]] = {}
-    print(f"cases: {CASES}")
+    print(f"cases: {cases}")
     with mp.get_context("spawn").Pool(args.workers) as pool:
         for ci, overrides, res in pool.imap(_job, jobs):
             results.setdefault(overrides, {})[ci] = res
-            if len(results[overrides]) == len(CASES):
-                rows = [results[overrides][i] for i in range(len(CASES))]
+            if len(results[overrides]) == len(cases):
+                rows = [results[overrides][i] for i in range(len(cases))]
                 times = " ".join(f"{r['convergence_time_s'] if r['convergence_time_s'] is not None else '-':>6}"
                                  for r in rows)
                 worst = (max(r["tail_pos_err_mm"] for r in rows), max(r["tail_ori_err_rad"] for r in rows),
                          max(r["tail_jitter"] for r in rows))
                 print(f"{times} | worst {worst[0]} mm {worst[1]} rad jitter {worst[2]} | violations "
-                      f"{[r['joint_limit_violations'] for r in rows]} | {list(overrides) or 'defaults'}", flush=True)
+                      f"{[r['joint_limit_violations'] for r in rows]} | min manipulability "
+                      f"{min(r['min_manipulability'] for r in rows)} | {list(overrides) or 'defaults'}", flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps([{"overrides": list(k), "cases": [v[i] for i in range(len(CASES))]}
+        Path(args.json).write_text(json.dumps([{"overrides": list(k), "cases": [v[i] for i in range(len(cases))]}
                                                for k, v in results.items()], indent=2) + "\n")
     return 0
 

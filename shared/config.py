@@ -218,13 +218,17 @@ class LimitCost:
 
     enabled: bool = True
     rho_lim: float = 1000.0  # per joint beyond a position or velocity limit
-    rho_v: float = 10.0  # times the velocity pushing further beyond a position limit [1/(rad/s)]
+    rho_v: float = 100.0  # times the velocity pushing further beyond a position limit [1/(rad/s)]
+    # theta_max and theta_min of eq. 32 are taken this far inside the FR3 limits [rad] (0 = the limits
+    # themselves): a 64 ms horizon alone sees a fast joint reach its stop too late to brake before it.
+    margin_rad: float = 0.05
 
     def __post_init__(self) -> None:
         s = "cost.limits"
         _check_bool(s, "enabled", self.enabled)
         _check_number(s, "rho_lim", self.rho_lim, 0.0)
         _check_number(s, "rho_v", self.rho_v, 0.0)
+        _check_number(s, "margin_rad", self.margin_rad, 0.0, 0.5)
 
 
 @dataclass(frozen=True)
@@ -245,14 +249,20 @@ class SelfCollisionCost:
 
 @dataclass(frozen=True)
 class ManipulabilityCost:
-    """Manipulability, eq. 35: w_mani * (1 - sqrt(det(J J^T)))."""
+    """Manipulability, eq. 35 generalised: w_mani * max(0, 1 - m / reference), m = sqrt(det(J J^T)).
+
+    reference = 1 is eq. 35 as written (m stays below about 0.12 for the FR3, so the clip never acts); a smaller
+    reference makes the term act only near singularities, where the linear form instead pulls at every pose and
+    costs accuracy at the goal (BENCHMARKS.md)."""
 
     enabled: bool = True
-    w: float = 10.0  # w_mani
+    w: float = 100.0  # w_mani
+    reference: float = 0.03
 
     def __post_init__(self) -> None:
         _check_bool("cost.manipulability", "enabled", self.enabled)
         _check_number("cost.manipulability", "w", self.w, 0.0)
+        _check_number("cost.manipulability", "reference", self.reference, 0.0, 1.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -335,7 +345,7 @@ class RobotConfig:
     # Brake after this many consecutive ticks without any usable new command (on time or late).
     brake_after_misses: int = 20
     # A command for a state older than this many ticks is discarded, not applied.
-    max_command_age_ticks: int = 5
+    max_command_age_ticks: int = 10
     # Fresh (on-time) commands needed in a row to leave the brake.
     resume_after_commands: int = 1
     startup_timeout_s: float = 120.0  # wait this long for the solver's first answer

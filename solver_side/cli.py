@@ -7,6 +7,7 @@ import signal
 import sys
 
 from shared.cli import add_common_arguments, build_config, run_main, setup_logging, write_json
+from shared.errors import ConfigError
 from shared.robot_model import READY_Q, RobotModel
 
 
@@ -22,6 +23,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, help="N rollouts (default 128)")
     p.add_argument("--steps", type=int, help="K prediction steps (default 64)")
     p.add_argument("--budget-us", type=float, help="solve-time budget [us]; longer solves are counted")
+    p.add_argument("--dump", metavar="PATH", help="diagnostics: one JSON line per solve with the per-term cost "
+                   "totals of the best sample and weight-averaged (slows every solve)")
+    p.add_argument("--dump-every", type=int, default=1, metavar="N", help="dump every N-th solve (default 1)")
     return p
 
 
@@ -43,7 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     goal = fig11_goal()  # warm-up solve: compiles (or loads) the kernels before the socket opens
     planner.solve(READY_Q, [0.0] * 7, goal.position, rotation_from_quat_wxyz(goal.quaternion))
     planner.reset()
-    server = SolverServer(cfg, planner)
+    if args.dump_every < 1:
+        raise ConfigError("--dump-every", args.dump_every, "an integer >= 1")
+    dump = open(args.dump, "w", buffering=1) if args.dump else None
+    server = SolverServer(cfg, planner, dump=dump, dump_every=args.dump_every)
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"simppi-solver: ready on {server.endpoint} (device {device}, N={cfg.mppi.samples}, "
@@ -53,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         summary = server.summary()
         server.close()
+        if dump is not None:
+            dump.close()
         write_json(args.json, {"solver": summary})
         s = summary["solve_us"]
         print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "

@@ -201,6 +201,18 @@ class Planner:
         return (self._costs.numpy().copy(), self._compensated.numpy().copy(), self._term_totals.numpy().copy(),
                 self._weights.numpy().copy())
 
+    def term_breakdown(self) -> dict[str, dict[str, float]]:
+        """Per-term cost totals of the last solve: of the lowest-cost sample and averaged with the weights of
+        eq. 25 (the split of what drove u*). Names follow reference.TERM_NAMES."""
+        from solver_side.reference import TERM_NAMES
+
+        _, compensated, terms, weights = self.last_costs()
+        best = int(np.argmin(compensated))
+        mean = weights @ terms
+        return {"best": {n: float(terms[best, i]) for i, n in enumerate(TERM_NAMES)},
+                "weighted": {n: float(mean[i]) for i, n in enumerate(TERM_NAMES)},
+                "best_sample": best, "effective_samples": float(1.0 / max(1e-300, float(weights @ weights)))}
+
     def timed_solve(self, q, dq, goal_pos, goal_rot) -> tuple[PlanResult, float]:
         """A solve and its wall time [us]."""
         t0 = time.perf_counter_ns()

@@ -144,13 +144,13 @@ def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config) -> np.ndarray:
 
 
 def limit_costs(theta: np.ndarray, dtheta: np.ndarray, chain: KinematicChain, cfg: Config):
-    """Eq. 32 (direction-aware, NOTES.md) and eq. 33, each summed over joints."""
+    """Eq. 32 (direction-aware, NOTES.md, limits taken margin_rad inside) and eq. 33, each summed over joints."""
     c = cfg.cost.limits
     shape = theta.shape[:-1]
     if not c.enabled:
         return np.zeros(shape), np.zeros(shape)
-    above = theta >= chain.upper_rad
-    below = theta <= chain.lower_rad
+    above = theta >= chain.upper_rad - c.margin_rad
+    below = theta <= chain.lower_rad + c.margin_rad
     pos = np.where(above, c.rho_lim + c.rho_v * np.maximum(dtheta, 0.0),
                    np.where(below, c.rho_lim + c.rho_v * np.maximum(-dtheta, 0.0), 0.0))
     vel = np.where(np.abs(dtheta) >= chain.dq_max_rad_s, c.rho_lim, 0.0)
@@ -166,9 +166,9 @@ def self_collision_cost(theta: np.ndarray, net: SelfCollisionNet | None, cfg: Co
 
 
 def manipulability_cost(m: np.ndarray, cfg: Config) -> np.ndarray:
-    """Eq. 35: w_mani (1 - sqrt(det(J J^T)))."""
+    """Eq. 35, generalised: w_mani max(0, 1 - m / reference) (reference = 1: w_mani (1 - m) as written)."""
     c = cfg.cost.manipulability
-    return c.w * (1.0 - m) if c.enabled else np.zeros(m.shape)
+    return c.w * np.maximum(1.0 - m / c.reference, 0.0) if c.enabled else np.zeros(m.shape)
 
 
 def centering_cost(theta: np.ndarray, chain: KinematicChain, cfg: Config) -> np.ndarray:

@@ -8,8 +8,10 @@ one whose seq jumped by more than ``mppi.warm_start_max_gap`` ticks, resets the 
 
 from __future__ import annotations
 
+import json
 import logging
 import time
+from typing import TextIO
 
 import zmq
 
@@ -25,7 +27,8 @@ log = logging.getLogger(__name__)
 class SolverServer:
     """Serves one planner on one endpoint until :meth:`stop` is called."""
 
-    def __init__(self, cfg: Config, planner: Planner, context: zmq.Context | None = None) -> None:
+    def __init__(self, cfg: Config, planner: Planner, context: zmq.Context | None = None,
+                 dump: TextIO | None = None, dump_every: int = 1) -> None:
         self.cfg = cfg
         self.planner = planner
         self.context = context or zmq.Context.instance()
@@ -44,6 +47,8 @@ class SolverServer:
         self.over_budget = 0
         self.send_failed = 0
         self.warm_start_resets = 0
+        self._dump = dump
+        self._dump_every = dump_every
         self._peer: bytes | None = None
         self._last_seq = -1
         self._running = True
@@ -107,6 +112,8 @@ class SolverServer:
             status |= Status.NO_FINITE_SAMPLE
         cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
                          solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status))
+        if self._dump is not None and self.solves % self._dump_every == 0:
+            self._write_dump(cmd, result)
         try:
             self.socket.send_multipart([identity, encode_command(cmd)], zmq.NOBLOCK)
         except (zmq.Again, zmq.ZMQError) as exc:  # peer gone (ROUTER_MANDATORY) or its queue is full
@@ -114,6 +121,13 @@ class SolverServer:
             if self.send_failed <= 5 or self.send_failed % 1000 == 0:
                 log.warning("reply for seq %d not sent (%s), #%d", state.seq, exc, self.send_failed)
         return True
+
+    def _write_dump(self, cmd: CommandMsg, result) -> None:
+        """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only)."""
+        line = {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
+                "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
+                "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
+        self._dump.write(json.dumps(line) + "\n")
 
     def serve(self) -> None:
         """Serve until :meth:`stop`."""

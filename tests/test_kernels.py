@@ -34,8 +34,9 @@ CONFIGS = [
     ["mppi.samples=37", "mppi.steps=20", "mppi.coarse_steps=5", "cost.damping.b3=10.0", "mppi.discount=0.9"],
     ["cost.limits.enabled=false", "cost.damping.enabled=false", "mppi.control_cost=[0.5,0.1,0.2,0.3,1,2,3]"],
     ["cost.tracking.enabled=false", "cost.self_collision.rho=7.0", "cost.manipulability.w=300.0",
-     "cost.centering.w=3.0", "cost.fine_stride=1"],
-    ["cost.fine_stride=7", "mppi.steps=30", "mppi.coarse_steps=5", "cost.manipulability.w=50.0"],
+     "cost.manipulability.reference=1.0", "cost.centering.w=3.0", "cost.fine_stride=1"],
+    ["cost.fine_stride=7", "mppi.steps=30", "mppi.coarse_steps=5", "cost.manipulability.w=50.0",
+     "cost.limits.margin_rad=0.3"],
     ["cost.self_collision.enabled=false", "cost.manipulability.enabled=false", "cost.centering.enabled=false"],
 ]
 

@@ -204,3 +204,29 @@ def test_link_send_fails_without_a_solver():
     link = SolverLink(f"tcp://127.0.0.1:{free_tcp_port()}")
     assert not link.send(state(0)) and link.send_failed == 1
     link.close()
+
+
+def test_dump_has_per_term_totals(endpoint, chain, tmp_path):
+    """With a dump file every solve writes its per-term split, consistent with the planner's costs."""
+    import io
+    import json as _json
+
+    from solver_side.reference import TERM_NAMES
+
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"'])
+    buf = io.StringIO()
+    srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context(), dump=buf)
+    sock = connected_dealer(endpoint, srv.context)
+    for seq in range(3):
+        sock.send(encode_state(state(seq)))
+        serve_until(srv, seq + 1)
+        reply(sock)
+    lines = [_json.loads(x) for x in buf.getvalue().splitlines()]
+    assert [x["seq"] for x in lines] == [0, 1, 2]
+    costs, compensated, terms, weights = srv.planner.last_costs()
+    last = lines[-1]
+    assert set(last["best"]) == set(TERM_NAMES) == set(last["weighted"])
+    assert sum(last["best"].values()) == pytest.approx(costs[last["best_sample"]])
+    assert 1.0 <= last["effective_samples"] <= cfg.mppi.samples
+    sock.close()
+    srv.close()

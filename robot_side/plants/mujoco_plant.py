@@ -39,6 +39,11 @@ class MujocoPlant:
         for _ in range(self.substeps):
             mujoco.mj_step(self.model, self.data)
 
+    def contact_count(self) -> int:
+        """Contacts of the last step. The model holds only the robot, with the srdf's adjacent and never-touching
+        pairs excluded, so every contact is between two links that should not touch."""
+        return int(self.data.ncon)
+
     def frame_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(rotation, position) of the controlled frame in the simulation (after the last step)."""
         mujoco.mj_kinematics(self.model, self.data)

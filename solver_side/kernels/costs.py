@@ -39,10 +39,12 @@ class CostParams:
     limits_on: int
     rho_lim: wp.float64
     rho_v_lim: wp.float64
+    limit_margin: wp.float64
     self_collision_on: int
     rho_self_collision: wp.float64
     manipulability_on: int
     w_mani: wp.float64
+    mani_reference: wp.float64
     centering_on: int
     w_cen: wp.float64
     discount: wp.float64
@@ -65,10 +67,12 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.limits_on = int(c.limits.enabled)
     p.rho_lim = c.limits.rho_lim
     p.rho_v_lim = c.limits.rho_v
+    p.limit_margin = c.limits.margin_rad
     p.self_collision_on = int(c.self_collision.enabled)
     p.rho_self_collision = c.self_collision.rho
     p.manipulability_on = int(c.manipulability.enabled)
     p.w_mani = c.manipulability.w
+    p.mani_reference = c.manipulability.reference
     p.centering_on = int(c.centering.enabled)
     p.w_cen = c.centering.w
     p.discount = cfg.mppi.discount
@@ -117,12 +121,13 @@ def damping_cost(abs_dq_sum: wp.float64, e_cur: wp.float64, p: CostParams) -> wp
 @wp.func
 def limit_position_cost(theta: wp.float64, dtheta: wp.float64, lower: wp.float64, upper: wp.float64,
                         p: CostParams) -> wp.float64:
-    """Eq. 32 for one joint, direction-aware (NOTES.md): rho_lim + rho_v * (velocity pushing further out)."""
+    """Eq. 32 for one joint, direction-aware (NOTES.md): rho_lim + rho_v * (velocity pushing further out), with
+    the limits taken ``limit_margin`` inside."""
     if p.limits_on == 0:
         return ZERO
-    if theta >= upper:
+    if theta >= upper - p.limit_margin:
         return p.rho_lim + p.rho_v_lim * wp.max(dtheta, ZERO)
-    if theta <= lower:
+    if theta <= lower + p.limit_margin:
         return p.rho_lim + p.rho_v_lim * wp.max(-dtheta, ZERO)
     return ZERO
 
@@ -147,8 +152,8 @@ def self_collision_cost(logit_margin: wp.float64, p: CostParams) -> wp.float64:
 
 @wp.func
 def manipulability_cost(m: wp.float64, p: CostParams) -> wp.float64:
-    """Eq. 35: w_mani (1 - sqrt(det(J J^T)))."""
-    return p.w_mani * (ONE - m)
+    """Eq. 35, generalised: w_mani max(0, 1 - m / reference); reference = 1 is w_mani (1 - m) as written."""
+    return p.w_mani * wp.max(ONE - m / p.mani_reference, ZERO)
 
 
 @wp.func

@@ -1,0 +1,131 @@
+"""Run the solver and the robot as two processes on this host over ZeroMQ on localhost, and merge their summaries.
+
+Used by ``scripts/loopback_sim.py`` and ``simppi-scenario``. The solver binds ``tcp://127.0.0.1:*`` (a free port)
+and reports its endpoint once its kernels are ready; the robot then connects to it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class LoopbackOptions:
+    mode: str = "lockstep"
+    duration_s: float = 6.0
+    goal: tuple[float, ...] | None = None  # x y z qw qx qy qz
+    goals_file: str | None = None
+    start_q: tuple[float, ...] | None = None
+    device: str = "auto"
+    endpoint: str = "tcp://127.0.0.1:*"
+    config: str | None = None
+    overrides: list[str] = field(default_factory=list)
+    trace: str | None = None  # robot per-tick trace (.npz)
+    startup_timeout_s: float = 300.0
+    quiet: bool = False
+
+
+def child_env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def _common_flags(o: LoopbackOptions) -> list[str]:
+    flags = ["--config", o.config] if o.config else []
+    for text in o.overrides:
+        flags += ["--set", text]
+    return flags
+
+
+def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str]:
+    cmd = [sys.executable, "-m", "solver_side.cli", "--endpoint", o.endpoint, "--device", o.device,
+           "--json", json_path] + _common_flags(o)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True, env=child_env(), cwd=ROOT)
+    end = time.monotonic() + o.startup_timeout_s
+    lines = []
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if "ready on " in line:
+            return proc, line.split("ready on ", 1)[1].split()[0]
+    proc.kill()
+    raise RuntimeError("the solver did not become ready:\n" + "".join(lines[-20:]))
+
+
+def run_loopback(o: LoopbackOptions) -> dict:
+    """Run one loopback simulation; returns the merged summary (robot part + "solver" + "robot_exit_code")."""
+    with tempfile.TemporaryDirectory(prefix="simppi-") as tmp:
+        solver_json, robot_json = f"{tmp}/solver.json", f"{tmp}/robot.json"
+        solver, endpoint = _start_solver(o, solver_json)
+        try:
+            cmd = [sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", o.mode,
+                   "--duration", str(o.duration_s), "--json", robot_json] + _common_flags(o)
+            if o.goal:
+                cmd += ["--goal", *map(str, o.goal)]
+            if o.goals_file:
+                cmd += ["--goals", o.goals_file]
+            if o.start_q:
+                cmd += ["--start-q", *map(str, o.start_q)]
+            if o.trace:
+                cmd += ["--trace", o.trace]
+            robot = subprocess.run(cmd, env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            if not o.quiet:
+                print(robot.stdout, end="")
+        finally:
+            solver.send_signal(signal.SIGTERM)
+            try:
+                out, _ = solver.communicate(timeout=30)
+                if not o.quiet:
+                    print(out, end="")
+            except subprocess.TimeoutExpired:
+                solver.kill()
+        if not Path(robot_json).exists():
+            raise RuntimeError(f"the robot exited with code {robot.returncode} and wrote no summary")
+        summary = json.loads(Path(robot_json).read_text())
+        summary["solver"] = json.loads(Path(solver_json).read_text())["solver"] if Path(solver_json).exists() \
+            else None
+        summary["robot_exit_code"] = robot.returncode
+        return summary
+
+
+def format_summary(s: dict) -> str:
+    """The readable summary printed by the loopback script and the scenarios."""
+    r, sv = s["robot"], s["solver"] or {}
+    lines = [f"loopback {s['mode']}: {s['duration_s']:.3f} s simulated in {r['wall_s']:.1f} s wall",
+             f"{'goal':<5} {'position [m]':<22} {'converged':<10} {'time [s]':>9} {'pos err [mm]':>13} "
+             f"{'ori err [rad]':>14}"]
+    for i, g in enumerate(s["goals"]):
+        t = g["convergence_time_s"]
+        pos = " ".join(f"{v:.3f}" for v in g["position"])
+        lines.append(f"{i:<5} {pos:<22} {str(g['converged']):<10} {('%.3f' % t) if t is not None else '-':>9} "
+                     f"{g['final_pos_err_m'] * 1e3:>13.3f} {g['final_ori_err_rad']:>14.4f}")
+    rtt = r["rtt_us"]
+    lines.append(f"robot : rtt p50 {rtt['p50']:.0f} us, p99 {rtt['p99']:.0f} us, max {rtt['max']:.0f} us; deadline "
+                 f"misses {r['deadline_misses']} of {r['ticks']} ticks (longest run {r['max_consecutive_misses']}); "
+                 f"late commands used {r['late_commands']}; overruns {r['tick_overruns']}; brakes "
+                 f"{r['brake_events']}; rejected {r['rejected']}")
+    if sv:
+        solve = sv["solve_us"]
+        lines.append(f"solver: {sv['device']}, {sv['solves']} solves, solve p50 {solve['p50']:.0f} us, p99 "
+                     f"{solve['p99']:.0f} us, max {solve['max']:.0f} us; stale dropped {sv['stale_dropped']}; "
+                     f"rejected {sv['rejected']}; over budget {sv['over_budget']}")
+    lines.append(f"joint limit violations: {s['joint_limit_violations']}; min manipulability "
+                 f"{s.get('min_manipulability', float('nan')):.4f}; ticks with self-contact "
+                 f"{s.get('contact_ticks', 0)}")
+    if s.get("aborted"):
+        lines.append(f"ABORTED: {s['aborted']}")
+    return "\n".join(lines)

@@ -1,0 +1,377 @@
+"""``simppi-scenario``: the paper's constraint experiments (section IV-B.2, Fig. 6-8, and Fig. 12) as loopback runs
+with pass/fail lines.
+
+Each scenario runs the solver and the MuJoCo robot as two processes (robot_side.loopback) on a goal sequence,
+records the robot's per-tick trace, checks its pass criteria, and optionally plots the run:
+
+* ``joint_limit_yaw`` (Fig. 6): from the ready pose, the flange's yaw is commanded 5/3 pi further in five steps of
+  pi/3 (every 3 s), position held. Pass: no joint ever outside its limit; final yaw error <= 0.05 rad.
+* ``workspace_boundary`` (Fig. 7): a target 0.3 m beyond the reachable workspace for 6 s, then one near the start.
+  Pass: manipulability >= 0.02 at every tick; back within 1 mm / 0.01 rad.
+* ``self_collision`` (Fig. 8): a goal pose only self-colliding configurations reach. Pass: MuJoCo reports no
+  contact between the robot's links at any tick; the final distance to the goal is reported.
+* ``local_minimum`` (Fig. 12): four positions, 6 s each, with the dynamic horizon. Pass: all four converge. The
+  same goals are also run with a fixed dt2 = 0.02 s and reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from robot_side.loopback import LoopbackOptions, format_summary, run_loopback
+from shared.errors import ConfigError
+from shared.robot_model import READY_Q, RobotModel
+
+DOWN = (0.0, 1.0, 0.0, 0.0)  # (w, x, y, z): the flange pointing down
+
+
+class Check(NamedTuple):
+    name: str
+    passed: bool | None  # None: reported, not a pass criterion
+    detail: str
+
+
+@dataclass
+class Scenario:
+    name: str
+    figure: str
+    goals: Callable[[], list[dict]]  # the goal sequence as TOML [[goal]] tables
+    duration_s: float
+    check: Callable[[dict, dict], list[Check]]
+    plot: Callable[[dict, dict, str], None]
+    overrides: list[str] = field(default_factory=list)
+    comparison: tuple[str, list[str]] | None = None  # (label, extra overrides) for a reported second run
+
+
+def _quat_wxyz(rot: np.ndarray) -> tuple[float, ...]:
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot).reshape(9))
+    return tuple(float(v) for v in q)
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _ready_pose() -> tuple[np.ndarray, np.ndarray]:
+    from robot_side.tracking import FrameKinematics
+
+    return FrameKinematics(RobotModel()).pose(np.asarray(READY_Q))
+
+
+def _yaw(rot: np.ndarray) -> float:
+    """Yaw of a pointing-down frame: the angle of its x axis in the base's xy plane."""
+    return math.atan2(rot[1, 0], rot[0, 0])
+
+
+# -- joint_limit_yaw (Fig. 6) ----------------------------------------------------------------------------------
+
+YAW_STEP = math.pi / 3
+YAW_STEPS = 5
+YAW_EVERY_S = 3.0
+
+
+def _yaw_goals() -> list[dict]:
+    rot0, pos0 = _ready_pose()
+    return [{"t": i * YAW_EVERY_S, "position": [float(v) for v in pos0],
+             "quaternion": list(_quat_wxyz(_rot_z((i + 1) * YAW_STEP) @ rot0))} for i in range(YAW_STEPS)]
+
+
+def _yaw_commanded(trace: dict) -> np.ndarray:
+    rot0, _ = _ready_pose()
+    return _yaw(rot0) + (trace["goal"] + 1) * YAW_STEP
+
+
+def _yaw_check(summary: dict, trace: dict) -> list[Check]:
+    measured = np.unwrap([_yaw(r) for r in trace["rot"]])
+    final_err = float(np.angle(np.exp(1j * (_yaw_commanded(trace)[-1] - measured[-1]))))
+    lim = RobotModel().limits
+    q = trace["q"]
+    margin = float(np.min(np.minimum(q - lim.lower_rad, lim.upper_rad - q)))
+    return [
+        Check("no joint outside its limit", summary["joint_limit_violations"] == 0,
+              f"{summary['joint_limit_violations']} ticks outside; closest approach {margin:.4f} rad"),
+        Check("final yaw error <= 0.05 rad", abs(final_err) <= 0.05,
+              f"{final_err:+.4f} rad after {YAW_STEPS} x pi/3 = 5/3 pi commanded"),
+        Check("yaw travelled", None, f"measured yaw went {measured[-1] - measured[0]:+.3f} rad (commanded "
+                                      f"{YAW_STEPS * YAW_STEP:+.3f}, the same orientation as "
+                                      f"{5 / 3 * math.pi - 2 * math.pi:+.3f})"),
+    ]
+
+
+def _yaw_plot(summary: dict, trace: dict, path: str) -> None:
+    plt = _pyplot()
+    lim = RobotModel().limits
+    t = trace["t_s"]
+    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    ax[0].plot(t, np.unwrap(_yaw_commanded(trace)), "k--", label="commanded")
+    ax[0].plot(t, np.unwrap([_yaw(r) for r in trace["rot"]]), label="measured")
+    ax[0].set_ylabel("flange yaw [rad]")
+    ax[0].legend()
+    for a, j in zip(ax[1:], (0, 1, 6), strict=True):
+        a.plot(t, trace["q"][:, j])
+        for v in (lim.lower_rad[j], lim.upper_rad[j]):
+            a.axhline(v, color="r", lw=0.8)
+        a.set_ylabel(f"q{j + 1} [rad]")
+    ax[-1].set_xlabel("time [s]")
+    _save(fig, path, "joint_limit_yaw: 5/3 pi yaw in steps (Fig. 6)")
+
+
+# -- workspace_boundary (Fig. 7) -------------------------------------------------------------------------------
+
+# Sampling 200000 configurations put the flange at most 0.829 m along +x at z = 0.5 m (y = 0): 1.15 m is beyond.
+FAR_TARGET = (1.15, 0.0, 0.5)
+
+
+def _boundary_goals() -> list[dict]:
+    _, pos0 = _ready_pose()
+    near = [float(pos0[0]), float(pos0[1]) + 0.1, float(pos0[2])]
+    return [{"t": 0.0, "position": list(FAR_TARGET), "quaternion": list(DOWN)},
+            {"t": 6.0, "position": near, "quaternion": list(DOWN)}]
+
+
+def _boundary_check(summary: dict, trace: dict) -> list[Check]:
+    back = summary["goals"][1]
+    closest = float(np.min(trace["pos_err"][trace["goal"] == 0]))
+    return [
+        Check("manipulability >= 0.02 at every tick", summary["min_manipulability"] >= 0.02,
+              f"minimum {summary['min_manipulability']:.4f}"),
+        Check("back within 1 mm / 0.01 rad", back["converged"],
+              f"final {back['final_pos_err_m'] * 1e3:.3f} mm / {back['final_ori_err_rad']:.4f} rad"
+              + (f", in {back['convergence_time_s']:.3f} s" if back["converged"] else "")),
+        Check("closest approach to the unreachable target", None, f"{closest:.3f} m"),
+    ]
+
+
+def _boundary_plot(summary: dict, trace: dict, path: str) -> None:
+    plt = _pyplot()
+    t = trace["t_s"]
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax[0].plot(t, trace["manipulability"])
+    ax[0].axhline(0.02, color="r", lw=0.8, label="0.02")
+    ax[0].set_ylabel("sqrt(det(J J^T))")
+    ax[0].legend()
+    ax[1].semilogy(t, trace["pos_err"])
+    ax[1].set_ylabel("position error [m]")
+    ax[1].set_xlabel("time [s]")
+    _save(fig, path, "workspace_boundary: target 0.3 m out of reach, then back (Fig. 7)")
+
+
+# -- self_collision (Fig. 8) -----------------------------------------------------------------------------------
+
+# Damped least-squares IK from 40 random seeds: 7 reached this pose, every one in self-collision (the least deep
+# 3.7 cm, exact distances from shared.self_collision.CollisionChecker).
+COLLISION_TARGET = (0.15, 0.0, 0.25)
+
+
+def _collision_goals() -> list[dict]:
+    return [{"t": 0.0, "position": list(COLLISION_TARGET), "quaternion": list(DOWN)}]
+
+
+def _min_distances(trace: dict, every: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    from shared.self_collision import CollisionChecker
+
+    checker = CollisionChecker()
+    idx = np.arange(0, len(trace["t_s"]), every)
+    return trace["t_s"][idx], checker.distances(trace["q"][idx])
+
+
+def _collision_check(summary: dict, trace: dict) -> list[Check]:
+    g = summary["goals"][0]
+    _, dist = _min_distances(trace)
+    return [
+        Check("no contact between robot links at any tick", summary["contact_ticks"] == 0,
+              f"{summary['contact_ticks']} ticks with contacts (most at once {summary['max_contacts']})"),
+        Check("final distance to the goal", None, f"{g['final_pos_err_m'] * 1e3:.1f} mm / "
+                                                  f"{g['final_ori_err_rad']:.4f} rad"),
+        Check("closest exact link distance (every 20th tick)", None, f"{dist.min() * 1e3:.1f} mm"),
+    ]
+
+
+def _collision_plot(summary: dict, trace: dict, path: str) -> None:
+    plt = _pyplot()
+    t_d, dist = _min_distances(trace)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax[0].plot(trace["t_s"], trace["pos_err"])
+    ax[0].set_ylabel("position error [m]")
+    ax[1].plot(t_d, dist * 1e3)
+    ax[1].axhline(0.0, color="r", lw=0.8)
+    ax[1].set_ylabel("closest link distance [mm]")
+    ax[1].set_xlabel("time [s]")
+    _save(fig, path, "self_collision: a goal only a self-colliding pose reaches (Fig. 8)")
+
+
+# -- local_minimum (Fig. 12) -----------------------------------------------------------------------------------
+
+LOCAL_MIN_POSITIONS = ((0.45, 0.3, 0.65), (-0.35, -0.2, 0.6), (-0.4, 0.3, 0.55), (0.35, 0.3, 0.55))
+
+
+def _local_min_goals() -> list[dict]:
+    return [{"t": 6.0 * i, "position": list(p), "quaternion": list(DOWN)} for i, p in enumerate(LOCAL_MIN_POSITIONS)]
+
+
+def _local_min_check(summary: dict, trace: dict) -> list[Check]:
+    goals = summary["goals"]
+    return [Check(f"goal {i + 1} {tuple(g['position'])} converges", g["converged"],
+                  (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged")
+                  + f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
+            for i, g in enumerate(goals)]
+
+
+def _local_min_plot(summary: dict, trace: dict, path: str, other: tuple[str, dict] | None = None) -> None:
+    plt = _pyplot()
+    runs = [("dynamic horizon", trace)] + ([other] if other else [])
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for label, tr in runs:
+        ax[0].semilogy(tr["t_s"], np.maximum(tr["pos_err"], 1e-6), label=label)
+        ax[1].semilogy(tr["t_s"], np.maximum(tr["ori_err"], 1e-6), label=label)
+    ax[0].set_ylabel("position error [m]")
+    ax[1].set_ylabel("orientation error [rad]")
+    ax[1].set_xlabel("time [s]")
+    ax[0].legend()
+    _save(fig, path, "local_minimum: four targets, 6 s each (Fig. 12)")
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "joint_limit_yaw": Scenario("joint_limit_yaw", "Fig. 6", _yaw_goals, YAW_STEPS * YAW_EVERY_S + 4.0,
+                                _yaw_check, _yaw_plot),
+    "workspace_boundary": Scenario("workspace_boundary", "Fig. 7", _boundary_goals, 12.0, _boundary_check,
+                                   _boundary_plot),
+    "self_collision": Scenario("self_collision", "Fig. 8", _collision_goals, 8.0, _collision_check,
+                               _collision_plot),
+    "local_minimum": Scenario("local_minimum", "Fig. 12", _local_min_goals, 24.0, _local_min_check,
+                              _local_min_plot,
+                              comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"])),
+}
+
+
+def _pyplot():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise ConfigError("--plot", "matplotlib", "matplotlib installed: pip install -e '.[plot]'") from exc
+    return plt
+
+
+def _save(fig, path: str, title: str) -> None:
+    fig.suptitle(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def _write_goals(goals: list[dict], path: Path) -> None:
+    lines = []
+    for g in goals:
+        lines += ["[[goal]]", f"t = {g['t']!r}", f"position = {g['position']!r}", f"quaternion = {g['quaternion']!r}",
+                  ""]
+    path.write_text("\n".join(lines))
+
+
+def _run(sc: Scenario, mode: str, device: str, overrides: list[str], tmp: Path, tag: str) -> tuple[dict, dict]:
+    goals = tmp / f"{sc.name}_{tag}_goals.toml"
+    _write_goals(sc.goals(), goals)
+    trace_path = tmp / f"{sc.name}_{tag}.npz"
+    summary = run_loopback(LoopbackOptions(mode=mode, duration_s=sc.duration_s, goals_file=str(goals), device=device,
+                                           overrides=[*sc.overrides, *overrides], trace=str(trace_path), quiet=True))
+    with np.load(trace_path) as f:
+        trace = {k: f[k] for k in f.files}
+    return summary, trace
+
+
+def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overrides: list[str] | None = None,
+                 plot: str | None = None, keep_trace: str | None = None, comparison: bool = True) -> dict:
+    """Run one scenario; returns {"scenario", "summary", "checks", "passed", ["comparison"]}."""
+    sc = SCENARIOS[name]
+    overrides = list(overrides or [])
+    with tempfile.TemporaryDirectory(prefix="simppi-scenario-") as tmp_name:
+        tmp = Path(tmp_name)
+        summary, trace = _run(sc, mode, device, overrides, tmp, "main")
+        checks = sc.check(summary, trace)
+        result = {"scenario": name, "figure": sc.figure, "mode": mode, "summary": summary,
+                  "checks": [c._asdict() for c in checks],
+                  "passed": all(c.passed for c in checks if c.passed is not None) and summary["aborted"] is None}
+        other = None
+        if sc.comparison and comparison:
+            label, extra = sc.comparison
+            other_summary, other_trace = _run(sc, mode, device, [*overrides, *extra], tmp, "comparison")
+            result["comparison"] = {"label": label, "overrides": extra, "summary": other_summary,
+                                    "checks": [c._asdict() for c in sc.check(other_summary, other_trace)]}
+            other = (label, other_trace)
+        if keep_trace:
+            Path(keep_trace).mkdir(parents=True, exist_ok=True)
+            for f in tmp.glob("*.npz"):
+                shutil.copy(f, Path(keep_trace) / f.name)
+        if plot:
+            if other is not None:
+                sc.plot(summary, trace, plot, other)
+            else:
+                sc.plot(summary, trace, plot)
+    return result
+
+
+def format_result(result: dict) -> str:
+    lines = [f"== scenario {result['scenario']} ({result['figure']}), {result['mode']} ==",
+             format_summary(result["summary"])]
+    for c in result["checks"]:
+        mark = "INFO" if c["passed"] is None else ("PASS" if c["passed"] else "FAIL")
+        lines.append(f"{mark} {c['name']}: {c['detail']}")
+    if "comparison" in result:
+        comp = result["comparison"]
+        lines.append(f"-- also run with {comp['label']} (reported, not a pass criterion):")
+        for c in comp["checks"]:
+            lines.append(f"   {'converged' if c['passed'] else 'NOT converged' if c['passed'] is not None else ''} "
+                         f"{c['name']}: {c['detail']}")
+    lines.append(f"RESULT {result['scenario']}: {'PASS' if result['passed'] else 'FAIL'}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="simppi-scenario", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("name", choices=sorted(SCENARIOS), help="which scenario")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep", help="robot clock (default "
+                   "lockstep)")
+    p.add_argument("--device", default="auto", help="solver device (default auto)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="configuration override for both sides (repeatable)")
+    p.add_argument("--json", metavar="PATH", help="write the summary, the checks and the pass/fail result")
+    p.add_argument("--plot", metavar="PATH", help="write a PNG plot of the run (needs matplotlib)")
+    p.add_argument("--keep-trace", metavar="DIR", help="keep the robot's per-tick traces (.npz) in DIR")
+    p.add_argument("--no-comparison", action="store_true", help="skip the reported second run (local_minimum)")
+    args = p.parse_args(argv)
+    if args.plot:
+        _pyplot()  # fail before running when matplotlib is missing
+    result = run_scenario(args.name, args.mode, args.device, args.overrides, args.plot, args.keep_trace,
+                          not args.no_comparison)
+    print(format_result(result))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0 if result["passed"] else 1
+
+
+def entry() -> None:
+    from shared.cli import run_main
+
+    sys.exit(run_main(main))
+
+
+if __name__ == "__main__":
+    entry()

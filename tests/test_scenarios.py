@@ -1,0 +1,31 @@
+"""The paper's constraint scenarios (simppi-scenario) in lockstep over localhost: each prints its PASS lines."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.test_e2e import ROOT, env
+
+
+@pytest.mark.parametrize("name", ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"])
+def test_scenario_passes_in_lockstep(name, tmp_path):
+    """The scenario's pass criteria hold (exit code 0, every PASS line, no FAIL line)."""
+    out = tmp_path / f"{name}.json"
+    proc = subprocess.run([sys.executable, "-m", "robot_side.scenarios", name, "--device", "cpu", "--json", str(out)],
+                          env=env(), cwd=ROOT, capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"RESULT {name}: PASS" in proc.stdout and "FAIL" not in proc.stdout
+    result = json.loads(out.read_text())
+    assert result["passed"] and all(c["passed"] in (True, None) for c in result["checks"])
+    assert result["summary"]["aborted"] is None and result["summary"]["robot"]["deadline_misses"] == 0
+
+
+def test_unknown_scenario_is_refused():
+    """An unknown name fails with the list of scenarios, before anything runs."""
+    proc = subprocess.run([sys.executable, "-m", "robot_side.scenarios", "no_such"], env=env(), cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "local_minimum" in proc.stderr
