@@ -1,11 +1,20 @@
 #!/usr/bin/env python3
-"""Solver benchmark: wall time of one single-instance MPPI solve (copy in, kernels, copy out) on one device.
+"""Solver benchmark: single-instance MPPI against the baselines, in one run on one device.
 
-Prints the machine, the package versions, the command, and a table of p50 / p99 / max per configuration;
-``--json PATH`` writes the same. Results go into BENCHMARKS.md.
+Each method runs in the same kernels with the same cost (paper section III-D), each at its configuration:
 
-    python scripts/bench_solver.py --device cpu                       # N = 128, K = 64, 5000 solves
-    python scripts/bench_solver.py --device cuda --samples 128 1024 8192 --steps 32 64 256
+    ours          single-instance sampling, N = 128, K = 64, dynamic horizon, the full cost (Algorithm 2)
+    conventional  Algorithm 1 (an offset per step and sample, shifted warm start), N = 128, K = 64: equal samples
+    spline        a cubic through 2 knots per rollout (refs. [44], [45]), N = 128, K = 64, fixed horizon
+    storm_like    Algorithm 1 at STORM's defaults: N = 500, K = 30, dt = 0.02 s, tracking cost eq. 43
+
+For each: wall time of one solve (state in, the kernels, result out; one graph replay on CUDA) over ``--solves``
+solves after ``--warmup``, p50 / p99 / max, and its ratio to ours; the stage breakdown of the paper's Table I
+(device time per stage from CUDA events on a GPU, wall time per stage on the CPU); then a sweep over N and K with
+the N at which one solve of ours crosses 1 ms. Prints tables; ``--json PATH`` writes everything.
+
+    python scripts/bench_solver.py --device cuda --json bench.json
+    python scripts/bench_solver.py --device cpu --solves 500 --no-sweep
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ import importlib.metadata
 import json
 import platform
 import shlex
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,6 +41,21 @@ from shared.robot_model import READY_Q, RobotModel  # noqa: E402
 from shared.stats import LatencyStats  # noqa: E402
 from solver_side.planner import Planner, resolve_device  # noqa: E402
 
+METHODS = {
+    "ours": [],
+    "conventional": ['mppi.method="conventional"'],
+    "spline": ['mppi.method="spline"', 'horizon.mode="fixed"'],
+    "storm_like": ['mppi.method="conventional"', "mppi.samples=500", "mppi.steps=30", "mppi.coarse_steps=30",
+                   'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"'],
+}
+# The paper's numbers (ms per solve): section IV-B.1 (real FR3, RTX 2070 Super), IV-C (simulation, RTX 3080),
+# IV-D.1 (STORM, simulation); Table I for the stages.
+PAPER_MS = {"ours": "0.298 (robot, RTX 2070 S) / 0.255 (sim., RTX 3080)", "conventional": "-",
+            "spline": "0.372 (sim., RTX 3080)", "storm_like": "4.62 (STORM default, sim.)"}
+PAPER_STAGES_MS = {"sampling": 4.09e-3, "state update": 3.07e-3, "cost": 1.64e-1, "copies": 1.11e-1}
+STAGE_GROUPS = {"copy in": "copies", "copy out": "copies", "horizon": "horizon (eq. 26-27)",
+                "sampling": "sampling", "state update": "state update", "cost": "cost", "update": "update (eq. 25)"}
+
 
 def machine(device: str) -> dict:
     import warp as wp
@@ -41,8 +66,19 @@ def machine(device: str) -> dict:
     if device.startswith("cuda"):
         d = wp.get_device(device)
         info["gpu"] = d.name
-        info["cuda_driver"] = wp.context.runtime.driver_version if hasattr(wp.context, "runtime") else None
+        info["cuda_driver"] = _nvidia_smi("driver_version")
+        info["cuda_toolkit_of_warp"] = ".".join(str(v) for v in wp.context.runtime.toolkit_version) \
+            if hasattr(wp.context, "runtime") and hasattr(wp.context.runtime, "toolkit_version") else None
     return info
+
+
+def _nvidia_smi(query: str) -> str | None:
+    try:
+        out = subprocess.run(["nvidia-smi", f"--query-gpu={query}", "--format=csv,noheader"], capture_output=True,
+                             text=True, timeout=20)
+        return out.stdout.strip().splitlines()[0] if out.returncode == 0 and out.stdout.strip() else None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def _cpu_name() -> str:
@@ -55,58 +91,190 @@ def _cpu_name() -> str:
     return platform.processor()
 
 
-def bench(device: str, samples: int, steps: int, solves: int, warmup: int, overrides: list[str]) -> dict:
-    cfg = load_config(overrides=[*overrides, f"mppi.samples={samples}", f"mppi.steps={steps}",
-                                 f"mppi.coarse_steps={min(10, steps)}"])
-    model = RobotModel()
-    planner = Planner(cfg, model.kinematic_chain(), device)
-    rng = np.random.default_rng(0)
-    qs = np.asarray(READY_Q) + rng.normal(0.0, 0.05, (64, 7))  # states near the ready pose, prepared up front
-    dqs = rng.normal(0.0, 0.2, (64, 7))
-    goal_pos, goal_rot = np.asarray(FIG11_POSITION), rotation_from_quat_wxyz(FIG11_QUATERNION)
+class Problem:
+    """States near the ready pose (prepared up front) and the Fig. 11 goal."""
+
+    def __init__(self) -> None:
+        rng = np.random.default_rng(0)
+        self.qs = np.asarray(READY_Q) + rng.normal(0.0, 0.05, (64, 7))
+        self.dqs = rng.normal(0.0, 0.2, (64, 7))
+        self.goal_pos = np.asarray(FIG11_POSITION)
+        self.goal_rot = rotation_from_quat_wxyz(FIG11_QUATERNION)
+
+    def stage(self, planner: Planner, i: int) -> None:
+        planner.set_state(self.qs[i % 64], self.dqs[i % 64], self.goal_pos, self.goal_rot)
+
+
+def make_planner(device: str, overrides: list[str], model: RobotModel) -> tuple[Planner, object]:
+    cfg = load_config(overrides=overrides)
+    return Planner(cfg, model.kinematic_chain(), device), cfg
+
+
+def time_solves(planner: Planner, problem: Problem, solves: int, warmup: int) -> dict:
+    """Wall time of Planner.solve per call [us]: set_state + optimize (+ sync) + action."""
     for i in range(warmup):
-        planner.solve(qs[i % 64], dqs[i % 64], goal_pos, goal_rot)
+        planner.solve(problem.qs[i % 64], problem.dqs[i % 64], problem.goal_pos, problem.goal_rot)
     stats = LatencyStats()
     t_all = time.perf_counter()
     for i in range(solves):
         t0 = time.perf_counter_ns()
-        planner.solve(qs[i % 64], dqs[i % 64], goal_pos, goal_rot)
+        planner.solve(problem.qs[i % 64], problem.dqs[i % 64], problem.goal_pos, problem.goal_rot)
         stats.record_us((time.perf_counter_ns() - t0) / 1e3)
     wall = time.perf_counter() - t_all
     s = stats.summary()
-    return {"device": device, "samples": samples, "steps": steps, "solves": solves, "p50_us": s["p50"],
-            "p99_us": s["p99"], "max_us": s["max"], "mean_us": s["mean"], "solves_per_s": round(solves / wall, 1)}
+    return {"solves": solves, "p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"], "mean_us": s["mean"],
+            "solves_per_s": round(solves / wall, 1)}
+
+
+def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str, float]:
+    """Mean time per solve of each stage [us] over ``solves`` plain-launch solves (no graph).
+
+    CUDA: device time of every kernel and copy from CUDA events (wp.timing_begin), grouped by stage.
+    CPU: wall time of each stage (CPU launches return when done). Includes, for single-instance sampling,
+    "state update (eq. 16 alone)": that kernel timed on its own, since the solve evaluates eq. 16 inside cost.
+    """
+    import warp as wp
+
+    stages = planner.stages()
+    totals: dict[str, float] = {}
+    if planner.device == "cpu":
+        for i in range(solves):
+            problem.stage(planner, i)
+            for name, issue in stages:
+                t0 = time.perf_counter_ns()
+                issue()
+                totals[name] = totals.get(name, 0.0) + (time.perf_counter_ns() - t0) / 1e3
+            if planner.method == "single_instance":
+                t0 = time.perf_counter_ns()
+                planner.state_update_only()
+                totals["state update (eq. 16 alone)"] = totals.get("state update (eq. 16 alone)", 0.0) + \
+                    (time.perf_counter_ns() - t0) / 1e3
+    else:
+        names = _kernel_stage_names(planner)
+        wp.synchronize_device(planner.device)
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY)
+        for i in range(solves):
+            problem.stage(planner, i)
+            for _, issue in stages:
+                issue()
+            if planner.method == "single_instance":
+                planner.state_update_only()
+            wp.synchronize_device(planner.device)
+        results = wp.timing_end()
+        copies = 0
+        for r in results:
+            if r.filter == wp.TIMING_MEMCPY:
+                name = "copy in" if copies % 2 == 0 else "copy out"  # one each way per solve, in order
+                copies += 1
+            else:
+                name = next((stage for key, stage in names.items() if key in r.name), "other: " + r.name)
+            totals[name] = totals.get(name, 0.0) + r.elapsed * 1e3
+    return {k: v / solves for k, v in totals.items()}
+
+
+def _kernel_stage_names(planner: Planner) -> dict[str, str]:
+    """Kernel function name -> stage (the CUDA event names carry the kernel's name)."""
+    traj = "state update (eq. 16 alone)" if planner.method == "single_instance" else "state update"
+    return {"horizon_kernel": "horizon", "sample_offsets": "sampling", "rollout_preactivation_kernel": "cost",
+            "rollout_trajectory_kernel": "cost", "rollout_kernel": "cost", "reduce_kernel": "cost",
+            "update_kernel": "update", "shift_warm_start_kernel": "update",
+            "single_instance_trajectory_kernel": traj, "integrate_sequence_kernel": traj,
+            "spline_trajectory_kernel": traj}
+
+
+def print_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> None:
+    head = " ".join(f"{title:>{width}}" if i else f"{title:<{width}}" for i, (_, title, width) in
+                    enumerate((c[0], c[1], int(c[2])) for c in columns))
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        cells = []
+        for i, (key, _, width) in enumerate(columns):
+            v = r.get(key, "")
+            text = f"{v:.1f}" if isinstance(v, float) else str(v)
+            cells.append(f"{text:>{width}}" if i else f"{text:<{width}}")
+        print(" ".join(cells), flush=True)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N (default auto)")
-    p.add_argument("--samples", type=int, nargs="+", default=[128], help="N values (default 128)")
-    p.add_argument("--steps", type=int, nargs="+", default=[64], help="K values (default 64)")
-    p.add_argument("--solves", type=int, default=5000, help="timed solves per configuration (default 5000)")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), help="methods to run")
+    p.add_argument("--solves", type=int, default=5000, help="timed solves per method (default 5000)")
     p.add_argument("--warmup", type=int, default=200, help="untimed solves first (default 200)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], help="configuration override")
+    p.add_argument("--stage-solves", type=int, default=500, help="solves for the stage breakdown (default 500)")
+    p.add_argument("--sweep-samples", type=int, nargs="+", default=[128, 256, 512, 1024, 2048, 4096, 8192])
+    p.add_argument("--sweep-steps", type=int, nargs="+", default=[32, 64, 128, 256])
+    p.add_argument("--sweep-solves", type=int, default=1000, help="timed solves per sweep point (default 1000)")
+    p.add_argument("--no-sweep", action="store_true", help="skip the N x K sweep")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     args = p.parse_args(argv)
+    for name in ("solves", "warmup", "stage_solves", "sweep_solves"):
+        if getattr(args, name) < (1 if name != "warmup" else 0):
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
     device = resolve_device(args.device)
     info = machine(device)
     info["command"] = "python " + " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
-    print(f"machine : {info['cpu']} | {info.get('gpu', 'no GPU used')} | {info['platform']}")
+    print(f"machine : {info['cpu']} | {info.get('gpu', 'no GPU used')} | driver {info.get('cuda_driver')} | "
+          f"{info['platform']}")
     print(f"versions: python {info['python']}, " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()))
-    print(f"command : {info['command']}")
-    rows = []
-    header = f"{'device':<8} {'N':>6} {'K':>5} {'solves':>7} {'p50 [us]':>10} {'p99 [us]':>10} {'max [us]':>10} " \
-             f"{'mean [us]':>10} {'solves/s':>10}"
-    print(header)
-    print("-" * len(header))
-    for n in args.samples:
-        for k in args.steps:
-            r = bench(device, n, k, args.solves, args.warmup, args.overrides)
-            rows.append(r)
-            print(f"{r['device']:<8} {n:>6} {k:>5} {r['solves']:>7} {r['p50_us']:>10.0f} {r['p99_us']:>10.0f} "
-                  f"{r['max_us']:>10.0f} {r['mean_us']:>10.0f} {r['solves_per_s']:>10.1f}", flush=True)
+    print(f"command : {info['command']}\n")
+    model = RobotModel()
+    problem = Problem()
+    out = {"machine": info, "methods": [], "stages": {}, "sweep": [], "crossing_1ms": {}}
+
+    print(f"== one solve per method ({args.solves} solves after {args.warmup}; wall time per solve) ==")
+    for name in args.methods:
+        planner, cfg = make_planner(device, [*METHODS[name], *args.overrides], model)
+        r = time_solves(planner, problem, args.solves, args.warmup)
+        r.update(method=name, samples=cfg.mppi.samples, steps=cfg.mppi.steps, sampled=planner.control_len,
+                 graph=planner.uses_graph, paper_ms=PAPER_MS[name])
+        out["methods"].append(r)
+        out["stages"][name] = stage_breakdown(planner, problem, args.stage_solves)
+        del planner
+    ours = next((r for r in out["methods"] if r["method"] == "ours"), None)
+    for r in out["methods"]:
+        r["ratio_p50"] = round(r["p50_us"] / ours["p50_us"], 2) if ours else None
+        r["ratio_mean"] = round(r["mean_us"] / ours["mean_us"], 2) if ours else None
+    print_table(out["methods"], [("method", "method", "13"), ("samples", "N", "5"), ("steps", "K", "4"),
+                                 ("sampled", "M/rollout", "9"), ("p50_us", "p50 [us]", "9"),
+                                 ("p99_us", "p99 [us]", "9"), ("max_us", "max [us]", "9"),
+                                 ("mean_us", "mean [us]", "9"), ("ratio_p50", "x ours p50", "10"),
+                                 ("ratio_mean", "x ours mean", "11"), ("paper_ms", "paper [ms]", "48")])
+
+    print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
+    print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + ")")
+    for name, stages in out["stages"].items():
+        grouped: dict[str, float] = {}
+        for stage, us in stages.items():
+            key = STAGE_GROUPS.get(stage, stage)
+            grouped[key] = grouped.get(key, 0.0) + us
+        out["stages"][name] = {"raw": stages, "grouped": grouped}
+        line = ", ".join(f"{k} {v:.1f}" for k, v in grouped.items())
+        print(f"{name:<13} {line}")
+    print("paper (Table I, ours): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in PAPER_STAGES_MS.items()))
+
+    if not args.no_sweep:
+        print(f"\n== sweep, ours: N x K ({args.sweep_solves} solves each) ==")
+        for k in args.sweep_steps:
+            crossed = None
+            for n in args.sweep_samples:
+                planner, _ = make_planner(device, [f"mppi.samples={n}", f"mppi.steps={k}",
+                                                   f"mppi.coarse_steps={min(10, k)}", *args.overrides], model)
+                r = time_solves(planner, problem, args.sweep_solves, min(args.warmup, 50))
+                r.update(samples=n, steps=k)
+                out["sweep"].append(r)
+                print(f"K {k:>4}  N {n:>5}  p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
+                      f"{r['max_us']:>9.1f} us", flush=True)
+                if crossed is None and r["p50_us"] > 1000.0:
+                    crossed = n
+                del planner
+            out["crossing_1ms"][str(k)] = crossed
+            print(f"K {k:>4}: p50 first above 1 ms at N = {crossed if crossed else 'none up to ' + str(n)}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": info, "results": rows}, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
     return 0
 
 

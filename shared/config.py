@@ -33,6 +33,8 @@ from shared.errors import ConfigError
 from shared.robot_model import LIMIT_SETS, READY_Q
 
 NJ = 7  # joints of the FR3
+SAMPLING_METHODS = ("single_instance", "conventional", "spline")
+SPLINE_KNOTS = 2  # knots per rollout of mppi.method = "spline" (paper section IV-C, after ref. [45])
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -132,11 +134,25 @@ class MPPIConfig:
     # missed that much of the motion), or on a new robot session. Counted in ticks, not seconds, so that a
     # lockstep run stays deterministic however slow the machine.
     warm_start_max_gap: int = 50
+    # How rollouts are sampled: "single_instance" (the paper's Algorithm 2: one constant offset du_n per rollout),
+    # or the baselines in the same kernels and cost: "conventional" (Algorithm 1: an offset per step and sample,
+    # the shifted previous solution as warm start) and "spline" (a cubic through two knots per rollout).
+    method: str = "single_instance"
+    # One solve as one replayed graph: "auto" = on CUDA devices, plain launches on the CPU; "on"; "off".
+    graph: str = "auto"
+    # Threads per block of the reductions (eq. 18 sums, eq. 25) on CUDA; the CPU runs them one lane per block.
+    block_dim: int = 128
 
     @property
     def fine_steps(self) -> int:
         """K1, the steps of dt1."""
         return self.steps - self.coarse_steps
+
+    @property
+    def control_steps(self) -> int:
+        """How many accelerations per joint one rollout samples: 1 (single-instance), K (conventional), or the
+        spline's knots."""
+        return {"single_instance": 1, "conventional": self.steps, "spline": SPLINE_KNOTS}[self.method]
 
     def __post_init__(self) -> None:
         s = "mppi"
@@ -154,6 +170,11 @@ class MPPIConfig:
         _check_number(s, "ddq_max", self.ddq_max, 0.0, lo_open=True)
         _check_number(s, "seed", self.seed, 0, 2**31 - 1, integer=True)
         _check_number(s, "warm_start_max_gap", self.warm_start_max_gap, 1, integer=True)
+        _check_choice(s, "method", self.method, SAMPLING_METHODS)
+        _check_choice(s, "graph", self.graph, ("auto", "on", "off"))
+        _check_number(s, "block_dim", self.block_dim, 1, 1024, integer=True)
+        if self.block_dim & (self.block_dim - 1):
+            raise ConfigError("mppi.block_dim", self.block_dim, "a power of two in [1, 1024]")
 
 
 @dataclass(frozen=True)
@@ -182,6 +203,9 @@ class TrackingCost:
     """Goal tracking, eq. 28 (weights and bounds are not given by the paper: chosen here)."""
 
     enabled: bool = True
+    # "eq28": the paper's cost (L1 errors of eq. 26, piecewise in e_pos); "eq43": STORM's pose cost
+    # w_pos ||p_goal - p||^2 + w_ori ||I - R_goal^T R||_F^2 (section IV-D, for the comparisons)
+    form: str = "eq28"
     w_pos: float = 300.0  # weight of e_pos (L1 position error [m])
     w_ori: float = 10.0  # weight of e_ori (sum of |R_goal - R| entries)
     rho_goal: float = 20.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
@@ -191,6 +215,7 @@ class TrackingCost:
     def __post_init__(self) -> None:
         s = "cost.tracking"
         _check_bool(s, "enabled", self.enabled)
+        _check_choice(s, "form", self.form, ("eq28", "eq43"))
         for name in ("w_pos", "w_ori", "rho_goal"):
             _check_number(s, name, getattr(self, name), 0.0)
         _check_number(s, "b1_m", self.b1_m, 0.0)

@@ -1,7 +1,12 @@
-"""The single-instance MPPI planner (paper Algorithm 2): allocate once, then set_state / optimize / action.
+"""The MPPI planner: allocate once, then set_state / optimize / action.
 
-Everything that changes per solve (state, goal, warm start, seed) lives in device arrays, so the same sequence of
-launches can be replayed as a graph; nothing is allocated after construction.
+``mppi.method`` picks the sampling: the paper's single-instance sampling (Algorithm 2), or the baselines in the same
+kernels and cost, conventional MPPI (Algorithm 1) and spline sampling.
+
+Everything that changes per solve (state, goal, dt2, warm start, the sampler's seed and counter) lives in device
+arrays, so one solve is a fixed sequence of operations: on CUDA it is captured once into a graph and each solve is
+one replay (a pinned host-to-device copy, the kernels, a device-to-host copy); nothing is allocated after the
+first solve. The CPU runs the same operations as plain launches (``mppi.graph``).
 """
 
 from __future__ import annotations
@@ -21,12 +26,14 @@ from solver_side.kernels.horizon import horizon_kernel, make_horizon_params
 from solver_side.kernels.kinematics import make_chain
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_FINITE, RESULT_HORIZON, RESULT_MIN_COST,
                                         result_size, state_size)
-from solver_side.kernels.rollout import rollout_kernel
-from solver_side.kernels.sampling import advance_seed, make_sample_params, sample_offsets
+from solver_side.kernels.rollout import (integrate_sequence_kernel, rollout_kernel, rollout_trajectory_kernel,
+                                         shift_warm_start_kernel, single_instance_trajectory_kernel,
+                                         spline_trajectory_kernel)
+from solver_side.kernels.sampling import make_sample_params, sample_offsets
 from solver_side.kernels.self_collision import MAX_DOF, make_net_params, rollout_preactivation_kernel
 from solver_side.kernels.update import UpdateParams, reduce_kernel, update_kernel
 
-
+TRAJECTORY_KERNELS = {"conventional": integrate_sequence_kernel, "spline": spline_trajectory_kernel}
 
 class PlanResult(NamedTuple):
     """What one solve returns."""
@@ -75,6 +82,11 @@ class Planner:
         self.dof = chain.dof
         self.samples = m.samples
         self.steps = m.steps
+        self.method = m.method
+        self.control_len = m.control_steps * self.dof  # M accelerations sampled per rollout
+        self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
+        self._graph = None
+        self._block_dim = m.block_dim
         for name in ("sigma", "sigma_long", "control_cost"):
             if len(getattr(m, name)) != self.dof:
                 raise ConfigError(f"mppi.{name}", getattr(m, name), f"{self.dof} values, one per joint")
@@ -99,6 +111,7 @@ class Planner:
             self._update_params.temperature = m.temperature
             self._update_params.exploration = m.exploration
             self._update_params.ddq_max = m.ddq_max
+            self._update_params.in_place = int(m.method != "conventional")
             self._sigma = wp.array(np.asarray(m.sigma), dtype=wp.float64)
             self._sigma_long = wp.array(np.asarray(m.sigma_long), dtype=wp.float64)
             self._sample_params = make_sample_params(cfg)
@@ -106,8 +119,13 @@ class Planner:
             self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
             self._state = wp.zeros(state_size(self.dof), dtype=wp.float64)
             self._result = wp.zeros(result_size(self.dof), dtype=wp.float64)
-            self._u = wp.zeros(self.dof, dtype=wp.float64)
-            self._du = wp.zeros((self.samples, self.dof), dtype=wp.float64)
+            self._u = wp.zeros(self.control_len, dtype=wp.float64)  # warm start of the next solve
+            self._u_star = wp.zeros(self.control_len, dtype=wp.float64)  # eq. 25's u* of the last solve
+            self._du = wp.zeros((self.samples, self.control_len), dtype=wp.float64)
+            self._theta = self._dtheta = None  # (N, K, dof) predicted trajectories, where a method writes them
+            if m.method != "single_instance":
+                self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
+                self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
             self._step_time = wp.zeros(self.steps, dtype=wp.float64)
             self._terms = wp.zeros((self.samples, self.steps, N_TERMS), dtype=wp.float64)
             self._term_totals = wp.zeros((self.samples, N_TERMS), dtype=wp.float64)
@@ -137,33 +155,93 @@ class Planner:
         v[2 * d:2 * d + 3] = goal_pos
         v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
 
+    def stages(self) -> list[tuple[str, callable]]:
+        """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it)."""
+        dev, n, k = self.device, self.samples, self.steps
+
+        def launch(kernel, dim, *inputs):
+            wp.launch(kernel, dim=dim, inputs=list(inputs), device=dev)
+
+        def copy_in():
+            wp.copy(self._state, self._state_host)
+
+        def horizon():  # eq. 26-27 on the measured state, and the step times
+            launch(horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time, self._result)
+
+        def sampling():
+            launch(sample_offsets, (n, self.control_len), self._seed, self._sigma, self._sigma_long,
+                   self._sample_params, self._result, self._du)
+
+        def state_update():  # the baselines write their trajectories; single-instance evaluates eq. 16 in cost
+            launch(TRAJECTORY_KERNELS[self.method], (n, self.dof) if self.method == "conventional"
+                   else (n, k, self.dof), self._state, self._u, self._du, self._step_time, self._theta, self._dtheta)
+
+        def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample
+            if self.method == "single_instance":
+                if self.net is not None:
+                    launch(rollout_preactivation_kernel, (n, self._net_per_sample.shape[1]), self._net_params,
+                           self._state, self._u, self._du, self._net_shared, self._net_per_sample)
+                launch(rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params, self._state,
+                       self._u, self._du, self._step_time, self._result, self._net_shared, self._net_per_sample,
+                       self._terms)
+            else:
+                launch(rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
+                       self._state, self._theta, self._dtheta, self._result, self._terms)
+            wp.launch_tiled(reduce_kernel, dim=[n], inputs=[self._terms, self._u, self._du, self._control_cost,
+                                                             self._update_params, self._term_totals, self._costs,
+                                                             self._compensated],
+                            block_dim=self._block_dim, device=dev)
+
+        def update():  # eq. 25, and the next warm start
+            wp.launch_tiled(update_kernel, dim=[self.control_len],
+                            inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
+                                    self._weights, self._result, self._seed], block_dim=self._block_dim, device=dev)
+            if self.method == "conventional":
+                launch(shift_warm_start_kernel, self.control_len, self._u_star, self._u, self.dof)
+
+        def copy_out():
+            wp.copy(self._result_host, self._result)
+
+        out = [("copy in", copy_in), ("horizon", horizon), ("sampling", sampling)]
+        if self.method != "single_instance":
+            out.append(("state update", state_update))
+        return out + [("cost", cost), ("update", update), ("copy out", copy_out)]
+
+    def _issue(self) -> None:
+        for _, issue in self.stages():
+            issue()
+
     def optimize(self) -> None:
-        """One solve: copy in, horizon, sample, rollout + cost, reduce, update, copy out."""
-        dev = self.device
-        wp.copy(self._state, self._state_host)
-        wp.launch(horizon_kernel, dim=1, inputs=[self._chain, self._horizon_params, self._state, self._step_time,
-                                                 self._result], device=dev)
-        wp.launch(sample_offsets, dim=(self.samples, self.dof),
-                  inputs=[self._seed, self._sigma, self._sigma_long, self._sample_params, self._result, self._du],
-                  device=dev)
-        if self.net is not None:
-            wp.launch(rollout_preactivation_kernel, dim=(self.samples, self._net_per_sample.shape[1]),
-                      inputs=[self._net_params, self._state, self._u, self._du, self._net_shared,
-                              self._net_per_sample], device=dev)
-        wp.launch(rollout_kernel, dim=(self.samples, self.steps),
-                  inputs=[self._chain, self._cost_params, self._net_params, self._state, self._u, self._du,
-                          self._step_time, self._result, self._net_shared, self._net_per_sample, self._terms],
-                  device=dev)
-        wp.launch(reduce_kernel, dim=self.samples,
-                  inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
-                          self._term_totals, self._costs, self._compensated], device=dev)
-        wp.launch(update_kernel, dim=self.dof,
-                  inputs=[self._compensated, self._du, self._update_params, self._u, self._weights, self._result],
-                  device=dev)
-        wp.launch(advance_seed, dim=1, inputs=[self._seed], device=dev)
-        wp.copy(self._result_host, self._result)
-        if dev != "cpu":
-            wp.synchronize_device(dev)
+        """One solve: copy in, horizon, sample, (trajectories), rollout + cost, reduce, update, copy out.
+
+        With graphs on, the first solve runs as plain launches (it loads the kernels) and is then captured; every
+        later solve is one replay of that graph."""
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._issue()
+            if self.uses_graph:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._issue()
+                self._graph = capture.graph
+        self.synchronize()
+
+    def synchronize(self) -> None:
+        if self.device != "cpu":
+            wp.synchronize_device(self.device)
+
+    def state_update_only(self) -> None:
+        """Eq. 16 written out for every sample and step, alone (the benchmark's Table I breakdown; the solve of
+        single-instance sampling evaluates it inside the cost kernel instead)."""
+        with wp.ScopedDevice(self.device):
+            if self._theta is None:
+                self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
+                self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
+        kernel = single_instance_trajectory_kernel if self.method == "single_instance" else \
+            TRAJECTORY_KERNELS[self.method]
+        dim = (self.samples, self.dof) if self.method == "conventional" else (self.samples, self.steps, self.dof)
+        wp.launch(kernel, dim=dim, inputs=[self._state, self._u, self._du, self._step_time, self._theta,
+                                           self._dtheta], device=self.device)
 
     def action(self) -> PlanResult:
         """The result of the last :meth:`optimize`."""
@@ -187,13 +265,18 @@ class Planner:
 
     @property
     def warm_start(self) -> np.ndarray:
+        """The warm start of the next solve, (M,) = (control_steps * dof,) flattened by step."""
         return self._u.numpy().copy()
+
+    def last_u_star(self) -> np.ndarray:
+        """Eq. 25's u* of the last solve, (M,); for conventional MPPI the warm start is it shifted by a step."""
+        return self._u_star.numpy().copy()
 
     def set_warm_start(self, u: np.ndarray) -> None:
         self._u.assign(np.asarray(u, dtype=np.float64))
 
     def last_samples(self) -> np.ndarray:
-        """du of the last solve, (N, dof)."""
+        """du of the last solve, (N, M)."""
         return self._du.numpy().copy()
 
     def last_costs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

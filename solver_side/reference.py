@@ -22,7 +22,7 @@ N_TERMS = len(TERM_NAMES)
 
 
 class ReferenceResult(NamedTuple):
-    u: np.ndarray  # (nj,) new optimal acceleration u* [rad/s^2] (eq. 25, clamped)
+    u: np.ndarray  # (M,) new optimal accelerations u* [rad/s^2] (eq. 25, clamped); the command is u[:nj]
     costs: np.ndarray  # (N,) S_n, discounted sum of step costs (eq. 18)
     compensated: np.ndarray  # (N,) S~_n (eq. 24), non-finite as +inf
     term_costs: np.ndarray  # (N, N_TERMS) per-term share of S_n
@@ -125,6 +125,54 @@ def rollout(q0: np.ndarray, dq0: np.ndarray, accel: np.ndarray, t: np.ndarray):
     return theta, dtheta
 
 
+def rollout_sequence(q0: np.ndarray, dq0: np.ndarray, accel: np.ndarray, t: np.ndarray):
+    """Algorithm 1's prediction: accel (N, K, nj) held constant over each step [t_{k-1}, t_k], integrated exactly
+    step by step. Returns (N, K, nj) positions and velocities."""
+    dt = np.diff(t, prepend=0.0)
+    theta = np.empty(accel.shape)
+    dtheta = np.empty(accel.shape)
+    q = np.broadcast_to(q0, accel[:, 0].shape).copy()
+    v = np.broadcast_to(dq0, accel[:, 0].shape).copy()
+    for k in range(len(t)):
+        q = q + dt[k] * v + 0.5 * dt[k] ** 2 * accel[:, k]
+        v = v + dt[k] * accel[:, k]
+        theta[:, k], dtheta[:, k] = q, v
+    return theta, dtheta
+
+
+def spline_acceleration(knots: np.ndarray, t: np.ndarray, t_end: float) -> np.ndarray:
+    """The spline sampling's acceleration profile: the cubic through knots (N, 2, nj) at t = 0 and t = t_end with
+    zero slope at both ends, at times t (any shape): (N, *t.shape, nj)."""
+    s = (t / t_end)[None, ..., None]
+    a0, a1 = knots[:, 0], knots[:, 1]
+    shape = (knots.shape[0],) + (1,) * t.ndim + (knots.shape[2],)
+    return a0.reshape(shape) + (a1 - a0).reshape(shape) * (3.0 * s**2 - 2.0 * s**3)
+
+
+def rollout_spline(q0: np.ndarray, dq0: np.ndarray, knots: np.ndarray, t: np.ndarray):
+    """Positions and velocities under spline_acceleration, by quadrature rather than the kernel's closed form:
+    dtheta(t) = dtheta_0 + int_0^t a, theta(t) = theta_0 + t dtheta_0 + int_0^t (t - tau) a(tau) dtau; the
+    integrands are polynomials of degree <= 4, which Boole's 5-point rule integrates exactly."""
+    nodes = np.linspace(0.0, 1.0, 5)
+    weights = np.array([7.0, 32.0, 12.0, 32.0, 7.0]) / 90.0
+    tau = t[:, None] * nodes[None, :]  # (K, 5)
+    a = spline_acceleration(knots, tau, t[-1])  # (N, K, 5, nj)
+    w = (weights[None, :] * t[:, None])[None, :, :, None]
+    dtheta = dq0 + (w * a).sum(axis=2)
+    theta = q0 + t[None, :, None] * dq0 + (w * (t[:, None] - tau)[None, :, :, None] * a).sum(axis=2)
+    return theta, dtheta
+
+
+def predicted_trajectory(method: str, q0, dq0, accel, t):
+    """(theta, dtheta), (N, K, nj) each, for a sampling method given the rollouts' accelerations (N, M)."""
+    n, nj = accel.shape[0], q0.shape[0]
+    if method == "single_instance":
+        return rollout(q0, dq0, accel, t)
+    if method == "conventional":
+        return rollout_sequence(q0, dq0, accel.reshape(n, len(t), nj), t)
+    return rollout_spline(q0, dq0, accel.reshape(n, -1, nj), t)
+
+
 def tracking_cost(e_pos: np.ndarray, e_ori: np.ndarray, cfg: Config) -> np.ndarray:
     """Eq. 28, piecewise in the predicted e_pos."""
     c = cfg.cost.tracking
@@ -133,6 +181,16 @@ def tracking_cost(e_pos: np.ndarray, e_ori: np.ndarray, cfg: Config) -> np.ndarr
     base = c.w_pos * e_pos + c.w_ori * e_ori
     return np.where(e_pos > c.b2_m, base + c.rho_goal**2,
                     np.where(e_pos > c.b1_m, base + c.rho_goal, 0.5 * c.w_pos * e_pos + c.w_ori * e_ori))
+
+
+def storm_tracking_cost(rot: np.ndarray, pos: np.ndarray, goal_rot: np.ndarray, goal_pos: np.ndarray,
+                        cfg: Config) -> np.ndarray:
+    """Eq. 43 (STORM's pose cost): w_pos ||p_goal - p||_2^2 + w_ori ||I - R_goal^T R||_F^2."""
+    c = cfg.cost.tracking
+    if not c.enabled:
+        return np.zeros(pos.shape[:-1])
+    r_err = np.swapaxes(goal_rot, -1, -2) @ rot
+    return c.w_pos * ((goal_pos - pos) ** 2).sum(axis=-1) + c.w_ori * ((np.eye(3) - r_err) ** 2).sum(axis=(-2, -1))
 
 
 def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config) -> np.ndarray:
@@ -191,8 +249,9 @@ def strided_weights(cfg: Config) -> np.ndarray:
 def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, goal_pos: np.ndarray,
           goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None
           ) -> ReferenceResult:
-    """One solve of paper Algorithm 2 given the sampled offsets ``du`` (N, nj) and, when the self-collision term
-    is on, the network."""
+    """One solve given the sampled offsets ``du`` (N, M) and, when the self-collision term is on, the network:
+    paper Algorithm 2 for ``mppi.method = "single_instance"`` (M = nj), Algorithm 1 for "conventional" (M = K nj)
+    and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start."""
     m = cfg.mppi
     rot0, pos0 = forward_kinematics(chain, q0)
     e_pos0, e_ori0 = pose_errors(rot0, pos0, goal_rot, goal_pos)
@@ -200,13 +259,18 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     dt2 = dynamic_dt2(e_cur, cfg)  # eq. 27
     t = step_times(dt2, cfg)
 
-    theta, dtheta = rollout(q0, dq0, u[None, :] + du, t)  # eq. 16 with Algorithm 3-1's u* + du_n
+    # eq. 16 with Algorithm 3-1's u* + du_n (or the baselines' trajectories)
+    theta, dtheta = predicted_trajectory(m.method, q0, dq0, u[None, :] + du, t)
     rot, pos, axes, origins = forward_kinematics_with_joints(chain, theta)
     e_pos, e_ori = pose_errors(rot, pos, goal_rot, goal_pos)
+    if cfg.cost.tracking.form == "eq43":
+        tracking = storm_tracking_cost(rot, pos, goal_rot, goal_pos, cfg)
+    else:
+        tracking = tracking_cost(e_pos, e_ori, cfg)
     lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)
     mani = manipulability(axes, origins, pos) if cfg.cost.manipulability.enabled else np.zeros(e_pos.shape)
     stride_w = strided_weights(cfg)[None, :]
-    terms = np.stack([tracking_cost(e_pos, e_ori, cfg), damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel,
+    terms = np.stack([tracking, damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel,
                       stride_w * self_collision_cost(theta, net, cfg), stride_w * manipulability_cost(mani, cfg),
                       centering_cost(theta, chain, cfg)],
                      axis=-1)  # (N, K, T); their sum is c_{n,t_k} of eq. 12
@@ -214,7 +278,7 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     term_costs = (terms * discount[None, :, None]).sum(axis=1)  # (N, T)
     costs = term_costs.sum(axis=1)  # eq. 18
 
-    r = np.asarray(m.control_cost)
+    r = np.tile(np.asarray(m.control_cost), du.shape[1] // len(m.control_cost))  # R per control step
     comp = (0.5 * (1.0 - 1.0 / m.exploration) * np.einsum("nj,j,nj->n", du, r, du)
             + du @ (r * u) + 0.5 * u @ (r * u))
     compensated = costs + comp  # eq. 24

@@ -21,6 +21,7 @@ TERM_SELF_COLLISION = wp.constant(4)
 TERM_MANIPULABILITY = wp.constant(5)
 TERM_CENTERING = wp.constant(6)
 N_TERMS = 7
+TRACKING_FORMS = ("eq28", "eq43")  # cost.tracking.form, in CostParams.tracking_form's order
 
 
 @wp.struct
@@ -28,6 +29,7 @@ class CostParams:
     """Weights and thresholds of every term (constant for a run)."""
 
     tracking_on: int
+    tracking_form: int  # 0: eq. 28, 1: eq. 43 (STORM's pose cost)
     w_pos: wp.float64
     w_ori: wp.float64
     rho_goal: wp.float64
@@ -56,6 +58,7 @@ def make_cost_params(cfg: Config) -> CostParams:
     c = cfg.cost
     p = CostParams()
     p.tracking_on = int(c.tracking.enabled)
+    p.tracking_form = TRACKING_FORMS.index(c.tracking.form)
     p.w_pos = c.tracking.w_pos
     p.w_ori = c.tracking.w_ori
     p.rho_goal = c.tracking.rho_goal
@@ -99,10 +102,21 @@ def orientation_error_entrywise(rot: wp.mat33d, goal_rot: wp.mat33d) -> wp.float
 
 
 @wp.func
-def tracking_cost(e_pos: wp.float64, e_ori: wp.float64, p: CostParams) -> wp.float64:
-    """Eq. 28: piecewise in the predicted e_pos, with rho_goal^2 / rho_goal added outside b2 / b1."""
+def tracking_cost(pos: wp.vec3d, rot: wp.mat33d, goal_pos: wp.vec3d, goal_rot: wp.mat33d,
+                  p: CostParams) -> wp.float64:
+    """Eq. 28: piecewise in the predicted e_pos (eq. 26's L1 norms), with rho_goal^2 / rho_goal added outside
+    b2 / b1. With tracking_form = 1, eq. 43 instead: w_pos ||p_goal - p||^2 + w_ori ||I - R_goal^T R||_F^2."""
     if p.tracking_on == 0:
         return ZERO
+    if p.tracking_form == 1:
+        d = goal_pos - pos
+        trace = ZERO  # tr(R_goal^T R) = sum_ij R_goal_ij R_ij; ||I - R_e||_F^2 = 3 - 2 tr(R_e) + tr(R_e^T R_e)
+        for a in range(3):
+            for b in range(3):
+                trace += goal_rot[a, b] * rot[a, b]
+        return p.w_pos * wp.dot(d, d) + p.w_ori * (wp.float64(6.0) - wp.float64(2.0) * trace)
+    e_pos = position_error_l1(pos, goal_pos)
+    e_ori = orientation_error_entrywise(rot, goal_rot)
     if e_pos > p.b2:
         return p.w_pos * e_pos + p.w_ori * e_ori + p.rho_goal * p.rho_goal
     if e_pos > p.b1:

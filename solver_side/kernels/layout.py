@@ -15,7 +15,7 @@ RESULT_DT2 = wp.constant(1)
 RESULT_HORIZON = wp.constant(2)
 RESULT_MIN_COST = wp.constant(3)
 RESULT_FINITE = wp.constant(4)
-RESULT_EXTRA = 5
+RESULT_EXTRA = wp.constant(5)
 
 
 def state_size(dof: int) -> int:

@@ -1,35 +1,40 @@
-"""Predicted trajectories (eq. 16) and their per-step costs (section III-D), one thread per (sample, step)."""
+"""Predicted trajectories and their per-step costs (section III-D), one thread per (sample, step).
+
+``step_terms`` is the cost of one predicted state, shared by every sampling method, so that the methods differ only
+in how they predict the joint trajectory:
+
+- single-instance sampling (the paper's Algorithm 2): ``rollout_kernel`` evaluates eq. 16 in place, in registers;
+- conventional MPPI (Algorithm 1) and spline sampling: a trajectory kernel writes (theta, dtheta) per step first
+  (``integrate_sequence_kernel``, ``spline_trajectory_kernel``), then ``rollout_trajectory_kernel`` costs it.
+"""
 
 from __future__ import annotations
 
 import warp as wp
 
-from solver_side.kernels.costs import (TERM_CENTERING, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL,
+from solver_side.kernels.costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL,
                                        TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
                                        centering_term, damping_cost, discount_factor, limit_position_cost,
-                                       limit_velocity_cost, manipulability_cost, orientation_error_entrywise,
-                                       position_error_l1, self_collision_cost, strided_weight, tracking_cost)
+                                       limit_velocity_cost, manipulability_cost, self_collision_cost,
+                                       strided_weight, tracking_cost)
 from solver_side.kernels.kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from solver_side.kernels.layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
 from solver_side.kernels.manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
-from solver_side.kernels.self_collision import NetParams, rollout_collision_logit
+from solver_side.kernels.self_collision import NetParams, collision_logit, rollout_collision_logit, vec8d
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=wp.float64),
-                   u: wp.array(dtype=wp.float64), du: wp.array2d(dtype=wp.float64),
-                   step_time: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64),
-                   net_shared: wp.array2d(dtype=wp.float64), net_per_sample: wp.array2d(dtype=wp.float64),
-                   terms: wp.array3d(dtype=wp.float64)):
-    """terms[n, k, :] = gamma^k * (each cost term at step k of rollout n).
+vec_terms = wp.types.vector(length=N_TERMS, dtype=wp.float64)
 
-    Rollout n holds the constant acceleration a_n = u*_prev + du_n (Algorithm 3-1); its state at elapsed time
-    t_k is eq. 16: theta = theta_0 + t_k dtheta_0 + t_k^2/2 a_n, dtheta = dtheta_0 + t_k a_n.
+
+@wp.func
+def step_terms(chain: Chain, p: CostParams, theta: vec8d, dtheta: vec8d, goal_pos: wp.vec3d, goal_rot: wp.mat33d,
+               e_cur: wp.float64, k: int, stride_w: wp.float64, logit_margin: wp.float64) -> vec_terms:
+    """gamma^k * (each cost term) of one predicted state at 0-based step k (order: reference.TERM_NAMES).
+
+    ``stride_w`` = strided_weight(p, k); ``logit_margin`` = the self-collision network's logit minus its threshold
+    (read only where stride_w > 0 and the term is on).
     """
-    n, k = wp.tid()
     dof = chain.dof
-    t = step_time[k]
-    e_cur = result[dof + RESULT_E_CUR]
     rot = wp.identity(n=3, dtype=wp.float64)
     pos = wp.vec3d(ZERO, ZERO, ZERO)
     abs_dq = ZERO
@@ -38,40 +43,154 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
     centering = ZERO
     sums = jacobian_sums_zero()
     for j in range(dof):
-        a = u[j] + du[n, j]
-        dq0 = measured_dq(state, dof, j)
-        theta = measured_q(state, j) + t * dq0 + HALF * t * t * a
-        dtheta = dq0 + t * a
-        abs_dq += wp.abs(dtheta)
-        lim_pos += limit_position_cost(theta, dtheta, chain.lower[j], chain.upper[j], p)
-        lim_vel += limit_velocity_cost(dtheta, chain.dq_max[j], p)
+        abs_dq += wp.abs(dtheta[j])
+        lim_pos += limit_position_cost(theta[j], dtheta[j], chain.lower[j], chain.upper[j], p)
+        lim_vel += limit_velocity_cost(dtheta[j], chain.dq_max[j], p)
         if p.centering_on != 0:
-            centering += centering_term(theta, chain.lower[j], chain.upper[j])
+            centering += centering_term(theta[j], chain.lower[j], chain.upper[j])
         pos = link_position(rot, pos, chain, j)
-        rot = link_rotation(rot, chain, j, theta)
+        rot = link_rotation(rot, chain, j, theta[j])
         if p.manipulability_on != 0:
             sums = jacobian_sums_add(sums, joint_axis(rot), pos)  # joint j's world axis and origin
     pos = pos + rot * chain.tip_pos
     rot = rot * chain.tip_rot
-    e_pos = position_error_l1(pos, goal_position(state, dof))
-    e_ori = orientation_error_entrywise(rot, goal_rotation(state, dof))
     g = discount_factor(p, k + 1)
-    terms[n, k, TERM_TRACKING] = g * tracking_cost(e_pos, e_ori, p)  # eq. 28
-    terms[n, k, TERM_DAMPING] = g * damping_cost(abs_dq, e_cur, p)  # eq. 29
-    terms[n, k, TERM_LIMIT_POS] = g * lim_pos  # eq. 32
-    terms[n, k, TERM_LIMIT_VEL] = g * lim_vel  # eq. 33
-    stride_w = strided_weight(p, k)  # the two expensive terms are evaluated on a stride of the dt1 segment
-    self_coll = ZERO
-    mani = ZERO
-    if stride_w > ZERO:
+    out = vec_terms()
+    out[TERM_TRACKING] = g * tracking_cost(pos, rot, goal_pos, goal_rot, p)  # eq. 28 (or eq. 43)
+    out[TERM_DAMPING] = g * damping_cost(abs_dq, e_cur, p)  # eq. 29
+    out[TERM_LIMIT_POS] = g * lim_pos  # eq. 32
+    out[TERM_LIMIT_VEL] = g * lim_vel  # eq. 33
+    if stride_w > ZERO:  # the two expensive terms may be evaluated on a stride of the dt1 segment
         if p.self_collision_on != 0:
-            logit = rollout_collision_logit(net, net_shared, net_per_sample, n, t)
-            self_coll = stride_w * self_collision_cost(logit - net.logit_threshold, p)
+            out[TERM_SELF_COLLISION] = g * stride_w * self_collision_cost(logit_margin, p)  # eq. 34
         if p.manipulability_on != 0:
-            mani = stride_w * manipulability_cost(manipulability(sums, pos), p)
-    terms[n, k, TERM_SELF_COLLISION] = g * self_coll  # eq. 34
-    terms[n, k, TERM_MANIPULABILITY] = g * mani  # eq. 35
-    cen = ZERO
+            out[TERM_MANIPULABILITY] = g * stride_w * manipulability_cost(manipulability(sums, pos), p)  # eq. 35
     if p.centering_on != 0:
-        cen = p.w_cen * centering
-    terms[n, k, TERM_CENTERING] = g * cen  # eq. 36-37
+        out[TERM_CENTERING] = g * p.w_cen * centering  # eq. 36-37
+    return out
+
+
+@wp.func
+def store_terms(terms: wp.array3d(dtype=wp.float64), n: int, k: int, v: vec_terms):
+    for i in range(N_TERMS):
+        terms[n, k, i] = v[i]
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=wp.float64),
+                   u: wp.array(dtype=wp.float64), du: wp.array2d(dtype=wp.float64),
+                   step_time: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64),
+                   net_shared: wp.array2d(dtype=wp.float64), net_per_sample: wp.array2d(dtype=wp.float64),
+                   terms: wp.array3d(dtype=wp.float64)):
+    """Single-instance sampling: terms[n, k, :] of rollout n at step k, its state from eq. 16.
+
+    Rollout n holds the constant acceleration a_n = u*_prev + du_n (Algorithm 3-1); its state at elapsed time
+    t_k is eq. 16: theta = theta_0 + t_k dtheta_0 + t_k^2/2 a_n, dtheta = dtheta_0 + t_k a_n.
+    """
+    n, k = wp.tid()
+    dof = chain.dof
+    t = step_time[k]
+    theta = vec8d()
+    dtheta = vec8d()
+    for j in range(dof):
+        a = u[j] + du[n, j]
+        dq0 = measured_dq(state, dof, j)
+        theta[j] = measured_q(state, j) + t * dq0 + HALF * t * t * a  # eq. 16
+        dtheta[j] = dq0 + t * a
+    stride_w = strided_weight(p, k)
+    margin = ZERO
+    if stride_w > ZERO and p.self_collision_on != 0:
+        margin = rollout_collision_logit(net, net_shared, net_per_sample, n, t) - net.logit_threshold
+    store_terms(terms, n, k, step_terms(chain, p, theta, dtheta, goal_position(state, dof),
+                                        goal_rotation(state, dof), result[dof + RESULT_E_CUR], k, stride_w, margin))
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=wp.float64),
+                              theta_all: wp.array3d(dtype=wp.float64), dtheta_all: wp.array3d(dtype=wp.float64),
+                              result: wp.array(dtype=wp.float64), terms: wp.array3d(dtype=wp.float64)):
+    """terms[n, k, :] of a predicted trajectory given per step (conventional and spline sampling)."""
+    n, k = wp.tid()
+    dof = chain.dof
+    theta = vec8d()
+    dtheta = vec8d()
+    for j in range(dof):
+        theta[j] = theta_all[n, k, j]
+        dtheta[j] = dtheta_all[n, k, j]
+    stride_w = strided_weight(p, k)
+    margin = ZERO
+    if stride_w > ZERO and p.self_collision_on != 0:
+        margin = collision_logit(net, theta, dof) - net.logit_threshold
+    store_terms(terms, n, k, step_terms(chain, p, theta, dtheta, goal_position(state, dof),
+                                        goal_rotation(state, dof), result[dof + RESULT_E_CUR], k, stride_w, margin))
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def single_instance_trajectory_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64),
+                                      du: wp.array2d(dtype=wp.float64), step_time: wp.array(dtype=wp.float64),
+                                      theta_all: wp.array3d(dtype=wp.float64),
+                                      dtheta_all: wp.array3d(dtype=wp.float64)):
+    """Eq. 16 written out per (n, k, j): the state-update stage alone (the benchmark's Table I breakdown; the
+    solve itself evaluates eq. 16 inside rollout_kernel)."""
+    n, k, j = wp.tid()
+    dof = du.shape[1]
+    t = step_time[k]
+    a = u[j] + du[n, j]
+    dq0 = measured_dq(state, dof, j)
+    theta_all[n, k, j] = measured_q(state, j) + t * dq0 + HALF * t * t * a
+    dtheta_all[n, k, j] = dq0 + t * a
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def integrate_sequence_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64),
+                              du: wp.array2d(dtype=wp.float64), step_time: wp.array(dtype=wp.float64),
+                              theta_all: wp.array3d(dtype=wp.float64), dtheta_all: wp.array3d(dtype=wp.float64)):
+    """Conventional MPPI (Algorithm 1): sample n holds its own acceleration a_{n,k} = u_k + du_{n,k} on each step;
+    thread (n, j) integrates joint j step by step, exactly for a piecewise-constant acceleration:
+    theta_k = theta_{k-1} + dt_k dtheta_{k-1} + dt_k^2/2 a_k, dtheta_k = dtheta_{k-1} + dt_k a_k."""
+    n, j = wp.tid()
+    dof = theta_all.shape[2]
+    theta = measured_q(state, j)
+    dtheta = measured_dq(state, dof, j)
+    t_prev = ZERO
+    for k in range(theta_all.shape[1]):
+        dt = step_time[k] - t_prev
+        t_prev = step_time[k]
+        a = u[k * dof + j] + du[n, k * dof + j]
+        theta += dt * dtheta + HALF * dt * dt * a
+        dtheta += dt * a
+        theta_all[n, k, j] = theta
+        dtheta_all[n, k, j] = dtheta
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def spline_trajectory_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64),
+                             du: wp.array2d(dtype=wp.float64), step_time: wp.array(dtype=wp.float64),
+                             theta_all: wp.array3d(dtype=wp.float64), dtheta_all: wp.array3d(dtype=wp.float64)):
+    """Spline sampling with two knots (paper refs. [44], [45]): sample n's acceleration is the cubic through its
+    knots a0 (t = 0) and a1 (t = t_K) with zero slope at both, a(t) = a0 + (a1 - a0) (3 s^2 - 2 s^3), s = t / t_K,
+    integrated in closed form: dtheta = dtheta_0 + a0 t + (a1 - a0) t_K (s^3 - s^4/2),
+    theta = theta_0 + dtheta_0 t + a0 t^2/2 + (a1 - a0) t_K^2 (s^4/4 - s^5/10). Thread (n, k, j)."""
+    n, k, j = wp.tid()
+    dof = theta_all.shape[2]
+    t = step_time[k]
+    t_k = step_time[step_time.shape[0] - 1]
+    s = t / t_k
+    s3 = s * s * s
+    a0 = u[j] + du[n, j]
+    da = u[dof + j] + du[n, dof + j] - a0
+    dq0 = measured_dq(state, dof, j)
+    dtheta_all[n, k, j] = dq0 + a0 * t + da * t_k * (s3 - HALF * s3 * s)
+    theta_all[n, k, j] = (measured_q(state, j) + dq0 * t + HALF * a0 * t * t
+                          + da * t_k * t_k * (s3 * s * wp.float64(0.25) - s3 * s * s * wp.float64(0.1)))
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def shift_warm_start_kernel(u_star: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64), dof: int):
+    """Algorithm 1's warm start: u_k = u*_{k+1}, u_K = 0 (thread m of the flattened (K, dof) sequence)."""
+    m = wp.tid()
+    if m + dof < u.shape[0]:
+        u[m] = u_star[m + dof]
+    else:
+        u[m] = ZERO
+

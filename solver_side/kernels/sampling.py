@@ -1,4 +1,5 @@
-"""Single-instance sampling (section III-A): one constant acceleration offset du_n per rollout, sample 0 zero."""
+"""Sampling (section III-A): one constant acceleration offset du_n per rollout (single-instance), or one per
+control step (conventional, spline knots); sample 0 is zero."""
 
 from __future__ import annotations
 
@@ -36,23 +37,19 @@ def horizon_sigma(sigma: wp.float64, sigma_long: wp.float64, horizon: wp.float64
 def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=wp.float64),
                    sigma_long: wp.array(dtype=wp.float64), p: SampleParams, result: wp.array(dtype=wp.float64),
                    du: wp.array2d(dtype=wp.float64)):
-    """du[n, j] ~ N(0, s_j^2) with s_j = horizon_sigma(this solve's horizon), du[0, :] = 0. Thread (n, j).
+    """du[n, m] ~ N(0, s_j^2), j = m mod dof, s_j = horizon_sigma(this solve's horizon); du[0, :] = 0. Thread
+    (n, m) over the M = control_steps * dof sampled accelerations (M = dof for single-instance sampling).
 
     ``seed`` = [base seed, solve counter] lives on the device, so a captured graph draws new samples each replay:
-    the counter is hashed into a per-solve seed, and (n, j) picks the stream within it.
+    the counter (advanced by update_kernel) is hashed into a per-solve seed, and (n, m) picks the stream within it.
     """
-    n, j = wp.tid()
+    n, m = wp.tid()
     if n == 0:
-        du[n, j] = ZERO
+        du[n, m] = ZERO
         return
-    dof = du.shape[1]
+    dof = sigma.shape[0]
+    j = m % dof
     s = horizon_sigma(sigma[j], sigma_long[j], result[dof + RESULT_HORIZON], p)
     solve_state = wp.rand_init(seed[0], seed[1])
-    state = wp.rand_init(wp.randi(solve_state), n * dof + j)
-    du[n, j] = s * wp.float64(wp.randn(state))
-
-
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def advance_seed(seed: wp.array(dtype=wp.int32)):
-    """Next solve draws new samples."""
-    seed[1] = seed[1] + 1
+    state = wp.rand_init(wp.randi(solve_state), n * du.shape[1] + m)
+    du[n, m] = s * wp.float64(wp.randn(state))

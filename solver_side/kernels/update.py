@@ -1,11 +1,17 @@
-"""Compensated costs (eq. 24) and the path-integral update (eq. 25)."""
+"""The per-sample cost sums (eq. 18), the compensated costs (eq. 24) and the path-integral update (eq. 25).
+
+Both kernels are block reductions (``wp.launch_tiled``): on CUDA the lanes of a block split the sums and combine
+them with tile reductions; on the CPU a block has one lane, which then loops over everything. The control being
+optimised is a flat vector of M = control_steps * dof accelerations (M = dof for single-instance sampling).
+"""
 
 from __future__ import annotations
 
 import warp as wp
 
+from solver_side.kernels.costs import N_TERMS
 from solver_side.kernels.kinematics import HALF, ONE, ZERO
-from solver_side.kernels.layout import RESULT_FINITE, RESULT_MIN_COST
+from solver_side.kernels.layout import RESULT_EXTRA, RESULT_FINITE, RESULT_MIN_COST
 
 
 INF = wp.constant(wp.float64(float("inf")))
@@ -16,6 +22,13 @@ class UpdateParams:
     temperature: wp.float64  # lambda
     exploration: wp.float64  # v
     ddq_max: wp.float64  # clamp of u*
+    in_place: int  # 1: u* overwrites the warm start u (no shift; single-instance and spline sampling)
+
+
+@wp.func
+def block_sum(x: wp.float64) -> wp.float64:
+    """Sum of one value per lane over the block (every lane must call it; every lane gets the sum)."""
+    return wp.tile_sum(wp.tile(x))[0]
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
@@ -23,60 +36,98 @@ def reduce_kernel(terms: wp.array3d(dtype=wp.float64), u: wp.array(dtype=wp.floa
                   du: wp.array2d(dtype=wp.float64), control_cost: wp.array(dtype=wp.float64),
                   p: UpdateParams, term_totals: wp.array2d(dtype=wp.float64),
                   costs: wp.array(dtype=wp.float64), compensated: wp.array(dtype=wp.float64)):
-    """Thread n: S_n = sum over steps and terms (eq. 18); S~_n of eq. 24; a non-finite S~_n becomes +inf."""
-    n = wp.tid()
+    """Block n: S_n = sum over steps and terms (eq. 18); S~_n of eq. 24; a non-finite S~_n becomes +inf.
+
+    Eq. 24 over the M sampled accelerations, R = diag(control_cost) repeated per control step:
+    S~ = S + 1/2 (1 - 1/v) du^T R du + u^T R du + 1/2 u^T R u.
+    """
+    n, lane = wp.tid()
+    width = wp.block_dim()
+    steps = terms.shape[1]
     total = ZERO
-    for term in range(terms.shape[2]):
-        s = ZERO
-        for k in range(terms.shape[1]):
-            s += terms[n, k, term]
-        term_totals[n, term] = s
+    for term in range(N_TERMS):
+        part = ZERO
+        k = lane
+        while k < steps:
+            part += terms[n, k, term]
+            k += width
+        s = block_sum(part)
+        if lane == 0:
+            term_totals[n, term] = s
         total += s
+    dof = control_cost.shape[0]
     quad = ZERO  # du^T R du
     cross = ZERO  # u^T R du
     prior = ZERO  # u^T R u
-    for j in range(du.shape[1]):
-        r = control_cost[j]
-        quad += du[n, j] * r * du[n, j]
-        cross += u[j] * r * du[n, j]
-        prior += u[j] * r * u[j]
-    s_tilde = total + HALF * (ONE - ONE / p.exploration) * quad + cross + HALF * prior
-    if not wp.isfinite(s_tilde):
-        s_tilde = INF
-    costs[n] = total
-    compensated[n] = s_tilde
+    m = lane
+    while m < du.shape[1]:
+        r = control_cost[m % dof]
+        quad += du[n, m] * r * du[n, m]
+        cross += u[m] * r * du[n, m]
+        prior += u[m] * r * u[m]
+        m += width
+    quad = block_sum(quad)
+    cross = block_sum(cross)
+    prior = block_sum(prior)
+    if lane == 0:
+        s_tilde = total + HALF * (ONE - ONE / p.exploration) * quad + cross + HALF * prior
+        if not wp.isfinite(s_tilde):
+            s_tilde = INF
+        costs[n] = total
+        compensated[n] = s_tilde
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=wp.float64), p: UpdateParams,
-                  u: wp.array(dtype=wp.float64), weights: wp.array(dtype=wp.float64),
-                  result: wp.array(dtype=wp.float64)):
-    """Thread j: u*_j = u_j + sum_n w_n du_nj / sum_n w_n, w_n = exp(-(S~_n - min S~) / lambda) (eq. 25).
+                  u: wp.array(dtype=wp.float64), u_star: wp.array(dtype=wp.float64),
+                  weights: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64),
+                  seed: wp.array(dtype=wp.int32)):
+    """Block m: u*_m = u_m + sum_n w_n du_nm / sum_n w_n, w_n = exp(-(S~_n - min S~) / lambda) (eq. 25), clamped
+    to +-ddq_max; with no finite sample u* = u. The command is u*_0..dof-1 (the first control step).
 
-    The warm start ``u`` is overwritten in place with u* (clamped to +-ddq_max). With no finite sample u stays.
-    Thread 0 also writes the normalised weights and the result's diagnostics.
+    Block 0 also writes the normalised weights, the result's diagnostics, and advances the sampler's solve
+    counter (the next solve draws new samples).
     """
-    j = wp.tid()
+    m, lane = wp.tid()
+    width = wp.block_dim()
     n_samples = compensated.shape[0]
-    dof = du.shape[1]
-    lowest = INF
-    for n in range(n_samples):
-        lowest = wp.min(lowest, compensated[n])
+    low = INF
+    n = lane
+    while n < n_samples:
+        low = wp.min(low, compensated[n])
+        n += width
+    lowest = wp.tile_min(wp.tile(low))[0]
     finite = wp.isfinite(lowest)
     sum_w = ZERO
     sum_w_du = ZERO
     if finite:
-        for n in range(n_samples):
+        n = lane
+        while n < n_samples:
             w = wp.exp(-(compensated[n] - lowest) / p.temperature)  # exp(-inf) = 0 for non-finite samples
             sum_w += w
-            sum_w_du += w * du[n, j]
-        u[j] = wp.clamp(u[j] + sum_w_du / sum_w, -p.ddq_max, p.ddq_max)
-    result[j] = u[j]
-    if j == 0:
-        for n in range(n_samples):
+            sum_w_du += w * du[n, m]
+            n += width
+    sum_w = block_sum(sum_w)
+    sum_w_du = block_sum(sum_w_du)
+    dof = result.shape[0] - RESULT_EXTRA
+    if lane == 0:
+        value = u[m]
+        if finite:
+            value = wp.clamp(u[m] + sum_w_du / sum_w, -p.ddq_max, p.ddq_max)
+        u_star[m] = value
+        if p.in_place != 0:
+            u[m] = value
+        if m < dof:
+            result[m] = value
+    if m == 0:
+        n = lane
+        while n < n_samples:
             if finite:
                 weights[n] = wp.exp(-(compensated[n] - lowest) / p.temperature) / sum_w
             else:
                 weights[n] = ZERO
-        result[dof + RESULT_MIN_COST] = lowest
-        result[dof + RESULT_FINITE] = wp.where(finite, ONE, ZERO)
+            n += width
+        if lane == 0:
+            result[dof + RESULT_MIN_COST] = lowest
+            result[dof + RESULT_FINITE] = wp.where(finite, ONE, ZERO)
+            seed[1] = seed[1] + 1
