@@ -122,8 +122,15 @@ def time_solves(planner: Planner, problem: Problem, solves: int, warmup: int) ->
         stats.record_us((time.perf_counter_ns() - t0) / 1e3)
     wall = time.perf_counter() - t_all
     s = stats.summary()
+    replay = LatencyStats()  # optimize() alone: the graph replay (or the launches) and the wait, no host staging
+    for i in range(min(solves, 2000)):
+        problem.stage(planner, i)
+        t0 = time.perf_counter_ns()
+        planner.optimize()
+        replay.record_us((time.perf_counter_ns() - t0) / 1e3)
+    r = replay.summary()
     return {"solves": solves, "p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"], "mean_us": s["mean"],
-            "solves_per_s": round(solves / wall, 1)}
+            "solves_per_s": round(solves / wall, 1), "optimize_p50_us": r["p50"], "optimize_p99_us": r["p99"]}
 
 
 def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str, float]:
@@ -225,7 +232,8 @@ def main(argv=None) -> int:
     problem = Problem()
     out = {"machine": info, "methods": [], "stages": {}, "sweep": [], "crossing_1ms": {}}
 
-    print(f"== one solve per method ({args.solves} solves after {args.warmup}; wall time per solve) ==")
+    print(f"== one solve per method ({args.solves} solves after {args.warmup}; wall time per solve; opt. = "
+          "optimize() alone, without staging the state and reading the result) ==")
     for name in args.methods:
         planner, cfg = make_planner(device, [*METHODS[name], *args.overrides], model)
         r = time_solves(planner, problem, args.solves, args.warmup)
@@ -241,7 +249,8 @@ def main(argv=None) -> int:
     print_table(out["methods"], [("method", "method", "13"), ("samples", "N", "5"), ("steps", "K", "4"),
                                  ("sampled", "M/rollout", "9"), ("p50_us", "p50 [us]", "9"),
                                  ("p99_us", "p99 [us]", "9"), ("max_us", "max [us]", "9"),
-                                 ("mean_us", "mean [us]", "9"), ("ratio_p50", "x ours p50", "10"),
+                                 ("mean_us", "mean [us]", "9"), ("optimize_p50_us", "opt. p50", "9"),
+                                 ("ratio_p50", "x ours p50", "10"),
                                  ("ratio_mean", "x ours mean", "11"), ("paper_ms", "paper [ms]", "48")])
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")

@@ -142,6 +142,9 @@ class MPPIConfig:
     graph: str = "auto"
     # Threads per block of the reductions (eq. 18 sums, eq. 25) on CUDA; the CPU runs them one lane per block.
     block_dim: int = 128
+    # Threads per block of the rollout and trajectory kernels on CUDA: small blocks spread N x K threads over more
+    # multiprocessors (the rollouts are latency-bound, float64).
+    rollout_block_dim: int = 64
 
     @property
     def fine_steps(self) -> int:
@@ -173,8 +176,12 @@ class MPPIConfig:
         _check_choice(s, "method", self.method, SAMPLING_METHODS)
         _check_choice(s, "graph", self.graph, ("auto", "on", "off"))
         _check_number(s, "block_dim", self.block_dim, 1, 1024, integer=True)
-        if self.block_dim & (self.block_dim - 1):
-            raise ConfigError("mppi.block_dim", self.block_dim, "a power of two in [1, 1024]")
+        _check_number(s, "rollout_block_dim", self.rollout_block_dim, 32, 1024, integer=True)
+        for name in ("block_dim", "rollout_block_dim"):
+            v = getattr(self, name)
+            if v & (v - 1):
+                raise ConfigError(f"mppi.{name}", v, "a power of two in [1, 1024]" if name == "block_dim"
+                                  else "a power of two in [32, 1024]")
 
 
 @dataclass(frozen=True)

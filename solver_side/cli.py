@@ -22,6 +22,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", help="Warp device: auto (default; cuda:0 if present), cpu, cuda, cuda:N")
     p.add_argument("--samples", type=int, help="N rollouts (default 128)")
     p.add_argument("--steps", type=int, help="K prediction steps (default 64)")
+    p.add_argument("--method", help="sampling: single_instance (default, the paper's), or the baselines "
+                   "conventional (Algorithm 1) and spline (2 knots)")
     p.add_argument("--budget-us", type=float, help="solve-time budget [us]; longer solves are counted")
     p.add_argument("--dump", metavar="PATH", help="diagnostics: one JSON line per solve with the per-term cost "
                    "totals of the best sample and weight-averaged (slows every solve)")
@@ -33,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.log_level)
     cfg = build_config(args, {"server.endpoint": args.endpoint, "server.device": args.device,
-                              "mppi.samples": args.samples, "mppi.steps": args.steps,
+                              "mppi.samples": args.samples, "mppi.steps": args.steps, "mppi.method": args.method,
                               "server.budget_us": args.budget_us})
     # Heavy imports after the configuration is known to be valid: a bad flag fails fast.
     from shared.geometry import rotation_from_quat_wxyz
@@ -53,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     server = SolverServer(cfg, planner, dump=dump, dump_every=args.dump_every)
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    print(f"simppi-solver: ready on {server.endpoint} (device {device}, N={cfg.mppi.samples}, "
-          f"K={cfg.mppi.steps})", flush=True)
+    print(f"simppi-solver: ready on {server.endpoint} (device {device}, {cfg.mppi.method}, N={cfg.mppi.samples}, "
+          f"K={cfg.mppi.steps}, graph {'on' if planner.uses_graph else 'off'})", flush=True)
     try:
         server.serve()
     finally:

@@ -159,8 +159,10 @@ class Planner:
         """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it)."""
         dev, n, k = self.device, self.samples, self.steps
 
-        def launch(kernel, dim, *inputs):
-            wp.launch(kernel, dim=dim, inputs=list(inputs), device=dev)
+        def launch(kernel, dim, *inputs, block_dim=256):
+            wp.launch(kernel, dim=dim, inputs=list(inputs), device=dev, block_dim=block_dim)
+
+        rb = self.cfg.mppi.rollout_block_dim
 
         def copy_in():
             wp.copy(self._state, self._state_host)
@@ -174,7 +176,8 @@ class Planner:
 
         def state_update():  # the baselines write their trajectories; single-instance evaluates eq. 16 in cost
             launch(TRAJECTORY_KERNELS[self.method], (n, self.dof) if self.method == "conventional"
-                   else (n, k, self.dof), self._state, self._u, self._du, self._step_time, self._theta, self._dtheta)
+                   else (n, k, self.dof), self._state, self._u, self._du, self._step_time, self._theta, self._dtheta,
+                   block_dim=rb)
 
         def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample
             if self.method == "single_instance":
@@ -183,10 +186,10 @@ class Planner:
                            self._state, self._u, self._du, self._net_shared, self._net_per_sample)
                 launch(rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params, self._state,
                        self._u, self._du, self._step_time, self._result, self._net_shared, self._net_per_sample,
-                       self._terms)
+                       self._terms, block_dim=rb)
             else:
                 launch(rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
-                       self._state, self._theta, self._dtheta, self._result, self._terms)
+                       self._state, self._theta, self._dtheta, self._result, self._terms, block_dim=rb)
             wp.launch_tiled(reduce_kernel, dim=[n], inputs=[self._terms, self._u, self._du, self._control_cost,
                                                              self._update_params, self._term_totals, self._costs,
                                                              self._compensated],
