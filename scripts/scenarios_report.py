@@ -3,6 +3,8 @@
 
     python scripts/scenarios_report.py                    # runs all four in lockstep on the CPU (~15 min here)
     python scripts/scenarios_report.py --from /tmp/sc     # reuse NAME.json and NAME.png already in a folder
+    python scripts/scenarios_report.py --from /tmp/sc --variant /tmp/sc1 "cost.fine_stride = 1"
+                                                          # plus a section on the same four run with a change
 """
 
 from __future__ import annotations
@@ -57,11 +59,27 @@ def section(name: str, result: dict, image: str) -> str:
     return "\n".join(lines)
 
 
+def variant_section(source: Path, label: str) -> str:
+    """A compact account of the four scenarios run with a configuration change (their JSON in ``source``)."""
+    lines = [f"## The same four with {label}", "",
+             f"Run with `simppi-scenario NAME` under {label} (same machine, lockstep); each check as printed:", "",
+             "| scenario | result | check | detail |", "|---|---|---|---|"]
+    for name in NAMES:
+        result = json.loads((source / f"{name}.json").read_text())
+        for i, c in enumerate(result["checks"]):
+            mark = "reported" if c["passed"] is None else ("pass" if c["passed"] else "FAIL")
+            head = f"`{name}` | **{'PASS' if result['passed'] else 'FAIL'}**" if i == 0 else " | "
+            lines.append(f"| {head} | {c['name']}: {mark} | {c['detail']} |")
+    return "\n".join(lines + [""])
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--from", dest="source", metavar="DIR", help="reuse NAME.json / NAME.png from DIR")
     p.add_argument("--device", default="cpu", help="solver device when running (default cpu)")
     p.add_argument("--out", default=str(ROOT / "docs"), help="docs folder (default docs/)")
+    p.add_argument("--variant", nargs=2, metavar=("DIR", "LABEL"),
+                   help="append the results in DIR of the four run with a configuration change LABEL")
     args = p.parse_args(argv)
     out = Path(args.out)
     (out / "img").mkdir(parents=True, exist_ok=True)
@@ -81,6 +99,8 @@ def main(argv=None) -> int:
         else:
             result = run_scenario(name, "lockstep", args.device, plot=str(image))
         parts.append(section(name, result, f"img/{name}.png"))
+    if args.variant:
+        parts.append(variant_section(Path(args.variant[0]), args.variant[1]))
     (out / "scenarios.md").write_text("\n".join(parts))
     print(f"wrote {out / 'scenarios.md'}")
     return 0
