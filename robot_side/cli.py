@@ -37,6 +37,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--plant", choices=["mujoco"], default="mujoco", help="the plant (default mujoco)")
     p.add_argument("--trace", metavar="PATH", help="write a per-tick trace (state, command, errors, "
                    "manipulability, contacts) as .npz at exit")
+    p.add_argument("--view", action="store_true", help="show the simulated arm and the goal in MuJoCo's viewer "
+                   "(needs a display; in realtime mode the drawing can cost deadline misses, which are counted)")
+    p.add_argument("--record", metavar="PATH", help="record every tick (state, command, goal, errors, dt2, horizon, "
+                   "RTT, solve time) as MCAP, which Foxglove opens; written by a separate process as the loop runs; "
+                   "`simppi-report PATH` plots it")
     return p
 
 
@@ -65,13 +70,32 @@ def main(argv: list[str] | None = None) -> int:
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
     plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes)
-    loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace))
+    view = None
+    if args.view:
+        from robot_side.viewer import LiveView
+
+        view = LiveView(plant)  # fails here, before anything moves, without a display
+    recorder = None
+    if args.record:
+        from robot_side.recording import Recorder
+
+        recorder = Recorder(args.record, metadata={"mode": cfg.robot.mode, "plant": args.plant,
+                                                    "endpoint": cfg.robot.endpoint, "duration_s": args.duration,
+                                                    "period_s": cfg.robot.period_s})
+    loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace), recorder=recorder, view=view)
     signal.signal(signal.SIGINT, lambda *_: loop.stop())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop())
     try:
         summary = loop.run(args.duration)
     finally:
         link.close()
+        if view is not None:
+            view.close()
+        if recorder is not None:
+            stats = recorder.close(loop.summary())
+            print(f"simppi-robot: recorded {stats.pushed} ticks to {args.record} ({stats.dropped} dropped: the "
+                  "writer fell a whole ring behind)" if stats.dropped else
+                  f"simppi-robot: recorded {stats.pushed} ticks to {args.record}", flush=True)
     write_json(args.json, summary)
     if args.trace:
         np.savez_compressed(args.trace, **loop.trace)

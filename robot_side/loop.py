@@ -20,11 +20,13 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from robot_side.control_law import ControlLaw
 from robot_side.link import SolverLink
 from robot_side.plants.base import Plant
+from robot_side.recording import TAIL_SCALARS as REC_SCALARS
 from robot_side.tracking import ConvergenceTracker, FrameKinematics, pose_errors
 from shared.config import Config
 from shared.errors import SimppiError
@@ -63,7 +65,7 @@ class RobotLoop:
     """The 1 kHz loop over one plant and one solver link."""
 
     def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: SolverLink,
-                 schedule: GoalSchedule, trace: bool = False) -> None:
+                 schedule: GoalSchedule, trace: bool = False, recorder=None, view=None) -> None:
         self.cfg = cfg
         self.rc = cfg.robot
         self.plant = plant
@@ -94,6 +96,14 @@ class RobotLoop:
         self._trace_on = trace
         self.trace: dict[str, np.ndarray] = {}
         self._cmd_horizon = (float("nan"), float("nan"))  # (dt2, t_K) of the command in use
+        self._cmd_solve_us = float("nan")  # the solver's solve time of the command in use
+        self._rtt_now_us = float("nan")  # round trip of a command received this tick
+        self._view = view  # robot_side.viewer.LiveView (--view)
+        self._recorder = recorder  # robot_side.recording.Recorder: every tick on file (--record)
+        if recorder is not None:
+            self._rec = {name: recorder.view(name) for name in ("t_s", "goal_id", "q", "dq", "ddq_ref", "tau",
+                                                                 "pos", "quat_wxyz", "goal_pos", "goal_quat_wxyz")}
+            self._rot9 = np.zeros(9)
 
     # -- commands -------------------------------------------------------------------------------------------------
 
@@ -104,7 +114,8 @@ class RobotLoop:
             if cmd.seq > seq_now:
                 self.counters.future_commands += 1
                 return False
-            self.rtt.record_us((t_recv_ns - self._send_ns[cmd.seq % len(self._send_ns)]) / 1e3)
+            self._rtt_now_us = (t_recv_ns - self._send_ns[cmd.seq % len(self._send_ns)]) / 1e3
+            self.rtt.record_us(self._rtt_now_us)
             if cmd.seq <= self._ddq_seq or cmd.seq < seq_now - max_age:
                 self.counters.stale_commands += 1
                 return False
@@ -116,6 +127,7 @@ class RobotLoop:
         self._ddq[:] = cmd.ddq
         self._ddq_seq = cmd.seq
         self._cmd_horizon = (cmd.dt2_s, cmd.horizon_s)
+        self._cmd_solve_us = cmd.solve_us
 
     def stop(self) -> None:
         """Ask the loop to end after the current tick (signal handlers call this)."""
@@ -151,6 +163,25 @@ class RobotLoop:
             tr["manipulability"][k], tr["contacts"][k] = mani, contacts
             tr["braking"][k], tr["on_time"][k] = self._braking, on_time
             tr["dt2_s"][k], tr["horizon_s"][k] = self._cmd_horizon
+        if self._recorder is not None:
+            self._record(t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time)
+        if self._view is not None:
+            self._view.tick(k, self.schedule.positions[goal], self.schedule.quaternions[goal])
+
+    def _record(self, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time) -> None:
+        """One row into the recording's ring (a copy; the writer process encodes it)."""
+        rec, row = self._rec, self._recorder.row
+        rec["t_s"][0], rec["goal_id"][0] = t_s, goal
+        rec["q"][:], rec["dq"][:], rec["ddq_ref"][:], rec["tau"][:] = q, dq, self._ddq, tau
+        rec["pos"][:] = pos
+        self._rot9[:] = rot.reshape(9)
+        mujoco.mju_mat2Quat(rec["quat_wxyz"], self._rot9)
+        rec["goal_pos"][:] = self.schedule.positions[goal]
+        rec["goal_quat_wxyz"][:] = self.schedule.quaternions[goal]
+        row[REC_SCALARS] = (pos_err, ori_err, mani, self._cmd_horizon[0], self._cmd_horizon[1], self._rtt_now_us,
+                            self._cmd_solve_us, float(on_time), float(self._braking), float(contacts))
+        self._recorder.push()
+        self._rtt_now_us = float("nan")
 
     def _allocate_trace(self, n: int) -> None:
         dof = self.plant.dof

@@ -31,6 +31,7 @@ class LoopbackOptions:
     config: str | None = None
     overrides: list[str] = field(default_factory=list)
     trace: str | None = None  # robot per-tick trace (.npz)
+    record: str | None = None  # robot per-tick recording (.mcap, robot_side.recording)
     startup_timeout_s: float = 300.0
     quiet: bool = False
 
@@ -82,6 +83,8 @@ def run_loopback(o: LoopbackOptions) -> dict:
                 cmd += ["--start-q", *map(str, o.start_q)]
             if o.trace:
                 cmd += ["--trace", o.trace]
+            if o.record:
+                cmd += ["--record", o.record]
             robot = subprocess.run(cmd, env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)
             if not o.quiet:
                 print(robot.stdout, end="")

@@ -1,0 +1,174 @@
+"""``simppi-report RUN [--out DIR]``: a recording (``--record``) as PNG plots and a short text summary.
+
+Plots: position and orientation error over time (goal switches marked), dt2 and the horizon length, histograms of
+the robot's round-trip time and the solver's solve time, deadline misses (and braking) over time. Works on
+recordings of either clock and either plant: it reads only what every tick records. Needs matplotlib
+(``pip install -e '.[plot]'``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from robot_side.recording import read_recording
+from shared.errors import ConfigError, SimppiError
+
+BAND = (1e-3, 0.01)  # converged: within 1 mm and 0.01 rad, staying (README, issue 2's criterion)
+
+
+def goal_segments(ticks: dict) -> list[tuple[int, int]]:
+    """[start, end) tick ranges of each goal in force."""
+    g = ticks["goal_id"]
+    if len(g) == 0:
+        return []
+    cuts = [0] + [int(i) for i in np.flatnonzero(np.diff(g)) + 1] + [len(g)]
+    return list(zip(cuts[:-1], cuts[1:], strict=True))
+
+
+def summarize(run: dict) -> dict:
+    """The numbers of the text summary."""
+    t = run["ticks"]
+    n = len(t["t_s"])
+    out = {"ticks": n, "duration_s": float(t["t_s"][-1] - t["t_s"][0]) + (float(np.median(np.diff(t["t_s"])))
+                                                                            if n > 1 else 0.0) if n else 0.0,
+           "metadata": run["metadata"], "goals": []}
+    for a, b in goal_segments(t):
+        pos, ori, ts = t["pos_err_m"][a:b], t["ori_err_rad"][a:b], t["t_s"][a:b]
+        inside = (pos <= BAND[0]) & (ori <= BAND[1])
+        outside = np.flatnonzero(~inside)
+        entered = 0 if len(outside) == 0 else int(outside[-1]) + 1
+        converged = entered < len(inside)
+        out["goals"].append({"goal_id": int(t["goal_id"][a]), "start_s": float(ts[0]),
+                             "position": [float(v) for v in t["goal_pos"][a]],
+                             "converged": bool(converged),
+                             "convergence_time_s": float(ts[entered] - ts[0]) if converged else None,
+                             "final_pos_err_m": float(pos[-1]), "final_ori_err_rad": float(ori[-1])})
+    for key in ("rtt_us", "solve_us"):
+        v = t[key][np.isfinite(t[key])]
+        out[key] = ({"count": int(len(v)), "p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
+                     "max": float(v.max())} if len(v) else {"count": 0})
+    on_time = t["on_time"] > 0.5
+    out["deadline_misses"] = int(n - on_time.sum())
+    out["braking_ticks"] = int((t["braking"] > 0.5).sum())
+    out["recording"] = (run["summary"] or {}).get("recording")
+    return out
+
+
+def format_summary(s: dict) -> str:
+    md = s["metadata"]
+    lines = [f"recording: {s['ticks']} ticks, {s['duration_s']:.3f} s; mode {md.get('mode', '?')}, plant "
+             f"{md.get('plant', '?')}"]
+    for g in s["goals"]:
+        tc = f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged"
+        lines.append(f"goal {g['goal_id']} at {g['start_s']:.3f} s ({', '.join('%.3f' % v for v in g['position'])}): "
+                     f"{tc}; final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
+    for key, label in (("rtt_us", "robot round trip"), ("solve_us", "solver solve time")):
+        r = s[key]
+        lines.append(f"{label}: " + (f"p50 {r['p50']:.0f} us, p99 {r['p99']:.0f} us, max {r['max']:.0f} us "
+                                      f"({r['count']} commands)" if r["count"] else "none recorded"))
+    lines.append(f"deadline misses: {s['deadline_misses']} of {s['ticks']} ticks; braking ticks: "
+                 f"{s['braking_ticks']}")
+    if s["recording"]:
+        lines.append(f"rows written {s['recording']['rows_written']}, dropped {s['recording']['rows_dropped']}")
+    return "\n".join(lines)
+
+
+def plot(run: dict, out: Path) -> list[Path]:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise SimppiError("simppi-report needs matplotlib: pip install -e '.[plot]'") from exc
+    t = run["ticks"]
+    ts = t["t_s"]
+    starts = [ts[a] for a, _ in goal_segments(t)][1:]
+    files = []
+
+    def save(fig, name):
+        path = out / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    ax[0].semilogy(ts, np.maximum(t["pos_err_m"], 1e-7))
+    ax[0].set_ylabel("position error [m]")
+    ax[1].semilogy(ts, np.maximum(t["ori_err_rad"], 1e-7))
+    ax[1].set_ylabel("orientation error [rad]")
+    ax[1].set_xlabel("time [s]")
+    for a, limit in zip(ax, BAND, strict=True):
+        a.axhline(limit, color="gray", lw=0.8, ls="--")
+        for s in starts:
+            a.axvline(s, color="k", lw=0.6, alpha=0.5)
+    save(fig, "errors.png")
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
+    ax[0].plot(ts, t["dt2_s"] * 1e3)
+    ax[0].set_ylabel("dt2 [ms]")
+    ax[1].plot(ts, t["horizon_s"])
+    ax[1].set_ylabel("horizon t_K [s]")
+    ax[1].set_xlabel("time [s]")
+    save(fig, "horizon.png")
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    for a, key, label in ((ax[0], "rtt_us", "robot round trip [us]"), (ax[1], "solve_us", "solve time [us]")):
+        v = t[key][np.isfinite(t[key])]
+        if len(v):
+            a.hist(v, bins=60)
+            a.axvline(np.percentile(v, 99), color="r", lw=0.8, label="p99")
+            a.legend()
+        a.set_xlabel(label)
+        a.set_ylabel("commands")
+    save(fig, "latency.png")
+
+    fig, ax = plt.subplots(figsize=(8, 3))
+    bin_s = 0.1
+    edges = np.arange(ts[0], ts[-1] + bin_s, bin_s) if len(ts) else np.array([0.0, bin_s])
+    missed = t["on_time"] < 0.5
+    counts, _ = np.histogram(ts[missed], bins=edges)
+    ax.step(edges[:-1], counts, where="post", label="deadline misses per 100 ms")
+    braking, _ = np.histogram(ts[t["braking"] > 0.5], bins=edges)
+    ax.step(edges[:-1], braking, where="post", label="braking ticks per 100 ms")
+    ax.set_xlabel("time [s]")
+    ax.legend()
+    save(fig, "misses.png")
+    return files
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="simppi-report", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", metavar="RUN", help="a recording written with --record (.mcap)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: RUN without .mcap, + _report)")
+    args = p.parse_args(argv)
+    run_path = Path(args.run)
+    if not run_path.is_file():
+        raise ConfigError("RUN", args.run, "an existing .mcap file written with --record")
+    out = Path(args.out) if args.out else run_path.with_name(run_path.stem + "_report")
+    out.mkdir(parents=True, exist_ok=True)
+    run = read_recording(run_path)
+    if not len(run["ticks"]["t_s"]):
+        raise SimppiError(f"{run_path} holds no ticks")
+    text = format_summary(summarize(run))
+    (out / "summary.txt").write_text(text + "\n")
+    files = plot(run, out)
+    print(text)
+    print(f"wrote {out / 'summary.txt'}, " + ", ".join(str(f) for f in files))
+    return 0
+
+
+def entry() -> None:
+    from shared.cli import run_main
+
+    sys.exit(run_main(main))
+
+
+if __name__ == "__main__":
+    entry()
