@@ -57,6 +57,13 @@ def main(argv: list[str] | None = None) -> int:
                               "robot.start_q": args.start_q, "robot.deadline_us": args.deadline_us})
     schedule = schedule_from_args(args)
 
+    curve = None
+    if cfg.robot.curve_secret_key:  # a bad key file fails here, before anything moves
+        from shared.protocol import load_public_key, load_secret_key
+
+        curve = (load_secret_key(cfg.robot.curve_secret_key, "robot.curve_secret_key"),
+                 load_public_key(cfg.robot.curve_server_key, "robot.curve_server_key"))
+
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop
     from robot_side.plants.mujoco_plant import MujocoPlant
@@ -64,12 +71,18 @@ def main(argv: list[str] | None = None) -> int:
 
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
     plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
-    link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes)
+    link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve)
     loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace))
     signal.signal(signal.SIGINT, lambda *_: loop.stop())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop())
     try:
         summary = loop.run(args.duration)
+    except BaseException:  # the loop has braked to rest; keep its summary and trace, then fail loudly
+        if loop.counters.ticks:
+            write_json(args.json, loop.summary())
+            if args.trace:
+                np.savez_compressed(args.trace, **loop.trace)
+        raise
     finally:
         link.close()
     write_json(args.json, summary)
@@ -79,8 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; rtt p50 "
           f"{r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max {r['rtt_us']['max']:.0f} us; "
           f"deadline misses {r['deadline_misses']} (longest run {r['max_consecutive_misses']}), late commands "
-          f"{r['late_commands']}, overruns {r['tick_overruns']}, brakes {r['brake_events']}, rejected "
-          f"{r['rejected']}", flush=True)
+          f"{r['late_commands']}, overruns {r['tick_overruns']}, brakes {r['brake_events']} (watchdog "
+          f"{r['watchdog_ms']:g} ms), solver restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
+    sc = r["safety"]
+    print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, torque clamps "
+          f"{sc['torque_clamps']}, rate limited {sc['rate_limited']}, non-finite {sc['non_finite']}; dropped: "
+          f"duplicate {r['duplicate_commands']}, foreign run {r['foreign_run_commands']}, old solver "
+          f"{r['old_solver_commands']}, stale {r['stale_commands']}, future {r['future_commands']}", flush=True)
     for i, g in enumerate(summary["goals"]):
         t = g["convergence_time_s"]
         print(f"  goal {i}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "")

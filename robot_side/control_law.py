@@ -82,11 +82,13 @@ class ControlLaw:
         accel = self.law.kp * (q_d - q) + self.law.kv * (dq_d - dq)
         return self.dynamics.inverse_dynamics(q, dq, accel)
 
-    def brake_torque(self, q: np.ndarray, dq: np.ndarray, q_hold: np.ndarray | None) -> np.ndarray:
+    def brake_accel(self, q: np.ndarray, dq: np.ndarray, q_hold: np.ndarray | None) -> np.ndarray:
         """Joint damping to rest (acceleration -kd dq), then a PD hold on ``q_hold`` once given."""
         b = self.brake
         if q_hold is None:
-            accel = -b.kd * dq
-        else:
-            accel = b.hold_kp * (q_hold - q) - b.hold_kv * dq
-        return self.dynamics.inverse_dynamics(q, dq, accel)
+            return -b.kd * dq
+        return b.hold_kp * (q_hold - q) - b.hold_kv * dq
+
+    def brake_torque(self, q: np.ndarray, dq: np.ndarray, q_hold: np.ndarray | None) -> np.ndarray:
+        """The torque of :meth:`brake_accel` (gravity included)."""
+        return self.dynamics.inverse_dynamics(q, dq, self.brake_accel(q, dq, q_hold))

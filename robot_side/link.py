@@ -2,6 +2,10 @@
 
 The robot never blocks on the network past its deadline: sends are non-blocking (a full or unconnected queue
 counts as a failed send), and waiting uses ``select`` on the socket's file descriptor for sub-millisecond timeouts.
+
+With CURVE keys (``robot.curve_secret_key``, ``robot.curve_server_key``) the link is authenticated and encrypted:
+the handshake succeeds only with the solver holding the secret of the given server key, so the robot talks to its
+own solver only (and that solver accepts this robot only if its public key is listed there).
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ from typing import NamedTuple
 
 import zmq
 
-from shared.protocol import CommandMsg, RejectCounter, StateMsg, decode, encode_state
+from shared.protocol import CommandMsg, CurveKeys, RejectCounter, StateMsg, decode, encode_state
 
 
 class Collected(NamedTuple):
@@ -25,9 +29,16 @@ class Collected(NamedTuple):
 class SolverLink:
     """DEALER socket connected to the solver's ROUTER."""
 
-    def __init__(self, endpoint: str, max_bytes: int = 1024, context: zmq.Context | None = None) -> None:
+    def __init__(self, endpoint: str, max_bytes: int = 1024, context: zmq.Context | None = None,
+                 curve: tuple[CurveKeys, bytes] | None = None) -> None:
+        """``curve``: (this robot's key pair, the solver's public key), or None for plain TCP."""
         self.context = context or zmq.Context.instance()
         self.socket = self.context.socket(zmq.DEALER)
+        if curve is not None:
+            keys, server_public = curve
+            self.socket.curve_secretkey = keys.secret
+            self.socket.curve_publickey = keys.public
+            self.socket.curve_serverkey = server_public
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.IMMEDIATE, 1)  # queue nothing for a solver that is not connected
         self.socket.setsockopt(zmq.SNDHWM, 8)

@@ -6,18 +6,33 @@ Two clocks:
   before, then spin); the tick waits for its command until ``deadline_us`` after its start. Jitter (start later
   than scheduled) and overruns (tick work past its period) are counted.
 * ``lockstep``: the plant advances only when that tick's command has arrived, so a run is deterministic on any
-  CPU; a command later than ``lockstep_timeout_s`` aborts the run.
+  CPU. Simulated time does not pass while a tick waits, so the wait may be long: up to ``lockstep_timeout_s`` of
+  wall clock, after which the tick counts as a miss (``lockstep_timeouts``) and the run goes on. Once the watchdog
+  brakes, each tick waits only one period of wall clock for its command (the loop is then paced like realtime),
+  so a dead solver never hangs the robot: it brakes within ``watchdog_ms`` of simulated time, comes to rest and
+  holds; the first valid command brings back the full wait.
 
 A tick whose own command misses its deadline is a deadline miss: the acceleration in use stays, or is replaced by
-a late command for an earlier state that arrived meanwhile (no older than ``max_command_age_ticks``). After
-``brake_after_misses`` consecutive ticks without any new command the arm brakes (joint damping to rest, then a hold)
-until ``resume_after_commands`` ticks in a row bring new commands.
+a late command for an earlier state that arrived meanwhile (no older than ``max_command_age_ticks``).
+
+The watchdog (README "Safety"): when no valid new command (on time or late) came for ``watchdog_ms`` of loop time,
+the arm brakes (joint damping to rest, then a hold), until ``resume_after_commands`` valid commands arrive with no
+watchdog-length gap between them. Whatever the solver sends, every torque goes through the robot's own envelope
+(robot_side/safety.py: acceleration clamp, joint position/velocity guard, finite check, torque-rate limit and
+clamp). On an exception inside the loop, or a stop signal, the arm brakes to rest (at most ``safety.exit_brake_s``)
+before the loop returns or re-raises.
+
+Commands are checked against the run: one answering another run's state (``foreign_run``), one from a solver
+process older than the newest seen (``old_solver``), a duplicate, one out of order or too old (``stale``) or for a
+seq not yet sent (``future``) is dropped and counted. A new solver process (another ``solver_run``) is counted as a
+solver restart and served without a restart of the robot.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,12 +40,13 @@ import numpy as np
 from robot_side.control_law import ControlLaw
 from robot_side.link import SolverLink
 from robot_side.plants.base import Plant
+from robot_side.safety import SafetyEnvelope
 from robot_side.tracking import ConvergenceTracker, FrameKinematics, pose_errors
 from shared.config import Config
 from shared.errors import SimppiError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import GoalSchedule
-from shared.protocol import CommandMsg, StateMsg
+from shared.protocol import CommandMsg, StateMsg, new_run_id
 from shared.robot_model import RobotModel
 from shared.stats import LatencyStats, RunLength
 
@@ -38,7 +54,7 @@ log = logging.getLogger(__name__)
 
 
 class SolverTimeout(SimppiError):
-    """The solver did not answer in time where the loop cannot go on without it (startup, lockstep)."""
+    """The solver did not answer in time where the loop cannot go on without it (startup)."""
 
 
 @dataclass
@@ -51,10 +67,16 @@ class LoopCounters:
     late_commands: int = 0  # commands for an earlier state, adopted when they arrived
     stale_commands: int = 0  # commands older than max_command_age_ticks, or already superseded: dropped
     future_commands: int = 0  # commands for a seq not yet sent: dropped
+    duplicate_commands: int = 0  # a second command for a seq already accepted: dropped
+    foreign_run_commands: int = 0  # answers to another robot run's state: dropped
+    old_solver_commands: int = 0  # from a solver process older than the newest one seen: dropped
+    solver_restarts: int = 0  # a command from a new solver process (solver_run changed)
+    lockstep_timeouts: int = 0  # lockstep ticks that waited lockstep_timeout_s in vain
     tick_overruns: int = 0
-    brake_events: int = 0
+    brake_events: int = 0  # watchdog (or non-finite torque) brakes
     brake_ticks: int = 0
-    torque_clamps: int = 0  # ticks on which some joint torque hit its limit
+    resumes: int = 0
+    exit_brake_ticks: int = 0  # ticks braking to rest after an exception or a stop signal
     joint_limit_violations: int = 0  # ticks with some joint outside its position limit
     ticks_without_command: RunLength = field(default_factory=RunLength)
 
@@ -84,7 +106,6 @@ class RobotLoop:
         self._ddq_seq = -1  # seq of the command in use
         self._braking = False
         self._hold_q: np.ndarray | None = None
-        self._fresh_in_row = 0
         self._stop = False
         self.duration_s = 0.0
         self.min_manipulability = float("inf")
@@ -92,22 +113,51 @@ class RobotLoop:
         self.max_contacts = 0
         self._contact_count = getattr(plant, "contact_count", None)
         self._trace_on = trace
+        self._trace_len = 0
         self.trace: dict[str, np.ndarray] = {}
         self._cmd_horizon = (float("nan"), float("nan"))  # (dt2, t_K) of the command in use
+        self.safety = SafetyEnvelope(model, cfg.safety, self.rc.period_s, dynamics=self.law.dynamics)
+        self.run_id = new_run_id()  # this run's id on every state: answers to another run are told apart
+        self.watchdog_ticks = max(1, int(round(self.rc.watchdog_ms * 1e-3 / self.rc.period_s)))
+        self._since_command = 0  # ticks since the last valid new command
+        self._streak = 0  # valid new commands since the last watchdog-length gap
+        self._accepted = np.full(256, -1, dtype=np.int64)  # accepted seqs by seq % 256, to spot duplicates
+        self._solver_run: int | None = None
+        self._old_solver_runs: deque[int] = deque(maxlen=16)
+        self._tau_d = np.zeros(plant.dof)  # for the trace
+        self.exit_brake: dict | None = None
 
     # -- commands -------------------------------------------------------------------------------------------------
 
     def _on_receive(self, seq_now: int):
         max_age = self.rc.max_command_age_ticks
+        c = self.counters
 
         def accept(cmd: CommandMsg, t_recv_ns: int) -> bool:
+            if cmd.run != self.run_id:
+                c.foreign_run_commands += 1
+                return False
+            if cmd.solver_run != self._solver_run:
+                if cmd.solver_run in self._old_solver_runs:
+                    c.old_solver_commands += 1
+                    return False
+                if self._solver_run is not None:
+                    c.solver_restarts += 1
+                    self._old_solver_runs.append(self._solver_run)
+                    log.warning("a new solver process answers (solver restart #%d)", c.solver_restarts)
+                self._solver_run = cmd.solver_run
             if cmd.seq > seq_now:
-                self.counters.future_commands += 1
+                c.future_commands += 1
+                return False
+            slot = cmd.seq % len(self._accepted)
+            if self._accepted[slot] == cmd.seq:
+                c.duplicate_commands += 1
                 return False
             self.rtt.record_us((t_recv_ns - self._send_ns[cmd.seq % len(self._send_ns)]) / 1e3)
-            if cmd.seq <= self._ddq_seq or cmd.seq < seq_now - max_age:
-                self.counters.stale_commands += 1
+            if cmd.seq < self._ddq_seq or cmd.seq < seq_now - max_age:
+                c.stale_commands += 1
                 return False
+            self._accepted[slot] = cmd.seq
             return True
 
         return accept
@@ -127,7 +177,7 @@ class RobotLoop:
         t = time.monotonic_ns()
         self._send_ns[seq % len(self._send_ns)] = t
         return StateMsg(seq=seq, t_send_ns=t, q=q, dq=dq, goal_pos=self.schedule.positions[goal],
-                        goal_quat=self.schedule.quaternions[goal], goal_id=goal)
+                        goal_quat=self.schedule.quaternions[goal], goal_id=goal, run=self.run_id)
 
     def _track(self, k: int, t_s: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, goal: int,
                on_time: bool) -> None:
@@ -142,10 +192,11 @@ class RobotLoop:
         if contacts:
             self.contact_ticks += 1
             self.max_contacts = max(self.max_contacts, contacts)
-        if self._trace_on:
+        if self._trace_on and k < self._trace_len:
             tr = self.trace
             tr["t_s"][k] = t_s
             tr["q"][k], tr["dq"][k], tr["ddq_ref"][k], tr["tau"][k] = q, dq, self._ddq, tau
+            tr["tau_d"][k] = self.safety.last_tau_d
             tr["pos"][k], tr["rot"][k] = pos, rot
             tr["goal"][k], tr["pos_err"][k], tr["ori_err"][k] = goal, pos_err, ori_err
             tr["manipulability"][k], tr["contacts"][k] = mani, contacts
@@ -154,40 +205,85 @@ class RobotLoop:
 
     def _allocate_trace(self, n: int) -> None:
         dof = self.plant.dof
-        shapes = {"t_s": (), "q": (dof,), "dq": (dof,), "ddq_ref": (dof,), "tau": (dof,), "pos": (3,),
+        shapes = {"t_s": (), "q": (dof,), "dq": (dof,), "ddq_ref": (dof,), "tau": (dof,), "tau_d": (dof,), "pos": (3,),
                   "rot": (3, 3), "goal": (), "pos_err": (), "ori_err": (), "manipulability": (), "contacts": (),
                   "braking": (), "on_time": (), "dt2_s": (), "horizon_s": ()}
         ints = {"goal", "contacts", "braking", "on_time"}
         self.trace = {k: np.zeros((n, *v), dtype=np.int32 if k in ints else np.float64) for k, v in shapes.items()}
+        self._trace_len = n
+
+    def _start_brake(self, why: str) -> None:
+        self._braking = True
+        self._hold_q = None
+        self._streak = 0
+        self.counters.brake_events += 1
+        log.warning("%s: braking", why)
+
+    def _brake_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Damping to rest, then a hold; the acceleration through the joint guard (gravity included)."""
+        if self._hold_q is None and np.max(np.abs(dq)) < self.cfg.brake.rest_speed:
+            self._hold_q = q.copy()
+        accel = self.safety.reference(q, dq, self.law.brake_accel(q, dq, self._hold_q))
+        return self.law.dynamics.inverse_dynamics(q, dq, accel)
 
     def _control(self, q: np.ndarray, dq: np.ndarray, fresh: bool) -> np.ndarray:
+        """The torque of this tick: watchdog, then the law (or the brake), then the safety envelope."""
         c, rc = self.counters, self.rc
         if fresh:
             c.ticks_without_command.clear()
-            self._fresh_in_row += 1
+            self._since_command = 0
+            self._streak += 1
         else:
             c.ticks_without_command.hit()
-            self._fresh_in_row = 0
-        if not self._braking and c.ticks_without_command.current >= rc.brake_after_misses:
-            self._braking = True
-            self._hold_q = None
-            c.brake_events += 1
-            log.warning("no command for %d ticks: braking", c.ticks_without_command.current)
-        elif self._braking and self._fresh_in_row >= rc.resume_after_commands:
+            self._since_command += 1
+        if self._since_command >= self.watchdog_ticks:  # the watchdog: no valid command for watchdog_ms
+            self._streak = 0
+            if not self._braking:
+                self._start_brake(f"no valid command for {self._since_command} ticks (robot.watchdog_ms = "
+                                  f"{rc.watchdog_ms})")
+        elif self._braking and self._streak >= rc.resume_after_commands:
             self._braking = False
             self.law.reset(q, dq)
+            c.resumes += 1
             log.info("commands are back: resuming")
         if self._braking:
             c.brake_ticks += 1
-            if self._hold_q is None and np.max(np.abs(dq)) < self.cfg.brake.rest_speed:
-                self._hold_q = q.copy()
-            tau = self.law.brake_torque(q, dq, self._hold_q)
+            tau = self._brake_torque(q, dq)
         else:
-            tau = self.law.torque(q, dq, self._ddq)
-        if np.any(np.abs(tau) > self.tau_max):
-            c.torque_clamps += 1
-            tau = np.clip(tau, -self.tau_max, self.tau_max)
+            tau = self.law.torque(q, dq, self.safety.reference(q, dq, self._ddq))
+        tau, finite = self.safety.torque(q, tau)
+        if not finite and not self._braking:
+            self._start_brake("non-finite torque")
         return tau
+
+    def _brake_to_rest(self, k: int, realtime: bool, why: str) -> int:
+        """Brake to rest without the solver, for at most safety.exit_brake_s; returns the next tick index."""
+        rc, c = self.rc, self.counters
+        period_ns = int(round(rc.period_s * 1e9))
+        n = int(round(self.cfg.safety.exit_brake_s / rc.period_s))
+        log.warning("%s: braking to rest before exit", why)
+        self._braking, self._hold_q = True, None
+        at_rest = False
+        t_next = time.monotonic_ns()
+        q, dq, _ = self.plant.read()
+        for _ in range(n):
+            if np.max(np.abs(dq)) < self.cfg.brake.rest_speed:
+                at_rest = True
+                break
+            if realtime:
+                t_next += period_ns
+                _sleep_until(t_next, int(rc.spin_us * 1e3))
+            tau, _ = self.safety.torque(q, self._brake_torque(q, dq))
+            self.plant.apply(tau)
+            c.ticks += 1
+            c.brake_ticks += 1
+            c.exit_brake_ticks += 1
+            self._track(k, k * rc.period_s, q, dq, tau, self.schedule.index_at(k * rc.period_s), False)
+            k += 1
+            q, dq, _ = self.plant.read()
+        self.exit_brake = {"reason": why, "ticks": c.exit_brake_ticks, "at_rest": at_rest,
+                           "final_max_speed_rad_s": float(np.max(np.abs(dq)))}
+        return k
 
     # -- the loop -------------------------------------------------------------------------------------------------
 
@@ -209,21 +305,28 @@ class RobotLoop:
         return got.on_time
 
     def run(self, duration_s: float) -> dict:
-        """Run for ``duration_s`` of plant time (realtime: also wall time); returns the summary."""
+        """Run for ``duration_s`` of plant time (realtime: also wall time); returns the summary.
+
+        On an exception inside the loop the arm brakes to rest first, then the exception is re-raised (the summary
+        stays available from :meth:`summary`)."""
         rc, c = self.rc, self.counters
         period_ns = int(round(rc.period_s * 1e9))
         n_ticks = int(round(duration_s / rc.period_s))
         if self._trace_on:
-            self._allocate_trace(n_ticks)
+            self._allocate_trace(n_ticks + int(round(self.cfg.safety.exit_brake_s / rc.period_s)))
         self.plant.reset(np.asarray(rc.start_q))
         q, dq, t_s = self.plant.read()
         self.law.reset(q, dq)
+        self.safety.reset()
         self._adopt(self._first_command(q, dq))
+        log.info("first command received: running (run id %x, watchdog %d ticks)", self.run_id, self.watchdog_ticks)
         realtime = rc.mode == "realtime"
         deadline_ns = int(rc.deadline_us * 1e3)
         spin_ns = int(rc.spin_us * 1e3)
+        lockstep_ns = int(rc.lockstep_timeout_s * 1e9)
         t0 = time.monotonic_ns()
         wall0 = t0
+        k = 0
         try:
             for k in range(n_ticks):
                 if self._stop:
@@ -241,12 +344,14 @@ class RobotLoop:
                     self.link.send(self._state(k, q, dq, goal))
                     if realtime:
                         got = self.link.collect(k, scheduled + deadline_ns, self._on_receive(k))
-                    else:
-                        got = self.link.collect(k, time.monotonic_ns() + int(rc.lockstep_timeout_s * 1e9),
-                                                self._on_receive(k))
-                        if got.on_time is None:
-                            raise SolverTimeout(f"lockstep: no command for tick {k} within "
-                                                f"{rc.lockstep_timeout_s} s (robot.lockstep_timeout_s)")
+                    else:  # lockstep: the full wait, or one period once the watchdog brakes (see the docstring)
+                        wait_ns = period_ns if self._braking else lockstep_ns
+                        got = self.link.collect(k, time.monotonic_ns() + wait_ns, self._on_receive(k))
+                        if got.on_time is None and not self._braking:
+                            c.lockstep_timeouts += 1
+                            if c.lockstep_timeouts <= 5 or c.lockstep_timeouts % 1000 == 0:
+                                log.warning("lockstep: no command for tick %d within %s s (robot.lockstep_timeout_s)"
+                                            ", #%d", k, rc.lockstep_timeout_s, c.lockstep_timeouts)
                     if got.on_time is not None:
                         self._adopt(got.on_time)
                         c.on_time_commands += 1
@@ -267,16 +372,31 @@ class RobotLoop:
                 self._track(k, k * rc.period_s, q, dq, tau, goal, on_time)  # after the torque is out
                 if realtime and time.monotonic_ns() > scheduled + period_ns:
                     c.tick_overruns += 1
-        except SolverTimeout as exc:
-            self.aborted = str(exc)
-            log.error("%s", exc)
-        self.duration_s = c.ticks * rc.period_s
-        self.trace = {k: v[:c.ticks] for k, v in self.trace.items()}
-        self.wall_s = (time.monotonic_ns() - wall0) / 1e9
+            else:
+                k = n_ticks
+        except BaseException as exc:  # brake first, whatever went wrong, then let it propagate
+            self.aborted = f"exception: {type(exc).__name__}: {exc}"
+            log.error("exception in the control loop (%s): braking to rest", self.aborted)
+            try:
+                self._brake_to_rest(c.ticks, realtime, "exception")
+            except Exception:
+                log.exception("braking after the exception failed too")
+            self._finish(wall0)
+            raise
+        if self._stop:
+            self._brake_to_rest(k, realtime, "stop signal")
+        self._finish(wall0)
         return self.summary()
+
+    def _finish(self, wall0: int) -> None:
+        self.duration_s = self.counters.ticks * self.rc.period_s
+        if self._trace_on:
+            self.trace = {k: v[:min(self.counters.ticks, self._trace_len)] for k, v in self.trace.items()}
+        self.wall_s = (time.monotonic_ns() - wall0) / 1e9
 
     def summary(self) -> dict:
         c = self.counters
+        sc = self.safety.counters
         return {
             "mode": self.rc.mode,
             "duration_s": round(self.duration_s, 6),
@@ -284,19 +404,31 @@ class RobotLoop:
             "robot": {
                 "ticks": c.ticks,
                 "wall_s": round(getattr(self, "wall_s", 0.0), 3),
+                "run_id": self.run_id,
                 "rtt_us": self.rtt.summary(),
+                "received": self.link.received,
                 "on_time_commands": c.on_time_commands,
                 "deadline_misses": c.misses.total,
                 "max_consecutive_misses": c.misses.longest,
                 "late_commands": c.late_commands,
                 "stale_commands": c.stale_commands,
                 "future_commands": c.future_commands,
+                "duplicate_commands": c.duplicate_commands,
+                "foreign_run_commands": c.foreign_run_commands,
+                "old_solver_commands": c.old_solver_commands,
+                "solver_restarts": c.solver_restarts,
+                "lockstep_timeouts": c.lockstep_timeouts,
                 "max_ticks_without_command": c.ticks_without_command.longest,
                 "tick_overruns": c.tick_overruns,
                 "jitter_us": self.jitter.summary(),
+                "watchdog_ms": self.rc.watchdog_ms,
+                "watchdog_ticks": self.watchdog_ticks,
                 "brake_events": c.brake_events,
                 "brake_ticks": c.brake_ticks,
-                "torque_clamps": c.torque_clamps,
+                "resumes": c.resumes,
+                "torque_clamps": sc.torque_clamps,
+                "safety": sc.as_dict(),
+                "exit_brake": self.exit_brake,
                 "send_failed": self.link.send_failed,
                 "rejected": self.link.rejects.total,
                 "rejected_by_reason": self.link.rejects.summary()["by_reason"],

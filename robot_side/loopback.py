@@ -2,6 +2,13 @@
 
 Used by ``scripts/loopback_sim.py`` and ``simppi-scenario``. The solver binds ``tcp://127.0.0.1:*`` (a free port)
 and reports its endpoint once its kernels are ready; the robot then connects to it.
+
+The watchdog and the CPU: ``robot.watchdog_ms`` defaults to 5 ms, right for a solver that answers within the tick.
+A solve on Warp's CPU device takes about 5-8 ms here, so in realtime the robot sees a new command only every ~6
+ticks and a 5 ms watchdog would brake between any two. When the solver reports device ``cpu``, the mode is
+realtime and the configuration leaves ``robot.watchdog_ms`` at its default, the robot gets
+``robot.watchdog_ms = CPU_WATCHDOG_MS`` (20 ms: the 20 ticks the loop braked after before the watchdog existed),
+and the choice is printed. Lockstep needs nothing: every tick waits for its own command.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+CPU_WATCHDOG_MS = 20.0
 
 
 @dataclass
@@ -49,7 +57,23 @@ def _common_flags(o: LoopbackOptions) -> list[str]:
     return flags
 
 
-def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str]:
+def robot_watchdog_flags(o: LoopbackOptions, solver_device: str) -> list[str]:
+    """The robot's extra ``--set`` for a realtime run with a CPU solver (module docstring); [] otherwise."""
+    from shared.config import RobotConfig, load_config
+
+    if o.mode != "realtime" or solver_device != "cpu":
+        return []
+    if any(text.partition("=")[0].strip() == "robot.watchdog_ms" for text in o.overrides):
+        return []
+    if load_config(o.config, o.overrides).robot.watchdog_ms != RobotConfig.watchdog_ms:
+        return []
+    if not o.quiet:
+        print(f"loopback: solver on the CPU in realtime: robot.watchdog_ms = {CPU_WATCHDOG_MS:g} (default 5 ms is "
+              "for a solver that answers within the tick)", flush=True)
+    return ["--set", f"robot.watchdog_ms={CPU_WATCHDOG_MS}"]
+
+
+def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str, str]:
     cmd = [sys.executable, "-m", "solver_side.cli", "--endpoint", o.endpoint, "--device", o.device,
            "--json", json_path] + _common_flags(o)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True, env=child_env(), cwd=ROOT)
@@ -61,7 +85,8 @@ def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen,
             break
         lines.append(line)
         if "ready on " in line:
-            return proc, line.split("ready on ", 1)[1].split()[0]
+            device = line.split("(device ", 1)[1].split(",")[0] if "(device " in line else "?"
+            return proc, line.split("ready on ", 1)[1].split()[0], device
     proc.kill()
     raise RuntimeError("the solver did not become ready:\n" + "".join(lines[-20:]))
 
@@ -70,10 +95,11 @@ def run_loopback(o: LoopbackOptions) -> dict:
     """Run one loopback simulation; returns the merged summary (robot part + "solver" + "robot_exit_code")."""
     with tempfile.TemporaryDirectory(prefix="simppi-") as tmp:
         solver_json, robot_json = f"{tmp}/solver.json", f"{tmp}/robot.json"
-        solver, endpoint = _start_solver(o, solver_json)
+        solver, endpoint, device = _start_solver(o, solver_json)
         try:
             cmd = [sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", o.mode,
                    "--duration", str(o.duration_s), "--json", robot_json] + _common_flags(o)
+            cmd += robot_watchdog_flags(o, device)
             if o.goal:
                 cmd += ["--goal", *map(str, o.goal)]
             if o.goals_file:
@@ -117,7 +143,11 @@ def format_summary(s: dict) -> str:
     lines.append(f"robot : rtt p50 {rtt['p50']:.0f} us, p99 {rtt['p99']:.0f} us, max {rtt['max']:.0f} us; deadline "
                  f"misses {r['deadline_misses']} of {r['ticks']} ticks (longest run {r['max_consecutive_misses']}); "
                  f"late commands used {r['late_commands']}; overruns {r['tick_overruns']}; brakes "
-                 f"{r['brake_events']}; rejected {r['rejected']}")
+                 f"{r['brake_events']} (watchdog {r.get('watchdog_ms', 0):g} ms); rejected {r['rejected']}")
+    if "safety" in r:
+        sc = r["safety"]
+        lines.append(f"safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, torque clamps "
+                     f"{sc['torque_clamps']}, rate limited {sc['rate_limited']}, non-finite {sc['non_finite']}")
     if sv:
         solve = sv["solve_us"]
         lines.append(f"solver: {sv['device']}, {sv['solves']} solves, solve p50 {solve['p50']:.0f} us, p99 "

@@ -11,8 +11,10 @@ Layout (TOML tables)::
     [horizon]          dynamic time horizon (eq. 26-27)
     [cost.tracking]    eq. 28          [cost.damping]  eq. 29       [cost.limits]  eq. 31-33
     [cost.self_collision] eq. 34       [cost.manipulability] eq. 35  [cost.centering] eq. 36-37
-    [server]           solver side: endpoint, device, budget
-    [robot]            robot side: loop mode, deadlines, brake
+    [server]           solver side: endpoint, device, budget, CURVE keys, fault injection (tests)
+    [robot]            robot side: loop mode, deadlines, watchdog, CURVE keys
+    [brake]            braking to rest and holding
+    [safety]           the robot's own envelope: torque clamp and rate limit, joint position/velocity guard
     [law]              control law eq. 39-40
     [plant]            the simulated plant's joint dynamics
 
@@ -304,10 +306,29 @@ class ServerConfig:
     device: str = "auto"  # "auto" (cuda:0 if present, else cpu), "cpu" or "cuda:N"
     budget_us: float = 1000.0  # a solve longer than this is counted as over budget [us]
     max_message_bytes: int = 1024  # larger messages are rejected unread
+    # ZeroMQ CURVE (README "Authenticated link"): the solver's secret key file (simppi-keygen writes NAME.key and
+    # NAME.key_secret) and a directory of the robot public keys (*.key) it accepts. Both "" = plain TCP.
+    curve_secret_key: str = ""
+    curve_authorized_keys: str = ""
+    # Fault injection, for tests only: drop the reply to every n-th solve; hold the reply to every m-th solve
+    # back by inject_delay_ms; at most inject_max_faults of each (0 = no limit). 0 = off.
+    inject_drop_every: int = 0
+    inject_delay_every: int = 0
+    inject_delay_ms: float = 0.0
+    inject_max_faults: int = 0
 
     def __post_init__(self) -> None:
         s = "server"
         _check_endpoint(s, self.endpoint, wildcard_port=True)
+        _check_key_pair(s, "curve_secret_key", self.curve_secret_key, "curve_authorized_keys",
+                        self.curve_authorized_keys)
+        _check_number(s, "inject_drop_every", self.inject_drop_every, 0, integer=True)
+        _check_number(s, "inject_delay_every", self.inject_delay_every, 0, integer=True)
+        _check_number(s, "inject_delay_ms", self.inject_delay_ms, 0.0, 60_000.0)
+        _check_number(s, "inject_max_faults", self.inject_max_faults, 0, integer=True)
+        if self.inject_delay_every and not self.inject_delay_ms > 0:
+            raise ConfigError("server.inject_delay_ms", self.inject_delay_ms,
+                              "a delay > 0 [ms] when server.inject_delay_every is set")
         if not isinstance(self.device, str) or not (
             self.device in ("auto", "cpu", "cuda")
             or (self.device.startswith("cuda:") and self.device[5:].isdigit())
@@ -315,6 +336,17 @@ class ServerConfig:
             raise ConfigError("server.device", self.device, "'auto', 'cpu', 'cuda' or 'cuda:N'")
         _check_number(s, "budget_us", self.budget_us, 0.0, lo_open=True)
         _check_number(s, "max_message_bytes", self.max_message_bytes, 64, 1 << 20, integer=True)
+
+
+def _check_key_pair(section: str, name_a: str, a: Any, name_b: str, b: Any) -> None:
+    """Two CURVE settings that must both be set (paths) or both be empty."""
+    for name, value in ((name_a, a), (name_b, b)):
+        if not isinstance(value, str):
+            raise ConfigError(f"{section}.{name}", value, "a path, or \"\" for no CURVE")
+    if bool(a) != bool(b):
+        empty, given = (name_a, name_b) if not a else (name_b, name_a)
+        raise ConfigError(f"{section}.{empty}", "", f"a path as well, since {section}.{given} is set (CURVE needs "
+                                                    "both), or both \"\"")
 
 
 def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False) -> None:
@@ -342,24 +374,34 @@ class RobotConfig:
     mode: str = "realtime"  # "realtime" (wall clock) or "lockstep" (sim time advances when the command arrives)
     period_s: float = 0.001  # control period [s]
     deadline_us: float = 700.0  # a tick waits this long after its start for its command [us]
-    # Brake after this many consecutive ticks without any usable new command (on time or late).
-    brake_after_misses: int = 20
+    # Watchdog: brake when no valid new command (on time or late) came for this long [ms] of loop time (ticks of
+    # period_s: wall time in realtime, simulated time in lockstep). 5 ms suits a solver that answers within the
+    # tick (GPU); a CPU solve takes several ms, so a realtime run with a CPU solver needs about 20 ms
+    # (scripts/loopback_sim.py picks it; README "Safety").
+    watchdog_ms: float = 5.0
     # A command for a state older than this many ticks is discarded, not applied.
     max_command_age_ticks: int = 10
-    # Fresh (on-time) commands needed in a row to leave the brake.
+    # Valid new commands needed, with no watchdog-length gap between them, to leave the brake.
     resume_after_commands: int = 1
     startup_timeout_s: float = 120.0  # wait this long for the solver's first answer
-    lockstep_timeout_s: float = 30.0  # in lockstep, give up when one command takes longer than this
+    # Lockstep: a tick waits this long [s] of wall clock for its own command, then counts as a miss (simulated
+    # time does not pass while it waits). Once the watchdog brakes, ticks wait one period each (paced), so a dead
+    # solver never hangs the robot; any valid command brings the full wait back.
+    lockstep_timeout_s: float = 30.0
     spin_us: float = 150.0  # realtime: sleep until this long before the next tick, then spin
     start_q: tuple[float, ...] = READY_Q  # start configuration [rad]
+    # ZeroMQ CURVE: the robot's secret key file and the solver's public key file (both "" = plain TCP).
+    curve_secret_key: str = ""
+    curve_server_key: str = ""
 
     def __post_init__(self) -> None:
         s = "robot"
         _check_endpoint(s, self.endpoint)
+        _check_key_pair(s, "curve_secret_key", self.curve_secret_key, "curve_server_key", self.curve_server_key)
+        _check_number(s, "watchdog_ms", self.watchdog_ms, self.period_s * 1e3, 10_000.0)
         _check_choice(s, "mode", self.mode, ("realtime", "lockstep"))
         _check_number(s, "period_s", self.period_s, 1e-4, 0.1)
         _check_number(s, "deadline_us", self.deadline_us, 0.0, self.period_s * 1e6, lo_open=True)
-        _check_number(s, "brake_after_misses", self.brake_after_misses, 1, integer=True)
         _check_number(s, "max_command_age_ticks", self.max_command_age_ticks, 0, integer=True)
         _check_number(s, "resume_after_commands", self.resume_after_commands, 1, integer=True)
         _check_number(s, "startup_timeout_s", self.startup_timeout_s, 0.0, lo_open=True)
@@ -405,6 +447,34 @@ class BrakeConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """The robot's own envelope (robot_side/safety.py), applied on every tick whatever the solver sent.
+
+    FR3 facts (../shared/facts/FR3.md): tau_max 87/12 Nm, dtau/dt <= 1000 Nm/s = 1 Nm per 1 ms tick (libfranka),
+    ddq_max 10 rad/s^2, dq_max 2.62-5.26 rad/s.
+    """
+
+    torque_rate_nm: float = 1.0  # max change of the commanded torque (gravity excluded) per tick [Nm]
+    ddq_max: float = 10.0  # |reference acceleration| clamp per joint [rad/s^2] (FR3 ddq_max)
+    dq_fraction: float = 0.95  # joint speeds are kept below this fraction of the FR3 dq_max
+    guard_margin_rad: float = 0.01  # the guard stops each joint this far inside its position limit [rad]
+    guard_decel: float = 8.0  # the deceleration the guard plans with when it stops a joint [rad/s^2]
+    # Reaction time the guard allows for (the torque-rate limit ramps a braking torque in over some ticks) [s].
+    guard_lag_s: float = 0.02
+    exit_brake_s: float = 5.0  # on an exception or a stop signal, brake to rest for at most this long [s]
+
+    def __post_init__(self) -> None:
+        s = "safety"
+        _check_number(s, "torque_rate_nm", self.torque_rate_nm, 0.0, 87.0, lo_open=True)
+        _check_number(s, "ddq_max", self.ddq_max, 0.0, 1000.0, lo_open=True)
+        _check_number(s, "dq_fraction", self.dq_fraction, 0.0, 1.0, lo_open=True)
+        _check_number(s, "guard_margin_rad", self.guard_margin_rad, 0.0, 0.5)
+        _check_number(s, "guard_decel", self.guard_decel, 0.0, self.ddq_max, lo_open=True)
+        _check_number(s, "guard_lag_s", self.guard_lag_s, 0.0, 1.0)
+        _check_number(s, "exit_brake_s", self.exit_brake_s, 0.0, 60.0)
+
+
+@dataclass(frozen=True)
 class PlantConfig:
     """Joint dynamics of the simulated plant (not of the controller's model)."""
 
@@ -429,6 +499,7 @@ class Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
     law: LawConfig = field(default_factory=LawConfig)
     brake: BrakeConfig = field(default_factory=BrakeConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
 
 

@@ -4,18 +4,22 @@ Two messages cross the link:
 
 * ``state`` (robot -> solver), once per control tick::
 
-    {"type": "state", "version": 1, "seq": int, "t_send_ns": int,
-     "q": [7 x float], "dq": [7 x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int}
+    {"type": "state", "version": 2, "seq": int, "t_send_ns": int,
+     "q": [7 x float], "dq": [7 x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int,
+     "run": int}
 
   ``t_send_ns`` is the robot's monotonic clock; ``goal_quat`` is (w, x, y, z), unit length within 1e-3.
+  ``run`` is a random id the robot draws at start: a state of an earlier run is told apart from the current one.
 
 * ``command`` (solver -> robot), the answer to one state::
 
-    {"type": "command", "version": 1, "seq": int, "ddq": [7 x float], "t_recv_ns": int, "t_send_ns": int,
-     "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int}
+    {"type": "command", "version": 2, "seq": int, "ddq": [7 x float], "t_recv_ns": int, "t_send_ns": int,
+     "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int, "solver_run": int}
 
-  ``seq`` is the answered state's; the two times are the solver's monotonic clock; ``status`` holds
-  :class:`Status` flags.
+  ``seq`` and ``run`` are the answered state's; the two times are the solver's monotonic clock; ``status`` holds
+  :class:`Status` flags; ``solver_run`` is the solver process's own random id (a restarted solver has a new one).
+
+Version 2 added the run ids (version 1 had none). Run ids are integers in [0, 2^63).
 
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
 :class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it.
@@ -26,13 +30,16 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import secrets
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 
-PROTOCOL_VERSION = 1
+from shared.errors import ConfigError
+
+PROTOCOL_VERSION = 2
 DEFAULT_MAX_BYTES = 1024  # size cap of one message; both messages encode to about 300 bytes
 DOF = 7
 QUAT_NORM_TOLERANCE = 1e-3
@@ -65,6 +72,11 @@ class Reject(enum.Enum):
     BAD_QUATERNION = "bad_quaternion"
 
 
+def new_run_id() -> int:
+    """A random run id in [0, 2^63) (``run`` / ``solver_run``)."""
+    return secrets.randbits(63)
+
+
 def _readonly(values: Any, n: int) -> np.ndarray:
     a = np.array(values, dtype=np.float64).reshape(n)
     a.setflags(write=False)
@@ -82,6 +94,7 @@ class StateMsg:
     goal_pos: np.ndarray  # [m], base frame
     goal_quat: np.ndarray  # (w, x, y, z), unit
     goal_id: int
+    run: int = 0  # the robot run's id
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q", _readonly(self.q, DOF))
@@ -102,6 +115,8 @@ class CommandMsg:
     horizon_s: float  # predicted time span t_K
     dt2_s: float  # eq. 27
     status: int  # Status flags
+    run: int = 0  # the answered state's run id
+    solver_run: int = 0  # the answering solver process's id
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ddq", _readonly(self.ddq, DOF))
@@ -116,9 +131,10 @@ class Decoded(NamedTuple):
 
 
 _STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q": DOF, "dq": DOF, "goal_pos": 3,
-                 "goal_quat": 4, "goal_id": int}
+                 "goal_quat": 4, "goal_id": int, "run": int}
 _COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": DOF, "t_recv_ns": int, "t_send_ns": int,
-                   "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int}
+                   "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int,
+                   "solver_run": int}
 _FIELDS = {"state": _STATE_FIELDS, "command": _COMMAND_FIELDS}
 _INT_MAX = 2**63 - 1
 
@@ -127,7 +143,7 @@ def encode_state(msg: StateMsg) -> bytes:
     return msgpack.packb({
         "type": "state", "version": PROTOCOL_VERSION, "seq": msg.seq, "t_send_ns": msg.t_send_ns,
         "q": msg.q.tolist(), "dq": msg.dq.tolist(), "goal_pos": msg.goal_pos.tolist(),
-        "goal_quat": msg.goal_quat.tolist(), "goal_id": msg.goal_id,
+        "goal_quat": msg.goal_quat.tolist(), "goal_id": msg.goal_id, "run": msg.run,
     })
 
 
@@ -136,6 +152,7 @@ def encode_command(msg: CommandMsg) -> bytes:
         "type": "command", "version": PROTOCOL_VERSION, "seq": msg.seq, "ddq": msg.ddq.tolist(),
         "t_recv_ns": msg.t_recv_ns, "t_send_ns": msg.t_send_ns, "solve_us": float(msg.solve_us),
         "horizon_s": float(msg.horizon_s), "dt2_s": float(msg.dt2_s), "status": int(msg.status),
+        "run": int(msg.run), "solver_run": int(msg.solver_run),
     })
 
 
@@ -233,3 +250,66 @@ class RejectCounter:
 
     def summary(self) -> dict[str, Any]:
         return {"total": self.total, "by_reason": {k: v for k, v in self.counts.items() if v}}
+
+
+# -- authentication and encryption: ZeroMQ CURVE ----------------------------------------------------------------
+#
+# The solver's ROUTER is a CURVE server with its own key pair; a ZAP handler accepts only the robot public keys
+# found in one directory. The robot's DEALER is a CURVE client with its own key pair and the solver's public key,
+# so it talks to that solver only. Key files are ZeroMQ's certificate format (NAME.key public, NAME.key_secret
+# both), written by ``simppi-keygen``.
+
+
+class CurveKeys(NamedTuple):
+    """A CURVE key pair (Z85 text, 40 bytes each)."""
+
+    public: bytes
+    secret: bytes
+
+
+def _require_curve(field_name: str, path: str) -> None:
+    import zmq
+
+    if not zmq.has("curve"):
+        raise ConfigError(field_name, path, "no CURVE key: this libzmq was built without CURVE (libsodium)")
+
+
+def load_secret_key(path: str, field_name: str) -> CurveKeys:
+    """The key pair in a ``.key_secret`` file; ConfigError naming ``field_name`` if it is missing or bad."""
+    import zmq.auth
+
+    _require_curve(field_name, path)
+    try:
+        public, secret = zmq.auth.load_certificate(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(field_name, path, f"a CURVE secret key file written by simppi-keygen ({exc})") from None
+    if secret is None:
+        raise ConfigError(field_name, path, "a CURVE *secret* key file (NAME.key_secret), not a public one")
+    return CurveKeys(public, secret)
+
+
+def load_public_key(path: str, field_name: str) -> bytes:
+    """The public key in a ``.key`` (or ``.key_secret``) file; ConfigError naming ``field_name`` if bad."""
+    import zmq.auth
+
+    _require_curve(field_name, path)
+    try:
+        public, _ = zmq.auth.load_certificate(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(field_name, path, f"a CURVE public key file written by simppi-keygen ({exc})") from None
+    return public
+
+
+def generate_key_pair(directory: str, name: str) -> tuple[str, str]:
+    """Write ``directory/name.key`` (public) and ``directory/name.key_secret``; returns both paths."""
+    import os
+
+    import zmq.auth
+
+    _require_curve("--name", name)
+    if not name or os.sep in name or name.startswith("."):
+        raise ConfigError("--name", name, "a plain file name such as 'solver' or 'robot1'")
+    os.makedirs(directory, exist_ok=True)
+    public, secret = zmq.auth.create_certificates(directory, name)
+    os.chmod(secret, 0o600)
+    return public, secret

@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"simppi-solver: ready on {server.endpoint} (device {device}, N={cfg.mppi.samples}, "
-          f"K={cfg.mppi.steps})", flush=True)
+          f"K={cfg.mppi.steps}, CURVE {'on' if server.auth is not None else 'off'})", flush=True)
     try:
         server.serve()
     finally:
@@ -67,7 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
               f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; stale dropped {summary['stale_dropped']}, "
               f"rejected {summary['rejected']}, over budget {summary['over_budget']}, "
-              f"send failed {summary['send_failed']}", flush=True)
+              f"send failed {summary['send_failed']}; sessions {summary['sessions']}, dropped old run "
+              f"{summary['old_run_dropped']} duplicate {summary['duplicate_dropped']} out of order "
+              f"{summary['out_of_order_dropped']}; injected drops {summary['injected_drops']} delays "
+              f"{summary['injected_delays']}", flush=True)
     return 0
 
 

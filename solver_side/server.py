@@ -2,22 +2,37 @@
 
 A ROUTER survives a lost or late reply (no REQ/REP lockstep to break). Each turn of the loop drains every queued
 message, validates each, keeps the newest valid state and counts the older ones as stale drops, solves it and
-replies to its sender. A state from a new robot session (another socket identity, or a seq that goes back), or
-one whose seq jumped by more than ``mppi.warm_start_max_gap`` ticks, resets the warm start.
+replies to its sender.
+
+Sessions are robot runs (the state's ``run`` id). A state of a new run resets the warm start and retires the
+previous run: later states of a retired run (a robot that was restarted, or a delayed packet of it) are dropped
+and counted (``old_run``), as are states whose seq is not newer than the last one served in the current run
+(``duplicate``, ``out_of_order``). A seq that jumped by more than ``mppi.warm_start_max_gap`` ticks also resets the
+warm start. Every reply carries this process's own ``solver_run`` id, so the robot can tell a restarted solver.
+
+With ``server.curve_secret_key`` and ``server.curve_authorized_keys`` the socket is a ZeroMQ CURVE server and a ZAP
+handler (pyzmq's ThreadAuthenticator) lets only the listed robot public keys connect: an unknown client never gets
+a connection, so its states are never read and it gets no commands.
+
+``server.inject_*`` drop or delay replies on purpose, for the fault tests; both are counted in the summary.
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
 import time
+from collections import deque
 from typing import TextIO
 
 import zmq
 
 from shared.config import Config
+from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
-from shared.protocol import CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command
+from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
+                             load_public_key, load_secret_key, new_run_id)
 from shared.stats import LatencyStats
 from solver_side.planner import Planner
 
@@ -38,6 +53,7 @@ class SolverServer:
         self.socket.setsockopt(zmq.SNDHWM, 64)
         self.socket.setsockopt(zmq.RCVHWM, 1024)
         self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
+        self.auth = self._setup_curve(cfg)
         self.socket.bind(cfg.server.endpoint)
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self.rejects = RejectCounter("solver")
@@ -47,6 +63,18 @@ class SolverServer:
         self.over_budget = 0
         self.send_failed = 0
         self.warm_start_resets = 0
+        self.solver_run = new_run_id()
+        self.sessions = 0  # robot runs served
+        self.old_run_dropped = 0
+        self.duplicate_dropped = 0
+        self.out_of_order_dropped = 0
+        self.replies_sent = 0
+        self.injected_drops = 0
+        self.injected_delays = 0
+        self.delay_overflow = 0
+        self._delayed: list[tuple[int, int, bytes, bytes]] = []  # heap of (due_ns, order, identity, payload)
+        self._run: int | None = None
+        self._retired_runs: deque[int] = deque(maxlen=64)
         self._dump = dump
         self._dump_every = dump_every
         self._peer: bytes | None = None
@@ -58,6 +86,34 @@ class SolverServer:
 
     def close(self) -> None:
         self.socket.close(linger=0)
+        if self.auth is not None:
+            self.auth.stop()
+
+    def _setup_curve(self, cfg: Config):
+        """Make the socket a CURVE server that accepts only the listed robot keys; None without CURVE."""
+        sc = cfg.server
+        if not sc.curve_secret_key:
+            return None
+        import os
+
+        from zmq.auth.thread import ThreadAuthenticator
+
+        keys = load_secret_key(sc.curve_secret_key, "server.curve_secret_key")
+        directory = sc.curve_authorized_keys
+        listed = [f for f in os.listdir(directory) if f.endswith(".key")] if os.path.isdir(directory) else []
+        for name in listed:  # a bad file in the directory fails here, naming it
+            load_public_key(os.path.join(directory, name), "server.curve_authorized_keys")
+        if not listed:
+            raise ConfigError("server.curve_authorized_keys", directory,
+                              "a directory holding the robots' public key files (NAME.key)")
+        auth = ThreadAuthenticator(self.context, log=logging.getLogger("simppi.zap"))
+        auth.start()
+        auth.configure_curve(domain="*", location=directory)
+        self.socket.curve_secretkey = keys.secret
+        self.socket.curve_publickey = keys.public
+        self.socket.curve_server = True
+        log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), directory)
+        return auth
 
     def _drain(self) -> tuple[bytes, StateMsg, int] | None:
         """Receive everything queued; return the newest valid state (identity, state, receive time)."""
@@ -76,24 +132,90 @@ class SolverServer:
             if decoded.message is None:
                 self.rejects.add(decoded.reason, decoded.detail)
                 continue
+            state = decoded.message
+            if not self._in_order(state, newest[1] if newest is not None else None):
+                continue
             if newest is not None:
                 self.stale_dropped += 1
-            newest = (identity, decoded.message, t_recv)
+            newest = (identity, state, t_recv)
+
+    def _in_order(self, state: StateMsg, newest: StateMsg | None) -> bool:
+        """False (and counted) for a state of a retired run, or one not newer than its run's last state."""
+        if state.run in self._retired_runs:
+            self.old_run_dropped += 1
+            return False
+        last = newest.seq if newest is not None and newest.run == state.run else (
+            self._last_seq if state.run == self._run else -1)
+        if state.seq == last:
+            self.duplicate_dropped += 1
+            return False
+        if state.seq < last:
+            self.out_of_order_dropped += 1
+            return False
+        return True
 
     def _warm_start(self, identity: bytes, state: StateMsg, t_recv: int) -> int:
-        """Reset the warm start on a new session or after a gap; returns the status flag it set."""
-        new_session = identity != self._peer or state.seq <= self._last_seq
+        """Start a session on a new run, reset the warm start on it or after a gap; returns the status flag."""
+        new_session = state.run != self._run
+        if new_session:
+            if self._run is not None:
+                self._retired_runs.append(self._run)
+            self.sessions += 1
+            log.info("serving robot run %x (session %d)", state.run, self.sessions)
         reset = new_session or state.seq - self._last_seq > self.cfg.mppi.warm_start_max_gap
-        self._peer, self._last_seq = identity, state.seq
+        self._peer, self._run, self._last_seq = identity, state.run, state.seq
         if reset:
             self.planner.reset()
             self.warm_start_resets += 1
             return Status.WARM_START_RESET
         return Status.OK
 
+    def _send(self, identity: bytes, payload: bytes, seq: int) -> None:
+        try:
+            self.socket.send_multipart([identity, payload], zmq.NOBLOCK)
+            self.replies_sent += 1
+        except (zmq.Again, zmq.ZMQError) as exc:  # peer gone (ROUTER_MANDATORY) or its queue is full
+            self.send_failed += 1
+            if self.send_failed <= 5 or self.send_failed % 1000 == 0:
+                log.warning("reply for seq %d not sent (%s), #%d", seq, exc, self.send_failed)
+
+    def _reply(self, identity: bytes, payload: bytes, seq: int) -> None:
+        """Send, unless the fault injection drops or delays this reply (``server.inject_*``)."""
+        sc = self.cfg.server
+        cap = sc.inject_max_faults or None
+        if sc.inject_drop_every and self.solves % sc.inject_drop_every == 0 and (
+                cap is None or self.injected_drops < cap):
+            self.injected_drops += 1
+            log.info("fault injection: reply for seq %d dropped (#%d)", seq, self.injected_drops)
+            return
+        if sc.inject_delay_every and self.solves % sc.inject_delay_every == 0 and (
+                cap is None or self.injected_delays < cap):
+            if len(self._delayed) >= 64:  # bounded: past that, the reply goes out at once
+                self.delay_overflow += 1
+            else:
+                self.injected_delays += 1
+                due = time.monotonic_ns() + int(sc.inject_delay_ms * 1e6)
+                heapq.heappush(self._delayed, (due, self.injected_delays, identity, payload))
+                log.info("fault injection: reply for seq %d delayed %s ms (#%d)", seq, sc.inject_delay_ms,
+                         self.injected_delays)
+                return
+        self._send(identity, payload, seq)
+
+    def _flush_delayed(self) -> int:
+        """Send the delayed replies now due; returns ms until the next one is due (or -1 if none is held)."""
+        now = time.monotonic_ns()
+        while self._delayed and self._delayed[0][0] <= now:
+            _, _, identity, payload = heapq.heappop(self._delayed)
+            self._send(identity, payload, -1)
+        return -1 if not self._delayed else max(0, (self._delayed[0][0] - now) // 1_000_000)
+
     def serve_once(self, timeout_ms: int = 100) -> bool:
         """Wait up to ``timeout_ms`` for states; solve and answer the newest. True if one was solved."""
+        next_due = self._flush_delayed()
+        if next_due >= 0:
+            timeout_ms = min(timeout_ms, next_due)
         if not self.socket.poll(timeout_ms, zmq.POLLIN):
+            self._flush_delayed()
             return False
         got = self._drain()
         if got is None:
@@ -111,15 +233,11 @@ class SolverServer:
         if not result.finite:
             status |= Status.NO_FINITE_SAMPLE
         cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
-                         solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status))
+                         solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status),
+                         run=state.run, solver_run=self.solver_run)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
-        try:
-            self.socket.send_multipart([identity, encode_command(cmd)], zmq.NOBLOCK)
-        except (zmq.Again, zmq.ZMQError) as exc:  # peer gone (ROUTER_MANDATORY) or its queue is full
-            self.send_failed += 1
-            if self.send_failed <= 5 or self.send_failed % 1000 == 0:
-                log.warning("reply for seq %d not sent (%s), #%d", state.seq, exc, self.send_failed)
+        self._reply(identity, encode_command(cmd), state.seq)
         return True
 
     def _write_dump(self, cmd: CommandMsg, result) -> None:
@@ -149,4 +267,15 @@ class SolverServer:
             "rejected_by_reason": self.rejects.summary()["by_reason"],
             "send_failed": self.send_failed,
             "warm_start_resets": self.warm_start_resets,
+            "solver_run": self.solver_run,
+            "sessions": self.sessions,
+            "replies_sent": self.replies_sent,
+            "old_run_dropped": self.old_run_dropped,
+            "duplicate_dropped": self.duplicate_dropped,
+            "out_of_order_dropped": self.out_of_order_dropped,
+            "injected_drops": self.injected_drops,
+            "injected_delays": self.injected_delays,
+            "delayed_pending": len(self._delayed),
+            "delay_overflow": self.delay_overflow,
+            "curve": self.auth is not None,
         }

@@ -32,9 +32,9 @@ def server(endpoint, chain):
     srv.context.term()
 
 
-def state(seq: int, q=READY_Q) -> StateMsg:
+def state(seq: int, q=READY_Q, run: int = 0) -> StateMsg:
     return StateMsg(seq=seq, t_send_ns=time.monotonic_ns(), q=q, dq=np.zeros(7), goal_pos=[0.65, 0.1, 0.65],
-                    goal_quat=[0.0, 1.0, 0.0, 0.0], goal_id=0)
+                    goal_quat=[0.0, 1.0, 0.0, 0.0], goal_id=0, run=run)
 
 
 def connected_dealer(endpoint: str, context: zmq.Context) -> zmq.Socket:
@@ -114,28 +114,29 @@ def test_lost_reply_is_counted_and_the_next_client_is_served(server, endpoint):
     serve_until(server, 1)
     assert server.send_failed == 1
     sock = connected_dealer(endpoint, server.context)
-    sock.send(encode_state(state(0)))
+    sock.send(encode_state(state(0, run=1)))  # the next robot is another run
     serve_until(server, 2)
     assert reply(sock).seq == 0
     sock.close()
 
 
 def test_warm_start_resets_on_new_session_seq_going_back_and_gaps(server, endpoint):
-    """A new socket identity, a seq that does not increase, or a jump past warm_start_max_gap resets the warm
-    start (status flag); small gaps (stale drops) do not."""
+    """A new robot run (another run id, here also on another socket), or a jump past warm_start_max_gap resets the
+    warm start (status flag); small gaps (stale drops) do not. (Protocol v2: a seq going back within one run is
+    dropped, see test_faults.py; a robot restart is a new run.)"""
     sock = connected_dealer(endpoint, server.context)
     statuses = []
-    for seq in (0, 1, 3, 2, 100, 151, 201):
-        sock.send(encode_state(state(seq)))
+    for run, seq in ((0, 0), (0, 1), (0, 3), (1, 2), (1, 100), (1, 151), (1, 201)):
+        sock.send(encode_state(state(seq, run=run)))
         serve_until(server, server.solves + 1)
         statuses.append(reply(sock).status)
     other = connected_dealer(endpoint, server.context)
-    other.send(encode_state(state(3)))
+    other.send(encode_state(state(3, run=2)))
     serve_until(server, server.solves + 1)
     statuses.append(reply(other).status)
     reset = [bool(s & Status.WARM_START_RESET) for s in statuses]
     assert reset == [True, False, False, True, True, True, False, True]
-    assert server.warm_start_resets == 5
+    assert server.warm_start_resets == 5 and server.sessions == 3
     sock.close()
     other.close()
 
