@@ -124,7 +124,7 @@ class RobotLoop:
         self._accepted = np.full(256, -1, dtype=np.int64)  # accepted seqs by seq % 256, to spot duplicates
         self._solver_run: int | None = None
         self._old_solver_runs: deque[int] = deque(maxlen=16)
-        self._tau_d = np.zeros(plant.dof)  # for the trace
+        self._applied_tau_d = np.zeros(plant.dof)  # the last tau_d the plant took
         self.exit_brake: dict | None = None
 
     # -- commands -------------------------------------------------------------------------------------------------
@@ -368,6 +368,7 @@ class RobotLoop:
                             fresh = True
                 tau = self._control(q, dq, fresh)
                 self.plant.apply(tau)
+                self._applied_tau_d[:] = self.safety.last_tau_d
                 c.ticks += 1
                 self._track(k, k * rc.period_s, q, dq, tau, goal, on_time)  # after the torque is out
                 if realtime and time.monotonic_ns() > scheduled + period_ns:
@@ -377,6 +378,7 @@ class RobotLoop:
         except BaseException as exc:  # brake first, whatever went wrong, then let it propagate
             self.aborted = f"exception: {type(exc).__name__}: {exc}"
             log.error("exception in the control loop (%s): braking to rest", self.aborted)
+            self.safety.rollback(self._applied_tau_d)
             try:
                 self._brake_to_rest(c.ticks, realtime, "exception")
             except Exception:

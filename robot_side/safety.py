@@ -66,6 +66,10 @@ class SafetyEnvelope:
         """Back to tau_d = 0 (a new motion)."""
         self._tau_d[:] = 0.0
 
+    def rollback(self, tau_d: np.ndarray) -> None:
+        """Rate-limit the next torque from ``tau_d``: the last one the plant did take (after a failed apply)."""
+        self._tau_d[:] = tau_d
+
     @property
     def last_tau_d(self) -> np.ndarray:
         """The last commanded torque without gravity (what a real FR3 would receive) [Nm]."""
@@ -102,9 +106,13 @@ class SafetyEnvelope:
             tau_d = self._tau_d.copy()
         else:
             tau_d = tau - gravity
-        limited = np.clip(tau_d, self._tau_d - rate, self._tau_d + rate)
-        if np.any(limited != tau_d):
+        step = tau_d - self._tau_d
+        largest = float(np.max(np.abs(step)))
+        if largest > rate:  # scale the whole step: the torque (so the acceleration) keeps its direction
+            limited = self._tau_d + step * (rate / largest)
             c.rate_limited += 1
+        else:
+            limited = tau_d
         total = limited + gravity
         clamped = np.clip(total, -self.tau_max, self.tau_max)
         if np.any(clamped != total):

@@ -456,7 +456,9 @@ class SafetyConfig:
 
     torque_rate_nm: float = 1.0  # max change of the commanded torque (gravity excluded) per tick [Nm]
     ddq_max: float = 10.0  # |reference acceleration| clamp per joint [rad/s^2] (FR3 ddq_max)
-    dq_fraction: float = 0.95  # joint speeds are kept below this fraction of the FR3 dq_max
+    # joint speeds are kept below this fraction of the FR3 dq_max (the torque-rate limit lets a joint overshoot its
+    # speed bound by about 6 % under a full-acceleration command: tests/test_safety.py)
+    dq_fraction: float = 0.9
     guard_margin_rad: float = 0.01  # the guard stops each joint this far inside its position limit [rad]
     guard_decel: float = 8.0  # the deceleration the guard plans with when it stops a joint [rad/s^2]
     # Reaction time the guard allows for (the torque-rate limit ramps a braking torque in over some ticks) [s].
