@@ -78,5 +78,29 @@ def entry() -> None:
     sys.exit(run_main(main))
 
 
+def keygen_main(argv: list[str] | None = None) -> int:
+    """``simppi-keygen DIR NAME...``: one CURVE key pair per name (NAME.key public, NAME.key_secret secret)."""
+    p = argparse.ArgumentParser(prog="simppi-keygen", description="Generate ZeroMQ CURVE key pairs for the "
+                                "solver and the robots (README, 'Authenticated link').",
+                                epilog="Example: simppi-keygen keys solver robot1")
+    p.add_argument("directory", help="where to write the key files (created if missing)")
+    p.add_argument("names", nargs="+", metavar="NAME", help="one key pair per name, e.g. solver robot1")
+    args = p.parse_args(argv)
+
+    def run(_argv) -> int:
+        from shared.protocol import generate_key_pair
+
+        for name in args.names:
+            public, secret = generate_key_pair(args.directory, name)
+            print(f"simppi-keygen: {public} (public), {secret} (secret, mode 0600)")
+        return 0
+
+    return run_main(run)
+
+
+def keygen_entry() -> None:
+    sys.exit(keygen_main())
+
+
 if __name__ == "__main__":
     entry()

@@ -53,8 +53,12 @@ class SolverServer:
         self.socket.setsockopt(zmq.SNDHWM, 64)
         self.socket.setsockopt(zmq.RCVHWM, 1024)
         self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
-        self.auth = self._setup_curve(cfg)
-        self.socket.bind(cfg.server.endpoint)
+        try:
+            self.auth = self._setup_curve(cfg)
+            self.socket.bind(cfg.server.endpoint)
+        except BaseException:
+            self.socket.close(linger=0)
+            raise
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self.rejects = RejectCounter("solver")
         self.solve_us = LatencyStats()
