@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import zmq
 
-from shared.protocol import CommandMsg, CurveKeys, RejectCounter, StateMsg, decode, encode_state
+from shared.protocol import CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
 
 
 class Collected(NamedTuple):
@@ -75,10 +75,13 @@ class SolverLink:
         """Yield every valid command now queued; bad ones are counted and dropped."""
         while True:
             try:
-                data = self.socket.recv(zmq.NOBLOCK)
+                frames = self.socket.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
                 return
-            decoded = decode(data, "command", self.max_bytes)
+            if len(frames) != 1:  # a command is one frame; anything else is one rejected message
+                self.rejects.add(Reject.NOT_MSGPACK, f"{len(frames)} frames, expected 1")
+                continue
+            decoded = decode(frames[0], "command", self.max_bytes)
             if decoded.message is None:
                 self.rejects.add(decoded.reason, decoded.detail)
                 continue
