@@ -31,9 +31,9 @@ REST = load_config().brake.rest_speed
 class Proc:
     """A simppi process whose stderr lines are collected in the background (to wait for log lines)."""
 
-    def __init__(self, module: str, *args: str) -> None:
+    def __init__(self, module: str, *args: str, prefix: tuple[str, ...] = ()) -> None:
         self.lines: list[str] = []
-        self.p = subprocess.Popen([sys.executable, "-m", module, *args], env=env(), cwd=ROOT,
+        self.p = subprocess.Popen([*prefix, sys.executable, "-m", module, *args], env=env(), cwd=ROOT,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self._err = threading.Thread(target=self._read, args=(self.p.stderr,), daemon=True)
         self._err.start()
@@ -60,19 +60,21 @@ class Proc:
         return out
 
 
-def start_solver(endpoint: str, json_path: Path, *overrides: str) -> Proc:
+def start_solver(endpoint: str, json_path: Path, *overrides: str, prefix: tuple[str, ...] = ()) -> Proc:
     sets = [x for o in overrides for x in ("--set", o)]
     proc = Proc("solver_side.cli", "--device", "cpu", "--endpoint", endpoint, "--json", str(json_path),
-                "--log-level", "INFO", *sets)
+                "--log-level", "INFO", *sets, prefix=prefix)
     line = proc.p.stdout.readline()
     assert "ready on" in line, line + "".join(proc.lines)
     return proc
 
 
-def start_robot(endpoint: str, tmp: Path, mode: str, duration_s: float, *overrides: str, tag: str = "robot") -> Proc:
+def start_robot(endpoint: str, tmp: Path, mode: str, duration_s: float, *overrides: str, tag: str = "robot",
+                prefix: tuple[str, ...] = ()) -> Proc:
     sets = [x for o in overrides for x in ("--set", o)]
     return Proc("robot_side.cli", "--endpoint", endpoint, "--mode", mode, "--duration", str(duration_s),
-                "--json", str(tmp / f"{tag}.json"), "--trace", str(tmp / f"{tag}.npz"), "--log-level", "INFO", *sets)
+                "--json", str(tmp / f"{tag}.json"), "--trace", str(tmp / f"{tag}.npz"), "--log-level", "INFO", *sets,
+                prefix=prefix)
 
 
 def read(tmp: Path, tag: str) -> tuple[dict, dict]:
