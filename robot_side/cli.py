@@ -101,8 +101,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['old_solver_commands']}, stale {r['stale_commands']}, future {r['future_commands']}", flush=True)
     for i, g in enumerate(summary["goals"]):
         t = g["convergence_time_s"]
-        print(f"  goal {i}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "")
-              + f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad", flush=True)
+        err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
+               if g["final_pos_err_m"] is not None else ", never active")
+        print(f"  goal {i}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "") + err,
+              flush=True)
     if summary["aborted"]:
         print(f"simppi-robot: aborted: {summary['aborted']}", file=sys.stderr)
         return 1
