@@ -266,3 +266,28 @@ def test_duplicate_foreign_future_old_solver_and_garbage_commands_are_dropped_an
     assert n - 1 <= r["future_commands"] <= n and n - 1 <= r["rejected"] <= n
     assert 199 <= r["old_solver_commands"] <= 200 and r["solver_restarts"] == 1
     assert np.all(loop.trace["ddq_ref"] == 0.0)  # none of the 9 rad/s^2 commands was ever used
+
+
+@pytest.mark.parametrize("override, field", [
+    ("robot.watchdog_ms=0.5", "robot.watchdog_ms"),  # below one tick
+    ("safety.torque_rate_nm=0", "safety.torque_rate_nm"),
+    ("safety.guard_decel=20.0", "safety.guard_decel"),  # above safety.ddq_max
+    ("safety.dq_fraction=1.5", "safety.dq_fraction"),
+    ("server.inject_delay_every=3", "server.inject_delay_ms"),
+    ("server.inject_drop_every=-1", "server.inject_drop_every"),
+    ('server.curve_authorized_keys="keys"', "server.curve_secret_key"),
+    ("robot.brake_after_misses=20", "robot.brake_after_misses"),  # replaced by robot.watchdog_ms
+])
+def test_bad_safety_settings_name_their_field(override, field):
+    """Each invalid safety, watchdog, CURVE or fault-injection setting fails with its field named."""
+    from shared.errors import ConfigError
+
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=[override])
+    assert err.value.field == field and "expected" in str(err.value)
+
+
+def test_defaults_follow_the_issue_and_the_fr3_facts():
+    """Watchdog 5 ms; 1 Nm per tick (1000 Nm/s) torque rate; ddq_max 10 rad/s^2 (FR3.md)."""
+    cfg = load_config()
+    assert cfg.robot.watchdog_ms == 5.0 and cfg.safety.torque_rate_nm == 1.0 and cfg.safety.ddq_max == 10.0
