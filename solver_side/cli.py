@@ -56,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"simppi-solver: ready on {server.endpoint} (device {device}, {cfg.mppi.method}, N={cfg.mppi.samples}, "
-          f"K={cfg.mppi.steps}, graph {'on' if planner.uses_graph else 'off'})", flush=True)
+          f"K={cfg.mppi.steps}, graph {'on' if planner.uses_graph else 'off'}, CURVE "
+          f"{'on' if server.auth is not None else 'off'})", flush=True)
     try:
         server.serve()
     finally:
@@ -69,12 +70,39 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
               f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; stale dropped {summary['stale_dropped']}, "
               f"rejected {summary['rejected']}, over budget {summary['over_budget']}, "
-              f"send failed {summary['send_failed']}", flush=True)
+              f"send failed {summary['send_failed']}; sessions {summary['sessions']}, dropped old run "
+              f"{summary['old_run_dropped']} duplicate {summary['duplicate_dropped']} out of order "
+              f"{summary['out_of_order_dropped']}; injected drops {summary['injected_drops']} delays "
+              f"{summary['injected_delays']}", flush=True)
     return 0
 
 
 def entry() -> None:
     sys.exit(run_main(main))
+
+
+def keygen_main(argv: list[str] | None = None) -> int:
+    """``simppi-keygen DIR NAME...``: one CURVE key pair per name (NAME.key public, NAME.key_secret secret)."""
+    p = argparse.ArgumentParser(prog="simppi-keygen", description="Generate ZeroMQ CURVE key pairs for the "
+                                "solver and the robots (README, 'Authenticated link').",
+                                epilog="Example: simppi-keygen keys solver robot1")
+    p.add_argument("directory", help="where to write the key files (created if missing)")
+    p.add_argument("names", nargs="+", metavar="NAME", help="one key pair per name, e.g. solver robot1")
+    args = p.parse_args(argv)
+
+    def run(_argv) -> int:
+        from shared.protocol import generate_key_pair
+
+        for name in args.names:
+            public, secret = generate_key_pair(args.directory, name)
+            print(f"simppi-keygen: {public} (public), {secret} (secret, mode 0600)")
+        return 0
+
+    return run_main(run)
+
+
+def keygen_entry() -> None:
+    sys.exit(keygen_main())
 
 
 if __name__ == "__main__":
