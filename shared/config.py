@@ -33,6 +33,10 @@ from shared.errors import ConfigError
 from shared.robot_model import LIMIT_SETS, READY_Q
 
 NJ = 7  # joints of the FR3
+# model.robot -> its joint count: every per-joint vector (mppi.sigma, mppi.sigma_long, mppi.control_cost,
+# robot.start_q) must have one entry per joint of the chosen robot ("planar2": shared/planar_arm.py, Table II).
+ROBOT_DOF = {"fr3": NJ, "planar2": 2}
+MAX_JOINTS = 8  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
 SAMPLING_METHODS = ("single_instance", "conventional", "spline")
 SPLINE_KNOTS = 2  # knots per rollout of mppi.method = "spline" (paper section IV-C, after ref. [45])
 
@@ -63,11 +67,14 @@ def _range_text(kind: str, lo: float | None, hi: float | None, lo_open: bool) ->
     return f"a finite {kind}"
 
 
-def check_vector(field: str, value: Any, n: int = NJ, lo: float | None = None,
+def check_vector(field: str, value: Any, n: int | None = NJ, lo: float | None = None,
                  lo_open: bool = False) -> tuple[float, ...]:
-    """``value`` as a tuple of ``n`` finite floats (each above ``lo`` if given), else ConfigError for ``field``."""
-    valid = f"a list of {n} finite numbers" + (f" {'>' if lo_open else '>='} {lo}" if lo is not None else "")
-    if not isinstance(value, (list, tuple)) or len(value) != n:
+    """``value`` as a tuple of ``n`` finite floats (each above ``lo`` if given), else ConfigError for ``field``.
+    ``n = None`` takes 1 to MAX_JOINTS entries (a per-joint vector whose length Config checks against the robot)."""
+    count = f"{n}" if n is not None else f"1 to {MAX_JOINTS}"
+    valid = f"a list of {count} finite numbers" + (f" {'>' if lo_open else '>='} {lo}" if lo is not None else "")
+    if not isinstance(value, (list, tuple)) or (
+            len(value) != n if n is not None else not 1 <= len(value) <= MAX_JOINTS):
         raise ConfigError(field, value, valid)
     for v in value:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -77,7 +84,7 @@ def check_vector(field: str, value: Any, n: int = NJ, lo: float | None = None,
     return tuple(float(v) for v in value)
 
 
-def _check_vector(section: str, name: str, value: Any, n: int = NJ, lo: float | None = None,
+def _check_vector(section: str, name: str, value: Any, n: int | None = NJ, lo: float | None = None,
                   lo_open: bool = False) -> tuple[float, ...]:
     return check_vector(f"{section}.{name}", value, n, lo, lo_open)
 
@@ -101,10 +108,18 @@ def _check_bool(section: str, name: str, value: Any) -> None:
 class ModelConfig:
     """The robot model both sides use."""
 
+    # "fr3", or "planar2": the 2-DoF planar arm of the paper's Table II (shared/planar_arm.py; its frame is "tip"
+    # and shared.planar_arm.planar_config gives a complete configuration for it)
+    robot: str = "fr3"
     frame: str = "panda_link8"  # controlled frame; the flange by default (NOTES.md), e.g. "panda_hand_tcp"
-    limits: str = "fr3"  # "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0
+    limits: str = "fr3"  # "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0 (FR3 only)
+
+    @property
+    def dof(self) -> int:
+        return ROBOT_DOF[self.robot]
 
     def __post_init__(self) -> None:
+        _check_choice("model", "robot", self.robot, ROBOT_DOF)
         if not isinstance(self.frame, str) or not self.frame:
             raise ConfigError("model.frame", self.frame, "the name of a frame of the FR3 model")
         _check_choice("model", "limits", self.limits, LIMIT_SETS)
@@ -163,12 +178,13 @@ class MPPIConfig:
         _check_number(s, "steps", self.steps, 1, 4096, integer=True)
         _check_number(s, "coarse_steps", self.coarse_steps, 0, self.steps, integer=True)
         _check_number(s, "dt1_s", self.dt1_s, 0.0, 1.0, lo_open=True)
-        object.__setattr__(self, "sigma", _check_vector(s, "sigma", self.sigma, lo=0.0, lo_open=True))
-        object.__setattr__(self, "sigma_long", _check_vector(s, "sigma_long", self.sigma_long, lo=0.0,
+        # per-joint vectors: their length is checked against model.robot by Config
+        object.__setattr__(self, "sigma", _check_vector(s, "sigma", self.sigma, None, lo=0.0, lo_open=True))
+        object.__setattr__(self, "sigma_long", _check_vector(s, "sigma_long", self.sigma_long, None, lo=0.0,
                                                              lo_open=True))
         _check_number(s, "temperature", self.temperature, 0.0, lo_open=True)
         _check_number(s, "exploration", self.exploration, 0.0, lo_open=True)
-        object.__setattr__(self, "control_cost", _check_vector(s, "control_cost", self.control_cost, lo=0.0))
+        object.__setattr__(self, "control_cost", _check_vector(s, "control_cost", self.control_cost, None, lo=0.0))
         _check_number(s, "discount", self.discount, 0.0, 1.0, lo_open=True)
         _check_number(s, "ddq_max", self.ddq_max, 0.0, lo_open=True)
         _check_number(s, "seed", self.seed, 0, 2**31 - 1, integer=True)
@@ -211,19 +227,22 @@ class TrackingCost:
 
     enabled: bool = True
     # "eq28": the paper's cost (L1 errors of eq. 26, piecewise in e_pos); "eq43": STORM's pose cost
-    # w_pos ||p_goal - p||^2 + w_ori ||I - R_goal^T R||_F^2 (section IV-D, for the comparisons)
+    # w_pos ||p_goal - p||^2 + w_ori ||I - R_goal^T R||_F^2 (section IV-D, for the comparisons); "eq41": the
+    # planar arm's quadratic position cost of Table II, Q1 = w_pos at every step (eq. 41) plus Q2 = w_terminal at
+    # the last (eq. 42), no orientation term (eq. 41's u^T R u is mppi.control_cost through eq. 24)
     form: str = "eq28"
     w_pos: float = 300.0  # weight of e_pos (L1 position error [m])
     w_ori: float = 10.0  # weight of e_ori (sum of |R_goal - R| entries)
     rho_goal: float = 20.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
     b1_m: float = 0.01  # inner bound on e_pos [m]
     b2_m: float = 0.1  # outer bound on e_pos [m]
+    w_terminal: float = 0.0  # Q2 of eq. 42 [1/m^2] (form "eq41" only)
 
     def __post_init__(self) -> None:
         s = "cost.tracking"
         _check_bool(s, "enabled", self.enabled)
-        _check_choice(s, "form", self.form, ("eq28", "eq43"))
-        for name in ("w_pos", "w_ori", "rho_goal"):
+        _check_choice(s, "form", self.form, ("eq28", "eq43", "eq41"))
+        for name in ("w_pos", "w_ori", "rho_goal", "w_terminal"):
             _check_number(s, name, getattr(self, name), 0.0)
         _check_number(s, "b1_m", self.b1_m, 0.0)
         _check_number(s, "b2_m", self.b2_m, self.b1_m)
@@ -398,7 +417,7 @@ class RobotConfig:
         _check_number(s, "startup_timeout_s", self.startup_timeout_s, 0.0, lo_open=True)
         _check_number(s, "lockstep_timeout_s", self.lockstep_timeout_s, 0.0, lo_open=True)
         _check_number(s, "spin_us", self.spin_us, 0.0, self.period_s * 1e6)
-        object.__setattr__(self, "start_q", _check_vector(s, "start_q", self.start_q))
+        object.__setattr__(self, "start_q", _check_vector(s, "start_q", self.start_q, None))  # length: Config
 
 
 @dataclass(frozen=True)
@@ -463,6 +482,15 @@ class Config:
     law: LawConfig = field(default_factory=LawConfig)
     brake: BrakeConfig = field(default_factory=BrakeConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+
+    def __post_init__(self) -> None:
+        dof = self.model.dof
+        for section, name in (("mppi", "sigma"), ("mppi", "sigma_long"), ("mppi", "control_cost"),
+                              ("robot", "start_q")):
+            value = getattr(getattr(self, section), name)
+            if len(value) != dof:
+                raise ConfigError(f"{section}.{name}", value, f"a list of {dof} finite numbers, one per joint of "
+                                  f"model.robot = {self.model.robot!r}")
 
 
 # ----------------------------------------------------------------------------------------------------------------

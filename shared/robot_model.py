@@ -329,34 +329,37 @@ class RobotModel:
 
     def kinematic_chain(self) -> KinematicChain:
         """The solver's chain, read from the Pinocchio model (never retyped)."""
-        model = self.pinocchio_model()
-        rots, poss, axes = [], [], []
-        for j in range(1, model.njoints):
-            short = model.joints[j].shortname().removeprefix("JointModel")
-            if short in _AXES:
-                axis = np.array(_AXES[short])
-            elif short == "RevoluteUnaligned":
-                axis = np.asarray(model.joints[j].extract().axis, dtype=np.float64)
-            else:
-                raise ModelError(f"joint {model.names[j]} is {short}: the solver handles revolute joints only")
-            placement = model.jointPlacements[j]
-            rots.append(np.array(placement.rotation))
-            poss.append(np.array(placement.translation))
-            axes.append(axis / np.linalg.norm(axis))
-        frame = model.frames[self.frame_id()]
-        if frame.parentJoint != model.njoints - 1:
-            raise ModelError(f"frame {self.frame!r} is not attached past the last joint")
-        lim = self.limits
-        return KinematicChain(
-            placement_rot=np.array(rots),
-            placement_pos_m=np.array(poss),
-            axis=np.array(axes),
-            tip_rot=np.array(frame.placement.rotation),
-            tip_pos_m=np.array(frame.placement.translation),
-            lower_rad=lim.lower_rad.copy(),
-            upper_rad=lim.upper_rad.copy(),
-            dq_max_rad_s=lim.dq_max_rad_s.copy(),
-        )
+        return chain_from_pinocchio(self.pinocchio_model(), self.frame, self.limits)
+
+
+def chain_from_pinocchio(model, frame: str, limits: JointLimits) -> KinematicChain:
+    """The solver's chain of a Pinocchio model of revolute joints, ending at ``frame`` (used by every robot)."""
+    rots, poss, axes = [], [], []
+    for j in range(1, model.njoints):
+        short = model.joints[j].shortname().removeprefix("JointModel")
+        if short in _AXES:
+            axis = np.array(_AXES[short])
+        elif short == "RevoluteUnaligned":
+            axis = np.asarray(model.joints[j].extract().axis, dtype=np.float64)
+        else:
+            raise ModelError(f"joint {model.names[j]} is {short}: the solver handles revolute joints only")
+        placement = model.jointPlacements[j]
+        rots.append(np.array(placement.rotation))
+        poss.append(np.array(placement.translation))
+        axes.append(axis / np.linalg.norm(axis))
+    placement = model.frames[model.getFrameId(frame)]
+    if placement.parentJoint != model.njoints - 1:
+        raise ModelError(f"frame {frame!r} is not attached past the last joint")
+    return KinematicChain(
+        placement_rot=np.array(rots),
+        placement_pos_m=np.array(poss),
+        axis=np.array(axes),
+        tip_rot=np.array(placement.placement.rotation),
+        tip_pos_m=np.array(placement.placement.translation),
+        lower_rad=limits.lower_rad.copy(),
+        upper_rad=limits.upper_rad.copy(),
+        dq_max_rad_s=limits.dq_max_rad_s.copy(),
+    )
 
 
 @functools.cache
