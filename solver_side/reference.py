@@ -193,6 +193,18 @@ def storm_tracking_cost(rot: np.ndarray, pos: np.ndarray, goal_rot: np.ndarray, 
     return c.w_pos * ((goal_pos - pos) ** 2).sum(axis=-1) + c.w_ori * ((np.eye(3) - r_err) ** 2).sum(axis=(-2, -1))
 
 
+def quadratic_tracking_cost(pos: np.ndarray, goal_pos: np.ndarray, cfg: Config) -> np.ndarray:
+    """Eq. 41-42 (the planar arm's cost, Table II), (N, K): Q1 ||x_k - x_ref||^2 at every step, plus
+    Q2 ||x_K - x_ref||^2 at the last; Q1 = w_pos, Q2 = w_terminal."""
+    c = cfg.cost.tracking
+    if not c.enabled:
+        return np.zeros(pos.shape[:-1])
+    sq = ((pos - goal_pos) ** 2).sum(axis=-1)
+    cost = c.w_pos * sq
+    cost[..., -1] += c.w_terminal * sq[..., -1]
+    return cost
+
+
 def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config) -> np.ndarray:
     """Eq. 29: rho_v * sum_i |dtheta_i| once the measured e_cur <= b3, else 0."""
     c = cfg.cost.damping
@@ -265,6 +277,8 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     e_pos, e_ori = pose_errors(rot, pos, goal_rot, goal_pos)
     if cfg.cost.tracking.form == "eq43":
         tracking = storm_tracking_cost(rot, pos, goal_rot, goal_pos, cfg)
+    elif cfg.cost.tracking.form == "eq41":
+        tracking = quadratic_tracking_cost(pos, goal_pos, cfg)
     else:
         tracking = tracking_cost(e_pos, e_ori, cfg)
     lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)

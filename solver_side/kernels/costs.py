@@ -21,7 +21,7 @@ TERM_SELF_COLLISION = wp.constant(4)
 TERM_MANIPULABILITY = wp.constant(5)
 TERM_CENTERING = wp.constant(6)
 N_TERMS = 7
-TRACKING_FORMS = ("eq28", "eq43")  # cost.tracking.form, in CostParams.tracking_form's order
+TRACKING_FORMS = ("eq28", "eq43", "eq41")  # cost.tracking.form, in CostParams.tracking_form's order
 
 
 @wp.struct
@@ -29,7 +29,8 @@ class CostParams:
     """Weights and thresholds of every term (constant for a run)."""
 
     tracking_on: int
-    tracking_form: int  # 0: eq. 28, 1: eq. 43 (STORM's pose cost)
+    tracking_form: int  # 0: eq. 28, 1: eq. 43 (STORM's pose cost), 2: eq. 41-42 (the planar arm's, Table II)
+    w_terminal: wp.float64  # Q2 of eq. 42
     w_pos: wp.float64
     w_ori: wp.float64
     rho_goal: wp.float64
@@ -51,6 +52,7 @@ class CostParams:
     w_cen: wp.float64
     discount: wp.float64
     fine_steps: int  # K1
+    steps: int  # K
     fine_stride: int
 
 
@@ -59,6 +61,7 @@ def make_cost_params(cfg: Config) -> CostParams:
     p = CostParams()
     p.tracking_on = int(c.tracking.enabled)
     p.tracking_form = TRACKING_FORMS.index(c.tracking.form)
+    p.w_terminal = c.tracking.w_terminal
     p.w_pos = c.tracking.w_pos
     p.w_ori = c.tracking.w_ori
     p.rho_goal = c.tracking.rho_goal
@@ -80,6 +83,7 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.w_cen = c.centering.w
     p.discount = cfg.mppi.discount
     p.fine_steps = cfg.mppi.fine_steps
+    p.steps = cfg.mppi.steps
     p.fine_stride = c.fine_stride
     return p
 
@@ -105,9 +109,13 @@ def orientation_error_entrywise(rot: wp.mat33d, goal_rot: wp.mat33d) -> wp.float
 def tracking_cost(pos: wp.vec3d, rot: wp.mat33d, goal_pos: wp.vec3d, goal_rot: wp.mat33d,
                   p: CostParams) -> wp.float64:
     """Eq. 28: piecewise in the predicted e_pos (eq. 26's L1 norms), with rho_goal^2 / rho_goal added outside
-    b2 / b1. With tracking_form = 1, eq. 43 instead: w_pos ||p_goal - p||^2 + w_ori ||I - R_goal^T R||_F^2."""
+    b2 / b1. With tracking_form = 1, eq. 43 instead: w_pos ||p_goal - p||^2 + w_ori ||I - R_goal^T R||_F^2; with
+    tracking_form = 2, eq. 41's Q1 ||x_k - x_ref||^2 (Q1 = w_pos; eq. 42's terminal term is terminal_cost)."""
     if p.tracking_on == 0:
         return ZERO
+    if p.tracking_form == 2:
+        d = goal_pos - pos
+        return p.w_pos * wp.dot(d, d)
     if p.tracking_form == 1:
         d = goal_pos - pos
         trace = ZERO  # tr(R_goal^T R) = sum_ij R_goal_ij R_ij; ||I - R_e||_F^2 = 3 - 2 tr(R_e) + tr(R_e^T R_e)
@@ -122,6 +130,15 @@ def tracking_cost(pos: wp.vec3d, rot: wp.mat33d, goal_pos: wp.vec3d, goal_rot: w
     if e_pos > p.b1:
         return p.w_pos * e_pos + p.w_ori * e_ori + p.rho_goal
     return HALF * p.w_pos * e_pos + p.w_ori * e_ori
+
+
+@wp.func
+def terminal_cost(pos: wp.vec3d, goal_pos: wp.vec3d, k: int, p: CostParams) -> wp.float64:
+    """Eq. 42, phi(x) = Q2 ||x_K - x_ref||^2 at the last step (0-based k = K - 1) of tracking_form 2, else 0."""
+    if p.tracking_on == 0 or p.tracking_form != 2 or k != p.steps - 1:
+        return ZERO
+    d = goal_pos - pos
+    return p.w_terminal * wp.dot(d, d)
 
 
 @wp.func

@@ -16,7 +16,7 @@ from solver_side.kernels.costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TE
                                        TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
                                        centering_term, damping_cost, discount_factor, limit_position_cost,
                                        limit_velocity_cost, manipulability_cost, self_collision_cost,
-                                       strided_weight, tracking_cost)
+                                       strided_weight, terminal_cost, tracking_cost)
 from solver_side.kernels.kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from solver_side.kernels.layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
 from solver_side.kernels.manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
@@ -56,7 +56,8 @@ def step_terms(chain: Chain, p: CostParams, theta: vec8d, dtheta: vec8d, goal_po
     rot = rot * chain.tip_rot
     g = discount_factor(p, k + 1)
     out = vec_terms()
-    out[TERM_TRACKING] = g * tracking_cost(pos, rot, goal_pos, goal_rot, p)  # eq. 28 (or eq. 43)
+    # eq. 28 (or eq. 43, or eq. 41 + eq. 42's terminal cost at the last step)
+    out[TERM_TRACKING] = g * (tracking_cost(pos, rot, goal_pos, goal_rot, p) + terminal_cost(pos, goal_pos, k, p))
     out[TERM_DAMPING] = g * damping_cost(abs_dq, e_cur, p)  # eq. 29
     out[TERM_LIMIT_POS] = g * lim_pos  # eq. 32
     out[TERM_LIMIT_VEL] = g * lim_vel  # eq. 33
