@@ -1,0 +1,190 @@
+"""A 2-DoF planar arm (the paper's Table II, section IV-C.1), built once for Pinocchio, MuJoCo and the solver.
+
+Two revolute joints about the base z axis, two uniform rods in the horizontal x-y plane, the controlled frame
+``tip`` at the end of the second rod. The paper gives no dimensions; these are ours: rods of L1 = 0.5 m, 2 kg and
+L2 = 0.4 m, 1 kg. Gravity acts along -z, so it exerts no joint torque. Forward kinematics (closed form, for tests):
+
+    x = L1 cos q1 + L2 cos(q1 + q2),   y = L1 sin q1 + L2 sin(q1 + q2),   z = 0.
+
+:class:`PlanarArm` offers what the closed loop needs of :class:`shared.robot_model.RobotModel` (``dof``,
+``limits``, ``pinocchio_model``, ``frame_id``, ``mujoco_model``, ``kinematic_chain``), so the same MujocoPlant,
+ControlLaw and FrameKinematics drive it. :func:`planar_config` is a complete configuration for it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+
+from shared.config import Config, load_config
+from shared.errors import ModelError
+from shared.robot_model import JointLimits, KinematicChain, _rot_to_quat_wxyz, chain_from_pinocchio
+
+LINK_LENGTHS_M = (0.5, 0.4)
+LINK_MASSES_KG = (2.0, 1.0)
+JOINTS = ("joint1", "joint2")
+FRAME = "tip"
+# Limits (ours): the elbow stops short of folding onto the first rod.
+LOWER_RAD = (-math.pi, -2.8)
+UPPER_RAD = (math.pi, 2.8)
+DQ_MAX_RAD_S = (3.0, 3.0)
+TAU_MAX_NM = (50.0, 30.0)
+START_Q = (0.0, math.pi / 2)  # tip at (0.5, 0.4, 0)
+TABLE2_GOAL = (0.35, 0.55, 0.0)  # 0.21 m from the start, inside the annulus 0.1 m < r < 0.9 m
+
+# Table II's setup: N = 5000, K = 50, P = 2, eq. 41-42 with Q1 = 100, Q2 = 10000, R = 1 (as "section.field=value"
+# overrides: every other cost term off, no discount). The paper gives no time step, rate, sigma or clamp for the
+# arm; ours: the loop and the prediction steps at 10 ms (100 Hz; a 0.5 s horizon: with 1 ms steps the 50 ms
+# horizon makes R = 1 outweigh the tracking cost and the arm oscillates), kv = 1 / dt, sigma = 1 rad/s^2.
+PLANAR_PERIOD_S = 0.01
+PLANAR_DEFAULTS: tuple[str, ...] = (
+    'model.robot="planar2"', f'model.frame="{FRAME}"',
+    "mppi.samples=5000", "mppi.steps=50", "mppi.coarse_steps=0", "mppi.discount=1.0",
+    f"mppi.dt1_s={PLANAR_PERIOD_S!r}", f"robot.period_s={PLANAR_PERIOD_S!r}", f"law.kv={1.0 / PLANAR_PERIOD_S!r}",
+    "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]", "mppi.ddq_max=20.0",
+    'horizon.mode="fixed"', f"horizon.fixed_dt2_s={PLANAR_PERIOD_S!r}",
+    'cost.tracking.form="eq41"', "cost.tracking.w_pos=100.0", "cost.tracking.w_terminal=10000.0",
+    "cost.damping.enabled=false", "cost.limits.enabled=false", "cost.self_collision.enabled=false",
+    "cost.manipulability.enabled=false", "cost.centering.enabled=false",
+    f"robot.start_q=[{START_Q[0]!r}, {START_Q[1]!r}]",
+)
+
+
+def planar_config(overrides: Iterable[str] = ()) -> Config:
+    """The planar arm's configuration: PLANAR_DEFAULTS, then ``overrides`` (``section.field=value``)."""
+    return load_config(overrides=[*PLANAR_DEFAULTS, *overrides])
+
+
+def forward_kinematics_xy(q: np.ndarray) -> np.ndarray:
+    """Closed-form tip position (..., 3) for joint angles q (..., 2) (the module docstring's formula)."""
+    q = np.asarray(q, dtype=np.float64)
+    l1, l2 = LINK_LENGTHS_M
+    a, b = q[..., 0], q[..., 0] + q[..., 1]
+    return np.stack([l1 * np.cos(a) + l2 * np.cos(b), l1 * np.sin(a) + l2 * np.sin(b), np.zeros(a.shape)], axis=-1)
+
+
+def _rod_inertial(link: ET.Element, length: float, mass: float) -> None:
+    """A uniform rod along x from the link origin: com at L/2, I_yy = I_zz = m L^2 / 12 (I_xx small, not 0)."""
+    inertial = ET.SubElement(link, "inertial")
+    ET.SubElement(inertial, "origin", xyz=f"{length / 2!r} 0 0", rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=repr(mass))
+    i_rod = mass * length * length / 12.0
+    ET.SubElement(inertial, "inertia", ixx=repr(1e-4 * mass), ixy="0", ixz="0", iyy=repr(i_rod), iyz="0",
+                  izz=repr(i_rod))
+
+
+@functools.cache
+def planar_urdf() -> str:
+    """URDF text of the arm (with the ``<mujoco>`` compiler element that keeps the fixed ``tip`` link)."""
+    root = ET.Element("robot", name="planar2")
+    ET.SubElement(root, "link", name="base")
+    parent = "base"
+    offset = 0.0
+    for i, name in enumerate(JOINTS):
+        link = ET.SubElement(root, "link", name=f"link{i + 1}")
+        _rod_inertial(link, LINK_LENGTHS_M[i], LINK_MASSES_KG[i])
+        joint = ET.SubElement(root, "joint", name=name, type="revolute")
+        ET.SubElement(joint, "parent", link=parent)
+        ET.SubElement(joint, "child", link=f"link{i + 1}")
+        ET.SubElement(joint, "origin", xyz=f"{offset!r} 0 0", rpy="0 0 0")
+        ET.SubElement(joint, "axis", xyz="0 0 1")
+        ET.SubElement(joint, "limit", lower=repr(LOWER_RAD[i]), upper=repr(UPPER_RAD[i]),
+                      effort=repr(TAU_MAX_NM[i]), velocity=repr(DQ_MAX_RAD_S[i]))
+        parent, offset = f"link{i + 1}", LINK_LENGTHS_M[i]
+    ET.SubElement(root, "link", name=FRAME)
+    tip = ET.SubElement(root, "joint", name="tip_joint", type="fixed")
+    ET.SubElement(tip, "parent", link=parent)
+    ET.SubElement(tip, "child", link=FRAME)
+    ET.SubElement(tip, "origin", xyz=f"{offset!r} 0 0", rpy="0 0 0")
+    mj = ET.SubElement(root, "mujoco")
+    ET.SubElement(mj, "compiler", fusestatic="false", discardvisual="true", balanceinertia="false")
+    return ET.tostring(root, encoding="unicode")
+
+
+@functools.cache
+def _pinocchio_model():
+    import pinocchio as pin
+
+    model = pin.buildModelFromXML(planar_urdf())
+    if model.nq != len(JOINTS):
+        raise ModelError(f"expected a 2-DoF model, Pinocchio built nq = {model.nq}")
+    return model
+
+
+@dataclass(frozen=True)
+class PlanarArm:
+    """The 2-DoF planar arm; ``frame`` must be "tip" (kept for the same constructor as RobotModel)."""
+
+    frame: str = FRAME
+
+    def __post_init__(self) -> None:
+        if self.frame != FRAME:
+            raise ModelError(f"unknown frame {self.frame!r} of the planar arm: expected {FRAME!r}")
+
+    @property
+    def urdf(self) -> str:
+        return planar_urdf()
+
+    @property
+    def dof(self) -> int:
+        return len(JOINTS)
+
+    @property
+    def limits(self) -> JointLimits:
+        return JointLimits(*(np.array(v, dtype=np.float64) for v in (LOWER_RAD, UPPER_RAD, DQ_MAX_RAD_S,
+                                                                     TAU_MAX_NM)))
+
+    def pinocchio_model(self):
+        return _pinocchio_model()
+
+    def frame_id(self) -> int:
+        return self.pinocchio_model().getFrameId(self.frame)
+
+    def kinematic_chain(self) -> KinematicChain:
+        """The solver's chain, read from the Pinocchio model."""
+        return chain_from_pinocchio(self.pinocchio_model(), self.frame, self.limits)
+
+    def mujoco_spec(self, damping: float = 0.0, armature: float = 0.0, frictionloss: float = 0.0):
+        """A ``mujoco.MjSpec`` of the arm: timestep 1 ms, torque motors limited to TAU_MAX_NM, no collision
+        geometry (the rods move in one plane; nothing to hit), a site ``controlled_frame`` on the tip."""
+        import mujoco
+
+        spec = mujoco.MjSpec.from_string(self.urdf)
+        spec.modelname = "planar2"
+        spec.option.timestep = 0.001
+        spec.option.gravity = [0.0, 0.0, -9.81]
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        for i, name in enumerate(JOINTS):
+            joint = spec.joint(name)
+            joint.damping = [damping, 0.0, 0.0]
+            joint.armature = armature
+            joint.frictionloss = frictionloss
+            act = spec.add_actuator()
+            act.name = f"motor{i + 1}"
+            act.target = name
+            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            act.set_to_motor()
+            act.ctrllimited = True
+            act.ctrlrange = [-TAU_MAX_NM[i], TAU_MAX_NM[i]]
+        site = spec.body(FRAME).add_site()
+        site.name = "controlled_frame"
+        site.pos = [0.0, 0.0, 0.0]
+        site.quat = _rot_to_quat_wxyz(np.eye(3)).tolist()
+        return spec
+
+    def mujoco_model(self, **joint_dynamics):
+        return self.mujoco_spec(**joint_dynamics).compile()
+
+
+def build_model(cfg: Config):
+    """The robot model of ``cfg.model``: a RobotModel (FR3) or a PlanarArm."""
+    if cfg.model.robot == "planar2":
+        return PlanarArm(cfg.model.frame)
+    from shared.robot_model import RobotModel
+
+    return RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)

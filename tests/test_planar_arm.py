@@ -1,0 +1,122 @@
+"""The 2-DoF planar arm (Table II): one model for Pinocchio, MuJoCo and the solver, its config, and eq. 41-42."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from shared.errors import ConfigError, ModelError
+from shared.planar_arm import (LINK_LENGTHS_M, START_Q, TABLE2_GOAL, PlanarArm, build_model,
+                               forward_kinematics_xy, planar_config)
+from solver_side import reference as ref
+from solver_side.kernels.kinematics import forward_kinematics, make_chain
+from solver_side.planner import Planner
+from tests.conftest import warp_devices
+
+DEVICES = warp_devices()
+
+
+@pytest.fixture(scope="module")
+def arm() -> PlanarArm:
+    return PlanarArm()
+
+
+def test_closed_form_matches_pinocchio_mujoco_and_the_solver(arm, rng):
+    """Tip position: closed form = Pinocchio frame = MuJoCo site = Warp FK of the chain, at random q."""
+    q = rng.uniform(-np.pi, np.pi, (50, 2))
+    expect = forward_kinematics_xy(q)
+    model, data = arm.pinocchio_model(), arm.pinocchio_model().createData()
+    mj = arm.mujoco_model()
+    mj_data = mujoco.MjData(mj)
+    site = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_SITE, "controlled_frame")
+    for qi, e in zip(q, expect, strict=True):
+        pin.framesForwardKinematics(model, data, qi)
+        np.testing.assert_allclose(data.oMf[arm.frame_id()].translation, e, atol=1e-12)
+        mj_data.qpos[:] = qi
+        mujoco.mj_kinematics(mj, mj_data)
+        np.testing.assert_allclose(mj_data.site_xpos[site], e, atol=1e-12)
+    for device in DEVICES:
+        _, pos = forward_kinematics(make_chain(arm.kinematic_chain(), device), q, device)
+        np.testing.assert_allclose(pos, expect, atol=1e-12)
+    _, pos = ref.forward_kinematics(arm.kinematic_chain(), q)
+    np.testing.assert_allclose(pos, expect, atol=1e-12)
+
+
+def test_jacobian_matches_finite_differences(arm, rng):
+    """Pinocchio's world-aligned tip Jacobian (linear rows) = central differences of the closed form."""
+    model, data = arm.pinocchio_model(), arm.pinocchio_model().createData()
+    for q in rng.uniform(-np.pi, np.pi, (10, 2)):
+        jac = pin.computeFrameJacobian(model, data, q, arm.frame_id(), pin.LOCAL_WORLD_ALIGNED)[:3]
+        h = 1e-6
+        fd = np.column_stack([(forward_kinematics_xy(q + h * e) - forward_kinematics_xy(q - h * e)) / (2 * h)
+                              for e in np.eye(2)])
+        np.testing.assert_allclose(jac, fd, atol=1e-8)
+
+
+def test_mass_matrix_agrees_and_matches_two_rods(arm, rng):
+    """MuJoCo's and Pinocchio's M(q) agree; at q2 = 0 M11 is the two rods' inertia about the base axis."""
+    model, data = arm.pinocchio_model(), arm.pinocchio_model().createData()
+    mj = arm.mujoco_model()
+    mj_data = mujoco.MjData(mj)
+    for q in rng.uniform(-np.pi, np.pi, (10, 2)):
+        mj_data.qpos[:] = q
+        mujoco.mj_forward(mj, mj_data)
+        m_mj = np.zeros((2, 2))
+        mujoco.mj_fullM(mj, mj_data, m_mj)
+        np.testing.assert_allclose(m_mj, pin.crba(model, data, q), atol=1e-12)
+    l1, l2 = LINK_LENGTHS_M
+    m1, m2 = 2.0, 1.0
+    expect = m1 * l1**2 / 3 + m2 * l2**2 / 12 + m2 * (l1 + l2 / 2) ** 2
+    assert pin.crba(model, data, np.zeros(2))[0, 0] == pytest.approx(expect, rel=1e-9)
+
+
+def test_planar_config_and_per_joint_vectors():
+    """planar_config is valid for 2 joints; a 7-entry vector for the planar arm names the field and the robot."""
+    cfg = planar_config()
+    assert cfg.model.dof == 2 and cfg.mppi.sigma == (1.0, 1.0) and cfg.cost.tracking.form == "eq41"
+    assert isinstance(build_model(cfg), PlanarArm)
+    with pytest.raises(ConfigError) as err:
+        planar_config(["mppi.control_cost=[1, 1, 1, 1, 1, 1, 1]"])
+    assert err.value.field == "mppi.control_cost" and "planar2" in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        planar_config(['model.robot="scara"'])
+    assert err.value.field == "model.robot"
+    with pytest.raises(ModelError):
+        PlanarArm("panda_link8")
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("method", ["single_instance", "conventional"])
+def test_eq41_solve_matches_reference(device, method, arm, rng):
+    """The planar solve with eq. 41-42 (costs, weights, u*) matches the NumPy reference on the same samples."""
+    cfg = planar_config([f'mppi.method="{method}"', "mppi.samples=64", "mppi.steps=12"])
+    chain = arm.kinematic_chain()
+    planner = Planner(cfg, chain, device)
+    for _ in range(3):
+        q, dq = rng.uniform(-2.0, 2.0, 2), rng.normal(0.0, 0.5, 2)
+        goal = np.array([*rng.uniform(-0.6, 0.6, 2), 0.0])
+        u = rng.normal(0.0, 1.0, planner.control_len)
+        planner.set_warm_start(u)
+        result = planner.solve(q, dq, goal, np.eye(3))
+        expect = ref.solve(chain, cfg, q, dq, goal, np.eye(3), u, planner.last_samples())
+        costs, compensated, _, weights = planner.last_costs()
+        np.testing.assert_allclose(costs, expect.costs, rtol=1e-9)
+        np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-9)
+        np.testing.assert_allclose(weights, expect.weights, atol=1e-9)
+        np.testing.assert_allclose(result.ddq, expect.u[:2], atol=1e-9)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_eq42_terminal_cost_is_the_last_step_only(device, arm, rng):
+    """With Q1 = 0 and Q2 = 1 each sample's cost is ||x_K - x_ref||^2 of its eq. 16 rollout (closed-form FK)."""
+    cfg = planar_config(["mppi.samples=32", "mppi.steps=8", "cost.tracking.w_pos=0.0",
+                         "cost.tracking.w_terminal=1.0"])
+    planner = Planner(cfg, arm.kinematic_chain(), device)
+    q, dq, goal = np.array(START_Q), rng.normal(0.0, 0.5, 2), np.asarray(TABLE2_GOAL)
+    planner.solve(q, dq, goal, np.eye(3))
+    t_k = cfg.mppi.steps * cfg.mppi.dt1_s
+    q_k = q + t_k * dq + 0.5 * t_k**2 * planner.last_samples()  # warm start 0 after construction
+    expect = ((forward_kinematics_xy(q_k) - goal) ** 2).sum(axis=-1)
+    np.testing.assert_allclose(planner.last_costs()[0], expect, rtol=1e-9)
