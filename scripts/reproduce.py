@@ -1,0 +1,567 @@
+#!/usr/bin/env python3
+"""Re-run the paper's experiments and write docs/results.md: our number beside the paper's, with a plot each.
+
+    python scripts/reproduce.py                 # every experiment, full size (long on a CPU)
+    python scripts/reproduce.py fig11 table3    # some of them; docs/results.md keeps the others' last results
+    python scripts/reproduce.py --quick --out /tmp/r   # small versions of all (what the tests run)
+
+Experiments: table2 (planar arm: conventional vs single-instance sampling, eq. 41-42), fig9 (single-instance vs
+spline sampling at a fixed horizon), fig10 (cubic-spline trajectory tracking), fig11 (dt2 = 0.02 s, dynamic,
+0.25 s), fig13 (eB1 x eB2), table3 (STORM-like configurations vs ours with eq. 43), fig15 (nine targets switched
+every 5 s, four infeasible). Each runs the closed loop in one process (robot_side.closed_loop: Planner on the Warp
+CPU device + ControlLaw + MuJoCo plant, one solve per tick). Each result is kept as JSON in OUT/results_data/ and
+docs/results.md is rendered from all that are there. Needs the plot extra (matplotlib, tqdm):
+``pip install -e '.[plot]'``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from robot_side.closed_loop import Trace, first_time_below_for_good, run_closed_loop  # noqa: E402
+from robot_side.reference_trajectory import CubicPoseReference  # noqa: E402
+from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
+from shared.config import load_config  # noqa: E402
+from shared.geometry import rotation_from_quat_wxyz  # noqa: E402
+from shared.goals import FIG11_POSITION, FIG11_QUATERNION  # noqa: E402
+from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config  # noqa: E402
+from shared.robot_model import READY_Q, RobotModel  # noqa: E402
+
+DOWN_ROT = rotation_from_quat_wxyz(FIG11_QUATERNION)
+FIG11_GOAL = np.asarray(FIG11_POSITION)
+STORM_DEFAULT = ['mppi.method="conventional"', "mppi.samples=500", "mppi.steps=30", "mppi.coarse_steps=30",
+                 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"']
+STORM_OURS = ['mppi.method="conventional"', "mppi.samples=128", "mppi.steps=64", "mppi.coarse_steps=64",
+              'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"']
+
+
+class Sizes(NamedTuple):
+    """How big one experiment runs: samples and steps overrides (FR3 / planar) and durations [s]."""
+
+    overrides: tuple[str, ...]  # applied to every FR3 run ("" = the paper's N = 128, K = 64)
+    duration_s: float
+    extra: dict
+
+
+FULL = {
+    "table2": Sizes((), 12.0, {"samples": 5000, "steps": 50}),
+    "fig9": Sizes((), 6.0, {}),
+    "fig10": Sizes((), 0.0, {"durations": (2.0, 3.0, 6.0), "hold_s": 1.0}),
+    "fig11": Sizes((), 10.0, {}),
+    "fig13": Sizes((), 6.0, {}),
+    "table3": Sizes((), 10.0, {"storm_default": STORM_DEFAULT, "storm_ours": STORM_OURS}),
+    "fig15": Sizes((), 45.0, {"every_s": 5.0}),
+}
+_SMALL = ("mppi.samples=16", "mppi.steps=12", "mppi.coarse_steps=4")
+QUICK = {
+    "table2": Sizes((), 2.0, {"samples": 64, "steps": 10}),
+    "fig9": Sizes(_SMALL, 0.3, {}),
+    "fig10": Sizes(_SMALL, 0.0, {"durations": (0.1, 0.15, 0.3), "hold_s": 0.05}),
+    "fig11": Sizes(_SMALL, 0.3, {}),
+    "fig13": Sizes(_SMALL, 0.15, {}),
+    "table3": Sizes((), 0.3, {"storm_default": [*STORM_DEFAULT, "mppi.samples=16", "mppi.steps=6",
+                                                "mppi.coarse_steps=6"],
+                               "storm_ours": [*STORM_OURS, "mppi.samples=16", "mppi.steps=8", "mppi.coarse_steps=8"],
+                               "ours": list(_SMALL)}),
+    "fig15": Sizes(_SMALL, 0.9, {"every_s": 0.1}),
+}
+
+
+# -- running ---------------------------------------------------------------------------------------------------
+
+
+class Runner:
+    """Runs closed loops with a progress bar per run."""
+
+    def __init__(self, progress: bool) -> None:
+        self.progress = progress
+
+    def run(self, label: str, cfg, model, goal_at, duration_s: float, start_q=None) -> Trace:
+        from tqdm import tqdm
+
+        n = int(round(duration_s / cfg.robot.period_s))
+        with tqdm(total=n, desc=f"  {label}", unit="tick", leave=False, disable=not self.progress,
+                  mininterval=1.0) as bar:
+            trace = run_closed_loop(cfg, model, goal_at, duration_s, start_q,
+                                    on_tick=lambda k: bar.update(1) if k % 50 == 49 else None)
+        return trace
+
+
+def fr3(*overrides: str):
+    return load_config(overrides=list(overrides))
+
+
+def constant(pos, rot) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+    pos, rot = np.asarray(pos, dtype=np.float64), np.asarray(rot, dtype=np.float64)
+    return lambda t: (pos, rot)
+
+
+def band_time(tr: Trace, start: int = 0, end: int | None = None) -> float | None:
+    """Time (from tick ``start``) to enter the 1 mm / 0.01 rad band for good (until ``end``)."""
+    sl = slice(start, end)
+    inside = (tr.pos_err[sl] < POS_BAND_M) & (tr.ori_err[sl] < ORI_BAND_RAD)
+    t = first_time_below_for_good(tr.t_s[sl], (~inside).astype(float), 0.5)
+    return None if t is None else t - float(tr.t_s[start])
+
+
+def e_cur_time(tr: Trace, threshold: float) -> float | None:
+    return first_time_below_for_good(tr.t_s, tr.e_cur, threshold)
+
+
+def fmt(x, digits: int = 4) -> str:
+    """A measured number as printed in the tables ("-" for none)."""
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    return f"{float(x):.{digits}g}"
+
+
+def downsample(tr: Trace, every_s: float = 0.01) -> dict:
+    """A trace thinned for plotting and JSON."""
+    step = max(1, int(round(every_s / (tr.t_s[1] - tr.t_s[0]))) if len(tr.t_s) > 1 else 1)
+    return {"t_s": tr.t_s[::step].tolist(), "pos_err": tr.pos_err[::step].tolist(),
+            "ori_err": tr.ori_err[::step].tolist(), "e_cur": tr.e_cur[::step].tolist(),
+            "dt2_s": tr.dt2_s[::step].tolist(), "pos": tr.pos[::step].tolist(),
+            "goal_pos": tr.goal_pos[::step].tolist()}
+
+
+def solve_ms(tr: Trace) -> float:
+    return float(np.mean(tr.solve_us) / 1e3)
+
+
+# -- the experiments ---------------------------------------------------------------------------------------------
+
+
+def table2(r: Runner, sz: Sizes) -> dict:
+    """Table II: conventional multistep vs single-instance sampling on the planar arm, eq. 41-42."""
+    model = PlanarArm()
+    n, k = sz.extra["samples"], sz.extra["steps"]
+    paper = {"conventional": (500_000, 9.53e-07), "single_instance": (10_000, 8.72e-08)}
+    rows, traces = [], {}
+    for method, label in (("conventional", "Conventional (Algorithm 1)"),
+                          ("single_instance", "Proposed (single-instance)")):
+        cfg = planar_config([f'mppi.method="{method}"', f"mppi.samples={n}", f"mppi.steps={k}"])
+        tr = r.run(label, cfg, model, constant(TABLE2_GOAL, np.eye(3)), sz.duration_s)
+        t_conv = first_time_below_for_good(tr.t_s, tr.pos_err, 1e-4)
+        window = (tr.t_s >= t_conv) & (tr.t_s < t_conv + 7.0) if t_conv is not None else np.zeros(len(tr.t_s), bool)
+        avg = float(np.mean(tr.pos_err[window])) if window.any() else None
+        span = float(window.sum() * cfg.robot.period_s)
+        floor = float(np.median(tr.pos_err[-max(1, int(1.0 / cfg.robot.period_s)):]))
+        rows.append([label, n * cfg.mppi.control_steps * 2, paper[method][0], fmt(t_conv), fmt(avg), fmt(span, 3),
+                     fmt(floor), fmt(paper[method][1]), fmt(solve_ms(tr))])
+        traces[label] = downsample(tr)
+    return {
+        "columns": ["method", "total samples N x K x P (ours)", "paper", "converged (< 0.1 mm) at [s]",
+                    "avg. error after convergence [m]", "averaged over [s]", "median error, last 1 s [m]",
+                    "paper avg. error [m]", "mean solve [ms]"],
+        "rows": rows, "traces": traces,
+        "setup": [f"2-DoF planar arm (shared/planar_arm.py: rods 0.5 m / 2 kg and 0.4 m / 1 kg, MuJoCo plant, "
+                  f"Pinocchio dynamics), from q = (0, pi/2) (tip (0.5, 0.4)) to the tip goal {TABLE2_GOAL[:2]}.",
+                  f"N = {n}, K = {k}, P = 2; cost eq. 41-42 (cost.tracking.form = \"eq41\": Q1 = 100 per step, "
+                  "Q2 = 10000 at the last step, R = 1 as mppi.control_cost through eq. 24), lambda = 1, no "
+                  "discount, every other cost term off; sigma = 1 rad/s^2 (ours).",
+                  "The paper gives no rate or time step for the arm: ours is 10 ms for both the loop (100 Hz) and "
+                  "the prediction steps (a 0.5 s horizon).",
+                  "Convergence: the tip error stays below 0.1 mm from then on; the average is over the 7 s after "
+                  "(or what the run has left, column 'averaged over')."],
+        "plot": lambda ax_fig: _plot_errors(ax_fig, traces, "position error [m]", "pos_err", "Table II: planar arm"),
+    }
+
+
+def fig9(r: Runner, sz: Sizes) -> dict:
+    """Fig. 9: single-instance vs spline sampling with the same fixed horizon (dt2 = dt1 = 1 ms)."""
+    model = RobotModel()
+    rows, traces, times = [], {}, {}
+    paper = {"single_instance": ("1.63", "0.255"), "spline": ("(plot only)", "0.372")}
+    for method, label in (("single_instance", "Proposed (single-instance)"), ("spline", "Spline (2 knots)")):
+        cfg = fr3(f'mppi.method="{method}"', 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.001", *sz.overrides)
+        tr = r.run(label, cfg, model, constant(FIG11_GOAL, DOWN_ROT), sz.duration_s)
+        times[method] = solve_ms(tr)
+        rows.append([label, fmt(e_cur_time(tr, 1e-4)), fmt(e_cur_time(tr, 1e-3)), fmt(band_time(tr)),
+                     paper[method][0], fmt(tr.pos_err[-1] * 1e3), fmt(tr.ori_err[-1]), fmt(times[method]),
+                     paper[method][1]])
+        traces[label] = downsample(tr)
+    ratio = times["spline"] / times["single_instance"]
+    return {
+        "columns": ["method", "e_cur < 1e-4 at [s]", "e_cur < 1e-3 at [s]", "1 mm / 0.01 rad band at [s]",
+                    "paper: e_cur < 1e-4 at [s]", "final pos. error [mm]", "final ori. error [rad]",
+                    "mean solve [ms] (ours, CPU)", "paper solve [ms] (GPU)"],
+        "rows": rows, "traces": traces,
+        "summary": f"Spline / single-instance solve time: {ratio:.3g} here (paper: 1.46).",
+        "setup": ["FR3 from the ready pose to the Fig. 11 target [0.65, 0.1, 0.65], quaternion (0, 1, 0, 0); the "
+                  "paper's N = 128, K = 64 and full cost; both methods at the same fixed horizon dt2 = dt1 = 1 ms "
+                  "(horizon.mode = \"fixed\", fixed_dt2_s = 0.001: 64 ms), as the paper compares them.",
+                  "Spline: mppi.method = \"spline\" (cubic through two knots per rollout)."],
+        "plot": lambda f: _plot_errors(f, traces, "e_cur (eq. 26)", "e_cur", "Fig. 9: single-instance vs spline",
+                                       hline=1e-4),
+    }
+
+
+def fig10(r: Runner, sz: Sizes) -> dict:
+    """Fig. 10: tracking cubic-spline references of 2, 3 and 6 s to the Fig. 11 target, gamma = 0.85."""
+    model = RobotModel()
+    rot0, pos0 = FrameKinematics(model).pose(np.asarray(READY_Q))
+    paper = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005)}
+    rows, traces = [], {}
+    for dur in sz.extra["durations"]:
+        ref = CubicPoseReference(pos0.copy(), rot0.copy(), FIG11_GOAL, DOWN_ROT, dur)
+        cfg = fr3("mppi.discount=0.85", *sz.overrides)
+        label = f"{dur:g} s reference"
+        tr = r.run(label, cfg, model, ref, dur + sz.extra["hold_s"])
+        during = tr.t_s <= dur
+        p = paper.get(dur, (None, None))
+        rows.append([label, fmt(np.mean(tr.pos_err[during])), fmt(p[0]), fmt(np.mean(tr.ori_err[during])),
+                     fmt(p[1]), fmt(np.max(tr.pos_err[during])), fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1])])
+        traces[label] = downsample(tr)
+    return {
+        "columns": ["reference", "avg. pos. error [m]", "paper [m]", "avg. ori. error [rad]", "paper [rad]",
+                    "max pos. error [m]", "pos. error at the end [m]", "ori. error at the end [rad]"],
+        "rows": rows, "traces": traces,
+        "setup": ["FR3 from the ready pose; the goal of every solve is the reference at that tick's time "
+                  "(robot_side/reference_trajectory.py: position cubic in time, rotation along the geodesic with "
+                  "the same cubic scaling, zero velocity at both ends) to [0.65, 0.1, 0.65], (0, 1, 0, 0).",
+                  "Defaults otherwise (N = 128, K = 64, dynamic horizon), discount gamma = 0.85.",
+                  f"Errors are averaged over the reference's duration against the reference; the run then holds "
+                  f"the end pose for {sz.extra['hold_s']:g} s."],
+        "plot": lambda f: _plot_errors(f, traces, "position error to the reference [m]", "pos_err",
+                                       "Fig. 10: tracking cubic references"),
+    }
+
+
+def fig11(r: Runner, sz: Sizes) -> dict:
+    """Fig. 11: dt2 = 0.02 s fixed, dynamic (eq. 27), 0.25 s fixed, over 10 s."""
+    model = RobotModel()
+    cases = (("dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"], "1.816"),
+             ("dynamic (eq. 27)", [], "2.712"),
+             ("dt2 = 0.25 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.25"], "not converged (oscillates)"))
+    rows, traces = [], {}
+    for label, extra, paper in cases:
+        tr = r.run(label, fr3(*extra, *sz.overrides), model, constant(FIG11_GOAL, DOWN_ROT), sz.duration_s)
+        last = tr.t_s >= tr.t_s[-1] - 2.0
+        rows.append([label, fmt(e_cur_time(tr, 1e-4)), fmt(e_cur_time(tr, 1e-3)), fmt(band_time(tr)), paper,
+                     fmt(tr.pos_err[-1] * 1e3), fmt(tr.ori_err[-1]), fmt(np.std(tr.pos_err[last]) * 1e3)])
+        traces[label] = downsample(tr)
+    return {
+        "columns": ["dt2", "e_cur < 1e-4 at [s]", "e_cur < 1e-3 at [s]", "1 mm / 0.01 rad band at [s]",
+                    "paper (e_cur < 1e-4) [s]", "final pos. error [mm]", "final ori. error [rad]",
+                    "std of pos. error, last 2 s [mm]"],
+        "rows": rows, "traces": traces,
+        "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s; defaults "
+                  "(N = 128, K = 64 = 54 x 1 ms + 10 x dt2, eB1 = 0.6, eB2 = 0.0125) except dt2."],
+        "plot": lambda f: _plot_errors(f, traces, "e_cur (eq. 26)", "e_cur", "Fig. 11: dt2 variants", hline=1e-4),
+    }
+
+
+def fig13(r: Runner, sz: Sizes) -> dict:
+    """Fig. 13: eB1 in {0.6, 0.8, 1.0} x eB2 in {0.0125, 0.1, 0.4}: convergence (e_cur < 0.001)."""
+    model = RobotModel()
+    rows, traces = [], {}
+    for eb1 in (0.6, 0.8, 1.0):
+        for eb2 in (0.0125, 0.1, 0.4):
+            label = f"eB1 = {eb1:g}, eB2 = {eb2:g}"
+            tr = r.run(label, fr3(f"horizon.e_b1={eb1!r}", f"horizon.e_b2={eb2!r}", *sz.overrides), model,
+                       constant(FIG11_GOAL, DOWN_ROT), sz.duration_s)
+            rows.append([fmt(eb1), fmt(eb2), fmt(e_cur_time(tr, 1e-3)), fmt(band_time(tr)),
+                         fmt(tr.pos_err[-1] * 1e3), fmt(tr.ori_err[-1]), fmt(float(np.mean(tr.dt2_s)))])
+            traces[label] = downsample(tr)
+    return {
+        "columns": ["eB1", "eB2", "e_cur < 1e-3 at [s]", "1 mm / 0.01 rad band at [s]", "final pos. error [mm]",
+                    "final ori. error [rad]", "mean dt2 [s]"],
+        "rows": rows, "traces": traces,
+        "summary": "The paper gives this study as plots only (no numbers): convergence is faster as eB1 and eB2 "
+                   "grow (the horizon shortens sooner).",
+        "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s each; defaults "
+                  "except eB1 and eB2; convergence as in the paper: e_cur (eq. 26) < 0.001 from then on."],
+        "plot": lambda f: _plot_grid(f, traces, "Fig. 13: eB1 x eB2 (e_cur)"),
+    }
+
+
+def table3(r: Runner, sz: Sizes) -> dict:
+    """Table III: STORM-like configurations against ours, all with STORM's cost eq. 43: L2 pose error at 10 s."""
+    model = RobotModel()
+    ours = ['cost.tracking.form="eq43"', *sz.extra.get("ours", [])]
+    cases = (("STORM-like, default (N 500, K 30)", sz.extra["storm_default"], 105_000, 0.380, 4.62),
+             ("STORM-like (N 128, K 64)", sz.extra["storm_ours"], 57_344, 0.744, 4.61),
+             ("Proposed (single-instance)", ours, 896, 0.0309, 0.255))
+    rows, traces = [], {}
+    for label, overrides, paper_samples, paper_err, paper_ms in cases:
+        cfg = fr3(*overrides)
+        tr = r.run(label, cfg, model, constant(FIG11_GOAL, DOWN_ROT), sz.duration_s)
+        window = tr.t_s >= tr.t_s[-1] - min(0.5, tr.t_s[-1] / 2)
+        l2 = float(np.mean(np.hypot(tr.pos_err[window], tr.ori_err[window])))
+        rows.append([label, cfg.mppi.samples * cfg.mppi.control_steps * 7, paper_samples, fmt(l2), fmt(paper_err),
+                     fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1]), fmt(band_time(tr)), fmt(solve_ms(tr)), fmt(paper_ms)])
+        traces[label] = downsample(tr)
+    return {
+        "columns": ["method", "N x K x P (ours)", "paper", "L2 pose error (ours)", "paper", "final pos. error [m]",
+                    "final ori. error [rad]", "band at [s]", "mean solve [ms] (ours, CPU)", "paper [ms] (GPU)"],
+        "rows": rows, "traces": traces,
+        "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s; every run "
+                  "with STORM's pose cost eq. 43 (cost.tracking.form = \"eq43\", w_pos = 300, w_ori = 10) and "
+                  "the rest of our cost.",
+                  "STORM-like: conventional MPPI (Algorithm 1, mppi.method = \"conventional\"), fixed dt = 0.02 s "
+                  "on every step (coarse_steps = K); default N = 500, K = 30, 'our parameters' N = 128, K = 64. "
+                  "This is STORM's sampling and cost in our kernels, not STORM itself.",
+                  "L2 pose error: mean of sqrt(|p - p_goal|^2 + angle(R_goal^T R)^2) over the last 0.5 s."],
+        "plot": lambda f: _plot_pos_ori(f, traces, "Table III / Fig. 14: STORM-like vs ours (eq. 43)"),
+    }
+
+
+def _fig15_targets(every_s: float) -> list[tuple[str, tuple[float, float, float], np.ndarray]]:
+    yaw90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    # (kind, position, rotation); the infeasible ones are those of robot_side/scenarios.py (Fig. 7, Fig. 8), the
+    # Fig. 8 pose turned 90 deg about the base z axis (joint 1 turns with it: self-colliding too), and a point
+    # 0.2 m above the arm's reach (the flange can rise to about 1.2 m)
+    return [("reachable", (0.5, 0.0, 0.5), DOWN_ROT), ("out of reach", (1.15, 0.0, 0.5), DOWN_ROT),
+            ("reachable", (0.45, 0.3, 0.65), DOWN_ROT), ("self-colliding", (0.15, 0.0, 0.25), DOWN_ROT),
+            ("reachable", (0.35, -0.3, 0.45), DOWN_ROT), ("out of reach", (0.0, 0.0, 1.45), DOWN_ROT),
+            ("reachable", FIG11_POSITION, DOWN_ROT), ("self-colliding", (0.0, 0.15, 0.25), yaw90 @ DOWN_ROT),
+            ("reachable", (0.5, 0.0, 0.5), DOWN_ROT)]
+
+
+def fig15(r: Runner, sz: Sizes) -> dict:
+    """Fig. 15: nine targets switched every 5 s, four unreachable or self-colliding."""
+    model = RobotModel()
+    every = sz.extra["every_s"]
+    targets = _fig15_targets(every)
+
+    def goal_at(t: float):
+        kind, pos, rot = targets[min(len(targets) - 1, int(t // every))]
+        return np.asarray(pos, dtype=np.float64), rot
+
+    cfg = fr3(*sz.overrides)
+    tr = r.run("nine targets", cfg, model, goal_at, every * len(targets))
+    per = int(round(every / cfg.robot.period_s))
+    rows = []
+    for i, (kind, pos, _) in enumerate(targets):
+        a, b = i * per, (i + 1) * per
+        seg = slice(a, b)
+        d0 = tr.pos_err[a]
+        moved = np.nonzero(tr.pos_err[seg] <= d0 - 0.005)[0]  # 5 mm closer to the new target
+        latency = float(moved[0] * cfg.robot.period_s) if len(moved) else None
+        rows.append([i + 1, kind, " ".join(f"{v:g}" for v in pos), fmt(band_time(tr, a, b)),
+                     fmt(tr.pos_err[b - 1] * 1e3), fmt(tr.ori_err[b - 1]), fmt(latency),
+                     fmt(float(np.min(tr.manipulability[seg]))), int(np.sum(tr.contacts[seg] > 0))])
+    lim = model.limits
+    violations = int(np.sum(np.any((tr.q < lim.lower_rad) | (tr.q > lim.upper_rad), axis=1)))
+    return {
+        "columns": ["target", "kind", "position [m]", "band at [s] after the switch", "pos. error at switch-out [mm]",
+                    "ori. error [rad]", "5 mm closer after [s]", "min manipulability", "ticks with self-contact"],
+        "rows": rows, "traces": {"ours": downsample(tr)},
+        "summary": f"Over the whole run: {int(np.sum(~tr.finite))} ticks without a finite sample (the controller "
+                   f"never stopped answering), {int(np.sum(tr.contacts > 0))} ticks with self-contact, "
+                   f"{violations} ticks outside a joint limit, minimum manipulability "
+                   f"{float(np.min(tr.manipulability)):.4g}. The paper shows this as a plot (ours, STORM, cuRobo): "
+                   "ours and STORM move to the nearest feasible pose and adapt at once; cuRobo stops ('IK solve "
+                   "fail'). Only our method is run here.",
+        "setup": [f"FR3 from the ready pose, defaults (N = 128, K = 64, dynamic horizon, full cost); nine targets "
+                  f"(flange pointing down) switched every {every:g} s whether reached or not; four are infeasible: "
+                  "two beyond the workspace, two reachable only in self-collision (the paper does not list its "
+                  "targets; these are ours)."],
+        "plot": lambda f: _plot_fig15(f, tr, targets, every),
+    }
+
+
+EXPERIMENTS: dict[str, tuple[str, Callable]] = {
+    "table2": ("Table II: sampling methods on a 2-DoF planar arm", table2),
+    "fig10": ("Fig. 10: trajectory tracking", fig10),
+    "fig9": ("Fig. 9: single-instance vs spline sampling at a fixed horizon", fig9),
+    "fig11": ("Fig. 11: fixed vs dynamic dt2", fig11),
+    "fig13": ("Fig. 13: the dynamic horizon's eB1 and eB2", fig13),
+    "table3": ("Table III: against STORM-like configurations (cost eq. 43)", table3),
+    "fig15": ("Fig. 15: nine targets, four infeasible, switched every 5 s", fig15),
+}
+
+
+# -- plots -------------------------------------------------------------------------------------------------------
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_errors(path: str, traces: dict, ylabel: str, key: str, title: str, hline: float | None = None) -> None:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for label, tr in traces.items():
+        ax.semilogy(tr["t_s"], np.maximum(tr[key], 1e-9), label=label)
+    if hline is not None:
+        ax.axhline(hline, color="k", ls="--", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.legend()
+    _save(fig, path, title)
+
+
+def _plot_pos_ori(path: str, traces: dict, title: str) -> None:
+    plt = _pyplot()
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for label, tr in traces.items():
+        ax[0].semilogy(tr["t_s"], np.maximum(tr["pos_err"], 1e-9), label=label)
+        ax[1].semilogy(tr["t_s"], np.maximum(tr["ori_err"], 1e-9), label=label)
+    ax[0].set_ylabel("position error [m]")
+    ax[1].set_ylabel("orientation error [rad]")
+    ax[1].set_xlabel("time [s]")
+    ax[0].legend()
+    _save(fig, path, title)
+
+
+def _plot_grid(path: str, traces: dict, title: str) -> None:
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 3, figsize=(10, 8), sharex=True, sharey=True)
+    for ax, (label, tr) in zip(axes.flat, traces.items(), strict=True):
+        ax.semilogy(tr["t_s"], np.maximum(tr["e_cur"], 1e-9))
+        ax.axhline(1e-3, color="k", ls="--", lw=0.8)
+        ax.set_title(label, fontsize=9)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    _save(fig, path, title)
+
+
+def _plot_fig15(path: str, tr: Trace, targets: list, every: float) -> None:
+    plt = _pyplot()
+    fig, ax = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    for j, name in enumerate("xyz"):
+        ax[j].plot(tr.t_s, tr.goal_pos[:, j], label="target")
+        ax[j].plot(tr.t_s, tr.pos[:, j], "-.", label="ours")
+        ax[j].set_ylabel(f"{name} [m]")
+    ax[3].semilogy(tr.t_s, np.maximum(tr.ori_err, 1e-6))
+    ax[3].set_ylabel("orientation error [rad]")
+    for i, (kind, _, _) in enumerate(targets):
+        if kind != "reachable":
+            for a in ax:
+                a.axvspan(i * every, (i + 1) * every, color="tab:blue" if kind == "out of reach" else "tab:green",
+                          alpha=0.12)
+    ax[0].legend()
+    ax[3].set_xlabel("time [s] (blue: out of reach, green: self-colliding)")
+    _save(fig, path, "Fig. 15: nine targets switched in turn")
+
+
+def _save(fig, path: str, title: str) -> None:
+    fig.suptitle(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    _pyplot().close(fig)
+
+
+# -- results page ------------------------------------------------------------------------------------------------
+
+
+def machine() -> str:
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core {model}, Warp CPU solver (Python {platform.python_version()})"
+
+
+def render(out: Path) -> str:
+    """docs/results.md from every result JSON under OUT/results_data."""
+    lines = ["# Reproducing the paper's experiments", "",
+             "Written by `scripts/reproduce.py` from the results in `results_data/`; each section says how it was "
+             "run. Every number was measured by that command on the machine named; none is rounded up, and "
+             "where our setup differs from the paper's, the section says so. The paper's numbers are from its "
+             "text and tables (section IV); its own runs used a GPU solver (RTX 3080 simulation, RTX 2070 Super "
+             "robot), ours the Warp CPU device.", ""]
+    for name, (title, _) in EXPERIMENTS.items():
+        path = out / "results_data" / f"{name}.json"
+        lines += [f"## {title}", ""]
+        if not path.exists():
+            lines += [f"Not run yet: `python scripts/reproduce.py {name}`.", ""]
+            continue
+        res = json.loads(path.read_text())
+        if res["quick"]:
+            lines += ["**Quick run** (`--quick`: small sizes, short durations; the numbers say only that the "
+                      "pipeline works).", ""]
+        lines += [f"Command: `{res['command']}` ({res['date']}, {res['machine']}; {res['wall_s']:.0f} s wall).", ""]
+        lines += [f"- {s}" for s in res["setup"]] + [""]
+        lines += ["| " + " | ".join(res["columns"]) + " |", "|" + "---|" * len(res["columns"])]
+        lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in res["rows"]]
+        lines += [""]
+        if res.get("summary"):
+            lines += [res["summary"], ""]
+        lines += [f"![{name}](img/results_{name}.png)", ""]
+    return "\n".join(lines)
+
+
+def run_experiment(name: str, quick: bool, out: Path, runner: Runner, command: str) -> dict:
+    title, fn = EXPERIMENTS[name]
+    sizes = (QUICK if quick else FULL)[name]
+    t0 = time.perf_counter()
+    res = fn(runner, sizes)
+    plot = res.pop("plot")
+    res.pop("traces", None)
+    plot(str(out / "img" / f"results_{name}.png"))
+    if quick:
+        res["setup"].insert(0, f"Quick sizes: overrides {list(sizes.overrides) or 'none'} on the FR3 runs, "
+                               f"duration {sizes.duration_s:g} s, {sizes.extra}.")
+    res.update({"name": name, "title": title, "quick": quick, "wall_s": time.perf_counter() - t0,
+                "command": command, "machine": machine(), "date": datetime.date.today().isoformat()})
+    (out / "results_data").mkdir(parents=True, exist_ok=True)
+    (out / "results_data" / f"{name}.json").write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("experiments", nargs="*", metavar="EXPERIMENT",
+                   help=f"which to run (default all): {', '.join(EXPERIMENTS)}")
+    p.add_argument("--quick", action="store_true", help="small versions (seconds each; what the tests run)")
+    p.add_argument("--out", default=str(ROOT / "docs"), help="where results.md, img/ and results_data/ go "
+                   "(default docs/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = p.parse_args(argv)
+    unknown = [e for e in args.experiments if e not in EXPERIMENTS]
+    if unknown:
+        print(f"error: unknown experiment {unknown[0]!r}: expected some of {', '.join(EXPERIMENTS)}",
+              file=sys.stderr)
+        return 2
+    try:
+        import matplotlib  # noqa: F401
+        import tqdm  # noqa: F401
+    except ImportError as exc:
+        print(f"error: scripts/reproduce.py needs matplotlib and tqdm ({exc.name} is missing): "
+              "pip install -e '.[plot]'", file=sys.stderr)
+        return 2
+    from tqdm import tqdm
+
+    out = Path(args.out)
+    names = args.experiments or list(EXPERIMENTS)
+    command = "python scripts/reproduce.py" + (" --quick" if args.quick else "") + \
+        (" " + " ".join(args.experiments) if args.experiments else "")
+    runner = Runner(not args.no_progress)
+    for name in tqdm(names, desc="experiments", unit="exp", disable=args.no_progress):
+        res = run_experiment(name, args.quick, out, runner, command)
+        print(f"{name}: {res['wall_s']:.1f} s", flush=True)
+    (out / "results.md").write_text(render(out))
+    print(f"wrote {out / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""scripts/reproduce.py: --quick runs every experiment and writes the results page, plots and data."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import reproduce  # noqa: E402
+
+
+def test_quick_writes_every_experiment(tmp_path):
+    """One --quick run: results.md has every experiment's table and plot; each plot is a PNG; the data is sane."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce.py"), "--quick", "--no-progress",
+                           "--out", str(tmp_path)], env=env, cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    page = (tmp_path / "results.md").read_text()
+    assert "Not run yet" not in page
+    for name, (title, _) in reproduce.EXPERIMENTS.items():
+        assert f"## {title}" in page and f"img/results_{name}.png" in page
+        assert (tmp_path / "img" / f"results_{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        res = json.loads((tmp_path / "results_data" / f"{name}.json").read_text())
+        assert res["quick"] and res["rows"] and all(len(row) == len(res["columns"]) for row in res["rows"])
+    table2 = json.loads((tmp_path / "results_data" / "table2.json").read_text())
+    assert [row[1] for row in table2["rows"]] == [64 * 10 * 2, 64 * 2]  # N x K x P and N x P
+    fig15 = json.loads((tmp_path / "results_data" / "fig15.json").read_text())
+    assert [row[1] for row in fig15["rows"]].count("reachable") == 5 and len(fig15["rows"]) == 9
+
+
+def test_unknown_experiment_fails_before_running(capsys):
+    """A misspelt experiment name exits with status 2 and lists the valid ones."""
+    assert reproduce.main(["fig99", "--out", "/nonexistent"]) == 2
+    err = capsys.readouterr().err
+    assert "fig99" in err and "table2" in err
