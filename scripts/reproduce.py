@@ -64,7 +64,7 @@ FULL = {
     "fig11": Sizes((), 10.0, {}),
     "fig13": Sizes((), 6.0, {}),
     "table3": Sizes((), 10.0, {"storm_default": STORM_DEFAULT, "storm_ours": STORM_OURS}),
-    "fig15": Sizes((), 45.0, {"every_s": 5.0}),
+    "fig15": Sizes((), 45.0, {"every_s": 5.0, "storm": STORM_DEFAULT[:-1]}),
 }
 _SMALL = ("mppi.samples=16", "mppi.steps=12", "mppi.coarse_steps=4")
 QUICK = {
@@ -77,7 +77,8 @@ QUICK = {
                                                 "mppi.coarse_steps=6"],
                                "storm_ours": [*STORM_OURS, "mppi.samples=16", "mppi.steps=8", "mppi.coarse_steps=8"],
                                "ours": list(_SMALL)}),
-    "fig15": Sizes(_SMALL, 0.9, {"every_s": 0.1}),
+    "fig15": Sizes(_SMALL, 0.9, {"every_s": 0.1, "storm": [*STORM_DEFAULT[:-1], "mppi.samples=16", "mppi.steps=6",
+                                                          "mppi.coarse_steps=6"]}),
 }
 
 
@@ -322,7 +323,7 @@ def table3(r: Runner, sz: Sizes) -> dict:
     }
 
 
-def _fig15_targets(every_s: float) -> list[tuple[str, tuple[float, float, float], np.ndarray]]:
+def _fig15_targets() -> list[tuple[str, tuple[float, float, float], np.ndarray]]:
     yaw90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     # (kind, position, rotation); the infeasible ones are those of robot_side/scenarios.py (Fig. 7, Fig. 8), the
     # Fig. 8 pose turned 90 deg about the base z axis (joint 1 turns with it: self-colliding too), and a point
@@ -334,46 +335,71 @@ def _fig15_targets(every_s: float) -> list[tuple[str, tuple[float, float, float]
             ("reachable", (0.5, 0.0, 0.5), DOWN_ROT)]
 
 
+def _fig15_segment(tr: Trace, i: int, per: int, period_s: float) -> dict:
+    """Target i's metrics: band time after its switch, errors at switch-out, response latency (5 mm closer)."""
+    a, b = i * per, (i + 1) * per
+    moved = np.nonzero(tr.pos_err[a:b] <= tr.pos_err[a] - 0.005)[0]
+    return {"band": band_time(tr, a, b), "pos_mm": float(tr.pos_err[b - 1] * 1e3), "ori": float(tr.ori_err[b - 1]),
+            "latency": float(moved[0] * period_s) if len(moved) else None,
+            "mani": float(np.min(tr.manipulability[a:b])), "contacts": int(np.sum(tr.contacts[a:b] > 0))}
+
+
 def fig15(r: Runner, sz: Sizes) -> dict:
-    """Fig. 15: nine targets switched every 5 s, four unreachable or self-colliding."""
+    """Fig. 15: nine targets switched every 5 s, four unreachable or self-colliding; ours and STORM-like."""
     model = RobotModel()
     every = sz.extra["every_s"]
-    targets = _fig15_targets(every)
+    targets = _fig15_targets()
 
     def goal_at(t: float):
-        kind, pos, rot = targets[min(len(targets) - 1, int(t // every))]
+        _, pos, rot = targets[min(len(targets) - 1, int(t // every))]
         return np.asarray(pos, dtype=np.float64), rot
 
-    cfg = fr3(*sz.overrides)
-    tr = r.run("nine targets", cfg, model, goal_at, every * len(targets))
-    per = int(round(every / cfg.robot.period_s))
+    methods = [("ours", list(sz.overrides))] + ([("STORM-like", sz.extra["storm"])] if sz.extra.get("storm") else [])
+    lim = model.limits
+    segs, traces, checks = {}, {}, []
+    for label, overrides in methods:
+        cfg = fr3(*overrides)
+        tr = r.run(label, cfg, model, goal_at, every * len(targets))
+        per = int(round(every / cfg.robot.period_s))
+        segs[label] = [_fig15_segment(tr, i, per, cfg.robot.period_s) for i in range(len(targets))]
+        traces[label] = tr
+        violations = int(np.sum(np.any((tr.q < lim.lower_rad) | (tr.q > lim.upper_rad), axis=1)))
+        latencies = [s["latency"] for s in segs[label]]
+        slowest = None if None in latencies else max(latencies)
+        checks += [
+            f"{label}: {'PASS' if tr.finite.all() else 'FAIL'} a command from a finite sample at every tick (no "
+            f"stop): {int(np.sum(~tr.finite))} ticks without",
+            f"{label}: {'PASS' if not np.any(tr.contacts) else 'FAIL'} no self-contact (MuJoCo) at any tick: "
+            f"{int(np.sum(tr.contacts > 0))} ticks with; {violations} ticks outside a joint limit",
+            f"{label}: {'PASS' if np.min(tr.manipulability) >= 0.02 else 'FAIL'} manipulability >= 0.02 "
+            f"throughout (Fig. 7's criterion): minimum {float(np.min(tr.manipulability)):.4g}",
+            f"{label}: {'PASS' if slowest is not None and slowest <= 0.5 else 'FAIL'} 5 mm closer to every new "
+            f"target within 0.5 s of its switch (immediate adaptation): slowest {fmt(slowest)} s"]
     rows = []
     for i, (kind, pos, _) in enumerate(targets):
-        a, b = i * per, (i + 1) * per
-        seg = slice(a, b)
-        d0 = tr.pos_err[a]
-        moved = np.nonzero(tr.pos_err[seg] <= d0 - 0.005)[0]  # 5 mm closer to the new target
-        latency = float(moved[0] * cfg.robot.period_s) if len(moved) else None
-        rows.append([i + 1, kind, " ".join(f"{v:g}" for v in pos), fmt(band_time(tr, a, b)),
-                     fmt(tr.pos_err[b - 1] * 1e3), fmt(tr.ori_err[b - 1]), fmt(latency),
-                     fmt(float(np.min(tr.manipulability[seg]))), int(np.sum(tr.contacts[seg] > 0))])
-    lim = model.limits
-    violations = int(np.sum(np.any((tr.q < lim.lower_rad) | (tr.q > lim.upper_rad), axis=1)))
+        row = [i + 1, kind, " ".join(f"{v:g}" for v in pos)]
+        for label, _ in methods:
+            g = segs[label][i]
+            row += [fmt(g["band"]), fmt(g["pos_mm"]), fmt(g["ori"]), fmt(g["latency"]), fmt(g["mani"])]
+        rows.append(row)
+    columns = ["target", "kind", "position [m]"]
+    for label, _ in methods:
+        columns += [f"{label}: band at [s]", f"{label}: pos. error at switch-out [mm]", f"{label}: ori. error "
+                    "[rad]", f"{label}: 5 mm closer after [s]", f"{label}: min manipulability"]
     return {
-        "columns": ["target", "kind", "position [m]", "band at [s] after the switch", "pos. error at switch-out [mm]",
-                    "ori. error [rad]", "5 mm closer after [s]", "min manipulability", "ticks with self-contact"],
-        "rows": rows, "traces": {"ours": downsample(tr)},
-        "summary": f"Over the whole run: {int(np.sum(~tr.finite))} ticks without a finite sample (the controller "
-                   f"never stopped answering), {int(np.sum(tr.contacts > 0))} ticks with self-contact, "
-                   f"{violations} ticks outside a joint limit, minimum manipulability "
-                   f"{float(np.min(tr.manipulability)):.4g}. The paper shows this as a plot (ours, STORM, cuRobo): "
-                   "ours and STORM move to the nearest feasible pose and adapt at once; cuRobo stops ('IK solve "
-                   "fail'). Only our method is run here.",
+        "columns": columns, "rows": rows,
+        "summary": "Checks: " + "; ".join(checks) + ". The paper shows this experiment as a plot (STORM, ours, "
+                   "cuRobo): ours and STORM move to the nearest feasible pose and adapt at once to each switch; "
+                   "cuRobo stops at the infeasible targets ('IK solve fail'). cuRobo is not run here.",
         "setup": [f"FR3 from the ready pose, defaults (N = 128, K = 64, dynamic horizon, full cost); nine targets "
                   f"(flange pointing down) switched every {every:g} s whether reached or not; four are infeasible: "
                   "two beyond the workspace, two reachable only in self-collision (the paper does not list its "
-                  "targets; these are ours)."],
-        "plot": lambda f: _plot_fig15(f, tr, targets, every),
+                  "targets; these are ours). The infeasible ones are Fig. 7's (1.15, 0, 0.5) and Fig. 8's "
+                  "(0.15, 0, 0.25) of simppi-scenario, that pose turned 90 deg about the base z axis, and a point "
+                  "0.2 m above the flange's reach.",
+                  "STORM-like: conventional MPPI, N = 500, K = 30, fixed dt = 0.02 s, the rest of our cost "
+                  "(tracking eq. 28, as ours)." if len(methods) > 1 else "Only our method is run."],
+        "plot": lambda f: _plot_fig15(f, traces, targets, every),
     }
 
 
@@ -438,14 +464,18 @@ def _plot_grid(path: str, traces: dict, title: str) -> None:
     _save(fig, path, title)
 
 
-def _plot_fig15(path: str, tr: Trace, targets: list, every: float) -> None:
+def _plot_fig15(path: str, traces: dict, targets: list, every: float) -> None:
     plt = _pyplot()
     fig, ax = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    first = next(iter(traces.values()))
+    styles = ["-.", ":"]
     for j, name in enumerate("xyz"):
-        ax[j].plot(tr.t_s, tr.goal_pos[:, j], label="target")
-        ax[j].plot(tr.t_s, tr.pos[:, j], "-.", label="ours")
+        ax[j].plot(first.t_s, first.goal_pos[:, j], label="target")
+        for (label, tr), style in zip(traces.items(), styles, strict=False):
+            ax[j].plot(tr.t_s, tr.pos[:, j], style, label=label)
         ax[j].set_ylabel(f"{name} [m]")
-    ax[3].semilogy(tr.t_s, np.maximum(tr.ori_err, 1e-6))
+    for (label, tr), style in zip(traces.items(), styles, strict=False):
+        ax[3].semilogy(tr.t_s, np.maximum(tr.ori_err, 1e-6), style, label=label)
     ax[3].set_ylabel("orientation error [rad]")
     for i, (kind, _, _) in enumerate(targets):
         if kind != "reachable":

@@ -32,6 +32,7 @@ def test_quick_writes_every_experiment(tmp_path):
     assert [row[1] for row in table2["rows"]] == [64 * 10 * 2, 64 * 2]  # N x K x P and N x P
     fig15 = json.loads((tmp_path / "results_data" / "fig15.json").read_text())
     assert [row[1] for row in fig15["rows"]].count("reachable") == 5 and len(fig15["rows"]) == 9
+    assert "ours: PASS a command from a finite sample at every tick" in fig15["summary"]
 
 
 def test_unknown_experiment_fails_before_running(capsys):
