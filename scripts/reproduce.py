@@ -517,7 +517,17 @@ def render(out: Path) -> str:
              "run. Every number was measured by that command on the machine named; none is rounded up, and "
              "where our setup differs from the paper's, the section says so. The paper's numbers are from its "
              "text and tables (section IV); its own runs used a GPU solver (RTX 3080 simulation, RTX 2070 Super "
-             "robot), ours the Warp CPU device.", ""]
+             "robot), ours the Warp CPU device.", "",
+             "Where our runs differ from the paper's, in short (each section gives the details):", "",
+             "- Solve times are of the Warp CPU device on the machine named, not a GPU; only their ratios compare.",
+             "- Table II: the paper gives no dimensions, rate, time step or sampling spread for the planar arm; ours "
+             "are in the section. Fig. 15: the paper does not list its nine targets; ours are in the section.",
+             "- Table III and Fig. 15: 'STORM-like' is STORM's sampling (conventional MPPI, N = 500, K = 30, "
+             "dt = 0.02 s) and pose cost (eq. 43) run in our kernels with the rest of our cost, not STORM's code; "
+             "cuRobo is not run.",
+             "- The paper's convergence criterion for Fig. 9 and 11 (e_cur < 1e-4) is tighter than our steady "
+             "state reaches in some runs, so the tables also give e_cur < 1e-3 (Fig. 13's criterion) and the "
+             "1 mm / 0.01 rad band used elsewhere in simppi.", ""]
     for name, (title, _) in EXPERIMENTS.items():
         path = out / "results_data" / f"{name}.json"
         lines += [f"## {title}", ""]
@@ -565,6 +575,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=str(ROOT / "docs"), help="where results.md, img/ and results_data/ go "
                    "(default docs/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--render-only", action="store_true", help="run nothing: rewrite results.md from the results "
+                   "already in OUT/results_data")
     args = p.parse_args(argv)
     unknown = [e for e in args.experiments if e not in EXPERIMENTS]
     if unknown:
@@ -581,6 +593,10 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     out = Path(args.out)
+    if args.render_only:
+        (out / "results.md").write_text(render(out))
+        print(f"wrote {out / 'results.md'}")
+        return 0
     names = args.experiments or list(EXPERIMENTS)
     command = "python scripts/reproduce.py" + (" --quick" if args.quick else "") + \
         (" " + " ".join(args.experiments) if args.experiments else "")
