@@ -60,7 +60,7 @@ class Sizes(NamedTuple):
 FULL = {
     "table2": Sizes((), 12.0, {"samples": 5000, "steps": 50}),
     "fig9": Sizes((), 6.0, {}),
-    "fig10": Sizes((), 0.0, {"durations": (2.0, 3.0, 6.0), "hold_s": 1.0}),
+    "fig10": Sizes((), 0.0, {"durations": (2.0, 3.0, 6.0), "hold_s": 1.0, "discounts": (0.85, 0.99)}),
     "fig11": Sizes((), 10.0, {}),
     "fig13": Sizes((), 6.0, {}),
     "table3": Sizes((), 10.0, {"storm_default": STORM_DEFAULT, "storm_ours": STORM_OURS}),
@@ -70,7 +70,7 @@ _SMALL = ("mppi.samples=16", "mppi.steps=12", "mppi.coarse_steps=4")
 QUICK = {
     "table2": Sizes((), 2.0, {"samples": 64, "steps": 10}),
     "fig9": Sizes(_SMALL, 0.3, {}),
-    "fig10": Sizes(_SMALL, 0.0, {"durations": (0.1, 0.15, 0.3), "hold_s": 0.05}),
+    "fig10": Sizes(_SMALL, 0.0, {"durations": (0.1, 0.15, 0.3), "hold_s": 0.05, "discounts": (0.85,)}),
     "fig11": Sizes(_SMALL, 0.3, {}),
     "fig13": Sizes(_SMALL, 0.15, {}),
     "table3": Sizes((), 0.3, {"storm_default": [*STORM_DEFAULT, "mppi.samples=16", "mppi.steps=6",
@@ -219,24 +219,31 @@ def fig10(r: Runner, sz: Sizes) -> dict:
     rot0, pos0 = FrameKinematics(model).pose(np.asarray(READY_Q))
     paper = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005)}
     rows, traces = [], {}
-    for dur in sz.extra["durations"]:
-        ref = CubicPoseReference(pos0.copy(), rot0.copy(), FIG11_GOAL, DOWN_ROT, dur)
-        cfg = fr3("mppi.discount=0.85", *sz.overrides)
-        label = f"{dur:g} s reference"
-        tr = r.run(label, cfg, model, ref, dur + sz.extra["hold_s"])
-        during = tr.t_s <= dur
-        p = paper.get(dur, (None, None))
-        rows.append([label, fmt(np.mean(tr.pos_err[during])), fmt(p[0]), fmt(np.mean(tr.ori_err[during])),
-                     fmt(p[1]), fmt(np.max(tr.pos_err[during])), fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1])])
-        traces[label] = downsample(tr)
+    for gamma in sz.extra["discounts"]:
+        for dur in sz.extra["durations"]:
+            ref = CubicPoseReference(pos0.copy(), rot0.copy(), FIG11_GOAL, DOWN_ROT, dur)
+            # eq. 29's damping acts whenever e_cur <= b3, which a tracked reference keeps true all along: off
+            cfg = fr3(f"mppi.discount={gamma!r}", "cost.damping.enabled=false", *sz.overrides)
+            label = f"{dur:g} s reference, gamma = {gamma:g}"
+            tr = r.run(label, cfg, model, ref, dur + sz.extra["hold_s"])
+            during = tr.t_s <= dur
+            p = paper.get(dur, (None, None)) if gamma == 0.85 else (None, None)
+            rows.append([label, fmt(np.mean(tr.pos_err[during])), fmt(p[0]), fmt(np.mean(tr.ori_err[during])),
+                         fmt(p[1]), fmt(np.max(tr.pos_err[during])), fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1])])
+            traces[label] = downsample(tr)
     return {
         "columns": ["reference", "avg. pos. error [m]", "paper [m]", "avg. ori. error [rad]", "paper [rad]",
                     "max pos. error [m]", "pos. error at the end [m]", "ori. error at the end [rad]"],
         "rows": rows, "traces": traces,
         "setup": ["FR3 from the ready pose; the goal of every solve is the reference at that tick's time "
                   "(robot_side/reference_trajectory.py: position cubic in time, rotation along the geodesic with "
-                  "the same cubic scaling, zero velocity at both ends) to [0.65, 0.1, 0.65], (0, 1, 0, 0).",
-                  "Defaults otherwise (N = 128, K = 64, dynamic horizon), discount gamma = 0.85.",
+                  "the same cubic scaling, zero velocity at both ends) to [0.65, 0.1, 0.65], (0, 1, 0, 0); the "
+                  "rotation to turn is 0.785 rad. The paper does not say how its reference enters the cost; one "
+                  "goal per solve is ours.",
+                  "Defaults otherwise (N = 128, K = 64, dynamic horizon) but discount gamma = 0.85 (the paper's) or "
+                  "0.99 (our default, for comparison), and the damping term eq. 29 off: it acts whenever "
+                  "e_cur <= b3, which tracking keeps true all along, and with it on the 2 s and 3 s references "
+                  "were lost (0.32 m and 0.93 m off at the end in a first run).",
                   f"Errors are averaged over the reference's duration against the reference; the run then holds "
                   f"the end pose for {sz.extra['hold_s']:g} s."],
         "plot": lambda f: _plot_errors(f, traces, "position error to the reference [m]", "pos_err",
