@@ -526,7 +526,10 @@ def render(out: Path) -> str:
              "text and tables (section IV); its own runs used a GPU solver (RTX 3080 simulation, RTX 2070 Super "
              "robot), ours the Warp CPU device.", "",
              "Where our runs differ from the paper's, in short (each section gives the details):", "",
-             "- Solve times are of the Warp CPU device on the machine named, not a GPU; only their ratios compare.",
+             "- Solve times are of the Warp CPU device on the machine named, not a GPU; only their ratios compare. "
+             "The full results here were made by several `reproduce.py` processes at once on a 2-core machine "
+             "shared with other work, so absolute solve times are inflated (compare the uncontended numbers in "
+             "BENCHMARKS.md); the closed-loop numbers do not depend on it (one solve per simulated tick).",
              "- Table II: the paper gives no dimensions, rate, time step or sampling spread for the planar arm; ours "
              "are in the section. Fig. 15: the paper does not list its nine targets; ours are in the section.",
              "- Table III and Fig. 15: 'STORM-like' is STORM's sampling (conventional MPPI, N = 500, K = 30, "

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from shared.config import Config, load_config
-from shared.errors import SimppiError
+from shared.errors import ConfigError, SimppiError
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +24,13 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_config(args: argparse.Namespace, values: dict[str, Any]) -> Config:
-    return load_config(args.config, args.overrides, values)
+    """The configuration of a solver or robot process: the FR3 only (the wire protocol carries its 7 joints)."""
+    cfg = load_config(args.config, args.overrides, values)
+    if cfg.model.robot != "fr3":
+        raise ConfigError("model.robot", cfg.model.robot, "'fr3' for the solver and robot processes (the wire "
+                          "protocol carries the FR3's 7 joints; the planar arm runs in one process: "
+                          "scripts/reproduce.py table2)")
+    return cfg
 
 
 def write_json(path: str | None, data: dict) -> None:

@@ -120,3 +120,16 @@ def test_eq42_terminal_cost_is_the_last_step_only(device, arm, rng):
     q_k = q + t_k * dq + 0.5 * t_k**2 * planner.last_samples()  # warm start 0 after construction
     expect = ((forward_kinematics_xy(q_k) - goal) ** 2).sum(axis=-1)
     np.testing.assert_allclose(planner.last_costs()[0], expect, rtol=1e-9)
+
+
+def test_solver_and_robot_processes_refuse_the_planar_arm():
+    """The CLIs' configuration names model.robot for the planar arm (the wire protocol carries 7 joints)."""
+    import argparse
+
+    from shared.cli import build_config
+    from shared.planar_arm import PLANAR_DEFAULTS
+
+    args = argparse.Namespace(config=None, overrides=list(PLANAR_DEFAULTS))
+    with pytest.raises(ConfigError) as err:
+        build_config(args, {})
+    assert err.value.field == "model.robot" and "fr3" in str(err.value)
