@@ -110,10 +110,10 @@ def goals_file(tmp_path: Path) -> Path:
     return path
 
 
-def test_view_without_a_display_fails_before_anything_moves():
+def test_view_without_a_display_fails_before_anything_moves(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PYTHONPATH"] = str(ROOT)
     proc = subprocess.run([sys.executable, "-m", "robot_side.cli", "--view", "--duration", "0.1", "--endpoint",
-                           "tcp://127.0.0.1:9"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+                           "tcp://127.0.0.1:9"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "--view needs a display" in proc.stderr
