@@ -45,7 +45,8 @@ PLANAR_PERIOD_S = 0.01
 PLANAR_DEFAULTS: tuple[str, ...] = (
     'model.robot="planar2"', f'model.frame="{FRAME}"',
     "mppi.samples=5000", "mppi.steps=50", "mppi.coarse_steps=0", "mppi.discount=1.0",
-    f"mppi.dt1_s={PLANAR_PERIOD_S!r}", f"robot.period_s={PLANAR_PERIOD_S!r}", f"law.kv={1.0 / PLANAR_PERIOD_S!r}",
+    f"mppi.dt1_s={PLANAR_PERIOD_S!r}", f"robot.period_s={PLANAR_PERIOD_S!r}",
+    f"robot.watchdog_ms={5e3 * PLANAR_PERIOD_S!r}",  # 5 ticks, as the FR3's 5 ms f"law.kv={1.0 / PLANAR_PERIOD_S!r}",
     "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]", "mppi.ddq_max=20.0",
     'horizon.mode="fixed"', f"horizon.fixed_dt2_s={PLANAR_PERIOD_S!r}",
     'cost.tracking.form="eq41"', "cost.tracking.w_pos=100.0", "cost.tracking.w_terminal=10000.0",

@@ -29,7 +29,7 @@ def test_cubic_reference_ends_and_velocities(rng):
     for t in (0.0, 2.0):
         pos, rot = ref(t)
         np.testing.assert_allclose(pos, np.zeros(3) if t == 0 else [0.3, -0.2, 0.1], atol=1e-15)
-        assert rotation_angle(rot, r0 if t == 0 else r1) < 1e-9
+        assert rotation_angle(rot, r0 if t == 0 else r1) < 1e-7  # acos resolves angles near 0 to about 1.5e-8
     h = 1e-6
     for t in (h, 2.0 - h):
         assert np.linalg.norm(ref(t + h)[0] - ref(t - h)[0]) / (2 * h) < 1e-5
