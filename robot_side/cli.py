@@ -37,6 +37,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--plant", choices=["mujoco"], default="mujoco", help="the plant (default mujoco)")
     p.add_argument("--trace", metavar="PATH", help="write a per-tick trace (state, command, errors, "
                    "manipulability, contacts) as .npz at exit")
+    p.add_argument("--goal-endpoint", metavar="ENDPOINT", help="take live goals on this ZeroMQ endpoint (e.g. "
+                   "tcp://*:5560; see simppi-goal); default robot.goal_endpoint, empty = off")
     p.add_argument("--view", action="store_true", help="show the simulated arm and the goal in MuJoCo's viewer "
                    "(needs a display; in realtime mode the drawing can cost deadline misses, which are counted)")
     p.add_argument("--record", metavar="PATH", help="record every tick (state, command, goal, errors, dt2, horizon, "
@@ -59,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.duration > 0:
         raise ConfigError("--duration", args.duration, "a duration > 0 [s]")
     cfg = build_config(args, {"robot.endpoint": args.endpoint, "robot.mode": args.mode,
-                              "robot.start_q": args.start_q, "robot.deadline_us": args.deadline_us})
+                              "robot.start_q": args.start_q, "robot.goal_endpoint": args.goal_endpoint,
+                              "robot.deadline_us": args.deadline_us})
     schedule = schedule_from_args(args)
 
     curve = None
@@ -89,7 +92,14 @@ def main(argv: list[str] | None = None) -> int:
         recorder = Recorder(args.record, metadata={"mode": cfg.robot.mode, "plant": args.plant,
                                                     "endpoint": cfg.robot.endpoint, "duration_s": args.duration,
                                                     "period_s": cfg.robot.period_s})
-    loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace), recorder=recorder, view=view)
+    goal_server = None
+    if cfg.robot.goal_endpoint:
+        from robot_side.goal_server import GoalServer
+
+        goal_server = GoalServer(cfg.robot.goal_endpoint, schedule)
+        print(f"simppi-robot: live goals on {goal_server.endpoint}", flush=True)
+    loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace), recorder=recorder, view=view,
+                     goal_server=goal_server)
     signal.signal(signal.SIGINT, lambda *_: loop.stop())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop())
     try:
@@ -102,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         raise
     finally:
         link.close()
+        if goal_server is not None:
+            goal_server.close()
         if view is not None:
             view.close()
         if recorder is not None:

@@ -87,7 +87,8 @@ class RobotLoop:
     """The 1 kHz loop over one plant and one solver link."""
 
     def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: SolverLink,
-                 schedule: GoalSchedule, trace: bool = False, recorder=None, view=None) -> None:
+                 schedule: GoalSchedule, trace: bool = False, recorder=None, view=None,
+                 goal_server=None) -> None:
         self.cfg = cfg
         self.rc = cfg.robot
         self.plant = plant
@@ -121,6 +122,10 @@ class RobotLoop:
         self._cmd_solve_us = float("nan")  # the solver's solve time of the command in use
         self._rtt_now_us = float("nan")  # round trip of a command received this tick
         self._view = view  # robot_side.viewer.LiveView (--view)
+        self.goal_server = goal_server  # robot_side.goal_server.GoalServer: live goals (robot.goal_endpoint)
+        self._goal_now = 0
+        if goal_server is not None:
+            goal_server.on_change = self._goal_changed
         self._recorder = recorder  # robot_side.recording.Recorder: every tick on file (--record)
         if recorder is not None:
             self._rec = {name: recorder.view(name) for name in ("t_s", "goal_id", "q", "dq", "ddq_ref", "tau",
@@ -218,6 +223,26 @@ class RobotLoop:
             self._record(t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time)
         if self._view is not None:
             self._view.tick(k, self.schedule.positions[goal], self.schedule.quaternions[goal])
+
+    def _goal_at(self, k: int, q: np.ndarray) -> int:
+        """The goal in force at tick k: the schedule's, or the newest live one (read before the state goes out)."""
+        t_s = k * self.rc.period_s
+        if self.goal_server is None:
+            return self.schedule.index_at(t_s)
+        scheduled = self.schedule.index_at(t_s)
+        if self.goal_server.live_index is None or scheduled > self.goal_server.live_index:
+            self._goal_now = scheduled
+        self._goal_now = self.goal_server.poll(k, t_s, self._goal_now, lambda: self.kin.pose(q))
+        return self._goal_now
+
+    def _goal_changed(self, index: int) -> None:
+        """A live goal was added or moved: refresh the cached rotation."""
+        rot = rotation_from_quat_wxyz(self.schedule.quaternions[index])
+        if index < len(self.goal_rots):
+            self.goal_rots[index] = rot
+            del self.goal_rots[index + 1:]
+        else:
+            self.goal_rots.append(rot)
 
     def _record(self, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time) -> None:
         """One row into the recording's ring (a copy; the writer process encodes it)."""
@@ -368,7 +393,7 @@ class RobotLoop:
                     _sleep_until(scheduled, spin_ns)
                     self.jitter.record_us((time.monotonic_ns() - scheduled) / 1e3)
                 q, dq, t_s = self.plant.read()
-                goal = self.schedule.index_at(k * rc.period_s)
+                goal = self._goal_at(k, q)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
                 on_time = fresh
                 if k > 0:
@@ -434,6 +459,7 @@ class RobotLoop:
             "mode": self.rc.mode,
             "duration_s": round(self.duration_s, 6),
             "goals": self.tracker.results(self.schedule.goals),
+            "live_goals": self.goal_server.summary() if self.goal_server is not None else None,
             "robot": {
                 "ticks": c.ticks,
                 "wall_s": round(getattr(self, "wall_s", 0.0), 3),

@@ -401,21 +401,21 @@ def _check_key_pair(section: str, name_a: str, a: Any, name_b: str, b: Any) -> N
                                                     "both), or both \"\"")
 
 
-def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False) -> None:
+def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False, name: str = "endpoint") -> None:
     valid = "a ZeroMQ endpoint such as 'tcp://127.0.0.1:5555', 'tcp://*:5555' or 'ipc:///tmp/simppi'"
     if wildcard_port:
         valid += " (the solver may bind port '*': any free port)"
     if not isinstance(endpoint, str) or "://" not in endpoint:
-        raise ConfigError(f"{section}.endpoint", endpoint, valid)
+        raise ConfigError(f"{section}.{name}", endpoint, valid)
     transport, _, address = endpoint.partition("://")
     if transport not in ("tcp", "ipc", "inproc") or not address:
-        raise ConfigError(f"{section}.endpoint", endpoint, valid)
+        raise ConfigError(f"{section}.{name}", endpoint, valid)
     if transport == "tcp":
         host, sep, port = address.rpartition(":")
         if wildcard_port and port == "*":
             return
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ConfigError(f"{section}.endpoint", endpoint, valid)
+            raise ConfigError(f"{section}.{name}", endpoint, valid)
 
 
 @dataclass(frozen=True)
@@ -423,6 +423,8 @@ class RobotConfig:
     """The robot process: the 1 kHz loop."""
 
     endpoint: str = "tcp://127.0.0.1:5555"  # the solver's endpoint
+    # Where the robot takes live goals (shared.goal_protocol), e.g. "tcp://*:5560"; "" = off.
+    goal_endpoint: str = ""
     mode: str = "realtime"  # "realtime" (wall clock) or "lockstep" (sim time advances when the command arrives)
     period_s: float = 0.001  # control period [s]
     deadline_us: float = 700.0  # a tick waits this long after its start for its command [us]
@@ -449,6 +451,8 @@ class RobotConfig:
     def __post_init__(self) -> None:
         s = "robot"
         _check_endpoint(s, self.endpoint)
+        if self.goal_endpoint:
+            _check_endpoint(s, self.goal_endpoint, wildcard_port=True, name="goal_endpoint")
         _check_key_pair(s, "curve_secret_key", self.curve_secret_key, "curve_server_key", self.curve_server_key)
         _check_number(s, "watchdog_ms", self.watchdog_ms, self.period_s * 1e3, 10_000.0)
         _check_choice(s, "mode", self.mode, ("realtime", "lockstep"))

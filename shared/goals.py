@@ -94,5 +94,24 @@ class GoalSchedule:
         """Index of the goal active at time ``t_s``."""
         return max(0, bisect.bisect_right(self._times, t_s) - 1)
 
+    def add_live(self, goal: Goal) -> int:
+        """A goal that arrived at run time (``goal.t_s`` = now): it is active from now on, and the scheduled goals
+        that were still to come are dropped (whoever sends goals live has taken over). Returns its id."""
+        keep = bisect.bisect_right(self._times, goal.t_s)
+        if keep and self._times[keep - 1] == goal.t_s:  # two goals in one tick: the newer one wins
+            keep -= 1
+        self.goals = self.goals[:keep] + (goal,)
+        self._times = self._times[:keep] + [goal.t_s]
+        self.positions = np.vstack([self.positions[:keep], goal.position])
+        self.quaternions = np.vstack([self.quaternions[:keep], goal.quaternion])
+        return keep
+
+    def move(self, index: int, goal: Goal) -> None:
+        """Move goal ``index`` to a new pose in place (a streamed reference point: no new goal id)."""
+        self.goals = self.goals[:index] + (Goal(self.goals[index].t_s, goal.position, goal.quaternion),) + \
+            self.goals[index + 1:]
+        self.positions[index] = goal.position
+        self.quaternions[index] = goal.quaternion
+
     def __len__(self) -> int:
         return len(self.goals)
