@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 
@@ -34,7 +35,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--start-q", type=float, nargs=7, metavar="Q", help="start configuration [rad] (default the "
                    "FR3 ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
     p.add_argument("--deadline-us", type=float, help="how long a tick waits for its command [us] (default 700)")
-    p.add_argument("--plant", choices=["mujoco"], default="mujoco", help="the plant (default mujoco)")
+    p.add_argument("--plant", choices=["mujoco", "franka", "franka_sim"], default="mujoco",
+                   help="mujoco (default): the simulated FR3; franka: a real FR3 through pylibfranka (pip install "
+                        "'simppi[franka]', realtime mode, --robot-ip); franka_sim: the real-robot adapter against "
+                        "the simulated FR3 (the libfranka contract checked, no arm needed)")
+    p.add_argument("--robot-ip", help="the FR3's FCI address (franka.robot_ip) for --plant franka")
+    p.add_argument("--read-only", action="store_true", help="with --plant franka: connect and stream the state to "
+                   "the solver, never command a torque")
+    p.add_argument("--recover", action="store_true", help="with --plant franka: run automatic error recovery first")
     p.add_argument("--trace", metavar="PATH", help="write a per-tick trace (state, command, errors, "
                    "manipulability, contacts) as .npz at exit")
     p.add_argument("--goal-endpoint", metavar="ENDPOINT", help="take live goals on this ZeroMQ endpoint (e.g. "
@@ -55,6 +63,28 @@ def schedule_from_args(args: argparse.Namespace) -> GoalSchedule:
     return GoalSchedule([Goal(0.0, FIG11_POSITION, FIG11_QUATERNION)])
 
 
+def make_plant(args: argparse.Namespace, cfg, model):
+    """The plant of --plant; a bad combination fails here, before anything moves."""
+    if args.read_only and args.plant == "mujoco":
+        raise ConfigError("--read-only", True, "only with --plant franka or franka_sim")
+    if args.plant == "mujoco":
+        from robot_side.plants.mujoco_plant import MujocoPlant
+
+        return MujocoPlant(model, cfg.plant, cfg.robot.period_s)
+    from robot_side.plants.franka import FrankaPlant
+
+    if cfg.robot.period_s != 0.001:
+        raise ConfigError("robot.period_s", cfg.robot.period_s, "0.001 with an FR3 (libfranka runs at 1 kHz)")
+    if args.plant == "franka":
+        if cfg.robot.mode != "realtime":
+            raise ConfigError("robot.mode", cfg.robot.mode, "'realtime' with a real FR3 (the robot sets the clock)")
+        return FrankaPlant(model, cfg.franka, cfg.safety.torque_rate_nm, read_only=args.read_only)
+    from robot_side.plants import franka_sim
+
+    franka = cfg.franka if cfg.franka.robot_ip else dataclasses.replace(cfg.franka, robot_ip="simulated")
+    return FrankaPlant(model, franka, cfg.safety.torque_rate_nm, read_only=args.read_only, api=franka_sim)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.log_level)
@@ -62,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         raise ConfigError("--duration", args.duration, "a duration > 0 [s]")
     cfg = build_config(args, {"robot.endpoint": args.endpoint, "robot.mode": args.mode,
                               "robot.start_q": args.start_q, "robot.goal_endpoint": args.goal_endpoint,
-                              "robot.deadline_us": args.deadline_us})
+                              "robot.deadline_us": args.deadline_us, "franka.robot_ip": args.robot_ip,
+                              "franka.recover": True if args.recover else None})
     schedule = schedule_from_args(args)
 
     curve = None
@@ -74,11 +105,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop
-    from robot_side.plants.mujoco_plant import MujocoPlant
     from shared.robot_model import RobotModel
 
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
-    plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
+    plant = make_plant(args, cfg, model)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve)
     view = None
     if args.view:
@@ -112,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         raise
     finally:
         link.close()
+        if hasattr(plant, "stop"):  # a real FR3: end the torque loop (the arm has braked to rest by now)
+            plant.stop()
         if goal_server is not None:
             goal_server.close()
         if view is not None:

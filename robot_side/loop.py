@@ -122,6 +122,7 @@ class RobotLoop:
         self._cmd_solve_us = float("nan")  # the solver's solve time of the command in use
         self._rtt_now_us = float("nan")  # round trip of a command received this tick
         self._view = view  # robot_side.viewer.LiveView (--view)
+        self._paced = bool(getattr(plant, "paced", False))  # the plant's read() waits for its tick (a real FR3)
         self.goal_server = goal_server  # robot_side.goal_server.GoalServer: live goals (robot.goal_endpoint)
         self._goal_now = 0
         if goal_server is not None:
@@ -326,7 +327,7 @@ class RobotLoop:
             if np.max(np.abs(dq)) < self.cfg.brake.rest_speed:
                 at_rest = True
                 break
-            if realtime:
+            if realtime and not self._paced:
                 t_next += period_ns
                 _sleep_until(t_next, int(rc.spin_us * 1e3))
             tau, _ = self.safety.torque(q, self._brake_torque(q, dq))
@@ -389,10 +390,12 @@ class RobotLoop:
                     self.aborted = "stopped by signal"
                     break
                 scheduled = t0 + k * period_ns
-                if realtime and k > 0:
+                if realtime and k > 0 and not self._paced:
                     _sleep_until(scheduled, spin_ns)
                     self.jitter.record_us((time.monotonic_ns() - scheduled) / 1e3)
                 q, dq, t_s = self.plant.read()
+                if self._paced:  # the plant's read returned at its tick: the tick starts now
+                    scheduled = time.monotonic_ns()
                 goal = self._goal_at(k, q)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
                 on_time = fresh
@@ -460,6 +463,7 @@ class RobotLoop:
             "duration_s": round(self.duration_s, 6),
             "goals": self.tracker.results(self.schedule.goals),
             "live_goals": self.goal_server.summary() if self.goal_server is not None else None,
+            "plant": self.plant.summary() if hasattr(self.plant, "summary") else None,
             "robot": {
                 "ticks": c.ticks,
                 "wall_s": round(getattr(self, "wall_s", 0.0), 3),

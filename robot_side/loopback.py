@@ -40,6 +40,7 @@ class LoopbackOptions:
     overrides: list[str] = field(default_factory=list)
     trace: str | None = None  # robot per-tick trace (.npz)
     record: str | None = None  # robot per-tick recording (.mcap, robot_side.recording)
+    plant: str = "mujoco"  # simppi-robot --plant
     startup_timeout_s: float = 300.0
     quiet: bool = False
 
@@ -111,6 +112,8 @@ def run_loopback(o: LoopbackOptions) -> dict:
                 cmd += ["--trace", o.trace]
             if o.record:
                 cmd += ["--record", o.record]
+            if o.plant != "mujoco":
+                cmd += ["--plant", o.plant]
             robot = subprocess.run(cmd, env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)
             if not o.quiet:
                 print(robot.stdout, end="")

@@ -39,6 +39,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="configuration override for both sides (repeatable)")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--trace", metavar="PATH", help="write the robot's per-tick trace (.npz)")
+    p.add_argument("--plant", choices=["mujoco", "franka_sim"], default="mujoco",
+                   help="the robot's plant: mujoco (default) or franka_sim (the real-robot adapter on the simulation)")
     p.add_argument("--record", metavar="PATH", help="record every tick as MCAP (Foxglove; `simppi-report PATH`)")
     p.add_argument("--startup-timeout", type=float, default=300.0, help="seconds to wait for the solver to be "
                    "ready (first start compiles the kernels)")
@@ -49,7 +51,7 @@ def main(argv=None) -> int:
     a = parse_args(argv)
     summary = run_loopback(LoopbackOptions(
         mode=a.mode, duration_s=a.duration, goal=a.goal, goals_file=a.goals, start_q=a.start_q, device=a.device,
-        endpoint=a.endpoint, config=a.config, overrides=a.overrides, trace=a.trace, record=a.record,
+        endpoint=a.endpoint, config=a.config, overrides=a.overrides, trace=a.trace, record=a.record, plant=a.plant,
         startup_timeout_s=a.startup_timeout))
     print()
     print(format_summary(summary))

@@ -546,6 +546,38 @@ class PlantConfig:
 
 
 @dataclass(frozen=True)
+class FrankaConfig:
+    """A real FR3 through pylibfranka (``--plant franka``; ../shared/facts/FR3.md for the real-time contract).
+
+    The collision thresholds are set before torque control starts (libfranka: never inside the loop); above the
+    upper ones the robot stops itself with a reflex. These defaults are libfranka's example values."""
+
+    robot_ip: str = ""
+    lower_torque_thresholds: tuple[float, ...] = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)  # [Nm]
+    upper_torque_thresholds: tuple[float, ...] = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)  # [Nm]
+    lower_force_thresholds: tuple[float, ...] = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)  # [N, N, N, Nm, Nm, Nm]
+    upper_force_thresholds: tuple[float, ...] = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)
+    realtime: str = "enforce"  # libfranka's RealtimeConfig: "enforce" (needs a real-time kernel) or "ignore"
+    recover: bool = False  # run automatic error recovery before starting (clears a previous reflex)
+    success_rate_warning: float = 0.95  # control_command_success_rate below this is counted and logged
+
+    def __post_init__(self) -> None:
+        s = "franka"
+        if not isinstance(self.robot_ip, str):
+            raise ConfigError("franka.robot_ip", self.robot_ip, "the robot's FCI address, e.g. '172.16.0.2'")
+        for name, n in (("lower_torque_thresholds", NJ), ("upper_torque_thresholds", NJ),
+                        ("lower_force_thresholds", 6), ("upper_force_thresholds", 6)):
+            object.__setattr__(self, name, _check_vector(s, name, getattr(self, name), n, lo=0.0, lo_open=True))
+        for lo, hi in (("lower_torque_thresholds", "upper_torque_thresholds"),
+                       ("lower_force_thresholds", "upper_force_thresholds")):
+            if any(a > b for a, b in zip(getattr(self, lo), getattr(self, hi), strict=True)):
+                raise ConfigError(f"franka.{lo}", getattr(self, lo), f"each at most franka.{hi}")
+        _check_choice(s, "realtime", self.realtime, ("enforce", "ignore"))
+        _check_bool(s, "recover", self.recover)
+        _check_number(s, "success_rate_warning", self.success_rate_warning, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration."""
 
@@ -559,6 +591,7 @@ class Config:
     brake: BrakeConfig = field(default_factory=BrakeConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    franka: FrankaConfig = field(default_factory=FrankaConfig)
 
     def __post_init__(self) -> None:
         dof = self.model.dof
