@@ -94,7 +94,6 @@ class RobotLoop:
         self.law = ControlLaw(model, cfg.law, cfg.brake, self.rc.period_s)
         self.kin = FrameKinematics(model)
         self.limits = model.limits
-        self.tau_max = model.limits.tau_max_nm
         self.goal_rots = [rotation_from_quat_wxyz(q) for q in schedule.quaternions]
         self.counters = LoopCounters()
         self.rtt = LatencyStats()
@@ -200,15 +199,15 @@ class RobotLoop:
             tr["pos"][k], tr["rot"][k] = pos, rot
             tr["goal"][k], tr["pos_err"][k], tr["ori_err"][k] = goal, pos_err, ori_err
             tr["manipulability"][k], tr["contacts"][k] = mani, contacts
-            tr["braking"][k], tr["on_time"][k] = self._braking, on_time
+            tr["braking"][k], tr["on_time"][k], tr["fresh"][k] = self._braking, on_time, self._since_command == 0
             tr["dt2_s"][k], tr["horizon_s"][k] = self._cmd_horizon
 
     def _allocate_trace(self, n: int) -> None:
         dof = self.plant.dof
         shapes = {"t_s": (), "q": (dof,), "dq": (dof,), "ddq_ref": (dof,), "tau": (dof,), "tau_d": (dof,), "pos": (3,),
                   "rot": (3, 3), "goal": (), "pos_err": (), "ori_err": (), "manipulability": (), "contacts": (),
-                  "braking": (), "on_time": (), "dt2_s": (), "horizon_s": ()}
-        ints = {"goal", "contacts", "braking", "on_time"}
+                  "braking": (), "on_time": (), "fresh": (), "dt2_s": (), "horizon_s": ()}
+        ints = {"goal", "contacts", "braking", "on_time", "fresh"}
         self.trace = {k: np.zeros((n, *v), dtype=np.int32 if k in ints else np.float64) for k, v in shapes.items()}
         self._trace_len = n
 

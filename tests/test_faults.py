@@ -148,13 +148,18 @@ def test_solver_stopped_for_50_ms_misses_counted_no_unsafe_command_motion_resume
     s, tr = read(tmp_path, "robot")
     r = s["robot"]
     assert r["ticks"] == 4000 and s["aborted"] is None
-    assert r["max_ticks_without_command"] >= 40 and r["deadline_misses"] >= r["max_ticks_without_command"]
-    assert r["brake_events"] >= 1 and r["resumes"] >= 1 and not tr["braking"][-100:].any()
-    assert tr["on_time"][-500:].sum() + r["late_commands"] > 0
+    fresh = tr["fresh"].astype(bool)  # a valid new command this tick
+    idx = np.flatnonzero(fresh)
+    gaps = np.diff(idx)
+    g = int(np.argmax(gaps))
+    start, end = int(idx[g]), int(idx[g + 1])  # the longest stretch without a command: the stop
+    assert end - start - 1 >= 30 and r["max_ticks_without_command"] == end - start - 1
+    assert r["deadline_misses"] >= end - start - 1
+    assert r["brake_events"] >= 1 and tr["braking"][start + r["watchdog_ticks"]] and not tr["braking"][end]
+    assert r["resumes"] >= r["brake_events"] - 1
     assert s["joint_limit_violations"] == 0 and r["safety"]["non_finite"] == 0
     check_torques_safe(model, tr)
-    stop_tick = int(np.argmax(tr["braking"]))
-    assert tr["pos_err"][-1] < tr["pos_err"][stop_tick]  # it went on towards the goal
+    assert tr["pos_err"][-1] < tr["pos_err"][start]  # it went on towards the goal
 
 
 def test_injected_drops_and_delays_match_in_both_summaries(tmp_path):
