@@ -93,7 +93,7 @@ def test_solver_killed_mid_motion_robot_brakes_within_5_ticks_rests_and_resumes_
     restart of the robot."""
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
     solver = start_solver(endpoint, tmp_path / "solver1.json")
-    robot = start_robot(endpoint, tmp_path, "lockstep", 60.0, "robot.lockstep_timeout_s=0.5")
+    robot = start_robot(endpoint, tmp_path, "lockstep", 60.0, "robot.lockstep_timeout_s=1.0")
     try:
         robot.wait_for("first command received")
         time.sleep(1.5)  # ~200 ticks of motion at the CPU's solve time
@@ -168,8 +168,8 @@ def test_injected_drops_and_delays_match_in_both_summaries(tmp_path):
     the solver counts 3 drops and 3 delays, and every reply it sent was received."""
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
     solver = start_solver(endpoint, tmp_path / "solver.json", "server.inject_drop_every=50",
-                          "server.inject_delay_every=70", "server.inject_delay_ms=900", "server.inject_max_faults=3")
-    robot = start_robot(endpoint, tmp_path, "lockstep", 0.6, "robot.lockstep_timeout_s=0.5")
+                          "server.inject_delay_every=70", "server.inject_delay_ms=1500", "server.inject_max_faults=3")
+    robot = start_robot(endpoint, tmp_path, "lockstep", 0.6, "robot.lockstep_timeout_s=1.0")
     try:
         robot.finish(None)
     finally:

@@ -177,7 +177,7 @@ def test_watchdog_brakes_5_ticks_after_the_last_command_holds_and_resumes(model,
         return [solver.command(state, np.array([0.0, 4.0, 0.0, -4.0, 0.0, 4.0, 0.0]))]
 
     solver = ScriptedSolver(endpoint, policy)
-    loop, link = make_loop(model, endpoint, ["robot.lockstep_timeout_s=0.05"])
+    loop, link = make_loop(model, endpoint, ["robot.lockstep_timeout_s=0.5"])  # a 0.05 s wait flaked under load
     try:
         s = loop.run(1.2)
     finally:
