@@ -56,8 +56,18 @@ class SolverLink:
 
     def send(self, state: StateMsg) -> bool:
         """Send without blocking; False (and counted) when the solver is not connected or its queue is full."""
+        data = encode_state(state)
         try:
-            self.socket.send(encode_state(state), zmq.NOBLOCK)
+            self.socket.send(data, zmq.NOBLOCK)
+            return True
+        except zmq.Again:
+            pass
+        # ZeroMQ throttles command processing inside send, so the pipe's credit from the I/O thread can lag when
+        # sends come faster than about 1 ms apart and the high-water mark looks reached: reading ZMQ_EVENTS
+        # processes the pending commands; a second refusal is real back-pressure (solver gone or stalled).
+        self.socket.getsockopt(zmq.EVENTS)
+        try:
+            self.socket.send(data, zmq.NOBLOCK)
             return True
         except zmq.Again:
             self.send_failed += 1

@@ -291,3 +291,17 @@ def test_defaults_follow_the_issue_and_the_fr3_facts():
     """Watchdog 5 ms; 1 Nm per tick (1000 Nm/s) torque rate; ddq_max 10 rad/s^2 (FR3.md)."""
     cfg = load_config()
     assert cfg.robot.watchdog_ms == 5.0 and cfg.safety.torque_rate_nm == 1.0 and cfg.safety.ddq_max == 10.0
+
+
+def test_fast_lockstep_never_has_a_send_refused(model, endpoint):
+    """1000 lockstep ticks against an instant solver (sends far closer than 1 ms apart): no send is refused and no
+    tick times out (ZeroMQ's throttled credit update once made the DEALER refuse sends below its high-water mark)."""
+    solver = ScriptedSolver(endpoint, lambda sv, st: [sv.command(st, np.zeros(7))])
+    loop, link = make_loop(model, endpoint, ["robot.lockstep_timeout_s=5.0"], trace=False)
+    try:
+        r = loop.run(1.0)["robot"]
+    finally:
+        link.close()
+        solver.close()
+    assert r["send_failed"] == 0 and r["lockstep_timeouts"] == 0 and r["on_time_commands"] == 999
+    assert solver.states == 1000
