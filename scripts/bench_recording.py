@@ -7,6 +7,8 @@
 
     python scripts/bench_recording.py                                  # 1 only
     python scripts/bench_recording.py --loopback 60 --device cuda      # both, on a GPU host
+    python scripts/bench_recording.py --loopback 20 --device cpu --set mppi.samples=16 --set mppi.steps=8 \
+        --set mppi.coarse_steps=2                                      # a CPU solver small enough for the tick
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ def main(argv=None) -> int:
     p.add_argument("--ticks", type=int, default=20000, help="calls for the loop's share (default 20000)")
     p.add_argument("--loopback", type=float, metavar="SECONDS", help="also run the realtime loopback twice")
     p.add_argument("--device", default="auto", help="solver device for --loopback (default auto)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="configuration override for both sides of the loopback (e.g. a small N for a CPU solver)")
     p.add_argument("--json", metavar="PATH")
     a = p.parse_args(argv)
     out = {"loop_share": loop_share(a.ticks)}
@@ -74,7 +78,7 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             for label, record in (("without --record", None), ("with --record", str(Path(tmp) / "run.mcap"))):
                 s = run_loopback(LoopbackOptions(mode="realtime", duration_s=a.loopback, device=a.device,
-                                                 record=record))
+                                                 record=record, overrides=a.overrides))
                 rb = s["robot"]
                 out[label] = s
                 print(f"{label:<17} misses {rb['deadline_misses']} of {rb['ticks']}, overruns {rb['tick_overruns']}, "
