@@ -7,8 +7,10 @@ The watchdog and the CPU: ``robot.watchdog_ms`` defaults to 5 ms, right for a so
 A solve on Warp's CPU device takes about 5-8 ms here, so in realtime the robot sees a new command only every ~6
 ticks and a 5 ms watchdog would brake between any two. When the solver reports device ``cpu``, the mode is
 realtime and the configuration leaves ``robot.watchdog_ms`` at its default, the robot gets
-``robot.watchdog_ms = CPU_WATCHDOG_MS`` (20 ms: the 20 ticks the loop braked after before the watchdog existed),
-and the choice is printed. Lockstep needs nothing: every tick waits for its own command.
+``robot.watchdog_ms = CPU_WATCHDOG_MS`` (50 ms: a CPU solve takes 4-6 ms, its p99 on the loaded 2-core machine
+above 12 ms, with stalls beyond),
+and late commands up to ``CPU_MAX_COMMAND_AGE_TICKS`` (30) ticks old are used (default 10); the choice is printed.
+Lockstep needs nothing: every tick waits for its own command.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CPU_WATCHDOG_MS = 20.0
+CPU_WATCHDOG_MS = 50.0
+CPU_MAX_COMMAND_AGE_TICKS = 30  # a CPU answer is 5-20 ticks old when it lands (round trip p50 ~7 ms, p99 ~20 ms)
 
 
 @dataclass
@@ -65,14 +68,17 @@ def robot_watchdog_flags(o: LoopbackOptions, solver_device: str) -> list[str]:
 
     if o.mode != "realtime" or solver_device != "cpu":
         return []
-    if any(text.partition("=")[0].strip() == "robot.watchdog_ms" for text in o.overrides):
-        return []
-    if load_config(o.config, o.overrides).robot.watchdog_ms != RobotConfig.watchdog_ms:
-        return []
-    if not o.quiet:
-        print(f"loopback: solver on the CPU in realtime: robot.watchdog_ms = {CPU_WATCHDOG_MS:g} (default 5 ms is "
-              "for a solver that answers within the tick)", flush=True)
-    return ["--set", f"robot.watchdog_ms={CPU_WATCHDOG_MS}"]
+    given = {text.partition("=")[0].strip() for text in o.overrides}
+    cfg = load_config(o.config, o.overrides).robot
+    flags = []
+    if "robot.watchdog_ms" not in given and cfg.watchdog_ms == RobotConfig.watchdog_ms:
+        flags += ["--set", f"robot.watchdog_ms={CPU_WATCHDOG_MS}"]
+    if "robot.max_command_age_ticks" not in given and cfg.max_command_age_ticks == RobotConfig.max_command_age_ticks:
+        flags += ["--set", f"robot.max_command_age_ticks={CPU_MAX_COMMAND_AGE_TICKS}"]
+    if flags and not o.quiet:
+        print(f"loopback: solver on the CPU in realtime: {' '.join(flags[1::2])} (the defaults, 5 ms and 10 ticks, "
+              "are for a solver that answers within the tick)", flush=True)
+    return flags
 
 
 def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str, str]:
