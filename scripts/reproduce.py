@@ -58,7 +58,7 @@ class Sizes(NamedTuple):
 
 
 FULL = {
-    "table2": Sizes((), 12.0, {"samples": 5000, "steps": 50}),
+    "table2": Sizes((), 17.0, {"samples": 5000, "steps": 50}),
     "fig9": Sizes((), 6.0, {}),
     "fig10": Sizes((), 0.0, {"durations": (2.0, 3.0, 6.0), "hold_s": 1.0, "discounts": (0.85, 0.99)}),
     "fig11": Sizes((), 10.0, {}),
@@ -163,12 +163,14 @@ def table2(r: Runner, sz: Sizes) -> dict:
         avg = float(np.mean(tr.pos_err[window])) if window.any() else None
         span = float(window.sum() * cfg.robot.period_s)
         floor = float(np.median(tr.pos_err[-max(1, int(1.0 / cfg.robot.period_s)):]))
+        last7 = float(np.mean(tr.pos_err[tr.t_s >= tr.t_s[-1] - 7.0]))
         rows.append([label, n * cfg.mppi.control_steps * 2, paper[method][0], fmt(t_conv), fmt(avg), fmt(span, 3),
-                     fmt(floor), fmt(paper[method][1]), fmt(solve_ms(tr))])
+                     fmt(last7), fmt(floor), fmt(paper[method][1]), fmt(solve_ms(tr))])
         traces[label] = downsample(tr)
     return {
         "columns": ["method", "total samples N x K x P (ours)", "paper", "converged (< 0.1 mm) at [s]",
-                    "avg. error after convergence [m]", "averaged over [s]", "median error, last 1 s [m]",
+                    "avg. error after convergence [m]", "averaged over [s]", "avg. error, last 7 s [m]",
+                    "median error, last 1 s [m]",
                     "paper avg. error [m]", "mean solve [ms]"],
         "rows": rows, "traces": traces,
         "setup": [f"2-DoF planar arm (shared/planar_arm.py: rods 0.5 m / 2 kg and 0.4 m / 1 kg, MuJoCo plant, "
@@ -179,7 +181,8 @@ def table2(r: Runner, sz: Sizes) -> dict:
                   "The paper gives no rate or time step for the arm: ours is 10 ms for both the loop (100 Hz) and "
                   "the prediction steps (a 0.5 s horizon).",
                   "Convergence: the tip error stays below 0.1 mm from then on; the average is over the 7 s after "
-                  "(or what the run has left, column 'averaged over')."],
+                  "(or what the run has left, column 'averaged over'); 'last 7 s' averages the run's last 7 s, "
+                  "converged or not."],
         "plot": lambda ax_fig: _plot_errors(ax_fig, traces, "position error [m]", "pos_err", "Table II: planar arm"),
     }
 
