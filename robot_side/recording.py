@@ -108,8 +108,18 @@ def _pose(t_ns: int, pos, quat_wxyz) -> dict:
 
 
 def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: dict, pose_every: int) -> None:
-    """The writer process: drain the ring into the MCAP file until the producer closes it."""
+    """The writer process: drain the ring into the MCAP file until the producer closes it.
+
+    It runs at the lowest CPU priority (nice 19): on a small machine it must not take time from the loop or the
+    solver; the ring absorbs the delay (rows are dropped, and counted, only when it falls a whole ring behind)."""
+    import os
+
     from mcap.writer import CompressionType, Writer
+
+    try:
+        os.nice(19)
+    except OSError:
+        pass
 
     shm = shared_memory.SharedMemory(name=shm_name)
     try:  # the producer owns (and unlinks) the segment; Python < 3.13 would also track it here
