@@ -48,6 +48,16 @@ class SafetyCounters:
         return dict(self.__dict__)
 
 
+def limit_step(last: np.ndarray, target: np.ndarray, rate: float) -> tuple[np.ndarray, bool]:
+    """``target`` moved toward from ``last`` by at most ``rate`` per joint: the whole step is scaled, so the torque
+    (hence the acceleration) keeps its direction (libfranka's 1 Nm per tick). Returns (value, whether it was cut)."""
+    step = target - last
+    largest = float(np.max(np.abs(step)))
+    if largest > rate:
+        return last + step * (rate / largest), True
+    return target, False
+
+
 class SafetyEnvelope:
     """Acceleration guard and torque limits for one robot model and control period ``dt_s``."""
 
@@ -108,13 +118,9 @@ class SafetyEnvelope:
             tau_d = self._tau_d.copy()
         else:
             tau_d = tau - gravity
-        step = tau_d - self._tau_d
-        largest = float(np.max(np.abs(step)))
-        if largest > rate:  # scale the whole step: the torque (so the acceleration) keeps its direction
-            limited = self._tau_d + step * (rate / largest)
+        limited, cut = limit_step(self._tau_d, tau_d, rate)
+        if cut:
             c.rate_limited += 1
-        else:
-            limited = tau_d
         total = limited + gravity
         clamped = np.clip(total, -self.tau_max, self.tau_max)
         if np.any(clamped != total):

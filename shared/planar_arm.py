@@ -23,7 +23,8 @@ import numpy as np
 
 from shared.config import Config, load_config
 from shared.errors import ModelError
-from shared.robot_model import JointLimits, KinematicChain, _rot_to_quat_wxyz, chain_from_pinocchio
+from shared.robot_model import (JointLimits, KinematicChain, _rot_to_quat_wxyz, add_torque_motors,
+                                chain_from_pinocchio)
 
 LINK_LENGTHS_M = (0.5, 0.4)
 LINK_MASSES_KG = (2.0, 1.0)
@@ -157,21 +158,7 @@ class PlanarArm:
 
         spec = mujoco.MjSpec.from_string(self.urdf)
         spec.modelname = "planar2"
-        spec.option.timestep = 0.001
-        spec.option.gravity = [0.0, 0.0, -9.81]
-        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-        for i, name in enumerate(JOINTS):
-            joint = spec.joint(name)
-            joint.damping = [damping, 0.0, 0.0]
-            joint.armature = armature
-            joint.frictionloss = frictionloss
-            act = spec.add_actuator()
-            act.name = f"motor{i + 1}"
-            act.target = name
-            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-            act.set_to_motor()
-            act.ctrllimited = True
-            act.ctrlrange = [-TAU_MAX_NM[i], TAU_MAX_NM[i]]
+        add_torque_motors(spec, JOINTS, TAU_MAX_NM, damping, armature, frictionloss)
         site = spec.body(FRAME).add_site()
         site.name = "controlled_frame"
         site.pos = [0.0, 0.0, 0.0]

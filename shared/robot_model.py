@@ -288,22 +288,7 @@ class RobotModel:
 
         spec = mujoco.MjSpec.from_string(self.urdf)
         spec.modelname = "fr3"
-        spec.option.timestep = 0.001
-        spec.option.gravity = [0.0, 0.0, -9.81]
-        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-        tau_max = self.limits.tau_max_nm
-        for i, name in enumerate(ARM_JOINTS):
-            joint = spec.joint(name)
-            joint.damping = [damping, 0.0, 0.0]  # MuJoCo 4: [linear, quadratic, cubic] coefficients
-            joint.armature = armature
-            joint.frictionloss = frictionloss
-            act = spec.add_actuator()
-            act.name = f"motor{i + 1}"
-            act.target = name
-            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-            act.set_to_motor()
-            act.ctrllimited = True
-            act.ctrlrange = [-tau_max[i], tau_max[i]]
+        add_torque_motors(spec, ARM_JOINTS, self.limits.tau_max_nm, damping, armature, frictionloss)
         for a, b in disabled_collision_pairs():
             spec.add_exclude(bodyname1=a, bodyname2=b)
         placement = self.pinocchio_model().frames[self.frame_id()]
@@ -379,3 +364,25 @@ def _rot_to_quat_wxyz(rot: np.ndarray) -> np.ndarray:
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))
     return quat
+
+
+def add_torque_motors(spec, joints, tau_max, damping: float, armature: float, frictionloss: float) -> None:
+    """The plant's simulation options (1 ms, gravity, implicit-fast) and, per joint, its dynamics and a torque motor
+    limited to ``tau_max`` (named motor1..N): what every simppi MuJoCo plant is built with."""
+    import mujoco
+
+    spec.option.timestep = 0.001
+    spec.option.gravity = [0.0, 0.0, -9.81]
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    for i, name in enumerate(joints):
+        joint = spec.joint(name)
+        joint.damping = [damping, 0.0, 0.0]  # MuJoCo 4: [linear, quadratic, cubic] coefficients
+        joint.armature = armature
+        joint.frictionloss = frictionloss
+        act = spec.add_actuator()
+        act.name = f"motor{i + 1}"
+        act.target = name
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.set_to_motor()
+        act.ctrllimited = True
+        act.ctrlrange = [-tau_max[i], tau_max[i]]

@@ -24,6 +24,7 @@ import numpy as np
 
 from robot_side.control_law import Dynamics
 from robot_side.plants.base import PlantState
+from robot_side.safety import limit_step
 from shared.config import FrankaConfig
 from shared.errors import SimppiError
 from shared.robot_model import RobotModel
@@ -73,10 +74,8 @@ class TorqueCommand:
             c.non_finite += 1
             return self.last.copy()
         tau_d = np.asarray(tau_total, dtype=float) - self.dynamics.gravity(q)  # the robot adds g(q) itself
-        step = tau_d - self.last
-        largest = float(np.max(np.abs(step)))
-        if largest > self.rate:
-            tau_d = self.last + step * (self.rate / largest)  # the whole step scaled: its direction kept
+        tau_d, cut = limit_step(self.last, tau_d, self.rate)
+        if cut:
             c.rate_limited += 1
         clamped = np.clip(tau_d, -self.tau_max, self.tau_max)
         if np.any(clamped != tau_d):
