@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# The GPU measurements of BENCHMARKS.md, in phases that each fit one 10-minute command on a GPU host.
+#   bash scripts/gpu_measure.sh PHASE OUTDIR [extra --set overrides for the solver benchmarks]
+# PHASE: env (device, driver, versions), tests (pytest -k cuda), solver (bench_solver on CUDA: every method, Table I
+# stages, N x K sweep), ncu (Nsight Compute on plain launches of ours), loop (realtime loopback 60 s on CUDA),
+# record (--record's effect on the realtime loop's deadlines), or several separated by commas.
+set -uo pipefail
+phases=${1:?phase}; out=${2:?outdir}; shift 2
+mkdir -p "$out"
+py=${PYTHON:-python3}
+for phase in ${phases//,/ }; do
+  echo "=== $phase ($(date -u +%H:%M:%S))"
+  case $phase in
+    env)
+      { nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv; nproc; uname -r; $py --version
+        $py -c 'import warp, mujoco, pinocchio, numpy, zmq; warp.init(); print("warp", warp.config.version, "mujoco",
+mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "pyzmq", zmq.__version__)'
+      } 2>&1 | tee "$out/env.txt" ;;
+    tests)
+      timeout 540 $py -m pytest -q -k cuda -p no:cacheprovider tests 2>&1 | tee "$out/tests_cuda.txt" | tail -40 ;;
+    solver)
+      timeout 560 $py scripts/bench_solver.py --device cuda --solves 3000 --warmup 200 --stage-solves 300 \
+        --sweep-solves 300 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
+    ncu)
+      timeout 400 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
+        --launch-count 12 $py scripts/bench_solver.py --device cuda --methods ours --solves 20 --warmup 10 \
+        --stage-solves 5 --no-sweep --set 'mppi.graph="off"' "$@" > "$out/ncu.txt" 2>&1
+      grep -E '^\s+[a-z_]+_kernel|Duration|Registers Per|Achieved Occupancy|Block Size|Grid Size|Theoretical Occ' \
+        "$out/ncu.txt" | head -120 ;;
+    loop)
+      timeout 200 $py scripts/loopback_sim.py --mode realtime --duration 60 --device cuda --json "$out/rt60.json" \
+        2>&1 | tee "$out/rt60.txt" | tail -60 ;;
+    record)
+      timeout 330 $py scripts/bench_recording.py --loopback 60 --device cuda --json "$out/record.json" 2>&1 \
+        | tee "$out/record.txt" | tail -40 ;;
+    *) echo "unknown phase $phase" >&2; exit 2 ;;
+  esac
+done
