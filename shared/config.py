@@ -40,6 +40,7 @@ NJ = 7  # joints of the FR3
 ROBOT_DOF = {"fr3": NJ, "planar2": 2}
 MAX_JOINTS = 8  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
 SAMPLING_METHODS = ("single_instance", "conventional", "spline")
+PRECISIONS = ("auto", "float32", "float64")  # mppi.precision; "auto" is resolved per device by the solver
 SPLINE_KNOTS = 2  # knots per rollout of mppi.method = "spline" (paper section IV-C, after ref. [45])
 
 
@@ -157,6 +158,9 @@ class MPPIConfig:
     method: str = "single_instance"
     # One solve as one replayed graph: "auto" = on CUDA devices, plain launches on the CPU; "on"; "off".
     graph: str = "auto"
+    # The kernels' floating-point type, the same kernel source built for either (solver_side.kernels.kernel_set):
+    # "float32", "float64", or "auto" = float32 on CUDA devices, float64 on the CPU (README, Configuration).
+    precision: str = "auto"
     # Threads per block of the reductions (eq. 18 sums, eq. 25) on CUDA; the CPU runs them one lane per block.
     block_dim: int = 128
     # Threads per block of the rollout and trajectory kernels on CUDA: small blocks spread N x K threads over more
@@ -193,6 +197,7 @@ class MPPIConfig:
         _check_number(s, "warm_start_max_gap", self.warm_start_max_gap, 1, integer=True)
         _check_choice(s, "method", self.method, SAMPLING_METHODS)
         _check_choice(s, "graph", self.graph, ("auto", "on", "off"))
+        _check_choice(s, "precision", self.precision, PRECISIONS)
         _check_number(s, "block_dim", self.block_dim, 1, 1024, integer=True)
         _check_number(s, "rollout_block_dim", self.rollout_block_dim, 32, 1024, integer=True)
         for name in ("block_dim", "rollout_block_dim"):

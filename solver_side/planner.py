@@ -7,6 +7,11 @@ Everything that changes per solve (state, goal, dt2, warm start, the sampler's s
 arrays, so one solve is a fixed sequence of operations: on CUDA it is captured once into a graph and each solve is
 one replay (a pinned host-to-device copy, the kernels, a device-to-host copy); nothing is allocated after the
 first solve. The CPU runs the same operations as plain launches (``mppi.graph``).
+
+``mppi.precision`` picks the kernel set (float32 or float64, the same kernel source: solver_side.kernels) at
+construction; every device array has that set's scalar type. The host side stays float64: the state is converted
+once when staged into the host buffer, the result once when read (``action``), and the diagnostic copies return
+float64 arrays.
 """
 
 from __future__ import annotations
@@ -21,19 +26,11 @@ from shared.config import Config
 from shared.errors import ConfigError
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
-from solver_side.kernels.costs import N_TERMS, make_cost_params
-from solver_side.kernels.horizon import horizon_kernel, make_horizon_params
-from solver_side.kernels.kinematics import make_chain
+from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_FINITE, RESULT_HORIZON, RESULT_MIN_COST,
                                         result_size, state_size)
-from solver_side.kernels.rollout import (integrate_sequence_kernel, rollout_kernel, rollout_trajectory_kernel,
-                                         shift_warm_start_kernel, single_instance_trajectory_kernel,
-                                         spline_trajectory_kernel)
-from solver_side.kernels.sampling import make_sample_params, sample_offsets
-from solver_side.kernels.self_collision import MAX_DOF, make_net_params, rollout_preactivation_kernel
-from solver_side.kernels.update import UpdateParams, reduce_kernel, update_kernel
+from solver_side.kernels.self_collision import MAX_DOF
 
-TRAJECTORY_KERNELS = {"conventional": integrate_sequence_kernel, "spline": spline_trajectory_kernel}
 
 class PlanResult(NamedTuple):
     """What one solve returns."""
@@ -63,6 +60,14 @@ def resolve_device(name: str) -> str:
     return name
 
 
+def resolve_precision(name: str, device: str) -> str:
+    """mppi.precision for a resolved device: 'auto' -> float32 on CUDA, float64 on the CPU (README, Configuration,
+    says why); 'float32' and 'float64' as given."""
+    if name == "auto":
+        return "float64" if device == "cpu" else "float32"
+    return name
+
+
 class Planner:
     """Single-instance MPPI on one Warp device.
 
@@ -85,6 +90,10 @@ class Planner:
         self.method = m.method
         self.control_len = m.control_steps * self.dof  # M accelerations sampled per rollout
         self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
+        self.precision = resolve_precision(m.precision, device)
+        self.kernels = ks = kernel_set(self.precision)  # every kernel and device type of the solve, one precision
+        scalar = self._scalar = ks.dtypes.scalar  # the device arrays' type; the host side stays float64
+        self._np_scalar = ks.dtypes.np_scalar
         self._graph = None
         self._block_dim = m.block_dim
         for name in ("sigma", "sigma_long", "control_cost"):
@@ -100,41 +109,41 @@ class Planner:
                               f"network takes {net.w1.shape[0]} joint angles)")
         self.net = net if sc.enabled else None
         with wp.ScopedDevice(device):
-            self._chain = make_chain(chain, device)
-            self._cost_params = make_cost_params(cfg)
-            self._net_params = make_net_params(self.net, self.dof, device)
+            self._chain = ks.kinematics.make_chain(chain, device)
+            self._cost_params = ks.costs.make_cost_params(cfg)
+            self._net_params = ks.self_collision.make_net_params(self.net, self.dof, device)
             hidden = self._net_params.b1.shape[0]
-            self._net_shared = wp.zeros((2, hidden), dtype=wp.float64)
-            self._net_per_sample = wp.zeros((self.samples, hidden), dtype=wp.float64)
-            self._horizon_params = make_horizon_params(cfg)
-            self._update_params = UpdateParams()
+            self._net_shared = wp.zeros((2, hidden), dtype=scalar)
+            self._net_per_sample = wp.zeros((self.samples, hidden), dtype=scalar)
+            self._horizon_params = ks.horizon.make_horizon_params(cfg)
+            self._update_params = ks.update.UpdateParams()
             self._update_params.temperature = m.temperature
             self._update_params.exploration = m.exploration
             self._update_params.ddq_max = m.ddq_max
             self._update_params.in_place = int(m.method != "conventional")
-            self._sigma = wp.array(np.asarray(m.sigma), dtype=wp.float64)
-            self._sigma_long = wp.array(np.asarray(m.sigma_long), dtype=wp.float64)
-            self._sample_params = make_sample_params(cfg)
-            self._control_cost = wp.array(np.asarray(m.control_cost), dtype=wp.float64)
+            self._sigma = wp.array(np.asarray(m.sigma), dtype=scalar)
+            self._sigma_long = wp.array(np.asarray(m.sigma_long), dtype=scalar)
+            self._sample_params = ks.sampling.make_sample_params(cfg)
+            self._control_cost = wp.array(np.asarray(m.control_cost), dtype=scalar)
             self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
-            self._state = wp.zeros(state_size(self.dof), dtype=wp.float64)
-            self._result = wp.zeros(result_size(self.dof), dtype=wp.float64)
-            self._u = wp.zeros(self.control_len, dtype=wp.float64)  # warm start of the next solve
-            self._u_star = wp.zeros(self.control_len, dtype=wp.float64)  # eq. 25's u* of the last solve
-            self._du = wp.zeros((self.samples, self.control_len), dtype=wp.float64)
+            self._state = wp.zeros(state_size(self.dof), dtype=scalar)
+            self._result = wp.zeros(result_size(self.dof), dtype=scalar)
+            self._u = wp.zeros(self.control_len, dtype=scalar)  # warm start of the next solve
+            self._u_star = wp.zeros(self.control_len, dtype=scalar)  # eq. 25's u* of the last solve
+            self._du = wp.zeros((self.samples, self.control_len), dtype=scalar)
             self._theta = self._dtheta = None  # (N, K, dof) predicted trajectories, where a method writes them
             if m.method != "single_instance":
-                self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
-                self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
-            self._step_time = wp.zeros(self.steps, dtype=wp.float64)
-            self._terms = wp.zeros((self.samples, self.steps, N_TERMS), dtype=wp.float64)
-            self._term_totals = wp.zeros((self.samples, N_TERMS), dtype=wp.float64)
-            self._costs = wp.zeros(self.samples, dtype=wp.float64)
-            self._compensated = wp.zeros(self.samples, dtype=wp.float64)
-            self._weights = wp.zeros(self.samples, dtype=wp.float64)
+                self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=scalar)
+                self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=scalar)
+            self._step_time = wp.zeros(self.steps, dtype=scalar)
+            self._terms = wp.zeros((self.samples, self.steps, ks.costs.N_TERMS), dtype=scalar)
+            self._term_totals = wp.zeros((self.samples, ks.costs.N_TERMS), dtype=scalar)
+            self._costs = wp.zeros(self.samples, dtype=scalar)
+            self._compensated = wp.zeros(self.samples, dtype=scalar)
+            self._weights = wp.zeros(self.samples, dtype=scalar)
         pinned = device != "cpu"
-        self._state_host = wp.zeros(state_size(self.dof), dtype=wp.float64, device="cpu", pinned=pinned)
-        self._result_host = wp.zeros(result_size(self.dof), dtype=wp.float64, device="cpu", pinned=pinned)
+        self._state_host = wp.zeros(state_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
+        self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         self._state_view = self._state_host.numpy()
         self._result_view = self._result_host.numpy()
 
@@ -149,7 +158,7 @@ class Planner:
     def set_state(self, q: np.ndarray, dq: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray) -> None:
         """Stage the measured state and the goal (position [m], rotation matrix) for the next solve."""
         d = self.dof
-        v = self._state_view
+        v = self._state_view  # of the kernels' scalar type: these assignments are the one conversion in
         v[:d] = q
         v[d:2 * d] = dq
         v[2 * d:2 * d + 3] = goal_pos
@@ -163,44 +172,47 @@ class Planner:
             wp.launch(kernel, dim=dim, inputs=list(inputs), device=dev, block_dim=block_dim)
 
         rb = self.cfg.mppi.rollout_block_dim
+        ks = self.kernels
+        trajectory_kernel = {"conventional": ks.rollout.integrate_sequence_kernel,
+                             "spline": ks.rollout.spline_trajectory_kernel}.get(self.method)
 
         def copy_in():
             wp.copy(self._state, self._state_host)
 
         def horizon():  # eq. 26-27 on the measured state, and the step times
-            launch(horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time, self._result)
+            launch(ks.horizon.horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time, self._result)
 
         def sampling():
-            launch(sample_offsets, (n, self.control_len), self._seed, self._sigma, self._sigma_long,
+            launch(ks.sampling.sample_offsets, (n, self.control_len), self._seed, self._sigma, self._sigma_long,
                    self._sample_params, self._result, self._du)
 
         def state_update():  # the baselines write their trajectories; single-instance evaluates eq. 16 in cost
-            launch(TRAJECTORY_KERNELS[self.method], (n, self.dof) if self.method == "conventional"
+            launch(trajectory_kernel, (n, self.dof) if self.method == "conventional"
                    else (n, k, self.dof), self._state, self._u, self._du, self._step_time, self._theta, self._dtheta,
                    block_dim=rb)
 
         def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample
             if self.method == "single_instance":
                 if self.net is not None:
-                    launch(rollout_preactivation_kernel, (n, self._net_per_sample.shape[1]), self._net_params,
+                    launch(ks.self_collision.rollout_preactivation_kernel, (n, self._net_per_sample.shape[1]), self._net_params,
                            self._state, self._u, self._du, self._net_shared, self._net_per_sample)
-                launch(rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params, self._state,
+                launch(ks.rollout.rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params, self._state,
                        self._u, self._du, self._step_time, self._result, self._net_shared, self._net_per_sample,
                        self._terms, block_dim=rb)
             else:
-                launch(rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
+                launch(ks.rollout.rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
                        self._state, self._theta, self._dtheta, self._result, self._terms, block_dim=rb)
-            wp.launch_tiled(reduce_kernel, dim=[n], inputs=[self._terms, self._u, self._du, self._control_cost,
+            wp.launch_tiled(ks.update.reduce_kernel, dim=[n], inputs=[self._terms, self._u, self._du, self._control_cost,
                                                              self._update_params, self._term_totals, self._costs,
                                                              self._compensated],
                             block_dim=self._block_dim, device=dev)
 
         def update():  # eq. 25, and the next warm start
-            wp.launch_tiled(update_kernel, dim=[self.control_len],
+            wp.launch_tiled(ks.update.update_kernel, dim=[self.control_len],
                             inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
                                     self._weights, self._result, self._seed], block_dim=self._block_dim, device=dev)
             if self.method == "conventional":
-                launch(shift_warm_start_kernel, self.control_len, self._u_star, self._u, self.dof)
+                launch(ks.rollout.shift_warm_start_kernel, self.control_len, self._u_star, self._u, self.dof)
 
         def copy_out():
             wp.copy(self._result_host, self._result)
@@ -238,10 +250,12 @@ class Planner:
         single-instance sampling evaluates it inside the cost kernel instead)."""
         with wp.ScopedDevice(self.device):
             if self._theta is None:
-                self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
-                self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=wp.float64)
-        kernel = single_instance_trajectory_kernel if self.method == "single_instance" else \
-            TRAJECTORY_KERNELS[self.method]
+                self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=self._scalar)
+                self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=self._scalar)
+        rollout = self.kernels.rollout
+        kernel = {"single_instance": rollout.single_instance_trajectory_kernel,
+                  "conventional": rollout.integrate_sequence_kernel,
+                  "spline": rollout.spline_trajectory_kernel}[self.method]
         dim = (self.samples, self.dof) if self.method == "conventional" else (self.samples, self.steps, self.dof)
         wp.launch(kernel, dim=dim, inputs=[self._state, self._u, self._du, self._step_time, self._theta,
                                            self._dtheta], device=self.device)
@@ -250,7 +264,7 @@ class Planner:
         """The result of the last :meth:`optimize`."""
         r, d = self._result_view, self.dof
         return PlanResult(
-            ddq=r[:d].copy(),
+            ddq=r[:d].astype(np.float64),  # the one conversion out
             e_cur=float(r[d + RESULT_E_CUR]),
             dt2_s=float(r[d + RESULT_DT2]),
             horizon_s=float(r[d + RESULT_HORIZON]),
@@ -269,23 +283,23 @@ class Planner:
     @property
     def warm_start(self) -> np.ndarray:
         """The warm start of the next solve, (M,) = (control_steps * dof,) flattened by step."""
-        return self._u.numpy().copy()
+        return self._u.numpy().astype(np.float64)
 
     def last_u_star(self) -> np.ndarray:
         """Eq. 25's u* of the last solve, (M,); for conventional MPPI the warm start is it shifted by a step."""
-        return self._u_star.numpy().copy()
+        return self._u_star.numpy().astype(np.float64)
 
     def set_warm_start(self, u: np.ndarray) -> None:
-        self._u.assign(np.asarray(u, dtype=np.float64))
+        self._u.assign(np.asarray(u, dtype=self._np_scalar))
 
     def last_samples(self) -> np.ndarray:
         """du of the last solve, (N, M)."""
-        return self._du.numpy().copy()
+        return self._du.numpy().astype(np.float64)
 
     def last_costs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(S_n, S~_n, per-term totals (N, T), normalised weights) of the last solve."""
-        return (self._costs.numpy().copy(), self._compensated.numpy().copy(), self._term_totals.numpy().copy(),
-                self._weights.numpy().copy())
+        return tuple(a.numpy().astype(np.float64) for a in (self._costs, self._compensated, self._term_totals,
+                                                            self._weights))
 
     def term_breakdown(self) -> dict[str, dict[str, float]]:
         """Per-term cost totals of the last solve: of the lowest-cost sample and averaged with the weights of

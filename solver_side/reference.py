@@ -298,6 +298,16 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     compensated = costs + comp  # eq. 24
     compensated = np.where(np.isfinite(compensated), compensated, np.inf)  # NaN never wins
 
+    u_new, w, finite = update(compensated, u, du, cfg)
+    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite)
+
+
+def update(compensated: np.ndarray, u: np.ndarray, du: np.ndarray, cfg: Config
+           ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Eq. 25 from the compensated costs S~ (N,): (u* clamped to +-ddq_max, normalised weights, finite). With no
+    finite S~, u* = u and the weights are 0."""
+    m = cfg.mppi
+    compensated = np.where(np.isfinite(compensated), compensated, np.inf)
     finite = bool(np.isfinite(compensated).any())
     if finite:
         w = np.exp(-(compensated - compensated.min()) / m.temperature)  # eq. 25
@@ -306,5 +316,5 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     else:
         w = np.zeros(du.shape[0])
         u_new = u.copy()
-    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite)
+    return u_new, w, finite
 

@@ -21,14 +21,26 @@ def chain(model):
     return model.kinematic_chain()
 
 
-def warp_devices() -> list[str]:
-    """CPU always; CUDA devices when present (the same kernels run on both)."""
+def warp_devices() -> list:
+    """CPU always; every CUDA device present (the same kernels run on both). Without one, "cuda:0" is still listed
+    and skips, so that the CUDA variants of each test exist (``pytest -k cuda``) and say why they did not run."""
     import warp as wp
 
     import solver_side  # noqa: F401  (quiet warp)
 
     wp.init()
-    return ["cpu"] + [f"cuda:{i}" for i in range(wp.get_cuda_device_count())]
+    n_cuda = wp.get_cuda_device_count()
+    if n_cuda == 0:
+        return ["cpu", pytest.param("cuda:0", marks=pytest.mark.skip(reason="no CUDA device on this machine"))]
+    return ["cpu"] + [f"cuda:{i}" for i in range(n_cuda)]
+
+
+def present_warp_devices() -> list[str]:
+    """The Warp devices on this machine (for a test that loops over them itself)."""
+    return [d for d in warp_devices() if isinstance(d, str)]
+
+
+PRECISIONS = ["float64", "float32"]  # mppi.precision values the kernel tests build and check
 
 
 @pytest.fixture

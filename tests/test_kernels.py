@@ -1,4 +1,10 @@
-"""Every Warp kernel against its NumPy twin (solver_side.reference) on fresh random inputs, on every device."""
+"""Every Warp kernel against its NumPy twin (solver_side.reference) on fresh random inputs, on every device, in
+both precisions (mppi.precision).
+
+The float32 and float64 kernels are one source (solver_side.kernels), so the float64 runs check the kernels' logic
+at tight tolerances; the float32 runs check that float32 carries it, against the same float64 reference, with
+the tolerances of :func:`check_solve` (measured; see its docstring).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +18,7 @@ from shared.config import load_config
 from shared.geometry import rotation_from_quat_wxyz
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import warp_devices
+from tests.conftest import PRECISIONS, warp_devices
 
 DEVICES = warp_devices()
 
@@ -41,36 +47,106 @@ CONFIGS = [
 ]
 
 
+# float32 against the float64 reference (check_solve), measured on dev over 24 000 samples of CONFIGS and
+# METHOD_CONFIGS: a sample's S_n to relative error p50 3.2e-7, p90 5.6e-7, p99 3.1e-6, max 1.0e-2. Two causes
+# of the large ones, both float32's and not noise:
+# - a predicted state within float32 rounding of a cost's threshold (eq. 28's b1 / b2, eq. 32-33's limits,
+#   eq. 34's logit) takes the other branch: a few samples per solve may differ by one step's jump;
+# - eq. 35's sqrt(det(J J^T)) is ill-conditioned near a singularity: over 20 000 uniform configurations the
+#   float32 kernel is off by up to 1.6e-4 absolute (p99 4.7e-6; float64 4.2e-13), whole solves near a singular
+#   start carry it in every sample. The manipulability term is held to that absolute bound instead.
+F32_MEDIAN_REL = 1.5e-6  # median over a solve's samples, relative to each sample's S_n
+F32_BULK_REL = 3e-5  # ... and all but F32_OUTLIERS of them within this
+F32_OUTLIERS = 0.05  # fraction of a solve's samples
+F32_MANIPULABILITY_ABS = 5e-4  # |m_float32 - m| bound (3x the measured maximum)
+F32_WEIGHTS_ATOL = 1e-6  # eq. 25 on the kernel's own S~ (the update kernel alone)
+F32_U_ATOL = 1e-5
+
+
+def assert_float32_close(actual, expect, scale, what):
+    """The float32 criterion above; rows are samples, ``scale`` (N,) each sample's size (its S_n)."""
+    actual, expect = np.asarray(actual), np.asarray(expect)
+    finite = np.isfinite(expect)
+    np.testing.assert_array_equal(np.isfinite(actual), finite, err_msg=what)
+    shape = (-1, *[1] * (expect.ndim - 1))
+    scale = np.broadcast_to(np.abs(np.asarray(scale)).reshape(shape), expect.shape)
+    err = np.abs(actual - expect)[finite] / np.maximum(scale[finite], 1e-30)
+    rows = np.broadcast_to(np.arange(expect.shape[0]).reshape(shape), expect.shape)[finite]
+    bad_rows = np.unique(rows[err > F32_BULK_REL]).size
+    assert np.median(err) <= F32_MEDIAN_REL, f"{what}: median relative error {np.median(err):.2e}"
+    assert bad_rows <= F32_OUTLIERS * expect.shape[0], (
+        f"{what}: {bad_rows} of {expect.shape[0]} samples beyond {F32_BULK_REL} relative (max {err.max():.2e})")
+
+
+def float32_manipulability_atol(cfg) -> float:
+    """F32_MANIPULABILITY_ABS through eq. 35's slope w_mani / reference, summed over the discounted, strided steps."""
+    c = cfg.cost.manipulability
+    steps = cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1) * ref.strided_weights(cfg)
+    return c.w / c.reference * F32_MANIPULABILITY_ABS * float(steps.sum())
+
+
+def check_solve(planner, cfg, result, expect, u, du):
+    """A solve against the reference: float64 to the tight tolerances below; float32 by assert_float32_close on
+    the per-term totals (the manipulability term to float32_manipulability_atol), the reduction (eq. 18, eq. 24)
+    on the kernel's own terms, eq. 25 (the update kernel) on the kernel's own S~, and the horizon to 2e-5."""
+    costs, compensated, terms, weights = planner.last_costs()
+    if planner.precision == "float64":
+        np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
+        np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-4)
+        np.testing.assert_allclose(terms, expect.term_costs, rtol=1e-4, atol=1e-9)
+        np.testing.assert_allclose(weights, expect.weights, atol=1e-6)
+        np.testing.assert_allclose(planner.last_u_star(), expect.u, atol=1e-4)
+        assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9, abs=1e-12)
+        assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
+        assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
+    else:
+        assert planner._costs.dtype == wp.float32 and planner._terms.dtype == wp.float32
+        mani = ref.TERM_NAMES.index("manipulability")
+        others = [i for i in range(len(ref.TERM_NAMES)) if i != mani]
+        scale = np.where(np.isfinite(expect.costs), expect.costs, 1.0)
+        assert_float32_close(terms[:, others], expect.term_costs[:, others], scale, "per-term totals")
+        finite = np.isfinite(expect.costs)
+        np.testing.assert_array_less(np.abs(terms[finite, mani] - expect.term_costs[finite, mani]),
+                                     float32_manipulability_atol(cfg) + 1e-6 * scale[finite])
+        np.testing.assert_allclose(costs[finite], terms[finite].sum(axis=1), rtol=2e-6)  # eq. 18
+        np.testing.assert_allclose(compensated[finite] - costs[finite],  # eq. 24's control terms
+                                   (expect.compensated - expect.costs)[finite], rtol=1e-5,
+                                   atol=1e-6 * np.abs(expect.costs[finite]).max())
+        u_own, w_own, _ = ref.update(compensated, u, du, cfg)
+        np.testing.assert_allclose(weights, w_own, atol=F32_WEIGHTS_ATOL)
+        np.testing.assert_allclose(planner.last_u_star(), u_own, atol=F32_U_ATOL)
+        assert result.e_cur == pytest.approx(expect.e_cur, rel=2e-6, abs=1e-6)
+        assert result.dt2_s == pytest.approx(expect.dt2_s, rel=2e-5)
+        assert result.horizon_s == pytest.approx(expect.horizon_s, rel=2e-5)
+    assert result.finite == expect.finite
+
+
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("overrides", CONFIGS)
-def test_solve_matches_reference(device, overrides, chain, rng):
-    """Per-sample costs to 1e-4 relative, per-term totals, and u* to 1e-4, for random states and goals."""
-    cfg = load_config(overrides=overrides)
+def test_solve_matches_reference(device, precision, overrides, chain, rng):
+    """Per-sample costs, per-term totals, weights and u* against the reference (check_solve), for random states
+    and goals; the result's u* is the warm start of the next solve."""
+    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
+    assert planner.precision == precision
     for _ in range(5):
         q, dq, goal_pos, goal_rot, u = random_problem(chain, rng, inside_limits=rng.random() < 0.7)
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         du = planner.last_samples()
         expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
-        costs, compensated, terms, weights = planner.last_costs()
-        np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
-        np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-4)
-        np.testing.assert_allclose(terms, expect.term_costs, rtol=1e-4, atol=1e-9)
-        np.testing.assert_allclose(weights, expect.weights, atol=1e-6)
-        np.testing.assert_allclose(result.ddq, expect.u, atol=1e-4)
-        np.testing.assert_allclose(planner.warm_start, expect.u, atol=1e-4)
-        assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9)
-        assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
-        assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
-        assert result.finite == expect.finite
+        check_solve(planner, cfg, result, expect, u, du)
+        np.testing.assert_array_equal(result.ddq, planner.last_u_star())
+        np.testing.assert_array_equal(planner.warm_start, planner.last_u_star())
 
 
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("mode", ["dynamic", "fixed"])
-def test_dynamic_horizon_matches_reference_across_e_cur(device, mode, chain, rng):
+def test_dynamic_horizon_matches_reference_across_e_cur(device, precision, mode, chain, rng):
     """e_cur (eq. 26), dt2 (eq. 27), t_K and the sampled sigma match the reference from far to at the goal."""
-    cfg = load_config(overrides=[f'horizon.mode="{mode}"'])
+    cfg = load_config(overrides=[f'horizon.mode="{mode}"', f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     seen_middle = False
     for scale in np.geomspace(1e-4, 1.0, 12):
@@ -80,19 +156,18 @@ def test_dynamic_horizon_matches_reference_across_e_cur(device, mode, chain, rng
         goal_rot = rot @ rotation_from_quat_wxyz(np.concatenate([[1.0], rng.normal(0.0, scale, 3)]))
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net)
-        assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9, abs=1e-12)
-        assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
-        assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
-        np.testing.assert_allclose(result.ddq, expect.u, atol=1e-4)
+        du = planner.last_samples()
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
+        check_solve(planner, cfg, result, expect, u, du)
         seen_middle |= cfg.horizon.e_b2 < expect.e_cur <= cfg.horizon.e_b1
     assert seen_middle or mode == "fixed"
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_sampler_statistics(device, chain, rng):
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_sampler_statistics(device, precision, chain, rng):
     """Sample 0 is zero; the others have zero mean and the horizon's sigma per joint."""
-    cfg = load_config(overrides=["mppi.samples=4096"])
+    cfg = load_config(overrides=["mppi.samples=4096", f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     result = planner.solve(q, dq, goal_pos, goal_rot)
@@ -121,9 +196,10 @@ def test_each_solve_draws_new_samples_and_a_seed_replays(device, chain, rng):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_no_finite_sample_keeps_the_warm_start(device, chain):
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_no_finite_sample_keeps_the_warm_start(device, precision, chain):
     """With a non-finite cost everywhere (a NaN state), u* is the warm start and the result says so."""
-    cfg = load_config()
+    cfg = load_config(overrides=[f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     u = np.full(chain.dof, 0.5)
     planner.set_warm_start(u)
@@ -134,14 +210,17 @@ def test_no_finite_sample_keeps_the_warm_start(device, chain):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_update_clamps_to_ddq_max(device, chain, rng):
-    """u* never leaves [-ddq_max, ddq_max]."""
-    cfg = load_config(overrides=["mppi.ddq_max=0.2"])
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_update_clamps_to_ddq_max(device, precision, chain, rng):
+    """u* never leaves [-ddq_max, ddq_max] (ddq_max as the kernels' scalar type holds it: 0.2 in float32 is
+    0.2000000030)."""
+    cfg = load_config(overrides=["mppi.ddq_max=0.2", f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     planner.set_warm_start(np.full(chain.dof, 5.0))
     result = planner.solve(q, dq, goal_pos, goal_rot)
-    assert np.all(np.abs(result.ddq) <= 0.2)
+    bound = float(np.float32(0.2)) if precision == "float32" else 0.2
+    assert np.all(np.abs(result.ddq) <= bound) and np.any(np.abs(result.ddq) == bound)
 
 
 @pytest.mark.parametrize("device", DEVICES)

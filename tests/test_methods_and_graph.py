@@ -14,8 +14,8 @@ import pytest
 from shared.config import load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import warp_devices
-from tests.test_kernels import random_problem
+from tests.conftest import PRECISIONS, warp_devices
+from tests.test_kernels import check_solve, random_problem
 
 DEVICES = warp_devices()
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,36 +38,34 @@ def check_against_reference(planner, cfg, chain, rng, solves=4):
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net)
-        costs, compensated, terms, weights = planner.last_costs()
-        np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
-        np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-4)
-        np.testing.assert_allclose(terms, expect.term_costs, rtol=1e-4, atol=1e-9)
-        np.testing.assert_allclose(weights, expect.weights, atol=1e-6)
-        np.testing.assert_allclose(planner.last_u_star(), expect.u, atol=1e-4)
-        np.testing.assert_allclose(result.ddq, expect.u[:chain.dof], atol=1e-4)  # the first control step
+        check_solve(planner, cfg, result, expect, u, planner.last_samples())
+        np.testing.assert_array_equal(result.ddq, planner.last_u_star()[:chain.dof])  # the first control step
+        expect = expect._replace(u=planner.last_u_star())  # the warm start follows the kernel's own u*
         if cfg.mppi.method == "conventional":  # Algorithm 1's shift: u_k = u*_{k+1}, u_K = 0
             np.testing.assert_allclose(planner.warm_start, np.concatenate([expect.u[chain.dof:],
-                                                                           np.zeros(chain.dof)]), atol=1e-4)
+                                                                           np.zeros(chain.dof)]))
         else:
-            np.testing.assert_allclose(planner.warm_start, expect.u, atol=1e-4)
+            np.testing.assert_allclose(planner.warm_start, expect.u)
 
 
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("overrides", METHOD_CONFIGS)
-def test_methods_match_reference(device, overrides, chain, rng):
-    """Per-sample costs and per-term totals to 1e-4 relative, weights, u* and the next warm start."""
-    cfg = load_config(overrides=overrides)
+def test_methods_match_reference(device, precision, overrides, chain, rng):
+    """Per-sample costs and per-term totals, weights, u* (test_kernels.check_solve) and the next warm start."""
+    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     assert planner.control_len == cfg.mppi.control_steps * chain.dof
     check_against_reference(planner, cfg, chain, rng)
 
 
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("method", ["single_instance", "conventional", "spline"])
-def test_trajectory_kernels_match_reference(device, method, chain, rng):
+def test_trajectory_kernels_match_reference(device, precision, method, chain, rng):
     """The state-update stage alone: eq. 16, the step-by-step integration, and the spline's closed form against
-    the reference's quadrature, to 1e-9."""
-    cfg = load_config(overrides=[f'mppi.method="{method}"', "mppi.samples=16"])
+    the reference's quadrature, to 1e-9 (float64) or 2e-6 (float32: angles of a few rad, a few roundings)."""
+    cfg = load_config(overrides=[f'mppi.method="{method}"', "mppi.samples=16", f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     u = rng.normal(0.0, 1.0, planner.control_len)
@@ -79,8 +77,9 @@ def test_trajectory_kernels_match_reference(device, method, chain, rng):
     result = planner.action()
     t = ref.step_times(result.dt2_s, cfg)
     theta, dtheta = ref.predicted_trajectory(method, q, dq, u[None, :] + planner.last_samples(), t)
-    np.testing.assert_allclose(planner._theta.numpy(), theta, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(planner._dtheta.numpy(), dtheta, rtol=1e-9, atol=1e-9)
+    tol = 1e-9 if precision == "float64" else 2e-6
+    np.testing.assert_allclose(planner._theta.numpy(), theta, rtol=tol, atol=tol)
+    np.testing.assert_allclose(planner._dtheta.numpy(), dtheta, rtol=tol, atol=tol)
 
 
 def test_spline_reference_is_exact_on_a_constant_and_a_ramp():
@@ -102,12 +101,15 @@ def test_spline_reference_is_exact_on_a_constant_and_a_ramp():
 
 
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("method", ["single_instance", "conventional", "spline"])
-def test_graph_replay_equals_plain_launches(device, method, chain, rng):
+def test_graph_replay_equals_plain_launches(device, precision, method, chain, rng):
     """A sequence of solves (with a reset in the middle) gives bit-equal results as one replayed graph per solve
     and as plain launches: every per-tick input really is read from device memory at replay."""
-    plans = {g: Planner(load_config(overrides=[f'mppi.method="{method}"', f'mppi.graph="{g}"']), chain, device)
+    plans = {g: Planner(load_config(overrides=[f'mppi.method="{method}"', f'mppi.graph="{g}"',
+                                               f'mppi.precision="{precision}"']), chain, device)
              for g in ("off", "on")}
+    assert all(p.precision == precision for p in plans.values())
     assert plans["on"].uses_graph and not plans["off"].uses_graph
     problems = [random_problem(chain, rng) for _ in range(5)]
     for i, (q, dq, goal_pos, goal_rot, _) in enumerate(problems):
@@ -122,9 +124,10 @@ def test_graph_replay_equals_plain_launches(device, method, chain, rng):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_graph_solve_matches_reference(device, chain, rng):
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_graph_solve_matches_reference(device, precision, chain, rng):
     """The replayed graph (not only its first, plain solve) against the reference."""
-    cfg = load_config(overrides=['mppi.graph="on"'])
+    cfg = load_config(overrides=['mppi.graph="on"', f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     planner.solve(q, dq, goal_pos, goal_rot)  # the plain first solve, then the capture

@@ -13,7 +13,7 @@ from shared.planar_arm import (LINK_LENGTHS_M, START_Q, TABLE2_GOAL, PlanarArm, 
 from solver_side import reference as ref
 from solver_side.kernels.kinematics import forward_kinematics, make_chain
 from solver_side.planner import Planner
-from tests.conftest import warp_devices
+from tests.conftest import present_warp_devices, warp_devices
 
 DEVICES = warp_devices()
 
@@ -37,7 +37,7 @@ def test_closed_form_matches_pinocchio_mujoco_and_the_solver(arm, rng):
         mj_data.qpos[:] = qi
         mujoco.mj_kinematics(mj, mj_data)
         np.testing.assert_allclose(mj_data.site_xpos[site], e, atol=1e-12)
-    for device in DEVICES:
+    for device in present_warp_devices():
         _, pos = forward_kinematics(make_chain(arm.kinematic_chain(), device), q, device)
         np.testing.assert_allclose(pos, expect, atol=1e-12)
     _, pos = ref.forward_kinematics(arm.kinematic_chain(), q)

@@ -1,4 +1,4 @@
-"""Cost terms of section III-D as Warp functions (float64), one per equation.
+"""Cost terms of section III-D as Warp functions (in the kernel set's scalar type, see .dtypes), one per
 
 Each term is a function of one predicted step; the rollout kernel writes each term's discounted value into its
 own slot (index order = ``solver_side.reference.TERM_NAMES``), so a new term is one more function here, one more
@@ -10,7 +10,8 @@ from __future__ import annotations
 import warp as wp
 
 from shared.config import Config
-from solver_side.kernels.kinematics import HALF, ONE, ZERO
+from .dtypes import mat33, scalar, vec3
+from .kinematics import HALF, ONE, ZERO
 
 
 TERM_TRACKING = wp.constant(0)
@@ -30,27 +31,27 @@ class CostParams:
 
     tracking_on: int
     tracking_form: int  # 0: eq. 28, 1: eq. 43 (STORM's pose cost), 2: eq. 41-42 (the planar arm's, Table II)
-    w_terminal: wp.float64  # Q2 of eq. 42
-    w_pos: wp.float64
-    w_ori: wp.float64
-    rho_goal: wp.float64
-    b1: wp.float64
-    b2: wp.float64
+    w_terminal: scalar  # Q2 of eq. 42
+    w_pos: scalar
+    w_ori: scalar
+    rho_goal: scalar
+    b1: scalar
+    b2: scalar
     damping_on: int
-    rho_v_damp: wp.float64
-    b3: wp.float64
+    rho_v_damp: scalar
+    b3: scalar
     limits_on: int
-    rho_lim: wp.float64
-    rho_v_lim: wp.float64
-    limit_margin: wp.float64
+    rho_lim: scalar
+    rho_v_lim: scalar
+    limit_margin: scalar
     self_collision_on: int
-    rho_self_collision: wp.float64
+    rho_self_collision: scalar
     manipulability_on: int
-    w_mani: wp.float64
-    mani_reference: wp.float64
+    w_mani: scalar
+    mani_reference: scalar
     centering_on: int
-    w_cen: wp.float64
-    discount: wp.float64
+    w_cen: scalar
+    discount: scalar
     fine_steps: int  # K1
     steps: int  # K
     fine_stride: int
@@ -89,14 +90,14 @@ def make_cost_params(cfg: Config) -> CostParams:
 
 
 @wp.func
-def position_error_l1(pos: wp.vec3d, goal_pos: wp.vec3d) -> wp.float64:
+def position_error_l1(pos: vec3, goal_pos: vec3) -> scalar:
     """e_pos of eq. 26: |e_x| + |e_y| + |e_z|."""
     d = pos - goal_pos
     return wp.abs(d[0]) + wp.abs(d[1]) + wp.abs(d[2])
 
 
 @wp.func
-def orientation_error_entrywise(rot: wp.mat33d, goal_rot: wp.mat33d) -> wp.float64:
+def orientation_error_entrywise(rot: mat33, goal_rot: mat33) -> scalar:
     """e_ori of eq. 26: sum_ij |R_goal_ij - R_ij|."""
     e = ZERO
     for a in range(3):
@@ -106,8 +107,8 @@ def orientation_error_entrywise(rot: wp.mat33d, goal_rot: wp.mat33d) -> wp.float
 
 
 @wp.func
-def tracking_cost(pos: wp.vec3d, rot: wp.mat33d, goal_pos: wp.vec3d, goal_rot: wp.mat33d,
-                  p: CostParams) -> wp.float64:
+def tracking_cost(pos: vec3, rot: mat33, goal_pos: vec3, goal_rot: mat33,
+                  p: CostParams) -> scalar:
     """Eq. 28: piecewise in the predicted e_pos (eq. 26's L1 norms), with rho_goal^2 / rho_goal added outside
     b2 / b1. With tracking_form = 1, eq. 43 instead: w_pos ||p_goal - p||^2 + w_ori ||I - R_goal^T R||_F^2; with
     tracking_form = 2, eq. 41's Q1 ||x_k - x_ref||^2 (Q1 = w_pos; eq. 42's terminal term is terminal_cost)."""
@@ -122,7 +123,7 @@ def tracking_cost(pos: wp.vec3d, rot: wp.mat33d, goal_pos: wp.vec3d, goal_rot: w
         for a in range(3):
             for b in range(3):
                 trace += goal_rot[a, b] * rot[a, b]
-        return p.w_pos * wp.dot(d, d) + p.w_ori * (wp.float64(6.0) - wp.float64(2.0) * trace)
+        return p.w_pos * wp.dot(d, d) + p.w_ori * (scalar(6.0) - scalar(2.0) * trace)
     e_pos = position_error_l1(pos, goal_pos)
     e_ori = orientation_error_entrywise(rot, goal_rot)
     if e_pos > p.b2:
@@ -133,7 +134,7 @@ def tracking_cost(pos: wp.vec3d, rot: wp.mat33d, goal_pos: wp.vec3d, goal_rot: w
 
 
 @wp.func
-def terminal_cost(pos: wp.vec3d, goal_pos: wp.vec3d, k: int, p: CostParams) -> wp.float64:
+def terminal_cost(pos: vec3, goal_pos: vec3, k: int, p: CostParams) -> scalar:
     """Eq. 42, phi(x) = Q2 ||x_K - x_ref||^2 at the last step (0-based k = K - 1) of tracking_form 2, else 0."""
     if p.tracking_on == 0 or p.tracking_form != 2 or k != p.steps - 1:
         return ZERO
@@ -142,7 +143,7 @@ def terminal_cost(pos: wp.vec3d, goal_pos: wp.vec3d, k: int, p: CostParams) -> w
 
 
 @wp.func
-def damping_cost(abs_dq_sum: wp.float64, e_cur: wp.float64, p: CostParams) -> wp.float64:
+def damping_cost(abs_dq_sum: scalar, e_cur: scalar, p: CostParams) -> scalar:
     """Eq. 29: rho_v * sum_i |dtheta_i| once the measured e_cur <= b3."""
     if p.damping_on == 0 or e_cur > p.b3:
         return ZERO
@@ -150,8 +151,8 @@ def damping_cost(abs_dq_sum: wp.float64, e_cur: wp.float64, p: CostParams) -> wp
 
 
 @wp.func
-def limit_position_cost(theta: wp.float64, dtheta: wp.float64, lower: wp.float64, upper: wp.float64,
-                        p: CostParams) -> wp.float64:
+def limit_position_cost(theta: scalar, dtheta: scalar, lower: scalar, upper: scalar,
+                        p: CostParams) -> scalar:
     """Eq. 32 for one joint, direction-aware (NOTES.md): rho_lim + rho_v * (velocity pushing further out), with
     the limits taken ``limit_margin`` inside."""
     if p.limits_on == 0:
@@ -164,7 +165,7 @@ def limit_position_cost(theta: wp.float64, dtheta: wp.float64, lower: wp.float64
 
 
 @wp.func
-def limit_velocity_cost(dtheta: wp.float64, dq_max: wp.float64, p: CostParams) -> wp.float64:
+def limit_velocity_cost(dtheta: scalar, dq_max: scalar, p: CostParams) -> scalar:
     """Eq. 33 for one joint: rho_lim when |dtheta| >= dtheta_max."""
     if p.limits_on == 0:
         return ZERO
@@ -174,7 +175,7 @@ def limit_velocity_cost(dtheta: wp.float64, dq_max: wp.float64, p: CostParams) -
 
 
 @wp.func
-def self_collision_cost(logit_margin: wp.float64, p: CostParams) -> wp.float64:
+def self_collision_cost(logit_margin: scalar, p: CostParams) -> scalar:
     """Eq. 34: rho_self-coll when the network's logit margin says "colliding" (computed only when enabled)."""
     if logit_margin >= ZERO:
         return p.rho_self_collision
@@ -182,20 +183,20 @@ def self_collision_cost(logit_margin: wp.float64, p: CostParams) -> wp.float64:
 
 
 @wp.func
-def manipulability_cost(m: wp.float64, p: CostParams) -> wp.float64:
+def manipulability_cost(m: scalar, p: CostParams) -> scalar:
     """Eq. 35, generalised: w_mani max(0, 1 - m / reference); reference = 1 is w_mani (1 - m) as written."""
     return p.w_mani * wp.max(ONE - m / p.mani_reference, ZERO)
 
 
 @wp.func
-def centering_term(theta: wp.float64, lower: wp.float64, upper: wp.float64) -> wp.float64:
+def centering_term(theta: scalar, lower: scalar, upper: scalar) -> scalar:
     """One joint of eq. 36 with eq. 37's theta_cen = (theta_max + theta_min) / 2, unweighted."""
     d = HALF * (upper + lower) - theta
     return d * d
 
 
 @wp.func
-def strided_weight(p: CostParams, k: int) -> wp.float64:
+def strided_weight(p: CostParams, k: int) -> scalar:
     """How many steps the expensive terms' value at 0-based step k stands for (0: not evaluated there).
 
     A dt2 step stands for itself; in the dt1 segment every fine_stride-th step (1-based) stands for fine_stride
@@ -204,14 +205,14 @@ def strided_weight(p: CostParams, k: int) -> wp.float64:
         return ONE
     step = k + 1
     if step % p.fine_stride == 0:
-        return wp.float64(p.fine_stride)
+        return scalar(p.fine_stride)
     if step == p.fine_steps:
-        return wp.float64(p.fine_steps % p.fine_stride)
+        return scalar(p.fine_steps % p.fine_stride)
     return ZERO
 
 
 @wp.func
-def discount_factor(p: CostParams, k: int) -> wp.float64:
+def discount_factor(p: CostParams, k: int) -> scalar:
     """gamma^k for the 1-based step index k (section IV-B)."""
-    return wp.pow(p.discount, wp.float64(k))
+    return wp.pow(p.discount, scalar(k))
 

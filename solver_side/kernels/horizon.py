@@ -5,11 +5,10 @@ from __future__ import annotations
 import warp as wp
 
 from shared.config import Config
-from solver_side.kernels.costs import orientation_error_entrywise, position_error_l1
-from solver_side.kernels.kinematics import ZERO, Chain, link_position, link_rotation
-from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON, goal_position, goal_rotation,
-
-                                        measured_q)
+from .costs import orientation_error_entrywise, position_error_l1
+from .dtypes import scalar, vec3
+from .kinematics import ZERO, Chain, link_position, link_rotation
+from .layout import RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON, goal_position, goal_rotation, measured_q
 
 
 @wp.struct
@@ -17,12 +16,12 @@ class HorizonParams:
     fixed: int  # 1: dt2 = fixed_dt2 (no eq. 27)
     steps: int  # K
     fine_steps: int  # K1
-    dt1: wp.float64
-    dt2_max: wp.float64
-    fixed_dt2: wp.float64
-    e_b1: wp.float64
-    e_b2: wp.float64
-    ori_weight: wp.float64  # gamma of eq. 26
+    dt1: scalar
+    dt2_max: scalar
+    fixed_dt2: scalar
+    e_b1: scalar
+    e_b2: scalar
+    ori_weight: scalar  # gamma of eq. 26
 
 
 def make_horizon_params(cfg: Config) -> HorizonParams:
@@ -41,7 +40,7 @@ def make_horizon_params(cfg: Config) -> HorizonParams:
 
 
 @wp.func
-def dynamic_dt2(e_cur: wp.float64, p: HorizonParams) -> wp.float64:
+def dynamic_dt2(e_cur: scalar, p: HorizonParams) -> scalar:
     """Eq. 27 (as NOTES.md reads it): dt2_max above eB1, a parabola down to dt1 at eB2, dt1 below."""
     if p.fixed == 1:
         return p.fixed_dt2
@@ -55,11 +54,11 @@ def dynamic_dt2(e_cur: wp.float64, p: HorizonParams) -> wp.float64:
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=wp.float64),
-                   step_time: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64)):
+def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar),
+                   step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar)):
     """One thread: FK of the measured state, e_cur (eq. 26), dt2 (eq. 27), t_k = elapsed time of step k."""
-    rot = wp.identity(n=3, dtype=wp.float64)
-    pos = wp.vec3d(ZERO, ZERO, ZERO)
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
     for j in range(chain.dof):
         pos = link_position(rot, pos, chain, j)
         rot = link_rotation(rot, chain, j, measured_q(state, j))

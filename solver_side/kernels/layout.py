@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from .dtypes import mat33, scalar, vec3
+
 
 STATE_EXTRA = 12  # goal position + rotation
 RESULT_E_CUR = wp.constant(0)
@@ -27,23 +29,23 @@ def result_size(dof: int) -> int:
 
 
 @wp.func
-def measured_q(state: wp.array(dtype=wp.float64), j: int) -> wp.float64:
+def measured_q(state: wp.array(dtype=scalar), j: int) -> scalar:
     return state[j]
 
 
 @wp.func
-def measured_dq(state: wp.array(dtype=wp.float64), dof: int, j: int) -> wp.float64:
+def measured_dq(state: wp.array(dtype=scalar), dof: int, j: int) -> scalar:
     return state[dof + j]
 
 
 @wp.func
-def goal_position(state: wp.array(dtype=wp.float64), dof: int) -> wp.vec3d:
+def goal_position(state: wp.array(dtype=scalar), dof: int) -> vec3:
     b = 2 * dof
-    return wp.vec3d(state[b], state[b + 1], state[b + 2])
+    return vec3(state[b], state[b + 1], state[b + 2])
 
 
 @wp.func
-def goal_rotation(state: wp.array(dtype=wp.float64), dof: int) -> wp.mat33d:
+def goal_rotation(state: wp.array(dtype=scalar), dof: int) -> mat33:
     b = 2 * dof + 3
-    return wp.mat33d(state[b], state[b + 1], state[b + 2], state[b + 3], state[b + 4], state[b + 5],
+    return mat33(state[b], state[b + 1], state[b + 2], state[b + 3], state[b + 4], state[b + 5],
                      state[b + 6], state[b + 7], state[b + 8])

@@ -14,30 +14,31 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from solver_side.kernels.kinematics import ZERO, Chain, joint_axis, link_position, link_rotation
+from .dtypes import mat33, np_scalar, scalar, vec3
+from .kinematics import ZERO, Chain, joint_axis, link_position, link_rotation
 
 
-mat66d = wp.types.matrix(shape=(6, 6), dtype=wp.float64)
+mat66 = wp.types.matrix(shape=(6, 6), dtype=scalar)
 
 
 @wp.struct
 class JacobianSums:
-    a: wp.mat33d  # sum z z^T
-    b: wp.mat33d  # sum z (z x o)^T
-    c: wp.mat33d  # sum (z x o)(z x o)^T
+    a: mat33  # sum z z^T
+    b: mat33  # sum z (z x o)^T
+    c: mat33  # sum (z x o)(z x o)^T
 
 
 @wp.func
 def jacobian_sums_zero() -> JacobianSums:
     s = JacobianSums()
-    s.a = wp.mat33d()
-    s.b = wp.mat33d()
-    s.c = wp.mat33d()
+    s.a = mat33()
+    s.b = mat33()
+    s.c = mat33()
     return s
 
 
 @wp.func
-def jacobian_sums_add(s: JacobianSums, axis: wp.vec3d, origin: wp.vec3d) -> JacobianSums:
+def jacobian_sums_add(s: JacobianSums, axis: vec3, origin: vec3) -> JacobianSums:
     """Add joint (axis z, origin o) to the sums."""
     b = wp.cross(axis, origin)
     s.a = s.a + wp.outer(axis, axis)
@@ -47,24 +48,24 @@ def jacobian_sums_add(s: JacobianSums, axis: wp.vec3d, origin: wp.vec3d) -> Jaco
 
 
 @wp.func
-def skew(v: wp.vec3d) -> wp.mat33d:
-    return wp.mat33d(ZERO, -v[2], v[1], v[2], ZERO, -v[0], -v[1], v[0], ZERO)
+def skew(v: vec3) -> mat33:
+    return mat33(ZERO, -v[2], v[1], v[2], ZERO, -v[0], -v[1], v[0], ZERO)
 
 
 @wp.func
-def manipulability(s: JacobianSums, tip: wp.vec3d) -> wp.float64:
+def manipulability(s: JacobianSums, tip: vec3) -> scalar:
     """sqrt(det(J J^T)) by Cholesky of the 6 x 6 J J^T; a non-positive pivot (rank < 6) gives 0."""
     t = -skew(tip)
     top_right = t * s.a - wp.transpose(s.b)
     top_left = t * s.a * wp.transpose(t) - t * s.b - wp.transpose(s.b) * wp.transpose(t) + s.c
-    m = mat66d()
+    m = mat66()
     for r in range(3):
         for c in range(3):
             m[r, c] = top_left[r, c]
             m[r, c + 3] = top_right[r, c]
             m[r + 3, c] = top_right[c, r]
             m[r + 3, c + 3] = s.a[r, c]
-    det = wp.float64(1.0)
+    det = scalar(1.0)
     for c in range(6):  # in-place Cholesky: m = L L^T, det = prod L_cc^2
         piv = m[c, c]
         for k in range(c):
@@ -82,11 +83,11 @@ def manipulability(s: JacobianSums, tip: wp.vec3d) -> wp.float64:
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def manipulability_kernel(chain: Chain, q: wp.array2d(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
+def manipulability_kernel(chain: Chain, q: wp.array2d(dtype=scalar), out: wp.array(dtype=scalar)):
     """Manipulability per row of q (tests and diagnostics)."""
     i = wp.tid()
-    rot = wp.identity(n=3, dtype=wp.float64)
-    pos = wp.vec3d(ZERO, ZERO, ZERO)
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
     sums = jacobian_sums_zero()
     for j in range(chain.dof):
         pos = link_position(rot, pos, chain, j)
@@ -96,8 +97,8 @@ def manipulability_kernel(chain: Chain, q: wp.array2d(dtype=wp.float64), out: wp
 
 
 def manipulability_of(chain: Chain, q: np.ndarray, device) -> np.ndarray:
-    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    out = wp.empty(len(q), dtype=wp.float64, device=device)
-    wp.launch(manipulability_kernel, dim=len(q), inputs=[chain, wp.array(q, dtype=wp.float64, device=device), out],
+    q = np.atleast_2d(np.asarray(q, dtype=np_scalar))
+    out = wp.empty(len(q), dtype=scalar, device=device)
+    wp.launch(manipulability_kernel, dim=len(q), inputs=[chain, wp.array(q, dtype=scalar, device=device), out],
               device=device)
-    return out.numpy()
+    return out.numpy().astype(np.float64)

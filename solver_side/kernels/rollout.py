@@ -12,31 +12,31 @@ from __future__ import annotations
 
 import warp as wp
 
-from solver_side.kernels.costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL,
-                                       TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
-                                       centering_term, damping_cost, discount_factor, limit_position_cost,
-                                       limit_velocity_cost, manipulability_cost, self_collision_cost,
-                                       strided_weight, terminal_cost, tracking_cost)
-from solver_side.kernels.kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
-from solver_side.kernels.layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
-from solver_side.kernels.manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
-from solver_side.kernels.self_collision import NetParams, collision_logit, rollout_collision_logit, vec8d
+from .costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL, TERM_MANIPULABILITY,
+                   TERM_SELF_COLLISION, TERM_TRACKING, CostParams, centering_term, damping_cost, discount_factor,
+                   limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost,
+                   strided_weight, terminal_cost, tracking_cost)
+from .dtypes import mat33, scalar, vec3
+from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
+from .layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
+from .manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
+from .self_collision import NetParams, collision_logit, rollout_collision_logit, vec8
 
 
-vec_terms = wp.types.vector(length=N_TERMS, dtype=wp.float64)
+vec_terms = wp.types.vector(length=N_TERMS, dtype=scalar)
 
 
 @wp.func
-def step_terms(chain: Chain, p: CostParams, theta: vec8d, dtheta: vec8d, goal_pos: wp.vec3d, goal_rot: wp.mat33d,
-               e_cur: wp.float64, k: int, stride_w: wp.float64, logit_margin: wp.float64) -> vec_terms:
+def step_terms(chain: Chain, p: CostParams, theta: vec8, dtheta: vec8, goal_pos: vec3, goal_rot: mat33,
+               e_cur: scalar, k: int, stride_w: scalar, logit_margin: scalar) -> vec_terms:
     """gamma^k * (each cost term) of one predicted state at 0-based step k (order: reference.TERM_NAMES).
 
     ``stride_w`` = strided_weight(p, k); ``logit_margin`` = the self-collision network's logit minus its threshold
     (read only where stride_w > 0 and the term is on).
     """
     dof = chain.dof
-    rot = wp.identity(n=3, dtype=wp.float64)
-    pos = wp.vec3d(ZERO, ZERO, ZERO)
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
     abs_dq = ZERO
     lim_pos = ZERO
     lim_vel = ZERO
@@ -72,17 +72,17 @@ def step_terms(chain: Chain, p: CostParams, theta: vec8d, dtheta: vec8d, goal_po
 
 
 @wp.func
-def store_terms(terms: wp.array3d(dtype=wp.float64), n: int, k: int, v: vec_terms):
+def store_terms(terms: wp.array3d(dtype=scalar), n: int, k: int, v: vec_terms):
     for i in range(N_TERMS):
         terms[n, k, i] = v[i]
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=wp.float64),
-                   u: wp.array(dtype=wp.float64), du: wp.array2d(dtype=wp.float64),
-                   step_time: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64),
-                   net_shared: wp.array2d(dtype=wp.float64), net_per_sample: wp.array2d(dtype=wp.float64),
-                   terms: wp.array3d(dtype=wp.float64)):
+def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                   u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
+                   step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                   net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
+                   terms: wp.array3d(dtype=scalar)):
     """Single-instance sampling: terms[n, k, :] of rollout n at step k, its state from eq. 16.
 
     Rollout n holds the constant acceleration a_n = u*_prev + du_n (Algorithm 3-1); its state at elapsed time
@@ -91,8 +91,8 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
     n, k = wp.tid()
     dof = chain.dof
     t = step_time[k]
-    theta = vec8d()
-    dtheta = vec8d()
+    theta = vec8()
+    dtheta = vec8()
     for j in range(dof):
         a = u[j] + du[n, j]
         dq0 = measured_dq(state, dof, j)
@@ -107,14 +107,14 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=wp.float64),
-                              theta_all: wp.array3d(dtype=wp.float64), dtheta_all: wp.array3d(dtype=wp.float64),
-                              result: wp.array(dtype=wp.float64), terms: wp.array3d(dtype=wp.float64)):
+def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                              theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
+                              result: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
     """terms[n, k, :] of a predicted trajectory given per step (conventional and spline sampling)."""
     n, k = wp.tid()
     dof = chain.dof
-    theta = vec8d()
-    dtheta = vec8d()
+    theta = vec8()
+    dtheta = vec8()
     for j in range(dof):
         theta[j] = theta_all[n, k, j]
         dtheta[j] = dtheta_all[n, k, j]
@@ -127,10 +127,10 @@ def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def single_instance_trajectory_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64),
-                                      du: wp.array2d(dtype=wp.float64), step_time: wp.array(dtype=wp.float64),
-                                      theta_all: wp.array3d(dtype=wp.float64),
-                                      dtheta_all: wp.array3d(dtype=wp.float64)):
+def single_instance_trajectory_kernel(state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                                      du: wp.array2d(dtype=scalar), step_time: wp.array(dtype=scalar),
+                                      theta_all: wp.array3d(dtype=scalar),
+                                      dtheta_all: wp.array3d(dtype=scalar)):
     """Eq. 16 written out per (n, k, j): the state-update stage alone (the benchmark's Table I breakdown; the
     solve itself evaluates eq. 16 inside rollout_kernel)."""
     n, k, j = wp.tid()
@@ -143,9 +143,9 @@ def single_instance_trajectory_kernel(state: wp.array(dtype=wp.float64), u: wp.a
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def integrate_sequence_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64),
-                              du: wp.array2d(dtype=wp.float64), step_time: wp.array(dtype=wp.float64),
-                              theta_all: wp.array3d(dtype=wp.float64), dtheta_all: wp.array3d(dtype=wp.float64)):
+def integrate_sequence_kernel(state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                              du: wp.array2d(dtype=scalar), step_time: wp.array(dtype=scalar),
+                              theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar)):
     """Conventional MPPI (Algorithm 1): sample n holds its own acceleration a_{n,k} = u_k + du_{n,k} on each step;
     thread (n, j) integrates joint j step by step, exactly for a piecewise-constant acceleration:
     theta_k = theta_{k-1} + dt_k dtheta_{k-1} + dt_k^2/2 a_k, dtheta_k = dtheta_{k-1} + dt_k a_k."""
@@ -165,9 +165,9 @@ def integrate_sequence_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dty
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def spline_trajectory_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64),
-                             du: wp.array2d(dtype=wp.float64), step_time: wp.array(dtype=wp.float64),
-                             theta_all: wp.array3d(dtype=wp.float64), dtheta_all: wp.array3d(dtype=wp.float64)):
+def spline_trajectory_kernel(state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                             du: wp.array2d(dtype=scalar), step_time: wp.array(dtype=scalar),
+                             theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar)):
     """Spline sampling with two knots (paper refs. [44], [45]): sample n's acceleration is the cubic through its
     knots a0 (t = 0) and a1 (t = t_K) with zero slope at both, a(t) = a0 + (a1 - a0) (3 s^2 - 2 s^3), s = t / t_K,
     integrated in closed form: dtheta = dtheta_0 + a0 t + (a1 - a0) t_K (s^3 - s^4/2),
@@ -183,11 +183,11 @@ def spline_trajectory_kernel(state: wp.array(dtype=wp.float64), u: wp.array(dtyp
     dq0 = measured_dq(state, dof, j)
     dtheta_all[n, k, j] = dq0 + a0 * t + da * t_k * (s3 - HALF * s3 * s)
     theta_all[n, k, j] = (measured_q(state, j) + dq0 * t + HALF * a0 * t * t
-                          + da * t_k * t_k * (s3 * s * wp.float64(0.25) - s3 * s * s * wp.float64(0.1)))
+                          + da * t_k * t_k * (s3 * s * scalar(0.25) - s3 * s * s * scalar(0.1)))
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def shift_warm_start_kernel(u_star: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64), dof: int):
+def shift_warm_start_kernel(u_star: wp.array(dtype=scalar), u: wp.array(dtype=scalar), dof: int):
     """Algorithm 1's warm start: u_k = u*_{k+1}, u_K = 0 (thread m of the flattened (K, dof) sequence)."""
     m = wp.tid()
     if m + dof < u.shape[0]:

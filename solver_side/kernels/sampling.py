@@ -6,14 +6,15 @@ from __future__ import annotations
 import warp as wp
 
 from shared.config import Config
-from solver_side.kernels.kinematics import ONE, ZERO
-from solver_side.kernels.layout import RESULT_HORIZON
+from .dtypes import scalar
+from .kinematics import ONE, ZERO
+from .layout import RESULT_HORIZON
 
 
 @wp.struct
 class SampleParams:
-    t_min: wp.float64  # shortest horizon K dt1 [s]
-    t_max: wp.float64  # longest horizon K1 dt1 + (K - K1) dt2_max [s]
+    t_min: scalar  # shortest horizon K dt1 [s]
+    t_max: scalar  # longest horizon K1 dt1 + (K - K1) dt2_max [s]
 
 
 def make_sample_params(cfg: Config) -> SampleParams:
@@ -25,7 +26,7 @@ def make_sample_params(cfg: Config) -> SampleParams:
 
 
 @wp.func
-def horizon_sigma(sigma: wp.float64, sigma_long: wp.float64, horizon: wp.float64, p: SampleParams) -> wp.float64:
+def horizon_sigma(sigma: scalar, sigma_long: scalar, horizon: scalar, p: SampleParams) -> scalar:
     """sigma at t_min, sigma_long at t_max, log-linear in the horizon between (reference.sample_sigma)."""
     f = ZERO
     if p.t_max > p.t_min:
@@ -34,9 +35,9 @@ def horizon_sigma(sigma: wp.float64, sigma_long: wp.float64, horizon: wp.float64
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=wp.float64),
-                   sigma_long: wp.array(dtype=wp.float64), p: SampleParams, result: wp.array(dtype=wp.float64),
-                   du: wp.array2d(dtype=wp.float64)):
+def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=scalar),
+                   sigma_long: wp.array(dtype=scalar), p: SampleParams, result: wp.array(dtype=scalar),
+                   du: wp.array2d(dtype=scalar)):
     """du[n, m] ~ N(0, s_j^2), j = m mod dof, s_j = horizon_sigma(this solve's horizon); du[0, :] = 0. Thread
     (n, m) over the M = control_steps * dof sampled accelerations (M = dof for single-instance sampling).
 
@@ -52,4 +53,4 @@ def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=wp.floa
     s = horizon_sigma(sigma[j], sigma_long[j], result[dof + RESULT_HORIZON], p)
     solve_state = wp.rand_init(seed[0], seed[1])
     state = wp.rand_init(wp.randi(solve_state), n * du.shape[1] + m)
-    du[n, m] = s * wp.float64(wp.randn(state))
+    du[n, m] = s * scalar(wp.randn(state))

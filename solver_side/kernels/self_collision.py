@@ -9,22 +9,23 @@ import numpy as np
 import warp as wp
 
 from shared.self_collision import SelfCollisionNet
-from solver_side.kernels.kinematics import HALF, ONE, ZERO
+from .dtypes import np_scalar, scalar
+from .kinematics import HALF, ONE, ZERO
 
 
 MAX_DOF = 8
-vec8d = wp.types.vector(length=MAX_DOF, dtype=wp.float64)
+vec8 = wp.types.vector(length=MAX_DOF, dtype=scalar)
 
 
 @wp.struct
 class NetParams:
-    w1: wp.array2d(dtype=wp.float64)  # (dof, hidden)
-    b1: wp.array(dtype=wp.float64)
-    w2d: wp.array(dtype=wp.float64)  # (hidden,): w2[:, 1] - w2[:, 0]
-    b2: wp.array(dtype=wp.float64)  # (1,): b2[1] - b2[0]
-    q_mid: wp.array(dtype=wp.float64)
-    q_half: wp.array(dtype=wp.float64)
-    logit_threshold: wp.float64  # colliding when logit(colliding) - logit(free) >= this
+    w1: wp.array2d(dtype=scalar)  # (dof, hidden)
+    b1: wp.array(dtype=scalar)
+    w2d: wp.array(dtype=scalar)  # (hidden,): w2[:, 1] - w2[:, 0]
+    b2: wp.array(dtype=scalar)  # (1,): b2[1] - b2[0]
+    q_mid: wp.array(dtype=scalar)
+    q_half: wp.array(dtype=scalar)
+    logit_threshold: scalar  # colliding when logit(colliding) - logit(free) >= this
 
 
 def make_net_params(net: SelfCollisionNet | None, dof: int, device) -> NetParams:
@@ -35,23 +36,23 @@ def make_net_params(net: SelfCollisionNet | None, dof: int, device) -> NetParams
         mid, half, threshold = np.zeros(dof), np.ones(dof), 0.5
     else:
         w1, b1, w2, b2, mid, half, threshold = net.w1, net.b1, net.w2, net.b2, net.q_mid, net.q_half, net.threshold
-    p.w1 = wp.array(np.ascontiguousarray(w1), dtype=wp.float64, device=device)
-    p.b1 = wp.array(b1, dtype=wp.float64, device=device)
-    p.w2d = wp.array(w2[:, 1] - w2[:, 0], dtype=wp.float64, device=device)
-    p.b2 = wp.array(np.array([b2[1] - b2[0]]), dtype=wp.float64, device=device)
-    p.q_mid = wp.array(mid, dtype=wp.float64, device=device)
-    p.q_half = wp.array(half, dtype=wp.float64, device=device)
+    p.w1 = wp.array(np.ascontiguousarray(w1), dtype=scalar, device=device)
+    p.b1 = wp.array(b1, dtype=scalar, device=device)
+    p.w2d = wp.array(w2[:, 1] - w2[:, 0], dtype=scalar, device=device)
+    p.b2 = wp.array(np.array([b2[1] - b2[0]]), dtype=scalar, device=device)
+    p.q_mid = wp.array(mid, dtype=scalar, device=device)
+    p.q_half = wp.array(half, dtype=scalar, device=device)
     p.logit_threshold = math.log(threshold / (1.0 - threshold))
     return p
 
 
 @wp.func
-def collision_logit(net: NetParams, theta: vec8d, dof: int) -> wp.float64:
+def collision_logit(net: NetParams, theta: vec8, dof: int) -> scalar:
     """logit(colliding) - logit(free) of the network for joint angles ``theta``.
 
     Only the difference of the two output logits matters, so the second layer is one column w2[:, 1] - w2[:, 0]
     (the device copy stores it that way, see make_net_params)."""
-    x = vec8d()
+    x = vec8()
     for j in range(dof):
         x[j] = (theta[j] - net.q_mid[j]) / net.q_half[j]
     out = net.b2[0]
@@ -65,9 +66,9 @@ def collision_logit(net: NetParams, theta: vec8d, dof: int) -> wp.float64:
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_preactivation_kernel(net: NetParams, state: wp.array(dtype=wp.float64), u: wp.array(dtype=wp.float64),
-                                 du: wp.array2d(dtype=wp.float64), shared: wp.array2d(dtype=wp.float64),
-                                 per_sample: wp.array2d(dtype=wp.float64)):
+def rollout_preactivation_kernel(net: NetParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                                 du: wp.array2d(dtype=scalar), shared: wp.array2d(dtype=scalar),
+                                 per_sample: wp.array2d(dtype=scalar)):
     """The first layer along single-instance rollouts, thread (n, i).
 
     theta_{n,k} = theta_0 + t_k dtheta_0 + t_k^2/2 a_n (eq. 16) is affine in (t_k, t_k^2/2), and so is hidden unit
@@ -92,8 +93,8 @@ def rollout_preactivation_kernel(net: NetParams, state: wp.array(dtype=wp.float6
 
 
 @wp.func
-def rollout_collision_logit(net: NetParams, shared: wp.array2d(dtype=wp.float64),
-                            per_sample: wp.array2d(dtype=wp.float64), n: int, t: wp.float64) -> wp.float64:
+def rollout_collision_logit(net: NetParams, shared: wp.array2d(dtype=scalar),
+                            per_sample: wp.array2d(dtype=scalar), n: int, t: scalar) -> scalar:
     """collision_logit at step time t of rollout n, from rollout_preactivation_kernel's terms."""
     half_t2 = HALF * t * t
     out = net.b2[0]
@@ -105,19 +106,19 @@ def rollout_collision_logit(net: NetParams, shared: wp.array2d(dtype=wp.float64)
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def collision_probability_kernel(net: NetParams, q: wp.array2d(dtype=wp.float64),
-                                 out: wp.array(dtype=wp.float64)):
+def collision_probability_kernel(net: NetParams, q: wp.array2d(dtype=scalar),
+                                 out: wp.array(dtype=scalar)):
     """p(colliding) per row of q (tests and diagnostics)."""
     i = wp.tid()
-    theta = vec8d()
+    theta = vec8()
     for j in range(q.shape[1]):
         theta[j] = q[i, j]
     out[i] = ONE / (ONE + wp.exp(-collision_logit(net, theta, q.shape[1])))
 
 
 def collision_probability(net: NetParams, q: np.ndarray, device) -> np.ndarray:
-    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    out = wp.empty(len(q), dtype=wp.float64, device=device)
-    wp.launch(collision_probability_kernel, dim=len(q), inputs=[net, wp.array(q, dtype=wp.float64, device=device),
+    q = np.atleast_2d(np.asarray(q, dtype=np_scalar))
+    out = wp.empty(len(q), dtype=scalar, device=device)
+    wp.launch(collision_probability_kernel, dim=len(q), inputs=[net, wp.array(q, dtype=scalar, device=device),
                                                                  out], device=device)
-    return out.numpy()
+    return out.numpy().astype(np.float64)

@@ -9,33 +9,34 @@ from __future__ import annotations
 
 import warp as wp
 
-from solver_side.kernels.costs import N_TERMS
-from solver_side.kernels.kinematics import HALF, ONE, ZERO
-from solver_side.kernels.layout import RESULT_EXTRA, RESULT_FINITE, RESULT_MIN_COST
+from .costs import N_TERMS
+from .dtypes import scalar
+from .kinematics import HALF, ONE, ZERO
+from .layout import RESULT_EXTRA, RESULT_FINITE, RESULT_MIN_COST
 
 
-INF = wp.constant(wp.float64(float("inf")))
+INF = wp.constant(scalar(float("inf")))
 
 
 @wp.struct
 class UpdateParams:
-    temperature: wp.float64  # lambda
-    exploration: wp.float64  # v
-    ddq_max: wp.float64  # clamp of u*
+    temperature: scalar  # lambda
+    exploration: scalar  # v
+    ddq_max: scalar  # clamp of u*
     in_place: int  # 1: u* overwrites the warm start u (no shift; single-instance and spline sampling)
 
 
 @wp.func
-def block_sum(x: wp.float64) -> wp.float64:
+def block_sum(x: scalar) -> scalar:
     """Sum of one value per lane over the block (every lane must call it; every lane gets the sum)."""
     return wp.tile_sum(wp.tile(x))[0]
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def reduce_kernel(terms: wp.array3d(dtype=wp.float64), u: wp.array(dtype=wp.float64),
-                  du: wp.array2d(dtype=wp.float64), control_cost: wp.array(dtype=wp.float64),
-                  p: UpdateParams, term_totals: wp.array2d(dtype=wp.float64),
-                  costs: wp.array(dtype=wp.float64), compensated: wp.array(dtype=wp.float64)):
+def reduce_kernel(terms: wp.array3d(dtype=scalar), u: wp.array(dtype=scalar),
+                  du: wp.array2d(dtype=scalar), control_cost: wp.array(dtype=scalar),
+                  p: UpdateParams, term_totals: wp.array2d(dtype=scalar),
+                  costs: wp.array(dtype=scalar), compensated: wp.array(dtype=scalar)):
     """Block n: S_n = sum over steps and terms (eq. 18); S~_n of eq. 24; a non-finite S~_n becomes +inf.
 
     Eq. 24 over the M sampled accelerations, R = diag(control_cost) repeated per control step:
@@ -78,9 +79,9 @@ def reduce_kernel(terms: wp.array3d(dtype=wp.float64), u: wp.array(dtype=wp.floa
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=wp.float64), p: UpdateParams,
-                  u: wp.array(dtype=wp.float64), u_star: wp.array(dtype=wp.float64),
-                  weights: wp.array(dtype=wp.float64), result: wp.array(dtype=wp.float64),
+def update_kernel(compensated: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar), p: UpdateParams,
+                  u: wp.array(dtype=scalar), u_star: wp.array(dtype=scalar),
+                  weights: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
                   seed: wp.array(dtype=wp.int32)):
     """Block m: u*_m = u_m + sum_n w_n du_nm / sum_n w_n, w_n = exp(-(S~_n - min S~) / lambda) (eq. 25), clamped
     to +-ddq_max; with no finite sample u* = u. The command is u*_0..dof-1 (the first control step).
