@@ -47,16 +47,18 @@ CONFIGS = [
 ]
 
 
-# float32 against the float64 reference (check_solve), measured on dev over 24 000 samples of CONFIGS and
-# METHOD_CONFIGS: a sample's S_n to relative error p50 3.2e-7, p90 5.6e-7, p99 3.1e-6, max 1.0e-2. Two causes
-# of the large ones, both float32's and not noise:
+# float32 against the float64 reference (check_solve). Per sample, the largest error over its per-term totals
+# relative to its S_n; measured on dev over 300 solves of CONFIGS and METHOD_CONFIGS (38 400 samples), without
+# the manipulability term: per solve, the median over samples at most 4.0e-7, the 95th percentile at most 5.9e-7.
+# Beyond that, float32 is not noise but different:
 # - a predicted state within float32 rounding of a cost's threshold (eq. 28's b1 / b2, eq. 32-33's limits,
-#   eq. 34's logit) takes the other branch: a few samples per solve may differ by one step's jump;
+#   eq. 34's logit) takes the other branch: a few samples per solve may differ by one step's jump (up to 1e-2
+#   of S_n seen);
 # - eq. 35's sqrt(det(J J^T)) is ill-conditioned near a singularity: over 20 000 uniform configurations the
-#   float32 kernel is off by up to 1.6e-4 absolute (p99 4.7e-6; float64 4.2e-13), whole solves near a singular
-#   start carry it in every sample. The manipulability term is held to that absolute bound instead.
-F32_MEDIAN_REL = 1.5e-6  # median over a solve's samples, relative to each sample's S_n
-F32_BULK_REL = 3e-5  # ... and all but F32_OUTLIERS of them within this
+#   float32 kernel is off by up to 1.6e-4 absolute (p99 4.7e-6; float64 4.2e-13), and a solve near a singular
+#   start carries that in every sample. The manipulability term is held to an absolute bound instead.
+F32_MEDIAN_REL = 1e-6  # median over a solve's samples
+F32_BULK_REL = 2e-6  # ... and all but F32_OUTLIERS of them within this
 F32_OUTLIERS = 0.05  # fraction of a solve's samples
 F32_MANIPULABILITY_ABS = 5e-4  # |m_float32 - m| bound (3x the measured maximum)
 F32_WEIGHTS_ATOL = 1e-6  # eq. 25 on the kernel's own S~ (the update kernel alone)
@@ -64,18 +66,15 @@ F32_U_ATOL = 1e-5
 
 
 def assert_float32_close(actual, expect, scale, what):
-    """The float32 criterion above; rows are samples, ``scale`` (N,) each sample's size (its S_n)."""
+    """The float32 criterion above for (N, T) per-term totals; ``scale`` (N,) is each sample's S_n."""
     actual, expect = np.asarray(actual), np.asarray(expect)
-    finite = np.isfinite(expect)
-    np.testing.assert_array_equal(np.isfinite(actual), finite, err_msg=what)
-    shape = (-1, *[1] * (expect.ndim - 1))
-    scale = np.broadcast_to(np.abs(np.asarray(scale)).reshape(shape), expect.shape)
-    err = np.abs(actual - expect)[finite] / np.maximum(scale[finite], 1e-30)
-    rows = np.broadcast_to(np.arange(expect.shape[0]).reshape(shape), expect.shape)[finite]
-    bad_rows = np.unique(rows[err > F32_BULK_REL]).size
-    assert np.median(err) <= F32_MEDIAN_REL, f"{what}: median relative error {np.median(err):.2e}"
-    assert bad_rows <= F32_OUTLIERS * expect.shape[0], (
-        f"{what}: {bad_rows} of {expect.shape[0]} samples beyond {F32_BULK_REL} relative (max {err.max():.2e})")
+    np.testing.assert_array_equal(np.isfinite(actual), np.isfinite(expect), err_msg=what)
+    rows = np.isfinite(expect).all(axis=1)
+    err = (np.abs(actual - expect)[rows] / np.abs(scale[rows])[:, None]).max(axis=1)  # per sample
+    median, bad = np.median(err), int((err > F32_BULK_REL).sum())
+    assert median <= F32_MEDIAN_REL, f"{what}: median over samples of the relative error {median:.2e}"
+    assert bad <= F32_OUTLIERS * len(err), (
+        f"{what}: {bad} of {len(err)} samples beyond {F32_BULK_REL} relative (max {err.max():.2e})")
 
 
 def float32_manipulability_atol(cfg) -> float:
