@@ -11,9 +11,10 @@ Each method runs in the same kernels with the same cost (paper section III-D), e
 For each: wall time of one solve (state in, the kernels, result out; one graph replay on CUDA) over ``--solves``
 solves after ``--warmup``, p50 / p99 / max, and its ratio to ours; the stage breakdown of the paper's Table I
 (device time per stage from CUDA events on a GPU, wall time per stage on the CPU); then a sweep over N and K with
-the N at which one solve of ours crosses 1 ms. Prints tables; ``--json PATH`` writes everything.
+the N at which one solve of ours crosses 1 ms. ``--precision float32 float64`` runs everything in both kernel
+precisions (mppi.precision), side by side in one run. Prints tables; ``--json PATH`` writes everything.
 
-    python scripts/bench_solver.py --device cuda --json bench.json
+    python scripts/bench_solver.py --device cuda --precision float32 float64 --json bench.json
     python scripts/bench_solver.py --device cpu --solves 500 --no-sweep
 """
 
@@ -105,8 +106,9 @@ class Problem:
         planner.set_state(self.qs[i % 64], self.dqs[i % 64], self.goal_pos, self.goal_rot)
 
 
-def make_planner(device: str, overrides: list[str], model: RobotModel) -> tuple[Planner, object]:
-    cfg = load_config(overrides=overrides)
+def make_planner(device: str, overrides: list[str], model: RobotModel, precision: str = "auto"
+                 ) -> tuple[Planner, object]:
+    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
     return Planner(cfg, model.kinematic_chain(), device), cfg
 
 
@@ -214,6 +216,9 @@ def main(argv=None) -> int:
     p.add_argument("--sweep-steps", type=int, nargs="+", default=[32, 64, 128, 256])
     p.add_argument("--sweep-solves", type=int, default=1000, help="timed solves per sweep point (default 1000)")
     p.add_argument("--no-sweep", action="store_true", help="skip the N x K sweep")
+    p.add_argument("--precision", nargs="+", default=["auto"], choices=["auto", "float32", "float64"],
+                   help="kernel precision(s), each run in turn and shown side by side (default auto: float32 on "
+                        "CUDA, float64 on the CPU)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -230,24 +235,29 @@ def main(argv=None) -> int:
     print(f"command : {info['command']}\n")
     model = RobotModel()
     problem = Problem()
-    out = {"machine": info, "methods": [], "stages": {}, "sweep": [], "crossing_1ms": {}}
+    from solver_side.planner import resolve_precision
+
+    precisions = list(dict.fromkeys(resolve_precision(x, device) for x in args.precision))
+    out = {"machine": info, "precisions": precisions, "methods": [], "stages": {x: {} for x in precisions},
+           "sweep": [], "crossing_1ms": {x: {} for x in precisions}}
 
     print(f"== one solve per method ({args.solves} solves after {args.warmup}; wall time per solve; opt. = "
           "optimize() alone, without staging the state and reading the result) ==")
     for name in args.methods:
-        planner, cfg = make_planner(device, [*METHODS[name], *args.overrides], model)
-        r = time_solves(planner, problem, args.solves, args.warmup)
-        r.update(method=name, samples=cfg.mppi.samples, steps=cfg.mppi.steps, sampled=planner.control_len,
-                 graph=planner.uses_graph, paper_ms=PAPER_MS[name])
-        out["methods"].append(r)
-        out["stages"][name] = stage_breakdown(planner, problem, args.stage_solves)
-        del planner
-    ours = next((r for r in out["methods"] if r["method"] == "ours"), None)
+        for precision in precisions:
+            planner, cfg = make_planner(device, [*METHODS[name], *args.overrides], model, precision)
+            r = time_solves(planner, problem, args.solves, args.warmup)
+            r.update(method=name, precision=planner.precision, samples=cfg.mppi.samples, steps=cfg.mppi.steps,
+                     sampled=planner.control_len, graph=planner.uses_graph, paper_ms=PAPER_MS[name])
+            out["methods"].append(r)
+            out["stages"][precision][name] = stage_breakdown(planner, problem, args.stage_solves)
+            del planner
     for r in out["methods"]:
+        ours = next((o for o in out["methods"] if o["method"] == "ours" and o["precision"] == r["precision"]), None)
         r["ratio_p50"] = round(r["p50_us"] / ours["p50_us"], 2) if ours else None
         r["ratio_mean"] = round(r["mean_us"] / ours["mean_us"], 2) if ours else None
-    print_table(out["methods"], [("method", "method", "13"), ("samples", "N", "5"), ("steps", "K", "4"),
-                                 ("sampled", "M/rollout", "9"), ("p50_us", "p50 [us]", "9"),
+    print_table(out["methods"], [("method", "method", "13"), ("precision", "precision", "9"), ("samples", "N", "5"),
+                                 ("steps", "K", "4"), ("sampled", "M/rollout", "9"), ("p50_us", "p50 [us]", "9"),
                                  ("p99_us", "p99 [us]", "9"), ("max_us", "max [us]", "9"),
                                  ("mean_us", "mean [us]", "9"), ("optimize_p50_us", "opt. p50", "9"),
                                  ("ratio_p50", "x ours p50", "10"),
@@ -255,33 +265,41 @@ def main(argv=None) -> int:
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
     print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + ")")
-    for name, stages in out["stages"].items():
-        grouped: dict[str, float] = {}
-        for stage, us in stages.items():
-            key = STAGE_GROUPS.get(stage, stage)
-            grouped[key] = grouped.get(key, 0.0) + us
-        out["stages"][name] = {"raw": stages, "grouped": grouped}
-        line = ", ".join(f"{k} {v:.1f}" for k, v in grouped.items())
-        print(f"{name:<13} {line}")
+    for name in args.methods:
+        for precision in precisions:
+            stages = out["stages"][precision][name]
+            grouped: dict[str, float] = {}
+            for stage, us in stages.items():
+                key = STAGE_GROUPS.get(stage, stage)
+                grouped[key] = grouped.get(key, 0.0) + us
+            out["stages"][precision][name] = {"raw": stages, "grouped": grouped}
+            line = ", ".join(f"{k} {v:.1f}" for k, v in grouped.items())
+            print(f"{name:<13} {precision:<8} {line}")
     print("paper (Table I, ours): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in PAPER_STAGES_MS.items()))
 
     if not args.no_sweep:
         print(f"\n== sweep, ours: N x K ({args.sweep_solves} solves each) ==")
         for k in args.sweep_steps:
-            crossed = None
+            crossed = {x: None for x in precisions}
             for n in args.sweep_samples:
-                planner, _ = make_planner(device, [f"mppi.samples={n}", f"mppi.steps={k}",
-                                                   f"mppi.coarse_steps={min(10, k)}", *args.overrides], model)
-                r = time_solves(planner, problem, args.sweep_solves, min(args.warmup, 50))
-                r.update(samples=n, steps=k)
-                out["sweep"].append(r)
-                print(f"K {k:>4}  N {n:>5}  p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
-                      f"{r['max_us']:>9.1f} us", flush=True)
-                if crossed is None and r["p50_us"] > 1000.0:
-                    crossed = n
-                del planner
-            out["crossing_1ms"][str(k)] = crossed
-            print(f"K {k:>4}: p50 first above 1 ms at N = {crossed if crossed else 'none up to ' + str(n)}")
+                cells = []
+                for precision in precisions:
+                    planner, _ = make_planner(device, [f"mppi.samples={n}", f"mppi.steps={k}",
+                                                       f"mppi.coarse_steps={min(10, k)}", *args.overrides], model,
+                                              precision)
+                    r = time_solves(planner, problem, args.sweep_solves, min(args.warmup, 50))
+                    r.update(samples=n, steps=k, precision=precision)
+                    out["sweep"].append(r)
+                    cells.append(f"{precision} p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
+                                 f"{r['max_us']:>9.1f} us")
+                    if crossed[precision] is None and r["p50_us"] > 1000.0:
+                        crossed[precision] = n
+                    del planner
+                print(f"K {k:>4}  N {n:>5}  " + "  |  ".join(cells), flush=True)
+            for precision in precisions:
+                out["crossing_1ms"][precision][str(k)] = crossed[precision]
+                print(f"K {k:>4} {precision}: p50 first above 1 ms at N = "
+                      f"{crossed[precision] if crossed[precision] else 'none up to ' + str(n)}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
     return 0

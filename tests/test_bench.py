@@ -13,15 +13,28 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_bench_solver_writes_every_section(tmp_path):
+    """Both precisions in one run (--precision float32 float64): every method, stage table and sweep point in each."""
     out = tmp_path / "bench.json"
     cmd = [sys.executable, str(ROOT / "scripts" / "bench_solver.py"), "--device", "cpu", "--solves", "3",
            "--warmup", "1", "--stage-solves", "1", "--sweep-samples", "16", "32", "--sweep-steps", "8",
-           "--sweep-solves", "2", "--json", str(out)]
+           "--sweep-solves", "2", "--precision", "float32", "float64", "--json", str(out)]
     proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
                           text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     data = json.loads(out.read_text())
-    methods = {r["method"]: r for r in data["methods"]}
+    assert data["precisions"] == ["float32", "float64"]
+    assert sorted((r["method"], r["precision"]) for r in data["methods"]) == sorted(
+        (m, p) for m in ("ours", "conventional", "spline", "storm_like") for p in ("float32", "float64"))
+    for precision in ("float32", "float64"):
+        check_precision(data, precision)
+    assert [(r["samples"], r["steps"], r["precision"]) for r in data["sweep"]] == [
+        (16, 8, "float32"), (16, 8, "float64"), (32, 8, "float32"), (32, 8, "float64")]
+    assert "stage breakdown" in proc.stdout and "x ours p50" in proc.stdout and "float32 p50" in proc.stdout
+    assert data["machine"]["versions"]["warp-lang"]
+
+
+def check_precision(data, precision):
+    methods = {r["method"]: r for r in data["methods"] if r["precision"] == precision}
     assert set(methods) == {"ours", "conventional", "spline", "storm_like"}
     assert methods["ours"]["ratio_p50"] == 1.0
     assert (methods["ours"]["sampled"], methods["conventional"]["sampled"], methods["spline"]["sampled"]) == \
@@ -29,11 +42,8 @@ def test_bench_solver_writes_every_section(tmp_path):
     assert (methods["storm_like"]["samples"], methods["storm_like"]["steps"]) == (500, 30)
     for name, r in methods.items():
         assert r["solves"] == 3 and 0 < r["p50_us"] <= r["p99_us"] <= r["max_us"] * 1.001 + 1, name
-        grouped = data["stages"][name]["grouped"]
+        grouped = data["stages"][precision][name]["grouped"]
         assert {"copies", "sampling", "cost", "update (eq. 25)"} <= set(grouped), name
         assert ("state update" in grouped) == (name != "ours")
-    assert "state update (eq. 16 alone)" in data["stages"]["ours"]["grouped"]
-    assert [(r["samples"], r["steps"]) for r in data["sweep"]] == [(16, 8), (32, 8)]
-    assert "8" in data["crossing_1ms"]
-    assert "stage breakdown" in proc.stdout and "x ours p50" in proc.stdout
-    assert data["machine"]["versions"]["warp-lang"]
+    assert "state update (eq. 16 alone)" in data["stages"][precision]["ours"]["grouped"]
+    assert "8" in data["crossing_1ms"][precision]
