@@ -55,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     server = SolverServer(cfg, planner, dump=dump, dump_every=args.dump_every)
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    print(f"simppi-solver: ready on {server.endpoint} (device {device}, {cfg.mppi.method}, N={cfg.mppi.samples}, "
-          f"K={cfg.mppi.steps}, graph {'on' if planner.uses_graph else 'off'}, CURVE "
+    print(f"simppi-solver: ready on {server.endpoint} (device {device}, {planner.precision}, {cfg.mppi.method}, "
+          f"N={cfg.mppi.samples}, K={cfg.mppi.steps}, graph {'on' if planner.uses_graph else 'off'}, CURVE "
           f"{'on' if server.auth is not None else 'off'})", flush=True)
     try:
         server.serve()

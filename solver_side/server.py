@@ -259,6 +259,7 @@ class SolverServer:
     def summary(self) -> dict:
         return {
             "device": self.planner.device,
+            "precision": self.planner.precision,
             "endpoint": self.endpoint,
             "samples": self.planner.samples,
             "steps": self.planner.steps,
