@@ -135,6 +135,27 @@ def time_solves(planner: Planner, problem: Problem, solves: int, warmup: int) ->
             "solves_per_s": round(solves / wall, 1), "optimize_p50_us": r["p50"], "optimize_p99_us": r["p99"]}
 
 
+def time_interleaved(planners: dict[str, Planner], problem: Problem, solves: int, warmup: int) -> dict[str, dict]:
+    """Wall time of Planner.solve [us] for several planners, alternating solve by solve (same states, same order),
+    so that a shared machine's changing load falls on each alike."""
+    for i in range(warmup):
+        for planner in planners.values():
+            planner.solve(problem.qs[i % 64], problem.dqs[i % 64], problem.goal_pos, problem.goal_rot)
+    stats = {name: LatencyStats() for name in planners}
+    for i in range(solves):
+        order = list(planners.items()) if i % 2 == 0 else list(planners.items())[::-1]
+        for name, planner in order:
+            t0 = time.perf_counter_ns()
+            planner.solve(problem.qs[i % 64], problem.dqs[i % 64], problem.goal_pos, problem.goal_rot)
+            stats[name].record_us((time.perf_counter_ns() - t0) / 1e3)
+    out = {}
+    for name, st in stats.items():
+        s = st.summary()
+        out[name] = {"solves": solves, "p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"],
+                     "mean_us": s["mean"]}
+    return out
+
+
 def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str, float]:
     """Mean time per solve of each stage [us] over ``solves`` plain-launch solves (no graph).
 
@@ -262,6 +283,17 @@ def main(argv=None) -> int:
                                  ("mean_us", "mean [us]", "9"), ("optimize_p50_us", "opt. p50", "9"),
                                  ("ratio_p50", "x ours p50", "10"),
                                  ("ratio_mean", "x ours mean", "11"), ("paper_ms", "paper [ms]", "48")])
+
+    if len(precisions) > 1 and "ours" in args.methods:
+        print(f"\n== ours, the precisions interleaved solve by solve ({args.solves} solves each after "
+              f"{args.warmup}) ==")
+        planners = {x: make_planner(device, [*METHODS["ours"], *args.overrides], model, x)[0] for x in precisions}
+        out["interleaved"] = time_interleaved(planners, problem, args.solves, args.warmup)
+        del planners
+        base = out["interleaved"][precisions[-1]]
+        for x, r in out["interleaved"].items():
+            print(f"ours {x:<8} p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max {r['max_us']:>9.1f}  mean "
+                  f"{r['mean_us']:>9.1f} us  (p50 x {r['p50_us'] / base['p50_us']:.2f} of {precisions[-1]})")
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
     print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + ")")

@@ -30,6 +30,7 @@ def test_bench_solver_writes_every_section(tmp_path):
     assert [(r["samples"], r["steps"], r["precision"]) for r in data["sweep"]] == [
         (16, 8, "float32"), (16, 8, "float64"), (32, 8, "float32"), (32, 8, "float64")]
     assert "stage breakdown" in proc.stdout and "x ours p50" in proc.stdout and "float32 p50" in proc.stdout
+    assert {k: v["solves"] for k, v in data["interleaved"].items()} == {"float32": 3, "float64": 3}
     assert data["machine"]["versions"]["warp-lang"]
 
 
