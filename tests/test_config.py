@@ -50,6 +50,8 @@ def test_file_then_overrides_then_flags(tmp_path):
     ("robot.deadline_us=2000", "robot.deadline_us"),
     ("robot.start_q=[0, 0, 0]", "robot.start_q"),
     ("law.form=\"other\"", "law.form"),
+    ("mppi.precision=\"float16\"", "mppi.precision"),
+    ("mppi.precision=64", "mppi.precision"),
     ("mppi.no_such_field=1", "mppi.no_such_field"),
     ("nosection.x=1", "nosection"),
 ])

@@ -16,6 +16,7 @@ import warp as wp
 
 from shared.config import load_config
 from shared.geometry import rotation_from_quat_wxyz
+from shared.robot_model import READY_Q
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices
@@ -235,6 +236,29 @@ def test_reset_zeroes_the_warm_start_and_rewinds_the_samples(device, chain, rng)
     np.testing.assert_array_equal(planner.warm_start, 0.0)
     planner.solve(q, dq, goal_pos, goal_rot)
     np.testing.assert_array_equal(planner.last_samples(), first)
+
+
+def test_precision_picks_one_kernel_set_of_one_source(chain):
+    """mppi.precision builds the same kernel source as two Warp modules; "auto" is float64 on the CPU and float32
+    on CUDA; every device array of a planner has its precision's type, and the host side gets float64."""
+    from solver_side.kernels import kernel_set
+    from solver_side.planner import resolve_precision
+
+    assert (resolve_precision("auto", "cpu"), resolve_precision("auto", "cuda:0")) == ("float64", "float32")
+    assert resolve_precision("float32", "cpu") == "float32"
+    k32, k64 = kernel_set("float32"), kernel_set("float64")
+    assert k32.rollout.__file__ == k64.rollout.__file__  # one source
+    assert k32.rollout.rollout_kernel.module is not k64.rollout.rollout_kernel.module
+    assert (k32.dtypes.scalar, k64.dtypes.scalar) == (wp.float32, wp.float64)
+    assert kernel_set("float32").rollout is k32.rollout  # built once
+    with pytest.raises(ValueError, match="float16"):
+        kernel_set("float16")
+    for precision, dtype in (("auto", wp.float64), ("float64", wp.float64), ("float32", wp.float32)):
+        planner = Planner(load_config(overrides=[f'mppi.precision="{precision}"']), chain, "cpu")
+        arrays = [v for v in vars(planner).values() if isinstance(v, wp.array) and v.dtype != wp.int32]
+        assert len(arrays) > 10 and all(a.dtype == dtype for a in arrays), precision
+        assert planner.solve(READY_Q, np.zeros(7), np.array([0.5, 0.0, 0.5]), np.eye(3)).ddq.dtype == np.float64
+        assert planner.last_samples().dtype == np.float64
 
 
 def test_warp_rollout_positions_match_numerical_integration(chain, rng):

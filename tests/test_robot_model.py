@@ -9,8 +9,9 @@ import pytest
 
 from shared.errors import ModelError
 from shared.robot_model import ARM_JOINTS, READY_Q, RobotModel, joint_limits
+from solver_side.kernels import kernel_set
 from solver_side.kernels.kinematics import forward_kinematics, make_chain
-from tests.conftest import warp_devices
+from tests.conftest import PRECISIONS, warp_devices
 
 
 def random_configurations(model: RobotModel, rng, n: int) -> np.ndarray:
@@ -19,9 +20,10 @@ def random_configurations(model: RobotModel, rng, n: int) -> np.ndarray:
 
 
 def rotation_angle_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle of a_i^T b_i for stacks of rotation matrices."""
-    cos = (np.einsum("nij,nij->n", a, b) - 1.0) / 2.0
-    return np.arccos(np.clip(cos, -1.0, 1.0))
+    """Rotation angle of a_i^T b_i for stacks of rotation matrices, from ||a_i - b_i||_F = 2 sqrt(2) sin(angle / 2)
+    (well conditioned at small angles, unlike arccos of the trace, which turns a 1e-7 error into 4e-4 rad)."""
+    d = np.linalg.norm(a - b, axis=(1, 2)) / (2.0 * np.sqrt(2.0))
+    return 2.0 * np.arcsin(np.clip(d, 0.0, 1.0))
 
 
 def pinocchio_poses(model: RobotModel, qs: np.ndarray):
@@ -51,13 +53,16 @@ def mujoco_poses(model: RobotModel, qs: np.ndarray):
 
 @pytest.mark.parametrize("frame", ["panda_link8", "panda_hand_tcp"])
 @pytest.mark.parametrize("device", warp_devices())
-def test_flange_pose_agrees_across_mujoco_pinocchio_and_warp(frame, device, rng):
-    """On 1000 random configurations within limits the frame pose agrees to 1e-6 m and 1e-6 rad."""
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_flange_pose_agrees_across_mujoco_pinocchio_and_warp(frame, device, precision, rng):
+    """On 1000 random configurations within limits the frame pose agrees to 1e-6 m and 1e-6 rad, Warp's FK in
+    either precision (float32 on dev: 3.7e-7 rad at most)."""
     model = RobotModel(frame=frame)
     qs = random_configurations(model, rng, 1000)
     r_pin, p_pin = pinocchio_poses(model, qs)
     r_mj, p_mj = mujoco_poses(model, qs)
-    r_wp, p_wp = forward_kinematics(make_chain(model.kinematic_chain(), device), qs, device)
+    kin = kernel_set(precision).kinematics
+    r_wp, p_wp = kin.forward_kinematics(kin.make_chain(model.kinematic_chain(), device), qs, device)
     for r, p in ((r_mj, p_mj), (r_wp, p_wp)):
         assert np.max(np.linalg.norm(p - p_pin, axis=1)) < 1e-6
         assert np.max(rotation_angle_rows(r_pin, r)) < 1e-6

@@ -10,10 +10,10 @@ import pytest
 
 from shared.self_collision import CollisionChecker, SelfCollisionNet
 from solver_side import reference as ref
+from solver_side.kernels import kernel_set
 from solver_side.kernels.kinematics import make_chain
 from solver_side.kernels.manipulability import manipulability_of
-from solver_side.kernels.self_collision import collision_probability, make_net_params
-from tests.conftest import warp_devices
+from tests.conftest import PRECISIONS, warp_devices
 
 DEVICES = warp_devices()
 
@@ -51,10 +51,13 @@ def test_network_on_fresh_configurations_against_exact_distances(net, checker, m
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_network_kernel_matches_numpy_forward_pass(net, model, rng, device):
-    """The Warp forward pass equals the NumPy one to 1e-5 on random configurations (inside and beyond limits)."""
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_network_kernel_matches_numpy_forward_pass(net, model, rng, device, precision):
+    """The Warp forward pass equals the NumPy one to 1e-5 on random configurations (inside and beyond limits),
+    in either precision."""
     qs = np.concatenate([uniform(model, rng, 500), uniform(model, rng, 100) * 1.3])
-    got = collision_probability(make_net_params(net, 7, device), qs, device)
+    sc = kernel_set(precision).self_collision
+    got = sc.collision_probability(sc.make_net_params(net, 7, device), qs, device)
     np.testing.assert_allclose(got, net.probability(qs), atol=1e-5)
 
 
@@ -93,11 +96,19 @@ def pinocchio_manipulability(model, qs):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_manipulability_kernel_matches_pinocchio(model, chain, rng, device):
-    """sqrt(det(J J^T)) from the kernel's Jacobian equals Pinocchio's frame Jacobian's to 1e-5."""
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_manipulability_kernel_matches_pinocchio(model, chain, rng, device, precision):
+    """sqrt(det(J J^T)) from the kernel's Jacobian equals Pinocchio's frame Jacobian's: to 1e-10 in float64; in
+    float32 to 1e-5 for the median configuration and 5e-4 for every one (ill-conditioned near singularities:
+    over 20 000 uniform configurations on dev, p50 7.7e-8, p99 4.7e-6, max 1.6e-4)."""
     qs = uniform(model, rng, 300)
-    got = manipulability_of(make_chain(chain, device), qs, device)
-    np.testing.assert_allclose(got, pinocchio_manipulability(model, qs), atol=1e-5)
+    ks = kernel_set(precision)
+    got = ks.manipulability.manipulability_of(ks.kinematics.make_chain(chain, device), qs, device)
+    err = np.abs(got - pinocchio_manipulability(model, qs))
+    if precision == "float64":
+        assert err.max() < 1e-10
+    else:
+        assert np.median(err) < 1e-6 and err.max() < 5e-4
 
 
 def test_reference_jacobian_matches_pinocchio_and_finite_differences(model, chain, rng):
