@@ -136,7 +136,8 @@ def test_graph_solve_matches_reference(device, precision, chain, rng):
 
 def test_reductions_with_several_lanes_per_block():
     """The block reductions split over many lanes (Warp's CPU blocks on, as CUDA runs them) still match the
-    reference. In a subprocess: the option changes how every kernel is compiled."""
+    reference, every method in float64 and ours in float32. In a subprocess: the option changes how every kernel
+    is compiled."""
     code = (
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
@@ -145,8 +146,10 @@ def test_reductions_with_several_lanes_per_block():
         "from tests.test_methods_and_graph import check_against_reference\n"
         "from solver_side.planner import Planner\n"
         "chain = RobotModel().kinematic_chain()\n"
-        "for method, block in (('single_instance', 32), ('conventional', 64), ('spline', 8)):\n"
+        "for method, block, precision in (('single_instance', 32, 'float64'), ('conventional', 64, 'float64'),\n"
+        "                                 ('spline', 8, 'float64'), ('single_instance', 32, 'float32')):\n"
         "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.block_dim={block}',\n"
+        "                                 f'mppi.precision=\"{precision}\"',\n"
         "                                 'mppi.samples=100', 'mppi.steps=40', 'mppi.coarse_steps=8'])\n"
         "    check_against_reference(Planner(cfg, chain, 'cpu'), cfg, chain, np.random.default_rng(7), 2)\n"
         "print('ok')\n")
