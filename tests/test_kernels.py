@@ -49,19 +49,20 @@ CONFIGS = [
 
 
 # float32 against the float64 reference (check_solve). Per sample, the largest error over its per-term totals
-# relative to its S_n; measured on dev over 300 solves of CONFIGS and METHOD_CONFIGS (38 400 samples), without
-# the manipulability term: per solve, the median over samples at most 4.0e-7, the 95th percentile at most 5.9e-7.
-# Beyond that, float32 is not noise but different:
+# relative to its S_n, without the manipulability term: per solve, the median over samples at most 4.0e-7 and the
+# 95th percentile at most 5.9e-7 (float64: 5.3e-16 and 1.5e-15), over 300 solves of CONFIGS and METHOD_CONFIGS
+# (`python scripts/precision_report.py --device cpu --solves 25 --seed 5` on dev). Beyond that, float32 is not
+# noise but different:
 # - a predicted state within float32 rounding of a cost's threshold (eq. 28's b1 / b2, eq. 32-33's limits,
-#   eq. 34's logit) takes the other branch: a few samples per solve may differ by one step's jump (up to 1e-2
+#   eq. 34's logit) takes the other branch: a few samples per solve may differ by one step's jump (up to 1.2e-2
 #   of S_n seen);
 # - eq. 35's sqrt(det(J J^T)) is ill-conditioned near a singularity: over 20 000 uniform configurations the
-#   float32 kernel is off by up to 1.6e-4 absolute (p99 4.7e-6; float64 4.2e-13), and a solve near a singular
+#   float32 kernel is off by up to 2.0e-4 absolute (p99 5.6e-6; float64 2.0e-13), and a solve near a singular
 #   start carries that in every sample. The manipulability term is held to an absolute bound instead.
 F32_MEDIAN_REL = 1e-6  # median over a solve's samples
 F32_BULK_REL = 2e-6  # ... and all but F32_OUTLIERS of them within this
 F32_OUTLIERS = 0.05  # fraction of a solve's samples
-F32_MANIPULABILITY_ABS = 5e-4  # |m_float32 - m| bound (3x the measured maximum)
+F32_MANIPULABILITY_ABS = 5e-4  # |m_float32 - m| bound (2.5x the measured maximum)
 F32_WEIGHTS_ATOL = 1e-6  # eq. 25 on the kernel's own S~ (the update kernel alone)
 F32_U_ATOL = 1e-5
 

@@ -100,7 +100,7 @@ def pinocchio_manipulability(model, qs):
 def test_manipulability_kernel_matches_pinocchio(model, chain, rng, device, precision):
     """sqrt(det(J J^T)) from the kernel's Jacobian equals Pinocchio's frame Jacobian's: to 1e-10 in float64; in
     float32 to 1e-5 for the median configuration and 5e-4 for every one (ill-conditioned near singularities:
-    over 20 000 uniform configurations on dev, p50 7.7e-8, p99 4.7e-6, max 1.6e-4)."""
+    over 20 000 uniform configurations on dev, p50 7.6e-8, p99 5.6e-6, max 2.0e-4: precision_report.py)."""
     qs = uniform(model, rng, 300)
     ks = kernel_set(precision)
     got = ks.manipulability.manipulability_of(ks.kinematics.make_chain(chain, device), qs, device)
