@@ -48,3 +48,16 @@ def check_precision(data, precision):
         assert ("state update" in grouped) == (name != "ours")
     assert "state update (eq. 16 alone)" in data["stages"][precision]["ours"]["grouped"]
     assert "8" in data["crossing_1ms"][precision]
+
+
+def test_precision_report_prints_both_precisions():
+    """scripts/precision_report.py compares each precision with the reference (tiny counts): float64 to ~1e-15."""
+    cmd = [sys.executable, str(ROOT / "scripts" / "precision_report.py"), "--solves", "1", "--configurations", "50"]
+    proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = {line.split(":")[0] + ("m" if "manipulability" in line else ""): line for line in proc.stdout.splitlines()
+             if line.startswith("float")}
+    assert set(lines) == {"float32", "float64", "float32m", "float64m"}
+    u_star64 = float(lines["float64"].rsplit("max ", 1)[1])
+    assert u_star64 < 1e-8
