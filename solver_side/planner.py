@@ -180,7 +180,8 @@ class Planner:
             wp.copy(self._state, self._state_host)
 
         def horizon():  # eq. 26-27 on the measured state, and the step times
-            launch(ks.horizon.horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time, self._result)
+            launch(ks.horizon.horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time,
+                   self._result)
 
         def sampling():
             launch(ks.sampling.sample_offsets, (n, self.control_len), self._seed, self._sigma, self._sigma_long,
@@ -194,17 +195,17 @@ class Planner:
         def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample
             if self.method == "single_instance":
                 if self.net is not None:
-                    launch(ks.self_collision.rollout_preactivation_kernel, (n, self._net_per_sample.shape[1]), self._net_params,
-                           self._state, self._u, self._du, self._net_shared, self._net_per_sample)
-                launch(ks.rollout.rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params, self._state,
-                       self._u, self._du, self._step_time, self._result, self._net_shared, self._net_per_sample,
-                       self._terms, block_dim=rb)
+                    launch(ks.self_collision.rollout_preactivation_kernel, (n, self._net_per_sample.shape[1]),
+                           self._net_params, self._state, self._u, self._du, self._net_shared, self._net_per_sample)
+                launch(ks.rollout.rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params,
+                       self._state, self._u, self._du, self._step_time, self._result, self._net_shared,
+                       self._net_per_sample, self._terms, block_dim=rb)
             else:
                 launch(ks.rollout.rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
                        self._state, self._theta, self._dtheta, self._result, self._terms, block_dim=rb)
-            wp.launch_tiled(ks.update.reduce_kernel, dim=[n], inputs=[self._terms, self._u, self._du, self._control_cost,
-                                                             self._update_params, self._term_totals, self._costs,
-                                                             self._compensated],
+            wp.launch_tiled(ks.update.reduce_kernel, dim=[n],
+                            inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
+                                    self._term_totals, self._costs, self._compensated],
                             block_dim=self._block_dim, device=dev)
 
         def update():  # eq. 25, and the next warm start
