@@ -262,6 +262,28 @@ def test_precision_picks_one_kernel_set_of_one_source(chain):
         assert planner.last_samples().dtype == np.float64
 
 
+def test_kernel_sources_name_no_fixed_precision():
+    """Outside dtypes.py no kernel module names a fixed-precision Warp type or imports a sibling absolutely, so
+    the float32 set really is float32 throughout (a wp.float64 left in would compute in float64 there)."""
+    import re
+    from pathlib import Path
+
+    import solver_side.kernels as kernels
+
+    fixed = re.compile(r"wp\.(float16|float32|float64|vec[2-4][hfd]|mat[2-4]{2}[hfd]|quat[hfd]|transform[hfd])\b"
+                       r"|np\.float(32|64)\b|from solver_side\.kernels[. ]")
+    sources = sorted(Path(kernels.__file__).parent.glob("*.py"))
+    assert len(sources) >= 10
+    for path in sources:
+        if path.name in ("dtypes.py", "__init__.py"):
+            continue
+        code = "\n".join(line.split("#")[0] for line in path.read_text().splitlines())  # code, not comments
+        code = re.sub(r'"""(.|\n)*?"""', "", code)  # nor docstrings
+        for name in ("astype(np.float64)",):  # the host helpers' float64 results (the edge)
+            code = code.replace(name, "")
+        assert not fixed.search(code), f"{path.name}: {fixed.search(code).group(0)}"
+
+
 def test_warp_rollout_positions_match_numerical_integration(chain, rng):
     """Eq. 16's closed form equals stepping eq. 11 with the same steps (independent of both implementations)."""
     cfg = load_config()

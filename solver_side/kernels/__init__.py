@@ -2,7 +2,8 @@
 or float64 from the same source (``mppi.precision``).
 
 Every kernel module is written against the types of :mod:`solver_side.kernels.dtypes` (``scalar``, ``vec3``,
-``mat33``, and the vectors and structs built from them) and imports its siblings relatively. This package is the
+``mat33``, and the vectors and structs built from them; never ``wp.float64``, ``wp.vec3d`` and the like, which
+tests/test_kernels.py checks) and imports its siblings relatively. This package is the
 float64 set; :func:`kernel_set` returns either set, building the float32 one on first use by importing the same
 files under the package name ``solver_side.kernels_float32`` (so Warp compiles it as separate modules).
 """
