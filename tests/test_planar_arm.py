@@ -13,7 +13,7 @@ from shared.planar_arm import (LINK_LENGTHS_M, START_Q, TABLE2_GOAL, PlanarArm, 
 from solver_side import reference as ref
 from solver_side.kernels.kinematics import forward_kinematics, make_chain
 from solver_side.planner import Planner
-from tests.conftest import warp_devices
+from tests.conftest import present_warp_devices, warp_devices
 
 DEVICES = warp_devices()
 
@@ -37,7 +37,7 @@ def test_closed_form_matches_pinocchio_mujoco_and_the_solver(arm, rng):
         mj_data.qpos[:] = qi
         mujoco.mj_kinematics(mj, mj_data)
         np.testing.assert_allclose(mj_data.site_xpos[site], e, atol=1e-12)
-    for device in DEVICES:
+    for device in present_warp_devices():
         _, pos = forward_kinematics(make_chain(arm.kinematic_chain(), device), q, device)
         np.testing.assert_allclose(pos, expect, atol=1e-12)
     _, pos = ref.forward_kinematics(arm.kinematic_chain(), q)
@@ -90,8 +90,9 @@ def test_planar_config_and_per_joint_vectors():
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("method", ["single_instance", "conventional"])
 def test_eq41_solve_matches_reference(device, method, arm, rng):
-    """The planar solve with eq. 41-42 (costs, weights, u*) matches the NumPy reference on the same samples."""
-    cfg = planar_config([f'mppi.method="{method}"', "mppi.samples=64", "mppi.steps=12"])
+    """The planar solve with eq. 41-42 (costs, weights, u*) matches the NumPy reference on the same samples (in
+    float64 on every device: these tolerances are float64's; test_kernels checks float32)."""
+    cfg = planar_config([f'mppi.method="{method}"', "mppi.samples=64", "mppi.steps=12", 'mppi.precision="float64"'])
     chain = arm.kinematic_chain()
     planner = Planner(cfg, chain, device)
     for _ in range(3):
@@ -112,7 +113,7 @@ def test_eq41_solve_matches_reference(device, method, arm, rng):
 def test_eq42_terminal_cost_is_the_last_step_only(device, arm, rng):
     """With Q1 = 0 and Q2 = 1 each sample's cost is ||x_K - x_ref||^2 of its eq. 16 rollout (closed-form FK)."""
     cfg = planar_config(["mppi.samples=32", "mppi.steps=8", "cost.tracking.w_pos=0.0",
-                         "cost.tracking.w_terminal=1.0"])
+                         "cost.tracking.w_terminal=1.0", 'mppi.precision="float64"'])
     planner = Planner(cfg, arm.kinematic_chain(), device)
     q, dq, goal = np.array(START_Q), rng.normal(0.0, 0.5, 2), np.asarray(TABLE2_GOAL)
     planner.solve(q, dq, goal, np.eye(3))
