@@ -17,21 +17,21 @@ for phase in ${phases//,/ }; do
 mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "pyzmq", zmq.__version__)'
       } 2>&1 | tee "$out/env.txt" ;;
     tests)
-      timeout 540 $py -m pytest -q -k cuda -p no:cacheprovider tests 2>&1 | tee "$out/tests_cuda.txt" | tail -40 ;;
+      timeout 300 $py -m pytest -q -k cuda -p no:cacheprovider tests 2>&1 | tee "$out/tests_cuda.txt" | tail -40 ;;
     solver)
-      timeout 560 $py scripts/bench_solver.py --device cuda --solves 3000 --warmup 200 --stage-solves 300 \
-        --sweep-solves 300 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
+      timeout 420 $py scripts/bench_solver.py --device cuda --precision float32 float64 --solves 3000 --warmup 200 \
+        --stage-solves 300 --sweep-solves 300 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
     ncu)
-      timeout 400 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
+      timeout 200 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
         --launch-count 12 $py scripts/bench_solver.py --device cuda --methods ours --solves 20 --warmup 10 \
         --stage-solves 5 --no-sweep --set 'mppi.graph="off"' "$@" > "$out/ncu.txt" 2>&1
       grep -E '^\s+[a-z_]+_kernel|Duration|Registers Per|Achieved Occupancy|Block Size|Grid Size|Theoretical Occ' \
         "$out/ncu.txt" | head -120 ;;
     loop)
-      timeout 200 $py scripts/loopback_sim.py --mode realtime --duration 60 --device cuda --json "$out/rt60.json" \
+      timeout 120 $py scripts/loopback_sim.py --mode realtime --duration 60 --device cuda --json "$out/rt60.json" \
         2>&1 | tee "$out/rt60.txt" | tail -60 ;;
     record)
-      timeout 330 $py scripts/bench_recording.py --loopback 60 --device cuda --json "$out/record.json" 2>&1 \
+      timeout 200 $py scripts/bench_recording.py --loopback 60 --device cuda --json "$out/record.json" 2>&1 \
         | tee "$out/record.txt" | tail -40 ;;
     *) echo "unknown phase $phase" >&2; exit 2 ;;
   esac
