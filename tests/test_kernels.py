@@ -59,6 +59,11 @@ CONFIGS = [
 # - eq. 35's sqrt(det(J J^T)) is ill-conditioned near a singularity: over 20 000 uniform configurations the
 #   float32 kernel is off by up to 2.0e-4 absolute (p99 5.6e-6; float64 2.0e-13), and a solve near a singular
 #   start carries that in every sample. The manipulability term is held to an absolute bound instead.
+# Near the goal S_n is small and float32's absolute floor shows: the pose of a predicted state carries ~1e-7 of
+# rounding (FK of angles of a few rad), which eq. 28 weighs by w_pos (3 coordinates) and w_ori (9 entries) at each
+# discounted step: the errors are held to rel * S_n + that floor (float32_cost_floor; ~5e-3 at the defaults,
+# against S_n ~ 1e3 near the goal and 1e4-1e5 far from it).
+F32_POSE_ROUNDING = 1e-7
 F32_MEDIAN_REL = 1e-6  # median over a solve's samples
 F32_BULK_REL = 2e-6  # ... and all but F32_OUTLIERS of them within this
 F32_OUTLIERS = 0.05  # fraction of a solve's samples
@@ -67,16 +72,26 @@ F32_WEIGHTS_ATOL = 1e-6  # eq. 25 on the kernel's own S~ (the update kernel alon
 F32_U_ATOL = 1e-5
 
 
-def assert_float32_close(actual, expect, scale, what):
-    """The float32 criterion above for (N, T) per-term totals; ``scale`` (N,) is each sample's S_n."""
+def assert_float32_close(actual, expect, scale, atol, what):
+    """The float32 criterion above for (N, T) per-term totals: each sample's largest error against
+    rel * scale_n + atol (``scale`` (N,): each sample's S_n; ``atol``: float32_cost_floor)."""
     actual, expect = np.asarray(actual), np.asarray(expect)
     np.testing.assert_array_equal(np.isfinite(actual), np.isfinite(expect), err_msg=what)
     rows = np.isfinite(expect).all(axis=1)
-    err = (np.abs(actual - expect)[rows] / np.abs(scale[rows])[:, None]).max(axis=1)  # per sample
-    median, bad = np.median(err), int((err > F32_BULK_REL).sum())
-    assert median <= F32_MEDIAN_REL, f"{what}: median over samples of the relative error {median:.2e}"
+    err, scale = np.abs(actual - expect)[rows].max(axis=1), np.abs(scale[rows])  # per sample
+    median = np.median(err / (F32_MEDIAN_REL * scale + atol))
+    bad = int((err > F32_BULK_REL * scale + atol).sum())
+    assert median <= 1.0, f"{what}: median error {median:.2f} x (F32_MEDIAN_REL S_n + {atol:.1e})"
     assert bad <= F32_OUTLIERS * len(err), (
-        f"{what}: {bad} of {len(err)} samples beyond {F32_BULK_REL} relative (max {err.max():.2e})")
+        f"{what}: {bad} of {len(err)} samples beyond {F32_BULK_REL} S_n + {atol:.1e} (max relative "
+        f"{(err / scale).max():.2e})")
+
+
+def float32_cost_floor(cfg) -> float:
+    """F32_POSE_ROUNDING through eq. 28's weights, summed over the discounted steps."""
+    t = cfg.cost.tracking
+    discounted = float((cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)).sum())
+    return F32_POSE_ROUNDING * (3 * t.w_pos + 9 * t.w_ori) * discounted
 
 
 def float32_manipulability_atol(cfg) -> float:
@@ -105,7 +120,8 @@ def check_solve(planner, cfg, result, expect, u, du):
         mani = ref.TERM_NAMES.index("manipulability")
         others = [i for i in range(len(ref.TERM_NAMES)) if i != mani]
         scale = np.where(np.isfinite(expect.costs), expect.costs, 1.0)
-        assert_float32_close(terms[:, others], expect.term_costs[:, others], scale, "per-term totals")
+        assert_float32_close(terms[:, others], expect.term_costs[:, others], scale, float32_cost_floor(cfg),
+                             "per-term totals")
         finite = np.isfinite(expect.costs)
         np.testing.assert_array_less(np.abs(terms[finite, mani] - expect.term_costs[finite, mani]),
                                      float32_manipulability_atol(cfg) + 1e-6 * scale[finite])
@@ -116,9 +132,11 @@ def check_solve(planner, cfg, result, expect, u, du):
         u_own, w_own, _ = ref.update(compensated, u, du, cfg)
         np.testing.assert_allclose(weights, w_own, atol=F32_WEIGHTS_ATOL)
         np.testing.assert_allclose(planner.last_u_star(), u_own, atol=F32_U_ATOL)
-        assert result.e_cur == pytest.approx(expect.e_cur, rel=2e-6, abs=1e-6)
-        assert result.dt2_s == pytest.approx(expect.dt2_s, rel=2e-5)
-        assert result.horizon_s == pytest.approx(expect.horizon_s, rel=2e-5)
+        assert result.e_cur == pytest.approx(expect.e_cur, rel=2e-6, abs=1e-6)  # FK and eq. 26
+        # eq. 27 from the kernel's own e_cur (end to end, the parabola's slope of up to 0.85 s per unit e_cur
+        # would multiply e_cur's error); near eB2 it is 0.25 s minus almost 0.25 s: a few ulp of 0.25 s (3e-8)
+        assert result.dt2_s == pytest.approx(ref.dynamic_dt2(result.e_cur, cfg), rel=1e-5, abs=2e-7)
+        assert result.horizon_s == pytest.approx(ref.step_times(result.dt2_s, cfg)[-1], rel=2e-5, abs=2e-6)
     assert result.finite == expect.finite
 
 

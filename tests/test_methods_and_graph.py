@@ -64,7 +64,7 @@ def test_methods_match_reference(device, precision, overrides, chain, rng):
 @pytest.mark.parametrize("method", ["single_instance", "conventional", "spline"])
 def test_trajectory_kernels_match_reference(device, precision, method, chain, rng):
     """The state-update stage alone: eq. 16, the step-by-step integration, and the spline's closed form against
-    the reference's quadrature, to 1e-9 (float64) or 2e-6 (float32: angles of a few rad, a few roundings)."""
+    the reference's quadrature, to 1e-9 (float64) or to float32's roundings at the largest value."""
     cfg = load_config(overrides=[f'mppi.method="{method}"', "mppi.samples=16", f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
@@ -77,9 +77,13 @@ def test_trajectory_kernels_match_reference(device, precision, method, chain, rn
     result = planner.action()
     t = ref.step_times(result.dt2_s, cfg)
     theta, dtheta = ref.predicted_trajectory(method, q, dq, u[None, :] + planner.last_samples(), t)
-    tol = 1e-9 if precision == "float64" else 2e-6
-    np.testing.assert_allclose(planner._theta.numpy(), theta, rtol=tol, atol=tol)
-    np.testing.assert_allclose(planner._dtheta.numpy(), dtheta, rtol=tol, atol=tol)
+    for got, expect in ((planner._theta.numpy(), theta), (planner._dtheta.numpy(), dtheta)):
+        if precision == "float64":
+            np.testing.assert_allclose(got, expect, rtol=1e-9, atol=1e-9)
+        else:  # roundings at the largest magnitude: K of them stepping step by step, a handful in closed form
+            roundings = cfg.mppi.steps if method == "conventional" else 8
+            atol = roundings * np.finfo(np.float32).eps * np.abs(expect).max()
+            np.testing.assert_allclose(got, expect, rtol=0, atol=atol)
 
 
 def test_spline_reference_is_exact_on_a_constant_and_a_ramp():
