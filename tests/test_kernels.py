@@ -104,7 +104,8 @@ def float32_manipulability_atol(cfg) -> float:
 def check_solve(planner, cfg, result, expect, u, du):
     """A solve against the reference: float64 to the tight tolerances below; float32 by assert_float32_close on
     the per-term totals (the manipulability term to float32_manipulability_atol), the reduction (eq. 18, eq. 24)
-    on the kernel's own terms, eq. 25 (the update kernel) on the kernel's own S~, and the horizon to 2e-5."""
+    on the kernel's own terms, eq. 25 (the update kernel) on the kernel's own S~, e_cur end to end, eq. 27 and
+    the step times on the kernel's own e_cur and dt2."""
     costs, compensated, terms, weights = planner.last_costs()
     if planner.precision == "float64":
         np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
