@@ -57,6 +57,8 @@ class ControlLaw:
         self.law = law
         self.brake = brake
         self.dt = dt_s
+        # eq. 39's kv; unset: 1 / dt, with which eq. 40 as written realises ddq_d (Config fills it from its period)
+        self.kv = law.kv if law.kv is not None else 1.0 / dt_s
         self.dynamics = Dynamics(model)
         self._q_ref = np.zeros(model.dof)
         self._dq_ref = np.zeros(model.dof)
@@ -79,7 +81,7 @@ class ControlLaw:
     def torque(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray) -> np.ndarray:
         """tau_d of eq. 39 (gravity included) for the reference acceleration ``ddq_d``."""
         q_d, dq_d = self.desired_state(q, dq, ddq_d)
-        accel = self.law.kp * (q_d - q) + self.law.kv * (dq_d - dq)
+        accel = self.law.kp * (q_d - q) + self.kv * (dq_d - dq)
         return self.dynamics.inverse_dynamics(q, dq, accel)
 
     def brake_accel(self, q: np.ndarray, dq: np.ndarray, q_hold: np.ndarray | None) -> np.ndarray:

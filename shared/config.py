@@ -471,20 +471,23 @@ class LawConfig:
     """Control law eq. 39-40: tau = M(q) (kp (theta_d - theta) + kv (dtheta_d - dtheta)) + h(q, dq).
 
     form = "as_written": eq. 40 integrates from the measured state, so the law reduces to
-    M (kp (dt dtheta + dt^2/2 ddtheta_d) + kv dt ddtheta_d) + h; kv = 1/dt realises the acceleration.
+    M (kp (dt dtheta + dt^2/2 ddtheta_d) + kv dt ddtheta_d) + h; kv = 1/dt realises the acceleration, so kv left
+    unset is 1 / robot.period_s (Config fills it in; ControlLaw takes 1 / its own period for a bare LawConfig).
     form = "integrated_reference": theta_d, dtheta_d integrate from their own previous values (reset to the
     measured state at start and after a brake), and the PD tracks that reference.
     """
 
     form: str = "as_written"
     kp: float = 0.0  # [1/s^2]
-    kv: float = 1000.0  # [1/s]
+    # [1/s]; None (unset): 1 / robot.period_s, the gain with which eq. 40 as written realises the acceleration
+    kv: float | None = None
 
     def __post_init__(self) -> None:
         s = "law"
         _check_choice(s, "form", self.form, ("as_written", "integrated_reference"))
         _check_number(s, "kp", self.kp, 0.0)
-        _check_number(s, "kv", self.kv, 0.0)
+        if self.kv is not None:
+            _check_number(s, "kv", self.kv, 0.0)
 
 
 @dataclass(frozen=True)
@@ -601,6 +604,8 @@ class Config:
             if len(value) != dof:
                 raise ConfigError(f"{section}.{name}", value, f"a list of {dof} finite numbers, one per joint of "
                                   f"model.robot = {self.model.robot!r}")
+        if self.law.kv is None:  # eq. 40 as written realises the reference acceleration only with kv * period = 1
+            object.__setattr__(self, "law", dataclasses.replace(self.law, kv=1.0 / self.robot.period_s))
 
 
 # ----------------------------------------------------------------------------------------------------------------

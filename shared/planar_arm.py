@@ -41,13 +41,14 @@ TABLE2_GOAL = (0.35, 0.55, 0.0)  # 0.21 m from the start, inside the annulus 0.1
 # Table II's setup: N = 5000, K = 50, P = 2, eq. 41-42 with Q1 = 100, Q2 = 10000, R = 1 (as "section.field=value"
 # overrides: every other cost term off, no discount). The paper gives no time step, rate, sigma or clamp for the
 # arm; ours: the loop and the prediction steps at 10 ms (100 Hz; a 0.5 s horizon: with 1 ms steps the 50 ms
-# horizon makes R = 1 outweigh the tracking cost and the arm oscillates), kv = 1 / dt, sigma = 1 rad/s^2.
+# horizon makes R = 1 outweigh the tracking cost and the arm oscillates), sigma = 1 rad/s^2; law.kv is left
+# unset, so the configuration takes 1 / robot.period_s = 100 (eq. 40 as written).
 PLANAR_PERIOD_S = 0.01
 PLANAR_DEFAULTS: tuple[str, ...] = (
     'model.robot="planar2"', f'model.frame="{FRAME}"',
     "mppi.samples=5000", "mppi.steps=50", "mppi.coarse_steps=0", "mppi.discount=1.0",
     f"mppi.dt1_s={PLANAR_PERIOD_S!r}", f"robot.period_s={PLANAR_PERIOD_S!r}",
-    f"robot.watchdog_ms={5e3 * PLANAR_PERIOD_S!r}",  # 5 ticks, as the FR3's 5 ms f"law.kv={1.0 / PLANAR_PERIOD_S!r}",
+    f"robot.watchdog_ms={5e3 * PLANAR_PERIOD_S!r}",  # 5 ticks, as the FR3's 5 ms
     "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]", "mppi.ddq_max=20.0",
     'horizon.mode="fixed"', f"horizon.fixed_dt2_s={PLANAR_PERIOD_S!r}",
     'cost.tracking.form="eq41"', "cost.tracking.w_pos=100.0", "cost.tracking.w_terminal=10000.0",

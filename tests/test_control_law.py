@@ -84,3 +84,61 @@ def test_brake_brings_the_arm_to_rest_and_holds(model, form):
         plant.apply(tau)
     q, dq, _ = plant.read()
     assert hold is not None and np.max(np.abs(dq)) < 1e-3 and np.max(np.abs(q - hold)) < 1e-3
+
+
+def _arm_and_config(name):
+    from shared.planar_arm import PlanarArm, planar_config
+
+    if name == "planar2":
+        return PlanarArm(), planar_config()
+    from shared.robot_model import RobotModel
+
+    return RobotModel(), load_config()
+
+
+def test_kv_defaults_to_one_over_the_period():
+    """law.kv unset is 1 / robot.period_s (eq. 40 as written needs kv * period = 1); a given kv is kept."""
+    from shared.planar_arm import planar_config
+
+    assert load_config().law.kv == 1000.0
+    assert planar_config().law.kv * planar_config().robot.period_s == pytest.approx(1.0, abs=1e-12)
+    assert load_config(overrides=["robot.period_s=0.002"]).law.kv == 500.0
+    assert load_config(overrides=["robot.period_s=0.002", "law.kv=20.0"]).law.kv == 20.0
+    from robot_side.control_law import ControlLaw as Law
+    from shared.config import BrakeConfig, LawConfig
+    from shared.robot_model import RobotModel
+
+    assert Law(RobotModel(), LawConfig(), BrakeConfig(), 0.004).kv == 250.0
+
+
+@pytest.mark.parametrize("arm_name", ["fr3", "planar2"])
+def test_configured_law_realises_the_reference_acceleration_on_both_arms(arm_name, rng):
+    """Each arm's own configuration (FR3 at 1 kHz, the planar arm at 100 Hz; law.kv not given) makes MuJoCo's
+    joint acceleration the reference: instantly (mj_forward) and as the mean over one control period of the
+    plant (the velocity change / period). The bug of commit 1ff2894 (kv = 1000 on the 100 Hz arm) gives 10x."""
+    arm, cfg = _arm_and_config(arm_name)
+    period = cfg.robot.period_s
+    law = ControlLaw(arm, cfg.law, cfg.brake, period)
+    plant = MujocoPlant(arm, cfg.plant, period)
+    plant.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    plant.model.dof_damping[:] = 0.0  # the law knows no joint damping (the plant's 0.003 Nm s/rad)
+    lo, hi = arm.limits.lower_rad, arm.limits.upper_rad
+    checked = 0
+    for _ in range(20):
+        q = rng.uniform(lo + 0.3, hi - 0.3)
+        dq = rng.normal(0.0, 0.05, arm.dof)
+        ddq_d = rng.normal(0.0, 2.0, arm.dof)
+        tau = law.torque(q, dq, ddq_d)
+        if np.any(np.abs(tau) >= arm.limits.tau_max_nm):
+            continue
+        d = plant.data
+        mujoco.mj_resetData(plant.model, d)
+        d.qpos[:], d.qvel[:] = q, dq
+        d.ctrl[:] = tau
+        mujoco.mj_forward(plant.model, d)
+        np.testing.assert_allclose(d.qacc, ddq_d, atol=1e-6)
+        plant.apply(tau)  # one control period with the torque held, as the loop does
+        mean_accel = (d.qvel - dq) / period
+        np.testing.assert_allclose(mean_accel, ddq_d, atol=0.02 * np.max(np.abs(ddq_d)) + 0.05)
+        checked += 1
+    assert checked >= 10
