@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import select
 import time
-from typing import NamedTuple
+from typing import Callable, NamedTuple, Protocol
 
 import zmq
 
@@ -24,6 +24,22 @@ class Collected(NamedTuple):
 
     on_time: CommandMsg | None  # the command for the awaited seq, if it came before the deadline
     late: CommandMsg | None  # the newest command for an earlier seq that came meanwhile
+
+
+class Link(Protocol):
+    """What RobotLoop needs of its link to the solver: SolverLink here (ZeroMQ), or an in-process link to a planner
+    in the same process (harness.inprocess_link, lockstep; the robot side never imports the solver side)."""
+
+    received: int  # valid commands received
+    send_failed: int  # sends refused (solver not connected, queue full)
+    rejects: RejectCounter  # messages received and rejected
+
+    def send(self, state: StateMsg) -> bool: ...
+
+    def collect(self, seq: int, deadline_ns: int,
+                on_receive: Callable[[CommandMsg, int], bool]) -> Collected: ...
+
+    def close(self) -> None: ...
 
 
 class SolverLink:

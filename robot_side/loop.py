@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from robot_side.control_law import ControlLaw
-from robot_side.link import SolverLink
+from robot_side.link import Link
 from robot_side.plants.base import Plant
 from robot_side.recording import TAIL_SCALARS as REC_SCALARS
 from robot_side.safety import SafetyEnvelope
@@ -84,9 +84,10 @@ class LoopCounters:
 
 
 class RobotLoop:
-    """The 1 kHz loop over one plant and one solver link."""
+    """The 1 kHz loop over one plant and one solver link (robot_side.link.Link: the ZeroMQ SolverLink, or the
+    harness's in-process link to a planner)."""
 
-    def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: SolverLink,
+    def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: Link,
                  schedule: GoalSchedule, trace: bool = False, recorder=None, view=None,
                  goal_server=None) -> None:
         self.cfg = cfg

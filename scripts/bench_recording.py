@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from robot_side.link import SolverLink  # noqa: E402
 from robot_side.loop import RobotLoop  # noqa: E402
-from robot_side.loopback import LoopbackOptions, run_loopback  # noqa: E402
+from harness.loopback import LoopbackOptions, run_loopback  # noqa: E402
 from robot_side.plants.mujoco_plant import MujocoPlant  # noqa: E402
 from robot_side.recording import Recorder  # noqa: E402
 from shared.config import load_config  # noqa: E402

@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot_side.loopback import LoopbackOptions, format_summary, run_loopback  # noqa: E402
+from harness.loopback import LoopbackOptions, format_summary, run_loopback  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:

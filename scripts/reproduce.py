@@ -3,15 +3,17 @@
 
     python scripts/reproduce.py                 # every experiment, full size (long on a CPU)
     python scripts/reproduce.py fig11 table3    # some of them; docs/results.md keeps the others' last results
-    python scripts/reproduce.py --quick --out /tmp/r   # small versions of all (what the tests run)
+    python scripts/reproduce.py --quick         # small versions of all (what the tests run), into a temp dir
 
 Experiments: table2 (planar arm: conventional vs single-instance sampling, eq. 41-42), fig9 (single-instance vs
 spline sampling at a fixed horizon), fig10 (cubic-spline trajectory tracking), fig11 (dt2 = 0.02 s, dynamic,
 0.25 s), fig13 (eB1 x eB2), table3 (STORM-like configurations vs ours with eq. 43), fig15 (nine targets switched
-every 5 s, four infeasible). Each runs the closed loop in one process (robot_side.closed_loop: Planner on the Warp
-CPU device + ControlLaw + MuJoCo plant, one solve per tick). Each result is kept as JSON in OUT/results_data/ and
-docs/results.md is rendered from all that are there. Needs the plot extra (matplotlib, tqdm):
-``pip install -e '.[plot]'``.
+every 5 s, four infeasible). Each runs the robot loop's own tick in one process (harness.closed_loop: RobotLoop in
+lockstep, with its control law, safety envelope, joint guard, torque-rate limit and watchdog, over an in-process link
+to the Planner on the Warp CPU device; MuJoCo plant; one solve per tick). Each result is kept as JSON in
+OUT/results_data/ and OUT/results.md is rendered from all that are there. OUT is docs/ for a full run; a --quick run
+writes to a new temporary directory (printed) unless --out is given, so it never overwrites the full results. Needs
+the plot extra (matplotlib, tqdm): ``pip install -e '.[plot]'``.
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robot_side.closed_loop import Trace, first_time_below_for_good, run_closed_loop  # noqa: E402
-from robot_side.reference_trajectory import CubicPoseReference  # noqa: E402
+from harness.closed_loop import Trace, first_time_below_for_good, run_closed_loop  # noqa: E402
+from harness.reference_trajectory import CubicPoseReference  # noqa: E402
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
 from shared.config import load_config  # noqa: E402
 from shared.geometry import rotation_from_quat_wxyz  # noqa: E402
@@ -239,7 +241,7 @@ def fig10(r: Runner, sz: Sizes) -> dict:
                     "max pos. error [m]", "pos. error at the end [m]", "ori. error at the end [rad]"],
         "rows": rows, "traces": traces,
         "setup": ["FR3 from the ready pose; the goal of every solve is the reference at that tick's time "
-                  "(robot_side/reference_trajectory.py: position cubic in time, rotation along the geodesic with "
+                  "(harness/reference_trajectory.py: position cubic in time, rotation along the geodesic with "
                   "the same cubic scaling, zero velocity at both ends) to [0.65, 0.1, 0.65], (0, 1, 0, 0); the "
                   "rotation to turn is 0.785 rad. The paper does not say how its reference enters the cost; one "
                   "goal per solve is ours.",
@@ -335,7 +337,7 @@ def table3(r: Runner, sz: Sizes) -> dict:
 
 def _fig15_targets() -> list[tuple[str, tuple[float, float, float], np.ndarray]]:
     yaw90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    # (kind, position, rotation); the infeasible ones are those of robot_side/scenarios.py (Fig. 7, Fig. 8), the
+    # (kind, position, rotation); the infeasible ones are those of harness/scenarios.py (Fig. 7, Fig. 8), the
     # Fig. 8 pose turned 90 deg about the base z axis (joint 1 turns with it: self-colliding too), and a point
     # 0.2 m above the arm's reach (the flange can rise to about 1.2 m)
     return [("reachable", (0.5, 0.0, 0.5), DOWN_ROT), ("out of reach", (1.15, 0.0, 0.5), DOWN_ROT),
@@ -585,8 +587,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("experiments", nargs="*", metavar="EXPERIMENT",
                    help=f"which to run (default all): {', '.join(EXPERIMENTS)}")
     p.add_argument("--quick", action="store_true", help="small versions (seconds each; what the tests run)")
-    p.add_argument("--out", default=str(ROOT / "docs"), help="where results.md, img/ and results_data/ go "
-                   "(default docs/)")
+    p.add_argument("--out", help="where results.md, img/ and results_data/ go (default docs/; with --quick a new "
+                   "temporary directory, so that a quick run never overwrites the full results)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--render-only", action="store_true", help="run nothing: rewrite results.md from the results "
                    "already in OUT/results_data")
@@ -605,7 +607,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from tqdm import tqdm
 
-    out = Path(args.out)
+    if args.out is not None:
+        out = Path(args.out)
+    elif args.quick:
+        import tempfile
+
+        out = Path(tempfile.mkdtemp(prefix="simppi-reproduce-quick-"))
+        print(f"--quick without --out: writing to {out} (docs/ keeps the full results)")
+    else:
+        out = ROOT / "docs"
     if args.render_only:
         (out / "results.md").write_text(render(out))
         print(f"wrote {out / 'results.md'}")

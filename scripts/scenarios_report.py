@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robot_side.scenarios import SCENARIOS, run_scenario  # noqa: E402
+from harness.scenarios import SCENARIOS, run_scenario  # noqa: E402
 
 NAMES = ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"]
 CRITERIA = {

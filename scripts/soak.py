@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot_side.loopback import ROOT, LoopbackOptions, _start_solver, child_env, robot_watchdog_flags  # noqa: E402
+from harness.loopback import ROOT, LoopbackOptions, _start_solver, child_env, robot_watchdog_flags  # noqa: E402
 
 SECOND_GOAL = (0.5, -0.1, 0.55, 0.0, 1.0, 0.0, 0.0)
 FIG11 = (0.65, 0.1, 0.65, 0.0, 1.0, 0.0, 0.0)

@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Closed-loop parameter sweep in one process: Planner + ControlLaw + MujocoPlant, no sockets, lockstep.
+"""Closed-loop parameter sweep in one process: the robot loop's own tick (harness.closed_loop: RobotLoop with its
+control law, safety envelope, joint guard, torque-rate limit and watchdog, over an in-process link to the Planner),
+MuJoCo plant, no sockets, lockstep.
 
 Each configuration (a list of ``section.field=value`` overrides) runs on the same cases; for each case it reports
 the time to enter the 1 mm / 0.01 rad band for good, and the worst steady-state errors and u* jitter of the last
@@ -26,50 +28,27 @@ CASES = [((0.65, 0.1, 0.65), 0), ((0.65, 0.1, 0.65), 1), ((0.45, 0.3, 0.65), 0),
 
 
 def run_case(overrides: list[str], goal_pos, seed: int, duration_s: float) -> dict:
-    from robot_side.control_law import ControlLaw
-    from robot_side.plants.mujoco_plant import MujocoPlant
-    from robot_side.tracking import ConvergenceTracker, FrameKinematics, pose_errors
+    from harness.closed_loop import run_in_process
     from shared.config import load_config
-    from shared.geometry import rotation_from_quat_wxyz
-    from shared.goals import Goal
+    from shared.goals import Goal, GoalSchedule
     from shared.robot_model import RobotModel
-    from solver_side.planner import Planner
 
     cfg = load_config(overrides=[*overrides, f"mppi.seed={seed}"])
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
-    planner = Planner(cfg, model.kinematic_chain(), "cpu")
-    plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
-    law = ControlLaw(model, cfg.law, cfg.brake, cfg.robot.period_s)
-    kin = FrameKinematics(model)
     goal = Goal(0.0, goal_pos, (0.0, 1.0, 0.0, 0.0))
-    goal_rot = rotation_from_quat_wxyz(goal.quaternion)
-    tracker = ConvergenceTracker()
-    lim, tau_max = model.limits, model.limits.tau_max_nm
-    plant.reset(np.asarray(cfg.robot.start_q))
-    q, dq, _ = plant.read()
-    law.reset(q, dq)
-    n = int(round(duration_s / cfg.robot.period_s))
-    tail = []
-    violations = 0
-    min_mani = float("inf")
-    for k in range(n):
-        q, dq, _ = plant.read()
-        u = planner.solve(q, dq, goal.position, goal_rot).ddq
-        plant.apply(np.clip(law.torque(q, dq, u), -tau_max, tau_max))
-        rot, pos, mani = kin.pose_and_manipulability(q)
-        min_mani = min(min_mani, mani)
-        pos_err, ori_err = pose_errors(rot, pos, goal_rot, np.asarray(goal.position))
-        tracker.update(k * cfg.robot.period_s, 0, pos_err, ori_err)
-        violations += bool(np.any(q < lim.lower_rad) or np.any(q > lim.upper_rad))
-        if k >= n - int(1.0 / cfg.robot.period_s):
-            tail.append((float(np.sqrt(np.mean(u ** 2))), pos_err, ori_err))
-    t = np.array(tail)
-    res = tracker.results([goal])[0]
+    run = run_in_process(cfg, model, GoalSchedule([goal]), duration_s, device="cpu")
+    tr, s = run.loop.trace, run.summary
+    tail = slice(-int(round(1.0 / cfg.robot.period_s)), None)
+    u = tr["ddq_ref"][tail]
+    res = s["goals"][0]
+    safety = s["robot"]["safety"]
     return {"convergence_time_s": res["convergence_time_s"],
-            "tail_pos_err_mm": round(float(t[:, 1].max()) * 1e3, 3),
-            "tail_ori_err_rad": round(float(t[:, 2].max()), 4),
-            "tail_jitter": round(float(np.sqrt(np.mean(t[:, 0] ** 2))), 2),
-            "joint_limit_violations": violations, "min_manipulability": round(min_mani, 4)}
+            "tail_pos_err_mm": round(float(tr["pos_err"][tail].max()) * 1e3, 3),
+            "tail_ori_err_rad": round(float(tr["ori_err"][tail].max()), 4),
+            "tail_jitter": round(float(np.sqrt(np.mean(u ** 2))), 2),
+            "joint_limit_violations": s["joint_limit_violations"], "min_manipulability": s["min_manipulability"],
+            "contact_ticks": s["contact_ticks"], "guard_ticks": safety["guard_ticks"],
+            "rate_limited": safety["rate_limited"], "brake_events": s["robot"]["brake_events"]}
 
 
 def _job(args):
@@ -103,7 +82,8 @@ def main(argv=None) -> int:
                 worst = (max(r["tail_pos_err_mm"] for r in rows), max(r["tail_ori_err_rad"] for r in rows),
                          max(r["tail_jitter"] for r in rows))
                 print(f"{times} | worst {worst[0]} mm {worst[1]} rad jitter {worst[2]} | violations "
-                      f"{[r['joint_limit_violations'] for r in rows]} | min manipulability "
+                      f"{[r['joint_limit_violations'] for r in rows]} | guard ticks "
+                      f"{[r['guard_ticks'] for r in rows]} | min manipulability "
                       f"{min(r['min_manipulability'] for r in rows)} | {list(overrides) or 'defaults'}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps([{"overrides": list(k), "cases": [v[i] for i in range(len(cases))]}

@@ -41,7 +41,8 @@ from shared.errors import ConfigError
 
 PROTOCOL_VERSION = 2
 DEFAULT_MAX_BYTES = 1024  # size cap of one message; both messages encode to about 300 bytes
-DOF = 7
+DOF = 7  # joints on the wire (the FR3); in memory a message may hold 1 to MAX_JOINTS (the harness's planar arm)
+MAX_JOINTS = 8
 QUAT_NORM_TOLERANCE = 1e-3
 
 log = logging.getLogger(__name__)
@@ -77,8 +78,14 @@ def new_run_id() -> int:
     return secrets.randbits(63)
 
 
-def _readonly(values: Any, n: int) -> np.ndarray:
-    a = np.array(values, dtype=np.float64).reshape(n)
+def _readonly(values: Any, n: int | None) -> np.ndarray:
+    """A read-only float64 copy of shape (n,); n = None: a joint vector of 1 to MAX_JOINTS entries."""
+    a = np.array(values, dtype=np.float64)
+    if n is None:
+        if a.ndim != 1 or not 1 <= len(a) <= MAX_JOINTS:
+            raise ValueError(f"a joint vector of 1 to {MAX_JOINTS} values, got shape {a.shape}")
+    else:
+        a = a.reshape(n)
     a.setflags(write=False)
     return a
 
@@ -97,8 +104,10 @@ class StateMsg:
     run: int = 0  # the robot run's id
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "q", _readonly(self.q, DOF))
-        object.__setattr__(self, "dq", _readonly(self.dq, DOF))
+        # The wire carries DOF joints (decode checks); a message made in memory (harness.inprocess_link) may hold
+        # another arm's joints, q and dq alike.
+        object.__setattr__(self, "q", _readonly(self.q, None))
+        object.__setattr__(self, "dq", _readonly(self.dq, len(self.q)))
         object.__setattr__(self, "goal_pos", _readonly(self.goal_pos, 3))
         object.__setattr__(self, "goal_quat", _readonly(self.goal_quat, 4))
 
@@ -119,7 +128,7 @@ class CommandMsg:
     solver_run: int = 0  # the answering solver process's id
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "ddq", _readonly(self.ddq, DOF))
+        object.__setattr__(self, "ddq", _readonly(self.ddq, None))  # DOF on the wire (decode checks)
 
 
 class Decoded(NamedTuple):

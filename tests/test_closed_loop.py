@@ -6,8 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_side.closed_loop import first_time_below_for_good, run_closed_loop
-from robot_side.reference_trajectory import CubicPoseReference
+from harness.closed_loop import first_time_below_for_good, run_closed_loop
+from harness.reference_trajectory import CubicPoseReference
 from shared.errors import ConfigError
 from shared.geometry import rotation_angle
 from shared.planar_arm import TABLE2_GOAL, PlanarArm, forward_kinematics_xy, planar_config

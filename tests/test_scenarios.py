@@ -15,7 +15,7 @@ from tests.test_e2e import ROOT, env
 def test_scenario_passes_in_lockstep(name, tmp_path):
     """The scenario's pass criteria hold (exit code 0, every PASS line, no FAIL line)."""
     out = tmp_path / f"{name}.json"
-    proc = subprocess.run([sys.executable, "-m", "robot_side.scenarios", name, "--device", "cpu", "--json", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "harness.scenarios", name, "--device", "cpu", "--json", str(out)],
                           env=env(), cwd=ROOT, capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert f"RESULT {name}: PASS" in proc.stdout and "FAIL" not in proc.stdout
@@ -26,6 +26,6 @@ def test_scenario_passes_in_lockstep(name, tmp_path):
 
 def test_unknown_scenario_is_refused():
     """An unknown name fails with the list of scenarios, before anything runs."""
-    proc = subprocess.run([sys.executable, "-m", "robot_side.scenarios", "no_such"], env=env(), cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "harness.scenarios", "no_such"], env=env(), cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "local_minimum" in proc.stderr

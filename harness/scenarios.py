@@ -1,8 +1,11 @@
 """``simppi-scenario``: the paper's constraint experiments (section IV-B.2, Fig. 6-8, and Fig. 12) as loopback runs
 with pass/fail lines.
 
-Each scenario runs the solver and the MuJoCo robot as two processes (robot_side.loopback) on a goal sequence,
-records the robot's per-tick trace, checks its pass criteria, and optionally plots the run:
+Each scenario runs the robot loop's own tick (robot_side.loop.RobotLoop: control law, safety envelope, joint guard,
+torque-rate limit, watchdog) on a goal sequence, records its per-tick trace, checks its pass criteria, and optionally
+plots the run. In lockstep (the default) the planner runs in the same process behind an in-process link
+(harness.closed_loop, no sockets); ``--mode realtime`` runs the solver and the robot as two processes over ZeroMQ
+(harness.loopback), since a realtime robot needs the solver beside it, not inside its tick.
 
 * ``joint_limit_yaw`` (Fig. 6): from the ready pose, the flange's yaw is commanded 5/3 pi further in five steps of
   pi/3 (every 3 s), position held. Pass: no joint ever outside its limit; final yaw error <= 0.05 rad.
@@ -28,8 +31,9 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from robot_side.loopback import LoopbackOptions, format_summary, run_loopback
+from harness.loopback import LoopbackOptions, format_summary, run_loopback
 from shared.errors import ConfigError
+from shared.goals import Goal, GoalSchedule
 from shared.robot_model import READY_Q, RobotModel
 
 DOWN = (0.0, 1.0, 0.0, 0.0)  # (w, x, y, z): the flange pointing down
@@ -285,14 +289,31 @@ def _write_goals(goals: list[dict], path: Path) -> None:
 
 
 def _run(sc: Scenario, mode: str, device: str, overrides: list[str], tmp: Path, tag: str) -> tuple[dict, dict]:
+    trace_path = tmp / f"{sc.name}_{tag}.npz"
+    if mode == "lockstep":
+        return _run_in_process(sc, device, overrides, trace_path)
     goals = tmp / f"{sc.name}_{tag}_goals.toml"
     _write_goals(sc.goals(), goals)
-    trace_path = tmp / f"{sc.name}_{tag}.npz"
     summary = run_loopback(LoopbackOptions(mode=mode, duration_s=sc.duration_s, goals_file=str(goals), device=device,
                                            overrides=[*sc.overrides, *overrides], trace=str(trace_path), quiet=True))
     with np.load(trace_path) as f:
         trace = {k: f[k] for k in f.files}
     return summary, trace
+
+
+def _run_in_process(sc: Scenario, device: str, overrides: list[str], trace_path: Path) -> tuple[dict, dict]:
+    """The scenario through RobotLoop's tick over the in-process link (lockstep); the trace is saved as the robot
+    saves it (``simppi-robot --trace``)."""
+    from harness.closed_loop import run_in_process
+    from shared.config import load_config
+    from solver_side.planner import resolve_device
+
+    cfg = load_config(overrides=[*sc.overrides, *overrides])
+    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    schedule = GoalSchedule([Goal(g["t"], g["position"], g["quaternion"]) for g in sc.goals()])
+    run = run_in_process(cfg, model, schedule, sc.duration_s, device=resolve_device(device))
+    np.savez(trace_path, **run.loop.trace)
+    return run.summary, dict(run.loop.trace)
 
 
 def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overrides: list[str] | None = None,
