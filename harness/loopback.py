@@ -1,7 +1,8 @@
 """Run the solver and the robot as two processes on this host over ZeroMQ on localhost, and merge their summaries.
 
-Used by ``scripts/loopback_sim.py`` and ``simppi-scenario``. The solver binds ``tcp://127.0.0.1:*`` (a free port)
-and reports its endpoint once its kernels are ready; the robot then connects to it.
+Used by ``scripts/loopback_sim.py`` and ``simppi-scenario --mode realtime`` (in lockstep the scenarios run in one
+process, harness.closed_loop). The solver binds ``tcp://127.0.0.1:*`` (a free port) and reports its endpoint once
+its kernels are ready; the robot then connects to it.
 
 The watchdog and the CPU: ``robot.watchdog_ms`` defaults to 5 ms, right for a solver that answers within the tick.
 A solve on Warp's CPU device takes about 5-8 ms here, so in realtime the robot sees a new command only every ~6
@@ -143,7 +144,8 @@ def run_loopback(o: LoopbackOptions) -> dict:
 def format_summary(s: dict) -> str:
     """The readable summary printed by the loopback script and the scenarios."""
     r, sv = s["robot"], s["solver"] or {}
-    lines = [f"loopback {s['mode']}: {s['duration_s']:.3f} s simulated in {r['wall_s']:.1f} s wall",
+    kind = "in-process" if sv.get("endpoint") == "in-process" else "loopback"  # harness.closed_loop or two processes
+    lines = [f"{kind} {s['mode']}: {s['duration_s']:.3f} s simulated in {r['wall_s']:.1f} s wall",
              f"{'goal':<5} {'position [m]':<22} {'converged':<10} {'time [s]':>9} {'pos err [mm]':>13} "
              f"{'ori err [rad]':>14}"]
     for i, g in enumerate(s["goals"]):

@@ -8,7 +8,10 @@ plots the run. In lockstep (the default) the planner runs in the same process be
 (harness.loopback), since a realtime robot needs the solver beside it, not inside its tick.
 
 * ``joint_limit_yaw`` (Fig. 6): from the ready pose, the flange's yaw is commanded 5/3 pi further in five steps of
-  pi/3 (every 3 s), position held. Pass: no joint ever outside its limit; final yaw error <= 0.05 rad.
+  pi/3 (every 3 s), position held. Pass: no joint ever outside its limit; no joint closer to its limit than twice
+  the robot's joint-guard margin (the guard alone stops joints at its margin, so this line is eq. 31-33's work:
+  with ``cost.limits.enabled=false`` it fails); final yaw error <= 0.05 rad. The ticks on which the guard held a
+  joint back are reported.
 * ``workspace_boundary`` (Fig. 7): a target 0.3 m beyond the reachable workspace for 6 s, then one near the start.
   Pass: manipulability >= 0.02 at every tick; back within 1 mm / 0.01 rad.
 * ``self_collision`` (Fig. 8): a goal pose only self-colliding configurations reach. Pass: MuJoCo reports no
@@ -32,6 +35,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from harness.loopback import LoopbackOptions, format_summary, run_loopback
+from shared.config import Config, load_config
 from shared.errors import ConfigError
 from shared.goals import Goal, GoalSchedule
 from shared.robot_model import READY_Q, RobotModel
@@ -51,7 +55,7 @@ class Scenario:
     figure: str
     goals: Callable[[], list[dict]]  # the goal sequence as TOML [[goal]] tables
     duration_s: float
-    check: Callable[[dict, dict], list[Check]]
+    check: Callable[[dict, dict, Config], list[Check]]  # (summary, trace, the run's configuration)
     plot: Callable[[dict, dict, str], None]
     overrides: list[str] = field(default_factory=list)
     comparison: tuple[str, list[str]] | None = None  # (label, extra overrides) for a reported second run
@@ -99,15 +103,41 @@ def _yaw_commanded(trace: dict) -> np.ndarray:
     return _yaw(rot0) + (trace["goal"] + 1) * YAW_STEP
 
 
-def _yaw_check(summary: dict, trace: dict) -> list[Check]:
+def position_guard_ticks(trace: dict, cfg: Config) -> int:
+    """Ticks on which the robot's joint guard held some joint back from its position limit: the envelope's
+    position bound (robot_side.safety.SafetyEnvelope.reference, its stopping-speed term without the speed cap)
+    replayed on the trace's state and command. Braking ticks are left out (the guard then bounds the brake)."""
+    from robot_side.safety import SafetyEnvelope
+
+    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    env = SafetyEnvelope(model, cfg.safety, cfg.robot.period_s)
+    a_max, dt = cfg.safety.ddq_max, cfg.robot.period_s
+    q, dq = trace["q"], trace["dq"]
+    ddq = np.clip(trace["ddq_ref"], -a_max, a_max)
+    hi = np.clip((env.stop_speed(env.upper - q) - dq) / dt, -a_max, a_max)
+    lo = np.clip((-env.stop_speed(q - env.lower) - dq) / dt, -a_max, a_max)
+    held = np.any((ddq > hi) | (ddq < lo), axis=1) & (trace["braking"] == 0)
+    return int(np.sum(held))
+
+
+def _yaw_check(summary: dict, trace: dict, cfg) -> list[Check]:
     measured = np.unwrap([_yaw(r) for r in trace["rot"]])
     final_err = float(np.angle(np.exp(1j * (_yaw_commanded(trace)[-1] - measured[-1]))))
     lim = RobotModel().limits
     q = trace["q"]
     margin = float(np.min(np.minimum(q - lim.lower_rad, lim.upper_rad - q)))
+    held = position_guard_ticks(trace, cfg)
+    guard_margin = cfg.safety.guard_margin_rad
     return [
         Check("no joint outside its limit", summary["joint_limit_violations"] == 0,
               f"{summary['joint_limit_violations']} ticks outside; closest approach {margin:.4f} rad"),
+        # The robot's joint guard alone keeps every joint inside its limits: it stops a joint at guard_margin_rad
+        # (0.0100 rad measured with cost.limits.enabled = false). Staying beyond twice that is eq. 31-33's work.
+        Check(f"closest approach beyond twice the guard's margin ({2 * guard_margin:g} rad)",
+              margin > 2 * guard_margin, f"{margin:.4f} rad"),
+        Check("ticks on which the joint guard held a joint back from its limit", None,
+              f"{held} of {len(q)} (its position bound replayed on the trace; the envelope counted "
+              f"{summary['robot']['safety']['guard_ticks']} guard ticks, speed cap included)"),
         Check("final yaw error <= 0.05 rad", abs(final_err) <= 0.05,
               f"{final_err:+.4f} rad after {YAW_STEPS} x pi/3 = 5/3 pi commanded"),
         Check("yaw travelled", None, f"measured yaw went {measured[-1] - measured[0]:+.3f} rad (commanded "
@@ -147,7 +177,7 @@ def _boundary_goals() -> list[dict]:
             {"t": 6.0, "position": near, "quaternion": list(DOWN)}]
 
 
-def _boundary_check(summary: dict, trace: dict) -> list[Check]:
+def _boundary_check(summary: dict, trace: dict, cfg) -> list[Check]:
     back = summary["goals"][1]
     closest = float(np.min(trace["pos_err"][trace["goal"] == 0]))
     return [
@@ -193,7 +223,7 @@ def _min_distances(trace: dict, every: int = 20) -> tuple[np.ndarray, np.ndarray
     return trace["t_s"][idx], checker.distances(trace["q"][idx])
 
 
-def _collision_check(summary: dict, trace: dict) -> list[Check]:
+def _collision_check(summary: dict, trace: dict, cfg) -> list[Check]:
     g = summary["goals"][0]
     _, dist = _min_distances(trace)
     return [
@@ -227,7 +257,7 @@ def _local_min_goals() -> list[dict]:
     return [{"t": 6.0 * i, "position": list(p), "quaternion": list(DOWN)} for i, p in enumerate(LOCAL_MIN_POSITIONS)]
 
 
-def _local_min_check(summary: dict, trace: dict) -> list[Check]:
+def _local_min_check(summary: dict, trace: dict, cfg) -> list[Check]:
     goals = summary["goals"]
     return [Check(f"goal {i + 1} {tuple(g['position'])} converges", g["converged"],
                   (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged")
@@ -260,6 +290,13 @@ SCENARIOS: dict[str, Scenario] = {
                               _local_min_plot,
                               comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"])),
 }
+
+
+# Each constraint scenario's own cost term, as the override that switches it off: with it off the scenario fails
+# (tests/test_scenarios.py; numbers in docs/scenarios.md).
+OWN_TERM_OFF = {"joint_limit_yaw": "cost.limits.enabled=false",
+                "workspace_boundary": "cost.manipulability.enabled=false",
+                "self_collision": "cost.self_collision.enabled=false"}
 
 
 def _pyplot():
@@ -305,7 +342,6 @@ def _run_in_process(sc: Scenario, device: str, overrides: list[str], trace_path:
     """The scenario through RobotLoop's tick over the in-process link (lockstep); the trace is saved as the robot
     saves it (``simppi-robot --trace``)."""
     from harness.closed_loop import run_in_process
-    from shared.config import load_config
     from solver_side.planner import resolve_device
 
     cfg = load_config(overrides=[*sc.overrides, *overrides])
@@ -324,7 +360,7 @@ def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overri
     with tempfile.TemporaryDirectory(prefix="simppi-scenario-") as tmp_name:
         tmp = Path(tmp_name)
         summary, trace = _run(sc, mode, device, overrides, tmp, "main")
-        checks = sc.check(summary, trace)
+        checks = sc.check(summary, trace, load_config(overrides=[*sc.overrides, *overrides]))
         result = {"scenario": name, "figure": sc.figure, "mode": mode, "summary": summary,
                   "checks": [c._asdict() for c in checks],
                   "passed": all(c.passed for c in checks if c.passed is not None) and summary["aborted"] is None}
@@ -333,7 +369,9 @@ def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overri
             label, extra = sc.comparison
             other_summary, other_trace = _run(sc, mode, device, [*overrides, *extra], tmp, "comparison")
             result["comparison"] = {"label": label, "overrides": extra, "summary": other_summary,
-                                    "checks": [c._asdict() for c in sc.check(other_summary, other_trace)]}
+                                    "checks": [c._asdict() for c in sc.check(
+                                        other_summary, other_trace,
+                                        load_config(overrides=[*sc.overrides, *overrides, *extra]))]}
             other = (label, other_trace)
         if keep_trace:
             Path(keep_trace).mkdir(parents=True, exist_ok=True)

@@ -92,6 +92,7 @@ class Runner:
 
     def __init__(self, progress: bool) -> None:
         self.progress = progress
+        self.envelope: list[str] = []  # per run: what the robot's safety envelope did (reported in the setup)
 
     def run(self, label: str, cfg, model, goal_at, duration_s: float, start_q=None) -> Trace:
         from tqdm import tqdm
@@ -101,6 +102,11 @@ class Runner:
                   mininterval=1.0) as bar:
             trace = run_closed_loop(cfg, model, goal_at, duration_s, start_q,
                                     on_tick=lambda k: bar.update(1) if k % 50 == 49 else None)
+        r = trace.summary["robot"]
+        sf = r["safety"]
+        self.envelope.append(f"{label}: joint guard {sf['guard_ticks']}, torque-rate limit {sf['rate_limited']}, "
+                             f"torque clamp {sf['torque_clamps']}, acceleration clamp {sf['accel_clamps']}, brakes "
+                             f"{r['brake_events']}")
         return trace
 
 
@@ -568,7 +574,11 @@ def run_experiment(name: str, quick: bool, out: Path, runner: Runner, command: s
     title, fn = EXPERIMENTS[name]
     sizes = (QUICK if quick else FULL)[name]
     t0 = time.perf_counter()
+    runner.envelope = []
     res = fn(runner, sizes)
+    res["setup"].append("Every run goes through the robot loop's own tick (harness.closed_loop: RobotLoop in lockstep, "
+                        "in-process link to the planner). Ticks on which the robot's envelope acted, per run: "
+                        + "; ".join(runner.envelope) + ".")
     plot = res.pop("plot")
     res.pop("traces", None)
     plot(str(out / "img" / f"results_{name}.png"))

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Run the four constraint scenarios (simppi-scenario) and write docs/scenarios.md with their results and plots.
 
-    python scripts/scenarios_report.py                    # runs all four in lockstep on the CPU (~15 min here)
+    python scripts/scenarios_report.py                    # runs all four in lockstep on the CPU (~15 min here),
+                                                          # and the three constraint ones with their term off
     python scripts/scenarios_report.py --from /tmp/sc     # reuse NAME.json and NAME.png already in a folder
     python scripts/scenarios_report.py --from /tmp/sc --variant /tmp/sc1 "cost.fine_stride = 1"
                                                           # plus a section on the same four run with a change
@@ -20,11 +21,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from harness.scenarios import SCENARIOS, run_scenario  # noqa: E402
+from harness.scenarios import OWN_TERM_OFF, SCENARIOS, run_scenario  # noqa: E402
 
 NAMES = ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"]
 CRITERIA = {
-    "joint_limit_yaw": "no joint ever outside its limit; final yaw error <= 0.05 rad",
+    "joint_limit_yaw": "no joint ever outside its limit; no joint closer to its limit than twice the joint guard's "
+                       "margin (the guard alone stops a joint at its margin); final yaw error <= 0.05 rad",
     "workspace_boundary": "manipulability >= 0.02 at every tick; back within 1 mm / 0.01 rad",
     "self_collision": "MuJoCo reports zero contacts between the robot's links at every tick",
     "local_minimum": "with the dynamic horizon all four goals converge (1 mm / 0.01 rad, staying)",
@@ -45,8 +47,12 @@ def section(name: str, result: dict, image: str) -> str:
         t = "%.3f" % g["convergence_time_s"] if g["converged"] else "-"
         lines.append(f"| {i} | {', '.join('%.3f' % v for v in g['position'])} | {g['converged']} | {t} | "
                      f"{g['final_pos_err_m'] * 1e3:.3f} | {g['final_ori_err_rad']:.4f} |")
+    sf = s["robot"]["safety"]
     lines += ["", f"Joint-limit violations (ticks): {s['joint_limit_violations']}; minimum manipulability "
-              f"{s['min_manipulability']:.4f}; ticks with self-contact: {s['contact_ticks']}.", ""]
+              f"{s['min_manipulability']:.4f}; ticks with self-contact: {s['contact_ticks']}. The robot's envelope "
+              f"acted on: joint guard {sf['guard_ticks']} ticks, torque-rate limit {sf['rate_limited']}, torque "
+              f"clamp {sf['torque_clamps']}, acceleration clamp {sf['accel_clamps']}; brakes "
+              f"{s['robot']['brake_events']}.", ""]
     if "comparison" in result:
         comp = result["comparison"]
         lines += [f"Also run with {comp['label']} (`{' '.join(comp['overrides'])}`), reported:", "",
@@ -73,6 +79,25 @@ def variant_section(source: Path, label: str) -> str:
     return "\n".join(lines + [""])
 
 
+def term_off_section(results: dict[str, dict]) -> str:
+    """The constraint scenarios run with their own cost term off: each should FAIL."""
+    lines = ["## Each constraint scenario with its own cost term off", "",
+             "The same run with the scenario's own cost term switched off (`simppi-scenario NAME --set OVERRIDE`); "
+             "each must fail, or the scenario would not test that term (tests/test_scenarios.py checks it).", "",
+             "| scenario | override | result | check | detail |", "|---|---|---|---|---|"]
+    for name, result in results.items():
+        for i, c in enumerate(result["checks"]):
+            mark = "reported" if c["passed"] is None else ("pass" if c["passed"] else "FAIL")
+            head = (f"`{name}` | `{OWN_TERM_OFF[name]}` | **{'PASS' if result['passed'] else 'FAIL'}**" if i == 0
+                    else " | | ")
+            lines.append(f"| {head} | {c['name']}: {mark} | {c['detail']} |")
+        sf = result["summary"]["robot"]["safety"]
+        lines.append(f"| | | | envelope | joint guard {sf['guard_ticks']} ticks, torque-rate limit "
+                     f"{sf['rate_limited']}, contact ticks {result['summary']['contact_ticks']}, min manipulability "
+                     f"{result['summary']['min_manipulability']:.4f} |")
+    return "\n".join(lines + [""])
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--from", dest="source", metavar="DIR", help="reuse NAME.json / NAME.png from DIR")
@@ -85,9 +110,10 @@ def main(argv=None) -> int:
     (out / "img").mkdir(parents=True, exist_ok=True)
     parts = ["# Constraint scenarios", "",
              "The paper's constraint experiments (section IV-B.2, Fig. 6-8) and its local-minimum study (Fig. 12), "
-             "run by `simppi-scenario NAME` as loopback simulations: the solver and the MuJoCo FR3 robot as two "
-             "processes over ZeroMQ on localhost, lockstep clock, default configuration. CI runs the same four "
-             "(`tests/test_scenarios.py`).", "",
+             "run by `simppi-scenario NAME` through the robot loop's own tick (`RobotLoop`: control law eq. 39-40, "
+             "safety envelope, joint guard, torque-rate limit, watchdog) in lockstep, the planner in the same "
+             "process behind an in-process link (harness/closed_loop.py; no sockets), MuJoCo FR3 plant, default "
+             "configuration. CI runs the same four (`tests/test_scenarios.py`).", "",
              f"Generated by `python scripts/scenarios_report.py{' --from DIR' if args.source else ''}` on "
              f"{date.today().isoformat()}, {platform.node()} ({platform.processor() or platform.machine()}), "
              f"Python {platform.python_version()}.", ""]
@@ -99,6 +125,15 @@ def main(argv=None) -> int:
         else:
             result = run_scenario(name, "lockstep", args.device, plot=str(image))
         parts.append(section(name, result, f"img/{name}.png"))
+    off = {}
+    for name in OWN_TERM_OFF:
+        path = Path(args.source) / f"{name}_term_off.json" if args.source else None
+        if path is not None and path.exists():
+            off[name] = json.loads(path.read_text())
+        elif not args.source:
+            off[name] = run_scenario(name, "lockstep", args.device, [OWN_TERM_OFF[name]])
+    if off:
+        parts.append(term_off_section(off))
     if args.variant:
         parts.append(variant_section(Path(args.variant[0]), args.variant[1]))
     (out / "scenarios.md").write_text("\n".join(parts))

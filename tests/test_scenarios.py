@@ -29,3 +29,22 @@ def test_unknown_scenario_is_refused():
     proc = subprocess.run([sys.executable, "-m", "harness.scenarios", "no_such"], env=env(), cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "local_minimum" in proc.stderr
+
+
+# The check each constraint scenario fails on with its own cost term off (harness.scenarios.OWN_TERM_OFF).
+FAILS_ON = {"joint_limit_yaw": "closest approach beyond twice the guard's margin",
+            "self_collision": "no contact between robot links at any tick",
+            "workspace_boundary": "manipulability >= 0.02 at every tick"}
+
+
+@pytest.mark.parametrize("name", sorted(FAILS_ON))
+def test_scenario_fails_with_its_own_cost_term_off(name):
+    """With its own cost term off, each constraint scenario FAILS, on its constraint's check: the robot's joint
+    guard (or anything else) alone does not meet the pass line, so the scenario tests that term. The runs with the
+    term on are test_scenario_passes_in_lockstep."""
+    from harness.scenarios import OWN_TERM_OFF, run_scenario
+
+    result = run_scenario(name, "lockstep", "cpu", [OWN_TERM_OFF[name]], comparison=False)
+    assert not result["passed"]
+    check = [c for c in result["checks"] if c["name"].startswith(FAILS_ON[name])]
+    assert len(check) == 1 and check[0]["passed"] is False, result["checks"]
