@@ -40,3 +40,21 @@ def test_unknown_experiment_fails_before_running(capsys):
     assert reproduce.main(["fig99", "--out", "/nonexistent"]) == 2
     err = capsys.readouterr().err
     assert "fig99" in err and "table2" in err
+
+
+def test_quick_without_out_leaves_docs_alone():
+    """--quick without --out writes to a new temporary directory (printed), never over the full results in docs/."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    docs = ROOT / "docs"
+    before = {p: p.stat().st_mtime_ns for p in docs.rglob("*") if p.is_file()}
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce.py"), "--quick", "--no-progress",
+                           "table2"], env=env, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("wrote ")][-1]
+    out = Path(line.split(" ", 1)[1])
+    assert out.exists() and docs.resolve() not in out.resolve().parents
+    assert "Quick run" in out.read_text()
+    assert {p: p.stat().st_mtime_ns for p in docs.rglob("*") if p.is_file()} == before
+    import shutil
+
+    shutil.rmtree(out.parent)
