@@ -91,7 +91,8 @@ def _tau_d(model, trace):
     """The commanded torque without gravity, per tick (what the rate limit bounds)."""
     pm = model.pinocchio_model()
     data = pm.createData()
-    return np.array([tau - pin.computeGeneralizedGravity(pm, data, q) for q, tau in zip(trace.q, trace.tau, strict=True)])
+    return np.array([tau - pin.computeGeneralizedGravity(pm, data, q)
+                     for q, tau in zip(trace.q, trace.tau, strict=True)])
 
 
 def test_closed_loop_runs_the_robots_torque_rate_limit():
