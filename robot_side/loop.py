@@ -354,7 +354,11 @@ class RobotLoop:
             time.sleep(0.01)
             state = self._state(0, q, dq, 0)
         self.link.send_failed = 0  # failures while the solver was not yet up are not link faults
-        got = self.link.collect(0, deadline, self._on_receive(0))
+        while True:  # resend state 0 every 0.2 s: a solver still serving an earlier robot answers only later
+            got = self.link.collect(0, min(deadline, time.monotonic_ns() + 200_000_000), self._on_receive(0))
+            if got.on_time is not None or time.monotonic_ns() > deadline or self._stop:
+                break
+            self.link.send(self._state(0, q, dq, 0))
         if got.on_time is None:
             raise SolverTimeout(f"the solver at {self.rc.endpoint} did not answer the first state within "
                                 f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")

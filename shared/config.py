@@ -368,9 +368,20 @@ class ServerConfig:
     inject_delay_every: int = 0
     inject_delay_ms: float = 0.0
     inject_max_faults: int = 0
+    # Sessions belong to the client that opened them (README "Sessions"): another client takes over only after
+    # the live one has sent nothing valid for this long [s]. A restarted robot waits this long, then is served.
+    session_takeover_s: float = 0.5
+    # Receiving: at most read_budget messages are read per solve, and at most client_decodes of one client are
+    # decoded (past that only its newest is kept), so a flood neither starves the robot nor costs unbounded work.
+    read_budget: int = 256
+    client_decodes: int = 16
 
     def __post_init__(self) -> None:
         s = "server"
+        _check_number(s, "session_takeover_s", self.session_takeover_s, 0.0, 3600.0, lo_open=True)
+        _check_number(s, "read_budget", self.read_budget, 1, 1 << 20, integer=True)
+        _check_number(s, "client_decodes", self.client_decodes, 1, self.read_budget if isinstance(
+            self.read_budget, int) else None, integer=True)
         _check_endpoint(s, self.endpoint, wildcard_port=True)
         _check_key_pair(s, "curve_secret_key", self.curve_secret_key, "curve_authorized_keys",
                         self.curve_authorized_keys)

@@ -1,14 +1,27 @@
 """The solver's ZeroMQ server: a ROUTER socket that always solves the newest state and answers it.
 
-A ROUTER survives a lost or late reply (no REQ/REP lockstep to break). Each turn of the loop drains every queued
-message, validates each, keeps the newest valid state and counts the older ones as stale drops, solves it and
-replies to its sender.
+A ROUTER survives a lost or late reply (no REQ/REP lockstep to break). Each turn of the loop reads a bounded batch
+of queued messages (``server.read_budget``; ZeroMQ's ROUTER takes them from its peers in turn, so one peer's queue
+cannot hide another's), validates each, keeps each client's newest valid state (its older ones are stale drops),
+solves the live session's and replies to it. A client may have at most ``server.client_decodes`` messages decoded
+per turn; the rest of its batch is dropped unread and counted (``flood_dropped``), so a flood costs a bounded
+amount of work per solve and memory stays within ZeroMQ's receive high-water mark.
 
-Sessions are robot runs (the state's ``run`` id). A state of a new run resets the warm start and retires the
-previous run: later states of a retired run (a robot that was restarted, or a delayed packet of it) are dropped
-and counted (``old_run``), as are states whose seq is not newer than the last one served in the current run
-(``duplicate``, ``out_of_order``). A seq that jumped by more than ``mppi.warm_start_max_gap`` ticks also resets the
-warm start. Every reply carries this process's own ``solver_run`` id, so the robot can tell a restarted solver.
+Sessions belong to clients. A client is its ROUTER identity (one per connection) and, with CURVE on, its public
+key; the session table is a dict keyed by client, each entry its own session (run, last seq, retired runs, last
+heard). One session is served at a time (the live one; the table is built so that several could later be served,
+each its own session). A state from another client is dropped and counted (``foreign_client_dropped``) while the
+live session has been heard within ``server.session_takeover_s``; after that silence the newest client takes over
+(``takeovers``), so a restarted robot recovers on its own but nobody can displace a live one.
+
+Within a client's session, runs are robot runs (the state's ``run`` id). A state of a new run resets the warm
+start and retires the previous run: later states of a retired run are dropped and counted (``old_run``), as are
+states whose seq is not newer than the last one served in the current run (``duplicate``, ``out_of_order``). A seq
+that jumped by more than ``mppi.warm_start_max_gap`` ticks also resets the warm start. Every reply carries this
+process's own ``solver_run`` id, so the robot can tell a restarted solver.
+
+Clients refused by CURVE (an unlisted key, or a plain client) never get a connection; a monitor socket counts each
+failed handshake by kind (``curve_refused``).
 
 With ``server.curve_secret_key`` and ``server.curve_authorized_keys`` the socket is a ZeroMQ CURVE server and a ZAP
 handler (pyzmq's ThreadAuthenticator) lets only the listed robot public keys connect: an unknown client never gets
@@ -24,9 +37,11 @@ import json
 import logging
 import time
 from collections import deque
+from dataclasses import dataclass, field
 from typing import TextIO
 
 import zmq
+from zmq.utils.monitor import parse_monitor_message
 
 from shared.config import Config
 from shared.errors import ConfigError
@@ -37,6 +52,46 @@ from shared.stats import LatencyStats
 from solver_side.planner import Planner
 
 log = logging.getLogger(__name__)
+
+MAX_CLIENTS = 64  # session table size: past it the client heard least recently (never the live one) is forgotten
+HANDSHAKE_FAILURES = {zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL: "no_detail", zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
+                      "protocol", zmq.EVENT_HANDSHAKE_FAILED_AUTH: "auth"}
+
+
+def handshake_monitor(socket: zmq.Socket) -> zmq.Socket:
+    """A monitor socket on ``socket`` reporting failed handshakes (CURVE refusals) only."""
+    mask = 0
+    for event in HANDSHAKE_FAILURES:
+        mask |= event
+    return socket.get_monitor_socket(mask)
+
+
+def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int]) -> int:
+    """Read the monitor's pending events into ``counts`` (by kind); returns how many were read. Never blocks."""
+    n = 0
+    while True:
+        try:
+            frames = monitor.recv_multipart(zmq.NOBLOCK)
+        except zmq.Again:
+            return n
+        event = parse_monitor_message(frames)["event"]
+        kind = HANDSHAKE_FAILURES.get(event, str(event))
+        counts[kind] = counts.get(kind, 0) + 1
+        n += 1
+        if n <= 5 or sum(counts.values()) % 1000 == 0:
+            log.warning("a client was refused in the handshake (%s; %d in all)", kind, sum(counts.values()))
+
+
+@dataclass
+class Session:
+    """One client's session: its current robot run and what was served of it."""
+
+    identity: bytes  # the ROUTER identity to reply to
+    run: int | None = None
+    last_seq: int = -1
+    last_heard_ns: int = 0  # when a valid state of this client was last received
+    retired_runs: deque = field(default_factory=lambda: deque(maxlen=16))
+    served: int = 0
 
 
 class SolverServer:
@@ -53,10 +108,12 @@ class SolverServer:
         self.socket.setsockopt(zmq.SNDHWM, 64)
         self.socket.setsockopt(zmq.RCVHWM, 1024)
         self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
+        self._monitor = handshake_monitor(self.socket)
         try:
             self.auth = self._setup_curve(cfg)
             self.socket.bind(cfg.server.endpoint)
         except BaseException:
+            self._close_monitor()
             self.socket.close(linger=0)
             raise
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
@@ -77,21 +134,39 @@ class SolverServer:
         self.injected_delays = 0
         self.delay_overflow = 0
         self._delayed: list[tuple[int, int, bytes, bytes]] = []  # heap of (due_ns, order, identity, payload)
-        self._run: int | None = None
-        self._retired_runs: deque[int] = deque(maxlen=64)
+        self.takeovers = 0  # the live session changed hands after its silence
+        self.foreign_client_dropped = 0  # valid states of other clients while a live session was served
+        self.flood_dropped = 0  # messages past a client's per-turn decode share, dropped unread
+        self.budget_exhausted = 0  # turns that stopped reading at server.read_budget
+        self.clients_forgotten = 0
+        self.curve_refused: dict[str, int] = {}
+        self._sessions: dict[tuple[bytes, str], Session] = {}  # the session table, keyed by client
+        self._live: tuple[bytes, str] | None = None  # the served session's key (one robot at a time, for now)
+        self._served: Session | None = None  # the session the warm start belongs to
+        self._takeover_ns = int(cfg.server.session_takeover_s * 1e9)
         self._dump = dump
         self._dump_every = dump_every
-        self._peer: bytes | None = None
-        self._last_seq = -1
         self._running = True
 
     def stop(self) -> None:
         self._running = False
 
     def close(self) -> None:
+        self._close_monitor()
         self.socket.close(linger=0)
         if self.auth is not None:
             self.auth.stop()
+
+    def _close_monitor(self) -> None:
+        if self._monitor is None:
+            return
+        count_handshake_failures(self._monitor, self.curve_refused)
+        try:
+            self.socket.disable_monitor()
+        except zmq.ZMQError:
+            pass
+        self._monitor.close(linger=0)
+        self._monitor = None
 
     def _setup_curve(self, cfg: Config):
         """Make the socket a CURVE server that accepts only the listed robot keys; None without CURVE."""
@@ -119,37 +194,78 @@ class SolverServer:
         log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), directory)
         return auth
 
-    def _drain(self) -> tuple[bytes, StateMsg, int] | None:
-        """Receive everything queued; return the newest valid state (identity, state, receive time)."""
-        newest = None
-        while True:
+    def _client_key(self, identity: zmq.Frame, payload: zmq.Frame) -> tuple[bytes, str]:
+        """The client a message came from: its ROUTER identity, plus its CURVE public key when CURVE is on."""
+        user = ""
+        if self.auth is not None:
             try:
-                frames = self.socket.recv_multipart(zmq.NOBLOCK, copy=True)
-            except zmq.Again:
-                return newest
-            t_recv = time.monotonic_ns()
-            if len(frames) != 2:
-                self.rejects.add(Reject.NOT_MSGPACK, f"{len(frames) - 1} payload frames, expected 1")
-                continue
-            identity, payload = frames
-            decoded = decode(payload, "state", self.cfg.server.max_message_bytes)
-            if decoded.message is None:
-                self.rejects.add(decoded.reason, decoded.detail)
-                continue
-            state = decoded.message
-            if not self._in_order(state, newest[1] if newest is not None else None):
-                continue
-            if newest is not None:
-                self.stale_dropped += 1
-            newest = (identity, state, t_recv)
+                user = payload.get("User-Id") or ""
+            except zmq.ZMQError:  # no ZAP user id on this message
+                user = ""
+        return identity.bytes, user
 
-    def _in_order(self, state: StateMsg, newest: StateMsg | None) -> bool:
-        """False (and counted) for a state of a retired run, or one not newer than its run's last state."""
-        if state.run in self._retired_runs:
+    def _read_batch(self) -> dict[tuple[bytes, str], tuple[StateMsg, int]]:
+        """Read at most ``server.read_budget`` messages; return each client's newest valid, in-order state.
+
+        The first ``server.client_decodes`` messages of a client in this turn are decoded (each counted if bad);
+        past that share only its newest message is kept, decoded at the end of the turn, and the ones it replaced
+        are dropped unread (``flood_dropped``): a client's work per turn is bounded whatever it sends."""
+        sc = self.cfg.server
+        batch: dict[tuple[bytes, str], tuple[StateMsg, int]] = {}
+        decodes: dict[bytes, int] = {}
+        beyond: dict[bytes, tuple[list, int]] = {}  # per client: its newest message past its share
+        for _ in range(sc.read_budget):
+            try:
+                frames = self.socket.recv_multipart(zmq.NOBLOCK, copy=False)
+            except zmq.Again:
+                break
+            t_recv = time.monotonic_ns()
+            ident = frames[0].bytes
+            n = decodes[ident] = decodes.get(ident, 0) + 1
+            if n > sc.client_decodes:
+                if ident in beyond:
+                    self._flooded()
+                beyond[ident] = (frames, t_recv)
+                continue
+            self._take(frames, t_recv, batch)
+        else:
+            self.budget_exhausted += 1
+        for frames, t_recv in beyond.values():
+            self._take(frames, t_recv, batch)
+        return batch
+
+    def _flooded(self) -> None:
+        self.flood_dropped += 1
+        if self.flood_dropped <= 5 or self.flood_dropped % 10000 == 0:
+            log.warning("a client sends faster than it is served: %d messages dropped unread (server.client_decodes "
+                        "= %d per turn)", self.flood_dropped, self.cfg.server.client_decodes)
+
+    def _take(self, frames: list, t_recv: int, batch: dict) -> None:
+        """Validate one received message; a valid in-order state becomes its client's newest in ``batch``."""
+        if len(frames) != 2:
+            self.rejects.add(Reject.NOT_MSGPACK, f"{len(frames) - 1} payload frames, expected 1")
+            return
+        decoded = decode(frames[1].bytes, "state", self.cfg.server.max_message_bytes)
+        if decoded.message is None:
+            self.rejects.add(decoded.reason, decoded.detail)
+            return
+        key = self._client_key(frames[0], frames[1])
+        state = decoded.message
+        newest = batch.get(key)
+        if not self._in_order(key, state, newest[0] if newest is not None else None):
+            return
+        if newest is not None:
+            self.stale_dropped += 1
+        batch[key] = (state, t_recv)
+
+    def _in_order(self, key, state: StateMsg, newest: StateMsg | None) -> bool:
+        """False (and counted) for a state of a retired run of this client, or one not newer than its run's last."""
+        sess = self._sessions.get(key)
+        if sess is not None and state.run in sess.retired_runs:
             self.old_run_dropped += 1
             return False
         last = newest.seq if newest is not None and newest.run == state.run else (
-            self._last_seq if state.run == self._run else -1)
+            sess.last_seq if sess is not None and state.run == sess.run else -1)
         if state.seq == last:
             self.duplicate_dropped += 1
             return False
@@ -158,16 +274,60 @@ class SolverServer:
             return False
         return True
 
-    def _warm_start(self, identity: bytes, state: StateMsg, t_recv: int) -> int:
-        """Start a session on a new run, reset the warm start on it or after a gap; returns the status flag."""
-        new_session = state.run != self._run
-        if new_session:
-            if self._run is not None:
-                self._retired_runs.append(self._run)
+    def _session(self, key: tuple[bytes, str], now: int) -> Session:
+        """The client's session, created on its first valid state (the table is bounded: MAX_CLIENTS)."""
+        sess = self._sessions.get(key)
+        if sess is None:
+            if len(self._sessions) >= MAX_CLIENTS:
+                oldest = min((k for k in self._sessions if k != self._live),
+                             key=lambda k: self._sessions[k].last_heard_ns)
+                del self._sessions[oldest]
+                self.clients_forgotten += 1
+            sess = self._sessions[key] = Session(identity=key[0])
+        sess.last_heard_ns = now
+        return sess
+
+    def _pick(self, batch: dict) -> tuple[Session, StateMsg, int] | None:
+        """The state to solve this turn: the live session's, or a new client's once the live one fell silent."""
+        now = time.monotonic_ns()
+        for key, (_, t_recv) in batch.items():  # every client heard this turn counts as heard, before deciding
+            self._session(key, t_recv)
+        live = self._sessions.get(self._live) if self._live is not None else None
+        chosen = None
+        if self._live in batch:
+            chosen = self._live
+        elif live is None or now - live.last_heard_ns > self._takeover_ns:
+            if batch:  # the newest heard client takes over
+                chosen = max(batch, key=lambda k: batch[k][1])
+                if live is not None:
+                    self.takeovers += 1
+                    log.warning("session takeover: the live client was silent for %.3f s "
+                                "(server.session_takeover_s = %s)", (now - live.last_heard_ns) / 1e9,
+                                self.cfg.server.session_takeover_s)
+                self._live = chosen
+        for key in batch:
+            if key != chosen:
+                self.foreign_client_dropped += 1
+                if self.foreign_client_dropped <= 5 or self.foreign_client_dropped % 1000 == 0:
+                    log.warning("a state from another client than the live robot's dropped (#%d)",
+                                self.foreign_client_dropped)
+        if chosen is None:
+            return None
+        state, t_recv = batch[chosen]
+        return self._sessions[chosen], state, t_recv
+
+    def _warm_start(self, sess: Session, state: StateMsg) -> int:
+        """Start a run in the client's session on a new run id, reset the warm start on it or after a gap."""
+        new_run = state.run != sess.run
+        if new_run:
+            if sess.run is not None:
+                sess.retired_runs.append(sess.run)
             self.sessions += 1
             log.info("serving robot run %x (session %d)", state.run, self.sessions)
-        reset = new_session or state.seq - self._last_seq > self.cfg.mppi.warm_start_max_gap
-        self._peer, self._run, self._last_seq = identity, state.run, state.seq
+        reset = new_run or state.seq - sess.last_seq > self.cfg.mppi.warm_start_max_gap or self._served is not sess
+        sess.run, sess.last_seq = state.run, state.seq
+        sess.served += 1
+        self._served = sess
         if reset:
             self.planner.reset()
             self.warm_start_resets += 1
@@ -218,14 +378,17 @@ class SolverServer:
         next_due = self._flush_delayed()
         if next_due >= 0:
             timeout_ms = min(timeout_ms, next_due)
+        if self._monitor is not None:
+            count_handshake_failures(self._monitor, self.curve_refused)
         if not self.socket.poll(timeout_ms, zmq.POLLIN):
             self._flush_delayed()
             return False
-        got = self._drain()
+        got = self._pick(self._read_batch())
         if got is None:
             return False
-        identity, state, t_recv = got
-        status = self._warm_start(identity, state, t_recv)
+        sess, state, t_recv = got
+        identity = sess.identity
+        status = self._warm_start(sess, state)
         t0 = time.perf_counter_ns()
         result = self.planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat))
         solve_us = (time.perf_counter_ns() - t0) / 1e3
@@ -282,4 +445,13 @@ class SolverServer:
             "delayed_pending": len(self._delayed),
             "delay_overflow": self.delay_overflow,
             "curve": self.auth is not None,
+            "curve_refused": sum(self.curve_refused.values()),
+            "curve_refused_by_kind": dict(self.curve_refused),
+            "clients": len(self._sessions),
+            "takeovers": self.takeovers,
+            "foreign_client_dropped": self.foreign_client_dropped,
+            "flood_dropped": self.flood_dropped,
+            "budget_exhausted": self.budget_exhausted,
+            "clients_forgotten": self.clients_forgotten,
+            "session_takeover_s": self.cfg.server.session_takeover_s,
         }

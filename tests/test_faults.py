@@ -219,23 +219,88 @@ def server(chain):
 
 
 def test_states_of_old_runs_duplicates_and_out_of_order_are_dropped_and_counted(server):
-    """Run A is served, then run B (a restarted robot) takes over; afterwards A's states are dropped as an old
-    run, and B's repeated or older seqs as duplicates / out of order; none is answered."""
+    """One client's run 11 is served, then the same client's run 22 (its robot restarted on the same socket);
+    afterwards run 11's states are dropped as an old run, and 22's repeated or older seqs as duplicates / out of
+    order; none is answered."""
     a = connected_dealer(server.endpoint, server.context)
-    b = connected_dealer(server.endpoint, server.context)
     a.send(encode_state(state(0, run=11)))
     serve_until(server, 1)
     assert reply(a).run == 11
-    b.send(encode_state(state(0, run=22)))
+    a.send(encode_state(state(0, run=22)))
     serve_until(server, 2)
-    got = reply(b)
+    got = reply(a)
     assert got.run == 22 and got.solver_run == server.solver_run
-    for sock, seq, run in ((a, 1, 11), (b, 0, 22), (b, 5, 22), (b, 3, 22), (b, 5, 22)):
-        sock.send(encode_state(state(seq, run=run)))
+    for seq, run in ((1, 11), (0, 22), (5, 22), (3, 22), (5, 22)):
+        a.send(encode_state(state(seq, run=run)))
         time.sleep(0.05)
         server.serve_once(50)
-    assert server.solves == 3 and reply(b).seq == 5
+    assert server.solves == 3 and reply(a).seq == 5
     assert (server.old_run_dropped, server.duplicate_dropped, server.out_of_order_dropped) == (1, 2, 1)
-    assert not a.poll(100) and not b.poll(100) and server.sessions == 2
+    assert not a.poll(100) and server.sessions == 2 and server.takeovers == 0
     a.close()
-    b.close()
+
+
+def test_another_client_cannot_displace_the_live_robot_until_it_falls_silent(chain):
+    """A live robot (client A) keeps its session against client B's states with new run ids, however many; B is
+    served only after A has been silent for server.session_takeover_s, and then A (a client like any other) is
+    refused in turn while B is live."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.session_takeover_s=0.3"])
+    server = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
+    a = connected_dealer(server.endpoint, server.context)
+    b = connected_dealer(server.endpoint, server.context)
+    try:
+        a.send(encode_state(state(0, run=11)))
+        serve_until(server, 1)
+        reply(a)
+        for k in range(1, 21):  # B tries a new run on each state, A goes on
+            b.send(encode_state(state(k, run=1000 + k)))
+            a.send(encode_state(state(k, run=11)))
+            time.sleep(0.01)
+            serve_until(server, server.solves + 1)
+            assert reply(a).seq == k
+        while server.serve_once(20) or server.socket.poll(0):
+            pass
+        assert not b.poll(100), "B was answered while A was live"
+        assert server.foreign_client_dropped == 20 and server.takeovers == 0 and server.sessions == 1
+        for _ in range(3):  # A is silent; B keeps sending
+            b.send(encode_state(state(100, run=2000)))
+            server.serve_once(50)
+        assert server.takeovers == 0 and not b.poll(10)
+        time.sleep(0.35)
+        b.send(encode_state(state(101, run=2000)))
+        serve_until(server, server.solves + 1)
+        assert reply(b).run == 2000 and server.takeovers == 1 and server.sessions == 2
+        a.send(encode_state(state(21, run=11)))  # now A is the other client
+        time.sleep(0.05)
+        server.serve_once(50)
+        assert not a.poll(100) and server.foreign_client_dropped >= 24
+        assert server.summary()["clients"] == 2
+    finally:
+        a.close()
+        b.close()
+        server.close()
+        server.context.term()
+
+
+def test_with_takeover_off_the_check_fails(chain):
+    """The same scene with a takeover time shorter than B's gap: B takes over at once (so the test above can
+    fail)."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.session_takeover_s=1e-6"])
+    server = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
+    a = connected_dealer(server.endpoint, server.context)
+    b = connected_dealer(server.endpoint, server.context)
+    try:
+        a.send(encode_state(state(0, run=11)))
+        serve_until(server, 1)
+        reply(a)
+        time.sleep(0.01)
+        b.send(encode_state(state(1, run=99)))
+        serve_until(server, 2)
+        assert reply(b).run == 99 and server.takeovers == 1
+    finally:
+        a.close()
+        b.close()
+        server.close()
+        server.context.term()

@@ -113,6 +113,7 @@ def test_lost_reply_is_counted_and_the_next_client_is_served(server, endpoint):
     time.sleep(0.2)
     serve_until(server, 1)
     assert server.send_failed == 1
+    time.sleep(server.cfg.server.session_takeover_s)  # the vanished robot's session is silent long enough
     sock = connected_dealer(endpoint, server.context)
     sock.send(encode_state(state(0, run=1)))  # the next robot is another run
     serve_until(server, 2)
@@ -130,6 +131,7 @@ def test_warm_start_resets_on_new_session_seq_going_back_and_gaps(server, endpoi
         sock.send(encode_state(state(seq, run=run)))
         serve_until(server, server.solves + 1)
         statuses.append(reply(sock).status)
+    time.sleep(server.cfg.server.session_takeover_s)
     other = connected_dealer(endpoint, server.context)
     other.send(encode_state(state(3, run=2)))
     serve_until(server, server.solves + 1)
