@@ -152,7 +152,9 @@ def fuzz_solver_socket(count: int, rng: np.random.Generator, batch: int = 200) -
     from solver_side.server import SolverServer
 
     ctx = zmq.Context()
-    cfg = load_config(overrides=['server.endpoint="tcp://127.0.0.1:*"'])
+    # every message decoded: the per-client share (server.client_decodes) would drop most of a burst unread
+    cfg = load_config(overrides=['server.endpoint="tcp://127.0.0.1:*"', "server.read_budget=256",
+                                 "server.client_decodes=256"])
     server = SolverServer(cfg, Planner(cfg, RobotModel().kinematic_chain(), "cpu"), context=ctx)
     stop = threading.Event()
     crash: list[BaseException] = []
@@ -174,7 +176,7 @@ def fuzz_solver_socket(count: int, rng: np.random.Generator, batch: int = 200) -
 
     def handled() -> int:
         return (server.rejects.total + server.solves + server.stale_dropped + server.old_run_dropped
-                + server.duplicate_dropped + server.out_of_order_dropped)
+                + server.duplicate_dropped + server.out_of_order_dropped + server.flood_dropped)
 
     sent = 0
     t0 = time.monotonic()
@@ -196,7 +198,7 @@ def fuzz_solver_socket(count: int, rng: np.random.Generator, batch: int = 200) -
     out = {"sent": sent, "rejected": server.rejects.total, "by_reason": server.rejects.summary()["by_reason"],
            "solved": server.solves, "stale_dropped": server.stale_dropped, "old_run_dropped": server.old_run_dropped,
            "duplicate_dropped": server.duplicate_dropped, "out_of_order_dropped": server.out_of_order_dropped,
-           "wall_s": round(time.monotonic() - t0, 1), "crash": repr(crash[0]) if crash else None}
+           "flood_dropped": server.flood_dropped, "wall_s": round(time.monotonic() - t0, 1), "crash": repr(crash[0]) if crash else None}
     out["ok"] = not crash and handled() == sent
     dealer.close()
     server.close()

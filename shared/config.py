@@ -373,8 +373,10 @@ class ServerConfig:
     session_takeover_s: float = 0.5
     # Receiving: at most read_budget messages are read per solve, and at most client_decodes of one client are
     # decoded (past that only its newest is kept), so a flood neither starves the robot nor costs unbounded work.
-    read_budget: int = 256
-    client_decodes: int = 16
+    # ZeroMQ's ROUTER takes messages from its peers in turn, so the robot's state is among the first read; a
+    # larger budget only lets a flood take more of the solver's time (scripts/bench_flood.py, BENCHMARKS.md).
+    read_budget: int = 32
+    client_decodes: int = 4
 
     def __post_init__(self) -> None:
         s = "server"

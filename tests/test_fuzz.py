@@ -22,6 +22,6 @@ def test_fuzz_both_decoders_and_both_sockets(tmp_path):
     s = r["solver_socket"]
     assert s["ok"] and s["crash"] is None and s["rejected"] > 1000
     assert s["rejected"] + s["solved"] + s["stale_dropped"] + s["old_run_dropped"] + s["duplicate_dropped"] + \
-        s["out_of_order_dropped"] == 2000
+        s["out_of_order_dropped"] + s["flood_dropped"] == 2000
     b = r["robot_socket"]
     assert b["ok"] and b["crash"] is None and b["received"] + b["rejected"] == 2000
