@@ -85,15 +85,67 @@ def make_plant(args: argparse.Namespace, cfg, model):
     return FrankaPlant(model, franka, cfg.safety.torque_rate_nm, read_only=args.read_only, api=franka_sim)
 
 
+# Exit status of simppi-robot (README "Exit status").
+EXIT_CLEAN = 0  # the run ended as asked: no joint-limit violation, no safety brake
+EXIT_ABORTED = 1  # stopped early by SIGINT/SIGTERM or an exception (the data is still written)
+EXIT_BAD_INPUT = 2  # a bad flag, setting or file: one line on stderr, nothing moved
+EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog or non-finite torque)
+MAX_DURATION_S = 1e6
+
+
+def exit_status(summary: dict) -> int:
+    """The exit status for a run's summary: a safety event first, then an early stop, else clean."""
+    r = summary["robot"]
+    if summary["joint_limit_violations"] or r["brake_events"]:
+        return EXIT_SAFETY
+    return EXIT_ABORTED if summary["aborted"] else EXIT_CLEAN
+
+
+def check_goals(schedule: GoalSchedule, model) -> list[int]:
+    """Refuse goals farther than the live-goal cap (a unit or frame mistake); return the ids of goals beyond the
+    arm's reach bound (flagged: they cannot be reached, the arm stretches towards them)."""
+    from robot_side.safety import reach_bound
+    from shared.goal_protocol import MAX_REACH_M
+
+    shoulder, reach = reach_bound(model)
+    beyond = []
+    for i, g in enumerate(schedule.goals):
+        p = np.asarray(g.position)
+        if np.linalg.norm(p) > MAX_REACH_M:
+            raise ConfigError(f"goal[{i}].position", list(g.position), f"a position within {MAX_REACH_M} m of the "
+                              "base (metres, base frame)")
+        if np.linalg.norm(p - shoulder) > reach:
+            beyond.append(i)
+            print(f"simppi-robot: warning: goal {i} at {list(g.position)} is {np.linalg.norm(p - shoulder):.3f} m "
+                  f"from the shoulder, beyond the arm's reach ({reach:.3f} m): it cannot be reached",
+                  file=sys.stderr, flush=True)
+    return beyond
+
+
+def _write_outputs(args, loop, summary: dict) -> None:
+    """--json and --trace, each written whole (a temporary file renamed) or not at all."""
+    from shared.cli import write_atomic
+
+    write_json(args.json, summary)
+    if args.trace:
+        write_atomic(args.trace, lambda fh: np.savez_compressed(fh, **loop.trace))
+
+
 def main(argv: list[str] | None = None) -> int:
+    import math
+
+    from shared.cli import check_writable
+
     args = parser().parse_args(argv)
     setup_logging(args.log_level)
-    if not args.duration > 0:
-        raise ConfigError("--duration", args.duration, "a duration > 0 [s]")
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION_S):
+        raise ConfigError("--duration", args.duration, f"a finite duration in (0, {MAX_DURATION_S:g}] [s]")
     cfg = build_config(args, {"robot.endpoint": args.endpoint, "robot.mode": args.mode,
                               "robot.start_q": args.start_q, "robot.goal_endpoint": args.goal_endpoint,
                               "robot.deadline_us": args.deadline_us, "franka.robot_ip": args.robot_ip,
                               "franka.recover": True if args.recover else None})
+    for flag, path in (("--json", args.json), ("--trace", args.trace), ("--record", args.record)):
+        check_writable(path, flag)  # before anything moves: a bad path never loses a run
     schedule = schedule_from_args(args)
 
     curve = None
@@ -108,7 +160,15 @@ def main(argv: list[str] | None = None) -> int:
     from shared.robot_model import RobotModel
 
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    beyond_reach = check_goals(schedule, model)
     plant = make_plant(args, cfg, model)
+    goal_server = None
+    if cfg.robot.goal_endpoint:  # a bad endpoint or key fails here, before anything moves
+        from robot_side.goal_server import GoalServer
+
+        goal_server = GoalServer.from_config(cfg.robot, schedule)
+        print(f"simppi-robot: live goals on {goal_server.endpoint}" +
+              (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve)
     view = None
     if args.view:
@@ -122,25 +182,18 @@ def main(argv: list[str] | None = None) -> int:
         recorder = Recorder(args.record, metadata={"mode": cfg.robot.mode, "plant": args.plant,
                                                     "endpoint": cfg.robot.endpoint, "duration_s": args.duration,
                                                     "period_s": cfg.robot.period_s})
-    goal_server = None
-    if cfg.robot.goal_endpoint:
-        from robot_side.goal_server import GoalServer
-
-        goal_server = GoalServer(cfg.robot.goal_endpoint, schedule)
-        print(f"simppi-robot: live goals on {goal_server.endpoint}", flush=True)
     loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace), recorder=recorder, view=view,
                      goal_server=goal_server)
     signal.signal(signal.SIGINT, lambda *_: loop.stop())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop())
+    error: BaseException | None = None
     try:
         summary = loop.run(args.duration)
-    except BaseException:  # the loop has braked to rest; keep its summary and trace, then fail loudly
-        if loop.counters.ticks:
-            write_json(args.json, loop.summary())
-            if args.trace:
-                np.savez_compressed(args.trace, **loop.trace)
-        raise
-    finally:
+    except BaseException as exc:  # the loop has braked to rest; keep its summary and trace, then fail loudly
+        error = exc
+        summary = loop.summary()
+    summary["goals_beyond_reach"] = beyond_reach
+    try:  # each output on its own: one failing never costs the others
         link.close()
         if hasattr(plant, "stop"):  # a real FR3: end the torque loop (the arm has braked to rest by now)
             plant.stop()
@@ -148,14 +201,21 @@ def main(argv: list[str] | None = None) -> int:
             goal_server.close()
         if view is not None:
             view.close()
-        if recorder is not None:
-            stats = recorder.close(loop.summary())
-            print(f"simppi-robot: recorded {stats.pushed} ticks to {args.record} ({stats.dropped} dropped: the "
-                  "writer fell a whole ring behind)" if stats.dropped else
-                  f"simppi-robot: recorded {stats.pushed} ticks to {args.record}", flush=True)
-    write_json(args.json, summary)
-    if args.trace:
-        np.savez_compressed(args.trace, **loop.trace)
+    finally:
+        try:
+            _write_outputs(args, loop, summary)
+        finally:
+            if recorder is not None:
+                try:
+                    stats = recorder.close(summary)
+                    print(f"simppi-robot: recorded {stats.pushed} ticks to {args.record} ({stats.dropped} dropped: "
+                          "the writer fell a whole ring behind)" if stats.dropped else
+                          f"simppi-robot: recorded {stats.pushed} ticks to {args.record}", flush=True)
+                except Exception as exc:  # reported; the JSON and the trace are written already
+                    print(f"simppi-robot: error: the recording {args.record} is incomplete: {exc}",
+                          file=sys.stderr, flush=True)
+    if error is not None:  # a SimppiError becomes one line and exit 2 (run_main); anything else a traceback
+        raise error
     r = summary["robot"]
     print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; rtt p50 "
           f"{r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max {r['rtt_us']['max']:.0f} us; "
@@ -163,20 +223,24 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['late_commands']}, overruns {r['tick_overruns']}, brakes {r['brake_events']} (watchdog "
           f"{r['watchdog_ms']:g} ms), solver restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
     sc = r["safety"]
-    print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, torque clamps "
-          f"{sc['torque_clamps']}, rate limited {sc['rate_limited']}, non-finite {sc['non_finite']}; dropped: "
-          f"duplicate {r['duplicate_commands']}, foreign run {r['foreign_run_commands']}, old solver "
-          f"{r['old_solver_commands']}, stale {r['stale_commands']}, future {r['future_commands']}", flush=True)
+    print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, velocity guard "
+          f"{sc['velocity_guard_ticks']}, torque clamps {sc['torque_clamps']}, rate limited {sc['rate_limited']}, "
+          f"non-finite {sc['non_finite']}; dropped: duplicate {r['duplicate_commands']}, foreign run "
+          f"{r['foreign_run_commands']}, old solver {r['old_solver_commands']}, stale {r['stale_commands']}, "
+          f"future {r['future_commands']}", flush=True)
     for i, g in enumerate(summary["goals"]):
         t = g["convergence_time_s"]
         err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
                if g["final_pos_err_m"] is not None else ", never active")
-        print(f"  goal {i}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "") + err,
-              flush=True)
+        print(f"  goal {g.get('id', i)}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "")
+              + err, flush=True)
+    status = exit_status(summary)
+    if status == EXIT_SAFETY:
+        print(f"simppi-robot: safety: {summary['joint_limit_violations']} ticks past a joint limit, "
+              f"{r['brake_events']} safety brakes (exit status {EXIT_SAFETY})", file=sys.stderr, flush=True)
     if summary["aborted"]:
-        print(f"simppi-robot: aborted: {summary['aborted']}", file=sys.stderr)
-        return 1
-    return 0
+        print(f"simppi-robot: aborted: {summary['aborted']}", file=sys.stderr, flush=True)
+    return status
 
 
 def entry() -> None:

@@ -76,11 +76,15 @@ class ControlLaw:
         self._q_ref += self._dq_ref * dt
         return self._q_ref.copy(), self._dq_ref.copy()
 
+    def accel(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray) -> np.ndarray:
+        """The joint acceleration eq. 39 commands, kp (theta_d - theta) + kv (dtheta_d - dtheta): what the arm
+        realises with an exact model (the safety envelope bounds it before the torque is formed)."""
+        q_d, dq_d = self.desired_state(q, dq, ddq_d)
+        return self.law.kp * (q_d - q) + self.law.kv * (dq_d - dq)
+
     def torque(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray) -> np.ndarray:
         """tau_d of eq. 39 (gravity included) for the reference acceleration ``ddq_d``."""
-        q_d, dq_d = self.desired_state(q, dq, ddq_d)
-        accel = self.law.kp * (q_d - q) + self.law.kv * (dq_d - dq)
-        return self.dynamics.inverse_dynamics(q, dq, accel)
+        return self.dynamics.inverse_dynamics(q, dq, self.accel(q, dq, ddq_d))
 
     def brake_accel(self, q: np.ndarray, dq: np.ndarray, q_hold: np.ndarray | None) -> np.ndarray:
         """Joint damping to rest (acceleration -kd dq), then a PD hold on ``q_hold`` once given."""

@@ -26,14 +26,21 @@ from shared.goals import load_goals
 class GoalClient:
     """A REQ socket to the robot's goal endpoint; each call sends one request and returns the reply."""
 
-    def __init__(self, endpoint: str, timeout_s: float = 2.0) -> None:
+    def __init__(self, endpoint: str, timeout_s: float = 2.0, curve=None) -> None:
+        """``curve``: (this client's CurveKeys, the robot goal endpoint's public key) for a CURVE endpoint."""
         self.endpoint = endpoint
         self._ctx = zmq.Context.instance()
         self._timeout_ms = int(timeout_s * 1e3)
+        self._curve = curve
         self._sock = self._new_socket()
 
     def _new_socket(self) -> zmq.Socket:
         sock = self._ctx.socket(zmq.REQ)
+        if self._curve is not None:
+            keys, server_public = self._curve
+            sock.curve_secretkey = keys.secret
+            sock.curve_publickey = keys.public
+            sock.curve_serverkey = server_public
         sock.setsockopt(zmq.LINGER, 0)
         sock.setsockopt(zmq.RCVTIMEO, self._timeout_ms)
         sock.setsockopt(zmq.SNDTIMEO, self._timeout_ms)
@@ -84,6 +91,9 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--endpoint", required=True, help="the robot's goal endpoint (robot.goal_endpoint)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for each reply (default 2)")
+    p.add_argument("--curve-secret-key", metavar="FILE", help="this client's CURVE secret key file (simppi-keygen), "
+                   "for a robot with robot.goal_curve_* set; with --curve-server-key")
+    p.add_argument("--curve-server-key", metavar="FILE", help="the robot goal endpoint's public key file")
     sub = p.add_subparsers(dest="command", required=True)
     pose = sub.add_parser("pose", help="a new goal now")
     pose.add_argument("pose", type=float, nargs=7, metavar=("X", "Y", "Z", "QW", "QX", "QY", "QZ"))
@@ -97,7 +107,18 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.command == "spline" and not (args.duration > 0 and args.rate > 0):
         raise ConfigError("--duration/--rate", (args.duration, args.rate), "both > 0")
-    client = GoalClient(args.endpoint, args.timeout)
+    if not (args.timeout > 0 and args.timeout < 1e6):
+        raise ConfigError("--timeout", args.timeout, "a finite number of seconds > 0")
+    curve = None
+    if bool(args.curve_secret_key) != bool(args.curve_server_key):
+        raise ConfigError("--curve-server-key" if args.curve_secret_key else "--curve-secret-key", None,
+                          "both --curve-secret-key and --curve-server-key, or neither")
+    if args.curve_secret_key:
+        from shared.protocol import load_public_key, load_secret_key
+
+        curve = (load_secret_key(args.curve_secret_key, "--curve-secret-key"),
+                 load_public_key(args.curve_server_key, "--curve-server-key"))
+    client = GoalClient(args.endpoint, args.timeout, curve=curve)
     failed = 0
     try:
         if args.command == "query":

@@ -1,65 +1,142 @@
 """The robot's live-goal endpoint (shared.goal_protocol): polled once per tick, before the state goes out.
 
 Polling costs one ``zmq.EVENTS`` query per tick when nothing arrived. A request is handled in the tick that reads
-it, so a new goal is in the state of that very tick (at most one tick after it arrived: within 2 ticks).
+it, so a new goal is in the state of that very tick (at most one tick after it arrived: within 2 ticks). At most
+``robot.goal_requests_per_tick`` requests are served per tick; the others wait in ZeroMQ's queue (bounded by its
+high-water mark) for the next ticks, so a flood of goals costs every tick a bounded amount of work. A goal costs
+O(1) (shared.goals.GoalSchedule keeps the last few live goals in a ring).
+
+With ``robot.goal_curve_secret_key`` and ``robot.goal_curve_authorized_keys`` the endpoint is a ZeroMQ CURVE
+server with its own list of allowed clients (a ZAP handler on its own context): an unlisted or plain client never
+gets a connection, and each refused handshake is counted (a monitor socket). A request above the size cap (1 KiB)
+is answered with the reason ``oversized`` without being copied (up to MAX_WIRE_BYTES; past that ZeroMQ closes the
+connection, and ``simppi-goal`` never sends one that large).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 
 import mujoco
 import numpy as np
 import zmq
 
-from shared.goal_protocol import GoalReject, decode_request, encode_reply
+from shared.errors import ConfigError
+from shared.goal_protocol import MAX_GOAL_BYTES, GoalReject, decode_request, encode_reply
 from shared.goals import Goal, GoalSchedule
 
 log = logging.getLogger("simppi.goals")
+MAX_WIRE_BYTES = 16 << 20  # ZeroMQ's own cap: a larger message closes the connection unanswered
+ZAP_DOMAIN = "simppi-goals"
+MONITOR_EVERY = 64  # ticks between reads of the handshake monitor
 
 
 class GoalServer:
     """ROUTER socket bound to ``endpoint``; applies accepted goals to ``schedule`` (see RobotLoop)."""
 
-    def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None) -> None:
-        self._ctx = context or zmq.Context.instance()
+    def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
+                 curve: tuple[str, str] | None = None, requests_per_tick: int = 4) -> None:
+        """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None."""
+        from solver_side.server import handshake_monitor
+
+        self._own_ctx = context is None and curve is not None  # a ZAP handler of its own: its own context
+        self._ctx = zmq.Context() if self._own_ctx else (context or zmq.Context.instance())
+        self.auth = None
         self.sock = self._ctx.socket(zmq.ROUTER)
         self.sock.setsockopt(zmq.LINGER, 0)
-        self.sock.setsockopt(zmq.MAXMSGSIZE, 4096)
+        self.sock.setsockopt(zmq.MAXMSGSIZE, MAX_WIRE_BYTES)
+        self.sock.setsockopt(zmq.RCVHWM, 64)
+        self.sock.setsockopt(zmq.SNDHWM, 64)
+        self._monitor = handshake_monitor(self.sock)
         try:
+            if curve is not None:
+                self._setup_curve(*curve)
             self.sock.bind(endpoint)
         except zmq.ZMQError as exc:
-            self.sock.close()
-            from shared.errors import ConfigError
-
+            self.close()
             raise ConfigError("robot.goal_endpoint", endpoint, f"an endpoint this host can bind ({exc})") from None
+        except BaseException:
+            self.close()
+            raise
+        self.curve = curve is not None
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.schedule = schedule
+        self.requests_per_tick = int(requests_per_tick)
         self.on_change = lambda index: None  # called with the goal id whose pose changed (RobotLoop sets it)
         self.rejected: dict[str, int] = {}
         self.accepted = {"goal": 0, "track": 0, "query": 0}
+        self.deferred_ticks = 0  # ticks that left requests waiting (the per-tick bound acted)
+        self.curve_refused: dict[str, int] = {}
         self.live_index: int | None = None  # the goal that "track" points move
         self._quat = np.zeros(4)
         self._rot9 = np.zeros(9)
+        self._polls = 0
+
+    @classmethod
+    def from_config(cls, rc, schedule: GoalSchedule, context: zmq.Context | None = None) -> "GoalServer":
+        """From the ``[robot]`` settings: goal_endpoint, goal_curve_*, goal_requests_per_tick."""
+        curve = (rc.goal_curve_secret_key, rc.goal_curve_authorized_keys) if rc.goal_curve_secret_key else None
+        return cls(rc.goal_endpoint, schedule, context=context, curve=curve,
+                   requests_per_tick=rc.goal_requests_per_tick)
+
+    def _setup_curve(self, secret_path: str, directory: str) -> None:
+        from zmq.auth.thread import ThreadAuthenticator
+
+        from shared.protocol import load_public_key, load_secret_key
+
+        keys = load_secret_key(secret_path, "robot.goal_curve_secret_key")
+        listed = [f for f in os.listdir(directory) if f.endswith(".key")] if os.path.isdir(directory) else []
+        for name in listed:  # a bad file fails here, naming the field
+            load_public_key(os.path.join(directory, name), "robot.goal_curve_authorized_keys")
+        if not listed:
+            raise ConfigError("robot.goal_curve_authorized_keys", directory,
+                              "a directory holding the goal clients' public key files (NAME.key)")
+        self.auth = ThreadAuthenticator(self._ctx, log=logging.getLogger("simppi.goals.zap"))
+        self.auth.start()
+        self.auth.configure_curve(domain=ZAP_DOMAIN, location=directory)
+        self.sock.zap_domain = ZAP_DOMAIN.encode()
+        self.sock.curve_secretkey = keys.secret
+        self.sock.curve_publickey = keys.public
+        self.sock.curve_server = True
 
     def poll(self, tick: int, t_s: float, current: int, pose) -> int:
-        """Handle every waiting request; returns the goal id in force for this tick. ``pose()`` -> (rot, pos) of
-        the controlled frame (called only when a reply needs it)."""
-        while self.sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+        """Handle up to ``requests_per_tick`` waiting requests; returns the goal id in force for this tick.
+        ``pose()`` -> (rot, pos) of the controlled frame (called at most once, when a reply needs it)."""
+        self._polls += 1
+        if self._polls % MONITOR_EVERY == 0:
+            self._read_monitor()
+        cached = []
+
+        def pose_once():
+            if not cached:
+                rot, pos = pose()
+                self._rot9[:] = rot.reshape(9)
+                mujoco.mju_mat2Quat(self._quat, self._rot9)
+                cached.append(pos)
+            return cached[0]
+
+        for _ in range(self.requests_per_tick):
+            if not self.sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                return current
             try:
-                frames = self.sock.recv_multipart(zmq.NOBLOCK)
+                frames = self.sock.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
-                break
-            current = self._handle(frames, tick, t_s, current, pose)
+                return current
+            current = self._handle(frames, tick, t_s, current, pose_once)
+        if self.sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            self.deferred_ticks += 1
         return current
 
-    def _handle(self, frames: list[bytes], tick: int, t_s: float, current: int, pose) -> int:
+    def _handle(self, frames: list, tick: int, t_s: float, current: int, pose_once) -> int:
         ident, body = frames[0], frames[-1]
         ok, reason = True, None
         try:
             if len(frames) < 2:
                 raise GoalReject("malformed", "no body")
-            kind, position, quat = decode_request(body)
+            if len(body) > MAX_GOAL_BYTES:  # answered without copying it
+                raise GoalReject("oversized", f"{len(body)} bytes > {MAX_GOAL_BYTES}")
+            kind, position, quat = decode_request(body.bytes)
             self.accepted[kind] += 1
             if kind != "query":
                 goal = Goal(t_s, position, quat)
@@ -74,20 +151,46 @@ class GoalServer:
             n = self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             if n <= 5 or n % 1000 == 0:
                 log.warning("goal request rejected (#%d of its kind): %s", n, exc)
-        rot, pos = pose()
-        self._rot9[:] = rot.reshape(9)
-        mujoco.mju_mat2Quat(self._quat, self._rot9)
+        pos = pose_once()
         reply = encode_reply(ok, reason, tick, t_s, current, self.schedule.positions[current],
                              self.schedule.quaternions[current], pos, self._quat)
+        envelope = [f.bytes for f in frames[1:-1]] if len(frames) > 2 else []
         try:
-            self.sock.send_multipart([ident, *(frames[1:-1] if len(frames) > 2 else []), reply], zmq.NOBLOCK)
+            self.sock.send_multipart([ident.bytes, *envelope, reply], zmq.NOBLOCK)
         except zmq.ZMQError:
             self.rejected["reply_failed"] = self.rejected.get("reply_failed", 0) + 1
         return current
 
+    def _read_monitor(self) -> None:
+        from solver_side.server import count_handshake_failures
+
+        if self._monitor is not None:
+            count_handshake_failures(self._monitor, self.curve_refused)
+
     def summary(self) -> dict:
-        return {"endpoint": self.endpoint, "accepted": dict(self.accepted),
-                "rejected": sum(self.rejected.values()), "rejected_by_reason": dict(self.rejected)}
+        self._read_monitor()
+        s = self.schedule
+        last = [{"id": i, "t_s": g.t_s, "position": list(g.position), "quaternion": list(g.quaternion)}
+                for i, g in s.kept().items() if i >= s.n_fixed]
+        return {"endpoint": self.endpoint, "curve": self.curve, "accepted": dict(self.accepted),
+                "rejected": sum(self.rejected.values()), "rejected_by_reason": dict(self.rejected),
+                "requests_per_tick": self.requests_per_tick, "deferred_ticks": self.deferred_ticks,
+                "live_goals_total": s.live_count, "last_goals": last,
+                "curve_refused": sum(self.curve_refused.values()), "curve_refused_by_kind": dict(self.curve_refused)}
 
     def close(self) -> None:
+        if self._monitor is not None:
+            self._read_monitor()
+            try:
+                self.sock.disable_monitor()
+            except zmq.ZMQError:
+                pass
+            self._monitor.close(0)
+            self._monitor = None
         self.sock.close(0)
+        if self.auth is not None:
+            self.auth.stop()
+            self.auth = None
+        if self._own_ctx:
+            self._ctx.term()
+            self._own_ctx = False

@@ -97,11 +97,11 @@ class RobotLoop:
         self.law = ControlLaw(model, cfg.law, cfg.brake, self.rc.period_s)
         self.kin = FrameKinematics(model)
         self.limits = model.limits
-        self.goal_rots = [rotation_from_quat_wxyz(q) for q in schedule.quaternions]
+        self.goal_rots = {i: rotation_from_quat_wxyz(g.quaternion) for i, g in schedule.kept().items()}
         self.counters = LoopCounters()
         self.rtt = LatencyStats()
         self.jitter = LatencyStats()
-        self.tracker = ConvergenceTracker()
+        self.tracker = ConvergenceTracker(protected=schedule.n_fixed, max_others=schedule.history)
         self.aborted: str | None = None
         self._send_ns = np.zeros(4096, dtype=np.int64)  # send time by seq % 4096, for round-trip times
         self._ddq = np.zeros(plant.dof)  # acceleration in use
@@ -237,12 +237,10 @@ class RobotLoop:
 
     def _goal_changed(self, index: int) -> None:
         """A live goal was added or moved: refresh the cached rotation."""
-        rot = rotation_from_quat_wxyz(self.schedule.quaternions[index])
-        if index < len(self.goal_rots):
-            self.goal_rots[index] = rot
-            del self.goal_rots[index + 1:]
-        else:
-            self.goal_rots.append(rot)
+        self.goal_rots[index] = rotation_from_quat_wxyz(self.schedule.quaternions[index])
+        gone = index - self.schedule.history - 1  # bounded, O(1): older live goals are no longer kept
+        if gone >= self.schedule.n_fixed:
+            self.goal_rots.pop(gone, None)
 
     def _record(self, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time) -> None:
         """One row into the recording's ring (a copy; the writer process encodes it)."""
@@ -306,7 +304,7 @@ class RobotLoop:
             c.brake_ticks += 1
             tau = self._brake_torque(q, dq)
         else:
-            tau = self.law.torque(q, dq, self.safety.reference(q, dq, self._ddq))
+            tau = self.safety.law_torque(self.law, q, dq, self._ddq)  # reference and realised-velocity guards
         tau, finite = self.safety.torque(q, tau)
         if not finite and not self._braking:
             self._start_brake("non-finite torque")
@@ -464,7 +462,7 @@ class RobotLoop:
         return {
             "mode": self.rc.mode,
             "duration_s": round(self.duration_s, 6),
-            "goals": self.tracker.results(self.schedule.goals),
+            "goals": self.tracker.results(self.schedule.kept()),
             "live_goals": self.goal_server.summary() if self.goal_server is not None else None,
             "plant": self.plant.summary() if hasattr(self.plant, "summary") else None,
             "robot": {

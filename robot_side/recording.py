@@ -107,14 +107,22 @@ def _pose(t_ns: int, pos, quat_wxyz) -> dict:
                      "orientation": {"x": x, "y": y, "z": z, "w": w}}}
 
 
-def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: dict, pose_every: int) -> None:
+def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: dict, pose_every: int,
+                 parent_pid: int = 0) -> None:
     """The writer process: drain the ring into the MCAP file until the producer closes it.
+
+    It ignores SIGINT and SIGTERM (a Ctrl-C reaches the whole process group): only its parent ends it, by closing
+    the ring. If the parent dies without closing it (SIGKILL), the writer notices (its parent id changes), writes
+    what the ring holds, finishes a readable file with a summary saying so, removes the shared memory and exits.
 
     It runs at the lowest CPU priority (nice 19): on a small machine it must not take time from the loop or the
     solver; the ring absorbs the delay (rows are dropped, and counted, only when it falls a whole ring behind)."""
     import os
 
     from mcap.writer import CompressionType, Writer
+
+    if parent_pid and os.getppid() != parent_pid:  # the parent was gone before the writer started
+        parent_pid = os.getppid()
 
     try:
         os.nice(19)
@@ -144,6 +152,7 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
             "simppi.Summary", "jsonschema", json.dumps({"type": "object"}).encode()))
         tail = 0
         last_goal = None
+        orphaned = False
         while True:
             head, closed = int(header[0]), int(header[2])
             while tail < head:
@@ -163,11 +172,18 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
                 tail += 1
             if closed and tail >= int(header[0]):
                 break
+            if parent_pid and os.getppid() != parent_pid:  # orphaned: the producer died without closing
+                orphaned = True
+                if tail >= int(header[0]):
+                    break
+                continue
             time.sleep(0.002)
         summary_path = Path(path + ".summary.json")
         if summary_path.exists():
             summary = json.loads(summary_path.read_text())
             summary_path.unlink()
+        if summary is None and orphaned:
+            summary = {"aborted": "the robot process ended without closing the recording (killed?)"}
         if summary is not None:
             summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3])}
             t_end = t0_ns + int(round(rows[(tail - 1) % capacity][0] * 1e9)) if tail else t0_ns
@@ -175,6 +191,11 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         w.finish()
     del header, rows
     shm.close()
+    if orphaned:  # the producer would have unlinked it
+        try:
+            shared_memory.SharedMemory(name=shm_name).unlink()
+        except (FileNotFoundError, OSError):
+            pass
 
 
 @dataclass
@@ -210,10 +231,24 @@ class Recorder:
         self._head = 0
         self._dropped = 0
         root = str(Path(__file__).resolve().parents[1])
-        self._proc = subprocess.Popen([sys.executable, "-m", "robot_side.recording", str(self.path), self._shm.name,
-                                       str(self.capacity), str(time.time_ns()), str(max(1, int(pose_every))),
-                                       json.dumps({k: str(v) for k, v in (metadata or {}).items()})],
-                                      cwd=root, stdin=subprocess.DEVNULL)
+        import os
+        import signal
+        import threading
+
+        # The writer must not die of a Ctrl-C meant for the robot (the whole process group gets it): it starts
+        # with SIGINT and SIGTERM ignored (inherited through exec; it also ignores them itself), and ends only
+        # when this process closes the ring or dies.
+        main = threading.current_thread() is threading.main_thread()
+        saved = [(sig, signal.signal(sig, signal.SIG_IGN)) for sig in (signal.SIGINT, signal.SIGTERM)] if main else []
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-m", "robot_side.recording", str(self.path),
+                                           self._shm.name, str(self.capacity), str(time.time_ns()),
+                                           str(max(1, int(pose_every))),
+                                           json.dumps({k: str(v) for k, v in (metadata or {}).items()}),
+                                           str(os.getpid())], cwd=root, stdin=subprocess.DEVNULL)
+        finally:
+            for sig, handler in saved:
+                signal.signal(sig, handler)
 
     def view(self, name: str) -> np.ndarray:
         """The slice of :attr:`row` for field ``name`` (write into it)."""
@@ -300,5 +335,10 @@ def read_recording(path: str | Path) -> dict:
 
 
 if __name__ == "__main__":  # the writer process (started by Recorder)
+    import signal as _signal
+
+    _signal.signal(_signal.SIGINT, _signal.SIG_IGN)
+    _signal.signal(_signal.SIGTERM, _signal.SIG_IGN)
     _path, _shm_name, _capacity, _t0, _pose_every, _meta = sys.argv[1:7]
-    _writer_main(_path, _shm_name, int(_capacity), int(_t0), json.loads(_meta), int(_pose_every))
+    _writer_main(_path, _shm_name, int(_capacity), int(_t0), json.loads(_meta), int(_pose_every),
+                 int(sys.argv[7]) if len(sys.argv) > 7 else 0)

@@ -14,6 +14,12 @@ Two stages, each counted when it acts (``SafetyCounters``):
   so the acceleration bound is ``(v_bound - dq) / dt``, itself within +-ddq_max. With the law realising the
   acceleration (eq. 39-40 with kv = 1/dt) the joint brakes before its limit instead of passing it.
 
+* :meth:`SafetyEnvelope.law_torque` applies the law to that reference and bounds the acceleration the law
+  itself commands (its eq. 39 term kp (theta_d - theta) + kv (dtheta_d - dtheta), what the arm realises) by the
+  same velocity bounds: the **realised-velocity guard**. Whatever ``law.kp``, ``law.kv`` or ``law.form`` (a kp in
+  the as-written form feeds dq back positively), no joint is driven past its speed or stop bound
+  (``velocity_guard_ticks`` counts the ticks it acted).
+
 * :meth:`SafetyEnvelope.torque` checks the torque finite, then applies the libfranka real-time contract
   (../shared/facts/FR3.md): the commanded torque tau_d = tau - g(q) (a real FR3 adds gravity itself) changes by at
   most ``torque_rate_nm`` per tick (1000 Nm/s), starting from tau_d = 0. A larger step is scaled as a whole, so the
@@ -43,6 +49,7 @@ class SafetyCounters:
     torque_clamps: int = 0  # some joint torque hit tau_max
     rate_limited: int = 0  # some joint torque change limited to torque_rate_nm
     non_finite: int = 0  # a non-finite torque (or state) was replaced
+    velocity_guard_ticks: int = 0  # the law's own acceleration was bounded (realised-velocity guard)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -56,6 +63,26 @@ def limit_step(last: np.ndarray, target: np.ndarray, rate: float) -> tuple[np.nd
     if largest > rate:
         return last + step * (rate / largest), True
     return target, False
+
+
+def reach_bound(model: RobotModel) -> tuple[np.ndarray, float]:
+    """(shoulder position [m], an upper bound of the controlled frame's distance from it [m]): the second joint's
+    origin, and the sum of the link offsets from there to the frame (every joint after it only turns them). A goal
+    farther than that from the shoulder cannot be reached in any configuration. About 0.986 m for the FR3 flange."""
+    import pinocchio as pin
+
+    pm = model.pinocchio_model()
+    data = pm.createData()
+    pin.forwardKinematics(pm, data, pin.neutral(pm))
+    frame = pm.frames[model.frame_id()]
+    parent = frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent
+    shoulder = np.array(data.oMi[min(2, pm.njoints - 1)].translation)
+    reach = float(np.linalg.norm(frame.placement.translation))
+    j = parent
+    while j > 2:
+        reach += float(np.linalg.norm(pm.jointPlacements[j].translation))
+        j = pm.parents[j]
+    return shoulder, reach
 
 
 class SafetyEnvelope:
@@ -93,20 +120,35 @@ class SafetyEnvelope:
         s = np.maximum(distance, 0.0)
         return a * (np.sqrt(lag * lag + 2.0 * s / a) - lag)
 
+    def bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi): the accelerations that keep dq + ddq dt within the joint guard's speed bounds, in +-ddq_max."""
+        a_max = self.cfg.ddq_max
+        v_hi = np.minimum(self.stop_speed(self.upper - q), self.v_max)
+        v_lo = -np.minimum(self.stop_speed(q - self.lower), self.v_max)
+        return (np.clip((v_lo - dq) / self.dt, -a_max, a_max), np.clip((v_hi - dq) / self.dt, -a_max, a_max))
+
     def reference(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """The acceleration to realise: ``ddq`` clamped to ddq_max, then bounded by the joint guard."""
         c, a_max = self.counters, self.cfg.ddq_max
         out = np.clip(ddq, -a_max, a_max)
         if np.any(out != ddq):
             c.accel_clamps += 1
-        v_hi = np.minimum(self.stop_speed(self.upper - q), self.v_max)
-        v_lo = -np.minimum(self.stop_speed(q - self.lower), self.v_max)
-        hi = np.clip((v_hi - dq) / self.dt, -a_max, a_max)
-        lo = np.clip((v_lo - dq) / self.dt, -a_max, a_max)
+        lo, hi = self.bounds(q, dq)
         guarded = np.minimum(np.maximum(out, lo), hi)  # hi wins where the bounds cross (past a limit: stop it)
         if np.any(guarded != out):
             c.guard_ticks += 1
         return guarded
+
+    def law_torque(self, law, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """The torque of ``law`` (robot_side.control_law.ControlLaw, eq. 39-40) for the reference ``ddq``, with
+        the reference guarded (:meth:`reference`) and the law's own acceleration bounded the same way (the
+        realised-velocity guard). Gravity included; :meth:`torque` applies the torque limits after it."""
+        accel = law.accel(q, dq, self.reference(q, dq, ddq))
+        lo, hi = self.bounds(q, dq)
+        bounded = np.minimum(np.maximum(accel, lo), hi)
+        if np.any(np.abs(bounded - accel) > 1e-9 * (1.0 + np.abs(accel))):  # beyond rounding of the law's sums
+            self.counters.velocity_guard_ticks += 1
+        return self.dynamics.inverse_dynamics(q, dq, bounded)
 
     def torque(self, q: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, bool]:
         """(torque to apply, finite). Rate limit on tau_d = tau - g(q), then the tau_max clamp on the total."""

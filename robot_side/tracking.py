@@ -55,12 +55,20 @@ class ConvergenceTracker:
 
     pos_band_m: float = POS_BAND_M
     ori_band_rad: float = ORI_BAND_RAD
-    records: list[GoalRecord] = field(default_factory=list)
+    records: dict[int, GoalRecord] = field(default_factory=dict)  # by goal id
+    # Bounded memory with live goals: ids below ``protected`` (the scheduled goals) are always kept, of the others
+    # only the newest ``max_others`` (None = all).
+    protected: int = 0
+    max_others: int | None = None
 
     def update(self, t_s: float, goal_index: int, pos_err: float, ori_err: float) -> None:
-        while len(self.records) <= goal_index:
-            self.records.append(GoalRecord(start_s=t_s))
-        rec = self.records[goal_index]
+        rec = self.records.get(goal_index)
+        if rec is None:
+            rec = self.records[goal_index] = GoalRecord(start_s=t_s)
+            if self.max_others is not None and goal_index >= self.protected:
+                others = [i for i in self.records if i >= self.protected]
+                if len(others) > self.max_others:  # at most max_others + 1 entries to look at: O(1)
+                    del self.records[min(others)]
         rec.samples += 1
         rec.last_pos_err, rec.last_ori_err = pos_err, ori_err
         if pos_err < self.pos_band_m and ori_err < self.ori_band_rad:
@@ -71,10 +79,12 @@ class ConvergenceTracker:
 
     def results(self, goals) -> list[dict]:
         out = []
-        for i, goal in enumerate(goals):
-            rec = self.records[i] if i < len(self.records) else None
+        items = goals.items() if hasattr(goals, "items") else enumerate(goals)  # {id: goal} or a sequence
+        for i, goal in items:
+            rec = self.records.get(i)
             converged = rec is not None and rec.in_band_since is not None
             out.append({
+                "id": i,
                 "position": list(goal.position),
                 "quaternion": list(goal.quaternion),
                 "converged": bool(converged),

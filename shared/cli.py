@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any, Callable
@@ -33,10 +34,46 @@ def build_config(args: argparse.Namespace, values: dict[str, Any]) -> Config:
     return cfg
 
 
+def check_writable(path: str | None, flag: str) -> None:
+    """Fail now (ConfigError naming ``flag``) if ``path`` cannot be written at exit: checked before anything moves,
+    so a run is never lost to a bad output path. Creates the folder; leaves an existing file untouched."""
+    if not path:
+        return
+    target = Path(path)
+    if target.is_dir():
+        raise ConfigError(flag, path, "a file path, not a directory")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        probe = target.parent / f".{target.name}.{os.getpid()}.probe"
+        probe.open("wb").close()
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(flag, path, f"a path this process can write ({exc.strerror or exc})") from None
+    if target.exists() and not os.access(target, os.W_OK):
+        raise ConfigError(flag, path, "a path this process can write (the file exists and is read-only)")
+
+
+def write_atomic(path: str | Path, write) -> None:
+    """``write(file)`` into a temporary file beside ``path``, then rename it over ``path``: a reader sees the old
+    file or the complete new one, never a part."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.parent / f".{target.name}.{os.getpid()}.tmp"
+    try:
+        with open(tmp, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
 def write_json(path: str | None, data: dict) -> None:
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+        text = json.dumps(data, indent=2, default=_jsonable) + "\n"
+        write_atomic(path, lambda fh: fh.write(text.encode()))
 
 
 def _jsonable(obj: Any) -> Any:

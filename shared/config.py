@@ -460,6 +460,13 @@ class RobotConfig:
     # ZeroMQ CURVE: the robot's secret key file and the solver's public key file (both "" = plain TCP).
     curve_secret_key: str = ""
     curve_server_key: str = ""
+    # The live-goal endpoint's own CURVE: its secret key file and a directory of the goal clients' public keys
+    # (*.key) it accepts (both "" = open to any client; README "Live goals").
+    goal_curve_secret_key: str = ""
+    goal_curve_authorized_keys: str = ""
+    # At most this many goal requests are served per tick (the rest wait for the next ticks, queued by ZeroMQ
+    # up to its high-water mark): a flood of goals costs each tick a bounded amount of work.
+    goal_requests_per_tick: int = 4
 
     def __post_init__(self) -> None:
         s = "robot"
@@ -467,6 +474,9 @@ class RobotConfig:
         if self.goal_endpoint:
             _check_endpoint(s, self.goal_endpoint, wildcard_port=True, name="goal_endpoint")
         _check_key_pair(s, "curve_secret_key", self.curve_secret_key, "curve_server_key", self.curve_server_key)
+        _check_key_pair(s, "goal_curve_secret_key", self.goal_curve_secret_key, "goal_curve_authorized_keys",
+                        self.goal_curve_authorized_keys)
+        _check_number(s, "goal_requests_per_tick", self.goal_requests_per_tick, 1, 1024, integer=True)
         _check_number(s, "watchdog_ms", self.watchdog_ms, self.period_s * 1e3, 10_000.0)
         _check_choice(s, "mode", self.mode, ("realtime", "lockstep"))
         _check_number(s, "period_s", self.period_s, 1e-4, 0.1)
@@ -614,6 +624,50 @@ class Config:
             if len(value) != dof:
                 raise ConfigError(f"{section}.{name}", value, f"a list of {dof} finite numbers, one per joint of "
                                   f"model.robot = {self.model.robot!r}")
+        self._check_start_q()
+        check_law_stability(self.law, self.robot.period_s)
+
+    def _check_start_q(self) -> None:
+        """robot.start_q inside the model's joint limits: a start outside them would be a violation from tick 0."""
+        if self.model.robot == "fr3":
+            from shared.robot_model import joint_limits
+
+            lim = joint_limits(self.model.limits)
+        else:
+            from shared.planar_arm import PlanarArm
+
+            lim = PlanarArm().limits
+        q = self.robot.start_q
+        outside = [i for i, v in enumerate(q) if not lim.lower_rad[i] <= v <= lim.upper_rad[i]]
+        if outside:
+            i = outside[0]
+            raise ConfigError("robot.start_q", q, f"a configuration inside the joint limits of model.limits = "
+                              f"{self.model.limits!r} (joint {i + 1}: {q[i]} is outside [{lim.lower_rad[i]:.4f}, "
+                              f"{lim.upper_rad[i]:.4f}] rad)")
+
+
+def check_law_stability(law: LawConfig, dt: float) -> None:
+    """Refuse gains with which eq. 39-40 drives the arm unstably, with the reason.
+
+    As written, eq. 40 integrates from the measured state, so theta_d - theta = dtheta dt + ddtheta_d dt^2 / 2:
+    kp multiplies the velocity, a positive feedback (each tick dtheta grows by the factor 1 + kp dt^2), so kp must
+    be 0. With the integrated reference, the error e = theta_d - theta of the semi-implicit plant obeys
+    [e, de]+ = [[1 - kp dt^2, dt (1 - kv dt)], [-kp dt, 1 - kv dt]] [e, de]; Jury's conditions for both roots
+    inside the unit circle: 0 < kv dt < 2 and kp dt^2 < 4 - 2 kv dt (kp = 0 leaves a position drift, stable)."""
+    if law.form == "as_written":
+        if law.kp > 0:
+            raise ConfigError("law.kp", law.kp, "0 with law.form = 'as_written': eq. 40 integrates from the "
+                              "measured state, so kp multiplies dq dt, a positive velocity feedback (dq grows by "
+                              f"1 + kp dt^2 = {1 + law.kp * dt * dt:.6g} per tick); a kp > 0 needs law.form = "
+                              "'integrated_reference'")
+        return
+    if not 0 < law.kv * dt < 2:
+        raise ConfigError("law.kv", law.kv, f"a gain with 0 < kv dt < 2 for law.form = 'integrated_reference' "
+                          f"(dt = robot.period_s = {dt}: kv in (0, {2 / dt:g})); otherwise eq. 39's velocity loop "
+                          "is unstable")
+    if law.kp * dt * dt >= 4 - 2 * law.kv * dt:
+        raise ConfigError("law.kp", law.kp, f"kp dt^2 < 4 - 2 kv dt, i.e. kp < {(4 - 2 * law.kv * dt) / dt / dt:g} "
+                          f"with kv = {law.kv} and dt = {dt}; otherwise eq. 39's position loop is unstable")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -665,13 +719,19 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def read_toml(path: str | Path, flag: str) -> dict[str, Any]:
     """Parse a TOML file; a missing or malformed file is a ConfigError naming ``flag``."""
+    if Path(path).is_dir():
+        raise ConfigError(flag, str(path), "a TOML file, not a directory")
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ConfigError(flag, str(path), "an existing TOML file") from exc
+    except FileNotFoundError:
+        raise ConfigError(flag, str(path), "an existing TOML file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(flag, str(path), f"a UTF-8 TOML file (byte {exc.start} is not UTF-8)") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(flag, str(path), f"valid TOML ({exc})") from exc
+        raise ConfigError(flag, str(path), f"valid TOML ({exc})") from None
+    except OSError as exc:
+        raise ConfigError(flag, str(path), f"a readable TOML file ({exc.strerror or exc})") from None
 
 
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),

@@ -60,8 +60,13 @@ def load_goals(path: str | Path) -> tuple[Goal, ...]:
     entries = data.get("goal")
     if not isinstance(entries, list) or not entries:
         raise ConfigError("--goals", str(path), "a file with one or more [[goal]] tables")
+    unknown_keys = sorted(set(data) - {"goal"})
+    if unknown_keys:
+        raise ConfigError("--goals", str(path), f"only [[goal]] tables (found {unknown_keys[0]!r})")
     goals = []
     for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise ConfigError(f"goal[{i}]", entry, "a [[goal]] table with the keys t, position, quaternion")
         unknown = sorted(set(entry) - {"t", "position", "quaternion"})
         missing = sorted({"t", "position", "quaternion"} - set(entry))
         if unknown or missing:
@@ -73,10 +78,39 @@ def load_goals(path: str | Path) -> tuple[Goal, ...]:
     return GoalSchedule(goals).goals
 
 
-class GoalSchedule:
-    """The goal active at each time; goal ids are the indices in the sequence."""
+LIVE_HISTORY = 8  # live goals kept (their poses, records and summary lines); older ones are counted only
 
-    def __init__(self, goals: Sequence[Goal]) -> None:
+
+class GoalTable:
+    """Goal poses by goal id (one row of ``width`` numbers each): the scheduled goals, then a ring of the last
+    ``history`` live ones, so a new live goal costs O(1) and the table never grows."""
+
+    def __init__(self, fixed: np.ndarray, history: int) -> None:
+        self.n_fixed = len(fixed)
+        self.history = history
+        self.data = np.zeros((self.n_fixed + history, fixed.shape[1]))
+        self.data[:self.n_fixed] = fixed
+        self.next_id = self.n_fixed  # the id the next live goal gets
+
+    def slot(self, goal_id: int) -> int:
+        if 0 <= goal_id < self.n_fixed:
+            return goal_id
+        if not max(self.n_fixed, self.next_id - self.history) <= goal_id < self.next_id:
+            raise IndexError(f"goal {goal_id} is not kept (the last {self.history} live goals are)")
+        return self.n_fixed + (goal_id - self.n_fixed) % self.history
+
+    def __getitem__(self, goal_id) -> np.ndarray:
+        return self.data[self.slot(int(goal_id))]
+
+    def __setitem__(self, goal_id, value) -> None:
+        self.data[self.slot(int(goal_id))] = value
+
+
+class GoalSchedule:
+    """The goal active at each time. Goal ids: the scheduled goals are 0..n-1 (their order in the sequence); live
+    goals (``add_live``) get n, n+1, ... in arrival order. Only the last ``history`` live goals are kept."""
+
+    def __init__(self, goals: Sequence[Goal], history: int = LIVE_HISTORY) -> None:
         goals = tuple(goals)
         if not goals:
             raise ConfigError("goals", goals, "at least one goal")
@@ -85,33 +119,63 @@ class GoalSchedule:
         for i in range(1, len(goals)):
             if goals[i].t_s <= goals[i - 1].t_s:
                 raise ConfigError(f"goal[{i}].t", goals[i].t_s, f"a time after goal[{i - 1}].t = {goals[i - 1].t_s}")
-        self.goals = goals
+        self.scheduled = goals
+        self.n_fixed = len(goals)
+        self.history = int(history)
         self._times = [g.t_s for g in goals]
-        self.positions = np.array([g.position for g in goals])
-        self.quaternions = np.array([g.quaternion for g in goals])
+        self.positions = GoalTable(np.array([g.position for g in goals]), self.history)
+        self.quaternions = GoalTable(np.array([g.quaternion for g in goals]), self.history)
+        self._live: list[Goal | None] = [None] * self.history
+        self.live_count = 0  # live goals received in all
+        self.live_id: int | None = None  # the newest live goal, in force from its time on
+        self._cut = self.n_fixed  # scheduled goals from this index on were dropped by a live goal
 
     def index_at(self, t_s: float) -> int:
-        """Index of the goal active at time ``t_s``."""
+        """Index of the goal active at time ``t_s`` (the newest live goal once there is one)."""
+        if self.live_id is not None:
+            return self.live_id
         return max(0, bisect.bisect_right(self._times, t_s) - 1)
 
     def add_live(self, goal: Goal) -> int:
         """A goal that arrived at run time (``goal.t_s`` = now): it is active from now on, and the scheduled goals
-        that were still to come are dropped (whoever sends goals live has taken over). Returns its id."""
-        keep = bisect.bisect_right(self._times, goal.t_s)
-        if keep and self._times[keep - 1] == goal.t_s:  # two goals in one tick: the newer one wins
-            keep -= 1
-        self.goals = self.goals[:keep] + (goal,)
-        self._times = self._times[:keep] + [goal.t_s]
-        self.positions = np.vstack([self.positions[:keep], goal.position])
-        self.quaternions = np.vstack([self.quaternions[:keep], goal.quaternion])
-        return keep
+        that were still to come are dropped (whoever sends goals live has taken over). O(1). Returns its id."""
+        if self.live_id is None:
+            self._cut = bisect.bisect_right(self._times, goal.t_s)
+        goal_id = self.positions.next_id
+        self.positions.next_id = self.quaternions.next_id = goal_id + 1
+        self.positions[goal_id] = goal.position
+        self.quaternions[goal_id] = goal.quaternion
+        self._live[(goal_id - self.n_fixed) % self.history] = goal
+        self.live_count += 1
+        self.live_id = goal_id
+        return goal_id
 
     def move(self, index: int, goal: Goal) -> None:
         """Move goal ``index`` to a new pose in place (a streamed reference point: no new goal id)."""
-        self.goals = self.goals[:index] + (Goal(self.goals[index].t_s, goal.position, goal.quaternion),) + \
-            self.goals[index + 1:]
+        old = self.goal(index)
+        moved = Goal(old.t_s, goal.position, goal.quaternion)
+        if index < self.n_fixed:
+            self.scheduled = self.scheduled[:index] + (moved,) + self.scheduled[index + 1:]
+        else:
+            self._live[(index - self.n_fixed) % self.history] = moved
         self.positions[index] = goal.position
         self.quaternions[index] = goal.quaternion
 
+    def goal(self, goal_id: int) -> Goal:
+        self.positions.slot(goal_id)  # IndexError if not kept
+        return self.scheduled[goal_id] if goal_id < self.n_fixed else \
+            self._live[(goal_id - self.n_fixed) % self.history]
+
+    def kept(self) -> dict[int, Goal]:
+        """Goal id -> goal for every goal still in the schedule: the scheduled ones not dropped, the kept live ones."""
+        out = {i: g for i, g in enumerate(self.scheduled[:self._cut])}
+        for goal_id in range(max(self.n_fixed, self.positions.next_id - self.history), self.positions.next_id):
+            out[goal_id] = self.goal(goal_id)
+        return out
+
+    @property
+    def goals(self) -> tuple[Goal, ...]:
+        return tuple(self.kept().values())
+
     def __len__(self) -> int:
-        return len(self.goals)
+        return len(self.kept())

@@ -53,11 +53,32 @@ def test_good_requests_decode_normalised():
 def test_live_goals_take_over_the_schedule():
     s = GoalSchedule([Goal(0.0, (0.5, 0, 0.5), (0, 1, 0, 0)), Goal(2.0, (0.4, 0, 0.5), (0, 1, 0, 0))])
     i = s.add_live(Goal(1.0, (0.3, 0.1, 0.4), (0, 1, 0, 0)))
-    assert i == 1 and len(s) == 2 and s.index_at(1.5) == 1 and s.index_at(5.0) == 1  # the 2 s goal is gone
-    np.testing.assert_array_equal(s.positions[1], [0.3, 0.1, 0.4])
-    s.move(1, Goal(1.2, (0.35, 0.1, 0.4), (0, 1, 0, 0)))
-    assert len(s) == 2 and s.goals[1].t_s == 1.0 and s.positions[1][0] == 0.35
-    assert s.add_live(Goal(1.0, (0.2, 0.1, 0.4), (0, 1, 0, 0))) == 1  # same tick: the newer one replaces it
+    assert i == 2 and len(s) == 2 and s.index_at(1.5) == 2 and s.index_at(5.0) == 2  # the 2 s goal is gone
+    assert list(s.kept()) == [0, 2]
+    np.testing.assert_array_equal(s.positions[2], [0.3, 0.1, 0.4])
+    s.move(2, Goal(1.2, (0.35, 0.1, 0.4), (0, 1, 0, 0)))
+    assert len(s) == 2 and s.goal(2).t_s == 1.0 and s.positions[2][0] == 0.35
+    assert s.add_live(Goal(1.0, (0.2, 0.1, 0.4), (0, 1, 0, 0))) == 3  # a new goal, a new id; the newest is in force
+    assert s.index_at(1.0) == 3
+
+
+def test_live_goal_history_is_bounded_and_each_goal_costs_the_same():
+    """60k live goals: the table, the kept goals and the tracker's records stay bounded (the last 8 live goals),
+    ids keep counting, and an evicted goal is refused by name."""
+    from robot_side.tracking import ConvergenceTracker
+
+    s = GoalSchedule([Goal(0.0, (0.5, 0, 0.5), (0, 1, 0, 0))], history=8)
+    tracker = ConvergenceTracker(protected=s.n_fixed, max_others=s.history)
+    for k in range(60_000):
+        i = s.add_live(Goal(k * 1e-3, (0.3, 0.1, 0.4 + k * 1e-7), (0, 1, 0, 0)))
+        tracker.update(k * 1e-3, i, 0.1, 0.1)
+    assert i == 60_000 and s.live_count == 60_000 and len(s.kept()) == 9 and s.positions.data.shape == (9, 3)
+    assert len(tracker.records) <= s.history + 1
+    assert s.positions[i][2] == pytest.approx(0.4 + 59_999e-7)
+    with pytest.raises(IndexError, match="not kept"):
+        s.positions[i - 8]
+    results = tracker.results(s.kept())
+    assert [r["id"] for r in results] == [0, *range(i - 7, i + 1)]
 
 
 def test_spline_points_end_at_the_target_along_the_short_way():
