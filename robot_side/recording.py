@@ -121,9 +121,6 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
 
     from mcap.writer import CompressionType, Writer
 
-    if parent_pid and os.getppid() != parent_pid:  # the parent was gone before the writer started
-        parent_pid = os.getppid()
-
     try:
         os.nice(19)
     except OSError:

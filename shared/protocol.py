@@ -300,16 +300,51 @@ def load_public_key(path: str, field_name: str) -> bytes:
     return public
 
 
-def generate_key_pair(directory: str, name: str) -> tuple[str, str]:
-    """Write ``directory/name.key`` (public) and ``directory/name.key_secret``; returns both paths."""
+def _write_new_file(path: str, text: str, mode: int, force: bool) -> None:
+    """Write ``text`` to ``path`` created with ``mode`` from the start (never wider), atomically: a temporary file
+    in the same folder, then a rename (``force``) or a hard link that fails if ``path`` exists."""
     import os
 
-    import zmq.auth
+    tmp = f"{path}.{os.getpid()}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, mode)  # whatever the umask
+        if force:
+            os.replace(tmp, path)
+        else:
+            os.link(tmp, path)  # FileExistsError if it exists
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def generate_key_pair(directory: str, name: str, force: bool = False) -> tuple[str, str]:
+    """Write ``directory/name.key`` (public, 0644) and ``directory/name.key_secret`` (0600 from creation on, never
+    readable by others), each atomically; an existing pair is kept unless ``force``. Returns both paths."""
+    import datetime
+    import os
+
+    import zmq
 
     _require_curve("--name", name)
     if not name or os.sep in name or name.startswith("."):
         raise ConfigError("--name", name, "a plain file name such as 'solver' or 'robot1'")
     os.makedirs(directory, exist_ok=True)
-    public, secret = zmq.auth.create_certificates(directory, name)
-    os.chmod(secret, 0o600)
-    return public, secret
+    public_path = os.path.join(directory, f"{name}.key")
+    secret_path = os.path.join(directory, f"{name}.key_secret")
+    existing = [p for p in (public_path, secret_path) if os.path.exists(p)]
+    if existing and not force:
+        raise ConfigError("--force", False, f"--force to overwrite the existing key file {existing[0]} (a new "
+                          "pair locks out every host holding the old one)")
+    public, secret = zmq.curve_keypair()
+    stamp = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    head = f"#   ZeroMQ CURVE {{}} certificate, written by simppi-keygen on {stamp}\n"
+    body_public = f'metadata\ncurve\n    public-key = "{public.decode()}"\n'
+    _write_new_file(secret_path, head.format("**secret**") + "#   keep this file on its own host only, mode 0600\n"
+                    + body_public + f'    secret-key = "{secret.decode()}"\n', 0o600, force)
+    _write_new_file(public_path, head.format("public") + body_public, 0o644, force)
+    return public_path, secret_path

@@ -37,6 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     cfg = build_config(args, {"server.endpoint": args.endpoint, "server.device": args.device,
                               "mppi.samples": args.samples, "mppi.steps": args.steps, "mppi.method": args.method,
                               "server.budget_us": args.budget_us})
+    from shared.cli import check_writable
+
+    for flag, path in (("--json", args.json), ("--dump", args.dump)):
+        check_writable(path, flag)  # before the warm-up solve: a bad path never loses a run
     # Heavy imports after the configuration is known to be valid: a bad flag fails fast.
     from shared.geometry import rotation_from_quat_wxyz
     from shared.goals import fig11_goal
@@ -51,8 +55,16 @@ def main(argv: list[str] | None = None) -> int:
     planner.reset()
     if args.dump_every < 1:
         raise ConfigError("--dump-every", args.dump_every, "an integer >= 1")
-    dump = open(args.dump, "w", buffering=1) if args.dump else None
-    server = SolverServer(cfg, planner, dump=dump, dump_every=args.dump_every)
+    try:
+        dump = open(args.dump, "w", buffering=1) if args.dump else None
+    except OSError as exc:
+        raise ConfigError("--dump", args.dump, f"a path this process can write ({exc.strerror or exc})") from None
+    try:
+        server = SolverServer(cfg, planner, dump=dump, dump_every=args.dump_every)
+    except BaseException:
+        if dump is not None:
+            dump.close()
+        raise
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"simppi-solver: ready on {server.endpoint} (device {device}, {cfg.mppi.method}, N={cfg.mppi.samples}, "
@@ -88,13 +100,14 @@ def keygen_main(argv: list[str] | None = None) -> int:
                                 epilog="Example: simppi-keygen keys solver robot1")
     p.add_argument("directory", help="where to write the key files (created if missing)")
     p.add_argument("names", nargs="+", metavar="NAME", help="one key pair per name, e.g. solver robot1")
+    p.add_argument("--force", action="store_true", help="overwrite existing key files (default: refuse)")
     args = p.parse_args(argv)
 
     def run(_argv) -> int:
         from shared.protocol import generate_key_pair
 
         for name in args.names:
-            public, secret = generate_key_pair(args.directory, name)
+            public, secret = generate_key_pair(args.directory, name, force=args.force)
             print(f"simppi-keygen: {public} (public), {secret} (secret, mode 0600)")
         return 0
 

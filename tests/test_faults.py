@@ -144,7 +144,7 @@ def test_solver_stopped_for_50_ms_misses_counted_no_unsafe_command_motion_resume
     finally:
         solver.p.send_signal(signal.SIGCONT)
         solver.finish(signal.SIGTERM)
-    assert robot.p.returncode == 0, "".join(robot.lines[-20:])
+    assert robot.p.returncode == 3, "".join(robot.lines[-20:])  # braked: exit status 3
     s, tr = read(tmp_path, "robot")
     r = s["robot"]
     assert r["ticks"] == 4000 and s["aborted"] is None

@@ -1,0 +1,374 @@
+"""Issue 13, with real processes and sockets: bad inputs and exit status, Ctrl-C / SIGTERM / SIGKILL and the
+data, the envelope under unstable law settings, fair receiving under a flood, the live-goal endpoint's CURVE,
+per-tick bound and size cap, CURVE refusals counted on both endpoints, and the key files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import zmq
+
+from robot_side.control_law import ControlLaw
+from robot_side.goal_client import GoalClient
+from robot_side.goal_server import GoalServer
+from robot_side.plants.mujoco_plant import MujocoPlant
+from robot_side.recording import read_recording
+from robot_side.safety import SafetyEnvelope
+from shared.config import BrakeConfig, LawConfig, load_config
+from shared.goal_protocol import decode_reply, encode_request
+from shared.goals import Goal, GoalSchedule
+from shared.protocol import encode_state, generate_key_pair, load_public_key, load_secret_key
+from shared.robot_model import READY_Q
+from solver_side.planner import Planner
+from solver_side.server import SolverServer
+from tests.conftest import free_tcp_port
+from tests.test_e2e import ROOT, env
+from tests.test_faults import Proc, start_solver
+from tests.test_server import connected_dealer, reply, serve_until, state
+
+HAS_CURVE = zmq.has("curve")
+
+
+def robot_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "robot_side.cli", *args], env=env(), cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+# -- bad inputs: one line, exit 2, before anything moves ------------------------------------------------------------
+
+def test_bad_inputs_get_one_line_and_exit_2(tmp_path):
+    bad_utf8 = tmp_path / "bad.toml"
+    bad_utf8.write_bytes(b"[robot]\nmode = \"\xff\xfe\"\n")
+    shape = tmp_path / "shape.toml"
+    shape.write_text("goal = [1, 2]\n")
+    table = tmp_path / "table.toml"
+    table.write_text("[goal]\nt = 0.0\nposition = [0.5, 0, 0.5]\nquaternion = [0, 1, 0, 0]\n")
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    cases = [
+        (["--config", str(bad_utf8)], ("--config", "UTF-8")),
+        (["--config", str(tmp_path)], ("--config", "directory")),
+        (["--goals", str(tmp_path)], ("--goals", "directory")),
+        (["--goals", str(shape)], ("goal[0]",)),
+        (["--goals", str(table)], ("--goals",)),
+        (["--duration", "inf"], ("--duration",)),
+        (["--duration", "nan"], ("--duration",)),
+        (["--json", str(blocker / "out.json")], ("--json",)),
+        (["--trace", str(tmp_path)], ("--trace", "directory")),
+        (["--record", str(blocker / "r.mcap")], ("--record",)),
+        (["--set", "law.kp=1e4"], ("law.kp", "positive velocity feedback")),
+        (["--set", 'law.form="integrated_reference"', "--set", "law.kv=5000"], ("law.kv",)),
+        (["--start-q", "3.0", "0", "0", "-2", "0", "1.5", "0.7"], ("robot.start_q", "joint 1")),
+        (["--goal", "100", "0", "0.5", "0", "1", "0", "0"], ("goal[0].position",)),
+        (["--set", "server.session_takeover_s=0"], ("server.session_takeover_s",)),
+        (["--set", "robot.goal_requests_per_tick=0"], ("robot.goal_requests_per_tick",)),
+    ]
+    for args, words in cases:
+        one_line_error(robot_cli("--endpoint", f"tcp://127.0.0.1:{free_tcp_port()}", "--duration", "1", *args),
+                       *words)
+    solver = subprocess.run([sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--dump",
+                             str(blocker / "d.jsonl")], env=env(), cwd=ROOT, capture_output=True, text=True,
+                            timeout=120)
+    one_line_error(solver, "--dump")
+
+
+def test_keygen_writes_0600_atomically_and_refuses_to_overwrite(tmp_path):
+    public, secret = generate_key_pair(str(tmp_path), "robot1")
+    assert stat.S_IMODE(os.stat(secret).st_mode) == 0o600
+    before = Path(secret).read_text()
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "keygen.py"), str(tmp_path), "robot1"], env=env(),
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    one_line_error(proc, "--force")
+    assert Path(secret).read_text() == before
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "keygen.py"), str(tmp_path), "robot1", "--force"],
+                          env=env(), cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and Path(secret).read_text() != before
+    assert stat.S_IMODE(os.stat(secret).st_mode) == 0o600 and not list(tmp_path.glob("*.tmp"))
+    keys = load_secret_key(secret, "test")
+    assert load_public_key(public, "test") == keys.public
+
+
+# -- Ctrl-C, SIGTERM, SIGKILL: nothing lost --------------------------------------------------------------------------
+
+def _robot_in_own_group(endpoint: str, tmp: Path, *extra: str) -> Proc:
+    """The robot in a process group of its own (as a terminal runs it), so a signal can go to the whole group."""
+    return Proc("robot_side.cli", "--endpoint", endpoint, "--mode", "lockstep", "--duration", "60", "--json",
+                str(tmp / "robot.json"), "--trace", str(tmp / "robot.npz"), "--record", str(tmp / "run.mcap"),
+                "--log-level", "INFO", *extra, prefix=("setsid",))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_the_whole_process_group_loses_nothing(tmp_path, sig):
+    """SIGINT (a Ctrl-C) or SIGTERM to the robot's whole process group, recording writer included, mid-run: the
+    robot brakes to rest and exits 1 (stopped early), and --json, --trace and the recording are complete."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    solver = start_solver(endpoint, tmp_path / "solver.json")
+    robot = _robot_in_own_group(endpoint, tmp_path)
+    try:
+        robot.wait_for("first command received")
+        time.sleep(1.0)
+        os.killpg(robot.p.pid, sig)  # setsid: the robot leads its group
+        robot.finish(None)
+    finally:
+        solver.finish(signal.SIGTERM)
+    assert robot.p.returncode == 1, "".join(robot.lines[-20:])
+    summary = json.loads((tmp_path / "robot.json").read_text())
+    assert summary["aborted"] == "stopped by signal" and summary["robot"]["exit_brake"]["at_rest"]
+    ticks = summary["robot"]["ticks"]
+    trace = np.load(tmp_path / "robot.npz")
+    assert ticks > 50 and len(trace["t_s"]) == ticks
+    rec = read_recording(tmp_path / "run.mcap")
+    assert len(rec["ticks"]["t_s"]) == ticks and rec["summary"]["robot"]["ticks"] == ticks
+    assert rec["summary"]["recording"]["rows_dropped"] == 0
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def test_after_sigkill_of_the_robot_the_writer_closes_a_readable_file_and_exits(tmp_path):
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    solver = start_solver(endpoint, tmp_path / "solver.json")
+    robot = _robot_in_own_group(endpoint, tmp_path)
+    try:
+        robot.wait_for("first command received")
+        time.sleep(1.0)
+        robot_pid = robot.p.pid
+        writers = [p for p in _children(robot_pid) if b"robot_side.recording" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(writers) == 1
+        os.kill(robot_pid, signal.SIGKILL)
+        robot.finish(None)
+        end = time.monotonic() + 60
+        while Path(f"/proc/{writers[0]}").exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        assert not Path(f"/proc/{writers[0]}").exists(), "the writer is still running"
+    finally:
+        solver.finish(signal.SIGTERM)
+    rec = read_recording(tmp_path / "run.mcap")
+    assert len(rec["ticks"]["t_s"]) > 50 and "killed" in rec["summary"]["aborted"]
+
+
+# -- exit status and flagged goals -----------------------------------------------------------------------------------
+
+def test_clean_run_exits_0_and_a_goal_beyond_reach_is_flagged(tmp_path):
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    solver = start_solver(endpoint, tmp_path / "solver.json")
+    try:
+        clean = robot_cli("--endpoint", endpoint, "--mode", "lockstep", "--duration", "0.05", "--json",
+                          str(tmp_path / "a.json"))
+        far = robot_cli("--endpoint", endpoint, "--mode", "lockstep", "--duration", "0.05", "--json",
+                        str(tmp_path / "b.json"), "--goal", "1.2", "0", "0.5", "0", "1", "0", "0")
+    finally:
+        solver.finish(signal.SIGTERM)
+    assert clean.returncode == 0, clean.stderr
+    assert json.loads((tmp_path / "a.json").read_text())["goals_beyond_reach"] == []
+    assert far.returncode == 0 and "beyond the arm's reach" in far.stderr
+    assert json.loads((tmp_path / "b.json").read_text())["goals_beyond_reach"] == [0]
+
+
+# -- the envelope whatever the law's settings -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("guarded", [True, False])
+def test_realised_velocity_guard_bounds_an_unstable_law(model, guarded):
+    """kp = 1e4 in the as-written form (positive velocity feedback; Config refuses it, the envelope must hold
+    anyway) under a hostile +1000 rad/s^2 command for 2 s in MuJoCo: with the realised-velocity guard every joint
+    stays inside its limits and below dq_max; without it (the law's output unbounded) they do not."""
+    cfg = load_config()
+    plant = MujocoPlant(model, cfg.plant)
+    plant.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    law = ControlLaw(model, LawConfig(kp=1e4, kv=1000.0), BrakeConfig(), 0.001)
+    env_ = SafetyEnvelope(model, cfg.safety, 0.001, dynamics=law.dynamics)
+    plant.reset(np.array(READY_Q))
+    lim = model.limits
+    qs, dqs = [], []
+    for _ in range(2000):
+        q, dq, _ = plant.read()
+        ddq = np.full(7, 1000.0)
+        tau = env_.law_torque(law, q, dq, ddq) if guarded else law.torque(q, dq, env_.reference(q, dq, ddq))
+        tau, _ = env_.torque(q, tau)
+        plant.apply(tau)
+        qs.append(q)
+        dqs.append(dq)
+    qs, dqs = np.array(qs), np.array(dqs)
+    inside = np.all(qs >= lim.lower_rad) and np.all(qs <= lim.upper_rad) and np.all(np.abs(dqs) <= lim.dq_max_rad_s)
+    if guarded:
+        assert inside and env_.counters.velocity_guard_ticks > 0
+    else:
+        assert not inside
+
+
+# -- fair, bounded receiving ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("budget", [32, 1 << 20])
+def test_a_queued_flood_is_read_within_the_budget_and_the_robot_answered_first(chain, budget):
+    """3000 messages (garbage and valid-looking states with new run ids) queued by one client before the robot's
+    state: one turn answers the robot and reads at most server.read_budget messages (with the budget off, the same
+    turn reads the whole flood first)."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f"server.read_budget={budget}",
+                                 f"server.client_decodes={min(budget, 4)}"])
+    server = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
+    robot = connected_dealer(endpoint, server.context)
+    flooder = connected_dealer(endpoint, server.context)
+    flooder.setsockopt(zmq.SNDHWM, 0)
+    try:
+        robot.send(encode_state(state(0, run=1)))
+        serve_until(server, 1)
+        reply(robot)
+        rng = np.random.default_rng(0)
+        for k in range(3000):
+            flooder.send(bytes(rng.integers(0, 256, 50, dtype=np.uint8)) if k % 2 else
+                         encode_state(state(k, run=10_000 + k)))
+        time.sleep(0.5)  # all queued at the solver (its receive high-water mark holds 1024 per peer)
+        robot.send(encode_state(state(1, run=1)))
+        time.sleep(0.1)
+        assert server.serve_once(100)
+        assert reply(robot).seq == 1
+        read = server.rejects.total + server.flood_dropped + server.foreign_client_dropped + server.stale_dropped
+        if budget == 32:
+            assert read + 1 <= 32 and server.takeovers == 0
+        else:
+            assert read > 1000
+    finally:
+        robot.close()
+        flooder.close()
+        server.close()
+        server.context.term()
+
+
+# -- the live-goal endpoint -----------------------------------------------------------------------------------------
+
+def _goal_server(tmp_path, **kw) -> GoalServer:
+    sched = GoalSchedule([Goal(0.0, (0.5, 0.0, 0.5), (0, 1, 0, 0))])
+    return GoalServer(f"tcp://127.0.0.1:{free_tcp_port()}", sched, context=kw.pop("context", None), **kw)
+
+
+def _pose():
+    return np.eye(3), np.array([0.3, 0.0, 0.5])
+
+
+def test_goal_requests_per_tick_are_bounded_and_the_size_cap_is_answered(tmp_path):
+    srv = _goal_server(tmp_path, context=zmq.Context(), requests_per_tick=4)
+    dealer = srv._ctx.socket(zmq.DEALER)
+    dealer.setsockopt(zmq.LINGER, 0)
+    dealer.connect(srv.endpoint)
+    try:
+        for k in range(20):
+            dealer.send_multipart([b"", encode_request("goal", [0.4, 0.0, 0.3 + k * 1e-3], [0, 1, 0, 0])])
+        time.sleep(0.3)
+        current = srv.poll(0, 0.0, 0, _pose)
+        assert sum(srv.accepted.values()) == 4 and srv.deferred_ticks == 1 and current == 4
+        for tick in range(1, 10):
+            current = srv.poll(tick, tick * 1e-3, current, _pose)
+        assert srv.accepted["goal"] == 20 and current == 20 and srv.schedule.live_count == 20
+        summary = srv.summary()
+        assert summary["live_goals_total"] == 20 and [g["id"] for g in summary["last_goals"]] == list(range(13, 21))
+        dealer.send_multipart([b"", b"x" * (10 << 20)])  # 10 MB
+        end = time.monotonic() + 10
+        while not srv.rejected.get("oversized") and time.monotonic() < end:
+            srv.poll(99, 0.1, current, _pose)
+            time.sleep(0.01)
+        replies = []
+        while dealer.poll(200):
+            replies.append(decode_reply(dealer.recv_multipart()[-1]))
+        assert replies[-1]["ok"] is False and replies[-1]["reason"] == "oversized" and replies[-1]["goal_id"] == 20
+    finally:
+        dealer.close()
+        ctx = srv._ctx
+        srv.close()
+        ctx.term()
+
+
+@pytest.mark.skipif(not HAS_CURVE, reason="this libzmq has no CURVE")
+def test_goal_endpoint_curve_serves_only_its_listed_clients_and_counts_refusals(tmp_path):
+    for name in ("goals", "operator", "stranger"):
+        generate_key_pair(str(tmp_path), name)
+    (tmp_path / "allowed").mkdir()
+    (tmp_path / "allowed" / "operator.key").write_text((tmp_path / "operator.key").read_text())
+    srv = _goal_server(tmp_path, curve=(str(tmp_path / "goals.key_secret"), str(tmp_path / "allowed")))
+    server_key = load_public_key(str(tmp_path / "goals.key"), "test")
+    clients = {name: GoalClient(srv.endpoint, 1.0, curve=(load_secret_key(str(tmp_path / f"{name}.key_secret"),
+                                                                          "test"), server_key))
+               for name in ("operator", "stranger")}
+    clients["plain"] = GoalClient(srv.endpoint, 1.0)
+    import threading
+
+    stop = threading.Event()
+
+    def ticks():
+        k = 0
+        while not stop.is_set():
+            srv.poll(k, k * 1e-3, 0, _pose)
+            k += 1
+            time.sleep(0.001)
+
+    t = threading.Thread(target=ticks, daemon=True)
+    t.start()
+    try:
+        assert clients["operator"].request("query")["ok"]
+        for name in ("stranger", "plain"):
+            with pytest.raises(Exception, match="no answer"):
+                clients[name].request("goal", [0.4, 0, 0.4], [0, 1, 0, 0])
+    finally:
+        stop.set()
+        t.join(5)
+        for c in clients.values():
+            c.close()
+    summary = srv.summary()
+    srv.close()
+    assert summary["curve"] and summary["accepted"] == {"goal": 0, "track": 0, "query": 1}
+    assert summary["curve_refused_by_kind"].get("auth", 0) >= 1 and summary["curve_refused"] >= 2
+
+
+@pytest.mark.skipif(not HAS_CURVE, reason="this libzmq has no CURVE")
+def test_solver_counts_curve_refusals(chain, tmp_path):
+    from tests.test_curve import client, curve_server
+
+    for name in ("solver", "robot1", "stranger"):
+        generate_key_pair(str(tmp_path), name)
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "robot1.key").write_text((tmp_path / "robot1.key").read_text())
+    srv = curve_server(chain, tmp_path)
+    try:
+        stranger = client(srv.endpoint, srv.context, tmp_path, "stranger")
+        plain = client(srv.endpoint, srv.context, tmp_path, None)
+        stranger.send(encode_state(state(0, run=5)))
+        plain.send(encode_state(state(0, run=6)))
+        end = time.monotonic() + 5
+        while srv.summary()["curve_refused"] < 2 and time.monotonic() < end:
+            srv.serve_once(20)
+        s = srv.summary()
+        assert s["curve_refused"] >= 2 and s["curve_refused_by_kind"].get("auth", 0) >= 1 and srv.solves == 0
+        stranger.close()
+        plain.close()
+    finally:
+        srv.close()
+        srv.context.term()
