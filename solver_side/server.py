@@ -108,6 +108,7 @@ class SolverServer:
         self.socket.setsockopt(zmq.SNDHWM, 64)
         self.socket.setsockopt(zmq.RCVHWM, 1024)
         self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
+        self.curve_refused: dict[str, int] = {}  # failed handshakes by kind (CURVE refusals)
         self._monitor = handshake_monitor(self.socket)
         try:
             self.auth = self._setup_curve(cfg)
@@ -139,7 +140,6 @@ class SolverServer:
         self.flood_dropped = 0  # messages past a client's per-turn decode share, dropped unread
         self.budget_exhausted = 0  # turns that stopped reading at server.read_budget
         self.clients_forgotten = 0
-        self.curve_refused: dict[str, int] = {}
         self._sessions: dict[tuple[bytes, str], Session] = {}  # the session table, keyed by client
         self._live: tuple[bytes, str] | None = None  # the served session's key (one robot at a time, for now)
         self._served: Session | None = None  # the session the warm start belongs to
