@@ -36,7 +36,7 @@ class GoalServer:
     """ROUTER socket bound to ``endpoint``; applies accepted goals to ``schedule`` (see RobotLoop)."""
 
     def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
-                 curve: tuple[str, str] | None = None, requests_per_tick: int = 4) -> None:
+                 curve: tuple[str, str] | None = None, requests_per_tick: int = 2) -> None:
         """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None."""
         from solver_side.server import handshake_monitor
 

@@ -57,7 +57,8 @@ def main(argv=None) -> int:
     print(format_summary(summary))
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=2) + "\n")
-    return 0 if summary["robot_exit_code"] == 0 else 1
+    code = summary["robot_exit_code"]  # simppi-robot's exit status (README "Exit status"): 0, 1 or 3 here
+    return code if code in (0, 1, 3) else 1
 
 
 if __name__ == "__main__":

@@ -466,7 +466,7 @@ class RobotConfig:
     goal_curve_authorized_keys: str = ""
     # At most this many goal requests are served per tick (the rest wait for the next ticks, queued by ZeroMQ
     # up to its high-water mark): a flood of goals costs each tick a bounded amount of work.
-    goal_requests_per_tick: int = 4
+    goal_requests_per_tick: int = 2
 
     def __post_init__(self) -> None:
         s = "robot"

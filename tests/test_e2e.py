@@ -23,12 +23,12 @@ def env() -> dict:
     return e
 
 
-def loopback(tmp_path, *args) -> dict:
+def loopback(tmp_path, *args, ok=(0,)) -> dict:
     out = tmp_path / "summary.json"
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "loopback_sim.py"), "--device", "cpu",
                            "--json", str(out), *args], env=env(), cwd=ROOT, capture_output=True, text=True,
                           timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.returncode in ok, proc.stdout + proc.stderr
     return json.loads(out.read_text())
 
 
@@ -58,7 +58,8 @@ def test_lockstep_is_deterministic(tmp_path):
 def test_realtime_runs_and_accounts_for_every_tick(tmp_path):
     """Realtime on this machine: every tick is either on time or a counted deadline miss, and the counts agree
     between the two sides."""
-    s = loopback(tmp_path, "--mode", "realtime", "--duration", "2")
+    s = loopback(tmp_path, "--mode", "realtime", "--duration", "2", ok=(0, 3))  # 3: a watchdog brake on a slow CPU
+    assert (s["robot_exit_code"] == 3) == (s["robot"]["brake_events"] > 0)
     r, sv = s["robot"], s["solver"]
     assert s["mode"] == "realtime" and r["ticks"] == 2000 and s["aborted"] is None
     assert r["on_time_commands"] + r["deadline_misses"] == r["ticks"] - 1
@@ -84,7 +85,7 @@ def test_robot_brakes_when_the_solver_stops_and_resumes_when_it_returns(tmp_path
         time.sleep(0.3)
         solver.send_signal(signal.SIGCONT)
         out, _ = robot.communicate(timeout=120)
-        assert robot.returncode == 0, out
+        assert robot.returncode == 3, out  # it braked: exit status 3
     finally:
         solver.send_signal(signal.SIGCONT)
         solver.send_signal(signal.SIGTERM)
