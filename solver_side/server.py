@@ -53,6 +53,10 @@ from solver_side.planner import Planner
 
 log = logging.getLogger(__name__)
 
+# Past the read budget, reading goes on while the live client's own backlog is being read (one of the last two
+# messages was its), up to this many: after a stall the robot's newest state is reached in one turn, while a
+# flood from another client still stops reading at the budget (ZeroMQ alternates between the two queues).
+CATCH_UP_READS = 4096
 MAX_CLIENTS = 64  # session table size: past it the client heard least recently (never the live one) is forgotten
 HANDSHAKE_FAILURES = {zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL: "no_detail", zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
                       "protocol", zmq.EVENT_HANDSHAKE_FAILED_AUTH: "auth"}
@@ -139,6 +143,7 @@ class SolverServer:
         self.foreign_client_dropped = 0  # valid states of other clients while a live session was served
         self.flood_dropped = 0  # messages past a client's per-turn decode share, dropped unread
         self.budget_exhausted = 0  # turns that stopped reading at server.read_budget
+        self.catch_up_turns = 0  # turns that read past the budget to reach the live client's newest state
         self.clients_forgotten = 0
         self._sessions: dict[tuple[bytes, str], Session] = {}  # the session table, keyed by client
         self._live: tuple[bytes, str] | None = None  # the served session's key (one robot at a time, for now)
@@ -214,13 +219,17 @@ class SolverServer:
         batch: dict[tuple[bytes, str], tuple[StateMsg, int]] = {}
         decodes: dict[bytes, int] = {}
         beyond: dict[bytes, tuple[list, int]] = {}  # per client: its newest message past its share
-        for _ in range(sc.read_budget):
+        live = self._live[0] if self._live is not None else None
+        reads, since_live = 0, 2
+        while reads < sc.read_budget or (since_live < 2 and reads < CATCH_UP_READS):
             try:
                 frames = self.socket.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 break
+            reads += 1
             t_recv = time.monotonic_ns()
             ident = frames[0].bytes
+            since_live = 0 if ident == live else since_live + 1
             n = decodes[ident] = decodes.get(ident, 0) + 1
             if n > sc.client_decodes:
                 if ident in beyond:
@@ -230,6 +239,8 @@ class SolverServer:
             self._take(frames, t_recv, batch)
         else:
             self.budget_exhausted += 1
+        if reads > sc.read_budget:
+            self.catch_up_turns += 1
         for frames, t_recv in beyond.values():
             self._take(frames, t_recv, batch)
         return batch
@@ -452,6 +463,7 @@ class SolverServer:
             "foreign_client_dropped": self.foreign_client_dropped,
             "flood_dropped": self.flood_dropped,
             "budget_exhausted": self.budget_exhausted,
+            "catch_up_turns": self.catch_up_turns,
             "clients_forgotten": self.clients_forgotten,
             "session_takeover_s": self.cfg.server.session_takeover_s,
         }
