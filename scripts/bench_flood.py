@@ -177,7 +177,8 @@ def main(argv=None) -> int:
               f"{r['answers_in_1_s_after']} answers in the 1 s after; solver RSS {r['solver_rss_kib_before']} -> "
               f"{r['solver_rss_kib_during']} KiB; {r['solver']}", flush=True)
     if a.json:
-        Path(a.json).write_text(json.dumps({"flood": a.flood, "flood_nice": a.flood_nice, "device": a.device, "load_1min_start": load[0],
+        Path(a.json).write_text(json.dumps({"flood": a.flood, "flood_nice": a.flood_nice, "device": a.device,
+                                             "load_1min_start": load[0],
                                              "load_1min_end": os.getloadavg()[0], "runs": runs}, indent=2) + "\n")
     return 0
 

@@ -198,7 +198,8 @@ def fuzz_solver_socket(count: int, rng: np.random.Generator, batch: int = 200) -
     out = {"sent": sent, "rejected": server.rejects.total, "by_reason": server.rejects.summary()["by_reason"],
            "solved": server.solves, "stale_dropped": server.stale_dropped, "old_run_dropped": server.old_run_dropped,
            "duplicate_dropped": server.duplicate_dropped, "out_of_order_dropped": server.out_of_order_dropped,
-           "flood_dropped": server.flood_dropped, "wall_s": round(time.monotonic() - t0, 1), "crash": repr(crash[0]) if crash else None}
+           "flood_dropped": server.flood_dropped, "wall_s": round(time.monotonic() - t0, 1),
+           "crash": repr(crash[0]) if crash else None}
     out["ok"] = not crash and handled() == sent
     dealer.close()
     server.close()

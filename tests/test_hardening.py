@@ -162,7 +162,8 @@ def test_after_sigkill_of_the_robot_the_writer_closes_a_readable_file_and_exits(
         robot.wait_for("first command received")
         time.sleep(1.0)
         robot_pid = robot.p.pid
-        writers = [p for p in _children(robot_pid) if b"robot_side.recording" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        writers = [p for p in _children(robot_pid)
+                   if b"robot_side.recording" in Path(f"/proc/{p}/cmdline").read_bytes()]
         assert len(writers) == 1
         os.kill(robot_pid, signal.SIGKILL)
         robot.finish(None)
