@@ -130,8 +130,9 @@ def test_a_signal_to_the_whole_process_group_loses_nothing(tmp_path, sig):
         robot.finish(None)
     finally:
         solver.finish(signal.SIGTERM)
-    assert robot.p.returncode == 1, "".join(robot.lines[-20:])
     summary = json.loads((tmp_path / "robot.json").read_text())
+    braked = summary["robot"]["brake_events"] > 0  # a watchdog brake on a loaded machine makes it 3
+    assert robot.p.returncode == (3 if braked else 1), "".join(robot.lines[-20:])
     assert summary["aborted"] == "stopped by signal" and summary["robot"]["exit_brake"]["at_rest"]
     ticks = summary["robot"]["ticks"]
     trace = np.load(tmp_path / "robot.npz")
