@@ -374,3 +374,34 @@ def test_solver_counts_curve_refusals(chain, tmp_path):
     finally:
         srv.close()
         srv.context.term()
+
+
+def test_an_intruder_cannot_take_a_live_robot_over(tmp_path):
+    """Real processes: a lockstep robot runs while another client sends 50 valid-looking states with a new run id
+    each at about 50 Hz: every tick of the robot gets its command, the solver drops the intruder's states as another
+    client's, and no takeover happens."""
+    from tests.test_faults import solver_summary, start_robot
+
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    solver = start_solver(endpoint, tmp_path / "solver.json")
+    robot = start_robot(endpoint, tmp_path, "lockstep", 1.0)
+    ctx = zmq.Context()
+    intruder = connected_dealer(endpoint, ctx)
+    sent = 0
+    try:
+        robot.wait_for("first command received")
+        while robot.p.poll() is None and sent < 50:  # 1 s of it, while the robot's 1000 lockstep ticks run (CPU
+            intruder.send(encode_state(state(sent, run=777_000 + sent)))  # solves: several seconds of wall clock)
+            sent += 1
+            time.sleep(0.02)
+        assert robot.p.poll() is None, "the robot ended before the intrusion did: the check proves nothing"
+        robot.finish(None)
+    finally:
+        intruder.close()
+        ctx.term()
+        solver.finish(signal.SIGTERM)
+    assert robot.p.returncode == 0, "".join(robot.lines[-20:])
+    s = json.loads((tmp_path / "robot.json").read_text())["robot"]
+    sv = solver_summary(tmp_path / "solver.json")
+    assert s["on_time_commands"] == s["ticks"] - 1 and s["deadline_misses"] == 0 and s["brake_events"] == 0
+    assert sent == 50 and sv["foreign_client_dropped"] + sv["stale_dropped"] >= sent and sv["takeovers"] == 0 and sv["sessions"] == 1
