@@ -49,6 +49,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     a = parse_args(argv)
+    from shared.cli import check_writable
+    from shared.errors import ConfigError
+
+    try:
+        check_writable(a.json, "--json")  # before anything moves (the robot checks --trace and --record itself)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     summary = run_loopback(LoopbackOptions(
         mode=a.mode, duration_s=a.duration, goal=a.goal, goals_file=a.goals, start_q=a.start_q, device=a.device,
         endpoint=a.endpoint, config=a.config, overrides=a.overrides, trace=a.trace, record=a.record, plant=a.plant,

@@ -47,8 +47,12 @@ def check_writable(path: str | None, flag: str) -> None:
         probe = target.parent / f".{target.name}.{os.getpid()}.probe"
         probe.open("wb").close()
         probe.unlink()
+    except (FileExistsError, NotADirectoryError):
+        raise ConfigError(flag, path, "a path whose folders are directories (one of them is a file)") from None
     except OSError as exc:
         raise ConfigError(flag, path, f"a path this process can write ({exc.strerror or exc})") from None
+    if target.is_dir() or not target.name or target.name in (".", ".."):
+        raise ConfigError(flag, path, "a file path, not a directory")
     if target.exists() and not os.access(target, os.W_OK):
         raise ConfigError(flag, path, "a path this process can write (the file exists and is read-only)")
 
