@@ -98,11 +98,11 @@ class RobotLoop:
         self.law = ControlLaw(model, cfg.law, cfg.brake, self.rc.period_s)
         self.kin = FrameKinematics(model)
         self.limits = model.limits
-        self.goal_rots = [rotation_from_quat_wxyz(q) for q in schedule.quaternions]
+        self.goal_rots = {i: rotation_from_quat_wxyz(g.quaternion) for i, g in schedule.kept().items()}
         self.counters = LoopCounters()
         self.rtt = LatencyStats()
         self.jitter = LatencyStats()
-        self.tracker = ConvergenceTracker()
+        self.tracker = ConvergenceTracker(protected=schedule.n_fixed, max_others=schedule.history)
         self.aborted: str | None = None
         self._send_ns = np.zeros(4096, dtype=np.int64)  # send time by seq % 4096, for round-trip times
         self._ddq = np.zeros(plant.dof)  # acceleration in use
@@ -238,12 +238,10 @@ class RobotLoop:
 
     def _goal_changed(self, index: int) -> None:
         """A live goal was added or moved: refresh the cached rotation."""
-        rot = rotation_from_quat_wxyz(self.schedule.quaternions[index])
-        if index < len(self.goal_rots):
-            self.goal_rots[index] = rot
-            del self.goal_rots[index + 1:]
-        else:
-            self.goal_rots.append(rot)
+        self.goal_rots[index] = rotation_from_quat_wxyz(self.schedule.quaternions[index])
+        gone = index - self.schedule.history - 1  # bounded, O(1): older live goals are no longer kept
+        if gone >= self.schedule.n_fixed:
+            self.goal_rots.pop(gone, None)
 
     def _record(self, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time) -> None:
         """One row into the recording's ring (a copy; the writer process encodes it)."""
@@ -307,7 +305,7 @@ class RobotLoop:
             c.brake_ticks += 1
             tau = self._brake_torque(q, dq)
         else:
-            tau = self.law.torque(q, dq, self.safety.reference(q, dq, self._ddq))
+            tau = self.safety.law_torque(self.law, q, dq, self._ddq)  # reference and realised-velocity guards
         tau, finite = self.safety.torque(q, tau)
         if not finite and not self._braking:
             self._start_brake("non-finite torque")
@@ -355,7 +353,11 @@ class RobotLoop:
             time.sleep(0.01)
             state = self._state(0, q, dq, 0)
         self.link.send_failed = 0  # failures while the solver was not yet up are not link faults
-        got = self.link.collect(0, deadline, self._on_receive(0))
+        while True:  # resend state 0 every 0.2 s: a solver still serving an earlier robot answers only later
+            got = self.link.collect(0, min(deadline, time.monotonic_ns() + 200_000_000), self._on_receive(0))
+            if got.on_time is not None or time.monotonic_ns() > deadline or self._stop:
+                break
+            self.link.send(self._state(0, q, dq, 0))
         if got.on_time is None:
             raise SolverTimeout(f"the solver at {self.rc.endpoint} did not answer the first state within "
                                 f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
@@ -461,7 +463,7 @@ class RobotLoop:
         return {
             "mode": self.rc.mode,
             "duration_s": round(self.duration_s, 6),
-            "goals": self.tracker.results(self.schedule.goals),
+            "goals": self.tracker.results(self.schedule.kept()),
             "live_goals": self.goal_server.summary() if self.goal_server is not None else None,
             "plant": self.plant.summary() if hasattr(self.plant, "summary") else None,
             "robot": {

@@ -49,6 +49,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     a = parse_args(argv)
+    from shared.cli import check_writable
+    from shared.errors import ConfigError
+
+    try:
+        check_writable(a.json, "--json")  # before anything moves (the robot checks --trace and --record itself)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     summary = run_loopback(LoopbackOptions(
         mode=a.mode, duration_s=a.duration, goal=a.goal, goals_file=a.goals, start_q=a.start_q, device=a.device,
         endpoint=a.endpoint, config=a.config, overrides=a.overrides, trace=a.trace, record=a.record, plant=a.plant,
@@ -57,7 +65,8 @@ def main(argv=None) -> int:
     print(format_summary(summary))
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=2) + "\n")
-    return 0 if summary["robot_exit_code"] == 0 else 1
+    code = summary["robot_exit_code"]  # simppi-robot's exit status (README "Exit status"): 0, 1 or 3 here
+    return code if code in (0, 1, 3) else 1
 
 
 if __name__ == "__main__":
