@@ -25,6 +25,7 @@ import zmq
 from shared.errors import ConfigError
 from shared.goal_protocol import MAX_GOAL_BYTES, GoalReject, decode_request, encode_reply
 from shared.goals import Goal, GoalSchedule
+from shared.handshake import count_handshake_failures, handshake_monitor
 
 log = logging.getLogger("simppi.goals")
 MAX_WIRE_BYTES = 16 << 20  # ZeroMQ's own cap: a larger message closes the connection unanswered
@@ -38,8 +39,6 @@ class GoalServer:
     def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
                  curve: tuple[str, str] | None = None, requests_per_tick: int = 2) -> None:
         """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None."""
-        from solver_side.server import handshake_monitor
-
         self._own_ctx = context is None and curve is not None  # a ZAP handler of its own: its own context
         self._ctx = zmq.Context() if self._own_ctx else (context or zmq.Context.instance())
         self.auth = None
@@ -162,8 +161,6 @@ class GoalServer:
         return current
 
     def _read_monitor(self) -> None:
-        from solver_side.server import count_handshake_failures
-
         if self._monitor is not None:
             count_handshake_failures(self._monitor, self.curve_refused)
 

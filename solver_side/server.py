@@ -41,11 +41,11 @@ from dataclasses import dataclass, field
 from typing import TextIO
 
 import zmq
-from zmq.utils.monitor import parse_monitor_message
 
 from shared.config import Config
 from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
+from shared.handshake import count_handshake_failures, handshake_monitor
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
                              load_public_key, load_secret_key, new_run_id)
 from shared.stats import LatencyStats
@@ -58,34 +58,6 @@ log = logging.getLogger(__name__)
 # flood from another client still stops reading at the budget (ZeroMQ alternates between the two queues).
 CATCH_UP_READS = 4096
 MAX_CLIENTS = 64  # session table size: past it the client heard least recently (never the live one) is forgotten
-HANDSHAKE_FAILURES = {zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL: "no_detail", zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
-                      "protocol", zmq.EVENT_HANDSHAKE_FAILED_AUTH: "auth"}
-
-
-def handshake_monitor(socket: zmq.Socket) -> zmq.Socket:
-    """A monitor socket on ``socket`` reporting failed handshakes (CURVE refusals) only."""
-    mask = 0
-    for event in HANDSHAKE_FAILURES:
-        mask |= event
-    return socket.get_monitor_socket(mask)
-
-
-def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int]) -> int:
-    """Read the monitor's pending events into ``counts`` (by kind); returns how many were read. Never blocks."""
-    n = 0
-    while True:
-        try:
-            frames = monitor.recv_multipart(zmq.NOBLOCK)
-        except zmq.Again:
-            return n
-        event = parse_monitor_message(frames)["event"]
-        kind = HANDSHAKE_FAILURES.get(event, str(event))
-        counts[kind] = counts.get(kind, 0) + 1
-        n += 1
-        if n <= 5 or sum(counts.values()) % 1000 == 0:
-            log.warning("a client was refused in the handshake (%s; %d in all)", kind, sum(counts.values()))
-
-
 @dataclass
 class Session:
     """One client's session: its current robot run and what was served of it."""

@@ -317,8 +317,9 @@ def test_goal_endpoint_curve_serves_only_its_listed_clients_and_counts_refusals(
     (tmp_path / "allowed" / "operator.key").write_text((tmp_path / "operator.key").read_text())
     srv = _goal_server(tmp_path, curve=(str(tmp_path / "goals.key_secret"), str(tmp_path / "allowed")))
     server_key = load_public_key(str(tmp_path / "goals.key"), "test")
-    clients = {name: GoalClient(srv.endpoint, 1.0, curve=(load_secret_key(str(tmp_path / f"{name}.key_secret"),
-                                                                          "test"), server_key))
+    # the listed client may wait longer than the refused ones (a CURVE handshake on a loaded machine)
+    clients = {name: GoalClient(srv.endpoint, 5.0 if name == "operator" else 1.0,
+                                curve=(load_secret_key(str(tmp_path / f"{name}.key_secret"), "test"), server_key))
                for name in ("operator", "stranger")}
     clients["plain"] = GoalClient(srv.endpoint, 1.0)
     import threading
