@@ -759,8 +759,3 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
         return _build(Config, data, "")
     except TypeError as exc:  # a wrongly typed table somewhere
         raise ConfigError("config", data, f"tables and values of the documented layout ({exc})") from exc
-
-
-def to_dict(cfg: Any) -> dict[str, Any]:
-    """The configuration as a plain nested dict (for logs and JSON summaries)."""
-    return dataclasses.asdict(cfg)

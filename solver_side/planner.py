@@ -16,7 +16,6 @@ float64 arrays.
 
 from __future__ import annotations
 
-import time
 from typing import NamedTuple
 
 import numpy as np
@@ -314,8 +313,3 @@ class Planner:
                 "weighted": {n: float(mean[i]) for i, n in enumerate(TERM_NAMES)},
                 "best_sample": best, "effective_samples": float(1.0 / max(1e-300, float(weights @ weights)))}
 
-    def timed_solve(self, q, dq, goal_pos, goal_rot) -> tuple[PlanResult, float]:
-        """A solve and its wall time [us]."""
-        t0 = time.perf_counter_ns()
-        result = self.solve(q, dq, goal_pos, goal_rot)
-        return result, (time.perf_counter_ns() - t0) / 1e3

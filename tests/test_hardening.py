@@ -405,4 +405,5 @@ def test_an_intruder_cannot_take_a_live_robot_over(tmp_path):
     s = json.loads((tmp_path / "robot.json").read_text())["robot"]
     sv = solver_summary(tmp_path / "solver.json")
     assert s["on_time_commands"] == s["ticks"] - 1 and s["deadline_misses"] == 0 and s["brake_events"] == 0
-    assert sent == 50 and sv["foreign_client_dropped"] + sv["stale_dropped"] >= sent and sv["takeovers"] == 0 and sv["sessions"] == 1
+    assert sent == 50 and sv["foreign_client_dropped"] + sv["stale_dropped"] >= sent
+    assert sv["takeovers"] == 0 and sv["sessions"] == 1

@@ -24,7 +24,6 @@ class MujocoPlant:
         self.substeps = int(round(steps))
         self.data = mujoco.MjData(self.model)
         self.dof = self.model.nu
-        self.site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "controlled_frame")
 
     def reset(self, q0: np.ndarray) -> None:
         mujoco.mj_resetData(self.model, self.data)
@@ -44,7 +43,3 @@ class MujocoPlant:
         pairs excluded, so every contact is between two links that should not touch."""
         return int(self.data.ncon)
 
-    def frame_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """(rotation, position) of the controlled frame in the simulation (after the last step)."""
-        mujoco.mj_kinematics(self.model, self.data)
-        return self.data.site_xmat[self.site].reshape(3, 3).copy(), self.data.site_xpos[self.site].copy()
