@@ -54,7 +54,8 @@ def flood(endpoint: str, kind: str, seconds: float, sent, niceness: int = 0) -> 
     rng = np.random.default_rng(1)
     garbage = [bytes(rng.integers(0, 256, int(rng.integers(1, 900)), dtype=np.uint8)) for _ in range(256)]
     states = [_state(int(k), int(rng.integers(0, 2**62))) for k in range(256)]
-    pool = {"garbage": garbage, "states": states, "mixed": [m for pair in zip(garbage, states, strict=True) for m in pair]}[kind]
+    mixed = [m for pair in zip(garbage, states, strict=True) for m in pair]
+    pool = {"garbage": garbage, "states": states, "mixed": mixed}[kind]
     n, end = 0, time.monotonic() + seconds
     while time.monotonic() < end:
         for m in pool[:64]:
