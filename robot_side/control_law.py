@@ -3,7 +3,7 @@
 eq. 39:  tau_d = M(q) {kp (theta_d - theta) + kv (dtheta_d - dtheta)} + h(q, dq)
 eq. 40:  dtheta_d = dtheta + ddtheta_d dt,   theta_d = theta + dtheta dt + ddtheta_d dt^2 / 2
 
-``form = "as_written"`` integrates eq. 40 from the measured state (the default, NOTES.md);
+``form = "as_written"`` integrates eq. 40 from the measured state (the default, docs/paper_readings.md);
 ``form = "integrated_reference"`` integrates (theta_d, dtheta_d) from their own previous values, reset to the
 measured state by :meth:`ControlLaw.reset` (at start and after a brake).
 The torque returned includes gravity (h); a real FR3 adds gravity itself, so its adapter subtracts it.

@@ -21,7 +21,7 @@ Two stages, each counted when it acts (``SafetyCounters``):
   (``velocity_guard_ticks`` counts the ticks it acted).
 
 * :meth:`SafetyEnvelope.torque` checks the torque finite, then applies the libfranka real-time contract
-  (../shared/facts/FR3.md): the commanded torque tau_d = tau - g(q) (a real FR3 adds gravity itself) changes by at
+  (docs/fr3.md): the commanded torque tau_d = tau - g(q) (a real FR3 adds gravity itself) changes by at
   most ``torque_rate_nm`` per tick (1000 Nm/s), starting from tau_d = 0. A larger step is scaled as a whole, so the
   torque, and with it the acceleration, keeps its direction (clipping joint by joint lets the coupled arm run off:
   under a full-acceleration command joints reached twice their dq_max that way). The total joint torque stays within

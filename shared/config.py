@@ -114,7 +114,7 @@ class ModelConfig:
     # "fr3", or "planar2": the 2-DoF planar arm of the paper's Table II (shared/planar_arm.py; its frame is "tip"
     # and shared.planar_arm.planar_config gives a complete configuration for it)
     robot: str = "fr3"
-    frame: str = "panda_link8"  # controlled frame; the flange by default (NOTES.md), e.g. "panda_hand_tcp"
+    frame: str = "panda_link8"  # controlled frame; the flange by default (docs/paper_readings.md), e.g. "panda_hand_tcp"
     limits: str = "fr3"  # "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0 (FR3 only)
 
     @property
@@ -146,7 +146,7 @@ class MPPIConfig:
     # Diagonal of the control-cost matrix R of eq. 24 [1/(rad/s^2)^2].
     control_cost: tuple[float, ...] = (0.01,) * NJ
     discount: float = 0.99  # gamma of the per-step discount gamma^k (section IV-B)
-    ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, ../shared/facts/FR3.md)
+    ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, docs/fr3.md)
     seed: int = 0  # random seed of the sampler
     # The warm start u*_prev is reset to zero when the state's seq jumps by more than this many ticks (the solver
     # missed that much of the motion), or on a new robot session. Counted in ticks, not seconds, so that a
@@ -209,7 +209,7 @@ class MPPIConfig:
 
 @dataclass(frozen=True)
 class HorizonConfig:
-    """Dynamic time horizon (section III-C, eq. 26-27; NOTES.md gives the corrected eq. 27)."""
+    """Dynamic time horizon (section III-C, eq. 26-27; docs/paper_readings.md gives the corrected eq. 27)."""
 
     mode: str = "dynamic"  # "dynamic" (eq. 27) or "fixed" (dt2 = fixed_dt2_s, as in Fig. 11/12's Case 1)
     dt2_max_s: float = 0.25  # max(dt_k2) [s] (section IV-B: 1 ms ... 250 ms)
@@ -272,7 +272,7 @@ class DampingCost:
 
 @dataclass(frozen=True)
 class LimitCost:
-    """Joint position and velocity limits, eq. 31-33 (direction-aware eq. 32, NOTES.md)."""
+    """Joint position and velocity limits, eq. 31-33 (direction-aware eq. 32, docs/paper_readings.md)."""
 
     enabled: bool = True
     rho_lim: float = 1000.0  # per joint beyond a position or velocity limit
@@ -537,7 +537,7 @@ class BrakeConfig:
 class SafetyConfig:
     """The robot's own envelope (robot_side/safety.py), applied on every tick whatever the solver sent.
 
-    FR3 facts (../shared/facts/FR3.md): tau_max 87/12 Nm, dtau/dt <= 1000 Nm/s = 1 Nm per 1 ms tick (libfranka),
+    FR3 facts (docs/fr3.md): tau_max 87/12 Nm, dtau/dt <= 1000 Nm/s = 1 Nm per 1 ms tick (libfranka),
     ddq_max 10 rad/s^2, dq_max 2.62-5.26 rad/s.
     """
 
@@ -578,7 +578,7 @@ class PlantConfig:
 
 @dataclass(frozen=True)
 class FrankaConfig:
-    """A real FR3 through pylibfranka (``--plant franka``; ../shared/facts/FR3.md for the real-time contract).
+    """A real FR3 through pylibfranka (``--plant franka``; docs/fr3.md for the real-time contract).
 
     The collision thresholds are set before torque control starts (libfranka: never inside the loop); above the
     upper ones the robot stops itself with a reflex. These defaults are libfranka's example values."""

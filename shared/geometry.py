@@ -1,4 +1,4 @@
-"""Small rotation helpers shared by both sides. Quaternions are (w, x, y, z) everywhere (NOTES.md)."""
+"""Small rotation helpers shared by both sides. Quaternions are (w, x, y, z) everywhere (docs/paper_readings.md)."""
 
 from __future__ import annotations
 

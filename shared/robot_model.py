@@ -1,7 +1,7 @@
 """The FR3 built once, for Pinocchio (robot side), MuJoCo (the simulated plant) and the solver's kinematic chain.
 
 Source of geometry: example-robot-data's ``panda_collision.urdf`` (the Panda has the FR3's kinematics, see
-../shared/facts/FR3.md) with its primitive collision shapes. Joint limits and inertials are replaced by the FR3
+docs/fr3.md) with its primitive collision shapes. Joint limits and inertials are replaced by the FR3
 values of franka_description (``robots/fr3/joint_limits.yaml`` and ``robots/fr3/inertials.yaml``, Apache-2.0),
 copied below with their source. The fingers are locked (fixed joints, closed), so the model has 7 DoF.
 
@@ -40,7 +40,7 @@ class JointLimits(NamedTuple):
     tau_max_nm: np.ndarray
 
 
-# franka_description robots/fr3/joint_limits.yaml (robot system < 5.9.0, the default); ../shared/facts/FR3.md.
+# franka_description robots/fr3/joint_limits.yaml (robot system < 5.9.0, the default); docs/fr3.md.
 _FR3_LOWER = (-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159)
 _FR3_UPPER = (2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159)
 # Robot system >= 5.9.0 widened position limits (selectable with limits = "fr3_wide").
@@ -146,7 +146,7 @@ def fr3_urdf(limit_set: str = "fr3") -> str:
     """URDF text of the FR3: panda_collision.urdf with FR3 limits and inertials, fingers locked, no visuals.
 
     It also carries the ``<mujoco><compiler .../></mujoco>`` element MuJoCo needs to keep fixed links such as
-    ``panda_link8`` (../shared/facts/TOOLCHAIN.md).
+    ``panda_link8`` (docs/fr3.md).
     """
     limits = joint_limits(limit_set)
     root = ET.parse(_robot_data_file("urdf/panda_collision.urdf")).getroot()

@@ -2,7 +2,7 @@
 
 It exists to check the kernels (tests compare both on fresh random inputs) and to read the method in one place.
 It takes the sampled offsets ``du`` as an input, so that kernel and reference see the same samples.
-Equation numbers are the paper's (../shared/paper/000_9f75f036917755fb.txt); readings follow NOTES.md.
+Equation numbers are the paper's (Kim, Im et al., IEEE T-RO 2025); the readings of garbled or open equations are docs/paper_readings.md.
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def pose_errors(rot: np.ndarray, pos: np.ndarray, goal_rot: np.ndarray, goal_pos
 
 
 def dynamic_dt2(e_cur: float, cfg: Config) -> float:
-    """Eq. 27 as NOTES.md reads it: dt2_max above eB1, dt1 below eB2, a parabola between (continuous)."""
+    """Eq. 27 as docs/paper_readings.md reads it: dt2_max above eB1, dt1 below eB2, a parabola between (continuous)."""
     h, dt1 = cfg.horizon, cfg.mppi.dt1_s
     if h.mode == "fixed":
         return h.fixed_dt2_s
@@ -94,7 +94,7 @@ def dynamic_dt2(e_cur: float, cfg: Config) -> float:
 
 
 def step_times(dt2: float, cfg: Config) -> np.ndarray:
-    """Elapsed prediction time t_k, k = 1..K: K1 steps of dt1, then K - K1 steps of dt2 (NOTES.md, eq. 16)."""
+    """Elapsed prediction time t_k, k = 1..K: K1 steps of dt1, then K - K1 steps of dt2 (docs/paper_readings.md, eq. 16)."""
     m = cfg.mppi
     steps = np.where(np.arange(m.steps) < m.fine_steps, m.dt1_s, dt2)
     return np.cumsum(steps)
@@ -214,7 +214,7 @@ def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config) -> np.ndarray:
 
 
 def limit_costs(theta: np.ndarray, dtheta: np.ndarray, chain: KinematicChain, cfg: Config):
-    """Eq. 32 (direction-aware, NOTES.md, limits taken margin_rad inside) and eq. 33, each summed over joints."""
+    """Eq. 32 (direction-aware, docs/paper_readings.md, limits taken margin_rad inside) and eq. 33, each summed over joints."""
     c = cfg.cost.limits
     shape = theta.shape[:-1]
     if not c.enabled:

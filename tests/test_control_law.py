@@ -48,7 +48,7 @@ def test_as_written_law_realises_the_reference_acceleration_in_mujoco(model, rng
 
 def test_as_written_kp_term_is_velocity_feedback(model, rng):
     """Eq. 40 as written: kp (theta_d - theta) = kp (dt dtheta + dt^2/2 a): the commanded acceleration is
-    kp dt dtheta + (kv dt + kp dt^2 / 2) a (NOTES.md)."""
+    kp dt dtheta + (kv dt + kp dt^2 / 2) a (docs/paper_readings.md)."""
     from shared.config import BrakeConfig, LawConfig
 
     law = ControlLaw(model, LawConfig(kp=400.0, kv=900.0), BrakeConfig(), 0.001)  # Config refuses it; the law not

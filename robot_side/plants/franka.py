@@ -1,7 +1,7 @@
 """A real FR3 through pylibfranka (``--plant franka --robot-ip IP``; ``pip install 'simppi[franka]'``).
 
 The same Plant interface as the MuJoCo plant, so the loop, the control law and the safety envelope are the same
-code for both. What differs is the libfranka contract (../shared/facts/FR3.md):
+code for both. What differs is the libfranka contract (docs/fr3.md):
 
 - ``read()`` blocks in ``readOnce()`` until the robot's next 1 kHz state: the robot paces the loop (``paced``);
 - the torque sent excludes gravity (the robot adds it): :class:`TorqueCommand` subtracts g(q) of the same

@@ -153,7 +153,7 @@ def damping_cost(abs_dq_sum: scalar, e_cur: scalar, p: CostParams) -> scalar:
 @wp.func
 def limit_position_cost(theta: scalar, dtheta: scalar, lower: scalar, upper: scalar,
                         p: CostParams) -> scalar:
-    """Eq. 32 for one joint, direction-aware (NOTES.md): rho_lim + rho_v * (velocity pushing further out), with
+    """Eq. 32 for one joint, direction-aware (docs/paper_readings.md): rho_lim + rho_v * (velocity pushing further out), with
     the limits taken ``limit_margin`` inside."""
     if p.limits_on == 0:
         return ZERO

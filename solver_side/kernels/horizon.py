@@ -41,7 +41,7 @@ def make_horizon_params(cfg: Config) -> HorizonParams:
 
 @wp.func
 def dynamic_dt2(e_cur: scalar, p: HorizonParams) -> scalar:
-    """Eq. 27 (as NOTES.md reads it): dt2_max above eB1, a parabola down to dt1 at eB2, dt1 below."""
+    """Eq. 27 (as docs/paper_readings.md reads it): dt2_max above eB1, a parabola down to dt1 at eB2, dt1 below."""
     if p.fixed == 1:
         return p.fixed_dt2
     if e_cur > p.e_b1:
