@@ -17,10 +17,10 @@ for phase in ${phases//,/ }; do
 mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "pyzmq", zmq.__version__)'
       } 2>&1 | tee "$out/env.txt" ;;
     tests)
-      timeout 300 $py -m pytest -q -k cuda -p no:cacheprovider tests 2>&1 | tee "$out/tests_cuda.txt" | tail -40 ;;
+      timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests 2>&1 | tee "$out/tests_cuda.txt" | tail -40 ;;
     solver)
-      timeout 420 $py scripts/bench_solver.py --device cuda --precision float32 float64 --solves 3000 --warmup 200 \
-        --stage-solves 300 --sweep-solves 300 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
+      timeout 330 $py scripts/bench_solver.py --device cuda --precision float32 float64 --solves 2000 --warmup 200 \
+        --stage-solves 200 --sweep-solves 200 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
     ncu)
       timeout 200 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
         --launch-count 12 $py scripts/bench_solver.py --device cuda --methods ours --solves 20 --warmup 10 \
