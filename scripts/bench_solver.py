@@ -68,8 +68,9 @@ def machine(device: str) -> dict:
         d = wp.get_device(device)
         info["gpu"] = d.name
         info["cuda_driver"] = _nvidia_smi("driver_version")
-        info["cuda_toolkit_of_warp"] = ".".join(str(v) for v in wp.context.runtime.toolkit_version) \
-            if hasattr(wp.context, "runtime") and hasattr(wp.context.runtime, "toolkit_version") else None
+        runtime = getattr(getattr(wp, "context", None), "runtime", None)  # not public API: absent in Warp 1.20
+        version = getattr(runtime, "toolkit_version", None)
+        info["cuda_toolkit_of_warp"] = ".".join(str(v) for v in version) if version else None
     return info
 
 
