@@ -38,6 +38,7 @@ class Trace(NamedTuple):
     contacts: np.ndarray  # (T,) MuJoCo contacts after the tick (links that should not touch)
     manipulability: np.ndarray  # (T,) sqrt(det(J J^T)) (eq. 35's measure)
     finite: np.ndarray  # (T,) bool: some sample had a finite cost
+    ess: np.ndarray  # (T,) effective sample size (sum w)^2 / sum w^2 of eq. 25's weights
 
 
 def run_closed_loop(cfg: Config, model, goal_at: GoalFn, duration_s: float, start_q=None,
@@ -61,7 +62,7 @@ def run_closed_loop(cfg: Config, model, goal_at: GoalFn, duration_s: float, star
     rec = {name: np.zeros((n, dof)) for name in ("q", "dq", "ddq")}
     rec.update({name: np.zeros((n, 3)) for name in ("pos", "goal_pos")})
     rec.update({name: np.zeros(n) for name in ("pos_err", "ori_err", "e_cur", "dt2_s", "solve_us", "contacts",
-                                               "manipulability")})
+                                               "manipulability", "ess")})
     finite = np.zeros(n, dtype=bool)
     for k in range(n):
         t = k * period
@@ -76,6 +77,7 @@ def run_closed_loop(cfg: Config, model, goal_at: GoalFn, duration_s: float, star
         rec["q"][k], rec["dq"][k], rec["ddq"][k], rec["pos"][k], rec["goal_pos"][k] = q, dq, result.ddq, pos, goal_pos
         rec["e_cur"][k], rec["dt2_s"][k], rec["manipulability"][k] = result.e_cur, result.dt2_s, mani
         rec["contacts"][k] = plant.contact_count()
+        rec["ess"][k] = result.ess
         finite[k] = result.finite
         if on_tick is not None:
             on_tick(k)

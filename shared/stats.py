@@ -53,3 +53,40 @@ class RunLength:
 
     def clear(self) -> None:
         self.current = 0
+
+
+class EffectiveSampleStats:
+    """p5 / p50 / min of the effective sample size (sum w)^2 / sum w^2 of eq. 25's weights, one value per solve.
+
+    Recorded in thousandths into an HdrHistogram (3 significant digits), so memory is fixed however long the run;
+    solves with no finite sample (ESS 0) are counted apart."""
+
+    _SCALE = 1000
+
+    def __init__(self) -> None:
+        self._hist = HdrHistogram(1, (1 << 16) * self._SCALE, 3)
+        self.none_finite = 0
+        self._min = float("inf")
+        self.below_1_5 = 0
+
+    def record(self, ess: float) -> None:
+        if not ess >= 1.0:  # 0 (no finite sample) or NaN
+            self.none_finite += 1
+            return
+        self._min = min(self._min, ess)
+        self.below_1_5 += ess < 1.5
+        self._hist.record_value(min((1 << 16) * self._SCALE, int(round(ess * self._SCALE))))
+
+    @property
+    def count(self) -> int:
+        return self._hist.get_total_count()
+
+    def percentile(self, p: float) -> float:
+        return float(self._hist.get_value_at_percentile(p)) / self._SCALE if self.count else 0.0
+
+    def summary(self) -> dict[str, float]:
+        """{"count", "p5", "p50", "min", "below_1_5" (share of solves with ESS < 1.5), "none_finite"}."""
+        n = self.count
+        return {"count": n, "p5": self.percentile(5), "p50": self.percentile(50),
+                "min": round(self._min, 3) if n else 0.0, "below_1_5": round(self.below_1_5 / n, 4) if n else 0.0,
+                "none_finite": self.none_finite}

@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         write_json(args.json, {"solver": summary})
         s = summary["solve_us"]
         print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
-              f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; stale dropped {summary['stale_dropped']}, "
+              f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; ESS p5 {summary['ess']['p5']:.2f} p50 "
+              f"{summary['ess']['p50']:.2f}; stale dropped {summary['stale_dropped']}, "
               f"rejected {summary['rejected']}, over budget {summary['over_budget']}, "
               f"send failed {summary['send_failed']}; sessions {summary['sessions']}, dropped old run "
               f"{summary['old_run_dropped']} duplicate {summary['duplicate_dropped']} out of order "

@@ -24,8 +24,8 @@ from shared.self_collision import SelfCollisionNet
 from solver_side.kernels.costs import N_TERMS, make_cost_params
 from solver_side.kernels.horizon import horizon_kernel, make_horizon_params
 from solver_side.kernels.kinematics import make_chain
-from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_FINITE, RESULT_HORIZON, RESULT_MIN_COST,
-                                        result_size, state_size)
+from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
+                                        RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.rollout import (integrate_sequence_kernel, rollout_kernel, rollout_trajectory_kernel,
                                          shift_warm_start_kernel, single_instance_trajectory_kernel,
                                          spline_trajectory_kernel)
@@ -44,6 +44,7 @@ class PlanResult(NamedTuple):
     horizon_s: float  # t_K, the predicted time span [s]
     min_cost: float  # min_n S~_n
     finite: bool  # some sample had a finite cost
+    ess: float = 0.0  # effective sample size (sum w)^2 / sum w^2 of eq. 25's weights, in [1, N] (0: none finite)
 
 
 def resolve_device(name: str) -> str:
@@ -256,6 +257,7 @@ class Planner:
             horizon_s=float(r[d + RESULT_HORIZON]),
             min_cost=float(r[d + RESULT_MIN_COST]),
             finite=bool(r[d + RESULT_FINITE] > 0.5),
+            ess=float(r[d + RESULT_ESS]),
         )
 
     def solve(self, q, dq, goal_pos, goal_rot) -> PlanResult:

@@ -31,6 +31,7 @@ class ReferenceResult(NamedTuple):
     dt2_s: float  # eq. 27
     horizon_s: float  # t_K, the predicted time span
     finite: bool  # False when no sample had a finite cost (u is then the warm start unchanged)
+    ess: float = 0.0  # effective sample size (sum w)^2 / sum w^2 of eq. 25's weights (0 when none is finite)
 
 
 def joint_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -306,5 +307,6 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     else:
         w = np.zeros(du.shape[0])
         u_new = u.copy()
-    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite)
+    ess = float(1.0 / (w @ w)) if finite else 0.0
+    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite, ess)
 

@@ -33,7 +33,7 @@ from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
                              load_public_key, load_secret_key, new_run_id)
-from shared.stats import LatencyStats
+from shared.stats import EffectiveSampleStats, LatencyStats
 from solver_side.planner import Planner
 
 log = logging.getLogger(__name__)
@@ -62,6 +62,7 @@ class SolverServer:
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self.rejects = RejectCounter("solver")
         self.solve_us = LatencyStats()
+        self.ess = EffectiveSampleStats()  # eq. 25's effective sample size per solve
         self.solves = 0
         self.stale_dropped = 0
         self.over_budget = 0
@@ -231,6 +232,7 @@ class SolverServer:
         solve_us = (time.perf_counter_ns() - t0) / 1e3
         self.solves += 1
         self.solve_us.record_us(solve_us)
+        self.ess.record(result.ess)
         if solve_us > self.cfg.server.budget_us:
             self.over_budget += 1
             status |= Status.OVER_BUDGET
@@ -248,6 +250,7 @@ class SolverServer:
         """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only)."""
         line = {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
                 "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
+                "ess": result.ess,
                 "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
         self._dump.write(json.dumps(line) + "\n")
 
@@ -264,6 +267,7 @@ class SolverServer:
             "steps": self.planner.steps,
             "solves": self.solves,
             "solve_us": self.solve_us.summary(),
+            "ess": self.ess.summary(),
             "over_budget": self.over_budget,
             "budget_us": self.cfg.server.budget_us,
             "stale_dropped": self.stale_dropped,

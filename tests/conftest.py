@@ -11,6 +11,14 @@ import pytest
 from shared.robot_model import RobotModel
 
 
+# Kernel-vs-reference tolerances (float64 on the CPU: the two agree to about 1e-13 relative). Tight enough that
+# a float32 port (about 1e-7 relative) or a systematic 1e-6 error in any cost fails.
+COST_RTOL = 1e-10  # per-sample S_n and S~_n, per-term totals (relative)
+TERM_ATOL = 1e-9  # per-term totals near zero (absolute)
+WEIGHT_ATOL = 1e-10  # normalised weights of eq. 25 (absolute, they lie in [0, 1])
+U_ATOL = 1e-10  # u* [rad/s^2]
+
+
 @pytest.fixture(scope="session")
 def model() -> RobotModel:
     return RobotModel()

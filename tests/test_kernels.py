@@ -12,7 +12,7 @@ from shared.config import load_config
 from shared.geometry import rotation_from_quat_wxyz
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import warp_devices
+from tests.conftest import COST_RTOL, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices
 
 DEVICES = warp_devices()
 
@@ -44,7 +44,7 @@ CONFIGS = [
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("overrides", CONFIGS)
 def test_solve_matches_reference(device, overrides, chain, rng):
-    """Per-sample costs to 1e-4 relative, per-term totals, and u* to 1e-4, for random states and goals."""
+    """Per-sample costs to 1e-10 relative, per-term totals, weights, u* and ESS, for random states and goals."""
     cfg = load_config(overrides=overrides)
     planner = Planner(cfg, chain, device)
     for _ in range(5):
@@ -54,16 +54,18 @@ def test_solve_matches_reference(device, overrides, chain, rng):
         du = planner.last_samples()
         expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
         costs, compensated, terms, weights = planner.last_costs()
-        np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
-        np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-4)
-        np.testing.assert_allclose(terms, expect.term_costs, rtol=1e-4, atol=1e-9)
-        np.testing.assert_allclose(weights, expect.weights, atol=1e-6)
-        np.testing.assert_allclose(result.ddq, expect.u, atol=1e-4)
-        np.testing.assert_allclose(planner.warm_start, expect.u, atol=1e-4)
+        np.testing.assert_allclose(costs, expect.costs, rtol=COST_RTOL)
+        np.testing.assert_allclose(compensated, expect.compensated, rtol=COST_RTOL)
+        np.testing.assert_allclose(terms, expect.term_costs, rtol=COST_RTOL, atol=TERM_ATOL)
+        np.testing.assert_allclose(weights, expect.weights, atol=WEIGHT_ATOL)
+        np.testing.assert_allclose(result.ddq, expect.u, atol=U_ATOL)
+        np.testing.assert_allclose(planner.warm_start, expect.u, atol=U_ATOL)
         assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9)
         assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
         assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
         assert result.finite == expect.finite
+        assert result.ess == pytest.approx(expect.ess, rel=1e-9)
+        assert 1.0 <= result.ess <= cfg.mppi.samples
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -84,7 +86,7 @@ def test_dynamic_horizon_matches_reference_across_e_cur(device, mode, chain, rng
         assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9, abs=1e-12)
         assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
         assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
-        np.testing.assert_allclose(result.ddq, expect.u, atol=1e-4)
+        np.testing.assert_allclose(result.ddq, expect.u, atol=U_ATOL)
         seen_middle |= cfg.horizon.e_b2 < expect.e_cur <= cfg.horizon.e_b1
     assert seen_middle or mode == "fixed"
 

@@ -14,7 +14,7 @@ import pytest
 from shared.config import load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import warp_devices
+from tests.conftest import COST_RTOL, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices
 from tests.test_kernels import random_problem
 
 DEVICES = warp_devices()
@@ -39,23 +39,23 @@ def check_against_reference(planner, cfg, chain, rng, solves=4):
         result = planner.solve(q, dq, goal_pos, goal_rot)
         expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net)
         costs, compensated, terms, weights = planner.last_costs()
-        np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
-        np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-4)
-        np.testing.assert_allclose(terms, expect.term_costs, rtol=1e-4, atol=1e-9)
-        np.testing.assert_allclose(weights, expect.weights, atol=1e-6)
-        np.testing.assert_allclose(planner.last_u_star(), expect.u, atol=1e-4)
-        np.testing.assert_allclose(result.ddq, expect.u[:chain.dof], atol=1e-4)  # the first control step
+        np.testing.assert_allclose(costs, expect.costs, rtol=COST_RTOL)
+        np.testing.assert_allclose(compensated, expect.compensated, rtol=COST_RTOL)
+        np.testing.assert_allclose(terms, expect.term_costs, rtol=COST_RTOL, atol=TERM_ATOL)
+        np.testing.assert_allclose(weights, expect.weights, atol=WEIGHT_ATOL)
+        np.testing.assert_allclose(planner.last_u_star(), expect.u, atol=U_ATOL)
+        np.testing.assert_allclose(result.ddq, expect.u[:chain.dof], atol=U_ATOL)  # the first control step
         if cfg.mppi.method == "conventional":  # Algorithm 1's shift: u_k = u*_{k+1}, u_K = 0
             np.testing.assert_allclose(planner.warm_start, np.concatenate([expect.u[chain.dof:],
-                                                                           np.zeros(chain.dof)]), atol=1e-4)
+                                                                           np.zeros(chain.dof)]), atol=U_ATOL)
         else:
-            np.testing.assert_allclose(planner.warm_start, expect.u, atol=1e-4)
+            np.testing.assert_allclose(planner.warm_start, expect.u, atol=U_ATOL)
 
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("overrides", METHOD_CONFIGS)
 def test_methods_match_reference(device, overrides, chain, rng):
-    """Per-sample costs and per-term totals to 1e-4 relative, weights, u* and the next warm start."""
+    """Per-sample costs and per-term totals to COST_RTOL (1e-10) relative, weights, u* and the next warm start."""
     cfg = load_config(overrides=overrides)
     planner = Planner(cfg, chain, device)
     assert planner.control_len == cfg.mppi.control_steps * chain.dof

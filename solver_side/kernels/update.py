@@ -11,7 +11,7 @@ import warp as wp
 
 from solver_side.kernels.costs import N_TERMS
 from solver_side.kernels.kinematics import HALF, ONE, ZERO
-from solver_side.kernels.layout import RESULT_EXTRA, RESULT_FINITE, RESULT_MIN_COST
+from solver_side.kernels.layout import RESULT_ESS, RESULT_EXTRA, RESULT_FINITE, RESULT_MIN_COST
 
 
 INF = wp.constant(wp.float64(float("inf")))
@@ -85,8 +85,9 @@ def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=
     """Block m: u*_m = u_m + sum_n w_n du_nm / sum_n w_n, w_n = exp(-(S~_n - min S~) / lambda) (eq. 25), clamped
     to +-ddq_max; with no finite sample u* = u. The command is u*_0..dof-1 (the first control step).
 
-    Block 0 also writes the normalised weights, the result's diagnostics, and advances the sampler's solve
-    counter (the next solve draws new samples).
+    Block 0 also writes the normalised weights, the result's diagnostics (min S~, the finite flag, the effective
+    sample size ESS = (sum w)^2 / sum w^2 = 1 / sum w_hat^2 of the normalised weights; 0 with no finite sample),
+    and advances the sampler's solve counter (the next solve draws new samples).
     """
     m, lane = wp.tid()
     width = wp.block_dim()
@@ -120,14 +121,19 @@ def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=
         if m < dof:
             result[m] = value
     if m == 0:
+        sum_w2 = ZERO  # sum of the squared normalised weights
         n = lane
         while n < n_samples:
             if finite:
-                weights[n] = wp.exp(-(compensated[n] - lowest) / p.temperature) / sum_w
+                w_hat = wp.exp(-(compensated[n] - lowest) / p.temperature) / sum_w
+                weights[n] = w_hat
+                sum_w2 += w_hat * w_hat
             else:
                 weights[n] = ZERO
             n += width
+        sum_w2 = block_sum(sum_w2)
         if lane == 0:
+            result[dof + RESULT_ESS] = wp.where(finite, ONE / sum_w2, ZERO)
             result[dof + RESULT_MIN_COST] = lowest
             result[dof + RESULT_FINITE] = wp.where(finite, ONE, ZERO)
             seed[1] = seed[1] + 1

@@ -1,0 +1,222 @@
+#!/usr/bin/env python3
+"""Random reachable 6-D goals: how many does the controller reach, how fast, and does it stay safe on the way?
+
+    python scripts/bench_goals.py --goals 50 --hold 5 --seed 1 --json goals.json
+    python scripts/bench_goals.py --goals 10 --set cost.tracking.w_ori=50.0
+
+Each goal is the flange pose (forward kinematics) of a random configuration q drawn uniformly inside the FR3 joint
+limits and kept only if it is free of self-collision by the exact check (shared.self_collision.CollisionChecker,
+clearance >= --clearance), well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and
+clear of the base (flange at least --min-radius from the base's z axis and --min-height above the floor). Any
+orientation: the goal's rotation is whatever q gives. The goals are held --hold s each, one after the other, in one
+lockstep closed loop from the FR3 ready pose: each goal starts from wherever the arm was when the previous one
+ended.
+
+Printed (and in --json): the fraction of goals reached (in the 1 mm / 0.01 rad band at the end of their hold and
+from some time on without leaving it), the median and p90 time to the band of the reached goals, the final
+position and orientation errors, joint-limit violations (ticks with some joint beyond its FR3 limit), self-contact
+ticks (MuJoCo contacts between links that should not touch), and the effective sample size of eq. 25's weights.
+
+The loop is driven through one function, :func:`drive` (default: robot_side.closed_loop, the in-process
+Planner + ControlLaw + MuJoCo plant); a driver is any function with its signature, chosen by ``--driver``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
+from shared.config import load_config, to_dict  # noqa: E402
+from shared.robot_model import READY_Q, RobotModel  # noqa: E402
+
+
+class Goal(NamedTuple):
+    q: np.ndarray  # the configuration the goal was made from [rad]
+    position: np.ndarray  # flange position [m]
+    rotation: np.ndarray  # flange rotation matrix
+    manipulability: float  # at q
+    clearance_m: float  # exact self-collision distance at q
+
+
+class GoalResult(NamedTuple):
+    reached: bool
+    time_to_band_s: float | None  # from the goal's start to entering the band for good
+    final_pos_err_m: float
+    final_ori_err_rad: float
+    max_joint_excess_rad: float  # furthest any joint went beyond its limit during this goal (0: none)
+    limit_ticks: int
+    contact_ticks: int
+
+
+def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: float = 0.05,
+               clearance_m: float = 0.0, min_radius_m: float = 0.2, min_height_m: float = 0.1,
+               max_tries: int = 100_000) -> list[Goal]:
+    """``count`` goals as described in the module docstring, from ``np.random.default_rng(seed)``."""
+    from shared.self_collision import CollisionChecker
+
+    rng = np.random.default_rng(seed)
+    kin = FrameKinematics(model)
+    checker = CollisionChecker(model)
+    lo, hi = model.limits.lower_rad, model.limits.upper_rad
+    goals: list[Goal] = []
+    for _ in range(max_tries):
+        if len(goals) == count:
+            return goals
+        q = rng.uniform(lo, hi)
+        rot, pos, mani = kin.pose_and_manipulability(q)
+        if mani < min_manipulability or math.hypot(pos[0], pos[1]) < min_radius_m or pos[2] < min_height_m:
+            continue
+        distance = checker.distance(q)
+        if distance <= clearance_m:
+            continue
+        goals.append(Goal(q, pos.copy(), rot.copy(), mani, distance))
+    raise RuntimeError(f"only {len(goals)} of {count} goals found in {max_tries} draws")
+
+
+def drive_closed_loop(cfg, model, goal_at: Callable[[float], tuple[np.ndarray, np.ndarray]], duration_s: float,
+                      start_q, on_tick: Callable[[int], None] | None = None):
+    """The in-process closed loop (robot_side.closed_loop): returns its Trace (t_s, q, pos_err, ori_err,
+    contacts, ess per tick, ...)."""
+    from robot_side.closed_loop import run_closed_loop
+
+    return run_closed_loop(cfg, model, goal_at, duration_s, start_q, device=cfg.server.device if
+                           cfg.server.device != "auto" else "cpu", on_tick=on_tick)
+
+
+DRIVERS: dict[str, Callable] = {"closed_loop": drive_closed_loop}
+
+
+def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, progress: bool = True):
+    """Hold each goal ``hold_s`` in turn, in one run; returns the driver's trace."""
+    def goal_at(t: float):
+        g = goals[min(len(goals) - 1, int(t / hold_s))]
+        return g.position, g.rotation
+
+    ticks_per_goal = int(round(hold_s / cfg.robot.period_s))
+    t0 = time.monotonic()
+
+    def on_tick(k: int) -> None:
+        if progress and (k + 1) % ticks_per_goal == 0:
+            print(f"  goal {(k + 1) // ticks_per_goal}/{len(goals)} done, {time.monotonic() - t0:.0f} s wall",
+                  file=sys.stderr, flush=True)
+
+    return DRIVERS[driver](cfg, model, goal_at, hold_s * len(goals), start_q, on_tick=on_tick)
+
+
+def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float) -> list[GoalResult]:
+    """Per goal: reached, time to band, final errors, joint-limit excess and ticks, self-contact ticks."""
+    n = int(round(hold_s / period_s))
+    lo, hi = model.limits.lower_rad, model.limits.upper_rad
+    out = []
+    for i in range(len(goals)):
+        s = slice(i * n, (i + 1) * n)
+        q = trace.q[s]
+        excess = np.maximum(np.maximum(lo - q, q - hi), 0.0).max(axis=1)
+        outside = (trace.pos_err[s] >= POS_BAND_M) | (trace.ori_err[s] >= ORI_BAND_RAD)
+        bad = np.nonzero(outside)[0]
+        if len(bad) == 0:
+            t_band = 0.0
+        elif bad[-1] + 1 < n:
+            t_band = (bad[-1] + 1) * period_s
+        else:
+            t_band = None
+        out.append(GoalResult(reached=t_band is not None, time_to_band_s=t_band,
+                              final_pos_err_m=float(trace.pos_err[s][-1]),
+                              final_ori_err_rad=float(trace.ori_err[s][-1]),
+                              max_joint_excess_rad=float(excess.max()), limit_ticks=int((excess > 0).sum()),
+                              contact_ticks=int((trace.contacts[s] > 0).sum())))
+    return out
+
+
+def summarise(results: list[GoalResult], ess: np.ndarray | None) -> dict:
+    times = np.array([r.time_to_band_s for r in results if r.reached])
+    pos = np.array([r.final_pos_err_m for r in results])
+    ori = np.array([r.final_ori_err_rad for r in results])
+    s = {
+        "goals": len(results),
+        "reached": int(sum(r.reached for r in results)),
+        "fraction_reached": sum(r.reached for r in results) / len(results),
+        "time_to_band_s": {"median": float(np.median(times)) if len(times) else None,
+                           "p90": float(np.percentile(times, 90)) if len(times) else None},
+        "final_pos_err_m": {"median": float(np.median(pos)), "max": float(pos.max())},
+        "final_ori_err_rad": {"median": float(np.median(ori)), "max": float(ori.max())},
+        "joint_limit_violation_ticks": int(sum(r.limit_ticks for r in results)),
+        "max_joint_excess_rad": float(max(r.max_joint_excess_rad for r in results)),
+        "self_contact_ticks": int(sum(r.contact_ticks for r in results)),
+    }
+    if ess is not None and len(ess):
+        s["ess"] = {"p5": float(np.percentile(ess, 5)), "p50": float(np.percentile(ess, 50)),
+                    "below_1_5": float(np.mean(ess < 1.5))}
+    return s
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--goals", type=int, default=50, metavar="M", help="number of goals (default 50)")
+    p.add_argument("--hold", type=float, default=5.0, metavar="T", help="seconds each goal is held (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the goal draw (default 0)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="configuration override, "
+                   "e.g. --set cost.tracking.w_ori=50.0 (repeatable)")
+    p.add_argument("--config", help="a TOML configuration file")
+    p.add_argument("--driver", default="closed_loop", choices=sorted(DRIVERS), help="which loop runs the goals")
+    p.add_argument("--min-manipulability", type=float, default=0.05)
+    p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
+                   "q must exceed this [m] (default 0: collision-free)")
+    p.add_argument("--min-radius", type=float, default=0.2, help="flange distance from the base's z axis [m]")
+    p.add_argument("--min-height", type=float, default=0.1, help="flange height above the floor [m]")
+    p.add_argument("--json", help="write the summary, the per-goal results and the settings here")
+    p.add_argument("--quiet", action="store_true", help="no per-goal progress on stderr")
+    args = p.parse_args(argv)
+    if args.goals < 1 or not args.hold > 0:
+        p.error("--goals must be >= 1 and --hold > 0")
+
+    import solver_side  # noqa: F401  (quiet warp)
+
+    cfg = load_config(args.config, args.set)
+    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
+                       args.min_height)
+    start_q = np.asarray(READY_Q)
+    t0 = time.monotonic()
+    trace = drive(args.driver, cfg, model, goals, args.hold, start_q, progress=not args.quiet)
+    wall = time.monotonic() - t0
+    results = score(trace, model, goals, args.hold, cfg.robot.period_s)
+    summary = summarise(results, getattr(trace, "ess", None))
+    t = summary["time_to_band_s"]
+    fmt = lambda v: "n/a" if v is None else f"{v:.3f} s"  # noqa: E731
+    print(f"bench_goals: {summary['reached']}/{summary['goals']} reached ({100 * summary['fraction_reached']:.1f} "
+          f"%), time to band median {fmt(t['median'])} p90 {fmt(t['p90'])}; final error median "
+          f"{summary['final_pos_err_m']['median'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['median']:.4f} rad, "
+          f"max {summary['final_pos_err_m']['max'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['max']:.4f} rad; "
+          f"joint-limit violation ticks {summary['joint_limit_violation_ticks']}, self-contact ticks "
+          f"{summary['self_contact_ticks']}" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
+                                               f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
+          + f" ({wall:.0f} s wall)")
+    for i, r in enumerate(results):
+        if not r.reached:
+            print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad")
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "summary": summary, "seed": args.seed, "hold_s": args.hold, "driver": args.driver, "set": args.set,
+            "wall_s": wall, "machine": platform.node(), "processor": platform.processor(),
+            "goals": [{"q": g.q.tolist(), "position": g.position.tolist(), "rotation": g.rotation.tolist(),
+                       "manipulability": g.manipulability, "clearance_m": g.clearance_m, **r._asdict()}
+                      for g, r in zip(goals, results)],
+            "config": to_dict(cfg)}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
