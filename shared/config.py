@@ -140,7 +140,10 @@ class MPPIConfig:
     # in log(t_K). The paper gives no value; equal vectors give a constant sigma.
     sigma: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 4.0, 4.0, 4.0)
     sigma_long: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.4)
-    temperature: float = 1.0  # lambda of eq. 25 (paper: 1)
+    # lambda of eq. 25 (paper: 1) with temperature_mode = "fixed"; with "relative", lambda is temperature times
+    # each solve's spread of the costs, mean(S~ of the finite samples) - min S~ (README "The average of eq. 25")
+    temperature: float = 1.0
+    temperature_mode: str = "fixed"
     exploration: float = 1.0  # v of eq. 24 (Upsilon = sqrt(v) I); 1 makes the du^T R du term vanish
     # Diagonal of the control-cost matrix R of eq. 24 [1/(rad/s^2)^2].
     control_cost: tuple[float, ...] = (0.01,) * NJ
@@ -185,6 +188,7 @@ class MPPIConfig:
         object.__setattr__(self, "sigma_long", _check_vector(s, "sigma_long", self.sigma_long, None, lo=0.0,
                                                              lo_open=True))
         _check_number(s, "temperature", self.temperature, 0.0, lo_open=True)
+        _check_choice(s, "temperature_mode", self.temperature_mode, ("fixed", "relative"))
         _check_number(s, "exploration", self.exploration, 0.0, lo_open=True)
         object.__setattr__(self, "control_cost", _check_vector(s, "control_cost", self.control_cost, None, lo=0.0))
         _check_number(s, "discount", self.discount, 0.0, 1.0, lo_open=True)

@@ -25,7 +25,7 @@ from solver_side.kernels.costs import N_TERMS, make_cost_params
 from solver_side.kernels.horizon import horizon_kernel, make_horizon_params
 from solver_side.kernels.kinematics import make_chain
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
-                                        RESULT_MIN_COST, result_size, state_size)
+                                        RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.rollout import (integrate_sequence_kernel, rollout_kernel, rollout_trajectory_kernel,
                                          shift_warm_start_kernel, single_instance_trajectory_kernel,
                                          spline_trajectory_kernel)
@@ -45,6 +45,7 @@ class PlanResult(NamedTuple):
     min_cost: float  # min_n S~_n
     finite: bool  # some sample had a finite cost
     ess: float = 0.0  # effective sample size (sum w)^2 / sum w^2 of eq. 25's weights, in [1, N] (0: none finite)
+    temperature: float = 0.0  # the lambda eq. 25 used (mppi.temperature_mode)
 
 
 def resolve_device(name: str) -> str:
@@ -110,6 +111,7 @@ class Planner:
             self._horizon_params = make_horizon_params(cfg)
             self._update_params = UpdateParams()
             self._update_params.temperature = m.temperature
+            self._update_params.relative = int(m.temperature_mode == "relative")
             self._update_params.exploration = m.exploration
             self._update_params.ddq_max = m.ddq_max
             self._update_params.in_place = int(m.method != "conventional")
@@ -258,6 +260,7 @@ class Planner:
             min_cost=float(r[d + RESULT_MIN_COST]),
             finite=bool(r[d + RESULT_FINITE] > 0.5),
             ess=float(r[d + RESULT_ESS]),
+            temperature=float(r[d + RESULT_LAMBDA]),
         )
 
     def solve(self, q, dq, goal_pos, goal_rot) -> PlanResult:

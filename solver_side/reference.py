@@ -32,6 +32,7 @@ class ReferenceResult(NamedTuple):
     horizon_s: float  # t_K, the predicted time span
     finite: bool  # False when no sample had a finite cost (u is then the warm start unchanged)
     ess: float = 0.0  # effective sample size (sum w)^2 / sum w^2 of eq. 25's weights (0 when none is finite)
+    temperature: float = 0.0  # the lambda eq. 25 used
 
 
 def joint_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -300,13 +301,17 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     compensated = np.where(np.isfinite(compensated), compensated, np.inf)  # NaN never wins
 
     finite = bool(np.isfinite(compensated).any())
+    lam = m.temperature  # mppi.temperature_mode = "fixed": the paper's lambda
+    if m.temperature_mode == "relative":  # lambda = kappa * (mean of the finite S~ - min S~), 1 when that is 0
+        gap = compensated[np.isfinite(compensated)] - compensated.min() if finite else np.zeros(0)
+        lam = m.temperature * gap.mean() if finite and gap.sum() > 0 else 1.0
     if finite:
-        w = np.exp(-(compensated - compensated.min()) / m.temperature)  # eq. 25
+        w = np.exp(-(compensated - compensated.min()) / lam)  # eq. 25
         w = w / w.sum()
         u_new = np.clip(u + w @ du, -m.ddq_max, m.ddq_max)
     else:
         w = np.zeros(du.shape[0])
         u_new = u.copy()
     ess = float(1.0 / (w @ w)) if finite else 0.0
-    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite, ess)
+    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite, ess, lam)
 

@@ -250,7 +250,7 @@ class SolverServer:
         """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only)."""
         line = {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
                 "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
-                "ess": result.ess,
+                "ess": result.ess, "temperature": result.temperature,
                 "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
         self._dump.write(json.dumps(line) + "\n")
 

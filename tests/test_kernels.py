@@ -38,6 +38,8 @@ CONFIGS = [
     ["cost.fine_stride=7", "mppi.steps=30", "mppi.coarse_steps=5", "cost.manipulability.w=50.0",
      "cost.limits.margin_rad=0.3"],
     ["cost.self_collision.enabled=false", "cost.manipulability.enabled=false", "cost.centering.enabled=false"],
+    ['mppi.temperature_mode="relative"', "mppi.temperature=0.05"],
+    ['mppi.temperature_mode="relative"', "mppi.temperature=2.0", "mppi.exploration=2.0"],
 ]
 
 
@@ -65,6 +67,7 @@ def test_solve_matches_reference(device, overrides, chain, rng):
         assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
         assert result.finite == expect.finite
         assert result.ess == pytest.approx(expect.ess, rel=1e-9)
+        assert result.temperature == pytest.approx(expect.temperature, rel=1e-9)
         assert 1.0 <= result.ess <= cfg.mppi.samples
 
 

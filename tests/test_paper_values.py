@@ -13,7 +13,7 @@ from solver_side import reference as ref
 from solver_side.kernels.costs import TERM_CENTERING, CostParams, limit_position_cost, make_cost_params, \
     tracking_cost
 from solver_side.kernels.horizon import HorizonParams, dynamic_dt2, make_horizon_params
-from solver_side.kernels.layout import RESULT_ESS, result_size
+from solver_side.kernels.layout import RESULT_ESS, RESULT_LAMBDA, result_size
 from solver_side.kernels.update import UpdateParams, update_kernel
 from solver_side.planner import Planner
 from tests.conftest import warp_devices
@@ -164,11 +164,15 @@ def test_eq16_elapsed_time_over_both_step_sizes_by_hand(device, chain):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_eq25_and_effective_sample_size_by_hand(device):
+@pytest.mark.parametrize("relative", [0, 1])
+def test_eq25_and_effective_sample_size_by_hand(device, relative):
     """The update kernel on hand-set costs S~ = (0, ln 3, ln 3, +inf), lambda = 1: w = (1, 1/3, 1/3, 0), so
-    ESS = (5/3)^2 / (1 + 2/9) = 25/11, and with du = (0, 3, 6, 100), u = 0.5: u* = 0.5 + (1 + 2) / (5/3) = 2.3."""
+    ESS = (5/3)^2 / (1 + 2/9) = 25/11, and with du = (0, 3, 6, 100), u = 0.5: u* = 0.5 + (1 + 2) / (5/3) = 2.3.
+    The relative temperature gives the same lambda = 1 with kappa = 1 / spread, spread = (0 + 2 ln 3) / 3."""
     params = UpdateParams()
-    params.temperature, params.exploration, params.ddq_max, params.in_place = 1.0, 1.0, 10.0, 1
+    params.temperature = 1.0 if not relative else 3.0 / (2.0 * np.log(3.0))
+    params.relative = relative
+    params.exploration, params.ddq_max, params.in_place = 1.0, 10.0, 1
     compensated = wp.array(np.array([0.0, np.log(3.0), np.log(3.0), np.inf]), dtype=wp.float64, device=device)
     du = wp.array(np.array([[0.0], [3.0], [6.0], [100.0]]), dtype=wp.float64, device=device)
     u = wp.array(np.array([0.5]), dtype=wp.float64, device=device)
@@ -180,5 +184,6 @@ def test_eq25_and_effective_sample_size_by_hand(device):
                     block_dim=1 if device == "cpu" else 64, device=device)
     np.testing.assert_allclose(weights.numpy(), np.array([1.0, 1 / 3, 1 / 3, 0.0]) / (5 / 3), rtol=1e-12)
     assert result.numpy()[1 + RESULT_ESS] == pytest.approx(25 / 11, rel=1e-12)
+    assert result.numpy()[1 + RESULT_LAMBDA] == pytest.approx(1.0, rel=1e-12)
     assert u_star.numpy()[0] == pytest.approx(2.3, rel=1e-12)
     assert result.numpy()[0] == pytest.approx(2.3, rel=1e-12)

@@ -1,7 +1,7 @@
 """Layout of the two packed buffers that cross between host and device each solve (one copy each way).
 
 state  = [q (dof), dq (dof), goal position (3), goal rotation (9, row-major)]
-result = [u* (dof), e_cur, dt2, horizon t_K, min S~, finite flag, ESS of eq. 25's weights]
+result = [u* (dof), e_cur, dt2, horizon t_K, min S~, finite flag, ESS of eq. 25's weights, lambda used]
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ RESULT_HORIZON = wp.constant(2)
 RESULT_MIN_COST = wp.constant(3)
 RESULT_FINITE = wp.constant(4)
 RESULT_ESS = wp.constant(5)  # (sum w)^2 / sum w^2 of eq. 25's weights (1: one sample carries u*)
-RESULT_EXTRA = wp.constant(6)
+RESULT_LAMBDA = wp.constant(6)  # the temperature eq. 25 used (mppi.temperature_mode)
+RESULT_EXTRA = wp.constant(7)
 
 
 def state_size(dof: int) -> int:

@@ -11,7 +11,7 @@ import warp as wp
 
 from solver_side.kernels.costs import N_TERMS
 from solver_side.kernels.kinematics import HALF, ONE, ZERO
-from solver_side.kernels.layout import RESULT_ESS, RESULT_EXTRA, RESULT_FINITE, RESULT_MIN_COST
+from solver_side.kernels.layout import RESULT_ESS, RESULT_EXTRA, RESULT_FINITE, RESULT_LAMBDA, RESULT_MIN_COST
 
 
 INF = wp.constant(wp.float64(float("inf")))
@@ -19,7 +19,8 @@ INF = wp.constant(wp.float64(float("inf")))
 
 @wp.struct
 class UpdateParams:
-    temperature: wp.float64  # lambda
+    temperature: wp.float64  # lambda (relative = 0), or kappa of lambda = kappa * spread (relative = 1)
+    relative: int  # 1: lambda = temperature * (mean of the finite S~ - min S~), mppi.temperature_mode
     exploration: wp.float64  # v
     ddq_max: wp.float64  # clamp of u*
     in_place: int  # 1: u* overwrites the warm start u (no shift; single-instance and spline sampling)
@@ -85,6 +86,10 @@ def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=
     """Block m: u*_m = u_m + sum_n w_n du_nm / sum_n w_n, w_n = exp(-(S~_n - min S~) / lambda) (eq. 25), clamped
     to +-ddq_max; with no finite sample u* = u. The command is u*_0..dof-1 (the first control step).
 
+    lambda is p.temperature (the paper's fixed lambda), or with p.relative it is p.temperature times this solve's
+    spread of the costs, mean(S~ finite) - min S~ (1 if every finite cost is the same), so that a sample
+    kappa * spread above the best one weighs 1/e of it whatever the cost scale.
+
     Block 0 also writes the normalised weights, the result's diagnostics (min S~, the finite flag, the effective
     sample size ESS = (sum w)^2 / sum w^2 = 1 / sum w_hat^2 of the normalised weights; 0 with no finite sample),
     and advances the sampler's solve counter (the next solve draws new samples).
@@ -99,12 +104,28 @@ def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=
         n += width
     lowest = wp.tile_min(wp.tile(low))[0]
     finite = wp.isfinite(lowest)
+    lam = p.temperature
+    if p.relative != 0:
+        gap = ZERO  # sum of S~_n - min S~ over the finite samples, and their count
+        count = ZERO
+        n = lane
+        while n < n_samples:
+            if wp.isfinite(compensated[n]):
+                gap += compensated[n] - lowest
+                count += ONE
+            n += width
+        gap = block_sum(gap)
+        count = block_sum(count)
+        if finite and gap > ZERO:
+            lam = p.temperature * gap / count
+        else:
+            lam = ONE
     sum_w = ZERO
     sum_w_du = ZERO
     if finite:
         n = lane
         while n < n_samples:
-            w = wp.exp(-(compensated[n] - lowest) / p.temperature)  # exp(-inf) = 0 for non-finite samples
+            w = wp.exp(-(compensated[n] - lowest) / lam)  # exp(-inf) = 0 for non-finite samples
             sum_w += w
             sum_w_du += w * du[n, m]
             n += width
@@ -125,7 +146,7 @@ def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=
         n = lane
         while n < n_samples:
             if finite:
-                w_hat = wp.exp(-(compensated[n] - lowest) / p.temperature) / sum_w
+                w_hat = wp.exp(-(compensated[n] - lowest) / lam) / sum_w
                 weights[n] = w_hat
                 sum_w2 += w_hat * w_hat
             else:
@@ -134,6 +155,7 @@ def update_kernel(compensated: wp.array(dtype=wp.float64), du: wp.array2d(dtype=
         sum_w2 = block_sum(sum_w2)
         if lane == 0:
             result[dof + RESULT_ESS] = wp.where(finite, ONE / sum_w2, ZERO)
+            result[dof + RESULT_LAMBDA] = lam
             result[dof + RESULT_MIN_COST] = lowest
             result[dof + RESULT_FINITE] = wp.where(finite, ONE, ZERO)
             seed[1] = seed[1] + 1
