@@ -119,6 +119,7 @@ class RobotLoop:
         self.trace: dict[str, np.ndarray] = {}
         self._cmd_horizon = (float("nan"), float("nan"))  # (dt2, t_K) of the command in use
         self._cmd_solve_us = float("nan")  # the solver's solve time of the command in use
+        self._cmd_ess = float("nan")  # the effective sample size of the command in use
         self._rtt_now_us = float("nan")  # round trip of a command received this tick
         self._view = view  # robot_side.viewer.LiveView (--view)
         self._paced = bool(getattr(plant, "paced", False))  # the plant's read() waits for its tick (a real FR3)
@@ -183,6 +184,7 @@ class RobotLoop:
         self._ddq_seq = cmd.seq
         self._cmd_horizon = (cmd.dt2_s, cmd.horizon_s)
         self._cmd_solve_us = cmd.solve_us
+        self._cmd_ess = cmd.ess
 
     def stop(self) -> None:
         """Ask the loop to end after the current tick (signal handlers call this)."""
@@ -219,6 +221,7 @@ class RobotLoop:
             tr["manipulability"][k], tr["contacts"][k] = mani, contacts
             tr["braking"][k], tr["on_time"][k], tr["fresh"][k] = self._braking, on_time, self._since_command == 0
             tr["dt2_s"][k], tr["horizon_s"][k] = self._cmd_horizon
+            tr["ess"][k] = self._cmd_ess
         if self._recorder is not None:
             self._record(t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time)
         if self._view is not None:
@@ -255,7 +258,7 @@ class RobotLoop:
         rec["goal_pos"][:] = self.schedule.positions[goal]
         rec["goal_quat_wxyz"][:] = self.schedule.quaternions[goal]
         row[REC_SCALARS] = (pos_err, ori_err, mani, self._cmd_horizon[0], self._cmd_horizon[1], self._rtt_now_us,
-                            self._cmd_solve_us, float(on_time), float(self._braking), float(contacts))
+                            self._cmd_solve_us, self._cmd_ess, float(on_time), float(self._braking), float(contacts))
         self._recorder.push()
         self._rtt_now_us = float("nan")
 
@@ -263,7 +266,7 @@ class RobotLoop:
         dof = self.plant.dof
         shapes = {"t_s": (), "q": (dof,), "dq": (dof,), "ddq_ref": (dof,), "tau": (dof,), "tau_d": (dof,), "pos": (3,),
                   "rot": (3, 3), "goal": (), "pos_err": (), "ori_err": (), "manipulability": (), "contacts": (),
-                  "braking": (), "on_time": (), "fresh": (), "dt2_s": (), "horizon_s": ()}
+                  "braking": (), "on_time": (), "fresh": (), "dt2_s": (), "horizon_s": (), "ess": ()}
         ints = {"goal", "contacts", "braking", "on_time", "fresh"}
         self.trace = {k: np.zeros((n, *v), dtype=np.int32 if k in ints else np.float64) for k, v in shapes.items()}
         self._trace_len = n

@@ -31,14 +31,14 @@ import numpy as np
 
 from shared.errors import SimppiError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: the solver's ESS per tick
 DOF = 7
 # Row layout: name -> width. The order is the ring's column order.
 FIELDS: tuple[tuple[str, int], ...] = (
     ("t_s", 1), ("goal_id", 1), ("q", DOF), ("dq", DOF), ("ddq_ref", DOF), ("tau", DOF), ("pos", 3),
     ("quat_wxyz", 4), ("goal_pos", 3), ("goal_quat_wxyz", 4), ("pos_err_m", 1), ("ori_err_rad", 1),
-    ("manipulability", 1), ("dt2_s", 1), ("horizon_s", 1), ("rtt_us", 1), ("solve_us", 1), ("on_time", 1),
-    ("braking", 1), ("contacts", 1),
+    ("manipulability", 1), ("dt2_s", 1), ("horizon_s", 1), ("rtt_us", 1), ("solve_us", 1), ("ess", 1),
+    ("on_time", 1), ("braking", 1), ("contacts", 1),
 )
 SLICES: dict[str, slice] = {}
 _o = 0
@@ -50,6 +50,7 @@ WIDTH = _o
 TAIL_SCALARS = slice(SLICES["pos_err_m"].start, SLICES["contacts"].stop)
 SCALARS = {name for name, w in FIELDS if w == 1}
 INTS = {"goal_id", "contacts"}
+OPTIONAL = {"ess"}  # absent from schema-1 recordings: read as NaN
 BOOLS = {"on_time", "braking"}
 _HEADER = 4  # int64: head (rows pushed), tail (rows written), closed flag, rows dropped
 
@@ -284,7 +285,7 @@ def read_recording(path: str | Path) -> dict:
                 data = json.loads(message.data)
                 if channel.topic == "/simppi/tick":
                     for name in cols:
-                        v = data[name]
+                        v = data.get(name) if name in OPTIONAL else data[name]
                         cols[name].append(np.nan if v is None else v)
                 elif channel.topic == "/simppi/goal_pose":
                     goals.append((message.log_time, data["pose"]))

@@ -51,6 +51,9 @@ def summarize(run: dict) -> dict:
         v = t[key][np.isfinite(t[key])]
         out[key] = ({"count": int(len(v)), "p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
                      "max": float(v.max())} if len(v) else {"count": 0})
+    ess = t["ess"][np.isfinite(t["ess"])] if "ess" in t else np.zeros(0)
+    out["ess"] = ({"count": int(len(ess)), "p5": float(np.percentile(ess, 5)), "p50": float(np.percentile(ess, 50)),
+                   "below_1_5": float(np.mean(ess < 1.5))} if len(ess) else {"count": 0})
     on_time = t["on_time"] > 0.5
     out["deadline_misses"] = int(n - on_time.sum())
     out["braking_ticks"] = int((t["braking"] > 0.5).sum())
@@ -70,6 +73,10 @@ def format_summary(s: dict) -> str:
         r = s[key]
         lines.append(f"{label}: " + (f"p50 {r['p50']:.0f} us, p99 {r['p99']:.0f} us, max {r['max']:.0f} us "
                                       f"({r['count']} commands)" if r["count"] else "none recorded"))
+    e = s.get("ess", {"count": 0})
+    lines.append("effective sample size (eq. 25): " + (f"p5 {e['p5']:.2f}, p50 {e['p50']:.2f}, below 1.5 on "
+                                                       f"{100 * e['below_1_5']:.1f} % of {e['count']} commands"
+                                                       if e["count"] else "not recorded"))
     lines.append(f"deadline misses: {s['deadline_misses']} of {s['ticks']} ticks; braking ticks: "
                  f"{s['braking_ticks']}")
     if s["recording"]:
@@ -116,6 +123,19 @@ def plot(run: dict, out: Path) -> list[Path]:
     ax[1].set_ylabel("horizon t_K [s]")
     ax[1].set_xlabel("time [s]")
     save(fig, "horizon.png")
+
+    ess = t.get("ess")
+    if ess is not None and np.isfinite(ess).any():  # schema-2 recordings: the solver's ESS of eq. 25 per tick
+        fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+        ax[0].semilogy(ts, np.maximum(ess, 1.0))
+        ax[0].set_xlabel("time [s]")
+        ax[0].set_ylabel("effective sample size")
+        v = ess[np.isfinite(ess)]
+        ax[1].hist(v, bins=np.geomspace(1.0, max(2.0, float(v.max())), 40))
+        ax[1].set_xscale("log")
+        ax[1].set_xlabel("effective sample size (sum w)^2 / sum w^2")
+        ax[1].set_ylabel("commands")
+        save(fig, "ess.png")
 
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
     for a, key, label in ((ax[0], "rtt_us", "robot round trip [us]"), (ax[1], "solve_us", "solve time [us]")):

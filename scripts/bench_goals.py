@@ -177,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-radius", type=float, default=0.2, help="flange distance from the base's z axis [m]")
     p.add_argument("--min-height", type=float, default=0.1, help="flange height above the floor [m]")
     p.add_argument("--json", help="write the summary, the per-goal results and the settings here")
+    p.add_argument("--trace", help="write the per-tick trace here (.npz, for diagnosis)")
     p.add_argument("--quiet", action="store_true", help="no per-goal progress on stderr")
     args = p.parse_args(argv)
     if args.goals < 1 or not args.hold > 0:
@@ -193,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     trace = drive(args.driver, cfg, model, goals, args.hold, start_q, progress=not args.quiet)
     wall = time.monotonic() - t0
     results = score(trace, model, goals, args.hold, cfg.robot.period_s)
+    if args.trace:
+        np.savez_compressed(args.trace, **trace._asdict())
     summary = summarise(results, getattr(trace, "ess", None))
     t = summary["time_to_band_s"]
     fmt = lambda v: "n/a" if v is None else f"{v:.3f} s"  # noqa: E731

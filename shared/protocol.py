@@ -14,12 +14,14 @@ Two messages cross the link:
 * ``command`` (solver -> robot), the answer to one state::
 
     {"type": "command", "version": 2, "seq": int, "ddq": [7 x float], "t_recv_ns": int, "t_send_ns": int,
-     "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int, "solver_run": int}
+     "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int, "solver_run": int,
+     "ess": float}
 
   ``seq`` and ``run`` are the answered state's; the two times are the solver's monotonic clock; ``status`` holds
-  :class:`Status` flags; ``solver_run`` is the solver process's own random id (a restarted solver has a new one).
+  :class:`Status` flags; ``solver_run`` is the solver process's own random id (a restarted solver has a new one);
+  ``ess`` is the effective sample size (sum w)^2 / sum w^2 of the solve's eq. 25 weights (0: no finite sample).
 
-Version 2 added the run ids (version 1 had none). Run ids are integers in [0, 2^63).
+Version 2 added the run ids (version 1 had none); version 3 added ``ess``. Run ids are integers in [0, 2^63).
 
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
 :class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it.
@@ -39,7 +41,7 @@ import numpy as np
 
 from shared.errors import ConfigError
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 DEFAULT_MAX_BYTES = 1024  # size cap of one message; both messages encode to about 300 bytes
 DOF = 7
 QUAT_NORM_TOLERANCE = 1e-3
@@ -117,6 +119,7 @@ class CommandMsg:
     status: int  # Status flags
     run: int = 0  # the answered state's run id
     solver_run: int = 0  # the answering solver process's id
+    ess: float = 0.0  # effective sample size of eq. 25's weights, in [1, N] (0: no finite sample)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ddq", _readonly(self.ddq, DOF))
@@ -134,7 +137,7 @@ _STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q":
                  "goal_quat": 4, "goal_id": int, "run": int}
 _COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": DOF, "t_recv_ns": int, "t_send_ns": int,
                    "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int,
-                   "solver_run": int}
+                   "solver_run": int, "ess": float}
 _FIELDS = {"state": _STATE_FIELDS, "command": _COMMAND_FIELDS}
 _INT_MAX = 2**63 - 1
 
@@ -152,7 +155,7 @@ def encode_command(msg: CommandMsg) -> bytes:
         "type": "command", "version": PROTOCOL_VERSION, "seq": msg.seq, "ddq": msg.ddq.tolist(),
         "t_recv_ns": msg.t_recv_ns, "t_send_ns": msg.t_send_ns, "solve_us": float(msg.solve_us),
         "horizon_s": float(msg.horizon_s), "dt2_s": float(msg.dt2_s), "status": int(msg.status),
-        "run": int(msg.run), "solver_run": int(msg.solver_run),
+        "run": int(msg.run), "solver_run": int(msg.solver_run), "ess": float(msg.ess),
     })
 
 

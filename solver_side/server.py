@@ -240,7 +240,7 @@ class SolverServer:
             status |= Status.NO_FINITE_SAMPLE
         cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
                          solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status),
-                         run=state.run, solver_run=self.solver_run)
+                         run=state.run, solver_run=self.solver_run, ess=result.ess)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
         self._reply(identity, encode_command(cmd), state.seq)

@@ -25,7 +25,7 @@ def a_state(rng=None) -> StateMsg:
 def a_command(rng=None) -> CommandMsg:
     rng = rng or np.random.default_rng(0)
     return CommandMsg(seq=12, ddq=rng.normal(size=7), t_recv_ns=5, t_send_ns=9, solve_us=123.5, horizon_s=2.554,
-                      dt2_s=0.25, status=4)
+                      dt2_s=0.25, status=4, ess=3.75)
 
 
 def state_map() -> dict:
@@ -46,8 +46,23 @@ def test_command_round_trip(rng):
     msg = a_command(rng)
     got = decode(encode_command(msg), "command").message
     np.testing.assert_array_equal(got.ddq, msg.ddq)
-    assert (got.seq, got.t_recv_ns, got.t_send_ns, got.solve_us, got.horizon_s, got.dt2_s, got.status) == (
-        12, 5, 9, 123.5, 2.554, 0.25, 4)
+    assert (got.seq, got.t_recv_ns, got.t_send_ns, got.solve_us, got.horizon_s, got.dt2_s, got.status,
+            got.ess) == (12, 5, 9, 123.5, 2.554, 0.25, 4, 3.75)
+
+
+def test_command_without_ess_or_with_a_bad_one_is_rejected():
+    """Version 3's ess is required, finite and >= 0."""
+    good = msgpack.unpackb(encode_command(a_command()))
+    for change, reason in (({"ess": _DELETE}, Reject.MISSING_FIELD), ({"ess": -1.0}, Reject.BAD_FIELD),
+                           ({"ess": math.nan}, Reject.NON_FINITE), ({"ess": "1"}, Reject.BAD_FIELD)):
+        m = dict(good)
+        for k, v in change.items():
+            if v is _DELETE:
+                del m[k]
+            else:
+                m[k] = v
+        got = decode(msgpack.packb(m), "command")
+        assert got.message is None and got.reason is reason
 
 
 def test_message_arrays_are_read_only():

@@ -82,7 +82,7 @@ def test_a_lockstep_run_records_every_tick_and_reports(tmp_path):
     ticks = run["ticks"]
     assert len(ticks["t_s"]) == len(tr["t_s"]) == 400
     for name in ("t_s", "q", "dq", "ddq_ref", "tau", "pos", "pos_err", "ori_err", "manipulability", "dt2_s",
-                 "horizon_s"):
+                 "horizon_s", "ess"):
         key = {"pos_err": "pos_err_m", "ori_err": "ori_err_rad"}.get(name, name)
         np.testing.assert_array_equal(ticks[key], tr[name], name)
     np.testing.assert_array_equal(ticks["goal_id"], tr["goal"])
@@ -97,10 +97,12 @@ def test_a_lockstep_run_records_every_tick_and_reports(tmp_path):
     report_dir = tmp_path / "report"
     assert report_main([str(record), "--out", str(report_dir)]) == 0
     names = sorted(p.name for p in report_dir.iterdir())
-    assert names == ["errors.png", "horizon.png", "latency.png", "misses.png", "summary.txt"]
+    assert names == ["errors.png", "ess.png", "horizon.png", "latency.png", "misses.png", "summary.txt"]
+    assert np.all(tr["ess"][1:] >= 1.0) and np.all(tr["ess"][1:] <= 128)  # the solver's ESS, per command in use
     text = (report_dir / "summary.txt").read_text()
     assert "400 ticks" in text and "mode lockstep" in text and "goal 1 at 0.200 s" in text
     assert "deadline misses: 0 of 400 ticks" in text
+    assert "effective sample size (eq. 25): p5" in text
 
 
 def goals_file(tmp_path: Path) -> Path:
