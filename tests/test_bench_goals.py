@@ -1,0 +1,80 @@
+"""scripts/bench_goals.py: its goals meet their definition, its scoring counts what it says, and a tiny run writes
+its JSON (no timing asserted)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from robot_side.tracking import FrameKinematics
+from shared.self_collision import CollisionChecker
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_goals", ROOT / "scripts" / "bench_goals.py")
+bench_goals = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench_goals)
+
+
+def test_goals_are_reachable_collision_free_well_conditioned_and_clear_of_the_base(model):
+    """Each goal is the flange pose of its q, q inside the limits, exact distance > 0, m >= 0.05, off the base;
+    the same seed gives the same goals."""
+    goals = bench_goals.make_goals(model, 6, seed=3)
+    kin, checker = FrameKinematics(model), CollisionChecker(model)
+    for g in goals:
+        assert np.all(g.q >= model.limits.lower_rad) and np.all(g.q <= model.limits.upper_rad)
+        rot, pos, mani = kin.pose_and_manipulability(g.q)
+        np.testing.assert_allclose(pos, g.position, atol=1e-12)
+        np.testing.assert_allclose(rot, g.rotation, atol=1e-12)
+        assert mani >= 0.05 and checker.distance(g.q) > 0.0
+        assert math.hypot(pos[0], pos[1]) >= 0.2 and pos[2] >= 0.1
+    again = bench_goals.make_goals(model, 6, seed=3)
+    assert all(np.array_equal(a.q, b.q) for a, b in zip(goals, again, strict=True))
+    assert not np.array_equal(bench_goals.make_goals(model, 1, seed=4)[0].q, goals[0].q)
+
+
+def test_score_counts_band_entry_limits_and_contacts(model):
+    """A hand-made trace: goal 0 enters the band for good at tick 300 (after leaving it once), goal 1 never does
+    and has a joint 0.02 rad past its upper limit for 5 ticks and 7 contact ticks."""
+    n, dof = 1000, 7
+    pos_err = np.full(2 * n, 0.01)
+    ori_err = np.full(2 * n, 0.001)
+    pos_err[100:200] = 0.0005  # in the band, then out again
+    pos_err[300:n] = 0.0005  # in for good from tick 300
+    ori_err[1500:2 * n] = 0.001  # goal 1: orientation in, position never
+    q = np.tile(np.asarray(model.limits.lower_rad + model.limits.upper_rad) / 2, (2 * n, 1))
+    q[1200:1205, 3] = model.limits.upper_rad[3] + 0.02
+    contacts = np.zeros(2 * n)
+    contacts[1600:1607] = 2
+    trace = SimpleNamespace(q=q, pos_err=pos_err, ori_err=ori_err, contacts=contacts)
+    goals = [None, None]
+    r = bench_goals.score(trace, model, goals, hold_s=1.0, period_s=0.001)
+    assert r[0].reached and r[0].time_to_band_s == 0.3 and r[0].limit_ticks == 0 and r[0].contact_ticks == 0
+    assert not r[1].reached and r[1].time_to_band_s is None
+    assert r[1].limit_ticks == 5 and abs(r[1].max_joint_excess_rad - 0.02) < 1e-12 and r[1].contact_ticks == 7
+    s = bench_goals.summarise(r, np.array([1.0, 1.2, 3.0, 5.0]))
+    assert s["reached"] == 1 and s["fraction_reached"] == 0.5 and s["time_to_band_s"]["median"] == 0.3
+    assert s["joint_limit_violation_ticks"] == 5 and s["self_contact_ticks"] == 7
+    assert s["ess"]["below_1_5"] == 0.5
+
+
+def test_a_tiny_run_writes_its_json(tmp_path):
+    """Two goals held 0.05 s each through the closed loop: one result per goal, ESS per tick in [1, N]."""
+    out = tmp_path / "goals.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_goals.py"), "--goals", "2", "--hold",
+                           "0.05", "--seed", "5", "--quiet", "--json", str(out), "--set", "mppi.samples=16"],
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    data = json.loads(out.read_text())
+    assert data["summary"]["goals"] == 2 and len(data["goals"]) == 2 and data["seed"] == 5
+    assert data["config"]["mppi"]["samples"] == 16
+    assert 1.0 <= data["summary"]["ess"]["p5"] <= data["summary"]["ess"]["p50"] <= 16
+    assert "bench_goals: " in proc.stdout and "reached" in proc.stdout
