@@ -17,8 +17,9 @@ from some time on without leaving it), the median and p90 time to the band of th
 position and orientation errors, joint-limit violations (ticks with some joint beyond its FR3 limit), self-contact
 ticks (MuJoCo contacts between links that should not touch), and the effective sample size of eq. 25's weights.
 
-The loop is driven through one function, :func:`drive` (default: robot_side.closed_loop, the in-process
-Planner + ControlLaw + MuJoCo plant); a driver is any function with its signature, chosen by ``--driver``.
+The loop is driven through one function, :func:`drive`: by default the robot loop's own tick (control law,
+safety envelope, joint guard, torque-rate limit, watchdog) over an in-process link to the planner
+(harness.closed_loop); a driver is any function with drive_robot_loop's signature, chosen by ``--driver``.
 """
 
 from __future__ import annotations
@@ -85,25 +86,28 @@ def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: flo
     raise RuntimeError(f"only {len(goals)} of {count} goals found in {max_tries} draws")
 
 
-def drive_closed_loop(cfg, model, goal_at: Callable[[float], tuple[np.ndarray, np.ndarray]], duration_s: float,
-                      start_q, on_tick: Callable[[int], None] | None = None):
-    """The in-process closed loop (robot_side.closed_loop): returns its Trace (t_s, q, pos_err, ori_err,
-    contacts, ess per tick, ...)."""
-    from robot_side.closed_loop import run_closed_loop
+def drive_robot_loop(cfg, model, schedule, duration_s: float, start_q,
+                     on_tick: Callable[[int], None] | None = None):
+    """RobotLoop's tick over an in-process link (harness.closed_loop), the goals as a GoalSchedule: returns its
+    Trace (t_s, q, pos_err, ori_err, contacts, ess per tick, ...)."""
+    from harness.closed_loop import run_closed_loop
 
-    return run_closed_loop(cfg, model, goal_at, duration_s, start_q, device=cfg.server.device if
+    return run_closed_loop(cfg, model, schedule, duration_s, start_q, device=cfg.server.device if
                            cfg.server.device != "auto" else "cpu", on_tick=on_tick)
 
 
-DRIVERS: dict[str, Callable] = {"closed_loop": drive_closed_loop}
+DRIVERS: dict[str, Callable] = {"robot_loop": drive_robot_loop}
 
 
 def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, progress: bool = True):
     """Hold each goal ``hold_s`` in turn, in one run; returns the driver's trace."""
-    def goal_at(t: float):
-        g = goals[min(len(goals) - 1, int(t / hold_s))]
-        return g.position, g.rotation
+    from shared.goals import Goal as ScheduledGoal
+    from shared.goals import GoalSchedule
+    from shared.robot_model import _rot_to_quat_wxyz
 
+    schedule = GoalSchedule([ScheduledGoal(i * hold_s, tuple(float(v) for v in g.position),
+                                           tuple(float(v) for v in _rot_to_quat_wxyz(g.rotation)))
+                             for i, g in enumerate(goals)])
     ticks_per_goal = int(round(hold_s / cfg.robot.period_s))
     t0 = time.monotonic()
 
@@ -112,7 +116,7 @@ def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, pr
             print(f"  goal {(k + 1) // ticks_per_goal}/{len(goals)} done, {time.monotonic() - t0:.0f} s wall",
                   file=sys.stderr, flush=True)
 
-    return DRIVERS[driver](cfg, model, goal_at, hold_s * len(goals), start_q, on_tick=on_tick)
+    return DRIVERS[driver](cfg, model, schedule, hold_s * len(goals), start_q, on_tick=on_tick)
 
 
 def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float) -> list[GoalResult]:
@@ -170,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="configuration override, "
                    "e.g. --set cost.tracking.w_ori=50.0 (repeatable)")
     p.add_argument("--config", help="a TOML configuration file")
-    p.add_argument("--driver", default="closed_loop", choices=sorted(DRIVERS), help="which loop runs the goals")
+    p.add_argument("--driver", default="robot_loop", choices=sorted(DRIVERS), help="which loop runs the goals")
     p.add_argument("--min-manipulability", type=float, default=0.05)
     p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
                    "q must exceed this [m] (default 0: collision-free)")
