@@ -110,7 +110,8 @@ class Planner:
             self._net_per_sample = wp.zeros((self.samples, hidden), dtype=wp.float64)
             self._horizon_params = make_horizon_params(cfg)
             self._update_params = UpdateParams()
-            self._update_params.temperature = m.temperature
+            self._update_params.temperature = m.temperature if m.temperature_mode == "fixed" else \
+                m.temperature_relative
             self._update_params.relative = int(m.temperature_mode == "relative")
             self._update_params.exploration = m.exploration
             self._update_params.ddq_max = m.ddq_max

@@ -304,7 +304,7 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     lam = m.temperature  # mppi.temperature_mode = "fixed": the paper's lambda
     if m.temperature_mode == "relative":  # lambda = kappa * (mean of the finite S~ - min S~), 1 when that is 0
         gap = compensated[np.isfinite(compensated)] - compensated.min() if finite else np.zeros(0)
-        lam = m.temperature * gap.mean() if finite and gap.sum() > 0 else 1.0
+        lam = m.temperature_relative * gap.mean() if finite and gap.sum() > 0 else 1.0
     if finite:
         w = np.exp(-(compensated - compensated.min()) / lam)  # eq. 25
         w = w / w.sum()

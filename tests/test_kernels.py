@@ -38,8 +38,9 @@ CONFIGS = [
     ["cost.fine_stride=7", "mppi.steps=30", "mppi.coarse_steps=5", "cost.manipulability.w=50.0",
      "cost.limits.margin_rad=0.3"],
     ["cost.self_collision.enabled=false", "cost.manipulability.enabled=false", "cost.centering.enabled=false"],
-    ['mppi.temperature_mode="relative"', "mppi.temperature=0.05"],
-    ['mppi.temperature_mode="relative"', "mppi.temperature=2.0", "mppi.exploration=2.0"],
+    ['mppi.temperature_mode="fixed"'],  # the paper's lambda = 1
+    ['mppi.temperature_mode="relative"', "mppi.temperature_relative=0.05"],
+    ['mppi.temperature_mode="relative"', "mppi.temperature_relative=2.0", "mppi.exploration=2.0"],
 ]
 
 

@@ -67,7 +67,7 @@ EQ27 = [
 def test_eq27_by_hand(device):
     """Eq. 27 (NOTES.md's reading): dt2_max above and at eB1, the hand-computed parabola between, dt1 at and
     below eB2."""
-    cfg = load_config()
+    cfg = load_config(overrides=["horizon.dt2_max_s=0.25", "horizon.e_b1=0.6", "horizon.e_b2=0.0125"])
     e = np.array([v for v, _ in EQ27])
     expect = np.array([v for _, v in EQ27])
     got = run(dt2_probe, len(e), device, (e, wp.float64), (make_horizon_params(cfg), None))
@@ -97,7 +97,8 @@ EQ28 = [
 @pytest.mark.parametrize("device", DEVICES)
 def test_eq28_branches_by_hand(device):
     """Eq. 28's three branches and their bounds, with the L1 position error and the entry-wise rotation error."""
-    cfg = load_config()
+    cfg = load_config(overrides=["cost.tracking.w_pos=300.0", "cost.tracking.w_ori=10.0",
+                                 "cost.tracking.rho_goal=20.0", "cost.tracking.b1_m=0.01", "cost.tracking.b2_m=0.1"])
     offsets = np.array([o for o, _, _ in EQ28])
     rots = np.array([rot_z(a) for _, a, _ in EQ28])
     expect = np.array([v for _, _, v in EQ28])
@@ -123,7 +124,8 @@ EQ32 = [
 @pytest.mark.parametrize("device", DEVICES)
 def test_eq32_direction_by_hand(device):
     """Eq. 32 charges rho_v only for the velocity that pushes further beyond the limit, on both sides."""
-    cfg = load_config()
+    cfg = load_config(overrides=["cost.limits.rho_lim=1000.0", "cost.limits.rho_v=100.0",
+                                 "cost.limits.margin_rad=0.05"])
     theta = np.array([t for t, _, _ in EQ32])
     dtheta = np.array([v for _, v, _ in EQ32])
     expect = np.array([c for _, _, c in EQ32])
