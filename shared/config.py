@@ -140,10 +140,11 @@ class MPPIConfig:
     # in log(t_K). The paper gives no value; equal vectors give a constant sigma.
     sigma: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 4.0, 4.0, 4.0)
     sigma_long: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.4)
-    # lambda of eq. 25: "fixed" = temperature (the paper: lambda = 1); "relative" (default) = temperature_relative
-    # times each solve's spread of the costs, mean(S~ of the finite samples) - min S~, so that eq. 25 averages a
-    # few dozen samples whatever the cost scale (with lambda = 1 u* is the best sample: ESS 1.00; BENCHMARKS.md)
-    temperature_mode: str = "relative"
+    # lambda of eq. 25: "fixed" (default) = temperature (the paper: lambda = 1; u* is then nearly always the best
+    # sample, ESS 1.00); "relative" = temperature_relative times each solve's spread of the costs, mean(S~ of the
+    # finite samples) - min S~, so that eq. 25 averages a few dozen samples whatever the cost scale. Relative is
+    # not the default: with it the constraint scenarios local_minimum and joint_limit_yaw fail (BENCHMARKS.md)
+    temperature_mode: str = "fixed"
     temperature: float = 1.0
     temperature_relative: float = 0.3  # kappa [-]
     exploration: float = 1.0  # v of eq. 24 (Upsilon = sqrt(v) I); 1 makes the du^T R du term vanish
@@ -214,9 +215,9 @@ class HorizonConfig:
     """Dynamic time horizon (section III-C, eq. 26-27; NOTES.md gives the corrected eq. 27)."""
 
     mode: str = "dynamic"  # "dynamic" (eq. 27) or "fixed" (dt2 = fixed_dt2_s, as in Fig. 11/12's Case 1)
-    # max(dt_k2) [s] (section IV-B: 1 ms ... 250 ms; 0.25 there). 0.1 (horizon at most 1.05 s): the arm closes the
-    # distance at about the horizon's pace, and 0.25 made random goals take a median 4.1-4.5 s (BENCHMARKS.md)
-    dt2_max_s: float = 0.1
+    # max(dt_k2) [s] (section IV-B: 1 ms ... 250 ms). 0.1 (horizon at most 1.05 s) made random goals faster (the arm
+    # closes the distance at about the horizon's pace) but leaves Fig. 12's local minimum unescaped (BENCHMARKS.md)
+    dt2_max_s: float = 0.25
     fixed_dt2_s: float = 0.02  # dt2 in "fixed" mode [s]
     e_b1: float = 0.6  # eB1 of eq. 27
     e_b2: float = 0.0125  # eB2 of eq. 27
@@ -243,7 +244,7 @@ class TrackingCost:
     # the last (eq. 42), no orientation term (eq. 41's u^T R u is mppi.control_cost through eq. 24)
     form: str = "eq28"
     w_pos: float = 300.0  # weight of e_pos (L1 position error [m])
-    w_ori: float = 50.0  # weight of e_ori (sum of |R_goal - R| entries); 10 left orientation to the end (issue 12)
+    w_ori: float = 10.0  # weight of e_ori (sum of |R_goal - R| entries); 50: BENCHMARKS.md, random goals
     rho_goal: float = 20.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
     b1_m: float = 0.01  # inner bound on e_pos [m]
     b2_m: float = 0.1  # outer bound on e_pos [m]

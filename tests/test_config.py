@@ -12,13 +12,13 @@ from shared.errors import ConfigError
 
 def test_defaults_follow_the_paper():
     """N = 128, K = 64 = 54 + 10, dt1 = 1 ms, dt2 in the paper's 1-250 ms range, eB1 = 0.6, eB2 = 0.0125,
-    gamma = 0.99; lambda = 1 is one setting away (temperature_mode = "fixed"; the default is relative, issue 12)."""
+    gamma = 0.99, lambda = 1 (fixed)."""
     cfg = load_config()
     assert (cfg.mppi.samples, cfg.mppi.steps, cfg.mppi.fine_steps, cfg.mppi.coarse_steps) == (128, 64, 54, 10)
-    assert cfg.mppi.dt1_s == 0.001 and 0.001 <= cfg.horizon.dt2_max_s <= 0.25
+    assert cfg.mppi.dt1_s == 0.001 and cfg.horizon.dt2_max_s == 0.25
     assert (cfg.horizon.e_b1, cfg.horizon.e_b2) == (0.6, 0.0125)
     assert cfg.mppi.discount == 0.99 and cfg.mppi.temperature == 1.0
-    assert load_config(overrides=['mppi.temperature_mode="fixed"']).mppi.temperature_mode == "fixed"
+    assert cfg.mppi.temperature_mode == "fixed"
 
 
 def test_file_then_overrides_then_flags(tmp_path):
