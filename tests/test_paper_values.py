@@ -58,6 +58,7 @@ EQ27 = [
     (0.6 - 0.5 * 0.5875, 0.25 - 0.249 * 0.25),  # half way: 0.18775
     (0.6 - 0.9 * 0.5875, 0.25 - 0.249 * 0.81),  # nine tenths: 0.04831
     (0.0125, 0.001),  # at eB2: dt1 (continuous)
+    (0.01, 0.001),  # just below eB2: dt1 (the parabola continued would give -0.0011)
     (0.001, 0.001),  # below eB2: dt1
     (0.0, 0.001),
 ]
