@@ -133,6 +133,7 @@ class Trace(NamedTuple):
     manipulability: np.ndarray  # (T,) sqrt(det(J J^T)) (eq. 35's measure)
     finite: np.ndarray  # (T,) bool: some sample had a finite cost
     braking: np.ndarray  # (T,) bool: the loop braked (watchdog) on this tick
+    ess: np.ndarray  # (T,) effective sample size of eq. 25's weights of the command in use (NaN: none yet)
     summary: dict  # RobotLoop's summary, with "solver" (the link's)
 
 
@@ -148,7 +149,7 @@ def trace_of(run: InProcessRun) -> Trace:
     return Trace(t_s=tr["t_s"], q=tr["q"], dq=tr["dq"], ddq=tr["ddq_ref"], tau=tr["tau"], pos=tr["pos"],
                  goal_pos=run.goal_pos, pos_err=tr["pos_err"], ori_err=tr["ori_err"], dt2_s=tr["dt2_s"],
                  contacts=tr["contacts"], manipulability=tr["manipulability"], finite=finite,
-                 braking=tr["braking"].astype(bool), summary=run.summary, **per_tick)
+                 braking=tr["braking"].astype(bool), ess=tr["ess"], summary=run.summary, **per_tick)
 
 
 def run_closed_loop(cfg: Config, model, goal_at: GoalSchedule | GoalFn, duration_s: float, start_q=None,

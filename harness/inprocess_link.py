@@ -26,7 +26,7 @@ from robot_side.link import Collected
 from shared.config import Config
 from shared.geometry import rotation_from_quat_wxyz
 from shared.protocol import CommandMsg, RejectCounter, StateMsg, Status, new_run_id
-from shared.stats import LatencyStats
+from shared.stats import EffectiveSampleStats, LatencyStats
 from solver_side.planner import Planner, PlanResult
 
 
@@ -50,6 +50,7 @@ class InProcessLink:
         self.received = 0
         self.solver_run = new_run_id()
         self.solve_us = LatencyStats()
+        self.ess = EffectiveSampleStats()  # eq. 25's effective sample size per solve
         self.solves: list[Solve] = []
         self.over_budget = 0
         self.warm_start_resets = 0
@@ -87,6 +88,7 @@ class InProcessLink:
         result = self.planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat))
         solve_us = (time.perf_counter_ns() - t0) / 1e3
         self.solve_us.record_us(solve_us)
+        self.ess.record(result.ess)
         if solve_us > self.cfg.server.budget_us:
             self.over_budget += 1
             status |= Status.OVER_BUDGET
@@ -95,7 +97,8 @@ class InProcessLink:
         self.solves.append(Solve(state.seq, solve_us, result._replace(ddq=result.ddq.copy())))
         self._queue.append(CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
                                       solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s,
-                                      status=int(status), run=state.run, solver_run=self.solver_run))
+                                      status=int(status), run=state.run, solver_run=self.solver_run,
+                                      ess=result.ess))
         if self.on_solve is not None:
             self.on_solve(state.seq)
         return True
@@ -119,6 +122,7 @@ class InProcessLink:
         """The solver part of a run's summary, with the keys the socket solver reports where they apply."""
         return {"device": self.planner.device, "endpoint": "in-process", "samples": self.planner.samples,
                 "steps": self.planner.steps, "solves": len(self.solves), "solve_us": self.solve_us.summary(),
+                "ess": self.ess.summary(),
                 "over_budget": self.over_budget, "budget_us": self.cfg.server.budget_us, "stale_dropped": 0,
                 "rejected": 0, "rejected_by_reason": {}, "send_failed": 0,
                 "warm_start_resets": self.warm_start_resets, "solver_run": self.solver_run,

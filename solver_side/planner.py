@@ -26,8 +26,8 @@ from shared.errors import ConfigError
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
 from solver_side.kernels import kernel_set
-from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_FINITE, RESULT_HORIZON, RESULT_MIN_COST,
-                                        result_size, state_size)
+from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
+                                        RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.self_collision import MAX_DOF
 
 
@@ -40,6 +40,8 @@ class PlanResult(NamedTuple):
     horizon_s: float  # t_K, the predicted time span [s]
     min_cost: float  # min_n S~_n
     finite: bool  # some sample had a finite cost
+    ess: float = 0.0  # effective sample size (sum w)^2 / sum w^2 of eq. 25's weights, in [1, N] (0: none finite)
+    temperature: float = 0.0  # the lambda eq. 25 used (mppi.temperature_mode)
 
 
 def resolve_device(name: str) -> str:
@@ -116,7 +118,9 @@ class Planner:
             self._net_per_sample = wp.zeros((self.samples, hidden), dtype=scalar)
             self._horizon_params = ks.horizon.make_horizon_params(cfg)
             self._update_params = ks.update.UpdateParams()
-            self._update_params.temperature = m.temperature
+            self._update_params.temperature = m.temperature if m.temperature_mode == "fixed" else \
+                m.temperature_relative
+            self._update_params.relative = int(m.temperature_mode == "relative")
             self._update_params.exploration = m.exploration
             self._update_params.ddq_max = m.ddq_max
             self._update_params.in_place = int(m.method != "conventional")
@@ -270,6 +274,8 @@ class Planner:
             horizon_s=float(r[d + RESULT_HORIZON]),
             min_cost=float(r[d + RESULT_MIN_COST]),
             finite=bool(r[d + RESULT_FINITE] > 0.5),
+            ess=float(r[d + RESULT_ESS]),
+            temperature=float(r[d + RESULT_LAMBDA]),
         )
 
     def solve(self, q, dq, goal_pos, goal_rot) -> PlanResult:

@@ -2,7 +2,8 @@
 
 It exists to check the kernels (tests compare both on fresh random inputs) and to read the method in one place.
 It takes the sampled offsets ``du`` as an input, so that kernel and reference see the same samples.
-Equation numbers are the paper's (Kim, Im et al., IEEE T-RO 2025); the readings of garbled or open equations are docs/paper_readings.md.
+Equation numbers are the paper's (Kim, Im et al., IEEE T-RO 2025); the readings of garbled or open equations are
+in docs/paper_readings.md.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ class ReferenceResult(NamedTuple):
     dt2_s: float  # eq. 27
     horizon_s: float  # t_K, the predicted time span
     finite: bool  # False when no sample had a finite cost (u is then the warm start unchanged)
+    ess: float = 0.0  # effective sample size (sum w)^2 / sum w^2 of eq. 25's weights (0 when none is finite)
+    temperature: float = 0.0  # the lambda eq. 25 used
 
 
 def joint_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -94,7 +97,8 @@ def dynamic_dt2(e_cur: float, cfg: Config) -> float:
 
 
 def step_times(dt2: float, cfg: Config) -> np.ndarray:
-    """Elapsed prediction time t_k, k = 1..K: K1 steps of dt1, then K - K1 steps of dt2 (docs/paper_readings.md, eq. 16)."""
+    """Elapsed prediction time t_k, k = 1..K: K1 steps of dt1, then K - K1 steps of dt2 (eq. 16; see
+    docs/paper_readings.md)."""
     m = cfg.mppi
     steps = np.where(np.arange(m.steps) < m.fine_steps, m.dt1_s, dt2)
     return np.cumsum(steps)
@@ -214,7 +218,8 @@ def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config) -> np.ndarray:
 
 
 def limit_costs(theta: np.ndarray, dtheta: np.ndarray, chain: KinematicChain, cfg: Config):
-    """Eq. 32 (direction-aware, docs/paper_readings.md, limits taken margin_rad inside) and eq. 33, each summed over joints."""
+    """Eq. 32 (direction-aware, docs/paper_readings.md; limits taken margin_rad inside) and eq. 33, each summed
+    over joints."""
     c = cfg.cost.limits
     shape = theta.shape[:-1]
     if not c.enabled:
@@ -298,23 +303,28 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     compensated = costs + comp  # eq. 24
     compensated = np.where(np.isfinite(compensated), compensated, np.inf)  # NaN never wins
 
-    u_new, w, finite = update(compensated, u, du, cfg)
-    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite)
+    u_new, w, finite, lam = update(compensated, u, du, cfg)
+    ess = float(1.0 / (w @ w)) if finite else 0.0  # effective sample size of eq. 25's weights
+    return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite, ess, lam)
 
 
 def update(compensated: np.ndarray, u: np.ndarray, du: np.ndarray, cfg: Config
-           ) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Eq. 25 from the compensated costs S~ (N,): (u* clamped to +-ddq_max, normalised weights, finite). With no
-    finite S~, u* = u and the weights are 0."""
+           ) -> tuple[np.ndarray, np.ndarray, bool, float]:
+    """Eq. 25 from the compensated costs S~ (N,): (u* clamped to +-ddq_max, normalised weights, finite, the lambda
+    used). With no finite S~, u* = u and the weights are 0."""
     m = cfg.mppi
     compensated = np.where(np.isfinite(compensated), compensated, np.inf)
     finite = bool(np.isfinite(compensated).any())
+    lam = m.temperature  # mppi.temperature_mode = "fixed": the paper's lambda
+    if m.temperature_mode == "relative":  # lambda = kappa * (mean of the finite S~ - min S~), 1 when that is 0
+        gap = compensated[np.isfinite(compensated)] - compensated.min() if finite else np.zeros(0)
+        lam = m.temperature_relative * gap.mean() if finite and gap.sum() > 0 else 1.0
     if finite:
-        w = np.exp(-(compensated - compensated.min()) / m.temperature)  # eq. 25
+        w = np.exp(-(compensated - compensated.min()) / lam)  # eq. 25
         w = w / w.sum()
         u_new = np.clip(u + w @ du, -m.ddq_max, m.ddq_max)
     else:
         w = np.zeros(du.shape[0])
         u_new = u.copy()
-    return u_new, w, finite
+    return u_new, w, finite, lam
 

@@ -48,7 +48,7 @@ from shared.geometry import rotation_from_quat_wxyz
 from shared.handshake import count_handshake_failures, handshake_monitor
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
                              load_public_key, load_secret_key, new_run_id)
-from shared.stats import LatencyStats
+from shared.stats import EffectiveSampleStats, LatencyStats
 from solver_side.planner import Planner
 
 log = logging.getLogger(__name__)
@@ -96,6 +96,7 @@ class SolverServer:
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self.rejects = RejectCounter("solver")
         self.solve_us = LatencyStats()
+        self.ess = EffectiveSampleStats()  # eq. 25's effective sample size per solve
         self.solves = 0
         self.stale_dropped = 0
         self.over_budget = 0
@@ -377,6 +378,7 @@ class SolverServer:
         solve_us = (time.perf_counter_ns() - t0) / 1e3
         self.solves += 1
         self.solve_us.record_us(solve_us)
+        self.ess.record(result.ess)
         if solve_us > self.cfg.server.budget_us:
             self.over_budget += 1
             status |= Status.OVER_BUDGET
@@ -384,7 +386,7 @@ class SolverServer:
             status |= Status.NO_FINITE_SAMPLE
         cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
                          solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status),
-                         run=state.run, solver_run=self.solver_run)
+                         run=state.run, solver_run=self.solver_run, ess=result.ess)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
         self._reply(identity, encode_command(cmd), state.seq)
@@ -394,6 +396,7 @@ class SolverServer:
         """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only)."""
         line = {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
                 "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
+                "ess": result.ess, "temperature": result.temperature,
                 "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
         self._dump.write(json.dumps(line) + "\n")
 
@@ -411,6 +414,7 @@ class SolverServer:
             "steps": self.planner.steps,
             "solves": self.solves,
             "solve_us": self.solve_us.summary(),
+            "ess": self.ess.summary(),
             "over_budget": self.over_budget,
             "budget_us": self.cfg.server.budget_us,
             "stale_dropped": self.stale_dropped,

@@ -19,7 +19,7 @@ from shared.geometry import rotation_from_quat_wxyz
 from shared.robot_model import READY_Q
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, warp_devices
+from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices
 
 DEVICES = warp_devices()
 
@@ -45,6 +45,9 @@ CONFIGS = [
     ["cost.fine_stride=7", "mppi.steps=30", "mppi.coarse_steps=5", "cost.manipulability.w=50.0",
      "cost.limits.margin_rad=0.3"],
     ["cost.self_collision.enabled=false", "cost.manipulability.enabled=false", "cost.centering.enabled=false"],
+    ['mppi.temperature_mode="fixed"'],  # the paper's lambda = 1
+    ['mppi.temperature_mode="relative"', "mppi.temperature_relative=0.05"],
+    ['mppi.temperature_mode="relative"', "mppi.temperature_relative=2.0", "mppi.exploration=2.0"],
 ]
 
 
@@ -108,14 +111,16 @@ def check_solve(planner, cfg, result, expect, u, du):
     the step times on the kernel's own e_cur and dt2."""
     costs, compensated, terms, weights = planner.last_costs()
     if planner.precision == "float64":
-        np.testing.assert_allclose(costs, expect.costs, rtol=1e-4)
-        np.testing.assert_allclose(compensated, expect.compensated, rtol=1e-4)
-        np.testing.assert_allclose(terms, expect.term_costs, rtol=1e-4, atol=1e-9)
-        np.testing.assert_allclose(weights, expect.weights, atol=1e-6)
-        np.testing.assert_allclose(planner.last_u_star(), expect.u, atol=1e-4)
+        np.testing.assert_allclose(costs, expect.costs, rtol=COST_RTOL)
+        np.testing.assert_allclose(compensated, expect.compensated, rtol=COST_RTOL)
+        np.testing.assert_allclose(terms, expect.term_costs, rtol=COST_RTOL, atol=TERM_ATOL)
+        np.testing.assert_allclose(weights, expect.weights, atol=WEIGHT_ATOL)
+        np.testing.assert_allclose(planner.last_u_star(), expect.u, atol=U_ATOL)
         assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9, abs=1e-12)
         assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
         assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
+        assert result.ess == pytest.approx(expect.ess, rel=1e-9)
+        assert result.temperature == pytest.approx(expect.temperature, rel=1e-9)
     else:
         assert planner._costs.dtype == wp.float32 and planner._terms.dtype == wp.float32
         mani = ref.TERM_NAMES.index("manipulability")
@@ -130,7 +135,7 @@ def check_solve(planner, cfg, result, expect, u, du):
         np.testing.assert_allclose(compensated[finite] - costs[finite],  # eq. 24's control terms
                                    (expect.compensated - expect.costs)[finite], rtol=1e-5,
                                    atol=1e-6 * np.abs(expect.costs[finite]).max())
-        u_own, w_own, _ = ref.update(compensated, u, du, cfg)
+        u_own, w_own, _, _ = ref.update(compensated, u, du, cfg)
         np.testing.assert_allclose(weights, w_own, atol=F32_WEIGHTS_ATOL)
         np.testing.assert_allclose(planner.last_u_star(), u_own, atol=F32_U_ATOL)
         assert result.e_cur == pytest.approx(expect.e_cur, rel=2e-6, abs=1e-6)  # FK and eq. 26
@@ -139,6 +144,8 @@ def check_solve(planner, cfg, result, expect, u, du):
         assert result.dt2_s == pytest.approx(ref.dynamic_dt2(result.e_cur, cfg), rel=1e-5, abs=2e-7)
         assert result.horizon_s == pytest.approx(ref.step_times(result.dt2_s, cfg)[-1], rel=2e-5, abs=2e-6)
     assert result.finite == expect.finite
+    if result.finite:
+        assert 1.0 - 1e-6 <= result.ess <= cfg.mppi.samples * (1 + 1e-6)
 
 
 @pytest.mark.parametrize("device", DEVICES)

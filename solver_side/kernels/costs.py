@@ -153,8 +153,8 @@ def damping_cost(abs_dq_sum: scalar, e_cur: scalar, p: CostParams) -> scalar:
 @wp.func
 def limit_position_cost(theta: scalar, dtheta: scalar, lower: scalar, upper: scalar,
                         p: CostParams) -> scalar:
-    """Eq. 32 for one joint, direction-aware (docs/paper_readings.md): rho_lim + rho_v * (velocity pushing further out), with
-    the limits taken ``limit_margin`` inside."""
+    """Eq. 32 for one joint, direction-aware (docs/paper_readings.md): rho_lim + rho_v * (velocity pushing further
+    out), with the limits taken ``limit_margin`` inside."""
     if p.limits_on == 0:
         return ZERO
     if theta >= upper - p.limit_margin:
