@@ -3,7 +3,8 @@
 #   bash scripts/gpu_measure.sh PHASE OUTDIR [extra --set overrides for the solver benchmarks]
 # PHASE: env (device, driver, versions), tests (pytest -k cuda), solver (bench_solver on CUDA: every method, Table I
 # stages, N x K sweep), ncu (Nsight Compute on plain launches of ours), loop (realtime loopback 60 s on CUDA),
-# record (--record's effect on the realtime loop's deadlines), or several separated by commas.
+# record (--record's effect on the realtime loop's deadlines), goals (scripts/bench_goals.py, seeds 0-2, both
+# precisions, in parallel; GOALS_M goals each, default 50), or several separated by commas.
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
 mkdir -p "$out"
@@ -33,6 +34,15 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
     record)
       timeout 200 $py scripts/bench_recording.py --loopback 60 --device cuda --json "$out/record.json" 2>&1 \
         | tee "$out/record.txt" | tail -40 ;;
+    goals)  # random reachable 6-D goals, lockstep, solver on CUDA, seeds 0-2 in both precisions, all at once
+      pids=()
+      for prec in float32 float64; do for seed in 0 1 2; do
+        timeout ${GOALS_TIMEOUT:-280} $py scripts/bench_goals.py --goals ${GOALS_M:-50} --hold 5 --seed $seed \
+          --set 'server.device="cuda:0"' --set "mppi.precision=\"$prec\"" --json "$out/goals_${prec}_$seed.json" \
+          > "$out/goals_${prec}_$seed.txt" 2>&1 & pids+=($!)
+      done; done
+      for p in "${pids[@]}"; do wait $p; done
+      tail -n 12 "$out"/goals_*.txt ;;
     *) echo "unknown phase $phase" >&2; exit 2 ;;
   esac
 done
