@@ -165,8 +165,9 @@ def main(argv: list[str] | None = None) -> int:
     goal_server = None
     if cfg.robot.goal_endpoint:  # a bad endpoint or key fails here, before anything moves
         from robot_side.goal_server import GoalServer
+        from robot_side.safety import reach_bound
 
-        goal_server = GoalServer.from_config(cfg.robot, schedule)
+        goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model))
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve)

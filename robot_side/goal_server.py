@@ -37,8 +37,13 @@ class GoalServer:
     """ROUTER socket bound to ``endpoint``; applies accepted goals to ``schedule`` (see RobotLoop)."""
 
     def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
-                 curve: tuple[str, str] | None = None, requests_per_tick: int = 2) -> None:
-        """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None."""
+                 curve: tuple[str, str] | None = None, requests_per_tick: int = 2,
+                 reach: tuple[np.ndarray, float] | None = None) -> None:
+        """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None.
+        ``reach``: (shoulder position [m], reach bound [m]) of robot_side.safety.reach_bound: a goal farther from the
+        shoulder is accepted (the arm stretches towards it) but flagged in its reply and counted."""
+        self.reach = reach
+        self.beyond_reach = 0  # live goals accepted beyond the arm's reach bound
         self._own_ctx = context is None and curve is not None  # a ZAP handler of its own: its own context
         self._ctx = zmq.Context() if self._own_ctx else (context or zmq.Context.instance())
         self.auth = None
@@ -73,11 +78,12 @@ class GoalServer:
         self._polls = 0
 
     @classmethod
-    def from_config(cls, rc, schedule: GoalSchedule, context: zmq.Context | None = None) -> "GoalServer":
+    def from_config(cls, rc, schedule: GoalSchedule, context: zmq.Context | None = None,
+                    reach: tuple[np.ndarray, float] | None = None) -> "GoalServer":
         """From the ``[robot]`` settings: goal_endpoint, goal_curve_*, goal_requests_per_tick."""
         curve = (rc.goal_curve_secret_key, rc.goal_curve_authorized_keys) if rc.goal_curve_secret_key else None
         return cls(rc.goal_endpoint, schedule, context=context, curve=curve,
-                   requests_per_tick=rc.goal_requests_per_tick)
+                   requests_per_tick=rc.goal_requests_per_tick, reach=reach)
 
     def _setup_curve(self, secret_path: str, directory: str) -> None:
         from zmq.auth.thread import ThreadAuthenticator
@@ -139,6 +145,12 @@ class GoalServer:
             self.accepted[kind] += 1
             if kind != "query":
                 goal = Goal(t_s, position, quat)
+                if self.reach is not None and np.linalg.norm(np.asarray(goal.position) - self.reach[0]) > self.reach[1]:
+                    reason = f"beyond_reach: accepted, but farther than {self.reach[1]:.3f} m from the shoulder"
+                    self.beyond_reach += 1
+                    if self.beyond_reach <= 5 or self.beyond_reach % 1000 == 0:
+                        log.warning("live goal at %s is beyond the arm's reach (#%d)", list(goal.position),
+                                    self.beyond_reach)
                 if kind == "track" and self.live_index is not None and self.live_index == current:
                     self.schedule.move(current, goal)
                 else:
@@ -172,7 +184,7 @@ class GoalServer:
         return {"endpoint": self.endpoint, "curve": self.curve, "accepted": dict(self.accepted),
                 "rejected": sum(self.rejected.values()), "rejected_by_reason": dict(self.rejected),
                 "requests_per_tick": self.requests_per_tick, "deferred_ticks": self.deferred_ticks,
-                "live_goals_total": s.live_count, "last_goals": last,
+                "live_goals_total": s.live_count, "last_goals": last, "beyond_reach": self.beyond_reach,
                 "curve_refused": sum(self.curve_refused.values()), "curve_refused_by_kind": dict(self.curve_refused)}
 
     def close(self) -> None:

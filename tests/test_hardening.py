@@ -309,6 +309,33 @@ def test_goal_requests_per_tick_are_bounded_and_the_size_cap_is_answered(tmp_pat
         ctx.term()
 
 
+def test_live_goal_beyond_reach_is_accepted_flagged_and_counted(tmp_path, model):
+    """A live goal past the arm's reach bound (robot_side.safety.reach_bound) is taken, and its reply and the
+    summary say it cannot be reached; one within reach is not flagged."""
+    from robot_side.safety import reach_bound
+
+    srv = _goal_server(tmp_path, context=zmq.Context(), reach=reach_bound(model))
+    dealer = srv._ctx.socket(zmq.DEALER)
+    dealer.setsockopt(zmq.LINGER, 0)
+    dealer.connect(srv.endpoint)
+    try:
+        replies, current = [], 0
+        for k, position in enumerate(([0.4, 0.0, 0.4], [1.5, 0.0, 0.5])):  # 1.5 m out: within the 2 m cap
+            dealer.send_multipart([b"", encode_request("goal", position, [0, 1, 0, 0])])
+            end = time.monotonic() + 5
+            while not dealer.poll(10) and time.monotonic() < end:
+                current = srv.poll(k, k * 1e-3, current, _pose)
+            replies.append(decode_reply(dealer.recv_multipart()[-1]))
+        assert replies[0]["ok"] and replies[0]["reason"] is None
+        assert replies[1]["ok"] and replies[1]["reason"].startswith("beyond_reach")
+        assert replies[1]["goal_id"] == current == 2 and srv.summary()["beyond_reach"] == 1
+    finally:
+        dealer.close()
+        ctx = srv._ctx
+        srv.close()
+        ctx.term()
+
+
 @pytest.mark.skipif(not HAS_CURVE, reason="this libzmq has no CURVE")
 def test_goal_endpoint_curve_serves_only_its_listed_clients_and_counts_refusals(tmp_path):
     for name in ("goals", "operator", "stranger"):
