@@ -145,10 +145,15 @@ class SafetyEnvelope:
         realised-velocity guard). Gravity included; :meth:`torque` applies the torque limits after it."""
         accel = law.accel(q, dq, self.reference(q, dq, ddq))
         lo, hi = self.bounds(q, dq)
-        bounded = np.minimum(np.maximum(accel, lo), hi)
-        if np.any(np.abs(bounded - accel) > 1e-9 * (1.0 + np.abs(accel))):  # beyond rounding of the law's sums
+        # Only a joint beyond its bound by more than the rounding of the law's sums is bounded: with kv = 1/dt the
+        # law returns the (already guarded) reference to within ~1e-13, and clipping that rounding would change
+        # the trajectory, to no safety effect, on every tick where the joint guard acts.
+        tol = 1e-9 * (1.0 + np.abs(accel))
+        over = (accel > hi + tol) | (accel < lo - tol)
+        if np.any(over):
+            accel = np.where(over, np.minimum(np.maximum(accel, lo), hi), accel)  # hi wins where the bounds cross
             self.counters.velocity_guard_ticks += 1
-        return self.dynamics.inverse_dynamics(q, dq, bounded)
+        return self.dynamics.inverse_dynamics(q, dq, accel)
 
     def torque(self, q: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, bool]:
         """(torque to apply, finite). Rate limit on tau_d = tau - g(q), then the tau_max clamp on the total."""
