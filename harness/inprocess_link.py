@@ -24,10 +24,10 @@ from typing import Callable, NamedTuple
 
 from robot_side.link import Collected
 from shared.config import Config
-from shared.geometry import rotation_from_quat_wxyz
 from shared.protocol import CommandMsg, RejectCounter, StateMsg, Status, new_run_id
 from shared.stats import EffectiveSampleStats, LatencyStats
 from solver_side.planner import Planner, PlanResult
+from solver_side.server import answer
 
 
 class Solve(NamedTuple):
@@ -83,22 +83,13 @@ class InProcessLink:
             self.send_failed += 1
             return False
         t_recv = time.monotonic_ns()
-        status = self._status(state)
-        t0 = time.perf_counter_ns()
-        result = self.planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat))
-        solve_us = (time.perf_counter_ns() - t0) / 1e3
+        cmd, result, solve_us = answer(self.planner, state, t_recv, self._status(state), self.cfg.server.budget_us,
+                                       self.solver_run)
         self.solve_us.record_us(solve_us)
         self.ess.record(result.ess)
-        if solve_us > self.cfg.server.budget_us:
-            self.over_budget += 1
-            status |= Status.OVER_BUDGET
-        if not result.finite:
-            status |= Status.NO_FINITE_SAMPLE
+        self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
         self.solves.append(Solve(state.seq, solve_us, result._replace(ddq=result.ddq.copy())))
-        self._queue.append(CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
-                                      solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s,
-                                      status=int(status), run=state.run, solver_run=self.solver_run,
-                                      ess=result.ess))
+        self._queue.append(cmd)
         if self.on_solve is not None:
             self.on_solve(state.seq)
         return True

@@ -58,6 +58,24 @@ log = logging.getLogger(__name__)
 # flood from another client still stops reading at the budget (ZeroMQ alternates between the two queues).
 CATCH_UP_READS = 4096
 MAX_CLIENTS = 64  # session table size: past it the client heard least recently (never the live one) is forgotten
+def answer(planner: Planner, state: StateMsg, t_recv_ns: int, status: int, budget_us: float,
+           solver_run: int) -> tuple[CommandMsg, object, float]:
+    """Solve one state and form its command: (command, the PlanResult, solve time [us]). The status flags gain
+    OVER_BUDGET past ``budget_us`` and NO_FINITE_SAMPLE when no sample had a finite cost. The one solve step of the
+    server and of harness's in-process link."""
+    t0 = time.perf_counter_ns()
+    result = planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat))
+    solve_us = (time.perf_counter_ns() - t0) / 1e3
+    if solve_us > budget_us:
+        status |= Status.OVER_BUDGET
+    if not result.finite:
+        status |= Status.NO_FINITE_SAMPLE
+    cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv_ns, t_send_ns=time.monotonic_ns(),
+                     solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status),
+                     run=state.run, solver_run=solver_run, ess=result.ess)
+    return cmd, result, solve_us
+
+
 @dataclass
 class Session:
     """One client's session: its current robot run and what was served of it."""
@@ -373,20 +391,12 @@ class SolverServer:
         sess, state, t_recv = got
         identity = sess.identity
         status = self._warm_start(sess, state)
-        t0 = time.perf_counter_ns()
-        result = self.planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat))
-        solve_us = (time.perf_counter_ns() - t0) / 1e3
+        cmd, result, solve_us = answer(self.planner, state, t_recv, status, self.cfg.server.budget_us,
+                                       self.solver_run)
         self.solves += 1
         self.solve_us.record_us(solve_us)
         self.ess.record(result.ess)
-        if solve_us > self.cfg.server.budget_us:
-            self.over_budget += 1
-            status |= Status.OVER_BUDGET
-        if not result.finite:
-            status |= Status.NO_FINITE_SAMPLE
-        cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
-                         solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status),
-                         run=state.run, solver_run=self.solver_run, ess=result.ess)
+        self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
         self._reply(identity, encode_command(cmd), state.seq)
