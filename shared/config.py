@@ -154,6 +154,13 @@ class MPPIConfig:
     discount: float = 0.99  # gamma of the per-step discount gamma^k (section IV-B)
     ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, docs/fr3.md)
     seed: int = 0  # random seed of the sampler
+    # Informed samples (solver_side/kernels/informed.py; not in the paper): "on" overwrites rollout 1 with a braking
+    # acceleration (-dq / t_K) and rollouts 2.. with a damped-least-squares landing on the goal at each fraction of
+    # the horizon t_K in informed_fractions; eq. 25 weighs them by their predicted cost like any sample.
+    # single_instance only. "off" (default) keeps the paper's purely random samples.
+    informed: str = "off"
+    informed_fractions: tuple[float, ...] = (0.5, 1.0, 2.0)
+    informed_damping: float = 0.05  # mu of J^T (J J^T + mu^2 I)^-1 [-]
     # The warm start u*_prev is reset to zero when the state's seq jumps by more than this many ticks (the solver
     # missed that much of the motion), or on a new robot session. Counted in ticks, not seconds, so that a
     # lockstep run stays deterministic however slow the machine.
@@ -202,6 +209,17 @@ class MPPIConfig:
         _check_number(s, "discount", self.discount, 0.0, 1.0, lo_open=True)
         _check_number(s, "ddq_max", self.ddq_max, 0.0, lo_open=True)
         _check_number(s, "seed", self.seed, 0, 2**31 - 1, integer=True)
+        _check_choice(s, "informed", self.informed, ("off", "on"))
+        object.__setattr__(self, "informed_fractions", _check_vector(s, "informed_fractions",
+                                                                     self.informed_fractions, None, lo=0.0,
+                                                                     lo_open=True))
+        _check_number(s, "informed_damping", self.informed_damping, 0.0, lo_open=True)
+        if self.informed == "on" and self.method != "single_instance":
+            raise ConfigError("mppi.informed", self.informed, "'off' unless mppi.method is 'single_instance'")
+        if self.informed == "on" and self.samples < 3 + len(self.informed_fractions):
+            raise ConfigError("mppi.samples", self.samples, f"at least {3 + len(self.informed_fractions)} with "
+                              "mppi.informed on (the zero sample, the braking one, one per informed fraction, "
+                              "one random)")
         _check_number(s, "warm_start_max_gap", self.warm_start_max_gap, 1, integer=True)
         _check_choice(s, "method", self.method, SAMPLING_METHODS)
         _check_choice(s, "graph", self.graph, ("auto", "on", "off"))

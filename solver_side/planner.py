@@ -127,6 +127,9 @@ class Planner:
             self._sigma = wp.array(np.asarray(m.sigma), dtype=scalar)
             self._sigma_long = wp.array(np.asarray(m.sigma_long), dtype=scalar)
             self._sample_params = ks.sampling.make_sample_params(cfg)
+            self._informed = m.informed == "on"
+            self._informed_params = ks.informed.make_informed_params(cfg)
+            self._informed_fractions = wp.array(np.asarray(m.informed_fractions), dtype=scalar)
             self._control_cost = wp.array(np.asarray(m.control_cost), dtype=scalar)
             self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
             self._state = wp.zeros(state_size(self.dof), dtype=scalar)
@@ -189,6 +192,9 @@ class Planner:
         def sampling():
             launch(ks.sampling.sample_offsets, (n, self.control_len), self._seed, self._sigma, self._sigma_long,
                    self._sample_params, self._result, self._du)
+            if self._informed:  # rows 1.. of du: braking and landing accelerations (kernels/informed.py)
+                launch(ks.informed.informed_kernel, 1, self._chain, self._informed_params, self._state, self._u,
+                       self._result, self._informed_fractions, self._du)
 
         def state_update():  # the baselines write their trajectories; single-instance evaluates eq. 16 in cost
             launch(trajectory_kernel, (n, self.dof) if self.method == "conventional"

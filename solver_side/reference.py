@@ -328,3 +328,28 @@ def update(compensated: np.ndarray, u: np.ndarray, du: np.ndarray, cfg: Config
         u_new = u.copy()
     return u_new, w, finite, lam
 
+
+
+def rotation_vector(r: np.ndarray) -> np.ndarray:
+    """log(r) of a rotation matrix as angle * axis (kernels/informed.py's rotation_vector)."""
+    w = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    c = np.clip(0.5 * (np.trace(r) - 1.0), -1.0, 1.0)
+    s = np.linalg.norm(w)
+    return w if s < 1e-9 else w * (np.arctan2(s, c) / s)
+
+
+def informed_accelerations(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray,
+                           goal_pos: np.ndarray, goal_rot: np.ndarray, horizon_s: float) -> np.ndarray:
+    """The informed samples' constant accelerations (mppi.informed), (1 + len(informed_fractions), nj): braking
+    -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K, with the damped
+    least-squares displacement d = J^T (J J^T + mu^2 I)^-1 e_6d; each clamped to +-ddq_max."""
+    m = cfg.mppi
+    rot, tip, axes, origins = forward_kinematics_with_joints(chain, np.asarray(q0, dtype=np.float64))
+    e = np.concatenate([goal_pos - tip, rotation_vector(goal_rot @ rot.T)])
+    jac = jacobian(axes, origins, tip)
+    d = jac.T @ np.linalg.solve(jac @ jac.T + m.informed_damping ** 2 * np.eye(6), e)
+    rows = [-dq0 / horizon_s]
+    for f in m.informed_fractions:
+        t = f * horizon_s
+        rows.append(2.0 * (d - t * dq0) / (t * t))
+    return np.clip(np.array(rows), -m.ddq_max, m.ddq_max)

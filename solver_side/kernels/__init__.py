@@ -18,7 +18,7 @@ from types import ModuleType, SimpleNamespace
 PRECISION = "float64"  # of this package; read by .dtypes
 PRECISIONS = ("float32", "float64")
 MODULES = ("dtypes", "layout", "kinematics", "costs", "horizon", "manipulability", "self_collision", "sampling",
-           "rollout", "update")
+           "rollout", "update", "informed")
 
 
 def kernel_set(precision: str) -> SimpleNamespace:

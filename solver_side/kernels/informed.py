@@ -1,0 +1,134 @@
+"""Informed samples (a choice of simppi, not in the paper): rows 1..I of the offsets du are overwritten with
+constant accelerations computed from the measured state, so that eq. 25 can pick or average them whenever their
+predicted cost (the same eq. 16 rollout and eq. 18 cost as every sample) is lower than the random ones'.
+
+- Row 1, braking: a = -dtheta_0 / t_K, at rest at the end of this solve's horizon t_K.
+- Row 1 + i, landing: the linearised displacement to the goal, d = J^T (J J^T + mu^2 I)^-1 e_6d (damped least
+  squares of the flange Jacobian J at the measured q; e_6d = goal position - position, and the rotation vector of
+  R_goal R^T in world axes), reached at t_i = f_i t_K by eq. 16: theta_0 + t_i dtheta_0 + t_i^2/2 a = theta_0 + d,
+  so a = 2 (d - t_i dtheta_0) / t_i^2 (a task-space PD with Kp = 2 / t_i^2, Kd = 2 / t_i, scaled to the horizon).
+
+Each acceleration is clamped to +-ddq_max and stored as du = a - u (u the warm start), so the rollout holds a.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from shared.config import Config
+from .dtypes import mat33, scalar, vec3
+from .kinematics import HALF, ONE, ZERO, Chain, joint_axis, link_position, link_rotation
+from .layout import RESULT_HORIZON, goal_position, goal_rotation, measured_dq, measured_q
+from .manipulability import mat66
+from .self_collision import vec8
+
+
+vec6 = wp.types.vector(length=6, dtype=scalar)
+TWO = wp.constant(scalar(2.0))
+
+
+@wp.struct
+class InformedParams:
+    damping: scalar  # mu of the damped least squares [-]
+    ddq_max: scalar  # clamp of each informed acceleration
+
+
+def make_informed_params(cfg: Config) -> InformedParams:
+    p = InformedParams()
+    p.damping = cfg.mppi.informed_damping
+    p.ddq_max = cfg.mppi.ddq_max
+    return p
+
+
+@wp.func
+def rotation_vector(r: mat33) -> vec3:
+    """log(r) as a rotation vector (angle * axis); near a half turn the axis degrades but stays finite."""
+    w = vec3(r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]) * HALF  # sin(angle) * axis
+    c = wp.clamp((r[0, 0] + r[1, 1] + r[2, 2] - ONE) * HALF, -ONE, ONE)
+    s = wp.length(w)
+    angle = wp.atan2(s, c)
+    if s < scalar(1e-9):
+        return w
+    return w * (angle / s)
+
+
+@wp.func
+def cholesky_solve(m: mat66, b: vec6) -> vec6:
+    """x with m x = b for a symmetric positive definite 6 x 6 m (Cholesky, forward and back substitution)."""
+    lo = mat66()
+    for c in range(6):
+        piv = m[c, c]
+        for k in range(c):
+            piv -= lo[c, k] * lo[c, k]
+        d = wp.sqrt(wp.max(piv, scalar(1e-30)))
+        lo[c, c] = d
+        for r in range(c + 1, 6):
+            v = m[r, c]
+            for k in range(c):
+                v -= lo[r, k] * lo[c, k]
+            lo[r, c] = v / d
+    y = vec6()
+    for r in range(6):
+        v = b[r]
+        for k in range(r):
+            v -= lo[r, k] * y[k]
+        y[r] = v / lo[r, r]
+    x = vec6()
+    for i in range(6):
+        r = 5 - i
+        v = y[r]
+        for k in range(r + 1, 6):
+            v -= lo[k, r] * x[k]
+        x[r] = v / lo[r, r]
+    return x
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                    result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
+                    du: wp.array2d(dtype=scalar)):
+    """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring)."""
+    dof = chain.dof
+    t_k = result[dof + RESULT_HORIZON]
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
+    ax = vec8()
+    ay = vec8()
+    az = vec8()
+    ox = vec8()
+    oy = vec8()
+    oz = vec8()
+    for j in range(dof):
+        pos = link_position(rot, pos, chain, j)
+        rot = link_rotation(rot, chain, j, measured_q(state, j))
+        z = joint_axis(rot)
+        ax[j] = z[0]
+        ay[j] = z[1]
+        az[j] = z[2]
+        ox[j] = pos[0]
+        oy[j] = pos[1]
+        oz[j] = pos[2]
+    tip = pos + rot * chain.tip_pos
+    rot = rot * chain.tip_rot
+    e_pos = goal_position(state, dof) - tip
+    e_rot = rotation_vector(goal_rotation(state, dof) * wp.transpose(rot))
+    e = vec6(e_pos[0], e_pos[1], e_pos[2], e_rot[0], e_rot[1], e_rot[2])
+    jjt = mat66()
+    for j in range(dof):  # J J^T = sum_j c_j c_j^T, c_j = (z_j x (tip - o_j), z_j)
+        z = vec3(ax[j], ay[j], az[j])
+        lin = wp.cross(z, tip - vec3(ox[j], oy[j], oz[j]))
+        c = vec6(lin[0], lin[1], lin[2], z[0], z[1], z[2])
+        jjt = jjt + wp.outer(c, c)
+    for r in range(6):
+        jjt[r, r] = jjt[r, r] + p.damping * p.damping
+    y = cholesky_solve(jjt, e)
+    for j in range(dof):
+        z = vec3(ax[j], ay[j], az[j])
+        lin = wp.cross(z, tip - vec3(ox[j], oy[j], oz[j]))
+        d = wp.dot(lin, vec3(y[0], y[1], y[2])) + wp.dot(z, vec3(y[3], y[4], y[5]))  # (J^T y)_j
+        dq0 = measured_dq(state, dof, j)
+        du[1, j] = wp.clamp(-dq0 / t_k, -p.ddq_max, p.ddq_max) - u[j]
+        for i in range(fractions.shape[0]):
+            t_i = fractions[i] * t_k
+            a = TWO * (d - t_i * dq0) / (t_i * t_i)
+            du[2 + i, j] = wp.clamp(a, -p.ddq_max, p.ddq_max) - u[j]

@@ -1,0 +1,102 @@
+"""The informed samples (mppi.informed, solver_side/kernels/informed.py) against their NumPy twin
+(reference.informed_accelerations), in both precisions, and what they mean: a landing on a nearby goal moves the
+flange onto it; with the option off the rows are random."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shared.config import load_config
+from shared.errors import ConfigError
+from shared.geometry import rotation_from_quat_wxyz
+from solver_side import reference as ref
+from solver_side.planner import Planner
+from tests.conftest import PRECISIONS, U_ATOL
+from tests.test_kernels import check_solve, random_problem
+
+ON = ['mppi.informed="on"', "mppi.informed_fractions=[0.5,1.0,2.0]"]
+F32_ATOL = 2e-3  # float32: the 6 x 6 damped solve and the 1 / t^2 scale [rad/s^2]
+
+
+def informed_rows(planner: Planner, cfg, u: np.ndarray) -> np.ndarray:
+    """The accelerations the informed rollouts held in the last solve (du + u, u that solve's warm start)."""
+    n = 1 + len(cfg.mppi.informed_fractions)
+    return planner.last_samples()[1:1 + n] + u[None, :]
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_informed_rows_match_reference(precision, chain, rng):
+    cfg = load_config(overrides=[*ON, f'mppi.precision="{precision}"', "mppi.ddq_max=1000.0"])
+    planner = Planner(cfg, chain, "cpu")
+    for _ in range(6):
+        q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+        planner.set_warm_start(u)
+        result = planner.solve(q, dq, goal_pos, goal_rot)
+        du = planner.last_samples()
+        a = du[1:5] + u[None, :]
+        expect = ref.informed_accelerations(chain, cfg, q, dq, goal_pos, goal_rot, result.horizon_s)
+        if precision == "float64":
+            np.testing.assert_allclose(a, expect, rtol=1e-9, atol=U_ATOL)
+            check_solve(planner, cfg, result, ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net),
+                        u, du)  # the informed rows are costed and averaged like any sample
+        else:
+            np.testing.assert_allclose(a, expect, rtol=1e-3, atol=F32_ATOL)
+
+
+def test_clamped_to_ddq_max(chain, rng):
+    cfg = load_config(overrides=[*ON, "mppi.ddq_max=3.0"])
+    planner = Planner(cfg, chain, "cpu")
+    q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+    planner.set_warm_start(u)
+    r = planner.solve(q, dq * 5.0, goal_pos, goal_rot)
+    a = informed_rows(planner, cfg, u)
+    assert np.abs(a).max() <= 3.0 + 1e-12
+    np.testing.assert_allclose(a, ref.informed_accelerations(chain, cfg, q, dq * 5.0, goal_pos, goal_rot,
+                                                             r.horizon_s), atol=U_ATOL)
+
+
+def test_landing_reaches_a_nearby_goal_and_braking_stops(chain, rng):
+    """From rest, the landing at t = t_K moves the flange onto a goal 2 cm / 0.05 rad away (linearised: the error
+    shrinks by more than 20x); braking brings dq to zero at t_K. Off, the rows are random and do neither."""
+    q = 0.5 * (chain.lower_rad + chain.upper_rad) + rng.normal(0.0, 0.2, chain.dof)
+    dq = rng.normal(0.0, 0.5, chain.dof)
+    rot0, pos0 = ref.forward_kinematics(chain, q)
+    goal_pos = pos0 + np.array([0.02, -0.01, 0.01])
+    goal_rot = rotation_from_quat_wxyz(np.array([1.0, 0.02, -0.015, 0.01])) @ rot0
+    for mode, expect_good in (("on", True), ("off", False)):
+        cfg = load_config(overrides=[f'mppi.informed="{mode}"', "mppi.informed_fractions=[1.0]",
+                                     "mppi.informed_damping=0.001"])
+        planner = Planner(cfg, chain, "cpu")
+        r = planner.solve(q, np.zeros(chain.dof), goal_pos, goal_rot)
+        land = planner.last_samples()[2]  # a fresh planner: u = 0
+        t = r.horizon_s
+        rot, pos = ref.forward_kinematics(chain, q + 0.5 * t * t * land)
+        before = np.linalg.norm(pos0 - goal_pos) + np.linalg.norm(ref.rotation_vector(goal_rot @ rot0.T))
+        after = np.linalg.norm(pos - goal_pos) + np.linalg.norm(ref.rotation_vector(goal_rot @ rot.T))
+        assert (after < before / 20.0) == expect_good, (mode, before, after)
+        planner.reset()
+        r = planner.solve(q, dq, goal_pos, goal_rot)
+        brake = planner.last_samples()[1]  # reset: u = 0
+        assert (np.abs(dq + r.horizon_s * brake).max() < 1e-9) == expect_good
+
+
+def test_rotation_vector_matches_angle_axis(rng):
+    for _ in range(20):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = rng.uniform(0.0, 3.0)
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        r = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+        np.testing.assert_allclose(ref.rotation_vector(r), angle * axis, atol=1e-12)
+
+
+def test_bad_settings_are_rejected():
+    with pytest.raises(ConfigError, match="mppi.informed"):
+        load_config(overrides=['mppi.informed="yes"'])
+    with pytest.raises(ConfigError, match="mppi.informed"):
+        load_config(overrides=['mppi.informed="on"', 'mppi.method="conventional"'])
+    with pytest.raises(ConfigError, match="mppi.samples"):
+        load_config(overrides=['mppi.informed="on"', "mppi.samples=5"])
+    with pytest.raises(ConfigError, match="mppi.informed_fractions"):
+        load_config(overrides=["mppi.informed_fractions=[0.0]"])
