@@ -25,6 +25,7 @@ safety envelope, joint guard, torque-rate limit, watchdog) over an in-process li
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import platform
@@ -39,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
-from shared.config import load_config, to_dict  # noqa: E402
+from shared.config import load_config  # noqa: E402
 from shared.robot_model import READY_Q, RobotModel  # noqa: E402
 
 
@@ -221,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
             "goals": [{"q": g.q.tolist(), "position": g.position.tolist(), "rotation": g.rotation.tolist(),
                        "manipulability": g.manipulability, "clearance_m": g.clearance_m, **r._asdict()}
                       for g, r in zip(goals, results, strict=True)],
-            "config": to_dict(cfg)}, indent=1))
+            "config": dataclasses.asdict(cfg)}, indent=1))
     return 0
 
 
