@@ -161,6 +161,8 @@ class MPPIConfig:
     informed: str = "off"
     informed_fractions: tuple[float, ...] = (0.5, 1.0, 2.0)
     informed_damping: float = 0.05  # mu of J^T (J J^T + mu^2 I)^-1 [-]
+    informed_iterations: int = 8  # damped least-squares IK steps toward the landing target
+    informed_limit_margin_rad: float = 0.1  # the landing target stays this far inside the joint limits
     # The warm start u*_prev is reset to zero when the state's seq jumps by more than this many ticks (the solver
     # missed that much of the motion), or on a new robot session. Counted in ticks, not seconds, so that a
     # lockstep run stays deterministic however slow the machine.
@@ -214,6 +216,8 @@ class MPPIConfig:
                                                                      self.informed_fractions, None, lo=0.0,
                                                                      lo_open=True))
         _check_number(s, "informed_damping", self.informed_damping, 0.0, lo_open=True)
+        _check_number(s, "informed_iterations", self.informed_iterations, 1, 1000, integer=True)
+        _check_number(s, "informed_limit_margin_rad", self.informed_limit_margin_rad, 0.0)
         if self.informed == "on" and self.method != "single_instance":
             raise ConfigError("mppi.informed", self.informed, "'off' unless mppi.method is 'single_instance'")
         if self.informed == "on" and self.samples < 3 + len(self.informed_fractions):

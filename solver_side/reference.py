@@ -338,16 +338,27 @@ def rotation_vector(r: np.ndarray) -> np.ndarray:
     return w if s < 1e-9 else w * (np.arctan2(s, c) / s)
 
 
+def dls_step(chain: KinematicChain, q: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray,
+             mu: float) -> np.ndarray:
+    """One damped least-squares step J^T (J J^T + mu^2 I)^-1 e_6d toward the goal at q (kernels/informed.py)."""
+    rot, tip, axes, origins = forward_kinematics_with_joints(chain, q)
+    e = np.concatenate([goal_pos - tip, rotation_vector(goal_rot @ rot.T)])
+    jac = jacobian(axes, origins, tip)
+    return jac.T @ np.linalg.solve(jac @ jac.T + mu ** 2 * np.eye(6), e)
+
+
 def informed_accelerations(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray,
                            goal_pos: np.ndarray, goal_rot: np.ndarray, horizon_s: float) -> np.ndarray:
     """The informed samples' constant accelerations (mppi.informed), (1 + len(informed_fractions), nj): braking
-    -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K, with the damped
-    least-squares displacement d = J^T (J J^T + mu^2 I)^-1 e_6d; each clamped to +-ddq_max."""
+    -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K on d = q_IK - q0,
+    q_IK after informed_iterations projected damped least-squares steps; each clamped to +-ddq_max."""
     m = cfg.mppi
-    rot, tip, axes, origins = forward_kinematics_with_joints(chain, np.asarray(q0, dtype=np.float64))
-    e = np.concatenate([goal_pos - tip, rotation_vector(goal_rot @ rot.T)])
-    jac = jacobian(axes, origins, tip)
-    d = jac.T @ np.linalg.solve(jac @ jac.T + m.informed_damping ** 2 * np.eye(6), e)
+    q = np.asarray(q0, dtype=np.float64).copy()
+    lo, hi = chain.lower_rad + m.informed_limit_margin_rad, chain.upper_rad - m.informed_limit_margin_rad
+    for _ in range(m.informed_iterations):
+        q = q + dls_step(chain, q, goal_pos, goal_rot, m.informed_damping)
+        q = np.where(lo < hi, np.clip(q, lo, hi), q)
+    d = q - q0
     rows = [-dq0 / horizon_s]
     for f in m.informed_fractions:
         t = f * horizon_s

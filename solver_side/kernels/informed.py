@@ -3,10 +3,13 @@ constant accelerations computed from the measured state, so that eq. 25 can pick
 predicted cost (the same eq. 16 rollout and eq. 18 cost as every sample) is lower than the random ones'.
 
 - Row 1, braking: a = -dtheta_0 / t_K, at rest at the end of this solve's horizon t_K.
-- Row 1 + i, landing: the linearised displacement to the goal, d = J^T (J J^T + mu^2 I)^-1 e_6d (damped least
-  squares of the flange Jacobian J at the measured q; e_6d = goal position - position, and the rotation vector of
-  R_goal R^T in world axes), reached at t_i = f_i t_K by eq. 16: theta_0 + t_i dtheta_0 + t_i^2/2 a = theta_0 + d,
-  so a = 2 (d - t_i dtheta_0) / t_i^2 (a task-space PD with Kp = 2 / t_i^2, Kd = 2 / t_i, scaled to the horizon).
+- Row 1 + i, landing: the displacement d = q_IK - theta_0 to a joint target q_IK reached at t_i = f_i t_K by
+  eq. 16: theta_0 + t_i dtheta_0 + t_i^2/2 a = theta_0 + d, so a = 2 (d - t_i dtheta_0) / t_i^2 (a PD with
+  Kp = 2 / t_i^2, Kd = 2 / t_i, scaled to the horizon). q_IK: from the measured q, ``iterations`` damped
+  least-squares steps q += J^T (J J^T + mu^2 I)^-1 e_6d (J the flange Jacobian at q; e_6d = goal position -
+  position, and the rotation vector of R_goal R^T, world axes), each projected into the joint limits less
+  ``limit_margin``. One step is the linearised task-space PD; more steps correct the linearisation, which over a
+  rotation of a radian or more misses the goal by centimetres.
 
 Each acceleration is clamped to +-ddq_max and stored as du = a - u (u the warm start), so the rollout holds a.
 """
@@ -31,12 +34,16 @@ TWO = wp.constant(scalar(2.0))
 class InformedParams:
     damping: scalar  # mu of the damped least squares [-]
     ddq_max: scalar  # clamp of each informed acceleration
+    iterations: int  # damped least-squares IK steps
+    limit_margin: scalar  # the IK target is kept this far inside the joint limits [rad]
 
 
 def make_informed_params(cfg: Config) -> InformedParams:
     p = InformedParams()
     p.damping = cfg.mppi.informed_damping
     p.ddq_max = cfg.mppi.ddq_max
+    p.iterations = cfg.mppi.informed_iterations
+    p.limit_margin = cfg.mppi.informed_limit_margin_rad
     return p
 
 
@@ -83,13 +90,10 @@ def cholesky_solve(m: mat66, b: vec6) -> vec6:
     return x
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
-                    result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
-                    du: wp.array2d(dtype=scalar)):
-    """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring)."""
+@wp.func
+def dls_step(chain: Chain, q: vec8, goal_pos: vec3, goal_rot: mat33, mu: scalar) -> vec8:
+    """One damped least-squares step toward the goal at q: J^T (J J^T + mu^2 I)^-1 e_6d."""
     dof = chain.dof
-    t_k = result[dof + RESULT_HORIZON]
     rot = wp.identity(n=3, dtype=scalar)
     pos = vec3(ZERO, ZERO, ZERO)
     ax = vec8()
@@ -100,7 +104,7 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
     oz = vec8()
     for j in range(dof):
         pos = link_position(rot, pos, chain, j)
-        rot = link_rotation(rot, chain, j, measured_q(state, j))
+        rot = link_rotation(rot, chain, j, q[j])
         z = joint_axis(rot)
         ax[j] = z[0]
         ay[j] = z[1]
@@ -110,8 +114,8 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
         oz[j] = pos[2]
     tip = pos + rot * chain.tip_pos
     rot = rot * chain.tip_rot
-    e_pos = goal_position(state, dof) - tip
-    e_rot = rotation_vector(goal_rotation(state, dof) * wp.transpose(rot))
+    e_pos = goal_pos - tip
+    e_rot = rotation_vector(goal_rot * wp.transpose(rot))
     e = vec6(e_pos[0], e_pos[1], e_pos[2], e_rot[0], e_rot[1], e_rot[2])
     jjt = mat66()
     for j in range(dof):  # J J^T = sum_j c_j c_j^T, c_j = (z_j x (tip - o_j), z_j)
@@ -120,12 +124,39 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
         c = vec6(lin[0], lin[1], lin[2], z[0], z[1], z[2])
         jjt = jjt + wp.outer(c, c)
     for r in range(6):
-        jjt[r, r] = jjt[r, r] + p.damping * p.damping
+        jjt[r, r] = jjt[r, r] + mu * mu
     y = cholesky_solve(jjt, e)
+    step = vec8()
     for j in range(dof):
         z = vec3(ax[j], ay[j], az[j])
         lin = wp.cross(z, tip - vec3(ox[j], oy[j], oz[j]))
-        d = wp.dot(lin, vec3(y[0], y[1], y[2])) + wp.dot(z, vec3(y[3], y[4], y[5]))  # (J^T y)_j
+        step[j] = wp.dot(lin, vec3(y[0], y[1], y[2])) + wp.dot(z, vec3(y[3], y[4], y[5]))  # (J^T y)_j
+    return step
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                    result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
+                    du: wp.array2d(dtype=scalar)):
+    """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring)."""
+    dof = chain.dof
+    t_k = result[dof + RESULT_HORIZON]
+    goal_pos = goal_position(state, dof)
+    goal_rot = goal_rotation(state, dof)
+    q = vec8()
+    for j in range(dof):
+        q[j] = measured_q(state, j)
+    for it in range(p.iterations):  # projected damped least-squares IK toward the goal
+        step = dls_step(chain, q, goal_pos, goal_rot, p.damping)
+        for j in range(dof):
+            lo = chain.lower[j] + p.limit_margin
+            hi = chain.upper[j] - p.limit_margin
+            v = q[j] + step[j]
+            if lo < hi:
+                v = wp.clamp(v, lo, hi)
+            q[j] = v
+    for j in range(dof):
+        d = q[j] - measured_q(state, j)
         dq0 = measured_dq(state, dof, j)
         du[1, j] = wp.clamp(-dq0 / t_k, -p.ddq_max, p.ddq_max) - u[j]
         for i in range(fractions.shape[0]):
