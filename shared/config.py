@@ -163,6 +163,10 @@ class MPPIConfig:
     informed_damping: float = 0.05  # mu of J^T (J J^T + mu^2 I)^-1 [-]
     informed_iterations: int = 8  # damped least-squares IK steps toward the landing target
     informed_limit_margin_rad: float = 0.1  # the landing target stays this far inside the joint limits
+    # With informed "on" and this > 0, the tracking term of every rollout step also holds
+    # informed_guide_w * |theta - q_IK|^2 [1/rad^2], q_IK the landing's IK target: a joint-space pull that
+    # carries the arm through reconfigurations the task-space cost alone holds back (0: off).
+    informed_guide_w: float = 0.0
     # The warm start u*_prev is reset to zero when the state's seq jumps by more than this many ticks (the solver
     # missed that much of the motion), or on a new robot session. Counted in ticks, not seconds, so that a
     # lockstep run stays deterministic however slow the machine.
@@ -218,6 +222,7 @@ class MPPIConfig:
         _check_number(s, "informed_damping", self.informed_damping, 0.0, lo_open=True)
         _check_number(s, "informed_iterations", self.informed_iterations, 1, 1000, integer=True)
         _check_number(s, "informed_limit_margin_rad", self.informed_limit_margin_rad, 0.0)
+        _check_number(s, "informed_guide_w", self.informed_guide_w, 0.0)
         if self.informed == "on" and self.method != "single_instance":
             raise ConfigError("mppi.informed", self.informed, "'off' unless mppi.method is 'single_instance'")
         if self.informed == "on" and self.samples < 3 + len(self.informed_fractions):

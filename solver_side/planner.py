@@ -129,6 +129,7 @@ class Planner:
             self._sample_params = ks.sampling.make_sample_params(cfg)
             self._informed = m.informed == "on"
             self._informed_params = ks.informed.make_informed_params(cfg)
+            self._guide = wp.zeros(self.dof, dtype=scalar)  # the informed IK target (kernels/informed.py)
             self._informed_fractions = wp.array(np.asarray(m.informed_fractions), dtype=scalar)
             self._control_cost = wp.array(np.asarray(m.control_cost), dtype=scalar)
             self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
@@ -194,7 +195,7 @@ class Planner:
                    self._sample_params, self._result, self._du)
             if self._informed:  # rows 1.. of du: braking and landing accelerations (kernels/informed.py)
                 launch(ks.informed.informed_kernel, 1, self._chain, self._informed_params, self._state, self._u,
-                       self._result, self._informed_fractions, self._du)
+                       self._result, self._informed_fractions, self._du, self._guide)
 
         def state_update():  # the baselines write their trajectories; single-instance evaluates eq. 16 in cost
             launch(trajectory_kernel, (n, self.dof) if self.method == "conventional"
@@ -208,7 +209,7 @@ class Planner:
                            self._net_params, self._state, self._u, self._du, self._net_shared, self._net_per_sample)
                 launch(ks.rollout.rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params,
                        self._state, self._u, self._du, self._step_time, self._result, self._net_shared,
-                       self._net_per_sample, self._terms, block_dim=rb)
+                       self._net_per_sample, self._guide, self._terms, block_dim=rb)
             else:
                 launch(ks.rollout.rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
                        self._state, self._theta, self._dtheta, self._result, self._terms, block_dim=rb)

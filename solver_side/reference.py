@@ -286,6 +286,9 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
         tracking = quadratic_tracking_cost(pos, goal_pos, cfg)
     else:
         tracking = tracking_cost(e_pos, e_ori, cfg)
+    if m.informed == "on" and m.informed_guide_w > 0.0:  # the informed IK target's joint-space pull
+        tracking = tracking + m.informed_guide_w * ((theta - informed_target(chain, cfg, q0, goal_pos,
+                                                                             goal_rot)) ** 2).sum(axis=-1)
     lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)
     mani = manipulability(axes, origins, pos) if cfg.cost.manipulability.enabled else np.zeros(e_pos.shape)
     stride_w = strided_weights(cfg)[None, :]
@@ -347,18 +350,26 @@ def dls_step(chain: KinematicChain, q: np.ndarray, goal_pos: np.ndarray, goal_ro
     return jac.T @ np.linalg.solve(jac @ jac.T + mu ** 2 * np.eye(6), e)
 
 
-def informed_accelerations(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray,
-                           goal_pos: np.ndarray, goal_rot: np.ndarray, horizon_s: float) -> np.ndarray:
-    """The informed samples' constant accelerations (mppi.informed), (1 + len(informed_fractions), nj): braking
-    -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K on d = q_IK - q0,
-    q_IK after informed_iterations projected damped least-squares steps; each clamped to +-ddq_max."""
+def informed_target(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos: np.ndarray,
+                    goal_rot: np.ndarray) -> np.ndarray:
+    """q_IK: informed_iterations damped least-squares steps from q0, each projected into the limits less
+    informed_limit_margin_rad."""
     m = cfg.mppi
     q = np.asarray(q0, dtype=np.float64).copy()
     lo, hi = chain.lower_rad + m.informed_limit_margin_rad, chain.upper_rad - m.informed_limit_margin_rad
     for _ in range(m.informed_iterations):
         q = q + dls_step(chain, q, goal_pos, goal_rot, m.informed_damping)
         q = np.where(lo < hi, np.clip(q, lo, hi), q)
-    d = q - q0
+    return q
+
+
+def informed_accelerations(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray,
+                           goal_pos: np.ndarray, goal_rot: np.ndarray, horizon_s: float) -> np.ndarray:
+    """The informed samples' constant accelerations (mppi.informed), (1 + len(informed_fractions), nj): braking
+    -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K on d = q_IK - q0,
+    q_IK after informed_iterations projected damped least-squares steps; each clamped to +-ddq_max."""
+    m = cfg.mppi
+    d = informed_target(chain, cfg, q0, goal_pos, goal_rot) - q0
     rows = [-dq0 / horizon_s]
     for f in m.informed_fractions:
         t = f * horizon_s

@@ -12,11 +12,11 @@ from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, U_ATOL
+from tests.conftest import PRECISIONS
 from tests.test_kernels import check_solve, random_problem
 
 ON = ['mppi.informed="on"', "mppi.informed_fractions=[0.5,1.0,2.0]"]
-F32_ATOL = 2e-3  # float32: the 6 x 6 damped solve and the 1 / t^2 scale [rad/s^2]
+F32_IK_ATOL = 1e-2  # float32: the IK target after 8 iterated damped solves (goals may be unreachable) [rad]
 
 
 def informed_rows(planner: Planner, cfg, u: np.ndarray) -> np.ndarray:
@@ -25,23 +25,32 @@ def informed_rows(planner: Planner, cfg, u: np.ndarray) -> np.ndarray:
     return planner.last_samples()[1:1 + n] + u[None, :]
 
 
+@pytest.mark.parametrize("guide", [0.0, 3.0])
 @pytest.mark.parametrize("precision", PRECISIONS)
-def test_informed_rows_match_reference(precision, chain, rng):
-    cfg = load_config(overrides=[*ON, f'mppi.precision="{precision}"', "mppi.ddq_max=1000.0"])
+def test_informed_rows_match_reference(precision, guide, chain, rng):
+    cfg = load_config(overrides=[*ON, f'mppi.precision="{precision}"', "mppi.ddq_max=1000.0",
+                                 f"mppi.informed_guide_w={guide}"])
     planner = Planner(cfg, chain, "cpu")
     for _ in range(6):
         q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+        if precision == "float32":  # a reachable goal 0.3 rad of joint travel away: the damped IK iterated in
+            # float32 toward an unreachable pose drifts from float64 by a few 1e-2 rad
+            goal_rot, goal_pos = ref.forward_kinematics(chain, q + rng.normal(0.0, 0.3, chain.dof))
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         du = planner.last_samples()
         a = du[1:5] + u[None, :]
         expect = ref.informed_accelerations(chain, cfg, q, dq, goal_pos, goal_rot, result.horizon_s)
         if precision == "float64":
-            np.testing.assert_allclose(a, expect, rtol=1e-9, atol=U_ATOL)
+            # the IK's 8 iterated damped solves toward a possibly unreachable pose amplify rounding to ~1e-9
+            np.testing.assert_allclose(a, expect, rtol=1e-7, atol=1e-8)
             check_solve(planner, cfg, result, ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net),
                         u, du)  # the informed rows are costed and averaged like any sample
-        else:
-            np.testing.assert_allclose(a, expect, rtol=1e-3, atol=F32_ATOL)
+        else:  # compared as the displacement each acceleration makes by its time (braking: t_K; landing: f t_K)
+            t = result.horizon_s * np.array([1.0, *cfg.mppi.informed_fractions])[:, None]
+            np.testing.assert_allclose(0.5 * t * t * a, 0.5 * t * t * expect, atol=F32_IK_ATOL)
+        np.testing.assert_allclose(planner._guide.numpy(), ref.informed_target(chain, cfg, q, goal_pos, goal_rot),
+                                   atol=1e-8 if precision == "float64" else F32_IK_ATOL)
 
 
 def test_clamped_to_ddq_max(chain, rng):
@@ -53,7 +62,7 @@ def test_clamped_to_ddq_max(chain, rng):
     a = informed_rows(planner, cfg, u)
     assert np.abs(a).max() <= 3.0 + 1e-12
     np.testing.assert_allclose(a, ref.informed_accelerations(chain, cfg, q, dq * 5.0, goal_pos, goal_rot,
-                                                             r.horizon_s), atol=U_ATOL)
+                                                             r.horizon_s), atol=1e-8)
 
 
 def test_landing_reaches_a_nearby_goal_and_braking_stops(chain, rng):
@@ -100,3 +109,22 @@ def test_bad_settings_are_rejected():
         load_config(overrides=['mppi.informed="on"', "mppi.samples=5"])
     with pytest.raises(ConfigError, match="mppi.informed_fractions"):
         load_config(overrides=["mppi.informed_fractions=[0.0]"])
+
+
+def test_guide_term_adds_the_joint_space_pull(chain, rng):
+    """With informed_guide_w the tracking totals rise by w * sum_k gamma^k |theta_k - q_IK|^2; at 0 they do not."""
+    q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+    totals = {}
+    for w in (0.0, 2.0):
+        cfg = load_config(overrides=[*ON, f"mppi.informed_guide_w={w}"])
+        planner = Planner(cfg, chain, "cpu")
+        planner.set_warm_start(u)
+        r = planner.solve(q, dq, goal_pos, goal_rot)
+        totals[w] = planner.last_costs()[2][:, 0]
+        du = planner.last_samples()
+    t = ref.step_times(r.dt2_s, cfg)
+    theta, _ = ref.rollout(q, dq, u[None, :] + du, t)
+    pull = ((theta - ref.informed_target(chain, cfg, q, goal_pos, goal_rot)) ** 2).sum(axis=-1)
+    discount = cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)
+    np.testing.assert_allclose(totals[2.0] - totals[0.0], 2.0 * pull @ discount, rtol=1e-9)
+    assert (pull @ discount > 0).all()

@@ -51,6 +51,7 @@ class CostParams:
     mani_reference: scalar
     centering_on: int
     w_cen: scalar
+    w_guide: scalar  # weight of the informed IK target's joint-space term (0: off; kernels/informed.py)
     discount: scalar
     fine_steps: int  # K1
     steps: int  # K
@@ -82,6 +83,7 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.mani_reference = c.manipulability.reference
     p.centering_on = int(c.centering.enabled)
     p.w_cen = c.centering.w
+    p.w_guide = cfg.mppi.informed_guide_w if cfg.mppi.informed == "on" else 0.0
     p.discount = cfg.mppi.discount
     p.fine_steps = cfg.mppi.fine_steps
     p.steps = cfg.mppi.steps

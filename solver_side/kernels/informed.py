@@ -137,8 +137,9 @@ def dls_step(chain: Chain, q: vec8, goal_pos: vec3, goal_rot: mat33, mu: scalar)
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
                     result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
-                    du: wp.array2d(dtype=scalar)):
-    """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring)."""
+                    du: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar)):
+    """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring);
+    guide = the IK target q_IK (read by the rollout's guide term, mppi.informed_guide_w)."""
     dof = chain.dof
     t_k = result[dof + RESULT_HORIZON]
     goal_pos = goal_position(state, dof)
@@ -156,6 +157,7 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
                 v = wp.clamp(v, lo, hi)
             q[j] = v
     for j in range(dof):
+        guide[j] = q[j]
         d = q[j] - measured_q(state, j)
         dq0 = measured_dq(state, dof, j)
         du[1, j] = wp.clamp(-dq0 / t_k, -p.ddq_max, p.ddq_max) - u[j]

@@ -82,11 +82,14 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
                    u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
                    step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
                    net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
-                   terms: wp.array3d(dtype=scalar)):
+                   guide: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
     """Single-instance sampling: terms[n, k, :] of rollout n at step k, its state from eq. 16.
 
     Rollout n holds the constant acceleration a_n = u*_prev + du_n (Algorithm 3-1); its state at elapsed time
     t_k is eq. 16: theta = theta_0 + t_k dtheta_0 + t_k^2/2 a_n, dtheta = dtheta_0 + t_k a_n.
+
+    With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the tracking term also holds
+    gamma^k w_guide |theta - q_IK|^2, q_IK = guide, the informed kernel's IK target of this solve.
     """
     n, k = wp.tid()
     dof = chain.dof
@@ -102,8 +105,14 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
     margin = ZERO
     if stride_w > ZERO and p.self_collision_on != 0:
         margin = rollout_collision_logit(net, net_shared, net_per_sample, n, t) - net.logit_threshold
-    store_terms(terms, n, k, step_terms(chain, p, theta, dtheta, goal_position(state, dof),
-                                        goal_rotation(state, dof), result[dof + RESULT_E_CUR], k, stride_w, margin))
+    v = step_terms(chain, p, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof),
+                   result[dof + RESULT_E_CUR], k, stride_w, margin)
+    if p.w_guide > ZERO:
+        dist = ZERO
+        for j in range(dof):
+            dist += (theta[j] - guide[j]) * (theta[j] - guide[j])
+        v[TERM_TRACKING] = v[TERM_TRACKING] + discount_factor(p, k + 1) * p.w_guide * dist
+    store_terms(terms, n, k, v)
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
