@@ -147,7 +147,7 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
     q = vec8()
     for j in range(dof):
         q[j] = measured_q(state, j)
-    for it in range(p.iterations):  # projected damped least-squares IK toward the goal
+    for _step in range(p.iterations):  # projected damped least-squares IK toward the goal
         step = dls_step(chain, q, goal_pos, goal_rot, p.damping)
         for j in range(dof):
             lo = chain.lower[j] + p.limit_margin
