@@ -158,6 +158,14 @@ def format_summary(s: dict) -> str:
                  f"misses {r['deadline_misses']} of {r['ticks']} ticks (longest run {r['max_consecutive_misses']}); "
                  f"late commands used {r['late_commands']}; overruns {r['tick_overruns']}; brakes "
                  f"{r['brake_events']} (watchdog {r.get('watchdog_ms', 0):g} ms); rejected {r['rejected']}")
+    hops = r.get("rtt_hops_us")
+    if hops and hops["in_solver"]["count"]:
+        h = {k: v for k, v in hops.items()}
+        ph = r.get("tick_phases_us", {}).get("work", {})
+        lines.append(f"rtt by hop p50 / p99 [us]: to solver {h['to_solver']['p50']:.0f} / {h['to_solver']['p99']:.0f}, "
+                     f"in solver {h['in_solver']['p50']:.0f} / {h['in_solver']['p99']:.0f}, to robot "
+                     f"{h['to_robot']['p50']:.0f} / {h['to_robot']['p99']:.0f}; robot tick work "
+                     f"{ph.get('p50', 0):.0f} / {ph.get('p99', 0):.0f}")
     if "safety" in r:
         sc = r["safety"]
         lines.append(f"safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, torque clamps "

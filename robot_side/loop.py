@@ -101,6 +101,14 @@ class RobotLoop:
         self.goal_rots = {i: rotation_from_quat_wxyz(g.quaternion) for i, g in schedule.kept().items()}
         self.counters = LoopCounters()
         self.rtt = LatencyStats()
+        # The round trip by hop, from the command's solver stamps (t_recv_ns, t_send_ns): state out -> read by the
+        # solver, read -> answer sent, sent -> read here. The hops use both processes' monotonic clocks, which
+        # agree only on one host; a command whose stamps do not fit inside its round trip (two hosts) counts in
+        # hop_clock_mismatch and only its time in the solver is kept.
+        self.rtt_hops = {"to_solver": LatencyStats(), "in_solver": LatencyStats(), "to_robot": LatencyStats()}
+        self.hop_clock_mismatch = 0
+        # The tick's own work, by phase, without the wait for the command [us] (what the robot's CPU costs)
+        self.tick_phases = {name: LatencyStats() for name in ("read", "send", "control", "apply", "track", "work")}
         self.jitter = LatencyStats()
         self.tracker = ConvergenceTracker(protected=schedule.n_fixed, max_others=schedule.history)
         self.aborted: str | None = None
@@ -170,8 +178,10 @@ class RobotLoop:
             if self._accepted[slot] == cmd.seq:
                 c.duplicate_commands += 1
                 return False
-            self._rtt_now_us = (t_recv_ns - self._send_ns[cmd.seq % len(self._send_ns)]) / 1e3
+            sent_ns = self._send_ns[cmd.seq % len(self._send_ns)]
+            self._rtt_now_us = (t_recv_ns - sent_ns) / 1e3
             self.rtt.record_us(self._rtt_now_us)
+            self._record_hops(sent_ns, cmd, t_recv_ns)
             if cmd.seq < self._ddq_seq or cmd.seq < seq_now - max_age:
                 c.stale_commands += 1
                 return False
@@ -179,6 +189,15 @@ class RobotLoop:
             return True
 
         return accept
+
+    def _record_hops(self, sent_ns: int, cmd: CommandMsg, t_recv_ns: int) -> None:
+        hops = self.rtt_hops
+        hops["in_solver"].record_us((cmd.t_send_ns - cmd.t_recv_ns) / 1e3)
+        if sent_ns <= cmd.t_recv_ns <= cmd.t_send_ns <= t_recv_ns:
+            hops["to_solver"].record_us((cmd.t_recv_ns - sent_ns) / 1e3)
+            hops["to_robot"].record_us((t_recv_ns - cmd.t_send_ns) / 1e3)
+        else:
+            self.hop_clock_mismatch += 1
 
     def _adopt(self, cmd: CommandMsg) -> None:
         self._ddq[:] = cmd.ddq
@@ -345,12 +364,15 @@ class RobotLoop:
 
     # -- the loop -------------------------------------------------------------------------------------------------
 
-    def _first_command(self, q: np.ndarray, dq: np.ndarray) -> CommandMsg:
-        """Send state 0 until the solver is connected, then wait for its answer (startup timeout)."""
+    def _first_command(self, q: np.ndarray, dq: np.ndarray) -> CommandMsg | None:
+        """Send state 0 until the solver is connected, then wait for its answer (startup timeout); None when a stop
+        signal came first (nothing has moved)."""
         deadline = time.monotonic_ns() + int(self.rc.startup_timeout_s * 1e9)
         state = self._state(0, q, dq, 0)
         while not self.link.send(state):
-            if time.monotonic_ns() > deadline or self._stop:
+            if self._stop:
+                return None
+            if time.monotonic_ns() > deadline:
                 raise SolverTimeout(f"no solver reachable at {self.rc.endpoint} within "
                                     f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
             time.sleep(0.01)
@@ -361,6 +383,8 @@ class RobotLoop:
             if got.on_time is not None or time.monotonic_ns() > deadline or self._stop:
                 break
             self.link.send(self._state(0, q, dq, 0))
+        if got.on_time is None and self._stop:
+            return None
         if got.on_time is None:
             raise SolverTimeout(f"the solver at {self.rc.endpoint} did not answer the first state within "
                                 f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
@@ -380,7 +404,12 @@ class RobotLoop:
         q, dq, t_s = self.plant.read()
         self.law.reset(q, dq)
         self.safety.reset()
-        self._adopt(self._first_command(q, dq))
+        first = self._first_command(q, dq)
+        if first is None:
+            self.aborted = "stopped by signal before the solver's first answer (nothing moved)"
+            self._finish(time.monotonic_ns())
+            return self.summary()
+        self._adopt(first)
         log.info("first command received: running (run id %x, watchdog %d ticks)", self.run_id, self.watchdog_ticks)
         realtime = rc.mode == "realtime"
         deadline_ns = int(rc.deadline_us * 1e3)
@@ -398,14 +427,17 @@ class RobotLoop:
                 if realtime and k > 0 and not self._paced:
                     _sleep_until(scheduled, spin_ns)
                     self.jitter.record_us((time.monotonic_ns() - scheduled) / 1e3)
+                t_start = time.monotonic_ns()
                 q, dq, t_s = self.plant.read()
                 if self._paced:  # the plant's read returned at its tick: the tick starts now
                     scheduled = time.monotonic_ns()
                 goal = self._goal_at(k, q)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
                 on_time = fresh
+                t_read = t_sent = time.monotonic_ns()
                 if k > 0:
                     self.link.send(self._state(k, q, dq, goal))
+                    t_sent = time.monotonic_ns()
                     if realtime:
                         got = self.link.collect(k, scheduled + deadline_ns, self._on_receive(k))
                     else:  # lockstep: the full wait, or one period once the watchdog brakes (see the docstring)
@@ -430,12 +462,17 @@ class RobotLoop:
                             self._adopt(got.late)
                             c.late_commands += 1
                             fresh = True
+                t_got = time.monotonic_ns()
                 tau = self._control(q, dq, fresh)
+                t_control = time.monotonic_ns()
                 self.plant.apply(tau)
                 self._applied_tau_d[:] = self.safety.last_tau_d
                 c.ticks += 1
+                t_applied = time.monotonic_ns()
                 self._track(k, k * rc.period_s, q, dq, tau, goal, on_time)  # after the torque is out
-                if realtime and time.monotonic_ns() > scheduled + period_ns:
+                t_end = time.monotonic_ns()
+                self._time_phases(t_start, t_read, t_sent, t_got, t_control, t_applied, t_end)
+                if realtime and t_end > scheduled + period_ns:
                     c.tick_overruns += 1
             else:
                 k = n_ticks
@@ -453,6 +490,15 @@ class RobotLoop:
             self._brake_to_rest(k, realtime, "stop signal")
         self._finish(wall0)
         return self.summary()
+
+    def _time_phases(self, t_start, t_read, t_sent, t_got, t_control, t_applied, t_end) -> None:
+        ph = self.tick_phases
+        ph["read"].record_us((t_read - t_start) / 1e3)  # plant read and the live goal
+        ph["send"].record_us((t_sent - t_read) / 1e3)  # encode and send the state
+        ph["control"].record_us((t_control - t_got) / 1e3)  # watchdog, eq. 39-40, safety envelope
+        ph["apply"].record_us((t_applied - t_control) / 1e3)  # the plant takes the torque (MuJoCo steps)
+        ph["track"].record_us((t_end - t_applied) / 1e3)  # errors, manipulability, contacts, trace, recording
+        ph["work"].record_us(((t_sent - t_start) + (t_end - t_got)) / 1e3)  # all but the wait for the command
 
     def _finish(self, wall0: int) -> None:
         self.duration_s = self.counters.ticks * self.rc.period_s
@@ -474,6 +520,9 @@ class RobotLoop:
                 "wall_s": round(getattr(self, "wall_s", 0.0), 3),
                 "run_id": self.run_id,
                 "rtt_us": self.rtt.summary(),
+                "rtt_hops_us": {name: st.summary() for name, st in self.rtt_hops.items()},
+                "hop_clock_mismatch": self.hop_clock_mismatch,
+                "tick_phases_us": {name: st.summary() for name, st in self.tick_phases.items()},
                 "received": self.link.received,
                 "on_time_commands": c.on_time_commands,
                 "deadline_misses": c.misses.total,

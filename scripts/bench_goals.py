@@ -97,10 +97,56 @@ def drive_robot_loop(cfg, model, schedule, duration_s: float, start_q,
                            cfg.server.device != "auto" else "cpu", on_tick=on_tick)
 
 
-DRIVERS: dict[str, Callable] = {"robot_loop": drive_robot_loop}
+class LoopbackTrace:
+    """The per-tick trace of a two-process run (the robot's --trace), with the robot's and solver's summary."""
+
+    def __init__(self, arrays: dict, summary: dict) -> None:
+        self._arrays = arrays
+        self.summary = summary
+        for name, value in arrays.items():
+            setattr(self, name, value)
+
+    def _asdict(self) -> dict:
+        return dict(self._arrays)
 
 
-def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, progress: bool = True):
+def drive_loopback_realtime(cfg, model, schedule, duration_s: float, start_q,
+                            on_tick: Callable[[int], None] | None = None, *, config: str | None = None,
+                            overrides: tuple[str, ...] = ()):
+    """The goals in realtime (wall clock, 1 kHz) through the two real processes of the loopback simulation
+    (harness.loopback: simppi-solver and simppi-robot over ZeroMQ on localhost), the goals as a --goals file; the
+    solver runs on ``server.device``. Returns the robot's trace with the run's summary (RTT, deadline misses,
+    brakes) as ``.summary``. ``on_tick`` is not called (the robot runs in its own process)."""
+    import tempfile
+
+    from harness.loopback import LoopbackOptions, run_loopback
+
+    n = int(round(duration_s / cfg.robot.period_s))
+    with tempfile.TemporaryDirectory(prefix="bench-goals-") as tmp:
+        goals_file, trace_file = Path(tmp, "goals.toml"), Path(tmp, "trace.npz")
+        goals_file.write_text("".join(
+            f"[[goal]]\nt = {g.t_s!r}\nposition = {list(g.position)!r}\nquaternion = {list(g.quaternion)!r}\n\n"
+            for g in schedule.goals))
+        summary = run_loopback(LoopbackOptions(
+            mode="realtime", duration_s=duration_s, goals_file=str(goals_file), start_q=tuple(map(float, start_q)),
+            device=cfg.server.device, config=config, overrides=list(overrides), trace=str(trace_file),
+            quiet=True))
+        if not trace_file.exists():
+            raise RuntimeError(f"the robot wrote no trace (exit code {summary.get('robot_exit_code')}, aborted: "
+                               f"{summary.get('aborted')})")
+        with np.load(trace_file) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    if len(arrays["q"]) < n:
+        raise RuntimeError(f"the realtime run ended after {len(arrays['q'])} of {n} ticks (aborted: "
+                           f"{summary.get('aborted')})")
+    return LoopbackTrace(arrays, summary)
+
+
+DRIVERS: dict[str, Callable] = {"robot_loop": drive_robot_loop, "realtime": drive_loopback_realtime}
+
+
+def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, progress: bool = True,
+          **driver_options):
     """Hold each goal ``hold_s`` in turn, in one run; returns the driver's trace."""
     from shared.goals import Goal as ScheduledGoal
     from shared.goals import GoalSchedule
@@ -117,7 +163,7 @@ def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, pr
             print(f"  goal {(k + 1) // ticks_per_goal}/{len(goals)} done, {time.monotonic() - t0:.0f} s wall",
                   file=sys.stderr, flush=True)
 
-    return DRIVERS[driver](cfg, model, schedule, hold_s * len(goals), start_q, on_tick=on_tick)
+    return DRIVERS[driver](cfg, model, schedule, hold_s * len(goals), start_q, on_tick=on_tick, **driver_options)
 
 
 def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float) -> list[GoalResult]:
@@ -175,7 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="configuration override, "
                    "e.g. --set cost.tracking.w_ori=50.0 (repeatable)")
     p.add_argument("--config", help="a TOML configuration file")
-    p.add_argument("--driver", default="robot_loop", choices=sorted(DRIVERS), help="which loop runs the goals")
+    p.add_argument("--driver", default="robot_loop", choices=sorted(DRIVERS), help="which loop runs the goals: "
+                   "robot_loop (lockstep, the robot tick over an in-process link to the planner; default) or "
+                   "realtime (the two processes over ZeroMQ on localhost, wall clock, the solver on "
+                   "server.device, e.g. --set 'server.device=\"cuda:0\"')")
     p.add_argument("--min-manipulability", type=float, default=0.05)
     p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
                    "q must exceed this [m] (default 0: collision-free)")
@@ -196,12 +245,22 @@ def main(argv: list[str] | None = None) -> int:
                        args.min_height)
     start_q = np.asarray(READY_Q)
     t0 = time.monotonic()
-    trace = drive(args.driver, cfg, model, goals, args.hold, start_q, progress=not args.quiet)
+    options = {"config": args.config, "overrides": tuple(args.set)} if args.driver == "realtime" else {}
+    trace = drive(args.driver, cfg, model, goals, args.hold, start_q, progress=not args.quiet, **options)
     wall = time.monotonic() - t0
     results = score(trace, model, goals, args.hold, cfg.robot.period_s)
     if args.trace:
         np.savez_compressed(args.trace, **trace._asdict())
     summary = summarise(results, getattr(trace, "ess", None))
+    loop = getattr(trace, "summary", None)  # the realtime driver's run summary
+    if loop is not None:
+        r, sv = loop["robot"], loop.get("solver") or {}
+        summary["realtime"] = {"rtt_us": r["rtt_us"], "rtt_hops_us": r.get("rtt_hops_us"),
+                               "deadline_misses": r["deadline_misses"], "ticks": r["ticks"],
+                               "tick_overruns": r["tick_overruns"], "brake_events": r["brake_events"],
+                               "late_commands": r["late_commands"], "jitter_us": r["jitter_us"],
+                               "solver_device": sv.get("device"), "solve_us": sv.get("solve_us"),
+                               "robot_exit_code": loop.get("robot_exit_code")}
     t = summary["time_to_band_s"]
     fmt = lambda v: "n/a" if v is None else f"{v:.3f} s"  # noqa: E731
     print(f"bench_goals: {summary['reached']}/{summary['goals']} reached ({100 * summary['fraction_reached']:.1f} "
@@ -212,6 +271,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{summary['self_contact_ticks']}" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
                                                f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
           + f" ({wall:.0f} s wall)")
+    if "realtime" in summary:
+        rt = summary["realtime"]
+        print(f"  realtime: solver on {rt['solver_device']}, rtt p50 {rt['rtt_us']['p50']:.0f} / p99 "
+              f"{rt['rtt_us']['p99']:.0f} / max {rt['rtt_us']['max']:.0f} us, deadline misses {rt['deadline_misses']} "
+              f"of {rt['ticks']}, overruns {rt['tick_overruns']}, brakes {rt['brake_events']}, robot exit code "
+              f"{rt['robot_exit_code']}")
     for i, r in enumerate(results):
         if not r.reached:
             print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad")

@@ -12,7 +12,9 @@ between the Fig. 11 target and a second pose every ``--goal-period`` seconds so 
   ends of the connection to the solver's port), i.e. what piles up between the two processes.
 
 At the end it prints the samples, both summaries, and the RSS growth of each process from the first sample after
-``--warmup`` seconds to the last; it fails (exit 1) when a growth reaches ``--max-growth`` (default 5 %).
+``--warmup`` seconds to the last; it fails (exit 1) when a growth reaches ``--max-growth`` (default 5 %), when the
+robot did not finish its run (its exit status other than 0, or 3 for a safety brake, which is reported), or when a
+joint went past its limit.
 """
 
 from __future__ import annotations
@@ -146,15 +148,21 @@ def main(argv=None) -> int:
         print(f"soak: {side} RSS {g['from_kb'] / 1024:.1f} MB at {warm[0]['t_s']:.0f} s -> {g['to_kb'] / 1024:.1f} MB "
               f"at {warm[-1]['t_s']:.0f} s: {g['growth_pct']:+.2f} % (max {g['max_kb'] / 1024:.1f} MB)")
     print(f"soak: largest TCP backlog on the link {max_q} bytes over {len(samples)} samples")
-    ok = (len(growth) == 2 and all(g["growth_pct"] < a.max_growth for g in growth.values())
-          and robot.returncode == 0 and robot_summary is not None)
+    # The soak is about memory and queues: the robot must finish its run (exit 0, or 3 when a watchdog brake
+    # happened, which the CPU solver in realtime on a loaded machine can cause: counted and printed below) with no
+    # joint-limit violation; an early stop (1), a bad input (2) or a crash fails it.
+    finished = robot.returncode in (0, 3) and robot_summary is not None
+    ok = (len(growth) == 2 and all(g["growth_pct"] < a.max_growth for g in growth.values()) and finished
+          and robot_summary["joint_limit_violations"] == 0)
     if robot_summary:
         r = robot_summary["robot"]
         reached = sum(1 for g in robot_summary["goals"] if g["converged"])
         print(f"soak: robot {r['ticks']} ticks, misses {r['deadline_misses']}, late {r['late_commands']}, brakes "
               f"{r['brake_events']}, overruns {r['tick_overruns']}, goals reached {reached} of "
               f"{len(robot_summary['goals'])}, joint limit violations {robot_summary['joint_limit_violations']}")
-    print(f"soak: {'PASS' if ok else 'FAIL'} (RSS growth < {a.max_growth:g} % on both sides)")
+    print(f"soak: robot exit status {robot.returncode}")
+    print(f"soak: {'PASS' if ok else 'FAIL'} (RSS growth < {a.max_growth:g} % on both sides, the robot's run finished "
+          "(exit 0, or 3 for a watchdog brake), no joint-limit violation)")
     if a.json:
         Path(a.json).write_text(json.dumps({"minutes": a.minutes, "device": device, "samples": samples,
                                             "rss_growth": growth, "max_tcp_backlog_bytes": max_q,

@@ -86,13 +86,21 @@ def _jsonable(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+INTERRUPTED_EXIT = 130  # the shell's code for a process ended by SIGINT (128 + 2)
+
+
 def run_main(main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
-    """Run a CLI main; a SimppiError (bad config, bad flag, timeout) prints one clear line and exits 2."""
+    """Run a CLI main; a SimppiError (bad config, bad flag, timeout) prints one clear line and exits 2. A Ctrl-C
+    that arrives before the command has installed its own signal handling (while it imports Warp, MuJoCo or
+    Pinocchio, or builds its kernels: nothing has moved yet) prints one line and exits 130, not a traceback."""
     try:
         return main(argv)
     except SimppiError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted (Ctrl-C) while starting up, before anything moved", file=sys.stderr)
+        return INTERRUPTED_EXIT
 
 
 def setup_logging(level: str) -> None:

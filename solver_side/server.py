@@ -114,6 +114,8 @@ class SolverServer:
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self.rejects = RejectCounter("solver")
         self.solve_us = LatencyStats()
+        self.read_us = LatencyStats()  # a turn's reading: from the poll's wake to the state picked (decode included)
+        self.reply_us = LatencyStats()  # encode and send of the answer
         self.ess = EffectiveSampleStats()  # eq. 25's effective sample size per solve
         self.solves = 0
         self.stale_dropped = 0
@@ -385,10 +387,12 @@ class SolverServer:
         if not self.socket.poll(timeout_ms, zmq.POLLIN):
             self._flush_delayed()
             return False
+        t_wake = time.perf_counter_ns()
         got = self._pick(self._read_batch())
         if got is None:
             return False
         sess, state, t_recv = got
+        self.read_us.record_us((time.perf_counter_ns() - t_wake) / 1e3)
         identity = sess.identity
         status = self._warm_start(sess, state)
         cmd, result, solve_us = answer(self.planner, state, t_recv, status, self.cfg.server.budget_us,
@@ -399,7 +403,9 @@ class SolverServer:
         self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
+        t_reply = time.perf_counter_ns()
         self._reply(identity, encode_command(cmd), state.seq)
+        self.reply_us.record_us((time.perf_counter_ns() - t_reply) / 1e3)
         return True
 
     def _write_dump(self, cmd: CommandMsg, result) -> None:
@@ -424,6 +430,8 @@ class SolverServer:
             "steps": self.planner.steps,
             "solves": self.solves,
             "solve_us": self.solve_us.summary(),
+            "read_us": self.read_us.summary(),
+            "reply_us": self.reply_us.summary(),
             "ess": self.ess.summary(),
             "over_budget": self.over_budget,
             "budget_us": self.cfg.server.budget_us,

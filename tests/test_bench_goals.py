@@ -78,3 +78,25 @@ def test_a_tiny_run_writes_its_json(tmp_path):
     assert data["config"]["mppi"]["samples"] == 16
     assert 1.0 <= data["summary"]["ess"]["p5"] <= data["summary"]["ess"]["p50"] <= 16
     assert "bench_goals: " in proc.stdout and "reached" in proc.stdout
+
+
+def test_the_realtime_driver_runs_both_processes_and_reports_the_round_trip(tmp_path):
+    """--driver realtime: the goals go to a real simppi-robot as a --goals file, the solver is a real process on
+    localhost; the score comes from the robot's trace (one result per goal, every tick of the hold there) and the
+    summary carries the robot's round trip by hop, whose parts fit inside it."""
+    out = tmp_path / "goals_rt.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_goals.py"), "--goals", "2", "--hold",
+                           "0.3", "--seed", "5", "--quiet", "--driver", "realtime", "--json", str(out),
+                           "--set", "mppi.samples=16"],
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    data = json.loads(out.read_text())
+    s = data["summary"]
+    assert s["goals"] == 2 and data["driver"] == "realtime"
+    rt = s["realtime"]
+    assert rt["ticks"] >= 600 and rt["solver_device"] == "cpu" and rt["robot_exit_code"] == 0
+    hops = rt["rtt_hops_us"]
+    assert hops["in_solver"]["count"] == rt["rtt_us"]["count"] > 0  # every round trip split, one host
+    assert hops["in_solver"]["p50"] <= rt["rtt_us"]["p50"] and hops["to_solver"]["max"] <= rt["rtt_us"]["max"]
+    assert "realtime: solver on cpu" in proc.stdout

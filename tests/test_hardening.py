@@ -142,6 +142,38 @@ def test_a_signal_to_the_whole_process_group_loses_nothing(tmp_path, sig):
     assert rec["summary"]["recording"]["rows_dropped"] == 0
 
 
+def test_ctrl_c_while_starting_up_is_one_line_and_nothing_moves(tmp_path):
+    """A Ctrl-C to the robot's process group before the solver ever answers (no solver there): no traceback, and
+    either exit 130 (it came during the imports, before the robot's own signal handling: run_main's one line) or
+    exit 1 with a --json that says it stopped before the first answer and counts 0 ticks."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"  # nobody listens
+    robot = subprocess.Popen([sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode",
+                              "lockstep", "--duration", "1", "--json", str(tmp_path / "robot.json")], env=env(),
+                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    time.sleep(4.0)
+    os.killpg(robot.pid, signal.SIGINT)
+    out, err = robot.communicate(timeout=60)
+    assert "Traceback" not in err, err
+    if robot.returncode == 130:
+        assert "interrupted (Ctrl-C) while starting up" in err, err
+    else:
+        assert robot.returncode == 1, out + err
+        summary = json.loads((tmp_path / "robot.json").read_text())
+        assert summary["robot"]["ticks"] == 0 and "before the solver's first answer" in summary["aborted"]
+
+
+def test_run_main_turns_an_early_keyboard_interrupt_into_exit_130(capsys):
+    from shared.cli import INTERRUPTED_EXIT, run_main
+
+    def main(argv):
+        raise KeyboardInterrupt
+
+    assert run_main(main, []) == INTERRUPTED_EXIT == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted (Ctrl-C)" in err
+
+
 def _children(pid: int) -> list[int]:
     out = []
     for d in Path("/proc").iterdir():
