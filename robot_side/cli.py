@@ -170,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
         goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model))
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
-    link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve)
+    link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
+                      wait_spin_us=cfg.robot.wait_spin_us)
     view = None
     if args.view:
         from robot_side.viewer import LiveView

@@ -46,8 +46,10 @@ class SolverLink:
     """DEALER socket connected to the solver's ROUTER."""
 
     def __init__(self, endpoint: str, max_bytes: int = 1024, context: zmq.Context | None = None,
-                 curve: tuple[CurveKeys, bytes] | None = None) -> None:
-        """``curve``: (this robot's key pair, the solver's public key), or None for plain TCP."""
+                 curve: tuple[CurveKeys, bytes] | None = None, wait_spin_us: float = 0.0) -> None:
+        """``curve``: (this robot's key pair, the solver's public key), or None for plain TCP. ``wait_spin_us``
+        (robot.wait_spin_us): busy-check the socket this long before sleeping in select."""
+        self.spin_ns = int(wait_spin_us * 1e3)
         self.context = context or zmq.Context.instance()
         self.socket = self.context.socket(zmq.DEALER)
         if curve is not None:
@@ -93,6 +95,13 @@ class SolverLink:
         # ZMQ_FD is edge-triggered: always ask ZMQ_EVENTS before sleeping on the descriptor.
         if self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
             return True
+        if self.spin_ns and timeout_s > 0:  # robot.wait_spin_us: busy-check first, then sleep for the rest
+            start = time.monotonic_ns()
+            spin_ns = min(self.spin_ns, int(timeout_s * 1e9))
+            while time.monotonic_ns() - start < spin_ns:
+                if self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                    return True
+            timeout_s -= spin_ns / 1e9
         if timeout_s > 0:
             select.select([self.fd], [], [], timeout_s)
         return bool(self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN)

@@ -4,7 +4,10 @@
 # PHASE: env (device, driver, versions), tests (pytest -k cuda), solver (bench_solver on CUDA: every method, Table I
 # stages, N x K sweep), ncu (Nsight Compute on plain launches of ours), loop (realtime loopback 60 s on CUDA),
 # record (--record's effect on the realtime loop's deadlines), goals (scripts/bench_goals.py, seeds 0-2, both
-# precisions, in parallel; GOALS_M goals each, default 50), or several separated by commas.
+# precisions, in parallel; GOALS_M goals each, default 50), goals_rt (bench_goals --driver realtime on CUDA, seeds
+# GOALS_SEEDS one after the other, then the same in lockstep), flood and goalflood (issue 13's two floods, with
+# the host's spare cores), sweep (lockstep bench_goals on CUDA for every line "label --set ..." of SWEEP_FILE x
+# SWEEP_SEEDS, all at once), or several separated by commas.
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
 mkdir -p "$out"
@@ -43,6 +46,43 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       done; done
       for p in "${pids[@]}"; do wait $p; done
       tail -n 12 "$out"/goals_*.txt ;;
+    goals_rt)  # random goals in realtime on CUDA (two processes), then the same goals in lockstep on CUDA
+      for seed in ${GOALS_SEEDS:-1 2}; do
+        timeout ${GOALS_TIMEOUT:-200} $py scripts/bench_goals.py --driver realtime --goals ${GOALS_M:-10} --hold 5 \
+          --seed $seed --quiet --set 'server.device="cuda:0"' "$@" --json "$out/goals_rt_$seed.json" \
+          > "$out/goals_rt_$seed.txt" 2>&1
+        tail -n 14 "$out/goals_rt_$seed.txt"
+      done
+      pids=()
+      for seed in ${GOALS_SEEDS:-1 2}; do
+        timeout ${GOALS_TIMEOUT:-200} $py scripts/bench_goals.py --goals ${GOALS_M:-10} --hold 5 --seed $seed --quiet \
+          --set 'server.device="cuda:0"' "$@" --json "$out/goals_ls_$seed.json" > "$out/goals_ls_$seed.txt" 2>&1 &
+        pids+=($!)
+      done
+      for p in "${pids[@]}"; do wait $p; done
+      tail -n 14 "$out"/goals_ls_*.txt ;;
+    flood)  # issue 13: legitimate answers with and without a flood, solver on CUDA and on the CPU, spare cores
+      timeout 120 $py scripts/bench_flood.py --device cuda --unbounded --json "$out/flood_cuda.json" 2>&1 \
+        | tee "$out/flood_cuda.txt" | tail -25
+      timeout 90 $py scripts/bench_flood.py --device cpu --json "$out/flood_cpu.json" 2>&1 \
+        | tee "$out/flood_cpu.txt" | tail -15 ;;
+    goalflood)  # issue 13: 10k live goals at full rate into a realtime robot, solver on CUDA
+      timeout 150 $py scripts/bench_goal_flood.py --device cuda --unbounded --json "$out/goal_flood.json" 2>&1 \
+        | tee "$out/goal_flood.txt" | tail -12 ;;
+    sweep)  # lockstep random goals on CUDA, many settings x seeds at once: SWEEP_FILE lines "label --set a=b ..."
+      pids=()
+      while read -r label sets; do
+        [ -z "$label" ] || [ "${label:0:1}" = "#" ] && continue
+        for seed in ${SWEEP_SEEDS:-0 1 2}; do
+          # shellcheck disable=SC2086
+          eval timeout ${SWEEP_TIMEOUT:-500} $py scripts/bench_goals.py --goals ${SWEEP_M:-50} --hold 5 --seed $seed \
+            --quiet --set "'server.device=\"cuda:0\"'" $sets --json "$out/sweep_${label}_$seed.json" \
+            > "$out/sweep_${label}_$seed.txt" 2>&1 &
+          pids+=($!)
+        done
+      done < "${SWEEP_FILE:?SWEEP_FILE}"
+      for p in "${pids[@]}"; do wait $p; done
+      grep -H "bench_goals:" "$out"/sweep_*.txt ;;
     *) echo "unknown phase $phase" >&2; exit 2 ;;
   esac
 done

@@ -419,9 +419,14 @@ class ServerConfig:
     # larger budget only lets a flood take more of the solver's time (scripts/bench_flood.py, BENCHMARKS.md).
     read_budget: int = 32
     client_decodes: int = 4
+    # Before each blocking wait for the next state, busy-poll the socket this long [us]: a core to spare buys a
+    # lower wake-up latency than the blocking poll's (BENCHMARKS.md, "Realtime round trip by hop"). 0 = block at
+    # once (the default: on a machine with few cores a spinning solver starves the robot).
+    poll_spin_us: float = 0.0
 
     def __post_init__(self) -> None:
         s = "server"
+        _check_number(s, "poll_spin_us", self.poll_spin_us, 0.0, 1_000_000.0)
         _check_number(s, "session_takeover_s", self.session_takeover_s, 0.0, 3600.0, lo_open=True)
         _check_number(s, "read_budget", self.read_budget, 1, 1 << 20, integer=True)
         _check_number(s, "client_decodes", self.client_decodes, 1, self.read_budget if isinstance(
@@ -498,6 +503,9 @@ class RobotConfig:
     # solver never hangs the robot; any valid command brings the full wait back.
     lockstep_timeout_s: float = 30.0
     spin_us: float = 150.0  # realtime: sleep until this long before the next tick, then spin
+    # While a tick waits for its command, busy-check the socket for up to this long [us] before sleeping in
+    # select (lower wake-up latency for a core to spare; 0 = select at once, the default)
+    wait_spin_us: float = 0.0
     start_q: tuple[float, ...] = READY_Q  # start configuration [rad]
     # ZeroMQ CURVE: the robot's secret key file and the solver's public key file (both "" = plain TCP).
     curve_secret_key: str = ""
@@ -528,6 +536,7 @@ class RobotConfig:
         _check_number(s, "startup_timeout_s", self.startup_timeout_s, 0.0, lo_open=True)
         _check_number(s, "lockstep_timeout_s", self.lockstep_timeout_s, 0.0, lo_open=True)
         _check_number(s, "spin_us", self.spin_us, 0.0, self.period_s * 1e6)
+        _check_number(s, "wait_spin_us", self.wait_spin_us, 0.0, self.period_s * 1e6)
         object.__setattr__(self, "start_q", _check_vector(s, "start_q", self.start_q, None))  # length: Config
 
 

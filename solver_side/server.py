@@ -114,6 +114,7 @@ class SolverServer:
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self.rejects = RejectCounter("solver")
         self.solve_us = LatencyStats()
+        self._spin_ns = int(cfg.server.poll_spin_us * 1e3)
         self.read_us = LatencyStats()  # a turn's reading: from the poll's wake to the state picked (decode included)
         self.reply_us = LatencyStats()  # encode and send of the answer
         self.ess = EffectiveSampleStats()  # eq. 25's effective sample size per solve
@@ -384,6 +385,10 @@ class SolverServer:
             timeout_ms = min(timeout_ms, next_due)
         if self._monitor is not None:
             count_handshake_failures(self._monitor, self.curve_refused)
+        if self._spin_ns and not self.socket.poll(0, zmq.POLLIN):  # server.poll_spin_us: busy-poll first
+            end = time.perf_counter_ns() + self._spin_ns
+            while time.perf_counter_ns() < end and not self.socket.poll(0, zmq.POLLIN):
+                pass
         if not self.socket.poll(timeout_ms, zmq.POLLIN):
             self._flush_delayed()
             return False

@@ -11,6 +11,7 @@ import zmq
 
 from robot_side.link import SolverLink
 from shared.config import load_config
+from shared.errors import ConfigError
 from shared.protocol import CommandMsg, StateMsg, Status, decode, encode_command, encode_state
 from shared.robot_model import READY_Q
 from solver_side.planner import Planner
@@ -233,3 +234,37 @@ def test_dump_has_per_term_totals(endpoint, chain, tmp_path):
     assert 1.0 <= last["effective_samples"] <= cfg.mppi.samples
     sock.close()
     srv.close()
+
+
+def test_poll_spin_serves_a_state_that_arrives_while_spinning(endpoint, chain):
+    """server.poll_spin_us: a state sent 20 ms into serve_once(timeout_ms=0) is served by that same call while
+    it spins (200 ms); without the spin the same call returns at once with nothing served."""
+    import threading
+
+    for spin_us, served in ((200_000.0, True), (0.0, False)):
+        cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f"server.poll_spin_us={spin_us}"])
+        srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
+        link = SolverLink(endpoint, wait_spin_us=300.0)
+        try:
+            time.sleep(0.2)  # connected
+            sender = threading.Timer(0.02, lambda: link.send(state(1)))
+            sender.start()
+            assert srv.serve_once(timeout_ms=0) is served
+            sender.join()
+            if not served:
+                serve_until(srv, 1)
+            got = link.collect(1, time.monotonic_ns() + 5_000_000_000, lambda cmd, t: True)  # spins, then selects
+            assert got.on_time is not None and got.on_time.seq == 1
+            none = link.collect(2, time.monotonic_ns() + 20_000_000, lambda cmd, t: True)  # nothing comes: deadline
+            assert none.on_time is None
+        finally:
+            link.close()
+            srv.close()
+            srv.context.term()
+
+
+def test_spin_settings_are_checked():
+    with pytest.raises(ConfigError, match="server.poll_spin_us"):
+        load_config(overrides=["server.poll_spin_us=-1.0"])
+    with pytest.raises(ConfigError, match="robot.wait_spin_us"):
+        load_config(overrides=["robot.wait_spin_us=5000.0"])  # beyond the 1 ms period
