@@ -34,6 +34,16 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
     loop)
       timeout 120 $py scripts/loopback_sim.py --mode realtime --duration 60 --device cuda --json "$out/rt60.json" \
         2>&1 | tee "$out/rt60.txt" | tail -60 ;;
+    loopvar)  # the round trip with the link's busy-waits on, and over ipc://, 30 s each (LOOPVAR_S)
+      d=${LOOPVAR_S:-30}
+      spin=(--set server.poll_spin_us=2000.0 --set robot.wait_spin_us=700.0)
+      timeout 90 $py scripts/loopback_sim.py --mode realtime --duration $d --device cuda --json "$out/rt_tcp.json" \
+        "$@" 2>&1 | tee "$out/rt_tcp.txt" | grep -E "^robot :|^rtt by hop|^solver:"
+      timeout 90 $py scripts/loopback_sim.py --mode realtime --duration $d --device cuda --json "$out/rt_tcp_spin.json" \
+        "${spin[@]}" "$@" 2>&1 | tee "$out/rt_tcp_spin.txt" | grep -E "^robot :|^rtt by hop|^solver:"
+      timeout 90 $py scripts/loopback_sim.py --mode realtime --duration $d --device cuda --endpoint ipc:///tmp/simppi-rt \
+        --json "$out/rt_ipc_spin.json" "${spin[@]}" "$@" 2>&1 | tee "$out/rt_ipc_spin.txt" \
+        | grep -E "^robot :|^rtt by hop|^solver:" ;;
     record)
       timeout 200 $py scripts/bench_recording.py --loopback 60 --device cuda --json "$out/record.json" 2>&1 \
         | tee "$out/record.txt" | tail -40 ;;
