@@ -23,10 +23,12 @@ Per link, for k = 1 .. --max-spheres spheres:
 Measured and shipped (with fresh Monte Carlo samples, seed --seed + 1): vertices covered and the farthest vertex
 outside the spheres, the same for a denser random sample of the surface, the mesh volume (divergence theorem, or
 Monte Carlo for a link of several overlapping parts), the spheres' union volume, the excess volume (inside the
-spheres, outside the mesh) and the mesh volume the spheres leave uncovered.
+spheres, outside the mesh), the mesh volume the spheres leave uncovered, and how far the spheres reach past the
+mesh (protrusion). See docs/link_spheres.md.
 
     python scripts/fit_link_spheres.py                      # the shipped shared/data/fr3_link_spheres.json
     python scripts/fit_link_spheres.py --links panda_link7 --out /tmp/s.json   # one link
+    python scripts/fit_link_spheres.py --compare-primitives  # the shipped spheres against the model's primitives
 """
 
 from __future__ import annotations
@@ -548,32 +550,75 @@ def _primitive_surface(shapes, n: int, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def compare_primitives(arm: str, spheres: dict[str, np.ndarray], seed: int) -> list[dict]:
-    """Per link: how far the mesh reaches outside the model's primitive shapes, how far those primitives reach
-    beyond the spheres, and the primitives' volume (Monte Carlo)."""
-    parts = collision_parts(arm)
+def _point_mesh_distance(parts: list[Mesh], points: np.ndarray) -> np.ndarray:
+    """Unsigned distance [m] of each point to the nearest surface of ``parts`` (coal, point against mesh)."""
+    import coal
+
+    probe, request, result = coal.Sphere(1e-9), coal.DistanceRequest(), coal.DistanceResult()
+    dist = np.full(len(points), np.inf)
+    for mesh in parts:
+        bvh = coal.BVHModelOBBRSS()
+        bvh.beginModel(len(mesh.triangles), len(mesh.vertices))
+        bvh.addVertices(mesh.vertices)
+        bvh.addTriangles(mesh.triangles.astype(np.int64))
+        bvh.endModel()
+        fn, origin = coal.ComputeDistance(bvh, probe), coal.Transform3s()
+        for i, p in enumerate(points):
+            result.clear()
+            dist[i] = min(dist[i], fn(origin, coal.Transform3s(np.eye(3), p), request, result) + 1e-9)
+    return dist
+
+
+def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations: int, seed: int) -> dict:
+    """The whole arm in the world at ``configurations`` random q within the limits: how far the mesh vertices
+    (links with spheres) reach outside the model's primitive shapes (all links), how far those primitives' surfaces
+    reach beyond the spheres (and the base link's mesh, which has no spheres), and the volumes."""
+    import pinocchio as pin
+
+    model = ARMS[arm].model()
+    data = model.createData()
+    parts = collision_parts(arm, include_base=True)
     prims = _primitive_parts(arm)
-    rows = []
-    for name, sp in spheres.items():
-        rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
-        shapes = prims.get(name, [])
-        verts = np.concatenate([m.vertices for m in parts[name]])
-        surf = _primitive_surface(shapes, 20000, rng) if shapes else np.zeros((0, 3))
-        if len(surf):
-            surf = surf[_primitive_distance(shapes, surf) > -1e-12]  # on the union's boundary
-        beyond = np.min(_dist(surf, sp[:, :3]) - sp[None, :, 3], axis=1) if len(surf) else np.zeros(1)
-        vol = np.nan
-        if shapes:
-            lo = np.min([c - max(s) for _, _, c, s in shapes], axis=0) - 0.2
-            hi = np.max([c + max(s) for _, _, c, s in shapes], axis=0) + 0.2
-            x = lo + rng.random((400000, 3)) * (hi - lo)
-            vol = float(np.mean(_primitive_distance(shapes, x) <= 0.0) * np.prod(hi - lo))
-        rows.append({"link": name, "primitives": len(shapes),
-                     "mesh_outside_primitives_m": float(max(0.0, _primitive_distance(shapes, verts).max()))
-                     if shapes else float("inf"),
-                     "primitives_beyond_spheres_m": float(max(0.0, beyond.max())),
-                     "primitives_volume_m3": vol})
-    return rows
+    base = [name for name in parts if model.frames[model.getFrameId(name)].parentJoint == 0]
+    rng = np.random.default_rng(seed)
+    local_surf = {name: _primitive_surface(shapes, 4000, rng) for name, shapes in prims.items()}
+    mesh_out, prim_beyond, prim_p99 = [], [], []
+    for _ in range(configurations):
+        q = model.lowerPositionLimit + rng.random(model.nq) * (model.upperPositionLimit - model.lowerPositionLimit)
+        pin.forwardKinematics(model, data, q)
+        pin.updateFramePlacements(model, data)
+
+        def world(name, p):
+            m = data.oMf[model.getFrameId(name)]
+            return p @ np.asarray(m.rotation).T + np.asarray(m.translation)
+
+        shapes = [(k, np.asarray(data.oMf[model.getFrameId(n)].rotation) @ rot, world(n, c[None])[0], size)
+                  for n, sh in prims.items() for k, rot, c, size in sh]
+        verts = np.concatenate([world(n, m.vertices) for n in spheres for m in parts[n]])
+        mesh_out.append(max(0.0, float(_primitive_distance(shapes, verts).max())))
+        surf = np.concatenate([world(n, p) for n, p in local_surf.items()])
+        surf = surf[_primitive_distance(shapes, surf) > -1e-12]  # on the primitives' union boundary...
+        surf = surf[surf[:, 2] >= 0.0]  # ... above the floor the base stands on (link1's lowest sphere dips below)
+        sp = np.concatenate([np.column_stack([world(n, s[:, :3]), s[:, 3]]) for n, s in spheres.items()])
+        beyond = np.min(_dist(surf, sp[:, :3]) - sp[None, :, 3], axis=1)
+        base_parts = [Mesh(world(n, m.vertices), m.triangles) for n in base for m in parts[n]]
+        out = beyond > 0.0
+        if base_parts and np.any(out):
+            in_base = inside_parts(base_parts, surf[out])
+            d_base = np.where(in_base, 0.0, _point_mesh_distance(base_parts, surf[out]))
+            beyond[out] = np.minimum(beyond[out], d_base)
+        prim_beyond.append(max(0.0, float(beyond.max())))
+        prim_p99.append(max(0.0, float(np.quantile(beyond, 0.99))))
+    vol = {}
+    for n, sh in prims.items():
+        lo = np.min([c - max(s) for _, _, c, s in sh], axis=0) - 0.1
+        hi = np.max([c + max(s) for _, _, c, s in sh], axis=0) + 0.1
+        x = lo + rng.random((400000, 3)) * (hi - lo)
+        vol[n] = float(np.mean(_primitive_distance(sh, x) <= 0.0) * np.prod(hi - lo))
+    return {"configurations": configurations, "mesh_outside_primitives_max_m": max(mesh_out),
+            "primitives_beyond_spheres_max_m": max(prim_beyond),
+            "primitives_beyond_spheres_median_m": float(np.median(prim_beyond)),
+            "primitives_beyond_spheres_p99_max_m": max(prim_p99), "primitives_volume_m3": vol}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -603,13 +648,16 @@ def main(argv: list[str] | None = None) -> int:
         from shared.link_spheres import load_link_spheres
 
         shipped = load_link_spheres(args.arm)
-        print("| link | primitives | mesh vertices outside the primitives, max [mm] | primitives beyond the spheres, "
-              "max [mm] | primitives volume [m^3] | spheres volume [m^3] |")
-        print("|---|---|---|---|---|---|")
-        for row in compare_primitives(args.arm, dict(shipped.links), args.seed):
-            print(f"| {row['link']} | {row['primitives']} | {row['mesh_outside_primitives_m'] * 1e3:.1f} | "
-                  f"{row['primitives_beyond_spheres_m'] * 1e3:.1f} | {row['primitives_volume_m3']:.6f} | "
-                  f"{shipped.coverage[row['link']]['spheres_volume_m3']:.6f} |")
+        res = compare_primitives(args.arm, dict(shipped.links), 20, args.seed)
+        print(f"over {res['configurations']} random q: mesh vertices outside the primitives, max "
+              f"{res['mesh_outside_primitives_max_m'] * 1e3:.1f} mm; primitives beyond the spheres (and the base "
+              f"mesh), max {res['primitives_beyond_spheres_max_m'] * 1e3:.1f} mm, median over q "
+              f"{res['primitives_beyond_spheres_median_m'] * 1e3:.1f} mm, 99th percentile of the surface points, max "
+              f"over q {res['primitives_beyond_spheres_p99_max_m'] * 1e3:.1f} mm (points above z = 0)")
+        print("| link | primitives volume [m^3] | spheres volume [m^3] |\n|---|---|---|")
+        for n, v in res["primitives_volume_m3"].items():
+            sv = shipped.coverage[n]["spheres_volume_m3"] if n in shipped.coverage else float("nan")
+            print(f"| {n} | {v:.6f} | {sv:.6f} |")
         return 0
     if args.max_spheres < 1:
         ap.error(f"--max-spheres = {args.max_spheres}: expected an integer >= 1")
