@@ -183,8 +183,17 @@ class MPPIConfig:
     # Threads per block of the reductions (eq. 18 sums, eq. 25) on CUDA; the CPU runs them one lane per block.
     block_dim: int = 128
     # Threads per block of the rollout and trajectory kernels on CUDA: small blocks spread N x K threads over more
-    # multiprocessors (the rollouts are latency-bound, float64).
+    # multiprocessors (the rollouts are latency-bound, float64). With fusion, the rollout + reduction block of one
+    # sample has max(this, K rounded up to a power of two, at most 1024) lanes: one lane per step.
     rollout_block_dim: int = 64
+    # Fewer kernels per solve (solver_side/kernels; BENCHMARKS.md, issue 16): "off" = one kernel per stage (horizon,
+    # sampling, rollout, reduce, update) and a copy each way; "on" = horizon + sampling in one kernel, rollout +
+    # eq. 18/24's reduction in one kernel, the self-collision network's first layer evaluated per predicted state
+    # (no rollout_preactivation_kernel), the update kernel writing the result into the host's (pinned) buffer (no
+    # copy out); "auto" = "on", except that the CPU keeps rollout_preactivation_kernel (per state, the first layer
+    # costs a one-lane CPU block dof instead of 2 multiply-adds per hidden unit). The same numbers either way, to
+    # rounding.
+    fusion: str = "auto"
 
     @property
     def fine_steps(self) -> int:
@@ -233,6 +242,7 @@ class MPPIConfig:
         _check_choice(s, "method", self.method, SAMPLING_METHODS)
         _check_choice(s, "graph", self.graph, ("auto", "on", "off"))
         _check_choice(s, "precision", self.precision, PRECISIONS)
+        _check_choice(s, "fusion", self.fusion, ("auto", "on", "off"))
         _check_number(s, "block_dim", self.block_dim, 1, 1024, integer=True)
         _check_number(s, "rollout_block_dim", self.rollout_block_dim, 32, 1024, integer=True)
         for name in ("block_dim", "rollout_block_dim"):

@@ -5,8 +5,14 @@ kernels and cost, conventional MPPI (Algorithm 1) and spline sampling.
 
 Everything that changes per solve (state, goal, dt2, warm start, the sampler's seed and counter) lives in device
 arrays, so one solve is a fixed sequence of operations: on CUDA it is captured once into a graph and each solve is
-one replay (a pinned host-to-device copy, the kernels, a device-to-host copy); nothing is allocated after the
-first solve. The CPU runs the same operations as plain launches (``mppi.graph``).
+one replay (a pinned host-to-device copy, the kernels, and with ``mppi.fusion = "off"`` a device-to-host copy);
+nothing is allocated after the first solve. The CPU runs the same operations as plain launches (``mppi.graph``).
+
+``mppi.fusion`` picks the kernels of a solve (:meth:`Planner.stages`): with it off, one kernel per stage of the
+paper's Table I (horizon, sampling, rollout, reduce, update) and a copy each way; with it on, horizon + sampling is
+one kernel, the rollout reduces its own samples (eq. 18, 24), the update kernel writes the result straight into
+the host's pinned buffer, and on CUDA the rollout evaluates the self-collision network per state instead of after
+a preactivation kernel; on the CPU the state buffer is the kernels' own (no copy in).
 
 ``mppi.precision`` picks the kernel set (float32 or float64, the same kernel source: solver_side.kernels) at
 construction; every device array has that set's scalar type. The host side stays float64: the state is converted
@@ -29,6 +35,8 @@ from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
                                         RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.self_collision import MAX_DOF
+
+SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
 
 
 class PlanResult(NamedTuple):
@@ -91,6 +99,9 @@ class Planner:
         self.method = m.method
         self.control_len = m.control_steps * self.dof  # M accelerations sampled per rollout
         self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
+        self.fused = m.fusion != "off"
+        # the network's first layer per predicted state (no preactivation kernel): fusion "on", or "auto" on CUDA
+        self.per_state_net = m.fusion == "on" or (m.fusion == "auto" and device != "cpu")
         self.precision = resolve_precision(m.precision, device)
         self.kernels = ks = kernel_set(self.precision)  # every kernel and device type of the solve, one precision
         scalar = self._scalar = ks.dtypes.scalar  # the device arrays' type; the host side stays float64
@@ -148,8 +159,11 @@ class Planner:
             self._costs = wp.zeros(self.samples, dtype=scalar)
             self._compensated = wp.zeros(self.samples, dtype=scalar)
             self._weights = wp.zeros(self.samples, dtype=scalar)
-        pinned = device != "cpu"
-        self._state_host = wp.zeros(state_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
+        pinned = device != "cpu"  # a CUDA kernel writes pinned host memory directly (update_host_kernel)
+        if self.fused and device == "cpu":
+            self._state_host = self._state  # the CPU kernels read the staged state where it is: no copy in
+        else:
+            self._state_host = wp.zeros(state_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         self._state_view = self._state_host.numpy()
         self._result_view = self._result_host.numpy()
@@ -172,7 +186,96 @@ class Planner:
         v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
 
     def stages(self) -> list[tuple[str, callable]]:
-        """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it)."""
+        """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it).
+
+        mppi.fusion "off": copy in, horizon, sampling, (state update), cost, update, copy out. Fused: (copy in, on
+        CUDA), "horizon + sampling", (state update), cost (its kernels also reduce each sample: eq. 18, 24),
+        update (which writes the host's result buffer)."""
+        if not self.fused:
+            return self._stages_unfused()
+        dev, n, k = self.device, self.samples, self.steps
+        ks = self.kernels
+        lanes = self._rollout_lanes()
+        stages = []
+        if self._state_host is not self._state:
+            stages.append(("copy in", self._copy_in))
+
+        def horizon_sampling():  # eq. 26-27 on the measured state, the step times, and the samples
+            items = n * self.control_len
+            blocks = 1 if dev == "cpu" else (items + SAMPLING_BLOCK - 1) // SAMPLING_BLOCK
+            wp.launch_tiled(ks.sampling.horizon_sampling_kernel, dim=[blocks],
+                            inputs=[self._chain, self._horizon_params, self._state, self._seed, self._sigma,
+                                    self._sigma_long, self._sample_params, blocks, self._step_time, self._result,
+                                    self._du], block_dim=SAMPLING_BLOCK, device=dev)
+            self._informed_samples()
+
+        stages.append(("horizon + sampling", horizon_sampling))
+        if self.method != "single_instance":
+            stages.append(("state update", self._state_update))
+
+        def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample, in the same kernel
+            if self.method == "single_instance":
+                if self.net is not None and not self.per_state_net:
+                    self._preactivation()
+                wp.launch_tiled(ks.rollout.rollout_reduce_kernel, dim=[n],
+                                inputs=[self._chain, self._cost_params, self._net_params, self._state, self._u,
+                                        self._du, self._step_time, self._result, self._net_shared,
+                                        self._net_per_sample, self._guide, int(self.per_state_net),
+                                        self._control_cost, self._update_params, self._terms, self._term_totals,
+                                        self._costs, self._compensated], block_dim=lanes, device=dev)
+            else:
+                wp.launch_tiled(ks.rollout.rollout_trajectory_reduce_kernel, dim=[n],
+                                inputs=[self._chain, self._cost_params, self._net_params, self._state, self._theta,
+                                        self._dtheta, self._result, self._u, self._du, self._control_cost,
+                                        self._update_params, self._terms, self._term_totals, self._costs,
+                                        self._compensated], block_dim=lanes, device=dev)
+
+        def update():  # eq. 25, the next warm start, and the result into the host's buffer
+            wp.launch_tiled(ks.update.update_host_kernel, dim=[self.control_len],
+                            inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
+                                    self._weights, self._result, self._seed, self._result_host],
+                            block_dim=self._block_dim, device=dev)
+            self._shift_warm_start()
+
+        return stages + [("cost", cost), ("update", update)]
+
+    def _rollout_lanes(self) -> int:
+        """Lanes of a fused rollout + reduction block (one sample): one per step, as a power of two in
+        [mppi.rollout_block_dim, 1024]."""
+        return min(1024, max(self.cfg.mppi.rollout_block_dim, 1 << max(0, self.steps - 1).bit_length()))
+
+    def _copy_in(self) -> None:
+        wp.copy(self._state, self._state_host)
+
+    def _informed_samples(self) -> None:
+        if self._informed:  # rows 1.. of du: braking and landing accelerations (kernels/informed.py)
+            wp.launch(self.kernels.informed.informed_kernel, dim=1,
+                      inputs=[self._chain, self._informed_params, self._state, self._u, self._result,
+                              self._informed_fractions, self._du, self._guide], device=self.device)
+
+    def _state_update(self) -> None:
+        """The baselines write their trajectories (single-instance sampling evaluates eq. 16 in cost)."""
+        n, k, rollout = self.samples, self.steps, self.kernels.rollout
+        kernel = rollout.integrate_sequence_kernel if self.method == "conventional" else \
+            rollout.spline_trajectory_kernel
+        wp.launch(kernel, dim=(n, self.dof) if self.method == "conventional" else (n, k, self.dof),
+                  inputs=[self._state, self._u, self._du, self._step_time, self._theta, self._dtheta],
+                  device=self.device, block_dim=self.cfg.mppi.rollout_block_dim)
+
+    def _preactivation(self) -> None:
+        """The network's first layer along single-instance rollouts (self_collision.rollout_preactivation_kernel)."""
+        wp.launch(self.kernels.self_collision.rollout_preactivation_kernel,
+                  dim=(self.samples, self._net_per_sample.shape[1]),
+                  inputs=[self._net_params, self._state, self._u, self._du, self._net_shared, self._net_per_sample],
+                  device=self.device, block_dim=256)
+
+    def _shift_warm_start(self) -> None:
+        if self.method == "conventional":  # Algorithm 1's warm start: u*, shifted by one control step
+            wp.launch(self.kernels.rollout.shift_warm_start_kernel, dim=self.control_len,
+                      inputs=[self._u_star, self._u, self.dof], device=self.device, block_dim=256)
+
+    def _stages_unfused(self) -> list[tuple[str, callable]]:
+        """mppi.fusion = "off": one kernel per stage, a copy each way."""
         dev, n, k = self.device, self.samples, self.steps
 
         def launch(kernel, dim, *inputs, block_dim=256):
@@ -180,11 +283,6 @@ class Planner:
 
         rb = self.cfg.mppi.rollout_block_dim
         ks = self.kernels
-        trajectory_kernel = {"conventional": ks.rollout.integrate_sequence_kernel,
-                             "spline": ks.rollout.spline_trajectory_kernel}.get(self.method)
-
-        def copy_in():
-            wp.copy(self._state, self._state_host)
 
         def horizon():  # eq. 26-27 on the measured state, and the step times
             launch(ks.horizon.horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time,
@@ -193,20 +291,12 @@ class Planner:
         def sampling():
             launch(ks.sampling.sample_offsets, (n, self.control_len), self._seed, self._sigma, self._sigma_long,
                    self._sample_params, self._result, self._du)
-            if self._informed:  # rows 1.. of du: braking and landing accelerations (kernels/informed.py)
-                launch(ks.informed.informed_kernel, 1, self._chain, self._informed_params, self._state, self._u,
-                       self._result, self._informed_fractions, self._du, self._guide)
-
-        def state_update():  # the baselines write their trajectories; single-instance evaluates eq. 16 in cost
-            launch(trajectory_kernel, (n, self.dof) if self.method == "conventional"
-                   else (n, k, self.dof), self._state, self._u, self._du, self._step_time, self._theta, self._dtheta,
-                   block_dim=rb)
+            self._informed_samples()
 
         def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample
             if self.method == "single_instance":
                 if self.net is not None:
-                    launch(ks.self_collision.rollout_preactivation_kernel, (n, self._net_per_sample.shape[1]),
-                           self._net_params, self._state, self._u, self._du, self._net_shared, self._net_per_sample)
+                    self._preactivation()
                 launch(ks.rollout.rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params,
                        self._state, self._u, self._du, self._step_time, self._result, self._net_shared,
                        self._net_per_sample, self._guide, self._terms, block_dim=rb)
@@ -222,15 +312,14 @@ class Planner:
             wp.launch_tiled(ks.update.update_kernel, dim=[self.control_len],
                             inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
                                     self._weights, self._result, self._seed], block_dim=self._block_dim, device=dev)
-            if self.method == "conventional":
-                launch(ks.rollout.shift_warm_start_kernel, self.control_len, self._u_star, self._u, self.dof)
+            self._shift_warm_start()
 
         def copy_out():
             wp.copy(self._result_host, self._result)
 
-        out = [("copy in", copy_in), ("horizon", horizon), ("sampling", sampling)]
+        out = [("copy in", self._copy_in), ("horizon", horizon), ("sampling", sampling)]
         if self.method != "single_instance":
-            out.append(("state update", state_update))
+            out.append(("state update", self._state_update))
         return out + [("cost", cost), ("update", update), ("copy out", copy_out)]
 
     def _issue(self) -> None:

@@ -53,10 +53,10 @@ def dynamic_dt2(e_cur: scalar, p: HorizonParams) -> scalar:
     return p.dt1
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar),
-                   step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar)):
-    """One thread: FK of the measured state, e_cur (eq. 26), dt2 (eq. 27), t_k = elapsed time of step k."""
+@wp.func
+def measured_e_cur(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar)) -> scalar:
+    """Eq. 26 on the measured state: FK of q, then the L1 position error plus gamma times the entrywise orientation
+    error against the goal."""
     rot = wp.identity(n=3, dtype=scalar)
     pos = vec3(ZERO, ZERO, ZERO)
     for j in range(chain.dof):
@@ -64,9 +64,25 @@ def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar)
         rot = link_rotation(rot, chain, j, measured_q(state, j))
     pos = pos + rot * chain.tip_pos
     rot = rot * chain.tip_rot
-    e_cur = position_error_l1(pos, goal_position(state, chain.dof)) + p.ori_weight * orientation_error_entrywise(
+    return position_error_l1(pos, goal_position(state, chain.dof)) + p.ori_weight * orientation_error_entrywise(
         rot, goal_rotation(state, chain.dof))
-    dt2 = dynamic_dt2(e_cur, p)
+
+
+@wp.func
+def horizon_end(p: HorizonParams, dt2: scalar) -> scalar:
+    """t_K, summed step by step exactly as store_step_times sums it (the same roundings)."""
+    t = ZERO
+    for k in range(p.steps):
+        if k < p.fine_steps:
+            t += p.dt1
+        else:
+            t += dt2
+    return t
+
+
+@wp.func
+def store_step_times(p: HorizonParams, dt2: scalar, step_time: wp.array(dtype=scalar)) -> scalar:
+    """step_time[k] = t_k, the elapsed time at step k (K1 steps of dt1, then dt2); returns t_K."""
     t = ZERO
     for k in range(p.steps):
         if k < p.fine_steps:
@@ -74,6 +90,17 @@ def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar)
         else:
             t += dt2
         step_time[k] = t
+    return t
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar),
+                   step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar)):
+    """One thread: FK of the measured state, e_cur (eq. 26), dt2 (eq. 27), t_k = elapsed time of step k.
+    (mppi.fusion = "off"; otherwise sampling.horizon_sampling_kernel does this in the sampling kernel.)"""
+    e_cur = measured_e_cur(chain, p, state)
+    dt2 = dynamic_dt2(e_cur, p)
+    t = store_step_times(p, dt2, step_time)
     base = chain.dof
     result[base + RESULT_E_CUR] = e_cur
     result[base + RESULT_DT2] = dt2

@@ -6,6 +6,11 @@ in how they predict the joint trajectory:
 - single-instance sampling (the paper's Algorithm 2): ``rollout_kernel`` evaluates eq. 16 in place, in registers;
 - conventional MPPI (Algorithm 1) and spline sampling: a trajectory kernel writes (theta, dtheta) per step first
   (``integrate_sequence_kernel``, ``spline_trajectory_kernel``), then ``rollout_trajectory_kernel`` costs it.
+
+With mppi.fusion on, ``rollout_reduce_kernel`` and ``rollout_trajectory_reduce_kernel`` replace the last two and
+update.reduce_kernel: one block per sample, whose lanes cost its steps (strided), keep their own per-term sums and
+finish the sample's eq. 18 and eq. 24 in one tile reduction (update.finish_sample), so the per-step terms are no
+longer read back by another kernel (they are still stored, for diagnostics).
 """
 
 from __future__ import annotations
@@ -21,9 +26,7 @@ from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotat
 from .layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
 from .manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
 from .self_collision import NetParams, collision_logit, rollout_collision_logit, vec8
-
-
-vec_terms = wp.types.vector(length=N_TERMS, dtype=scalar)
+from .update import UpdateParams, control_partials, finish_sample, vec_terms
 
 
 @wp.func
@@ -77,21 +80,23 @@ def store_terms(terms: wp.array3d(dtype=scalar), n: int, k: int, v: vec_terms):
         terms[n, k, i] = v[i]
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
-                   u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
-                   step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
-                   net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
-                   guide: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
-    """Single-instance sampling: terms[n, k, :] of rollout n at step k, its state from eq. 16.
+@wp.func
+def single_instance_step(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                         u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar), step_time: wp.array(dtype=scalar),
+                         e_cur: scalar, net_shared: wp.array2d(dtype=scalar),
+                         net_per_sample: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar),
+                         per_state_net: int, n: int, k: int) -> vec_terms:
+    """Single-instance sampling: the terms of rollout n at step k, its state from eq. 16.
 
     Rollout n holds the constant acceleration a_n = u*_prev + du_n (Algorithm 3-1); its state at elapsed time
     t_k is eq. 16: theta = theta_0 + t_k dtheta_0 + t_k^2/2 a_n, dtheta = dtheta_0 + t_k a_n.
 
+    The self-collision logit comes from rollout_preactivation_kernel's terms, or with ``per_state_net`` from the
+    network evaluated on theta (no preactivation kernel: mppi.fusion, self_collision.py says what each costs).
+
     With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the tracking term also holds
     gamma^k w_guide |theta - q_IK|^2, q_IK = guide, the informed kernel's IK target of this solve.
     """
-    n, k = wp.tid()
     dof = chain.dof
     t = step_time[k]
     theta = vec8()
@@ -104,23 +109,25 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
     stride_w = strided_weight(p, k)
     margin = ZERO
     if stride_w > ZERO and p.self_collision_on != 0:
-        margin = rollout_collision_logit(net, net_shared, net_per_sample, n, t) - net.logit_threshold
-    v = step_terms(chain, p, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof),
-                   result[dof + RESULT_E_CUR], k, stride_w, margin)
+        if per_state_net != 0:
+            margin = collision_logit(net, theta, dof) - net.logit_threshold
+        else:
+            margin = rollout_collision_logit(net, net_shared, net_per_sample, n, t) - net.logit_threshold
+    v = step_terms(chain, p, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur, k,
+                   stride_w, margin)
     if p.w_guide > ZERO:
         dist = ZERO
         for j in range(dof):
             dist += (theta[j] - guide[j]) * (theta[j] - guide[j])
         v[TERM_TRACKING] = v[TERM_TRACKING] + discount_factor(p, k + 1) * p.w_guide * dist
-    store_terms(terms, n, k, v)
+    return v
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
-                              theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
-                              result: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
-    """terms[n, k, :] of a predicted trajectory given per step (conventional and spline sampling)."""
-    n, k = wp.tid()
+@wp.func
+def trajectory_step(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                    theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar), e_cur: scalar,
+                    n: int, k: int) -> vec_terms:
+    """The terms of a predicted trajectory given per step (conventional and spline sampling) at step k."""
     dof = chain.dof
     theta = vec8()
     dtheta = vec8()
@@ -131,8 +138,81 @@ def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state
     margin = ZERO
     if stride_w > ZERO and p.self_collision_on != 0:
         margin = collision_logit(net, theta, dof) - net.logit_threshold
-    store_terms(terms, n, k, step_terms(chain, p, theta, dtheta, goal_position(state, dof),
-                                        goal_rotation(state, dof), result[dof + RESULT_E_CUR], k, stride_w, margin))
+    return step_terms(chain, p, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur, k,
+                      stride_w, margin)
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                   u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
+                   step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                   net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
+                   guide: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
+    """Single-instance sampling: terms[n, k, :] of rollout n at step k (single_instance_step), thread (n, k)."""
+    n, k = wp.tid()
+    store_terms(terms, n, k, single_instance_step(chain, p, net, state, u, du, step_time,
+                                                  result[chain.dof + RESULT_E_CUR], net_shared, net_per_sample,
+                                                  guide, 0, n, k))
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                              theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
+                              result: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
+    """terms[n, k, :] of a predicted trajectory given per step (conventional and spline sampling)."""
+    n, k = wp.tid()
+    store_terms(terms, n, k, trajectory_step(chain, p, net, state, theta_all, dtheta_all,
+                                             result[chain.dof + RESULT_E_CUR], n, k))
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                          u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
+                          step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                          net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
+                          guide: wp.array(dtype=scalar), per_state_net: int, control_cost: wp.array(dtype=scalar),
+                          up: UpdateParams, terms: wp.array3d(dtype=scalar), term_totals: wp.array2d(dtype=scalar),
+                          costs: wp.array(dtype=scalar), compensated: wp.array(dtype=scalar)):
+    """Single-instance sampling, block n (``wp.launch_tiled``): lane l costs steps l, l + width, ... of rollout n
+    (single_instance_step; eq. 16, eq. 28-37), stores them, sums them per term, and the block finishes S_n
+    (eq. 18) and S~_n (eq. 24) (update.finish_sample). One kernel for rollout_kernel + update.reduce_kernel."""
+    n, lane = wp.tid()
+    width = wp.block_dim()
+    e_cur = result[chain.dof + RESULT_E_CUR]
+    mine = vec_terms()
+    k = lane
+    while k < step_time.shape[0]:
+        v = single_instance_step(chain, p, net, state, u, du, step_time, e_cur, net_shared, net_per_sample, guide,
+                                 per_state_net, n, k)
+        store_terms(terms, n, k, v)
+        mine = mine + v
+        k += width
+    finish_sample(mine, control_partials(n, lane, width, u, du, control_cost), n, lane, up, term_totals, costs,
+                  compensated)
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+                                     theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
+                                     result: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                                     du: wp.array2d(dtype=scalar), control_cost: wp.array(dtype=scalar),
+                                     up: UpdateParams, terms: wp.array3d(dtype=scalar),
+                                     term_totals: wp.array2d(dtype=scalar), costs: wp.array(dtype=scalar),
+                                     compensated: wp.array(dtype=scalar)):
+    """rollout_reduce_kernel for a trajectory given per step (conventional and spline sampling): one kernel for
+    rollout_trajectory_kernel + update.reduce_kernel."""
+    n, lane = wp.tid()
+    width = wp.block_dim()
+    e_cur = result[chain.dof + RESULT_E_CUR]
+    mine = vec_terms()
+    k = lane
+    while k < theta_all.shape[1]:
+        v = trajectory_step(chain, p, net, state, theta_all, dtheta_all, e_cur, n, k)
+        store_terms(terms, n, k, v)
+        mine = mine + v
+        k += width
+    finish_sample(mine, control_partials(n, lane, width, u, du, control_cost), n, lane, up, term_totals, costs,
+                  compensated)
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds

@@ -1,5 +1,11 @@
 """Sampling (section III-A): one constant acceleration offset du_n per rollout (single-instance), or one per
-control step (conventional, spline knots); sample 0 is zero."""
+control step (conventional, spline knots); sample 0 is zero.
+
+Two kernels draw the same numbers: ``sample_offsets`` reads this solve's horizon t_K from the result that
+horizon.horizon_kernel wrote (mppi.fusion = "off"); ``horizon_sampling_kernel`` computes eq. 26-27 itself and
+then samples, one kernel where there were two (the only thing the samples need from the horizon is t_K, which sets
+sigma; every thread computes it, which costs a GPU no time and a one-lane CPU block one FK).
+"""
 
 from __future__ import annotations
 
@@ -7,8 +13,9 @@ import warp as wp
 
 from shared.config import Config
 from .dtypes import scalar
-from .kinematics import ONE, ZERO
-from .layout import RESULT_HORIZON
+from .horizon import HorizonParams, dynamic_dt2, horizon_end, measured_e_cur, store_step_times
+from .kinematics import ONE, ZERO, Chain
+from .layout import RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON
 
 
 @wp.struct
@@ -34,23 +41,70 @@ def horizon_sigma(sigma: scalar, sigma_long: scalar, horizon: scalar, p: SampleP
     return wp.pow(sigma, ONE - f) * wp.pow(sigma_long, f)
 
 
+@wp.func
+def solve_stream(seed: wp.array(dtype=wp.int32)) -> int:
+    """This solve's stream seed: the solve counter seed[1] (advanced by update_kernel) hashed with the base seed."""
+    solve_state = wp.rand_init(seed[0], seed[1])
+    return wp.randi(solve_state)
+
+
+@wp.func
+def draw_offset(stream: int, sigma: wp.array(dtype=scalar), sigma_long: wp.array(dtype=scalar), p: SampleParams,
+                horizon: scalar, n: int, m: int, width: int) -> scalar:
+    """du[n, m] ~ N(0, s_j^2), j = m mod dof, s_j = horizon_sigma(horizon); 0 for n = 0. ``width`` = M, the row
+    length: (n, m) picks the random stream n * M + m within this solve's ``stream``."""
+    if n == 0:
+        return ZERO
+    j = m % sigma.shape[0]
+    s = horizon_sigma(sigma[j], sigma_long[j], horizon, p)
+    state = wp.rand_init(stream, n * width + m)
+    return s * scalar(wp.randn(state))
+
+
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=scalar),
                    sigma_long: wp.array(dtype=scalar), p: SampleParams, result: wp.array(dtype=scalar),
                    du: wp.array2d(dtype=scalar)):
-    """du[n, m] ~ N(0, s_j^2), j = m mod dof, s_j = horizon_sigma(this solve's horizon); du[0, :] = 0. Thread
-    (n, m) over the M = control_steps * dof sampled accelerations (M = dof for single-instance sampling).
+    """du[n, m] (draw_offset) with this solve's horizon read from ``result``; thread (n, m) over the
+    M = control_steps * dof sampled accelerations (M = dof for single-instance sampling).
 
     ``seed`` = [base seed, solve counter] lives on the device, so a captured graph draws new samples each replay:
     the counter (advanced by update_kernel) is hashed into a per-solve seed, and (n, m) picks the stream within it.
     """
     n, m = wp.tid()
-    if n == 0:
-        du[n, m] = ZERO
-        return
-    dof = sigma.shape[0]
-    j = m % dof
-    s = horizon_sigma(sigma[j], sigma_long[j], result[dof + RESULT_HORIZON], p)
-    solve_state = wp.rand_init(seed[0], seed[1])
-    state = wp.rand_init(wp.randi(solve_state), n * du.shape[1] + m)
-    du[n, m] = s * scalar(wp.randn(state))
+    du[n, m] = draw_offset(solve_stream(seed), sigma, sigma_long, p, result[sigma.shape[0] + RESULT_HORIZON], n, m,
+                           du.shape[1])
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def horizon_sampling_kernel(chain: Chain, hp: HorizonParams, state: wp.array(dtype=scalar),
+                            seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=scalar),
+                            sigma_long: wp.array(dtype=scalar), p: SampleParams, blocks: int,
+                            step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                            du: wp.array2d(dtype=scalar)):
+    """Eq. 26-27 and the sampling in one kernel (``wp.launch_tiled``, ``blocks`` blocks).
+
+    Every thread computes e_cur (eq. 26), dt2 (eq. 27) and t_K from the measured state, then draws du[n, m]
+    (draw_offset, the same numbers as sample_offsets) for the flat indices i = n * M + m assigned to it, strided
+    over the launch; thread (0, 0) also writes the step times and e_cur, dt2, t_K into the result. On CUDA every
+    thread of a warp does the same FK at once (no extra latency); a CPU block of one lane does it once.
+    """
+    b, lane = wp.tid()
+    width = wp.block_dim()
+    e_cur = measured_e_cur(chain, hp, state)
+    dt2 = dynamic_dt2(e_cur, hp)
+    horizon = horizon_end(hp, dt2)
+    if b == 0 and lane == 0:
+        store_step_times(hp, dt2, step_time)
+        base = chain.dof
+        result[base + RESULT_E_CUR] = e_cur
+        result[base + RESULT_DT2] = dt2
+        result[base + RESULT_HORIZON] = horizon
+    stream = solve_stream(seed)
+    row = du.shape[1]
+    i = b * width + lane
+    while i < du.shape[0] * row:
+        n = i // row
+        m = i - n * row
+        du[n, m] = draw_offset(stream, sigma, sigma_long, p, horizon, n, m, row)
+        i += blocks * width
