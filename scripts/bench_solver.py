@@ -12,10 +12,16 @@ For each: wall time of one solve (state in, the kernels, result out; one graph r
 solves after ``--warmup``, p50 / p99 / max, and its ratio to ours; the stage breakdown of the paper's Table I
 (device time per stage from CUDA events on a GPU, wall time per stage on the CPU); then a sweep over N and K with
 the N at which one solve of ours crosses 1 ms. ``--precision float32 float64`` runs everything in both kernel
-precisions (mppi.precision), side by side in one run. Prints tables; ``--json PATH`` writes everything.
+precisions (mppi.precision), side by side in one run. ``--fusion-ab`` times ours with ``mppi.fusion = "off"`` (one
+kernel per stage) and as configured, interleaved solve by solve. Prints tables; ``--json PATH`` writes everything.
+
+With mppi.fusion on (the default), Table I has fewer stages: "horizon + sampling" is one kernel, "cost" includes
+eq. 18 and eq. 24's per-sample reduction, "update" writes the result into the host's buffer (no "copy out"), and
+on the CPU the state is staged where the kernels read it (no "copy in" either).
 
     python scripts/bench_solver.py --device cuda --precision float32 float64 --json bench.json
     python scripts/bench_solver.py --device cpu --solves 500 --no-sweep
+    python scripts/bench_solver.py --device cuda --methods ours --no-sweep --fusion-ab
 """
 
 from __future__ import annotations
@@ -55,7 +61,8 @@ PAPER_MS = {"ours": "0.298 (robot, RTX 2070 S) / 0.255 (sim., RTX 3080)", "conve
             "spline": "0.372 (sim., RTX 3080)", "storm_like": "4.62 (STORM default, sim.)"}
 PAPER_STAGES_MS = {"sampling": 4.09e-3, "state update": 3.07e-3, "cost": 1.64e-1, "copies": 1.11e-1}
 STAGE_GROUPS = {"copy in": "copies", "copy out": "copies", "horizon": "horizon (eq. 26-27)",
-                "sampling": "sampling", "state update": "state update", "cost": "cost", "update": "update (eq. 25)"}
+                "sampling": "sampling", "horizon + sampling": "horizon + sampling (eq. 26-27, one kernel)",
+                "state update": "state update", "cost": "cost", "update": "update (eq. 25)"}
 
 
 def machine(device: str) -> dict:
@@ -182,6 +189,7 @@ def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str
                     (time.perf_counter_ns() - t0) / 1e3
     else:
         names = _kernel_stage_names(planner)
+        copy_stages = [name for name, _ in stages if name.startswith("copy")]  # one copy each, in order
         wp.synchronize_device(planner.device)
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY)
         for i in range(solves):
@@ -195,7 +203,7 @@ def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str
         copies = 0
         for r in results:
             if r.filter == wp.TIMING_MEMCPY:
-                name = "copy in" if copies % 2 == 0 else "copy out"  # one each way per solve, in order
+                name = copy_stages[copies % len(copy_stages)] if copy_stages else "other: copy"
                 copies += 1
             else:
                 name = next((stage for key, stage in names.items() if key in r.name), "other: " + r.name)
@@ -204,13 +212,17 @@ def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str
 
 
 def _kernel_stage_names(planner: Planner) -> dict[str, str]:
-    """Kernel function name -> stage (the CUDA event names carry the kernel's name)."""
+    """Kernel function name -> stage (the CUDA event names carry the kernel's name), longest name first (so that
+    "rollout_reduce_kernel" is not taken for "reduce_kernel")."""
     traj = "state update (eq. 16 alone)" if planner.method == "single_instance" else "state update"
-    return {"horizon_kernel": "horizon", "sample_offsets": "sampling", "rollout_preactivation_kernel": "cost",
-            "rollout_trajectory_kernel": "cost", "rollout_kernel": "cost", "reduce_kernel": "cost",
-            "update_kernel": "update", "shift_warm_start_kernel": "update",
-            "single_instance_trajectory_kernel": traj, "integrate_sequence_kernel": traj,
-            "spline_trajectory_kernel": traj}
+    names = {"horizon_kernel": "horizon", "sample_offsets": "sampling", "horizon_sampling_kernel": "horizon + sampling",
+             "rollout_preactivation_kernel": "cost", "rollout_trajectory_kernel": "cost", "rollout_kernel": "cost",
+             "rollout_reduce_kernel": "cost", "rollout_trajectory_reduce_kernel": "cost", "reduce_kernel": "cost",
+             "informed_kernel": "horizon + sampling" if planner.fused else "sampling",
+             "update_kernel": "update", "update_host_kernel": "update", "shift_warm_start_kernel": "update",
+             "single_instance_trajectory_kernel": traj, "integrate_sequence_kernel": traj,
+             "spline_trajectory_kernel": traj}
+    return dict(sorted(names.items(), key=lambda item: -len(item[0])))
 
 
 def print_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> None:
@@ -241,6 +253,8 @@ def main(argv=None) -> int:
     p.add_argument("--precision", nargs="+", default=["auto"], choices=["auto", "float32", "float64"],
                    help="kernel precision(s), each run in turn and shown side by side (default auto: float32 on "
                         "CUDA, float64 on the CPU)")
+    p.add_argument("--fusion-ab", action="store_true",
+                   help='also time ours with mppi.fusion "off" and as configured, interleaved solve by solve')
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -270,7 +284,8 @@ def main(argv=None) -> int:
             planner, cfg = make_planner(device, [*METHODS[name], *args.overrides], model, precision)
             r = time_solves(planner, problem, args.solves, args.warmup)
             r.update(method=name, precision=planner.precision, samples=cfg.mppi.samples, steps=cfg.mppi.steps,
-                     sampled=planner.control_len, graph=planner.uses_graph, paper_ms=PAPER_MS[name])
+                     sampled=planner.control_len, graph=planner.uses_graph, fusion=cfg.mppi.fusion,
+                     stages=[stage for stage, _ in planner.stages()], paper_ms=PAPER_MS[name])
             out["methods"].append(r)
             out["stages"][precision][name] = stage_breakdown(planner, problem, args.stage_solves)
             del planner
@@ -296,8 +311,25 @@ def main(argv=None) -> int:
             print(f"ours {x:<8} p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max {r['max_us']:>9.1f}  mean "
                   f"{r['mean_us']:>9.1f} us  (p50 x {r['p50_us'] / base['p50_us']:.2f} of {precisions[-1]})")
 
+    if args.fusion_ab and "ours" in args.methods:
+        print(f"\n== ours, mppi.fusion \"off\" and as configured, interleaved solve by solve ({args.solves} solves "
+              f"each after {args.warmup}) ==")
+        out["fusion_ab"] = {}
+        for precision in precisions:
+            planners = {f: make_planner(device, [*METHODS["ours"], *args.overrides, *fusion], model, precision)[0]
+                        for f, fusion in (("off", ['mppi.fusion="off"']), ("configured", []))}
+            res = time_interleaved(planners, problem, args.solves, args.warmup)
+            del planners
+            out["fusion_ab"][precision] = res
+            for f, r in res.items():
+                print(f"ours {precision:<8} fusion {f:<10} p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
+                      f"{r['max_us']:>9.1f}  mean {r['mean_us']:>9.1f} us  (p50 x "
+                      f"{r['p50_us'] / res['off']['p50_us']:.2f} of off)")
+
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
-    print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + ")")
+    print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + "; with "
+          "mppi.fusion on, 'horizon + sampling' is one kernel, 'cost' includes eq. 18/24's per-sample reduction, "
+          "'update' writes the host's result (no copy out), and on the CPU there is no copy in)")
     for name in args.methods:
         for precision in precisions:
             stages = out["stages"][precision][name]

@@ -202,7 +202,10 @@ class Planner:
 
         def horizon_sampling():  # eq. 26-27 on the measured state, the step times, and the samples
             items = n * self.control_len
-            blocks = 1 if dev == "cpu" else (items + SAMPLING_BLOCK - 1) // SAMPLING_BLOCK
+            # one block on a CPU without Warp's CPU blocks (its one lane computes the horizon once), else enough
+            # blocks for one item per lane
+            one = dev == "cpu" and not wp.config.enable_cpu_blocks
+            blocks = 1 if one else (items + SAMPLING_BLOCK - 1) // SAMPLING_BLOCK
             wp.launch_tiled(ks.sampling.horizon_sampling_kernel, dim=[blocks],
                             inputs=[self._chain, self._horizon_params, self._state, self._seed, self._sigma,
                                     self._sigma_long, self._sample_params, blocks, self._step_time, self._result,

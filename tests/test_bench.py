@@ -17,7 +17,7 @@ def test_bench_solver_writes_every_section(tmp_path):
     out = tmp_path / "bench.json"
     cmd = [sys.executable, str(ROOT / "scripts" / "bench_solver.py"), "--device", "cpu", "--solves", "3",
            "--warmup", "1", "--stage-solves", "1", "--sweep-samples", "16", "32", "--sweep-steps", "8",
-           "--sweep-solves", "2", "--precision", "float32", "float64", "--json", str(out)]
+           "--sweep-solves", "2", "--precision", "float32", "float64", "--fusion-ab", "--json", str(out)]
     proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
                           text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -31,6 +31,8 @@ def test_bench_solver_writes_every_section(tmp_path):
         (16, 8, "float32"), (16, 8, "float64"), (32, 8, "float32"), (32, 8, "float64")]
     assert "stage breakdown" in proc.stdout and "x ours p50" in proc.stdout and "float32 p50" in proc.stdout
     assert {k: v["solves"] for k, v in data["interleaved"].items()} == {"float32": 3, "float64": 3}
+    assert {p: sorted(v) for p, v in data["fusion_ab"].items()} == {p: ["configured", "off"]
+                                                                   for p in ("float32", "float64")}
     assert data["machine"]["versions"]["warp-lang"]
 
 
@@ -44,7 +46,11 @@ def check_precision(data, precision):
     for name, r in methods.items():
         assert r["solves"] == 3 and 0 < r["p50_us"] <= r["p99_us"] <= r["max_us"] * 1.001 + 1, name
         grouped = data["stages"][precision][name]["grouped"]
-        assert {"copies", "sampling", "cost", "update (eq. 25)"} <= set(grouped), name
+        # mppi.fusion "auto" on the CPU: horizon + sampling in one kernel, the state staged where the kernels read
+        # it and the result written by the update kernel (no copies)
+        assert r["fusion"] == "auto" and r["stages"][0] == "horizon + sampling", name
+        assert {"horizon + sampling (eq. 26-27, one kernel)", "cost", "update (eq. 25)"} <= set(grouped), name
+        assert not {"copies", "horizon (eq. 26-27)", "sampling"} & set(grouped), name
         assert ("state update" in grouped) == (name != "ours")
     assert "state update (eq. 16 alone)" in data["stages"][precision]["ours"]["grouped"]
     assert "8" in data["crossing_1ms"][precision]
