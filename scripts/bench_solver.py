@@ -12,8 +12,9 @@ For each: wall time of one solve (state in, the kernels, result out; one graph r
 solves after ``--warmup``, p50 / p99 / max, and its ratio to ours; the stage breakdown of the paper's Table I
 (device time per stage from CUDA events on a GPU, wall time per stage on the CPU); then a sweep over N and K with
 the N at which one solve of ours crosses 1 ms. ``--precision float32 float64`` runs everything in both kernel
-precisions (mppi.precision), side by side in one run. ``--fusion-ab`` times ours with ``mppi.fusion = "off"`` (one
-kernel per stage) and as configured, interleaved solve by solve. Prints tables; ``--json PATH`` writes everything.
+precisions (mppi.precision), side by side in one run. ``--fusion-ab off on full`` times ours with each of those
+mppi.fusion settings ("off": one kernel per stage), interleaved solve by solve. Prints tables; ``--json PATH``
+writes everything.
 
 With mppi.fusion on (the default), Table I has fewer stages: "horizon + sampling" is one kernel, "cost" includes
 eq. 18 and eq. 24's per-sample reduction, "update" writes the result into the host's buffer (no "copy out"), and
@@ -21,7 +22,7 @@ on the CPU the state is staged where the kernels read it (no "copy in" either).
 
     python scripts/bench_solver.py --device cuda --precision float32 float64 --json bench.json
     python scripts/bench_solver.py --device cpu --solves 500 --no-sweep
-    python scripts/bench_solver.py --device cuda --methods ours --no-sweep --fusion-ab
+    python scripts/bench_solver.py --device cuda --methods ours --no-sweep --fusion-ab off on full
 """
 
 from __future__ import annotations
@@ -253,8 +254,9 @@ def main(argv=None) -> int:
     p.add_argument("--precision", nargs="+", default=["auto"], choices=["auto", "float32", "float64"],
                    help="kernel precision(s), each run in turn and shown side by side (default auto: float32 on "
                         "CUDA, float64 on the CPU)")
-    p.add_argument("--fusion-ab", action="store_true",
-                   help='also time ours with mppi.fusion "off" and as configured, interleaved solve by solve')
+    p.add_argument("--fusion-ab", nargs="+", default=[], choices=["auto", "off", "on", "full"], metavar="FUSION",
+                   help="also time ours with each of these mppi.fusion settings (at least two), interleaved solve by "
+                        "solve (e.g. off on full)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -262,6 +264,8 @@ def main(argv=None) -> int:
     for name in ("solves", "warmup", "stage_solves", "sweep_solves"):
         if getattr(args, name) < (1 if name != "warmup" else 0):
             p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if len(set(args.fusion_ab)) == 1:
+        p.error("--fusion-ab needs at least two different settings, e.g. off on full")
     device = resolve_device(args.device)
     info = machine(device)
     info["command"] = "python " + " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
@@ -312,19 +316,21 @@ def main(argv=None) -> int:
                   f"{r['mean_us']:>9.1f} us  (p50 x {r['p50_us'] / base['p50_us']:.2f} of {precisions[-1]})")
 
     if args.fusion_ab and "ours" in args.methods:
-        print(f"\n== ours, mppi.fusion \"off\" and as configured, interleaved solve by solve ({args.solves} solves "
-              f"each after {args.warmup}) ==")
+        fusions = list(dict.fromkeys(args.fusion_ab))
+        print(f"\n== ours, mppi.fusion {' / '.join(fusions)}, interleaved solve by solve ({args.solves} solves each "
+              f"after {args.warmup}) ==")
         out["fusion_ab"] = {}
         for precision in precisions:
-            planners = {f: make_planner(device, [*METHODS["ours"], *args.overrides, *fusion], model, precision)[0]
-                        for f, fusion in (("off", ['mppi.fusion="off"']), ("configured", []))}
+            planners = {f: make_planner(device, [*METHODS["ours"], *args.overrides, f'mppi.fusion="{f}"'], model,
+                                        precision)[0] for f in fusions}
             res = time_interleaved(planners, problem, args.solves, args.warmup)
             del planners
             out["fusion_ab"][precision] = res
+            base = res[fusions[0]]
             for f, r in res.items():
-                print(f"ours {precision:<8} fusion {f:<10} p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
-                      f"{r['max_us']:>9.1f}  mean {r['mean_us']:>9.1f} us  (p50 x "
-                      f"{r['p50_us'] / res['off']['p50_us']:.2f} of off)")
+                print(f"ours {precision:<8} fusion {f:<5} p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
+                      f"{r['max_us']:>9.1f}  mean {r['mean_us']:>9.1f} us  (p50 x {r['p50_us'] / base['p50_us']:.3f}"
+                      f", mean x {r['mean_us'] / base['mean_us']:.3f} of {fusions[0]})")
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
     print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + "; with "

@@ -41,6 +41,7 @@ ROBOT_DOF = {"fr3": NJ, "planar2": 2}
 MAX_JOINTS = 8  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
 SAMPLING_METHODS = ("single_instance", "conventional", "spline")
 PRECISIONS = ("auto", "float32", "float64")  # mppi.precision; "auto" is resolved per device by the solver
+FUSIONS = ("auto", "off", "on", "full")  # mppi.fusion; "auto" is resolved per device by the solver
 SPLINE_KNOTS = 2  # knots per rollout of mppi.method = "spline" (paper section IV-C, after ref. [45])
 
 
@@ -188,11 +189,11 @@ class MPPIConfig:
     rollout_block_dim: int = 64
     # Fewer kernels per solve (solver_side/kernels; BENCHMARKS.md, issue 16): "off" = one kernel per stage (horizon,
     # sampling, rollout, reduce, update) and a copy each way; "on" = horizon + sampling in one kernel, rollout +
-    # eq. 18/24's reduction in one kernel, the self-collision network's first layer evaluated per predicted state
-    # (no rollout_preactivation_kernel), the update kernel writing the result into the host's (pinned) buffer (no
-    # copy out); "auto" = "on", except that the CPU keeps rollout_preactivation_kernel (per state, the first layer
-    # costs a one-lane CPU block dof instead of 2 multiply-adds per hidden unit). The same numbers either way, to
-    # rounding.
+    # eq. 18/24's reduction in one kernel, the update kernel writing the result into the host's (pinned) buffer (no
+    # copy out); "full" = "on" and the self-collision network's first layer evaluated per predicted state in the
+    # rollout (no rollout_preactivation_kernel); "auto" = "full" on CUDA, "on" on the CPU (per state, the first
+    # layer costs a one-lane CPU block dof instead of 2 multiply-adds per hidden unit). The same numbers either
+    # way, to rounding (bit for bit on the CPU, except "full"'s network).
     fusion: str = "auto"
 
     @property
@@ -242,7 +243,7 @@ class MPPIConfig:
         _check_choice(s, "method", self.method, SAMPLING_METHODS)
         _check_choice(s, "graph", self.graph, ("auto", "on", "off"))
         _check_choice(s, "precision", self.precision, PRECISIONS)
-        _check_choice(s, "fusion", self.fusion, ("auto", "on", "off"))
+        _check_choice(s, "fusion", self.fusion, FUSIONS)
         _check_number(s, "block_dim", self.block_dim, 1, 1024, integer=True)
         _check_number(s, "rollout_block_dim", self.rollout_block_dim, 32, 1024, integer=True)
         for name in ("block_dim", "rollout_block_dim"):

@@ -8,11 +8,12 @@ arrays, so one solve is a fixed sequence of operations: on CUDA it is captured o
 one replay (a pinned host-to-device copy, the kernels, and with ``mppi.fusion = "off"`` a device-to-host copy);
 nothing is allocated after the first solve. The CPU runs the same operations as plain launches (``mppi.graph``).
 
-``mppi.fusion`` picks the kernels of a solve (:meth:`Planner.stages`): with it off, one kernel per stage of the
-paper's Table I (horizon, sampling, rollout, reduce, update) and a copy each way; with it on, horizon + sampling is
-one kernel, the rollout reduces its own samples (eq. 18, 24), the update kernel writes the result straight into
-the host's pinned buffer, and on CUDA the rollout evaluates the self-collision network per state instead of after
-a preactivation kernel; on the CPU the state buffer is the kernels' own (no copy in).
+``mppi.fusion`` picks the kernels of a solve (:meth:`Planner.stages`): "off", one kernel per stage of the paper's
+Table I (horizon, sampling, rollout, reduce, update) and a copy each way; "on", horizon + sampling is one kernel,
+the rollout reduces its own samples (eq. 18, 24), the update kernel writes the result straight into the host's
+pinned buffer, and on the CPU the state buffer is the kernels' own (no copy in); "full", also the self-collision
+network evaluated per predicted state instead of after a preactivation kernel; "auto", "full" on CUDA and "on" on
+the CPU.
 
 ``mppi.precision`` picks the kernel set (float32 or float64, the same kernel source: solver_side.kernels) at
 construction; every device array has that set's scalar type. The host side stays float64: the state is converted
@@ -100,8 +101,8 @@ class Planner:
         self.control_len = m.control_steps * self.dof  # M accelerations sampled per rollout
         self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
         self.fused = m.fusion != "off"
-        # the network's first layer per predicted state (no preactivation kernel): fusion "on", or "auto" on CUDA
-        self.per_state_net = m.fusion == "on" or (m.fusion == "auto" and device != "cpu")
+        # the network's first layer per predicted state (no preactivation kernel): fusion "full", or "auto" on CUDA
+        self.per_state_net = m.fusion == "full" or (m.fusion == "auto" and device != "cpu")
         self.precision = resolve_precision(m.precision, device)
         self.kernels = ks = kernel_set(self.precision)  # every kernel and device type of the solve, one precision
         scalar = self._scalar = ks.dtypes.scalar  # the device arrays' type; the host side stays float64
@@ -193,7 +194,7 @@ class Planner:
         update (which writes the host's result buffer)."""
         if not self.fused:
             return self._stages_unfused()
-        dev, n, k = self.device, self.samples, self.steps
+        dev, n = self.device, self.samples
         ks = self.kernels
         lanes = self._rollout_lanes()
         stages = []

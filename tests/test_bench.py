@@ -17,7 +17,7 @@ def test_bench_solver_writes_every_section(tmp_path):
     out = tmp_path / "bench.json"
     cmd = [sys.executable, str(ROOT / "scripts" / "bench_solver.py"), "--device", "cpu", "--solves", "3",
            "--warmup", "1", "--stage-solves", "1", "--sweep-samples", "16", "32", "--sweep-steps", "8",
-           "--sweep-solves", "2", "--precision", "float32", "float64", "--fusion-ab", "--json", str(out)]
+           "--sweep-solves", "2", "--precision", "float32", "float64", "--fusion-ab", "off", "auto", "--json", str(out)]
     proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
                           text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -31,8 +31,7 @@ def test_bench_solver_writes_every_section(tmp_path):
         (16, 8, "float32"), (16, 8, "float64"), (32, 8, "float32"), (32, 8, "float64")]
     assert "stage breakdown" in proc.stdout and "x ours p50" in proc.stdout and "float32 p50" in proc.stdout
     assert {k: v["solves"] for k, v in data["interleaved"].items()} == {"float32": 3, "float64": 3}
-    assert {p: sorted(v) for p, v in data["fusion_ab"].items()} == {p: ["configured", "off"]
-                                                                   for p in ("float32", "float64")}
+    assert {p: sorted(v) for p, v in data["fusion_ab"].items()} == {p: ["auto", "off"] for p in ("float32", "float64")}
     assert data["machine"]["versions"]["warp-lang"]
 
 

@@ -34,7 +34,7 @@ def planners(chain, device, overrides, precision, fusions):
 def outputs(planner, result):
     """Everything a solve leaves behind, as host arrays: the result's fields, du, costs, weights, warm start."""
     return {"result": np.array([*result.ddq, *result[1:]], dtype=float), "du": planner.last_samples(),
-            **dict(zip(("costs", "compensated", "term_totals", "weights"), planner.last_costs())),
+            **dict(zip(("costs", "compensated", "term_totals", "weights"), planner.last_costs(), strict=True)),
             "terms": planner._terms.numpy(), "step_time": planner._step_time.numpy(),
             "u_star": planner.last_u_star(), "warm_start": planner.warm_start}
 
@@ -44,9 +44,9 @@ def outputs(planner, result):
 def test_fused_solve_is_bit_equal_to_unfused_on_the_cpu(precision, method, chain, rng):
     """With one lane per CPU block, the fused kernels add every sum in the unfused order: a sequence of solves
     (each one's warm start and sampler counter carried to the next, a reset in the middle) leaves bit-equal
-    results, samples, costs, per-step terms, weights and warm starts with fusion "auto" and "off"."""
-    plans = planners(chain, "cpu", METHODS[method], precision, ("off", "auto"))
-    assert plans["auto"].fused and not plans["off"].fused
+    results, samples, costs, per-step terms, weights and warm starts with fusion "on" and "off"."""
+    plans = planners(chain, "cpu", METHODS[method], precision, ("off", "on"))
+    assert plans["on"].fused and not plans["off"].fused and not plans["on"].per_state_net
     for i in range(4):
         if i == 2:
             for p in plans.values():
@@ -54,17 +54,20 @@ def test_fused_solve_is_bit_equal_to_unfused_on_the_cpu(precision, method, chain
         q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng, inside_limits=rng.random() < 0.7)
         out = {f: outputs(p, p.solve(q, dq, goal_pos, goal_rot)) for f, p in plans.items()}
         for key, value in out["off"].items():
-            np.testing.assert_array_equal(out["auto"][key], value, err_msg=f"{method} {precision} {key}")
+            np.testing.assert_array_equal(out["on"][key], value, err_msg=f"{method} {precision} {key}")
 
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("method", list(METHODS))
-@pytest.mark.parametrize("fusion", ["off", "on"])
+@pytest.mark.parametrize("fusion", ["off", "on", "full"])
 def test_fused_and_unfused_solves_match_reference(device, precision, method, fusion, chain, rng):
-    """Either fusion setting against the reference (test_kernels.check_solve: per-sample and per-term costs,
+    """Each fusion setting against the reference (test_kernels.check_solve: per-sample and per-term costs,
     weights, u*, e_cur, dt2, t_K, ESS); "auto", the default, is what test_kernels and test_methods_and_graph run."""
-    planner = planners(chain, device, METHODS[method], precision, (fusion,))[fusion]
+    overrides = METHODS[method]
+    if precision == "float32":  # the guide term pulls to the kernel's float32 IK target, the reference to its own
+        overrides = [o for o in overrides if not o.startswith("mppi.informed_guide_w")]
+    planner = planners(chain, device, overrides, precision, (fusion,))[fusion]
     cfg = planner.cfg
     for _ in range(3):
         q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng, inside_limits=rng.random() < 0.7)
@@ -89,10 +92,10 @@ def colliding_configurations(net, chain, rng, count):
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_network_per_state_matches_reference_where_it_collides(device, precision, chain, rng):
-    """Fusion "on" evaluates the self-collision network on each predicted state in the rollout kernel (no
+    """Fusion "full" evaluates the self-collision network on each predicted state in the rollout kernel (no
     preactivation kernel): from starts the network calls colliding, where eq. 34 is on for many samples and
     steps, the self-collision totals (and the rest) match the reference, which evaluates it the same way."""
-    planner = planners(chain, device, [], precision, ("on",))["on"]
+    planner = planners(chain, device, [], precision, ("full",))["full"]
     assert planner.per_state_net
     cfg = planner.cfg
     term = ref.TERM_NAMES.index("self_collision")
@@ -128,7 +131,7 @@ def test_fusion_launches_fewer_kernels_and_copies(device, method, chain):
 def test_fused_graph_replay_equals_fused_plain_launches(device, precision, method, chain, rng):
     """The fused solve as one replayed graph and as plain launches: bit-equal results, the host's result buffer
     (written by the update kernel, not copied) refreshed by every replay."""
-    plans = {g: Planner(load_config(overrides=[*METHODS[method], 'mppi.fusion="on"', f'mppi.graph="{g}"',
+    plans = {g: Planner(load_config(overrides=[*METHODS[method], 'mppi.fusion="full"', f'mppi.graph="{g}"',
                                                f'mppi.precision="{precision}"']), chain, device)
              for g in ("off", "on")}
     seen = []
@@ -152,7 +155,7 @@ def test_fused_and_unfused_reductions_with_several_lanes_per_block():
     """Warp's CPU blocks on (as CUDA runs them): every fused kernel's lanes split its loops and tile reductions
     (horizon + sampling over several blocks of 256 lanes, the rollout's steps over its lanes, eq. 25 over 32: every
     sample drawn anew each solve), for fusion
-    "on" (the network per state) and "off", single-instance and conventional, float64 and float32, against the
+    "full" (the network per state), "on" and "off", single-instance and conventional, float64 and float32, against the
     reference. In a subprocess: the option changes how every kernel is compiled."""
     import os
     import subprocess
@@ -168,10 +171,13 @@ def test_fused_and_unfused_reductions_with_several_lanes_per_block():
         "from tests.test_methods_and_graph import check_against_reference\n"
         "from solver_side.planner import Planner\n"
         "chain = RobotModel().kinematic_chain()\n"
-        "for method, fusion, precision in (('single_instance', 'on', 'float64'), ('single_instance', 'off', 'float64'),\n"
-        "                                  ('conventional', 'on', 'float64'), ('single_instance', 'on', 'float32')):\n"
-        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.fusion=\"{fusion}\"', 'mppi.block_dim=32',\n"
-        "                                 f'mppi.precision=\"{precision}\"', 'mppi.rollout_block_dim=32',\n"
+        "runs = [('single_instance', 'full', 'float64'), ('single_instance', 'on', 'float64'),\n"
+        "        ('single_instance', 'off', 'float64'), ('conventional', 'on', 'float64'),\n"
+        "        ('single_instance', 'full', 'float32')]\n"
+        "for method, fusion, precision in runs:\n"
+        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.fusion=\"{fusion}\"',\n"
+        "                                 f'mppi.precision=\"{precision}\"', 'mppi.block_dim=32',\n"
+        "                                 'mppi.rollout_block_dim=32',\n"
         "                                 'mppi.samples=100', 'mppi.steps=40', 'mppi.coarse_steps=8'])\n"
         "    planner = Planner(cfg, chain, 'cpu')\n"
         "    assert planner._rollout_lanes() == 64\n"
