@@ -49,6 +49,12 @@ def block_sum2(x: vec2) -> vec2:
 
 
 @wp.func
+def block_sum3(x: vec3) -> vec3:
+    """Three sums of one value per lane at once (one tile reduction instead of three)."""
+    return wp.tile_sum(wp.tile(x, preserve_type=True))[0]
+
+
+@wp.func
 def control_partials(n: int, lane: int, width: int, u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
                      control_cost: wp.array(dtype=scalar)) -> vec3:
     """This lane's share of eq. 24's sums over the M sampled accelerations of sample n, R = diag(control_cost)
@@ -157,14 +163,16 @@ def path_integral_update(m: int, lane: int, compensated: wp.array(dtype=scalar),
             lam = ONE
     sum_w = ZERO
     sum_w_du = ZERO
+    sum_w2 = ZERO  # for the effective sample size (block 0)
     if finite:
         n = lane
         while n < n_samples:
             w = wp.exp(-(compensated[n] - lowest) / lam)  # exp(-inf) = 0 for non-finite samples
             sum_w += w
             sum_w_du += w * du[n, m]
+            sum_w2 += w * w
             n += width
-    sums = block_sum2(vec2(sum_w, sum_w_du))
+    sums = block_sum3(vec3(sum_w, sum_w_du, sum_w2))  # one tile reduction for all three
     sum_w = sums[0]
     dof = result.shape[0] - RESULT_EXTRA
     if lane == 0:
@@ -178,19 +186,15 @@ def path_integral_update(m: int, lane: int, compensated: wp.array(dtype=scalar),
             result[m] = value
             result_host[m] = value
     if m == 0:
-        sum_w2 = ZERO  # sum of the squared normalised weights
         n = lane
         while n < n_samples:
             if finite:
-                w_hat = wp.exp(-(compensated[n] - lowest) / lam) / sum_w
-                weights[n] = w_hat
-                sum_w2 += w_hat * w_hat
+                weights[n] = wp.exp(-(compensated[n] - lowest) / lam) / sum_w
             else:
                 weights[n] = ZERO
             n += width
-        sum_w2 = block_sum(sum_w2)
         if lane == 0:
-            ess = wp.where(finite, ONE / sum_w2, ZERO)
+            ess = wp.where(finite, sum_w * sum_w / sums[2], ZERO)  # (sum w)^2 / sum w^2
             flag = wp.where(finite, ONE, ZERO)
             result[dof + RESULT_ESS] = ess
             result[dof + RESULT_LAMBDA] = lam
@@ -220,8 +224,8 @@ def update_kernel(compensated: wp.array(dtype=scalar), du: wp.array2d(dtype=scal
     kappa * spread above the best one weighs 1/e of it whatever the cost scale.
 
     Block 0 also writes the normalised weights, the result's diagnostics (min S~, the finite flag, the effective
-    sample size ESS = (sum w)^2 / sum w^2 = 1 / sum w_hat^2 of the normalised weights; 0 with no finite sample),
-    and advances the sampler's solve counter (the next solve draws new samples).
+    sample size ESS = (sum w)^2 / sum w^2 = 1 / sum w_hat^2 of the normalised weights, its sums taken with eq.
+    25's; 0 with no finite sample), and advances the sampler's solve counter (the next solve draws new samples).
     """
     m, lane = wp.tid()
     path_integral_update(m, lane, compensated, du, p, u, u_star, weights, result, seed, result)
