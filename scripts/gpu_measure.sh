@@ -4,7 +4,9 @@
 # PHASE: env (device, driver, versions), tests (pytest -k cuda), solver (bench_solver on CUDA: every method, Table I
 # stages, N x K sweep), ncu (Nsight Compute on plain launches of ours), loop (realtime loopback 60 s on CUDA),
 # record (--record's effect on the realtime loop's deadlines), goals (scripts/bench_goals.py, seeds 0-2, both
-# precisions, in parallel; GOALS_M goals each, default 50), or several separated by commas.
+# precisions, in parallel; GOALS_M goals each, default 50), fusion (tests/test_fusion.py on CUDA, then ours with
+# mppi.fusion off / on / full interleaved solve by solve, both precisions, and the stage table), or several
+# separated by commas.
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
 mkdir -p "$out"
@@ -22,6 +24,12 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
     solver)
       timeout 330 $py scripts/bench_solver.py --device cuda --precision float32 float64 --solves 2000 --warmup 200 \
         --stage-solves 200 --sweep-solves 200 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
+    fusion)
+      timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_fusion.py 2>&1 | tee "$out/tests_fusion.txt" \
+        | tail -5
+      timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
+        --warmup 200 --stage-solves 200 --no-sweep --fusion-ab off on full --json "$out/bench_fusion.json" "$@" 2>&1 \
+        | tee "$out/bench_fusion.txt" ;;
     ncu)
       timeout 200 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
         --launch-count 12 $py scripts/bench_solver.py --device cuda --methods ours --solves 20 --warmup 10 \

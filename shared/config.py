@@ -185,7 +185,7 @@ class MPPIConfig:
     block_dim: int = 128
     # Threads per block of the rollout and trajectory kernels on CUDA: small blocks spread N x K threads over more
     # multiprocessors (the rollouts are latency-bound, float64). With fusion, the rollout + reduction block of one
-    # sample has max(this, K rounded up to a power of two, at most 1024) lanes: one lane per step.
+    # sample has max(this, K rounded up to a power of two, at most 256) lanes: one lane per step.
     rollout_block_dim: int = 64
     # Fewer kernels per solve (solver_side/kernels; BENCHMARKS.md, issue 16): "off" = one kernel per stage (horizon,
     # sampling, rollout, reduce, update) and a copy each way; "on" = horizon + sampling in one kernel, rollout +

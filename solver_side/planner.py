@@ -38,6 +38,9 @@ from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RE
 from solver_side.kernels.self_collision import MAX_DOF
 
 SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
+# Lanes per fused rollout block chosen from K at most: a CUDA block has 64 Ki registers, and the rollout holds about
+# 100 per thread (93 measured in float32), so 512 lanes would be at the limit and 1024 beyond it.
+MAX_ROLLOUT_LANES = 256
 
 
 class PlanResult(NamedTuple):
@@ -101,6 +104,11 @@ class Planner:
         self.control_len = m.control_steps * self.dof  # M accelerations sampled per rollout
         self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
         self.fused = m.fusion != "off"
+        # blocks of horizon_sampling_kernel: one on a CPU without Warp's CPU blocks (its one lane computes the
+        # horizon once and draws every offset), else enough for one offset per lane
+        one_lane = device == "cpu" and not getattr(wp.config, "enable_cpu_blocks", False)
+        offsets = m.samples * m.control_steps * chain.dof
+        self._sampling_blocks = 1 if one_lane else (offsets + SAMPLING_BLOCK - 1) // SAMPLING_BLOCK
         # the network's first layer per predicted state (no preactivation kernel): fusion "full", or "auto" on CUDA
         self.per_state_net = m.fusion == "full" or (m.fusion == "auto" and device != "cpu")
         self.precision = resolve_precision(m.precision, device)
@@ -202,11 +210,7 @@ class Planner:
             stages.append(("copy in", self._copy_in))
 
         def horizon_sampling():  # eq. 26-27 on the measured state, the step times, and the samples
-            items = n * self.control_len
-            # one block on a CPU without Warp's CPU blocks (its one lane computes the horizon once), else enough
-            # blocks for one item per lane
-            one = dev == "cpu" and not wp.config.enable_cpu_blocks
-            blocks = 1 if one else (items + SAMPLING_BLOCK - 1) // SAMPLING_BLOCK
+            blocks = self._sampling_blocks
             wp.launch_tiled(ks.sampling.horizon_sampling_kernel, dim=[blocks],
                             inputs=[self._chain, self._horizon_params, self._state, self._seed, self._sigma,
                                     self._sigma_long, self._sample_params, blocks, self._step_time, self._result,
@@ -244,9 +248,11 @@ class Planner:
         return stages + [("cost", cost), ("update", update)]
 
     def _rollout_lanes(self) -> int:
-        """Lanes of a fused rollout + reduction block (one sample): one per step, as a power of two in
-        [mppi.rollout_block_dim, 1024]."""
-        return min(1024, max(self.cfg.mppi.rollout_block_dim, 1 << max(0, self.steps - 1).bit_length()))
+        """Lanes of a fused rollout + reduction block (one sample): one per step, as a power of two, at least
+        mppi.rollout_block_dim; at most MAX_ROLLOUT_LANES unless rollout_block_dim asks for more (beyond, the lanes
+        stride over the steps)."""
+        per_step = min(MAX_ROLLOUT_LANES, 1 << max(0, self.steps - 1).bit_length())
+        return max(self.cfg.mppi.rollout_block_dim, per_step)
 
     def _copy_in(self) -> None:
         wp.copy(self._state, self._state_host)
