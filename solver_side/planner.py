@@ -174,6 +174,9 @@ class Planner:
         else:
             self._state_host = wp.zeros(state_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
+        # fused: the update kernel writes the host's buffer itself where the device can reach it (pinned memory on a
+        # CUDA device with unified addressing, which Warp checks); otherwise the result is copied out as unfused
+        self._result_direct = self.fused and wp.can_access(device, self._result_host)
         self._state_view = self._state_host.numpy()
         self._result_view = self._result_host.numpy()
 
@@ -241,11 +244,15 @@ class Planner:
         def update():  # eq. 25, the next warm start, and the result into the host's buffer
             wp.launch_tiled(ks.update.update_host_kernel, dim=[self.control_len],
                             inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
-                                    self._weights, self._result, self._seed, self._result_host],
+                                    self._weights, self._result, self._seed,
+                                    self._result_host if self._result_direct else self._result],
                             block_dim=self._block_dim, device=dev)
             self._shift_warm_start()
 
-        return stages + [("cost", cost), ("update", update)]
+        stages += [("cost", cost), ("update", update)]
+        if not self._result_direct:
+            stages.append(("copy out", self._copy_out))
+        return stages
 
     def _rollout_lanes(self) -> int:
         """Lanes of a fused rollout + reduction block (one sample): one per step, as a power of two, at least
@@ -256,6 +263,9 @@ class Planner:
 
     def _copy_in(self) -> None:
         wp.copy(self._state, self._state_host)
+
+    def _copy_out(self) -> None:
+        wp.copy(self._result_host, self._result)
 
     def _informed_samples(self) -> None:
         if self._informed:  # rows 1.. of du: braking and landing accelerations (kernels/informed.py)
@@ -324,13 +334,10 @@ class Planner:
                                     self._weights, self._result, self._seed], block_dim=self._block_dim, device=dev)
             self._shift_warm_start()
 
-        def copy_out():
-            wp.copy(self._result_host, self._result)
-
         out = [("copy in", self._copy_in), ("horizon", horizon), ("sampling", sampling)]
         if self.method != "single_instance":
             out.append(("state update", self._state_update))
-        return out + [("cost", cost), ("update", update), ("copy out", copy_out)]
+        return out + [("cost", cost), ("update", update), ("copy out", self._copy_out)]
 
     def _issue(self) -> None:
         for _, issue in self.stages():
