@@ -64,9 +64,9 @@ def test_fused_solve_is_bit_equal_to_unfused_on_the_cpu(precision, method, chain
 def test_fused_and_unfused_solves_match_reference(device, precision, method, fusion, chain, rng):
     """Each fusion setting against the reference (test_kernels.check_solve: per-sample and per-term costs,
     weights, u*, e_cur, dt2, t_K, ESS); "auto", the default, is what test_kernels and test_methods_and_graph run."""
-    overrides = METHODS[method]
-    if precision == "float32":  # the guide term pulls to the kernel's float32 IK target, the reference to its own
-        overrides = [o for o in overrides if not o.startswith("mppi.informed_guide_w")]
+    # without the informed guide term: it pulls to the kernel's own IK target, the reference to its own (float64)
+    # one, which float32 misses by more than the cost tolerances (tests/test_informed.py checks the term itself)
+    overrides = [o for o in METHODS[method] if not o.startswith("mppi.informed_guide_w")]
     planner = planners(chain, device, overrides, precision, (fusion,))[fusion]
     cfg = planner.cfg
     for _ in range(3):
