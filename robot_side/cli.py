@@ -47,8 +47,12 @@ def parser() -> argparse.ArgumentParser:
                    "manipulability, contacts) as .npz at exit")
     p.add_argument("--goal-endpoint", metavar="ENDPOINT", help="take live goals on this ZeroMQ endpoint (e.g. "
                    "tcp://*:5560; see simppi-goal); default robot.goal_endpoint, empty = off")
-    p.add_argument("--view", action="store_true", help="show the simulated arm and the goal in MuJoCo's viewer "
-                   "(needs a display; in realtime mode the drawing can cost deadline misses, which are counted)")
+    p.add_argument("--scene", metavar="FILE", help="obstacles at start: a TOML file of [[obstacle]] tables (id, kind "
+                   "sphere/box/capsule, position, quaternion, size fields, velocity; README \"World\"); default "
+                   "robot.scene. Live requests (simppi-world) change the world as the arm moves")
+    p.add_argument("--view", action="store_true", help="show the simulated arm, the goal and the obstacles in "
+                   "MuJoCo's viewer (needs a display; in realtime mode the drawing can cost deadline misses, which "
+                   "are counted)")
     p.add_argument("--record", metavar="PATH", help="record every tick (state, command, goal, errors, dt2, horizon, "
                    "RTT, solve time) as MCAP, which Foxglove opens; written by a separate process as the loop runs; "
                    "`simppi-report PATH` plots it")
@@ -63,14 +67,16 @@ def schedule_from_args(args: argparse.Namespace) -> GoalSchedule:
     return GoalSchedule([Goal(0.0, FIG11_POSITION, FIG11_QUATERNION)])
 
 
-def make_plant(args: argparse.Namespace, cfg, model):
-    """The plant of --plant; a bad combination fails here, before anything moves."""
+def make_plant(args: argparse.Namespace, cfg, model, world_on: bool = False):
+    """The plant of --plant; a bad combination fails here, before anything moves. ``world_on``: the MuJoCo plant
+    simulates the world's obstacles (W_MAX mocap bodies)."""
     if args.read_only and args.plant == "mujoco":
         raise ConfigError("--read-only", True, "only with --plant franka or franka_sim")
     if args.plant == "mujoco":
         from robot_side.plants.mujoco_plant import MujocoPlant
+        from shared.world import W_MAX
 
-        return MujocoPlant(model, cfg.plant, cfg.robot.period_s)
+        return MujocoPlant(model, cfg.plant, cfg.robot.period_s, obstacle_slots=W_MAX if world_on else 0)
     from robot_side.plants.franka import FrankaPlant
 
     if cfg.robot.period_s != 0.001:
@@ -143,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = build_config(args, {"robot.endpoint": args.endpoint, "robot.mode": args.mode,
                               "robot.start_q": args.start_q, "robot.goal_endpoint": args.goal_endpoint,
                               "robot.deadline_us": args.deadline_us, "franka.robot_ip": args.robot_ip,
+                              "robot.scene": args.scene,
                               "franka.recover": True if args.recover else None})
     for flag, path in (("--json", args.json), ("--trace", args.trace), ("--record", args.record)):
         check_writable(path, flag)  # before anything moves: a bad path never loses a run
@@ -159,15 +166,18 @@ def main(argv: list[str] | None = None) -> int:
     from robot_side.loop import RobotLoop
     from shared.robot_model import RobotModel
 
+    from shared.world import World, load_scene
+
+    world = World(load_scene(cfg.robot.scene) if cfg.robot.scene else ())  # a bad scene fails here
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
     beyond_reach = check_goals(schedule, model)
-    plant = make_plant(args, cfg, model)
+    plant = make_plant(args, cfg, model, world_on=bool(cfg.robot.scene or cfg.robot.goal_endpoint))
     goal_server = None
     if cfg.robot.goal_endpoint:  # a bad endpoint or key fails here, before anything moves
         from robot_side.goal_server import GoalServer
         from robot_side.safety import reach_bound
 
-        goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model))
+        goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model), world=world)
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve)
@@ -184,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
                                                     "endpoint": cfg.robot.endpoint, "duration_s": args.duration,
                                                     "period_s": cfg.robot.period_s})
     loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace), recorder=recorder, view=view,
-                     goal_server=goal_server)
+                     goal_server=goal_server, world=world)
     signal.signal(signal.SIGINT, lambda *_: loop.stop())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop())
     error: BaseException | None = None
@@ -229,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
           f"non-finite {sc['non_finite']}; dropped: duplicate {r['duplicate_commands']}, foreign run "
           f"{r['foreign_run_commands']}, old solver {r['old_solver_commands']}, stale {r['stale_commands']}, "
           f"future {r['future_commands']}", flush=True)
+    w = summary["world"]
+    print(f"  contacts: self-contact ticks {summary['contact_ticks']}, arm-obstacle contact ticks "
+          f"{summary['obstacle_contact_ticks']} (most at once {summary['max_obstacle_contacts']}); world: "
+          f"{w['count']} obstacles, revision {w['rev']}", flush=True)
     for i, g in enumerate(summary["goals"]):
         t = g["convergence_time_s"]
         err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"

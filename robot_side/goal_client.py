@@ -47,9 +47,11 @@ class GoalClient:
         sock.connect(self.endpoint)
         return sock
 
-    def request(self, kind: str, position=None, quaternion=None) -> dict:
+    def request(self, kind: str, position=None, quaternion=None, **fields) -> dict:
+        """Send one request (shared.goal_protocol; world requests take their fields by name) and return the
+        reply."""
         try:
-            self._sock.send(encode_request(kind, position, quaternion))
+            self._sock.send(encode_request(kind, position, quaternion, **fields))
             return decode_reply(self._sock.recv())
         except zmq.Again:
             self._sock.close(0)  # a REQ socket that lost its reply cannot send again

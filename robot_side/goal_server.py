@@ -1,10 +1,13 @@
-"""The robot's live-goal endpoint (shared.goal_protocol): polled once per tick, before the state goes out.
+"""The robot's live endpoint (shared.goal_protocol): goals and world changes, polled once per tick, before the state
+goes out.
 
 Polling costs one ``zmq.EVENTS`` query per tick when nothing arrived. A request is handled in the tick that reads
 it, so a new goal is in the state of that very tick (at most one tick after it arrived: within 2 ticks). At most
 ``robot.goal_requests_per_tick`` requests are served per tick; the others wait in ZeroMQ's queue (bounded by its
 high-water mark) for the next ticks, so a flood of goals costs every tick a bounded amount of work. A goal costs
-O(1) (shared.goals.GoalSchedule keeps the last few live goals in a ring).
+O(1) (shared.goals.GoalSchedule keeps the last few live goals in a ring). World requests (add, move, remove an
+obstacle by id, clear, query) change the robot's :class:`shared.world.World` in the same tick, so that tick's state
+carries them; they share the per-tick bound with goals, and the world itself is bounded (W_MAX obstacles).
 
 With ``robot.goal_curve_secret_key`` and ``robot.goal_curve_authorized_keys`` the endpoint is a ZeroMQ CURVE
 server with its own list of allowed clients (a ZAP handler on its own context): an unlisted or plain client never
@@ -23,9 +26,10 @@ import numpy as np
 import zmq
 
 from shared.errors import ConfigError
-from shared.goal_protocol import MAX_GOAL_BYTES, GoalReject, decode_request, encode_reply
+from shared.goal_protocol import GOAL_TYPES, MAX_GOAL_BYTES, REQUEST_TYPES, GoalReject, encode_reply, parse_request
 from shared.goals import Goal, GoalSchedule
 from shared.handshake import count_handshake_failures, handshake_monitor
+from shared.world import World, WorldReject
 
 log = logging.getLogger("simppi.goals")
 MAX_WIRE_BYTES = 16 << 20  # ZeroMQ's own cap: a larger message closes the connection unanswered
@@ -38,10 +42,12 @@ class GoalServer:
 
     def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
                  curve: tuple[str, str] | None = None, requests_per_tick: int = 2,
-                 reach: tuple[np.ndarray, float] | None = None) -> None:
+                 reach: tuple[np.ndarray, float] | None = None, world: World | None = None) -> None:
         """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None.
         ``reach``: (shoulder position [m], reach bound [m]) of robot_side.safety.reach_bound: a goal farther from the
-        shoulder is accepted (the arm stretches towards it) but flagged in its reply and counted."""
+        shoulder is accepted (the arm stretches towards it) but flagged in its reply and counted.
+        ``world``: the robot's world that world requests change (RobotLoop gives it its own when None)."""
+        self.world = world
         self.reach = reach
         self.beyond_reach = 0  # live goals accepted beyond the arm's reach bound
         self._own_ctx = context is None and curve is not None  # a ZAP handler of its own: its own context
@@ -69,7 +75,7 @@ class GoalServer:
         self.requests_per_tick = int(requests_per_tick)
         self.on_change = lambda index: None  # called with the goal id whose pose changed (RobotLoop sets it)
         self.rejected: dict[str, int] = {}
-        self.accepted = {"goal": 0, "track": 0, "query": 0}
+        self.accepted = {kind: 0 for kind in REQUEST_TYPES}
         self.deferred_ticks = 0  # ticks that left requests waiting (the per-tick bound acted)
         self.curve_refused: dict[str, int] = {}
         self.live_index: int | None = None  # the goal that "track" points move
@@ -79,11 +85,11 @@ class GoalServer:
 
     @classmethod
     def from_config(cls, rc, schedule: GoalSchedule, context: zmq.Context | None = None,
-                    reach: tuple[np.ndarray, float] | None = None) -> "GoalServer":
+                    reach: tuple[np.ndarray, float] | None = None, world: World | None = None) -> "GoalServer":
         """From the ``[robot]`` settings: goal_endpoint, goal_curve_*, goal_requests_per_tick."""
         curve = (rc.goal_curve_secret_key, rc.goal_curve_authorized_keys) if rc.goal_curve_secret_key else None
         return cls(rc.goal_endpoint, schedule, context=context, curve=curve,
-                   requests_per_tick=rc.goal_requests_per_tick, reach=reach)
+                   requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world)
 
     def _setup_curve(self, secret_path: str, directory: str) -> None:
         from zmq.auth.thread import ThreadAuthenticator
@@ -135,42 +141,79 @@ class GoalServer:
 
     def _handle(self, frames: list, tick: int, t_s: float, current: int, pose_once) -> int:
         ident, body = frames[0], frames[-1]
-        ok, reason = True, None
+        ok, reason, detail, world = True, None, None, None
         try:
             if len(frames) < 2:
                 raise GoalReject("malformed", "no body")
             if len(body) > MAX_GOAL_BYTES:  # answered without copying it
                 raise GoalReject("oversized", f"{len(body)} bytes > {MAX_GOAL_BYTES}")
-            kind, position, quat = decode_request(body.bytes)
-            self.accepted[kind] += 1
-            if kind != "query":
-                goal = Goal(t_s, position, quat)
-                if self.reach is not None and np.linalg.norm(np.asarray(goal.position) - self.reach[0]) > self.reach[1]:
-                    reason = f"beyond_reach: accepted, but farther than {self.reach[1]:.3f} m from the shoulder"
-                    self.beyond_reach += 1
-                    if self.beyond_reach <= 5 or self.beyond_reach % 1000 == 0:
-                        log.warning("live goal at %s is beyond the arm's reach (#%d)", list(goal.position),
-                                    self.beyond_reach)
-                if kind == "track" and self.live_index is not None and self.live_index == current:
-                    self.schedule.move(current, goal)
-                else:
-                    current = self.schedule.add_live(goal)
-                    self.live_index = current
-                self.on_change(current)
+            req = parse_request(body.bytes)
+            if req.kind in GOAL_TYPES:
+                current, reason = self._goal(req, t_s, current)
+            else:
+                world = self._world_change(req, t_s)
+            self.accepted[req.kind] += 1
         except GoalReject as exc:
-            ok, reason = False, exc.reason
+            ok, reason, detail = False, exc.reason, exc.detail
             n = self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             if n <= 5 or n % 1000 == 0:
-                log.warning("goal request rejected (#%d of its kind): %s", n, exc)
+                log.warning("live request rejected (#%d of its kind): %s", n, exc)
         pos = pose_once()
         reply = encode_reply(ok, reason, tick, t_s, current, self.schedule.positions[current],
-                             self.schedule.quaternions[current], pos, self._quat)
+                             self.schedule.quaternions[current], pos, self._quat, detail=detail, world=world)
         envelope = [f.bytes for f in frames[1:-1]] if len(frames) > 2 else []
         try:
             self.sock.send_multipart([ident.bytes, *envelope, reply], zmq.NOBLOCK)
         except zmq.ZMQError:
             self.rejected["reply_failed"] = self.rejected.get("reply_failed", 0) + 1
         return current
+
+    def _goal(self, req, t_s: float, current: int) -> tuple[int, str | None]:
+        """A goal, track or query request: (the goal id in force, the reply's note or None)."""
+        if req.kind == "query":
+            return current, None
+        reason = None
+        goal = Goal(t_s, req.position, req.quaternion)
+        if self.reach is not None and np.linalg.norm(np.asarray(goal.position) - self.reach[0]) > self.reach[1]:
+            reason = f"beyond_reach: accepted, but farther than {self.reach[1]:.3f} m from the shoulder"
+            self.beyond_reach += 1
+            if self.beyond_reach <= 5 or self.beyond_reach % 1000 == 0:
+                log.warning("live goal at %s is beyond the arm's reach (#%d)", list(goal.position),
+                            self.beyond_reach)
+        if req.kind == "track" and self.live_index is not None and self.live_index == current:
+            self.schedule.move(current, goal)
+        else:
+            current = self.schedule.add_live(goal)
+            self.live_index = current
+        self.on_change(current)
+        return current, reason
+
+    def _world_change(self, req, t_s: float) -> dict:
+        """A world request applied to the world at this tick's time ``t_s`` (whole, or GoalReject and nothing
+        changed); returns the reply's ``world`` part."""
+        w = self.world
+        if w is None:
+            raise GoalReject("no_world", "this robot keeps no world")
+        try:
+            changed = None
+            if req.kind == "obstacle_add":
+                w.add(req.obstacle, t_s)
+                changed = w.obstacle_at(w.index(req.obstacle.id))
+            elif req.kind == "obstacle_move":
+                changed = w.move(req.obstacle_id, t_s, req.position, req.quaternion, req.velocity)
+            elif req.kind == "obstacle_remove":
+                w.remove(req.obstacle_id)
+            elif req.kind == "world_clear":
+                w.clear()
+        except WorldReject as exc:
+            raise GoalReject(exc.reason, str(exc)) from None
+        out: dict = {"rev": w.rev, "count": w.count}
+        if changed is not None:
+            out["obstacle"] = changed.as_dict()
+        if req.kind == "world_query":
+            w.advance(t_s)  # the poses of this tick (the loop advances it again, to the same time)
+            out["obstacles"] = [ob.as_dict() for ob in w.obstacles()]
+        return out
 
     def _read_monitor(self) -> None:
         if self._monitor is not None:
@@ -185,7 +228,8 @@ class GoalServer:
                 "rejected": sum(self.rejected.values()), "rejected_by_reason": dict(self.rejected),
                 "requests_per_tick": self.requests_per_tick, "deferred_ticks": self.deferred_ticks,
                 "live_goals_total": s.live_count, "last_goals": last, "beyond_reach": self.beyond_reach,
-                "curve_refused": sum(self.curve_refused.values()), "curve_refused_by_kind": dict(self.curve_refused)}
+                "curve_refused": sum(self.curve_refused.values()), "curve_refused_by_kind": dict(self.curve_refused),
+                "world": self.world.summary() if self.world is not None else None}
 
     def close(self) -> None:
         if self._monitor is not None:

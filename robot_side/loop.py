@@ -51,6 +51,7 @@ from shared.goals import GoalSchedule
 from shared.protocol import CommandMsg, StateMsg, new_run_id
 from shared.robot_model import RobotModel
 from shared.stats import LatencyStats, RunLength
+from shared.world import World
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +90,7 @@ class RobotLoop:
 
     def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: Link,
                  schedule: GoalSchedule, trace: bool = False, recorder=None, view=None,
-                 goal_server=None) -> None:
+                 goal_server=None, world: World | None = None) -> None:
         self.cfg = cfg
         self.rc = cfg.robot
         self.plant = plant
@@ -112,9 +113,17 @@ class RobotLoop:
         self._stop = False
         self.duration_s = 0.0
         self.min_manipulability = float("inf")
-        self.contact_ticks = 0
+        self.contact_ticks = 0  # ticks with a contact between two links of the arm (self-contact)
         self.max_contacts = 0
+        self.obstacle_contact_ticks = 0  # ticks with a contact between the arm and an obstacle of the world
+        self.max_obstacle_contacts = 0
+        self._contact_counts = getattr(plant, "contact_counts", None)  # (self, obstacle) contacts of the last step
         self._contact_count = getattr(plant, "contact_count", None)
+        # The world (shared.world): the robot owns its time. Every tick it is advanced to the tick's time, the
+        # plant's obstacles are put there (a plant without them, e.g. a real FR3, only passes it on) and the state
+        # carries it to the solver.
+        self.world = world if world is not None else World()
+        self._plant_world = getattr(plant, "set_world", None)
         self._trace_on = trace
         self._trace_len = 0
         self.trace: dict[str, np.ndarray] = {}
@@ -128,6 +137,8 @@ class RobotLoop:
         self._goal_now = 0
         if goal_server is not None:
             goal_server.on_change = self._goal_changed
+            if getattr(goal_server, "world", False) is None:  # a GoalServer without a world of its own
+                goal_server.world = self.world
         self._recorder = recorder  # robot_side.recording.Recorder: every tick on file (--record)
         if recorder is not None:
             self._rec = {name: recorder.view(name) for name in ("t_s", "goal_id", "q", "dq", "ddq_ref", "tau",
@@ -197,7 +208,14 @@ class RobotLoop:
         t = time.monotonic_ns()
         self._send_ns[seq % len(self._send_ns)] = t
         return StateMsg(seq=seq, t_send_ns=t, q=q, dq=dq, goal_pos=self.schedule.positions[goal],
-                        goal_quat=self.schedule.quaternions[goal], goal_id=goal, run=self.run_id)
+                        goal_quat=self.schedule.quaternions[goal], goal_id=goal, run=self.run_id,
+                        world=self.world.wire_rows(), world_rev=self.world.rev)
+
+    def _world_at(self, t_s: float) -> None:
+        """Advance the world to ``t_s`` and put the plant's obstacles there (before the plant steps)."""
+        self.world.advance(t_s)
+        if self._plant_world is not None:
+            self._plant_world(self.world)
 
     def _track(self, k: int, t_s: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, goal: int,
                on_time: bool) -> None:
@@ -208,10 +226,16 @@ class RobotLoop:
         if np.any(q < self.limits.lower_rad) or np.any(q > self.limits.upper_rad):
             self.counters.joint_limit_violations += 1
         self.min_manipulability = min(self.min_manipulability, mani)
-        contacts = self._contact_count() if self._contact_count is not None else 0
+        if self._contact_counts is not None:
+            contacts, obstacle_contacts = self._contact_counts()
+        else:
+            contacts, obstacle_contacts = (self._contact_count() if self._contact_count is not None else 0), 0
         if contacts:
             self.contact_ticks += 1
             self.max_contacts = max(self.max_contacts, contacts)
+        if obstacle_contacts:
+            self.obstacle_contact_ticks += 1
+            self.max_obstacle_contacts = max(self.max_obstacle_contacts, obstacle_contacts)
         if self._trace_on and k < self._trace_len:
             tr = self.trace
             tr["t_s"][k] = t_s
@@ -220,11 +244,13 @@ class RobotLoop:
             tr["pos"][k], tr["rot"][k] = pos, rot
             tr["goal"][k], tr["pos_err"][k], tr["ori_err"][k] = goal, pos_err, ori_err
             tr["manipulability"][k], tr["contacts"][k] = mani, contacts
+            tr["obstacle_contacts"][k], tr["world_rev"][k] = obstacle_contacts, self.world.rev
             tr["braking"][k], tr["on_time"][k], tr["fresh"][k] = self._braking, on_time, self._since_command == 0
             tr["dt2_s"][k], tr["horizon_s"][k] = self._cmd_horizon
             tr["ess"][k] = self._cmd_ess
         if self._recorder is not None:
-            self._record(t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time)
+            self._record(k, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, obstacle_contacts,
+                         on_time)
         if self._view is not None:
             self._view.tick(k, self.schedule.positions[goal], self.schedule.quaternions[goal])
 
@@ -246,8 +272,9 @@ class RobotLoop:
         if gone >= self.schedule.n_fixed:
             self.goal_rots.pop(gone, None)
 
-    def _record(self, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, on_time) -> None:
-        """One row into the recording's ring (a copy; the writer process encodes it)."""
+    def _record(self, k, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, obstacle_contacts,
+                on_time) -> None:
+        """One row into the recording's ring (a copy; the writer process encodes it), and the world when due."""
         rec, row = self._rec, self._recorder.row
         rec["t_s"][0], rec["goal_id"][0] = t_s, goal
         rec["q"][:], rec["dq"][:], rec["ddq_ref"][:], rec["tau"][:] = q, dq, self._ddq, tau
@@ -257,16 +284,19 @@ class RobotLoop:
         rec["goal_pos"][:] = self.schedule.positions[goal]
         rec["goal_quat_wxyz"][:] = self.schedule.quaternions[goal]
         row[REC_SCALARS] = (pos_err, ori_err, mani, self._cmd_horizon[0], self._cmd_horizon[1], self._rtt_now_us,
-                            self._cmd_solve_us, self._cmd_ess, float(on_time), float(self._braking), float(contacts))
+                            self._cmd_solve_us, self._cmd_ess, float(on_time), float(self._braking), float(contacts),
+                            float(obstacle_contacts), float(self.world.rev), float(self.world.count))
         self._recorder.push()
+        self._recorder.world_tick(k, t_s, self.world)
         self._rtt_now_us = float("nan")
 
     def _allocate_trace(self, n: int) -> None:
         dof = self.plant.dof
         shapes = {"t_s": (), "q": (dof,), "dq": (dof,), "ddq_ref": (dof,), "tau": (dof,), "tau_d": (dof,), "pos": (3,),
                   "rot": (3, 3), "goal": (), "pos_err": (), "ori_err": (), "manipulability": (), "contacts": (),
-                  "braking": (), "on_time": (), "fresh": (), "dt2_s": (), "horizon_s": (), "ess": ()}
-        ints = {"goal", "contacts", "braking", "on_time", "fresh"}
+                  "obstacle_contacts": (), "world_rev": (), "braking": (), "on_time": (), "fresh": (), "dt2_s": (),
+                  "horizon_s": (), "ess": ()}
+        ints = {"goal", "contacts", "obstacle_contacts", "world_rev", "braking", "on_time", "fresh"}
         self.trace = {k: np.zeros((n, *v), dtype=np.int32 if k in ints else np.float64) for k, v in shapes.items()}
         self._trace_len = n
 
@@ -332,6 +362,7 @@ class RobotLoop:
                 t_next += period_ns
                 _sleep_until(t_next, int(rc.spin_us * 1e3))
             tau, _ = self.safety.torque(q, self._brake_torque(q, dq))
+            self._world_at(k * rc.period_s)
             self.plant.apply(tau)
             c.ticks += 1
             c.brake_ticks += 1
@@ -377,6 +408,7 @@ class RobotLoop:
         if self._trace_on:
             self._allocate_trace(n_ticks + int(round(self.cfg.safety.exit_brake_s / rc.period_s)))
         self.plant.reset(np.asarray(rc.start_q))
+        self._world_at(0.0)
         q, dq, t_s = self.plant.read()
         self.law.reset(q, dq)
         self.safety.reset()
@@ -401,7 +433,8 @@ class RobotLoop:
                 q, dq, t_s = self.plant.read()
                 if self._paced:  # the plant's read returned at its tick: the tick starts now
                     scheduled = time.monotonic_ns()
-                goal = self._goal_at(k, q)
+                goal = self._goal_at(k, q)  # live goals and world changes of this tick
+                self._world_at(k * rc.period_s)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
                 on_time = fresh
                 if k > 0:
@@ -505,6 +538,9 @@ class RobotLoop:
             "min_manipulability": round(self.min_manipulability, 6) if c.ticks else None,
             "contact_ticks": self.contact_ticks,
             "max_contacts": self.max_contacts,
+            "obstacle_contact_ticks": self.obstacle_contact_ticks,
+            "max_obstacle_contacts": self.max_obstacle_contacts,
+            "world": self.world.summary(),
             "aborted": self.aborted,
         }
 

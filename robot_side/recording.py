@@ -12,6 +12,10 @@ Topics (JSON messages, JSON-schema'd):
   the command received this tick, on-time/braking flags, contacts;
 - ``/simppi/ee_pose`` and ``/simppi/goal_pose``: ``foxglove.PoseInFrame`` of the controlled frame and the goal
   (Foxglove's 3D panel draws them);
+- ``/simppi/world``: ``foxglove.SceneUpdate`` of the world's obstacles (spheres, boxes, and capsules as a
+  cylinder and two spheres), entity id ``obstacle/<id>``, with its kind, size and velocity as metadata; written when
+  the world changed or moves, at most every WORLD_EVERY_TICKS ticks (a change shows up to 20 ms late, the state
+  the solver gets has it at once), and a deletion for each obstacle removed since the last one;
 - ``/simppi/summary``: the run's summary (the loopback JSON's robot part), once at the end.
 
 :func:`read_recording` reads a file back into arrays (tests, ``simppi-report``).
@@ -30,15 +34,16 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import SimppiError
+from shared.world import COL_ID, COL_KIND, COL_POS, COL_QUAT, COL_SIZE, COL_VEL, KINDS, ROW, W_MAX, World
 
-SCHEMA_VERSION = 2  # 2: the solver's ESS per tick
+SCHEMA_VERSION = 3  # 2: the solver's ESS per tick; 3: arm-obstacle contacts, the world revision, /simppi/world
 DOF = 7
 # Row layout: name -> width. The order is the ring's column order.
 FIELDS: tuple[tuple[str, int], ...] = (
     ("t_s", 1), ("goal_id", 1), ("q", DOF), ("dq", DOF), ("ddq_ref", DOF), ("tau", DOF), ("pos", 3),
     ("quat_wxyz", 4), ("goal_pos", 3), ("goal_quat_wxyz", 4), ("pos_err_m", 1), ("ori_err_rad", 1),
     ("manipulability", 1), ("dt2_s", 1), ("horizon_s", 1), ("rtt_us", 1), ("solve_us", 1), ("ess", 1),
-    ("on_time", 1), ("braking", 1), ("contacts", 1),
+    ("on_time", 1), ("braking", 1), ("contacts", 1), ("obstacle_contacts", 1), ("world_rev", 1), ("world_count", 1),
 )
 SLICES: dict[str, slice] = {}
 _o = 0
@@ -47,12 +52,16 @@ for _name, _w in FIELDS:
     _o += _w
 WIDTH = _o
 # The per-tick scalars after the vectors, consecutive in FIELDS: the loop writes them in one assignment.
-TAIL_SCALARS = slice(SLICES["pos_err_m"].start, SLICES["contacts"].stop)
+TAIL_SCALARS = slice(SLICES["pos_err_m"].start, SLICES["world_count"].stop)
 SCALARS = {name for name, w in FIELDS if w == 1}
-INTS = {"goal_id", "contacts"}
-OPTIONAL = {"ess"}  # absent from schema-1 recordings: read as NaN
+INTS = {"goal_id", "contacts", "obstacle_contacts", "world_rev", "world_count"}
+OPTIONAL = {"ess", "obstacle_contacts", "world_rev", "world_count"}  # absent from older recordings: read as NaN
 BOOLS = {"on_time", "braking"}
 _HEADER = 4  # int64: head (rows pushed), tail (rows written), closed flag, rows dropped
+# The world's ring after the ticks' ring: same header, then snapshots of (t_s, rev, count, W_MAX packed rows).
+WORLD_WIDTH = 3 + W_MAX * ROW
+WORLD_EVERY_TICKS = 20  # a snapshot at most this often (50 Hz at 1 kHz), when the world changed or moves
+OBSTACLE_COLOR = {"r": 0.95, "g": 0.45, "b": 0.1, "a": 0.6}
 
 
 class RecordingError(SimppiError):
@@ -85,6 +94,65 @@ _SCHEMA_POSE = {
 }
 
 
+_SCHEMA_SCENE = {"title": "foxglove.SceneUpdate", "type": "object", "properties": {
+    "deletions": {"type": "array", "items": {"type": "object", "properties": {
+        "timestamp": {"type": "object"}, "type": {"type": "integer"}, "id": {"type": "string"}}}},
+    "entities": {"type": "array", "items": {"type": "object", "properties": {
+        "timestamp": {"type": "object"}, "frame_id": {"type": "string"}, "id": {"type": "string"},
+        "lifetime": {"type": "object"}, "frame_locked": {"type": "boolean"}, "metadata": {"type": "array"},
+        "arrows": {"type": "array"}, "cubes": {"type": "array"}, "spheres": {"type": "array"},
+        "cylinders": {"type": "array"}, "lines": {"type": "array"}, "triangles": {"type": "array"},
+        "texts": {"type": "array"}, "models": {"type": "array"}}}}}}
+
+
+def _stamp(t_ns: int) -> dict:
+    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+
+
+def _rotate(q_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v rotated by the unit quaternion (w, x, y, z)."""
+    w, u = q_wxyz[0], q_wxyz[1:]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def scene_update(t_ns: int, rows: np.ndarray, previous_ids: set[int]) -> tuple[dict, set[int]]:
+    """The foxglove.SceneUpdate of the obstacles in packed ``rows`` (shared.world) at ``t_ns``, with a deletion for
+    each id of ``previous_ids`` no longer present; returns (message, the ids now present)."""
+    entities, ids = [], set()
+    for r in rows:
+        oid, kind = int(r[COL_ID]), KINDS[int(r[COL_KIND])]
+        ids.add(oid)
+        pos, quat, size, vel = r[COL_POS], r[COL_QUAT], r[COL_SIZE], r[COL_VEL]
+
+        def pose(p, q=quat):
+            return {"position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
+                    "orientation": {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}}
+
+        ent = {"timestamp": _stamp(t_ns), "frame_id": "base", "id": f"obstacle/{oid}", "lifetime": _stamp(0),
+               "frame_locked": False,
+               "metadata": [{"key": "kind", "value": kind}, {"key": "size_m", "value": json.dumps(size.tolist())},
+                            {"key": "velocity_m_s", "value": json.dumps(vel.tolist())}],
+               "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [], "triangles": [], "texts": [],
+               "models": []}
+        if kind == "sphere":
+            d = 2.0 * float(size[0])
+            ent["spheres"].append({"pose": pose(pos), "size": {"x": d, "y": d, "z": d}, "color": OBSTACLE_COLOR})
+        elif kind == "box":
+            ent["cubes"].append({"pose": pose(pos), "size": {k: 2.0 * float(v) for k, v in zip("xyz", size)},
+                                 "color": OBSTACLE_COLOR})
+        else:  # a capsule: the cylinder of its segment and a sphere at each end
+            radius, half = float(size[0]), float(size[1])
+            ent["cylinders"].append({"pose": pose(pos), "size": {"x": 2 * radius, "y": 2 * radius, "z": 2 * half},
+                                     "bottom_scale": 1.0, "top_scale": 1.0, "color": OBSTACLE_COLOR})
+            axis = _rotate(quat, np.array([0.0, 0.0, half]))
+            for end in (pos + axis, pos - axis):
+                ent["spheres"].append({"pose": pose(end), "size": {"x": 2 * radius, "y": 2 * radius,
+                                                                   "z": 2 * radius}, "color": OBSTACLE_COLOR})
+        entities.append(ent)
+    deletions = [{"timestamp": _stamp(t_ns), "type": 0, "id": f"obstacle/{oid}"} for oid in sorted(previous_ids - ids)]
+    return {"deletions": deletions, "entities": entities}, ids
+
+
 def row_to_message(row: np.ndarray) -> dict:
     """One ring row as the /simppi/tick JSON message (non-finite numbers become null)."""
     out = {}
@@ -109,7 +177,7 @@ def _pose(t_ns: int, pos, quat_wxyz) -> dict:
 
 
 def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: dict, pose_every: int,
-                 parent_pid: int = 0) -> None:
+                 parent_pid: int = 0, world_capacity: int = 0) -> None:
     """The writer process: drain the ring into the MCAP file until the producer closes it.
 
     It ignores SIGINT and SIGTERM (a Ctrl-C reaches the whole process group): only its parent ends it, by closing
@@ -136,6 +204,9 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         pass
     header = np.ndarray((_HEADER,), dtype=np.int64, buffer=shm.buf)
     rows = np.ndarray((capacity, WIDTH), dtype=np.float64, buffer=shm.buf, offset=_HEADER * 8)
+    w_offset = (_HEADER + capacity * WIDTH) * 8
+    w_header = np.ndarray((_HEADER,), dtype=np.int64, buffer=shm.buf, offset=w_offset)
+    w_rows = np.ndarray((world_capacity, WORLD_WIDTH), dtype=np.float64, buffer=shm.buf, offset=w_offset + _HEADER * 8)
     summary: dict | None = None
     with open(path, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
@@ -148,6 +219,23 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         goal_ch = w.register_channel("/simppi/goal_pose", "json", pose_schema)
         sum_ch = w.register_channel("/simppi/summary", "json", w.register_schema(
             "simppi.Summary", "jsonschema", json.dumps({"type": "object"}).encode()))
+        world_ch = w.register_channel("/simppi/world", "json", w.register_schema(
+            "foxglove.SceneUpdate", "jsonschema", json.dumps(_SCHEMA_SCENE).encode()))
+        world_ids: set[int] = set()
+        w_tail = 0
+
+        def drain_world() -> None:
+            nonlocal w_tail, world_ids
+            while world_capacity and w_tail < int(w_header[0]):
+                snap = w_rows[w_tail % world_capacity].copy()
+                w_header[1] = w_tail + 1
+                t_ns = t0_ns + int(round(snap[0] * 1e9))
+                n = int(snap[2])
+                msg, world_ids = scene_update(t_ns, snap[3:].reshape(W_MAX, ROW)[:n], world_ids)
+                w.add_message(world_ch, log_time=t_ns, publish_time=t_ns, sequence=w_tail,
+                              data=json.dumps(msg).encode())
+                w_tail += 1
+
         tail = 0
         last_goal = None
         orphaned = False
@@ -168,7 +256,9 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
                         _pose(t_ns, goal[:3], goal[3:])).encode())
                     last_goal = goal
                 tail += 1
+            drain_world()
             if closed and tail >= int(header[0]):
+                drain_world()
                 break
             if parent_pid and os.getppid() != parent_pid:  # orphaned: the producer died without closing
                 orphaned = True
@@ -183,11 +273,12 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         if summary is None and orphaned:
             summary = {"aborted": "the robot process ended without closing the recording (killed?)"}
         if summary is not None:
-            summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3])}
+            summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3]), "world_snapshots": w_tail,
+                                    "world_snapshots_dropped": int(w_header[3])}
             t_end = t0_ns + int(round(rows[(tail - 1) % capacity][0] * 1e9)) if tail else t0_ns
             w.add_message(sum_ch, log_time=t_end, publish_time=t_end, sequence=0, data=json.dumps(summary).encode())
         w.finish()
-    del header, rows
+    del header, rows, w_header, w_rows
     shm.close()
     if orphaned:  # the producer would have unlinked it
         try:
@@ -210,10 +301,11 @@ class Recorder:
         capacity: ring rows (bounded memory: capacity x WIDTH x 8 bytes); 16384 = 16 s of ticks.
         metadata: strings stored in the file's "simppi" metadata record (mode, plant, config...).
         pose_every: write the end-effector pose every this many ticks (the 3D view needs less than 1 kHz).
+        world_capacity: world snapshots the ring holds (each 3 + W_MAX x 15 float64, 7.7 KB; 256: 2 MB).
     """
 
     def __init__(self, path: str | Path, capacity: int = 16384, metadata: dict | None = None,
-                 pose_every: int = 10) -> None:
+                 pose_every: int = 10, world_capacity: int = 256) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -221,10 +313,21 @@ class Recorder:
         except OSError as exc:
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from exc
         self.capacity = int(capacity)
-        self._shm = shared_memory.SharedMemory(create=True, size=(_HEADER + self.capacity * WIDTH) * 8)
+        self.world_capacity = int(world_capacity)
+        self._shm = shared_memory.SharedMemory(create=True, size=(2 * _HEADER + self.capacity * WIDTH
+                                                                  + self.world_capacity * WORLD_WIDTH) * 8)
         self._header = np.ndarray((_HEADER,), dtype=np.int64, buffer=self._shm.buf)
         self._header[:] = 0
         self._rows = np.ndarray((self.capacity, WIDTH), dtype=np.float64, buffer=self._shm.buf, offset=_HEADER * 8)
+        w_offset = (_HEADER + self.capacity * WIDTH) * 8
+        self._w_header = np.ndarray((_HEADER,), dtype=np.int64, buffer=self._shm.buf, offset=w_offset)
+        self._w_header[:] = 0
+        self._w_rows = np.ndarray((self.world_capacity, WORLD_WIDTH), dtype=np.float64, buffer=self._shm.buf,
+                                  offset=w_offset + _HEADER * 8)
+        self._w_head = 0
+        self._w_dropped = 0
+        self._w_last_k: int | None = None  # tick of the last snapshot
+        self._w_last_rev = -1
         self.row = np.zeros(WIDTH)  # the caller fills this, then calls push()
         self._head = 0
         self._dropped = 0
@@ -243,7 +346,8 @@ class Recorder:
                                            self._shm.name, str(self.capacity), str(time.time_ns()),
                                            str(max(1, int(pose_every))),
                                            json.dumps({k: str(v) for k, v in (metadata or {}).items()}),
-                                           str(os.getpid())], cwd=root, stdin=subprocess.DEVNULL)
+                                           str(os.getpid()), str(self.world_capacity)], cwd=root,
+                                          stdin=subprocess.DEVNULL)
         finally:
             for sig, handler in saved:
                 signal.signal(sig, handler)
@@ -262,6 +366,25 @@ class Recorder:
         self._head += 1
         self._header[0] = self._head
 
+    def world_tick(self, k: int, t_s: float, world: World) -> None:
+        """Snapshot the world into its ring when due: at the first tick, then when it changed (a new revision) or
+        moves, at most every WORLD_EVERY_TICKS ticks. A full ring drops the snapshot (counted)."""
+        last = self._w_last_k
+        if last is not None and (k - last < WORLD_EVERY_TICKS or (world.rev == self._w_last_rev
+                                                                   and not world.moving)):
+            return
+        self._w_last_k, self._w_last_rev = k, world.rev
+        if self._w_head - int(self._w_header[1]) >= self.world_capacity:
+            self._w_dropped += 1
+            self._w_header[3] = self._w_dropped
+            return
+        snap = self._w_rows[self._w_head % self.world_capacity]
+        n = world.count
+        snap[0], snap[1], snap[2] = t_s, world.rev, n
+        snap[3:3 + n * ROW] = world.rows[:n].reshape(-1)
+        self._w_head += 1
+        self._w_header[0] = self._w_head
+
     def stats(self) -> RecorderStats:
         return RecorderStats(self._head, self._dropped)
 
@@ -279,7 +402,7 @@ class Recorder:
             self._proc.kill()
             code, alive = None, True
         self._proc = None
-        del self._header, self._rows
+        del self._header, self._rows, self._w_header, self._w_rows
         self._shm.close()
         self._shm.unlink()
         if alive or code != 0:
@@ -294,8 +417,8 @@ def _jsonable(obj):
 
 
 def read_recording(path: str | Path) -> dict:
-    """A recording as {"ticks": {field: array (n, ...)}, "goals": [(t_s, pose)], "summary": dict | None,
-    "metadata": dict}."""
+    """A recording as {"ticks": {field: array (n, ...)}, "goals": [(t_ns, pose)], "summary": dict | None,
+    "metadata": dict, "world": [(t_ns, foxglove.SceneUpdate dict)]}."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
@@ -303,7 +426,7 @@ def read_recording(path: str | Path) -> dict:
     if not path.is_file():
         raise RecordingError(f"no recording at {path}")
     cols: dict[str, list] = {name: [] for name, _ in FIELDS}
-    goals, summary, metadata = [], None, {}
+    goals, summary, metadata, world = [], None, {}, []
     try:
         with path.open("rb") as f:
             reader = make_reader(f)
@@ -313,7 +436,7 @@ def read_recording(path: str | Path) -> dict:
             f.seek(0)
             reader = make_reader(f)
             for _, channel, message in reader.iter_messages(topics=["/simppi/tick", "/simppi/goal_pose",
-                                                                     "/simppi/summary"]):
+                                                                     "/simppi/summary", "/simppi/world"]):
                 data = json.loads(message.data)
                 if channel.topic == "/simppi/tick":
                     for name in cols:
@@ -321,6 +444,8 @@ def read_recording(path: str | Path) -> dict:
                         cols[name].append(np.nan if v is None else v)
                 elif channel.topic == "/simppi/goal_pose":
                     goals.append((message.log_time, data["pose"]))
+                elif channel.topic == "/simppi/world":
+                    world.append((message.log_time, data))
                 else:
                     summary = data
     except (OSError, ValueError, KeyError, McapError) as exc:
@@ -329,7 +454,7 @@ def read_recording(path: str | Path) -> dict:
     for name, w in FIELDS:
         a = np.asarray(cols[name], dtype=np.float64)
         ticks[name] = a.reshape(len(a), w) if w > 1 else a
-    return {"ticks": ticks, "goals": goals, "summary": summary, "metadata": metadata}
+    return {"ticks": ticks, "goals": goals, "summary": summary, "metadata": metadata, "world": world}
 
 
 if __name__ == "__main__":  # the writer process (started by Recorder)
@@ -339,4 +464,4 @@ if __name__ == "__main__":  # the writer process (started by Recorder)
     _signal.signal(_signal.SIGTERM, _signal.SIG_IGN)
     _path, _shm_name, _capacity, _t0, _pose_every, _meta = sys.argv[1:7]
     _writer_main(_path, _shm_name, int(_capacity), int(_t0), json.loads(_meta), int(_pose_every),
-                 int(sys.argv[7]) if len(sys.argv) > 7 else 0)
+                 int(sys.argv[7]) if len(sys.argv) > 7 else 0, int(sys.argv[8]) if len(sys.argv) > 8 else 0)

@@ -12,7 +12,7 @@ Layout (TOML tables)::
     [cost.tracking]    eq. 28          [cost.damping]  eq. 29       [cost.limits]  eq. 31-33
     [cost.self_collision] eq. 34       [cost.manipulability] eq. 35  [cost.centering] eq. 36-37
     [server]           solver side: endpoint, device, budget, CURVE keys, fault injection (tests)
-    [robot]            robot side: loop mode, deadlines, watchdog, CURVE keys
+    [robot]            robot side: loop mode, deadlines, watchdog, CURVE keys, live endpoint, scene file
     [brake]            braking to rest and holding
     [safety]           the robot's own envelope: torque clamp and rate limit, joint position/velocity guard
     [law]              control law eq. 39-40
@@ -509,9 +509,15 @@ class RobotConfig:
     # At most this many goal requests are served per tick (the rest wait for the next ticks, queued by ZeroMQ
     # up to its high-water mark): a flood of goals costs each tick a bounded amount of work.
     goal_requests_per_tick: int = 2
+    # A TOML scene file of obstacles (shared.world.load_scene: [[obstacle]] tables) loaded at start; "" = none. With
+    # a scene or a goal_endpoint the robot keeps a world (live obstacle requests change it) and the MuJoCo plant
+    # simulates up to shared.world.W_MAX obstacles as mocap bodies.
+    scene: str = ""
 
     def __post_init__(self) -> None:
         s = "robot"
+        if not isinstance(self.scene, str):
+            raise ConfigError("robot.scene", self.scene, "the path of a TOML scene file, or \"\" for none")
         _check_endpoint(s, self.endpoint)
         if self.goal_endpoint:
             _check_endpoint(s, self.goal_endpoint, wildcard_port=True, name="goal_endpoint")

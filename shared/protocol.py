@@ -4,12 +4,18 @@ Two messages cross the link:
 
 * ``state`` (robot -> solver), once per control tick::
 
-    {"type": "state", "version": 2, "seq": int, "t_send_ns": int,
+    {"type": "state", "version": 4, "seq": int, "t_send_ns": int,
      "q": [7 x float], "dq": [7 x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int,
-     "run": int}
+     "run": int, "world": bin, "world_rev": int}
 
   ``t_send_ns`` is the robot's monotonic clock; ``goal_quat`` is (w, x, y, z), unit length within 1e-3.
   ``run`` is a random id the robot draws at start: a state of an earlier run is told apart from the current one.
+  ``world`` is the whole world at this state's time, every tick (shared.world): n <= W_MAX packed rows of 15
+  little-endian float64 (id, kind, position, quaternion, size, velocity), n * 120 bytes, empty for no obstacles;
+  ``world_rev`` is the robot's world revision (it changes with every accepted add/move/remove). Sending the whole
+  world with every state means the solver knows the world of the very state it solves, an update cannot be lost
+  (the next state carries it again) and a state stays bounded: the fixed fields about 330 bytes, the world at most
+  W_MAX * 120 = 7680 bytes more (scripts/bench_world.py measures both ways).
 
 * ``command`` (solver -> robot), the answer to one state::
 
@@ -21,7 +27,8 @@ Two messages cross the link:
   :class:`Status` flags; ``solver_run`` is the solver process's own random id (a restarted solver has a new one);
   ``ess`` is the effective sample size (sum w)^2 / sum w^2 of the solve's eq. 25 weights (0: no finite sample).
 
-Version 2 added the run ids (version 1 had none); version 3 added ``ess``. Run ids are integers in [0, 2^63).
+Version 2 added the run ids (version 1 had none); version 3 added ``ess``; version 4 the state's ``world`` and
+``world_rev``. Run ids are integers in [0, 2^63).
 
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
 :class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it.
@@ -33,16 +40,19 @@ import enum
 import logging
 import math
 import secrets
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 
 from shared.errors import ConfigError
+from shared.world import ROW, ROW_BYTES, W_MAX, WORLD_MAX_BYTES, check_rows
 
-PROTOCOL_VERSION = 3
-DEFAULT_MAX_BYTES = 1024  # size cap of one message; both messages encode to about 300 bytes
+PROTOCOL_VERSION = 4
+# Size cap of one message's fixed fields (both messages encode to about 330 bytes without obstacles); a state may
+# carry the world's WORLD_MAX_BYTES on top (decode adds them to the cap of a state).
+DEFAULT_MAX_BYTES = 1024
 DOF = 7  # joints on the wire (the FR3); in memory a message may hold 1 to MAX_JOINTS (the harness's planar arm)
 MAX_JOINTS = 8
 QUAT_NORM_TOLERANCE = 1e-3
@@ -73,6 +83,8 @@ class Reject(enum.Enum):
     BAD_SHAPE = "bad_shape"
     NON_FINITE = "non_finite"
     BAD_QUATERNION = "bad_quaternion"
+    BAD_OBSTACLE = "bad_obstacle"  # a world row out of its bounds (shared.world.check_rows)
+    TOO_MANY_OBSTACLES = "too_many_obstacles"  # more than W_MAX world rows
 
 
 def new_run_id() -> int:
@@ -92,6 +104,10 @@ def _readonly(values: Any, n: int | None) -> np.ndarray:
     return a
 
 
+_NO_WORLD = np.zeros((0, ROW))
+_NO_WORLD.setflags(write=False)
+
+
 @dataclass(frozen=True, slots=True)
 class StateMsg:
     """The robot's state and goal at one tick. Arrays are float64 and read-only."""
@@ -104,6 +120,8 @@ class StateMsg:
     goal_quat: np.ndarray  # (w, x, y, z), unit
     goal_id: int
     run: int = 0  # the robot run's id
+    world: np.ndarray = field(default_factory=lambda: _NO_WORLD)  # (n, ROW) packed obstacle rows at this state's time (shared.world), n <= W_MAX
+    world_rev: int = 0  # the robot's world revision
 
     def __post_init__(self) -> None:
         # The wire carries DOF joints (decode checks); a message made in memory (harness.inprocess_link) may hold
@@ -112,6 +130,12 @@ class StateMsg:
         object.__setattr__(self, "dq", _readonly(self.dq, len(self.q)))
         object.__setattr__(self, "goal_pos", _readonly(self.goal_pos, 3))
         object.__setattr__(self, "goal_quat", _readonly(self.goal_quat, 4))
+        if self.world is not _NO_WORLD:  # a copy: the robot's world moves on after this tick
+            world = np.array(self.world, dtype=np.float64).reshape(-1, ROW)
+            if len(world) > W_MAX:
+                raise ValueError(f"a world of at most {W_MAX} obstacles, got {len(world)}")
+            world.setflags(write=False)
+            object.__setattr__(self, "world", world)
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,7 +167,7 @@ class Decoded(NamedTuple):
 
 
 _STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q": DOF, "dq": DOF, "goal_pos": 3,
-                 "goal_quat": 4, "goal_id": int, "run": int}
+                 "goal_quat": 4, "goal_id": int, "run": int, "world": bytes, "world_rev": int}
 _COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": DOF, "t_recv_ns": int, "t_send_ns": int,
                    "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int,
                    "solver_run": int, "ess": float}
@@ -156,6 +180,7 @@ def encode_state(msg: StateMsg) -> bytes:
         "type": "state", "version": PROTOCOL_VERSION, "seq": msg.seq, "t_send_ns": msg.t_send_ns,
         "q": msg.q.tolist(), "dq": msg.dq.tolist(), "goal_pos": msg.goal_pos.tolist(),
         "goal_quat": msg.goal_quat.tolist(), "goal_id": msg.goal_id, "run": msg.run,
+        "world": np.ascontiguousarray(msg.world, dtype="<f8").tobytes(), "world_rev": msg.world_rev,
     })
 
 
@@ -190,6 +215,17 @@ def _check_value(name: str, kind: Any, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= _INT_MAX:
             raise _Bad(Reject.BAD_FIELD, f"{name} must be an integer in [0, 2^63), got {value!r:.40}")
         return value
+    if kind is bytes:  # the world: packed float64 rows
+        if not isinstance(value, bytes):
+            raise _Bad(Reject.BAD_FIELD, f"{name} must be binary (packed rows of {ROW} float64), got "
+                                         f"{type(value).__name__}")
+        if len(value) % ROW_BYTES:
+            raise _Bad(Reject.BAD_SHAPE, f"{name} must hold whole rows of {ROW_BYTES} bytes, got {len(value)}")
+        rows = np.frombuffer(value, dtype="<f8").reshape(-1, ROW)
+        problem = check_rows(rows)
+        if problem is not None:
+            raise _Bad(Reject(problem[0]), f"{name}: {problem[1]}")
+        return rows
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise _Bad(Reject.BAD_FIELD, f"{name} must be a number, got {type(value).__name__}")
@@ -212,11 +248,13 @@ def decode(data: bytes, expect: str, max_bytes: int = DEFAULT_MAX_BYTES) -> Deco
 def _decode(data: bytes, expect: str, max_bytes: int) -> Decoded:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise _Bad(Reject.NOT_MSGPACK, f"expected bytes, got {type(data).__name__}")
-    if len(data) > max_bytes:
-        raise _Bad(Reject.TOO_LARGE, f"{len(data)} bytes > {max_bytes}")
+    cap = max_bytes + WORLD_MAX_BYTES if expect == "state" else max_bytes  # a state's world comes on top
+    if len(data) > cap:
+        raise _Bad(Reject.TOO_LARGE, f"{len(data)} bytes > {cap}")
     try:
-        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True,
-                              max_str_len=64, max_bin_len=0, max_ext_len=0, max_array_len=16, max_map_len=16)
+        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True, max_str_len=64,
+                              max_bin_len=cap if expect == "state" else 0, max_ext_len=0, max_array_len=16,
+                              max_map_len=16)
     except Exception as exc:  # the decoder's whole failure surface: truncated, extra data, limits, bad UTF-8...
         raise _Bad(Reject.NOT_MSGPACK, f"{type(exc).__name__}: {exc}"[:120]) from None
     if not isinstance(obj, dict):
@@ -239,6 +277,11 @@ def _decode(data: bytes, expect: str, max_bytes: int) -> Decoded:
             raise _Bad(Reject.BAD_QUATERNION, f"goal_quat has norm {norm:.6g}, expected 1 within "
                                               f"{QUAT_NORM_TOLERANCE}")
         values["goal_quat"] = [v / norm for v in values["goal_quat"]]
+        world = values["world"]
+        if len(world):  # unit quaternions (checked within 1e-3 above), as the goal's
+            world = world.copy()
+            world[:, 5:9] /= np.linalg.norm(world[:, 5:9], axis=1)[:, None]
+        values["world"] = world
         return Decoded(StateMsg(**values))
     return Decoded(CommandMsg(**values))
 

@@ -25,10 +25,26 @@ from shared.config import Config
 from shared.errors import ConfigError
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
+from shared.world import ROW, W_MAX, WorldArrays
 from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
                                         RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.self_collision import MAX_DOF
+
+
+class WorldDevice(NamedTuple):
+    """The world on the planner's device, for the collision kernel (shared.world, "fixed-size arrays"): W_MAX rows
+    each, rows >= count zero; scalar = the kernel set's (float32 or float64). Allocated once; ``set_world`` writes
+    them in place (before the solve, on the solve's stream: a captured graph reads them as it finds them).
+
+    NB: ``quaternion`` is (w, x, y, z), the project's order, in a plain 4-vector: not a ``wp.quat`` (x, y, z, w)."""
+
+    count: wp.array  # (1,) int32: active obstacles
+    kind: wp.array  # (W_MAX,) int32: 0 sphere, 1 box, 2 capsule
+    position: wp.array  # (W_MAX,) vec3 [m], base frame, at the state's time
+    quaternion: wp.array  # (W_MAX,) vec4 (w, x, y, z)
+    size: wp.array  # (W_MAX,) vec3 [m]: sphere (r, 0, 0), box (hx, hy, hz), capsule (r, half length, 0)
+    velocity: wp.array  # (W_MAX,) vec3 [m/s]: position at horizon time t is p + v t
 
 
 class PlanResult(NamedTuple):
@@ -148,6 +164,14 @@ class Planner:
             self._costs = wp.zeros(self.samples, dtype=scalar)
             self._compensated = wp.zeros(self.samples, dtype=scalar)
             self._weights = wp.zeros(self.samples, dtype=scalar)
+            vec4 = wp.vec4f if self.precision == "float32" else wp.vec4d
+            self.world_device = WorldDevice(
+                count=wp.zeros(1, dtype=wp.int32), kind=wp.zeros(W_MAX, dtype=wp.int32),
+                position=wp.zeros(W_MAX, dtype=ks.dtypes.vec3), quaternion=wp.zeros(W_MAX, dtype=vec4),
+                size=wp.zeros(W_MAX, dtype=ks.dtypes.vec3), velocity=wp.zeros(W_MAX, dtype=ks.dtypes.vec3))
+        self.world = WorldArrays.empty()  # the world of the last set_world, float64 on the host
+        self._world_rows = np.zeros((0, ROW))  # what the device arrays hold (to skip unchanged copies)
+        self.world_updates = 0  # set_world calls that changed the device arrays
         pinned = device != "cpu"
         self._state_host = wp.zeros(state_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
@@ -170,6 +194,25 @@ class Planner:
         v[d:2 * d] = dq
         v[2 * d:2 * d + 3] = goal_pos
         v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
+
+    def set_world(self, rows: np.ndarray, rev: int = 0) -> None:
+        """Stage the world of the next solve: packed rows (n <= W_MAX, 15) as a state carries them, already
+        validated (shared.protocol.decode checks them; shared.world documents the layout). Fills :attr:`world`
+        (host, float64) and :attr:`world_device` in place; nothing is copied when the rows did not change."""
+        rows = np.asarray(rows, dtype=np.float64)
+        if rows.shape == self._world_rows.shape and np.array_equal(rows, self._world_rows):
+            self.world = self.world._replace(rev=int(rev))
+            return
+        self.world = w = self.world.filled(rows, rev)
+        d, sc = self.world_device, self._np_scalar
+        d.count.assign(np.array([w.count], dtype=np.int32))
+        d.kind.assign(w.kind)
+        d.position.assign(w.position.astype(sc))
+        d.quaternion.assign(w.quaternion.astype(sc))
+        d.size.assign(w.size.astype(sc))
+        d.velocity.assign(w.velocity.astype(sc))
+        self._world_rows = rows.copy()
+        self.world_updates += 1
 
     def stages(self) -> list[tuple[str, callable]]:
         """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it)."""

@@ -61,9 +61,11 @@ MAX_CLIENTS = 64  # session table size: past it the client heard least recently 
 def answer(planner: Planner, state: StateMsg, t_recv_ns: int, status: int, budget_us: float,
            solver_run: int) -> tuple[CommandMsg, object, float]:
     """Solve one state and form its command: (command, the PlanResult, solve time [us]). The status flags gain
-    OVER_BUDGET past ``budget_us`` and NO_FINITE_SAMPLE when no sample had a finite cost. The one solve step of the
-    server and of harness's in-process link."""
+    OVER_BUDGET past ``budget_us`` and NO_FINITE_SAMPLE when no sample had a finite cost. The state's world goes to
+    ``planner.set_world`` first (inside the timed solve). The one solve step of the server and of harness's
+    in-process link."""
     t0 = time.perf_counter_ns()
+    planner.set_world(state.world, state.world_rev)  # the obstacles at this state's time (shared.world)
     result = planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat))
     solve_us = (time.perf_counter_ns() - t0) / 1e3
     if solve_us > budget_us:
@@ -453,4 +455,6 @@ class SolverServer:
             "catch_up_turns": self.catch_up_turns,
             "clients_forgotten": self.clients_forgotten,
             "session_takeover_s": self.cfg.server.session_takeover_s,
+            "world": {"updates": self.planner.world_updates, "count": self.planner.world.count,
+                      "rev": self.planner.world.rev},
         }

@@ -10,8 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.protocol import (PROTOCOL_VERSION, CommandMsg, Reject, RejectCounter, StateMsg, decode, encode_command,
-                             encode_state)
+from shared.protocol import (DEFAULT_MAX_BYTES, PROTOCOL_VERSION, CommandMsg, Reject, RejectCounter, StateMsg, decode,
+                             encode_command, encode_state)
+from shared.world import COL_ID, COL_KIND, COL_POS, COL_QUAT, COL_SIZE, COL_VEL, ROW, W_MAX, WORLD_MAX_BYTES
+from tests.test_world import random_world
 
 
 def a_state(rng=None) -> StateMsg:
@@ -91,7 +93,7 @@ _DELETE = object()
 
 
 @pytest.mark.parametrize("data, reason", [
-    (b"\x00" * 2000, Reject.TOO_LARGE),
+    (b"\x00" * (DEFAULT_MAX_BYTES + WORLD_MAX_BYTES + 1), Reject.TOO_LARGE),
     (b"\xc1", Reject.NOT_MSGPACK),  # never-used msgpack byte
     (msgpack.packb(state_map())[:-3], Reject.NOT_MSGPACK),  # truncated
     (msgpack.packb(state_map()) + b"\x01", Reject.NOT_MSGPACK),  # trailing data
@@ -117,6 +119,100 @@ def test_each_kind_of_bad_state_is_rejected_with_its_reason(data, reason):
     """Every bad state is rejected, with the expected reason and a detail."""
     got = decode(data, "state")
     assert got.message is None and got.reason is reason and got.detail
+
+
+def test_a_command_has_no_world_allowance():
+    """The world's share of the size cap is a state's only: a command above 1024 bytes is too large."""
+    assert decode(b"\x00" * (DEFAULT_MAX_BYTES + 1), "command").reason is Reject.TOO_LARGE
+    assert decode(b"\x00" * (DEFAULT_MAX_BYTES + 1), "state").reason is Reject.NOT_MSGPACK  # read, then refused
+
+
+@pytest.mark.parametrize("n", [0, 1, 16, W_MAX])
+def test_state_world_round_trip(rng, n):
+    """A state's world of 0 to W_MAX random obstacles decodes to the rows sent (quaternions renormalised only)."""
+    world = random_world(rng, n)
+    msg = StateMsg(**{**_fields(a_state(rng)), "world": world.wire_rows(), "world_rev": world.rev})
+    data = encode_state(msg)
+    assert len(data) <= DEFAULT_MAX_BYTES + WORLD_MAX_BYTES
+    got = decode(data, "state")
+    assert got.reason is None, got.detail
+    assert got.message.world.shape == (n, ROW) and got.message.world_rev == world.rev
+    np.testing.assert_allclose(got.message.world, world.wire_rows(), rtol=0, atol=1e-15)
+    assert not got.message.world.flags.writeable
+
+
+def test_state_world_is_a_copy_of_the_robots():
+    """The message keeps the world of its tick: the robot's world moving on does not change a sent state."""
+    rows = np.zeros((1, ROW))
+    rows[0, COL_QUAT] = (1, 0, 0, 0)
+    rows[0, COL_SIZE] = (0.1, 0, 0)
+    msg = StateMsg(**{**_fields(a_state()), "world": rows})
+    rows[0, COL_POS] = (1, 2, 3)
+    assert np.all(msg.world[0, COL_POS] == 0)
+
+
+def _fields(msg: StateMsg) -> dict:
+    return {k: getattr(msg, k) for k in ("seq", "t_send_ns", "q", "dq", "goal_pos", "goal_quat", "goal_id", "run")}
+
+
+def _world_bytes(rng, change) -> bytes:
+    rows = random_world(rng, 4).wire_rows().copy()
+    change(rows)
+    return rows.astype("<f8").tobytes()
+
+
+def _put(rows, row, col, value) -> None:
+    rows[row, col] = value
+
+
+def _set(col, value, row=2):
+    def change(rows):
+        rows[row, col] = value
+    return change
+
+
+@pytest.mark.parametrize("change, reason", [
+    (_set(COL_POS, [math.nan, 0.0, 0.0]), Reject.NON_FINITE),
+    (_set(COL_VEL, [0.0, math.inf, 0.0]), Reject.NON_FINITE),
+    (_set(COL_KIND, 3), Reject.BAD_OBSTACLE),  # no such kind
+    (_set(COL_KIND, 0.5), Reject.BAD_OBSTACLE),
+    (_set(COL_ID, -1), Reject.BAD_OBSTACLE),
+    (_set(COL_ID, 2.5), Reject.BAD_OBSTACLE),
+    (_set(COL_ID, 2.0**31), Reject.BAD_OBSTACLE),
+    (lambda rows: _put(rows, 1, COL_ID, rows[0, COL_ID]), Reject.BAD_OBSTACLE),  # a duplicate id
+    (lambda rows: _put(rows, 0, COL_SIZE, [0.0, 0.0, 0.0]), Reject.BAD_OBSTACLE),  # size 0
+    (lambda rows: _put(rows, 0, COL_SIZE, [-0.1, 0.1, 0.1]), Reject.BAD_OBSTACLE),
+    (lambda rows: _put(rows, 0, COL_SIZE, [2.5, 0.1, 0.1]), Reject.BAD_OBSTACLE),  # oversized
+    (lambda rows: _put(rows, 0, COL_KIND, 0) or _put(rows, 0, COL_SIZE, [0.1, 0.1, 0.0]),
+     Reject.BAD_OBSTACLE),  # a sphere with a second size entry
+    (_set(COL_POS, [5.5, 0.0, 0.0]), Reject.BAD_OBSTACLE),
+    (_set(COL_VEL, [2.5, 0.0, 0.0]), Reject.BAD_OBSTACLE),
+    (_set(COL_QUAT, [0.0, 0.0, 0.0, 0.0]), Reject.BAD_QUATERNION),
+    (_set(COL_QUAT, [1.0, 1.0, 0.0, 0.0]), Reject.BAD_QUATERNION),
+])
+def test_each_kind_of_bad_world_is_rejected_with_its_reason(rng, change, reason):
+    """Every malformed world row is rejected with its reason and a detail naming the row."""
+    got = decode(_mutated(world=_world_bytes(rng, change)), "state")
+    assert got.message is None and got.reason is reason and "world" in got.detail
+
+
+def test_bad_world_shapes_and_counts_are_rejected(rng):
+    """Not binary, not whole rows, more than W_MAX rows, a bad revision, a missing world: each its reason."""
+    good = random_world(rng, W_MAX).wire_rows().astype("<f8").tobytes()
+    extra = random_world(rng, 2).wire_rows().copy()
+    extra[:, COL_ID] += 10_000  # unique ids
+    too_many = good + extra[:1].astype("<f8").tobytes()
+    for data, reason in ((_mutated(world=[0.0] * ROW), Reject.BAD_FIELD),
+                         (_mutated(world="abc"), Reject.BAD_FIELD),
+                         (_mutated(world=good[:-8]), Reject.BAD_SHAPE),
+                         (_mutated(world=too_many), Reject.TOO_MANY_OBSTACLES),
+                         (_mutated(world_rev=-1), Reject.BAD_FIELD),
+                         (_mutated(world_rev=0.5), Reject.BAD_FIELD),
+                         (_mutated(world=_DELETE), Reject.MISSING_FIELD),
+                         (_mutated(world_rev=_DELETE), Reject.MISSING_FIELD)):
+        got = decode(data, "state")
+        assert got.message is None and got.reason is reason, (reason, got)
+    assert decode(_mutated(world=good), "state").message.world.shape == (W_MAX, ROW)
 
 
 def test_bad_command_fields_are_rejected():
