@@ -25,7 +25,7 @@ from robot_side.plants.mujoco_plant import MujocoPlant
 from robot_side.recording import read_recording
 from robot_side.safety import SafetyEnvelope
 from shared.config import BrakeConfig, LawConfig, load_config
-from shared.goal_protocol import decode_reply, encode_request
+from shared.goal_protocol import REQUEST_TYPES, decode_reply, encode_request
 from shared.goals import Goal, GoalSchedule
 from shared.protocol import encode_state, generate_key_pair, load_public_key, load_secret_key
 from shared.robot_model import READY_Q
@@ -374,7 +374,7 @@ def test_goal_endpoint_curve_serves_only_its_listed_clients_and_counts_refusals(
             c.close()
     summary = srv.summary()
     srv.close()
-    assert summary["curve"] and summary["accepted"] == {"goal": 0, "track": 0, "query": 1}
+    assert summary["curve"] and summary["accepted"] == {**dict.fromkeys(REQUEST_TYPES, 0), "query": 1}
     assert summary["curve_refused_by_kind"].get("auth", 0) >= 1 and summary["curve_refused"] >= 2
 
 

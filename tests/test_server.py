@@ -13,6 +13,7 @@ from robot_side.link import SolverLink
 from shared.config import load_config
 from shared.protocol import CommandMsg, StateMsg, Status, decode, encode_command, encode_state
 from shared.robot_model import READY_Q
+from shared.world import WORLD_MAX_BYTES
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
 from tests.conftest import free_tcp_port
@@ -91,7 +92,7 @@ def test_bad_messages_are_rejected_counted_and_serving_goes_on(server, endpoint)
     sock.send(b"\xc1garbage")
     sock.send(msgpack.packb({**good, "type": "command"}))
     sock.send(msgpack.packb({**good, "q": [float("nan")] * 7}))
-    sock.send(b"\x00" * 5000)
+    sock.send(b"\x00" * (1024 + WORLD_MAX_BYTES + 1))  # above a state's cap: its fixed fields' and the world's
     sock.send_multipart([b"a", b"b"])
     time.sleep(0.2)
     server.serve_once(50)

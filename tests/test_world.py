@@ -582,7 +582,7 @@ def test_the_loop_counts_arm_obstacle_contact_ticks_and_the_solver_sees_the_worl
 def test_live_world_over_a_real_robot_and_solver(tmp_path):
     """simppi-robot --scene with a live endpoint and a solver process: simppi-world adds, moves and removes
     obstacles while the arm runs; each is in the state of the tick its reply names; a bad one is refused (exit 1)
-    and counted; the summary and the trace carry the world."""
+    and counted; the summary, the trace, the solver's summary and the recording (SceneUpdate) carry the world."""
     from tests.test_e2e import env
 
     scene = tmp_path / "scene.toml"
@@ -597,7 +597,8 @@ def test_live_world_over_a_real_robot_and_solver(tmp_path):
         robot = subprocess.Popen([sys.executable, "-m", "robot_side.cli", "--endpoint", f"tcp://127.0.0.1:{port}",
                                   "--mode", "lockstep", "--duration", "1.5", "--goal-endpoint",
                                   f"tcp://127.0.0.1:{live}", "--scene", str(scene), "--set", "mppi.samples=32",
-                                  "--trace", str(tmp_path / "trace.npz"), "--json", str(tmp_path / "robot.json")],
+                                  "--trace", str(tmp_path / "trace.npz"), "--json", str(tmp_path / "robot.json"),
+                                  "--record", str(tmp_path / "run.mcap")],
                                  env=env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
         def world_cli(*args) -> tuple[int, list[dict]]:
@@ -637,3 +638,9 @@ def test_live_world_over_a_real_robot_and_solver(tmp_path):
     solver_s = json.loads((tmp_path / "solver.json").read_text())["solver"]
     assert solver_s["world"] == {"updates": solver_s["world"]["updates"], "count": 1, "rev": 4}
     assert solver_s["world"]["updates"] >= 4 and solver_s["rejected"] == 0
+    from robot_side.recording import read_recording
+
+    scenes = read_recording(tmp_path / "run.mcap")["world"]
+    seen = [sorted(e["id"] for e in scene["entities"]) for _, scene in scenes]
+    assert seen[0] == ["obstacle/1"] and ["obstacle/1", "obstacle/2"] in seen and seen[-1] == ["obstacle/1"]
+    assert [d["id"] for _, scene in scenes for d in scene["deletions"]] == ["obstacle/2"]
