@@ -1,5 +1,9 @@
 """``simppi-robot --view``: MuJoCo's passive viewer on the simulated arm, with the goal drawn as a frame.
 
+The world's obstacles are geoms of the plant's own model (robot_side.plants.mujoco_plant: mocap bodies, the geom of
+each obstacle's kind made visible, the unused ones transparent), so the viewer draws them where the plant has them,
+with no drawing code here.
+
 The viewer runs in its own thread (mujoco.viewer.launch_passive); the loop copies the scene into it every
 ``every`` ticks (about 60 Hz by default). A sync takes a lock and some time: in realtime mode it can cost deadline
 misses on a small machine, which the loop counts as usual. Needs a display.

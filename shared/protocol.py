@@ -280,7 +280,8 @@ def _decode(data: bytes, expect: str, max_bytes: int) -> Decoded:
         world = values["world"]
         if len(world):  # unit quaternions (checked within 1e-3 above), as the goal's
             world = world.copy()
-            world[:, 5:9] /= np.linalg.norm(world[:, 5:9], axis=1)[:, None]
+            quat = world[:, 5:9]
+            quat /= np.sqrt(np.einsum("ij,ij->i", quat, quat))[:, None]
         values["world"] = world
         return Decoded(StateMsg(**values))
     return Decoded(CommandMsg(**values))

@@ -434,18 +434,58 @@ class WorldArrays(NamedTuple):
         return self._replace(count=n, rev=int(rev))
 
 
+def _bounds() -> tuple[np.ndarray, np.ndarray]:
+    """Per kind, the lowest and highest value of each packed column (3, ROW): check_rows' one-pass test. Sizes
+    used by the kind lie in [smallest positive float, MAX_SIZE_M], unused ones in [0, 0]; quaternion and velocity
+    entries are bounded here only loosely, their norms are checked apart."""
+    lo, hi = np.zeros((3, ROW)), np.zeros((3, ROW))
+    for k in (SPHERE, BOX, CAPSULE):
+        lo[k, COL_ID], hi[k, COL_ID] = 0, MAX_ID
+        lo[k, COL_KIND] = hi[k, COL_KIND] = k
+        lo[k, COL_POS], hi[k, COL_POS] = -MAX_POSITION_M, MAX_POSITION_M
+        lo[k, COL_QUAT], hi[k, COL_QUAT] = -1.0 - QUAT_TOLERANCE, 1.0 + QUAT_TOLERANCE
+        used = np.arange(3) < _USED[k]
+        lo[k, COL_SIZE] = np.where(used, np.nextafter(0.0, 1.0), 0.0)
+        hi[k, COL_SIZE] = np.where(used, MAX_SIZE_M, 0.0)
+        lo[k, COL_VEL], hi[k, COL_VEL] = -MAX_SPEED_M_S, MAX_SPEED_M_S
+    return lo, hi
+
+
+_LO, _HI = _bounds()
+_NORM2_RANGE = ((1.0 - QUAT_TOLERANCE) ** 2, (1.0 + QUAT_TOLERANCE) ** 2)
+
+
 def check_rows(rows: np.ndarray) -> tuple[str, str] | None:
     """Validate packed rows as the solver receives them: (reason, detail) of the first problem, or None.
 
     Reasons: ``too_many_obstacles`` (more than W_MAX), ``non_finite``, ``bad_quaternion`` (norm not within 1e-3 of
     1), ``bad_obstacle`` (an id outside [0, 2^31) or not an integer or not unique, an unknown kind, a used size
     entry outside (0, MAX_SIZE_M] or an unused one not 0, a position outside +-MAX_POSITION_M, a speed above
-    MAX_SPEED_M_S)."""
+    MAX_SPEED_M_S). A valid world takes one vectorised pass (a few numpy operations, whatever n); the detail of a
+    bad one is found by :func:`_diagnose`."""
     n = len(rows)
     if n > W_MAX:
         return "too_many_obstacles", f"{n} obstacles > W_MAX = {W_MAX}"
     if n == 0:
         return None
+    if not np.isfinite(rows).all():
+        return _diagnose(rows)
+    k = np.clip(rows[:, COL_KIND], 0, 2).astype(np.intp)
+    ids = rows[:, COL_ID]
+    q, v = rows[:, COL_QUAT], rows[:, COL_VEL]
+    qq = np.einsum("ij,ij->i", q, q)
+    if (((rows >= _LO[k]) & (rows <= _HI[k])).all() and (ids == np.floor(ids)).all()
+            and (qq >= _NORM2_RANGE[0]).all() and (qq <= _NORM2_RANGE[1]).all()
+            and (np.einsum("ij,ij->i", v, v) <= MAX_SPEED_M_S ** 2).all()):
+        s = np.sort(ids)
+        if (s[1:] != s[:-1]).all():
+            return None
+    return _diagnose(rows)
+
+
+def _diagnose(rows: np.ndarray) -> tuple[str, str] | None:
+    """The first problem of rows that failed check_rows' fast test, with a detail naming the row."""
+    n = len(rows)
     if not np.all(np.isfinite(rows)):
         i = int(np.flatnonzero(~np.all(np.isfinite(rows), axis=1))[0])
         return "non_finite", f"world row {i} holds a non-finite value"
@@ -477,4 +517,4 @@ def check_rows(rows: np.ndarray) -> tuple[str, str] | None:
     bad = np.linalg.norm(rows[:, COL_VEL], axis=1) > MAX_SPEED_M_S
     if bad.any():
         return "bad_obstacle", f"world row {int(np.flatnonzero(bad)[0])}: speed above {MAX_SPEED_M_S} m/s"
-    return None
+    return "bad_obstacle", "a world row outside its bounds"  # not reached: the fast test and these agree

@@ -34,8 +34,9 @@ from solver_side.kernels.self_collision import MAX_DOF
 
 class WorldDevice(NamedTuple):
     """The world on the planner's device, for the collision kernel (shared.world, "fixed-size arrays"): W_MAX rows
-    each, rows >= count zero; scalar = the kernel set's (float32 or float64). Allocated once; ``set_world`` writes
-    them in place (before the solve, on the solve's stream: a captured graph reads them as it finds them).
+    each, rows >= count zero; scalar = the kernel set's (float32 or float64). Allocated once, never reallocated
+    (a captured graph keeps their addresses). On the CPU ``set_world`` writes them in place; on CUDA it writes
+    pinned host twins that the solve's "copy in" stage copies into them (six small copies per solve, in the graph).
 
     NB: ``quaternion`` is (w, x, y, z), the project's order, in a plain 4-vector: not a ``wp.quat`` (x, y, z, w)."""
 
@@ -165,13 +166,14 @@ class Planner:
             self._compensated = wp.zeros(self.samples, dtype=scalar)
             self._weights = wp.zeros(self.samples, dtype=scalar)
             vec4 = wp.vec4f if self.precision == "float32" else wp.vec4d
-            self.world_device = WorldDevice(
-                count=wp.zeros(1, dtype=wp.int32), kind=wp.zeros(W_MAX, dtype=wp.int32),
-                position=wp.zeros(W_MAX, dtype=ks.dtypes.vec3), quaternion=wp.zeros(W_MAX, dtype=vec4),
-                size=wp.zeros(W_MAX, dtype=ks.dtypes.vec3), velocity=wp.zeros(W_MAX, dtype=ks.dtypes.vec3))
+            self.world_device = self._world_arrays(device, vec4)
+        # What set_world writes: the device arrays themselves on the CPU, pinned host twins on CUDA (copied in by the
+        # solve's first stage, so a captured graph carries them); numpy views of them, shared memory.
+        self._world_host = self.world_device if device == "cpu" else self._world_arrays("cpu", vec4, pinned=True)
+        self._world_views = WorldDevice(*(a.numpy() for a in self._world_host))
         self.world = WorldArrays.empty()  # the world of the last set_world, float64 on the host
-        self._world_rows = np.zeros((0, ROW))  # what the device arrays hold (to skip unchanged copies)
-        self.world_updates = 0  # set_world calls that changed the device arrays
+        self._world_rows = np.zeros((0, ROW))  # what the arrays hold (to skip unchanged worlds)
+        self.world_updates = 0  # set_world calls that changed the arrays
         pinned = device != "cpu"
         self._state_host = wp.zeros(state_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
@@ -195,22 +197,32 @@ class Planner:
         v[2 * d:2 * d + 3] = goal_pos
         v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
 
+    def _world_arrays(self, device: str, vec4, pinned: bool = False) -> WorldDevice:
+        vec3 = self.kernels.dtypes.vec3
+        return WorldDevice(count=wp.zeros(1, dtype=wp.int32, device=device, pinned=pinned),
+                           kind=wp.zeros(W_MAX, dtype=wp.int32, device=device, pinned=pinned),
+                           position=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned),
+                           quaternion=wp.zeros(W_MAX, dtype=vec4, device=device, pinned=pinned),
+                           size=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned),
+                           velocity=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned))
+
     def set_world(self, rows: np.ndarray, rev: int = 0) -> None:
         """Stage the world of the next solve: packed rows (n <= W_MAX, 15) as a state carries them, already
         validated (shared.protocol.decode checks them; shared.world documents the layout). Fills :attr:`world`
-        (host, float64) and :attr:`world_device` in place; nothing is copied when the rows did not change."""
+        (host, float64) and the arrays of :attr:`world_device` (on the CPU in place; on CUDA their pinned host twins,
+        which the next solve copies in); nothing is written when the rows did not change."""
         rows = np.asarray(rows, dtype=np.float64)
         if rows.shape == self._world_rows.shape and np.array_equal(rows, self._world_rows):
             self.world = self.world._replace(rev=int(rev))
             return
         self.world = w = self.world.filled(rows, rev)
-        d, sc = self.world_device, self._np_scalar
-        d.count.assign(np.array([w.count], dtype=np.int32))
-        d.kind.assign(w.kind)
-        d.position.assign(w.position.astype(sc))
-        d.quaternion.assign(w.quaternion.astype(sc))
-        d.size.assign(w.size.astype(sc))
-        d.velocity.assign(w.velocity.astype(sc))
+        v = self._world_views  # of the kernels' scalar type: these assignments convert
+        v.count[0] = w.count
+        v.kind[:] = w.kind
+        v.position[:] = w.position
+        v.quaternion[:] = w.quaternion
+        v.size[:] = w.size
+        v.velocity[:] = w.velocity
         self._world_rows = rows.copy()
         self.world_updates += 1
 
@@ -228,6 +240,9 @@ class Planner:
 
         def copy_in():
             wp.copy(self._state, self._state_host)
+            if self._world_host is not self.world_device:  # CUDA: the world staged by set_world
+                for dst, src in zip(self.world_device, self._world_host, strict=True):
+                    wp.copy(dst, src)
 
         def horizon():  # eq. 26-27 on the measured state, and the step times
             launch(ks.horizon.horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time,

@@ -136,6 +136,17 @@ def test_every_bad_scene_is_refused_naming_the_field(tmp_path, text, field, vali
     assert info.value.field == field and valid in info.value.valid, str(info.value)
 
 
+def test_the_readme_scene_example_loads(tmp_path):
+    """The scene file shown in README "World" is a valid scene."""
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("## World: obstacles"):]
+    block = block[block.index("```toml") + len("```toml"):]
+    path = tmp_path / "scene.toml"
+    path.write_text(block[:block.index("```")])
+    obs = load_scene(path)
+    assert [(o.id, o.kind_name) for o in obs] == [(1, "sphere"), (2, "capsule")]
+
+
 def test_a_missing_scene_file_is_named(tmp_path):
     with pytest.raises(ConfigError, match="--scene"):
         load_scene(tmp_path / "absent.toml")
@@ -255,6 +266,53 @@ def test_fixed_arrays_hold_the_rows_and_zeros_beyond(rng):
         np.testing.assert_array_equal(arrays.velocity[:n], rows[:, COL_VEL])
         for a in arrays[2:]:
             assert not np.any(a[n:])
+
+
+def _reference_ok(rows: np.ndarray) -> bool:
+    """check_rows' rules written out per value in plain Python (the independent twin)."""
+    if len(rows) > W_MAX:
+        return False
+    used = {0: 1, 1: 3, 2: 2}
+    seen = set()
+    for r in rows.tolist():
+        if not all(math.isfinite(x) for x in r):
+            return False
+        oid, kind = r[0], r[1]
+        if oid != int(oid) or not 0 <= oid <= 2**31 - 1 or oid in seen or kind not in (0.0, 1.0, 2.0):
+            return False
+        seen.add(oid)
+        if any(abs(x) > MAX_POSITION_M for x in r[2:5]):
+            return False
+        if abs(math.sqrt(sum(x * x for x in r[5:9])) - 1.0) > 1e-3:
+            return False
+        for j, x in enumerate(r[9:12]):
+            if (j < used[int(kind)] and not 0.0 < x <= 2.0) or (j >= used[int(kind)] and x != 0.0):
+                return False
+        if math.sqrt(sum(x * x for x in r[12:15])) > 2.0:
+            return False
+    return True
+
+
+def test_check_rows_agrees_with_a_plain_python_twin(rng):
+    """On 3000 random worlds, each with one value perturbed (near each bound, NaN, inf, anything), the vectorised
+    check accepts exactly the worlds the per-value twin accepts, and gives every refusal a reason and a row."""
+    specials = [0.0, -0.0, 1e-300, 2.0, 2.0 + 1e-12, 5.0, 5.0 + 1e-9, -5.0, 1.0, 1.001, 0.999, 3.0, 0.5, -1.0,
+                2.0**31 - 1, 2.0**31, math.nan, math.inf, -math.inf]
+    accepted = refused = 0
+    for _ in range(3000):
+        rows = random_world(rng, int(rng.integers(1, 9))).wire_rows().copy()
+        i, j = int(rng.integers(len(rows))), int(rng.integers(ROW))
+        rows[i, j] = specials[int(rng.integers(len(specials)))] if rng.random() < 0.7 else rng.normal() * 3
+        if rng.random() < 0.1:
+            rows[(i + 1) % len(rows), 0] = rows[i, 0]
+        got = check_rows(rows)
+        assert (got is None) == _reference_ok(rows), (rows[i], j, got)
+        if got is None:
+            accepted += 1
+        else:
+            refused += 1
+            assert got[0] in ("non_finite", "bad_quaternion", "bad_obstacle") and "world" in got[1]
+    assert accepted > 300 and refused > 300
 
 
 # -- the live endpoint's world requests -------------------------------------------------------------------------------
