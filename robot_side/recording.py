@@ -138,7 +138,8 @@ def scene_update(t_ns: int, rows: np.ndarray, previous_ids: set[int]) -> tuple[d
             d = 2.0 * float(size[0])
             ent["spheres"].append({"pose": pose(pos), "size": {"x": d, "y": d, "z": d}, "color": OBSTACLE_COLOR})
         elif kind == "box":
-            ent["cubes"].append({"pose": pose(pos), "size": {k: 2.0 * float(v) for k, v in zip("xyz", size)},
+            ent["cubes"].append({"pose": pose(pos), "size": {k: 2.0 * float(v) for k, v in zip("xyz", size,
+                                                                                               strict=True)},
                                  "color": OBSTACLE_COLOR})
         else:  # a capsule: the cylinder of its segment and a sphere at each end
             radius, half = float(size[0]), float(size[1])
@@ -174,6 +175,26 @@ def _pose(t_ns: int, pos, quat_wxyz) -> dict:
     return {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}, "frame_id": "base",
             "pose": {"position": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
                      "orientation": {"x": x, "y": y, "z": z, "w": w}}}
+
+
+class _WorldDrain:
+    """The writer's side of the world ring: each snapshot becomes one /simppi/world SceneUpdate."""
+
+    def __init__(self, writer, channel: int, header: np.ndarray, rows: np.ndarray, t0_ns: int) -> None:
+        self.writer, self.channel, self.header, self.rows, self.t0_ns = writer, channel, header, rows, t0_ns
+        self.tail = 0
+        self.ids: set[int] = set()
+
+    def drain(self) -> None:
+        capacity = len(self.rows)
+        while capacity and self.tail < int(self.header[0]):
+            snap = self.rows[self.tail % capacity].copy()
+            self.header[1] = self.tail + 1  # the slot may be reused from here on
+            t_ns = self.t0_ns + int(round(snap[0] * 1e9))
+            msg, self.ids = scene_update(t_ns, snap[3:].reshape(W_MAX, ROW)[:int(snap[2])], self.ids)
+            self.writer.add_message(self.channel, log_time=t_ns, publish_time=t_ns, sequence=self.tail,
+                                    data=json.dumps(msg).encode())
+            self.tail += 1
 
 
 def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: dict, pose_every: int,
@@ -221,20 +242,7 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
             "simppi.Summary", "jsonschema", json.dumps({"type": "object"}).encode()))
         world_ch = w.register_channel("/simppi/world", "json", w.register_schema(
             "foxglove.SceneUpdate", "jsonschema", json.dumps(_SCHEMA_SCENE).encode()))
-        world_ids: set[int] = set()
-        w_tail = 0
-
-        def drain_world() -> None:
-            nonlocal w_tail, world_ids
-            while world_capacity and w_tail < int(w_header[0]):
-                snap = w_rows[w_tail % world_capacity].copy()
-                w_header[1] = w_tail + 1
-                t_ns = t0_ns + int(round(snap[0] * 1e9))
-                n = int(snap[2])
-                msg, world_ids = scene_update(t_ns, snap[3:].reshape(W_MAX, ROW)[:n], world_ids)
-                w.add_message(world_ch, log_time=t_ns, publish_time=t_ns, sequence=w_tail,
-                              data=json.dumps(msg).encode())
-                w_tail += 1
+        world = _WorldDrain(w, world_ch, w_header, w_rows, t0_ns)
 
         tail = 0
         last_goal = None
@@ -256,9 +264,9 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
                         _pose(t_ns, goal[:3], goal[3:])).encode())
                     last_goal = goal
                 tail += 1
-            drain_world()
+            world.drain()
             if closed and tail >= int(header[0]):
-                drain_world()
+                world.drain()
                 break
             if parent_pid and os.getppid() != parent_pid:  # orphaned: the producer died without closing
                 orphaned = True
@@ -273,12 +281,12 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         if summary is None and orphaned:
             summary = {"aborted": "the robot process ended without closing the recording (killed?)"}
         if summary is not None:
-            summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3]), "world_snapshots": w_tail,
+            summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3]), "world_snapshots": world.tail,
                                     "world_snapshots_dropped": int(w_header[3])}
             t_end = t0_ns + int(round(rows[(tail - 1) % capacity][0] * 1e9)) if tail else t0_ns
             w.add_message(sum_ch, log_time=t_end, publish_time=t_end, sequence=0, data=json.dumps(summary).encode())
         w.finish()
-    del header, rows, w_header, w_rows
+    del header, rows, w_header, w_rows, world
     shm.close()
     if orphaned:  # the producer would have unlinked it
         try:

@@ -120,7 +120,8 @@ class StateMsg:
     goal_quat: np.ndarray  # (w, x, y, z), unit
     goal_id: int
     run: int = 0  # the robot run's id
-    world: np.ndarray = field(default_factory=lambda: _NO_WORLD)  # (n, ROW) packed obstacle rows at this state's time (shared.world), n <= W_MAX
+    # (n, ROW) packed obstacle rows at this state's time (shared.world), n <= W_MAX
+    world: np.ndarray = field(default_factory=lambda: _NO_WORLD)
     world_rev: int = 0  # the robot's world revision
 
     def __post_init__(self) -> None:

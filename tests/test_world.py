@@ -147,6 +147,14 @@ def test_the_readme_scene_example_loads(tmp_path):
     assert [(o.id, o.kind_name) for o in obs] == [(1, "sphere"), (2, "capsule")]
 
 
+def test_robot_scene_setting_is_a_path():
+    """robot.scene takes a path string ("" = none); anything else is refused naming the field."""
+    assert load_config(overrides=['robot.scene="a.toml"']).robot.scene == "a.toml"
+    with pytest.raises(ConfigError) as info:
+        load_config(overrides=["robot.scene=3"])
+    assert info.value.field == "robot.scene"
+
+
 def test_a_missing_scene_file_is_named(tmp_path):
     with pytest.raises(ConfigError, match="--scene"):
         load_scene(tmp_path / "absent.toml")
@@ -430,7 +438,7 @@ def test_live_add_move_remove_over_the_goal_endpoint():
         ep.close()
 
 
-# -- the solver receives the world ---------------------------------------------------------------------------------------
+# -- the solver receives the world -------------------------------------------------------------------------------------
 
 
 def test_solver_server_gives_the_planner_the_world_it_received(chain, rng):
@@ -492,7 +500,7 @@ def test_solver_server_gives_the_planner_the_world_it_received(chain, rng):
         ctx.term()
 
 
-# -- MuJoCo: obstacles as mocap bodies -----------------------------------------------------------------------------------
+# -- MuJoCo: obstacles as mocap bodies ---------------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -634,7 +642,7 @@ def test_the_loop_counts_arm_obstacle_contact_ticks_and_the_solver_sees_the_worl
     assert summary["obstacle_contact_ticks"] == 0 and summary["plant"]["world_overflow"] >= 1
 
 
-# -- a real robot and solver, and simppi-world ----------------------------------------------------------------------------
+# -- a real robot and solver, and simppi-world -------------------------------------------------------------------------
 
 
 def test_live_world_over_a_real_robot_and_solver(tmp_path):

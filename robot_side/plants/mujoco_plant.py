@@ -11,7 +11,8 @@ not, so a slot never changes a geom's type; it enables the geom of its obstacle'
 ``geom_aabb``, the bodies' bounding volumes and ``body_conaffinity``, the OR over the body's geoms); without it a
 grown geom is culled by its old bounds and the arm passes through it. ``mj_setConst`` works on an ``MjData`` of its
 own (it overwrites qpos and the kinematics of the one it is given), and runs only when the world's revision changed
-(92.7 us with 64 slots on the dev machine, scripts/bench_world.py); every tick only ``mocap_pos`` / ``mocap_quat`` of the active slots are written.
+(92.7 us with 64 slots on the dev machine, scripts/bench_world.py); every tick only ``mocap_pos`` / ``mocap_quat`` of
+the active slots are written.
 Every geom is compiled colliding (conaffinity 1, as the documentation asks: a geom that did not collide when the
 model was compiled cannot be made to) and then switched off until a slot is used. Obstacle geoms have contype 0:
 they touch the arm's geoms (contype 1) but never each other. Unused slots are parked 100 m below the base.
