@@ -580,11 +580,36 @@ def test_mj_setconst_leaves_the_arm_as_compiled(plant):
                              **({"half_extents": [0.2, 0.1, 0.1]} if i % 3 == 1 else {"radius": 0.2}),
                              **({"half_length": 0.3} if i % 3 == 2 else {})}) for i in range(6)])
     plant.set_world(world)
-    for name in ("body_mass", "body_inertia", "body_ipos", "dof_armature", "dof_damping", "jnt_range",
-                 "actuator_ctrlrange", "body_subtreemass"):
-        np.testing.assert_array_equal(getattr(plant.model, name)[:12], getattr(fresh, name)[:12], name)
+    arm_bodies = plant.model.nbody - plant.obstacle_slots
+    for name in ("body_mass", "body_inertia", "body_ipos", "body_subtreemass"):
+        np.testing.assert_array_equal(getattr(plant.model, name)[:arm_bodies], getattr(fresh, name)[:arm_bodies],
+                                      name)
+    for name in ("dof_armature", "dof_damping", "dof_invweight0", "jnt_range", "actuator_ctrlrange", "qpos0"):
+        np.testing.assert_array_equal(getattr(plant.model, name), getattr(fresh, name), name)
     for name in ("geom_size", "geom_rbound", "geom_aabb", "geom_conaffinity", "geom_contype"):
         np.testing.assert_array_equal(getattr(plant.model, name)[:g0], getattr(fresh, name)[:g0], name)
+
+
+def test_obstacle_slots_leave_the_arms_motion_bit_identical(rng):
+    """With 64 slots and an obstacle away from the arm, 500 steps under random torques give exactly the arm motion of
+    the plant without slots."""
+    from robot_side.plants.mujoco_plant import MujocoPlant
+    from shared.robot_model import RobotModel
+
+    model, cfg = RobotModel(), load_config()
+    bare, slotted = MujocoPlant(model, cfg.plant), MujocoPlant(model, cfg.plant, obstacle_slots=W_MAX)
+    bare.reset(np.array(READY_Q))
+    slotted.reset(np.array(READY_Q))
+    world = World([obstacle({"id": 1, "kind": "sphere", "position": [0.0, 0.9, 0.3], "radius": 0.05,
+                             "velocity": [0.0, 0.1, 0.0]})])
+    for k in range(500):
+        tau = rng.normal(size=7) * 3.0
+        world.advance(k * 1e-3)
+        slotted.set_world(world)
+        bare.apply(tau)
+        slotted.apply(tau)
+    np.testing.assert_array_equal(bare.data.qpos, slotted.data.qpos)
+    np.testing.assert_array_equal(bare.data.qvel, slotted.data.qvel)
 
 
 def _loop_run(world: World | None, ticks: int, slots: int = W_MAX):
