@@ -32,6 +32,7 @@ from shared.config import Config
 from shared.errors import ConfigError
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
+from shared.world import ROW, W_MAX, WorldArrays
 from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
                                         RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
@@ -41,6 +42,22 @@ SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
 # Lanes per fused rollout block chosen from K at most: a CUDA block has 64 Ki registers, and the rollout holds about
 # 100 per thread (93 measured in float32), so 512 lanes would be at the limit and 1024 beyond it.
 MAX_ROLLOUT_LANES = 256
+
+
+class WorldDevice(NamedTuple):
+    """The world on the planner's device, for the collision kernel (shared.world, "fixed-size arrays"): W_MAX rows
+    each, rows >= count zero; scalar = the kernel set's (float32 or float64). Allocated once, never reallocated
+    (a captured graph keeps their addresses). On the CPU ``set_world`` writes them in place; on CUDA it writes
+    pinned host twins that the solve's "copy in" stage copies into them (six small copies per solve, in the graph).
+
+    NB: ``quaternion`` is (w, x, y, z), the project's order, in a plain 4-vector: not a ``wp.quat`` (x, y, z, w)."""
+
+    count: wp.array  # (1,) int32: active obstacles
+    kind: wp.array  # (W_MAX,) int32: 0 sphere, 1 box, 2 capsule
+    position: wp.array  # (W_MAX,) vec3 [m], base frame, at the state's time
+    quaternion: wp.array  # (W_MAX,) vec4 (w, x, y, z)
+    size: wp.array  # (W_MAX,) vec3 [m]: sphere (r, 0, 0), box (hx, hy, hz), capsule (r, half length, 0)
+    velocity: wp.array  # (W_MAX,) vec3 [m/s]: position at horizon time t is p + v t
 
 
 class PlanResult(NamedTuple):
@@ -168,6 +185,15 @@ class Planner:
             self._costs = wp.zeros(self.samples, dtype=scalar)
             self._compensated = wp.zeros(self.samples, dtype=scalar)
             self._weights = wp.zeros(self.samples, dtype=scalar)
+            vec4 = wp.vec4f if self.precision == "float32" else wp.vec4d
+            self.world_device = self._world_arrays(device, vec4)
+        # What set_world writes: the device arrays themselves on the CPU, pinned host twins on CUDA (copied in by the
+        # solve's first stage, so a captured graph carries them); numpy views of them, shared memory.
+        self._world_host = self.world_device if device == "cpu" else self._world_arrays("cpu", vec4, pinned=True)
+        self._world_views = WorldDevice(*(a.numpy() for a in self._world_host))
+        self.world = WorldArrays.empty()  # the world of the last set_world, float64 on the host
+        self._world_rows = np.zeros((0, ROW))  # what the arrays hold (to skip unchanged worlds)
+        self.world_updates = 0  # set_world calls that changed the arrays
         pinned = device != "cpu"  # a CUDA kernel writes pinned host memory directly (update_host_kernel)
         if self.fused and device == "cpu":
             self._state_host = self._state  # the CPU kernels read the staged state where it is: no copy in
@@ -196,6 +222,35 @@ class Planner:
         v[d:2 * d] = dq
         v[2 * d:2 * d + 3] = goal_pos
         v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
+
+    def _world_arrays(self, device: str, vec4, pinned: bool = False) -> WorldDevice:
+        vec3 = self.kernels.dtypes.vec3
+        return WorldDevice(count=wp.zeros(1, dtype=wp.int32, device=device, pinned=pinned),
+                           kind=wp.zeros(W_MAX, dtype=wp.int32, device=device, pinned=pinned),
+                           position=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned),
+                           quaternion=wp.zeros(W_MAX, dtype=vec4, device=device, pinned=pinned),
+                           size=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned),
+                           velocity=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned))
+
+    def set_world(self, rows: np.ndarray, rev: int = 0) -> None:
+        """Stage the world of the next solve: packed rows (n <= W_MAX, 15) as a state carries them, already
+        validated (shared.protocol.decode checks them; shared.world documents the layout). Fills :attr:`world`
+        (host, float64) and the arrays of :attr:`world_device` (on the CPU in place; on CUDA their pinned host twins,
+        which the next solve copies in); nothing is written when the rows did not change."""
+        rows = np.asarray(rows, dtype=np.float64)
+        if rows.shape == self._world_rows.shape and np.array_equal(rows, self._world_rows):
+            self.world = self.world._replace(rev=int(rev))
+            return
+        self.world = w = self.world.filled(rows, rev)
+        v = self._world_views  # of the kernels' scalar type: these assignments convert
+        v.count[0] = w.count
+        v.kind[:] = w.kind
+        v.position[:] = w.position
+        v.quaternion[:] = w.quaternion
+        v.size[:] = w.size
+        v.velocity[:] = w.velocity
+        self._world_rows = rows.copy()
+        self.world_updates += 1
 
     def stages(self) -> list[tuple[str, callable]]:
         """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it).
@@ -263,6 +318,9 @@ class Planner:
 
     def _copy_in(self) -> None:
         wp.copy(self._state, self._state_host)
+        if self._world_host is not self.world_device:  # CUDA: the world staged by set_world, in the same graph
+            for dst, src in zip(self.world_device, self._world_host, strict=True):
+                wp.copy(dst, src)
 
     def _copy_out(self) -> None:
         wp.copy(self._result_host, self._result)
