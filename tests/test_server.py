@@ -248,7 +248,7 @@ def test_poll_spin_serves_a_state_that_arrives_while_spinning(endpoint, chain):
         link = SolverLink(endpoint, wait_spin_us=300.0)
         try:
             time.sleep(0.2)  # connected
-            sender = threading.Timer(0.02, lambda: link.send(state(1)))
+            sender = threading.Timer(0.02, link.send, args=(state(1),))
             sender.start()
             assert srv.serve_once(timeout_ms=0) is served
             sender.join()
