@@ -167,6 +167,34 @@ class MPPIConfig:
     # informed_guide_w * |theta - q_IK|^2 [1/rad^2], q_IK the landing's IK target: a joint-space pull that
     # carries the arm through reconfigurations the task-space cost alone holds back (0: off).
     informed_guide_w: float = 0.0
+    # The guide's weight fades with eq. 26's e_cur on the measured state: w_guide * e^2 / (e^2 + fade^2), so the
+    # final approach is the paper's task-space cost alone (0: no fade, the full weight at every e_cur). The guide has
+    # its own term in the per-term accounting ("guide", Planner.term_breakdown).
+    informed_guide_fade: float = 0.0
+    # The goal-time joint target q* (solver_side/kernels/goal_ik.py; not in the paper): "on" solves a multi-start
+    # damped least-squares IK once per goal (goal_ik_restarts threads: the measured q and fixed configurations
+    # drawn inside the limits from goal_ik_seed), picks q* by the score documented there (joint-space distance
+    # at dq_max, limit margin, manipulability, a straight joint line free by the self-collision network), and
+    # keeps it until the goal moves by more than goal_ik_replan_m / goal_ik_replan_rad. The informed samples
+    # (informed = "on") then land on q* and the guide term (informed_guide_w, informed_guide_fade) pulls toward
+    # it. single_instance only; "off" (default).
+    goal_ik: str = "off"
+    goal_ik_restarts: int = 128
+    goal_ik_iterations: int = 100
+    goal_ik_damping: float = 0.05  # mu [-]
+    goal_ik_max_step_rad: float = 0.2  # largest joint entry of one IK step
+    goal_ik_limit_margin_rad: float = 0.1  # the IK iterates (and q*) stay this far inside the limits
+    goal_ik_tol_m: float = 1e-4  # a restart converged: final position error below this ...
+    goal_ik_tol_rad: float = 1e-3  # ... and rotation angle below this
+    goal_ik_w_margin: float = 1.0  # score: weight of the limit-margin shortfall, reference margin [rad]
+    goal_ik_margin_ref_rad: float = 0.3
+    goal_ik_w_mani: float = 1.0  # score: weight of the manipulability shortfall below goal_ik_mani_ref
+    goal_ik_mani_ref: float = 0.05
+    goal_ik_w_path: float = 10.0  # score: weight of the colliding fraction of the straight joint line
+    goal_ik_path_points: int = 16
+    goal_ik_seed: int = 0  # of the restarts' fixed start configurations
+    goal_ik_replan_m: float = 0.001  # a goal change: the goal moved more than this [m] ...
+    goal_ik_replan_rad: float = 0.01  # ... or turned more than this [rad] since q* was solved
     # The warm start u*_prev is reset to zero when the state's seq jumps by more than this many ticks (the solver
     # missed that much of the motion), or on a new robot session. Counted in ticks, not seconds, so that a
     # lockstep run stays deterministic however slow the machine.
@@ -223,6 +251,26 @@ class MPPIConfig:
         _check_number(s, "informed_iterations", self.informed_iterations, 1, 1000, integer=True)
         _check_number(s, "informed_limit_margin_rad", self.informed_limit_margin_rad, 0.0)
         _check_number(s, "informed_guide_w", self.informed_guide_w, 0.0)
+        _check_number(s, "informed_guide_fade", self.informed_guide_fade, 0.0)
+        _check_choice(s, "goal_ik", self.goal_ik, ("off", "on"))
+        _check_number(s, "goal_ik_restarts", self.goal_ik_restarts, 1, 4096, integer=True)
+        _check_number(s, "goal_ik_iterations", self.goal_ik_iterations, 1, 10000, integer=True)
+        _check_number(s, "goal_ik_damping", self.goal_ik_damping, 0.0, lo_open=True)
+        _check_number(s, "goal_ik_max_step_rad", self.goal_ik_max_step_rad, 0.0, lo_open=True)
+        _check_number(s, "goal_ik_limit_margin_rad", self.goal_ik_limit_margin_rad, 0.0)
+        _check_number(s, "goal_ik_tol_m", self.goal_ik_tol_m, 0.0, lo_open=True)
+        _check_number(s, "goal_ik_tol_rad", self.goal_ik_tol_rad, 0.0, lo_open=True)
+        _check_number(s, "goal_ik_w_margin", self.goal_ik_w_margin, 0.0)
+        _check_number(s, "goal_ik_margin_ref_rad", self.goal_ik_margin_ref_rad, 0.0, lo_open=True)
+        _check_number(s, "goal_ik_w_mani", self.goal_ik_w_mani, 0.0)
+        _check_number(s, "goal_ik_mani_ref", self.goal_ik_mani_ref, 0.0, lo_open=True)
+        _check_number(s, "goal_ik_w_path", self.goal_ik_w_path, 0.0)
+        _check_number(s, "goal_ik_path_points", self.goal_ik_path_points, 1, 1024, integer=True)
+        _check_number(s, "goal_ik_seed", self.goal_ik_seed, 0, 2**31 - 1, integer=True)
+        _check_number(s, "goal_ik_replan_m", self.goal_ik_replan_m, 0.0)
+        _check_number(s, "goal_ik_replan_rad", self.goal_ik_replan_rad, 0.0)
+        if self.goal_ik == "on" and self.method != "single_instance":
+            raise ConfigError("mppi.goal_ik", self.goal_ik, "'off' unless mppi.method is 'single_instance'")
         if self.informed == "on" and self.method != "single_instance":
             raise ConfigError("mppi.informed", self.informed, "'off' unless mppi.method is 'single_instance'")
         if self.informed == "on" and self.samples < 3 + len(self.informed_fractions):

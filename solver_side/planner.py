@@ -29,6 +29,7 @@ from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
                                         RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.self_collision import MAX_DOF
+from solver_side.reference import goal_ik_seeds
 
 
 class PlanResult(NamedTuple):
@@ -131,6 +132,16 @@ class Planner:
             self._informed_params = ks.informed.make_informed_params(cfg)
             self._guide = wp.zeros(self.dof, dtype=scalar)  # the informed IK target (kernels/informed.py)
             self._informed_fractions = wp.array(np.asarray(m.informed_fractions), dtype=scalar)
+            # the goal-time joint target q* (mppi.goal_ik, kernels/goal_ik.py): solved into _guide per goal
+            self._goal_ik = m.goal_ik == "on"
+            self._goal_ik_params = ks.goal_ik.make_goal_ik_params(cfg)
+            restarts = m.goal_ik_restarts if self._goal_ik else 1
+            self._goal_ik_seeds = wp.array(goal_ik_seeds(chain, cfg) if self._goal_ik else np.zeros((1, self.dof)),
+                                           dtype=scalar)
+            self._goal_ik_q = wp.zeros((restarts, self.dof), dtype=scalar)
+            self._goal_ik_err = wp.zeros((restarts, 2), dtype=scalar)
+            self._goal_ik_scores = wp.zeros(restarts, dtype=scalar)
+            self._goal_ik_info = wp.zeros(ks.goal_ik.INFO_SIZE, dtype=scalar)
             self._control_cost = wp.array(np.asarray(m.control_cost), dtype=scalar)
             self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
             self._state = wp.zeros(state_size(self.dof), dtype=scalar)
@@ -153,6 +164,9 @@ class Planner:
         self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         self._state_view = self._state_host.numpy()
         self._result_view = self._result_host.numpy()
+        self._ik_goal: tuple[np.ndarray, np.ndarray] | None = None  # the goal q* was solved for (mppi.goal_ik)
+        self._ik_pending = False  # a goal change seen by set_state, solved at the next optimize
+        self.goal_ik_solves = 0  # how many times q* was solved
 
     # -- the planner interface -------------------------------------------------------------------------------------
 
@@ -161,6 +175,7 @@ class Planner:
         that a new session draws the same samples whatever ran before it (e.g. the start-up warm-up solve)."""
         self._u.zero_()
         self._seed.assign(np.array([self.cfg.mppi.seed, 0], dtype=np.int32))
+        self._ik_goal = None  # a new session solves q* again from its own first state (mppi.goal_ik)
 
     def set_state(self, q: np.ndarray, dq: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray) -> None:
         """Stage the measured state and the goal (position [m], rotation matrix) for the next solve."""
@@ -170,6 +185,37 @@ class Planner:
         v[d:2 * d] = dq
         v[2 * d:2 * d + 3] = goal_pos
         v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
+        if self._goal_ik and self._goal_changed(goal_pos, goal_rot):
+            self._ik_goal = (np.array(goal_pos, dtype=np.float64), np.array(goal_rot, dtype=np.float64))
+            self._ik_pending = True
+
+    def _goal_changed(self, goal_pos, goal_rot) -> bool:
+        """A new goal for q* (mppi.goal_ik): none solved yet, or moved by more than goal_ik_replan_m / turned by
+        more than goal_ik_replan_rad since."""
+        if self._ik_goal is None:
+            return True
+        pos, rot = self._ik_goal
+        goal_pos, goal_rot = np.asarray(goal_pos, dtype=np.float64), np.asarray(goal_rot, dtype=np.float64)
+        if np.array_equal(pos, goal_pos) and np.array_equal(rot, goal_rot):
+            return False
+        m = self.cfg.mppi
+        cos = np.clip(0.5 * (np.trace(rot.T @ goal_rot) - 1.0), -1.0, 1.0)
+        return bool(np.linalg.norm(goal_pos - pos) > m.goal_ik_replan_m or np.arccos(cos) > m.goal_ik_replan_rad)
+
+    def solve_goal_ik(self) -> None:
+        """Solve q* for the staged state's goal from its measured q (kernels/goal_ik.py) into the guide target;
+        optimize calls it when set_state saw a goal change. Plain launches (outside the solve's graph), about
+        restarts x iterations damped least-squares steps: on the CPU some ms, once per goal."""
+        ks, dev = self.kernels, self.device
+        wp.copy(self._state, self._state_host)
+        wp.launch(ks.goal_ik.goal_ik_kernel, dim=self._goal_ik_q.shape[0],
+                  inputs=[self._chain, self._goal_ik_params, self._state, self._goal_ik_seeds, self._goal_ik_q,
+                          self._goal_ik_err], device=dev)
+        wp.launch(ks.goal_ik.goal_ik_select_kernel, dim=1,
+                  inputs=[self._chain, self._goal_ik_params, self._net_params, self._state, self._goal_ik_q,
+                          self._goal_ik_err, self._goal_ik_scores, self._guide, self._goal_ik_info], device=dev)
+        self._ik_pending = False
+        self.goal_ik_solves += 1
 
     def stages(self) -> list[tuple[str, callable]]:
         """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it)."""
@@ -242,6 +288,8 @@ class Planner:
 
         With graphs on, the first solve runs as plain launches (it loads the kernels) and is then captured; every
         later solve is one replay of that graph."""
+        if self._ik_pending:
+            self.solve_goal_ik()
         if self._graph is not None:
             wp.capture_launch(self._graph)
         else:
@@ -313,6 +361,25 @@ class Planner:
         """(S_n, S~_n, per-term totals (N, T), normalised weights) of the last solve."""
         return tuple(a.numpy().astype(np.float64) for a in (self._costs, self._compensated, self._term_totals,
                                                             self._weights))
+
+    def goal_target(self) -> dict | None:
+        """The goal-time target q* and how it was chosen (mppi.goal_ik; None when off): q (dof,), the chosen
+        restart, converged (False: the smallest-error fallback), its position / angle errors, score, network hits
+        on its straight joint line, the number of candidates, and how many times q* was solved."""
+        if not self._goal_ik:
+            return None
+        gi = self.kernels.goal_ik
+        info = self._goal_ik_info.numpy().astype(np.float64)
+        return {"q": self._guide.numpy().astype(np.float64), "best": int(info[gi.INFO_BEST]),
+                "converged": bool(info[gi.INFO_CONVERGED] > 0.5), "pos_err_m": float(info[gi.INFO_POS_ERR]),
+                "rot_err_rad": float(info[gi.INFO_ROT_ERR]), "score": float(info[gi.INFO_SCORE]),
+                "path_hits": int(info[gi.INFO_PATH_HITS]), "candidates": int(info[gi.INFO_CANDIDATES]),
+                "solves": self.goal_ik_solves}
+
+    def goal_ik_restarts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every restart of the last q* solve: configurations (R, dof), errors (R, 2) [m, rad], scores (R,)."""
+        return tuple(a.numpy().astype(np.float64) for a in (self._goal_ik_q, self._goal_ik_err,
+                                                            self._goal_ik_scores))
 
     def term_breakdown(self) -> dict[str, dict[str, float]]:
         """Per-term cost totals of the last solve: of the lowest-cost sample and averaged with the weights of

@@ -18,7 +18,7 @@ from shared.self_collision import SelfCollisionNet
 
 # Indices of the per-term cost totals (also used by the kernels).
 TERM_NAMES: tuple[str, ...] = ("tracking", "damping", "limit_pos", "limit_vel", "self_collision", "manipulability",
-                               "centering")
+                               "centering", "guide")
 N_TERMS = len(TERM_NAMES)
 
 
@@ -263,12 +263,23 @@ def strided_weights(cfg: Config) -> np.ndarray:
     return np.where(step > k1, 1, fine).astype(np.float64)
 
 
+def guide_weight(cfg: Config, e_cur: float) -> float:
+    """The guide term's weight at the measured e_cur (kernels/costs.py guide_weight): w_guide e^2 / (e^2 + fade^2),
+    w_guide without a fade, 0 when neither the informed samples nor the goal-time target is on."""
+    m = cfg.mppi
+    w = m.informed_guide_w if "on" in (m.informed, m.goal_ik) else 0.0
+    if m.informed_guide_fade <= 0.0:
+        return w
+    return w * e_cur * e_cur / (e_cur * e_cur + m.informed_guide_fade ** 2)
+
+
 def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, goal_pos: np.ndarray,
-          goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None
-          ) -> ReferenceResult:
+          goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None,
+          guide: np.ndarray | None = None) -> ReferenceResult:
     """One solve given the sampled offsets ``du`` (N, M) and, when the self-collision term is on, the network:
     paper Algorithm 2 for ``mppi.method = "single_instance"`` (M = nj), Algorithm 1 for "conventional" (M = K nj)
-    and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start."""
+    and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start. ``guide``: the goal-time
+    target q* (mppi.goal_ik = "on"; solved when the goal changed, so not a function of this state)."""
     m = cfg.mppi
     rot0, pos0 = forward_kinematics(chain, q0)
     e_pos0, e_ori0 = pose_errors(rot0, pos0, goal_rot, goal_pos)
@@ -286,16 +297,20 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
         tracking = quadratic_tracking_cost(pos, goal_pos, cfg)
     else:
         tracking = tracking_cost(e_pos, e_ori, cfg)
-    if m.informed == "on" and m.informed_guide_w > 0.0:  # the informed IK target's joint-space pull
-        tracking = tracking + m.informed_guide_w * ((theta - informed_target(chain, cfg, q0, goal_pos,
-                                                                             goal_rot)) ** 2).sum(axis=-1)
+    w_guide = guide_weight(cfg, e_cur)
+    guide_term = np.zeros(e_pos.shape)
+    if w_guide > 0.0:  # the joint-space pull toward the informed IK target or the goal-time q* (not in the paper)
+        if m.goal_ik == "on" and guide is None:
+            raise ValueError("mppi.goal_ik is on: pass the goal-time target q* as guide")
+        target = guide if m.goal_ik == "on" else informed_target(chain, cfg, q0, goal_pos, goal_rot)
+        guide_term = w_guide * ((theta - target) ** 2).sum(axis=-1)
     lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)
     mani = manipulability(axes, origins, pos) if cfg.cost.manipulability.enabled else np.zeros(e_pos.shape)
     stride_w = strided_weights(cfg)[None, :]
     terms = np.stack([tracking, damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel,
                       stride_w * self_collision_cost(theta, net, cfg), stride_w * manipulability_cost(mani, cfg),
-                      centering_cost(theta, chain, cfg)],
-                     axis=-1)  # (N, K, T); their sum is c_{n,t_k} of eq. 12
+                      centering_cost(theta, chain, cfg), guide_term],
+                     axis=-1)  # (N, K, T); their sum is c_{n,t_k} of eq. 12 (plus the guide, not in the paper)
     discount = m.discount ** np.arange(1, m.steps + 1)  # gamma^k, k = 1..K
     term_costs = (terms * discount[None, :, None]).sum(axis=1)  # (N, T)
     costs = term_costs.sum(axis=1)  # eq. 18
@@ -364,14 +379,105 @@ def informed_target(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos
 
 
 def informed_accelerations(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray,
-                           goal_pos: np.ndarray, goal_rot: np.ndarray, horizon_s: float) -> np.ndarray:
+                           goal_pos: np.ndarray, goal_rot: np.ndarray, horizon_s: float,
+                           target: np.ndarray | None = None) -> np.ndarray:
     """The informed samples' constant accelerations (mppi.informed), (1 + len(informed_fractions), nj): braking
     -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K on d = q_IK - q0,
-    q_IK after informed_iterations projected damped least-squares steps; each clamped to +-ddq_max."""
+    q_IK after informed_iterations projected damped least-squares steps, or ``target`` (the goal-time q* with
+    mppi.goal_ik = "on"); each clamped to +-ddq_max."""
     m = cfg.mppi
-    d = informed_target(chain, cfg, q0, goal_pos, goal_rot) - q0
+    if m.goal_ik == "on" and target is None:
+        raise ValueError("mppi.goal_ik is on: pass the goal-time target q* as target")
+    q_ik = target if m.goal_ik == "on" else informed_target(chain, cfg, q0, goal_pos, goal_rot)
+    d = q_ik - q0
     rows = [-dq0 / horizon_s]
     for f in m.informed_fractions:
         t = f * horizon_s
         rows.append(2.0 * (d - t * dq0) / (t * t))
     return np.clip(np.array(rows), -m.ddq_max, m.ddq_max)
+
+
+# -- the goal-time joint target q* (mppi.goal_ik; kernels/goal_ik.py) ---------------------------------------------
+
+class GoalIkResult(NamedTuple):
+    q: np.ndarray  # (R, nj) every restart's final configuration
+    pos_err: np.ndarray  # (R,) its position error [m]
+    rot_err: np.ndarray  # (R,) its rotation angle error [rad]
+    scores: np.ndarray  # (R,) the selection score, 1e30 where not a candidate
+    best: int  # the chosen restart
+    converged: bool  # False: no candidate, q* is the smallest-error restart
+    target: np.ndarray  # (nj,) q*
+    path_hits: int  # network-colliding points on the straight joint line q0 -> q*
+    candidates: int  # restarts that converged and are free by the network
+
+
+def goal_ik_seeds(chain: KinematicChain, cfg: Config) -> np.ndarray:
+    """(R, nj) start configurations of the restarts: row 0 is replaced by the measured q; rows 1.. uniform inside
+    the limits less goal_ik_limit_margin_rad, from np.random.default_rng(goal_ik_seed) (the same every goal)."""
+    m = cfg.mppi
+    lo, hi = chain.lower_rad + m.goal_ik_limit_margin_rad, chain.upper_rad - m.goal_ik_limit_margin_rad
+    lo, hi = np.where(lo < hi, lo, chain.lower_rad), np.where(lo < hi, hi, chain.upper_rad)
+    seeds = np.random.default_rng(m.goal_ik_seed).uniform(lo, hi, (m.goal_ik_restarts, chain.dof))
+    seeds[0] = 0.0
+    return seeds
+
+
+def rotation_vectors(r: np.ndarray) -> np.ndarray:
+    """rotation_vector for a stack of rotations (..., 3, 3) -> (..., 3)."""
+    w = 0.5 * np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    c = np.clip(0.5 * (np.trace(r, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    s = np.linalg.norm(w, axis=-1)
+    scale = np.where(s < 1e-9, 1.0, np.arctan2(s, c) / np.where(s < 1e-9, 1.0, s))
+    return w * scale[..., None]
+
+
+def _clamp_into_limits(chain: KinematicChain, q: np.ndarray, margin: float) -> np.ndarray:
+    lo, hi = chain.lower_rad + margin, chain.upper_rad - margin
+    return np.where(lo < hi, np.clip(q, lo, hi), q)
+
+
+def goal_ik(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray,
+            net: SelfCollisionNet | None = None, seeds: np.ndarray | None = None) -> GoalIkResult:
+    """The multi-start damped least-squares IK of kernels/goal_ik.py and its choice of q* (the score in that
+    module's docstring), vectorised over the restarts."""
+    m = cfg.mppi
+    seeds = goal_ik_seeds(chain, cfg) if seeds is None else np.array(seeds, dtype=np.float64)
+    seeds[0] = q0
+    q = _clamp_into_limits(chain, seeds, m.goal_ik_limit_margin_rad)
+    eye = np.eye(6)
+    for _ in range(m.goal_ik_iterations):
+        rot, tip, axes, origins = forward_kinematics_with_joints(chain, q)
+        e = np.concatenate([goal_pos - tip, rotation_vectors(goal_rot @ rot.swapaxes(-1, -2))], axis=-1)
+        jac = jacobian(axes, origins, tip)  # (R, 6, nj)
+        y = np.linalg.solve(jac @ jac.swapaxes(-1, -2) + m.goal_ik_damping ** 2 * eye, e[..., None])
+        step = (jac.swapaxes(-1, -2) @ y)[..., 0]
+        biggest = np.abs(step).max(axis=-1, keepdims=True)
+        step = step * np.where(biggest > m.goal_ik_max_step_rad, m.goal_ik_max_step_rad / np.maximum(biggest, 1e-300),
+                               1.0)
+        q = _clamp_into_limits(chain, q + step, m.goal_ik_limit_margin_rad)
+    rot, tip, axes, origins = forward_kinematics_with_joints(chain, q)
+    pos_err = np.linalg.norm(goal_pos - tip, axis=-1)
+    rot_err = np.linalg.norm(rotation_vectors(goal_rot @ rot.swapaxes(-1, -2)), axis=-1)
+
+    use_net = cfg.cost.self_collision.enabled and net is not None
+    candidate = (pos_err < m.goal_ik_tol_m) & (rot_err < m.goal_ik_tol_rad)
+    if use_net:
+        candidate &= ~net.colliding(q)
+    d = (q - q0) / chain.dq_max_rad_s
+    margin = np.minimum(q - chain.lower_rad, chain.upper_rad - q)
+    short = np.maximum(0.0, 1.0 - margin / m.goal_ik_margin_ref_rad)
+    score = ((d * d).sum(axis=-1) + m.goal_ik_w_margin * (short * short).sum(axis=-1)
+             + m.goal_ik_w_mani * np.maximum(0.0, 1.0 - manipulability(axes, origins, tip) / m.goal_ik_mani_ref))
+    hits = np.zeros(len(q), dtype=int)
+    if use_net:
+        f = np.arange(1, m.goal_ik_path_points + 1) / m.goal_ik_path_points
+        line = q0 + f[None, :, None] * (q - q0)[:, None, :]  # (R, P, nj)
+        hits = net.colliding(line.reshape(-1, chain.dof)).reshape(len(q), -1).sum(axis=-1)
+        score = score + m.goal_ik_w_path * hits / m.goal_ik_path_points
+    scores = np.where(candidate, score, 1e30)
+    if candidate.any():
+        best, converged = int(np.argmin(scores)), True
+    else:
+        best, converged = int(np.argmin(pos_err + rot_err)), False
+    return GoalIkResult(q, pos_err, rot_err, scores, best, converged, q[best].copy(),
+                        int(hits[best]) if converged else 0, int(candidate.sum()))

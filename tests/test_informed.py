@@ -112,19 +112,26 @@ def test_bad_settings_are_rejected():
 
 
 def test_guide_term_adds_the_joint_space_pull(chain, rng):
-    """With informed_guide_w the tracking totals rise by w * sum_k gamma^k |theta_k - q_IK|^2; at 0 they do not."""
+    """With informed_guide_w the guide term's totals are w * sum_k gamma^k |theta_k - q_IK|^2, in their own slot
+    ("guide" in term_breakdown); the other terms do not change; at 0 the slot stays 0."""
     q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
     totals = {}
+    guide = ref.TERM_NAMES.index("guide")
     for w in (0.0, 2.0):
         cfg = load_config(overrides=[*ON, f"mppi.informed_guide_w={w}"])
         planner = Planner(cfg, chain, "cpu")
         planner.set_warm_start(u)
         r = planner.solve(q, dq, goal_pos, goal_rot)
-        totals[w] = planner.last_costs()[2][:, 0]
+        totals[w] = planner.last_costs()[2]
         du = planner.last_samples()
+        breakdown = planner.term_breakdown()
+        assert breakdown["best"]["guide"] == pytest.approx(totals[w][breakdown["best_sample"], guide])
     t = ref.step_times(r.dt2_s, cfg)
     theta, _ = ref.rollout(q, dq, u[None, :] + du, t)
     pull = ((theta - ref.informed_target(chain, cfg, q, goal_pos, goal_rot)) ** 2).sum(axis=-1)
     discount = cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)
-    np.testing.assert_allclose(totals[2.0] - totals[0.0], 2.0 * pull @ discount, rtol=1e-9)
+    np.testing.assert_allclose(totals[2.0][:, guide], 2.0 * pull @ discount, rtol=1e-9)
+    np.testing.assert_array_equal(totals[0.0][:, guide], 0.0)
+    others = [i for i in range(len(ref.TERM_NAMES)) if i != guide]
+    np.testing.assert_allclose(totals[2.0][:, others], totals[0.0][:, others], rtol=1e-12)
     assert (pull @ discount > 0).all()

@@ -21,7 +21,8 @@ TERM_LIMIT_VEL = wp.constant(3)
 TERM_SELF_COLLISION = wp.constant(4)
 TERM_MANIPULABILITY = wp.constant(5)
 TERM_CENTERING = wp.constant(6)
-N_TERMS = 7
+TERM_GUIDE = wp.constant(7)  # the joint-space guide toward the informed / goal-time target (not in the paper)
+N_TERMS = 8
 TRACKING_FORMS = ("eq28", "eq43", "eq41")  # cost.tracking.form, in CostParams.tracking_form's order
 
 
@@ -51,7 +52,8 @@ class CostParams:
     mani_reference: scalar
     centering_on: int
     w_cen: scalar
-    w_guide: scalar  # weight of the informed IK target's joint-space term (0: off; kernels/informed.py)
+    w_guide: scalar  # weight of the joint-space guide term (0: off; kernels/informed.py, kernels/goal_ik.py)
+    guide_fade: scalar  # e_cur scale of its fade (0: no fade; guide_weight)
     discount: scalar
     fine_steps: int  # K1
     steps: int  # K
@@ -83,12 +85,22 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.mani_reference = c.manipulability.reference
     p.centering_on = int(c.centering.enabled)
     p.w_cen = c.centering.w
-    p.w_guide = cfg.mppi.informed_guide_w if cfg.mppi.informed == "on" else 0.0
+    p.w_guide = cfg.mppi.informed_guide_w if "on" in (cfg.mppi.informed, cfg.mppi.goal_ik) else 0.0
+    p.guide_fade = cfg.mppi.informed_guide_fade
     p.discount = cfg.mppi.discount
     p.fine_steps = cfg.mppi.fine_steps
     p.steps = cfg.mppi.steps
     p.fine_stride = c.fine_stride
     return p
+
+
+@wp.func
+def guide_weight(p: CostParams, e_cur: scalar) -> scalar:
+    """Weight of the guide term w_guide |theta - q_target|^2 for the measured e_cur (eq. 26): w_guide
+    e^2 / (e^2 + fade^2), or w_guide with guide_fade = 0 (mppi.informed_guide_fade)."""
+    if p.guide_fade <= ZERO:
+        return p.w_guide
+    return p.w_guide * e_cur * e_cur / (e_cur * e_cur + p.guide_fade * p.guide_fade)
 
 
 @wp.func

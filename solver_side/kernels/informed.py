@@ -9,7 +9,8 @@ predicted cost (the same eq. 16 rollout and eq. 18 cost as every sample) is lowe
   least-squares steps q += J^T (J J^T + mu^2 I)^-1 e_6d (J the flange Jacobian at q; e_6d = goal position -
   position, and the rotation vector of R_goal R^T, world axes), each projected into the joint limits less
   ``limit_margin``. One step is the linearised task-space PD; more steps correct the linearisation, which over a
-  rotation of a radian or more misses the goal by centimetres.
+  rotation of a radian or more misses the goal by centimetres. With ``mppi.goal_ik = "on"`` q_IK is instead the
+  goal-time target q* (kernels/goal_ik.py), solved once per goal and read from ``guide``.
 
 Each acceleration is clamped to +-ddq_max and stored as du = a - u (u the warm start), so the rollout holds a.
 """
@@ -36,6 +37,7 @@ class InformedParams:
     ddq_max: scalar  # clamp of each informed acceleration
     iterations: int  # damped least-squares IK steps
     limit_margin: scalar  # the IK target is kept this far inside the joint limits [rad]
+    fixed_target: int  # 1: land on the goal-time q* already in ``guide`` (mppi.goal_ik), no per-solve IK
 
 
 def make_informed_params(cfg: Config) -> InformedParams:
@@ -44,6 +46,7 @@ def make_informed_params(cfg: Config) -> InformedParams:
     p.ddq_max = cfg.mppi.ddq_max
     p.iterations = cfg.mppi.informed_iterations
     p.limit_margin = cfg.mppi.informed_limit_margin_rad
+    p.fixed_target = int(cfg.mppi.goal_ik == "on")
     return p
 
 
@@ -139,7 +142,8 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
                     result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
                     du: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar)):
     """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring);
-    guide = the IK target q_IK (read by the rollout's guide term, mppi.informed_guide_w)."""
+    guide = the IK target q_IK (read by the rollout's guide term, mppi.informed_guide_w); with p.fixed_target the
+    target is read from guide (the goal-time q*) instead."""
     dof = chain.dof
     t_k = result[dof + RESULT_HORIZON]
     goal_pos = goal_position(state, dof)
@@ -147,17 +151,22 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
     q = vec8()
     for j in range(dof):
         q[j] = measured_q(state, j)
-    for _step in range(p.iterations):  # projected damped least-squares IK toward the goal
-        step = dls_step(chain, q, goal_pos, goal_rot, p.damping)
+    if p.fixed_target != 0:
         for j in range(dof):
-            lo = chain.lower[j] + p.limit_margin
-            hi = chain.upper[j] - p.limit_margin
-            v = q[j] + step[j]
-            if lo < hi:
-                v = wp.clamp(v, lo, hi)
-            q[j] = v
+            q[j] = guide[j]
+    else:
+        for _step in range(p.iterations):  # projected damped least-squares IK toward the goal
+            step = dls_step(chain, q, goal_pos, goal_rot, p.damping)
+            for j in range(dof):
+                lo = chain.lower[j] + p.limit_margin
+                hi = chain.upper[j] - p.limit_margin
+                v = q[j] + step[j]
+                if lo < hi:
+                    v = wp.clamp(v, lo, hi)
+                q[j] = v
     for j in range(dof):
-        guide[j] = q[j]
+        if p.fixed_target == 0:
+            guide[j] = q[j]
         d = q[j] - measured_q(state, j)
         dq0 = measured_dq(state, dof, j)
         du[1, j] = wp.clamp(-dq0 / t_k, -p.ddq_max, p.ddq_max) - u[j]

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import warp as wp
 
-from .costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL, TERM_MANIPULABILITY,
-                   TERM_SELF_COLLISION, TERM_TRACKING, CostParams, centering_term, damping_cost, discount_factor,
-                   limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost,
-                   strided_weight, terminal_cost, tracking_cost)
+from .costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS, TERM_LIMIT_VEL,
+                   TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams, centering_term, damping_cost,
+                   discount_factor, guide_weight, limit_position_cost, limit_velocity_cost, manipulability_cost,
+                   self_collision_cost, strided_weight, terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from .layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
@@ -88,8 +88,9 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
     Rollout n holds the constant acceleration a_n = u*_prev + du_n (Algorithm 3-1); its state at elapsed time
     t_k is eq. 16: theta = theta_0 + t_k dtheta_0 + t_k^2/2 a_n, dtheta = dtheta_0 + t_k a_n.
 
-    With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the tracking term also holds
-    gamma^k w_guide |theta - q_IK|^2, q_IK = guide, the informed kernel's IK target of this solve.
+    With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the guide term is
+    gamma^k w(e_cur) |theta - q_target|^2, q_target = guide: the informed kernel's IK target of this solve, or the
+    goal-time q* (mppi.goal_ik, kernels/goal_ik.py); w(e_cur) = costs.guide_weight.
     """
     n, k = wp.tid()
     dof = chain.dof
@@ -111,7 +112,7 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(
         dist = ZERO
         for j in range(dof):
             dist += (theta[j] - guide[j]) * (theta[j] - guide[j])
-        v[TERM_TRACKING] = v[TERM_TRACKING] + discount_factor(p, k + 1) * p.w_guide * dist
+        v[TERM_GUIDE] = discount_factor(p, k + 1) * guide_weight(p, result[dof + RESULT_E_CUR]) * dist
     store_terms(terms, n, k, v)
 
 
