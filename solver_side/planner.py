@@ -141,6 +141,7 @@ class Planner:
             self._goal_ik_q = wp.zeros((restarts, self.dof), dtype=scalar)
             self._goal_ik_err = wp.zeros((restarts, 2), dtype=scalar)
             self._goal_ik_scores = wp.zeros(restarts, dtype=scalar)
+            self._goal_ik_hits = wp.zeros(restarts, dtype=wp.int32)
             self._goal_ik_info = wp.zeros(ks.goal_ik.INFO_SIZE, dtype=scalar)
             self._control_cost = wp.array(np.asarray(m.control_cost), dtype=scalar)
             self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
@@ -209,11 +210,11 @@ class Planner:
         ks, dev = self.kernels, self.device
         wp.copy(self._state, self._state_host)
         wp.launch(ks.goal_ik.goal_ik_kernel, dim=self._goal_ik_q.shape[0],
-                  inputs=[self._chain, self._goal_ik_params, self._state, self._goal_ik_seeds, self._goal_ik_q,
-                          self._goal_ik_err], device=dev)
+                  inputs=[self._chain, self._goal_ik_params, self._net_params, self._state, self._goal_ik_seeds,
+                          self._goal_ik_q, self._goal_ik_err, self._goal_ik_scores, self._goal_ik_hits], device=dev)
         wp.launch(ks.goal_ik.goal_ik_select_kernel, dim=1,
-                  inputs=[self._chain, self._goal_ik_params, self._net_params, self._state, self._goal_ik_q,
-                          self._goal_ik_err, self._goal_ik_scores, self._guide, self._goal_ik_info], device=dev)
+                  inputs=[self._chain, self._goal_ik_q, self._goal_ik_err, self._goal_ik_scores, self._goal_ik_hits,
+                          self._guide, self._goal_ik_info], device=dev)
         self._ik_pending = False
         self.goal_ik_solves += 1
 

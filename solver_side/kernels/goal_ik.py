@@ -7,9 +7,9 @@ deterministic). Each iteration is the damped least-squares step of kernels/infor
 q += J^T (J J^T + mu^2 I)^-1 e_6d (e_6d = goal position - position, and the rotation vector of R_goal R^T), its
 largest joint entry scaled down to ``max_step``, then projected into the limits less ``limit_margin``.
 
-``goal_ik_select_kernel`` (one thread) then picks q* among the restarts whose final task error is within the
-tolerances (position [m] and rotation angle [rad]) and which the self-collision network (eq. 34's) calls free, by
-the lowest score
+Each restart then scores itself, and ``goal_ik_select_kernel`` (one thread) picks q*: among the restarts whose
+final task error is within the tolerances (position [m] and rotation angle [rad]) and which the self-collision
+network (eq. 34's) calls free, the lowest score
 
     sum_j ((q_j - q0_j) / dq_max_j)^2                 joint-space distance from the measured q0, in s^2 at dq_max
     + w_margin * sum_j max(0, 1 - margin_j / margin_ref)^2    margin_j: distance to the nearer limit
@@ -91,11 +91,27 @@ def clamp_into_limits(chain: Chain, j: int, v: scalar, margin: scalar) -> scalar
     return v
 
 
+@wp.func
+def manipulability_at(chain: Chain, q: vec8) -> scalar:
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
+    sums = jacobian_sums_zero()
+    for j in range(chain.dof):
+        pos = link_position(rot, pos, chain, j)
+        rot = link_rotation(rot, chain, j, q[j])
+        sums = jacobian_sums_add(sums, joint_axis(rot), pos)
+    return manipulability(sums, pos + rot * chain.tip_pos)
+
+
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def goal_ik_kernel(chain: Chain, p: GoalIkParams, state: wp.array(dtype=scalar), seeds: wp.array2d(dtype=scalar),
-                   q_out: wp.array2d(dtype=scalar), err_out: wp.array2d(dtype=scalar)):
+def goal_ik_kernel(chain: Chain, p: GoalIkParams, net: NetParams, state: wp.array(dtype=scalar),
+                   seeds: wp.array2d(dtype=scalar), q_out: wp.array2d(dtype=scalar),
+                   err_out: wp.array2d(dtype=scalar), scores: wp.array(dtype=scalar),
+                   hits_out: wp.array(dtype=wp.int32)):
     """Restart r: ``iterations`` step-limited, projected damped least-squares steps from seeds[r] (restart 0: the
-    measured q); q_out[r] the result, err_out[r] = (position error [m], rotation angle [rad]) there."""
+    measured q); q_out[r] the result, err_out[r] = (position error [m], rotation angle [rad]) there, scores[r] its
+    score (module docstring; 1e30 where it is not a candidate: not converged, or colliding by the network),
+    hits_out[r] the network-colliding points on its straight joint line from q0."""
     r = wp.tid()
     dof = chain.dof
     goal_pos = goal_position(state, dof)
@@ -118,56 +134,23 @@ def goal_ik_kernel(chain: Chain, p: GoalIkParams, state: wp.array(dtype=scalar),
             q[j] = clamp_into_limits(chain, j, q[j] + scale * step[j], p.limit_margin)
     rot = wp.identity(n=3, dtype=scalar)
     pos = vec3(ZERO, ZERO, ZERO)
+    sums = jacobian_sums_zero()
     for j in range(dof):
         q_out[r, j] = q[j]
         pos = link_position(rot, pos, chain, j)
         rot = link_rotation(rot, chain, j, q[j])
-    tip = pos + rot * chain.tip_pos
-    rot = rot * chain.tip_rot
-    err_out[r, 0] = wp.length(goal_pos - tip)
-    err_out[r, 1] = wp.length(rotation_vector(goal_rot * wp.transpose(rot)))
-
-
-@wp.func
-def manipulability_at(chain: Chain, q: vec8) -> scalar:
-    rot = wp.identity(n=3, dtype=scalar)
-    pos = vec3(ZERO, ZERO, ZERO)
-    sums = jacobian_sums_zero()
-    for j in range(chain.dof):
-        pos = link_position(rot, pos, chain, j)
-        rot = link_rotation(rot, chain, j, q[j])
         sums = jacobian_sums_add(sums, joint_axis(rot), pos)
-    return manipulability(sums, pos + rot * chain.tip_pos)
-
-
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def goal_ik_select_kernel(chain: Chain, p: GoalIkParams, net: NetParams, state: wp.array(dtype=scalar),
-                          q_all: wp.array2d(dtype=scalar), err_all: wp.array2d(dtype=scalar),
-                          scores: wp.array(dtype=scalar), target: wp.array(dtype=scalar),
-                          info: wp.array(dtype=scalar)):
-    """One thread: scores[r] per restart (+inf where not a candidate), then q* -> target and the info array
-    (module docstring)."""
-    dof = chain.dof
-    best = int(-1)
-    best_score = scalar(0.0)
-    best_hits = int(0)
-    candidates = int(0)
-    fallback = int(0)
-    fallback_err = scalar(1e30)
-    for r in range(q_all.shape[0]):
-        q = vec8()
-        for j in range(dof):
-            q[j] = q_all[r, j]
-        err = err_all[r, 0] + err_all[r, 1]
-        if err < fallback_err:
-            fallback_err = err
-            fallback = r
-        scores[r] = scalar(1e30)  # not a candidate
-        if err_all[r, 0] >= p.tol_pos or err_all[r, 1] >= p.tol_rot:
-            continue
-        if p.use_net != 0:
-            if collision_logit(net, q, dof) - net.logit_threshold >= ZERO:
-                continue
+    tip = pos + rot * chain.tip_pos
+    e_pos = wp.length(goal_pos - tip)
+    e_rot = wp.length(rotation_vector(goal_rot * wp.transpose(rot * chain.tip_rot)))
+    err_out[r, 0] = e_pos
+    err_out[r, 1] = e_rot
+    scores[r] = scalar(1e30)  # not a candidate
+    hits_out[r] = 0
+    candidate = e_pos < p.tol_pos and e_rot < p.tol_rot
+    if candidate and p.use_net != 0:
+        candidate = collision_logit(net, q, dof) - net.logit_threshold < ZERO
+    if candidate:
         s = ZERO
         for j in range(dof):
             d = (q[j] - measured_q(state, j)) / chain.dq_max[j]
@@ -175,7 +158,7 @@ def goal_ik_select_kernel(chain: Chain, p: GoalIkParams, net: NetParams, state: 
             margin = wp.min(q[j] - chain.lower[j], chain.upper[j] - q[j])
             short = wp.max(ZERO, ONE - margin / p.margin_ref)
             s += p.w_margin * short * short
-        s += p.w_mani * wp.max(ZERO, ONE - manipulability_at(chain, q) / p.mani_ref)
+        s += p.w_mani * wp.max(ZERO, ONE - manipulability(sums, tip) / p.mani_ref)
         hits = int(0)
         if p.use_net != 0:
             for i in range(p.path_points):  # the points (i + 1) / P of the way from q0 to q (q itself is free)
@@ -188,17 +171,39 @@ def goal_ik_select_kernel(chain: Chain, p: GoalIkParams, net: NetParams, state: 
                     hits += 1
             s += p.w_path * scalar(hits) / scalar(p.path_points)
         scores[r] = s
-        candidates += 1
-        if best < 0 or s < best_score:
-            best = r
-            best_score = s
-            best_hits = hits
+        hits_out[r] = hits
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def goal_ik_select_kernel(chain: Chain, q_all: wp.array2d(dtype=scalar), err_all: wp.array2d(dtype=scalar),
+                          scores: wp.array(dtype=scalar), hits: wp.array(dtype=wp.int32),
+                          target: wp.array(dtype=scalar), info: wp.array(dtype=scalar)):
+    """One thread: q* = the candidate of the lowest score (the first of equals), or the restart of the smallest
+    position + angle error when there is none; q* -> target, the info array (INFO_*)."""
+    best = int(-1)
+    best_score = scalar(0.0)
+    candidates = int(0)
+    fallback = int(0)
+    fallback_err = scalar(1e30)
+    for r in range(q_all.shape[0]):
+        err = err_all[r, 0] + err_all[r, 1]
+        if err < fallback_err:
+            fallback_err = err
+            fallback = r
+        if scores[r] < scalar(1e29):
+            candidates += 1
+            if best < 0 or scores[r] < best_score:
+                best = r
+                best_score = scores[r]
     converged = ONE
+    best_hits = int(0)
     if best < 0:
         best = fallback
         best_score = ZERO
         converged = ZERO
-    for j in range(dof):
+    else:
+        best_hits = hits[best]
+    for j in range(chain.dof):
         target[j] = q_all[best, j]
     info[INFO_BEST] = scalar(best)
     info[INFO_CONVERGED] = converged
