@@ -218,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({
             "summary": summary, "seed": args.seed, "hold_s": args.hold, "driver": args.driver, "set": args.set,
+            "config_file": args.config,
             "wall_s": wall, "machine": platform.node(), "processor": platform.processor(),
             "goals": [{"q": g.q.tolist(), "position": g.position.tolist(), "rotation": g.rotation.tolist(),
                        "manipulability": g.manipulability, "clearance_m": g.clearance_m, **r._asdict()}

@@ -34,12 +34,14 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
     record)
       timeout 200 $py scripts/bench_recording.py --loopback 60 --device cuda --json "$out/record.json" 2>&1 \
         | tee "$out/record.txt" | tail -40 ;;
-    goals)  # random reachable 6-D goals, lockstep, solver on CUDA, seeds 0-2 in both precisions, all at once
-      pids=()
-      for prec in float32 float64; do for seed in 0 1 2; do
+    goals)  # random reachable 6-D goals, lockstep, solver on CUDA, seeds 0-2 in both precisions, all at once;
+      # GOALS_CONFIG=FILE adds --config FILE (e.g. scripts/goal_ik.toml), GOALS_SEEDS / GOALS_PRECISIONS other sets
+      pids=(); conf=()
+      [ -n "${GOALS_CONFIG:-}" ] && conf=(--config "$GOALS_CONFIG")
+      for prec in ${GOALS_PRECISIONS:-float32 float64}; do for seed in ${GOALS_SEEDS:-0 1 2}; do
         timeout ${GOALS_TIMEOUT:-280} $py scripts/bench_goals.py --goals ${GOALS_M:-50} --hold 5 --seed $seed \
-          --set 'server.device="cuda:0"' --set "mppi.precision=\"$prec\"" --json "$out/goals_${prec}_$seed.json" \
-          > "$out/goals_${prec}_$seed.txt" 2>&1 & pids+=($!)
+          "${conf[@]}" --set 'server.device="cuda:0"' --set "mppi.precision=\"$prec\"" \
+          --json "$out/goals_${prec}_$seed.json" > "$out/goals_${prec}_$seed.txt" 2>&1 & pids+=($!)
       done; done
       for p in "${pids[@]}"; do wait $p; done
       tail -n 12 "$out"/goals_*.txt ;;

@@ -5,6 +5,8 @@ loop on a goal that the same settings without it do not reach."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -210,11 +212,9 @@ def test_goal_ik_needs_single_instance():
         load_config(overrides=[*ON, 'mppi.method="conventional"'])
 
 
-# The settings proposed with the goal-time target (BENCHMARKS.md, "Random reachable 6-D goals"): the informed
+# The settings measured with the goal-time target (BENCHMARKS.md, "Random reachable 6-D goals"): the informed
 # landings and the faded guide on q*, the short horizon, the relative temperature, w_ori = 50.
-PROPOSED = [*ON, 'mppi.informed="on"', "mppi.informed_guide_w=100.0", "mppi.informed_guide_fade=0.05",
-            "horizon.dt2_max_s=0.1", 'mppi.temperature_mode="relative"', "mppi.temperature_relative=0.3",
-            "cost.tracking.w_ori=50.0"]
+PROPOSED = Path(__file__).resolve().parents[1] / "scripts" / "goal_ik.toml"
 
 
 # A hard goal of the benchmark (scripts/bench_goals.py --seed 2, goal 4: the flange pose of GOAL_Q, 0.69 m from
@@ -236,8 +236,9 @@ def test_closed_loop_reaches_a_goal_the_others_do_not(model):
     schedule = GoalSchedule([Goal(0.0, tuple(float(v) for v in pos),
                                   tuple(float(v) for v in _rot_to_quat_wxyz(rot)))])
     final = {}
-    for name, overrides in (("on", PROPOSED), ("off", [*PROPOSED, 'mppi.goal_ik="off"']), ("defaults", [])):
-        trace = run_closed_loop(load_config(overrides=overrides), model, schedule, 3.0, np.array(START_Q))
+    for name, cfg in (("on", load_config(PROPOSED)), ("off", load_config(PROPOSED, ['mppi.goal_ik="off"'])),
+                      ("defaults", load_config())):
+        trace = run_closed_loop(cfg, model, schedule, 3.0, np.array(START_Q))
         final[name] = (float(trace.pos_err[-1]), float(trace.ori_err[-1]), int((trace.contacts > 0).sum()))
     assert final["on"][0] < POS_BAND_M and final["on"][1] < ORI_BAND_RAD and final["on"][2] == 0, final
     assert final["off"][0] > 0.1 and final["defaults"][0] > 0.1, final
