@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import warp as wp
 
-from .costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL, TERM_MANIPULABILITY,
-                   TERM_SELF_COLLISION, TERM_TRACKING, CostParams, centering_term, damping_cost, discount_factor,
-                   limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost,
-                   strided_weight, terminal_cost, tracking_cost)
+from .costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS, TERM_LIMIT_VEL,
+                   TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams, centering_term, damping_cost,
+                   discount_factor, guide_weight, limit_position_cost, limit_velocity_cost, manipulability_cost,
+                   self_collision_cost, strided_weight, terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from .layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
@@ -94,8 +94,9 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, state: wp.
     The self-collision logit comes from rollout_preactivation_kernel's terms, or with ``per_state_net`` from the
     network evaluated on theta (no preactivation kernel: mppi.fusion, self_collision.py says what each costs).
 
-    With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the tracking term also holds
-    gamma^k w_guide |theta - q_IK|^2, q_IK = guide, the informed kernel's IK target of this solve.
+    With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the guide term is
+    gamma^k w(e_cur) |theta - q_target|^2, q_target = guide: the informed kernel's IK target of this solve, or the
+    goal-time q* (mppi.goal_ik, kernels/goal_ik.py); w(e_cur) = costs.guide_weight.
     """
     dof = chain.dof
     t = step_time[k]
@@ -119,7 +120,7 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, state: wp.
         dist = ZERO
         for j in range(dof):
             dist += (theta[j] - guide[j]) * (theta[j] - guide[j])
-        v[TERM_TRACKING] = v[TERM_TRACKING] + discount_factor(p, k + 1) * p.w_guide * dist
+        v[TERM_GUIDE] = discount_factor(p, k + 1) * guide_weight(p, e_cur) * dist
     return v
 
 
