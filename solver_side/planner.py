@@ -45,6 +45,20 @@ class PlanResult(NamedTuple):
     temperature: float = 0.0  # the lambda eq. 25 used (mppi.temperature_mode)
 
 
+class GoalTarget(NamedTuple):
+    """The goal-time joint target q* of the current goal (mppi.goal_ik) and how it was chosen."""
+
+    q: np.ndarray  # (dof,) q* [rad]
+    best: int  # the chosen restart
+    converged: bool  # False: no restart converged free of collision; q* is the smallest-error restart
+    pos_err_m: float  # q*'s final position error [m]
+    rot_err_rad: float  # ... and rotation angle error [rad]
+    score: float  # its score (0 for the fallback)
+    path_hits: int  # network-colliding points on the straight joint line from the measured q to q*
+    candidates: int  # restarts that converged and are free by the network
+    solves: int  # how many times q* was solved in this planner's life
+
+
 def resolve_device(name: str) -> str:
     """'auto' -> 'cuda:0' when a CUDA device exists, else 'cpu'; 'cuda' -> 'cuda:0'; others checked to exist."""
     wp.init()
@@ -363,19 +377,17 @@ class Planner:
         return tuple(a.numpy().astype(np.float64) for a in (self._costs, self._compensated, self._term_totals,
                                                             self._weights))
 
-    def goal_target(self) -> dict | None:
-        """The goal-time target q* and how it was chosen (mppi.goal_ik; None when off): q (dof,), the chosen
-        restart, converged (False: the smallest-error fallback), its position / angle errors, score, network hits
-        on its straight joint line, the number of candidates, and how many times q* was solved."""
+    def goal_target(self) -> GoalTarget | None:
+        """The goal-time target q* and how it was chosen (mppi.goal_ik; None when off)."""
         if not self._goal_ik:
             return None
         gi = self.kernels.goal_ik
         info = self._goal_ik_info.numpy().astype(np.float64)
-        return {"q": self._guide.numpy().astype(np.float64), "best": int(info[gi.INFO_BEST]),
-                "converged": bool(info[gi.INFO_CONVERGED] > 0.5), "pos_err_m": float(info[gi.INFO_POS_ERR]),
-                "rot_err_rad": float(info[gi.INFO_ROT_ERR]), "score": float(info[gi.INFO_SCORE]),
-                "path_hits": int(info[gi.INFO_PATH_HITS]), "candidates": int(info[gi.INFO_CANDIDATES]),
-                "solves": self.goal_ik_solves}
+        return GoalTarget(q=self._guide.numpy().astype(np.float64), best=int(info[gi.INFO_BEST]),
+                          converged=bool(info[gi.INFO_CONVERGED] > 0.5), pos_err_m=float(info[gi.INFO_POS_ERR]),
+                          rot_err_rad=float(info[gi.INFO_ROT_ERR]), score=float(info[gi.INFO_SCORE]),
+                          path_hits=int(info[gi.INFO_PATH_HITS]), candidates=int(info[gi.INFO_CANDIDATES]),
+                          solves=self.goal_ik_solves)
 
     def goal_ik_restarts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every restart of the last q* solve: configurations (R, dof), errors (R, 2) [m, rad], scores (R,)."""

@@ -63,18 +63,18 @@ def test_kernel_matches_reference(device, precision, chain, rng):
             np.testing.assert_allclose(err[converged, 0], expect.pos_err[converged], atol=1e-10)
             np.testing.assert_allclose(err[converged, 1], expect.rot_err[converged], atol=1e-10)
             np.testing.assert_allclose(scores, expect.scores, rtol=1e-9)
-            assert got["best"] == expect.best and got["converged"] == expect.converged
-            np.testing.assert_allclose(got["q"], expect.target, atol=1e-12)
-            assert got["candidates"] == expect.candidates and got["path_hits"] == expect.path_hits
-            assert got["score"] == pytest.approx(float(expect.scores[expect.best]), rel=1e-9)
+            assert got.best == expect.best and got.converged == expect.converged
+            np.testing.assert_allclose(got.q, expect.target, atol=1e-12)
+            assert got.candidates == expect.candidates and got.path_hits == expect.path_hits
+            assert got.score == pytest.approx(float(expect.scores[expect.best]), rel=1e-9)
         else:
-            assert got["converged"]
-            rot, pos = ref.forward_kinematics(chain, got["q"])
+            assert got.converged
+            rot, pos = ref.forward_kinematics(chain, got.q)
             assert np.linalg.norm(pos - goal_pos) < cfg.mppi.goal_ik_tol_m + 1e-5
             assert np.linalg.norm(ref.rotation_vector(goal_rot @ rot.T)) < cfg.mppi.goal_ik_tol_rad + 1e-4
-            assert not planner.net.colliding(got["q"])
+            assert not planner.net.colliding(got.q)
             if np.sort(expect.scores)[1] - expect.scores[expect.best] > 1e-3:  # a clear winner in float64
-                assert got["best"] == expect.best
+                assert got.best == expect.best
         rounding = 1e-9 if precision == "float64" else 1e-6  # the clamp in the kernel's precision
         lo = chain.lower_rad + cfg.mppi.goal_ik_limit_margin_rad - rounding
         hi = chain.upper_rad - cfg.mppi.goal_ik_limit_margin_rad + rounding
@@ -88,9 +88,9 @@ def test_unreachable_goal_falls_back_to_the_smallest_error(chain, rng):
     goal_pos, goal_rot = np.array([1.5, 0.0, 0.5]), np.eye(3)  # beyond the arm's reach
     got = solved(planner, q0, goal_pos, goal_rot)
     expect = ref.goal_ik(chain, cfg, q0, goal_pos, goal_rot, planner.net)
-    assert not got["converged"] and not expect.converged and got["candidates"] == 0
-    assert got["best"] == expect.best == int(np.argmin(expect.pos_err + expect.rot_err))
-    np.testing.assert_allclose(got["q"], expect.target, atol=1e-9)
+    assert not got.converged and not expect.converged and got.candidates == 0
+    assert got.best == expect.best == int(np.argmin(expect.pos_err + expect.rot_err))
+    np.testing.assert_allclose(got.q, expect.target, atol=1e-9)
 
 
 def test_score_prefers_near_limit_free_well_conditioned_targets(chain, rng):
@@ -122,30 +122,30 @@ def test_target_is_kept_for_a_goal_and_solved_again_on_a_change(chain, rng):
     q0 = rng.uniform(chain.lower_rad, chain.upper_rad)
     planner.solve(q0, np.zeros(chain.dof), goal_pos, goal_rot)
     first = planner.goal_target()
-    assert first["solves"] == 1
-    np.testing.assert_allclose(first["q"], ref.goal_ik(chain, cfg, q0, goal_pos, goal_rot, planner.net).target,
+    assert first.solves == 1
+    np.testing.assert_allclose(first.q, ref.goal_ik(chain, cfg, q0, goal_pos, goal_rot, planner.net).target,
                                atol=1e-9)
     for _ in range(3):  # the arm elsewhere, the same goal
         planner.solve(q0 + rng.normal(0.0, 0.3, chain.dof), rng.normal(0.0, 0.5, chain.dof), goal_pos, goal_rot)
         now = planner.goal_target()
-        assert now["solves"] == 1
-        np.testing.assert_array_equal(now["q"], first["q"])
+        assert now.solves == 1
+        np.testing.assert_array_equal(now.q, first.q)
     small = goal_pos + np.array([0.0005, 0.0, 0.0])  # below goal_ik_replan_m = 1 mm
     planner.solve(q0, np.zeros(chain.dof), small, goal_rot)
-    assert planner.goal_target()["solves"] == 1
+    assert planner.goal_target().solves == 1
     new_pos, new_rot, _ = reachable_goal(chain, rng)
     q1 = rng.uniform(chain.lower_rad, chain.upper_rad)
     planner.solve(q1, np.zeros(chain.dof), new_pos, new_rot)
     second = planner.goal_target()
-    assert second["solves"] == 2
-    np.testing.assert_allclose(second["q"], ref.goal_ik(chain, cfg, q1, new_pos, new_rot, planner.net).target,
+    assert second.solves == 2
+    np.testing.assert_allclose(second.q, ref.goal_ik(chain, cfg, q1, new_pos, new_rot, planner.net).target,
                                atol=1e-9)
     turned = rotation_from_quat_wxyz(np.array([1.0, 0.02, 0.0, 0.0])) @ new_rot  # 0.04 rad > 0.01 rad
     planner.solve(q1, np.zeros(chain.dof), new_pos, turned)
-    assert planner.goal_target()["solves"] == 3
+    assert planner.goal_target().solves == 3
     planner.reset()
     planner.solve(q1, np.zeros(chain.dof), new_pos, turned)
-    assert planner.goal_target()["solves"] == 4
+    assert planner.goal_target().solves == 4
 
 
 @pytest.mark.parametrize("fade", [0.0, 0.05])
@@ -164,7 +164,9 @@ def test_solve_with_the_target_matches_reference(device, fade, chain, rng):
         u = rng.normal(0.0, 1.0, chain.dof)
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
-        target = planner.goal_target()["q"]
+        target = planner.goal_target().q
+        np.testing.assert_allclose(target, ref.goal_ik(chain, cfg, q, goal_pos, goal_rot, planner.net).target,
+                                   atol=1e-9)  # solved at this (the goal's first) state
         du = planner.last_samples()
         np.testing.assert_allclose(du[1:5] + u, ref.informed_accelerations(chain, cfg, q, dq, goal_pos, goal_rot,
                                                                          result.horizon_s, target=target),
@@ -178,8 +180,8 @@ def test_solve_with_the_target_matches_reference(device, fade, chain, rng):
         terms = planner.last_costs()[2]
         np.testing.assert_allclose(terms[:, guide], w * ((theta - target) ** 2).sum(axis=-1) @ discount,
                                    rtol=1e-9)
-        assert planner.term_breakdown()["best"]["guide"] == pytest.approx(terms[planner.term_breakdown()
-                                                                                ["best_sample"], guide])
+        breakdown = planner.term_breakdown()
+        assert breakdown["best"]["guide"] == pytest.approx(terms[breakdown["best_sample"], guide])
         if fade > 0:
             assert w < 7.0
 
