@@ -12,8 +12,8 @@ nothing is allocated after the first solve. The CPU runs the same operations as 
 Table I (horizon, sampling, rollout, reduce, update) and a copy each way; "on", horizon + sampling is one kernel,
 the rollout reduces its own samples (eq. 18, 24), the update kernel writes the result straight into the host's
 pinned buffer, and on the CPU the state buffer is the kernels' own (no copy in); "full", also the self-collision
-network evaluated per predicted state instead of after a preactivation kernel; "auto", "full" on CUDA and "on" on
-the CPU.
+network evaluated per predicted state instead of after a preactivation kernel; "auto", "on" on the CPU and "off" on
+CUDA (the fused kernels' CUDA paths have not run on a GPU yet; BENCHMARKS.md, issue 16).
 
 ``mppi.precision`` picks the kernel set (float32 or float64, the same kernel source: solver_side.kernels) at
 construction; every device array has that set's scalar type. The host side stays float64: the state is converted
@@ -135,14 +135,16 @@ class Planner:
         self.method = m.method
         self.control_len = m.control_steps * self.dof  # M accelerations sampled per rollout
         self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
-        self.fused = m.fusion != "off"
+        # "auto": fused on the CPU, where every fused kernel is tested; the unfused chain on CUDA until the fused
+        # kernels' CUDA paths (tile reductions, the kernel writing pinned host memory) have run on a GPU
+        self.fused = m.fusion in ("on", "full") or (m.fusion == "auto" and device == "cpu")
         # blocks of horizon_sampling_kernel: one on a CPU without Warp's CPU blocks (its one lane computes the
         # horizon once and draws every offset), else enough for one offset per lane
         one_lane = device == "cpu" and not getattr(wp.config, "enable_cpu_blocks", False)
         offsets = m.samples * m.control_steps * chain.dof
         self._sampling_blocks = 1 if one_lane else (offsets + SAMPLING_BLOCK - 1) // SAMPLING_BLOCK
-        # the network's first layer per predicted state (no preactivation kernel): fusion "full", or "auto" on CUDA
-        self.per_state_net = m.fusion == "full" or (m.fusion == "auto" and device != "cpu")
+        # the network's first layer per predicted state (no preactivation kernel): fusion "full" only
+        self.per_state_net = m.fusion == "full"
         self.precision = resolve_precision(m.precision, device)
         self.kernels = ks = kernel_set(self.precision)  # every kernel and device type of the solve, one precision
         scalar = self._scalar = ks.dtypes.scalar  # the device arrays' type; the host side stays float64
