@@ -29,6 +29,13 @@ mesh (protrusion). See docs/link_spheres.md.
     python scripts/fit_link_spheres.py                      # the shipped shared/data/fr3_link_spheres.json
     python scripts/fit_link_spheres.py --links panda_link7 --out /tmp/s.json   # one link
     python scripts/fit_link_spheres.py --compare-primitives  # the shipped spheres against the model's primitives
+    python scripts/fit_link_spheres.py --cover-primitives    # shared/data/fr3_link_spheres_plant.json: each link's
+                                                             # mesh and its primitive shapes (the solver's file)
+
+With --cover-primitives each link's parts are its mesh and the model's primitive collision shapes (the spheres and
+cylinders of panda_collision.urdf, which the MuJoCo plant collides), each primitive as a closed polyhedron that
+contains it (circumscribed), so the spheres cover the union; the record adds random points on the exact primitive
+surfaces and how far the worst lies outside the spheres.
 """
 
 from __future__ import annotations
@@ -48,7 +55,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from shared.errors import ModelError  # noqa: E402
-from shared.link_spheres import ARMS, FRAME_CONVENTION, spheres_path  # noqa: E402
+from shared.link_spheres import ARMS, FRAME_CONVENTION, plant_spheres_path, spheres_path  # noqa: E402
 
 
 class Mesh(NamedTuple):
@@ -69,11 +76,85 @@ def _box_mesh(half: np.ndarray) -> Mesh:
     return Mesh(signs * np.asarray(half, dtype=np.float64), tris)
 
 
-def collision_parts(arm: str, include_base: bool = False) -> dict[str, list[Mesh]]:
+def _icosphere(subdivisions: int) -> Mesh:
+    """A unit geodesic sphere: the icosahedron, each triangle split in four ``subdivisions`` times, its vertices
+    pushed onto the unit sphere; outward triangles."""
+    g = (1.0 + 5.0 ** 0.5) / 2.0
+    v = [(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g), (0, -1, -g), (0, 1, -g),
+         (g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)]
+    verts = [np.array(x, dtype=np.float64) / np.linalg.norm(x) for x in v]
+    tris = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2),
+            (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11),
+            (6, 2, 10), (8, 6, 7), (9, 8, 1)]
+    for _ in range(subdivisions):
+        mid: dict[tuple[int, int], int] = {}
+
+        def middle(a: int, b: int) -> int:
+            key = (min(a, b), max(a, b))
+            if key not in mid:
+                m = verts[a] + verts[b]
+                verts.append(m / np.linalg.norm(m))
+                mid[key] = len(verts) - 1
+            return mid[key]
+
+        out = []
+        for a, b, c in tris:
+            ab, bc, ca = middle(a, b), middle(b, c), middle(c, a)
+            out += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        tris = out
+    return Mesh(np.array(verts), np.array(tris, dtype=np.int64))
+
+
+def circumscribed_sphere_mesh(radius: float, subdivisions: int = 3) -> Mesh:
+    """A closed polyhedron that contains the sphere of ``radius`` at the origin and touches it: a geodesic sphere
+    scaled so that its nearest face plane lies at ``radius`` (3 subdivisions: 1280 triangles, its vertices at most
+    0.46 % of the radius beyond the sphere)."""
+    unit = _icosphere(subdivisions)
+    a, b, c = (unit.vertices[unit.triangles[:, i]] for i in range(3))
+    normal = np.cross(b - a, c - a)
+    plane = np.einsum("ij,ij->i", a, normal / np.linalg.norm(normal, axis=1, keepdims=True))  # face distance
+    return Mesh(unit.vertices * (radius / plane.min()), unit.triangles)
+
+
+def circumscribed_cylinder_mesh(radius: float, half_length: float, segments: int = 48) -> Mesh:
+    """A closed prism along z that contains the cylinder (``radius``, z in +-``half_length``) and touches it: a
+    regular ``segments``-gon whose edges lie at ``radius`` (48: its corners 0.21 % of the radius beyond)."""
+    phi = 2.0 * np.pi * (np.arange(segments) + 0.5) / segments
+    rc = radius / np.cos(np.pi / segments)
+    ring = np.column_stack([rc * np.cos(phi), rc * np.sin(phi)])
+    verts = np.concatenate([np.column_stack([ring, np.full(segments, -half_length)]),
+                            np.column_stack([ring, np.full(segments, half_length)]),
+                            [[0.0, 0.0, -half_length], [0.0, 0.0, half_length]]])
+    lo, hi, bottom, top = 0, segments, 2 * segments, 2 * segments + 1
+    tris = []
+    for i in range(segments):
+        j = (i + 1) % segments
+        tris += [(lo + i, lo + j, hi + j), (lo + i, hi + j, hi + i), (bottom, lo + j, lo + i), (top, hi + i, hi + j)]
+    return Mesh(verts, np.array(tris, dtype=np.int64))
+
+
+def primitive_meshes(arm: str, include_base: bool = False) -> dict[str, list[Mesh]]:
+    """Per link, the model's own primitive collision shapes (for the FR3, panda_collision.urdf's spheres and
+    cylinders: what the MuJoCo plant collides) as closed circumscribing meshes in the link frame."""
+    model = ARMS[arm].model()
+    out: dict[str, list[Mesh]] = {}
+    for name, shapes in _primitive_parts(arm).items():
+        if model.frames[model.getFrameId(name)].parentJoint == 0 and not include_base:
+            continue
+        for kind, rot, centre, size in shapes:
+            mesh = circumscribed_sphere_mesh(*size) if kind == "sphere" else circumscribed_cylinder_mesh(*size)
+            mesh = Mesh(mesh.vertices @ rot.T + centre, mesh.triangles)
+            _check_closed(mesh, f"{name} {kind}")
+            out.setdefault(name, []).append(mesh)
+    return out
+
+
+def collision_parts(arm: str, include_base: bool = False, primitives: bool = False) -> dict[str, list[Mesh]]:
     """Per link frame name, the link's collision parts as closed meshes in the link's own frame.
 
     Only links that move with a joint (parent joint > 0) unless ``include_base``; links without collision
-    geometry are absent.
+    geometry are absent. With ``primitives``, each link's parts also hold the model's primitive shapes
+    (:func:`primitive_meshes`), so that a fit covers the union of the meshes and what the plant collides.
     """
     import coal
     import pinocchio as pin
@@ -105,6 +186,9 @@ def collision_parts(arm: str, include_base: bool = False) -> dict[str, list[Mesh
         mesh = Mesh(v, mesh.triangles)
         _check_closed(mesh, g.name)
         parts.setdefault(frame.name, []).append(mesh)
+    if primitives:
+        for name, meshes in primitive_meshes(arm, include_base).items():
+            parts.setdefault(name, []).extend(meshes)
     return parts
 
 
@@ -461,6 +545,20 @@ def measure(parts: list[Mesh], spheres: np.ndarray, rng: np.random.Generator, mc
     }
 
 
+def measure_primitives(arm: str, name: str, spheres: np.ndarray, rng: np.random.Generator, per_shape: int) -> dict:
+    """How well one link's spheres cover its primitive shapes (the exact spheres and cylinders, not the meshes the
+    fit covered): random points on each shape's surface, how many are covered and the farthest one outside [m]."""
+    shapes = _primitive_parts(arm).get(name, [])
+    if not shapes:
+        return {"primitive_shapes": 0, "primitive_surface_samples": 0, "primitive_surface_covered": 0,
+                "primitive_surface_max_outside_m": 0.0}
+    surf = _primitive_surface(shapes, per_shape, rng)
+    out = np.min(_dist(surf, spheres[:, :3]) - spheres[None, :, 3], axis=1)
+    return {"primitive_shapes": len(shapes), "primitive_surface_samples": int(len(surf)),
+            "primitive_surface_covered": int(np.count_nonzero(out <= 0.0)),
+            "primitive_surface_max_outside_m": float(max(0.0, out.max()))}
+
+
 def _protrusion(parts: list[Mesh], centres: np.ndarray, radii: np.ndarray, rng: np.random.Generator,
                 n: int) -> tuple[float, float]:
     """How far the spheres reach beyond the geometry: over random points of the union's boundary that lie outside
@@ -583,6 +681,7 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
     rng = np.random.default_rng(seed)
     local_surf = {name: _primitive_surface(shapes, 4000, rng) for name, shapes in prims.items()}
     mesh_out, prim_beyond, prim_p99 = [], [], []
+    by_link: dict[str, float] = {}  # the farthest any point of a link's primitives lies beyond, over all q
     for _ in range(configurations):
         q = model.lowerPositionLimit + rng.random(model.nq) * (model.upperPositionLimit - model.lowerPositionLimit)
         pin.forwardKinematics(model, data, q)
@@ -597,8 +696,10 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
         verts = np.concatenate([world(n, m.vertices) for n in spheres for m in parts[n]])
         mesh_out.append(max(0.0, float(_primitive_distance(shapes, verts).max())))
         surf = np.concatenate([world(n, p) for n, p in local_surf.items()])
-        surf = surf[_primitive_distance(shapes, surf) > -1e-12]  # on the primitives' union boundary...
-        surf = surf[surf[:, 2] >= 0.0]  # ... above the floor the base stands on (link1's lowest sphere dips below)
+        owner = np.concatenate([[n] * len(p) for n, p in local_surf.items()])
+        keep = (_primitive_distance(shapes, surf) > -1e-12) & (surf[:, 2] >= 0.0)
+        # on the primitives' union boundary, above the floor the base stands on (link1's lowest sphere dips below)
+        surf, owner = surf[keep], owner[keep]
         sp = np.concatenate([np.column_stack([world(n, s[:, :3]), s[:, 3]]) for n, s in spheres.items()])
         beyond = np.min(_dist(surf, sp[:, :3]) - sp[None, :, 3], axis=1)
         base_parts = [Mesh(world(n, m.vertices), m.triangles) for n in base for m in parts[n]]
@@ -608,6 +709,9 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
             d_base = np.where(in_base, 0.0, _point_mesh_distance(base_parts, surf[out]))
             beyond[out] = np.minimum(beyond[out], d_base)
         prim_beyond.append(max(0.0, float(beyond.max())))
+        for n in local_surf:
+            mine = beyond[owner == n]
+            by_link[n] = max(by_link.get(n, 0.0), float(mine.max()) if len(mine) else 0.0, 0.0)
         prim_p99.append(max(0.0, float(np.quantile(beyond, 0.99))))
     vol = {}
     for n, sh in prims.items():
@@ -618,7 +722,8 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
     return {"configurations": configurations, "mesh_outside_primitives_max_m": max(mesh_out),
             "primitives_beyond_spheres_max_m": max(prim_beyond),
             "primitives_beyond_spheres_median_m": float(np.median(prim_beyond)),
-            "primitives_beyond_spheres_p99_max_m": max(prim_p99), "primitives_volume_m3": vol}
+            "primitives_beyond_spheres_p99_max_m": max(prim_p99), "primitives_volume_m3": vol,
+            "primitives_beyond_spheres_by_link_max_m": by_link}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -643,29 +748,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="output JSON (default: the shipped file of --arm)")
     ap.add_argument("--compare-primitives", action="store_true",
                     help="fit nothing: compare the shipped spheres with the model's primitive collision shapes")
+    ap.add_argument("--cover-primitives", action="store_true",
+                    help="cover each link's mesh and its primitive collision shapes (what the MuJoCo plant "
+                         "collides); default output: the plant file the solver loads. With --compare-primitives: "
+                         "compare that file")
     args = ap.parse_args(argv)
     if args.compare_primitives:
         from shared.link_spheres import load_link_spheres
 
-        shipped = load_link_spheres(args.arm)
+        shipped = load_link_spheres(args.arm, path=plant_spheres_path(args.arm) if args.cover_primitives else None)
         res = compare_primitives(args.arm, dict(shipped.links), 20, args.seed)
         print(f"over {res['configurations']} random q: mesh vertices outside the primitives, max "
               f"{res['mesh_outside_primitives_max_m'] * 1e3:.1f} mm; primitives beyond the spheres (and the base "
               f"mesh), max {res['primitives_beyond_spheres_max_m'] * 1e3:.1f} mm, median over q "
               f"{res['primitives_beyond_spheres_median_m'] * 1e3:.1f} mm, 99th percentile of the surface points, max "
               f"over q {res['primitives_beyond_spheres_p99_max_m'] * 1e3:.1f} mm (points above z = 0)")
-        print("| link | primitives volume [m^3] | spheres volume [m^3] |\n|---|---|---|")
+        print("| link | primitives volume [m^3] | spheres volume [m^3] | its primitives beyond the spheres, max "
+              "over q [mm] |\n|---|---|---|---|")
         for n, v in res["primitives_volume_m3"].items():
             sv = shipped.coverage[n]["spheres_volume_m3"] if n in shipped.coverage else float("nan")
-            print(f"| {n} | {v:.6f} | {sv:.6f} |")
+            print(f"| {n} | {v:.6f} | {sv:.6f} | {res['primitives_beyond_spheres_by_link_max_m'][n] * 1e3:.1f} |")
         return 0
     if args.max_spheres < 1:
         ap.error(f"--max-spheres = {args.max_spheres}: expected an integer >= 1")
     for flag in ("spacing_mm", "fit_spacing_mm"):
         if not getattr(args, flag) > 0:
             ap.error(f"--{flag.replace('_', '-')} = {getattr(args, flag)}: expected a length > 0")
-    out = args.out or spheres_path(args.arm)
-    parts = collision_parts(args.arm, args.include_base)
+    out = args.out or (plant_spheres_path(args.arm) if args.cover_primitives else spheres_path(args.arm))
+    parts = collision_parts(args.arm, args.include_base, primitives=args.cover_primitives)
     links = args.links if args.links is not None else list(parts)
     unknown = [name for name in links if name not in parts]
     if unknown:
@@ -700,12 +810,17 @@ def main(argv: list[str] | None = None) -> int:
                       args.measure_samples, 100000)
         cov["cover_points"] = int(len(cover_points))
         cov["excess_by_max_spheres_m3"] = excess
+        if args.cover_primitives:
+            cov.update(measure_primitives(args.arm, name, spheres,
+                                          np.random.default_rng([args.seed + 3, zlib.crc32(name.encode())]), 40000))
         result["links"][name] = [[float(x) for x in s] for s in spheres]
         result["coverage"][name] = cov
         print(f"{name}: {len(spheres)} spheres, {cov['covered']}/{cov['vertices']} vertices covered, "
               f"surface max outside {cov['surface_max_outside_m'] * 1e3:.4f} mm, mesh {cov['mesh_volume_m3']:.6f} "
               f"spheres {cov['spheres_volume_m3']:.6f} excess {cov['excess_volume_m3']:.6f} m^3 "
-              f"(by k: {' '.join(f'{e:.6f}' for e in excess)}), {time.perf_counter() - t_link:.1f} s", flush=True)
+              f"(by k: {' '.join(f'{e:.6f}' for e in excess)})"
+              + (f", primitives' surface max outside {cov['primitive_surface_max_outside_m'] * 1e3:.4f} mm"
+                 if args.cover_primitives else "") + f", {time.perf_counter() - t_link:.1f} s", flush=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {out} ({sum(len(s) for s in result['links'].values())} spheres, "

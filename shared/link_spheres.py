@@ -78,6 +78,13 @@ def spheres_path(arm: str) -> Path:
     return DATA_DIR / f"{arm}_link_spheres.json"
 
 
+def plant_spheres_path(arm: str) -> Path:
+    """The spheres that cover each link's mesh *and* its primitive collision shapes (what the MuJoCo plant
+    collides; ``scripts/fit_link_spheres.py --cover-primitives``): the file the solver's collision cost loads
+    (docs/collision.md says why)."""
+    return spheres_path(arm).with_name(f"{arm}_link_spheres_plant.json")
+
+
 class LinkSpheres(NamedTuple):
     """The spheres of one arm, per link (each array (n, 4): x, y, z [m] in the link frame, r [m]; read-only)."""
 
