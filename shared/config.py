@@ -11,6 +11,7 @@ Layout (TOML tables)::
     [horizon]          dynamic time horizon (eq. 26-27)
     [cost.tracking]    eq. 28          [cost.damping]  eq. 29       [cost.limits]  eq. 31-33
     [cost.self_collision] eq. 34       [cost.manipulability] eq. 35  [cost.centering] eq. 36-37
+    [cost.collision]   obstacles (not in the paper; docs/collision.md)
     [server]           solver side: endpoint, device, budget, CURVE keys, fault injection (tests)
     [robot]            robot side: loop mode, deadlines, watchdog, CURVE keys, live endpoint, scene file
     [brake]            braking to rest and holding
@@ -384,12 +385,37 @@ class CenteringCost:
 
 
 @dataclass(frozen=True)
+class CollisionCost:
+    """Obstacles (issue 15; not in the paper): for each arm sphere (shared.link_spheres) and each obstacle of the
+    world (shared.world) at signed distance d, weight * (margin_m - d)^2 / margin_m^2 while d < margin_m, plus
+    contact_cost while d < 0; summed over the pairs of each predicted state like eq. 34 (docs/collision.md). With
+    no obstacles it costs nothing; an arm without link spheres (planar2) has no such term."""
+
+    enabled: bool = True
+    weight: float = 100.0  # w: the cost of one pair at contact (d = 0), falling to 0 at d = margin_m
+    margin_m: float = 0.05  # safety margin [m]: no cost beyond it
+    contact_cost: float = 1000.0  # added per overlapping pair (d < 0), as rho_self-coll of eq. 34
+    spheres: str = ""  # link spheres file; "" = the shipped one covering the meshes and the plant's primitives
+
+    def __post_init__(self) -> None:
+        s = "cost.collision"
+        _check_bool(s, "enabled", self.enabled)
+        _check_number(s, "weight", self.weight, 0.0)
+        _check_number(s, "margin_m", self.margin_m, 0.0, 1.0, lo_open=True)
+        _check_number(s, "contact_cost", self.contact_cost, 0.0)
+        if not isinstance(self.spheres, str):
+            raise ConfigError(f"{s}.spheres", self.spheres, "a path to a link spheres file, or \"\" for the shipped "
+                              "one (shared/data/<arm>_link_spheres_plant.json)")
+
+
+@dataclass(frozen=True)
 class CostConfig:
-    """All cost terms. ``fine_stride``: the self-collision (eq. 34) and manipulability (eq. 35) terms, which change
-    little within the 1 ms steps, are evaluated at every fine_stride-th step of the dt1 segment (and its last step),
-    each standing for the steps since the previous evaluation; every dt2 step is evaluated. 1 evaluates every term
-    at every predicted state, the paper's plain sum (eq. 18). The default 6 is the value the constraint scenarios
-    pass with (docs/scenarios.md: with 1, local_minimum's third goal is still 0.0136 rad off after its 6 s)."""
+    """All cost terms. ``fine_stride``: the self-collision (eq. 34), manipulability (eq. 35) and obstacle collision
+    terms, which change little within the 1 ms steps, are evaluated at every fine_stride-th step of the dt1 segment
+    (and its last step), each standing for the steps since the previous evaluation; every dt2 step is evaluated.
+    1 evaluates every term at every predicted state, the paper's plain sum (eq. 18). The default 6 is the value the
+    constraint scenarios pass with (docs/scenarios.md: with 1, local_minimum's third goal is still 0.0136 rad off
+    after its 6 s)."""
 
     fine_stride: int = 6
     tracking: TrackingCost = field(default_factory=TrackingCost)
@@ -398,6 +424,7 @@ class CostConfig:
     self_collision: SelfCollisionCost = field(default_factory=SelfCollisionCost)
     manipulability: ManipulabilityCost = field(default_factory=ManipulabilityCost)
     centering: CenteringCost = field(default_factory=CenteringCost)
+    collision: CollisionCost = field(default_factory=CollisionCost)
 
     def __post_init__(self) -> None:
         _check_number("cost", "fine_stride", self.fine_stride, 1, 1000, integer=True)

@@ -23,6 +23,7 @@ float64 arrays.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -30,6 +31,8 @@ import warp as wp
 
 from shared.config import Config
 from shared.errors import ConfigError
+from shared.link_spheres import ARMS as SPHERE_ARMS
+from shared.link_spheres import JointSpheres, joint_frame_spheres, load_link_spheres, plant_spheres_path
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
 from shared.world import ROW, W_MAX, WorldArrays
@@ -73,6 +76,22 @@ class PlanResult(NamedTuple):
     temperature: float = 0.0  # the lambda eq. 25 used (mppi.temperature_mode)
 
 
+@functools.cache
+def _load_arm_spheres(arm: str, path: str) -> JointSpheres:
+    model = SPHERE_ARMS[arm].model()
+    return joint_frame_spheres(load_link_spheres(arm, path=path or plant_spheres_path(arm), model=model), model)
+
+
+def arm_spheres(cfg: Config) -> JointSpheres | None:
+    """The link spheres of the obstacle collision cost, in their parent joints' frames (read once per process):
+    ``cost.collision.spheres``, or the shipped file that covers each link's mesh and the plant's primitive shapes
+    (shared.link_spheres.plant_spheres_path, docs/collision.md). None when the term is off or the arm has no link
+    spheres (planar2), which leaves the term 0."""
+    if not cfg.cost.collision.enabled or cfg.model.robot not in SPHERE_ARMS:
+        return None
+    return _load_arm_spheres(cfg.model.robot, cfg.cost.collision.spheres)
+
+
 def resolve_device(name: str) -> str:
     """'auto' -> 'cuda:0' when a CUDA device exists, else 'cpu'; 'cuda' -> 'cuda:0'; others checked to exist."""
     wp.init()
@@ -107,10 +126,12 @@ class Planner:
         device: a Warp device name ("cpu", "cuda:0", ...), already resolved.
         net: the self-collision network; by default loaded from ``cost.self_collision.network`` (or the shipped
             file) when that term is enabled.
+        spheres: the arm's link spheres for the obstacle collision cost, in their joints' frames; by default
+            :func:`arm_spheres` (``cost.collision.spheres`` or the shipped plant-covering file).
     """
 
     def __init__(self, cfg: Config, chain: KinematicChain, device: str = "cpu",
-                 net: SelfCollisionNet | None = None) -> None:
+                 net: SelfCollisionNet | None = None, spheres: JointSpheres | None = None) -> None:
         m = cfg.mppi
         self.cfg = cfg
         self.device = device
@@ -187,6 +208,11 @@ class Planner:
             self._weights = wp.zeros(self.samples, dtype=scalar)
             vec4 = wp.vec4f if self.precision == "float32" else wp.vec4d
             self.world_device = self._world_arrays(device, vec4)
+            # the obstacle collision cost: the arm's spheres and references to the world and the step times
+            self.joint_spheres = js = arm_spheres(cfg) if spheres is None else spheres  # (the reference's form)
+            self.spheres = ks.collision.ArmSpheres(js, chain) if js is not None else None
+            self._collision = ks.collision.make_collision_params(cfg, self.spheres, self.world_device,
+                                                                 self._step_time, device)
         # What set_world writes: the device arrays themselves on the CPU, pinned host twins on CUDA (copied in by the
         # solve's first stage, so a captured graph carries them); numpy views of them, shared memory.
         self._world_host = self.world_device if device == "cpu" else self._world_arrays("cpu", vec4, pinned=True)
@@ -284,14 +310,16 @@ class Planner:
                 if self.net is not None and not self.per_state_net:
                     self._preactivation()
                 wp.launch_tiled(ks.rollout.rollout_reduce_kernel, dim=[n],
-                                inputs=[self._chain, self._cost_params, self._net_params, self._state, self._u,
+                                inputs=[self._chain, self._cost_params, self._net_params, self._collision,
+                                        self._state, self._u,
                                         self._du, self._step_time, self._result, self._net_shared,
                                         self._net_per_sample, self._guide, int(self.per_state_net),
                                         self._control_cost, self._update_params, self._terms, self._term_totals,
                                         self._costs, self._compensated], block_dim=lanes, device=dev)
             else:
                 wp.launch_tiled(ks.rollout.rollout_trajectory_reduce_kernel, dim=[n],
-                                inputs=[self._chain, self._cost_params, self._net_params, self._state, self._theta,
+                                inputs=[self._chain, self._cost_params, self._net_params, self._collision,
+                                        self._state, self._theta,
                                         self._dtheta, self._result, self._u, self._du, self._control_cost,
                                         self._update_params, self._terms, self._term_totals, self._costs,
                                         self._compensated], block_dim=lanes, device=dev)
@@ -376,11 +404,12 @@ class Planner:
                 if self.net is not None:
                     self._preactivation()
                 launch(ks.rollout.rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params,
-                       self._state, self._u, self._du, self._step_time, self._result, self._net_shared,
-                       self._net_per_sample, self._guide, self._terms, block_dim=rb)
+                       self._collision, self._state, self._u, self._du, self._step_time, self._result,
+                       self._net_shared, self._net_per_sample, self._guide, self._terms, block_dim=rb)
             else:
                 launch(ks.rollout.rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
-                       self._state, self._theta, self._dtheta, self._result, self._terms, block_dim=rb)
+                       self._collision, self._state, self._theta, self._dtheta, self._result, self._terms,
+                       block_dim=rb)
             wp.launch_tiled(ks.update.reduce_kernel, dim=[n],
                             inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
                                     self._term_totals, self._costs, self._compensated],

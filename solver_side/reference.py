@@ -18,7 +18,7 @@ from shared.self_collision import SelfCollisionNet
 
 # Indices of the per-term cost totals (also used by the kernels).
 TERM_NAMES: tuple[str, ...] = ("tracking", "damping", "limit_pos", "limit_vel", "self_collision", "manipulability",
-                               "centering")
+                               "centering", "collision")
 N_TERMS = len(TERM_NAMES)
 
 
@@ -255,6 +255,93 @@ def centering_cost(theta: np.ndarray, chain: KinematicChain, cfg: Config) -> np.
     return c.w * ((center - theta) ** 2).sum(axis=-1)
 
 
+def joint_frames(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every joint's frame in the world (Pinocchio's oMi, the chain as given, not z-aligned): rotations
+    (..., nj, 3, 3) and origins (..., nj, 3)."""
+    batch = q.shape[:-1]
+    rot = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
+    pos = np.zeros(batch + (3,))
+    rots, origins = [], []
+    for j in range(chain.dof):
+        pos = pos + np.einsum("...ab,b->...a", rot, chain.placement_pos_m[j])
+        rot = rot @ chain.placement_rot[j] @ joint_rotation(chain.axis[j], q[..., j])
+        rots.append(rot)
+        origins.append(pos)
+    return np.stack(rots, axis=-3), np.stack(origins, axis=-2)
+
+
+def quat_wxyz_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) in (w, x, y, z) order."""
+    w, x, y, z = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def sphere_sphere_distance(c: np.ndarray, r: np.ndarray, p: np.ndarray, big_r: float) -> np.ndarray:
+    """|c - p| - R - r: sphere (c, r) to sphere (p, R), c and p (..., 3)."""
+    return np.linalg.norm(c - p, axis=-1) - big_r - r
+
+
+def sphere_box_distance(c: np.ndarray, r: np.ndarray, p: np.ndarray, rot: np.ndarray, half: np.ndarray
+                        ) -> np.ndarray:
+    """The box's signed distance function at the sphere's centre (in the box's frame, rot^T (c - p)), minus r:
+    Euclidean distance to the box outside, minus the depth to the nearest face inside."""
+    local = np.einsum("ba,...b->...a", rot, c - p)
+    q = np.abs(local) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0) - r
+
+
+def sphere_capsule_distance(c: np.ndarray, r: np.ndarray, p: np.ndarray, axis: np.ndarray, big_r: float,
+                            half_length: float) -> np.ndarray:
+    """Distance from the sphere's centre to the segment p +- h axis, minus R, minus r."""
+    d = c - p
+    s = np.clip(d @ axis, -half_length, half_length)
+    return np.linalg.norm(d - s[..., None] * axis, axis=-1) - big_r - r
+
+
+def obstacle_distance(c: np.ndarray, r: np.ndarray, kind: int, p: np.ndarray, quaternion: np.ndarray,
+                      size: np.ndarray) -> np.ndarray:
+    """Signed distance of arm spheres (c (..., 3), r (...)) to one obstacle (shared.world: kind 0 sphere, 1 box,
+    2 capsule; p broadcastable to c)."""
+    rot = quat_wxyz_matrix(quaternion)
+    if kind == 1:
+        return sphere_box_distance(c, r, p, rot, np.asarray(size))
+    if kind == 2:
+        return sphere_capsule_distance(c, r, p, rot[:, 2], size[0], size[1])
+    return sphere_sphere_distance(c, r, p, size[0])
+
+
+def collision_pair_cost(d: np.ndarray, cfg: Config) -> np.ndarray:
+    """w (margin - d)^2 / margin^2 for d < margin (0 beyond), plus contact_cost for d < 0."""
+    c = cfg.cost.collision
+    x = np.maximum(c.margin_m - d, 0.0) / c.margin_m
+    return c.weight * x * x + np.where(d < 0.0, c.contact_cost, 0.0)
+
+
+def arm_sphere_centres(chain: KinematicChain, spheres, theta: np.ndarray) -> np.ndarray:
+    """World centres (..., S, 3) of the link spheres (shared.link_spheres.JointSpheres: centres in their parent
+    joints' frames, Pinocchio joint 1..nj) at joint angles theta (..., nj)."""
+    rots, origins = joint_frames(chain, theta)
+    j = np.asarray(spheres.joint) - 1
+    return np.einsum("...sab,sb->...sa", rots[..., j, :, :], spheres.centre) + origins[..., j, :]
+
+
+def collision_cost(chain: KinematicChain, spheres, world, theta: np.ndarray, t: np.ndarray, cfg: Config
+                   ) -> np.ndarray:
+    """The obstacle collision term of each predicted state (N, K) (kernels/collision.py; not in the paper): the
+    sum over arm spheres and active obstacles, each obstacle at p + v t_k, of collision_pair_cost. ``world`` is a
+    shared.world.WorldArrays; theta (N, K, nj), t (K,)."""
+    centres = arm_sphere_centres(chain, spheres, theta)  # (N, K, S, 3)
+    total = np.zeros(theta.shape[:-1])
+    for o in range(world.count):
+        p = world.position[o] + t[:, None] * world.velocity[o]  # (K, 3): predicted at each step's time
+        d = obstacle_distance(centres, spheres.radius, int(world.kind[o]), p[None, :, None, :],
+                              world.quaternion[o], world.size[o])
+        total += collision_pair_cost(d, cfg).sum(axis=-1)
+    return total
+
+
 def strided_weights(cfg: Config) -> np.ndarray:
     """(K,) how many steps the self-collision and manipulability values at each step stand for (CostConfig)."""
     k1, stride = cfg.mppi.fine_steps, cfg.cost.fine_stride
@@ -264,11 +351,13 @@ def strided_weights(cfg: Config) -> np.ndarray:
 
 
 def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, goal_pos: np.ndarray,
-          goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None
-          ) -> ReferenceResult:
+          goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None,
+          world=None, spheres=None) -> ReferenceResult:
     """One solve given the sampled offsets ``du`` (N, M) and, when the self-collision term is on, the network:
     paper Algorithm 2 for ``mppi.method = "single_instance"`` (M = nj), Algorithm 1 for "conventional" (M = K nj)
-    and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start."""
+    and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start. The obstacle collision term
+    needs the world (shared.world.WorldArrays) and the arm's link spheres (shared.link_spheres.JointSpheres);
+    without either it is 0."""
     m = cfg.mppi
     rot0, pos0 = forward_kinematics(chain, q0)
     e_pos0, e_ori0 = pose_errors(rot0, pos0, goal_rot, goal_pos)
@@ -292,9 +381,13 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)
     mani = manipulability(axes, origins, pos) if cfg.cost.manipulability.enabled else np.zeros(e_pos.shape)
     stride_w = strided_weights(cfg)[None, :]
+    obstacles = np.zeros(e_pos.shape)
+    if cfg.cost.collision.enabled and world is not None and spheres is not None and world.count > 0:
+        on = stride_w[0] > 0  # evaluated on the strided steps only, as the expensive terms
+        obstacles[:, on] = collision_cost(chain, spheres, world, theta[:, on], t[on], cfg)
     terms = np.stack([tracking, damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel,
                       stride_w * self_collision_cost(theta, net, cfg), stride_w * manipulability_cost(mani, cfg),
-                      centering_cost(theta, chain, cfg)],
+                      centering_cost(theta, chain, cfg), stride_w * obstacles],
                      axis=-1)  # (N, K, T); their sum is c_{n,t_k} of eq. 12
     discount = m.discount ** np.arange(1, m.steps + 1)  # gamma^k, k = 1..K
     term_costs = (terms * discount[None, :, None]).sum(axis=1)  # (N, T)

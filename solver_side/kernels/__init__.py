@@ -17,8 +17,8 @@ from types import ModuleType, SimpleNamespace
 
 PRECISION = "float64"  # of this package; read by .dtypes
 PRECISIONS = ("float32", "float64")
-MODULES = ("dtypes", "layout", "kinematics", "costs", "horizon", "manipulability", "self_collision", "sampling",
-           "rollout", "update", "informed")
+MODULES = ("dtypes", "layout", "kinematics", "costs", "horizon", "manipulability", "self_collision", "collision",
+           "sampling", "rollout", "update", "informed")
 
 
 def kernel_set(precision: str) -> SimpleNamespace:

@@ -21,7 +21,8 @@ TERM_LIMIT_VEL = wp.constant(3)
 TERM_SELF_COLLISION = wp.constant(4)
 TERM_MANIPULABILITY = wp.constant(5)
 TERM_CENTERING = wp.constant(6)
-N_TERMS = 7
+TERM_COLLISION = wp.constant(7)  # obstacles (kernels/collision.py)
+N_TERMS = 8
 TRACKING_FORMS = ("eq28", "eq43", "eq41")  # cost.tracking.form, in CostParams.tracking_form's order
 
 

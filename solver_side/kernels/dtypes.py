@@ -18,11 +18,13 @@ PRECISION: str = getattr(sys.modules[__package__], "PRECISION", "float64")
 if PRECISION == "float32":
     scalar = wp.float32
     vec3 = wp.vec3f
+    vec4 = wp.vec4f
     mat33 = wp.mat33f
     np_scalar = np.float32
 elif PRECISION == "float64":
     scalar = wp.float64
     vec3 = wp.vec3d
+    vec4 = wp.vec4d
     mat33 = wp.mat33d
     np_scalar = np.float64
 else:  # kernel_set validates first; this guards a package set up by hand

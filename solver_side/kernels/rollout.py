@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import warp as wp
 
-from .costs import (N_TERMS, TERM_CENTERING, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL, TERM_MANIPULABILITY,
-                   TERM_SELF_COLLISION, TERM_TRACKING, CostParams, centering_term, damping_cost, discount_factor,
-                   limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost,
-                   strided_weight, terminal_cost, tracking_cost)
+from .collision import CollisionParams, collision_time, joint_collision_cost
+from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_LIMIT_POS, TERM_LIMIT_VEL,
+                   TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams, centering_term, damping_cost,
+                   discount_factor, limit_position_cost, limit_velocity_cost, manipulability_cost,
+                   self_collision_cost, strided_weight, terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from .layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
@@ -30,12 +31,13 @@ from .update import UpdateParams, control_partials, finish_sample, vec_terms
 
 
 @wp.func
-def step_terms(chain: Chain, p: CostParams, theta: vec8, dtheta: vec8, goal_pos: vec3, goal_rot: mat33,
-               e_cur: scalar, k: int, stride_w: scalar, logit_margin: scalar) -> vec_terms:
+def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, dtheta: vec8, goal_pos: vec3,
+               goal_rot: mat33, e_cur: scalar, k: int, stride_w: scalar, logit_margin: scalar) -> vec_terms:
     """gamma^k * (each cost term) of one predicted state at 0-based step k (order: reference.TERM_NAMES).
 
     ``stride_w`` = strided_weight(p, k); ``logit_margin`` = the self-collision network's logit minus its threshold
-    (read only where stride_w > 0 and the term is on).
+    (read only where stride_w > 0 and the term is on). The obstacle collision term (collision.py) is summed joint by
+    joint along the chain, on the same stride, with the obstacles predicted at this step's time.
     """
     dof = chain.dof
     rot = wp.identity(n=3, dtype=scalar)
@@ -45,6 +47,8 @@ def step_terms(chain: Chain, p: CostParams, theta: vec8, dtheta: vec8, goal_pos:
     lim_vel = ZERO
     centering = ZERO
     sums = jacobian_sums_zero()
+    t_col = collision_time(col, k, stride_w)  # < 0: no collision term at this step
+    obstacles = ZERO
     for j in range(dof):
         abs_dq += wp.abs(dtheta[j])
         lim_pos += limit_position_cost(theta[j], dtheta[j], chain.lower[j], chain.upper[j], p)
@@ -55,6 +59,8 @@ def step_terms(chain: Chain, p: CostParams, theta: vec8, dtheta: vec8, goal_pos:
         rot = link_rotation(rot, chain, j, theta[j])
         if p.manipulability_on != 0:
             sums = jacobian_sums_add(sums, joint_axis(rot), pos)  # joint j's world axis and origin
+        if t_col >= ZERO:
+            obstacles += joint_collision_cost(col, j, rot, pos, t_col)  # joint j's frame: its spheres
     pos = pos + rot * chain.tip_pos
     rot = rot * chain.tip_rot
     g = discount_factor(p, k + 1)
@@ -71,6 +77,8 @@ def step_terms(chain: Chain, p: CostParams, theta: vec8, dtheta: vec8, goal_pos:
             out[TERM_MANIPULABILITY] = g * stride_w * manipulability_cost(manipulability(sums, pos), p)  # eq. 35
     if p.centering_on != 0:
         out[TERM_CENTERING] = g * p.w_cen * centering  # eq. 36-37
+    if t_col >= ZERO:
+        out[TERM_COLLISION] = g * stride_w * obstacles  # obstacles, on eq. 34's stride (collision.py)
     return out
 
 
@@ -81,7 +89,8 @@ def store_terms(terms: wp.array3d(dtype=scalar), n: int, k: int, v: vec_terms):
 
 
 @wp.func
-def single_instance_step(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
+                         state: wp.array(dtype=scalar),
                          u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar), step_time: wp.array(dtype=scalar),
                          e_cur: scalar, net_shared: wp.array2d(dtype=scalar),
                          net_per_sample: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar),
@@ -113,7 +122,7 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, state: wp.
             margin = collision_logit(net, theta, dof) - net.logit_threshold
         else:
             margin = rollout_collision_logit(net, net_shared, net_per_sample, n, t) - net.logit_threshold
-    v = step_terms(chain, p, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur, k,
+    v = step_terms(chain, p, col, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur, k,
                    stride_w, margin)
     if p.w_guide > ZERO:
         dist = ZERO
@@ -124,7 +133,8 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, state: wp.
 
 
 @wp.func
-def trajectory_step(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+def trajectory_step(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
+                    state: wp.array(dtype=scalar),
                     theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar), e_cur: scalar,
                     n: int, k: int) -> vec_terms:
     """The terms of a predicted trajectory given per step (conventional and spline sampling) at step k."""
@@ -138,35 +148,37 @@ def trajectory_step(chain: Chain, p: CostParams, net: NetParams, state: wp.array
     margin = ZERO
     if stride_w > ZERO and p.self_collision_on != 0:
         margin = collision_logit(net, theta, dof) - net.logit_threshold
-    return step_terms(chain, p, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur, k,
-                      stride_w, margin)
+    return step_terms(chain, p, col, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur,
+                      k, stride_w, margin)
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams, state: wp.array(dtype=scalar),
                    u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
                    step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
                    net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
                    guide: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
     """Single-instance sampling: terms[n, k, :] of rollout n at step k (single_instance_step), thread (n, k)."""
     n, k = wp.tid()
-    store_terms(terms, n, k, single_instance_step(chain, p, net, state, u, du, step_time,
+    store_terms(terms, n, k, single_instance_step(chain, p, net, col, state, u, du, step_time,
                                                   result[chain.dof + RESULT_E_CUR], net_shared, net_per_sample,
                                                   guide, 0, n, k))
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
+                              state: wp.array(dtype=scalar),
                               theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
                               result: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
     """terms[n, k, :] of a predicted trajectory given per step (conventional and spline sampling)."""
     n, k = wp.tid()
-    store_terms(terms, n, k, trajectory_step(chain, p, net, state, theta_all, dtheta_all,
+    store_terms(terms, n, k, trajectory_step(chain, p, net, col, state, theta_all, dtheta_all,
                                              result[chain.dof + RESULT_E_CUR], n, k))
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
+                          state: wp.array(dtype=scalar),
                           u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
                           step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
                           net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
@@ -182,8 +194,8 @@ def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp
     mine = vec_terms()
     k = lane
     while k < step_time.shape[0]:
-        v = single_instance_step(chain, p, net, state, u, du, step_time, e_cur, net_shared, net_per_sample, guide,
-                                 per_state_net, n, k)
+        v = single_instance_step(chain, p, net, col, state, u, du, step_time, e_cur, net_shared, net_per_sample,
+                                 guide, per_state_net, n, k)
         store_terms(terms, n, k, v)
         mine = mine + v
         k += width
@@ -192,7 +204,8 @@ def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, state: wp.array(dtype=scalar),
+def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
+                                     state: wp.array(dtype=scalar),
                                      theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
                                      result: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
                                      du: wp.array2d(dtype=scalar), control_cost: wp.array(dtype=scalar),
@@ -207,7 +220,7 @@ def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams
     mine = vec_terms()
     k = lane
     while k < theta_all.shape[1]:
-        v = trajectory_step(chain, p, net, state, theta_all, dtheta_all, e_cur, n, k)
+        v = trajectory_step(chain, p, net, col, state, theta_all, dtheta_all, e_cur, n, k)
         store_terms(terms, n, k, v)
         mine = mine + v
         k += width

@@ -1,0 +1,256 @@
+"""The obstacle collision cost (issue 15; not in the paper, whose cost of section III-D has no obstacles): the arm as
+spheres fixed to its joints (shared.link_spheres), the world's obstacles (shared.world) as signed distances.
+
+For one predicted state at elapsed time t_k (eq. 16's step times) every arm sphere (centre c, radius r) is tested
+against every active obstacle predicted at p + v t_k:
+
+    d = signed distance from the sphere to the obstacle (< 0: they overlap)
+    cost(d) = w (margin - d)^2 / margin^2 where d < margin (0 beyond), plus contact_cost where d < 0,
+
+summed over all pairs: the state's collision term, which enters eq. 18's sum like the self-collision term (eq. 34),
+discounted and on the same stride (costs.strided_weight). Distances (sphere to ...):
+
+    sphere  (centre p, radius R):                  |c - p| - R - r
+    box     (centre p, rotation Q, half extents h): the box's signed distance function at Q^T (c - p), minus r
+    capsule (segment p +- h z, z = Q's third column, radius R): distance from c to the segment, minus R, minus r
+
+A joint's spheres and an obstacle are skipped together when a sphere around all of the joint's spheres and a sphere
+around the obstacle are farther apart than the margin: every pair of them then costs exactly 0. The NumPy twin is
+solver_side.reference (collision_cost); docs/collision.md has the reasoning.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from shared.config import Config
+from shared.errors import ModelError
+from shared.robot_model import KinematicChain, _rotation_z_to
+from .dtypes import mat33, np_scalar, scalar, vec3, vec4
+from .kinematics import ONE, ZERO
+
+SPHERE = wp.constant(0)  # shared.world.KINDS
+BOX = wp.constant(1)
+CAPSULE = wp.constant(2)
+TWO = wp.constant(scalar(2.0))
+
+
+@wp.struct
+class CollisionParams:
+    """The arm's spheres (constant for a run), the cost's settings, and the planner's world and step-time arrays
+    (referenced, not copied: they are filled before each solve)."""
+
+    on: int  # 1: cost.collision.enabled and the arm has spheres
+    weight: scalar  # w
+    margin: scalar  # [m]
+    contact_cost: scalar
+    joint_start: wp.array(dtype=int)  # (dof + 1,): chain joint j holds spheres joint_start[j] .. joint_start[j+1]-1
+    centre: wp.array(dtype=vec3)  # (S,) [m], in its chain joint's frame (the z-aligned chain of kinematics.py)
+    radius: wp.array(dtype=scalar)  # (S,) [m]
+    bound_centre: wp.array(dtype=vec3)  # (dof,) [m]: a sphere holding all of joint j's spheres, in its frame
+    bound_radius: wp.array(dtype=scalar)  # (dof,) [m] (0 for a joint without spheres)
+    count: wp.array(dtype=int)  # (1,): active obstacles (Planner.world_device)
+    kind: wp.array(dtype=int)  # (W_MAX,) 0 sphere, 1 box, 2 capsule
+    position: wp.array(dtype=vec3)  # (W_MAX,) p [m] at the state's time
+    quaternion: wp.array(dtype=vec4)  # (W_MAX,) (w, x, y, z)
+    size: wp.array(dtype=vec3)  # (W_MAX,) sphere (R, 0, 0), box (hx, hy, hz), capsule (R, h, 0)
+    velocity: wp.array(dtype=vec3)  # (W_MAX,) v [m/s]
+    step_time: wp.array(dtype=scalar)  # (K,) t_k [s] of this solve (eq. 16)
+
+
+class ArmSpheres:
+    """The arm's spheres as the kernels hold them: sorted by chain joint, centres in the z-aligned joint frames,
+    and per joint a bounding sphere (host arrays, float64)."""
+
+    def __init__(self, joint_spheres, chain: KinematicChain) -> None:
+        dof = chain.dof
+        joint = np.asarray(joint_spheres.joint, dtype=np.int64) - 1  # Pinocchio joint 1..nj -> chain joint 0..nj-1
+        if joint.size and (joint.min() < 0 or joint.max() >= dof):
+            raise ModelError(f"link spheres on joints {sorted(set((joint + 1).tolist()))}: expected joints 1..{dof} "
+                             "of the solver's chain (a sphere on the fixed base never moves)")
+        order = np.argsort(joint, kind="stable")
+        self.joint = joint[order]
+        centre = np.asarray(joint_spheres.centre, dtype=float)[order]
+        # the kernels' chain turns joint j's frame by Q_j (KinematicChain.z_aligned): c' = Q_j^T c
+        self.centre = np.array([_rotation_z_to(chain.axis[j]).T @ c for j, c in zip(self.joint, centre)]
+                               ).reshape(-1, 3)
+        self.radius = np.asarray(joint_spheres.radius, dtype=float)[order]
+        self.joint_start = np.searchsorted(self.joint, np.arange(dof + 1)).astype(np.int32)
+        self.bound_centre = np.zeros((dof, 3))
+        self.bound_radius = np.zeros(dof)
+        for j in range(dof):
+            mine = self.joint == j
+            if np.any(mine):
+                c = 0.5 * (self.centre[mine].min(axis=0) + self.centre[mine].max(axis=0))
+                self.bound_centre[j] = c
+                self.bound_radius[j] = float(np.max(np.linalg.norm(self.centre[mine] - c, axis=1)
+                                                    + self.radius[mine]))
+
+    @property
+    def count(self) -> int:
+        return len(self.radius)
+
+
+def make_collision_params(cfg: Config, spheres: ArmSpheres | None, world, step_time: wp.array,
+                          device) -> CollisionParams:
+    """The kernels' collision settings: ``spheres`` (None: the arm has none, the term stays 0), ``world`` the
+    planner's WorldDevice and ``step_time`` its (K,) step times, both referenced."""
+    c = cfg.cost.collision
+    p = CollisionParams()
+    p.on = int(c.enabled and spheres is not None and spheres.count > 0)
+    p.weight = c.weight
+    p.margin = c.margin_m
+    p.contact_cost = c.contact_cost
+    n = spheres.count if spheres is not None else 0
+    dof = len(spheres.bound_radius) if spheres is not None else 1
+    centre = spheres.centre if n else np.zeros((1, 3))
+    radius = spheres.radius if n else np.zeros(1)
+    start = spheres.joint_start if spheres is not None else np.zeros(dof + 1, dtype=np.int32)
+    p.joint_start = wp.array(start, dtype=int, device=device)
+    p.centre = wp.array(centre.astype(np_scalar), dtype=vec3, device=device)
+    p.radius = wp.array(radius, dtype=scalar, device=device)
+    p.bound_centre = wp.array((spheres.bound_centre if spheres is not None else np.zeros((1, 3))).astype(np_scalar),
+                              dtype=vec3, device=device)
+    p.bound_radius = wp.array(spheres.bound_radius if spheres is not None else np.zeros(1), dtype=scalar,
+                              device=device)
+    p.count, p.kind, p.position = world.count, world.kind, world.position
+    p.quaternion, p.size, p.velocity = world.quaternion, world.size, world.velocity
+    p.step_time = step_time
+    return p
+
+
+@wp.func
+def quat_wxyz_to_matrix(q: vec4) -> mat33:
+    """The rotation matrix of a unit quaternion in the project's (w, x, y, z) order."""
+    w = q[0]
+    x = q[1]
+    y = q[2]
+    z = q[3]
+    return mat33(ONE - TWO * (y * y + z * z), TWO * (x * y - w * z), TWO * (x * z + w * y),
+                 TWO * (x * y + w * z), ONE - TWO * (x * x + z * z), TWO * (y * z - w * x),
+                 TWO * (x * z - w * y), TWO * (y * z + w * x), ONE - TWO * (x * x + y * y))
+
+
+@wp.func
+def sphere_sphere_distance(c: vec3, r: scalar, p: vec3, big_r: scalar) -> scalar:
+    """Signed distance between the sphere (c, r) and the sphere (p, R): |c - p| - R - r."""
+    return wp.length(c - p) - big_r - r
+
+
+@wp.func
+def sphere_box_distance(c: vec3, r: scalar, p: vec3, rot: mat33, half: vec3) -> scalar:
+    """Signed distance between the sphere (c, r) and the box (centre p, rotation rot, half extents): the box's
+    signed distance function (Euclidean outside, minus the depth to the nearest face inside) at c, minus r."""
+    local = wp.transpose(rot) * (c - p)
+    qx = wp.abs(local[0]) - half[0]
+    qy = wp.abs(local[1]) - half[1]
+    qz = wp.abs(local[2]) - half[2]
+    outside = wp.length(vec3(wp.max(qx, ZERO), wp.max(qy, ZERO), wp.max(qz, ZERO)))
+    inside = wp.min(wp.max(qx, wp.max(qy, qz)), ZERO)
+    return outside + inside - r
+
+
+@wp.func
+def sphere_capsule_distance(c: vec3, r: scalar, p: vec3, axis: vec3, big_r: scalar, half_length: scalar) -> scalar:
+    """Signed distance between the sphere (c, r) and the capsule of radius R around the segment p +- h axis."""
+    d = c - p
+    s = wp.clamp(wp.dot(d, axis), -half_length, half_length)
+    return wp.length(d - s * axis) - big_r - r
+
+
+@wp.func
+def obstacle_distance(c: vec3, r: scalar, kind: int, p: vec3, rot: mat33, size: vec3) -> scalar:
+    """Signed distance from the arm sphere (c, r) to one obstacle at p (shared.world's kinds and sizes)."""
+    if kind == BOX:
+        return sphere_box_distance(c, r, p, rot, size)
+    if kind == CAPSULE:
+        return sphere_capsule_distance(c, r, p, vec3(rot[0, 2], rot[1, 2], rot[2, 2]), size[0], size[1])
+    return sphere_sphere_distance(c, r, p, size[0])
+
+
+@wp.func
+def bounding_radius(kind: int, size: vec3) -> scalar:
+    """The radius of a sphere about the obstacle's centre that holds it."""
+    if kind == BOX:
+        return wp.length(size)
+    if kind == CAPSULE:
+        return size[0] + size[1]
+    return size[0]
+
+
+@wp.func
+def pair_cost(d: scalar, col: CollisionParams) -> scalar:
+    """w (margin - d)^2 / margin^2 where d < margin, plus contact_cost where d < 0 (a contact); 0 beyond the
+    margin."""
+    if d >= col.margin:
+        return ZERO
+    x = (col.margin - d) / col.margin
+    cost = col.weight * x * x
+    if d < ZERO:
+        cost += col.contact_cost
+    return cost
+
+
+@wp.func
+def joint_collision_cost(col: CollisionParams, j: int, rot: mat33, pos: vec3, t: scalar) -> scalar:
+    """The collision cost of chain joint j's spheres, its frame at (rot, pos) in the world, against every active
+    obstacle predicted at elapsed time t (p + v t)."""
+    first = col.joint_start[j]
+    last = col.joint_start[j + 1]
+    total = ZERO
+    if first == last:
+        return total
+    bound_c = pos + rot * col.bound_centre[j]
+    bound_r = col.bound_radius[j]
+    for o in range(col.count[0]):
+        kind = col.kind[o]
+        size = col.size[o]
+        p = col.position[o] + t * col.velocity[o]
+        if wp.length(bound_c - p) - bound_r - bounding_radius(kind, size) < col.margin:  # else every pair costs 0
+            orot = quat_wxyz_to_matrix(col.quaternion[o])
+            for s in range(first, last):
+                d = obstacle_distance(pos + rot * col.centre[s], col.radius[s], kind, p, orot, size)
+                total += pair_cost(d, col)
+    return total
+
+
+@wp.func
+def collision_time(col: CollisionParams, k: int, stride_w: scalar) -> scalar:
+    """t_k when step k's collision term is evaluated (on, obstacles present, a strided step), else -1."""
+    if stride_w > ZERO and col.on != 0:
+        if col.count[0] > 0:
+            return col.step_time[k]
+    return -ONE
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def obstacle_distance_kernel(centre: wp.array(dtype=vec3), radius: wp.array(dtype=scalar),
+                             kind: wp.array(dtype=int), position: wp.array(dtype=vec3),
+                             quaternion: wp.array(dtype=vec4), size: wp.array(dtype=vec3),
+                             out: wp.array(dtype=scalar)):
+    """obstacle_distance of row i's sphere to row i's obstacle (tests and diagnostics)."""
+    i = wp.tid()
+    out[i] = obstacle_distance(centre[i], radius[i], kind[i], position[i], quat_wxyz_to_matrix(quaternion[i]),
+                               size[i])
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def pair_cost_kernel(col: CollisionParams, d: wp.array(dtype=scalar), out: wp.array(dtype=scalar)):
+    """pair_cost of each distance (tests and diagnostics)."""
+    i = wp.tid()
+    out[i] = pair_cost(d[i], col)
+
+
+def obstacle_distances(centre, radius, kind, position, quaternion, size, device) -> np.ndarray:
+    """Run obstacle_distance_kernel on host rows (n, ...); float64 out, whatever the set."""
+    n = len(radius)
+    arrays = [wp.array(np.asarray(centre, dtype=np_scalar).reshape(n, 3), dtype=vec3, device=device),
+              wp.array(np.asarray(radius, dtype=np_scalar), dtype=scalar, device=device),
+              wp.array(np.asarray(kind, dtype=np.int32), dtype=int, device=device),
+              wp.array(np.asarray(position, dtype=np_scalar).reshape(n, 3), dtype=vec3, device=device),
+              wp.array(np.asarray(quaternion, dtype=np_scalar).reshape(n, 4), dtype=vec4, device=device),
+              wp.array(np.asarray(size, dtype=np_scalar).reshape(n, 3), dtype=vec3, device=device)]
+    out = wp.empty(n, dtype=scalar, device=device)
+    wp.launch(obstacle_distance_kernel, dim=n, inputs=[*arrays, out], device=device)
+    return out.numpy().astype(np.float64)

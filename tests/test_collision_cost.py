@@ -1,0 +1,524 @@
+"""The obstacle collision cost (issue 15, solver_side/kernels/collision.py): each signed distance against its NumPy
+twin and against values worked out by hand, the kernels' collision term against the reference on fresh random
+states and worlds (both precisions, fused and unfused, single-instance and conventional sampling), moving
+obstacles predicted at p + v t, an empty world costing exactly nothing, and a solve that steers around an obstacle
+only with the term on."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+import warp as wp
+
+from shared.config import load_config
+from shared.errors import ConfigError
+from shared.link_spheres import load_link_spheres, plant_spheres_path, world_spheres
+from shared.robot_model import READY_Q, RobotModel
+from shared.world import ROW, W_MAX, check_rows
+from solver_side import reference as ref
+from solver_side.kernels import kernel_set
+from solver_side.planner import Planner, arm_spheres
+from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices
+from tests.test_kernels import F32_OUTLIERS, random_problem
+
+DEVICES = warp_devices()
+COLLISION = ref.TERM_NAMES.index("collision")
+DOWN = np.diag([1.0, -1.0, -1.0])  # the flange pointing down
+
+
+def unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def quat_about(axis, angle):
+    """(w, x, y, z) of a turn by ``angle`` about ``axis``."""
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * unit(axis)])
+
+
+def row(i, kind, position, size, quaternion=(1.0, 0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0)):
+    r = np.zeros(ROW)
+    r[0], r[1] = i, kind
+    r[2:5], r[5:9], r[9:12], r[12:15] = position, quaternion, size, velocity
+    return r
+
+
+def random_size(kind, rng):
+    if kind == 0:
+        return [rng.uniform(0.02, 0.15), 0.0, 0.0]
+    if kind == 1:
+        return list(rng.uniform(0.01, 0.15, 3))
+    return [rng.uniform(0.02, 0.1), rng.uniform(0.02, 0.2), 0.0]
+
+
+def world_near_arm(chain, spheres, q, rng, count, speed=0.3):
+    """``count`` random obstacles (every kind, random poses and velocities) each placed by one random arm sphere
+    at q, its centre 0.5 to 3 obstacle radii beyond the sphere's surface: many pairs fall inside the margin, some
+    overlap. Checked as the solver checks a state's world."""
+    centres = ref.arm_sphere_centres(chain, spheres, np.asarray(q))
+    rows = []
+    for i in range(count):
+        kind = int(rng.integers(3))
+        size = random_size(kind, rng)
+        s = int(rng.integers(len(spheres.radius)))
+        reach = spheres.radius[s] + rng.uniform(0.5, 3.0) * max(size)
+        rows.append(row(i + 1, kind, centres[s] + reach * unit(rng.normal(size=3)), size,
+                        unit(rng.normal(size=4)), rng.normal(0.0, speed, 3)))
+    rows = np.array(rows).reshape(-1, ROW)
+    assert check_rows(rows) is None
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------- signed distances
+
+R_ARM = 0.05  # the arm sphere's radius in the hand-worked cases
+HAND_CASES = [
+    # (what, kind, sphere centre, obstacle position, quaternion, size, distance by hand)
+    ("sphere outside", 0, (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1, 0, 0, 0), (0.2, 0, 0), 0.5 - 0.2 - R_ARM),
+    ("sphere touching", 0, (0.3, 0.4, 0.0), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.45, 0, 0), 0.0),
+    ("sphere centres equal", 0, (0.1, 0.2, 0.3), (0.1, 0.2, 0.3), (1, 0, 0, 0), (0.2, 0, 0), -0.2 - R_ARM),
+    ("box face", 1, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0.3), 0.4 - R_ARM),
+    ("box edge", 1, (0.4, 0.6, 0.0), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0.3), 0.5 - R_ARM),
+    ("box corner", 1, (0.4, 0.6, 0.7), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0.3), math.sqrt(0.41) - R_ARM),
+    ("box on a face", 1, (0.1, 0.05, -0.1), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0.3), -R_ARM),
+    ("box inside, nearest face x", 1, (0.05, 0.0, 0.0), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0.3),
+     -0.05 - R_ARM),
+    ("box inside, nearest face z", 1, (0.0, 0.05, 0.25), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0.3),
+     -0.05 - R_ARM),
+    ("box moved, turned 90 deg about z", 1, (1.0, 2.5, 3.0), (1.0, 2.0, 3.0), tuple(quat_about([0, 0, 1], np.pi / 2)),
+     (0.1, 0.2, 0.3), 0.5 - 0.1 - R_ARM),  # world y is the box's x
+    ("capsule middle", 2, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0), 0.5 - 0.1 - R_ARM),
+    ("capsule middle, off centre", 2, (0.0, 0.3, 0.15), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0),
+     0.3 - 0.1 - R_ARM),
+    ("capsule end, on the axis", 2, (0.0, 0.0, 0.6), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0), 0.4 - 0.1 - R_ARM),
+    ("capsule end, off the axis", 2, (0.3, 0.0, -0.6), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0),
+     0.5 - 0.1 - R_ARM),
+    ("capsule touching at its end", 2, (0.0, 0.0, 0.35), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0), 0.0),
+    ("capsule inside", 2, (0.0, 0.02, 0.1), (0.0, 0.0, 0.0), (1, 0, 0, 0), (0.1, 0.2, 0), -0.08 - R_ARM),
+    ("capsule turned 90 deg about x", 2, (0.0, -0.5, 0.0), (0.0, 0.0, 0.0), tuple(quat_about([1, 0, 0], np.pi / 2)),
+     (0.1, 0.2, 0), 0.3 - 0.1 - R_ARM),  # its axis along world -y: the end at y = -0.2
+]
+
+
+def kernel_distances(precision, device, cases):
+    """obstacle_distance in the kernel set of ``precision`` for HAND_CASES-like rows (arm sphere radius R_ARM)."""
+    columns = list(zip(*cases, strict=True))
+    return kernel_set(precision).collision.obstacle_distances(columns[2], [R_ARM] * len(cases), columns[1],
+                                                              columns[3], columns[4], columns[5], device)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_signed_distances_by_hand(device, precision):
+    """Sphere, box and capsule distances at values worked out by hand (outside, touching, inside; box face, edge,
+    corner; capsule middle and both ends; a turned box and capsule, which also fixes the (w, x, y, z) order), in
+    the kernels and in the NumPy twin."""
+    got = kernel_distances(precision, device, HAND_CASES)
+    tol = 1e-12 if precision == "float64" else 2e-7
+    for (what, kind, c, p, quat, size, expect), d in zip(HAND_CASES, got, strict=True):
+        assert d == pytest.approx(expect, abs=tol), what
+        twin = ref.obstacle_distance(np.array(c), R_ARM, kind, np.array(p), np.array(quat), np.array(size))
+        assert float(twin) == pytest.approx(expect, abs=1e-12), what
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_signed_distances_match_numpy_twin(device, precision, rng):
+    """On 3000 fresh random spheres and obstacles of each kind (random poses and sizes, a third or so overlapping),
+    the kernels' distances equal the NumPy twin's: float64 to 1e-12 m, float32 to 1e-6 m."""
+    n = 3000
+    kind = rng.integers(3, size=n)
+    size = np.array([random_size(k, rng) for k in kind])
+    position = rng.uniform(-1.0, 1.0, (n, 3))
+    quaternion = np.array([unit(x) for x in rng.normal(size=(n, 4))])
+    centre = position + rng.normal(0.0, 0.1, (n, 3))
+    radius = rng.uniform(0.01, 0.1, n)
+    got = kernel_set(precision).collision.obstacle_distances(centre, radius, kind, position, quaternion, size, device)
+    expect = np.array([ref.obstacle_distance(centre[i], radius[i], int(kind[i]), position[i], quaternion[i], size[i])
+                       for i in range(n)])
+    assert 0.15 < np.mean(expect < 0) < 0.85
+    np.testing.assert_allclose(got, expect, atol=1e-12 if precision == "float64" else 1e-6)
+
+
+def test_numpy_box_distance_against_sampled_surface(rng):
+    """The twin's box distance (outside) equals the distance to the nearest of 200000 points on the box's surface
+    to within their spacing, and inside it is minus the distance to the nearest face."""
+    half = np.array([0.1, 0.2, 0.05])
+    pts = (rng.random((200000, 3)) * 2 - 1) * half
+    axis = rng.integers(3, size=len(pts))
+    pts[np.arange(len(pts)), axis] = np.sign(rng.random(len(pts)) - 0.5) * half[axis]
+    for c in rng.uniform(-0.4, 0.4, (30, 3)):
+        d = float(ref.sphere_box_distance(c, 0.0, np.zeros(3), np.eye(3), half))
+        if d > 0:
+            assert d == pytest.approx(np.linalg.norm(pts - c, axis=1).min(), abs=2e-3)
+        else:
+            assert d == pytest.approx(-np.min(half - np.abs(c)), abs=1e-15)
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_pair_cost_by_hand(precision):
+    """The per-pair cost: w (margin - d)^2 / margin^2 inside the margin, 0 beyond it, contact_cost added for d < 0
+    (w = 100, margin 0.05 m, contact 1000: d = 0.025 gives 25; d = 0 gives 100; d = -0.05 gives 1400)."""
+    cfg = load_config(overrides=["cost.collision.weight=100.0", "cost.collision.margin_m=0.05",
+                                 "cost.collision.contact_cost=1000.0"])
+    d = np.array([0.2, 0.05, 0.025, 0.0, -1e-6, -0.05])
+    expect = np.array([0.0, 0.0, 25.0, 100.0, 100.0 * (0.050001 / 0.05) ** 2 + 1000.0, 1400.0])
+    np.testing.assert_allclose(ref.collision_pair_cost(d, cfg), expect, rtol=1e-12)
+    ks = kernel_set(precision)
+    params = ks.collision.make_collision_params(cfg, None, _empty_world(ks, "cpu"), wp.zeros(1, dtype=ks.dtypes.scalar),
+                                                "cpu")
+    out = wp.zeros(len(d), dtype=ks.dtypes.scalar)
+    wp.launch(ks.collision.pair_cost_kernel, dim=len(d), inputs=[params, wp.array(d, dtype=ks.dtypes.scalar), out])
+    np.testing.assert_allclose(out.numpy(), expect, rtol=1e-12 if precision == "float64" else 1e-6)
+
+
+def _empty_world(ks, device):
+    from solver_side.planner import WorldDevice
+
+    vec3, vec4 = ks.dtypes.vec3, ks.dtypes.vec4
+    return WorldDevice(wp.zeros(1, dtype=wp.int32, device=device), wp.zeros(W_MAX, dtype=wp.int32, device=device),
+                       *(wp.zeros(W_MAX, dtype=t, device=device) for t in (vec3, vec4, vec3, vec3)))
+
+
+# ------------------------------------------------------------------------------------------ the arm's spheres
+
+
+def test_reference_sphere_centres_agree_with_pinocchio(chain):
+    """The reference places each link sphere through the solver's chain (joint frames) where Pinocchio's frame
+    placements put it (shared.link_spheres.world_spheres), at random q, to 1e-12 m."""
+    model = RobotModel().pinocchio_model()
+    shipped = load_link_spheres("fr3", path=plant_spheres_path("fr3"), model=model)
+    js = arm_spheres(load_config())
+    assert len(js.radius) == shipped.count
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(chain.lower_rad, chain.upper_rad)
+        expect, radii = world_spheres(shipped, model, model.createData(), q)
+        np.testing.assert_allclose(ref.arm_sphere_centres(chain, js, q), expect, atol=1e-12)
+        np.testing.assert_array_equal(js.radius, radii)
+
+
+def test_solver_loads_the_plant_covering_spheres():
+    """By default the solver's collision term uses the spheres that also cover the plant's primitive shapes
+    (docs/collision.md); cost.collision.spheres picks another file; off, or for the planar arm, none."""
+    js = arm_spheres(load_config())
+    assert len(js.radius) == load_link_spheres("fr3", path=plant_spheres_path("fr3")).count
+    from shared.link_spheres import spheres_path
+
+    other = arm_spheres(load_config(overrides=[f'cost.collision.spheres="{spheres_path("fr3")}"']))
+    assert len(other.radius) == load_link_spheres("fr3").count != len(js.radius)
+    assert arm_spheres(load_config(overrides=["cost.collision.enabled=false"])) is None
+    from shared.planar_arm import planar_config
+
+    assert arm_spheres(planar_config()) is None
+
+
+# ---------------------------------------------------------------------------------------- the term in the solve
+
+
+FUSIONS = ["off", "on", "full"]
+METHOD_OVERRIDES = {"single_instance": [], "conventional": ['mppi.method="conventional"']}
+
+
+# float32 places a sphere (FK through 7 joints, positions up to ~1 m) and measures its distance to within a few
+# 1e-7 m (test_signed_distances_match_numpy_twin holds at 1e-6 m): the bound below carries 1e-6 m through the
+# cost's slope.
+F32_DISTANCE_ROUNDING = 1e-6
+
+
+class Solved(NamedTuple):
+    result: object  # PlanResult
+    expect: ref.ReferenceResult
+    u: np.ndarray
+    du: np.ndarray
+    theta: np.ndarray  # (N, K, nj) the predicted joint angles (reference)
+
+
+def solve_with_world(planner, chain, cfg, rng, rows, q):
+    """One solve from q (random velocity, goal and warm start) with ``rows`` as the world, and its reference."""
+    dq = rng.normal(0.0, 0.5, chain.dof)
+    _, _, goal_pos, goal_rot, _ = random_problem(chain, rng)
+    u = rng.normal(0.0, 1.0, planner.control_len)
+    planner.set_world(rows, 1)
+    planner.set_warm_start(u)
+    result = planner.solve(q, dq, goal_pos, goal_rot)
+    du = planner.last_samples()
+    expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, world=planner.world,
+                       spheres=planner.joint_spheres)
+    theta, _ = ref.predicted_trajectory(cfg.mppi.method, q, dq, u[None, :] + du, ref.step_times(expect.dt2_s, cfg))
+    return Solved(result, expect, u, du, theta)
+
+
+def collision_slope(chain, cfg, spheres, world, theta, dt2):
+    """Per sample, the sum over the evaluated (discounted, strided) states and the pairs of |d cost / d distance|
+    = 2 w max(0, margin - d) / margin^2."""
+    c = cfg.cost.collision
+    t = ref.step_times(dt2, cfg)
+    w = ref.strided_weights(cfg) * cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)
+    centres = ref.arm_sphere_centres(chain, spheres, theta)
+    slope = np.zeros(theta.shape[:2])
+    for o in range(world.count):
+        p = world.position[o] + t[:, None] * world.velocity[o]
+        d = ref.obstacle_distance(centres, spheres.radius, int(world.kind[o]), p[None, :, None, :],
+                                  world.quaternion[o], world.size[o])
+        slope += (2.0 * c.weight * np.maximum(c.margin_m - d, 0.0) / c.margin_m ** 2).sum(axis=-1)
+    return slope @ w
+
+
+def check_collision_term(planner, chain, cfg, solved):
+    """The kernel's collision totals (N,) against the reference's: float64 to the kernel tests' tolerances
+    (tests/conftest.py); float32 per sample within 2e-6 of S_n plus F32_DISTANCE_ROUNDING through the cost's
+    slope, except for at most 5 % of the samples (a distance within rounding of 0 that adds or drops
+    contact_cost: the kernel tests' outlier allowance, F32_OUTLIERS)."""
+    got = planner.last_costs()[2][:, COLLISION]
+    want = solved.expect.term_costs[:, COLLISION]
+    if planner.precision == "float64":
+        np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
+        return
+    slope = collision_slope(chain, cfg, planner.joint_spheres, planner.world, solved.theta, solved.expect.dt2_s)
+    bound = 2e-6 * np.abs(solved.expect.costs) + F32_DISTANCE_ROUNDING * slope + 1e-6
+    bad = np.abs(got - want) > bound
+    assert bad.sum() <= F32_OUTLIERS * len(got), (bad.sum(), (np.abs(got - want) / bound).max())
+
+
+def check_rest_of_solve(planner, solved):
+    """float64: S_n, S~_n and every per-term total against the reference (tests/conftest.py tolerances), and eq. 25
+    (weights, u*) on the kernel's own S~. (test_kernels.check_solve holds the weights and u* to the reference's
+    own S~ instead: with obstacles S_n reaches 1e5 - 1e6, whose last-bit differences, through exp(-S~ / lambda)
+    with lambda = 1, move a weight by more than its 1e-10 tolerance.)"""
+    costs, compensated, terms, weights = planner.last_costs()
+    e = solved.expect
+    np.testing.assert_allclose(costs, e.costs, rtol=COST_RTOL)
+    np.testing.assert_allclose(compensated, e.compensated, rtol=COST_RTOL)
+    np.testing.assert_allclose(terms, e.term_costs, rtol=COST_RTOL, atol=TERM_ATOL)
+    u_own, w_own, _, _ = ref.update(compensated, solved.u, solved.du, planner.cfg)
+    np.testing.assert_allclose(weights, w_own, atol=WEIGHT_ATOL)
+    np.testing.assert_allclose(planner.last_u_star(), u_own, atol=U_ATOL)
+    assert solved.result.e_cur == pytest.approx(e.e_cur, rel=1e-9, abs=1e-12)
+    assert solved.result.dt2_s == pytest.approx(e.dt2_s, rel=1e-9)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("method", list(METHOD_OVERRIDES))
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_collision_term_matches_reference(device, precision, method, fusion, chain, rng):
+    """On fresh random states and worlds of 1 to 12 obstacles next to the arm (moving, every kind), the kernels'
+    collision totals per sample match the reference's (check_collision_term), and the whole solve still matches
+    (check_rest_of_solve, float64)."""
+    if method == "conventional" and fusion == "full":
+        pytest.skip("fusion 'full' differs from 'on' only for single-instance sampling")
+    cfg = load_config(overrides=[*METHOD_OVERRIDES[method], f'mppi.fusion="{fusion}"',
+                                 f'mppi.precision="{precision}"', "mppi.samples=64"])
+    planner = Planner(cfg, chain, device)
+    active = 0
+    for _ in range(3):
+        q = rng.uniform(chain.lower_rad, chain.upper_rad)
+        rows = world_near_arm(chain, planner.joint_spheres, q, rng, int(rng.integers(1, 13)))
+        solved = solve_with_world(planner, chain, cfg, rng, rows, q)
+        check_collision_term(planner, chain, cfg, solved)
+        active += np.count_nonzero(solved.expect.term_costs[:, COLLISION])
+        if precision == "float64":  # and the rest of the solve, with the term in S_n
+            check_rest_of_solve(planner, solved)
+    assert active > cfg.mppi.samples  # the term acted in many samples
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_collision_term_with_a_full_world(device, precision, chain, rng):
+    """W_MAX = 64 obstacles around the arm: the term matches the reference."""
+    cfg = load_config(overrides=[f'mppi.precision="{precision}"', "mppi.samples=32"])
+    planner = Planner(cfg, chain, device)
+    q = rng.uniform(chain.lower_rad, chain.upper_rad)
+    rows = world_near_arm(chain, planner.joint_spheres, q, rng, W_MAX)
+    solved = solve_with_world(planner, chain, cfg, rng, rows, q)
+    check_collision_term(planner, chain, cfg, solved)
+    assert planner.world.count == W_MAX and np.all(solved.expect.term_costs[:, COLLISION] > 0)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_moving_obstacle_is_predicted_at_p_plus_vt(device, chain, rng):
+    """A sphere moving at v: the collision term of step k equals that of a resting sphere placed at p + v t_k
+    (each step's own prediction), for every evaluated step; the obstacle starts clear of the arm's margin and
+    only its predicted motion brings it in, so the term is 0 with v = 0."""
+    cfg = load_config(overrides=["mppi.samples=8", 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.05"])
+    planner = Planner(cfg, chain, device)
+    q, dq = np.asarray(READY_Q), np.zeros(chain.dof)
+    centres = ref.arm_sphere_centres(chain, planner.joint_spheres, q)
+    hand = int(np.argmax(centres[:, 0]))  # the sphere farthest out along x
+    start = centres[hand] + np.array([0.0, 0.0, 0.5])  # 0.5 m above it, radius 0.1: far beyond the margin
+    v = np.array([0.0, 0.0, -1.2])  # downwards; reaches the arm within the 0.554 s horizon
+    goal_pos, goal_rot = ref.forward_kinematics(chain, q)[1], ref.forward_kinematics(chain, q)[0]
+
+    def per_step(rows):
+        planner.set_world(np.array(rows).reshape(-1, ROW), 1)
+        planner.reset()
+        planner.solve(q, dq, goal_pos, goal_rot)
+        return planner._terms.numpy()[:, :, COLLISION].copy()
+
+    moving = per_step([row(1, 0, start, (0.1, 0, 0), velocity=v)])
+    assert np.all(per_step([row(1, 0, start, (0.1, 0, 0))]) == 0.0)
+    t = planner._step_time.numpy()
+    evaluated = np.flatnonzero(ref.strided_weights(cfg) > 0)
+    hit = [k for k in evaluated if moving[0, k] > 0]
+    assert len(hit) >= 3 and moving[0, 0] == 0.0
+    for k in hit:
+        resting = per_step([row(1, 0, start + v * t[k], (0.1, 0, 0))])
+        np.testing.assert_allclose(moving[:, k], resting[:, k], rtol=1e-12)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_empty_world_costs_exactly_nothing(device, precision, chain, rng):
+    """With no obstacles the collision term is exactly 0 and every solve is bit-equal to the same solve with
+    cost.collision.enabled = false; a world that is later emptied again costs nothing again."""
+    plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f'mppi.precision="{precision}"']),
+                         chain, device) for on in ("true", "false")}
+    assert plans["true"]._collision.on == 1 and plans["false"]._collision.on == 0
+    q, dq = rng.uniform(chain.lower_rad, chain.upper_rad), rng.normal(0.0, 0.3, chain.dof)
+    rows = world_near_arm(chain, plans["true"].joint_spheres, q, rng, 8)
+    for i, world in enumerate([np.zeros((0, ROW)), np.zeros((0, ROW)), rows, np.zeros((0, ROW))]):
+        out = {}
+        u = rng.normal(0.0, 1.0, chain.dof)  # the same warm start for both (u* of a world differs)
+        for name, p in plans.items():
+            p.set_world(world, i)
+            p.set_warm_start(u)
+            res = p.solve(q, dq, np.array([0.5, 0.0, 0.5]), DOWN)
+            out[name] = (res, p.last_costs(), p.last_samples(), p._terms.numpy())
+        if len(world):  # with obstacles the term acts, and only where it is on
+            assert np.all(out["true"][1][2][:, COLLISION] > 0) and np.all(out["false"][1][2][:, COLLISION] == 0)
+            continue
+        assert np.all(out["true"][3][:, :, COLLISION] == 0.0)
+        np.testing.assert_array_equal(out["true"][0].ddq, out["false"][0].ddq)
+        assert out["true"][0][1:] == out["false"][0][1:]
+        for a, b in zip(out["true"][1], out["false"][1], strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(out["true"][2], out["false"][2])
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_fused_solve_with_a_world_is_bit_equal_to_unfused_on_the_cpu(precision, chain, rng):
+    """With obstacles, fusion "on" and "off" still give bit-equal costs, terms and u* on the CPU."""
+    plans = {f: Planner(load_config(overrides=[f'mppi.fusion="{f}"', f'mppi.precision="{precision}"']), chain,
+                        "cpu") for f in ("off", "on")}
+    for _ in range(3):
+        q, dq = rng.uniform(chain.lower_rad, chain.upper_rad), rng.normal(0.0, 0.3, chain.dof)
+        rows = world_near_arm(chain, plans["on"].joint_spheres, q, rng, int(rng.integers(1, 10)))
+        out = {}
+        for f, p in plans.items():
+            p.set_world(rows, 1)
+            res = p.solve(q, dq, np.array([0.4, 0.2, 0.6]), DOWN)
+            out[f] = (res.ddq, *p.last_costs(), p._terms.numpy())
+        assert np.any(out["on"][3][:, COLLISION] > 0)
+        for a, b in zip(out["on"], out["off"], strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def predicted_collision(chain, cfg, spheres, world, q, dq, u_star, dt2):
+    """The collision cost (eq. 18's discounted, strided sum) of the single rollout that holds u* (eq. 16)."""
+    t = ref.step_times(dt2, cfg)
+    theta, _ = ref.rollout(q, dq, u_star[None, :], t)
+    w = ref.strided_weights(cfg) * cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)
+    return float(ref.collision_cost(chain, spheres, world, theta, t, cfg)[0] @ w)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_solve_steers_around_an_obstacle_only_with_the_term_on(device, chain):
+    """From the ready pose, moving towards a goal 0.3 m along +y, with a 6 cm sphere 0.2 m along +y on the flange's
+    straight path: with cost.collision on, the u* of each of 6 seeds predicts a lower collision cost (eq. 18's sum
+    over the rollout that holds u*) than the same solve (same samples) with the term off, on average less than a
+    quarter of it (dev: 0.04 to 0.07 of it). With the term off both solves are the same and this fails."""
+    q = np.asarray(READY_Q, dtype=float)
+    rot, pos = ref.forward_kinematics(chain, q)
+    goal_pos = pos + np.array([0.0, 0.3, 0.0])
+    dq = np.zeros(chain.dof)
+    dq[0] = 0.3  # joint 1 already swings the flange towards +y at about 0.09 m/s
+    rows = np.array([row(1, 0, pos + np.array([0.0, 0.2, 0.0]), (0.06, 0, 0))])
+    ratios = []
+    for seed in range(6):
+        plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f"mppi.seed={seed}"]), chain,
+                             device) for on in ("true", "false")}
+        spheres = plans["true"].joint_spheres
+        cost = {}
+        for on, p in plans.items():
+            p.set_world(rows, 1)
+            res = p.solve(q, dq, goal_pos, rot)
+            cost[on] = predicted_collision(chain, p.cfg, spheres, plans["true"].world, q, dq, res.ddq, res.dt2_s)
+        assert cost["false"] > 0.0
+        assert cost["true"] < cost["false"], (seed, cost)
+        ratios.append(cost["true"] / cost["false"])
+    assert np.mean(ratios) < 0.25, ratios
+
+
+# --------------------------------------------------------------------------------------------------- the config
+
+
+@pytest.mark.parametrize("field,value,valid", [
+    ("enabled", "1", "true or false"),
+    ("weight", -1.0, ">= 0"),
+    ("margin_m", 0.0, "(0.0, 1.0]"),
+    ("margin_m", 2.0, "(0.0, 1.0]"),
+    ("contact_cost", float("nan"), ">= 0"),
+    ("spheres", 3, "link spheres file"),
+])
+def test_bad_collision_settings_name_the_field(field, value, valid):
+    """Each bad cost.collision value is a ConfigError naming the field and what would be valid."""
+    text = f'"{value}"' if isinstance(value, str) else ("nan" if value != value else repr(value))
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=[f"cost.collision.{field}={text}"])
+    assert f"cost.collision.{field}" in str(err.value) and valid in str(err.value)
+
+
+def test_a_spheres_file_that_does_not_exist_is_refused(tmp_path):
+    """cost.collision.spheres naming a missing file fails at planner construction with the path named."""
+    from shared.errors import ModelError
+
+    with pytest.raises(ModelError, match="missing.json"):
+        arm_spheres(load_config(overrides=[f'cost.collision.spheres="{tmp_path / "missing.json"}"']))
+
+
+def test_collision_term_with_several_lanes_per_block():
+    """Warp's CPU blocks on (as CUDA runs the fused kernels: the rollout's steps split over the lanes of a block,
+    the per-term sums combined by tile reductions): the collision totals of fusion "full", "on" and "off",
+    single-instance and conventional, float64 and float32, match the reference on worlds next to the arm. In a
+    subprocess: the option changes how every kernel is compiled."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = (
+        "import warp as wp; wp.config.enable_cpu_blocks = True\n"
+        "import numpy as np\n"
+        "from shared.config import load_config\n"
+        "from shared.robot_model import RobotModel\n"
+        "from solver_side.planner import Planner\n"
+        "from tests.test_collision_cost import check_collision_term, solve_with_world, world_near_arm, COLLISION\n"
+        "chain = RobotModel().kinematic_chain()\n"
+        "rng = np.random.default_rng(21)\n"
+        "runs = [('single_instance', 'full', 'float64'), ('single_instance', 'on', 'float64'),\n"
+        "        ('single_instance', 'off', 'float64'), ('conventional', 'on', 'float64'),\n"
+        "        ('single_instance', 'full', 'float32')]\n"
+        "for method, fusion, precision in runs:\n"
+        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.fusion=\"{fusion}\"',\n"
+        "                                 f'mppi.precision=\"{precision}\"', 'mppi.block_dim=32',\n"
+        "                                 'mppi.rollout_block_dim=32', 'mppi.samples=40', 'mppi.steps=40',\n"
+        "                                 'mppi.coarse_steps=8'])\n"
+        "    planner = Planner(cfg, chain, 'cpu')\n"
+        "    assert planner._rollout_lanes() == 64\n"
+        "    for _ in range(2):\n"
+        "        q = rng.uniform(chain.lower_rad, chain.upper_rad)\n"
+        "        solved = solve_with_world(planner, chain, cfg, rng, world_near_arm(chain, planner.joint_spheres, q,\n"
+        "                                  rng, 10), q)\n"
+        "        check_collision_term(planner, chain, cfg, solved)\n"
+        "        assert np.count_nonzero(solved.expect.term_costs[:, COLLISION]) > 0\n"
+        "print('ok')\n")
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.strip().endswith("ok")
