@@ -15,7 +15,8 @@ discounted and on the same stride (costs.strided_weight). Distances (sphere to .
     capsule (segment p +- h z, z = Q's third column, radius R): distance from c to the segment, minus R, minus r
 
 A joint's spheres and an obstacle are skipped together when a sphere around all of the joint's spheres and a sphere
-around the obstacle are farther apart than the margin: every pair of them then costs exactly 0. The NumPy twin is
+around the obstacle are farther apart than the margin, and one arm sphere when it and that sphere are: every such
+pair costs exactly 0 (its distance is at least the spheres' gap). The NumPy twin is
 solver_side.reference (collision_cost); docs/collision.md has the reasoning.
 """
 
@@ -202,16 +203,23 @@ def joint_collision_cost(col: CollisionParams, j: int, rot: mat33, pos: vec3, t:
     if first == last:
         return total
     bound_c = pos + rot * col.bound_centre[j]
-    bound_r = col.bound_radius[j]
     for o in range(col.count[0]):
         kind = col.kind[o]
         size = col.size[o]
         p = col.position[o] + t * col.velocity[o]
-        if wp.length(bound_c - p) - bound_r - bounding_radius(kind, size) < col.margin:  # else every pair costs 0
-            orot = quat_wxyz_to_matrix(col.quaternion[o])
+        reach = bounding_radius(kind, size) + col.margin  # a pair farther apart than r + reach costs 0
+        gap = bound_c - p
+        near = col.bound_radius[j] + reach
+        if wp.dot(gap, gap) < near * near:  # else every pair of this joint costs 0
+            orot = wp.identity(n=3, dtype=scalar)
+            if kind != SPHERE:
+                orot = quat_wxyz_to_matrix(col.quaternion[o])
             for s in range(first, last):
-                d = obstacle_distance(pos + rot * col.centre[s], col.radius[s], kind, p, orot, size)
-                total += pair_cost(d, col)
+                c = pos + rot * col.centre[s]
+                r = col.radius[s]
+                e = c - p
+                if wp.dot(e, e) < (r + reach) * (r + reach):
+                    total += pair_cost(obstacle_distance(c, r, kind, p, orot, size), col)
     return total
 
 
