@@ -13,8 +13,10 @@ solves after ``--warmup``, p50 / p99 / max, and its ratio to ours; the stage bre
 (device time per stage from CUDA events on a GPU, wall time per stage on the CPU); then a sweep over N and K with
 the N at which one solve of ours crosses 1 ms. ``--precision float32 float64`` runs everything in both kernel
 precisions (mppi.precision), side by side in one run. ``--fusion-ab off on full`` times ours with each of those
-mppi.fusion settings ("off": one kernel per stage), interleaved solve by solve. Prints tables; ``--json PATH``
-writes everything.
+mppi.fusion settings ("off": one kernel per stage), interleaved solve by solve. ``--obstacles 0 4 16 64`` times ours
+with worlds of that many obstacles (the collision cost, kernels/collision.py; random obstacles next to the arm, fixed
+seed), interleaved solve by solve, with each count's ratio to the first. Prints tables; ``--json PATH`` writes
+everything.
 
 With mppi.fusion on (the default), Table I has fewer stages: "horizon + sampling" is one kernel, "cost" includes
 eq. 18 and eq. 24's per-sample reduction, "update" writes the result into the host's buffer (no "copy out"), and
@@ -23,6 +25,7 @@ on the CPU the state is staged where the kernels read it (no "copy in" either).
     python scripts/bench_solver.py --device cuda --precision float32 float64 --json bench.json
     python scripts/bench_solver.py --device cpu --solves 500 --no-sweep
     python scripts/bench_solver.py --device cuda --methods ours --no-sweep --fusion-ab off on full
+    python scripts/bench_solver.py --device cuda --methods ours --no-sweep --obstacles 0 4 16 64
 """
 
 from __future__ import annotations
@@ -165,6 +168,47 @@ def time_interleaved(planners: dict[str, Planner], problem: Problem, solves: int
     return out
 
 
+def obstacle_world(count: int, seed: int = 0) -> tuple[np.ndarray, dict]:
+    """``count`` random obstacles next to the arm at the ready pose (the benchmark's states are within a few cm of
+    it): kinds in turn (sphere, box, capsule), sizes 3-10 cm, random orientations, speeds up to 0.1 m/s, each centre
+    beyond a random link sphere (of the solver's file) with a gap of 0 to 15 cm between their surfaces, bounding
+    sphere to sphere. Returns the packed rows and what they are (how many pairs lie within the margin at the ready
+    pose)."""
+    from shared.world import ROW, check_rows
+    from solver_side import reference as ref
+    from solver_side.planner import arm_spheres
+
+    cfg = load_config()
+    chain = RobotModel().kinematic_chain()
+    spheres = arm_spheres(cfg)
+    centres = ref.arm_sphere_centres(chain, spheres, np.asarray(READY_Q))
+    rng = np.random.default_rng(seed)
+    rows = np.zeros((count, ROW))
+    for i in range(count):
+        kind = i % 3
+        size = [[rng.uniform(0.03, 0.1), 0, 0], list(rng.uniform(0.03, 0.1, 3)),
+                [rng.uniform(0.03, 0.06), rng.uniform(0.03, 0.1), 0]][kind]
+        bound = [size[0], float(np.linalg.norm(size)), size[0] + size[1]][kind]
+        s = int(rng.integers(len(spheres.radius)))
+        d = rng.normal(size=3)
+        q = rng.normal(size=4)
+        v = rng.normal(size=3)
+        rows[i, :2] = i + 1, kind
+        rows[i, 2:5] = centres[s] + (spheres.radius[s] + bound + rng.uniform(0.0, 0.15)) * d / np.linalg.norm(d)
+        rows[i, 5:9] = q / np.linalg.norm(q)
+        rows[i, 9:12] = size
+        rows[i, 12:15] = rng.uniform(0.0, 0.1) * v / np.linalg.norm(v)
+    problem = check_rows(rows)
+    if problem is not None:
+        raise RuntimeError(f"benchmark world: {problem}")
+    within = 0
+    for r in rows:
+        d = ref.obstacle_distance(centres, spheres.radius, int(r[1]), r[2:5], r[5:9], r[9:12])
+        within += int(np.count_nonzero(d < cfg.cost.collision.margin_m))
+    return rows, {"obstacles": count, "pairs_within_margin_at_ready": within,
+                  "arm_spheres": len(spheres.radius), "seed": seed}
+
+
 def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str, float]:
     """Mean time per solve of each stage [us] over ``solves`` plain-launch solves (no graph).
 
@@ -257,6 +301,9 @@ def main(argv=None) -> int:
     p.add_argument("--fusion-ab", nargs="+", default=[], choices=["auto", "off", "on", "full"], metavar="FUSION",
                    help="also time ours with each of these mppi.fusion settings (at least two), interleaved solve by "
                         "solve (e.g. off on full)")
+    p.add_argument("--obstacles", nargs="+", type=int, default=[], metavar="COUNT",
+                   help="also time ours with worlds of these many obstacles (0..64; random, next to the arm, fixed "
+                        "seed), interleaved solve by solve, e.g. 0 4 16 64")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -266,6 +313,10 @@ def main(argv=None) -> int:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if len(set(args.fusion_ab)) == 1:
         p.error("--fusion-ab needs at least two different settings, e.g. off on full")
+    from shared.world import W_MAX
+
+    if any(not 0 <= n <= W_MAX for n in args.obstacles) or len(set(args.obstacles)) == 1:
+        p.error(f"--obstacles needs at least two different counts in [0, {W_MAX}], e.g. 0 4 16 64")
     device = resolve_device(args.device)
     info = machine(device)
     info["command"] = "python " + " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
@@ -331,6 +382,29 @@ def main(argv=None) -> int:
                 print(f"ours {precision:<8} fusion {f:<5} p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
                       f"{r['max_us']:>9.1f}  mean {r['mean_us']:>9.1f} us  (p50 x {r['p50_us'] / base['p50_us']:.3f}"
                       f", mean x {r['mean_us'] / base['mean_us']:.3f} of {fusions[0]})")
+
+    if args.obstacles and "ours" in args.methods:
+        counts = list(dict.fromkeys(args.obstacles))
+        print(f"\n== ours, obstacles {' / '.join(map(str, counts))} (collision cost), interleaved solve by solve "
+              f"({args.solves} solves each after {args.warmup}) ==")
+        out["obstacles"] = {}
+        worlds = {n: obstacle_world(n) for n in counts}
+        for precision in precisions:
+            planners = {}
+            for n in counts:
+                planners[n] = make_planner(device, [*METHODS["ours"], *args.overrides], model, precision)[0]
+                planners[n].set_world(worlds[n][0], 1)
+            res = time_interleaved(planners, problem, args.solves, args.warmup)
+            del planners
+            base = res[counts[0]]
+            for n, r in res.items():
+                r.update(worlds[n][1], ratio_p50=round(r["p50_us"] / base["p50_us"], 3),
+                         ratio_p99=round(r["p99_us"] / base["p99_us"], 3))
+                print(f"ours {precision:<8} {n:>3} obstacles ({r['pairs_within_margin_at_ready']:>3} pairs within "
+                      f"the margin at the ready pose)  p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
+                      f"{r['max_us']:>9.1f} us  (p50 x {r['ratio_p50']:.3f}, p99 x {r['ratio_p99']:.3f} of "
+                      f"{counts[0]})", flush=True)
+            out["obstacles"][precision] = {str(n): r for n, r in res.items()}
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
     print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + "; with "

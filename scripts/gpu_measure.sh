@@ -8,7 +8,8 @@
 # mppi.fusion off / on / full interleaved solve by solve, both precisions, and the stage table), goals_rt
 # (bench_goals --driver realtime on CUDA, seeds GOALS_SEEDS one after the other, then the same in lockstep), flood
 # and goalflood (issue 13's two floods, with the host's spare cores), sweep (lockstep bench_goals on CUDA for every
-# line "label --set ..." of SWEEP_FILE x SWEEP_SEEDS, all at once), or several separated by commas.
+# line "label --set ..." of SWEEP_FILE x SWEEP_SEEDS, all at once), obstacles (the collision cost's CUDA tests, then
+# ours with 0 / 4 / 16 / 64 obstacles interleaved solve by solve, both precisions), or several separated by commas.
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
 mkdir -p "$out"
@@ -32,6 +33,12 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
         --warmup 200 --stage-solves 200 --no-sweep --fusion-ab off on full --json "$out/bench_fusion.json" "$@" 2>&1 \
         | tee "$out/bench_fusion.txt" ;;
+    obstacles)  # issue 15 part 6: the collision cost on CUDA, then its cost at 0 / 4 / 16 / 64 obstacles
+      timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_collision_cost.py 2>&1 \
+        | tee "$out/tests_collision.txt" | tail -5
+      timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
+        --warmup 200 --stage-solves 200 --no-sweep --obstacles 0 4 16 64 --json "$out/bench_obstacles.json" "$@" \
+        2>&1 | tee "$out/bench_obstacles.txt" ;;
     ncu)
       timeout 200 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
         --launch-count 12 $py scripts/bench_solver.py --device cuda --methods ours --solves 20 --warmup 10 \

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 import shutil
 import sys
 from datetime import date
@@ -98,6 +99,15 @@ def term_off_section(results: dict[str, dict]) -> str:
     return "\n".join(lines + [""])
 
 
+KEPT = re.compile(r"<!-- kept -->.*?<!-- /kept -->\n?", re.S)
+
+
+def kept_sections(path: Path) -> list[str]:
+    """Sections of the existing file between <!-- kept --> and <!-- /kept --> (written by hand, e.g. the obstacle
+    runs of docs/collision.md), carried into the regenerated file unchanged."""
+    return [m.group(0).rstrip("\n") + "\n" for m in KEPT.finditer(path.read_text())] if path.exists() else []
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--from", dest="source", metavar="DIR", help="reuse NAME.json / NAME.png from DIR")
@@ -136,6 +146,7 @@ def main(argv=None) -> int:
         parts.append(term_off_section(off))
     if args.variant:
         parts.append(variant_section(Path(args.variant[0]), args.variant[1]))
+    parts += kept_sections(out / "scenarios.md")
     (out / "scenarios.md").write_text("\n".join(parts))
     print(f"wrote {out / 'scenarios.md'}")
     return 0

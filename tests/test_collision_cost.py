@@ -522,3 +522,31 @@ def test_collision_term_with_several_lanes_per_block():
                           timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip().endswith("ok")
+
+
+def test_bench_solver_times_obstacle_counts(tmp_path):
+    """scripts/bench_solver.py --obstacles 0 4 times ours with each world (interleaved), writes each count's
+    timings, its ratio to the first count and how many pairs of its world lie within the margin; a single count or
+    one above W_MAX is refused naming the flag. No timing is asserted."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    script = str(root / "scripts" / "bench_solver.py")
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = tmp_path / "bench.json"
+    cmd = [sys.executable, script, "--device", "cpu", "--methods", "ours", "--no-sweep", "--solves", "3", "--warmup",
+           "1", "--stage-solves", "1", "--obstacles", "0", "4", "--json", str(out)]
+    proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    res = json.loads(out.read_text())["obstacles"]["float64"]
+    assert sorted(res) == ["0", "4"] and res["0"]["ratio_p50"] == 1.0 and res["4"]["solves"] == 3
+    assert res["0"]["pairs_within_margin_at_ready"] == 0 < res["4"]["pairs_within_margin_at_ready"]
+    assert "obstacles 0 / 4" in proc.stdout
+    for bad in (["4"], ["0", "65"]):
+        proc = subprocess.run([sys.executable, script, "--device", "cpu", "--obstacles", *bad], cwd=root, env=env,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2 and "--obstacles" in proc.stderr
