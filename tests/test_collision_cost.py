@@ -224,9 +224,10 @@ METHOD_OVERRIDES = {"single_instance": [], "conventional": ['mppi.method="conven
 
 
 # float32 places a sphere (FK through 7 joints, positions up to ~1 m) and measures its distance to within a few
-# 1e-7 m (test_signed_distances_match_numpy_twin holds at 1e-6 m): the bound below carries 1e-6 m through the
-# cost's slope.
-F32_DISTANCE_ROUNDING = 1e-6
+# 1e-7 m: the bound below carries 3e-7 m through the cost's slope. Measured (dev, fusion "on", 30 solves of random
+# worlds of 1-16 obstacles, 3840 samples): the error is a median 0.07 and a 99th percentile 0.14 of the bound with
+# 2e-7 m; 3 samples beyond it (contact flips, relative error up to 2.9e-3 of the term).
+F32_DISTANCE_ROUNDING = 3e-7
 
 
 class Solved(NamedTuple):
