@@ -22,7 +22,8 @@ TERM_SELF_COLLISION = wp.constant(4)
 TERM_MANIPULABILITY = wp.constant(5)
 TERM_CENTERING = wp.constant(6)
 TERM_GUIDE = wp.constant(7)  # the joint-space guide toward the informed / goal-time target (not in the paper)
-N_TERMS = 8
+TERM_COLLISION = wp.constant(8)  # obstacles (kernels/collision.py)
+N_TERMS = 9
 TRACKING_FORMS = ("eq28", "eq43", "eq41")  # cost.tracking.form, in CostParams.tracking_form's order
 
 
