@@ -105,9 +105,8 @@ def run_in_process(cfg: Config, model, goals: GoalSchedule | GoalFn, duration_s:
         goal_pos = np.array(stream.positions[:ticks]).reshape(-1, 3)
         if len(goal_pos) < ticks:  # exit-brake ticks after the stream stopped: the last goal
             goal_pos = np.vstack([goal_pos, np.repeat(goal_pos[-1:], ticks - len(goal_pos), axis=0)])
-    elif trace:
-        ids, tick_row = np.unique(loop.trace["goal"], return_inverse=True)
-        goal_pos = np.array([schedule.positions[i] for i in ids]).reshape(-1, 3)[tick_row]
+    elif trace:  # the goal in force at each tick, from the loop's per-tick record
+        goal_pos = loop.trace["goal_pos"]
     else:
         goal_pos = np.zeros((0, 3))
     return InProcessRun(loop, link, summary, goal_pos)

@@ -35,14 +35,13 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
-import mujoco
 import numpy as np
 
 from robot_side.control_law import ControlLaw
 from robot_side.link import Link
 from robot_side.plants.base import Plant
-from robot_side.recording import TAIL_SCALARS as REC_SCALARS
 from robot_side.safety import SafetyEnvelope
+from robot_side.tick_record import TickLayout
 from robot_side.tracking import ConvergenceTracker, FrameKinematics, pose_errors
 from shared.config import Config
 from shared.errors import SimppiError
@@ -132,8 +131,17 @@ class RobotLoop:
         # carries it to the solver.
         self.world = world if world is not None else World()
         self._plant_world = getattr(plant, "set_world", None)
+        # One record per tick (robot_side.tick_record): _fill writes the tick's row once, from the table's layout
+        # for this plant's joints; each sink chosen here gets the row (the trace block, the recording's ring, the
+        # viewer). The trace's block is allocated in run(), its length set by the duration.
+        self.layout = TickLayout(plant.dof)
+        self._row = self.layout.blank()
+        self._col = self.layout.columns  # a scalar field's column in the row
+        self._arrays = {name: self._row[self.layout.slices[name]].reshape(shape)  # an array field's view of the row
+                        for name, shape in self.layout.shapes.items() if shape}
         self._trace_on = trace
         self._trace_len = 0
+        self._trace_rows = np.zeros((0, self.layout.width))
         self.trace: dict[str, np.ndarray] = {}
         self._cmd_horizon = (float("nan"), float("nan"))  # (dt2, t_K) of the command in use
         self._cmd_solve_us = float("nan")  # the solver's solve time of the command in use
@@ -147,11 +155,6 @@ class RobotLoop:
             goal_server.on_change = self._goal_changed
             if getattr(goal_server, "world", False) is None:  # a GoalServer without a world of its own
                 goal_server.world = self.world
-        self._recorder = recorder  # robot_side.recording.Recorder: every tick on file (--record)
-        if recorder is not None:
-            self._rec = {name: recorder.view(name) for name in ("t_s", "goal_id", "q", "dq", "ddq_ref", "tau",
-                                                                 "pos", "quat_wxyz", "goal_pos", "goal_quat_wxyz")}
-            self._rot9 = np.zeros(9)
         self.safety = SafetyEnvelope(model, cfg.safety, self.rc.period_s, dynamics=self.law.dynamics)
         self.run_id = new_run_id()  # this run's id on every state: answers to another run are told apart
         self.watchdog_ticks = max(1, int(round(self.rc.watchdog_ms * 1e-3 / self.rc.period_s)))
@@ -162,6 +165,14 @@ class RobotLoop:
         self._old_solver_runs: deque[int] = deque(maxlen=16)
         self._applied_tau_d = np.zeros(plant.dof)  # the last tau_d the plant took
         self.exit_brake: dict | None = None
+        # The sinks of the tick's record, chosen once: the per-tick path calls each in turn.
+        self._recorder = recorder  # robot_side.recording.Recorder: every tick on file (--record)
+        self._sinks = [sink for sink, on in ((self._to_trace, trace), (self._to_recording, recorder is not None),
+                                             (self._to_view, view is not None)) if on]
+        if not self._sinks:  # nothing keeps the row: it is not written
+            self._record_tick = _no_record
+        if recorder is not None:  # last: the writer process starts here
+            recorder.open(self.layout)
 
     # -- commands -------------------------------------------------------------------------------------------------
 
@@ -255,23 +266,46 @@ class RobotLoop:
         if obstacle_contacts:
             self.obstacle_contact_ticks += 1
             self.max_obstacle_contacts = max(self.max_obstacle_contacts, obstacle_contacts)
-        if self._trace_on and k < self._trace_len:
-            tr = self.trace
-            tr["t_s"][k] = t_s
-            tr["q"][k], tr["dq"][k], tr["ddq_ref"][k], tr["tau"][k] = q, dq, self._ddq, tau
-            tr["tau_d"][k] = self.safety.last_tau_d
-            tr["pos"][k], tr["rot"][k] = pos, rot
-            tr["goal"][k], tr["pos_err"][k], tr["ori_err"][k] = goal, pos_err, ori_err
-            tr["manipulability"][k], tr["contacts"][k] = mani, contacts
-            tr["obstacle_contacts"][k], tr["world_rev"][k] = obstacle_contacts, self.world.rev
-            tr["braking"][k], tr["on_time"][k], tr["fresh"][k] = self._braking, on_time, self._since_command == 0
-            tr["dt2_s"][k], tr["horizon_s"][k] = self._cmd_horizon
-            tr["ess"][k] = self._cmd_ess
-        if self._recorder is not None:
-            self._record(k, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, obstacle_contacts,
-                         on_time)
-        if self._view is not None:
-            self._view.tick(k, self.schedule.positions[goal], self.schedule.quaternions[goal])
+        self._record_tick(k, t_s, q, dq, tau, goal, on_time, pos, rot, pos_err, ori_err, mani, contacts,
+                          obstacle_contacts)
+        self._rtt_now_us = float("nan")
+
+    # -- the tick's record (robot_side.tick_record) ---------------------------------------------------------------
+
+    def _record_tick(self, k, t_s, *values) -> None:
+        """Write the tick's row, then hand it to each sink (replaced by a no-op when there is none)."""
+        self._fill(t_s, *values)
+        for sink in self._sinks:
+            sink(k, t_s)
+
+    def _fill(self, t_s, q, dq, tau, goal, on_time, pos, rot, pos_err, ori_err, mani, contacts,
+              obstacle_contacts) -> None:
+        """The tick's row, once: a line per field of the table (a new field: its line here). A scalar goes to its
+        column (``row[c[name]]``), an array into its view of the row (``v[name][:]``, shaped as in the table)."""
+        row, c, v = self._row, self._col, self._arrays
+        row[c["t_s"]], row[c["goal"]] = t_s, goal
+        v["q"][:], v["dq"][:], v["ddq_ref"][:], v["tau"][:] = q, dq, self._ddq, tau
+        v["tau_d"][:] = self.safety.last_tau_d
+        v["pos"][:], v["rot"][:] = pos, rot
+        v["goal_pos"][:], v["goal_quat_wxyz"][:] = self.schedule.positions[goal], self.schedule.quaternions[goal]
+        row[c["pos_err"]], row[c["ori_err"]], row[c["manipulability"]] = pos_err, ori_err, mani
+        row[c["dt2_s"]], row[c["horizon_s"]] = self._cmd_horizon
+        row[c["rtt_us"]], row[c["solve_us"]], row[c["ess"]] = self._rtt_now_us, self._cmd_solve_us, self._cmd_ess
+        row[c["on_time"]], row[c["braking"]], row[c["fresh"]] = on_time, self._braking, self._since_command == 0
+        row[c["contacts"]], row[c["obstacle_contacts"]] = contacts, obstacle_contacts
+        row[c["world_rev"]], row[c["world_count"]] = self.world.rev, self.world.count
+
+    def _to_trace(self, k: int, t_s: float) -> None:
+        if k < self._trace_len:
+            self._trace_rows[k] = self._row
+
+    def _to_recording(self, k: int, t_s: float) -> None:
+        """The row into the recording's ring (a copy; the writer process encodes it), and the world when due."""
+        self._recorder.push(self._row)
+        self._recorder.world_tick(k, t_s, self.world)
+
+    def _to_view(self, k: int, t_s: float) -> None:
+        self._view.tick(k, self._arrays["goal_pos"], self._arrays["goal_quat_wxyz"])
 
     def _goal_at(self, k: int, q: np.ndarray) -> int:
         """The goal in force at tick k: the schedule's, or the newest live one (read before the state goes out)."""
@@ -291,32 +325,8 @@ class RobotLoop:
         if gone >= self.schedule.n_fixed:
             self.goal_rots.pop(gone, None)
 
-    def _record(self, k, t_s, q, dq, tau, goal, rot, pos, pos_err, ori_err, mani, contacts, obstacle_contacts,
-                on_time) -> None:
-        """One row into the recording's ring (a copy; the writer process encodes it), and the world when due."""
-        rec, row = self._rec, self._recorder.row
-        rec["t_s"][0], rec["goal_id"][0] = t_s, goal
-        rec["q"][:], rec["dq"][:], rec["ddq_ref"][:], rec["tau"][:] = q, dq, self._ddq, tau
-        rec["pos"][:] = pos
-        self._rot9[:] = rot.reshape(9)
-        mujoco.mju_mat2Quat(rec["quat_wxyz"], self._rot9)
-        rec["goal_pos"][:] = self.schedule.positions[goal]
-        rec["goal_quat_wxyz"][:] = self.schedule.quaternions[goal]
-        row[REC_SCALARS] = (pos_err, ori_err, mani, self._cmd_horizon[0], self._cmd_horizon[1], self._rtt_now_us,
-                            self._cmd_solve_us, self._cmd_ess, float(on_time), float(self._braking), float(contacts),
-                            float(obstacle_contacts), float(self.world.rev), float(self.world.count))
-        self._recorder.push()
-        self._recorder.world_tick(k, t_s, self.world)
-        self._rtt_now_us = float("nan")
-
     def _allocate_trace(self, n: int) -> None:
-        dof = self.plant.dof
-        shapes = {"t_s": (), "q": (dof,), "dq": (dof,), "ddq_ref": (dof,), "tau": (dof,), "tau_d": (dof,), "pos": (3,),
-                  "rot": (3, 3), "goal": (), "pos_err": (), "ori_err": (), "manipulability": (), "contacts": (),
-                  "obstacle_contacts": (), "world_rev": (), "braking": (), "on_time": (), "fresh": (), "dt2_s": (),
-                  "horizon_s": (), "ess": ()}
-        ints = {"goal", "contacts", "obstacle_contacts", "world_rev", "braking", "on_time", "fresh"}
-        self.trace = {k: np.zeros((n, *v), dtype=np.int32 if k in ints else np.float64) for k, v in shapes.items()}
+        self._trace_rows = np.zeros((n, self.layout.width))
         self._trace_len = n
 
     def _start_brake(self, why: str) -> None:
@@ -535,8 +545,8 @@ class RobotLoop:
 
     def _finish(self, wall0: int) -> None:
         self.duration_s = self.counters.ticks * self.rc.period_s
-        if self._trace_on:
-            self.trace = {k: v[:min(self.counters.ticks, self._trace_len)] for k, v in self.trace.items()}
+        if self._trace_on:  # the trace: one array per field of the table, under its name
+            self.trace = self.layout.unpack(self._trace_rows[:min(self.counters.ticks, self._trace_len)])
         self.wall_s = (time.monotonic_ns() - wall0) / 1e9
 
     def summary(self) -> dict:
@@ -592,6 +602,10 @@ class RobotLoop:
             "world": self.world.summary(),
             "aborted": self.aborted,
         }
+
+
+def _no_record(*_) -> None:
+    """The tick's record when no sink keeps it."""
 
 
 def _sleep_until(target_ns: int, spin_ns: int) -> None:

@@ -7,18 +7,21 @@ ring; when the writer falls behind by a whole ring, rows are dropped and counted
 
 Topics (JSON messages, JSON-schema'd):
 
-- ``/simppi/tick``: one per tick: time, goal id, q, dq, reference acceleration, torque, position and orientation
-  errors, manipulability, dt2 and horizon of the command in force, robot round-trip time and solver solve time of
-  the command received this tick, on-time/braking flags, contacts;
-- ``/simppi/ee_pose`` and ``/simppi/goal_pose``: ``foxglove.PoseInFrame`` of the controlled frame and the goal
-  (Foxglove's 3D panel draws them);
+- ``/simppi/tick``: one per tick, the fields of robot_side.tick_record's table (time, goal, q, dq, reference
+  acceleration, torques, pose and goal, errors, manipulability, dt2 and horizon, round trip and solve time, ESS,
+  flags, contacts, world revision, ...); its JSON schema is derived from the table and carries it (names, shapes,
+  kinds, units, descriptions) under "x-simppi", and the writer decodes the ring's rows by that schema;
+- ``/simppi/ee_pose`` and ``/simppi/goal_pose``: ``foxglove.PoseInFrame`` of the controlled frame (its quaternion
+  computed by the writer from ``rot``, every ``pose_every`` ticks) and of the goal when it changes (Foxglove's 3D
+  panel draws them);
 - ``/simppi/world``: ``foxglove.SceneUpdate`` of the world's obstacles (spheres, boxes, and capsules as a
   cylinder and two spheres), entity id ``obstacle/<id>``, with its kind, size and velocity as metadata; written when
   the world changed or moves, at most every WORLD_EVERY_TICKS ticks (a change shows up to 20 ms late, the state
   the solver gets has it at once), and a deletion for each obstacle removed since the last one;
 - ``/simppi/summary``: the run's summary (the loopback JSON's robot part), once at the end.
 
-:func:`read_recording` reads a file back into arrays (tests, ``simppi-report``).
+:func:`read_recording` reads a file back into arrays by the file's own schema (tests, ``simppi-report``); it
+reads recordings of schema 1-3 too (their fields under schema 4's names where renamed, LEGACY_NAMES).
 """
 
 from __future__ import annotations
@@ -33,30 +36,17 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_side import tick_record
+from robot_side.tick_record import Field, TickLayout
 from shared.errors import SimppiError
 from shared.world import COL_ID, COL_KIND, COL_POS, COL_QUAT, COL_SIZE, COL_VEL, KINDS, ROW, W_MAX, World
 
-SCHEMA_VERSION = 3  # 2: the solver's ESS per tick; 3: arm-obstacle contacts, the world revision, /simppi/world
-DOF = 7
-# Row layout: name -> width. The order is the ring's column order.
-FIELDS: tuple[tuple[str, int], ...] = (
-    ("t_s", 1), ("goal_id", 1), ("q", DOF), ("dq", DOF), ("ddq_ref", DOF), ("tau", DOF), ("pos", 3),
-    ("quat_wxyz", 4), ("goal_pos", 3), ("goal_quat_wxyz", 4), ("pos_err_m", 1), ("ori_err_rad", 1),
-    ("manipulability", 1), ("dt2_s", 1), ("horizon_s", 1), ("rtt_us", 1), ("solve_us", 1), ("ess", 1),
-    ("on_time", 1), ("braking", 1), ("contacts", 1), ("obstacle_contacts", 1), ("world_rev", 1), ("world_count", 1),
-)
-SLICES: dict[str, slice] = {}
-_o = 0
-for _name, _w in FIELDS:
-    SLICES[_name] = slice(_o, _o + _w)
-    _o += _w
-WIDTH = _o
-# The per-tick scalars after the vectors, consecutive in FIELDS: the loop writes them in one assignment.
-TAIL_SCALARS = slice(SLICES["pos_err_m"].start, SLICES["world_count"].stop)
-SCALARS = {name for name, w in FIELDS if w == 1}
-INTS = {"goal_id", "contacts", "obstacle_contacts", "world_rev", "world_count"}
-OPTIONAL = {"ess", "obstacle_contacts", "world_rev", "world_count"}  # absent from older recordings: read as NaN
-BOOLS = {"on_time", "braking"}
+SCHEMA_VERSION = 4  # 2: the solver's ESS; 3: arm-obstacle contacts, the world revision, /simppi/world;
+# 4: the tick's fields and units come from robot_side.tick_record (the schema carries the table under "x-simppi"),
+# named as in the --trace (goal, pos_err, ori_err), with rot, tau_d, fresh; the end-effector quaternion is no longer
+# a tick field (/simppi/ee_pose has it, computed by the writer from rot)
+# The names of fields in recordings of schema 1-3 that schema 4 calls otherwise (read_recording renames them).
+LEGACY_NAMES = {"goal_id": "goal", "pos_err_m": "pos_err", "ori_err_rad": "ori_err"}
 _HEADER = 4  # int64: head (rows pushed), tail (rows written), closed flag, rows dropped
 # The world's ring after the ticks' ring: same header, then snapshots of (t_s, rev, count, W_MAX packed rows).
 WORLD_WIDTH = 3 + W_MAX * ROW
@@ -66,20 +56,6 @@ OBSTACLE_COLOR = {"r": 0.95, "g": 0.45, "b": 0.1, "a": 0.6}
 
 class RecordingError(SimppiError):
     """A recording could not be written or read."""
-
-
-def _schema_tick() -> dict:
-    props = {}
-    for name, w in FIELDS:
-        if name in BOOLS:
-            props[name] = {"type": "boolean"}
-        elif name in INTS:
-            props[name] = {"type": "integer"}
-        elif w == 1:
-            props[name] = {"type": ["number", "null"]}
-        else:
-            props[name] = {"type": "array", "items": {"type": "number"}, "minItems": w, "maxItems": w}
-    return {"title": "simppi.Tick", "type": "object", "properties": props}
 
 
 _SCHEMA_POSE = {
@@ -154,22 +130,6 @@ def scene_update(t_ns: int, rows: np.ndarray, previous_ids: set[int]) -> tuple[d
     return {"deletions": deletions, "entities": entities}, ids
 
 
-def row_to_message(row: np.ndarray) -> dict:
-    """One ring row as the /simppi/tick JSON message (non-finite numbers become null)."""
-    out = {}
-    for name, _ in FIELDS:
-        v = row[SLICES[name]]
-        if name in BOOLS:
-            out[name] = bool(v[0] > 0.5)
-        elif name in INTS:
-            out[name] = int(v[0])
-        elif name in SCALARS:
-            out[name] = float(v[0]) if np.isfinite(v[0]) else None
-        else:
-            out[name] = [float(x) for x in v]
-    return out
-
-
 def _pose(t_ns: int, pos, quat_wxyz) -> dict:
     w, x, y, z = (float(v) for v in quat_wxyz)
     return {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}, "frame_id": "base",
@@ -198,8 +158,11 @@ class _WorldDrain:
 
 
 def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: dict, pose_every: int,
-                 parent_pid: int = 0, world_capacity: int = 0) -> None:
+                 parent_pid: int, world_capacity: int, schema: str) -> None:
     """The writer process: drain the ring into the MCAP file until the producer closes it.
+
+    ``schema`` is the /simppi/tick JSON schema (TickLayout.schema): it is stored in the file as it is, and the rows
+    are decoded by the layout built from it (TickLayout.from_schema), so the file describes exactly what it holds.
 
     It ignores SIGINT and SIGTERM (a Ctrl-C reaches the whole process group): only its parent ends it, by closing
     the ring. If the parent dies without closing it (SIGKILL), the writer notices (its parent id changes), writes
@@ -209,6 +172,7 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
     solver; the ring absorbs the delay (rows are dropped, and counted, only when it falls a whole ring behind)."""
     import os
 
+    import mujoco
     from mcap.writer import CompressionType, Writer
 
     try:
@@ -223,9 +187,15 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         resource_tracker.unregister(shm._name, "shared_memory")
     except (ImportError, AttributeError, KeyError):
         pass
+    layout = TickLayout.from_schema(json.loads(schema))
+    encode, col = layout.encoder(), layout.slices
+    t_col = layout.columns["t_s"]
+    ee = "pos" in col and layout.shapes.get("rot") == (3, 3)  # the poses for Foxglove's 3D panel, when recorded
+    goal_cols = (col["goal_pos"], col["goal_quat_wxyz"]) if {"goal_pos", "goal_quat_wxyz"} <= col.keys() else None
+    quat = np.zeros(4)
     header = np.ndarray((_HEADER,), dtype=np.int64, buffer=shm.buf)
-    rows = np.ndarray((capacity, WIDTH), dtype=np.float64, buffer=shm.buf, offset=_HEADER * 8)
-    w_offset = (_HEADER + capacity * WIDTH) * 8
+    rows = np.ndarray((capacity, layout.width), dtype=np.float64, buffer=shm.buf, offset=_HEADER * 8)
+    w_offset = (_HEADER + capacity * layout.width) * 8
     w_header = np.ndarray((_HEADER,), dtype=np.int64, buffer=shm.buf, offset=w_offset)
     w_rows = np.ndarray((world_capacity, WORLD_WIDTH), dtype=np.float64, buffer=shm.buf, offset=w_offset + _HEADER * 8)
     summary: dict | None = None
@@ -234,7 +204,7 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         w.start(profile="", library=f"simppi recording v{SCHEMA_VERSION}")
         w.add_metadata("simppi", {k: str(v) for k, v in metadata.items()})
         tick_ch = w.register_channel("/simppi/tick", "json", w.register_schema(
-            "simppi.Tick", "jsonschema", json.dumps(_schema_tick()).encode()))
+            "simppi.Tick", "jsonschema", schema.encode()))
         pose_schema = w.register_schema("foxglove.PoseInFrame", "jsonschema", json.dumps(_SCHEMA_POSE).encode())
         ee_ch = w.register_channel("/simppi/ee_pose", "json", pose_schema)
         goal_ch = w.register_channel("/simppi/goal_pose", "json", pose_schema)
@@ -252,13 +222,14 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
             while tail < head:
                 row = rows[tail % capacity].copy()
                 header[1] = tail + 1  # the slot may be reused from here on
-                t_ns = t0_ns + int(round(row[0] * 1e9))
+                t_ns = t0_ns + int(round(row[t_col] * 1e9))
                 w.add_message(tick_ch, log_time=t_ns, publish_time=t_ns, sequence=tail,
-                              data=json.dumps(row_to_message(row)).encode())
-                if tail % pose_every == 0:
+                              data=json.dumps(encode(row)).encode())
+                if ee and tail % pose_every == 0:
+                    mujoco.mju_mat2Quat(quat, row[col["rot"]])
                     w.add_message(ee_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
-                        _pose(t_ns, row[SLICES["pos"]], row[SLICES["quat_wxyz"]])).encode())
-                goal = tuple(row[SLICES["goal_pos"]]) + tuple(row[SLICES["goal_quat_wxyz"]])
+                        _pose(t_ns, row[col["pos"]], quat)).encode())
+                goal = tuple(row[goal_cols[0]]) + tuple(row[goal_cols[1]]) if goal_cols else None
                 if goal != last_goal:
                     w.add_message(goal_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
                         _pose(t_ns, goal[:3], goal[3:])).encode())
@@ -283,7 +254,7 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
         if summary is not None:
             summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3]), "world_snapshots": world.tail,
                                     "world_snapshots_dropped": int(w_header[3])}
-            t_end = t0_ns + int(round(rows[(tail - 1) % capacity][0] * 1e9)) if tail else t0_ns
+            t_end = t0_ns + int(round(rows[(tail - 1) % capacity][t_col] * 1e9)) if tail else t0_ns
             w.add_message(sum_ch, log_time=t_end, publish_time=t_end, sequence=0, data=json.dumps(summary).encode())
         w.finish()
     del header, rows, w_header, w_rows, world
@@ -302,18 +273,20 @@ class RecorderStats:
 
 
 class Recorder:
-    """Producer side: ``push`` one row per tick; ``close(summary)`` flushes and waits for the writer.
+    """Producer side: :meth:`open` with the tick layout (RobotLoop does), ``push`` one row per tick,
+    ``close(summary)`` flushes and waits for the writer.
 
     Args:
-        path: the .mcap file to write (its folder is created).
-        capacity: ring rows (bounded memory: capacity x WIDTH x 8 bytes); 16384 = 16 s of ticks.
+        path: the .mcap file to write (its folder is created, the file checked writable here).
+        capacity: ring rows (bounded memory: capacity x layout.width x 8 bytes); 16384 = 16 s of ticks.
         metadata: strings stored in the file's "simppi" metadata record (mode, plant, config...).
         pose_every: write the end-effector pose every this many ticks (the 3D view needs less than 1 kHz).
         world_capacity: world snapshots the ring holds (each 3 + W_MAX x 15 float64, 7.7 KB; 256: 2 MB).
+        layout: the rows' robot_side.tick_record.TickLayout; given here, the recorder opens at once.
     """
 
     def __init__(self, path: str | Path, capacity: int = 16384, metadata: dict | None = None,
-                 pose_every: int = 10, world_capacity: int = 256) -> None:
+                 pose_every: int = 10, world_capacity: int = 256, layout: TickLayout | None = None) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -322,12 +295,32 @@ class Recorder:
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from exc
         self.capacity = int(capacity)
         self.world_capacity = int(world_capacity)
-        self._shm = shared_memory.SharedMemory(create=True, size=(2 * _HEADER + self.capacity * WIDTH
+        self.metadata = {k: str(v) for k, v in (metadata or {}).items()}
+        self.pose_every = max(1, int(pose_every))
+        self.layout: TickLayout | None = None
+        self._proc: subprocess.Popen | None = None
+        self._head = 0
+        self._dropped = 0
+        if layout is not None:
+            self.open(layout)
+
+    def open(self, layout: TickLayout) -> None:
+        """Allocate the ring for rows of ``layout`` and start the writer process with the layout's schema."""
+        if self.layout is not None:
+            if layout != self.layout:
+                raise RecordingError(f"the recording {self.path} is open for another tick layout")
+            return
+        if "t_s" not in layout.columns or layout.shapes["t_s"]:
+            raise RecordingError(f"the recording {self.path} needs a scalar t_s field in the tick layout (each "
+                                 "message's time)")
+        self.layout = layout
+        width = layout.width
+        self._shm = shared_memory.SharedMemory(create=True, size=(2 * _HEADER + self.capacity * width
                                                                   + self.world_capacity * WORLD_WIDTH) * 8)
         self._header = np.ndarray((_HEADER,), dtype=np.int64, buffer=self._shm.buf)
         self._header[:] = 0
-        self._rows = np.ndarray((self.capacity, WIDTH), dtype=np.float64, buffer=self._shm.buf, offset=_HEADER * 8)
-        w_offset = (_HEADER + self.capacity * WIDTH) * 8
+        self._rows = np.ndarray((self.capacity, width), dtype=np.float64, buffer=self._shm.buf, offset=_HEADER * 8)
+        w_offset = (_HEADER + self.capacity * width) * 8
         self._w_header = np.ndarray((_HEADER,), dtype=np.int64, buffer=self._shm.buf, offset=w_offset)
         self._w_header[:] = 0
         self._w_rows = np.ndarray((self.world_capacity, WORLD_WIDTH), dtype=np.float64, buffer=self._shm.buf,
@@ -336,9 +329,6 @@ class Recorder:
         self._w_dropped = 0
         self._w_last_k: int | None = None  # tick of the last snapshot
         self._w_last_rev = -1
-        self.row = np.zeros(WIDTH)  # the caller fills this, then calls push()
-        self._head = 0
-        self._dropped = 0
         root = str(Path(__file__).resolve().parents[1])
         import os
         import signal
@@ -352,25 +342,21 @@ class Recorder:
         try:
             self._proc = subprocess.Popen([sys.executable, "-m", "robot_side.recording", str(self.path),
                                            self._shm.name, str(self.capacity), str(time.time_ns()),
-                                           str(max(1, int(pose_every))),
-                                           json.dumps({k: str(v) for k, v in (metadata or {}).items()}),
-                                           str(os.getpid()), str(self.world_capacity)], cwd=root,
-                                          stdin=subprocess.DEVNULL)
+                                           str(self.pose_every), json.dumps(self.metadata), str(os.getpid()),
+                                           str(self.world_capacity), json.dumps(layout.schema(SCHEMA_VERSION))],
+                                          cwd=root, stdin=subprocess.DEVNULL)
         finally:
             for sig, handler in saved:
                 signal.signal(sig, handler)
 
-    def view(self, name: str) -> np.ndarray:
-        """The slice of :attr:`row` for field ``name`` (write into it)."""
-        return self.row[SLICES[name]]
-
-    def push(self) -> None:
-        """Copy :attr:`row` into the ring (or count it dropped if the writer is a whole ring behind)."""
+    def push(self, row: np.ndarray) -> None:
+        """Copy ``row`` (one tick, ``layout.width`` float64) into the ring, or count it dropped if the writer is a
+        whole ring behind."""
         if self._head - int(self._header[1]) >= self.capacity:
             self._dropped += 1
             self._header[3] = self._dropped
             return
-        self._rows[self._head % self.capacity] = self.row
+        self._rows[self._head % self.capacity] = row
         self._head += 1
         self._header[0] = self._head
 
@@ -424,45 +410,99 @@ def _jsonable(obj):
     raise TypeError(type(obj).__name__)
 
 
+def _legacy_layout(schema: dict) -> tuple[TickLayout, dict[str, str]]:
+    """The layout of a schema 1-3 /simppi/tick schema (no "x-simppi" table: the JSON types and item counts tell the
+    fields), under schema 4's names, units and descriptions where schema 4 has the field; and {new name: the key
+    in its messages}."""
+    known = {f.name: f for f in tick_record.FIELDS}
+    fields, keys = [], {}
+    for key, prop in schema["properties"].items():
+        name = LEGACY_NAMES.get(key, key)
+        kind = {"boolean": "bool", "integer": "int"}.get(prop.get("type") if isinstance(prop.get("type"), str)
+                                                          else "", "float")
+        width = int(prop["maxItems"]) if prop.get("type") == "array" else 1
+        ref = known.get(name)
+        unit, doc = (ref.unit, ref.doc) if ref is not None else LEGACY_FIELDS.get(name, ("", ""))
+        fields.append(Field(name, width, unit, doc, kind))
+        keys[name] = key
+    dof = int(schema["properties"]["q"]["maxItems"])
+    return TickLayout(dof, fields), keys
+
+
+LEGACY_FIELDS = {"quat_wxyz": ("", "orientation of the controlled frame, unit quaternion (w, x, y, z)")}
+
+
 def read_recording(path: str | Path) -> dict:
-    """A recording as {"ticks": {field: array (n, ...)}, "goals": [(t_ns, pose)], "summary": dict | None,
-    "metadata": dict, "world": [(t_ns, foxglove.SceneUpdate dict)]}."""
+    """A recording as {"ticks": {field: float64 array (n, *shape)}, "fields": {field: {"shape", "kind", "unit",
+    "doc"}}, "schema_version": int, "goals": [(t_ns, pose)], "summary": dict | None, "metadata": dict,
+    "world": [(t_ns, foxglove.SceneUpdate dict)]}.
+
+    The fields are those of the file's own /simppi/tick schema (schema 4: the table it was written with; schema
+    1-3: read from their JSON types, renamed to schema 4's names by LEGACY_NAMES)."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"no recording at {path}")
-    cols: dict[str, list] = {name: [] for name, _ in FIELDS}
-    goals, summary, metadata, world = [], None, {}, []
+    layout, keys, cols = None, {}, {}
+    goals, summary, metadata, world, version = [], None, {}, [], None
+
+    def use(schema_data: bytes) -> None:
+        nonlocal layout, keys, cols
+        schema = json.loads(schema_data)
+        if "x-simppi" in schema:
+            layout = TickLayout.from_schema(schema)
+            keys = {name: name for name in layout.shapes}
+        else:
+            layout, keys = _legacy_layout(schema)
+        cols = {name: [] for name in layout.shapes}
+
     try:
         with path.open("rb") as f:
             reader = make_reader(f)
+            library = reader.get_header().library
+            if library.startswith("simppi recording v"):
+                version = int(library.rsplit("v", 1)[1])
             for record in reader.iter_metadata():
                 if record.name == "simppi":
                     metadata = dict(record.metadata)
             f.seek(0)
             reader = make_reader(f)
-            for _, channel, message in reader.iter_messages(topics=["/simppi/tick", "/simppi/goal_pose",
-                                                                     "/simppi/summary", "/simppi/world"]):
+            for schema, channel, message in reader.iter_messages(topics=["/simppi/tick", "/simppi/goal_pose",
+                                                                          "/simppi/summary", "/simppi/world"]):
                 data = json.loads(message.data)
                 if channel.topic == "/simppi/tick":
-                    for name in cols:
-                        v = data.get(name) if name in OPTIONAL else data[name]
-                        cols[name].append(np.nan if v is None else v)
+                    if layout is None:
+                        use(schema.data)
+                    for name, values in cols.items():
+                        v = data.get(keys[name])
+                        values.append(np.nan if v is None else v)
                 elif channel.topic == "/simppi/goal_pose":
                     goals.append((message.log_time, data["pose"]))
                 elif channel.topic == "/simppi/world":
                     world.append((message.log_time, data))
                 else:
                     summary = data
-    except (OSError, ValueError, KeyError, McapError) as exc:
+            if layout is None:  # no tick at all: the schema from the file's summary section
+                f.seek(0)
+                found = [sc for sc in (make_reader(f).get_summary() or _NoSummary).schemas.values()
+                         if sc.name == "simppi.Tick"]
+                if found:
+                    use(found[0].data)
+    except (OSError, ValueError, KeyError, TypeError, SimppiError, McapError) as exc:
         raise RecordingError(f"{path} is not a readable simppi recording: {exc}") from exc
     ticks = {}
-    for name, w in FIELDS:
-        a = np.asarray(cols[name], dtype=np.float64)
-        ticks[name] = a.reshape(len(a), w) if w > 1 else a
-    return {"ticks": ticks, "goals": goals, "summary": summary, "metadata": metadata, "world": world}
+    for name, values in cols.items():
+        ticks[name] = np.asarray(values, dtype=np.float64).reshape(len(values), *layout.shapes[name])
+    fields = ({f.name: {"shape": layout.shapes[f.name], "kind": f.kind, "unit": f.unit, "doc": f.doc}
+               for f in layout.fields} if layout is not None else {})
+    return {"ticks": ticks, "fields": fields, "schema_version": version, "goals": goals, "summary": summary,
+            "metadata": metadata, "world": world}
+
+
+class _NoSummary:
+    schemas: dict = {}
 
 
 if __name__ == "__main__":  # the writer process (started by Recorder)
@@ -470,6 +510,6 @@ if __name__ == "__main__":  # the writer process (started by Recorder)
 
     _signal.signal(_signal.SIGINT, _signal.SIG_IGN)
     _signal.signal(_signal.SIGTERM, _signal.SIG_IGN)
-    _path, _shm_name, _capacity, _t0, _pose_every, _meta = sys.argv[1:7]
-    _writer_main(_path, _shm_name, int(_capacity), int(_t0), json.loads(_meta), int(_pose_every),
-                 int(sys.argv[7]) if len(sys.argv) > 7 else 0, int(sys.argv[8]) if len(sys.argv) > 8 else 0)
+    _path, _shm_name, _capacity, _t0, _pose_every, _meta, _parent, _world_capacity, _schema = sys.argv[1:10]
+    _writer_main(_path, _shm_name, int(_capacity), int(_t0), json.loads(_meta), int(_pose_every), int(_parent),
+                 int(_world_capacity), _schema)

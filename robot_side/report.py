@@ -1,8 +1,11 @@
-"""``simppi-report RUN [--out DIR]``: a recording (``--record``) as PNG plots and a short text summary.
+"""``simppi-report RUN [--out DIR] [--field NAME ...]``: a recording (``--record``) as PNG plots and a text summary.
 
 Plots: position and orientation error over time (goal switches marked), dt2 and the horizon length, histograms of
-the robot's round-trip time and the solver's solve time, deadline misses (and braking) over time. Works on
-recordings of either clock and either plant: it reads only what every tick records. Needs matplotlib
+the robot's round-trip time and the solver's solve time, deadline misses (and braking) over time, and each
+``--field`` over time. The summary ends with every per-tick signal of the recording (range and last value). Names,
+units and shapes come from the recording's own schema (robot_side.tick_record's table, written into the file), so
+a signal added to the table shows here without a change to this file. Works on recordings of either clock and
+either plant, and on schema 1-3 recordings (read_recording renames their fields). Needs matplotlib
 (``pip install -e '.[plot]'``).
 """
 
@@ -22,7 +25,7 @@ BAND = (1e-3, 0.01)  # converged: within 1 mm and 0.01 rad, staying (README, iss
 
 def goal_segments(ticks: dict) -> list[tuple[int, int]]:
     """[start, end) tick ranges of each goal in force."""
-    g = ticks["goal_id"]
+    g = ticks["goal"]
     if len(g) == 0:
         return []
     cuts = [0] + [int(i) for i in np.flatnonzero(np.diff(g)) + 1] + [len(g)]
@@ -37,12 +40,12 @@ def summarize(run: dict) -> dict:
                                                                             if n > 1 else 0.0) if n else 0.0,
            "metadata": run["metadata"], "goals": []}
     for a, b in goal_segments(t):
-        pos, ori, ts = t["pos_err_m"][a:b], t["ori_err_rad"][a:b], t["t_s"][a:b]
+        pos, ori, ts = t["pos_err"][a:b], t["ori_err"][a:b], t["t_s"][a:b]
         inside = (pos <= BAND[0]) & (ori <= BAND[1])
         outside = np.flatnonzero(~inside)
         entered = 0 if len(outside) == 0 else int(outside[-1]) + 1
         converged = entered < len(inside)
-        out["goals"].append({"goal_id": int(t["goal_id"][a]), "start_s": float(ts[0]),
+        out["goals"].append({"goal_id": int(t["goal"][a]), "start_s": float(ts[0]),
                              "position": [float(v) for v in t["goal_pos"][a]],
                              "converged": bool(converged),
                              "convergence_time_s": float(ts[entered] - ts[0]) if converged else None,
@@ -58,7 +61,30 @@ def summarize(run: dict) -> dict:
     out["deadline_misses"] = int(n - on_time.sum())
     out["braking_ticks"] = int((t["braking"] > 0.5).sum())
     out["recording"] = (run["summary"] or {}).get("recording")
+    out["schema_version"] = run.get("schema_version")
+    out["signals"] = signals(run)
     return out
+
+
+def signals(run: dict) -> dict:
+    """Every per-tick field of the recording, as its schema describes it: unit, shape, how many ticks hold a finite
+    value, the range over all its values and the last tick's value."""
+    out = {}
+    for name, info in run["fields"].items():
+        v = run["ticks"][name]
+        finite = np.isfinite(v).reshape(len(v), -1).all(axis=1) if len(v) else np.zeros(0, dtype=bool)
+        vals = v[np.isfinite(v)]
+        out[name] = {"unit": info["unit"], "shape": list(info["shape"]), "kind": info["kind"], "doc": info["doc"],
+                     "finite_ticks": int(finite.sum()),
+                     "min": float(vals.min()) if len(vals) else None, "max": float(vals.max()) if len(vals) else None,
+                     "last": np.asarray(v[-1]).tolist() if len(v) else None}
+    return out
+
+
+def label(run: dict, name: str) -> str:
+    """An axis label from the recording's schema: the field's name and unit."""
+    unit = run["fields"].get(name, {}).get("unit", "")
+    return f"{name} [{unit}]" if unit else name
 
 
 def format_summary(s: dict) -> str:
@@ -81,10 +107,17 @@ def format_summary(s: dict) -> str:
                  f"{s['braking_ticks']}")
     if s["recording"]:
         lines.append(f"rows written {s['recording']['rows_written']}, dropped {s['recording']['rows_dropped']}")
+    lines.append(f"per-tick signals (recording schema {s.get('schema_version')}): name [unit] shape: min .. max, "
+                 "ticks with a finite value")
+    for name, g in s.get("signals", {}).items():
+        unit = f" [{g['unit']}]" if g["unit"] else ""
+        shape = "x".join(map(str, g["shape"])) or "1"
+        rng = f"{g['min']:.6g} .. {g['max']:.6g}" if g["min"] is not None else "no finite value"
+        lines.append(f"  {name}{unit} {shape}: {rng}, {g['finite_ticks']} ticks")
     return "\n".join(lines)
 
 
-def plot(run: dict, out: Path) -> list[Path]:
+def plot(run: dict, out: Path, extra: tuple[str, ...] = ()) -> list[Path]:
     try:
         import matplotlib
 
@@ -104,12 +137,13 @@ def plot(run: dict, out: Path) -> list[Path]:
         plt.close(fig)
         files.append(path)
 
+    time_label = label(run, "t_s")
     fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    ax[0].semilogy(ts, np.maximum(t["pos_err_m"], 1e-7))
-    ax[0].set_ylabel("position error [m]")
-    ax[1].semilogy(ts, np.maximum(t["ori_err_rad"], 1e-7))
-    ax[1].set_ylabel("orientation error [rad]")
-    ax[1].set_xlabel("time [s]")
+    ax[0].semilogy(ts, np.maximum(t["pos_err"], 1e-7))
+    ax[0].set_ylabel(label(run, "pos_err"))
+    ax[1].semilogy(ts, np.maximum(t["ori_err"], 1e-7))
+    ax[1].set_ylabel(label(run, "ori_err"))
+    ax[1].set_xlabel(time_label)
     for a, limit in zip(ax, BAND, strict=True):
         a.axhline(limit, color="gray", lw=0.8, ls="--")
         for s in starts:
@@ -117,19 +151,19 @@ def plot(run: dict, out: Path) -> list[Path]:
     save(fig, "errors.png")
 
     fig, ax = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
-    ax[0].plot(ts, t["dt2_s"] * 1e3)
-    ax[0].set_ylabel("dt2 [ms]")
+    ax[0].plot(ts, t["dt2_s"])
+    ax[0].set_ylabel(label(run, "dt2_s"))
     ax[1].plot(ts, t["horizon_s"])
-    ax[1].set_ylabel("horizon t_K [s]")
-    ax[1].set_xlabel("time [s]")
+    ax[1].set_ylabel(label(run, "horizon_s"))
+    ax[1].set_xlabel(time_label)
     save(fig, "horizon.png")
 
     ess = t.get("ess")
     if ess is not None and np.isfinite(ess).any():  # schema-2 recordings: the solver's ESS of eq. 25 per tick
         fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
         ax[0].semilogy(ts, np.maximum(ess, 1.0))
-        ax[0].set_xlabel("time [s]")
-        ax[0].set_ylabel("effective sample size")
+        ax[0].set_xlabel(time_label)
+        ax[0].set_ylabel(label(run, "ess"))
         v = ess[np.isfinite(ess)]
         ax[1].hist(v, bins=np.geomspace(1.0, max(2.0, float(v.max())), 40))
         ax[1].set_xscale("log")
@@ -138,13 +172,13 @@ def plot(run: dict, out: Path) -> list[Path]:
         save(fig, "ess.png")
 
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
-    for a, key, label in ((ax[0], "rtt_us", "robot round trip [us]"), (ax[1], "solve_us", "solve time [us]")):
+    for a, key in ((ax[0], "rtt_us"), (ax[1], "solve_us")):
         v = t[key][np.isfinite(t[key])]
         if len(v):
             a.hist(v, bins=60)
             a.axvline(np.percentile(v, 99), color="r", lw=0.8, label="p99")
             a.legend()
-        a.set_xlabel(label)
+        a.set_xlabel(label(run, key))
         a.set_ylabel("commands")
     save(fig, "latency.png")
 
@@ -156,9 +190,21 @@ def plot(run: dict, out: Path) -> list[Path]:
     ax.step(edges[:-1], counts, where="post", label="deadline misses per 100 ms")
     braking, _ = np.histogram(ts[t["braking"] > 0.5], bins=edges)
     ax.step(edges[:-1], braking, where="post", label="braking ticks per 100 ms")
-    ax.set_xlabel("time [s]")
+    ax.set_xlabel(time_label)
     ax.legend()
     save(fig, "misses.png")
+
+    for name in extra:  # --field: any recorded field over time, one line per component
+        v = t[name].reshape(len(ts), -1)
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for j in range(v.shape[1]):
+            ax.plot(ts, v[:, j], lw=0.8, label=f"{name}[{j}]" if v.shape[1] > 1 else name)
+        if 1 < v.shape[1] <= 9:
+            ax.legend(fontsize=7)
+        ax.set_ylabel(label(run, name))
+        ax.set_xlabel(time_label)
+        ax.set_title(run["fields"][name]["doc"], fontsize=9)
+        save(fig, f"field_{name}.png")
     return files
 
 
@@ -167,18 +213,23 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run", metavar="RUN", help="a recording written with --record (.mcap)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: RUN without .mcap, + _report)")
+    p.add_argument("--field", action="append", default=[], metavar="NAME",
+                   help="also plot this per-tick field over time (field_NAME.png); repeatable")
     args = p.parse_args(argv)
     run_path = Path(args.run)
     if not run_path.is_file():
         raise ConfigError("RUN", args.run, "an existing .mcap file written with --record")
     out = Path(args.out) if args.out else run_path.with_name(run_path.stem + "_report")
-    out.mkdir(parents=True, exist_ok=True)
     run = read_recording(run_path)
-    if not len(run["ticks"]["t_s"]):
+    if not len(run["ticks"].get("t_s", ())):
         raise SimppiError(f"{run_path} holds no ticks")
+    for name in args.field:
+        if name not in run["fields"]:
+            raise ConfigError("--field", name, f"a field of this recording: {', '.join(run['fields'])}")
+    out.mkdir(parents=True, exist_ok=True)
     text = format_summary(summarize(run))
     (out / "summary.txt").write_text(text + "\n")
-    files = plot(run, out)
+    files = plot(run, out, tuple(args.field))
     print(text)
     print(f"wrote {out / 'summary.txt'}, " + ", ".join(str(f) for f in files))
     return 0

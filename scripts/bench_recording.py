@@ -1,7 +1,10 @@
 #!/usr/bin/env python3
 """What recording every tick (--record) costs the 1 kHz loop.
 
-1. The loop's own share: RobotLoop._record (fill one row, one ring push) timed over --ticks calls, p50/p99/max.
+1. The loop's own share, per set of sinks of the tick's record (none, --trace, --record, both), timed over --ticks
+   calls each, p50/p99/max/mean: ``RobotLoop._record_tick`` (the row written once from robot_side.tick_record's
+   table, then handed to each sink: the trace block, the recording's shared-memory ring) and ``RobotLoop._track``
+   (all of the tick's bookkeeping after the torque is out: pose, errors, manipulability, contacts, the record).
 2. With --loopback SECONDS: the realtime loopback run twice, without and with --record, side by side (deadline
    misses, tick overruns, start jitter, round trip), on --device.
 
@@ -36,29 +39,40 @@ from shared.robot_model import READY_Q, RobotModel  # noqa: E402
 from shared.stats import LatencyStats  # noqa: E402
 
 
-def loop_share(ticks: int) -> dict:
+SINKS = {"none": (False, False), "trace": (True, False), "record": (False, True), "trace+record": (True, True)}
+
+
+def loop_share(ticks: int, sinks: str) -> dict:
+    """Time RobotLoop._record_tick and RobotLoop._track with the sinks ``sinks`` (a key of SINKS)."""
+    trace, record = SINKS[sinks]
     cfg = load_config()
     model = RobotModel()
     plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
     link = SolverLink("tcp://127.0.0.1:9", cfg.server.max_message_bytes)  # never used
     schedule = GoalSchedule([Goal(0.0, (0.65, 0.1, 0.65), (0.0, 1.0, 0.0, 0.0))])
+    out = {"ticks": ticks}
     with tempfile.TemporaryDirectory() as tmp:
-        rec = Recorder(Path(tmp) / "bench.mcap")
-        loop = RobotLoop(cfg, model, plant, link, schedule, recorder=rec)
-        q, dq = np.asarray(READY_Q), np.zeros(7)
+        rec = Recorder(Path(tmp) / "bench.mcap") if record else None
+        loop = RobotLoop(cfg, model, plant, link, schedule, trace=trace, recorder=rec)
+        loop._allocate_trace(2 * ticks)
+        q, dq, tau = np.asarray(READY_Q), np.zeros(7), np.zeros(7)
         rot, pos, mani = loop.kin.pose_and_manipulability(q)
-        stats = LatencyStats()
-        for k in range(ticks):
-            t0 = time.perf_counter_ns()
-            loop._record(k * 1e-3, q, dq, np.zeros(7), 0, rot, pos, 0.1, 0.2, mani, 0, True)
-            stats.record_us((time.perf_counter_ns() - t0) / 1e3)
-            if k % 1000 == 999:
-                time.sleep(0.05)  # let the writer keep up, as it does at 1 kHz
-        rec_stats = rec.close({})
+        calls = {"record_tick": lambda k: loop._record_tick(k, k * 1e-3, q, dq, tau, 0, True, pos, rot, 0.1, 0.2,
+                                                            mani, 0, 0),
+                 "track": lambda k: loop._track(k, k * 1e-3, q, dq, tau, 0, True)}
+        for i, (name, call) in enumerate(calls.items()):
+            stats = LatencyStats()
+            for k in range(i * ticks, (i + 1) * ticks):
+                t0 = time.perf_counter_ns()
+                call(k)
+                stats.record_us((time.perf_counter_ns() - t0) / 1e3)
+                if k % 1000 == 999:
+                    time.sleep(0.05)  # let the writer keep up, as it does at 1 kHz
+            st = stats.summary()
+            out[name] = {"p50_us": st["p50"], "p99_us": st["p99"], "max_us": st["max"], "mean_us": st["mean"]}
+        out["dropped"] = rec.close({}).dropped if rec is not None else 0
     link.close()
-    s = stats.summary()
-    return {"ticks": ticks, "p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"], "mean_us": s["mean"],
-            "dropped": rec_stats.dropped}
+    return out
 
 
 def main(argv=None) -> int:
@@ -70,10 +84,13 @@ def main(argv=None) -> int:
                    help="configuration override for both sides of the loopback (e.g. a small N for a CPU solver)")
     p.add_argument("--json", metavar="PATH")
     a = p.parse_args(argv)
-    out = {"loop_share": loop_share(a.ticks)}
-    r = out["loop_share"]
-    print(f"RobotLoop._record per tick: p50 {r['p50_us']:.1f} us, p99 {r['p99_us']:.1f} us, max {r['max_us']:.1f} "
-          f"us over {r['ticks']} ticks ({r['dropped']} rows dropped)")
+    out = {"loop_share": {}}
+    for sinks in SINKS:
+        r = out["loop_share"][sinks] = loop_share(a.ticks, sinks)
+        rt, tr = r["record_tick"], r["track"]
+        print(f"sinks {sinks:<12} RobotLoop._record_tick p50 {rt['p50_us']:.1f} us, p99 {rt['p99_us']:.1f} us, max "
+              f"{rt['max_us']:.1f} us; _track p50 {tr['p50_us']:.1f} us, p99 {tr['p99_us']:.1f} us, max "
+              f"{tr['max_us']:.1f} us; over {r['ticks']} ticks each ({r['dropped']} rows dropped)", flush=True)
     if a.loopback:
         with tempfile.TemporaryDirectory() as tmp:
             for label, record in (("without --record", None), ("with --record", str(Path(tmp) / "run.mcap"))):
