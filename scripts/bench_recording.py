@@ -5,6 +5,8 @@
    calls each, p50/p99/max/mean: ``RobotLoop._record_tick`` (the row written once from robot_side.tick_record's
    table, then handed to each sink: the trace block, the recording's shared-memory ring) and ``RobotLoop._track``
    (all of the tick's bookkeeping after the torque is out: pose, errors, manipulability, contacts, the record).
+   Also the writer process's cost per row: the /simppi/tick message (TickLayout.encoder) and its json.dumps, best
+   mean of 7 repeats of 5000 rows (random values; the writer runs at nice 19, off the loop's path).
 2. With --loopback SECONDS: the realtime loopback run twice, without and with --record, side by side (deadline
    misses, tick overruns, start jitter, round trip), on --device.
 
@@ -33,6 +35,7 @@ from robot_side.loop import RobotLoop  # noqa: E402
 from harness.loopback import LoopbackOptions, run_loopback  # noqa: E402
 from robot_side.plants.mujoco_plant import MujocoPlant  # noqa: E402
 from robot_side.recording import Recorder  # noqa: E402
+from robot_side.tick_record import TickLayout  # noqa: E402
 from shared.config import load_config  # noqa: E402
 from shared.goals import Goal, GoalSchedule  # noqa: E402
 from shared.robot_model import READY_Q, RobotModel  # noqa: E402
@@ -43,7 +46,9 @@ SINKS = {"none": (False, False), "trace": (True, False), "record": (False, True)
 
 
 def loop_share(ticks: int, sinks: str) -> dict:
-    """Time RobotLoop._record_tick and RobotLoop._track with the sinks ``sinks`` (a key of SINKS)."""
+    """Time RobotLoop._record_tick and RobotLoop._track with the sinks ``sinks`` (a key of SINKS). With a recorder,
+    each block of 1000 calls takes at least 1 s (the rate of the 1 kHz loop), so that the writer keeps up: a dropped
+    row skips the copy and would make a push look cheaper."""
     trace, record = SINKS[sinks]
     cfg = load_config()
     model = RobotModel()
@@ -62,12 +67,14 @@ def loop_share(ticks: int, sinks: str) -> dict:
                  "track": lambda k: loop._track(k, k * 1e-3, q, dq, tau, 0, True)}
         for i, (name, call) in enumerate(calls.items()):
             stats = LatencyStats()
+            block = time.monotonic()
             for k in range(i * ticks, (i + 1) * ticks):
                 t0 = time.perf_counter_ns()
                 call(k)
                 stats.record_us((time.perf_counter_ns() - t0) / 1e3)
-                if k % 1000 == 999:
-                    time.sleep(0.05)  # let the writer keep up, as it does at 1 kHz
+                if k % 1000 == 999:  # the writer gets the time it has at 1 kHz: 1000 rows a second at most
+                    time.sleep(max(0.0, block + 1.0 - time.monotonic()) if record else 0.05)
+                    block = time.monotonic()
             st = stats.summary()
             out[name] = {"p50_us": st["p50"], "p99_us": st["p99"], "max_us": st["max"], "mean_us": st["mean"]}
         out["dropped"] = rec.close({}).dropped if rec is not None else 0
@@ -75,9 +82,21 @@ def loop_share(ticks: int, sinks: str) -> dict:
     return out
 
 
+def writer_encode(rows: int = 5000) -> dict:
+    """The writer's encoding of one row (message dict and json.dumps), best mean of 7 repeats of ``rows`` rows."""
+    import timeit
+
+    layout = TickLayout(7)
+    encode = layout.encoder()
+    row = np.random.default_rng(0).normal(size=layout.width)
+    best = min(timeit.repeat(lambda: json.dumps(encode(row)).encode(), number=rows, repeat=7)) / rows
+    return {"width": layout.width, "us_per_row": best * 1e6, "bytes": len(json.dumps(encode(row)).encode())}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ticks", type=int, default=20000, help="calls for the loop's share (default 20000)")
+    p.add_argument("--ticks", type=int, default=20000, help="calls for the loop's share, per sink set and per "
+                   "timed call (default 20000: with a recorder 20 s each at 1 kHz)")
     p.add_argument("--loopback", type=float, metavar="SECONDS", help="also run the realtime loopback twice")
     p.add_argument("--device", default="auto", help="solver device for --loopback (default auto)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
@@ -91,6 +110,9 @@ def main(argv=None) -> int:
         print(f"sinks {sinks:<12} RobotLoop._record_tick p50 {rt['p50_us']:.1f} us, p99 {rt['p99_us']:.1f} us, max "
               f"{rt['max_us']:.1f} us; _track p50 {tr['p50_us']:.1f} us, p99 {tr['p99_us']:.1f} us, max "
               f"{tr['max_us']:.1f} us; over {r['ticks']} ticks each ({r['dropped']} rows dropped)", flush=True)
+    w = out["writer_encode"] = writer_encode()
+    print(f"writer: one row of {w['width']} float64 as a /simppi/tick message: {w['us_per_row']:.2f} us ({w['bytes']} "
+          "bytes of JSON, before compression)", flush=True)
     if a.loopback:
         with tempfile.TemporaryDirectory() as tmp:
             for label, record in (("without --record", None), ("with --record", str(Path(tmp) / "run.mcap"))):
