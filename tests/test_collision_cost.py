@@ -413,7 +413,7 @@ def test_fused_solve_with_a_world_is_bit_equal_to_unfused_on_the_cpu(precision, 
             p.set_world(rows, 1)
             res = p.solve(q, dq, np.array([0.4, 0.2, 0.6]), DOWN)
             out[f] = (res.ddq, *p.last_costs(), p._terms.numpy())
-        assert np.any(out["on"][3][:, COLLISION] > 0)
+        assert np.any(out["on"][3][..., COLLISION] > 0)  # (N, K, terms)
         for a, b in zip(out["on"], out["off"], strict=True):
             np.testing.assert_array_equal(a, b)
 
