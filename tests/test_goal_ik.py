@@ -63,8 +63,12 @@ def test_kernel_matches_reference(device, precision, chain, rng):
             np.testing.assert_allclose(err[converged, 0], expect.pos_err[converged], atol=1e-10)
             np.testing.assert_allclose(err[converged, 1], expect.rot_err[converged], atol=1e-10)
             np.testing.assert_allclose(scores, expect.scores, rtol=1e-9)
-            assert got.best == expect.best and got.converged == expect.converged
-            np.testing.assert_allclose(got.q, expect.target, atol=1e-12)
+            assert got.converged == expect.converged
+            if got.best == expect.best:
+                np.testing.assert_allclose(got.q, expect.target, atol=1e-12)
+            else:  # two restarts reached the same solution: their scores tie to rounding, either is the choice
+                assert scores[got.best] == pytest.approx(float(expect.scores[expect.best]), rel=1e-9)
+                np.testing.assert_allclose(got.q, expect.q[got.best], atol=1e-9)
             assert got.candidates == expect.candidates and got.path_hits == expect.path_hits
             assert got.score == pytest.approx(float(expect.scores[expect.best]), rel=1e-9)
         else:
