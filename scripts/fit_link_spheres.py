@@ -563,7 +563,6 @@ def _protrusion(parts: list[Mesh], centres: np.ndarray, radii: np.ndarray, rng: 
                 n: int) -> tuple[float, float]:
     """How far the spheres reach beyond the geometry: over random points of the union's boundary that lie outside
     the geometry, the largest and the 95th-percentile distance [m] to its surface (coal, point to mesh)."""
-    import coal
 
     per = max(1, n // len(radii))
     u = rng.normal(size=(len(radii), per, 3))
@@ -575,18 +574,7 @@ def _protrusion(parts: list[Mesh], centres: np.ndarray, radii: np.ndarray, rng: 
     pts = pts[~inside_parts(parts, pts)]
     if len(pts) == 0:
         return 0.0, 0.0
-    probe, request, result = coal.Sphere(1e-9), coal.DistanceRequest(), coal.DistanceResult()
-    dist = np.full(len(pts), np.inf)
-    for mesh in parts:
-        bvh = coal.BVHModelOBBRSS()
-        bvh.beginModel(len(mesh.triangles), len(mesh.vertices))
-        bvh.addVertices(mesh.vertices)
-        bvh.addTriangles(mesh.triangles.astype(np.int64))
-        bvh.endModel()
-        fn, origin = coal.ComputeDistance(bvh, probe), coal.Transform3s()
-        for i, p in enumerate(pts):
-            result.clear()
-            dist[i] = min(dist[i], fn(origin, coal.Transform3s(np.eye(3), p), request, result) + 1e-9)
+    dist = _point_mesh_distance(parts, pts)
     return float(dist.max()), float(np.quantile(dist, 0.95))
 
 
