@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.trace:
         np.savez_compressed(args.trace, **trace._asdict())
     summary = summarise(results, getattr(trace, "ess", None))
-    loop = getattr(trace, "summary", None)  # the realtime driver's run summary
+    loop = trace.summary if args.driver == "realtime" else None  # the two processes' run summary
     if loop is not None:
         r, sv = loop["robot"], loop.get("solver") or {}
         summary["realtime"] = {"rtt_us": r["rtt_us"], "rtt_hops_us": r.get("rtt_hops_us"),

@@ -100,3 +100,15 @@ def test_the_realtime_driver_runs_both_processes_and_reports_the_round_trip(tmp_
     assert hops["in_solver"]["count"] == rt["rtt_us"]["count"] > 0  # every round trip split, one host
     assert hops["in_solver"]["p50"] <= rt["rtt_us"]["p50"] and hops["to_solver"]["max"] <= rt["rtt_us"]["max"]
     assert "realtime: solver on cpu" in proc.stdout
+
+
+def test_a_lockstep_run_reports_no_realtime_block(tmp_path):
+    """The realtime figures (RTT, misses) belong to --driver realtime only: the in-process lockstep run, whose
+    trace also carries its loop's summary, prints and writes none."""
+    out = tmp_path / "goals.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_goals.py"), "--goals", "1", "--hold",
+                           "0.05", "--seed", "5", "--quiet", "--json", str(out), "--set", "mppi.samples=16"],
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "realtime" not in json.loads(out.read_text())["summary"] and "realtime:" not in proc.stdout
