@@ -57,16 +57,19 @@ def random_size(kind, rng):
 def world_near_arm(chain, spheres, q, rng, count, speed=0.3):
     """``count`` random obstacles (every kind, random poses and velocities) each placed by one random arm sphere
     at q, its centre 0.5 to 3 obstacle radii beyond the sphere's surface: many pairs fall inside the margin, some
-    overlap. Checked as the solver checks a state's world."""
+    overlap. The first is a still sphere that overlaps its arm sphere by half its radius, so that every world has
+    a contact at q whatever the draws (the other draws alone can all land beyond the margin: seed 2492519346 did).
+    Checked as the solver checks a state's world."""
     centres = ref.arm_sphere_centres(chain, spheres, np.asarray(q))
     rows = []
     for i in range(count):
-        kind = int(rng.integers(3))
+        kind = 0 if i == 0 else int(rng.integers(3))
         size = random_size(kind, rng)
         s = int(rng.integers(len(spheres.radius)))
-        reach = spheres.radius[s] + rng.uniform(0.5, 3.0) * max(size)
+        reach = spheres.radius[s] + (0.5 if i == 0 else rng.uniform(0.5, 3.0)) * max(size)
+        velocity = np.zeros(3) if i == 0 else rng.normal(0.0, speed, 3)
         rows.append(row(i + 1, kind, centres[s] + reach * unit(rng.normal(size=3)), size,
-                        unit(rng.normal(size=4)), rng.normal(0.0, speed, 3)))
+                        unit(rng.normal(size=4)), velocity))
     rows = np.array(rows).reshape(-1, ROW)
     assert check_rows(rows) is None
     return rows
