@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import hashlib
 import json
 import math
 import os
@@ -37,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 from harness.closed_loop import Trace, first_time_below_for_good, run_closed_loop  # noqa: E402
 from harness.reference_trajectory import CubicPoseReference  # noqa: E402
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
-from shared.config import load_config  # noqa: E402
+from shared.config import PAPER_SETTINGS, load_config  # noqa: E402
 from shared.geometry import rotation_from_quat_wxyz  # noqa: E402
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION  # noqa: E402
 from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config  # noqa: E402
@@ -112,6 +113,12 @@ class Runner:
 
 def fr3(*overrides: str):
     return load_config(overrides=list(overrides))
+
+
+def defaults_fingerprint() -> str:
+    """A short hash of the default configurations (the FR3's and the planar arm's): a result measured under other
+    defaults is marked stale on the page."""
+    return hashlib.sha256((repr(load_config()) + repr(planar_config())).encode()).hexdigest()[:12]
 
 
 def constant(pos, rot) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
@@ -201,7 +208,8 @@ def fig9(r: Runner, sz: Sizes) -> dict:
     rows, traces, times = [], {}, {}
     paper = {"single_instance": ("1.63", "0.255"), "spline": ("(plot only)", "0.372")}
     for method, label in (("single_instance", "Proposed (single-instance)"), ("spline", "Spline (2 knots)")):
-        cfg = fr3(f'mppi.method="{method}"', 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.001", *sz.overrides)
+        cfg = fr3(*PAPER_SETTINGS, f'mppi.method="{method}"', 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.001",
+                  *sz.overrides)
         tr = r.run(label, cfg, model, constant(FIG11_GOAL, DOWN_ROT), sz.duration_s)
         times[method] = solve_ms(tr)
         rows.append([label, fmt(e_cur_time(tr, 1e-4)), fmt(e_cur_time(tr, 1e-3)), fmt(band_time(tr)),
@@ -218,6 +226,9 @@ def fig9(r: Runner, sz: Sizes) -> dict:
         "setup": ["FR3 from the ready pose to the Fig. 11 target [0.65, 0.1, 0.65], quaternion (0, 1, 0, 0); the "
                   "paper's N = 128, K = 64 and full cost; both methods at the same fixed horizon dt2 = dt1 = 1 ms "
                   "(horizon.mode = \"fixed\", fixed_dt2_s = 0.001: 64 ms), as the paper compares them.",
+                  "Both with the paper's own settings (shared.config.PAPER_SETTINGS: lambda = 1, purely random "
+                  "samples, w_ori = 10), so that only the sampling differs: simppi's goal-time target and informed "
+                  "samples apply to single-instance sampling only.",
                   "Spline: mppi.method = \"spline\" (cubic through two knots per rollout)."],
         "plot": lambda f: _plot_errors(f, traces, "e_cur (eq. 26)", "e_cur", "Fig. 9: single-instance vs spline",
                                        hline=1e-4),
@@ -267,6 +278,7 @@ def fig11(r: Runner, sz: Sizes) -> dict:
     model = RobotModel()
     cases = (("dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"], "1.816"),
              ("dynamic (eq. 27)", [], "2.712"),
+             ("dynamic (eq. 27), the paper's settings", list(PAPER_SETTINGS), "2.712"),
              ("dt2 = 0.25 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.25"], "not converged (oscillates)"))
     rows, traces = [], {}
     for label, extra, paper in cases:
@@ -281,7 +293,10 @@ def fig11(r: Runner, sz: Sizes) -> dict:
                     "std of pos. error, last 2 s [mm]"],
         "rows": rows, "traces": traces,
         "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s; defaults "
-                  "(N = 128, K = 64 = 54 x 1 ms + 10 x dt2, eB1 = 0.6, eB2 = 0.0125) except dt2."],
+                  "(N = 128, K = 64 = 54 x 1 ms + 10 x dt2, eB1 = 0.6, eB2 = 0.0125, simppi's goal-time target, "
+                  "informed samples, relative lambda, dt2 <= 0.1 s in the dynamic horizon) except dt2.",
+                  "'the paper's settings': shared.config.PAPER_SETTINGS (lambda = 1, purely random samples, dt2 up "
+                  "to 0.25 s, w_ori = 10), the method as the paper gives it."],
         "plot": lambda f: _plot_errors(f, traces, "e_cur (eq. 26)", "e_cur", "Fig. 11: dt2 variants", hline=1e-4),
     }
 
@@ -331,8 +346,10 @@ def table3(r: Runner, sz: Sizes) -> dict:
                     "final ori. error [rad]", "band at [s]", "mean solve [ms] (ours, CPU)", "paper [ms] (GPU)"],
         "rows": rows, "traces": traces,
         "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s; every run "
-                  "with STORM's pose cost eq. 43 (cost.tracking.form = \"eq43\", w_pos = 300, w_ori = 10) and "
-                  "the rest of our cost.",
+                  "with STORM's pose cost eq. 43 (cost.tracking.form = \"eq43\", w_pos = "
+                  f"{fr3().cost.tracking.w_pos:g}, w_ori = {fr3().cost.tracking.w_ori:g}) and the rest of our cost "
+                  "and defaults (ours: the goal-time target and informed samples, which apply to single-instance "
+                  "sampling only).",
                   "STORM-like: conventional MPPI (Algorithm 1, mppi.method = \"conventional\"), fixed dt = 0.02 s "
                   "on every step (coarse_steps = K); default N = 500, K = 30, 'our parameters' N = 128, K = 64. "
                   "This is STORM's sampling and cost in our kernels, not STORM itself.",
@@ -409,7 +426,8 @@ def fig15(r: Runner, sz: Sizes) -> dict:
         "summary": "Checks: " + "; ".join(checks) + ". The paper shows this experiment as a plot (STORM, ours, "
                    "cuRobo): ours and STORM move to the nearest feasible pose and adapt at once to each switch; "
                    "cuRobo stops at the infeasible targets ('IK solve fail'). cuRobo is not run here.",
-        "setup": [f"FR3 from the ready pose, defaults (N = 128, K = 64, dynamic horizon, full cost); nine targets "
+        "setup": [f"FR3 from the ready pose, defaults (N = 128, K = 64, dynamic horizon, full cost, the goal-time "
+                  f"target with informed samples for ours); nine targets "
                   f"(flange pointing down) switched every {every:g} s whether reached or not; four are infeasible: "
                   "two beyond the workspace, two reachable only in self-collision (the paper does not list its "
                   "targets; these are ours). The infeasible ones are Fig. 7's (1.15, 0, 0.5) and Fig. 8's "
@@ -549,6 +567,7 @@ def render(out: Path) -> str:
              "- The paper's convergence criterion for Fig. 9 and 11 (e_cur < 1e-4) is tighter than our steady "
              "state reaches in some runs, so the tables also give e_cur < 1e-3 (Fig. 13's criterion) and the "
              "1 mm / 0.01 rad band used elsewhere in simppi.", ""]
+    current = defaults_fingerprint()
     for name, (title, _) in EXPERIMENTS.items():
         path = out / "results_data" / f"{name}.json"
         lines += [f"## {title}", ""]
@@ -556,6 +575,10 @@ def render(out: Path) -> str:
             lines += [f"Not run yet: `python scripts/reproduce.py {name}`.", ""]
             continue
         res = json.loads(path.read_text())
+        if res.get("defaults") != current:
+            lines += [f"**Stale**: measured under other defaults than today's (shared/config.py; fingerprint "
+                      f"{res.get('defaults', 'not recorded')}, now {current}). Rerun: "
+                      f"`python scripts/reproduce.py {name}`.", ""]
         if res["quick"]:
             lines += ["**Quick run** (`--quick`: small sizes, short durations; the numbers say only that the "
                       "pipeline works).", ""]
@@ -586,6 +609,7 @@ def run_experiment(name: str, quick: bool, out: Path, runner: Runner, command: s
         res["setup"].insert(0, f"Quick sizes: overrides {list(sizes.overrides) or 'none'} on the FR3 runs, "
                                f"duration {sizes.duration_s:g} s, {sizes.extra}.")
     res.update({"name": name, "title": title, "quick": quick, "wall_s": time.perf_counter() - t0,
+                "defaults": defaults_fingerprint(),
                 "command": command, "machine": machine(), "date": datetime.date.today().isoformat()})
     (out / "results_data").mkdir(parents=True, exist_ok=True)
     (out / "results_data" / f"{name}.json").write_text(json.dumps(res, indent=1) + "\n")

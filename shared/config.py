@@ -44,6 +44,16 @@ SAMPLING_METHODS = ("single_instance", "conventional", "spline")
 PRECISIONS = ("auto", "float32", "float64")  # mppi.precision; "auto" is resolved per device by the solver
 FUSIONS = ("auto", "off", "on", "full")  # mppi.fusion; "auto" is resolved per device by the solver
 SPLINE_KNOTS = 2  # knots per rollout of mppi.method = "spline" (paper section IV-C, after ref. [45])
+AUTO_OFF_ON = ("auto", "off", "on")
+# The defaults are simppi's ("setting B" of BENCHMARKS.md, picked by scripts/bench_goals.py on random 6-D goals):
+# the goal-time joint target with informed samples and their guide, eq. 25's lambda relative to the cost spread,
+# a horizon of at most 1.05 s and w_ori = 50. These overrides restore the paper's own settings (lambda = 1, purely
+# random samples, dt2 up to 0.25 s, w_ori = 10), for the comparisons that need them: `--set` each, or
+# load_config(overrides=[*PAPER_SETTINGS, ...]).
+PAPER_SETTINGS: tuple[str, ...] = (
+    'mppi.temperature_mode="fixed"', 'mppi.goal_ik="off"', 'mppi.informed="off"', "mppi.informed_guide_w=0.0",
+    "mppi.informed_guide_fade=0.0", "horizon.dt2_max_s=0.25", "cost.tracking.w_ori=10.0",
+)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -143,11 +153,12 @@ class MPPIConfig:
     # in log(t_K). The paper gives no value; equal vectors give a constant sigma.
     sigma: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 4.0, 4.0, 4.0)
     sigma_long: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.4)
-    # lambda of eq. 25: "fixed" (default) = temperature (the paper: lambda = 1; u* is then nearly always the best
-    # sample, ESS 1.00); "relative" = temperature_relative times each solve's spread of the costs, mean(S~ of the
-    # finite samples) - min S~, so that eq. 25 averages a few dozen samples whatever the cost scale. Relative is
-    # not the default: with it the constraint scenarios local_minimum and joint_limit_yaw fail (BENCHMARKS.md)
-    temperature_mode: str = "fixed"
+    # lambda of eq. 25: "fixed" = temperature (the paper: lambda = 1; u* is then nearly always the best sample,
+    # ESS 1.00); "relative" (default) = temperature_relative times each solve's spread of the costs, mean(S~ of the
+    # finite samples) - min S~, so that eq. 25 averages a few dozen samples whatever the cost scale. The default
+    # since the goal-time target below made it pass the constraint scenarios (alone it fails local_minimum and
+    # joint_limit_yaw: BENCHMARKS.md); PAPER_SETTINGS restores the paper's lambda = 1.
+    temperature_mode: str = "relative"
     temperature: float = 1.0
     temperature_relative: float = 0.3  # kappa [-]
     exploration: float = 1.0  # v of eq. 24 (Upsilon = sqrt(v) I); 1 makes the du^T R du term vanish
@@ -159,28 +170,30 @@ class MPPIConfig:
     # Informed samples (solver_side/kernels/informed.py; not in the paper): "on" overwrites rollout 1 with a braking
     # acceleration (-dq / t_K) and rollouts 2.. with a damped-least-squares landing on the goal at each fraction of
     # the horizon t_K in informed_fractions; eq. 25 weighs them by their predicted cost like any sample.
-    # single_instance only. "off" (default) keeps the paper's purely random samples.
-    informed: str = "off"
+    # single_instance only. "auto" (default): "on" for single_instance with enough samples (see the check below),
+    # "off" otherwise; "off" keeps the paper's purely random samples.
+    informed: str = "auto"
     informed_fractions: tuple[float, ...] = (0.5, 1.0, 2.0)
     informed_damping: float = 0.05  # mu of J^T (J J^T + mu^2 I)^-1 [-]
     informed_iterations: int = 8  # damped least-squares IK steps toward the landing target
     informed_limit_margin_rad: float = 0.1  # the landing target stays this far inside the joint limits
     # With informed "on" and this > 0, the tracking term of every rollout step also holds
     # informed_guide_w * |theta - q_IK|^2 [1/rad^2], q_IK the landing's IK target: a joint-space pull that
-    # carries the arm through reconfigurations the task-space cost alone holds back (0: off).
-    informed_guide_w: float = 0.0
+    # carries the arm through reconfigurations the task-space cost alone holds back (0: off). 100: BENCHMARKS.md,
+    # random goals (setting B).
+    informed_guide_w: float = 100.0
     # The guide's weight fades with eq. 26's e_cur on the measured state: w_guide * e^2 / (e^2 + fade^2), so the
     # final approach is the paper's task-space cost alone (0: no fade, the full weight at every e_cur). The guide has
     # its own term in the per-term accounting ("guide", Planner.term_breakdown).
-    informed_guide_fade: float = 0.0
+    informed_guide_fade: float = 0.05
     # The goal-time joint target q* (solver_side/kernels/goal_ik.py; not in the paper): "on" solves a multi-start
     # damped least-squares IK once per goal (goal_ik_restarts threads: the measured q and fixed configurations
     # drawn inside the limits from goal_ik_seed), picks q* by the score documented there (joint-space distance
     # at dq_max, limit margin, manipulability, a straight joint line free by the self-collision network), and
     # keeps it until the goal moves by more than goal_ik_replan_m / goal_ik_replan_rad. The informed samples
     # (informed = "on") then land on q* and the guide term (informed_guide_w, informed_guide_fade) pulls toward
-    # it. single_instance only; "off" (default).
-    goal_ik: str = "off"
+    # it. single_instance only; "auto" (default) resolves as informed's "auto" does.
+    goal_ik: str = "auto"
     goal_ik_restarts: int = 128
     goal_ik_iterations: int = 100
     goal_ik_damping: float = 0.05  # mu [-]
@@ -254,7 +267,9 @@ class MPPIConfig:
         _check_number(s, "discount", self.discount, 0.0, 1.0, lo_open=True)
         _check_number(s, "ddq_max", self.ddq_max, 0.0, lo_open=True)
         _check_number(s, "seed", self.seed, 0, 2**31 - 1, integer=True)
-        _check_choice(s, "informed", self.informed, ("off", "on"))
+        _check_choice(s, "method", self.method, SAMPLING_METHODS)
+        _check_choice(s, "informed", self.informed, AUTO_OFF_ON)
+        _check_choice(s, "goal_ik", self.goal_ik, AUTO_OFF_ON)
         object.__setattr__(self, "informed_fractions", _check_vector(s, "informed_fractions",
                                                                      self.informed_fractions, None, lo=0.0,
                                                                      lo_open=True))
@@ -263,7 +278,6 @@ class MPPIConfig:
         _check_number(s, "informed_limit_margin_rad", self.informed_limit_margin_rad, 0.0)
         _check_number(s, "informed_guide_w", self.informed_guide_w, 0.0)
         _check_number(s, "informed_guide_fade", self.informed_guide_fade, 0.0)
-        _check_choice(s, "goal_ik", self.goal_ik, ("off", "on"))
         _check_number(s, "goal_ik_restarts", self.goal_ik_restarts, 1, 4096, integer=True)
         _check_number(s, "goal_ik_iterations", self.goal_ik_iterations, 1, 10000, integer=True)
         _check_number(s, "goal_ik_damping", self.goal_ik_damping, 0.0, lo_open=True)
@@ -280,6 +294,10 @@ class MPPIConfig:
         _check_number(s, "goal_ik_seed", self.goal_ik_seed, 0, 2**31 - 1, integer=True)
         _check_number(s, "goal_ik_replan_m", self.goal_ik_replan_m, 0.0)
         _check_number(s, "goal_ik_replan_rad", self.goal_ik_replan_rad, 0.0)
+        applies = self.method == "single_instance" and self.samples >= 3 + len(self.informed_fractions)
+        for name in ("informed", "goal_ik"):  # "auto": on where it applies (resolved here, so "on"/"off" below)
+            if getattr(self, name) == "auto":
+                object.__setattr__(self, name, "on" if applies else "off")
         if self.goal_ik == "on" and self.method != "single_instance":
             raise ConfigError("mppi.goal_ik", self.goal_ik, "'off' unless mppi.method is 'single_instance'")
         if self.informed == "on" and self.method != "single_instance":
@@ -289,7 +307,6 @@ class MPPIConfig:
                               "mppi.informed on (the zero sample, the braking one, one per informed fraction, "
                               "one random)")
         _check_number(s, "warm_start_max_gap", self.warm_start_max_gap, 1, integer=True)
-        _check_choice(s, "method", self.method, SAMPLING_METHODS)
         _check_choice(s, "graph", self.graph, ("auto", "on", "off"))
         _check_choice(s, "precision", self.precision, PRECISIONS)
         _check_choice(s, "fusion", self.fusion, FUSIONS)
@@ -307,9 +324,10 @@ class HorizonConfig:
     """Dynamic time horizon (section III-C, eq. 26-27; docs/paper_readings.md gives the corrected eq. 27)."""
 
     mode: str = "dynamic"  # "dynamic" (eq. 27) or "fixed" (dt2 = fixed_dt2_s, as in Fig. 11/12's Case 1)
-    # max(dt_k2) [s] (section IV-B: 1 ms ... 250 ms). 0.1 (horizon at most 1.05 s) made random goals faster (the arm
-    # closes the distance at about the horizon's pace) but leaves Fig. 12's local minimum unescaped (BENCHMARKS.md)
-    dt2_max_s: float = 0.25
+    # max(dt_k2) [s] (section IV-B: 1 ms ... 250 ms, the paper's 0.25 in PAPER_SETTINGS). 0.1 (horizon at most
+    # 1.05 s) makes random goals faster (the arm closes the distance at about the horizon's pace); alone it leaves
+    # Fig. 12's local minimum unescaped, with the goal-time target (mppi.goal_ik) it passes (BENCHMARKS.md)
+    dt2_max_s: float = 0.1
     fixed_dt2_s: float = 0.02  # dt2 in "fixed" mode [s]
     e_b1: float = 0.6  # eB1 of eq. 27
     e_b2: float = 0.0125  # eB2 of eq. 27
@@ -336,7 +354,7 @@ class TrackingCost:
     # the last (eq. 42), no orientation term (eq. 41's u^T R u is mppi.control_cost through eq. 24)
     form: str = "eq28"
     w_pos: float = 300.0  # weight of e_pos (L1 position error [m])
-    w_ori: float = 10.0  # weight of e_ori (sum of |R_goal - R| entries); 50: BENCHMARKS.md, random goals
+    w_ori: float = 50.0  # weight of e_ori (sum of |R_goal - R| entries); 50: BENCHMARKS.md, random goals (10 before)
     rho_goal: float = 20.0  # added rho_goal (b1 < e_pos <= b2) or rho_goal^2 (e_pos > b2)
     b1_m: float = 0.01  # inner bound on e_pos [m]
     b2_m: float = 0.1  # outer bound on e_pos [m]

@@ -50,6 +50,8 @@ PLANAR_DEFAULTS: tuple[str, ...] = (
     f"mppi.dt1_s={PLANAR_PERIOD_S!r}", f"robot.period_s={PLANAR_PERIOD_S!r}",
     f"robot.watchdog_ms={5e3 * PLANAR_PERIOD_S!r}",  # 5 ticks, as the FR3's 5 ms
     "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]", "mppi.ddq_max=20.0",
+    # the paper's Table II method: lambda = 1, purely random samples (the FR3's goal-time target is 6-D)
+    'mppi.temperature_mode="fixed"', 'mppi.goal_ik="off"', 'mppi.informed="off"',
     'horizon.mode="fixed"', f"horizon.fixed_dt2_s={PLANAR_PERIOD_S!r}",
     'cost.tracking.form="eq41"', "cost.tracking.w_pos=100.0", "cost.tracking.w_terminal=10000.0",
     "cost.damping.enabled=false", "cost.limits.enabled=false", "cost.self_collision.enabled=false",

@@ -63,3 +63,10 @@ def free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def planner_guide(planner) -> np.ndarray | None:
+    """The goal-time target q* the planner solved for its last goal (mppi.goal_ik, on by default), which the
+    NumPy twin takes as given (reference.solve's ``guide``); None when goal_ik is off."""
+    target = planner.goal_target()
+    return None if target is None else target.q

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from shared.config import load_config
+from shared.config import PAPER_SETTINGS, load_config
 from shared.errors import ConfigError
 from shared.link_spheres import load_link_spheres, plant_spheres_path, world_spheres
 from shared.robot_model import READY_Q, RobotModel
@@ -21,7 +21,7 @@ from shared.world import ROW, W_MAX, check_rows
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from solver_side.planner import Planner, arm_spheres
-from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices
+from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices, planner_guide
 from tests.test_kernels import F32_OUTLIERS, random_problem
 
 DEVICES = warp_devices()
@@ -250,7 +250,8 @@ def solve_with_world(planner, chain, cfg, rng, rows, q):
     planner.set_warm_start(u)
     result = planner.solve(q, dq, goal_pos, goal_rot)
     du = planner.last_samples()
-    expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, world=planner.world,
+    expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, guide=planner_guide(planner),
+                       world=planner.world,
                        spheres=planner.joint_spheres)
     theta, _ = ref.predicted_trajectory(cfg.mppi.method, q, dq, u[None, :] + du, ref.step_times(expect.dt2_s, cfg))
     return Solved(result, expect, u, du, theta)
@@ -430,11 +431,15 @@ def predicted_collision(chain, cfg, spheres, world, q, dq, u_star, dt2):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_solve_steers_around_an_obstacle_only_with_the_term_on(device, chain):
+@pytest.mark.parametrize("settings, bound", [("paper", 0.25), ("defaults", 0.6)])
+def test_solve_steers_around_an_obstacle_only_with_the_term_on(device, settings, bound, chain):
     """From the ready pose, moving towards a goal 0.3 m along +y, with a 6 cm sphere 0.2 m along +y on the flange's
     straight path: with cost.collision on, the u* of each of 6 seeds predicts a lower collision cost (eq. 18's sum
-    over the rollout that holds u*) than the same solve (same samples) with the term off, on average less than a
-    quarter of it (dev: 0.04 to 0.07 of it). With the term off both solves are the same and this fails."""
+    over the rollout that holds u*) than the same solve (same samples) with the term off, on average less than
+    ``bound`` of it. With the paper's settings (best-sample update) dev measured 0.04 to 0.07 of it; with the
+    defaults 0.40 to 0.50: the informed samples and the guide head straight for q*, through the sphere, and the
+    relative lambda averages them in. With the term off both solves are the same and this fails."""
+    base = list(PAPER_SETTINGS) if settings == "paper" else []
     q = np.asarray(READY_Q, dtype=float)
     rot, pos = ref.forward_kinematics(chain, q)
     goal_pos = pos + np.array([0.0, 0.3, 0.0])
@@ -443,8 +448,8 @@ def test_solve_steers_around_an_obstacle_only_with_the_term_on(device, chain):
     rows = np.array([row(1, 0, pos + np.array([0.0, 0.2, 0.0]), (0.06, 0, 0))])
     ratios = []
     for seed in range(6):
-        plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f"mppi.seed={seed}"]), chain,
-                             device) for on in ("true", "false")}
+        plans = {on: Planner(load_config(overrides=[*base, f"cost.collision.enabled={on}", f"mppi.seed={seed}"]),
+                             chain, device) for on in ("true", "false")}
         spheres = plans["true"].joint_spheres
         cost = {}
         for on, p in plans.items():
@@ -454,7 +459,7 @@ def test_solve_steers_around_an_obstacle_only_with_the_term_on(device, chain):
         assert cost["false"] > 0.0
         assert cost["true"] < cost["false"], (seed, cost)
         ratios.append(cost["true"] / cost["false"])
-    assert np.mean(ratios) < 0.25, ratios
+    assert np.mean(ratios) < bound, ratios
 
 
 # --------------------------------------------------------------------------------------------------- the config

@@ -6,19 +6,45 @@ import dataclasses
 
 import pytest
 
-from shared.config import Config, load_config, parse_override
+from shared.config import PAPER_SETTINGS, Config, load_config, parse_override
 from shared.errors import ConfigError
 
 
-def test_defaults_follow_the_paper():
+def test_defaults_follow_the_paper_where_it_gives_values():
     """N = 128, K = 64 = 54 + 10, dt1 = 1 ms, dt2 in the paper's 1-250 ms range, eB1 = 0.6, eB2 = 0.0125,
-    gamma = 0.99, lambda = 1 (fixed)."""
+    gamma = 0.99; simppi's own choices on top (setting B, BENCHMARKS.md): the goal-time target with informed
+    samples, lambda relative to the cost spread, dt2 <= 0.1 s, w_ori = 50."""
     cfg = load_config()
     assert (cfg.mppi.samples, cfg.mppi.steps, cfg.mppi.fine_steps, cfg.mppi.coarse_steps) == (128, 64, 54, 10)
-    assert cfg.mppi.dt1_s == 0.001 and cfg.horizon.dt2_max_s == 0.25
+    assert cfg.mppi.dt1_s == 0.001 and 0.001 <= cfg.horizon.dt2_max_s <= 0.25
     assert (cfg.horizon.e_b1, cfg.horizon.e_b2) == (0.6, 0.0125)
     assert cfg.mppi.discount == 0.99 and cfg.mppi.temperature == 1.0
-    assert cfg.mppi.temperature_mode == "fixed"
+    assert (cfg.mppi.goal_ik, cfg.mppi.informed, cfg.mppi.temperature_mode) == ("on", "on", "relative")
+    assert (cfg.horizon.dt2_max_s, cfg.cost.tracking.w_ori) == (0.1, 50.0)
+
+
+def test_paper_settings_restore_the_papers_method():
+    """PAPER_SETTINGS: lambda = 1 fixed, purely random samples, dt2 up to 0.25 s, w_ori = 10, no guide."""
+    cfg = load_config(overrides=PAPER_SETTINGS)
+    assert (cfg.mppi.goal_ik, cfg.mppi.informed, cfg.mppi.temperature_mode) == ("off", "off", "fixed")
+    assert (cfg.mppi.temperature, cfg.horizon.dt2_max_s, cfg.cost.tracking.w_ori) == (1.0, 0.25, 10.0)
+    assert cfg.mppi.informed_guide_w == 0.0
+
+
+@pytest.mark.parametrize("overrides, expect", [
+    ([], "on"),
+    (['mppi.method="conventional"'], "off"),
+    (['mppi.method="spline"'], "off"),
+    (["mppi.samples=5"], "off"),  # too few for the zero, braking and three landing samples plus one random
+    (["mppi.samples=6"], "on"),
+])
+def test_auto_goal_target_and_informed_samples_apply_to_single_instance_only(overrides, expect):
+    """goal_ik / informed "auto" resolve to "on" only where they can run; explicit "on" elsewhere is an error."""
+    cfg = load_config(overrides=overrides)
+    assert (cfg.mppi.goal_ik, cfg.mppi.informed) == (expect, expect)
+    if expect == "off" and overrides[0].startswith("mppi.method"):
+        with pytest.raises(ConfigError, match="mppi.informed"):
+            load_config(overrides=[*overrides, 'mppi.informed="on"'])
 
 
 def test_file_then_overrides_then_flags(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 from shared.config import load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, warp_devices
+from tests.conftest import PRECISIONS, warp_devices, planner_guide
 from tests.test_kernels import check_solve, random_problem
 
 DEVICES = warp_devices()
@@ -75,7 +75,7 @@ def test_fused_and_unfused_solves_match_reference(device, precision, method, fus
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         du = planner.last_samples()
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, guide=planner_guide(planner))
         check_solve(planner, cfg, result, expect, u, du)
         np.testing.assert_array_equal(result.ddq, planner.last_u_star()[:chain.dof])
 
@@ -105,7 +105,7 @@ def test_network_per_state_matches_reference_where_it_collides(device, precision
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         du = planner.last_samples()
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, guide=planner_guide(planner))
         assert np.count_nonzero(expect.term_costs[:, term]) > cfg.mppi.samples // 2  # the term really acts
         check_solve(planner, cfg, result, expect, u, du)
 

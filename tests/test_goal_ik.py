@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.config import load_config
+from shared.config import PAPER_SETTINGS, load_config
 from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.self_collision import SelfCollisionNet
@@ -191,7 +191,8 @@ def test_solve_with_the_target_matches_reference(device, fade, chain, rng):
 
 
 def test_off_leaves_no_guide_and_no_target(chain, rng):
-    cfg = load_config(overrides=["mppi.informed_guide_w=7.0"])  # a guide weight without informed or goal_ik
+    # a guide weight without informed samples or goal_ik (both on by default)
+    cfg = load_config(overrides=["mppi.informed_guide_w=7.0", 'mppi.goal_ik="off"', 'mppi.informed="off"'])
     planner = Planner(cfg, chain, "cpu")
     goal_pos, goal_rot, _ = reachable_goal(chain, rng)
     planner.solve(rng.uniform(chain.lower_rad, chain.upper_rad), np.zeros(chain.dof), goal_pos, goal_rot)
@@ -219,8 +220,13 @@ def test_goal_ik_needs_single_instance():
 
 
 # The settings measured with the goal-time target (BENCHMARKS.md, "Random reachable 6-D goals"): the informed
-# landings and the faded guide on q*, the short horizon, the relative temperature, w_ori = 50.
+# landings and the faded guide on q*, the short horizon, the relative temperature, w_ori = 50; now the defaults.
 PROPOSED = Path(__file__).resolve().parents[1] / "scripts" / "goal_ik.toml"
+
+
+def test_the_measured_settings_are_the_defaults():
+    """scripts/goal_ik.toml (setting B, with which the benchmark was run) resolves to the default configuration."""
+    assert load_config(PROPOSED) == load_config()
 
 
 # A hard goal of the benchmark (scripts/bench_goals.py --seed 2, goal 4: the flange pose of GOAL_Q, 0.69 m from
@@ -231,8 +237,8 @@ START_Q = (0.128, 1.247, 1.095, -1.3337, 1.2029, 2.3267, 2.6123)
 
 def test_closed_loop_reaches_a_goal_the_others_do_not(model):
     """Through the robot loop's own tick (lockstep, MuJoCo), 3 s from rest at START_Q toward the flange pose of
-    GOAL_Q: with q* (PROPOSED) the arm is in the 1 mm / 0.01 rad band, without self-contact; the same settings with
-    mppi.goal_ik off, and the defaults, end more than 0.1 m away."""
+    GOAL_Q: with q* (the defaults) the arm is in the 1 mm / 0.01 rad band, without self-contact; the same settings
+    with mppi.goal_ik off, and the paper's settings (PAPER_SETTINGS), end more than 0.1 m away."""
     from harness.closed_loop import run_closed_loop
     from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M
     from shared.goals import Goal, GoalSchedule
@@ -242,9 +248,9 @@ def test_closed_loop_reaches_a_goal_the_others_do_not(model):
     schedule = GoalSchedule([Goal(0.0, tuple(float(v) for v in pos),
                                   tuple(float(v) for v in _rot_to_quat_wxyz(rot)))])
     final = {}
-    for name, cfg in (("on", load_config(PROPOSED)), ("off", load_config(PROPOSED, ['mppi.goal_ik="off"'])),
-                      ("defaults", load_config())):
+    for name, cfg in (("on", load_config()), ("off", load_config(overrides=['mppi.goal_ik="off"'])),
+                      ("paper", load_config(overrides=PAPER_SETTINGS))):
         trace = run_closed_loop(cfg, model, schedule, 3.0, np.array(START_Q))
         final[name] = (float(trace.pos_err[-1]), float(trace.ori_err[-1]), int((trace.contacts > 0).sum()))
     assert final["on"][0] < POS_BAND_M and final["on"][1] < ORI_BAND_RAD and final["on"][2] == 0, final
-    assert final["off"][0] > 0.1 and final["defaults"][0] > 0.1, final
+    assert final["off"][0] > 0.1 and final["paper"][0] > 0.1, final

@@ -12,10 +12,11 @@ from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS
+from tests.conftest import PRECISIONS, planner_guide
 from tests.test_kernels import check_solve, random_problem
 
-ON = ['mppi.informed="on"', "mppi.informed_fractions=[0.5,1.0,2.0]"]
+# informed samples landing on the per-solve IK target: the goal-time target q* (on by default) off
+ON = ['mppi.informed="on"', "mppi.informed_fractions=[0.5,1.0,2.0]", 'mppi.goal_ik="off"']
 F32_IK_ATOL = 1e-2  # float32: the IK target after 8 iterated damped solves (goals may be unreachable) [rad]
 
 
@@ -44,7 +45,8 @@ def test_informed_rows_match_reference(precision, guide, chain, rng):
         if precision == "float64":
             # the IK's 8 iterated damped solves toward a possibly unreachable pose amplify rounding to ~1e-9
             np.testing.assert_allclose(a, expect, rtol=1e-7, atol=1e-8)
-            check_solve(planner, cfg, result, ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net),
+            check_solve(planner, cfg, result, ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net,
+                                                                guide=planner_guide(planner)),
                         u, du)  # the informed rows are costed and averaged like any sample
         else:  # compared as the displacement each acceleration makes by its time (braking: t_K; landing: f t_K)
             t = result.horizon_s * np.array([1.0, *cfg.mppi.informed_fractions])[:, None]
@@ -75,7 +77,8 @@ def test_landing_reaches_a_nearby_goal_and_braking_stops(chain, rng):
     goal_rot = rotation_from_quat_wxyz(np.array([1.0, 0.02, -0.015, 0.01])) @ rot0
     for mode, expect_good in (("on", True), ("off", False)):
         cfg = load_config(overrides=[f'mppi.informed="{mode}"', "mppi.informed_fractions=[1.0]",
-                                     "mppi.informed_damping=0.001"])
+                                     "mppi.informed_damping=0.001", 'mppi.goal_ik="off"',  # the per-solve IK
+                                     "mppi.ddq_max=1000.0"])  # unclamped on the short horizon near the goal
         planner = Planner(cfg, chain, "cpu")
         r = planner.solve(q, np.zeros(chain.dof), goal_pos, goal_rot)
         land = planner.last_samples()[2]  # a fresh planner: u = 0
@@ -118,7 +121,7 @@ def test_guide_term_adds_the_joint_space_pull(chain, rng):
     totals = {}
     guide = ref.TERM_NAMES.index("guide")
     for w in (0.0, 2.0):
-        cfg = load_config(overrides=[*ON, f"mppi.informed_guide_w={w}"])
+        cfg = load_config(overrides=[*ON, f"mppi.informed_guide_w={w}", "mppi.informed_guide_fade=0.0"])
         planner = Planner(cfg, chain, "cpu")
         planner.set_warm_start(u)
         r = planner.solve(q, dq, goal_pos, goal_rot)

@@ -19,7 +19,7 @@ from shared.geometry import rotation_from_quat_wxyz
 from shared.robot_model import READY_Q
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices
+from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices, planner_guide
 
 DEVICES = warp_devices()
 
@@ -71,7 +71,11 @@ F32_MEDIAN_REL = 1e-6  # median over a solve's samples
 F32_BULK_REL = 2e-6  # ... and all but F32_OUTLIERS of them within this
 F32_OUTLIERS = 0.05  # fraction of a solve's samples
 F32_MANIPULABILITY_ABS = 5e-4  # |m_float32 - m| bound (2.5x the measured maximum)
-F32_WEIGHTS_ATOL = 1e-6  # eq. 25 on the kernel's own S~ (the update kernel alone)
+# eq. 25 on the kernel's own S~ (the update kernel alone): the float32 sum of N weights, one of them near 1 (the
+# relative lambda leaves many at 1e-8 to 1e-6, below half an ulp of 1: lost in the sum), is off by up to
+# N * eps32 / 2 in all; the normalised weights with it. u* is then checked against those weights (eq. 25's
+# sum w du / sum w, the same sum).
+F32_WEIGHTS_ATOL_PER_SAMPLE = float(np.finfo(np.float32).eps)
 F32_U_ATOL = 1e-5
 
 
@@ -97,6 +101,18 @@ def float32_cost_floor(cfg) -> float:
     return F32_POSE_ROUNDING * (3 * t.w_pos + 9 * t.w_ori) * discounted
 
 
+F32_ANGLE_ROUNDING = 2.4e-7  # half an ulp of float32 at 4 rad: a predicted joint angle's rounding
+
+
+def float32_guide_atol(cfg, guide: np.ndarray) -> np.ndarray:
+    """The guide term G = w_eff sum_k gamma^k |theta_k - q*|^2 (per sample) in float32: each angle's rounding d
+    moves it by up to 2 w_eff sum_k gamma^k |theta_k - q*| d sqrt(dof) <= 2 d sqrt(dof D w_eff G) (Cauchy-Schwarz,
+    D = sum_k gamma^k, w_eff <= informed_guide_w), plus 1e-6 G of the sum's own rounding."""
+    d = float((cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)).sum())
+    dof = len(cfg.mppi.sigma)
+    return 2 * F32_ANGLE_ROUNDING * np.sqrt(dof * d * cfg.mppi.informed_guide_w * guide) + 1e-6 * guide
+
+
 def float32_manipulability_atol(cfg) -> float:
     """F32_MANIPULABILITY_ABS through eq. 35's slope w_mani / reference, summed over the discounted, strided steps."""
     c = cfg.cost.manipulability
@@ -113,7 +129,14 @@ def check_solve(planner, cfg, result, expect, u, du):
     if planner.precision == "float64":
         np.testing.assert_allclose(costs, expect.costs, rtol=COST_RTOL)
         np.testing.assert_allclose(compensated, expect.compensated, rtol=COST_RTOL)
-        np.testing.assert_allclose(terms, expect.term_costs, rtol=COST_RTOL, atol=TERM_ATOL)
+        # each term to COST_RTOL of its sample's S_n: a term's rounding follows the magnitudes it was summed
+        # with (the guide term reaches 1e5 next to a manipulability term of 80, whose own relative error then
+        # reaches 2e-10)
+        scale = np.where(np.isfinite(expect.costs), np.abs(expect.costs), 1.0)[:, None]
+        both = np.isfinite(expect.term_costs)
+        np.testing.assert_array_equal(np.isfinite(terms), both)
+        bound = np.broadcast_to(COST_RTOL * scale + TERM_ATOL, terms.shape)
+        np.testing.assert_array_less(np.abs(terms - expect.term_costs)[both], bound[both])
         np.testing.assert_allclose(weights, expect.weights, atol=WEIGHT_ATOL)
         np.testing.assert_allclose(planner.last_u_star(), expect.u, atol=U_ATOL)
         assert result.e_cur == pytest.approx(expect.e_cur, rel=1e-9, abs=1e-12)
@@ -123,21 +146,29 @@ def check_solve(planner, cfg, result, expect, u, du):
         assert result.temperature == pytest.approx(expect.temperature, rel=1e-9)
     else:
         assert planner._costs.dtype == wp.float32 and planner._terms.dtype == wp.float32
-        mani = ref.TERM_NAMES.index("manipulability")
-        others = [i for i in range(len(ref.TERM_NAMES)) if i != mani]
+        mani, guide = ref.TERM_NAMES.index("manipulability"), ref.TERM_NAMES.index("guide")
+        others = [i for i in range(len(ref.TERM_NAMES)) if i not in (mani, guide)]
         scale = np.where(np.isfinite(expect.costs), expect.costs, 1.0)
         assert_float32_close(terms[:, others], expect.term_costs[:, others], scale, float32_cost_floor(cfg),
                              "per-term totals")
         finite = np.isfinite(expect.costs)
         np.testing.assert_array_less(np.abs(terms[finite, mani] - expect.term_costs[finite, mani]),
                                      float32_manipulability_atol(cfg) + 1e-6 * scale[finite])
+        g = expect.term_costs[finite, guide]
+        # the guide's fade w e^2 / (e^2 + f^2) carries e_cur's own float32 error (checked below) into every
+        # sample: relative 2 f^2 / (e^2 + f^2) * |de| / e
+        e, f = max(expect.e_cur, 1e-12), cfg.mppi.informed_guide_fade
+        fade_rel = 2 * f * f / (e * e + f * f) * abs(result.e_cur - expect.e_cur) / e
+        np.testing.assert_array_less(np.abs(terms[finite, guide] - g),
+                                     float32_guide_atol(cfg, g) + 2 * fade_rel * g + 1e-12)
         np.testing.assert_allclose(costs[finite], terms[finite].sum(axis=1), rtol=2e-6)  # eq. 18
         np.testing.assert_allclose(compensated[finite] - costs[finite],  # eq. 24's control terms
                                    (expect.compensated - expect.costs)[finite], rtol=1e-5,
                                    atol=1e-6 * np.abs(expect.costs[finite]).max())
         u_own, w_own, _, _ = ref.update(compensated, u, du, cfg)
-        np.testing.assert_allclose(weights, w_own, atol=F32_WEIGHTS_ATOL)
-        np.testing.assert_allclose(planner.last_u_star(), u_own, atol=F32_U_ATOL)
+        np.testing.assert_allclose(weights, w_own, atol=F32_WEIGHTS_ATOL_PER_SAMPLE * len(weights))
+        u_from_weights = np.clip(u + weights.astype(np.float64) @ du, -cfg.mppi.ddq_max, cfg.mppi.ddq_max)
+        np.testing.assert_allclose(planner.last_u_star(), u_from_weights, atol=F32_U_ATOL)
         assert result.e_cur == pytest.approx(expect.e_cur, rel=2e-6, abs=1e-6)  # FK and eq. 26
         # eq. 27 from the kernel's own e_cur (end to end, the parabola's slope of up to 0.85 s per unit e_cur
         # would multiply e_cur's error); near eB2 it is 0.25 s minus almost 0.25 s: a few ulp of 0.25 s (3e-8)
@@ -162,7 +193,7 @@ def test_solve_matches_reference(device, precision, overrides, chain, rng):
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         du = planner.last_samples()
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, guide=planner_guide(planner))
         check_solve(planner, cfg, result, expect, u, du)
         np.testing.assert_array_equal(result.ddq, planner.last_u_star())
         np.testing.assert_array_equal(planner.warm_start, planner.last_u_star())
@@ -184,7 +215,7 @@ def test_dynamic_horizon_matches_reference_across_e_cur(device, precision, mode,
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
         du = planner.last_samples()
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net)
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, guide=planner_guide(planner))
         check_solve(planner, cfg, result, expect, u, du)
         seen_middle |= cfg.horizon.e_b2 < expect.e_cur <= cfg.horizon.e_b1
     assert seen_middle or mode == "fixed"
@@ -193,7 +224,8 @@ def test_dynamic_horizon_matches_reference_across_e_cur(device, precision, mode,
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_sampler_statistics(device, precision, chain, rng):
-    """Sample 0 is zero; the others have zero mean and the horizon's sigma per joint."""
+    """Sample 0 is zero; the random ones (after the informed rows, on by default: the braking one and one per
+    landing fraction) have zero mean and the horizon's sigma per joint."""
     cfg = load_config(overrides=["mppi.samples=4096", f'mppi.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
@@ -201,10 +233,12 @@ def test_sampler_statistics(device, precision, chain, rng):
     du = planner.last_samples()
     np.testing.assert_array_equal(du[0], 0.0)
     sigma = ref.sample_sigma(result.horizon_s, cfg)
-    n = du.shape[0] - 1
-    assert np.all(np.abs(du[1:].mean(axis=0)) < 5 * sigma / math.sqrt(n))
-    np.testing.assert_allclose(du[1:].std(axis=0), sigma, rtol=0.06)
-    corr = np.corrcoef(du[1:].T)
+    first = 2 + len(cfg.mppi.informed_fractions) if cfg.mppi.informed == "on" else 1
+    rand = du[first:]
+    n = rand.shape[0]
+    assert np.all(np.abs(rand.mean(axis=0)) < 5 * sigma / math.sqrt(n))
+    np.testing.assert_allclose(rand.std(axis=0), sigma, rtol=0.06)
+    corr = np.corrcoef(rand.T)
     assert np.max(np.abs(corr - np.eye(chain.dof))) < 0.1
 
 

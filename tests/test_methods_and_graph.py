@@ -14,7 +14,7 @@ import pytest
 from shared.config import load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, warp_devices
+from tests.conftest import PRECISIONS, warp_devices, planner_guide
 from tests.test_kernels import check_solve, random_problem
 
 DEVICES = warp_devices()
@@ -37,7 +37,8 @@ def check_against_reference(planner, cfg, chain, rng, solves=4):
         u = rng.normal(0.0, 1.0, planner.control_len)
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot)
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net)
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net,
+                           guide=planner_guide(planner))
         check_solve(planner, cfg, result, expect, u, planner.last_samples())
         np.testing.assert_array_equal(result.ddq, planner.last_u_star()[:chain.dof])  # the first control step
         expect = expect._replace(u=planner.last_u_star())  # the warm start follows the kernel's own u*
