@@ -44,7 +44,9 @@ def solve_errors(chain, device: str, precision: str, solves: int, rng: np.random
             u = rng.normal(0.0, 1.0, planner.control_len)
             planner.set_warm_start(u)
             planner.solve(q, dq, goal_pos, goal_rot)
-            expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net)
+            target = planner.goal_target()  # the goal-time q* (mppi.goal_ik, on by default) the twin takes as given
+            expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net,
+                               guide=None if target is None else target.q)
             _, _, terms, _ = planner.last_costs()
             rows = np.isfinite(expect.costs)
             err = (np.abs(terms - expect.term_costs)[rows][:, others] / expect.costs[rows, None]).max(axis=1)

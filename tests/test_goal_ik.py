@@ -100,12 +100,17 @@ def test_unreachable_goal_falls_back_to_the_smallest_error(chain, rng):
 def test_score_prefers_near_limit_free_well_conditioned_targets(chain, rng):
     """The score as documented: each weight raises exactly its own part (checked on the reference's candidates)."""
     base = [*ON, "mppi.goal_ik_restarts=64"]
-    goal_pos, goal_rot, _ = reachable_goal(chain, rng)
-    q0 = rng.uniform(chain.lower_rad, chain.upper_rad)
     net = NET
-    plain = ref.goal_ik(chain, load_config(overrides=[*base, "mppi.goal_ik_w_margin=0.0", "mppi.goal_ik_w_mani=0.0",
-                                                      "mppi.goal_ik_w_path=0.0"]), q0, goal_pos, goal_rot, net)
-    cand = plain.scores < 1e29
+    for _ in range(10):  # a goal with at least two converged, collision-free candidates (nearly every draw)
+        goal_pos, goal_rot, _ = reachable_goal(chain, rng)
+        q0 = rng.uniform(chain.lower_rad, chain.upper_rad)
+        plain = ref.goal_ik(chain, load_config(overrides=[*base, "mppi.goal_ik_w_margin=0.0",
+                                                          "mppi.goal_ik_w_mani=0.0", "mppi.goal_ik_w_path=0.0"]),
+                            q0, goal_pos, goal_rot, net)
+        cand = plain.scores < 1e29
+        if cand.sum() >= 2:
+            break
+    assert cand.sum() >= 2
     distance = (((plain.q - q0) / chain.dq_max_rad_s) ** 2).sum(axis=1)
     np.testing.assert_allclose(plain.scores[cand], distance[cand], rtol=1e-12)
     assert plain.best == int(np.flatnonzero(cand)[np.argmin(distance[cand])])
