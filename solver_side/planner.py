@@ -30,6 +30,7 @@ import numpy as np
 import warp as wp
 
 from shared.config import Config
+from shared.cost_terms import TERM_NAMES
 from shared.errors import ConfigError
 from shared.link_spheres import ARMS as SPHERE_ARMS
 from shared.link_spheres import JointSpheres, joint_frame_spheres, load_link_spheres, plant_spheres_path
@@ -592,9 +593,7 @@ class Planner:
 
     def term_breakdown(self) -> dict[str, dict[str, float]]:
         """Per-term cost totals of the last solve: of the lowest-cost sample and averaged with the weights of
-        eq. 25 (the split of what drove u*). Names follow reference.TERM_NAMES."""
-        from solver_side.reference import TERM_NAMES
-
+        eq. 25 (the split of what drove u*). Keys: the table of terms' names (shared/cost_terms.py)."""
         _, compensated, terms, weights = self.last_costs()
         best = int(np.argmin(compensated))
         mean = weights @ terms

@@ -12,14 +12,14 @@ from typing import NamedTuple
 
 import numpy as np
 
+from shared import cost_terms
 from shared.config import Config
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
 
-# Indices of the per-term cost totals (also used by the kernels).
-TERM_NAMES: tuple[str, ...] = ("tracking", "damping", "limit_pos", "limit_vel", "self_collision", "manipulability",
-                               "centering", "guide", "collision")
-N_TERMS = len(TERM_NAMES)
+# The per-term totals' order: the table of terms, as the kernels (shared/cost_terms.py).
+TERM_NAMES = cost_terms.TERM_NAMES
+N_TERMS = cost_terms.N_TERMS
 
 
 class ReferenceResult(NamedTuple):
@@ -400,10 +400,17 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     if cfg.cost.collision.enabled and world is not None and spheres is not None and world.count > 0:
         on = stride_w[0] > 0  # evaluated on the strided steps only, as the expensive terms
         obstacles[:, on] = collision_cost(chain, spheres, world, theta[:, on], t[on], cfg)
-    terms = np.stack([tracking, damping_cost(dtheta, e_cur, cfg), lim_pos, lim_vel,
-                      stride_w * self_collision_cost(theta, net, cfg), stride_w * manipulability_cost(mani, cfg),
-                      centering_cost(theta, chain, cfg), guide_term, stride_w * obstacles],
-                     axis=-1)  # (N, K, T); their sum is c_{n,t_k} of eq. 12 (plus the guide, not in the paper)
+    terms = np.stack(cost_terms.in_order({  # (N, K, T) in the table's order
+        "tracking": tracking,  # eq. 28 (or eq. 43, or eq. 41-42)
+        "damping": damping_cost(dtheta, e_cur, cfg),  # eq. 29
+        "limit_pos": lim_pos,  # eq. 32
+        "limit_vel": lim_vel,  # eq. 33
+        "self_collision": stride_w * self_collision_cost(theta, net, cfg),  # eq. 34
+        "manipulability": stride_w * manipulability_cost(mani, cfg),  # eq. 35
+        "centering": centering_cost(theta, chain, cfg),  # eq. 36-37
+        "guide": guide_term,  # not in the paper
+        "collision": stride_w * obstacles,  # not in the paper (obstacles)
+    }), axis=-1)  # their sum is c_{n,t_k} of eq. 12 (plus the guide and the obstacles, not in the paper)
     discount = m.discount ** np.arange(1, m.steps + 1)  # gamma^k, k = 1..K
     term_costs = (terms * discount[None, :, None]).sum(axis=1)  # (N, T)
     costs = term_costs.sum(axis=1)  # eq. 18

@@ -1,29 +1,52 @@
-"""Cost terms of section III-D as Warp functions (in the kernel set's scalar type, see .dtypes), one per
+"""Cost terms of section III-D as Warp functions (in the kernel set's scalar type, see .dtypes), one per term.
 
 Each term is a function of one predicted step; the rollout kernel writes each term's discounted value into its
-own slot (index order = ``solver_side.reference.TERM_NAMES``), so a new term is one more function here, one more
-slot, its reference twin and its configuration.
+own slot. The slots come from the table of terms (shared/cost_terms.py): a new term is a row there, its
+``TERM_<NAME>`` constant below, its function here and its slot written in rollout.py, and its reference twin
+(docs/cost_terms.md).
 """
 
 from __future__ import annotations
 
 import warp as wp
 
+from shared import cost_terms
 from shared.config import Config
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ONE, ZERO
 
 
-TERM_TRACKING = wp.constant(0)
-TERM_DAMPING = wp.constant(1)
-TERM_LIMIT_POS = wp.constant(2)
-TERM_LIMIT_VEL = wp.constant(3)
-TERM_SELF_COLLISION = wp.constant(4)
-TERM_MANIPULABILITY = wp.constant(5)
-TERM_CENTERING = wp.constant(6)
-TERM_GUIDE = wp.constant(7)  # the joint-space guide toward the informed / goal-time target (not in the paper)
-TERM_COLLISION = wp.constant(8)  # obstacles (kernels/collision.py)
-N_TERMS = 9
+# Each term's slot in the per-term arrays (terms, term_totals), from the table; rollout.step_terms writes them.
+TERM_TRACKING = wp.constant(cost_terms.term_index("tracking"))
+TERM_DAMPING = wp.constant(cost_terms.term_index("damping"))
+TERM_LIMIT_POS = wp.constant(cost_terms.term_index("limit_pos"))
+TERM_LIMIT_VEL = wp.constant(cost_terms.term_index("limit_vel"))
+TERM_SELF_COLLISION = wp.constant(cost_terms.term_index("self_collision"))
+TERM_MANIPULABILITY = wp.constant(cost_terms.term_index("manipulability"))
+TERM_CENTERING = wp.constant(cost_terms.term_index("centering"))
+TERM_GUIDE = wp.constant(cost_terms.term_index("guide"))  # toward the informed / goal-time target (not in the paper)
+TERM_COLLISION = wp.constant(cost_terms.term_index("collision"))  # obstacles (kernels/collision.py)
+N_TERMS = len(cost_terms.COST_TERMS)
+
+
+def check_term_slots(namespace: dict, table: tuple) -> None:
+    """Raise RuntimeError unless ``namespace`` holds exactly one ``TERM_<NAME>`` constant per row of ``table``, equal
+    to its index: a row of shared/cost_terms.py without its kernel stops the import of the kernels here."""
+    declared = {k: v for k, v in namespace.items() if k.startswith("TERM_") and isinstance(v, int)}
+    for term in table:
+        key = f"TERM_{term.name.upper()}"
+        if key not in declared:
+            raise RuntimeError(f"cost term {term.name!r} (slot {term.index}, shared/cost_terms.py) has no kernel: "
+                               f"declare {key} in solver_side/kernels/costs.py and write its slot in rollout.py")
+        if declared[key] != term.index:
+            raise RuntimeError(f"{key} = {declared[key]} in solver_side/kernels/costs.py, but the table gives "
+                               f"cost term {term.name!r} slot {term.index}")
+    unknown = sorted(set(declared) - {f"TERM_{t.name.upper()}" for t in table})
+    if unknown:
+        raise RuntimeError(f"{unknown} in solver_side/kernels/costs.py have no row in shared/cost_terms.py")
+
+
+check_term_slots(globals(), cost_terms.COST_TERMS)
 TRACKING_FORMS = ("eq28", "eq43", "eq41")  # cost.tracking.form, in CostParams.tracking_form's order
 
 

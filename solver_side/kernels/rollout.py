@@ -34,7 +34,7 @@ from .update import UpdateParams, control_partials, finish_sample, vec_terms
 @wp.func
 def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, dtheta: vec8, goal_pos: vec3,
                goal_rot: mat33, e_cur: scalar, k: int, stride_w: scalar, logit_margin: scalar) -> vec_terms:
-    """gamma^k * (each cost term) of one predicted state at 0-based step k (order: reference.TERM_NAMES).
+    """gamma^k * (each cost term) of one predicted state at 0-based step k (slots: shared/cost_terms.py).
 
     ``stride_w`` = strided_weight(p, k); ``logit_margin`` = the self-collision network's logit minus its threshold
     (read only where stride_w > 0 and the term is on). The obstacle collision term (collision.py) is summed joint by

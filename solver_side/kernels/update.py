@@ -23,7 +23,7 @@ from .layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_EXTRA, RESULT_
 
 INF = wp.constant(scalar(float("inf")))
 vec2 = wp.types.vector(length=2, dtype=scalar)
-vec_terms = wp.types.vector(length=N_TERMS, dtype=scalar)  # one value per cost term (order: reference.TERM_NAMES)
+vec_terms = wp.types.vector(length=N_TERMS, dtype=scalar)  # one value per cost term (shared/cost_terms.py)
 vec_sample = wp.types.vector(length=N_TERMS + 3, dtype=scalar)  # the terms, then eq. 24's three control sums
 
 
