@@ -212,37 +212,34 @@ def obstacle_world(count: int, seed: int = 0) -> tuple[np.ndarray, dict]:
 def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str, float]:
     """Mean time per solve of each stage [us] over ``solves`` plain-launch solves (no graph).
 
-    CUDA: device time of every kernel and copy from CUDA events (wp.timing_begin), grouped by stage.
-    CPU: wall time of each stage (CPU launches return when done). Includes, for single-instance sampling,
-    "state update (eq. 16 alone)": that kernel timed on its own, since the solve evaluates eq. 16 inside cost.
+    The stages are the planner's own (Planner.stages), plus its trajectory stage (Planner.trajectory_stage) where
+    the solve does not run it: for single-instance sampling "state update (eq. 16 alone)", timed on its own, since
+    the solve evaluates eq. 16 inside cost.
+    CUDA: device time of every kernel and copy from CUDA events (wp.timing_begin), grouped by the stage that
+    declares the kernel. CPU: wall time of each stage (CPU launches return when done).
     """
     import warp as wp
 
     stages = planner.stages()
+    alone = planner.trajectory_stage()
+    timed = stages + ([] if alone.name in [s.name for s in stages] else [alone])
     totals: dict[str, float] = {}
     if planner.device == "cpu":
         for i in range(solves):
             problem.stage(planner, i)
-            for name, issue in stages:
+            for stage in timed:
                 t0 = time.perf_counter_ns()
-                issue()
-                totals[name] = totals.get(name, 0.0) + (time.perf_counter_ns() - t0) / 1e3
-            if planner.method == "single_instance":
-                t0 = time.perf_counter_ns()
-                planner.state_update_only()
-                totals["state update (eq. 16 alone)"] = totals.get("state update (eq. 16 alone)", 0.0) + \
-                    (time.perf_counter_ns() - t0) / 1e3
+                stage.issue()
+                totals[stage.name] = totals.get(stage.name, 0.0) + (time.perf_counter_ns() - t0) / 1e3
     else:
-        names = _kernel_stage_names(planner)
-        copy_stages = [name for name, _ in stages if name.startswith("copy")]  # one copy each, in order
+        names = kernel_stage_names(timed)
+        copy_stages = [s.name for s in stages if s.name.startswith("copy")]  # one copy each, in order
         wp.synchronize_device(planner.device)
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY)
         for i in range(solves):
             problem.stage(planner, i)
-            for _, issue in stages:
-                issue()
-            if planner.method == "single_instance":
-                planner.state_update_only()
+            for stage in timed:
+                stage.issue()
             wp.synchronize_device(planner.device)
         results = wp.timing_end()
         copies = 0
@@ -256,17 +253,10 @@ def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str
     return {k: v / solves for k, v in totals.items()}
 
 
-def _kernel_stage_names(planner: Planner) -> dict[str, str]:
-    """Kernel function name -> stage (the CUDA event names carry the kernel's name), longest name first (so that
-    "rollout_reduce_kernel" is not taken for "reduce_kernel")."""
-    traj = "state update (eq. 16 alone)" if planner.method == "single_instance" else "state update"
-    names = {"horizon_kernel": "horizon", "sample_offsets": "sampling", "horizon_sampling_kernel": "horizon + sampling",
-             "rollout_preactivation_kernel": "cost", "rollout_trajectory_kernel": "cost", "rollout_kernel": "cost",
-             "rollout_reduce_kernel": "cost", "rollout_trajectory_reduce_kernel": "cost", "reduce_kernel": "cost",
-             "informed_kernel": "horizon + sampling" if planner.fused else "sampling",
-             "update_kernel": "update", "update_host_kernel": "update", "shift_warm_start_kernel": "update",
-             "single_instance_trajectory_kernel": traj, "integrate_sequence_kernel": traj,
-             "spline_trajectory_kernel": traj}
+def kernel_stage_names(stages) -> dict[str, str]:
+    """Kernel name -> the stage that declares it (the CUDA event names carry the kernel's name), longest name first
+    (so that "rollout_reduce_kernel" is not taken for "reduce_kernel")."""
+    names = {kernel: stage.name for stage in stages for kernel in stage.kernels}
     return dict(sorted(names.items(), key=lambda item: -len(item[0])))
 
 
@@ -340,7 +330,7 @@ def main(argv=None) -> int:
             r = time_solves(planner, problem, args.solves, args.warmup)
             r.update(method=name, precision=planner.precision, samples=cfg.mppi.samples, steps=cfg.mppi.steps,
                      sampled=planner.control_len, graph=planner.uses_graph, fusion=cfg.mppi.fusion,
-                     stages=[stage for stage, _ in planner.stages()], paper_ms=PAPER_MS[name])
+                     stages=[stage.name for stage in planner.stages()], paper_ms=PAPER_MS[name])
             out["methods"].append(r)
             out["stages"][precision][name] = stage_breakdown(planner, problem, args.stage_solves)
             del planner

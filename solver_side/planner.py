@@ -41,6 +41,7 @@ from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
                                         RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.self_collision import MAX_DOF
+from solver_side.methods import Stage, sampling_method
 from solver_side.reference import goal_ik_seeds
 
 SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
@@ -155,7 +156,8 @@ class Planner:
         self.samples = m.samples
         self.steps = m.steps
         self.method = m.method
-        self.control_len = m.control_steps * self.dof  # M accelerations sampled per rollout
+        self.sampling_method = sampling_method(m.method)  # its control steps, buffers and stages (methods/)
+        self.control_len = self.sampling_method.control_steps(m) * self.dof  # M accelerations sampled per rollout
         self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
         # "auto": fused on the CPU, where every fused kernel is tested; the unfused chain on CUDA until the fused
         # kernels' CUDA paths (tile reductions, the kernel writing pinned host memory) have run on a GPU
@@ -163,7 +165,7 @@ class Planner:
         # blocks of horizon_sampling_kernel: one on a CPU without Warp's CPU blocks (its one lane computes the
         # horizon once and draws every offset), else enough for one offset per lane
         one_lane = device == "cpu" and not getattr(wp.config, "enable_cpu_blocks", False)
-        offsets = m.samples * m.control_steps * chain.dof
+        offsets = m.samples * self.control_len
         self._sampling_blocks = 1 if one_lane else (offsets + SAMPLING_BLOCK - 1) // SAMPLING_BLOCK
         # the network's first layer per predicted state (no preactivation kernel): fusion "full" only
         self.per_state_net = m.fusion == "full"
@@ -199,7 +201,7 @@ class Planner:
             self._update_params.relative = int(m.temperature_mode == "relative")
             self._update_params.exploration = m.exploration
             self._update_params.ddq_max = m.ddq_max
-            self._update_params.in_place = int(m.method != "conventional")
+            self._update_params.in_place = int(not self.sampling_method.shift_warm_start)
             self._sigma = wp.array(np.asarray(m.sigma), dtype=scalar)
             self._sigma_long = wp.array(np.asarray(m.sigma_long), dtype=scalar)
             self._sample_params = ks.sampling.make_sample_params(cfg)
@@ -226,9 +228,8 @@ class Planner:
             self._u_star = wp.zeros(self.control_len, dtype=scalar)  # eq. 25's u* of the last solve
             self._du = wp.zeros((self.samples, self.control_len), dtype=scalar)
             self._theta = self._dtheta = None  # (N, K, dof) predicted trajectories, where a method writes them
-            if m.method != "single_instance":
-                self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=scalar)
-                self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=scalar)
+            for name, shape in self.sampling_method.buffers(self.samples, self.steps, self.dof).items():
+                setattr(self, f"_{name}", wp.zeros(shape, dtype=scalar))
             self._step_time = wp.zeros(self.steps, dtype=scalar)
             self._terms = wp.zeros((self.samples, self.steps, ks.costs.N_TERMS), dtype=scalar)
             self._term_totals = wp.zeros((self.samples, ks.costs.N_TERMS), dtype=scalar)
@@ -263,6 +264,7 @@ class Planner:
         self._ik_goal: tuple[np.ndarray, np.ndarray] | None = None  # the goal q* was solved for (mppi.goal_ik)
         self._ik_pending = False  # a goal change seen by set_state, solved at the next optimize
         self.goal_ik_solves = 0  # how many times q* was solved
+        self._stages = self._build_stages()  # what every solve issues, in order (stages)
 
     # -- the planner interface -------------------------------------------------------------------------------------
 
@@ -343,64 +345,74 @@ class Planner:
         self._world_rows = rows.copy()
         self.world_updates += 1
 
-    def stages(self) -> list[tuple[str, callable]]:
-        """The operations of one solve in order, grouped as the paper's Table I: (stage name, issue it).
+    def stages(self) -> list[Stage]:
+        """The operations of one solve in order, grouped as the paper's Table I (built once, at construction).
 
         mppi.fusion "off": copy in, horizon, sampling, (state update), cost, update, copy out. Fused: (copy in, on
         CUDA), "horizon + sampling", (state update), cost (its kernels also reduce each sample: eq. 18, 24),
-        update (which writes the host's result buffer)."""
-        if not self.fused:
-            return self._stages_unfused()
-        dev, n = self.device, self.samples
-        ks = self.kernels
-        lanes = self._rollout_lanes()
+        update (which writes the host's result buffer). The state update and the cost are the sampling method's
+        (solver_side/methods)."""
+        return list(self._stages)
+
+    def _build_stages(self) -> tuple[Stage, ...]:
+        dev, n, ks = self.device, self.samples, self.kernels
+        informed = (ks.informed.informed_kernel.key,) if self._informed else ()
+        shift = (ks.rollout.shift_warm_start_kernel.key,) if self.sampling_method.shift_warm_start else ()
         stages = []
-        if self._state_host is not self._state:
-            stages.append(("copy in", self._copy_in))
+        if self.fused:
+            if self._state_host is not self._state:
+                stages.append(Stage("copy in", self._copy_in, ()))
 
-        def horizon_sampling():  # eq. 26-27 on the measured state, the step times, and the samples
-            blocks = self._sampling_blocks
-            wp.launch_tiled(ks.sampling.horizon_sampling_kernel, dim=[blocks],
-                            inputs=[self._chain, self._horizon_params, self._state, self._seed, self._sigma,
-                                    self._sigma_long, self._sample_params, blocks, self._step_time, self._result,
-                                    self._du], block_dim=SAMPLING_BLOCK, device=dev)
-            self._informed_samples()
+            def horizon_sampling():  # eq. 26-27 on the measured state, the step times, and the samples
+                blocks = self._sampling_blocks
+                wp.launch_tiled(ks.sampling.horizon_sampling_kernel, dim=[blocks],
+                                inputs=[self._chain, self._horizon_params, self._state, self._seed, self._sigma,
+                                        self._sigma_long, self._sample_params, blocks, self._step_time, self._result,
+                                        self._du], block_dim=SAMPLING_BLOCK, device=dev)
+                self._informed_samples()
 
-        stages.append(("horizon + sampling", horizon_sampling))
-        if self.method != "single_instance":
-            stages.append(("state update", self._state_update))
+            stages.append(Stage("horizon + sampling", horizon_sampling,
+                                (ks.sampling.horizon_sampling_kernel.key, *informed)))
+        else:
+            def horizon():  # eq. 26-27 on the measured state, and the step times
+                wp.launch(ks.horizon.horizon_kernel, dim=1,
+                          inputs=[self._chain, self._horizon_params, self._state, self._step_time, self._result],
+                          device=dev, block_dim=256)
 
-        def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample, in the same kernel
-            if self.method == "single_instance":
-                if self.net is not None and not self.per_state_net:
-                    self._preactivation()
-                wp.launch_tiled(ks.rollout.rollout_reduce_kernel, dim=[n],
-                                inputs=[self._chain, self._cost_params, self._net_params, self._collision,
-                                        self._state, self._u,
-                                        self._du, self._step_time, self._result, self._net_shared,
-                                        self._net_per_sample, self._guide, int(self.per_state_net),
-                                        self._control_cost, self._update_params, self._terms, self._term_totals,
-                                        self._costs, self._compensated], block_dim=lanes, device=dev)
-            else:
-                wp.launch_tiled(ks.rollout.rollout_trajectory_reduce_kernel, dim=[n],
-                                inputs=[self._chain, self._cost_params, self._net_params, self._collision,
-                                        self._state, self._theta,
-                                        self._dtheta, self._result, self._u, self._du, self._control_cost,
-                                        self._update_params, self._terms, self._term_totals, self._costs,
-                                        self._compensated], block_dim=lanes, device=dev)
+            def sampling():
+                wp.launch(ks.sampling.sample_offsets, dim=(n, self.control_len),
+                          inputs=[self._seed, self._sigma, self._sigma_long, self._sample_params, self._result,
+                                  self._du], device=dev, block_dim=256)
+                self._informed_samples()
 
-        def update():  # eq. 25, the next warm start, and the result into the host's buffer
-            wp.launch_tiled(ks.update.update_host_kernel, dim=[self.control_len],
-                            inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
-                                    self._weights, self._result, self._seed,
-                                    self._result_host if self._result_direct else self._result],
-                            block_dim=self._block_dim, device=dev)
-            self._shift_warm_start()
+            stages += [Stage("copy in", self._copy_in, ()), Stage("horizon", horizon, (ks.horizon.horizon_kernel.key,)),
+                       Stage("sampling", sampling, (ks.sampling.sample_offsets.key, *informed))]
+        state_update = self.sampling_method.state_update(self)
+        if state_update is not None:
+            stages.append(state_update)
+        stages.append(self.sampling_method.cost(self))
+        if self.fused:
+            def update():  # eq. 25, the next warm start, and the result into the host's buffer
+                wp.launch_tiled(ks.update.update_host_kernel, dim=[self.control_len],
+                                inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
+                                        self._weights, self._result, self._seed,
+                                        self._result_host if self._result_direct else self._result],
+                                block_dim=self._block_dim, device=dev)
+                self._shift_warm_start()
 
-        stages += [("cost", cost), ("update", update)]
-        if not self._result_direct:
-            stages.append(("copy out", self._copy_out))
-        return stages
+            stages.append(Stage("update", update, (ks.update.update_host_kernel.key, *shift)))
+        else:
+            def update():  # eq. 25, and the next warm start
+                wp.launch_tiled(ks.update.update_kernel, dim=[self.control_len],
+                                inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
+                                        self._weights, self._result, self._seed], block_dim=self._block_dim,
+                                device=dev)
+                self._shift_warm_start()
+
+            stages.append(Stage("update", update, (ks.update.update_kernel.key, *shift)))
+        if not self._result_direct:  # (never with fusion off)
+            stages.append(Stage("copy out", self._copy_out, ()))
+        return tuple(stages)
 
     def _rollout_lanes(self) -> int:
         """Lanes of a fused rollout + reduction block (one sample): one per step, as a power of two, at least
@@ -424,15 +436,6 @@ class Planner:
                       inputs=[self._chain, self._informed_params, self._state, self._u, self._result,
                               self._informed_fractions, self._du, self._guide], device=self.device)
 
-    def _state_update(self) -> None:
-        """The baselines write their trajectories (single-instance sampling evaluates eq. 16 in cost)."""
-        n, k, rollout = self.samples, self.steps, self.kernels.rollout
-        kernel = rollout.integrate_sequence_kernel if self.method == "conventional" else \
-            rollout.spline_trajectory_kernel
-        wp.launch(kernel, dim=(n, self.dof) if self.method == "conventional" else (n, k, self.dof),
-                  inputs=[self._state, self._u, self._du, self._step_time, self._theta, self._dtheta],
-                  device=self.device, block_dim=self.cfg.mppi.rollout_block_dim)
-
     def _preactivation(self) -> None:
         """The network's first layer along single-instance rollouts (self_collision.rollout_preactivation_kernel)."""
         wp.launch(self.kernels.self_collision.rollout_preactivation_kernel,
@@ -440,60 +443,21 @@ class Planner:
                   inputs=[self._net_params, self._state, self._u, self._du, self._net_shared, self._net_per_sample],
                   device=self.device, block_dim=256)
 
+    def _reduce(self) -> None:
+        """Unfused: S_n (eq. 18) and S~_n (eq. 24) of every sample from the stored per-step terms."""
+        wp.launch_tiled(self.kernels.update.reduce_kernel, dim=[self.samples],
+                        inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
+                                self._term_totals, self._costs, self._compensated],
+                        block_dim=self._block_dim, device=self.device)
+
     def _shift_warm_start(self) -> None:
-        if self.method == "conventional":  # Algorithm 1's warm start: u*, shifted by one control step
+        if self.sampling_method.shift_warm_start:  # Algorithm 1's warm start: u*, shifted by one control step
             wp.launch(self.kernels.rollout.shift_warm_start_kernel, dim=self.control_len,
                       inputs=[self._u_star, self._u, self.dof], device=self.device, block_dim=256)
 
-    def _stages_unfused(self) -> list[tuple[str, callable]]:
-        """mppi.fusion = "off": one kernel per stage, a copy each way."""
-        dev, n, k = self.device, self.samples, self.steps
-
-        def launch(kernel, dim, *inputs, block_dim=256):
-            wp.launch(kernel, dim=dim, inputs=list(inputs), device=dev, block_dim=block_dim)
-
-        rb = self.cfg.mppi.rollout_block_dim
-        ks = self.kernels
-
-        def horizon():  # eq. 26-27 on the measured state, and the step times
-            launch(ks.horizon.horizon_kernel, 1, self._chain, self._horizon_params, self._state, self._step_time,
-                   self._result)
-
-        def sampling():
-            launch(ks.sampling.sample_offsets, (n, self.control_len), self._seed, self._sigma, self._sigma_long,
-                   self._sample_params, self._result, self._du)
-            self._informed_samples()
-
-        def cost():  # eq. 28-37 per predicted state, then eq. 18 and eq. 24 per sample
-            if self.method == "single_instance":
-                if self.net is not None:
-                    self._preactivation()
-                launch(ks.rollout.rollout_kernel, (n, k), self._chain, self._cost_params, self._net_params,
-                       self._collision, self._state, self._u, self._du, self._step_time, self._result,
-                       self._net_shared, self._net_per_sample, self._guide, self._terms, block_dim=rb)
-            else:
-                launch(ks.rollout.rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
-                       self._collision, self._state, self._theta, self._dtheta, self._result, self._terms,
-                       block_dim=rb)
-            wp.launch_tiled(ks.update.reduce_kernel, dim=[n],
-                            inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
-                                    self._term_totals, self._costs, self._compensated],
-                            block_dim=self._block_dim, device=dev)
-
-        def update():  # eq. 25, and the next warm start
-            wp.launch_tiled(ks.update.update_kernel, dim=[self.control_len],
-                            inputs=[self._compensated, self._du, self._update_params, self._u, self._u_star,
-                                    self._weights, self._result, self._seed], block_dim=self._block_dim, device=dev)
-            self._shift_warm_start()
-
-        out = [("copy in", self._copy_in), ("horizon", horizon), ("sampling", sampling)]
-        if self.method != "single_instance":
-            out.append(("state update", self._state_update))
-        return out + [("cost", cost), ("update", update), ("copy out", self._copy_out)]
-
     def _issue(self) -> None:
-        for _, issue in self.stages():
-            issue()
+        for stage in self._stages:
+            stage.issue()
 
     def optimize(self) -> None:
         """One solve: copy in, horizon, sample, (trajectories), rollout + cost, reduce, update, copy out.
@@ -517,19 +481,18 @@ class Planner:
             wp.synchronize_device(self.device)
 
     def state_update_only(self) -> None:
-        """Eq. 16 written out for every sample and step, alone (the benchmark's Table I breakdown; the solve of
-        single-instance sampling evaluates it inside the cost kernel instead)."""
+        """The predicted trajectories written out for every sample and step, alone (the benchmark's Table I
+        breakdown; the solve of single-instance sampling evaluates eq. 16 inside the cost kernel instead)."""
+        self.trajectory_stage().issue()
+
+    def trajectory_stage(self) -> Stage:
+        """The sampling method's trajectories written out on their own (``methods.SamplingMethod.trajectory_alone``;
+        for single-instance sampling a stage the solve does not run, its buffers allocated on first use)."""
         with wp.ScopedDevice(self.device):
             if self._theta is None:
                 self._theta = wp.zeros((self.samples, self.steps, self.dof), dtype=self._scalar)
                 self._dtheta = wp.zeros((self.samples, self.steps, self.dof), dtype=self._scalar)
-        rollout = self.kernels.rollout
-        kernel = {"single_instance": rollout.single_instance_trajectory_kernel,
-                  "conventional": rollout.integrate_sequence_kernel,
-                  "spline": rollout.spline_trajectory_kernel}[self.method]
-        dim = (self.samples, self.dof) if self.method == "conventional" else (self.samples, self.steps, self.dof)
-        wp.launch(kernel, dim=dim, inputs=[self._state, self._u, self._du, self._step_time, self._theta,
-                                           self._dtheta], device=self.device)
+        return self.sampling_method.trajectory_alone(self)
 
     def action(self) -> PlanResult:
         """The result of the last :meth:`optimize`."""

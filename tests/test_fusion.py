@@ -117,10 +117,10 @@ def test_fusion_launches_fewer_kernels_and_copies(device, method, chain):
     stage, there is no copy out (the update kernel writes the host's buffer), and on the CPU no copy in."""
     plans = planners(chain, device, METHODS[method], "float64", ("off", "auto"))
     extra = [] if method == "single_instance" else ["state update"]
-    assert [name for name, _ in plans["off"].stages()] == ["copy in", "horizon", "sampling", *extra, "cost",
+    assert [s.name for s in plans["off"].stages()] == ["copy in", "horizon", "sampling", *extra, "cost",
                                                           "update", "copy out"]
     copy_in = [] if device == "cpu" else ["copy in"]
-    assert [name for name, _ in plans["auto"].stages()] == [*copy_in, "horizon + sampling", *extra, "cost",
+    assert [s.name for s in plans["auto"].stages()] == [*copy_in, "horizon + sampling", *extra, "cost",
                                                            "update"]
     assert plans["auto"].per_state_net == (device != "cpu")
 

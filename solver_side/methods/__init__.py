@@ -1,0 +1,23 @@
+"""The sampling methods as plug-ins, one module each (as MuJoCo MPC's planners share one interface): each declares
+its control steps, its buffers and its stages (:class:`SamplingMethod`); the planner builds its stage list from
+them once (``Planner.stages``)."""
+
+from __future__ import annotations
+
+from .base import SamplingMethod, Stage, TrajectoryMethod
+from .conventional import Conventional
+from .single_instance import SingleInstance
+from .spline import Spline
+
+METHODS: dict[str, SamplingMethod] = {m.name: m for m in (SingleInstance(), Conventional(), Spline())}
+
+
+def sampling_method(name: str) -> SamplingMethod:
+    """The method of ``mppi.method = name``; KeyError naming the valid ones otherwise."""
+    if name not in METHODS:
+        raise KeyError(f"mppi.method {name!r}: expected one of {list(METHODS)}")
+    return METHODS[name]
+
+
+__all__ = ["METHODS", "Conventional", "SamplingMethod", "SingleInstance", "Spline", "Stage", "TrajectoryMethod",
+           "sampling_method"]
