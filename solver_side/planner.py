@@ -1,7 +1,8 @@
 """The MPPI planner: allocate once, then set_state / optimize / action.
 
 ``mppi.method`` picks the sampling: the paper's single-instance sampling (Algorithm 2), or the baselines in the same
-kernels and cost, conventional MPPI (Algorithm 1) and spline sampling.
+kernels and cost, conventional MPPI (Algorithm 1) and spline sampling; each is a module of solver_side/methods that
+declares its control steps, its buffers and its own stages (state update, cost), put into the stage list once.
 
 Everything that changes per solve (state, goal, dt2, warm start, the sampler's seed and counter) lives in device
 arrays, so one solve is a fixed sequence of operations: on CUDA it is captured once into a graph and each solve is
