@@ -18,12 +18,18 @@ from solver_side import reference as ref
 from solver_side.kernels import PRECISIONS, kernel_set
 from solver_side.planner import Planner, arm_spheres
 from tests.test_collision_cost import world_near_arm
+from shared.self_collision import SelfCollisionNet
+from tests.conftest import planner_guide
+from tests.test_fusion import colliding_configurations
 from tests.test_kernels import random_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 # every term non-zero: damping at any e_cur (b3 above any eq. 26 error), the informed guide on, obstacles by the arm
+# goal_ik off: its q* is scored with the self-collision network, so switching cost.self_collision off would move
+# q*, and with it the guide and the informed samples (by design); the guide then pulls to the per-solve IK target
 EVERY_TERM = ["cost.damping.b3=100.0", 'mppi.informed="on"', "mppi.informed_guide_w=0.5", "mppi.samples=32",
-              'mppi.precision="float64"']
+              'mppi.precision="float64"', 'mppi.goal_ik="off"']
+NET = SelfCollisionNet.load()
 EXTRA = cost_terms.CostTerm("friction", cost_terms.N_TERMS, "not in the paper", "cost.damping")
 
 
@@ -43,13 +49,14 @@ def switch_off(term: cost_terms.CostTerm) -> str:
 def solve_every_term(chain, rng, overrides):
     """One float64 CPU solve with every term exercised, and the reference on the same samples."""
     planner = Planner(load_config(overrides=[*EVERY_TERM, *overrides]), chain, "cpu")
-    q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+    _, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+    q = colliding_configurations(NET, chain, rng, 1)[0]  # so that eq. 34 acts, whatever the horizon
     planner.set_world(world_near_arm(chain, arm_spheres(Config()), q, rng, 4), rev=1)  # (also with the term off)
     planner.set_warm_start(u)
     planner.solve(q, dq, goal_pos, goal_rot)
     du = planner.last_samples()
     expect = ref.solve(chain, planner.cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, world=planner.world,
-                       spheres=planner.joint_spheres)
+                       spheres=planner.joint_spheres, guide=planner_guide(planner))
     return planner, expect
 
 
@@ -136,7 +143,8 @@ def test_a_row_without_kernel_stops_the_kernels_import():
 
 def test_a_row_without_twin_stops_the_reference(chain, rng, monkeypatch):
     """A row added to the table with no NumPy twin: reference.solve raises, naming the term."""
-    cfg = load_config(overrides=["cost.self_collision.enabled=false"])  # (no network to pass)
+    # (no network or goal-time target to pass)
+    cfg = load_config(overrides=["cost.self_collision.enabled=false", 'mppi.goal_ik="off"'])
     q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
     du = rng.normal(0.0, 1.0, (8, chain.dof))
     assert ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du).term_costs.shape == (8, cost_terms.N_TERMS)
