@@ -18,6 +18,7 @@ from typing import Callable, NamedTuple
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 
 from harness.inprocess_link import InProcessLink
 from robot_side.loop import RobotLoop
@@ -35,14 +36,28 @@ def _quat_wxyz(rot: np.ndarray) -> np.ndarray:
     return q
 
 
+def reference_velocity(goal_at: GoalFn, t_s: float, h: float = 1e-4) -> np.ndarray:
+    """The velocity (6: linear [m/s], angular [rad/s], base frame) of ``goal_at`` at ``t_s``: its own
+    ``velocity(t)`` if it has one, else central differences over +-h (one-sided at t < h)."""
+    own = getattr(goal_at, "velocity", None)
+    if own is not None:
+        return np.asarray(own(t_s), dtype=np.float64)
+    t0, t1 = max(0.0, t_s - h), t_s + h
+    (p0, r0), (p1, r1) = goal_at(t0), goal_at(t1)
+    rel = np.asarray(r1) @ np.asarray(r0).T  # base-frame rotation over [t0, t1]
+    return np.concatenate([(np.asarray(p1) - np.asarray(p0)), pin.log3(rel)]) / (t1 - t0)
+
+
 class StreamedReference:
     """A goal that moves every tick, fed to RobotLoop through its live-goal hook (the ``goal_server`` argument:
     ``poll``, ``on_change``, ``live_index``, ``summary``), as a stream of "track" points would move it. The
-    schedule holds one goal (id 0), moved in place to ``goal_at(t)`` at every tick; :attr:`positions` keeps each
-    tick's goal position."""
+    schedule holds one goal (id 0), moved in place to ``goal_at(t)`` at every tick, with the reference's velocity
+    (:func:`reference_velocity`; the state's goal_vel) unless ``send_velocity`` is False (then at rest, each tick
+    a new static goal); :attr:`positions` keeps each tick's goal position."""
 
-    def __init__(self, goal_at: GoalFn) -> None:
+    def __init__(self, goal_at: GoalFn, send_velocity: bool = True) -> None:
         self.goal_at = goal_at
+        self.send_velocity = send_velocity
         pos, rot = goal_at(0.0)
         self.schedule = GoalSchedule([Goal(0.0, tuple(np.asarray(pos, dtype=float)), tuple(_quat_wxyz(rot)))])
         self.on_change = lambda index: None  # RobotLoop sets it
@@ -52,14 +67,15 @@ class StreamedReference:
     def poll(self, tick: int, t_s: float, current: int, pose) -> int:
         pos, rot = self.goal_at(t_s)
         pos = np.asarray(pos, dtype=np.float64)
-        self.schedule.move(0, Goal(t_s, tuple(pos), tuple(_quat_wxyz(rot))))
+        vel = reference_velocity(self.goal_at, t_s) if self.send_velocity else None
+        self.schedule.move(0, Goal(t_s, tuple(pos), tuple(_quat_wxyz(rot))), vel)
         self.on_change(0)
         if tick >= len(self.positions):
             self.positions.append(pos.copy())
         return 0
 
     def summary(self) -> dict:
-        return {"streamed_reference": True, "ticks": len(self.positions)}
+        return {"streamed_reference": True, "ticks": len(self.positions), "velocity": self.send_velocity}
 
 
 class InProcessRun(NamedTuple):
@@ -81,9 +97,10 @@ def with_start_q(cfg: Config, start_q) -> Config:
 
 def run_in_process(cfg: Config, model, goals: GoalSchedule | GoalFn, duration_s: float, device: str = "cpu",
                    planner: Planner | None = None, trace: bool = True,
-                   on_tick: Callable[[int], None] | None = None) -> InProcessRun:
+                   on_tick: Callable[[int], None] | None = None, send_velocity: bool = True) -> InProcessRun:
     """Run RobotLoop in lockstep for ``duration_s`` of simulated time from ``cfg.robot.start_q`` over an in-process
-    link; ``model`` is a RobotModel or a PlanarArm; ``on_tick(seq)`` after every solve."""
+    link; ``model`` is a RobotModel or a PlanarArm; ``on_tick(seq)`` after every solve; a reference (a function of
+    time) streams with its velocity unless ``send_velocity`` is False (StreamedReference)."""
     cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, mode="lockstep"))
     planner = planner or Planner(cfg, model.kinematic_chain(), device)
     link = InProcessLink(cfg, planner, on_solve=on_tick)
@@ -92,7 +109,7 @@ def run_in_process(cfg: Config, model, goals: GoalSchedule | GoalFn, duration_s:
     if isinstance(goals, GoalSchedule):
         schedule = goals
     else:
-        stream = StreamedReference(goals)
+        stream = StreamedReference(goals, send_velocity)
         schedule = stream.schedule
     loop = RobotLoop(cfg, model, plant, link, schedule, trace=trace, goal_server=stream)
     try:
@@ -153,10 +170,11 @@ def trace_of(run: InProcessRun) -> Trace:
 
 def run_closed_loop(cfg: Config, model, goal_at: GoalSchedule | GoalFn, duration_s: float, start_q=None,
                     device: str = "cpu", planner: Planner | None = None,
-                    on_tick: Callable[[int], None] | None = None) -> Trace:
+                    on_tick: Callable[[int], None] | None = None, send_velocity: bool = True) -> Trace:
     """Run ``duration_s`` of simulated time from rest at ``start_q`` (default ``cfg.robot.start_q``) through the
     robot loop's tick; ``goal_at`` is a schedule or a function of time; ``on_tick(k)`` after every solve."""
-    run = run_in_process(with_start_q(cfg, start_q), model, goal_at, duration_s, device, planner, True, on_tick)
+    run = run_in_process(with_start_q(cfg, start_q), model, goal_at, duration_s, device, planner, True, on_tick,
+                         send_velocity)
     return trace_of(run)
 
 

@@ -2,7 +2,9 @@
 
 p(t) = p0 + (p1 - p0) s(t) and R(t) = R0 exp(s(t) log(R0^T R1)) with the cubic time scaling s = 3 tau^2 - 2 tau^3,
 tau = t / T clipped to [0, 1]: zero velocity at both ends, the rotation along the geodesic. After T the reference
-rests at the end pose.
+rests at the end pose. Its velocity (:meth:`CubicPoseReference.velocity`) is what a streamed reference sends with
+each point (the state's goal_vel): dp/dt = (p1 - p0) ds/dt and the angular velocity R0 log(R0^T R1) ds/dt in the
+base frame (the body-frame rate log(R0^T R1) ds/dt commutes with exp(s log(...)), so R0 maps it as R(t) would).
 """
 
 from __future__ import annotations
@@ -34,6 +36,20 @@ class CubicPoseReference:
         """s(t) = 3 tau^2 - 2 tau^3, tau = t / T in [0, 1]."""
         tau = min(1.0, max(0.0, t_s / self.duration_s))
         return tau * tau * (3.0 - 2.0 * tau)
+
+    def rate(self, t_s: float) -> float:
+        """ds/dt = 6 tau (1 - tau) / T inside [0, T], 0 outside."""
+        tau = t_s / self.duration_s
+        if not 0.0 < tau < 1.0:
+            return 0.0
+        return 6.0 * tau * (1.0 - tau) / self.duration_s
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        """(linear [m/s], angular [rad/s]) of the reference at ``t_s``, base frame, as one 6-vector."""
+        ds = self.rate(t_s)
+        lin = ds * (np.asarray(self.end_pos) - np.asarray(self.start_pos))
+        ang = ds * (np.asarray(self.start_rot) @ self._log)
+        return np.concatenate([lin, ang])
 
     def __call__(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, rotation) of the reference at time ``t_s``."""

@@ -238,7 +238,8 @@ class RobotLoop:
         t = time.monotonic_ns()
         self._send_ns[seq % len(self._send_ns)] = t
         return StateMsg(seq=seq, t_send_ns=t, q=q, dq=dq, goal_pos=self.schedule.positions[goal],
-                        goal_quat=self.schedule.quaternions[goal], goal_id=goal, run=self.run_id,
+                        goal_quat=self.schedule.quaternions[goal], goal_id=goal,
+                        goal_vel=self.schedule.velocities[goal], run=self.run_id,
                         world=self.world.wire_rows(), world_rev=self.world.rev)
 
     def _world_at(self, t_s: float) -> None:

@@ -62,7 +62,8 @@ class Sizes(NamedTuple):
 FULL = {
     "table2": Sizes((), 17.0, {"samples": 5000, "steps": 50}),
     "fig9": Sizes((), 6.0, {}),
-    "fig10": Sizes((), 0.0, {"durations": (2.0, 3.0, 6.0), "hold_s": 1.0, "discounts": (0.85, 0.99)}),
+    "fig10": Sizes((), 0.0, {"durations": (2.0, 3.0, 6.0), "hold_s": 1.0, "discounts": (0.85, 0.99),
+                             "static_goal": (2.0,)}),
     "fig11": Sizes((), 10.0, {}),
     "fig13": Sizes((), 6.0, {}),
     "table3": Sizes((), 10.0, {"storm_default": STORM_DEFAULT, "storm_ours": STORM_OURS}),
@@ -72,7 +73,8 @@ _SMALL = ("mppi.samples=16", "mppi.steps=12", "mppi.coarse_steps=4")
 QUICK = {
     "table2": Sizes((), 2.0, {"samples": 64, "steps": 10}),
     "fig9": Sizes(_SMALL, 0.3, {}),
-    "fig10": Sizes(_SMALL, 0.0, {"durations": (0.1, 0.15, 0.3), "hold_s": 0.05, "discounts": (0.85,)}),
+    "fig10": Sizes(_SMALL, 0.0, {"durations": (0.1, 0.15, 0.3), "hold_s": 0.05, "discounts": (0.85,),
+                                 "static_goal": (0.1,)}),
     "fig11": Sizes(_SMALL, 0.3, {}),
     "fig13": Sizes(_SMALL, 0.15, {}),
     "table3": Sizes((), 0.3, {"storm_default": [*STORM_DEFAULT, "mppi.samples=16", "mppi.steps=6",
@@ -94,14 +96,16 @@ class Runner:
         self.progress = progress
         self.envelope: list[str] = []  # per run: what the robot's safety envelope did (reported in the setup)
 
-    def run(self, label: str, cfg, model, goal_at, duration_s: float, start_q=None) -> Trace:
+    def run(self, label: str, cfg, model, goal_at, duration_s: float, start_q=None, send_velocity: bool = True
+            ) -> Trace:
         from tqdm import tqdm
 
         n = int(round(duration_s / cfg.robot.period_s))
         with tqdm(total=n, desc=f"  {label}", unit="tick", leave=False, disable=not self.progress,
                   mininterval=1.0) as bar:
             trace = run_closed_loop(cfg, model, goal_at, duration_s, start_q,
-                                    on_tick=lambda k: bar.update(1) if k % 50 == 49 else None)
+                                    on_tick=lambda k: bar.update(1) if k % 50 == 49 else None,
+                                    send_velocity=send_velocity)
         r = trace.summary["robot"]
         sf = r["safety"]
         self.envelope.append(f"{label}: joint guard {sf['guard_ticks']}, torque-rate limit {sf['rate_limited']}, "
@@ -225,40 +229,49 @@ def fig9(r: Runner, sz: Sizes) -> dict:
 
 
 def fig10(r: Runner, sz: Sizes) -> dict:
-    """Fig. 10: tracking cubic-spline references of 2, 3 and 6 s to the Fig. 11 target, gamma = 0.85."""
+    """Fig. 10: tracking cubic-spline references of 2, 3 and 6 s to the Fig. 11 target, gamma = 0.85 (and 0.99);
+    the goal of each solve is the reference now with its velocity (cost.tracking.lookahead_s), and for comparison
+    the reference now alone (static_goal durations: no velocity, each tick's goal a point at rest)."""
     model = RobotModel()
     rot0, pos0 = FrameKinematics(model).pose(np.asarray(READY_Q))
     paper = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005)}
     rows, traces = [], {}
-    for gamma in sz.extra["discounts"]:
-        for dur in sz.extra["durations"]:
-            ref = CubicPoseReference(pos0.copy(), rot0.copy(), FIG11_GOAL, DOWN_ROT, dur)
-            # eq. 29's damping acts whenever e_cur <= b3, which a tracked reference keeps true all along: off
-            cfg = fr3(f"mppi.discount={gamma!r}", "cost.damping.enabled=false", *sz.overrides)
-            label = f"{dur:g} s reference, gamma = {gamma:g}"
-            tr = r.run(label, cfg, model, ref, dur + sz.extra["hold_s"])
-            during = tr.t_s <= dur
-            p = paper.get(dur, (None, None)) if gamma == 0.85 else (None, None)
-            rows.append([label, fmt(np.mean(tr.pos_err[during])), fmt(p[0]), fmt(np.mean(tr.ori_err[during])),
-                         fmt(p[1]), fmt(np.max(tr.pos_err[during])), fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1])])
-            traces[label] = downsample(tr)
+    cases = [(g, d, True) for g in sz.extra["discounts"] for d in sz.extra["durations"]]
+    cases += [(g, d, False) for g in sz.extra["discounts"] for d in sz.extra.get("static_goal", ())]
+    for gamma, dur, moving in cases:
+        ref = CubicPoseReference(pos0.copy(), rot0.copy(), FIG11_GOAL, DOWN_ROT, dur)
+        # eq. 29's damping acts whenever e_cur <= b3, which a tracked reference keeps true all along: off
+        cfg = fr3(f"mppi.discount={gamma!r}", "cost.damping.enabled=false", *sz.overrides)
+        label = f"{dur:g} s reference, gamma = {gamma:g}" + ("" if moving else ", goal without velocity")
+        tr = r.run(label, cfg, model, ref, dur + sz.extra["hold_s"], send_velocity=moving)
+        during = tr.t_s <= dur
+        p = paper.get(dur, (None, None)) if gamma == 0.85 else (None, None)
+        rows.append([label, fmt(np.mean(tr.pos_err[during])), fmt(p[0]), fmt(np.mean(tr.ori_err[during])),
+                     fmt(p[1]), fmt(np.max(tr.pos_err[during])), fmt(np.max(tr.ori_err[during])),
+                     fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1])])
+        traces[label] = downsample(tr)
+    lookahead = fr3().cost.tracking.lookahead_s
     return {
         "columns": ["reference", "avg. pos. error [m]", "paper [m]", "avg. ori. error [rad]", "paper [rad]",
-                    "max pos. error [m]", "pos. error at the end [m]", "ori. error at the end [rad]"],
+                    "max pos. error [m]", "max ori. error [rad]", "pos. error at the end [m]",
+                    "ori. error at the end [rad]"],
         "rows": rows, "traces": traces,
-        "setup": ["FR3 from the ready pose; the goal of every solve is the reference at that tick's time "
-                  "(harness/reference_trajectory.py: position cubic in time, rotation along the geodesic with "
-                  "the same cubic scaling, zero velocity at both ends) to [0.65, 0.1, 0.65], (0, 1, 0, 0); the "
-                  "rotation to turn is 0.785 rad. The paper does not say how its reference enters the cost; one "
-                  "goal per solve is ours.",
+        "setup": ["FR3 from the ready pose along the reference (harness/reference_trajectory.py: position cubic "
+                  "in time, rotation along the geodesic with the same cubic scaling, zero velocity at both ends) "
+                  "to [0.65, 0.1, 0.65], (0, 1, 0, 0); the rotation to turn is 0.785 rad.",
+                  "How the reference enters the cost (the paper does not say): each tick streams the reference "
+                  "at that tick's time with its velocity (the state's goal_vel, linear and angular), and the "
+                  "solver costs prediction step k against the goal extrapolated min(t_k, "
+                  f"cost.tracking.lookahead_s = {lookahead:g} s) ahead along that velocity. The rows 'goal "
+                  "without velocity' send the reference point alone (the goal of every step is where the "
+                  "reference is now), as before goal_vel existed: the arm then trails the reference.",
                   "Defaults otherwise (N = 128, K = 64, dynamic horizon) but discount gamma = 0.85 (the paper's) or "
                   "0.99 (our default, for comparison), and the damping term eq. 29 off: it acts whenever "
                   "e_cur <= b3, which tracking keeps true all along, and with it on the 2 s and 3 s references "
                   "were lost (0.32 m and 0.93 m off at the end in a first run).",
                   f"Errors are averaged over the reference's duration against the reference; the run then holds "
                   f"the end pose for {sz.extra['hold_s']:g} s."],
-        "plot": lambda f: _plot_errors(f, traces, "position error to the reference [m]", "pos_err",
-                                       "Fig. 10: tracking cubic references"),
+        "plot": lambda f: _plot_pos_ori(f, traces, "Fig. 10: tracking cubic references (error to the reference)"),
     }
 
 

@@ -341,9 +341,14 @@ class TrackingCost:
     b1_m: float = 0.01  # inner bound on e_pos [m]
     b2_m: float = 0.1  # outer bound on e_pos [m]
     w_terminal: float = 0.0  # Q2 of eq. 42 [1/m^2] (form "eq41" only)
+    # A moving goal (a reference trajectory, Fig. 10; not in the paper): the state carries the goal's velocity,
+    # and prediction step k is costed against the goal extrapolated min(t_k, lookahead_s) ahead along it
+    # (p + v tau, Exp(w tau) R). 0: every step against the goal as it is now. A goal at rest is unaffected.
+    lookahead_s: float = 0.25
 
     def __post_init__(self) -> None:
         s = "cost.tracking"
+        _check_number(s, "lookahead_s", self.lookahead_s, 0.0, 10.0)
         _check_bool(s, "enabled", self.enabled)
         _check_choice(s, "form", self.form, ("eq28", "eq43", "eq41"))
         for name in ("w_pos", "w_ori", "rho_goal", "w_terminal"):

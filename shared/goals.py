@@ -125,6 +125,8 @@ class GoalSchedule:
         self._times = [g.t_s for g in goals]
         self.positions = GoalTable(np.array([g.position for g in goals]), self.history)
         self.quaternions = GoalTable(np.array([g.quaternion for g in goals]), self.history)
+        # each goal's velocity (linear [m/s], angular [rad/s], base frame): zeros but for a streamed reference (move)
+        self.velocities = GoalTable(np.zeros((len(goals), 6)), self.history)
         self._live: list[Goal | None] = [None] * self.history
         self.live_count = 0  # live goals received in all
         self.live_id: int | None = None  # the newest live goal, in force from its time on
@@ -142,16 +144,18 @@ class GoalSchedule:
         if self.live_id is None:
             self._cut = bisect.bisect_right(self._times, goal.t_s)
         goal_id = self.positions.next_id
-        self.positions.next_id = self.quaternions.next_id = goal_id + 1
+        self.positions.next_id = self.quaternions.next_id = self.velocities.next_id = goal_id + 1
         self.positions[goal_id] = goal.position
         self.quaternions[goal_id] = goal.quaternion
+        self.velocities[goal_id] = 0.0
         self._live[(goal_id - self.n_fixed) % self.history] = goal
         self.live_count += 1
         self.live_id = goal_id
         return goal_id
 
-    def move(self, index: int, goal: Goal) -> None:
-        """Move goal ``index`` to a new pose in place (a streamed reference point: no new goal id)."""
+    def move(self, index: int, goal: Goal, velocity=None) -> None:
+        """Move goal ``index`` to a new pose in place (a streamed reference point: no new goal id), moving on at
+        ``velocity`` (6: linear [m/s], angular [rad/s], base frame; None: at rest)."""
         old = self.goal(index)
         moved = Goal(old.t_s, goal.position, goal.quaternion)
         if index < self.n_fixed:
@@ -160,6 +164,8 @@ class GoalSchedule:
             self._live[(index - self.n_fixed) % self.history] = moved
         self.positions[index] = goal.position
         self.quaternions[index] = goal.quaternion
+        self.velocities[index] = 0.0 if velocity is None else check_vector(
+            "goal.velocity", [float(v) for v in np.asarray(velocity, dtype=np.float64).reshape(-1)], 6)
 
     def goal(self, goal_id: int) -> Goal:
         self.positions.slot(goal_id)  # IndexError if not kept

@@ -4,11 +4,15 @@ Two messages cross the link:
 
 * ``state`` (robot -> solver), once per control tick::
 
-    {"type": "state", "version": 4, "seq": int, "t_send_ns": int,
+    {"type": "state", "version": 5, "seq": int, "t_send_ns": int,
      "q": [7 x float], "dq": [7 x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int,
-     "run": int, "world": bin, "world_rev": int}
+     "goal_vel": [6 x float], "run": int, "world": bin, "world_rev": int}
 
   ``t_send_ns`` is the robot's monotonic clock; ``goal_quat`` is (w, x, y, z), unit length within 1e-3.
+  ``goal_vel`` is the goal's velocity, linear [m/s] then angular [rad/s], base frame: zeros for a goal at rest, the
+  reference's velocity for a moving goal (a reference trajectory, Fig. 10), along which the solver takes each
+  prediction step's goal (cost.tracking.lookahead_s); each part's norm at most GOAL_VEL_MAX_LINEAR /
+  GOAL_VEL_MAX_ANGULAR.
   ``run`` is a random id the robot draws at start: a state of an earlier run is told apart from the current one.
   ``world`` is the whole world at this state's time, every tick (shared.world): n <= W_MAX packed rows of 15
   little-endian float64 (id, kind, position, quaternion, size, velocity), n * 120 bytes, empty for no obstacles;
@@ -19,7 +23,7 @@ Two messages cross the link:
 
 * ``command`` (solver -> robot), the answer to one state::
 
-    {"type": "command", "version": 2, "seq": int, "ddq": [7 x float], "t_recv_ns": int, "t_send_ns": int,
+    {"type": "command", "version": 5, "seq": int, "ddq": [7 x float], "t_recv_ns": int, "t_send_ns": int,
      "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int, "solver_run": int,
      "ess": float}
 
@@ -28,7 +32,8 @@ Two messages cross the link:
   ``ess`` is the effective sample size (sum w)^2 / sum w^2 of the solve's eq. 25 weights (0: no finite sample).
 
 Version 2 added the run ids (version 1 had none); version 3 added ``ess``; version 4 the state's ``world`` and
-``world_rev``. Run ids are integers in [0, 2^63).
+``world_rev``; version 5 the state's ``goal_vel``. Both messages carry the one PROTOCOL_VERSION. Run ids are
+integers in [0, 2^63).
 
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
 :class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it.
@@ -49,13 +54,15 @@ import numpy as np
 from shared.errors import ConfigError
 from shared.world import ROW, ROW_BYTES, W_MAX, WORLD_MAX_BYTES, check_rows
 
-PROTOCOL_VERSION = 4
+PROTOCOL_VERSION = 5
 # Size cap of one message's fixed fields (both messages encode to about 330 bytes without obstacles); a state may
 # carry the world's WORLD_MAX_BYTES on top (decode adds them to the cap of a state).
 DEFAULT_MAX_BYTES = 1024
 DOF = 7  # joints on the wire (the FR3); in memory a message may hold 1 to MAX_JOINTS (the harness's planar arm)
 MAX_JOINTS = 8
 QUAT_NORM_TOLERANCE = 1e-3
+GOAL_VEL_MAX_LINEAR = 5.0  # [m/s], |goal_vel[:3]| at most (the FR3's Cartesian limit: 3.0 m/s, docs/fr3.md)
+GOAL_VEL_MAX_ANGULAR = 10.0  # [rad/s], |goal_vel[3:]| at most (FR3: 2.5 rad/s)
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +113,8 @@ def _readonly(values: Any, n: int | None) -> np.ndarray:
 
 _NO_WORLD = np.zeros((0, ROW))
 _NO_WORLD.setflags(write=False)
+_NO_GOAL_VEL = np.zeros(6)
+_NO_GOAL_VEL.setflags(write=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,6 +129,8 @@ class StateMsg:
     goal_quat: np.ndarray  # (w, x, y, z), unit
     goal_id: int
     run: int = 0  # the robot run's id
+    # the goal's velocity (6: linear [m/s], angular [rad/s], base frame); zeros: a goal at rest
+    goal_vel: np.ndarray = field(default_factory=lambda: _NO_GOAL_VEL)
     # (n, ROW) packed obstacle rows at this state's time (shared.world), n <= W_MAX
     world: np.ndarray = field(default_factory=lambda: _NO_WORLD)
     world_rev: int = 0  # the robot's world revision
@@ -131,6 +142,8 @@ class StateMsg:
         object.__setattr__(self, "dq", _readonly(self.dq, len(self.q)))
         object.__setattr__(self, "goal_pos", _readonly(self.goal_pos, 3))
         object.__setattr__(self, "goal_quat", _readonly(self.goal_quat, 4))
+        if self.goal_vel is not _NO_GOAL_VEL:
+            object.__setattr__(self, "goal_vel", _readonly(self.goal_vel, 6))
         if self.world is not _NO_WORLD:  # a copy: the robot's world moves on after this tick
             world = np.array(self.world, dtype=np.float64).reshape(-1, ROW)
             if len(world) > W_MAX:
@@ -168,7 +181,7 @@ class Decoded(NamedTuple):
 
 
 _STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q": DOF, "dq": DOF, "goal_pos": 3,
-                 "goal_quat": 4, "goal_id": int, "run": int, "world": bytes, "world_rev": int}
+                 "goal_quat": 4, "goal_id": int, "goal_vel": 6, "run": int, "world": bytes, "world_rev": int}
 _COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": DOF, "t_recv_ns": int, "t_send_ns": int,
                    "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int,
                    "solver_run": int, "ess": float}
@@ -180,7 +193,8 @@ def encode_state(msg: StateMsg) -> bytes:
     return msgpack.packb({
         "type": "state", "version": PROTOCOL_VERSION, "seq": msg.seq, "t_send_ns": msg.t_send_ns,
         "q": msg.q.tolist(), "dq": msg.dq.tolist(), "goal_pos": msg.goal_pos.tolist(),
-        "goal_quat": msg.goal_quat.tolist(), "goal_id": msg.goal_id, "run": msg.run,
+        "goal_quat": msg.goal_quat.tolist(), "goal_id": msg.goal_id, "goal_vel": msg.goal_vel.tolist(),
+        "run": msg.run,
         "world": np.ascontiguousarray(msg.world, dtype="<f8").tobytes(), "world_rev": msg.world_rev,
     })
 
@@ -278,6 +292,12 @@ def _decode(data: bytes, expect: str, max_bytes: int) -> Decoded:
             raise _Bad(Reject.BAD_QUATERNION, f"goal_quat has norm {norm:.6g}, expected 1 within "
                                               f"{QUAT_NORM_TOLERANCE}")
         values["goal_quat"] = [v / norm for v in values["goal_quat"]]
+        vel = values["goal_vel"]
+        for part, lo, cap, unit in (("linear", 0, GOAL_VEL_MAX_LINEAR, "m/s"), ("angular", 3, GOAL_VEL_MAX_ANGULAR,
+                                                                               "rad/s")):
+            speed = math.sqrt(sum(v * v for v in vel[lo:lo + 3]))
+            if speed > cap:
+                raise _Bad(Reject.BAD_FIELD, f"goal_vel's {part} part has norm {speed:.6g} {unit}, at most {cap}")
         world = values["world"]
         if len(world):  # unit quaternions (checked within 1e-3 above), as the goal's
             world = world.copy()

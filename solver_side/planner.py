@@ -272,14 +272,18 @@ class Planner:
         self._seed.assign(np.array([self.cfg.mppi.seed, 0], dtype=np.int32))
         self._ik_goal = None  # a new session solves q* again from its own first state (mppi.goal_ik)
 
-    def set_state(self, q: np.ndarray, dq: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray) -> None:
-        """Stage the measured state and the goal (position [m], rotation matrix) for the next solve."""
+    def set_state(self, q: np.ndarray, dq: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray,
+                  goal_vel: np.ndarray | None = None) -> None:
+        """Stage the measured state and the goal (position [m], rotation matrix) for the next solve; ``goal_vel``
+        (6: linear [m/s], angular [rad/s], base frame; None: at rest) is the velocity of a moving goal, along which
+        the cost takes each prediction step's goal (cost.tracking.lookahead_s)."""
         d = self.dof
         v = self._state_view  # of the kernels' scalar type: these assignments are the one conversion in
         v[:d] = q
         v[d:2 * d] = dq
         v[2 * d:2 * d + 3] = goal_pos
-        v[2 * d + 3:] = np.asarray(goal_rot).reshape(9)
+        v[2 * d + 3:2 * d + 12] = np.asarray(goal_rot).reshape(9)
+        v[2 * d + 12:] = 0.0 if goal_vel is None else goal_vel
         if self._goal_ik and self._goal_changed(goal_pos, goal_rot):
             self._ik_goal = (np.array(goal_pos, dtype=np.float64), np.array(goal_rot, dtype=np.float64))
             self._ik_pending = True
@@ -384,7 +388,8 @@ class Planner:
                 wp.launch_tiled(ks.rollout.rollout_trajectory_reduce_kernel, dim=[n],
                                 inputs=[self._chain, self._cost_params, self._net_params, self._collision,
                                         self._state, self._theta,
-                                        self._dtheta, self._result, self._u, self._du, self._control_cost,
+                                        self._dtheta, self._step_time, self._result, self._u, self._du,
+                                        self._control_cost,
                                         self._update_params, self._terms, self._term_totals, self._costs,
                                         self._compensated], block_dim=lanes, device=dev)
 
@@ -472,8 +477,8 @@ class Planner:
                        self._net_shared, self._net_per_sample, self._guide, self._terms, block_dim=rb)
             else:
                 launch(ks.rollout.rollout_trajectory_kernel, (n, k), self._chain, self._cost_params, self._net_params,
-                       self._collision, self._state, self._theta, self._dtheta, self._result, self._terms,
-                       block_dim=rb)
+                       self._collision, self._state, self._theta, self._dtheta, self._step_time, self._result,
+                       self._terms, block_dim=rb)
             wp.launch_tiled(ks.update.reduce_kernel, dim=[n],
                             inputs=[self._terms, self._u, self._du, self._control_cost, self._update_params,
                                     self._term_totals, self._costs, self._compensated],
@@ -544,9 +549,9 @@ class Planner:
             temperature=float(r[d + RESULT_LAMBDA]),
         )
 
-    def solve(self, q, dq, goal_pos, goal_rot) -> PlanResult:
+    def solve(self, q, dq, goal_pos, goal_rot, goal_vel=None) -> PlanResult:
         """set_state + optimize + action."""
-        self.set_state(q, dq, goal_pos, goal_rot)
+        self.set_state(q, dq, goal_pos, goal_rot, goal_vel)
         self.optimize()
         return self.action()
 

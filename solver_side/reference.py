@@ -360,15 +360,36 @@ def guide_weight(cfg: Config, e_cur: float) -> float:
     return w * e_cur * e_cur / (e_cur * e_cur + m.informed_guide_fade ** 2)
 
 
+def goal_along_velocity(goal_pos: np.ndarray, goal_rot: np.ndarray, goal_vel: np.ndarray | None, t: np.ndarray,
+                        cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """The goal of each prediction step (K,) of a moving goal: tau = min(t_k, cost.tracking.lookahead_s) ahead along
+    its velocity (6: linear, angular, base frame), p + v tau and Exp(w tau) R (Rodrigues); (K, 3), (K, 3, 3)."""
+    vel = np.zeros(6) if goal_vel is None else np.asarray(goal_vel, dtype=np.float64)
+    tau = np.minimum(t, cfg.cost.tracking.lookahead_s)
+    pos = goal_pos[None, :] + tau[:, None] * vel[None, :3]
+    r = tau[:, None] * vel[None, 3:]  # (K, 3) rotation vectors
+    angle = np.linalg.norm(r, axis=-1)
+    k = np.zeros((len(t), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = r[:, 2], -r[:, 1], r[:, 0]
+    safe = np.where(angle > 0.0, angle, 1.0)
+    a = np.where(angle > 0.0, np.sin(safe) / safe, 0.0)
+    c = np.where(angle > 0.0, (1.0 - np.cos(safe)) / safe ** 2, 0.0)
+    exp = np.eye(3)[None] + a[:, None, None] * k + c[:, None, None] * (k @ k)
+    return pos, exp @ goal_rot
+
+
 def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, goal_pos: np.ndarray,
           goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None,
-          guide: np.ndarray | None = None, world=None, spheres=None) -> ReferenceResult:
+          guide: np.ndarray | None = None, world=None, spheres=None,
+          goal_vel: np.ndarray | None = None) -> ReferenceResult:
     """One solve given the sampled offsets ``du`` (N, M) and, when the self-collision term is on, the network:
     paper Algorithm 2 for ``mppi.method = "single_instance"`` (M = nj), Algorithm 1 for "conventional" (M = K nj)
     and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start. ``guide``: the goal-time
     target q* (mppi.goal_ik = "on"; solved when the goal changed, so not a function of this state). The obstacle
     collision term needs the world (shared.world.WorldArrays) and the arm's link spheres
-    (shared.link_spheres.JointSpheres); without either it is 0."""
+    (shared.link_spheres.JointSpheres); without either it is 0. ``goal_vel`` (6): a moving goal's velocity; each
+    step's tracking cost takes the goal along it (goal_along_velocity); e_cur, the informed IK and q* the goal now."""
     m = cfg.mppi
     rot0, pos0 = forward_kinematics(chain, q0)
     e_pos0, e_ori0 = pose_errors(rot0, pos0, goal_rot, goal_pos)
@@ -379,11 +400,12 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     # eq. 16 with Algorithm 3-1's u* + du_n (or the baselines' trajectories)
     theta, dtheta = predicted_trajectory(m.method, q0, dq0, u[None, :] + du, t)
     rot, pos, axes, origins = forward_kinematics_with_joints(chain, theta)
-    e_pos, e_ori = pose_errors(rot, pos, goal_rot, goal_pos)
+    step_pos, step_rot = goal_along_velocity(goal_pos, goal_rot, goal_vel, t, cfg)  # (K, 3), (K, 3, 3)
+    e_pos, e_ori = pose_errors(rot, pos, step_rot, step_pos)
     if cfg.cost.tracking.form == "eq43":
-        tracking = storm_tracking_cost(rot, pos, goal_rot, goal_pos, cfg)
+        tracking = storm_tracking_cost(rot, pos, step_rot, step_pos, cfg)
     elif cfg.cost.tracking.form == "eq41":
-        tracking = quadratic_tracking_cost(pos, goal_pos, cfg)
+        tracking = quadratic_tracking_cost(pos, step_pos, cfg)
     else:
         tracking = tracking_cost(e_pos, e_ori, cfg)
     w_guide = guide_weight(cfg, e_cur)

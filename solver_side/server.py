@@ -66,7 +66,8 @@ def answer(planner: Planner, state: StateMsg, t_recv_ns: int, status: int, budge
     in-process link."""
     t0 = time.perf_counter_ns()
     planner.set_world(state.world, state.world_rev)  # the obstacles at this state's time (shared.world)
-    result = planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat))
+    result = planner.solve(state.q, state.dq, state.goal_pos, rotation_from_quat_wxyz(state.goal_quat),
+                           state.goal_vel)
     solve_us = (time.perf_counter_ns() - t0) / 1e3
     if solve_us > budget_us:
         status |= Status.OVER_BUDGET

@@ -34,6 +34,7 @@ class CostParams:
     tracking_on: int
     tracking_form: int  # 0: eq. 28, 1: eq. 43 (STORM's pose cost), 2: eq. 41-42 (the planar arm's, Table II)
     w_terminal: scalar  # Q2 of eq. 42
+    lookahead: scalar  # cost.tracking.lookahead_s: how far ahead a moving goal is extrapolated at most [s]
     w_pos: scalar
     w_ori: scalar
     rho_goal: scalar
@@ -67,6 +68,7 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.tracking_on = int(c.tracking.enabled)
     p.tracking_form = TRACKING_FORMS.index(c.tracking.form)
     p.w_terminal = c.tracking.w_terminal
+    p.lookahead = c.tracking.lookahead_s
     p.w_pos = c.tracking.w_pos
     p.w_ori = c.tracking.w_ori
     p.rho_goal = c.tracking.rho_goal
@@ -231,3 +233,10 @@ def discount_factor(p: CostParams, k: int) -> scalar:
     """gamma^k for the 1-based step index k (section IV-B)."""
     return wp.pow(p.discount, scalar(k))
 
+
+
+@wp.func
+def goal_lookahead(p: CostParams, t: scalar) -> scalar:
+    """How far ahead [s] the goal of a step at elapsed time t is taken along the goal's velocity:
+    min(t, cost.tracking.lookahead_s)."""
+    return wp.min(t, p.lookahead)

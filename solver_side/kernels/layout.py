@@ -1,6 +1,7 @@
 """Layout of the two packed buffers that cross between host and device each solve (one copy each way).
 
-state  = [q (dof), dq (dof), goal position (3), goal rotation (9, row-major)]
+state  = [q (dof), dq (dof), goal position (3), goal rotation (9, row-major), goal velocity (6: linear [m/s], then
+          angular [rad/s], base frame)]
 result = [u* (dof), e_cur, dt2, horizon t_K, min S~, finite flag, ESS of eq. 25's weights, lambda used]
 """
 
@@ -9,9 +10,10 @@ from __future__ import annotations
 import warp as wp
 
 from .dtypes import mat33, scalar, vec3
+from .kinematics import ONE, ZERO
 
 
-STATE_EXTRA = 12  # goal position + rotation
+STATE_EXTRA = 18  # goal position + rotation + velocity
 RESULT_E_CUR = wp.constant(0)
 RESULT_DT2 = wp.constant(1)
 RESULT_HORIZON = wp.constant(2)
@@ -51,3 +53,37 @@ def goal_rotation(state: wp.array(dtype=scalar), dof: int) -> mat33:
     b = 2 * dof + 3
     return mat33(state[b], state[b + 1], state[b + 2], state[b + 3], state[b + 4], state[b + 5],
                      state[b + 6], state[b + 7], state[b + 8])
+
+
+@wp.func
+def goal_linear_velocity(state: wp.array(dtype=scalar), dof: int) -> vec3:
+    b = 2 * dof + 12
+    return vec3(state[b], state[b + 1], state[b + 2])
+
+
+@wp.func
+def goal_angular_velocity(state: wp.array(dtype=scalar), dof: int) -> vec3:
+    b = 2 * dof + 15
+    return vec3(state[b], state[b + 1], state[b + 2])
+
+
+@wp.func
+def goal_position_at(state: wp.array(dtype=scalar), dof: int, tau: scalar) -> vec3:
+    """The goal position ``tau`` [s] ahead along the goal's velocity: p + v tau (a moving reference, Fig. 10;
+    tau = 0 or v = 0: the goal itself)."""
+    return goal_position(state, dof) + tau * goal_linear_velocity(state, dof)
+
+
+@wp.func
+def goal_rotation_at(state: wp.array(dtype=scalar), dof: int, tau: scalar) -> mat33:
+    """The goal rotation ``tau`` [s] ahead along the goal's angular velocity w (base frame, dR/dt = [w]x R):
+    Exp(w tau) R by Rodrigues' formula (the goal itself for w tau = 0)."""
+    rot = goal_rotation(state, dof)
+    r = tau * goal_angular_velocity(state, dof)
+    angle = wp.length(r)
+    if angle <= ZERO:
+        return rot
+    k = mat33(ZERO, -r[2], r[1], r[2], ZERO, -r[0], -r[1], r[0], ZERO)
+    a = wp.sin(angle) / angle
+    c = (ONE - wp.cos(angle)) / (angle * angle)
+    return (wp.identity(n=3, dtype=scalar) + a * k + c * (k * k)) * rot

@@ -20,12 +20,12 @@ import warp as wp
 from .collision import CollisionParams, collision_time, joint_collision_cost
 from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS,
                    TERM_LIMIT_VEL, TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
-                   centering_term, damping_cost, discount_factor, guide_weight, limit_position_cost,
+                   centering_term, damping_cost, discount_factor, goal_lookahead, guide_weight, limit_position_cost,
                    limit_velocity_cost, manipulability_cost,
                    self_collision_cost, strided_weight, terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
-from .layout import RESULT_E_CUR, goal_position, goal_rotation, measured_dq, measured_q
+from .layout import RESULT_E_CUR, goal_position_at, goal_rotation_at, measured_dq, measured_q
 from .manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
 from .self_collision import NetParams, collision_logit, rollout_collision_logit, vec8
 from .update import UpdateParams, control_partials, finish_sample, vec_terms
@@ -124,8 +124,9 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
             margin = collision_logit(net, theta, dof) - net.logit_threshold
         else:
             margin = rollout_collision_logit(net, net_shared, net_per_sample, n, t) - net.logit_threshold
-    v = step_terms(chain, p, col, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur, k,
-                   stride_w, margin)
+    tau = goal_lookahead(p, t)  # a moving goal, taken where it will be at this step (cost.tracking.lookahead_s)
+    v = step_terms(chain, p, col, theta, dtheta, goal_position_at(state, dof, tau), goal_rotation_at(state, dof, tau),
+                   e_cur, k, stride_w, margin)
     if p.w_guide > ZERO:
         dist = ZERO
         for j in range(dof):
@@ -137,8 +138,8 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
 @wp.func
 def trajectory_step(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
                     state: wp.array(dtype=scalar),
-                    theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar), e_cur: scalar,
-                    n: int, k: int) -> vec_terms:
+                    theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
+                    step_time: wp.array(dtype=scalar), e_cur: scalar, n: int, k: int) -> vec_terms:
     """The terms of a predicted trajectory given per step (conventional and spline sampling) at step k."""
     dof = chain.dof
     theta = vec8()
@@ -150,8 +151,9 @@ def trajectory_step(chain: Chain, p: CostParams, net: NetParams, col: CollisionP
     margin = ZERO
     if stride_w > ZERO and p.self_collision_on != 0:
         margin = collision_logit(net, theta, dof) - net.logit_threshold
-    return step_terms(chain, p, col, theta, dtheta, goal_position(state, dof), goal_rotation(state, dof), e_cur,
-                      k, stride_w, margin)
+    tau = goal_lookahead(p, step_time[k])  # a moving goal where it will be at this step
+    return step_terms(chain, p, col, theta, dtheta, goal_position_at(state, dof, tau),
+                      goal_rotation_at(state, dof, tau), e_cur, k, stride_w, margin)
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
@@ -171,10 +173,11 @@ def rollout_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionPa
 def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
                               state: wp.array(dtype=scalar),
                               theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
-                              result: wp.array(dtype=scalar), terms: wp.array3d(dtype=scalar)):
+                              step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                              terms: wp.array3d(dtype=scalar)):
     """terms[n, k, :] of a predicted trajectory given per step (conventional and spline sampling)."""
     n, k = wp.tid()
-    store_terms(terms, n, k, trajectory_step(chain, p, net, col, state, theta_all, dtheta_all,
+    store_terms(terms, n, k, trajectory_step(chain, p, net, col, state, theta_all, dtheta_all, step_time,
                                              result[chain.dof + RESULT_E_CUR], n, k))
 
 
@@ -209,7 +212,8 @@ def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, col: Coll
 def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
                                      state: wp.array(dtype=scalar),
                                      theta_all: wp.array3d(dtype=scalar), dtheta_all: wp.array3d(dtype=scalar),
-                                     result: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                                     step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                                     u: wp.array(dtype=scalar),
                                      du: wp.array2d(dtype=scalar), control_cost: wp.array(dtype=scalar),
                                      up: UpdateParams, terms: wp.array3d(dtype=scalar),
                                      term_totals: wp.array2d(dtype=scalar), costs: wp.array(dtype=scalar),
@@ -222,7 +226,7 @@ def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams
     mine = vec_terms()
     k = lane
     while k < theta_all.shape[1]:
-        v = trajectory_step(chain, p, net, col, state, theta_all, dtheta_all, e_cur, n, k)
+        v = trajectory_step(chain, p, net, col, state, theta_all, dtheta_all, step_time, e_cur, n, k)
         store_terms(terms, n, k, v)
         mine = mine + v
         k += width

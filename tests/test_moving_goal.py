@@ -1,0 +1,206 @@
+"""A moving goal (a reference trajectory, Fig. 10): the state's goal velocity, along which each prediction step is
+costed against the goal where it will be (cost.tracking.lookahead_s).
+
+The kernels against their NumPy twin (solver_side.reference.goal_along_velocity, solve) on fresh random states,
+goals and goal velocities, every method, both precisions; the wire field's validation; the reference trajectory's
+velocity; and the closed loop, where the velocity removes the lag behind a moving reference."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from harness.closed_loop import reference_velocity, run_closed_loop
+from harness.reference_trajectory import CubicPoseReference
+from robot_side.tracking import FrameKinematics
+from shared.config import load_config
+from shared.errors import ConfigError
+from shared.geometry import rotation_from_quat_wxyz
+from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule
+from shared.protocol import GOAL_VEL_MAX_ANGULAR, GOAL_VEL_MAX_LINEAR, Reject, StateMsg, decode, encode_state
+from shared.robot_model import READY_Q
+from solver_side import reference as ref
+from solver_side.planner import Planner
+from tests.conftest import PRECISIONS, warp_devices
+from tests.test_kernels import check_solve, random_problem
+
+DEVICES = warp_devices()
+
+
+def random_goal_velocity(rng) -> np.ndarray:
+    """Linear up to ~1 m/s and angular up to ~3 rad/s, random directions."""
+    return np.concatenate([rng.normal(0.0, 0.5, 3), rng.normal(0.0, 1.5, 3)])
+
+
+# -- the NumPy twin itself ----------------------------------------------------------------------------------------
+
+
+def test_goal_along_velocity_is_the_exponential_of_the_twist(rng):
+    """p + v tau and Exp(w tau) R (pinocchio's exp3), with tau = min(t_k, lookahead_s); at rest or with
+    lookahead 0 the goal itself at every step."""
+    cfg = load_config(overrides=["cost.tracking.lookahead_s=0.05"])
+    t = np.sort(rng.uniform(0.0, 0.3, 20))
+    goal_pos, goal_rot, vel = rng.normal(size=3), rotation_from_quat_wxyz(rng.normal(size=4)), random_goal_velocity(rng)
+    pos, rot = ref.goal_along_velocity(goal_pos, goal_rot, vel, t, cfg)
+    for k, tk in enumerate(t):
+        tau = min(tk, 0.05)
+        np.testing.assert_allclose(pos[k], goal_pos + tau * vel[:3], atol=1e-15)
+        np.testing.assert_allclose(rot[k], pin.exp3(tau * vel[3:]) @ goal_rot, atol=1e-14)
+    for cfg_, vel_ in ((cfg, None), (load_config(overrides=["cost.tracking.lookahead_s=0.0"]), vel)):
+        pos, rot = ref.goal_along_velocity(goal_pos, goal_rot, vel_, t, cfg_)
+        np.testing.assert_array_equal(pos, np.broadcast_to(goal_pos, pos.shape))
+        np.testing.assert_allclose(rot, np.broadcast_to(goal_rot, rot.shape), atol=1e-15)
+
+
+# -- the kernels against it -----------------------------------------------------------------------------------------
+
+MOVING_CONFIGS = [
+    [],  # the defaults (lookahead 0.25 s)
+    ["cost.tracking.lookahead_s=0.03", "mppi.discount=0.85"],
+    ["cost.tracking.lookahead_s=10.0", 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.05"],
+    ['cost.tracking.form="eq43"', "cost.tracking.lookahead_s=0.1"],
+    ['mppi.method="conventional"', "mppi.samples=40", "mppi.steps=20", "mppi.coarse_steps=5"],
+    ['mppi.method="spline"', "cost.tracking.lookahead_s=1.0"],
+]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("overrides", MOVING_CONFIGS)
+def test_moving_goal_solve_matches_reference(device, precision, overrides, chain, rng):
+    """Costs, per-term totals, weights and u* (test_kernels.check_solve) with a random goal velocity, each
+    solve's warm start and samples fresh."""
+    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
+    planner = Planner(cfg, chain, device)
+    for _ in range(4):
+        q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng, inside_limits=rng.random() < 0.7)
+        vel = random_goal_velocity(rng)
+        u = rng.normal(0.0, 1.0, planner.control_len)
+        planner.set_warm_start(u)
+        result = planner.solve(q, dq, goal_pos, goal_rot, vel)
+        du = planner.last_samples()
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, goal_vel=vel)
+        check_solve(planner, cfg, result, expect, u, du)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_goal_velocity_changes_the_tracking_cost_only_with_lookahead(device, chain, rng):
+    """The same state and samples: a goal velocity changes the tracking totals (and only them) with
+    lookahead_s > 0, and nothing with lookahead_s = 0 (the switch) or a zero velocity."""
+    q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+    vel = random_goal_velocity(rng)
+    totals = {}
+    for lookahead in (0.25, 0.0):
+        cfg = load_config(overrides=[f"cost.tracking.lookahead_s={lookahead}", 'mppi.precision="float64"'])
+        planner = Planner(cfg, chain, device)
+        for name, v in (("rest", None), ("zero", np.zeros(6)), ("moving", vel)):
+            planner.reset()
+            planner.set_warm_start(u)
+            planner.solve(q, dq, goal_pos, goal_rot, v)
+            totals[lookahead, name] = planner.last_costs()[2]
+    tracking = ref.TERM_NAMES.index("tracking")
+    others = [i for i in range(len(ref.TERM_NAMES)) if i != tracking]
+    np.testing.assert_array_equal(totals[0.25, "zero"], totals[0.25, "rest"])
+    np.testing.assert_array_equal(totals[0.0, "moving"], totals[0.0, "rest"])
+    np.testing.assert_array_equal(totals[0.25, "moving"][:, others], totals[0.25, "rest"][:, others])
+    assert np.abs(totals[0.25, "moving"][:, tracking] - totals[0.25, "rest"][:, tracking]).min() > 0.0
+
+
+def test_lookahead_is_validated():
+    """cost.tracking.lookahead_s in [0, 10] s, named in the error."""
+    for bad in (-0.1, 11.0, math.nan):
+        with pytest.raises(ConfigError, match="cost.tracking.lookahead_s"):
+            load_config(overrides=[f"cost.tracking.lookahead_s={bad}"])
+
+
+# -- the wire ---------------------------------------------------------------------------------------------------------
+
+
+def _state(vel=None) -> StateMsg:
+    kw = {} if vel is None else {"goal_vel": vel}
+    return StateMsg(seq=1, t_send_ns=2, q=np.zeros(7), dq=np.zeros(7), goal_pos=np.zeros(3),
+                    goal_quat=np.array([1.0, 0.0, 0.0, 0.0]), goal_id=0, **kw)
+
+
+def test_goal_velocity_round_trips_and_defaults_to_rest(rng):
+    vel = random_goal_velocity(rng) * 0.5
+    got = decode(encode_state(_state(vel)), "state").message
+    np.testing.assert_array_equal(got.goal_vel, vel)
+    assert not got.goal_vel.flags.writeable
+    np.testing.assert_array_equal(decode(encode_state(_state()), "state").message.goal_vel, np.zeros(6))
+
+
+@pytest.mark.parametrize("value, reason", [
+    ("delete", Reject.MISSING_FIELD),
+    ([0.0] * 5, Reject.BAD_SHAPE),
+    ([0.0] * 7, Reject.BAD_SHAPE),
+    ([0.0] * 5 + [math.nan], Reject.NON_FINITE),
+    ([0.0] * 5 + ["x"], Reject.BAD_FIELD),
+    ([GOAL_VEL_MAX_LINEAR * 0.6, GOAL_VEL_MAX_LINEAR * 0.9, 0.0, 0.0, 0.0, 0.0], Reject.BAD_FIELD),
+    ([0.0, 0.0, 0.0, 0.0, 0.0, -GOAL_VEL_MAX_ANGULAR * 1.01], Reject.BAD_FIELD),
+])
+def test_bad_goal_velocity_is_rejected_with_its_reason(value, reason):
+    m = msgpack.unpackb(encode_state(_state()))
+    if value == "delete":
+        del m["goal_vel"]
+    else:
+        m["goal_vel"] = value
+    got = decode(msgpack.packb(m), "state")
+    assert got.message is None and got.reason is reason and "goal_vel" in got.detail
+
+
+def test_schedule_carries_a_moved_goals_velocity():
+    """GoalSchedule.move keeps the velocity given (the state's goal_vel), zeros without one; bad ones name the
+    field and change nothing."""
+    s = GoalSchedule([Goal(0.0, (0.5, 0.0, 0.5), (1.0, 0.0, 0.0, 0.0))])
+    np.testing.assert_array_equal(s.velocities[0], np.zeros(6))
+    s.move(0, Goal(0.0, (0.6, 0.0, 0.5), (1.0, 0.0, 0.0, 0.0)), [0.1, 0, 0, 0, 0, 0.2])
+    np.testing.assert_array_equal(s.velocities[0], [0.1, 0, 0, 0, 0, 0.2])
+    with pytest.raises(ConfigError, match="goal.velocity"):
+        s.move(0, Goal(0.0, (0.7, 0.0, 0.5), (1.0, 0.0, 0.0, 0.0)), [0.1, math.inf, 0, 0, 0, 0])
+    np.testing.assert_array_equal(s.velocities[0], [0.1, 0, 0, 0, 0, 0.2])
+    s.move(0, Goal(0.0, (0.6, 0.0, 0.5), (1.0, 0.0, 0.0, 0.0)))
+    np.testing.assert_array_equal(s.velocities[0], np.zeros(6))
+
+
+# -- the reference trajectory and the closed loop --------------------------------------------------------------------
+
+
+def _cubic(model, duration_s):
+    rot0, pos0 = FrameKinematics(model).pose(np.asarray(READY_Q))
+    return CubicPoseReference(pos0, rot0, np.asarray(FIG11_POSITION), rotation_from_quat_wxyz(FIG11_QUATERNION),
+                              duration_s)
+
+
+def test_cubic_reference_velocity_is_its_derivative(model, rng):
+    """The analytic velocity against central differences of the pose (base-frame angular velocity)."""
+    cubic = _cubic(model, 2.0)
+    numeric = lambda t: cubic(t)  # no velocity attribute: reference_velocity differentiates  # noqa: E731
+    for t in [0.0, 2.0, 3.0, *rng.uniform(0.01, 1.99, 5)]:
+        np.testing.assert_allclose(cubic.velocity(t), reference_velocity(numeric, t, 1e-6), atol=2e-6)
+    assert np.linalg.norm(cubic.velocity(1.0)[:3]) > 0.1 and np.linalg.norm(cubic.velocity(1.0)[3:]) > 0.3
+
+
+def test_goal_velocity_removes_the_lag_behind_a_moving_reference(model):
+    """A 1 s reference (its first 0.6 s) at small sizes: sent without its velocity (each tick's goal a static point) the arm
+    trails it along its direction of travel; with it, the mean along-track error is at least 3 times smaller."""
+    cfg = load_config(overrides=["mppi.samples=32", "mppi.steps=24", "mppi.coarse_steps=4",
+                                 "cost.damping.enabled=false"])
+    cubic = _cubic(model, 1.0)
+    along = {}
+    for send in (False, True):
+        tr = run_closed_loop(cfg, model, cubic, 0.6, send_velocity=send)
+        fk = FrameKinematics(model)
+        d = []
+        for t, q in zip(tr.t_s, tr.q, strict=True):
+            v = cubic.velocity(t)[:3]
+            if np.linalg.norm(v) > 0.2:  # from about 0.2 s on
+                _, p = fk.pose(q)
+                d.append(np.dot(p - cubic(t)[0], v / np.linalg.norm(v)))
+        along[send] = float(np.mean(d))
+    assert along[False] < 0.0  # behind
+    assert abs(along[True]) * 3.0 < abs(along[False]), along
