@@ -92,7 +92,8 @@ class TrajectoryMethod(SamplingMethod):
             def issue():
                 wp.launch_tiled(kernel, dim=[n],
                                 inputs=[p._chain, p._cost_params, p._net_params, p._collision, p._state, p._theta,
-                                        p._dtheta, p._result, p._u, p._du, p._control_cost, p._update_params,
+                                        p._dtheta, p._step_time, p._result, p._u, p._du, p._control_cost,
+                                        p._update_params,
                                         p._terms, p._term_totals, p._costs, p._compensated],
                                 block_dim=lanes, device=dev)
 
@@ -102,7 +103,7 @@ class TrajectoryMethod(SamplingMethod):
         def issue_unfused():
             wp.launch(kernel, dim=(n, p.steps),
                       inputs=[p._chain, p._cost_params, p._net_params, p._collision, p._state, p._theta, p._dtheta,
-                              p._result, p._terms], device=dev, block_dim=p.cfg.mppi.rollout_block_dim)
+                              p._step_time, p._result, p._terms], device=dev, block_dim=p.cfg.mppi.rollout_block_dim)
             p._reduce()
 
         return Stage("cost", issue_unfused, (kernel.key, ks.update.reduce_kernel.key))
