@@ -186,8 +186,9 @@ def test_cubic_reference_velocity_is_its_derivative(model, rng):
 
 
 def test_goal_velocity_removes_the_lag_behind_a_moving_reference(model):
-    """A 1 s reference (its first 0.6 s) at small sizes: sent without its velocity (each tick's goal a static point) the arm
-    trails it along its direction of travel; with it, the mean along-track error is at least 3 times smaller."""
+    """A 1 s reference (its first 0.6 s) at small sizes: sent without its velocity (each tick's goal a static
+    point) the arm trails it along its direction of travel; with it, the mean along-track error is at least 3
+    times smaller."""
     cfg = load_config(overrides=["mppi.samples=32", "mppi.steps=24", "mppi.coarse_steps=4",
                                  "cost.damping.enabled=false"])
     cubic = _cubic(model, 1.0)
