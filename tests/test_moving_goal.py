@@ -25,7 +25,7 @@ from shared.protocol import GOAL_VEL_MAX_ANGULAR, GOAL_VEL_MAX_LINEAR, Reject, S
 from shared.robot_model import READY_Q
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, warp_devices
+from tests.conftest import PRECISIONS, warp_devices, planner_guide
 from tests.test_kernels import check_solve, random_problem
 
 DEVICES = warp_devices()
@@ -83,7 +83,8 @@ def test_moving_goal_solve_matches_reference(device, precision, overrides, chain
         planner.set_warm_start(u)
         result = planner.solve(q, dq, goal_pos, goal_rot, vel)
         du = planner.last_samples()
-        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, goal_vel=vel)
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, goal_vel=vel,
+                           guide=planner_guide(planner))
         check_solve(planner, cfg, result, expect, u, du)
 
 
