@@ -194,6 +194,11 @@ class MPPIConfig:
     # (informed = "on") then land on q* and the guide term (informed_guide_w, informed_guide_fade) pulls toward
     # it. single_instance only; "auto" (default) resolves as informed's "auto" does.
     goal_ik: str = "auto"
+    # A moving goal (the state's goal_vel not zero: a streamed reference): false (default) solves no q* for it and
+    # turns the guide term and the informed samples off on those solves (rows 1.. stay random samples); a tracked
+    # reference needs no reconfiguration, and a q* re-solved every goal_ik_replan_m pulls the arm off the path
+    # (docs/results.md, Fig. 10). true: as for a goal at rest. The goal at rest again (goal_vel zero) gets its q*.
+    moving_goal_guide: bool = False
     goal_ik_restarts: int = 128
     goal_ik_iterations: int = 100
     goal_ik_damping: float = 0.05  # mu [-]
@@ -270,6 +275,7 @@ class MPPIConfig:
         _check_choice(s, "method", self.method, SAMPLING_METHODS)
         _check_choice(s, "informed", self.informed, AUTO_OFF_ON)
         _check_choice(s, "goal_ik", self.goal_ik, AUTO_OFF_ON)
+        _check_bool(s, "moving_goal_guide", self.moving_goal_guide)
         object.__setattr__(self, "informed_fractions", _check_vector(s, "informed_fractions",
                                                                      self.informed_fractions, None, lo=0.0,
                                                                      lo_open=True))

@@ -350,11 +350,14 @@ def strided_weights(cfg: Config) -> np.ndarray:
     return np.where(step > k1, 1, fine).astype(np.float64)
 
 
-def guide_weight(cfg: Config, e_cur: float) -> float:
+def guide_weight(cfg: Config, e_cur: float, goal_vel: np.ndarray | None = None) -> float:
     """The guide term's weight at the measured e_cur (kernels/costs.py guide_weight): w_guide e^2 / (e^2 + fade^2),
-    w_guide without a fade, 0 when neither the informed samples nor the goal-time target is on."""
+    w_guide without a fade, 0 when neither the informed samples nor the goal-time target is on, and 0 for a moving
+    goal (``goal_vel`` not zero) unless mppi.moving_goal_guide."""
     m = cfg.mppi
     w = m.informed_guide_w if "on" in (m.informed, m.goal_ik) else 0.0
+    if goal_vel is not None and np.any(np.asarray(goal_vel) != 0.0) and not m.moving_goal_guide:
+        w = 0.0
     if m.informed_guide_fade <= 0.0:
         return w
     return w * e_cur * e_cur / (e_cur * e_cur + m.informed_guide_fade ** 2)
@@ -408,7 +411,7 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
         tracking = quadratic_tracking_cost(pos, step_pos, cfg)
     else:
         tracking = tracking_cost(e_pos, e_ori, cfg)
-    w_guide = guide_weight(cfg, e_cur)
+    w_guide = guide_weight(cfg, e_cur, goal_vel)
     guide_term = np.zeros(e_pos.shape)
     if w_guide > 0.0:  # the joint-space pull toward the informed IK target or the goal-time q* (not in the paper)
         if m.goal_ik == "on" and guide is None:

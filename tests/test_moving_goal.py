@@ -65,6 +65,7 @@ MOVING_CONFIGS = [
     ['cost.tracking.form="eq43"', "cost.tracking.lookahead_s=0.1"],
     ['mppi.method="conventional"', "mppi.samples=40", "mppi.steps=20", "mppi.coarse_steps=5"],
     ['mppi.method="spline"', "cost.tracking.lookahead_s=1.0"],
+    ["mppi.moving_goal_guide=true"],  # the goal-time target's guide and informed rows on a moving goal too
 ]
 
 
@@ -96,7 +97,9 @@ def test_goal_velocity_changes_the_tracking_cost_only_with_lookahead(device, cha
     vel = random_goal_velocity(rng)
     totals = {}
     for lookahead in (0.25, 0.0):
-        cfg = load_config(overrides=[f"cost.tracking.lookahead_s={lookahead}", 'mppi.precision="float64"'])
+        # moving_goal_guide: the guide and the informed rows as for a goal at rest, so only the lookahead differs
+        cfg = load_config(overrides=[f"cost.tracking.lookahead_s={lookahead}", 'mppi.precision="float64"',
+                                     "mppi.moving_goal_guide=true"])
         planner = Planner(cfg, chain, device)
         for name, v in (("rest", None), ("zero", np.zeros(6)), ("moving", vel)):
             planner.reset()
@@ -109,6 +112,29 @@ def test_goal_velocity_changes_the_tracking_cost_only_with_lookahead(device, cha
     np.testing.assert_array_equal(totals[0.0, "moving"], totals[0.0, "rest"])
     np.testing.assert_array_equal(totals[0.25, "moving"][:, others], totals[0.25, "rest"][:, others])
     assert np.abs(totals[0.25, "moving"][:, tracking] - totals[0.25, "rest"][:, tracking]).min() > 0.0
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_moving_goal_gets_no_goal_time_target_guide_or_informed_rows(device, chain, rng):
+    """mppi.moving_goal_guide = false (default): for a moving goal no q* is solved, the guide slot is 0 and rows
+    1.. of du are the sampler's random rows (bit-equal to a planner without informed samples, same seed); at rest
+    again q* is solved. With it true, the same moving goal gets q*, a guide and informed rows."""
+    q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+    vel = random_goal_velocity(rng)
+    guide = ref.TERM_NAMES.index("guide")
+    plans = {name: Planner(load_config(overrides=[*extra, 'mppi.precision="float64"']), chain, device)
+             for name, extra in (("default", []), ("random", ['mppi.informed="off"', 'mppi.goal_ik="off"']),
+                                 ("guided", ["mppi.moving_goal_guide=true"]))}
+    for p in plans.values():
+        p.set_warm_start(u)
+        p.solve(q, dq, goal_pos, goal_rot, vel)
+    default, guided = plans["default"], plans["guided"]
+    assert default.goal_ik_solves == 0 and (default.last_costs()[2][:, guide] == 0.0).all()
+    np.testing.assert_array_equal(default.last_samples(), plans["random"].last_samples())
+    assert guided.goal_ik_solves == 1 and (guided.last_costs()[2][:, guide] > 0.0).all()
+    assert np.abs(guided.last_samples()[1:5] - default.last_samples()[1:5]).max() > 0.0
+    default.solve(q, dq, goal_pos, goal_rot, np.zeros(6))  # the goal at rest again
+    assert default.goal_ik_solves == 1
 
 
 def test_lookahead_is_validated():

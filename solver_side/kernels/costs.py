@@ -79,6 +79,7 @@ class CostParams:
     w_cen: scalar
     w_guide: scalar  # weight of the joint-space guide term (0: off; kernels/informed.py, kernels/goal_ik.py)
     guide_fade: scalar  # e_cur scale of its fade (0: no fade; guide_weight)
+    guide_moving: int  # 1: the guide acts on a moving goal too (mppi.moving_goal_guide); 0: only on one at rest
     discount: scalar
     fine_steps: int  # K1
     steps: int  # K
@@ -113,6 +114,7 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.w_cen = c.centering.w
     p.w_guide = cfg.mppi.informed_guide_w if "on" in (cfg.mppi.informed, cfg.mppi.goal_ik) else 0.0
     p.guide_fade = cfg.mppi.informed_guide_fade
+    p.guide_moving = int(cfg.mppi.moving_goal_guide)
     p.discount = cfg.mppi.discount
     p.fine_steps = cfg.mppi.fine_steps
     p.steps = cfg.mppi.steps

@@ -22,7 +22,7 @@ import warp as wp
 from shared.config import Config
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ONE, ZERO, Chain, joint_axis, link_position, link_rotation
-from .layout import RESULT_HORIZON, goal_position, goal_rotation, measured_dq, measured_q
+from .layout import RESULT_HORIZON, goal_moving, goal_position, goal_rotation, measured_dq, measured_q
 from .manipulability import mat66
 from .self_collision import vec8
 
@@ -38,6 +38,7 @@ class InformedParams:
     iterations: int  # damped least-squares IK steps
     limit_margin: scalar  # the IK target is kept this far inside the joint limits [rad]
     fixed_target: int  # 1: land on the goal-time q* already in ``guide`` (mppi.goal_ik), no per-solve IK
+    moving: int  # 1: also for a moving goal (mppi.moving_goal_guide); 0: a moving goal's rows stay random
 
 
 def make_informed_params(cfg: Config) -> InformedParams:
@@ -47,6 +48,7 @@ def make_informed_params(cfg: Config) -> InformedParams:
     p.iterations = cfg.mppi.informed_iterations
     p.limit_margin = cfg.mppi.informed_limit_margin_rad
     p.fixed_target = int(cfg.mppi.goal_ik == "on")
+    p.moving = int(cfg.mppi.moving_goal_guide)
     return p
 
 
@@ -143,8 +145,11 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
                     du: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar)):
     """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring);
     guide = the IK target q_IK (read by the rollout's guide term, mppi.informed_guide_w); with p.fixed_target the
-    target is read from guide (the goal-time q*) instead."""
+    target is read from guide (the goal-time q*) instead. A moving goal leaves du untouched (random samples)
+    unless p.moving (mppi.moving_goal_guide)."""
     dof = chain.dof
+    if p.moving == 0 and goal_moving(state, dof) != 0:
+        return
     t_k = result[dof + RESULT_HORIZON]
     goal_pos = goal_position(state, dof)
     goal_rot = goal_rotation(state, dof)

@@ -68,6 +68,16 @@ def goal_angular_velocity(state: wp.array(dtype=scalar), dof: int) -> vec3:
 
 
 @wp.func
+def goal_moving(state: wp.array(dtype=scalar), dof: int) -> int:
+    """1 if the goal moves (some entry of its velocity goal_vel is not zero), else 0 (mppi.moving_goal_guide)."""
+    moving = int(0)
+    for i in range(6):
+        if state[2 * dof + 12 + i] != scalar(0.0):
+            moving = 1
+    return moving
+
+
+@wp.func
 def goal_position_at(state: wp.array(dtype=scalar), dof: int, tau: scalar) -> vec3:
     """The goal position ``tau`` [s] ahead along the goal's velocity: p + v tau (a moving reference, Fig. 10;
     tau = 0 or v = 0: the goal itself)."""

@@ -25,7 +25,7 @@ from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_
                    self_collision_cost, strided_weight, terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
-from .layout import RESULT_E_CUR, goal_position_at, goal_rotation_at, measured_dq, measured_q
+from .layout import RESULT_E_CUR, goal_moving, goal_position_at, goal_rotation_at, measured_dq, measured_q
 from .manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
 from .self_collision import NetParams, collision_logit, rollout_collision_logit, vec8
 from .update import UpdateParams, control_partials, finish_sample, vec_terms
@@ -106,7 +106,8 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
 
     With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the guide term is
     gamma^k w(e_cur) |theta - q_target|^2, q_target = guide: the informed kernel's IK target of this solve, or the
-    goal-time q* (mppi.goal_ik, kernels/goal_ik.py); w(e_cur) = costs.guide_weight.
+    goal-time q* (mppi.goal_ik, kernels/goal_ik.py); w(e_cur) = costs.guide_weight; 0 for a moving goal unless
+    mppi.moving_goal_guide.
     """
     dof = chain.dof
     t = step_time[k]
@@ -127,7 +128,7 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
     tau = goal_lookahead(p, t)  # a moving goal, taken where it will be at this step (cost.tracking.lookahead_s)
     v = step_terms(chain, p, col, theta, dtheta, goal_position_at(state, dof, tau), goal_rotation_at(state, dof, tau),
                    e_cur, k, stride_w, margin)
-    if p.w_guide > ZERO:
+    if p.w_guide > ZERO and (p.guide_moving != 0 or goal_moving(state, dof) == 0):  # mppi.moving_goal_guide
         dist = ZERO
         for j in range(dof):
             dist += (theta[j] - guide[j]) * (theta[j] - guide[j])
