@@ -24,6 +24,7 @@ from robot_side.loop import RobotLoop
 from robot_side.plants.mujoco_plant import MujocoPlant
 from shared.config import Config
 from shared.goals import Goal, GoalSchedule
+from shared.world import W_MAX, World
 from solver_side.planner import Planner
 
 GoalFn = Callable[[float], tuple[np.ndarray, np.ndarray]]  # t [s] -> (goal position [m], goal rotation matrix)
@@ -81,20 +82,22 @@ def with_start_q(cfg: Config, start_q) -> Config:
 
 def run_in_process(cfg: Config, model, goals: GoalSchedule | GoalFn, duration_s: float, device: str = "cpu",
                    planner: Planner | None = None, trace: bool = True,
-                   on_tick: Callable[[int], None] | None = None) -> InProcessRun:
+                   on_tick: Callable[[int], None] | None = None, world: World | None = None) -> InProcessRun:
     """Run RobotLoop in lockstep for ``duration_s`` of simulated time from ``cfg.robot.start_q`` over an in-process
-    link; ``model`` is a RobotModel or a PlanarArm; ``on_tick(seq)`` after every solve."""
+    link; ``model`` is a RobotModel or a PlanarArm; ``on_tick(seq)`` after every solve. ``world``: the obstacles
+    (shared.world.World; the robot owns their time, as simppi-robot --scene does); given, the MuJoCo plant gets its
+    W_MAX mocap slots, so arm-obstacle contacts are physical and counted (``obstacle_contact_ticks``)."""
     cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, mode="lockstep"))
     planner = planner or Planner(cfg, model.kinematic_chain(), device)
     link = InProcessLink(cfg, planner, on_solve=on_tick)
-    plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
+    plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s, obstacle_slots=W_MAX if world is not None else 0)
     stream = None
     if isinstance(goals, GoalSchedule):
         schedule = goals
     else:
         stream = StreamedReference(goals)
         schedule = stream.schedule
-    loop = RobotLoop(cfg, model, plant, link, schedule, trace=trace, goal_server=stream)
+    loop = RobotLoop(cfg, model, plant, link, schedule, trace=trace, goal_server=stream, world=world)
     try:
         summary = loop.run(duration_s)
     finally:

@@ -23,6 +23,7 @@ plots the run. In lockstep (the default) the planner runs in the same process be
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import shutil
@@ -58,6 +59,7 @@ class Scenario:
     check: Callable[[dict, dict, Config], list[Check]]  # (summary, trace, the run's configuration)
     plot: Callable[[dict, dict, str], None]
     overrides: list[str] = field(default_factory=list)
+    scene: list[dict] | None = None  # obstacles (shared.world.obstacle's fields) in the robot's world from t = 0
     comparison: tuple[str, list[str]] | None = None  # (label, extra overrides) for a reported second run
 
 
@@ -279,6 +281,265 @@ def _local_min_plot(summary: dict, trace: dict, path: str, other: tuple[str, dic
     _save(fig, path, "local_minimum: four targets, 6 s each (Fig. 12)")
 
 
+# -- obstacles (issue 15; not in the paper) ---------------------------------------------------------------------
+#
+# Each scene is a list of [[obstacle]] tables (shared.world.obstacle's fields, README "World"), put in the robot's
+# world at t = 0 (the plant's mocap bodies, so contacts are physical: obstacle_contact_ticks). Clearance is the
+# smallest signed distance between the solver's link spheres (the plant file, which covers the plant's collision
+# shapes: docs/collision.md) and any obstacle at its position at that tick, the same distances as the collision
+# cost's (solver_side.reference.obstacle_distance); the spheres are up to 43 mm fatter than the arm, so a clearance
+# >= 0 is stricter than 0 contacts.
+
+CLEARANCE_EVERY = 10  # ticks between the clearance samples
+
+
+def _scene_world(scene: list[dict]):
+    from shared.world import World, obstacle
+
+    return World([obstacle(t, f"obstacle[{i}].") for i, t in enumerate(scene)])
+
+
+def obstacle_clearance(scene: list[dict], t_s: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(len(t_s), len(scene)) smallest signed distance [m] of the arm's link spheres at q (T, 7) to each obstacle
+    of ``scene`` at p + v t."""
+    from solver_side import reference as ref
+    from solver_side.planner import _load_arm_spheres
+
+    spheres = _load_arm_spheres("fr3", "")
+    chain = RobotModel().kinematic_chain()
+    world = _scene_world(scene)
+    centres = ref.arm_sphere_centres(chain, spheres, np.asarray(q, dtype=np.float64))  # (T, S, 3)
+    out = np.empty((len(t_s), world.count))
+    for o, ob in enumerate(world.obstacles()):
+        p = np.asarray(ob.position) + np.asarray(t_s)[:, None] * np.asarray(ob.velocity)  # (T, 3)
+        d = ref.obstacle_distance(centres, spheres.radius, ob.kind, p[:, None, :], np.asarray(ob.quaternion),
+                                  np.asarray(ob.size))
+        out[:, o] = d.min(axis=-1)
+    return out
+
+
+def _clearance(sc_scene: list[dict], trace: dict) -> tuple[np.ndarray, np.ndarray]:
+    idx = np.arange(0, len(trace["t_s"]), CLEARANCE_EVERY)
+    idx = np.union1d(idx, [len(trace["t_s"]) - 1])
+    return trace["t_s"][idx], obstacle_clearance(sc_scene, trace["t_s"][idx], trace["q"][idx])
+
+
+def _contacts_check(summary: dict) -> Check:
+    return Check("no contact between the arm and an obstacle at any tick", summary["obstacle_contact_ticks"] == 0,
+                 f"{summary['obstacle_contact_ticks']} ticks with contacts (most at once "
+                 f"{summary['max_obstacle_contacts']})")
+
+
+def _clearance_check(scene: list[dict], trace: dict) -> Check:
+    t, d = _clearance(scene, trace)
+    k, o = np.unravel_index(np.argmin(d), d.shape)
+    return Check("link spheres clear of every obstacle (clearance >= 0, every 10th tick)", bool(d.min() >= 0.0),
+                 f"smallest {d.min() * 1e3:.1f} mm (obstacle id {scene[o]['id']}, t = {t[k]:.3f} s)")
+
+
+def _goal_check(g: dict, label: str = "goal reached (1 mm / 0.01 rad, staying)") -> Check:
+    return Check(label, g["converged"],
+                 (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not reached")
+                 + f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
+
+
+def _fig11_goals() -> list[dict]:
+    from shared.goals import FIG11_POSITION, FIG11_QUATERNION
+
+    return [{"t": 0.0, "position": list(FIG11_POSITION), "quaternion": list(FIG11_QUATERNION)}]
+
+
+def straight_line_clearance(scene: list[dict], q0, q1, points: int = 50) -> float:
+    """The smallest clearance [m] of the straight joint line q0 -> q1 (``points`` points) to the scene at t = 0:
+    below 0, the arm cannot reach q1 by that line."""
+    f = np.linspace(0.0, 1.0, points)[:, None]
+    line = np.asarray(q0)[None, :] + f * (np.asarray(q1) - np.asarray(q0))[None, :]
+    return float(obstacle_clearance(scene, np.zeros(points), line).min())
+
+
+def _final_q_line_check(scene: list[dict], trace: dict) -> Check:
+    """Reported: the straight joint line from the start to where the arm ended: whether the way it took was a
+    detour (the straight line collides) or not."""
+    d = straight_line_clearance(scene, trace["q"][0], trace["q"][-1])
+    return Check("straight joint line from the start to the final q (a detour when < 0)", None,
+                 f"smallest clearance {d * 1e3:.1f} mm")
+
+
+# obstacle_box: a box between the ready pose and the Fig. 11 goal.
+BOX_SCENE = [{"id": 1, "kind": "box", "position": [0.50, -0.10, 0.60], "half_extents": [0.05, 0.05, 0.05]}]
+
+
+def _box_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return [_contacts_check(summary), _clearance_check(BOX_SCENE, trace), _goal_check(summary["goals"][0]),
+            _final_q_line_check(BOX_SCENE, trace)]
+
+
+def _obstacle_plot(scene: list[dict], title: str):
+    def plot(summary: dict, trace: dict, path: str) -> None:
+        plt = _pyplot()
+        t_c, d = _clearance(scene, trace)
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        ax[0].semilogy(trace["t_s"], np.maximum(trace["pos_err"], 1e-6))
+        ax[0].set_ylabel("position error [m]")
+        ax[1].plot(t_c, d.min(axis=1) * 1e3)
+        ax[1].axhline(0.0, color="r", lw=0.8)
+        ax[1].set_ylabel("clearance of the link spheres [mm]")
+        ax[1].set_xlabel("time [s]")
+        _save(fig, path, title)
+    return plot
+
+
+# obstacle_crossing: a sphere crosses the arm's path at 0.3 m/s while it holds the Fig. 11 goal.
+CROSS_SPEED = 0.3  # m/s
+CROSS_HOLD_S = 2.0  # the arm first reaches the goal (about 1.8 s with setting B)
+CROSS_CENTRE = (0.55, 0.1, 0.62)  # where the sphere passes through, at t = CROSS_HOLD_S + CROSS_LEAD_S
+CROSS_LEAD_S = 1.0
+CROSS_SCENE = [{"id": 1, "kind": "sphere", "radius": 0.05,
+                "position": [CROSS_CENTRE[0], CROSS_CENTRE[1] - CROSS_SPEED * (CROSS_HOLD_S + CROSS_LEAD_S),
+                             CROSS_CENTRE[2]], "velocity": [0.0, CROSS_SPEED, 0.0]}]
+
+
+def _cross_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    g = summary["goals"][0]
+    t = trace["t_s"]
+    after = t >= t[-1] - 1.0
+    pos_after, ori_after = float(trace["pos_err"][after].max()), float(trace["ori_err"][after].max())
+    moved = float(trace["pos_err"][t > CROSS_HOLD_S].max())
+    return [_contacts_check(summary), _clearance_check(CROSS_SCENE, trace),
+            Check("back at the goal after the sphere passed (the last 1 s within 1 mm / 0.01 rad)",
+                  pos_after <= 1e-3 and ori_after <= 0.01,
+                  f"worst {pos_after * 1e3:.3f} mm / {ori_after:.4f} rad over the last 1 s"),
+            Check("largest excursion from the goal while the sphere passed", None, f"{moved * 1e3:.1f} mm"),
+            Check("final error", None, f"{g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")]
+
+
+# obstacle_goal_inside: the goal position lies inside a sphere.
+INSIDE_AHEAD_M = 0.2  # the goal: the ready pose moved this far along +x, its orientation kept
+INSIDE_RADIUS_M = 0.06
+
+
+def _inside_goal() -> tuple[list[float], list[float]]:
+    rot0, pos0 = _ready_pose()
+    return [float(pos0[0]) + INSIDE_AHEAD_M, float(pos0[1]), float(pos0[2])], list(_quat_wxyz(rot0))
+
+
+INSIDE_GOAL = tuple(round(v, 4) for v in _inside_goal()[0])
+INSIDE_SCENE = [{"id": 1, "kind": "sphere", "radius": INSIDE_RADIUS_M, "position": list(INSIDE_GOAL)}]
+REST_SPEED = 0.05  # rad/s: the arm is at rest when every joint is slower than this over the last 0.5 s
+
+
+SAFE_SEARCH_STEP_M = 0.01  # radial step of the nearest-safe-pose search
+SAFE_SEARCH_MAX_M = 0.35
+
+
+def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m: float = SAFE_SEARCH_STEP_M,
+                          max_m: float = SAFE_SEARCH_MAX_M, restarts: int = 6, seed: int = 0,
+                          clearance_m: float = 0.0) -> tuple[float, np.ndarray]:
+    """The nearest safe pose of a goal: (d_safe, q_safe). d_safe [m] is the smallest distance from the goal
+    position of a configuration that holds the goal's orientation (within 0.01 rad), its position within 1 mm of
+    goal + s u, whose link spheres are clear of every obstacle of ``scene`` (clearance >= clearance_m at t = 0) and which the
+    self-collision network calls free. Searched on the 26 directions u of a 3 x 3 x 3 grid and s = 0, step_m, ...,
+    max_m, each target by damped least-squares IK (kernels/goal_ik.py's step, 100 steps of at most 0.1 rad, 0.1 rad
+    inside the limits) from ``starts`` and ``restarts`` fixed random configurations. (inf, None) if none is found."""
+    from shared.self_collision import SelfCollisionNet
+    from solver_side import reference as ref
+
+    chain = RobotModel().kinematic_chain()
+    net = SelfCollisionNet.load()
+    goal_pos = np.asarray(goal_pos, dtype=np.float64)
+    goal_rot = ref.quat_wxyz_matrix(np.asarray(goal_quat, dtype=np.float64))
+    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
+                    dtype=np.float64)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    radii = np.arange(0.0, max_m + 1e-9, step_m)
+    targets = (goal_pos + radii[:, None, None] * dirs[None, :, :]).reshape(-1, 3)  # (T, 3)
+    lo, hi = chain.lower_rad + 0.1, chain.upper_rad - 0.1
+    seeds = np.vstack([np.atleast_2d(np.asarray(starts, dtype=np.float64)),
+                       np.random.default_rng(seed).uniform(lo, hi, (restarts, chain.dof))])
+    q = np.clip(np.repeat(seeds[None], len(targets), axis=0), lo, hi)  # (T, S, 7)
+    tgt = np.repeat(targets[:, None, :], len(seeds), axis=1)
+    eye = np.eye(6)
+    for _ in range(100):
+        rot, tip, axes, origins = ref.forward_kinematics_with_joints(chain, q)
+        e = np.concatenate([tgt - tip, ref.rotation_vectors(goal_rot @ rot.swapaxes(-1, -2))], axis=-1)
+        jac = ref.jacobian(axes, origins, tip)
+        y = np.linalg.solve(jac @ jac.swapaxes(-1, -2) + 0.05 ** 2 * eye, e[..., None])
+        step = (jac.swapaxes(-1, -2) @ y)[..., 0]
+        big = np.abs(step).max(axis=-1, keepdims=True)
+        q = np.clip(q + step * np.where(big > 0.1, 0.1 / np.maximum(big, 1e-300), 1.0), lo, hi)
+    rot, tip, _, _ = ref.forward_kinematics_with_joints(chain, q)
+    ok = (np.linalg.norm(tgt - tip, axis=-1) < 1e-3) & (
+        np.linalg.norm(ref.rotation_vectors(goal_rot @ rot.swapaxes(-1, -2)), axis=-1) < 0.01)
+    flat_q, flat_ok = q.reshape(-1, chain.dof), ok.reshape(-1)
+    idx = np.flatnonzero(flat_ok)
+    if len(idx) == 0:
+        return float("inf"), None
+    clear = obstacle_clearance(scene, np.zeros(len(idx)), flat_q[idx]).min(axis=1) >= clearance_m
+    clear &= ~net.colliding(flat_q[idx])
+    idx = idx[clear]
+    if len(idx) == 0:
+        return float("inf"), None
+    dist = np.linalg.norm(tip.reshape(-1, 3)[idx] - goal_pos, axis=1)
+    best = int(np.argmin(dist))
+    return float(dist[best]), flat_q[idx[best]].copy()
+
+
+def _inside_goals() -> list[dict]:
+    return [{"t": 0.0, "position": list(INSIDE_GOAL), "quaternion": _inside_goal()[1]}]
+
+
+def _inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    t, d = _clearance(INSIDE_SCENE, trace)
+    final = float(d[-1].min())
+    margin = cfg.cost.collision.margin_m
+    t_all = trace["t_s"]
+    speed = float(np.abs(trace["dq"][t_all >= t_all[-1] - 0.5]).max())
+    g = summary["goals"][0]
+    err = g["final_pos_err_m"]
+    # The nearest safe pose, concretely: d_safe is the closest the flange comes to the goal in any pose that keeps
+    # the goal's orientation and every link sphere at least the collision cost's margin from the obstacle
+    # (nearest_safe_distance, searched in 1 cm steps from where the arm started and where it ended). The arm is at
+    # the nearest safe pose when it stopped clear (no contact, clearance >= 0, at rest) within one search step of
+    # d_safe: it neither went in nor stopped short.
+    d_safe, _ = nearest_safe_distance(INSIDE_SCENE, INSIDE_GOAL, _inside_goal()[1], [trace["q"][0], trace["q"][-1]],
+                                      restarts=0, clearance_m=margin)
+    return [_contacts_check(summary), _clearance_check(INSIDE_SCENE, trace),
+            Check(f"at rest at the end (every joint below {REST_SPEED} rad/s over the last 0.5 s)",
+                  speed < REST_SPEED, f"fastest {speed:.4f} rad/s"),
+            Check("nearest safe pose: final position error <= d_safe + one search step",
+                  bool(err <= d_safe + SAFE_SEARCH_STEP_M),
+                  f"{err * 1e3:.1f} mm; d_safe {d_safe * 1e3:.0f} mm (the closest pose with the goal's orientation "
+                  f"and every link sphere {margin * 1e3:g} mm clear, {SAFE_SEARCH_STEP_M * 1e3:g} mm steps)"),
+            Check("final clearance of the link spheres", None, f"{final * 1e3:.1f} mm"),
+            Check("final orientation error", None, f"{g['final_ori_err_rad']:.4f} rad")]
+
+
+# obstacle_field: 16 static obstacles around the way from the ready pose to the Fig. 11 goal.
+FIELD_SCENE = [
+    {"id": 1, "kind": "box", "half_extents": [0.05, 0.05, 0.05], "position": [0.50, -0.10, 0.60]},
+    {"id": 2, "kind": "sphere", "radius": 0.04, "position": [0.40, 0.25, 0.45]},
+    {"id": 3, "kind": "sphere", "radius": 0.05, "position": [0.75, 0.10, 0.40]},
+    {"id": 4, "kind": "sphere", "radius": 0.06, "position": [0.30, -0.35, 0.60]},
+    {"id": 5, "kind": "sphere", "radius": 0.05, "position": [0.20, 0.35, 0.75]},
+    {"id": 6, "kind": "sphere", "radius": 0.04, "position": [0.60, -0.25, 0.80]},
+    {"id": 7, "kind": "box", "half_extents": [0.05, 0.05, 0.05], "position": [0.60, 0.30, 0.30]},
+    {"id": 8, "kind": "box", "half_extents": [0.10, 0.03, 0.06], "position": [0.35, -0.30, 0.25]},
+    {"id": 9, "kind": "box", "half_extents": [0.04, 0.04, 0.10], "position": [-0.30, 0.30, 0.40]},
+    {"id": 10, "kind": "box", "half_extents": [0.06, 0.06, 0.02], "position": [0.80, -0.20, 0.55]},
+    {"id": 11, "kind": "box", "half_extents": [0.20, 0.20, 0.02], "position": [0.60, 0.00, 0.15]},
+    {"id": 12, "kind": "capsule", "radius": 0.03, "half_length": 0.10, "position": [0.45, 0.15, 1.05]},
+    {"id": 13, "kind": "capsule", "radius": 0.03, "half_length": 0.15, "position": [0.70, -0.35, 0.40]},
+    {"id": 14, "kind": "capsule", "radius": 0.04, "half_length": 0.08, "position": [-0.35, -0.30, 0.50]},
+    {"id": 15, "kind": "sphere", "radius": 0.05, "position": [0.00, 0.45, 0.40]},
+    {"id": 16, "kind": "sphere", "radius": 0.05, "position": [0.90, 0.25, 0.70]},
+]
+
+
+def _field_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return [_contacts_check(summary), _clearance_check(FIELD_SCENE, trace), _goal_check(summary["goals"][0]),
+            _final_q_line_check(FIELD_SCENE, trace)]
+
+
 SCENARIOS: dict[str, Scenario] = {
     "joint_limit_yaw": Scenario("joint_limit_yaw", "Fig. 6", _yaw_goals, YAW_STEPS * YAW_EVERY_S + 4.0,
                                 _yaw_check, _yaw_plot),
@@ -289,7 +550,22 @@ SCENARIOS: dict[str, Scenario] = {
     "local_minimum": Scenario("local_minimum", "Fig. 12", _local_min_goals, 24.0, _local_min_check,
                               _local_min_plot,
                               comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"])),
+    "obstacle_box": Scenario("obstacle_box", "issue 15", _fig11_goals, 8.0, _box_check,
+                             _obstacle_plot(BOX_SCENE, "obstacle_box: a box between the ready pose and the goal"),
+                             scene=BOX_SCENE),
+    "obstacle_crossing": Scenario("obstacle_crossing", "issue 15", _fig11_goals, 7.0, _cross_check,
+                                  _obstacle_plot(CROSS_SCENE, "obstacle_crossing: a sphere crosses at 0.3 m/s"),
+                                  scene=CROSS_SCENE),
+    "obstacle_goal_inside": Scenario("obstacle_goal_inside", "issue 15", _inside_goals, 6.0, _inside_check,
+                                     _obstacle_plot(INSIDE_SCENE, "obstacle_goal_inside: the goal inside a sphere"),
+                                     scene=INSIDE_SCENE),
+    "obstacle_field": Scenario("obstacle_field", "issue 15", _fig11_goals, 8.0, _field_check,
+                               _obstacle_plot(FIELD_SCENE, "obstacle_field: 16 static obstacles"),
+                               scene=FIELD_SCENE),
 }
+
+# The obstacle scenarios fail with the collision cost off (tests/test_scenarios_obstacles.py).
+OBSTACLE_TERM_OFF = "cost.collision.enabled=false"
 
 
 # Each constraint scenario's own cost term, as the override that switches it off: with it off the scenario fails
@@ -325,14 +601,29 @@ def _write_goals(goals: list[dict], path: Path) -> None:
     path.write_text("\n".join(lines))
 
 
+def _write_scene(scene: list[dict], path: Path) -> None:
+    lines = []
+    for ob in scene:
+        lines.append("[[obstacle]]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in ob.items()]
+        lines.append("")
+    path.write_text("\n".join(lines))
+
+
 def _run(sc: Scenario, mode: str, device: str, overrides: list[str], tmp: Path, tag: str) -> tuple[dict, dict]:
     trace_path = tmp / f"{sc.name}_{tag}.npz"
     if mode == "lockstep":
         return _run_in_process(sc, device, overrides, trace_path)
     goals = tmp / f"{sc.name}_{tag}_goals.toml"
     _write_goals(sc.goals(), goals)
+    scene = []
+    if sc.scene is not None:
+        scene_path = tmp / f"{sc.name}_{tag}_scene.toml"
+        _write_scene(sc.scene, scene_path)
+        scene = [f"robot.scene={json.dumps(str(scene_path))}"]
     summary = run_loopback(LoopbackOptions(mode=mode, duration_s=sc.duration_s, goals_file=str(goals), device=device,
-                                           overrides=[*sc.overrides, *overrides], trace=str(trace_path), quiet=True))
+                                           overrides=[*sc.overrides, *scene, *overrides], trace=str(trace_path),
+                                           quiet=True))
     with np.load(trace_path) as f:
         trace = {k: f[k] for k in f.files}
     return summary, trace
@@ -347,15 +638,20 @@ def _run_in_process(sc: Scenario, device: str, overrides: list[str], trace_path:
     cfg = load_config(overrides=[*sc.overrides, *overrides])
     model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
     schedule = GoalSchedule([Goal(g["t"], g["position"], g["quaternion"]) for g in sc.goals()])
-    run = run_in_process(cfg, model, schedule, sc.duration_s, device=resolve_device(device))
+    world = _scene_world(sc.scene) if sc.scene is not None else None
+    run = run_in_process(cfg, model, schedule, sc.duration_s, device=resolve_device(device), world=world)
     np.savez(trace_path, **run.loop.trace)
     return run.summary, dict(run.loop.trace)
 
 
 def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overrides: list[str] | None = None,
-                 plot: str | None = None, keep_trace: str | None = None, comparison: bool = True) -> dict:
-    """Run one scenario; returns {"scenario", "summary", "checks", "passed", ["comparison"]}."""
+                 plot: str | None = None, keep_trace: str | None = None, comparison: bool = True,
+                 duration_s: float | None = None) -> dict:
+    """Run one scenario; returns {"scenario", "summary", "checks", "passed", ["comparison"]}. ``duration_s``: a
+    shorter (or longer) run than the scenario's own."""
     sc = SCENARIOS[name]
+    if duration_s is not None:
+        sc = dataclasses.replace(sc, duration_s=float(duration_s))
     overrides = list(overrides or [])
     with tempfile.TemporaryDirectory(prefix="simppi-scenario-") as tmp_name:
         tmp = Path(tmp_name)
@@ -413,12 +709,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="PATH", help="write the summary, the checks and the pass/fail result")
     p.add_argument("--plot", metavar="PATH", help="write a PNG plot of the run (needs matplotlib)")
     p.add_argument("--keep-trace", metavar="DIR", help="keep the robot's per-tick traces (.npz) in DIR")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default the scenario's own)")
     p.add_argument("--no-comparison", action="store_true", help="skip the reported second run (local_minimum)")
     args = p.parse_args(argv)
     if args.plot:
         _pyplot()  # fail before running when matplotlib is missing
+    if args.duration is not None and not args.duration > 0:
+        p.error(f"--duration {args.duration}: expected a number of seconds > 0")
     result = run_scenario(args.name, args.mode, args.device, args.overrides, args.plot, args.keep_trace,
-                          not args.no_comparison)
+                          not args.no_comparison, args.duration)
     print(format_result(result))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
