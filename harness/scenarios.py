@@ -18,6 +18,18 @@ plots the run. In lockstep (the default) the planner runs in the same process be
   contact between the robot's links at any tick; the final distance to the goal is reported.
 * ``local_minimum`` (Fig. 12): four positions, 6 s each, with the dynamic horizon. Pass: all four converge. The
   same goals are also run with a fixed dt2 = 0.02 s and reported.
+
+The obstacle scenarios (issue 15, not in the paper; ``Scenario.scene`` puts obstacles in the robot's world at t = 0,
+mocap bodies in the plant). Each passes only with no arm-obstacle contact at any tick (``obstacle_contact_ticks``)
+and the collision cost's link spheres clear of every obstacle (clearance >= 0), and fails with
+``cost.collision.enabled=false`` (tests/test_scenarios_obstacles.py):
+
+* ``obstacle_box``: a box between the ready pose and the Fig. 11 goal. Pass: the goal reached.
+* ``obstacle_crossing``: a sphere crosses the forearm at 0.3 m/s while the arm holds the Fig. 11 goal. Pass: back
+  within 1 mm / 0.01 rad over the last 1 s.
+* ``obstacle_goal_inside``: the goal inside a sphere. Pass: at rest, and at the nearest safe pose (final position
+  error within one search step of d_safe, :func:`nearest_safe_distance`).
+* ``obstacle_field``: 16 static obstacles. Pass: the Fig. 11 goal reached.
 """
 
 from __future__ import annotations
@@ -290,7 +302,7 @@ def _local_min_plot(summary: dict, trace: dict, path: str, other: tuple[str, dic
 # cost's (solver_side.reference.obstacle_distance); the spheres are up to 43 mm fatter than the arm, so a clearance
 # >= 0 is stricter than 0 contacts.
 
-CLEARANCE_EVERY = 10  # ticks between the clearance samples
+CLEARANCE_EVERY = 1  # ticks between the clearance samples (every tick)
 
 
 def _scene_world(scene: list[dict]):
@@ -333,7 +345,7 @@ def _contacts_check(summary: dict) -> Check:
 def _clearance_check(scene: list[dict], trace: dict) -> Check:
     t, d = _clearance(scene, trace)
     k, o = np.unravel_index(np.argmin(d), d.shape)
-    return Check("link spheres clear of every obstacle (clearance >= 0, every 10th tick)", bool(d.min() >= 0.0),
+    return Check("link spheres clear of every obstacle (clearance >= 0 at every tick)", bool(d.min() >= 0.0),
                  f"smallest {d.min() * 1e3:.1f} mm (obstacle id {scene[o]['id']}, t = {t[k]:.3f} s)")
 
 

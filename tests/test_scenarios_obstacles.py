@@ -18,10 +18,10 @@ SETTING_B = ['mppi.goal_ik="on"', 'mppi.informed="on"', "mppi.informed_guide_w=1
 
 # name -> (duration [s] of the test's run, the checks that must fail with the term off)
 OBSTACLE_RUNS = {
-    "obstacle_box": (4.0, ("no contact between the arm and an obstacle",)),
+    "obstacle_box": (3.0, ("no contact between the arm and an obstacle",)),
     "obstacle_crossing": (6.0, ("no contact between the arm and an obstacle",)),
-    "obstacle_goal_inside": (4.0, ("no contact between the arm and an obstacle",)),
-    "obstacle_field": (5.0, ("no contact between the arm and an obstacle",)),
+    "obstacle_goal_inside": (6.0, ("no contact between the arm and an obstacle",)),
+    "obstacle_field": (6.0, ("no contact between the arm and an obstacle",)),
 }
 
 
@@ -69,3 +69,16 @@ def test_clearance_against_pinocchio(rng):
     box = SCENARIOS["obstacle_box"].scene  # the straight line from q to itself is that pose's own clearance
     assert straight_line_clearance(box, qs[0], qs[0]) == pytest.approx(
         obstacle_clearance(box, np.zeros(1), qs[:1]).min(), abs=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(OBSTACLE_RUNS))
+def test_scene_file_round_trip(name, tmp_path):
+    """--mode realtime hands the scene to simppi-robot as a TOML file (robot.scene): read back by the robot's own
+    loader it is the world the lockstep run builds, obstacle for obstacle."""
+    from harness.scenarios import _scene_world, _write_scene
+    from shared.world import load_scene
+
+    scene = SCENARIOS[name].scene
+    _write_scene(scene, tmp_path / "scene.toml")
+    assert load_scene(tmp_path / "scene.toml") == _scene_world(scene).obstacles()
+    assert len(scene) == (16 if name == "obstacle_field" else 1)
