@@ -16,30 +16,34 @@ SETTING_B = ['mppi.goal_ik="on"', 'mppi.informed="on"', "mppi.informed_guide_w=1
              "mppi.informed_guide_fade=0.05", 'mppi.temperature_mode="relative"', "mppi.temperature_relative=0.3",
              "horizon.dt2_max_s=0.1", "cost.tracking.w_ori=50.0"]
 
-# name -> (duration [s] of the test's run, the checks that must fail with the term off)
+# name -> (duration [s] of the run with the term on, of the run with it off: long enough for the first contact,
+# measured at 0.577 s (box, field), 2.950 s (crossing) and within the first 2 s (goal inside); the checks that must
+# fail with the term off)
+CONTACT = "no contact between the arm and an obstacle"
+CLEAR = "link spheres clear of every obstacle"
 OBSTACLE_RUNS = {
-    "obstacle_box": (3.0, ("no contact between the arm and an obstacle",)),
-    "obstacle_crossing": (6.0, ("no contact between the arm and an obstacle",)),
-    "obstacle_goal_inside": (6.0, ("no contact between the arm and an obstacle",)),
-    "obstacle_field": (6.0, ("no contact between the arm and an obstacle",)),
+    "obstacle_box": (3.0, 1.5, (CONTACT, CLEAR)),
+    "obstacle_crossing": (6.0, 4.0, (CONTACT, CLEAR)),
+    "obstacle_goal_inside": (4.5, 2.0, (CONTACT, CLEAR)),
+    "obstacle_field": (6.0, 1.5, (CONTACT, CLEAR)),
 }
 
 
-def _run(name: str, extra: list[str]) -> dict:
-    duration, _ = OBSTACLE_RUNS[name]
-    return run_scenario(name, "lockstep", "cpu", [*SETTING_B, *extra], comparison=False, duration_s=duration)
+def _run(name: str, extra: list[str], duration_s: float) -> dict:
+    return run_scenario(name, "lockstep", "cpu", [*SETTING_B, *extra], comparison=False, duration_s=duration_s)
 
 
 @pytest.mark.parametrize("name", sorted(OBSTACLE_RUNS))
 def test_obstacle_scenario_passes_and_fails_with_the_term_off(name):
     """With the collision cost on every pass line holds (no arm-obstacle contact, the link spheres clear, the
-    scenario's goal line); with it off the same run touches the obstacle and fails."""
-    on = _run(name, [])
+    scenario's goal line); with it off the arm touches the obstacle and the scenario fails on those two lines."""
+    on_s, off_s, fails_on = OBSTACLE_RUNS[name]
+    on = _run(name, [], on_s)
     assert on["passed"], on["checks"]
     assert on["summary"]["obstacle_contact_ticks"] == 0 and on["summary"]["aborted"] is None
-    off = _run(name, [OBSTACLE_TERM_OFF])
+    off = _run(name, [OBSTACLE_TERM_OFF], off_s)
     assert not off["passed"]
-    for prefix in OBSTACLE_RUNS[name][1]:
+    for prefix in fails_on:
         check = [c for c in off["checks"] if c["name"].startswith(prefix)]
         assert len(check) == 1 and check[0]["passed"] is False, off["checks"]
     assert off["summary"]["obstacle_contact_ticks"] > 0
@@ -82,3 +86,24 @@ def test_scene_file_round_trip(name, tmp_path):
     _write_scene(scene, tmp_path / "scene.toml")
     assert load_scene(tmp_path / "scene.toml") == _scene_world(scene).obstacles()
     assert len(scene) == (16 if name == "obstacle_field" else 1)
+
+
+def test_nearest_safe_distance():
+    """The nearest-safe-pose search of obstacle_goal_inside: a goal clear of every obstacle is its own nearest safe
+    pose (d_safe = 0); a goal inside a sphere is not, and the pose found keeps the orientation, lies d_safe from
+    the goal and keeps the asked clearance; asking for the margin moves it no closer than asking for contact only."""
+    from harness.scenarios import INSIDE_GOAL, INSIDE_SCENE, _inside_goal, nearest_safe_distance
+    from shared.robot_model import READY_Q, RobotModel
+    from solver_side import reference as ref
+
+    quat = _inside_goal()[1]
+    far = [dict(INSIDE_SCENE[0], position=[-0.5, -0.5, 1.5])]
+    d_free, _ = nearest_safe_distance(far, INSIDE_GOAL, quat, READY_Q, restarts=0)
+    assert d_free < 1e-3  # the IK residual: within 1 mm of the goal itself
+    d0, _ = nearest_safe_distance(INSIDE_SCENE, INSIDE_GOAL, quat, READY_Q, restarts=0)
+    d_margin, q = nearest_safe_distance(INSIDE_SCENE, INSIDE_GOAL, quat, READY_Q, restarts=0, clearance_m=0.05)
+    assert INSIDE_SCENE[0]["radius"] < d0 <= d_margin < np.inf
+    rot, tip = ref.forward_kinematics(RobotModel().kinematic_chain(), q)
+    assert np.linalg.norm(tip - np.asarray(INSIDE_GOAL)) == pytest.approx(d_margin, abs=1e-12)
+    assert np.linalg.norm(ref.rotation_vector(ref.quat_wxyz_matrix(np.asarray(quat)) @ rot.T)) < 0.01
+    assert obstacle_clearance(INSIDE_SCENE, np.zeros(1), q[None]).min() >= 0.05
