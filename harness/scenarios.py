@@ -450,9 +450,10 @@ def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m
     """The nearest safe pose of a goal: (d_safe, q_safe). d_safe [m] is the smallest distance from the goal
     position of a configuration that holds the goal's orientation (within 0.01 rad), its position within 1 mm of
     goal + s u, whose link spheres are clear of every obstacle of ``scene`` (clearance >= clearance_m at t = 0) and
-    which the self-collision network calls free. Searched on the 26 directions u of a 3 x 3 x 3 grid and s = 0, step_m, ...,
-    max_m, each target by damped least-squares IK (kernels/goal_ik.py's step, 100 steps of at most 0.1 rad, 0.1 rad
-    inside the limits) from ``starts`` and ``restarts`` fixed random configurations. (inf, None) if none is found."""
+    which the self-collision network calls free. Searched on the 26 directions u of a 3 x 3 x 3 grid and s = 0,
+    step_m, ..., max_m, each target by damped least-squares IK (kernels/goal_ik.py's step, 100 steps of at most
+    0.1 rad, 0.1 rad inside the limits) from ``starts`` and ``restarts`` fixed random configurations. (inf, None)
+    if none is found."""
     from shared.self_collision import SelfCollisionNet
     from solver_side import reference as ref
 

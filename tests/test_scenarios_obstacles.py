@@ -1,9 +1,9 @@
 """The obstacle scenarios (issue 15; harness/scenarios.py): each passes with the collision cost on, and fails with
 it off (``cost.collision.enabled=false``), on a contact or clearance check, so each tests that term.
 
-They run with the goal-time joint target's settings (scripts/goal_ik.toml, "setting B") as overrides, until those
-are the defaults; shorter durations than ``simppi-scenario`` runs keep the CPU time down (the pass lines are the
-same; the numbers of the full runs are in docs/scenarios.md, "Obstacles")."""
+They run with the defaults (the goal-time joint target's "setting B"); shorter durations than ``simppi-scenario``
+runs keep the CPU time down (the pass lines are the same; the numbers of the full runs are in docs/scenarios.md,
+"Obstacles")."""
 
 from __future__ import annotations
 
@@ -11,10 +11,6 @@ import numpy as np
 import pytest
 
 from harness.scenarios import OBSTACLE_TERM_OFF, SCENARIOS, obstacle_clearance, run_scenario, straight_line_clearance
-
-SETTING_B = ['mppi.goal_ik="on"', 'mppi.informed="on"', "mppi.informed_guide_w=100.0",
-             "mppi.informed_guide_fade=0.05", 'mppi.temperature_mode="relative"', "mppi.temperature_relative=0.3",
-             "horizon.dt2_max_s=0.1", "cost.tracking.w_ori=50.0"]
 
 # name -> (duration [s] of the run with the term on, of the run with it off: long enough for the first contact,
 # measured at 0.577 s (box, field), 2.950 s (crossing) and within the first 2 s (goal inside); the checks that must
@@ -30,7 +26,7 @@ OBSTACLE_RUNS = {
 
 
 def _run(name: str, extra: list[str], duration_s: float) -> dict:
-    return run_scenario(name, "lockstep", "cpu", [*SETTING_B, *extra], comparison=False, duration_s=duration_s)
+    return run_scenario(name, "lockstep", "cpu", list(extra), comparison=False, duration_s=duration_s)
 
 
 @pytest.mark.parametrize("name", sorted(OBSTACLE_RUNS))
