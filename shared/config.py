@@ -32,13 +32,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, get_type_hints
 
+from shared.arm import arms
 from shared.errors import ConfigError
-from shared.robot_model import LIMIT_SETS, READY_Q
+from shared.robot_model import READY_Q
 
 NJ = 7  # joints of the FR3
-# model.robot -> its joint count: every per-joint vector (mppi.sigma, mppi.sigma_long, mppi.control_cost,
-# robot.start_q) must have one entry per joint of the chosen robot ("planar2": shared/planar_arm.py, Table II).
-ROBOT_DOF = {"fr3": NJ, "planar2": 2}
+# model.robot -> its joint count (shared.arm.arms): every per-joint vector (mppi.sigma, mppi.sigma_long,
+# mppi.control_cost, robot.start_q) must have one entry per joint of the chosen robot.
+ROBOT_DOF = {name: arm.dof for name, arm in arms.items()}
 MAX_JOINTS = 8  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
 SAMPLING_METHODS = ("single_instance", "conventional", "spline")
 PRECISIONS = ("auto", "float32", "float64")  # mppi.precision; "auto" is resolved per device by the solver
@@ -123,21 +124,30 @@ def _check_bool(section: str, name: str, value: Any) -> None:
 class ModelConfig:
     """The robot model both sides use."""
 
-    # "fr3", or "planar2": the 2-DoF planar arm of the paper's Table II (shared/planar_arm.py; its frame is "tip"
-    # and shared.planar_arm.planar_config gives a complete configuration for it)
+    # an arm of shared.arm.arms: "fr3", or "planar2" (the 2-DoF planar arm of the paper's Table II,
+    # shared/planar_arm.py; shared.planar_arm.planar_config gives a complete configuration for it)
     robot: str = "fr3"
-    frame: str = "panda_link8"  # controlled frame: the flange by default (docs/paper_readings.md), or another frame
-    limits: str = "fr3"  # "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0 (FR3 only)
+    # controlled frame; "" = the arm's default (the FR3's flange panda_link8, docs/paper_readings.md)
+    frame: str = ""
+    # the arm's limit set; "" = its default (the FR3's "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0)
+    limits: str = ""
 
     @property
     def dof(self) -> int:
         return ROBOT_DOF[self.robot]
 
     def __post_init__(self) -> None:
-        _check_choice("model", "robot", self.robot, ROBOT_DOF)
-        if not isinstance(self.frame, str) or not self.frame:
-            raise ConfigError("model.frame", self.frame, "the name of a frame of the FR3 model")
-        _check_choice("model", "limits", self.limits, LIMIT_SETS)
+        _check_choice("model", "robot", self.robot, arms)
+        arm = arms[self.robot]
+        if not isinstance(self.frame, str):
+            raise ConfigError("model.frame", self.frame, f"the name of a frame of the {self.robot} model, or \"\" "
+                              "for its default")
+        object.__setattr__(self, "frame", self.frame or arm.frame)
+        if not isinstance(self.limits, str):
+            raise ConfigError("model.limits", self.limits, f"one of {arm.limit_sets} (model.robot = "
+                              f"{self.robot!r}), or \"\" for {arm.limit_sets[0]!r}")
+        object.__setattr__(self, "limits", self.limits or arm.limit_sets[0])
+        _check_choice("model", "limits", self.limits, arm.limit_sets)
 
 
 @dataclass(frozen=True)
@@ -800,14 +810,7 @@ class Config:
 
     def _check_start_q(self) -> None:
         """robot.start_q inside the model's joint limits: a start outside them would be a violation from tick 0."""
-        if self.model.robot == "fr3":
-            from shared.robot_model import joint_limits
-
-            lim = joint_limits(self.model.limits)
-        else:
-            from shared.planar_arm import PlanarArm
-
-            lim = PlanarArm().limits
+        lim = arms[self.model.robot].limits(self.model.limits)
         q = self.robot.start_q
         outside = [i for i, v in enumerate(q) if not lim.lower_rad[i] <= v <= lim.upper_rad[i]]
         if outside:

@@ -6,9 +6,8 @@ L2 = 0.4 m, 1 kg. Gravity acts along -z, so it exerts no joint torque. Forward k
 
     x = L1 cos q1 + L2 cos(q1 + q2),   y = L1 sin q1 + L2 sin(q1 + q2),   z = 0.
 
-:class:`PlanarArm` offers what the closed loop needs of :class:`shared.robot_model.RobotModel` (``dof``,
-``limits``, ``pinocchio_model``, ``frame_id``, ``mujoco_model``, ``kinematic_chain``), so the same MujocoPlant,
-ControlLaw and FrameKinematics drive it. :func:`planar_config` is a complete configuration for it.
+:class:`PlanarArm` is an :class:`shared.arm.Arm` (registered as "planar2" in ``shared.arm.arms``), so the same
+MujocoPlant, ControlLaw and FrameKinematics drive it. :func:`planar_config` is a complete configuration for it.
 """
 
 from __future__ import annotations
@@ -17,14 +16,16 @@ import functools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from typing import Iterable
+from typing import TYPE_CHECKING, Iterable
 
 import numpy as np
 
-from shared.config import Config, load_config
 from shared.errors import ModelError
 from shared.robot_model import (JointLimits, KinematicChain, _rot_to_quat_wxyz, add_torque_motors,
                                 chain_from_pinocchio)
+
+if TYPE_CHECKING:
+    from shared.config import Config
 
 LINK_LENGTHS_M = (0.5, 0.4)
 LINK_MASSES_KG = (2.0, 1.0)
@@ -35,6 +36,7 @@ LOWER_RAD = (-math.pi, -2.8)
 UPPER_RAD = (math.pi, 2.8)
 DQ_MAX_RAD_S = (3.0, 3.0)
 TAU_MAX_NM = (50.0, 30.0)
+LIMIT_SET = "planar2"  # the arm's one limit set (model.limits)
 START_Q = (0.0, math.pi / 2)  # tip at (0.5, 0.4, 0)
 TABLE2_GOAL = (0.35, 0.55, 0.0)  # 0.21 m from the start, inside the annulus 0.1 m < r < 0.9 m
 
@@ -62,7 +64,16 @@ PLANAR_DEFAULTS: tuple[str, ...] = (
 
 def planar_config(overrides: Iterable[str] = ()) -> Config:
     """The planar arm's configuration: PLANAR_DEFAULTS, then ``overrides`` (``section.field=value``)."""
+    from shared.config import load_config
+
     return load_config(overrides=[*PLANAR_DEFAULTS, *overrides])
+
+
+def joint_limits(limit_set: str = LIMIT_SET) -> JointLimits:
+    """The arm's limits (its only set is LIMIT_SET)."""
+    if limit_set != LIMIT_SET:
+        raise ModelError(f"unknown limit set {limit_set!r} of the planar arm: expected {LIMIT_SET!r}")
+    return JointLimits(*(np.array(v, dtype=np.float64) for v in (LOWER_RAD, UPPER_RAD, DQ_MAX_RAD_S, TAU_MAX_NM)))
 
 
 def forward_kinematics_xy(q: np.ndarray) -> np.ndarray:
@@ -140,9 +151,15 @@ class PlanarArm:
         return len(JOINTS)
 
     @property
+    def joints(self) -> tuple[str, ...]:
+        return JOINTS
+
+    @property
     def limits(self) -> JointLimits:
-        return JointLimits(*(np.array(v, dtype=np.float64) for v in (LOWER_RAD, UPPER_RAD, DQ_MAX_RAD_S,
-                                                                     TAU_MAX_NM)))
+        return joint_limits()
+
+    def ignored_collision_pairs(self) -> tuple[tuple[str, str], ...]:
+        return ()  # no collision geometry
 
     def pinocchio_model(self):
         return _pinocchio_model()
@@ -173,9 +190,7 @@ class PlanarArm:
 
 
 def build_model(cfg: Config):
-    """The robot model of ``cfg.model``: a RobotModel (FR3) or a PlanarArm."""
-    if cfg.model.robot == "planar2":
-        return PlanarArm(cfg.model.frame)
-    from shared.robot_model import RobotModel
+    """The arm of ``cfg.model`` (shared.arm.build_arm): a RobotModel (FR3), a PlanarArm, ..."""
+    from shared.arm import build_arm
 
-    return RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    return build_arm(cfg.model)

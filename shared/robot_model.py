@@ -269,6 +269,14 @@ class RobotModel:
     def dof(self) -> int:
         return len(ARM_JOINTS)
 
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return ARM_JOINTS
+
+    def ignored_collision_pairs(self) -> tuple[tuple[str, str], ...]:
+        """The pairs ``panda.srdf`` disables (:func:`disabled_collision_pairs`)."""
+        return disabled_collision_pairs()
+
     def pinocchio_model(self):
         """The Pinocchio model (7 DoF) used for M(q) and h(q, dq)."""
         return _pinocchio_model(self.limit_set)
@@ -289,7 +297,7 @@ class RobotModel:
         spec = mujoco.MjSpec.from_string(self.urdf)
         spec.modelname = "fr3"
         add_torque_motors(spec, ARM_JOINTS, self.limits.tau_max_nm, damping, armature, frictionloss)
-        for a, b in disabled_collision_pairs():
+        for a, b in self.ignored_collision_pairs():
             spec.add_exclude(bodyname1=a, bodyname2=b)
         placement = self.pinocchio_model().frames[self.frame_id()]
         # Attach the site to the body of the same name if MuJoCo kept it, else to the parent joint's body.
