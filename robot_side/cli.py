@@ -164,12 +164,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop
-    from shared.robot_model import RobotModel
-
+    from shared.arm import build_arm
     from shared.world import World, load_scene
 
     world = World(load_scene(cfg.robot.scene) if cfg.robot.scene else ())  # a bad scene fails here
-    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    model = build_arm(cfg.model)
     beyond_reach = check_goals(schedule, model)
     plant = make_plant(args, cfg, model, world_on=bool(cfg.robot.scene or cfg.robot.goal_endpoint))
     goal_server = None
@@ -181,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
-                      wait_spin_us=cfg.robot.wait_spin_us)
+                      wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
     view = None
     if args.view:
         from robot_side.viewer import LiveView

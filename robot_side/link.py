@@ -16,7 +16,7 @@ from typing import Callable, NamedTuple, Protocol
 
 import zmq
 
-from shared.protocol import CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
+from shared.protocol import DOF, CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
 
 
 class Collected(NamedTuple):
@@ -46,9 +46,10 @@ class SolverLink:
     """DEALER socket connected to the solver's ROUTER."""
 
     def __init__(self, endpoint: str, max_bytes: int = 1024, context: zmq.Context | None = None,
-                 curve: tuple[CurveKeys, bytes] | None = None, wait_spin_us: float = 0.0) -> None:
+                 curve: tuple[CurveKeys, bytes] | None = None, wait_spin_us: float = 0.0, dof: int = DOF) -> None:
         """``curve``: (this robot's key pair, the solver's public key), or None for plain TCP. ``wait_spin_us``
-        (robot.wait_spin_us): busy-check the socket this long before sleeping in select."""
+        (robot.wait_spin_us): busy-check the socket this long before sleeping in select. ``dof``: the arm's joint
+        count (cfg.model.dof); a command with another is rejected (wrong_dof)."""
         self.spin_ns = int(wait_spin_us * 1e3)
         self.context = context or zmq.Context.instance()
         self.socket = self.context.socket(zmq.DEALER)
@@ -65,6 +66,7 @@ class SolverLink:
         self.socket.connect(endpoint)
         self.fd = self.socket.getsockopt(zmq.FD)
         self.max_bytes = max_bytes
+        self.dof = dof
         self.rejects = RejectCounter("robot")
         self.send_failed = 0
         self.received = 0
@@ -116,7 +118,7 @@ class SolverLink:
             if len(frames) != 1:  # a command is one frame; anything else is one rejected message
                 self.rejects.add(Reject.NOT_MSGPACK, f"{len(frames)} frames, expected 1")
                 continue
-            decoded = decode(frames[0], "command", self.max_bytes)
+            decoded = decode(frames[0], "command", self.max_bytes, self.dof)
             if decoded.message is None:
                 self.rejects.add(decoded.reason, decoded.detail)
                 continue

@@ -5,7 +5,7 @@ Two messages cross the link:
 * ``state`` (robot -> solver), once per control tick::
 
     {"type": "state", "version": 5, "seq": int, "t_send_ns": int,
-     "q": [7 x float], "dq": [7 x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int,
+     "q": [dof x float], "dq": [dof x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int,
      "goal_vel": [6 x float], "run": int, "world": bin, "world_rev": int}
 
   ``t_send_ns`` is the robot's monotonic clock; ``goal_quat`` is (w, x, y, z), unit length within 1e-3.
@@ -23,7 +23,7 @@ Two messages cross the link:
 
 * ``command`` (solver -> robot), the answer to one state::
 
-    {"type": "command", "version": 5, "seq": int, "ddq": [7 x float], "t_recv_ns": int, "t_send_ns": int,
+    {"type": "command", "version": 5, "seq": int, "ddq": [dof x float], "t_recv_ns": int, "t_send_ns": int,
      "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int, "solver_run": int,
      "ess": float}
 
@@ -34,6 +34,9 @@ Two messages cross the link:
 Version 2 added the run ids (version 1 had none); version 3 added ``ess``; version 4 the state's ``world`` and
 ``world_rev``; version 5 the state's ``goal_vel``. Both messages carry the one PROTOCOL_VERSION. Run ids are
 integers in [0, 2^63).
+
+``dof`` is the joint count of the configured arm (``model.robot``, shared.arm: 7 for the FR3); both sides decode
+with theirs, so a message of another arm (a different number of joints) is rejected as ``wrong_dof``.
 
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
 :class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it.
@@ -58,7 +61,7 @@ PROTOCOL_VERSION = 5
 # Size cap of one message's fixed fields (both messages encode to about 330 bytes without obstacles); a state may
 # carry the world's WORLD_MAX_BYTES on top (decode adds them to the cap of a state).
 DEFAULT_MAX_BYTES = 1024
-DOF = 7  # joints on the wire (the FR3); in memory a message may hold 1 to MAX_JOINTS (the harness's planar arm)
+DOF = 7  # joints on the wire unless decode is told the configured arm's (the FR3's); 1 to MAX_JOINTS
 MAX_JOINTS = 8
 QUAT_NORM_TOLERANCE = 1e-3
 GOAL_VEL_MAX_LINEAR = 5.0  # [m/s], |goal_vel[:3]| at most (the FR3's Cartesian limit: 3.0 m/s, docs/fr3.md)
@@ -88,6 +91,7 @@ class Reject(enum.Enum):
     UNKNOWN_FIELD = "unknown_field"
     BAD_FIELD = "bad_field"  # wrong Python type or out of range
     BAD_SHAPE = "bad_shape"
+    WRONG_DOF = "wrong_dof"  # a joint vector (q, dq, ddq) not of this side's arm's joint count
     NON_FINITE = "non_finite"
     BAD_QUATERNION = "bad_quaternion"
     BAD_OBSTACLE = "bad_obstacle"  # a world row out of its bounds (shared.world.check_rows)
@@ -136,8 +140,7 @@ class StateMsg:
     world_rev: int = 0  # the robot's world revision
 
     def __post_init__(self) -> None:
-        # The wire carries DOF joints (decode checks); a message made in memory (harness.inprocess_link) may hold
-        # another arm's joints, q and dq alike.
+        # 1 to MAX_JOINTS joints, q and dq alike; decode checks the wire's against the configured arm.
         object.__setattr__(self, "q", _readonly(self.q, None))
         object.__setattr__(self, "dq", _readonly(self.dq, len(self.q)))
         object.__setattr__(self, "goal_pos", _readonly(self.goal_pos, 3))
@@ -169,7 +172,7 @@ class CommandMsg:
     ess: float = 0.0  # effective sample size of eq. 25's weights, in [1, N] (0: no finite sample)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "ddq", _readonly(self.ddq, None))  # DOF on the wire (decode checks)
+        object.__setattr__(self, "ddq", _readonly(self.ddq, None))  # the arm's dof on the wire (decode checks)
 
 
 class Decoded(NamedTuple):
@@ -180,9 +183,10 @@ class Decoded(NamedTuple):
     detail: str = ""
 
 
-_STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q": DOF, "dq": DOF, "goal_pos": 3,
-                 "goal_quat": 4, "goal_id": int, "goal_vel": 6, "run": int, "world": bytes, "world_rev": int}
-_COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": DOF, "t_recv_ns": int, "t_send_ns": int,
+_JOINTS = "joints"  # a field kind: a float vector of the arm's dof
+_STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q": _JOINTS, "dq": _JOINTS,
+                 "goal_pos": 3, "goal_quat": 4, "goal_id": int, "goal_vel": 6, "run": int, "world": bytes, "world_rev": int}
+_COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": _JOINTS, "t_recv_ns": int, "t_send_ns": int,
                    "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int,
                    "solver_run": int, "ess": float}
 _FIELDS = {"state": _STATE_FIELDS, "command": _COMMAND_FIELDS}
@@ -214,7 +218,12 @@ class _Bad(Exception):
         self.detail = detail
 
 
-def _check_value(name: str, kind: Any, value: Any) -> Any:
+def _check_value(name: str, kind: Any, value: Any, dof: int) -> Any:
+    if kind == _JOINTS:
+        if isinstance(value, list) and len(value) != dof:
+            raise _Bad(Reject.WRONG_DOF, f"{name} has {len(value)} joints, this side's arm has {dof} "
+                                         "(model.robot: the peer runs another arm)")
+        kind = dof
     if isinstance(kind, int) and not isinstance(kind, bool):  # a float vector of this length
         if not isinstance(value, list):
             raise _Bad(Reject.BAD_FIELD, f"{name} must be a list of {kind} numbers, got {type(value).__name__}")
@@ -252,15 +261,18 @@ def _check_value(name: str, kind: Any, value: Any) -> Any:
     return value
 
 
-def decode(data: bytes, expect: str, max_bytes: int = DEFAULT_MAX_BYTES) -> Decoded:
-    """Decode and validate one message of kind ``expect`` ("state" or "command"). Never raises."""
+def decode(data: bytes, expect: str, max_bytes: int = DEFAULT_MAX_BYTES, dof: int = DOF) -> Decoded:
+    """Decode and validate one message of kind ``expect`` ("state" or "command") of an arm of ``dof`` joints (the
+    configured arm's, ``cfg.model.dof``). Never raises on bad data; a ``dof`` out of range is the caller's bug."""
+    if isinstance(dof, bool) or not isinstance(dof, int) or not 1 <= dof <= MAX_JOINTS:
+        raise ValueError(f"dof must be an integer in [1, {MAX_JOINTS}], got {dof!r}")  # a caller's bug, not input
     try:
-        return _decode(data, expect, max_bytes)
+        return _decode(data, expect, max_bytes, dof)
     except _Bad as bad:
         return Decoded(None, bad.reason, bad.detail)
 
 
-def _decode(data: bytes, expect: str, max_bytes: int) -> Decoded:
+def _decode(data: bytes, expect: str, max_bytes: int, dof: int) -> Decoded:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise _Bad(Reject.NOT_MSGPACK, f"expected bytes, got {type(data).__name__}")
     cap = max_bytes + WORLD_MAX_BYTES if expect == "state" else max_bytes  # a state's world comes on top
@@ -285,7 +297,7 @@ def _decode(data: bytes, expect: str, max_bytes: int) -> Decoded:
     unknown = [k for k in obj if k not in fields]
     if unknown:
         raise _Bad(Reject.UNKNOWN_FIELD, f"unknown {[str(k)[:20] for k in unknown]}")
-    values = {k: _check_value(k, kind, obj[k]) for k, kind in fields.items() if k not in ("type", "version")}
+    values = {k: _check_value(k, kind, obj[k], dof) for k, kind in fields.items() if k not in ("type", "version")}
     if expect == "state":
         norm = math.sqrt(sum(v * v for v in values["goal_quat"]))
         if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:

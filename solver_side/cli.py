@@ -6,9 +6,9 @@ import argparse
 import signal
 import sys
 
+from shared.arm import build_arm
 from shared.cli import add_common_arguments, build_config, run_main, setup_logging, write_json
 from shared.errors import ConfigError
-from shared.robot_model import READY_Q, RobotModel
 
 
 def parser() -> argparse.ArgumentParser:
@@ -48,10 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     from solver_side.server import SolverServer
 
     device = resolve_device(cfg.server.device)
-    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    model = build_arm(cfg.model)
     planner = Planner(cfg, model.kinematic_chain(), device)
     goal = fig11_goal()  # warm-up solve: compiles (or loads) the kernels before the socket opens
-    planner.solve(READY_Q, [0.0] * 7, goal.position, rotation_from_quat_wxyz(goal.quaternion))
+    planner.solve(cfg.robot.start_q, [0.0] * model.dof, goal.position, rotation_from_quat_wxyz(goal.quaternion))
     planner.reset()
     if args.dump_every < 1:
         raise ConfigError("--dump-every", args.dump_every, "an integer >= 1")

@@ -253,7 +253,7 @@ class SolverServer:
         if len(frames) != 2:
             self.rejects.add(Reject.NOT_MSGPACK, f"{len(frames) - 1} payload frames, expected 1")
             return
-        decoded = decode(frames[1].bytes, "state", self.cfg.server.max_message_bytes)
+        decoded = decode(frames[1].bytes, "state", self.cfg.server.max_message_bytes, self.cfg.model.dof)
         if decoded.message is None:
             self.rejects.add(decoded.reason, decoded.detail)
             return

@@ -107,8 +107,8 @@ _DELETE = object()
     (_mutated(seq=1.5), Reject.BAD_FIELD),
     (_mutated(seq=True), Reject.BAD_FIELD),
     (_mutated(q="0000000"), Reject.BAD_FIELD),
-    (_mutated(q=[0.0] * 6), Reject.BAD_SHAPE),
-    (_mutated(q=[0.0] * 8), Reject.BAD_SHAPE),
+    (_mutated(q=[0.0] * 6), Reject.WRONG_DOF),
+    (_mutated(q=[0.0] * 8), Reject.WRONG_DOF),
     (_mutated(dq=[0.0] * 6 + ["x"]), Reject.BAD_FIELD),
     (_mutated(dq=[0.0] * 6 + [math.nan]), Reject.NON_FINITE),
     (_mutated(goal_pos=[math.inf, 0.0, 0.0]), Reject.NON_FINITE),
@@ -270,3 +270,45 @@ def test_any_single_field_replaced_is_handled(key, value):
     """Replacing one field of a valid state with anything never raises; a changed field is valid or rejected."""
     got = decode(msgpack.packb({**state_map(), key: value}), "state")
     assert (got.message is None) == (got.reason is not None)
+
+
+def _arm_state(dof: int) -> StateMsg:
+    return StateMsg(seq=1, t_send_ns=2, q=np.linspace(-1.0, 1.0, dof), dq=np.zeros(dof), goal_pos=[0.5, 0.0, 0.5],
+                    goal_quat=[0.0, 1.0, 0.0, 0.0], goal_id=0)
+
+
+def _arm_command(dof: int) -> CommandMsg:
+    return CommandMsg(seq=1, ddq=np.arange(dof, dtype=float), t_recv_ns=1, t_send_ns=2, solve_us=1.0, horizon_s=0.1,
+                      dt2_s=0.001, status=0)
+
+
+@pytest.mark.parametrize("dof", [2, 6, 7])
+def test_messages_of_the_configured_arm_round_trip(dof):
+    """A state and a command of an arm of dof joints decode with that dof, to what was sent."""
+    state = decode(encode_state(_arm_state(dof)), "state", dof=dof)
+    assert state.reason is None, state.detail
+    np.testing.assert_array_equal(state.message.q, _arm_state(dof).q)
+    cmd = decode(encode_command(_arm_command(dof)), "command", dof=dof)
+    assert cmd.reason is None, cmd.detail
+    np.testing.assert_array_equal(cmd.message.ddq, np.arange(dof))
+
+
+@pytest.mark.parametrize("sent, expected", [(7, 6), (6, 7), (2, 7), (7, 2)])
+def test_a_message_of_another_arm_is_rejected_with_its_reason(sent, expected):
+    """A state or command with another joint count is wrong_dof, its detail naming both counts."""
+    for data, kind in ((encode_state(_arm_state(sent)), "state"), (encode_command(_arm_command(sent)), "command")):
+        got = decode(data, kind, dof=expected)
+        assert got.message is None and got.reason is Reject.WRONG_DOF
+        assert f"has {sent} joints" in got.detail and f"arm has {expected}" in got.detail
+
+
+def test_dq_of_another_length_than_q_is_wrong_dof():
+    """q of the arm's joint count but dq of another is rejected too."""
+    assert decode(_mutated(dq=[0.0] * 6), "state").reason is Reject.WRONG_DOF
+
+
+def test_decode_refuses_an_impossible_dof():
+    """A dof outside 1..MAX_JOINTS is the caller's error (ValueError), not a rejected message."""
+    for dof in (0, 9, 7.0, True):
+        with pytest.raises(ValueError, match="dof"):
+            decode(encode_state(a_state()), "state", dof=dof)

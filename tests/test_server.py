@@ -269,3 +269,41 @@ def test_spin_settings_are_checked():
         load_config(overrides=["server.poll_spin_us=-1.0"])
     with pytest.raises(ConfigError, match="robot.wait_spin_us"):
         load_config(overrides=["robot.wait_spin_us=5000.0"])  # beyond the 1 ms period
+
+
+def test_server_and_link_reject_messages_of_another_arm(endpoint):
+    """Over real sockets, a solver configured for the planar arm rejects an FR3 state (counted, unanswered), and a
+    link of the planar arm rejects a 7-joint command: each as wrong_dof."""
+    from shared.arm import build_arm
+    from shared.planar_arm import planar_config
+
+    cfg = planar_config([f'server.endpoint="{endpoint}"'])
+    srv = SolverServer(cfg, Planner(cfg, build_arm(cfg.model).kinematic_chain(), "cpu"), context=zmq.Context())
+    try:
+        sock = connected_dealer(endpoint, srv.context)
+        sock.send(encode_state(state(1)))
+        end = time.monotonic() + 10.0
+        while srv.rejects.total == 0 and time.monotonic() < end:
+            srv.serve_once(50)
+        assert srv.rejects.summary()["by_reason"] == {"wrong_dof": 1} and srv.solves == 0
+        assert not sock.poll(100)
+        sock.close()
+    finally:
+        srv.close()
+        srv.context.term()
+
+
+def test_link_of_another_arm_rejects_the_commands(fake_solver, endpoint):
+    """A link built for 2 joints counts a 7-joint command as wrong_dof and takes a 2-joint one."""
+    link = SolverLink(endpoint, dof=2)
+    while not link.send(StateMsg(seq=5, t_send_ns=1, q=[0.0, 1.0], dq=[0.0, 0.0], goal_pos=[0.5, 0.4, 0.0],
+                                 goal_quat=[1.0, 0.0, 0.0, 0.0], goal_id=0)):
+        time.sleep(0.01)
+    identity, payload = fake_solver.recv_multipart()
+    assert decode(payload, "state", dof=2).message.seq == 5
+    fake_solver.send_multipart([identity, command(5)])
+    fake_solver.send_multipart([identity, command(5, np.ones(2))])
+    got = link.collect(5, time.monotonic_ns() + 5_000_000_000, lambda cmd, t: True)
+    assert got.on_time is not None and got.on_time.ddq.tolist() == [1.0, 1.0]
+    assert link.rejects.summary()["by_reason"] == {"wrong_dof": 1}
+    link.close()
