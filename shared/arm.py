@@ -131,7 +131,16 @@ def _planar2() -> ArmDescription:
         build=lambda frame, limit_set: planar.PlanarArm(frame))
 
 
-arms: dict[str, ArmDescription] = {d.name: d for d in (_fr3(), _planar2())}
+def _ur5() -> ArmDescription:
+    from shared import ur5
+
+    return ArmDescription(
+        name="ur5", joints=ur5.JOINTS, frame=ur5.FRAME, start_q=ur5.START_Q, limit_sets=(ur5.LIMIT_SET,),
+        fixed_joints=(), joint_limits=ur5.joint_limits,
+        build=lambda frame, limit_set: ur5.UR5(frame=frame, limit_set=limit_set))
+
+
+arms: dict[str, ArmDescription] = {d.name: d for d in (_fr3(), _planar2(), _ur5())}
 
 
 def arm_description(name: str) -> ArmDescription:

@@ -124,8 +124,9 @@ def _check_bool(section: str, name: str, value: Any) -> None:
 class ModelConfig:
     """The robot model both sides use."""
 
-    # an arm of shared.arm.arms: "fr3", or "planar2" (the 2-DoF planar arm of the paper's Table II,
-    # shared/planar_arm.py; shared.planar_arm.planar_config gives a complete configuration for it)
+    # an arm of shared.arm.arms: "fr3", "planar2" (the 2-DoF planar arm of the paper's Table II,
+    # shared/planar_arm.py; shared.planar_arm.planar_config gives a complete configuration for it) or "ur5"
+    # (shared/ur5.py; the per-joint vectors must then be given for its 6 joints)
     robot: str = "fr3"
     # controlled frame; "" = the arm's default (the FR3's flange panda_link8, docs/paper_readings.md)
     frame: str = ""

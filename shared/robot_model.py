@@ -119,16 +119,16 @@ def joint_limits(limit_set: str = "fr3") -> JointLimits:
 
 
 @functools.cache
-def _robot_data_file(name: str) -> Path:
-    """Path of an installed example-robot-data file under ``panda_description`` (found, not guessed)."""
+def _robot_data_file(name: str, description: str = "panda_description") -> Path:
+    """Path of an installed example-robot-data file under ``description`` (found, not guessed)."""
     try:
         files = importlib.metadata.files("example-robot-data") or []
     except importlib.metadata.PackageNotFoundError as exc:
         raise ModelError("example-robot-data is not installed: pip install example-robot-data") from exc
     for f in files:
-        if str(f).endswith(f"panda_description/{name}"):
+        if str(f).endswith(f"{description}/{name}"):
             return Path(str(f.locate()))
-    raise ModelError(f"example-robot-data has no panda_description/{name}")
+    raise ModelError(f"example-robot-data has no {description}/{name}")
 
 
 def disabled_collision_pairs() -> tuple[tuple[str, str], ...]:

@@ -1,0 +1,186 @@
+"""The UR5: MuJoCo, Pinocchio, the Warp kernel and the NumPy reference agree; Jacobians match finite differences; the
+limits are the URDF's and the start pose is well conditioned and collision-free."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from shared.arm import arms, build_arm
+from shared.config import load_config
+from shared.errors import ConfigError, ModelError
+from shared.robot_model import _robot_data_file
+from shared.ur5 import JOINTS, START_Q, UR5, joint_limits
+from solver_side import reference as ref
+from solver_side.kernels import kernel_set
+from tests.conftest import PRECISIONS, warp_devices
+from tests.test_robot_model import mujoco_poses, pinocchio_poses, rotation_angle_rows
+
+FRAMES = ("tool0", "ee_link")
+
+
+def random_q(arm: UR5, rng, n: int) -> np.ndarray:
+    return rng.uniform(arm.limits.lower_rad, arm.limits.upper_rad, size=(n, arm.dof))
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+@pytest.mark.parametrize("device", warp_devices())
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_pose_agrees_across_mujoco_pinocchio_warp_and_reference(frame, device, precision, rng):
+    """On 500 random configurations the frame pose agrees to 1e-6 m and 1e-6 rad: Pinocchio, the MuJoCo site,
+    Warp's FK of the solver's chain (either precision) and the NumPy reference."""
+    arm = UR5(frame=frame)
+    qs = random_q(arm, rng, 500)
+    r_pin, p_pin = pinocchio_poses(arm, qs)
+    kin = kernel_set(precision).kinematics
+    chain = arm.kinematic_chain()
+    others = (mujoco_poses(arm, qs), kin.forward_kinematics(kin.make_chain(chain, device), qs, device),
+              ref.forward_kinematics(chain, qs))
+    for r, p in others:
+        assert np.max(np.linalg.norm(p - p_pin, axis=1)) < 1e-6
+        assert np.max(rotation_angle_rows(r_pin, r)) < 1e-6
+
+
+def test_jacobian_matches_finite_differences_of_the_solver_chain(rng):
+    """Pinocchio's world-aligned frame Jacobian = central differences of the solver chain's FK (NumPy reference):
+    linear rows from the position, angular rows from log(R(q + h e_j) R(q - h e_j)^T) / 2h."""
+    arm = UR5()
+    pm = arm.pinocchio_model()
+    pd = pm.createData()
+    chain = arm.kinematic_chain()
+    h = 1e-6
+    for q in random_q(arm, rng, 20):
+        jac = pin.computeFrameJacobian(pm, pd, q, arm.frame_id(), pin.LOCAL_WORLD_ALIGNED)
+        steps = np.eye(arm.dof) * h
+        r_plus, p_plus = ref.forward_kinematics(chain, q + steps)
+        r_minus, p_minus = ref.forward_kinematics(chain, q - steps)
+        linear = ((p_plus - p_minus) / (2 * h)).T
+        angular = np.column_stack([pin.log3(r_plus[j] @ r_minus[j].T) / (2 * h) for j in range(arm.dof)])
+        np.testing.assert_allclose(jac[:3], linear, atol=1e-7)
+        np.testing.assert_allclose(jac[3:], angular, atol=1e-7)
+
+
+def test_mass_matrix_and_bias_agree(rng):
+    """MuJoCo's M(q) minus armature = Pinocchio's crba; MuJoCo's qfrc_bias = Pinocchio's h(q, dq)."""
+    arm = UR5()
+    m = arm.mujoco_model(armature=0.05)
+    d = mujoco.MjData(m)
+    pm = arm.pinocchio_model()
+    pd = pm.createData()
+    full = np.zeros((m.nv, m.nv))
+    for q in random_q(arm, rng, 50):
+        dq = rng.normal(0.0, 1.0, arm.dof)
+        d.qpos[:], d.qvel[:] = q, dq
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, full)
+        mass = pin.crba(pm, pd, q)
+        mass = np.triu(mass) + np.triu(mass, 1).T
+        np.testing.assert_allclose(full - np.diag(m.dof_armature), mass, atol=1e-6)
+        np.testing.assert_allclose(d.qfrc_bias, pin.nonLinearEffects(pm, pd, q, dq), atol=1e-6)
+
+
+def test_limits_are_the_urdfs():
+    """+-2 pi (elbow +-pi), 3.15 / 3.2 rad/s, 150 / 28 Nm; Pinocchio's model carries the same, the chain too."""
+    lim = joint_limits()
+    two_pi = 2 * np.pi
+    np.testing.assert_allclose(lim.lower_rad, [-two_pi, -two_pi, -np.pi, -two_pi, -two_pi, -two_pi], atol=1e-10)
+    np.testing.assert_allclose(lim.upper_rad, -lim.lower_rad)
+    np.testing.assert_array_equal(lim.dq_max_rad_s, [3.15, 3.15, 3.15, 3.2, 3.2, 3.2])
+    np.testing.assert_array_equal(lim.tau_max_nm, [150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
+    pm = UR5().pinocchio_model()
+    np.testing.assert_array_equal(pm.lowerPositionLimit, lim.lower_rad)
+    np.testing.assert_array_equal(pm.effortLimit, lim.tau_max_nm)
+    np.testing.assert_array_equal(UR5().kinematic_chain().dq_max_rad_s, lim.dq_max_rad_s)
+    lim.lower_rad[0] = 0.0  # a caller's copy: the next call is unchanged
+    assert joint_limits().lower_rad[0] == pytest.approx(-two_pi, abs=1e-10)
+
+
+def test_mujoco_plant_has_six_torque_motors_at_the_urdf_efforts():
+    """Six motors on the six joints in order, ctrlrange = +-effort, 1 ms step, gravity."""
+    m = UR5().mujoco_model()
+    assert m.nu == 6 and m.opt.timestep == 0.001 and tuple(m.opt.gravity) == (0.0, 0.0, -9.81)
+    assert tuple(m.joint(int(m.actuator(i).trnid[0])).name for i in range(m.nu)) == JOINTS
+    np.testing.assert_array_equal(m.actuator_ctrlrange[:, 1], joint_limits().tau_max_nm)
+
+
+def test_tool0_is_00823_m_past_wrist_3(rng):
+    """tool0 sits 0.0823 m along wrist 3's axis (y of wrist_3_link), z out of the flange."""
+    arm = UR5()
+    pm = arm.pinocchio_model()
+    pd = pm.createData()
+    q = random_q(arm, rng, 1)[0]
+    pin.framesForwardKinematics(pm, pd, q)
+    rel = pd.oMi[pm.getJointId("wrist_3_joint")].actInv(pd.oMf[arm.frame_id()])
+    np.testing.assert_allclose(rel.translation, [0.0, 0.0823, 0.0], atol=1e-12)
+    np.testing.assert_allclose(rel.rotation[:, 2], [0.0, 1.0, 0.0], atol=1e-9)  # tool z = wrist 3's axis
+
+
+def _exact_distances(arm: UR5, q: np.ndarray) -> dict[tuple[str, str], float]:
+    """Mesh-mesh distances (coal) of every link pair not ignored and not on one joint."""
+    pm = arm.pinocchio_model()
+    share = str(_robot_data_file("urdf/ur5_robot.urdf", "ur_description").parents[4])  # package:// root
+    gm = pin.buildGeomFromUrdfString(pm, arm.urdf, pin.GeometryType.COLLISION, package_dirs=[share])
+    gm.addAllCollisionPairs()
+    gd = pin.GeometryData(gm)
+    pin.computeDistances(pm, pm.createData(), gm, gd, q)
+    links = [pm.frames[g.parentFrame].name for g in gm.geometryObjects]
+    ignored = {frozenset(p) for p in arm.ignored_collision_pairs()}
+    out = {}
+    for k, cp in enumerate(gm.collisionPairs):
+        pair = (links[cp.first], links[cp.second])
+        if frozenset(pair) not in ignored:
+            out[pair] = gd.distanceResults[k].min_distance
+    return out
+
+
+def test_start_pose_is_well_conditioned_and_collision_free():
+    """At START_Q the 6x6 Jacobian's smallest singular value is above 0.2, every checked link pair is over 1 cm
+    apart (exact mesh distances), and MuJoCo finds no contact."""
+    arm = UR5()
+    q = np.array(START_Q)
+    pm = arm.pinocchio_model()
+    jac = pin.computeFrameJacobian(pm, pm.createData(), q, arm.frame_id(), pin.LOCAL_WORLD_ALIGNED)
+    assert np.linalg.svd(jac, compute_uv=False)[-1] > 0.2
+    distances = _exact_distances(arm, q)
+    assert len(distances) > 10 and min(distances.values()) > 0.01, distances
+    m = arm.mujoco_model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    assert d.ncon == 0
+
+
+def test_a_folded_pose_is_seen_colliding():
+    """The check above can fail: the elbow folded back (pi - 0.1 rad) puts the forearm into the upper arm's
+    neighbours, a negative exact distance and MuJoCo contacts."""
+    arm = UR5()
+    q = np.array([0.0, -np.pi / 2, np.pi - 0.1, 0.0, 0.0, 0.0])
+    assert min(_exact_distances(arm, q).values()) < 0.0
+    m = arm.mujoco_model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    assert d.ncon > 0
+
+
+def test_frame_must_exist_and_be_past_the_last_joint():
+    """An unknown frame lists the valid ones; a frame before wrist 3 is refused."""
+    with pytest.raises(ModelError, match="tool0"):
+        UR5(frame="flange")
+    with pytest.raises(ModelError, match="not past the last joint"):
+        UR5(frame="forearm_link")
+
+
+def test_config_selects_the_ur5():
+    """model.robot = "ur5" takes tool0, the "ur5" limit set and 6 joints; 7-joint vectors are refused by name."""
+    vectors = ["mppi.sigma=[2.0, 2.0, 2.0, 4.0, 4.0, 4.0]", "mppi.sigma_long=[0.2, 0.2, 0.2, 0.4, 0.4, 0.4]",
+               "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01]",
+               f"robot.start_q=[{', '.join(repr(v) for v in START_Q)}]"]
+    cfg = load_config(overrides=['model.robot="ur5"', *vectors])
+    assert (cfg.model.frame, cfg.model.limits, cfg.model.dof) == ("tool0", "ur5", 6)
+    assert isinstance(build_arm(cfg.model), UR5) and arms["ur5"].dof == 6
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=['model.robot="ur5"', *vectors[:2]])
+    assert err.value.field == "mppi.control_cost" and "ur5" in str(err.value)
