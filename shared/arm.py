@@ -74,6 +74,8 @@ class ArmDescription:
         fixed_joints: URDF joints locked fixed in the model (e.g. the FR3's fingers).
         joint_limits: limit set name -> JointLimits (no Pinocchio needed: Config checks start_q with it).
         build: (frame, limit set) -> the Arm.
+        config_defaults: ``section.field=value`` overrides that load_config applies under the user's when
+            ``model.robot`` is this arm (its per-joint vectors, start pose, the cost terms it has no model for).
     """
 
     name: str
@@ -84,6 +86,7 @@ class ArmDescription:
     fixed_joints: tuple[str, ...]
     joint_limits: Callable[[str], JointLimits]
     build: Callable[[str, str], Arm]
+    config_defaults: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.start_q) != len(self.joints):
@@ -128,7 +131,7 @@ def _planar2() -> ArmDescription:
     return ArmDescription(
         name="planar2", joints=planar.JOINTS, frame=planar.FRAME, start_q=planar.START_Q,
         limit_sets=(planar.LIMIT_SET,), fixed_joints=(), joint_limits=planar.joint_limits,
-        build=lambda frame, limit_set: planar.PlanarArm(frame))
+        build=lambda frame, limit_set: planar.PlanarArm(frame), config_defaults=planar.ARM_DEFAULTS)
 
 
 def _ur5() -> ArmDescription:
@@ -137,7 +140,7 @@ def _ur5() -> ArmDescription:
     return ArmDescription(
         name="ur5", joints=ur5.JOINTS, frame=ur5.FRAME, start_q=ur5.START_Q, limit_sets=(ur5.LIMIT_SET,),
         fixed_joints=(), joint_limits=ur5.joint_limits,
-        build=lambda frame, limit_set: ur5.UR5(frame=frame, limit_set=limit_set))
+        build=lambda frame, limit_set: ur5.UR5(frame=frame, limit_set=limit_set), config_defaults=ur5.ARM_DEFAULTS)
 
 
 arms: dict[str, ArmDescription] = {d.name: d for d in (_fr3(), _planar2(), _ur5())}

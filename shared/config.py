@@ -909,6 +909,29 @@ def read_toml(path: str | Path, flag: str) -> dict[str, Any]:
         raise ConfigError(flag, str(path), f"a readable TOML file ({exc.strerror or exc})") from None
 
 
+def _with_arm_defaults(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` over the chosen arm's own defaults (ArmDescription.config_defaults: its per-joint vectors, start
+    pose, the cost terms it has no model for), so that ``model.robot`` alone selects a working arm; what the file or
+    an override sets wins. The FR3's defaults are the dataclasses'."""
+    model = data.get("model")
+    robot = model.get("robot") if isinstance(model, dict) else None
+    if not isinstance(robot, str) or robot not in arms or not arms[robot].config_defaults:
+        return data  # an unknown robot is refused by ModelConfig, naming the field
+    merged: dict[str, Any] = {}
+    for text in arms[robot].config_defaults:
+        key, value = parse_override(text)
+        _set_dotted(merged, key, value)
+    return _merge(merged, data)
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """A copy of ``base`` with ``top``'s values over it, tables merged key by key."""
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
                 values: dict[str, Any] | None = None) -> Config:
     """Build the configuration from defaults, then a TOML file, then ``section.field=value`` overrides, then
@@ -920,6 +943,7 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
     for key, value in (values or {}).items():
         if value is not None:
             _set_dotted(data, key, value)
+    data = _with_arm_defaults(data)
     try:
         return _build(Config, data, "")
     except TypeError as exc:  # a wrongly typed table somewhere

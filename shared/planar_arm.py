@@ -62,6 +62,14 @@ PLANAR_DEFAULTS: tuple[str, ...] = (
 )
 
 
+# What model.robot = "planar2" alone brings (shared.arm.ArmDescription.config_defaults): per-joint vectors of its two
+# joints (PLANAR_DEFAULTS's), its start pose, no self-collision term (the network is the FR3's).
+ARM_DEFAULTS: tuple[str, ...] = (
+    "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]",
+    f"robot.start_q=[{START_Q[0]!r}, {START_Q[1]!r}]", "cost.self_collision.enabled=false",
+)
+
+
 def planar_config(overrides: Iterable[str] = ()) -> Config:
     """The planar arm's configuration: PLANAR_DEFAULTS, then ``overrides`` (``section.field=value``)."""
     from shared.config import load_config

@@ -34,6 +34,15 @@ LIMIT_SET = "ur5"  # the URDF's limits, the arm's one limit set (model.limits)
 # wrist centre over the base axis). tests/test_ur5.py checks its conditioning and that it is collision-free.
 START_Q: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
 
+# What model.robot = "ur5" alone brings (shared.arm.ArmDescription.config_defaults), ours: the FR3's noise and
+# control cost split between the three big joints and the wrist's three, the start pose, and no self-collision
+# term (eq. 34's network is trained for the FR3 only; the UR5's is issue 14's part 2).
+ARM_DEFAULTS: tuple[str, ...] = (
+    "mppi.sigma=[2.0, 2.0, 2.0, 4.0, 4.0, 4.0]", "mppi.sigma_long=[0.2, 0.2, 0.2, 0.4, 0.4, 0.4]",
+    "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01]",
+    f"robot.start_q=[{', '.join(repr(v) for v in START_Q)}]", "cost.self_collision.enabled=false",
+)
+
 
 def _urdf_path():
     return _robot_data_file("urdf/ur5_robot.urdf", DESCRIPTION)

@@ -120,3 +120,33 @@ def test_description_checks_its_start_pose_length():
     with pytest.raises(ModelError, match="start_q"):
         ArmDescription(name="x", joints=fr3.joints, frame=fr3.frame, start_q=(0.0,), limit_sets=fr3.limit_sets,
                        fixed_joints=(), joint_limits=fr3.joint_limits, build=fr3.build)
+
+
+@pytest.mark.parametrize("name", ARM_NAMES)
+def test_model_robot_alone_gives_a_valid_config_for_the_arm(name):
+    """load_config with only model.robot = name is valid: every per-joint vector has the arm's dof, the start pose
+    is the description's."""
+    cfg = load_config(overrides=[f'model.robot="{name}"'])
+    dof = arms[name].dof
+    assert cfg.model.dof == dof and cfg.robot.start_q == tuple(arms[name].start_q)
+    assert len(cfg.mppi.sigma) == len(cfg.mppi.sigma_long) == len(cfg.mppi.control_cost) == dof
+
+
+def test_file_and_overrides_win_over_the_arm_defaults(tmp_path):
+    """An arm default is only a default: a TOML file's value and an override's both replace it."""
+    path = tmp_path / "c.toml"
+    path.write_text('[model]\nrobot = "ur5"\n[mppi]\nsigma = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]\n')
+    cfg = load_config(path, ["cost.self_collision.enabled=true"])
+    assert cfg.mppi.sigma == (1.0,) * 6 and cfg.cost.self_collision.enabled
+    assert cfg.mppi.sigma_long == (0.2, 0.2, 0.2, 0.4, 0.4, 0.4)  # the arm's, not set by the file
+
+
+def test_without_arm_defaults_the_fr3_vectors_are_refused(monkeypatch):
+    """The arm defaults are what makes model.robot alone work: with them switched off, the FR3's 7-joint vectors
+    are refused for the UR5."""
+    import dataclasses
+
+    monkeypatch.setitem(arms, "ur5", dataclasses.replace(arms["ur5"], config_defaults=()))
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=['model.robot="ur5"'])
+    assert "ur5" in str(err.value)

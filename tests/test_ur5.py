@@ -174,13 +174,12 @@ def test_frame_must_exist_and_be_past_the_last_joint():
 
 
 def test_config_selects_the_ur5():
-    """model.robot = "ur5" takes tool0, the "ur5" limit set and 6 joints; 7-joint vectors are refused by name."""
-    vectors = ["mppi.sigma=[2.0, 2.0, 2.0, 4.0, 4.0, 4.0]", "mppi.sigma_long=[0.2, 0.2, 0.2, 0.4, 0.4, 0.4]",
-               "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01]",
-               f"robot.start_q=[{', '.join(repr(v) for v in START_Q)}]"]
-    cfg = load_config(overrides=['model.robot="ur5"', *vectors])
+    """model.robot = "ur5" alone takes tool0, the "ur5" limit set, 6-joint vectors, START_Q and no self-collision
+    term (the arm's defaults); a 7-joint vector set over them is refused by name."""
+    cfg = load_config(overrides=['model.robot="ur5"'])
     assert (cfg.model.frame, cfg.model.limits, cfg.model.dof) == ("tool0", "ur5", 6)
+    assert cfg.robot.start_q == START_Q and len(cfg.mppi.sigma) == 6 and not cfg.cost.self_collision.enabled
     assert isinstance(build_arm(cfg.model), UR5) and arms["ur5"].dof == 6
     with pytest.raises(ConfigError) as err:
-        load_config(overrides=['model.robot="ur5"', *vectors[:2]])
+        load_config(overrides=['model.robot="ur5"', "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]"])
     assert err.value.field == "mppi.control_cost" and "ur5" in str(err.value)
