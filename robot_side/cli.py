@@ -32,8 +32,8 @@ def parser() -> argparse.ArgumentParser:
                         "target 0.65 0.1 0.65 0 1 0 0")
     g.add_argument("--goals", metavar="FILE", help="a timed goal sequence, TOML [[goal]] tables (t, position, "
                                                    "quaternion)")
-    p.add_argument("--start-q", type=float, nargs=7, metavar="Q", help="start configuration [rad] (default the "
-                   "FR3 ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
+    p.add_argument("--start-q", type=float, nargs="+", metavar="Q", help="start configuration [rad], one per joint "
+                   "(default the arm's start pose; the FR3's ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
     p.add_argument("--deadline-us", type=float, help="how long a tick waits for its command [us] (default 700)")
     p.add_argument("--plant", choices=["mujoco", "franka", "franka_sim"], default="mujoco",
                    help="mujoco (default): the simulated FR3; franka: a real FR3 through pylibfranka (pip install "
@@ -79,6 +79,9 @@ def make_plant(args: argparse.Namespace, cfg, model, world_on: bool = False):
         return MujocoPlant(model, cfg.plant, cfg.robot.period_s, obstacle_slots=W_MAX if world_on else 0)
     from robot_side.plants.franka import FrankaPlant
 
+    if cfg.model.robot != "fr3":
+        raise ConfigError("--plant", args.plant, f"'mujoco' for model.robot = {cfg.model.robot!r} (the franka plants "
+                          "drive an FR3)")
     if cfg.robot.period_s != 0.001:
         raise ConfigError("robot.period_s", cfg.robot.period_s, "0.001 with an FR3 (libfranka runs at 1 kHz)")
     if args.plant == "franka":

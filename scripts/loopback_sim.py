@@ -30,7 +30,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     g.add_argument("--goal", type=float, nargs=7, metavar=("X", "Y", "Z", "QW", "QX", "QY", "QZ"),
                    help="goal pose (default the paper's Fig. 11 target 0.65 0.1 0.65 0 1 0 0)")
     g.add_argument("--goals", metavar="FILE", help="TOML goal sequence")
-    p.add_argument("--start-q", type=float, nargs=7, metavar="Q", help="start configuration [rad] (default ready)")
+    p.add_argument("--start-q", type=float, nargs="+", metavar="Q", help="start configuration [rad], one per joint "
+                   "(default the arm's start pose: the FR3's ready pose)")
     p.add_argument("--device", default="auto", help="solver device: auto, cpu, cuda, cuda:N (default auto)")
     p.add_argument("--endpoint", default="tcp://127.0.0.1:*",
                    help="endpoint the solver binds (default tcp://127.0.0.1:* = any free port)")

@@ -76,6 +76,8 @@ class ArmDescription:
         build: (frame, limit set) -> the Arm.
         config_defaults: ``section.field=value`` overrides that load_config applies under the user's when
             ``model.robot`` is this arm (its per-joint vectors, start pose, the cost terms it has no model for).
+        processes: whether the solver and robot processes run it (the planar arm's Table II goals are positions
+            in its plane, which the CLIs' 6-D goals do not express: it runs in one process).
     """
 
     name: str
@@ -87,6 +89,7 @@ class ArmDescription:
     joint_limits: Callable[[str], JointLimits]
     build: Callable[[str, str], Arm]
     config_defaults: tuple[str, ...] = ()
+    processes: bool = True
 
     def __post_init__(self) -> None:
         if len(self.start_q) != len(self.joints):
@@ -131,7 +134,8 @@ def _planar2() -> ArmDescription:
     return ArmDescription(
         name="planar2", joints=planar.JOINTS, frame=planar.FRAME, start_q=planar.START_Q,
         limit_sets=(planar.LIMIT_SET,), fixed_joints=(), joint_limits=planar.joint_limits,
-        build=lambda frame, limit_set: planar.PlanarArm(frame), config_defaults=planar.ARM_DEFAULTS)
+        build=lambda frame, limit_set: planar.PlanarArm(frame), config_defaults=planar.ARM_DEFAULTS,
+        processes=False)
 
 
 def _ur5() -> ArmDescription:

@@ -25,11 +25,13 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_config(args: argparse.Namespace, values: dict[str, Any]) -> Config:
-    """The configuration of a solver or robot process: the FR3 only (the wire protocol carries its 7 joints)."""
+    """The configuration of a solver or robot process: an arm of shared.arm.arms that runs as two processes."""
+    from shared.arm import arms
+
     cfg = load_config(args.config, args.overrides, values)
-    if cfg.model.robot != "fr3":
-        raise ConfigError("model.robot", cfg.model.robot, "'fr3' for the solver and robot processes (the wire "
-                          "protocol carries the FR3's 7 joints; the planar arm runs in one process: "
+    if not arms[cfg.model.robot].processes:
+        raise ConfigError("model.robot", cfg.model.robot, f"one of {tuple(n for n, a in arms.items() if a.processes)} "
+                          f"for the solver and robot processes ({cfg.model.robot} runs in one process: "
                           "scripts/reproduce.py table2)")
     return cfg
 

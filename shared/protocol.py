@@ -185,7 +185,8 @@ class Decoded(NamedTuple):
 
 _JOINTS = "joints"  # a field kind: a float vector of the arm's dof
 _STATE_FIELDS = {"type": str, "version": int, "seq": int, "t_send_ns": int, "q": _JOINTS, "dq": _JOINTS,
-                 "goal_pos": 3, "goal_quat": 4, "goal_id": int, "goal_vel": 6, "run": int, "world": bytes, "world_rev": int}
+                 "goal_pos": 3, "goal_quat": 4, "goal_id": int, "goal_vel": 6, "run": int, "world": bytes,
+                 "world_rev": int}
 _COMMAND_FIELDS = {"type": str, "version": int, "seq": int, "ddq": _JOINTS, "t_recv_ns": int, "t_send_ns": int,
                    "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int,
                    "solver_run": int, "ess": float}

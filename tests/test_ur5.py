@@ -183,3 +183,38 @@ def test_config_selects_the_ur5():
     with pytest.raises(ConfigError) as err:
         load_config(overrides=['model.robot="ur5"', "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]"])
     assert err.value.field == "mppi.control_cost" and "ur5" in str(err.value)
+
+
+UR5_GOAL = ("0.29165", "0.26822", "0.39776", "0.14215", "-0.67110", "0.71956", "0.10792")  # FK of START_Q + a step
+
+
+def test_loopback_reaches_a_6d_goal_on_the_ur5(tmp_path):
+    """The two processes over localhost with model.robot = "ur5" alone (lockstep, CPU, self-collision off by the
+    arm's defaults): tool0 reaches a reachable 6-D goal within 1 mm / 0.01 rad, every tick answered, both sides
+    reject nothing (6-joint messages on the wire), no joint leaves its limits."""
+    from tests.test_e2e import loopback
+
+    s = loopback(tmp_path, "--mode", "lockstep", "--duration", "2.5", "--set", 'model.robot="ur5"', "--goal", *UR5_GOAL)
+    goal = s["goals"][0]
+    assert goal["converged"] and goal["final_pos_err_m"] <= 1e-3 and goal["final_ori_err_rad"] <= 0.01
+    r, sv = s["robot"], s["solver"]
+    assert r["ticks"] == 2500 and r["deadline_misses"] == 0 and r["rejected"] == 0 and sv["rejected"] == 0
+    assert s["joint_limit_violations"] == 0 and s["contact_ticks"] == 0
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--plant", "franka_sim"], "--plant"),
+    (["--start-q", "0", "0", "0", "0", "0", "0", "0"], "robot.start_q"),
+    (["--set", 'model.frame="panda_link8"'], "panda_link8"),
+])
+def test_robot_cli_refuses_what_the_ur5_cannot_take(args, field):
+    """The FR3's plants, a 7-joint start and an FR3 frame are refused for the UR5 (exit 2, the field named)."""
+    import subprocess
+    import sys
+
+    from tests.test_e2e import ROOT, env
+
+    proc = subprocess.run([sys.executable, "-m", "robot_side.cli", "--set", 'model.robot="ur5"', *args], env=env(),
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert field in proc.stderr and "error:" in proc.stderr
