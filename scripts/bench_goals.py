@@ -4,13 +4,14 @@
     python scripts/bench_goals.py --goals 50 --hold 5 --seed 1 --json goals.json
     python scripts/bench_goals.py --goals 10 --set cost.tracking.w_ori=50.0
 
-Each goal is the flange pose (forward kinematics) of a random configuration q drawn uniformly inside the FR3 joint
-limits and kept only if it is free of self-collision by the exact check (shared.self_collision.CollisionChecker,
-clearance >= --clearance), well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and
-clear of the base (flange at least --min-radius from the base's z axis and --min-height above the floor). Any
-orientation: the goal's rotation is whatever q gives. The goals are held --hold s each, one after the other, in one
-lockstep closed loop from the FR3 ready pose: each goal starts from wherever the arm was when the previous one
-ended.
+Each goal is the controlled frame's pose (forward kinematics) of a random configuration q drawn uniformly inside the
+arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="ur5"'`` for the UR5) and kept only if
+it is free of self-collision by the exact check (shared.self_collision.CollisionChecker, clearance >= --clearance),
+well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and clear of the base (the frame at
+least --min-radius from the base's z axis and --min-height above the floor). Any orientation: the goal's rotation is
+whatever q gives. The goals are held --hold s each, one after the other, in one lockstep closed loop from the arm's
+start pose (robot.start_q: the FR3 ready pose by default): each goal starts from wherever the arm was when the
+previous one ended.
 
 Printed (and in --json): the fraction of goals reached (in the 1 mm / 0.01 rad band at the end of their hold and
 from some time on without leaving it), the median and p90 time to the band of the reached goals, the final
@@ -40,8 +41,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
+from shared.arm import build_arm  # noqa: E402
 from shared.config import load_config  # noqa: E402
-from shared.robot_model import READY_Q, RobotModel  # noqa: E402
+from shared.robot_model import RobotModel  # noqa: E402
 
 
 class Goal(NamedTuple):
@@ -240,10 +242,10 @@ def main(argv: list[str] | None = None) -> int:
     import solver_side  # noqa: F401  (quiet warp)
 
     cfg = load_config(args.config, args.set)
-    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    model = build_arm(cfg.model)
     goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
                        args.min_height)
-    start_q = np.asarray(READY_Q)
+    start_q = np.asarray(cfg.robot.start_q)
     t0 = time.monotonic()
     options = {"config": args.config, "overrides": tuple(args.set)} if args.driver == "realtime" else {}
     trace = drive(args.driver, cfg, model, goals, args.hold, start_q, progress=not args.quiet, **options)

@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import ModelError
-from shared.robot_model import RobotModel, disabled_collision_pairs
+from shared.robot_model import RobotModel
 
 WEIGHTS_PATH = Path(__file__).resolve().parent / "data" / "self_collision.npz"
 
 
 class CollisionChecker:
-    """Exact self-collision distance of the FR3 (negative = penetration) from Pinocchio and coal."""
+    """Exact self-collision distance of an arm (the FR3 by default; negative = penetration) from Pinocchio and coal,
+    over the link pairs on different joints that the arm does not ignore (Arm.ignored_collision_pairs)."""
 
     def __init__(self, model: RobotModel | None = None) -> None:
         import pinocchio as pin
@@ -32,7 +33,7 @@ class CollisionChecker:
         self.pm = self.model.pinocchio_model()
         self.pd = self.pm.createData()
         self.gm = pin.buildGeomFromUrdfString(self.pm, self.model.urdf, pin.GeometryType.COLLISION)
-        disabled = {frozenset(p) for p in disabled_collision_pairs()}
+        disabled = {frozenset(p) for p in self.model.ignored_collision_pairs()}
         links = [self.pm.frames[g.parentFrame].name for g in self.gm.geometryObjects]
         self.gm.addAllCollisionPairs()
         keep = [cp for cp in self.gm.collisionPairs if links[cp.first] != links[cp.second]

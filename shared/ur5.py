@@ -77,12 +77,16 @@ def collision_mesh_dir() -> str:
 
 @functools.cache
 def ur5_urdf() -> str:
-    """URDF text of the UR5: ur5_robot.urdf without visuals, with the ``<mujoco><compiler .../></mujoco>`` element
-    that keeps the fixed links (tool0, ee_link) and points MuJoCo at the collision meshes."""
+    """URDF text of the UR5: ur5_robot.urdf without visuals, its collision meshes named by their installed paths,
+    with the ``<mujoco><compiler .../></mujoco>`` element that keeps the fixed links (tool0, ee_link) and points
+    MuJoCo at the meshes' folder."""
     root = ET.parse(_urdf_path()).getroot()
+    mesh_dir = collision_mesh_dir()
     for link in root.iter("link"):
         for visual in link.findall("visual"):
             link.remove(visual)
+        for mesh in link.iter("mesh"):  # package://... -> the installed file (Pinocchio needs no package dirs)
+            mesh.set("filename", f"{mesh_dir}/{mesh.get('filename').rsplit('/', 1)[-1]}")
     mj = ET.SubElement(root, "mujoco")
     ET.SubElement(mj, "compiler", meshdir=collision_mesh_dir(), strippath="true", fusestatic="false",
                   discardvisual="true", balanceinertia="false")

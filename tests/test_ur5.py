@@ -11,7 +11,6 @@ import pytest
 from shared.arm import arms, build_arm
 from shared.config import load_config
 from shared.errors import ConfigError, ModelError
-from shared.robot_model import _robot_data_file
 from shared.ur5 import JOINTS, START_Q, UR5, joint_limits
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
@@ -120,8 +119,7 @@ def test_tool0_is_00823_m_past_wrist_3(rng):
 def _exact_distances(arm: UR5, q: np.ndarray) -> dict[tuple[str, str], float]:
     """Mesh-mesh distances (coal) of every link pair not ignored and not on one joint."""
     pm = arm.pinocchio_model()
-    share = str(_robot_data_file("urdf/ur5_robot.urdf", "ur_description").parents[4])  # package:// root
-    gm = pin.buildGeomFromUrdfString(pm, arm.urdf, pin.GeometryType.COLLISION, package_dirs=[share])
+    gm = pin.buildGeomFromUrdfString(pm, arm.urdf, pin.GeometryType.COLLISION)
     gm.addAllCollisionPairs()
     gd = pin.GeometryData(gm)
     pin.computeDistances(pm, pm.createData(), gm, gd, q)
@@ -218,3 +216,16 @@ def test_robot_cli_refuses_what_the_ur5_cannot_take(args, field):
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert field in proc.stderr and "error:" in proc.stderr
+
+
+def test_collision_checker_takes_the_ur5(rng):
+    """shared.self_collision.CollisionChecker on the UR5 (what bench_goals draws goals with) checks the pairs not
+    ignored by ur5.srdf and gives this module's exact distances."""
+    from shared.self_collision import CollisionChecker
+
+    arm = UR5()
+    checker = CollisionChecker(arm)
+    ignored = {frozenset(p) for p in arm.ignored_collision_pairs()}
+    assert checker.link_pairs and not any(frozenset(p) in ignored for p in checker.link_pairs)
+    for q in [np.array(START_Q), *random_q(arm, rng, 5)]:
+        assert checker.distance(q) == pytest.approx(min(_exact_distances(arm, q).values()), abs=1e-12)
