@@ -32,8 +32,8 @@ def parser() -> argparse.ArgumentParser:
                         "target 0.65 0.1 0.65 0 1 0 0")
     g.add_argument("--goals", metavar="FILE", help="a timed goal sequence, TOML [[goal]] tables (t, position, "
                                                    "quaternion)")
-    p.add_argument("--start-q", type=float, nargs=7, metavar="Q", help="start configuration [rad] (default the "
-                   "FR3 ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
+    p.add_argument("--start-q", type=float, nargs="+", metavar="Q", help="start configuration [rad], one per joint "
+                   "(default the arm's start pose; the FR3's ready pose 0 -pi/4 0 -3pi/4 0 pi/2 pi/4)")
     p.add_argument("--deadline-us", type=float, help="how long a tick waits for its command [us] (default 700)")
     p.add_argument("--plant", choices=["mujoco", "franka", "franka_sim"], default="mujoco",
                    help="mujoco (default): the simulated FR3; franka: a real FR3 through pylibfranka (pip install "
@@ -79,6 +79,9 @@ def make_plant(args: argparse.Namespace, cfg, model, world_on: bool = False):
         return MujocoPlant(model, cfg.plant, cfg.robot.period_s, obstacle_slots=W_MAX if world_on else 0)
     from robot_side.plants.franka import FrankaPlant
 
+    if cfg.model.robot != "fr3":
+        raise ConfigError("--plant", args.plant, f"'mujoco' for model.robot = {cfg.model.robot!r} (the franka plants "
+                          "drive an FR3)")
     if cfg.robot.period_s != 0.001:
         raise ConfigError("robot.period_s", cfg.robot.period_s, "0.001 with an FR3 (libfranka runs at 1 kHz)")
     if args.plant == "franka":
@@ -164,12 +167,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop
-    from shared.robot_model import RobotModel
-
+    from shared.arm import build_arm
     from shared.world import World, load_scene
 
     world = World(load_scene(cfg.robot.scene) if cfg.robot.scene else ())  # a bad scene fails here
-    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    model = build_arm(cfg.model)
     beyond_reach = check_goals(schedule, model)
     plant = make_plant(args, cfg, model, world_on=bool(cfg.robot.scene or cfg.robot.goal_endpoint))
     goal_server = None
@@ -181,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
-                      wait_spin_us=cfg.robot.wait_spin_us)
+                      wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
     view = None
     if args.view:
         from robot_side.viewer import LiveView

@@ -32,13 +32,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, get_type_hints
 
+from shared.arm import arms
 from shared.errors import ConfigError
-from shared.robot_model import LIMIT_SETS, READY_Q
+from shared.robot_model import READY_Q
 
 NJ = 7  # joints of the FR3
-# model.robot -> its joint count: every per-joint vector (mppi.sigma, mppi.sigma_long, mppi.control_cost,
-# robot.start_q) must have one entry per joint of the chosen robot ("planar2": shared/planar_arm.py, Table II).
-ROBOT_DOF = {"fr3": NJ, "planar2": 2}
+# model.robot -> its joint count (shared.arm.arms): every per-joint vector (mppi.sigma, mppi.sigma_long,
+# mppi.control_cost, robot.start_q) must have one entry per joint of the chosen robot.
+ROBOT_DOF = {name: arm.dof for name, arm in arms.items()}
 MAX_JOINTS = 8  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
 SAMPLING_METHODS = ("single_instance", "conventional", "spline")
 PRECISIONS = ("auto", "float32", "float64")  # mppi.precision; "auto" is resolved per device by the solver
@@ -123,21 +124,31 @@ def _check_bool(section: str, name: str, value: Any) -> None:
 class ModelConfig:
     """The robot model both sides use."""
 
-    # "fr3", or "planar2": the 2-DoF planar arm of the paper's Table II (shared/planar_arm.py; its frame is "tip"
-    # and shared.planar_arm.planar_config gives a complete configuration for it)
+    # an arm of shared.arm.arms: "fr3", "planar2" (the 2-DoF planar arm of the paper's Table II,
+    # shared/planar_arm.py; shared.planar_arm.planar_config gives a complete configuration for it) or "ur5"
+    # (shared/ur5.py; the per-joint vectors must then be given for its 6 joints)
     robot: str = "fr3"
-    frame: str = "panda_link8"  # controlled frame: the flange by default (docs/paper_readings.md), or another frame
-    limits: str = "fr3"  # "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0 (FR3 only)
+    # controlled frame; "" = the arm's default (the FR3's flange panda_link8, docs/paper_readings.md)
+    frame: str = ""
+    # the arm's limit set; "" = its default (the FR3's "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0)
+    limits: str = ""
 
     @property
     def dof(self) -> int:
         return ROBOT_DOF[self.robot]
 
     def __post_init__(self) -> None:
-        _check_choice("model", "robot", self.robot, ROBOT_DOF)
-        if not isinstance(self.frame, str) or not self.frame:
-            raise ConfigError("model.frame", self.frame, "the name of a frame of the FR3 model")
-        _check_choice("model", "limits", self.limits, LIMIT_SETS)
+        _check_choice("model", "robot", self.robot, arms)
+        arm = arms[self.robot]
+        if not isinstance(self.frame, str):
+            raise ConfigError("model.frame", self.frame, f"the name of a frame of the {self.robot} model, or \"\" "
+                              "for its default")
+        object.__setattr__(self, "frame", self.frame or arm.frame)
+        if not isinstance(self.limits, str):
+            raise ConfigError("model.limits", self.limits, f"one of {arm.limit_sets} (model.robot = "
+                              f"{self.robot!r}), or \"\" for {arm.limit_sets[0]!r}")
+        object.__setattr__(self, "limits", self.limits or arm.limit_sets[0])
+        _check_choice("model", "limits", self.limits, arm.limit_sets)
 
 
 @dataclass(frozen=True)
@@ -806,14 +817,7 @@ class Config:
 
     def _check_start_q(self) -> None:
         """robot.start_q inside the model's joint limits: a start outside them would be a violation from tick 0."""
-        if self.model.robot == "fr3":
-            from shared.robot_model import joint_limits
-
-            lim = joint_limits(self.model.limits)
-        else:
-            from shared.planar_arm import PlanarArm
-
-            lim = PlanarArm().limits
+        lim = arms[self.model.robot].limits(self.model.limits)
         q = self.robot.start_q
         outside = [i for i, v in enumerate(q) if not lim.lower_rad[i] <= v <= lim.upper_rad[i]]
         if outside:
@@ -911,6 +915,29 @@ def read_toml(path: str | Path, flag: str) -> dict[str, Any]:
         raise ConfigError(flag, str(path), f"a readable TOML file ({exc.strerror or exc})") from None
 
 
+def _with_arm_defaults(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` over the chosen arm's own defaults (ArmDescription.config_defaults: its per-joint vectors, start
+    pose, the cost terms it has no model for), so that ``model.robot`` alone selects a working arm; what the file or
+    an override sets wins. The FR3's defaults are the dataclasses'."""
+    model = data.get("model")
+    robot = model.get("robot") if isinstance(model, dict) else None
+    if not isinstance(robot, str) or robot not in arms or not arms[robot].config_defaults:
+        return data  # an unknown robot is refused by ModelConfig, naming the field
+    merged: dict[str, Any] = {}
+    for text in arms[robot].config_defaults:
+        key, value = parse_override(text)
+        _set_dotted(merged, key, value)
+    return _merge(merged, data)
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """A copy of ``base`` with ``top``'s values over it, tables merged key by key."""
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
                 values: dict[str, Any] | None = None) -> Config:
     """Build the configuration from defaults, then a TOML file, then ``section.field=value`` overrides, then
@@ -922,6 +949,7 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
     for key, value in (values or {}).items():
         if value is not None:
             _set_dotted(data, key, value)
+    data = _with_arm_defaults(data)
     try:
         return _build(Config, data, "")
     except TypeError as exc:  # a wrongly typed table somewhere

@@ -119,16 +119,16 @@ def joint_limits(limit_set: str = "fr3") -> JointLimits:
 
 
 @functools.cache
-def _robot_data_file(name: str) -> Path:
-    """Path of an installed example-robot-data file under ``panda_description`` (found, not guessed)."""
+def _robot_data_file(name: str, description: str = "panda_description") -> Path:
+    """Path of an installed example-robot-data file under ``description`` (found, not guessed)."""
     try:
         files = importlib.metadata.files("example-robot-data") or []
     except importlib.metadata.PackageNotFoundError as exc:
         raise ModelError("example-robot-data is not installed: pip install example-robot-data") from exc
     for f in files:
-        if str(f).endswith(f"panda_description/{name}"):
+        if str(f).endswith(f"{description}/{name}"):
             return Path(str(f.locate()))
-    raise ModelError(f"example-robot-data has no panda_description/{name}")
+    raise ModelError(f"example-robot-data has no {description}/{name}")
 
 
 def disabled_collision_pairs() -> tuple[tuple[str, str], ...]:
@@ -269,6 +269,14 @@ class RobotModel:
     def dof(self) -> int:
         return len(ARM_JOINTS)
 
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return ARM_JOINTS
+
+    def ignored_collision_pairs(self) -> tuple[tuple[str, str], ...]:
+        """The pairs ``panda.srdf`` disables (:func:`disabled_collision_pairs`)."""
+        return disabled_collision_pairs()
+
     def pinocchio_model(self):
         """The Pinocchio model (7 DoF) used for M(q) and h(q, dq)."""
         return _pinocchio_model(self.limit_set)
@@ -289,7 +297,7 @@ class RobotModel:
         spec = mujoco.MjSpec.from_string(self.urdf)
         spec.modelname = "fr3"
         add_torque_motors(spec, ARM_JOINTS, self.limits.tau_max_nm, damping, armature, frictionloss)
-        for a, b in disabled_collision_pairs():
+        for a, b in self.ignored_collision_pairs():
             spec.add_exclude(bodyname1=a, bodyname2=b)
         placement = self.pinocchio_model().frames[self.frame_id()]
         # Attach the site to the body of the same name if MuJoCo kept it, else to the parent joint's body.
