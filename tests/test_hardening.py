@@ -193,7 +193,7 @@ def test_after_sigkill_of_the_robot_the_writer_closes_a_readable_file_and_exits(
     robot = _robot_in_own_group(endpoint, tmp_path)
     try:
         robot.wait_for("first command received")
-        time.sleep(1.0)
+        time.sleep(3.0)  # lockstep: ticks come at the solver's pace, about 40 per second on a loaded 2-core machine
         robot_pid = robot.p.pid
         writers = [p for p in _children(robot_pid)
                    if b"robot_side.recording" in Path(f"/proc/{p}/cmdline").read_bytes()]
