@@ -19,8 +19,8 @@ the plot extra (matplotlib, tqdm): ``pip install -e '.[plot]'``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
-import hashlib
 import json
 import math
 import os
@@ -119,10 +119,31 @@ def fr3(*overrides: str):
     return load_config(overrides=list(overrides))
 
 
-def defaults_fingerprint() -> str:
-    """A short hash of the default configurations (the FR3's and the planar arm's): a result measured under other
-    defaults is marked stale on the page."""
-    return hashlib.sha256((repr(load_config()) + repr(planar_config())).encode()).hexdigest()[:12]
+def defaults_snapshot() -> dict[str, str]:
+    """Every default value (the FR3's and the planar arm's configuration), flattened to "arm:section.field" ->
+    repr. A result records it; the page marks a result stale where a value it ran under differs today (a field
+    added since is not counted: a new option keeps the old behaviour by default)."""
+    out: dict[str, str] = {}
+
+    def walk(prefix: str, value) -> None:
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(f"{prefix}.{k}" if prefix else k, v)
+        else:
+            out[prefix] = repr(value)
+
+    for arm, cfg in (("fr3", load_config()), ("planar2", planar_config())):
+        for key, value in dataclasses.asdict(cfg).items():
+            walk(f"{arm}:{key}", value)
+    return out
+
+
+def stale_fields(recorded) -> list[str] | None:
+    """The default values that changed since a result was measured ([] if none; None if it recorded none)."""
+    if not isinstance(recorded, dict):
+        return None
+    now = defaults_snapshot()
+    return [k for k, v in recorded.items() if k in now and now[k] != v]
 
 
 def constant(pos, rot) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
@@ -580,7 +601,6 @@ def render(out: Path) -> str:
              "- The paper's convergence criterion for Fig. 9 and 11 (e_cur < 1e-4) is tighter than our steady "
              "state reaches in some runs, so the tables also give e_cur < 1e-3 (Fig. 13's criterion) and the "
              "1 mm / 0.01 rad band used elsewhere in simppi.", ""]
-    current = defaults_fingerprint()
     for name, (title, _) in EXPERIMENTS.items():
         path = out / "results_data" / f"{name}.json"
         lines += [f"## {title}", ""]
@@ -588,10 +608,12 @@ def render(out: Path) -> str:
             lines += [f"Not run yet: `python scripts/reproduce.py {name}`.", ""]
             continue
         res = json.loads(path.read_text())
-        if res.get("defaults") != current:
-            lines += [f"**Stale**: measured under other defaults than today's (shared/config.py; fingerprint "
-                      f"{res.get('defaults', 'not recorded')}, now {current}). Rerun: "
-                      f"`python scripts/reproduce.py {name}`.", ""]
+        changed = stale_fields(res.get("defaults"))
+        if changed is None or changed:
+            what = ("the defaults it ran under were not recorded" if changed is None else
+                    "defaults changed since: " + ", ".join(f"`{k}`" for k in changed[:8]) +
+                    (f" and {len(changed) - 8} more" if len(changed) > 8 else ""))
+            lines += [f"**Stale** ({what}). Rerun: `python scripts/reproduce.py {name}`.", ""]
         if res["quick"]:
             lines += ["**Quick run** (`--quick`: small sizes, short durations; the numbers say only that the "
                       "pipeline works).", ""]
@@ -622,7 +644,7 @@ def run_experiment(name: str, quick: bool, out: Path, runner: Runner, command: s
         res["setup"].insert(0, f"Quick sizes: overrides {list(sizes.overrides) or 'none'} on the FR3 runs, "
                                f"duration {sizes.duration_s:g} s, {sizes.extra}.")
     res.update({"name": name, "title": title, "quick": quick, "wall_s": time.perf_counter() - t0,
-                "defaults": defaults_fingerprint(),
+                "defaults": defaults_snapshot(),
                 "command": command, "machine": machine(), "date": datetime.date.today().isoformat()})
     (out / "results_data").mkdir(parents=True, exist_ok=True)
     (out / "results_data" / f"{name}.json").write_text(json.dumps(res, indent=1) + "\n")

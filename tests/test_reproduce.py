@@ -33,6 +33,27 @@ def test_quick_writes_every_experiment(tmp_path):
     fig15 = json.loads((tmp_path / "results_data" / "fig15.json").read_text())
     assert [row[1] for row in fig15["rows"]].count("reachable") == 5 and len(fig15["rows"]) == 9
     assert "ours: PASS a command from a finite sample at every tick" in fig15["summary"]
+    assert "**Stale**" not in page  # every result just measured under today's defaults
+
+
+def test_a_result_under_other_defaults_is_marked_stale(tmp_path):
+    """The page marks a section stale, naming the default values that changed, when a recorded default differs
+    from today's; not when they agree (a field added since does not count); and when none was recorded."""
+    (tmp_path / "results_data").mkdir()
+    now = reproduce.defaults_snapshot()
+    base = {"quick": False, "command": "c", "date": "d", "machine": "m", "wall_s": 1.0, "setup": [],
+            "columns": ["a"], "rows": [[1]]}
+    older = {k: v for k, v in now.items() if k != "fr3:mppi.seed"}  # as if mppi.seed were added since
+    changed = dict(now, **{"fr3:horizon.dt2_max_s": "0.25"})
+    for name, defaults in (("table2", older), ("fig9", changed), ("fig10", None)):
+        res = dict(base, defaults=defaults) if defaults is not None else dict(base)
+        (tmp_path / "results_data" / f"{name}.json").write_text(json.dumps(res))
+    page = reproduce.render(tmp_path)
+    sections = {title: page.split(f"## {title}")[1].split("## ")[0] for title, _ in reproduce.EXPERIMENTS.values()}
+    titles = {name: title for name, (title, _) in reproduce.EXPERIMENTS.items()}
+    assert "Stale" not in sections[titles["table2"]]
+    assert "**Stale** (defaults changed since: `fr3:horizon.dt2_max_s`)" in sections[titles["fig9"]]
+    assert "were not recorded" in sections[titles["fig10"]]
 
 
 def test_unknown_experiment_fails_before_running(capsys):
