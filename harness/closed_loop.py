@@ -97,14 +97,17 @@ def with_start_q(cfg: Config, start_q) -> Config:
 
 def run_in_process(cfg: Config, model, goals: GoalSchedule | GoalFn, duration_s: float, device: str = "cpu",
                    planner: Planner | None = None, trace: bool = True,
-                   on_tick: Callable[[int], None] | None = None, send_velocity: bool = True) -> InProcessRun:
+                   on_tick: Callable[[int], None] | None = None, send_velocity: bool = True,
+                   plant=None) -> InProcessRun:
     """Run RobotLoop in lockstep for ``duration_s`` of simulated time from ``cfg.robot.start_q`` over an in-process
     link; ``model`` is a RobotModel or a PlanarArm; ``on_tick(seq)`` after every solve; a reference (a function of
-    time) streams with its velocity unless ``send_velocity`` is False (StreamedReference)."""
+    time) streams with its velocity unless ``send_velocity`` is False (StreamedReference). ``plant``: what moves
+    (default: the MuJoCo plant of ``model`` with cfg.plant; harness.ideal_plant.IdealPlant for the law's own
+    model)."""
     cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, mode="lockstep"))
     planner = planner or Planner(cfg, model.kinematic_chain(), device)
     link = InProcessLink(cfg, planner, on_solve=on_tick)
-    plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
+    plant = plant if plant is not None else MujocoPlant(model, cfg.plant, cfg.robot.period_s)
     stream = None
     if isinstance(goals, GoalSchedule):
         schedule = goals
@@ -170,11 +173,13 @@ def trace_of(run: InProcessRun) -> Trace:
 
 def run_closed_loop(cfg: Config, model, goal_at: GoalSchedule | GoalFn, duration_s: float, start_q=None,
                     device: str = "cpu", planner: Planner | None = None,
-                    on_tick: Callable[[int], None] | None = None, send_velocity: bool = True) -> Trace:
+                    on_tick: Callable[[int], None] | None = None, send_velocity: bool = True,
+                    plant=None) -> Trace:
     """Run ``duration_s`` of simulated time from rest at ``start_q`` (default ``cfg.robot.start_q``) through the
-    robot loop's tick; ``goal_at`` is a schedule or a function of time; ``on_tick(k)`` after every solve."""
+    robot loop's tick; ``goal_at`` is a schedule or a function of time; ``on_tick(k)`` after every solve;
+    ``plant`` as run_in_process's."""
     run = run_in_process(with_start_q(cfg, start_q), model, goal_at, duration_s, device, planner, True, on_tick,
-                         send_velocity)
+                         send_velocity, plant)
     return trace_of(run)
 
 

@@ -27,53 +27,12 @@ import sys
 import time
 
 import numpy as np
-import pinocchio as pin
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from harness.closed_loop import first_time_below_for_good, run_closed_loop  # noqa: E402
-from robot_side.plants.base import PlantState  # noqa: E402
+from harness.ideal_plant import IdealPlant  # noqa: E402
 from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config  # noqa: E402
-
-
-class IdealPlant:
-    """The law's own model as the plant: a = ABA(q, dq, tau) at the start of each period, held constant over it
-    and integrated exactly (q += dq dt + a dt^2 / 2, dq += a dt). With eq. 40 as written and kv = 1 / dt it
-    realises the commanded acceleration to rounding."""
-
-    def __init__(self, model, period_s: float) -> None:
-        self.model = model.pinocchio_model()
-        self.data = self.model.createData()
-        self.dt = period_s
-        self.dof = model.dof
-        self.q = np.zeros(self.dof)
-        self.dq = np.zeros(self.dof)
-        self.t = 0.0
-
-    def reset(self, q0: np.ndarray) -> None:
-        self.q, self.dq, self.t = np.array(q0, dtype=np.float64), np.zeros(self.dof), 0.0
-
-    def read(self) -> PlantState:
-        return PlantState(self.q.copy(), self.dq.copy(), self.t)
-
-    def apply(self, tau_nm: np.ndarray) -> None:
-        a = pin.aba(self.model, self.data, self.q, self.dq, np.asarray(tau_nm, dtype=np.float64))
-        dt = self.dt
-        self.q = self.q + self.dq * dt + 0.5 * a * dt * dt
-        self.dq = self.dq + a * dt
-        self.t += dt
-
-    def set_world(self, world) -> None:
-        pass
-
-    def contact_counts(self) -> tuple[int, int]:
-        return 0, 0
-
-    def contact_count(self) -> int:
-        return 0
-
-    def summary(self) -> dict:
-        return {"ideal": True}
 
 
 def realised_accel(t: np.ndarray, q: np.ndarray, dq: np.ndarray, dt: float) -> np.ndarray:
@@ -89,17 +48,8 @@ def run_variant(name: str, overrides: list[str], duration: float, plant: str, de
     dt = cfg.robot.period_s
     goal = (np.asarray(TABLE2_GOAL), np.eye(3))
     wall = time.monotonic()
-    if plant == "ideal":
-        import harness.closed_loop as cl
-
-        real = cl.MujocoPlant
-        cl.MujocoPlant = lambda m, plant_cfg, period_s: IdealPlant(m, period_s)  # noqa: E731
-        try:
-            tr = run_closed_loop(cfg, model, lambda t: goal, duration, device=device)
-        finally:
-            cl.MujocoPlant = real
-    else:
-        tr = run_closed_loop(cfg, model, lambda t: goal, duration, device=device)
+    tr = run_closed_loop(cfg, model, lambda t: goal, duration, device=device,
+                         plant=IdealPlant(model, dt) if plant == "ideal" else None)
     wall = time.monotonic() - wall
     t, e = tr.t_s, tr.pos_err
     n = len(t)
@@ -146,6 +96,41 @@ def goal_q() -> np.ndarray:
     q2 = float(np.arccos((x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
     q1 = float(np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2)))
     return np.array([q1, q2])
+
+
+def eq25_mean_at_rest(cfg, q: np.ndarray, sigma: float, grid: int = 201) -> np.ndarray:
+    """E[u*] of eq. 25 without sampling noise, in NumPy: the arm at rest at ``q``, warm start 0, so u* is the mean
+    of the constant accelerations x under the prior N(0, sigma^2 I) weighted by exp(-S(x) / lambda), S the eq. 41-42
+    cost of the prediction (eq. 16 from rest: q + x t_k^2 / 2, t_k = (k + 1) dt1, closed-form FK), integrated on a
+    grid of +-6 prior (or weight) widths. With a linear map from x to the tip the weights are Gaussian about the
+    minimiser and the mean is the minimiser; the curvature of the forward kinematics skews them, and the mean is
+    not where S is smallest."""
+    from shared.planar_arm import forward_kinematics_xy
+
+    m, c = cfg.mppi, cfg.cost.tracking
+    t = m.dt1_s * np.arange(1, m.steps + 1)
+    half = 6.0 * min(sigma, 0.8)
+    ax = np.linspace(-half, half, grid)
+    x = np.stack(np.meshgrid(ax, ax, indexing="ij"), -1)
+    d = forward_kinematics_xy(q + 0.5 * x[..., None, :] * t[:, None] ** 2)[..., :2] - np.asarray(TABLE2_GOAL)[:2]
+    e2 = (d ** 2).sum(-1)
+    log_w = -(c.w_pos * e2.sum(-1) + c.w_terminal * e2[..., -1]) / m.temperature - 0.5 * (x ** 2).sum(-1) / sigma ** 2
+    w = np.exp(log_w - log_w.max())
+    return (w[..., None] * x).sum((0, 1)) / w.sum()
+
+
+def rest_equilibrium(cfg, sigma: float, iterations: int = 4) -> np.ndarray:
+    """The rest state at which eq25_mean_at_rest is zero (Newton from the goal's joint angles): where a noiseless
+    eq. 25 would hold the arm. Returns the tip's offset from the goal (x, y) [m]."""
+    from shared.planar_arm import forward_kinematics_xy
+
+    q = goal_q()
+    for _ in range(iterations):
+        m = eq25_mean_at_rest(cfg, q, sigma)
+        h = 1e-6
+        jac = np.stack([(eq25_mean_at_rest(cfg, q + h * e, sigma) - m) / h for e in np.eye(2)], axis=1)
+        q = q - np.linalg.solve(jac, m)
+    return forward_kinematics_xy(q)[:2] - np.asarray(TABLE2_GOAL)[:2]
 
 
 def solve_noise(name: str, overrides: list[str], solves: int, offset_m: float) -> dict:

@@ -134,3 +134,31 @@ def test_solver_and_robot_processes_refuse_the_planar_arm():
     with pytest.raises(ConfigError) as err:
         build_config(args, {})
     assert err.value.field == "model.robot" and "fr3" in str(err.value)
+
+
+def _realised_accel(tr, dt: float) -> np.ndarray:
+    """Per tick: the constant acceleration that takes (q[k], dq[k]) to q[k + 1] in one period."""
+    return 2.0 * (tr.q[1:] - tr.q[:-1] - tr.dq[:-1] * dt) / (dt * dt)
+
+
+def test_ideal_plant_realises_the_commanded_acceleration(arm):
+    """harness.ideal_plant through run_closed_loop's ``plant``: eq. 39-40 (as written, kv = 1 / dt) on the law's own
+    model realises every tick's command to rounding, so a Table II run on it has no plant mismatch; the MuJoCo
+    plant (the default when ``plant`` is not given) does not (1 ms semi-implicit Euler substeps under a torque held
+    for 10 ms: the position advances about 10 % more than a constant acceleration would take it)."""
+    from harness.closed_loop import run_closed_loop
+    from harness.ideal_plant import IdealPlant
+
+    cfg = planar_config(['mppi.method="single_instance"', "mppi.samples=32", "mppi.steps=10"])
+    dt = cfg.robot.period_s
+    goal = (np.asarray(TABLE2_GOAL), np.eye(3))
+    ideal = run_closed_loop(cfg, arm, lambda t: goal, 0.3, plant=IdealPlant(arm, dt))
+    mujoco_run = run_closed_loop(cfg, arm, lambda t: goal, 0.3)
+    for tr in (ideal, mujoco_run):
+        assert np.max(np.abs(tr.ddq[:-1])) > 0.1  # the arm is driven, not at rest
+    err_ideal = np.max(np.abs(_realised_accel(ideal, dt) - ideal.ddq[:-1]))
+    err_mujoco = np.max(np.abs(_realised_accel(mujoco_run, dt) - mujoco_run.ddq[:-1]))
+    assert err_ideal < 1e-9
+    assert err_mujoco > 1e-3
+    # the ideal plant's velocity advances by exactly the command too
+    np.testing.assert_allclose((ideal.dq[1:] - ideal.dq[:-1]) / dt, ideal.ddq[:-1], atol=1e-9)
