@@ -182,6 +182,7 @@ def table2(r: Runner, sz: Sizes) -> dict:
     runs = [("conventional", 1.0, "MuJoCo"), ("single_instance", 1.0, "MuJoCo"), ("single_instance", 1.0, "ideal"),
             ("conventional", 0.1, "MuJoCo"), ("single_instance", 0.1, "MuJoCo")]
     rows, traces, offsets = [], {}, {}
+    measured = {}  # (method, sigma, plant) -> (avg. after convergence or None, avg. last 7 s)
     for method, sigma, plant in runs:
         cfg = planar_config([f'mppi.method="{method}"', f"mppi.samples={n}", f"mppi.steps={k}",
                              f"mppi.sigma=[{sigma!r}, {sigma!r}]", f"mppi.sigma_long=[{sigma!r}, {sigma!r}]"])
@@ -202,11 +203,28 @@ def table2(r: Runner, sz: Sizes) -> dict:
         if method == "single_instance" and plant == "MuJoCo":
             offsets[sigma] = rest_equilibrium(cfg, sigma)
             predicted = fmt(float(np.linalg.norm(offsets[sigma])))
+        measured[(method, sigma, plant)] = (avg, last7)
         rows.append([label, n * cfg.mppi.control_steps * 2, paper[method][0], fmt(t_conv), fmt(avg), fmt(span, 3),
                      fmt(last7), fmt(floor), fmt(offset), fmt(wander), predicted,
                      fmt(float(np.nanmedian(tr.ess[last]))), fmt(paper[method][1]), fmt(solve_ms(tr))])
         traces[label] = downsample(tr)
     q_goal = goal_q()
+    # issue 12's target: single-instance <= 1e-7 m after convergence and >= 10x below conventional
+    target, met = [], False
+    for sigma in (1.0, 0.1):
+        (si_avg, si_last), (cv_avg, cv_last) = (measured[(m, sigma, "MuJoCo")] for m in
+                                                ("single_instance", "conventional"))
+        si_txt = (f"{fmt(si_avg)} m after convergence ({fmt(si_avg / 1e-7, 3)} x 1e-7)" if si_avg is not None
+                  else f"never below 0.1 mm for good, {fmt(si_last)} m over the last 7 s")
+        ratio = (f"conventional / single-instance {fmt(cv_avg / si_avg, 3)} after convergence"
+                 if si_avg is not None and cv_avg is not None else
+                 f"conventional / single-instance {fmt(cv_last / si_last, 3)} over the last 7 s"
+                 + ("" if cv_avg is not None else " (conventional never below 0.1 mm for good)"))
+        target.append(f"sigma {sigma:g}: single-instance {si_txt}; {ratio}")
+        met = met or (si_avg is not None and si_avg <= 1e-7 and (cv_avg is None or cv_avg >= 10 * si_avg))
+    fine = planar_config([f"mppi.steps={k}", "mppi.dt1_s=0.001", "robot.period_s=0.001",
+                          "horizon.fixed_dt2_s=0.001", "robot.watchdog_ms=5.0"])
+    fine_offsets = {sigma: float(np.linalg.norm(rest_equilibrium(fine, sigma))) for sigma in (1.0, 0.1)}
     return {
         "columns": ["run", "total samples N x K x P (ours)", "paper", "converged (< 0.1 mm) at [s]",
                     "avg. error after convergence [m]", "averaged over [s]", "avg. error, last 7 s [m]",
@@ -215,9 +233,12 @@ def table2(r: Runner, sz: Sizes) -> dict:
                     "paper avg. error [m]", "mean solve [ms]"],
         "rows": rows, "traces": traces,
         "summary": (
-            "Where the floor comes from (measured above): not the plant. The run on the law's own model (Pinocchio "
-            "forward dynamics, exact integration: no damping, armature, friction or integrator mismatch) settles "
-            "where the MuJoCo run does. The floor is eq. 25 with the paper's lambda = 1: (1) a steady offset, eq. "
+            "Target (issue 12: single-instance <= 1e-7 m after convergence and >= 10x below conventional): "
+            + ("met" if met else "NOT met") + ". " + "; ".join(target) + ". "
+            "Where the floor comes from: the run on the law's own model (Pinocchio forward dynamics, exact "
+            "integration: no damping, armature, friction or integrator mismatch) averages "
+            f"{fmt(measured[('single_instance', 1.0, 'ideal')][1])} m over the last 7 s, the MuJoCo run "
+            f"{fmt(measured[('single_instance', 1.0, 'MuJoCo')][1])} m: the plant does not set the floor. The floor is eq. 25 with the paper's lambda = 1: (1) a steady offset, eq. "
             "25's weighted mean of the samples is not the minimiser of their cost, because the forward kinematics "
             "is curved over the spread of the weights, so u* is zero (the arm at rest) only off the goal; the "
             "NumPy column is that rest point of a noiseless eq. 25 (the mean over the prior times exp(-S / lambda) "
@@ -226,7 +247,11 @@ def table2(r: Runner, sz: Sizes) -> dict:
             "sigma shrinks, while a smaller sigma also slows the warm start (u* moves by about sigma^2 times the "
             "cost's gradient per solve): at sigma = 0.1 conventional sampling no longer settles within the run, and "
             "in shorter runs of scripts/diagnose_table2.py sigma = 0.03 and 0.01 did not converge for "
-            f"single-instance either. Goal joint angles {np.round(q_goal, 4).tolist()} rad."),
+            "single-instance either. The offset depends on the step: with 1 ms steps (a 50 ms horizon, the weights "
+            f"nearly flat) the same NumPy rest offset is {fmt(fine_offsets[1.0])} m at sigma 1 and "
+            f"{fmt(fine_offsets[0.1])} m at sigma 0.1, but there the closed loop with R = 1 did not converge in a "
+            "3 s run of scripts/diagnose_table2.py (the arm swings about the goal), and a 17 s run at 1 kHz is 10 "
+            f"times the solves of this table. Goal joint angles {np.round(q_goal, 4).tolist()} rad."),
         "setup": [f"2-DoF planar arm (shared/planar_arm.py: rods 0.5 m / 2 kg and 0.4 m / 1 kg, MuJoCo plant, "
                   f"Pinocchio dynamics), from q = (0, pi/2) (tip (0.5, 0.4)) to the tip goal {TABLE2_GOAL[:2]}.",
                   f"N = {n}, K = {k}, P = 2; cost eq. 41-42 (cost.tracking.form = \"eq41\": Q1 = 100 per step, "
