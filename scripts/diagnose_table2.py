@@ -1,0 +1,193 @@
+"""Why Table II's planar arm settles where it does: one closed-loop run per variant, with the numbers that separate
+a plant / law mismatch from the sampling's own noise floor.
+
+Each variant is the planar arm's configuration (shared.planar_arm.PLANAR_DEFAULTS) with extra ``section.field=value``
+overrides, run through the robot loop's own tick (harness.closed_loop), on either plant:
+
+- ``mujoco``: the MuJoCo plant of every experiment (robot_side.plants.mujoco_plant, cfg.plant's joint dynamics);
+- ``ideal``: the Pinocchio model itself (forward dynamics ABA at the start of the period, the acceleration held
+  over the period, exact integration): no mismatch at all between the plant and the law's model.
+
+Printed per run: the position error (median over windows, the last seconds' mean), the time to stay below 0.1 mm,
+eq. 25's ESS, |u*|, and the plant's realised acceleration per tick against the command in use,
+a_real = 2 (q[k+1] - q[k] - dq[k] dt) / dt^2 (what a constant acceleration over the period would have to be).
+
+    python scripts/diagnose_table2.py --duration 8 --variant si: --variant si_sig0.1:mppi.sigma=[0.1,0.1]
+    python scripts/diagnose_table2.py --plant ideal --variant si:
+
+A variant is NAME:OVERRIDE;OVERRIDE... (overrides separated by ';'; mppi.method defaults to single_instance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from harness.closed_loop import first_time_below_for_good, run_closed_loop  # noqa: E402
+from harness.ideal_plant import IdealPlant  # noqa: E402
+from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config  # noqa: E402
+
+
+def realised_accel(t: np.ndarray, q: np.ndarray, dq: np.ndarray, dt: float) -> np.ndarray:
+    """Per tick k (all but the last): the constant acceleration that takes (q[k], dq[k]) to q[k+1] in dt."""
+    return 2.0 * (q[1:] - q[:-1] - dq[:-1] * dt) / (dt * dt)
+
+
+def run_variant(name: str, overrides: list[str], duration: float, plant: str, device: str) -> dict:
+    model = PlanarArm()
+    if not any(o.startswith("mppi.method=") for o in overrides):
+        overrides = ['mppi.method="single_instance"', *overrides]
+    cfg = planar_config(overrides)
+    dt = cfg.robot.period_s
+    goal = (np.asarray(TABLE2_GOAL), np.eye(3))
+    wall = time.monotonic()
+    tr = run_closed_loop(cfg, model, lambda t: goal, duration, device=device,
+                         plant=IdealPlant(model, dt) if plant == "ideal" else None)
+    wall = time.monotonic() - wall
+    t, e = tr.t_s, tr.pos_err
+    n = len(t)
+    a_real = realised_accel(t, tr.q, tr.dq, dt)
+    a_cmd = tr.ddq[:-1]
+    mismatch = a_real - a_cmd
+    late = t[:-1] >= t[-1] / 2  # the second half of the run
+    windows = {}
+    for lo in np.arange(0.0, t[-1], max(1.0, round(t[-1] / 8))):
+        sel = (t >= lo) & (t < lo + 1.0)
+        windows[f"{lo:g}"] = float(np.median(e[sel]))
+    t_conv = first_time_below_for_good(t, e, 1e-4)
+    last = t >= t[-1] - min(3.0, t[-1] / 2)
+    out = {
+        "name": name, "plant": plant, "overrides": overrides, "duration_s": duration, "wall_s": round(wall, 1),
+        "converged_1e-4_at_s": t_conv,
+        "converged_1e-5_at_s": first_time_below_for_good(t, e, 1e-5),
+        "converged_1e-6_at_s": first_time_below_for_good(t, e, 1e-6),
+        "median_err_per_1s_window": windows,
+        "mean_err_last": float(np.mean(e[last])), "median_err_last": float(np.median(e[last])),
+        "min_err": float(np.min(e)), "final_err": float(e[-1]),
+        "ess_median_last": float(np.nanmedian(tr.ess[last])),
+        "u_rms_last": float(np.sqrt(np.mean(tr.ddq[last] ** 2))),
+        "dq_rms_last": float(np.sqrt(np.mean(tr.dq[last] ** 2))),
+        "accel_mismatch_rms_all": float(np.sqrt(np.mean(mismatch ** 2))),
+        "accel_mismatch_rms_late": float(np.sqrt(np.mean(mismatch[late] ** 2))),
+        "accel_mismatch_mean_late": np.mean(mismatch[late], axis=0).tolist(),
+        "cmd_rms_late": float(np.sqrt(np.mean(a_cmd[late] ** 2))),
+        # the signed tip error (p - p_goal) over the last seconds: a steady offset (bias) or a zero-mean wander (noise)
+        "signed_err_mean_last": np.mean(tr.pos[last] - tr.goal_pos[last], axis=0)[:2].tolist(),
+        "signed_err_std_last": np.std(tr.pos[last] - tr.goal_pos[last], axis=0)[:2].tolist(),
+        "ticks": n,
+        "envelope": tr.summary["robot"]["safety"],
+    }
+    return out
+
+
+def goal_q() -> np.ndarray:
+    """The elbow-up (q2 > 0, as the start) joint angles of TABLE2_GOAL, closed form."""
+    from shared.planar_arm import LINK_LENGTHS_M
+
+    l1, l2 = LINK_LENGTHS_M
+    x, y = TABLE2_GOAL[0], TABLE2_GOAL[1]
+    q2 = float(np.arccos((x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
+    q1 = float(np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2)))
+    return np.array([q1, q2])
+
+
+def eq25_mean_at_rest(cfg, q: np.ndarray, sigma: float, grid: int = 201) -> np.ndarray:
+    """E[u*] of eq. 25 without sampling noise, in NumPy: the arm at rest at ``q``, warm start 0, so u* is the mean
+    of the constant accelerations x under the prior N(0, sigma^2 I) weighted by exp(-S(x) / lambda), S the eq. 41-42
+    cost of the prediction (eq. 16 from rest: q + x t_k^2 / 2, t_k = (k + 1) dt1, closed-form FK), integrated on a
+    grid of +-6 prior (or weight) widths. With a linear map from x to the tip the weights are Gaussian about the
+    minimiser and the mean is the minimiser; the curvature of the forward kinematics skews them, and the mean is
+    not where S is smallest."""
+    from shared.planar_arm import forward_kinematics_xy
+
+    m, c = cfg.mppi, cfg.cost.tracking
+    t = m.dt1_s * np.arange(1, m.steps + 1)
+    half = 6.0 * min(sigma, 0.8)
+    ax = np.linspace(-half, half, grid)
+    x = np.stack(np.meshgrid(ax, ax, indexing="ij"), -1)
+    d = forward_kinematics_xy(q + 0.5 * x[..., None, :] * t[:, None] ** 2)[..., :2] - np.asarray(TABLE2_GOAL)[:2]
+    e2 = (d ** 2).sum(-1)
+    log_w = -(c.w_pos * e2.sum(-1) + c.w_terminal * e2[..., -1]) / m.temperature - 0.5 * (x ** 2).sum(-1) / sigma ** 2
+    w = np.exp(log_w - log_w.max())
+    return (w[..., None] * x).sum((0, 1)) / w.sum()
+
+
+def rest_equilibrium(cfg, sigma: float, iterations: int = 4) -> np.ndarray:
+    """The rest state at which eq25_mean_at_rest is zero (Newton from the goal's joint angles): where a noiseless
+    eq. 25 would hold the arm. Returns the tip's offset from the goal (x, y) [m]."""
+    from shared.planar_arm import forward_kinematics_xy
+
+    q = goal_q()
+    for _ in range(iterations):
+        m = eq25_mean_at_rest(cfg, q, sigma)
+        h = 1e-6
+        jac = np.stack([(eq25_mean_at_rest(cfg, q + h * e, sigma) - m) / h for e in np.eye(2)], axis=1)
+        q = q - np.linalg.solve(jac, m)
+    return forward_kinematics_xy(q)[:2] - np.asarray(TABLE2_GOAL)[:2]
+
+
+def solve_noise(name: str, overrides: list[str], solves: int, offset_m: float) -> dict:
+    """The solver alone, the arm at rest ``offset_m`` off the goal along x (0: at it): ``solves`` solves from a zero
+    warm start each (u* of one solve: its spread is eq. 25's sampling noise, its mean the noiseless answer), then
+    ``solves`` solves carrying the warm start at the same state (u*_prev = last u*, as the loop does)."""
+    from solver_side.planner import Planner
+
+    if not any(o.startswith("mppi.method=") for o in overrides):
+        overrides = ['mppi.method="single_instance"', *overrides]
+    cfg = planar_config(overrides)
+    model = PlanarArm()
+    planner = Planner(cfg, model.kinematic_chain(), "cpu")
+    q, dq = goal_q(), np.zeros(2)
+    goal = np.asarray(TABLE2_GOAL, dtype=np.float64) + np.array([offset_m, 0.0, 0.0])
+    zero = np.zeros_like(planner.warm_start)
+    fresh, carried, ess = [], [], []
+    for _ in range(solves):
+        planner.set_warm_start(zero)
+        r = planner.solve(q, dq, goal, np.eye(3))
+        fresh.append(r.ddq)
+        ess.append(r.ess)
+    planner.set_warm_start(zero)
+    for _ in range(solves):
+        carried.append(planner.solve(q, dq, goal, np.eye(3)).ddq)
+    fresh, carried = np.array(fresh), np.array(carried)
+    return {"name": name, "overrides": overrides, "offset_m": offset_m, "solves": solves,
+            "fresh_mean": fresh.mean(axis=0).tolist(), "fresh_std": fresh.std(axis=0).tolist(),
+            "carried_mean_second_half": carried[solves // 2:].mean(axis=0).tolist(),
+            "carried_std_second_half": carried[solves // 2:].std(axis=0).tolist(),
+            "ess_median": float(np.median(ess))}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variant", action="append", required=True, help="NAME:OVERRIDE;OVERRIDE...")
+    p.add_argument("--duration", type=float, default=8.0)
+    p.add_argument("--plant", choices=("mujoco", "ideal"), default="mujoco")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", help="append each run's result as one JSON line")
+    p.add_argument("--solver-only", type=int, metavar="SOLVES",
+                   help="no closed loop: SOLVES solves at a fixed state (solve_noise) per variant")
+    p.add_argument("--offset", type=float, default=0.0, help="with --solver-only: the goal this far off [m]")
+    a = p.parse_args()
+    for v in a.variant:
+        name, _, rest = v.partition(":")
+        overrides = [o for o in rest.split(";") if o]
+        if a.solver_only:
+            res = solve_noise(name, overrides, a.solver_only, a.offset)
+        else:
+            res = run_variant(name, overrides, a.duration, a.plant, a.device)
+        line = json.dumps(res)
+        print(line, flush=True)
+        if a.json:
+            with open(a.json, "a") as f:
+                f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()
