@@ -29,7 +29,8 @@ def test_quick_writes_every_experiment(tmp_path):
         res = json.loads((tmp_path / "results_data" / f"{name}.json").read_text())
         assert res["quick"] and res["rows"] and all(len(row) == len(res["columns"]) for row in res["rows"])
     table2 = json.loads((tmp_path / "results_data" / "table2.json").read_text())
-    assert [row[1] for row in table2["rows"]] == [64 * 10 * 2, 64 * 2, 64 * 2, 64 * 10 * 2, 64 * 2]  # N x K x P and N x P
+    # N x K x P (conventional) and N x P (single-instance)
+    assert [row[1] for row in table2["rows"]] == [64 * 10 * 2, 64 * 2, 64 * 2, 64 * 10 * 2, 64 * 2]
     fig15 = json.loads((tmp_path / "results_data" / "fig15.json").read_text())
     assert [row[1] for row in fig15["rows"]].count("reachable") == 5 and len(fig15["rows"]) == 9
     assert "ours: PASS a command from a finite sample at every tick" in fig15["summary"]
