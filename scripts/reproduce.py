@@ -325,6 +325,29 @@ def fig9(r: Runner, sz: Sizes) -> dict:
     }
 
 
+FIG10_TARGETS = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005)}  # issue 12: [m], [rad]
+
+
+def fig10_summary(rows: list[list[str]]) -> str:
+    """Issue 12's Fig. 10 targets (average position / orientation error over the reference) against the rows with
+    the goal's velocity: met or missed, by how much."""
+    out = []
+    for row in rows:
+        label = row[0]
+        if "without velocity" in label or not label.split(" s reference")[0].replace(".", "").isdigit():
+            continue
+        dur = float(label.split(" s reference")[0])
+        if dur not in FIG10_TARGETS:
+            continue
+        tp, to = FIG10_TARGETS[dur]
+        pos, ori = float(row[1]), float(row[3])
+        verdict = "met" if pos <= tp and ori <= to else "missed"
+        out.append(f"{label}: {verdict} ({pos * 1e3:.4g} mm against {tp * 1e3:g}, {ori * 1e3:.4g} mrad against "
+                   f"{to * 1e3:g}; {max(pos / tp, ori / to):.3g} x the target at most)")
+    return "Issue 12's targets (average position / orientation error <= 1.0 / 2, 0.5 / 1, 0.2 / 0.5 mm / mrad " \
+           "for the 2 / 3 / 6 s references): " + "; ".join(out) + "."
+
+
 def fig10(r: Runner, sz: Sizes) -> dict:
     """Fig. 10: tracking cubic-spline references of 2, 3 and 6 s to the Fig. 11 target, gamma = 0.85 (and 0.99);
     the goal of each solve is the reference now with its velocity (cost.tracking.lookahead_s), and for comparison
@@ -352,7 +375,7 @@ def fig10(r: Runner, sz: Sizes) -> dict:
         "columns": ["reference", "avg. pos. error [m]", "paper [m]", "avg. ori. error [rad]", "paper [rad]",
                     "max pos. error [m]", "max ori. error [rad]", "pos. error at the end [m]",
                     "ori. error at the end [rad]"],
-        "rows": rows, "traces": traces,
+        "rows": rows, "traces": traces, "summary": fig10_summary(rows),
         "setup": ["FR3 from the ready pose along the reference (harness/reference_trajectory.py: position cubic "
                   "in time, rotation along the geodesic with the same cubic scaling, zero velocity at both ends) "
                   "to [0.65, 0.1, 0.65], (0, 1, 0, 0); the rotation to turn is 0.785 rad.",
@@ -362,6 +385,8 @@ def fig10(r: Runner, sz: Sizes) -> dict:
                   f"cost.tracking.lookahead_s = {lookahead:g} s) ahead along that velocity. The rows 'goal "
                   "without velocity' send the reference point alone (the goal of every step is where the "
                   "reference is now), as before goal_vel existed: the arm then trails the reference.",
+                  "With the defaults a moving goal gets no goal-time target, guide term or informed samples "
+                  "(mppi.moving_goal_guide = false): those rows are random samples while the reference moves.",
                   "Defaults otherwise (N = 128, K = 64, dynamic horizon) but discount gamma = 0.85 (the paper's) or "
                   "0.99 (our default, for comparison), and the damping term eq. 29 off: it acts whenever "
                   "e_cur <= b3, which tracking keeps true all along, and with it on the 2 s and 3 s references "
