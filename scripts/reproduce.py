@@ -397,6 +397,30 @@ def fig10(r: Runner, sz: Sizes) -> dict:
     }
 
 
+def fig11_summary(rows: list[list[str]]) -> str:
+    """Issue 12's Fig. 11 target on the dynamic horizon with the defaults: e_cur < 1e-3 within 2.0 s, and e_cur <
+    1e-4 reached."""
+    row = next(r for r in rows if r[0] == "dynamic (eq. 27)")
+    t3 = None if row[2] == "-" else float(row[2])
+    t4 = None if row[1] == "-" else float(row[1])
+    fast = t3 is not None and t3 <= 2.0
+    return (f"Issue 12's target (dynamic horizon: e_cur < 1e-3 within 2.0 s, e_cur < 1e-4 reached): "
+            f"{'met' if fast and t4 is not None else 'missed'}; e_cur < 1e-3 at "
+            f"{'never' if t3 is None else f'{t3:g} s'}"
+            + ("" if t3 is None or fast else f" ({t3 - 2.0:.3g} s late)")
+            + f", e_cur < 1e-4 {'not reached' if t4 is None else f'at {t4:g} s'}.")
+
+
+def table3_summary(rows: list[list[str]]) -> str:
+    """Issue 12's Table III target: ours (single-instance) below both STORM-like rows (L2 pose error)."""
+    ours = float(next(r for r in rows if r[0].startswith("Proposed"))[3])
+    storm = [float(r[3]) for r in rows if r[0].startswith("STORM")]
+    verdict = "met" if all(ours < v for v in storm) else "missed"
+    return (f"Issue 12's target (ours below both STORM-like rows): {verdict}; ours {ours:g} against "
+            + ", ".join(f"{v:g}" for v in storm)
+            + " (" + ", ".join(f"{v / ours:.3g} x ours" for v in storm) + ").")
+
+
 def fig11(r: Runner, sz: Sizes) -> dict:
     """Fig. 11: dt2 = 0.02 s fixed, dynamic (eq. 27), 0.25 s fixed, over 10 s."""
     model = RobotModel()
@@ -415,7 +439,7 @@ def fig11(r: Runner, sz: Sizes) -> dict:
         "columns": ["dt2", "e_cur < 1e-4 at [s]", "e_cur < 1e-3 at [s]", "1 mm / 0.01 rad band at [s]",
                     "paper (e_cur < 1e-4) [s]", "final pos. error [mm]", "final ori. error [rad]",
                     "std of pos. error, last 2 s [mm]"],
-        "rows": rows, "traces": traces,
+        "rows": rows, "traces": traces, "summary": fig11_summary(rows),
         "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s; defaults "
                   "(N = 128, K = 64 = 54 x 1 ms + 10 x dt2, eB1 = 0.6, eB2 = 0.0125, simppi's goal-time target, "
                   "informed samples, relative lambda, dt2 <= 0.1 s in the dynamic horizon) except dt2.",
@@ -468,7 +492,7 @@ def table3(r: Runner, sz: Sizes) -> dict:
     return {
         "columns": ["method", "N x K x P (ours)", "paper", "L2 pose error (ours)", "paper", "final pos. error [m]",
                     "final ori. error [rad]", "band at [s]", "mean solve [ms] (ours, CPU)", "paper [ms] (GPU)"],
-        "rows": rows, "traces": traces,
+        "rows": rows, "traces": traces, "summary": table3_summary(rows),
         "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s; every run "
                   "with STORM's pose cost eq. 43 (cost.tracking.form = \"eq43\", w_pos = "
                   f"{fr3().cost.tracking.w_pos:g}, w_ori = {fr3().cost.tracking.w_ori:g}) and the rest of our cost "
