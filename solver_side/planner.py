@@ -288,10 +288,11 @@ class Planner:
         v[2 * d:2 * d + 3] = goal_pos
         v[2 * d + 3:2 * d + 12] = np.asarray(goal_rot).reshape(9)
         v[2 * d + 12:] = 0.0 if goal_vel is None else goal_vel
-        moving = bool(np.any(v[2 * d + 12:] != 0.0))  # as the kernels see it (layout.goal_moving), after the cast
-        if moving and not self.cfg.mppi.moving_goal_guide:
-            pass  # a moving goal gets no q*, and the kernels leave its guide and informed rows out
-        elif self._goal_ik and self._goal_changed(goal_pos, goal_rot):
+        # a moving goal (as the kernels see it after the cast: layout.goal_moving) gets no q*, and the kernels
+        # leave its guide and informed rows out, unless mppi.moving_goal_guide
+        moving = bool(np.any(v[2 * d + 12:] != 0.0))
+        if self._goal_ik and (not moving or self.cfg.mppi.moving_goal_guide) and self._goal_changed(goal_pos,
+                                                                                                    goal_rot):
             self._ik_goal = (np.array(goal_pos, dtype=np.float64), np.array(goal_rot, dtype=np.float64))
             self._ik_pending = True
 

@@ -70,3 +70,18 @@ def planner_guide(planner) -> np.ndarray | None:
     NumPy twin takes as given (reference.solve's ``guide``); None when goal_ik is off."""
     target = planner.goal_target()
     return None if target is None else target.q
+
+
+def run_python_ok(code: str, timeout_s: float = 900) -> None:
+    """Run ``code`` in a fresh Python (the repository on its path; for what changes how the kernels compile, e.g.
+    Warp's CPU blocks) and check that it exits 0 and prints "ok" last."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=timeout_s)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.strip().endswith("ok")

@@ -21,7 +21,8 @@ from shared.world import ROW, W_MAX, check_rows
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from solver_side.planner import Planner, arm_spheres
-from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices, planner_guide
+from tests.conftest import (COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, planner_guide, run_python_ok,
+                            warp_devices)
 from tests.test_kernels import F32_OUTLIERS, random_problem
 
 DEVICES = warp_devices()
@@ -494,12 +495,6 @@ def test_collision_term_with_several_lanes_per_block():
     the per-term sums combined by tile reductions): the collision totals of fusion "full", "on" and "off",
     single-instance and conventional, float64 and float32, match the reference on worlds next to the arm. In a
     subprocess: the option changes how every kernel is compiled."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
     code = (
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
@@ -526,11 +521,7 @@ def test_collision_term_with_several_lanes_per_block():
         "        check_collision_term(planner, chain, cfg, solved)\n"
         "        assert np.count_nonzero(solved.expect.term_costs[:, COLLISION]) > 0\n"
         "print('ok')\n")
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    proc = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
-                          timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert proc.stdout.strip().endswith("ok")
+    run_python_ok(code)
 
 
 def test_bench_solver_times_obstacle_counts(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 from shared.config import load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, warp_devices, planner_guide
+from tests.conftest import PRECISIONS, warp_devices, planner_guide, run_python_ok
 from tests.test_kernels import check_solve, random_problem
 
 DEVICES = warp_devices()
@@ -157,12 +157,6 @@ def test_fused_and_unfused_reductions_with_several_lanes_per_block():
     sample drawn anew each solve), for fusion
     "full" (the network per state), "on" and "off", single-instance and conventional, float64 and float32, against the
     reference. In a subprocess: the option changes how every kernel is compiled."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
     code = (
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
@@ -186,8 +180,4 @@ def test_fused_and_unfused_reductions_with_several_lanes_per_block():
         "    check_against_reference(planner, cfg, chain, np.random.default_rng(12), 1)\n"
         "    assert np.all(planner.last_samples()[1:] != 0) and np.all(planner.last_samples()[1:] != first[1:])\n"
         "print('ok')\n")
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    proc = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
-                          timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert proc.stdout.strip().endswith("ok")
+    run_python_ok(code)

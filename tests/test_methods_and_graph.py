@@ -3,9 +3,6 @@ against the NumPy reference on fresh random inputs, on every device."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +11,7 @@ import pytest
 from shared.config import load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, warp_devices, planner_guide
+from tests.conftest import PRECISIONS, warp_devices, planner_guide, run_python_ok
 from tests.test_kernels import check_solve, random_problem
 
 DEVICES = warp_devices()
@@ -158,11 +155,7 @@ def test_reductions_with_several_lanes_per_block():
         "                                 'mppi.samples=100', 'mppi.steps=40', 'mppi.coarse_steps=8'])\n"
         "    check_against_reference(Planner(cfg, chain, 'cpu'), cfg, chain, np.random.default_rng(7), 2)\n"
         "print('ok')\n")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert proc.stdout.strip().endswith("ok")
+    run_python_ok(code)
 
 
 def test_bad_method_names_the_field():
