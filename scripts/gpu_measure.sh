@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements of BENCHMARKS.md, in phases that each fit one 10-minute command on a GPU host.
 #   bash scripts/gpu_measure.sh PHASE OUTDIR [extra --set overrides for the solver benchmarks]
-# PHASE: env (device, driver, versions), tests (pytest -k cuda), solver (bench_solver on CUDA: every method, Table I
+# PHASE: env (device, driver, versions), tests (pytest -k cuda), testsp (the same in four processes at once), solver (bench_solver on CUDA: every method, Table I
 # stages, N x K sweep), ncu (Nsight Compute on plain launches of ours), loop (realtime loopback 60 s on CUDA),
 # record (--record's effect on the realtime loop's deadlines), goals (scripts/bench_goals.py, seeds 0-2, both
 # precisions, in parallel; GOALS_M goals each, default 50), fusion (tests/test_fusion.py on CUDA, then ours with
@@ -10,6 +10,7 @@
 # and goalflood (issue 13's two floods, with the host's spare cores), sweep (lockstep bench_goals on CUDA for every
 # line "label --set ..." of SWEEP_FILE x SWEEP_SEEDS, all at once), obstacles (the collision cost's CUDA tests, then
 # ours with 0 / 4 / 16 / 64 obstacles interleaved solve by solve, both precisions), or several separated by commas.
+# SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
 mkdir -p "$out"
@@ -24,18 +25,31 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       } 2>&1 | tee "$out/env.txt" ;;
     tests)
       timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests 2>&1 | tee "$out/tests_cuda.txt" | tail -40 ;;
+    testsp)  # the CUDA tests in four processes at once (correctness only: they share the GPU and the host's cores)
+      groups=("tests/test_fusion.py"
+              "tests/test_kernels.py tests/test_paper_values.py tests/test_robot_model.py tests/test_self_collision_and_manipulability.py"
+              "tests/test_collision_cost.py tests/test_goal_ik.py tests/test_planar_arm.py tests/test_ur5.py"
+              "tests/test_methods_and_graph.py tests/test_moving_goal.py")
+      pids=(); i=0
+      for g in "${groups[@]}"; do
+        # shellcheck disable=SC2086
+        timeout ${TESTS_TIMEOUT:-300} $py -m pytest -q -rfE -k cuda -p no:cacheprovider $g > "$out/tests_g$i.txt" 2>&1 &
+        pids+=($!); i=$((i + 1))
+      done
+      for p in "${pids[@]}"; do wait $p; done
+      for f in "$out"/tests_g*.txt; do echo "--- $f"; grep -E "^(FAILED|ERROR)|passed|failed|error" "$f" | tail -25; done ;;
     solver)
       timeout 330 $py scripts/bench_solver.py --device cuda --precision float32 float64 --solves 2000 --warmup 200 \
         --stage-solves 200 --sweep-solves 200 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
     fusion)
-      timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_fusion.py 2>&1 | tee "$out/tests_fusion.txt" \
-        | tail -5
+      [ -n "${SKIP_TESTS:-}" ] || timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_fusion.py 2>&1 \
+        | tee "$out/tests_fusion.txt" | tail -5
       timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
         --warmup 200 --stage-solves 200 --no-sweep --fusion-ab off on full --json "$out/bench_fusion.json" "$@" 2>&1 \
         | tee "$out/bench_fusion.txt" ;;
     obstacles)  # issue 15 part 6: the collision cost on CUDA, then its cost at 0 / 4 / 16 / 64 obstacles
-      timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_collision_cost.py 2>&1 \
-        | tee "$out/tests_collision.txt" | tail -5
+      [ -n "${SKIP_TESTS:-}" ] || timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_collision_cost.py \
+        2>&1 | tee "$out/tests_collision.txt" | tail -5
       timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
         --warmup 200 --stage-solves 200 --no-sweep --obstacles 0 4 16 64 --json "$out/bench_obstacles.json" "$@" \
         2>&1 | tee "$out/bench_obstacles.txt" ;;
