@@ -56,7 +56,13 @@ class MujocoPlant:
             raise ConfigError("obstacle_slots", obstacle_slots, f"0 to {W_MAX} (W_MAX)")
         spec = model.mujoco_spec(damping=plant.damping, armature=plant.armature, frictionloss=plant.frictionloss)
         arm_geoms = len(spec.geoms)
-        add_obstacle_slots(spec, obstacle_slots)
+        if obstacle_slots:
+            # The parked slots (PARK_Z_M, 1 m apart) would set the model's extent to ~160 m, and a viewer's near clip
+            # plane is 0.01 x extent: --view would cut away everything within 1.6 m of its camera. Keep the arm's own
+            # statistic (extent and centre, which also scale the viewer's camera and its drawn frames).
+            arm_stat = spec.compile().stat
+            spec.stat.extent, spec.stat.center = float(arm_stat.extent), arm_stat.center.copy()
+            add_obstacle_slots(spec, obstacle_slots)
         self.model = spec.compile()
         steps = period_s / self.model.opt.timestep
         if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
