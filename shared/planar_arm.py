@@ -21,8 +21,7 @@ from typing import TYPE_CHECKING, Iterable
 import numpy as np
 
 from shared.errors import ModelError
-from shared.robot_model import (JointLimits, KinematicChain, _rot_to_quat_wxyz, add_torque_motors,
-                                chain_from_pinocchio)
+from shared.robot_model import ArmBase, JointLimits, _rot_to_quat_wxyz, add_torque_motors
 
 if TYPE_CHECKING:
     from shared.config import Config
@@ -141,7 +140,7 @@ def _pinocchio_model():
 
 
 @dataclass(frozen=True)
-class PlanarArm:
+class PlanarArm(ArmBase):
     """The 2-DoF planar arm; ``frame`` must be "tip" (kept for the same constructor as RobotModel)."""
 
     frame: str = FRAME
@@ -153,10 +152,6 @@ class PlanarArm:
     @property
     def urdf(self) -> str:
         return planar_urdf()
-
-    @property
-    def dof(self) -> int:
-        return len(JOINTS)
 
     @property
     def joints(self) -> tuple[str, ...]:
@@ -172,13 +167,6 @@ class PlanarArm:
     def pinocchio_model(self):
         return _pinocchio_model()
 
-    def frame_id(self) -> int:
-        return self.pinocchio_model().getFrameId(self.frame)
-
-    def kinematic_chain(self) -> KinematicChain:
-        """The solver's chain, read from the Pinocchio model."""
-        return chain_from_pinocchio(self.pinocchio_model(), self.frame, self.limits)
-
     def mujoco_spec(self, damping: float = 0.0, armature: float = 0.0, frictionloss: float = 0.0):
         """A ``mujoco.MjSpec`` of the arm: timestep 1 ms, torque motors limited to TAU_MAX_NM, no collision
         geometry (the rods move in one plane; nothing to hit), a site ``controlled_frame`` on the tip."""
@@ -192,10 +180,6 @@ class PlanarArm:
         site.pos = [0.0, 0.0, 0.0]
         site.quat = _rot_to_quat_wxyz(np.eye(3)).tolist()
         return spec
-
-    def mujoco_model(self, **joint_dynamics):
-        return self.mujoco_spec(**joint_dynamics).compile()
-
 
 def build_model(cfg: Config):
     """The arm of ``cfg.model`` (shared.arm.build_arm): a RobotModel (FR3), a PlanarArm, ..."""

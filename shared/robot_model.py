@@ -238,8 +238,33 @@ def _rotation_z_to(axis: np.ndarray) -> np.ndarray:
 _AXES = {"RX": (1.0, 0.0, 0.0), "RY": (0.0, 1.0, 0.0), "RZ": (0.0, 0.0, 1.0)}
 
 
+class ArmBase:
+    """What every arm (shared.arm.Arm) derives alike from its joints, limits, Pinocchio model and MuJoCo spec: the
+    joint count, the controlled frame's id, the solver's kinematic chain and the compiled plant model. A subclass
+    gives ``frame``, ``joints``, ``limits``, ``urdf``, ``pinocchio_model()``, ``mujoco_spec()`` and
+    ``ignored_collision_pairs()``."""
+
+    frame: str
+
+    @property
+    def dof(self) -> int:
+        return len(self.joints)  # type: ignore[attr-defined]
+
+    def frame_id(self) -> int:
+        """Pinocchio's id of the controlled frame."""
+        return self.pinocchio_model().getFrameId(self.frame)  # type: ignore[attr-defined]
+
+    def kinematic_chain(self) -> KinematicChain:
+        """The solver's chain, read from the Pinocchio model (never retyped)."""
+        return chain_from_pinocchio(self.pinocchio_model(), self.frame, self.limits)  # type: ignore[attr-defined]
+
+    def mujoco_model(self, **joint_dynamics):
+        """The compiled MuJoCo model (see ``mujoco_spec``)."""
+        return self.mujoco_spec(**joint_dynamics).compile()  # type: ignore[attr-defined]
+
+
 @dataclass(frozen=True)
-class RobotModel:
+class RobotModel(ArmBase):
     """The FR3 with a chosen controlled frame; builds each backend's model from the same URDF text.
 
     Args:
@@ -266,10 +291,6 @@ class RobotModel:
         return joint_limits(self.limit_set)
 
     @property
-    def dof(self) -> int:
-        return len(ARM_JOINTS)
-
-    @property
     def joints(self) -> tuple[str, ...]:
         return ARM_JOINTS
 
@@ -280,9 +301,6 @@ class RobotModel:
     def pinocchio_model(self):
         """The Pinocchio model (7 DoF) used for M(q) and h(q, dq)."""
         return _pinocchio_model(self.limit_set)
-
-    def frame_id(self) -> int:
-        return self.pinocchio_model().getFrameId(self.frame)
 
     def mujoco_spec(self, damping: float = 0.003, armature: float = 0.0, frictionloss: float = 0.0):
         """A ``mujoco.MjSpec`` of the FR3 plant.
@@ -315,14 +333,6 @@ class RobotModel:
         site.pos = site_pose.translation.tolist()
         site.quat = _rot_to_quat_wxyz(site_pose.rotation).tolist()
         return spec
-
-    def mujoco_model(self, **joint_dynamics):
-        """The compiled MuJoCo model (see :meth:`mujoco_spec`)."""
-        return self.mujoco_spec(**joint_dynamics).compile()
-
-    def kinematic_chain(self) -> KinematicChain:
-        """The solver's chain, read from the Pinocchio model (never retyped)."""
-        return chain_from_pinocchio(self.pinocchio_model(), self.frame, self.limits)
 
 
 def chain_from_pinocchio(model, frame: str, limits: JointLimits) -> KinematicChain:

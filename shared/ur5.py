@@ -21,8 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.errors import ModelError
-from shared.robot_model import (JointLimits, KinematicChain, _robot_data_file, _rot_to_quat_wxyz, add_torque_motors,
-                                chain_from_pinocchio)
+from shared.robot_model import ArmBase, JointLimits, _robot_data_file, _rot_to_quat_wxyz, add_torque_motors
 
 DESCRIPTION = "ur_description"
 JOINTS: tuple[str, ...] = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
@@ -110,7 +109,7 @@ def _pinocchio_model():
 
 
 @dataclass(frozen=True)
-class UR5:
+class UR5(ArmBase):
     """The UR5 with a chosen controlled frame (a frame past wrist 3: ``tool0`` by default, or ``ee_link``)."""
 
     frame: str = FRAME
@@ -131,10 +130,6 @@ class UR5:
         return ur5_urdf()
 
     @property
-    def dof(self) -> int:
-        return len(JOINTS)
-
-    @property
     def joints(self) -> tuple[str, ...]:
         return JOINTS
 
@@ -148,13 +143,6 @@ class UR5:
     def pinocchio_model(self):
         """The Pinocchio model (6 DoF) used for M(q) and h(q, dq)."""
         return _pinocchio_model()
-
-    def frame_id(self) -> int:
-        return self.pinocchio_model().getFrameId(self.frame)
-
-    def kinematic_chain(self) -> KinematicChain:
-        """The solver's chain, read from the Pinocchio model (never retyped)."""
-        return chain_from_pinocchio(self.pinocchio_model(), self.frame, self.limits)
 
     def mujoco_spec(self, damping: float = 0.0, armature: float = 0.0, frictionloss: float = 0.0):
         """A ``mujoco.MjSpec`` of the UR5 plant, built as the FR3's: six torque motors limited to the URDF's efforts,
@@ -178,7 +166,3 @@ class UR5:
         site.pos = placement.placement.translation.tolist()
         site.quat = _rot_to_quat_wxyz(placement.placement.rotation).tolist()
         return spec
-
-    def mujoco_model(self, **joint_dynamics):
-        """The compiled MuJoCo model (see :meth:`mujoco_spec`)."""
-        return self.mujoco_spec(**joint_dynamics).compile()
