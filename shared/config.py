@@ -249,8 +249,8 @@ class MPPIConfig:
     # sampling, rollout, reduce, update) and a copy each way; "on" = horizon + sampling in one kernel, rollout +
     # eq. 18/24's reduction in one kernel, the update kernel writing the result into the host's (pinned) buffer (no
     # copy out); "full" = "on" and the self-collision network's first layer evaluated per predicted state in the
-    # rollout (no rollout_preactivation_kernel); "auto" = "on" on the CPU, "off" on CUDA: the fused kernels' CUDA
-    # paths are compiled for sm_90 but have not run on a GPU yet (no machine could be had; BENCHMARKS.md, issue 16).
+    # rollout (no rollout_preactivation_kernel); "auto" = "on" on every device ("on" measured fastest on an H100:
+    # p50 0.853 of "off", "full" 1.147, float32, N 128, K 64; BENCHMARKS.md, GPU section).
     # The same numbers either way, to rounding (bit for bit on the CPU, except "full"'s network).
     fusion: str = "auto"
 

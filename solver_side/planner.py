@@ -160,9 +160,9 @@ class Planner:
         self.sampling_method = sampling_method(m.method)  # its control steps, buffers and stages (methods/)
         self.control_len = self.sampling_method.control_steps(m) * self.dof  # M accelerations sampled per rollout
         self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
-        # "auto": fused on the CPU, where every fused kernel is tested; the unfused chain on CUDA until the fused
-        # kernels' CUDA paths (tile reductions, the kernel writing pinned host memory) have run on a GPU
-        self.fused = m.fusion in ("on", "full") or (m.fusion == "auto" and device == "cpu")
+        # "auto" = "on" on every device: on an H100 the fused solve took 0.853 of the unfused one's p50 (float32),
+        # "full" 1.147 (BENCHMARKS.md, GPU section); tests/test_fusion.py runs every fused kernel on both devices
+        self.fused = m.fusion in ("on", "full", "auto")
         # blocks of horizon_sampling_kernel: one on a CPU without Warp's CPU blocks (its one lane computes the
         # horizon once and draws every offset), else enough for one offset per lane
         one_lane = device == "cpu" and not getattr(wp.config, "enable_cpu_blocks", False)

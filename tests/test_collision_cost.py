@@ -350,7 +350,8 @@ def test_moving_obstacle_is_predicted_at_p_plus_vt(device, chain, rng):
     """A sphere moving at v: the collision term of step k equals that of a resting sphere placed at p + v t_k
     (each step's own prediction), for every evaluated step; the obstacle starts clear of the arm's margin and
     only its predicted motion brings it in, so the term is 0 with v = 0."""
-    cfg = load_config(overrides=["mppi.samples=8", 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.05"])
+    cfg = load_config(overrides=["mppi.samples=8", 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.05",
+                                 'mppi.precision="float64"'])  # on CUDA too: p + v t_k and p' differ by rounding
     planner = Planner(cfg, chain, device)
     q, dq = np.asarray(READY_Q), np.zeros(chain.dof)
     centres = ref.arm_sphere_centres(chain, planner.joint_spheres, q)

@@ -122,7 +122,7 @@ def test_fusion_launches_fewer_kernels_and_copies(device, method, chain):
     copy_in = [] if device == "cpu" else ["copy in"]
     assert [s.name for s in plans["auto"].stages()] == [*copy_in, "horizon + sampling", *extra, "cost",
                                                            "update"]
-    assert plans["auto"].per_state_net == (device != "cpu")
+    assert not plans["auto"].per_state_net  # "auto" is "on": the preactivation kernel stays (faster on an H100)
 
 
 @pytest.mark.parametrize("device", DEVICES)
