@@ -1,19 +1,24 @@
 #!/usr/bin/env python3
-"""Train the FR3 self-collision network (paper section III-D.3, eq. 34) and ship it in the package.
+"""Train an arm's self-collision network (paper section III-D.3, eq. 34) and ship it in the package.
 
-1. Data: configurations sampled uniformly within the joint limits, plus as many again near the collision
-   boundary (uniform samples within 5 cm of contact, perturbed by 0.05 rad), each labelled by the exact distance
-   between the link collision shapes (shared.self_collision.CollisionChecker: Pinocchio + coal). A separate
-   uniform set and boundary set, drawn with other seeds, are held out for the final measurement.
-2. Training: joint angles -> Linear(7, H) -> ReLU -> Linear(H, 2) -> softmax, cross-entropy weighted towards the
+1. Data: configurations sampled uniformly within the arm's joint limits, plus as many again near the collision
+   boundary (uniform samples within 5 cm of contact, perturbed by 0.05 rad), each labelled by the exact signed
+   distance between the link collision shapes (shared.self_collision.CollisionChecker: Pinocchio + coal, meshes as
+   their convex hulls). A separate uniform set and boundary set, drawn with other seeds, are held out for the final
+   measurement.
+2. Training: joint angles -> Linear(dof, H) -> ReLU -> Linear(H, 2) -> softmax, cross-entropy weighted towards the
    colliding class, Adam with a cosine schedule, fixed seeds (PyTorch, CPU).
 3. Threshold: the largest p(colliding) threshold that keeps the recall of the colliding class at or above
    --recall on the uniform part of the validation split.
-4. Measurement on the held-out sets; the weights, threshold and metrics go to shared/data/self_collision.npz.
+4. Measurement on the held-out sets (and, not a label, how often a link other than the base reaches below the
+   base's plane z = 0: the models have no floor); the weights, threshold and metrics go to the arm's weights file
+   (shared.self_collision.weights_path: shared/data/self_collision.npz for the FR3,
+   shared/data/<arm>_self_collision.npz for another arm).
 
 Needs the training extra: pip install -e '.[train]'.
 
-    python scripts/train_self_collision.py                 # the shipped network (about 20 min on 2 cores)
+    python scripts/train_self_collision.py                 # the shipped FR3 network (160 s on the 2-core machine)
+    python scripts/train_self_collision.py --arm ur5       # the shipped UR5 network
     python scripts/train_self_collision.py --quick         # a small smoke run, written to /tmp
 """
 
@@ -32,15 +37,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shared.robot_model import RobotModel  # noqa: E402
-from shared.self_collision import WEIGHTS_PATH, CollisionChecker, SelfCollisionNet  # noqa: E402
+from shared.arm import arms  # noqa: E402
+from shared.errors import ModelError  # noqa: E402
+from shared.self_collision import CollisionChecker, SelfCollisionNet, weights_path  # noqa: E402
 
 _checker: CollisionChecker | None = None
 
 
-def _init_worker() -> None:
+def _init_worker(arm: str) -> None:
     global _checker
-    _checker = CollisionChecker()
+    _checker = CollisionChecker(arms[arm].model())
 
 
 def _distances(qs: np.ndarray) -> np.ndarray:
@@ -57,11 +63,10 @@ def label(pool, qs: np.ndarray, desc: str) -> np.ndarray:
     return np.concatenate(out)
 
 
-def sample_sets(pool, n: int, seed: int, tag: str):
-    """n uniform configurations and n near the boundary, with their exact distances."""
-    lim = RobotModel().limits
+def sample_sets(pool, lim, n: int, seed: int, tag: str):
+    """n uniform configurations within ``lim`` and n near the boundary, with their exact distances."""
     rng = np.random.default_rng(seed)
-    q_uniform = rng.uniform(lim.lower_rad, lim.upper_rad, size=(n, 7))
+    q_uniform = rng.uniform(lim.lower_rad, lim.upper_rad, size=(n, len(lim.lower_rad)))
     d_uniform = label(pool, q_uniform, f"{tag} uniform")
     near = q_uniform[np.abs(d_uniform) < 0.05]
     picks = near[rng.integers(0, len(near), n)]
@@ -80,6 +85,26 @@ def metrics(net: SelfCollisionNet, q: np.ndarray, d: np.ndarray) -> dict:
             "accuracy": round(float(np.mean(pred == truth)), 4)}
 
 
+def below_floor_fraction(arm, qs: np.ndarray) -> float:
+    """Fraction of configurations in which a link other than the base reaches below the base's plane z = 0 (MuJoCo,
+    the plant's shapes and a plane added at z = 0). Not a label: neither the model nor the plant has a floor."""
+    import mujoco
+
+    spec = arm.mujoco_spec()
+    floor = spec.worldbody.add_geom()
+    floor.type, floor.size = mujoco.mjtGeom.mjGEOM_PLANE, [0.0, 0.0, 1.0]
+    floor.name = "below_floor_check"
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    plane = m.geom("below_floor_check").id
+    hits = 0
+    for q in qs:
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        hits += any(plane in (c.geom1, c.geom2) for c in d.contact[:d.ncon])
+    return hits / max(1, len(qs))
+
+
 def train(q: np.ndarray, colliding: np.ndarray, hidden: int, epochs: int, seed: int, lim) -> SelfCollisionNet:
     import torch
     from tqdm import tqdm
@@ -89,7 +114,7 @@ def train(q: np.ndarray, colliding: np.ndarray, hidden: int, epochs: int, seed: 
     half = (lim.upper_rad - lim.lower_rad) / 2.0
     x = torch.tensor((q - mid) / half, dtype=torch.float32)
     y = torch.tensor(colliding.astype(np.int64))
-    net = torch.nn.Sequential(torch.nn.Linear(7, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, 2))
+    net = torch.nn.Sequential(torch.nn.Linear(q.shape[1], hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, 2))
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
     loss_fn = torch.nn.CrossEntropyLoss(weight=torch.tensor([1.0, 3.0]))
@@ -118,6 +143,8 @@ def calibrate(net: SelfCollisionNet, q: np.ndarray, colliding: np.ndarray, recal
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--arm", default="fr3", choices=tuple(arms), help="the arm (model.robot) whose network to "
+                    "train, within its default limit set (default fr3)")
     ap.add_argument("--samples", type=int, default=600_000, help="uniform training samples (as many again near "
                     "the boundary); default 600000")
     ap.add_argument("--test-samples", type=int, default=100_000, help="held-out uniform samples (and as many "
@@ -127,18 +154,25 @@ def main(argv=None) -> int:
     ap.add_argument("--recall", type=float, default=0.993, help="validation recall the threshold keeps (0.993)")
     ap.add_argument("--seed", type=int, default=0, help="seed of sampling and training (default 0)")
     ap.add_argument("--workers", type=int, default=2, help="labelling processes (default 2)")
-    ap.add_argument("--out", default=str(WEIGHTS_PATH), help=f"weights file (default {WEIGHTS_PATH})")
+    ap.add_argument("--out", default="", help="weights file (default: the arm's shipped file, "
+                    "shared/data/self_collision.npz for the FR3, shared/data/<arm>_self_collision.npz otherwise)")
     ap.add_argument("--quick", action="store_true", help="20000 samples, 3 epochs, written to /tmp (smoke test)")
     args = ap.parse_args(argv)
     if args.quick:
         args.samples, args.test_samples, args.epochs = 20_000, 5_000, 3
-        if args.out == str(WEIGHTS_PATH):
-            args.out = "/tmp/self_collision_quick.npz"
+        if not args.out:
+            args.out = f"/tmp/{weights_path(args.arm).stem}_quick.npz"
+    args.out = args.out or str(weights_path(args.arm))
     t0 = time.time()
-    lim = RobotModel().limits
-    with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker) as pool:
-        qu, du, qb, db = sample_sets(pool, args.samples, args.seed, "train")
-        tu, tdu, tb, tdb = sample_sets(pool, args.test_samples, args.seed + 1000, "held-out")
+    arm = arms[args.arm].model()
+    try:
+        checker = CollisionChecker(arm)
+    except ModelError as exc:
+        ap.error(f"--arm {args.arm}: {exc}")
+    lim = arm.limits
+    with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker, initargs=(args.arm,)) as pool:
+        qu, du, qb, db = sample_sets(pool, lim, args.samples, args.seed, "train")
+        tu, tdu, tb, tdb = sample_sets(pool, lim, args.test_samples, args.seed + 1000, "held-out")
     q = np.concatenate([qu, qb])
     d = np.concatenate([du, db])
     rng = np.random.default_rng(args.seed)
@@ -156,7 +190,13 @@ def main(argv=None) -> int:
         "validation_uniform": metrics(net, q[val_uniform], d[val_uniform]),
         "threshold": round(net.threshold, 6),
         "hidden": args.hidden, "epochs": args.epochs, "train_samples": int(len(fit)), "seed": args.seed,
-        "recall_target": args.recall, "label": "colliding when the exact shape distance < 0 (Pinocchio + coal)",
+        "recall_target": args.recall, "arm": args.arm, "joints": list(arm.joints),
+        "label": "colliding when the exact signed distance between two checked collision shapes (meshes as their "
+                 "convex hulls) < 0 (Pinocchio + coal)",
+        "checked": {"shape_pairs": checker.shape_pairs, "link_pairs": [f"{a}/{b}" for a, b in checker.link_pairs]},
+        "below_floor_uniform": {"fraction": round(below_floor_fraction(arm, tu), 4), "counted": False,
+                                "note": "a link other than the base below z = 0 (held-out uniform set); no floor "
+                                        "in the model, so not a label"},
         "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
         "command": " ".join(["python", "scripts/train_self_collision.py",
                              *(argv if argv is not None else sys.argv[1:])]),

@@ -1,10 +1,14 @@
-"""The FR3 self-collision model of the paper's section III-D.3 (eq. 34): exact labels and the learned classifier.
+"""The self-collision model of the paper's section III-D.3 (eq. 34) for any arm of ``shared.arm.arms`` that has
+collision shapes: exact labels and the learned classifier.
 
-* :class:`CollisionChecker` labels a configuration by exact distances between the link collision shapes of
-  ``panda_collision.urdf`` (Pinocchio + coal), leaving out same-link pairs and the pairs ``panda.srdf`` disables.
+* :class:`CollisionChecker` labels a configuration by exact signed distances between the arm's link collision
+  shapes (Pinocchio + coal): the FR3's primitives of ``panda_collision.urdf``, the convex hulls of the UR5's
+  collision meshes (what MuJoCo collides). It leaves out pairs on one link or one joint, adjacent links (on joints
+  one apart in the tree) and the pairs the arm ignores (``Arm.ignored_collision_pairs``: its SRDF's).
 * :class:`SelfCollisionNet` is the network the solver evaluates per predicted state: joint angles -> two fully
-  connected layers -> softmax over (free, colliding). Its weights ship inside the package
-  (``shared/data/self_collision.npz``) and are retrained by ``scripts/train_self_collision.py``.
+  connected layers -> softmax over (free, colliding). Each arm's weights ship inside the package
+  (:func:`weights_path`: ``shared/data/self_collision.npz`` for the FR3, ``shared/data/<arm>_self_collision.npz``
+  for the others) and are retrained by ``scripts/train_self_collision.py --arm <arm>``.
 """
 
 from __future__ import annotations
@@ -18,14 +22,30 @@ import numpy as np
 from shared.errors import ModelError
 from shared.robot_model import RobotModel
 
-WEIGHTS_PATH = Path(__file__).resolve().parent / "data" / "self_collision.npz"
+DATA_DIR = Path(__file__).resolve().parent / "data"
+WEIGHTS_PATH = DATA_DIR / "self_collision.npz"  # the FR3's (the first arm's file kept its name)
+
+
+def weights_path(arm: str = "fr3") -> Path:
+    """The shipped weights file of arm ``arm`` (a name of ``shared.arm.arms``); whether it exists is load's check."""
+    if not isinstance(arm, str) or not arm or not arm.isidentifier():
+        raise ModelError(f"invalid arm name {arm!r} for a self-collision weights file: expected a name of "
+                         "shared.arm.arms")
+    return WEIGHTS_PATH if arm == "fr3" else DATA_DIR / f"{arm}_self_collision.npz"
 
 
 class CollisionChecker:
-    """Exact self-collision distance of an arm (the FR3 by default; negative = penetration) from Pinocchio and coal,
-    over the link pairs on different joints that the arm does not ignore (Arm.ignored_collision_pairs)."""
+    """Exact self-collision distance of an arm (the FR3 by default; negative = penetration) from Pinocchio and coal.
 
-    def __init__(self, model: RobotModel | None = None) -> None:
+    Shapes: the URDF's collision elements, each mesh replaced by its convex hull. MuJoCo collides a mesh as its
+    convex hull, and coal's signed distance needs convex shapes (between two triangle meshes it reports no
+    penetration depth, so overlapping meshes would read as touching, not colliding). Primitives stay as they are.
+
+    Pairs checked: every pair of shapes except those on the same link or on the same joint, adjacent links (their
+    joints one apart in the kinematic tree: what MuJoCo's parent filter leaves out, e.g. a link fixed to the last
+    link and the link before it) and the link pairs the arm ignores (Arm.ignored_collision_pairs)."""
+
+    def __init__(self, model=None) -> None:
         import pinocchio as pin
 
         self._pin = pin
@@ -33,15 +53,30 @@ class CollisionChecker:
         self.pm = self.model.pinocchio_model()
         self.pd = self.pm.createData()
         self.gm = pin.buildGeomFromUrdfString(self.pm, self.model.urdf, pin.GeometryType.COLLISION)
+        for g in self.gm.geometryObjects:
+            if hasattr(g.geometry, "buildConvexHull"):  # a triangle mesh (BVH model): its convex hull (qhull)
+                g.geometry.buildConvexHull(True, "Qt")
+                g.geometry = g.geometry.convex
         disabled = {frozenset(p) for p in self.model.ignored_collision_pairs()}
         links = [self.pm.frames[g.parentFrame].name for g in self.gm.geometryObjects]
+        joints = [g.parentJoint for g in self.gm.geometryObjects]
+        parents = list(self.pm.parents)
+
+        def adjacent(a: int, b: int) -> bool:
+            return joints[a] == joints[b] or parents[joints[a]] == joints[b] or parents[joints[b]] == joints[a]
+
         self.gm.addAllCollisionPairs()
-        keep = [cp for cp in self.gm.collisionPairs if links[cp.first] != links[cp.second]
-                and frozenset((links[cp.first], links[cp.second])) not in disabled]
+        keep = [(cp.first, cp.second) for cp in self.gm.collisionPairs]  # indices, copied before the pairs go
+        keep = [(a, b) for a, b in keep if links[a] != links[b] and not adjacent(a, b)
+                and frozenset((links[a], links[b])) not in disabled]
+        if not keep:
+            raise ModelError(f"the {type(self.model).__name__} model has no pair of collision shapes to check (a "
+                             "self-collision check needs the URDF's collision elements)")
         self.gm.removeAllCollisionPairs()
-        for cp in keep:
-            self.gm.addCollisionPair(cp)
-        self.link_pairs = sorted({tuple(sorted((links[cp.first], links[cp.second]))) for cp in keep})
+        for a, b in keep:
+            self.gm.addCollisionPair(pin.CollisionPair(a, b))
+        self.link_pairs = sorted({tuple(sorted((links[a], links[b]))) for a, b in keep})
+        self.shape_pairs = len(keep)
         self.gd = self.gm.createData()
 
     def distance(self, q: np.ndarray) -> float:
@@ -64,7 +99,7 @@ class SelfCollisionNet:
     q_mid: np.ndarray  # (dof,) input normalisation
     q_half: np.ndarray  # (dof,)
     threshold: float  # decision threshold on p(colliding), calibrated for recall
-    metrics: dict
+    metrics: dict  # the quality table and how it was trained (scripts/train_self_collision.py); "arm" when recorded
 
     @property
     def hidden(self) -> int:
@@ -72,7 +107,8 @@ class SelfCollisionNet:
 
     @classmethod
     def load(cls, path: str | Path = WEIGHTS_PATH) -> SelfCollisionNet:
-        """Load shipped or retrained weights; a missing or malformed file is a ModelError."""
+        """Load shipped or retrained weights (the FR3's by default; ``weights_path(arm)`` for another arm's); a
+        missing or malformed file is a ModelError."""
         try:
             with np.load(path, allow_pickle=False) as f:
                 net = cls(w1=f["w1"], b1=f["b1"], w2=f["w2"], b2=f["b2"], q_mid=f["q_mid"], q_half=f["q_half"],
