@@ -432,7 +432,9 @@ class SelfCollisionCost:
 
     enabled: bool = True
     rho: float = 1000.0  # rho_self-coll
-    network: str = ""  # weights file; "" = the one shipped in shared/data/self_collision.npz
+    # weights file; "" = the arm's shipped one (shared.self_collision.weights_path: shared/data/self_collision.npz for
+    # the FR3, shared/data/ur5_self_collision.npz for the UR5); the solver refuses a file trained for another arm
+    network: str = ""
 
     def __post_init__(self) -> None:
         s = "cost.self_collision"

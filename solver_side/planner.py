@@ -36,7 +36,7 @@ from shared.errors import ConfigError
 from shared.link_spheres import ARMS as SPHERE_ARMS
 from shared.link_spheres import JointSpheres, joint_frame_spheres, load_link_spheres, plant_spheres_path
 from shared.robot_model import KinematicChain
-from shared.self_collision import SelfCollisionNet
+from shared.self_collision import SelfCollisionNet, weights_path
 from shared.world import ROW, W_MAX, WorldArrays
 from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
@@ -96,6 +96,24 @@ def arm_spheres(cfg: Config) -> JointSpheres | None:
     return _load_arm_spheres(cfg.model.robot, cfg.cost.collision.spheres)
 
 
+def arm_network(cfg: Config) -> SelfCollisionNet:
+    """The self-collision network of eq. 34 for ``cfg.model.robot``: ``cost.self_collision.network``, or the arm's
+    shipped file (shared.self_collision.weights_path). An arm without one, or a file recorded for another arm, is a
+    ConfigError naming the field."""
+    arm, path = cfg.model.robot, cfg.cost.self_collision.network
+    if not path and not weights_path(arm).exists():
+        raise ConfigError("cost.self_collision.enabled", True, f"false for model.robot = {arm!r}, which has no "
+                          "self-collision network (train one: scripts/train_self_collision.py --arm "
+                          f"{arm}, then set cost.self_collision.network)")
+    net = SelfCollisionNet.load(path or weights_path(arm))
+    trained_for = net.metrics.get("arm", "fr3")  # files before the arm was recorded are the FR3's
+    if trained_for != arm:
+        recorded = "" if "arm" in net.metrics else ", as it records no arm"
+        raise ConfigError("cost.self_collision.network", path or str(weights_path(arm)), f"a network trained for "
+                          f"model.robot = {arm!r} (this file's is {trained_for!r}{recorded})")
+    return net
+
+
 class GoalTarget(NamedTuple):
     """The goal-time joint target q* of the current goal (mppi.goal_ik) and how it was chosen."""
 
@@ -142,8 +160,8 @@ class Planner:
         cfg: the configuration (sections mppi, horizon, cost).
         chain: the robot's kinematic chain (``RobotModel.kinematic_chain()``).
         device: a Warp device name ("cpu", "cuda:0", ...), already resolved.
-        net: the self-collision network; by default loaded from ``cost.self_collision.network`` (or the shipped
-            file) when that term is enabled.
+        net: the self-collision network; by default :func:`arm_network` (``cost.self_collision.network``, or the
+            arm's shipped file) when that term is enabled.
         spheres: the arm's link spheres for the obstacle collision cost, in their joints' frames; by default
             :func:`arm_spheres` (``cost.collision.spheres`` or the shipped plant-covering file).
     """
@@ -183,7 +201,7 @@ class Planner:
             raise ConfigError("model", chain.dof, f"a chain of at most {MAX_DOF} joints")
         sc = cfg.cost.self_collision
         if sc.enabled and net is None:
-            net = SelfCollisionNet.load(sc.network) if sc.network else SelfCollisionNet.load()
+            net = arm_network(cfg)
         if sc.enabled and net.w1.shape[0] != self.dof:
             raise ConfigError("cost.self_collision.enabled", True, f"false for a {self.dof}-joint chain (the "
                               f"network takes {net.w1.shape[0]} joint angles)")
