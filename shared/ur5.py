@@ -6,7 +6,8 @@ meshes lie. The limits are the URDF's: +-2 pi rad for every joint but the elbow 
 3.2 rad/s (4-6), 150 Nm (1-3) and 28 Nm (4-6). The URDF has no joint to lock (no gripper), so the model has the six
 arm joints. The controlled frame defaults to ``tool0``, the flange frame (z out of the flange, 0.0823 m past
 wrist 3's axis); ``ee_link`` (x out of the flange) is the other frame past the last joint. The link pairs to ignore
-are those ``ur_description/srdf/ur5.srdf`` disables.
+are those ``ur_description/srdf/ur5.srdf`` disables (the self-collision check, shared.self_collision, also leaves
+out adjacent links).
 
 :class:`UR5` is a :class:`shared.arm.Arm` (registered as "ur5" in ``shared.arm.arms``).
 """
@@ -35,12 +36,12 @@ LIMIT_SET = "ur5"  # the URDF's limits, the arm's one limit set (model.limits)
 START_Q: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
 
 # What model.robot = "ur5" alone brings (shared.arm.ArmDescription.config_defaults), ours: the FR3's noise and
-# control cost split between the three big joints and the wrist's three, the start pose, and no self-collision
-# term (eq. 34's network is trained for the FR3 only; the UR5's is issue 14's part 2).
+# control cost split between the three big joints and the wrist's three, and the start pose. Eq. 34's term stays on
+# with the UR5's own network (shared/data/ur5_self_collision.npz, docs/self_collision.md).
 ARM_DEFAULTS: tuple[str, ...] = (
     "mppi.sigma=[2.0, 2.0, 2.0, 4.0, 4.0, 4.0]", "mppi.sigma_long=[0.2, 0.2, 0.2, 0.4, 0.4, 0.4]",
     "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01]",
-    f"robot.start_q=[{', '.join(repr(v) for v in START_Q)}]", "cost.self_collision.enabled=false",
+    f"robot.start_q=[{', '.join(repr(v) for v in START_Q)}]",
 )
 
 

@@ -3,6 +3,7 @@ limits are the URDF's and the start pose is well conditioned and collision-free.
 
 from __future__ import annotations
 
+import coal
 import mujoco
 import numpy as np
 import pinocchio as pin
@@ -117,25 +118,32 @@ def test_tool0_is_00823_m_past_wrist_3(rng):
 
 
 def _exact_distances(arm: UR5, q: np.ndarray) -> dict[tuple[str, str], float]:
-    """Mesh-mesh distances (coal) of every link pair not ignored and not on one joint."""
+    """Signed distances (coal) between the collision meshes' convex hulls (the shapes MuJoCo collides) of every
+    link pair not ignored, not on one joint and not on adjacent joints (MuJoCo's parent filter)."""
     pm = arm.pinocchio_model()
     gm = pin.buildGeomFromUrdfString(pm, arm.urdf, pin.GeometryType.COLLISION)
+    for g in gm.geometryObjects:
+        if isinstance(g.geometry, coal.BVHModelBase):
+            g.geometry.buildConvexHull(True, "Qt")
+            g.geometry = g.geometry.convex
     gm.addAllCollisionPairs()
     gd = pin.GeometryData(gm)
     pin.computeDistances(pm, pm.createData(), gm, gd, q)
     links = [pm.frames[g.parentFrame].name for g in gm.geometryObjects]
+    joints = [g.parentJoint for g in gm.geometryObjects]
     ignored = {frozenset(p) for p in arm.ignored_collision_pairs()}
     out = {}
     for k, cp in enumerate(gm.collisionPairs):
         pair = (links[cp.first], links[cp.second])
-        if frozenset(pair) not in ignored:
+        ja, jb = joints[cp.first], joints[cp.second]
+        if frozenset(pair) not in ignored and pm.parents[ja] != jb and pm.parents[jb] != ja:
             out[pair] = gd.distanceResults[k].min_distance
     return out
 
 
 def test_start_pose_is_well_conditioned_and_collision_free():
     """At START_Q the 6x6 Jacobian's smallest singular value is above 0.2, every checked link pair is over 1 cm
-    apart (exact mesh distances), and MuJoCo finds no contact."""
+    apart (exact distances of the meshes' convex hulls), and MuJoCo finds no contact."""
     arm = UR5()
     q = np.array(START_Q)
     pm = arm.pinocchio_model()
@@ -172,11 +180,12 @@ def test_frame_must_exist_and_be_past_the_last_joint():
 
 
 def test_config_selects_the_ur5():
-    """model.robot = "ur5" alone takes tool0, the "ur5" limit set, 6-joint vectors, START_Q and no self-collision
-    term (the arm's defaults); a 7-joint vector set over them is refused by name."""
+    """model.robot = "ur5" alone takes tool0, the "ur5" limit set, 6-joint vectors and START_Q (the arm's
+    defaults), with the self-collision term on (the UR5's own network); a 7-joint vector set over them is refused
+    by name."""
     cfg = load_config(overrides=['model.robot="ur5"'])
     assert (cfg.model.frame, cfg.model.limits, cfg.model.dof) == ("tool0", "ur5", 6)
-    assert cfg.robot.start_q == START_Q and len(cfg.mppi.sigma) == 6 and not cfg.cost.self_collision.enabled
+    assert cfg.robot.start_q == START_Q and len(cfg.mppi.sigma) == 6 and cfg.cost.self_collision.enabled
     assert isinstance(build_arm(cfg.model), UR5) and arms["ur5"].dof == 6
     with pytest.raises(ConfigError) as err:
         load_config(overrides=['model.robot="ur5"', "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]"])
@@ -187,8 +196,8 @@ UR5_GOAL = ("0.29165", "0.26822", "0.39776", "0.14215", "-0.67110", "0.71956", "
 
 
 def test_loopback_reaches_a_6d_goal_on_the_ur5(tmp_path):
-    """The two processes over localhost with model.robot = "ur5" alone (lockstep, CPU, self-collision off by the
-    arm's defaults): tool0 reaches a reachable 6-D goal within 1 mm / 0.01 rad, every tick answered, both sides
+    """The two processes over localhost with model.robot = "ur5" alone (lockstep, CPU, the UR5's self-collision
+    network on): tool0 reaches a reachable 6-D goal within 1 mm / 0.01 rad, every tick answered, both sides
     reject nothing (6-joint messages on the wire), no joint leaves its limits."""
     from tests.test_e2e import loopback
 
@@ -220,7 +229,7 @@ def test_robot_cli_refuses_what_the_ur5_cannot_take(args, field):
 
 def test_collision_checker_takes_the_ur5(rng):
     """shared.self_collision.CollisionChecker on the UR5 (what bench_goals draws goals with) checks the pairs not
-    ignored by ur5.srdf and gives this module's exact distances."""
+    ignored by ur5.srdf nor adjacent, and gives this module's exact distances."""
     from shared.self_collision import CollisionChecker
 
     arm = UR5()
