@@ -10,7 +10,7 @@
    colliding class, Adam with a cosine schedule, fixed seeds (PyTorch, CPU).
 3. Threshold: the largest p(colliding) threshold that keeps the recall of the colliding class at or above
    --recall on the uniform part of the validation split.
-4. Measurement on the held-out sets (and, not a label, how often a link other than the base reaches below the
+4. Measurement on the held-out sets (and, not a label, how often a link beyond the first joint reaches below the
    base's plane z = 0: the models have no floor); the weights, threshold and metrics go to the arm's weights file
    (shared.self_collision.weights_path: shared/data/self_collision.npz for the FR3,
    shared/data/<arm>_self_collision.npz for another arm).
@@ -18,7 +18,7 @@
 Needs the training extra: pip install -e '.[train]'.
 
     python scripts/train_self_collision.py                 # the shipped FR3 network (160 s on the 2-core machine)
-    python scripts/train_self_collision.py --arm ur5       # the shipped UR5 network
+    python scripts/train_self_collision.py --arm ur5       # the shipped UR5 network (996.3 s, the machine shared)
     python scripts/train_self_collision.py --quick         # a small smoke run, written to /tmp
 """
 
@@ -86,8 +86,10 @@ def metrics(net: SelfCollisionNet, q: np.ndarray, d: np.ndarray) -> dict:
 
 
 def below_floor_fraction(arm, qs: np.ndarray) -> float:
-    """Fraction of configurations in which a link other than the base reaches below the base's plane z = 0 (MuJoCo,
-    the plant's shapes and a plane added at z = 0). Not a label: neither the model nor the plant has a floor."""
+    """Fraction of configurations in which a link beyond the first joint reaches below the base's plane z = 0
+    (MuJoCo, the plant's shapes and a plane added at z = 0). The base and the link the first joint turns are left
+    out: the FR3's link 1 sits 9 cm down inside the base's housing at every configuration. Not a label: neither the
+    model nor the plant has a floor."""
     import mujoco
 
     spec = arm.mujoco_spec()
@@ -97,11 +99,14 @@ def below_floor_fraction(arm, qs: np.ndarray) -> float:
     m = spec.compile()
     d = mujoco.MjData(m)
     plane = m.geom("below_floor_check").id
+    weld, parent = m.body_weldid, m.body_parentid
+    first = {b for b in range(m.nbody) if weld[parent[weld[b]]] == 0}  # the base's weld and its child's
     hits = 0
     for q in qs:
         d.qpos[:] = q
         mujoco.mj_forward(m, d)
-        hits += any(plane in (c.geom1, c.geom2) for c in d.contact[:d.ncon])
+        hits += any(plane in (c.geom1, c.geom2) and int(m.geom_bodyid[c.geom1 + c.geom2 - plane]) not in first
+                    for c in d.contact[:d.ncon])
     return hits / max(1, len(qs))
 
 
@@ -195,8 +200,8 @@ def main(argv=None) -> int:
                  "convex hulls) < 0 (Pinocchio + coal)",
         "checked": {"shape_pairs": checker.shape_pairs, "link_pairs": [f"{a}/{b}" for a, b in checker.link_pairs]},
         "below_floor_uniform": {"fraction": round(below_floor_fraction(arm, tu), 4), "counted": False,
-                                "note": "a link other than the base below z = 0 (held-out uniform set); no floor "
-                                        "in the model, so not a label"},
+                                "note": "a link beyond the first joint below z = 0 (held-out uniform set); no "
+                                        "floor in the model, so not a label"},
         "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
         "command": " ".join(["python", "scripts/train_self_collision.py",
                              *(argv if argv is not None else sys.argv[1:])]),

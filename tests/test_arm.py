@@ -135,8 +135,8 @@ def test_file_and_overrides_win_over_the_arm_defaults(tmp_path):
     """An arm default is only a default: a TOML file's value and an override's both replace it."""
     path = tmp_path / "c.toml"
     path.write_text('[model]\nrobot = "ur5"\n[mppi]\nsigma = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]\n')
-    cfg = load_config(path, ["cost.self_collision.enabled=true"])
-    assert cfg.mppi.sigma == (1.0,) * 6 and cfg.cost.self_collision.enabled
+    cfg = load_config(path, ["mppi.control_cost=[0.02, 0.02, 0.02, 0.02, 0.02, 0.02]"])
+    assert cfg.mppi.sigma == (1.0,) * 6 and cfg.mppi.control_cost == (0.02,) * 6
     assert cfg.mppi.sigma_long == (0.2, 0.2, 0.2, 0.4, 0.4, 0.4)  # the arm's, not set by the file
 
 

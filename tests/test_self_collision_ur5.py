@@ -17,7 +17,8 @@ from shared.ur5 import JOINTS, START_Q, UR5
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from solver_side.planner import Planner
-from tests.conftest import PRECISIONS, warp_devices
+from tests.conftest import PRECISIONS, planner_guide, warp_devices
+from tests.test_kernels import check_solve
 
 DEVICES = warp_devices()
 # the elbow folded back (pi - 0.1 rad): the forearm in the upper arm's neighbours (tests/test_ur5.py)
@@ -159,3 +160,59 @@ def test_self_collision_cost_changes_a_ur5_solve():
         hit[on] = float(np.mean(planner.last_costs()[2][:, term] > 0.0))
     assert hit[True] > 0.3 and hit[False] == 0.0
     assert elbow[True] < 0.0 < elbow[False]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("fusion", ["auto", "full"])
+def test_ur5_solve_matches_reference_where_the_network_collides(device, precision, fusion, net, arm, rng):
+    """From starts the network calls colliding, where eq. 34 acts on many samples and steps, a UR5 solve (the
+    network's first layer along the rollouts with fusion "auto" on the CPU; per predicted state with "full")
+    matches the NumPy reference term by term (tests/test_kernels.py's check_solve)."""
+    cfg = load_config(overrides=['model.robot="ur5"', f'mppi.precision="{precision}"', f'mppi.fusion="{fusion}"'])
+    chain = arm.kinematic_chain()
+    planner = Planner(cfg, chain, device)
+    assert planner.per_state_net == (fusion == "full")
+    term = ref.TERM_NAMES.index("self_collision")
+    qs = uniform(arm, rng, 4000)
+    for q in qs[net.colliding(qs)][:3]:
+        dq = rng.normal(0.0, 0.3, arm.dof)
+        goal_rot, goal_pos = ref.forward_kinematics(chain, uniform(arm, rng, 1)[0])
+        u = rng.normal(0.0, 1.0, arm.dof)
+        planner.set_warm_start(u)
+        result = planner.solve(q, dq, goal_pos, goal_rot)
+        du = planner.last_samples()
+        expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, guide=planner_guide(planner))
+        assert np.count_nonzero(expect.term_costs[:, term]) > cfg.mppi.samples // 2  # the term really acts
+        check_solve(planner, cfg, result, expect, u, du)
+
+
+def test_ur5_goal_ik_scores_its_targets_with_the_ur5_network(net, arm, rng):
+    """The goal-time target q* (mppi.goal_ik, on by default), whose score and path check use eq. 34's network, equals
+    reference.goal_ik with the UR5's network (float64): the same choice, candidates and network hits on the path,
+    and a q* the network calls free; the network changes some restart's score (without it the scores differ)."""
+    cfg = load_config(overrides=['model.robot="ur5"', 'mppi.precision="float64"', "mppi.goal_ik_restarts=32"])
+    chain = arm.kinematic_chain()
+    planner = Planner(cfg, chain, "cpu")
+    acted = False
+    for _ in range(3):
+        while True:
+            q_goal = rng.uniform(chain.lower_rad + 0.2, chain.upper_rad - 0.2)
+            if not net.colliding(q_goal):
+                break
+        goal_rot, goal_pos = ref.forward_kinematics(chain, q_goal)
+        q0 = uniform(arm, rng, 1)[0]
+        planner.set_state(q0, np.zeros(arm.dof), goal_pos, goal_rot)
+        planner.solve_goal_ik()
+        got = planner.goal_target()
+        expect = ref.goal_ik(chain, cfg, q0, goal_pos, goal_rot, planner.net)
+        acted |= not np.array_equal(ref.goal_ik(chain, cfg, q0, goal_pos, goal_rot, None).scores, expect.scores)
+        assert got.converged == expect.converged
+        assert got.candidates == expect.candidates and got.path_hits == expect.path_hits
+        if expect.converged:
+            assert not net.colliding(got.q)
+        if got.best == expect.best:
+            np.testing.assert_allclose(got.q, expect.target, atol=1e-9)
+        else:  # two restarts reached the same solution: their scores tie to rounding
+            assert got.score == pytest.approx(float(expect.scores[expect.best]), rel=1e-9)
+    assert acted and planner.net.metrics["arm"] == "ur5"

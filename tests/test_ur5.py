@@ -229,7 +229,9 @@ def test_robot_cli_refuses_what_the_ur5_cannot_take(args, field):
 
 def test_collision_checker_takes_the_ur5(rng):
     """shared.self_collision.CollisionChecker on the UR5 (what bench_goals draws goals with) checks the pairs not
-    ignored by ur5.srdf nor adjacent, and gives this module's exact distances."""
+    ignored by ur5.srdf nor adjacent, and gives this module's exact distances: to 1e-12 when apart; to 1e-6 when
+    penetrating, where coal's EPA stops at its tolerance from a start that the checker's reused data carries over
+    from the previous configuration (up to 2.7e-7 apart on 300 random configurations on dev)."""
     from shared.self_collision import CollisionChecker
 
     arm = UR5()
@@ -237,4 +239,5 @@ def test_collision_checker_takes_the_ur5(rng):
     ignored = {frozenset(p) for p in arm.ignored_collision_pairs()}
     assert checker.link_pairs and not any(frozenset(p) in ignored for p in checker.link_pairs)
     for q in [np.array(START_Q), *random_q(arm, rng, 5)]:
-        assert checker.distance(q) == pytest.approx(min(_exact_distances(arm, q).values()), abs=1e-12)
+        expect = min(_exact_distances(arm, q).values())
+        assert checker.distance(q) == pytest.approx(expect, abs=1e-12 if expect > 0.0 else 1e-6)
