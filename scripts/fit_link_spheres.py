@@ -3,8 +3,10 @@
 describe a robot to a collision cost), and ship them with their measured coverage.
 
 Geometry: the URDF collision geometry of the arm's links as Pinocchio loads it (coal meshes; for the FR3,
-example-robot-data's ``panda.urdf``: one STL mesh per link, four boxes per finger), on the Pinocchio model of
-``shared.robot_model`` (the same kinematics and link frames). Every coordinate below is in the link's own frame.
+example-robot-data's ``panda.urdf``: one STL mesh per link, four boxes per finger, on the Pinocchio model of
+``shared.robot_model``; for the UR5 (``--arm ur5``), ``ur5_robot.urdf``: one STL mesh per link and ee_link's 1 cm
+box, on ``shared.ur5``'s model), with the same kinematics and link frames as the arm's model
+(``shared.link_spheres.ARMS``). Every coordinate below is in the link's own frame.
 
 Per link, for k = 1 .. --max-spheres spheres:
 
@@ -31,11 +33,14 @@ mesh (protrusion). See docs/link_spheres.md.
     python scripts/fit_link_spheres.py --compare-primitives  # the shipped spheres against the model's primitives
     python scripts/fit_link_spheres.py --cover-primitives    # shared/data/fr3_link_spheres_plant.json: each link's
                                                              # mesh and its primitive shapes (the solver's file)
+    python scripts/fit_link_spheres.py --arm ur5             # shared/data/ur5_link_spheres.json
+    python scripts/fit_link_spheres.py --arm ur5 --cover-primitives   # shared/data/ur5_link_spheres_plant.json
 
-With --cover-primitives each link's parts are its mesh and the model's primitive collision shapes (the spheres and
-cylinders of panda_collision.urdf, which the MuJoCo plant collides), each primitive as a closed polyhedron that
-contains it (circumscribed), so the spheres cover the union; the record adds random points on the exact primitive
-surfaces and how far the worst lies outside the spheres.
+With --cover-primitives each link's parts are its mesh and what the MuJoCo plant collides of it: for the FR3 the
+primitive collision shapes of panda_collision.urdf (spheres and cylinders), each as a closed polyhedron that
+contains it (circumscribed); for the UR5 the geoms of its compiled plant (shared.ur5.UR5().mujoco_model()), where a
+mesh collides as its convex hull (read from MuJoCo's own mesh_graph) and the box as itself. So the spheres cover the
+union; the record adds random points on the exact shapes' surfaces and how far the worst lies outside the spheres.
 """
 
 from __future__ import annotations
@@ -134,15 +139,21 @@ def circumscribed_cylinder_mesh(radius: float, half_length: float, segments: int
 
 
 def primitive_meshes(arm: str, include_base: bool = False) -> dict[str, list[Mesh]]:
-    """Per link, the model's own primitive collision shapes (for the FR3, panda_collision.urdf's spheres and
-    cylinders: what the MuJoCo plant collides) as closed circumscribing meshes in the link frame."""
+    """Per link, the plant's collision shapes (:func:`_primitive_parts`: for the FR3, panda_collision.urdf's spheres
+    and cylinders; for the UR5, its MuJoCo geoms' convex hulls) as closed meshes that contain them, in the link
+    frame (circumscribing polyhedra of the spheres and cylinders; the convex polyhedra themselves)."""
     model = ARMS[arm].model()
     out: dict[str, list[Mesh]] = {}
     for name, shapes in _primitive_parts(arm).items():
         if model.frames[model.getFrameId(name)].parentJoint == 0 and not include_base:
             continue
         for kind, rot, centre, size in shapes:
-            mesh = circumscribed_sphere_mesh(*size) if kind == "sphere" else circumscribed_cylinder_mesh(*size)
+            if kind == "hull":  # a convex polyhedron (a mesh geom's hull, a box): exactly the shape
+                mesh = size
+            elif kind == "sphere":
+                mesh = circumscribed_sphere_mesh(*size)
+            else:
+                mesh = circumscribed_cylinder_mesh(*size)
             mesh = Mesh(mesh.vertices @ rot.T + centre, mesh.triangles)
             _check_closed(mesh, f"{name} {kind}")
             out.setdefault(name, []).append(mesh)
@@ -547,7 +558,8 @@ def measure(parts: list[Mesh], spheres: np.ndarray, rng: np.random.Generator, mc
 
 def measure_primitives(arm: str, name: str, spheres: np.ndarray, rng: np.random.Generator, per_shape: int) -> dict:
     """How well one link's spheres cover its primitive shapes (the exact spheres and cylinders, not the meshes the
-    fit covered): random points on each shape's surface, how many are covered and the farthest one outside [m]."""
+    fit covered; a convex hull is exact as fitted): random points on each shape's surface, how many are covered and
+    the farthest one outside [m]."""
     shapes = _primitive_parts(arm).get(name, [])
     if not shapes:
         return {"primitive_shapes": 0, "primitive_surface_samples": 0, "primitive_surface_covered": 0,
@@ -579,12 +591,16 @@ def _protrusion(parts: list[Mesh], centres: np.ndarray, radii: np.ndarray, rng: 
 
 
 def _primitive_parts(arm: str) -> dict[str, list[tuple[str, np.ndarray, np.ndarray, tuple[float, ...]]]]:
-    """Per link, the primitive collision shapes of the model's own URDF (for the FR3, panda_collision.urdf: what
-    the MuJoCo plant collides and shared.self_collision checks) as (kind, rotation, centre, size) in the link
-    frame: ("sphere", R, c, (r,)) or ("cylinder", R, c, (r, half_length)) along R's z."""
+    """Per link, the shapes the arm's MuJoCo plant collides, as (kind, rotation, centre, size) in the link frame:
+    ("sphere", R, c, (r,)), ("cylinder", R, c, (r, half_length)) along R's z, or ("hull", R, c, mesh), a closed
+    convex polyhedron (a Mesh in the shape's frame). For the FR3 (ArmSpec.plant None) the primitive shapes of its
+    own URDF, panda_collision.urdf (what its MuJoCo plant is built from and shared.self_collision checks); for an
+    arm with a plant model, that model's collision geoms (:func:`_plant_geoms`)."""
     import coal
     import pinocchio as pin
 
+    if ARMS[arm].plant is not None:
+        return _plant_geoms(arm)
     model = ARMS[arm].model()
     from shared.robot_model import RobotModel
 
@@ -604,12 +620,84 @@ def _primitive_parts(arm: str) -> dict[str, list[tuple[str, np.ndarray, np.ndarr
     return out
 
 
+def convex_hull_mesh(graph: np.ndarray, vertices: np.ndarray) -> Mesh:
+    """The convex hull MuJoCo collides for a mesh geom, from its compiled ``mesh_graph`` block (numvert, numface,
+    vert_edgeadr[numvert], vert_globalid[numvert], edge_localid[numvert + 3 numface], face_globalid[3 numface];
+    face vertex ids index the mesh's own ``vertices``), its unused vertices dropped and every face turned outward
+    (the normal away from the vertices' mean, inside a convex polyhedron)."""
+    nv, nf = int(graph[0]), int(graph[1])
+    faces = np.asarray(graph[2 + 3 * nv + 3 * nf: 2 + 3 * nv + 6 * nf], dtype=np.int64).reshape(nf, 3)
+    used, tris = np.unique(faces, return_inverse=True)
+    verts = np.asarray(vertices, dtype=np.float64)[used]
+    tris = tris.reshape(nf, 3)
+    a, b, c = (verts[tris[:, i]] for i in range(3))
+    outward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a - verts.mean(axis=0)) > 0.0
+    tris[~outward] = tris[~outward][:, [0, 2, 1]]
+    return Mesh(verts, tris)
+
+
+def _plant_geoms(arm: str) -> dict[str, list[tuple[str, np.ndarray, np.ndarray, object]]]:
+    """Per link, the colliding geoms of the arm's compiled MuJoCo plant (ArmSpec.plant) in the link frame (MuJoCo's
+    body frame of the same name: the URDF link frame): a mesh as the convex hull MuJoCo collides
+    (:func:`convex_hull_mesh`), a box as its polyhedron, spheres and cylinders as such. Geoms that collide with
+    nothing (contype and conaffinity 0) are left out."""
+    import mujoco
+
+    m = ARMS[arm].plant()
+    out: dict[str, list] = {}
+    for g in range(m.ngeom):
+        if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+            continue
+        body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g]))
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, m.geom_quat[g])
+        rot, centre, size, kind = rot.reshape(3, 3), np.array(m.geom_pos[g], dtype=np.float64), m.geom_size[g], \
+            m.geom_type[g]
+        if kind == mujoco.mjtGeom.mjGEOM_MESH:
+            mesh_id = int(m.geom_dataid[g])
+            adr, n = int(m.mesh_vertadr[mesh_id]), int(m.mesh_vertnum[mesh_id])
+            shape = ("hull", rot, centre, convex_hull_mesh(m.mesh_graph[m.mesh_graphadr[mesh_id]:],
+                                                           m.mesh_vert[adr:adr + n]))
+        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+            shape = ("hull", rot, centre, _box_mesh(np.array(size, dtype=np.float64)))
+        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            shape = ("sphere", rot, centre, (float(size[0]),))
+        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            shape = ("cylinder", rot, centre, (float(size[0]), float(size[1])))
+        else:
+            raise ModelError(f"geom {g} of body {body!r} of the {arm} plant has MuJoCo type {int(kind)}: the fit "
+                             "handles meshes, boxes, spheres and cylinders")
+        out.setdefault(body, []).append(shape)
+    return out
+
+
+def _hull_planes(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals (m, 3) and offsets (m,) of a convex mesh's faces: inside where n . x <= b for all."""
+    a, b, c = (mesh.vertices[mesh.triangles[:, i]] for i in range(3))
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return n, np.einsum("ij,ij->i", n, a)
+
+
+def _shape_bounds(kind: str, rot: np.ndarray, centre: np.ndarray, size) -> tuple[np.ndarray, np.ndarray]:
+    """A box (lo, hi) in the link frame that holds the shape."""
+    if kind == "hull":
+        v = size.vertices @ rot.T + centre
+        return v.min(axis=0), v.max(axis=0)
+    return centre - max(size), centre + max(size)
+
+
 def _primitive_distance(shapes, points: np.ndarray) -> np.ndarray:
-    """Signed distance [m] of each point to the union of the primitives (> 0 outside)."""
+    """Signed distance [m] of each point to the union of the primitives (> 0 outside). For a convex hull, the
+    largest distance beyond its face planes: exact inside (minus the depth to the nearest face) and on it, a lower
+    bound outside (exact where the nearest point lies inside a face)."""
     best = np.full(len(points), np.inf)
     for kind, rot, c, size in shapes:
         p = (points - c) @ rot  # in the shape's frame
-        if kind == "sphere":
+        if kind == "hull":
+            normal, offset = _hull_planes(size)
+            d = np.max(p @ normal.T - offset[None, :], axis=1)
+        elif kind == "sphere":
             d = np.linalg.norm(p, axis=1) - size[0]
         else:
             q = np.column_stack([np.linalg.norm(p[:, :2], axis=1) - size[0], np.abs(p[:, 2]) - size[1]])
@@ -622,7 +710,9 @@ def _primitive_surface(shapes, n: int, rng: np.random.Generator) -> np.ndarray:
     """About n random points on the primitives' surfaces, in the link frame (those inside another primitive too)."""
     pts = []
     for kind, rot, c, size in shapes:
-        if kind == "sphere":
+        if kind == "hull":
+            p = surface_random(size, n, rng)
+        elif kind == "sphere":
             u = rng.normal(size=(n, 3))
             p = size[0] * u / np.linalg.norm(u, axis=1, keepdims=True)
         else:
@@ -703,8 +793,8 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
         prim_p99.append(max(0.0, float(np.quantile(beyond, 0.99))))
     vol = {}
     for n, sh in prims.items():
-        lo = np.min([c - max(s) for _, _, c, s in sh], axis=0) - 0.1
-        hi = np.max([c + max(s) for _, _, c, s in sh], axis=0) + 0.1
+        lo = np.min([_shape_bounds(*shape)[0] for shape in sh], axis=0) - 0.1
+        hi = np.max([_shape_bounds(*shape)[1] for shape in sh], axis=0) + 0.1
         x = lo + rng.random((400000, 3)) * (hi - lo)
         vol[n] = float(np.mean(_primitive_distance(sh, x) <= 0.0) * np.prod(hi - lo))
     return {"configurations": configurations, "mesh_outside_primitives_max_m": max(mesh_out),

@@ -54,6 +54,27 @@ def _fr3_collision_urdf() -> tuple[Path, list[str]]:
     return urdf, [str(urdf.parents[4])]  # .../share/example-robot-data/robots/panda_description/urdf/panda.urdf
 
 
+def _ur5_model():
+    from shared.ur5 import UR5
+
+    return UR5().pinocchio_model()
+
+
+def _ur5_collision_urdf() -> tuple[Path, list[str]]:
+    """example-robot-data's ur5_robot.urdf (the UR5's collision meshes, the file shared/ur5.py builds the arm from)
+    and the folder its ``package://example-robot-data/...`` mesh paths resolve against."""
+    from shared.ur5 import _urdf_path
+
+    urdf = _urdf_path()
+    return urdf, [str(urdf.parents[4])]  # .../share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf
+
+
+def _ur5_plant():
+    from shared.ur5 import UR5
+
+    return UR5().mujoco_model()
+
+
 @dataclass(frozen=True)
 class ArmSpec:
     """What the sphere fit and the loader need of an arm.
@@ -61,15 +82,21 @@ class ArmSpec:
     Attributes:
         model: the Pinocchio model whose frames name the links (the one the solver's chain is read from).
         collision_urdf: the URDF whose collision geometry is fitted, with the package folders of its meshes.
+        plant: the compiled MuJoCo plant whose collision geoms the plant file also covers (its bodies are the URDF's
+            links; a mesh geom collides as its convex hull), or None: the primitive shapes of the arm's own URDF
+            as Pinocchio reads them (the FR3: panda_collision.urdf's spheres and cylinders, from which its MuJoCo
+            plant is built).
     """
 
     model: Callable[[], object]
     collision_urdf: Callable[[], tuple[Path, list[str]]]
+    plant: Callable[[], object] | None = None
 
 
 # The arms of the model interface that have collision geometry. "planar2" (shared/planar_arm.py) has none: its
 # rods move in one plane with nothing to hit.
-ARMS: dict[str, ArmSpec] = {"fr3": ArmSpec(_fr3_model, _fr3_collision_urdf)}
+ARMS: dict[str, ArmSpec] = {"fr3": ArmSpec(_fr3_model, _fr3_collision_urdf),
+                            "ur5": ArmSpec(_ur5_model, _ur5_collision_urdf, _ur5_plant)}
 
 
 def spheres_path(arm: str) -> Path:

@@ -29,7 +29,7 @@ from shared.config import Config
 from shared.errors import ModelError
 from shared.robot_model import KinematicChain, _rotation_z_to
 from .dtypes import mat33, np_scalar, scalar, vec3, vec4
-from .kinematics import ONE, ZERO
+from .kinematics import ONE, ZERO, Chain, link_position, link_rotation
 
 SPHERE = wp.constant(0)  # shared.world.KINDS
 BOX = wp.constant(1)
@@ -71,6 +71,7 @@ class ArmSpheres:
             raise ModelError(f"link spheres on joints {sorted(set((joint + 1).tolist()))}: expected joints 1..{dof} "
                              "of the solver's chain (a sphere on the fixed base never moves)")
         order = np.argsort(joint, kind="stable")
+        self.order = order  # kernel sphere i is joint_spheres' sphere order[i]
         self.joint = joint[order]
         centre = np.asarray(joint_spheres.centre, dtype=float)[order]
         # the kernels' chain turns joint j's frame by Q_j (KinematicChain.z_aligned): c' = Q_j^T c
@@ -194,6 +195,12 @@ def pair_cost(d: scalar, col: CollisionParams) -> scalar:
 
 
 @wp.func
+def sphere_world_centre(col: CollisionParams, s: int, rot: mat33, pos: vec3) -> vec3:
+    """World centre of arm sphere s, its chain joint's frame at (rot, pos) in the world."""
+    return pos + rot * col.centre[s]
+
+
+@wp.func
 def joint_collision_cost(col: CollisionParams, j: int, rot: mat33, pos: vec3, t: scalar) -> scalar:
     """The collision cost of chain joint j's spheres, its frame at (rot, pos) in the world, against every active
     obstacle predicted at elapsed time t (p + v t)."""
@@ -215,7 +222,7 @@ def joint_collision_cost(col: CollisionParams, j: int, rot: mat33, pos: vec3, t:
             if kind != SPHERE:
                 orot = quat_wxyz_to_matrix(col.quaternion[o])
             for s in range(first, last):
-                c = pos + rot * col.centre[s]
+                c = sphere_world_centre(col, s, rot, pos)
                 r = col.radius[s]
                 e = c - p
                 if wp.dot(e, e) < (r + reach) * (r + reach):
@@ -248,6 +255,34 @@ def pair_cost_kernel(col: CollisionParams, d: wp.array(dtype=scalar), out: wp.ar
     """pair_cost of each distance (tests and diagnostics)."""
     i = wp.tid()
     out[i] = pair_cost(d[i], col)
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def sphere_centres_kernel(chain: Chain, col: CollisionParams, q: wp.array2d(dtype=scalar),
+                          out: wp.array2d(dtype=vec3)):
+    """World centre of every arm sphere (the kernels' order) at row i of q, placed as step_terms places them:
+    joint by joint along the chain, each joint's spheres in its frame (tests and diagnostics)."""
+    i = wp.tid()
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
+    for j in range(chain.dof):
+        pos = link_position(rot, pos, chain, j)
+        rot = link_rotation(rot, chain, j, q[i, j])
+        for s in range(col.joint_start[j], col.joint_start[j + 1]):
+            out[i, s] = sphere_world_centre(col, s, rot, pos)
+
+
+def sphere_centres(chain: Chain, col: CollisionParams, spheres: ArmSpheres, q: np.ndarray, device) -> np.ndarray:
+    """Run sphere_centres_kernel on host rows q (n, dof): (n, S, 3) world centres in the order of the
+    JointSpheres ``spheres`` was built from (float64 out, whatever the set)."""
+    q = np.atleast_2d(np.asarray(q, dtype=np_scalar))
+    out = wp.zeros((q.shape[0], spheres.count), dtype=vec3, device=device)
+    wp.launch(sphere_centres_kernel, dim=q.shape[0], inputs=[chain, col, wp.array(q, dtype=scalar, device=device),
+                                                             out], device=device)
+    kernel_order = out.numpy().astype(np.float64)
+    result = np.empty_like(kernel_order)
+    result[:, spheres.order] = kernel_order
+    return result
 
 
 def obstacle_distances(centre, radius, kind, position, quaternion, size, device) -> np.ndarray:
