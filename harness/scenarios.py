@@ -30,6 +30,11 @@ and the collision cost's link spheres clear of every obstacle (clearance >= 0), 
 * ``obstacle_goal_inside``: the goal inside a sphere. Pass: at rest, and at the nearest safe pose (final position
   error within one search step of d_safe, :func:`nearest_safe_distance`).
 * ``obstacle_field``: 16 static obstacles. Pass: the Fig. 11 goal reached.
+
+On the UR5 (``--set model.robot="ur5"``, issue 14) two of them run, adapted to its workspace (ARM_SCENARIOS):
+``obstacle_box`` (a box on the arc the flange swings along when the shoulder pan alone turns the start pose 60
+degrees; fails with ``cost.collision.enabled=false``) and ``local_minimum`` (Fig. 12's four targets moved lower, 4 s
+each). The others refuse the UR5 before anything runs; docs/scenarios.md ("The UR5") says why each does not apply.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from harness.loopback import LoopbackOptions, format_summary, run_loopback
+from shared.arm import build_arm
 from shared.config import Config, load_config
 from shared.errors import ConfigError
 from shared.goals import Goal, GoalSchedule
@@ -311,14 +317,20 @@ def _scene_world(scene: list[dict]):
     return World([obstacle(t, f"obstacle[{i}].") for i, t in enumerate(scene)])
 
 
-def obstacle_clearance(scene: list[dict], t_s: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(len(t_s), len(scene)) smallest signed distance [m] of the arm's link spheres at q (T, 7) to each obstacle
-    of ``scene`` at p + v t."""
+def _arm_chain(robot: str):
+    from shared.arm import arm_description
+
+    return arm_description(robot).model().kinematic_chain()
+
+
+def obstacle_clearance(scene: list[dict], t_s: np.ndarray, q: np.ndarray, robot: str = "fr3") -> np.ndarray:
+    """(len(t_s), len(scene)) smallest signed distance [m] of the link spheres of arm ``robot`` (its shipped plant
+    file) at q (T, dof) to each obstacle of ``scene`` at p + v t."""
     from solver_side import reference as ref
     from solver_side.planner import _load_arm_spheres
 
-    spheres = _load_arm_spheres("fr3", "")
-    chain = RobotModel().kinematic_chain()
+    spheres = _load_arm_spheres(robot, "")
+    chain = _arm_chain(robot)
     world = _scene_world(scene)
     centres = ref.arm_sphere_centres(chain, spheres, np.asarray(q, dtype=np.float64))  # (T, S, 3)
     out = np.empty((len(t_s), world.count))
@@ -330,10 +342,10 @@ def obstacle_clearance(scene: list[dict], t_s: np.ndarray, q: np.ndarray) -> np.
     return out
 
 
-def _clearance(sc_scene: list[dict], trace: dict) -> tuple[np.ndarray, np.ndarray]:
+def _clearance(sc_scene: list[dict], trace: dict, robot: str = "fr3") -> tuple[np.ndarray, np.ndarray]:
     idx = np.arange(0, len(trace["t_s"]), CLEARANCE_EVERY)
     idx = np.union1d(idx, [len(trace["t_s"]) - 1])
-    return trace["t_s"][idx], obstacle_clearance(sc_scene, trace["t_s"][idx], trace["q"][idx])
+    return trace["t_s"][idx], obstacle_clearance(sc_scene, trace["t_s"][idx], trace["q"][idx], robot)
 
 
 def _contacts_check(summary: dict) -> Check:
@@ -342,8 +354,8 @@ def _contacts_check(summary: dict) -> Check:
                  f"{summary['max_obstacle_contacts']})")
 
 
-def _clearance_check(scene: list[dict], trace: dict) -> Check:
-    t, d = _clearance(scene, trace)
+def _clearance_check(scene: list[dict], trace: dict, robot: str = "fr3") -> Check:
+    t, d = _clearance(scene, trace, robot)
     k, o = np.unravel_index(np.argmin(d), d.shape)
     return Check("link spheres clear of every obstacle (clearance >= 0 at every tick)", bool(d.min() >= 0.0),
                  f"smallest {d.min() * 1e3:.1f} mm (obstacle id {scene[o]['id']}, t = {t[k]:.3f} s)")
@@ -361,18 +373,18 @@ def _fig11_goals() -> list[dict]:
     return [{"t": 0.0, "position": list(FIG11_POSITION), "quaternion": list(FIG11_QUATERNION)}]
 
 
-def straight_line_clearance(scene: list[dict], q0, q1, points: int = 50) -> float:
+def straight_line_clearance(scene: list[dict], q0, q1, points: int = 50, robot: str = "fr3") -> float:
     """The smallest clearance [m] of the straight joint line q0 -> q1 (``points`` points) to the scene at t = 0:
     below 0, the arm cannot reach q1 by that line."""
     f = np.linspace(0.0, 1.0, points)[:, None]
     line = np.asarray(q0)[None, :] + f * (np.asarray(q1) - np.asarray(q0))[None, :]
-    return float(obstacle_clearance(scene, np.zeros(points), line).min())
+    return float(obstacle_clearance(scene, np.zeros(points), line, robot).min())
 
 
-def _final_q_line_check(scene: list[dict], trace: dict) -> Check:
+def _final_q_line_check(scene: list[dict], trace: dict, robot: str = "fr3") -> Check:
     """Reported: the straight joint line from the start to where the arm ended: whether the way it took was a
     detour (the straight line collides) or not."""
-    d = straight_line_clearance(scene, trace["q"][0], trace["q"][-1])
+    d = straight_line_clearance(scene, trace["q"][0], trace["q"][-1], robot=robot)
     return Check("straight joint line from the start to the final q (a detour when < 0)", None,
                  f"smallest clearance {d * 1e3:.1f} mm")
 
@@ -386,10 +398,10 @@ def _box_check(summary: dict, trace: dict, cfg) -> list[Check]:
             _final_q_line_check(BOX_SCENE, trace)]
 
 
-def _obstacle_plot(scene: list[dict], title: str):
+def _obstacle_plot(scene: list[dict], title: str, robot: str = "fr3"):
     def plot(summary: dict, trace: dict, path: str) -> None:
         plt = _pyplot()
-        t_c, d = _clearance(scene, trace)
+        t_c, d = _clearance(scene, trace, robot)
         fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         ax[0].semilogy(trace["t_s"], np.maximum(trace["pos_err"], 1e-6))
         ax[0].set_ylabel("position error [m]")
@@ -577,6 +589,85 @@ SCENARIOS: dict[str, Scenario] = {
                                scene=FIELD_SCENE),
 }
 
+# -- the UR5 (issue 14: the scenarios that apply to the second arm) ----------------------------------------------------
+#
+# ``simppi-scenario NAME --set model.robot="ur5"`` runs NAME's UR5 variant (ARM_SCENARIOS): the same pass lines on
+# poses in the UR5's workspace, from its start pose (shared.ur5.START_Q: the tool pointing down at (0.487, 0.109,
+# 0.432)). The scenarios without a variant refuse the UR5, naming those it has; docs/scenarios.md ("The UR5") says
+# why each of the others does not apply as it stands.
+
+
+def _ur5_start_pose() -> tuple[np.ndarray, np.ndarray]:
+    from robot_side.tracking import FrameKinematics
+    from shared.ur5 import START_Q, UR5
+
+    return FrameKinematics(UR5()).pose(np.asarray(START_Q))
+
+
+def _turned_start_goal(yaw: float) -> tuple[list[float], list[float]]:
+    """The UR5's start pose turned about the base's z axis by ``yaw``: the pose the shoulder pan alone reaches."""
+    rot0, pos0 = _ur5_start_pose()
+    turn = _rot_z(yaw)
+    return [float(v) for v in turn @ pos0], list(_quat_wxyz(turn @ rot0))
+
+
+# ur5 obstacle_box: the goal is the start pose turned 60 degrees about the base (the shoulder pan alone gets there:
+# the flange swings along an arc 0.499 m from the base axis), and a 10 cm cube sits on that arc half way, at the
+# flange's height, so the straight joint line from the start to the goal runs the wrist through it.
+UR5_BOX_YAW = -math.pi / 3
+UR5_BOX_SCENE = [{"id": 1, "kind": "box", "position": [0.476, -0.149, 0.432], "half_extents": [0.05, 0.05, 0.05]}]
+
+
+def _ur5_box_goals() -> list[dict]:
+    pos, quat = _turned_start_goal(UR5_BOX_YAW)
+    return [{"t": 0.0, "position": pos, "quaternion": quat}]
+
+
+def _ur5_box_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return [_contacts_check(summary), _clearance_check(UR5_BOX_SCENE, trace, "ur5"), _goal_check(summary["goals"][0]),
+            _final_q_line_check(UR5_BOX_SCENE, trace, "ur5")]
+
+
+# ur5 local_minimum: Fig. 12's four targets, moved into the UR5's workspace (lower: the UR5's shoulder sits 0.089 m
+# above its base, the FR3's 0.333 m), the tool pointing down (DOWN), each held 4 s in turn from where the arm is
+# (the FR3 holds each 6 s; the UR5 took at most 2.257 s to converge on dev with 6 s).
+UR5_LOCAL_MIN_POSITIONS = ((0.45, 0.25, 0.35), (-0.35, -0.25, 0.4), (-0.4, 0.3, 0.3), (0.35, -0.35, 0.3))
+UR5_LOCAL_MIN_EVERY_S = 4.0
+
+
+def _ur5_local_min_goals() -> list[dict]:
+    return [{"t": UR5_LOCAL_MIN_EVERY_S * i, "position": list(p), "quaternion": list(DOWN)}
+            for i, p in enumerate(UR5_LOCAL_MIN_POSITIONS)]
+
+
+ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
+    "ur5": {
+        "obstacle_box": Scenario("obstacle_box", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
+                                 _obstacle_plot(UR5_BOX_SCENE, "obstacle_box (UR5): a box on the pan's arc", "ur5"),
+                                 scene=UR5_BOX_SCENE),
+        "local_minimum": Scenario("local_minimum", "Fig. 12, UR5", _ur5_local_min_goals,
+                                  UR5_LOCAL_MIN_EVERY_S * len(UR5_LOCAL_MIN_POSITIONS), _local_min_check,
+                                  _local_min_plot,
+                                  comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"',
+                                                                      "horizon.fixed_dt2_s=0.02"])),
+    },
+}
+
+
+def scenario_for(name: str, robot: str) -> Scenario:
+    """Scenario ``name`` as it runs on arm ``robot`` (``model.robot``): the FR3's own, or its variant for another
+    arm (ARM_SCENARIOS); a ConfigError naming model.robot and what runs on it otherwise."""
+    if name not in SCENARIOS:
+        raise ConfigError("scenario", name, f"one of {sorted(SCENARIOS)}")
+    if robot == "fr3":
+        return SCENARIOS[name]
+    variants = ARM_SCENARIOS.get(robot, {})
+    if name not in variants:
+        raise ConfigError("model.robot", robot, f'"fr3" for scenario {name!r} (built for the FR3); on {robot!r} '
+                          f"the scenarios are {sorted(variants) or 'none'}")
+    return variants[name]
+
+
 # The obstacle scenarios fail with the collision cost off (tests/test_scenarios_obstacles.py).
 OBSTACLE_TERM_OFF = "cost.collision.enabled=false"
 
@@ -649,7 +740,7 @@ def _run_in_process(sc: Scenario, device: str, overrides: list[str], trace_path:
     from solver_side.planner import resolve_device
 
     cfg = load_config(overrides=[*sc.overrides, *overrides])
-    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    model = build_arm(cfg.model)
     schedule = GoalSchedule([Goal(g["t"], g["position"], g["quaternion"]) for g in sc.goals()])
     world = _scene_world(sc.scene) if sc.scene is not None else None
     run = run_in_process(cfg, model, schedule, sc.duration_s, device=resolve_device(device), world=world)
@@ -661,8 +752,9 @@ def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overri
                  plot: str | None = None, keep_trace: str | None = None, comparison: bool = True,
                  duration_s: float | None = None) -> dict:
     """Run one scenario; returns {"scenario", "summary", "checks", "passed", ["comparison"]}. ``duration_s``: a
-    shorter (or longer) run than the scenario's own."""
-    sc = SCENARIOS[name]
+    shorter (or longer) run than the scenario's own. With ``model.robot`` another arm (an override), the scenario's
+    variant for that arm (:func:`scenario_for`)."""
+    sc = scenario_for(name, load_config(overrides=list(overrides or [])).model.robot)
     if duration_s is not None:
         sc = dataclasses.replace(sc, duration_s=float(duration_s))
     overrides = list(overrides or [])
