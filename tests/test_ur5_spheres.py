@@ -228,3 +228,56 @@ def test_kernel_sphere_centres_match_the_twin_and_pinocchio(precision, plant_sph
     for i in range(0, 200, 40):
         expect, _ = world_spheres(plant_spheres, model, data, q[i])
         np.testing.assert_allclose(twin[i], expect, atol=1e-12, rtol=0)
+
+
+def _fit_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "fit_link_spheres.py"
+    spec = importlib.util.spec_from_file_location("fit_link_spheres", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_fit_script_reads_the_plant_hulls():
+    """The fit script's plant shapes for the UR5 are MuJoCo's hulls as closed outward polyhedra in the link frame:
+    each contains every vertex of its link's mesh (as the script reads it from the URDF), its vertices are mesh
+    vertices, and its volume is at least the mesh's."""
+    fit = _fit_script()
+    parts = fit.collision_parts("ur5")
+    hulls = fit.primitive_meshes("ur5")
+    assert set(hulls) == set(parts) == MOVING_LINKS
+    for name, (hull,) in hulls.items():
+        fit._check_closed(hull, name)
+        mesh = parts[name][0]
+        normal, offset = fit._hull_planes(hull)
+        assert np.max(mesh.vertices @ normal.T - offset) < 1e-7, name
+        nearest = np.min(np.linalg.norm(hull.vertices[:, None] - mesh.vertices[None], axis=-1), axis=1)
+        assert nearest.max() < 1e-7, name
+        assert fit.mesh_volume(hull) >= fit.mesh_volume(mesh) - 1e-12, name
+
+
+def test_fit_script_small_ur5_run_covers_the_hulls(tmp_path, model, geometry):
+    """A small --arm ur5 --cover-primitives run writes a file the loader accepts, whose spheres cover every mesh
+    vertex and the plant's hull points of its links."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "spheres.json"
+    script = Path(__file__).resolve().parents[1] / "scripts" / "fit_link_spheres.py"
+    proc = subprocess.run([sys.executable, str(script), "--arm", "ur5", "--cover-primitives", "--links", "forearm_link",
+                           "ee_link", "--max-spheres", "2", "--steps", "10", "--mc-samples", "2000",
+                           "--measure-samples", "10000", "--out", str(out)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    spheres = load_link_spheres("ur5", path=out, model=model)
+    assert set(spheres.links) == {"forearm_link", "ee_link"}
+    q = _random_q(model, np.random.default_rng(4))
+    verts, _ = _world_points(model, geometry, q)
+    hull = plant_geom_points(q, 2000, seed=1)
+    for name, (c, r) in _per_link(spheres, model, q).items():
+        assert _outside(verts[name], c, r).max() <= TOL_M, name
+        assert _outside(hull[name], c, r).max() <= SURFACE_TOL_M, name
