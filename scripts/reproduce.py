@@ -4,16 +4,21 @@
     python scripts/reproduce.py                 # every experiment, full size (long on a CPU)
     python scripts/reproduce.py fig11 table3    # some of them; docs/results.md keeps the others' last results
     python scripts/reproduce.py --quick         # small versions of all (what the tests run), into a temp dir
+    python scripts/reproduce.py goals --jobs 6 --device cuda   # the random goals, 6 runs at once, solver on a GPU
 
 Experiments: table2 (planar arm: conventional vs single-instance sampling, eq. 41-42), fig9 (single-instance vs
 spline sampling at a fixed horizon), fig10 (cubic-spline trajectory tracking), fig11 (dt2 = 0.02 s, dynamic,
 0.25 s), fig13 (eB1 x eB2), table3 (STORM-like configurations vs ours with eq. 43), fig15 (nine targets switched
-every 5 s, four infeasible). Each runs the robot loop's own tick in one process (harness.closed_loop: RobotLoop in
-lockstep, with its control law, safety envelope, joint guard, torque-rate limit and watchdog, over an in-process link
-to the Planner on the Warp CPU device; MuJoCo plant; one solve per tick). Each result is kept as JSON in
-OUT/results_data/ and OUT/results.md is rendered from all that are there. OUT is docs/ for a full run; a --quick run
-writes to a new temporary directory (printed) unless --out is given, so it never overwrites the full results. Needs
-the plot extra (matplotlib, tqdm): ``pip install -e '.[plot]'``.
+every 5 s, four infeasible), goals (scripts/bench_goals.py's random reachable 6-D goals, 50 per seed held 5 s each,
+seeds 0-2, for every arm the processes run: the FR3 and the UR5; issue 12's and 14's targets). Each runs the robot
+loop's own tick (harness.closed_loop: RobotLoop in lockstep, with its control law, safety envelope, joint guard,
+torque-rate limit and watchdog, over an in-process link to the Planner; MuJoCo plant; one solve per tick), the
+Planner on the Warp device that --device names (cpu, the default, or cuda: the first CUDA device), recorded in each
+result's setup and machine lines. goals runs each (arm, seed) in its own fresh worker process, --jobs N at once
+(default: the CPUs this process may use); a failed worker fails the experiment with its error. Each result is kept
+as JSON in OUT/results_data/ and OUT/results.md is rendered from all that are there. OUT is docs/ for a full run; a
+--quick run writes to a new temporary directory (printed) unless --out is given, so it never overwrites the full
+results. Needs the plot extra (matplotlib, tqdm): ``pip install -e '.[plot]'``.
 """
 
 from __future__ import annotations
@@ -23,10 +28,13 @@ import dataclasses
 import datetime
 import json
 import math
+import multiprocessing
+import multiprocessing.connection
 import os
 import platform
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -38,6 +46,7 @@ sys.path.insert(0, str(ROOT))
 from harness.closed_loop import Trace, first_time_below_for_good, run_closed_loop  # noqa: E402
 from harness.reference_trajectory import CubicPoseReference  # noqa: E402
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
+from shared.arm import arms  # noqa: E402
 from shared.config import PAPER_SETTINGS, load_config  # noqa: E402
 from shared.geometry import rotation_from_quat_wxyz  # noqa: E402
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION  # noqa: E402
@@ -69,6 +78,7 @@ FULL = {
     "fig13": Sizes((), 6.0, {}),
     "table3": Sizes((), 10.0, {"storm_default": STORM_DEFAULT, "storm_ours": STORM_OURS}),
     "fig15": Sizes((), 45.0, {"every_s": 5.0, "storm": STORM_DEFAULT[:-1]}),
+    "goals": Sizes((), 5.0, {"goals": 50, "seeds": (0, 1, 2)}),  # duration_s: each goal's hold
 }
 _SMALL = ("mppi.samples=16", "mppi.steps=12", "mppi.coarse_steps=4")
 QUICK = {
@@ -84,35 +94,111 @@ QUICK = {
                                "ours": list(_SMALL)}),
     "fig15": Sizes(_SMALL, 0.9, {"every_s": 0.1, "storm": [*STORM_DEFAULT[:-1], "mppi.samples=16", "mppi.steps=6",
                                                           "mppi.coarse_steps=6"]}),
+    "goals": Sizes(_SMALL, 1.0, {"goals": 2, "seeds": (0,)}),
 }
 
 
 # -- running ---------------------------------------------------------------------------------------------------
 
 
-class Runner:
-    """Runs closed loops with a progress bar per run."""
+def envelope_line(label: str, trace) -> str:
+    """What the robot's safety envelope did in one run (its summary's counts), for the setup line."""
+    r = trace.summary["robot"]
+    sf = r["safety"]
+    return (f"{label}: joint guard {sf['guard_ticks']}, torque-rate limit {sf['rate_limited']}, torque clamp "
+            f"{sf['torque_clamps']}, acceleration clamp {sf['accel_clamps']}, brakes {r['brake_events']}")
 
-    def __init__(self, progress: bool) -> None:
+
+class Runner:
+    """Runs closed loops with a progress bar per run, the planner on ``device`` (a resolved Warp device: "cpu" or
+    "cuda:N"); ``jobs`` worker processes at most for the experiments that run in parallel (goals)."""
+
+    def __init__(self, progress: bool, device: str = "cpu", jobs: int = 1) -> None:
         self.progress = progress
+        self.device = device
+        self.jobs = jobs
         self.envelope: list[str] = []  # per run: what the robot's safety envelope did (reported in the setup)
+
+    def on_device(self, cfg):
+        """``cfg`` with server.device = this runner's device (what the planner of every run is built on)."""
+        return dataclasses.replace(cfg, server=dataclasses.replace(cfg.server, device=self.device))
 
     def run(self, label: str, cfg, model, goal_at, duration_s: float, start_q=None, send_velocity: bool = True,
             plant=None) -> Trace:
         from tqdm import tqdm
 
+        cfg = self.on_device(cfg)
         n = int(round(duration_s / cfg.robot.period_s))
         with tqdm(total=n, desc=f"  {label}", unit="tick", leave=False, disable=not self.progress,
                   mininterval=1.0) as bar:
-            trace = run_closed_loop(cfg, model, goal_at, duration_s, start_q,
+            trace = run_closed_loop(cfg, model, goal_at, duration_s, start_q, device=cfg.server.device,
                                     on_tick=lambda k: bar.update(1) if k % 50 == 49 else None,
                                     send_velocity=send_velocity, plant=plant)
-        r = trace.summary["robot"]
-        sf = r["safety"]
-        self.envelope.append(f"{label}: joint guard {sf['guard_ticks']}, torque-rate limit {sf['rate_limited']}, "
-                             f"torque clamp {sf['torque_clamps']}, acceleration clamp {sf['accel_clamps']}, brakes "
-                             f"{r['brake_events']}")
+        self.envelope.append(envelope_line(label, trace))
         return trace
+
+    def parallel(self, fn: Callable, calls: list[tuple[str, tuple]]) -> list:
+        """``fn(*args)`` for each ``(label, args)`` of ``calls``, each in a fresh (spawned) worker process, at most
+        ``jobs`` at once; the results in the order of ``calls``. The first failure (an exception in ``fn``, or a
+        worker that dies without an answer) stops the workers still running and raises RuntimeError naming the
+        call, its error and the workers stopped. ``fn`` must be importable (a module-level function) and its
+        result picklable."""
+        ctx = multiprocessing.get_context("spawn")
+        results: dict[int, object] = {}
+        running: dict[int, tuple] = {}  # call index -> (process, the parent's end of its pipe)
+        todo = list(range(len(calls)))
+        t0 = time.perf_counter()
+        failure = None
+        try:
+            while (todo or running) and failure is None:
+                while todo and len(running) < self.jobs:
+                    i = todo.pop(0)
+                    receive, send = ctx.Pipe(duplex=False)
+                    proc = ctx.Process(target=_worker, args=(send, fn, calls[i][1]), daemon=True,
+                                       name=f"reproduce {calls[i][0]}")
+                    proc.start()
+                    send.close()  # the worker holds the only sending end: EOF here when it ends
+                    running[i] = (proc, receive)
+                ready = multiprocessing.connection.wait([conn for _, conn in running.values()])
+                for i in [i for i, (_, conn) in running.items() if conn in ready]:
+                    proc, conn = running.pop(i)
+                    try:
+                        answer = conn.recv()
+                    except EOFError:
+                        answer = None
+                    proc.join()
+                    conn.close()
+                    if answer is None:
+                        answer = ("died", f"died without an answer (exit code {proc.exitcode})")
+                    if answer[0] == "ok":
+                        results[i] = answer[1]
+                        if self.progress:
+                            print(f"  {calls[i][0]}: done ({len(results)} of {len(calls)}, "
+                                  f"{time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+                    elif failure is None:
+                        failure = (f"worker {calls[i][0]!r} " + (f"failed: {answer[1]}\n{answer[2]}"
+                                                                 if answer[0] == "error" else answer[1]))
+        finally:  # after a failure (or an interrupt): stop the workers still running
+            stopped = []
+            for i, (proc, conn) in running.items():
+                proc.terminate()
+                proc.join()
+                conn.close()
+                stopped.append(f"{calls[i][0]!r} (exit code {proc.exitcode})")
+        if failure is not None:
+            raise RuntimeError(failure + (f"\nstopped the workers still running: {', '.join(stopped)}"
+                                          if stopped else ""))
+        return [results[i] for i in range(len(calls))]
+
+
+def _worker(conn, fn: Callable, args: tuple) -> None:
+    """A worker process's body (Runner.parallel): ``fn(*args)``, its result or its error sent back on ``conn``."""
+    try:
+        answer = ("ok", fn(*args))
+    except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent, which fails the experiment
+        answer = ("error", f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    conn.send(answer)
+    conn.close()
 
 
 def fr3(*overrides: str):
@@ -120,9 +206,9 @@ def fr3(*overrides: str):
 
 
 def defaults_snapshot() -> dict[str, str]:
-    """Every default value (the FR3's and the planar arm's configuration), flattened to "arm:section.field" ->
-    repr. A result records it; the page marks a result stale where a value it ran under differs today (a field
-    added since is not counted: a new option keeps the old behaviour by default)."""
+    """Every default value (the FR3's, the planar arm's and the UR5's configuration), flattened to
+    "arm:section.field" -> repr. A result records it; the page marks a result stale where a value it ran under
+    differs today (a field added since is not counted: a new option keeps the old behaviour by default)."""
     out: dict[str, str] = {}
 
     def walk(prefix: str, value) -> None:
@@ -132,7 +218,8 @@ def defaults_snapshot() -> dict[str, str]:
         else:
             out[prefix] = repr(value)
 
-    for arm, cfg in (("fr3", load_config()), ("planar2", planar_config())):
+    for arm, cfg in (("fr3", load_config()), ("planar2", planar_config()),
+                     ("ur5", load_config(overrides=['model.robot="ur5"']))):
         for key, value in dataclasses.asdict(cfg).items():
             walk(f"{arm}:{key}", value)
     return out
@@ -587,6 +674,137 @@ def fig15(r: Runner, sz: Sizes) -> dict:
     }
 
 
+# issue 12 (the FR3) and issue 14 (the UR5): the random-goal targets; fraction: of all goals over the seeds, reached
+# within the hold; median_s: the median time to the band over the reached goals (None: no such target)
+GOALS_TARGETS = {"fr3": {"issue": 12, "fraction": 0.98, "median_s": 2.5},
+                 "ur5": {"issue": 14, "fraction": 0.95, "median_s": None}}
+
+
+def goals_arms() -> list[str]:
+    """The arms the goals experiment runs: every arm the solver and robot processes run (shared.arm.arms)."""
+    return [name for name, d in arms.items() if d.processes]
+
+
+def goals_run(arm: str, seed: int, count: int, hold_s: float, device: str, overrides: tuple[str, ...]) -> dict:
+    """One (arm, seed) run of scripts/bench_goals.py through its own functions (make_goals, drive with the
+    robot_loop driver, score, summarise): ``count`` goals of ``seed`` held ``hold_s`` each, the arm's defaults
+    and ``overrides``, the planner on ``device``. Runs in a worker process (Runner.parallel)."""
+    import solver_side  # noqa: F401  (quiet warp)
+    from bench_goals import drive, make_goals, score, summarise
+
+    from shared.arm import build_arm
+
+    cfg = load_config(overrides=[f'model.robot="{arm}"', f'server.device="{device}"', *overrides])
+    model = build_arm(cfg.model)
+    goals = make_goals(model, count, seed)
+    t0 = time.perf_counter()
+    trace = drive("robot_loop", cfg, model, goals, hold_s, np.asarray(cfg.robot.start_q), progress=False)
+    wall = time.perf_counter() - t0
+    results = score(trace, model, goals, hold_s, cfg.robot.period_s)
+    return {"arm": arm, "seed": seed, "hold_s": hold_s, "wall_s": wall, "device": device,
+            "summary": summarise(results, trace.ess), "solve_ms": solve_ms(trace),
+            "envelope": envelope_line(f"{arm} seed {seed}", trace),
+            "ess": np.asarray(trace.ess, dtype=np.float32),  # for the pooled row; not kept in the JSON
+            "goals": [{"position": g.position.tolist(), "q": g.q.tolist(), **res._asdict()}
+                      for g, res in zip(goals, results, strict=True)]}
+
+
+def goals_pooled(runs: list[dict]) -> dict:
+    """bench_goals.summarise over the goals (and the ESS of every solve) of several runs of one arm."""
+    from bench_goals import GoalResult, summarise
+
+    results = [GoalResult(**{k: g[k] for k in GoalResult._fields}) for run in runs for g in run["goals"]]
+    return summarise(results, np.concatenate([run["ess"] for run in runs]))
+
+
+def goals_summary(pooled: dict[str, dict], hold_s: float) -> str:
+    """Issue 12's target for the FR3 and issue 14's for the UR5 against each arm's goals over all its seeds
+    (``pooled``: arm -> bench_goals.summarise of them): met or missed, by how much."""
+    out = []
+    for arm, s in pooled.items():
+        target = GOALS_TARGETS.get(arm)
+        if target is None:
+            out.append(f"{arm}: no target")
+            continue
+        checks = []
+        need = math.ceil(target["fraction"] * s["goals"] - 1e-9)
+        short = need - s["reached"]
+        checks.append((short <= 0, f"{s['reached']}/{s['goals']} reached within the {hold_s:g} s hold "
+                                   f"({100 * s['fraction_reached']:.4g} %, target >= {100 * target['fraction']:g} %"
+                                   + (")" if short <= 0 else f": {short} more goals needed, "
+                                      f"{100 * (target['fraction'] - s['fraction_reached']):.3g} points short)")))
+        if target["median_s"] is not None:
+            med = s["time_to_band_s"]["median"]
+            if med is None:
+                checks.append((False, f"median time to band: none (no goal reached; target <= "
+                                      f"{target['median_s']:g} s)"))
+            else:
+                checks.append((med <= target["median_s"], f"median time to band {med:.4g} s (target <= "
+                               f"{target['median_s']:g} s" + ("" if med <= target["median_s"] else
+                                                               f": {med - target['median_s']:.3g} s over") + ")"))
+        v, c = s["joint_limit_violation_ticks"], s["self_contact_ticks"]
+        checks.append((v == 0, f"{v} joint-limit violation ticks (target 0)"))
+        checks.append((c == 0, f"{c} self-contact ticks (target 0)"))
+        missed = [text for ok, text in checks if not ok]
+        verdict = "met" if not missed else f"missed ({len(missed)} of {len(checks)} checks)"
+        out.append(f"{arm.upper()} against issue {target['issue']}'s target: {verdict}; "
+                   + "; ".join(("" if ok else "MISSED: ") + text for ok, text in checks))
+    note = "" if hold_s == 5.0 else f" (the targets are for goals held 5 s; these were held {hold_s:g} s)"
+    return "Random-goal targets, over all seeds of each arm" + note + ": " + ". ".join(out) + "."
+
+
+def goals(r: Runner, sz: Sizes) -> dict:
+    """scripts/bench_goals.py's random reachable 6-D goals for every arm the processes run, several seeds, each
+    (arm, seed) in its own worker process; issue 12's (FR3) and issue 14's (UR5) targets."""
+    count, seeds, hold = sz.extra["goals"], sz.extra["seeds"], sz.duration_s
+    names = goals_arms()
+    calls = [(f"goals {arm} seed {seed}", (arm, seed, count, hold, r.device, tuple(sz.overrides)))
+             for arm in names for seed in seeds]
+    runs = r.parallel(goals_run, calls)
+    r.envelope += [run["envelope"] for run in runs]
+
+    def row(arm, seed, s, solve):
+        t, pos, ori, ess = s["time_to_band_s"], s["final_pos_err_m"], s["final_ori_err_rad"], s.get("ess", {})
+        return [arm, seed, s["goals"], s["reached"], fmt(t["median"]), fmt(t["p90"]), fmt(pos["median"] * 1e3),
+                fmt(pos["max"] * 1e3), fmt(ori["median"]), fmt(ori["max"]), s["joint_limit_violation_ticks"],
+                s["self_contact_ticks"], fmt(ess.get("p5")), fmt(ess.get("p50")), fmt(solve)]
+
+    rows, pooled = [], {}
+    for arm in names:
+        mine = [run for run in runs if run["arm"] == arm]
+        rows += [row(arm, run["seed"], run["summary"], run["solve_ms"]) for run in mine]
+        pooled[arm] = goals_pooled(mine)
+        if len(mine) > 1:
+            rows.append(row(arm, "all", pooled[arm], float(np.mean([run["solve_ms"] for run in mine]))))
+    kept = [{k: v for k, v in run.items() if k not in ("ess", "envelope")} for run in runs]
+    walls = ", ".join(f"{run['arm']} seed {run['seed']} {run['wall_s']:.0f} s" for run in runs)
+    return {
+        "columns": ["arm", "seed", "goals M", "reached", "time to band, median [s]", "time to band, p90 [s]",
+                    "final pos. error, median [mm]", "final pos. error, worst [mm]", "final ori. error, median [rad]",
+                    "final ori. error, worst [rad]", "joint-limit violation ticks", "self-contact ticks", "ESS p5",
+                    "ESS p50", "mean solve [ms]"],
+        "rows": rows, "runs": kept, "pooled": pooled,
+        "summary": goals_summary(pooled, hold),
+        "setup": [f"scripts/bench_goals.py's benchmark through its own functions (make_goals, drive with the "
+                  f"robot_loop driver, score, summarise), for every arm the solver and robot processes run "
+                  f"({', '.join(names)}: `model.robot`), seeds {', '.join(map(str, seeds))}: M = {count} goals per "
+                  f"seed, each held {hold:g} s in turn from wherever the arm was when the previous one ended, the "
+                  f"first from the arm's start pose (robot.start_q); each arm's defaults"
+                  + (f" and {list(sz.overrides)}" if sz.overrides else "") + ".",
+                  "A goal is the controlled frame's pose at a random q drawn uniformly inside the arm's joint limits, "
+                  "kept if free of self-collision by the exact check, well-conditioned (manipulability >= 0.05) and "
+                  "clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any orientation. Reached: "
+                  "inside the 1 mm / 0.01 rad band at the end of its hold and from some time on; time to band over "
+                  "the reached goals; final errors at the end of each hold; joint-limit violation ticks: some joint "
+                  "beyond its limit; self-contact ticks: MuJoCo contacts between links that should not touch; ESS: "
+                  "(sum w)^2 / sum w^2 of eq. 25's weights, per solve. Rows 'all': every seed of the arm together "
+                  "(what the targets are judged on).",
+                  f"Each (arm, seed) ran in its own fresh worker process, {min(r.jobs, len(calls))} at once "
+                  f"(--jobs {r.jobs}); wall per run: {walls}."],
+        "plot": lambda f: _plot_goals(f, runs, hold),
+    }
+
+
 EXPERIMENTS: dict[str, tuple[str, Callable]] = {
     "table2": ("Table II: sampling methods on a 2-DoF planar arm", table2),
     "fig10": ("Fig. 10: trajectory tracking", fig10),
@@ -595,6 +813,7 @@ EXPERIMENTS: dict[str, tuple[str, Callable]] = {
     "fig13": ("Fig. 13: the dynamic horizon's eB1 and eB2", fig13),
     "table3": ("Table III: against STORM-like configurations (cost eq. 43)", table3),
     "fig15": ("Fig. 15: nine targets, four infeasible, switched every 5 s", fig15),
+    "goals": ("Random reachable 6-D goals, both arms (issues 12 and 14)", goals),
 }
 
 
@@ -671,6 +890,31 @@ def _plot_fig15(path: str, traces: dict, targets: list, every: float) -> None:
     _save(fig, path, "Fig. 15: nine targets switched in turn")
 
 
+def _plot_goals(path: str, runs: list[dict], hold_s: float) -> None:
+    """Per arm, each seed's time to band of every goal, sorted; a goal not reached marked with a cross at the hold."""
+    plt = _pyplot()
+    names = list(dict.fromkeys(run["arm"] for run in runs))
+    fig, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 4), squeeze=False, sharey=True)
+    for ax, arm in zip(axes[0], names, strict=True):
+        for run in (run for run in runs if run["arm"] == arm):
+            times = sorted(g["time_to_band_s"] for g in run["goals"] if g["reached"])
+            misses = sum(not g["reached"] for g in run["goals"])
+            (line,) = ax.plot(range(1, len(times) + 1), times, ".-", label=f"seed {run['seed']}"
+                              + (f" ({misses} not reached)" if misses else ""))
+            if misses:
+                ax.plot(range(len(times) + 1, len(times) + misses + 1), [hold_s] * misses, "x", ms=9, mew=2,
+                        color=line.get_color())
+        median = GOALS_TARGETS.get(arm, {}).get("median_s")
+        if median is not None:
+            ax.axhline(median, color="k", ls="--", lw=0.8, label=f"target median {median:g} s")
+        ax.axhline(hold_s, color="tab:red", ls=":", lw=0.8, label=f"hold {hold_s:g} s (x: not reached)")
+        ax.set_title(arm)
+        ax.set_xlabel("goal, sorted by time to band")
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("time to the 1 mm / 0.01 rad band [s]")
+    _save(fig, path, "Random reachable 6-D goals: time to band per goal")
+
+
 def _save(fig, path: str, title: str) -> None:
     fig.suptitle(title)
     fig.tight_layout()
@@ -682,7 +926,18 @@ def _save(fig, path: str, title: str) -> None:
 # -- results page ------------------------------------------------------------------------------------------------
 
 
-def machine() -> str:
+def gpu_name(device: str) -> str:
+    """The name Warp gives the CUDA device ``device`` (e.g. "cuda:0")."""
+    import warp as wp
+
+    import solver_side  # noqa: F401  (quiet warp)
+
+    wp.init()
+    return wp.get_device(device).name
+
+
+def machine(device: str = "cpu") -> str:
+    """The machine line of a result: the CPU, and the solver's device (the GPU's name when it is one)."""
     model = platform.processor() or "unknown CPU"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -691,7 +946,8 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return f"{os.cpu_count()}-core {model}, Warp CPU solver (Python {platform.python_version()})"
+    solver = "Warp CPU solver" if device == "cpu" else f"Warp CUDA solver on {gpu_name(device)} ({device})"
+    return f"{os.cpu_count()}-core {model}, {solver} (Python {platform.python_version()})"
 
 
 def render(out: Path) -> str:
@@ -701,9 +957,10 @@ def render(out: Path) -> str:
              "run. Every number was measured by that command on the machine named; none is rounded up, and "
              "where our setup differs from the paper's, the section says so. The paper's numbers are from its "
              "text and tables (section IV); its own runs used a GPU solver (RTX 3080 simulation, RTX 2070 Super "
-             "robot), ours the Warp CPU device.", "",
+             "robot), ours the Warp device each section's machine line names (the CPU unless it names a GPU).", "",
              "Where our runs differ from the paper's, in short (each section gives the details):", "",
-             "- Solve times are of the Warp CPU device on the machine named, not a GPU; only their ratios compare. "
+             "- Solve times are of the Warp device on the machine named (the CPU unless it names a GPU); only their "
+             "ratios compare with the paper's. "
              "The full results here were made by several `reproduce.py` processes at once on a 2-core machine "
              "shared with other work, so absolute solve times are inflated (compare the uncontended numbers in "
              "BENCHMARKS.md); the closed-loop numbers do not depend on it (one solve per simulated tick).",
@@ -743,13 +1000,15 @@ def render(out: Path) -> str:
 
 
 def run_experiment(name: str, quick: bool, out: Path, runner: Runner, command: str) -> dict:
+    """Run one experiment at its quick or full size, its plot into OUT/img and its JSON into OUT/results_data."""
     title, fn = EXPERIMENTS[name]
     sizes = (QUICK if quick else FULL)[name]
     t0 = time.perf_counter()
     runner.envelope = []
     res = fn(runner, sizes)
     res["setup"].append("Every run goes through the robot loop's own tick (harness.closed_loop: RobotLoop in lockstep, "
-                        "in-process link to the planner). Ticks on which the robot's envelope acted, per run: "
+                        f"in-process link to the planner), the planner on the Warp device {runner.device} "
+                        f"(server.device, --device). Ticks on which the robot's envelope acted, per run: "
                         + "; ".join(runner.envelope) + ".")
     plot = res.pop("plot")
     res.pop("traces", None)
@@ -759,10 +1018,30 @@ def run_experiment(name: str, quick: bool, out: Path, runner: Runner, command: s
                                f"duration {sizes.duration_s:g} s, {sizes.extra}.")
     res.update({"name": name, "title": title, "quick": quick, "wall_s": time.perf_counter() - t0,
                 "defaults": defaults_snapshot(),
-                "command": command, "machine": machine(), "date": datetime.date.today().isoformat()})
+                "device": runner.device, "command": command, "machine": machine(runner.device),
+                "date": datetime.date.today().isoformat()})
     (out / "results_data").mkdir(parents=True, exist_ok=True)
     (out / "results_data" / f"{name}.json").write_text(json.dumps(res, indent=1) + "\n")
     return res
+
+
+def default_jobs() -> int:
+    """--jobs' default: the CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no sched_getaffinity (macOS, Windows)
+        return os.cpu_count() or 1
+
+
+def _jobs(text: str) -> int:
+    """--jobs' type: an integer >= 1 (argparse names the flag in its error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of worker processes >= 1, got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -775,6 +1054,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--render-only", action="store_true", help="run nothing: rewrite results.md from the results "
                    "already in OUT/results_data")
+    p.add_argument("--jobs", type=_jobs, default=default_jobs(), metavar="N", help="worker processes at once for "
+                   "the goals experiment, one fresh process per (arm, seed) run (default: the CPUs this process "
+                   f"may use, {default_jobs()} here)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="the Warp device of every run's "
+                   "planner (server.device): cpu (default) or cuda (the first CUDA device); recorded in each "
+                   "result's setup and machine lines")
     args = p.parse_args(argv)
     unknown = [e for e in args.experiments if e not in EXPERIMENTS]
     if unknown:
@@ -790,6 +1075,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from tqdm import tqdm
 
+    device = args.device
+    if device == "cuda" and not args.render_only:
+        from shared.errors import ConfigError
+        from solver_side.planner import resolve_device
+
+        try:
+            device = resolve_device("cuda")
+        except ConfigError as exc:
+            print(f"error: argument --device: cuda is not usable here: {exc}", file=sys.stderr)
+            return 2
     if args.out is not None:
         out = Path(args.out)
     elif args.quick:
@@ -805,8 +1100,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     names = args.experiments or list(EXPERIMENTS)
     command = "python scripts/reproduce.py" + (" --quick" if args.quick else "") + \
+        (f" --device {args.device}" if args.device != "cpu" else "") + \
         (" " + " ".join(args.experiments) if args.experiments else "")
-    runner = Runner(not args.no_progress)
+    runner = Runner(not args.no_progress, device=device, jobs=args.jobs)
     for name in tqdm(names, desc="experiments", unit="exp", disable=args.no_progress):
         res = run_experiment(name, args.quick, out, runner, command)
         print(f"{name}: {res['wall_s']:.1f} s", flush=True)

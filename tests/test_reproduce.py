@@ -35,6 +35,23 @@ def test_quick_writes_every_experiment(tmp_path):
     assert [row[1] for row in fig15["rows"]].count("reachable") == 5 and len(fig15["rows"]) == 9
     assert "ours: PASS a command from a finite sample at every tick" in fig15["summary"]
     assert "**Stale**" not in page  # every result just measured under today's defaults
+    goals = json.loads((tmp_path / "results_data" / "goals.json").read_text())
+    quick = reproduce.QUICK["goals"]
+    m, seeds = quick.extra["goals"], quick.extra["seeds"]
+    assert [(row[0], row[1]) for row in goals["rows"]] == [(arm, s) for arm in ("fr3", "ur5") for s in seeds]
+    assert reproduce.goals_arms() == ["fr3", "ur5"]  # every arm the processes run (shared.arm.arms)
+    col = goals["columns"].index
+    for row in goals["rows"]:
+        assert row[col("goals M")] == m and 0 <= row[col("reached")] <= m
+        assert row[col("joint-limit violation ticks")] >= 0 and row[col("self-contact ticks")] >= 0
+        samples = reproduce.load_config(overrides=[f'model.robot="{row[0]}"', *quick.overrides]).mppi.samples
+        assert 0 < float(row[col("ESS p5")]) <= float(row[col("ESS p50")]) <= samples  # ESS <= N
+    for run in goals["runs"]:  # the per-goal results bench_goals.score gave, one per goal held the quick hold
+        assert run["device"] == "cpu" and run["hold_s"] == quick.duration_s and len(run["goals"]) == m
+        assert run["summary"]["reached"] == sum(g["reached"] for g in run["goals"])
+    assert "FR3 against issue 12's target" in goals["summary"] and "UR5 against issue 14's target" in goals["summary"]
+    assert goals["device"] == "cpu" and "Warp CPU solver" in goals["machine"]
+    assert any("the planner on the Warp device cpu" in line for line in goals["setup"])
 
 
 def test_a_result_under_other_defaults_is_marked_stale(tmp_path):
@@ -80,3 +97,72 @@ def test_quick_without_out_leaves_docs_alone():
     import shutil
 
     shutil.rmtree(out.parent)
+
+
+def _bench_summary(goals: int, reached: int, median: float | None, violations: int = 0, contacts: int = 0) -> dict:
+    return {"goals": goals, "reached": reached, "fraction_reached": reached / goals,
+            "time_to_band_s": {"median": median, "p90": median}, "joint_limit_violation_ticks": violations,
+            "self_contact_ticks": contacts}
+
+
+def test_goals_summary_judges_each_arm_against_its_issue():
+    """Issue 12's FR3 target (>= 98 %, median <= 2.5 s, 0 violations, 0 self-contacts) and issue 14's UR5 target
+    (>= 95 %, 0, 0): met, or missed by how much, per arm."""
+    met = reproduce.goals_summary({"fr3": _bench_summary(150, 147, 2.45), "ur5": _bench_summary(150, 143, 4.0)}, 5.0)
+    assert "FR3 against issue 12's target: met;" in met and "UR5 against issue 14's target: met;" in met
+    assert "MISSED" not in met and "held" not in met
+    missed = reproduce.goals_summary({"fr3": _bench_summary(150, 146, 2.6),
+                                      "ur5": _bench_summary(150, 142, None, violations=3, contacts=1)}, 1.0)
+    fr3, ur5 = missed.split("UR5")
+    assert "missed (2 of 4 checks)" in fr3 and "1 more goals needed" in fr3 and "0.1 s over" in fr3
+    assert "missed (3 of 3 checks)" in ur5 and "1 more goals needed" in ur5
+    assert "MISSED: 3 joint-limit violation ticks" in ur5 and "MISSED: 1 self-contact ticks" in ur5
+    assert "these were held 1 s" in missed
+
+
+def test_parallel_workers_fresh_in_order_and_a_failure_fails_all():
+    """Runner.parallel: each call in its own fresh process, results in the order of the calls (not of their
+    ending); a worker's exception, or a worker that dies without an answer, raises naming the call and stops the
+    workers still running."""
+    import multiprocessing
+    import signal
+
+    import pytest
+
+    r = reproduce.Runner(False, jobs=2)
+    assert r.parallel(eval, [("slow", ("__import__('time').sleep(1.0) or 'first'",)), ("fast", ("'second'",))]) \
+        == ["first", "second"]
+    pids = reproduce.Runner(False, jobs=1).parallel(eval, [(str(i), ("__import__('os').getpid()",)) for i in range(3)])
+    assert len(set(pids)) == 3 and os.getpid() not in pids
+    with pytest.raises(RuntimeError, match=r"worker 'bad' failed: ZeroDivisionError") as exc:
+        r.parallel(eval, [("sleeper", ("__import__('time').sleep(60)",)), ("bad", ("1 / 0",))])
+    assert f"stopped the workers still running: 'sleeper' (exit code -{int(signal.SIGTERM)})" in str(exc.value)
+    assert multiprocessing.active_children() == []
+    with pytest.raises(RuntimeError, match=r"worker 'dies' died without an answer \(exit code 3\)"):
+        r.parallel(eval, [("dies", ("__import__('os')._exit(3)",))])
+
+
+def test_jobs_and_device_are_validated(capsys):
+    """--jobs takes a whole number >= 1 and --device cpu or cuda; anything else exits with status 2 naming the
+    flag, before running anything."""
+    import pytest
+
+    for argv, flag in ((["--jobs", "0"], "--jobs"), (["--jobs", "two"], "--jobs"), (["--jobs", "-1"], "--jobs"),
+                       (["--device", "gpu"], "--device"), (["--device", "cuda:0"], "--device")):
+        with pytest.raises(SystemExit) as exc:
+            reproduce.main([*argv, "table2", "--out", "/nonexistent"])
+        assert exc.value.code == 2
+        assert f"argument {flag}" in capsys.readouterr().err
+
+
+def test_device_cuda_without_a_gpu_exits_2(capsys):
+    """--device cuda on a host with no CUDA device: status 2 naming the flag, nothing run."""
+    import pytest
+    import warp as wp
+
+    wp.init()
+    if wp.get_cuda_device_count() > 0:
+        pytest.skip("a CUDA device is present here")
+    assert reproduce.main(["--device", "cuda", "table2", "--out", "/nonexistent"]) == 2
+    err = capsys.readouterr().err
+    assert "argument --device" in err and "no CUDA device" in err
