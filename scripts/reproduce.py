@@ -912,6 +912,7 @@ def _plot_goals(path: str, runs: list[dict], hold_s: float) -> None:
         ax.set_xlabel("goal, sorted by time to band")
         ax.legend(fontsize=8)
     axes[0][0].set_ylabel("time to the 1 mm / 0.01 rad band [s]")
+    axes[0][0].set_ylim(bottom=0.0)
     _save(fig, path, "Random reachable 6-D goals: time to band per goal")
 
 
