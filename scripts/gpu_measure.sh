@@ -10,6 +10,7 @@
 # and goalflood (issue 13's two floods, with the host's spare cores), sweep (lockstep bench_goals on CUDA for every
 # line "label --set ..." of SWEEP_FILE x SWEEP_SEEDS, all at once), obstacles (the collision cost's CUDA tests, then
 # ours with 0 / 4 / 16 / 64 obstacles interleaved solve by solve, both precisions), or several separated by commas.
+# goalspage (reproduce.py goals on CUDA, both arms; docs/results.md's section).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
@@ -123,6 +124,19 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       done < "${SWEEP_FILE:?SWEEP_FILE}"
       for p in "${pids[@]}"; do wait $p; done
       grep -H "bench_goals:" "$out"/sweep_*.txt ;;
+    goalspage)  # docs/results.md's goals section on CUDA: both arms, seeds 0-2, M = 50, six workers at once; needs
+      # matplotlib (.whl/mpl.tar.xz, carried); a quick run first, and bench_goals itself (sweep) if that fails
+      mkdir -p /tmp/mpl && tar -xJf .whl/mpl.tar.xz -C /tmp/mpl && export PYTHONPATH=$PYTHONPATH:/tmp/mpl
+      if timeout 120 $py scripts/reproduce.py --quick --no-progress goals --device cuda --out "$out/quick" \
+          > "$out/quick.txt" 2>&1; then
+        timeout ${GOALS_TIMEOUT:-430} $py scripts/reproduce.py --no-progress goals --device cuda --jobs 6 \
+          --out "$out/page" 2>&1 | tee "$out/page.txt" | tail -20
+        grep -A12 "^## Random" "$out/page/results.md" 2>/dev/null | head -30
+      else
+        tail -20 "$out/quick.txt"
+        echo "fr3" > /tmp/arms.txt; echo "ur5 --set 'model.robot=\"ur5\"'" >> /tmp/arms.txt
+        SWEEP_FILE=/tmp/arms.txt SWEEP_M=50 SWEEP_TIMEOUT=${GOALS_TIMEOUT:-400} bash "$0" sweep "$out"
+      fi ;;
     *) echo "unknown phase $phase" >&2; exit 2 ;;
   esac
 done
