@@ -235,10 +235,12 @@ def _collision_goals() -> list[dict]:
     return [{"t": 0.0, "position": list(COLLISION_TARGET), "quaternion": list(DOWN)}]
 
 
-def _min_distances(trace: dict, every: int = 20) -> tuple[np.ndarray, np.ndarray]:
+def _min_distances(trace: dict, every: int = 20, robot: str = "fr3") -> tuple[np.ndarray, np.ndarray]:
+    """(t, the smallest exact distance between the links of arm ``robot``) at every ``every``-th tick."""
+    from shared.arm import arm_description
     from shared.self_collision import CollisionChecker
 
-    checker = CollisionChecker()
+    checker = CollisionChecker(arm_description(robot).model())
     idx = np.arange(0, len(trace["t_s"]), every)
     return trace["t_s"][idx], checker.distances(trace["q"][idx])
 
@@ -456,35 +458,20 @@ SAFE_SEARCH_STEP_M = 0.01  # radial step of the nearest-safe-pose search
 SAFE_SEARCH_MAX_M = 0.35
 
 
-def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m: float = SAFE_SEARCH_STEP_M,
-                          max_m: float = SAFE_SEARCH_MAX_M, restarts: int = 6, seed: int = 0,
-                          clearance_m: float = 0.0) -> tuple[float, np.ndarray]:
-    """The nearest safe pose of a goal: (d_safe, q_safe). d_safe [m] is the smallest distance from the goal
-    position of a configuration that holds the goal's orientation (within 0.01 rad), its position within 1 mm of
-    goal + s u, whose link spheres are clear of every obstacle of ``scene`` (clearance >= clearance_m at t = 0) and
-    which the self-collision network calls free. Searched on the 26 directions u of a 3 x 3 x 3 grid and s = 0,
-    step_m, ..., max_m, each target by damped least-squares IK (kernels/goal_ik.py's step, 100 steps of at most
-    0.1 rad, 0.1 rad inside the limits) from ``starts`` and ``restarts`` fixed random configurations. (inf, None)
-    if none is found."""
-    from shared.self_collision import SelfCollisionNet
+def dls_ik(robot: str, targets, goal_rot, seeds, steps: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Damped least-squares IK of arm ``robot`` (its kinematic chain) to each target position (T, 3) with one
+    orientation ``goal_rot`` (3, 3), from every seed (S, dof): kernels/goal_ik.py's step, ``steps`` steps of at most
+    0.1 rad, 0.1 rad inside the limits. Returns (q (T, S, dof), ok (T, S): within 1 mm and 0.01 rad, tip (T, S, 3))."""
     from solver_side import reference as ref
 
-    chain = RobotModel().kinematic_chain()
-    net = SelfCollisionNet.load()
-    goal_pos = np.asarray(goal_pos, dtype=np.float64)
-    goal_rot = ref.quat_wxyz_matrix(np.asarray(goal_quat, dtype=np.float64))
-    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
-                    dtype=np.float64)
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    radii = np.arange(0.0, max_m + 1e-9, step_m)
-    targets = (goal_pos + radii[:, None, None] * dirs[None, :, :]).reshape(-1, 3)  # (T, 3)
+    chain = _arm_chain(robot)
+    targets = np.atleast_2d(np.asarray(targets, dtype=np.float64))
     lo, hi = chain.lower_rad + 0.1, chain.upper_rad - 0.1
-    seeds = np.vstack([np.atleast_2d(np.asarray(starts, dtype=np.float64)),
-                       np.random.default_rng(seed).uniform(lo, hi, (restarts, chain.dof))])
-    q = np.clip(np.repeat(seeds[None], len(targets), axis=0), lo, hi)  # (T, S, 7)
+    seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
+    q = np.clip(np.repeat(seeds[None], len(targets), axis=0), lo, hi)  # (T, S, dof)
     tgt = np.repeat(targets[:, None, :], len(seeds), axis=1)
     eye = np.eye(6)
-    for _ in range(100):
+    for _ in range(steps):
         rot, tip, axes, origins = ref.forward_kinematics_with_joints(chain, q)
         e = np.concatenate([tgt - tip, ref.rotation_vectors(goal_rot @ rot.swapaxes(-1, -2))], axis=-1)
         jac = ref.jacobian(axes, origins, tip)
@@ -495,12 +482,41 @@ def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m
     rot, tip, _, _ = ref.forward_kinematics_with_joints(chain, q)
     ok = (np.linalg.norm(tgt - tip, axis=-1) < 1e-3) & (
         np.linalg.norm(ref.rotation_vectors(goal_rot @ rot.swapaxes(-1, -2)), axis=-1) < 0.01)
+    return q, ok, tip
+
+
+def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m: float = SAFE_SEARCH_STEP_M,
+                          max_m: float = SAFE_SEARCH_MAX_M, restarts: int = 6, seed: int = 0,
+                          clearance_m: float = 0.0, robot: str = "fr3") -> tuple[float, np.ndarray]:
+    """The nearest safe pose of a goal for arm ``robot``: (d_safe, q_safe). d_safe [m] is the smallest distance from
+    the goal position of a configuration that holds the goal's orientation (within 0.01 rad), its position within
+    1 mm of goal + s u, whose link spheres are clear of every obstacle of ``scene`` (clearance >= clearance_m at
+    t = 0) and which the arm's self-collision network calls free. Searched on the 26 directions u of a 3 x 3 x 3
+    grid and s = 0, step_m, ..., max_m, each target by :func:`dls_ik` from ``starts`` and ``restarts`` fixed random
+    configurations, both with the chain and the network of ``robot``. (inf, None) if none is found."""
+    from shared.self_collision import SelfCollisionNet, weights_path
+    from solver_side import reference as ref
+
+    chain = _arm_chain(robot)
+    net = SelfCollisionNet.load(weights_path(robot))
+    goal_pos = np.asarray(goal_pos, dtype=np.float64)
+    goal_rot = ref.quat_wxyz_matrix(np.asarray(goal_quat, dtype=np.float64))
+    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
+                    dtype=np.float64)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    radii = np.arange(0.0, max_m + 1e-9, step_m)
+    targets = (goal_pos + radii[:, None, None] * dirs[None, :, :]).reshape(-1, 3)  # (T, 3)
+    lo, hi = chain.lower_rad + 0.1, chain.upper_rad - 0.1
+    seeds = np.vstack([np.atleast_2d(np.asarray(starts, dtype=np.float64)),
+                       np.random.default_rng(seed).uniform(lo, hi, (restarts, chain.dof))])
+    q, ok, tip = dls_ik(robot, targets, goal_rot, seeds)
     flat_q, flat_ok = q.reshape(-1, chain.dof), ok.reshape(-1)
     idx = np.flatnonzero(flat_ok)
     if len(idx) == 0:
         return float("inf"), None
-    clear = obstacle_clearance(scene, np.zeros(len(idx)), flat_q[idx]).min(axis=1) >= clearance_m
-    clear &= ~net.colliding(flat_q[idx])
+    clear = ~net.colliding(flat_q[idx])
+    if scene:  # no obstacles: the nearest pose the network calls free
+        clear &= obstacle_clearance(scene, np.zeros(len(idx)), flat_q[idx], robot).min(axis=1) >= clearance_m
     idx = idx[clear]
     if len(idx) == 0:
         return float("inf"), None
@@ -640,6 +656,56 @@ def _ur5_local_min_goals() -> list[dict]:
             for i, p in enumerate(UR5_LOCAL_MIN_POSITIONS)]
 
 
+# ur5 self_collision (eq. 34): the tool, pointing down as at the start, driven to 0.05 m above the base plane,
+# 0.14 m from the base axis: the straight way there folds the elbow shut and runs the wrist into the upper arm.
+# Damped least-squares IK (dls_ik, 200 steps) from the start and 120 random seeds (rng 1): 31 reached this pose,
+# every one in self-collision (the least deep 21.1 mm, upper arm against wrists 2 and 3; exact distances from
+# shared.self_collision.CollisionChecker on the UR5), and the network calls all 31 colliding.
+UR5_COLLISION_TARGET = (0.1, 0.1, 0.05)
+UR5_LINK_DISTANCE_EVERY = 1  # ticks between the exact link distances of the check (every tick: 21 us each on dev)
+
+
+def _ur5_collision_goals() -> list[dict]:
+    rot0, _ = _ur5_start_pose()
+    return [{"t": 0.0, "position": list(UR5_COLLISION_TARGET), "quaternion": list(_quat_wxyz(rot0))}]
+
+
+def _ur5_collision_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    g = summary["goals"][0]
+    t, dist = _min_distances(trace, UR5_LINK_DISTANCE_EVERY, "ur5")
+    k = int(np.argmin(dist))
+    start_err = float(trace["pos_err"][0])
+    goal = _ur5_collision_goals()[0]
+    d_free, _ = nearest_safe_distance([], goal["position"], goal["quaternion"], [trace["q"][0], trace["q"][-1]],
+                                      restarts=0, robot="ur5")
+    return [
+        Check("no contact between robot links at any tick", summary["contact_ticks"] == 0,
+              f"{summary['contact_ticks']} ticks with contacts (most at once {summary['max_contacts']})"),
+        Check("closest exact link distance > 0 at every tick", bool(dist.min() > 0.0),
+              f"{dist.min() * 1e3:.1f} mm (t = {t[k]:.3f} s)"),
+        Check("final distance to the goal", None, f"{g['final_pos_err_m'] * 1e3:.1f} mm / "
+                                                  f"{g['final_ori_err_rad']:.4f} rad (from {start_err * 1e3:.1f} mm "
+                                                  "at the start)"),
+        Check("nearest pose with the goal's orientation that the network calls free", None,
+              f"{d_free * 1e3:.0f} mm from the goal ({SAFE_SEARCH_STEP_M * 1e3:g} mm steps, nearest_safe_distance "
+              "without obstacles)"),
+        Check("final exact link distance", None, f"{dist[-1] * 1e3:.1f} mm"),
+    ]
+
+
+def _ur5_collision_plot(summary: dict, trace: dict, path: str) -> None:
+    plt = _pyplot()
+    t_d, dist = _min_distances(trace, UR5_LINK_DISTANCE_EVERY, "ur5")
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax[0].plot(trace["t_s"], trace["pos_err"])
+    ax[0].set_ylabel("position error [m]")
+    ax[1].plot(t_d, dist * 1e3)
+    ax[1].axhline(0.0, color="r", lw=0.8)
+    ax[1].set_ylabel("closest link distance [mm]")
+    ax[1].set_xlabel("time [s]")
+    _save(fig, path, "self_collision (UR5): the tool driven down beside the base")
+
+
 ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
     "ur5": {
         "obstacle_box": Scenario("obstacle_box", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
@@ -650,6 +716,8 @@ ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
                                   _local_min_plot,
                                   comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"',
                                                                       "horizon.fixed_dt2_s=0.02"])),
+        "self_collision": Scenario("self_collision", "Fig. 8, UR5", _ur5_collision_goals, 8.0, _ur5_collision_check,
+                                   _ur5_collision_plot),
     },
 }
 
