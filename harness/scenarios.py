@@ -426,12 +426,18 @@ CROSS_SCENE = [{"id": 1, "kind": "sphere", "radius": 0.05,
 
 
 def _cross_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return _crossing_checks(CROSS_SCENE, summary, trace, CROSS_HOLD_S)
+
+
+def _crossing_checks(scene: list[dict], summary: dict, trace: dict, hold_s: float, robot: str = "fr3") -> list[Check]:
+    """obstacle_crossing's lines: no contact, the link spheres clear, back at the goal over the last 1 s; the
+    largest excursion after ``hold_s`` (when the arm holds the goal) is reported."""
     g = summary["goals"][0]
     t = trace["t_s"]
     after = t >= t[-1] - 1.0
     pos_after, ori_after = float(trace["pos_err"][after].max()), float(trace["ori_err"][after].max())
-    moved = float(trace["pos_err"][t > CROSS_HOLD_S].max())
-    return [_contacts_check(summary), _clearance_check(CROSS_SCENE, trace),
+    moved = float(trace["pos_err"][t > hold_s].max())
+    return [_contacts_check(summary), _clearance_check(scene, trace, robot),
             Check("back at the goal after the sphere passed (the last 1 s within 1 mm / 0.01 rad)",
                   pos_after <= 1e-3 and ori_after <= 0.01,
                   f"worst {pos_after * 1e3:.3f} mm / {ori_after:.4f} rad over the last 1 s"),
@@ -706,6 +712,27 @@ def _ur5_collision_plot(summary: dict, trace: dict, path: str) -> None:
     _save(fig, path, "self_collision (UR5): the tool driven down beside the base")
 
 
+# ur5 obstacle_crossing: the arm holds its start pose (the goal from t = 0) while a 5 cm sphere moving +y at
+# CROSS_SPEED passes where the forearm meets wrist 1, at UR5_CROSS_AT_S, its centre 4 cm above the forearm's axis
+# (z = 0.515 m at the start), so that it sweeps through the top of the forearm and wrist 1. The UR5 has no redundant
+# joint for a 6-D goal: to let the sphere by it has to leave the goal, then come back. (Through the axis itself,
+# z = 0.515, the arm fled ahead of the sphere along +y: 385.1 mm from the goal, docs/scenarios.md.)
+UR5_CROSS_CENTRE = (0.40, 0.10, 0.555)
+UR5_CROSS_AT_S = 2.0
+UR5_CROSS_SCENE = [{"id": 1, "kind": "sphere", "radius": 0.05,
+                    "position": [UR5_CROSS_CENTRE[0], UR5_CROSS_CENTRE[1] - CROSS_SPEED * UR5_CROSS_AT_S,
+                                 UR5_CROSS_CENTRE[2]], "velocity": [0.0, CROSS_SPEED, 0.0]}]
+
+
+def _ur5_hold_start_goals() -> list[dict]:
+    return [{"t": 0.0, "position": [float(v) for v in _ur5_start_pose()[1]],
+             "quaternion": list(_quat_wxyz(_ur5_start_pose()[0]))}]
+
+
+def _ur5_cross_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return _crossing_checks(UR5_CROSS_SCENE, summary, trace, 0.0, "ur5")
+
+
 ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
     "ur5": {
         "obstacle_box": Scenario("obstacle_box", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
@@ -718,6 +745,10 @@ ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
                                                                       "horizon.fixed_dt2_s=0.02"])),
         "self_collision": Scenario("self_collision", "Fig. 8, UR5", _ur5_collision_goals, 8.0, _ur5_collision_check,
                                    _ur5_collision_plot),
+        "obstacle_crossing": Scenario("obstacle_crossing", "issue 15, UR5", _ur5_hold_start_goals, 6.0,
+                                      _ur5_cross_check,
+                                      _obstacle_plot(UR5_CROSS_SCENE, "obstacle_crossing (UR5): a sphere crosses at "
+                                                     "0.3 m/s", "ur5"), scene=UR5_CROSS_SCENE),
     },
 }
 
