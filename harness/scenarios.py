@@ -733,6 +733,37 @@ def _ur5_cross_check(summary: dict, trace: dict, cfg) -> list[Check]:
     return _crossing_checks(UR5_CROSS_SCENE, summary, trace, 0.0, "ur5")
 
 
+# ur5 obstacle_field: 16 static obstacles around the UR5's workspace on the way of obstacle_box (the start pose
+# turned -60 degrees about the base), among them that scenario's box (id 1). Clearances of the link spheres: at the
+# start pose every obstacle but the box (57 mm) at least 51 mm away, at the goal's pan-only pose at least 76 mm (so
+# the goal pays no collision cost: the cost's margin is 5 cm); on the way obstacle_box's run takes around its box
+# (without the other 15), sphere 5 (above the inner side of the box) is 6 mm from the link spheres, sphere 2 (below
+# it) 37 mm and capsule 11 (over the forearm) 41 mm: inside the margin, so the way has to change for them.
+UR5_FIELD_SCENE = [
+    dict(UR5_BOX_SCENE[0]),
+    {"id": 2, "kind": "sphere", "radius": 0.05, "position": [0.36, -0.14, 0.355]},
+    {"id": 3, "kind": "sphere", "radius": 0.04, "position": [0.62, 0.00, 0.45]},
+    {"id": 4, "kind": "sphere", "radius": 0.06, "position": [0.35, 0.32, 0.45]},
+    {"id": 5, "kind": "sphere", "radius": 0.05, "position": [0.40, -0.15, 0.66]},
+    {"id": 6, "kind": "box", "half_extents": [0.05, 0.05, 0.05], "position": [0.20, -0.50, 0.30]},
+    {"id": 7, "kind": "box", "half_extents": [0.10, 0.03, 0.06], "position": [0.55, 0.38, 0.20]},
+    {"id": 8, "kind": "box", "half_extents": [0.04, 0.04, 0.10], "position": [-0.35, 0.25, 0.40]},
+    {"id": 9, "kind": "box", "half_extents": [0.06, 0.06, 0.02], "position": [0.64, -0.28, 0.55]},
+    {"id": 10, "kind": "box", "half_extents": [0.20, 0.20, 0.02], "position": [0.50, -0.20, 0.16]},
+    {"id": 11, "kind": "capsule", "radius": 0.03, "half_length": 0.10, "position": [0.25, 0.00, 0.765]},
+    {"id": 12, "kind": "capsule", "radius": 0.03, "half_length": 0.15, "position": [0.75, 0.15, 0.35]},
+    {"id": 13, "kind": "capsule", "radius": 0.04, "half_length": 0.08, "position": [-0.30, -0.30, 0.50]},
+    {"id": 14, "kind": "sphere", "radius": 0.05, "position": [0.05, -0.40, 0.62]},
+    {"id": 15, "kind": "sphere", "radius": 0.05, "position": [-0.10, 0.50, 0.30]},
+    {"id": 16, "kind": "sphere", "radius": 0.04, "position": [0.50, -0.46, 0.45]},
+]
+
+
+def _ur5_field_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return [_contacts_check(summary), _clearance_check(UR5_FIELD_SCENE, trace, "ur5"),
+            _goal_check(summary["goals"][0]), _final_q_line_check(UR5_FIELD_SCENE, trace, "ur5")]
+
+
 ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
     "ur5": {
         "obstacle_box": Scenario("obstacle_box", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
@@ -749,6 +780,9 @@ ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
                                       _ur5_cross_check,
                                       _obstacle_plot(UR5_CROSS_SCENE, "obstacle_crossing (UR5): a sphere crosses at "
                                                      "0.3 m/s", "ur5"), scene=UR5_CROSS_SCENE),
+        "obstacle_field": Scenario("obstacle_field", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_field_check,
+                                   _obstacle_plot(UR5_FIELD_SCENE, "obstacle_field (UR5): 16 static obstacles", "ur5"),
+                                   scene=UR5_FIELD_SCENE),
     },
 }
 
