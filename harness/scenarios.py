@@ -536,7 +536,14 @@ def _inside_goals() -> list[dict]:
 
 
 def _inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
-    t, d = _clearance(INSIDE_SCENE, trace)
+    return _inside_checks(INSIDE_SCENE, INSIDE_GOAL, _inside_goal()[1], summary, trace, cfg)
+
+
+def _inside_checks(scene: list[dict], goal_pos, goal_quat, summary: dict, trace: dict, cfg,
+                   robot: str = "fr3") -> list[Check]:
+    """obstacle_goal_inside's lines for arm ``robot``: no contact, the link spheres clear, at rest, and at the
+    nearest safe pose (searched with the arm's own chain and self-collision network)."""
+    t, d = _clearance(scene, trace, robot)
     final = float(d[-1].min())
     margin = cfg.cost.collision.margin_m
     t_all = trace["t_s"]
@@ -548,9 +555,9 @@ def _inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
     # (nearest_safe_distance, searched in 1 cm steps from where the arm started and where it ended). The arm is at
     # the nearest safe pose when it stopped clear (no contact, clearance >= 0, at rest) within one search step of
     # d_safe: it neither went in nor stopped short.
-    d_safe, _ = nearest_safe_distance(INSIDE_SCENE, INSIDE_GOAL, _inside_goal()[1], [trace["q"][0], trace["q"][-1]],
-                                      restarts=0, clearance_m=margin)
-    return [_contacts_check(summary), _clearance_check(INSIDE_SCENE, trace),
+    d_safe, _ = nearest_safe_distance(scene, goal_pos, goal_quat, [trace["q"][0], trace["q"][-1]], restarts=0,
+                                      clearance_m=margin, robot=robot)
+    return [_contacts_check(summary), _clearance_check(scene, trace, robot),
             Check(f"at rest at the end (every joint below {REST_SPEED} rad/s over the last 0.5 s)",
                   speed < REST_SPEED, f"fastest {speed:.4f} rad/s"),
             Check("nearest safe pose: final position error <= d_safe + one search step",
@@ -764,6 +771,31 @@ def _ur5_field_check(summary: dict, trace: dict, cfg) -> list[Check]:
             _goal_check(summary["goals"][0]), _final_q_line_check(UR5_FIELD_SCENE, trace, "ur5")]
 
 
+# ur5 obstacle_goal_inside: the goal is the start pose moved UR5_INSIDE_DOWN_M straight down (its orientation kept,
+# the tool pointing down), inside a 6 cm sphere (INSIDE_RADIUS_M) centred on it; the arm has to stop at the nearest
+# safe pose (nearest_safe_distance with the UR5's chain and network). (A first goal, the start moved 0.35 m along
+# -y, left the arm at the margin on the side it came from, 147.7 mm from the goal, where d_safe, straight above the
+# goal, is 130 mm: docs/scenarios.md.)
+UR5_INSIDE_DOWN_M = 0.3
+
+
+def _ur5_inside_goal() -> tuple[list[float], list[float]]:
+    rot0, pos0 = _ur5_start_pose()
+    return [float(pos0[0]), float(pos0[1]), float(pos0[2]) - UR5_INSIDE_DOWN_M], list(_quat_wxyz(rot0))
+
+
+UR5_INSIDE_GOAL = tuple(round(v, 4) for v in _ur5_inside_goal()[0])
+UR5_INSIDE_SCENE = [{"id": 1, "kind": "sphere", "radius": INSIDE_RADIUS_M, "position": list(UR5_INSIDE_GOAL)}]
+
+
+def _ur5_inside_goals() -> list[dict]:
+    return [{"t": 0.0, "position": list(UR5_INSIDE_GOAL), "quaternion": _ur5_inside_goal()[1]}]
+
+
+def _ur5_inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return _inside_checks(UR5_INSIDE_SCENE, UR5_INSIDE_GOAL, _ur5_inside_goal()[1], summary, trace, cfg, "ur5")
+
+
 ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
     "ur5": {
         "obstacle_box": Scenario("obstacle_box", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
@@ -783,6 +815,10 @@ ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
         "obstacle_field": Scenario("obstacle_field", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_field_check,
                                    _obstacle_plot(UR5_FIELD_SCENE, "obstacle_field (UR5): 16 static obstacles", "ur5"),
                                    scene=UR5_FIELD_SCENE),
+        "obstacle_goal_inside": Scenario("obstacle_goal_inside", "issue 15, UR5", _ur5_inside_goals, 6.0,
+                                         _ur5_inside_check,
+                                         _obstacle_plot(UR5_INSIDE_SCENE, "obstacle_goal_inside (UR5): the goal "
+                                                        "inside a sphere", "ur5"), scene=UR5_INSIDE_SCENE),
     },
 }
 
