@@ -31,10 +31,15 @@ and the collision cost's link spheres clear of every obstacle (clearance >= 0), 
   error within one search step of d_safe, :func:`nearest_safe_distance`).
 * ``obstacle_field``: 16 static obstacles. Pass: the Fig. 11 goal reached.
 
-On the UR5 (``--set model.robot="ur5"``, issue 14) two of them run, adapted to its workspace (ARM_SCENARIOS):
-``obstacle_box`` (a box on the arc the flange swings along when the shoulder pan alone turns the start pose 60
-degrees; fails with ``cost.collision.enabled=false``) and ``local_minimum`` (Fig. 12's four targets moved lower, 4 s
-each). The others refuse the UR5 before anything runs; docs/scenarios.md ("The UR5") says why each does not apply.
+On the UR5 (``--set model.robot="ur5"``, issue 14) six of them run, adapted to its workspace (ARM_SCENARIOS):
+``self_collision`` (the tool driven down beside the base, which folds the wrist into the upper arm; pass: no
+self-contact and the exact link distance > 0 at every tick; fails with ``cost.self_collision.enabled=false``), the
+four obstacle scenarios (``obstacle_box``: a box on the arc the flange swings along when the shoulder pan alone turns
+the start pose 60 degrees; ``obstacle_crossing``: a sphere sweeps the forearm while the arm holds its start pose;
+``obstacle_field``: 16 obstacles on obstacle_box's way; ``obstacle_goal_inside``: the goal 0.3 m below the start
+inside a sphere; each fails with ``cost.collision.enabled=false``) and ``local_minimum`` (Fig. 12's four targets
+moved lower, 4 s each). ``joint_limit_yaw`` and ``workspace_boundary`` refuse the UR5 before anything runs;
+docs/scenarios.md ("The UR5") says why.
 """
 
 from __future__ import annotations
@@ -622,8 +627,9 @@ SCENARIOS: dict[str, Scenario] = {
 #
 # ``simppi-scenario NAME --set model.robot="ur5"`` runs NAME's UR5 variant (ARM_SCENARIOS): the same pass lines on
 # poses in the UR5's workspace, from its start pose (shared.ur5.START_Q: the tool pointing down at (0.487, 0.109,
-# 0.432)). The scenarios without a variant refuse the UR5, naming those it has; docs/scenarios.md ("The UR5") says
-# why each of the others does not apply as it stands.
+# 0.432)), with the UR5's link spheres, exact collision shapes and self-collision network. The scenarios without a
+# variant refuse the UR5, naming those it has; docs/scenarios.md ("The UR5") says why they do not apply as they
+# stand.
 
 
 def _ur5_start_pose() -> tuple[np.ndarray, np.ndarray]:
