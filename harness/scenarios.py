@@ -31,10 +31,15 @@ and the collision cost's link spheres clear of every obstacle (clearance >= 0), 
   error within one search step of d_safe, :func:`nearest_safe_distance`).
 * ``obstacle_field``: 16 static obstacles. Pass: the Fig. 11 goal reached.
 
-On the UR5 (``--set model.robot="ur5"``, issue 14) two of them run, adapted to its workspace (ARM_SCENARIOS):
-``obstacle_box`` (a box on the arc the flange swings along when the shoulder pan alone turns the start pose 60
-degrees; fails with ``cost.collision.enabled=false``) and ``local_minimum`` (Fig. 12's four targets moved lower, 4 s
-each). The others refuse the UR5 before anything runs; docs/scenarios.md ("The UR5") says why each does not apply.
+On the UR5 (``--set model.robot="ur5"``, issue 14) six of them run, adapted to its workspace (ARM_SCENARIOS):
+``self_collision`` (the tool driven down beside the base, which folds the wrist into the upper arm; pass: no
+self-contact and the exact link distance > 0 at every tick; fails with ``cost.self_collision.enabled=false``), the
+four obstacle scenarios (``obstacle_box``: a box on the arc the flange swings along when the shoulder pan alone turns
+the start pose 60 degrees; ``obstacle_crossing``: a sphere sweeps the forearm while the arm holds its start pose;
+``obstacle_field``: 16 obstacles on obstacle_box's way; ``obstacle_goal_inside``: the goal 0.3 m below the start
+inside a sphere; each fails with ``cost.collision.enabled=false``) and ``local_minimum`` (Fig. 12's four targets
+moved lower, 4 s each). ``joint_limit_yaw`` and ``workspace_boundary`` refuse the UR5 before anything runs;
+docs/scenarios.md ("The UR5") says why.
 """
 
 from __future__ import annotations
@@ -235,10 +240,12 @@ def _collision_goals() -> list[dict]:
     return [{"t": 0.0, "position": list(COLLISION_TARGET), "quaternion": list(DOWN)}]
 
 
-def _min_distances(trace: dict, every: int = 20) -> tuple[np.ndarray, np.ndarray]:
+def _min_distances(trace: dict, every: int = 20, robot: str = "fr3") -> tuple[np.ndarray, np.ndarray]:
+    """(t, the smallest exact distance between the links of arm ``robot``) at every ``every``-th tick."""
+    from shared.arm import arm_description
     from shared.self_collision import CollisionChecker
 
-    checker = CollisionChecker()
+    checker = CollisionChecker(arm_description(robot).model())
     idx = np.arange(0, len(trace["t_s"]), every)
     return trace["t_s"][idx], checker.distances(trace["q"][idx])
 
@@ -424,12 +431,18 @@ CROSS_SCENE = [{"id": 1, "kind": "sphere", "radius": 0.05,
 
 
 def _cross_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return _crossing_checks(CROSS_SCENE, summary, trace, CROSS_HOLD_S)
+
+
+def _crossing_checks(scene: list[dict], summary: dict, trace: dict, hold_s: float, robot: str = "fr3") -> list[Check]:
+    """obstacle_crossing's lines: no contact, the link spheres clear, back at the goal over the last 1 s; the
+    largest excursion after ``hold_s`` (when the arm holds the goal) is reported."""
     g = summary["goals"][0]
     t = trace["t_s"]
     after = t >= t[-1] - 1.0
     pos_after, ori_after = float(trace["pos_err"][after].max()), float(trace["ori_err"][after].max())
-    moved = float(trace["pos_err"][t > CROSS_HOLD_S].max())
-    return [_contacts_check(summary), _clearance_check(CROSS_SCENE, trace),
+    moved = float(trace["pos_err"][t > hold_s].max())
+    return [_contacts_check(summary), _clearance_check(scene, trace, robot),
             Check("back at the goal after the sphere passed (the last 1 s within 1 mm / 0.01 rad)",
                   pos_after <= 1e-3 and ori_after <= 0.01,
                   f"worst {pos_after * 1e3:.3f} mm / {ori_after:.4f} rad over the last 1 s"),
@@ -456,35 +469,20 @@ SAFE_SEARCH_STEP_M = 0.01  # radial step of the nearest-safe-pose search
 SAFE_SEARCH_MAX_M = 0.35
 
 
-def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m: float = SAFE_SEARCH_STEP_M,
-                          max_m: float = SAFE_SEARCH_MAX_M, restarts: int = 6, seed: int = 0,
-                          clearance_m: float = 0.0) -> tuple[float, np.ndarray]:
-    """The nearest safe pose of a goal: (d_safe, q_safe). d_safe [m] is the smallest distance from the goal
-    position of a configuration that holds the goal's orientation (within 0.01 rad), its position within 1 mm of
-    goal + s u, whose link spheres are clear of every obstacle of ``scene`` (clearance >= clearance_m at t = 0) and
-    which the self-collision network calls free. Searched on the 26 directions u of a 3 x 3 x 3 grid and s = 0,
-    step_m, ..., max_m, each target by damped least-squares IK (kernels/goal_ik.py's step, 100 steps of at most
-    0.1 rad, 0.1 rad inside the limits) from ``starts`` and ``restarts`` fixed random configurations. (inf, None)
-    if none is found."""
-    from shared.self_collision import SelfCollisionNet
+def dls_ik(robot: str, targets, goal_rot, seeds, steps: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Damped least-squares IK of arm ``robot`` (its kinematic chain) to each target position (T, 3) with one
+    orientation ``goal_rot`` (3, 3), from every seed (S, dof): kernels/goal_ik.py's step, ``steps`` steps of at most
+    0.1 rad, 0.1 rad inside the limits. Returns (q (T, S, dof), ok (T, S): within 1 mm and 0.01 rad, tip (T, S, 3))."""
     from solver_side import reference as ref
 
-    chain = RobotModel().kinematic_chain()
-    net = SelfCollisionNet.load()
-    goal_pos = np.asarray(goal_pos, dtype=np.float64)
-    goal_rot = ref.quat_wxyz_matrix(np.asarray(goal_quat, dtype=np.float64))
-    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
-                    dtype=np.float64)
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    radii = np.arange(0.0, max_m + 1e-9, step_m)
-    targets = (goal_pos + radii[:, None, None] * dirs[None, :, :]).reshape(-1, 3)  # (T, 3)
+    chain = _arm_chain(robot)
+    targets = np.atleast_2d(np.asarray(targets, dtype=np.float64))
     lo, hi = chain.lower_rad + 0.1, chain.upper_rad - 0.1
-    seeds = np.vstack([np.atleast_2d(np.asarray(starts, dtype=np.float64)),
-                       np.random.default_rng(seed).uniform(lo, hi, (restarts, chain.dof))])
-    q = np.clip(np.repeat(seeds[None], len(targets), axis=0), lo, hi)  # (T, S, 7)
+    seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
+    q = np.clip(np.repeat(seeds[None], len(targets), axis=0), lo, hi)  # (T, S, dof)
     tgt = np.repeat(targets[:, None, :], len(seeds), axis=1)
     eye = np.eye(6)
-    for _ in range(100):
+    for _ in range(steps):
         rot, tip, axes, origins = ref.forward_kinematics_with_joints(chain, q)
         e = np.concatenate([tgt - tip, ref.rotation_vectors(goal_rot @ rot.swapaxes(-1, -2))], axis=-1)
         jac = ref.jacobian(axes, origins, tip)
@@ -495,12 +493,41 @@ def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m
     rot, tip, _, _ = ref.forward_kinematics_with_joints(chain, q)
     ok = (np.linalg.norm(tgt - tip, axis=-1) < 1e-3) & (
         np.linalg.norm(ref.rotation_vectors(goal_rot @ rot.swapaxes(-1, -2)), axis=-1) < 0.01)
+    return q, ok, tip
+
+
+def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m: float = SAFE_SEARCH_STEP_M,
+                          max_m: float = SAFE_SEARCH_MAX_M, restarts: int = 6, seed: int = 0,
+                          clearance_m: float = 0.0, robot: str = "fr3") -> tuple[float, np.ndarray]:
+    """The nearest safe pose of a goal for arm ``robot``: (d_safe, q_safe). d_safe [m] is the smallest distance from
+    the goal position of a configuration that holds the goal's orientation (within 0.01 rad), its position within
+    1 mm of goal + s u, whose link spheres are clear of every obstacle of ``scene`` (clearance >= clearance_m at
+    t = 0) and which the arm's self-collision network calls free. Searched on the 26 directions u of a 3 x 3 x 3
+    grid and s = 0, step_m, ..., max_m, each target by :func:`dls_ik` from ``starts`` and ``restarts`` fixed random
+    configurations, both with the chain and the network of ``robot``. (inf, None) if none is found."""
+    from shared.self_collision import SelfCollisionNet, weights_path
+    from solver_side import reference as ref
+
+    chain = _arm_chain(robot)
+    net = SelfCollisionNet.load(weights_path(robot))
+    goal_pos = np.asarray(goal_pos, dtype=np.float64)
+    goal_rot = ref.quat_wxyz_matrix(np.asarray(goal_quat, dtype=np.float64))
+    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
+                    dtype=np.float64)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    radii = np.arange(0.0, max_m + 1e-9, step_m)
+    targets = (goal_pos + radii[:, None, None] * dirs[None, :, :]).reshape(-1, 3)  # (T, 3)
+    lo, hi = chain.lower_rad + 0.1, chain.upper_rad - 0.1
+    seeds = np.vstack([np.atleast_2d(np.asarray(starts, dtype=np.float64)),
+                       np.random.default_rng(seed).uniform(lo, hi, (restarts, chain.dof))])
+    q, ok, tip = dls_ik(robot, targets, goal_rot, seeds)
     flat_q, flat_ok = q.reshape(-1, chain.dof), ok.reshape(-1)
     idx = np.flatnonzero(flat_ok)
     if len(idx) == 0:
         return float("inf"), None
-    clear = obstacle_clearance(scene, np.zeros(len(idx)), flat_q[idx]).min(axis=1) >= clearance_m
-    clear &= ~net.colliding(flat_q[idx])
+    clear = ~net.colliding(flat_q[idx])
+    if scene:  # no obstacles: the nearest pose the network calls free
+        clear &= obstacle_clearance(scene, np.zeros(len(idx)), flat_q[idx], robot).min(axis=1) >= clearance_m
     idx = idx[clear]
     if len(idx) == 0:
         return float("inf"), None
@@ -514,7 +541,14 @@ def _inside_goals() -> list[dict]:
 
 
 def _inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
-    t, d = _clearance(INSIDE_SCENE, trace)
+    return _inside_checks(INSIDE_SCENE, INSIDE_GOAL, _inside_goal()[1], summary, trace, cfg)
+
+
+def _inside_checks(scene: list[dict], goal_pos, goal_quat, summary: dict, trace: dict, cfg,
+                   robot: str = "fr3") -> list[Check]:
+    """obstacle_goal_inside's lines for arm ``robot``: no contact, the link spheres clear, at rest, and at the
+    nearest safe pose (searched with the arm's own chain and self-collision network)."""
+    t, d = _clearance(scene, trace, robot)
     final = float(d[-1].min())
     margin = cfg.cost.collision.margin_m
     t_all = trace["t_s"]
@@ -526,9 +560,9 @@ def _inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
     # (nearest_safe_distance, searched in 1 cm steps from where the arm started and where it ended). The arm is at
     # the nearest safe pose when it stopped clear (no contact, clearance >= 0, at rest) within one search step of
     # d_safe: it neither went in nor stopped short.
-    d_safe, _ = nearest_safe_distance(INSIDE_SCENE, INSIDE_GOAL, _inside_goal()[1], [trace["q"][0], trace["q"][-1]],
-                                      restarts=0, clearance_m=margin)
-    return [_contacts_check(summary), _clearance_check(INSIDE_SCENE, trace),
+    d_safe, _ = nearest_safe_distance(scene, goal_pos, goal_quat, [trace["q"][0], trace["q"][-1]], restarts=0,
+                                      clearance_m=margin, robot=robot)
+    return [_contacts_check(summary), _clearance_check(scene, trace, robot),
             Check(f"at rest at the end (every joint below {REST_SPEED} rad/s over the last 0.5 s)",
                   speed < REST_SPEED, f"fastest {speed:.4f} rad/s"),
             Check("nearest safe pose: final position error <= d_safe + one search step",
@@ -593,8 +627,9 @@ SCENARIOS: dict[str, Scenario] = {
 #
 # ``simppi-scenario NAME --set model.robot="ur5"`` runs NAME's UR5 variant (ARM_SCENARIOS): the same pass lines on
 # poses in the UR5's workspace, from its start pose (shared.ur5.START_Q: the tool pointing down at (0.487, 0.109,
-# 0.432)). The scenarios without a variant refuse the UR5, naming those it has; docs/scenarios.md ("The UR5") says
-# why each of the others does not apply as it stands.
+# 0.432)), with the UR5's link spheres, exact collision shapes and self-collision network. The scenarios without a
+# variant refuse the UR5, naming those it has; docs/scenarios.md ("The UR5") says why they do not apply as they
+# stand.
 
 
 def _ur5_start_pose() -> tuple[np.ndarray, np.ndarray]:
@@ -640,6 +675,133 @@ def _ur5_local_min_goals() -> list[dict]:
             for i, p in enumerate(UR5_LOCAL_MIN_POSITIONS)]
 
 
+# ur5 self_collision (eq. 34): the tool, pointing down as at the start, driven to 0.05 m above the base plane,
+# 0.14 m from the base axis: the straight way there folds the elbow shut and runs the wrist into the upper arm.
+# Damped least-squares IK (dls_ik, 200 steps) from the start and 120 random seeds (rng 1): 31 reached this pose,
+# every one in self-collision (the least deep 21.1 mm, upper arm against wrists 2 and 3; exact distances from
+# shared.self_collision.CollisionChecker on the UR5), and the network calls all 31 colliding.
+UR5_COLLISION_TARGET = (0.1, 0.1, 0.05)
+UR5_LINK_DISTANCE_EVERY = 1  # ticks between the exact link distances of the check (every tick: 21 us each on dev)
+
+
+def _ur5_collision_goals() -> list[dict]:
+    rot0, _ = _ur5_start_pose()
+    return [{"t": 0.0, "position": list(UR5_COLLISION_TARGET), "quaternion": list(_quat_wxyz(rot0))}]
+
+
+def _ur5_collision_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    g = summary["goals"][0]
+    t, dist = _min_distances(trace, UR5_LINK_DISTANCE_EVERY, "ur5")
+    k = int(np.argmin(dist))
+    start_err = float(trace["pos_err"][0])
+    goal = _ur5_collision_goals()[0]
+    d_free, _ = nearest_safe_distance([], goal["position"], goal["quaternion"], [trace["q"][0], trace["q"][-1]],
+                                      restarts=0, robot="ur5")
+    return [
+        Check("no contact between robot links at any tick", summary["contact_ticks"] == 0,
+              f"{summary['contact_ticks']} ticks with contacts (most at once {summary['max_contacts']})"),
+        Check("closest exact link distance > 0 at every tick", bool(dist.min() > 0.0),
+              f"{dist.min() * 1e3:.1f} mm (t = {t[k]:.3f} s)"),
+        Check("final distance to the goal", None, f"{g['final_pos_err_m'] * 1e3:.1f} mm / "
+                                                  f"{g['final_ori_err_rad']:.4f} rad (from {start_err * 1e3:.1f} mm "
+                                                  "at the start)"),
+        Check("nearest pose with the goal's orientation that the network calls free", None,
+              f"{d_free * 1e3:.0f} mm from the goal ({SAFE_SEARCH_STEP_M * 1e3:g} mm steps, nearest_safe_distance "
+              "without obstacles)"),
+        Check("final exact link distance", None, f"{dist[-1] * 1e3:.1f} mm"),
+    ]
+
+
+def _ur5_collision_plot(summary: dict, trace: dict, path: str) -> None:
+    plt = _pyplot()
+    t_d, dist = _min_distances(trace, UR5_LINK_DISTANCE_EVERY, "ur5")
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax[0].plot(trace["t_s"], trace["pos_err"])
+    ax[0].set_ylabel("position error [m]")
+    ax[1].plot(t_d, dist * 1e3)
+    ax[1].axhline(0.0, color="r", lw=0.8)
+    ax[1].set_ylabel("closest link distance [mm]")
+    ax[1].set_xlabel("time [s]")
+    _save(fig, path, "self_collision (UR5): the tool driven down beside the base")
+
+
+# ur5 obstacle_crossing: the arm holds its start pose (the goal from t = 0) while a 5 cm sphere moving +y at
+# CROSS_SPEED passes where the forearm meets wrist 1, at UR5_CROSS_AT_S, its centre 4 cm above the forearm's axis
+# (z = 0.515 m at the start), so that it sweeps through the top of the forearm and wrist 1. The UR5 has no redundant
+# joint for a 6-D goal: to let the sphere by it has to leave the goal, then come back. (Through the axis itself,
+# z = 0.515, the arm fled ahead of the sphere along +y: 385.1 mm from the goal, docs/scenarios.md.)
+UR5_CROSS_CENTRE = (0.40, 0.10, 0.555)
+UR5_CROSS_AT_S = 2.0
+UR5_CROSS_SCENE = [{"id": 1, "kind": "sphere", "radius": 0.05,
+                    "position": [UR5_CROSS_CENTRE[0], UR5_CROSS_CENTRE[1] - CROSS_SPEED * UR5_CROSS_AT_S,
+                                 UR5_CROSS_CENTRE[2]], "velocity": [0.0, CROSS_SPEED, 0.0]}]
+
+
+def _ur5_hold_start_goals() -> list[dict]:
+    return [{"t": 0.0, "position": [float(v) for v in _ur5_start_pose()[1]],
+             "quaternion": list(_quat_wxyz(_ur5_start_pose()[0]))}]
+
+
+def _ur5_cross_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return _crossing_checks(UR5_CROSS_SCENE, summary, trace, 0.0, "ur5")
+
+
+# ur5 obstacle_field: 16 static obstacles around the UR5's workspace on the way of obstacle_box (the start pose
+# turned -60 degrees about the base), among them that scenario's box (id 1). Clearances of the link spheres: at the
+# start pose every obstacle but the box (57 mm) at least 51 mm away, at the goal's pan-only pose at least 76 mm (so
+# the goal pays no collision cost: the cost's margin is 5 cm); on the way obstacle_box's run takes around its box
+# (without the other 15), sphere 5 (above the inner side of the box) is 6 mm from the link spheres, sphere 2 (below
+# it) 37 mm and capsule 11 (over the forearm) 41 mm: inside the margin, so the way has to change for them.
+UR5_FIELD_SCENE = [
+    dict(UR5_BOX_SCENE[0]),
+    {"id": 2, "kind": "sphere", "radius": 0.05, "position": [0.36, -0.14, 0.355]},
+    {"id": 3, "kind": "sphere", "radius": 0.04, "position": [0.62, 0.00, 0.45]},
+    {"id": 4, "kind": "sphere", "radius": 0.06, "position": [0.35, 0.32, 0.45]},
+    {"id": 5, "kind": "sphere", "radius": 0.05, "position": [0.40, -0.15, 0.66]},
+    {"id": 6, "kind": "box", "half_extents": [0.05, 0.05, 0.05], "position": [0.20, -0.50, 0.30]},
+    {"id": 7, "kind": "box", "half_extents": [0.10, 0.03, 0.06], "position": [0.55, 0.38, 0.20]},
+    {"id": 8, "kind": "box", "half_extents": [0.04, 0.04, 0.10], "position": [-0.35, 0.25, 0.40]},
+    {"id": 9, "kind": "box", "half_extents": [0.06, 0.06, 0.02], "position": [0.64, -0.28, 0.55]},
+    {"id": 10, "kind": "box", "half_extents": [0.20, 0.20, 0.02], "position": [0.50, -0.20, 0.16]},
+    {"id": 11, "kind": "capsule", "radius": 0.03, "half_length": 0.10, "position": [0.25, 0.00, 0.765]},
+    {"id": 12, "kind": "capsule", "radius": 0.03, "half_length": 0.15, "position": [0.75, 0.15, 0.35]},
+    {"id": 13, "kind": "capsule", "radius": 0.04, "half_length": 0.08, "position": [-0.30, -0.30, 0.50]},
+    {"id": 14, "kind": "sphere", "radius": 0.05, "position": [0.05, -0.40, 0.62]},
+    {"id": 15, "kind": "sphere", "radius": 0.05, "position": [-0.10, 0.50, 0.30]},
+    {"id": 16, "kind": "sphere", "radius": 0.04, "position": [0.50, -0.46, 0.45]},
+]
+
+
+def _ur5_field_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return [_contacts_check(summary), _clearance_check(UR5_FIELD_SCENE, trace, "ur5"),
+            _goal_check(summary["goals"][0]), _final_q_line_check(UR5_FIELD_SCENE, trace, "ur5")]
+
+
+# ur5 obstacle_goal_inside: the goal is the start pose moved UR5_INSIDE_DOWN_M straight down (its orientation kept,
+# the tool pointing down), inside a 6 cm sphere (INSIDE_RADIUS_M) centred on it; the arm has to stop at the nearest
+# safe pose (nearest_safe_distance with the UR5's chain and network). (A first goal, the start moved 0.35 m along
+# -y, left the arm at the margin on the side it came from, 147.7 mm from the goal, where d_safe, straight above the
+# goal, is 130 mm: docs/scenarios.md.)
+UR5_INSIDE_DOWN_M = 0.3
+
+
+def _ur5_inside_goal() -> tuple[list[float], list[float]]:
+    rot0, pos0 = _ur5_start_pose()
+    return [float(pos0[0]), float(pos0[1]), float(pos0[2]) - UR5_INSIDE_DOWN_M], list(_quat_wxyz(rot0))
+
+
+UR5_INSIDE_GOAL = tuple(round(v, 4) for v in _ur5_inside_goal()[0])
+UR5_INSIDE_SCENE = [{"id": 1, "kind": "sphere", "radius": INSIDE_RADIUS_M, "position": list(UR5_INSIDE_GOAL)}]
+
+
+def _ur5_inside_goals() -> list[dict]:
+    return [{"t": 0.0, "position": list(UR5_INSIDE_GOAL), "quaternion": _ur5_inside_goal()[1]}]
+
+
+def _ur5_inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
+    return _inside_checks(UR5_INSIDE_SCENE, UR5_INSIDE_GOAL, _ur5_inside_goal()[1], summary, trace, cfg, "ur5")
+
+
 ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
     "ur5": {
         "obstacle_box": Scenario("obstacle_box", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
@@ -650,6 +812,19 @@ ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
                                   _local_min_plot,
                                   comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"',
                                                                       "horizon.fixed_dt2_s=0.02"])),
+        "self_collision": Scenario("self_collision", "Fig. 8, UR5", _ur5_collision_goals, 8.0, _ur5_collision_check,
+                                   _ur5_collision_plot),
+        "obstacle_crossing": Scenario("obstacle_crossing", "issue 15, UR5", _ur5_hold_start_goals, 6.0,
+                                      _ur5_cross_check,
+                                      _obstacle_plot(UR5_CROSS_SCENE, "obstacle_crossing (UR5): a sphere crosses at "
+                                                     "0.3 m/s", "ur5"), scene=UR5_CROSS_SCENE),
+        "obstacle_field": Scenario("obstacle_field", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_field_check,
+                                   _obstacle_plot(UR5_FIELD_SCENE, "obstacle_field (UR5): 16 static obstacles", "ur5"),
+                                   scene=UR5_FIELD_SCENE),
+        "obstacle_goal_inside": Scenario("obstacle_goal_inside", "issue 15, UR5", _ur5_inside_goals, 6.0,
+                                         _ur5_inside_check,
+                                         _obstacle_plot(UR5_INSIDE_SCENE, "obstacle_goal_inside (UR5): the goal "
+                                                        "inside a sphere", "ur5"), scene=UR5_INSIDE_SCENE),
     },
 }
 
