@@ -262,9 +262,11 @@ def _collision_check(summary: dict, trace: dict, cfg) -> list[Check]:
     ]
 
 
-def _collision_plot(summary: dict, trace: dict, path: str) -> None:
+def _collision_plot(summary: dict, trace: dict, path: str, every: int = 20, robot: str = "fr3",
+                    title: str = "self_collision: a goal only a self-colliding pose reaches (Fig. 8)") -> None:
+    """Position error and the closest exact link distance over the run (every ``every``-th tick, arm ``robot``)."""
     plt = _pyplot()
-    t_d, dist = _min_distances(trace)
+    t_d, dist = _min_distances(trace, every, robot)
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     ax[0].plot(trace["t_s"], trace["pos_err"])
     ax[0].set_ylabel("position error [m]")
@@ -272,7 +274,7 @@ def _collision_plot(summary: dict, trace: dict, path: str) -> None:
     ax[1].axhline(0.0, color="r", lw=0.8)
     ax[1].set_ylabel("closest link distance [mm]")
     ax[1].set_xlabel("time [s]")
-    _save(fig, path, "self_collision: a goal only a self-colliding pose reaches (Fig. 8)")
+    _save(fig, path, title)
 
 
 # -- local_minimum (Fig. 12) -----------------------------------------------------------------------------------
@@ -713,16 +715,8 @@ def _ur5_collision_check(summary: dict, trace: dict, cfg) -> list[Check]:
 
 
 def _ur5_collision_plot(summary: dict, trace: dict, path: str) -> None:
-    plt = _pyplot()
-    t_d, dist = _min_distances(trace, UR5_LINK_DISTANCE_EVERY, "ur5")
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    ax[0].plot(trace["t_s"], trace["pos_err"])
-    ax[0].set_ylabel("position error [m]")
-    ax[1].plot(t_d, dist * 1e3)
-    ax[1].axhline(0.0, color="r", lw=0.8)
-    ax[1].set_ylabel("closest link distance [mm]")
-    ax[1].set_xlabel("time [s]")
-    _save(fig, path, "self_collision (UR5): the tool driven down beside the base")
+    _collision_plot(summary, trace, path, UR5_LINK_DISTANCE_EVERY, "ur5",
+                    "self_collision (UR5): the tool driven down beside the base")
 
 
 # ur5 obstacle_crossing: the arm holds its start pose (the goal from t = 0) while a 5 cm sphere moving +y at
