@@ -10,9 +10,9 @@ Experiments: table2 (planar arm: conventional vs single-instance sampling, eq. 4
 spline sampling at a fixed horizon), fig10 (cubic-spline trajectory tracking), fig11 (dt2 = 0.02 s, dynamic,
 0.25 s), fig13 (eB1 x eB2), table3 (STORM-like configurations vs ours with eq. 43), fig15 (nine targets switched
 every 5 s, four infeasible), goals (scripts/bench_goals.py's random reachable 6-D goals, 50 per seed held 5 s each,
-seeds 0-2, for every arm the processes run: the FR3 and the UR5; issue 12's and 14's targets). Each runs the robot
-loop's own tick (harness.closed_loop: RobotLoop in lockstep, with its control law, safety envelope, joint guard,
-torque-rate limit and watchdog, over an in-process link to the Planner; MuJoCo plant; one solve per tick), the
+seeds 0-2 (--seeds), for every arm the processes run: the FR3 and the UR5; issue 12's and 14's targets). Each runs
+the robot loop's own tick (harness.closed_loop: RobotLoop in lockstep, with its control law, safety envelope, joint
+guard, torque-rate limit and watchdog, over an in-process link to the Planner; MuJoCo plant; one solve per tick), the
 Planner on the Warp device that --device names (cpu, the default, or cuda: the first CUDA device), recorded in each
 result's setup and machine lines. goals runs each (arm, seed) in its own fresh worker process, --jobs N at once
 (default: the CPUs this process may use); a failed worker fails the experiment with its error. Each result is kept
@@ -113,10 +113,12 @@ class Runner:
     """Runs closed loops with a progress bar per run, the planner on ``device`` (a resolved Warp device: "cpu" or
     "cuda:N"); ``jobs`` worker processes at most for the experiments that run in parallel (goals)."""
 
-    def __init__(self, progress: bool, device: str = "cpu", jobs: int = 1) -> None:
+    def __init__(self, progress: bool, device: str = "cpu", jobs: int = 1,
+                 seeds: tuple[int, ...] | None = None) -> None:
         self.progress = progress
         self.device = device
         self.jobs = jobs
+        self.seeds = seeds  # the goals experiment's seeds (--seeds); None: its size's
         self.envelope: list[str] = []  # per run: what the robot's safety envelope did (reported in the setup)
 
     def on_device(self, cfg):
@@ -1004,6 +1006,8 @@ def run_experiment(name: str, quick: bool, out: Path, runner: Runner, command: s
     """Run one experiment at its quick or full size, its plot into OUT/img and its JSON into OUT/results_data."""
     title, fn = EXPERIMENTS[name]
     sizes = (QUICK if quick else FULL)[name]
+    if name == "goals" and runner.seeds is not None:  # --seeds
+        sizes = sizes._replace(extra={**sizes.extra, "seeds": tuple(runner.seeds)})
     t0 = time.perf_counter()
     runner.envelope = []
     res = fn(runner, sizes)
@@ -1045,6 +1049,17 @@ def _jobs(text: str) -> int:
     return value
 
 
+def _seed(text: str) -> int:
+    """--seeds' type: a whole number >= 0 (numpy's generators take no negative seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiments", nargs="*", metavar="EXPERIMENT",
@@ -1061,11 +1076,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="the Warp device of every run's "
                    "planner (server.device): cpu (default) or cuda (the first CUDA device); recorded in each "
                    "result's setup and machine lines")
+    p.add_argument("--seeds", type=_seed, nargs="+", metavar="S", help="the goals experiment's seeds (default "
+                   f"{' '.join(map(str, FULL['goals'].extra['seeds']))}; "
+                   f"{' '.join(map(str, QUICK['goals'].extra['seeds']))} with --quick); only with goals named")
     args = p.parse_args(argv)
     unknown = [e for e in args.experiments if e not in EXPERIMENTS]
     if unknown:
         print(f"error: unknown experiment {unknown[0]!r}: expected some of {', '.join(EXPERIMENTS)}",
               file=sys.stderr)
+        return 2
+    if args.seeds is not None and "goals" not in args.experiments:
+        print("error: argument --seeds: only the goals experiment has seeds; name it (e.g. reproduce.py goals "
+              "--seeds 0)", file=sys.stderr)
+        return 2
+    if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
+        print(f"error: argument --seeds: each seed once, got {args.seeds}", file=sys.stderr)
         return 2
     try:
         import matplotlib  # noqa: F401
@@ -1102,8 +1127,10 @@ def main(argv: list[str] | None = None) -> int:
     names = args.experiments or list(EXPERIMENTS)
     command = "python scripts/reproduce.py" + (" --quick" if args.quick else "") + \
         (f" --device {args.device}" if args.device != "cpu" else "") + \
-        (" " + " ".join(args.experiments) if args.experiments else "")
-    runner = Runner(not args.no_progress, device=device, jobs=args.jobs)
+        (" " + " ".join(args.experiments) if args.experiments else "") + \
+        (" --seeds " + " ".join(map(str, args.seeds)) if args.seeds is not None else "")
+    runner = Runner(not args.no_progress, device=device, jobs=args.jobs,
+                    seeds=tuple(args.seeds) if args.seeds is not None else None)
     for name in tqdm(names, desc="experiments", unit="exp", disable=args.no_progress):
         res = run_experiment(name, args.quick, out, runner, command)
         print(f"{name}: {res['wall_s']:.1f} s", flush=True)

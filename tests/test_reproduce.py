@@ -11,6 +11,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
+import pytest  # noqa: E402
+
 import reproduce  # noqa: E402
 
 
@@ -166,3 +168,21 @@ def test_device_cuda_without_a_gpu_exits_2(capsys):
     assert reproduce.main(["--device", "cuda", "table2", "--out", "/nonexistent"]) == 2
     err = capsys.readouterr().err
     assert "argument --device" in err and "no CUDA device" in err
+
+
+def test_seeds_flag_picks_the_goal_seeds_and_is_refused_elsewhere(tmp_path, capsys):
+    """--seeds replaces the goals experiment's seeds (recorded in its command and rows); without goals named, or
+    with a seed twice or negative, it is refused before anything runs."""
+    assert reproduce.main(["--quick", "--out", str(tmp_path), "fig11", "--seeds", "1"]) == 2
+    assert "only the goals experiment has seeds" in capsys.readouterr().err
+    assert reproduce.main(["--quick", "--out", str(tmp_path), "goals", "--seeds", "1", "1"]) == 2
+    assert "each seed once" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        reproduce.main(["--quick", "--out", str(tmp_path), "goals", "--seeds", "-1"])
+    assert "expected a whole number >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "results_data").exists()  # nothing ran
+    assert reproduce.main(["--quick", "--no-progress", "--jobs", "1", "--out", str(tmp_path), "goals",
+                           "--seeds", "3"]) == 0
+    goals = json.loads((tmp_path / "results_data" / "goals.json").read_text())
+    assert [(row[0], row[1]) for row in goals["rows"]] == [("fr3", 3), ("ur5", 3)]
+    assert goals["command"].endswith("goals --seeds 3") and [run["seed"] for run in goals["runs"]] == [3, 3]
