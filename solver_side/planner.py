@@ -43,12 +43,15 @@ from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RE
                                         RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.self_collision import MAX_DOF
 from solver_side.methods import Stage, sampling_method
-from solver_side.reference import goal_ik_seeds
+from solver_side.reference import goal_ik_seeds, strided_weights
 
 SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
 # Lanes per fused rollout block chosen from K at most: a CUDA block has 64 Ki registers, and the rollout holds about
 # 100 per thread (93 measured in float32), so 512 lanes would be at the limit and 1024 beyond it.
 MAX_ROLLOUT_LANES = 256
+# Lanes per block of the collision stage (cost.collision.parallel): one per obstacle slot, so that on CUDA each lane
+# walks the chain for at most one obstacle (docs/collision.md, "The parallel stage")
+COLLISION_LANES = W_MAX
 
 
 class WorldDevice(NamedTuple):
@@ -192,7 +195,6 @@ class Planner:
         self.kernels = ks = kernel_set(self.precision)  # every kernel and device type of the solve, one precision
         scalar = self._scalar = ks.dtypes.scalar  # the device arrays' type; the host side stays float64
         self._np_scalar = ks.dtypes.np_scalar
-        self._graph = None
         self._block_dim = m.block_dim
         for name in ("sigma", "sigma_long", "control_cost"):
             if len(getattr(m, name)) != self.dof:
@@ -260,8 +262,17 @@ class Planner:
             # the obstacle collision cost: the arm's spheres and references to the world and the step times
             self.joint_spheres = js = arm_spheres(cfg) if spheres is None else spheres  # (the reference's form)
             self.spheres = ks.collision.ArmSpheres(js, chain) if js is not None else None
-            self._collision = ks.collision.make_collision_params(cfg, self.spheres, self.world_device,
-                                                                 self._step_time, device)
+            # cost.collision.parallel: the term in its own stage over the evaluated steps (those with a stride
+            # weight, the stage's rows), a lane per obstacle; "auto" = on CUDA only (docs/collision.md)
+            par = cfg.cost.collision.parallel
+            evaluated = np.flatnonzero(strided_weights(cfg) > 0)
+            self._collision = ks.collision.make_collision_params(
+                cfg, self.spheres, self.world_device, self._step_time, device,
+                parallel=par == "on" or (par == "auto" and device != "cpu"), samples=self.samples,
+                evaluated=evaluated)
+        self.collision_parallel = bool(self._collision.parallel)  # False also when the term is off or has no spheres
+        self.collision_steps = len(evaluated)  # K_eval: the stage's rows per sample
+        self.collision_lanes = COLLISION_LANES
         # What set_world writes: the device arrays themselves on the CPU, pinned host twins on CUDA (copied in by the
         # solve's first stage, so a captured graph carries them); numpy views of them, shared memory.
         self._world_host = self.world_device if device == "cpu" else self._world_arrays("cpu", vec4, pinned=True)
@@ -283,7 +294,11 @@ class Planner:
         self._ik_goal: tuple[np.ndarray, np.ndarray] | None = None  # the goal q* was solved for (mppi.goal_ik)
         self._ik_pending = False  # a goal change seen by set_state, solved at the next optimize
         self.goal_ik_solves = 0  # how many times q* was solved
-        self._stages = self._build_stages()  # what every solve issues, in order (stages)
+        # what every solve issues, in order (stages): without and, where the collision stage exists, with it; a solve
+        # picks by the staged world's count (set_world), and with graphs on each list is its own captured graph
+        self._stages = self._build_stages(False)
+        self._stages_collision = self._build_stages(True) if self.collision_parallel else self._stages
+        self._graphs: dict[bool, object] = {}
 
     # -- the planner interface -------------------------------------------------------------------------------------
 
@@ -373,15 +388,26 @@ class Planner:
         self.world_updates += 1
 
     def stages(self) -> list[Stage]:
-        """The operations of one solve in order, grouped as the paper's Table I (built once, at construction).
+        """The operations of the next solve in order, grouped as the paper's Table I (both lists built once, at
+        construction).
 
-        mppi.fusion "off": copy in, horizon, sampling, (state update), cost, update, copy out. Fused: (copy in, on
-        CUDA), "horizon + sampling", (state update), cost (its kernels also reduce each sample: eq. 18, 24),
-        update (which writes the host's result buffer). The state update and the cost are the sampling method's
-        (solver_side/methods)."""
-        return list(self._stages)
+        mppi.fusion "off": copy in, horizon, sampling, (state update), (collision), cost, update, copy out. Fused:
+        (copy in, on CUDA), "horizon + sampling", (state update), (collision), cost (its kernels also reduce each
+        sample: eq. 18, 24), update (which writes the host's result buffer). The state update, the collision stage
+        and the cost are the sampling method's (solver_side/methods). "collision" is there only with
+        cost.collision.parallel on and obstacles in the staged world (set_world): with none, a solve does no
+        collision work at all."""
+        return list(self._solve_stages())
 
-    def _build_stages(self) -> tuple[Stage, ...]:
+    def _with_collision(self) -> bool:
+        """Whether the next solve runs the collision stage: parallel, and obstacles in the world set_world staged
+        (the device's count is the same number: set_world writes it, the solve's copy-in stage copies it)."""
+        return self.collision_parallel and self.world.count > 0
+
+    def _solve_stages(self) -> tuple[Stage, ...]:
+        return self._stages_collision if self._with_collision() else self._stages
+
+    def _build_stages(self, collision: bool) -> tuple[Stage, ...]:
         dev, n, ks = self.device, self.samples, self.kernels
         informed = (ks.informed.informed_kernel.key,) if self._informed else ()
         shift = (ks.rollout.shift_warm_start_kernel.key,) if self.sampling_method.shift_warm_start else ()
@@ -417,6 +443,8 @@ class Planner:
         state_update = self.sampling_method.state_update(self)
         if state_update is not None:
             stages.append(state_update)
+        if collision:  # after the state update: the trajectory methods' stage reads their trajectories
+            stages.append(self.sampling_method.collision(self))
         stages.append(self.sampling_method.cost(self))
         if self.fused:
             def update():  # eq. 25, the next warm start, and the result into the host's buffer
@@ -482,26 +510,36 @@ class Planner:
             wp.launch(self.kernels.rollout.shift_warm_start_kernel, dim=self.control_len,
                       inputs=[self._u_star, self._u, self.dof], device=self.device, block_dim=256)
 
-    def _issue(self) -> None:
-        for stage in self._stages:
+    def _issue(self, stages: tuple[Stage, ...]) -> None:
+        for stage in stages:
             stage.issue()
 
     def optimize(self) -> None:
         """One solve: copy in, horizon, sample, (trajectories), rollout + cost, reduce, update, copy out.
 
         With graphs on, the first solve runs as plain launches (it loads the kernels) and is then captured; every
-        later solve is one replay of that graph."""
+        later solve is one replay of that graph. With the collision stage (cost.collision.parallel) there are two
+        stage lists, with and without it, picked by the staged world's count, and so two graphs, each captured
+        the first time its list runs."""
         if self._ik_pending:
             self.solve_goal_ik()
-        if self._graph is not None:
-            wp.capture_launch(self._graph)
+        key = self._with_collision()
+        graph = self._graphs.get(key)
+        if graph is not None:
+            wp.capture_launch(graph)
         else:
-            self._issue()
+            stages = self._solve_stages()
+            self._issue(stages)
             if self.uses_graph:
                 with wp.ScopedCapture(device=self.device) as capture:
-                    self._issue()
-                self._graph = capture.graph
+                    self._issue(stages)
+                self._graphs[key] = capture.graph
         self.synchronize()
+
+    @property
+    def _graph(self):
+        """The captured graph of a solve without the collision stage (None before the first such solve)."""
+        return self._graphs.get(False)
 
     def synchronize(self) -> None:
         if self.device != "cpu":

@@ -30,6 +30,7 @@ from shared.errors import ModelError
 from shared.robot_model import KinematicChain, _rotation_z_to
 from .dtypes import mat33, np_scalar, scalar, vec3, vec4
 from .kinematics import ONE, ZERO, Chain, link_position, link_rotation
+from .self_collision import vec8
 
 SPHERE = wp.constant(0)  # shared.world.KINDS
 BOX = wp.constant(1)
@@ -58,6 +59,12 @@ class CollisionParams:
     size: wp.array(dtype=vec3)  # (W_MAX,) sphere (R, 0, 0), box (hx, hy, hz), capsule (R, h, 0)
     velocity: wp.array(dtype=vec3)  # (W_MAX,) v [m/s]
     step_time: wp.array(dtype=scalar)  # (K,) t_k [s] of this solve (eq. 16)
+    # cost.collision.parallel: 1 when the term is computed by its own stage (collision_stage_kernel and
+    # collision_trajectory_stage_kernel in rollout.py), which writes each evaluated state's sum into stage_cost;
+    # the cost kernels then read it there instead of calling joint_collision_cost
+    parallel: int
+    evaluated: wp.array(dtype=int)  # (K_eval,) the steps k with strided_weight > 0, ascending (the stage's rows)
+    stage_cost: wp.array2d(dtype=scalar)  # (N, K): the stage's collision sum of state (n, k), k in evaluated
 
 
 class ArmSpheres:
@@ -95,12 +102,19 @@ class ArmSpheres:
 
 
 def make_collision_params(cfg: Config, spheres: ArmSpheres | None, world, step_time: wp.array,
-                          device) -> CollisionParams:
+                          device, parallel: bool = False, samples: int = 1,
+                          evaluated: np.ndarray | None = None) -> CollisionParams:
     """The kernels' collision settings: ``spheres`` (None: the arm has none, the term stays 0), ``world`` the
-    planner's WorldDevice and ``step_time`` its (K,) step times, both referenced."""
+    planner's WorldDevice and ``step_time`` its (K,) step times, both referenced. ``parallel``: the term comes from
+    the collision stage (cost.collision.parallel resolved), whose rows are the ``evaluated`` steps (the k with
+    strided_weight > 0) of ``samples`` rollouts; its (samples, K) buffer is allocated here."""
     c = cfg.cost.collision
     p = CollisionParams()
     p.on = int(c.enabled and spheres is not None and spheres.count > 0)
+    p.parallel = int(parallel and p.on != 0)
+    rows = np.asarray(evaluated if evaluated is not None else [0], dtype=np.int32)
+    p.evaluated = wp.array(rows if p.parallel else np.zeros(1, dtype=np.int32), dtype=int, device=device)
+    p.stage_cost = wp.zeros((samples, step_time.shape[0]) if p.parallel else (1, 1), dtype=scalar, device=device)
     p.weight = c.weight
     p.margin = c.margin_m
     p.contact_cost = c.contact_cost
@@ -201,32 +215,66 @@ def sphere_world_centre(col: CollisionParams, s: int, rot: mat33, pos: vec3) -> 
 
 
 @wp.func
+def joint_obstacle_cost(col: CollisionParams, j: int, o: int, rot: mat33, pos: vec3, bound_c: vec3, t: scalar,
+                        total: scalar) -> scalar:
+    """``total`` plus the cost of chain joint j's spheres (its frame at (rot, pos) in the world, bound_c the world
+    centre of its bounding sphere) against obstacle o predicted at elapsed time t (p + v t): the pairs added one by
+    one in sphere order, so that the inline and the parallel path add the same numbers in the same order."""
+    kind = col.kind[o]
+    size = col.size[o]
+    p = col.position[o] + t * col.velocity[o]
+    reach = bounding_radius(kind, size) + col.margin  # a pair farther apart than r + reach costs 0
+    gap = bound_c - p
+    near = col.bound_radius[j] + reach
+    if wp.dot(gap, gap) < near * near:  # else every pair of this joint costs 0
+        orot = wp.identity(n=3, dtype=scalar)
+        if kind != SPHERE:
+            orot = quat_wxyz_to_matrix(col.quaternion[o])
+        for s in range(col.joint_start[j], col.joint_start[j + 1]):
+            c = sphere_world_centre(col, s, rot, pos)
+            r = col.radius[s]
+            e = c - p
+            if wp.dot(e, e) < (r + reach) * (r + reach):
+                total += pair_cost(obstacle_distance(c, r, kind, p, orot, size), col)
+    return total
+
+
+@wp.func
 def joint_collision_cost(col: CollisionParams, j: int, rot: mat33, pos: vec3, t: scalar) -> scalar:
     """The collision cost of chain joint j's spheres, its frame at (rot, pos) in the world, against every active
-    obstacle predicted at elapsed time t (p + v t)."""
-    first = col.joint_start[j]
-    last = col.joint_start[j + 1]
+    obstacle predicted at elapsed time t (p + v t): the inline path, obstacle after obstacle in one thread."""
     total = ZERO
-    if first == last:
+    if col.joint_start[j] == col.joint_start[j + 1]:
         return total
     bound_c = pos + rot * col.bound_centre[j]
     for o in range(col.count[0]):
-        kind = col.kind[o]
-        size = col.size[o]
-        p = col.position[o] + t * col.velocity[o]
-        reach = bounding_radius(kind, size) + col.margin  # a pair farther apart than r + reach costs 0
-        gap = bound_c - p
-        near = col.bound_radius[j] + reach
-        if wp.dot(gap, gap) < near * near:  # else every pair of this joint costs 0
-            orot = wp.identity(n=3, dtype=scalar)
-            if kind != SPHERE:
-                orot = quat_wxyz_to_matrix(col.quaternion[o])
-            for s in range(first, last):
-                c = sphere_world_centre(col, s, rot, pos)
-                r = col.radius[s]
-                e = c - p
-                if wp.dot(e, e) < (r + reach) * (r + reach):
-                    total += pair_cost(obstacle_distance(c, r, kind, p, orot, size), col)
+        total = joint_obstacle_cost(col, j, o, rot, pos, bound_c, t, total)
+    return total
+
+
+@wp.func
+def state_collision_share(chain: Chain, col: CollisionParams, theta: vec8, t: scalar, lane: int,
+                          width: int) -> scalar:
+    """The parallel path: lane ``lane`` of ``width``'s share of one predicted state's collision term, the
+    obstacles o = lane, lane + width, ... < count against every joint's spheres (the chain walked once per lane,
+    as step_terms walks it). With one lane (the CPU without Warp's CPU blocks) this adds exactly what the inline
+    path adds, in its order; with a lane per obstacle (CUDA) each lane does one obstacle and the block sums the
+    lanes (tile_sum)."""
+    total = ZERO
+    if lane < col.count[0]:
+        rot = wp.identity(n=3, dtype=scalar)
+        pos = vec3(ZERO, ZERO, ZERO)
+        for j in range(chain.dof):
+            pos = link_position(rot, pos, chain, j)
+            rot = link_rotation(rot, chain, j, theta[j])
+            if col.joint_start[j] != col.joint_start[j + 1]:
+                bound_c = pos + rot * col.bound_centre[j]
+                part = ZERO  # joint j's share, added to the total as joint_collision_cost's result is
+                o = lane
+                while o < col.count[0]:
+                    part = joint_obstacle_cost(col, j, o, rot, pos, bound_c, t, part)
+                    o += width
+                total += part
     return total
 
 
@@ -237,6 +285,14 @@ def collision_time(col: CollisionParams, k: int, stride_w: scalar) -> scalar:
         if col.count[0] > 0:
             return col.step_time[k]
     return -ONE
+
+
+@wp.func
+def inline_collision_time(col: CollisionParams, k: int, stride_w: scalar) -> scalar:
+    """collision_time where step_terms computes the term itself (cost.collision.parallel off), else -1."""
+    if col.parallel != 0:
+        return -ONE
+    return collision_time(col, k, stride_w)
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from .collision import CollisionParams, collision_time, joint_collision_cost
+from .collision import (CollisionParams, collision_time, inline_collision_time, joint_collision_cost,
+                        state_collision_share)
 from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS,
                    TERM_LIMIT_VEL, TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
                    centering_term, damping_cost, discount_factor, goal_lookahead, guide_weight, limit_position_cost,
@@ -33,12 +34,13 @@ from .update import UpdateParams, control_partials, finish_sample, vec_terms
 
 @wp.func
 def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, dtheta: vec8, goal_pos: vec3,
-               goal_rot: mat33, e_cur: scalar, k: int, stride_w: scalar, logit_margin: scalar) -> vec_terms:
-    """gamma^k * (each cost term) of one predicted state at 0-based step k (slots: shared/cost_terms.py).
+               goal_rot: mat33, e_cur: scalar, n: int, k: int, stride_w: scalar, logit_margin: scalar) -> vec_terms:
+    """gamma^k * (each cost term) of rollout n's predicted state at 0-based step k (slots: shared/cost_terms.py).
 
     ``stride_w`` = strided_weight(p, k); ``logit_margin`` = the self-collision network's logit minus its threshold
-    (read only where stride_w > 0 and the term is on). The obstacle collision term (collision.py) is summed joint by
-    joint along the chain, on the same stride, with the obstacles predicted at this step's time.
+    (read only where stride_w > 0 and the term is on). The obstacle collision term (collision.py), on the same
+    stride with the obstacles predicted at this step's time, is summed here joint by joint along the chain
+    (cost.collision.parallel off), or read from what the collision stage wrote for (n, k) (on).
     """
     dof = chain.dof
     rot = wp.identity(n=3, dtype=scalar)
@@ -48,7 +50,7 @@ def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, d
     lim_vel = ZERO
     centering = ZERO
     sums = jacobian_sums_zero()
-    t_col = collision_time(col, k, stride_w)  # < 0: no collision term at this step
+    t_col = inline_collision_time(col, k, stride_w)  # < 0: no collision term computed here at this step
     obstacles = ZERO
     for j in range(dof):
         abs_dq += wp.abs(dtheta[j])
@@ -80,6 +82,9 @@ def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, d
         out[TERM_CENTERING] = g * p.w_cen * centering  # eq. 36-37
     if t_col >= ZERO:
         out[TERM_COLLISION] = g * stride_w * obstacles  # obstacles, on eq. 34's stride (collision.py)
+    elif col.parallel != 0:
+        if collision_time(col, k, stride_w) >= ZERO:  # the collision stage's sum of this state
+            out[TERM_COLLISION] = g * stride_w * col.stage_cost[n, k]
     return out
 
 
@@ -87,6 +92,17 @@ def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, d
 def store_terms(terms: wp.array3d(dtype=scalar), n: int, k: int, v: vec_terms):
     for i in range(N_TERMS):
         terms[n, k, i] = v[i]
+
+
+@wp.func
+def single_instance_angles(state: wp.array(dtype=scalar), u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
+                           dof: int, n: int, t: scalar) -> vec8:
+    """Eq. 16's joint angles of rollout n at elapsed time t: theta_0 + t dtheta_0 + t^2/2 a_n, a_n = u*_prev + du_n
+    (the cost kernels and the collision stage predict the same state with it)."""
+    theta = vec8()
+    for j in range(dof):
+        theta[j] = measured_q(state, j) + t * measured_dq(state, dof, j) + HALF * t * t * (u[j] + du[n, j])
+    return theta
 
 
 @wp.func
@@ -111,13 +127,10 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
     """
     dof = chain.dof
     t = step_time[k]
-    theta = vec8()
+    theta = single_instance_angles(state, u, du, dof, n, t)  # eq. 16
     dtheta = vec8()
     for j in range(dof):
-        a = u[j] + du[n, j]
-        dq0 = measured_dq(state, dof, j)
-        theta[j] = measured_q(state, j) + t * dq0 + HALF * t * t * a  # eq. 16
-        dtheta[j] = dq0 + t * a
+        dtheta[j] = measured_dq(state, dof, j) + t * (u[j] + du[n, j])
     stride_w = strided_weight(p, k)
     margin = ZERO
     if stride_w > ZERO and p.self_collision_on != 0:
@@ -127,7 +140,7 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
             margin = rollout_collision_logit(net, net_shared, net_per_sample, n, t) - net.logit_threshold
     tau = goal_lookahead(p, t)  # a moving goal, taken where it will be at this step (cost.tracking.lookahead_s)
     v = step_terms(chain, p, col, theta, dtheta, goal_position_at(state, dof, tau), goal_rotation_at(state, dof, tau),
-                   e_cur, k, stride_w, margin)
+                   e_cur, n, k, stride_w, margin)
     if p.w_guide > ZERO and (p.guide_moving != 0 or goal_moving(state, dof) == 0):  # mppi.moving_goal_guide
         dist = ZERO
         for j in range(dof):
@@ -154,7 +167,7 @@ def trajectory_step(chain: Chain, p: CostParams, net: NetParams, col: CollisionP
         margin = collision_logit(net, theta, dof) - net.logit_threshold
     tau = goal_lookahead(p, step_time[k])  # a moving goal where it will be at this step
     return step_terms(chain, p, col, theta, dtheta, goal_position_at(state, dof, tau),
-                      goal_rotation_at(state, dof, tau), e_cur, k, stride_w, margin)
+                      goal_rotation_at(state, dof, tau), e_cur, n, k, stride_w, margin)
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
@@ -233,6 +246,42 @@ def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams
         k += width
     finish_sample(mine, control_partials(n, lane, width, u, du, control_cost), n, lane, up, term_totals, costs,
                   compensated)
+
+
+@wp.func
+def store_collision_sum(col: CollisionParams, n: int, k: int, lane: int, share: scalar):
+    """The block of state (n, k) sums its lanes' shares (one tile reduction) and lane 0 stores the state's
+    collision term (undiscounted, unstrided: the cost kernels apply gamma^k and the stride weight)."""
+    total = wp.tile_sum(wp.tile(share))[0]
+    if lane == 0:
+        col.stage_cost[n, k] = total
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def collision_stage_kernel(chain: Chain, col: CollisionParams, state: wp.array(dtype=scalar),
+                           u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar)):
+    """The collision stage of single-instance sampling (cost.collision.parallel on; ``wp.launch_tiled`` over
+    (N, K_eval), a lane per obstacle slot): block (n, e) predicts rollout n's state at the e-th evaluated step
+    k = col.evaluated[e] by eq. 16, and its lanes split the obstacles (collision.state_collision_share); the sum goes
+    to col.stage_cost[n, k], which the cost kernels read."""
+    n, e, lane = wp.tid()
+    k = col.evaluated[e]
+    t = col.step_time[k]
+    theta = single_instance_angles(state, u, du, chain.dof, n, t)
+    store_collision_sum(col, n, k, lane, state_collision_share(chain, col, theta, t, lane, wp.block_dim()))
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def collision_trajectory_stage_kernel(chain: Chain, col: CollisionParams, theta_all: wp.array3d(dtype=scalar)):
+    """collision_stage_kernel for a trajectory given per step (conventional and spline sampling): the state of
+    block (n, e) is theta_all[n, k], written by the method's state-update stage."""
+    n, e, lane = wp.tid()
+    k = col.evaluated[e]
+    theta = vec8()
+    for j in range(chain.dof):
+        theta[j] = theta_all[n, k, j]
+    store_collision_sum(col, n, k, lane, state_collision_share(chain, col, theta, col.step_time[k], lane,
+                                                               wp.block_dim()))
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds

@@ -57,6 +57,11 @@ class SamplingMethod:
         Table I breakdown; ``Planner.state_update_only``)."""
         raise NotImplementedError
 
+    def collision(self, p: Planner) -> Stage:
+        """The obstacle collision stage (cost.collision.parallel on), between the state update and the cost: the
+        collision term of every (sample, evaluated step), a lane per obstacle, into ``p._collision.stage_cost``."""
+        raise NotImplementedError
+
 
 class TrajectoryMethod(SamplingMethod):
     """A method that writes (theta, dtheta) per sample and step in its state update, which the cost then reads
@@ -83,6 +88,15 @@ class TrajectoryMethod(SamplingMethod):
 
     def trajectory_alone(self, p: Planner) -> Stage:
         return self.state_update(p)
+
+    def collision(self, p: Planner) -> Stage:
+        kernel = p.kernels.rollout.collision_trajectory_stage_kernel
+
+        def issue():
+            wp.launch_tiled(kernel, dim=[p.samples, p.collision_steps],
+                            inputs=[p._chain, p._collision, p._theta], block_dim=p.collision_lanes, device=p.device)
+
+        return Stage("collision", issue, (kernel.key,))
 
     def cost(self, p: Planner) -> Stage:
         ks, dev, n = p.kernels, p.device, p.samples

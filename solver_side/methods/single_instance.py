@@ -52,6 +52,17 @@ class SingleInstance(SamplingMethod):
 
         return Stage("cost", issue_unfused, (*first, kernel.key, ks.update.reduce_kernel.key))
 
+    def collision(self, p: Planner) -> Stage:
+        """``collision_stage_kernel``: each block predicts its state by eq. 16 itself, as the cost kernel does."""
+        kernel = p.kernels.rollout.collision_stage_kernel
+
+        def issue():
+            wp.launch_tiled(kernel, dim=[p.samples, p.collision_steps],
+                            inputs=[p._chain, p._collision, p._state, p._u, p._du], block_dim=p.collision_lanes,
+                            device=p.device)
+
+        return Stage("collision", issue, (kernel.key,))
+
     def trajectory_alone(self, p: Planner) -> Stage:
         """Eq. 16 written out per (n, k, j) (``single_instance_trajectory_kernel``), which the solve never runs."""
         kernel = p.kernels.rollout.single_instance_trajectory_kernel
