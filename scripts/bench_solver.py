@@ -15,8 +15,9 @@ the N at which one solve of ours crosses 1 ms. ``--precision float32 float64`` r
 precisions (mppi.precision), side by side in one run. ``--fusion-ab off on full`` times ours with each of those
 mppi.fusion settings ("off": one kernel per stage), interleaved solve by solve. ``--obstacles 0 4 16 64`` times ours
 with worlds of that many obstacles (the collision cost, kernels/collision.py; random obstacles next to the arm, fixed
-seed), interleaved solve by solve, with each count's ratio to the first. Prints tables; ``--json PATH`` writes
-everything.
+seed), interleaved solve by solve, with each count's ratio to the first and each count's stage breakdown;
+``--collision-ab off on`` does that for each cost.collision.parallel setting ("off": the term inside the cost
+kernels; "on": its own "collision" stage), all interleaved. Prints tables; ``--json PATH`` writes everything.
 
 With mppi.fusion on (the default), Table I has fewer stages: "horizon + sampling" is one kernel, "cost" includes
 eq. 18 and eq. 24's per-sample reduction, "update" writes the result into the host's buffer (no "copy out"), and
@@ -26,6 +27,7 @@ on the CPU the state is staged where the kernels read it (no "copy in" either).
     python scripts/bench_solver.py --device cpu --solves 500 --no-sweep
     python scripts/bench_solver.py --device cuda --methods ours --no-sweep --fusion-ab off on full
     python scripts/bench_solver.py --device cuda --methods ours --no-sweep --obstacles 0 4 16 64
+    python scripts/bench_solver.py --device cuda --methods ours --no-sweep --obstacles 0 4 16 64 --collision-ab off on
 """
 
 from __future__ import annotations
@@ -66,7 +68,8 @@ PAPER_MS = {"ours": "0.298 (robot, RTX 2070 S) / 0.255 (sim., RTX 3080)", "conve
 PAPER_STAGES_MS = {"sampling": 4.09e-3, "state update": 3.07e-3, "cost": 1.64e-1, "copies": 1.11e-1}
 STAGE_GROUPS = {"copy in": "copies", "copy out": "copies", "horizon": "horizon (eq. 26-27)",
                 "sampling": "sampling", "horizon + sampling": "horizon + sampling (eq. 26-27, one kernel)",
-                "state update": "state update", "cost": "cost", "update": "update (eq. 25)"}
+                "state update": "state update", "collision": "collision", "cost": "cost",
+                "update": "update (eq. 25)"}
 
 
 def machine(device: str) -> dict:
@@ -209,6 +212,58 @@ def obstacle_world(count: int, seed: int = 0) -> tuple[np.ndarray, dict]:
                   "arm_spheres": len(spheres.radius), "seed": seed}
 
 
+def time_obstacles(device: str, model: RobotModel, problem: Problem, precisions: list[str], args) -> dict:
+    """``--obstacles`` (and ``--collision-ab``): ours with each world, every (setting, count) planner interleaved
+    solve by solve; each count's ratio to the setting's first count and, with several settings, to the first
+    setting at the same count; then each planner's stage breakdown with its world. Returns the JSON's
+    "obstacles" ({precision: {count: ...}}, the first setting) and, with several settings, "collision_ab"
+    ({precision: {setting: {count: ...}}})."""
+    counts = list(dict.fromkeys(args.obstacles))
+    modes = list(dict.fromkeys(args.collision_ab)) or [None]  # None: the configuration's own setting
+    print(f"\n== ours, obstacles {' / '.join(map(str, counts))} (collision cost)"
+          + (f", cost.collision.parallel {' / '.join(modes)}" if modes[0] else "")
+          + f", interleaved solve by solve ({args.solves} solves each after {args.warmup}) ==")
+    worlds = {n: obstacle_world(n) for n in counts}
+    result = {"obstacles": {}, **({"collision_ab": {}} if modes[0] else {})}
+    for precision in precisions:
+        planners = {}
+        for mode in modes:
+            extra = [f'cost.collision.parallel="{mode}"'] if mode else []
+            for n in counts:
+                planners[mode, n] = make_planner(device, [*METHODS["ours"], *args.overrides, *extra], model,
+                                                 precision)[0]
+                planners[mode, n].set_world(worlds[n][0], 1)
+        res = time_interleaved(planners, problem, args.solves, args.warmup)
+        by_mode = {}
+        for (mode, n), r in res.items():
+            base, first = res[mode, counts[0]], res[modes[0], n]
+            path = "parallel" if planners[mode, n].collision_parallel else "inline"
+            r.update(worlds[n][1], collision_path=path, ratio_p50=round(r["p50_us"] / base["p50_us"], 3),
+                     ratio_p99=round(r["p99_us"] / base["p99_us"], 3),
+                     stages=stage_breakdown(planners[mode, n], problem, args.stage_solves))
+            label = f"{mode or 'config'}={path}"
+            versus = ""
+            if mode is not None and mode != modes[0]:
+                r["ratio_p50_to_first_setting"] = round(r["p50_us"] / first["p50_us"], 3)
+                versus = f", x {r['ratio_p50_to_first_setting']:.3f} of {modes[0]}"
+            print(f"ours {precision:<8} {label:<13} {n:>3} obstacles ({r['pairs_within_margin_at_ready']:>3} pairs "
+                  f"within the margin at the ready pose)  p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
+                  f"{r['max_us']:>9.1f} us  (p50 x {r['ratio_p50']:.3f}, p99 x {r['ratio_p99']:.3f} of "
+                  f"{counts[0]}{versus})", flush=True)
+            by_mode.setdefault(mode, {})[str(n)] = r
+        del planners
+        print("   stages, mean us per solve, plain launches (" + ("device time from CUDA events" if device != "cpu"
+                                                                  else "wall time per stage") + "):")
+        for mode, rows in by_mode.items():
+            for n, r in rows.items():
+                line = ", ".join(f"{k} {v:.1f}" for k, v in r["stages"].items())
+                print(f"   {precision:<8} {mode or 'config':<6} {n:>3} obstacles: {line}")
+        result["obstacles"][precision] = by_mode[modes[0]]
+        if modes[0]:
+            result["collision_ab"][precision] = by_mode
+    return result
+
+
 def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str, float]:
     """Mean time per solve of each stage [us] over ``solves`` plain-launch solves (no graph).
 
@@ -294,6 +349,9 @@ def main(argv=None) -> int:
     p.add_argument("--obstacles", nargs="+", type=int, default=[], metavar="COUNT",
                    help="also time ours with worlds of these many obstacles (0..64; random, next to the arm, fixed "
                         "seed), interleaved solve by solve, e.g. 0 4 16 64")
+    p.add_argument("--collision-ab", nargs="+", default=[], choices=["auto", "off", "on"], metavar="PARALLEL",
+                   help="with --obstacles: time each count with each of these cost.collision.parallel settings (at "
+                        "least two), all interleaved solve by solve (e.g. off on)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -307,6 +365,8 @@ def main(argv=None) -> int:
 
     if any(not 0 <= n <= W_MAX for n in args.obstacles) or len(set(args.obstacles)) == 1:
         p.error(f"--obstacles needs at least two different counts in [0, {W_MAX}], e.g. 0 4 16 64")
+    if args.collision_ab and (len(set(args.collision_ab)) == 1 or not args.obstacles):
+        p.error("--collision-ab needs --obstacles and at least two different settings, e.g. off on")
     device = resolve_device(args.device)
     info = machine(device)
     info["command"] = "python " + " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
@@ -374,27 +434,7 @@ def main(argv=None) -> int:
                       f", mean x {r['mean_us'] / base['mean_us']:.3f} of {fusions[0]})")
 
     if args.obstacles and "ours" in args.methods:
-        counts = list(dict.fromkeys(args.obstacles))
-        print(f"\n== ours, obstacles {' / '.join(map(str, counts))} (collision cost), interleaved solve by solve "
-              f"({args.solves} solves each after {args.warmup}) ==")
-        out["obstacles"] = {}
-        worlds = {n: obstacle_world(n) for n in counts}
-        for precision in precisions:
-            planners = {}
-            for n in counts:
-                planners[n] = make_planner(device, [*METHODS["ours"], *args.overrides], model, precision)[0]
-                planners[n].set_world(worlds[n][0], 1)
-            res = time_interleaved(planners, problem, args.solves, args.warmup)
-            del planners
-            base = res[counts[0]]
-            for n, r in res.items():
-                r.update(worlds[n][1], ratio_p50=round(r["p50_us"] / base["p50_us"], 3),
-                         ratio_p99=round(r["p99_us"] / base["p99_us"], 3))
-                print(f"ours {precision:<8} {n:>3} obstacles ({r['pairs_within_margin_at_ready']:>3} pairs within "
-                      f"the margin at the ready pose)  p50 {r['p50_us']:>9.1f}  p99 {r['p99_us']:>9.1f}  max "
-                      f"{r['max_us']:>9.1f} us  (p50 x {r['ratio_p50']:.3f}, p99 x {r['ratio_p99']:.3f} of "
-                      f"{counts[0]})", flush=True)
-            out["obstacles"][precision] = {str(n): r for n, r in res.items()}
+        out.update(time_obstacles(device, model, problem, precisions, args))
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
     print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + "; with "

@@ -9,7 +9,8 @@
 # (bench_goals --driver realtime on CUDA, seeds GOALS_SEEDS one after the other, then the same in lockstep), flood
 # and goalflood (issue 13's two floods, with the host's spare cores), sweep (lockstep bench_goals on CUDA for every
 # line "label --set ..." of SWEEP_FILE x SWEEP_SEEDS, all at once), obstacles (the collision cost's CUDA tests, then
-# ours with 0 / 4 / 16 / 64 obstacles interleaved solve by solve, both precisions), or several separated by commas.
+# ours with 0 / 4 / 16 / 64 obstacles, cost.collision.parallel off (inline) and on (the "collision" stage), all
+# interleaved solve by solve, both precisions, with each one's stage breakdown), or several separated by commas.
 # goalspage (reproduce.py goals on CUDA, both arms; docs/results.md's section).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
@@ -48,12 +49,12 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
         --warmup 200 --stage-solves 200 --no-sweep --fusion-ab off on full --json "$out/bench_fusion.json" "$@" 2>&1 \
         | tee "$out/bench_fusion.txt" ;;
-    obstacles)  # issue 15 part 6: the collision cost on CUDA, then its cost at 0 / 4 / 16 / 64 obstacles
-      [ -n "${SKIP_TESTS:-}" ] || timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_collision_cost.py \
+    obstacles)  # issue 15 part 6: the collision cost on CUDA, then its cost at 0 / 4 / 16 / 64 obstacles, both paths
+      [ -n "${SKIP_TESTS:-}" ] || timeout 300 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_collision_cost.py \
         2>&1 | tee "$out/tests_collision.txt" | tail -5
-      timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
-        --warmup 200 --stage-solves 200 --no-sweep --obstacles 0 4 16 64 --json "$out/bench_obstacles.json" "$@" \
-        2>&1 | tee "$out/bench_obstacles.txt" ;;
+      timeout 420 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --solves 2000 \
+        --warmup 200 --stage-solves 200 --no-sweep --obstacles 0 4 16 64 --collision-ab off on \
+        --json "$out/bench_obstacles.json" "$@" 2>&1 | tee "$out/bench_obstacles.txt" ;;
     ncu)
       timeout 200 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
         --launch-count 12 $py scripts/bench_solver.py --device cuda --methods ours --solves 20 --warmup 10 \
