@@ -225,6 +225,8 @@ def test_solver_loads_the_plant_covering_spheres():
 
 FUSIONS = ["off", "on", "full"]
 METHOD_OVERRIDES = {"single_instance": [], "conventional": ['mppi.method="conventional"']}
+PARALLEL = ["off", "on"]  # cost.collision.parallel: inside the cost kernels, or the "collision" stage
+ALL_METHODS = {**METHOD_OVERRIDES, "spline": ['mppi.method="spline"']}
 
 
 # float32 places a sphere (FK through 7 joints, positions up to ~1 m) and measures its distance to within a few
@@ -379,10 +381,13 @@ def test_moving_obstacle_is_predicted_at_p_plus_vt(device, chain, rng):
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("precision", PRECISIONS)
-def test_empty_world_costs_exactly_nothing(device, precision, chain, rng):
+@pytest.mark.parametrize("parallel", PARALLEL)
+def test_empty_world_costs_exactly_nothing(device, precision, parallel, chain, rng):
     """With no obstacles the collision term is exactly 0 and every solve is bit-equal to the same solve with
-    cost.collision.enabled = false; a world that is later emptied again costs nothing again."""
-    plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f'mppi.precision="{precision}"']),
+    cost.collision.enabled = false; a world that is later emptied again costs nothing again (either path of
+    cost.collision.parallel)."""
+    plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f'mppi.precision="{precision}"',
+                                                f'cost.collision.parallel="{parallel}"']),
                          chain, device) for on in ("true", "false")}
     assert plans["true"]._collision.on == 1 and plans["false"]._collision.on == 0
     q, dq = rng.uniform(chain.lower_rad, chain.upper_rad), rng.normal(0.0, 0.3, chain.dof)
@@ -395,6 +400,8 @@ def test_empty_world_costs_exactly_nothing(device, precision, chain, rng):
             p.set_warm_start(u)
             res = p.solve(q, dq, np.array([0.5, 0.0, 0.5]), DOWN)
             out[name] = (res, p.last_costs(), p.last_samples(), p._terms.numpy())
+        stages = [s.name for s in plans["true"].stages()]
+        assert ("collision" in stages) == (parallel == "on" and len(world) > 0)
         if len(world):  # with obstacles the term acts, and only where it is on
             assert np.all(out["true"][1][2][:, COLLISION] > 0) and np.all(out["false"][1][2][:, COLLISION] == 0)
             continue
@@ -422,6 +429,204 @@ def test_fused_solve_with_a_world_is_bit_equal_to_unfused_on_the_cpu(precision, 
         assert np.any(out["on"][3][..., COLLISION] > 0)  # (N, K, terms)
         for a, b in zip(out["on"], out["off"], strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+# ------------------------------------------------------------------- the two paths: inline and the parallel stage
+
+def crowded_world(chain, spheres, q, rng, count):
+    """world_near_arm's ``count`` obstacles plus one still sphere overlapping an arm sphere of a joint that the
+    first obstacle's contact is not on: every world has contacts on at least two joints (and near pairs on
+    others, moving obstacles, every kind). Returns the rows and, at q, the joints with a pair within the margin
+    and those with a pair in contact."""
+    rows = world_near_arm(chain, spheres, q, rng, count)
+    centres = ref.arm_sphere_centres(chain, spheres, np.asarray(q))
+    first = np.flatnonzero(ref.obstacle_distance(centres, spheres.radius, 0, rows[0, 2:5], rows[0, 5:9],
+                                                 rows[0, 9:12]) < 0)
+    others = np.flatnonzero(~np.isin(spheres.joint, spheres.joint[first]))
+    s = int(rng.choice(others))
+    extra = row(count + 1, 0, centres[s] + 0.5 * spheres.radius[s] * unit(rng.normal(size=3)), (0.03, 0, 0))
+    rows = np.vstack([rows, extra])
+    assert check_rows(rows) is None
+    near, contact = set(), set()
+    for r in rows:
+        d = ref.obstacle_distance(centres, spheres.radius, int(r[1]), r[2:5], r[5:9], r[9:12])
+        near |= set(spheres.joint[d < 0.05].tolist())
+        contact |= set(spheres.joint[d < 0].tolist())
+    return rows, near, contact
+
+
+def reference_steps(planner, chain, cfg, solved):
+    """The NumPy twin's collision term of every (sample, step), discounted and strided as eq. 18 sums it:
+    gamma^(k+1) stride_w(k) collision(x_k) (0 off the stride)."""
+    t = ref.step_times(solved.expect.dt2_s, cfg)
+    w = ref.strided_weights(cfg) * cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)
+    return ref.collision_cost(chain, planner.joint_spheres, planner.world, solved.theta, t, cfg) * w
+
+
+def kernel_steps(planner):
+    return planner._terms.numpy()[:, :, COLLISION].astype(np.float64)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("parallel", PARALLEL)
+@pytest.mark.parametrize("method", list(ALL_METHODS))
+def test_both_paths_match_reference_per_step(device, parallel, method, chain, rng):
+    """float64: each (sample, step)'s collision term, computed inline or by the collision stage, equals the NumPy
+    twin's (to 1e-10 relative, 1e-9 absolute: a float32 port or a 1e-6 systematic error fails) on fresh random
+    states and worlds (every kind, moving, contacts on two joints or more, near pairs on more), for each sampling
+    method; the collision stage is in the solve exactly when the path is "on"."""
+    cfg = load_config(overrides=[*ALL_METHODS[method], f'cost.collision.parallel="{parallel}"',
+                                 'mppi.precision="float64"', "mppi.samples=48"])
+    planner = Planner(cfg, chain, device)
+    assert planner.collision_parallel == (parallel == "on")
+    evaluated = ref.strided_weights(cfg) > 0
+    for _ in range(2):
+        q = rng.uniform(chain.lower_rad, chain.upper_rad)
+        rows, near, contact = crowded_world(chain, planner.joint_spheres, q, rng, int(rng.integers(4, 13)))
+        assert len(contact) >= 2 and len(near) >= len(contact)
+        solved = solve_with_world(planner, chain, cfg, rng, rows, q)
+        assert ("collision" in [s.name for s in planner.stages()]) == (parallel == "on")
+        got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
+        np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
+        assert np.all(got[:, ~evaluated] == 0.0) and np.count_nonzero(want) > want.shape[0]  # the term acts
+        check_rest_of_solve(planner, solved)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("method", list(METHOD_OVERRIDES))
+def test_parallel_stage_float32_matches_reference(device, method, chain, rng):
+    """float32, the collision stage: the per-sample collision totals match the twin within the float32 bound of
+    check_collision_term."""
+    cfg = load_config(overrides=[*METHOD_OVERRIDES[method], 'cost.collision.parallel="on"',
+                                 'mppi.precision="float32"', "mppi.samples=64"])
+    planner = Planner(cfg, chain, device)
+    for _ in range(2):
+        q = rng.uniform(chain.lower_rad, chain.upper_rad)
+        rows, _, _ = crowded_world(chain, planner.joint_spheres, q, rng, int(rng.integers(4, 13)))
+        solved = solve_with_world(planner, chain, cfg, rng, rows, q)
+        check_collision_term(planner, chain, cfg, solved)
+        assert np.count_nonzero(solved.expect.term_costs[:, COLLISION]) > cfg.mppi.samples // 2
+
+
+def same_solve_both_paths(chain, device, overrides, rng, counts, collision_lanes=None):
+    """Two planners, cost.collision.parallel off and on, given the same states, warm starts and worlds of
+    ``counts`` obstacles in turn (worlds of one crowded draw, cut to each count): per solve, both planners' per-step
+    collision terms, costs and u*, and the on planner's stage names."""
+    plans = {par: Planner(load_config(overrides=[*overrides, f'cost.collision.parallel="{par}"']), chain, device)
+             for par in PARALLEL}
+    if collision_lanes is not None:
+        plans["on"].collision_lanes = collision_lanes
+    q = rng.uniform(chain.lower_rad, chain.upper_rad)
+    rows, _, _ = crowded_world(chain, plans["on"].joint_spheres, q, rng, max(counts))
+    out = []
+    for count in counts:
+        dq = rng.normal(0.0, 0.5, chain.dof)
+        u = rng.normal(0.0, 1.0, plans["on"].control_len)
+        _, _, goal_pos, goal_rot, _ = random_problem(chain, rng)
+        solve = {}
+        for par, p in plans.items():
+            p.set_world(rows[:count], count)
+            p.set_warm_start(u)
+            res = p.solve(q, dq, goal_pos, goal_rot)
+            solve[par] = (kernel_steps(p), p.last_costs()[0], res.ddq)
+        out.append((count, solve, [s.name for s in plans["on"].stages()]))
+    return plans, out
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("method", list(ALL_METHODS))
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_parallel_path_equals_inline_path(device, method, fusion, chain, rng):
+    """float64: the collision stage gives the inline path's per-step terms to 1e-12 relative (the CPU runs a block
+    as one lane, which adds the very numbers the inline path adds in its order: bit-equal there), and so the same
+    costs and u*; with fusion off, on and full and every method; worlds of 1, 8 and 16 obstacles (cut from one
+    crowded world)."""
+    if method != "single_instance" and fusion == "full":
+        pytest.skip("fusion 'full' differs from 'on' only for single-instance sampling")
+    _, out = same_solve_both_paths(chain, device, [*ALL_METHODS[method], f'mppi.fusion="{fusion}"',
+                                                   'mppi.precision="float64"', "mppi.samples=40"], rng, [1, 8, 16])
+    for count, solve, names in out:
+        (on_steps, on_costs, on_u), (off_steps, off_costs, off_u) = solve["on"], solve["off"]
+        assert "collision" in names and np.count_nonzero(off_steps) > 0, count
+        if device == "cpu":
+            np.testing.assert_array_equal(on_steps, off_steps)
+            np.testing.assert_array_equal(on_u, off_u)
+        else:
+            np.testing.assert_allclose(on_steps, off_steps, rtol=1e-12, atol=0)
+            np.testing.assert_allclose(on_costs, off_costs, rtol=1e-12)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("graph", ["off", "on"])
+@pytest.mark.parametrize("method", ["single_instance", "conventional"])
+def test_count_changing_between_solves(device, graph, method, chain, rng):
+    """cost.collision.parallel on, the world going 0 -> 5 -> 0 -> 16 -> 0 -> 5 obstacles between solves, with
+    graphs on (one per stage list, each captured the first time it runs, then replayed) and off: every solve's
+    per-step terms match the twin (float64), a solve without obstacles has no collision stage and a zero term,
+    and one with obstacles has the stage."""
+    cfg = load_config(overrides=[*METHOD_OVERRIDES[method], 'cost.collision.parallel="on"', f'mppi.graph="{graph}"',
+                                 'mppi.precision="float64"', "mppi.samples=32"])
+    planner = Planner(cfg, chain, device)
+    q = rng.uniform(chain.lower_rad, chain.upper_rad)
+    rows, _, _ = crowded_world(chain, planner.joint_spheres, q, rng, 15)
+    for count in (0, 5, 0, 16, 0, 5):
+        solved = solve_with_world(planner, chain, cfg, rng, rows[:count], q)
+        assert planner.world.count == count
+        assert ("collision" in [s.name for s in planner.stages()]) == (count > 0)
+        got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
+        np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
+        assert (np.count_nonzero(got) > 0) == (count > 0), count
+        check_rest_of_solve(planner, solved)
+    assert set(planner._graphs) == ({False, True} if graph == "on" else set())
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("method", list(ALL_METHODS))
+def test_no_obstacles_no_collision_work(device, method, chain, rng, monkeypatch):
+    """cost.collision.parallel on: a solve with an empty world issues exactly the kernels of the inline planner's
+    solve (no collision stage, no extra launch); with obstacles it adds the collision kernel, once, before the
+    cost."""
+    from tests.test_sampling_methods import LaunchRecorder
+
+    plans = {par: Planner(load_config(overrides=[*ALL_METHODS[method], f'cost.collision.parallel="{par}"']), chain,
+                          device) for par in PARALLEL}
+    q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
+    for p in plans.values():  # the first solve of a goal also solves its q* (mppi.goal_ik): not timed here
+        p.solve(q, dq, goal_pos, goal_rot)
+    recorder = LaunchRecorder(monkeypatch)
+    launched = {}
+    for par, p in plans.items():
+        p.solve(q, dq, goal_pos, goal_rot)
+        launched[par] = recorder.take()
+    assert launched["on"] == launched["off"]
+    assert [s.kernels for s in plans["on"].stages()] == [s.kernels for s in plans["off"].stages()]
+    p = plans["on"]
+    p.set_world(world_near_arm(chain, p.joint_spheres, q, rng, 3), 1)
+    p.solve(q, dq, goal_pos, goal_rot)
+    with_world = recorder.take()
+    stage = next(s for s in p.stages() if s.name == "collision")
+    extra = [k for k in with_world if k not in launched["off"]]
+    assert extra == list(stage.kernels) and len(with_world) == len(launched["off"]) + 1
+    names = [s.name for s in p.stages()]
+    assert names.index("collision") == names.index("cost") - 1
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_parallel_auto_is_on_for_cuda_only(device, chain):
+    """cost.collision.parallel "auto" (the default): the stage on CUDA, inline on the CPU; "on" and "off" as
+    given; neither when the term is off."""
+    cfg = load_config()
+    assert cfg.cost.collision.parallel == "auto"
+    assert Planner(cfg, chain, device).collision_parallel == (device != "cpu")
+    for par in PARALLEL:
+        assert Planner(load_config(overrides=[f'cost.collision.parallel="{par}"']), chain,
+                       device).collision_parallel == (par == "on")
+    off = Planner(load_config(overrides=['cost.collision.parallel="on"', "cost.collision.enabled=false"]), chain,
+                  device)
+    assert not off.collision_parallel
+    off.set_world(world_near_arm(chain, arm_spheres(load_config()), np.asarray(READY_Q), np.random.default_rng(0),
+                                 2), 1)
+    assert "collision" not in [s.name for s in off.stages()]
 
 
 def predicted_collision(chain, cfg, spheres, world, q, dq, u_star, dt2):
@@ -474,6 +679,8 @@ def test_solve_steers_around_an_obstacle_only_with_the_term_on(device, settings,
     ("margin_m", 2.0, "(0.0, 1.0]"),
     ("contact_cost", float("nan"), ">= 0"),
     ("spheres", 3, "link spheres file"),
+    ("parallel", "fast", "one of ('auto', 'off', 'on')"),
+    ("parallel", True, "one of ('auto', 'off', 'on')"),
 ])
 def test_bad_collision_settings_name_the_field(field, value, valid):
     """Each bad cost.collision value is a ConfigError naming the field and what would be valid."""
@@ -525,10 +732,52 @@ def test_collision_term_with_several_lanes_per_block():
     run_python_ok(code)
 
 
+def test_parallel_stage_with_several_lanes_per_block():
+    """Warp's CPU blocks on (as CUDA runs the collision stage: a block per state, its lanes splitting the
+    obstacles, one tile reduction): float64, the stage's per-step terms equal the inline path's to 1e-12 relative
+    and its costs too, every method, the world going 0 -> 5 -> 0 -> 16, with a lane per obstacle slot (64) and with
+    8 lanes (each lane then takes every 8th obstacle); float32 within the per-sample bound of the twin. In a
+    subprocess: the option changes how every kernel is compiled."""
+    code = (
+        "import warp as wp; wp.config.enable_cpu_blocks = True\n"
+        "import numpy as np\n"
+        "from shared.config import load_config\n"
+        "from shared.robot_model import RobotModel\n"
+        "from solver_side.planner import Planner\n"
+        "from tests.test_collision_cost import (ALL_METHODS, check_collision_term, crowded_world,\n"
+        "                                       same_solve_both_paths, solve_with_world)\n"
+        "chain = RobotModel().kinematic_chain()\n"
+        "rng = np.random.default_rng(23)\n"
+        "small = ['mppi.samples=24', 'mppi.steps=40', 'mppi.coarse_steps=8']\n"
+        "for method, lanes in (('single_instance', 64), ('single_instance', 8), ('conventional', 64),\n"
+        "                      ('spline', 8)):\n"
+        "    plans, out = same_solve_both_paths(chain, 'cpu', [*ALL_METHODS[method], 'mppi.precision=\"float64\"',\n"
+        "                                       *small], rng, [0, 5, 0, 16], collision_lanes=lanes)\n"
+        "    assert plans['on'].collision_lanes == lanes and plans['on'].collision_parallel\n"
+        "    split = 0\n"
+        "    for count, solve, names in out:\n"
+        "        (on_steps, on_costs, _), (off_steps, off_costs, _) = solve['on'], solve['off']\n"
+        "        assert ('collision' in names) == (count > 0)\n"
+        "        assert (np.count_nonzero(off_steps) > 0) == (count > 0)\n"
+        "        np.testing.assert_allclose(on_steps, off_steps, rtol=1e-12, atol=0)\n"
+        "        np.testing.assert_allclose(on_costs, off_costs, rtol=1e-12)\n"
+        "        split += int(not np.array_equal(on_steps, off_steps))\n"
+        "    assert split > 0  # the lanes really split the obstacles: the sums' order differs from inline\n"
+        "cfg = load_config(overrides=['cost.collision.parallel=\"on\"', 'mppi.precision=\"float32\"', *small])\n"
+        "planner = Planner(cfg, chain, 'cpu')\n"
+        "q = rng.uniform(chain.lower_rad, chain.upper_rad)\n"
+        "rows, _, _ = crowded_world(chain, planner.joint_spheres, q, rng, 12)\n"
+        "check_collision_term(planner, chain, cfg, solve_with_world(planner, chain, cfg, rng, rows, q))\n"
+        "print('ok')\n")
+    run_python_ok(code)
+
+
 def test_bench_solver_times_obstacle_counts(tmp_path):
-    """scripts/bench_solver.py --obstacles 0 4 times ours with each world (interleaved), writes each count's
-    timings, its ratio to the first count and how many pairs of its world lie within the margin; a single count or
-    one above W_MAX is refused naming the flag. No timing is asserted."""
+    """scripts/bench_solver.py --obstacles 0 4 --collision-ab off on times ours with each world and each
+    cost.collision.parallel setting (interleaved), writes each one's timings, its ratio to the first count, how
+    many pairs of its world lie within the margin, which path ran and its stages ("collision" only for "on" with
+    obstacles); a single count, one above W_MAX, or --collision-ab with one setting or without --obstacles is
+    refused naming the flag. No timing is asserted."""
     import json
     import os
     import subprocess
@@ -540,14 +789,23 @@ def test_bench_solver_times_obstacle_counts(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(root)}
     out = tmp_path / "bench.json"
     cmd = [sys.executable, script, "--device", "cpu", "--methods", "ours", "--no-sweep", "--solves", "3", "--warmup",
-           "1", "--stage-solves", "1", "--obstacles", "0", "4", "--json", str(out)]
+           "1", "--stage-solves", "1", "--obstacles", "0", "4", "--collision-ab", "off", "on", "--json", str(out)]
     proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    res = json.loads(out.read_text())["obstacles"]["float64"]
+    data = json.loads(out.read_text())
+    res = data["obstacles"]["float64"]  # the first setting's
     assert sorted(res) == ["0", "4"] and res["0"]["ratio_p50"] == 1.0 and res["4"]["solves"] == 3
     assert res["0"]["pairs_within_margin_at_ready"] == 0 < res["4"]["pairs_within_margin_at_ready"]
-    assert "obstacles 0 / 4" in proc.stdout
-    for bad in (["4"], ["0", "65"]):
-        proc = subprocess.run([sys.executable, script, "--device", "cpu", "--obstacles", *bad], cwd=root, env=env,
+    ab = data["collision_ab"]["float64"]
+    assert sorted(ab) == ["off", "on"] and ab["off"] == res
+    assert {r["collision_path"] for r in ab["off"].values()} == {"inline"}
+    assert {r["collision_path"] for r in ab["on"].values()} == {"parallel"}
+    assert "collision" in ab["on"]["4"]["stages"] and "cost" in ab["on"]["4"]["stages"]
+    assert "collision" not in ab["on"]["0"]["stages"] and "collision" not in ab["off"]["4"]["stages"]
+    assert "obstacles 0 / 4" in proc.stdout and "on=parallel" in proc.stdout and "off=inline" in proc.stdout
+    for bad, flag in ((["--obstacles", "4"], "--obstacles"), (["--obstacles", "0", "65"], "--obstacles"),
+                      (["--obstacles", "0", "4", "--collision-ab", "on"], "--collision-ab"),
+                      (["--collision-ab", "off", "on"], "--collision-ab")):
+        proc = subprocess.run([sys.executable, script, "--device", "cpu", *bad], cwd=root, env=env,
                               capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 2 and "--obstacles" in proc.stderr
+        assert proc.returncode == 2 and flag in proc.stderr, bad
