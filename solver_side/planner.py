@@ -8,6 +8,8 @@ Everything that changes per solve (state, goal, dt2, warm start, the sampler's s
 arrays, so one solve is a fixed sequence of operations: on CUDA it is captured once into a graph and each solve is
 one replay (a pinned host-to-device copy, the kernels, and with ``mppi.fusion = "off"`` a device-to-host copy);
 nothing is allocated after the first solve. The CPU runs the same operations as plain launches (``mppi.graph``).
+With ``cost.collision.parallel`` on (CUDA's default) there are two such sequences, with and without the
+"collision" stage, and two graphs: a solve whose world holds no obstacle runs the one without.
 
 ``mppi.fusion`` picks the kernels of a solve (:meth:`Planner.stages`): "off", one kernel per stage of the paper's
 Table I (horizon, sampling, rollout, reduce, update) and a copy each way; "on", horizon + sampling is one kernel,
@@ -519,21 +521,22 @@ class Planner:
 
         With graphs on, the first solve runs as plain launches (it loads the kernels) and is then captured; every
         later solve is one replay of that graph. With the collision stage (cost.collision.parallel) there are two
-        stage lists, with and without it, picked by the staged world's count, and so two graphs, each captured
-        the first time its list runs."""
+        stage lists, with and without it, picked by the staged world's count, and so two graphs, both captured
+        after the first solve (a capture only records: the first world with obstacles, later, is a replay too)."""
         if self._ik_pending:
             self.solve_goal_ik()
-        key = self._with_collision()
-        graph = self._graphs.get(key)
+        graph = self._graphs.get(self._with_collision())
         if graph is not None:
             wp.capture_launch(graph)
         else:
-            stages = self._solve_stages()
-            self._issue(stages)
+            self._issue(self._solve_stages())
             if self.uses_graph:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self._issue(stages)
-                self._graphs[key] = capture.graph
+                lists = {False: self._stages, True: self._stages_collision} if self.collision_parallel else \
+                    {False: self._stages}
+                for key, stages in lists.items():
+                    with wp.ScopedCapture(device=self.device) as capture:
+                        self._issue(stages)
+                    self._graphs[key] = capture.graph
         self.synchronize()
 
     @property

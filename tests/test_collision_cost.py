@@ -561,7 +561,7 @@ def test_parallel_path_equals_inline_path(device, method, fusion, chain, rng):
 @pytest.mark.parametrize("method", ["single_instance", "conventional"])
 def test_count_changing_between_solves(device, graph, method, chain, rng):
     """cost.collision.parallel on, the world going 0 -> 5 -> 0 -> 16 -> 0 -> 5 obstacles between solves, with
-    graphs on (one per stage list, each captured the first time it runs, then replayed) and off: every solve's
+    graphs on (one per stage list, both captured after the first solve, then replayed) and off: every solve's
     per-step terms match the twin (float64), a solve without obstacles has no collision stage and a zero term,
     and one with obstacles has the stage."""
     cfg = load_config(overrides=[*METHOD_OVERRIDES[method], 'cost.collision.parallel="on"', f'mppi.graph="{graph}"',
@@ -569,15 +569,18 @@ def test_count_changing_between_solves(device, graph, method, chain, rng):
     planner = Planner(cfg, chain, device)
     q = rng.uniform(chain.lower_rad, chain.upper_rad)
     rows, _, _ = crowded_world(chain, planner.joint_spheres, q, rng, 15)
-    for count in (0, 5, 0, 16, 0, 5):
+    for i, count in enumerate((0, 5, 0, 16, 0, 5)):
         solved = solve_with_world(planner, chain, cfg, rng, rows[:count], q)
+        if i == 0:
+            assert set(planner._graphs) == ({False, True} if graph == "on" else set())
+            graphs = dict(planner._graphs)
         assert planner.world.count == count
         assert ("collision" in [s.name for s in planner.stages()]) == (count > 0)
         got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
         np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
         assert (np.count_nonzero(got) > 0) == (count > 0), count
         check_rest_of_solve(planner, solved)
-    assert set(planner._graphs) == ({False, True} if graph == "on" else set())
+    assert planner._graphs == graphs  # replayed, never captured again
 
 
 @pytest.mark.parametrize("device", DEVICES)
