@@ -51,9 +51,10 @@ SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
 # Lanes per fused rollout block chosen from K at most: a CUDA block has 64 Ki registers, and the rollout holds about
 # 100 per thread (93 measured in float32), so 512 lanes would be at the limit and 1024 beyond it.
 MAX_ROLLOUT_LANES = 256
-# Lanes per block of the collision stage (cost.collision.parallel): one per obstacle slot, so that on CUDA each lane
-# walks the chain for at most one obstacle (docs/collision.md, "The parallel stage")
-COLLISION_LANES = W_MAX
+# Lanes per block of the collision stage (cost.collision.parallel): one warp. A lane takes obstacles lane, lane + 32,
+# ..., so up to 32 obstacles each lane has at most one; 64 lanes would give that up to W_MAX, but a second warp per
+# block halves the blocks an SM holds at the stage's registers (docs/collision.md, "The parallel stage")
+COLLISION_LANES = 32
 
 
 class WorldDevice(NamedTuple):

@@ -738,9 +738,9 @@ def test_collision_term_with_several_lanes_per_block():
 def test_parallel_stage_with_several_lanes_per_block():
     """Warp's CPU blocks on (as CUDA runs the collision stage: a block per state, its lanes splitting the
     obstacles, one tile reduction): float64, the stage's per-step terms equal the inline path's to 1e-12 relative
-    and its costs too, every method, the world going 0 -> 5 -> 0 -> 16, with a lane per obstacle slot (64) and with
-    8 lanes (each lane then takes every 8th obstacle); float32 within the per-sample bound of the twin. In a
-    subprocess: the option changes how every kernel is compiled."""
+    and its costs too, every method, the world going 0 -> 5 -> 0 -> 16, with the planner's 32 lanes, a lane per
+    obstacle slot (64) and 8 lanes (each lane then takes every 8th obstacle); float32 within the per-sample bound
+    of the twin. In a subprocess: the option changes how every kernel is compiled."""
     code = (
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
@@ -752,11 +752,11 @@ def test_parallel_stage_with_several_lanes_per_block():
         "chain = RobotModel().kinematic_chain()\n"
         "rng = np.random.default_rng(23)\n"
         "small = ['mppi.samples=24', 'mppi.steps=40', 'mppi.coarse_steps=8']\n"
-        "for method, lanes in (('single_instance', 64), ('single_instance', 8), ('conventional', 64),\n"
+        "for method, lanes in (('single_instance', None), ('single_instance', 8), ('conventional', 64),\n"
         "                      ('spline', 8)):\n"
         "    plans, out = same_solve_both_paths(chain, 'cpu', [*ALL_METHODS[method], 'mppi.precision=\"float64\"',\n"
         "                                       *small], rng, [0, 5, 0, 16], collision_lanes=lanes)\n"
-        "    assert plans['on'].collision_lanes == lanes and plans['on'].collision_parallel\n"
+        "    assert plans['on'].collision_lanes == (lanes or 32) and plans['on'].collision_parallel\n"
         "    split = 0\n"
         "    for count, solve, names in out:\n"
         "        (on_steps, on_costs, _), (off_steps, off_costs, _) = solve['on'], solve['off']\n"
