@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 # block sizes each module's kernels are launched with (solver_side/planner.py, config defaults)
 BLOCKS = {"horizon": [256], "sampling": [256], "self_collision": [256], "collision": [256], "informed": [256],
-          "rollout": [32, 64, 256],  # 32: the collision stage (planner.COLLISION_LANES)
+          "rollout": [64, 256], "collision_stage": [32],  # planner.COLLISION_LANES
           "update": [128]}
 ENTRY = re.compile(r"Compiling entry function '(\w+?)_[0-9a-f]+_cuda_kernel_forward'")
 USED = re.compile(r"Used (\d+) registers(.*)")

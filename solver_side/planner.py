@@ -276,6 +276,8 @@ class Planner:
         self.collision_parallel = bool(self._collision.parallel)  # False also when the term is off or has no spheres
         self.collision_steps = len(evaluated)  # K_eval: the stage's rows per sample
         self.collision_lanes = COLLISION_LANES
+        if self.collision_parallel:  # built and loaded now, not when the first obstacle comes (or inside a capture)
+            wp.load_module(ks.collision_stage, device=device, block_dim=self.collision_lanes)
         # What set_world writes: the device arrays themselves on the CPU, pinned host twins on CUDA (copied in by the
         # solve's first stage, so a captured graph carries them); numpy views of them, shared memory.
         self._world_host = self.world_device if device == "cpu" else self._world_arrays("cpu", vec4, pinned=True)

@@ -226,6 +226,11 @@ def test_solver_loads_the_plant_covering_spheres():
 FUSIONS = ["off", "on", "full"]
 METHOD_OVERRIDES = {"single_instance": [], "conventional": ['mppi.method="conventional"']}
 PARALLEL = ["off", "on"]  # cost.collision.parallel: inside the cost kernels, or the "collision" stage
+# The manipulability term's total against the twin on random q, for the tests of the two paths (not about that term):
+# SIMPPI_TEST_SEED=469354924 gave 2.5e-10 relative in one sample (the kernel and the twin compute eq. 35 by other
+# routes; near a singular configuration the last bits grow), above COST_RTOL; the collision term there agreed to
+# 2.1e-15 relative per step.
+MANIPULABILITY_RTOL = 1e-8
 ALL_METHODS = {**METHOD_OVERRIDES, "spline": ['mppi.method="spline"']}
 
 
@@ -292,16 +297,23 @@ def check_collision_term(planner, chain, cfg, solved):
     assert bad.sum() <= F32_OUTLIERS * len(got), (bad.sum(), (np.abs(got - want) / bound).max())
 
 
-def check_rest_of_solve(planner, solved):
-    """float64: S_n, S~_n and every per-term total against the reference (tests/conftest.py tolerances), and eq. 25
-    (weights, u*) on the kernel's own S~. (test_kernels.check_solve holds the weights and u* to the reference's
-    own S~ instead: with obstacles S_n reaches 1e5 - 1e6, whose last-bit differences, through exp(-S~ / lambda)
-    with lambda = 1, move a weight by more than its 1e-10 tolerance.)"""
+MANIPULABILITY = ref.TERM_NAMES.index("manipulability")
+
+
+def check_rest_of_solve(planner, solved, manipulability_rtol=COST_RTOL):
+    """float64: S_n, S~_n and every per-term total against the reference (tests/conftest.py tolerances; the
+    manipulability term's at ``manipulability_rtol``), and eq. 25 (weights, u*) on the kernel's own S~.
+    (test_kernels.check_solve holds the weights and u* to the reference's own S~ instead: with obstacles S_n
+    reaches 1e5 - 1e6, whose last-bit differences, through exp(-S~ / lambda) with lambda = 1, move a weight by more
+    than its 1e-10 tolerance.)"""
     costs, compensated, terms, weights = planner.last_costs()
     e = solved.expect
     np.testing.assert_allclose(costs, e.costs, rtol=COST_RTOL)
     np.testing.assert_allclose(compensated, e.compensated, rtol=COST_RTOL)
-    np.testing.assert_allclose(terms, e.term_costs, rtol=COST_RTOL, atol=TERM_ATOL)
+    others = np.arange(terms.shape[1]) != MANIPULABILITY
+    np.testing.assert_allclose(terms[:, others], e.term_costs[:, others], rtol=COST_RTOL, atol=TERM_ATOL)
+    np.testing.assert_allclose(terms[:, MANIPULABILITY], e.term_costs[:, MANIPULABILITY], rtol=manipulability_rtol,
+                               atol=TERM_ATOL)
     u_own, w_own, _, _ = ref.update(compensated, solved.u, solved.du, planner.cfg)
     np.testing.assert_allclose(weights, w_own, atol=WEIGHT_ATOL)
     np.testing.assert_allclose(planner.last_u_star(), u_own, atol=U_ATOL)
@@ -443,7 +455,7 @@ def crowded_world(chain, spheres, q, rng, count):
     first = np.flatnonzero(ref.obstacle_distance(centres, spheres.radius, 0, rows[0, 2:5], rows[0, 5:9],
                                                  rows[0, 9:12]) < 0)
     others = np.flatnonzero(~np.isin(spheres.joint, spheres.joint[first]))
-    s = int(rng.choice(others))
+    s = int(rng.choice(others if len(others) else len(spheres.radius)))  # (none: the first touches every joint)
     extra = row(count + 1, 0, centres[s] + 0.5 * spheres.radius[s] * unit(rng.normal(size=3)), (0.03, 0, 0))
     rows = np.vstack([rows, extra])
     assert check_rows(rows) is None
@@ -489,7 +501,7 @@ def test_both_paths_match_reference_per_step(device, parallel, method, chain, rn
         got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
         np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
         assert np.all(got[:, ~evaluated] == 0.0) and np.count_nonzero(want) > want.shape[0]  # the term acts
-        check_rest_of_solve(planner, solved)
+        check_rest_of_solve(planner, solved, manipulability_rtol=MANIPULABILITY_RTOL)
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -579,7 +591,7 @@ def test_count_changing_between_solves(device, graph, method, chain, rng):
         got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
         np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
         assert (np.count_nonzero(got) > 0) == (count > 0), count
-        check_rest_of_solve(planner, solved)
+        check_rest_of_solve(planner, solved, manipulability_rtol=MANIPULABILITY_RTOL)
     assert planner._graphs == graphs  # replayed, never captured again
 
 

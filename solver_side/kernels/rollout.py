@@ -17,8 +17,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .collision import (CollisionParams, collision_time, inline_collision_time, joint_collision_cost,
-                        state_collision_share)
+from .collision import CollisionParams, collision_time, inline_collision_time, joint_collision_cost
 from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS,
                    TERM_LIMIT_VEL, TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
                    centering_term, damping_cost, discount_factor, goal_lookahead, guide_weight, limit_position_cost,
@@ -246,42 +245,6 @@ def rollout_trajectory_reduce_kernel(chain: Chain, p: CostParams, net: NetParams
         k += width
     finish_sample(mine, control_partials(n, lane, width, u, du, control_cost), n, lane, up, term_totals, costs,
                   compensated)
-
-
-@wp.func
-def store_collision_sum(col: CollisionParams, n: int, k: int, lane: int, share: scalar):
-    """The block of state (n, k) sums its lanes' shares (one tile reduction) and lane 0 stores the state's
-    collision term (undiscounted, unstrided: the cost kernels apply gamma^k and the stride weight)."""
-    total = wp.tile_sum(wp.tile(share))[0]
-    if lane == 0:
-        col.stage_cost[n, k] = total
-
-
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def collision_stage_kernel(chain: Chain, col: CollisionParams, state: wp.array(dtype=scalar),
-                           u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar)):
-    """The collision stage of single-instance sampling (cost.collision.parallel on; ``wp.launch_tiled`` over
-    (N, K_eval), a lane per obstacle slot): block (n, e) predicts rollout n's state at the e-th evaluated step
-    k = col.evaluated[e] by eq. 16, and its lanes split the obstacles (collision.state_collision_share); the sum goes
-    to col.stage_cost[n, k], which the cost kernels read."""
-    n, e, lane = wp.tid()
-    k = col.evaluated[e]
-    t = col.step_time[k]
-    theta = single_instance_angles(state, u, du, chain.dof, n, t)
-    store_collision_sum(col, n, k, lane, state_collision_share(chain, col, theta, t, lane, wp.block_dim()))
-
-
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def collision_trajectory_stage_kernel(chain: Chain, col: CollisionParams, theta_all: wp.array3d(dtype=scalar)):
-    """collision_stage_kernel for a trajectory given per step (conventional and spline sampling): the state of
-    block (n, e) is theta_all[n, k], written by the method's state-update stage."""
-    n, e, lane = wp.tid()
-    k = col.evaluated[e]
-    theta = vec8()
-    for j in range(chain.dof):
-        theta[j] = theta_all[n, k, j]
-    store_collision_sum(col, n, k, lane, state_collision_share(chain, col, theta, col.step_time[k], lane,
-                                                               wp.block_dim()))
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds

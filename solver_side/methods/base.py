@@ -90,7 +90,7 @@ class TrajectoryMethod(SamplingMethod):
         return self.state_update(p)
 
     def collision(self, p: Planner) -> Stage:
-        kernel = p.kernels.rollout.collision_trajectory_stage_kernel
+        kernel = p.kernels.collision_stage.collision_trajectory_stage_kernel
 
         def issue():
             wp.launch_tiled(kernel, dim=[p.samples, p.collision_steps],

@@ -54,7 +54,7 @@ class SingleInstance(SamplingMethod):
 
     def collision(self, p: Planner) -> Stage:
         """``collision_stage_kernel``: each block predicts its state by eq. 16 itself, as the cost kernel does."""
-        kernel = p.kernels.rollout.collision_stage_kernel
+        kernel = p.kernels.collision_stage.collision_stage_kernel
 
         def issue():
             wp.launch_tiled(kernel, dim=[p.samples, p.collision_steps],
