@@ -486,11 +486,11 @@ class CollisionCost:
     margin_m: float = 0.05  # safety margin [m]: no cost beyond it
     contact_cost: float = 1000.0  # added per overlapping pair (d < 0), as rho_self-coll of eq. 34
     spheres: str = ""  # link spheres file; "" = the shipped one covering the meshes and the plant's primitives
-    # where the term is computed: "on", its own stage before the cost kernels, a thread per (sample, evaluated step,
-    # obstacle) that walks the chain for its one obstacle (the chain walked once per obstacle); "off", inside the
-    # cost kernels, each evaluated state's obstacles one after another in one thread; "auto", "on" on CUDA and
-    # "off" on the CPU (which runs one thread at a time, so the extra walks only add: docs/collision.md). The same
-    # value either way; with no obstacles neither does any work
+    # where the term is computed: "on", its own stage before the cost kernels, a block per (sample, evaluated step)
+    # whose 32 lanes split the obstacles, each lane walking the chain for its own; "off", inside the cost kernels,
+    # each evaluated state's obstacles one after another in one thread; "auto", "on" on CUDA and "off" on the CPU
+    # (where a block is one lane: the same work plus a launch, measured no faster; docs/collision.md). The same
+    # value either way; with no obstacles neither does any collision work
     parallel: str = "auto"
 
     def __post_init__(self) -> None:
