@@ -716,7 +716,8 @@ def goals_pooled(runs: list[dict]) -> dict:
     from bench_goals import GoalResult, summarise
 
     results = [GoalResult(**{k: g[k] for k in GoalResult._fields}) for run in runs for g in run["goals"]]
-    return summarise(results, np.concatenate([run["ess"] for run in runs]))
+    every = all("ess" in run for run in runs)  # runs read back from a result JSON have no per-solve ESS
+    return summarise(results, np.concatenate([run["ess"] for run in runs]) if every else None)
 
 
 def goals_summary(pooled: dict[str, dict], hold_s: float) -> str:
@@ -764,6 +765,26 @@ def goals(r: Runner, sz: Sizes) -> dict:
              for arm in names for seed in seeds]
     runs = r.parallel(goals_run, calls)
     r.envelope += [run["envelope"] for run in runs]
+    walls = ", ".join(f"{run['arm']} seed {run['seed']} {run['wall_s']:.0f} s" for run in runs)
+    res = goals_result(runs, count, hold, list(sz.overrides),
+                       f"Each (arm, seed) ran in its own fresh worker process, {min(r.jobs, len(calls))} at once "
+                       f"(--jobs {r.jobs}); wall per run: {walls}.")
+    res["plot"] = lambda f: _plot_goals(f, runs, hold)
+    return res
+
+
+GOALS_COLUMNS = ["arm", "seed", "goals M", "reached", "time to band, median [s]", "time to band, p90 [s]",
+                 "final pos. error, median [mm]", "final pos. error, worst [mm]", "final ori. error, median [rad]",
+                 "final ori. error, worst [rad]", "joint-limit violation ticks", "self-contact ticks", "ESS p5",
+                 "ESS p50", "mean solve [ms]"]
+
+
+def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str], how: str) -> dict:
+    """The goals experiment's result (rows per (arm, seed) and per arm over its seeds, the targets' verdicts, the
+    setup) from its runs (goals_run's dicts; a run without "ess", read back from a result JSON, gives its arm's
+    pooled row no ESS). ``how``: the setup's line on how the runs were made."""
+    names = list(dict.fromkeys(run["arm"] for run in runs))
+    seeds = sorted({run["seed"] for run in runs})
 
     def row(arm, seed, s, solve):
         t, pos, ori, ess = s["time_to_band_s"], s["final_pos_err_m"], s["final_ori_err_rad"], s.get("ess", {})
@@ -773,18 +794,14 @@ def goals(r: Runner, sz: Sizes) -> dict:
 
     rows, pooled = [], {}
     for arm in names:
-        mine = [run for run in runs if run["arm"] == arm]
+        mine = sorted((run for run in runs if run["arm"] == arm), key=lambda run: run["seed"])
         rows += [row(arm, run["seed"], run["summary"], run["solve_ms"]) for run in mine]
         pooled[arm] = goals_pooled(mine)
         if len(mine) > 1:
             rows.append(row(arm, "all", pooled[arm], float(np.mean([run["solve_ms"] for run in mine]))))
     kept = [{k: v for k, v in run.items() if k not in ("ess", "envelope")} for run in runs]
-    walls = ", ".join(f"{run['arm']} seed {run['seed']} {run['wall_s']:.0f} s" for run in runs)
     return {
-        "columns": ["arm", "seed", "goals M", "reached", "time to band, median [s]", "time to band, p90 [s]",
-                    "final pos. error, median [mm]", "final pos. error, worst [mm]", "final ori. error, median [rad]",
-                    "final ori. error, worst [rad]", "joint-limit violation ticks", "self-contact ticks", "ESS p5",
-                    "ESS p50", "mean solve [ms]"],
+        "columns": list(GOALS_COLUMNS),
         "rows": rows, "runs": kept, "pooled": pooled,
         "summary": goals_summary(pooled, hold),
         "setup": [f"scripts/bench_goals.py's benchmark through its own functions (make_goals, drive with the "
@@ -792,7 +809,7 @@ def goals(r: Runner, sz: Sizes) -> dict:
                   f"({', '.join(names)}: `model.robot`), seeds {', '.join(map(str, seeds))}: M = {count} goals per "
                   f"seed, each held {hold:g} s in turn from wherever the arm was when the previous one ended, the "
                   f"first from the arm's start pose (robot.start_q); each arm's defaults"
-                  + (f" and {list(sz.overrides)}" if sz.overrides else "") + ".",
+                  + (f" and {overrides}" if overrides else "") + ".",
                   "A goal is the controlled frame's pose at a random q drawn uniformly inside the arm's joint limits, "
                   "kept if free of self-collision by the exact check, well-conditioned (manipulability >= 0.05) and "
                   "clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any orientation. Reached: "
@@ -801,10 +818,83 @@ def goals(r: Runner, sz: Sizes) -> dict:
                   "beyond its limit; self-contact ticks: MuJoCo contacts between links that should not touch; ESS: "
                   "(sum w)^2 / sum w^2 of eq. 25's weights, per solve. Rows 'all': every seed of the arm together "
                   "(what the targets are judged on).",
-                  f"Each (arm, seed) ran in its own fresh worker process, {min(r.jobs, len(calls))} at once "
-                  f"(--jobs {r.jobs}); wall per run: {walls}."],
-        "plot": lambda f: _plot_goals(f, runs, hold),
+                  how],
     }
+
+
+def merge_goals(dirs: list[Path], out: Path) -> dict:
+    """One goals result in OUT/results_data (and its plot in OUT/img) from the goals results of several
+    ``reproduce.py goals --seeds ...`` runs (DIR/results_data/goals.json each): their runs together, the rows, the
+    pooled rows and the verdicts recomputed from the per-goal results. Refused (ValueError, naming what differs)
+    unless every part is a run of the same size (full or --quick), goal count, hold, device, overrides and
+    defaults, with no (arm, seed) twice. The pooled rows' ESS needs every solve's value, which a result JSON does
+    not keep: it is left out."""
+    parts = []
+    for d in dirs:
+        path = Path(d) / "results_data" / "goals.json"
+        if not path.exists():
+            raise ValueError(f"--merge-goals: {path} does not exist (run reproduce.py goals --out {d} first)")
+        parts.append((path, json.loads(path.read_text())))
+    first_path, first = parts[0]
+
+    def same(key, what):
+        for path, res in parts[1:]:
+            if res.get(key) != first.get(key):
+                raise ValueError(f"--merge-goals: {path} and {first_path} differ in {what}: "
+                                 f"{res.get(key)!r} against {first.get(key)!r}")
+
+    same("quick", "their size (a --quick run merges only with --quick runs)")
+    same("defaults", "the defaults they ran under")
+    same("device", "the solver's device")
+    runs = [run for _, res in parts for run in res["runs"]]
+    for key, what in (("hold_s", "the hold"), ("device", "the solver's device")):
+        values = {run[key] for run in runs}
+        if len(values) > 1:
+            raise ValueError(f"--merge-goals: the runs differ in {what}: {sorted(values)}")
+    counts = {len(run["goals"]) for run in runs}
+    if len(counts) > 1:
+        raise ValueError(f"--merge-goals: the runs differ in their goal count M: {sorted(counts)}")
+    seen = set()
+    for run in runs:
+        if (run["arm"], run["seed"]) in seen:
+            raise ValueError(f"--merge-goals: {run['arm']} seed {run['seed']} is in more than one part")
+        seen.add((run["arm"], run["seed"]))
+
+    def line(res, start):  # the part's setup line that starts with (or, for the goals line, holds) ``start``
+        return next((text for text in res["setup"] if text.startswith(start) or start in text), "")
+
+    def extra(res):  # what the goals line says after "each arm's defaults": the overrides, if any
+        return line(res, "each arm's defaults").split("each arm's defaults", 1)[-1]
+
+    for path, res in parts[1:]:
+        if extra(res) != extra(first):
+            raise ValueError(f"--merge-goals: {path} and {first_path} ran with different overrides: "
+                             f"{extra(res)!r} against {extra(first)!r}")
+    how = ("Merged (`reproduce.py --merge-goals`) from " + "; ".join(
+        f"`{res['command']}` ({res['date']}, {res['machine']}; {res['wall_s']:.0f} s wall; "
+        f"{line(res, 'Each (arm, seed) ran')})"
+        for _, res in parts) + " The rows 'all' give no ESS: a result file keeps each run's ESS quantiles, not "
+           "every solve's value; each seed's row has its own.")
+    hold = runs[0]["hold_s"]
+    res = goals_result(runs, len(runs[0]["goals"]), hold, [], how)
+    res["setup"][0] = res["setup"][0].split("each arm's defaults", 1)[0] + "each arm's defaults" + extra(first)
+    if first.get("quick"):
+        res["setup"].insert(0, line(first, "Quick sizes:"))
+    envelope = [line(r, "Every run goes through") for _, r in parts]
+    envelope = [e for e in envelope if "per run: " in e]
+    if len(envelope) == len(parts):  # run_experiment's line on the robot loop and its envelope, the parts' together
+        res["setup"].append(envelope[0].split("per run: ", 1)[0] + "per run: "
+                            + "; ".join(e.split("per run: ", 1)[1].rstrip(".") for e in envelope) + ".")
+    res.update({"name": "goals", "title": EXPERIMENTS["goals"][0], "quick": bool(first.get("quick")),
+                "wall_s": sum(r["wall_s"] for _, r in parts), "defaults": first["defaults"],
+                "device": first["device"], "command": " + ".join(r["command"] for _, r in parts),
+                "machine": first["machine"] if all(r["machine"] == first["machine"] for _, r in parts)
+                else "; ".join(dict.fromkeys(r["machine"] for _, r in parts)),
+                "date": max(r["date"] for _, r in parts)})
+    _plot_goals(str(out / "img" / "results_goals.png"), runs, hold)
+    (out / "results_data").mkdir(parents=True, exist_ok=True)
+    (out / "results_data" / "goals.json").write_text(json.dumps(res, indent=1) + "\n")
+    return res
 
 
 EXPERIMENTS: dict[str, tuple[str, Callable]] = {
@@ -1079,6 +1169,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=_seed, nargs="+", metavar="S", help="the goals experiment's seeds (default "
                    f"{' '.join(map(str, FULL['goals'].extra['seeds']))}; "
                    f"{' '.join(map(str, QUICK['goals'].extra['seeds']))} with --quick); only with goals named")
+    p.add_argument("--merge-goals", nargs="+", metavar="DIR", help="run nothing: one goals result in OUT from the "
+                   "goals results in DIR/results_data of several `goals --seeds` runs (same goals, hold, device, "
+                   "defaults; each (arm, seed) once), then rewrite OUT/results.md")
     args = p.parse_args(argv)
     unknown = [e for e in args.experiments if e not in EXPERIMENTS]
     if unknown:
@@ -1120,7 +1213,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--quick without --out: writing to {out} (docs/ keeps the full results)")
     else:
         out = ROOT / "docs"
-    if args.render_only:
+    if args.merge_goals:
+        try:
+            merge_goals([Path(d) for d in args.merge_goals], out)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"merged {len(args.merge_goals)} goals results into {out / 'results_data' / 'goals.json'}")
+    if args.render_only or args.merge_goals:
         (out / "results.md").write_text(render(out))
         print(f"wrote {out / 'results.md'}")
         return 0

@@ -186,3 +186,44 @@ def test_seeds_flag_picks_the_goal_seeds_and_is_refused_elsewhere(tmp_path, caps
     goals = json.loads((tmp_path / "results_data" / "goals.json").read_text())
     assert [(row[0], row[1]) for row in goals["rows"]] == [("fr3", 3), ("ur5", 3)]
     assert goals["command"].endswith("goals --seeds 3") and [run["seed"] for run in goals["runs"]] == [3, 3]
+
+
+def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
+    """--merge-goals: two `goals --seeds` runs become one result with every (arm, seed) row, the pooled rows
+    recomputed from the per-goal results (no ESS there), and a page; a part twice, a missing part or a part of
+    another size is refused and writes nothing."""
+    a, b, out = tmp_path / "a", tmp_path / "b", tmp_path / "out"
+    for d, seed in ((a, "0"), (b, "1")):
+        assert reproduce.main(["--quick", "--no-progress", "--jobs", "1", "--out", str(d), "goals",
+                               "--seeds", seed]) == 0
+    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(a)]) == 2
+    assert "fr3 seed 0 is in more than one part" in capsys.readouterr().err
+    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(tmp_path / "none")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    full = json.loads((b / "results_data" / "goals.json").read_text())
+    c = tmp_path / "c"
+    (c / "results_data").mkdir(parents=True)
+    (c / "results_data" / "goals.json").write_text(json.dumps({**full, "quick": False}))
+    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
+    assert "differ in their size" in capsys.readouterr().err
+    assert not (out / "results_data").exists()
+    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(b)]) == 0
+    merged = json.loads((out / "results_data" / "goals.json").read_text())
+    parts = [json.loads((d / "results_data" / "goals.json").read_text()) for d in (a, b)]
+    assert [(row[0], row[1]) for row in merged["rows"]] == [("fr3", 0), ("fr3", 1), ("fr3", "all"),
+                                                          ("ur5", 0), ("ur5", 1), ("ur5", "all")]
+    by_seed = {(row[0], row[1]): row for part in parts for row in part["rows"]}
+    for row in merged["rows"]:
+        if row[1] != "all":
+            assert row == by_seed[(row[0], row[1])]  # each seed's row as its own run gave it
+    col = merged["columns"].index
+    for arm in ("fr3", "ur5"):
+        pooled = next(row for row in merged["rows"] if row[:2] == [arm, "all"])
+        assert pooled[col("reached")] == sum(by_seed[(arm, s)][col("reached")] for s in (0, 1))
+        assert pooled[col("goals M")] == 2 * by_seed[(arm, 0)][col("goals M")]
+        assert pooled[col("ESS p5")] == "-" and "ess" not in merged["pooled"][arm]
+    assert merged["command"] == " + ".join(part["command"] for part in parts)
+    assert any(line.startswith("Merged (`reproduce.py --merge-goals`)") for line in merged["setup"])
+    page = (out / "results.md").read_text()
+    assert "goals --seeds 0 + python scripts/reproduce.py --quick goals --seeds 1" in page
+    assert (out / "img" / "results_goals.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
