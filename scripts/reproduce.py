@@ -24,6 +24,7 @@ results. Needs the plot extra (matplotlib, tqdm): ``pip install -e '.[plot]'``.
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import datetime
 import json
@@ -802,7 +803,7 @@ def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str]
     kept = [{k: v for k, v in run.items() if k not in ("ess", "envelope")} for run in runs]
     return {
         "columns": list(GOALS_COLUMNS),
-        "rows": rows, "runs": kept, "pooled": pooled,
+        "rows": rows, "runs": kept, "pooled": pooled, "overrides": list(overrides),
         "summary": goals_summary(pooled, hold),
         "setup": [f"scripts/bench_goals.py's benchmark through its own functions (make_goals, drive with the "
                   f"robot_loop driver, score, summarise), for every arm the solver and robot processes run "
@@ -845,7 +846,6 @@ def merge_goals(dirs: list[Path], out: Path) -> dict:
 
     same("quick", "their size (a --quick run merges only with --quick runs)")
     same("defaults", "the defaults they ran under")
-    same("device", "the solver's device")
     runs = [run for _, res in parts for run in res["runs"]]
     for key, what in (("hold_s", "the hold"), ("device", "the solver's device")):
         values = {run[key] for run in runs}
@@ -863,21 +863,24 @@ def merge_goals(dirs: list[Path], out: Path) -> dict:
     def line(res, start):  # the part's setup line that starts with (or, for the goals line, holds) ``start``
         return next((text for text in res["setup"] if text.startswith(start) or start in text), "")
 
-    def extra(res):  # what the goals line says after "each arm's defaults": the overrides, if any
-        return line(res, "each arm's defaults").split("each arm's defaults", 1)[-1]
+    def overrides(res) -> list[str]:  # the --set overrides the part ran with
+        if "overrides" in res:
+            return list(res["overrides"])
+        # a result written before the field: its goals line names them after "each arm's defaults and "
+        tail = line(res, "each arm's defaults").split("each arm's defaults", 1)[-1]
+        return ast.literal_eval(tail[len(" and "):].rstrip(".")) if tail.startswith(" and ") else []
 
     for path, res in parts[1:]:
-        if extra(res) != extra(first):
+        if overrides(res) != overrides(first):
             raise ValueError(f"--merge-goals: {path} and {first_path} ran with different overrides: "
-                             f"{extra(res)!r} against {extra(first)!r}")
+                             f"{overrides(res)!r} against {overrides(first)!r}")
     how = ("Merged (`reproduce.py --merge-goals`) from " + "; ".join(
         f"`{res['command']}` ({res['date']}, {res['machine']}; {res['wall_s']:.0f} s wall; "
         f"{line(res, 'Each (arm, seed) ran')})"
         for _, res in parts) + " The rows 'all' give no ESS: a result file keeps each run's ESS quantiles, not "
            "every solve's value; each seed's row has its own.")
     hold = runs[0]["hold_s"]
-    res = goals_result(runs, len(runs[0]["goals"]), hold, [], how)
-    res["setup"][0] = res["setup"][0].split("each arm's defaults", 1)[0] + "each arm's defaults" + extra(first)
+    res = goals_result(runs, len(runs[0]["goals"]), hold, overrides(first), how)
     if first.get("quick"):
         res["setup"].insert(0, line(first, "Quick sizes:"))
     envelope = [line(r, "Every run goes through") for _, r in parts]

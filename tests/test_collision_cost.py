@@ -226,7 +226,8 @@ def test_solver_loads_the_plant_covering_spheres():
 FUSIONS = ["off", "on", "full"]
 METHOD_OVERRIDES = {"single_instance": [], "conventional": ['mppi.method="conventional"']}
 PARALLEL = ["off", "on"]  # cost.collision.parallel: inside the cost kernels, or the "collision" stage
-# The manipulability term's total against the twin on random q, for the tests of the two paths (not about that term):
+# The manipulability term's total against the twin on random q, for this file's whole-solve checks (not about that
+# term; test_kernels holds it to COST_RTOL on its own states):
 # SIMPPI_TEST_SEED=469354924 gave 2.5e-10 relative in one sample (the kernel and the twin compute eq. 35 by other
 # routes; near a singular configuration the last bits grow), above COST_RTOL; the collision term there agreed to
 # 2.1e-15 relative per step.
@@ -300,7 +301,7 @@ def check_collision_term(planner, chain, cfg, solved):
 MANIPULABILITY = ref.TERM_NAMES.index("manipulability")
 
 
-def check_rest_of_solve(planner, solved, manipulability_rtol=COST_RTOL):
+def check_rest_of_solve(planner, solved, manipulability_rtol=MANIPULABILITY_RTOL):
     """float64: S_n, S~_n and every per-term total against the reference (tests/conftest.py tolerances; the
     manipulability term's at ``manipulability_rtol``), and eq. 25 (weights, u*) on the kernel's own S~.
     (test_kernels.check_solve holds the weights and u* to the reference's own S~ instead: with obstacles S_n
@@ -501,7 +502,7 @@ def test_both_paths_match_reference_per_step(device, parallel, method, chain, rn
         got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
         np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
         assert np.all(got[:, ~evaluated] == 0.0) and np.count_nonzero(want) > want.shape[0]  # the term acts
-        check_rest_of_solve(planner, solved, manipulability_rtol=MANIPULABILITY_RTOL)
+        check_rest_of_solve(planner, solved)
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -591,7 +592,7 @@ def test_count_changing_between_solves(device, graph, method, chain, rng):
         got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
         np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
         assert (np.count_nonzero(got) > 0) == (count > 0), count
-        check_rest_of_solve(planner, solved, manipulability_rtol=MANIPULABILITY_RTOL)
+        check_rest_of_solve(planner, solved)
     assert planner._graphs == graphs  # replayed, never captured again
 
 

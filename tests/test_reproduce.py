@@ -206,6 +206,22 @@ def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
     (c / "results_data" / "goals.json").write_text(json.dumps({**full, "quick": False}))
     assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
     assert "differ in their size" in capsys.readouterr().err
+    quick = full["overrides"]  # the --quick sizes' overrides, recorded as a field
+    def goals_line(res):
+        return next(i for i, text in enumerate(res["setup"]) if "each arm's defaults" in text)
+
+    assert quick and full["setup"][goals_line(full)].endswith(f"each arm's defaults and {quick}.")
+    (c / "results_data" / "goals.json").write_text(json.dumps({**full, "overrides": ["mppi.samples=64"]}))
+    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
+    assert f"ran with different overrides: ['mppi.samples=64'] against {quick}" in capsys.readouterr().err
+    # a part written before the field: its overrides are read from its goals line
+    legacy = {k: v for k, v in full.items() if k != "overrides"}
+    i = goals_line(legacy)
+    legacy["setup"] = [*legacy["setup"][:i], legacy["setup"][i].replace(f"and {quick}.", f"and {[*quick, 'x=1.']}."),
+                       *legacy["setup"][i + 1:]]
+    (c / "results_data" / "goals.json").write_text(json.dumps(legacy))
+    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
+    assert f"ran with different overrides: {[*quick, 'x=1.']} against {quick}" in capsys.readouterr().err
     assert not (out / "results_data").exists()
     assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(b)]) == 0
     merged = json.loads((out / "results_data" / "goals.json").read_text())
@@ -223,6 +239,8 @@ def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
         assert pooled[col("goals M")] == 2 * by_seed[(arm, 0)][col("goals M")]
         assert pooled[col("ESS p5")] == "-" and "ess" not in merged["pooled"][arm]
     assert merged["command"] == " + ".join(part["command"] for part in parts)
+    assert merged["overrides"] == quick and merged["setup"][goals_line(merged)] == parts[0]["setup"][
+        goals_line(parts[0])].replace("seeds 0:", "seeds 0, 1:")
     assert any(line.startswith("Merged (`reproduce.py --merge-goals`)") for line in merged["setup"])
     page = (out / "results.md").read_text()
     assert "goals --seeds 0 + python scripts/reproduce.py --quick goals --seeds 1" in page

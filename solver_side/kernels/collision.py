@@ -60,7 +60,7 @@ class CollisionParams:
     velocity: wp.array(dtype=vec3)  # (W_MAX,) v [m/s]
     step_time: wp.array(dtype=scalar)  # (K,) t_k [s] of this solve (eq. 16)
     # cost.collision.parallel: 1 when the term is computed by its own stage (collision_stage_kernel and
-    # collision_trajectory_stage_kernel in rollout.py), which writes each evaluated state's sum into stage_cost;
+    # collision_trajectory_stage_kernel in collision_stage.py), which writes each evaluated state's sum into stage_cost;
     # the cost kernels then read it there instead of calling joint_collision_cost
     parallel: int
     evaluated: wp.array(dtype=int)  # (K_eval,) the steps k with strided_weight > 0, ascending (the stage's rows)
