@@ -194,3 +194,17 @@ def first_time_below_for_good(t_s: np.ndarray, value: np.ndarray, threshold: flo
         return float(t_s[0])
     last = above[-1]
     return None if last + 1 >= len(t_s) else float(t_s[last + 1])
+
+
+def null_space_speed(model, tr: Trace, during: np.ndarray, every: int = 10) -> float:
+    """Mean |(I - J^+ J) dq| over the ticks ``during`` (every ``every``-th): the joint speed that moves no part of
+    the flange's 6-D pose (J the flange's world-aligned Jacobian, Pinocchio), the redundant arm's self-motion."""
+    from robot_side.tracking import FrameKinematics
+
+    fk = FrameKinematics(model)
+    speeds = []
+    for k in np.flatnonzero(during)[::every]:
+        jac = fk.jacobian(tr.q[k])
+        dq = tr.dq[k]
+        speeds.append(np.linalg.norm(dq - np.linalg.pinv(jac) @ (jac @ dq)))
+    return float(np.mean(speeds)) if speeds else float("nan")

@@ -39,6 +39,10 @@ class FrameKinematics:
         det = float(np.linalg.det(jac @ jac.T))
         return placement.rotation, placement.translation, float(np.sqrt(max(det, 0.0)))
 
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """The frame's 6 x nv Jacobian at q, world-aligned at the frame's origin (linear rows, then angular)."""
+        return np.array(pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL_WORLD_ALIGNED))
+
 
 @dataclass
 class GoalRecord:

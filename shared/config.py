@@ -394,17 +394,25 @@ class TrackingCost:
 
 @dataclass(frozen=True)
 class DampingCost:
-    """Damping near the goal, eq. 29: rho_v * sum_i |dtheta_i| when e_cur <= b3."""
+    """Damping near the goal, eq. 29: rho_v * sum_i |dtheta_i - dtheta_goal_i| when e_cur <= b3. dtheta_goal is 0
+    for a goal at rest (eq. 29 as written); for a moving goal (goal_vel not 0) and about_goal, it is the joint
+    velocity that carries the flange with the goal, J^T (J J^T + mu^2 I)^-1 goal_vel at the measured q (not in the
+    paper: damping about 0 resists the motion a reference needs, and without damping a redundant arm's null-space
+    velocity drifts while it tracks; docs/results.md, Fig. 10)."""
 
     enabled: bool = True
     rho_v: float = 0.1  # [1/(rad/s)]
     b3: float = 0.05  # threshold on the measured e_cur (eq. 26)
+    about_goal: bool = True  # a moving goal: damp about dtheta_goal (false: about 0, eq. 29 as written)
+    mu: float = 0.05  # damping of the pseudo-inverse in dtheta_goal [-]
 
     def __post_init__(self) -> None:
         s = "cost.damping"
         _check_bool(s, "enabled", self.enabled)
         _check_number(s, "rho_v", self.rho_v, 0.0)
         _check_number(s, "b3", self.b3, 0.0)
+        _check_bool(s, "about_goal", self.about_goal)
+        _check_number(s, "mu", self.mu, 0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

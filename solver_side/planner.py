@@ -219,6 +219,8 @@ class Planner:
             self._net_shared = wp.zeros((2, hidden), dtype=scalar)
             self._net_per_sample = wp.zeros((self.samples, hidden), dtype=scalar)
             self._horizon_params = ks.horizon.make_horizon_params(cfg)
+            # eq. 29's dtheta_goal (cost.damping.about_goal): written by the horizon kernels, read by the cost's
+            self._horizon_params.damping_ref = self._cost_params.damping_ref
             self._update_params = ks.update.UpdateParams()
             self._update_params.temperature = m.temperature if m.temperature_mode == "fixed" else \
                 m.temperature_relative

@@ -209,12 +209,25 @@ def quadratic_tracking_cost(pos: np.ndarray, goal_pos: np.ndarray, cfg: Config) 
     return cost
 
 
-def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config) -> np.ndarray:
-    """Eq. 29: rho_v * sum_i |dtheta_i| once the measured e_cur <= b3, else 0."""
+def damping_cost(dtheta: np.ndarray, e_cur: float, cfg: Config, dtheta_goal: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 29: rho_v * sum_i |dtheta_i - dtheta_goal_i| once the measured e_cur <= b3, else 0 (dtheta_goal:
+    damping_reference; None = 0, eq. 29 as written)."""
     c = cfg.cost.damping
     if not c.enabled or e_cur > c.b3:
         return np.zeros(dtheta.shape[:-1])
-    return c.rho_v * np.abs(dtheta).sum(axis=-1)
+    return c.rho_v * np.abs(dtheta - (0.0 if dtheta_goal is None else dtheta_goal)).sum(axis=-1)
+
+
+def damping_reference(chain: KinematicChain, cfg: Config, q0: np.ndarray,
+                      goal_vel: np.ndarray | None) -> np.ndarray | None:
+    """dtheta_goal of eq. 29 (cost.damping.about_goal): for a moving goal J^T (J J^T + mu^2 I)^-1 goal_vel, J the
+    flange Jacobian at the measured q0 (world-aligned); None for a goal at rest or with about_goal off."""
+    c = cfg.cost.damping
+    if not (c.enabled and c.about_goal) or goal_vel is None or not np.any(np.asarray(goal_vel) != 0.0):
+        return None
+    _, tip, axes, origins = forward_kinematics_with_joints(chain, np.asarray(q0, dtype=np.float64))
+    jac = jacobian(axes, origins, tip)
+    return jac.T @ np.linalg.solve(jac @ jac.T + c.mu ** 2 * np.eye(6), np.asarray(goal_vel, dtype=np.float64))
 
 
 def limit_costs(theta: np.ndarray, dtheta: np.ndarray, chain: KinematicChain, cfg: Config):
@@ -427,7 +440,7 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
         obstacles[:, on] = collision_cost(chain, spheres, world, theta[:, on], t[on], cfg)
     terms = np.stack(cost_terms.in_order({  # (N, K, T) in the table's order
         "tracking": tracking,  # eq. 28 (or eq. 43, or eq. 41-42)
-        "damping": damping_cost(dtheta, e_cur, cfg),  # eq. 29
+        "damping": damping_cost(dtheta, e_cur, cfg, damping_reference(chain, cfg, q0, goal_vel)),  # eq. 29
         "limit_pos": lim_pos,  # eq. 32
         "limit_vel": lim_vel,  # eq. 33
         "self_collision": stride_w * self_collision_cost(theta, net, cfg),  # eq. 34

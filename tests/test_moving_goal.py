@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from harness.closed_loop import reference_velocity, run_closed_loop
+from harness.closed_loop import null_space_speed, reference_velocity, run_closed_loop
 from harness.reference_trajectory import CubicPoseReference
 from robot_side.tracking import FrameKinematics
 from shared.config import load_config
@@ -66,6 +66,11 @@ MOVING_CONFIGS = [
     ['mppi.method="conventional"', "mppi.samples=40", "mppi.steps=20", "mppi.coarse_steps=5"],
     ['mppi.method="spline"', "cost.tracking.lookahead_s=1.0"],
     ["mppi.moving_goal_guide=true"],  # the goal-time target's guide and informed rows on a moving goal too
+    # eq. 29 acting on every state (b3 above any e_cur): about the goal's velocity (the default), and about 0
+    ["cost.damping.b3=100.0", "cost.damping.rho_v=3.0"],
+    ["cost.damping.b3=100.0", "cost.damping.about_goal=false", "mppi.discount=0.9"],
+    ["cost.damping.b3=100.0", "cost.damping.mu=0.5", 'mppi.method="conventional"', "mppi.samples=40",
+     "mppi.steps=20", "mppi.coarse_steps=5"],
 ]
 
 
@@ -99,7 +104,7 @@ def test_goal_velocity_changes_the_tracking_cost_only_with_lookahead(device, cha
     for lookahead in (0.25, 0.0):
         # moving_goal_guide: the guide and the informed rows as for a goal at rest, so only the lookahead differs
         cfg = load_config(overrides=[f"cost.tracking.lookahead_s={lookahead}", 'mppi.precision="float64"',
-                                     "mppi.moving_goal_guide=true"])
+                                     "mppi.moving_goal_guide=true", "cost.damping.about_goal=false"])
         planner = Planner(cfg, chain, device)
         for name, v in (("rest", None), ("zero", np.zeros(6)), ("moving", vel)):
             planner.reset()
@@ -135,6 +140,53 @@ def test_a_moving_goal_gets_no_goal_time_target_guide_or_informed_rows(device, c
     assert np.abs(guided.last_samples()[1:5] - default.last_samples()[1:5]).max() > 0.0
     default.solve(q, dq, goal_pos, goal_rot, np.zeros(6))  # the goal at rest again
     assert default.goal_ik_solves == 1
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_damping_reference_is_the_damped_pseudo_inverse_of_the_goal_velocity(device, precision, model, chain, rng):
+    """cost.damping.about_goal: each solve writes dtheta_goal = J^T (J J^T + mu^2 I)^-1 goal_vel at the measured q,
+    J the flange Jacobian from Pinocchio (an independent model of the same arm), for a moving goal; 0 for a goal at
+    rest; and nothing with about_goal off or the term disabled. With the term acting (b3 above any e_cur), the
+    damping totals then depend on the goal's velocity only with about_goal on (informed rows off: at rest they
+    would differ from a moving goal's random rows)."""
+    fk = FrameKinematics(model)
+    tol = dict(rtol=1e-10, atol=1e-12) if precision == "float64" else dict(rtol=2e-4, atol=2e-5)
+    damping = ref.TERM_NAMES.index("damping")
+    for mu in (0.05, 0.3):
+        planners = {name: Planner(load_config(overrides=[*extra, f"cost.damping.mu={mu}", "cost.damping.b3=100.0",
+                                                         f'mppi.precision="{precision}"', "mppi.samples=32",
+                                                         'mppi.informed="off"', 'mppi.goal_ik="off"']),
+                                  chain, device)
+                    for name, extra in (("about", []), ("off", ["cost.damping.about_goal=false"]),
+                                        ("disabled", ["cost.damping.enabled=false"]))}
+        for _ in range(3):
+            q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
+            vel = random_goal_velocity(rng)
+            jac = fk.jacobian(q)
+            want = jac.T @ np.linalg.solve(jac @ jac.T + mu ** 2 * np.eye(6), vel)
+            totals = {}
+            for name, planner in planners.items():
+                for label, v in (("moving", vel), ("rest", None)):
+                    planner.reset()
+                    planner.set_warm_start(u)
+                    planner.solve(q, dq, goal_pos, goal_rot, v)
+                    got = planner._cost_params.damping_ref.numpy()
+                    totals[name, label] = planner.last_costs()[2][:, damping]
+                    expect = want if (name, label) == ("about", "moving") else np.zeros(chain.dof)
+                    np.testing.assert_allclose(got[:chain.dof], expect, **tol)
+                    assert not got[chain.dof:].any()
+            assert np.abs(jac @ want - vel).max() < np.abs(vel).max()  # a velocity of the flange toward vel
+            assert np.abs(totals["about", "moving"] - totals["about", "rest"]).min() > 0.0
+            np.testing.assert_array_equal(totals["off", "moving"], totals["off", "rest"])
+            assert not totals["disabled", "moving"].any()
+
+
+def test_damping_about_the_goal_is_validated():
+    """cost.damping.about_goal is a bool and mu > 0, each named in the error."""
+    for bad, field in (('"yes"', "about_goal"), ("0.0", "mu"), ("-1.0", "mu"), ("nan", "mu")):
+        with pytest.raises(ConfigError, match=f"cost.damping.{field}"):
+            load_config(overrides=[f"cost.damping.{field}={bad}"])
 
 
 def test_lookahead_is_validated():
@@ -232,3 +284,22 @@ def test_goal_velocity_removes_the_lag_behind_a_moving_reference(model):
         along[send] = float(np.mean(d))
     assert along[False] < 0.0  # behind
     assert abs(along[True]) * 3.0 < abs(along[False]), along
+
+
+def test_damping_about_the_goal_stops_the_self_motion_without_eq29s_lag(model):
+    """A 2 s reference at small sizes, closed loop: without eq. 29 the 7-DoF arm's null-space joint speed drifts up
+    (motion that moves no part of the pose); eq. 29 about the goal's velocity (the default) keeps it at least 3
+    times lower, and trails the reference less than eq. 29 as written (about 0), which resists the motion the
+    reference needs. Lockstep, so the numbers are the same on every run (dev: 0.0177 against 0.1289 rad/s; mean
+    error 1.538 mm about the goal, 1.913 mm about 0)."""
+    cubic = _cubic(model, 2.0)
+    speed, error = {}, {}
+    for name, extra in (("about", []), ("off", ["cost.damping.enabled=false"]),
+                        ("zero", ["cost.damping.about_goal=false"])):
+        cfg = load_config(overrides=["mppi.samples=32", "mppi.steps=24", "mppi.coarse_steps=4", *extra])
+        tr = run_closed_loop(cfg, model, cubic, 2.0, send_velocity=True)
+        speed[name] = null_space_speed(model, tr, tr.t_s <= 2.0)
+        error[name] = float(np.mean(tr.pos_err))
+    assert speed["about"] * 3.0 < speed["off"], speed
+    assert error["about"] < error["zero"], error
+

@@ -15,6 +15,8 @@ from shared.config import Config
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ONE, ZERO
 
+DAMPING_REF_SIZE = 8  # MAX_DOF (self_collision.py): dtheta_goal of cost.damping.about_goal, one per joint
+
 
 # Each term's slot in the per-term arrays (terms, term_totals), from the table; rollout.step_terms writes them.
 TERM_TRACKING = wp.constant(cost_terms.term_index("tracking"))
@@ -66,6 +68,8 @@ class CostParams:
     damping_on: int
     rho_v_damp: scalar
     b3: scalar
+    damping_about_goal: int  # cost.damping.about_goal: damp about damping_ref (else about 0)
+    damping_ref: wp.array(dtype=scalar)  # (MAX_DOF,) dtheta_goal of this solve, written by the horizon kernels
     limits_on: int
     rho_lim: scalar
     rho_v_lim: scalar
@@ -101,6 +105,8 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.damping_on = int(c.damping.enabled)
     p.rho_v_damp = c.damping.rho_v
     p.b3 = c.damping.b3
+    p.damping_about_goal = int(c.damping.about_goal)
+    p.damping_ref = wp.zeros(DAMPING_REF_SIZE, dtype=scalar)  # the planner shares one with its HorizonParams
     p.limits_on = int(c.limits.enabled)
     p.rho_lim = c.limits.rho_lim
     p.rho_v_lim = c.limits.rho_v
@@ -186,10 +192,19 @@ def terminal_cost(pos: vec3, goal_pos: vec3, k: int, p: CostParams) -> scalar:
 
 @wp.func
 def damping_cost(abs_dq_sum: scalar, e_cur: scalar, p: CostParams) -> scalar:
-    """Eq. 29: rho_v * sum_i |dtheta_i| once the measured e_cur <= b3."""
+    """Eq. 29: rho_v * sum_i |dtheta_i - dtheta_goal_i| (abs_dq_sum, damping_deviation) once the measured e_cur <=
+    b3."""
     if p.damping_on == 0 or e_cur > p.b3:
         return ZERO
     return p.rho_v_damp * abs_dq_sum
+
+
+@wp.func
+def damping_deviation(dtheta: scalar, j: int, p: CostParams) -> scalar:
+    """|dtheta_j - dtheta_goal_j| of eq. 29 (dtheta_goal = 0 unless cost.damping.about_goal)."""
+    if p.damping_about_goal != 0:
+        return wp.abs(dtheta - p.damping_ref[j])
+    return wp.abs(dtheta)
 
 
 @wp.func

@@ -5,10 +5,13 @@ from __future__ import annotations
 import warp as wp
 
 from shared.config import Config
-from .costs import orientation_error_entrywise, position_error_l1
+from .costs import DAMPING_REF_SIZE, orientation_error_entrywise, position_error_l1
 from .dtypes import scalar, vec3
+from .informed import dls_velocity, vec6
 from .kinematics import ZERO, Chain, link_position, link_rotation
-from .layout import RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON, goal_position, goal_rotation, measured_q
+from .layout import (RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON, goal_angular_velocity, goal_linear_velocity,
+                     goal_moving, goal_position, goal_rotation, measured_q)
+from .self_collision import vec8
 
 
 @wp.struct
@@ -22,6 +25,9 @@ class HorizonParams:
     e_b1: scalar
     e_b2: scalar
     ori_weight: scalar  # gamma of eq. 26
+    damping_about_goal: int  # cost.damping.enabled and about_goal: write dtheta_goal into damping_ref
+    damping_mu: scalar  # cost.damping.mu
+    damping_ref: wp.array(dtype=scalar)  # (MAX_DOF,) shared with CostParams.damping_ref (the planner sets both)
 
 
 def make_horizon_params(cfg: Config) -> HorizonParams:
@@ -36,6 +42,10 @@ def make_horizon_params(cfg: Config) -> HorizonParams:
     p.e_b1 = h.e_b1
     p.e_b2 = h.e_b2
     p.ori_weight = h.ori_weight
+    d = cfg.cost.damping
+    p.damping_about_goal = int(d.enabled and d.about_goal)
+    p.damping_mu = d.mu
+    p.damping_ref = wp.zeros(DAMPING_REF_SIZE, dtype=scalar)
     return p
 
 
@@ -66,6 +76,25 @@ def measured_e_cur(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar)
     rot = rot * chain.tip_rot
     return position_error_l1(pos, goal_position(state, chain.dof)) + p.ori_weight * orientation_error_entrywise(
         rot, goal_rotation(state, chain.dof))
+
+
+@wp.func
+def store_damping_reference(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar)):
+    """dtheta_goal of eq. 29 about the goal (cost.damping.about_goal) into p.damping_ref: for a moving goal the
+    damped minimum-norm joint velocity J^T (J J^T + mu^2 I)^-1 goal_vel at the measured q, else 0."""
+    if p.damping_about_goal == 0:
+        return
+    dof = chain.dof
+    ref = vec8()
+    if goal_moving(state, dof) != 0:
+        q = vec8()
+        for j in range(dof):
+            q[j] = measured_q(state, j)
+        lin = goal_linear_velocity(state, dof)
+        ang = goal_angular_velocity(state, dof)
+        ref = dls_velocity(chain, q, vec6(lin[0], lin[1], lin[2], ang[0], ang[1], ang[2]), p.damping_mu)
+    for j in range(dof):
+        p.damping_ref[j] = ref[j]
 
 
 @wp.func
@@ -105,3 +134,4 @@ def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar)
     result[base + RESULT_E_CUR] = e_cur
     result[base + RESULT_DT2] = dt2
     result[base + RESULT_HORIZON] = t
+    store_damping_reference(chain, p, state)

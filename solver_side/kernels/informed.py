@@ -98,6 +98,20 @@ def cholesky_solve(m: mat66, b: vec6) -> vec6:
 @wp.func
 def dls_step(chain: Chain, q: vec8, goal_pos: vec3, goal_rot: mat33, mu: scalar) -> vec8:
     """One damped least-squares step toward the goal at q: J^T (J J^T + mu^2 I)^-1 e_6d."""
+    return dls_map(chain, q, goal_pos, goal_rot, vec6(), 1, mu)
+
+
+@wp.func
+def dls_velocity(chain: Chain, q: vec8, v: vec6, mu: scalar) -> vec8:
+    """The joint velocity J^T (J J^T + mu^2 I)^-1 v that moves the flange at the twist v (linear, then angular,
+    world axes) at q: the damped minimum-norm solution, with no null-space part (cost.damping.about_goal)."""
+    return dls_map(chain, q, vec3(ZERO, ZERO, ZERO), wp.identity(n=3, dtype=scalar), v, 0, mu)
+
+
+@wp.func
+def dls_map(chain: Chain, q: vec8, goal_pos: vec3, goal_rot: mat33, v: vec6, toward_goal: int, mu: scalar) -> vec8:
+    """J^T (J J^T + mu^2 I)^-1 e at q, J the flange Jacobian (world-aligned, at the flange): e = the 6-D error to
+    the goal (goal position - position, the rotation vector of R_goal R^T) when toward_goal, else e = v."""
     dof = chain.dof
     rot = wp.identity(n=3, dtype=scalar)
     pos = vec3(ZERO, ZERO, ZERO)
@@ -119,9 +133,11 @@ def dls_step(chain: Chain, q: vec8, goal_pos: vec3, goal_rot: mat33, mu: scalar)
         oz[j] = pos[2]
     tip = pos + rot * chain.tip_pos
     rot = rot * chain.tip_rot
-    e_pos = goal_pos - tip
-    e_rot = rotation_vector(goal_rot * wp.transpose(rot))
-    e = vec6(e_pos[0], e_pos[1], e_pos[2], e_rot[0], e_rot[1], e_rot[2])
+    e = v
+    if toward_goal != 0:
+        e_pos = goal_pos - tip
+        e_rot = rotation_vector(goal_rot * wp.transpose(rot))
+        e = vec6(e_pos[0], e_pos[1], e_pos[2], e_rot[0], e_rot[1], e_rot[2])
     jjt = mat66()
     for j in range(dof):  # J J^T = sum_j c_j c_j^T, c_j = (z_j x (tip - o_j), z_j)
         z = vec3(ax[j], ay[j], az[j])

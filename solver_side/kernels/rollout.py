@@ -20,9 +20,9 @@ import warp as wp
 from .collision import CollisionParams, collision_time, inline_collision_time, joint_collision_cost
 from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS,
                    TERM_LIMIT_VEL, TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
-                   centering_term, damping_cost, discount_factor, goal_lookahead, guide_weight, limit_position_cost,
-                   limit_velocity_cost, manipulability_cost,
-                   self_collision_cost, strided_weight, terminal_cost, tracking_cost)
+                   centering_term, damping_cost, damping_deviation, discount_factor, goal_lookahead, guide_weight,
+                   limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost, strided_weight,
+                   terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from .layout import RESULT_E_CUR, goal_moving, goal_position_at, goal_rotation_at, measured_dq, measured_q
@@ -52,7 +52,7 @@ def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, d
     t_col = inline_collision_time(col, k, stride_w)  # < 0: no collision term computed here at this step
     obstacles = ZERO
     for j in range(dof):
-        abs_dq += wp.abs(dtheta[j])
+        abs_dq += damping_deviation(dtheta[j], j, p)
         lim_pos += limit_position_cost(theta[j], dtheta[j], chain.lower[j], chain.upper[j], p)
         lim_vel += limit_velocity_cost(dtheta[j], chain.dq_max[j], p)
         if p.centering_on != 0:

@@ -13,7 +13,7 @@ import warp as wp
 
 from shared.config import Config
 from .dtypes import scalar
-from .horizon import HorizonParams, dynamic_dt2, horizon_end, measured_e_cur, store_step_times
+from .horizon import HorizonParams, dynamic_dt2, horizon_end, measured_e_cur, store_damping_reference, store_step_times
 from .kinematics import ONE, ZERO, Chain
 from .layout import RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON
 
@@ -100,6 +100,7 @@ def horizon_sampling_kernel(chain: Chain, hp: HorizonParams, state: wp.array(dty
         result[base + RESULT_E_CUR] = e_cur
         result[base + RESULT_DT2] = dt2
         result[base + RESULT_HORIZON] = horizon
+        store_damping_reference(chain, hp, state)
     stream = solve_stream(seed)
     row = du.shape[1]
     i = b * width + lane
