@@ -44,7 +44,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from harness.closed_loop import Trace, first_time_below_for_good, run_closed_loop  # noqa: E402
+from harness.closed_loop import Trace, first_time_below_for_good, null_space_speed, run_closed_loop  # noqa: E402
 from harness.reference_trajectory import CubicPoseReference  # noqa: E402
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
 from shared.arm import arms  # noqa: E402
@@ -56,6 +56,7 @@ from shared.robot_model import READY_Q, RobotModel  # noqa: E402
 
 DOWN_ROT = rotation_from_quat_wxyz(FIG11_QUATERNION)
 FIG11_GOAL = np.asarray(FIG11_POSITION)
+FIG11_DEADLINE_S = 2.0  # issue 12's Fig. 11 target: e_cur < 1e-3 within this
 STORM_DEFAULT = ['mppi.method="conventional"', "mppi.samples=500", "mppi.steps=30", "mppi.coarse_steps=30",
                  'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"']
 STORM_OURS = ['mppi.method="conventional"', "mppi.samples=128", "mppi.steps=64", "mppi.coarse_steps=64",
@@ -419,9 +420,11 @@ FIG10_TARGETS = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005
 
 
 def fig10_summary(rows: list[list[str]]) -> str:
-    """Issue 12's Fig. 10 targets (average position / orientation error over the reference) against the rows with
-    the goal's velocity: met or missed, by how much."""
-    out = []
+    """Issue 12's Fig. 10 targets (average position / orientation error over the reference), judged on the rows of
+    the defaults (the other rows with the goal's velocity for comparison): met or missed, by how much, and for a
+    miss where its error comes from (the last quarter's share, the null-space speed against eq. 29 off)."""
+    by_label = {row[0]: row for row in rows}
+    verdicts, others = [], []
     for row in rows:
         label = row[0]
         if "without velocity" in label or not label.split(" s reference")[0].replace(".", "").isdigit():
@@ -432,39 +435,65 @@ def fig10_summary(rows: list[list[str]]) -> str:
         tp, to = FIG10_TARGETS[dur]
         pos, ori = float(row[1]), float(row[3])
         verdict = "met" if pos <= tp and ori <= to else "missed"
-        out.append(f"{label}: {verdict} ({pos * 1e3:.4g} mm against {tp * 1e3:g}, {ori * 1e3:.4g} mrad against "
-                   f"{to * 1e3:g}; {max(pos / tp, ori / to):.3g} x the target at most)")
-    return "Issue 12's targets (average position / orientation error <= 1.0 / 2, 0.5 / 1, 0.2 / 0.5 mm / mrad " \
-           "for the 2 / 3 / 6 s references): " + "; ".join(out) + "."
+        text = (f"{label}: {verdict} ({pos * 1e3:.4g} mm against {tp * 1e3:g}, {ori * 1e3:.4g} mrad against "
+                f"{to * 1e3:g}; {max(pos / tp, ori / to):.3g} x the target at most)")
+        if "defaults" in label and verdict == "missed" and len(row) > 11 and row[9] != "-":
+            quarter = float(row[9])
+            text += (f". Where: the last quarter of the reference, where it slows to rest, averages "
+                     f"{quarter * 1e3:.4g} mm, {quarter / 4 / pos * 100:.3g} % of the run's mean")
+            gamma = label.split("gamma = ")[1].split(",")[0]
+            off = by_label.get(f"{dur:g} s reference, gamma = {gamma}, damping off")
+            if off is not None and len(off) > 11:
+                text += (f"; null-space joint speed {float(row[10]):.3g} rad/s against {float(off[10]):.3g} with "
+                         f"eq. 29 off ({float(off[1]) * 1e3:.4g} mm there)")
+        (verdicts if "defaults" in label else others).append(text)
+    head = ("Issue 12's targets (average position / orientation error <= 1.0 / 2, 0.5 / 1, 0.2 / 0.5 mm / mrad "
+            "for the 2 / 3 / 6 s references)")
+    if not verdicts and not others:
+        return head + ": no row is a 2, 3 or 6 s reference."
+    return (head + ", on the defaults: " + ("; ".join(verdicts) or "no such row") + "."
+            + (" For comparison, with eq. 29 off: " + "; ".join(others) + "." if others else ""))
 
 
 def fig10(r: Runner, sz: Sizes) -> dict:
-    """Fig. 10: tracking cubic-spline references of 2, 3 and 6 s to the Fig. 11 target, gamma = 0.85 (and 0.99);
-    the goal of each solve is the reference now with its velocity (cost.tracking.lookahead_s), and for comparison
-    the reference now alone (static_goal durations: no velocity, each tick's goal a point at rest)."""
+    """Fig. 10: tracking cubic-spline references of 2, 3 and 6 s to the Fig. 11 target, gamma = 0.85 with eq. 29
+    off and the defaults (gamma = 0.99, eq. 29 about the goal's velocity); the goal of each solve is the reference
+    now with its velocity (cost.tracking.lookahead_s), and for comparison the reference now alone (static_goal
+    durations: no velocity, each tick's goal a point at rest; eq. 29 off)."""
     model = RobotModel()
     rot0, pos0 = FrameKinematics(model).pose(np.asarray(READY_Q))
     paper = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005)}
     rows, traces = [], {}
-    cases = [(g, d, True) for g in sz.extra["discounts"] for d in sz.extra["durations"]]
-    cases += [(g, d, False) for g in sz.extra["discounts"] for d in sz.extra.get("static_goal", ())]
-    for gamma, dur, moving in cases:
+    default_gamma = fr3().mppi.discount
+    # (gamma, duration, the goal's velocity sent, the defaults); the defaults' rows decide the targets
+    cases = [(g, d, True, False) for g in sz.extra["discounts"] for d in sz.extra["durations"]]
+    cases += [(default_gamma, d, True, True) for d in sz.extra["durations"]]
+    cases += [(g, d, False, False) for g in sz.extra["discounts"] for d in sz.extra.get("static_goal", ())]
+    for gamma, dur, moving, defaults in cases:
         ref = CubicPoseReference(pos0.copy(), rot0.copy(), FIG11_GOAL, DOWN_ROT, dur)
-        # eq. 29's damping acts whenever e_cur <= b3, which a tracked reference keeps true all along: off
-        cfg = fr3(f"mppi.discount={gamma!r}", "cost.damping.enabled=false", *sz.overrides)
-        label = f"{dur:g} s reference, gamma = {gamma:g}" + ("" if moving else ", goal without velocity")
+        if defaults:  # eq. 29 on, about the goal's velocity
+            cfg = fr3(*sz.overrides)
+            label = f"{dur:g} s reference, defaults (gamma = {gamma:g}, damping about the goal)"
+        else:  # eq. 29 about 0 acts whenever e_cur <= b3, which a tracked reference keeps true all along: off
+            cfg = fr3(f"mppi.discount={gamma!r}", "cost.damping.enabled=false", *sz.overrides)
+            label = f"{dur:g} s reference, gamma = {gamma:g}, damping off" + (
+                "" if moving else ", goal without velocity")
         tr = r.run(label, cfg, model, ref, dur + sz.extra["hold_s"], send_velocity=moving)
         during = tr.t_s <= dur
         p = paper.get(dur, (None, None)) if gamma == 0.85 else (None, None)
+        last_quarter = during & (tr.t_s > 0.75 * dur)
         rows.append([label, fmt(np.mean(tr.pos_err[during])), fmt(p[0]), fmt(np.mean(tr.ori_err[during])),
                      fmt(p[1]), fmt(np.max(tr.pos_err[during])), fmt(np.max(tr.ori_err[during])),
-                     fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1])])
+                     fmt(tr.pos_err[-1]), fmt(tr.ori_err[-1]), fmt(np.mean(tr.pos_err[last_quarter])),
+                     fmt(null_space_speed(model, tr, during)),
+                     fmt(float(np.max(np.abs(tr.q[during] - tr.q[0]), initial=0.0)))])
         traces[label] = downsample(tr)
     lookahead = fr3().cost.tracking.lookahead_s
     return {
         "columns": ["reference", "avg. pos. error [m]", "paper [m]", "avg. ori. error [rad]", "paper [rad]",
                     "max pos. error [m]", "max ori. error [rad]", "pos. error at the end [m]",
-                    "ori. error at the end [rad]"],
+                    "ori. error at the end [rad]", "avg. pos. error, last quarter [m]",
+                    "mean null-space joint speed [rad/s]", "largest joint travel [rad]"],
         "rows": rows, "traces": traces, "summary": fig10_summary(rows),
         "setup": ["FR3 from the ready pose along the reference (harness/reference_trajectory.py: position cubic "
                   "in time, rotation along the geodesic with the same cubic scaling, zero velocity at both ends) "
@@ -477,10 +506,17 @@ def fig10(r: Runner, sz: Sizes) -> dict:
                   "reference is now), as before goal_vel existed: the arm then trails the reference.",
                   "With the defaults a moving goal gets no goal-time target, guide term or informed samples "
                   "(mppi.moving_goal_guide = false): those rows are random samples while the reference moves.",
-                  "Defaults otherwise (N = 128, K = 64, dynamic horizon) but discount gamma = 0.85 (the paper's) or "
-                  "0.99 (our default, for comparison), and the damping term eq. 29 off: it acts whenever "
-                  "e_cur <= b3, which tracking keeps true all along, and with it on the 2 s and 3 s references "
-                  "were lost (0.32 m and 0.93 m off at the end in a first run).",
+                  "Rows 'defaults': simppi's defaults (N = 128, K = 64, dynamic horizon, gamma = 0.99), with "
+                  "eq. 29's damping about the goal's velocity (cost.damping.about_goal, not in the paper: it damps "
+                  "dtheta - J^+ goal_vel, the joint velocity beyond the damped minimum-norm one that carries the "
+                  "flange with the reference). Rows 'damping off': the defaults but gamma = 0.85 (the paper's) or "
+                  "0.99 and eq. 29 off; eq. 29 as written (about 0) acts whenever e_cur <= b3, which tracking keeps "
+                  "true all along, and resists the motion the reference needs (dev, 3 s reference, gamma = 0.85: "
+                  "4.507 mm average error with it, 0.531 mm without; about the goal 2.326 mm: at gamma = 0.85 "
+                  "only the first steps count, over which a faster joint velocity barely moves the flange).",
+                  "Null-space joint speed: the mean of |(I - J^+ J) dq| during the reference (every 10th tick, J "
+                  "the flange's Jacobian, Pinocchio), the FR3's self-motion, which moves no part of the pose; "
+                  "largest joint travel: max over joints and ticks of |q - q_start|.",
                   f"Errors are averaged over the reference's duration against the reference; the run then holds "
                   f"the end pose for {sz.extra['hold_s']:g} s."],
         "plot": lambda f: _plot_pos_ori(f, traces, "Fig. 10: tracking cubic references (error to the reference)"),
@@ -493,12 +529,21 @@ def fig11_summary(rows: list[list[str]]) -> str:
     row = next(r for r in rows if r[0] == "dynamic (eq. 27)")
     t3 = None if row[2] == "-" else float(row[2])
     t4 = None if row[1] == "-" else float(row[1])
-    fast = t3 is not None and t3 <= 2.0
+    fast = t3 is not None and t3 <= FIG11_DEADLINE_S
+    why = ""
+    if not fast and len(row) > 10 and "-" not in row[8:11]:  # where e_cur stood at the deadline, and why
+        dist, l1, ori = float(row[8]), float(row[9]), float(row[10])
+        band = row[3]
+        why = (f" At 2.0 s the flange was {dist:.4g} mm from the goal"
+               + (f" (inside the 1 mm / 0.01 rad band since {band} s)" if band != "-" and float(band) <= 2.0 else "")
+               + f", but e_cur's position part, the L1 norm of that error, was {l1:.4g} mm and its orientation "
+               f"part {ori:.3g}e-3: the threshold waits on the L1 norm ({l1 / dist:.3g} x the distance there), "
+               f"and e_cur fell below 1e-3 {t3 - FIG11_DEADLINE_S:.3g} s later." if t3 is not None else "")
     return (f"Issue 12's target (dynamic horizon: e_cur < 1e-3 within 2.0 s, e_cur < 1e-4 reached): "
             f"{'met' if fast and t4 is not None else 'missed'}; e_cur < 1e-3 at "
             f"{'never' if t3 is None else f'{t3:g} s'}"
-            + ("" if t3 is None or fast else f" ({t3 - 2.0:.3g} s late)")
-            + f", e_cur < 1e-4 {'not reached' if t4 is None else f'at {t4:g} s'}.")
+            + ("" if t3 is None or fast else f" ({t3 - FIG11_DEADLINE_S:.3g} s late)")
+            + f", e_cur < 1e-4 {'not reached' if t4 is None else f'at {t4:g} s'}." + why)
 
 
 def table3_summary(rows: list[list[str]]) -> str:
@@ -519,22 +564,34 @@ def fig11(r: Runner, sz: Sizes) -> dict:
              ("dynamic (eq. 27), the paper's settings", list(PAPER_SETTINGS), "2.712"),
              ("dt2 = 0.25 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.25"], "not converged (oscillates)"))
     rows, traces = [], {}
+    fk = FrameKinematics(model)
     for label, extra, paper in cases:
-        tr = r.run(label, fr3(*extra, *sz.overrides), model, constant(FIG11_GOAL, DOWN_ROT), sz.duration_s)
+        cfg = fr3(*extra, *sz.overrides)
+        tr = r.run(label, cfg, model, constant(FIG11_GOAL, DOWN_ROT), sz.duration_s)
         last = tr.t_s >= tr.t_s[-1] - 2.0
+        # eq. 26's two parts at the target's deadline (2.0 s; the last tick of a shorter run)
+        k = int(np.searchsorted(tr.t_s, min(FIG11_DEADLINE_S, float(tr.t_s[-1]))))
+        rot, pos = fk.pose(tr.q[k])
         rows.append([label, fmt(e_cur_time(tr, 1e-4)), fmt(e_cur_time(tr, 1e-3)), fmt(band_time(tr)), paper,
-                     fmt(tr.pos_err[-1] * 1e3), fmt(tr.ori_err[-1]), fmt(np.std(tr.pos_err[last]) * 1e3)])
+                     fmt(tr.pos_err[-1] * 1e3), fmt(tr.ori_err[-1]), fmt(np.std(tr.pos_err[last]) * 1e3),
+                     fmt(tr.pos_err[k] * 1e3), fmt(float(np.abs(pos - FIG11_GOAL).sum()) * 1e3),
+                     fmt(cfg.horizon.ori_weight * float(np.abs(DOWN_ROT - rot).sum()) * 1e3)])
         traces[label] = downsample(tr)
     return {
         "columns": ["dt2", "e_cur < 1e-4 at [s]", "e_cur < 1e-3 at [s]", "1 mm / 0.01 rad band at [s]",
                     "paper (e_cur < 1e-4) [s]", "final pos. error [mm]", "final ori. error [rad]",
-                    "std of pos. error, last 2 s [mm]"],
+                    "std of pos. error, last 2 s [mm]", "at 2.0 s: pos. error [mm]",
+                    "at 2.0 s: e_cur's position part, L1 [mm]", "at 2.0 s: e_cur's orientation part [1e-3]"],
         "rows": rows, "traces": traces, "summary": fig11_summary(rows),
         "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s; defaults "
                   "(N = 128, K = 64 = 54 x 1 ms + 10 x dt2, eB1 = 0.6, eB2 = 0.0125, simppi's goal-time target, "
                   "informed samples, relative lambda, dt2 <= 0.1 s in the dynamic horizon) except dt2.",
                   "'the paper's settings': shared.config.PAPER_SETTINGS (lambda = 1, purely random samples, dt2 up "
-                  "to 0.25 s, w_ori = 10), the method as the paper gives it."],
+                  "to 0.25 s, w_ori = 10), the method as the paper gives it.",
+                  "The last three columns split e_cur (eq. 26) at the target's deadline, 2.0 s: the flange's "
+                  "distance to the goal (L2, what the 1 mm band measures), e_cur's position part (the L1 norm of "
+                  "the same error, up to sqrt(3) times the distance) and its orientation part gamma e_ori "
+                  "(horizon.ori_weight times the entrywise rotation error)."],
         "plot": lambda f: _plot_errors(f, traces, "e_cur (eq. 26)", "e_cur", "Fig. 11: dt2 variants", hline=1e-4),
     }
 
