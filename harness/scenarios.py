@@ -280,18 +280,46 @@ def _collision_plot(summary: dict, trace: dict, path: str, every: int = 20, robo
 # -- local_minimum (Fig. 12) -----------------------------------------------------------------------------------
 
 LOCAL_MIN_POSITIONS = ((0.45, 0.3, 0.65), (-0.35, -0.2, 0.6), (-0.4, 0.3, 0.55), (0.35, 0.3, 0.55))
+LOCAL_MIN_HOLD_S = 6.0  # each goal's time
+LOCAL_MIN_SPARE_S = 1.0  # issue 12's Fig. 12 target: every goal converged with this much of its hold to spare
 
 
 def _local_min_goals() -> list[dict]:
-    return [{"t": 6.0 * i, "position": list(p), "quaternion": list(DOWN)} for i, p in enumerate(LOCAL_MIN_POSITIONS)]
+    return [{"t": LOCAL_MIN_HOLD_S * i, "position": list(p), "quaternion": list(DOWN)}
+            for i, p in enumerate(LOCAL_MIN_POSITIONS)]
 
 
 def _local_min_check(summary: dict, trace: dict, cfg) -> list[Check]:
     goals = summary["goals"]
-    return [Check(f"goal {i + 1} {tuple(g['position'])} converges", g["converged"],
-                  (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged")
-                  + f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
-            for i, g in enumerate(goals)]
+    checks = [Check(f"goal {i + 1} {tuple(g['position'])} converges", g["converged"],
+                    (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged")
+                    + f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
+              for i, g in enumerate(goals)]
+    return checks + [_local_min_spare(goals, trace)]
+
+
+def _local_min_spare(goals: list[dict], trace: dict) -> Check:
+    """Issue 12's Fig. 12 target, reported (not a pass criterion of the scenario): each goal converged with >= 1 s
+    of its hold to spare; per goal, when the flange first came within 1 cm (the travel) and how long it then took
+    into the 1 mm / 0.01 rad band for good (the settling), from the trace."""
+    t, goal, pos_err = trace["t_s"], trace["goal"], trace["pos_err"]
+    parts, ok = [], True
+    for i, g in enumerate(goals):
+        mine = goal == i
+        if not mine.any():
+            continue
+        t0 = float(t[mine][0])
+        hold = float(t[mine][-1]) - t0 + (float(t[1] - t[0]) if len(t) > 1 else 0.0)  # until the next goal
+        near = np.flatnonzero(pos_err[mine] < 0.01)
+        travel = float(t[mine][near[0]]) - t0 if near.size else None
+        done = g["convergence_time_s"] if g["converged"] else None
+        spare = None if done is None else hold - done
+        ok = ok and spare is not None and spare >= LOCAL_MIN_SPARE_S
+        parts.append(f"goal {i + 1}: " + ("not converged" if done is None else f"{spare:.3f} s to spare")
+                     + (f" (within 1 cm after {travel:.3f} s, then {done - travel:.3f} s into the band)"
+                        if travel is not None and done is not None else ""))
+    return Check(f"issue 12's target: every goal converged with >= {LOCAL_MIN_SPARE_S:g} s of its hold to spare",
+                 None, ("met" if ok else "missed") + "; " + "; ".join(parts))
 
 
 def _local_min_plot(summary: dict, trace: dict, path: str, other: tuple[str, dict] | None = None) -> None:

@@ -59,7 +59,8 @@ def section(name: str, result: dict, image: str) -> str:
         lines += [f"Also run with {comp['label']} (`{' '.join(comp['overrides'])}`), reported:", "",
                   "| goal | converged | detail |", "|---|---|---|"]
         for c in comp["checks"]:
-            lines.append(f"| {c['name']} | {c['passed']} | {c['detail']} |")
+            mark = "reported" if c["passed"] is None else c["passed"]
+            lines.append(f"| {c['name']} | {mark} | {c['detail']} |")
         cs = comp["summary"]
         lines += ["", f"Joint-limit violations (ticks) in that run: {cs['joint_limit_violations']}.", ""]
     lines += [f"![{name}]({image})", ""]
