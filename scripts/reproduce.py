@@ -512,8 +512,7 @@ def fig10(r: Runner, sz: Sizes) -> dict:
                   "flange with the reference). Rows 'damping off': the defaults but gamma = 0.85 (the paper's) or "
                   "0.99 and eq. 29 off; eq. 29 as written (about 0) acts whenever e_cur <= b3, which tracking keeps "
                   "true all along, and resists the motion the reference needs (dev, 3 s reference, gamma = 0.85: "
-                  "4.507 mm average error with it, 0.531 mm without; about the goal 2.326 mm: at gamma = 0.85 "
-                  "only the first steps count, over which a faster joint velocity barely moves the flange).",
+                  "4.507 mm average error with eq. 29 about 0, 0.531 mm with it off, 0.3907 mm about the goal).",
                   "Null-space joint speed: the mean of |(I - J^+ J) dq| during the reference (every 10th tick, J "
                   "the flange's Jacobian, Pinocchio), the FR3's self-motion, which moves no part of the pose; "
                   "largest joint travel: max over joints and ticks of |q - q_start|.",

@@ -404,7 +404,10 @@ class DampingCost:
     rho_v: float = 0.1  # [1/(rad/s)]
     b3: float = 0.05  # threshold on the measured e_cur (eq. 26)
     about_goal: bool = True  # a moving goal: damp about dtheta_goal (false: about 0, eq. 29 as written)
-    mu: float = 0.05  # damping of the pseudo-inverse in dtheta_goal [-]
+    # damping of the pseudo-inverse in dtheta_goal [-]: J^+ shrinks a singular value s by s^2 / (s^2 + mu^2), so a
+    # large mu under-states the velocity the reference needs and eq. 29 holds the arm back (dev, Fig. 10's 6 s
+    # reference: 0.6931 mm average error at mu = 0.2, 0.2332 at 0.05, 0.1327 at 0.01, 0.13 at 0.003)
+    mu: float = 0.01
 
     def __post_init__(self) -> None:
         s = "cost.damping"

@@ -289,9 +289,9 @@ def test_goal_velocity_removes_the_lag_behind_a_moving_reference(model):
 def test_damping_about_the_goal_stops_the_self_motion_without_eq29s_lag(model):
     """A 2 s reference at small sizes, closed loop: without eq. 29 the 7-DoF arm's null-space joint speed drifts up
     (motion that moves no part of the pose); eq. 29 about the goal's velocity (the default) keeps it at least 3
-    times lower, and trails the reference less than eq. 29 as written (about 0), which resists the motion the
-    reference needs. Lockstep, so the numbers are the same on every run (dev: 0.0177 against 0.1289 rad/s; mean
-    error 1.538 mm about the goal, 1.913 mm about 0)."""
+    times lower, and trails the reference less than both eq. 29 as written (about 0), which resists the motion the
+    reference needs, and no damping. Lockstep, so the numbers are the same on every run (dev: 0.0189 against 0.1289
+    rad/s; mean error 0.1724 mm about the goal, 0.2869 mm off, 1.913 mm about 0)."""
     cubic = _cubic(model, 2.0)
     speed, error = {}, {}
     for name, extra in (("about", []), ("off", ["cost.damping.enabled=false"]),
@@ -301,5 +301,5 @@ def test_damping_about_the_goal_stops_the_self_motion_without_eq29s_lag(model):
         speed[name] = null_space_speed(model, tr, tr.t_s <= 2.0)
         error[name] = float(np.mean(tr.pos_err))
     assert speed["about"] * 3.0 < speed["off"], speed
-    assert error["about"] < error["zero"], error
+    assert error["about"] < error["off"] < error["zero"], error
 
