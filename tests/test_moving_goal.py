@@ -68,6 +68,8 @@ MOVING_CONFIGS = [
     ["mppi.moving_goal_guide=true"],  # the goal-time target's guide and informed rows on a moving goal too
     # eq. 29 acting on every state (b3 above any e_cur): about the goal's velocity (the default), and about 0
     ["cost.damping.b3=100.0", "cost.damping.rho_v=3.0"],
+    ["cost.damping.b3=100.0", 'mppi.fusion="off"'],  # dtheta_goal from horizon_kernel (fused: the sampling kernel)
+    ["cost.damping.b3=100.0", 'mppi.fusion="full"', "cost.damping.mu=0.001"],
     ["cost.damping.b3=100.0", "cost.damping.about_goal=false", "mppi.discount=0.9"],
     ["cost.damping.b3=100.0", "cost.damping.mu=0.5", 'mppi.method="conventional"', "mppi.samples=40",
      "mppi.steps=20", "mppi.coarse_steps=5"],
