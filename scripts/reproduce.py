@@ -683,6 +683,10 @@ def fig15(r: Runner, sz: Sizes) -> dict:
         _, pos, rot = targets[min(len(targets) - 1, int(t // every))]
         return np.asarray(pos, dtype=np.float64), rot
 
+    # each target is at rest until the switch (a jump, which central differences would stream as a velocity of
+    # the jump over 0.2 ms for one tick: GoalSchedule.move refuses that)
+    goal_at.velocity = lambda t: np.zeros(6)
+
     methods = [("ours", list(sz.overrides))] + ([("STORM-like", sz.extra["storm"])] if sz.extra.get("storm") else [])
     lim = model.limits
     segs, traces, checks = {}, {}, []

@@ -20,6 +20,7 @@ import numpy as np
 
 from shared.config import check_vector, read_toml
 from shared.errors import ConfigError
+from shared.protocol import GOAL_VEL_MAX_ANGULAR, GOAL_VEL_MAX_LINEAR
 
 # The paper's Fig. 11 target: position [0.65, 0.1, 0.65] m, quaternion (w, x, y, z) = (0, 1, 0, 0).
 FIG11_POSITION = (0.65, 0.1, 0.65)
@@ -106,6 +107,18 @@ class GoalTable:
         self.data[self.slot(int(goal_id))] = value
 
 
+def check_goal_velocity(velocity) -> tuple[float, ...]:
+    """A goal's velocity (6: linear [m/s], angular [rad/s]) as the wire accepts it: 6 finite numbers, the linear
+    part's norm at most GOAL_VEL_MAX_LINEAR and the angular part's at most GOAL_VEL_MAX_ANGULAR; else ConfigError
+    naming goal.velocity. (A reference that jumps, differentiated numerically, gives the jump over the step.)"""
+    vel = check_vector("goal.velocity", [float(v) for v in np.asarray(velocity, dtype=np.float64).reshape(-1)], 6)
+    for part, lo, cap, unit in (("linear", 0, GOAL_VEL_MAX_LINEAR, "m/s"), ("angular", 3, GOAL_VEL_MAX_ANGULAR,
+                                                                            "rad/s")):
+        if math.hypot(*vel[lo:lo + 3]) > cap:
+            raise ConfigError("goal.velocity", velocity, f"a {part} part of norm at most {cap:g} {unit}")
+    return vel
+
+
 class GoalSchedule:
     """The goal active at each time. Goal ids: the scheduled goals are 0..n-1 (their order in the sequence); live
     goals (``add_live``) get n, n+1, ... in arrival order. Only the last ``history`` live goals are kept."""
@@ -155,7 +168,10 @@ class GoalSchedule:
 
     def move(self, index: int, goal: Goal, velocity=None) -> None:
         """Move goal ``index`` to a new pose in place (a streamed reference point: no new goal id), moving on at
-        ``velocity`` (6: linear [m/s], angular [rad/s], base frame; None: at rest)."""
+        ``velocity`` (6: linear [m/s], angular [rad/s], base frame; None: at rest). A velocity that is not 6 finite
+        numbers, or beyond the wire's limits (shared.protocol.GOAL_VEL_MAX_LINEAR / _ANGULAR), raises ConfigError
+        and moves nothing."""
+        vel = 0.0 if velocity is None else check_goal_velocity(velocity)
         old = self.goal(index)
         moved = Goal(old.t_s, goal.position, goal.quaternion)
         if index < self.n_fixed:
@@ -164,8 +180,7 @@ class GoalSchedule:
             self._live[(index - self.n_fixed) % self.history] = moved
         self.positions[index] = goal.position
         self.quaternions[index] = goal.quaternion
-        self.velocities[index] = 0.0 if velocity is None else check_vector(
-            "goal.velocity", [float(v) for v in np.asarray(velocity, dtype=np.float64).reshape(-1)], 6)
+        self.velocities[index] = vel
 
     def goal(self, goal_id: int) -> Goal:
         self.positions.slot(goal_id)  # IndexError if not kept
