@@ -85,7 +85,7 @@ def test_listed_robot_is_served_unknown_and_plain_clients_get_nothing(chain, key
             s.close()
     finally:
         srv.close()
-        srv.context.term()
+        srv.context.destroy(linger=0)
 
 
 def test_robot_talks_only_to_its_own_solver(chain, keys):
@@ -114,7 +114,7 @@ def test_robot_talks_only_to_its_own_solver(chain, keys):
         finally:
             link.close()
             srv.close()
-            srv.context.term()
+            srv.context.destroy(linger=0)
 
 
 def test_curve_settings_are_validated_before_anything_moves(tmp_path, keys):

@@ -215,7 +215,7 @@ def server(chain):
     srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     yield srv
     srv.close()
-    srv.context.term()
+    srv.context.destroy(linger=0)
 
 
 def test_states_of_old_runs_duplicates_and_out_of_order_are_dropped_and_counted(server):
@@ -280,7 +280,7 @@ def test_another_client_cannot_displace_the_live_robot_until_it_falls_silent(cha
         a.close()
         b.close()
         server.close()
-        server.context.term()
+        server.context.destroy(linger=0)
 
 
 def test_with_takeover_off_the_check_fails(chain):
@@ -303,4 +303,4 @@ def test_with_takeover_off_the_check_fails(chain):
         a.close()
         b.close()
         server.close()
-        server.context.term()
+        server.context.destroy(linger=0)

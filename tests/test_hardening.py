@@ -295,7 +295,7 @@ def test_a_queued_flood_is_read_within_the_budget_and_the_robot_answered_first(c
         robot.close()
         flooder.close()
         server.close()
-        server.context.term()
+        server.context.destroy(linger=0)
 
 
 # -- the live-goal endpoint -----------------------------------------------------------------------------------------
@@ -338,7 +338,7 @@ def test_goal_requests_per_tick_are_bounded_and_the_size_cap_is_answered(tmp_pat
         dealer.close()
         ctx = srv._ctx
         srv.close()
-        ctx.term()
+        ctx.destroy(linger=0)
 
 
 def test_live_goal_beyond_reach_is_accepted_flagged_and_counted(tmp_path, model):
@@ -365,7 +365,7 @@ def test_live_goal_beyond_reach_is_accepted_flagged_and_counted(tmp_path, model)
         dealer.close()
         ctx = srv._ctx
         srv.close()
-        ctx.term()
+        ctx.destroy(linger=0)
 
 
 @pytest.mark.skipif(not HAS_CURVE, reason="this libzmq has no CURVE")
@@ -433,7 +433,7 @@ def test_solver_counts_curve_refusals(chain, tmp_path):
         plain.close()
     finally:
         srv.close()
-        srv.context.term()
+        srv.context.destroy(linger=0)
 
 
 def test_an_intruder_cannot_take_a_live_robot_over(tmp_path):
@@ -458,7 +458,7 @@ def test_an_intruder_cannot_take_a_live_robot_over(tmp_path):
         robot.finish(None)
     finally:
         intruder.close()
-        ctx.term()
+        ctx.destroy(linger=0)
         solver.finish(signal.SIGTERM)
     assert robot.p.returncode == 0, "".join(robot.lines[-20:])
     s = json.loads((tmp_path / "robot.json").read_text())["robot"]

@@ -58,7 +58,7 @@ class ScriptedSolver:
             for cmd in self.policy(self, state):
                 router.send_multipart([identity, cmd if isinstance(cmd, bytes) else encode_command(cmd)])
         router.close()
-        ctx.term()
+        ctx.destroy(linger=0)
 
     def close(self) -> None:
         self._stop.set()

@@ -31,7 +31,7 @@ def server(endpoint, chain):
     srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     yield srv
     srv.close()
-    srv.context.term()
+    srv.context.destroy(linger=0)
 
 
 def state(seq: int, q=READY_Q, run: int = 0) -> StateMsg:
@@ -169,7 +169,7 @@ def fake_solver(endpoint):
     router.bind(endpoint)
     yield router
     router.close()
-    ctx.term()
+    ctx.destroy(linger=0)
 
 
 def command(seq: int, ddq=None) -> bytes:
@@ -261,7 +261,7 @@ def test_poll_spin_serves_a_state_that_arrives_while_spinning(endpoint, chain):
         finally:
             link.close()
             srv.close()
-            srv.context.term()
+            srv.context.destroy(linger=0)
 
 
 def test_spin_settings_are_checked():
@@ -290,7 +290,7 @@ def test_server_and_link_reject_messages_of_another_arm(endpoint):
         sock.close()
     finally:
         srv.close()
-        srv.context.term()
+        srv.context.destroy(linger=0)
 
 
 def test_link_of_another_arm_rejects_the_commands(fake_solver, endpoint):

@@ -388,7 +388,7 @@ class _Endpoint:
     def close(self) -> None:
         self.client.close(0)
         self.server.close()
-        self.ctx.term()
+        self.ctx.destroy(linger=0)
 
 
 def test_live_add_move_remove_over_the_goal_endpoint():
@@ -497,7 +497,7 @@ def test_solver_server_gives_the_planner_the_world_it_received(chain, rng):
     finally:
         sock.close(0)
         srv.close()
-        ctx.term()
+        ctx.destroy(linger=0)
 
 
 # -- MuJoCo: obstacles as mocap bodies ---------------------------------------------------------------------------------
