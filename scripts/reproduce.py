@@ -86,8 +86,9 @@ _SMALL = ("mppi.samples=16", "mppi.steps=12", "mppi.coarse_steps=4")
 QUICK = {
     "table2": Sizes((), 2.0, {"samples": 64, "steps": 10}),
     "fig9": Sizes(_SMALL, 0.3, {}),
-    "fig10": Sizes(_SMALL, 0.0, {"durations": (0.1, 0.15, 0.3), "hold_s": 0.05, "discounts": (0.85,),
-                                 "static_goal": (0.1,)}),
+    # (a 0.1 s reference from the ready pose moves the flange at 5.4 m/s, beyond the goal velocity the wire takes)
+    "fig10": Sizes(_SMALL, 0.0, {"durations": (0.2, 0.3, 0.6), "hold_s": 0.05, "discounts": (0.85,),
+                                 "static_goal": (0.2,)}),
     "fig11": Sizes(_SMALL, 0.3, {}),
     "fig13": Sizes(_SMALL, 0.15, {}),
     "table3": Sizes((), 0.3, {"storm_default": [*STORM_DEFAULT, "mppi.samples=16", "mppi.steps=6",
