@@ -58,6 +58,37 @@ def test_latency_percentiles_match_numpy(rng):
         assert s[f"p{p}"] == pytest.approx(np.percentile(values, p), rel=0.01, abs=1.0)
 
 
+def test_latency_histogram_equals_hdrhistogram(rng):
+    """The buffered, vectorised histogram gives HdrHistogram's own percentiles and mean (the hdrh package, 3
+    significant digits, 1 us .. 60 s) on fresh random values of every scale, folded early or only at the end, with
+    the exact max."""
+    from hdrh.histogram import HdrHistogram
+
+    for trial in range(12):
+        n = int(rng.integers(1, 20000))
+        values = np.concatenate([rng.lognormal(rng.uniform(0, 14), rng.uniform(0.1, 3.0), n), [0.2, 0.5, 7e7]])
+        ref, stats = HdrHistogram(1, 60_000_000, 3), LatencyStats()
+        for i, v in enumerate(values):
+            ref.record_value(min(60_000_000, max(1, int(round(v)))))
+            stats.record_us(v)
+            if trial % 2 and i % 1000 == 999:
+                stats.fold()
+        for p in (0, 1, 50, 90, 99, 99.9, 100):
+            assert stats.percentile_us(p) == ref.get_value_at_percentile(p), (trial, p)
+        s = stats.summary()
+        assert s["count"] == ref.get_total_count() and s["mean"] == round(ref.get_mean_value(), 1)
+        assert s["max"] == round(values.max(), 1)
+
+
+def test_latency_record_never_grows_memory():
+    """A million values fill no more than the fixed buffer and bucket array."""
+    stats = LatencyStats()
+    for v in range(1_000_000):
+        stats.record_us(v % 5000)
+    assert stats.pending < 4096 and stats.count == 1_000_000
+    assert stats.summary()["p50"] == pytest.approx(2500, rel=1e-3)
+
+
 def test_run_length_counts_the_longest_run():
     """RunLength tracks totals and the longest streak."""
     r = RunLength()
