@@ -86,10 +86,17 @@ def reach_bound(model: RobotModel) -> tuple[np.ndarray, float]:
 
 
 class SafetyEnvelope:
-    """Acceleration guard and torque limits for one robot model and control period ``dt_s``."""
+    """Acceleration guard and torque limits for one robot model and control period ``dt_s``.
+
+    One tick's work is a fixed sequence of NumPy operations into buffers allocated here (``out=``): the joint
+    guard's bounds are formed once per tick, for both stops of every joint at once (one square root over a 2 x n
+    array), and shared by the reference guard and the realised-velocity guard. The arithmetic is the one written in
+    the module docstring, operation for operation, so the results are bit-for-bit those of the plain formulas
+    (tests/test_safety.py checks this against a direct transcription on random and hostile inputs)."""
 
     def __init__(self, model: RobotModel, cfg: SafetyConfig, dt_s: float, dynamics: Dynamics | None = None) -> None:
         lim = model.limits
+        n = model.dof
         self.cfg = cfg
         self.dt = dt_s
         self.dynamics = dynamics or Dynamics(model)
@@ -98,8 +105,24 @@ class SafetyEnvelope:
         self.v_max = cfg.dq_fraction * lim.dq_max_rad_s
         self.tau_max = lim.tau_max_nm
         self.counters = SafetyCounters()
-        self._tau_d = np.zeros(model.dof)  # last commanded torque, gravity excluded (libfranka: start from 0)
-        self._tau = np.zeros(model.dof)
+        self._tau_d = np.zeros(n)  # last commanded torque, gravity excluded (libfranka: start from 0)
+        self._tau = np.zeros(n)
+        # per-tick buffers (never reallocated)
+        self._a, self._lag = float(cfg.guard_decel), float(cfg.guard_lag_s)
+        self._a_max = float(cfg.ddq_max)
+        self._s = np.zeros((2, n))  # distances to the upper and the lower stop, then the stop speeds
+        self._v_max2 = np.stack([self.v_max, self.v_max])
+        self._lo = np.zeros(n)
+        self._hi = np.zeros(n)
+        self._ref = np.zeros(n)
+        self._guarded = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._tol = np.zeros(n)
+        self._over = np.zeros(n, dtype=bool)
+        self._over2 = np.zeros(n, dtype=bool)
+        self._zeros = np.zeros(n)
+        self._tau_new = np.zeros(n)
+        self._clamped = np.zeros(n)
 
     def reset(self) -> None:
         """Back to tau_d = 0 (a new motion)."""
@@ -116,62 +139,103 @@ class SafetyEnvelope:
 
     def stop_speed(self, distance: np.ndarray) -> np.ndarray:
         """v(s) = a (sqrt(T^2 + 2 s / a) - T): the largest speed that can still stop within ``distance``."""
-        a, lag = self.cfg.guard_decel, self.cfg.guard_lag_s
+        a, lag = self._a, self._lag
         s = np.maximum(distance, 0.0)
         return a * (np.sqrt(lag * lag + 2.0 * s / a) - lag)
 
-    def bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lo, hi): the accelerations that keep dq + ddq dt within the joint guard's speed bounds, in +-ddq_max."""
-        a_max = self.cfg.ddq_max
-        v_hi = np.minimum(self.stop_speed(self.upper - q), self.v_max)
-        v_lo = -np.minimum(self.stop_speed(q - self.lower), self.v_max)
-        return (np.clip((v_lo - dq) / self.dt, -a_max, a_max), np.clip((v_hi - dq) / self.dt, -a_max, a_max))
+    def _stop_speeds(self, q: np.ndarray) -> np.ndarray:
+        """v(s) of both stops of every joint (row 0: towards the upper limit, row 1: the lower), each within v_max:
+        :meth:`stop_speed`'s arithmetic into a preallocated 2 x n buffer."""
+        a, lag, s = self._a, self._lag, self._s
+        np.subtract(self.upper, q, out=s[0])
+        np.subtract(q, self.lower, out=s[1])
+        np.maximum(s, 0.0, out=s)
+        np.multiply(s, 2.0, out=s)
+        np.divide(s, a, out=s)
+        np.add(s, lag * lag, out=s)
+        np.sqrt(s, out=s)
+        np.subtract(s, lag, out=s)
+        np.multiply(s, a, out=s)
+        return np.minimum(s, self._v_max2, out=s)
 
-    def reference(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
-        """The acceleration to realise: ``ddq`` clamped to ddq_max, then bounded by the joint guard."""
-        c, a_max = self.counters, self.cfg.ddq_max
-        out = np.clip(ddq, -a_max, a_max)
-        if np.any(out != ddq):
+    def bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi): the accelerations that keep dq + ddq dt within the joint guard's speed bounds, in +-ddq_max.
+        Returns internal buffers, valid until the next call."""
+        a_max, lo, hi = self._a_max, self._lo, self._hi
+        v = self._stop_speeds(q)
+        np.negative(v[1], out=lo)  # v_lo = -min(v(s_lower), v_max)
+        np.subtract(lo, dq, out=lo)
+        np.divide(lo, self.dt, out=lo)
+        np.subtract(v[0], dq, out=hi)  # v_hi = min(v(s_upper), v_max)
+        np.divide(hi, self.dt, out=hi)
+        np.clip(lo, -a_max, a_max, out=lo)
+        np.clip(hi, -a_max, a_max, out=hi)
+        return lo, hi
+
+    def _guard(self, ddq: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """:meth:`reference` with the tick's bounds given."""
+        c, a_max, out, guarded = self.counters, self._a_max, self._ref, self._guarded
+        np.clip(ddq, -a_max, a_max, out=out)
+        if not np.array_equal(out, ddq):  # NaN never equals: counted as a clamp, as "out != ddq" did
             c.accel_clamps += 1
-        lo, hi = self.bounds(q, dq)
-        guarded = np.minimum(np.maximum(out, lo), hi)  # hi wins where the bounds cross (past a limit: stop it)
-        if np.any(guarded != out):
+        np.maximum(out, lo, out=guarded)
+        np.minimum(guarded, hi, out=guarded)  # hi wins where the bounds cross (past a limit: stop it)
+        if not np.array_equal(guarded, out):
             c.guard_ticks += 1
         return guarded
+
+    def reference(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """The acceleration to realise: ``ddq`` clamped to ddq_max, then bounded by the joint guard. Returns an
+        internal buffer, valid until the next call."""
+        lo, hi = self.bounds(q, dq)
+        return self._guard(ddq, lo, hi)
 
     def law_torque(self, law, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """The torque of ``law`` (robot_side.control_law.ControlLaw, eq. 39-40) for the reference ``ddq``, with
         the reference guarded (:meth:`reference`) and the law's own acceleration bounded the same way (the
         realised-velocity guard). Gravity included; :meth:`torque` applies the torque limits after it."""
-        accel = law.accel(q, dq, self.reference(q, dq, ddq))
-        lo, hi = self.bounds(q, dq)
+        lo, hi = self.bounds(q, dq)  # once per tick, for both guards
+        accel = law.accel(q, dq, self._guard(ddq, lo, hi))
         # Only a joint beyond its bound by more than the rounding of the law's sums is bounded: with kv = 1/dt the
         # law returns the (already guarded) reference to within ~1e-13, and clipping that rounding would change
         # the trajectory, to no safety effect, on every tick where the joint guard acts.
-        tol = 1e-9 * (1.0 + np.abs(accel))
-        over = (accel > hi + tol) | (accel < lo - tol)
-        if np.any(over):
-            accel = np.where(over, np.minimum(np.maximum(accel, lo), hi), accel)  # hi wins where the bounds cross
+        tol, tmp, over, over2 = self._tol, self._tmp, self._over, self._over2
+        np.abs(accel, out=tol)
+        np.add(tol, 1.0, out=tol)
+        np.multiply(tol, 1e-9, out=tol)  # 1e-9 (1 + |accel|)
+        np.add(hi, tol, out=tmp)
+        np.greater(accel, tmp, out=over)
+        np.subtract(lo, tol, out=tmp)
+        np.less(accel, tmp, out=over2)
+        np.logical_or(over, over2, out=over)
+        if over.any():
+            bounded = np.minimum(np.maximum(accel, lo), hi)  # hi wins where the bounds cross
+            accel = np.where(over, bounded, accel)
             self.counters.velocity_guard_ticks += 1
         return self.dynamics.inverse_dynamics(q, dq, accel)
 
     def torque(self, q: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, bool]:
         """(torque to apply, finite). Rate limit on tau_d = tau - g(q), then the tau_max clamp on the total."""
-        c, rate = self.counters, self.cfg.torque_rate_nm
-        gravity = self.dynamics.gravity(q) if np.all(np.isfinite(q)) else np.zeros_like(tau)
-        finite = bool(np.all(np.isfinite(tau)) and np.all(np.isfinite(gravity)))
+        c, rate, tau_d, step = self.counters, self.cfg.torque_rate_nm, self._tau_new, self._tmp
+        q_finite = bool(np.isfinite(q).all())
+        gravity = self.dynamics.gravity(q) if q_finite else self._zeros
+        finite = bool(np.isfinite(tau).all()) and (not q_finite or bool(np.isfinite(gravity).all()))
         if not finite:
             c.non_finite += 1
-            tau_d = self._tau_d.copy()
+            np.copyto(tau_d, self._tau_d)  # the last safe tau_d again
         else:
-            tau_d = tau - gravity
-        limited, cut = limit_step(self._tau_d, tau_d, rate)
-        if cut:
+            np.subtract(tau, gravity, out=tau_d)
+        np.subtract(tau_d, self._tau_d, out=step)  # limit_step, into the buffers
+        largest = float(np.abs(step).max())
+        if largest > rate:  # the whole step scaled: the torque keeps its direction
+            np.multiply(step, rate / largest, out=step)
+            np.add(self._tau_d, step, out=tau_d)
             c.rate_limited += 1
-        total = limited + gravity
-        clamped = np.clip(total, -self.tau_max, self.tau_max)
-        if np.any(clamped != total):
+        total = self._tau
+        np.add(tau_d, gravity, out=total)
+        np.clip(total, -self.tau_max, self.tau_max, out=self._clamped)
+        if not np.array_equal(self._clamped, total):
             c.torque_clamps += 1
-        self._tau_d[:] = clamped - gravity
-        self._tau[:] = clamped
-        return self._tau.copy(), finite
+            np.copyto(total, self._clamped)
+        np.subtract(total, gravity, out=self._tau_d)
+        return total.copy(), finite

@@ -305,3 +305,54 @@ def test_fast_lockstep_never_has_a_send_refused(model, endpoint):
         solver.close()
     assert r["send_failed"] == 0 and r["lockstep_timeouts"] == 0 and r["on_time_commands"] == 999
     assert solver.states == 1000
+
+
+@pytest.mark.parametrize("overrides", [[], ["safety.guard_margin_rad=0.2", "safety.guard_lag_s=0.01",
+                                            "law.form=\"integrated_reference\""]])
+def test_buffered_envelope_equals_the_plain_formulas_bit_for_bit(model, rng, overrides):
+    """The envelope computed into preallocated buffers, bounds once per tick (robot_side.safety) gives exactly the
+    torques, tau_d and intervention counts of the formulas written one expression each (tests/safety_reference.py),
+    tick after tick, on random states (inside, at and past the limits), commands up to +-1e308, NaN and inf."""
+    from tests.safety_reference import ReferenceEnvelope
+
+    cfg = load_config(overrides=overrides)
+    law_a = ControlLaw(model, cfg.law, cfg.brake, 0.001)
+    law_b = ControlLaw(model, cfg.law, cfg.brake, 0.001)
+    env = SafetyEnvelope(model, cfg.safety, 0.001, dynamics=law_a.dynamics)
+    ref = ReferenceEnvelope(model, cfg.safety, 0.001, law_b.dynamics)
+    lim = model.limits
+    q0 = np.array(READY_Q)
+    law_a.reset(q0, np.zeros(7)), law_b.reset(q0, np.zeros(7))
+    for k in range(3000):
+        span = lim.upper_rad - lim.lower_rad
+        q = lim.lower_rad + rng.uniform(-0.05, 1.05, 7) * span
+        if k % 7 == 0:  # exactly at a limit, or at a guard edge
+            q[k % 7] = (lim.upper_rad if k % 2 else lim.lower_rad)[k % 7]
+        dq = rng.normal(0.0, 1.0, 7) * lim.dq_max_rad_s
+        ddq = rng.normal(0.0, 10.0 ** rng.integers(-2, 4), 7)
+        kind = k % 11
+        if kind == 1:
+            ddq[rng.integers(7)] = np.nan
+        elif kind == 2:
+            ddq[rng.integers(7)] = np.inf * rng.choice([-1, 1])
+        elif kind == 3:
+            ddq[:] = 1e308 * rng.choice([-1, 1], 7)
+        elif kind == 4:
+            ddq[:] = 0.0
+        a = env.law_torque(law_a, q, dq, ddq)
+        b = ref.law_torque(law_b, q, dq, ddq)
+        np.testing.assert_array_equal(a, b)
+        tau_in = a if kind != 5 else np.full(7, np.nan)
+        if 1000 <= k < 1100:  # a push held for 100 ticks: tau_d ramps at the rate limit into tau_max's clamp
+            tau_in = np.full(7, 1e4)
+        q_in = q if kind != 6 else np.full(7, np.nan)
+        (ta, fa), (tb, fb) = env.torque(q_in, tau_in), ref.torque(q_in, tau_in)
+        np.testing.assert_array_equal(ta, tb)
+        assert fa == fb
+        np.testing.assert_array_equal(env.last_tau_d, ref.tau_d)
+        np.testing.assert_array_equal(env.reference(q, dq, ddq), ref.reference(q, dq, ddq))
+    assert env.counters.as_dict() == ref.counts
+    acted = {name for name, n in ref.counts.items() if n}
+    # every stage acted somewhere (with eq. 40 as written and kv = 1/dt the law realises the guarded reference, so
+    # the realised-velocity guard has nothing to bound; the integrated reference gives it work)
+    assert acted == set(ref.counts) - ({"velocity_guard_ticks"} if not overrides else set())
