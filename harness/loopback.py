@@ -4,14 +4,11 @@ Used by ``scripts/loopback_sim.py`` and ``simppi-scenario --mode realtime`` (in 
 process, harness.closed_loop). The solver binds ``tcp://127.0.0.1:*`` (a free port) and reports its endpoint once
 its kernels are ready; the robot then connects to it.
 
-The watchdog and the CPU: ``robot.watchdog_ms`` defaults to 5 ms, right for a solver that answers within the tick.
-A solve on Warp's CPU device takes about 5-8 ms here, so in realtime the robot sees a new command only every ~6
-ticks and a 5 ms watchdog would brake between any two. When the solver reports device ``cpu``, the mode is
-realtime and the configuration leaves ``robot.watchdog_ms`` at its default, the robot gets
-``robot.watchdog_ms = CPU_WATCHDOG_MS`` (50 ms: a CPU solve takes 4-6 ms, its p99 on the loaded 2-core machine
-above 12 ms, with stalls beyond),
-and late commands up to ``CPU_MAX_COMMAND_AGE_TICKS`` (30) ticks old are used (default 10); the choice is printed.
-Lockstep needs nothing: every tick waits for its own command.
+The watchdog and the CPU: the robot sizes itself (``robot.scheme = "auto"``, robot_side.loop): before the arm
+moves it times 16 round trips; a solver that answers within the tick (CUDA) gets the "wait" scheme and the 5 ms
+watchdog, a slower one (Warp's CPU device: about 10 ms a solve on the 2-core machine) gets "latest", with the
+watchdog, the age bound and the state lead sized from what it measured, and the choice printed. Lockstep needs
+nothing: every tick waits for its own command.
 """
 
 from __future__ import annotations
@@ -27,8 +24,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CPU_WATCHDOG_MS = 50.0
-CPU_MAX_COMMAND_AGE_TICKS = 30  # a CPU answer is 5-20 ticks old when it lands (round trip p50 ~7 ms, p99 ~20 ms)
 
 
 @dataclass
@@ -63,25 +58,6 @@ def _common_flags(o: LoopbackOptions) -> list[str]:
     return flags
 
 
-def robot_watchdog_flags(o: LoopbackOptions, solver_device: str) -> list[str]:
-    """The robot's extra ``--set`` for a realtime run with a CPU solver (module docstring); [] otherwise."""
-    from shared.config import RobotConfig, load_config
-
-    if o.mode != "realtime" or solver_device != "cpu":
-        return []
-    given = {text.partition("=")[0].strip() for text in o.overrides}
-    cfg = load_config(o.config, o.overrides).robot
-    flags = []
-    if "robot.watchdog_ms" not in given and cfg.watchdog_ms == RobotConfig.watchdog_ms:
-        flags += ["--set", f"robot.watchdog_ms={CPU_WATCHDOG_MS}"]
-    if "robot.max_command_age_ticks" not in given and cfg.max_command_age_ticks == RobotConfig.max_command_age_ticks:
-        flags += ["--set", f"robot.max_command_age_ticks={CPU_MAX_COMMAND_AGE_TICKS}"]
-    if flags and not o.quiet:
-        print(f"loopback: solver on the CPU in realtime: {' '.join(flags[1::2])} (the defaults, 5 ms and 10 ticks, "
-              "are for a solver that answers within the tick)", flush=True)
-    return flags
-
-
 def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str, str]:
     cmd = [sys.executable, "-m", "solver_side.cli", "--endpoint", o.endpoint, "--device", o.device,
            "--json", json_path] + _common_flags(o)
@@ -108,7 +84,6 @@ def run_loopback(o: LoopbackOptions) -> dict:
         try:
             cmd = [sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", o.mode,
                    "--duration", str(o.duration_s), "--json", robot_json] + _common_flags(o)
-            cmd += robot_watchdog_flags(o, device)
             if o.goal:
                 cmd += ["--goal", *map(str, o.goal)]
             if o.goals_file:
@@ -166,6 +141,13 @@ def format_summary(s: dict) -> str:
                      f"in solver {h['in_solver']['p50']:.0f} / {h['in_solver']['p99']:.0f}, to robot "
                      f"{h['to_robot']['p50']:.0f} / {h['to_robot']['p99']:.0f}; robot tick work "
                      f"{ph.get('p50', 0):.0f} / {ph.get('p99', 0):.0f}")
+    ages, phases = r.get("command_age_ticks"), r.get("tick_phases_us", {})
+    if ages and ages["count"] and s["mode"] == "realtime":
+        t = phases.get("torque", {})
+        lines.append(f"ticks : scheme {r['scheme']} (age bound {r['age_bound_ticks']}), command age p50 "
+                     f"{ages['p50']} / p99 {ages['p99']} / max {ages['max']} ticks; read -> torque out p50 "
+                     f"{t.get('p50', 0):.0f} / "
+                     f"p99 {t.get('p99', 0):.0f} / max {t.get('max', 0):.0f} us")
     if "safety" in r:
         sc = r["safety"]
         lines.append(f"safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, torque clamps "

@@ -196,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
         recorder = Recorder(args.record, metadata={"mode": cfg.robot.mode, "plant": args.plant,
                                                     "endpoint": cfg.robot.endpoint, "duration_s": args.duration,
                                                     "period_s": cfg.robot.period_s})
+    from robot_side.host import apply_host_settings
+
+    host = apply_host_settings(cfg.robot)  # before anything moves: a refused setting fails the run here
+    if host:
+        print(f"simppi-robot: host settings {host}", flush=True)
     loop = RobotLoop(cfg, model, plant, link, schedule, trace=bool(args.trace), recorder=recorder, view=view,
                      goal_server=goal_server, world=world)
     signal.signal(signal.SIGINT, lambda *_: loop.stop())

@@ -84,6 +84,15 @@ class ControlLaw:
         q_d, dq_d = self.desired_state(q, dq, ddq_d)
         return self.law.kp * (q_d - q) + self.kv * (dq_d - dq)
 
+    def accel_into(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """:meth:`accel` into ``out`` (float64 arrays), compiled (robot_side.envelope_kernels.law_accel: the same
+        arithmetic, bit for bit); the tick's path. Returns ``out``."""
+        from robot_side.envelope_kernels import law_accel
+
+        law_accel(q, dq, ddq_d, float(self.law.kp), float(self.kv), float(self.dt),
+                  self.law.form != "as_written", self._q_ref, self._dq_ref, out)
+        return out
+
     def torque(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray) -> np.ndarray:
         """tau_d of eq. 39 (gravity included) for the reference acceleration ``ddq_d``."""
         return self.dynamics.inverse_dynamics(q, dq, self.accel(q, dq, ddq_d))

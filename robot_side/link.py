@@ -17,12 +17,13 @@ from typing import Callable, NamedTuple, Protocol
 import zmq
 
 from shared.protocol import DOF, CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
+from shared.protocol import encode_state_fields
 
 
 class Collected(NamedTuple):
     """Commands received while waiting for one seq."""
 
-    on_time: CommandMsg | None  # the command for the awaited seq, if it came before the deadline
+    on_time: CommandMsg | None  # the newest command for the awaited seq or a newer one, if one came by the deadline
     late: CommandMsg | None  # the newest command for an earlier seq that came meanwhile
 
 
@@ -76,7 +77,9 @@ class SolverLink:
 
     def send(self, state: StateMsg) -> bool:
         """Send without blocking; False (and counted) when the solver is not connected or its queue is full."""
-        data = encode_state(state)
+        return self._send_bytes(encode_state(state))
+
+    def _send_bytes(self, data: bytes) -> bool:
         try:
             self.socket.send(data, zmq.NOBLOCK)
             return True
@@ -125,21 +128,32 @@ class SolverLink:
             self.received += 1
             yield decoded.message, time.monotonic_ns()
 
+    def send_state(self, seq: int, t_send_ns: int, q, dq, goal_pos, goal_quat, goal_id: int, goal_vel, run: int,
+                   world_rows, world_rev: int) -> bool:
+        """:meth:`send` from the state's fields, without building a StateMsg (the 1 kHz tick's path)."""
+        return self._send_bytes(encode_state_fields(seq, t_send_ns, q, dq, goal_pos, goal_quat, goal_id, goal_vel,
+                                                    run, world_rows, world_rev))
+
     def collect(self, seq: int, deadline_ns: int, on_receive) -> Collected:
-        """Wait until the command for ``seq`` arrives or ``deadline_ns`` (monotonic) passes.
+        """Wait until a command for ``seq`` or a newer one arrives, or ``deadline_ns`` (monotonic) passes.
 
         ``on_receive(command, t_recv_ns)`` is called for every valid command (for latency accounting) and returns
-        whether it is usable (e.g. not from a future or too-old seq).
+        whether it is usable (e.g. not from a future or too-old seq). Every command queued when one for ``seq`` or
+        newer is found is read too, so the newest usable one is returned: ``on_time`` the newest with seq >=
+        ``seq``, ``late`` the newest older one.
         """
-        late = None
+        late = on_time = None
         while True:
             for cmd, t_recv in self._drain():
                 if not on_receive(cmd, t_recv):
                     continue
-                if cmd.seq == seq:
-                    return Collected(cmd, late)
-                if cmd.seq < seq and (late is None or cmd.seq > late.seq):
+                if cmd.seq >= seq:
+                    if on_time is None or cmd.seq > on_time.seq:
+                        on_time = cmd
+                elif late is None or cmd.seq > late.seq:
                     late = cmd
+            if on_time is not None:
+                return Collected(on_time, late)
             remaining = (deadline_ns - time.monotonic_ns()) / 1e9
             if remaining <= 0:
                 return Collected(None, late)

@@ -30,6 +30,7 @@ solver restart and served without a restart of the robot.
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from collections import deque
@@ -54,6 +55,13 @@ from shared.world import World
 
 log = logging.getLogger(__name__)
 
+AGE_BINS = 64  # the command-age histogram: ages 0..63 ticks, then one bin for older
+
+
+def _age_bound(scheme: str, max_age_ticks: int) -> int:
+    """The age [ticks] a tick's command may have before the tick is a deadline miss, for a scheme as configured."""
+    return {"wait": 0, "pipelined": 1, "latest": max_age_ticks}[scheme]
+
 
 class SolverTimeout(SimppiError):
     """The solver did not answer in time where the loop cannot go on without it (startup)."""
@@ -64,8 +72,10 @@ class LoopCounters:
     """Everything the loop counts, reported in its summary."""
 
     ticks: int = 0
-    on_time_commands: int = 0  # ticks whose own command arrived by the deadline (tick 0 uses the startup answer)
-    misses: RunLength = field(default_factory=RunLength)  # deadline misses (the tick's own command not in time)
+    # ticks after tick 0 (which uses the startup answer) whose torque used a command within the age bound
+    # (robot.scheme: its own command, arrived by the deadline, for "wait")
+    on_time_commands: int = 0
+    misses: RunLength = field(default_factory=RunLength)  # deadline misses: the command older than the age bound
     late_commands: int = 0  # commands for an earlier state, adopted when they arrived
     stale_commands: int = 0  # commands older than max_command_age_ticks, or already superseded: dropped
     future_commands: int = 0  # commands for a seq not yet sent: dropped
@@ -108,7 +118,8 @@ class RobotLoop:
         self.rtt_hops = {"to_solver": LatencyStats(), "in_solver": LatencyStats(), "to_robot": LatencyStats()}
         self.hop_clock_mismatch = 0
         # The tick's own work, by phase, without the wait for the command [us] (what the robot's CPU costs)
-        self.tick_phases = {name: LatencyStats() for name in ("read", "send", "control", "apply", "track", "work")}
+        self.tick_phases = {name: LatencyStats() for name in ("read", "send", "control", "apply", "track", "torque",
+                                                               "work")}
         self.jitter = LatencyStats()
         self.tracker = ConvergenceTracker(protected=schedule.n_fixed, max_others=schedule.history)
         self.aborted: str | None = None
@@ -157,7 +168,22 @@ class RobotLoop:
                 goal_server.world = self.world
         self.safety = SafetyEnvelope(model, cfg.safety, self.rc.period_s, dynamics=self.law.dynamics)
         self.run_id = new_run_id()  # this run's id on every state: answers to another run are told apart
-        self.watchdog_ticks = max(1, int(round(self.rc.watchdog_ms * 1e-3 / self.rc.period_s)))
+        # How the tick takes its command (robot.scheme; "auto" is resolved by the start-up probe in realtime) and
+        # the age bound that goes with it: a tick whose command is older than age_bound ticks is a deadline miss.
+        self.scheme = "wait" if self.rc.mode == "lockstep" or self.rc.scheme == "auto" else self.rc.scheme
+        self.max_age_ticks = self.rc.max_command_age_ticks
+        self.age_bound = _age_bound(self.scheme, self.max_age_ticks)
+        self.watchdog_ms = self.rc.watchdog_ms
+        self.watchdog_ticks = max(1, int(round(self.watchdog_ms * 1e-3 / self.rc.period_s)))
+        self.probe: dict | None = None  # the start-up probe's round trips and what it chose (scheme "auto")
+        self._seq0 = 0  # seq of tick 0 (after the probe's states)
+        self._seq_now = 0
+        self.ages = np.zeros(AGE_BINS + 1, dtype=np.int64)  # ticks by the age of their command [ticks]; last: older
+        self._send = self._send_fields if hasattr(link, "send_state") else self._send_message
+        self.lead_s = 0.0  # robot.state_lead: the states sent are predicted this far ahead [s] (0: as measured)
+        self._q_lead = np.zeros(plant.dof)
+        self._dq_lead = np.zeros(plant.dof)
+        self._all_stats = [self.rtt, self.jitter, *self.rtt_hops.values(), *self.tick_phases.values()]
         self._since_command = 0  # ticks since the last valid new command
         self._streak = 0  # valid new commands since the last watchdog-length gap
         self._accepted = np.full(256, -1, dtype=np.int64)  # accepted seqs by seq % 256, to spot duplicates
@@ -177,40 +203,41 @@ class RobotLoop:
     # -- commands -------------------------------------------------------------------------------------------------
 
     def _on_receive(self, seq_now: int):
-        max_age = self.rc.max_command_age_ticks
-        c = self.counters
+        """The acceptance check of commands received while tick ``seq_now``'s state is the newest sent."""
+        self._seq_now = seq_now
+        return self._accept
 
-        def accept(cmd: CommandMsg, t_recv_ns: int) -> bool:
-            if cmd.run != self.run_id:
-                c.foreign_run_commands += 1
+    def _accept(self, cmd: CommandMsg, t_recv_ns: int) -> bool:
+        """Whether a received command may be used (it is counted in any case); round trips recorded."""
+        c, seq_now = self.counters, self._seq_now
+        if cmd.run != self.run_id:
+            c.foreign_run_commands += 1
+            return False
+        if cmd.solver_run != self._solver_run:
+            if cmd.solver_run in self._old_solver_runs:
+                c.old_solver_commands += 1
                 return False
-            if cmd.solver_run != self._solver_run:
-                if cmd.solver_run in self._old_solver_runs:
-                    c.old_solver_commands += 1
-                    return False
-                if self._solver_run is not None:
-                    c.solver_restarts += 1
-                    self._old_solver_runs.append(self._solver_run)
-                    log.warning("a new solver process answers (solver restart #%d)", c.solver_restarts)
-                self._solver_run = cmd.solver_run
-            if cmd.seq > seq_now:
-                c.future_commands += 1
-                return False
-            slot = cmd.seq % len(self._accepted)
-            if self._accepted[slot] == cmd.seq:
-                c.duplicate_commands += 1
-                return False
-            sent_ns = self._send_ns[cmd.seq % len(self._send_ns)]
-            self._rtt_now_us = (t_recv_ns - sent_ns) / 1e3
-            self.rtt.record_us(self._rtt_now_us)
-            self._record_hops(sent_ns, cmd, t_recv_ns)
-            if cmd.seq < self._ddq_seq or cmd.seq < seq_now - max_age:
-                c.stale_commands += 1
-                return False
-            self._accepted[slot] = cmd.seq
-            return True
-
-        return accept
+            if self._solver_run is not None:
+                c.solver_restarts += 1
+                self._old_solver_runs.append(self._solver_run)
+                log.warning("a new solver process answers (solver restart #%d)", c.solver_restarts)
+            self._solver_run = cmd.solver_run
+        if cmd.seq > seq_now:
+            c.future_commands += 1
+            return False
+        slot = cmd.seq % len(self._accepted)
+        if self._accepted[slot] == cmd.seq:
+            c.duplicate_commands += 1
+            return False
+        sent_ns = self._send_ns[cmd.seq % len(self._send_ns)]
+        self._rtt_now_us = (t_recv_ns - sent_ns) / 1e3
+        self.rtt.record_us(self._rtt_now_us)
+        self._record_hops(sent_ns, cmd, t_recv_ns)
+        if cmd.seq < self._ddq_seq or cmd.seq < seq_now - self.max_age_ticks:
+            c.stale_commands += 1
+            return False
+        self._accepted[slot] = cmd.seq
+        return True
 
     def _record_hops(self, sent_ns: int, cmd: CommandMsg, t_recv_ns: int) -> None:
         hops = self.rtt_hops
@@ -241,6 +268,33 @@ class RobotLoop:
                         goal_quat=self.schedule.quaternions[goal], goal_id=goal,
                         goal_vel=self.schedule.velocities[goal], run=self.run_id,
                         world=self.world.wire_rows(), world_rev=self.world.rev)
+
+    def _send_message(self, seq: int, q: np.ndarray, dq: np.ndarray, goal: int) -> bool:
+        """Send the state of tick ``seq`` as a StateMsg (a link without ``send_state``, e.g. in-process)."""
+        return self.link.send(self._state(seq, q, dq, goal))
+
+    def _send_fields(self, seq: int, q: np.ndarray, dq: np.ndarray, goal: int) -> bool:
+        """Send the state of tick ``seq`` straight from its arrays (the socket link: nothing built but the bytes)."""
+        t = time.monotonic_ns()
+        self._send_ns[seq % len(self._send_ns)] = t
+        if self.lead_s:
+            q, dq = self._lead(q, dq)
+        s = self.schedule
+        return self.link.send_state(seq, t, q, dq, s.positions[goal], s.quaternions[goal], goal, s.velocities[goal],
+                                    self.run_id, self.world.wire_rows(), self.world.rev)
+
+    def _lead(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The state ``lead_s`` ahead under the acceleration in use (eq. 16's constant-acceleration prediction):
+        q + dq L + ddq L^2 / 2, dq + ddq L. With a solver slower than the tick ("latest"), its answer lands about a
+        round trip after the state left, and is planned from where the arm will be then (robot.state_lead)."""
+        lead, ql, dql, ddq = self.lead_s, self._q_lead, self._dq_lead, self._ddq
+        np.multiply(ddq, 0.5 * lead * lead, out=ql)
+        np.multiply(dq, lead, out=dql)
+        np.add(ql, dql, out=ql)
+        np.add(ql, q, out=ql)
+        np.multiply(ddq, lead, out=dql)
+        np.add(dql, dq, out=dql)
+        return ql, dql
 
     def _world_at(self, t_s: float) -> None:
         """Advance the world to ``t_s`` and put the plant's obstacles there (before the plant steps)."""
@@ -357,8 +411,9 @@ class RobotLoop:
         if self._since_command >= self.watchdog_ticks:  # the watchdog: no valid command for watchdog_ms
             self._streak = 0
             if not self._braking:
+                sized = ", sized by the start-up probe" if self.probe and self.scheme == "latest" else ""
                 self._start_brake(f"no valid command for {self._since_command} ticks (robot.watchdog_ms = "
-                                  f"{rc.watchdog_ms})")
+                                  f"{self.watchdog_ms}{sized})")
         elif self._braking and self._streak >= rc.resume_after_commands:
             self._braking = False
             self.law.reset(q, dq)
@@ -410,21 +465,19 @@ class RobotLoop:
         """Send state 0 until the solver is connected, then wait for its answer (startup timeout); None when a stop
         signal came first (nothing has moved)."""
         deadline = time.monotonic_ns() + int(self.rc.startup_timeout_s * 1e9)
-        state = self._state(0, q, dq, 0)
-        while not self.link.send(state):
+        while not self._send(0, q, dq, 0):
             if self._stop:
                 return None
             if time.monotonic_ns() > deadline:
                 raise SolverTimeout(f"no solver reachable at {self.rc.endpoint} within "
                                     f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
             time.sleep(0.01)
-            state = self._state(0, q, dq, 0)
         self.link.send_failed = 0  # failures while the solver was not yet up are not link faults
         while True:  # resend state 0 every 0.2 s: a solver still serving an earlier robot answers only later
             got = self.link.collect(0, min(deadline, time.monotonic_ns() + 200_000_000), self._on_receive(0))
             if got.on_time is not None or time.monotonic_ns() > deadline or self._stop:
                 break
-            self.link.send(self._state(0, q, dq, 0))
+            self._send(0, q, dq, 0)
         if got.on_time is None and self._stop:
             return None
         if got.on_time is None:
@@ -432,17 +485,73 @@ class RobotLoop:
                                 f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
         return got.on_time
 
+    def _probe(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """robot.scheme = "auto": time ``probe_states`` round trips of the state at rest (seqs 1..n, each waited
+        for), then choose the scheme: "wait" if nine in ten came back within deadline_us, else "latest" with the
+        watchdog at 4 x the slowest round trip or 10 x the median, whichever is longer, rounded up to 0.1 ms (within
+        [watchdog_ms, watchdog_max_ms]), the age bound at twice the
+        p90 round trip plus one tick (a command lands about one round trip old and is held until the next lands),
+        and max_command_age_ticks at least the watchdog. Printed, and kept in the summary (``probe``)."""
+        rc = self.rc
+        n = rc.probe_states
+        deadline = time.monotonic_ns() + int(rc.startup_timeout_s * 1e9)
+        rtt_ms = []
+        for seq in range(1, n + 1):
+            t0 = time.monotonic_ns()
+            self._send(seq, q, dq, 0)
+            got = self.link.collect(seq, deadline, self._on_receive(seq))
+            if got.on_time is None:
+                if self._stop:
+                    return
+                raise SolverTimeout(f"the solver at {rc.endpoint} stopped answering the start-up probe "
+                                    f"(state {seq} of {n}) within {rc.startup_timeout_s} s (robot.startup_timeout_s)")
+            rtt_ms.append((time.monotonic_ns() - t0) / 1e6)
+            self._adopt(got.on_time)
+        self._seq0 = n
+        rtt = np.array(rtt_ms)
+        p50, p90, worst = float(np.median(rtt)), float(np.percentile(rtt, 90)), float(rtt.max())
+        period_ms = rc.period_s * 1e3
+        if p90 <= rc.deadline_us * 1e-3:
+            self.scheme = "wait"
+        else:
+            self.scheme = "latest"
+            sized = max(4.0 * worst, 10.0 * p50)  # slowest probe x 4, or ten typical answers: a loaded host stalls
+            self.watchdog_ms = float(min(rc.watchdog_max_ms, max(rc.watchdog_ms, np.ceil(10.0 * sized) / 10.0)))
+            self.watchdog_ticks = max(1, int(round(self.watchdog_ms / period_ms)))
+            self.max_age_ticks = max(rc.max_command_age_ticks, self.watchdog_ticks)
+        self.age_bound = (_age_bound(self.scheme, self.max_age_ticks) if self.scheme == "wait" else
+                          min(self.max_age_ticks, int(np.ceil(2.0 * p90 / period_ms)) + 1))
+        if self.scheme == "latest" and rc.state_lead == "auto" and hasattr(self.link, "send_state"):
+            self.lead_s = round(p50 / period_ms) * rc.period_s  # whole ticks
+        self.probe = {"states": n, "rtt_ms": {"p50": round(p50, 3), "p90": round(p90, 3), "max": round(worst, 3)},
+                      "scheme": self.scheme, "age_bound_ticks": self.age_bound, "watchdog_ms": self.watchdog_ms,
+                      "max_command_age_ticks": self.max_age_ticks, "state_lead_ms": round(self.lead_s * 1e3, 3)}
+        line = (f"solver answers at ~{1e3 / p50:.0f} Hz (round trip p50 {p50:.3f} ms, max {worst:.3f} ms over {n} "
+                f"probes): scheme {self.scheme}, commands up to {self.age_bound * period_ms:g} ms old, watchdog "
+                f"{self.watchdog_ms:g} ms" + (f", states sent {self.lead_s * 1e3:g} ms ahead" if self.lead_s else ""))
+        if self.scheme == "latest" and 4.0 * worst > rc.watchdog_max_ms:
+            log.warning("%s; the slowest probe (%.1f ms) is more than a quarter of robot.watchdog_max_ms (%g ms): "
+                        "expect watchdog brakes", line, worst, rc.watchdog_max_ms)
+        else:
+            print(f"simppi-robot: {line}", flush=True)
+
     def run(self, duration_s: float) -> dict:
         """Run for ``duration_s`` of plant time (realtime: also wall time); returns the summary.
 
         On an exception inside the loop the arm brakes to rest first, then the exception is re-raised (the summary
-        stays available from :meth:`summary`)."""
-        rc, c = self.rc, self.counters
-        period_ns = int(round(rc.period_s * 1e9))
+        stays available from :meth:`summary`). Python's garbage collector is frozen and disabled while the loop
+        runs (objects from before are never scanned; young objects are collected in the ticks' spare time) and
+        restored after."""
+        rc = self.rc
+        realtime = rc.mode == "realtime"
         n_ticks = int(round(duration_s / rc.period_s))
         if self._trace_on:
             self._allocate_trace(n_ticks + int(round(self.cfg.safety.exit_brake_s / rc.period_s)))
-        self.plant.reset(np.asarray(rc.start_q))
+        # A plant that paces the loop (a real FR3) starts its torque loop only once the solver has answered (and
+        # the probe is done): libfranka wants a torque every millisecond from start_torque_control on. Its read
+        # before that is the robot's state stream.
+        if not self._paced:
+            self.plant.reset(np.asarray(rc.start_q))
         self._world_at(0.0)
         q, dq, t_s = self.plant.read()
         self.law.reset(q, dq)
@@ -453,11 +562,42 @@ class RobotLoop:
             self._finish(time.monotonic_ns())
             return self.summary()
         self._adopt(first)
-        log.info("first command received: running (run id %x, watchdog %d ticks)", self.run_id, self.watchdog_ticks)
-        realtime = rc.mode == "realtime"
+        if realtime and rc.scheme == "auto":
+            self._probe(q, dq)
+            if self._stop:
+                self.aborted = "stopped by signal during the start-up probe (nothing moved)"
+                self._finish(time.monotonic_ns())
+                return self.summary()
+        if self._paced:
+            self.plant.reset(np.asarray(rc.start_q))
+            q, dq, t_s = self.plant.read()
+            self.law.reset(q, dq)
+        log.info("first command received: running (run id %x, scheme %s, age bound %d ticks, watchdog %d ticks)",
+                 self.run_id, self.scheme, self.age_bound, self.watchdog_ticks)
+        gc_was_on = gc.isenabled()
+        gc.collect()
+        gc.freeze()  # everything built so far is never scanned again
+        gc.disable()
+        try:
+            return self._run_ticks(n_ticks, realtime)
+        finally:
+            if gc_was_on:
+                gc.enable()
+            gc.unfreeze()
+
+    def _run_ticks(self, n_ticks: int, realtime: bool) -> dict:
+        rc, c = self.rc, self.counters
+        period_ns = int(round(rc.period_s * 1e9))
         deadline_ns = int(rc.deadline_us * 1e3)
         spin_ns = int(rc.spin_us * 1e3)
         lockstep_ns = int(rc.lockstep_timeout_s * 1e9)
+        waits = self.scheme != "latest"  # "latest" never waits for a command
+        # "wait" (and lockstep) send the state before waiting for its answer; "pipelined" and "latest" use an
+        # answer that is there already, so their state goes out after the torque (off the tick's critical path)
+        send_first = self.scheme == "wait" or not realtime
+        bound = self.age_bound
+        ages, top = self.ages, len(self.ages) - 1
+        seq0 = self._seq0
         t0 = time.monotonic_ns()
         wall0 = t0
         k = 0
@@ -466,6 +606,7 @@ class RobotLoop:
                 if self._stop:
                     self.aborted = "stopped by signal"
                     break
+                seq = seq0 + k
                 scheduled = t0 + k * period_ns
                 if realtime and k > 0 and not self._paced:
                     _sleep_until(scheduled, spin_ns)
@@ -477,16 +618,17 @@ class RobotLoop:
                 goal = self._goal_at(k, q)  # live goals and world changes of this tick
                 self._world_at(k * rc.period_s)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
-                on_time = fresh
                 t_read = t_sent = time.monotonic_ns()
                 if k > 0:
-                    self.link.send(self._state(k, q, dq, goal))
-                    t_sent = time.monotonic_ns()
-                    if realtime:
-                        got = self.link.collect(k, scheduled + deadline_ns, self._on_receive(k))
+                    if send_first:  # "wait" and lockstep: this tick's own answer is waited for
+                        self._send(seq, q, dq, goal)
+                        t_sent = time.monotonic_ns()
+                    if realtime:  # the newest command no older than the bound, waited for until the deadline
+                        got = self.link.collect(seq - bound, scheduled + deadline_ns if waits else 0,
+                                                self._on_receive(seq))
                     else:  # lockstep: the full wait, or one period once the watchdog brakes (see the docstring)
                         wait_ns = period_ns if self._braking else lockstep_ns
-                        got = self.link.collect(k, time.monotonic_ns() + wait_ns, self._on_receive(k))
+                        got = self.link.collect(seq, time.monotonic_ns() + wait_ns, self._on_receive(seq))
                         if got.on_time is None and not self._braking:
                             c.lockstep_timeouts += 1
                             if c.lockstep_timeouts <= 5 or c.lockstep_timeouts % 1000 == 0:
@@ -494,18 +636,22 @@ class RobotLoop:
                                             ", #%d", k, rc.lockstep_timeout_s, c.lockstep_timeouts)
                     if got.on_time is not None:
                         self._adopt(got.on_time)
-                        c.on_time_commands += 1
-                        on_time = True
-                        c.misses.clear()
                         fresh = True
-                        if got.late is not None:  # superseded by the on-time one
+                        if got.late is not None:  # superseded by the newer one
                             c.stale_commands += 1
+                    elif got.late is not None:
+                        self._adopt(got.late)
+                        c.late_commands += 1
+                        fresh = True
+                age = seq - self._ddq_seq  # the age of the command this tick's torque uses [ticks]
+                ages[age if age < top else top] += 1
+                on_time = age <= bound
+                if k > 0:  # tick 0 uses the startup answer (not counted)
+                    if on_time:
+                        c.on_time_commands += 1
+                        c.misses.clear()
                     else:
                         c.misses.hit()
-                        if got.late is not None:
-                            self._adopt(got.late)
-                            c.late_commands += 1
-                            fresh = True
                 t_got = time.monotonic_ns()
                 tau = self._control(q, dq, fresh)
                 t_control = time.monotonic_ns()
@@ -513,11 +659,15 @@ class RobotLoop:
                 self._applied_tau_d[:] = self.safety.last_tau_d
                 c.ticks += 1
                 t_applied = time.monotonic_ns()
+                if k > 0 and not send_first:  # "pipelined" / "latest": the state goes out after the torque
+                    self._send(seq, q, dq, goal)
+                t_posted = time.monotonic_ns()
                 self._track(k, k * rc.period_s, q, dq, tau, goal, on_time)  # after the torque is out
                 t_end = time.monotonic_ns()
-                self._time_phases(t_start, t_read, t_sent, t_got, t_control, t_applied, t_end)
+                self._time_phases(t_start, t_read, t_sent, t_got, t_control, t_applied, t_posted, t_end)
                 if realtime and t_end > scheduled + period_ns:
                     c.tick_overruns += 1
+                self._spare_time(k)
             else:
                 k = n_ticks
         except BaseException as exc:  # brake first, whatever went wrong, then let it propagate
@@ -535,20 +685,48 @@ class RobotLoop:
         self._finish(wall0)
         return self.summary()
 
-    def _time_phases(self, t_start, t_read, t_sent, t_got, t_control, t_applied, t_end) -> None:
+    def _spare_time(self, k: int) -> None:
+        """Work no torque needs, after the tick's own (before the wait for the next): one latency record a tick
+        folded into its histogram once half its buffer is full, and Python's young objects collected every 1024
+        ticks (the collector is off while the loop runs)."""
+        stats = self._all_stats
+        st = stats[k % len(stats)]
+        if st.pending >= 2048:
+            st.fold()
+        if not k & 1023:
+            gc.collect(0)
+
+    def _time_phases(self, t_start, t_read, t_sent, t_got, t_control, t_applied, t_posted, t_end) -> None:
+        """The tick's phases [us]. "torque" is read -> torque out without the wait for a command sent this tick
+        (scheme "wait"); "work" is all the tick did but wait."""
         ph = self.tick_phases
-        ph["read"].record_us((t_read - t_start) / 1e3)  # plant read and the live goal
-        ph["send"].record_us((t_sent - t_read) / 1e3)  # encode and send the state
+        ph["read"].record_us((t_read - t_start) / 1e3)  # plant read, the live goal, the world
+        ph["send"].record_us((t_sent - t_read + t_posted - t_applied) / 1e3)  # encode and send the state
         ph["control"].record_us((t_control - t_got) / 1e3)  # watchdog, eq. 39-40, safety envelope
         ph["apply"].record_us((t_applied - t_control) / 1e3)  # the plant takes the torque (MuJoCo steps)
-        ph["track"].record_us((t_end - t_applied) / 1e3)  # errors, manipulability, contacts, trace, recording
-        ph["work"].record_us(((t_sent - t_start) + (t_end - t_got)) / 1e3)  # all but the wait for the command
+        ph["track"].record_us((t_end - t_posted) / 1e3)  # errors, manipulability, contacts, trace, recording
+        waited = t_got - t_sent if t_sent > t_read else 0  # waiting for this tick's own answer
+        ph["torque"].record_us((t_applied - t_start - waited) / 1e3)
+        ph["work"].record_us((t_end - t_start - waited) / 1e3)
 
     def _finish(self, wall0: int) -> None:
         self.duration_s = self.counters.ticks * self.rc.period_s
         if self._trace_on:  # the trace: one array per field of the table, under its name
             self.trace = self.layout.unpack(self._trace_rows[:min(self.counters.ticks, self._trace_len)])
         self.wall_s = (time.monotonic_ns() - wall0) / 1e9
+
+    def age_summary(self) -> dict:
+        """The ages of the commands the ticks' torques used [ticks]: p50, p99, max (AGE_BINS for any older) and
+        the count of each age seen."""
+        ages = self.ages
+        n = int(ages.sum())
+        if not n:
+            return {"count": 0, "p50": 0, "p99": 0, "max": 0, "by_age": {}}
+        cum = np.cumsum(ages)
+        at = lambda p: int(np.searchsorted(cum, max(int(p / 100 * n + 0.5), 1)))  # noqa: E731
+        used = np.flatnonzero(ages)
+        return {"count": n, "p50": at(50), "p99": at(99), "max": int(used[-1]),
+                "by_age": {int(a): int(ages[a]) for a in used}}
 
     def summary(self) -> dict:
         c = self.counters
@@ -582,8 +760,13 @@ class RobotLoop:
                 "max_ticks_without_command": c.ticks_without_command.longest,
                 "tick_overruns": c.tick_overruns,
                 "jitter_us": self.jitter.summary(),
-                "watchdog_ms": self.rc.watchdog_ms,
+                "scheme": self.scheme,
+                "age_bound_ticks": self.age_bound,
+                "command_age_ticks": self.age_summary(),
+                "probe": self.probe,
+                "watchdog_ms": self.watchdog_ms,
                 "watchdog_ticks": self.watchdog_ticks,
+                "max_command_age_ticks": self.max_age_ticks,
                 "brake_events": c.brake_events,
                 "brake_ticks": c.brake_ticks,
                 "resumes": c.resumes,

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot_side import envelope_kernels as kernels
 from robot_side.control_law import Dynamics
 from shared.config import SafetyConfig
 from shared.robot_model import RobotModel
@@ -88,41 +89,30 @@ def reach_bound(model: RobotModel) -> tuple[np.ndarray, float]:
 class SafetyEnvelope:
     """Acceleration guard and torque limits for one robot model and control period ``dt_s``.
 
-    One tick's work is a fixed sequence of NumPy operations into buffers allocated here (``out=``): the joint
-    guard's bounds are formed once per tick, for both stops of every joint at once (one square root over a 2 x n
-    array), and shared by the reference guard and the realised-velocity guard. The arithmetic is the one written in
-    the module docstring, operation for operation, so the results are bit-for-bit those of the plain formulas
+    One tick is a handful of calls into robot_side/envelope_kernels.py (compiled: the joint guard's bounds and the
+    guarded reference, the law's acceleration, the realised-velocity guard, the torque limits), two Pinocchio calls
+    (RNEA, gravity) and no NumPy temporaries: every buffer is allocated here. The arithmetic is the one written in the
+    module docstring, operation for operation, so the results are bit-for-bit those of the plain formulas
     (tests/test_safety.py checks this against a direct transcription on random and hostile inputs)."""
 
     def __init__(self, model: RobotModel, cfg: SafetyConfig, dt_s: float, dynamics: Dynamics | None = None) -> None:
         lim = model.limits
         n = model.dof
         self.cfg = cfg
-        self.dt = dt_s
+        self.dt = float(dt_s)
         self.dynamics = dynamics or Dynamics(model)
-        self.upper = lim.upper_rad - cfg.guard_margin_rad
-        self.lower = lim.lower_rad + cfg.guard_margin_rad
-        self.v_max = cfg.dq_fraction * lim.dq_max_rad_s
-        self.tau_max = lim.tau_max_nm
+        self.upper = np.ascontiguousarray(lim.upper_rad - cfg.guard_margin_rad, dtype=np.float64)
+        self.lower = np.ascontiguousarray(lim.lower_rad + cfg.guard_margin_rad, dtype=np.float64)
+        self.v_max = np.ascontiguousarray(cfg.dq_fraction * lim.dq_max_rad_s, dtype=np.float64)
+        self.tau_max = np.ascontiguousarray(lim.tau_max_nm, dtype=np.float64)
         self.counters = SafetyCounters()
         self._tau_d = np.zeros(n)  # last commanded torque, gravity excluded (libfranka: start from 0)
-        self._tau = np.zeros(n)
-        # per-tick buffers (never reallocated)
-        self._a, self._lag = float(cfg.guard_decel), float(cfg.guard_lag_s)
-        self._a_max = float(cfg.ddq_max)
-        self._s = np.zeros((2, n))  # distances to the upper and the lower stop, then the stop speeds
-        self._v_max2 = np.stack([self.v_max, self.v_max])
-        self._lo = np.zeros(n)
-        self._hi = np.zeros(n)
-        self._ref = np.zeros(n)
-        self._guarded = np.zeros(n)
-        self._tmp = np.zeros(n)
-        self._tol = np.zeros(n)
-        self._over = np.zeros(n, dtype=bool)
-        self._over2 = np.zeros(n, dtype=bool)
+        self._decel, self._lag = float(cfg.guard_decel), float(cfg.guard_lag_s)
+        self._a_max, self._rate = float(cfg.ddq_max), float(cfg.torque_rate_nm)
+        self._lo, self._hi = np.zeros(n), np.zeros(n)
+        self._ref, self._accel, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
         self._zeros = np.zeros(n)
-        self._tau_new = np.zeros(n)
-        self._clamped = np.zeros(n)
+        kernels.warm_up(n)
 
     def reset(self) -> None:
         """Back to tau_d = 0 (a new motion)."""
@@ -139,103 +129,64 @@ class SafetyEnvelope:
 
     def stop_speed(self, distance: np.ndarray) -> np.ndarray:
         """v(s) = a (sqrt(T^2 + 2 s / a) - T): the largest speed that can still stop within ``distance``."""
-        a, lag = self._a, self._lag
+        a, lag = self._decel, self._lag
         s = np.maximum(distance, 0.0)
         return a * (np.sqrt(lag * lag + 2.0 * s / a) - lag)
 
-    def _stop_speeds(self, q: np.ndarray) -> np.ndarray:
-        """v(s) of both stops of every joint (row 0: towards the upper limit, row 1: the lower), each within v_max:
-        :meth:`stop_speed`'s arithmetic into a preallocated 2 x n buffer."""
-        a, lag, s = self._a, self._lag, self._s
-        np.subtract(self.upper, q, out=s[0])
-        np.subtract(q, self.lower, out=s[1])
-        np.maximum(s, 0.0, out=s)
-        np.multiply(s, 2.0, out=s)
-        np.divide(s, a, out=s)
-        np.add(s, lag * lag, out=s)
-        np.sqrt(s, out=s)
-        np.subtract(s, lag, out=s)
-        np.multiply(s, a, out=s)
-        return np.minimum(s, self._v_max2, out=s)
+    def _guard(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """The tick's bounds into (_lo, _hi) and the guarded reference into _ref (counted)."""
+        flags = kernels.guard_reference(q, dq, ddq, self.upper, self.lower, self.v_max, self._decel, self._lag,
+                                        self._a_max, self.dt, self._lo, self._hi, self._ref)
+        if flags:
+            c = self.counters
+            c.accel_clamps += bool(flags & kernels.ACCEL_CLAMP)
+            c.guard_ticks += bool(flags & kernels.GUARD)
+        return self._ref
 
     def bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi): the accelerations that keep dq + ddq dt within the joint guard's speed bounds, in +-ddq_max.
-        Returns internal buffers, valid until the next call."""
-        a_max, lo, hi = self._a_max, self._lo, self._hi
-        v = self._stop_speeds(q)
-        np.negative(v[1], out=lo)  # v_lo = -min(v(s_lower), v_max)
-        np.subtract(lo, dq, out=lo)
-        np.divide(lo, self.dt, out=lo)
-        np.subtract(v[0], dq, out=hi)  # v_hi = min(v(s_upper), v_max)
-        np.divide(hi, self.dt, out=hi)
-        np.clip(lo, -a_max, a_max, out=lo)
-        np.clip(hi, -a_max, a_max, out=hi)
-        return lo, hi
-
-    def _guard(self, ddq: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """:meth:`reference` with the tick's bounds given."""
-        c, a_max, out, guarded = self.counters, self._a_max, self._ref, self._guarded
-        np.clip(ddq, -a_max, a_max, out=out)
-        if not np.array_equal(out, ddq):  # NaN never equals: counted as a clamp, as "out != ddq" did
-            c.accel_clamps += 1
-        np.maximum(out, lo, out=guarded)
-        np.minimum(guarded, hi, out=guarded)  # hi wins where the bounds cross (past a limit: stop it)
-        if not np.array_equal(guarded, out):
-            c.guard_ticks += 1
-        return guarded
+        Internal buffers, valid until the next call (nothing is counted)."""
+        kernels.guard_reference(_f64(q), _f64(dq), self._zeros, self.upper, self.lower, self.v_max, self._decel,
+                                self._lag, self._a_max, self.dt, self._lo, self._hi, self._ref)
+        return self._lo, self._hi
 
     def reference(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """The acceleration to realise: ``ddq`` clamped to ddq_max, then bounded by the joint guard. Returns an
         internal buffer, valid until the next call."""
-        lo, hi = self.bounds(q, dq)
-        return self._guard(ddq, lo, hi)
+        return self._guard(_f64(q), _f64(dq), _f64(ddq))
 
     def law_torque(self, law, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """The torque of ``law`` (robot_side.control_law.ControlLaw, eq. 39-40) for the reference ``ddq``, with
         the reference guarded (:meth:`reference`) and the law's own acceleration bounded the same way (the
-        realised-velocity guard). Gravity included; :meth:`torque` applies the torque limits after it."""
-        lo, hi = self.bounds(q, dq)  # once per tick, for both guards
-        accel = law.accel(q, dq, self._guard(ddq, lo, hi))
-        # Only a joint beyond its bound by more than the rounding of the law's sums is bounded: with kv = 1/dt the
-        # law returns the (already guarded) reference to within ~1e-13, and clipping that rounding would change
-        # the trajectory, to no safety effect, on every tick where the joint guard acts.
-        tol, tmp, over, over2 = self._tol, self._tmp, self._over, self._over2
-        np.abs(accel, out=tol)
-        np.add(tol, 1.0, out=tol)
-        np.multiply(tol, 1e-9, out=tol)  # 1e-9 (1 + |accel|)
-        np.add(hi, tol, out=tmp)
-        np.greater(accel, tmp, out=over)
-        np.subtract(lo, tol, out=tmp)
-        np.less(accel, tmp, out=over2)
-        np.logical_or(over, over2, out=over)
-        if over.any():
-            bounded = np.minimum(np.maximum(accel, lo), hi)  # hi wins where the bounds cross
-            accel = np.where(over, bounded, accel)
+        realised-velocity guard: only a joint beyond its bound by more than the rounding of the law's sums, 1e-9
+        (1 + |accel|), is bounded; with kv = 1/dt the law returns the already guarded reference to within ~1e-13,
+        and clipping that rounding would change the trajectory, to no safety effect, on every tick where the joint
+        guard acts). Gravity included; :meth:`torque` applies the torque limits after it."""
+        q, dq = _f64(q), _f64(dq)
+        ref = self._guard(q, dq, _f64(ddq))  # the bounds once per tick, for both guards
+        accel = law.accel_into(q, dq, ref, self._accel)
+        if kernels.velocity_guard(accel, self._lo, self._hi):
             self.counters.velocity_guard_ticks += 1
         return self.dynamics.inverse_dynamics(q, dq, accel)
 
     def torque(self, q: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, bool]:
         """(torque to apply, finite). Rate limit on tau_d = tau - g(q), then the tau_max clamp on the total."""
-        c, rate, tau_d, step = self.counters, self.cfg.torque_rate_nm, self._tau_new, self._tmp
-        q_finite = bool(np.isfinite(q).all())
+        c = self.counters
+        q, tau = _f64(q), _f64(tau)
+        q_finite = kernels.all_finite(q)
         gravity = self.dynamics.gravity(q) if q_finite else self._zeros
-        finite = bool(np.isfinite(tau).all()) and (not q_finite or bool(np.isfinite(gravity).all()))
+        finite = kernels.all_finite(tau) and (not q_finite or kernels.all_finite(gravity))
         if not finite:
             c.non_finite += 1
-            np.copyto(tau_d, self._tau_d)  # the last safe tau_d again
-        else:
-            np.subtract(tau, gravity, out=tau_d)
-        np.subtract(tau_d, self._tau_d, out=step)  # limit_step, into the buffers
-        largest = float(np.abs(step).max())
-        if largest > rate:  # the whole step scaled: the torque keeps its direction
-            np.multiply(step, rate / largest, out=step)
-            np.add(self._tau_d, step, out=tau_d)
-            c.rate_limited += 1
-        total = self._tau
-        np.add(tau_d, gravity, out=total)
-        np.clip(total, -self.tau_max, self.tau_max, out=self._clamped)
-        if not np.array_equal(self._clamped, total):
-            c.torque_clamps += 1
-            np.copyto(total, self._clamped)
-        np.subtract(total, gravity, out=self._tau_d)
-        return total.copy(), finite
+        flags = kernels.torque_limits(tau, gravity, finite, self._tau_d, self._rate, self.tau_max, self._tau)
+        if flags:
+            c.rate_limited += bool(flags & kernels.RATE_LIMITED)
+            c.torque_clamps += bool(flags & kernels.TORQUE_CLAMP)
+        return self._tau.copy(), finite
+
+
+def _f64(x) -> np.ndarray:
+    """``x`` as a contiguous float64 array (no copy when it is one already, as on the tick's path)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(x, dtype=np.float64)

@@ -261,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
                                "deadline_misses": r["deadline_misses"], "ticks": r["ticks"],
                                "tick_overruns": r["tick_overruns"], "brake_events": r["brake_events"],
                                "late_commands": r["late_commands"], "jitter_us": r["jitter_us"],
+                               "tick_phases_us": r.get("tick_phases_us"), "scheme": r.get("scheme"),
+                               "command_age_ticks": r.get("command_age_ticks"), "probe": r.get("probe"),
                                "solver_device": sv.get("device"), "solve_us": sv.get("solve_us"),
                                "robot_exit_code": loop.get("robot_exit_code")}
     t = summary["time_to_band_s"]
@@ -279,6 +281,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{rt['rtt_us']['p99']:.0f} / max {rt['rtt_us']['max']:.0f} us, deadline misses {rt['deadline_misses']} "
               f"of {rt['ticks']}, overruns {rt['tick_overruns']}, brakes {rt['brake_events']}, robot exit code "
               f"{rt['robot_exit_code']}")
+        if rt.get("command_age_ticks"):
+            ages, ph = rt["command_age_ticks"], rt["tick_phases_us"]
+            print(f"  realtime: scheme {rt['scheme']}, command age p50 {ages['p50']} / p99 {ages['p99']} / max "
+                  f"{ages['max']} ticks; read -> torque out p50 {ph['torque']['p50']:.0f} / p99 "
+                  f"{ph['torque']['p99']:.0f} / max {ph['torque']['max']:.0f} us; tick work p50 "
+                  f"{ph['work']['p50']:.0f} / p99 {ph['work']['p99']:.0f} / max {ph['work']['max']:.0f} us")
     for i, r in enumerate(results):
         if not r.reached:
             print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad")

@@ -12,6 +12,10 @@
 # ours with 0 / 4 / 16 / 64 obstacles, cost.collision.parallel off (inline) and on (the "collision" stage), all
 # interleaved solve by solve, both precisions, with each one's stage breakdown), or several separated by commas.
 # goalspage (reproduce.py goals on CUDA, both arms; docs/results.md's section).
+# tick (the robot tick against a solver stub, TICK_S s; then the same with the baseline code in .base/ when carried),
+# schemes (realtime loopback on CUDA with robot.scheme wait / pipelined / latest, SCHEME_S s each), rt10start (the
+# 10-minute realtime run with a new random reachable goal every 5 s, detached so that it outlives the call) and
+# rt10wait (the next call: waits for it, copies its results).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
@@ -138,6 +142,29 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         echo "fr3" > /tmp/arms.txt; echo "ur5 --set 'model.robot=\"ur5\"'" >> /tmp/arms.txt
         SWEEP_FILE=/tmp/arms.txt SWEEP_M=50 SWEEP_TIMEOUT=${GOALS_TIMEOUT:-400} bash "$0" sweep "$out"
       fi ;;
+    tick)  # the robot's own work: the product's loop against harness.stub_solver, this code then the baseline's
+      d=${TICK_S:-60}
+      timeout $((d + 90)) $py scripts/bench_tick.py --duration "$d" --json "$out/tick.json" 2>&1 | tee "$out/tick.txt" \
+        | tail -12
+      if [ -d .base ]; then
+        timeout $((d + 90)) $py .base/scripts/bench_tick.py --duration "$d" --json "$out/tick_base.json" 2>&1 \
+          | tee "$out/tick_base.txt" | tail -12
+      fi ;;
+    schemes)  # the command schemes on CUDA, one after the other, the same goal (Fig. 11)
+      for sc in wait pipelined latest; do
+        timeout 150 $py scripts/loopback_sim.py --mode realtime --duration "${SCHEME_S:-30}" --device cuda \
+          --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
+          | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
+      done ;;
+    rt10start)  # 10 minutes realtime, a new random reachable goal every 5 s, solver on CUDA; detached (setsid)
+      mkdir -p "$HOME/rt10" && rm -f "$HOME/rt10"/*
+      setsid nohup $py scripts/bench_goals.py --driver realtime --goals "${RT10_GOALS:-120}" --hold 5 \
+        --seed "${RT10_SEED:-1}" --quiet --set 'server.device="cuda:0"' "$@" --json "$HOME/rt10/rt10.json" \
+        > "$HOME/rt10/rt10.txt" 2>&1 < /dev/null &
+      echo "rt10 started (pid $!)" ;;
+    rt10wait)  # the next call after rt10start: wait for it (up to RT10_WAIT s), then its results
+      for _ in $(seq "${RT10_WAIT:-590}"); do [ -s "$HOME/rt10/rt10.json" ] && break; sleep 1; done
+      cp "$HOME"/rt10/* "$out/" 2>/dev/null; tail -20 "$out/rt10.txt" ;;
     *) echo "unknown phase $phase" >&2; exit 2 ;;
   esac
 done

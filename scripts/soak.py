@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harness.loopback import ROOT, LoopbackOptions, _start_solver, child_env, robot_watchdog_flags  # noqa: E402
+from harness.loopback import ROOT, LoopbackOptions, _start_solver, child_env  # noqa: E402
 
 SECOND_GOAL = (0.5, -0.1, 0.55, 0.0, 1.0, 0.0, 0.0)
 FIG11 = (0.65, 0.1, 0.65, 0.0, 1.0, 0.0, 0.0)
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
         sets = [x for text in a.overrides for x in ("--set", text)]
         robot = subprocess.Popen([sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode",
                                   "realtime", "--duration", str(duration_s), "--goals", str(goals), "--json",
-                                  robot_json, *sets, *robot_watchdog_flags(o, device)],
+                                  robot_json, *sets],
                                  env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)
         samples = []
         t0 = time.monotonic()

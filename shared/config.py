@@ -624,6 +624,9 @@ def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False, na
             raise ConfigError(f"{section}.{name}", endpoint, valid)
 
 
+SCHEMES = ("auto", "wait", "pipelined", "latest")  # robot.scheme
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     """The robot process: the 1 kHz loop."""
@@ -641,6 +644,26 @@ class RobotConfig:
     watchdog_ms: float = 5.0
     # A command for a state older than this many ticks is discarded, not applied.
     max_command_age_ticks: int = 10
+    # How a realtime tick takes its command (README "Command schemes"; lockstep always waits for its own):
+    #   "wait": send the state, wait until deadline_us for its answer (age 0);
+    #   "pipelined": send the state, wait until deadline_us for the previous tick's answer or a newer one (age 1);
+    #   "latest": never wait: use the newest command that has arrived, as old as max_command_age_ticks;
+    #   "auto": probe the solver's round trip at start (probe_states states, the arm at rest, before it moves):
+    #   "wait" if 9 in 10 probes were answered within deadline_us, else "latest" with the watchdog and the age
+    #   bound sized from the probes (watchdog at most watchdog_max_ms); printed.
+    # A tick whose command is older than the scheme's age bound (0, 1, or the sized bound) is a deadline miss.
+    scheme: str = "auto"
+    # "auto": when the probe picks "latest", each state sent is predicted a round trip (the probe's p50, whole ticks)
+    # ahead under the acceleration in use (eq. 16), so the answer is planned from where the arm is when it lands;
+    # "off": states as measured.
+    state_lead: str = "auto"
+    watchdog_max_ms: float = 100.0  # "auto" never sizes the watchdog past this [ms]
+    probe_states: int = 16  # "auto": round trips measured at start
+    # A real-robot host (robot_side.host; all off by default): the cores the robot process runs on (e.g. [3]),
+    # SCHED_FIFO priority 1-99 (0 = off), mlockall. Refused with a clear error where the host does not permit them.
+    cpu_affinity: tuple[int, ...] = ()
+    realtime_priority: int = 0
+    lock_memory: bool = False
     # Valid new commands needed, with no watchdog-length gap between them, to leave the brake.
     resume_after_commands: int = 1
     startup_timeout_s: float = 120.0  # wait this long for the solver's first answer
@@ -684,6 +707,17 @@ class RobotConfig:
         _check_number(s, "period_s", self.period_s, 1e-4, 0.1)
         _check_number(s, "deadline_us", self.deadline_us, 0.0, self.period_s * 1e6, lo_open=True)
         _check_number(s, "max_command_age_ticks", self.max_command_age_ticks, 0, integer=True)
+        _check_choice(s, "scheme", self.scheme, SCHEMES)
+        _check_choice(s, "state_lead", self.state_lead, ("auto", "off"))
+        _check_number(s, "watchdog_max_ms", self.watchdog_max_ms, self.watchdog_ms, 10_000.0)
+        _check_number(s, "probe_states", self.probe_states, 1, 1000, integer=True)
+        _check_number(s, "realtime_priority", self.realtime_priority, 0, 99, integer=True)
+        _check_bool(s, "lock_memory", self.lock_memory)
+        if not isinstance(self.cpu_affinity, (list, tuple)) or not all(
+                isinstance(c, int) and not isinstance(c, bool) and 0 <= c < 4096 for c in self.cpu_affinity):
+            raise ConfigError("robot.cpu_affinity", self.cpu_affinity, "a list of core numbers (e.g. [2, 3]), or [] "
+                              "for any core")
+        object.__setattr__(self, "cpu_affinity", tuple(self.cpu_affinity))
         _check_number(s, "resume_after_commands", self.resume_after_commands, 1, integer=True)
         _check_number(s, "startup_timeout_s", self.startup_timeout_s, 0.0, lo_open=True)
         _check_number(s, "lockstep_timeout_s", self.lockstep_timeout_s, 0.0, lo_open=True)

@@ -1,0 +1,83 @@
+"""A solver stand-in that answers every state at once, for timing the robot's tick without a planner.
+
+It speaks the real wire (shared.protocol: the same decode and encode as simppi-solver) on a ZeroMQ ROUTER, and
+answers each valid state with a PD acceleration back to the state's first configuration,
+``ddq = kp (q_0 - q) - kd dq`` (bounded, so the arm holds still under the robot's own law and envelope). It keeps
+no session, no warm start and solves nothing: what a benchmark of the robot loop against it measures is the
+robot's own work and the link, not a solve (scripts/bench_tick.py).
+
+    python -m harness.stub_solver --endpoint tcp://127.0.0.1:* [--dof 7]
+
+prints ``endpoint ENDPOINT`` once bound, then serves until SIGTERM / SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+
+import numpy as np
+import zmq
+
+from shared.protocol import CommandMsg, decode, encode_command, new_run_id
+
+KP = 25.0  # [1/s^2]
+KD = 10.0  # [1/s]
+
+
+def serve(endpoint: str, dof: int, max_bytes: int = 1024) -> int:
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.ROUTER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.bind(endpoint)
+    print(f"endpoint {sock.getsockopt_string(zmq.LAST_ENDPOINT)}", flush=True)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    solver_run = new_run_id()
+    anchor: dict[int, np.ndarray] = {}  # the first q of each robot run
+    answered = 0
+    poller = zmq.Poller()
+    poller.register(sock, zmq.POLLIN)
+    while not stop:
+        if not poller.poll(100):
+            continue
+        while True:
+            try:
+                identity, payload = sock.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            except ValueError:  # not two frames: ignored
+                continue
+            t_recv = time.monotonic_ns()
+            d = decode(payload, "state", max_bytes, dof)
+            if d.message is None:
+                continue
+            s = d.message
+            q0 = anchor.setdefault(s.run, np.array(s.q))
+            ddq = np.clip(KP * (q0 - s.q) - KD * s.dq, -5.0, 5.0)
+            cmd = CommandMsg(seq=s.seq, ddq=ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(), solve_us=0.0,
+                             horizon_s=0.0, dt2_s=0.0, status=0, run=s.run, solver_run=solver_run, ess=1.0)
+            try:
+                sock.send_multipart([identity, encode_command(cmd)], zmq.NOBLOCK)
+                answered += 1
+            except zmq.Again:
+                pass
+    print(f"answered {answered}", flush=True)
+    sock.close(linger=0)
+    ctx.term()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--endpoint", default="tcp://127.0.0.1:*")
+    p.add_argument("--dof", type=int, default=7)
+    a = p.parse_args(argv)
+    return serve(a.endpoint, a.dof)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
