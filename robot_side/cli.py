@@ -211,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         if hasattr(plant, "stop"):  # a real FR3: end the torque loop (the arm has braked to rest by now)
             plant.stop()
+            summary["plant"] = plant.summary()  # with how the motion ended
         if goal_server is not None:
             goal_server.close()
         if view is not None:

@@ -4,7 +4,6 @@ loopback through it, and the clear error when pylibfranka is missing."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -26,15 +25,17 @@ def plant(model, read_only=False, **changes):
     return FrankaPlant(model, cfg.franka, 1.0, read_only=read_only, api=franka_sim)
 
 
-def test_missing_pylibfranka_names_the_extra():
-    if importlib.util.find_spec("pylibfranka") is not None:
-        pytest.skip("pylibfranka is installed here")
+def test_missing_pylibfranka_names_the_extra(monkeypatch):
+    """Without pylibfranka (hidden here if it is installed), --plant franka fails with one line naming the extra."""
+    monkeypatch.setitem(sys.modules, "pylibfranka", None)  # import pylibfranka raises ImportError
     with pytest.raises(SimppiError, match=r"simppi\[franka\]"):
         import_pylibfranka()
-    proc = subprocess.run([sys.executable, "-m", "robot_side.cli", "--plant", "franka", "--robot-ip", "172.16.0.2",
+    hide = ("import runpy, sys; sys.modules['pylibfranka'] = None; sys.argv[0] = 'simppi-robot'; "
+            "runpy.run_module('robot_side.cli', run_name='__main__')")
+    proc = subprocess.run([sys.executable, "-c", hide, "--plant", "franka", "--robot-ip", "172.16.0.2",
                            "--endpoint", "tcp://127.0.0.1:9"], cwd=ROOT, env=env(), capture_output=True, text=True,
                           timeout=300)
-    assert proc.returncode == 2 and "simppi[franka]" in proc.stderr
+    assert proc.returncode == 2 and "simppi[franka]" in proc.stderr, proc.stderr
 
 
 def test_torque_command_removes_gravity_limits_the_step_and_clamps(model, rng):

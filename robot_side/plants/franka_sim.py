@@ -49,6 +49,7 @@ class RobotState:
     dq: list
     tau_J_d: list
     control_command_success_rate: float
+    time: Duration  # the robot's clock
 
 
 class SimulatedFrankaError(RuntimeError):
@@ -105,7 +106,8 @@ class Robot:
 
     def _state(self, success_rate: float) -> RobotState:
         sent = self.active.last if self.active is not None else np.zeros(7)
-        return RobotState(self.data.qpos.tolist(), self.data.qvel.tolist(), sent.tolist(), success_rate)
+        return RobotState(self.data.qpos.tolist(), self.data.qvel.tolist(), sent.tolist(), success_rate,
+                          Duration(float(self.data.time)))
 
     def stop(self) -> None:
         self.stopped = True
@@ -125,6 +127,8 @@ class ActiveTorqueControl:
         r = self.robot
         if r.stopped:
             raise SimulatedFrankaError("the robot was stopped")
+        if r.active is not self:
+            raise SimulatedFrankaError("readOnce after the motion finished")
         if self._pending:  # the previous tick's command never came: the robot reuses the last torque
             self._arrived.append(False)
             self._step(self.last)
@@ -150,6 +154,8 @@ class ActiveTorqueControl:
         r.commands_received += 1
         self.last = tau_d
         self._step(tau_d)
+        if torques.motion_finished:  # the motion ends with this command
+            r.active = None
 
     def _step(self, tau_d: np.ndarray) -> None:
         r = self.robot
