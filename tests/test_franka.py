@@ -63,6 +63,23 @@ def test_torque_command_removes_gravity_limits_the_step_and_clamps(model, rng):
     assert cmd.counters.non_finite == 1
 
 
+def test_the_step_is_limited_against_what_the_robot_took_and_what_was_sent(model):
+    """With the robot's reported tau_J_d one command behind, the next command is within 1 Nm of both (a late
+    command still lands); with it far behind (lost commands), within 1 Nm of what the robot holds."""
+    dyn = Dynamics(model)
+    q = np.asarray(READY_Q)
+    g = dyn.gravity(q)
+    cmd = TorqueCommand(dyn, model.limits.tau_max_nm, 1.0)
+    for _ in range(3):  # ramp joint 1 to 3 Nm: sent 1, 2, 3
+        cmd.shape(q, g + np.array([3.0, 0, 0, 0, 0, 0, 0]))
+    out = cmd.shape(q, g + np.array([-5.0, 0, 0, 0, 0, 0, 0]), received=np.array([2.0, 0, 0, 0, 0, 0, 0]))
+    assert out[0] == 2.0  # 1 Nm down from what was sent (3) is also within 1 Nm of what the robot took (2)
+    cmd.last[:] = [6.0, 0, 0, 0, 0, 0, 0]  # five commands lost on the way up: the robot holds 1 Nm
+    out = cmd.shape(q, g + np.array([6.0, 0, 0, 0, 0, 0, 0]), received=np.array([1.0, 0, 0, 0, 0, 0, 0]))
+    np.testing.assert_allclose(out, [2.0, 0, 0, 0, 0, 0, 0], atol=1e-12)
+    assert cmd.counters.rate_limited == 4
+
+
 def test_adapter_runs_the_contract_on_the_simulated_robot(model):
     p = plant(model)
     robot = p.robot
