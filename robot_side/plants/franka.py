@@ -204,8 +204,9 @@ class FrankaPlant:
         if lost > c.max_consecutive_lost:
             c.max_consecutive_lost = lost
             if lost >= ABORT_AFTER_LOST:
-                log.warning("%d robot cycles without a command: a real FR3 aborts the motion after %d "
-                            "(communication_constraints_violation)", lost, ABORT_AFTER_LOST)
+                log.warning("%d robot cycles without a command before read %d of the motion: a real FR3 aborts "
+                            "the motion after %d (communication_constraints_violation)", lost, c.reads,
+                            ABORT_AFTER_LOST)
 
     def apply(self, tau_nm: np.ndarray) -> None:
         """Send the total torque (gravity included, as the law computes it) as libfranka's gravity-free tau_d."""
@@ -242,17 +243,26 @@ class FrankaPlant:
             log.warning("robot.stop() raised: %s", exc)
 
     def _finish_motion(self) -> dict:
+        """The end of the motion, counted apart from the run's ticks: how long after the last command (wall clock
+        and robot cycles: at ``ABORT_AFTER_LOST`` a real FR3 has aborted the motion by now)."""
         gap_ms = (time.monotonic_ns() - self._last_write_ns) / 1e6 if self._last_write_ns is not None else 0.0
+        out = {"clean": False, "ms_after_last_command": round(gap_ms, 3), "cycles_after_last_command": None,
+               "error": None}
         try:
             _, duration = self.control.readOnce()
-            self._count_cycles(duration.to_sec())
+            out["cycles_after_last_command"] = max(0, int(round(duration.to_sec() / ROBOT_PERIOD_S)) - 1)
             last = self.api.Torques(self.command.last.tolist())
             last.motion_finished = True
             self.control.writeOnce(last)
         except Exception as exc:  # the robot ended the motion itself (e.g. too long without a command)
             log.warning("ending the torque motion failed, %.1f ms after the last command: %s", gap_ms, exc)
-            return {"clean": False, "ms_after_last_command": round(gap_ms, 3), "error": str(exc)}
-        return {"clean": True, "ms_after_last_command": round(gap_ms, 3), "error": None}
+            out["error"] = str(exc)
+            return out
+        out["clean"] = True
+        if out["cycles_after_last_command"] >= ABORT_AFTER_LOST:
+            log.warning("the motion ended %d robot cycles (%.1f ms) after the last command: a real FR3 aborts it "
+                        "after %d", out["cycles_after_last_command"], gap_ms, ABORT_AFTER_LOST)
+        return out
 
     def summary(self) -> dict:
         c = self.command.counters
