@@ -19,8 +19,9 @@ import time
 import numpy as np
 import pytest
 
-pylibfranka = pytest.importorskip("pylibfranka", reason="pylibfranka is not installed (pip install 'simppi[franka]')")
-pytest.importorskip("franky_sim", reason="franky-sim is not installed (pip install 'simppi[franka]')")
+EXTRA = "pip install -e '.[franka-sim]'"
+pylibfranka = pytest.importorskip("pylibfranka", reason=f"pylibfranka is not installed ({EXTRA})")
+pytest.importorskip("franky_sim", reason=f"franky-sim is not installed ({EXTRA})")
 
 from robot_side.control_law import Dynamics  # noqa: E402
 from robot_side.plants.franka import ABORT_AFTER_LOST, FrankaError, FrankaPlant  # noqa: E402
