@@ -95,9 +95,9 @@ def franky_sim():
 
 
 def test_adapter_holds_the_contract_through_pylibfranka(franky_sim, model):
-    """readOnce / writeOnce through robot_side.plants.franka: every robot cycle got its command, the torque the
-    robot reports receiving excludes gravity and changed by at most 1 Nm a tick, gravity-only holds the arm, and
-    the motion ends cleanly (the robot is idle afterwards)."""
+    """readOnce / writeOnce through robot_side.plants.franka: the torque the robot reports receiving excludes
+    gravity and changed by at most 1 Nm a tick, gravity-only holds the arm, no run of lost cycles reached
+    libfranka's abort, and the motion ends cleanly (the robot is idle afterwards)."""
     cfg = load_config(overrides=FRANKA)
     p = FrankaPlant(model, cfg.franka, cfg.safety.torque_rate_nm)  # the real pylibfranka
     try:
@@ -186,7 +186,7 @@ def test_simppi_robot_runs_through_pylibfranka_with_the_mujoco_plants_accounting
     finally:
         end(solver)
     r, plant = s["robot"], s["plant"]
-    assert s["aborted"] is None and "FR3 error" not in proc.stderr
+    assert s["aborted"] is None and "FR3 error" not in proc.stderr and "Traceback" not in proc.stderr
     assert (proc.returncode == 3) == (r["brake_events"] > 0 or s["joint_limit_violations"] > 0)
     assert r["ticks"] == 2000 and plant["sent"] == 2000 and not plant["read_only"]
     assert plant["reads"] == 2000  # each tick's state (the one the motion ended on is counted in "finish")
