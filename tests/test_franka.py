@@ -4,7 +4,6 @@ loopback through it, and the clear error when pylibfranka is missing."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -26,15 +25,17 @@ def plant(model, read_only=False, **changes):
     return FrankaPlant(model, cfg.franka, 1.0, read_only=read_only, api=franka_sim)
 
 
-def test_missing_pylibfranka_names_the_extra():
-    if importlib.util.find_spec("pylibfranka") is not None:
-        pytest.skip("pylibfranka is installed here")
+def test_missing_pylibfranka_names_the_extra(monkeypatch):
+    """Without pylibfranka (hidden here if it is installed), --plant franka fails with one line naming the extra."""
+    monkeypatch.setitem(sys.modules, "pylibfranka", None)  # import pylibfranka raises ImportError
     with pytest.raises(SimppiError, match=r"simppi\[franka\]"):
         import_pylibfranka()
-    proc = subprocess.run([sys.executable, "-m", "robot_side.cli", "--plant", "franka", "--robot-ip", "172.16.0.2",
+    hide = ("import runpy, sys; sys.modules['pylibfranka'] = None; sys.argv[0] = 'simppi-robot'; "
+            "runpy.run_module('robot_side.cli', run_name='__main__')")
+    proc = subprocess.run([sys.executable, "-c", hide, "--plant", "franka", "--robot-ip", "172.16.0.2",
                            "--endpoint", "tcp://127.0.0.1:9"], cwd=ROOT, env=env(), capture_output=True, text=True,
                           timeout=300)
-    assert proc.returncode == 2 and "simppi[franka]" in proc.stderr
+    assert proc.returncode == 2 and "simppi[franka]" in proc.stderr, proc.stderr
 
 
 def test_torque_command_removes_gravity_limits_the_step_and_clamps(model, rng):
@@ -60,6 +61,23 @@ def test_torque_command_removes_gravity_limits_the_step_and_clamps(model, rng):
     last = cmd.last.copy()
     np.testing.assert_array_equal(cmd.shape(q, np.full(7, np.nan)), last)
     assert cmd.counters.non_finite == 1
+
+
+def test_the_step_is_limited_against_what_the_robot_took_and_what_was_sent(model):
+    """With the robot's reported tau_J_d one command behind, the next command is within 1 Nm of both (a late
+    command still lands); with it far behind (lost commands), within 1 Nm of what the robot holds."""
+    dyn = Dynamics(model)
+    q = np.asarray(READY_Q)
+    g = dyn.gravity(q)
+    cmd = TorqueCommand(dyn, model.limits.tau_max_nm, 1.0)
+    for _ in range(3):  # ramp joint 1 to 3 Nm: sent 1, 2, 3
+        cmd.shape(q, g + np.array([3.0, 0, 0, 0, 0, 0, 0]))
+    out = cmd.shape(q, g + np.array([-5.0, 0, 0, 0, 0, 0, 0]), received=np.array([2.0, 0, 0, 0, 0, 0, 0]))
+    assert out[0] == 2.0  # 1 Nm down from what was sent (3) is also within 1 Nm of what the robot took (2)
+    cmd.last[:] = [6.0, 0, 0, 0, 0, 0, 0]  # five commands lost on the way up: the robot holds 1 Nm
+    out = cmd.shape(q, g + np.array([6.0, 0, 0, 0, 0, 0, 0]), received=np.array([1.0, 0, 0, 0, 0, 0, 0]))
+    np.testing.assert_allclose(out, [2.0, 0, 0, 0, 0, 0, 0], atol=1e-12)
+    assert cmd.counters.rate_limited == 4
 
 
 def test_adapter_runs_the_contract_on_the_simulated_robot(model):
