@@ -512,7 +512,9 @@ class RobotLoop:
         p50, p90, worst = float(np.median(rtt)), float(np.percentile(rtt, 90)), float(rtt.max())
         period_ms = rc.period_s * 1e3
         if p90 <= rc.deadline_us * 1e-3:
-            self.scheme = "wait"
+            # a plant that sets the pace (a real FR3: about 300 us from its state to our torque) cannot wait a
+            # round trip inside the tick: its answer is taken one tick later
+            self.scheme = "pipelined" if self._paced else "wait"
         else:
             self.scheme = "latest"
             sized = max(4.0 * worst, 10.0 * p50)  # slowest probe x 4, or ten typical answers: a loaded host stalls
@@ -592,6 +594,9 @@ class RobotLoop:
         spin_ns = int(rc.spin_us * 1e3)
         lockstep_ns = int(rc.lockstep_timeout_s * 1e9)
         waits = self.scheme != "latest"  # "latest" never waits for a command
+        # "wait": until deadline_us after the tick's start; "pipelined": the previous tick's answer is normally
+        # there already, so at most pipelined_wait_us
+        wait_ns = deadline_ns if self.scheme == "wait" else int(min(rc.deadline_us, rc.pipelined_wait_us) * 1e3)
         # "wait" (and lockstep) send the state before waiting for its answer; "pipelined" and "latest" use an
         # answer that is there already, so their state goes out after the torque (off the tick's critical path)
         send_first = self.scheme == "wait" or not realtime
@@ -624,7 +629,7 @@ class RobotLoop:
                         self._send(seq, q, dq, goal)
                         t_sent = time.monotonic_ns()
                     if realtime:  # the newest command no older than the bound, waited for until the deadline
-                        got = self.link.collect(seq - bound, scheduled + deadline_ns if waits else 0,
+                        got = self.link.collect(seq - bound, scheduled + wait_ns if waits else 0,
                                                 self._on_receive(seq))
                     else:  # lockstep: the full wait, or one period once the watchdog brakes (see the docstring)
                         wait_ns = period_ns if self._braking else lockstep_ns
@@ -678,12 +683,24 @@ class RobotLoop:
                 self._brake_to_rest(c.ticks, realtime, "exception")
             except Exception:
                 log.exception("braking after the exception failed too")
+            try:
+                self._end_motion()
+            except Exception:
+                log.exception("ending the plant's motion after the exception failed too")
             self._finish(wall0)
             raise
         if self._stop:
             self._brake_to_rest(k, realtime, "stop signal")
+        self._end_motion()
         self._finish(wall0)
         return self.summary()
+
+    def _end_motion(self) -> None:
+        """Right after the last torque: a plant with a motion of its own to end (a real FR3, which aborts 20 ms
+        after its last command) ends it now, before the summary is formed."""
+        stop = getattr(self.plant, "stop", None)
+        if stop is not None:
+            stop()
 
     def _spare_time(self, k: int) -> None:
         """Work no torque needs, after the tick's own (before the wait for the next): one latency record a tick

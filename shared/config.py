@@ -649,10 +649,13 @@ class RobotConfig:
     #   "pipelined": send the state, wait until deadline_us for the previous tick's answer or a newer one (age 1);
     #   "latest": never wait: use the newest command that has arrived, as old as max_command_age_ticks;
     #   "auto": probe the solver's round trip at start (probe_states states, the arm at rest, before it moves):
-    #   "wait" if 9 in 10 probes were answered within deadline_us, else "latest" with the watchdog and the age
+    #   "wait" ("pipelined" for a plant that sets the pace, a real FR3) if 9 in 10 probes were answered within
+    #   deadline_us, else "latest" with the watchdog and the age
     #   bound sized from the probes (watchdog at most watchdog_max_ms); printed.
     # A tick whose command is older than the scheme's age bound (0, 1, or the sized bound) is a deadline miss.
     scheme: str = "auto"
+    # "pipelined": the most a tick waits for the previous tick's answer when it is not there yet [us]
+    pipelined_wait_us: float = 100.0
     # "auto": when the probe picks "latest", each state sent is predicted a round trip (the probe's p50, whole ticks)
     # ahead under the acceleration in use (eq. 16), so the answer is planned from where the arm is when it lands;
     # "off": states as measured.
@@ -709,6 +712,7 @@ class RobotConfig:
         _check_number(s, "max_command_age_ticks", self.max_command_age_ticks, 0, integer=True)
         _check_choice(s, "scheme", self.scheme, SCHEMES)
         _check_choice(s, "state_lead", self.state_lead, ("auto", "off"))
+        _check_number(s, "pipelined_wait_us", self.pipelined_wait_us, 0.0, self.period_s * 1e6)
         _check_number(s, "watchdog_max_ms", self.watchdog_max_ms, self.watchdog_ms, 10_000.0)
         _check_number(s, "probe_states", self.probe_states, 1, 1000, integer=True)
         _check_number(s, "realtime_priority", self.realtime_priority, 0, 99, integer=True)

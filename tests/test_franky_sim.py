@@ -138,8 +138,9 @@ def test_adapter_holds_the_contract_through_pylibfranka(franky_sim, model):
 
 
 def test_a_libfranka_error_stops_the_robot_and_is_raised(franky_sim, model):
-    """A motion ended behind the adapter's back (libfranka's "Move command preempted") comes out of the next read
-    as a FrankaError, with the robot stopped and no attempt to finish the motion."""
+    """A motion ended behind the adapter's back (libfranka's "Move command preempted") comes out of a read (the
+    next, or one after states already on their way) as a FrankaError, with the robot stopped and no attempt to
+    finish the motion."""
     cfg = load_config(overrides=FRANKA)
     p = FrankaPlant(model, cfg.franka, cfg.safety.torque_rate_nm)
     try:
@@ -151,7 +152,8 @@ def test_a_libfranka_error_stops_the_robot_and_is_raised(franky_sim, model):
             s = p.read()
         p.robot.stop()  # as a second thread or the robot's user would
         with pytest.raises(FrankaError, match="preempted"):
-            p.read()
+            for _ in range(200):  # a state already on its way may still be read first (seen on a loaded machine)
+                p.read()
         assert p.stopped and p.finish is None
     finally:
         p.stop()
@@ -195,7 +197,8 @@ def test_simppi_robot_runs_through_pylibfranka_with_the_mujoco_plants_accounting
     assert plant["max_consecutive_lost"] <= plant["robot_ticks_missed"]
     assert plant["contract_held"] == (plant["max_consecutive_lost"] < ABORT_AFTER_LOST)
     assert plant["finish"]["clean"] and plant["finish"]["error"] is None
-    assert plant["finish"]["cycles_after_last_command"] >= 0
+    # the loop ends the motion right after its last torque, before its summary: within libfranka's 20 cycles
+    assert 0 <= plant["finish"]["cycles_after_last_command"] < ABORT_AFTER_LOST, plant["finish"]
     # the same accounting as the MuJoCo plant: every field of the summary, of the envelope and of the tick phases
     assert set(s) == set(sim) and set(r) == set(sim["robot"])
     assert set(r["safety"]) == set(sim["robot"]["safety"]) and r["safety"]["non_finite"] == 0

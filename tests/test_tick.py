@@ -171,11 +171,15 @@ class OrderPlant(MujocoPlant):
         self.events.append("apply")
         super().apply(tau_nm)
 
+    def stop(self):  # a plant with a motion of its own to end (a real FR3)
+        self.events.append("stop")
+
 
 @pytest.mark.parametrize("scheme, order", [("wait", "rsat"), ("pipelined", "rast"), ("latest", "rast")])
 def test_tracking_runs_after_the_torque_is_out_and_gc_stays_out_of_the_loop(model, scheme, order):
     """In every tick the pose, manipulability and error bookkeeping run only after the plant took the torque; the
-    state goes out before the torque only where the tick waits for its answer ("wait"), after it otherwise. Python's
+    state goes out before the torque only where the tick waits for its answer ("wait"), after it otherwise; the
+    plant's motion is ended right after the last tick, before the summary is formed. Python's
     garbage collector is disabled while the loop runs (and on again after), with what existed before frozen out of
     its scans."""
     OrderPlant.events = events = []
@@ -194,9 +198,14 @@ def test_tracking_runs_after_the_torque_is_out_and_gc_stays_out_of_the_loop(mode
         return kin(q)
 
     loop.kin.pose_and_manipulability = tracked
+    summary = loop.summary
+    loop.summary = lambda: events.append("summary") or summary()
     assert gc.isenabled()
     loop.run(0.2)
     assert gc.isenabled() and gc.get_freeze_count() == 0
+    # a plant's own motion (a real FR3 aborts 20 ms after its last command) ends right after the last tick
+    assert events[-3:] == ["track", "stop", "summary"]
+    del events[-2:]
     ticks = "".join({"read": "r", "apply": "a", "track": "t", "send": "s"}[e] for e in events)
     start = ticks.index("rat")  # tick 0 sends nothing (it uses the start-up answer)
     assert ticks[start + 3:] == order * 199
