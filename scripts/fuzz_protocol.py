@@ -39,7 +39,11 @@ from shared.protocol import CommandMsg, RejectCounter, StateMsg, decode, encode_
 
 ODD_VALUES = [None, True, False, 0, -1, 1, 2**63 - 1, 2**63, 2**64 - 1, -2**63, 1.5, -0.0, math.nan, math.inf,
               -math.inf, 1e308, "", "x" * 80, b"\x00", [], {}, [1.0] * 7, [math.nan] * 7, [0.0] * 6, [0.0] * 8,
-              [[0.0]] * 7, ["a"] * 7, [True] * 7, {"a": 1}, [0.0, 1.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]]
+              [[0.0]] * 7, ["a"] * 7, [True] * 7, {"a": 1}, [0.0, 1.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0],
+              # version 6's float vectors are float64 bin: right and wrong lengths, NaN, inf, a cut value
+              bytes(56), bytes(48), bytes(64), bytes(55), bytes(24), bytes(32), bytes(48),
+              np.full(7, math.nan).tobytes(), np.full(7, math.inf).tobytes(), np.array([0.0, 1.0, 0.0, 0.0]).tobytes(),
+              np.array([2.0, 0.0, 0.0, 0.0]).tobytes(), np.full(6, 1e308).tobytes()]
 
 
 class Fuzzer:

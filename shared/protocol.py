@@ -1,14 +1,15 @@
 """The wire protocol between the robot and the solver: versioned msgpack maps, defined and validated here only.
 
-Two messages cross the link:
+Two messages cross the link, each a msgpack map of 13 entries:
 
 * ``state`` (robot -> solver), once per control tick::
 
-    {"type": "state", "version": 5, "seq": int, "t_send_ns": int,
-     "q": [dof x float], "dq": [dof x float], "goal_pos": [3 x float], "goal_quat": [4 x float], "goal_id": int,
-     "goal_vel": [6 x float], "run": int, "world": bin, "world_rev": int}
+    {"type": "state", "version": 6, "seq": int, "t_send_ns": int, "goal_id": int, "run": int, "world_rev": int,
+     "q": bin, "dq": bin, "goal_pos": bin, "goal_quat": bin, "goal_vel": bin, "world": bin}
 
-  ``t_send_ns`` is the robot's monotonic clock; ``goal_quat`` is (w, x, y, z), unit length within 1e-3.
+  Every float vector is a ``bin`` of little-endian float64 values: ``q`` and ``dq`` dof x 8 bytes [rad], [rad/s];
+  ``goal_pos`` 3 [m]; ``goal_quat`` 4, (w, x, y, z), unit length within 1e-3; ``goal_vel`` 6.
+  ``t_send_ns`` is the robot's monotonic clock.
   ``goal_vel`` is the goal's velocity, linear [m/s] then angular [rad/s], base frame: zeros for a goal at rest, the
   reference's velocity for a moving goal (a reference trajectory, Fig. 10), along which the solver takes each
   prediction step's goal (cost.tracking.lookahead_s); each part's norm at most GOAL_VEL_MAX_LINEAR /
@@ -18,46 +19,56 @@ Two messages cross the link:
   little-endian float64 (id, kind, position, quaternion, size, velocity), n * 120 bytes, empty for no obstacles;
   ``world_rev`` is the robot's world revision (it changes with every accepted add/move/remove). Sending the whole
   world with every state means the solver knows the world of the very state it solves, an update cannot be lost
-  (the next state carries it again) and a state stays bounded: the fixed fields about 330 bytes, the world at most
-  W_MAX * 120 = 7680 bytes more (scripts/bench_world.py measures both ways).
+  (the next state carries it again) and a state stays bounded: the fixed fields 370 bytes for the FR3, the world
+  at most W_MAX * 120 = 7680 bytes more (scripts/bench_world.py measures both ways).
 
 * ``command`` (solver -> robot), the answer to one state::
 
-    {"type": "command", "version": 5, "seq": int, "ddq": [dof x float], "t_recv_ns": int, "t_send_ns": int,
-     "solve_us": float, "horizon_s": float, "dt2_s": float, "status": int, "run": int, "solver_run": int,
-     "ess": float}
+    {"type": "command", "version": 6, "seq": int, "t_recv_ns": int, "t_send_ns": int, "status": int, "run": int,
+     "solver_run": int, "solve_us": float, "horizon_s": float, "dt2_s": float, "ess": float, "ddq": bin}
 
-  ``seq`` and ``run`` are the answered state's; the two times are the solver's monotonic clock; ``status`` holds
-  :class:`Status` flags; ``solver_run`` is the solver process's own random id (a restarted solver has a new one);
-  ``ess`` is the effective sample size (sum w)^2 / sum w^2 of the solve's eq. 25 weights (0: no finite sample).
+  ``ddq`` is dof little-endian float64 [rad/s^2]; ``seq`` and ``run`` are the answered state's; the two times are
+  the solver's monotonic clock; ``status`` holds :class:`Status` flags; ``solver_run`` is the solver process's own
+  random id (a restarted solver has a new one); ``ess`` is the effective sample size (sum w)^2 / sum w^2 of the
+  solve's eq. 25 weights (0: no finite sample).
+
+The encoders (:func:`encode_state_fields`, :func:`encode_command_fields`) write a fixed layout (shared.wire:
+integers as uint64, float scalars as float64, in the order above) into a preallocated buffer; a decoder accepts any
+msgpack encoding of the same map, in any key order.
 
 Version 2 added the run ids (version 1 had none); version 3 added ``ess``; version 4 the state's ``world`` and
-``world_rev``; version 5 the state's ``goal_vel``. Both messages carry the one PROTOCOL_VERSION. Run ids are
-integers in [0, 2^63).
+``world_rev``; version 5 the state's ``goal_vel``; version 6 carries every float vector as raw float64 ``bin``
+(they were msgpack float lists). Both messages carry the one PROTOCOL_VERSION. Run ids are integers in [0, 2^63).
 
 ``dof`` is the joint count of the configured arm (``model.robot``, shared.arm: 7 for the FR3); both sides decode
 with theirs, so a message of another arm (a different number of joints) is rejected as ``wrong_dof``.
 
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
-:class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it.
+:class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it. A valid
+message takes the fast path: msgspec decodes the typed map in C (keys, types, integer ranges), then one vectorised
+pass checks the floats (finite, the quaternion's and the velocity's norms) and check_rows the world. Anything the
+fast path does not accept goes the precise way (:func:`decode_slow`, field by field), which names the reason.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
 import secrets
+import struct
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 
+from shared import wire
 from shared.errors import ConfigError
 from shared.world import ROW, ROW_BYTES, W_MAX, WORLD_MAX_BYTES, check_rows
 
-PROTOCOL_VERSION = 5
+PROTOCOL_VERSION = wire.VERSION  # 6
 # Size cap of one message's fixed fields (both messages encode to about 330 bytes without obstacles); a state may
 # carry the world's WORLD_MAX_BYTES on top (decode adds them to the cap of a state).
 DEFAULT_MAX_BYTES = 1024
@@ -194,23 +205,213 @@ _FIELDS = {"state": _STATE_FIELDS, "command": _COMMAND_FIELDS}
 _INT_MAX = 2**63 - 1
 
 
+# -- encoding ------------------------------------------------------------------------------------------------------
+
+
+def encode_state_fields(seq: int, t_send_ns: int, q, dq, goal_pos, goal_quat, goal_id: int, goal_vel, run: int,
+                        world_rows, world_rev: int) -> bytes:
+    """A state message straight from its fields (StateMsg's, arrays or sequences; ``world_rows`` (n, ROW) with
+    n <= W_MAX, possibly n = 0): written into this thread's preallocated buffer, so the one allocation is the
+    returned bytes (the robot's 1 kHz tick calls this). ValueError on a vector or world of the wrong shape."""
+    dof = len(q)
+    if not 1 <= dof <= MAX_JOINTS:
+        raise ValueError(f"q must have 1 to {MAX_JOINTS} joints, got {dof}")
+    lay = wire.state_layout(dof)
+    wire.put_vectors(lay, (q, dq, goal_pos, goal_quat, goal_vel), wire.STATE_VECTORS)
+    rows = wire.world_rows(world_rows)
+    n = len(rows)
+    if n:
+        lay.world[:n] = rows
+    k = lay.keys
+    try:
+        lay.scalars.pack_into(lay.buf, lay.scalars_at, k[0], seq, k[1], t_send_ns, k[2], goal_id, k[3], run, k[4],
+                              world_rev)
+    except struct.error:  # an integer outside the layout's uint64: msgpack's own encoding (the receiver rejects it)
+        return _pack_state(seq, t_send_ns, q, dq, goal_pos, goal_quat, goal_id, goal_vel, run, rows, world_rev)
+    struct.pack_into(">H", lay.buf, lay.world_len_at, n * ROW_BYTES)
+    return bytes(lay.out[n])
+
+
 def encode_state(msg: StateMsg) -> bytes:
-    return msgpack.packb({
-        "type": "state", "version": PROTOCOL_VERSION, "seq": msg.seq, "t_send_ns": msg.t_send_ns,
-        "q": msg.q.tolist(), "dq": msg.dq.tolist(), "goal_pos": msg.goal_pos.tolist(),
-        "goal_quat": msg.goal_quat.tolist(), "goal_id": msg.goal_id, "goal_vel": msg.goal_vel.tolist(),
-        "run": msg.run,
-        "world": np.ascontiguousarray(msg.world, dtype="<f8").tobytes(), "world_rev": msg.world_rev,
-    })
+    return encode_state_fields(msg.seq, msg.t_send_ns, msg.q, msg.dq, msg.goal_pos, msg.goal_quat, msg.goal_id,
+                               msg.goal_vel, msg.run, msg.world, msg.world_rev)
+
+
+def encode_command_fields(seq: int, ddq, t_recv_ns: int, t_send_ns: int, solve_us: float, horizon_s: float,
+                          dt2_s: float, status: int, run: int, solver_run: int, ess: float) -> bytes:
+    """A command message straight from its fields (CommandMsg's), written as :func:`encode_state_fields` does."""
+    dof = len(ddq)
+    if not 1 <= dof <= MAX_JOINTS:
+        raise ValueError(f"ddq must have 1 to {MAX_JOINTS} joints, got {dof}")
+    lay = wire.command_layout(dof)
+    wire.put_vectors(lay, (ddq,), ("ddq",))
+    k = lay.keys
+    try:
+        lay.scalars.pack_into(lay.buf, lay.scalars_at, k[0], seq, k[1], t_recv_ns, k[2], t_send_ns, k[3], status,
+                              k[4], run, k[5], solver_run, k[6], solve_us, k[7], horizon_s, k[8], dt2_s, k[9], ess)
+    except struct.error:
+        return _pack_command(seq, ddq, t_recv_ns, t_send_ns, solve_us, horizon_s, dt2_s, status, run, solver_run,
+                             ess)
+    return bytes(lay.out[0])
 
 
 def encode_command(msg: CommandMsg) -> bytes:
+    return encode_command_fields(msg.seq, msg.ddq, msg.t_recv_ns, msg.t_send_ns, msg.solve_us, msg.horizon_s,
+                                 msg.dt2_s, msg.status, msg.run, msg.solver_run, msg.ess)
+
+
+def _f8_bytes(values) -> bytes:
+    return np.ascontiguousarray(values, dtype=wire.F8).tobytes()
+
+
+def _pack_state(seq, t_send_ns, q, dq, goal_pos, goal_quat, goal_id, goal_vel, run, world_rows, world_rev) -> bytes:
+    """The same map through msgpack's own encoder (the fixed layout's fallback, and a reference for tests)."""
     return msgpack.packb({
-        "type": "command", "version": PROTOCOL_VERSION, "seq": msg.seq, "ddq": msg.ddq.tolist(),
-        "t_recv_ns": msg.t_recv_ns, "t_send_ns": msg.t_send_ns, "solve_us": float(msg.solve_us),
-        "horizon_s": float(msg.horizon_s), "dt2_s": float(msg.dt2_s), "status": int(msg.status),
-        "run": int(msg.run), "solver_run": int(msg.solver_run), "ess": float(msg.ess),
-    })
+        "type": "state", "version": PROTOCOL_VERSION, "seq": seq, "t_send_ns": t_send_ns, "q": _f8_bytes(q),
+        "dq": _f8_bytes(dq), "goal_pos": _f8_bytes(goal_pos), "goal_quat": _f8_bytes(goal_quat), "goal_id": goal_id,
+        "goal_vel": _f8_bytes(goal_vel), "run": run, "world": _f8_bytes(world_rows), "world_rev": world_rev})
+
+
+def _pack_command(seq, ddq, t_recv_ns, t_send_ns, solve_us, horizon_s, dt2_s, status, run, solver_run,
+                  ess) -> bytes:
+    return msgpack.packb({
+        "type": "command", "version": PROTOCOL_VERSION, "seq": seq, "ddq": _f8_bytes(ddq), "t_recv_ns": t_recv_ns,
+        "t_send_ns": t_send_ns, "solve_us": solve_us, "horizon_s": horizon_s, "dt2_s": dt2_s, "status": status,
+        "run": run, "solver_run": solver_run, "ess": ess})
+
+
+# -- decoding: a fast path for valid messages, the precise one for the reason of any other ------------------------
+
+
+def decode(data: bytes, expect: str, max_bytes: int = DEFAULT_MAX_BYTES, dof: int = DOF) -> Decoded:
+    """Decode and validate one message of kind ``expect`` ("state" or "command") of an arm of ``dof`` joints (the
+    configured arm's, ``cfg.model.dof``). Never raises on bad data; a ``dof`` out of range is the caller's bug.
+
+    A message that msgspec decodes to its typed Struct and that passes one vectorised check is accepted at once
+    (:func:`_decode_fast`); any other goes through :func:`decode_slow`, which finds the reason (or accepts an
+    unusual but valid encoding). Both build the message the same way, so they accept the same messages."""
+    if isinstance(dof, bool) or not isinstance(dof, int) or not 1 <= dof <= MAX_JOINTS:
+        raise ValueError(f"dof must be an integer in [1, {MAX_JOINTS}], got {dof!r}")  # a caller's bug, not input
+    if type(data) is not bytes and isinstance(data, (bytearray, memoryview)):
+        data = bytes(data)  # immutable: the decoded arrays may be views of it
+    if type(data) is bytes and len(data) <= (max_bytes + WORLD_MAX_BYTES if expect == "state" else max_bytes):
+        msg = _decode_fast(data, expect, dof)
+        if msg is not None:
+            return Decoded(msg)
+    return decode_slow(data, expect, max_bytes, dof)
+
+
+def _decode_fast(data: bytes, expect: str, dof: int) -> StateMsg | CommandMsg | None:
+    """The message if ``data`` (within its size cap) is a valid one in the usual encoding (a map of 13 entries
+    whose every key is a field: so no key twice), else None (the caller asks :func:`decode_slow` why)."""
+    if not data or data[0] != wire.FIXMAP_13:
+        return None
+    try:
+        if expect == "state":
+            w = wire.STATE_DECODER.decode(data)
+        elif expect == "command":
+            w = wire.COMMAND_DECODER.decode(data)
+        else:
+            return None
+    except wire.DecodeError:
+        return None
+    n = 8 * dof
+    if expect == "command":
+        if len(w.ddq) != n:
+            return None
+        return _command_message(w.seq, w.ddq, w.t_recv_ns, w.t_send_ns, w.solve_us, w.horizon_s, w.dt2_s, w.status,
+                                w.run, w.solver_run, w.ess, check=True)
+    if (len(w.q) != n or len(w.dq) != n or len(w.goal_pos) != 24 or len(w.goal_quat) != 32 or len(w.goal_vel) != 48
+            or len(w.world) % ROW_BYTES):
+        return None
+    rows = np.frombuffer(w.world, wire.F8).reshape(-1, ROW) if len(w.world) else _NO_WORLD
+    if len(rows) and check_rows(rows) is not None:
+        return None
+    floats = bytearray().join((w.q, w.dq, w.goal_pos, w.goal_quat, w.goal_vel))
+    return _state_message(w.seq, w.t_send_ns, floats, w.goal_id, w.run, rows, w.world_rev, dof, check=True)
+
+
+def _segments(dof: int) -> np.ndarray:
+    """Where each of a state's packed float vectors starts: q, dq, goal_pos, goal_quat, goal_vel's linear and its
+    angular part (np.ufunc.reduceat's indices)."""
+    return np.array([0, dof, 2 * dof, 2 * dof + 3, 2 * dof + 7, 2 * dof + 10])
+
+
+_SEGMENTS = {dof: _segments(dof) for dof in range(1, MAX_JOINTS + 1)}
+# The fast check's bounds on norms, a relative 1e-9 inside decode_slow's: a message at a bound within rounding
+# goes the precise way, so the fast path never accepts what the precise one rejects.
+_MARGIN = 1e-9
+_QUAT_NORM = ((1.0 - QUAT_NORM_TOLERANCE) * (1.0 + _MARGIN), (1.0 + QUAT_NORM_TOLERANCE) * (1.0 - _MARGIN))
+_LINEAR = GOAL_VEL_MAX_LINEAR * (1.0 - _MARGIN)
+_ANGULAR = GOAL_VEL_MAX_ANGULAR * (1.0 - _MARGIN)
+
+
+_QUAT = struct.Struct("<4d")
+# The messages' slot setters in field order: a decoded message is built from validated read-only arrays directly
+# (its __post_init__ would copy each again).
+_STATE_SETTERS = tuple(StateMsg.__dict__[f.name].__set__ for f in dataclasses.fields(StateMsg))
+_COMMAND_SETTERS = tuple(CommandMsg.__dict__[f.name].__set__ for f in dataclasses.fields(CommandMsg))
+
+
+def _state_message(seq: int, t_send_ns: int, floats: bytearray, goal_id: int, run: int, rows: np.ndarray,
+                   world_rev: int, dof: int, check: bool) -> StateMsg | None:
+    """The StateMsg of validated fields; ``floats`` is q, dq, goal_pos, goal_quat and goal_vel packed, a new
+    buffer (the message's arrays are read-only views of it). With ``check``, None unless all of them are finite
+    and the goal's quaternion and velocity norms are within bounds: one vectorised pass, each vector's Euclidean
+    norm (hypot of the values / 8: no overflow, so no warning, whatever they are; NaN and inf propagate)."""
+    a = np.frombuffer(floats, wire.F8)
+    nq, ndq, npos, nquat, nlin, nang = np.hypot.reduceat(a * 0.125, _SEGMENTS[dof]).tolist()
+    if check and not (nq + ndq + npos < math.inf and _QUAT_NORM[0] < 8.0 * nquat < _QUAT_NORM[1]
+                      and 8.0 * nlin < _LINEAR and 8.0 * nang < _ANGULAR):
+        return None  # a NaN fails every comparison
+    at, norm = 8 * (2 * dof + 3), 8.0 * nquat  # the goal quaternion, normalised in place
+    w, x, y, z = _QUAT.unpack_from(floats, at)
+    _QUAT.pack_into(floats, at, w / norm, x / norm, y / norm, z / norm)
+    a.setflags(write=False)
+    if len(rows):  # unit quaternions (checked within 1e-3), as the goal's
+        rows = rows.copy()
+        q = rows[:, 5:9]
+        q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+        rows.setflags(write=False)
+    msg = object.__new__(StateMsg)  # the fields are validated read-only arrays: no __post_init__ copies
+    s_seq, s_t_send_ns, s_q, s_dq, s_goal_pos, s_goal_quat, s_goal_id, s_run, s_goal_vel, s_world, s_world_rev = \
+        _STATE_SETTERS
+    s_seq(msg, seq)
+    s_t_send_ns(msg, t_send_ns)
+    s_q(msg, a[:dof])
+    s_dq(msg, a[dof:2 * dof])
+    s_goal_pos(msg, a[2 * dof:2 * dof + 3])
+    s_goal_quat(msg, a[2 * dof + 3:2 * dof + 7])
+    s_goal_id(msg, goal_id)
+    s_run(msg, run)
+    s_goal_vel(msg, a[2 * dof + 7:])
+    s_world(msg, rows)
+    s_world_rev(msg, world_rev)
+    return msg
+
+
+def _command_message(seq: int, ddq: bytes | memoryview, t_recv_ns: int, t_send_ns: int, solve_us: float,
+                     horizon_s: float, dt2_s: float, status: int, run: int, solver_run: int, ess: float,
+                     check: bool) -> CommandMsg | None:
+    """The CommandMsg of validated fields (``ddq`` a read-only buffer); with ``check``, None unless ddq is finite."""
+    a = np.frombuffer(ddq, wire.F8)
+    if check and not np.isfinite(a).all():
+        return None
+    msg = object.__new__(CommandMsg)
+    s_seq, s_ddq, s_t_recv_ns, s_t_send_ns, s_solve_us, s_horizon_s, s_dt2_s, s_status, s_run, s_solver_run, s_ess = \
+        _COMMAND_SETTERS
+    s_seq(msg, seq)
+    s_ddq(msg, a)
+    s_t_recv_ns(msg, t_recv_ns)
+    s_t_send_ns(msg, t_send_ns)
+    s_solve_us(msg, solve_us)
+    s_horizon_s(msg, horizon_s)
+    s_dt2_s(msg, dt2_s)
+    s_status(msg, status)
+    s_run(msg, run)
+    s_solver_run(msg, solver_run)
+    s_ess(msg, ess)
+    return msg
 
 
 class _Bad(Exception):
@@ -220,21 +421,23 @@ class _Bad(Exception):
 
 
 def _check_value(name: str, kind: Any, value: Any, dof: int) -> Any:
-    if kind == _JOINTS:
-        if isinstance(value, list) and len(value) != dof:
-            raise _Bad(Reject.WRONG_DOF, f"{name} has {len(value)} joints, this side's arm has {dof} "
-                                         "(model.robot: the peer runs another arm)")
-        kind = dof
-    if isinstance(kind, int) and not isinstance(kind, bool):  # a float vector of this length
-        if not isinstance(value, list):
-            raise _Bad(Reject.BAD_FIELD, f"{name} must be a list of {kind} numbers, got {type(value).__name__}")
-        if len(value) != kind:
-            raise _Bad(Reject.BAD_SHAPE, f"{name} must have {kind} values, got {len(value)}")
-        for v in value:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise _Bad(Reject.BAD_FIELD, f"{name} must hold numbers, got {type(v).__name__}")
-            if not math.isfinite(v):
-                raise _Bad(Reject.NON_FINITE, f"{name} holds {v}")
+    if kind == _JOINTS or (isinstance(kind, int) and not isinstance(kind, bool)):  # a float64 vector
+        n = dof if kind == _JOINTS else kind
+        if not isinstance(value, bytes):
+            raise _Bad(Reject.BAD_FIELD, f"{name} must be binary ({n} little-endian float64), got "
+                                         f"{type(value).__name__}")
+        if len(value) % 8:
+            raise _Bad(Reject.BAD_SHAPE, f"{name} must hold whole float64 values (8 bytes each), got {len(value)} "
+                                         "bytes")
+        if len(value) != 8 * n:
+            if kind == _JOINTS:
+                raise _Bad(Reject.WRONG_DOF, f"{name} has {len(value) // 8} joints, this side's arm has {dof} "
+                                             "(model.robot: the peer runs another arm)")
+            raise _Bad(Reject.BAD_SHAPE, f"{name} must have {n} values, got {len(value) // 8}")
+        a = np.frombuffer(value, wire.F8)
+        finite = np.isfinite(a)
+        if not finite.all():
+            raise _Bad(Reject.NON_FINITE, f"{name} holds {a[~finite][0]}")
         return value
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= _INT_MAX:
@@ -262,11 +465,9 @@ def _check_value(name: str, kind: Any, value: Any, dof: int) -> Any:
     return value
 
 
-def decode(data: bytes, expect: str, max_bytes: int = DEFAULT_MAX_BYTES, dof: int = DOF) -> Decoded:
-    """Decode and validate one message of kind ``expect`` ("state" or "command") of an arm of ``dof`` joints (the
-    configured arm's, ``cfg.model.dof``). Never raises on bad data; a ``dof`` out of range is the caller's bug."""
-    if isinstance(dof, bool) or not isinstance(dof, int) or not 1 <= dof <= MAX_JOINTS:
-        raise ValueError(f"dof must be an integer in [1, {MAX_JOINTS}], got {dof!r}")  # a caller's bug, not input
+def decode_slow(data: bytes, expect: str, max_bytes: int = DEFAULT_MAX_BYTES, dof: int = DOF) -> Decoded:
+    """:func:`decode` by the precise path only: each field checked in turn, the first problem's reason and detail
+    (what :func:`decode` answers for any message its fast path does not accept)."""
     try:
         return _decode(data, expect, max_bytes, dof)
     except _Bad as bad:
@@ -281,8 +482,7 @@ def _decode(data: bytes, expect: str, max_bytes: int, dof: int) -> Decoded:
         raise _Bad(Reject.TOO_LARGE, f"{len(data)} bytes > {cap}")
     try:
         obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True, max_str_len=64,
-                              max_bin_len=cap if expect == "state" else 0, max_ext_len=0, max_array_len=16,
-                              max_map_len=16)
+                              max_bin_len=cap, max_ext_len=0, max_array_len=16, max_map_len=16)
     except Exception as exc:  # the decoder's whole failure surface: truncated, extra data, limits, bad UTF-8...
         raise _Bad(Reject.NOT_MSGPACK, f"{type(exc).__name__}: {exc}"[:120]) from None
     if not isinstance(obj, dict):
@@ -298,27 +498,24 @@ def _decode(data: bytes, expect: str, max_bytes: int, dof: int) -> Decoded:
     unknown = [k for k in obj if k not in fields]
     if unknown:
         raise _Bad(Reject.UNKNOWN_FIELD, f"unknown {[str(k)[:20] for k in unknown]}")
-    values = {k: _check_value(k, kind, obj[k], dof) for k, kind in fields.items() if k not in ("type", "version")}
-    if expect == "state":
-        norm = math.sqrt(sum(v * v for v in values["goal_quat"]))
-        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
-            raise _Bad(Reject.BAD_QUATERNION, f"goal_quat has norm {norm:.6g}, expected 1 within "
-                                              f"{QUAT_NORM_TOLERANCE}")
-        values["goal_quat"] = [v / norm for v in values["goal_quat"]]
-        vel = values["goal_vel"]
-        for part, lo, cap, unit in (("linear", 0, GOAL_VEL_MAX_LINEAR, "m/s"), ("angular", 3, GOAL_VEL_MAX_ANGULAR,
-                                                                               "rad/s")):
-            speed = math.sqrt(sum(v * v for v in vel[lo:lo + 3]))
-            if speed > cap:
-                raise _Bad(Reject.BAD_FIELD, f"goal_vel's {part} part has norm {speed:.6g} {unit}, at most {cap}")
-        world = values["world"]
-        if len(world):  # unit quaternions (checked within 1e-3 above), as the goal's
-            world = world.copy()
-            quat = world[:, 5:9]
-            quat /= np.sqrt(np.einsum("ij,ij->i", quat, quat))[:, None]
-        values["world"] = world
-        return Decoded(StateMsg(**values))
-    return Decoded(CommandMsg(**values))
+    v = {k: _check_value(k, kind, obj[k], dof) for k, kind in fields.items() if k not in ("type", "version")}
+    if expect == "command":
+        return Decoded(_command_message(v["seq"], v["ddq"], v["t_recv_ns"], v["t_send_ns"], v["solve_us"],
+                                        v["horizon_s"], v["dt2_s"], v["status"], v["run"], v["solver_run"], v["ess"],
+                                        check=False))
+    quat = np.frombuffer(v["goal_quat"], wire.F8).tolist()
+    norm = math.sqrt(sum(x * x for x in quat))
+    if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+        raise _Bad(Reject.BAD_QUATERNION, f"goal_quat has norm {norm:.6g}, expected 1 within {QUAT_NORM_TOLERANCE}")
+    vel = np.frombuffer(v["goal_vel"], wire.F8).tolist()
+    for part, lo, cap, unit in (("linear", 0, GOAL_VEL_MAX_LINEAR, "m/s"), ("angular", 3, GOAL_VEL_MAX_ANGULAR,
+                                                                           "rad/s")):
+        speed = math.sqrt(sum(x * x for x in vel[lo:lo + 3]))
+        if speed > cap:
+            raise _Bad(Reject.BAD_FIELD, f"goal_vel's {part} part has norm {speed:.6g} {unit}, at most {cap}")
+    floats = bytearray().join((v["q"], v["dq"], v["goal_pos"], v["goal_quat"], v["goal_vel"]))
+    return Decoded(_state_message(v["seq"], v["t_send_ns"], floats, v["goal_id"], v["run"], v["world"],
+                                  v["world_rev"], dof, check=False))
 
 
 class RejectCounter:

@@ -238,7 +238,7 @@ def test_bad_goal_velocity_is_rejected_with_its_reason(value, reason):
     if value == "delete":
         del m["goal_vel"]
     else:
-        m["goal_vel"] = value
+        m["goal_vel"] = np.asarray(value, dtype="<f8").tobytes() if "x" not in value else value  # version 6: bin
     got = decode(msgpack.packb(m), "state")
     assert got.message is None and got.reason is reason and "goal_vel" in got.detail
 

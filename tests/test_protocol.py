@@ -30,6 +30,11 @@ def a_command(rng=None) -> CommandMsg:
                       dt2_s=0.25, status=4, ess=3.75)
 
 
+def _f8(values) -> bytes:
+    """A float vector as the wire carries it (version 6): little-endian float64 bytes."""
+    return np.asarray(values, dtype="<f8").tobytes()
+
+
 def state_map() -> dict:
     return msgpack.unpackb(encode_state(a_state()))
 
@@ -107,13 +112,16 @@ _DELETE = object()
     (_mutated(seq=1.5), Reject.BAD_FIELD),
     (_mutated(seq=True), Reject.BAD_FIELD),
     (_mutated(q="0000000"), Reject.BAD_FIELD),
-    (_mutated(q=[0.0] * 6), Reject.WRONG_DOF),
-    (_mutated(q=[0.0] * 8), Reject.WRONG_DOF),
+    (_mutated(q=_f8([0.0] * 6)), Reject.WRONG_DOF),
+    (_mutated(q=_f8([0.0] * 8)), Reject.WRONG_DOF),
+    (_mutated(q=[0.0] * 7), Reject.BAD_FIELD),  # version 5's float list
     (_mutated(dq=[0.0] * 6 + ["x"]), Reject.BAD_FIELD),
-    (_mutated(dq=[0.0] * 6 + [math.nan]), Reject.NON_FINITE),
-    (_mutated(goal_pos=[math.inf, 0.0, 0.0]), Reject.NON_FINITE),
-    (_mutated(goal_quat=[0.0, 0.0, 0.0, 0.0]), Reject.BAD_QUATERNION),
-    (_mutated(goal_quat=[1.0, 1.0, 0.0, 0.0]), Reject.BAD_QUATERNION),
+    (_mutated(dq=_f8([0.0] * 7)[:-3]), Reject.BAD_SHAPE),  # not whole float64 values
+    (_mutated(goal_pos=_f8([0.0] * 4)), Reject.BAD_SHAPE),
+    (_mutated(dq=_f8([0.0] * 6 + [math.nan])), Reject.NON_FINITE),
+    (_mutated(goal_pos=_f8([math.inf, 0.0, 0.0])), Reject.NON_FINITE),
+    (_mutated(goal_quat=_f8([0.0, 0.0, 0.0, 0.0])), Reject.BAD_QUATERNION),
+    (_mutated(goal_quat=_f8([1.0, 1.0, 0.0, 0.0])), Reject.BAD_QUATERNION),
 ])
 def test_each_kind_of_bad_state_is_rejected_with_its_reason(data, reason):
     """Every bad state is rejected, with the expected reason and a detail."""
@@ -219,13 +227,13 @@ def test_bad_command_fields_are_rejected():
     """A command with a negative solve time or a NaN acceleration is rejected."""
     m = msgpack.unpackb(encode_command(a_command()))
     assert decode(msgpack.packb({**m, "solve_us": -1.0}), "command").reason is Reject.BAD_FIELD
-    assert decode(msgpack.packb({**m, "ddq": [0.0] * 6 + [math.nan]}), "command").reason is Reject.NON_FINITE
+    assert decode(msgpack.packb({**m, "ddq": _f8([0.0] * 6 + [math.nan])}), "command").reason is Reject.NON_FINITE
     assert decode(msgpack.packb(m), "state").reason is Reject.WRONG_TYPE
 
 
 def test_near_unit_quaternion_is_normalised():
     """A quaternion within the tolerance of unit norm is accepted and normalised."""
-    got = decode(_mutated(goal_quat=[0.0, 1.0005, 0.0, 0.0]), "state").message
+    got = decode(_mutated(goal_quat=_f8([0.0, 1.0005, 0.0, 0.0])), "state").message
     np.testing.assert_allclose(got.goal_quat, [0.0, 1.0, 0.0, 0.0])
 
 
@@ -304,7 +312,7 @@ def test_a_message_of_another_arm_is_rejected_with_its_reason(sent, expected):
 
 def test_dq_of_another_length_than_q_is_wrong_dof():
     """q of the arm's joint count but dq of another is rejected too."""
-    assert decode(_mutated(dq=[0.0] * 6), "state").reason is Reject.WRONG_DOF
+    assert decode(_mutated(dq=_f8([0.0] * 6)), "state").reason is Reject.WRONG_DOF
 
 
 def test_decode_refuses_an_impossible_dof():

@@ -92,7 +92,7 @@ def test_bad_messages_are_rejected_counted_and_serving_goes_on(server, endpoint)
     good = msgpack.unpackb(encode_state(state(1)))
     sock.send(b"\xc1garbage")
     sock.send(msgpack.packb({**good, "type": "command"}))
-    sock.send(msgpack.packb({**good, "q": [float("nan")] * 7}))
+    sock.send(msgpack.packb({**good, "q": np.full(7, np.nan).tobytes()}))
     sock.send(b"\x00" * (1024 + WORLD_MAX_BYTES + 1))  # above a state's cap: its fixed fields' and the world's
     sock.send_multipart([b"a", b"b"])
     time.sleep(0.2)
