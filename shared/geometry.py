@@ -8,8 +8,11 @@ import numpy as np
 
 
 def rotation_from_quat_wxyz(quat) -> np.ndarray:
-    """Rotation matrix of a quaternion (w, x, y, z); the quaternion is normalised first."""
-    w, x, y, z = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
+    """Rotation matrix of a quaternion (w, x, y, z); the quaternion is normalised first. (Four numbers: Python
+    floats and one array at the end, a fraction of numpy's per-operation cost.)"""
+    w, x, y, z = (float(v) for v in (quat.tolist() if isinstance(quat, np.ndarray) else quat))
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],

@@ -25,7 +25,7 @@ def handshake_monitor(socket: zmq.Socket) -> zmq.Socket:
 def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int]) -> int:
     """Read the monitor's pending events into ``counts`` (by kind); returns how many were read. Never blocks."""
     n = 0
-    while True:
+    while monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:  # (cheaper than a recv raising zmq.Again every turn)
         try:
             frames = monitor.recv_multipart(zmq.NOBLOCK)
         except zmq.Again:
@@ -36,3 +36,4 @@ def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int]) -> int
         n += 1
         if n <= 5 or sum(counts.values()) % 1000 == 0:
             log.warning("a client was refused in the handshake (%s; %d in all)", kind, sum(counts.values()))
+    return n

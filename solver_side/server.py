@@ -146,6 +146,10 @@ class SolverServer:
         self._live: tuple[bytes, str] | None = None  # the served session's key (one robot at a time, for now)
         self._served: Session | None = None  # the session the warm start belongs to
         self._takeover_ns = int(cfg.server.session_takeover_s * 1e9)
+        self._max_bytes = cfg.server.max_message_bytes
+        self._dof = cfg.model.dof
+        self._poller = zmq.Poller()  # one for the socket's life (socket.poll builds one per call)
+        self._poller.register(self.socket, zmq.POLLIN)
         self._dump = dump
         self._dump_every = dump_every
         self._running = True
@@ -196,15 +200,20 @@ class SolverServer:
         log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), directory)
         return auth
 
-    def _client_key(self, identity: zmq.Frame, payload: zmq.Frame) -> tuple[bytes, str]:
-        """The client a message came from: its ROUTER identity, plus its CURVE public key when CURVE is on."""
-        user = ""
-        if self.auth is not None:
-            try:
-                user = payload.get("User-Id") or ""
-            except zmq.ZMQError:  # no ZAP user id on this message
-                user = ""
-        return identity.bytes, user
+    def _client_key(self, identity: bytes, payload: zmq.Frame | bytes) -> tuple[bytes, str]:
+        """The client a message came from: its ROUTER identity, plus its CURVE public key when CURVE is on (read
+        from the payload's frame: with CURVE, messages are received as frames)."""
+        if self.auth is None:
+            return identity, ""
+        try:
+            user = payload.get("User-Id") or ""
+        except zmq.ZMQError:  # no ZAP user id on this message
+            user = ""
+        return identity, user
+
+    def _ready(self) -> bool:
+        """A message is queued (ZMQ_EVENTS: no exception, no poller, for the loops that check per message)."""
+        return bool(self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN)
 
     def _read_batch(self) -> dict[tuple[bytes, str], tuple[StateMsg, int]]:
         """Read at most ``server.read_budget`` messages; return each client's newest valid, in-order state.
@@ -218,14 +227,17 @@ class SolverServer:
         beyond: dict[bytes, tuple[list, int]] = {}  # per client: its newest message past its share
         live = self._live[0] if self._live is not None else None
         reads, since_live = 0, 2
+        frames_wanted = self.auth is not None  # CURVE: the payload's frame carries the client's key
         while reads < sc.read_budget or (since_live < 2 and reads < CATCH_UP_READS):
+            if reads and not self._ready():  # (the poll that woke this turn said the first one is there)
+                break
             try:
-                frames = self.socket.recv_multipart(zmq.NOBLOCK, copy=False)
+                frames = self.socket.recv_multipart(zmq.NOBLOCK, copy=not frames_wanted)
             except zmq.Again:
                 break
             reads += 1
             t_recv = time.monotonic_ns()
-            ident = frames[0].bytes
+            ident = frames[0] = frames[0].bytes if frames_wanted else frames[0]
             since_live = 0 if ident == live else since_live + 1
             n = decodes[ident] = decodes.get(ident, 0) + 1
             if n > sc.client_decodes:
@@ -253,11 +265,12 @@ class SolverServer:
         if len(frames) != 2:
             self.rejects.add(Reject.NOT_MSGPACK, f"{len(frames) - 1} payload frames, expected 1")
             return
-        decoded = decode(frames[1].bytes, "state", self.cfg.server.max_message_bytes, self.cfg.model.dof)
+        payload = frames[1]
+        decoded = decode(payload if type(payload) is bytes else payload.bytes, "state", self._max_bytes, self._dof)
         if decoded.message is None:
             self.rejects.add(decoded.reason, decoded.detail)
             return
-        key = self._client_key(frames[0], frames[1])
+        key = self._client_key(frames[0], payload)
         state = decoded.message
         newest = batch.get(key)
         if not self._in_order(key, state, newest[0] if newest is not None else None):
@@ -388,11 +401,11 @@ class SolverServer:
             timeout_ms = min(timeout_ms, next_due)
         if self._monitor is not None:
             count_handshake_failures(self._monitor, self.curve_refused)
-        if self._spin_ns and not self.socket.poll(0, zmq.POLLIN):  # server.poll_spin_us: busy-poll first
+        if self._spin_ns and not self._ready():  # server.poll_spin_us: busy-poll first
             end = time.perf_counter_ns() + self._spin_ns
-            while time.perf_counter_ns() < end and not self.socket.poll(0, zmq.POLLIN):
+            while time.perf_counter_ns() < end and not self._ready():
                 pass
-        if not self.socket.poll(timeout_ms, zmq.POLLIN):
+        if not self._ready() and not self._poller.poll(timeout_ms):
             self._flush_delayed()
             return False
         t_wake = time.perf_counter_ns()
@@ -400,20 +413,22 @@ class SolverServer:
         if got is None:
             return False
         sess, state, t_recv = got
-        self.read_us.record_us((time.perf_counter_ns() - t_wake) / 1e3)
-        identity = sess.identity
+        read_ns = time.perf_counter_ns() - t_wake
         status = self._warm_start(sess, state)
         cmd, result, solve_us = answer(self.planner, state, t_recv, status, self.cfg.server.budget_us,
                                        self.solver_run)
         self.solves += 1
+        t_reply = time.perf_counter_ns()
+        self._reply(sess.identity, encode_command(cmd), state.seq)
+        reply_ns = time.perf_counter_ns() - t_reply
+        # what the reply does not need comes after it: statistics, the dump
+        self.read_us.record_us(read_ns / 1e3)
+        self.reply_us.record_us(reply_ns / 1e3)
         self.solve_us.record_us(solve_us)
         self.ess.record(result.ess)
         self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
-        t_reply = time.perf_counter_ns()
-        self._reply(identity, encode_command(cmd), state.seq)
-        self.reply_us.record_us((time.perf_counter_ns() - t_reply) / 1e3)
         return True
 
     def _write_dump(self, cmd: CommandMsg, result) -> None:
