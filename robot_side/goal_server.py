@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 import zmq
 
+from shared.endpoints import bind
 from shared.errors import ConfigError
 from shared.goal_protocol import GOAL_TYPES, MAX_GOAL_BYTES, REQUEST_TYPES, GoalReject, encode_reply, parse_request
 from shared.goals import Goal, GoalSchedule
@@ -62,10 +63,7 @@ class GoalServer:
         try:
             if curve is not None:
                 self._setup_curve(*curve)
-            self.sock.bind(endpoint)
-        except zmq.ZMQError as exc:
-            self.close()
-            raise ConfigError("robot.goal_endpoint", endpoint, f"an endpoint this host can bind ({exc})") from None
+            bind(self.sock, endpoint, "robot.goal_endpoint")  # ConfigError for a port or ipc path in use
         except BaseException:
             self.close()
             raise

@@ -607,6 +607,9 @@ def _check_key_pair(section: str, name_a: str, a: Any, name_b: str, b: Any) -> N
                                                     "both), or both \"\"")
 
 
+IPC_PATH_MAX = 107  # bytes of an ipc:// path: Linux's sizeof(sockaddr_un.sun_path) - 1 (ZeroMQ's IPC_PATH_MAX_LEN)
+
+
 def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False, name: str = "endpoint") -> None:
     valid = "a ZeroMQ endpoint such as 'tcp://127.0.0.1:5555', 'tcp://*:5555' or 'ipc:///tmp/simppi'"
     if wildcard_port:
@@ -616,6 +619,10 @@ def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False, na
     transport, _, address = endpoint.partition("://")
     if transport not in ("tcp", "ipc", "inproc") or not address:
         raise ConfigError(f"{section}.{name}", endpoint, valid)
+    if transport == "ipc":  # a Unix socket path: at most IPC_PATH_MAX bytes; '*' (a fresh one) only to bind
+        if len(address.encode()) > IPC_PATH_MAX or (address == "*" and not wildcard_port):
+            raise ConfigError(f"{section}.{name}", endpoint, f"an ipc:// path of at most {IPC_PATH_MAX} bytes such "
+                              f"as 'ipc:///tmp/simppi.ipc'" + (" or 'ipc://*'" if wildcard_port else ""))
     if transport == "tcp":
         host, sep, port = address.rpartition(":")
         if wildcard_port and port == "*":

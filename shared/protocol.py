@@ -327,7 +327,7 @@ def _decode_fast(data: bytes, expect: str, dof: int) -> StateMsg | CommandMsg | 
     rows = np.frombuffer(w.world, wire.F8).reshape(-1, ROW) if len(w.world) else _NO_WORLD
     if len(rows) and check_rows(rows) is not None:
         return None
-    floats = bytearray().join((w.q, w.dq, w.goal_pos, w.goal_quat, w.goal_vel))
+    floats = b"".join((w.q, w.dq, w.goal_pos, w.goal_quat, w.goal_vel))
     return _state_message(w.seq, w.t_send_ns, floats, w.goal_id, w.run, rows, w.world_rev, dof, check=True)
 
 
@@ -353,10 +353,10 @@ _STATE_SETTERS = tuple(StateMsg.__dict__[f.name].__set__ for f in dataclasses.fi
 _COMMAND_SETTERS = tuple(CommandMsg.__dict__[f.name].__set__ for f in dataclasses.fields(CommandMsg))
 
 
-def _state_message(seq: int, t_send_ns: int, floats: bytearray, goal_id: int, run: int, rows: np.ndarray,
+def _state_message(seq: int, t_send_ns: int, floats: bytes, goal_id: int, run: int, rows: np.ndarray,
                    world_rev: int, dof: int, check: bool) -> StateMsg | None:
-    """The StateMsg of validated fields; ``floats`` is q, dq, goal_pos, goal_quat and goal_vel packed, a new
-    buffer (the message's arrays are read-only views of it). With ``check``, None unless all of them are finite
+    """The StateMsg of validated fields; ``floats`` is q, dq, goal_pos, goal_quat and goal_vel packed (immutable
+    bytes: the message's arrays are views of it, read-only). With ``check``, None unless all of them are finite
     and the goal's quaternion and velocity norms are within bounds: one vectorised pass, each vector's Euclidean
     norm (hypot of the values / 8: no overflow, so no warning, whatever they are; NaN and inf propagate)."""
     a = np.frombuffer(floats, wire.F8)
@@ -364,10 +364,10 @@ def _state_message(seq: int, t_send_ns: int, floats: bytearray, goal_id: int, ru
     if check and not (nq + ndq + npos < math.inf and _QUAT_NORM[0] < 8.0 * nquat < _QUAT_NORM[1]
                       and 8.0 * nlin < _LINEAR and 8.0 * nang < _ANGULAR):
         return None  # a NaN fails every comparison
-    at, norm = 8 * (2 * dof + 3), 8.0 * nquat  # the goal quaternion, normalised in place
-    w, x, y, z = _QUAT.unpack_from(floats, at)
-    _QUAT.pack_into(floats, at, w / norm, x / norm, y / norm, z / norm)
-    a.setflags(write=False)
+    quat, norm = a[2 * dof + 3:2 * dof + 7], 8.0 * nquat
+    if norm != 1.0:  # normalised (a unit one, as the robot sends, is its own normalisation: x / 1 == x)
+        w, x, y, z = _QUAT.unpack_from(floats, 8 * (2 * dof + 3))
+        quat = np.frombuffer(_QUAT.pack(w / norm, x / norm, y / norm, z / norm), wire.F8)
     if len(rows):  # unit quaternions (checked within 1e-3), as the goal's
         rows = rows.copy()
         q = rows[:, 5:9]
@@ -381,7 +381,7 @@ def _state_message(seq: int, t_send_ns: int, floats: bytearray, goal_id: int, ru
     s_q(msg, a[:dof])
     s_dq(msg, a[dof:2 * dof])
     s_goal_pos(msg, a[2 * dof:2 * dof + 3])
-    s_goal_quat(msg, a[2 * dof + 3:2 * dof + 7])
+    s_goal_quat(msg, quat)
     s_goal_id(msg, goal_id)
     s_run(msg, run)
     s_goal_vel(msg, a[2 * dof + 7:])
@@ -513,7 +513,7 @@ def _decode(data: bytes, expect: str, max_bytes: int, dof: int) -> Decoded:
         speed = math.sqrt(sum(x * x for x in vel[lo:lo + 3]))
         if speed > cap:
             raise _Bad(Reject.BAD_FIELD, f"goal_vel's {part} part has norm {speed:.6g} {unit}, at most {cap}")
-    floats = bytearray().join((v["q"], v["dq"], v["goal_pos"], v["goal_quat"], v["goal_vel"]))
+    floats = b"".join((v["q"], v["dq"], v["goal_pos"], v["goal_quat"], v["goal_vel"]))
     return Decoded(_state_message(v["seq"], v["t_send_ns"], floats, v["goal_id"], v["run"], v["world"],
                                   v["world_rev"], dof, check=False))
 

@@ -43,6 +43,7 @@ from typing import TextIO
 import zmq
 
 from shared.config import Config
+from shared.endpoints import bind
 from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.handshake import count_handshake_failures, handshake_monitor
@@ -109,7 +110,7 @@ class SolverServer:
         self._monitor = handshake_monitor(self.socket)
         try:
             self.auth = self._setup_curve(cfg)
-            self.socket.bind(cfg.server.endpoint)
+            bind(self.socket, cfg.server.endpoint, "server.endpoint")
         except BaseException:
             self._close_monitor()
             self.socket.close(linger=0)

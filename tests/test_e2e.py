@@ -1,4 +1,5 @@
-"""End to end: the solver and the robot as real subprocesses over tcp://127.0.0.1, and their command lines."""
+"""End to end: the solver and the robot as real subprocesses over tcp://127.0.0.1 (and ipc://), and their command
+lines."""
 
 from __future__ import annotations
 
@@ -49,9 +50,15 @@ def test_lockstep_converges_to_the_fig11_target_within_5_s(tmp_path):
 
 
 def test_lockstep_is_deterministic(tmp_path):
-    """Two lockstep runs give identical trajectories (same errors to the last digit)."""
+    """Two lockstep runs give identical trajectories (same errors to the last digit), one over tcp://127.0.0.1 and
+    one over ipc:// (the one-host transport: simppi-solver binds the path, simppi-robot connects to it)."""
+    import tempfile
+
     a = loopback(tmp_path, "--mode", "lockstep", "--duration", "0.4")
-    b = loopback(tmp_path, "--mode", "lockstep", "--duration", "0.4")
+    with tempfile.TemporaryDirectory(prefix="simppi-", dir="/tmp") as ipc_dir:  # a Unix socket path <= 107 bytes
+        b = loopback(tmp_path, "--mode", "lockstep", "--duration", "0.4", "--endpoint", f"ipc://{ipc_dir}/solver.ipc")
+    assert a["solver"]["endpoint"].startswith("tcp://") and b["solver"]["endpoint"] == f"ipc://{ipc_dir}/solver.ipc"
+    assert b["robot"]["rejected"] == 0 and b["solver"]["solves"] == 400
     assert a["goals"] == b["goals"]
 
 
