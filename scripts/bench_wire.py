@@ -88,7 +88,7 @@ def codec_rows(repeat: int) -> dict[str, dict[str, np.ndarray]]:
     }
 
 
-def serve(endpoint: str, profile: str | None) -> int:
+def serve(endpoint: str, spin_us: float, profile: str | None) -> int:
     """The child: a SolverServer of a StubPlanner on ``endpoint``; prints the bound endpoint, serves until SIGTERM."""
     import zmq
 
@@ -96,7 +96,7 @@ def serve(endpoint: str, profile: str | None) -> int:
     from solver_side.server import SolverServer
     from solver_side.stub_planner import StubPlanner
 
-    cfg = load_config(overrides=[f"server.endpoint={json.dumps(endpoint)}"])
+    cfg = load_config(overrides=[f"server.endpoint={json.dumps(endpoint)}", f"server.poll_spin_us={spin_us}"])
     ctx = zmq.Context()
     server = SolverServer(cfg, StubPlanner(cfg.model.dof), context=ctx)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
@@ -112,14 +112,15 @@ def serve(endpoint: str, profile: str | None) -> int:
     return 0
 
 
-def server_rows(transport: str, states: int, profile: str | None = None) -> dict[str, np.ndarray]:
+def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str | None = None) -> dict[str, np.ndarray]:
     """Serve a StubPlanner in a child process over ``transport`` ("tcp" or "ipc") and send it ``states`` states,
     one at a time; each command's in-server overhead and round trip minus the solve [us]."""
     import zmq
 
     with tempfile.TemporaryDirectory(prefix="simppi-bench-") as tmp:
         endpoint = "tcp://127.0.0.1:*" if transport == "tcp" else f"ipc://{tmp}/solver.ipc"
-        cmd = [sys.executable, __file__, "--serve", endpoint] + (["--profile", profile] if profile else [])
+        cmd = [sys.executable, __file__, "--serve", endpoint, "--spin-us", str(spin_us)]
+        cmd += ["--profile", profile] if profile else []
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
         ctx = zmq.Context()
         sock = ctx.socket(zmq.DEALER)
@@ -167,10 +168,12 @@ def main(argv=None) -> int:
     p.add_argument("--states", type=int, default=5000, help="states sent per server row (default 5000)")
     p.add_argument("--json", metavar="PATH", help="also write the table as JSON")
     p.add_argument("--serve", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    p.add_argument("--spin-us", type=float, default=0.0, help="the server's server.poll_spin_us (default 0: it "
+                   "sleeps in poll between states, as configured by default; 500 keeps its CPU busy and warm)")
     p.add_argument("--profile", metavar="PATH", help="cProfile stats of the server child's turns (tcp row only)")
     a = p.parse_args(argv)
     if a.serve:
-        return serve(a.serve, a.profile)
+        return serve(a.serve, a.spin_us, a.profile)
     for name in ("repeat", "states"):
         if getattr(a, name) < 1:
             print(f"error: invalid --{name} = {getattr(a, name)}: expected an integer >= 1", file=sys.stderr)
@@ -179,7 +182,7 @@ def main(argv=None) -> int:
     for row, ways in codec_rows(a.repeat).items():
         table[row] = {way: _stats(us) for way, us in ways.items()}
     for transport in ("tcp", "ipc"):
-        for row, us in server_rows(transport, a.states, a.profile if transport == "tcp" else None).items():
+        for row, us in server_rows(transport, a.states, a.spin_us, a.profile if transport == "tcp" else None).items():
             table[row] = {"fast": _stats(us)}
     print(f"{'row':<30} | {'slow p50':>8} {'p99':>8} {'max':>8} | {'fast p50':>8} {'p99':>8} {'max':>8}   [us]")
     for row, ways in table.items():
@@ -188,7 +191,8 @@ def main(argv=None) -> int:
             s = ways.get(way)
             cells.append(f"{s['p50']:8.1f} {s['p99']:8.1f} {s['max']:8.1f}" if s else f"{'-':>8} {'-':>8} {'-':>8}")
         print(f"{row:<30} | {cells[0]} | {cells[1]}")
-    print(f"host: {os.cpu_count()} CPUs; codec rows {a.repeat} calls each, server rows {a.states} states each")
+    print(f"host: {os.cpu_count()} CPUs; codec rows {a.repeat} calls each, server rows {a.states} states each, "
+          f"server.poll_spin_us = {a.spin_us:g}")
     if a.json:
         Path(a.json).write_text(json.dumps(table, indent=2) + "\n")
     return 0

@@ -213,8 +213,9 @@ class SolverServer:
         return identity, user
 
     def _ready(self) -> bool:
-        """A message is queued (ZMQ_EVENTS: no exception, no poller, for the loops that check per message)."""
-        return bool(self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN)
+        """A message is queued now (the socket's one Poller at timeout 0: cheaper than ZMQ_EVENTS, a recv raising
+        zmq.Again or socket.poll, which builds a Poller per call)."""
+        return bool(self._poller.poll(0))
 
     def _read_batch(self) -> dict[tuple[bytes, str], tuple[StateMsg, int]]:
         """Read at most ``server.read_budget`` messages; return each client's newest valid, in-order state.
