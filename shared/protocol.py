@@ -324,11 +324,46 @@ def _decode_fast(data: bytes, expect: str, dof: int) -> StateMsg | CommandMsg | 
     if (len(w.q) != n or len(w.dq) != n or len(w.goal_pos) != 24 or len(w.goal_quat) != 32 or len(w.goal_vel) != 48
             or len(w.world) % ROW_BYTES):
         return None
-    rows = np.frombuffer(w.world, wire.F8).reshape(-1, ROW) if len(w.world) else _NO_WORLD
-    if len(rows) and check_rows(rows) is not None:
+    rows = _fast_world(w.world)
+    if rows is None:
         return None
     floats = b"".join((w.q, w.dq, w.goal_pos, w.goal_quat, w.goal_vel))
     return _state_message(w.seq, w.t_send_ns, floats, w.goal_id, w.run, rows, w.world_rev, dof, check=True)
+
+
+# The last valid world the fast path took: its bytes and its rows as decoded. A world that does not change from
+# state to state (a scene without motion) is validated once; any other is checked in full.
+_last_world: tuple[bytes, np.ndarray] = (b"", _NO_WORLD)
+
+
+def _fast_world(raw: bytes) -> np.ndarray | None:
+    """A state's world as decoded (valid rows, quaternions normalised), or None if it is not valid."""
+    global _last_world
+    if not len(raw):
+        return _NO_WORLD
+    last = _last_world  # one read: another thread may replace it
+    if raw == last[0]:
+        return last[1]
+    if len(raw) % ROW_BYTES:
+        return None
+    rows = np.frombuffer(raw, wire.F8).reshape(-1, ROW)
+    if check_rows(rows) is not None:
+        return None
+    rows = _world_message(rows)
+    _last_world = (raw, rows)
+    return rows
+
+
+def _world_message(rows: np.ndarray) -> np.ndarray:
+    """Valid world rows as a message holds them: a read-only copy, unit quaternions (checked within 1e-3, as the
+    goal's)."""
+    if not len(rows):
+        return _NO_WORLD
+    rows = rows.copy()
+    q = rows[:, 5:9]
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    rows.setflags(write=False)
+    return rows
 
 
 def _segments(dof: int) -> np.ndarray:
@@ -353,12 +388,13 @@ _STATE_SETTERS = tuple(StateMsg.__dict__[f.name].__set__ for f in dataclasses.fi
 _COMMAND_SETTERS = tuple(CommandMsg.__dict__[f.name].__set__ for f in dataclasses.fields(CommandMsg))
 
 
-def _state_message(seq: int, t_send_ns: int, floats: bytes, goal_id: int, run: int, rows: np.ndarray,
+def _state_message(seq: int, t_send_ns: int, floats: bytes, goal_id: int, run: int, world: np.ndarray,
                    world_rev: int, dof: int, check: bool) -> StateMsg | None:
     """The StateMsg of validated fields; ``floats`` is q, dq, goal_pos, goal_quat and goal_vel packed (immutable
-    bytes: the message's arrays are views of it, read-only). With ``check``, None unless all of them are finite
-    and the goal's quaternion and velocity norms are within bounds: one vectorised pass, each vector's Euclidean
-    norm (hypot of the values / 8: no overflow, so no warning, whatever they are; NaN and inf propagate)."""
+    bytes: the message's arrays are views of it, read-only), ``world`` as :func:`_world_message` makes it. With
+    ``check``, None unless all the floats are finite and the goal's quaternion and velocity norms are within
+    bounds: one vectorised pass, each vector's Euclidean norm (hypot of the values / 8: no overflow, so no
+    warning, whatever they are; NaN and inf propagate)."""
     a = np.frombuffer(floats, wire.F8)
     nq, ndq, npos, nquat, nlin, nang = np.hypot.reduceat(a * 0.125, _SEGMENTS[dof]).tolist()
     if check and not (nq + ndq + npos < math.inf and _QUAT_NORM[0] < 8.0 * nquat < _QUAT_NORM[1]
@@ -368,11 +404,6 @@ def _state_message(seq: int, t_send_ns: int, floats: bytes, goal_id: int, run: i
     if norm != 1.0:  # normalised (a unit one, as the robot sends, is its own normalisation: x / 1 == x)
         w, x, y, z = _QUAT.unpack_from(floats, 8 * (2 * dof + 3))
         quat = np.frombuffer(_QUAT.pack(w / norm, x / norm, y / norm, z / norm), wire.F8)
-    if len(rows):  # unit quaternions (checked within 1e-3), as the goal's
-        rows = rows.copy()
-        q = rows[:, 5:9]
-        q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
-        rows.setflags(write=False)
     msg = object.__new__(StateMsg)  # the fields are validated read-only arrays: no __post_init__ copies
     s_seq, s_t_send_ns, s_q, s_dq, s_goal_pos, s_goal_quat, s_goal_id, s_run, s_goal_vel, s_world, s_world_rev = \
         _STATE_SETTERS
@@ -385,7 +416,7 @@ def _state_message(seq: int, t_send_ns: int, floats: bytes, goal_id: int, run: i
     s_goal_id(msg, goal_id)
     s_run(msg, run)
     s_goal_vel(msg, a[2 * dof + 7:])
-    s_world(msg, rows)
+    s_world(msg, world)
     s_world_rev(msg, world_rev)
     return msg
 
@@ -514,8 +545,8 @@ def _decode(data: bytes, expect: str, max_bytes: int, dof: int) -> Decoded:
         if speed > cap:
             raise _Bad(Reject.BAD_FIELD, f"goal_vel's {part} part has norm {speed:.6g} {unit}, at most {cap}")
     floats = b"".join((v["q"], v["dq"], v["goal_pos"], v["goal_quat"], v["goal_vel"]))
-    return Decoded(_state_message(v["seq"], v["t_send_ns"], floats, v["goal_id"], v["run"], v["world"],
-                                  v["world_rev"], dof, check=False))
+    return Decoded(_state_message(v["seq"], v["t_send_ns"], floats, v["goal_id"], v["run"],
+                                  _world_message(v["world"]), v["world_rev"], dof, check=False))
 
 
 class RejectCounter:

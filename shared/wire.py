@@ -57,7 +57,7 @@ class StateWire(msgspec.Struct, forbid_unknown_fields=True):
     goal_pos: memoryview
     goal_quat: memoryview
     goal_vel: memoryview
-    world: memoryview
+    world: bytes  # a copy (a memoryview compares element by element: the last world's check is a memcmp)
 
 
 class CommandWire(msgspec.Struct, forbid_unknown_fields=True):

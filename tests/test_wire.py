@@ -216,3 +216,19 @@ def test_valid_messages_take_the_fast_path(rng):
             assert _decode_fast(d, "state", dof) is not None
         assert _decode_fast(encode_command_fields(**_command_fields(rng, dof)), "command", dof) is not None
     assert PROTOCOL_VERSION == 6
+
+
+def test_an_unchanged_world_is_validated_once_and_any_change_in_full(rng):
+    """The fast path reuses the last valid world only for the very same bytes: the same world decodes to equal
+    rows; the same world with one obstacle made invalid is rejected with its reason, and the valid one after it
+    decodes as before."""
+    f = _state_fields(rng, 7, 5)
+    first = decode(encode_state_fields(**f), "state").message.world
+    again = decode(encode_state_fields(**{**f, "seq": f["seq"] + 1}), "state").message.world
+    np.testing.assert_array_equal(again, first)
+    assert not again.flags.writeable
+    bad = f["world_rows"].copy()
+    bad[3, 9:12] = (3.0, 0.0, 0.0)  # a size beyond MAX_SIZE_M
+    got = decode(encode_state_fields(**{**f, "world_rows": bad}), "state")
+    assert got.message is None and got.reason.value == "bad_obstacle" and "world row 3" in got.detail
+    np.testing.assert_array_equal(decode(encode_state_fields(**f), "state").message.world, first)
