@@ -217,7 +217,11 @@ def encode_state_fields(seq: int, t_send_ns: int, q, dq, goal_pos, goal_quat, go
     if not 1 <= dof <= MAX_JOINTS:
         raise ValueError(f"q must have 1 to {MAX_JOINTS} joints, got {dof}")
     lay = wire.state_layout(dof)
-    wire.put_vectors(lay, (q, dq, goal_pos, goal_quat, goal_vel), wire.STATE_VECTORS)
+    d = lay.doubles
+    try:  # float64 arrays of the right lengths: checked copies into the buffer
+        d[0][:], d[1][:], d[2][:], d[3][:], d[4][:] = q, dq, goal_pos, goal_quat, goal_vel
+    except (TypeError, ValueError, BufferError):  # anything else: converted, or a ValueError naming the field
+        wire.put_vectors(lay, (q, dq, goal_pos, goal_quat, goal_vel), wire.STATE_VECTORS)
     rows = wire.world_rows(world_rows)
     n = len(rows)
     if n:
@@ -244,7 +248,10 @@ def encode_command_fields(seq: int, ddq, t_recv_ns: int, t_send_ns: int, solve_u
     if not 1 <= dof <= MAX_JOINTS:
         raise ValueError(f"ddq must have 1 to {MAX_JOINTS} joints, got {dof}")
     lay = wire.command_layout(dof)
-    wire.put_vectors(lay, (ddq,), ("ddq",))
+    try:
+        lay.doubles[0][:] = ddq
+    except (TypeError, ValueError, BufferError):
+        wire.put_vectors(lay, (ddq,), ("ddq",))
     k = lay.keys
     try:
         lay.scalars.pack_into(lay.buf, lay.scalars_at, k[0], seq, k[1], t_recv_ns, k[2], t_send_ns, k[3], status,

@@ -118,10 +118,18 @@ class _Layout:
         self.vectors = [np.frombuffer(self.buf, F8, n, off) for off, n in offsets]  # writable views into buf
         # the same as memoryviews of C doubles: assigning a float64 array of the right length to one is a checked
         # copy (shape and dtype) of a fraction of numpy's cost; little-endian hosts only (the wire's byte order)
-        self.doubles = [memoryview(self.buf)[off:off + 8 * n].cast("d") for off, n in offsets] if NATIVE else None
+        self.doubles = [memoryview(self.buf)[off:off + 8 * n].cast("d") for off, n in offsets] if NATIVE else (
+            [_NoDoubles()] * len(offsets))
         self.world = np.frombuffer(self.buf, F8, W_MAX * ROW, self.size).reshape(W_MAX, ROW) if world else None
         view = memoryview(self.buf)
         self.out = [view[:self.size + i * ROW_BYTES] for i in range(W_MAX + 1 if world else 1)]  # by world rows
+
+
+class _NoDoubles:
+    """A big-endian host's stand-in for a layout's doubles: every assignment goes the converting way."""
+
+    def __setitem__(self, index, value) -> None:
+        raise TypeError("the host's doubles are not the wire's")
 
 
 class _Layouts(threading.local):
@@ -149,15 +157,9 @@ def command_layout(dof: int) -> _Layout:
 
 
 def put_vectors(lay: _Layout, values: tuple, names: tuple[str, ...]) -> None:
-    """Copy float vectors into a layout: as memoryviews where they are float64 arrays of the right length, else
-    converted (lists, other dtypes); ValueError naming the first of the wrong shape."""
-    if lay.doubles is not None:
-        try:
-            for view, value in zip(lay.doubles, values, strict=True):
-                view[:] = value
-            return
-        except (TypeError, ValueError, BufferError):
-            pass  # not a float64 array of that length: the checked conversion below says which, or converts
+    """Copy float vectors into a layout, each converted to float64 (lists, other dtypes, a big-endian host);
+    ValueError naming the first of the wrong shape. (The encoders first try the layout's ``doubles``: a float64
+    array of the right length is copied as it is, a fraction of this cost.)"""
     for view, value, name in zip(lay.vectors, values, names, strict=True):
         view[:] = vector(value, len(view), name)
 
