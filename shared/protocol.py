@@ -46,8 +46,9 @@ with theirs, so a message of another arm (a different number of joints) is rejec
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a
 :class:`Decoded` with a :class:`Reject` reason and a detail, and :class:`RejectCounter` counts and logs it. A valid
 message takes the fast path: msgspec decodes the typed map in C (keys, types, integer ranges), then one vectorised
-pass checks the floats (finite, the quaternion's and the velocity's norms) and check_rows the world. Anything the
-fast path does not accept goes the precise way (:func:`decode_slow`, field by field), which names the reason.
+pass checks the floats (finite, the quaternion's and the velocity's norms), and check_rows the world (a world whose
+bytes are the last valid one's is not checked again). Anything the fast path does not accept goes the precise way
+(:func:`decode_slow`, field by field), which names the reason.
 """
 
 from __future__ import annotations
@@ -69,8 +70,8 @@ from shared.errors import ConfigError
 from shared.world import ROW, ROW_BYTES, W_MAX, WORLD_MAX_BYTES, check_rows
 
 PROTOCOL_VERSION = wire.VERSION  # 6
-# Size cap of one message's fixed fields (both messages encode to about 330 bytes without obstacles); a state may
-# carry the world's WORLD_MAX_BYTES on top (decode adds them to the cap of a state).
+# Size cap of one message's fixed fields (an FR3 state encodes to 370 bytes without obstacles, a command to 250); a
+# state may carry the world's WORLD_MAX_BYTES on top (decode adds them to the cap of a state).
 DEFAULT_MAX_BYTES = 1024
 DOF = 7  # joints on the wire unless decode is told the configured arm's (the FR3's); 1 to MAX_JOINTS
 MAX_JOINTS = 8
@@ -391,8 +392,13 @@ _ANGULAR = GOAL_VEL_MAX_ANGULAR * (1.0 - _MARGIN)
 _QUAT = struct.Struct("<4d")
 # The messages' slot setters in field order: a decoded message is built from validated read-only arrays directly
 # (its __post_init__ would copy each again).
-_STATE_SETTERS = tuple(StateMsg.__dict__[f.name].__set__ for f in dataclasses.fields(StateMsg))
-_COMMAND_SETTERS = tuple(CommandMsg.__dict__[f.name].__set__ for f in dataclasses.fields(CommandMsg))
+_STATE_SETTERS = tuple(StateMsg.__dict__[name].__set__ for name in (
+    "seq", "t_send_ns", "q", "dq", "goal_pos", "goal_quat", "goal_id", "run", "goal_vel", "world", "world_rev"))
+_COMMAND_SETTERS = tuple(CommandMsg.__dict__[name].__set__ for name in (
+    "seq", "ddq", "t_recv_ns", "t_send_ns", "solve_us", "horizon_s", "dt2_s", "status", "run", "solver_run", "ess"))
+if len(_STATE_SETTERS) != len(dataclasses.fields(StateMsg)) or len(_COMMAND_SETTERS) != len(
+        dataclasses.fields(CommandMsg)):
+    raise RuntimeError("shared.protocol: a message field has no setter in _STATE_SETTERS / _COMMAND_SETTERS")
 
 
 def _state_message(seq: int, t_send_ns: int, floats: bytes, goal_id: int, run: int, world: np.ndarray,

@@ -407,7 +407,7 @@ class SolverServer:
             end = time.perf_counter_ns() + self._spin_ns
             while time.perf_counter_ns() < end and not self._ready():
                 pass
-        if not self._ready() and not self._poller.poll(timeout_ms):
+        if not self._poller.poll(timeout_ms):
             self._flush_delayed()
             return False
         t_wake = time.perf_counter_ns()
