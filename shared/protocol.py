@@ -263,17 +263,6 @@ def encode_command_fields(seq: int, ddq, t_recv_ns: int, t_send_ns: int, solve_u
     return bytes(lay.out[0])
 
 
-def encode_state_fields(seq, t_send_ns, q, dq, goal_pos, goal_quat, goal_id, goal_vel, run, world_rows,
-                        world_rev) -> bytes:
-    """:func:`encode_state` from the fields (arrays as they are), without building a StateMsg."""
-    return msgpack.packb({
-        "type": "state", "version": PROTOCOL_VERSION, "seq": seq, "t_send_ns": t_send_ns,
-        "q": q.tolist(), "dq": dq.tolist(), "goal_pos": goal_pos.tolist(), "goal_quat": goal_quat.tolist(),
-        "goal_id": goal_id, "goal_vel": goal_vel.tolist(), "run": run,
-        "world": np.ascontiguousarray(world_rows, dtype="<f8").tobytes(), "world_rev": world_rev,
-    })
-
-
 def encode_command(msg: CommandMsg) -> bytes:
     return encode_command_fields(msg.seq, msg.ddq, msg.t_recv_ns, msg.t_send_ns, msg.solve_us, msg.horizon_s,
                                  msg.dt2_s, msg.status, msg.run, msg.solver_run, msg.ess)
