@@ -32,6 +32,7 @@ a connection, so its states are never read and it gets no commands.
 
 from __future__ import annotations
 
+import gc
 import heapq
 import json
 import logging
@@ -442,9 +443,25 @@ class SolverServer:
         self._dump.write(json.dumps(line) + "\n")
 
     def serve(self) -> None:
-        """Serve until :meth:`stop`."""
-        while self._running:
-            self.serve_once()
+        """Serve until :meth:`stop`. Python's garbage collector is frozen and off meanwhile (what exists is never
+        scanned again; young objects are collected every 1024 turns), so no full collection of the solver's heap
+        stalls a turn (one turn's read took 31-36 ms once per 30 s run on the H200 host with it on); it is restored
+        when serving ends."""
+        gc_was_on = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        turns = 0
+        try:
+            while self._running:
+                self.serve_once()
+                turns += 1
+                if not turns & 1023:
+                    gc.collect(0)
+        finally:
+            if gc_was_on:
+                gc.enable()
+            gc.unfreeze()
 
     def summary(self) -> dict:
         return {

@@ -307,3 +307,37 @@ def test_link_of_another_arm_rejects_the_commands(fake_solver, endpoint):
     assert got.on_time is not None and got.on_time.ddq.tolist() == [1.0, 1.0]
     assert link.rejects.summary()["by_reason"] == {"wrong_dof": 1}
     link.close()
+
+
+def test_the_garbage_collector_is_off_while_serving_and_restored_after():
+    """serve() freezes what exists and disables Python's collector for as long as it serves (a full collection of
+    the solver's heap would stall a turn), and restores both when it stops."""
+    import gc
+    import threading
+
+    from solver_side.stub_planner import StubPlanner
+
+    cfg = load_config(overrides=[f'server.endpoint="tcp://127.0.0.1:{free_tcp_port()}"'])
+    ctx = zmq.Context()
+    server = SolverServer(cfg, StubPlanner(), context=ctx)
+    seen = []
+    serve_once = server.serve_once
+
+    def watched(*args, **kwargs):
+        seen.append((gc.isenabled(), gc.get_freeze_count()))
+        if len(seen) >= 3:
+            server.stop()
+        return serve_once(timeout_ms=1)
+
+    server.serve_once = watched
+    try:
+        assert gc.isenabled()
+        thread = threading.Thread(target=server.serve)
+        thread.start()
+        thread.join(30)
+        assert not thread.is_alive()
+        assert len(seen) >= 3 and all(not on and frozen > 0 for on, frozen in seen)
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+    finally:
+        server.close()
+        ctx.destroy(linger=0)
