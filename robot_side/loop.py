@@ -705,13 +705,13 @@ class RobotLoop:
     def _spare_time(self, k: int) -> None:
         """Work no torque needs, after the tick's own (before the wait for the next): one latency record a tick
         folded into its histogram once half its buffer is full, and Python's young objects collected every 1024
-        ticks (the collector is off while the loop runs)."""
+        ticks, the middle generation every 16384 (the collector is off while the loop runs)."""
         stats = self._all_stats
         st = stats[k % len(stats)]
         if st.pending >= 2048:
             st.fold()
-        if not k & 1023:
-            gc.collect(0)
+        if not k & 1023:  # the young generation every 1024 ticks, the middle one every 16384 (collector off)
+            gc.collect(1 if not k & 16383 else 0)
 
     def _time_phases(self, t_start, t_read, t_sent, t_got, t_control, t_applied, t_posted, t_end) -> None:
         """The tick's phases [us]. "torque" is read -> torque out without the wait for a command sent this tick

@@ -71,7 +71,8 @@ def test_realtime_runs_and_accounts_for_every_tick(tmp_path):
     assert s["mode"] == "realtime" and r["ticks"] == 2000 and s["aborted"] is None
     assert r["on_time_commands"] + r["deadline_misses"] == r["ticks"] - 1
     assert r["max_consecutive_misses"] <= r["deadline_misses"]
-    assert r["rtt_us"]["count"] <= sv["solves"] and sv["solves"] + sv["stale_dropped"] <= 2000
+    probes = r["probe"]["states"] if r["probe"] else 0  # the start-up probe's states (robot.scheme "auto")
+    assert r["rtt_us"]["count"] <= sv["solves"] and sv["solves"] + sv["stale_dropped"] <= 2000 + probes
     assert r["jitter_us"]["count"] == 1999 and r["rejected"] == 0 and sv["rejected"] == 0
     assert s["joint_limit_violations"] == 0
 

@@ -16,10 +16,14 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def run_as_nobody(overrides: list[str]) -> subprocess.CompletedProcess:
     """apply_host_settings in a child process that drops root (to nobody) once everything is imported: an ordinary
-    user's rights, without rtprio or memlock grants."""
-    code = ("import os, sys, ctypes, ctypes.util; from robot_side.host import apply_host_settings; "
+    user's rights, without rtprio or memlock grants (limits 0 and 64 KiB, the ordinary scheduler: a parent that is
+    itself real-time, e.g. after libfranka raised a thread's priority, would otherwise pass both on)."""
+    code = ("import os, sys, ctypes, ctypes.util, resource; from robot_side.host import apply_host_settings; "
             "from shared.config import load_config; from shared.errors import ConfigError\n"
             "rc = load_config(overrides=sys.argv[1:]).robot\n"
+            "os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
+            "resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))\n"
+            "resource.setrlimit(resource.RLIMIT_MEMLOCK, (65536, 65536))\n"
             "os.setgroups([]); os.setgid(65534); os.setuid(65534)\n"
             "try:\n print(apply_host_settings(rc))\n"
             "except ConfigError as e:\n print('REFUSED', e); sys.exit(2)")

@@ -83,6 +83,7 @@ def test_two_hosts_with_netem_delay_and_loss_still_converge(two_hosts, tmp_path)
     solver = start_solver("tcp://*:5555", tmp_path / "solver.json", prefix=solver_ns)
     try:
         robot = start_robot(f"tcp://{SOLVER_IP}:5555", tmp_path, "realtime", 10.0, "robot.watchdog_ms=20",
+                            'robot.scheme="wait"',
                             prefix=robot_ns)
         robot.finish(None)
         assert robot.p.returncode in (0, 3), "".join(robot.lines[-20:])  # 3: braked on a lossy link
