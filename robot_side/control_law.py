@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from robot_side.envelope_kernels import law_accel
 from shared.config import BrakeConfig, LawConfig
 from shared.robot_model import RobotModel
 
@@ -87,8 +88,6 @@ class ControlLaw:
     def accel_into(self, q: np.ndarray, dq: np.ndarray, ddq_d: np.ndarray, out: np.ndarray) -> np.ndarray:
         """:meth:`accel` into ``out`` (float64 arrays), compiled (robot_side.envelope_kernels.law_accel: the same
         arithmetic, bit for bit); the tick's path. Returns ``out``."""
-        from robot_side.envelope_kernels import law_accel
-
         law_accel(q, dq, ddq_d, float(self.law.kp), float(self.kv), float(self.dt),
                   self.law.form != "as_written", self._q_ref, self._dq_ref, out)
         return out

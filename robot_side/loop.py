@@ -521,8 +521,8 @@ class RobotLoop:
             self.watchdog_ms = float(min(rc.watchdog_max_ms, max(rc.watchdog_ms, np.ceil(10.0 * sized) / 10.0)))
             self.watchdog_ticks = max(1, int(round(self.watchdog_ms / period_ms)))
             self.max_age_ticks = max(rc.max_command_age_ticks, self.watchdog_ticks)
-        self.age_bound = (_age_bound(self.scheme, self.max_age_ticks) if self.scheme == "wait" else
-                          min(self.max_age_ticks, int(np.ceil(2.0 * p90 / period_ms)) + 1))
+        self.age_bound = (min(self.max_age_ticks, int(np.ceil(2.0 * p90 / period_ms)) + 1) if self.scheme == "latest"
+                          else _age_bound(self.scheme, self.max_age_ticks))
         if self.scheme == "latest" and rc.state_lead == "auto" and hasattr(self.link, "send_state"):
             self.lead_s = round(p50 / period_ms) * rc.period_s  # whole ticks
         self.probe = {"states": n, "rtt_ms": {"p50": round(p50, 3), "p90": round(p90, 3), "max": round(worst, 3)},

@@ -149,6 +149,21 @@ def test_auto_probe_picks_wait_for_a_fast_solver_and_sizes_latest_for_a_slow_one
     assert min(k for k in slow.states if k > 16) == 17
 
 
+class PacedPlant(MujocoPlant):
+    """The MuJoCo plant marked as setting the pace (as a real FR3 does)."""
+
+    paced = True
+
+
+def test_auto_gives_a_paced_plant_the_pipelined_scheme_and_its_one_tick_bound(model):
+    """A plant that sets the pace (a real FR3: ~300 us from its state to our torque) with a fast solver gets
+    "pipelined", whose age bound is one tick, not the bound sized for "latest"."""
+    loop, s = run_loop(model, DelayedLink(0), ["robot.deadline_us=1000.0"], duration_s=0.1, plant_cls=PacedPlant)
+    r = s["robot"]
+    assert r["probe"]["scheme"] == r["scheme"] == "pipelined" and r["age_bound_ticks"] == 1
+    assert r["watchdog_ms"] == 5.0 and r["deadline_misses"] == 0
+
+
 def test_lockstep_never_probes_and_always_waits_for_its_own_command(model):
     """Lockstep keeps its deterministic rule: no probe, scheme "wait", each tick its own command."""
     link = DelayedLink(0)
