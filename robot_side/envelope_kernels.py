@@ -8,9 +8,14 @@ no fused multiply-add), so every result is bit-for-bit what the NumPy formulas g
 minima and maxima as ``np.minimum`` / ``np.maximum`` propagate it. tests/test_safety.py checks both against a plain
 transcription on random, limit and hostile inputs.
 
-Each function returns a bit mask of what acted (the envelope's counters). Compiled once per machine and cached
+:func:`tracking` is the tick's bookkeeping after the torque is out (goal errors, eq. 35's manipulability, the joint
+limits): reporting, not safety, so it is equal to the NumPy formulas (robot_side/tracking.py) up to rounding only
+(tests/test_tick_kernels.py), at about a tenth of their 30 us.
+
+Each safety function returns a bit mask of what acted (the envelope's counters). Compiled once per machine and cached
 (numba's ``cache=True``: next to this file, or numba's user cache when that folder is read-only);
-:func:`warm_up` compiles them before the loop starts.
+:func:`warm_up` compiles the safety functions before the loop starts; the loop compiles :func:`tracking` for its
+plant's arrays with the first state it reads (robot_side.loop.RobotLoop.run), before anything moves.
 """
 
 from __future__ import annotations
@@ -143,6 +148,71 @@ def torque_limits(tau, gravity, finite, tau_d_last, rate, tau_max, total):
     for i in range(n):
         tau_d_last[i] = total[i] - gravity[i]
     return flags
+
+
+@njit(cache=True)
+def det(a):
+    """Determinant of a small square matrix (LU with partial pivoting, as LAPACK's getrf that np.linalg.det uses);
+    ``a`` is not changed."""
+    n = a.shape[0]
+    m = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            m[i, j] = a[i, j]
+    d = 1.0
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > abs(m[p, c]):
+                p = r
+        if m[p, c] == 0.0:
+            return 0.0
+        if p != c:
+            for j in range(n):
+                m[c, j], m[p, j] = m[p, j], m[c, j]
+            d = -d
+        d *= m[c, c]
+        for r in range(c + 1, n):
+            f = m[r, c] / m[c, c]
+            for j in range(c + 1, n):
+                m[r, j] -= f * m[c, j]
+    return d
+
+
+@njit(cache=True)
+def manipulability(jac):
+    """sqrt(max(det(J J^T), 0)) of a 6 x n Jacobian (eq. 35's measure)."""
+    rows, cols = jac.shape
+    jjt = np.empty((rows, rows))
+    for i in range(rows):
+        for j in range(rows):
+            s = 0.0
+            for k in range(cols):
+                s += jac[i, k] * jac[j, k]
+            jjt[i, j] = s
+    return np.sqrt(max(det(jjt), 0.0))
+
+
+@njit(cache=True)
+def tracking(jac, rot, pos, goal_rot, goal_pos, q, lower, upper):
+    """The tick's tracking in one call: (|p - p_goal| [m], angle of R_goal^T R [rad], manipulability, whether a
+    joint is outside [lower, upper]) -- robot_side.tracking.pose_errors, FrameKinematics's manipulability and the
+    loop's limit check. A NaN joint counts as inside, as ``np.any(q < lower)`` counts it."""
+    d2 = 0.0
+    for i in range(3):
+        e = pos[i] - goal_pos[i]
+        d2 += e * e
+    tr = 0.0  # trace(R_goal^T R)
+    for i in range(3):
+        for j in range(3):
+            tr += goal_rot[i, j] * rot[i, j]
+    cos = (tr - 1.0) / 2.0
+    angle = np.arccos(min(1.0, max(-1.0, cos)))
+    outside = False
+    for i in range(q.shape[0]):
+        if q[i] < lower[i] or q[i] > upper[i]:
+            outside = True
+    return np.sqrt(d2), angle, manipulability(jac), outside
 
 
 def warm_up(n: int) -> None:

@@ -19,6 +19,10 @@ import zmq
 from shared.protocol import DOF, CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
 from shared.protocol import encode_state_fields
 
+# pyzmq's option and flag names are enums whose ``&`` and wrapping run in Python (about 2 us a use here): the
+# tick's path uses their plain integers
+_EVENTS, _POLLIN, _RCVMORE, _NOBLOCK = int(zmq.EVENTS), int(zmq.POLLIN), int(zmq.RCVMORE), int(zmq.NOBLOCK)
+
 
 class Collected(NamedTuple):
     """Commands received while waiting for one seq."""
@@ -81,16 +85,16 @@ class SolverLink:
 
     def _send_bytes(self, data: bytes) -> bool:
         try:
-            self.socket.send(data, zmq.NOBLOCK)
+            self.socket.send(data, _NOBLOCK)
             return True
         except zmq.Again:
             pass
         # ZeroMQ throttles command processing inside send, so the pipe's credit from the I/O thread can lag when
         # sends come faster than about 1 ms apart and the high-water mark looks reached: reading ZMQ_EVENTS
         # processes the pending commands; a second refusal is real back-pressure (solver gone or stalled).
-        self.socket.getsockopt(zmq.EVENTS)
+        self.socket.get(_EVENTS)
         try:
-            self.socket.send(data, zmq.NOBLOCK)
+            self.socket.send(data, _NOBLOCK)
             return True
         except zmq.Again:
             self.send_failed += 1
@@ -98,30 +102,39 @@ class SolverLink:
 
     def _readable(self, timeout_s: float) -> bool:
         # ZMQ_FD is edge-triggered: always ask ZMQ_EVENTS before sleeping on the descriptor.
-        if self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+        if self.socket.get(_EVENTS) & _POLLIN:
             return True
         if self.spin_ns and timeout_s > 0:  # robot.wait_spin_us: busy-check first, then sleep for the rest
             start = time.monotonic_ns()
             spin_ns = min(self.spin_ns, int(timeout_s * 1e9))
             while time.monotonic_ns() - start < spin_ns:
-                if self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                if self.socket.get(_EVENTS) & _POLLIN:
                     return True
             timeout_s -= spin_ns / 1e9
         if timeout_s > 0:
             select.select([self.fd], [], [], timeout_s)
-        return bool(self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN)
+        return bool(self.socket.get(_EVENTS) & _POLLIN)
 
     def _drain(self):
         """Yield every valid command now queued; bad ones are counted and dropped."""
-        while True:
+        sock = self.socket
+        # ZMQ_EVENTS says whether a message is queued: asked first, an empty queue costs no zmq.Again (raising and
+        # catching it was the drain's largest cost, twice a tick)
+        while sock.get(_EVENTS) & _POLLIN:
             try:
-                frames = self.socket.recv_multipart(zmq.NOBLOCK)
+                frame = sock.recv(_NOBLOCK)
             except zmq.Again:
                 return
-            if len(frames) != 1:  # a command is one frame; anything else is one rejected message
-                self.rejects.add(Reject.NOT_MSGPACK, f"{len(frames)} frames, expected 1")
+            if sock.get(_RCVMORE):  # a command is one frame; anything else is one rejected message
+                parts = 1
+                while True:
+                    sock.recv(_NOBLOCK)
+                    parts += 1
+                    if not sock.get(_RCVMORE):
+                        break
+                self.rejects.add(Reject.NOT_MSGPACK, f"{parts} frames, expected 1")
                 continue
-            decoded = decode(frames[0], "command", self.max_bytes, self.dof)
+            decoded = decode(frame, "command", self.max_bytes, self.dof)
             if decoded.message is None:
                 self.rejects.add(decoded.reason, decoded.detail)
                 continue

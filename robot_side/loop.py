@@ -43,7 +43,7 @@ from robot_side.link import Link
 from robot_side.plants.base import Plant
 from robot_side.safety import SafetyEnvelope
 from robot_side.tick_record import TickLayout
-from robot_side.tracking import ConvergenceTracker, FrameKinematics, pose_errors
+from robot_side.tracking import ConvergenceTracker, FrameKinematics
 from shared.config import Config
 from shared.errors import SimppiError
 from shared.geometry import rotation_from_quat_wxyz
@@ -305,12 +305,14 @@ class RobotLoop:
     def _track(self, k: int, t_s: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, goal: int,
                on_time: bool) -> None:
         """Per-tick bookkeeping after the torque is out: errors, limits, manipulability, contacts, trace."""
-        rot, pos, mani = self.kin.pose_and_manipulability(q)
-        pos_err, ori_err = pose_errors(rot, pos, self.goal_rots[goal], self.schedule.positions[goal])
+        rot, pos, pos_err, ori_err, mani, outside = self.kin.track(q, self.goal_rots[goal],
+                                                                   self.schedule.positions[goal],
+                                                                   self.limits.lower_rad, self.limits.upper_rad)
         self.tracker.update(t_s, goal, pos_err, ori_err)
-        if np.any(q < self.limits.lower_rad) or np.any(q > self.limits.upper_rad):
+        if outside:
             self.counters.joint_limit_violations += 1
-        self.min_manipulability = min(self.min_manipulability, mani)
+        if mani < self.min_manipulability:
+            self.min_manipulability = mani
         if self._contact_counts is not None:
             contacts, obstacle_contacts = self._contact_counts()
         else:
@@ -558,6 +560,9 @@ class RobotLoop:
         q, dq, t_s = self.plant.read()
         self.law.reset(q, dq)
         self.safety.reset()
+        # the tracking's compiled call, compiled (or loaded from numba's cache) for this plant's arrays now: the
+        # first tick would otherwise wait for it (about a second)
+        self.kin.track(q, np.eye(3), np.zeros(3), self.limits.lower_rad, self.limits.upper_rad)
         first = self._first_command(q, dq)
         if first is None:
             self.aborted = "stopped by signal before the solver's first answer (nothing moved)"
@@ -618,8 +623,8 @@ class RobotLoop:
                     self.jitter.record_us((time.monotonic_ns() - scheduled) / 1e3)
                 t_start = time.monotonic_ns()
                 q, dq, t_s = self.plant.read()
-                if self._paced:  # the plant's read returned at its tick: the tick starts now
-                    scheduled = time.monotonic_ns()
+                if self._paced:  # the plant's read returned at its tick (its state arrived): the tick starts now
+                    scheduled = t_start = time.monotonic_ns()
                 goal = self._goal_at(k, q)  # live goals and world changes of this tick
                 self._world_at(k * rc.period_s)
                 fresh = k == 0  # tick 0 uses the startup answer, computed from this very state
@@ -717,7 +722,9 @@ class RobotLoop:
         """The tick's phases [us]. "torque" is read -> torque out without the wait for a command sent this tick
         (scheme "wait"); "work" is all the tick did but wait."""
         ph = self.tick_phases
-        ph["read"].record_us((t_read - t_start) / 1e3)  # plant read, the live goal, the world
+        # plant read, the live goal, the world; a plant that paces the loop (a real FR3) starts the tick when its
+        # read returns (the state arrived), so its wait for the robot's next cycle is in no phase
+        ph["read"].record_us((t_read - t_start) / 1e3)
         ph["send"].record_us((t_sent - t_read + t_posted - t_applied) / 1e3)  # encode and send the state
         ph["control"].record_us((t_control - t_got) / 1e3)  # watchdog, eq. 39-40, safety envelope
         ph["apply"].record_us((t_applied - t_control) / 1e3)  # the plant takes the torque (MuJoCo steps)

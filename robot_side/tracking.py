@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from robot_side import envelope_kernels as kernels
 from shared.geometry import rotation_angle
 from shared.robot_model import RobotModel
 
@@ -32,12 +33,24 @@ class FrameKinematics:
         placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
         return placement.rotation, placement.translation
 
-    def pose_and_manipulability(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Frame pose and sqrt(det(J J^T)) of its world-aligned Jacobian (eq. 35's measure), from one pass."""
+    def pose_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Frame rotation, position and world-aligned Jacobian (6 x nv) at q, from one pass."""
         jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL_WORLD_ALIGNED)
         placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
-        det = float(np.linalg.det(jac @ jac.T))
-        return placement.rotation, placement.translation, float(np.sqrt(max(det, 0.0)))
+        return placement.rotation, placement.translation, jac
+
+    def pose_and_manipulability(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Frame pose and sqrt(det(J J^T)) of its world-aligned Jacobian (eq. 35's measure), from one pass."""
+        rot, pos, jac = self.pose_and_jacobian(q)
+        return rot, pos, float(kernels.manipulability(jac))
+
+    def track(self, q: np.ndarray, goal_rot: np.ndarray, goal_pos: np.ndarray, lower: np.ndarray,
+              upper: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float, bool]:
+        """The loop's tracking of one tick, one Pinocchio pass and one compiled call: (rotation, position,
+        position error [m], orientation error [rad], manipulability, whether a joint is outside [lower, upper])."""
+        rot, pos, jac = self.pose_and_jacobian(q)
+        pos_err, ori_err, mani, outside = kernels.tracking(jac, rot, pos, goal_rot, goal_pos, q, lower, upper)
+        return rot, pos, pos_err, ori_err, mani, outside
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """The frame's 6 x nv Jacobian at q, world-aligned at the frame's origin (linear rows, then angular)."""

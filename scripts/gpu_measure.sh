@@ -15,7 +15,8 @@
 # tick (the robot tick against a solver stub, TICK_S s; then the same with the baseline code in .base/ when carried),
 # schemes (realtime loopback on CUDA with robot.scheme wait / pipelined / latest, SCHEME_S s each), rt10start (the
 # 10-minute realtime run with a new random reachable goal every 5 s, detached so that it outlives the call) and
-# rt10wait (the next call: waits for it, copies its results).
+# rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
+# franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
@@ -165,6 +166,41 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
     rt10wait)  # the next call after rt10start: wait for it (up to RT10_WAIT s), then its results
       for _ in $(seq "${RT10_WAIT:-590}"); do [ -s "$HOME/rt10/rt10.json" ] && break; sleep 1; done
       cp "$HOME"/rt10/* "$out/" 2>/dev/null; tail -20 "$out/rt10.txt" ;;
+    wire)  # issue 23 part 3: the codec per message and the server's in-solver time minus its solve (no GPU needed)
+      timeout 200 $py scripts/bench_wire.py --repeat 20000 --states 5000 --json "$out/wire.json" 2>&1 \
+        | tee "$out/wire.txt" | tail -14 ;;
+    franka10start)  # issue 23 part 5: FRANKA_S s (600) realtime through pylibfranka and franky-sim, solver on CUDA;
+      # needs franky-sim and pylibfranka on the path (FRANKA_SITE, default $HOME/franka-site: .whl/franka.tar.xz
+      # unpacked there when carried); sim, solver and robot on cores of their own; detached (setsid)
+      fs=${FRANKA_SITE:-$HOME/franka-site}  # FRANKA_SITE given: used as it is (e.g. a venv's site-packages)
+      [ -z "${FRANKA_SITE:-}" ] && [ -f .whl/franka.tar.xz ] && mkdir -p "$fs" && tar -xJf .whl/franka.tar.xz -C "$fs"
+      mkdir -p "$HOME/fr10" && rm -f "$HOME/fr10"/*
+      PYTHONPATH=$PYTHONPATH:$fs setsid nohup bash -c '
+        d=$HOME/fr10; ep=tcp://127.0.0.1:5601
+        taskset -c 0-3 '"$py"' -m franky_sim.run_server --simulator mujoco --hostname 127.0.0.1 > $d/sim.txt 2>&1 &
+        sim=$!
+        taskset -c 4-7 '"$py"' -m solver_side.cli --device '"${FRANKA_DEVICE:-cuda}"' --endpoint $ep > $d/solver.txt 2>&1 & sv=$!
+        for _ in $(seq 120); do grep -q "as the robot IP address" $d/sim.txt && grep -q "ready on" $d/solver.txt \
+          && break; sleep 1; done
+        taskset -c 8-11 '"$py"' -m robot_side.cli --endpoint $ep --mode realtime --plant franka --robot-ip 127.0.0.1 \
+          --duration '"${FRANKA_S:-600}"' --set "franka.realtime=\"ignore\"" --json $d/franka.json.tmp \
+          > $d/robot.txt 2>&1
+        echo $? > $d/rc; kill $sv; sleep 2; kill $sim; mv $d/franka.json.tmp $d/franka.json 2>/dev/null \
+          || echo "{}" > $d/franka.json' > "$HOME/fr10/driver.txt" 2>&1 < /dev/null &
+      echo "franka10 started (pid $!)" ;;
+    franka10wait)  # the next call after franka10start: wait for it (up to FRANKA_WAIT s), then its results
+      for _ in $(seq "${FRANKA_WAIT:-590}"); do [ -s "$HOME/fr10/franka.json" ] && break; sleep 1; done
+      cp "$HOME"/fr10/* "$out/" 2>/dev/null; echo "rc $(cat "$out/rc" 2>/dev/null)"; tail -30 "$out/robot.txt"
+      $py - "$out/franka.json" <<'PY'
+import json, sys
+s = json.load(open(sys.argv[1]))
+r, p = s.get("robot", {}), s.get("plant") or {}
+print({k: r.get(k) for k in ("ticks", "deadline_misses", "tick_overruns", "brake_events", "scheme", "command_age_ticks")})
+print({k: p.get(k) for k in ("sent", "reads", "min_success_rate", "robot_ticks_missed", "late_reads",
+                            "max_consecutive_lost", "contract_held", "finish")})
+print("torque", r.get("tick_phases_us", {}).get("torque"), "rtt", r.get("rtt_us"))
+PY
+      ;;
     *) echo "unknown phase $phase" >&2; exit 2 ;;
   esac
 done

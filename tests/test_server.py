@@ -188,11 +188,15 @@ def test_link_collects_on_time_late_and_rejects(fake_solver, endpoint):
     fake_solver.send_multipart([identity, command(3)])
     fake_solver.send_multipart([identity, b"not msgpack"])
     fake_solver.send_multipart([identity, command(4, np.ones(7))])
+    fake_solver.send_multipart([identity, command(6), command(6), command(6)])  # three frames: one message, refused
     fake_solver.send_multipart([identity, command(5, np.full(7, 2.0))])
     seen = []
     got = link.collect(5, deadline, lambda cmd, t: seen.append(cmd.seq) or True)
     assert got.on_time.seq == 5 and got.late.seq == 4 and seen == [3, 4, 5]
-    assert link.rejects.total == 1
+    assert link.rejects.total == 2
+    assert link.rejects.summary()["by_reason"] == {"not_msgpack": 2}
+    got = link.collect(5, time.monotonic_ns() + 20_000_000, lambda cmd, t: True)  # nothing left queued
+    assert got.on_time is None and got.late is None and link.received == 3
     link.close()
 
 

@@ -204,15 +204,15 @@ def test_tracking_runs_after_the_torque_is_out_and_gc_stays_out_of_the_loop(mode
     cfg = load_config(overrides=['robot.mode="realtime"', f'robot.scheme="{scheme}"'])
     plant = OrderPlant(model, cfg.plant, cfg.robot.period_s)
     loop = RobotLoop(cfg, model, plant, link, GoalSchedule([Goal(0.0, FIG11_POSITION, FIG11_QUATERNION)]))
-    kin = loop.kin.pose_and_manipulability
+    kin = loop.kin.track
     gc_states = []
 
-    def tracked(q):
+    def tracked(q, *args):
         events.append("track")
         gc_states.append((gc.isenabled(), gc.get_freeze_count()))
-        return kin(q)
+        return kin(q, *args)
 
-    loop.kin.pose_and_manipulability = tracked
+    loop.kin.track = tracked
     summary = loop.summary
     loop.summary = lambda: events.append("summary") or summary()
     assert gc.isenabled()
@@ -224,4 +224,7 @@ def test_tracking_runs_after_the_torque_is_out_and_gc_stays_out_of_the_loop(mode
     ticks = "".join({"read": "r", "apply": "a", "track": "t", "send": "s"}[e] for e in events)
     start = ticks.index("rat")  # tick 0 sends nothing (it uses the start-up answer)
     assert ticks[start + 3:] == order * 199
-    assert all(not on and frozen > 0 for on, frozen in gc_states)
+    # the tracking's compiled call is made once with the first state read, before anything moves (compiled for
+    # the plant's arrays there, not in the first tick), while the collector is still on; in every tick it is off
+    assert ticks.index("t") < ticks.index("a") and ticks.count("t") == 201
+    assert gc_states[0][0] and all(not on and frozen > 0 for on, frozen in gc_states[1:])
