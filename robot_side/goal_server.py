@@ -12,8 +12,9 @@ carries them; they share the per-tick bound with goals, and the world itself is 
 With ``robot.goal_curve_secret_key`` and ``robot.goal_curve_authorized_keys`` the endpoint is a ZeroMQ CURVE
 server with its own list of allowed clients (a ZAP handler on its own context): an unlisted or plain client never
 gets a connection, and each refused handshake is counted (a monitor socket). A request above the size cap (1 KiB)
-is answered with the reason ``oversized`` without being copied (up to MAX_WIRE_BYTES; past that ZeroMQ closes the
-connection, and ``simppi-goal`` never sends one that large).
+is answered with the reason ``oversized`` without being copied (up to MAX_WIRE_BYTES a frame; past that ZeroMQ closes
+the connection, and ``simppi-goal`` never sends one that large); the size counts every frame of the request, so
+routing frames beyond ENVELOPE_FRAMES of ENVELOPE_BYTES are refused the same way, and echoed by no reply.
 """
 
 from __future__ import annotations
@@ -33,7 +34,13 @@ from shared.handshake import count_handshake_failures, handshake_monitor
 from shared.world import World, WorldReject
 
 log = logging.getLogger("simppi.goals")
-MAX_WIRE_BYTES = 16 << 20  # ZeroMQ's own cap: a larger message closes the connection unanswered
+MAX_WIRE_BYTES = 16 << 20  # ZeroMQ's own cap, per frame: a larger frame closes the connection unanswered
+# ZeroMQ's cap is per frame, so a request's size is counted over all its frames: the body (MAX_GOAL_BYTES) and at
+# most ENVELOPE_FRAMES routing frames before it (a REQ's empty delimiter, a proxy's routing ids) of at most
+# ENVELOPE_BYTES each (a ZeroMQ routing id's own limit). Anything else is refused as "oversized" and the reply
+# echoes none of it.
+ENVELOPE_FRAMES = 4
+ENVELOPE_BYTES = 255
 ZAP_DOMAIN = "simppi-goals"
 MONITOR_EVERY = 64  # ticks between reads of the handshake monitor
 
@@ -139,10 +146,16 @@ class GoalServer:
 
     def _handle(self, frames: list, tick: int, t_s: float, current: int, pose_once) -> int:
         ident, body = frames[0], frames[-1]
+        routing = frames[1:-1]
+        echo = len(routing) <= ENVELOPE_FRAMES and all(len(f) <= ENVELOPE_BYTES for f in routing)
         ok, reason, detail, world = True, None, None, None
         try:
             if len(frames) < 2:
                 raise GoalReject("malformed", "no body")
+            if not echo:  # every frame counts, not only the body (answered without copying any of them)
+                raise GoalReject("oversized", f"{len(frames) - 1} frames of {sum(len(f) for f in frames[1:])} bytes: "
+                                 f"at most {ENVELOPE_FRAMES} routing frames of <= {ENVELOPE_BYTES} bytes, then a body "
+                                 f"of <= {MAX_GOAL_BYTES}")
             if len(body) > MAX_GOAL_BYTES:  # answered without copying it
                 raise GoalReject("oversized", f"{len(body)} bytes > {MAX_GOAL_BYTES}")
             req = parse_request(body.bytes)
@@ -159,7 +172,7 @@ class GoalServer:
         pos = pose_once()
         reply = encode_reply(ok, reason, tick, t_s, current, self.schedule.positions[current],
                              self.schedule.quaternions[current], pos, self._quat, detail=detail, world=world)
-        envelope = [f.bytes for f in frames[1:-1]] if len(frames) > 2 else []
+        envelope = [f.bytes for f in routing] if routing and echo else []
         try:
             self.sock.send_multipart([ident.bytes, *envelope, reply], zmq.NOBLOCK)
         except zmq.ZMQError:

@@ -53,7 +53,7 @@ AUTO_OFF_ON = ("auto", "off", "on")
 # load_config(overrides=[*PAPER_SETTINGS, ...]).
 PAPER_SETTINGS: tuple[str, ...] = (
     'mppi.temperature_mode="fixed"', 'mppi.goal_ik="off"', 'mppi.informed="off"', "mppi.informed_guide_w=0.0",
-    "mppi.informed_guide_fade=0.0", "horizon.dt2_max_s=0.25", "cost.tracking.w_ori=10.0",
+    "mppi.informed_guide_fade=0.0", "horizon.dt2_max_s=0.25", "cost.tracking.w_ori=10.0", "mppi.slow_step_factor=1.0",
 )
 
 
@@ -159,6 +159,13 @@ class MPPIConfig:
     steps: int = 64  # K prediction steps in all
     coarse_steps: int = 10  # K2 steps of dt2 at the end; the first K1 = K - K2 use dt1 (section IV-B: 54 + 10)
     dt1_s: float = 0.001  # step of the first segment [s], the robot's control period
+    # A solver slower than the robot's tick (realtime: the robot holds each answer for several ticks) plans with
+    # fine steps of slow_step_factor x dt1_s instead (not in the paper): with 1 ms steps its shortest horizon
+    # (64 ms) is a few answers long, and the arm, arriving fast, circles the goal (docs/realtime.md, "A solver slower
+    # than the tick"). The server switches when the median gap between the seqs of consecutive solved states over
+    # the last 16 solves reaches slow_hold_ticks, and back at half of it. 1 = never.
+    slow_step_factor: float = 2.0
+    slow_hold_ticks: int = 4
     # Standard deviation of the constant acceleration offsets du_n per joint [rad/s^2] at the shortest horizon
     # (t_K = K dt1), and at the longest (dt2 = horizon.dt2_max_s); in between log(sigma) is interpolated linearly
     # in log(t_K). The paper gives no value; equal vectors give a constant sigma.
@@ -271,6 +278,11 @@ class MPPIConfig:
         _check_number(s, "steps", self.steps, 1, 4096, integer=True)
         _check_number(s, "coarse_steps", self.coarse_steps, 0, self.steps, integer=True)
         _check_number(s, "dt1_s", self.dt1_s, 0.0, 1.0, lo_open=True)
+        _check_number(s, "slow_step_factor", self.slow_step_factor, 1.0, 100.0)
+        if self.slow_step_factor * self.dt1_s > 1.0:
+            raise ConfigError(f"{s}.slow_step_factor", self.slow_step_factor,
+                              f"at most {1.0 / self.dt1_s:g} (slow_step_factor x mppi.dt1_s <= 1 s)")
+        _check_number(s, "slow_hold_ticks", self.slow_hold_ticks, 2, 1 << 20, integer=True)
         # per-joint vectors: their length is checked against model.robot by Config
         object.__setattr__(self, "sigma", _check_vector(s, "sigma", self.sigma, None, lo=0.0, lo_open=True))
         object.__setattr__(self, "sigma_long", _check_vector(s, "sigma_long", self.sigma_long, None, lo=0.0,

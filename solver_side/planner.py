@@ -581,6 +581,25 @@ class Planner:
             temperature=float(r[d + RESULT_LAMBDA]),
         )
 
+    @property
+    def fine_step_s(self) -> float:
+        """dt1 the solves use now (mppi.dt1_s, or what :meth:`set_fine_step` set)."""
+        return float(self._horizon_params.dt1)
+
+    def set_fine_step(self, dt1_s: float) -> None:
+        """Plan from the next solve on with fine steps of ``dt1_s`` (the server's mppi.slow_step_factor): eq. 16's and
+        eq. 27's dt1 and the sampling's shortest and longest horizons, exactly as a planner built with mppi.dt1_s
+        = dt1_s has them (tested); captured graphs hold the old values, so they are captured again."""
+        m, h = self.cfg.mppi, self.cfg.horizon
+        if not 0.0 < dt1_s <= 1.0:
+            raise ConfigError("mppi.slow_step_factor", dt1_s, "a fine step in (0, 1] s")
+        if dt1_s == self.fine_step_s:
+            return
+        self._horizon_params.dt1 = dt1_s
+        self._sample_params.t_min = m.steps * dt1_s
+        self._sample_params.t_max = m.fine_steps * dt1_s + (m.steps - m.fine_steps) * h.dt2_max_s
+        self._graphs.clear()
+
     def solve(self, q, dq, goal_pos, goal_rot, goal_vel=None) -> PlanResult:
         """set_state + optimize + action."""
         self.set_state(q, dq, goal_pos, goal_rot, goal_vel)

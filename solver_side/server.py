@@ -59,6 +59,7 @@ log = logging.getLogger(__name__)
 # messages was its), up to this many: after a stall the robot's newest state is reached in one turn, while a
 # flood from another client still stops reading at the budget (ZeroMQ alternates between the two queues).
 CATCH_UP_READS = 4096
+HOLD_WINDOW = 16  # solves over which mppi.slow_step_factor's hold (the median seq gap) is taken
 MAX_CLIENTS = 64  # session table size: past it the client heard least recently (never the live one) is forgotten
 def answer(planner: Planner, state: StateMsg, t_recv_ns: int, status: int, budget_us: float,
            solver_run: int) -> tuple[CommandMsg, object, float]:
@@ -154,6 +155,11 @@ class SolverServer:
         self._poller.register(self.socket, zmq.POLLIN)
         self._dump = dump
         self._dump_every = dump_every
+        # mppi.slow_step_factor: the seq gaps between consecutive solved states of the live run (how many ticks the
+        # robot holds each answer), the last HOLD_WINDOW of them
+        self._holds = [1] * HOLD_WINDOW
+        self._hold_n = 0
+        self.fine_step_changes = 0
         self._running = True
 
     def stop(self) -> None:
@@ -417,6 +423,7 @@ class SolverServer:
             return False
         sess, state, t_recv = got
         read_ns = time.perf_counter_ns() - t_wake
+        prev_seq = sess.last_seq if state.run == sess.run else -1
         status = self._warm_start(sess, state)
         cmd, result, solve_us = answer(self.planner, state, t_recv, status, self.cfg.server.budget_us,
                                        self.solver_run)
@@ -432,7 +439,32 @@ class SolverServer:
         self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
+        if prev_seq >= 0 and not status & Status.WARM_START_RESET:
+            self._holds[self._hold_n % HOLD_WINDOW] = state.seq - prev_seq
+            self._hold_n += 1
+            if not self._hold_n % HOLD_WINDOW:
+                self._adapt_fine_step()
         return True
+
+    def _adapt_fine_step(self) -> None:
+        """mppi.slow_step_factor: plan with fine steps that much longer while the robot holds each answer for
+        slow_hold_ticks or more (the median seq gap of the last HOLD_WINDOW solves), with mppi.dt1_s again at half
+        of it."""
+        m = self.cfg.mppi
+        if m.slow_step_factor == 1.0:
+            return
+        hold = sorted(self._holds)[HOLD_WINDOW // 2]
+        slow = self.planner.fine_step_s != m.dt1_s
+        if not slow and hold >= m.slow_hold_ticks:
+            step = m.dt1_s * m.slow_step_factor
+        elif slow and hold <= m.slow_hold_ticks // 2:
+            step = m.dt1_s
+        else:
+            return
+        self.planner.set_fine_step(step)
+        self.fine_step_changes += 1
+        log.info("each answer is held ~%d ticks by the robot: planning with fine steps of %g ms (mppi.%s)", hold,
+                 step * 1e3, "slow_step_factor" if step != m.dt1_s else "dt1_s")
 
     def _write_dump(self, cmd: CommandMsg, result) -> None:
         """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only)."""
@@ -482,6 +514,9 @@ class SolverServer:
             "rejected_by_reason": self.rejects.summary()["by_reason"],
             "send_failed": self.send_failed,
             "warm_start_resets": self.warm_start_resets,
+            "fine_step_s": float(self.planner.fine_step_s),
+            "fine_step_changes": self.fine_step_changes,
+            "answer_held_ticks": sorted(self._holds)[HOLD_WINDOW // 2] if self._hold_n >= HOLD_WINDOW else None,
             "solver_run": self.solver_run,
             "sessions": self.sessions,
             "replies_sent": self.replies_sent,

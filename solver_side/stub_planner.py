@@ -28,6 +28,7 @@ class StubPlanner:
         self.world_updates = 0
         self.solves = 0
         self.resets = 0
+        self.fine_step_s = 0.001  # what set_fine_step (the server's mppi.slow_step_factor) set; nothing else reads it
 
     def set_world(self, rows: np.ndarray, rev: int = 0) -> None:
         if len(rows) != self.world.count or rev != self.world.rev:
@@ -40,6 +41,9 @@ class StubPlanner:
 
     def reset(self) -> None:
         self.resets += 1
+
+    def set_fine_step(self, dt1_s: float) -> None:
+        self.fine_step_s = dt1_s
 
     def term_breakdown(self) -> dict:
         return {}

@@ -466,3 +466,32 @@ def test_an_intruder_cannot_take_a_live_robot_over(tmp_path):
     assert s["on_time_commands"] == s["ticks"] - 1 and s["deadline_misses"] == 0 and s["brake_events"] == 0
     assert sent == 50 and sv["foreign_client_dropped"] + sv["stale_dropped"] >= sent
     assert sv["takeovers"] == 0 and sv["sessions"] == 1
+
+
+def test_the_goal_endpoint_counts_every_frame_of_a_request(tmp_path):
+    """ZeroMQ caps each frame, not a message: a small valid body behind 24 MiB of routing frames, or behind five
+    empty ones, is refused as oversized, the reply echoes none of it (a few hundred bytes), nothing is accepted; the
+    ordinary envelope (one empty delimiter) is still served."""
+    srv = _goal_server(tmp_path, context=zmq.Context())
+    dealer = srv._ctx.socket(zmq.DEALER)
+    dealer.setsockopt(zmq.LINGER, 0)
+    dealer.connect(srv.endpoint)
+    body = encode_request("goal", [0.4, 0.0, 0.4], [0, 1, 0, 0])
+    try:
+        replies, current = [], 0
+        for frames in ([b"", *[b"x" * (8 << 20)] * 3, body], [b""] * 5 + [body], [b"", body]):
+            dealer.send_multipart(frames)
+            end = time.monotonic() + 10
+            while not dealer.poll(10) and time.monotonic() < end:
+                current = srv.poll(0, 0.0, current, _pose)
+            got = dealer.recv_multipart()
+            assert sum(len(f) for f in got) < 2048  # nothing of the request echoed
+            replies.append(decode_reply(got[-1]))
+        assert [r["ok"] for r in replies] == [False, False, True]
+        assert replies[0]["reason"] == replies[1]["reason"] == "oversized"
+        assert srv.rejected["oversized"] == 2 and srv.accepted["goal"] == 1 and current == 1
+    finally:
+        dealer.close()
+        ctx = srv._ctx
+        srv.close()
+        ctx.destroy(linger=0)

@@ -17,7 +17,7 @@ from shared.robot_model import READY_Q
 from shared.world import WORLD_MAX_BYTES
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
-from tests.conftest import free_tcp_port
+from tests.conftest import free_tcp_port, warp_devices
 
 
 @pytest.fixture
@@ -345,3 +345,91 @@ def test_the_garbage_collector_is_off_while_serving_and_restored_after():
     finally:
         server.close()
         ctx.destroy(linger=0)
+
+
+@pytest.mark.parametrize("factor", [2.0, 1.0])
+def test_a_robot_holding_answers_for_ticks_gets_longer_fine_steps_and_back(factor):
+    """mppi.slow_step_factor: a robot whose every 10th state is solved (a solver slower than its tick, in
+    realtime) gets plans with fine steps factor x dt1_s after HOLD_WINDOW solves; one whose every state is solved
+    (lockstep, or a solver as fast as the tick) gets mppi.dt1_s back; with the factor 1 the step never changes."""
+    from solver_side.server import HOLD_WINDOW
+    from solver_side.stub_planner import StubPlanner
+
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f"mppi.slow_step_factor={factor}"])
+    ctx = zmq.Context()
+    stub = StubPlanner()
+    server = SolverServer(cfg, stub, context=ctx)
+    dealer = connected_dealer(endpoint, ctx)
+    seq = 0
+
+    def solve_with_gap(gap: int, count: int) -> list[float]:
+        nonlocal seq
+        steps = []
+        for _ in range(count):
+            seq += gap
+            dealer.send(encode_state(state(seq)))
+            serve_until(server, server.solves + 1)
+            assert reply(dealer).seq == seq
+            steps.append(stub.fine_step_s)
+        return steps
+
+    try:
+        assert solve_with_gap(1, HOLD_WINDOW + 1) == [0.001] * (HOLD_WINDOW + 1)  # every state solved: dt1_s
+        held = solve_with_gap(10, 2 * HOLD_WINDOW)
+        if factor > 1:  # the median of the last HOLD_WINDOW gaps reaches slow_hold_ticks within the next window
+            assert held[-1] == 0.002 and held.index(0.002) < 2 * HOLD_WINDOW
+            assert server.summary()["answer_held_ticks"] == 10 and server.summary()["fine_step_changes"] == 1
+            back = solve_with_gap(1, 2 * HOLD_WINDOW)
+            assert back[0] == 0.002 and back[-1] == 0.001 and server.summary()["fine_step_changes"] == 2
+        else:
+            assert set(held) == {0.001} and server.summary()["fine_step_changes"] == 0
+        # a gap of 3 (< slow_hold_ticks = 4) changes nothing either way
+        assert set(solve_with_gap(3, 2 * HOLD_WINDOW)) == {0.001}
+    finally:
+        dealer.close()
+        server.close()
+        ctx.destroy(linger=0)
+
+
+@pytest.mark.parametrize("device", warp_devices())
+def test_set_fine_step_plans_as_a_planner_built_with_that_step(chain, rng, device):
+    """Planner.set_fine_step(d): the next solves equal (CPU: to the last bit) those of a planner built with
+    mppi.dt1_s = d (eq. 16's and eq. 27's dt1 and the sampling's horizons all follow; on CUDA the captured graph is
+    captured again), on fresh random states; and back."""
+    sets = ['mppi.precision="float64"', "mppi.samples=16", "mppi.steps=16", "mppi.coarse_steps=4"]
+    cfg = load_config(overrides=sets)
+    built = Planner(load_config(overrides=[*sets, "mppi.dt1_s=0.002"]), chain, device)
+    switched = Planner(cfg, chain, device)
+    plain = Planner(cfg, chain, device)
+    if device == "cpu":
+        same = np.testing.assert_array_equal
+    else:  # the GPU's reductions may round differently run to run
+        def same(a, b):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    goal_rot = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+    switched.set_fine_step(0.002)
+    assert switched.fine_step_s == 0.002
+    for _ in range(3):
+        q = np.asarray(READY_Q) + rng.uniform(-0.2, 0.2, 7)
+        dq = rng.uniform(-0.5, 0.5, 7)
+        goal = rng.uniform([0.3, -0.3, 0.3], [0.6, 0.3, 0.7])
+        a, b = built.solve(q, dq, goal, goal_rot), switched.solve(q, dq, goal, goal_rot)
+        same(a.ddq, b.ddq)
+        same([a.horizon_s, a.dt2_s, a.min_cost], [b.horizon_s, b.dt2_s, b.min_cost])
+        assert a.horizon_s != plain.solve(q, dq, goal, goal_rot).horizon_s  # the step does change the plan
+    switched.set_fine_step(0.001)
+    plain.reset()
+    switched.reset()
+    q = np.asarray(READY_Q)
+    same(switched.solve(q, np.zeros(7), goal, goal_rot).ddq, plain.solve(q, np.zeros(7), goal, goal_rot).ddq)
+
+
+def test_slow_fine_step_config_is_checked():
+    for sets, field in ((["mppi.slow_step_factor=0.5"], "mppi.slow_step_factor"),
+                        (["mppi.dt1_s=0.1", "mppi.slow_step_factor=20.0"], "mppi.slow_step_factor"),
+                        (["mppi.slow_hold_ticks=1"], "mppi.slow_hold_ticks")):
+        with pytest.raises(ConfigError) as err:
+            load_config(overrides=sets)
+        assert err.value.field == field
+    assert load_config(overrides=["mppi.slow_step_factor=1.0"]).mppi.slow_step_factor == 1.0
