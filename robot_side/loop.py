@@ -176,6 +176,7 @@ class RobotLoop:
         self.watchdog_ms = self.rc.watchdog_ms
         self.watchdog_ticks = max(1, int(round(self.watchdog_ms * 1e-3 / self.rc.period_s)))
         self.probe: dict | None = None  # the start-up probe's round trips and what it chose (scheme "auto")
+        self._first_solve_ms = 0.0  # the solve time of the first answer (its goal's target included) [ms]
         self._seq0 = 0  # seq of tick 0 (after the probe's states)
         self._seq_now = 0
         self.ages = np.zeros(AGE_BINS + 1, dtype=np.int64)  # ticks by the age of their command [ticks]; last: older
@@ -519,7 +520,10 @@ class RobotLoop:
             self.scheme = "pipelined" if self._paced else "wait"
         else:
             self.scheme = "latest"
-            sized = max(4.0 * worst, 10.0 * p50)  # slowest probe x 4, or ten typical answers: a loaded host stalls
+            # slowest probe x 4, or ten typical answers (a loaded host stalls), or twice the first answer's solve and
+            # a round trip: a new goal's first solve finds its goal-time target too (mppi.goal_ik), as the first
+            # answer's did, and that gap must not brake
+            sized = max(4.0 * worst, 10.0 * p50, 2.0 * (self._first_solve_ms + p50))
             self.watchdog_ms = float(min(rc.watchdog_max_ms, max(rc.watchdog_ms, np.ceil(10.0 * sized) / 10.0)))
             self.watchdog_ticks = max(1, int(round(self.watchdog_ms / period_ms)))
             self.max_age_ticks = max(rc.max_command_age_ticks, self.watchdog_ticks)
@@ -528,6 +532,7 @@ class RobotLoop:
         if self.scheme == "latest" and rc.state_lead == "auto" and hasattr(self.link, "send_state"):
             self.lead_s = round(p50 / period_ms) * rc.period_s  # whole ticks
         self.probe = {"states": n, "rtt_ms": {"p50": round(p50, 3), "p90": round(p90, 3), "max": round(worst, 3)},
+                      "first_solve_ms": round(self._first_solve_ms, 3),
                       "scheme": self.scheme, "age_bound_ticks": self.age_bound, "watchdog_ms": self.watchdog_ms,
                       "max_command_age_ticks": self.max_age_ticks, "state_lead_ms": round(self.lead_s * 1e3, 3)}
         line = (f"solver answers at ~{1e3 / p50:.0f} Hz (round trip p50 {p50:.3f} ms, max {worst:.3f} ms over {n} "
@@ -569,6 +574,7 @@ class RobotLoop:
             self._finish(time.monotonic_ns())
             return self.summary()
         self._adopt(first)
+        self._first_solve_ms = first.solve_us / 1e3  # the first goal's: its goal-time target included (mppi.goal_ik)
         if realtime and rc.scheme == "auto":
             self._probe(q, dq)
             if self._stop:

@@ -28,8 +28,8 @@ class DelayedLink:
     with ddq = a PD pull to the first state's q; state 0 (the start-up state) is answered at once. ``sleep_s``: how long
     each collect that finds nothing new takes (a slow solver, for the probe)."""
 
-    def __init__(self, delay: int, sleep_s: float = 0.0, kp: float = 20.0) -> None:
-        self.delay, self.sleep_s, self.kp = delay, sleep_s, kp
+    def __init__(self, delay: int, sleep_s: float = 0.0, kp: float = 20.0, first_solve_us: float = 1.0) -> None:
+        self.delay, self.sleep_s, self.kp, self.first_solve_us = delay, sleep_s, kp, first_solve_us
         self.received = self.send_failed = 0
         self.rejects = RejectCounter("robot")
         self.states: dict[int, object] = {}
@@ -47,7 +47,8 @@ class DelayedLink:
         if s is not None:
             ddq = self.kp * (self.q0 - s.q) - 2.0 * np.sqrt(self.kp) * s.dq
             self.queue.append(CommandMsg(seq=s.seq, ddq=ddq, t_recv_ns=s.t_send_ns, t_send_ns=s.t_send_ns,
-                                         solve_us=1.0, horizon_s=0.064, dt2_s=0.001, status=0, run=s.run,
+                                         solve_us=self.first_solve_us if s.seq == 0 else 1.0, horizon_s=0.064,
+                                         dt2_s=0.001, status=0, run=s.run,
                                          solver_run=1, ess=1.0))
         return True
 
@@ -140,13 +141,21 @@ def test_auto_probe_picks_wait_for_a_fast_solver_and_sizes_latest_for_a_slow_one
     loop, s = run_loop(model, slow, duration_s=0.1)
     r, p = s["robot"], s["robot"]["probe"]
     assert p["scheme"] == r["scheme"] == "latest" and p["rtt_ms"]["max"] >= 3.0
-    sized = max(4 * p["rtt_ms"]["max"], 10 * p["rtt_ms"]["p50"])
+    sized = max(4 * p["rtt_ms"]["max"], 10 * p["rtt_ms"]["p50"], 2 * (0.001 + p["rtt_ms"]["p50"]))
     assert r["watchdog_ms"] == pytest.approx(min(100.0, max(5.0, sized)), abs=0.11)
     assert r["age_bound_ticks"] == min(r["max_command_age_ticks"], int(np.ceil(2 * p["rtt_ms"]["p90"])) + 1)
     assert r["max_command_age_ticks"] >= r["watchdog_ticks"] >= 12
     assert "scheme latest" in capsys.readouterr().out
     # the probe's states came before tick 0: the loop's first state is seq 17
     assert min(k for k in slow.states if k > 16) == 17
+    # a first answer whose solve took 20 ms (its goal's target, mppi.goal_ik, as every new goal's first solve) sizes
+    # the watchdog past a goal change's gap: 2 x (20 ms + the median round trip)
+    ik = DelayedLink(0, sleep_s=0.003, first_solve_us=20000.0)
+    loop, s = run_loop(model, ik, duration_s=0.1)
+    r, p = s["robot"], s["robot"]["probe"]
+    assert p["first_solve_ms"] == 20.0 and r["scheme"] == "latest"
+    assert r["watchdog_ms"] == pytest.approx(max(4 * p["rtt_ms"]["max"], 2 * (20.0 + p["rtt_ms"]["p50"])), abs=0.11)
+    assert r["watchdog_ms"] >= 46.0 and r["max_command_age_ticks"] >= r["watchdog_ticks"]
 
 
 class PacedPlant(MujocoPlant):
