@@ -918,6 +918,10 @@ def check_law_stability(law: LawConfig, dt: float) -> None:
                               "measured state, so kp multiplies dq dt, a positive velocity feedback (dq grows by "
                               f"1 + kp dt^2 = {1 + law.kp * dt * dt:.6g} per tick); a kp > 0 needs law.form = "
                               "'integrated_reference'")
+        if not law.kv > 0:  # kp = 0 too: tau = h(q, dq) and the arm never follows a command
+            raise ConfigError("law.kv", law.kv, f"a gain > 0 with law.form = 'as_written' (eq. 40 as written realises "
+                              f"kv dt of the commanded acceleration: 1 / robot.period_s = {1 / dt:g} realises it "
+                              "whole; 0 leaves tau = h(q, dq), and the arm never moves)")
         return
     if not 0 < law.kv * dt < 2:
         raise ConfigError("law.kv", law.kv, f"a gain with 0 < kv dt < 2 for law.form = 'integrated_reference' "

@@ -142,6 +142,10 @@ class SolverServer:
         self.takeovers = 0  # the live session changed hands after its silence
         self.foreign_client_dropped = 0  # valid states of other clients while a live session was served
         self.flood_dropped = 0  # messages past a client's per-turn decode share, dropped unread
+        self.flood_warnings = 0  # of them, those from a client sending faster than a robot's tick
+        self._period_ns = cfg.robot.period_s * 1e9
+        self._last_turn_ns = time.monotonic_ns()
+        self._backlog_allowed = 0.0
         self.budget_exhausted = 0  # turns that stopped reading at server.read_budget
         self.catch_up_turns = 0  # turns that read past the budget to reach the live client's newest state
         self.clients_forgotten = 0
@@ -231,6 +235,9 @@ class SolverServer:
         past that share only its newest message is kept, decoded at the end of the turn, and the ones it replaced
         are dropped unread (``flood_dropped``): a client's work per turn is bounded whatever it sends."""
         sc = self.cfg.server
+        since_ns = time.monotonic_ns() - self._last_turn_ns  # a robot's backlog: about one state a tick of this
+        self._last_turn_ns += since_ns
+        self._backlog_allowed = 2 * (since_ns / self._period_ns + 2)
         batch: dict[tuple[bytes, str], tuple[StateMsg, int]] = {}
         decodes: dict[bytes, int] = {}
         beyond: dict[bytes, tuple[list, int]] = {}  # per client: its newest message past its share
@@ -251,7 +258,7 @@ class SolverServer:
             n = decodes[ident] = decodes.get(ident, 0) + 1
             if n > sc.client_decodes:
                 if ident in beyond:
-                    self._flooded()
+                    self._flooded(n, t_recv)
                 beyond[ident] = (frames, t_recv)
                 continue
             self._take(frames, t_recv, batch)
@@ -263,11 +270,18 @@ class SolverServer:
             self._take(frames, t_recv, batch)
         return batch
 
-    def _flooded(self) -> None:
+    def _flooded(self, read: int, now_ns: int) -> None:
+        """A message dropped unread past its client's share. Warned of only when the client sent more this turn than
+        twice what a robot's one state a tick (robot.period_s) gives since the last turn, plus two: a robot's
+        normal backlog behind a solver slower than its tick is no flood (counted in ``flood_dropped`` all the same,
+        warned of in ``flood_warnings``)."""
         self.flood_dropped += 1
-        if self.flood_dropped <= 5 or self.flood_dropped % 10000 == 0:
-            log.warning("a client sends faster than it is served: %d messages dropped unread (server.client_decodes "
-                        "= %d per turn)", self.flood_dropped, self.cfg.server.client_decodes)
+        if read <= self._backlog_allowed:
+            return
+        self.flood_warnings += 1
+        if self.flood_warnings <= 5 or self.flood_warnings % 10000 == 0:
+            log.warning("a client sends faster than a robot's tick and than it is served: %d messages dropped unread "
+                        "(server.client_decodes = %d per turn)", self.flood_dropped, self.cfg.server.client_decodes)
 
     def _take(self, frames: list, t_recv: int, batch: dict) -> None:
         """Validate one received message; a valid in-order state becomes its client's newest in ``batch``."""
@@ -534,6 +548,7 @@ class SolverServer:
             "takeovers": self.takeovers,
             "foreign_client_dropped": self.foreign_client_dropped,
             "flood_dropped": self.flood_dropped,
+            "flood_warnings": self.flood_warnings,
             "budget_exhausted": self.budget_exhausted,
             "catch_up_turns": self.catch_up_turns,
             "clients_forgotten": self.clients_forgotten,

@@ -76,6 +76,7 @@ def test_bad_inputs_get_one_line_and_exit_2(tmp_path):
         (["--trace", str(tmp_path)], ("--trace", "directory")),
         (["--record", str(blocker / "r.mcap")], ("--record",)),
         (["--set", "law.kp=1e4"], ("law.kp", "positive velocity feedback")),
+        (["--set", "law.kv=0.0"], ("law.kv", "never moves")),  # as written, kv = 0 leaves tau = h(q, dq)
         (["--set", 'law.form="integrated_reference"', "--set", "law.kv=5000"], ("law.kv",)),
         (["--start-q", "3.0", "0", "0", "-2", "0", "1.5", "0.7"], ("robot.start_q", "joint 1")),
         (["--goal", "100", "0", "0.5", "0", "1", "0", "0"], ("goal[0].position",)),

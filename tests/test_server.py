@@ -433,3 +433,37 @@ def test_slow_fine_step_config_is_checked():
             load_config(overrides=sets)
         assert err.value.field == field
     assert load_config(overrides=["mppi.slow_step_factor=1.0"]).mppi.slow_step_factor == 1.0
+
+
+def test_a_robots_backlog_is_no_flood_but_a_faster_client_is_warned_of(caplog):
+    """Behind a solver slower than its tick a robot's states queue up, about one a tick: past the per-turn decode
+    share they are dropped unread (flood_dropped) without a warning; a client sending far more than one message a
+    tick since the last turn is warned of (flood_warnings)."""
+    from solver_side.stub_planner import StubPlanner
+
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.client_decodes=4"])
+    ctx = zmq.Context()
+    server = SolverServer(cfg, StubPlanner(), context=ctx)
+    robot = connected_dealer(endpoint, ctx)
+    robot.setsockopt(zmq.SNDHWM, 0)
+    try:
+        robot.send(encode_state(state(0, run=1)))
+        serve_until(server, 1)
+        reply(robot)
+        time.sleep(0.012)  # 12 ticks
+        for seq in range(1, 11):  # ten ticks' states: a slow solver's ordinary backlog
+            robot.send(encode_state(state(seq, run=1)))
+        time.sleep(0.05)
+        assert server.serve_once(100) and reply(robot).seq == 10
+        assert server.flood_dropped > 0 and server.flood_warnings == 0
+        assert "sends faster" not in caplog.text
+        for seq in range(11, 411):  # 400 states within a few ticks
+            robot.send(encode_state(state(seq, run=1)))
+        time.sleep(0.05)
+        server.serve_once(100)
+        assert server.flood_warnings > 0 and server.summary()["flood_warnings"] == server.flood_warnings
+    finally:
+        robot.close()
+        server.close()
+        ctx.destroy(linger=0)
