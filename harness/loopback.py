@@ -126,8 +126,10 @@ def format_summary(s: dict) -> str:
     for i, g in enumerate(s["goals"]):
         t = g["convergence_time_s"]
         pos = " ".join(f"{v:.3f}" for v in g["position"])
+        active = g["final_pos_err_m"] is not None  # a goal whose time the run did not reach has no error
         lines.append(f"{i:<5} {pos:<22} {str(g['converged']):<10} {('%.3f' % t) if t is not None else '-':>9} "
-                     f"{g['final_pos_err_m'] * 1e3:>13.3f} {g['final_ori_err_rad']:>14.4f}")
+                     + (f"{g['final_pos_err_m'] * 1e3:>13.3f} {g['final_ori_err_rad']:>14.4f}" if active else
+                        f"{'never active':>28}"))
     rtt = r["rtt_us"]
     lines.append(f"robot : rtt p50 {rtt['p50']:.0f} us, p99 {rtt['p99']:.0f} us, max {rtt['max']:.0f} us; deadline "
                  f"misses {r['deadline_misses']} of {r['ticks']} ticks (longest run {r['max_consecutive_misses']}); "

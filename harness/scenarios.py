@@ -293,7 +293,8 @@ def _local_min_check(summary: dict, trace: dict, cfg) -> list[Check]:
     goals = summary["goals"]
     checks = [Check(f"goal {i + 1} {tuple(g['position'])} converges", g["converged"],
                     (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged")
-                    + f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
+                    + (f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
+                       if g["final_pos_err_m"] is not None else ", never active (the run ended before its time)"))
               for i, g in enumerate(goals)]
     return checks + [_local_min_spare(goals, trace)]
 

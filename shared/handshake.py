@@ -1,11 +1,15 @@
-"""Counting the clients that a ZeroMQ endpoint refused in the handshake (CURVE refusals), for every endpoint that
-serves clients: the solver's and the robot's live-goal endpoint."""
+"""The CURVE handshake of every endpoint that serves clients (the solver's and the robot's live-goal endpoint): the
+ZAP handler that lets only the listed public keys in, and the count of the clients it refused."""
 
 from __future__ import annotations
 
+import asyncio
+import itertools
 import logging
+import threading
 
 import zmq
+from zmq.auth.base import Authenticator
 from zmq.utils.monitor import parse_monitor_message
 
 log = logging.getLogger(__name__)
@@ -37,3 +41,83 @@ def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int]) -> int
         if n <= 5 or sum(counts.values()) % 1000 == 0:
             log.warning("a client was refused in the handshake (%s; %d in all)", kind, sum(counts.values()))
     return n
+
+
+_pipes = itertools.count()
+
+
+class ZapHandler:
+    """ZeroMQ's ZAP handler (RFC 27) for one context, in a thread of its own: pyzmq's ``Authenticator`` decides
+    (the CURVE public keys in ``location``, for ``domain``), this thread receives the requests and sends its
+    answers, through a plain ``zmq.Poller``.
+
+    pyzmq's own ThreadAuthenticator polls through an asyncio poller in its thread, on sockets made outside that
+    loop, a use that pyzmq issue 1558 reports as prone to missed wake-ups; its ``stop()`` then joins the thread
+    without a limit. A missed wake-up would leave a robot's handshake unanswered or a shutdown waiting forever (a CI
+    run hung, without a trace, in the first CURVE test, which used it). Here a stop message on an inproc pipe ends
+    the thread, and ``stop`` waits at most ``timeout_s``."""
+
+    def __init__(self, context: zmq.Context, location: str, domain: str = "*", log: logging.Logger | None = None):
+        self.log = log or logging.getLogger("simppi.zap")
+        self.answered = 0
+        self._auth = Authenticator(context, log=self.log)
+        self._auth.configure_curve(domain=domain, location=location)
+        self._endpoint = f"inproc://simppi.zap.stop.{next(_pipes)}"
+        self._stop = context.socket(zmq.PAIR)
+        self._stop.linger = 0
+        self._stop.bind(self._endpoint)
+        self._ready = threading.Event()
+        self._failed: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(context,), name="simppi-zap", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(10.0) or self._failed is not None:
+            self.stop()
+            raise RuntimeError(f"the ZAP handler did not start: {self._failed!r}")
+
+    def _run(self, context: zmq.Context) -> None:
+        pipe = context.socket(zmq.PAIR)
+        pipe.linger = 0
+        loop = asyncio.new_event_loop()  # runs pyzmq's handle_zap_message coroutine; never polls a socket
+        try:
+            pipe.connect(self._endpoint)
+            self._auth.start()  # binds inproc://zeromq.zap.01 in this thread, which alone uses the socket
+        except zmq.ZMQError as exc:  # another ZAP handler in this context
+            self._failed = exc
+            self._ready.set()
+            pipe.close()
+            loop.close()
+            return
+        poller = zmq.Poller()
+        poller.register(pipe, zmq.POLLIN)
+        poller.register(self._auth.zap_socket, zmq.POLLIN)
+        self._ready.set()
+        try:
+            while True:
+                events = dict(poller.poll())
+                if pipe in events:
+                    return
+                if self._auth.zap_socket in events:
+                    msg = self._auth.zap_socket.recv_multipart()
+                    try:
+                        loop.run_until_complete(self._auth.handle_zap_message(msg))
+                        self.answered += 1
+                    except Exception:  # a request it cannot answer must not end the handler
+                        self.log.exception("ZAP request not handled")
+        finally:
+            self._auth.stop()
+            pipe.close()
+            loop.close()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """End the thread (waits at most ``timeout_s``; the thread is a daemon). Idempotent."""
+        if self._stop is None:
+            return
+        try:
+            self._stop.send(b"", zmq.NOBLOCK)
+        except zmq.ZMQError:
+            pass
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            self.log.warning("the ZAP handler did not stop within %.1f s", timeout_s)
+        self._stop.close()
+        self._stop = None

@@ -24,7 +24,7 @@ Clients refused by CURVE (an unlisted key, or a plain client) never get a connec
 failed handshake by kind (``curve_refused``).
 
 With ``server.curve_secret_key`` and ``server.curve_authorized_keys`` the socket is a ZeroMQ CURVE server and a ZAP
-handler (pyzmq's ThreadAuthenticator) lets only the listed robot public keys connect: an unknown client never gets
+handler (shared.handshake.ZapHandler) lets only the listed robot public keys connect: an unknown client never gets
 a connection, so its states are never read and it gets no commands.
 
 ``server.inject_*`` drop or delay replies on purpose, for the fault tests; both are counted in the summary.
@@ -47,7 +47,7 @@ from shared.config import Config
 from shared.endpoints import bind
 from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
-from shared.handshake import count_handshake_failures, handshake_monitor
+from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
                              load_public_key, load_secret_key, new_run_id)
 from shared.stats import EffectiveSampleStats, LatencyStats
@@ -193,8 +193,6 @@ class SolverServer:
             return None
         import os
 
-        from zmq.auth.thread import ThreadAuthenticator
-
         keys = load_secret_key(sc.curve_secret_key, "server.curve_secret_key")
         directory = sc.curve_authorized_keys
         listed = [f for f in os.listdir(directory) if f.endswith(".key")] if os.path.isdir(directory) else []
@@ -203,9 +201,7 @@ class SolverServer:
         if not listed:
             raise ConfigError("server.curve_authorized_keys", directory,
                               "a directory holding the robots' public key files (NAME.key)")
-        auth = ThreadAuthenticator(self.context, log=logging.getLogger("simppi.zap"))
-        auth.start()
-        auth.configure_curve(domain="*", location=directory)
+        auth = ZapHandler(self.context, directory, domain="*", log=logging.getLogger("simppi.zap"))
         self.socket.curve_secretkey = keys.secret
         self.socket.curve_publickey = keys.public
         self.socket.curve_server = True

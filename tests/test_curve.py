@@ -14,6 +14,7 @@ import zmq
 from robot_side.link import SolverLink
 from shared.config import load_config
 from shared.errors import ConfigError
+from shared.handshake import ZapHandler
 from shared.protocol import encode_state, generate_key_pair, load_public_key, load_secret_key
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
@@ -115,6 +116,44 @@ def test_robot_talks_only_to_its_own_solver(chain, keys):
             link.close()
             srv.close()
             srv.context.destroy(linger=0)
+
+
+def zap_request(sock: zmq.Socket, frames: list[bytes]) -> bytes:
+    sock.send_multipart(frames)
+    assert sock.poll(5000), "the ZAP handler did not answer"
+    return sock.recv_multipart()[2]
+
+
+def test_zap_handler_answers_every_request_and_stops_within_its_limit(keys):
+    """The ZAP handler (RFC 27) answers 200 for a listed key and 400 for an unlisted one, keeps answering after a
+    malformed request, refuses to be a second handler in its context, and stops (twice, harmlessly) within its limit.
+    """
+    from zmq.utils import z85
+
+    ctx = zmq.Context()
+    zap = ZapHandler(ctx, str(keys / "robots"))
+    req = ctx.socket(zmq.REQ)
+    req.linger = 0
+    try:
+        req.connect("inproc://zeromq.zap.01")
+        listed = z85.decode(load_public_key(str(keys / "robot1.key"), "test"))
+        stranger = z85.decode(load_public_key(str(keys / "stranger.key"), "test"))
+        head = [b"1.0", b"r", b"", b"127.0.0.1", b""]
+        assert zap_request(req, [b"1.0", b"r"]) == b"400"  # too few frames
+        assert zap_request(req, head + [b"CURVE", stranger]) == b"400"
+        assert zap_request(req, head + [b"CURVE", listed]) == b"200"
+        assert zap_request(req, [b"9.9"] + head[1:] + [b"CURVE", listed]) == b"400"  # wrong ZAP version
+        assert zap_request(req, head + [b"CURVE", listed]) == b"200"
+        with pytest.raises(RuntimeError, match="did not start"):
+            ZapHandler(ctx, str(keys / "robots"))
+        zap.stop(timeout_s=2.0)
+        zap.stop()
+        assert not zap._thread.is_alive()
+        assert zap.answered == 5
+    finally:
+        zap.stop()
+        req.close()
+        ctx.destroy(linger=0)
 
 
 def test_curve_settings_are_validated_before_anything_moves(tmp_path, keys):

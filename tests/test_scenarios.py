@@ -15,13 +15,30 @@ from tests.test_e2e import ROOT, env
 def test_scenario_passes_in_lockstep(name, tmp_path):
     """The scenario's pass criteria hold (exit code 0, every PASS line, no FAIL line)."""
     out = tmp_path / f"{name}.json"
-    proc = subprocess.run([sys.executable, "-m", "harness.scenarios", name, "--device", "cpu", "--json", str(out)],
-                          env=env(), cwd=ROOT, capture_output=True, text=True, timeout=1200)
+    # --no-comparison: local_minimum's second run (fixed dt2) is reported, not a pass criterion, and took half of
+    # this test's 6 minutes on a 2-core machine; test_the_comparison_run_is_reported covers it
+    proc = subprocess.run([sys.executable, "-m", "harness.scenarios", name, "--device", "cpu", "--json", str(out),
+                           "--no-comparison"], env=env(), cwd=ROOT, capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert f"RESULT {name}: PASS" in proc.stdout and "FAIL" not in proc.stdout
     result = json.loads(out.read_text())
     assert result["passed"] and all(c["passed"] in (True, None) for c in result["checks"])
     assert result["summary"]["aborted"] is None and result["summary"]["robot"]["deadline_misses"] == 0
+
+
+def test_the_comparison_run_is_reported():
+    """local_minimum's second run (fixed dt2 = 0.02 s) is run with the same overrides plus its own, checked by the
+    scenario's own checks and reported, not counted in the result (a 1 s run each: the path, not the outcome)."""
+    from harness.scenarios import format_result, run_scenario
+
+    result = run_scenario("local_minimum", "lockstep", "cpu", [], duration_s=1.0)
+    comp = result["comparison"]
+    assert comp["overrides"] == ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"]
+    assert comp["summary"]["robot"]["ticks"] == result["summary"]["robot"]["ticks"] == 1000
+    assert [c["name"] for c in comp["checks"]] == [c["name"] for c in result["checks"]]
+    text = format_result(result)
+    assert "-- also run with fixed dt2 = 0.02 s (reported, not a pass criterion):" in text
+    assert text.rstrip().endswith(f"RESULT local_minimum: {'PASS' if result['passed'] else 'FAIL'}")
 
 
 def test_unknown_scenario_is_refused():
