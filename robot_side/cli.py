@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from shared.cli import add_common_arguments, build_config, run_main, setup_logging, write_json
+from shared.cli import EXIT_DATA_LOST, add_common_arguments, build_config, run_main, setup_logging, write_json
 from shared.errors import ConfigError
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule, load_goals
 
@@ -99,45 +99,75 @@ EXIT_CLEAN = 0  # the run ended as asked: no joint-limit violation, no safety br
 EXIT_ABORTED = 1  # stopped early by SIGINT/SIGTERM or an exception (the data is still written)
 EXIT_BAD_INPUT = 2  # a bad flag, setting or file: one line on stderr, nothing moved
 EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog or non-finite torque)
+# EXIT_DATA_LOST = 4 (shared.cli): an output (--json, --trace, --record) not written whole (a full disk, ...)
+EXIT_NOT_SERVED = 5  # the solver never served this robot (unreachable, or it did not answer the first state)
 MAX_DURATION_S = 1e6
 
 
-def exit_status(summary: dict) -> int:
-    """The exit status for a run's summary: a safety event first, then an early stop, else clean."""
+def exit_status(summary: dict, lost: list[str] | None = None) -> int:
+    """The exit status for a run's summary: a safety event first, then lost data (``lost``: the outputs that
+    could not be written), then an early stop, else clean."""
     r = summary["robot"]
     if summary["joint_limit_violations"] or r["brake_events"]:
         return EXIT_SAFETY
+    if lost:
+        return EXIT_DATA_LOST
     return EXIT_ABORTED if summary["aborted"] else EXIT_CLEAN
 
 
-def check_goals(schedule: GoalSchedule, model) -> list[int]:
-    """Refuse goals farther than the live-goal cap (a unit or frame mistake); return the ids of goals beyond the
-    arm's reach bound (flagged: they cannot be reached, the arm stretches towards them)."""
-    from robot_side.safety import reach_bound
+def check_goals(schedule: GoalSchedule, model, arm_name: str = "") -> list[int]:
+    """Refuse goals farther than the live-goal cap (a unit or frame mistake); return the ids of goals the arm can
+    never reach (flagged: beyond its reach bound, below the plane it stands on, or inside its first link; the arm
+    moves towards them)."""
+    from robot_side.safety import base_core, reach_bound, unreachable_reason
     from shared.goal_protocol import MAX_REACH_M
 
-    shoulder, reach = reach_bound(model)
+    reach, core = reach_bound(model), base_core(arm_name, model)
     beyond = []
     for i, g in enumerate(schedule.goals):
         p = np.asarray(g.position)
         if np.linalg.norm(p) > MAX_REACH_M:
             raise ConfigError(f"goal[{i}].position", list(g.position), f"a position within {MAX_REACH_M} m of the "
                               "base (metres, base frame)")
-        if np.linalg.norm(p - shoulder) > reach:
+        why = unreachable_reason(p, reach, core)
+        if why is not None:
             beyond.append(i)
-            print(f"simppi-robot: warning: goal {i} at {list(g.position)} is {np.linalg.norm(p - shoulder):.3f} m "
-                  f"from the shoulder, beyond the arm's reach ({reach:.3f} m): it cannot be reached",
+            print(f"simppi-robot: warning: goal {i} at {list(g.position)} is {why}: it cannot be reached",
                   file=sys.stderr, flush=True)
     return beyond
 
 
-def _write_outputs(args, loop, summary: dict) -> None:
-    """--json and --trace, each written whole (a temporary file renamed) or not at all."""
+def _write_outputs(args, loop, summary: dict, recorder) -> list[str]:
+    """--record, --json and --trace, each on its own: one that fails (a full disk) never costs another. --json and
+    --trace are written whole (a temporary file renamed) or not at all; a recording cut short stays readable up to
+    what was written, and the JSON's ``outputs_lost`` says so. Returns one line per output lost, each also printed
+    on stderr."""
     from shared.cli import write_atomic
 
-    write_json(args.json, summary)
+    lost = []
+
+    def attempt(flag: str, path: str, write) -> None:
+        try:
+            write()
+        except Exception as exc:  # OSError (ENOSPC, EFBIG, EIO), RecordingError: reported, the others still written
+            lost.append(f"{flag} {path}: {type(exc).__name__}: {exc}")
+            print(f"simppi-robot: error: {flag} {path} was not written whole: {exc}", file=sys.stderr, flush=True)
+
+    if recorder is not None:  # first: the JSON then says whether the recording is whole
+        def record() -> None:
+            stats = recorder.close(summary)
+            print(f"simppi-robot: recorded {stats.pushed} ticks to {args.record} ({stats.dropped} dropped: "
+                  "the writer fell a whole ring behind)" if stats.dropped else
+                  f"simppi-robot: recorded {stats.pushed} ticks to {args.record}", flush=True)
+
+        attempt("--record", args.record, record)
+    summary["outputs_lost"] = list(lost)  # what was lost before the JSON (the recording)
+    if args.json:
+        attempt("--json", args.json, lambda: write_json(args.json, summary))
     if args.trace:
-        write_atomic(args.trace, lambda fh: np.savez_compressed(fh, **loop.trace))
+        attempt("--trace", args.trace,
+                lambda: write_atomic(args.trace, lambda fh: np.savez_compressed(fh, **loop.trace)))
+    return lost
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,20 +196,21 @@ def main(argv: list[str] | None = None) -> int:
                  load_public_key(cfg.robot.curve_server_key, "robot.curve_server_key"))
 
     from robot_side.link import SolverLink
-    from robot_side.loop import RobotLoop
+    from robot_side.loop import RobotLoop, SolverTimeout
     from shared.arm import build_arm
     from shared.world import World, load_scene
 
     world = World(load_scene(cfg.robot.scene) if cfg.robot.scene else ())  # a bad scene fails here
     model = build_arm(cfg.model)
-    beyond_reach = check_goals(schedule, model)
+    beyond_reach = check_goals(schedule, model, cfg.model.robot)
     plant = make_plant(args, cfg, model, world_on=bool(cfg.robot.scene or cfg.robot.goal_endpoint))
     goal_server = None
     if cfg.robot.goal_endpoint:  # a bad endpoint or key fails here, before anything moves
         from robot_side.goal_server import GoalServer
-        from robot_side.safety import reach_bound
+        from robot_side.safety import base_core, reach_bound
 
-        goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model), world=world)
+        goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model), world=world,
+                                             core=base_core(cfg.model.robot, model))
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
@@ -222,18 +253,11 @@ def main(argv: list[str] | None = None) -> int:
         if view is not None:
             view.close()
     finally:
-        try:
-            _write_outputs(args, loop, summary)
-        finally:
-            if recorder is not None:
-                try:
-                    stats = recorder.close(summary)
-                    print(f"simppi-robot: recorded {stats.pushed} ticks to {args.record} ({stats.dropped} dropped: "
-                          "the writer fell a whole ring behind)" if stats.dropped else
-                          f"simppi-robot: recorded {stats.pushed} ticks to {args.record}", flush=True)
-                except Exception as exc:  # reported; the JSON and the trace are written already
-                    print(f"simppi-robot: error: the recording {args.record} is incomplete: {exc}",
-                          file=sys.stderr, flush=True)
+        lost = _write_outputs(args, loop, summary, recorder)
+    if isinstance(error, SolverTimeout):  # not served: its own status, not bad input's
+        print(f"simppi-robot: error: not served: {error} (exit status {EXIT_NOT_SERVED})", file=sys.stderr,
+              flush=True)
+        return EXIT_NOT_SERVED
     if error is not None:  # a SimppiError becomes one line and exit 2 (run_main); anything else a traceback
         raise error
     r = summary["robot"]
@@ -258,7 +282,10 @@ def main(argv: list[str] | None = None) -> int:
                if g["final_pos_err_m"] is not None else ", never active")
         print(f"  goal {g.get('id', i)}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "")
               + err, flush=True)
-    status = exit_status(summary)
+    status = exit_status(summary, lost)
+    if lost:
+        print(f"simppi-robot: data lost: {len(lost)} output(s) not written whole (exit status {EXIT_DATA_LOST} "
+              f"unless a safety event's {EXIT_SAFETY})", file=sys.stderr, flush=True)
     if status == EXIT_SAFETY:
         print(f"simppi-robot: safety: {summary['joint_limit_violations']} ticks past a joint limit, "
               f"{r['brake_events']} safety brakes (exit status {EXIT_SAFETY})", file=sys.stderr, flush=True)

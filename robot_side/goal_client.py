@@ -19,7 +19,7 @@ import pinocchio as pin
 import zmq
 
 from shared.errors import ConfigError, SimppiError
-from shared.goal_protocol import decode_reply, encode_request
+from shared.goal_protocol import MAX_REPLY_BYTES, decode_reply, encode_request
 from shared.goals import load_goals
 
 
@@ -42,6 +42,7 @@ class GoalClient:
             sock.curve_publickey = keys.public
             sock.curve_serverkey = server_public
         sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, MAX_REPLY_BYTES)  # a larger reply drops the peer: then "no answer"
         sock.setsockopt(zmq.RCVTIMEO, self._timeout_ms)
         sock.setsockopt(zmq.SNDTIMEO, self._timeout_ms)
         sock.connect(self.endpoint)

@@ -30,8 +30,9 @@ from shared.endpoints import bind
 from shared.errors import ConfigError
 from shared.goal_protocol import GOAL_TYPES, MAX_GOAL_BYTES, REQUEST_TYPES, GoalReject, encode_reply, parse_request
 from shared.goals import Goal, GoalSchedule
-from shared.handshake import count_handshake_failures, handshake_monitor
+from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor
 from shared.world import World, WorldReject
+from robot_side.safety import unreachable_reason
 
 log = logging.getLogger("simppi.goals")
 MAX_WIRE_BYTES = 16 << 20  # ZeroMQ's own cap, per frame: a larger frame closes the connection unanswered
@@ -50,14 +51,19 @@ class GoalServer:
 
     def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
                  curve: tuple[str, str] | None = None, requests_per_tick: int = 2,
-                 reach: tuple[np.ndarray, float] | None = None, world: World | None = None) -> None:
+                 reach: tuple[np.ndarray, float] | None = None, world: World | None = None,
+                 core: np.ndarray | None = None) -> None:
         """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None.
         ``reach``: (shoulder position [m], reach bound [m]) of robot_side.safety.reach_bound: a goal farther from the
         shoulder is accepted (the arm stretches towards it) but flagged in its reply and counted.
-        ``world``: the robot's world that world requests change (RobotLoop gives it its own when None)."""
+        ``world``: the robot's world that world requests change (RobotLoop gives it its own when None). ``core``:
+        robot_side.safety.base_core of the arm: a goal below the plane it stands on or inside its first link is
+        flagged too (None: the reach bound alone)."""
         self.world = world
         self.reach = reach
+        self.core = core
         self.beyond_reach = 0  # live goals accepted beyond the arm's reach bound
+        self.curve_refused: dict[str, int] = {}  # (first: close() reads the monitor into it on a failed start)
         self._own_ctx = context is None and curve is not None  # a ZAP handler of its own: its own context
         self._ctx = zmq.Context() if self._own_ctx else (context or zmq.Context.instance())
         self.auth = None
@@ -82,7 +88,6 @@ class GoalServer:
         self.rejected: dict[str, int] = {}
         self.accepted = {kind: 0 for kind in REQUEST_TYPES}
         self.deferred_ticks = 0  # ticks that left requests waiting (the per-tick bound acted)
-        self.curve_refused: dict[str, int] = {}
         self.live_index: int | None = None  # the goal that "track" points move
         self._quat = np.zeros(4)
         self._rot9 = np.zeros(9)
@@ -90,15 +95,14 @@ class GoalServer:
 
     @classmethod
     def from_config(cls, rc, schedule: GoalSchedule, context: zmq.Context | None = None,
-                    reach: tuple[np.ndarray, float] | None = None, world: World | None = None) -> "GoalServer":
+                    reach: tuple[np.ndarray, float] | None = None, world: World | None = None,
+                    core: np.ndarray | None = None) -> "GoalServer":
         """From the ``[robot]`` settings: goal_endpoint, goal_curve_*, goal_requests_per_tick."""
         curve = (rc.goal_curve_secret_key, rc.goal_curve_authorized_keys) if rc.goal_curve_secret_key else None
         return cls(rc.goal_endpoint, schedule, context=context, curve=curve,
-                   requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world)
+                   requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world, core=core)
 
     def _setup_curve(self, secret_path: str, directory: str) -> None:
-        from zmq.auth.thread import ThreadAuthenticator
-
         from shared.protocol import load_public_key, load_secret_key
 
         keys = load_secret_key(secret_path, "robot.goal_curve_secret_key")
@@ -108,9 +112,7 @@ class GoalServer:
         if not listed:
             raise ConfigError("robot.goal_curve_authorized_keys", directory,
                               "a directory holding the goal clients' public key files (NAME.key)")
-        self.auth = ThreadAuthenticator(self._ctx, log=logging.getLogger("simppi.goals.zap"))
-        self.auth.start()
-        self.auth.configure_curve(domain=ZAP_DOMAIN, location=directory)
+        self.auth = ZapHandler(self._ctx, directory, domain=ZAP_DOMAIN, log=logging.getLogger("simppi.goals.zap"))
         self.sock.zap_domain = ZAP_DOMAIN.encode()
         self.sock.curve_secretkey = keys.secret
         self.sock.curve_publickey = keys.public
@@ -185,8 +187,9 @@ class GoalServer:
             return current, None
         reason = None
         goal = Goal(t_s, req.position, req.quaternion)
-        if self.reach is not None and np.linalg.norm(np.asarray(goal.position) - self.reach[0]) > self.reach[1]:
-            reason = f"beyond_reach: accepted, but farther than {self.reach[1]:.3f} m from the shoulder"
+        why = unreachable_reason(goal.position, self.reach, self.core) if self.reach is not None else None
+        if why is not None:
+            reason = f"beyond_reach: accepted, but {why}"
             self.beyond_reach += 1
             if self.beyond_reach <= 5 or self.beyond_reach % 1000 == 0:
                 log.warning("live goal at %s is beyond the arm's reach (#%d)", list(goal.position),

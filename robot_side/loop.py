@@ -7,7 +7,8 @@ Two clocks:
   than scheduled) and overruns (tick work past its period) are counted.
 * ``lockstep``: the plant advances only when that tick's command has arrived, so a run is deterministic on any
   CPU. Simulated time does not pass while a tick waits, so the wait may be long: up to ``lockstep_timeout_s`` of
-  wall clock, after which the tick counts as a miss (``lockstep_timeouts``) and the run goes on. Once the watchdog
+  wall clock, after which the tick counts as a miss (``lockstep_timeouts``) and the run goes on (a stop, SIGTERM or
+  SIGINT, ends the wait within LOCKSTEP_SLICE_NS). Once the watchdog
   brakes, each tick waits only one period of wall clock for its command (the loop is then paced like realtime),
   so a dead solver never hangs the robot: it brakes within ``watchdog_ms`` of simulated time, comes to rest and
   holds; the first valid command brings back the full wait.
@@ -39,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot_side.control_law import ControlLaw
-from robot_side.link import Link
+from robot_side.link import Collected, Link
 from robot_side.plants.base import Plant
 from robot_side.safety import SafetyEnvelope
 from robot_side.tick_record import TickLayout
@@ -56,6 +57,7 @@ from shared.world import World
 log = logging.getLogger(__name__)
 
 AGE_BINS = 64  # the command-age histogram: ages 0..63 ticks, then one bin for older
+LOCKSTEP_SLICE_NS = 50_000_000  # lockstep waits in slices this long, so a stop is honoured within one (50 ms)
 
 
 def _age_bound(scheme: str, max_age_ticks: int) -> int:
@@ -259,6 +261,19 @@ class RobotLoop:
     def stop(self) -> None:
         """Ask the loop to end after the current tick (signal handlers call this)."""
         self._stop = True
+
+    def _lockstep_collect(self, seq: int, wait_ns: int) -> Collected:
+        """Lockstep's wait for the command of ``seq``: up to ``wait_ns`` of wall clock, in slices of at most
+        LOCKSTEP_SLICE_NS, so that a stop (SIGTERM, SIGINT) ends the wait within a slice, not after
+        lockstep_timeout_s (Python resumes an interrupted select with its remaining timeout, PEP 475)."""
+        end = time.monotonic_ns() + wait_ns
+        on_receive = self._on_receive(seq)
+        late = None
+        while True:
+            got = self.link.collect(seq, min(end, time.monotonic_ns() + LOCKSTEP_SLICE_NS), on_receive)
+            late = got.late if got.late is not None else late  # a later slice's late command is the newer
+            if got.on_time is not None or self._stop or time.monotonic_ns() >= end:
+                return Collected(got.on_time, late)
 
     # -- one tick -------------------------------------------------------------------------------------------------
 
@@ -643,9 +658,8 @@ class RobotLoop:
                         got = self.link.collect(seq - bound, scheduled + wait_ns if waits else 0,
                                                 self._on_receive(seq))
                     else:  # lockstep: the full wait, or one period once the watchdog brakes (see the docstring)
-                        wait_ns = period_ns if self._braking else lockstep_ns
-                        got = self.link.collect(seq, time.monotonic_ns() + wait_ns, self._on_receive(seq))
-                        if got.on_time is None and not self._braking:
+                        got = self._lockstep_collect(seq, period_ns if self._braking else lockstep_ns)
+                        if got.on_time is None and not self._braking and not self._stop:
                             c.lockstep_timeouts += 1
                             if c.lockstep_timeouts <= 5 or c.lockstep_timeouts % 1000 == 0:
                                 log.warning("lockstep: no command for tick %d within %s s (robot.lockstep_timeout_s)"

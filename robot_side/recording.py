@@ -47,7 +47,9 @@ SCHEMA_VERSION = 4  # 2: the solver's ESS; 3: arm-obstacle contacts, the world r
 # a tick field (/simppi/ee_pose has it, computed by the writer from rot)
 # The names of fields in recordings of schema 1-3 that schema 4 calls otherwise (read_recording renames them).
 LEGACY_NAMES = {"goal_id": "goal", "pos_err_m": "pos_err", "ori_err_rad": "ori_err"}
-_HEADER = 4  # int64: head (rows pushed), tail (rows written), closed flag, rows dropped
+_HEADER = 5  # int64: head (rows pushed), tail (rows written), closed flag, rows dropped, cut short (the writer's)
+CUT_SHORT_EXIT = 3  # the writer's exit status when the file could not take more (a full disk): readable up to there
+RESERVE_BYTES = 1 << 20  # kept beside the file while writing, given up when the disk is full, for the file's ending
 # The world's ring after the ticks' ring: same header, then snapshots of (t_s, rev, count, W_MAX packed rows).
 WORLD_WIDTH = 3 + W_MAX * ROW
 WORLD_EVERY_TICKS = 20  # a snapshot at most this often (50 Hz at 1 kHz), when the world changed or moves
@@ -56,6 +58,86 @@ OBSTACLE_COLOR = {"r": 0.95, "g": 0.45, "b": 0.1, "a": 0.6}
 
 class RecordingError(SimppiError):
     """A recording could not be written or read."""
+
+
+class _CutShort(Exception):
+    """The recording's file could not take more (the writer stops writing ticks)."""
+
+
+class _Sink:
+    """The writer's file, written a whole batch of records at a time (the mcap Writer writes whole records per
+    call): a write that fails (ENOSPC, EFBIG) is taken back (the file truncated to the end of the last whole write),
+    so the file always ends on a record boundary and stays readable up to there."""
+
+    def __init__(self, raw) -> None:
+        self.raw = raw
+        self.good = 0
+        self.error: OSError | None = None
+
+    def write(self, data) -> int:
+        if self.error is not None:
+            raise _CutShort
+        view = memoryview(data).cast("B")
+        done = 0
+        try:
+            while done < len(view):
+                n = self.raw.write(view[done:])
+                if not n:
+                    raise OSError(28, "No space left on device (a write wrote nothing)")
+                done += n
+        except OSError as exc:
+            self.error = exc
+            self.raw.truncate(self.good)
+            self.raw.seek(self.good)
+            raise _CutShort from exc
+        self.good += done
+        return done
+
+    def tell(self) -> int:
+        return self.good
+
+    def flush(self) -> None:
+        pass
+
+
+def _ending_summary(path: str, orphaned: bool, tail: int, header, w_header, world_tail: int) -> dict | None:
+    """The summary to store at the file's end: the robot's (from PATH.summary.json, which it writes before
+    closing), or a note that it died, with the recording's own counts."""
+    summary = None
+    summary_path = Path(path + ".summary.json")
+    if summary_path.exists():
+        summary = json.loads(summary_path.read_text())
+        summary_path.unlink()
+    if summary is None and orphaned:
+        summary = {"aborted": "the robot process ended without closing the recording (killed?)"}
+    if summary is not None:
+        summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3]), "world_snapshots": world_tail,
+                                "world_snapshots_dropped": int(w_header[3]), "cut_short": None}
+    return summary
+
+
+def _finish_cut_short(sink: _Sink, summary_channel: int, summary: dict, t_ns: int) -> bool:
+    """End a file cut short so that any MCAP reader opens it: the summary (its schema and channel again, then the
+    message, outside chunks), DataEnd, and a footer without a summary section. False if even that did not fit."""
+    from mcap.records import Channel, DataEnd, Footer, Message, Schema
+    from mcap.data_stream import RecordBuilder
+    from mcap.writer import MCAP0_MAGIC
+
+    b = RecordBuilder()
+    Schema(id=summary_channel, data=json.dumps({"type": "object"}).encode(), encoding="jsonschema",
+           name="simppi.Summary").write(b)
+    Channel(id=summary_channel, topic="/simppi/summary", message_encoding="json", metadata={},
+            schema_id=summary_channel).write(b)
+    Message(channel_id=summary_channel, log_time=t_ns, publish_time=t_ns, sequence=0,
+            data=json.dumps(summary).encode()).write(b)
+    DataEnd(0).write(b)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+    sink.error = None
+    try:
+        sink.write(b.end() + MCAP0_MAGIC)
+        return True
+    except _CutShort:
+        return False
 
 
 _SCHEMA_POSE = {
@@ -199,64 +281,83 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
     w_header = np.ndarray((_HEADER,), dtype=np.int64, buffer=shm.buf, offset=w_offset)
     w_rows = np.ndarray((world_capacity, WORLD_WIDTH), dtype=np.float64, buffer=shm.buf, offset=w_offset + _HEADER * 8)
     summary: dict | None = None
-    with open(path, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="", library=f"simppi recording v{SCHEMA_VERSION}")
-        w.add_metadata("simppi", {k: str(v) for k, v in metadata.items()})
-        tick_ch = w.register_channel("/simppi/tick", "json", w.register_schema(
-            "simppi.Tick", "jsonschema", schema.encode()))
-        pose_schema = w.register_schema("foxglove.PoseInFrame", "jsonschema", json.dumps(_SCHEMA_POSE).encode())
-        ee_ch = w.register_channel("/simppi/ee_pose", "json", pose_schema)
-        goal_ch = w.register_channel("/simppi/goal_pose", "json", pose_schema)
-        sum_ch = w.register_channel("/simppi/summary", "json", w.register_schema(
-            "simppi.Summary", "jsonschema", json.dumps({"type": "object"}).encode()))
-        world_ch = w.register_channel("/simppi/world", "json", w.register_schema(
-            "foxglove.SceneUpdate", "jsonschema", json.dumps(_SCHEMA_SCENE).encode()))
-        world = _WorldDrain(w, world_ch, w_header, w_rows, t0_ns)
-
-        tail = 0
-        last_goal = None
-        orphaned = False
-        while True:
-            head, closed = int(header[0]), int(header[2])
-            while tail < head:
-                row = rows[tail % capacity].copy()
-                header[1] = tail + 1  # the slot may be reused from here on
-                t_ns = t0_ns + int(round(row[t_col] * 1e9))
-                w.add_message(tick_ch, log_time=t_ns, publish_time=t_ns, sequence=tail,
-                              data=json.dumps(encode(row)).encode())
-                if ee and tail % pose_every == 0:
-                    mujoco.mju_mat2Quat(quat, row[col["rot"]])
-                    w.add_message(ee_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
-                        _pose(t_ns, row[col["pos"]], quat)).encode())
-                goal = tuple(row[goal_cols[0]]) + tuple(row[goal_cols[1]]) if goal_cols else None
-                if goal != last_goal:
-                    w.add_message(goal_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
-                        _pose(t_ns, goal[:3], goal[3:])).encode())
-                    last_goal = goal
-                tail += 1
-            world.drain()
-            if closed and tail >= int(header[0]):
+    reserve = Path(path + ".reserve")
+    try:  # room for the file's ending should the disk fill up (given up only then)
+        with open(reserve, "wb") as r:
+            os.posix_fallocate(r.fileno(), 0, RESERVE_BYTES)
+    except (OSError, AttributeError):
+        reserve.unlink(missing_ok=True)
+    tail = 0
+    orphaned = cut_short = False
+    world = None
+    with open(path, "wb", buffering=0) as f:
+        sink = _Sink(f)
+        try:
+            w = Writer(sink, compression=CompressionType.ZSTD)
+            w.start(profile="", library=f"simppi recording v{SCHEMA_VERSION}")
+            w.add_metadata("simppi", {k: str(v) for k, v in metadata.items()})
+            tick_ch = w.register_channel("/simppi/tick", "json", w.register_schema(
+                "simppi.Tick", "jsonschema", schema.encode()))
+            pose_schema = w.register_schema("foxglove.PoseInFrame", "jsonschema", json.dumps(_SCHEMA_POSE).encode())
+            ee_ch = w.register_channel("/simppi/ee_pose", "json", pose_schema)
+            goal_ch = w.register_channel("/simppi/goal_pose", "json", pose_schema)
+            sum_schema = w.register_schema("simppi.Summary", "jsonschema", json.dumps({"type": "object"}).encode())
+            sum_ch = w.register_channel("/simppi/summary", "json", sum_schema)
+            world_ch = w.register_channel("/simppi/world", "json", w.register_schema(
+                "foxglove.SceneUpdate", "jsonschema", json.dumps(_SCHEMA_SCENE).encode()))
+            world = _WorldDrain(w, world_ch, w_header, w_rows, t0_ns)
+            last_goal = None
+            while True:
+                head, closed = int(header[0]), int(header[2])
+                while tail < head:
+                    row = rows[tail % capacity].copy()
+                    header[1] = tail + 1  # the slot may be reused from here on
+                    t_ns = t0_ns + int(round(row[t_col] * 1e9))
+                    w.add_message(tick_ch, log_time=t_ns, publish_time=t_ns, sequence=tail,
+                                  data=json.dumps(encode(row)).encode())
+                    if ee and tail % pose_every == 0:
+                        mujoco.mju_mat2Quat(quat, row[col["rot"]])
+                        w.add_message(ee_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
+                            _pose(t_ns, row[col["pos"]], quat)).encode())
+                    goal = tuple(row[goal_cols[0]]) + tuple(row[goal_cols[1]]) if goal_cols else None
+                    if goal != last_goal:
+                        w.add_message(goal_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
+                            _pose(t_ns, goal[:3], goal[3:])).encode())
+                        last_goal = goal
+                    tail += 1
                 world.drain()
-                break
-            if parent_pid and os.getppid() != parent_pid:  # orphaned: the producer died without closing
-                orphaned = True
-                if tail >= int(header[0]):
+                if closed and tail >= int(header[0]):
+                    world.drain()
                     break
-                continue
-            time.sleep(0.002)
-        summary_path = Path(path + ".summary.json")
-        if summary_path.exists():
-            summary = json.loads(summary_path.read_text())
-            summary_path.unlink()
-        if summary is None and orphaned:
-            summary = {"aborted": "the robot process ended without closing the recording (killed?)"}
-        if summary is not None:
-            summary["recording"] = {"rows_written": tail, "rows_dropped": int(header[3]), "world_snapshots": world.tail,
-                                    "world_snapshots_dropped": int(w_header[3])}
-            t_end = t0_ns + int(round(rows[(tail - 1) % capacity][t_col] * 1e9)) if tail else t0_ns
-            w.add_message(sum_ch, log_time=t_end, publish_time=t_end, sequence=0, data=json.dumps(summary).encode())
-        w.finish()
+                if parent_pid and os.getppid() != parent_pid:  # orphaned: the producer died without closing
+                    orphaned = True
+                    if tail >= int(header[0]):
+                        break
+                    continue
+                time.sleep(0.002)
+            summary = _ending_summary(path, orphaned, tail, header, w_header, world.tail)
+            if summary is not None:
+                t_end = t0_ns + int(round(rows[(tail - 1) % capacity][t_col] * 1e9)) if tail else t0_ns
+                w.add_message(sum_ch, log_time=t_end, publish_time=t_end, sequence=0,
+                              data=json.dumps(summary).encode())
+            w.finish()
+        except _CutShort:  # the disk is full: stop, give up the reserve, end the file readably and say so
+            cut_short = True
+            header[4] = 1
+            reserve.unlink(missing_ok=True)
+            print(f"simppi recording: {path} cut short after {sink.good} bytes ({sink.error}); it is readable up "
+                  "to there", file=sys.stderr, flush=True)
+            while not int(header[2]) and not (parent_pid and os.getppid() != parent_pid):
+                header[1] = int(header[0])  # rows from here on are dropped: keep the producer from waiting
+                time.sleep(0.01)
+            summary = _ending_summary(path, orphaned, tail, header, w_header, world.tail if world else 0) or {}
+            cut = summary.setdefault("recording", {})
+            cut["cut_short"] = f"{sink.error}"
+            # the rows handed to the file's writer before the cut; those of its last chunk never reached the file
+            # (read_recording counts the rows that did)
+            cut["rows_encoded_before_cut"], cut["rows_written"] = tail, None
+            _finish_cut_short(sink, 1 << 15, summary, t0_ns)
+    reserve.unlink(missing_ok=True)
     del header, rows, w_header, w_rows, world
     shm.close()
     if orphaned:  # the producer would have unlinked it
@@ -264,6 +365,8 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
             shared_memory.SharedMemory(name=shm_name).unlink()
         except (FileNotFoundError, OSError):
             pass
+    if cut_short:
+        sys.exit(CUT_SHORT_EXIT)
 
 
 @dataclass
@@ -386,8 +489,12 @@ class Recorder:
         """Mark the ring closed, let the writer drain it and finish the file; ``summary`` is stored too."""
         if self._proc is None:
             return self.stats()
+        unsaved = None
         if summary is not None:
-            Path(str(self.path) + ".summary.json").write_text(json.dumps(summary, default=_jsonable))
+            try:  # for the writer to store at the file's end
+                Path(str(self.path) + ".summary.json").write_text(json.dumps(summary, default=_jsonable))
+            except OSError as exc:  # a full disk: the file still ends readably, without the summary
+                unsaved = exc
         self._header[2] = 1
         try:
             code = self._proc.wait(timeout_s)
@@ -399,8 +506,14 @@ class Recorder:
         del self._header, self._rows, self._w_header, self._w_rows
         self._shm.close()
         self._shm.unlink()
+        if code == CUT_SHORT_EXIT:
+            raise RecordingError(f"the recording {self.path} was cut short: the file could not take more (a full "
+                                 "disk?); it is readable up to where it stopped, and its summary says so")
         if alive or code != 0:
             raise RecordingError(f"the recording writer for {self.path} failed (exit code {code})")
+        if unsaved is not None:
+            raise RecordingError(f"the recording {self.path} is complete but its summary could not be saved: "
+                                 f"{unsaved}")
         return RecorderStats(self._head, self._dropped)
 
 
@@ -439,8 +552,12 @@ def read_recording(path: str | Path) -> dict:
 
     The fields are those of the file's own /simppi/tick schema (schema 4: the table it was written with; schema
     1-3: read from their JSON types, renamed to schema 4's names by LEGACY_NAMES)."""
+    import struct
+
     from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    from mcap.reader import NonSeekingReader, make_reader
+
+    TOPICS = ["/simppi/tick", "/simppi/goal_pose", "/simppi/summary", "/simppi/world"]
 
     path = Path(path)
     if not path.is_file():
@@ -458,19 +575,46 @@ def read_recording(path: str | Path) -> dict:
             layout, keys = _legacy_layout(schema)
         cols = {name: [] for name in layout.shapes}
 
+    def messages(f):
+        """The file's messages in order: indexed, or for a file without its index (cut short, or a writer
+        killed mid-write) read straight through, up to its last whole record."""
+        try:
+            yield from make_reader(f).iter_messages(topics=TOPICS)
+            return
+        except (McapError, ValueError, KeyError, struct.error):
+            pass
+        layout_reset()
+        f.seek(0)
+        try:
+            for schema, channel, message in NonSeekingReader(f).iter_messages(topics=TOPICS, log_time_order=False):
+                yield schema, channel, message
+        except (McapError, ValueError, KeyError, struct.error):  # the last record is not whole: stop there
+            return
+
+    def layout_reset() -> None:
+        nonlocal layout, goals, summary, world
+        layout, goals, summary, world = None, [], None, []
+
     try:
         with path.open("rb") as f:
             reader = make_reader(f)
             library = reader.get_header().library
             if library.startswith("simppi recording v"):
                 version = int(library.rsplit("v", 1)[1])
-            for record in reader.iter_metadata():
-                if record.name == "simppi":
-                    metadata = dict(record.metadata)
+            try:
+                for record in reader.iter_metadata():
+                    if record.name == "simppi":
+                        metadata = dict(record.metadata)
+            except (McapError, ValueError, KeyError, struct.error):  # no index: read straight through
+                f.seek(0)
+                try:
+                    for record in NonSeekingReader(f).iter_metadata():
+                        if record.name == "simppi":
+                            metadata = dict(record.metadata)
+                except (McapError, ValueError, KeyError, struct.error):
+                    pass
             f.seek(0)
-            reader = make_reader(f)
-            for schema, channel, message in reader.iter_messages(topics=["/simppi/tick", "/simppi/goal_pose",
-                                                                          "/simppi/summary", "/simppi/world"]):
+            for schema, channel, message in messages(f):
                 data = json.loads(message.data)
                 if channel.topic == "/simppi/tick":
                     if layout is None:
@@ -484,10 +628,13 @@ def read_recording(path: str | Path) -> dict:
                     world.append((message.log_time, data))
                 else:
                     summary = data
-            if layout is None:  # no tick at all: the schema from the file's summary section
+            if layout is None:  # no tick at all: the schema from the file's summary section, if it has one
                 f.seek(0)
-                found = [sc for sc in (make_reader(f).get_summary() or _NoSummary).schemas.values()
-                         if sc.name == "simppi.Tick"]
+                try:
+                    found_in = make_reader(f).get_summary() or _NoSummary
+                except (McapError, ValueError, KeyError, struct.error):  # cut short before any tick
+                    found_in = _NoSummary
+                found = [sc for sc in found_in.schemas.values() if sc.name == "simppi.Tick"]
                 if found:
                     use(found[0].data)
     except (OSError, ValueError, KeyError, TypeError, SimppiError, McapError) as exc:

@@ -21,6 +21,14 @@ from robot_side.recording import read_recording
 from shared.errors import ConfigError, SimppiError
 
 BAND = (1e-3, 0.01)  # converged: within 1 mm and 0.01 rad, staying (README, issue 2's criterion)
+# Plots draw values beyond +-DRAW_LIMIT at +-DRAW_LIMIT: the wire accepts any finite float64, and an axis from -1e308
+# to 1e308 has no finite length for matplotlib's ticks (the text summary keeps the true values)
+DRAW_LIMIT = 1e150
+
+
+def drawable(v: np.ndarray) -> np.ndarray:
+    """``v`` as a plot can draw it: values clipped to +-DRAW_LIMIT (NaN stays NaN: not drawn)."""
+    return np.clip(np.asarray(v, dtype=np.float64), -DRAW_LIMIT, DRAW_LIMIT)
 
 
 def goal_segments(ticks: dict) -> list[tuple[int, int]]:
@@ -106,7 +114,10 @@ def format_summary(s: dict) -> str:
     lines.append(f"deadline misses: {s['deadline_misses']} of {s['ticks']} ticks; braking ticks: "
                  f"{s['braking_ticks']}")
     if s["recording"]:
-        lines.append(f"rows written {s['recording']['rows_written']}, dropped {s['recording']['rows_dropped']}")
+        r = s["recording"]
+        lines.append(f"rows written {r['rows_written']}, dropped {r['rows_dropped']}" +
+                     (f"; cut short ({r['cut_short']}): {s['ticks']} ticks readable of "
+                      f"{r.get('rows_encoded_before_cut')} encoded" if r.get("cut_short") else ""))
     lines.append(f"per-tick signals (recording schema {s.get('schema_version')}): name [unit] shape: min .. max, "
                  "ticks with a finite value")
     for name, g in s.get("signals", {}).items():
@@ -114,6 +125,10 @@ def format_summary(s: dict) -> str:
         shape = "x".join(map(str, g["shape"])) or "1"
         rng = f"{g['min']:.6g} .. {g['max']:.6g}" if g["min"] is not None else "no finite value"
         lines.append(f"  {name}{unit} {shape}: {rng}, {g['finite_ticks']} ticks")
+    extreme = [n for n, g in s.get("signals", {}).items()
+               if g["min"] is not None and max(abs(g["min"]), abs(g["max"])) > DRAW_LIMIT]
+    if extreme:
+        lines.append(f"the plots draw values beyond +-{DRAW_LIMIT:g} at +-{DRAW_LIMIT:g} ({', '.join(extreme)})")
     return "\n".join(lines)
 
 
@@ -125,7 +140,7 @@ def plot(run: dict, out: Path, extra: tuple[str, ...] = ()) -> list[Path]:
         import matplotlib.pyplot as plt
     except ImportError as exc:
         raise SimppiError("simppi-report needs matplotlib: pip install -e '.[plot]'") from exc
-    t = run["ticks"]
+    t = {name: drawable(v) for name, v in run["ticks"].items()}
     ts = t["t_s"]
     starts = [ts[a] for a, _ in goal_segments(t)][1:]
     files = []

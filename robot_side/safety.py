@@ -86,6 +86,55 @@ def reach_bound(model: RobotModel) -> tuple[np.ndarray, float]:
     return shoulder, reach
 
 
+def base_core(arm_name: str, model: RobotModel) -> np.ndarray | None:
+    """The first link's spheres (shared/link_spheres.py) as (n, 3) rows (distance of the centre from the base's z
+    axis, its height, the radius) [m], at q = 0; None for an arm without spheres. The first joint turns that link
+    about the base's z axis, so a point is inside it at every angle of joint 1 when it is inside one of its spheres
+    turned half a turn away (:func:`unreachable_reason`)."""
+    import pinocchio as pin
+
+    from shared.link_spheres import ARMS, load_link_spheres
+
+    if arm_name not in ARMS:
+        return None
+    pm = model.pinocchio_model()
+    spheres = load_link_spheres(arm_name, model=pm)
+    data = pm.createData()
+    pin.framesForwardKinematics(pm, data, pin.neutral(pm))
+    rows = []
+    for name, s in spheres.links.items():
+        fid = pm.getFrameId(name)
+        frame = pm.frames[fid]
+        if (frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent) != 1:
+            continue
+        centres = s[:, :3] @ np.asarray(data.oMf[fid].rotation).T + np.asarray(data.oMf[fid].translation)
+        rows += [(float(np.hypot(c[0], c[1])), float(c[2]), float(r)) for c, r in zip(centres, s[:, 3], strict=True)]
+    return np.array(rows).reshape(-1, 3) if rows else None
+
+
+def unreachable_reason(position, reach: tuple[np.ndarray, float], core: np.ndarray | None) -> str | None:
+    """Why the controlled frame can never be at ``position`` (base frame, [m]), or None: farther from the shoulder
+    than the reach bound (:func:`reach_bound`); for an arm with link spheres, below the plane z = 0 it stands on
+    (the models have no floor: a table, a stand or the ground is there on a real arm) or inside its first link
+    whatever joint 1's angle
+    (``core``: :func:`base_core`; a sphere at distance rho from the axis contains, at every angle, the points within
+    r of it when turned half a turn: (rho_p + rho)^2 + (z_p - z)^2 <= r^2)."""
+    p = np.asarray(position, dtype=np.float64)
+    shoulder, bound = reach
+    d = float(np.linalg.norm(p - shoulder))
+    if d > bound:
+        return f"{d:.3f} m from the shoulder, beyond the arm's reach ({bound:.3f} m)"
+    if core is None:  # an arm without collision geometry (planar2): no base, no floor
+        return None
+    if p[2] < 0.0:
+        return f"{-p[2]:.3f} m below the plane z = 0 the arm stands on"
+    if len(core):
+        rho = float(np.hypot(p[0], p[1]))
+        if np.any((rho + core[:, 0]) ** 2 + (p[2] - core[:, 1]) ** 2 <= core[:, 2] ** 2):
+            return "inside the arm's first link (its column about the base's z axis)"
+    return None
+
+
 class SafetyEnvelope:
     """Acceleration guard and torque limits for one robot model and control period ``dt_s``.
 

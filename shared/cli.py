@@ -88,6 +88,7 @@ def _jsonable(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+EXIT_DATA_LOST = 4  # both commands: an output (--json, --trace, --record, --dump) could not be written whole
 INTERRUPTED_EXIT = 130  # the shell's code for a process ended by SIGINT (128 + 2)
 
 

@@ -715,6 +715,7 @@ class RobotConfig:
 
     def __post_init__(self) -> None:
         s = "robot"
+        _check_number(s, "period_s", self.period_s, 1e-4, 0.1)  # first: the limits below are in periods
         if not isinstance(self.scene, str):
             raise ConfigError("robot.scene", self.scene, "the path of a TOML scene file, or \"\" for none")
         _check_endpoint(s, self.endpoint)
@@ -726,7 +727,6 @@ class RobotConfig:
         _check_number(s, "goal_requests_per_tick", self.goal_requests_per_tick, 1, 1024, integer=True)
         _check_number(s, "watchdog_ms", self.watchdog_ms, self.period_s * 1e3, 10_000.0)
         _check_choice(s, "mode", self.mode, ("realtime", "lockstep"))
-        _check_number(s, "period_s", self.period_s, 1e-4, 0.1)
         _check_number(s, "deadline_us", self.deadline_us, 0.0, self.period_s * 1e6, lo_open=True)
         _check_number(s, "max_command_age_ticks", self.max_command_age_ticks, 0, integer=True)
         _check_choice(s, "scheme", self.scheme, SCHEMES)

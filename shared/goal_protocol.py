@@ -37,6 +37,7 @@ from typing import Any, NamedTuple
 
 import msgpack
 
+from shared.errors import SimppiError
 from shared.world import Obstacle, WorldReject, check_id, check_position, check_quaternion, check_velocity, obstacle
 
 GOAL_PROTOCOL_VERSION = 1
@@ -169,5 +170,15 @@ def encode_reply(ok: bool, reason: str | None, tick: int, t_s: float, goal_id: i
     return msgpack.packb(msg, use_bin_type=True)
 
 
+MAX_REPLY_BYTES = 1 << 20  # a goal client takes no larger reply (its socket's ZMQ_MAXMSGSIZE: the peer is dropped)
+
+
 def decode_reply(data: bytes) -> dict:
-    return msgpack.unpackb(data, raw=False)
+    """A reply as the robot sent it; SimppiError for anything that is not one (a map)."""
+    try:
+        reply = msgpack.unpackb(data, raw=False)
+    except (ValueError, msgpack.UnpackException) as exc:
+        raise SimppiError(f"malformed reply from the goal endpoint ({len(data)} bytes: {exc})") from None
+    if not isinstance(reply, dict):
+        raise SimppiError(f"malformed reply from the goal endpoint (a {type(reply).__name__}, expected a map)")
+    return reply

@@ -7,7 +7,7 @@ import signal
 import sys
 
 from shared.arm import build_arm
-from shared.cli import add_common_arguments, build_config, run_main, setup_logging, write_json
+from shared.cli import EXIT_DATA_LOST, add_common_arguments, build_config, run_main, setup_logging, write_json
 from shared.errors import ConfigError
 
 
@@ -70,14 +70,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"simppi-solver: ready on {server.endpoint} (device {device}, {planner.precision}, {cfg.mppi.method}, "
           f"N={cfg.mppi.samples}, K={cfg.mppi.steps}, graph {'on' if planner.uses_graph else 'off'}, CURVE "
           f"{'on' if server.auth is not None else 'off'})", flush=True)
+    lost = []
     try:
         server.serve()
     finally:
         summary = server.summary()
         server.close()
         if dump is not None:
-            dump.close()
-        write_json(args.json, {"solver": summary})
+            try:
+                dump.close()
+            except OSError as exc:  # its last lines could not be flushed
+                summary["dump_error"] = summary["dump_error"] or f"{type(exc).__name__}: {exc}"
+        if summary["dump_error"]:
+            lost.append(f"--dump {args.dump}: {summary['dump_error']} after {summary['dump_lines']} lines")
+        try:  # on its own: a failed dump never costs the summary, nor the summary the dump
+            write_json(args.json, {"solver": summary})
+        except OSError as exc:
+            lost.append(f"--json {args.json}: {type(exc).__name__}: {exc}")
         s = summary["solve_us"]
         print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
               f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; ESS p5 {summary['ess']['p5']:.2f} p50 "
@@ -87,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{summary['old_run_dropped']} duplicate {summary['duplicate_dropped']} out of order "
               f"{summary['out_of_order_dropped']}; injected drops {summary['injected_drops']} delays "
               f"{summary['injected_delays']}", flush=True)
-    return 0
+    for line in lost:
+        print(f"simppi-solver: error: data lost: {line}", file=sys.stderr, flush=True)
+    return EXIT_DATA_LOST if lost else 0
 
 
 def entry() -> None:

@@ -159,6 +159,8 @@ class SolverServer:
         self._poller.register(self.socket, zmq.POLLIN)
         self._dump = dump
         self._dump_every = dump_every
+        self.dump_lines = 0  # --dump lines written
+        self.dump_error: str | None = None  # why the dump stopped (a full disk, ...); serving goes on without it
         # mppi.slow_step_factor: the seq gaps between consecutive solved states of the live run (how many ticks the
         # robot holds each answer), the last HOLD_WINDOW of them
         self._holds = [1] * HOLD_WINDOW
@@ -482,7 +484,15 @@ class SolverServer:
                 "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
                 "ess": result.ess, "temperature": result.temperature,
                 "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
-        self._dump.write(json.dumps(line) + "\n")
+        try:
+            self._dump.write(json.dumps(line) + "\n")
+        except (OSError, ValueError) as exc:  # a full disk, a closed file: the dump stops, the robot is still served
+            self.dump_error = f"{type(exc).__name__}: {exc}"
+            self._dump = None
+            log.error("the --dump stopped after %d lines (%s); serving goes on without it", self.dump_lines,
+                      self.dump_error)
+            return
+        self.dump_lines += 1
 
     def serve(self) -> None:
         """Serve until :meth:`stop`. Python's garbage collector is frozen and off meanwhile (what exists is never
@@ -523,6 +533,8 @@ class SolverServer:
             "rejected": self.rejects.total,
             "rejected_by_reason": self.rejects.summary()["by_reason"],
             "send_failed": self.send_failed,
+            "dump_lines": self.dump_lines,
+            "dump_error": self.dump_error,
             "warm_start_resets": self.warm_start_resets,
             "fine_step_s": float(self.planner.fine_step_s),
             "fine_step_changes": self.fine_step_changes,

@@ -77,6 +77,9 @@ def test_file_then_overrides_then_flags(tmp_path):
     ("robot.mode=\"fast\"", "robot.mode"),
     ("robot.deadline_us=2000", "robot.deadline_us"),
     ("robot.start_q=[0, 0, 0]", "robot.start_q"),
+    ("robot.period_s=\"abc\"", "robot.period_s"),  # not a TypeError from a limit computed from it
+    ("robot.period_s=true", "robot.period_s"),  # not robot.watchdog_ms, whose lower limit is one period
+    ("robot.period_s=0", "robot.period_s"),
     ("law.form=\"other\"", "law.form"),
     ("mppi.precision=\"float16\"", "mppi.precision"),
     ("mppi.precision=64", "mppi.precision"),

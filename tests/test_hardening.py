@@ -64,6 +64,10 @@ def test_bad_inputs_get_one_line_and_exit_2(tmp_path):
     table.write_text("[goal]\nt = 0.0\nposition = [0.5, 0, 0.5]\nquaternion = [0, 1, 0, 0]\n")
     blocker = tmp_path / "afile"
     blocker.write_text("x")
+    ctx = zmq.Context()
+    busy = ctx.socket(zmq.REP)  # a goal endpoint that another socket holds
+    busy.setsockopt(zmq.LINGER, 0)
+    busy_endpoint = f"tcp://127.0.0.1:{busy.bind_to_random_port('tcp://127.0.0.1')}"
     cases = [
         (["--config", str(bad_utf8)], ("--config", "UTF-8")),
         (["--config", str(tmp_path)], ("--config", "directory")),
@@ -82,10 +86,17 @@ def test_bad_inputs_get_one_line_and_exit_2(tmp_path):
         (["--goal", "100", "0", "0.5", "0", "1", "0", "0"], ("goal[0].position",)),
         (["--set", "server.session_takeover_s=0"], ("server.session_takeover_s",)),
         (["--set", "robot.goal_requests_per_tick=0"], ("robot.goal_requests_per_tick",)),
+        (["--set", 'robot.period_s="abc"'], ("robot.period_s",)),
+        (["--goal-endpoint", busy_endpoint], ("robot.goal_endpoint", "in use")),  # not an AttributeError
+        (["--goal-endpoint", f"tcp://127.0.0.1:{free_tcp_port()}", "--set",
+          f'robot.goal_curve_secret_key="{tmp_path / "none.key_secret"}"', "--set",
+          f'robot.goal_curve_authorized_keys="{tmp_path}"'], ("robot.goal_curve_secret_key",)),
     ]
     for args, words in cases:
         one_line_error(robot_cli("--endpoint", f"tcp://127.0.0.1:{free_tcp_port()}", "--duration", "1", *args),
                        *words)
+    busy.close()
+    ctx.term()
     solver = subprocess.run([sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--dump",
                              str(blocker / "d.jsonl")], env=env(), cwd=ROOT, capture_output=True, text=True,
                             timeout=120)
@@ -141,6 +152,29 @@ def test_a_signal_to_the_whole_process_group_loses_nothing(tmp_path, sig):
     rec = read_recording(tmp_path / "run.mcap")
     assert len(rec["ticks"]["t_s"]) == ticks and rec["summary"]["robot"]["ticks"] == ticks
     assert rec["summary"]["recording"]["rows_dropped"] == 0
+
+
+def test_sigterm_ends_a_lockstep_wait_for_a_stalled_solver(tmp_path):
+    """A lockstep robot whose solver stalls (SIGSTOP) waits up to robot.lockstep_timeout_s for a command; SIGTERM
+    ends that wait at once: here the timeout is 600 s and the robot must exit, braked to rest with its data, long
+    before it (before, Python resumed the interrupted select with its remaining timeout)."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    solver = start_solver(endpoint, tmp_path / "solver.json")
+    robot = _robot_in_own_group(endpoint, tmp_path, "--set", "robot.lockstep_timeout_s=600")
+    try:
+        robot.wait_for("first command received")
+        time.sleep(0.5)
+        solver.p.send_signal(signal.SIGSTOP)
+        time.sleep(0.5)  # the robot is now inside a tick's wait
+        robot.p.send_signal(signal.SIGTERM)
+        robot.finish(None, timeout_s=60.0)  # a generous bound for this machine; the stall would last 600 s
+    finally:
+        solver.p.send_signal(signal.SIGCONT)
+        solver.finish(signal.SIGTERM)
+    summary = json.loads((tmp_path / "robot.json").read_text())
+    assert summary["aborted"] == "stopped by signal", summary["aborted"]
+    assert summary["robot"]["lockstep_timeouts"] == 0  # the interrupted wait is not counted as a timeout
+    assert summary["robot"]["exit_brake"]["at_rest"]
 
 
 def test_ctrl_c_while_starting_up_is_one_line_and_nothing_moves(tmp_path):
@@ -227,6 +261,17 @@ def test_clean_run_exits_0_and_a_goal_beyond_reach_is_flagged(tmp_path):
     assert json.loads((tmp_path / "a.json").read_text())["goals_beyond_reach"] == []
     assert far.returncode == 0 and "beyond the arm's reach" in far.stderr
     assert json.loads((tmp_path / "b.json").read_text())["goals_beyond_reach"] == [0]
+
+
+def test_a_robot_that_is_never_served_has_its_own_exit_status(tmp_path):
+    """No solver at the endpoint: the robot gives up after robot.startup_timeout_s with one line and exit 5 (not
+    2, which is for bad input), nothing moved, and its JSON is written."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    proc = robot_cli("--endpoint", endpoint, "--mode", "lockstep", "--duration", "1", "--json",
+                     str(tmp_path / "robot.json"), "--set", "robot.startup_timeout_s=0.5")
+    assert proc.returncode == 5, proc.stderr
+    assert "not served" in proc.stderr and "Traceback" not in proc.stderr
+    assert json.loads((tmp_path / "robot.json").read_text())["robot"]["ticks"] == 0
 
 
 # -- the envelope whatever the law's settings -------------------------------------------------------------------------
@@ -340,6 +385,46 @@ def test_goal_requests_per_tick_are_bounded_and_the_size_cap_is_answered(tmp_pat
         ctx = srv._ctx
         srv.close()
         ctx.destroy(linger=0)
+
+
+def test_the_goal_client_takes_no_oversized_or_malformed_reply():
+    """A goal endpoint that answers with 2 MiB, with bytes that are not msgpack, or with a msgpack list: the client
+    raises one clear SimppiError for each (the oversized reply never reaches it: its socket drops the peer) and
+    goes on working with the next request."""
+    import msgpack
+
+    from shared.errors import SimppiError
+
+    ctx = zmq.Context()
+    rep = ctx.socket(zmq.REP)
+    rep.setsockopt(zmq.LINGER, 0)
+    endpoint = f"tcp://127.0.0.1:{rep.bind_to_random_port('tcp://127.0.0.1')}"
+    client = GoalClient(endpoint, timeout_s=1.0)
+    answers = [b"x" * (2 << 20), b"\xc1 not msgpack", msgpack.packb([1, 2]), msgpack.packb({"ok": True})]
+    expect = ["no answer", "malformed reply", "expected a map", None]
+
+    def serve():
+        for answer in answers:
+            if rep.poll(5000):
+                rep.recv()
+                rep.send(answer)
+
+    import threading
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    try:
+        for words in expect:
+            if words is None:
+                assert client.request("query") == {"ok": True}
+            else:
+                with pytest.raises(SimppiError, match=words):
+                    client.request("query")
+    finally:
+        th.join(10)
+        client.close()
+        rep.close()
+        ctx.term()
 
 
 def test_live_goal_beyond_reach_is_accepted_flagged_and_counted(tmp_path, model):

@@ -65,7 +65,7 @@ def test_recording_round_trips_exactly(tmp_path, rng):
     assert run["metadata"] == {"mode": "lockstep", "plant": "mujoco"}
     assert run["summary"]["robot"]["ticks"] == 1200
     assert run["summary"]["recording"] == {"rows_written": 1200, "rows_dropped": 0, "world_snapshots": 0,
-                                           "world_snapshots_dropped": 0}
+                                           "world_snapshots_dropped": 0, "cut_short": None}
     assert len(run["goals"]) == 3  # goal_pos changes at rows 400 and 800
 
 
@@ -306,6 +306,24 @@ def test_report_names_the_valid_fields_for_an_unknown_one(tmp_path):
     with pytest.raises(ConfigError, match="invalid --field = 'nope': expected a field of this recording: t_s, goal"):
         report_main([str(DATA / "recording_v3.mcap"), "--out", str(tmp_path / "r"), "--field", "nope"])
     assert not (tmp_path / "r").exists()
+
+
+def test_the_report_draws_the_extreme_values_the_wire_accepts(tmp_path):
+    """A hostile solver's +-1e308 (finite, so the wire takes them) in every recorded signal: the report writes
+    every plot, keeps the true ranges in its summary and says which signals its plots clip."""
+    pytest.importorskip("matplotlib")
+    rec = Recorder(tmp_path / "huge.mcap", layout=LAYOUT)
+    row = np.zeros(LAYOUT.width)
+    for k in range(300):
+        row[:] = (1e308 if k % 2 else -1e308) if k > 100 else float(k)
+        row[LAYOUT.columns["t_s"]] = k * 1e-3
+        rec.push(row)
+    rec.close({"robot": {"ticks": 300}})
+    assert report_main([str(tmp_path / "huge.mcap"), "--out", str(tmp_path / "r"), "--field", "ddq_ref"]) == 0
+    for name in ("errors", "horizon", "latency", "misses", "field_ddq_ref"):
+        assert (tmp_path / "r" / f"{name}.png").stat().st_size > 0, name
+    text = (tmp_path / "r" / "summary.txt").read_text()
+    assert "ddq_ref [rad/s^2] 7: -1e+308 .. 1e+308" in text and "the plots draw values beyond" in text
 
 
 @pytest.mark.parametrize("args, field", [

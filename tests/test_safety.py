@@ -356,3 +356,36 @@ def test_buffered_envelope_equals_the_plain_formulas_bit_for_bit(model, rng, ove
     # every stage acted somewhere (with eq. 40 as written and kv = 1/dt the law realises the guarded reference, so
     # the realised-velocity guard has nothing to bound; the integrated reference gives it work)
     assert acted == set(ref.counts) - ({"velocity_guard_ticks"} if not overrides else set())
+
+
+@pytest.mark.parametrize("arm", ["fr3", "ur5"])
+def test_a_goal_below_the_base_plane_or_inside_the_first_link_is_flagged_a_reachable_one_never(arm):
+    """unreachable_reason flags a goal farther than the reach bound, below z = 0, or inside the first link at
+    every angle of joint 1; the flange positions of 300 random collision-free configurations above z = 0 are never
+    flagged (no false alarm for a goal the arm can reach)."""
+    from robot_side.safety import base_core, reach_bound, unreachable_reason
+    from robot_side.tracking import FrameKinematics
+    from shared.arm import arms
+    from shared.self_collision import CollisionChecker
+
+    m = arms[arm].model()
+    reach, core = reach_bound(m), base_core(arm, m)
+    assert core is not None and len(core)
+    on_axis = [0.0, 0.0, float(core[np.argmax(core[:, 2]), 1])]  # at the height of its largest sphere
+    assert "first link" in unreachable_reason(on_axis, reach, core)
+    assert unreachable_reason(on_axis, reach, None) is None  # without the spheres (planar2) nothing is flagged
+    assert "below the plane" in unreachable_reason([0.4, 0.0, -0.05], reach, core)
+    assert "beyond the arm's reach" in unreachable_reason([3.0, 0.0, 0.5], reach, core)
+    rng = np.random.default_rng(11)
+    kin, checker = FrameKinematics(m), CollisionChecker(m)
+    lo, hi = m.limits.lower_rad, m.limits.upper_rad
+    tried = 0
+    while tried < 300:
+        q = rng.uniform(lo, hi)
+        if checker.distance(q) <= 0.0:
+            continue
+        _, pos, _ = kin.pose_and_manipulability(q)
+        if pos[2] < 0.0:
+            continue
+        tried += 1
+        assert unreachable_reason(pos, reach, core) is None, (q, pos)
