@@ -2,9 +2,9 @@
 fails, a recording cut short stays readable with a summary that says so, and the exit status says data was lost.
 
 The robot gets a real small disk (a tmpfs in a user and mount namespace of its own: ENOSPC, no root needed). The
-solver's full disk is RLIMIT_FSIZE: a write past the limit fails with EFBIG as one past a full disk fails with
-ENOSPC (Python ignores the SIGXFSZ that comes with it); it cannot serve for the robot, whose recording ring is a
-shared-memory file that the limit would refuse too."""
+solver's full disk is RLIMIT_FSIZE, set once it is ready: a write past the limit fails with EFBIG as one past a
+full disk fails with ENOSPC (Python ignores the SIGXFSZ that comes with it). It cannot serve for the robot, whose
+recording ring is a shared-memory file that the limit would refuse too."""
 
 from __future__ import annotations
 
@@ -147,10 +147,12 @@ def test_the_solver_serves_on_when_its_dump_fails_and_says_data_was_lost(tmp_pat
     solver = subprocess.Popen(
         [sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--endpoint", endpoint, "--json",
          str(tmp_path / "solver.json"), "--dump", str(tmp_path / "dump.jsonl")], env=env(), cwd=ROOT,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=limited(48 * 1024))
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = solver.stdout.readline()
         assert "ready on" in line, line + solver.stderr.read()
+        # the limit from here on: the kernels are built (a cold kernel cache writes files larger than it)
+        resource.prlimit(solver.pid, resource.RLIMIT_FSIZE, (48 * 1024, 48 * 1024))
         robot = subprocess.run(
             [sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", "lockstep", "--duration", "2",
              "--json", str(tmp_path / "robot.json")], env=env(), cwd=ROOT, capture_output=True, text=True,
