@@ -601,11 +601,12 @@ def test_count_changing_between_solves(device, graph, method, chain, rng):
 def test_no_obstacles_no_collision_work(device, method, chain, rng, monkeypatch):
     """cost.collision.parallel on: a solve with an empty world issues exactly the kernels of the inline planner's
     solve (no collision stage, no extra launch); with obstacles it adds the collision kernel, once, before the
-    cost."""
+    cost. Graphs off: a replayed graph launches nothing through wp.launch, so only plain launches can be counted
+    (the graphs' own replay is checked above)."""
     from tests.test_sampling_methods import LaunchRecorder
 
-    plans = {par: Planner(load_config(overrides=[*ALL_METHODS[method], f'cost.collision.parallel="{par}"']), chain,
-                          device) for par in PARALLEL}
+    plans = {par: Planner(load_config(overrides=[*ALL_METHODS[method], f'cost.collision.parallel="{par}"',
+                                                 'mppi.graph="off"']), chain, device) for par in PARALLEL}
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     for p in plans.values():  # the first solve of a goal also solves its q* (mppi.goal_ik): not timed here
         p.solve(q, dq, goal_pos, goal_rot)
