@@ -884,7 +884,8 @@ def _pyplot():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:
-        raise ConfigError("--plot", "matplotlib", "matplotlib installed: pip install -e '.[plot]'") from exc
+        raise ConfigError("--plot", "matplotlib",
+                          "matplotlib installed (a dependency of simppi): pip install -e .") from exc
     return plt
 
 

@@ -5,8 +5,8 @@ the robot's round-trip time and the solver's solve time, deadline misses (and br
 ``--field`` over time. The summary ends with every per-tick signal of the recording (range and last value). Names,
 units and shapes come from the recording's own schema (robot_side.tick_record's table, written into the file), so
 a signal added to the table shows here without a change to this file. Works on recordings of either clock and
-either plant, and on schema 1-3 recordings (read_recording renames their fields). Needs matplotlib
-(``pip install -e '.[plot]'``).
+either plant, and on schema 1-3 recordings (read_recording renames their fields). Needs matplotlib (a dependency
+of simppi).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def plot(run: dict, out: Path, extra: tuple[str, ...] = ()) -> list[Path]:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:
-        raise SimppiError("simppi-report needs matplotlib: pip install -e '.[plot]'") from exc
+        raise SimppiError("simppi-report needs matplotlib, a dependency of simppi: pip install -e .") from exc
     t = {name: drawable(v) for name, v in run["ticks"].items()}
     ts = t["t_s"]
     starts = [ts[a] for a, _ in goal_segments(t)][1:]

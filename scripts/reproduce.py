@@ -18,7 +18,7 @@ result's setup and machine lines. goals runs each (arm, seed) in its own fresh w
 (default: the CPUs this process may use); a failed worker fails the experiment with its error. Each result is kept
 as JSON in OUT/results_data/ and OUT/results.md is rendered from all that are there. OUT is docs/ for a full run; a
 --quick run writes to a new temporary directory (printed) unless --out is given, so it never overwrites the full
-results. Needs the plot extra (matplotlib, tqdm): ``pip install -e '.[plot]'``.
+results. Needs matplotlib and tqdm (dependencies of simppi).
 """
 
 from __future__ import annotations
@@ -1254,7 +1254,7 @@ def main(argv: list[str] | None = None) -> int:
         import tqdm  # noqa: F401
     except ImportError as exc:
         print(f"error: scripts/reproduce.py needs matplotlib and tqdm ({exc.name} is missing): "
-              "pip install -e '.[plot]'", file=sys.stderr)
+              "pip install -e .", file=sys.stderr)
         return 2
     from tqdm import tqdm
 

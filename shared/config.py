@@ -26,6 +26,7 @@ Overrides are ``section.field=value`` strings, the value in TOML syntax (``mppi.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -945,7 +946,7 @@ def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
     unknown = sorted(set(data) - names)
     if unknown:
         key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
-        raise ConfigError(key, data[unknown[0]], f"a known key: one of {sorted(names)}")
+        raise ConfigError(key, data[unknown[0]], known_keys(unknown[0], names, prefix))
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         hint = hints[name]
@@ -954,6 +955,17 @@ def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
         else:
             kwargs[name] = tuple(value) if isinstance(value, list) else value
     return cls(**kwargs)
+
+
+def known_keys(name: str, names: Iterable[str], prefix: str = "") -> str:
+    """What a misspelt key ``name`` should have been: the nearest known names (difflib's ratio >= 0.6, at most
+    three, dotted under ``prefix``), or every known name when none is near."""
+    names = sorted(names)
+    near = difflib.get_close_matches(name, names, n=3, cutoff=0.6)
+    where = f" of [{prefix}]" if prefix else ""
+    if near:
+        return f"a known key{where}: did you mean {' or '.join(f'{prefix}.{n}' if prefix else n for n in near)}?"
+    return f"a known key{where}: one of {names}"
 
 
 def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:

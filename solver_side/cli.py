@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import time
 
 from shared.arm import build_arm
 from shared.cli import EXIT_DATA_LOST, add_common_arguments, build_config, run_main, setup_logging, write_json
@@ -48,11 +49,16 @@ def main(argv: list[str] | None = None) -> int:
     from solver_side.server import SolverServer
 
     device = resolve_device(cfg.server.device)
+    # what the next minute is spent on, on stderr (stdout's first line stays "ready on ..." for the scripts)
+    print(f"simppi-solver: preparing the kernels on {device} (the first run on a machine compiles them, a minute "
+          "or more; later runs load them from Warp's kernel cache)", file=sys.stderr, flush=True)
+    t_prep = time.monotonic()
     model = build_arm(cfg.model)
     planner = Planner(cfg, model.kinematic_chain(), device)
     goal = fig11_goal()  # warm-up solve: compiles (or loads) the kernels before the socket opens
     planner.solve(cfg.robot.start_q, [0.0] * model.dof, goal.position, rotation_from_quat_wxyz(goal.quaternion))
     planner.reset()
+    print(f"simppi-solver: kernels ready in {time.monotonic() - t_prep:.1f} s", file=sys.stderr, flush=True)
     if args.dump_every < 1:
         raise ConfigError("--dump-every", args.dump_every, "an integer >= 1")
     try:

@@ -122,3 +122,24 @@ def test_config_is_frozen():
 def test_solver_may_bind_any_port():
     """The solver endpoint may use port '*' (any free port)."""
     assert load_config(overrides=['server.endpoint="tcp://127.0.0.1:*"']).server.endpoint.endswith(":*")
+
+
+@pytest.mark.parametrize("override, field, hint", [
+    ("mppi.sampels=10", "mppi.sampels", "did you mean mppi.samples?"),
+    ("mpi.samples=10", "mpi", "did you mean mppi?"),
+    ("cost.tracking.w_pos_x=1.0", "cost.tracking.w_pos_x", "did you mean cost.tracking.w_pos?"),
+])
+def test_a_misspelt_key_is_answered_with_the_nearest_names(override, field, hint):
+    """An unknown key names itself and the nearest known keys of its table, not the whole table."""
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=[override])
+    assert err.value.field == field and err.value.valid.endswith(hint)
+    assert "one of" not in str(err.value)
+
+
+def test_an_unknown_key_near_nothing_lists_its_tables_keys():
+    """With no name near the unknown one, every key of its table is listed (sorted)."""
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=["law.zzz=1"])
+    names = sorted(f.name for f in dataclasses.fields(load_config().law))
+    assert err.value.field == "law.zzz" and err.value.valid == f"a known key of [law]: one of {names}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import re
 import subprocess
 import sys
 import time
@@ -75,6 +76,24 @@ def test_realtime_runs_and_accounts_for_every_tick(tmp_path):
     assert r["rtt_us"]["count"] <= sv["solves"] and sv["solves"] + sv["stale_dropped"] <= 2000 + probes
     assert r["jitter_us"]["count"] == 1999 and r["rejected"] == 0 and sv["rejected"] == 0
     assert s["joint_limit_violations"] == 0
+
+
+def test_the_solver_says_what_its_first_seconds_are_spent_on():
+    """Before its socket opens the solver says, on stderr, that it prepares the kernels (and that a first run compiles
+    them), then how long that took; stdout's first line is still its "ready on" line."""
+    port = free_tcp_port()
+    solver = subprocess.Popen([sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--endpoint",
+                               f"tcp://127.0.0.1:{port}"], env=env(), cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        assert "ready on" in solver.stdout.readline()
+    finally:
+        solver.send_signal(signal.SIGTERM)
+        _, err = solver.communicate(timeout=60)
+    ours = [line for line in err.splitlines() if line.startswith("simppi-solver:")]
+    assert ours[0] == ("simppi-solver: preparing the kernels on cpu (the first run on a machine compiles them, a "
+                       "minute or more; later runs load them from Warp's kernel cache)")
+    assert re.fullmatch(r"simppi-solver: kernels ready in [0-9]+\.[0-9] s", ours[1]), ours
 
 
 def test_robot_brakes_when_the_solver_stops_and_resumes_when_it_returns(tmp_path):
