@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -58,6 +59,7 @@ log = logging.getLogger(__name__)
 
 AGE_BINS = 64  # the command-age histogram: ages 0..63 ticks, then one bin for older
 LOCKSTEP_SLICE_NS = 50_000_000  # lockstep waits in slices this long, so a stop is honoured within one (50 ms)
+WAIT_NOTICE_NS = 5_000_000_000  # while waiting for the solver's first answer, a line on stderr this often (5 s)
 
 
 def _age_bound(scheme: str, max_age_ticks: int) -> int:
@@ -482,19 +484,23 @@ class RobotLoop:
     def _first_command(self, q: np.ndarray, dq: np.ndarray) -> CommandMsg | None:
         """Send state 0 until the solver is connected, then wait for its answer (startup timeout); None when a stop
         signal came first (nothing has moved)."""
-        deadline = time.monotonic_ns() + int(self.rc.startup_timeout_s * 1e9)
+        t0 = time.monotonic_ns()
+        deadline = t0 + int(self.rc.startup_timeout_s * 1e9)
+        notice = [t0 + WAIT_NOTICE_NS]
         while not self._send(0, q, dq, 0):
             if self._stop:
                 return None
             if time.monotonic_ns() > deadline:
                 raise SolverTimeout(f"no solver reachable at {self.rc.endpoint} within "
                                     f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
+            self._waiting_notice(t0, notice, "no solver reachable yet")
             time.sleep(0.01)
         self.link.send_failed = 0  # failures while the solver was not yet up are not link faults
         while True:  # resend state 0 every 0.2 s: a solver still serving an earlier robot answers only later
             got = self.link.collect(0, min(deadline, time.monotonic_ns() + 200_000_000), self._on_receive(0))
             if got.on_time is not None or time.monotonic_ns() > deadline or self._stop:
                 break
+            self._waiting_notice(t0, notice, "connected, no answer yet")
             self._send(0, q, dq, 0)
         if got.on_time is None and self._stop:
             return None
@@ -502,6 +508,17 @@ class RobotLoop:
             raise SolverTimeout(f"the solver at {self.rc.endpoint} did not answer the first state within "
                                 f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
         return got.on_time
+
+    def _waiting_notice(self, t0_ns: int, due: list[int], state: str) -> None:
+        """Every WAIT_NOTICE_NS of the wait for the solver's first answer, one line on stderr: where it waits, how long
+        so far and how long at most (nothing has moved yet)."""
+        now = time.monotonic_ns()
+        if now < due[0]:
+            return
+        due[0] = now + WAIT_NOTICE_NS
+        print(f"simppi-robot: waiting for the solver at {self.rc.endpoint}: {state} after {(now - t0_ns) / 1e9:.0f} s "
+              f"(gives up after robot.startup_timeout_s = {self.rc.startup_timeout_s:g} s; nothing has moved)",
+              file=sys.stderr, flush=True)
 
     def _probe(self, q: np.ndarray, dq: np.ndarray) -> None:
         """robot.scheme = "auto": time ``probe_states`` round trips of the state at rest (seqs 1..n, each waited

@@ -274,6 +274,18 @@ def test_a_robot_that_is_never_served_has_its_own_exit_status(tmp_path):
     assert json.loads((tmp_path / "robot.json").read_text())["robot"]["ticks"] == 0
 
 
+def test_a_robot_waiting_for_its_solver_says_so(tmp_path):
+    """No solver at the endpoint: every 5 s of the wait one line on stderr names the endpoint, the time waited and
+    the limit; then the robot gives up (exit 5) as without the notice."""
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    proc = robot_cli("--endpoint", endpoint, "--mode", "lockstep", "--duration", "1", "--set",
+                     "robot.startup_timeout_s=6.0")
+    assert proc.returncode == 5, proc.stderr
+    notices = [line for line in proc.stderr.splitlines() if "waiting for the solver" in line]
+    assert notices == [f"simppi-robot: waiting for the solver at {endpoint}: no solver reachable yet after 5 s "
+                       "(gives up after robot.startup_timeout_s = 6 s; nothing has moved)"]
+
+
 # -- the envelope whatever the law's settings -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("guarded", [True, False])
