@@ -137,6 +137,21 @@ def check_goals(schedule: GoalSchedule, model, arm_name: str = "") -> list[int]:
     return beyond
 
 
+def check_scene(world, clearance, start_q) -> None:
+    """Refuse a scene whose obstacle lies inside the arm at ``robot.start_q`` (shared.arm_clearance: its link
+    spheres, safety.obstacle_margin_m): a ConfigError naming the obstacle, before anything moves. ``clearance``
+    None (an arm without link spheres) tests nothing."""
+    if clearance is None:
+        return
+    from shared.world import WorldReject
+
+    for i, ob in enumerate(world.obstacles()):
+        try:
+            clearance.check(ob, start_q, at="robot.start_q")
+        except WorldReject as exc:
+            raise ConfigError(f"obstacle[{i}].position", list(ob.position), exc.detail) from None
+
+
 def _write_outputs(args, loop, summary: dict, recorder) -> list[str]:
     """--record, --json and --trace, each on its own: one that fails (a full disk) never costs another. --json and
     --trace are written whole (a temporary file renamed) or not at all; a recording cut short stays readable up to
@@ -200,17 +215,22 @@ def main(argv: list[str] | None = None) -> int:
     from shared.arm import build_arm
     from shared.world import World, load_scene
 
+    from shared.arm_clearance import ArmClearance
+
     world = World(load_scene(cfg.robot.scene) if cfg.robot.scene else ())  # a bad scene fails here
     model = build_arm(cfg.model)
+    world_on = bool(cfg.robot.scene or cfg.robot.goal_endpoint)
+    clearance = ArmClearance.from_config(cfg) if world_on else None
+    check_scene(world, clearance, cfg.robot.start_q)  # an obstacle inside the start pose fails here
     beyond_reach = check_goals(schedule, model, cfg.model.robot)
-    plant = make_plant(args, cfg, model, world_on=bool(cfg.robot.scene or cfg.robot.goal_endpoint))
+    plant = make_plant(args, cfg, model, world_on=world_on)
     goal_server = None
     if cfg.robot.goal_endpoint:  # a bad endpoint or key fails here, before anything moves
         from robot_side.goal_server import GoalServer
         from robot_side.safety import base_core, reach_bound
 
         goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model), world=world,
-                                             core=base_core(cfg.model.robot, model))
+                                             core=base_core(cfg.model.robot, model), clearance=clearance)
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,

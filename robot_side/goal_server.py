@@ -7,7 +7,11 @@ it, so a new goal is in the state of that very tick (at most one tick after it a
 high-water mark) for the next ticks, so a flood of goals costs every tick a bounded amount of work. A goal costs
 O(1) (shared.goals.GoalSchedule keeps the last few live goals in a ring). World requests (add, move, remove an
 obstacle by id, clear, query) change the robot's :class:`shared.world.World` in the same tick, so that tick's state
-carries them; they share the per-tick bound with goals, and the world itself is bounded (W_MAX obstacles).
+carries them; they share the per-tick bound with goals, and the world itself is bounded (W_MAX obstacles). An
+obstacle added or moved (a new position or orientation) into the arm's link spheres at the tick's configuration, or
+closer to them than ``safety.obstacle_margin_m``, is refused with the reason ``inside_arm`` (shared.arm_clearance;
+given ``clearance`` and the arm's configuration, ``arm_q``, which RobotLoop sets); the test runs only when such a
+request arrives (0.1 to 0.15 ms on the dev machine; docs/world.md, "Contact").
 
 With ``robot.goal_curve_secret_key`` and ``robot.goal_curve_authorized_keys`` the endpoint is a ZeroMQ CURVE
 server with its own list of allowed clients (a ZAP handler on its own context): an unlisted or plain client never
@@ -31,6 +35,7 @@ from shared.errors import ConfigError
 from shared.goal_protocol import GOAL_TYPES, MAX_GOAL_BYTES, REQUEST_TYPES, GoalReject, encode_reply, parse_request
 from shared.goals import Goal, GoalSchedule
 from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor
+from shared.arm_clearance import ArmClearance
 from shared.world import World, WorldReject
 from robot_side.safety import unreachable_reason
 
@@ -52,14 +57,18 @@ class GoalServer:
     def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
                  curve: tuple[str, str] | None = None, requests_per_tick: int = 2,
                  reach: tuple[np.ndarray, float] | None = None, world: World | None = None,
-                 core: np.ndarray | None = None) -> None:
+                 core: np.ndarray | None = None, clearance: ArmClearance | None = None) -> None:
         """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None.
         ``reach``: (shoulder position [m], reach bound [m]) of robot_side.safety.reach_bound: a goal farther from the
         shoulder is accepted (the arm stretches towards it) but flagged in its reply and counted.
         ``world``: the robot's world that world requests change (RobotLoop gives it its own when None). ``core``:
         robot_side.safety.base_core of the arm: a goal below the plane it stands on or inside its first link is
-        flagged too (None: the reach bound alone)."""
+        flagged too (None: the reach bound alone). ``clearance``: shared.arm_clearance.ArmClearance of the arm: an
+        obstacle placed inside the arm is refused (None: not tested)."""
         self.world = world
+        self.clearance = clearance
+        # () -> the arm's joint angles of the tick being polled; RobotLoop sets it (None: placing is not tested)
+        self.arm_q = None
         self.reach = reach
         self.core = core
         self.beyond_reach = 0  # live goals accepted beyond the arm's reach bound
@@ -96,11 +105,12 @@ class GoalServer:
     @classmethod
     def from_config(cls, rc, schedule: GoalSchedule, context: zmq.Context | None = None,
                     reach: tuple[np.ndarray, float] | None = None, world: World | None = None,
-                    core: np.ndarray | None = None) -> "GoalServer":
+                    core: np.ndarray | None = None, clearance: ArmClearance | None = None) -> "GoalServer":
         """From the ``[robot]`` settings: goal_endpoint, goal_curve_*, goal_requests_per_tick."""
         curve = (rc.goal_curve_secret_key, rc.goal_curve_authorized_keys) if rc.goal_curve_secret_key else None
         return cls(rc.goal_endpoint, schedule, context=context, curve=curve,
-                   requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world, core=core)
+                   requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world, core=core,
+                   clearance=clearance)
 
     def _setup_curve(self, secret_path: str, directory: str) -> None:
         from shared.protocol import load_public_key, load_secret_key
@@ -208,13 +218,14 @@ class GoalServer:
         w = self.world
         if w is None:
             raise GoalReject("no_world", "this robot keeps no world")
+        check = self._clear_of_arm if self.clearance is not None and self.arm_q is not None else None
         try:
             changed = None
             if req.kind == "obstacle_add":
-                w.add(req.obstacle, t_s)
+                w.add(req.obstacle, t_s, check=check)
                 changed = w.obstacle_at(w.index(req.obstacle.id))
             elif req.kind == "obstacle_move":
-                changed = w.move(req.obstacle_id, t_s, req.position, req.quaternion, req.velocity)
+                changed = w.move(req.obstacle_id, t_s, req.position, req.quaternion, req.velocity, check=check)
             elif req.kind == "obstacle_remove":
                 w.remove(req.obstacle_id)
             elif req.kind == "world_clear":
@@ -228,6 +239,10 @@ class GoalServer:
             w.advance(t_s)  # the poses of this tick (the loop advances it again, to the same time)
             out["obstacles"] = [ob.as_dict() for ob in w.obstacles()]
         return out
+
+    def _clear_of_arm(self, ob) -> None:
+        """WorldReject ``inside_arm`` for an obstacle placed into the arm at this tick's configuration."""
+        self.clearance.check(ob, self.arm_q(), at="the arm's configuration of this tick")
 
     def _read_monitor(self) -> None:
         if self._monitor is not None:

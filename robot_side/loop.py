@@ -168,6 +168,9 @@ class RobotLoop:
             goal_server.on_change = self._goal_changed
             if getattr(goal_server, "world", False) is None:  # a GoalServer without a world of its own
                 goal_server.world = self.world
+            if getattr(goal_server, "arm_q", False) is None:  # obstacles placed are tested at the tick's q
+                goal_server.arm_q = self._tick_q
+        self._q_now = np.asarray(self.rc.start_q, dtype=np.float64)  # the q of the tick being polled
         self.safety = SafetyEnvelope(model, cfg.safety, self.rc.period_s, dynamics=self.law.dynamics)
         self.run_id = new_run_id()  # this run's id on every state: answers to another run are told apart
         # How the tick takes its command (robot.scheme; "auto" is resolved by the start-up probe in realtime) and
@@ -388,8 +391,13 @@ class RobotLoop:
         scheduled = self.schedule.index_at(t_s)
         if self.goal_server.live_index is None or scheduled > self.goal_server.live_index:
             self._goal_now = scheduled
+        self._q_now = q  # for a world request of this tick (_tick_q)
         self._goal_now = self.goal_server.poll(k, t_s, self._goal_now, lambda: self.kin.pose(q))
         return self._goal_now
+
+    def _tick_q(self) -> np.ndarray:
+        """The joint angles read in the tick being polled: where the goal server tests an obstacle placed."""
+        return self._q_now
 
     def _goal_changed(self, index: int) -> None:
         """A live goal was added or moved: refresh the cached rotation."""

@@ -806,6 +806,10 @@ class SafetyConfig:
     # Reaction time the guard allows for (the torque-rate limit ramps a braking torque in over some ticks) [s].
     guard_lag_s: float = 0.02
     exit_brake_s: float = 5.0  # on an exception or a stop signal, brake to rest for at most this long [s]
+    # An obstacle placed closer than this to the arm's link spheres (the collision cost's, at the arm's current
+    # configuration) is refused with the reason "inside_arm": added or moved over the live endpoint, or in the
+    # scene file at start (against robot.start_q) [m].
+    obstacle_margin_m: float = 0.01
 
     def __post_init__(self) -> None:
         s = "safety"
@@ -816,6 +820,7 @@ class SafetyConfig:
         _check_number(s, "guard_decel", self.guard_decel, 0.0, self.ddq_max, lo_open=True)
         _check_number(s, "guard_lag_s", self.guard_lag_s, 0.0, 1.0)
         _check_number(s, "exit_brake_s", self.exit_brake_s, 0.0, 60.0)
+        _check_number(s, "obstacle_margin_m", self.obstacle_margin_m, 0.0, 0.5)
 
 
 @dataclass(frozen=True)

@@ -42,14 +42,15 @@ and device copies of the same shapes): W_MAX rows each, rows >= count all zero::
 Limits (validated on every input, the scene file, the live endpoint and the wire alike): at most W_MAX = 64
 obstacles; positions within +-5 m per axis; sizes in (0, 2] m; speeds up to 2 m/s. An obstacle whose motion would
 carry it past the position bound stops there (its velocity becomes 0, counted ``stopped_at_bound``), so the world
-the robot sends always passes the solver's checks.
+the robot sends always passes the solver's checks. One placed inside the arm is refused (``inside_arm``,
+shared.arm_clearance).
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -316,11 +317,15 @@ class World:
 
     # -- changes (each whole or not at all) -----------------------------------------------------------------------
 
-    def add(self, ob: Obstacle, t_s: float) -> None:
+    def add(self, ob: Obstacle, t_s: float, check: Callable[[Obstacle], None] | None = None) -> None:
+        """Add ``ob`` from time ``t_s`` on. ``check(ob)``, if given, may refuse it (a WorldReject) before anything
+        changes: the robot's inside-the-arm test (shared.arm_clearance)."""
         if self.index(ob.id) >= 0:
             raise WorldReject("duplicate_id", "id", f"an id not in use (obstacle {ob.id} exists: move or remove it)")
         if self.count >= W_MAX:
             raise WorldReject("too_many", "obstacle", f"at most {W_MAX} obstacles (W_MAX); remove one first")
+        if check is not None:
+            check(ob)
         i = self.count
         self.rows[i] = ob.row()
         self._p_ref[i] = ob.position
@@ -328,9 +333,12 @@ class World:
         self.count += 1
         self._changed()
 
-    def move(self, obstacle_id: int, t_s: float, position=None, quaternion=None, velocity=None) -> Obstacle:
+    def move(self, obstacle_id: int, t_s: float, position=None, quaternion=None, velocity=None,
+             check: Callable[[Obstacle], None] | None = None) -> Obstacle:
         """Give obstacle ``obstacle_id`` a new position, orientation and/or velocity from time ``t_s`` on (None
-        keeps the value: an unset position continues the current motion). Returns the obstacle as moved."""
+        keeps the value: an unset position continues the current motion). Returns the obstacle as moved.
+        ``check(obstacle as it would be)``, if given, may refuse a move that gives a new position or orientation (a
+        WorldReject) before anything changes; a change of velocity alone is not checked (it places nothing)."""
         i = self.index(obstacle_id)
         if i < 0:
             raise WorldReject("unknown_id", "id", f"the id of an obstacle in the world {self.ids()[:16]}, got "
@@ -341,6 +349,11 @@ class World:
         q = check_quaternion(quaternion) if quaternion is not None else None
         v = check_velocity(velocity) if velocity is not None else None
         now = self._p_ref[i] + self.rows[i, COL_VEL] * (t_s - self._t_ref[i])
+        if check is not None and (p is not None or q is not None):
+            r = self.rows[i]
+            check(Obstacle(int(r[COL_ID]), int(r[COL_KIND]), p if p is not None else tuple(now),
+                           q if q is not None else tuple(r[COL_QUAT]), tuple(r[COL_SIZE]),
+                           v if v is not None else tuple(r[COL_VEL])))
         self._p_ref[i] = p if p is not None else now
         self._t_ref[i] = t_s
         self.rows[i, COL_POS] = self._p_ref[i]
