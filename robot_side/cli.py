@@ -98,7 +98,7 @@ def make_plant(args: argparse.Namespace, cfg, model, world_on: bool = False):
 EXIT_CLEAN = 0  # the run ended as asked: no joint-limit violation, no safety brake
 EXIT_ABORTED = 1  # stopped early by SIGINT/SIGTERM or an exception (the data is still written)
 EXIT_BAD_INPUT = 2  # a bad flag, setting or file: one line on stderr, nothing moved
-EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog or non-finite torque)
+EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog, non-finite torque, contact)
 # EXIT_DATA_LOST = 4 (shared.cli): an output (--json, --trace, --record) not written whole (a full disk, ...)
 EXIT_NOT_SERVED = 5  # the solver never served this robot (unreachable, or it did not answer the first state)
 MAX_DURATION_S = 1e6
@@ -108,7 +108,7 @@ def exit_status(summary: dict, lost: list[str] | None = None) -> int:
     """The exit status for a run's summary: a safety event first, then lost data (``lost``: the outputs that
     could not be written), then an early stop, else clean."""
     r = summary["robot"]
-    if summary["joint_limit_violations"] or r["brake_events"]:
+    if summary["joint_limit_violations"] or r["brake_events"] or r.get("contact_brakes"):
         return EXIT_SAFETY
     if lost:
         return EXIT_DATA_LOST
@@ -285,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max {r['rtt_us']['max']:.0f} us; "
           f"deadline misses {r['deadline_misses']} (longest run {r['max_consecutive_misses']}), late commands "
           f"{r['late_commands']}, overruns {r['tick_overruns']}, brakes {r['brake_events']} (watchdog "
-          f"{r['watchdog_ms']:g} ms), solver restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
+          f"{r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, solver restarts {r['solver_restarts']}, "
+          f"rejected {r['rejected']}", flush=True)
     sc = r["safety"]
     print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, velocity guard "
           f"{sc['velocity_guard_ticks']}, torque clamps {sc['torque_clamps']}, rate limited {sc['rate_limited']}, "
@@ -308,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
               f"unless a safety event's {EXIT_SAFETY})", file=sys.stderr, flush=True)
     if status == EXIT_SAFETY:
         print(f"simppi-robot: safety: {summary['joint_limit_violations']} ticks past a joint limit, "
-              f"{r['brake_events']} safety brakes (exit status {EXIT_SAFETY})", file=sys.stderr, flush=True)
+              f"{r['brake_events']} safety brakes, {r['contact_brakes']} contact brakes (exit status {EXIT_SAFETY})",
+              file=sys.stderr, flush=True)
     if summary["aborted"]:
         print(f"simppi-robot: aborted: {summary['aborted']}", file=sys.stderr, flush=True)
     return status

@@ -18,7 +18,10 @@ a late command for an earlier state that arrived meanwhile (no older than ``max_
 
 The watchdog (README "Safety"): when no valid new command (on time or late) came for ``watchdog_ms`` of loop time,
 the arm brakes (joint damping to rest, then a hold), until ``resume_after_commands`` valid commands arrive with no
-watchdog-length gap between them. Whatever the solver sends, every torque goes through the robot's own envelope
+watchdog-length gap between them. The same brake holds on an arm-obstacle contact that the plant reports
+(safety.contact_brake; counted ``contact_brakes``), until no contact was seen for ``contact_clear_ms``. Lockstep
+paces its ticks only on a watchdog or non-finite-torque brake (commands still come during a contact brake).
+Whatever the solver sends, every torque goes through the robot's own envelope
 (robot_side/safety.py: acceleration clamp, joint position/velocity guard, finite check, torque-rate limit and
 clamp). On an exception inside the loop, or a stop signal, the arm brakes to rest (at most ``safety.exit_brake_s``)
 before the loop returns or re-raises.
@@ -88,8 +91,10 @@ class LoopCounters:
     lockstep_timeouts: int = 0  # lockstep ticks that waited lockstep_timeout_s in vain
     tick_overruns: int = 0
     brake_events: int = 0  # watchdog (or non-finite torque) brakes
-    brake_ticks: int = 0
-    resumes: int = 0
+    brake_ticks: int = 0  # ticks braking, for any reason (watchdog, non-finite torque, contact)
+    resumes: int = 0  # brakes left because commands were back (and, after a contact, none was seen for a while)
+    contact_brakes: int = 0  # brakes on an arm-obstacle contact the plant reported (safety.contact_brake)
+    contact_brake_ticks: int = 0
     exit_brake_ticks: int = 0  # ticks braking to rest after an exception or a stop signal
     joint_limit_violations: int = 0  # ticks with some joint outside its position limit
     ticks_without_command: RunLength = field(default_factory=RunLength)
@@ -129,6 +134,7 @@ class RobotLoop:
         self._ddq = np.zeros(plant.dof)  # acceleration in use
         self._ddq_seq = -1  # seq of the command in use
         self._braking = False
+        self._paced_brake = False  # a watchdog or non-finite-torque brake: lockstep ticks wait one period each
         self._hold_q: np.ndarray | None = None
         self._stop = False
         self.duration_s = 0.0
@@ -139,6 +145,13 @@ class RobotLoop:
         self.max_obstacle_contacts = 0
         self._contact_counts = getattr(plant, "contact_counts", None)  # (self, obstacle) contacts of the last step
         self._contact_count = getattr(plant, "contact_count", None)
+        # The contact brake (safety.contact_brake): an arm-obstacle contact the plant reports brakes the arm on the
+        # next tick, and the brake holds until none was seen for contact_clear_ticks. A plant that reports no
+        # contacts (a real FR3) never brakes this way.
+        self.contact_brake = bool(cfg.safety.contact_brake) and self._contact_counts is not None
+        self.contact_clear_ticks = max(1, int(round(cfg.safety.contact_clear_ms * 1e-3 / self.rc.period_s)))
+        self._contact_braking = False
+        self._since_contact = self.contact_clear_ticks  # ticks since the last arm-obstacle contact (capped)
         # The world (shared.world): the robot owns its time. Every tick it is advanced to the tick's time, the
         # plant's obstacles are put there (a plant without them, e.g. a real FR3, only passes it on) and the state
         # carries it to the solver.
@@ -345,6 +358,11 @@ class RobotLoop:
         self._record_tick(k, t_s, q, dq, tau, goal, on_time, pos, rot, pos_err, ori_err, mani, contacts,
                           obstacle_contacts)
         self._rtt_now_us = float("nan")
+        if obstacle_contacts:  # after the record: this tick's row is the tick as it was (braking)
+            if self.contact_brake:
+                self._contact(obstacle_contacts)
+        elif self._since_contact < self.contact_clear_ticks:
+            self._since_contact += 1
 
     # -- the tick's record (robot_side.tick_record) ---------------------------------------------------------------
 
@@ -412,10 +430,28 @@ class RobotLoop:
 
     def _start_brake(self, why: str) -> None:
         self._braking = True
+        self._paced_brake = True
         self._hold_q = None
         self._streak = 0
         self.counters.brake_events += 1
         log.warning("%s: braking", why)
+
+    def _contact(self, contacts: int) -> None:
+        """The plant reported ``contacts`` arm-obstacle contacts after this tick's step: the next tick brakes (the
+        watchdog's brake to rest, then a hold), and the brake is left only once none was seen for
+        contact_clear_ticks. One event, one count and one log line, however long the contact lasts."""
+        self._since_contact = 0
+        if self._contact_braking:
+            return
+        c = self.counters
+        self._contact_braking = True
+        c.contact_brakes += 1
+        self._streak = 0
+        if not self._braking:
+            self._braking, self._hold_q = True, None
+        log.warning("arm-obstacle contact (%d contacts): braking until none for %d ticks (safety.contact_clear_ms "
+                    "= %g), contact brake #%d", contacts, self.contact_clear_ticks, self.cfg.safety.contact_clear_ms,
+                    c.contact_brakes)
 
     def _brake_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Damping to rest, then a hold; the acceleration through the joint guard (gravity included)."""
@@ -436,17 +472,20 @@ class RobotLoop:
             self._since_command += 1
         if self._since_command >= self.watchdog_ticks:  # the watchdog: no valid command for watchdog_ms
             self._streak = 0
-            if not self._braking:
+            if not self._paced_brake:  # (a contact brake may hold already: the watchdog's is counted too)
                 sized = ", sized by the start-up probe" if self.probe and self.scheme == "latest" else ""
                 self._start_brake(f"no valid command for {self._since_command} ticks (robot.watchdog_ms = "
                                   f"{self.watchdog_ms}{sized})")
-        elif self._braking and self._streak >= rc.resume_after_commands:
-            self._braking = False
+        elif (self._braking and self._streak >= rc.resume_after_commands
+              and self._since_contact >= self.contact_clear_ticks):
+            self._braking = self._paced_brake = self._contact_braking = False
             self.law.reset(q, dq)
             c.resumes += 1
-            log.info("commands are back: resuming")
+            log.info("commands are back%s: resuming", ", no contact" if c.contact_brakes else "")
         if self._braking:
             c.brake_ticks += 1
+            if self._contact_braking:
+                c.contact_brake_ticks += 1
             tau = self._brake_torque(q, dq)
         else:
             tau = self.safety.law_torque(self.law, q, dq, self._ddq)  # reference and realised-velocity guards
@@ -666,8 +705,8 @@ class RobotLoop:
                         got = self.link.collect(seq - bound, scheduled + wait_ns if waits else 0,
                                                 self._on_receive(seq))
                     else:  # lockstep: the full wait, or one period once the watchdog brakes (see the docstring)
-                        got = self._lockstep_collect(seq, period_ns if self._braking else lockstep_ns)
-                        if got.on_time is None and not self._braking and not self._stop:
+                        got = self._lockstep_collect(seq, period_ns if self._paced_brake else lockstep_ns)
+                        if got.on_time is None and not self._paced_brake and not self._stop:
                             c.lockstep_timeouts += 1
                             if c.lockstep_timeouts <= 5 or c.lockstep_timeouts % 1000 == 0:
                                 log.warning("lockstep: no command for tick %d within %s s (robot.lockstep_timeout_s)"
@@ -822,6 +861,10 @@ class RobotLoop:
                 "brake_events": c.brake_events,
                 "brake_ticks": c.brake_ticks,
                 "resumes": c.resumes,
+                "contact_brake": self.contact_brake,
+                "contact_brakes": c.contact_brakes,
+                "contact_brake_ticks": c.contact_brake_ticks,
+                "contact_clear_ticks": self.contact_clear_ticks,
                 "torque_clamps": sc.torque_clamps,
                 "safety": sc.as_dict(),
                 "exit_brake": self.exit_brake,

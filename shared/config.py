@@ -806,6 +806,13 @@ class SafetyConfig:
     # Reaction time the guard allows for (the torque-rate limit ramps a braking torque in over some ticks) [s].
     guard_lag_s: float = 0.02
     exit_brake_s: float = 5.0  # on an exception or a stop signal, brake to rest for at most this long [s]
+    # The contact brake (robot_side/loop.py, README "Safety"): when the plant reports a contact between the arm and
+    # an obstacle of the world (the MuJoCo plant's contact counts; a plant without them, a real FR3, reports none),
+    # the arm brakes to rest as on a watchdog brake, and follows commands again only once no such contact was seen
+    # for contact_clear_ms of loop time (and robot.resume_after_commands valid commands came). false: contacts
+    # are only counted.
+    contact_brake: bool = True
+    contact_clear_ms: float = 500.0
     # An obstacle placed closer than this to the arm's link spheres (the collision cost's, at the arm's current
     # configuration) is refused with the reason "inside_arm": added or moved over the live endpoint, or in the
     # scene file at start (against robot.start_q) [m].
@@ -820,6 +827,8 @@ class SafetyConfig:
         _check_number(s, "guard_decel", self.guard_decel, 0.0, self.ddq_max, lo_open=True)
         _check_number(s, "guard_lag_s", self.guard_lag_s, 0.0, 1.0)
         _check_number(s, "exit_brake_s", self.exit_brake_s, 0.0, 60.0)
+        _check_bool(s, "contact_brake", self.contact_brake)
+        _check_number(s, "contact_clear_ms", self.contact_clear_ms, 0.0, 60_000.0, lo_open=True)
         _check_number(s, "obstacle_margin_m", self.obstacle_margin_m, 0.0, 0.5)
 
 
