@@ -296,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     w = summary["world"]
     print(f"  contacts: self-contact ticks {summary['contact_ticks']}, arm-obstacle contact ticks "
           f"{summary['obstacle_contact_ticks']} (most at once {summary['max_obstacle_contacts']}); world: "
-          f"{w['count']} obstacles, revision {w['rev']}", flush=True)
+          f"{w['count']} obstacles, revision {w['rev']}, stopped at contact {w['stopped_at_contact']}", flush=True)
     for i, g in enumerate(summary["goals"]):
         t = g["convergence_time_s"]
         err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"

@@ -19,7 +19,8 @@ a late command for an earlier state that arrived meanwhile (no older than ``max_
 The watchdog (README "Safety"): when no valid new command (on time or late) came for ``watchdog_ms`` of loop time,
 the arm brakes (joint damping to rest, then a hold), until ``resume_after_commands`` valid commands arrive with no
 watchdog-length gap between them. The same brake holds on an arm-obstacle contact that the plant reports
-(safety.contact_brake; counted ``contact_brakes``), until no contact was seen for ``contact_clear_ms``. Lockstep
+(safety.contact_brake; counted ``contact_brakes``), until no contact was seen for ``contact_clear_ms``; a moving
+obstacle in that contact stops where it is (plant.stop_obstacles_on_contact, shared.world.World.stop). Lockstep
 paces its ticks only on a watchdog or non-finite-torque brake (commands still come during a contact brake).
 Whatever the solver sends, every torque goes through the robot's own envelope
 (robot_side/safety.py: acceleration clamp, joint position/velocity guard, finite check, torque-rate limit and
@@ -55,7 +56,7 @@ from shared.goals import GoalSchedule
 from shared.protocol import CommandMsg, StateMsg, new_run_id
 from shared.robot_model import RobotModel
 from shared.stats import LatencyStats, RunLength
-from shared.world import World
+from shared.world import COL_ID, World
 
 log = logging.getLogger(__name__)
 
@@ -152,6 +153,10 @@ class RobotLoop:
         self.contact_clear_ticks = max(1, int(round(cfg.safety.contact_clear_ms * 1e-3 / self.rc.period_s)))
         self._contact_braking = False
         self._since_contact = self.contact_clear_ticks  # ticks since the last arm-obstacle contact (capped)
+        # plant.stop_obstacles_on_contact: a moving obstacle that touched the arm stops there (World.stop), for a
+        # plant that says which ones touched (the MuJoCo plant)
+        touching = getattr(plant, "obstacles_in_contact", None)
+        self._touching = touching if cfg.plant.stop_obstacles_on_contact else None
         # The world (shared.world): the robot owns its time. Every tick it is advanced to the tick's time, the
         # plant's obstacles are put there (a plant without them, e.g. a real FR3, only passes it on) and the state
         # carries it to the solver.
@@ -358,7 +363,9 @@ class RobotLoop:
         self._record_tick(k, t_s, q, dq, tau, goal, on_time, pos, rot, pos_err, ori_err, mani, contacts,
                           obstacle_contacts)
         self._rtt_now_us = float("nan")
-        if obstacle_contacts:  # after the record: this tick's row is the tick as it was (braking)
+        if obstacle_contacts:  # after the record: this tick's row is the tick as it was (braking, world_rev)
+            if self._touching is not None and self.world.moving:
+                self._stop_touching(t_s)
             if self.contact_brake:
                 self._contact(obstacle_contacts)
         elif self._since_contact < self.contact_clear_ticks:
@@ -435,6 +442,14 @@ class RobotLoop:
         self._streak = 0
         self.counters.brake_events += 1
         log.warning("%s: braking", why)
+
+    def _stop_touching(self, t_s: float) -> None:
+        """Stop every moving obstacle that touched the arm in this tick's step where it was (the world's time is
+        still this tick's, t_s): the next tick's plant and state have it at rest (plant.stop_obstacles_on_contact)."""
+        for i in self._touching():
+            if i < self.world.count and self.world.stop(int(i), t_s):
+                log.warning("obstacle %d touched the arm: stopped there (plant.stop_obstacles_on_contact; %d so far)",
+                            int(self.world.rows[i, COL_ID]), self.world.stopped_at_contact)
 
     def _contact(self, contacts: int) -> None:
         """The plant reported ``contacts`` arm-obstacle contacts after this tick's step: the next tick brakes (the

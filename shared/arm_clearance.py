@@ -19,10 +19,11 @@ checks that they agree.) An obstacle is **inside the arm** when some sphere is c
 arm out of the obstacle with unbounded force (the obstacles are mocap bodies), so such an obstacle is refused with
 the reason ``inside_arm``: added or moved over the live endpoint (robot_side/goal_server.py, at the arm's
 configuration of the tick that reads the request), or in the scene file at start (robot_side/cli.py, against
-``robot.start_q``). Only the placing is checked: a moving obstacle that reaches the arm later is not refused here.
+``robot.start_q``). Only the placing is checked: a moving obstacle that reaches the arm later is the contact
+brake's (robot_side/loop.py) and the plant's (the obstacle stops where it touched: shared.world.World.stop).
 
 The arm's fixed base has no spheres (docs/collision.md, "Which spheres"), so an obstacle inside the base alone is
-not refused; its contact is counted like any other.
+not refused; its contact is counted and braked on like any other.
 """
 
 from __future__ import annotations

@@ -834,15 +834,21 @@ class SafetyConfig:
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """Joint dynamics of the simulated plant (not of the controller's model)."""
+    """Joint dynamics of the simulated plant (not of the controller's model), and how its obstacles meet the arm."""
 
     damping: float = 0.003  # [Nm s/rad], franka_description
     armature: float = 0.0  # [kg m^2]
     frictionloss: float = 0.0  # [Nm]
+    # A moving obstacle of the world that touches the arm in the MuJoCo plant stops where it touched (velocity 0,
+    # counted world.stopped_at_contact; robot_side/loop.py). The plant's obstacles are mocap bodies, which push on
+    # through the arm with unbounded force, past any joint limit and speed whatever the envelope does (docs/world.md,
+    # "Contact"). false: they keep their motion.
+    stop_obstacles_on_contact: bool = True
 
     def __post_init__(self) -> None:
         for name in ("damping", "armature", "frictionloss"):
             _check_number("plant", name, getattr(self, name), 0.0)
+        _check_bool("plant", "stop_obstacles_on_contact", self.stop_obstacles_on_contact)
 
 
 @dataclass(frozen=True)

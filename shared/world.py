@@ -42,8 +42,9 @@ and device copies of the same shapes): W_MAX rows each, rows >= count all zero::
 Limits (validated on every input, the scene file, the live endpoint and the wire alike): at most W_MAX = 64
 obstacles; positions within +-5 m per axis; sizes in (0, 2] m; speeds up to 2 m/s. An obstacle whose motion would
 carry it past the position bound stops there (its velocity becomes 0, counted ``stopped_at_bound``), so the world
-the robot sends always passes the solver's checks. One placed inside the arm is refused (``inside_arm``,
-shared.arm_clearance).
+the robot sends always passes the solver's checks. One that touches the arm in the MuJoCo plant stops where it
+touched (:meth:`World.stop`, counted ``stopped_at_contact``; ``plant.stop_obstacles_on_contact``), and one placed
+inside the arm is refused (``inside_arm``, shared.arm_clearance): docs/world.md, "Contact".
 """
 
 from __future__ import annotations
@@ -286,6 +287,7 @@ class World:
         self.rev = 0
         self.t_s = float(t_s)
         self.stopped_at_bound = 0  # obstacles stopped at the position bound by their own motion
+        self.stopped_at_contact = 0  # moving obstacles stopped where they touched the arm (World.stop)
         self.moving = False  # some active obstacle has a nonzero velocity
         for ob in obstacles:
             self.add(ob, t_s)
@@ -313,7 +315,8 @@ class World:
         return [self.obstacle_at(i) for i in range(self.count)]
 
     def summary(self) -> dict:
-        return {"count": self.count, "rev": self.rev, "ids": self.ids(), "stopped_at_bound": self.stopped_at_bound}
+        return {"count": self.count, "rev": self.rev, "ids": self.ids(), "stopped_at_bound": self.stopped_at_bound,
+                "stopped_at_contact": self.stopped_at_contact}
 
     # -- changes (each whole or not at all) -----------------------------------------------------------------------
 
@@ -363,6 +366,21 @@ class World:
             self.rows[i, COL_VEL] = v
         self._changed()
         return self.obstacle_at(i)
+
+    def stop(self, i: int, t_s: float) -> bool:
+        """Stop the obstacle of row ``i`` where it is at time ``t_s`` (velocity 0 from then on), counted
+        ``stopped_at_contact``: the robot loop's answer to a moving obstacle that touched the arm (the plant's
+        obstacles are mocap bodies, which would push on through the arm with unbounded force). Whether it was
+        moving (a resting one is left as it is)."""
+        if not np.any(self.rows[i, COL_VEL] != 0.0):
+            return False
+        self._p_ref[i] = self._p_ref[i] + self.rows[i, COL_VEL] * (t_s - self._t_ref[i])
+        self._t_ref[i] = t_s
+        self.rows[i, COL_POS] = self._p_ref[i]
+        self.rows[i, COL_VEL] = 0.0
+        self.stopped_at_contact += 1
+        self._changed()
+        return True
 
     def remove(self, obstacle_id: int) -> None:
         i = self.index(obstacle_id)

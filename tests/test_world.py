@@ -612,7 +612,7 @@ def test_obstacle_slots_leave_the_arms_motion_bit_identical(rng):
     np.testing.assert_array_equal(bare.data.qvel, slotted.data.qvel)
 
 
-def _loop_run(world: World | None, ticks: int, slots: int = W_MAX):
+def _loop_run(world: World | None, ticks: int, slots: int = W_MAX, overrides: tuple[str, ...] = ()):
     """RobotLoop in lockstep over the in-process planner link (harness), MuJoCo plant with ``slots`` obstacle
     slots, holding the ready pose's goal: (loop, summary, planner)."""
     from harness.inprocess_link import InProcessLink
@@ -621,7 +621,8 @@ def _loop_run(world: World | None, ticks: int, slots: int = W_MAX):
     from shared.robot_model import RobotModel
     from solver_side.planner import Planner
 
-    cfg = load_config(overrides=["robot.mode=\"lockstep\"", "mppi.samples=16", "mppi.steps=8", "mppi.coarse_steps=2"])
+    cfg = load_config(overrides=["robot.mode=\"lockstep\"", "mppi.samples=16", "mppi.steps=8", "mppi.coarse_steps=2",
+                                 *overrides])
     model = RobotModel()
     plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s, obstacle_slots=slots)
     planner = Planner(cfg, model.kinematic_chain(), "cpu")
@@ -639,7 +640,8 @@ def _loop_run(world: World | None, ticks: int, slots: int = W_MAX):
 
 def test_the_loop_counts_arm_obstacle_contact_ticks_and_the_solver_sees_the_world():
     """A RobotLoop run with a sphere on link 4: every tick counts an arm-obstacle contact (none a self-contact);
-    the planner's world is the robot's at the last state; the mocap body is at p + v t. Away: no contact tick.
+    the planner's world is the robot's at the last state; the mocap body is at p + v t (the obstacle keeps its
+    motion: plant.stop_obstacles_on_contact off, tests/test_obstacle_honesty.py has it on). Away: no contact tick.
     Without obstacle slots in the plant (the feature off) the same run counts none."""
     from robot_side.plants.mujoco_plant import MujocoPlant
     from shared.robot_model import RobotModel
@@ -649,10 +651,10 @@ def test_the_loop_counts_arm_obstacle_contact_ticks_and_the_solver_sees_the_worl
     link4 = _body_pos(probe, "panda_link4")
     near = obstacle({"id": 3, "kind": "sphere", "position": link4.tolist(), "radius": 0.08,
                      "velocity": [0.0, 0.0, 0.001]})
-    loop, summary, planner, plant = _loop_run(World([near]), 40)
+    loop, summary, planner, plant = _loop_run(World([near]), 40, overrides=("plant.stop_obstacles_on_contact=false",))
     assert summary["obstacle_contact_ticks"] == 40 and summary["max_obstacle_contacts"] > 0
     assert summary["contact_ticks"] == 0 and summary["world"] == {"count": 1, "rev": 1, "ids": [3],
-                                                                  "stopped_at_bound": 0}
+                                                                  "stopped_at_bound": 0, "stopped_at_contact": 0}
     assert np.all(loop.trace["obstacle_contacts"] > 0) and np.all(loop.trace["world_rev"] == 1)
     t_last = 39e-3
     np.testing.assert_allclose(plant.data.mocap_pos[0], link4 + [0.0, 0.0, 0.001 * t_last], atol=1e-15)
@@ -722,7 +724,7 @@ def test_live_world_over_a_real_robot_and_solver(tmp_path):
     for reply, r in ((added, 2), (moved, 3), (removed, 4)):
         assert rev[reply["tick"]] == r and rev[reply["tick"] - 1] == r - 1  # in the state of the reply's tick
     summary = json.loads((tmp_path / "robot.json").read_text())
-    assert summary["world"] == {"count": 1, "rev": 4, "ids": [1], "stopped_at_bound": 0}
+    assert summary["world"] == {"count": 1, "rev": 4, "ids": [1], "stopped_at_bound": 0, "stopped_at_contact": 0}
     live_s = summary["live_goals"]
     assert live_s["accepted"]["obstacle_add"] == 1 and live_s["rejected_by_reason"] == {"too_large": 1}
     assert summary["obstacle_contact_ticks"] == 0 and summary["plant"]["obstacle_slots"] == W_MAX

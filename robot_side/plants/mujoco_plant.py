@@ -81,6 +81,9 @@ class MujocoPlant:
         if obstacle_slots and (self._slot_geoms.min() < arm_geoms or np.any(self._slot_mocap != np.arange(
                 obstacle_slots))):
             raise AssertionError("obstacle slots are not the last geoms / the mocap bodies in order")
+        self._geom_slot = np.full(m.ngeom, -1, dtype=np.intp)  # the obstacle slot of each geom (-1: the arm's)
+        for i in range(obstacle_slots):
+            self._geom_slot[self._slot_geoms[i]] = i
         self._park = np.zeros((max(obstacle_slots, 1), 3))
         self._park[:, 2] = PARK_Z_M - np.arange(max(obstacle_slots, 1))
         self._const_data = mujoco.MjData(m)  # mj_setConst's own workspace
@@ -173,6 +176,13 @@ class MujocoPlant:
         geoms = self.data.contact.geom[:n]
         obstacle = int(np.count_nonzero(np.any(geoms >= self.first_obstacle_geom, axis=1)))
         return n - obstacle, obstacle
+
+    def obstacles_in_contact(self) -> np.ndarray:
+        """The slots (= the world's rows, in order) whose obstacle touched the arm in the last step, ascending
+        (called only after contact_counts() reported some; allocates)."""
+        n = int(self.data.ncon)
+        slots = self._geom_slot[self.data.contact.geom[:n]].max(axis=1)  # an obstacle geom touches only the arm
+        return np.unique(slots[slots >= 0])
 
     def contact_count(self) -> int:
         """Self-contacts of the last step (contact_counts()[0])."""
