@@ -81,6 +81,12 @@ def test_file_then_overrides_then_flags(tmp_path):
     ("robot.period_s=true", "robot.period_s"),  # not robot.watchdog_ms, whose lower limit is one period
     ("robot.period_s=0", "robot.period_s"),
     ("law.form=\"other\"", "law.form"),
+    ("safety.contact_brake=1", "safety.contact_brake"),
+    ("safety.contact_clear_ms=0", "safety.contact_clear_ms"),
+    ("safety.contact_clear_ms=1e6", "safety.contact_clear_ms"),
+    ("safety.obstacle_margin_m=-0.01", "safety.obstacle_margin_m"),
+    ("safety.obstacle_margin_m=\"1cm\"", "safety.obstacle_margin_m"),
+    ("plant.stop_obstacles_on_contact=\"yes\"", "plant.stop_obstacles_on_contact"),
     ("mppi.precision=\"float16\"", "mppi.precision"),
     ("mppi.precision=64", "mppi.precision"),
     ("mppi.no_such_field=1", "mppi.no_such_field"),
