@@ -98,7 +98,7 @@ def make_plant(args: argparse.Namespace, cfg, model, world_on: bool = False):
 EXIT_CLEAN = 0  # the run ended as asked: no joint-limit violation, no safety brake
 EXIT_ABORTED = 1  # stopped early by SIGINT/SIGTERM or an exception (the data is still written)
 EXIT_BAD_INPUT = 2  # a bad flag, setting or file: one line on stderr, nothing moved
-EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog or non-finite torque)
+EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog, non-finite torque, contact)
 # EXIT_DATA_LOST = 4 (shared.cli): an output (--json, --trace, --record) not written whole (a full disk, ...)
 EXIT_NOT_SERVED = 5  # the solver never served this robot (unreachable, or it did not answer the first state)
 MAX_DURATION_S = 1e6
@@ -108,7 +108,7 @@ def exit_status(summary: dict, lost: list[str] | None = None) -> int:
     """The exit status for a run's summary: a safety event first, then lost data (``lost``: the outputs that
     could not be written), then an early stop, else clean."""
     r = summary["robot"]
-    if summary["joint_limit_violations"] or r["brake_events"]:
+    if summary["joint_limit_violations"] or r["brake_events"] or r.get("contact_brakes"):
         return EXIT_SAFETY
     if lost:
         return EXIT_DATA_LOST
@@ -135,6 +135,21 @@ def check_goals(schedule: GoalSchedule, model, arm_name: str = "") -> list[int]:
             print(f"simppi-robot: warning: goal {i} at {list(g.position)} is {why}: it cannot be reached",
                   file=sys.stderr, flush=True)
     return beyond
+
+
+def check_scene(world, clearance, start_q) -> None:
+    """Refuse a scene whose obstacle lies inside the arm at ``robot.start_q`` (shared.arm_clearance: its link
+    spheres, safety.obstacle_margin_m): a ConfigError naming the obstacle, before anything moves. ``clearance``
+    None (an arm without link spheres) tests nothing."""
+    if clearance is None:
+        return
+    from shared.world import WorldReject
+
+    for i, ob in enumerate(world.obstacles()):
+        try:
+            clearance.check(ob, start_q, at="robot.start_q")
+        except WorldReject as exc:
+            raise ConfigError(f"obstacle[{i}].position", list(ob.position), exc.detail) from None
 
 
 def _write_outputs(args, loop, summary: dict, recorder) -> list[str]:
@@ -200,17 +215,22 @@ def main(argv: list[str] | None = None) -> int:
     from shared.arm import build_arm
     from shared.world import World, load_scene
 
+    from shared.arm_clearance import ArmClearance
+
     world = World(load_scene(cfg.robot.scene) if cfg.robot.scene else ())  # a bad scene fails here
     model = build_arm(cfg.model)
+    world_on = bool(cfg.robot.scene or cfg.robot.goal_endpoint)
+    clearance = ArmClearance.from_config(cfg) if world_on else None
+    check_scene(world, clearance, cfg.robot.start_q)  # an obstacle inside the start pose fails here
     beyond_reach = check_goals(schedule, model, cfg.model.robot)
-    plant = make_plant(args, cfg, model, world_on=bool(cfg.robot.scene or cfg.robot.goal_endpoint))
+    plant = make_plant(args, cfg, model, world_on=world_on)
     goal_server = None
     if cfg.robot.goal_endpoint:  # a bad endpoint or key fails here, before anything moves
         from robot_side.goal_server import GoalServer
         from robot_side.safety import base_core, reach_bound
 
         goal_server = GoalServer.from_config(cfg.robot, schedule, reach=reach_bound(model), world=world,
-                                             core=base_core(cfg.model.robot, model))
+                                             core=base_core(cfg.model.robot, model), clearance=clearance)
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
@@ -265,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max {r['rtt_us']['max']:.0f} us; "
           f"deadline misses {r['deadline_misses']} (longest run {r['max_consecutive_misses']}), late commands "
           f"{r['late_commands']}, overruns {r['tick_overruns']}, brakes {r['brake_events']} (watchdog "
-          f"{r['watchdog_ms']:g} ms), solver restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
+          f"{r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, solver restarts {r['solver_restarts']}, "
+          f"rejected {r['rejected']}", flush=True)
     sc = r["safety"]
     print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, velocity guard "
           f"{sc['velocity_guard_ticks']}, torque clamps {sc['torque_clamps']}, rate limited {sc['rate_limited']}, "
@@ -275,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     w = summary["world"]
     print(f"  contacts: self-contact ticks {summary['contact_ticks']}, arm-obstacle contact ticks "
           f"{summary['obstacle_contact_ticks']} (most at once {summary['max_obstacle_contacts']}); world: "
-          f"{w['count']} obstacles, revision {w['rev']}", flush=True)
+          f"{w['count']} obstacles, revision {w['rev']}, stopped at contact {w['stopped_at_contact']}", flush=True)
     for i, g in enumerate(summary["goals"]):
         t = g["convergence_time_s"]
         err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
@@ -288,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
               f"unless a safety event's {EXIT_SAFETY})", file=sys.stderr, flush=True)
     if status == EXIT_SAFETY:
         print(f"simppi-robot: safety: {summary['joint_limit_violations']} ticks past a joint limit, "
-              f"{r['brake_events']} safety brakes (exit status {EXIT_SAFETY})", file=sys.stderr, flush=True)
+              f"{r['brake_events']} safety brakes, {r['contact_brakes']} contact brakes (exit status {EXIT_SAFETY})",
+              file=sys.stderr, flush=True)
     if summary["aborted"]:
         print(f"simppi-robot: aborted: {summary['aborted']}", file=sys.stderr, flush=True)
     return status

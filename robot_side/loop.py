@@ -18,7 +18,11 @@ a late command for an earlier state that arrived meanwhile (no older than ``max_
 
 The watchdog (README "Safety"): when no valid new command (on time or late) came for ``watchdog_ms`` of loop time,
 the arm brakes (joint damping to rest, then a hold), until ``resume_after_commands`` valid commands arrive with no
-watchdog-length gap between them. Whatever the solver sends, every torque goes through the robot's own envelope
+watchdog-length gap between them. The same brake holds on an arm-obstacle contact that the plant reports
+(safety.contact_brake; counted ``contact_brakes``), until no contact was seen for ``contact_clear_ms``; a moving
+obstacle in that contact stops where it is (plant.stop_obstacles_on_contact, shared.world.World.stop). Lockstep
+paces its ticks only on a watchdog or non-finite-torque brake (commands still come during a contact brake).
+Whatever the solver sends, every torque goes through the robot's own envelope
 (robot_side/safety.py: acceleration clamp, joint position/velocity guard, finite check, torque-rate limit and
 clamp). On an exception inside the loop, or a stop signal, the arm brakes to rest (at most ``safety.exit_brake_s``)
 before the loop returns or re-raises.
@@ -53,7 +57,7 @@ from shared.goals import GoalSchedule
 from shared.protocol import CommandMsg, StateMsg, new_run_id
 from shared.robot_model import RobotModel
 from shared.stats import LatencyStats, RunLength
-from shared.world import World
+from shared.world import COL_ID, World
 
 log = logging.getLogger(__name__)
 
@@ -90,8 +94,10 @@ class LoopCounters:
     lockstep_timeouts: int = 0  # lockstep ticks that waited lockstep_timeout_s in vain
     tick_overruns: int = 0
     brake_events: int = 0  # watchdog (or non-finite torque) brakes
-    brake_ticks: int = 0
-    resumes: int = 0
+    brake_ticks: int = 0  # ticks braking, for any reason (watchdog, non-finite torque, contact)
+    resumes: int = 0  # brakes left because commands were back (and, after a contact, none was seen for a while)
+    contact_brakes: int = 0  # brakes on an arm-obstacle contact the plant reported (safety.contact_brake)
+    contact_brake_ticks: int = 0
     exit_brake_ticks: int = 0  # ticks braking to rest after an exception or a stop signal
     joint_limit_violations: int = 0  # ticks with some joint outside its position limit
     ticks_without_command: RunLength = field(default_factory=RunLength)
@@ -131,6 +137,7 @@ class RobotLoop:
         self._ddq = np.zeros(plant.dof)  # acceleration in use
         self._ddq_seq = -1  # seq of the command in use
         self._braking = False
+        self._paced_brake = False  # a watchdog or non-finite-torque brake: lockstep ticks wait one period each
         self._hold_q: np.ndarray | None = None
         self._stop = False
         self.duration_s = 0.0
@@ -141,6 +148,17 @@ class RobotLoop:
         self.max_obstacle_contacts = 0
         self._contact_counts = getattr(plant, "contact_counts", None)  # (self, obstacle) contacts of the last step
         self._contact_count = getattr(plant, "contact_count", None)
+        # The contact brake (safety.contact_brake): an arm-obstacle contact the plant reports brakes the arm on the
+        # next tick, and the brake holds until none was seen for contact_clear_ticks. A plant that reports no
+        # contacts (a real FR3) never brakes this way.
+        self.contact_brake = bool(cfg.safety.contact_brake) and self._contact_counts is not None
+        self.contact_clear_ticks = max(1, int(round(cfg.safety.contact_clear_ms * 1e-3 / self.rc.period_s)))
+        self._contact_braking = False
+        self._since_contact = self.contact_clear_ticks  # ticks since the last arm-obstacle contact (capped)
+        # plant.stop_obstacles_on_contact: a moving obstacle that touched the arm stops there (World.stop), for a
+        # plant that says which ones touched (the MuJoCo plant)
+        touching = getattr(plant, "obstacles_in_contact", None)
+        self._touching = touching if cfg.plant.stop_obstacles_on_contact else None
         # The world (shared.world): the robot owns its time. Every tick it is advanced to the tick's time, the
         # plant's obstacles are put there (a plant without them, e.g. a real FR3, only passes it on) and the state
         # carries it to the solver.
@@ -170,6 +188,9 @@ class RobotLoop:
             goal_server.on_change = self._goal_changed
             if getattr(goal_server, "world", False) is None:  # a GoalServer without a world of its own
                 goal_server.world = self.world
+            if getattr(goal_server, "arm_q", False) is None:  # obstacles placed are tested at the tick's q
+                goal_server.arm_q = self._tick_q
+        self._q_now = np.asarray(self.rc.start_q, dtype=np.float64)  # the q of the tick being polled
         self.safety = SafetyEnvelope(model, cfg.safety, self.rc.period_s, dynamics=self.law.dynamics)
         self.run_id = new_run_id()  # this run's id on every state: answers to another run are told apart
         # How the tick takes its command (robot.scheme; "auto" is resolved by the start-up probe in realtime) and
@@ -344,6 +365,13 @@ class RobotLoop:
         self._record_tick(k, t_s, q, dq, tau, goal, on_time, pos, rot, pos_err, ori_err, mani, contacts,
                           obstacle_contacts)
         self._rtt_now_us = float("nan")
+        if obstacle_contacts:  # after the record: this tick's row is the tick as it was (braking, world_rev)
+            if self._touching is not None and self.world.moving:
+                self._stop_touching(t_s)
+            if self.contact_brake:
+                self._contact(obstacle_contacts)
+        elif self._since_contact < self.contact_clear_ticks:
+            self._since_contact += 1
 
     # -- the tick's record (robot_side.tick_record) ---------------------------------------------------------------
 
@@ -390,8 +418,13 @@ class RobotLoop:
         scheduled = self.schedule.index_at(t_s)
         if self.goal_server.live_index is None or scheduled > self.goal_server.live_index:
             self._goal_now = scheduled
+        self._q_now = q  # for a world request of this tick (_tick_q)
         self._goal_now = self.goal_server.poll(k, t_s, self._goal_now, lambda: self.kin.pose(q))
         return self._goal_now
+
+    def _tick_q(self) -> np.ndarray:
+        """The joint angles read in the tick being polled: where the goal server tests an obstacle placed."""
+        return self._q_now
 
     def _goal_changed(self, index: int) -> None:
         """A live goal was added or moved: refresh the cached rotation."""
@@ -406,10 +439,36 @@ class RobotLoop:
 
     def _start_brake(self, why: str) -> None:
         self._braking = True
+        self._paced_brake = True
         self._hold_q = None
         self._streak = 0
         self.counters.brake_events += 1
         log.warning("%s: braking", why)
+
+    def _stop_touching(self, t_s: float) -> None:
+        """Stop every moving obstacle that touched the arm in this tick's step where it was (the world's time is
+        still this tick's, t_s): the next tick's plant and state have it at rest (plant.stop_obstacles_on_contact)."""
+        for i in self._touching():
+            if i < self.world.count and self.world.stop(int(i), t_s):
+                log.warning("obstacle %d touched the arm: stopped there (plant.stop_obstacles_on_contact; %d so far)",
+                            int(self.world.rows[i, COL_ID]), self.world.stopped_at_contact)
+
+    def _contact(self, contacts: int) -> None:
+        """The plant reported ``contacts`` arm-obstacle contacts after this tick's step: the next tick brakes (the
+        watchdog's brake to rest, then a hold), and the brake is left only once none was seen for
+        contact_clear_ticks. One event, one count and one log line, however long the contact lasts."""
+        self._since_contact = 0
+        if self._contact_braking:
+            return
+        c = self.counters
+        self._contact_braking = True
+        c.contact_brakes += 1
+        self._streak = 0
+        if not self._braking:
+            self._braking, self._hold_q = True, None
+        log.warning("arm-obstacle contact (%d contacts): braking until none for %d ticks (safety.contact_clear_ms "
+                    "= %g), contact brake #%d", contacts, self.contact_clear_ticks, self.cfg.safety.contact_clear_ms,
+                    c.contact_brakes)
 
     def _brake_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Damping to rest, then a hold; the acceleration through the joint guard (gravity included)."""
@@ -430,17 +489,20 @@ class RobotLoop:
             self._since_command += 1
         if self._since_command >= self.watchdog_ticks:  # the watchdog: no valid command for watchdog_ms
             self._streak = 0
-            if not self._braking:
+            if not self._paced_brake:  # (a contact brake may hold already: the watchdog's is counted too)
                 sized = ", sized by the start-up probe" if self.probe and self.scheme == "latest" else ""
                 self._start_brake(f"no valid command for {self._since_command} ticks (robot.watchdog_ms = "
                                   f"{self.watchdog_ms}{sized})")
-        elif self._braking and self._streak >= rc.resume_after_commands:
-            self._braking = False
+        elif (self._braking and self._streak >= rc.resume_after_commands
+              and self._since_contact >= self.contact_clear_ticks):
+            self._braking = self._paced_brake = self._contact_braking = False
             self.law.reset(q, dq)
             c.resumes += 1
-            log.info("commands are back: resuming")
+            log.info("commands are back%s: resuming", ", no contact" if c.contact_brakes else "")
         if self._braking:
             c.brake_ticks += 1
+            if self._contact_braking:
+                c.contact_brake_ticks += 1
             tau = self._brake_torque(q, dq)
         else:
             tau = self.safety.law_torque(self.law, q, dq, self._ddq)  # reference and realised-velocity guards
@@ -675,8 +737,8 @@ class RobotLoop:
                         got = self.link.collect(seq - bound, scheduled + wait_ns if waits else 0,
                                                 self._on_receive(seq))
                     else:  # lockstep: the full wait, or one period once the watchdog brakes (see the docstring)
-                        got = self._lockstep_collect(seq, period_ns if self._braking else lockstep_ns)
-                        if got.on_time is None and not self._braking and not self._stop:
+                        got = self._lockstep_collect(seq, period_ns if self._paced_brake else lockstep_ns)
+                        if got.on_time is None and not self._paced_brake and not self._stop:
                             c.lockstep_timeouts += 1
                             if c.lockstep_timeouts <= 5 or c.lockstep_timeouts % 1000 == 0:
                                 log.warning("lockstep: no command for tick %d within %s s (robot.lockstep_timeout_s)"
@@ -831,6 +893,10 @@ class RobotLoop:
                 "brake_events": c.brake_events,
                 "brake_ticks": c.brake_ticks,
                 "resumes": c.resumes,
+                "contact_brake": self.contact_brake,
+                "contact_brakes": c.contact_brakes,
+                "contact_brake_ticks": c.contact_brake_ticks,
+                "contact_clear_ticks": self.contact_clear_ticks,
                 "torque_clamps": sc.torque_clamps,
                 "safety": sc.as_dict(),
                 "exit_brake": self.exit_brake,
