@@ -41,7 +41,8 @@ class LoopbackOptions:
     record: str | None = None  # robot per-tick recording (.mcap, robot_side.recording)
     plant: str = "mujoco"  # simppi-robot --plant
     startup_timeout_s: float = 300.0
-    quiet: bool = False
+    quiet: bool = False  # print nothing of the two processes (and no progress line)
+    echo: bool = True  # print the two processes' own summaries (loopback_sim.py: with --verbose only)
 
 
 def child_env() -> dict:
@@ -96,15 +97,17 @@ def run_loopback(o: LoopbackOptions) -> dict:
                 cmd += ["--record", o.record]
             if o.plant != "mujoco":
                 cmd += ["--plant", o.plant]
+            if o.quiet:  # no progress line either
+                cmd += ["--quiet"]
             robot = subprocess.run(cmd, env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)
-            if not o.quiet:
-                print(robot.stdout, end="")
+            if o.echo and not o.quiet:  # (its "wrote" line of the summary in this temporary folder is ours)
+                print("".join(ln for ln in robot.stdout.splitlines(True) if tmp not in ln), end="")
         finally:
             solver.send_signal(signal.SIGTERM)
             try:
                 out, _ = solver.communicate(timeout=30)
-                if not o.quiet:
-                    print(out, end="")
+                if o.echo and not o.quiet:
+                    print("".join(ln for ln in out.splitlines(True) if tmp not in ln), end="")
             except subprocess.TimeoutExpired:
                 solver.kill()
         if not Path(robot_json).exists():
@@ -114,6 +117,39 @@ def run_loopback(o: LoopbackOptions) -> dict:
             else None
         summary["robot_exit_code"] = robot.returncode
         return summary
+
+
+def short_summary(s: dict, files: list[str] = ()) -> str:
+    """A run in a few lines of words: how long, each goal reached or not (time, final error), the solve time, what
+    went wrong if anything, the files written. format_summary (loopback_sim.py --verbose) has every figure."""
+    r, sv = s["robot"], s["solver"] or {}
+    solve = sv.get("solve_us", {})
+    lines = [f"loopback {s['mode']}: {s['duration_s']:.3f} s of simulated time in {r['wall_s']:.1f} s wall; solver "
+             f"on {sv.get('device', '?')}, solve p50 {solve.get('p50', float('nan')) / 1e3:.2f} ms"]
+    for i, g in enumerate(s["goals"]):
+        pos = ", ".join(f"{v:.3f}" for v in g["position"])
+        if g["final_pos_err_m"] is None:
+            lines.append(f"goal {i} at ({pos}): never active (the run ended before its time)")
+            continue
+        err = f"final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
+        lines.append(f"goal {i} at ({pos}): " + (f"reached in {g['convergence_time_s']:.3f} s; {err}"
+                                                  if g["converged"] else f"not reached (1 mm / 0.01 rad); {err}"))
+    wrong = [text for n, text in (
+        (r["brake_events"], "watchdog brakes"), (r.get("contact_brakes", 0), "contact brakes"),
+        (s["joint_limit_violations"], "ticks past a joint limit"), (s.get("contact_ticks", 0), "self-contact ticks"),
+        (s.get("obstacle_contact_ticks", 0), "arm-obstacle contact ticks"), (r["rejected"], "rejected messages"),
+        (r["deadline_misses"] if s["mode"] == "realtime" else 0, "deadline misses"),
+    ) if n for text in [f"{n} {text}"]]
+    if s.get("aborted"):
+        wrong.append(f"aborted: {s['aborted']}")
+    if s.get("robot_exit_code", 0) not in (0, 3):  # 3: a safety event, listed above
+        wrong.append(f"the robot's exit status {s['robot_exit_code']} (README, 'Exit status')")
+    lines.append("went wrong: " + "; ".join(wrong) if wrong else
+                 "nothing went wrong: no brake, no joint past a limit, no contact, no rejected message")
+    if files:
+        lines.append("wrote " + ", ".join(files))
+    lines.append("(every figure: --verbose; the terms: docs/glossary.md)")
+    return "\n".join(lines)
 
 
 def format_summary(s: dict) -> str:
@@ -131,12 +167,18 @@ def format_summary(s: dict) -> str:
                      + (f"{g['final_pos_err_m'] * 1e3:>13.3f} {g['final_ori_err_rad']:>14.4f}" if active else
                         f"{'never active':>28}"))
     rtt = r["rtt_us"]
-    lines.append(f"robot : rtt p50 {rtt['p50']:.0f} us, p99 {rtt['p99']:.0f} us, max {rtt['max']:.0f} us; deadline "
-                 f"misses {r['deadline_misses']} of {r['ticks']} ticks (longest run {r['max_consecutive_misses']}); "
-                 f"late commands used {r['late_commands']}; overruns {r['tick_overruns']}; brakes "
-                 f"{r['brake_events']} (watchdog {r.get('watchdog_ms', 0):g} ms); rejected {r['rejected']}")
+    realtime = s["mode"] == "realtime"
+    if realtime:
+        lines.append(f"robot : rtt p50 {rtt['p50']:.0f} us, p99 {rtt['p99']:.0f} us, max {rtt['max']:.0f} us; "
+                     f"deadline misses {r['deadline_misses']} of {r['ticks']} ticks (longest run "
+                     f"{r['max_consecutive_misses']}); late commands used {r['late_commands']}; overruns "
+                     f"{r['tick_overruns']}; brakes {r['brake_events']} (watchdog {r.get('watchdog_ms', 0):g} ms); "
+                     f"rejected {r['rejected']}")
+    else:  # each tick waited for its own command: round trips and deadlines say nothing of the controller here
+        lines.append(f"robot : {r['ticks']} ticks, each waiting for its own command (lockstep: no timing figures; "
+                     f"--mode realtime has them); brakes {r['brake_events']}; rejected {r['rejected']}")
     hops = r.get("rtt_hops_us")
-    if hops and hops["in_solver"]["count"]:
+    if realtime and hops and hops["in_solver"]["count"]:
         h = {k: v for k, v in hops.items()}
         ph = r.get("tick_phases_us", {}).get("work", {})
         lines.append(f"rtt by hop p50 / p99 [us]: to solver {h['to_solver']['p50']:.0f} / {h['to_solver']['p99']:.0f}, "

@@ -56,7 +56,32 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="PATH", help="record every tick (state, command, goal, errors, dt2, horizon, "
                    "RTT, solve time) as MCAP, which Foxglove opens; written by a separate process as the loop runs; "
                    "`simppi-report PATH` plots it")
+    p.add_argument("--quiet", action="store_true", help="no progress line (one is shown, once a second of "
+                   "simulated time, only when stderr is a terminal)")
     return p
+
+
+class ProgressLine:
+    """Where the run is, rewritten in place on a terminal once a second of plant time (RobotLoop.progress):
+    plant time of the run's length, wall time, the goal in force and its errors."""
+
+    def __init__(self, stream) -> None:
+        self.stream = stream
+        self.shown = False
+
+    def __call__(self, t_s: float, duration_s: float, wall_s: float, goal: int, pos_err_m: float,
+                 ori_err_rad: float) -> None:
+        self.stream.write(f"\rsimppi-robot: {t_s:.0f} of {duration_s:g} s (wall {wall_s:.0f} s), goal {goal}: "
+                          f"error {pos_err_m * 1e3:.1f} mm / {ori_err_rad:.3f} rad   ")
+        self.stream.flush()
+        self.shown = True
+
+    def end(self) -> None:
+        """The line done: what follows starts on a line of its own."""
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.shown = False
 
 
 def schedule_from_args(args: argparse.Namespace) -> GoalSchedule:
@@ -161,12 +186,15 @@ def _write_outputs(args, loop, summary: dict, recorder) -> list[str]:
 
     lost = []
 
-    def attempt(flag: str, path: str, write) -> None:
+    def attempt(flag: str, path: str, write, what: str = "") -> None:
         try:
             write()
         except Exception as exc:  # OSError (ENOSPC, EFBIG, EIO), RecordingError: reported, the others still written
             lost.append(f"{flag} {path}: {type(exc).__name__}: {exc}")
             print(f"simppi-robot: error: {flag} {path} was not written whole: {exc}", file=sys.stderr, flush=True)
+            return
+        if what:  # every file written is named
+            print(f"simppi-robot: wrote {what} to {path}", flush=True)
 
     if recorder is not None:  # first: the JSON then says whether the recording is whole
         def record() -> None:
@@ -178,10 +206,11 @@ def _write_outputs(args, loop, summary: dict, recorder) -> list[str]:
         attempt("--record", args.record, record)
     summary["outputs_lost"] = list(lost)  # what was lost before the JSON (the recording)
     if args.json:
-        attempt("--json", args.json, lambda: write_json(args.json, summary))
+        attempt("--json", args.json, lambda: write_json(args.json, summary), "the summary")
     if args.trace:
         attempt("--trace", args.trace,
-                lambda: write_atomic(args.trace, lambda fh: np.savez_compressed(fh, **loop.trace)))
+                lambda: write_atomic(args.trace, lambda fh: np.savez_compressed(fh, **loop.trace)),
+                "the per-tick trace")
     return lost
 
 
@@ -256,12 +285,17 @@ def main(argv: list[str] | None = None) -> int:
                      goal_server=goal_server, world=world)
     signal.signal(signal.SIGINT, lambda *_: loop.stop())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop())
+    progress = ProgressLine(sys.stderr) if not args.quiet and sys.stderr.isatty() else None
+    loop.progress = progress
     error: BaseException | None = None
     try:
         summary = loop.run(args.duration)
     except BaseException as exc:  # the loop has braked to rest; keep its summary and trace, then fail loudly
         error = exc
         summary = loop.summary()
+    finally:
+        if progress is not None:
+            progress.end()
     summary["goals_beyond_reach"] = beyond_reach
     try:  # each output on its own: one failing never costs the others
         link.close()
@@ -281,12 +315,16 @@ def main(argv: list[str] | None = None) -> int:
     if error is not None:  # a SimppiError becomes one line and exit 2 (run_main); anything else a traceback
         raise error
     r = summary["robot"]
-    print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; rtt p50 "
-          f"{r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max {r['rtt_us']['max']:.0f} us; "
-          f"deadline misses {r['deadline_misses']} (longest run {r['max_consecutive_misses']}), late commands "
-          f"{r['late_commands']}, overruns {r['tick_overruns']}, brakes {r['brake_events']} (watchdog "
-          f"{r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, solver restarts {r['solver_restarts']}, "
-          f"rejected {r['rejected']}", flush=True)
+    if summary["mode"] == "realtime":
+        timing = (f"rtt p50 {r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max "
+                  f"{r['rtt_us']['max']:.0f} us; deadline misses {r['deadline_misses']} (longest run "
+                  f"{r['max_consecutive_misses']}), late commands {r['late_commands']}, overruns "
+                  f"{r['tick_overruns']}, ")
+    else:  # every tick waited for its own command: round trips and deadlines mean nothing here
+        timing = "each waiting for its own command (lockstep: no timing figures), "
+    print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; {timing}brakes "
+          f"{r['brake_events']} (watchdog {r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, solver "
+          f"restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
     sc = r["safety"]
     print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, velocity guard "
           f"{sc['velocity_guard_ticks']}, torque clamps {sc['torque_clamps']}, rate limited {sc['rate_limited']}, "

@@ -64,6 +64,7 @@ log = logging.getLogger(__name__)
 AGE_BINS = 64  # the command-age histogram: ages 0..63 ticks, then one bin for older
 LOCKSTEP_SLICE_NS = 50_000_000  # lockstep waits in slices this long, so a stop is honoured within one (50 ms)
 WAIT_NOTICE_NS = 5_000_000_000  # while waiting for the solver's first answer, a line on stderr this often (5 s)
+PROGRESS_TICKS = 1000  # the progress callback, when one is set: every this many ticks (1 s of plant time)
 
 
 def _age_bound(scheme: str, max_age_ticks: int) -> int:
@@ -140,6 +141,10 @@ class RobotLoop:
         self._paced_brake = False  # a watchdog or non-finite-torque brake: lockstep ticks wait one period each
         self._hold_q: np.ndarray | None = None
         self._stop = False
+        # progress(t_s, duration_s, wall_s, goal, pos_err_m, ori_err_rad), once a second of plant time in the ticks'
+        # spare time, when set (robot_side.cli sets it for a terminal): where the run is
+        self.progress = None
+        self._duration_s, self._wall0_ns = 0.0, 0
         self.duration_s = 0.0
         self.min_manipulability = float("inf")
         self.contact_ticks = 0  # ticks with a contact between two links of the arm (self-contact)
@@ -710,6 +715,7 @@ class RobotLoop:
         seq0 = self._seq0
         t0 = time.monotonic_ns()
         wall0 = t0
+        self._duration_s, self._wall0_ns = n_ticks * rc.period_s, t0
         k = 0
         try:
             for k in range(n_ticks):
@@ -816,6 +822,18 @@ class RobotLoop:
             st.fold()
         if not k & 1023:  # the young generation every 1024 ticks, the middle one every 16384 (collector off)
             gc.collect(1 if not k & 16383 else 0)
+        if self.progress is not None and not (k + 1) % PROGRESS_TICKS:
+            self._report_progress(k + 1)
+
+    def _report_progress(self, ticks: int) -> None:
+        """The progress callback after ``ticks`` ticks: plant time, the run's length, wall time since the first
+        tick, the goal in force and its last errors."""
+        t_s = ticks * self.rc.period_s
+        goal = self._goal_now if self.goal_server is not None else self.schedule.index_at(t_s)
+        rec = self.tracker.records.get(goal)
+        self.progress(t_s, self._duration_s, (time.monotonic_ns() - self._wall0_ns) / 1e9, goal,
+                      rec.last_pos_err if rec is not None else float("nan"),
+                      rec.last_ori_err if rec is not None else float("nan"))
 
     def _time_phases(self, t_start, t_read, t_sent, t_got, t_control, t_applied, t_posted, t_end) -> None:
         """The tick's phases [us]. "torque" is read -> torque out without the wait for a command sent this tick

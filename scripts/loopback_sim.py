@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harness.loopback import LoopbackOptions, format_summary, run_loopback  # noqa: E402
+from harness.loopback import LoopbackOptions, format_summary, run_loopback, short_summary  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -45,6 +45,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--record", metavar="PATH", help="record every tick as MCAP (Foxglove; `simppi-report PATH`)")
     p.add_argument("--startup-timeout", type=float, default=300.0, help="seconds to wait for the solver to be "
                    "ready (first start compiles the kernels)")
+    p.add_argument("--verbose", action="store_true", help="print both processes' own summaries and every figure "
+                   "(default: a few lines in words)")
     return p.parse_args(argv)
 
 
@@ -61,11 +63,14 @@ def main(argv=None) -> int:
     summary = run_loopback(LoopbackOptions(
         mode=a.mode, duration_s=a.duration, goal=a.goal, goals_file=a.goals, start_q=a.start_q, device=a.device,
         endpoint=a.endpoint, config=a.config, overrides=a.overrides, trace=a.trace, record=a.record, plant=a.plant,
-        startup_timeout_s=a.startup_timeout))
-    print()
-    print(format_summary(summary))
+        startup_timeout_s=a.startup_timeout, echo=a.verbose))
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=2) + "\n")
+    files = [f"{path} ({what})" for path, what in ((a.json, "summary"), (a.trace, "per-tick trace"),
+                                                   (a.record, "recording")) if path and Path(path).exists()]
+    print()
+    print(format_summary(summary) + ("\nwrote " + ", ".join(files) if files else "") if a.verbose else
+          short_summary(summary, files))
     code = summary["robot_exit_code"]  # simppi-robot's exit status (README "Exit status"): 0, 1 or 3 here
     return code if code in (0, 1, 3) else 1
 

@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -106,5 +107,35 @@ def run_main(main: Callable[[list[str] | None], int], argv: list[str] | None = N
         return INTERRUPTED_EXIT
 
 
+class RepeatFilter(logging.Filter):
+    """Repeated log lines held back: of the records of one logger, level and message template (its arguments may
+    differ), at most one per ``window_s``; the next one let through says how many like it were held back. Bounded by
+    the number of distinct templates in the code."""
+
+    def __init__(self, window_s: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
+        self.window_s = window_s
+        self.clock = clock
+        self._seen: dict[tuple, list] = {}  # key -> [when the last one went out, how many held back since]
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        key = (record.name, record.levelno, record.msg if isinstance(record.msg, str) else type(record.msg))
+        now = self.clock()
+        seen = self._seen.get(key)
+        if seen is not None and now - seen[0] < self.window_s:
+            seen[1] += 1
+            return False
+        if seen is not None and seen[1]:
+            record.msg = (f"{record.getMessage()} ({seen[1]} more like this held back in the last "
+                          f"{now - seen[0]:.1f} s)")
+            record.args = ()
+        self._seen[key] = [now, 0]
+        return True
+
+
 def setup_logging(level: str) -> None:
+    """The commands' logging to stderr, repeated lines held back (RepeatFilter: at most one a second per kind)."""
     logging.basicConfig(level=getattr(logging, level), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, RepeatFilter) for f in handler.filters):
+            handler.addFilter(RepeatFilter())

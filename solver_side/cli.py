@@ -91,8 +91,12 @@ def main(argv: list[str] | None = None) -> int:
             lost.append(f"--dump {args.dump}: {summary['dump_error']} after {summary['dump_lines']} lines")
         try:  # on its own: a failed dump never costs the summary, nor the summary the dump
             write_json(args.json, {"solver": summary})
+            wrote = [f"the summary to {args.json}"] if args.json else []
         except OSError as exc:
             lost.append(f"--json {args.json}: {type(exc).__name__}: {exc}")
+            wrote = []
+        if args.dump and not summary["dump_error"]:
+            wrote.append(f"{summary['dump_lines']} diagnostics lines to {args.dump}")
         s = summary["solve_us"]
         print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
               f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; ESS p5 {summary['ess']['p5']:.2f} p50 "
@@ -102,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{summary['old_run_dropped']} duplicate {summary['duplicate_dropped']} out of order "
               f"{summary['out_of_order_dropped']}; injected drops {summary['injected_drops']} delays "
               f"{summary['injected_delays']}", flush=True)
+    for line in wrote:
+        print(f"simppi-solver: wrote {line}", flush=True)
     for line in lost:
         print(f"simppi-solver: error: data lost: {line}", file=sys.stderr, flush=True)
     return EXIT_DATA_LOST if lost else 0

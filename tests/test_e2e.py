@@ -78,22 +78,81 @@ def test_realtime_runs_and_accounts_for_every_tick(tmp_path):
     assert s["joint_limit_violations"] == 0
 
 
-def test_the_solver_says_what_its_first_seconds_are_spent_on():
+def test_the_solver_says_what_its_first_seconds_are_spent_on(tmp_path):
     """Before its socket opens the solver says, on stderr, that it prepares the kernels (and that a first run compiles
-    them), then how long that took; stdout's first line is still its "ready on" line."""
+    them), then how long that took; stdout's first line is still its "ready on" line, and its last names the file
+    it wrote."""
     port = free_tcp_port()
     solver = subprocess.Popen([sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--endpoint",
-                               f"tcp://127.0.0.1:{port}"], env=env(), cwd=ROOT, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+                               f"tcp://127.0.0.1:{port}", "--json", str(tmp_path / "s.json")], env=env(), cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert "ready on" in solver.stdout.readline()
     finally:
         solver.send_signal(signal.SIGTERM)
-        _, err = solver.communicate(timeout=60)
+        out, err = solver.communicate(timeout=60)
+    assert out.splitlines()[-1] == f"simppi-solver: wrote the summary to {tmp_path / 's.json'}", out
     ours = [line for line in err.splitlines() if line.startswith("simppi-solver:")]
     assert ours[0] == ("simppi-solver: preparing the kernels on cpu (the first run on a machine compiles them, a "
                        "minute or more; later runs load them from Warp's kernel cache)")
     assert re.fullmatch(r"simppi-solver: kernels ready in [0-9]+\.[0-9] s", ours[1]), ours
+
+
+def _robot_stderr(port: int, *extra: str, tty: bool) -> tuple[int, str, str]:
+    """A 2 s lockstep robot run against the solver on ``port``: (exit status, what it wrote to stderr, to stdout),
+    its stderr a pseudo-terminal (stdout then discarded) or a pipe."""
+    import pty
+
+    args = [sys.executable, "-m", "robot_side.cli", "--endpoint", f"tcp://127.0.0.1:{port}", "--mode", "lockstep",
+            "--duration", "2", *extra]
+    if not tty:
+        proc = subprocess.run(args, env=env(), cwd=ROOT, capture_output=True, text=True, timeout=120)
+        return proc.returncode, proc.stderr, proc.stdout
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(args, env=env(), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks = []
+    try:
+        while True:
+            try:
+                data = os.read(master, 4096)
+            except OSError:  # EIO: the child closed its end
+                break
+            if not data:
+                break
+            chunks.append(data)
+        proc.wait(timeout=120)
+    finally:
+        os.close(master)
+    return proc.returncode, b"".join(chunks).decode(errors="replace"), ""
+
+
+def test_a_terminal_gets_a_progress_line_a_pipe_and_quiet_do_not(tmp_path):
+    """With stderr a terminal the robot rewrites one line in place each second of simulated time ("\\r...: 1 of
+    2 s (wall ...), goal 0: error ..."); with --quiet, or stderr a pipe (CI, scripts), it writes none. Every file
+    it writes, it names on stdout; a lockstep summary prints no timing figures."""
+    port = free_tcp_port()
+    solver = subprocess.Popen([sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--endpoint",
+                               f"tcp://127.0.0.1:{port}", "--samples", "16", "--steps", "8"], env=env(), cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert "ready on" in solver.stdout.readline()
+        rc, err, _ = _robot_stderr(port, tty=True)
+        assert rc == 0, err
+        for t in (1, 2):
+            assert re.search(rf"\rsimppi-robot: {t} of 2 s \(wall [0-9]+ s\), goal 0: error [0-9.]+ mm / [0-9.]+ rad",
+                             err), err
+        files = ("--json", str(tmp_path / "r.json"), "--trace", str(tmp_path / "r.npz"))
+        for extra, tty in ((("--quiet",), True), (files, False)):
+            rc, err, out = _robot_stderr(port, *extra, tty=tty)
+            # no line rewritten in place (a terminal's own "\r\n" line ends aside)
+            assert rc == 0 and "of 2 s (wall" not in err and re.search("\r(?!\n)", err) is None, err
+        assert f"simppi-robot: wrote the summary to {tmp_path / 'r.json'}" in out.splitlines(), out
+        assert f"simppi-robot: wrote the per-tick trace to {tmp_path / 'r.npz'}" in out.splitlines(), out
+        assert "each waiting for its own command (lockstep: no timing figures)" in out and "rtt p50" not in out
+    finally:
+        solver.send_signal(signal.SIGTERM)
+        solver.communicate(timeout=60)
 
 
 def test_robot_brakes_when_the_solver_stops_and_resumes_when_it_returns(tmp_path):

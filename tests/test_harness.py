@@ -12,7 +12,7 @@ import pytest
 
 from harness.closed_loop import run_closed_loop, run_in_process
 from harness.inprocess_link import InProcessLink
-from harness.loopback import LoopbackOptions, run_loopback
+from harness.loopback import LoopbackOptions, run_loopback, short_summary
 from shared.config import load_config
 from shared.goals import GoalSchedule, fig11_goal
 from shared.protocol import Status
@@ -85,6 +85,15 @@ def test_in_process_run_equals_the_socket_lockstep_loopback(tmp_path):
     assert r["safety"] == s["safety"]
     assert run.summary["solver"]["solves"] == 300  # the startup state (tick 0's command) and ticks 1..299
     assert sock["solver"]["solves"] >= 300
+    # loopback_sim.py's default output: the run in a few lines of words
+    lines = short_summary(sock, ["x.json (summary)"]).splitlines()
+    assert lines[0].startswith("loopback lockstep: 0.300 s of simulated time in ") and "solver on cpu" in lines[0]
+    assert lines[1].startswith("goal 0 at (0.650, 0.100, 0.650): not reached (1 mm / 0.01 rad); final error ")
+    assert lines[2:] == ["nothing went wrong: no brake, no joint past a limit, no contact, no rejected message",
+                         "wrote x.json (summary)", "(every figure: --verbose; the terms: docs/glossary.md)"]
+    bad = {**sock, "robot": {**sock["robot"], "brake_events": 2, "rejected": 5}, "aborted": "stopped by signal"}
+    assert short_summary(bad).splitlines()[2] == ("went wrong: 2 watchdog brakes; 5 rejected messages; aborted: "
+                                                  "stopped by signal")
 
 
 def _tau_d(model, trace):
