@@ -133,7 +133,7 @@ def test_a_terminal_gets_a_progress_line_a_pipe_and_quiet_do_not(tmp_path):
     it writes, it names on stdout; a lockstep summary prints no timing figures."""
     port = free_tcp_port()
     solver = subprocess.Popen([sys.executable, "-m", "solver_side.cli", "--device", "cpu", "--endpoint",
-                               f"tcp://127.0.0.1:{port}", "--samples", "16", "--steps", "8"], env=env(), cwd=ROOT,
+                               f"tcp://127.0.0.1:{port}", "--samples", "16", "--steps", "16"], env=env(), cwd=ROOT,
                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         assert "ready on" in solver.stdout.readline()
