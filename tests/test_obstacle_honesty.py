@@ -29,6 +29,7 @@ from shared.robot_model import READY_Q, RobotModel
 from shared.world import COL_VEL, KINDS, MAX_SPEED_M_S, World, WorldReject, obstacle
 from tests.conftest import free_tcp_port
 from tests.test_e2e import ROOT, env
+from tests.test_world import random_obstacle
 
 OUT = np.array([0.0, 1.0, 0.0])  # out of the arm's x-z plane at the ready pose (joint 1 at 0)
 SWEEP_SPEED = 1.5  # m/s: below the 2 m/s bound
@@ -83,17 +84,7 @@ def test_signed_distances_and_spheres_are_the_collision_costs(clearance, rng):
 
     centres, radii = rng.uniform(-0.8, 0.8, (50, 3)), rng.uniform(0.01, 0.1, 50)
     for k in range(30):
-        kind = KINDS[k % 3]
-        q = rng.normal(size=4)
-        fields = {"id": k, "kind": kind, "position": rng.uniform(-0.5, 0.5, 3).tolist(),
-                  "quaternion": (q / np.linalg.norm(q)).tolist()}
-        if kind == "box":
-            fields["half_extents"] = rng.uniform(0.02, 0.4, 3).tolist()
-        else:
-            fields["radius"] = float(rng.uniform(0.02, 0.3))
-            if kind == "capsule":
-                fields["half_length"] = float(rng.uniform(0.02, 0.3))
-        ob = obstacle(fields)
+        ob = random_obstacle(rng, k, KINDS[k % 3])  # every kind, ten times
         expect = ref.obstacle_distance(centres, radii, ob.kind, np.asarray(ob.position), np.asarray(ob.quaternion),
                                        np.asarray(ob.size))
         np.testing.assert_allclose(signed_distances(centres, radii, ob), expect, rtol=0, atol=1e-12)

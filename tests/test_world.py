@@ -30,9 +30,9 @@ from tests.conftest import free_tcp_port
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def random_obstacle(rng, oid: int) -> Obstacle:
-    """A valid obstacle of a random kind, pose, size and velocity."""
-    kind = KINDS[int(rng.integers(0, 3))]
+def random_obstacle(rng, oid: int, kind: str | None = None) -> Obstacle:
+    """A valid obstacle of a random kind (or ``kind``), pose, size and velocity."""
+    kind = kind or KINDS[int(rng.integers(0, 3))]
     q = rng.normal(size=4)
     fields = {"id": oid, "kind": kind, "position": rng.uniform(-1.0, 1.0, 3).tolist(),
               "quaternion": (q / np.linalg.norm(q)).tolist(), "velocity": rng.uniform(-0.5, 0.5, 3).tolist()}
