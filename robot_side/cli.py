@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import signal
 import sys
+import threading
 
 import numpy as np
 
@@ -63,22 +64,51 @@ def parser() -> argparse.ArgumentParser:
 
 class ProgressLine:
     """Where the run is, rewritten in place on a terminal once a second of plant time (RobotLoop.progress):
-    plant time of the run's length, wall time, the goal in force and its errors."""
+    plant time of the run's length, wall time, the goal in force and its errors.
+
+    The loop only formats the line and hands it over; a thread of its own writes it. A terminal that does not take
+    output (scrolled back, paused with Ctrl-S, a full pseudo-terminal buffer) blocks that thread's write, never the
+    1 kHz loop: the loop's next line replaces one not yet written (the latest wins)."""
 
     def __init__(self, stream) -> None:
         self.stream = stream
         self.shown = False
+        self._pending: str | None = None
+        self._wake = threading.Condition()
+        self._closed = False
+        self._writer = threading.Thread(target=self._write_lines, name="simppi-progress", daemon=True)
+        self._writer.start()
 
     def __call__(self, t_s: float, duration_s: float, wall_s: float, goal: int, pos_err_m: float,
                  ori_err_rad: float) -> None:
-        self.stream.write(f"\rsimppi-robot: {t_s:.0f} of {duration_s:g} s (wall {wall_s:.0f} s), goal {goal}: "
-                          f"error {pos_err_m * 1e3:.1f} mm / {ori_err_rad:.3f} rad   ")
-        self.stream.flush()
-        self.shown = True
+        line = (f"\rsimppi-robot: {t_s:.0f} of {duration_s:g} s (wall {wall_s:.0f} s), goal {goal}: "
+                f"error {pos_err_m * 1e3:.1f} mm / {ori_err_rad:.3f} rad   ")
+        with self._wake:  # held only to swap one reference: the writer never holds it while writing
+            self._pending = line
+            self._wake.notify()
 
-    def end(self) -> None:
-        """The line done: what follows starts on a line of its own."""
-        if self.shown:
+    def _write_lines(self) -> None:
+        while True:
+            with self._wake:
+                while self._pending is None and not self._closed:
+                    self._wake.wait()
+                line, self._pending = self._pending, None
+                closed = self._closed
+            if line is not None:
+                self.stream.write(line)
+                self.stream.flush()
+                self.shown = True
+            if closed:
+                return
+
+    def end(self, timeout_s: float = 1.0) -> None:
+        """The line done (the last one written): what follows starts on a line of its own. Waits at most
+        ``timeout_s`` for a terminal that takes no output; the loop has ended by then."""
+        with self._wake:
+            self._closed = True
+            self._wake.notify()
+        self._writer.join(timeout_s)
+        if self.shown and not self._writer.is_alive():
             self.stream.write("\n")
             self.stream.flush()
             self.shown = False

@@ -442,11 +442,17 @@ class RobotLoop:
         self._trace_rows = np.zeros((n, self.layout.width))
         self._trace_len = n
 
-    def _start_brake(self, why: str) -> None:
-        self._braking = True
-        self._paced_brake = True
-        self._hold_q = None
+    def _begin_brake(self, paced: bool) -> None:
+        """Brake from the next tick (the brake to rest, then a hold): a brake already on keeps its hold point.
+        ``paced``: a watchdog or non-finite-torque brake (lockstep ticks then wait one period each)."""
         self._streak = 0
+        if not self._braking:
+            self._braking, self._hold_q = True, None
+        self._paced_brake = self._paced_brake or paced
+
+    def _start_brake(self, why: str) -> None:
+        """The watchdog's or the non-finite torque's brake: counted (brake_events) and logged."""
+        self._begin_brake(paced=True)
         self.counters.brake_events += 1
         log.warning("%s: braking", why)
 
@@ -468,9 +474,7 @@ class RobotLoop:
         c = self.counters
         self._contact_braking = True
         c.contact_brakes += 1
-        self._streak = 0
-        if not self._braking:
-            self._braking, self._hold_q = True, None
+        self._begin_brake(paced=False)
         log.warning("arm-obstacle contact (%d contacts): braking until none for %d ticks (safety.contact_clear_ms "
                     "= %g), contact brake #%d", contacts, self.contact_clear_ticks, self.cfg.safety.contact_clear_ms,
                     c.contact_brakes)

@@ -93,23 +93,19 @@ def base_core(arm_name: str, model: RobotModel) -> np.ndarray | None:
     turned half a turn away (:func:`unreachable_reason`)."""
     import pinocchio as pin
 
-    from shared.link_spheres import ARMS, load_link_spheres
+    from shared.link_spheres import ARMS, load_link_spheres, world_spheres
 
     if arm_name not in ARMS:
         return None
     pm = model.pinocchio_model()
     spheres = load_link_spheres(arm_name, model=pm)
-    data = pm.createData()
-    pin.framesForwardKinematics(pm, data, pin.neutral(pm))
-    rows = []
-    for name, s in spheres.links.items():
-        fid = pm.getFrameId(name)
-        frame = pm.frames[fid]
-        if (frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent) != 1:
-            continue
-        centres = s[:, :3] @ np.asarray(data.oMf[fid].rotation).T + np.asarray(data.oMf[fid].translation)
-        rows += [(float(np.hypot(c[0], c[1])), float(c[2]), float(r)) for c, r in zip(centres, s[:, 3], strict=True)]
-    return np.array(rows).reshape(-1, 3) if rows else None
+    centres, radii = world_spheres(spheres, pm, pm.createData(), pin.neutral(pm))
+    names = spheres.flat()[0]
+    first = np.array([pm.frames[pm.getFrameId(name)].parentJoint == 1 for name in names], dtype=bool)
+    if not first.any():
+        return None
+    c = centres[first]
+    return np.column_stack([np.hypot(c[:, 0], c[:, 1]), c[:, 2], radii[first]])
 
 
 def unreachable_reason(position, reach: tuple[np.ndarray, float], core: np.ndarray | None) -> str | None:

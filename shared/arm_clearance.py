@@ -32,6 +32,7 @@ import numpy as np
 
 from shared.errors import ModelError
 from shared.geometry import rotation_from_quat_wxyz
+from shared.link_spheres import checked_q
 from shared.world import BOX, CAPSULE, KINDS, Obstacle, WorldReject
 
 DEFAULT_MARGIN_M = 0.01  # safety.obstacle_margin_m's default
@@ -94,9 +95,7 @@ class ArmClearance:
         """The spheres' centres (N, 3) [m] in the base frame at joint angles ``q`` [rad], and their radii (N,).
         The centres are an internal buffer, placed again only when ``q`` changed (several obstacles placed in one
         tick cost one forward-kinematics pass)."""
-        q = np.asarray(q, dtype=np.float64)
-        if q.shape != (self.model.nq,) or not np.all(np.isfinite(q)):
-            raise ModelError(f"q has shape {q.shape}: expected {self.model.nq} finite joint angles [rad]")
+        q = checked_q(q, self.model.nq)
         if not np.array_equal(q, self._q):
             self._pin.forwardKinematics(self.model, self._data, q)
             frames, oMi = self._frames, self._data.oMi

@@ -236,14 +236,20 @@ def joint_frame_spheres(spheres: LinkSpheres, model) -> JointSpheres:
     return JointSpheres(np.array(joints, dtype=np.int64), np.array(out).reshape(-1, 3), radii, tuple(names))
 
 
+def checked_q(q, nq: int) -> np.ndarray:
+    """``q`` as float64 joint angles [rad]; ModelError unless it is ``nq`` finite numbers."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (nq,) or not np.all(np.isfinite(q)):
+        raise ModelError(f"q has shape {q.shape}: expected {nq} finite joint angles [rad]")
+    return q
+
+
 def world_spheres(spheres: LinkSpheres, model, data, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The spheres' world centres (N, 3) [m] and radii (N,) at configuration ``q`` (Pinocchio forward kinematics;
     ``data`` is ``model.createData()``, updated in place), in :meth:`LinkSpheres.flat` order."""
     import pinocchio as pin
 
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
-        raise ModelError(f"q has shape {q.shape}: expected {model.nq} finite joint angles [rad]")
+    q = checked_q(q, model.nq)
     pin.forwardKinematics(model, data, q)
     pin.updateFramePlacements(model, data)
     names, centres, radii = spheres.flat()

@@ -34,6 +34,7 @@ def loopback(tmp_path, *args, ok=(0,)) -> dict:
     return json.loads(out.read_text())
 
 
+@pytest.mark.lockstep
 def test_lockstep_converges_to_the_fig11_target_within_5_s(tmp_path):
     """Lockstep over localhost: the flange reaches the Fig. 11 pose within 1 mm / 0.01 rad in <= 5 s of simulated
     time and stays there; every tick got its command; no joint left its limits."""

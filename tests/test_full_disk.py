@@ -95,6 +95,7 @@ def _small_disk_works() -> str:
     return "" if probe.returncode == 0 else probe.stderr.strip() or f"exit {probe.returncode}"
 
 
+@pytest.mark.lockstep
 @pytest.mark.parametrize("disk_kib", [1536, 3072])
 def test_the_robot_on_a_full_disk_loses_only_what_did_not_fit(tmp_path, disk_kib):
     """The robot writes its outputs to a disk of its own that fills up during the run (a tmpfs of disk_kib KiB):

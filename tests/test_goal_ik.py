@@ -240,6 +240,7 @@ GOAL_Q = (-0.297, -0.6479, -2.6164, -1.9161, -0.7519, 2.624, -2.975)
 START_Q = (0.128, 1.247, 1.095, -1.3337, 1.2029, 2.3267, 2.6123)
 
 
+@pytest.mark.lockstep
 def test_closed_loop_reaches_a_goal_the_others_do_not(model):
     """Through the robot loop's own tick (lockstep, MuJoCo), 3 s from rest at START_Q toward the flange pose of
     GOAL_Q: with q* (the defaults) the arm is in the 1 mm / 0.01 rad band, without self-contact; the same settings

@@ -10,6 +10,9 @@ import pytest
 
 from tests.test_e2e import ROOT, env
 
+# lockstep runs only: README's test command runs these two at a time (pyproject.toml, markers)
+pytestmark = pytest.mark.lockstep
+
 
 @pytest.mark.parametrize("name", ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"])
 def test_scenario_passes_in_lockstep(name, tmp_path):
@@ -52,16 +55,21 @@ def test_unknown_scenario_is_refused():
 FAILS_ON = {"joint_limit_yaw": "closest approach beyond twice the guard's margin",
             "self_collision": "no contact between robot links at any tick",
             "workspace_boundary": "manipulability >= 0.02 at every tick"}
+# The runs with the term off stop once past where the full run first fails that check (full runs, dev machine,
+# 2026-12-25: a joint 0.02 rad from its limit at 9.310 s of 19; a self-contact at 1.859 s of 8; manipulability
+# below 0.02 at 2.061 s of 12): the rest of the run only repeats the failure.
+OFF_DURATION_S = {"joint_limit_yaw": 11.0, "self_collision": 4.0, "workspace_boundary": 7.0}
 
 
 @pytest.mark.parametrize("name", sorted(FAILS_ON))
 def test_scenario_fails_with_its_own_cost_term_off(name):
     """With its own cost term off, each constraint scenario FAILS, on its constraint's check: the robot's joint
-    guard (or anything else) alone does not meet the pass line, so the scenario tests that term. The runs with the
-    term on are test_scenario_passes_in_lockstep."""
+    guard (or anything else) alone does not meet the pass line, so the scenario tests that term (over the part of
+    the run where it first fails: OFF_DURATION_S). The runs with the term on are test_scenario_passes_in_lockstep."""
     from harness.scenarios import OWN_TERM_OFF, run_scenario
 
-    result = run_scenario(name, "lockstep", "cpu", [OWN_TERM_OFF[name]], comparison=False)
+    result = run_scenario(name, "lockstep", "cpu", [OWN_TERM_OFF[name]], comparison=False,
+                          duration_s=OFF_DURATION_S[name])
     assert not result["passed"]
     check = [c for c in result["checks"] if c["name"].startswith(FAILS_ON[name])]
     assert len(check) == 1 and check[0]["passed"] is False, result["checks"]

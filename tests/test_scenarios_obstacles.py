@@ -12,6 +12,9 @@ import pytest
 
 from harness.scenarios import OBSTACLE_TERM_OFF, SCENARIOS, obstacle_clearance, run_scenario, straight_line_clearance
 
+# lockstep runs only: README's test command runs these two at a time (pyproject.toml, markers)
+pytestmark = pytest.mark.lockstep
+
 # name -> (duration [s] of the run with the term on, of the run with it off: long enough for the first contact,
 # measured at 0.577 s (box, field), 2.950 s (crossing) and within the first 2 s (goal inside); the checks that must
 # fail with the term off)

@@ -17,6 +17,9 @@ from harness.scenarios import (ARM_SCENARIOS, OBSTACLE_TERM_OFF, OWN_TERM_OFF, S
                                run_scenario, scenario_for, straight_line_clearance)
 from shared.errors import ConfigError
 
+# lockstep runs only: README's test command runs these two at a time (pyproject.toml, markers)
+pytestmark = pytest.mark.lockstep
+
 UR5 = ['model.robot="ur5"']
 CONTACT = "no contact between the arm and an obstacle"
 CLEAR = "link spheres clear of every obstacle"
