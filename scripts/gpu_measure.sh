@@ -13,6 +13,7 @@
 # interleaved solve by solve, both precisions, with each one's stage breakdown), or several separated by commas.
 # goalspage (reproduce.py goals on CUDA, both arms; docs/results.md's section).
 # tick (the robot tick against a solver stub, TICK_S s; then the same with the baseline code in .base/ when carried),
+# solverab (ours, this code and the baseline's in .base/ alternated twice, both precisions, with Table I),
 # schemes (realtime loopback on CUDA with robot.scheme wait / pipelined / latest, SCHEME_S s each), rt10start (the
 # 10-minute realtime run with a new random reachable goal every 5 s, detached so that it outlives the call) and
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
@@ -48,6 +49,17 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
     solver)
       timeout 330 $py scripts/bench_solver.py --device cuda --precision float32 float64 --solves 2000 --warmup 200 \
         --stage-solves 200 --sweep-solves 200 --json "$out/bench_cuda.json" "$@" 2>&1 | tee "$out/bench_cuda.txt" ;;
+    solverab)  # ours, this code against the baseline's (.base, carried), alternated over two rounds: p50 / p99 /
+      # max and Table I's stages of each, both precisions (issue 28 item 3: the copy in)
+      for r in 1 2; do
+        for code in new base; do
+          [ $code = base ] && [ ! -d .base ] && continue
+          script=scripts/bench_solver.py; [ $code = base ] && script=.base/scripts/bench_solver.py
+          timeout 150 $py $script --device cuda --methods ours --precision float32 float64 --solves 2000 \
+            --warmup 200 --stage-solves 200 --no-sweep --json "$out/solverab_${code}_$r.json" "$@" 2>&1 \
+            | tee "$out/solverab_${code}_$r.txt" | grep -E "^ours|^ours +float|copies|copy in" | sed "s/^/$code $r: /"
+        done
+      done ;;
     fusion)
       [ -n "${SKIP_TESTS:-}" ] || timeout 240 $py -m pytest -q -k cuda -p no:cacheprovider tests/test_fusion.py 2>&1 \
         | tee "$out/tests_fusion.txt" | tail -5

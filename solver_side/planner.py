@@ -46,6 +46,7 @@ from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RE
 from solver_side.kernels.self_collision import MAX_DOF
 from solver_side.methods import Stage, sampling_method
 from solver_side.reference import goal_ik_seeds, strided_weights
+from solver_side.staging import Staging
 
 SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
 # Lanes per fused rollout block chosen from K at most: a CUDA block has 64 Ki registers, and the rollout holds about
@@ -59,9 +60,10 @@ COLLISION_LANES = 32
 
 class WorldDevice(NamedTuple):
     """The world on the planner's device, for the collision kernel (shared.world, "fixed-size arrays"): W_MAX rows
-    each, rows >= count zero; scalar = the kernel set's (float32 or float64). Allocated once, never reallocated
-    (a captured graph keeps their addresses). On the CPU ``set_world`` writes them in place; on CUDA it writes
-    pinned host twins that the solve's "copy in" stage copies into them (six small copies per solve, in the graph).
+    each, rows >= count zero; scalar = the kernel set's (float32 or float64). Views of the planner's staging buffer
+    (solver_side/staging.py), allocated once, never moved (a captured graph keeps their addresses): ``set_world``
+    writes the host's views, which the solve's "copy in" copies in with the state, one copy (on the CPU with fusion
+    on the kernels read the host's views themselves).
 
     NB: ``quaternion`` is (w, x, y, z), the project's order, in a plain 4-vector: not a ``wp.quat`` (x, y, z, w)."""
 
@@ -248,7 +250,6 @@ class Planner:
             self._goal_ik_info = wp.zeros(ks.goal_ik.INFO_SIZE, dtype=scalar)
             self._control_cost = wp.array(np.asarray(m.control_cost), dtype=scalar)
             self._seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)
-            self._state = wp.zeros(state_size(self.dof), dtype=scalar)
             self._result = wp.zeros(result_size(self.dof), dtype=scalar)
             self._u = wp.zeros(self.control_len, dtype=scalar)  # warm start of the next solve
             self._u_star = wp.zeros(self.control_len, dtype=scalar)  # eq. 25's u* of the last solve
@@ -262,8 +263,16 @@ class Planner:
             self._costs = wp.zeros(self.samples, dtype=scalar)
             self._compensated = wp.zeros(self.samples, dtype=scalar)
             self._weights = wp.zeros(self.samples, dtype=scalar)
-            vec4 = wp.vec4f if self.precision == "float32" else wp.vec4d
-            self.world_device = self._world_arrays(device, vec4)
+            # the measured state and the world: one staging buffer, one copy in (solver_side/staging.py); on the
+            # CPU with fusion on the kernels read the host's views themselves (no copy in)
+            vec3, vec4 = ks.dtypes.vec3, (wp.vec4f if self.precision == "float32" else wp.vec4d)
+            self._staging = Staging({"state": (scalar, (state_size(self.dof),)), "count": (wp.int32, (1,)),
+                                     "kind": (wp.int32, (W_MAX,)), "position": (vec3, (W_MAX,)),
+                                     "quaternion": (vec4, (W_MAX,)), "size": (vec3, (W_MAX,)),
+                                     "velocity": (vec3, (W_MAX,))},
+                                    device, separate=not (self.fused and device == "cpu"), pinned=device != "cpu")
+            self._state = self._staging.device["state"]
+            self.world_device = WorldDevice(*(self._staging.device[f] for f in WorldDevice._fields))
             # the obstacle collision cost: the arm's spheres and references to the world and the step times
             self.joint_spheres = js = arm_spheres(cfg) if spheres is None else spheres  # (the reference's form)
             self.spheres = ks.collision.ArmSpheres(js, chain) if js is not None else None
@@ -280,18 +289,14 @@ class Planner:
         self.collision_lanes = COLLISION_LANES
         if self.collision_parallel:  # built and loaded now, not when the first obstacle comes (or inside a capture)
             wp.load_module(ks.collision_stage, device=device, block_dim=self.collision_lanes)
-        # What set_world writes: the device arrays themselves on the CPU, pinned host twins on CUDA (copied in by the
-        # solve's first stage, so a captured graph carries them); numpy views of them, shared memory.
-        self._world_host = self.world_device if device == "cpu" else self._world_arrays("cpu", vec4, pinned=True)
-        self._world_views = WorldDevice(*(a.numpy() for a in self._world_host))
+        # What set_state and set_world write: the staging buffer's host views (copied in by the solve's first
+        # stage, so a captured graph carries them; on the CPU with fusion on, the kernels' own); numpy views of them
+        self._world_views = WorldDevice(*(self._staging.host[f].numpy() for f in WorldDevice._fields))
         self.world = WorldArrays.empty()  # the world of the last set_world, float64 on the host
         self._world_rows = np.zeros((0, ROW))  # what the arrays hold (to skip unchanged worlds)
         self.world_updates = 0  # set_world calls that changed the arrays
         pinned = device != "cpu"  # a CUDA kernel writes pinned host memory directly (update_host_kernel)
-        if self.fused and device == "cpu":
-            self._state_host = self._state  # the CPU kernels read the staged state where it is: no copy in
-        else:
-            self._state_host = wp.zeros(state_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
+        self._state_host = self._staging.host["state"]
         self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
         # fused: the update kernel writes the host's buffer itself where the device can reach it (pinned memory on a
         # CUDA device with unified addressing, which Warp checks); otherwise the result is copied out as unfused
@@ -354,8 +359,7 @@ class Planner:
         optimize calls it when set_state saw a goal change. Plain launches (outside the solve's graph), about
         restarts x iterations damped least-squares steps: on the CPU some ms, once per goal."""
         ks, dev = self.kernels, self.device
-        if self._state_host is not self._state:  # fused on the CPU the kernels read the staged state itself
-            wp.copy(self._state, self._state_host)
+        self._staging.copy_in()  # (nothing fused on the CPU: the kernels read the staged state itself)
         wp.launch(ks.goal_ik.goal_ik_kernel, dim=self._goal_ik_q.shape[0],
                   inputs=[self._chain, self._goal_ik_params, self._net_params, self._state, self._goal_ik_seeds,
                           self._goal_ik_q, self._goal_ik_err, self._goal_ik_scores, self._goal_ik_hits], device=dev)
@@ -365,20 +369,12 @@ class Planner:
         self._ik_pending = False
         self.goal_ik_solves += 1
 
-    def _world_arrays(self, device: str, vec4, pinned: bool = False) -> WorldDevice:
-        vec3 = self.kernels.dtypes.vec3
-        return WorldDevice(count=wp.zeros(1, dtype=wp.int32, device=device, pinned=pinned),
-                           kind=wp.zeros(W_MAX, dtype=wp.int32, device=device, pinned=pinned),
-                           position=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned),
-                           quaternion=wp.zeros(W_MAX, dtype=vec4, device=device, pinned=pinned),
-                           size=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned),
-                           velocity=wp.zeros(W_MAX, dtype=vec3, device=device, pinned=pinned))
-
     def set_world(self, rows: np.ndarray, rev: int = 0) -> None:
         """Stage the world of the next solve: packed rows (n <= W_MAX, 15) as a state carries them, already
         validated (shared.protocol.decode checks them; shared.world documents the layout). Fills :attr:`world`
-        (host, float64) and the arrays of :attr:`world_device` (on the CPU in place; on CUDA their pinned host twins,
-        which the next solve copies in); nothing is written when the rows did not change."""
+        (host, float64) and the staging buffer's host views of :attr:`world_device` (the next solve copies them in
+        with the state; on the CPU with fusion on they are the device's); nothing is written when the rows did not
+        change."""
         rows = np.asarray(rows, dtype=np.float64)
         if rows.shape == self._world_rows.shape and np.array_equal(rows, self._world_rows):
             self.world = self.world._replace(rev=int(rev))
@@ -420,7 +416,7 @@ class Planner:
         shift = (ks.rollout.shift_warm_start_kernel.key,) if self.sampling_method.shift_warm_start else ()
         stages = []
         if self.fused:
-            if self._state_host is not self._state:
+            if self._staging.separate:
                 stages.append(Stage("copy in", self._copy_in, ()))
 
             def horizon_sampling():  # eq. 26-27 on the measured state, the step times, and the samples
@@ -484,10 +480,8 @@ class Planner:
         return max(self.cfg.mppi.rollout_block_dim, per_step)
 
     def _copy_in(self) -> None:
-        wp.copy(self._state, self._state_host)
-        if self._world_host is not self.world_device:  # CUDA: the world staged by set_world, in the same graph
-            for dst, src in zip(self.world_device, self._world_host, strict=True):
-                wp.copy(dst, src)
+        """The staged state and world, one copy (solver_side/staging.py)."""
+        self._staging.copy_in()
 
     def _copy_out(self) -> None:
         wp.copy(self._result_host, self._result)
