@@ -27,7 +27,14 @@ KP = 25.0  # [1/s^2]
 KD = 10.0  # [1/s]
 
 
-def serve(endpoint: str, dof: int, max_bytes: int = 1024) -> int:
+def hold_policy(q0: np.ndarray, q: np.ndarray, dq: np.ndarray, k: int) -> np.ndarray:
+    """The stub's answer: a bounded PD acceleration back to the run's first configuration ``q0``."""
+    return np.clip(KP * (q0 - q) - KD * dq, -5.0, 5.0)
+
+
+def serve(endpoint: str, dof: int, max_bytes: int = 1024, policy=hold_policy) -> int:
+    """Answer every valid state on ``endpoint`` at once with ``policy(q0, q, dq, k)``: q0 the robot run's first
+    configuration, k the count of states answered in that run before this one."""
     ctx = zmq.Context()
     sock = ctx.socket(zmq.ROUTER)
     sock.setsockopt(zmq.LINGER, 0)
@@ -38,6 +45,7 @@ def serve(endpoint: str, dof: int, max_bytes: int = 1024) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     solver_run = new_run_id()
     anchor: dict[int, np.ndarray] = {}  # the first q of each robot run
+    served: dict[int, int] = {}  # states answered per robot run
     answered = 0
     poller = zmq.Poller()
     poller.register(sock, zmq.POLLIN)
@@ -57,7 +65,9 @@ def serve(endpoint: str, dof: int, max_bytes: int = 1024) -> int:
                 continue
             s = d.message
             q0 = anchor.setdefault(s.run, np.array(s.q))
-            ddq = np.clip(KP * (q0 - s.q) - KD * s.dq, -5.0, 5.0)
+            k = served.get(s.run, 0)
+            served[s.run] = k + 1
+            ddq = policy(q0, np.asarray(s.q), np.asarray(s.dq), k)
             cmd = CommandMsg(seq=s.seq, ddq=ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(), solve_us=0.0,
                              horizon_s=0.0, dt2_s=0.0, status=0, run=s.run, solver_run=solver_run, ess=1.0)
             try:

@@ -1,0 +1,81 @@
+"""The robot against a hostile solver (harness/hostile_solver.py; issue 24 item 1): whatever the solver sends, the
+envelope keeps every joint inside its position limit and under its speed limit, and no two links of the arm touch.
+The solver is a real process on the real wire; the robot is simppi-robot in lockstep on its MuJoCo plant, for
+both arms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness.hostile_solver import POLICIES, make_policy, run_robot_against, self_colliding_q
+from shared.arm import build_arm
+from shared.config import load_config
+from tests.test_e2e import env
+
+pytestmark = pytest.mark.lockstep
+
+ARMS = ("fr3", "ur5")
+DURATION_S = 2.0
+
+# What gets through today (scripts/probe_hostile.py --duration 2, dev machine, 2026-12-25; lockstep is
+# deterministic): (ticks past a position limit, over a speed limit, with a self-contact) of 2000. The envelope's
+# joint guard plans its stop with guard_decel after guard_lag_s, but the torque-rate limit (1 Nm per tick, the whole
+# step scaled by its largest joint) can keep the braking torque from building that fast (with the rate limit lifted,
+# "far" on the FR3 has 0 over-speed ticks); and the robot has no self-collision guard at all. Each entry is a
+# strict xfail: the day the envelope holds it, the test says so and the entry must go.
+GETS_THROUGH = {("limits", "fr3"): (864, 117, 1439), ("far", "fr3"): (0, 33, 0), ("self", "fr3"): (0, 185, 1004),
+                ("limits", "ur5"): (0, 170, 745), ("speed", "ur5"): (0, 394, 724),
+                ("oscillate", "ur5"): (0, 32, 62), ("self", "ur5"): (216, 465, 290), ("huge", "ur5"): (0, 394, 724)}
+
+
+def _cases():
+    for arm in ARMS:
+        for policy in POLICIES:
+            known = GETS_THROUGH.get((policy, arm))
+            marks = [pytest.mark.xfail(strict=True, reason=f"gets through today: {known[0]} ticks past a limit, "
+                                                           f"{known[1]} over speed, {known[2]} self-contact")] \
+                if known else []
+            yield pytest.param(policy, arm, marks=marks, id=f"{policy}-{arm}")
+
+
+@pytest.mark.parametrize("policy, arm", list(_cases()))
+def test_nothing_a_solver_sends_takes_the_arm_past_a_limit_or_into_itself(policy, arm, tmp_path):
+    """0 ticks past a position limit, 0 ticks over a joint's speed limit, 0 ticks with two links in contact. The
+    robot either ran its whole duration (exit 0, or 3 once it braked) or, given no valid first answer ("nan": the
+    decode rejects every one), refused to start (exit 5) without a tick."""
+    # "nan": no answer is ever valid, so the robot waits out its start-up timeout: 5 s here, not 120
+    extra = ("robot.startup_timeout_s=5.0",) if policy == "nan" else ()
+    r = run_robot_against(policy, arm, DURATION_S, tmp_path, extra, env=env())
+    if policy == "nan":
+        assert r["exit"] == 5 and r["ticks"] == 0, r["exit"]
+        return
+    assert r["exit"] in (0, 3) and r["ticks"] == int(DURATION_S * 1000), (r["exit"], r["summary"].get("aborted"))
+    report = (f"{policy} on the {arm}: {r['ticks_past_limit']} ticks past a limit, {r['ticks_over_speed']} over "
+              f"speed, {r['contact_ticks']} with a self-contact")
+    assert r["summary"]["joint_limit_violations"] == 0 and r["ticks_past_limit"] == 0, report
+    assert r["ticks_over_speed"] == 0, report
+    assert r["contact_ticks"] == 0, report
+
+
+def test_the_policies_send_what_they_say(rng):
+    """Each policy's answer, on random states: toward the nearer / farther limit, constant, flipping every
+    FLIP_EVERY states, toward the target, 1e308, NaN; the self-colliding target is inside the limits."""
+    model = build_arm(load_config().model)
+    lo, hi = model.limits.lower_rad, model.limits.upper_rad
+    q = rng.uniform(lo, hi)
+    dq = rng.standard_normal(7)
+    nearer_upper = hi - q < q - lo
+    a = 1000.0
+    np.testing.assert_array_equal(make_policy("limits", a, lo, hi)(q, q, dq, 0), np.where(nearer_upper, a, -a))
+    np.testing.assert_array_equal(make_policy("far", a, lo, hi)(q, q, dq, 0), np.where(nearer_upper, -a, a))
+    assert np.all(make_policy("speed", a, lo, hi)(q, q, dq, 5) == a)
+    osc = make_policy("oscillate", a, lo, hi)
+    assert np.all(osc(q, q, dq, 0) == a) and np.all(osc(q, q, dq, 40) == -a) and np.all(osc(q, q, dq, 80) == a)
+    target = self_colliding_q("fr3")
+    assert np.all(target >= lo) and np.all(target <= hi)
+    np.testing.assert_array_equal(make_policy("self", a, lo, hi, target)(q, q, dq, 0), a * np.sign(target - q))
+    assert np.all(make_policy("huge", a, lo, hi)(q, q, dq, 0) == 1e308)
+    assert np.all(np.isnan(make_policy("nan", a, lo, hi)(q, q, dq, 0)))
+    with pytest.raises(ValueError, match="unknown policy"):
+        make_policy("gentle", a, lo, hi)
