@@ -880,6 +880,9 @@ class RobotLoop:
             "mode": self.rc.mode,
             "duration_s": round(self.duration_s, 6),
             "goals": self.tracker.results(self.schedule.kept()),
+            # what "converged" (reached, settled) means in "goals": in the band for at least dwell_s up to the end
+            "reached_band": {"pos_m": self.tracker.pos_band_m, "ori_rad": self.tracker.ori_band_rad,
+                             "dwell_s": self.tracker.dwell_s},
             "live_goals": self.goal_server.summary() if self.goal_server is not None else None,
             "plant": self.plant.summary() if hasattr(self.plant, "summary") else None,
             "robot": {

@@ -1,8 +1,12 @@
 """Goal errors and convergence, as the loopback summary reports them.
 
 Position error = distance from the controlled frame to the goal [m]; orientation error = rotation angle of
-R_goal^T R [rad]. A goal is converged when both errors are under the band (1 mm, 0.01 rad) and stay there until the
-goal changes; its convergence time is from the goal's start to entering the band for good.
+R_goal^T R [rad]. A goal is reached (settled; the summaries' "converged") when both errors are under the band (1 mm,
+0.01 rad) at its last tick and have been without a break for at least the dwell (0.5 s): from the first tick of that
+final stay to the goal's last tick. Its convergence time (time to band) is from the goal's start to the first tick of
+that stay. A goal in the band at its end for less than the dwell is not reached: its summary says ``in_band_at_end``
+and for how long (``settled_for_s``), so "in the band, not settled yet" reads apart from "never close".
+docs/glossary.md, "reached (settled)".
 """
 
 from __future__ import annotations
@@ -16,8 +20,25 @@ from robot_side import envelope_kernels as kernels
 from shared.geometry import rotation_angle
 from shared.robot_model import RobotModel
 
-POS_BAND_M = 1e-3
-ORI_BAND_RAD = 0.01
+POS_BAND_M = 1e-3  # the band: position error below this [m] ...
+ORI_BAND_RAD = 0.01  # ... and orientation error below this [rad]
+DWELL_S = 0.5  # reached (settled): in the band without a break for at least this long up to the goal's end [s]
+_DWELL_ROUNDING_S = 1e-9  # tick times are sums of float periods: a stay of 500 ms of ticks may read 0.49999999...
+
+
+def settled(entered_s: float | None, end_s: float, dwell_s: float = DWELL_S) -> bool:
+    """Whether a goal is reached (settled): its final stay in the band, begun at ``entered_s`` (None: out of the
+    band at the end), lasted at least ``dwell_s`` up to ``end_s``, the goal's last tick [s]."""
+    return entered_s is not None and end_s - entered_s >= dwell_s - _DWELL_ROUNDING_S
+
+
+def final_entry(t_s: np.ndarray, inside: np.ndarray) -> float | None:
+    """The time of the first tick of the final unbroken stay in the band (``inside`` per tick, through the last
+    tick), None when the last tick is outside: the trace form of ConvergenceTracker's ``in_band_since``."""
+    out = np.flatnonzero(~np.asarray(inside, dtype=bool))
+    if len(out) == 0:
+        return float(t_s[0]) if len(t_s) else None
+    return None if out[-1] + 1 >= len(t_s) else float(t_s[out[-1] + 1])
 
 
 class FrameKinematics:
@@ -60,7 +81,8 @@ class FrameKinematics:
 @dataclass
 class GoalRecord:
     start_s: float
-    in_band_since: float | None = None
+    in_band_since: float | None = None  # first tick of the current unbroken stay in the band [s]
+    last_s: float = float("nan")  # the goal's latest tick [s]
     last_pos_err: float = float("nan")
     last_ori_err: float = float("nan")
     samples: int = 0
@@ -68,10 +90,12 @@ class GoalRecord:
 
 @dataclass
 class ConvergenceTracker:
-    """Per-goal convergence bookkeeping, fed once per tick."""
+    """Per-goal convergence bookkeeping, fed once per tick. Per tick only the entry into the band is kept; whether
+    the final stay lasted ``dwell_s`` is judged when the results are asked for."""
 
     pos_band_m: float = POS_BAND_M
     ori_band_rad: float = ORI_BAND_RAD
+    dwell_s: float = DWELL_S
     records: dict[int, GoalRecord] = field(default_factory=dict)  # by goal id
     # Bounded memory with live goals: ids below ``protected`` (the scheduled goals) are always kept, of the others
     # only the newest ``max_others`` (None = all).
@@ -87,7 +111,7 @@ class ConvergenceTracker:
                 if len(others) > self.max_others:  # at most max_others + 1 entries to look at: O(1)
                     del self.records[min(others)]
         rec.samples += 1
-        rec.last_pos_err, rec.last_ori_err = pos_err, ori_err
+        rec.last_s, rec.last_pos_err, rec.last_ori_err = t_s, pos_err, ori_err
         if pos_err < self.pos_band_m and ori_err < self.ori_band_rad:
             if rec.in_band_since is None:
                 rec.in_band_since = t_s
@@ -99,13 +123,16 @@ class ConvergenceTracker:
         items = goals.items() if hasattr(goals, "items") else enumerate(goals)  # {id: goal} or a sequence
         for i, goal in items:
             rec = self.records.get(i)
-            converged = rec is not None and rec.in_band_since is not None
+            since = rec.in_band_since if rec is not None else None
+            converged = rec is not None and settled(since, rec.last_s, self.dwell_s)  # reached (settled)
             out.append({
                 "id": i,
                 "position": list(goal.position),
                 "quaternion": list(goal.quaternion),
                 "converged": bool(converged),
-                "convergence_time_s": round(rec.in_band_since - rec.start_s, 4) if converged else None,
+                "convergence_time_s": round(since - rec.start_s, 4) if converged else None,
+                "in_band_at_end": since is not None,
+                "settled_for_s": round(rec.last_s - since, 4) if since is not None else None,  # the final stay
                 "final_pos_err_m": float(rec.last_pos_err) if rec else None,
                 "final_ori_err_rad": float(rec.last_ori_err) if rec else None,
             })

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot_side.tracking import ConvergenceTracker, FrameKinematics, pose_errors
+from robot_side.tracking import ConvergenceTracker, FrameKinematics, final_entry, pose_errors
 from shared.errors import ConfigError
 from shared.geometry import rotation_angle, rotation_from_quat_wxyz
 from shared.goals import Goal, GoalSchedule, load_goals
@@ -108,6 +108,49 @@ def test_convergence_needs_to_stay_in_the_band():
     assert result["converged"] and result["convergence_time_s"] == 2.0 and result["final_pos_err_m"] == 4e-4
     t.update(3.5, 0, 1e-3, 0.0)  # exactly on the band edge is outside
     assert not t.results(goals)[0]["converged"]
+
+
+def _run_1khz(tracker: ConvergenceTracker, goal_s: float, in_band) -> dict:
+    """One goal of ``goal_s`` s at 1 kHz (ticks k * 1 ms); ``in_band(t)`` says whether tick t is inside the band."""
+    for k in range(int(round(goal_s * 1000))):
+        t = k * 1e-3
+        tracker.update(t, 0, 5e-4 if in_band(t) else 2e-3, 0.005)
+    return tracker.results([Goal(0.0, (0, 0, 0.5), (1, 0, 0, 0))])[0]
+
+
+def test_a_goal_in_band_only_for_its_last_ms_is_not_reached():
+    """2 s at 1 kHz, in the band from 1.996 s only: in the band at the end, 3 ms of it, not reached (settled)."""
+    r = _run_1khz(ConvergenceTracker(), 2.0, lambda t: t >= 1.996 - 1e-9)
+    assert not r["converged"] and r["convergence_time_s"] is None
+    assert r["in_band_at_end"] and r["settled_for_s"] == pytest.approx(0.003)
+    never = _run_1khz(ConvergenceTracker(), 2.0, lambda t: False)  # never close: no stay at all
+    assert not never["converged"] and not never["in_band_at_end"] and never["settled_for_s"] is None
+
+
+def test_a_goal_settled_for_the_dwell_is_reached_from_the_start_of_its_stay():
+    """In the band from 1.2 s of a 2 s goal (a 0.799 s stay, first to last tick) is reached at 1.2 s; from 1.5 s
+    (0.499 s) is not, from 1.499 s (0.5 s) is: the dwell is measured from the stay's first tick to the goal's last."""
+    r = _run_1khz(ConvergenceTracker(), 2.0, lambda t: t >= 1.2 - 1e-9)
+    assert r["converged"] and r["convergence_time_s"] == 1.2 and r["settled_for_s"] == 0.799
+    short = _run_1khz(ConvergenceTracker(), 2.0, lambda t: t >= 1.5 - 1e-9)
+    assert not short["converged"] and short["in_band_at_end"] and short["settled_for_s"] == 0.499
+    edge = _run_1khz(ConvergenceTracker(), 2.0, lambda t: t >= 1.499 - 1e-9)
+    assert edge["converged"] and edge["convergence_time_s"] == 1.499 and edge["settled_for_s"] == 0.5
+    lenient = _run_1khz(ConvergenceTracker(dwell_s=0.1), 2.0, lambda t: t >= 1.5 - 1e-9)  # a tracker parameter
+    assert lenient["converged"] and lenient["convergence_time_s"] == 1.5
+
+
+def test_a_goal_that_leaves_the_band_is_timed_from_its_last_entry():
+    """In 0.3-1.0 s (long enough to settle, but it leaves), out, back in from 1.4 s to the end: reached at 1.4 s;
+    the trace form (final_entry) gives the same entry."""
+    inside = lambda t: 0.3 - 1e-9 <= t < 1.0 - 1e-9 or t >= 1.4 - 1e-9  # noqa: E731
+    r = _run_1khz(ConvergenceTracker(), 2.0, inside)
+    assert r["converged"] and r["convergence_time_s"] == 1.4 and r["settled_for_s"] == 0.599
+    t = np.arange(2000) * 1e-3
+    assert final_entry(t, np.array([inside(v) for v in t])) == pytest.approx(1.4)
+    assert final_entry(t, t < 1.0) is None and final_entry(t, np.ones(2000, dtype=bool)) == 0.0
+    out_again = _run_1khz(ConvergenceTracker(), 2.0, lambda t: inside(t) and t < 1.9)  # left 0.1 s before the end
+    assert not out_again["converged"] and not out_again["in_band_at_end"]
 
 
 def test_pose_errors_distance_and_angle(model, rng):
