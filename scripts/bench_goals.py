@@ -13,8 +13,9 @@ whatever q gives. The goals are held --hold s each, one after the other, in one 
 start pose (robot.start_q: the FR3 ready pose by default): each goal starts from wherever the arm was when the
 previous one ended.
 
-Printed (and in --json): the fraction of goals reached (in the 1 mm / 0.01 rad band at the end of their hold and
-from some time on without leaving it), the median and p90 time to the band of the reached goals, the final
+Printed (and in --json): the fraction of goals reached (settled: in the 1 mm / 0.01 rad band at the end of their
+hold and without a break for at least robot_side.tracking.DWELL_S = 0.5 s before it, docs/glossary.md), the median
+and p90 time to the band (the start of that stay) of the reached goals, the final
 position and orientation errors, joint-limit violations (ticks with some joint beyond its FR3 limit), self-contact
 ticks (MuJoCo contacts between links that should not touch), and the effective sample size of eq. 25's weights.
 
@@ -40,7 +41,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
+from robot_side.tracking import (DWELL_S, ORI_BAND_RAD, POS_BAND_M, FrameKinematics, final_entry,  # noqa: E402
+                                 settled)
 from shared.arm import build_arm  # noqa: E402
 from shared.config import load_config  # noqa: E402
 from shared.robot_model import RobotModel  # noqa: E402
@@ -55,13 +57,16 @@ class Goal(NamedTuple):
 
 
 class GoalResult(NamedTuple):
-    reached: bool
-    time_to_band_s: float | None  # from the goal's start to entering the band for good
+    reached: bool  # settled: in the band for at least DWELL_S up to the hold's last tick
+    time_to_band_s: float | None  # reached: from the goal's start to the first tick of that final stay [s]
     final_pos_err_m: float
     final_ori_err_rad: float
     max_joint_excess_rad: float  # furthest any joint went beyond its limit during this goal (0: none)
     limit_ticks: int
     contact_ticks: int
+    # the final stay in the band, up to the hold's last tick [s] (None: out of the band at the end); a goal with one
+    # shorter than DWELL_S is in the band but not settled, not reached (results written before it: None)
+    settled_for_s: float | None = None
 
 
 def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: float = 0.05,
@@ -169,27 +174,24 @@ def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, pr
 
 
 def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float) -> list[GoalResult]:
-    """Per goal: reached, time to band, final errors, joint-limit excess and ticks, self-contact ticks."""
+    """Per goal: reached (settled, DWELL_S), time to band, final errors, joint-limit excess and ticks, self-contact
+    ticks, the final stay in the band."""
     n = int(round(hold_s / period_s))
+    t = np.arange(n) * period_s  # a hold's tick times from its start
     lo, hi = model.limits.lower_rad, model.limits.upper_rad
     out = []
     for i in range(len(goals)):
         s = slice(i * n, (i + 1) * n)
         q = trace.q[s]
         excess = np.maximum(np.maximum(lo - q, q - hi), 0.0).max(axis=1)
-        outside = (trace.pos_err[s] >= POS_BAND_M) | (trace.ori_err[s] >= ORI_BAND_RAD)
-        bad = np.nonzero(outside)[0]
-        if len(bad) == 0:
-            t_band = 0.0
-        elif bad[-1] + 1 < n:
-            t_band = (bad[-1] + 1) * period_s
-        else:
-            t_band = None
-        out.append(GoalResult(reached=t_band is not None, time_to_band_s=t_band,
+        entered = final_entry(t, (trace.pos_err[s] < POS_BAND_M) & (trace.ori_err[s] < ORI_BAND_RAD))
+        reached = settled(entered, float(t[-1]))
+        out.append(GoalResult(reached=reached, time_to_band_s=entered if reached else None,
                               final_pos_err_m=float(trace.pos_err[s][-1]),
                               final_ori_err_rad=float(trace.ori_err[s][-1]),
                               max_joint_excess_rad=float(excess.max()), limit_ticks=int((excess > 0).sum()),
-                              contact_ticks=int((trace.contacts[s] > 0).sum())))
+                              contact_ticks=int((trace.contacts[s] > 0).sum()),
+                              settled_for_s=None if entered is None else float(t[-1] - entered)))
     return out
 
 
@@ -199,6 +201,7 @@ def summarise(results: list[GoalResult], ess: np.ndarray | None) -> dict:
     ori = np.array([r.final_ori_err_rad for r in results])
     s = {
         "goals": len(results),
+        "dwell_s": DWELL_S,  # reached: in the band for at least this long up to the hold's end
         "reached": int(sum(r.reached for r in results)),
         "fraction_reached": sum(r.reached for r in results) / len(results),
         "time_to_band_s": {"median": float(np.median(times)) if len(times) else None,
@@ -268,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     t = summary["time_to_band_s"]
     fmt = lambda v: "n/a" if v is None else f"{v:.3f} s"  # noqa: E731
     print(f"bench_goals: {summary['reached']}/{summary['goals']} reached ({100 * summary['fraction_reached']:.1f} "
-          f"%), time to band median {fmt(t['median'])} p90 {fmt(t['p90'])}; final error median "
+          f"%; in the band for >= {DWELL_S:g} s to the hold's end), time to band median {fmt(t['median'])} p90 "
+          f"{fmt(t['p90'])}; final error median "
           f"{summary['final_pos_err_m']['median'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['median']:.4f} rad, "
           f"max {summary['final_pos_err_m']['max'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['max']:.4f} rad; "
           f"joint-limit violation ticks {summary['joint_limit_violation_ticks']}, self-contact ticks "
@@ -289,7 +293,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{ph['work']['p50']:.0f} / p99 {ph['work']['p99']:.0f} / max {ph['work']['max']:.0f} us")
     for i, r in enumerate(results):
         if not r.reached:
-            print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad")
+            print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad"
+                  + (f" (in the band for the last {r.settled_for_s:.3f} s only)" if r.settled_for_s is not None
+                     else ""))
     if args.json:
         Path(args.json).write_text(json.dumps({
             "summary": summary, "seed": args.seed, "hold_s": args.hold, "driver": args.driver, "set": args.set,

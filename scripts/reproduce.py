@@ -46,7 +46,8 @@ sys.path.insert(0, str(ROOT))
 
 from harness.closed_loop import Trace, first_time_below_for_good, null_space_speed, run_closed_loop  # noqa: E402
 from harness.reference_trajectory import CubicPoseReference  # noqa: E402
-from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, FrameKinematics  # noqa: E402
+from robot_side.tracking import (DWELL_S, ORI_BAND_RAD, POS_BAND_M, FrameKinematics, final_entry,  # noqa: E402
+                                 settled)
 from shared.arm import arms  # noqa: E402
 from shared.config import PAPER_SETTINGS, load_config  # noqa: E402
 from shared.geometry import rotation_from_quat_wxyz  # noqa: E402
@@ -244,11 +245,12 @@ def constant(pos, rot) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
 
 
 def band_time(tr: Trace, start: int = 0, end: int | None = None) -> float | None:
-    """Time (from tick ``start``) to enter the 1 mm / 0.01 rad band for good (until ``end``)."""
+    """Time (from tick ``start``) to the 1 mm / 0.01 rad band, settled: the start of the final stay in it, None
+    unless that stay lasted DWELL_S up to tick ``end`` - 1 (robot_side.tracking.settled, docs/glossary.md)."""
     sl = slice(start, end)
-    inside = (tr.pos_err[sl] < POS_BAND_M) & (tr.ori_err[sl] < ORI_BAND_RAD)
-    t = first_time_below_for_good(tr.t_s[sl], (~inside).astype(float), 0.5)
-    return None if t is None else t - float(tr.t_s[start])
+    t_s = tr.t_s[sl]
+    entered = final_entry(t_s, (tr.pos_err[sl] < POS_BAND_M) & (tr.ori_err[sl] < ORI_BAND_RAD))
+    return entered - float(tr.t_s[start]) if settled(entered, float(t_s[-1])) else None
 
 
 def e_cur_time(tr: Trace, threshold: float) -> float | None:
@@ -777,7 +779,7 @@ def goals_pooled(runs: list[dict]) -> dict:
     """bench_goals.summarise over the goals (and the ESS of every solve) of several runs of one arm."""
     from bench_goals import GoalResult, summarise
 
-    results = [GoalResult(**{k: g[k] for k in GoalResult._fields}) for run in runs for g in run["goals"]]
+    results = [GoalResult(**{k: g[k] for k in GoalResult._fields if k in g}) for run in runs for g in run["goals"]]
     every = all("ess" in run for run in runs)  # runs read back from a result JSON have no per-solve ESS
     return summarise(results, np.concatenate([run["ess"] for run in runs]) if every else None)
 
@@ -864,6 +866,7 @@ def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str]
     kept = [{k: v for k, v in run.items() if k not in ("ess", "envelope")} for run in runs]
     return {
         "columns": list(GOALS_COLUMNS),
+        "dwell_s": DWELL_S,  # reached: in the band for at least this long to the hold's end (None in older results)
         "rows": rows, "runs": kept, "pooled": pooled, "overrides": list(overrides),
         "summary": goals_summary(pooled, hold),
         "setup": [f"scripts/bench_goals.py's benchmark through its own functions (make_goals, drive with the "
@@ -874,9 +877,10 @@ def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str]
                   + (f" and {overrides}" if overrides else "") + ".",
                   "A goal is the controlled frame's pose at a random q drawn uniformly inside the arm's joint limits, "
                   "kept if free of self-collision by the exact check, well-conditioned (manipulability >= 0.05) and "
-                  "clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any orientation. Reached: "
-                  "inside the 1 mm / 0.01 rad band at the end of its hold and from some time on; time to band over "
-                  "the reached goals; final errors at the end of each hold; joint-limit violation ticks: some joint "
+                  "clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any orientation. Reached "
+                  f"(settled): inside the 1 mm / 0.01 rad band at the end of its hold and without a break for at "
+                  f"least {DWELL_S:g} s before; time to band (the start of that stay) over the reached goals; final "
+                  "errors at the end of each hold; joint-limit violation ticks: some joint "
                   "beyond its limit; self-contact ticks: MuJoCo contacts between links that should not touch; ESS: "
                   "(sum w)^2 / sum w^2 of eq. 25's weights, per solve. Rows 'all': every seed of the arm together "
                   "(what the targets are judged on).",
@@ -907,6 +911,7 @@ def merge_goals(dirs: list[Path], out: Path) -> dict:
 
     same("quick", "their size (a --quick run merges only with --quick runs)")
     same("defaults", "the defaults they ran under")
+    same("dwell_s", "what 'reached' means (the dwell in the band; None: a result from before the dwell)")
     runs = [run for _, res in parts for run in res["runs"]]
     for key, what in (("hold_s", "the hold"), ("device", "the solver's device")):
         values = {run[key] for run in runs}
@@ -1128,7 +1133,9 @@ def render(out: Path) -> str:
              "cuRobo is not run.",
              "- The paper's convergence criterion for Fig. 9 and 11 (e_cur < 1e-4) is tighter than our steady "
              "state reaches in some runs, so the tables also give e_cur < 1e-3 (Fig. 13's criterion) and the "
-             "1 mm / 0.01 rad band used elsewhere in simppi.", ""]
+             f"1 mm / 0.01 rad band used elsewhere in simppi, settled: a band time is the start of the final stay "
+             f"in the band, given only where that stay lasted at least {DWELL_S:g} s to the run's (or the target's, "
+             f"the goal's) end (docs/glossary.md, 'reached (settled)').", ""]
     for name, (title, _) in EXPERIMENTS.items():
         path = out / "results_data" / f"{name}.json"
         lines += [f"## {title}", ""]

@@ -13,6 +13,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from robot_side.tracking import FrameKinematics
 from shared.self_collision import CollisionChecker
@@ -42,25 +43,30 @@ def test_goals_are_reachable_collision_free_well_conditioned_and_clear_of_the_ba
 
 def test_score_counts_band_entry_limits_and_contacts(model):
     """A hand-made trace: goal 0 enters the band for good at tick 300 (after leaving it once), goal 1 never does
-    and has a joint 0.02 rad past its upper limit for 5 ticks and 7 contact ticks."""
+    and has a joint 0.02 rad past its upper limit for 5 ticks and 7 contact ticks, goal 2 is in the band for the
+    last 0.2 s of its hold only: in the band, not settled (0.5 s dwell), not reached."""
     n = 1000
-    pos_err = np.full(2 * n, 0.01)
-    ori_err = np.full(2 * n, 0.001)
+    pos_err = np.full(3 * n, 0.01)
+    ori_err = np.full(3 * n, 0.001)
     pos_err[100:200] = 0.0005  # in the band, then out again
     pos_err[300:n] = 0.0005  # in for good from tick 300
     ori_err[1500:2 * n] = 0.001  # goal 1: orientation in, position never
-    q = np.tile(np.asarray(model.limits.lower_rad + model.limits.upper_rad) / 2, (2 * n, 1))
+    pos_err[3 * n - 200:] = 0.0005  # goal 2: in the band for its last 200 ticks
+    q = np.tile(np.asarray(model.limits.lower_rad + model.limits.upper_rad) / 2, (3 * n, 1))
     q[1200:1205, 3] = model.limits.upper_rad[3] + 0.02
-    contacts = np.zeros(2 * n)
+    contacts = np.zeros(3 * n)
     contacts[1600:1607] = 2
     trace = SimpleNamespace(q=q, pos_err=pos_err, ori_err=ori_err, contacts=contacts)
-    goals = [None, None]
+    goals = [None, None, None]
     r = bench_goals.score(trace, model, goals, hold_s=1.0, period_s=0.001)
     assert r[0].reached and r[0].time_to_band_s == 0.3 and r[0].limit_ticks == 0 and r[0].contact_ticks == 0
-    assert not r[1].reached and r[1].time_to_band_s is None
+    assert r[0].settled_for_s == pytest.approx(0.699)  # the stay's first tick to the hold's last
+    assert not r[1].reached and r[1].time_to_band_s is None and r[1].settled_for_s is None
+    assert not r[2].reached and r[2].time_to_band_s is None and r[2].settled_for_s == pytest.approx(0.199)
     assert r[1].limit_ticks == 5 and abs(r[1].max_joint_excess_rad - 0.02) < 1e-12 and r[1].contact_ticks == 7
     s = bench_goals.summarise(r, np.array([1.0, 1.2, 3.0, 5.0]))
-    assert s["reached"] == 1 and s["fraction_reached"] == 0.5 and s["time_to_band_s"]["median"] == 0.3
+    assert s["reached"] == 1 and s["fraction_reached"] == 1 / 3 and s["time_to_band_s"]["median"] == 0.3
+    assert s["dwell_s"] == 0.5
     assert s["joint_limit_violation_ticks"] == 5 and s["self_contact_ticks"] == 7
     assert s["ess"]["below_1_5"] == 0.5
 
