@@ -120,8 +120,9 @@ def run_loopback(o: LoopbackOptions) -> dict:
 
 
 def short_summary(s: dict, files: list[str] = ()) -> str:
-    """A run in a few lines of words: how long, each goal reached or not (time, final error), the solve time, what
-    went wrong if anything, the files written. format_summary (loopback_sim.py --verbose) has every figure."""
+    """A run in a few lines of words: how long, each goal reached (settled: in the band for the dwell up to its end,
+    docs/glossary.md) or not (time, final error), the solve time, what went wrong if anything, the files written.
+    format_summary (loopback_sim.py --verbose) has every figure."""
     r, sv = s["robot"], s["solver"] or {}
     solve = sv.get("solve_us", {})
     lines = [f"loopback {s['mode']}: {s['duration_s']:.3f} s of simulated time in {r['wall_s']:.1f} s wall; solver "
@@ -133,7 +134,8 @@ def short_summary(s: dict, files: list[str] = ()) -> str:
             continue
         err = f"final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
         lines.append(f"goal {i} at ({pos}): " + (f"reached in {g['convergence_time_s']:.3f} s; {err}"
-                                                  if g["converged"] else f"not reached (1 mm / 0.01 rad); {err}"))
+                                                  if g["converged"] else f"not reached ({band_words(s)}){stay(g)}; "
+                                                                         f"{err}"))
     wrong = [text for n, text in (
         (r["brake_events"], "watchdog brakes"), (r.get("contact_brakes", 0), "contact brakes"),
         (s["joint_limit_violations"], "ticks past a joint limit"), (s.get("contact_ticks", 0), "self-contact ticks"),
@@ -152,18 +154,37 @@ def short_summary(s: dict, files: list[str] = ()) -> str:
     return "\n".join(lines)
 
 
+def band_words(s: dict) -> str:
+    """What "reached" meant in run summary ``s``: "1 mm / 0.01 rad for 0.5 s" (the tracker's band and dwell, as the
+    robot recorded them; the tracker's defaults for a summary written before the field)."""
+    from robot_side.tracking import DWELL_S, ORI_BAND_RAD, POS_BAND_M
+
+    b = s.get("reached_band") or {"pos_m": POS_BAND_M, "ori_rad": ORI_BAND_RAD, "dwell_s": DWELL_S}
+    return f"{b['pos_m'] * 1e3:g} mm / {b['ori_rad']:g} rad for {b['dwell_s']:g} s"
+
+
+def stay(g: dict) -> str:
+    """A goal not reached but in the band at its end: for how long (shorter than the dwell); else nothing."""
+    return (f", in the band for the last {g['settled_for_s']:.3f} s only" if not g["converged"]
+            and g.get("settled_for_s") is not None else "")
+
+
 def format_summary(s: dict) -> str:
-    """The readable summary printed by the loopback script and the scenarios."""
+    """The readable summary printed by the loopback script and the scenarios. "reached": settled, in the band
+    without a break for the dwell up to the goal's end (docs/glossary.md); "in band": in it at the end, for less."""
     r, sv = s["robot"], s["solver"] or {}
     kind = "in-process" if sv.get("endpoint") == "in-process" else "loopback"  # harness.closed_loop or two processes
     lines = [f"{kind} {s['mode']}: {s['duration_s']:.3f} s simulated in {r['wall_s']:.1f} s wall",
-             f"{'goal':<5} {'position [m]':<22} {'converged':<10} {'time [s]':>9} {'pos err [mm]':>13} "
+             f"reached = in the band ({band_words(s)}) up to the goal's end, time = the start of that stay; in band "
+             "= in it at the end, for less",
+             f"{'goal':<5} {'position [m]':<22} {'reached':<10} {'time [s]':>9} {'pos err [mm]':>13} "
              f"{'ori err [rad]':>14}"]
     for i, g in enumerate(s["goals"]):
         t = g["convergence_time_s"]
         pos = " ".join(f"{v:.3f}" for v in g["position"])
         active = g["final_pos_err_m"] is not None  # a goal whose time the run did not reach has no error
-        lines.append(f"{i:<5} {pos:<22} {str(g['converged']):<10} {('%.3f' % t) if t is not None else '-':>9} "
+        word = "yes" if g["converged"] else "in band" if g.get("in_band_at_end") else "no"  # in band: not settled
+        lines.append(f"{i:<5} {pos:<22} {word:<10} {('%.3f' % t) if t is not None else '-':>9} "
                      + (f"{g['final_pos_err_m'] * 1e3:>13.3f} {g['final_ori_err_rad']:>14.4f}" if active else
                         f"{'never active':>28}"))
     rtt = r["rtt_us"]

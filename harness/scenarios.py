@@ -57,7 +57,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from harness.loopback import LoopbackOptions, format_summary, run_loopback
+from harness.loopback import LoopbackOptions, format_summary, run_loopback, stay
+from robot_side.tracking import DWELL_S
 from shared.arm import build_arm
 from shared.config import Config, load_config
 from shared.errors import ConfigError
@@ -208,9 +209,9 @@ def _boundary_check(summary: dict, trace: dict, cfg) -> list[Check]:
     return [
         Check("manipulability >= 0.02 at every tick", summary["min_manipulability"] >= 0.02,
               f"minimum {summary['min_manipulability']:.4f}"),
-        Check("back within 1 mm / 0.01 rad", back["converged"],
+        Check(f"back within 1 mm / 0.01 rad (settled {DWELL_S:g} s)", back["converged"],
               f"final {back['final_pos_err_m'] * 1e3:.3f} mm / {back['final_ori_err_rad']:.4f} rad"
-              + (f", in {back['convergence_time_s']:.3f} s" if back["converged"] else "")),
+              + (f", in {back['convergence_time_s']:.3f} s" if back["converged"] else stay(back))),
         Check("closest approach to the unreachable target", None, f"{closest:.3f} m"),
     ]
 
@@ -291,8 +292,8 @@ def _local_min_goals() -> list[dict]:
 
 def _local_min_check(summary: dict, trace: dict, cfg) -> list[Check]:
     goals = summary["goals"]
-    checks = [Check(f"goal {i + 1} {tuple(g['position'])} converges", g["converged"],
-                    (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged")
+    checks = [Check(f"goal {i + 1} {tuple(g['position'])} converges (settled {DWELL_S:g} s)", g["converged"],
+                    (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged" + stay(g))
                     + (f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
                        if g["final_pos_err_m"] is not None else ", never active (the run ended before its time)"))
               for i, g in enumerate(goals)]
@@ -399,9 +400,9 @@ def _clearance_check(scene: list[dict], trace: dict, robot: str = "fr3") -> Chec
                  f"smallest {d.min() * 1e3:.1f} mm (obstacle id {scene[o]['id']}, t = {t[k]:.3f} s)")
 
 
-def _goal_check(g: dict, label: str = "goal reached (1 mm / 0.01 rad, staying)") -> Check:
+def _goal_check(g: dict, label: str = f"goal reached (1 mm / 0.01 rad, settled {DWELL_S:g} s)") -> Check:
     return Check(label, g["converged"],
-                 (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not reached")
+                 (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not reached" + stay(g))
                  + f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
 
 
@@ -987,7 +988,10 @@ def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overri
 
 def format_result(result: dict) -> str:
     lines = [f"== scenario {result['scenario']} ({result['figure']}), {result['mode']} ==",
-             format_summary(result["summary"])]
+             format_summary(result["summary"]),
+             "(the table reports every goal; the PASS / FAIL lines below are the scenario's own criteria, and not "
+             "every scenario's goal is meant to be reached: an unreachable target, a goal inside an obstacle, a "
+             "pose only self-collision reaches, a yaw step held 3 s)"]
     for c in result["checks"]:
         mark = "INFO" if c["passed"] is None else ("PASS" if c["passed"] else "FAIL")
         lines.append(f"{mark} {c['name']}: {c['detail']}")
@@ -995,7 +999,7 @@ def format_result(result: dict) -> str:
         comp = result["comparison"]
         lines.append(f"-- also run with {comp['label']} (reported, not a pass criterion):")
         for c in comp["checks"]:
-            lines.append(f"   {'converged' if c['passed'] else 'NOT converged' if c['passed'] is not None else ''} "
+            lines.append(f"   {'reached' if c['passed'] else 'NOT reached' if c['passed'] is not None else ''} "
                          f"{c['name']}: {c['detail']}")
     lines.append(f"RESULT {result['scenario']}: {'PASS' if result['passed'] else 'FAIL'}")
     return "\n".join(lines)

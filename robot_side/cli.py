@@ -369,8 +369,12 @@ def main(argv: list[str] | None = None) -> int:
         t = g["convergence_time_s"]
         err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
                if g["final_pos_err_m"] is not None else ", never active")
-        print(f"  goal {g.get('id', i)}: converged {g['converged']}" + (f" in {t:.3f} s" if t is not None else "")
-              + err, flush=True)
+        word = ("reached" if g["converged"] else "not reached" + (  # reached: settled (the dwell), docs/glossary.md
+            f" (in the band for the last {g['settled_for_s']:.3f} s only)" if g.get("settled_for_s") is not None
+            else ""))
+        print(f"  goal {g.get('id', i)}: {word}" + (f" in {t:.3f} s" if t is not None else "") + err
+              + ("" if i else " (reached: within {pos_m:g} m / {ori_rad:g} rad for >= {dwell_s:g} s up to the goal's "
+                    "end)".format(**summary["reached_band"])), flush=True)
     status = exit_status(summary, lost)
     if lost:
         print(f"simppi-robot: data lost: {len(lost)} output(s) not written whole (exit status {EXIT_DATA_LOST} "

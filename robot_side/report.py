@@ -18,9 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from robot_side.recording import read_recording
+from robot_side.tracking import DWELL_S, ORI_BAND_RAD, POS_BAND_M, final_entry, settled
 from shared.errors import ConfigError, SimppiError
 
-BAND = (1e-3, 0.01)  # converged: within 1 mm and 0.01 rad, staying (README, issue 2's criterion)
+# converged (reached, settled): within 1 mm and 0.01 rad for at least DWELL_S up to the goal's end, as the robot's own
+# summary (robot_side.tracking; README, issue 2's criterion; docs/glossary.md)
+BAND = (POS_BAND_M, ORI_BAND_RAD)
 # Plots draw values beyond +-DRAW_LIMIT at +-DRAW_LIMIT: the wire accepts any finite float64, and an axis from -1e308
 # to 1e308 has no finite length for matplotlib's ticks (the text summary keeps the true values)
 DRAW_LIMIT = 1e150
@@ -49,14 +52,13 @@ def summarize(run: dict) -> dict:
            "metadata": run["metadata"], "goals": []}
     for a, b in goal_segments(t):
         pos, ori, ts = t["pos_err"][a:b], t["ori_err"][a:b], t["t_s"][a:b]
-        inside = (pos <= BAND[0]) & (ori <= BAND[1])
-        outside = np.flatnonzero(~inside)
-        entered = 0 if len(outside) == 0 else int(outside[-1]) + 1
-        converged = entered < len(inside)
+        entered = final_entry(ts, (pos < BAND[0]) & (ori < BAND[1]))  # the band's edge is outside, as the tracker's
+        converged = settled(entered, float(ts[-1]))
         out["goals"].append({"goal_id": int(t["goal"][a]), "start_s": float(ts[0]),
                              "position": [float(v) for v in t["goal_pos"][a]],
                              "converged": bool(converged),
-                             "convergence_time_s": float(ts[entered] - ts[0]) if converged else None,
+                             "convergence_time_s": entered - float(ts[0]) if converged else None,
+                             "settled_for_s": None if entered is None else float(ts[-1]) - entered,
                              "final_pos_err_m": float(pos[-1]), "final_ori_err_rad": float(ori[-1])})
     for key in ("rtt_us", "solve_us"):
         v = t[key][np.isfinite(t[key])]
@@ -99,8 +101,13 @@ def format_summary(s: dict) -> str:
     md = s["metadata"]
     lines = [f"recording: {s['ticks']} ticks, {s['duration_s']:.3f} s; mode {md.get('mode', '?')}, plant "
              f"{md.get('plant', '?')}"]
+    if s["goals"]:
+        lines.append(f"goals: reached = within {BAND[0] * 1e3:g} mm / {BAND[1]:g} rad without a break for >= "
+                     f"{DWELL_S:g} s up to the goal's end, timed from the start of that stay")
     for g in s["goals"]:
-        tc = f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged"
+        tc = (f"reached in {g['convergence_time_s']:.3f} s" if g["converged"] else "not reached"
+              + (f" (in the band for the last {g['settled_for_s']:.3f} s only)" if g.get("settled_for_s") is not None
+                 else ""))
         lines.append(f"goal {g['goal_id']} at {g['start_s']:.3f} s ({', '.join('%.3f' % v for v in g['position'])}): "
                      f"{tc}; final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
     for key, label in (("rtt_us", "robot round trip"), ("solve_us", "solver solve time")):

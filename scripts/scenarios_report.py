@@ -23,14 +23,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from harness.scenarios import OWN_TERM_OFF, SCENARIOS, run_scenario  # noqa: E402
+from robot_side.tracking import DWELL_S  # noqa: E402
 
 NAMES = ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"]
 CRITERIA = {
     "joint_limit_yaw": "no joint ever outside its limit; no joint closer to its limit than twice the joint guard's "
                        "margin (the guard alone stops a joint at its margin); final yaw error <= 0.05 rad",
-    "workspace_boundary": "manipulability >= 0.02 at every tick; back within 1 mm / 0.01 rad",
+    "workspace_boundary": f"manipulability >= 0.02 at every tick; back within 1 mm / 0.01 rad (settled: for >= "
+                          f"{DWELL_S:g} s up to the goal's end)",
     "self_collision": "MuJoCo reports zero contacts between the robot's links at every tick",
-    "local_minimum": "with the dynamic horizon all four goals converge (1 mm / 0.01 rad, staying)",
+    "local_minimum": f"with the dynamic horizon all four goals converge (1 mm / 0.01 rad, settled: for >= "
+                     f"{DWELL_S:g} s up to the goal's end)",
 }
 
 
@@ -42,11 +45,16 @@ def section(name: str, result: dict, image: str) -> str:
     for c in result["checks"]:
         mark = "reported" if c["passed"] is None else ("pass" if c["passed"] else "FAIL")
         lines.append(f"| {c['name']} | {mark} | {c['detail']} |")
-    lines += ["", "| goal | position [m] | converged | time [s] | final position error [mm] | final orientation error "
-              "[rad] |", "|---|---|---|---|---|---|"]
+    lines += ["", f"Goals, reported (a pass line only where the criteria above say so: not every scenario's goal is "
+              f"meant to be reached). Reached: inside the 1 mm / 0.01 rad band without a break for at least "
+              f"{DWELL_S:g} s up to the goal's end; time: the start of that stay; 'in band': in it at the end, for "
+              f"less.", "", "| goal | position [m] | reached | time [s] | final position error [mm] | final "
+              "orientation error [rad] |", "|---|---|---|---|---|---|"]
     for i, g in enumerate(s["goals"]):
         t = "%.3f" % g["convergence_time_s"] if g["converged"] else "-"
-        lines.append(f"| {i} | {', '.join('%.3f' % v for v in g['position'])} | {g['converged']} | {t} | "
+        word = ("yes" if g["converged"] else f"in band ({g['settled_for_s']:.3f} s)"
+                if g.get("settled_for_s") is not None else "no")
+        lines.append(f"| {i} | {', '.join('%.3f' % v for v in g['position'])} | {word} | {t} | "
                      f"{g['final_pos_err_m'] * 1e3:.3f} | {g['final_ori_err_rad']:.4f} |")
     sf = s["robot"]["safety"]
     lines += ["", f"Joint-limit violations (ticks): {s['joint_limit_violations']}; minimum manipulability "
@@ -57,7 +65,7 @@ def section(name: str, result: dict, image: str) -> str:
     if "comparison" in result:
         comp = result["comparison"]
         lines += [f"Also run with {comp['label']} (`{' '.join(comp['overrides'])}`), reported:", "",
-                  "| goal | converged | detail |", "|---|---|---|"]
+                  "| check | met | detail |", "|---|---|---|"]
         for c in comp["checks"]:
             mark = "reported" if c["passed"] is None else c["passed"]
             lines.append(f"| {c['name']} | {mark} | {c['detail']} |")

@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harness.loopback import ROOT, LoopbackOptions, _start_solver, child_env  # noqa: E402
+from harness.loopback import ROOT, LoopbackOptions, _start_solver, band_words, child_env  # noqa: E402
 
 SECOND_GOAL = (0.5, -0.1, 0.55, 0.0, 1.0, 0.0, 0.0)
 FIG11 = (0.65, 0.1, 0.65, 0.0, 1.0, 0.0, 0.0)
@@ -156,10 +156,11 @@ def main(argv=None) -> int:
           and robot_summary["joint_limit_violations"] == 0)
     if robot_summary:
         r = robot_summary["robot"]
-        reached = sum(1 for g in robot_summary["goals"] if g["converged"])
+        reached = sum(1 for g in robot_summary["goals"] if g["converged"])  # settled: in the band for the dwell
         print(f"soak: robot {r['ticks']} ticks, misses {r['deadline_misses']}, late {r['late_commands']}, brakes "
               f"{r['brake_events']}, overruns {r['tick_overruns']}, goals reached {reached} of "
-              f"{len(robot_summary['goals'])}, joint limit violations {robot_summary['joint_limit_violations']}")
+              f"{len(robot_summary['goals'])} ({band_words(robot_summary)}), joint limit violations "
+              f"{robot_summary['joint_limit_violations']}")
     print(f"soak: robot exit status {robot.returncode}")
     print(f"soak: {'PASS' if ok else 'FAIL'} (RSS growth < {a.max_growth:g} % on both sides, the robot's run finished "
           "(exit 0, or 3 for a watchdog brake), no joint-limit violation)")

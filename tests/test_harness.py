@@ -88,7 +88,7 @@ def test_in_process_run_equals_the_socket_lockstep_loopback(tmp_path):
     # loopback_sim.py's default output: the run in a few lines of words
     lines = short_summary(sock, ["x.json (summary)"]).splitlines()
     assert lines[0].startswith("loopback lockstep: 0.300 s of simulated time in ") and "solver on cpu" in lines[0]
-    assert lines[1].startswith("goal 0 at (0.650, 0.100, 0.650): not reached (1 mm / 0.01 rad); final error ")
+    assert lines[1].startswith("goal 0 at (0.650, 0.100, 0.650): not reached (1 mm / 0.01 rad for 0.5 s); final error ")
     assert lines[2:] == ["nothing went wrong: no brake, no joint past a limit, no contact, no rejected message",
                          "wrote x.json (summary)", "(every figure: --verbose; the terms: docs/glossary.md)"]
     bad = {**sock, "robot": {**sock["robot"], "brake_events": 2, "rejected": 5}, "aborted": "stopped by signal"}
