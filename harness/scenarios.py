@@ -989,7 +989,7 @@ def run_scenario(name: str, mode: str = "lockstep", device: str = "auto", overri
 def format_result(result: dict) -> str:
     lines = [f"== scenario {result['scenario']} ({result['figure']}), {result['mode']} ==",
              format_summary(result["summary"]),
-             "(the table reports every goal; the PASS / FAIL lines below are the scenario's own criteria, and not "
+             "(the table reports every goal; the check lines below are the scenario's own criteria, and not "
              "every scenario's goal is meant to be reached: an unreachable target, a goal inside an obstacle, a "
              "pose only self-collision reaches, a yaw step held 3 s)"]
     for c in result["checks"]:
