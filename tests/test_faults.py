@@ -133,8 +133,11 @@ def test_solver_stopped_for_50_ms_misses_counted_no_unsafe_command_motion_resume
     resumes. Counts are asserted with tolerance: on this 2-core machine the stop is at least 50 ms, not exactly."""
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
     solver = start_solver(endpoint, tmp_path / "solver.json")
-    # "wait" pins the tick's rule this test is about (auto would size the watchdog past the 50 ms stop)
-    robot = start_robot(endpoint, tmp_path, "realtime", 4.0, "robot.watchdog_ms=20", 'robot.scheme="wait"')
+    # "wait" pins the tick's rule this test is about (auto would size the watchdog past the 50 ms stop); commands
+    # are taken up to the watchdog's 20 ticks old: the CPU solver's round trip is about 9 ms and past 10 on a busy
+    # host, where the default bound (10 ticks) made every answer stale and the stop was not the longest gap
+    robot = start_robot(endpoint, tmp_path, "realtime", 4.0, "robot.watchdog_ms=20", 'robot.scheme="wait"',
+                        "robot.max_command_age_ticks=20")
     try:
         robot.wait_for("first command received")
         time.sleep(1.0)
