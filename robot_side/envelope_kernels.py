@@ -52,18 +52,29 @@ def _minimum(a, b):
 
 
 @njit(cache=True)
-def guard_reference(q, dq, ddq, upper, lower, v_max, decel, lag, a_max, dt, lo, hi, ref):
-    """The joint guard's bounds (lo, hi) and the guarded reference (ref): SafetyEnvelope.bounds and reference.
-    Returns ACCEL_CLAMP | GUARD as they acted."""
+def guard_reference(q, dq, dq_prev, ddq, tau_d, upper, lower, v_max, decel, lag, rate, a_max, dt, lo, hi, ref):
+    """The joint guard's bounds (lo, hi) and the guarded reference (ref): SafetyEnvelope.bounds and reference, with
+    the torque state (robot_side/safety.py, "The torque state"): ``dq_prev`` the last tick's measured velocities,
+    ``tau_d`` the last commanded torque without gravity, ``decel`` per joint. Returns ACCEL_CLAMP | GUARD as they
+    acted."""
     flags = 0
-    lag2 = lag * lag
+    largest = 0.0
     for i in range(q.shape[0]):
-        s_up = _maximum(upper[i] - q[i], 0.0)  # stop_speed(upper - q)
-        v_up = decel * (np.sqrt(lag2 + 2.0 * s_up / decel) - lag)
-        s_lo = _maximum(q[i] - lower[i], 0.0)  # stop_speed(q - lower)
-        v_lo = decel * (np.sqrt(lag2 + 2.0 * s_lo / decel) - lag)
-        v_hi = _minimum(v_up, v_max[i])
-        v_low = -_minimum(v_lo, v_max[i])
+        largest = _maximum(largest, abs(tau_d[i]))
+    t_r = largest / rate * dt  # ticks to unwind the held torque, as seconds
+    t = lag + t_r
+    t2 = t * t
+    for i in range(q.shape[0]):
+        a_m = (dq[i] - dq_prev[i]) / dt  # the acceleration the arm has now
+        a_up = _maximum(a_m, 0.0)
+        a_dn = _maximum(-a_m, 0.0)
+        d = decel[i]
+        s_up = _maximum(upper[i] - q[i] - a_up * t_r * t_r / 6.0, 0.0)  # stop_speed(upper - q)
+        v_up = d * (np.sqrt(t2 + 2.0 * s_up / d) - t)
+        s_lo = _maximum(q[i] - lower[i] - a_dn * t_r * t_r / 6.0, 0.0)  # stop_speed(q - lower)
+        v_lo = d * (np.sqrt(t2 + 2.0 * s_lo / d) - t)
+        v_hi = _minimum(v_up, v_max[i]) - a_up * t_r / 2.0
+        v_low = a_dn * t_r / 2.0 - _minimum(v_lo, v_max[i])
         lo_i = _minimum(_maximum((v_low - dq[i]) / dt, -a_max), a_max)
         hi_i = _minimum(_maximum((v_hi - dq[i]) / dt, -a_max), a_max)
         lo[i] = lo_i
@@ -218,7 +229,7 @@ def tracking(jac, rot, pos, goal_rot, goal_pos, q, lower, upper):
 def warm_up(n: int) -> None:
     """Compile (or load from the cache) every function for ``n`` joints, before anything moves."""
     z = np.zeros(n)
-    guard_reference(z, z, z, z + 1, z - 1, z + 1, 1.0, 0.0, 1.0, 1e-3, z.copy(), z.copy(), z.copy())
+    guard_reference(z, z, z, z, z, z + 1, z - 1, z + 1, z + 1, 0.0, 1.0, 1.0, 1e-3, z.copy(), z.copy(), z.copy())
     law_accel(z, z, z, 1.0, 1.0, 1e-3, False, z.copy(), z.copy(), z.copy())
     velocity_guard(z.copy(), z, z)
     all_finite(z)

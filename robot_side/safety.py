@@ -4,8 +4,8 @@ Two stages, each counted when it acts (``SafetyCounters``):
 
 * :meth:`SafetyEnvelope.reference` bounds the joint acceleration the law will realise (the solver's ddq, or the
   brake's): a clamp to the FR3's ddq_max, then the **joint guard**. Per joint the guard allows only velocities
-  from which the joint can still stop ``guard_margin_rad`` inside its position limit, decelerating at
-  ``guard_decel`` after ``guard_lag_s`` of reaction time, and no faster than ``dq_fraction`` of the FR3 dq_max:
+  from which the joint can still stop ``guard_margin_rad`` inside its position limit, decelerating at its
+  deceleration a after a reaction time T, and no faster than ``dq_fraction`` of the FR3 dq_max:
 
       s    = distance left to the (margin-shrunk) limit,   s >= 0
       v(s) = a (sqrt(T^2 + 2 s / a) - T)                    (v T + v^2 / (2 a) = s: react for T, then stop)
@@ -13,6 +13,28 @@ Two stages, each counted when it acts (``SafetyCounters``):
 
   so the acceleration bound is ``(v_bound - dq) / dt``, itself within +-ddq_max. With the law realising the
   acceleration (eq. 39-40 with kv = 1/dt) the joint brakes before its limit instead of passing it.
+
+  **The torque state.** A braking torque cannot appear at once: the torque-rate limit below moves the commanded
+  torque tau_d by at most ``torque_rate_nm`` per tick, the whole step scaled by its largest joint. So the guard
+  plans with what the arm holds now, not only with ``guard_lag_s``:
+
+  - the deceleration a of each joint is ``guard_decel``, or less where the torques cannot give it: 0.9 x the
+    smallest, over the seeded sample configurations of :func:`torque_capability`, of (tau_max - |g(q)|) /
+    sum_j |M_ij(q)| (every joint braking at once, against gravity);
+  - T = t_r + max(``guard_lag_s``, t_b / 2). t_b is the longest time, over those configurations, for the rate limit
+    to build the braking torque from zero (max_i sum_j |M_ij| a_j / torque_rate_nm ticks; a torque ramped in
+    linearly over t_b stops the joint within the distance of a constant-speed lag of t_b / 2). t_r =
+    max_i |tau_d_i| / torque_rate_nm ticks is the time to unwind the torque held now (a hostile command leaves up
+    to tens of Nm);
+  - while that torque unwinds, a joint keeps at most the acceleration it has now, a_m = (dq - dq_prev) / dt
+    measured, decaying to zero: toward a limit it gains up to a_m t_r / 2 of speed and a_m t_r^2 / 6 of distance,
+    both taken off its bounds.
+
+  Against the hostile solver (harness/hostile_solver.py: full accelerations toward the limits, at the speed limit,
+  oscillating, 1e308) this keeps every joint inside its limits and under dq_max on both arms
+  (tests/test_hostile_solver.py). It is a bound built from the model's worst case over sampled configurations, the
+  present torque and the measured acceleration, checked by that suite; not a proof over the coupled dynamics (a
+  joint's acceleration can grow while another's torque unwinds: joint 3 of the FR3 reached 43 rad/s^2 that way).
 
 * :meth:`SafetyEnvelope.law_torque` applies the law to that reference and bounds the acceleration the law
   itself commands (its eq. 39 term kp (theta_d - theta) + kv (dtheta_d - dtheta), what the arm realises) by the
@@ -131,6 +153,30 @@ def unreachable_reason(position, reach: tuple[np.ndarray, float], core: np.ndarr
     return None
 
 
+def torque_capability(model: RobotModel, samples: int = 512, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(deceleration each joint can hold while every joint brakes at once [rad/s^2], max_q |M_ij(q)| summed over j
+    as an (n, n) matrix of per-row maxima): over ``samples`` seeded uniform configurations inside the limits, the
+    smallest (tau_max_i - |g_i(q)|) / sum_j |M_ij(q)|, and for each row i the largest |M_ij(q)| of every column j.
+    The envelope plans its stops with these (module docstring, "The torque state"). The FR3's joint 2 holds about
+    4.9 rad/s^2 at its worst (outstretched against gravity); the UR5's weakest joint about 15."""
+    import pinocchio as pin
+
+    pm = model.pinocchio_model()
+    data = pm.createData()
+    lim = model.limits
+    rng = np.random.default_rng(seed)
+    capability = np.full(model.dof, np.inf)
+    rows = np.zeros((model.dof, model.dof))
+    for _ in range(samples):
+        q = rng.uniform(lim.lower_rad, lim.upper_rad)
+        m = np.abs(np.asarray(pin.crba(pm, data, q)))
+        m = np.maximum(np.triu(m), np.triu(m, 1).T)  # crba fills the upper triangle
+        gravity = np.abs(np.asarray(pin.computeGeneralizedGravity(pm, data, q)))
+        capability = np.minimum(capability, (lim.tau_max_nm - gravity) / m.sum(axis=1))
+        rows = np.maximum(rows, m)
+    return np.maximum(capability, 0.0), rows
+
+
 class SafetyEnvelope:
     """Acceleration guard and torque limits for one robot model and control period ``dt_s``.
 
@@ -152,16 +198,29 @@ class SafetyEnvelope:
         self.tau_max = np.ascontiguousarray(lim.tau_max_nm, dtype=np.float64)
         self.counters = SafetyCounters()
         self._tau_d = np.zeros(n)  # last commanded torque, gravity excluded (libfranka: start from 0)
-        self._decel, self._lag = float(cfg.guard_decel), float(cfg.guard_lag_s)
         self._a_max, self._rate = float(cfg.ddq_max), float(cfg.torque_rate_nm)
+        capability, inertia_rows = torque_capability(model)
+        self.decel = np.ascontiguousarray(np.minimum(cfg.guard_decel, 0.9 * capability), dtype=np.float64)
+        if not np.all(self.decel > 0.0):
+            from shared.errors import ConfigError
+
+            raise ConfigError("safety.guard_decel", cfg.guard_decel, "a deceleration the arm's torques can give: "
+                              f"joints {np.flatnonzero(self.decel <= 0.0) + 1} cannot hold against gravity at "
+                              "tau_max in some configuration")
+        build_ticks = float(np.max(inertia_rows @ self.decel)) / self._rate  # the braking torque from zero
+        self.build_lag_s = build_ticks * self.dt
+        self.lag_s = max(float(cfg.guard_lag_s), 0.5 * self.build_lag_s)  # T without the held torque's t_r
+        self._dq_prev = np.zeros(n)
+        self._primed = False  # dq_prev holds a measured velocity (not on the first tick after reset)
         self._lo, self._hi = np.zeros(n), np.zeros(n)
         self._ref, self._accel, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
         self._zeros = np.zeros(n)
         kernels.warm_up(n)
 
     def reset(self) -> None:
-        """Back to tau_d = 0 (a new motion)."""
+        """Back to tau_d = 0 (a new motion); the next tick measures no acceleration (it has no previous one)."""
         self._tau_d[:] = 0.0
+        self._primed = False
 
     def rollback(self, tau_d: np.ndarray) -> None:
         """Rate-limit the next torque from ``tau_d``: the last one the plant did take (after a failed apply)."""
@@ -173,15 +232,22 @@ class SafetyEnvelope:
         return self._tau_d
 
     def stop_speed(self, distance: np.ndarray) -> np.ndarray:
-        """v(s) = a (sqrt(T^2 + 2 s / a) - T): the largest speed that can still stop within ``distance``."""
-        a, lag = self._decel, self._lag
+        """v(s) = a (sqrt(T^2 + 2 s / a) - T) per joint: the largest speed that can still stop within ``distance``,
+        with the arm holding no torque (t_r = 0: T = ``lag_s``) and at rest in acceleration."""
+        a, lag = self.decel, self.lag_s
         s = np.maximum(distance, 0.0)
         return a * (np.sqrt(lag * lag + 2.0 * s / a) - lag)
 
     def _guard(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
-        """The tick's bounds into (_lo, _hi) and the guarded reference into _ref (counted)."""
-        flags = kernels.guard_reference(q, dq, ddq, self.upper, self.lower, self.v_max, self._decel, self._lag,
-                                        self._a_max, self.dt, self._lo, self._hi, self._ref)
+        """The tick's bounds into (_lo, _hi) and the guarded reference into _ref (counted); the velocity kept as the
+        next tick's dq_prev."""
+        if not self._primed:
+            self._dq_prev[:] = dq
+            self._primed = True
+        flags = kernels.guard_reference(q, dq, self._dq_prev, ddq, self._tau_d, self.upper, self.lower, self.v_max,
+                                        self.decel, self.lag_s, self._rate, self._a_max, self.dt, self._lo, self._hi,
+                                        self._ref)
+        self._dq_prev[:] = dq
         if flags:
             c = self.counters
             c.accel_clamps += bool(flags & kernels.ACCEL_CLAMP)
@@ -189,10 +255,12 @@ class SafetyEnvelope:
         return self._ref
 
     def bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lo, hi): the accelerations that keep dq + ddq dt within the joint guard's speed bounds, in +-ddq_max.
-        Internal buffers, valid until the next call (nothing is counted)."""
-        kernels.guard_reference(_f64(q), _f64(dq), self._zeros, self.upper, self.lower, self.v_max, self._decel,
-                                self._lag, self._a_max, self.dt, self._lo, self._hi, self._ref)
+        """(lo, hi): the accelerations that keep dq + ddq dt within the joint guard's speed bounds, in +-ddq_max,
+        for the torque held now and no measured acceleration (nothing is counted, dq_prev is not moved). Internal
+        buffers, valid until the next call."""
+        q, dq = _f64(q), _f64(dq)
+        kernels.guard_reference(q, dq, dq, self._zeros, self._tau_d, self.upper, self.lower, self.v_max, self.decel,
+                                self.lag_s, self._rate, self._a_max, self.dt, self._lo, self._hi, self._ref)
         return self._lo, self._hi
 
     def reference(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:

@@ -15,9 +15,11 @@
 # tick (the robot tick against a solver stub, TICK_S s; then the same with the baseline code in .base/ when carried),
 # solverab (ours, this code and the baseline's in .base/ alternated twice, both precisions, with Table I),
 # schemes (realtime loopback on CUDA with robot.scheme wait / pipelined / latest, SCHEME_S s each), rt10start (the
-# 10-minute realtime run with a new random reachable goal every 5 s, detached so that it outlives the call) and
+# 10-minute realtime run with a new random reachable goal every 5 s, detached so that it outlives the call;
+# RT10_PIN=1 pins it as pinab does) and
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
 # franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
+# pinab (the realtime loop plain and with the robot pinned to a core under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
@@ -169,10 +171,31 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
       done ;;
+    pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own under SCHED_FIFO
+      # with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
+      # the other cores through taskset), PIN_S s of random goals each (5 s each), alternated twice
+      n=$(nproc); g=$(( ${PIN_S:-60} / 5 ))
+      for round in 1 2; do
+        for mode in plain pinned; do
+          if [ $mode = pinned ]; then
+            pre=(taskset -c "3-$((n - 1))"); sets=(--set 'robot.cpu_affinity=[2]' --set 'robot.realtime_priority=80'
+                                                  --set 'robot.lock_memory=true')
+          else pre=(); sets=(); fi
+          timeout 200 "${pre[@]}" $py scripts/bench_goals.py --driver realtime --goals "$g" --hold 5 --seed 1 --quiet \
+            --set 'server.device="cuda:0"' "${sets[@]}" "$@" --json "$out/pin_${mode}_$round.json" 2>&1 \
+            | tee "$out/pin_${mode}_$round.txt" | grep -E "reached|realtime|tick|overrun|brake" | head -12
+        done
+      done ;;
     rt10start)  # 10 minutes realtime, a new random reachable goal every 5 s, solver on CUDA; detached (setsid)
       mkdir -p "$HOME/rt10" && rm -f "$HOME/rt10"/*
-      setsid nohup $py scripts/bench_goals.py --driver realtime --goals "${RT10_GOALS:-120}" --hold 5 \
-        --seed "${RT10_SEED:-1}" --quiet --set 'server.device="cuda:0"' "$@" --json "$HOME/rt10/rt10.json" \
+      # RT10_PIN=1: the robot on core 2 under SCHED_FIFO 80 with its memory locked, the rest on cores 3 and up
+      pre=(); sets=()
+      if [ "${RT10_PIN:-0}" = 1 ]; then
+        pre=(taskset -c "3-$(( $(nproc) - 1 ))"); sets=(--set 'robot.cpu_affinity=[2]'
+                                                        --set 'robot.realtime_priority=80' --set 'robot.lock_memory=true')
+      fi
+      setsid nohup "${pre[@]}" $py scripts/bench_goals.py --driver realtime --goals "${RT10_GOALS:-120}" --hold 5 \
+        --seed "${RT10_SEED:-1}" --quiet --set 'server.device="cuda:0"' "${sets[@]}" "$@" --json "$HOME/rt10/rt10.json" \
         > "$HOME/rt10/rt10.txt" 2>&1 < /dev/null &
       echo "rt10 started (pid $!)" ;;
     rt10wait)  # the next call after rt10start: wait for it (up to RT10_WAIT s), then its results

@@ -802,9 +802,13 @@ class SafetyConfig:
     # joint speeds are kept below this fraction of the FR3 dq_max (the torque-rate limit lets a joint overshoot its
     # speed bound by about 6 % under a full-acceleration command: tests/test_safety.py)
     dq_fraction: float = 0.9
-    guard_margin_rad: float = 0.01  # the guard stops each joint this far inside its position limit [rad]
-    guard_decel: float = 8.0  # the deceleration the guard plans with when it stops a joint [rad/s^2]
-    # Reaction time the guard allows for (the torque-rate limit ramps a braking torque in over some ticks) [s].
+    guard_margin_rad: float = 0.01  # the guard stops each joint this far inside its position limit (> 0) [rad]
+    # The deceleration the guard plans with when it stops a joint [rad/s^2]; the envelope lowers it per joint to
+    # what the torques give against gravity (robot_side/safety.py, "The torque state": 4.39 on the FR3's joint 2).
+    guard_decel: float = 8.0
+    # Reaction time the guard allows for at least [s]; the envelope plans with the longer of this and half the time
+    # the torque-rate limit needs to build a braking torque (33.8 ms on the FR3, 25.4 on the UR5), plus the time
+    # to unwind the torque held now (robot_side/safety.py, "The torque state").
     guard_lag_s: float = 0.02
     exit_brake_s: float = 5.0  # on an exception or a stop signal, brake to rest for at most this long [s]
     # The contact brake (robot_side/loop.py, README "Safety"): when the plant reports a contact between the arm and
@@ -824,7 +828,8 @@ class SafetyConfig:
         _check_number(s, "torque_rate_nm", self.torque_rate_nm, 0.0, 87.0, lo_open=True)
         _check_number(s, "ddq_max", self.ddq_max, 0.0, 1000.0, lo_open=True)
         _check_number(s, "dq_fraction", self.dq_fraction, 0.0, 1.0, lo_open=True)
-        _check_number(s, "guard_margin_rad", self.guard_margin_rad, 0.0, 0.5)
+        # no margin, no room for the guard's rounding and the plant's own: refused (issue 24 item 1)
+        _check_number(s, "guard_margin_rad", self.guard_margin_rad, 0.0, 0.5, lo_open=True)
         _check_number(s, "guard_decel", self.guard_decel, 0.0, self.ddq_max, lo_open=True)
         _check_number(s, "guard_lag_s", self.guard_lag_s, 0.0, 1.0)
         _check_number(s, "exit_brake_s", self.exit_brake_s, 0.0, 60.0)

@@ -17,16 +17,24 @@ class ReferenceEnvelope:
         self.counts = dict(accel_clamps=0, guard_ticks=0, torque_clamps=0, rate_limited=0, non_finite=0,
                            velocity_guard_ticks=0)
         self.tau_d = np.zeros(model.dof)
+        capability, rows = _capability(model)
+        self.decel = np.minimum(cfg.guard_decel, 0.9 * capability)
+        self.lag = max(cfg.guard_lag_s, 0.5 * (float(np.max(rows @ self.decel)) / cfg.torque_rate_nm * dt_s))
+        self.dq_prev = None
 
-    def stop_speed(self, distance):
-        a, lag = self.cfg.guard_decel, self.cfg.guard_lag_s
+    def stop_speed(self, distance, lag):
+        a = self.decel
         s = np.maximum(distance, 0.0)
         return a * (np.sqrt(lag * lag + 2.0 * s / a) - lag)
 
-    def bounds(self, q, dq):
+    def bounds(self, q, dq, dq_prev=None):
         a_max = self.cfg.ddq_max
-        v_hi = np.minimum(self.stop_speed(self.upper - q), self.v_max)
-        v_lo = -np.minimum(self.stop_speed(q - self.lower), self.v_max)
+        t_r = float(np.max(np.abs(self.tau_d))) / self.cfg.torque_rate_nm * self.dt
+        a_m = (dq - (dq if dq_prev is None else dq_prev)) / self.dt
+        a_up, a_dn = np.maximum(a_m, 0.0), np.maximum(-a_m, 0.0)
+        lag = self.lag + t_r
+        v_hi = np.minimum(self.stop_speed(self.upper - q - a_up * t_r * t_r / 6.0, lag), self.v_max) - a_up * t_r / 2
+        v_lo = a_dn * t_r / 2 - np.minimum(self.stop_speed(q - self.lower - a_dn * t_r * t_r / 6.0, lag), self.v_max)
         return np.clip((v_lo - dq) / self.dt, -a_max, a_max), np.clip((v_hi - dq) / self.dt, -a_max, a_max)
 
     def reference(self, q, dq, ddq):
@@ -34,7 +42,9 @@ class ReferenceEnvelope:
         out = np.clip(ddq, -a_max, a_max)
         if np.any(out != ddq):
             self.counts["accel_clamps"] += 1
-        lo, hi = self.bounds(q, dq)
+        lo, hi = self.bounds(q, dq, dq if self.dq_prev is None else self.dq_prev)
+        self.dq_prev = dq.copy()
+        self._lo, self._hi = lo, hi
         guarded = np.minimum(np.maximum(out, lo), hi)
         if np.any(guarded != out):
             self.counts["guard_ticks"] += 1
@@ -42,7 +52,7 @@ class ReferenceEnvelope:
 
     def law_torque(self, law, q, dq, ddq):
         accel = law.accel(q, dq, self.reference(q, dq, ddq))
-        lo, hi = self.bounds(q, dq)
+        lo, hi = self._lo, self._hi
         tol = 1e-9 * (1.0 + np.abs(accel))
         over = (accel > hi + tol) | (accel < lo - tol)
         if np.any(over):
@@ -70,3 +80,23 @@ class ReferenceEnvelope:
             self.counts["torque_clamps"] += 1
         self.tau_d = clamped - gravity
         return clamped, finite
+
+
+def _capability(model, samples: int = 512, seed: int = 0):
+    """robot_side.safety.torque_capability written out again: the smallest (tau_max - |g|) / sum_j |M_ij| and the
+    per-row maxima of |M| over seeded configurations."""
+    import pinocchio as pin
+
+    pm = model.pinocchio_model()
+    data = pm.createData()
+    lim = model.limits
+    rng = np.random.default_rng(seed)
+    capability, rows = np.full(model.dof, np.inf), np.zeros((model.dof, model.dof))
+    for _ in range(samples):
+        q = rng.uniform(lim.lower_rad, lim.upper_rad)
+        m = np.array(pin.crba(pm, data, q))
+        m = np.triu(m) + np.triu(m, 1).T
+        capability = np.minimum(capability,
+                                (lim.tau_max_nm - np.abs(pin.computeGeneralizedGravity(pm, data, q))) / np.abs(m).sum(1))
+        rows = np.maximum(rows, np.abs(m))
+    return np.maximum(capability, 0.0), rows

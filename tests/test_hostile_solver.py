@@ -19,14 +19,14 @@ ARMS = ("fr3", "ur5")
 DURATION_S = 2.0
 
 # What gets through today (scripts/probe_hostile.py --duration 2, dev machine, 2026-12-25; lockstep is
-# deterministic): (ticks past a position limit, over a speed limit, with a self-contact) of 2000. The envelope's
-# joint guard plans its stop with guard_decel after guard_lag_s, but the torque-rate limit (1 Nm per tick, the whole
-# step scaled by its largest joint) can keep the braking torque from building that fast (with the rate limit lifted,
-# "far" on the FR3 has 0 over-speed ticks); and the robot has no self-collision guard at all. Each entry is a
-# strict xfail: the day the envelope holds it, the test says so and the entry must go.
-GETS_THROUGH = {("limits", "fr3"): (864, 117, 1439), ("far", "fr3"): (0, 33, 0), ("self", "fr3"): (0, 185, 1004),
-                ("limits", "ur5"): (0, 170, 745), ("speed", "ur5"): (0, 394, 724),
-                ("oscillate", "ur5"): (0, 32, 62), ("self", "ur5"): (216, 465, 290), ("huge", "ur5"): (0, 394, 724)}
+# deterministic): (ticks past a position limit, over a speed limit, with a self-contact) of 2000. The joint guard
+# plans with the torque state (robot_side/safety.py, "The torque state"), so no run is past a limit or over speed
+# before its first self-contact; the robot has no self-collision guard yet, and the contacts push joints past their
+# limits and speeds. Each entry is a strict xfail: the day the envelope holds it, the test says so and the entry
+# must go.
+GETS_THROUGH = {("limits", "fr3"): (866, 106, 1350), ("self", "fr3"): (0, 108, 1215),
+                ("limits", "ur5"): (0, 180, 737), ("speed", "ur5"): (0, 372, 720),
+                ("oscillate", "ur5"): (0, 23, 61), ("self", "ur5"): (100, 293, 75), ("huge", "ur5"): (0, 372, 720)}
 
 
 def _cases():

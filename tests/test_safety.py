@@ -273,6 +273,7 @@ def test_duplicate_foreign_future_old_solver_and_garbage_commands_are_dropped_an
     ("safety.torque_rate_nm=0", "safety.torque_rate_nm"),
     ("safety.guard_decel=20.0", "safety.guard_decel"),  # above safety.ddq_max
     ("safety.dq_fraction=1.5", "safety.dq_fraction"),
+    ("safety.guard_margin_rad=0", "safety.guard_margin_rad"),  # no room left inside the limits
     ("server.inject_delay_every=3", "server.inject_delay_ms"),
     ("server.inject_drop_every=-1", "server.inject_drop_every"),
     ('server.curve_authorized_keys="keys"', "server.curve_secret_key"),
@@ -354,8 +355,9 @@ def test_buffered_envelope_equals_the_plain_formulas_bit_for_bit(model, rng, ove
     assert env.counters.as_dict() == ref.counts
     acted = {name for name, n in ref.counts.items() if n}
     # every stage acted somewhere (with eq. 40 as written and kv = 1/dt the law realises the guarded reference, so
-    # the realised-velocity guard has nothing to bound; the integrated reference gives it work)
-    assert acted == set(ref.counts) - ({"velocity_guard_ticks"} if not overrides else set())
+    # the realised-velocity guard acts only where the held torque's overshoot makes the bounds cross, hi < lo, and
+    # hi wins in both guards; the integrated reference gives it work of its own)
+    assert acted == set(ref.counts)
 
 
 @pytest.mark.parametrize("arm", ["fr3", "ur5"])
