@@ -18,7 +18,15 @@ Topics (JSON messages, JSON-schema'd):
   cylinder and two spheres), entity id ``obstacle/<id>``, with its kind, size and velocity as metadata; written when
   the world changed or moves, at most every WORLD_EVERY_TICKS ticks (a change shows up to 20 ms late, the state
   the solver gets has it at once), and a deletion for each obstacle removed since the last one;
-- ``/simppi/summary``: the run's summary (the loopback JSON's robot part), once at the end.
+- ``/simppi/summary``: the run's summary (the loopback JSON's robot part), once at the end;
+- with the arm named (``Recorder(arm=...)``; simppi-robot names it), the arm for Foxglove's 3D panel
+  (robot_side.arm_scene): ``/robot_description`` (its URDF, once, ``std_msgs/msg/String``-shaped JSON), ``/tf``
+  (``foxglove.FrameTransforms``: every link's transform, a tree rooted at ``world``) and ``/joint_states``
+  (``foxglove.JointStates``), both every ``pose_every`` ticks, protobuf-encoded with foxglove-sdk's schemas,
+  computed by the writer from the tick's q, dq and tau.
+
+Every pose, obstacle and transform is in the frame ``world`` (schema 1-4 named it ``base``), the plant's world, at
+whose origin the arm's root link sits.
 
 :func:`read_recording` reads a file back into arrays by the file's own schema (tests, ``simppi-report``); it
 reads recordings of schema 1-3 too (their fields under schema 4's names where renamed, LEGACY_NAMES).
@@ -37,14 +45,16 @@ from pathlib import Path
 import numpy as np
 
 from robot_side import tick_record
+from robot_side.arm_scene import WORLD_FRAME
 from robot_side.tick_record import Field, TickLayout
 from shared.errors import SimppiError
 from shared.world import COL_ID, COL_KIND, COL_POS, COL_QUAT, COL_SIZE, COL_VEL, KINDS, ROW, W_MAX, World
 
-SCHEMA_VERSION = 4  # 2: the solver's ESS; 3: arm-obstacle contacts, the world revision, /simppi/world;
+SCHEMA_VERSION = 5  # 2: the solver's ESS; 3: arm-obstacle contacts, the world revision, /simppi/world;
 # 4: the tick's fields and units come from robot_side.tick_record (the schema carries the table under "x-simppi"),
 # named as in the --trace (goal, pos_err, ori_err), with rot, tau_d, fresh; the end-effector quaternion is no longer
-# a tick field (/simppi/ee_pose has it, computed by the writer from rot)
+# a tick field (/simppi/ee_pose has it, computed by the writer from rot); 5: /robot_description, /tf, /joint_states
+# (the arm for Foxglove's 3D panel), every frame named "world" (was "base"); the tick's fields are schema 4's
 # The names of fields in recordings of schema 1-3 that schema 4 calls otherwise (read_recording renames them).
 LEGACY_NAMES = {"goal_id": "goal", "pos_err_m": "pos_err", "ori_err_rad": "ori_err"}
 _HEADER = 5  # int64: head (rows pushed), tail (rows written), closed flag, rows dropped, cut short (the writer's)
@@ -163,6 +173,40 @@ _SCHEMA_SCENE = {"title": "foxglove.SceneUpdate", "type": "object", "properties"
         "texts": {"type": "array"}, "models": {"type": "array"}}}}}}
 
 
+# /robot_description: the shape of ROS's std_msgs/msg/String, which Foxglove's 3D panel loads a URDF from
+_SCHEMA_STRING = {"title": "std_msgs/msg/String", "type": "object", "properties": {"data": {"type": "string"}}}
+
+
+class _ArmChannels:
+    """The writer's side of the arm for Foxglove's 3D panel (robot_side.arm_scene): /robot_description once, then
+    /tf and /joint_states from a row's q, dq and tau."""
+
+    def __init__(self, writer, arm: dict, t0_ns: int, layout: TickLayout) -> None:
+        from robot_side.arm_scene import ArmScene, foxglove_schema
+
+        self.scene = ArmScene(arm["robot"], arm.get("limits", ""))
+        if len(self.scene.joints) != layout.dof:
+            raise RecordingError(f"the arm {arm['robot']} has {len(self.scene.joints)} joints, the ticks "
+                                 f"{layout.dof}")
+        self.writer, col = writer, layout.slices
+        self.q, self.dq, self.tau = col["q"], col["dq"], col["tau"]
+        desc = writer.register_channel("/robot_description", "json", writer.register_schema(
+            "std_msgs/msg/String", "jsonschema", json.dumps(_SCHEMA_STRING).encode()))
+        self.tf = writer.register_channel("/tf", "protobuf", writer.register_schema(
+            *foxglove_schema("FrameTransforms")))
+        self.js = writer.register_channel("/joint_states", "protobuf", writer.register_schema(
+            *foxglove_schema("JointStates")))
+        writer.add_message(desc, log_time=t0_ns, publish_time=t0_ns, sequence=0,
+                           data=json.dumps({"data": self.scene.urdf}).encode())
+
+    def write(self, t_ns: int, seq: int, row: np.ndarray) -> None:
+        q = row[self.q]
+        self.writer.add_message(self.tf, log_time=t_ns, publish_time=t_ns, sequence=seq,
+                                data=self.scene.frame_transforms(t_ns, q))
+        self.writer.add_message(self.js, log_time=t_ns, publish_time=t_ns, sequence=seq,
+                                data=self.scene.joint_states(t_ns, q, row[self.dq], row[self.tau]))
+
+
 def _stamp(t_ns: int) -> dict:
     return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
 
@@ -186,7 +230,7 @@ def scene_update(t_ns: int, rows: np.ndarray, previous_ids: set[int]) -> tuple[d
             return {"position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
                     "orientation": {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}}
 
-        ent = {"timestamp": _stamp(t_ns), "frame_id": "base", "id": f"obstacle/{oid}", "lifetime": _stamp(0),
+        ent = {"timestamp": _stamp(t_ns), "frame_id": WORLD_FRAME, "id": f"obstacle/{oid}", "lifetime": _stamp(0),
                "frame_locked": False,
                "metadata": [{"key": "kind", "value": kind}, {"key": "size_m", "value": json.dumps(size.tolist())},
                             {"key": "velocity_m_s", "value": json.dumps(vel.tolist())}],
@@ -214,7 +258,7 @@ def scene_update(t_ns: int, rows: np.ndarray, previous_ids: set[int]) -> tuple[d
 
 def _pose(t_ns: int, pos, quat_wxyz) -> dict:
     w, x, y, z = (float(v) for v in quat_wxyz)
-    return {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}, "frame_id": "base",
+    return {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}, "frame_id": WORLD_FRAME,
             "pose": {"position": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
                      "orientation": {"x": x, "y": y, "z": z, "w": w}}}
 
@@ -240,11 +284,13 @@ class _WorldDrain:
 
 
 def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: dict, pose_every: int,
-                 parent_pid: int, world_capacity: int, schema: str) -> None:
+                 parent_pid: int, world_capacity: int, schema: str, arm: dict | None = None) -> None:
     """The writer process: drain the ring into the MCAP file until the producer closes it.
 
     ``schema`` is the /simppi/tick JSON schema (TickLayout.schema): it is stored in the file as it is, and the rows
     are decoded by the layout built from it (TickLayout.from_schema), so the file describes exactly what it holds.
+    ``arm`` ({"robot", "limits"}, or None): the arm whose /robot_description, /tf and /joint_states it writes
+    (_ArmChannels).
 
     It ignores SIGINT and SIGTERM (a Ctrl-C reaches the whole process group): only its parent ends it, by closing
     the ring. If the parent dies without closing it (SIGKILL), the writer notices (its parent id changes), writes
@@ -306,6 +352,7 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
             world_ch = w.register_channel("/simppi/world", "json", w.register_schema(
                 "foxglove.SceneUpdate", "jsonschema", json.dumps(_SCHEMA_SCENE).encode()))
             world = _WorldDrain(w, world_ch, w_header, w_rows, t0_ns)
+            arm_channels = _ArmChannels(w, arm, t0_ns, layout) if arm else None
             last_goal = None
             while True:
                 head, closed = int(header[0]), int(header[2])
@@ -319,6 +366,8 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
                         mujoco.mju_mat2Quat(quat, row[col["rot"]])
                         w.add_message(ee_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
                             _pose(t_ns, row[col["pos"]], quat)).encode())
+                    if arm_channels is not None and tail % pose_every == 0:
+                        arm_channels.write(t_ns, tail, row)
                     goal = tuple(row[goal_cols[0]]) + tuple(row[goal_cols[1]]) if goal_cols else None
                     if goal != last_goal:
                         w.add_message(goal_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
@@ -386,10 +435,14 @@ class Recorder:
         pose_every: write the end-effector pose every this many ticks (the 3D view needs less than 1 kHz).
         world_capacity: world snapshots the ring holds (each 3 + W_MAX x 15 float64, 7.7 KB; 256: 2 MB).
         layout: the rows' robot_side.tick_record.TickLayout; given here, the recorder opens at once.
+        arm: the arm's name in shared.arm (``model.robot``): the writer adds /robot_description, /tf and
+            /joint_states (every ``pose_every`` ticks) for Foxglove's 3D panel; None: none of them.
+        limits: the arm's limit set (``model.limits``; "" = its default), for the URDF's limits.
     """
 
     def __init__(self, path: str | Path, capacity: int = 16384, metadata: dict | None = None,
-                 pose_every: int = 10, world_capacity: int = 256, layout: TickLayout | None = None) -> None:
+                 pose_every: int = 10, world_capacity: int = 256, layout: TickLayout | None = None,
+                 arm: str | None = None, limits: str = "") -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -400,6 +453,7 @@ class Recorder:
         self.world_capacity = int(world_capacity)
         self.metadata = {k: str(v) for k, v in (metadata or {}).items()}
         self.pose_every = max(1, int(pose_every))
+        self.arm = {"robot": arm, "limits": limits} if arm else None
         self.layout: TickLayout | None = None
         self._proc: subprocess.Popen | None = None
         self._head = 0
@@ -416,6 +470,13 @@ class Recorder:
         if "t_s" not in layout.columns or layout.shapes["t_s"]:
             raise RecordingError(f"the recording {self.path} needs a scalar t_s field in the tick layout (each "
                                  "message's time)")
+        if self.arm is not None:  # the writer's /tf and /joint_states take the arm's joints from the row
+            from shared.arm import arm_description
+
+            dof = arm_description(self.arm["robot"]).dof
+            if dof != layout.dof:
+                raise RecordingError(f"the recording {self.path} is for the arm {self.arm['robot']} ({dof} joints), "
+                                     f"the tick layout has {layout.dof}")
         self.layout = layout
         width = layout.width
         self._shm = shared_memory.SharedMemory(create=True, size=(2 * _HEADER + self.capacity * width
@@ -446,7 +507,8 @@ class Recorder:
             self._proc = subprocess.Popen([sys.executable, "-m", "robot_side.recording", str(self.path),
                                            self._shm.name, str(self.capacity), str(time.time_ns()),
                                            str(self.pose_every), json.dumps(self.metadata), str(os.getpid()),
-                                           str(self.world_capacity), json.dumps(layout.schema(SCHEMA_VERSION))],
+                                           str(self.world_capacity), json.dumps(layout.schema(SCHEMA_VERSION)),
+                                           json.dumps(self.arm)],
                                           cwd=root, stdin=subprocess.DEVNULL)
         finally:
             for sig, handler in saved:
@@ -657,6 +719,6 @@ if __name__ == "__main__":  # the writer process (started by Recorder)
 
     _signal.signal(_signal.SIGINT, _signal.SIG_IGN)
     _signal.signal(_signal.SIGTERM, _signal.SIG_IGN)
-    _path, _shm_name, _capacity, _t0, _pose_every, _meta, _parent, _world_capacity, _schema = sys.argv[1:10]
+    _path, _shm_name, _capacity, _t0, _pose_every, _meta, _parent, _world_capacity, _schema, _arm = sys.argv[1:11]
     _writer_main(_path, _shm_name, int(_capacity), int(_t0), json.loads(_meta), int(_pose_every), int(_parent),
-                 int(_world_capacity), _schema)
+                 int(_world_capacity), _schema, json.loads(_arm))
