@@ -178,6 +178,14 @@ def test_a_lockstep_run_records_every_tick_and_reports(tmp_path):
         np.testing.assert_allclose(m.reshape(3, 3), tr["rot"][10 * i], atol=1e-12)
         np.testing.assert_array_equal([p["x"], p["y"], p["z"]], tr["pos"][10 * i])
         assert t_ns - poses[0][0] == round(tr["t_s"][10 * i] * 1e9)
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with record.open("rb") as f:  # the arm for Foxglove's 3D panel (tests/test_recording_arm.py has the rest)
+        states = [m for *_, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+            topics=["/joint_states"])]
+    assert len(states) == 40
+    np.testing.assert_array_equal([[j.position for j in s.joints] for s in states], tr["q"][::10])
     np.testing.assert_array_equal([g["position"][c] for _, g in run["goals"] for c in "xyz"],
                                   np.concatenate([tr["goal_pos"][0], tr["goal_pos"][200]]))
     assert np.isfinite(ticks["solve_us"][1:]).all() and np.isfinite(ticks["rtt_us"][1:]).sum() == 399
