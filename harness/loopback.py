@@ -40,6 +40,7 @@ class LoopbackOptions:
     trace: str | None = None  # robot per-tick trace (.npz)
     record: str | None = None  # robot per-tick recording (.mcap, robot_side.recording)
     plant: str = "mujoco"  # simppi-robot --plant
+    view: bool = False  # simppi-robot --view: MuJoCo's viewer on the robot's plant (needs a display)
     startup_timeout_s: float = 300.0
     quiet: bool = False  # print nothing of the two processes (and no progress line)
     echo: bool = True  # print the two processes' own summaries (loopback_sim.py: with --verbose only)
@@ -97,6 +98,8 @@ def run_loopback(o: LoopbackOptions) -> dict:
                 cmd += ["--record", o.record]
             if o.plant != "mujoco":
                 cmd += ["--plant", o.plant]
+            if o.view:
+                cmd += ["--view"]
             if o.quiet:  # no progress line either
                 cmd += ["--quiet"]
             robot = subprocess.run(cmd, env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, text=True)

@@ -11,6 +11,8 @@ misses on a small machine, which the loop counts as usual. Needs a display.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from shared.errors import SimppiError
@@ -18,6 +20,16 @@ from shared.geometry import rotation_from_quat_wxyz
 
 AXIS_LENGTH = 0.1  # m, goal frame axes
 AXIS_RADIUS = 0.004
+
+
+def no_display() -> str | None:
+    """Why MuJoCo's viewer cannot open here (a Linux host without DISPLAY or WAYLAND_DISPLAY), or None if it may
+    (LiveView still fails, with its reason, where a display is named but does not answer)."""
+    import os
+
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return "no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
+    return None
 
 
 class LiveView:

@@ -7,6 +7,7 @@ one summary (``--json PATH`` writes it).
 
     python scripts/loopback_sim.py --mode lockstep --duration 6 --json out.json
     python scripts/loopback_sim.py --mode realtime --duration 10 --device cpu
+    python scripts/loopback_sim.py --view        # and watch the arm in MuJoCo's viewer (needs a display)
 """
 
 from __future__ import annotations
@@ -43,6 +44,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--plant", choices=["mujoco", "franka_sim"], default="mujoco",
                    help="the robot's plant: mujoco (default) or franka_sim (the real-robot adapter on the simulation)")
     p.add_argument("--record", metavar="PATH", help="record every tick as MCAP (Foxglove; `simppi-report PATH`)")
+    p.add_argument("--view", action="store_true", help="show the robot's simulated arm, the goal and the obstacles "
+                   "in MuJoCo's viewer (simppi-robot --view; needs a display: without one, a line says so and the run "
+                   "goes on without it; in realtime mode the drawing can cost deadline misses)")
     p.add_argument("--startup-timeout", type=float, default=300.0, help="seconds to wait for the solver to be "
                    "ready (first start compiles the kernels)")
     p.add_argument("--verbose", action="store_true", help="print both processes' own summaries and every figure "
@@ -60,10 +64,19 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    view = a.view
+    if view:
+        from robot_side.viewer import no_display
+
+        why = no_display()
+        if why is not None:
+            print(f"loopback_sim: --view needs a display for MuJoCo's viewer, and this host has {why}: running "
+                  "without the viewer", file=sys.stderr)
+            view = False
     summary = run_loopback(LoopbackOptions(
         mode=a.mode, duration_s=a.duration, goal=a.goal, goals_file=a.goals, start_q=a.start_q, device=a.device,
         endpoint=a.endpoint, config=a.config, overrides=a.overrides, trace=a.trace, record=a.record, plant=a.plant,
-        startup_timeout_s=a.startup_timeout, echo=a.verbose))
+        startup_timeout_s=a.startup_timeout, echo=a.verbose, view=view))
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=2) + "\n")
     files = [f"{path} ({what})" for path, what in ((a.json, "summary"), (a.trace, "per-tick trace"),

@@ -210,3 +210,20 @@ def arm_pixels(img: np.ndarray) -> np.ndarray:
     """Pixels of a near-neutral grey brighter than the floor and less blue than the sky."""
     grey = np.ptp(img, axis=-1) < 0.06
     return grey & (img.mean(axis=-1) > 0.35) & (img[..., 2] - img[..., 0] < 0.05)
+
+
+def test_loopback_view_without_a_display_says_so_in_one_line_and_runs(tmp_path):
+    """scripts/loopback_sim.py --view on a host without a display prints one line naming why and runs without the
+    viewer (headless CI does not break); its --record names the arm, so the file has the arm's channels."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT)
+    record_path = tmp_path / "run.mcap"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "loopback_sim.py"), "--view", "--device", "cpu",
+                           "--mode", "lockstep", "--duration", "0.05", "--record", str(record_path)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if "--view" in ln]
+    assert len(lines) == 1 and "needs a display" in lines[0] and "running without the viewer" in lines[0], lines
+    ch = channels(record_path)
+    assert ch["/robot_description"][3] == 1 and ch["/tf"][3] == ch["/joint_states"][3] == 5  # 50 ticks
+    assert read_recording(record_path)["metadata"]["robot"] == "fr3"
