@@ -57,7 +57,7 @@ def loop_share(ticks: int, sinks: str) -> dict:
     schedule = GoalSchedule([Goal(0.0, (0.65, 0.1, 0.65), (0.0, 1.0, 0.0, 0.0))])
     out = {"ticks": ticks}
     with tempfile.TemporaryDirectory() as tmp:
-        rec = Recorder(Path(tmp) / "bench.mcap") if record else None
+        rec = Recorder(Path(tmp) / "bench.mcap", arm="fr3") if record else None  # with /tf, /joint_states
         loop = RobotLoop(cfg, model, plant, link, schedule, trace=trace, recorder=rec)
         loop._allocate_trace(2 * ticks)
         q, dq, tau = np.asarray(READY_Q), np.zeros(7), np.zeros(7)
@@ -83,14 +83,24 @@ def loop_share(ticks: int, sinks: str) -> dict:
 
 
 def writer_encode(rows: int = 5000) -> dict:
-    """The writer's encoding of one row (message dict and json.dumps), best mean of 7 repeats of ``rows`` rows."""
+    """The writer's encoding of one row (message dict and json.dumps), best mean of 7 repeats of ``rows`` rows; and
+    of the arm's messages for Foxglove's 3D panel (robot_side.arm_scene: /tf's foxglove.FrameTransforms and
+    /joint_states' foxglove.JointStates, written every pose_every = 10 rows), per message pair."""
     import timeit
+
+    from robot_side.arm_scene import ArmScene
 
     layout = TickLayout(7)
     encode = layout.encoder()
     row = np.random.default_rng(0).normal(size=layout.width)
     best = min(timeit.repeat(lambda: json.dumps(encode(row)).encode(), number=rows, repeat=7)) / rows
-    return {"width": layout.width, "us_per_row": best * 1e6, "bytes": len(json.dumps(encode(row)).encode())}
+    scene, q = ArmScene("fr3"), row[layout.slices["q"]]
+    pairs = rows // 10
+    arm = min(timeit.repeat(lambda: (scene.frame_transforms(0, q), scene.joint_states(0, q, q, q)), number=pairs,
+                            repeat=7)) / pairs
+    return {"width": layout.width, "us_per_row": best * 1e6, "bytes": len(json.dumps(encode(row)).encode()),
+            "arm_us_per_pair": arm * 1e6, "arm_bytes": len(scene.frame_transforms(0, q)) +
+            len(scene.joint_states(0, q, q, q))}
 
 
 def main(argv=None) -> int:
@@ -113,6 +123,8 @@ def main(argv=None) -> int:
     w = out["writer_encode"] = writer_encode()
     print(f"writer: one row of {w['width']} float64 as a /simppi/tick message: {w['us_per_row']:.2f} us ({w['bytes']} "
           "bytes of JSON, before compression)", flush=True)
+    print(f"writer: the arm's /tf and /joint_states (every 10th row): {w['arm_us_per_pair']:.1f} us a pair "
+          f"({w['arm_bytes']} bytes of protobuf), {w['arm_us_per_pair'] / 10:.1f} us per row", flush=True)
     if a.loopback:
         with tempfile.TemporaryDirectory() as tmp:
             for label, record in (("without --record", None), ("with --record", str(Path(tmp) / "run.mcap"))):
