@@ -257,6 +257,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.trace:
         np.savez_compressed(args.trace, **trace._asdict())
     summary = summarise(results, getattr(trace, "ess", None))
+    # the robot envelope's interventions over the run (robot_side/safety.py): with an honest solver the guards
+    # should stay a last resort
+    envelope = ((getattr(trace, "summary", None) or {}).get("robot") or {}).get("safety")
+    if envelope is not None:
+        summary["envelope"] = envelope
     loop = trace.summary if args.driver == "realtime" else None  # the two processes' run summary
     if loop is not None:
         r, sv = loop["robot"], loop.get("solver") or {}
@@ -279,6 +284,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{summary['self_contact_ticks']}" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
                                                f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
           + f" ({wall:.0f} s wall)")
+    if envelope is not None:
+        print(f"  envelope: joint guard {envelope['guard_ticks']} ticks, velocity guard "
+              f"{envelope['velocity_guard_ticks']}, acceleration clamp {envelope['accel_clamps']}, torque-rate limit "
+              f"{envelope['rate_limited']}, torque clamp {envelope['torque_clamps']}, non-finite "
+              f"{envelope['non_finite']}")
     if "realtime" in summary:
         rt = summary["realtime"]
         print(f"  realtime: solver on {rt['solver_device']}, rtt p50 {rt['rtt_us']['p50']:.0f} / p99 "
