@@ -15,8 +15,8 @@ With ``cost.collision.parallel`` on (CUDA's default) there are two such sequence
 Table I (horizon, sampling, rollout, reduce, update) and a copy each way; "on", horizon + sampling is one kernel,
 the rollout reduces its own samples (eq. 18, 24), the update kernel writes the result straight into the host's
 pinned buffer, and on the CPU the state buffer is the kernels' own (no copy in); "full", also the self-collision
-network evaluated per predicted state instead of after a preactivation kernel; "auto", "on" on the CPU and "off" on
-CUDA (the fused kernels' CUDA paths have not run on a GPU yet; BENCHMARKS.md, issue 16).
+network evaluated per predicted state instead of after a preactivation kernel; "auto", "on" on every device (on an
+H100 the fused solve took 0.841-0.853 of the unfused one's p50 in float32: BENCHMARKS.md).
 
 ``mppi.precision`` picks the kernel set (float32 or float64, the same kernel source: solver_side.kernels) at
 construction; every device array has that set's scalar type. The host side stays float64: the state is converted
@@ -295,13 +295,12 @@ class Planner:
         self.world = WorldArrays.empty()  # the world of the last set_world, float64 on the host
         self._world_rows = np.zeros((0, ROW))  # what the arrays hold (to skip unchanged worlds)
         self.world_updates = 0  # set_world calls that changed the arrays
-        pinned = device != "cpu"  # a CUDA kernel writes pinned host memory directly (update_host_kernel)
-        self._state_host = self._staging.host["state"]
-        self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=pinned)
+        # a CUDA kernel writes pinned host memory directly (update_host_kernel)
+        self._result_host = wp.zeros(result_size(self.dof), dtype=scalar, device="cpu", pinned=device != "cpu")
         # fused: the update kernel writes the host's buffer itself where the device can reach it (pinned memory on a
         # CUDA device with unified addressing, which Warp checks); otherwise the result is copied out as unfused
         self._result_direct = self.fused and wp.can_access(device, self._result_host)
-        self._state_view = self._state_host.numpy()
+        self._state_view = self._staging.host["state"].numpy()
         self._result_view = self._result_host.numpy()
         self._ik_goal: tuple[np.ndarray, np.ndarray] | None = None  # the goal q* was solved for (mppi.goal_ik)
         self._ik_pending = False  # a goal change seen by set_state, solved at the next optimize

@@ -14,8 +14,9 @@ from shared import cost_terms
 from shared.config import Config
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ONE, ZERO
+from .self_collision import MAX_DOF
 
-DAMPING_REF_SIZE = 8  # MAX_DOF (self_collision.py): dtheta_goal of cost.damping.about_goal, one per joint
+DAMPING_REF_SIZE = MAX_DOF  # dtheta_goal of cost.damping.about_goal, one per joint
 
 
 # Each term's slot in the per-term arrays (terms, term_totals), from the table; rollout.step_terms writes them.

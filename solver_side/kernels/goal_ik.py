@@ -91,18 +91,6 @@ def clamp_into_limits(chain: Chain, j: int, v: scalar, margin: scalar) -> scalar
     return v
 
 
-@wp.func
-def manipulability_at(chain: Chain, q: vec8) -> scalar:
-    rot = wp.identity(n=3, dtype=scalar)
-    pos = vec3(ZERO, ZERO, ZERO)
-    sums = jacobian_sums_zero()
-    for j in range(chain.dof):
-        pos = link_position(rot, pos, chain, j)
-        rot = link_rotation(rot, chain, j, q[j])
-        sums = jacobian_sums_add(sums, joint_axis(rot), pos)
-    return manipulability(sums, pos + rot * chain.tip_pos)
-
-
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def goal_ik_kernel(chain: Chain, p: GoalIkParams, net: NetParams, state: wp.array(dtype=scalar),
                    seeds: wp.array2d(dtype=scalar), q_out: wp.array2d(dtype=scalar),
