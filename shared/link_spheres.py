@@ -112,6 +112,14 @@ def plant_spheres_path(arm: str) -> Path:
     return spheres_path(arm).with_name(f"{arm}_link_spheres_plant.json")
 
 
+def base_spheres_path(arm: str) -> Path:
+    """The spheres of the arm's fixed base alone, covering its mesh and primitive collision shapes as the plant file
+    does (``scripts/fit_link_spheres.py --include-base --links <base> --cover-primitives``). Not in the plant file:
+    the obstacle cost has nothing to steer at a base that cannot move; the robot's self-distance brake
+    (robot_side/self_guard.py) needs it, since a link folding back onto the base is a self-collision."""
+    return spheres_path(arm).with_name(f"{arm}_base_spheres_plant.json")
+
+
 class LinkSpheres(NamedTuple):
     """The spheres of one arm, per link (each array (n, 4): x, y, z [m] in the link frame, r [m]; read-only)."""
 
