@@ -818,6 +818,15 @@ class SafetyConfig:
     # configuration) is refused with the reason "inside_arm": added or moved over the live endpoint, or in the
     # scene file at start (against robot.start_q) [m].
     obstacle_margin_m: float = 0.01
+    # The self-distance brake (robot_side/self_guard.py, README "Safety"): after each tick the clearance between the
+    # arm's own link spheres is taken where the arm would come to rest if it braked now; below self_margin_m the arm
+    # brakes to rest and follows only commands that lead its rest configuration clear again. The margin takes up
+    # what the prediction does not see: the motion between the rest configurations checked and the path the arm
+    # takes to them, and the torque-rate limit's ramp beyond guard_lag_s (the spheres already cover what the plant
+    # collides). 1.5 cm: with 1 cm the FR3 still touched itself under a hostile solver (docs in README "Safety")
+    # [m]. false: no self-distance brake.
+    self_brake: bool = True
+    self_margin_m: float = 0.015
 
     def __post_init__(self) -> None:
         s = "safety"
@@ -831,6 +840,8 @@ class SafetyConfig:
         _check_bool(s, "contact_brake", self.contact_brake)
         _check_number(s, "contact_clear_ms", self.contact_clear_ms, 0.0, 60_000.0, lo_open=True)
         _check_number(s, "obstacle_margin_m", self.obstacle_margin_m, 0.0, 0.5)
+        _check_bool(s, "self_brake", self.self_brake)
+        _check_number(s, "self_margin_m", self.self_margin_m, 0.0, 0.5, lo_open=True)
 
 
 @dataclass(frozen=True)
