@@ -153,7 +153,7 @@ def make_plant(args: argparse.Namespace, cfg, model, world_on: bool = False):
 EXIT_CLEAN = 0  # the run ended as asked: no joint-limit violation, no safety brake
 EXIT_ABORTED = 1  # stopped early by SIGINT/SIGTERM or an exception (the data is still written)
 EXIT_BAD_INPUT = 2  # a bad flag, setting or file: one line on stderr, nothing moved
-EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog, non-finite torque, contact)
+EXIT_SAFETY = 3  # some joint passed its limit, or the envelope braked (watchdog, non-finite torque, contact, self)
 # EXIT_DATA_LOST = 4 (shared.cli): an output (--json, --trace, --record) not written whole (a full disk, ...)
 EXIT_NOT_SERVED = 5  # the solver never served this robot (unreachable, or it did not answer the first state)
 MAX_DURATION_S = 1e6
@@ -163,7 +163,7 @@ def exit_status(summary: dict, lost: list[str] | None = None) -> int:
     """The exit status for a run's summary: a safety event first, then lost data (``lost``: the outputs that
     could not be written), then an early stop, else clean."""
     r = summary["robot"]
-    if summary["joint_limit_violations"] or r["brake_events"] or r.get("contact_brakes"):
+    if summary["joint_limit_violations"] or r["brake_events"] or r.get("contact_brakes") or r.get("self_brakes"):
         return EXIT_SAFETY
     if lost:
         return EXIT_DATA_LOST
@@ -353,7 +353,8 @@ def main(argv: list[str] | None = None) -> int:
     else:  # every tick waited for its own command: round trips and deadlines mean nothing here
         timing = "each waiting for its own command (lockstep: no timing figures), "
     print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; {timing}brakes "
-          f"{r['brake_events']} (watchdog {r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, solver "
+          f"{r['brake_events']} (watchdog {r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, self brakes "
+          f"{r['self_brakes']}, solver "
           f"restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
     sc = r["safety"]
     print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, velocity guard "
@@ -381,7 +382,8 @@ def main(argv: list[str] | None = None) -> int:
               f"unless a safety event's {EXIT_SAFETY})", file=sys.stderr, flush=True)
     if status == EXIT_SAFETY:
         print(f"simppi-robot: safety: {summary['joint_limit_violations']} ticks past a joint limit, "
-              f"{r['brake_events']} safety brakes, {r['contact_brakes']} contact brakes (exit status {EXIT_SAFETY})",
+              f"{r['brake_events']} safety brakes, {r['contact_brakes']} contact brakes, {r['self_brakes']} self "
+              f"brakes (exit status {EXIT_SAFETY})",
               file=sys.stderr, flush=True)
     if summary["aborted"]:
         print(f"simppi-robot: aborted: {summary['aborted']}", file=sys.stderr, flush=True)

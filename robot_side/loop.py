@@ -20,8 +20,10 @@ The watchdog (README "Safety"): when no valid new command (on time or late) came
 the arm brakes (joint damping to rest, then a hold), until ``resume_after_commands`` valid commands arrive with no
 watchdog-length gap between them. The same brake holds on an arm-obstacle contact that the plant reports
 (safety.contact_brake; counted ``contact_brakes``), until no contact was seen for ``contact_clear_ms``; a moving
-obstacle in that contact stops where it is (plant.stop_obstacles_on_contact, shared.world.World.stop). Lockstep
-paces its ticks only on a watchdog or non-finite-torque brake (commands still come during a contact brake).
+obstacle in that contact stops where it is (plant.stop_obstacles_on_contact, shared.world.World.stop). It holds too
+when the arm would come to rest closer to itself than safety.self_margin_m (the self-distance brake,
+robot_side/self_guard.py; counted ``self_brakes``), until a command would bring it to rest clearer. Lockstep
+paces its ticks only on a watchdog or non-finite-torque brake (commands still come during a contact or self brake).
 Whatever the solver sends, every torque goes through the robot's own envelope
 (robot_side/safety.py: acceleration clamp, joint position/velocity guard, finite check, torque-rate limit and
 clamp). On an exception inside the loop, or a stop signal, the arm brakes to rest (at most ``safety.exit_brake_s``)
@@ -48,6 +50,7 @@ from robot_side.control_law import ControlLaw
 from robot_side.link import Collected, Link
 from robot_side.plants.base import Plant
 from robot_side.safety import SafetyEnvelope
+from robot_side.self_guard import SelfClearance
 from robot_side.tick_record import TickLayout
 from robot_side.tracking import ConvergenceTracker, FrameKinematics
 from shared.config import Config
@@ -99,6 +102,8 @@ class LoopCounters:
     resumes: int = 0  # brakes left because commands were back (and, after a contact, none was seen for a while)
     contact_brakes: int = 0  # brakes on an arm-obstacle contact the plant reported (safety.contact_brake)
     contact_brake_ticks: int = 0
+    self_brakes: int = 0  # brakes on a predicted self-clearance below safety.self_margin_m (safety.self_brake)
+    self_brake_ticks: int = 0
     exit_brake_ticks: int = 0  # ticks braking to rest after an exception or a stop signal
     joint_limit_violations: int = 0  # ticks with some joint outside its position limit
     ticks_without_command: RunLength = field(default_factory=RunLength)
@@ -160,6 +165,16 @@ class RobotLoop:
         self.contact_clear_ticks = max(1, int(round(cfg.safety.contact_clear_ms * 1e-3 / self.rc.period_s)))
         self._contact_braking = False
         self._since_contact = self.contact_clear_ticks  # ticks since the last arm-obstacle contact (capped)
+        # The self-distance brake (safety.self_brake; robot_side/self_guard.py): after each tick's torque, the
+        # clearance between the arm's own link spheres where it would come to rest if it braked on the next tick.
+        # Below safety.self_margin_m, and falling, the next tick brakes; the brake follows the solver again as
+        # soon as its command leads the rest configuration clearer than braking does (_self_release). None: off,
+        # or an arm without link spheres.
+        self.self_guard = SelfClearance.from_config(cfg, model)
+        self.self_margin_m = cfg.safety.self_margin_m
+        self._self_braking = False
+        self._self_c = float("inf")  # the last check's clearance at the predicted rest [m]
+        self.min_self_clearance_m = float("inf")
         # plant.stop_obstacles_on_contact: a moving obstacle that touched the arm stops there (World.stop), for a
         # plant that says which ones touched (the MuJoCo plant)
         touching = getattr(plant, "obstacles_in_contact", None)
@@ -377,6 +392,8 @@ class RobotLoop:
                 self._contact(obstacle_contacts)
         elif self._since_contact < self.contact_clear_ticks:
             self._since_contact += 1
+        if self.self_guard is not None:
+            self._self_check(q, dq)
 
     # -- the tick's record (robot_side.tick_record) ---------------------------------------------------------------
 
@@ -479,6 +496,46 @@ class RobotLoop:
                     "= %g), contact brake #%d", contacts, self.contact_clear_ticks, self.cfg.safety.contact_clear_ms,
                     c.contact_brakes)
 
+    def _self_check(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """After the torque is out: the self-clearance [m] where the arm comes to rest if it brakes from the next
+        tick on (this tick's state, one tick under the acceleration in use, then the brake: robot_side/self_guard.py).
+        The one tick of delay is inside the prediction, so checking here, off the torque's path, sees what a check
+        before the next torque would. Below the margin and falling (a solver leading the arm away raises it every
+        tick; the first check falls from +inf), the next tick brakes; one event, one count, however long the brake
+        holds."""
+        last = self._self_c
+        # the tick just out: the solver's acceleration, or the brake's (coasting bounds its damping)
+        d = self.self_guard.at_rest(q, dq, None if self._braking else self._ddq, self.rc.period_s)
+        self._self_c = d
+        if d < self.min_self_clearance_m:
+            self.min_self_clearance_m = d
+        if d < self.self_margin_m and d < last and not self._self_braking:
+            c = self.counters
+            self._self_braking = True
+            c.self_brakes += 1
+            if not self._braking:
+                self._braking, self._hold_q = True, None
+            if c.self_brakes <= 5 or c.self_brakes % 100 == 0:
+                a, b = self.self_guard.pair_names(self.self_guard.nearest)
+                log.warning("%s and %s would come to rest %.1f mm apart (safety.self_margin_m = %g m): braking, "
+                            "self brake #%d", a, b, d * 1e3, self.self_margin_m, c.self_brakes)
+
+    def _self_release(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """Before the torque, while the self brake holds: follow the solver again when its command (the one in use,
+        clamped to ddq_max) for one tick, then the brake, brings the arm to rest farther from itself than braking
+        now, or at least the margin clear (an honest solver leads the arm away; one that drives it into itself
+        stays braked). The loop's other brakes (watchdog, contact) keep holding if they do."""
+        guard = self.self_guard
+        braking_now = guard.at_rest(q, dq)
+        following = guard.at_rest(q, dq, self._ddq, self.rc.period_s)
+        if following < self.self_margin_m and not following > braking_now:
+            return
+        self._self_braking = False
+        self._self_c = following
+        if not (self._paced_brake or self._contact_braking):
+            self._braking = False
+            self.law.reset(q, dq)
+
     def _brake_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Damping to rest, then a hold; the acceleration through the joint guard (gravity included)."""
         if self._hold_q is None and np.max(np.abs(dq)) < self.cfg.brake.rest_speed:
@@ -503,15 +560,19 @@ class RobotLoop:
                 self._start_brake(f"no valid command for {self._since_command} ticks (robot.watchdog_ms = "
                                   f"{self.watchdog_ms}{sized})")
         elif (self._braking and self._streak >= rc.resume_after_commands
-              and self._since_contact >= self.contact_clear_ticks):
+              and self._since_contact >= self.contact_clear_ticks and not self._self_braking):
             self._braking = self._paced_brake = self._contact_braking = False
             self.law.reset(q, dq)
             c.resumes += 1
             log.info("commands are back%s: resuming", ", no contact" if c.contact_brakes else "")
+        if self._self_braking:
+            self._self_release(q, dq)
         if self._braking:
             c.brake_ticks += 1
             if self._contact_braking:
                 c.contact_brake_ticks += 1
+            if self._self_braking:
+                c.self_brake_ticks += 1
             tau = self._brake_torque(q, dq)
         else:
             tau = self.safety.law_torque(self.law, q, dq, self._ddq)  # reference and realised-velocity guards
@@ -922,6 +983,13 @@ class RobotLoop:
                 "contact_brakes": c.contact_brakes,
                 "contact_brake_ticks": c.contact_brake_ticks,
                 "contact_clear_ticks": self.contact_clear_ticks,
+                "self_brake": self.self_guard is not None,
+                "self_margin_m": self.self_margin_m,
+                "self_brakes": c.self_brakes,
+                "self_brake_ticks": c.self_brake_ticks,
+                # the smallest self-clearance at a predicted rest configuration (None: no guard, or no tick)
+                "min_self_clearance_m": (round(self.min_self_clearance_m, 6)
+                                         if np.isfinite(self.min_self_clearance_m) else None),
                 "torque_clamps": sc.torque_clamps,
                 "safety": sc.as_dict(),
                 "exit_brake": self.exit_brake,
