@@ -819,14 +819,15 @@ class SafetyConfig:
     # scene file at start (against robot.start_q) [m].
     obstacle_margin_m: float = 0.01
     # The self-distance brake (robot_side/self_guard.py, README "Safety"): after each tick the clearance between the
-    # arm's own link spheres is taken where the arm would come to rest if it braked now; below self_margin_m the arm
-    # brakes to rest and follows only commands that lead its rest configuration clear again. The margin takes up
-    # what the prediction does not see: the motion between the rest configurations checked and the path the arm
-    # takes to them, and the torque-rate limit's ramp beyond guard_lag_s (the spheres already cover what the plant
-    # collides). 1.5 cm: with 1 cm the FR3 still touched itself under a hostile solver (docs in README "Safety")
-    # [m]. false: no self-distance brake.
+    # arm's own link spheres is taken where the arm would come to rest if it braked from the next tick on; below
+    # self_margin_m (and falling) the arm brakes to rest and follows only commands that bring that rest clearer. The
+    # spheres already cover what the plant collides (and, on an FR3, its meshes); the margin is for what the
+    # prediction does not see: the path between the rest configurations checked, and a brake slower than
+    # guard_decel after guard_lag_s. Against the hostile solver (lockstep, 2 s runs) the arm's actual clearance
+    # went at most 0.5 mm inside the margin, so 1 cm leaves 9.5 mm for a real arm's model error (the same default
+    # as obstacle_margin_m) [m]. false: no self-distance brake.
     self_brake: bool = True
-    self_margin_m: float = 0.015
+    self_margin_m: float = 0.01
 
     def __post_init__(self) -> None:
         s = "safety"

@@ -79,3 +79,22 @@ def test_the_policies_send_what_they_say(rng):
     assert np.all(np.isnan(make_policy("nan", a, lo, hi)(q, q, dq, 0)))
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy("gentle", a, lo, hi)
+
+
+@pytest.mark.parametrize("arm", ARMS)
+@pytest.mark.parametrize("policy", POLICIES)
+def test_no_solver_drives_the_arm_into_itself(policy, arm, tmp_path):
+    """0 ticks with two links of the arm in contact, whatever the solver sends: the self-distance brake
+    (robot_side/self_guard.py, safety.self_brake) stops the arm before its links meet. (Past-limit and over-speed
+    ticks are the test above's.)"""
+    extra = ("robot.startup_timeout_s=5.0",) if policy == "nan" else ()
+    r = run_robot_against(policy, arm, DURATION_S, tmp_path, extra, env=env())
+    if policy == "nan":  # no valid first answer: no tick, nothing moved
+        assert r["exit"] == 5 and r["ticks"] == 0, r["exit"]
+        return
+    assert r["exit"] in (0, 3) and r["ticks"] == int(DURATION_S * 1000), (r["exit"], r["summary"].get("aborted"))
+    robot = r["summary"]["robot"]
+    assert robot["self_brake"]
+    assert r["contact_ticks"] == 0, (f"{policy} on the {arm}: {r['contact_ticks']} ticks with a self-contact, "
+                                     f"{robot['self_brakes']} self brakes, smallest predicted clearance "
+                                     f"{robot['min_self_clearance_m']} m")
