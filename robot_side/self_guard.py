@@ -20,9 +20,9 @@ acceleration u for T [s] and then brakes. Per joint, with v = dq + u T:
     q_rest = q + dq T + u T^2 / 2 + v (T_lag + 1 / k_d) + v |v| / (2 a)               clipped to the joint limits
 
 a = safety.guard_decel and T_lag = safety.guard_lag_s are the joint guard's (the deceleration the brake can count on
-once its torque has ramped in through the torque-rate limit); k_d = brake.kd. The brake's acceleration is
--min(k_d |v|, a_max) (robot_side/control_law.py: damping to rest, clamped): from a speed v it covers at most
-(v^2 - v_1^2) / (2 a) at the clamp down to v_1 = a / k_d, then v_1 / k_d of exponential tail, and both together are
+once its torque has ramped in through the torque-rate limit); k_d = brake.kd. The brake's acceleration is -k_d v
+clamped to ddq_max >= a (robot_side/control_law.py: damping to rest), so its magnitude is at least min(k_d |v|, a):
+from a speed v that covers (v^2 - v_1^2) / (2 a) down to v_1 = a / k_d, then v_1 / k_d of exponential tail, together
 at most v^2 / (2 a) + v / k_d. The joint guard's v T_lag + v^2 / (2 a) alone leaves out that tail (0.05 v at
 k_d = 20 / s: 5 mrad at 0.1 rad/s), which matters most for a slow arm close to itself. The joint guard keeps every
 joint inside its limits, so the rest configuration is clipped to them.

@@ -44,13 +44,15 @@ def _numpy_spheres(arm: str, model, q: np.ndarray) -> tuple[list[str], np.ndarra
 
 
 def test_clearance_is_the_smallest_pair_distance_numpy_computes(arm_guard, rng):
-    """On random configurations: the guard's clearance equals the minimum of |c_a - c_b| - r_a - r_b over its pairs,
-    from the full NumPy distance matrix of the spheres Pinocchio places (to 1e-12 m), and names that pair."""
+    """On random configurations: the spheres sit where Pinocchio's frame placements put them, and the guard's
+    clearance equals the minimum of |c_a - c_b| - r_a - r_b over its pairs, from the full NumPy distance matrix of
+    those spheres (to 1e-12 m), and names that pair."""
     arm, _, model, guard = arm_guard
     for _ in range(50):
         q = rng.uniform(guard.lower, guard.upper)
         names, c, r = _numpy_spheres(arm, model, q)
         assert tuple(names) == guard.link
+        np.testing.assert_allclose(guard.spheres_at(q), c, rtol=0, atol=1e-12)  # the compiled chain = Pinocchio
         full = np.linalg.norm(c[:, None] - c[None], axis=2) - r[:, None] - r[None]
         a, b = guard.pairs[:, 0], guard.pairs[:, 1]
         expected = full[a, b].min()
