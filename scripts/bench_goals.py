@@ -257,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.trace:
         np.savez_compressed(args.trace, **trace._asdict())
     summary = summarise(results, getattr(trace, "ess", None))
+    r = trace.summary["robot"]  # the robot's brakes: an honest solver on reachable goals should cause none
+    summary["brakes"] = {"watchdog": r["brake_events"], "contact": r["contact_brakes"], "self": r["self_brakes"],
+                         "self_brake_ticks": r["self_brake_ticks"], "min_self_clearance_m": r["min_self_clearance_m"]}
     loop = trace.summary if args.driver == "realtime" else None  # the two processes' run summary
     if loop is not None:
         r, sv = loop["robot"], loop.get("solver") or {}
@@ -276,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{summary['final_pos_err_m']['median'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['median']:.4f} rad, "
           f"max {summary['final_pos_err_m']['max'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['max']:.4f} rad; "
           f"joint-limit violation ticks {summary['joint_limit_violation_ticks']}, self-contact ticks "
-          f"{summary['self_contact_ticks']}" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
+          f"{summary['self_contact_ticks']}, self brakes {summary['brakes']['self']} (smallest predicted clearance "
+          f"{summary['brakes']['min_self_clearance_m']} m)" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
                                                f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
           + f" ({wall:.0f} s wall)")
     if "realtime" in summary:
