@@ -94,7 +94,7 @@ def test_no_solver_drives_the_arm_into_itself(policy, arm, tmp_path):
         return
     assert r["exit"] in (0, 3) and r["ticks"] == int(DURATION_S * 1000), (r["exit"], r["summary"].get("aborted"))
     robot = r["summary"]["robot"]
-    assert robot["self_brake"]
     assert r["contact_ticks"] == 0, (f"{policy} on the {arm}: {r['contact_ticks']} ticks with a self-contact, "
                                      f"{robot['self_brakes']} self brakes, smallest predicted clearance "
                                      f"{robot['min_self_clearance_m']} m")
+    assert robot["self_brake"]  # the brake was on (not a run that happened to stay clear)
