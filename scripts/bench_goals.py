@@ -257,11 +257,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.trace:
         np.savez_compressed(args.trace, **trace._asdict())
     summary = summarise(results, getattr(trace, "ess", None))
-    # the robot envelope's interventions over the run (robot_side/safety.py): with an honest solver the guards
-    # should stay a last resort
-    envelope = ((getattr(trace, "summary", None) or {}).get("robot") or {}).get("safety")
-    if envelope is not None:
-        summary["envelope"] = envelope
+    r = trace.summary["robot"]  # the robot's brakes and envelope: an honest solver on reachable goals should cause
+    # none, and the guards (robot_side/safety.py) should stay a last resort
+    summary["brakes"] = {"watchdog": r["brake_events"], "contact": r["contact_brakes"], "self": r["self_brakes"],
+                         "self_brake_ticks": r["self_brake_ticks"], "min_self_clearance_m": r["min_self_clearance_m"]}
+    envelope = summary["envelope"] = r["safety"]
     loop = trace.summary if args.driver == "realtime" else None  # the two processes' run summary
     if loop is not None:
         r, sv = loop["robot"], loop.get("solver") or {}
@@ -281,14 +281,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{summary['final_pos_err_m']['median'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['median']:.4f} rad, "
           f"max {summary['final_pos_err_m']['max'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['max']:.4f} rad; "
           f"joint-limit violation ticks {summary['joint_limit_violation_ticks']}, self-contact ticks "
-          f"{summary['self_contact_ticks']}" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
+          f"{summary['self_contact_ticks']}, self brakes {summary['brakes']['self']} (smallest predicted clearance "
+          f"{summary['brakes']['min_self_clearance_m']} m)" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
                                                f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
           + f" ({wall:.0f} s wall)")
-    if envelope is not None:
-        print(f"  envelope: joint guard {envelope['guard_ticks']} ticks, velocity guard "
-              f"{envelope['velocity_guard_ticks']}, acceleration clamp {envelope['accel_clamps']}, torque-rate limit "
-              f"{envelope['rate_limited']}, torque clamp {envelope['torque_clamps']}, non-finite "
-              f"{envelope['non_finite']}")
+    print(f"  envelope: joint guard {envelope['guard_ticks']} ticks, velocity guard "
+          f"{envelope['velocity_guard_ticks']}, acceleration clamp {envelope['accel_clamps']}, torque-rate limit "
+          f"{envelope['rate_limited']}, torque clamp {envelope['torque_clamps']}, non-finite {envelope['non_finite']}")
     if "realtime" in summary:
         rt = summary["realtime"]
         print(f"  realtime: solver on {rt['solver_device']}, rtt p50 {rt['rtt_us']['p50']:.0f} / p99 "

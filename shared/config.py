@@ -822,6 +822,16 @@ class SafetyConfig:
     # configuration) is refused with the reason "inside_arm": added or moved over the live endpoint, or in the
     # scene file at start (against robot.start_q) [m].
     obstacle_margin_m: float = 0.01
+    # The self-distance brake (robot_side/self_guard.py, README "Safety"): after each tick the clearance between the
+    # arm's own link spheres is taken where the arm would come to rest if it braked from the next tick on; below
+    # self_margin_m (and falling) the arm brakes to rest and follows only commands that bring that rest clearer. The
+    # spheres already cover what the plant collides (and, on an FR3, its meshes); the margin is for what the
+    # prediction does not see: the path between the rest configurations checked, and a brake slower than
+    # guard_decel after guard_lag_s. Against the hostile solver (lockstep, 2 s runs) the arm's actual clearance
+    # went at most 0.5 mm inside the margin, so 1 cm leaves 9.5 mm for a real arm's model error (the same default
+    # as obstacle_margin_m) [m]. false: no self-distance brake.
+    self_brake: bool = True
+    self_margin_m: float = 0.01
 
     def __post_init__(self) -> None:
         s = "safety"
@@ -836,6 +846,8 @@ class SafetyConfig:
         _check_bool(s, "contact_brake", self.contact_brake)
         _check_number(s, "contact_clear_ms", self.contact_clear_ms, 0.0, 60_000.0, lo_open=True)
         _check_number(s, "obstacle_margin_m", self.obstacle_margin_m, 0.0, 0.5)
+        _check_bool(s, "self_brake", self.self_brake)
+        _check_number(s, "self_margin_m", self.self_margin_m, 0.0, 0.5, lo_open=True)
 
 
 @dataclass(frozen=True)
