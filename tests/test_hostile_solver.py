@@ -18,32 +18,15 @@ pytestmark = pytest.mark.lockstep
 ARMS = ("fr3", "ur5")
 DURATION_S = 2.0
 
-# What gets through today (scripts/probe_hostile.py --duration 2, dev machine, 2026-12-25; lockstep is
-# deterministic): (ticks past a position limit, over a speed limit, with a self-contact) of 2000. The joint guard
-# plans with the torque state (robot_side/safety.py, "The torque state"), so no run is past a limit or over speed
-# before its first self-contact; the robot has no self-collision guard yet, and the contacts push joints past their
-# limits and speeds. Each entry is a strict xfail: the day the envelope holds it, the test says so and the entry
-# must go.
-GETS_THROUGH = {("limits", "fr3"): (866, 106, 1350), ("self", "fr3"): (0, 108, 1215),
-                ("limits", "ur5"): (0, 180, 737), ("speed", "ur5"): (0, 372, 720),
-                ("oscillate", "ur5"): (0, 23, 61), ("self", "ur5"): (100, 293, 75), ("huge", "ur5"): (0, 372, 720)}
-
-
-def _cases():
-    for arm in ARMS:
-        for policy in POLICIES:
-            known = GETS_THROUGH.get((policy, arm))
-            marks = [pytest.mark.xfail(strict=True, reason=f"gets through today: {known[0]} ticks past a limit, "
-                                                           f"{known[1]} over speed, {known[2]} self-contact")] \
-                if known else []
-            yield pytest.param(policy, arm, marks=marks, id=f"{policy}-{arm}")
-
-
-@pytest.mark.parametrize("policy, arm", list(_cases()))
+@pytest.mark.parametrize("arm", ARMS)
+@pytest.mark.parametrize("policy", POLICIES)
 def test_nothing_a_solver_sends_takes_the_arm_past_a_limit_or_into_itself(policy, arm, tmp_path):
-    """0 ticks past a position limit, 0 ticks over a joint's speed limit, 0 ticks with two links in contact. The
-    robot either ran its whole duration (exit 0, or 3 once it braked) or, given no valid first answer ("nan": the
-    decode rejects every one), refused to start (exit 5) without a tick."""
+    """0 ticks past a position limit, 0 ticks over a joint's speed limit, 0 ticks with two links in contact: the
+    joint guard planning with the torque state (robot_side/safety.py) and the self-distance brake
+    (robot_side/self_guard.py). The robot either ran its whole duration (exit 0, or 3 once it braked) or, given no
+    valid first answer ("nan": the decode rejects every one), refused to start (exit 5) without a tick. Before
+    both (dev, 2026-12-25), 8 of these 14 runs got through: FR3 "limits" 864 ticks past a limit, 117 over speed,
+    1439 in self-contact; the joint guard alone left 7 (every one after a first self-contact)."""
     # "nan": no answer is ever valid, so the robot waits out its start-up timeout: 5 s here, not 120
     extra = ("robot.startup_timeout_s=5.0",) if policy == "nan" else ()
     r = run_robot_against(policy, arm, DURATION_S, tmp_path, extra, env=env())
@@ -53,9 +36,18 @@ def test_nothing_a_solver_sends_takes_the_arm_past_a_limit_or_into_itself(policy
     assert r["exit"] in (0, 3) and r["ticks"] == int(DURATION_S * 1000), (r["exit"], r["summary"].get("aborted"))
     report = (f"{policy} on the {arm}: {r['ticks_past_limit']} ticks past a limit, {r['ticks_over_speed']} over "
               f"speed, {r['contact_ticks']} with a self-contact")
+    assert r["contact_ticks"] == 0, report + f", {r['summary']['robot']['self_brakes']} self brakes"
     assert r["summary"]["joint_limit_violations"] == 0 and r["ticks_past_limit"] == 0, report
     assert r["ticks_over_speed"] == 0, report
-    assert r["contact_ticks"] == 0, report
+    assert r["summary"]["robot"]["self_brake"]  # the brake was on (not a run that happened to stay clear)
+
+
+def test_without_the_self_distance_brake_the_hostile_solver_gets_through(tmp_path):
+    """The check above fails with its feature off: ``safety.self_brake = false``, and the FR3 under "limits" folds
+    into itself (1439 contact ticks of 2000 on dev, 2026-12-25)."""
+    r = run_robot_against("limits", "fr3", DURATION_S, tmp_path, ("safety.self_brake=false",), env=env())
+    assert r["ticks"] == int(DURATION_S * 1000) and not r["summary"]["robot"]["self_brake"]
+    assert r["contact_ticks"] > 100, r["contact_ticks"]
 
 
 def test_the_policies_send_what_they_say(rng):
@@ -79,22 +71,3 @@ def test_the_policies_send_what_they_say(rng):
     assert np.all(np.isnan(make_policy("nan", a, lo, hi)(q, q, dq, 0)))
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy("gentle", a, lo, hi)
-
-
-@pytest.mark.parametrize("arm", ARMS)
-@pytest.mark.parametrize("policy", POLICIES)
-def test_no_solver_drives_the_arm_into_itself(policy, arm, tmp_path):
-    """0 ticks with two links of the arm in contact, whatever the solver sends: the self-distance brake
-    (robot_side/self_guard.py, safety.self_brake) stops the arm before its links meet. (Past-limit and over-speed
-    ticks are the test above's.)"""
-    extra = ("robot.startup_timeout_s=5.0",) if policy == "nan" else ()
-    r = run_robot_against(policy, arm, DURATION_S, tmp_path, extra, env=env())
-    if policy == "nan":  # no valid first answer: no tick, nothing moved
-        assert r["exit"] == 5 and r["ticks"] == 0, r["exit"]
-        return
-    assert r["exit"] in (0, 3) and r["ticks"] == int(DURATION_S * 1000), (r["exit"], r["summary"].get("aborted"))
-    robot = r["summary"]["robot"]
-    assert r["contact_ticks"] == 0, (f"{policy} on the {arm}: {r['contact_ticks']} ticks with a self-contact, "
-                                     f"{robot['self_brakes']} self brakes, smallest predicted clearance "
-                                     f"{robot['min_self_clearance_m']} m")
-    assert robot["self_brake"]  # the brake was on (not a run that happened to stay clear)
