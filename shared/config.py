@@ -47,6 +47,9 @@ PRECISIONS = ("auto", "float32", "float64")  # mppi.precision; "auto" is resolve
 FUSIONS = ("auto", "off", "on", "full")  # mppi.fusion; "auto" is resolved per device by the solver
 SPLINE_KNOTS = 2  # knots per rollout of mppi.method = "spline" (paper section IV-C, after ref. [45])
 AUTO_OFF_ON = ("auto", "off", "on")
+# server.auth, robot.auth, robot.goal_auth: "curve" (the default: ZeroMQ CURVE with the key store's keys, made on
+# first use, or the curve_* key files when set; shared.keystore) or "none" (plain ZeroMQ, asked for by name, warned)
+AUTH_MODES = ("curve", "none")
 # The defaults are simppi's ("setting B" of BENCHMARKS.md, picked by scripts/bench_goals.py on random 6-D goals):
 # the goal-time joint target with informed samples and their guide, eq. 25's lambda relative to the cost spread,
 # a horizon of at most 1.05 s and w_ori = 50. These overrides restore the paper's own settings (lambda = 1, purely
@@ -559,8 +562,13 @@ class ServerConfig:
     device: str = "auto"  # "auto" (cuda:0 if present, else cpu), "cpu" or "cuda:N"
     budget_us: float = 1000.0  # a solve longer than this is counted as over budget [us]
     max_message_bytes: int = 1024  # larger messages are rejected unread
-    # ZeroMQ CURVE (README "Authenticated link"): the solver's secret key file (simppi-keygen writes NAME.key and
-    # NAME.key_secret) and a directory of the robot public keys (*.key) it accepts. Both "" = plain TCP.
+    # ZeroMQ CURVE (README "Authenticated link"), on by default: "curve" takes the solver's pair and the robots it
+    # accepts from the key store (shared.keystore: keys_dir, else $SIMPPI_KEYS, else ~/.config/simppi/keys; made on
+    # first use) unless the two key files below are set; "none" serves plain ZeroMQ to anyone, with a warning.
+    auth: str = "curve"
+    keys_dir: str = ""
+    # Explicit key files instead of the store: the solver's secret key file (simppi-keygen writes NAME.key and
+    # NAME.key_secret) and a directory of the robot public keys (*.key) it accepts. Both or neither.
     curve_secret_key: str = ""
     curve_authorized_keys: str = ""
     # Fault injection, for tests only: drop the reply to every n-th solve; hold the reply to every m-th solve
@@ -593,6 +601,7 @@ class ServerConfig:
         _check_endpoint(s, self.endpoint, wildcard_port=True)
         _check_key_pair(s, "curve_secret_key", self.curve_secret_key, "curve_authorized_keys",
                         self.curve_authorized_keys)
+        _check_auth(s, "auth", self.auth, self.keys_dir, ("curve_secret_key", self.curve_secret_key))
         _check_number(s, "inject_drop_every", self.inject_drop_every, 0, integer=True)
         _check_number(s, "inject_delay_every", self.inject_delay_every, 0, integer=True)
         _check_number(s, "inject_delay_ms", self.inject_delay_ms, 0.0, 60_000.0)
@@ -613,11 +622,22 @@ def _check_key_pair(section: str, name_a: str, a: Any, name_b: str, b: Any) -> N
     """Two CURVE settings that must both be set (paths) or both be empty."""
     for name, value in ((name_a, a), (name_b, b)):
         if not isinstance(value, str):
-            raise ConfigError(f"{section}.{name}", value, "a path, or \"\" for no CURVE")
+            raise ConfigError(f"{section}.{name}", value, "a path, or \"\" for the key store")
     if bool(a) != bool(b):
         empty, given = (name_a, name_b) if not a else (name_b, name_a)
         raise ConfigError(f"{section}.{empty}", "", f"a path as well, since {section}.{given} is set (CURVE needs "
                                                     "both), or both \"\"")
+
+
+def _check_auth(section: str, name: str, auth: Any, keys_dir: Any, key_file: tuple[str, str]) -> None:
+    """An auth mode of AUTH_MODES, the key store a path (or "" for the default one), and no key file with "none"."""
+    _check_choice(section, name, auth, AUTH_MODES)
+    if not isinstance(keys_dir, str):
+        raise ConfigError(f"{section}.keys_dir", keys_dir, "the key store's directory, or \"\" for $SIMPPI_KEYS, "
+                          "else ~/.config/simppi/keys")
+    if auth == "none" and key_file[1]:
+        raise ConfigError(f"{section}.{name}", auth, f"\"curve\" (the default) while {section}.{key_file[0]} is set, "
+                          "or clear the key files for plain ZeroMQ")
 
 
 IPC_PATH_MAX = 107  # bytes of an ipc:// path: Linux's sizeof(sockaddr_un.sun_path) - 1 (ZeroMQ's IPC_PATH_MAX_LEN)
@@ -699,11 +719,19 @@ class RobotConfig:
     # select (lower wake-up latency for a core to spare; 0 = select at once, the default)
     wait_spin_us: float = 0.0
     start_q: tuple[float, ...] = READY_Q  # start configuration [rad]
-    # ZeroMQ CURVE: the robot's secret key file and the solver's public key file (both "" = plain TCP).
+    # ZeroMQ CURVE on the solver link, on by default (README "Authenticated link"): "curve" takes the robot's pair
+    # and the solver's public key from the key store (shared.keystore: keys_dir, else $SIMPPI_KEYS, else
+    # ~/.config/simppi/keys; the robot's pair made on first use) unless the two key files below are set; "none"
+    # talks plain ZeroMQ, with a warning. goal_auth: the same for the live-goal endpoint, which serves with the
+    # robot's pair and accepts the store's goal_clients/*.key.
+    auth: str = "curve"
+    goal_auth: str = "curve"
+    keys_dir: str = ""
+    # Explicit key files instead of the store: the robot's secret key file and the solver's public key file.
     curve_secret_key: str = ""
     curve_server_key: str = ""
-    # The live-goal endpoint's own CURVE: its secret key file and a directory of the goal clients' public keys
-    # (*.key) it accepts (both "" = open to any client; README "Live goals").
+    # The live-goal endpoint's explicit keys: its secret key file and a directory of the goal clients' public keys
+    # (*.key) it accepts (README "Live goals").
     goal_curve_secret_key: str = ""
     goal_curve_authorized_keys: str = ""
     # At most this many goal requests are served per tick (the rest wait for the next ticks, queued by ZeroMQ
@@ -725,6 +753,9 @@ class RobotConfig:
         _check_key_pair(s, "curve_secret_key", self.curve_secret_key, "curve_server_key", self.curve_server_key)
         _check_key_pair(s, "goal_curve_secret_key", self.goal_curve_secret_key, "goal_curve_authorized_keys",
                         self.goal_curve_authorized_keys)
+        _check_auth(s, "auth", self.auth, self.keys_dir, ("curve_secret_key", self.curve_secret_key))
+        _check_auth(s, "goal_auth", self.goal_auth, self.keys_dir, ("goal_curve_secret_key",
+                                                                    self.goal_curve_secret_key))
         _check_number(s, "goal_requests_per_tick", self.goal_requests_per_tick, 1, 1024, integer=True)
         _check_number(s, "watchdog_ms", self.watchdog_ms, self.period_s * 1e3, 10_000.0)
         _check_choice(s, "mode", self.mode, ("realtime", "lockstep"))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
+import os
 import threading
 
 import zmq
@@ -55,12 +56,18 @@ class ZapHandler:
     loop, a use that pyzmq issue 1558 reports as prone to missed wake-ups; its ``stop()`` then joins the thread
     without a limit. A missed wake-up would leave a robot's handshake unanswered or a shutdown waiting forever (a CI
     run hung, without a trace, in the first CURVE test, which used it). Here a stop message on an inproc pipe ends
-    the thread, and ``stop`` waits at most ``timeout_s``."""
+    the thread, and ``stop`` waits at most ``timeout_s``.
+
+    The folder of accepted keys is read again when it has changed (one listing of it per handshake): a robot or
+    goal client that lists its key after this server started (shared.keystore: on one host, a robot started after
+    the solver) is let in at its next try, without a restart."""
 
     def __init__(self, context: zmq.Context, location: str, domain: str = "*", log: logging.Logger | None = None):
         self.log = log or logging.getLogger("simppi.zap")
         self.answered = 0
         self._auth = Authenticator(context, log=self.log)
+        self._domain, self._location = domain, location
+        self._listed = self._listing()
         self._auth.configure_curve(domain=domain, location=location)
         self._endpoint = f"inproc://simppi.zap.stop.{next(_pipes)}"
         self._stop = context.socket(zmq.PAIR)
@@ -99,6 +106,7 @@ class ZapHandler:
                 if self._auth.zap_socket in events:
                     msg = self._auth.zap_socket.recv_multipart()
                     try:
+                        self._reload_if_changed()
                         loop.run_until_complete(self._auth.handle_zap_message(msg))
                         self.answered += 1
                     except Exception:  # a request it cannot answer must not end the handler
@@ -107,6 +115,24 @@ class ZapHandler:
             self._auth.stop()
             pipe.close()
             loop.close()
+
+    def _listing(self) -> tuple:
+        """The folder's key files, each with its inode and mtime: a change of any (a file added, removed or replaced)
+        changes it. (The folder's own mtime alone would miss two changes within the kernel's coarse clock tick.)"""
+        try:
+            with os.scandir(self._location) as it:
+                return tuple(sorted((e.name, e.inode(), e.stat().st_mtime_ns) for e in it if e.name.endswith(".key")))
+        except OSError:  # gone: the keys loaded last stay in force
+            return ()
+
+    def _reload_if_changed(self) -> None:
+        """Read the folder of accepted keys again if a file was added, removed or replaced since the last read."""
+        listing = self._listing()
+        if listing != self._listed:
+            self._listed = listing
+            self._auth.configure_curve(domain=self._domain, location=self._location)
+            self.log.info("reloaded the accepted keys in %s (%d)", self._location,
+                          len(self._auth.certs.get(self._domain, {})))
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """End the thread (waits at most ``timeout_s``; the thread is a daemon). Idempotent."""
