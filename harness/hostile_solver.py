@@ -28,6 +28,8 @@ import sys
 import numpy as np
 
 from harness.stub_solver import serve
+from shared.config import ServerConfig
+from shared.keystore import solver_curve
 
 POLICIES = ("limits", "far", "speed", "oscillate", "self", "huge", "nan")
 FLIP_EVERY = 40  # states between the sign flips of "oscillate"
@@ -150,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         target = self_colliding_q(a.arm, a.seed)
         print("target q " + " ".join(f"{v:.4f}" for v in target), flush=True)
     policy = make_policy(a.policy, a.accel, model.limits.lower_rad, model.limits.upper_rad, target)
-    return serve(a.endpoint, model.dof, policy=policy)
+    return serve(a.endpoint, model.dof, policy=policy, curve=solver_curve(ServerConfig()))  # CURVE, as simppi-solver
 
 
 if __name__ == "__main__":

@@ -6,9 +6,11 @@ answers each valid state with a PD acceleration back to the state's first config
 no session, no warm start and solves nothing: what a benchmark of the robot loop against it measures is the
 robot's own work and the link, not a solve (scripts/bench_tick.py).
 
-    python -m harness.stub_solver --endpoint tcp://127.0.0.1:* [--dof 7]
+    python -m harness.stub_solver --endpoint tcp://127.0.0.1:* [--dof 7] [--auth none]
 
-prints ``endpoint ENDPOINT`` once bound, then serves until SIGTERM / SIGINT.
+prints ``endpoint ENDPOINT`` once bound, then serves until SIGTERM / SIGINT. Like simppi-solver it is a CURVE server
+by default (the key store's solver pair, accepting its robots/ list: shared.keystore), so a robot with its
+default settings connects to it; ``--auth none`` serves plain ZeroMQ.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ import time
 import numpy as np
 import zmq
 
+from shared.config import AUTH_MODES, ServerConfig
+from shared.handshake import ZapHandler
+from shared.keystore import ServerCurve, solver_curve
 from shared.protocol import CommandMsg, decode, encode_command, new_run_id
 
 KP = 25.0  # [1/s^2]
@@ -32,12 +37,17 @@ def hold_policy(q0: np.ndarray, q: np.ndarray, dq: np.ndarray, k: int) -> np.nda
     return np.clip(KP * (q0 - q) - KD * dq, -5.0, 5.0)
 
 
-def serve(endpoint: str, dof: int, max_bytes: int = 1024, policy=hold_policy) -> int:
+def serve(endpoint: str, dof: int, max_bytes: int = 1024, policy=hold_policy, curve: ServerCurve | None = None) -> int:
     """Answer every valid state on ``endpoint`` at once with ``policy(q0, q, dq, k)``: q0 the robot run's first
-    configuration, k the count of states answered in that run before this one."""
+    configuration, k the count of states answered in that run before this one. ``curve``: serve CURVE with these
+    keys (shared.keystore.solver_curve), None for plain ZeroMQ."""
     ctx = zmq.Context()
     sock = ctx.socket(zmq.ROUTER)
     sock.setsockopt(zmq.LINGER, 0)
+    auth = None
+    if curve is not None:
+        auth = ZapHandler(ctx, curve.authorized)
+        sock.curve_secretkey, sock.curve_publickey, sock.curve_server = curve.keys.secret, curve.keys.public, True
     sock.bind(endpoint)
     print(f"endpoint {sock.getsockopt_string(zmq.LAST_ENDPOINT)}", flush=True)
     stop = []
@@ -77,6 +87,8 @@ def serve(endpoint: str, dof: int, max_bytes: int = 1024, policy=hold_policy) ->
                 pass
     print(f"answered {answered}", flush=True)
     sock.close(linger=0)
+    if auth is not None:
+        auth.stop()
     ctx.term()
     return 0
 
@@ -85,8 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--endpoint", default="tcp://127.0.0.1:*")
     p.add_argument("--dof", type=int, default=7)
+    p.add_argument("--auth", choices=AUTH_MODES, default="curve", help="curve (default: the key store's) or none")
     a = p.parse_args(argv)
-    return serve(a.endpoint, a.dof)
+    return serve(a.endpoint, a.dof, curve=solver_curve(ServerConfig(auth=a.auth)))
 
 
 if __name__ == "__main__":

@@ -262,12 +262,11 @@ def main(argv: list[str] | None = None) -> int:
         check_writable(path, flag)  # before anything moves: a bad path never loses a run
     schedule = schedule_from_args(args)
 
-    curve = None
-    if cfg.robot.curve_secret_key:  # a bad key file fails here, before anything moves
-        from shared.protocol import load_public_key, load_secret_key
+    from shared.keystore import robot_link_curve, warn_plain
 
-        curve = (load_secret_key(cfg.robot.curve_secret_key, "robot.curve_secret_key"),
-                 load_public_key(cfg.robot.curve_server_key, "robot.curve_server_key"))
+    curve = robot_link_curve(cfg.robot)  # a missing or bad key fails here, before anything moves
+    if curve is None:
+        warn_plain("solver link", "robot.auth", cfg.robot.endpoint)
 
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop, SolverTimeout

@@ -21,17 +21,22 @@ import zmq
 from shared.errors import ConfigError, SimppiError
 from shared.goal_protocol import MAX_REPLY_BYTES, decode_reply, encode_request
 from shared.goals import load_goals
+from shared.keystore import ClientCurve, goal_client_curve, warn_plain
 
 
 class GoalClient:
     """A REQ socket to the robot's goal endpoint; each call sends one request and returns the reply."""
 
-    def __init__(self, endpoint: str, timeout_s: float = 2.0, curve=None) -> None:
-        """``curve``: (this client's CurveKeys, the robot goal endpoint's public key) for a CURVE endpoint."""
+    def __init__(self, endpoint: str, timeout_s: float = 2.0, curve: ClientCurve | None = None,
+                 auth: str = "curve") -> None:
+        """``curve``: this client's pair and the goal endpoint's public key (shared.keystore.ClientCurve); None takes
+        them from the key store (``$SIMPPI_KEYS``; the goal_client pair made and listed there on first use), as
+        the robot's endpoint is CURVE by default. ``auth = "none"``: a plain socket, for a robot with
+        robot.goal_auth = "none"."""
         self.endpoint = endpoint
         self._ctx = zmq.Context.instance()
         self._timeout_ms = int(timeout_s * 1e3)
-        self._curve = curve
+        self._curve = curve if curve is not None or auth == "none" else goal_client_curve(auth)
         self._sock = self._new_socket()
 
     def _new_socket(self) -> zmq.Socket:
@@ -64,6 +69,31 @@ class GoalClient:
         self._sock.close(0)
 
 
+def add_auth_arguments(p: argparse.ArgumentParser) -> None:
+    """The authentication flags of simppi-goal and simppi-world (README "Authenticated link")."""
+    p.add_argument("--auth", default="curve", help="curve (default: CURVE with the key store's goal_client pair and "
+                   "the robot's public key) or none (plain, for a robot with robot.goal_auth = \"none\")")
+    p.add_argument("--keys", default="", metavar="DIR", help="the key store (default: $SIMPPI_KEYS, else "
+                   "~/.config/simppi/keys)")
+    p.add_argument("--curve-secret-key", metavar="FILE", help="this client's CURVE secret key file (simppi-keygen), "
+                   "instead of the store's, for a robot with robot.goal_curve_* set; with --curve-server-key")
+    p.add_argument("--curve-server-key", metavar="FILE", help="the robot goal endpoint's public key file")
+
+
+def curve_from_args(args: argparse.Namespace) -> ClientCurve | None:
+    """The client's keys from :func:`add_auth_arguments`' flags; None (with a warning) for --auth none. A bad flag
+    or a missing key fails here, before any request is sent."""
+    if bool(args.curve_secret_key) != bool(args.curve_server_key):
+        raise ConfigError("--curve-server-key" if args.curve_secret_key else "--curve-secret-key", None,
+                          "both --curve-secret-key and --curve-server-key, or neither")
+    if args.auth == "none" and args.curve_secret_key:
+        raise ConfigError("--auth", args.auth, "curve (the default) with --curve-secret-key, or no key files")
+    curve = goal_client_curve(args.auth, args.keys, args.curve_secret_key or "", args.curve_server_key or "")
+    if curve is None:
+        warn_plain("goal client", "--auth", args.endpoint)
+    return curve
+
+
 def smoothstep(s: float) -> float:
     """Cubic with zero slope at both ends: the path's timing (0 -> 1)."""
     s = min(1.0, max(0.0, s))
@@ -94,9 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--endpoint", required=True, help="the robot's goal endpoint (robot.goal_endpoint)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for each reply (default 2)")
-    p.add_argument("--curve-secret-key", metavar="FILE", help="this client's CURVE secret key file (simppi-keygen), "
-                   "for a robot with robot.goal_curve_* set; with --curve-server-key")
-    p.add_argument("--curve-server-key", metavar="FILE", help="the robot goal endpoint's public key file")
+    add_auth_arguments(p)
     sub = p.add_subparsers(dest="command", required=True)
     pose = sub.add_parser("pose", help="a new goal now")
     pose.add_argument("pose", type=float, nargs=7, metavar=("X", "Y", "Z", "QW", "QX", "QY", "QZ"))
@@ -112,16 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         raise ConfigError("--duration/--rate", (args.duration, args.rate), "both > 0")
     if not (args.timeout > 0 and args.timeout < 1e6):
         raise ConfigError("--timeout", args.timeout, "a finite number of seconds > 0")
-    curve = None
-    if bool(args.curve_secret_key) != bool(args.curve_server_key):
-        raise ConfigError("--curve-server-key" if args.curve_secret_key else "--curve-secret-key", None,
-                          "both --curve-secret-key and --curve-server-key, or neither")
-    if args.curve_secret_key:
-        from shared.protocol import load_public_key, load_secret_key
-
-        curve = (load_secret_key(args.curve_secret_key, "--curve-secret-key"),
-                 load_public_key(args.curve_server_key, "--curve-server-key"))
-    client = GoalClient(args.endpoint, args.timeout, curve=curve)
+    client = GoalClient(args.endpoint, args.timeout, curve=curve_from_args(args), auth=args.auth)
     failed = 0
     try:
         if args.command == "query":

@@ -13,8 +13,9 @@ closer to them than ``safety.obstacle_margin_m``, is refused with the reason ``i
 given ``clearance`` and the arm's configuration, ``arm_q``, which RobotLoop sets); the test runs only when such a
 request arrives (0.1 to 0.15 ms on the dev machine; docs/world.md, "Contact").
 
-With ``robot.goal_curve_secret_key`` and ``robot.goal_curve_authorized_keys`` the endpoint is a ZeroMQ CURVE
-server with its own list of allowed clients (a ZAP handler on its own context): an unlisted or plain client never
+By default (``robot.goal_auth = "curve"``) the endpoint is a ZeroMQ CURVE server with its own list of allowed
+clients (a ZAP handler on its own context): the key store's goal_clients/ (shared.keystore), or
+``robot.goal_curve_authorized_keys`` with ``robot.goal_curve_secret_key``: an unlisted or plain client never
 gets a connection, and each refused handshake is counted (a monitor socket). A request above the size cap (1 KiB)
 is answered with the reason ``oversized`` without being copied (up to MAX_WIRE_BYTES a frame; past that ZeroMQ closes
 the connection, and ``simppi-goal`` never sends one that large); the size counts every frame of the request, so
@@ -31,10 +32,10 @@ import numpy as np
 import zmq
 
 from shared.endpoints import bind
-from shared.errors import ConfigError
 from shared.goal_protocol import GOAL_TYPES, MAX_GOAL_BYTES, REQUEST_TYPES, GoalReject, encode_reply, parse_request
 from shared.goals import Goal, GoalSchedule
 from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor
+from shared.keystore import ServerCurve, goal_endpoint_curve, warn_plain
 from shared.arm_clearance import ArmClearance
 from shared.world import World, WorldReject
 from robot_side.safety import unreachable_reason
@@ -55,10 +56,11 @@ class GoalServer:
     """ROUTER socket bound to ``endpoint``; applies accepted goals to ``schedule`` (see RobotLoop)."""
 
     def __init__(self, endpoint: str, schedule: GoalSchedule, context: zmq.Context | None = None,
-                 curve: tuple[str, str] | None = None, requests_per_tick: int = 2,
+                 curve: ServerCurve | None = None, requests_per_tick: int = 2,
                  reach: tuple[np.ndarray, float] | None = None, world: World | None = None,
                  core: np.ndarray | None = None, clearance: ArmClearance | None = None) -> None:
-        """``curve``: (this endpoint's secret key file, directory of the allowed clients' public keys) or None.
+        """``curve``: this endpoint's pair and the folder of the allowed clients' public keys
+        (shared.keystore.ServerCurve), or None for plain ZeroMQ.
         ``reach``: (shoulder position [m], reach bound [m]) of robot_side.safety.reach_bound: a goal farther from the
         shoulder is accepted (the arm stretches towards it) but flagged in its reply and counted.
         ``world``: the robot's world that world requests change (RobotLoop gives it its own when None). ``core``:
@@ -84,7 +86,7 @@ class GoalServer:
         self._monitor = handshake_monitor(self.sock)
         try:
             if curve is not None:
-                self._setup_curve(*curve)
+                self._setup_curve(curve)
             bind(self.sock, endpoint, "robot.goal_endpoint")  # ConfigError for a port or ipc path in use
         except BaseException:
             self.close()
@@ -106,26 +108,27 @@ class GoalServer:
     def from_config(cls, rc, schedule: GoalSchedule, context: zmq.Context | None = None,
                     reach: tuple[np.ndarray, float] | None = None, world: World | None = None,
                     core: np.ndarray | None = None, clearance: ArmClearance | None = None) -> "GoalServer":
-        """From the ``[robot]`` settings: goal_endpoint, goal_curve_*, goal_requests_per_tick."""
-        curve = (rc.goal_curve_secret_key, rc.goal_curve_authorized_keys) if rc.goal_curve_secret_key else None
+        """From the ``[robot]`` settings: goal_endpoint, goal_auth (CURVE by default: the key store's robot pair and
+        goal_clients/ list, or the goal_curve_* files; shared.keystore), goal_requests_per_tick."""
+        curve = goal_endpoint_curve(rc)
+        if curve is None:
+            warn_plain("live-goal endpoint", "robot.goal_auth", rc.goal_endpoint)
         return cls(rc.goal_endpoint, schedule, context=context, curve=curve,
                    requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world, core=core,
                    clearance=clearance)
 
-    def _setup_curve(self, secret_path: str, directory: str) -> None:
-        from shared.protocol import load_public_key, load_secret_key
-
-        keys = load_secret_key(secret_path, "robot.goal_curve_secret_key")
-        listed = [f for f in os.listdir(directory) if f.endswith(".key")] if os.path.isdir(directory) else []
-        for name in listed:  # a bad file fails here, naming the field
-            load_public_key(os.path.join(directory, name), "robot.goal_curve_authorized_keys")
-        if not listed:
-            raise ConfigError("robot.goal_curve_authorized_keys", directory,
-                              "a directory holding the goal clients' public key files (NAME.key)")
-        self.auth = ZapHandler(self._ctx, directory, domain=ZAP_DOMAIN, log=logging.getLogger("simppi.goals.zap"))
+    def _setup_curve(self, curve: ServerCurve) -> None:
+        # an empty list only comes from the store: a goal client of this host lists its key on its first use
+        if not any(f.endswith(".key") for f in os.listdir(curve.authorized)):
+            log.warning("no goal client key is listed in %s yet: simppi-goal or simppi-world on this host lists its "
+                        "own on first use; for a client on another host run simppi-keys authorize goal_client FILE "
+                        "here (FILE: its goal_client.key, from simppi-keys export goal_client there)",
+                        curve.authorized)
+        self.auth = ZapHandler(self._ctx, curve.authorized, domain=ZAP_DOMAIN,
+                               log=logging.getLogger("simppi.goals.zap"))
         self.sock.zap_domain = ZAP_DOMAIN.encode()
-        self.sock.curve_secretkey = keys.secret
-        self.sock.curve_publickey = keys.public
+        self.sock.curve_secretkey = curve.keys.secret
+        self.sock.curve_publickey = curve.keys.public
         self.sock.curve_server = True
 
     def poll(self, tick: int, t_s: float, current: int, pose) -> int:

@@ -21,7 +21,7 @@ import argparse
 import json
 import sys
 
-from robot_side.goal_client import GoalClient
+from robot_side.goal_client import GoalClient, add_auth_arguments, curve_from_args
 from shared.errors import ConfigError
 from shared.world import KINDS, load_scene
 
@@ -35,9 +35,7 @@ def parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--endpoint", required=True, help="the robot's live endpoint (robot.goal_endpoint)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for each reply (default 2)")
-    p.add_argument("--curve-secret-key", metavar="FILE", help="this client's CURVE secret key file, for a robot "
-                   "with robot.goal_curve_* set; with --curve-server-key")
-    p.add_argument("--curve-server-key", metavar="FILE", help="the robot endpoint's public key file")
+    add_auth_arguments(p)
     sub = p.add_subparsers(dest="command", required=True)
     add = sub.add_parser("add", help="a new obstacle")
     add.add_argument("kind", choices=KINDS)
@@ -75,15 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if not (args.timeout > 0 and args.timeout < 1e6):
         raise ConfigError("--timeout", args.timeout, "a finite number of seconds > 0")
-    if bool(args.curve_secret_key) != bool(args.curve_server_key):
-        raise ConfigError("--curve-server-key" if args.curve_secret_key else "--curve-secret-key", None,
-                          "both --curve-secret-key and --curve-server-key, or neither")
-    curve = None
-    if args.curve_secret_key:
-        from shared.protocol import load_public_key, load_secret_key
-
-        curve = (load_secret_key(args.curve_secret_key, "--curve-secret-key"),
-                 load_public_key(args.curve_server_key, "--curve-server-key"))
+    curve = curve_from_args(args)
     requests: list[tuple[str, dict]]
     if args.command == "add":
         requests = [("obstacle_add", {"obstacle": _obstacle_fields(args)})]
@@ -99,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         requests = [("world_clear", {})]
     else:
         requests = [("world_query", {})]
-    client = GoalClient(args.endpoint, args.timeout, curve=curve)
+    client = GoalClient(args.endpoint, args.timeout, curve=curve, auth=args.auth)
     failed = 0
     try:
         for kind, fields in requests:

@@ -24,7 +24,7 @@ PHASES = ("read", "send", "control", "apply", "track", "torque", "work")
 
 
 def start_stub(dof: int) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "harness.stub_solver", "--dof", str(dof)],
+    proc = subprocess.Popen([sys.executable, "-m", "harness.stub_solver", "--dof", str(dof), "--auth", "none"],
                             stdout=subprocess.PIPE, text=True, cwd=str(Path(__file__).resolve().parents[1]))
     line = proc.stdout.readline().split()
     if len(line) != 2 or line[0] != "endpoint":

@@ -23,9 +23,11 @@ process's own ``solver_run`` id, so the robot can tell a restarted solver.
 Clients refused by CURVE (an unlisted key, or a plain client) never get a connection; a monitor socket counts each
 failed handshake by kind (``curve_refused``).
 
-With ``server.curve_secret_key`` and ``server.curve_authorized_keys`` the socket is a ZeroMQ CURVE server and a ZAP
-handler (shared.handshake.ZapHandler) lets only the listed robot public keys connect: an unknown client never gets
-a connection, so its states are never read and it gets no commands.
+By default the socket is a ZeroMQ CURVE server and a ZAP handler (shared.handshake.ZapHandler) lets only the listed
+robot public keys connect: the key store's solver pair and robots/ list (shared.keystore, made on first use), or the
+``server.curve_secret_key`` and ``server.curve_authorized_keys`` files. An unknown or plain client never gets a
+connection, so its states are never read and it gets no commands, however early it comes (before the robot, after a
+solver restart, while the robot pauses). ``server.auth = "none"`` serves plain ZeroMQ, with a warning at start.
 
 ``server.inject_*`` drop or delay replies on purpose, for the fault tests; both are counted in the summary.
 """
@@ -36,6 +38,7 @@ import gc
 import heapq
 import json
 import logging
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -45,11 +48,11 @@ import zmq
 
 from shared.config import Config
 from shared.endpoints import bind
-from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor
+from shared.keystore import solver_curve, warn_plain
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
-                             load_public_key, load_secret_key, new_run_id)
+                             new_run_id)
 from shared.stats import EffectiveSampleStats, LatencyStats
 from solver_side.planner import Planner
 
@@ -189,25 +192,22 @@ class SolverServer:
         self._monitor = None
 
     def _setup_curve(self, cfg: Config):
-        """Make the socket a CURVE server that accepts only the listed robot keys; None without CURVE."""
-        sc = cfg.server
-        if not sc.curve_secret_key:
+        """Make the socket a CURVE server that accepts only the listed robot keys (shared.keystore: the key store by
+        default, or the server.curve_* files); None, with a warning, for server.auth = "none"."""
+        curve = solver_curve(cfg.server)
+        if curve is None:
+            warn_plain("solver link", "server.auth", cfg.server.endpoint)
             return None
-        import os
-
-        keys = load_secret_key(sc.curve_secret_key, "server.curve_secret_key")
-        directory = sc.curve_authorized_keys
-        listed = [f for f in os.listdir(directory) if f.endswith(".key")] if os.path.isdir(directory) else []
-        for name in listed:  # a bad file in the directory fails here, naming it
-            load_public_key(os.path.join(directory, name), "server.curve_authorized_keys")
-        if not listed:
-            raise ConfigError("server.curve_authorized_keys", directory,
-                              "a directory holding the robots' public key files (NAME.key)")
-        auth = ZapHandler(self.context, directory, domain="*", log=logging.getLogger("simppi.zap"))
-        self.socket.curve_secretkey = keys.secret
-        self.socket.curve_publickey = keys.public
+        listed = sorted(f for f in os.listdir(curve.authorized) if f.endswith(".key"))
+        if not listed:  # only from the store: a robot of this host lists its key when it first starts
+            log.warning("no robot key is listed in %s yet: a robot on this host lists its own when it first starts; "
+                        "for a robot on another host run simppi-keys authorize robot FILE here (FILE: its robot.key, "
+                        "from simppi-keys export robot there)", curve.authorized)
+        auth = ZapHandler(self.context, curve.authorized, domain="*", log=logging.getLogger("simppi.zap"))
+        self.socket.curve_secretkey = curve.keys.secret
+        self.socket.curve_publickey = curve.keys.public
         self.socket.curve_server = True
-        log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), directory)
+        log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), curve.authorized)
         return auth
 
     def _client_key(self, identity: bytes, payload: zmq.Frame | bytes) -> tuple[bytes, str]:

@@ -1,4 +1,5 @@
-"""Shared fixtures: the robot model, the Warp devices to test on, fresh random generators."""
+"""Shared fixtures: the robot model, the Warp devices to test on, fresh random generators, and a key store of the
+session's own."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import socket
 import numpy as np
 import pytest
 
+from shared.keystore import KEYS_ENV
 from shared.robot_model import RobotModel
 
 
@@ -17,6 +19,19 @@ COST_RTOL = 1e-10  # per-sample S_n and S~_n, per-term totals (relative)
 TERM_ATOL = 1e-9  # per-term totals near zero (absolute)
 WEIGHT_ATOL = 1e-10  # normalised weights of eq. 25 (absolute, they lie in [0, 1])
 U_ATOL = 1e-10  # u* [rad/s^2]
+# The override of an in-process SolverServer that a test reaches with plain sockets (CURVE is on by default; the
+# tests of authentication are tests/test_curve.py and tests/test_auth.py)
+PLAIN = 'server.auth="none"'
+
+
+@pytest.fixture(scope="session", autouse=True)
+def session_key_store(tmp_path_factory) -> str:
+    """Every test, and every process a test starts (they inherit the environment), uses a fresh key store of this
+    session (shared.keystore, $SIMPPI_KEYS): CURVE, on by default, works on a fresh machine, and no test reads or
+    writes the user's own ~/.config/simppi/keys."""
+    path = str(tmp_path_factory.mktemp("simppi_keys") / "keys")
+    os.environ[KEYS_ENV] = path
+    return path
 
 
 @pytest.fixture(scope="session")

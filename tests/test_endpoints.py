@@ -18,6 +18,7 @@ from shared.errors import ConfigError
 from shared.protocol import StateMsg
 from solver_side.server import SolverServer
 from solver_side.stub_planner import StubPlanner
+from tests.conftest import PLAIN
 
 
 @pytest.fixture
@@ -27,7 +28,7 @@ def ipc_dir():
 
 
 def _server(endpoint: str, ctx: zmq.Context) -> SolverServer:
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"'])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN])
     return SolverServer(cfg, StubPlanner(ddq=np.arange(7.0)), context=ctx)
 
 

@@ -20,7 +20,7 @@ from shared.config import load_config
 from shared.protocol import encode_state
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
-from tests.conftest import free_tcp_port
+from tests.conftest import PLAIN, free_tcp_port
 from tests.test_e2e import ROOT, env
 from tests.test_safety import check_torques_safe
 from tests.test_server import connected_dealer, reply, serve_until, state
@@ -215,7 +215,7 @@ def test_a_restarted_robot_is_served_by_the_running_solver(tmp_path):
 @pytest.fixture
 def server(chain):
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"'])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN])
     srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     yield srv
     srv.close()
@@ -249,7 +249,7 @@ def test_another_client_cannot_displace_the_live_robot_until_it_falls_silent(cha
     served only after A has been silent for server.session_takeover_s, and then A (a client like any other) is
     refused in turn while B is live."""
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.session_takeover_s=0.3"])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, "server.session_takeover_s=0.3"])
     server = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     a = connected_dealer(server.endpoint, server.context)
     b = connected_dealer(server.endpoint, server.context)
@@ -291,7 +291,7 @@ def test_with_takeover_off_the_check_fails(chain):
     """The same scene with a takeover time shorter than B's gap: B takes over at once (so the test above can
     fail)."""
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.session_takeover_s=1e-6"])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, "server.session_takeover_s=1e-6"])
     server = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     a = connected_dealer(server.endpoint, server.context)
     b = connected_dealer(server.endpoint, server.context)

@@ -27,11 +27,12 @@ from robot_side.safety import SafetyEnvelope
 from shared.config import BrakeConfig, LawConfig, load_config
 from shared.goal_protocol import REQUEST_TYPES, decode_reply, encode_request
 from shared.goals import Goal, GoalSchedule
+from shared.keystore import ServerCurve
 from shared.protocol import encode_state, generate_key_pair, load_public_key, load_secret_key
 from shared.robot_model import READY_Q
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
-from tests.conftest import free_tcp_port
+from tests.conftest import PLAIN, free_tcp_port
 from tests.test_e2e import ROOT, env
 from tests.test_faults import Proc, start_solver
 from tests.test_server import connected_dealer, reply, serve_until, state
@@ -325,7 +326,7 @@ def test_a_queued_flood_is_read_within_the_budget_and_the_robot_answered_first(c
     state: one turn answers the robot and reads at most server.read_budget messages (with the budget off, the same
     turn reads the whole flood first)."""
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f"server.read_budget={budget}",
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, f"server.read_budget={budget}",
                                  f"server.client_decodes={min(budget, 4)}"])
     server = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     robot = connected_dealer(endpoint, server.context)
@@ -411,7 +412,7 @@ def test_the_goal_client_takes_no_oversized_or_malformed_reply():
     rep = ctx.socket(zmq.REP)
     rep.setsockopt(zmq.LINGER, 0)
     endpoint = f"tcp://127.0.0.1:{rep.bind_to_random_port('tcp://127.0.0.1')}"
-    client = GoalClient(endpoint, timeout_s=1.0)
+    client = GoalClient(endpoint, timeout_s=1.0, auth="none")
     answers = [b"x" * (2 << 20), b"\xc1 not msgpack", msgpack.packb([1, 2]), msgpack.packb({"ok": True})]
     expect = ["no answer", "malformed reply", "expected a map", None]
 
@@ -472,13 +473,14 @@ def test_goal_endpoint_curve_serves_only_its_listed_clients_and_counts_refusals(
         generate_key_pair(str(tmp_path), name)
     (tmp_path / "allowed").mkdir()
     (tmp_path / "allowed" / "operator.key").write_text((tmp_path / "operator.key").read_text())
-    srv = _goal_server(tmp_path, curve=(str(tmp_path / "goals.key_secret"), str(tmp_path / "allowed")))
+    srv = _goal_server(tmp_path, curve=ServerCurve(load_secret_key(str(tmp_path / "goals.key_secret"), "test"),
+                                                   str(tmp_path / "allowed"), False))
     server_key = load_public_key(str(tmp_path / "goals.key"), "test")
     # the listed client may wait longer than the refused ones (a CURVE handshake on a loaded machine)
     clients = {name: GoalClient(srv.endpoint, 5.0 if name == "operator" else 1.0,
                                 curve=(load_secret_key(str(tmp_path / f"{name}.key_secret"), "test"), server_key))
                for name in ("operator", "stranger")}
-    clients["plain"] = GoalClient(srv.endpoint, 1.0)
+    clients["plain"] = GoalClient(srv.endpoint, 1.0, auth="none")
     import threading
 
     stop = threading.Event()

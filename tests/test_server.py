@@ -17,7 +17,7 @@ from shared.robot_model import READY_Q
 from shared.world import WORLD_MAX_BYTES
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
-from tests.conftest import free_tcp_port, warp_devices
+from tests.conftest import PLAIN, free_tcp_port, warp_devices
 
 
 @pytest.fixture
@@ -27,7 +27,7 @@ def endpoint():
 
 @pytest.fixture
 def server(endpoint, chain):
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"'])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN])
     srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     yield srv
     srv.close()
@@ -147,7 +147,7 @@ def test_warm_start_resets_on_new_session_seq_going_back_and_gaps(server, endpoi
 
 def test_solves_over_budget_are_flagged(endpoint, chain):
     """With a 1 us budget every solve is counted over budget and flagged in its status."""
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.budget_us=1"])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, "server.budget_us=1"])
     srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
     sock = connected_dealer(endpoint, srv.context)
     sock.send(encode_state(state(0)))
@@ -222,7 +222,7 @@ def test_dump_has_per_term_totals(endpoint, chain, tmp_path):
 
     from solver_side.reference import TERM_NAMES
 
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"'])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN])
     buf = io.StringIO()
     srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context(), dump=buf)
     sock = connected_dealer(endpoint, srv.context)
@@ -247,7 +247,7 @@ def test_poll_spin_serves_a_state_that_arrives_while_spinning(endpoint, chain):
     import threading
 
     for spin_us, served in ((200_000.0, True), (0.0, False)):
-        cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f"server.poll_spin_us={spin_us}"])
+        cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, f"server.poll_spin_us={spin_us}"])
         srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=zmq.Context())
         link = SolverLink(endpoint, wait_spin_us=300.0)
         try:
@@ -281,7 +281,7 @@ def test_server_and_link_reject_messages_of_another_arm(endpoint):
     from shared.arm import build_arm
     from shared.planar_arm import planar_config
 
-    cfg = planar_config([f'server.endpoint="{endpoint}"'])
+    cfg = planar_config([f'server.endpoint="{endpoint}"', PLAIN])
     srv = SolverServer(cfg, Planner(cfg, build_arm(cfg.model).kinematic_chain(), "cpu"), context=zmq.Context())
     try:
         sock = connected_dealer(endpoint, srv.context)
@@ -321,7 +321,7 @@ def test_the_garbage_collector_is_off_while_serving_and_restored_after():
 
     from solver_side.stub_planner import StubPlanner
 
-    cfg = load_config(overrides=[f'server.endpoint="tcp://127.0.0.1:{free_tcp_port()}"'])
+    cfg = load_config(overrides=[f'server.endpoint="tcp://127.0.0.1:{free_tcp_port()}"', PLAIN])
     ctx = zmq.Context()
     server = SolverServer(cfg, StubPlanner(), context=ctx)
     seen = []
@@ -356,7 +356,7 @@ def test_a_robot_holding_answers_for_ticks_gets_longer_fine_steps_and_back(facto
     from solver_side.stub_planner import StubPlanner
 
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f"mppi.slow_step_factor={factor}"])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, f"mppi.slow_step_factor={factor}"])
     ctx = zmq.Context()
     stub = StubPlanner()
     server = SolverServer(cfg, stub, context=ctx)
@@ -442,7 +442,7 @@ def test_a_robots_backlog_is_no_flood_but_a_faster_client_is_warned_of(caplog):
     from solver_side.stub_planner import StubPlanner
 
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "server.client_decodes=4"])
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, "server.client_decodes=4"])
     ctx = zmq.Context()
     server = SolverServer(cfg, StubPlanner(), context=ctx)
     robot = connected_dealer(endpoint, ctx)

@@ -25,7 +25,7 @@ from shared.goals import Goal, GoalSchedule
 from shared.robot_model import READY_Q
 from shared.world import (BOX, CAPSULE, COL_ID, COL_POS, COL_QUAT, COL_SIZE, COL_VEL, KINDS, MAX_POSITION_M, ROW,
                           SPHERE, W_MAX, Obstacle, World, WorldArrays, WorldReject, check_rows, load_scene, obstacle)
-from tests.conftest import free_tcp_port
+from tests.conftest import PLAIN, free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -449,7 +449,7 @@ def test_solver_server_gives_the_planner_the_world_it_received(chain, rng):
     from shared.protocol import StateMsg, encode_state
 
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', "mppi.samples=16", "mppi.steps=8",
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, "mppi.samples=16", "mppi.steps=8",
                                  "mppi.coarse_steps=2"])
     ctx = zmq.Context()
     srv = SolverServer(cfg, Planner(cfg, chain, "cpu"), context=ctx)
