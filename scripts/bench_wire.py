@@ -14,7 +14,9 @@ Rows (each message timed alone, perf_counter_ns around one call, after a warm-up
   this process a DEALER sending one state and waiting for its command, over 127.0.0.1 or an ipc:// socket; per
   command t_send_ns - t_recv_ns - solve_us, the server's own work on a state (reading, decoding, sessions) with the
   solve taken out. ``round trip - solve`` is the DEALER's send to receive minus the solve: both hops, the server's
-  work and the reply's encoding.
+  work and the reply's encoding. Plain ZeroMQ (server.auth = "none"), and ``..., curve``: the same with CURVE, the
+  default (a key store of the run's own in a temporary folder: encryption and the per-message authentication of
+  both messages, and the server's read of each state's client key).
 
 No GPU needed. ``--serve ENDPOINT`` is the child's side (with ``--profile PATH``: cProfile stats of its turns).
 """
@@ -88,15 +90,17 @@ def codec_rows(repeat: int) -> dict[str, dict[str, np.ndarray]]:
     }
 
 
-def serve(endpoint: str, spin_us: float, profile: str | None) -> int:
-    """The child: a SolverServer of a StubPlanner on ``endpoint``; prints the bound endpoint, serves until SIGTERM."""
+def serve(endpoint: str, spin_us: float, profile: str | None, auth: str, keys: str) -> int:
+    """The child: a SolverServer of a StubPlanner on ``endpoint`` (``auth``: server.auth, ``keys``: its key store);
+    prints the bound endpoint, serves until SIGTERM."""
     import zmq
 
     from shared.config import load_config
     from solver_side.server import SolverServer
     from solver_side.stub_planner import StubPlanner
 
-    cfg = load_config(overrides=[f"server.endpoint={json.dumps(endpoint)}", f"server.poll_spin_us={spin_us}"])
+    cfg = load_config(overrides=[f"server.endpoint={json.dumps(endpoint)}", f"server.poll_spin_us={spin_us}",
+                                 f"server.auth={json.dumps(auth)}", f"server.keys_dir={json.dumps(keys)}"])
     ctx = zmq.Context()
     server = SolverServer(cfg, StubPlanner(cfg.model.dof), context=ctx)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
@@ -112,22 +116,34 @@ def serve(endpoint: str, spin_us: float, profile: str | None) -> int:
     return 0
 
 
-def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str | None = None) -> dict[str, np.ndarray]:
-    """Serve a StubPlanner in a child process over ``transport`` ("tcp" or "ipc") and send it ``states`` states,
-    one at a time; each command's in-server overhead and round trip minus the solve [us]."""
+def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str | None = None,
+                auth: str = "none") -> dict[str, np.ndarray]:
+    """Serve a StubPlanner in a child process over ``transport`` ("tcp" or "ipc") with ``auth`` (server.auth) and
+    send it ``states`` states, one at a time; each command's in-server overhead and round trip minus the solve
+    [us]."""
     import zmq
+
+    from shared.keystore import KeyStore
 
     with tempfile.TemporaryDirectory(prefix="simppi-bench-") as tmp:
         endpoint = "tcp://127.0.0.1:*" if transport == "tcp" else f"ipc://{tmp}/solver.ipc"
-        cmd = [sys.executable, __file__, "--serve", endpoint, "--spin-us", str(spin_us)]
+        keys = f"{tmp}/keys"
+        cmd = [sys.executable, __file__, "--serve", endpoint, "--spin-us", str(spin_us), "--auth", auth, "--keys",
+               keys]
         cmd += ["--profile", profile] if profile else []
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
         ctx = zmq.Context()
         sock = ctx.socket(zmq.DEALER)
         try:
+            if auth == "curve":  # the robot's pair of the run's store, listed there; the solver's made by the child
+                store = KeyStore(keys)
+                robot = store.pair("robot")
+                sock.curve_secretkey, sock.curve_publickey = robot.secret, robot.public
             bound = child.stdout.readline().strip()
             if not bound:
                 raise RuntimeError(f"the server child did not start (exit status {child.wait(10)})")
+            if auth == "curve":
+                sock.curve_serverkey = store.peer("solver", "made by the server child")
             sock.setsockopt(zmq.LINGER, 0)
             sock.connect(bound)
             warm = max(20, states // 10)
@@ -154,7 +170,8 @@ def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str 
             except subprocess.TimeoutExpired:
                 child.kill()
                 child.wait()
-        return {f"server overhead, {transport}": over, f"round trip - solve, {transport}": rtt}
+        tag = transport + (", curve" if auth == "curve" else "")
+        return {f"server overhead, {tag}": over, f"round trip - solve, {tag}": rtt}
 
 
 def _stats(us: np.ndarray) -> dict[str, float]:
@@ -168,12 +185,15 @@ def main(argv=None) -> int:
     p.add_argument("--states", type=int, default=5000, help="states sent per server row (default 5000)")
     p.add_argument("--json", metavar="PATH", help="also write the table as JSON")
     p.add_argument("--serve", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    p.add_argument("--auth", default="none", help=argparse.SUPPRESS)  # the child's server.auth
+    p.add_argument("--keys", default="", help=argparse.SUPPRESS)  # the child's server.keys_dir
     p.add_argument("--spin-us", type=float, default=0.0, help="the server's server.poll_spin_us (default 0: it "
                    "sleeps in poll between states, as configured by default; 500 keeps its CPU busy and warm)")
-    p.add_argument("--profile", metavar="PATH", help="cProfile stats of the server child's turns (tcp row only)")
+    p.add_argument("--profile", metavar="PATH", help="cProfile stats of the server child's turns (plain tcp row "
+                   "only)")
     a = p.parse_args(argv)
     if a.serve:
-        return serve(a.serve, a.spin_us, a.profile)
+        return serve(a.serve, a.spin_us, a.profile, a.auth, a.keys)
     for name in ("repeat", "states"):
         if getattr(a, name) < 1:
             print(f"error: invalid --{name} = {getattr(a, name)}: expected an integer >= 1", file=sys.stderr)
@@ -182,8 +202,10 @@ def main(argv=None) -> int:
     for row, ways in codec_rows(a.repeat).items():
         table[row] = {way: _stats(us) for way, us in ways.items()}
     for transport in ("tcp", "ipc"):
-        for row, us in server_rows(transport, a.states, a.spin_us, a.profile if transport == "tcp" else None).items():
-            table[row] = {"fast": _stats(us)}
+        for auth in ("none", "curve"):
+            profile = a.profile if transport == "tcp" and auth == "none" else None
+            for row, us in server_rows(transport, a.states, a.spin_us, profile, auth).items():
+                table[row] = {"fast": _stats(us)}
     print(f"{'row':<30} | {'slow p50':>8} {'p99':>8} {'max':>8} | {'fast p50':>8} {'p99':>8} {'max':>8}   [us]")
     for row, ways in table.items():
         cells = []
