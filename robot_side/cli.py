@@ -265,8 +265,6 @@ def main(argv: list[str] | None = None) -> int:
     from shared.keystore import robot_link_curve, warn_plain
 
     curve = robot_link_curve(cfg.robot)  # a missing or bad key fails here, before anything moves
-    if curve is None:
-        warn_plain("solver link", "robot.auth", cfg.robot.endpoint)
 
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop, SolverTimeout
@@ -293,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
                       wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
+    if curve is None:
+        warn_plain("solver link", "robot.auth", cfg.robot.endpoint)
     view = None
     if args.view:
         from robot_side.viewer import LiveView

@@ -93,6 +93,13 @@ class GoalServer:
             raise
         self.curve = curve is not None
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        # (after the bind: a start that fails says one thing) an empty list only comes from the store: a goal client
+        # of this host lists its key on its first use
+        if curve is not None and not any(f.endswith(".key") for f in os.listdir(curve.authorized)):
+            log.warning("no goal client key is listed in %s yet: simppi-goal or simppi-world on this host lists its "
+                        "own on first use; for a client on another host run simppi-keys authorize goal_client FILE "
+                        "here (FILE: its goal_client.key, from simppi-keys export goal_client there)",
+                        curve.authorized)
         self.schedule = schedule
         self.requests_per_tick = int(requests_per_tick)
         self.on_change = lambda index: None  # called with the goal id whose pose changed (RobotLoop sets it)
@@ -111,19 +118,14 @@ class GoalServer:
         """From the ``[robot]`` settings: goal_endpoint, goal_auth (CURVE by default: the key store's robot pair and
         goal_clients/ list, or the goal_curve_* files; shared.keystore), goal_requests_per_tick."""
         curve = goal_endpoint_curve(rc)
+        server = cls(rc.goal_endpoint, schedule, context=context, curve=curve,
+                     requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world, core=core,
+                     clearance=clearance)
         if curve is None:
-            warn_plain("live-goal endpoint", "robot.goal_auth", rc.goal_endpoint)
-        return cls(rc.goal_endpoint, schedule, context=context, curve=curve,
-                   requests_per_tick=rc.goal_requests_per_tick, reach=reach, world=world, core=core,
-                   clearance=clearance)
+            warn_plain("live-goal endpoint", "robot.goal_auth", server.endpoint)
+        return server
 
     def _setup_curve(self, curve: ServerCurve) -> None:
-        # an empty list only comes from the store: a goal client of this host lists its key on its first use
-        if not any(f.endswith(".key") for f in os.listdir(curve.authorized)):
-            log.warning("no goal client key is listed in %s yet: simppi-goal or simppi-world on this host lists its "
-                        "own on first use; for a client on another host run simppi-keys authorize goal_client FILE "
-                        "here (FILE: its goal_client.key, from simppi-keys export goal_client there)",
-                        curve.authorized)
         self.auth = ZapHandler(self._ctx, curve.authorized, domain=ZAP_DOMAIN,
                                log=logging.getLogger("simppi.goals.zap"))
         self.sock.zap_domain = ZAP_DOMAIN.encode()

@@ -66,7 +66,7 @@ class ZapHandler:
         self.log = log or logging.getLogger("simppi.zap")
         self.answered = 0
         self._auth = Authenticator(context, log=self.log)
-        self._domain, self._location = domain, location
+        self._domain, self.location = domain, location
         self._listed = self._listing()
         self._auth.configure_curve(domain=domain, location=location)
         self._endpoint = f"inproc://simppi.zap.stop.{next(_pipes)}"
@@ -120,7 +120,7 @@ class ZapHandler:
         """The folder's key files, each with its inode and mtime: a change of any (a file added, removed or replaced)
         changes it. (The folder's own mtime alone would miss two changes within the kernel's coarse clock tick.)"""
         try:
-            with os.scandir(self._location) as it:
+            with os.scandir(self.location) as it:
                 return tuple(sorted((e.name, e.inode(), e.stat().st_mtime_ns) for e in it if e.name.endswith(".key")))
         except OSError:  # gone: the keys loaded last stay in force
             return ()
@@ -130,8 +130,8 @@ class ZapHandler:
         listing = self._listing()
         if listing != self._listed:
             self._listed = listing
-            self._auth.configure_curve(domain=self._domain, location=self._location)
-            self.log.info("reloaded the accepted keys in %s (%d)", self._location,
+            self._auth.configure_curve(domain=self._domain, location=self.location)
+            self.log.info("reloaded the accepted keys in %s (%d)", self.location,
                           len(self._auth.certs.get(self._domain, {})))
 
     def stop(self, timeout_s: float = 2.0) -> None:

@@ -121,6 +121,7 @@ class SolverServer:
             self.socket.close(linger=0)
             raise
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._report_curve()
         self.rejects = RejectCounter("solver")
         self.solve_us = LatencyStats()
         self._spin_ns = int(cfg.server.poll_spin_us * 1e3)
@@ -198,17 +199,22 @@ class SolverServer:
         if curve is None:
             warn_plain("solver link", "server.auth", cfg.server.endpoint)
             return None
-        listed = sorted(f for f in os.listdir(curve.authorized) if f.endswith(".key"))
-        if not listed:  # only from the store: a robot of this host lists its key when it first starts
-            log.warning("no robot key is listed in %s yet: a robot on this host lists its own when it first starts; "
-                        "for a robot on another host run simppi-keys authorize robot FILE here (FILE: its robot.key, "
-                        "from simppi-keys export robot there)", curve.authorized)
         auth = ZapHandler(self.context, curve.authorized, domain="*", log=logging.getLogger("simppi.zap"))
         self.socket.curve_secretkey = curve.keys.secret
         self.socket.curve_publickey = curve.keys.public
         self.socket.curve_server = True
-        log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), curve.authorized)
         return auth
+
+    def _report_curve(self) -> None:
+        """Log what CURVE accepts (after the bind: a start that fails says one thing only)."""
+        if self.auth is None:
+            return
+        listed = sorted(f for f in os.listdir(self.auth.location) if f.endswith(".key"))
+        log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), self.auth.location)
+        if not listed:  # only from the store: a robot of this host lists its key when it first starts
+            log.warning("no robot key is listed in %s yet: a robot on this host lists its own when it first starts; "
+                        "for a robot on another host run simppi-keys authorize robot FILE here (FILE: its robot.key, "
+                        "from simppi-keys export robot there)", self.auth.location)
 
     def _client_key(self, identity: bytes, payload: zmq.Frame | bytes) -> tuple[bytes, str]:
         """The client a message came from: its ROUTER identity, plus its CURVE public key when CURVE is on (read
