@@ -539,12 +539,13 @@ def test_solver_counts_curve_refusals(chain, tmp_path):
 def test_an_intruder_cannot_take_a_live_robot_over(tmp_path):
     """Real processes: a lockstep robot runs while another client sends 50 valid-looking states with a new run id
     each at about 50 Hz: every tick of the robot gets its command, the solver drops the intruder's states as another
-    client's, and no takeover happens."""
+    client's, and no takeover happens. Plain ZeroMQ (asked for by name), so that the intruder's states reach the
+    session table: with CURVE, the default, it never gets a connection at all (tests/test_auth.py)."""
     from tests.test_faults import solver_summary, start_robot
 
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    solver = start_solver(endpoint, tmp_path / "solver.json")
-    robot = start_robot(endpoint, tmp_path, "lockstep", 1.0)
+    solver = start_solver(endpoint, tmp_path / "solver.json", PLAIN)
+    robot = start_robot(endpoint, tmp_path, "lockstep", 1.0, 'robot.auth="none"')
     ctx = zmq.Context()
     intruder = connected_dealer(endpoint, ctx)
     sent = 0
