@@ -262,10 +262,6 @@ def main(argv: list[str] | None = None) -> int:
         check_writable(path, flag)  # before anything moves: a bad path never loses a run
     schedule = schedule_from_args(args)
 
-    from shared.keystore import robot_link_curve, warn_plain
-
-    curve = robot_link_curve(cfg.robot)  # a missing or bad key fails here, before anything moves
-
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop, SolverTimeout
     from shared.arm import build_arm
@@ -289,6 +285,14 @@ def main(argv: list[str] | None = None) -> int:
                                              core=base_core(cfg.model.robot, model), clearance=clearance)
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
+    from shared.keystore import robot_link_curve, warn_plain
+
+    try:  # a missing or bad key fails here (after every input's own check), before anything moves
+        curve = robot_link_curve(cfg.robot)
+    except BaseException:
+        if goal_server is not None:
+            goal_server.close()
+        raise
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
                       wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
     if curve is None:
