@@ -184,13 +184,14 @@ def _copy_hint(role: str, store: Path, here: str) -> str:
 
 def _listed_files(secret_key: str, authorized: str, secret_field: str, authorized_field: str) -> ServerCurve:
     """A server's explicit key files: its secret key file and a folder of at least one client public key."""
+    keys = load_secret_key(secret_key, secret_field)
     listed = [f for f in os.listdir(authorized) if f.endswith(".key")] if os.path.isdir(authorized) else []
     for name in listed:  # a bad file in the folder fails here, naming it
         load_public_key(os.path.join(authorized, name), authorized_field)
     if not listed:
         raise ConfigError(authorized_field, authorized, "a directory holding the public key files (NAME.key) of the "
                           "clients to accept")
-    return ServerCurve(load_secret_key(secret_key, secret_field), authorized, False)
+    return ServerCurve(keys, authorized, False)
 
 
 def solver_curve(sc) -> ServerCurve | None:
