@@ -262,13 +262,6 @@ def main(argv: list[str] | None = None) -> int:
         check_writable(path, flag)  # before anything moves: a bad path never loses a run
     schedule = schedule_from_args(args)
 
-    curve = None
-    if cfg.robot.curve_secret_key:  # a bad key file fails here, before anything moves
-        from shared.protocol import load_public_key, load_secret_key
-
-        curve = (load_secret_key(cfg.robot.curve_secret_key, "robot.curve_secret_key"),
-                 load_public_key(cfg.robot.curve_server_key, "robot.curve_server_key"))
-
     from robot_side.link import SolverLink
     from robot_side.loop import RobotLoop, SolverTimeout
     from shared.arm import build_arm
@@ -292,8 +285,18 @@ def main(argv: list[str] | None = None) -> int:
                                              core=base_core(cfg.model.robot, model), clearance=clearance)
         print(f"simppi-robot: live goals on {goal_server.endpoint}" +
               (" (CURVE)" if goal_server.curve else ""), flush=True)
+    from shared.keystore import robot_link_curve, warn_plain
+
+    try:  # a missing or bad key fails here (after every input's own check), before anything moves
+        curve = robot_link_curve(cfg.robot)
+    except BaseException:
+        if goal_server is not None:
+            goal_server.close()
+        raise
     link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
                       wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
+    if curve is None:
+        warn_plain("solver link", "robot.auth", cfg.robot.endpoint)
     view = None
     if args.view:
         from robot_side.viewer import LiveView
