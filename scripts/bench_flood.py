@@ -11,6 +11,9 @@ a new run id on each, as a session takeover attempt would send) or ``mixed`` (ha
 answers per second without and with the flood and their ratio (issue 13's target: >= 95 %), the flood's rate, the
 solver's counters and its resident memory before and after the flood.
 
+The solver runs in plain mode (``server.auth = "none"``): that is where a flood reaches the server's read path.
+With CURVE (the default) a client without a listed key is refused at the handshake and none of its messages is read.
+
 ``--unbounded`` runs the same twice more with reading unbounded (``server.read_budget`` and
 ``server.client_decodes`` at 2^20, about the old drain-everything behaviour), for comparison.
 """
@@ -106,7 +109,7 @@ def one_run(args, sets: list[str]) -> dict:
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
     json_path = Path(args.workdir) / f"solver_{os.getpid()}_{time.monotonic_ns()}.json"
     cmd = [sys.executable, "-m", "solver_side.cli", "--device", args.device, "--endpoint", endpoint, "--json",
-           str(json_path), "--log-level", "ERROR"] + [x for o in sets for x in ("--set", o)]
+           str(json_path), "--log-level", "ERROR"] + [x for o in ['server.auth="none"', *sets] for x in ("--set", o)]
     solver = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:
         line = solver.stdout.readline()

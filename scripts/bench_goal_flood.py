@@ -78,7 +78,9 @@ def one_run(a, flood: bool, sets: list[str]) -> dict:
     try:
         if "ready on" not in solver.stdout.readline():
             raise SystemExit("bench_goal_flood: the solver did not start")
-        robot_sets = ["robot.watchdog_ms=50", "robot.max_command_age_ticks=30", *sets]
+        # the flood reaches the endpoint's read path only in plain mode: with CURVE (the default) a client without
+        # a listed key is refused at the handshake and never read
+        robot_sets = ["robot.watchdog_ms=50", "robot.max_command_age_ticks=30", 'robot.goal_auth="none"', *sets]
         robot = subprocess.Popen([sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", "realtime",
                                   "--duration", str(a.duration), "--goal-endpoint", goal_ep, "--json", str(rj),
                                   "--log-level", "ERROR"] + [x for o in robot_sets for x in ("--set", o)],

@@ -157,7 +157,7 @@ def fuzz_solver_socket(count: int, rng: np.random.Generator, batch: int = 200) -
 
     ctx = zmq.Context()
     # every message decoded: the per-client share (server.client_decodes) would drop most of a burst unread
-    cfg = load_config(overrides=['server.endpoint="tcp://127.0.0.1:*"', "server.read_budget=256",
+    cfg = load_config(overrides=['server.endpoint="tcp://127.0.0.1:*"', 'server.auth="none"', "server.read_budget=256",
                                  "server.client_decodes=256"])
     server = SolverServer(cfg, Planner(cfg, RobotModel().kinematic_chain(), "cpu"), context=ctx)
     stop = threading.Event()
