@@ -183,6 +183,9 @@ class SelfClearance:
         self.pairs = self._clear_somewhere(np.array(pairs, dtype=np.int64))
         self._pa = np.ascontiguousarray(self.pairs[:, 0])
         self._pb = np.ascontiguousarray(self.pairs[:, 1])
+        # compiled (or loaded from numba's cache) here, before anything moves: on a machine with a cold cache the
+        # first check inside the loop stalled one tick by 832 ms (H200 host, bench_tick, a watchdog brake)
+        self.at_rest(0.5 * (self.lower + self.upper), self._zeros.copy(), self._zeros.copy(), 0.001)
 
     @classmethod
     def from_config(cls, cfg, arm_model) -> SelfClearance | None:

@@ -161,3 +161,21 @@ def test_no_guard_when_switched_off_or_without_spheres(caplog):
     with caplog.at_level(logging.INFO, logger="robot_side.self_guard"):
         assert SelfClearance.from_config(cfg, build_arm(cfg.model)) is None
     assert "planar2" in caplog.text and "self-distance brake off" in caplog.text
+
+
+def test_every_check_is_compiled_before_the_loop_starts():
+    """In a fresh process, building the guard compiles (or loads) the checks the loop calls after each torque, so
+    the first tick does not (on a cold numba cache that first call stalled the tick 832 ms, H200 host)."""
+    import subprocess
+    import sys
+
+    from tests.test_e2e import ROOT, env
+
+    code = ("from robot_side import self_guard as g; from shared.arm import build_arm; "
+            "from shared.config import load_config; cfg = load_config(); "
+            "g.SelfClearance.from_config(cfg, build_arm(cfg.model)); "
+            "print(len(g.rest_clearance.signatures), len(g.pair_clearance.signatures))")
+    out = subprocess.run([sys.executable, "-c", code], env=env(), cwd=ROOT, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-2:] == ["1", "1"], out.stdout
