@@ -50,6 +50,18 @@ def offscreen_backend(timeout_s: float = 60.0) -> tuple[str | None, str]:
     return None, "no offscreen OpenGL for MuJoCo here (" + "; ".join(tried) + ")"
 
 
+def use_offscreen_backend() -> str | None:
+    """MUJOCO_GL (and PyOpenGL's platform) set to a working offscreen backend (:func:`offscreen_backend`) unless
+    MUJOCO_GL is set already; the reason when none works, else None."""
+    if os.environ.get("MUJOCO_GL"):
+        return None
+    backend, why = offscreen_backend()
+    if backend is None:
+        return why
+    os.environ["MUJOCO_GL"] = os.environ["PYOPENGL_PLATFORM"] = backend
+    return None
+
+
 class ArmPicture:
     """Draws the arm ``robot`` (a shared.arm name) offscreen, ``width`` x ``height`` pixels, from a fixed camera
     looking at ``lookat`` [m] from ``distance`` [m], ``azimuth`` and ``elevation`` [deg]."""
@@ -168,18 +180,20 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=".", help="folder for tick_<k>.png (default .)")
     p.add_argument("--size", type=int, nargs=2, default=(480, 360), metavar=("W", "H"), help="pixels")
     a = p.parse_args(argv)
-    if not os.environ.get("MUJOCO_GL"):
-        backend, why = offscreen_backend()
-        if backend is None:
-            print(f"error: {why}", file=sys.stderr)
-            return 2
-        os.environ["MUJOCO_GL"] = os.environ["PYOPENGL_PLATFORM"] = backend
+    why = use_offscreen_backend()
+    if why:
+        print(f"error: {why}", file=sys.stderr)
+        return 2
     import matplotlib.image
 
-    from robot_side.recording import read_recording
+    from robot_side.recording import RecordingError, read_recording
 
     ticks = a.tick or [0, -1]
-    run = read_recording(a.recording)
+    try:
+        run = read_recording(a.recording)
+    except RecordingError as exc:  # a missing or unreadable file: one line, nothing drawn
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     picture = ArmPicture(run["metadata"].get("robot", "fr3"), width=a.size[0], height=a.size[1])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -67,14 +67,12 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu", help="solver device (default cpu)")
     p.add_argument("--no-obstacles", action="store_true", help="skip the obstacle run")
     a = p.parse_args(argv)
-    from robot_side.arm_render import offscreen_backend
+    from robot_side.arm_render import use_offscreen_backend
 
-    if not os.environ.get("MUJOCO_GL"):
-        backend, why = offscreen_backend()
-        if backend is None:
-            print(f"error: {why}", file=sys.stderr)
-            return 2
-        os.environ["MUJOCO_GL"] = os.environ["PYOPENGL_PLATFORM"] = backend
+    why = use_offscreen_backend()
+    if why:
+        print(f"error: {why}", file=sys.stderr)
+        return 2
     import matplotlib.image
 
     from robot_side.arm_render import ArmPicture, recorded_frames
