@@ -81,7 +81,8 @@ FIELDS: tuple[Field, ...] = (
     Field("solve_us", 1, "us", "the solver's solve time of the command in use"),
     Field("ess", 1, "", "effective sample size of eq. 25's weights of the command in use (NaN: none yet)"),
     Field("on_time", 1, "", "the tick's own command arrived by its deadline", "bool"),
-    Field("braking", 1, "", "the loop braked on this tick (watchdog, non-finite torque, exit)", "bool"),
+    Field("braking", 1, "", "the loop braked on this tick (watchdog, non-finite torque, contact, self-distance, "
+                            "exit)", "bool"),
     Field("fresh", 1, "", "a valid new command (on time or late) was adopted this tick", "bool"),
     Field("contacts", 1, "", "contacts between two links of the arm after the tick (self-contact)", "int"),
     Field("obstacle_contacts", 1, "", "contacts between the arm and an obstacle of the world after the tick", "int"),
