@@ -513,8 +513,7 @@ class RobotLoop:
             c = self.counters
             self._self_braking = True
             c.self_brakes += 1
-            if not self._braking:
-                self._braking, self._hold_q = True, None
+            self._begin_brake(paced=False)
             if c.self_brakes <= 5 or c.self_brakes % 100 == 0:
                 a, b = self.self_guard.pair_names(self.self_guard.nearest)
                 log.warning("%s and %s would come to rest %.1f mm apart (safety.self_margin_m = %g m): braking, "
