@@ -19,7 +19,7 @@
 # RT10_PIN=1 pins it as pinab does) and
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
 # franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
-# pinab (the realtime loop plain and with the robot pinned to a core under SCHED_FIFO, alternated).
+# pinab (the realtime loop plain and with the robot pinned to a core, PIN_FIFO=1 under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
 phases=${1:?phase}; out=${2:?outdir}; shift 2
@@ -171,15 +171,16 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
       done ;;
-    pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own under SCHED_FIFO
-      # with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
+    pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own (PIN_FIFO=1: under
+      # SCHED_FIFO) with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
       # the other cores through taskset), PIN_S s of random goals each (5 s each), alternated twice
       n=$(nproc); g=$(( ${PIN_S:-60} / 5 ))
       for round in 1 2; do
         for mode in plain pinned; do
           if [ $mode = pinned ]; then
-            pre=(taskset -c "3-$((n - 1))"); sets=(--set 'robot.cpu_affinity=[2]' --set 'robot.realtime_priority=80'
-                                                  --set 'robot.lock_memory=true')
+            pre=(taskset -c "3-$((n - 1))"); sets=(--set 'robot.cpu_affinity=[2]' --set 'robot.lock_memory=true')
+            # SCHED_FIFO only with PIN_FIFO=1: the lease hosts refuse it (Operation not permitted, sixth lease)
+            [ "${PIN_FIFO:-0}" = 1 ] && sets+=(--set 'robot.realtime_priority=80')
           else pre=(); sets=(); fi
           timeout 200 "${pre[@]}" $py scripts/bench_goals.py --driver realtime --goals "$g" --hold 5 --seed 1 --quiet \
             --set 'server.device="cuda:0"' "${sets[@]}" "$@" --json "$out/pin_${mode}_$round.json" 2>&1 \
@@ -188,11 +189,11 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       done ;;
     rt10start)  # 10 minutes realtime, a new random reachable goal every 5 s, solver on CUDA; detached (setsid)
       mkdir -p "$HOME/rt10" && rm -f "$HOME/rt10"/*
-      # RT10_PIN=1: the robot on core 2 under SCHED_FIFO 80 with its memory locked, the rest on cores 3 and up
+      # RT10_PIN=1: the robot on core 2 with its memory locked (PIN_FIFO=1: also SCHED_FIFO 80), the rest on cores 3+
       pre=(); sets=()
       if [ "${RT10_PIN:-0}" = 1 ]; then
-        pre=(taskset -c "3-$(( $(nproc) - 1 ))"); sets=(--set 'robot.cpu_affinity=[2]'
-                                                        --set 'robot.realtime_priority=80' --set 'robot.lock_memory=true')
+        pre=(taskset -c "3-$(( $(nproc) - 1 ))"); sets=(--set 'robot.cpu_affinity=[2]' --set 'robot.lock_memory=true')
+        [ "${PIN_FIFO:-0}" = 1 ] && sets+=(--set 'robot.realtime_priority=80')
       fi
       setsid nohup "${pre[@]}" $py scripts/bench_goals.py --driver realtime --goals "${RT10_GOALS:-120}" --hold 5 \
         --seed "${RT10_SEED:-1}" --quiet --set 'server.device="cuda:0"' "${sets[@]}" "$@" --json "$HOME/rt10/rt10.json" \
