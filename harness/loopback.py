@@ -60,7 +60,7 @@ def _common_flags(o: LoopbackOptions) -> list[str]:
     return flags
 
 
-def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str, str]:
+def start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str, str]:
     cmd = [sys.executable, "-m", "solver_side.cli", "--endpoint", o.endpoint, "--device", o.device,
            "--json", json_path] + _common_flags(o)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True, env=child_env(), cwd=ROOT)
@@ -82,7 +82,7 @@ def run_loopback(o: LoopbackOptions) -> dict:
     """Run one loopback simulation; returns the merged summary (robot part + "solver" + "robot_exit_code")."""
     with tempfile.TemporaryDirectory(prefix="simppi-") as tmp:
         solver_json, robot_json = f"{tmp}/solver.json", f"{tmp}/robot.json"
-        solver, endpoint, device = _start_solver(o, solver_json)
+        solver, endpoint, device = start_solver(o, solver_json)
         try:
             cmd = [sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", o.mode,
                    "--duration", str(o.duration_s), "--json", robot_json] + _common_flags(o)

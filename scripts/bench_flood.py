@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from shared.protocol import StateMsg, decode, encode_state  # noqa: E402
 from shared.robot_model import READY_Q  # noqa: E402

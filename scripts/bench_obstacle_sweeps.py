@@ -17,22 +17,18 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from harness.closed_loop import run_in_process  # noqa: E402
-from robot_side.tracking import FrameKinematics  # noqa: E402
-from shared.arm_clearance import ArmClearance  # noqa: E402
-from shared.config import load_config  # noqa: E402
-from shared.goals import Goal, GoalSchedule  # noqa: E402
-from shared.robot_model import READY_Q, RobotModel  # noqa: E402
-from shared.world import World, obstacle  # noqa: E402
+from harness.closed_loop import run_in_process
+from robot_side.tracking import FrameKinematics
+from shared.arm_clearance import ArmClearance
+from shared.config import load_config
+from shared.goals import Goal, GoalSchedule
+from shared.robot_model import READY_Q, RobotModel
+from shared.world import World, obstacle
 
 LINKS = ("panda_link3", "panda_link4", "panda_link5", "panda_link6", "panda_link7", "panda_hand")
 SPEEDS = (0.25, 0.5, 1.0, 2.0)

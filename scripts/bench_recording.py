@@ -27,19 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from robot_side.link import SolverLink  # noqa: E402
-from robot_side.loop import RobotLoop  # noqa: E402
-from harness.loopback import LoopbackOptions, run_loopback  # noqa: E402
-from robot_side.plants.mujoco_plant import MujocoPlant  # noqa: E402
-from robot_side.recording import Recorder  # noqa: E402
-from robot_side.tick_record import TickLayout  # noqa: E402
-from shared.config import load_config  # noqa: E402
-from shared.goals import Goal, GoalSchedule  # noqa: E402
-from shared.robot_model import READY_Q, RobotModel  # noqa: E402
-from shared.stats import LatencyStats  # noqa: E402
+from robot_side.link import SolverLink
+from robot_side.loop import RobotLoop
+from harness.loopback import LoopbackOptions, run_loopback
+from robot_side.plants.mujoco_plant import MujocoPlant
+from robot_side.recording import Recorder
+from robot_side.tick_record import TickLayout
+from shared.config import load_config
+from shared.goals import Goal, GoalSchedule
+from shared.robot_model import READY_Q, RobotModel
+from shared.stats import LatencyStats
 
 
 SINKS = {"none": (False, False), "trace": (True, False), "record": (False, True), "trace+record": (True, True)}

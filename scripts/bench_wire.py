@@ -35,9 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from shared.protocol import (decode, decode_slow, encode_command_fields, encode_state_fields,  # noqa: E402
+from shared.protocol import (decode, decode_slow, encode_command_fields, encode_state_fields,
                              _pack_command, _pack_state)
 
 READY_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])

@@ -21,12 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from shared.protocol import StateMsg, decode, encode_state  # noqa: E402
-from shared.robot_model import READY_Q  # noqa: E402
-from shared.world import KINDS, W_MAX, World, obstacle  # noqa: E402
+from shared.protocol import StateMsg, decode, encode_state
+from shared.robot_model import READY_Q
+from shared.world import KINDS, W_MAX, World, obstacle
 
 
 def moving_world(n: int, seed: int = 0) -> World:

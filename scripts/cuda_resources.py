@@ -21,9 +21,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
 # block sizes each module's kernels are launched with (solver_side/planner.py, config defaults)
 BLOCKS = {"horizon": [256], "sampling": [256], "self_collision": [256], "collision": [256], "informed": [256],
           "rollout": [64, 256], "collision_stage": [32],  # planner.COLLISION_LANES
@@ -81,7 +78,7 @@ def main(argv=None) -> int:
                     try:
                         paths = wp.compile_aot_module(module, arch=args.arch, use_ptx=True,
                                                       module_dir=Path(out) / f"{precision}_{name}_{block}")
-                    except Exception as e:  # noqa: BLE001 (report every module, then fail)
+                    except Exception as e:
                         ok = False
                         print(f"{precision} {name} block {block}: compile FAILED: {e}")
                         continue

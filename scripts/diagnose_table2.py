@@ -22,17 +22,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from harness.closed_loop import first_time_below_for_good, run_closed_loop  # noqa: E402
-from harness.ideal_plant import IdealPlant  # noqa: E402
-from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config  # noqa: E402
+from harness.closed_loop import first_time_below_for_good, run_closed_loop
+from harness.ideal_plant import IdealPlant
+from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config
 
 
 def realised_accel(t: np.ndarray, q: np.ndarray, dq: np.ndarray, dt: float) -> np.ndarray:

@@ -33,9 +33,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from shared.protocol import CommandMsg, RejectCounter, StateMsg, decode, encode_command, encode_state  # noqa: E402
+from shared.protocol import CommandMsg, RejectCounter, StateMsg, decode, encode_command, encode_state
 
 ODD_VALUES = [None, True, False, 0, -1, 1, 2**63 - 1, 2**63, 2**64 - 1, -2**63, 1.5, -0.0, math.nan, math.inf,
               -math.inf, 1e308, "", "x" * 80, b"\x00", [], {}, [1.0] * 7, [math.nan] * 7, [0.0] * 6, [0.0] * 8,

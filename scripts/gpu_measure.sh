@@ -57,7 +57,9 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         for code in new base; do
           [ $code = base ] && [ ! -d .base ] && continue
           script=scripts/bench_solver.py; [ $code = base ] && script=.base/scripts/bench_solver.py
-          timeout 150 $py $script --device cuda --methods ours --precision float32 float64 --solves 2000 \
+          # the baseline's packages first: its scripts and their child processes import .base's code
+          pp=$PYTHONPATH; [ $code = base ] && pp=$PWD/.base:$PYTHONPATH
+          PYTHONPATH=$pp timeout 150 $py $script --device cuda --methods ours --precision float32 float64 --solves 2000 \
             --warmup 200 --stage-solves 200 --no-sweep --json "$out/solverab_${code}_$r.json" "$@" 2>&1 \
             | tee "$out/solverab_${code}_$r.txt" | grep -E "^ours|^ours +float|copies|copy in" | sed "s/^/$code $r: /"
         done
@@ -162,7 +164,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       timeout $((d + 90)) $py scripts/bench_tick.py --duration "$d" --json "$out/tick.json" 2>&1 | tee "$out/tick.txt" \
         | tail -12
       if [ -d .base ]; then
-        timeout $((d + 90)) $py .base/scripts/bench_tick.py --duration "$d" --json "$out/tick_base.json" 2>&1 \
+        PYTHONPATH=$PWD/.base:$PYTHONPATH timeout $((d + 90)) $py .base/scripts/bench_tick.py --duration "$d" --json "$out/tick_base.json" 2>&1 \
           | tee "$out/tick_base.txt" | tail -12
       fi ;;
     schemes)  # the command schemes on CUDA, one after the other, the same goal (Fig. 11)

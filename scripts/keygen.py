@@ -14,11 +14,8 @@ Secret key files are written with mode 0600; copy each only to the host that nee
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from solver_side.cli import keygen_main  # noqa: E402
+from solver_side.cli import keygen_main
 
 if __name__ == "__main__":
     sys.exit(keygen_main())

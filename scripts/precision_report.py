@@ -16,20 +16,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from shared.config import load_config  # noqa: E402
-from shared.robot_model import RobotModel  # noqa: E402
-from solver_side import reference as ref  # noqa: E402
-from solver_side.kernels import kernel_set  # noqa: E402
-from solver_side.planner import Planner, resolve_device  # noqa: E402
-from tests.test_kernels import CONFIGS, random_problem  # noqa: E402
-from tests.test_methods_and_graph import METHOD_CONFIGS  # noqa: E402
+from shared.config import load_config
+from shared.robot_model import RobotModel
+from solver_side import reference as ref
+from solver_side.kernels import kernel_set
+from solver_side.planner import Planner, resolve_device
+from tests.test_kernels import CONFIGS, random_problem
+from tests.test_methods_and_graph import METHOD_CONFIGS
 
 
 def solve_errors(chain, device: str, precision: str, solves: int, rng: np.random.Generator) -> dict:

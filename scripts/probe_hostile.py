@@ -11,11 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from harness.hostile_solver import POLICIES, run_robot_against  # noqa: E402
+from harness.hostile_solver import POLICIES, run_robot_against
 
 
 def main(argv: list[str] | None = None) -> int:

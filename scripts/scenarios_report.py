@@ -20,7 +20,6 @@ from datetime import date
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from harness.scenarios import OWN_TERM_OFF, SCENARIOS, run_scenario  # noqa: E402
 from robot_side.tracking import DWELL_S  # noqa: E402

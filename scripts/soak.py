@@ -30,9 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from harness.loopback import ROOT, LoopbackOptions, _start_solver, band_words, child_env  # noqa: E402
+from harness.loopback import ROOT, LoopbackOptions, start_solver, band_words, child_env
 
 SECOND_GOAL = (0.5, -0.1, 0.55, 0.0, 1.0, 0.0, 0.0)
 FIG11 = (0.65, 0.1, 0.65, 0.0, 1.0, 0.0, 0.0)
@@ -99,7 +97,7 @@ def main(argv=None) -> int:
         goals, solver_json, robot_json = Path(tmp) / "goals.toml", f"{tmp}/solver.json", f"{tmp}/robot.json"
         write_goals(goals, a.minutes, a.goal_period)
         o = LoopbackOptions(mode="realtime", duration_s=duration_s, device=a.device, overrides=a.overrides)
-        solver, endpoint, device = _start_solver(o, solver_json)
+        solver, endpoint, device = start_solver(o, solver_json)
         port = int(endpoint.rsplit(":", 1)[1])
         sets = [x for text in a.overrides for x in ("--set", text)]
         robot = subprocess.Popen([sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode",

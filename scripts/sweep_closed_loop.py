@@ -20,9 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
 # (goal position, solver seed); all with quaternion (w, x, y, z) = (0, 1, 0, 0), from the ready pose
 CASES = [((0.65, 0.1, 0.65), 0), ((0.65, 0.1, 0.65), 1), ((0.45, 0.3, 0.65), 0), ((0.35, -0.3, 0.45), 0)]
 

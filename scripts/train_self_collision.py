@@ -30,16 +30,12 @@ import multiprocessing as mp
 import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from shared.arm import arms  # noqa: E402
-from shared.errors import ModelError  # noqa: E402
-from shared.self_collision import CollisionChecker, SelfCollisionNet, weights_path  # noqa: E402
+from shared.arm import arms
+from shared.errors import ModelError
+from shared.self_collision import CollisionChecker, SelfCollisionNet, weights_path
 
 _checker: CollisionChecker | None = None
 
@@ -133,7 +129,7 @@ def train(q: np.ndarray, colliding: np.ndarray, hidden: int, epochs: int, seed: 
             opt.step()
         sched.step()
     layers = [m for m in net if isinstance(m, torch.nn.Linear)]
-    as_np = lambda t: t.detach().numpy().astype(np.float64)  # noqa: E731
+    as_np = lambda t: t.detach().numpy().astype(np.float64)
     return SelfCollisionNet(w1=as_np(layers[0].weight).T.copy(), b1=as_np(layers[0].bias),
                             w2=as_np(layers[1].weight).T.copy(), b2=as_np(layers[1].bias), q_mid=mid, q_half=half,
                             threshold=0.5, metrics={})

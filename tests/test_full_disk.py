@@ -38,7 +38,6 @@ def test_a_failed_write_is_taken_back_to_the_last_whole_record(tmp_path):
     path = tmp_path / "f"
     limit = 1000
     proc = subprocess.run([sys.executable, "-c", f"""
-import sys; sys.path.insert(0, {str(ROOT)!r})
 from robot_side.recording import _Sink, _CutShort
 f = open({str(path)!r}, "wb", buffering=0)
 s = _Sink(f)
@@ -72,16 +71,24 @@ def test_a_recording_cut_anywhere_reads_up_to_its_last_whole_record(tmp_path):
     data = (tmp_path / "whole.mcap").read_bytes()
     whole = read_recording(tmp_path / "whole.mcap")
     assert len(whole["ticks"]["t_s"]) == n and whole["summary"]["robot"]["ticks"] == n
-    counts = []
-    for frac in (0.3, 0.6, 0.9, 0.99):
-        cut = tmp_path / f"cut{frac}.mcap"
-        cut.write_bytes(data[:int(len(data) * frac)])
-        got = read_recording(cut)
-        t = got["ticks"]["t_s"]
-        assert (len(t) < n if frac < 0.95 else len(t) <= n), frac  # 0.99: the cut is past the ticks' chunks
-        assert np.array_equal(t, np.arange(len(t)) * 1e-3), frac
-        counts.append(len(t))
-    assert counts == sorted(counts) and counts[0] > 0
+
+    def ticks_in(length: int) -> np.ndarray:
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(data[:length])
+        t = read_recording(cut)["ticks"]["t_s"]
+        assert np.array_equal(t, np.arange(len(t)) * 1e-3), length  # in order, from the first, none invented
+        return t
+
+    # the shortest prefix that holds every tick (the writer's other channels and the file's ending may lie after
+    # the ticks' last record, in an order that depends on the writer process's timing): bisection
+    lo, hi = 0, len(data)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if len(ticks_in(mid)) == n else (mid, hi)
+    assert len(ticks_in(hi - 1)) < n
+    counts = [len(ticks_in(int(hi * frac))) for frac in (0.3, 0.6, 0.9)] + [len(ticks_in(hi - 1))]
+    assert counts == sorted(counts) and counts[0] > 0 and counts[-1] < n, counts
+    assert all(len(ticks_in(length)) == n for length in (hi, (hi + len(data)) // 2))
 
 
 def _small_disk_works() -> str:

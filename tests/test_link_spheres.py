@@ -4,7 +4,6 @@ the loader's checks, and the fit script's geometry against independent NumPy ref
 from __future__ import annotations
 
 import copy
-import importlib.util
 import itertools
 import json
 import subprocess
@@ -14,15 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harness import sphere_fit as fit
+
 from shared.errors import ModelError
 from shared.link_spheres import (FRAME_CONVENTION, LinkSpheresError, joint_frame_spheres, load_link_spheres,
                                  parse_link_spheres, spheres_path, world_spheres)
 from shared.robot_model import RobotModel, _robot_data_file
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("fit_link_spheres", ROOT / "scripts" / "fit_link_spheres.py")
-fit = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fit)
 
 TOL_M = 1e-9  # a vertex is covered when |v - c| <= r + TOL_M for some sphere
 SURFACE_TOL_M = 1e-3  # random surface points: the fit covers a 2 mm grid of the surface, not every point
@@ -263,7 +261,7 @@ def test_fit_geometry_against_references():
     """The script's meshes are closed with the divergence-theorem volume of a box exact; its ray-parity inside test
     agrees with the winding number on random points; its link-frame vertices equal the STL file's."""
     parts = fit.collision_parts("fr3")
-    box = fit._box_mesh(np.array([0.01, 0.02, 0.03]))
+    box = fit.box_mesh(np.array([0.01, 0.02, 0.03]))
     assert fit.mesh_volume(box) == pytest.approx(0.02 * 0.04 * 0.06, rel=1e-12)
     rng = np.random.default_rng(0)
     for name in ("panda_link1", "panda_link6", "panda_hand"):

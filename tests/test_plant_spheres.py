@@ -5,20 +5,15 @@ script and of Pinocchio's link frames the spheres use."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+
+from harness import sphere_fit as fit
 
 from shared.link_spheres import load_link_spheres, plant_spheres_path, spheres_path
 from shared.robot_model import RobotModel
 from tests.test_link_spheres import SURFACE_TOL_M, TOL_M, _outside, _per_link, _random_q, _world_points
 
-ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("fit_link_spheres", ROOT / "scripts" / "fit_link_spheres.py")
-fit = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fit)
 
 
 @pytest.fixture(scope="module")
@@ -133,13 +128,13 @@ def test_circumscribed_primitive_meshes_contain_their_shapes():
     beyond."""
     rng = np.random.default_rng(1)
     sphere = fit.circumscribed_sphere_mesh(0.09)
-    fit._check_closed(sphere, "sphere")
+    fit.check_closed(sphere, "sphere")
     assert np.linalg.norm(sphere.vertices, axis=1).max() <= 0.09 * 1.0046
     u = rng.normal(size=(3000, 3))
     on = 0.0899 * u / np.linalg.norm(u, axis=1, keepdims=True)  # just inside the exact surface
     assert fit.inside_mesh(sphere, on).all()
     cyl = fit.circumscribed_cylinder_mesh(0.05, 0.1)
-    fit._check_closed(cyl, "cylinder")
+    fit.check_closed(cyl, "cylinder")
     assert np.linalg.norm(cyl.vertices[:, :2], axis=1).max() <= 0.05 * 1.0022
     phi, z = rng.random(3000) * 2 * np.pi, (rng.random(3000) * 2 - 1) * 0.0999
     assert fit.inside_mesh(cyl, np.column_stack([0.0499 * np.cos(phi), 0.0499 * np.sin(phi), z])).all()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from harness import sphere_fit as fit
 from shared.config import load_config
 from shared.link_spheres import ARMS, joint_frame_spheres, load_link_spheres, plant_spheres_path, spheres_path
 from shared.ur5 import UR5, ur5_urdf
@@ -230,29 +231,17 @@ def test_kernel_sphere_centres_match_the_twin_and_pinocchio(precision, plant_sph
         np.testing.assert_allclose(twin[i], expect, atol=1e-12, rtol=0)
 
 
-def _fit_script():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "fit_link_spheres.py"
-    spec = importlib.util.spec_from_file_location("fit_link_spheres", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_fit_script_reads_the_plant_hulls():
     """The fit script's plant shapes for the UR5 are MuJoCo's hulls as closed outward polyhedra in the link frame:
     each contains every vertex of its link's mesh (as the script reads it from the URDF), its vertices are mesh
     vertices, and its volume is at least the mesh's."""
-    fit = _fit_script()
     parts = fit.collision_parts("ur5")
     hulls = fit.primitive_meshes("ur5")
     assert set(hulls) == set(parts) == MOVING_LINKS
     for name, (hull,) in hulls.items():
-        fit._check_closed(hull, name)
+        fit.check_closed(hull, name)
         mesh = parts[name][0]
-        normal, offset = fit._hull_planes(hull)
+        normal, offset = fit.hull_planes(hull)
         assert np.max(mesh.vertices @ normal.T - offset) < 1e-7, name
         nearest = np.min(np.linalg.norm(hull.vertices[:, None] - mesh.vertices[None], axis=-1), axis=1)
         assert nearest.max() < 1e-7, name
