@@ -3,7 +3,6 @@ its JSON (no timing asserted)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -15,13 +14,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from harness import random_goals as bench_goals
 from robot_side.tracking import FrameKinematics
 from shared.self_collision import CollisionChecker
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_goals", ROOT / "scripts" / "bench_goals.py")
-bench_goals = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench_goals)
 
 
 def test_goals_are_reachable_collision_free_well_conditioned_and_clear_of_the_base(model):

@@ -8,12 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from harness import experiments
+from harness.experiments import cli, runner
+from harness.experiments import goals as goals_experiment
+from shared.config import load_config
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import pytest  # noqa: E402
-
-import reproduce  # noqa: E402
 
 
 def test_quick_writes_every_experiment(tmp_path):
@@ -25,7 +27,7 @@ def test_quick_writes_every_experiment(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     page = (tmp_path / "results.md").read_text()
     assert "Not run yet" not in page
-    for name, (title, _) in reproduce.EXPERIMENTS.items():
+    for name, (title, _) in experiments.EXPERIMENTS.items():
         assert f"## {title}" in page and f"img/results_{name}.png" in page
         assert (tmp_path / "img" / f"results_{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         res = json.loads((tmp_path / "results_data" / f"{name}.json").read_text())
@@ -38,15 +40,15 @@ def test_quick_writes_every_experiment(tmp_path):
     assert "ours: PASS a command from a finite sample at every tick" in fig15["summary"]
     assert "**Stale**" not in page  # every result just measured under today's defaults
     goals = json.loads((tmp_path / "results_data" / "goals.json").read_text())
-    quick = reproduce.QUICK["goals"]
+    quick = experiments.QUICK["goals"]
     m, seeds = quick.extra["goals"], quick.extra["seeds"]
     assert [(row[0], row[1]) for row in goals["rows"]] == [(arm, s) for arm in ("fr3", "ur5") for s in seeds]
-    assert reproduce.goals_arms() == ["fr3", "ur5"]  # every arm the processes run (shared.arm.arms)
+    assert goals_experiment.goals_arms() == ["fr3", "ur5"]  # every arm the processes run (shared.arm.arms)
     col = goals["columns"].index
     for row in goals["rows"]:
         assert row[col("goals M")] == m and 0 <= row[col("reached")] <= m
         assert row[col("joint-limit violation ticks")] >= 0 and row[col("self-contact ticks")] >= 0
-        samples = reproduce.load_config(overrides=[f'model.robot="{row[0]}"', *quick.overrides]).mppi.samples
+        samples = load_config(overrides=[f'model.robot="{row[0]}"', *quick.overrides]).mppi.samples
         assert 0 < float(row[col("ESS p5")]) <= float(row[col("ESS p50")]) <= samples  # ESS <= N
     for run in goals["runs"]:  # the per-goal results bench_goals.score gave, one per goal held the quick hold
         assert run["device"] == "cpu" and run["hold_s"] == quick.duration_s and len(run["goals"]) == m
@@ -60,7 +62,7 @@ def test_a_result_under_other_defaults_is_marked_stale(tmp_path):
     """The page marks a section stale, naming the default values that changed, when a recorded default differs
     from today's; not when they agree (a field added since does not count); and when none was recorded."""
     (tmp_path / "results_data").mkdir()
-    now = reproduce.defaults_snapshot()
+    now = runner.defaults_snapshot()
     base = {"quick": False, "command": "c", "date": "d", "machine": "m", "wall_s": 1.0, "setup": [],
             "columns": ["a"], "rows": [[1]]}
     older = {k: v for k, v in now.items() if k != "fr3:mppi.seed"}  # as if mppi.seed were added since
@@ -68,9 +70,9 @@ def test_a_result_under_other_defaults_is_marked_stale(tmp_path):
     for name, defaults in (("table2", older), ("fig9", changed), ("fig10", None)):
         res = dict(base, defaults=defaults) if defaults is not None else dict(base)
         (tmp_path / "results_data" / f"{name}.json").write_text(json.dumps(res))
-    page = reproduce.render(tmp_path)
-    sections = {title: page.split(f"## {title}")[1].split("## ")[0] for title, _ in reproduce.EXPERIMENTS.values()}
-    titles = {name: title for name, (title, _) in reproduce.EXPERIMENTS.items()}
+    page = experiments.render(tmp_path)
+    sections = {title: page.split(f"## {title}")[1].split("## ")[0] for title, _ in experiments.EXPERIMENTS.values()}
+    titles = {name: title for name, (title, _) in experiments.EXPERIMENTS.items()}
     assert "Stale" not in sections[titles["table2"]]
     assert "**Stale** (defaults changed since: `fr3:horizon.dt2_max_s`)" in sections[titles["fig9"]]
     assert "were not recorded" in sections[titles["fig10"]]
@@ -78,7 +80,7 @@ def test_a_result_under_other_defaults_is_marked_stale(tmp_path):
 
 def test_unknown_experiment_fails_before_running(capsys):
     """A misspelt experiment name exits with status 2 and lists the valid ones."""
-    assert reproduce.main(["fig99", "--out", "/nonexistent"]) == 2
+    assert cli.main(["fig99", "--out", "/nonexistent"]) == 2
     err = capsys.readouterr().err
     assert "fig99" in err and "table2" in err
 
@@ -110,10 +112,11 @@ def _bench_summary(goals: int, reached: int, median: float | None, violations: i
 def test_goals_summary_judges_each_arm_against_its_issue():
     """Issue 12's FR3 target (>= 98 %, median <= 2.5 s, 0 violations, 0 self-contacts) and issue 14's UR5 target
     (>= 95 %, 0, 0): met, or missed by how much, per arm."""
-    met = reproduce.goals_summary({"fr3": _bench_summary(150, 147, 2.45), "ur5": _bench_summary(150, 143, 4.0)}, 5.0)
+    met = goals_experiment.goals_summary({"fr3": _bench_summary(150, 147, 2.45), "ur5": _bench_summary(150, 143, 4.0)},
+                                         5.0)
     assert "FR3 against issue 12's target: met;" in met and "UR5 against issue 14's target: met;" in met
     assert "MISSED" not in met and "held" not in met
-    missed = reproduce.goals_summary({"fr3": _bench_summary(150, 146, 2.6),
+    missed = goals_experiment.goals_summary({"fr3": _bench_summary(150, 146, 2.6),
                                       "ur5": _bench_summary(150, 142, None, violations=3, contacts=1)}, 1.0)
     fr3, ur5 = missed.split("UR5")
     assert "missed (2 of 4 checks)" in fr3 and "1 more goals needed" in fr3 and "0.1 s over" in fr3
@@ -131,10 +134,11 @@ def test_parallel_workers_fresh_in_order_and_a_failure_fails_all():
 
     import pytest
 
-    r = reproduce.Runner(False, jobs=2)
+    r = experiments.Runner(False, jobs=2)
     assert r.parallel(eval, [("slow", ("__import__('time').sleep(1.0) or 'first'",)), ("fast", ("'second'",))]) \
         == ["first", "second"]
-    pids = reproduce.Runner(False, jobs=1).parallel(eval, [(str(i), ("__import__('os').getpid()",)) for i in range(3)])
+    pids = experiments.Runner(False, jobs=1).parallel(eval,
+                                                      [(str(i), ("__import__('os').getpid()",)) for i in range(3)])
     assert len(set(pids)) == 3 and os.getpid() not in pids
     with pytest.raises(RuntimeError, match=r"worker 'bad' failed: ZeroDivisionError") as exc:
         r.parallel(eval, [("sleeper", ("__import__('time').sleep(60)",)), ("bad", ("1 / 0",))])
@@ -152,7 +156,7 @@ def test_jobs_and_device_are_validated(capsys):
     for argv, flag in ((["--jobs", "0"], "--jobs"), (["--jobs", "two"], "--jobs"), (["--jobs", "-1"], "--jobs"),
                        (["--device", "gpu"], "--device"), (["--device", "cuda:0"], "--device")):
         with pytest.raises(SystemExit) as exc:
-            reproduce.main([*argv, "table2", "--out", "/nonexistent"])
+            cli.main([*argv, "table2", "--out", "/nonexistent"])
         assert exc.value.code == 2
         assert f"argument {flag}" in capsys.readouterr().err
 
@@ -165,7 +169,7 @@ def test_device_cuda_without_a_gpu_exits_2(capsys):
     wp.init()
     if wp.get_cuda_device_count() > 0:
         pytest.skip("a CUDA device is present here")
-    assert reproduce.main(["--device", "cuda", "table2", "--out", "/nonexistent"]) == 2
+    assert cli.main(["--device", "cuda", "table2", "--out", "/nonexistent"]) == 2
     err = capsys.readouterr().err
     assert "argument --device" in err and "no CUDA device" in err
 
@@ -173,15 +177,15 @@ def test_device_cuda_without_a_gpu_exits_2(capsys):
 def test_seeds_flag_picks_the_goal_seeds_and_is_refused_elsewhere(tmp_path, capsys):
     """--seeds replaces the goals experiment's seeds (recorded in its command and rows); without goals named, or
     with a seed twice or negative, it is refused before anything runs."""
-    assert reproduce.main(["--quick", "--out", str(tmp_path), "fig11", "--seeds", "1"]) == 2
+    assert cli.main(["--quick", "--out", str(tmp_path), "fig11", "--seeds", "1"]) == 2
     assert "only the goals experiment has seeds" in capsys.readouterr().err
-    assert reproduce.main(["--quick", "--out", str(tmp_path), "goals", "--seeds", "1", "1"]) == 2
+    assert cli.main(["--quick", "--out", str(tmp_path), "goals", "--seeds", "1", "1"]) == 2
     assert "each seed once" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        reproduce.main(["--quick", "--out", str(tmp_path), "goals", "--seeds", "-1"])
+        cli.main(["--quick", "--out", str(tmp_path), "goals", "--seeds", "-1"])
     assert "expected a whole number >= 0" in capsys.readouterr().err
     assert not (tmp_path / "results_data").exists()  # nothing ran
-    assert reproduce.main(["--quick", "--no-progress", "--jobs", "1", "--out", str(tmp_path), "goals",
+    assert cli.main(["--quick", "--no-progress", "--jobs", "1", "--out", str(tmp_path), "goals",
                            "--seeds", "3"]) == 0
     goals = json.loads((tmp_path / "results_data" / "goals.json").read_text())
     assert [(row[0], row[1]) for row in goals["rows"]] == [("fr3", 3), ("ur5", 3)]
@@ -194,17 +198,17 @@ def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
     another size is refused and writes nothing."""
     a, b, out = tmp_path / "a", tmp_path / "b", tmp_path / "out"
     for d, seed in ((a, "0"), (b, "1")):
-        assert reproduce.main(["--quick", "--no-progress", "--jobs", "1", "--out", str(d), "goals",
+        assert cli.main(["--quick", "--no-progress", "--jobs", "1", "--out", str(d), "goals",
                                "--seeds", seed]) == 0
-    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(a)]) == 2
+    assert cli.main(["--out", str(out), "--merge-goals", str(a), str(a)]) == 2
     assert "fr3 seed 0 is in more than one part" in capsys.readouterr().err
-    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(tmp_path / "none")]) == 2
+    assert cli.main(["--out", str(out), "--merge-goals", str(a), str(tmp_path / "none")]) == 2
     assert "does not exist" in capsys.readouterr().err
     full = json.loads((b / "results_data" / "goals.json").read_text())
     c = tmp_path / "c"
     (c / "results_data").mkdir(parents=True)
     (c / "results_data" / "goals.json").write_text(json.dumps({**full, "quick": False}))
-    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
+    assert cli.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
     assert "differ in their size" in capsys.readouterr().err
     quick = full["overrides"]  # the --quick sizes' overrides, recorded as a field
     def goals_line(res):
@@ -212,7 +216,7 @@ def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
 
     assert quick and full["setup"][goals_line(full)].endswith(f"each arm's defaults and {quick}.")
     (c / "results_data" / "goals.json").write_text(json.dumps({**full, "overrides": ["mppi.samples=64"]}))
-    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
+    assert cli.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
     assert f"ran with different overrides: ['mppi.samples=64'] against {quick}" in capsys.readouterr().err
     # a part written before the field: its overrides are read from its goals line
     legacy = {k: v for k, v in full.items() if k != "overrides"}
@@ -220,10 +224,10 @@ def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
     legacy["setup"] = [*legacy["setup"][:i], legacy["setup"][i].replace(f"and {quick}.", f"and {[*quick, 'x=1.']}."),
                        *legacy["setup"][i + 1:]]
     (c / "results_data" / "goals.json").write_text(json.dumps(legacy))
-    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
+    assert cli.main(["--out", str(out), "--merge-goals", str(a), str(c)]) == 2
     assert f"ran with different overrides: {[*quick, 'x=1.']} against {quick}" in capsys.readouterr().err
     assert not (out / "results_data").exists()
-    assert reproduce.main(["--out", str(out), "--merge-goals", str(a), str(b)]) == 0
+    assert cli.main(["--out", str(out), "--merge-goals", str(a), str(b)]) == 0
     merged = json.loads((out / "results_data" / "goals.json").read_text())
     parts = [json.loads((d / "results_data" / "goals.json").read_text()) for d in (a, b)]
     assert [(row[0], row[1]) for row in merged["rows"]] == [("fr3", 0), ("fr3", 1), ("fr3", "all"),

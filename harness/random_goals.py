@@ -1,0 +1,318 @@
+"""Random reachable 6-D goals: how many does the controller reach, how fast, and does it stay safe on the way?
+
+    simppi-bench-goals --goals 50 --hold 5 --seed 1 --json goals.json
+    simppi-bench-goals --goals 10 --set cost.tracking.w_ori=50.0
+
+Each goal is the controlled frame's pose (forward kinematics) of a random configuration q drawn uniformly inside the
+arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="ur5"'`` for the UR5) and kept only if
+it is free of self-collision by the exact check (shared.self_collision.CollisionChecker, clearance >= --clearance),
+well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and clear of the base (the frame at
+least --min-radius from the base's z axis and --min-height above the floor). Any orientation: the goal's rotation is
+whatever q gives. The goals are held --hold s each, one after the other, in one lockstep closed loop from the arm's
+start pose (robot.start_q: the FR3 ready pose by default): each goal starts from wherever the arm was when the
+previous one ended.
+
+Printed (and in --json): the fraction of goals reached (settled: in the 1 mm / 0.01 rad band at the end of their
+hold and without a break for at least robot_side.tracking.DWELL_S = 0.5 s before it, docs/glossary.md), the median
+and p90 time to the band (the start of that stay) of the reached goals, the final
+position and orientation errors, joint-limit violations (ticks with some joint beyond its FR3 limit), self-contact
+ticks (MuJoCo contacts between links that should not touch), and the effective sample size of eq. 25's weights.
+
+The loop is driven through one function, :func:`drive`: by default the robot loop's own tick (control law,
+safety envelope, joint guard, torque-rate limit, watchdog) over an in-process link to the planner
+(harness.closed_loop); a driver is any function with drive_robot_loop's signature, chosen by ``--driver``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from robot_side.tracking import (DWELL_S, ORI_BAND_RAD, POS_BAND_M, FrameKinematics, final_entry,
+                                 settled)
+from shared.arm import build_arm
+from shared.config import load_config
+from shared.robot_model import RobotModel
+
+
+class Goal(NamedTuple):
+    q: np.ndarray  # the configuration the goal was made from [rad]
+    position: np.ndarray  # flange position [m]
+    rotation: np.ndarray  # flange rotation matrix
+    manipulability: float  # at q
+    clearance_m: float  # exact self-collision distance at q
+
+
+class GoalResult(NamedTuple):
+    reached: bool  # settled: in the band for at least DWELL_S up to the hold's last tick
+    time_to_band_s: float | None  # reached: from the goal's start to the first tick of that final stay [s]
+    final_pos_err_m: float
+    final_ori_err_rad: float
+    max_joint_excess_rad: float  # furthest any joint went beyond its limit during this goal (0: none)
+    limit_ticks: int
+    contact_ticks: int
+    # the final stay in the band, up to the hold's last tick [s] (None: out of the band at the end); a goal with one
+    # shorter than DWELL_S is in the band but not settled, not reached (results written before it: None)
+    settled_for_s: float | None = None
+
+
+def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: float = 0.05,
+               clearance_m: float = 0.0, min_radius_m: float = 0.2, min_height_m: float = 0.1,
+               max_tries: int = 100_000) -> list[Goal]:
+    """``count`` goals as described in the module docstring, from ``np.random.default_rng(seed)``."""
+    from shared.self_collision import CollisionChecker
+
+    rng = np.random.default_rng(seed)
+    kin = FrameKinematics(model)
+    checker = CollisionChecker(model)
+    lo, hi = model.limits.lower_rad, model.limits.upper_rad
+    goals: list[Goal] = []
+    for _ in range(max_tries):
+        if len(goals) == count:
+            return goals
+        q = rng.uniform(lo, hi)
+        rot, pos, mani = kin.pose_and_manipulability(q)
+        if mani < min_manipulability or math.hypot(pos[0], pos[1]) < min_radius_m or pos[2] < min_height_m:
+            continue
+        distance = checker.distance(q)
+        if distance <= clearance_m:
+            continue
+        goals.append(Goal(q, pos.copy(), rot.copy(), mani, distance))
+    raise RuntimeError(f"only {len(goals)} of {count} goals found in {max_tries} draws")
+
+
+def drive_robot_loop(cfg, model, schedule, duration_s: float, start_q,
+                     on_tick: Callable[[int], None] | None = None):
+    """RobotLoop's tick over an in-process link (harness.closed_loop), the goals as a GoalSchedule: returns its
+    Trace (t_s, q, pos_err, ori_err, contacts, ess per tick, ...)."""
+    from harness.closed_loop import run_closed_loop
+
+    return run_closed_loop(cfg, model, schedule, duration_s, start_q, device=cfg.server.device if
+                           cfg.server.device != "auto" else "cpu", on_tick=on_tick)
+
+
+class LoopbackTrace:
+    """The per-tick trace of a two-process run (the robot's --trace), with the robot's and solver's summary."""
+
+    def __init__(self, arrays: dict, summary: dict) -> None:
+        self._arrays = arrays
+        self.summary = summary
+        for name, value in arrays.items():
+            setattr(self, name, value)
+
+    def _asdict(self) -> dict:
+        return dict(self._arrays)
+
+
+def drive_loopback_realtime(cfg, model, schedule, duration_s: float, start_q,
+                            on_tick: Callable[[int], None] | None = None, *, config: str | None = None,
+                            overrides: tuple[str, ...] = ()):
+    """The goals in realtime (wall clock, 1 kHz) through the two real processes of the loopback simulation
+    (harness.loopback: simppi-solver and simppi-robot over ZeroMQ on localhost), the goals as a --goals file; the
+    solver runs on ``server.device``. Returns the robot's trace with the run's summary (RTT, deadline misses,
+    brakes) as ``.summary``. ``on_tick`` is not called (the robot runs in its own process)."""
+    import tempfile
+
+    from harness.loopback import LoopbackOptions, run_loopback
+
+    n = int(round(duration_s / cfg.robot.period_s))
+    with tempfile.TemporaryDirectory(prefix="bench-goals-") as tmp:
+        goals_file, trace_file = Path(tmp, "goals.toml"), Path(tmp, "trace.npz")
+        goals_file.write_text("".join(
+            f"[[goal]]\nt = {g.t_s!r}\nposition = {list(g.position)!r}\nquaternion = {list(g.quaternion)!r}\n\n"
+            for g in schedule.goals))
+        summary = run_loopback(LoopbackOptions(
+            mode="realtime", duration_s=duration_s, goals_file=str(goals_file), start_q=tuple(map(float, start_q)),
+            device=cfg.server.device, config=config, overrides=list(overrides), trace=str(trace_file),
+            quiet=True))
+        if not trace_file.exists():
+            raise RuntimeError(f"the robot wrote no trace (exit code {summary.get('robot_exit_code')}, aborted: "
+                               f"{summary.get('aborted')})")
+        with np.load(trace_file) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    if len(arrays["q"]) < n:
+        raise RuntimeError(f"the realtime run ended after {len(arrays['q'])} of {n} ticks (aborted: "
+                           f"{summary.get('aborted')})")
+    return LoopbackTrace(arrays, summary)
+
+
+DRIVERS: dict[str, Callable] = {"robot_loop": drive_robot_loop, "realtime": drive_loopback_realtime}
+
+
+def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, progress: bool = True,
+          **driver_options):
+    """Hold each goal ``hold_s`` in turn, in one run; returns the driver's trace."""
+    from shared.goals import Goal as ScheduledGoal
+    from shared.goals import GoalSchedule
+    from shared.robot_model import _rot_to_quat_wxyz
+
+    schedule = GoalSchedule([ScheduledGoal(i * hold_s, tuple(float(v) for v in g.position),
+                                           tuple(float(v) for v in _rot_to_quat_wxyz(g.rotation)))
+                             for i, g in enumerate(goals)])
+    ticks_per_goal = int(round(hold_s / cfg.robot.period_s))
+    t0 = time.monotonic()
+
+    def on_tick(k: int) -> None:
+        if progress and (k + 1) % ticks_per_goal == 0:
+            print(f"  goal {(k + 1) // ticks_per_goal}/{len(goals)} done, {time.monotonic() - t0:.0f} s wall",
+                  file=sys.stderr, flush=True)
+
+    return DRIVERS[driver](cfg, model, schedule, hold_s * len(goals), start_q, on_tick=on_tick, **driver_options)
+
+
+def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float) -> list[GoalResult]:
+    """Per goal: reached (settled, DWELL_S), time to band, final errors, joint-limit excess and ticks, self-contact
+    ticks, the final stay in the band."""
+    n = int(round(hold_s / period_s))
+    t = np.arange(n) * period_s  # a hold's tick times from its start
+    lo, hi = model.limits.lower_rad, model.limits.upper_rad
+    out = []
+    for i in range(len(goals)):
+        s = slice(i * n, (i + 1) * n)
+        q = trace.q[s]
+        excess = np.maximum(np.maximum(lo - q, q - hi), 0.0).max(axis=1)
+        entered = final_entry(t, (trace.pos_err[s] < POS_BAND_M) & (trace.ori_err[s] < ORI_BAND_RAD))
+        reached = settled(entered, float(t[-1]))
+        out.append(GoalResult(reached=reached, time_to_band_s=entered if reached else None,
+                              final_pos_err_m=float(trace.pos_err[s][-1]),
+                              final_ori_err_rad=float(trace.ori_err[s][-1]),
+                              max_joint_excess_rad=float(excess.max()), limit_ticks=int((excess > 0).sum()),
+                              contact_ticks=int((trace.contacts[s] > 0).sum()),
+                              settled_for_s=None if entered is None else float(t[-1] - entered)))
+    return out
+
+
+def summarise(results: list[GoalResult], ess: np.ndarray | None) -> dict:
+    times = np.array([r.time_to_band_s for r in results if r.reached])
+    pos = np.array([r.final_pos_err_m for r in results])
+    ori = np.array([r.final_ori_err_rad for r in results])
+    s = {
+        "goals": len(results),
+        "dwell_s": DWELL_S,  # reached: in the band for at least this long up to the hold's end
+        "reached": int(sum(r.reached for r in results)),
+        "fraction_reached": sum(r.reached for r in results) / len(results),
+        "time_to_band_s": {"median": float(np.median(times)) if len(times) else None,
+                           "p90": float(np.percentile(times, 90)) if len(times) else None},
+        "final_pos_err_m": {"median": float(np.median(pos)), "max": float(pos.max())},
+        "final_ori_err_rad": {"median": float(np.median(ori)), "max": float(ori.max())},
+        "joint_limit_violation_ticks": int(sum(r.limit_ticks for r in results)),
+        "max_joint_excess_rad": float(max(r.max_joint_excess_rad for r in results)),
+        "self_contact_ticks": int(sum(r.contact_ticks for r in results)),
+    }
+    if ess is not None and len(ess):
+        s["ess"] = {"p5": float(np.percentile(ess, 5)), "p50": float(np.percentile(ess, 50)),
+                    "below_1_5": float(np.mean(ess < 1.5))}
+    return s
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--goals", type=int, default=50, metavar="M", help="number of goals (default 50)")
+    p.add_argument("--hold", type=float, default=5.0, metavar="T", help="seconds each goal is held (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the goal draw (default 0)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="configuration override, "
+                   "e.g. --set cost.tracking.w_ori=50.0 (repeatable)")
+    p.add_argument("--config", help="a TOML configuration file")
+    p.add_argument("--driver", default="robot_loop", choices=sorted(DRIVERS), help="which loop runs the goals: "
+                   "robot_loop (lockstep, the robot tick over an in-process link to the planner; default) or "
+                   "realtime (the two processes over ZeroMQ on localhost, wall clock, the solver on "
+                   "server.device, e.g. --set 'server.device=\"cuda:0\"')")
+    p.add_argument("--min-manipulability", type=float, default=0.05)
+    p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
+                   "q must exceed this [m] (default 0: collision-free)")
+    p.add_argument("--min-radius", type=float, default=0.2, help="flange distance from the base's z axis [m]")
+    p.add_argument("--min-height", type=float, default=0.1, help="flange height above the floor [m]")
+    p.add_argument("--json", help="write the summary, the per-goal results and the settings here")
+    p.add_argument("--trace", help="write the per-tick trace here (.npz, for diagnosis)")
+    p.add_argument("--quiet", action="store_true", help="no per-goal progress on stderr")
+    args = p.parse_args(argv)
+    if args.goals < 1 or not args.hold > 0:
+        p.error("--goals must be >= 1 and --hold > 0")
+
+    import solver_side  # noqa: F401  (quiet warp)
+
+    cfg = load_config(args.config, args.set)
+    model = build_arm(cfg.model)
+    goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
+                       args.min_height)
+    start_q = np.asarray(cfg.robot.start_q)
+    t0 = time.monotonic()
+    options = {"config": args.config, "overrides": tuple(args.set)} if args.driver == "realtime" else {}
+    trace = drive(args.driver, cfg, model, goals, args.hold, start_q, progress=not args.quiet, **options)
+    wall = time.monotonic() - t0
+    results = score(trace, model, goals, args.hold, cfg.robot.period_s)
+    if args.trace:
+        np.savez_compressed(args.trace, **trace._asdict())
+    summary = summarise(results, getattr(trace, "ess", None))
+    r = trace.summary["robot"]  # the robot's brakes and envelope: an honest solver on reachable goals should cause
+    # none, and the guards (robot_side/safety.py) should stay a last resort
+    summary["brakes"] = {"watchdog": r["brake_events"], "contact": r["contact_brakes"], "self": r["self_brakes"],
+                         "self_brake_ticks": r["self_brake_ticks"], "min_self_clearance_m": r["min_self_clearance_m"]}
+    envelope = summary["envelope"] = r["safety"]
+    loop = trace.summary if args.driver == "realtime" else None  # the two processes' run summary
+    if loop is not None:
+        r, sv = loop["robot"], loop.get("solver") or {}
+        summary["realtime"] = {"rtt_us": r["rtt_us"], "rtt_hops_us": r.get("rtt_hops_us"),
+                               "deadline_misses": r["deadline_misses"], "ticks": r["ticks"],
+                               "tick_overruns": r["tick_overruns"], "brake_events": r["brake_events"],
+                               "late_commands": r["late_commands"], "jitter_us": r["jitter_us"],
+                               "tick_phases_us": r.get("tick_phases_us"), "scheme": r.get("scheme"),
+                               "command_age_ticks": r.get("command_age_ticks"), "probe": r.get("probe"),
+                               "solver_device": sv.get("device"), "solve_us": sv.get("solve_us"),
+                               "robot_exit_code": loop.get("robot_exit_code")}
+    t = summary["time_to_band_s"]
+    fmt = lambda v: "n/a" if v is None else f"{v:.3f} s"  # noqa: E731
+    print(f"bench_goals: {summary['reached']}/{summary['goals']} reached ({100 * summary['fraction_reached']:.1f} "
+          f"%; in the band for >= {DWELL_S:g} s to the hold's end), time to band median {fmt(t['median'])} p90 "
+          f"{fmt(t['p90'])}; final error median "
+          f"{summary['final_pos_err_m']['median'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['median']:.4f} rad, "
+          f"max {summary['final_pos_err_m']['max'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['max']:.4f} rad; "
+          f"joint-limit violation ticks {summary['joint_limit_violation_ticks']}, self-contact ticks "
+          f"{summary['self_contact_ticks']}, self brakes {summary['brakes']['self']} (smallest predicted clearance "
+          f"{summary['brakes']['min_self_clearance_m']} m)" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
+                                               f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
+          + f" ({wall:.0f} s wall)")
+    print(f"  envelope: joint guard {envelope['guard_ticks']} ticks, velocity guard "
+          f"{envelope['velocity_guard_ticks']}, acceleration clamp {envelope['accel_clamps']}, torque-rate limit "
+          f"{envelope['rate_limited']}, torque clamp {envelope['torque_clamps']}, non-finite {envelope['non_finite']}")
+    if "realtime" in summary:
+        rt = summary["realtime"]
+        print(f"  realtime: solver on {rt['solver_device']}, rtt p50 {rt['rtt_us']['p50']:.0f} / p99 "
+              f"{rt['rtt_us']['p99']:.0f} / max {rt['rtt_us']['max']:.0f} us, deadline misses {rt['deadline_misses']} "
+              f"of {rt['ticks']}, overruns {rt['tick_overruns']}, brakes {rt['brake_events']}, robot exit code "
+              f"{rt['robot_exit_code']}")
+        if rt.get("command_age_ticks"):
+            ages, ph = rt["command_age_ticks"], rt["tick_phases_us"]
+            print(f"  realtime: scheme {rt['scheme']}, command age p50 {ages['p50']} / p99 {ages['p99']} / max "
+                  f"{ages['max']} ticks; read -> torque out p50 {ph['torque']['p50']:.0f} / p99 "
+                  f"{ph['torque']['p99']:.0f} / max {ph['torque']['max']:.0f} us; tick work p50 "
+                  f"{ph['work']['p50']:.0f} / p99 {ph['work']['p99']:.0f} / max {ph['work']['max']:.0f} us")
+    for i, r in enumerate(results):
+        if not r.reached:
+            print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad"
+                  + (f" (in the band for the last {r.settled_for_s:.3f} s only)" if r.settled_for_s is not None
+                     else ""))
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "summary": summary, "seed": args.seed, "hold_s": args.hold, "driver": args.driver, "set": args.set,
+            "config_file": args.config,
+            "wall_s": wall, "machine": platform.node(), "processor": platform.processor(),
+            "goals": [{"q": g.q.tolist(), "position": g.position.tolist(), "rotation": g.rotation.tolist(),
+                       "manipulability": g.manipulability, "clearance_m": g.clearance_m, **r._asdict()}
+                      for g, r in zip(goals, results, strict=True)],
+            "config": dataclasses.asdict(cfg)}, indent=1))
+    return 0
+
+
+def entry() -> None:
+    """Console entry point ``simppi-bench-goals``."""
+    raise SystemExit(main())
