@@ -27,9 +27,33 @@ def fig13(r: Runner, sz: Sizes) -> dict:
         "columns": ["eB1", "eB2", "e_cur < 1e-3 at [s]", "1 mm / 0.01 rad band at [s]", "final pos. error [mm]",
                     "final ori. error [rad]", "mean dt2 [s]"],
         "rows": rows, "traces": traces,
-        "summary": "The paper gives this study as plots only (no numbers): convergence is faster as eB1 and eB2 "
-                   "grow (the horizon shortens sooner).",
+        "summary": fig13_summary(rows),
         "setup": [f"FR3 from the ready pose to [0.65, 0.1, 0.65], (0, 1, 0, 0), {sz.duration_s:g} s each; defaults "
                   "except eB1 and eB2; convergence as in the paper: e_cur (eq. 26) < 0.001 from then on."],
         "plot": lambda f: plot_grid(f, traces, "Fig. 13: eB1 x eB2 (e_cur)"),
     }
+
+
+def fig13_summary(rows: list[list[str]]) -> str:
+    """The paper's reading of Fig. 13 (plots only: convergence faster as eB1 and eB2 grow) against ours: the fastest
+    and slowest runs to e_cur < 1e-3, and in how many of the grid's lines the time falls as eB1 (eB2) grows."""
+    t = {(float(row[0]), float(row[1])): (float(row[2]) if row[2] != "-" else float("inf")) for row in rows}
+    eb1s, eb2s = sorted({a for a, _ in t}), sorted({b for _, b in t})
+
+    def falls(values: list[float]) -> bool:
+        return all(b < a for a, b in zip(values[:-1], values[1:], strict=True))
+
+    by_eb1 = sum(falls([t[(a, b)] for a in eb1s]) for b in eb2s)
+    by_eb2 = sum(falls([t[(a, b)] for b in eb2s]) for a in eb1s)
+    fast, slow = min(t, key=t.get), max(t, key=t.get)
+
+    def name(key: tuple[float, float]) -> str:
+        return f"eB1 = {key[0]:g}, eB2 = {key[1]:g} ({'never' if t[key] == float('inf') else f'{t[key]:g} s'})"
+
+    paper = ("The paper gives this study as plots only (no numbers), read there as convergence faster as eB1 and "
+             "eB2 grow (the horizon shortens sooner).")
+    if all(v == float("inf") for v in t.values()):
+        return paper + " Here e_cur did not fall below 1e-3 in any run."
+    return (paper + f" Here e_cur < 1e-3 came soonest at {name(fast)} and latest at "
+            f"{name(slow)}; the time falls with every step up in eB1 in {by_eb1} of the {len(eb2s)} columns of eB2, "
+            f"and with every step up in eB2 in {by_eb2} of the {len(eb1s)} rows of eB1.")

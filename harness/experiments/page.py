@@ -39,17 +39,16 @@ def render(out: Path) -> str:
              "robot), ours the Warp device each section's machine line names (the CPU unless it names a GPU).", "",
              "Where our runs differ from the paper's, in short (each section gives the details):", "",
              "- Solve times are of the Warp device on the machine named (the CPU unless it names a GPU); only their "
-             "ratios compare with the paper's. "
-             "The full results here were made by several `reproduce.py` processes at once on a 2-core machine "
-             "shared with other work, so absolute solve times are inflated (compare the uncontended numbers in "
-             "BENCHMARKS.md); the closed-loop numbers do not depend on it (one solve per simulated tick).",
+             "ratios compare with the paper's. They also depend on what else ran on that machine at the time "
+             "(several runs at once, or other work: BENCHMARKS.md has uncontended numbers); the closed-loop "
+             "numbers do not (lockstep: one solve per simulated tick).",
              "- Table II: the paper gives no dimensions, rate, time step or sampling spread for the planar arm; ours "
              "are in the section. Fig. 15: the paper does not list its nine targets; ours are in the section.",
              "- Table III and Fig. 15: 'STORM-like' is STORM's sampling (conventional MPPI, N = 500, K = 30, "
              "dt = 0.02 s) and pose cost (eq. 43) run in our kernels with the rest of our cost, not STORM's code; "
              "cuRobo is not run.",
-             "- The paper's convergence criterion for Fig. 9 and 11 (e_cur < 1e-4) is tighter than our steady "
-             "state reaches in some runs, so the tables also give e_cur < 1e-3 (Fig. 13's criterion) and the "
+             "- Besides the paper's convergence criterion for Fig. 9 and 11 (e_cur < 1e-4), the tables give "
+             "e_cur < 1e-3 (Fig. 13's criterion) and the "
              f"1 mm / 0.01 rad band used elsewhere in simppi, settled: a band time is the start of the final stay "
              f"in the band, given only where that stay lasted at least {DWELL_S:g} s to the run's (or the target's, "
              f"the goal's) end (docs/glossary.md, 'reached (settled)').", ""]

@@ -7,6 +7,7 @@ import numpy as np
 
 from harness.closed_loop import first_time_below_for_good
 from shared.planar_arm import PlanarArm, TABLE2_GOAL, planar_config
+from .planar_rest import goal_q, rest_equilibrium
 from .plots import plot_errors
 from .runner import Runner, constant, downsample, fmt, solve_ms
 from .sizes import Sizes
@@ -15,9 +16,7 @@ from .sizes import Sizes
 def table2(r: Runner, sz: Sizes) -> dict:
     """Table II: conventional multistep vs single-instance sampling on the planar arm, eq. 41-42; with the runs that
     say where the floor comes from: single-instance on the law's own model as the plant (harness.ideal_plant), both
-    methods at sigma = 0.1, and eq. 25's noiseless rest offset in NumPy (scripts/diagnose_table2.py)."""
-    from diagnose_table2 import goal_q, rest_equilibrium
-
+    methods at sigma = 0.1, and eq. 25's noiseless rest offset in NumPy (harness.experiments.planar_rest)."""
     from harness.ideal_plant import IdealPlant
 
     model = PlanarArm()
@@ -27,7 +26,6 @@ def table2(r: Runner, sz: Sizes) -> dict:
     runs = [("conventional", 1.0, "MuJoCo"), ("single_instance", 1.0, "MuJoCo"), ("single_instance", 1.0, "ideal"),
             ("conventional", 0.1, "MuJoCo"), ("single_instance", 0.1, "MuJoCo")]
     rows, traces, offsets = [], {}, {}
-    measured = {}  # (method, sigma, plant) -> (avg. after convergence or None, avg. last 7 s)
     for method, sigma, plant in runs:
         cfg = planar_config([f'mppi.method="{method}"', f"mppi.samples={n}", f"mppi.steps={k}",
                              f"mppi.sigma=[{sigma!r}, {sigma!r}]", f"mppi.sigma_long=[{sigma!r}, {sigma!r}]"])
@@ -48,28 +46,14 @@ def table2(r: Runner, sz: Sizes) -> dict:
         if method == "single_instance" and plant == "MuJoCo":
             offsets[sigma] = rest_equilibrium(cfg, sigma)
             predicted = fmt(float(np.linalg.norm(offsets[sigma])))
-        measured[(method, sigma, plant)] = (avg, last7)
         rows.append([label, n * cfg.mppi.control_steps * 2, paper[method][0], fmt(t_conv), fmt(avg), fmt(span, 3),
                      fmt(last7), fmt(floor), fmt(offset), fmt(wander), predicted,
                      fmt(float(np.nanmedian(tr.ess[last]))), fmt(paper[method][1]), fmt(solve_ms(tr))])
         traces[label] = downsample(tr)
-    q_goal = goal_q()
-    # issue 12's target: single-instance <= 1e-7 m after convergence and >= 10x below conventional
-    target, met = [], False
-    for sigma in (1.0, 0.1):
-        (si_avg, si_last), (cv_avg, cv_last) = (measured[(m, sigma, "MuJoCo")] for m in
-                                                ("single_instance", "conventional"))
-        si_txt = (f"{fmt(si_avg)} m after convergence ({fmt(si_avg / 1e-7, 3)} x 1e-7)" if si_avg is not None
-                  else f"never below 0.1 mm for good, {fmt(si_last)} m over the last 7 s")
-        ratio = (f"conventional / single-instance {fmt(cv_avg / si_avg, 3)} after convergence"
-                 if si_avg is not None and cv_avg is not None else
-                 f"conventional / single-instance {fmt(cv_last / si_last, 3)} over the last 7 s"
-                 + ("" if cv_avg is not None else " (conventional never below 0.1 mm for good)"))
-        target.append(f"sigma {sigma:g}: single-instance {si_txt}; {ratio}")
-        met = met or (si_avg is not None and si_avg <= 1e-7 and (cv_avg is None or cv_avg >= 10 * si_avg))
     fine = planar_config([f"mppi.steps={k}", "mppi.dt1_s=0.001", "robot.period_s=0.001",
                           "horizon.fixed_dt2_s=0.001", "robot.watchdog_ms=5.0"])
     fine_offsets = {sigma: float(np.linalg.norm(rest_equilibrium(fine, sigma))) for sigma in (1.0, 0.1)}
+    summary = table2_summary(rows, fine_offsets)
     return {
         "columns": ["run", "total samples N x K x P (ours)", "paper", "converged (< 0.1 mm) at [s]",
                     "avg. error after convergence [m]", "averaged over [s]", "avg. error, last 7 s [m]",
@@ -77,27 +61,7 @@ def table2(r: Runner, sz: Sizes) -> dict:
                     "eq. 25's noiseless rest offset (NumPy) [m]", "median ESS, last 7 s",
                     "paper avg. error [m]", "mean solve [ms]"],
         "rows": rows, "traces": traces,
-        "summary": (
-            "Target (issue 12: single-instance <= 1e-7 m after convergence and >= 10x below conventional): "
-            + ("met" if met else "NOT met") + ". " + "; ".join(target) + ". "
-            "Where the floor comes from: the run on the law's own model (Pinocchio forward dynamics, exact "
-            "integration: no damping, armature, friction or integrator mismatch) averages "
-            f"{fmt(measured[('single_instance', 1.0, 'ideal')][1])} m over the last 7 s, the MuJoCo run "
-            f"{fmt(measured[('single_instance', 1.0, 'MuJoCo')][1])} m: the plant does not set the floor. The "
-            "floor is eq. 25 with the paper's lambda = 1: (1) a steady offset, eq. "
-            "25's weighted mean of the samples is not the minimiser of their cost, because the forward kinematics "
-            "is curved over the spread of the weights, so u* is zero (the arm at rest) only off the goal; the "
-            "NumPy column is that rest point of a noiseless eq. 25 (the mean over the prior times exp(-S / lambda) "
-            f"on a grid; zero to rounding if the kinematics is linearised), and it shrinks with sigma; (2) the "
-            "sampling noise of the weighted mean (the 'wander' column), which grows relative to the offset as "
-            "sigma shrinks, while a smaller sigma also slows the warm start (u* moves by about sigma^2 times the "
-            "cost's gradient per solve): at sigma = 0.1 conventional sampling no longer settles within the run, and "
-            "in shorter runs of scripts/diagnose_table2.py sigma = 0.03 and 0.01 did not converge for "
-            "single-instance either. The offset depends on the step: with 1 ms steps (a 50 ms horizon, the weights "
-            f"nearly flat) the same NumPy rest offset is {fmt(fine_offsets[1.0])} m at sigma 1 and "
-            f"{fmt(fine_offsets[0.1])} m at sigma 0.1, but there the closed loop with R = 1 did not converge in a "
-            "3 s run of scripts/diagnose_table2.py (the arm swings about the goal), and a 17 s run at 1 kHz is 10 "
-            f"times the solves of this table. Goal joint angles {np.round(q_goal, 4).tolist()} rad."),
+        "summary": summary,
         "setup": [f"2-DoF planar arm (shared/planar_arm.py: rods 0.5 m / 2 kg and 0.4 m / 1 kg, MuJoCo plant, "
                   f"Pinocchio dynamics), from q = (0, pi/2) (tip (0.5, 0.4)) to the tip goal {TABLE2_GOAL[:2]}.",
                   f"N = {n}, K = {k}, P = 2; cost eq. 41-42 (cost.tracking.form = \"eq41\": Q1 = 100 per step, "
@@ -114,3 +78,57 @@ def table2(r: Runner, sz: Sizes) -> dict:
                   "'Law's own model as plant': harness.ideal_plant.IdealPlant instead of MuJoCo."],
         "plot": lambda ax_fig: plot_errors(ax_fig, traces, "position error [m]", "pos_err", "Table II: planar arm"),
     }
+
+def table2_summary(rows: list[list[str]], fine_offsets: dict[float, float]) -> str:
+    """Table II's verdict and where its floor comes from, computed from the table's own rows (as shown) and eq. 25's
+    NumPy rest offset with 1 ms steps (``fine_offsets``: sigma -> [m])."""
+    by_label = {row[0]: row for row in rows}
+
+    def num(text: str) -> float | None:
+        return None if text == "-" else float(text)
+
+    def run(method: str, sigma: float, plant: str = "MuJoCo") -> list[str]:
+        names = {"conventional": "Conventional (Algorithm 1)", "single_instance": "Proposed (single-instance)"}
+        return by_label[f"{names[method]}, sigma {sigma:g}" + (", law's own model as plant" if plant == "ideal"
+                                                                 else "")]
+
+    # issue 12's target: single-instance <= 1e-7 m after convergence and >= 10x below conventional
+    target, met = [], False
+    for sigma in (1.0, 0.1):
+        (si_avg, si_last), (cv_avg, cv_last) = ((num(run(m, sigma)[4]), num(run(m, sigma)[6]))
+                                                for m in ("single_instance", "conventional"))
+        si_txt = (f"{fmt(si_avg)} m after convergence ({fmt(si_avg / 1e-7, 3)} x 1e-7)" if si_avg is not None
+                  else f"never below 0.1 mm for good, {fmt(si_last)} m over the last 7 s")
+        ratio = (f"conventional / single-instance {fmt(cv_avg / si_avg, 3)} after convergence"
+                 if si_avg is not None and cv_avg is not None else
+                 f"conventional / single-instance {fmt(cv_last / si_last, 3)} over the last 7 s"
+                 + ("" if cv_avg is not None else " (conventional never below 0.1 mm for good)"))
+        target.append(f"sigma {sigma:g}: single-instance {si_txt}; {ratio}")
+        met = met or (si_avg is not None and si_avg <= 1e-7 and (cv_avg is None or cv_avg >= 10 * si_avg))
+    ideal, real = num(run("single_instance", 1.0, "ideal")[6]), num(run("single_instance", 1.0)[6])
+    floor_source = (f"the run on the law's own model (Pinocchio forward dynamics, exact integration: no damping, "
+                    f"armature, friction or integrator mismatch) averages {fmt(ideal)} m over the last 7 s, the MuJoCo "
+                    f"run {fmt(real)} m: " + ("the plant does not set the floor" if ideal >= 0.8 * real else
+                                              f"the plant accounts for {100 * (1 - ideal / real):.0f} % of it"))
+    ratios = {sg: num(run("single_instance", sg)[9]) / max(num(run("single_instance", sg)[8]), 1e-300)
+              for sg in (1.0, 0.1)}
+    ratio_txt = f"{fmt(ratios[1.0], 3)} at sigma 1 and {fmt(ratios[0.1], 3)} at sigma 0.1"
+    rest = {sg: run("single_instance", sg)[10] for sg in (1.0, 0.1)}
+    settle_txt = ("At sigma = 0.1 conventional sampling did not settle below 0.1 mm within the run."
+                  if num(run("conventional", 0.1)[3]) is None
+                  else "At sigma = 0.1 conventional sampling settled below 0.1 mm within the run.")
+    return (
+        "Target (issue 12: single-instance <= 1e-7 m after convergence and >= 10x below conventional): "
+        + ("met" if met else "NOT met") + ". " + "; ".join(target) + ". "
+        f"Where the floor comes from: {floor_source}. The floor is eq. 25 with the paper's lambda = 1: (1) a "
+        "steady offset, eq. 25's weighted mean of the samples is not the minimiser of their cost, because the "
+        "forward kinematics is curved over the spread of the weights, so u* is zero (the arm at rest) only off "
+        "the goal; the NumPy column is that rest point of a noiseless eq. 25 (the mean over the prior times "
+        "exp(-S / lambda) on a grid; zero to rounding if the kinematics is linearised): "
+        f"{rest[1.0]} m at sigma 1 and {rest[0.1]} "
+        "m at sigma 0.1; (2) the sampling noise of the weighted mean (the 'wander' column): wander / steady "
+        f"offset of single-instance {ratio_txt}. {settle_txt} The offset depends on the step: with 1 ms steps "
+        f"(a 50 ms horizon, the weights nearly flat) the same NumPy rest offset is {fmt(fine_offsets[1.0])} m "
+        f"at sigma 1 and {fmt(fine_offsets[0.1])} m at sigma 0.1 (the closed loop with 1 ms steps is not run "
+        "here: a 17 s run at 1 kHz is 10 times the solves of this table). "
+        f"Goal joint angles {np.round(goal_q(), 4).tolist()} rad.")
