@@ -141,12 +141,6 @@ def _world_request(kind: str, msg: dict) -> Request:
         raise GoalReject(exc.reason, str(exc)) from None
 
 
-def decode_request(data: bytes) -> tuple[str, tuple[float, ...] | None, tuple[float, ...] | None]:
-    """(type, position, unit quaternion) of a request, or GoalReject. Never raises anything else."""
-    r = parse_request(data)
-    return r.kind, r.position, r.quaternion
-
-
 def encode_request(kind: str, position=None, quaternion=None, **fields) -> bytes:
     """A request of type ``kind``; goal types take position and quaternion, world types their fields by name
     (``obstacle={...}``, ``id=3``, ``velocity=[...]``)."""

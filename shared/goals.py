@@ -20,7 +20,7 @@ import numpy as np
 
 from shared.config import check_vector, read_toml
 from shared.errors import ConfigError
-from shared.protocol import GOAL_VEL_MAX_ANGULAR, GOAL_VEL_MAX_LINEAR
+from shared.protocol import goal_velocity_excess
 
 # The paper's Fig. 11 target: position [0.65, 0.1, 0.65] m, quaternion (w, x, y, z) = (0, 1, 0, 0).
 FIG11_POSITION = (0.65, 0.1, 0.65)
@@ -112,10 +112,10 @@ def check_goal_velocity(velocity) -> tuple[float, ...]:
     part's norm at most GOAL_VEL_MAX_LINEAR and the angular part's at most GOAL_VEL_MAX_ANGULAR; else ConfigError
     naming goal.velocity. (A reference that jumps, differentiated numerically, gives the jump over the step.)"""
     vel = check_vector("goal.velocity", [float(v) for v in np.asarray(velocity, dtype=np.float64).reshape(-1)], 6)
-    for part, lo, cap, unit in (("linear", 0, GOAL_VEL_MAX_LINEAR, "m/s"), ("angular", 3, GOAL_VEL_MAX_ANGULAR,
-                                                                            "rad/s")):
-        if math.hypot(*vel[lo:lo + 3]) > cap:
-            raise ConfigError("goal.velocity", velocity, f"a {part} part of norm at most {cap:g} {unit}")
+    too_fast = goal_velocity_excess(vel)  # the wire's own rule (shared.protocol)
+    if too_fast is not None:
+        part, _, cap, unit = too_fast
+        raise ConfigError("goal.velocity", velocity, f"a {part} part of norm at most {cap:g} {unit}")
     return vel
 
 

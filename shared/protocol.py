@@ -389,6 +389,18 @@ _LINEAR = GOAL_VEL_MAX_LINEAR * (1.0 - _MARGIN)
 _ANGULAR = GOAL_VEL_MAX_ANGULAR * (1.0 - _MARGIN)
 
 
+def goal_velocity_excess(vel) -> tuple[str, float, float, str] | None:
+    """The rule for a goal's velocity (6: linear [m/s], angular [rad/s]), one place for the wire and goal files:
+    None if each part's norm is within its cap (GOAL_VEL_MAX_LINEAR / GOAL_VEL_MAX_ANGULAR), else (part, norm, cap,
+    unit) of the first part over it."""
+    for part, lo, cap, unit in (("linear", 0, GOAL_VEL_MAX_LINEAR, "m/s"), ("angular", 3, GOAL_VEL_MAX_ANGULAR,
+                                                                           "rad/s")):
+        speed = math.sqrt(sum(float(x) * float(x) for x in vel[lo:lo + 3]))
+        if speed > cap:
+            return part, speed, cap, unit
+    return None
+
+
 _QUAT = struct.Struct("<4d")
 # The messages' slot setters in field order: a decoded message is built from validated read-only arrays directly
 # (its __post_init__ would copy each again).
@@ -551,12 +563,10 @@ def _decode(data: bytes, expect: str, max_bytes: int, dof: int) -> Decoded:
     norm = math.sqrt(sum(x * x for x in quat))
     if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
         raise _Bad(Reject.BAD_QUATERNION, f"goal_quat has norm {norm:.6g}, expected 1 within {QUAT_NORM_TOLERANCE}")
-    vel = np.frombuffer(v["goal_vel"], wire.F8).tolist()
-    for part, lo, cap, unit in (("linear", 0, GOAL_VEL_MAX_LINEAR, "m/s"), ("angular", 3, GOAL_VEL_MAX_ANGULAR,
-                                                                           "rad/s")):
-        speed = math.sqrt(sum(x * x for x in vel[lo:lo + 3]))
-        if speed > cap:
-            raise _Bad(Reject.BAD_FIELD, f"goal_vel's {part} part has norm {speed:.6g} {unit}, at most {cap}")
+    too_fast = goal_velocity_excess(np.frombuffer(v["goal_vel"], wire.F8).tolist())
+    if too_fast is not None:
+        part, speed, cap, unit = too_fast
+        raise _Bad(Reject.BAD_FIELD, f"goal_vel's {part} part has norm {speed:.6g} {unit}, at most {cap}")
     floats = b"".join((v["q"], v["dq"], v["goal_pos"], v["goal_quat"], v["goal_vel"]))
     return Decoded(_state_message(v["seq"], v["t_send_ns"], floats, v["goal_id"], v["run"],
                                   _world_message(v["world"]), v["world_rev"], dof, check=False))

@@ -9,7 +9,7 @@ import socket
 import numpy as np
 import pytest
 
-from shared.keystore import KEYS_ENV
+from shared.keystore import KEYS_ENV, KeyStore
 from shared.robot_model import RobotModel
 
 
@@ -28,9 +28,14 @@ PLAIN = 'server.auth="none"'
 def session_key_store(tmp_path_factory) -> str:
     """Every test, and every process a test starts (they inherit the environment), uses a fresh key store of this
     session (shared.keystore, $SIMPPI_KEYS): CURVE, on by default, works on a fresh machine, and no test reads or
-    writes the user's own ~/.config/simppi/keys."""
+    writes the user's own ~/.config/simppi/keys. Its key pairs are made here, as on a host that has run each
+    process once: a test file run alone does not race a goal client against the robot making its pair (the first-use
+    path has tests of its own, each on a store of its own)."""
     path = str(tmp_path_factory.mktemp("simppi_keys") / "keys")
     os.environ[KEYS_ENV] = path
+    store = KeyStore(path)
+    for role in ("solver", "robot", "goal_client"):
+        store.pair(role)
     return path
 
 

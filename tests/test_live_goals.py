@@ -15,7 +15,7 @@ import pytest
 
 from robot_side.goal_client import GoalClient, spline_points
 from shared.errors import SimppiError
-from shared.goal_protocol import GoalReject, decode_request, encode_request
+from shared.goal_protocol import GoalReject, encode_request, parse_request
 from shared.goals import Goal, GoalSchedule
 from tests.conftest import free_tcp_port
 from tests.test_e2e import ROOT, env
@@ -35,19 +35,19 @@ GOOD = {"v": 1, "type": "goal", "position": [0.5, 0.1, 0.4], "quaternion": [0.0,
 ])
 def test_bad_requests_are_refused_with_their_reason(change, reason):
     with pytest.raises(GoalReject) as info:
-        decode_request(msgpack.packb({**GOOD, **change}))
+        parse_request(msgpack.packb({**GOOD, **change}))
     assert info.value.reason == reason
     for garbage, why in ((b"\xc1", "malformed"), (msgpack.packb([1, 2]), "malformed"), (b"x" * 5000, "oversized")):
         with pytest.raises(GoalReject) as info:
-            decode_request(garbage)
+            parse_request(garbage)
         assert info.value.reason == why
 
 
 def test_good_requests_decode_normalised():
-    kind, pos, quat = decode_request(encode_request("track", [0.5, 0.1, 0.4], [0.0, 1.0005, 0.0, 0.0]))
+    kind, pos, quat = parse_request(encode_request("track", [0.5, 0.1, 0.4], [0.0, 1.0005, 0.0, 0.0]))[:3]
     assert kind == "track" and pos == (0.5, 0.1, 0.4)
     assert math.isclose(sum(q * q for q in quat), 1.0) and quat[1] > 0.999
-    assert decode_request(encode_request("query"))[0] == "query"
+    assert parse_request(encode_request("query")).kind == "query"
 
 
 def test_live_goals_take_over_the_schedule():
