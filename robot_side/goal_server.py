@@ -34,7 +34,7 @@ import zmq
 from shared.endpoints import bind
 from shared.goal_protocol import GOAL_TYPES, MAX_GOAL_BYTES, REQUEST_TYPES, GoalReject, encode_reply, parse_request
 from shared.goals import Goal, GoalSchedule
-from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor
+from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor, refusal_hints
 from shared.keystore import ServerCurve, goal_endpoint_curve, warn_plain
 from shared.arm_clearance import ArmClearance
 from shared.world import World, WorldReject
@@ -75,6 +75,7 @@ class GoalServer:
         self.core = core
         self.beyond_reach = 0  # live goals accepted beyond the arm's reach bound
         self.curve_refused: dict[str, int] = {}  # (first: close() reads the monitor into it on a failed start)
+        self._curve_hints: dict[str, str] = {}  # by kind, what to do about a refusal (set once CURVE is on)
         self._own_ctx = context is None and curve is not None  # a ZAP handler of its own: its own context
         self._ctx = zmq.Context() if self._own_ctx else (context or zmq.Context.instance())
         self.auth = None
@@ -95,11 +96,12 @@ class GoalServer:
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
         # (after the bind: a start that fails says one thing) an empty list only comes from the store: a goal client
         # of this host lists its key on its first use
-        if curve is not None and not any(f.endswith(".key") for f in os.listdir(curve.authorized)):
-            log.warning("no goal client key is listed in %s yet: simppi-goal or simppi-world on this host lists its "
-                        "own on first use; for a client on another host run simppi-keys authorize goal_client FILE "
-                        "here (FILE: its goal_client.key, from simppi-keys export goal_client there)",
-                        curve.authorized)
+        if curve is not None:
+            self._curve_hints = refusal_hints(curve.authorized, "goal_client", "robot.goal_auth, simppi-goal --auth")
+            if not any(f.endswith(".key") for f in os.listdir(curve.authorized)):  # normal on a first run
+                log.info("live goals: no goal client key listed in %s yet (simppi-goal or simppi-world on this host "
+                         "lists its own on first use; a client refused for want of one is warned of, with the "
+                         "command that lists it)", curve.authorized)
         self.schedule = schedule
         self.requests_per_tick = int(requests_per_tick)
         self.on_change = lambda index: None  # called with the goal id whose pose changed (RobotLoop sets it)
@@ -251,7 +253,7 @@ class GoalServer:
 
     def _read_monitor(self) -> None:
         if self._monitor is not None:
-            count_handshake_failures(self._monitor, self.curve_refused)
+            count_handshake_failures(self._monitor, self.curve_refused, self._curve_hints)
 
     def summary(self) -> dict:
         self._read_monitor()

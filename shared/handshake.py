@@ -27,8 +27,11 @@ def handshake_monitor(socket: zmq.Socket) -> zmq.Socket:
     return socket.get_monitor_socket(mask)
 
 
-def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int]) -> int:
-    """Read the monitor's pending events into ``counts`` (by kind); returns how many were read. Never blocks."""
+def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int], hints: dict[str, str] | None = None) -> int:
+    """Read the monitor's pending events into ``counts`` (by kind); returns how many were read. Never blocks.
+
+    ``hints``: by kind, what to do about it, added to the WARNING of the first refusal of that kind (an unlisted
+    key on a fresh store is how a robot on another host shows up: the line says which command lists it)."""
     n = 0
     while monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:  # (cheaper than a recv raising zmq.Again every turn)
         try:
@@ -39,9 +42,24 @@ def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int]) -> int
         kind = HANDSHAKE_FAILURES.get(event, str(event))
         counts[kind] = counts.get(kind, 0) + 1
         n += 1
-        if n <= 5 or sum(counts.values()) % 1000 == 0:
-            log.warning("a client was refused in the handshake (%s; %d in all)", kind, sum(counts.values()))
+        total = sum(counts.values())
+        hint = hints.get(kind) if hints and counts[kind] == 1 else None
+        if hint:
+            log.warning("a client was refused in the handshake (%s; %d in all): %s", kind, total, hint)
+        elif n <= 5 or total % 1000 == 0:
+            log.warning("a client was refused in the handshake (%s; %d in all)", kind, total)
     return n
+
+
+def refusal_hints(location: str, role: str, auth_setting: str) -> dict[str, str]:
+    """What to do about a refused handshake, by kind, for a server that accepts the ``role`` keys in ``location``
+    (shared.keystore's roles: "robot" for the solver, "goal_client" for the live-goal endpoint)."""
+    return {
+        "auth": f"its key is not listed in {location}; for a {role} on another host run simppi-keys authorize "
+                f"{role} FILE here (FILE: its {role}.key, from simppi-keys export {role} there)",
+        "protocol": f"a client without CURVE; this endpoint is authenticated, so give the {role} the same auth "
+                    f"setting ({auth_setting} = \"none\" only on both sides)",
+    }
 
 
 _pipes = itertools.count()

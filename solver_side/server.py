@@ -49,7 +49,7 @@ import zmq
 from shared.config import Config
 from shared.endpoints import bind
 from shared.geometry import rotation_from_quat_wxyz
-from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor
+from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor, refusal_hints
 from shared.keystore import solver_curve, warn_plain
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
                              new_run_id)
@@ -112,6 +112,7 @@ class SolverServer:
         self.socket.setsockopt(zmq.RCVHWM, 1024)
         self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
         self.curve_refused: dict[str, int] = {}  # failed handshakes by kind (CURVE refusals)
+        self._curve_hints: dict[str, str] = {}  # by kind, what to do about a refusal (set once CURVE is on)
         self._monitor = handshake_monitor(self.socket)
         try:
             self.auth = self._setup_curve(cfg)
@@ -184,7 +185,7 @@ class SolverServer:
     def _close_monitor(self) -> None:
         if self._monitor is None:
             return
-        count_handshake_failures(self._monitor, self.curve_refused)
+        count_handshake_failures(self._monitor, self.curve_refused, self._curve_hints)
         try:
             self.socket.disable_monitor()
         except zmq.ZMQError:
@@ -210,11 +211,14 @@ class SolverServer:
         if self.auth is None:
             return
         listed = sorted(f for f in os.listdir(self.auth.location) if f.endswith(".key"))
-        log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), self.auth.location)
-        if not listed:  # only from the store: a robot of this host lists its key when it first starts
-            log.warning("no robot key is listed in %s yet: a robot on this host lists its own when it first starts; "
-                        "for a robot on another host run simppi-keys authorize robot FILE here (FILE: its robot.key, "
-                        "from simppi-keys export robot there)", self.auth.location)
+        self._curve_hints = refusal_hints(self.auth.location, "robot", "server.auth, robot.auth")
+        if listed:
+            log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), self.auth.location)
+        else:  # only from the store, and normal on a first run: a robot of this host lists its key when it starts;
+            # a robot of another host whose key nobody listed is refused, and that refusal warns with the command
+            log.info("CURVE on: no robot key listed in %s yet (a robot on this host lists its own when it first "
+                     "starts; a robot refused for want of one is warned of, with the command that lists it)",
+                     self.auth.location)
 
     def _client_key(self, identity: bytes, payload: zmq.Frame | bytes) -> tuple[bytes, str]:
         """The client a message came from: its ROUTER identity, plus its CURVE public key when CURVE is on (read
@@ -427,7 +431,7 @@ class SolverServer:
         if next_due >= 0:
             timeout_ms = min(timeout_ms, next_due)
         if self._monitor is not None:
-            count_handshake_failures(self._monitor, self.curve_refused)
+            count_handshake_failures(self._monitor, self.curve_refused, self._curve_hints)
         if self._spin_ns and not self._ready():  # server.poll_spin_us: busy-poll first
             end = time.perf_counter_ns() + self._spin_ns
             while time.perf_counter_ns() < end and not self._ready():

@@ -10,6 +10,7 @@ robot out, which is what makes these checks able to fail.
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
@@ -18,9 +19,11 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zmq
 
+from shared.config import load_config
 from shared.errors import ConfigError
 from shared.handshake import ZapHandler
 from shared.keystore import KEYS_ENV, KeyStore, MissingKeyError, keys_dir
@@ -29,7 +32,9 @@ from tests.conftest import free_tcp_port
 from tests.test_curve import zap_request
 from tests.test_e2e import ROOT, env
 from tests.test_faults import read, solver_summary, start_robot, start_solver
-from tests.test_server import state
+from solver_side.server import SolverServer
+from solver_side.stub_planner import StubPlanner
+from tests.test_server import reply, serve_until, state
 
 pytestmark = pytest.mark.skipif(not zmq.has("curve"), reason="this libzmq has no CURVE (built without libsodium)")
 
@@ -215,6 +220,62 @@ def test_two_hosts_set_up_with_simppi_keys_are_served(tmp_path):
         solver.finish(signal.SIGTERM)
     assert read(tmp_path, "robot")[0]["robot"]["on_time_commands"] == 199
     assert solver_summary(tmp_path / "solver.json")["curve"]
+
+
+def _refused(server: SolverServer, kind: str, timeout_s: float = 10.0) -> None:
+    end = time.monotonic() + timeout_s
+    while not server.curve_refused.get(kind) and time.monotonic() < end:
+        server.serve_once(50)
+    assert server.curve_refused.get(kind), f"no {kind} refusal counted"
+
+
+def _dealer(ctx: zmq.Context, endpoint: str, pair=None, server_key: bytes | None = None) -> zmq.Socket:
+    sock = ctx.socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    if pair is not None:
+        sock.curve_secretkey, sock.curve_publickey, sock.curve_serverkey = pair[1], pair[0], server_key
+    sock.connect(endpoint)
+    sock.send(encode_state(state(0, run=7)))
+    return sock
+
+
+def test_a_first_start_on_a_fresh_store_is_quiet_and_a_refused_robot_is_told_what_to_run(tmp_path, caplog):
+    """The one-host first run: the solver starts before any robot has listed its key, which is normal, so the start
+    logs no WARNING (one INFO line). A robot of another host whose key nobody listed is refused, and that refusal is
+    a WARNING naming the folder and the simppi-keys command that lists it; a plain client's refusal names the auth
+    settings. A robot of this host that then lists its key (its first start) is served."""
+    store = tmp_path / "keys"
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f'server.keys_dir="{store}"'])
+    caplog.set_level(logging.INFO)
+    ctx = zmq.Context()
+    server = SolverServer(cfg, StubPlanner(ddq=np.arange(7.0)), context=ctx)
+    try:
+        robots = str(store / "robots")
+        assert [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING] == []
+        assert any("no robot key listed in " + robots in r.getMessage() for r in caplog.records
+                   if r.levelno == logging.INFO)
+        solver_key = load_public_key(str(store / "solver.key"), "test")
+        stranger = _dealer(ctx, endpoint, zmq.curve_keypair(), solver_key)  # a key of its own, listed nowhere
+        _refused(server, "auth")
+        stranger.close()
+        plain = _dealer(ctx, endpoint)
+        _refused(server, "protocol")
+        plain.close()
+        warned = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+        assert any(f"its key is not listed in {robots}; for a robot on another host run simppi-keys authorize robot "
+                   "FILE here" in w for w in warned), warned
+        assert any("a client without CURVE" in w and 'server.auth, robot.auth = "none" only on both sides' in w
+                   for w in warned), warned
+        assert server.solves == 0
+        robot = KeyStore(store).pair("robot")  # this host's robot lists its own key on its first start
+        sock = _dealer(ctx, endpoint, (robot.public, robot.secret), solver_key)
+        serve_until(server, 1)
+        assert reply(sock).seq == 0
+        sock.close()
+    finally:
+        server.close()
+        ctx.term()
 
 
 # -- no lockout: real processes, attackers at 500 Hz ------------------------------------------------------------
