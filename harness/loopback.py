@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from robot_side.summary_words import FIGURES_HINT, band_words, goal_lines, stay, wrong_line  # noqa: F401
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -63,6 +65,8 @@ def _common_flags(o: LoopbackOptions) -> list[str]:
 def _start_solver(o: LoopbackOptions, json_path: str) -> tuple[subprocess.Popen, str, str]:
     cmd = [sys.executable, "-m", "solver_side.cli", "--endpoint", o.endpoint, "--device", o.device,
            "--json", json_path] + _common_flags(o)
+    if o.echo and not o.quiet:  # its own summary is printed: every figure
+        cmd.append("--verbose")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True, env=child_env(), cwd=ROOT)
     end = time.monotonic() + o.startup_timeout_s
     lines = []
@@ -86,6 +90,8 @@ def run_loopback(o: LoopbackOptions) -> dict:
         try:
             cmd = [sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", o.mode,
                    "--duration", str(o.duration_s), "--json", robot_json] + _common_flags(o)
+            if o.echo and not o.quiet:
+                cmd.append("--verbose")
             if o.goal:
                 cmd += ["--goal", *map(str, o.goal)]
             if o.goals_file:
@@ -130,46 +136,12 @@ def short_summary(s: dict, files: list[str] = ()) -> str:
     solve = sv.get("solve_us", {})
     lines = [f"loopback {s['mode']}: {s['duration_s']:.3f} s of simulated time in {r['wall_s']:.1f} s wall; solver "
              f"on {sv.get('device', '?')}, solve p50 {solve.get('p50', float('nan')) / 1e3:.2f} ms"]
-    for i, g in enumerate(s["goals"]):
-        pos = ", ".join(f"{v:.3f}" for v in g["position"])
-        if g["final_pos_err_m"] is None:
-            lines.append(f"goal {i} at ({pos}): never active (the run ended before its time)")
-            continue
-        err = f"final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
-        lines.append(f"goal {i} at ({pos}): " + (f"reached in {g['convergence_time_s']:.3f} s; {err}"
-                                                  if g["converged"] else f"not reached ({band_words(s)}){stay(g)}; "
-                                                                         f"{err}"))
-    wrong = [text for n, text in (
-        (r["brake_events"], "watchdog brakes"), (r.get("contact_brakes", 0), "contact brakes"),
-        (s["joint_limit_violations"], "ticks past a joint limit"), (s.get("contact_ticks", 0), "self-contact ticks"),
-        (s.get("obstacle_contact_ticks", 0), "arm-obstacle contact ticks"), (r["rejected"], "rejected messages"),
-        (r["deadline_misses"] if s["mode"] == "realtime" else 0, "deadline misses"),
-    ) if n for text in [f"{n} {text}"]]
-    if s.get("aborted"):
-        wrong.append(f"aborted: {s['aborted']}")
-    if s.get("robot_exit_code", 0) not in (0, 3):  # 3: a safety event, listed above
-        wrong.append(f"the robot's exit status {s['robot_exit_code']} (README, 'Exit status')")
-    lines.append("went wrong: " + "; ".join(wrong) if wrong else
-                 "nothing went wrong: no brake, no joint past a limit, no contact, no rejected message")
+    lines += goal_lines(s)
+    lines.append(wrong_line(s))
     if files:
         lines.append("wrote " + ", ".join(files))
-    lines.append("(every figure: --verbose; the terms: docs/glossary.md)")
+    lines.append(FIGURES_HINT)
     return "\n".join(lines)
-
-
-def band_words(s: dict) -> str:
-    """What "reached" meant in run summary ``s``: "1 mm / 0.01 rad for 0.5 s" (the tracker's band and dwell, as the
-    robot recorded them; the tracker's defaults for a summary written before the field)."""
-    from robot_side.tracking import DWELL_S, ORI_BAND_RAD, POS_BAND_M
-
-    b = s.get("reached_band") or {"pos_m": POS_BAND_M, "ori_rad": ORI_BAND_RAD, "dwell_s": DWELL_S}
-    return f"{b['pos_m'] * 1e3:g} mm / {b['ori_rad']:g} rad for {b['dwell_s']:g} s"
-
-
-def stay(g: dict) -> str:
-    """A goal not reached but in the band at its end: for how long (shorter than the dwell); else nothing."""
-    return (f", in the band for the last {g['settled_for_s']:.3f} s only" if not g["converged"]
-            and g.get("settled_for_s") is not None else "")
 
 
 def format_summary(s: dict) -> str:

@@ -12,6 +12,7 @@ import numpy as np
 
 from shared.cli import EXIT_DATA_LOST, add_common_arguments, build_config, run_main, setup_logging, write_json
 from shared.errors import ConfigError
+from robot_side.summary_words import robot_short_summary
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule, load_goals
 
 
@@ -59,6 +60,8 @@ def parser() -> argparse.ArgumentParser:
                    "`simppi-report PATH` plots it")
     p.add_argument("--quiet", action="store_true", help="no progress line (one is shown, once a second of "
                    "simulated time, only when stderr is a terminal)")
+    p.add_argument("--verbose", action="store_true", help="print every figure of the summary (round trips, "
+                   "safety counters, dropped messages, contacts) instead of the few lines in words; --json has all")
     return p
 
 
@@ -207,6 +210,42 @@ def check_scene(world, clearance, start_q) -> None:
             raise ConfigError(f"obstacle[{i}].position", list(ob.position), exc.detail) from None
 
 
+def print_verbose_summary(summary: dict) -> None:
+    """Every figure of a run's summary (``--verbose``; the loopback's --verbose prints it too)."""
+    r = summary["robot"]
+    if summary["mode"] == "realtime":
+        timing = (f"rtt p50 {r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max "
+                  f"{r['rtt_us']['max']:.0f} us; deadline misses {r['deadline_misses']} (longest run "
+                  f"{r['max_consecutive_misses']}), late commands {r['late_commands']}, overruns "
+                  f"{r['tick_overruns']}, ")
+    else:  # every tick waited for its own command: round trips and deadlines mean nothing here
+        timing = "each waiting for its own command (lockstep: no timing figures), "
+    print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; {timing}brakes "
+          f"{r['brake_events']} (watchdog {r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, self brakes "
+          f"{r['self_brakes']}, solver "
+          f"restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
+    sc = r["safety"]
+    print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, velocity guard "
+          f"{sc['velocity_guard_ticks']}, torque clamps {sc['torque_clamps']}, rate limited {sc['rate_limited']}, "
+          f"non-finite {sc['non_finite']}; dropped: duplicate {r['duplicate_commands']}, foreign run "
+          f"{r['foreign_run_commands']}, old solver {r['old_solver_commands']}, stale {r['stale_commands']}, "
+          f"future {r['future_commands']}", flush=True)
+    w = summary["world"]
+    print(f"  contacts: self-contact ticks {summary['contact_ticks']}, arm-obstacle contact ticks "
+          f"{summary['obstacle_contact_ticks']} (most at once {summary['max_obstacle_contacts']}); world: "
+          f"{w['count']} obstacles, revision {w['rev']}, stopped at contact {w['stopped_at_contact']}", flush=True)
+    for i, g in enumerate(summary["goals"]):
+        t = g["convergence_time_s"]
+        err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
+               if g["final_pos_err_m"] is not None else ", never active")
+        word = ("reached" if g["converged"] else "not reached" + (  # reached: settled (the dwell), docs/glossary.md
+            f" (in the band for the last {g['settled_for_s']:.3f} s only)" if g.get("settled_for_s") is not None
+            else ""))
+        print(f"  goal {g.get('id', i)}: {word}" + (f" in {t:.3f} s" if t is not None else "") + err
+              + ("" if i else " (reached: within {pos_m:g} m / {ori_rad:g} rad for >= {dwell_s:g} s up to the goal's "
+                    "end)".format(**summary["reached_band"])), flush=True)
+
+
 def _write_outputs(args, loop, summary: dict, recorder) -> list[str]:
     """--record, --json and --trace, each on its own: one that fails (a full disk) never costs another. --json and
     --trace are written whole (a temporary file renamed) or not at all; a recording cut short stays readable up to
@@ -349,37 +388,10 @@ def main(argv: list[str] | None = None) -> int:
     if error is not None:  # a SimppiError becomes one line and exit 2 (run_main); anything else a traceback
         raise error
     r = summary["robot"]
-    if summary["mode"] == "realtime":
-        timing = (f"rtt p50 {r['rtt_us']['p50']:.0f} us p99 {r['rtt_us']['p99']:.0f} us max "
-                  f"{r['rtt_us']['max']:.0f} us; deadline misses {r['deadline_misses']} (longest run "
-                  f"{r['max_consecutive_misses']}), late commands {r['late_commands']}, overruns "
-                  f"{r['tick_overruns']}, ")
-    else:  # every tick waited for its own command: round trips and deadlines mean nothing here
-        timing = "each waiting for its own command (lockstep: no timing figures), "
-    print(f"simppi-robot: {summary['mode']} {summary['duration_s']:.3f} s, {r['ticks']} ticks; {timing}brakes "
-          f"{r['brake_events']} (watchdog {r['watchdog_ms']:g} ms), contact brakes {r['contact_brakes']}, self brakes "
-          f"{r['self_brakes']}, solver "
-          f"restarts {r['solver_restarts']}, rejected {r['rejected']}", flush=True)
-    sc = r["safety"]
-    print(f"  safety: accel clamps {sc['accel_clamps']}, joint guard {sc['guard_ticks']}, velocity guard "
-          f"{sc['velocity_guard_ticks']}, torque clamps {sc['torque_clamps']}, rate limited {sc['rate_limited']}, "
-          f"non-finite {sc['non_finite']}; dropped: duplicate {r['duplicate_commands']}, foreign run "
-          f"{r['foreign_run_commands']}, old solver {r['old_solver_commands']}, stale {r['stale_commands']}, "
-          f"future {r['future_commands']}", flush=True)
-    w = summary["world"]
-    print(f"  contacts: self-contact ticks {summary['contact_ticks']}, arm-obstacle contact ticks "
-          f"{summary['obstacle_contact_ticks']} (most at once {summary['max_obstacle_contacts']}); world: "
-          f"{w['count']} obstacles, revision {w['rev']}, stopped at contact {w['stopped_at_contact']}", flush=True)
-    for i, g in enumerate(summary["goals"]):
-        t = g["convergence_time_s"]
-        err = (f", final error {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
-               if g["final_pos_err_m"] is not None else ", never active")
-        word = ("reached" if g["converged"] else "not reached" + (  # reached: settled (the dwell), docs/glossary.md
-            f" (in the band for the last {g['settled_for_s']:.3f} s only)" if g.get("settled_for_s") is not None
-            else ""))
-        print(f"  goal {g.get('id', i)}: {word}" + (f" in {t:.3f} s" if t is not None else "") + err
-              + ("" if i else " (reached: within {pos_m:g} m / {ori_rad:g} rad for >= {dwell_s:g} s up to the goal's "
-                    "end)".format(**summary["reached_band"])), flush=True)
+    if args.verbose:
+        print_verbose_summary(summary)
+    else:
+        print(robot_short_summary(summary), flush=True)
     status = exit_status(summary, lost)
     if lost:
         print(f"simppi-robot: data lost: {len(lost)} output(s) not written whole (exit status {EXIT_DATA_LOST} "

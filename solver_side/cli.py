@@ -29,7 +29,31 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--dump", metavar="PATH", help="diagnostics: one JSON line per solve with the per-term cost "
                    "totals of the best sample and weight-averaged (slows every solve)")
     p.add_argument("--dump-every", type=int, default=1, metavar="N", help="dump every N-th solve (default 1)")
+    p.add_argument("--verbose", action="store_true", help="print every figure of the summary at the end (ESS, "
+                   "stale and dropped states, sessions, injected faults) instead of the few lines in words")
     return p
+
+
+def short_summary(summary: dict, device: str) -> str:
+    """The solver's default summary in words: how many solves, how long they took, what went wrong if anything
+    (``--verbose``: every figure; the terms: docs/glossary.md)."""
+    s, n = summary["solve_us"], summary["solves"]
+    line = f"simppi-solver: {n} solves on {device}, solve time p50 {s['p50'] / 1e3:.2f} ms, p99 {s['p99'] / 1e3:.2f} ms"
+    if summary["over_budget"]:  # server.budget_us: a CPU solve is several ticks long, which the robot expects
+        line += (f"; {summary['over_budget']} of them over server.budget_us = {summary['budget_us']:g} us"
+                 + (" (as expected of a CPU solver: the robot's command schemes allow for it, docs/realtime.md)"
+                    if device == "cpu" else ""))
+    wrong = [f"{k} {text}" for k, text in (
+        (summary["rejected"], "rejected messages"), (summary["send_failed"], "replies not sent"),
+        (summary.get("curve_refused", 0), "clients refused in the CURVE handshake"),
+        (summary.get("foreign_client_dropped", 0), "states of another client dropped"),
+        (summary.get("flood_warnings", 0), "flood warnings"),
+        (summary["injected_drops"] + summary["injected_delays"], "injected faults (server.inject_*)")) if k]
+    if summary.get("dump_error"):
+        wrong.append(f"the dump stopped: {summary['dump_error']}")
+    return "\n".join([line, "  " + ("went wrong: " + "; ".join(wrong) if wrong else
+                                    "nothing went wrong: no rejected message, every reply sent"),
+                       "  (every figure: --verbose; the terms: docs/glossary.md)"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,14 +122,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.dump and not summary["dump_error"]:
             wrote.append(f"{summary['dump_lines']} diagnostics lines to {args.dump}")
         s = summary["solve_us"]
-        print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
-              f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; ESS p5 {summary['ess']['p5']:.2f} p50 "
-              f"{summary['ess']['p50']:.2f}; stale dropped {summary['stale_dropped']}, "
-              f"rejected {summary['rejected']}, over budget {summary['over_budget']}, "
-              f"send failed {summary['send_failed']}; sessions {summary['sessions']}, dropped old run "
-              f"{summary['old_run_dropped']} duplicate {summary['duplicate_dropped']} out of order "
-              f"{summary['out_of_order_dropped']}; injected drops {summary['injected_drops']} delays "
-              f"{summary['injected_delays']}", flush=True)
+        if not args.verbose:
+            print(short_summary(summary, device), flush=True)
+        else:
+            print(f"simppi-solver: {summary['solves']} solves on {device}, solve p50 {s['p50']:.0f} us, "
+                  f"p99 {s['p99']:.0f} us, max {s['max']:.0f} us; ESS p5 {summary['ess']['p5']:.2f} p50 "
+                  f"{summary['ess']['p50']:.2f}; stale dropped {summary['stale_dropped']}, "
+                  f"rejected {summary['rejected']}, over budget {summary['over_budget']}, "
+                  f"send failed {summary['send_failed']}; sessions {summary['sessions']}, dropped old run "
+                  f"{summary['old_run_dropped']} duplicate {summary['duplicate_dropped']} out of order "
+                  f"{summary['out_of_order_dropped']}; injected drops {summary['injected_drops']} delays "
+                  f"{summary['injected_delays']}", flush=True)
     for line in wrote:
         print(f"simppi-solver: wrote {line}", flush=True)
     for line in lost:

@@ -93,6 +93,11 @@ def test_the_solver_says_what_its_first_seconds_are_spent_on(tmp_path):
         solver.send_signal(signal.SIGTERM)
         out, err = solver.communicate(timeout=60)
     assert out.splitlines()[-1] == f"simppi-solver: wrote the summary to {tmp_path / 's.json'}", out
+    # its summary in words (no state came: no solve, nothing wrong); every figure with --verbose only
+    assert out.splitlines()[-4].startswith("simppi-solver: 0 solves on cpu, solve time p50 "), out
+    assert out.splitlines()[-3:-1] == ["  nothing went wrong: no rejected message, every reply sent",
+                                       "  (every figure: --verbose; the terms: docs/glossary.md)"], out
+    assert "ESS p5" not in out
     ours = [line for line in err.splitlines() if line.startswith("simppi-solver:")]
     assert ours[0] == ("simppi-solver: preparing the kernels on cpu (the first run on a machine compiles them, a "
                        "minute or more; later runs load them from Warp's kernel cache)")
@@ -150,6 +155,16 @@ def test_a_terminal_gets_a_progress_line_a_pipe_and_quiet_do_not(tmp_path):
             assert rc == 0 and "of 2 s (wall" not in err and re.search("\r(?!\n)", err) is None, err
         assert f"simppi-robot: wrote the summary to {tmp_path / 'r.json'}" in out.splitlines(), out
         assert f"simppi-robot: wrote the per-tick trace to {tmp_path / 'r.npz'}" in out.splitlines(), out
+        # the default summary: a few lines in words, no counters
+        short = out.splitlines()[-4:]
+        assert short[0].startswith("simppi-robot: lockstep run of 2.000 s (2000 ticks) in "), out
+        assert re.fullmatch(r"  goal 0 at \(0\.650, 0\.100, 0\.650\): (not )?reached.*final error [0-9.]+ mm / "
+                            r"[0-9.]+ rad", short[1]), out
+        assert short[2:] == ["  nothing went wrong: no brake, no joint past a limit, no contact, no rejected message",
+                             "  (every figure: --verbose; the terms: docs/glossary.md)"], out
+        assert "safety: accel clamps" not in out and "rtt p50" not in out
+        rc, _, out = _robot_stderr(port, "--verbose", tty=False)  # every figure, and still none of a round trip
+        assert rc == 0 and "  safety: accel clamps 0, " in out, out
         assert "each waiting for its own command (lockstep: no timing figures)" in out and "rtt p50" not in out
     finally:
         solver.send_signal(signal.SIGTERM)
