@@ -341,7 +341,7 @@ def _local_min_plot(summary: dict, trace: dict, path: str, other: tuple[str, dic
 
 # -- obstacles (issue 15; not in the paper) ---------------------------------------------------------------------
 #
-# Each scene is a list of [[obstacle]] tables (shared.world.obstacle's fields, README "World"), put in the robot's
+# Each scene is a list of [[obstacle]] tables (shared.world.obstacle's fields, docs/world.md), put in the robot's
 # world at t = 0 (the plant's mocap bodies, so contacts are physical: obstacle_contact_ticks). Clearance is the
 # smallest signed distance between the solver's link spheres (the plant file, which covers the plant's collision
 # shapes: docs/collision.md) and any obstacle at its position at that tick, the same distances as the collision

@@ -50,7 +50,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--goal-endpoint", metavar="ENDPOINT", help="take live goals on this ZeroMQ endpoint (e.g. "
                    "tcp://*:5560; see simppi-goal); default robot.goal_endpoint, empty = off")
     p.add_argument("--scene", metavar="FILE", help="obstacles at start: a TOML file of [[obstacle]] tables (id, kind "
-                   "sphere/box/capsule, position, quaternion, size fields, velocity; README \"World\"); default "
+                   "sphere/box/capsule, position, quaternion, size fields, velocity; docs/world.md); default "
                    "robot.scene. Live requests (simppi-world) change the world as the arm moves")
     p.add_argument("--view", action="store_true", help="show the simulated arm, the goal and the obstacles in "
                    "MuJoCo's viewer (needs a display; in realtime mode the drawing can cost deadline misses, which "
@@ -152,7 +152,7 @@ def make_plant(args: argparse.Namespace, cfg, model, world_on: bool = False):
     return FrankaPlant(model, franka, cfg.safety.torque_rate_nm, read_only=args.read_only, api=franka_sim)
 
 
-# Exit status of simppi-robot (README "Exit status").
+# Exit status of simppi-robot (docs/safety.md, "Exit status").
 EXIT_CLEAN = 0  # the run ended as asked: no joint-limit violation, no safety brake
 EXIT_ABORTED = 1  # stopped early by SIGINT/SIGTERM or an exception (the data is still written)
 EXIT_BAD_INPUT = 2  # a bad flag, setting or file: one line on stderr, nothing moved

@@ -70,7 +70,7 @@ class GoalClient:
 
 
 def add_auth_arguments(p: argparse.ArgumentParser) -> None:
-    """The authentication flags of simppi-goal and simppi-world (README "Authenticated link")."""
+    """The authentication flags of simppi-goal and simppi-world (docs/auth.md)."""
     p.add_argument("--auth", default="curve", help="curve (default: CURVE with the key store's goal_client pair and "
                    "the robot's public key) or none (plain, for a robot with robot.goal_auth = \"none\")")
     p.add_argument("--keys", default="", metavar="DIR", help="the key store (default: $SIMPPI_KEYS, else "

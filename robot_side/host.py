@@ -1,4 +1,4 @@
-"""Real-time settings of the robot process's host (README "A real-robot host"): CPU affinity, SCHED_FIFO, mlockall.
+"""Real-time settings of the robot process's host (docs/realtime.md): CPU affinity, SCHED_FIFO, mlockall.
 
 All three are off by default (a shared development machine needs none); on a robot's host they keep the 1 kHz tick
 on its own core, ahead of ordinary processes, and its memory out of swap:

@@ -16,7 +16,7 @@ Two clocks:
 A tick whose own command misses its deadline is a deadline miss: the acceleration in use stays, or is replaced by
 a late command for an earlier state that arrived meanwhile (no older than ``max_command_age_ticks``).
 
-The watchdog (README "Safety"): when no valid new command (on time or late) came for ``watchdog_ms`` of loop time,
+The watchdog (docs/safety.md): when no valid new command (on time or late) came for ``watchdog_ms`` of loop time,
 the arm brakes (joint damping to rest, then a hold), until ``resume_after_commands`` valid commands arrive with no
 watchdog-length gap between them. The same brake holds on an arm-obstacle contact that the plant reports
 (safety.contact_brake; counted ``contact_brakes``), until no contact was seen for ``contact_clear_ms``; a moving

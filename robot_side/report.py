@@ -22,7 +22,7 @@ from robot_side.tracking import DWELL_S, ORI_BAND_RAD, POS_BAND_M, final_entry, 
 from shared.errors import ConfigError, SimppiError
 
 # converged (reached, settled): within 1 mm and 0.01 rad for at least DWELL_S up to the goal's end, as the robot's own
-# summary (robot_side.tracking; README, issue 2's criterion; docs/glossary.md)
+# summary (robot_side.tracking; docs/glossary.md)
 BAND = (POS_BAND_M, ORI_BAND_RAD)
 # Plots draw values beyond +-DRAW_LIMIT at +-DRAW_LIMIT: the wire accepts any finite float64, and an axis from -1e308
 # to 1e308 has no finite length for matplotlib's ticks (the text summary keeps the true values)

@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     print()
     print(format_summary(summary) + ("\nwrote " + ", ".join(files) if files else "") if a.verbose else
           short_summary(summary, files))
-    code = summary["robot_exit_code"]  # simppi-robot's exit status (README "Exit status"): 0, 1 or 3 here
+    code = summary["robot_exit_code"]  # simppi-robot's exit status (docs/safety.md, "Exit status"): 0, 1 or 3 here
     return code if code in (0, 1, 3) else 1
 
 

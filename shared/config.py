@@ -248,7 +248,7 @@ class MPPIConfig:
     # One solve as one replayed graph: "auto" = on CUDA devices, plain launches on the CPU; "on"; "off".
     graph: str = "auto"
     # The kernels' floating-point type, the same kernel source built for either (solver_side.kernels.kernel_set):
-    # "float32", "float64", or "auto" = float32 on CUDA devices, float64 on the CPU (README, Configuration).
+    # "float32", "float64", or "auto" = float32 on CUDA devices, float64 on the CPU (docs/configuration.md).
     precision: str = "auto"
     # Threads per block of the reductions (eq. 18 sums, eq. 25) on CUDA; the CPU runs them one lane per block.
     block_dim: int = 128
@@ -562,7 +562,7 @@ class ServerConfig:
     device: str = "auto"  # "auto" (cuda:0 if present, else cpu), "cpu" or "cuda:N"
     budget_us: float = 1000.0  # a solve longer than this is counted as over budget [us]
     max_message_bytes: int = 1024  # larger messages are rejected unread
-    # ZeroMQ CURVE (README "Authenticated link"), on by default: "curve" takes the solver's pair and the robots it
+    # ZeroMQ CURVE (docs/auth.md), on by default: "curve" takes the solver's pair and the robots it
     # accepts from the key store (shared.keystore: keys_dir, else $SIMPPI_KEYS, else ~/.config/simppi/keys; made on
     # first use) unless the two key files below are set; "none" serves plain ZeroMQ to anyone, with a warning.
     auth: str = "curve"
@@ -577,7 +577,7 @@ class ServerConfig:
     inject_delay_every: int = 0
     inject_delay_ms: float = 0.0
     inject_max_faults: int = 0
-    # Sessions belong to the client that opened them (README "Sessions"): another client takes over only after
+    # Sessions belong to the client that opened them (docs/protocol.md): another client takes over only after
     # the live one has sent nothing valid for this long [s]. A restarted robot waits this long, then is served.
     session_takeover_s: float = 0.5
     # Receiving: at most read_budget messages are read per solve, and at most client_decodes of one client are
@@ -680,11 +680,11 @@ class RobotConfig:
     # Watchdog: brake when no valid new command (on time or late) came for this long [ms] of loop time (ticks of
     # period_s: wall time in realtime, simulated time in lockstep). 5 ms suits a solver that answers within the
     # tick (GPU); a CPU solve takes several ms, so a realtime run with a CPU solver needs about 20 ms
-    # (scripts/loopback_sim.py picks it; README "Safety").
+    # (scripts/loopback_sim.py picks it; docs/safety.md).
     watchdog_ms: float = 5.0
     # A command for a state older than this many ticks is discarded, not applied.
     max_command_age_ticks: int = 10
-    # How a realtime tick takes its command (README "Command schemes"; lockstep always waits for its own):
+    # How a realtime tick takes its command (docs/realtime.md, "Command schemes"; lockstep always waits for its own):
     #   "wait": send the state, wait until deadline_us for its answer (age 0);
     #   "pipelined": send the state, wait until deadline_us for the previous tick's answer or a newer one (age 1);
     #   "latest": never wait: use the newest command that has arrived, as old as max_command_age_ticks;
@@ -719,7 +719,7 @@ class RobotConfig:
     # select (lower wake-up latency for a core to spare; 0 = select at once, the default)
     wait_spin_us: float = 0.0
     start_q: tuple[float, ...] = READY_Q  # start configuration [rad]
-    # ZeroMQ CURVE on the solver link, on by default (README "Authenticated link"): "curve" takes the robot's pair
+    # ZeroMQ CURVE on the solver link, on by default (docs/auth.md): "curve" takes the robot's pair
     # and the solver's public key from the key store (shared.keystore: keys_dir, else $SIMPPI_KEYS, else
     # ~/.config/simppi/keys; the robot's pair made on first use) unless the two key files below are set; "none"
     # talks plain ZeroMQ, with a warning. goal_auth: the same for the live-goal endpoint, which serves with the
@@ -731,7 +731,7 @@ class RobotConfig:
     curve_secret_key: str = ""
     curve_server_key: str = ""
     # The live-goal endpoint's explicit keys: its secret key file and a directory of the goal clients' public keys
-    # (*.key) it accepts (README "Live goals").
+    # (*.key) it accepts (docs/goals.md, "Live goals").
     goal_curve_secret_key: str = ""
     goal_curve_authorized_keys: str = ""
     # At most this many goal requests are served per tick (the rest wait for the next ticks, queued by ZeroMQ
@@ -842,7 +842,7 @@ class SafetyConfig:
     # to unwind the torque held now (robot_side/safety.py, "The torque state").
     guard_lag_s: float = 0.02
     exit_brake_s: float = 5.0  # on an exception or a stop signal, brake to rest for at most this long [s]
-    # The contact brake (robot_side/loop.py, README "Safety"): when the plant reports a contact between the arm and
+    # The contact brake (robot_side/loop.py, docs/safety.md): when the plant reports a contact between the arm and
     # an obstacle of the world (the MuJoCo plant's contact counts; a plant without them, a real FR3, reports none),
     # the arm brakes to rest as on a watchdog brake, and follows commands again only once no such contact was seen
     # for contact_clear_ms of loop time (and robot.resume_after_commands valid commands came). false: contacts
@@ -853,7 +853,7 @@ class SafetyConfig:
     # configuration) is refused with the reason "inside_arm": added or moved over the live endpoint, or in the
     # scene file at start (against robot.start_q) [m].
     obstacle_margin_m: float = 0.01
-    # The self-distance brake (robot_side/self_guard.py, README "Safety"): after each tick the clearance between the
+    # The self-distance brake (robot_side/self_guard.py, docs/safety.md): after each tick the clearance between the
     # arm's own link spheres is taken where the arm would come to rest if it braked from the next tick on; below
     # self_margin_m (and falling) the arm brakes to rest and follows only commands that bring that rest clearer. The
     # spheres already cover what the plant collides (and, on an FR3, its meshes); the margin is for what the

@@ -1,4 +1,4 @@
-"""``simppi-keys``: the key store's commands (shared.keystore; README "Authenticated link").
+"""``simppi-keys``: the key store's commands (shared.keystore; docs/auth.md).
 
 On one host nothing is needed: the solver, the robot and the goal clients make their pairs on first use and find
 each other's public keys in the same store. For two hosts, copy the public keys across:

@@ -1,5 +1,5 @@
 """The key store: the CURVE key pairs and authorised public keys that make the solver link and the live-goal endpoint
-authenticated by default (README "Authenticated link").
+authenticated by default (docs/auth.md).
 
 One directory (``$SIMPPI_KEYS``, else ``~/.config/simppi/keys``; ``server.keys_dir`` / ``robot.keys_dir`` override
 both), mode 0700, holds::
@@ -253,6 +253,6 @@ def goal_client_curve(auth: str, keys_dir_setting: str = "", secret_key: str = "
 def warn_plain(what: str, setting: str, endpoint: str) -> str:
     """The WARNING line of a process asked for plain mode by name (logged at start, on each side)."""
     text = (f"{setting} = \"none\": the {what} on {endpoint} is plain, unauthenticated ZeroMQ: any process that can "
-            "reach it can send to it and be answered (README \"Authenticated link\"); remove the setting for CURVE")
+            "reach it can send to it and be answered (docs/auth.md); remove the setting for CURVE")
     log.warning(text)
     return text

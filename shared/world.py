@@ -234,7 +234,7 @@ def obstacle(fields: Mapping[str, Any], prefix: str = "") -> Obstacle:
 
 
 def load_scene(path: str | Path) -> list[Obstacle]:
-    """The obstacles of a TOML scene file (``[[obstacle]]`` tables, see README "World"); ConfigError naming the
+    """The obstacles of a TOML scene file (``[[obstacle]]`` tables, see docs/world.md); ConfigError naming the
     field (``obstacle[i].radius``...) and what is valid on any bad entry, a duplicate id or more than W_MAX."""
     path = Path(path)
     try:

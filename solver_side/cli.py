@@ -147,7 +147,7 @@ def entry() -> None:
 def keygen_main(argv: list[str] | None = None) -> int:
     """``simppi-keygen DIR NAME...``: one CURVE key pair per name (NAME.key public, NAME.key_secret secret)."""
     p = argparse.ArgumentParser(prog="simppi-keygen", description="Generate ZeroMQ CURVE key pairs for the "
-                                "solver and the robots (README, 'Authenticated link').",
+                                "solver and the robots (docs/auth.md).",
                                 epilog="Example: simppi-keygen keys solver robot1")
     p.add_argument("directory", help="where to write the key files (created if missing)")
     p.add_argument("names", nargs="+", metavar="NAME", help="one key pair per name, e.g. solver robot1")

@@ -154,7 +154,7 @@ def resolve_device(name: str) -> str:
 
 
 def resolve_precision(name: str, device: str) -> str:
-    """mppi.precision for a resolved device: 'auto' -> float32 on CUDA, float64 on the CPU (README, Configuration,
+    """mppi.precision for a resolved device: 'auto' -> float32 on CUDA, float64 on the CPU (docs/configuration.md,
     says why); 'float32' and 'float64' as given."""
     if name == "auto":
         return "float64" if device == "cpu" else "float32"

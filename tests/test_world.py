@@ -136,10 +136,10 @@ def test_every_bad_scene_is_refused_naming_the_field(tmp_path, text, field, vali
     assert info.value.field == field and valid in info.value.valid, str(info.value)
 
 
-def test_the_readme_scene_example_loads(tmp_path):
-    """The scene file shown in README "World" is a valid scene."""
-    text = (ROOT / "README.md").read_text()
-    block = text[text.index("## World: obstacles"):]
+def test_the_documented_scene_example_loads(tmp_path):
+    """The scene file shown in docs/world.md ("In short") is a valid scene."""
+    text = (ROOT / "docs" / "world.md").read_text()
+    block = text[text.index("## In short: a scene file"):]
     block = block[block.index("```toml") + len("```toml"):]
     path = tmp_path / "scene.toml"
     path.write_text(block[:block.index("```")])
