@@ -618,14 +618,23 @@ class RobotLoop:
         t0 = time.monotonic_ns()
         deadline = t0 + int(self.rc.startup_timeout_s * 1e9)
         notice = [t0 + WAIT_NOTICE_NS]
+        told = False
         while not self._send(0, q, dq, 0):
             if self._stop:
                 return None
+            refused = self._refused_words()
+            if refused and not told:  # once, with what to do; the notices every 5 s then say "refused"
+                print(f"simppi-robot: {refused}", file=sys.stderr, flush=True)
+                told = True
             if time.monotonic_ns() > deadline:
                 raise SolverTimeout(f"no solver reachable at {self.rc.endpoint} within "
-                                    f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
-            self._waiting_notice(t0, notice, "no solver reachable yet")
+                                    f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)"
+                                    + (f": {refused}" if refused else ""))
+            self._waiting_notice(t0, notice, "refused in the CURVE handshake" if refused else
+                                 "no solver reachable yet")
             time.sleep(0.01)
+        if hasattr(self.link, "stop_monitor"):  # connected: the handshake went through
+            self.link.stop_monitor()
         self.link.send_failed = 0  # failures while the solver was not yet up are not link faults
         while True:  # resend state 0 every 0.2 s: a solver still serving an earlier robot answers only later
             got = self.link.collect(0, min(deadline, time.monotonic_ns() + 200_000_000), self._on_receive(0))
@@ -639,6 +648,21 @@ class RobotLoop:
             raise SolverTimeout(f"the solver at {self.rc.endpoint} did not answer the first state within "
                                 f"{self.rc.startup_timeout_s} s (robot.startup_timeout_s)")
         return got.on_time
+
+    def _refused_words(self) -> str:
+        """While waiting for the solver: why its CURVE handshake refused this robot, in words with what to do, or ""
+        (no refusal seen; a link without a handshake monitor)."""
+        refusals = self.link.refusals() if hasattr(self.link, "refusals") else {}
+        if refusals.get("auth"):
+            return (f"the solver at {self.rc.endpoint} refused this robot's key (CURVE): on the solver's host run "
+                    "simppi-keys authorize robot FILE (FILE: this robot's public key, from simppi-keys export robot "
+                    "FILE here)")
+        if refusals:
+            kinds = ", ".join(sorted(refusals))
+            return (f"the CURVE handshake with the solver at {self.rc.endpoint} failed ({kinds}): check that this "
+                    "host's solver.key is that solver's public key (simppi-keys export solver there, simppi-keys "
+                    "import solver here) and that both sides use the same auth setting (docs/auth.md)")
+        return ""
 
     def _waiting_notice(self, t0_ns: int, due: list[int], state: str) -> None:
         """Every WAIT_NOTICE_NS of the wait for the solver's first answer, one line on stderr: where it waits, how long

@@ -27,11 +27,13 @@ def handshake_monitor(socket: zmq.Socket) -> zmq.Socket:
     return socket.get_monitor_socket(mask)
 
 
-def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int], hints: dict[str, str] | None = None) -> int:
+def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int], hints: dict[str, str] | None = None,
+                             warn: bool = True) -> int:
     """Read the monitor's pending events into ``counts`` (by kind); returns how many were read. Never blocks.
 
     ``hints``: by kind, what to do about it, added to the WARNING of the first refusal of that kind (an unlisted
-    key on a fresh store is how a robot on another host shows up: the line says which command lists it)."""
+    key on a fresh store is how a robot on another host shows up: the line says which command lists it).
+    ``warn=False``: count only (a client's own monitor, which words its refusals itself)."""
     n = 0
     while monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:  # (cheaper than a recv raising zmq.Again every turn)
         try:
@@ -42,6 +44,8 @@ def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int], hints:
         kind = HANDSHAKE_FAILURES.get(event, str(event))
         counts[kind] = counts.get(kind, 0) + 1
         n += 1
+        if not warn:
+            continue
         total = sum(counts.values())
         hint = hints.get(kind) if hints and counts[kind] == 1 else None
         if hint:

@@ -43,12 +43,16 @@ def short_summary(summary: dict, device: str) -> str:
         line += (f"; {summary['over_budget']} of them over server.budget_us = {summary['budget_us']:g} us"
                  + (" (as expected of a CPU solver: the robot's command schemes allow for it, docs/realtime.md)"
                     if device == "cpu" else ""))
-    wrong = [f"{k} {text}" for k, text in (
-        (summary["rejected"], "rejected messages"), (summary["send_failed"], "replies not sent"),
-        (summary.get("curve_refused", 0), "clients refused in the CURVE handshake"),
-        (summary.get("foreign_client_dropped", 0), "states of another client dropped"),
-        (summary.get("flood_warnings", 0), "flood warnings"),
-        (summary["injected_drops"] + summary["injected_delays"], "injected faults (server.inject_*)")) if k]
+    wrong = [f"{k} {one if k == 1 else many}" for k, one, many in (
+        (summary["rejected"], "rejected message", "rejected messages"),
+        (summary["send_failed"], "reply not sent", "replies not sent"),
+        (summary.get("curve_refused", 0), "client refused in the CURVE handshake",
+         "clients refused in the CURVE handshake"),
+        (summary.get("foreign_client_dropped", 0), "state of another client dropped",
+         "states of another client dropped"),
+        (summary.get("flood_warnings", 0), "flood warning", "flood warnings"),
+        (summary["injected_drops"] + summary["injected_delays"], "injected fault (server.inject_*)",
+         "injected faults (server.inject_*)")) if k]
     if summary.get("dump_error"):
         wrong.append(f"the dump stopped: {summary['dump_error']}")
     return "\n".join([line, "  " + ("went wrong: " + "; ".join(wrong) if wrong else

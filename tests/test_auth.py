@@ -278,6 +278,37 @@ def test_a_first_start_on_a_fresh_store_is_quiet_and_a_refused_robot_is_told_wha
         ctx.term()
 
 
+def test_a_robot_whose_key_the_solver_does_not_list_is_told_what_to_run(tmp_path):
+    """The two-host mistake: the robot's store has the solver's public key, the solver's store does not list the
+    robot's. The robot process (real, lockstep) says, once, that the solver refused its key and which simppi-keys
+    command lists it, its notices say "refused" rather than "no solver reachable", and it ends not served (exit
+    status 5) with the same reason; nothing moved."""
+    solver_store, robot_store = tmp_path / "gpu", tmp_path / "robot"
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f'server.keys_dir="{solver_store}"'])
+    ctx = zmq.Context()
+    server = SolverServer(cfg, StubPlanner(ddq=np.arange(7.0)), context=ctx)  # handshakes need no serve loop
+    try:
+        subprocess.run([sys.executable, "-m", "shared.keys_cli", "export", "solver", str(tmp_path / "solver.key")],
+                       env={**env(), KEYS_ENV: str(solver_store)}, cwd=ROOT, check=True, capture_output=True)
+        subprocess.run([sys.executable, "-m", "shared.keys_cli", "import", "solver", str(tmp_path / "solver.key")],
+                       env={**env(), KEYS_ENV: str(robot_store)}, cwd=ROOT, check=True, capture_output=True)
+        robot = subprocess.run([sys.executable, "-m", "robot_side.cli", "--endpoint", endpoint, "--mode", "lockstep",
+                                "--duration", "1", "--set", f'robot.keys_dir="{robot_store}"', "--set",
+                                "robot.startup_timeout_s=6"], env=env(), cwd=ROOT, capture_output=True, text=True,
+                               timeout=120)
+    finally:
+        server.close()
+        ctx.term()
+    told = (f"simppi-robot: the solver at {endpoint} refused this robot's key (CURVE): on the solver's host run "
+            "simppi-keys authorize robot FILE (FILE: this robot's public key, from simppi-keys export robot FILE here)")
+    lines = robot.stderr.splitlines()
+    assert robot.returncode == 5 and lines.count(told) == 1, robot.stderr
+    assert f"simppi-robot: waiting for the solver at {endpoint}: refused in the CURVE handshake after 5 s" in \
+        robot.stderr and "no solver reachable yet" not in robot.stderr, robot.stderr
+    assert "not served" in lines[-1] and "refused this robot's key" in lines[-1], robot.stderr
+
+
 # -- no lockout: real processes, attackers at 500 Hz ------------------------------------------------------------
 
 
