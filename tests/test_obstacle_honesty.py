@@ -192,7 +192,8 @@ def test_live_refusals_and_a_sweep_into_the_arm_over_a_real_robot_and_solver(cle
                                   "--mode", "lockstep", "--duration", "1.2",
                                   "--goal", *(f"{v:.12f}" for v in pos + quat),  # no "-1e-17": argparse takes a flag
                                   "--goal-endpoint", f"tcp://127.0.0.1:{live}", "--set", "mppi.samples=32",
-                                  "--trace", str(tmp_path / "trace.npz"), "--json", str(tmp_path / "robot.json")],
+                                  "--trace", str(tmp_path / "trace.npz"), "--json", str(tmp_path / "robot.json"),
+                                  "--verbose"],
                                  env=env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         client = GoalClient(f"tcp://127.0.0.1:{live}", timeout_s=60.0)
         inside = client.request("obstacle_add", obstacle=_sphere(1, _link4(clearance)))

@@ -691,7 +691,7 @@ def test_live_world_over_a_real_robot_and_solver(tmp_path):
                                   "--mode", "lockstep", "--duration", "1.5", "--goal-endpoint",
                                   f"tcp://127.0.0.1:{live}", "--scene", str(scene), "--set", "mppi.samples=32",
                                   "--trace", str(tmp_path / "trace.npz"), "--json", str(tmp_path / "robot.json"),
-                                  "--record", str(tmp_path / "run.mcap")],
+                                  "--record", str(tmp_path / "run.mcap"), "--verbose"],
                                  env=env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
         def world_cli(*args) -> tuple[int, list[dict]]:
