@@ -19,6 +19,7 @@
 # RT10_PIN=1 pins it as pinab does) and
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
 # franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
+# fleet (bench_solver --batched M = 1..32 and the fleet loopback for FLEET_M robots, FLEET_S s realtime on CUDA).
 # pinab (the realtime loop plain and with the robot pinned to a core, PIN_FIFO=1 under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
@@ -39,7 +40,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       groups=("tests/test_fusion.py"
               "tests/test_kernels.py tests/test_paper_values.py tests/test_robot_model.py tests/test_self_collision_and_manipulability.py"
               "tests/test_collision_cost.py tests/test_goal_ik.py tests/test_planar_arm.py tests/test_ur5.py"
-              "tests/test_methods_and_graph.py tests/test_moving_goal.py")
+              "tests/test_methods_and_graph.py tests/test_moving_goal.py tests/test_fleet.py tests/test_stop_bound.py")
       pids=(); i=0
       for g in "${groups[@]}"; do
         # shellcheck disable=SC2086
@@ -172,6 +173,15 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         timeout 150 $py scripts/loopback_sim.py --mode realtime --duration "${SCHEME_S:-30}" --device cuda \
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
+      done ;;
+    fleet)  # one solver, many arms: the batched solve of M robots (bench_solver --batched, both precisions), then the
+      # fleet loopback (loopback_sim --robots M, realtime, FLEET_S s, the solver on CUDA) for each M of FLEET_M
+      timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --no-sweep \
+        --solves ${FLEET_SOLVES:-1000} --warmup 100 --stage-solves 50 --batched 1 2 4 8 16 32 \
+        --json "$out/batched.json" "$@" 2>&1 | tee "$out/batched.txt" | grep -E "M +[0-9]+:|^==|Error|error"
+      for m in ${FLEET_M:-16 32}; do
+        timeout $(( ${FLEET_S:-60} + 200 )) $py scripts/loopback_sim.py --robots "$m" --mode realtime \
+          --duration "${FLEET_S:-60}" --device cuda --json "$out/fleet_$m.json" 2>&1 | tee "$out/fleet_$m.txt" | tail -30
       done ;;
     pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own (PIN_FIFO=1: under
       # SCHED_FIFO) with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
