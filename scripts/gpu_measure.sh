@@ -19,6 +19,7 @@
 # RT10_PIN=1 pins it as pinab does) and
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
 # franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
+# pagestart / pagewait (docs/results.md and docs/scenarios.md regenerated on CUDA, detached; .whl/mpl.tar.xz carried).
 # fleet (bench_solver --batched M = 1..32 and the fleet loopback for FLEET_M robots, FLEET_S s realtime on CUDA).
 # pinab (the realtime loop plain and with the robot pinned to a core, PIN_FIFO=1 under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
@@ -183,6 +184,28 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         timeout $(( ${FLEET_S:-60} + 200 )) $py scripts/loopback_sim.py --robots "$m" --mode realtime \
           --duration "${FLEET_S:-60}" --device cuda --json "$out/fleet_$m.json" 2>&1 | tee "$out/fleet_$m.txt" | tail -30
       done ;;
+    pagestart)  # docs/results.md (every experiment of scripts/reproduce.py) and docs/scenarios.md (scripts/scenarios_report.py)
+      # regenerated on CUDA, both at once, detached so that they outlive the call; into a copy of docs/ under
+      # $HOME/page (the next call's tree is a fresh copy); matplotlib from .whl/mpl.tar.xz (carried), kept in $HOME/mpl
+      [ -f .whl/mpl.tar.xz ] && mkdir -p "$HOME/mpl" && tar -xJf .whl/mpl.tar.xz -C "$HOME/mpl"
+      rm -rf "$HOME/page" && mkdir -p "$HOME/page" && cp -r docs "$HOME/page/docs"
+      PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
+        d=$HOME/page
+        '"$py"' scripts/reproduce.py --no-progress --device cuda --jobs '"${PAGE_JOBS:-8}"' --out $d/docs \
+          > $d/reproduce.txt 2>&1; echo $? > $d/reproduce.rc' > /dev/null 2>&1 < /dev/null &
+      PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
+        d=$HOME/page
+        '"$py"' scripts/scenarios_report.py --device cuda --out $d/docs > $d/scenarios.txt 2>&1; echo $? > $d/scenarios.rc
+        ' > /dev/null 2>&1 < /dev/null &
+      echo "page started" ;;
+    pagewait)  # the next call after pagestart: wait for both (up to PAGE_WAIT s), then the pages and their data
+      for _ in $(seq "${PAGE_WAIT:-580}"); do
+        [ -s "$HOME/page/reproduce.rc" ] && [ -s "$HOME/page/scenarios.rc" ] && break; sleep 1; done
+      echo "reproduce rc $(cat "$HOME/page/reproduce.rc" 2>/dev/null), scenarios rc $(cat "$HOME/page/scenarios.rc" 2>/dev/null)"
+      tail -12 "$HOME/page/reproduce.txt"; tail -5 "$HOME/page/scenarios.txt"
+      mkdir -p "$out/docs" && cp -r "$HOME/page/docs/results.md" "$HOME/page/docs/scenarios.md" \
+        "$HOME/page/docs/results_data" "$HOME/page/docs/img" "$out/docs/" 2>/dev/null
+      cp "$HOME/page/"*.txt "$out/" 2>/dev/null ;;
     pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own (PIN_FIFO=1: under
       # SCHED_FIFO) with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
       # the other cores through taskset), PIN_S s of random goals each (5 s each), alternated twice
