@@ -321,7 +321,7 @@ def _local_min_spare(goals: list[dict], trace: dict) -> Check:
         parts.append(f"goal {i + 1}: " + ("not converged" if done is None else f"{spare:.3f} s to spare")
                      + (f" (within 1 cm after {travel:.3f} s, then {done - travel:.3f} s into the band)"
                         if travel is not None and done is not None else ""))
-    return Check(f"issue 12's target: every goal converged with >= {LOCAL_MIN_SPARE_S:g} s of its hold to spare",
+    return Check(f"simppi's target: every goal converged with >= {LOCAL_MIN_SPARE_S:g} s of its hold to spare",
                  None, ("met" if ok else "missed") + "; " + "; ".join(parts))
 
 
@@ -644,16 +644,16 @@ SCENARIOS: dict[str, Scenario] = {
     "local_minimum": Scenario("local_minimum", "Fig. 12", _local_min_goals, 24.0, _local_min_check,
                               _local_min_plot,
                               comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"])),
-    "obstacle_box": Scenario("obstacle_box", "issue 15", _fig11_goals, 8.0, _box_check,
+    "obstacle_box": Scenario("obstacle_box", "not in the paper", _fig11_goals, 8.0, _box_check,
                              _obstacle_plot(BOX_SCENE, "obstacle_box: a box between the ready pose and the goal"),
                              scene=BOX_SCENE),
-    "obstacle_crossing": Scenario("obstacle_crossing", "issue 15", _fig11_goals, 7.0, _cross_check,
+    "obstacle_crossing": Scenario("obstacle_crossing", "not in the paper", _fig11_goals, 7.0, _cross_check,
                                   _obstacle_plot(CROSS_SCENE, "obstacle_crossing: a sphere crosses at 0.3 m/s"),
                                   scene=CROSS_SCENE),
-    "obstacle_goal_inside": Scenario("obstacle_goal_inside", "issue 15", _inside_goals, 6.0, _inside_check,
+    "obstacle_goal_inside": Scenario("obstacle_goal_inside", "not in the paper", _inside_goals, 6.0, _inside_check,
                                      _obstacle_plot(INSIDE_SCENE, "obstacle_goal_inside: the goal inside a sphere"),
                                      scene=INSIDE_SCENE),
-    "obstacle_field": Scenario("obstacle_field", "issue 15", _fig11_goals, 8.0, _field_check,
+    "obstacle_field": Scenario("obstacle_field", "not in the paper", _fig11_goals, 8.0, _field_check,
                                _obstacle_plot(FIELD_SCENE, "obstacle_field: 16 static obstacles"),
                                scene=FIELD_SCENE),
 }
@@ -831,7 +831,7 @@ def _ur5_inside_check(summary: dict, trace: dict, cfg) -> list[Check]:
 
 ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
     "ur5": {
-        "obstacle_box": Scenario("obstacle_box", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
+        "obstacle_box": Scenario("obstacle_box", "not in the paper, UR5", _ur5_box_goals, 8.0, _ur5_box_check,
                                  _obstacle_plot(UR5_BOX_SCENE, "obstacle_box (UR5): a box on the pan's arc", "ur5"),
                                  scene=UR5_BOX_SCENE),
         "local_minimum": Scenario("local_minimum", "Fig. 12, UR5", _ur5_local_min_goals,
@@ -841,14 +841,14 @@ ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
                                                                       "horizon.fixed_dt2_s=0.02"])),
         "self_collision": Scenario("self_collision", "Fig. 8, UR5", _ur5_collision_goals, 8.0, _ur5_collision_check,
                                    _ur5_collision_plot, overrides=["safety.self_brake=false"]),  # as the FR3's
-        "obstacle_crossing": Scenario("obstacle_crossing", "issue 15, UR5", _ur5_hold_start_goals, 6.0,
+        "obstacle_crossing": Scenario("obstacle_crossing", "not in the paper, UR5", _ur5_hold_start_goals, 6.0,
                                       _ur5_cross_check,
                                       _obstacle_plot(UR5_CROSS_SCENE, "obstacle_crossing (UR5): a sphere crosses at "
                                                      "0.3 m/s", "ur5"), scene=UR5_CROSS_SCENE),
-        "obstacle_field": Scenario("obstacle_field", "issue 15, UR5", _ur5_box_goals, 8.0, _ur5_field_check,
+        "obstacle_field": Scenario("obstacle_field", "not in the paper, UR5", _ur5_box_goals, 8.0, _ur5_field_check,
                                    _obstacle_plot(UR5_FIELD_SCENE, "obstacle_field (UR5): 16 static obstacles", "ur5"),
                                    scene=UR5_FIELD_SCENE),
-        "obstacle_goal_inside": Scenario("obstacle_goal_inside", "issue 15, UR5", _ur5_inside_goals, 6.0,
+        "obstacle_goal_inside": Scenario("obstacle_goal_inside", "not in the paper, UR5", _ur5_inside_goals, 6.0,
                                          _ur5_inside_check,
                                          _obstacle_plot(UR5_INSIDE_SCENE, "obstacle_goal_inside (UR5): the goal "
                                                         "inside a sphere", "ur5"), scene=UR5_INSIDE_SCENE),

@@ -53,7 +53,7 @@ def test_quick_writes_every_experiment(tmp_path):
     for run in goals["runs"]:  # the per-goal results bench_goals.score gave, one per goal held the quick hold
         assert run["device"] == "cpu" and run["hold_s"] == quick.duration_s and len(run["goals"]) == m
         assert run["summary"]["reached"] == sum(g["reached"] for g in run["goals"])
-    assert "FR3 against issue 12's target" in goals["summary"] and "UR5 against issue 14's target" in goals["summary"]
+    assert "FR3 against simppi's target" in goals["summary"] and "UR5 against simppi's target" in goals["summary"]
     assert goals["device"] == "cpu" and "Warp CPU solver" in goals["machine"]
     assert any("the planner on the Warp device cpu" in line for line in goals["setup"])
 
@@ -114,7 +114,7 @@ def test_goals_summary_judges_each_arm_against_its_issue():
     (>= 95 %, 0, 0): met, or missed by how much, per arm."""
     met = goals_experiment.goals_summary({"fr3": _bench_summary(150, 147, 2.45), "ur5": _bench_summary(150, 143, 4.0)},
                                          5.0)
-    assert "FR3 against issue 12's target: met;" in met and "UR5 against issue 14's target: met;" in met
+    assert "FR3 against simppi's target: met;" in met and "UR5 against simppi's target: met;" in met
     assert "MISSED" not in met and "held" not in met
     missed = goals_experiment.goals_summary({"fr3": _bench_summary(150, 146, 2.6),
                                       "ur5": _bench_summary(150, 142, None, violations=3, contacts=1)}, 1.0)

@@ -45,7 +45,7 @@ def fig10_summary(rows: list[list[str]]) -> str:
                 text += (f"; null-space joint speed {float(row[10]):.3g} rad/s against {float(off[10]):.3g} with "
                          f"eq. 29 off ({float(off[1]) * 1e3:.4g} mm there)")
         (verdicts if "defaults" in label else others).append(text)
-    head = ("Issue 12's targets (average position / orientation error <= 1.0 / 2, 0.5 / 1, 0.2 / 0.5 mm / mrad "
+    head = ("simppi's targets (average position / orientation error <= 1.0 / 2, 0.5 / 1, 0.2 / 0.5 mm / mrad "
             "for the 2 / 3 / 6 s references)")
     if not verdicts and not others:
         return head + ": no row is a 2, 3 or 6 s reference."

@@ -29,7 +29,7 @@ def fig11_summary(rows: list[list[str]]) -> str:
                + f", but e_cur's position part, the L1 norm of that error, was {l1:.4g} mm and its orientation "
                f"part {ori:.3g}e-3: the threshold waits on the L1 norm ({l1 / dist:.3g} x the distance there), "
                f"and e_cur fell below 1e-3 {t3 - FIG11_DEADLINE_S:.3g} s later." if t3 is not None else "")
-    return (f"Issue 12's target (dynamic horizon: e_cur < 1e-3 within 2.0 s, e_cur < 1e-4 reached): "
+    return (f"simppi's target (dynamic horizon: e_cur < 1e-3 within 2.0 s, e_cur < 1e-4 reached): "
             f"{'met' if fast and t4 is not None else 'missed'}; e_cur < 1e-3 at "
             f"{'never' if t3 is None else f'{t3:g} s'}"
             + ("" if t3 is None or fast else f" ({t3 - FIG11_DEADLINE_S:.3g} s late)")

@@ -94,7 +94,7 @@ def goals_summary(pooled: dict[str, dict], hold_s: float) -> str:
         checks.append((c == 0, f"{c} self-contact ticks (target 0)"))
         missed = [text for ok, text in checks if not ok]
         verdict = "met" if not missed else f"missed ({len(missed)} of {len(checks)} checks)"
-        out.append(f"{arm.upper()} against issue {target['issue']}'s target: {verdict}; "
+        out.append(f"{arm.upper()} against simppi's target: {verdict}; "
                    + "; ".join(("" if ok else "MISSED: ") + text for ok, text in checks))
     note = "" if hold_s == 5.0 else f" (the targets are for goals held 5 s; these were held {hold_s:g} s)"
     return "Random-goal targets, over all seeds of each arm" + note + ": " + ". ".join(out) + "."

@@ -79,5 +79,5 @@ TITLES: dict[str, str] = {  # each experiment's section title, in the page's ord
     "fig13": "Fig. 13: the dynamic horizon's eB1 and eB2",
     "table3": "Table III: against STORM-like configurations (cost eq. 43)",
     "fig15": "Fig. 15: nine targets, four infeasible, switched every 5 s",
-    "goals": "Random reachable 6-D goals, both arms (issues 12 and 14)",
+    "goals": "Random reachable 6-D goals, both arms",
 }

@@ -118,7 +118,7 @@ def table2_summary(rows: list[list[str]], fine_offsets: dict[float, float]) -> s
                   if num(run("conventional", 0.1)[3]) is None
                   else "At sigma = 0.1 conventional sampling settled below 0.1 mm within the run.")
     return (
-        "Target (issue 12: single-instance <= 1e-7 m after convergence and >= 10x below conventional): "
+        "simppi's target (single-instance <= 1e-7 m after convergence and >= 10x below conventional): "
         + ("met" if met else "NOT met") + ". " + "; ".join(target) + ". "
         f"Where the floor comes from: {floor_source}. The floor is eq. 25 with the paper's lambda = 1: (1) a "
         "steady offset, eq. 25's weighted mean of the samples is not the minimiser of their cost, because the "

@@ -16,7 +16,7 @@ def table3_summary(rows: list[list[str]]) -> str:
     ours = float(next(r for r in rows if r[0].startswith("Proposed"))[3])
     storm = [float(r[3]) for r in rows if r[0].startswith("STORM")]
     verdict = "met" if all(ours < v for v in storm) else "missed"
-    return (f"Issue 12's target (ours below both STORM-like rows): {verdict}; ours {ours:g} against "
+    return (f"simppi's target (ours below both STORM-like rows): {verdict}; ours {ours:g} against "
             + ", ".join(f"{v:g}" for v in storm)
             + " (" + ", ".join(f"{v / ours:.3g} x ours" for v in storm) + ").")
 
