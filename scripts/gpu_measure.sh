@@ -20,7 +20,7 @@
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
 # franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
 # pagestart / pagewait (docs/results.md and docs/scenarios.md regenerated on CUDA, detached; .whl/mpl.tar.xz carried).
-# fleet (bench_solver --batched M = 1..32 and the fleet loopback for FLEET_M robots, FLEET_S s realtime on CUDA).
+# fleetbench (bench_solver --batched M = 1..32), fleetloop (the fleet loopback for FLEET_M robots, FLEET_S s realtime on CUDA).
 # pinab (the realtime loop plain and with the robot pinned to a core, PIN_FIFO=1 under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
@@ -175,11 +175,12 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
       done ;;
-    fleet)  # one solver, many arms: the batched solve of M robots (bench_solver --batched, both precisions), then the
-      # fleet loopback (loopback_sim --robots M, realtime, FLEET_S s, the solver on CUDA) for each M of FLEET_M
+    fleetbench)  # one solver, many arms: the batched solve of M = 1..32 robots next to M single solves (bench_solver
+      # --batched), both precisions
       timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --no-sweep \
         --solves ${FLEET_SOLVES:-1000} --warmup 100 --stage-solves 50 --batched 1 2 4 8 16 32 \
-        --json "$out/batched.json" "$@" 2>&1 | tee "$out/batched.txt" | grep -E "M +[0-9]+:|^==|Error|error"
+        --json "$out/batched.json" "$@" 2>&1 | tee "$out/batched.txt" | grep -E "M +[0-9]+:|^==|Error|error" ;;
+    fleetloop)  # the fleet loopback: loopback_sim --robots M, realtime on CUDA, FLEET_S s, for each M of FLEET_M
       for m in ${FLEET_M:-16 32}; do
         timeout $(( ${FLEET_S:-60} + 200 )) $py scripts/loopback_sim.py --robots "$m" --mode realtime \
           --duration "${FLEET_S:-60}" --device cuda --json "$out/fleet_$m.json" 2>&1 | tee "$out/fleet_$m.txt" | tail -30
