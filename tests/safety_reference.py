@@ -96,7 +96,7 @@ def _capability(model, samples: int = 512, seed: int = 0):
         q = rng.uniform(lim.lower_rad, lim.upper_rad)
         m = np.array(pin.crba(pm, data, q))
         m = np.triu(m) + np.triu(m, 1).T
-        capability = np.minimum(capability,
-                                (lim.tau_max_nm - np.abs(pin.computeGeneralizedGravity(pm, data, q))) / np.abs(m).sum(1))
+        headroom = lim.tau_max_nm - np.abs(pin.computeGeneralizedGravity(pm, data, q))
+        capability = np.minimum(capability, headroom / np.abs(m).sum(1))
         rows = np.maximum(rows, np.abs(m))
     return np.maximum(capability, 0.0), rows

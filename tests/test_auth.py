@@ -376,7 +376,8 @@ def test_attackers_after_a_solver_restart(tmp_path, auth):
 
 @pytest.mark.parametrize("auth", ["curve", "none"])
 def test_attackers_while_the_robot_pauses(tmp_path, auth):
-    """Attackers send from the robot's first command on; the robot is stopped (SIGSTOP) for 1 s, twice the takeover time, then continues.
+    """Attackers send from the robot's first command on; the robot is stopped (SIGSTOP) for 1 s, twice the takeover
+    time, then continues.
     CURVE: no takeover, the robot is served to its end (its last tick's command on time), the attackers get
     nothing. Plain: an attacker takes over during the pause and the robot gets nothing from then on."""
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
