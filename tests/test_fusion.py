@@ -81,11 +81,12 @@ def test_fused_and_unfused_solves_match_reference(device, precision, method, fus
 
 
 def colliding_configurations(net, chain, rng, count):
-    """Joint angles inside the limits that the network calls colliding."""
+    """Joint angles inside the limits deep in what the network calls colliding (p >= 0.9; its threshold is lower):
+    from a start at the boundary the samples can leave it at once and the term act on few of them."""
     found = []
     while len(found) < count:
         q = rng.uniform(chain.lower_rad, chain.upper_rad, (4096, chain.dof))
-        found.extend(q[net.colliding(q)])
+        found.extend(q[net.probability(q) >= max(0.9, net.threshold)])
     return np.asarray(found[:count])
 
 

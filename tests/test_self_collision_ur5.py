@@ -175,7 +175,11 @@ def test_ur5_solve_matches_reference_where_the_network_collides(device, precisio
     assert planner.per_state_net == (fusion == "full")
     term = ref.TERM_NAMES.index("self_collision")
     qs = uniform(arm, rng, 4000)
-    for q in qs[net.colliding(qs)][:3]:
+    # starts deep in what the network calls colliding (p >= 0.9, its threshold is lower): from one at the boundary
+    # the samples can leave at once (SIMPPI_TEST_SEED=3522784335: 1 of 128 samples saw the term)
+    deep = qs[net.probability(qs) >= max(0.9, net.threshold)][:3]
+    assert len(deep) == 3
+    for q in deep:
         dq = rng.normal(0.0, 0.3, arm.dof)
         goal_rot, goal_pos = ref.forward_kinematics(chain, uniform(arm, rng, 1)[0])
         u = rng.normal(0.0, 1.0, arm.dof)

@@ -40,8 +40,14 @@ def test_manipulability_matches_numpy_on_random_jacobians(rng):
     for cols in (6, 7, 9):
         for _ in range(50):
             jac = rng.normal(size=(6, cols))
-            want = np.sqrt(max(np.linalg.det(jac @ jac.T), 0.0))
-            assert kernels.manipulability(jac) == pytest.approx(want, rel=1e-9)
+            jjt = jac @ jac.T
+            want = np.sqrt(max(np.linalg.det(jjt), 0.0))
+            # det(J J^T) to the rounding its conditioning allows: a relative error of ~1e-15 times the Hadamard bound
+            # (the product of J J^T's row norms) over det itself (a random J can be near singular: 5.6e-9 seen)
+            bound = float(np.prod(np.linalg.norm(jjt, axis=1)))
+            assert abs(kernels.manipulability(jac) ** 2 - want ** 2) <= 1e-12 * bound, (cols, want, bound)
+            if want ** 2 > 1e-3 * bound:  # well conditioned: the measure itself to 1e-9
+                assert kernels.manipulability(jac) == pytest.approx(want, rel=1e-9)
     rank5 = rng.normal(size=(6, 7))
     rank5[5] = rank5[4]  # two equal rows: J J^T singular, the measure 0 (or rounding's tiny, never NaN)
     assert 0.0 <= kernels.manipulability(rank5) < 1e-6
