@@ -105,3 +105,60 @@ def run_python_ok(code: str, timeout_s: float = 900) -> None:
                           timeout=timeout_s)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip().endswith("ok")
+
+
+# Markers (pyproject.toml lists them): ``slow`` for the tests that took 10 s or more in a full run on the 2-core dev
+# machine (``pytest --durations=0``, busy with other work: about 2-4 x their time alone), ``e2e`` for the modules whose
+# tests start real processes (solver, robot, scripts), ``cuda`` for the cases on a CUDA device (skipped without one).
+# ``python -m pytest -q -m "not slow"`` is the development subset (README); CI runs everything.
+SLOW_TESTS = frozenset({
+    "test_auth.py::test_attackers_after_a_solver_restart",
+    "test_auth.py::test_attackers_while_the_robot_pauses",
+    "test_bench_wire.py::test_bench_wire_prints_and_writes_every_row",
+    "test_collision_cost.py::test_bench_solver_times_obstacle_counts",
+    "test_cost_terms.py::test_every_slot_is_written_by_the_kernel_and_switched_by_its_section",
+    "test_curve.py::test_curve_settings_are_validated_before_anything_moves",
+    "test_curve.py::test_keygen_command_writes_usable_key_pairs",
+    "test_curve.py::test_lockstep_loopback_over_curve",
+    "test_e2e.py::test_a_terminal_gets_a_progress_line_a_pipe_and_quiet_do_not",
+    "test_e2e.py::test_goal_file_sequence",
+    "test_e2e.py::test_lockstep_converges_to_the_fig11_target_within_5_s",
+    "test_e2e.py::test_lockstep_is_deterministic",
+    "test_e2e.py::test_realtime_runs_and_accounts_for_every_tick",
+    "test_e2e.py::test_the_solver_says_what_its_first_seconds_are_spent_on",
+    "test_faults.py::test_a_restarted_robot_is_served_by_the_running_solver",
+    "test_faults.py::test_injected_drops_and_delays_match_in_both_summaries",
+    "test_faults.py::test_solver_killed_mid_motion_robot_brakes_within_5_ticks_rests_and_resumes_after_restart",
+    "test_franka.py::test_loopback_through_the_adapter_converges",
+    "test_full_disk.py::test_the_robot_on_a_full_disk_loses_only_what_did_not_fit",
+    "test_full_disk.py::test_the_solver_serves_on_when_its_dump_fails_and_says_data_was_lost",
+    "test_goal_ik.py::test_closed_loop_reaches_a_goal_the_others_do_not",
+    "test_live_goals.py::test_goal_changed_mid_motion_is_in_effect_within_2_ticks",
+    "test_reproduce.py::test_merge_goals_joins_seed_runs_and_refuses_mismatches",
+    "test_reproduce.py::test_quick_writes_every_experiment",
+    "test_scenarios.py::test_scenario_fails_with_its_own_cost_term_off",
+    "test_scenarios.py::test_scenario_passes_in_lockstep",
+    "test_scenarios.py::test_the_comparison_run_is_reported",
+    "test_scenarios_obstacles.py::test_obstacle_scenario_passes_and_fails_with_the_term_off",
+    "test_scenarios_ur5.py::test_ur5_local_minimum_reaches_its_targets",
+    "test_scenarios_ur5.py::test_ur5_obstacle_scenario_passes_and_fails_with_the_term_off",
+    "test_scenarios_ur5.py::test_ur5_self_collision_passes_and_fails_with_the_term_off",
+    "test_ur5.py::test_loopback_reaches_a_6d_goal_on_the_ur5",
+})
+E2E_MODULES = frozenset({
+    "test_auth", "test_bench", "test_bench_goals", "test_bench_wire", "test_config_cli", "test_curve", "test_e2e",
+    "test_faults", "test_franka", "test_franky_sim", "test_full_disk", "test_fuzz", "test_hardening",
+    "test_harness", "test_host", "test_hostile_solver", "test_live_goals", "test_netns", "test_obstacle_honesty",
+    "test_recording", "test_recording_arm", "test_reproduce", "test_self_guard", "test_ur5",
+    "test_view_obstacles", "test_world"})
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        module = item.path.stem
+        if f"{item.path.name}::{item.originalname}" in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)
+        if module in E2E_MODULES:
+            item.add_marker(pytest.mark.e2e)
+        if "cuda" in item.name:
+            item.add_marker(pytest.mark.cuda)
