@@ -1,7 +1,10 @@
 """One interface for every arm simppi drives, and the registry ``arms`` of those it knows by name.
 
-An arm is a URDF plus a small description (:class:`ArmDescription`): its actuated joints (base to tip), the limits
-where the URDF has none, the start pose, the default controlled frame, the joints locked fixed. Built for one
+An arm is a URDF plus a small description: an arm file (shared.arm_file: a TOML file naming the URDF, the
+controlled frame, the joints to lock, the limits where the URDF has none, the start pose, the plant's joint
+dynamics, the derived data). The shipped ones are ``shared/arms/*.toml`` (the FR3, the UR5), registered by their
+names; ``model.arm = FILE`` (``--arm FILE``) registers the user's. The registry holds each as an
+:class:`ArmDescription` (the planar arm of Table II is described in Python, shared/planar_arm.py). Built for one
 controlled frame and limit set, it is an :class:`Arm`: what both sides use of it (the joint count and limits, the
 Pinocchio model for M(q) and h(q, dq), the solver's kinematic chain, the MuJoCo plant's model and the link pairs
 whose contact is ignored). The number of joints of everything else (configuration vectors, the wire, the
@@ -14,10 +17,15 @@ This module is light (no Pinocchio, no MuJoCo at import): shared.config validate
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Protocol, runtime_checkable
 
+from shared.arm_base import JointLimits, KinematicChain
+from shared.arm_file import ArmFile, ArmFileError, arm_notes, config_defaults, load_arm_file
+from shared.arm_file import joint_limits as file_limits
 from shared.errors import ModelError
-from shared.robot_model import JointLimits, KinematicChain
+
+ARMS_DIR = Path(__file__).resolve().parent / "arms"  # the shipped arm files
 
 
 @runtime_checkable
@@ -51,7 +59,7 @@ class Arm(Protocol):
     def kinematic_chain(self) -> KinematicChain:
         """The solver's chain, read from the Pinocchio model."""
 
-    def mujoco_spec(self, damping: float = ..., armature: float = ..., frictionloss: float = ...) -> Any:
+    def mujoco_spec(self, damping: Any = None, armature: Any = None, frictionloss: Any = None) -> Any:
         """A ``mujoco.MjSpec`` of the plant: dof torque motors, a site ``controlled_frame``, ignored pairs excluded."""
 
     def mujoco_model(self, **joint_dynamics: float) -> Any:
@@ -76,8 +84,10 @@ class ArmDescription:
         build: (frame, limit set) -> the Arm.
         config_defaults: ``section.field=value`` overrides that load_config applies under the user's when
             ``model.robot`` is this arm (its per-joint vectors, start pose, the cost terms it has no model for).
+        config_values: the same as (dotted key, value) pairs (an arm file's: shared.arm_file.config_defaults).
         processes: whether the solver and robot processes run it (the planar arm's Table II goals are positions
             in its plane, which the CLIs' 6-D goals do not express: it runs in one process).
+        arm_file: the arm file it was read from (None: described in Python).
     """
 
     name: str
@@ -89,7 +99,9 @@ class ArmDescription:
     joint_limits: Callable[[str], JointLimits]
     build: Callable[[str, str], Arm]
     config_defaults: tuple[str, ...] = ()
+    config_values: tuple[tuple[str, Any], ...] = ()
     processes: bool = True
+    arm_file: ArmFile | None = None
 
     def __post_init__(self) -> None:
         if len(self.start_q) != len(self.joints):
@@ -110,6 +122,14 @@ class ArmDescription:
         """The arm for ``frame`` and ``limit_set`` ("" = the defaults)."""
         return self.build(frame or self.frame, self._limit_set(limit_set))
 
+    def derived_path(self, name: str) -> Path | None:
+        """The derived file ``name`` (shared.arm_file.DERIVED_FIELDS) its arm file names, or None."""
+        return None if self.arm_file is None else self.arm_file.derived_path(name)
+
+    def notes(self) -> list[str]:
+        """What this arm lacks, in words (shared.arm_file.arm_notes); both sides say them at start."""
+        return [] if self.arm_file is None else arm_notes(self.arm_file)
+
     def _limit_set(self, limit_set: str) -> str:
         if not limit_set:
             return self.limit_sets[0]
@@ -119,13 +139,28 @@ class ArmDescription:
         return limit_set
 
 
-def _fr3() -> ArmDescription:
-    from shared import robot_model as fr3
-
+def describe_arm_file(af: ArmFile, arm_class: Callable[..., Arm] | None = None) -> ArmDescription:
+    """The description of an arm file; its arms are ``arm_class`` (default shared.arm_file.UrdfArm)."""
+    if arm_class is None:
+        from shared.arm_file import UrdfArm as arm_class
     return ArmDescription(
-        name="fr3", joints=fr3.ARM_JOINTS, frame=fr3.DEFAULT_FRAME, start_q=fr3.READY_Q, limit_sets=fr3.LIMIT_SETS,
-        fixed_joints=fr3.FINGER_JOINTS, joint_limits=fr3.joint_limits,
-        build=lambda frame, limit_set: fr3.RobotModel(frame=frame, limit_set=limit_set))
+        name=af.name, joints=af.joints, frame=af.frame, start_q=af.start_q, limit_sets=af.limit_sets,
+        fixed_joints=af.lock, joint_limits=lambda limit_set: file_limits(af, limit_set),
+        build=lambda frame, limit_set: arm_class(frame=frame, limit_set=limit_set, arm_file=af),
+        config_values=config_defaults(af), arm_file=af)
+
+
+def _shipped_class(name: str) -> Callable[..., Arm] | None:
+    """The Python class of a shipped arm (its module keeps the names other code imports), else None."""
+    if name == "fr3":
+        from shared.robot_model import RobotModel
+
+        return RobotModel
+    if name == "ur5":
+        from shared.ur5 import UR5
+
+        return UR5
+    return None
 
 
 def _planar2() -> ArmDescription:
@@ -138,16 +173,39 @@ def _planar2() -> ArmDescription:
         processes=False)
 
 
-def _ur5() -> ArmDescription:
-    from shared import ur5
+def _registry() -> dict[str, ArmDescription]:
+    found = [_planar2()]
+    for path in sorted(ARMS_DIR.glob("*.toml")):
+        af = load_arm_file(path)
+        found.append(describe_arm_file(af, _shipped_class(af.name)))
+    return {d.name: d for d in sorted(found, key=lambda d: d.name)}
 
-    return ArmDescription(
-        name="ur5", joints=ur5.JOINTS, frame=ur5.FRAME, start_q=ur5.START_Q, limit_sets=(ur5.LIMIT_SET,),
-        fixed_joints=(), joint_limits=ur5.joint_limits,
-        build=lambda frame, limit_set: ur5.UR5(frame=frame, limit_set=limit_set), config_defaults=ur5.ARM_DEFAULTS)
+
+# Every arm this process knows: the shipped ones (fr3, planar2, ur5), then those registered from arm files.
+arms: dict[str, ArmDescription] = _registry()
+SHIPPED: tuple[str, ...] = tuple(arms)
 
 
-arms: dict[str, ArmDescription] = {d.name: d for d in (_fr3(), _planar2(), _ur5())}
+def process_arms() -> tuple[str, ...]:
+    """The names of the shipped arms the solver and robot processes run (not the one-process planar arm): the
+    one list tests and scripts iterate over."""
+    return tuple(name for name in SHIPPED if arms[name].processes)
+
+
+def register_arm_file(path: str | Path) -> ArmDescription:
+    """Read, check and register the arm file ``path`` under its name; the same file again is the same arm. A name
+    another arm has is an ArmFileError naming ``name``."""
+    af = load_arm_file(path)
+    known = arms.get(af.name)
+    if known is not None:
+        if known.arm_file == af:
+            return known
+        where = f"the shipped arm shared/arms/{af.name}.toml" if af.name in SHIPPED else (
+            f"the arm of {known.arm_file.source}" if known.arm_file is not None else "an arm described in Python")
+        raise ArmFileError(af.source, "name", af.name, f"a name no other arm has ({af.name!r} is {where})")
+    desc = describe_arm_file(af)
+    arms[af.name] = desc
+    return desc
 
 
 def arm_description(name: str) -> ArmDescription:
@@ -155,7 +213,8 @@ def arm_description(name: str) -> ArmDescription:
     try:
         return arms[name]
     except (KeyError, TypeError):
-        raise ModelError(f"unknown arm {name!r}: expected one of {tuple(arms)}") from None
+        raise ModelError(f"unknown arm {name!r}: expected one of {tuple(arms)} (or an arm file: model.arm = FILE)") \
+            from None
 
 
 def build_arm(model_cfg: Any) -> Arm:

@@ -33,15 +33,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, get_type_hints
 
-from shared.arm import arms
+from shared.arm import arms, register_arm_file
+from shared.arm_file import MAX_JOINTS  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
 from shared.errors import ConfigError
 from shared.robot_model import READY_Q
 
 NJ = 7  # joints of the FR3
-# model.robot -> its joint count (shared.arm.arms): every per-joint vector (mppi.sigma, mppi.sigma_long,
-# mppi.control_cost, robot.start_q) must have one entry per joint of the chosen robot.
-ROBOT_DOF = {name: arm.dof for name, arm in arms.items()}
-MAX_JOINTS = 8  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
+# Every per-joint vector (mppi.sigma, mppi.sigma_long, mppi.control_cost, robot.start_q, plant.damping as a list)
+# must have one entry per joint of the chosen robot (shared.arm.arms[model.robot].dof).
 SAMPLING_METHODS = ("single_instance", "conventional", "spline")
 PRECISIONS = ("auto", "float32", "float64")  # mppi.precision; "auto" is resolved per device by the solver
 FUSIONS = ("auto", "off", "on", "full")  # mppi.fusion; "auto" is resolved per device by the solver
@@ -128,10 +127,13 @@ def _check_bool(section: str, name: str, value: Any) -> None:
 class ModelConfig:
     """The robot model both sides use."""
 
-    # an arm of shared.arm.arms: "fr3", "planar2" (the 2-DoF planar arm of the paper's Table II,
-    # shared/planar_arm.py; shared.planar_arm.planar_config gives a complete configuration for it) or "ur5"
-    # (shared/ur5.py; the per-joint vectors must then be given for its 6 joints)
+    # an arm of shared.arm.arms: "fr3" and "ur5" (the shipped arm files shared/arms/fr3.toml, ur5.toml),
+    # "planar2" (the 2-DoF planar arm of the paper's Table II, shared/planar_arm.py;
+    # shared.planar_arm.planar_config gives a complete configuration for it), or the name of model.arm's file
     robot: str = "fr3"
+    # an arm file (TOML, shared/arm_file.py, docs/arms.md): read, checked and registered under its name, which
+    # model.robot then is; "" = none (model.robot names a shipped arm)
+    arm: str = ""
     # controlled frame; "" = the arm's default (the FR3's flange panda_link8, docs/paper_readings.md)
     frame: str = ""
     # the arm's limit set; "" = its default (the FR3's "fr3": robot system < 5.9.0; "fr3_wide": >= 5.9.0)
@@ -139,9 +141,18 @@ class ModelConfig:
 
     @property
     def dof(self) -> int:
-        return ROBOT_DOF[self.robot]
+        return arms[self.robot].dof
 
     def __post_init__(self) -> None:
+        if not isinstance(self.arm, str):
+            raise ConfigError("model.arm", self.arm, "the path of an arm file (TOML), or \"\" for none")
+        if self.arm:
+            path = str(Path(self.arm).expanduser().resolve())
+            name = register_arm_file(path).name
+            object.__setattr__(self, "arm", path)
+            if self.robot != name:
+                raise ConfigError("model.robot", self.robot, f"{name!r}, the name of model.arm's file {self.arm} "
+                                  "(or leave model.robot out)")
         _check_choice("model", "robot", self.robot, arms)
         arm = arms[self.robot]
         if not isinstance(self.frame, str):
@@ -885,9 +896,12 @@ class SafetyConfig:
 class PlantConfig:
     """Joint dynamics of the simulated plant (not of the controller's model), and how its obstacles meet the arm."""
 
-    damping: float = 0.003  # [Nm s/rad], franka_description
-    armature: float = 0.0  # [kg m^2]
-    frictionloss: float = 0.0  # [Nm]
+    # Each one number for every joint or a list of one per joint; unset (the default): the arm's own (its arm
+    # file's [plant], else its URDF's <dynamics>, else 0: shared.arm_file.plant_dynamics; the FR3's damping is its
+    # URDF's 0.003, franka_description's)
+    damping: float | tuple[float, ...] | None = None  # [Nm s/rad]
+    armature: float | tuple[float, ...] | None = None  # [kg m^2]
+    frictionloss: float | tuple[float, ...] | None = None  # [Nm]
     # A moving obstacle of the world that touches the arm in the MuJoCo plant stops where it touched (velocity 0,
     # counted world.stopped_at_contact; robot_side/loop.py). The plant's obstacles are mocap bodies, which push on
     # through the arm with unbounded force, past any joint limit and speed whatever the envelope does (docs/world.md,
@@ -896,7 +910,11 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         for name in ("damping", "armature", "frictionloss"):
-            _check_number("plant", name, getattr(self, name), 0.0)
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                object.__setattr__(self, name, _check_vector("plant", name, value, None, lo=0.0))
+            elif value is not None:
+                _check_number("plant", name, value, 0.0)
         _check_bool("plant", "stop_obstacles_on_contact", self.stop_obstacles_on_contact)
 
 
@@ -951,8 +969,11 @@ class Config:
     def __post_init__(self) -> None:
         dof = self.model.dof
         for section, name in (("mppi", "sigma"), ("mppi", "sigma_long"), ("mppi", "control_cost"),
-                              ("robot", "start_q")):
+                              ("robot", "start_q"), ("plant", "damping"), ("plant", "armature"),
+                              ("plant", "frictionloss")):
             value = getattr(getattr(self, section), name)
+            if section == "plant" and not isinstance(value, tuple):
+                continue  # one number, or the arm's
             if len(value) != dof:
                 raise ConfigError(f"{section}.{name}", value, f"a list of {dof} finite numbers, one per joint of "
                                   f"model.robot = {self.model.robot!r}")
@@ -1082,11 +1103,24 @@ def _with_arm_defaults(data: dict[str, Any]) -> dict[str, Any]:
     an override sets wins. The FR3's defaults are the dataclasses'."""
     model = data.get("model")
     robot = model.get("robot") if isinstance(model, dict) else None
-    if not isinstance(robot, str) or robot not in arms or not arms[robot].config_defaults:
+    arm_file = model.get("arm") if isinstance(model, dict) else None
+    if isinstance(arm_file, str) and arm_file:  # the file's arm: registered, and model.robot its name
+        name = register_arm_file(arm_file).name  # an invalid file: ArmFileError naming the file's field
+        if robot is not None and robot != name:
+            raise ConfigError("model.robot", robot, f"{name!r}, the name of model.arm's file {arm_file} (or leave "
+                              "model.robot out)")
+        data = _merge(data, {"model": {"robot": name}})
+        robot = name
+    if not isinstance(robot, str) or robot not in arms:
         return data  # an unknown robot is refused by ModelConfig, naming the field
+    desc = arms[robot]
+    if not desc.config_defaults and not desc.config_values:
+        return data
     merged: dict[str, Any] = {}
-    for text in arms[robot].config_defaults:
+    for text in desc.config_defaults:
         key, value = parse_override(text)
+        _set_dotted(merged, key, value)
+    for key, value in desc.config_values:
         _set_dotted(merged, key, value)
     return _merge(merged, data)
 

@@ -36,6 +36,9 @@ UPPER_RAD = (math.pi, 2.8)
 DQ_MAX_RAD_S = (3.0, 3.0)
 TAU_MAX_NM = (50.0, 30.0)
 LIMIT_SET = "planar2"  # the arm's one limit set (model.limits)
+# The plant's joint damping [Nm s/rad]: the FR3's franka_description value, which every arm's plant had before the
+# plant's dynamics belonged to the arm; kept so that Table II runs as measured (the rods have no URDF dynamics).
+PLANT_DAMPING_NM_S_RAD = 0.003
 START_Q = (0.0, math.pi / 2)  # tip at (0.5, 0.4, 0)
 TABLE2_GOAL = (0.35, 0.55, 0.0)  # 0.21 m from the start, inside the annulus 0.1 m < r < 0.9 m
 
@@ -167,10 +170,15 @@ class PlanarArm(ArmBase):
     def pinocchio_model(self):
         return _pinocchio_model()
 
-    def mujoco_spec(self, damping: float = 0.0, armature: float = 0.0, frictionloss: float = 0.0):
+    def mujoco_spec(self, damping=None, armature=None, frictionloss=None):
         """A ``mujoco.MjSpec`` of the arm: timestep 1 ms, torque motors limited to TAU_MAX_NM, no collision
-        geometry (the rods move in one plane; nothing to hit), a site ``controlled_frame`` on the tip."""
+        geometry (the rods move in one plane; nothing to hit), a site ``controlled_frame`` on the tip. Joint
+        dynamics: None takes the arm's own (PLANT_DAMPING_NM_S_RAD, no armature or friction loss)."""
         import mujoco
+
+        damping = PLANT_DAMPING_NM_S_RAD if damping is None else damping
+        armature = 0.0 if armature is None else armature
+        frictionloss = 0.0 if frictionloss is None else frictionloss
 
         spec = mujoco.MjSpec.from_string(self.urdf)
         spec.modelname = "planar2"

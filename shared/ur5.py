@@ -1,4 +1,5 @@
-"""The Universal Robots UR5 (6 DoF), built once for Pinocchio, MuJoCo and the solver's kinematic chain.
+"""The Universal Robots UR5 (6 DoF), described by its arm file ``shared/arms/ur5.toml`` and built once for
+Pinocchio, MuJoCo and the solver's kinematic chain.
 
 Source: example-robot-data's ``ur_description/urdf/ur5_robot.urdf`` (kinematics, inertials, limits and the
 collision meshes), read unchanged except that visual elements are dropped and MuJoCo is told where the collision
@@ -14,83 +15,44 @@ out adjacent links).
 
 from __future__ import annotations
 
-import functools
-import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
-import numpy as np
+from shared.arm_base import JointLimits
+from shared.arm_file import ArmFile, UrdfArm, ignored_pairs, load_arm_file, urdf_text
+from shared.arm_file import joint_limits as _file_limits
 
-from shared.errors import ModelError
-from shared.robot_model import ArmBase, JointLimits, _robot_data_file, _rot_to_quat_wxyz, add_torque_motors
-
+ARM_FILE = Path(__file__).resolve().parent / "arms" / "ur5.toml"
+UR5_FILE: ArmFile = load_arm_file(ARM_FILE)
 DESCRIPTION = "ur_description"
-JOINTS: tuple[str, ...] = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
-                           "wrist_2_joint", "wrist_3_joint")
-FRAME = "tool0"
-LIMIT_SET = "ur5"  # the URDF's limits, the arm's one limit set (model.limits)
-# The start pose [rad]: shoulder lifted a quarter turn, elbow bent a quarter turn, the tool pointing down; away from
-# the UR5's three singularities (wrist 2 at 0 or pi aligns wrists 1 and 3; elbow at 0 stretches the arm; the
-# wrist centre over the base axis). tests/test_ur5.py checks its conditioning and that it is collision-free.
-START_Q: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
-
-# What model.robot = "ur5" alone brings (shared.arm.ArmDescription.config_defaults), ours: the FR3's noise and
-# control cost split between the three big joints and the wrist's three, and the start pose. Eq. 34's term stays on
-# with the UR5's own network (shared/data/ur5_self_collision.npz, docs/self_collision.md).
-ARM_DEFAULTS: tuple[str, ...] = (
-    "mppi.sigma=[2.0, 2.0, 2.0, 4.0, 4.0, 4.0]", "mppi.sigma_long=[0.2, 0.2, 0.2, 0.4, 0.4, 0.4]",
-    "mppi.control_cost=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01]",
-    f"robot.start_q=[{', '.join(repr(v) for v in START_Q)}]",
-)
+JOINTS: tuple[str, ...] = UR5_FILE.joints
+FRAME = UR5_FILE.frame
+LIMIT_SET = UR5_FILE.limit_sets[0]  # the URDF's limits, the arm's one limit set (model.limits)
+# The start pose [rad] (the arm file's): shoulder lifted a quarter turn, elbow bent a quarter turn, the tool
+# pointing down; tests/test_ur5.py checks its conditioning and that it is collision-free.
+START_Q: tuple[float, ...] = UR5_FILE.start_q
 
 
-def _urdf_path():
-    return _robot_data_file("urdf/ur5_robot.urdf", DESCRIPTION)
-
-
-@functools.cache
-def _urdf_limits() -> tuple[tuple[float, ...], ...]:
-    """(lower, upper, velocity, effort) of each joint, as the URDF's ``<limit>`` elements give them."""
-    root = ET.parse(_urdf_path()).getroot()
-    by_name = {j.get("name"): j for j in root.findall("joint")}  # not the <transmission>s' <joint> references
-    return tuple(tuple(float(by_name[name].find("limit").get(k)) for k in ("lower", "upper", "velocity", "effort"))
-                 for name in JOINTS)
+def _urdf_path() -> Path:
+    return UR5_FILE.urdf_path
 
 
 def joint_limits(limit_set: str = LIMIT_SET) -> JointLimits:
     """The URDF's limits of the six joints (the only set, LIMIT_SET); fresh arrays on every call."""
-    if limit_set != LIMIT_SET:
-        raise ModelError(f"unknown limit set {limit_set!r} of the UR5: expected {LIMIT_SET!r}")
-    return JointLimits(*(np.array(column, dtype=np.float64) for column in zip(*_urdf_limits(), strict=True)))
+    return _file_limits(UR5_FILE, limit_set)
 
 
 def disabled_collision_pairs() -> tuple[tuple[str, str], ...]:
     """The link pairs that ``ur5.srdf`` disables (adjacent, or never in contact)."""
-    root = ET.parse(_robot_data_file("srdf/ur5.srdf", DESCRIPTION)).getroot()
-    return tuple((e.get("link1"), e.get("link2")) for e in root.iter("disable_collisions"))
+    return ignored_pairs(UR5_FILE)
 
 
-def collision_mesh_dir() -> str:
-    """The folder of the UR5's collision meshes (STL)."""
-    return str(_robot_data_file("meshes/ur5/collision/base.stl", DESCRIPTION).parent)
-
-
-@functools.cache
 def ur5_urdf() -> str:
     """URDF text of the UR5: ur5_robot.urdf without visuals, its collision meshes named by their installed paths,
     with the ``<mujoco><compiler .../></mujoco>`` element that keeps the fixed links (tool0, ee_link) and points
     MuJoCo at the meshes' folder."""
-    root = ET.parse(_urdf_path()).getroot()
-    mesh_dir = collision_mesh_dir()
-    for link in root.iter("link"):
-        for visual in link.findall("visual"):
-            link.remove(visual)
-        for mesh in link.iter("mesh"):  # package://... -> the installed file (Pinocchio needs no package dirs)
-            mesh.set("filename", f"{mesh_dir}/{mesh.get('filename').rsplit('/', 1)[-1]}")
-    mj = ET.SubElement(root, "mujoco")
-    ET.SubElement(mj, "compiler", meshdir=collision_mesh_dir(), strippath="true", fusestatic="false",
-                  discardvisual="true", balanceinertia="false")
-    return ET.tostring(root, encoding="unicode")
+    return urdf_text(UR5_FILE, LIMIT_SET)
 
 
 def joint_child_links(urdf: str) -> dict[str, str]:
@@ -99,71 +61,11 @@ def joint_child_links(urdf: str) -> dict[str, str]:
     return {j.get("name"): j.find("child").get("link") for j in root.findall("joint")}
 
 
-@functools.cache
-def _pinocchio_model():
-    import pinocchio as pin
-
-    model = pin.buildModelFromXML(ur5_urdf())
-    if model.nq != len(JOINTS) or tuple(model.names[1:]) != JOINTS:
-        raise ModelError(f"expected the UR5's joints {JOINTS}, Pinocchio built {tuple(model.names[1:])}")
-    return model
-
-
 @dataclass(frozen=True)
-class UR5(ArmBase):
-    """The UR5 with a chosen controlled frame (a frame past wrist 3: ``tool0`` by default, or ``ee_link``)."""
+class UR5(UrdfArm):
+    """The UR5 with a chosen controlled frame (a frame past wrist 3: ``tool0`` by default, or ``ee_link``). The
+    plant's joint dynamics default to the arm file's (damping 0.003 Nm s/rad, docs/arms.md)."""
 
     frame: str = FRAME
     limit_set: str = LIMIT_SET
-
-    def __post_init__(self) -> None:
-        joint_limits(self.limit_set)  # validates the name
-        model = self.pinocchio_model()
-        if not model.existFrame(self.frame):
-            names = sorted({f.name for f in model.frames})
-            raise ModelError(f"unknown frame {self.frame!r} of the UR5: expected one of {names}")
-        if model.frames[model.getFrameId(self.frame)].parentJoint != model.njoints - 1:
-            raise ModelError(f"frame {self.frame!r} of the UR5 is not past the last joint: expected 'tool0', "
-                             "'ee_link' or 'wrist_3_link'")
-
-    @property
-    def urdf(self) -> str:
-        return ur5_urdf()
-
-    @property
-    def joints(self) -> tuple[str, ...]:
-        return JOINTS
-
-    @property
-    def limits(self) -> JointLimits:
-        return joint_limits(self.limit_set)
-
-    def ignored_collision_pairs(self) -> tuple[tuple[str, str], ...]:
-        return disabled_collision_pairs()
-
-    def pinocchio_model(self):
-        """The Pinocchio model (6 DoF) used for M(q) and h(q, dq)."""
-        return _pinocchio_model()
-
-    def mujoco_spec(self, damping: float = 0.0, armature: float = 0.0, frictionloss: float = 0.0):
-        """A ``mujoco.MjSpec`` of the UR5 plant, built as the FR3's: six torque motors limited to the URDF's efforts,
-        timestep 1 ms, gravity, implicit-fast integration, the collision meshes with the pairs of ``ur5.srdf``
-        excluded, and a site ``controlled_frame`` on the controlled frame. Joint dynamics (damping [Nm s/rad],
-        armature [kg m^2], frictionloss [Nm]) are the plant's; the URDF gives none, so the defaults are 0."""
-        import mujoco
-
-        spec = mujoco.MjSpec.from_string(self.urdf)
-        spec.modelname = "ur5"
-        add_torque_motors(spec, JOINTS, self.limits.tau_max_nm, damping, armature, frictionloss)
-        for a, b in self.ignored_collision_pairs():
-            spec.add_exclude(bodyname1=a, bodyname2=b)
-        # The site sits on the body of the controlled frame's parent joint (that joint's child link), at the frame's
-        # placement in the joint's frame (Pinocchio's), whether or not MuJoCo kept the frame's own link as a body.
-        model = self.pinocchio_model()
-        placement = model.frames[self.frame_id()]
-        body = joint_child_links(self.urdf)[model.names[placement.parentJoint]]
-        site = spec.body(body).add_site()
-        site.name = "controlled_frame"
-        site.pos = placement.placement.translation.tolist()
-        site.quat = _rot_to_quat_wxyz(placement.placement.rotation).tolist()
-        return spec
+    arm_file: ArmFile = field(default=UR5_FILE, kw_only=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from shared.arm import Arm, ArmDescription, arm_description, arms, build_arm
-from shared.config import ROBOT_DOF, Config, ModelConfig, load_config
+from shared.config import Config, ModelConfig, load_config
 from shared.errors import ConfigError, ModelError
 from shared.planar_arm import planar_config
 
@@ -19,7 +19,7 @@ def test_each_arm_is_an_arm_with_one_joint_count(name):
     desc = arms[name]
     arm = desc.model()
     assert isinstance(arm, Arm)
-    assert arm.dof == desc.dof == len(arm.joints) == ROBOT_DOF[name]
+    assert arm.dof == desc.dof == len(arm.joints) == ModelConfig(robot=name).dof
     assert arm.joints == desc.joints and arm.frame == desc.frame
     pm = arm.pinocchio_model()
     assert pm.nq == pm.nv == arm.dof
@@ -145,7 +145,7 @@ def test_without_arm_defaults_the_fr3_vectors_are_refused(monkeypatch):
     are refused for the UR5."""
     import dataclasses
 
-    monkeypatch.setitem(arms, "ur5", dataclasses.replace(arms["ur5"], config_defaults=()))
+    monkeypatch.setitem(arms, "ur5", dataclasses.replace(arms["ur5"], config_defaults=(), config_values=()))
     with pytest.raises(ConfigError) as err:
         load_config(overrides=['model.robot="ur5"'])
     assert "ur5" in str(err.value)
