@@ -37,6 +37,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--endpoint", default="tcp://127.0.0.1:*",
                    help="endpoint the solver binds (default tcp://127.0.0.1:* = any free port)")
     p.add_argument("--config", metavar="FILE", help="TOML configuration for both sides")
+    p.add_argument("--arm", metavar="FILE", help="an arm file (TOML, docs/arms.md) both sides drive (model.arm; "
+                   "default the FR3); give a --goal it can reach")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="configuration override for both sides (repeatable)")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
@@ -73,9 +75,12 @@ def main(argv=None) -> int:
             print(f"loopback_sim: --view needs a display for MuJoCo's viewer, and this host has {why}: running "
                   "without the viewer", file=sys.stderr)
             view = False
+    overrides = list(a.overrides)
+    if a.arm:  # both sides read the same file; the children run in the repository root, so the path is absolute
+        overrides.append(f"model.arm={json.dumps(str(Path(a.arm).expanduser().resolve()))}")
     summary = run_loopback(LoopbackOptions(
         mode=a.mode, duration_s=a.duration, goal=a.goal, goals_file=a.goals, start_q=a.start_q, device=a.device,
-        endpoint=a.endpoint, config=a.config, overrides=a.overrides, trace=a.trace, record=a.record, plant=a.plant,
+        endpoint=a.endpoint, config=a.config, overrides=overrides, trace=a.trace, record=a.record, plant=a.plant,
         startup_timeout_s=a.startup_timeout, echo=a.verbose, view=view))
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=2) + "\n")

@@ -19,6 +19,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML configuration file (see shared/config.py)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="override one configuration value, TOML syntax (repeatable), e.g. mppi.samples=256")
+    parser.add_argument("--arm", metavar="FILE", help="an arm file (TOML, docs/arms.md): the arm both sides drive "
+                        "(model.arm; default model.robot's shipped arm, the FR3)")
     parser.add_argument("--endpoint", help="ZeroMQ endpoint (default tcp://127.0.0.1:5555)")
     parser.add_argument("--json", metavar="PATH", help="write this side's summary as JSON at exit")
     parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
@@ -29,12 +31,26 @@ def build_config(args: argparse.Namespace, values: dict[str, Any]) -> Config:
     """The configuration of a solver or robot process: an arm of shared.arm.arms that runs as two processes."""
     from shared.arm import arms
 
+    if getattr(args, "arm", None):
+        values = {**values, "model.arm": args.arm}
     cfg = load_config(args.config, args.overrides, values)
     if not arms[cfg.model.robot].processes:
         raise ConfigError("model.robot", cfg.model.robot, f"one of {tuple(n for n, a in arms.items() if a.processes)} "
                           f"for the solver and robot processes ({cfg.model.robot} runs in one process: "
                           "scripts/reproduce.py table2)")
+    say_arm_notes(cfg)
     return cfg
+
+
+def say_arm_notes(cfg: Config) -> list[str]:
+    """Say at start, on stderr, what the configured arm lacks (shared.arm.ArmDescription.notes: the cost terms and
+    checks that are off for it, plant dynamics that are defaults); the lines said."""
+    from shared.arm import arms
+
+    lines = arms[cfg.model.robot].notes()
+    for line in lines:
+        print(f"note: {line}", file=sys.stderr)
+    return lines
 
 
 def check_writable(path: str | None, flag: str) -> None:

@@ -17,6 +17,8 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -39,42 +41,6 @@ class LinkSpheresError(ModelError):
                          f"expected {valid}")
 
 
-def _fr3_model():
-    from shared.robot_model import RobotModel
-
-    return RobotModel().pinocchio_model()
-
-
-def _fr3_collision_urdf() -> tuple[Path, list[str]]:
-    """example-robot-data's panda.urdf (the Panda's collision meshes; same link frames as panda_collision.urdf)
-    and the folder its ``package://example-robot-data/...`` mesh paths resolve against."""
-    from shared.robot_model import _robot_data_file
-
-    urdf = _robot_data_file("urdf/panda.urdf")
-    return urdf, [str(urdf.parents[4])]  # .../share/example-robot-data/robots/panda_description/urdf/panda.urdf
-
-
-def _ur5_model():
-    from shared.ur5 import UR5
-
-    return UR5().pinocchio_model()
-
-
-def _ur5_collision_urdf() -> tuple[Path, list[str]]:
-    """example-robot-data's ur5_robot.urdf (the UR5's collision meshes, the file shared/ur5.py builds the arm from)
-    and the folder its ``package://example-robot-data/...`` mesh paths resolve against."""
-    from shared.ur5 import _urdf_path
-
-    urdf = _urdf_path()
-    return urdf, [str(urdf.parents[4])]  # .../share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf
-
-
-def _ur5_plant():
-    from shared.ur5 import UR5
-
-    return UR5().mujoco_model()
-
-
 @dataclass(frozen=True)
 class ArmSpec:
     """What the sphere fit and the loader need of an arm.
@@ -93,31 +59,84 @@ class ArmSpec:
     plant: Callable[[], object] | None = None
 
 
-# The arms of the model interface that have collision geometry. "planar2" (shared/planar_arm.py) has none: its
-# rods move in one plane with nothing to hit.
-ARMS: dict[str, ArmSpec] = {"fr3": ArmSpec(_fr3_model, _fr3_collision_urdf),
-                            "ur5": ArmSpec(_ur5_model, _ur5_collision_urdf, _ur5_plant)}
+def _spec(name: str) -> ArmSpec:
+    """The fit's and the loader's view of the registered arm ``name`` (its arm file's derived data)."""
+    from shared.arm import arms
+    from shared.arm_file import _erd_root
+
+    desc = arms[name]
+    af = desc.arm_file
+
+    def collision_urdf() -> tuple[Path, list[str]]:
+        """The arm file's derived.spheres_fit_urdf (else its URDF) and the folders its package:// paths resolve
+        against (the arm file's package_dirs; example-robot-data's share folder for its files)."""
+        urdf = af.derived_path("spheres_fit_urdf") or af.urdf_path
+        dirs = [str(af.path(d)) for d in af.package_dirs]
+        erd = _erd_root(urdf)
+        return urdf, dirs + ([str(erd)] if erd is not None else [])
+
+    urdf = ET.fromstring(desc.model().urdf)
+    has_meshes = any(True for c in urdf.iter("collision") for _ in c.iter("mesh"))
+    return ArmSpec(lambda: desc.model().pinocchio_model(), collision_urdf,
+                   (lambda: desc.model().mujoco_model()) if has_meshes else None)
+
+
+class _SphereArms(Mapping):
+    """The arms of the registry (shared.arm.arms) whose arm file names link spheres (derived.link_spheres or
+    derived.link_spheres_plant), as ArmSpec; an arm registered later from its file is here too. "planar2"
+    (shared/planar_arm.py) has none: its rods move in one plane with nothing to hit."""
+
+    def _names(self) -> list[str]:
+        from shared.arm import arms
+
+        return [n for n, d in arms.items() if d.arm_file is not None
+                and (d.derived_path("link_spheres") or d.derived_path("link_spheres_plant"))]
+
+    def __getitem__(self, name: str) -> ArmSpec:
+        if name not in self._names():
+            raise KeyError(name)
+        return _spec(name)
+
+    def __iter__(self):
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+
+ARMS: Mapping[str, ArmSpec] = _SphereArms()
+
+
+def _derived(arm: str, field: str) -> Path:
+    if arm not in ARMS:
+        raise ModelError(f"unknown arm {arm!r}: expected one of {sorted(ARMS)} (arms with link spheres)")
+    from shared.arm import arms
+
+    path = arms[arm].derived_path(field)
+    if path is None:
+        raise ModelError(f"arm {arm!r} has no derived.{field} in its arm file {arms[arm].arm_file.source}")
+    return path
 
 
 def spheres_path(arm: str) -> Path:
-    if arm not in ARMS:
-        raise ModelError(f"unknown arm {arm!r}: expected one of {sorted(ARMS)} (arms with collision geometry)")
-    return DATA_DIR / f"{arm}_link_spheres.json"
+    """The arm file's derived.link_spheres: each link's mesh covered."""
+    return _derived(arm, "link_spheres")
 
 
 def plant_spheres_path(arm: str) -> Path:
     """The spheres that cover each link's mesh *and* its primitive collision shapes (what the MuJoCo plant
     collides; ``scripts/fit_link_spheres.py --cover-primitives``): the file the solver's collision cost loads
-    (docs/collision.md says why)."""
-    return spheres_path(arm).with_name(f"{arm}_link_spheres_plant.json")
+    (docs/collision.md says why); the arm file's derived.link_spheres_plant."""
+    return _derived(arm, "link_spheres_plant")
 
 
 def base_spheres_path(arm: str) -> Path:
     """The spheres of the arm's fixed base alone, covering its mesh and primitive collision shapes as the plant file
     does (``scripts/fit_link_spheres.py --include-base --links <base> --cover-primitives``). Not in the plant file:
     the obstacle cost has nothing to steer at a base that cannot move; the robot's self-distance brake
-    (robot_side/self_guard.py) needs it, since a link folding back onto the base is a self-collision."""
-    return spheres_path(arm).with_name(f"{arm}_base_spheres_plant.json")
+    (robot_side/self_guard.py) needs it, since a link folding back onto the base is a self-collision. The arm
+    file's derived.base_spheres_plant."""
+    return _derived(arm, "base_spheres_plant")
 
 
 class LinkSpheres(NamedTuple):

@@ -27,11 +27,16 @@ WEIGHTS_PATH = DATA_DIR / "self_collision.npz"  # the FR3's (the first arm's fil
 
 
 def weights_path(arm: str = "fr3") -> Path:
-    """The shipped weights file of arm ``arm`` (a name of ``shared.arm.arms``); whether it exists is load's check."""
+    """The weights file of arm ``arm`` (a name of ``shared.arm.arms``): its arm file's derived.self_collision, else
+    ``shared/data/<arm>_self_collision.npz`` (where ``scripts/train_self_collision.py`` writes by default); whether
+    it exists is load's check."""
     if not isinstance(arm, str) or not arm or not arm.isidentifier():
         raise ModelError(f"invalid arm name {arm!r} for a self-collision weights file: expected a name of "
                          "shared.arm.arms")
-    return WEIGHTS_PATH if arm == "fr3" else DATA_DIR / f"{arm}_self_collision.npz"
+    from shared.arm import arms
+
+    declared = arms[arm].derived_path("self_collision") if arm in arms else None
+    return declared or (WEIGHTS_PATH if arm == "fr3" else DATA_DIR / f"{arm}_self_collision.npz")
 
 
 class CollisionChecker:
