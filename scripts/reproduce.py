@@ -747,8 +747,11 @@ GOALS_TARGETS = {"fr3": {"issue": 12, "fraction": 0.98, "median_s": 2.5},
 
 
 def goals_arms() -> list[str]:
-    """The arms the goals experiment runs: every arm the solver and robot processes run (shared.arm.arms)."""
-    return [name for name, d in arms.items() if d.processes]
+    """The arms the goals experiment runs: every shipped arm the solver and robot processes run
+    (shared.arm.process_arms)."""
+    from shared.arm import process_arms
+
+    return list(process_arms())
 
 
 def goals_run(arm: str, seed: int, count: int, hold_s: float, device: str, overrides: tuple[str, ...]) -> dict:

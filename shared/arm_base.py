@@ -93,6 +93,19 @@ def _rotation_z_to(axis: np.ndarray) -> np.ndarray:
 _AXES = {"RX": (1.0, 0.0, 0.0), "RY": (0.0, 1.0, 0.0), "RZ": (0.0, 0.0, 1.0)}
 
 
+def frame_index(model, name: str) -> int:
+    """Pinocchio's id of frame ``name``: the one frame of that name, or the link's (BODY) where a joint of the URDF
+    has the link's name too (e.g. the Z1's fixed joint and link ``gripperStator``)."""
+    matches = [i for i, f in enumerate(model.frames) if f.name == name]
+    if len(matches) > 1:
+        import pinocchio as pin
+
+        bodies = [i for i in matches if model.frames[i].type == pin.FrameType.BODY]
+        if bodies:
+            return bodies[0]
+    return matches[0] if matches else model.getFrameId(name)
+
+
 class ArmBase:
     """What every arm (shared.arm.Arm) derives alike from its joints, limits, Pinocchio model and MuJoCo spec: the
     joint count, the controlled frame's id, the solver's kinematic chain and the compiled plant model. A subclass
@@ -107,7 +120,7 @@ class ArmBase:
 
     def frame_id(self) -> int:
         """Pinocchio's id of the controlled frame."""
-        return self.pinocchio_model().getFrameId(self.frame)  # type: ignore[attr-defined]
+        return frame_index(self.pinocchio_model(), self.frame)  # type: ignore[attr-defined]
 
     def kinematic_chain(self) -> KinematicChain:
         """The solver's chain, read from the Pinocchio model (never retyped)."""
@@ -134,7 +147,7 @@ def chain_from_pinocchio(model, frame: str, limits: JointLimits) -> KinematicCha
         rots.append(np.array(placement.rotation))
         poss.append(np.array(placement.translation))
         axes.append(axis / np.linalg.norm(axis))
-    placement = model.frames[model.getFrameId(frame)]
+    placement = model.frames[frame_index(model, frame)]
     if placement.parentJoint != model.njoints - 1:
         raise ModelError(f"frame {frame!r} is not attached past the last joint")
     return KinematicChain(

@@ -54,7 +54,8 @@ from typing import Any
 
 import numpy as np
 
-from shared.arm_base import ArmBase, JointLimits, _robot_data_file, _rot_to_quat_wxyz, add_torque_motors
+from shared.arm_base import (ArmBase, JointLimits, _robot_data_file, _rot_to_quat_wxyz, add_torque_motors,
+                             frame_index)
 from shared.errors import ConfigError, ModelError
 
 ERD = "example-robot-data:"  # the prefix of a URDF (or SRDF) installed with example-robot-data
@@ -478,9 +479,10 @@ class _Urdf:
                                        f"{link.get('name')!r}'s does not resolve: a path relative to the URDF, or "
                                        "package://NAME/... found under package_dirs or example-robot-data)")
                 if path.suffix.lower() not in MESH_SUFFIXES:
-                    raise ArmFileError(af.source, "urdf", str(path), f"collision meshes MuJoCo loads ({' '.join(MESH_SUFFIXES)}; "
-                                       f"link {link.get('name')!r}'s is {path.suffix or 'without suffix'}): convert "
-                                       "it, or give the link a primitive shape")
+                    suffix = path.suffix or "without suffix"
+                    raise ArmFileError(af.source, "urdf", str(path), f"collision meshes MuJoCo loads "
+                                       f"({' '.join(MESH_SUFFIXES)}; link {link.get('name')!r}'s is {suffix}): "
+                                       "convert it, or give the link a primitive shape")
 
 
 def _erd_root(path: Path) -> Path | None:
@@ -588,6 +590,10 @@ def arm_notes(af: ArmFile) -> list[str]:
         if source.startswith("URDF, default") or (source == "default 0" and name != "armature"):
             notes.append(f"arm {af.name!r}: the plant's joint {name} is {source} ({list(values)}): set [plant] "
                          f"{name} in the arm file to change it")
+        elif source == "URDF" and name == "frictionloss" and any(v > 0 for v in values):
+            notes.append(f"arm {af.name!r}: the plant's joint friction loss is the URDF's <dynamics friction> "
+                         f"({list(values)} Nm), which the control law does not compensate (a URDF's simulator "
+                         "values can stall a light arm): set [plant] frictionloss in the arm file to change it")
     return notes
 
 
@@ -732,7 +738,7 @@ class UrdfArm(ArmBase):
         if not model.existFrame(self.frame):
             raise ModelError(f"unknown frame {self.frame!r} of arm {af.name!r}: expected one past its last joint, "
                              f"one of {past}")
-        if model.frames[model.getFrameId(self.frame)].parentJoint != model.njoints - 1:
+        if model.frames[frame_index(model, self.frame)].parentJoint != model.njoints - 1:
             raise ModelError(f"frame {self.frame!r} of arm {af.name!r} is not past the last joint: expected one of "
                              f"{past}")
 

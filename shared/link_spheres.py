@@ -23,6 +23,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from shared.arm_base import frame_index
 from shared.errors import ModelError
 
 FRAME_CONVENTION = "centres in the link's own frame as Pinocchio names it (the URDF link frame)"
@@ -257,7 +258,7 @@ def joint_frame_spheres(spheres: LinkSpheres, model) -> JointSpheres:
     names, centres, radii = spheres.flat()
     joints, out = [], []
     for name, c in zip(names, centres, strict=True):
-        frame = model.frames[model.getFrameId(name)]
+        frame = model.frames[frame_index(model, name)]
         joints.append(frame.parentJoint)
         out.append(np.asarray(frame.placement.rotation) @ c + np.asarray(frame.placement.translation))
     return JointSpheres(np.array(joints, dtype=np.int64), np.array(out).reshape(-1, 3), radii, tuple(names))
@@ -282,6 +283,6 @@ def world_spheres(spheres: LinkSpheres, model, data, q: np.ndarray) -> tuple[np.
     names, centres, radii = spheres.flat()
     world = np.empty_like(centres)
     for i, (name, c) in enumerate(zip(names, centres, strict=True)):
-        m = data.oMf[model.getFrameId(name)]
+        m = data.oMf[frame_index(model, name)]
         world[i] = np.asarray(m.rotation) @ c + np.asarray(m.translation)
     return world, radii

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from harness.hostile_solver import POLICIES, make_policy, run_robot_against, self_colliding_q
-from shared.arm import build_arm
+from shared.arm import build_arm, process_arms
 from shared.config import load_config
 from tests.test_e2e import env
 
 pytestmark = pytest.mark.lockstep
 
-ARMS = ("fr3", "ur5")
+ARMS = process_arms()  # every shipped arm the two processes run
 DURATION_S = 2.0
 
 @pytest.mark.parametrize("arm", ARMS)

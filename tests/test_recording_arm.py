@@ -18,7 +18,7 @@ import pytest
 from robot_side.arm_scene import WORLD_FRAME, ArmScene
 from robot_side.recording import Recorder, read_recording
 from robot_side.tick_record import TickLayout
-from shared.arm import arm_description
+from shared.arm import arm_description, process_arms
 
 ROOT = Path(__file__).resolve().parents[1]
 START = {"fr3": (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785), "ur5": (0.0, -1.2, 1.3, -1.6, -1.57, 0.0)}
@@ -63,7 +63,7 @@ def channels(path: Path) -> dict:
                       s.statistics.channel_message_counts.get(c.id, 0)) for c in s.channels.values()}
 
 
-@pytest.mark.parametrize("robot", ["fr3", "ur5"])
+@pytest.mark.parametrize("robot", process_arms())
 def test_the_recording_carries_the_arm_for_foxgloves_3d_panel(tmp_path, robot):
     """The file's channels and schemas: the URDF once (parseable, the model's joints, meshes that resolve here),
     joint states named as the model's joints, a transform for every link in a tree rooted at world, every
@@ -131,7 +131,7 @@ def compose(transforms, frame: str) -> tuple[np.ndarray, np.ndarray]:
     return pos, rot
 
 
-@pytest.mark.parametrize("robot", ["fr3", "ur5"])
+@pytest.mark.parametrize("robot", process_arms())
 def test_the_recorded_transforms_place_every_link_where_pinocchio_does(tmp_path, robot):
     """Each link's pose composed along /tf equals Pinocchio's forward kinematics of the tick's q (independent of
     the MuJoCo kinematics the writer used), to 1e-9 m and 1e-9 in the rotation."""

@@ -14,6 +14,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import pytest  # noqa: E402
 
 import reproduce  # noqa: E402
+from shared.arm import process_arms  # noqa: E402
 
 
 def test_quick_writes_every_experiment(tmp_path):
@@ -40,8 +41,8 @@ def test_quick_writes_every_experiment(tmp_path):
     goals = json.loads((tmp_path / "results_data" / "goals.json").read_text())
     quick = reproduce.QUICK["goals"]
     m, seeds = quick.extra["goals"], quick.extra["seeds"]
-    assert [(row[0], row[1]) for row in goals["rows"]] == [(arm, s) for arm in ("fr3", "ur5") for s in seeds]
-    assert reproduce.goals_arms() == ["fr3", "ur5"]  # every arm the processes run (shared.arm.arms)
+    assert [(row[0], row[1]) for row in goals["rows"]] == [(arm, s) for arm in process_arms() for s in seeds]
+    assert reproduce.goals_arms() == list(process_arms())  # every shipped arm the processes run (shared.arm)
     col = goals["columns"].index
     for row in goals["rows"]:
         assert row[col("goals M")] == m and 0 <= row[col("reached")] <= m
@@ -233,7 +234,7 @@ def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
         if row[1] != "all":
             assert row == by_seed[(row[0], row[1])]  # each seed's row as its own run gave it
     col = merged["columns"].index
-    for arm in ("fr3", "ur5"):
+    for arm in process_arms():
         pooled = next(row for row in merged["rows"] if row[:2] == [arm, "all"])
         assert pooled[col("reached")] == sum(by_seed[(arm, s)][col("reached")] for s in (0, 1))
         assert pooled[col("goals M")] == 2 * by_seed[(arm, 0)][col("goals M")]

@@ -19,6 +19,7 @@ from robot_side.link import SolverLink
 from robot_side.loop import RobotLoop
 from robot_side.plants.mujoco_plant import MujocoPlant
 from robot_side.safety import SafetyEnvelope
+from shared.arm import process_arms
 from shared.config import load_config
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule
 from shared.protocol import CommandMsg, decode, encode_command
@@ -360,7 +361,7 @@ def test_buffered_envelope_equals_the_plain_formulas_bit_for_bit(model, rng, ove
     assert acted == set(ref.counts)
 
 
-@pytest.mark.parametrize("arm", ["fr3", "ur5"])
+@pytest.mark.parametrize("arm", process_arms())
 def test_a_goal_below_the_base_plane_or_inside_the_first_link_is_flagged_a_reachable_one_never(arm):
     """unreachable_reason flags a goal farther than the reach bound, below z = 0, or inside the first link at
     every angle of joint 1; the flange positions of 300 random collision-free configurations above z = 0 are never

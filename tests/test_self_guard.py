@@ -11,11 +11,11 @@ import pytest
 
 from harness.hostile_solver import self_colliding_q
 from robot_side.self_guard import SelfClearance
-from shared.arm import build_arm
+from shared.arm import build_arm, process_arms
 from shared.config import load_config
 from shared.link_spheres import base_spheres_path, load_link_spheres, plant_spheres_path, world_spheres
 
-ARMS = ("fr3", "ur5")
+ARMS = process_arms()  # every shipped arm the two processes run
 
 
 def _cfg(arm: str, *overrides: str):

@@ -1,0 +1,242 @@
+"""Arm files (shared/arm_file.py): the shipped FR3 and UR5 files round-trip and build what the Python modules built;
+a user's file over an example-robot-data URDF loads on both sides; a bad file is refused, naming the field, before
+anything is built or moves."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared.arm import ARMS_DIR, arms, process_arms, register_arm_file
+from shared.arm_file import (ArmFileError, UrdfArm, arm_file_toml, arm_notes, check_arm, load_arm_file,
+                             parse_arm_file, plant_dynamics)
+from shared.config import load_config
+from shared.errors import ConfigError, ModelError
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "docs" / "arm_files"
+Z1_URDF = "example-robot-data:z1_description/urdf/z1.urdf"
+Z1 = {"urdf": Z1_URDF, "frame": "gripperStator", "lock": ["jointGripper"],
+      "start_q": [0.0, 1.0, -1.2, 0.2, 0.0, 0.0]}
+
+
+def z1_file(tmp_path: Path, name: str = "z1", **changes) -> Path:
+    """A Z1 arm file in tmp_path with ``changes`` over Z1 (a value None drops the key)."""
+    import tomli_w
+
+    data = {**Z1, "name": name, **changes}
+    path = tmp_path / f"{name}.toml"
+    path.write_text(tomli_w.dumps({k: v for k, v in data.items() if v is not None}))
+    return path
+
+
+def z1_urdf_copy(tmp_path: Path, edit) -> str:
+    """The Z1's URDF copied into tmp_path (its package:// meshes still resolve through package_dirs) after
+    ``edit(text) -> text``; the path."""
+    from shared.arm_file import resolve_path
+
+    src = resolve_path(Z1_URDF, tmp_path, "test", "urdf")
+    out = tmp_path / "z1_edited.urdf"
+    out.write_text(edit(src.read_text()))
+    return str(out)
+
+
+def erd_share() -> str:
+    from shared.arm_file import _erd_root, resolve_path
+
+    return str(_erd_root(resolve_path(Z1_URDF, Path("."), "test", "urdf")))
+
+
+@pytest.mark.parametrize("name", ["fr3", "ur5"])
+def test_shipped_arm_files_round_trip(name):
+    """arm_file_toml writes a file back that loads as the same ArmFile (every field, the derived paths too)."""
+    af = load_arm_file(ARMS_DIR / f"{name}.toml")
+    again = parse_arm_file(tomllib.loads(arm_file_toml(af)), Path(af.base_dir), "round trip")
+    assert again == af
+    assert again.derived_path("self_collision") == af.derived_path("self_collision") is not None
+
+
+def test_a_user_arm_file_round_trips(tmp_path):
+    """A user's file with every optional table round-trips too."""
+    path = z1_file(tmp_path, limits={"z1": {"effort": [30.0, 60.0, 30.0, 30.0, 30.0, 30.0]}},
+                   plant={"damping": 0.0, "frictionloss": [0.1] * 6}, config={"mppi": {"samples": 64}},
+                   ignore_pairs=[["link00", "link02"]], derived={"self_collision": "net.npz"})
+    af = load_arm_file(path)
+    again = parse_arm_file(tomllib.loads(arm_file_toml(af)), Path(af.base_dir), "round trip")
+    assert again == af and again.derived_path("self_collision") == tmp_path / "net.npz"
+
+
+def test_fr3_and_ur5_are_their_files():
+    """model.robot = "fr3" / "ur5" are the shipped files: the registry's arms are built from them, the limits, start
+    pose and plant dynamics are the files' (the FR3's damping is its URDF's 0.003; the UR5 file states 0.003)."""
+    for name in ("fr3", "ur5"):
+        desc = arms[name]
+        assert desc.arm_file == load_arm_file(ARMS_DIR / f"{name}.toml")
+        cfg = load_config(overrides=[f'model.robot="{name}"'])
+        assert cfg.robot.start_q == desc.arm_file.start_q
+        m = desc.model().mujoco_model(damping=cfg.plant.damping, armature=cfg.plant.armature,
+                                      frictionloss=cfg.plant.frictionloss)
+        assert np.allclose(m.dof_damping, 0.003, rtol=0, atol=0) and not m.dof_frictionloss.any()
+    fr3 = plant_dynamics(arms["fr3"].arm_file)
+    assert fr3["damping"] == ((0.003,) * 7, "URDF")
+    assert plant_dynamics(arms["ur5"].arm_file)["damping"] == ((0.003,) * 6, "arm file")
+
+
+def test_the_plant_takes_the_urdf_dynamics_then_the_file(tmp_path):
+    """A field the file leaves out is the URDF's <dynamics>; the file's [plant] wins; plant.* in the config wins over
+    both. The Z1's URDF gives damping and friction on every joint."""
+    af = load_arm_file(z1_file(tmp_path))
+    urdf = plant_dynamics(af)
+    assert urdf["damping"][1] == "URDF" and urdf["damping"][0] == (1.0, 2.0, 1.0, 1.0, 1.0, 1.0)
+    assert urdf["frictionloss"][0] == (1.0, 2.0, 1.0, 1.0, 1.0, 1.0) and urdf["armature"] == ((0.0,) * 6, "default 0")
+    arm = UrdfArm(arm_file=af)
+    assert np.array_equal(arm.mujoco_model().dof_damping, urdf["damping"][0])
+    assert np.array_equal(arm.mujoco_model(damping=0.5).dof_damping, [0.5] * 6)
+    assert any("friction loss is the URDF's" in n for n in arm_notes(af))  # said at start
+    stated = load_arm_file(z1_file(tmp_path, name="z1b", plant={"damping": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]}))
+    assert np.allclose(UrdfArm(arm_file=stated).mujoco_model().dof_damping, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+
+
+def test_a_user_arm_loads_on_both_sides_and_says_what_it_lacks(tmp_path, capsys):
+    """model.arm = FILE registers the arm under its name: the configuration's joint count, start pose and per-joint
+    vectors are its; eq. 34's term is off (no network) and both CLIs' build_config say so, and that the obstacle
+    cost and the self-distance brake are off (no spheres)."""
+    import argparse
+
+    from shared.cli import build_config
+
+    path = z1_file(tmp_path)
+    cfg = load_config(overrides=[f'model.arm="{path}"'])
+    assert cfg.model.robot == "z1" and cfg.model.dof == 6 and cfg.robot.start_q == tuple(Z1["start_q"])
+    assert cfg.mppi.sigma == (2.0, 2.0, 2.0, 4.0, 4.0, 4.0) and not cfg.cost.self_collision.enabled
+    arm = check_arm(arms["z1"].arm_file)
+    assert arm.dof == 6 and arm.kinematic_chain().dof == 6 and arm.mujoco_model().nu == 6
+    args = argparse.Namespace(config=None, overrides=[], arm=str(path))
+    assert build_config(args, {}).model.robot == "z1"
+    err = capsys.readouterr().err
+    assert "eq. 34's term is off" in err and "obstacle cost is off" in err and "self-distance brake is off" in err
+    from solver_side.planner import arm_spheres
+
+    assert arm_spheres(cfg) is None  # no spheres: the term is off (and was said to be)
+    with pytest.raises(ConfigError, match="model.robot"):
+        load_config(overrides=[f'model.arm="{path}"', 'model.robot="ur5"'])
+
+
+def test_the_shipped_examples_load():
+    """docs/arm_files' examples (the recipe's) load and build every backend."""
+    for path in sorted(EXAMPLES.glob("*.toml")):
+        arm = check_arm(load_arm_file(path))
+        assert arm.dof == {"z1": 6, "xarm7": 7}[path.stem]
+
+
+def test_a_name_of_another_arm_is_refused(tmp_path):
+    with pytest.raises(ArmFileError, match=r"invalid name = 'fr3'.*shipped arm"):
+        register_arm_file(z1_file(tmp_path, name="fr3"))
+    assert arms["fr3"].dof == 7
+
+
+def _no_limit(text: str) -> str:
+    return text.replace('<limit effort="60.0" lower="0.0" upper="2.9670597283903604" velocity="3.1415"/>',
+                        '<limit effort="60.0" velocity="3.1415"/>')
+
+
+def _two_parents(text: str) -> str:
+    return text.replace("</robot>", '<joint name="extra" type="fixed"><parent link="link00"/><child link="link03"/>'
+                        "</joint></robot>")
+
+
+def _dae_collision(text: str) -> str:
+    return text.replace("meshes/collision/z1_GripperStator.STL", "meshes/visual/z1_GripperStator.dae")
+
+
+def _missing_mesh(text: str) -> str:
+    return text.replace("meshes/collision/z1_GripperStator.STL", "meshes/collision/nowhere.STL")
+
+
+BAD = [
+    ("missing frame", {"frame": None}, "frame"),
+    ("unknown frame", {"frame": "no_such_link"}, "frame"),
+    ("unknown key", {"frmae": "link06"}, "frmae"),
+    ("non-serial: a movable joint off the chain", {"lock": None}, "lock"),
+    ("lock an actuated joint", {"lock": ["jointGripper", "joint3"]}, "lock"),
+    ("joints not the chain", {"joints": ["joint1", "joint2"]}, "joints"),
+    ("start pose outside the limits", {"start_q": [0.0, -0.5, -1.2, 0.2, 0.0, 0.0]}, "start_q"),
+    ("start pose of another length", {"start_q": [0.0, 1.0]}, "start_q"),
+    ("limits of another length", {"limits": {"z1": {"effort": [1.0]}}}, "limits.z1.effort"),
+    ("unknown limit field", {"limits": {"z1": {"torque": [1.0] * 6}}}, "limits.z1.torque"),
+    ("negative damping", {"plant": {"damping": -1.0}}, "plant.damping"),
+    ("unknown derived file", {"derived": {"network": "x.npz"}}, "derived.network"),
+    ("bad name", {"name": "my arm"}, "name"),
+]
+
+
+@pytest.mark.parametrize("what,changes,field", BAD, ids=[b[0] for b in BAD])
+def test_a_bad_arm_file_is_refused_naming_the_field(tmp_path, what, changes, field):
+    """Each is one ArmFileError (a ConfigError: the CLIs print it as one line, exit 2) naming the field."""
+    if "name" in changes:
+        path = tmp_path / "bad.toml"
+        import tomli_w
+
+        path.write_text(tomli_w.dumps({**Z1, **changes}))
+    else:
+        path = z1_file(tmp_path, **changes)
+    with pytest.raises(ArmFileError) as err:
+        load_arm_file(path)
+    assert err.value.field == field and f"invalid {field} = " in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(ConfigError) as err:  # the same through the configuration, before any model is built
+        load_config(overrides=[f'model.arm="{path}"'])
+    assert err.value.field == field
+
+
+URDF_EDITS = [("limits absent", _no_limit, "limits.z1.lower"), ("a link with two parents", _two_parents, "urdf"),
+              ("a mesh MuJoCo does not load", _dae_collision, "urdf"), ("a mesh that is not there", _missing_mesh,
+                                                                        "urdf")]
+
+
+@pytest.mark.parametrize("what,edit,field", URDF_EDITS, ids=[u[0] for u in URDF_EDITS])
+def test_a_bad_urdf_is_refused_naming_the_field(tmp_path, what, edit, field):
+    path = z1_file(tmp_path, urdf=z1_urdf_copy(tmp_path, edit), package_dirs=[erd_share()])
+    with pytest.raises(ArmFileError) as err:
+        load_arm_file(path)
+    assert err.value.field == field
+
+
+def test_the_unedited_copy_loads(tmp_path):
+    """The copy the URDF tests edit loads as it is (the refusals above are the edits')."""
+    path = z1_file(tmp_path, urdf=z1_urdf_copy(tmp_path, lambda t: t), package_dirs=[erd_share()])
+    assert check_arm(load_arm_file(path)).dof == 6
+
+
+def test_a_mesh_that_does_not_parse_is_a_model_error(tmp_path):
+    """A mesh file that exists but is no mesh: the plant's build fails with a ModelError naming the arm file."""
+    bad = tmp_path / "broken.stl"
+    bad.write_bytes(b"not a mesh at all")
+    path = z1_file(tmp_path, urdf=z1_urdf_copy(tmp_path, lambda t: t.replace(
+        "package://example-robot-data/robots/z1_description/meshes/collision/z1_GripperStator.STL", str(bad))),
+                   package_dirs=[erd_share()])
+    af = load_arm_file(path)
+    with pytest.raises(ModelError, match="MuJoCo cannot"):
+        UrdfArm(arm_file=af).mujoco_model()
+
+
+def test_a_bad_arm_file_stops_the_solver_in_one_line(tmp_path):
+    """simppi-solver --arm BAD exits 2 with one error line naming the field, before it prepares any kernel."""
+    path = z1_file(tmp_path, start_q=[0.0, -0.5, -1.2, 0.2, 0.0, 0.0])
+    proc = subprocess.run([sys.executable, "-m", "solver_side.cli", "--arm", str(path), "--device", "cpu"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert proc.returncode == 2 and len(lines) == 1 and "invalid start_q" in lines[0], proc.stderr
+    assert "kernels" not in proc.stdout + proc.stderr
+
+
+def test_process_arms_is_the_registry():
+    """The one list of arms tests and scripts iterate over: the registry's arms the two processes run."""
+    assert process_arms() == tuple(n for n, d in arms.items() if d.processes and d.arm_file is not None
+                                   and Path(d.arm_file.source).parent == ARMS_DIR) == ("fr3", "ur5")
+    assert json.dumps(process_arms())  # plain names
