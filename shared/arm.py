@@ -102,6 +102,17 @@ class ArmDescription:
     config_values: tuple[tuple[str, Any], ...] = ()
     processes: bool = True
     arm_file: ArmFile | None = None
+    plant_values: tuple[tuple[str, float], ...] = ()
+
+    def plant_dynamics(self) -> dict[str, tuple[float, ...]]:
+        """The plant's own per-joint damping, armature, frictionloss (an arm file's: shared.arm_file.plant_dynamics;
+        a Python arm's plant_values, one number per field)."""
+        if self.arm_file is not None:
+            from shared.arm_file import plant_dynamics
+
+            return {k: v for k, (v, _) in plant_dynamics(self.arm_file).items()}
+        given = dict(self.plant_values)
+        return {k: (float(given.get(k, 0.0)),) * self.dof for k in ("damping", "armature", "frictionloss")}
 
     def __post_init__(self) -> None:
         if len(self.start_q) != len(self.joints):
@@ -170,7 +181,7 @@ def _planar2() -> ArmDescription:
         name="planar2", joints=planar.JOINTS, frame=planar.FRAME, start_q=planar.START_Q,
         limit_sets=(planar.LIMIT_SET,), fixed_joints=(), joint_limits=planar.joint_limits,
         build=lambda frame, limit_set: planar.PlanarArm(frame), config_defaults=planar.ARM_DEFAULTS,
-        processes=False)
+        processes=False, plant_values=(("damping", planar.PLANT_DAMPING_NM_S_RAD),))
 
 
 def _registry() -> dict[str, ArmDescription]:

@@ -896,9 +896,9 @@ class SafetyConfig:
 class PlantConfig:
     """Joint dynamics of the simulated plant (not of the controller's model), and how its obstacles meet the arm."""
 
-    # Each one number for every joint or a list of one per joint; unset (the default): the arm's own (its arm
-    # file's [plant], else its URDF's <dynamics>, else 0: shared.arm_file.plant_dynamics; the FR3's damping is its
-    # URDF's 0.003, franka_description's)
+    # Each one number for every joint or a list of one per joint; unset (the default): the arm's own, which Config
+    # fills in (its arm file's [plant], else its URDF's <dynamics>, else 0: shared.arm_file.plant_dynamics; the
+    # FR3's damping is its URDF's 0.003, franka_description's)
     damping: float | tuple[float, ...] | None = None  # [Nm s/rad]
     armature: float | tuple[float, ...] | None = None  # [kg m^2]
     frictionloss: float | tuple[float, ...] | None = None  # [Nm]
@@ -977,6 +977,11 @@ class Config:
             if len(value) != dof:
                 raise ConfigError(f"{section}.{name}", value, f"a list of {dof} finite numbers, one per joint of "
                                   f"model.robot = {self.model.robot!r}")
+        own = None
+        for name in ("damping", "armature", "frictionloss"):  # unset: the arm's own, stated in the configuration
+            if getattr(self.plant, name) is None:
+                own = own or arms[self.model.robot].plant_dynamics()
+                object.__setattr__(self, "plant", dataclasses.replace(self.plant, **{name: own[name]}))
         if self.law.kv is None:  # eq. 40 as written realises the reference acceleration only with kv * period = 1
             object.__setattr__(self, "law", dataclasses.replace(self.law, kv=1.0 / self.robot.period_s))
         self._check_start_q()
