@@ -115,6 +115,7 @@ def base_core(arm_name: str, model: RobotModel) -> np.ndarray | None:
     turned half a turn away (:func:`unreachable_reason`)."""
     import pinocchio as pin
 
+    from shared.arm_base import frame_index
     from shared.link_spheres import ARMS, load_link_spheres, world_spheres
 
     if arm_name not in ARMS:
@@ -123,7 +124,7 @@ def base_core(arm_name: str, model: RobotModel) -> np.ndarray | None:
     spheres = load_link_spheres(arm_name, model=pm)
     centres, radii = world_spheres(spheres, pm, pm.createData(), pin.neutral(pm))
     names = spheres.flat()[0]
-    first = np.array([pm.frames[pm.getFrameId(name)].parentJoint == 1 for name in names], dtype=bool)
+    first = np.array([pm.frames[frame_index(pm, name)].parentJoint == 1 for name in names], dtype=bool)
     if not first.any():
         return None
     c = centres[first]
