@@ -144,13 +144,23 @@ class ArmPicture:
         self.renderer.close()
 
 
+def recorded_arm(metadata: dict) -> str:
+    """The arm a recording's metadata names ("robot"; the FR3 if none), registered from its arm file ("arm_file",
+    a user's arm: shared.arm.register_arm_file) when the recording names one."""
+    if metadata.get("arm_file"):
+        from shared.arm import register_arm_file
+
+        return register_arm_file(metadata["arm_file"]).name
+    return metadata.get("robot", "fr3")
+
+
 def recorded_frames(run: dict, ticks: list[int], picture: ArmPicture | None = None) -> list[np.ndarray]:
     """Pictures of the recording ``run`` (robot_side.recording.read_recording's) at ``ticks`` (indices into its
     ticks; negative from the end): the recorded q, the goal in force and the last /simppi/world update at or
     before the tick."""
     t = run["ticks"]
     n = len(t["t_s"])
-    robot = run["metadata"].get("robot", "fr3")
+    robot = recorded_arm(run["metadata"])
     own = picture is None
     picture = picture or ArmPicture(robot)
     # Tick k's messages are stamped t0 + t_s[k]; the first world snapshot (or goal pose) is written at tick 0.
@@ -194,7 +204,7 @@ def main(argv=None) -> int:
     except RecordingError as exc:  # a missing or unreadable file: one line, nothing drawn
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    picture = ArmPicture(run["metadata"].get("robot", "fr3"), width=a.size[0], height=a.size[1])
+    picture = ArmPicture(recorded_arm(run["metadata"]), width=a.size[0], height=a.size[1])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for k, frame in zip(ticks, recorded_frames(run, ticks, picture), strict=True):

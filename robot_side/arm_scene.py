@@ -25,13 +25,8 @@ import mujoco
 import numpy as np
 
 from shared.arm import arm_description
-from shared.robot_model import _robot_data_file
 
 WORLD_FRAME = "world"  # the root of the recording's frames: the plant's world (the arm's base sits at its origin)
-# The example-robot-data file each arm's model URDF was made from (description folder, file): its <visual>
-# elements are the meshes the model's URDF drops.
-VISUAL_SOURCES = {"fr3": ("panda_description", "urdf/panda_collision.urdf"),
-                  "ur5": ("ur_description", "urdf/ur5_robot.urdf")}
 _PACKAGE = "package://example-robot-data/robots/"
 
 
@@ -56,22 +51,27 @@ def _mesh_uri(filename: str, robots_dir: Path) -> str:
 
 def display_urdf(robot: str, urdf: str) -> str:
     """The URDF for /robot_description: ``urdf`` (the model's) without its ``<mujoco>`` element, with the visuals of
-    the arm's example-robot-data source (VISUAL_SOURCES) put back on their links, and every mesh named by a file://
-    URI. An arm without a source keeps its collision shapes only (Foxglove draws those when a link has no
-    visual)."""
+    the URDF the arm file names (the model's URDF drops them) put back on their links, and every mesh named by a
+    file:// URI. An arm without an arm file (the planar arm) keeps its collision shapes only (Foxglove draws those
+    when a link has no visual); a visual mesh that does not resolve keeps its name."""
+    from shared.arm_file import resolve_mesh
+
     root = ET.fromstring(urdf)
     for mj in root.findall("mujoco"):
         root.remove(mj)
-    robots_dir = None
-    if robot in VISUAL_SOURCES:
-        source = _robot_data_file(VISUAL_SOURCES[robot][1], VISUAL_SOURCES[robot][0])
-        robots_dir = source.parents[2]
-        visuals = {link.get("name"): link.findall("visual") for link in ET.parse(source).getroot().iter("link")}
+    af = arm_description(robot).arm_file
+    if af is not None:
+        source = ET.parse(af.urdf_path).getroot()
+        visuals = {link.get("name"): link.findall("visual") for link in source.iter("link")}
         for link in root.iter("link"):
             for i, visual in enumerate(visuals.get(link.get("name"), ())):
+                for mesh in visual.iter("mesh"):
+                    path = resolve_mesh(mesh.get("filename", ""), af)
+                    if path is not None and path.is_file():
+                        mesh.set("filename", str(path.resolve()))
                 link.insert(i, visual)
     for mesh in root.iter("mesh"):
-        mesh.set("filename", _mesh_uri(mesh.get("filename"), robots_dir or Path("/")))
+        mesh.set("filename", _mesh_uri(mesh.get("filename"), Path("/")))
     return ET.tostring(root, encoding="unicode")
 
 

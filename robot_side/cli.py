@@ -308,8 +308,9 @@ def main(argv: list[str] | None = None) -> int:
 
         recorder = Recorder(args.record, metadata={"mode": cfg.robot.mode, "plant": args.plant,
                                                     "endpoint": cfg.robot.endpoint, "duration_s": args.duration,
-                                                    "period_s": cfg.robot.period_s, "robot": cfg.model.robot},
-                            arm=cfg.model.robot, limits=cfg.model.limits)
+                                                    "period_s": cfg.robot.period_s, "robot": cfg.model.robot,
+                                                    **({"arm_file": cfg.model.arm} if cfg.model.arm else {})},
+                            arm=cfg.model.robot, limits=cfg.model.limits, arm_file=cfg.model.arm)
     from robot_side.host import apply_host_settings
 
     host = apply_host_settings(cfg.robot)  # before anything moves: a refused setting fails the run here

@@ -184,6 +184,10 @@ class _ArmChannels:
     def __init__(self, writer, arm: dict, t0_ns: int, layout: TickLayout) -> None:
         from robot_side.arm_scene import ArmScene, foxglove_schema
 
+        if arm.get("arm_file"):  # a user's arm: this process registers it from the same file
+            from shared.arm import register_arm_file
+
+            register_arm_file(arm["arm_file"])
         self.scene = ArmScene(arm["robot"], arm.get("limits", ""))
         if len(self.scene.joints) != layout.dof:
             raise RecordingError(f"the arm {arm['robot']} has {len(self.scene.joints)} joints, the ticks "
@@ -289,8 +293,8 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
 
     ``schema`` is the /simppi/tick JSON schema (TickLayout.schema): it is stored in the file as it is, and the rows
     are decoded by the layout built from it (TickLayout.from_schema), so the file describes exactly what it holds.
-    ``arm`` ({"robot", "limits"}, or None): the arm whose /robot_description, /tf and /joint_states it writes
-    (_ArmChannels).
+    ``arm`` ({"robot", "limits"} and, for a user's arm, "arm_file", or None): the arm whose /robot_description, /tf
+    and /joint_states it writes (_ArmChannels).
 
     It ignores SIGINT and SIGTERM (a Ctrl-C reaches the whole process group): only its parent ends it, by closing
     the ring. If the parent dies without closing it (SIGKILL), the writer notices (its parent id changes), writes
@@ -438,11 +442,12 @@ class Recorder:
         arm: the arm's name in shared.arm (``model.robot``): the writer adds /robot_description, /tf and
             /joint_states (every ``pose_every`` ticks) for Foxglove's 3D panel; None: none of them.
         limits: the arm's limit set (``model.limits``; "" = its default), for the URDF's limits.
+        arm_file: the arm file of a user's arm (``model.arm``), which the writer process registers too.
     """
 
     def __init__(self, path: str | Path, capacity: int = 16384, metadata: dict | None = None,
                  pose_every: int = 10, world_capacity: int = 256, layout: TickLayout | None = None,
-                 arm: str | None = None, limits: str = "") -> None:
+                 arm: str | None = None, limits: str = "", arm_file: str = "") -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -453,7 +458,7 @@ class Recorder:
         self.world_capacity = int(world_capacity)
         self.metadata = {k: str(v) for k, v in (metadata or {}).items()}
         self.pose_every = max(1, int(pose_every))
-        self.arm = {"robot": arm, "limits": limits} if arm else None
+        self.arm = {"robot": arm, "limits": limits, **({"arm_file": arm_file} if arm_file else {})} if arm else None
         self.layout: TickLayout | None = None
         self._proc: subprocess.Popen | None = None
         self._head = 0

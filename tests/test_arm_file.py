@@ -240,3 +240,35 @@ def test_process_arms_is_the_registry():
     assert process_arms() == tuple(n for n, d in arms.items() if d.processes and d.arm_file is not None
                                    and Path(d.arm_file.source).parent == ARMS_DIR) == ("fr3", "ur5")
     assert json.dumps(process_arms())  # plain names
+
+
+def test_a_user_arms_recording_carries_it_and_is_drawn_again(tmp_path):
+    """A recording of a user's arm names its arm file: the writer process registers the arm from it (the
+    /robot_description is the Z1's, with its visuals), and a later reader (robot_side.arm_render.recorded_arm)
+    registers it again from the metadata."""
+    import xml.etree.ElementTree as ET
+
+    from mcap.reader import make_reader
+
+    from robot_side.arm_render import recorded_arm
+    from robot_side.recording import Recorder, read_recording
+    from robot_side.tick_record import TickLayout
+
+    arm_path = str(z1_file(tmp_path))
+    name = register_arm_file(arm_path).name
+    layout = TickLayout(6)
+    rows = np.zeros((30, layout.width))
+    rows[:, layout.slices["t_s"]] = (np.arange(30) * 1e-3)[:, None]
+    rows[:, layout.slices["q"]] = Z1["start_q"]
+    rec = Recorder(tmp_path / "run.mcap", metadata={"robot": name, "arm_file": arm_path}, layout=layout, arm=name,
+                   arm_file=arm_path)
+    for row in rows:
+        rec.push(row)
+    rec.close({})
+    with (tmp_path / "run.mcap").open("rb") as f:
+        urdf = json.loads(next(m for _, _, m in make_reader(f).iter_messages(topics=["/robot_description"])).data)
+    root = ET.fromstring(urdf["data"])
+    assert tuple(j.get("name") for j in root.findall("joint") if j.get("type") != "fixed") == arms["z1"].joints
+    assert any(m.get("filename", "").endswith("z1_Link00.dae") for m in root.iter("mesh"))  # its visuals
+    run = read_recording(tmp_path / "run.mcap")
+    assert len(run["ticks"]["q"]) == 30 and recorded_arm(run["metadata"]) == "z1"
