@@ -5,7 +5,8 @@
     python scripts/bench_goals.py --goals 10 --set cost.tracking.w_ori=50.0
 
 Each goal is the controlled frame's pose (forward kinematics) of a random configuration q drawn uniformly inside the
-arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="ur5"'`` for the UR5) and kept only if
+arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="ur5"'`` for the UR5; ``--arm FILE``
+for an arm file's) and kept only if
 it is free of self-collision by the exact check (shared.self_collision.CollisionChecker, clearance >= --clearance),
 well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and clear of the base (the frame at
 least --min-radius from the base's z axis and --min-height above the floor). Any orientation: the goal's rotation is
@@ -226,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="configuration override, "
                    "e.g. --set cost.tracking.w_ori=50.0 (repeatable)")
     p.add_argument("--config", help="a TOML configuration file")
+    p.add_argument("--arm", metavar="FILE", help="an arm file (TOML, docs/arms.md): the arm whose goals are drawn and "
+                   "driven (model.arm; default model.robot's, the FR3)")
     p.add_argument("--driver", default="robot_loop", choices=sorted(DRIVERS), help="which loop runs the goals: "
                    "robot_loop (lockstep, the robot tick over an in-process link to the planner; default) or "
                    "realtime (the two processes over ZeroMQ on localhost, wall clock, the solver on "
@@ -244,7 +247,12 @@ def main(argv: list[str] | None = None) -> int:
 
     import solver_side  # noqa: F401  (quiet warp)
 
+    if args.arm:  # as an override, so that the realtime driver's two processes read the same file
+        args.set.append(f"model.arm={json.dumps(str(Path(args.arm).expanduser().resolve()))}")
     cfg = load_config(args.config, args.set)
+    from shared.cli import say_arm_notes
+
+    say_arm_notes(cfg)
     model = build_arm(cfg.model)
     goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
                        args.min_height)

@@ -152,8 +152,9 @@ def resolve_path(text: str, base_dir: Path, source: str, field_name: str) -> Pat
 # reading and checking
 
 
-def load_arm_file(path: str | Path) -> ArmFile:
-    """Read and check the arm file ``path`` (no Pinocchio, no MuJoCo); ArmFileError naming the field if invalid."""
+def load_arm_file(path: str | Path, need_start: bool = True) -> ArmFile:
+    """Read and check the arm file ``path`` (no Pinocchio, no MuJoCo); ArmFileError naming the field if invalid.
+    ``need_start``: see :func:`parse_arm_file`."""
     p = Path(path).expanduser()
     source = str(path)
     if p.is_dir():
@@ -166,12 +167,13 @@ def load_arm_file(path: str | Path) -> ArmFile:
         raise ArmFileError(source, "model.arm", source, f"a readable UTF-8 TOML file ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ArmFileError(source, "model.arm", source, f"valid TOML ({exc})") from None
-    return parse_arm_file(data, p.resolve().parent, source, default_name=p.stem)
+    return parse_arm_file(data, p.resolve().parent, source, default_name=p.stem, need_start=need_start)
 
 
 def parse_arm_file(data: dict[str, Any], base_dir: Path, source: str = "<arm file>",
-                   default_name: str = "") -> ArmFile:
-    """Check the table of an arm file (see the module docstring) against its URDF."""
+                   default_name: str = "", need_start: bool = True) -> ArmFile:
+    """Check the table of an arm file (see the module docstring) against its URDF. ``need_start = False`` accepts a
+    file without ``start_q`` (its start_q is then empty: for :func:`search_start_pose`, not for running)."""
     def bad(name: str, value: object, valid: str) -> ArmFileError:
         return ArmFileError(source, name, value, valid)
 
@@ -203,7 +205,11 @@ def parse_arm_file(data: dict[str, Any], base_dir: Path, source: str = "<arm fil
         raise bad("frame", frame, f"a frame at most {MAX_JOINTS} movable joints from the base (the solver's kernels' "
                   f"limit; the chain to {frame!r} has {dof}: lock some)")
     limits = _limits(data.get("limits"), name, chain, urdf, source)
-    start_q = _vector(data.get("start_q"), dof, "start_q", source, "the start pose [rad]")
+    if "start_q" not in data and not need_start:
+        start_q: tuple[float, ...] = ()
+    else:
+        start_q = _vector(data.get("start_q"), dof, "start_q", source, "the start pose [rad] (scripts/"
+                          "arm_start_pose.py searches one)")
     for set_name, lim in limits.items():
         for i, v in enumerate(start_q):
             if not lim["lower"][i] <= v <= lim["upper"][i]:
@@ -223,6 +229,7 @@ def parse_arm_file(data: dict[str, Any], base_dir: Path, source: str = "<arm fil
         inertials=_inertials(data.get("inertials", {}), urdf, source), plant=_plant(data.get("plant", {}), dof, source),
         config=_config(data.get("config", {}), source), derived=_derived(data.get("derived", {}), source),
         base_dir=str(base_dir), source=source)
+    urdf.check_masses(af)
     urdf.check_meshes(af)
     return af
 
@@ -468,6 +475,34 @@ class _Urdf:
             return None if raw is None else float(raw)
         except ValueError:
             return None
+
+    def mass(self, link: str) -> float:
+        """The link's <inertial><mass> [kg] (0 where it gives none)."""
+        el = next((x for x in self.root.findall("link") if x.get("name") == link), None)
+        m = None if el is None else el.find("inertial/mass")
+        try:
+            return 0.0 if m is None else float(m.get("value", 0.0))
+        except ValueError:
+            return 0.0
+
+    def check_masses(self, af: ArmFile) -> None:
+        """Each actuated joint moves some mass before the next one (its child link and the links fixed to it, the
+        file's inertials counted): without it M(q) of eq. 39 is singular (``urdf``, or ``inertials.LINK``)."""
+        given = {link: m for link, m, _, _ in af.inertials}
+        children: dict[str, list[str]] = {}
+        for name, j in self.joints.items():
+            children.setdefault(j.find("parent").get("link"), []).append(name)
+        for joint in af.joints:
+            stack, total = [self.joints[joint].find("child").get("link")], 0.0
+            while stack:
+                link = stack.pop()
+                total += given.get(link, self.mass(link))
+                stack += [self.joints[c].find("child").get("link") for c in children.get(link, ())
+                          if self.type(c) == "fixed" or c in af.lock]
+            if not total > 0:
+                child = self.joints[joint].find("child").get("link")
+                raise ArmFileError(af.source, f"inertials.{child}", None, f"a link with mass: joint {joint!r} moves "
+                                   "no link with an <inertial> mass > 0 before the next joint (give it one)")
 
     def check_meshes(self, af: ArmFile) -> None:
         """Every collision mesh resolves to a file MuJoCo reads (``urdf``: which link's, and what is valid)."""
@@ -816,6 +851,57 @@ class UrdfArm(ArmBase):
         except ValueError as exc:
             raise ModelError(f"arm file {self.arm_file.source}: MuJoCo cannot build the plant of "
                              f"{self.arm_file.urdf}: {exc}") from None
+
+
+def search_start_pose(af: ArmFile, samples: int = 2000, seed: int = 0, margin: float = 0.1,
+                      min_clearance_m: float = 0.01, min_radius_m: float = 0.2, min_height_m: float = 0.1,
+                      decimals: int = 3) -> tuple[tuple[float, ...], dict[str, float]]:
+    """A start pose for ``af``: of ``samples`` configurations drawn uniformly (seed ``seed``) inside the default
+    limits shrunk by ``margin`` of each joint's range at either end (a joint of more than a turn: within +-pi),
+    rounded to ``decimals``, those collision-free by the exact self-distance (shared.self_collision
+    .CollisionChecker, >= ``min_clearance_m``) with the controlled frame ``min_radius_m`` from the base's z axis and
+    ``min_height_m`` above the floor, the best conditioned: the largest smallest singular value of the frame's
+    6 x dof Jacobian (far from every singularity). Returns the pose and its figures; ModelError if none qualifies."""
+    import pinocchio as pin
+
+    from shared.self_collision import CollisionChecker
+
+    arm = UrdfArm(arm_file=af)
+    lim = arm.limits
+    lo, hi = lim.lower_rad.copy(), lim.upper_rad.copy()
+    wide = hi - lo > 2 * math.pi
+    lo[wide], hi[wide] = np.maximum(lo[wide], -math.pi), np.minimum(hi[wide], math.pi)
+    span = hi - lo
+    lo, hi = lo + margin * span, hi - margin * span
+    qs = np.round(np.random.default_rng(seed).uniform(lo, hi, size=(samples, arm.dof)), decimals)
+    qs = np.clip(qs, lo, hi)
+    pm = arm.pinocchio_model()
+    data, fid = pm.createData(), arm.frame_id()
+    scored = []
+    for q in qs:
+        pin.computeJointJacobians(pm, data, q)
+        pin.framesForwardKinematics(pm, data, q)
+        p = data.oMf[fid].translation
+        if p[2] < min_height_m or math.hypot(p[0], p[1]) < min_radius_m:
+            continue
+        jac = pin.getFrameJacobian(pm, data, fid, pin.LOCAL_WORLD_ALIGNED)
+        scored.append((float(np.linalg.svd(jac, compute_uv=False)[-1]), q))
+    scored.sort(key=lambda s: -s[0])
+    try:
+        checker = CollisionChecker(arm)
+    except ModelError:
+        checker = None  # no pair of collision shapes: nothing to collide
+    for sigma, q in scored:
+        clearance = checker.distance(q) if checker is not None else math.inf
+        if clearance >= min_clearance_m:
+            pin.framesForwardKinematics(pm, data, q)
+            p = data.oMf[fid].translation
+            return tuple(float(v) for v in q), {"sigma_min": sigma, "clearance_m": float(clearance),
+                                                "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
+                                                "candidates": len(scored), "samples": samples}
+    raise ModelError(f"arm file {af.source}: no start pose among {samples} samples (seed {seed}) is collision-free "
+                     f"by {min_clearance_m} m with the frame {min_radius_m} m from the base axis and {min_height_m} m "
+                     "above the floor: try more samples or smaller bounds")
 
 
 def check_arm(af: ArmFile) -> UrdfArm:

@@ -272,3 +272,59 @@ def test_a_user_arms_recording_carries_it_and_is_drawn_again(tmp_path):
     assert any(m.get("filename", "").endswith("z1_Link00.dae") for m in root.iter("mesh"))  # its visuals
     run = read_recording(tmp_path / "run.mcap")
     assert len(run["ticks"]["q"]) == 30 and recorded_arm(run["metadata"]) == "z1"
+
+
+def _massless_wrist(text: str) -> str:
+    """The Z1's last link and the links fixed (or locked) to it without mass."""
+    import re
+
+    for link in ("link06", "gripperStator", "gripperMover"):
+        text = re.sub(rf'(<link name="{link}">.*?<mass value=")[^"]*', r"\g<1>0.0", text, count=1, flags=re.S)
+    return text
+
+
+def test_a_joint_that_moves_no_mass_is_refused(tmp_path):
+    """M(q) of eq. 39 needs mass past every joint: joint 6 carrying massless links is refused naming the link's
+    inertials; the file's [inertials] giving one makes it load."""
+    urdf = z1_urdf_copy(tmp_path, _massless_wrist)
+    with pytest.raises(ArmFileError) as err:
+        load_arm_file(z1_file(tmp_path, urdf=urdf, package_dirs=[erd_share()]))
+    assert err.value.field == "inertials.link06"
+    fixed = z1_file(tmp_path, name="z1m", urdf=urdf, package_dirs=[erd_share()],
+                    inertials={"link06": {"mass": 0.3, "com": [0.0, 0.0, 0.0], "inertia": [1e-4, 0, 0, 1e-4, 0, 1e-4]}})
+    assert check_arm(load_arm_file(fixed)).dof == 6
+
+
+def test_the_start_pose_search_finds_a_clear_well_conditioned_pose(tmp_path):
+    """scripts/arm_start_pose.py's search on a file without start_q (which load_arm_file refuses by default, naming
+    start_q): a pose inside the limits with margin, collision-free by the exact distance, better conditioned than
+    random poses inside the limits; written into the file, it loads."""
+    import pinocchio as pin
+
+    from shared.arm_file import search_start_pose
+    from shared.self_collision import CollisionChecker
+
+    path = z1_file(tmp_path, start_q=None)
+    with pytest.raises(ArmFileError) as err:
+        load_arm_file(path)
+    assert err.value.field == "start_q"
+    af = load_arm_file(path, need_start=False)
+    q, figures = search_start_pose(af, samples=300, seed=3)
+    arm = UrdfArm(arm_file=af)
+    lim, span = arm.limits, arm.limits.upper_rad - arm.limits.lower_rad
+    assert np.all(q >= lim.lower_rad + 0.1 * span - 1e-9) and np.all(q <= lim.upper_rad - 0.1 * span + 1e-9)
+    assert CollisionChecker(arm).distance(np.array(q)) >= 0.01 and figures["clearance_m"] >= 0.01
+    pm = arm.pinocchio_model()
+    data = pm.createData()
+
+    def sigma(x):
+        pin.computeJointJacobians(pm, data, x)
+        pin.framesForwardKinematics(pm, data, x)
+        return np.linalg.svd(pin.getFrameJacobian(pm, data, arm.frame_id(), pin.LOCAL_WORLD_ALIGNED),
+                             compute_uv=False)[-1]
+
+    assert sigma(np.array(q)) == pytest.approx(figures["sigma_min"])
+    random = [sigma(x) for x in np.random.default_rng(0).uniform(lim.lower_rad, lim.upper_rad, (50, 6))]
+    assert figures["sigma_min"] > np.percentile(random, 90)  # the best of the clear samples, not any one
+    written = z1_file(tmp_path, name="z1s", start_q=list(q))
+    assert load_arm_file(written).start_q == q
