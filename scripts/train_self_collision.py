@@ -37,15 +37,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shared.arm import arms  # noqa: E402
-from shared.errors import ModelError  # noqa: E402
+from shared.arm import arms, register_arm_file  # noqa: E402
+from shared.errors import ModelError, SimppiError  # noqa: E402
 from shared.self_collision import CollisionChecker, SelfCollisionNet, weights_path  # noqa: E402
 
 _checker: CollisionChecker | None = None
 
 
-def _init_worker(arm: str) -> None:
+def _init_worker(arm: str, arm_file: str = "") -> None:
     global _checker
+    if arm_file:  # a user's arm: each labelling process registers it from its file
+        register_arm_file(arm_file)
     _checker = CollisionChecker(arms[arm].model())
 
 
@@ -148,8 +150,8 @@ def calibrate(net: SelfCollisionNet, q: np.ndarray, colliding: np.ndarray, recal
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--arm", default="fr3", choices=tuple(arms), help="the arm (model.robot) whose network to "
-                    "train, within its default limit set (default fr3)")
+    ap.add_argument("--arm", default="fr3", help=f"the arm whose network to train, within its default limit set: a "
+                    f"name of {tuple(arms)} or an arm file (.toml, docs/arms.md); default fr3")
     ap.add_argument("--samples", type=int, default=600_000, help="uniform training samples (as many again near "
                     "the boundary); default 600000")
     ap.add_argument("--test-samples", type=int, default=100_000, help="held-out uniform samples (and as many "
@@ -159,10 +161,22 @@ def main(argv=None) -> int:
     ap.add_argument("--recall", type=float, default=0.993, help="validation recall the threshold keeps (0.993)")
     ap.add_argument("--seed", type=int, default=0, help="seed of sampling and training (default 0)")
     ap.add_argument("--workers", type=int, default=2, help="labelling processes (default 2)")
-    ap.add_argument("--out", default="", help="weights file (default: the arm's shipped file, "
-                    "shared/data/self_collision.npz for the FR3, shared/data/<arm>_self_collision.npz otherwise)")
+    ap.add_argument("--out", default="", help="weights file (default: the arm file's derived.self_collision; "
+                    "shared/data/self_collision.npz for the FR3, shared/data/ur5_self_collision.npz for the UR5; for "
+                    "an arm file that names none, <arm>_self_collision.npz beside it)")
     ap.add_argument("--quick", action="store_true", help="20000 samples, 3 epochs, written to /tmp (smoke test)")
     args = ap.parse_args(argv)
+    args.arm_file = ""
+    if args.arm.endswith(".toml") or Path(args.arm).is_file():
+        try:
+            desc = register_arm_file(args.arm)
+        except SimppiError as exc:
+            ap.error(f"--arm {args.arm}: {exc}")
+        args.arm, args.arm_file = desc.name, str(Path(args.arm).resolve())
+        if not args.out and desc.derived_path("self_collision") is None:
+            args.out = str(Path(args.arm_file).with_name(f"{desc.name}_self_collision.npz"))
+    elif args.arm not in arms:
+        ap.error(f"--arm {args.arm!r}: one of {tuple(arms)} or an arm file (.toml)")
     if args.quick:
         args.samples, args.test_samples, args.epochs = 20_000, 5_000, 3
         if not args.out:
@@ -175,7 +189,7 @@ def main(argv=None) -> int:
     except ModelError as exc:
         ap.error(f"--arm {args.arm}: {exc}")
     lim = arm.limits
-    with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker, initargs=(args.arm,)) as pool:
+    with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker, initargs=(args.arm, args.arm_file)) as pool:
         qu, du, qb, db = sample_sets(pool, lim, args.samples, args.seed, "train")
         tu, tdu, tb, tdb = sample_sets(pool, lim, args.test_samples, args.seed + 1000, "held-out")
     q = np.concatenate([qu, qb])

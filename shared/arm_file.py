@@ -91,7 +91,8 @@ class ArmFileError(ConfigError):
 class ArmFile:
     """An arm file as read and checked (its values as written, lists as tuples; ``joints`` the chain).
 
-    ``base_dir`` is the folder its relative paths resolve against, ``source`` the file (for messages)."""
+    ``base_dir`` is the folder its relative paths resolve against (two files are the same arm only from the same
+    folder), ``source`` the file (for messages)."""
 
     name: str
     urdf: str
@@ -107,7 +108,7 @@ class ArmFile:
     plant: tuple[tuple[str, Any], ...] = ()  # (field, number or tuple)
     config: tuple[tuple[str, Any], ...] = ()  # (dotted key, value)
     derived: tuple[tuple[str, str], ...] = ()  # (field, path as written)
-    base_dir: str = field(default=".", compare=False)
+    base_dir: str = "."  # part of the arm: the same text in another folder may name other files
     source: str = field(default="<arm file>", compare=False)
 
     @property

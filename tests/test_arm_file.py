@@ -136,9 +136,16 @@ def test_the_shipped_examples_load():
 
 
 def test_a_name_of_another_arm_is_refused(tmp_path):
+    """A shipped arm's name, or a name registered from another file, is refused; the same file again is the same
+    arm."""
     with pytest.raises(ArmFileError, match=r"invalid name = 'fr3'.*shipped arm"):
         register_arm_file(z1_file(tmp_path, name="fr3"))
     assert arms["fr3"].dof == 7
+    first = register_arm_file(z1_file(tmp_path, name="z1_once"))
+    assert register_arm_file(tmp_path / "z1_once.toml") is first
+    (tmp_path / "other").mkdir()
+    with pytest.raises(ArmFileError, match=r"invalid name = 'z1_once'.*the arm of"):
+        register_arm_file(z1_file(tmp_path / "other", name="z1_once"))
 
 
 def _no_limit(text: str) -> str:
@@ -254,7 +261,7 @@ def test_a_user_arms_recording_carries_it_and_is_drawn_again(tmp_path):
     from robot_side.recording import Recorder, read_recording
     from robot_side.tick_record import TickLayout
 
-    arm_path = str(z1_file(tmp_path))
+    arm_path = str(z1_file(tmp_path, name="z1_recorded"))  # a name of its own: another folder's z1 is another arm
     name = register_arm_file(arm_path).name
     layout = TickLayout(6)
     rows = np.zeros((30, layout.width))
@@ -268,10 +275,10 @@ def test_a_user_arms_recording_carries_it_and_is_drawn_again(tmp_path):
     with (tmp_path / "run.mcap").open("rb") as f:
         urdf = json.loads(next(m for _, _, m in make_reader(f).iter_messages(topics=["/robot_description"])).data)
     root = ET.fromstring(urdf["data"])
-    assert tuple(j.get("name") for j in root.findall("joint") if j.get("type") != "fixed") == arms["z1"].joints
+    assert tuple(j.get("name") for j in root.findall("joint") if j.get("type") != "fixed") == arms[name].joints
     assert any(m.get("filename", "").endswith("z1_Link00.dae") for m in root.iter("mesh"))  # its visuals
     run = read_recording(tmp_path / "run.mcap")
-    assert len(run["ticks"]["q"]) == 30 and recorded_arm(run["metadata"]) == "z1"
+    assert len(run["ticks"]["q"]) == 30 and recorded_arm(run["metadata"]) == name
 
 
 def _massless_wrist(text: str) -> str:
