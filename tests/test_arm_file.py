@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.arm import ARMS_DIR, arms, process_arms, register_arm_file
+from shared.arm import ARMS_DIR, SHIPPED, arms, process_arms, register_arm_file
 from shared.arm_file import (ArmFileError, UrdfArm, arm_file_toml, arm_notes, check_arm, load_arm_file,
                              parse_arm_file, plant_dynamics)
 from shared.config import load_config
@@ -24,6 +24,14 @@ EXAMPLES = ROOT / "docs" / "arm_files"
 Z1_URDF = "example-robot-data:z1_description/urdf/z1.urdf"
 Z1 = {"urdf": Z1_URDF, "frame": "gripperStator", "lock": ["jointGripper"],
       "start_q": [0.0, 1.0, -1.2, 0.2, 0.0, 0.0]}
+
+
+@pytest.fixture(autouse=True)
+def _registry_as_shipped():
+    """Each test's registrations end with it: the registry holds the shipped arms again."""
+    yield
+    for name in [n for n in arms if n not in SHIPPED]:
+        del arms[name]
 
 
 def z1_file(tmp_path: Path, name: str = "z1", **changes) -> Path:
