@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 
 from robot_side.tracking import DWELL_S
-from shared.arm import arms
 from shared.config import load_config
 from .plots import pyplot, save_figure
 from .runner import Runner, envelope_line, fmt, solve_ms
@@ -27,8 +26,11 @@ GOALS_TARGETS = {"fr3": {"issue": 12, "fraction": 0.98, "median_s": 2.5},
 
 
 def goals_arms() -> list[str]:
-    """The arms the goals experiment runs: every arm the solver and robot processes run (shared.arm.arms)."""
-    return [name for name, d in arms.items() if d.processes]
+    """The arms the goals experiment runs: every shipped arm the solver and robot processes run
+    (shared.arm.process_arms)."""
+    from shared.arm import process_arms
+
+    return list(process_arms())
 
 
 def goals_run(arm: str, seed: int, count: int, hold_s: float, device: str, overrides: tuple[str, ...]) -> dict:
