@@ -13,6 +13,7 @@ from .collision import CollisionParams, state_collision_share
 from .dtypes import scalar
 from .kinematics import Chain
 from .rollout import single_instance_angles
+from .robots import RobotArrays
 from .self_collision import vec8
 
 
@@ -25,6 +26,18 @@ def store_collision_sum(col: CollisionParams, n: int, k: int, lane: int, share: 
         col.stage_cost[n, k] = total
 
 
+@wp.func
+def collision_stage_state(chain: Chain, col: CollisionParams, state: wp.array(dtype=scalar),
+                          u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar), n: int, e: int, lane: int,
+                          width: int):
+    """Lane ``lane`` (of ``width``) of block (n, e) of collision_stage_kernel (its docstring): one robot's state
+    (batch.py runs it per robot)."""
+    k = col.evaluated[e]
+    t = col.step_time[k]
+    theta = single_instance_angles(state, u, du, chain.dof, n, t)
+    store_collision_sum(col, n, k, lane, state_collision_share(chain, col, theta, t, lane, width))
+
+
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def collision_stage_kernel(chain: Chain, col: CollisionParams, state: wp.array(dtype=scalar),
                            u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar)):
@@ -33,10 +46,7 @@ def collision_stage_kernel(chain: Chain, col: CollisionParams, state: wp.array(d
     k = col.evaluated[e] by eq. 16, and its lanes split the obstacles (collision.state_collision_share); the sum goes
     to col.stage_cost[n, k], which the cost kernels read."""
     n, e, lane = wp.tid()
-    k = col.evaluated[e]
-    t = col.step_time[k]
-    theta = single_instance_angles(state, u, du, chain.dof, n, t)
-    store_collision_sum(col, n, k, lane, state_collision_share(chain, col, theta, t, lane, wp.block_dim()))
+    collision_stage_state(chain, col, state, u, du, n, e, lane, wp.block_dim())
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
@@ -50,3 +60,19 @@ def collision_trajectory_stage_kernel(chain: Chain, col: CollisionParams, theta_
         theta[j] = theta_all[n, k, j]
     store_collision_sum(col, n, k, lane, state_collision_share(chain, col, theta, col.step_time[k], lane,
                                                                wp.block_dim()))
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def collision_stage_batch_kernel(chain: Chain, cols: wp.array(dtype=CollisionParams),
+                                 robots: wp.array(dtype=RobotArrays), active: wp.array(dtype=wp.int32)):
+    """collision_stage_kernel with a robot index (solver_side/fleet.py): block (r, n, e) on robot r's arrays and
+    world. A robot without obstacles does nothing, as its single-robot solve runs no collision stage (its cost
+    reads no stage sum then: collision.collision_time); nor does an inactive one."""
+    r, n, e, lane = wp.tid()
+    if active[r] == 0:
+        return
+    col = cols[r]
+    if col.count[0] == 0:
+        return
+    a = robots[r]
+    collision_stage_state(chain, col, a.state, a.u, a.du, n, e, lane, wp.block_dim())

@@ -24,6 +24,7 @@ from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ONE, ZERO, Chain, joint_axis, link_position, link_rotation
 from .layout import RESULT_HORIZON, goal_moving, goal_position, goal_rotation, measured_dq, measured_q
 from .manipulability import mat66
+from .robots import RobotArrays
 from .self_collision import vec8
 
 
@@ -155,10 +156,10 @@ def dls_map(chain: Chain, q: vec8, goal_pos: vec3, goal_rot: mat33, v: vec6, tow
     return step
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
-                    result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
-                    du: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar)):
+@wp.func
+def informed_rows(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                  result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
+                  du: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar)):
     """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring);
     guide = the IK target q_IK (read by the rollout's guide term, mppi.informed_guide_w); with p.fixed_target the
     target is read from guide (the goal-time q*) instead. A moving goal leaves du untouched (random samples)
@@ -195,3 +196,22 @@ def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scala
             t_i = fractions[i] * t_k
             a = TWO * (d - t_i * dq0) / (t_i * t_i)
             du[2 + i, j] = wp.clamp(a, -p.ddq_max, p.ddq_max) - u[j]
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def informed_kernel(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                    result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
+                    du: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar)):
+    """informed_rows in one thread (its docstring)."""
+    informed_rows(chain, p, state, u, result, fractions, du, guide)
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def informed_batch_kernel(chain: Chain, p: InformedParams, robots: wp.array(dtype=RobotArrays),
+                          active: wp.array(dtype=wp.int32), fractions: wp.array(dtype=scalar)):
+    """informed_kernel with a robot index (solver_side/fleet.py): thread r does robot r's rows (inactive: none)."""
+    r = wp.tid()
+    if active[r] == 0:
+        return
+    a = robots[r]
+    informed_rows(chain, p, a.state, a.u, a.result, fractions, a.du, a.guide)

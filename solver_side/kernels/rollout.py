@@ -27,6 +27,7 @@ from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from .layout import RESULT_E_CUR, goal_moving, goal_position_at, goal_rotation_at, measured_dq, measured_q
 from .manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
+from .robots import RobotArrays
 from .self_collision import NetParams, collision_logit, rollout_collision_logit, vec8
 from .update import UpdateParams, control_partials, finish_sample, vec_terms
 
@@ -194,6 +195,31 @@ def rollout_trajectory_kernel(chain: Chain, p: CostParams, net: NetParams, col: 
                                              result[chain.dof + RESULT_E_CUR], n, k))
 
 
+@wp.func
+def rollout_reduce_sample(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
+                          state: wp.array(dtype=scalar),
+                          u: wp.array(dtype=scalar), du: wp.array2d(dtype=scalar),
+                          step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                          net_shared: wp.array2d(dtype=scalar), net_per_sample: wp.array2d(dtype=scalar),
+                          guide: wp.array(dtype=scalar), per_state_net: int, control_cost: wp.array(dtype=scalar),
+                          up: UpdateParams, terms: wp.array3d(dtype=scalar), term_totals: wp.array2d(dtype=scalar),
+                          costs: wp.array(dtype=scalar), compensated: wp.array(dtype=scalar), n: int, lane: int,
+                          width: int):
+    """Lane ``lane`` of sample n's block (``width`` lanes) of rollout_reduce_kernel (its docstring): one robot's
+    sample (batch.py runs it per robot)."""
+    e_cur = result[chain.dof + RESULT_E_CUR]
+    mine = vec_terms()
+    k = lane
+    while k < step_time.shape[0]:
+        v = single_instance_step(chain, p, net, col, state, u, du, step_time, e_cur, net_shared, net_per_sample,
+                                 guide, per_state_net, n, k)
+        store_terms(terms, n, k, v)
+        mine = mine + v
+        k += width
+    finish_sample(mine, control_partials(n, lane, width, u, du, control_cost), n, lane, up, term_totals, costs,
+                  compensated)
+
+
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
 def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
                           state: wp.array(dtype=scalar),
@@ -207,18 +233,9 @@ def rollout_reduce_kernel(chain: Chain, p: CostParams, net: NetParams, col: Coll
     (single_instance_step; eq. 16, eq. 28-37), stores them, sums them per term, and the block finishes S_n
     (eq. 18) and S~_n (eq. 24) (update.finish_sample). One kernel for rollout_kernel + update.reduce_kernel."""
     n, lane = wp.tid()
-    width = wp.block_dim()
-    e_cur = result[chain.dof + RESULT_E_CUR]
-    mine = vec_terms()
-    k = lane
-    while k < step_time.shape[0]:
-        v = single_instance_step(chain, p, net, col, state, u, du, step_time, e_cur, net_shared, net_per_sample,
-                                 guide, per_state_net, n, k)
-        store_terms(terms, n, k, v)
-        mine = mine + v
-        k += width
-    finish_sample(mine, control_partials(n, lane, width, u, du, control_cost), n, lane, up, term_totals, costs,
-                  compensated)
+    rollout_reduce_sample(chain, p, net, col, state, u, du, step_time, result, net_shared, net_per_sample, guide,
+                          per_state_net, control_cost, up, terms, term_totals, costs, compensated, n, lane,
+                          wp.block_dim())
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
@@ -316,3 +333,18 @@ def shift_warm_start_kernel(u_star: wp.array(dtype=scalar), u: wp.array(dtype=sc
     else:
         u[m] = ZERO
 
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_reduce_batch_kernel(chain: Chain, cps: wp.array(dtype=CostParams), net: NetParams,
+                                cols: wp.array(dtype=CollisionParams), robots: wp.array(dtype=RobotArrays),
+                                active: wp.array(dtype=wp.int32), per_state_net: int,
+                                control_cost: wp.array(dtype=scalar), up: UpdateParams):
+    """rollout_reduce_kernel with a robot index (solver_side/fleet.py): block (r, n) is robot r's sample n, on its
+    own arrays, cost parameters and world (inactive: nothing)."""
+    r, n, lane = wp.tid()
+    if active[r] == 0:
+        return
+    a = robots[r]
+    rollout_reduce_sample(chain, cps[r], net, cols[r], a.state, a.u, a.du, a.step_time, a.result, a.net_shared,
+                          a.net_per_sample, a.guide, per_state_net, control_cost, up, a.terms, a.term_totals, a.costs,
+                          a.compensated, n, lane, wp.block_dim())

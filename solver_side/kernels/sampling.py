@@ -16,6 +16,7 @@ from .dtypes import scalar
 from .horizon import HorizonParams, dynamic_dt2, horizon_end, measured_e_cur, store_damping_reference, store_step_times
 from .kinematics import ONE, ZERO, Chain
 from .layout import RESULT_DT2, RESULT_E_CUR, RESULT_HORIZON
+from .robots import RobotArrays
 
 
 @wp.struct
@@ -76,21 +77,14 @@ def sample_offsets(seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=scalar)
                            du.shape[1])
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def horizon_sampling_kernel(chain: Chain, hp: HorizonParams, state: wp.array(dtype=scalar),
-                            seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=scalar),
-                            sigma_long: wp.array(dtype=scalar), p: SampleParams, blocks: int,
-                            step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
-                            du: wp.array2d(dtype=scalar)):
-    """Eq. 26-27 and the sampling in one kernel (``wp.launch_tiled``, ``blocks`` blocks).
-
-    Every thread computes e_cur (eq. 26), dt2 (eq. 27) and t_K from the measured state, then draws du[n, m]
-    (draw_offset, the same numbers as sample_offsets) for the flat indices i = n * M + m assigned to it, strided
-    over the launch; thread (0, 0) also writes the step times and e_cur, dt2, t_K into the result. On CUDA every
-    thread of a warp does the same FK at once (no extra latency); a CPU block of one lane does it once.
-    """
-    b, lane = wp.tid()
-    width = wp.block_dim()
+@wp.func
+def horizon_sampling_lane(chain: Chain, hp: HorizonParams, state: wp.array(dtype=scalar),
+                          seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=scalar),
+                          sigma_long: wp.array(dtype=scalar), p: SampleParams, blocks: int,
+                          step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                          du: wp.array2d(dtype=scalar), b: int, lane: int, width: int):
+    """Lane ``lane`` of block ``b`` (``width`` lanes) of horizon_sampling_kernel: one robot's eq. 26-27 and its
+    share of the samples (the kernel's docstring; batch.py runs it per robot)."""
     e_cur = measured_e_cur(chain, hp, state)
     dt2 = dynamic_dt2(e_cur, hp)
     horizon = horizon_end(hp, dt2)
@@ -109,3 +103,36 @@ def horizon_sampling_kernel(chain: Chain, hp: HorizonParams, state: wp.array(dty
         m = i - n * row
         du[n, m] = draw_offset(stream, sigma, sigma_long, p, horizon, n, m, row)
         i += blocks * width
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def horizon_sampling_kernel(chain: Chain, hp: HorizonParams, state: wp.array(dtype=scalar),
+                            seed: wp.array(dtype=wp.int32), sigma: wp.array(dtype=scalar),
+                            sigma_long: wp.array(dtype=scalar), p: SampleParams, blocks: int,
+                            step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar),
+                            du: wp.array2d(dtype=scalar)):
+    """Eq. 26-27 and the sampling in one kernel (``wp.launch_tiled``, ``blocks`` blocks).
+
+    Every thread computes e_cur (eq. 26), dt2 (eq. 27) and t_K from the measured state, then draws du[n, m]
+    (draw_offset, the same numbers as sample_offsets) for the flat indices i = n * M + m assigned to it, strided
+    over the launch; thread (0, 0) also writes the step times and e_cur, dt2, t_K into the result. On CUDA every
+    thread of a warp does the same FK at once (no extra latency); a CPU block of one lane does it once.
+    """
+    b, lane = wp.tid()
+    horizon_sampling_lane(chain, hp, state, seed, sigma, sigma_long, p, blocks, step_time, result, du, b, lane,
+                          wp.block_dim())
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def horizon_sampling_batch_kernel(chain: Chain, hps: wp.array(dtype=HorizonParams),
+                                  robots: wp.array(dtype=RobotArrays), active: wp.array(dtype=wp.int32),
+                                  sigma: wp.array(dtype=scalar), sigma_long: wp.array(dtype=scalar),
+                                  sps: wp.array(dtype=SampleParams), blocks: int):
+    """horizon_sampling_kernel with a robot index (solver_side/fleet.py): block (r, b) is block b of robot r's,
+    on robot r's own arrays and parameters; a robot with active[r] = 0 is left as it is."""
+    r, b, lane = wp.tid()
+    if active[r] == 0:
+        return
+    a = robots[r]
+    horizon_sampling_lane(chain, hps[r], a.state, a.seed, sigma, sigma_long, sps[r], blocks, a.step_time, a.result,
+                          a.du, b, lane, wp.block_dim())

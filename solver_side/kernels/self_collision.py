@@ -11,6 +11,7 @@ import warp as wp
 from shared.self_collision import SelfCollisionNet
 from .dtypes import np_scalar, scalar
 from .kinematics import HALF, ONE, ZERO
+from .robots import RobotArrays
 
 
 MAX_DOF = 8
@@ -65,10 +66,10 @@ def collision_logit(net: NetParams, theta: vec8, dof: int) -> scalar:
     return out
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_preactivation_kernel(net: NetParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
-                                 du: wp.array2d(dtype=scalar), shared: wp.array2d(dtype=scalar),
-                                 per_sample: wp.array2d(dtype=scalar)):
+@wp.func
+def preactivation_unit(net: NetParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                       du: wp.array2d(dtype=scalar), shared: wp.array2d(dtype=scalar),
+                       per_sample: wp.array2d(dtype=scalar), n: int, i: int):
     """The first layer along single-instance rollouts, thread (n, i).
 
     theta_{n,k} = theta_0 + t_k dtheta_0 + t_k^2/2 a_n (eq. 16) is affine in (t_k, t_k^2/2), and so is hidden unit
@@ -76,7 +77,6 @@ def rollout_preactivation_kernel(net: NetParams, state: wp.array(dtype=scalar), 
     shared[0] = b1 + W1^T (theta_0 - mid)/half, shared[1] = W1^T dtheta_0/half, per_sample[n] = W1^T a_n/half.
     The rollout then spends 2 multiply-adds per unit and step instead of dof.
     """
-    n, i = wp.tid()
     dof = du.shape[1]
     g = ZERO
     for j in range(dof):
@@ -90,6 +90,15 @@ def rollout_preactivation_kernel(net: NetParams, state: wp.array(dtype=scalar), 
             b += state[dof + j] / net.q_half[j] * net.w1[j, i]
         shared[0, i] = a
         shared[1, i] = b
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_preactivation_kernel(net: NetParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                                 du: wp.array2d(dtype=scalar), shared: wp.array2d(dtype=scalar),
+                                 per_sample: wp.array2d(dtype=scalar)):
+    """preactivation_unit of thread (n, i): its docstring."""
+    n, i = wp.tid()
+    preactivation_unit(net, state, u, du, shared, per_sample, n, i)
 
 
 @wp.func
@@ -122,3 +131,15 @@ def collision_probability(net: NetParams, q: np.ndarray, device) -> np.ndarray:
     wp.launch(collision_probability_kernel, dim=len(q), inputs=[net, wp.array(q, dtype=scalar, device=device),
                                                                  out], device=device)
     return out.numpy().astype(np.float64)
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def rollout_preactivation_batch_kernel(net: NetParams, robots: wp.array(dtype=RobotArrays),
+                                       active: wp.array(dtype=wp.int32)):
+    """rollout_preactivation_kernel with a robot index (solver_side/fleet.py): thread (r, n, i) on robot r's
+    arrays (inactive: nothing)."""
+    r, n, i = wp.tid()
+    if active[r] == 0:
+        return
+    a = robots[r]
+    preactivation_unit(net, a.state, a.u, a.du, a.net_shared, a.net_per_sample, n, i)

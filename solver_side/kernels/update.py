@@ -17,6 +17,7 @@ import warp as wp
 from .costs import N_TERMS
 from .dtypes import scalar, vec3
 from .kinematics import HALF, ONE, ZERO
+from .robots import RobotArrays
 from .layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_EXTRA, RESULT_FINITE, RESULT_HORIZON,
                      RESULT_LAMBDA, RESULT_MIN_COST)
 
@@ -241,3 +242,15 @@ def update_host_kernel(compensated: wp.array(dtype=scalar), du: wp.array2d(dtype
     on the CPU), so that the solve ends with this kernel instead of a device-to-host copy."""
     m, lane = wp.tid()
     path_integral_update(m, lane, compensated, du, p, u, u_star, weights, result, seed, result_host)
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def update_host_batch_kernel(robots: wp.array(dtype=RobotArrays), active: wp.array(dtype=wp.int32),
+                             p: UpdateParams):
+    """update_host_kernel with a robot index (solver_side/fleet.py): block (r, m) is block m of robot r's update,
+    on its own arrays, into its own host result buffer (inactive: nothing, its sampler's counter stays)."""
+    r, m, lane = wp.tid()
+    if active[r] == 0:
+        return
+    a = robots[r]
+    path_integral_update(m, lane, a.compensated, a.du, p, a.u, a.u_star, a.weights, a.result, a.seed, a.result_host)
