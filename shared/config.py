@@ -590,10 +590,14 @@ class ServerConfig:
     # lower wake-up latency than the blocking poll's (BENCHMARKS.md, "Realtime round trip by hop"). 0 = block at
     # once (the default: on a machine with few cores a spinning solver starves the robot).
     poll_spin_us: float = 0.0
+    # Robots served at once (README "Many arms, one solver"): each its own session, and the states that arrived
+    # for one turn solved as one batched solve (solver_side/fleet.py). 1 = one robot, the single-robot solve.
+    robots: int = 1
 
     def __post_init__(self) -> None:
         s = "server"
         _check_number(s, "poll_spin_us", self.poll_spin_us, 0.0, 1_000_000.0)
+        _check_number(s, "robots", self.robots, 1, 64, integer=True)
         _check_number(s, "session_takeover_s", self.session_takeover_s, 0.0, 3600.0, lo_open=True)
         _check_number(s, "read_budget", self.read_budget, 1, 1 << 20, integer=True)
         _check_number(s, "client_decodes", self.client_decodes, 1, self.read_budget if isinstance(

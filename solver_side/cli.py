@@ -26,6 +26,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--method", help="sampling: single_instance (default, the paper's), or the baselines "
                    "conventional (Algorithm 1) and spline (2 knots)")
     p.add_argument("--budget-us", type=float, help="solve-time budget [us]; longer solves are counted")
+    p.add_argument("--robots", type=int, help="robots served at once, each its own session, the states of a turn "
+                   "solved as one batch (server.robots; default 1; README 'Many arms, one solver')")
     p.add_argument("--dump", metavar="PATH", help="diagnostics: one JSON line per solve with the per-term cost "
                    "totals of the best sample and weight-averaged (slows every solve)")
     p.add_argument("--dump-every", type=int, default=1, metavar="N", help="dump every N-th solve (default 1)")
@@ -37,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     cfg = build_config(args, {"server.endpoint": args.endpoint, "server.device": args.device,
                               "mppi.samples": args.samples, "mppi.steps": args.steps, "mppi.method": args.method,
-                              "server.budget_us": args.budget_us})
+                              "server.budget_us": args.budget_us, "server.robots": args.robots})
     from shared.cli import check_writable
 
     for flag, path in (("--json", args.json), ("--dump", args.dump)):
@@ -45,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     # Heavy imports after the configuration is known to be valid: a bad flag fails fast.
     from shared.geometry import rotation_from_quat_wxyz
     from shared.goals import fig11_goal
+    from solver_side.fleet import FleetPlanner
+    from solver_side.fleet_server import FleetServer
     from solver_side.planner import Planner, resolve_device
     from solver_side.server import SolverServer
 
@@ -54,10 +58,20 @@ def main(argv: list[str] | None = None) -> int:
           "or more; later runs load them from Warp's kernel cache)", file=sys.stderr, flush=True)
     t_prep = time.monotonic()
     model = build_arm(cfg.model)
-    planner = Planner(cfg, model.kinematic_chain(), device)
     goal = fig11_goal()  # warm-up solve: compiles (or loads) the kernels before the socket opens
-    planner.solve(cfg.robot.start_q, [0.0] * model.dof, goal.position, rotation_from_quat_wxyz(goal.quaternion))
-    planner.reset()
+    warm_up = (cfg.robot.start_q, [0.0] * model.dof, goal.position, rotation_from_quat_wxyz(goal.quaternion))
+    robots = cfg.server.robots
+    fleet = None
+    if robots > 1:  # the batched solve of M robots (solver_side/fleet.py)
+        fleet = FleetPlanner(cfg, model.kinematic_chain(), robots, device)
+        planner = fleet.planners[0]
+        fleet.solve({r: warm_up for r in range(robots)})
+        for r in range(robots):
+            fleet.reset(r)
+    else:
+        planner = Planner(cfg, model.kinematic_chain(), device)
+        planner.solve(*warm_up)
+        planner.reset()
     print(f"simppi-solver: kernels ready in {time.monotonic() - t_prep:.1f} s", file=sys.stderr, flush=True)
     if args.dump_every < 1:
         raise ConfigError("--dump-every", args.dump_every, "an integer >= 1")
@@ -66,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         raise ConfigError("--dump", args.dump, f"a path this process can write ({exc.strerror or exc})") from None
     try:
-        server = SolverServer(cfg, planner, dump=dump, dump_every=args.dump_every)
+        server = SolverServer(cfg, planner, dump=dump, dump_every=args.dump_every) if fleet is None else \
+            FleetServer(cfg, fleet, dump=dump, dump_every=args.dump_every)
     except BaseException:
         if dump is not None:
             dump.close()
@@ -74,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"simppi-solver: ready on {server.endpoint} (device {device}, {planner.precision}, {cfg.mppi.method}, "
-          f"N={cfg.mppi.samples}, K={cfg.mppi.steps}, graph {'on' if planner.uses_graph else 'off'}, CURVE "
+          f"N={cfg.mppi.samples}, K={cfg.mppi.steps}, {robots} robot{'s' if robots > 1 else ''}, graph {'on' if planner.uses_graph else 'off'}, CURVE "
           f"{'on' if server.auth is not None else 'off'})", flush=True)
     lost = []
     try:

@@ -159,6 +159,7 @@ class SolverServer:
         self._takeover_ns = int(cfg.server.session_takeover_s * 1e9)
         self._max_bytes = cfg.server.max_message_bytes
         self._dof = cfg.model.dof
+        self._read_budget = cfg.server.read_budget  # (the fleet server reads at least two per robot)
         self._poller = zmq.Poller()  # one for the socket's life (socket.poll builds one per call)
         self._poller.register(self.socket, zmq.POLLIN)
         self._dump = dump
@@ -245,10 +246,10 @@ class SolverServer:
         batch: dict[tuple[bytes, str], tuple[StateMsg, int]] = {}
         decodes: dict[bytes, int] = {}
         beyond: dict[bytes, tuple[list, int]] = {}  # per client: its newest message past its share
-        live = self._live[0] if self._live is not None else None
+        live = self._live_identities()
         reads, since_live = 0, 2
         frames_wanted = self.auth is not None  # CURVE: the payload's frame carries the client's key
-        while reads < sc.read_budget or (since_live < 2 and reads < CATCH_UP_READS):
+        while reads < self._read_budget or (since_live < 2 and reads < CATCH_UP_READS):
             if reads and not self._ready():  # (the poll that woke this turn said the first one is there)
                 break
             try:
@@ -258,7 +259,7 @@ class SolverServer:
             reads += 1
             t_recv = time.monotonic_ns()
             ident = frames[0] = frames[0].bytes if frames_wanted else frames[0]
-            since_live = 0 if ident == live else since_live + 1
+            since_live = 0 if ident in live else since_live + 1
             n = decodes[ident] = decodes.get(ident, 0) + 1
             if n > sc.client_decodes:
                 if ident in beyond:
@@ -268,11 +269,15 @@ class SolverServer:
             self._take(frames, t_recv, batch)
         else:
             self.budget_exhausted += 1
-        if reads > sc.read_budget:
+        if reads > self._read_budget:
             self.catch_up_turns += 1
         for frames, t_recv in beyond.values():
             self._take(frames, t_recv, batch)
         return batch
+
+    def _live_identities(self) -> tuple:
+        """The ROUTER identities of the served sessions, whose backlog a turn reads past the budget."""
+        return (self._live[0],) if self._live is not None else ()
 
     def _flooded(self, read: int, now_ns: int) -> None:
         """A message dropped unread past its client's share. Warned of only when the client sent more this turn than
@@ -484,12 +489,14 @@ class SolverServer:
         log.info("each answer is held ~%d ticks by the robot: planning with fine steps of %g ms (mppi.%s)", hold,
                  step * 1e3, "slow_step_factor" if step != m.dt1_s else "dt1_s")
 
-    def _write_dump(self, cmd: CommandMsg, result) -> None:
-        """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only)."""
-        line = {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
-                "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
-                "ess": result.ess, "temperature": result.temperature,
-                "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
+    def _write_dump(self, cmd: CommandMsg, result, robot: int | None = None) -> None:
+        """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only); with
+        ``robot``, the fleet server's robot slot first."""
+        line = {} if robot is None else {"robot": robot}
+        line |= {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
+                 "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
+                 "ess": result.ess, "temperature": result.temperature,
+                 "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
         try:
             self._dump.write(json.dumps(line) + "\n")
         except (OSError, ValueError) as exc:  # a full disk, a closed file: the dump stops, the robot is still served
