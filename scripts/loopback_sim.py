@@ -8,6 +8,11 @@ one summary (``--json PATH`` writes it).
     python scripts/loopback_sim.py --mode lockstep --duration 6 --json out.json
     python scripts/loopback_sim.py --mode realtime --duration 10 --device cpu
     python scripts/loopback_sim.py --view        # and watch the arm in MuJoCo's viewer (needs a display)
+    python scripts/loopback_sim.py --robots 2 --mode lockstep --duration 3   # one solver, two robots
+
+With ``--robots M`` one solver serves M robot processes (server.robots = M, the batched solve), each its own goal
+(the Fig. 11 target turned about the base, harness.fleet_loopback.fleet_goals), and the summary has each robot's
+and the whole fleet's round trips, command ages, misses, brakes and convergence.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from harness.fleet_loopback import FleetOptions, format_fleet, run_fleet_loopback  # noqa: E402
 from harness.loopback import LoopbackOptions, format_summary, run_loopback, short_summary  # noqa: E402
 
 
@@ -39,6 +45,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--config", metavar="FILE", help="TOML configuration for both sides")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="configuration override for both sides (repeatable)")
+    p.add_argument("--robots", type=int, metavar="M", help="M robot processes against one solver (server.robots = "
+                   "M), each its own goal; prints per-robot and fleet figures (README 'Many arms, one solver')")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--trace", metavar="PATH", help="write the robot's per-tick trace (.npz)")
     p.add_argument("--plant", choices=["mujoco", "franka_sim"], default="mujoco",
@@ -64,6 +72,8 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if a.robots is not None:
+        return fleet_main(a)
     view = a.view
     if view:
         from robot_side.viewer import no_display
@@ -86,6 +96,27 @@ def main(argv=None) -> int:
           short_summary(summary, files))
     code = summary["robot_exit_code"]  # simppi-robot's exit status (README "Exit status"): 0, 1 or 3 here
     return code if code in (0, 1, 3) else 1
+
+
+def fleet_main(a: argparse.Namespace) -> int:
+    """--robots M: the fleet loopback (harness.fleet_loopback)."""
+    if not 1 <= a.robots <= 64:
+        print(f"error: --robots {a.robots}: expected an integer in 1..64", file=sys.stderr)
+        return 2
+    for flag, value in (("--goal", a.goal), ("--goals", a.goals), ("--trace", a.trace), ("--record", a.record),
+                        ("--view", a.view), ("--plant", a.plant != "mujoco")):
+        if value:
+            print(f"error: {flag} is for one robot; with --robots each robot gets its own goal (drop {flag})",
+                  file=sys.stderr)
+            return 2
+    summary = run_fleet_loopback(FleetOptions(
+        mode=a.mode, duration_s=a.duration, start_q=a.start_q, device=a.device, endpoint=a.endpoint,
+        config=a.config, overrides=a.overrides, startup_timeout_s=a.startup_timeout, robots=a.robots))
+    if a.json:
+        Path(a.json).write_text(json.dumps(summary, indent=2) + "\n")
+    print(format_fleet(summary) + (f"\nwrote {a.json} (summary)" if a.json else ""))
+    codes = summary["exit_codes"]
+    return max(codes) if all(c in (0, 1, 3) for c in codes) else 1
 
 
 if __name__ == "__main__":
