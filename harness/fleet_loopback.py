@@ -78,7 +78,7 @@ def run_fleet_loopback(o: FleetOptions) -> dict:
             except subprocess.TimeoutExpired:
                 solver.kill()
         robots, rtts = [], []
-        for i, (p, (_, err)) in enumerate(zip(procs, outputs)):
+        for i, (p, (_, err)) in enumerate(zip(procs, outputs, strict=True)):
             path = Path(f"{tmp}/robot{i}.json")
             if not path.exists():
                 raise RuntimeError(f"robot {i} exited with code {p.returncode} and wrote no summary:\n"

@@ -17,7 +17,9 @@ mppi.fusion settings ("off": one kernel per stage), interleaved solve by solve. 
 with worlds of that many obstacles (the collision cost, kernels/collision.py; random obstacles next to the arm, fixed
 seed), interleaved solve by solve, with each count's ratio to the first and each count's stage breakdown;
 ``--collision-ab off on`` does that for each cost.collision.parallel setting ("off": the term inside the cost
-kernels; "on": its own "collision" stage), all interleaved. Prints tables; ``--json PATH`` writes everything.
+kernels; "on": its own "collision" stage), all interleaved. ``--batched 1 2 4 8 16 32`` times the batched solve of
+that many robots (solver_side/fleet.py: one launch per stage for all of them, each robot its own state), next to
+that many single solves one after another. Prints tables; ``--json PATH`` writes everything.
 
 With mppi.fusion on (the default), Table I has fewer stages: "horizon + sampling" is one kernel, "cost" includes
 eq. 18 and eq. 24's per-sample reduction, "update" writes the result into the host's buffer (no "copy out"), and
@@ -28,6 +30,7 @@ on the CPU the state is staged where the kernels read it (no "copy in" either).
     python scripts/bench_solver.py --device cuda --methods ours --no-sweep --fusion-ab off on full
     python scripts/bench_solver.py --device cuda --methods ours --no-sweep --obstacles 0 4 16 64
     python scripts/bench_solver.py --device cuda --methods ours --no-sweep --obstacles 0 4 16 64 --collision-ab off on
+    python scripts/bench_solver.py --device cuda --methods ours --no-sweep --batched 1 2 4 8 16 32
 """
 
 from __future__ import annotations
@@ -264,6 +267,72 @@ def time_obstacles(device: str, model: RobotModel, problem: Problem, precisions:
     return result
 
 
+def time_batched(device: str, model: RobotModel, problem: Problem, precisions: list[str], args) -> dict:
+    """``--batched``: for each M, the wall time of one batched solve of M robots (FleetPlanner: every robot's
+    set_state, one optimize for all, every robot's action), each robot on its own state of the problem's; and of M
+    single solves one after another (one Planner, the same states), interleaved batch by batch. Returns
+    {precision: {M: ...}}."""
+    from solver_side.fleet import FleetPlanner
+
+    counts = list(dict.fromkeys(args.batched))
+    print(f"\n== ours, batched solves of M = {' / '.join(map(str, counts))} robots ({args.solves} batches each after "
+          f"{args.warmup}; wall time per batch, states in and results out included), next to M single solves one "
+          "after another ==")
+    chain = model.kinematic_chain()
+    out = {}
+    for precision in precisions:
+        cfg = load_config(overrides=[*METHODS["ours"], *args.overrides, f'mppi.precision="{precision}"'])
+        single = Planner(cfg, chain, device)
+        rows = {}
+        for m in counts:
+            fleet = FleetPlanner(cfg, chain, m, device, net=single.net, spheres=single.joint_spheres)
+            stats = time_fleet(fleet, single, problem, args.solves, args.warmup)
+            b, q = stats["batched"].summary(), stats["sequential"].summary()
+            rows[str(m)] = r = {"robots": m, "batches": args.solves, "p50_us": b["p50"], "p99_us": b["p99"],
+                                "max_us": b["max"], "mean_us": b["mean"], "per_robot_p50_us": round(b["p50"] / m, 1),
+                                "sequential_p50_us": q["p50"], "sequential_p99_us": q["p99"],
+                                "ratio_p50_to_sequential": round(b["p50"] / q["p50"], 3),
+                                "graph": fleet.uses_graph, "stages": [st.name for st in fleet.stages()]}
+            print(f"ours {precision:<8} M {m:>3}: batched p50 {r['p50_us']:>10.1f}  p99 {r['p99_us']:>10.1f}  max "
+                  f"{r['max_us']:>10.1f} us ({r['per_robot_p50_us']:.1f} us a robot); {m} single solves p50 "
+                  f"{r['sequential_p50_us']:>10.1f}  p99 {r['sequential_p99_us']:>10.1f} us (batched x "
+                  f"{r['ratio_p50_to_sequential']:.3f})", flush=True)
+            del fleet
+        out[precision] = rows
+    return out
+
+
+def time_fleet(fleet, single: Planner, problem: Problem, solves: int, warmup: int) -> dict[str, LatencyStats]:
+    """Wall time of a batched solve of all the fleet's robots (each on its own state: set_state, one optimize,
+    action) and of as many single solves one after another, alternating batch by batch."""
+    robots = list(range(fleet.robots))
+
+    def batch(i: int) -> None:
+        for r in robots:
+            j = (i + 7 * r) % 64
+            fleet.set_state(r, problem.qs[j], problem.dqs[j], problem.goal_pos, problem.goal_rot)
+        fleet.optimize(robots)
+        for r in robots:
+            fleet.action(r)
+
+    def one_by_one(i: int) -> None:
+        for r in robots:
+            j = (i + 7 * r) % 64
+            single.solve(problem.qs[j], problem.dqs[j], problem.goal_pos, problem.goal_rot)
+
+    for i in range(warmup):
+        batch(i)
+        one_by_one(i)
+    stats = {"batched": LatencyStats(), "sequential": LatencyStats()}
+    order = (("batched", batch), ("sequential", one_by_one))
+    for i in range(solves):
+        for name, fn in (order if i % 2 == 0 else order[::-1]):
+            t0 = time.perf_counter_ns()
+            fn(i)
+            stats[name].record_us((time.perf_counter_ns() - t0) / 1e3)
+    return stats
+
+
 def stage_breakdown(planner: Planner, problem: Problem, solves: int) -> dict[str, float]:
     """Mean time per solve of each stage [us] over ``solves`` plain-launch solves (no graph).
 
@@ -352,6 +421,9 @@ def main(argv=None) -> int:
     p.add_argument("--collision-ab", nargs="+", default=[], choices=["auto", "off", "on"], metavar="PARALLEL",
                    help="with --obstacles: time each count with each of these cost.collision.parallel settings (at "
                         "least two), all interleaved solve by solve (e.g. off on)")
+    p.add_argument("--batched", nargs="+", type=int, default=[], metavar="M",
+                   help="also time the batched solve of M robots (1..64) for each M, e.g. 1 2 4 8 16 32, next to M "
+                        "single solves one after another")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
@@ -365,6 +437,8 @@ def main(argv=None) -> int:
 
     if any(not 0 <= n <= W_MAX for n in args.obstacles) or len(set(args.obstacles)) == 1:
         p.error(f"--obstacles needs at least two different counts in [0, {W_MAX}], e.g. 0 4 16 64")
+    if any(not 1 <= m <= 64 for m in args.batched):
+        p.error("--batched takes robot counts in 1..64, e.g. 1 2 4 8 16 32")
     if args.collision_ab and (len(set(args.collision_ab)) == 1 or not args.obstacles):
         p.error("--collision-ab needs --obstacles and at least two different settings, e.g. off on")
     device = resolve_device(args.device)
@@ -435,6 +509,9 @@ def main(argv=None) -> int:
 
     if args.obstacles and "ours" in args.methods:
         out.update(time_obstacles(device, model, problem, precisions, args))
+
+    if args.batched:
+        out["batched"] = time_batched(device, model, problem, precisions, args)
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
     print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + "; with "

@@ -89,8 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"simppi-solver: ready on {server.endpoint} (device {device}, {planner.precision}, {cfg.mppi.method}, "
-          f"N={cfg.mppi.samples}, K={cfg.mppi.steps}, {robots} robot{'s' if robots > 1 else ''}, graph {'on' if planner.uses_graph else 'off'}, CURVE "
-          f"{'on' if server.auth is not None else 'off'})", flush=True)
+          f"N={cfg.mppi.samples}, K={cfg.mppi.steps}, {robots} robot{'s' if robots > 1 else ''}, graph "
+          f"{'on' if planner.uses_graph else 'off'}, CURVE {'on' if server.auth is not None else 'off'})", flush=True)
     lost = []
     try:
         server.serve()

@@ -47,7 +47,7 @@ def assert_same_planner(a: Planner, b: Planner) -> None:
     np.testing.assert_array_equal(a.warm_start, b.warm_start)
     np.testing.assert_array_equal(a.last_u_star(), b.last_u_star())
     np.testing.assert_array_equal(a.last_samples(), b.last_samples())
-    for x, y in zip(a.last_costs(), b.last_costs()):
+    for x, y in zip(a.last_costs(), b.last_costs(), strict=True):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(a._seed.numpy(), b._seed.numpy())
     np.testing.assert_array_equal(a._guide.numpy(), b._guide.numpy())
@@ -134,11 +134,11 @@ def test_robot_left_out_keeps_everything(chain, rng):
         fleet.optimize([0, 1])
     np.testing.assert_array_equal(kept.warm_start, before[0])
     np.testing.assert_array_equal(kept.last_samples(), before[1])
-    for x, y in zip(kept.last_costs(), before[2]):
+    for x, y in zip(kept.last_costs(), before[2], strict=True):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(kept._seed.numpy(), before[3])
     assert_same_answer(fleet.action(2), before[4])
-    assert all(not np.array_equal(fleet.action(r).ddq, o.ddq) for r, o in zip((0, 1), others))
+    assert all(not np.array_equal(fleet.action(r).ddq, o.ddq) for r, o in zip((0, 1), others, strict=True))
 
 
 def test_bad_state_of_one_robot_changes_no_other_answer(chain, rng):

@@ -5,9 +5,11 @@ against a single-robot planner fed that robot's states alone)."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -86,11 +88,11 @@ def test_two_robots_each_get_their_own_answer_from_one_batch(fleet_server, endpo
     alone = [Alone(fleet_server.cfg, chain) for _ in range(ROBOTS)]
     for seq in range(4):
         states = [robot_state(r, seq, rng) for r in range(ROBOTS)]
-        for sock, s in zip(socks, states):
+        for sock, s in zip(socks, states, strict=True):
             sock.send(encode_state(s))
         time.sleep(0.1)  # both arrive before the turn
         serve_turn(fleet_server)
-        for r, (sock, s) in enumerate(zip(socks, states)):
+        for r, (sock, s) in enumerate(zip(socks, states, strict=True)):
             cmd = reply(sock)
             assert (cmd.seq, cmd.run) == (seq, s.run)
             assert bool(cmd.status & Status.WARM_START_RESET) == (seq == 0)
@@ -223,3 +225,38 @@ def test_robots_setting_is_checked():
     out = subprocess.run([sys.executable, "-m", "solver_side.cli", "--robots", "2", "--method", "spline",
                           "--device", "cpu", "--set", PLAIN], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "mppi.method" in out.stderr and "single_instance" in out.stderr
+
+
+def test_fleet_figures_pool_every_robot():
+    """The fleet's command ages are pooled from the robots' by-age counts and its round trips from their ticks."""
+    from harness.fleet_loopback import fleet_figures, fleet_goals
+
+    robots = [{"command_age_ticks": {"by_age": {"0": 90, "1": 10}}, "deadline_misses": 1, "brake_events": 0,
+               "converged": True, "convergence_time_s": 1.5},
+              {"command_age_ticks": {"by_age": {"1": 50, "3": 50}}, "deadline_misses": 2, "brake_events": 1,
+               "converged": False, "convergence_time_s": None}]
+    f = fleet_figures(robots, [np.full(100, 200.0), np.full(100, 400.0)])
+    assert f["command_age_ticks"] == {"count": 200, "p50": 1, "p99": 3, "max": 3}
+    assert f["rtt_us"]["count"] == 200 and f["rtt_us"]["p50"] == pytest.approx(300.0) and f["rtt_us"]["max"] == 400
+    assert (f["deadline_misses"], f["brake_events"], f["converged"], f["worst_convergence_time_s"]) == (3, 1, 1, 1.5)
+    goals = fleet_goals(4)
+    assert len({g[:3] for g in goals}) == 4 and all(len(g) == 7 for g in goals)
+
+
+def test_fleet_loopback_two_robots_lockstep(tmp_path):
+    """scripts/loopback_sim.py --robots 2 in lockstep: one solver process (two robot slots) and two robot
+    processes, each its own goal; both served for every tick, each by its own slot, in batches (about 30 s on the
+    2-core development machine, most of it three processes starting)."""
+    out = tmp_path / "fleet.json"
+    run = subprocess.run([sys.executable, "scripts/loopback_sim.py", "--robots", "2", "--mode", "lockstep",
+                          "--duration", "0.1", "--device", "cpu", "--json", str(out)], capture_output=True, text=True,
+                         timeout=600, cwd=Path(__file__).resolve().parents[1])
+    assert run.returncode == 0, run.stderr[-3000:]
+    s = json.loads(out.read_text())
+    ticks = [r["ticks"] for r in s["robots"]]
+    assert ticks == [100, 100] and s["fleet"]["brake_events"] == 0
+    sv = s["solver"]
+    assert sv["robots"] == 2 and sv["solves"] >= 200 and [p["solves"] for p in sv["per_robot"]] == [100, 100]
+    assert sv["rejected"] == 0 and sv["foreign_client_dropped"] == 0
+    assert s["robots"][0]["goal"] != s["robots"][1]["goal"]
+    assert "fleet : lockstep" in run.stdout and "batched solves" in run.stdout
