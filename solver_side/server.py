@@ -9,10 +9,11 @@ amount of work per solve and memory stays within ZeroMQ's receive high-water mar
 
 Sessions belong to clients. A client is its ROUTER identity (one per connection) and, with CURVE on, its public
 key; the session table is a dict keyed by client, each entry its own session (run, last seq, retired runs, last
-heard). One session is served at a time (the live one; the table is built so that several could later be served,
-each its own session). A state from another client is dropped and counted (``foreign_client_dropped``) while the
-live session has been heard within ``server.session_takeover_s``; after that silence the newest client takes over
-(``takeovers``), so a restarted robot recovers on its own but nobody can displace a live one.
+heard). This server serves one session at a time (the live one; solver_side/fleet_server.py serves
+``server.robots`` of them, each its own robot slot, in one batched solve a turn). A state from another client is
+dropped and counted (``foreign_client_dropped``) while the live session has been heard within
+``server.session_takeover_s``; after that silence the newest client takes over (``takeovers``), so a restarted
+robot recovers on its own but nobody can displace a live one.
 
 Within a client's session, runs are robot runs (the state's ``run`` id). A state of a new run resets the warm
 start and retires the previous run: later states of a retired run are dropped and counted (``old_run``), as are
@@ -154,7 +155,7 @@ class SolverServer:
         self.catch_up_turns = 0  # turns that read past the budget to reach the live client's newest state
         self.clients_forgotten = 0
         self._sessions: dict[tuple[bytes, str], Session] = {}  # the session table, keyed by client
-        self._live: tuple[bytes, str] | None = None  # the served session's key (one robot at a time, for now)
+        self._live: tuple[bytes, str] | None = None  # the served session's key (one robot; fleet_server.py: many)
         self._served: Session | None = None  # the session the warm start belongs to
         self._takeover_ns = int(cfg.server.session_takeover_s * 1e9)
         self._max_bytes = cfg.server.max_message_bytes
