@@ -260,3 +260,43 @@ def test_fleet_loopback_two_robots_lockstep(tmp_path):
     assert sv["rejected"] == 0 and sv["foreign_client_dropped"] == 0
     assert s["robots"][0]["goal"] != s["robots"][1]["goal"]
     assert "fleet : lockstep" in run.stdout and "batched solves" in run.stdout
+
+
+@pytest.mark.skipif(not zmq.has("curve"), reason="this libzmq has no CURVE (built without libsodium)")
+def test_curve_robots_each_get_a_slot_of_their_own_key(chain, tmp_path, rng):
+    """With CURVE on, two listed robots (each its own key pair) hold a slot each, keyed by their public keys; an
+    unlisted client never gets a connection, so it takes no slot and gets no command."""
+    from shared.protocol import generate_key_pair
+    from tests.test_curve import client
+
+    for name in ("solver", "robot1", "robot2", "stranger"):
+        generate_key_pair(str(tmp_path), name)
+    (tmp_path / "robots").mkdir()
+    for name in ("robot1", "robot2"):
+        (tmp_path / "robots" / f"{name}.key").write_text((tmp_path / f"{name}.key").read_text())
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', 'mppi.precision="float64"',
+                                 f'server.curve_secret_key="{tmp_path / "solver.key_secret"}"',
+                                 f'server.curve_authorized_keys="{tmp_path / "robots"}"'])
+    srv = FleetServer(cfg, FleetPlanner(cfg, chain, ROBOTS, "cpu"), context=zmq.Context())
+    try:
+        socks = [client(srv.endpoint, srv.context, tmp_path, name) for name in ("robot1", "robot2", "stranger")]
+        for seq in range(2):
+            for r, sock in enumerate(socks):
+                try:  # (the refused stranger has no connection: its send would wait for one)
+                    sock.send(encode_state(robot_state(r, seq, rng)), zmq.NOBLOCK)
+                except zmq.Again:
+                    assert r == 2
+            time.sleep(0.2)
+            serve_turn(srv)
+            for sock in socks[:2]:
+                assert reply(sock).seq == seq
+        assert not socks[2].poll(200) and srv.foreign_client_dropped == 0
+        users = {key[1] for key in srv._slot_of}
+        assert len(users) == 2 and "" not in users  # each slot's client carries its own CURVE public key
+        assert [p["solves"] for p in srv.summary()["per_robot"]] == [2, 2]
+        for sock in socks:
+            sock.close()
+    finally:
+        srv.close()
+        srv.context.destroy(linger=0)
