@@ -73,8 +73,6 @@ class FleetPlanner:
             self._robots = wp.array([self._robot_arrays(q) for q in self.planners], dtype=ks.robots.RobotArrays)
             self._hps = wp.empty(robots, dtype=ks.horizon.HorizonParams)
             self._sps = wp.empty(robots, dtype=ks.sampling.SampleParams)
-            self._cps = wp.array([q._cost_params for q in self.planners], dtype=ks.costs.CostParams)
-            self._cols = wp.array([q._collision for q in self.planners], dtype=ks.collision.CollisionParams)
             # which robots this solve serves: the host's view, copied in with the states where the device cannot
             # read it (CUDA, pinned); on the CPU the kernels read it in place
             self._active = wp.zeros(robots, dtype=wp.int32)
@@ -94,6 +92,11 @@ class FleetPlanner:
         a.net_shared, a.net_per_sample = q._net_shared, q._net_per_sample
         a.terms, a.term_totals, a.costs, a.compensated, a.weights = q._terms, q._term_totals, q._costs, \
             q._compensated, q._weights
+        a.damping_ref = q._cost_params.damping_ref
+        w = q._collision
+        a.world_count, a.world_kind, a.world_position, a.world_quaternion, a.world_size, a.world_velocity = \
+            w.count, w.kind, w.position, w.quaternion, w.size, w.velocity
+        a.stage_cost = w.stage_cost
         return a
 
     def _refresh_params(self) -> None:
@@ -134,7 +137,7 @@ class FleetPlanner:
             def collision():
                 wp.launch_tiled(ks.collision_stage.collision_stage_batch_kernel, dim=[r, self.samples,
                                                                                       p.collision_steps],
-                                inputs=[p._chain, self._cols, self._robots, self._active],
+                                inputs=[p._chain, p._collision, self._robots, self._active],
                                 block_dim=p.collision_lanes, device=dev)
 
             stages.append(Stage("collision", collision, (ks.collision_stage.collision_stage_batch_kernel.key,)))
@@ -147,8 +150,8 @@ class FleetPlanner:
                           dim=(r, self.samples, p._net_per_sample.shape[1]),
                           inputs=[p._net_params, self._robots, self._active], device=dev, block_dim=256)
             wp.launch_tiled(ks.rollout.rollout_reduce_batch_kernel, dim=[r, self.samples],
-                            inputs=[p._chain, self._cps, p._net_params, self._cols, self._robots, self._active,
-                                    int(p.per_state_net), p._control_cost, p._update_params],
+                            inputs=[p._chain, p._cost_params, p._net_params, p._collision, self._robots,
+                                    self._active, int(p.per_state_net), p._control_cost, p._update_params],
                             block_dim=lanes, device=dev)
 
         first = (ks.self_collision.rollout_preactivation_batch_kernel.key,) if pre else ()

@@ -12,7 +12,7 @@ import warp as wp
 from .collision import CollisionParams, state_collision_share
 from .dtypes import scalar
 from .kinematics import Chain
-from .rollout import single_instance_angles
+from .rollout import robot_collision_params, single_instance_angles
 from .robots import RobotArrays
 from .self_collision import vec8
 
@@ -63,16 +63,15 @@ def collision_trajectory_stage_kernel(chain: Chain, col: CollisionParams, theta_
 
 
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def collision_stage_batch_kernel(chain: Chain, cols: wp.array(dtype=CollisionParams),
-                                 robots: wp.array(dtype=RobotArrays), active: wp.array(dtype=wp.int32)):
+def collision_stage_batch_kernel(chain: Chain, col: CollisionParams, robots: wp.array(dtype=RobotArrays),
+                                 active: wp.array(dtype=wp.int32)):
     """collision_stage_kernel with a robot index (solver_side/fleet.py): block (r, n, e) on robot r's arrays and
-    world. A robot without obstacles does nothing, as its single-robot solve runs no collision stage (its cost
-    reads no stage sum then: collision.collision_time); nor does an inactive one."""
+    world (rollout.robot_collision_params). A robot without obstacles does nothing, as its single-robot solve runs
+    no collision stage (its cost reads no stage sum then: collision.collision_time); nor does an inactive one."""
     r, n, e, lane = wp.tid()
     if active[r] == 0:
         return
-    col = cols[r]
-    if col.count[0] == 0:
-        return
     a = robots[r]
-    collision_stage_state(chain, col, a.state, a.u, a.du, n, e, lane, wp.block_dim())
+    if a.world_count[0] == 0:
+        return
+    collision_stage_state(chain, robot_collision_params(col, a), a.state, a.u, a.du, n, e, lane, wp.block_dim())

@@ -334,17 +334,40 @@ def shift_warm_start_kernel(u_star: wp.array(dtype=scalar), u: wp.array(dtype=sc
         u[m] = ZERO
 
 
+@wp.func
+def robot_cost_params(p: CostParams, a: RobotArrays) -> CostParams:
+    """The cost parameters (every robot's the same) with robot a's own dtheta_goal (eq. 29)."""
+    mine = p
+    mine.damping_ref = a.damping_ref
+    return mine
+
+
+@wp.func
+def robot_collision_params(col: CollisionParams, a: RobotArrays) -> CollisionParams:
+    """The collision term's parameters (the arm's spheres and the settings: every robot's the same) with robot a's
+    own world, step times and collision-stage sums."""
+    mine = col
+    mine.count = a.world_count
+    mine.kind = a.world_kind
+    mine.position = a.world_position
+    mine.quaternion = a.world_quaternion
+    mine.size = a.world_size
+    mine.velocity = a.world_velocity
+    mine.step_time = a.step_time
+    mine.stage_cost = a.stage_cost
+    return mine
+
+
 @wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def rollout_reduce_batch_kernel(chain: Chain, cps: wp.array(dtype=CostParams), net: NetParams,
-                                cols: wp.array(dtype=CollisionParams), robots: wp.array(dtype=RobotArrays),
-                                active: wp.array(dtype=wp.int32), per_state_net: int,
-                                control_cost: wp.array(dtype=scalar), up: UpdateParams):
+def rollout_reduce_batch_kernel(chain: Chain, p: CostParams, net: NetParams, col: CollisionParams,
+                                robots: wp.array(dtype=RobotArrays), active: wp.array(dtype=wp.int32),
+                                per_state_net: int, control_cost: wp.array(dtype=scalar), up: UpdateParams):
     """rollout_reduce_kernel with a robot index (solver_side/fleet.py): block (r, n) is robot r's sample n, on its
-    own arrays, cost parameters and world (inactive: nothing)."""
+    own arrays, dtheta_goal and world (robot_cost_params, robot_collision_params; inactive: nothing)."""
     r, n, lane = wp.tid()
     if active[r] == 0:
         return
     a = robots[r]
-    rollout_reduce_sample(chain, cps[r], net, cols[r], a.state, a.u, a.du, a.step_time, a.result, a.net_shared,
-                          a.net_per_sample, a.guide, per_state_net, control_cost, up, a.terms, a.term_totals, a.costs,
-                          a.compensated, n, lane, wp.block_dim())
+    rollout_reduce_sample(chain, robot_cost_params(p, a), net, robot_collision_params(col, a), a.state, a.u, a.du,
+                          a.step_time, a.result, a.net_shared, a.net_per_sample, a.guide, per_state_net, control_cost,
+                          up, a.terms, a.term_totals, a.costs, a.compensated, n, lane, wp.block_dim())
