@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.loopback import ROOT, LoopbackOptions, _common_flags, _start_solver, child_env
+from harness.loopback import ROOT, LoopbackOptions, _common_flags, child_env, start_solver
 from shared.goals import fig11_goal
 
 
@@ -56,7 +56,7 @@ def run_fleet_loopback(o: FleetOptions) -> dict:
     so = FleetOptions(**{**o.__dict__, "overrides": [*o.overrides, f"server.robots={o.robots}"]})
     with tempfile.TemporaryDirectory(prefix="simppi-fleet-") as tmp:
         solver_json = f"{tmp}/solver.json"
-        solver, endpoint, device = _start_solver(so, solver_json)
+        solver, endpoint, device = start_solver(so, solver_json)
         procs = []
         try:
             for i, goal in enumerate(goals):

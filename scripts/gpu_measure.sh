@@ -19,6 +19,8 @@
 # RT10_PIN=1 pins it as pinab does) and
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
 # franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
+# pagestart / pagewait (docs/results.md and docs/scenarios.md regenerated on CUDA, detached; .whl/mpl.tar.xz carried).
+# fleetbench (bench_solver --batched M = 1..32), fleetloop (the fleet loopback for FLEET_M robots, FLEET_S s realtime on CUDA).
 # pinab (the realtime loop plain and with the robot pinned to a core, PIN_FIFO=1 under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
@@ -39,7 +41,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       groups=("tests/test_fusion.py"
               "tests/test_kernels.py tests/test_paper_values.py tests/test_robot_model.py tests/test_self_collision_and_manipulability.py"
               "tests/test_collision_cost.py tests/test_goal_ik.py tests/test_planar_arm.py tests/test_ur5.py"
-              "tests/test_methods_and_graph.py tests/test_moving_goal.py")
+              "tests/test_methods_and_graph.py tests/test_moving_goal.py tests/test_fleet.py tests/test_stop_bound.py")
       pids=(); i=0
       for g in "${groups[@]}"; do
         # shellcheck disable=SC2086
@@ -57,7 +59,9 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         for code in new base; do
           [ $code = base ] && [ ! -d .base ] && continue
           script=scripts/bench_solver.py; [ $code = base ] && script=.base/scripts/bench_solver.py
-          timeout 150 $py $script --device cuda --methods ours --precision float32 float64 --solves 2000 \
+          # the baseline's packages first: its scripts and their child processes import .base's code
+          pp=$PYTHONPATH; [ $code = base ] && pp=$PWD/.base:$PYTHONPATH
+          PYTHONPATH=$pp timeout 150 $py $script --device cuda --methods ours --precision float32 float64 --solves 2000 \
             --warmup 200 --stage-solves 200 --no-sweep --json "$out/solverab_${code}_$r.json" "$@" 2>&1 \
             | tee "$out/solverab_${code}_$r.txt" | grep -E "^ours|^ours +float|copies|copy in" | sed "s/^/$code $r: /"
         done
@@ -162,7 +166,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       timeout $((d + 90)) $py scripts/bench_tick.py --duration "$d" --json "$out/tick.json" 2>&1 | tee "$out/tick.txt" \
         | tail -12
       if [ -d .base ]; then
-        timeout $((d + 90)) $py .base/scripts/bench_tick.py --duration "$d" --json "$out/tick_base.json" 2>&1 \
+        PYTHONPATH=$PWD/.base:$PYTHONPATH timeout $((d + 90)) $py .base/scripts/bench_tick.py --duration "$d" --json "$out/tick_base.json" 2>&1 \
           | tee "$out/tick_base.txt" | tail -12
       fi ;;
     schemes)  # the command schemes on CUDA, one after the other, the same goal (Fig. 11)
@@ -171,6 +175,38 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
       done ;;
+    fleetbench)  # one solver, many arms: the batched solve of M = 1..32 robots next to M single solves (bench_solver
+      # --batched), both precisions
+      timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --no-sweep \
+        --solves ${FLEET_SOLVES:-1000} --warmup 100 --stage-solves 50 --batched 1 2 4 8 16 32 \
+        --json "$out/batched.json" "$@" 2>&1 | tee "$out/batched.txt" | grep -E "M +[0-9]+:|^==|Error|error" ;;
+    fleetloop)  # the fleet loopback: loopback_sim --robots M, realtime on CUDA, FLEET_S s, for each M of FLEET_M
+      for m in ${FLEET_M:-16 32}; do
+        timeout $(( ${FLEET_S:-60} + 200 )) $py scripts/loopback_sim.py --robots "$m" --mode realtime \
+          --duration "${FLEET_S:-60}" --device cuda --json "$out/fleet_$m.json" 2>&1 | tee "$out/fleet_$m.txt" | tail -30
+      done ;;
+    pagestart)  # docs/results.md (every experiment of scripts/reproduce.py) and docs/scenarios.md (scripts/scenarios_report.py)
+      # regenerated on CUDA, both at once, detached so that they outlive the call; into a copy of docs/ under
+      # $HOME/page (the next call's tree is a fresh copy); matplotlib from .whl/mpl.tar.xz (carried), kept in $HOME/mpl
+      [ -f .whl/mpl.tar.xz ] && mkdir -p "$HOME/mpl" && tar -xJf .whl/mpl.tar.xz -C "$HOME/mpl"
+      rm -rf "$HOME/page" && mkdir -p "$HOME/page" && cp -r docs "$HOME/page/docs"
+      PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
+        d=$HOME/page
+        '"$py"' scripts/reproduce.py --no-progress --device cuda --jobs '"${PAGE_JOBS:-8}"' --out $d/docs \
+          > $d/reproduce.txt 2>&1; echo $? > $d/reproduce.rc' > /dev/null 2>&1 < /dev/null &
+      PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
+        d=$HOME/page
+        '"$py"' scripts/scenarios_report.py --device cuda --out $d/docs > $d/scenarios.txt 2>&1; echo $? > $d/scenarios.rc
+        ' > /dev/null 2>&1 < /dev/null &
+      echo "page started" ;;
+    pagewait)  # the next call after pagestart: wait for both (up to PAGE_WAIT s), then the pages and their data
+      for _ in $(seq "${PAGE_WAIT:-580}"); do
+        [ -s "$HOME/page/reproduce.rc" ] && [ -s "$HOME/page/scenarios.rc" ] && break; sleep 1; done
+      echo "reproduce rc $(cat "$HOME/page/reproduce.rc" 2>/dev/null), scenarios rc $(cat "$HOME/page/scenarios.rc" 2>/dev/null)"
+      tail -12 "$HOME/page/reproduce.txt"; tail -5 "$HOME/page/scenarios.txt"
+      mkdir -p "$out/docs" && cp -r "$HOME/page/docs/results.md" "$HOME/page/docs/scenarios.md" \
+        "$HOME/page/docs/results_data" "$HOME/page/docs/img" "$out/docs/" 2>/dev/null
+      cp "$HOME/page/"*.txt "$out/" 2>/dev/null ;;
     pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own (PIN_FIFO=1: under
       # SCHED_FIFO) with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
       # the other cores through taskset), PIN_S s of random goals each (5 s each), alternated twice

@@ -46,7 +46,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="configuration override for both sides (repeatable)")
     p.add_argument("--robots", type=int, metavar="M", help="M robot processes against one solver (server.robots = "
-                   "M), each its own goal; prints per-robot and fleet figures (README 'Many arms, one solver')")
+                   "M), each its own goal; prints per-robot and fleet figures (docs/fleet.md)")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--trace", metavar="PATH", help="write the robot's per-tick trace (.npz)")
     p.add_argument("--plant", choices=["mujoco", "franka_sim"], default="mujoco",
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     print()
     print(format_summary(summary) + ("\nwrote " + ", ".join(files) if files else "") if a.verbose else
           short_summary(summary, files))
-    code = summary["robot_exit_code"]  # simppi-robot's exit status (README "Exit status"): 0, 1 or 3 here
+    code = summary["robot_exit_code"]  # simppi-robot's exit status (docs/safety.md, "Exit status"): 0, 1 or 3 here
     return code if code in (0, 1, 3) else 1
 
 
