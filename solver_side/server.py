@@ -9,10 +9,11 @@ amount of work per solve and memory stays within ZeroMQ's receive high-water mar
 
 Sessions belong to clients. A client is its ROUTER identity (one per connection) and, with CURVE on, its public
 key; the session table is a dict keyed by client, each entry its own session (run, last seq, retired runs, last
-heard). One session is served at a time (the live one; the table is built so that several could later be served,
-each its own session). A state from another client is dropped and counted (``foreign_client_dropped``) while the
-live session has been heard within ``server.session_takeover_s``; after that silence the newest client takes over
-(``takeovers``), so a restarted robot recovers on its own but nobody can displace a live one.
+heard). This server serves one session at a time (the live one; solver_side/fleet_server.py serves
+``server.robots`` of them, each its own robot slot, in one batched solve a turn). A state from another client is
+dropped and counted (``foreign_client_dropped``) while the live session has been heard within
+``server.session_takeover_s``; after that silence the newest client takes over (``takeovers``), so a restarted
+robot recovers on its own but nobody can displace a live one.
 
 Within a client's session, runs are robot runs (the state's ``run`` id). A state of a new run resets the warm
 start and retires the previous run: later states of a retired run are dropped and counted (``old_run``), as are
@@ -155,11 +156,12 @@ class SolverServer:
         self.catch_up_turns = 0  # turns that read past the budget to reach the live client's newest state
         self.clients_forgotten = 0
         self._sessions: dict[tuple[bytes, str], Session] = {}  # the session table, keyed by client
-        self._live: tuple[bytes, str] | None = None  # the served session's key (one robot at a time, for now)
+        self._live: tuple[bytes, str] | None = None  # the served session's key (one robot; fleet_server.py: many)
         self._served: Session | None = None  # the session the warm start belongs to
         self._takeover_ns = int(cfg.server.session_takeover_s * 1e9)
         self._max_bytes = cfg.server.max_message_bytes
         self._dof = cfg.model.dof
+        self._read_budget = cfg.server.read_budget  # (the fleet server reads at least two per robot)
         self._poller = zmq.Poller()  # one for the socket's life (socket.poll builds one per call)
         self._poller.register(self.socket, zmq.POLLIN)
         self._dump = dump
@@ -249,10 +251,10 @@ class SolverServer:
         batch: dict[tuple[bytes, str], tuple[StateMsg, int]] = {}
         decodes: dict[bytes, int] = {}
         beyond: dict[bytes, tuple[list, int]] = {}  # per client: its newest message past its share
-        live = self._live[0] if self._live is not None else None
+        live = self._live_identities()
         reads, since_live = 0, 2
         frames_wanted = self.auth is not None  # CURVE: the payload's frame carries the client's key
-        while reads < sc.read_budget or (since_live < 2 and reads < CATCH_UP_READS):
+        while reads < self._read_budget or (since_live < 2 and reads < CATCH_UP_READS):
             if reads and not self._ready():  # (the poll that woke this turn said the first one is there)
                 break
             try:
@@ -262,7 +264,7 @@ class SolverServer:
             reads += 1
             t_recv = time.monotonic_ns()
             ident = frames[0] = frames[0].bytes if frames_wanted else frames[0]
-            since_live = 0 if ident == live else since_live + 1
+            since_live = 0 if ident in live else since_live + 1
             n = decodes[ident] = decodes.get(ident, 0) + 1
             if n > sc.client_decodes:
                 if ident in beyond:
@@ -272,11 +274,15 @@ class SolverServer:
             self._take(frames, t_recv, batch)
         else:
             self.budget_exhausted += 1
-        if reads > sc.read_budget:
+        if reads > self._read_budget:
             self.catch_up_turns += 1
         for frames, t_recv in beyond.values():
             self._take(frames, t_recv, batch)
         return batch
+
+    def _live_identities(self) -> tuple:
+        """The ROUTER identities of the served sessions, whose backlog a turn reads past the budget."""
+        return (self._live[0],) if self._live is not None else ()
 
     def _flooded(self, read: int, now_ns: int) -> None:
         """A message dropped unread past its client's share. Warned of only when the client sent more this turn than
@@ -488,12 +494,14 @@ class SolverServer:
         log.info("each answer is held ~%d ticks by the robot: planning with fine steps of %g ms (mppi.%s)", hold,
                  step * 1e3, "slow_step_factor" if step != m.dt1_s else "dt1_s")
 
-    def _write_dump(self, cmd: CommandMsg, result) -> None:
-        """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only)."""
-        line = {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
-                "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
-                "ess": result.ess, "temperature": result.temperature,
-                "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
+    def _write_dump(self, cmd: CommandMsg, result, robot: int | None = None) -> None:
+        """One JSON line per dumped solve: timing, horizon and the per-term cost split (diagnostics only); with
+        ``robot``, the fleet server's robot slot first."""
+        line = {} if robot is None else {"robot": robot}
+        line |= {"seq": cmd.seq, "solve_us": round(cmd.solve_us, 1), "status": cmd.status, "e_cur": result.e_cur,
+                 "dt2_s": result.dt2_s, "horizon_s": result.horizon_s, "min_cost": result.min_cost,
+                 "ess": result.ess, "temperature": result.temperature,
+                 "ddq": [round(v, 6) for v in result.ddq.tolist()], **self.planner.term_breakdown()}
         try:
             self._dump.write(json.dumps(line) + "\n")
         except (OSError, ValueError) as exc:  # a full disk, a closed file: the dump stops, the robot is still served
