@@ -61,6 +61,7 @@ from robot_side import envelope_kernels as kernels
 from robot_side.control_law import Dynamics
 from shared.config import SafetyConfig
 from shared.robot_model import RobotModel
+from shared.stop_bound import guard_parameters, torque_capability  # noqa: F401  (re-exported)
 
 
 @dataclass
@@ -153,30 +154,6 @@ def unreachable_reason(position, reach: tuple[np.ndarray, float], core: np.ndarr
     return None
 
 
-def torque_capability(model: RobotModel, samples: int = 512, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(deceleration each joint can hold while every joint brakes at once [rad/s^2], max_q |M_ij(q)| summed over j
-    as an (n, n) matrix of per-row maxima): over ``samples`` seeded uniform configurations inside the limits, the
-    smallest (tau_max_i - |g_i(q)|) / sum_j |M_ij(q)|, and for each row i the largest |M_ij(q)| of every column j.
-    The envelope plans its stops with these (module docstring, "The torque state"). The FR3's joint 2 holds about
-    4.9 rad/s^2 at its worst (outstretched against gravity); the UR5's weakest joint about 15."""
-    import pinocchio as pin
-
-    pm = model.pinocchio_model()
-    data = pm.createData()
-    lim = model.limits
-    rng = np.random.default_rng(seed)
-    capability = np.full(model.dof, np.inf)
-    rows = np.zeros((model.dof, model.dof))
-    for _ in range(samples):
-        q = rng.uniform(lim.lower_rad, lim.upper_rad)
-        m = np.abs(np.asarray(pin.crba(pm, data, q)))
-        m = np.maximum(np.triu(m), np.triu(m, 1).T)  # crba fills the upper triangle
-        gravity = np.abs(np.asarray(pin.computeGeneralizedGravity(pm, data, q)))
-        capability = np.minimum(capability, (lim.tau_max_nm - gravity) / m.sum(axis=1))
-        rows = np.maximum(rows, m)
-    return np.maximum(capability, 0.0), rows
-
-
 class SafetyEnvelope:
     """Acceleration guard and torque limits for one robot model and control period ``dt_s``.
 
@@ -199,17 +176,16 @@ class SafetyEnvelope:
         self.counters = SafetyCounters()
         self._tau_d = np.zeros(n)  # last commanded torque, gravity excluded (libfranka: start from 0)
         self._a_max, self._rate = float(cfg.ddq_max), float(cfg.torque_rate_nm)
-        capability, inertia_rows = torque_capability(model)
-        self.decel = np.ascontiguousarray(np.minimum(cfg.guard_decel, 0.9 * capability), dtype=np.float64)
+        guard = guard_parameters(model, cfg, self.dt)  # shared with the solver's stop bound (mppi.stop_bound)
+        self.decel = guard.decel
         if not np.all(self.decel > 0.0):
             from shared.errors import ConfigError
 
             raise ConfigError("safety.guard_decel", cfg.guard_decel, "a deceleration the arm's torques can give: "
                               f"joints {np.flatnonzero(self.decel <= 0.0) + 1} cannot hold against gravity at "
                               "tau_max in some configuration")
-        build_ticks = float(np.max(inertia_rows @ self.decel)) / self._rate  # the braking torque from zero
-        self.build_lag_s = build_ticks * self.dt
-        self.lag_s = max(float(cfg.guard_lag_s), 0.5 * self.build_lag_s)  # T without the held torque's t_r
+        self.build_lag_s = guard.build_lag_s  # the braking torque from zero
+        self.lag_s = guard.lag_s  # T without the held torque's t_r
         self._dq_prev = np.zeros(n)
         self._primed = False  # dq_prev holds a measured velocity (not on the first tick after reset)
         self._lo, self._hi = np.zeros(n), np.zeros(n)

@@ -53,11 +53,12 @@ AUTH_MODES = ("curve", "none")
 # The defaults are simppi's ("setting B" of BENCHMARKS.md, picked by scripts/bench_goals.py on random 6-D goals):
 # the goal-time joint target with informed samples and their guide, eq. 25's lambda relative to the cost spread,
 # a horizon of at most 1.05 s and w_ori = 50. These overrides restore the paper's own settings (lambda = 1, purely
-# random samples, dt2 up to 0.25 s, w_ori = 10), for the comparisons that need them: `--set` each, or
-# load_config(overrides=[*PAPER_SETTINGS, ...]).
+# random samples, dt2 up to 0.25 s, w_ori = 10, samples not bounded by the robot's stop bound), for the
+# comparisons that need them: `--set` each, or load_config(overrides=[*PAPER_SETTINGS, ...]).
 PAPER_SETTINGS: tuple[str, ...] = (
     'mppi.temperature_mode="fixed"', 'mppi.goal_ik="off"', 'mppi.informed="off"', "mppi.informed_guide_w=0.0",
     "mppi.informed_guide_fade=0.0", "horizon.dt2_max_s=0.25", "cost.tracking.w_ori=10.0", "mppi.slow_step_factor=1.0",
+    "mppi.stop_bound=false",
 )
 
 
@@ -188,6 +189,14 @@ class MPPIConfig:
     control_cost: tuple[float, ...] = (0.01,) * NJ
     discount: float = 0.99  # gamma of the per-step discount gamma^k (section IV-B)
     ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, docs/fr3.md)
+    # Plan within the robot's stop bound (not in the paper; shared/stop_bound.py, docs/paper_readings.md): every
+    # sample's first acceleration is projected onto the joint guard's box (robot_side/safety.py) at the measured
+    # state, made stricter by stop_bound_margin_rad of position margin and stop_bound_lag_s of reaction time, so
+    # that the costs see the motion the robot will let happen and u* (their weighted mean) stays inside the box:
+    # the robot's guard then stays a last resort. false: the paper's unbounded samples.
+    stop_bound: bool = True
+    stop_bound_margin_rad: float = 0.01  # [rad], on top of safety.guard_margin_rad
+    stop_bound_lag_s: float = 0.02  # [s], on top of the guard's reaction time
     seed: int = 0  # random seed of the sampler
     # Informed samples (solver_side/kernels/informed.py; not in the paper): "on" overwrites rollout 1 with a braking
     # acceleration (-dq / t_K) and rollouts 2.. with a damped-least-squares landing on the goal at each fraction of
@@ -303,6 +312,9 @@ class MPPIConfig:
         _check_choice(s, "informed", self.informed, AUTO_OFF_ON)
         _check_choice(s, "goal_ik", self.goal_ik, AUTO_OFF_ON)
         _check_bool(s, "moving_goal_guide", self.moving_goal_guide)
+        _check_bool(s, "stop_bound", self.stop_bound)
+        _check_number(s, "stop_bound_margin_rad", self.stop_bound_margin_rad, 0.0, 0.5)
+        _check_number(s, "stop_bound_lag_s", self.stop_bound_lag_s, 0.0, 1.0)
         object.__setattr__(self, "informed_fractions", _check_vector(s, "informed_fractions",
                                                                      self.informed_fractions, None, lo=0.0,
                                                                      lo_open=True))

@@ -39,6 +39,7 @@ from shared.link_spheres import ARMS as SPHERE_ARMS
 from shared.link_spheres import JointSpheres, joint_frame_spheres, load_link_spheres, plant_spheres_path
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet, weights_path
+from shared.stop_bound import StopBound, solver_bound
 from shared.world import ROW, W_MAX, WorldArrays
 from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
@@ -102,6 +103,20 @@ def arm_spheres(cfg: Config) -> JointSpheres | None:
     if not cfg.cost.collision.enabled or cfg.model.robot not in SPHERE_ARMS:
         return None
     return _load_arm_spheres(cfg.model.robot, cfg.cost.collision.spheres)
+
+
+@functools.cache
+def _arm_stop_bound(model_cfg, safety, mppi, period_s: float) -> StopBound:
+    from shared.arm import build_arm
+
+    return solver_bound(build_arm(model_cfg), safety, mppi, period_s)
+
+
+def arm_stop_bound(cfg: Config) -> StopBound:
+    """The solver's copy of the robot's stop bound (shared.stop_bound.solver_bound) for ``cfg.model``, its safety
+    section and mppi.stop_bound_margin_rad / stop_bound_lag_s; computed once per process and configuration (the
+    arm's torque capability takes some hundred Pinocchio calls)."""
+    return _arm_stop_bound(cfg.model, cfg.safety, cfg.mppi, float(cfg.robot.period_s))
 
 
 def arm_network(cfg: Config) -> SelfCollisionNet:
@@ -235,6 +250,12 @@ class Planner:
             self._sample_params = ks.sampling.make_sample_params(cfg)
             self._informed = m.informed == "on"
             self._informed_params = ks.informed.make_informed_params(cfg)
+            # the robot's stop bound, stricter (mppi.stop_bound, kernels/stop_bound.py): None = the paper's samples
+            self.stop_bound = arm_stop_bound(cfg) if m.stop_bound else None
+            if self.stop_bound is not None and len(self.stop_bound.upper) != self.dof:
+                raise ConfigError("mppi.stop_bound", True, f"false for a {self.dof}-joint chain (model.robot = "
+                                  f"{cfg.model.robot!r} has {len(self.stop_bound.upper)} joints)")
+            self._stop_bound_params = ks.stop_bound.make_stop_bound_params(self.stop_bound, device)
             self._guide = wp.zeros(self.dof, dtype=scalar)  # the informed IK target (kernels/informed.py)
             self._informed_fractions = wp.array(np.asarray(m.informed_fractions), dtype=scalar)
             # the goal-time joint target q* (mppi.goal_ik, kernels/goal_ik.py): solved into _guide per goal
@@ -413,6 +434,7 @@ class Planner:
         dev, n, ks = self.device, self.samples, self.kernels
         informed = (ks.informed.informed_kernel.key,) if self._informed else ()
         shift = (ks.rollout.shift_warm_start_kernel.key,) if self.sampling_method.shift_warm_start else ()
+        bounded = (ks.stop_bound.stop_bound_kernel.key,) if self.stop_bound is not None else ()
         stages = []
         if self.fused:
             if self._staging.separate:
@@ -425,9 +447,10 @@ class Planner:
                                         self._sigma_long, self._sample_params, blocks, self._step_time, self._result,
                                         self._du], block_dim=SAMPLING_BLOCK, device=dev)
                 self._informed_samples()
+                self._bound_samples()
 
             stages.append(Stage("horizon + sampling", horizon_sampling,
-                                (ks.sampling.horizon_sampling_kernel.key, *informed)))
+                                (ks.sampling.horizon_sampling_kernel.key, *informed, *bounded)))
         else:
             def horizon():  # eq. 26-27 on the measured state, and the step times
                 wp.launch(ks.horizon.horizon_kernel, dim=1,
@@ -439,9 +462,10 @@ class Planner:
                           inputs=[self._seed, self._sigma, self._sigma_long, self._sample_params, self._result,
                                   self._du], device=dev, block_dim=256)
                 self._informed_samples()
+                self._bound_samples()
 
             stages += [Stage("copy in", self._copy_in, ()), Stage("horizon", horizon, (ks.horizon.horizon_kernel.key,)),
-                       Stage("sampling", sampling, (ks.sampling.sample_offsets.key, *informed))]
+                       Stage("sampling", sampling, (ks.sampling.sample_offsets.key, *informed, *bounded))]
         state_update = self.sampling_method.state_update(self)
         if state_update is not None:
             stages.append(state_update)
@@ -490,6 +514,12 @@ class Planner:
             wp.launch(self.kernels.informed.informed_kernel, dim=1,
                       inputs=[self._chain, self._informed_params, self._state, self._u, self._result,
                               self._informed_fractions, self._du, self._guide], device=self.device)
+
+    def _bound_samples(self) -> None:
+        if self.stop_bound is not None:  # every sample's first acceleration into the stop bound (kernels/stop_bound.py)
+            wp.launch(self.kernels.stop_bound.stop_bound_kernel, dim=(self.samples, self.dof),
+                      inputs=[self._stop_bound_params, self._state, self._u, self._du], device=self.device,
+                      block_dim=256)
 
     def _preactivation(self) -> None:
         """The network's first layer along single-instance rollouts (self_collision.rollout_preactivation_kernel)."""

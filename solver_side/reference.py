@@ -464,6 +464,33 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     return ReferenceResult(u_new, costs, compensated, term_costs, w, e_cur, dt2, float(t[-1]), finite, ess, lam)
 
 
+def stop_bound_box(bound, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) per joint: the solver's stop bound (``bound``: shared.stop_bound.StopBound; mppi.stop_bound, not in
+    the paper) at the measured (q, dq): dq + a dt within [-min(v(q - lower), v_max), min(v(upper - q), v_max)],
+    v(s) = a (sqrt(T^2 + 2 s / a) - T), each end within +-a_max (kernels/stop_bound.py)."""
+    def speed(s):
+        s = np.maximum(s, 0.0)
+        return bound.decel * (np.sqrt(bound.lag_s ** 2 + 2.0 * s / bound.decel) - bound.lag_s)
+
+    v_hi = np.minimum(speed(bound.upper - q), bound.v_max)
+    v_low = -np.minimum(speed(q - bound.lower), bound.v_max)
+    a = bound.a_max
+    return np.clip((v_low - dq) / bound.dt_s, -a, a), np.clip((v_hi - dq) / bound.dt_s, -a, a)
+
+
+def project_first_step(bound, q: np.ndarray, dq: np.ndarray, u: np.ndarray, du: np.ndarray) -> np.ndarray:
+    """``du`` (N, M) with each sample's first-step acceleration u_j + du_nj (j < nj) projected onto
+    stop_bound_box (the upper end winning where the ends cross) and stored back as an offset from u_j; the other
+    control steps as they were."""
+    nj = len(q)
+    lo, hi = stop_bound_box(bound, q, dq)
+    a = u[None, :nj] + du[:, :nj]
+    projected = np.minimum(np.maximum(a, lo), hi)
+    out = du.copy()
+    out[:, :nj] = np.where(projected != a, projected - u[None, :nj], du[:, :nj])
+    return out
+
+
 def update(compensated: np.ndarray, u: np.ndarray, du: np.ndarray, cfg: Config
            ) -> tuple[np.ndarray, np.ndarray, bool, float]:
     """Eq. 25 from the compensated costs S~ (N,): (u* clamped to +-ddq_max, normalised weights, finite, the lambda
