@@ -195,7 +195,8 @@ class MPPIConfig:
     # that the costs see the motion the robot will let happen and u* (their weighted mean) stays inside the box:
     # the robot's guard then stays a last resort. false: the paper's unbounded samples.
     stop_bound: bool = True
-    stop_bound_margin_rad: float = 0.01  # [rad], on top of safety.guard_margin_rad
+    # [rad], on top of safety.guard_margin_rad; small: eq. 32 keeps joints off their limits, the bound only the guard
+    stop_bound_margin_rad: float = 0.005
     stop_bound_lag_s: float = 0.02  # [s], on top of the guard's reaction time
     seed: int = 0  # random seed of the sampler
     # Informed samples (solver_side/kernels/informed.py; not in the paper): "on" overwrites rollout 1 with a braking

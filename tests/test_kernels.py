@@ -274,8 +274,9 @@ def test_no_finite_sample_keeps_the_warm_start(device, precision, chain):
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_update_clamps_to_ddq_max(device, precision, chain, rng):
     """u* never leaves [-ddq_max, ddq_max] (ddq_max as the kernels' scalar type holds it: 0.2 in float32 is
-    0.2000000030)."""
-    cfg = load_config(overrides=["mppi.ddq_max=0.2", f'mppi.precision="{precision}"'])
+    0.2000000030). The stop bound off: it keeps every sample inside +-ddq_max already (tests/test_stop_bound.py), so
+    the clamp would have nothing to clamp."""
+    cfg = load_config(overrides=["mppi.ddq_max=0.2", f'mppi.precision="{precision}"', "mppi.stop_bound=false"])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     planner.set_warm_start(np.full(chain.dof, 5.0))
