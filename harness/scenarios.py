@@ -879,6 +879,15 @@ OBSTACLE_TERM_OFF = "cost.collision.enabled=false"
 OWN_TERM_OFF = {"joint_limit_yaw": "cost.limits.enabled=false",
                 "workspace_boundary": "cost.manipulability.enabled=false",
                 "self_collision": "cost.self_collision.enabled=false"}
+# What else must be off beside it: the solver's stop bound (mppi.stop_bound) is the robot's joint guard made
+# stricter and planned with, so it too keeps joints off their limits (with eq. 32 off and the bound on,
+# joint_limit_yaw passed; docs/scenarios.md); the check that eq. 32 does its own work turns both off.
+ALSO_OFF = {"joint_limit_yaw": ("mppi.stop_bound=false",)}
+
+
+def own_term_off(name: str) -> list[str]:
+    """The overrides that switch scenario ``name``'s own cost term off (OWN_TERM_OFF, ALSO_OFF)."""
+    return [OWN_TERM_OFF[name], *ALSO_OFF.get(name, ())]
 
 
 def _pyplot():

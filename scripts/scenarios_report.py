@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from harness.scenarios import OWN_TERM_OFF, SCENARIOS, run_scenario  # noqa: E402
+from harness.scenarios import OWN_TERM_OFF, SCENARIOS, own_term_off, run_scenario  # noqa: E402
 from robot_side.tracking import DWELL_S  # noqa: E402
 
 NAMES = ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"]
@@ -98,7 +98,8 @@ def term_off_section(results: dict[str, dict]) -> str:
     for name, result in results.items():
         for i, c in enumerate(result["checks"]):
             mark = "reported" if c["passed"] is None else ("pass" if c["passed"] else "FAIL")
-            head = (f"`{name}` | `{OWN_TERM_OFF[name]}` | **{'PASS' if result['passed'] else 'FAIL'}**" if i == 0
+            overrides = "`, `".join(own_term_off(name))
+            head = (f"`{name}` | `{overrides}` | **{'PASS' if result['passed'] else 'FAIL'}**" if i == 0
                     else " | | ")
             lines.append(f"| {head} | {c['name']}: {mark} | {c['detail']} |")
         sf = result["summary"]["robot"]["safety"]
@@ -150,7 +151,7 @@ def main(argv=None) -> int:
         if path is not None and path.exists():
             off[name] = json.loads(path.read_text())
         elif not args.source:
-            off[name] = run_scenario(name, "lockstep", args.device, [OWN_TERM_OFF[name]])
+            off[name] = run_scenario(name, "lockstep", args.device, own_term_off(name))
     if off:
         parts.append(term_off_section(off))
     if args.variant:

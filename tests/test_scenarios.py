@@ -51,7 +51,7 @@ def test_unknown_scenario_is_refused():
     assert proc.returncode == 2 and "local_minimum" in proc.stderr
 
 
-# The check each constraint scenario fails on with its own cost term off (harness.scenarios.OWN_TERM_OFF).
+# The check each constraint scenario fails on with its own cost term off (harness.scenarios.own_term_off).
 FAILS_ON = {"joint_limit_yaw": "closest approach beyond twice the guard's margin",
             "self_collision": "no contact between robot links at any tick",
             "workspace_boundary": "manipulability >= 0.02 at every tick"}
@@ -66,9 +66,9 @@ def test_scenario_fails_with_its_own_cost_term_off(name):
     """With its own cost term off, each constraint scenario FAILS, on its constraint's check: the robot's joint
     guard (or anything else) alone does not meet the pass line, so the scenario tests that term (over the part of
     the run where it first fails: OFF_DURATION_S). The runs with the term on are test_scenario_passes_in_lockstep."""
-    from harness.scenarios import OWN_TERM_OFF, run_scenario
+    from harness.scenarios import own_term_off, run_scenario
 
-    result = run_scenario(name, "lockstep", "cpu", [OWN_TERM_OFF[name]], comparison=False,
+    result = run_scenario(name, "lockstep", "cpu", own_term_off(name), comparison=False,
                           duration_s=OFF_DURATION_S[name])
     assert not result["passed"]
     check = [c for c in result["checks"] if c["name"].startswith(FAILS_ON[name])]

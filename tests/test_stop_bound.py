@@ -68,7 +68,8 @@ def test_box_formula(model):
     guard = guard_parameters(model, cfg.safety, cfg.robot.period_s)
     lim = model.limits
     assert bound.lag_s == pytest.approx(guard.lag_s + cfg.mppi.stop_bound_lag_s)
-    np.testing.assert_allclose(bound.upper, lim.upper_rad - cfg.safety.guard_margin_rad - cfg.mppi.stop_bound_margin_rad)
+    margin = cfg.safety.guard_margin_rad + cfg.mppi.stop_bound_margin_rad
+    np.testing.assert_allclose(bound.upper, lim.upper_rad - margin)
     q, dq = lim.lower_rad + 0.5, np.full(model.dof, -2.5)
     lo, hi = ref.stop_bound_box(bound, q, dq)
     a, t = bound.decel[6], bound.lag_s
