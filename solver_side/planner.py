@@ -414,7 +414,8 @@ class Planner:
         """The operations of the next solve in order, grouped as the paper's Table I (both lists built once, at
         construction).
 
-        mppi.fusion "off": copy in, horizon, sampling, (state update), (collision), cost, update, copy out. Fused:
+        mppi.fusion "off": copy in, horizon, sampling, (state update), (collision), cost, update, copy out; the
+        sampling stage also runs the informed rows and the stop bound's projection (mppi.stop_bound). Fused:
         (copy in, on CUDA), "horizon + sampling", (state update), (collision), cost (its kernels also reduce each
         sample: eq. 18, 24), update (which writes the host's result buffer). The state update, the collision stage
         and the cost are the sampling method's (solver_side/methods). "collision" is there only with
