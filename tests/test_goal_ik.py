@@ -177,9 +177,10 @@ def test_solve_with_the_target_matches_reference(device, fade, chain, rng):
         np.testing.assert_allclose(target, ref.goal_ik(chain, cfg, q, goal_pos, goal_rot, planner.net).target,
                                    atol=1e-9)  # solved at this (the goal's first) state
         du = planner.last_samples()
-        np.testing.assert_allclose(du[1:5] + u, ref.informed_accelerations(chain, cfg, q, dq, goal_pos, goal_rot,
-                                                                         result.horizon_s, target=target),
-                                   rtol=1e-9, atol=1e-9)
+        landing = ref.informed_accelerations(chain, cfg, q, dq, goal_pos, goal_rot, result.horizon_s, target=target)
+        # then projected onto the stop bound (mppi.stop_bound, on by default: within +-10 rad/s^2 whatever ddq_max)
+        landing = ref.project_first_step(planner.stop_bound, q, dq, u, landing - u[None, :]) + u[None, :]
+        np.testing.assert_allclose(du[1:5] + u, landing, rtol=1e-9, atol=1e-9)
         expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du, planner.net, guide=target)
         check_solve(planner, cfg, result, expect, u, du)
         theta, _ = ref.rollout(q, dq, u[None, :] + du, ref.step_times(result.dt2_s, cfg))

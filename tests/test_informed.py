@@ -15,8 +15,9 @@ from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, planner_guide
 from tests.test_kernels import check_solve, random_problem
 
-# informed samples landing on the per-solve IK target: the goal-time target q* (on by default) off
-ON = ['mppi.informed="on"', "mppi.informed_fractions=[0.5,1.0,2.0]", 'mppi.goal_ik="off"']
+# informed samples landing on the per-solve IK target: the goal-time target q* (on by default) off; the stop bound
+# off, which projects the rows after this kernel wrote them (tests/test_stop_bound.py checks that projection)
+ON = ['mppi.informed="on"', "mppi.informed_fractions=[0.5,1.0,2.0]", 'mppi.goal_ik="off"', "mppi.stop_bound=false"]
 F32_IK_ATOL = 1e-2  # float32: the IK target after 8 iterated damped solves (goals may be unreachable) [rad]
 
 
