@@ -118,7 +118,8 @@ DURATION_S = 0.6
 @pytest.mark.parametrize("on", [False, True])
 def test_honest_run_meets_the_guard_only_without_the_bound(on, model):
     """Lockstep, 0.6 s, seeds pinned (mppi.seed): with mppi.stop_bound off the robot's joint guard holds joint 7
-    back (144 ticks measured); on, it never acts, and the arm ends as close to the goal (1.2 mm off, 1.5 mm on)."""
+    back (144 ticks measured); on, it never acts, and the arm ends about as close to the goal (1.2 mm off,
+    1.5 mm on)."""
     from harness.closed_loop import run_in_process
     from shared.goals import Goal, GoalSchedule
 
