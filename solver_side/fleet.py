@@ -129,10 +129,14 @@ class FleetPlanner:
                 wp.launch(ks.informed.informed_batch_kernel, dim=r,
                           inputs=[p._chain, p._informed_params, self._robots, self._active, p._informed_fractions],
                           device=dev)
+            if p.stop_bound is not None:  # every robot's samples into the stop bound (kernels/stop_bound.py)
+                wp.launch(ks.stop_bound.stop_bound_batch_kernel, dim=(r, self.samples, p.dof),
+                          inputs=[p._stop_bound_params, self._robots, self._active], device=dev, block_dim=256)
 
         informed = (ks.informed.informed_batch_kernel.key,) if p._informed else ()
+        bounded = (ks.stop_bound.stop_bound_batch_kernel.key,) if p.stop_bound is not None else ()
         stages.append(Stage("horizon + sampling", horizon_sampling,
-                            (ks.sampling.horizon_sampling_batch_kernel.key, *informed)))
+                            (ks.sampling.horizon_sampling_batch_kernel.key, *informed, *bounded)))
         if self.collision_parallel:
             def collision():
                 wp.launch_tiled(ks.collision_stage.collision_stage_batch_kernel, dim=[r, self.samples,

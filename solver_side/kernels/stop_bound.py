@@ -22,6 +22,7 @@ import warp as wp
 from .dtypes import scalar
 from .kinematics import ZERO
 from .layout import measured_dq, measured_q
+from .robots import RobotArrays
 
 
 @wp.struct
@@ -67,12 +68,11 @@ def stop_box_hi(p: StopBoundParams, j: int, q: scalar, dq: scalar) -> scalar:
     return wp.clamp((v_hi - dq) / p.dt, -p.a_max, p.a_max)
 
 
-@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
-def stop_bound_kernel(p: StopBoundParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
-                      du: wp.array2d(dtype=scalar)):
+@wp.func
+def project_sample(p: StopBoundParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                   du: wp.array2d(dtype=scalar), n: int, j: int):
     """Sample n, joint j: its first acceleration u_j + du_nj projected onto [lo_j, hi_j] at the measured state
     (the upper end wins where the two cross, as the robot's guard), stored back as an offset from u_j."""
-    n, j = wp.tid()
     dof = p.upper.shape[0]
     q = measured_q(state, j)
     dq = measured_dq(state, dof, j)
@@ -80,3 +80,23 @@ def stop_bound_kernel(p: StopBoundParams, state: wp.array(dtype=scalar), u: wp.a
     projected = wp.min(wp.max(a, stop_box_lo(p, j, q, dq)), stop_box_hi(p, j, q, dq))
     if projected != a:
         du[n, j] = projected - u[j]
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def stop_bound_kernel(p: StopBoundParams, state: wp.array(dtype=scalar), u: wp.array(dtype=scalar),
+                      du: wp.array2d(dtype=scalar)):
+    """Thread (n, j) of one solve: :func:`project_sample`."""
+    n, j = wp.tid()
+    project_sample(p, state, u, du, n, j)
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def stop_bound_batch_kernel(p: StopBoundParams, robots: wp.array(dtype=RobotArrays), active: wp.array(dtype=wp.int32)):
+    """stop_bound_kernel with a robot index (solver_side/fleet.py): thread (r, n, j) projects robot r's sample n on
+    its own state and warm start (every robot is the same arm: one box's parameters); an inactive robot is left as
+    it is."""
+    r, n, j = wp.tid()
+    if active[r] == 0:
+        return
+    a = robots[r]
+    project_sample(p, a.state, a.u, a.du, n, j)
