@@ -225,8 +225,10 @@ def test_dynamic_horizon_matches_reference_across_e_cur(device, precision, mode,
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_sampler_statistics(device, precision, chain, rng):
     """Sample 0 is zero; the random ones (after the informed rows, on by default: the braking one and one per
-    landing fraction) have zero mean and the horizon's sigma per joint."""
-    cfg = load_config(overrides=["mppi.samples=4096", f'mppi.precision="{precision}"'])
+    landing fraction) have zero mean and the horizon's sigma per joint. The sampler alone: the stop bound's
+    projection (tests/test_stop_bound.py) would move samples of a random state near a limit (sample 0 by 10 rad/s^2
+    on CUDA once)."""
+    cfg = load_config(overrides=["mppi.samples=4096", f'mppi.precision="{precision}"', "mppi.stop_bound=false"])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     result = planner.solve(q, dq, goal_pos, goal_rot)
