@@ -355,7 +355,18 @@ def test_attackers_after_a_solver_restart(tmp_path, auth):
         robot.wait_for("braking")
         clients = attackers(endpoint, auth)
         time.sleep(0.5)  # queued states wait for the new solver, as the robot's reconnect does
-        solver = start_solver(endpoint, tmp_path / "solver2.json", *sets(auth))
+        # the robot held (SIGSTOP; lockstep: its clock stops with it) while the new solver comes up, so that the
+        # attackers are heard first and the race is not left to chance (the robot's queued state won it in some
+        # runs): plain ZeroMQ gives the session to the client heard first, CURVE refuses them whoever comes first
+        os.kill(robot.p.pid, signal.SIGSTOP)
+        try:
+            solver = start_solver(endpoint, tmp_path / "solver2.json", *sets(auth))
+            until = time.monotonic() + 5.0
+            while clients[0].answers == 0 and time.monotonic() < until and auth == "none":
+                time.sleep(0.01)
+            time.sleep(0.5)
+        finally:
+            os.kill(robot.p.pid, signal.SIGCONT)
         if auth == "curve":
             robot.wait_for("commands are back: resuming")
         time.sleep(2.0)
