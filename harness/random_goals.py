@@ -118,12 +118,13 @@ def drive_loopback_realtime(cfg, model, schedule, duration_s: float, start_q,
                             on_tick: Callable[[int], None] | None = None, *, config: str | None = None,
                             overrides: tuple[str, ...] = ()):
     """The goals in realtime (wall clock, 1 kHz) through the two real processes of the loopback simulation
-    (harness.loopback: simppi-solver and simppi-robot over ZeroMQ on localhost), the goals as a --goals file; the
-    solver runs on ``server.device``. Returns the robot's trace with the run's summary (RTT, deadline misses,
+    (harness.loopback: simppi-solver and simppi-robot over ZeroMQ on localhost, or over ``server.endpoint`` where
+    that is a unix:// path), the goals as a --goals file; the solver runs on ``server.device``. Returns the robot's trace with the run's summary (RTT, deadline misses,
     brakes) as ``.summary``. ``on_tick`` is not called (the robot runs in its own process)."""
     import tempfile
 
     from harness.loopback import LoopbackOptions, run_loopback
+    from shared.datagram import is_unix
 
     n = int(round(duration_s / cfg.robot.period_s))
     with tempfile.TemporaryDirectory(prefix="bench-goals-") as tmp:
@@ -134,7 +135,7 @@ def drive_loopback_realtime(cfg, model, schedule, duration_s: float, start_q,
         summary = run_loopback(LoopbackOptions(
             mode="realtime", duration_s=duration_s, goals_file=str(goals_file), start_q=tuple(map(float, start_q)),
             device=cfg.server.device, config=config, overrides=list(overrides), trace=str(trace_file),
-            quiet=True))
+            quiet=True, **({"endpoint": cfg.server.endpoint} if is_unix(cfg.server.endpoint) else {})))
         if not trace_file.exists():
             raise RuntimeError(f"the robot wrote no trace (exit code {summary.get('robot_exit_code')}, aborted: "
                                f"{summary.get('aborted')})")

@@ -24,9 +24,11 @@ import numpy as np
 import zmq
 
 from shared.config import AUTH_MODES, ServerConfig
+from shared.datagram import DatagramServerSocket, is_unix
 from shared.handshake import ZapHandler
 from shared.keystore import ServerCurve, solver_curve
 from shared.protocol import CommandMsg, decode, encode_command, new_run_id
+from shared.world import WORLD_MAX_BYTES
 
 KP = 25.0  # [1/s^2]
 KD = 10.0  # [1/s]
@@ -42,14 +44,19 @@ def serve(endpoint: str, dof: int, max_bytes: int = 1024, policy=hold_policy, cu
     configuration, k the count of states answered in that run before this one. ``curve``: serve CURVE with these
     keys (shared.keystore.solver_curve), None for plain ZeroMQ."""
     ctx = zmq.Context()
-    sock = ctx.socket(zmq.ROUTER)
-    sock.setsockopt(zmq.LINGER, 0)
     auth = None
-    if curve is not None:
-        auth = ZapHandler(ctx, curve.authorized)
-        sock.curve_secretkey, sock.curve_publickey, sock.curve_server = curve.keys.secret, curve.keys.public, True
-    sock.bind(endpoint)
-    print(f"endpoint {sock.getsockopt_string(zmq.LAST_ENDPOINT)}", flush=True)
+    if is_unix(endpoint):  # one host, Unix datagrams (shared.datagram); the same calls as the ROUTER's
+        sock = DatagramServerSocket(endpoint, "--endpoint", max_bytes + WORLD_MAX_BYTES, open_to_all=curve is None)
+        bound = sock.endpoint
+    else:
+        sock = ctx.socket(zmq.ROUTER)
+        sock.setsockopt(zmq.LINGER, 0)
+        if curve is not None:
+            auth = ZapHandler(ctx, curve.authorized)
+            sock.curve_secretkey, sock.curve_publickey, sock.curve_server = curve.keys.secret, curve.keys.public, True
+        sock.bind(endpoint)
+        bound = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+    print(f"endpoint {bound}", flush=True)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))

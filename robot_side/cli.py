@@ -301,7 +301,8 @@ def main(argv: list[str] | None = None) -> int:
         check_writable(path, flag)  # before anything moves: a bad path never loses a run
     schedule = schedule_from_args(args)
 
-    from robot_side.link import SolverLink
+    from robot_side.link import open_link
+    from shared.datagram import is_unix
     from robot_side.loop import RobotLoop, SolverTimeout
     from shared.arm import build_arm
     from shared.world import World, load_scene
@@ -326,15 +327,16 @@ def main(argv: list[str] | None = None) -> int:
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     from shared.keystore import robot_link_curve, warn_plain
 
+    unix = is_unix(cfg.robot.endpoint)  # unix://: no CURVE, the kernel checks who may send (shared.datagram)
     try:  # a missing or bad key fails here (after every input's own check), before anything moves
-        curve = robot_link_curve(cfg.robot)
+        curve = robot_link_curve(cfg.robot) if not unix else None
     except BaseException:
         if goal_server is not None:
             goal_server.close()
         raise
-    link = SolverLink(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
-                      wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
-    if curve is None:
+    link = open_link(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
+                     wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
+    if curve is None and (not unix or cfg.robot.auth == "none"):
         warn_plain("solver link", "robot.auth", cfg.robot.endpoint)
     view = None
     if args.view:

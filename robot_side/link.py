@@ -16,6 +16,7 @@ from typing import Callable, NamedTuple, Protocol
 
 import zmq
 
+from shared.datagram import DatagramClientSocket, is_unix
 from shared.handshake import count_handshake_failures, handshake_monitor
 from shared.protocol import DOF, CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
 from shared.protocol import encode_state_fields
@@ -48,7 +49,59 @@ class Link(Protocol):
     def close(self) -> None: ...
 
 
-class SolverLink:
+class _Collecting:
+    """What both links do alike: send a state's bytes, and collect commands by deadline (``_drain``,
+    ``_readable`` and ``_send_bytes`` are the transport's)."""
+
+    max_bytes: int
+    dof: int
+
+    def send(self, state: StateMsg) -> bool:
+        """Send without blocking; False (and counted) when the solver is not connected or its queue is full."""
+        return self._send_bytes(encode_state(state))
+
+    def send_state(self, seq: int, t_send_ns: int, q, dq, goal_pos, goal_quat, goal_id: int, goal_vel, run: int,
+                   world_rows, world_rev: int) -> bool:
+        """:meth:`send` from the state's fields, without building a StateMsg (the 1 kHz tick's path)."""
+        return self._send_bytes(encode_state_fields(seq, t_send_ns, q, dq, goal_pos, goal_quat, goal_id, goal_vel,
+                                                    run, world_rows, world_rev))
+
+    def collect(self, seq: int, deadline_ns: int, on_receive) -> Collected:
+        """Wait until a command for ``seq`` or a newer one arrives, or ``deadline_ns`` (monotonic) passes.
+
+        ``on_receive(command, t_recv_ns)`` is called for every valid command (for latency accounting) and returns
+        whether it is usable (e.g. not from a future or too-old seq). Every command queued when one for ``seq`` or
+        newer is found is read too, so the newest usable one is returned: ``on_time`` the newest with seq >=
+        ``seq``, ``late`` the newest older one.
+        """
+        late = on_time = None
+        while True:
+            for cmd, t_recv in self._drain():
+                if not on_receive(cmd, t_recv):
+                    continue
+                if cmd.seq >= seq:
+                    if on_time is None or cmd.seq > on_time.seq:
+                        on_time = cmd
+                elif late is None or cmd.seq > late.seq:
+                    late = cmd
+            if on_time is not None:
+                return Collected(on_time, late)
+            remaining = (deadline_ns - time.monotonic_ns()) / 1e9
+            if remaining <= 0:
+                return Collected(None, late)
+            self._readable(remaining)
+
+    def _accept_frame(self, frame: bytes):
+        """The command in one received message, or None (the rejection counted)."""
+        decoded = decode(frame, "command", self.max_bytes, self.dof)
+        if decoded.message is None:
+            self.rejects.add(decoded.reason, decoded.detail)
+            return None
+        self.received += 1
+        return decoded.message
+
+
+class SolverLink(_Collecting):
     """DEALER socket connected to the solver's ROUTER."""
 
     def __init__(self, endpoint: str, max_bytes: int = 1024, context: zmq.Context | None = None,
@@ -103,10 +156,6 @@ class SolverLink:
         self.stop_monitor()
         self.socket.close(linger=0)
 
-    def send(self, state: StateMsg) -> bool:
-        """Send without blocking; False (and counted) when the solver is not connected or its queue is full."""
-        return self._send_bytes(encode_state(state))
-
     def _send_bytes(self, data: bytes) -> bool:
         try:
             self.socket.send(data, _NOBLOCK)
@@ -158,40 +207,71 @@ class SolverLink:
                         break
                 self.rejects.add(Reject.NOT_MSGPACK, f"{parts} frames, expected 1")
                 continue
-            decoded = decode(frame, "command", self.max_bytes, self.dof)
-            if decoded.message is None:
-                self.rejects.add(decoded.reason, decoded.detail)
-                continue
-            self.received += 1
-            yield decoded.message, time.monotonic_ns()
+            cmd = self._accept_frame(frame)
+            if cmd is not None:
+                yield cmd, time.monotonic_ns()
 
-    def send_state(self, seq: int, t_send_ns: int, q, dq, goal_pos, goal_quat, goal_id: int, goal_vel, run: int,
-                   world_rows, world_rev: int) -> bool:
-        """:meth:`send` from the state's fields, without building a StateMsg (the 1 kHz tick's path)."""
-        return self._send_bytes(encode_state_fields(seq, t_send_ns, q, dq, goal_pos, goal_quat, goal_id, goal_vel,
-                                                    run, world_rows, world_rev))
 
-    def collect(self, seq: int, deadline_ns: int, on_receive) -> Collected:
-        """Wait until a command for ``seq`` or a newer one arrives, or ``deadline_ns`` (monotonic) passes.
 
-        ``on_receive(command, t_recv_ns)`` is called for every valid command (for latency accounting) and returns
-        whether it is usable (e.g. not from a future or too-old seq). Every command queued when one for ``seq`` or
-        newer is found is read too, so the newest usable one is returned: ``on_time`` the newest with seq >=
-        ``seq``, ``late`` the newest older one.
-        """
-        late = on_time = None
-        while True:
-            for cmd, t_recv in self._drain():
-                if not on_receive(cmd, t_recv):
-                    continue
-                if cmd.seq >= seq:
-                    if on_time is None or cmd.seq > on_time.seq:
-                        on_time = cmd
-                elif late is None or cmd.seq > late.seq:
-                    late = cmd
-            if on_time is not None:
-                return Collected(on_time, late)
-            remaining = (deadline_ns - time.monotonic_ns()) / 1e9
-            if remaining <= 0:
-                return Collected(None, late)
-            self._readable(remaining)
+class DatagramLink(_Collecting):
+    """The robot's end of a ``unix://`` solver link (shared.datagram: one host, one datagram per message, no
+    ZeroMQ): the same sends, deadlines and checks as :class:`SolverLink`. Who may answer is the kernel's to say:
+    the socket is connected to the solver's path, so only that socket's datagrams reach it."""
+
+    def __init__(self, endpoint: str, max_bytes: int = 1024, wait_spin_us: float = 0.0, dof: int = DOF) -> None:
+        self.spin_ns = int(wait_spin_us * 1e3)
+        self.socket = DatagramClientSocket(endpoint, max_bytes)
+        self.fd = self.socket.fileno()
+        self.max_bytes = max_bytes
+        self.dof = dof
+        self.rejects = RejectCounter("robot")
+        self.send_failed = 0
+        self.received = 0
+        self.handshake_refusals: dict[str, int] = {}
+        self._select_args = ([self.fd], [], [])
+
+    def refusals(self) -> dict[str, int]:
+        """No handshake to refuse: always empty (the kernel refuses a path this user may not use at connect)."""
+        return self.handshake_refusals
+
+    def stop_monitor(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.socket.close()
+
+    def _send_bytes(self, data: bytes) -> bool:
+        try:
+            self.socket.send(data)
+            return True
+        except zmq.Again:  # the solver not bound (yet, or any more) or its queue full
+            self.send_failed += 1
+            return False
+
+    def _readable(self, timeout_s: float) -> bool:
+        fds = self._select_args
+        if self.spin_ns and timeout_s > 0:  # robot.wait_spin_us: busy-check first, then sleep for the rest
+            start = time.monotonic_ns()
+            spin_ns = min(self.spin_ns, int(timeout_s * 1e9))
+            while time.monotonic_ns() - start < spin_ns:
+                if select.select(*fds, 0)[0]:
+                    return True
+            timeout_s -= spin_ns / 1e9
+        return bool(select.select(*fds, max(timeout_s, 0.0))[0])
+
+    def _drain(self):
+        """Yield every valid command now queued; bad ones are counted and dropped."""
+        recv = self.socket.recv
+        while (frame := recv()) is not None:
+            cmd = self._accept_frame(frame)
+            if cmd is not None:
+                yield cmd, time.monotonic_ns()
+
+
+def open_link(endpoint: str, max_bytes: int = 1024, curve: tuple[CurveKeys, bytes] | None = None,
+              wait_spin_us: float = 0.0, dof: int = DOF) -> SolverLink | DatagramLink:
+    """The link for ``endpoint``: :class:`DatagramLink` for ``unix://`` (no CURVE there: the kernel checks who
+    may send), else :class:`SolverLink` over ZeroMQ."""
+    if is_unix(endpoint):
+        return DatagramLink(endpoint, max_bytes, wait_spin_us=wait_spin_us, dof=dof)
+    return SolverLink(endpoint, max_bytes, curve=curve, wait_spin_us=wait_spin_us, dof=dof)

@@ -23,8 +23,9 @@ from pathlib import Path
 PHASES = ("read", "send", "control", "apply", "track", "torque", "work")
 
 
-def start_stub(dof: int) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "harness.stub_solver", "--dof", str(dof), "--auth", "none"],
+def start_stub(dof: int, endpoint: str = "tcp://127.0.0.1:*") -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "harness.stub_solver", "--dof", str(dof), "--auth", "none",
+                             "--endpoint", endpoint],
                             stdout=subprocess.PIPE, text=True, cwd=str(Path(__file__).resolve().parents[1]))
     line = proc.stdout.readline().split()
     if len(line) != 2 or line[0] != "endpoint":
@@ -33,8 +34,8 @@ def start_stub(dof: int) -> tuple[subprocess.Popen, str]:
     return proc, line[1]
 
 
-def run(duration_s: float, overrides: list[str], profile: str | None) -> dict:
-    from robot_side.link import SolverLink
+def run(duration_s: float, overrides: list[str], profile: str | None, endpoint: str = "tcp://127.0.0.1:*") -> dict:
+    from robot_side.link import open_link
     from robot_side.loop import RobotLoop
     from robot_side.plants.mujoco_plant import MujocoPlant
     from shared.arm import build_arm
@@ -42,12 +43,12 @@ def run(duration_s: float, overrides: list[str], profile: str | None) -> dict:
     from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule
 
     cfg0 = load_config(overrides=overrides)
-    stub, endpoint = start_stub(cfg0.model.dof)
+    stub, endpoint = start_stub(cfg0.model.dof, endpoint)
     try:
         cfg = load_config(overrides=[*overrides, f'robot.endpoint="{endpoint}"', 'robot.mode="realtime"'])
         model = build_arm(cfg.model)
         plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
-        link = SolverLink(endpoint, cfg.server.max_message_bytes, wait_spin_us=cfg.robot.wait_spin_us,
+        link = open_link(endpoint, cfg.server.max_message_bytes, wait_spin_us=cfg.robot.wait_spin_us,
                           dof=cfg.model.dof)
         loop = RobotLoop(cfg, model, plant, link, GoalSchedule([Goal(0.0, FIG11_POSITION, FIG11_QUATERNION)]))
         t0 = time.perf_counter()
@@ -86,12 +87,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=20.0, help="realtime seconds (default 20)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    p.add_argument("--endpoint", default="tcp://127.0.0.1:*",
+                   help="where the stub binds (default tcp://127.0.0.1:*; unix:///tmp/simppi-tick.sock: one host, "
+                        "Unix datagrams)")
     p.add_argument("--json", metavar="PATH", help="write the robot's summary as JSON")
     p.add_argument("--profile", metavar="PATH", help="run the loop under cProfile and write its stats here")
     a = p.parse_args(argv)
-    summary = run(a.duration, a.overrides, a.profile)
-    print(f"bench_tick: {a.duration:g} s realtime against the stub solver, host {os.uname().nodename}, "
-          f"{os.cpu_count()} cores")
+    summary = run(a.duration, a.overrides, a.profile, a.endpoint)
+    print(f"bench_tick: {a.duration:g} s realtime against the stub solver on {a.endpoint}, host "
+          f"{os.uname().nodename}, {os.cpu_count()} cores")
     print(table(summary))
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=2, default=str) + "\n")

@@ -116,15 +116,16 @@ def serve(endpoint: str, spin_us: float, profile: str | None, auth: str, keys: s
 
 def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str | None = None,
                 auth: str = "none") -> dict[str, np.ndarray]:
-    """Serve a StubPlanner in a child process over ``transport`` ("tcp" or "ipc") with ``auth`` (server.auth) and
+    """Serve a StubPlanner in a child process over ``transport`` ("tcp", "ipc" or "unix") with ``auth`` (server.auth) and
     send it ``states`` states, one at a time; each command's in-server overhead and round trip minus the solve
     [us]."""
     import zmq
 
     from shared.keystore import KeyStore
 
-    with tempfile.TemporaryDirectory(prefix="simppi-bench-") as tmp:
-        endpoint = "tcp://127.0.0.1:*" if transport == "tcp" else f"ipc://{tmp}/solver.ipc"
+    with tempfile.TemporaryDirectory(prefix="simppi-bench-", dir="/tmp") as tmp:
+        endpoint = {"tcp": "tcp://127.0.0.1:*", "ipc": f"ipc://{tmp}/solver.ipc",
+                    "unix": f"unix://{tmp}/solver.sock"}[transport]
         keys = f"{tmp}/keys"
         cmd = [sys.executable, __file__, "--serve", endpoint, "--spin-us", str(spin_us), "--auth", auth, "--keys",
                keys]
@@ -133,17 +134,21 @@ def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str 
         ctx = zmq.Context()
         sock = ctx.socket(zmq.DEALER)
         try:
-            if auth == "curve":  # the robot's pair of the run's store, listed there; the solver's made by the child
+            if auth == "curve" and transport != "unix":  # the robot's pair of the run's store, listed there; the solver's made by the child
                 store = KeyStore(keys)
                 robot = store.pair("robot")
                 sock.curve_secretkey, sock.curve_publickey = robot.secret, robot.public
             bound = child.stdout.readline().strip()
             if not bound:
                 raise RuntimeError(f"the server child did not start (exit status {child.wait(10)})")
-            if auth == "curve":
+            if auth == "curve" and transport != "unix":
                 sock.curve_serverkey = store.peer("solver", "made by the server child")
             sock.setsockopt(zmq.LINGER, 0)
-            sock.connect(bound)
+            if transport == "unix":  # the robot's datagram socket (shared.datagram), with the calls used below
+                sock.close(0)
+                sock = _DatagramClient(bound)
+            else:
+                sock.connect(bound)
             warm = max(20, states // 10)
             over, rtt = np.empty(states), np.empty(states)
             for i in range(warm + states):
@@ -168,8 +173,35 @@ def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str 
             except subprocess.TimeoutExpired:
                 child.kill()
                 child.wait()
-        tag = transport + (", curve" if auth == "curve" else "")
+        tag = transport + (", curve" if auth == "curve" and transport != "unix" else "")
         return {f"server overhead, {tag}": over, f"round trip - solve, {tag}": rtt}
+
+
+class _DatagramClient:
+    """The few DEALER calls server_rows makes, over a unix:// datagram socket."""
+
+    def __init__(self, endpoint: str) -> None:
+        from shared.datagram import DatagramClientSocket
+
+        self._s = DatagramClientSocket(endpoint, 1 << 16)
+        self._got: bytes | None = None
+
+    def send(self, data: bytes) -> None:
+        self._s.send(data)
+
+    def poll(self, timeout_ms: int) -> bool:
+        import select
+
+        if self._got is None and select.select([self._s.fileno()], [], [], timeout_ms / 1e3)[0]:
+            self._got = self._s.recv()
+        return self._got is not None
+
+    def recv(self) -> bytes:
+        got, self._got = self._got, None
+        return got
+
+    def close(self, linger: int = 0) -> None:
+        self._s.close()
 
 
 def _stats(us: np.ndarray) -> dict[str, float]:
@@ -199,8 +231,8 @@ def main(argv=None) -> int:
     table: dict[str, dict] = {}
     for row, ways in codec_rows(a.repeat).items():
         table[row] = {way: _stats(us) for way, us in ways.items()}
-    for transport in ("tcp", "ipc"):
-        for auth in ("none", "curve"):
+    for transport in ("tcp", "ipc", "unix"):
+        for auth in ("none", "curve") if transport != "unix" else ("curve",):  # unix: the kernel's check
             profile = a.profile if transport == "tcp" and auth == "none" else None
             for row, us in server_rows(transport, a.states, a.spin_us, profile, auth).items():
                 table[row] = {"fast": _stats(us)}

@@ -20,6 +20,7 @@
 # rt10wait (the next call: waits for it, copies its results), wire (scripts/bench_wire.py: codec and server overhead),
 # franka10start / franka10wait (FRANKA_S s realtime through pylibfranka and franky-sim, .whl/franka.tar.xz carried).
 # pagestart / pagewait (docs/results.md and docs/scenarios.md regenerated on CUDA, detached; .whl/mpl.tar.xz carried).
+# unixab (the solver link over tcp:// and unix://, realtime loopback and the tick, alternated; RT10_UNIX=1 runs rt10 over unix://).
 # fleetbench (bench_solver --batched M = 1..32), fleetloop (the fleet loopback for FLEET_M robots, FLEET_S s realtime on CUDA).
 # pinab (the realtime loop plain and with the robot pinned to a core, PIN_FIFO=1 under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
@@ -175,6 +176,21 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
       done ;;
+    unixab)  # one host: the solver link over tcp:// and over unix:// (Unix datagrams, shared.datagram), alternated over
+      # two rounds: the realtime loopback on CUDA (UNIXAB_S s each, Fig. 11's goal), then the tick against the stub
+      for r in 1 2; do
+        for tr in tcp unix; do
+          ep="tcp://127.0.0.1:*"; [ $tr = unix ] && ep="unix:///tmp/simppi-ab.sock"
+          timeout 150 $py scripts/loopback_sim.py --mode realtime --duration "${UNIXAB_S:-30}" --device cuda \
+            --endpoint "$ep" --verbose --json "$out/ab_${tr}_$r.json" "$@" 2>&1 | tee "$out/ab_${tr}_$r.txt" \
+            | grep -E "^robot :|^ticks :|^rtt by hop|^solver:|answers at|reached"
+        done
+      done
+      for tr in tcp unix; do
+        ep="tcp://127.0.0.1:*"; [ $tr = unix ] && ep="unix:///tmp/simppi-tick.sock"
+        timeout 120 $py scripts/bench_tick.py --duration "${TICK_S:-30}" --endpoint "$ep" \
+          --json "$out/tick_$tr.json" 2>&1 | tee "$out/tick_$tr.txt" | tail -11
+      done ;;
     fleetbench)  # one solver, many arms: the batched solve of M = 1..32 robots next to M single solves (bench_solver
       # --batched), both precisions
       timeout 300 $py scripts/bench_solver.py --device cuda --methods ours --precision float32 float64 --no-sweep \
@@ -182,8 +198,10 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         --json "$out/batched.json" "$@" 2>&1 | tee "$out/batched.txt" | grep -E "M +[0-9]+:|^==|Error|error" ;;
     fleetloop)  # the fleet loopback: loopback_sim --robots M, realtime on CUDA, FLEET_S s, for each M of FLEET_M
       for m in ${FLEET_M:-16 32}; do
+        # FLEET_ENDPOINT (e.g. unix:///tmp/simppi-fleet.sock): the solver link's endpoint (default tcp, any port)
         timeout $(( ${FLEET_S:-60} + 200 )) $py scripts/loopback_sim.py --robots "$m" --mode realtime \
-          --duration "${FLEET_S:-60}" --device cuda --json "$out/fleet_$m.json" 2>&1 | tee "$out/fleet_$m.txt" | tail -30
+          --duration "${FLEET_S:-60}" --device cuda --endpoint "${FLEET_ENDPOINT:-tcp://127.0.0.1:*}" \
+          --json "$out/fleet_$m.json" 2>&1 | tee "$out/fleet_$m.txt" | tail -30
       done ;;
     pagestart)  # docs/results.md (every experiment of scripts/reproduce.py) and docs/scenarios.md (scripts/scenarios_report.py)
       # regenerated on CUDA, both at once, detached so that they outlive the call; into a copy of docs/ under
@@ -231,6 +249,8 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         pre=(taskset -c "3-$(( $(nproc) - 1 ))"); sets=(--set 'robot.cpu_affinity=[2]' --set 'robot.lock_memory=true')
         [ "${PIN_FIFO:-0}" = 1 ] && sets+=(--set 'robot.realtime_priority=80')
       fi
+      # RT10_UNIX=1: the solver link over unix:// (shared.datagram) instead of tcp://
+      [ "${RT10_UNIX:-0}" = 1 ] && sets+=(--set 'server.endpoint="unix:///tmp/simppi-rt10.sock"')
       setsid nohup "${pre[@]}" $py scripts/bench_goals.py --driver realtime --goals "${RT10_GOALS:-120}" --hold 5 \
         --seed "${RT10_SEED:-1}" --quiet --set 'server.device="cuda:0"' "${sets[@]}" "$@" --json "$HOME/rt10/rt10.json" \
         > "$HOME/rt10/rt10.txt" 2>&1 < /dev/null &

@@ -48,6 +48,7 @@ from typing import TextIO
 import zmq
 
 from shared.config import Config
+from shared.datagram import DatagramServerSocket, is_unix
 from shared.endpoints import bind
 from shared.geometry import rotation_from_quat_wxyz
 from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor, refusal_hints
@@ -55,6 +56,7 @@ from shared.keystore import solver_curve, warn_plain
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
                              new_run_id)
 from shared.stats import EffectiveSampleStats, LatencyStats
+from shared.world import WORLD_MAX_BYTES
 from solver_side.planner import Planner
 
 log = logging.getLogger(__name__)
@@ -106,24 +108,21 @@ class SolverServer:
         self.cfg = cfg
         self.planner = planner
         self.context = context or zmq.Context.instance()
-        self.socket = self.context.socket(zmq.ROUTER)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.ROUTER_MANDATORY, 1)  # an unroutable reply raises: counted, not silent
-        self.socket.setsockopt(zmq.SNDHWM, 64)
-        self.socket.setsockopt(zmq.RCVHWM, 1024)
-        self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
         self.curve_refused: dict[str, int] = {}  # failed handshakes by kind (CURVE refusals)
         self._curve_hints: dict[str, str] = {}  # by kind, what to do about a refusal (set once CURVE is on)
-        self._monitor = handshake_monitor(self.socket)
-        try:
-            self.auth = self._setup_curve(cfg)
-            bind(self.socket, cfg.server.endpoint, "server.endpoint")
-        except BaseException:
-            self._close_monitor()
-            self.socket.close(linger=0)
-            raise
-        self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
-        self._report_curve()
+        if is_unix(cfg.server.endpoint):  # one host, Unix datagrams (shared.datagram): the kernel checks the sender
+            self._monitor, self.auth = None, None
+            self.socket = DatagramServerSocket(cfg.server.endpoint, "server.endpoint",
+                                               cfg.server.max_message_bytes + WORLD_MAX_BYTES,  # a state's cap
+                                               open_to_all=cfg.server.auth == "none")
+            self.endpoint = self.socket.endpoint
+            if cfg.server.auth == "none":
+                warn_plain("solver link", "server.auth", self.endpoint)
+            else:
+                log.info("unix:// on %s: only this user's processes may send (the socket file is 0600; each "
+                         "datagram's sender checked by its kernel credentials)", self.endpoint)
+        else:
+            self._bind_zmq(cfg)
         self.rejects = RejectCounter("solver")
         self.solve_us = LatencyStats()
         self._spin_ns = int(cfg.server.poll_spin_us * 1e3)
@@ -174,6 +173,25 @@ class SolverServer:
         self._hold_n = 0
         self.fine_step_changes = 0
         self._running = True
+
+    def _bind_zmq(self, cfg: Config) -> None:
+        """The ROUTER socket on a ZeroMQ endpoint (tcp://, ipc://), CURVE unless server.auth = "none"."""
+        self.socket = self.context.socket(zmq.ROUTER)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.setsockopt(zmq.ROUTER_MANDATORY, 1)  # an unroutable reply raises: counted, not silent
+        self.socket.setsockopt(zmq.SNDHWM, 64)
+        self.socket.setsockopt(zmq.RCVHWM, 1024)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
+        self._monitor = handshake_monitor(self.socket)
+        try:
+            self.auth = self._setup_curve(cfg)
+            bind(self.socket, cfg.server.endpoint, "server.endpoint")
+        except BaseException:
+            self._close_monitor()
+            self.socket.close(linger=0)
+            raise
+        self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._report_curve()
 
     def stop(self) -> None:
         self._running = False
@@ -570,6 +588,7 @@ class SolverServer:
             "curve": self.auth is not None,
             "curve_refused": sum(self.curve_refused.values()),
             "curve_refused_by_kind": dict(self.curve_refused),
+            "foreign_uid_dropped": getattr(self.socket, "foreign_uid_dropped", 0),  # unix:// only
             "clients": len(self._sessions),
             "takeovers": self.takeovers,
             "foreign_client_dropped": self.foreign_client_dropped,

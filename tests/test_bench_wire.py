@@ -11,12 +11,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 CODEC_ROWS = ("encode state", "encode state, 16 obstacles", "decode state", "decode state, 16 obstacles",
               "encode command", "decode command")
-SERVER_ROWS = tuple(f"{kind}, {transport}{auth}" for transport in ("tcp", "ipc") for auth in ("", ", curve")
-                    for kind in ("server overhead", "round trip - solve"))
+SERVER_ROWS = (*(f"{kind}, {transport}{auth}" for transport in ("tcp", "ipc") for auth in ("", ", curve")
+                  for kind in ("server overhead", "round trip - solve")),
+               "server overhead, unix", "round trip - solve, unix")
 
 
 def test_bench_wire_prints_and_writes_every_row(tmp_path):
-    """Every codec row has both ways (slow, fast), every server row (tcp and ipc, plain and CURVE, a
+    """Every codec row has both ways (slow, fast), every server row (tcp and ipc, plain and CURVE, and unix, a
     StubPlanner in a child process) its samples; each a p50 <= p99 <= max, and the table on stdout names every row."""
     out = tmp_path / "wire.json"
     cmd = [sys.executable, str(ROOT / "scripts" / "bench_wire.py"), "--repeat", "200", "--states", "50",
