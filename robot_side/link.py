@@ -15,6 +15,7 @@ import time
 from typing import Callable, NamedTuple, Protocol
 
 import zmq
+from zmq import zmq_poll as _zmq_poll
 
 from shared.datagram import DatagramClientSocket, is_unix
 from shared.handshake import count_handshake_failures, handshake_monitor
@@ -128,6 +129,7 @@ class SolverLink(_Collecting):
         self.handshake_refusals: dict[str, int] = {}
         self.socket.connect(endpoint)
         self.fd = self.socket.getsockopt(zmq.FD)
+        self._poll_list = [(self.socket, zmq.POLLIN)]
         self.max_bytes = max_bytes
         self.dof = dof
         self.rejects = RejectCounter("robot")
@@ -173,27 +175,32 @@ class SolverLink(_Collecting):
             self.send_failed += 1
             return False
 
+    def _queued(self) -> bool:
+        """A message is queued now: zmq_poll at timeout 0 on a list built once. It reads ZMQ_EVENTS inside (ZMQ_FD
+        is edge-triggered: asked before every sleep on the descriptor), without the enum that pyzmq's
+        ``get(EVENTS)`` wraps its answer in (1.9-2.1 us against 3.4 a call on dev)."""
+        return bool(_zmq_poll(self._poll_list, 0))
+
     def _readable(self, timeout_s: float) -> bool:
-        # ZMQ_FD is edge-triggered: always ask ZMQ_EVENTS before sleeping on the descriptor.
-        if self.socket.get(_EVENTS) & _POLLIN:
+        if self._queued():
             return True
         if self.spin_ns and timeout_s > 0:  # robot.wait_spin_us: busy-check first, then sleep for the rest
             start = time.monotonic_ns()
             spin_ns = min(self.spin_ns, int(timeout_s * 1e9))
             while time.monotonic_ns() - start < spin_ns:
-                if self.socket.get(_EVENTS) & _POLLIN:
+                if self._queued():
                     return True
             timeout_s -= spin_ns / 1e9
         if timeout_s > 0:
             select.select([self.fd], [], [], timeout_s)
-        return bool(self.socket.get(_EVENTS) & _POLLIN)
+        return self._queued()
 
     def _drain(self):
         """Yield every valid command now queued; bad ones are counted and dropped."""
         sock = self.socket
-        # ZMQ_EVENTS says whether a message is queued: asked first, an empty queue costs no zmq.Again (raising and
-        # catching it was the drain's largest cost, twice a tick)
-        while sock.get(_EVENTS) & _POLLIN:
+        # asked first whether a message is queued: an empty queue costs no zmq.Again (raising and catching it was
+        # the drain's largest cost, twice a tick)
+        while self._queued():
             try:
                 frame = sock.recv(_NOBLOCK)
             except zmq.Again:
