@@ -124,7 +124,7 @@ def drive_loopback_realtime(cfg, model, schedule, duration_s: float, start_q,
     import tempfile
 
     from harness.loopback import LoopbackOptions, run_loopback
-    from shared.datagram import is_unix
+    from shared.unix_link import is_unix
 
     n = int(round(duration_s / cfg.robot.period_s))
     with tempfile.TemporaryDirectory(prefix="bench-goals-") as tmp:

@@ -24,7 +24,7 @@ import numpy as np
 import zmq
 
 from shared.config import AUTH_MODES, ServerConfig
-from shared.datagram import DatagramServerSocket, is_unix
+from shared.unix_link import UnixServerSocket, is_unix
 from shared.handshake import ZapHandler
 from shared.keystore import ServerCurve, solver_curve
 from shared.protocol import CommandMsg, decode, encode_command, new_run_id
@@ -45,8 +45,8 @@ def serve(endpoint: str, dof: int, max_bytes: int = 1024, policy=hold_policy, cu
     keys (shared.keystore.solver_curve), None for plain ZeroMQ."""
     ctx = zmq.Context()
     auth = None
-    if is_unix(endpoint):  # one host, Unix datagrams (shared.datagram); the same calls as the ROUTER's
-        sock = DatagramServerSocket(endpoint, "--endpoint", max_bytes + WORLD_MAX_BYTES, open_to_all=curve is None)
+    if is_unix(endpoint):  # one host, Unix sockets (shared.unix_link); the same calls as the ROUTER's
+        sock = UnixServerSocket(endpoint, "--endpoint", max_bytes + WORLD_MAX_BYTES, open_to_all=curve is None)
         bound = sock.endpoint
     else:
         sock = ctx.socket(zmq.ROUTER)

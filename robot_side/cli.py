@@ -302,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     schedule = schedule_from_args(args)
 
     from robot_side.link import open_link
-    from shared.datagram import is_unix
+    from shared.unix_link import is_unix
     from robot_side.loop import RobotLoop, SolverTimeout
     from shared.arm import build_arm
     from shared.world import World, load_scene
@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
               (" (CURVE)" if goal_server.curve else ""), flush=True)
     from shared.keystore import robot_link_curve, warn_plain
 
-    unix = is_unix(cfg.robot.endpoint)  # unix://: no CURVE, the kernel checks who may send (shared.datagram)
+    unix = is_unix(cfg.robot.endpoint)  # unix://: no CURVE, the kernel checks who may connect (shared.unix_link)
     try:  # a missing or bad key fails here (after every input's own check), before anything moves
         curve = robot_link_curve(cfg.robot) if not unix else None
     except BaseException:
@@ -335,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
             goal_server.close()
         raise
     link = open_link(cfg.robot.endpoint, cfg.server.max_message_bytes, curve=curve,
-                     wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof)
+                     wait_spin_us=cfg.robot.wait_spin_us, dof=cfg.model.dof, open_to_all=cfg.robot.auth == "none")
     if curve is None and (not unix or cfg.robot.auth == "none"):
         warn_plain("solver link", "robot.auth", cfg.robot.endpoint)
     view = None

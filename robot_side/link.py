@@ -17,7 +17,7 @@ from typing import Callable, NamedTuple, Protocol
 import zmq
 from zmq import zmq_poll as _zmq_poll
 
-from shared.datagram import DatagramClientSocket, is_unix
+from shared.unix_link import UnixClientSocket, is_unix
 from shared.handshake import count_handshake_failures, handshake_monitor
 from shared.protocol import DOF, CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
 from shared.protocol import encode_state_fields
@@ -220,25 +220,26 @@ class SolverLink(_Collecting):
 
 
 
-class DatagramLink(_Collecting):
-    """The robot's end of a ``unix://`` solver link (shared.datagram: one host, one datagram per message, no
-    ZeroMQ): the same sends, deadlines and checks as :class:`SolverLink`. Who may answer is the kernel's to say:
-    the socket is connected to the solver's path, so only that socket's datagrams reach it."""
+class UnixLink(_Collecting):
+    """The robot's end of a ``unix://`` solver link (shared.unix_link: one host, one packet per message, no
+    ZeroMQ): the same sends, deadlines and checks as :class:`SolverLink`. Who may answer is the kernel's to say: the
+    link is one connection to the solver's path, checked to be a process of this user."""
 
-    def __init__(self, endpoint: str, max_bytes: int = 1024, wait_spin_us: float = 0.0, dof: int = DOF) -> None:
+    def __init__(self, endpoint: str, max_bytes: int = 1024, wait_spin_us: float = 0.0, dof: int = DOF,
+                 open_to_all: bool = False) -> None:
         self.spin_ns = int(wait_spin_us * 1e3)
-        self.socket = DatagramClientSocket(endpoint, max_bytes)
-        self.fd = self.socket.fileno()
+        self.socket = UnixClientSocket(endpoint, max_bytes, open_to_all=open_to_all)
         self.max_bytes = max_bytes
         self.dof = dof
         self.rejects = RejectCounter("robot")
         self.send_failed = 0
         self.received = 0
         self.handshake_refusals: dict[str, int] = {}
-        self._select_args = ([self.fd], [], [])
 
     def refusals(self) -> dict[str, int]:
-        """No handshake to refuse: always empty (the kernel refuses a path this user may not use at connect)."""
+        """No handshake to refuse; a solver of another user counts as an "auth" refusal (it is not talked to)."""
+        if self.socket.foreign_uid_refused:
+            self.handshake_refusals["auth"] = self.socket.foreign_uid_refused
         return self.handshake_refusals
 
     def stop_monitor(self) -> None:
@@ -251,20 +252,20 @@ class DatagramLink(_Collecting):
         try:
             self.socket.send(data)
             return True
-        except zmq.Again:  # the solver not bound (yet, or any more) or its queue full
+        except zmq.Again:  # the solver not there (yet, or any more) or its queue full
             self.send_failed += 1
             return False
 
     def _readable(self, timeout_s: float) -> bool:
-        fds = self._select_args
+        sock = self.socket
         if self.spin_ns and timeout_s > 0:  # robot.wait_spin_us: busy-check first, then sleep for the rest
             start = time.monotonic_ns()
             spin_ns = min(self.spin_ns, int(timeout_s * 1e9))
             while time.monotonic_ns() - start < spin_ns:
-                if select.select(*fds, 0)[0]:
+                if sock.wait(0.0):
                     return True
             timeout_s -= spin_ns / 1e9
-        return bool(select.select(*fds, max(timeout_s, 0.0))[0])
+        return sock.wait(timeout_s)
 
     def _drain(self):
         """Yield every valid command now queued; bad ones are counted and dropped."""
@@ -276,9 +277,9 @@ class DatagramLink(_Collecting):
 
 
 def open_link(endpoint: str, max_bytes: int = 1024, curve: tuple[CurveKeys, bytes] | None = None,
-              wait_spin_us: float = 0.0, dof: int = DOF) -> SolverLink | DatagramLink:
-    """The link for ``endpoint``: :class:`DatagramLink` for ``unix://`` (no CURVE there: the kernel checks who
-    may send), else :class:`SolverLink` over ZeroMQ."""
+              wait_spin_us: float = 0.0, dof: int = DOF, open_to_all: bool = False) -> SolverLink | UnixLink:
+    """The link for ``endpoint``: :class:`UnixLink` for ``unix://`` (no CURVE there: the kernel checks who may
+    connect; ``open_to_all``: robot.auth = "none", a solver of any user), else :class:`SolverLink` over ZeroMQ."""
     if is_unix(endpoint):
-        return DatagramLink(endpoint, max_bytes, wait_spin_us=wait_spin_us, dof=dof)
+        return UnixLink(endpoint, max_bytes, wait_spin_us=wait_spin_us, dof=dof, open_to_all=open_to_all)
     return SolverLink(endpoint, max_bytes, curve=curve, wait_spin_us=wait_spin_us, dof=dof)

@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE")
     p.add_argument("--endpoint", default="tcp://127.0.0.1:*",
                    help="where the stub binds (default tcp://127.0.0.1:*; unix:///tmp/simppi-tick.sock: one host, "
-                        "Unix datagrams)")
+                        "Unix sockets)")
     p.add_argument("--json", metavar="PATH", help="write the robot's summary as JSON")
     p.add_argument("--profile", metavar="PATH", help="run the loop under cProfile and write its stats here")
     a = p.parse_args(argv)

@@ -144,9 +144,9 @@ def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str 
             if auth == "curve" and transport != "unix":
                 sock.curve_serverkey = store.peer("solver", "made by the server child")
             sock.setsockopt(zmq.LINGER, 0)
-            if transport == "unix":  # the robot's datagram socket (shared.datagram), with the calls used below
+            if transport == "unix":  # the robot's connection (shared.unix_link), with the calls used below
                 sock.close(0)
-                sock = _DatagramClient(bound)
+                sock = _UnixClient(bound)
             else:
                 sock.connect(bound)
             warm = max(20, states // 10)
@@ -177,22 +177,20 @@ def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str 
         return {f"server overhead, {tag}": over, f"round trip - solve, {tag}": rtt}
 
 
-class _DatagramClient:
-    """The few DEALER calls server_rows makes, over a unix:// datagram socket."""
+class _UnixClient:
+    """The few DEALER calls server_rows makes, over a unix:// connection (shared.unix_link)."""
 
     def __init__(self, endpoint: str) -> None:
-        from shared.datagram import DatagramClientSocket
+        from shared.unix_link import UnixClientSocket
 
-        self._s = DatagramClientSocket(endpoint, 1 << 16)
+        self._s = UnixClientSocket(endpoint, 1 << 16)
         self._got: bytes | None = None
 
     def send(self, data: bytes) -> None:
         self._s.send(data)
 
     def poll(self, timeout_ms: int) -> bool:
-        import select
-
-        if self._got is None and select.select([self._s.fileno()], [], [], timeout_ms / 1e3)[0]:
+        if self._got is None and self._s.wait(timeout_ms / 1e3):
             self._got = self._s.recv()
         return self._got is not None
 

@@ -176,7 +176,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
       done ;;
-    unixab)  # one host: the solver link over tcp:// and over unix:// (Unix datagrams, shared.datagram), alternated over
+    unixab)  # one host: the solver link over tcp:// and over unix:// (Unix sockets, shared.unix_link), alternated over
       # two rounds: the realtime loopback on CUDA (UNIXAB_S s each, Fig. 11's goal), then the tick against the stub
       for r in 1 2; do
         for tr in tcp unix; do
@@ -249,7 +249,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         pre=(taskset -c "3-$(( $(nproc) - 1 ))"); sets=(--set 'robot.cpu_affinity=[2]' --set 'robot.lock_memory=true')
         [ "${PIN_FIFO:-0}" = 1 ] && sets+=(--set 'robot.realtime_priority=80')
       fi
-      # RT10_UNIX=1: the solver link over unix:// (shared.datagram) instead of tcp://
+      # RT10_UNIX=1: the solver link over unix:// (shared.unix_link) instead of tcp://
       [ "${RT10_UNIX:-0}" = 1 ] && sets+=(--set 'server.endpoint="unix:///tmp/simppi-rt10.sock"')
       setsid nohup "${pre[@]}" $py scripts/bench_goals.py --driver realtime --goals "${RT10_GOALS:-120}" --hold 5 \
         --seed "${RT10_SEED:-1}" --quiet --set 'server.device="cuda:0"' "${sets[@]}" "$@" --json "$HOME/rt10/rt10.json" \

@@ -673,7 +673,7 @@ IPC_PATH_MAX = 107  # bytes of an ipc:// path: Linux's sizeof(sockaddr_un.sun_pa
 
 def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False, name: str = "endpoint") -> None:
     valid = ("a ZeroMQ endpoint such as 'tcp://127.0.0.1:5555', 'tcp://*:5555' or 'ipc:///tmp/simppi', or "
-             "'unix:///tmp/simppi.sock' (one host, Unix datagrams)")
+             "'unix:///tmp/simppi.sock' (one host, Unix sockets)")
     if wildcard_port:
         valid += " (the solver may bind port '*': any free port)"
     if not isinstance(endpoint, str) or "://" not in endpoint:
@@ -681,7 +681,7 @@ def _check_endpoint(section: str, endpoint: Any, wildcard_port: bool = False, na
     transport, _, address = endpoint.partition("://")
     if transport not in ("tcp", "ipc", "inproc", "unix") or not address:
         raise ConfigError(f"{section}.{name}", endpoint, valid)
-    if transport == "unix":  # shared.datagram: an absolute socket path (the live-goal endpoint stays ZeroMQ)
+    if transport == "unix":  # shared.unix_link: an absolute socket path (the live-goal endpoint stays ZeroMQ)
         if name != "endpoint" or not address.startswith("/") or len(address.encode()) > IPC_PATH_MAX:
             raise ConfigError(f"{section}.{name}", endpoint, f"an absolute unix:// path of at most {IPC_PATH_MAX} "
                               "bytes such as 'unix:///tmp/simppi.sock'" if name == "endpoint" else

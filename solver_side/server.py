@@ -48,7 +48,7 @@ from typing import TextIO
 import zmq
 
 from shared.config import Config
-from shared.datagram import DatagramServerSocket, is_unix
+from shared.unix_link import UnixServerSocket, is_unix
 from shared.endpoints import bind
 from shared.geometry import rotation_from_quat_wxyz
 from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor, refusal_hints
@@ -110,17 +110,17 @@ class SolverServer:
         self.context = context or zmq.Context.instance()
         self.curve_refused: dict[str, int] = {}  # failed handshakes by kind (CURVE refusals)
         self._curve_hints: dict[str, str] = {}  # by kind, what to do about a refusal (set once CURVE is on)
-        if is_unix(cfg.server.endpoint):  # one host, Unix datagrams (shared.datagram): the kernel checks the sender
+        if is_unix(cfg.server.endpoint):  # one host, Unix sockets (shared.unix_link): the kernel checks the peer
             self._monitor, self.auth = None, None
-            self.socket = DatagramServerSocket(cfg.server.endpoint, "server.endpoint",
+            self.socket = UnixServerSocket(cfg.server.endpoint, "server.endpoint",
                                                cfg.server.max_message_bytes + WORLD_MAX_BYTES,  # a state's cap
                                                open_to_all=cfg.server.auth == "none")
             self.endpoint = self.socket.endpoint
             if cfg.server.auth == "none":
                 warn_plain("solver link", "server.auth", self.endpoint)
             else:
-                log.info("unix:// on %s: only this user's processes may send (the socket file is 0600; each "
-                         "datagram's sender checked by its kernel credentials)", self.endpoint)
+                log.info("unix:// on %s: only this user's processes may connect (the socket file is 0600; each "
+                         "connection's peer checked by its kernel credentials)", self.endpoint)
         else:
             self._bind_zmq(cfg)
         self.rejects = RejectCounter("solver")
@@ -588,7 +588,7 @@ class SolverServer:
             "curve": self.auth is not None,
             "curve_refused": sum(self.curve_refused.values()),
             "curve_refused_by_kind": dict(self.curve_refused),
-            "foreign_uid_dropped": getattr(self.socket, "foreign_uid_dropped", 0),  # unix:// only
+            "foreign_uid_refused": getattr(self.socket, "foreign_uid_refused", 0),  # unix:// only
             "clients": len(self._sessions),
             "takeovers": self.takeovers,
             "foreign_client_dropped": self.foreign_client_dropped,
