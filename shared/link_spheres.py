@@ -58,15 +58,18 @@ class ArmSpec:
     model: Callable[[], object]
     collision_urdf: Callable[[], tuple[Path, list[str]]]
     plant: Callable[[], object] | None = None
+    name: str = ""  # the arm's name (for messages)
 
 
-def _spec(name: str) -> ArmSpec:
-    """The fit's and the loader's view of the registered arm ``name`` (its arm file's derived data)."""
-    from shared.arm import arms
-    from shared.arm_file import _erd_root
+def arm_file_spec(af, build: Callable[[], object] | None = None) -> ArmSpec:
+    """The fit's view of the arm file ``af`` (a shared.arm_file.ArmFile), registered or not: its arm built by
+    ``build`` (default shared.arm_file.UrdfArm of the file), the URDF its spheres are fitted to (derived.
+    spheres_fit_urdf, else its URDF) and, where its collision shapes are meshes, its MuJoCo plant."""
+    from shared.arm_file import UrdfArm, _erd_root
 
-    desc = arms[name]
-    af = desc.arm_file
+    if build is None:
+        def build():
+            return UrdfArm(arm_file=af)
 
     def collision_urdf() -> tuple[Path, list[str]]:
         """The arm file's derived.spheres_fit_urdf (else its URDF) and the folders its package:// paths resolve
@@ -76,10 +79,18 @@ def _spec(name: str) -> ArmSpec:
         erd = _erd_root(urdf)
         return urdf, dirs + ([str(erd)] if erd is not None else [])
 
-    urdf = ET.fromstring(desc.model().urdf)
+    urdf = ET.fromstring(build().urdf)
     has_meshes = any(True for c in urdf.iter("collision") for _ in c.iter("mesh"))
-    return ArmSpec(lambda: desc.model().pinocchio_model(), collision_urdf,
-                   (lambda: desc.model().mujoco_model()) if has_meshes else None)
+    return ArmSpec(lambda: build().pinocchio_model(), collision_urdf,
+                   (lambda: build().mujoco_model()) if has_meshes else None, name=af.name)
+
+
+def _spec(name: str) -> ArmSpec:
+    """The fit's and the loader's view of the registered arm ``name`` (its arm file's derived data)."""
+    from shared.arm import arms
+
+    desc = arms[name]
+    return arm_file_spec(desc.arm_file, lambda: desc.model())
 
 
 class _SphereArms(Mapping):

@@ -8,12 +8,13 @@ volume; ``measure``: the coverage record shipped with them; ``cli``: ``simppi-fi
 
 from .fit import MonteCarlo, box_of, cover, fit_link, monte_carlo, prune, shrink
 from .measure import compare_primitives, measure, measure_primitives
-from .meshes import (Mesh, box_mesh, check_closed, circumscribed_cylinder_mesh, circumscribed_sphere_mesh,
-                     collision_parts, convex_hull_mesh, hull_planes, inside_mesh, inside_parts, mesh_volume,
-                     primitive_meshes, primitive_parts, surface_points, surface_random)
+from .meshes import (Mesh, arm_spec, box_mesh, check_closed, circumscribed_cylinder_mesh, circumscribed_sphere_mesh,
+                     collision_parts, convex_hull_mesh, convex_hull_of, hull_planes, inside_mesh, inside_parts,
+                     mesh_volume, primitive_meshes, primitive_parts, surface_points, surface_random)
 
-__all__ = ["Mesh", "MonteCarlo", "box_mesh", "box_of", "check_closed", "circumscribed_cylinder_mesh",
-           "circumscribed_sphere_mesh", "collision_parts", "compare_primitives", "convex_hull_mesh", "cover",
+__all__ = ["Mesh", "MonteCarlo", "arm_spec", "box_mesh", "box_of", "check_closed", "circumscribed_cylinder_mesh",
+           "circumscribed_sphere_mesh", "collision_parts", "compare_primitives", "convex_hull_mesh", "convex_hull_of",
+           "cover",
            "fit_link", "hull_planes", "inside_mesh", "inside_parts", "measure", "measure_primitives", "mesh_volume",
            "monte_carlo", "primitive_meshes", "primitive_parts", "prune", "shrink", "surface_points",
            "surface_random"]

@@ -51,6 +51,7 @@ import sys
 import time
 import zlib
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -109,57 +110,94 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, flag) > 0:
             ap.error(f"--{flag.replace('_', '-')} = {getattr(args, flag)}: expected a length > 0")
     out = args.out or (plant_spheres_path(args.arm) if args.cover_primitives else spheres_path(args.arm))
-    parts = collision_parts(args.arm, args.include_base, primitives=args.cover_primitives)
+    hulls: list[str] = []
+    parts = collision_parts(args.arm, args.include_base, primitives=args.cover_primitives, hulls=hulls)
+    for name in hulls:
+        print(f"{name}: not a closed mesh: its convex hull is fitted (what MuJoCo collides of it)")
     links = args.links if args.links is not None else list(parts)
     unknown = [name for name in links if name not in parts]
     if unknown:
         ap.error(f"--links {unknown}: expected links with collision geometry, among {list(parts)}")
     flags = argv if argv is not None else sys.argv[1:]
-    result = {
-        "arm": args.arm,
-        "generated_by": " ".join(["scripts/fit_link_spheres.py"] + [shlex.quote(f) for f in flags]),
-        "frame_convention": FRAME_CONVENTION,
-        "links": {},
-        "coverage": {},
-    }
+    settings = FitSettings(**{f: getattr(args, f) for f in FitSettings._fields})
     t0 = time.perf_counter()
-    for name in links:
-        t_link = time.perf_counter()
-        # one generator per link, so fitting one link alone reproduces its spheres in the full file
-        rng = np.random.default_rng([args.seed, zlib.crc32(name.encode())])
-        fit_points = np.concatenate([surface_points(m, args.fit_spacing_mm * 1e-3, rng) for m in parts[name]])
-        cover_points = np.concatenate([surface_points(m, args.spacing_mm * 1e-3, rng) for m in parts[name]])
-        fits, excess = [], []
-        for k in range(1, args.max_spheres + 1):
-            spheres = fit_link(parts[name], k, fit_points, cover_points, rng, args.restarts, args.mc_samples,
-                               args.steps, fits[-1] if fits else None)
-            fits.append(spheres)
-            check = monte_carlo(parts[name], *box_of(spheres[:, :3], spheres[:, 3]), args.mc_samples,
-                                 np.random.default_rng([args.seed + 2, k]))
-            excess.append(check.excess(spheres[:, :3], spheres[:, 3]))
-        best = min(excess)
-        chosen = next(i for i, e in enumerate(excess) if e - best <= max(args.tolerance * best, args.min_gain_m3))
-        spheres = fits[chosen]
-        cov = measure(parts[name], spheres, np.random.default_rng([args.seed + 1, zlib.crc32(name.encode())]),
-                      args.measure_samples, 100000)
-        cov["cover_points"] = int(len(cover_points))
-        cov["excess_by_max_spheres_m3"] = excess
-        if args.cover_primitives:
-            cov.update(measure_primitives(args.arm, name, spheres,
-                                          np.random.default_rng([args.seed + 3, zlib.crc32(name.encode())]), 40000))
-        result["links"][name] = [[float(x) for x in s] for s in spheres]
-        result["coverage"][name] = cov
-        print(f"{name}: {len(spheres)} spheres, {cov['covered']}/{cov['vertices']} vertices covered, "
-              f"surface max outside {cov['surface_max_outside_m'] * 1e3:.4f} mm, mesh {cov['mesh_volume_m3']:.6f} "
-              f"spheres {cov['spheres_volume_m3']:.6f} excess {cov['excess_volume_m3']:.6f} m^3 "
-              f"(by k: {' '.join(f'{e:.6f}' for e in excess)})"
-              + (f", primitives' surface max outside {cov['primitive_surface_max_outside_m'] * 1e3:.4f} mm"
-                 if args.cover_primitives else "") + f", {time.perf_counter() - t_link:.1f} s", flush=True)
+    result = fit_spheres(args.arm, {name: parts[name] for name in links}, settings, args.cover_primitives,
+                         " ".join(["scripts/fit_link_spheres.py"] + [shlex.quote(f) for f in flags]))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {out} ({sum(len(s) for s in result['links'].values())} spheres, "
           f"{time.perf_counter() - t0:.1f} s)")
     return 0
+
+
+class FitSettings(NamedTuple):
+    """The fit's settings (the command line's flags of the same names; the defaults are its defaults)."""
+
+    max_spheres: int = 6
+    tolerance: float = 0.1
+    min_gain_m3: float = 1e-5
+    spacing_mm: float = 2.0
+    fit_spacing_mm: float = 6.0
+    restarts: int = 1
+    steps: int = 80
+    mc_samples: int = 20000
+    measure_samples: int = 400000
+    seed: int = 0
+
+
+def fit_spheres(arm, parts: dict[str, list], settings: FitSettings, cover_primitives: bool, generated_by: str,
+                log=None) -> dict:
+    """The spheres file (a dict, as written) of the links ``parts`` (name -> closed meshes, collision_parts) of
+    ``arm`` (a name of shared.link_spheres.ARMS or an ArmSpec), each fitted as the module docstring says; ``log``
+    gets one line per link."""
+    from .meshes import arm_label
+
+    log = log or (lambda line: print(line, flush=True))
+    result = {
+        "arm": arm_label(arm),
+        "generated_by": generated_by,
+        "frame_convention": FRAME_CONVENTION,
+        "links": {},
+        "coverage": {},
+    }
+    st = settings
+    for name, link_parts in parts.items():
+        t_link = time.perf_counter()
+        # one generator per link, so fitting one link alone reproduces its spheres in the full file
+        rng = np.random.default_rng([st.seed, zlib.crc32(name.encode())])
+        fit_points = np.concatenate([surface_points(m, st.fit_spacing_mm * 1e-3, rng) for m in link_parts])
+        cover_points = np.concatenate([surface_points(m, st.spacing_mm * 1e-3, rng) for m in link_parts])
+        fits, excess = [], []
+        for k in range(1, st.max_spheres + 1):
+            spheres = fit_link(link_parts, k, fit_points, cover_points, rng, st.restarts, st.mc_samples,
+                               st.steps, fits[-1] if fits else None)
+            fits.append(spheres)
+            check = monte_carlo(link_parts, *box_of(spheres[:, :3], spheres[:, 3]), st.mc_samples,
+                                np.random.default_rng([st.seed + 2, k]))
+            excess.append(check.excess(spheres[:, :3], spheres[:, 3]))
+        best = min(excess)
+        chosen = next(i for i, e in enumerate(excess) if e - best <= max(st.tolerance * best, st.min_gain_m3))
+        spheres = fits[chosen]
+        # the record's other sample counts scale with --measure-samples (at its default: 100000 surface points,
+        # 20000 protrusion points, 40000 points per primitive shape)
+        cov = measure(link_parts, spheres, np.random.default_rng([st.seed + 1, zlib.crc32(name.encode())]),
+                      st.measure_samples, min(100000, st.measure_samples // 4),
+                      min(20000, max(100, st.measure_samples // 20)))
+        cov["cover_points"] = int(len(cover_points))
+        cov["excess_by_max_spheres_m3"] = excess
+        if cover_primitives:
+            cov.update(measure_primitives(arm, name, spheres,
+                                          np.random.default_rng([st.seed + 3, zlib.crc32(name.encode())]),
+                                          min(40000, max(100, st.measure_samples // 10))))
+        result["links"][name] = [[float(x) for x in s] for s in spheres]
+        result["coverage"][name] = cov
+        log(f"{name}: {len(spheres)} spheres, {cov['covered']}/{cov['vertices']} vertices covered, "
+            f"surface max outside {cov['surface_max_outside_m'] * 1e3:.4f} mm, mesh {cov['mesh_volume_m3']:.6f} "
+            f"spheres {cov['spheres_volume_m3']:.6f} excess {cov['excess_volume_m3']:.6f} m^3 "
+            f"(by k: {' '.join(f'{e:.6f}' for e in excess)})"
+            + (f", primitives' surface max outside {cov['primitive_surface_max_outside_m'] * 1e3:.4f} mm"
+               if cover_primitives else "") + f", {time.perf_counter() - t_link:.1f} s")
+    return result
 
 
 def entry() -> None:

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.link_spheres import ARMS
-from .meshes import Mesh, collision_parts, hull_planes, inside_parts, mesh_volume, primitive_parts, surface_random
+from .meshes import (Mesh, arm_spec, collision_parts, hull_planes, inside_parts, mesh_volume, primitive_parts,
+                     surface_random)
 from .fit import box_of, distances, monte_carlo
 
 
 def measure(parts: list[Mesh], spheres: np.ndarray, rng: np.random.Generator, mc_samples: int,
-            surface_samples: int) -> dict:
+            surface_samples: int, protrusion_samples: int = 20000) -> dict:
     """The shipped coverage record of one link (fresh random samples from ``rng``)."""
     centres, radii = spheres[:, :3], spheres[:, 3]
 
@@ -31,7 +31,7 @@ def measure(parts: list[Mesh], spheres: np.ndarray, rng: np.random.Generator, mc
         mc = monte_carlo(parts, lo, hi, mc_samples, rng)
         mesh_vol = float(np.count_nonzero(mc.inside) * mc.sample_volume_m3)
         mesh_method = f"Monte Carlo, {mc_samples} uniform samples in the parts' bounding box"
-    protrusion = _protrusion(parts, centres, radii, rng, 20000)
+    protrusion = _protrusion(parts, centres, radii, rng, protrusion_samples)
     mc = monte_carlo(parts, *box_of(centres, radii), mc_samples, rng)
     union, excess, uncovered = mc.volumes(centres, radii)
     box = mc.sample_volume_m3 * mc_samples
@@ -163,7 +163,7 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
     reach beyond the spheres (and the base link's mesh, which has no spheres), and the volumes."""
     import pinocchio as pin
 
-    model = ARMS[arm].model()
+    model = arm_spec(arm).model()
     data = model.createData()
     parts = collision_parts(arm, include_base=True)
     prims = primitive_parts(arm)

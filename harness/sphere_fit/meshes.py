@@ -1,6 +1,10 @@
 """The arm's collision geometry as closed, outward-oriented triangle meshes in each link's own frame: the URDF's
-collision meshes and boxes (Pinocchio / coal), the plant's primitive shapes as circumscribing polyhedra or convex
-hulls (MuJoCo), and the mesh operations the fit needs (volume, surface points, inside tests).
+collision meshes, boxes, spheres and cylinders (Pinocchio / coal; a mesh that is not closed replaced by its convex
+hull, what MuJoCo collides of it), the plant's primitive shapes as circumscribing polyhedra or convex hulls
+(MuJoCo), and the mesh operations the fit needs (volume, surface points, inside tests).
+
+``arm`` below is a name of :data:`shared.link_spheres.ARMS` or an :class:`shared.link_spheres.ArmSpec` (an arm
+file's before it names spheres: :func:`shared.link_spheres.arm_file_spec`).
 
 The geometry the fit covers, step 1 of :mod:`harness.sphere_fit`; see docs/link_spheres.md.
 """
@@ -12,7 +16,21 @@ from typing import NamedTuple
 import numpy as np
 
 from shared.errors import ModelError
-from shared.link_spheres import ARMS
+from shared.link_spheres import ARMS, ArmSpec
+
+
+def arm_spec(arm: str | ArmSpec) -> ArmSpec:
+    """The fit's view of ``arm``: an ArmSpec as it is, or the registered arm of that name."""
+    if isinstance(arm, ArmSpec):
+        return arm
+    spec = ARMS.get(arm)
+    if spec is None:
+        raise ModelError(f"unknown arm {arm!r}: expected one of {sorted(ARMS)}")
+    return spec
+
+
+def arm_label(arm: str | ArmSpec) -> str:
+    return arm.name if isinstance(arm, ArmSpec) else arm
 
 
 class Mesh(NamedTuple):
@@ -87,11 +105,11 @@ def circumscribed_cylinder_mesh(radius: float, half_length: float, segments: int
     return Mesh(verts, np.array(tris, dtype=np.int64))
 
 
-def primitive_meshes(arm: str, include_base: bool = False) -> dict[str, list[Mesh]]:
+def primitive_meshes(arm: str | ArmSpec, include_base: bool = False) -> dict[str, list[Mesh]]:
     """Per link, the plant's collision shapes (:func:`primitive_parts`: for the FR3, panda_collision.urdf's spheres
     and cylinders; for the UR5, its MuJoCo geoms' convex hulls) as closed meshes that contain them, in the link
     frame (circumscribing polyhedra of the spheres and cylinders; the convex polyhedra themselves)."""
-    model = ARMS[arm].model()
+    model = arm_spec(arm).model()
     out: dict[str, list[Mesh]] = {}
     for name, shapes in primitive_parts(arm).items():
         if model.frames[model.getFrameId(name)].parentJoint == 0 and not include_base:
@@ -99,6 +117,10 @@ def primitive_meshes(arm: str, include_base: bool = False) -> dict[str, list[Mes
         for kind, rot, centre, size in shapes:
             if kind == "hull":  # a convex polyhedron (a mesh geom's hull, a box): exactly the shape
                 mesh = size
+                try:
+                    check_closed(mesh, f"{name} {kind}")
+                except ModelError:  # MuJoCo's hull graph with a sliver face or two: the hull of its vertices again
+                    mesh = convex_hull_of(mesh.vertices)
             elif kind == "sphere":
                 mesh = circumscribed_sphere_mesh(*size)
             else:
@@ -109,19 +131,22 @@ def primitive_meshes(arm: str, include_base: bool = False) -> dict[str, list[Mes
     return out
 
 
-def collision_parts(arm: str, include_base: bool = False, primitives: bool = False) -> dict[str, list[Mesh]]:
+def collision_parts(arm: str | ArmSpec, include_base: bool = False, primitives: bool = False,
+                    hulls: list[str] | None = None) -> dict[str, list[Mesh]]:
     """Per link frame name, the link's collision parts as closed meshes in the link's own frame.
 
     Only links that move with a joint (parent joint > 0) unless ``include_base``; links without collision
-    geometry are absent. With ``primitives``, each link's parts also hold the model's primitive shapes
-    (:func:`primitive_meshes`), so that a fit covers the union of the meshes and what the plant collides.
+    geometry are absent. A mesh that is not closed and outward-oriented (an open or inconsistently wound mesh: no
+    volume, no inside) is replaced by its convex hull (qhull through coal), which is what MuJoCo collides of any
+    mesh and what shared.self_collision labels with; the names of the geometries so replaced are appended to
+    ``hulls`` when given. A sphere or a cylinder becomes the closed polyhedron that contains it and touches it.
+    With ``primitives``, each link's parts also hold the model's primitive shapes (:func:`primitive_meshes`), so
+    that a fit covers the union of the meshes and what the plant collides.
     """
     import coal
     import pinocchio as pin
 
-    spec = ARMS.get(arm)
-    if spec is None:
-        raise ModelError(f"unknown arm {arm!r}: expected one of {sorted(ARMS)}")
+    spec = arm_spec(arm)
     model = spec.model()
     urdf, package_dirs = spec.collision_urdf()
     gm = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=package_dirs)
@@ -133,13 +158,23 @@ def collision_parts(arm: str, include_base: bool = False, primitives: bool = Fal
         geo = g.geometry
         if isinstance(geo, coal.Box):
             mesh = box_mesh(geo.halfSide)
+        elif isinstance(geo, coal.Sphere):
+            mesh = circumscribed_sphere_mesh(geo.radius)
+        elif isinstance(geo, coal.Cylinder):
+            mesh = circumscribed_cylinder_mesh(geo.radius, geo.halfLength)
         elif isinstance(geo, coal.BVHModelBase):
             verts = np.array(geo.vertices(), dtype=np.float64) * np.asarray(g.meshScale, dtype=np.float64)
             tris = np.array([[geo.tri_indices(i)[j] for j in range(3)] for i in range(geo.num_tris)])
             mesh = Mesh(verts, tris)
+            try:
+                check_closed(mesh, g.name)
+            except ModelError:
+                mesh = convex_hull_of(verts)
+                if hulls is not None:
+                    hulls.append(g.name)
         else:
             raise ModelError(f"collision geometry {g.name!r} of link {frame.name!r} is a {type(geo).__name__}: "
-                             "the fit handles meshes and boxes")
+                             "the fit handles meshes, boxes, spheres and cylinders")
         # geometry -> parent joint (g.placement) -> link frame (inverse of the frame's placement in that joint)
         link_M_geom = frame.placement.inverse() * g.placement
         v = mesh.vertices @ np.asarray(link_M_geom.rotation).T + np.asarray(link_M_geom.translation)
@@ -150,6 +185,31 @@ def collision_parts(arm: str, include_base: bool = False, primitives: bool = Fal
         for name, meshes in primitive_meshes(arm, include_base).items():
             parts.setdefault(name, []).extend(meshes)
     return parts
+
+
+def convex_hull_of(points: np.ndarray) -> Mesh:
+    """The convex hull of ``points`` (n, 3) as a closed mesh, every face turned outward (qhull through coal, its
+    facets triangulated); ModelError when the points span no volume."""
+    import coal
+
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 4 or np.linalg.matrix_rank(points[1:] - points[0], tol=1e-9) < 3:
+        raise ModelError(f"the convex hull of {len(points)} points that span no volume")
+    bvh = coal.BVHModelOBBRSS()
+    bvh.beginModel(0, len(points))
+    bvh.addVertices(points)
+    bvh.endModel()
+    bvh.buildConvexHull(True, "Qt")
+    hull = bvh.convex
+    verts = np.array(hull.points(), dtype=np.float64)
+    tris = np.array([[t[i] for i in range(3)] for t in (hull.polygons(j) for j in range(hull.num_polygons))],
+                    dtype=np.int64)
+    used, tris = np.unique(tris, return_inverse=True)
+    verts, tris = verts[used], tris.reshape(-1, 3)
+    a, b, c = (verts[tris[:, i]] for i in range(3))
+    outward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a - verts.mean(axis=0)) > 0.0
+    tris[~outward] = tris[~outward][:, [0, 2, 1]]
+    return Mesh(verts, tris)
 
 
 def check_closed(mesh: Mesh, name: str) -> None:
@@ -222,16 +282,57 @@ def inside_mesh(mesh: Mesh, points: np.ndarray) -> np.ndarray:
     return crossings % 2 == 1
 
 
+_CONVEX: dict[tuple[int, int], tuple[Mesh, tuple[np.ndarray, np.ndarray] | None]] = {}
+
+
+def convex_planes(mesh: Mesh, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray] | None:
+    """The face planes of a closed outward mesh that is convex, or None. Sliver faces (twice their area under
+    1e-7 of the squared bounding-box diagonal, whose normals are noise) are left out; the mesh counts as convex when
+    every vertex lies within ``tol`` of the diagonal behind every other face plane (a convex hull of float32
+    vertices, as MuJoCo builds them, is convex to about 1e-5 m), so the planes misjudge at most points that close
+    to the surface. Kept per mesh object (the fit asks about the same meshes many times)."""
+    key = (id(mesh.vertices), id(mesh.triangles))
+    hit = _CONVEX.get(key)
+    if hit is not None and hit[0] is mesh:
+        return hit[1]
+    a, b, c = (mesh.vertices[mesh.triangles[:, i]] for i in range(3))
+    diag2 = float(np.sum((mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)) ** 2))
+    faces = mesh.triangles[np.linalg.norm(np.cross(b - a, c - a), axis=1) > 1e-7 * diag2]
+    planes = None
+    if len(faces) >= 4:
+        normal, offset = hull_planes(Mesh(mesh.vertices, faces))
+        if all(np.all(chunk @ normal.T - offset[None, :] <= tol * diag2 ** 0.5)
+               for chunk in np.array_split(mesh.vertices, max(1, len(mesh.vertices) // 500))):
+            planes = (normal, offset)
+    if len(_CONVEX) > 512:
+        _CONVEX.clear()
+    _CONVEX[key] = (mesh, planes)
+    return planes
+
+
+def inside_convex(planes: tuple[np.ndarray, np.ndarray], points: np.ndarray) -> np.ndarray:
+    """Whether each point lies inside the convex polyhedron of ``planes`` (behind every face plane)."""
+    normal, offset = planes
+    out = np.zeros(len(points), dtype=bool)
+    step = max(1, 4_000_000 // max(1, len(offset)))
+    for i in range(0, len(points), step):
+        out[i:i + step] = np.all(points[i:i + step] @ normal.T <= offset[None, :], axis=1)
+    return out
+
+
 def inside_parts(parts: list[Mesh], points: np.ndarray) -> np.ndarray:
+    """Whether each point lies inside some part: a convex part by its face planes, any other by ray parity
+    (:func:`inside_mesh`); the two agree off the surface."""
     inside = np.zeros(len(points), dtype=bool)
     for mesh in parts:
         lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
         cand = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1) & ~inside)
-        inside[cand] = inside_mesh(mesh, points[cand])
+        planes = convex_planes(mesh)
+        inside[cand] = inside_mesh(mesh, points[cand]) if planes is None else inside_convex(planes, points[cand])
     return inside
 
 
-def primitive_parts(arm: str) -> dict[str, list[tuple[str, np.ndarray, np.ndarray, tuple[float, ...]]]]:
+def primitive_parts(arm: str | ArmSpec) -> dict[str, list[tuple[str, np.ndarray, np.ndarray, tuple[float, ...]]]]:
     """Per link, the shapes the arm's MuJoCo plant collides, as (kind, rotation, centre, size) in the link frame:
     ("sphere", R, c, (r,)), ("cylinder", R, c, (r, half_length)) along R's z, or ("hull", R, c, mesh), a closed
     convex polyhedron (a Mesh in the shape's frame). For the FR3 (ArmSpec.plant None) the primitive shapes of its
@@ -240,9 +341,9 @@ def primitive_parts(arm: str) -> dict[str, list[tuple[str, np.ndarray, np.ndarra
     import coal
     import pinocchio as pin
 
-    if ARMS[arm].plant is not None:
+    if arm_spec(arm).plant is not None:
         return _plant_geoms(arm)
-    model = ARMS[arm].model()
+    model = arm_spec(arm).model()
     from shared.robot_model import RobotModel
 
     gm = pin.buildGeomFromUrdfString(model, RobotModel().urdf, pin.GeometryType.COLLISION)
@@ -277,14 +378,14 @@ def convex_hull_mesh(graph: np.ndarray, vertices: np.ndarray) -> Mesh:
     return Mesh(verts, tris)
 
 
-def _plant_geoms(arm: str) -> dict[str, list[tuple[str, np.ndarray, np.ndarray, object]]]:
+def _plant_geoms(arm: str | ArmSpec) -> dict[str, list[tuple[str, np.ndarray, np.ndarray, object]]]:
     """Per link, the colliding geoms of the arm's compiled MuJoCo plant (ArmSpec.plant) in the link frame (MuJoCo's
     body frame of the same name: the URDF link frame): a mesh as the convex hull MuJoCo collides
     (:func:`convex_hull_mesh`), a box as its polyhedron, spheres and cylinders as such. Geoms that collide with
     nothing (contype and conaffinity 0) are left out."""
     import mujoco
 
-    m = ARMS[arm].plant()
+    m = arm_spec(arm).plant()
     out: dict[str, list] = {}
     for g in range(m.ngeom):
         if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
@@ -306,8 +407,8 @@ def _plant_geoms(arm: str) -> dict[str, list[tuple[str, np.ndarray, np.ndarray, 
         elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
             shape = ("cylinder", rot, centre, (float(size[0]), float(size[1])))
         else:
-            raise ModelError(f"geom {g} of body {body!r} of the {arm} plant has MuJoCo type {int(kind)}: the fit "
-                             "handles meshes, boxes, spheres and cylinders")
+            raise ModelError(f"geom {g} of body {body!r} of the {arm_label(arm)} plant has MuJoCo type {int(kind)}: "
+                             "the fit handles meshes, boxes, spheres and cylinders")
         out.setdefault(body, []).append(shape)
     return out
 
