@@ -15,18 +15,20 @@
    (shared.self_collision.weights_path: shared/data/self_collision.npz for the FR3,
    shared/data/<arm>_self_collision.npz for another arm).
 
-Needs the training extra: pip install -e '.[train]'.
+The data, the threshold and the measurement are harness.arm_setup.collision_net's; ``--trainer torch`` (the
+default, the shipped networks) needs the training extra (pip install -e '.[train]'); ``--trainer numpy`` trains the
+same network in NumPy (what simppi-arm uses: no extra needed).
 
     python scripts/train_self_collision.py                 # the shipped FR3 network (160 s on the 2-core machine)
     python scripts/train_self_collision.py --arm ur5       # the shipped UR5 network (996.3 s, the machine shared)
     python scripts/train_self_collision.py --quick         # a small smoke run, written to /tmp
+    python scripts/train_self_collision.py --quick --trainer numpy   # the same without torch
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import platform
 import sys
 import time
@@ -34,54 +36,16 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.arm_setup.collision_net import LABEL, Labeller, NetSettings, calibrate, metrics, sample_sets, train_numpy
 from shared.arm import arms, register_arm_file
 from shared.errors import ModelError, SimppiError
 from shared.self_collision import CollisionChecker, SelfCollisionNet, weights_path
 
-_checker: CollisionChecker | None = None
 
-
-def _init_worker(arm: str, arm_file: str = "") -> None:
-    global _checker
-    if arm_file:  # a user's arm: each labelling process registers it from its file
-        register_arm_file(arm_file)
-    _checker = CollisionChecker(arms[arm].model())
-
-
-def _distances(qs: np.ndarray) -> np.ndarray:
-    return _checker.distances(qs)
-
-
-def label(pool, qs: np.ndarray, desc: str) -> np.ndarray:
+def _progress(parts, total: int, desc: str):
     from tqdm import tqdm
 
-    chunks = np.array_split(qs, max(1, len(qs) // 2000))
-    out = []
-    for d in tqdm(pool.imap(_distances, chunks), total=len(chunks), desc=desc, unit="chunk"):
-        out.append(d)
-    return np.concatenate(out)
-
-
-def sample_sets(pool, lim, n: int, seed: int, tag: str):
-    """n uniform configurations within ``lim`` and n near the boundary, with their exact distances."""
-    rng = np.random.default_rng(seed)
-    q_uniform = rng.uniform(lim.lower_rad, lim.upper_rad, size=(n, len(lim.lower_rad)))
-    d_uniform = label(pool, q_uniform, f"{tag} uniform")
-    near = q_uniform[np.abs(d_uniform) < 0.05]
-    picks = near[rng.integers(0, len(near), n)]
-    q_boundary = np.clip(picks + rng.normal(0.0, 0.05, picks.shape), lim.lower_rad, lim.upper_rad)
-    d_boundary = label(pool, q_boundary, f"{tag} boundary")
-    return q_uniform, d_uniform, q_boundary, d_boundary
-
-
-def metrics(net: SelfCollisionNet, q: np.ndarray, d: np.ndarray) -> dict:
-    pred = net.colliding(q)
-    truth = d < 0.0
-    tp = int(np.sum(pred & truth))
-    return {"samples": int(len(q)), "colliding_fraction": round(float(truth.mean()), 4),
-            "recall_colliding": round(tp / max(1, int(truth.sum())), 4),
-            "precision_colliding": round(tp / max(1, int(pred.sum())), 4),
-            "accuracy": round(float(np.mean(pred == truth)), 4)}
+    return tqdm(parts, total=total, desc=desc, unit="chunk")
 
 
 def below_floor_fraction(arm, qs: np.ndarray) -> float:
@@ -140,13 +104,6 @@ def train(q: np.ndarray, colliding: np.ndarray, hidden: int, epochs: int, seed: 
                             threshold=0.5, metrics={})
 
 
-def calibrate(net: SelfCollisionNet, q: np.ndarray, colliding: np.ndarray, recall: float) -> SelfCollisionNet:
-    """Largest threshold keeping the recall of the colliding class >= ``recall`` on (q, colliding)."""
-    p = net.probability(q[colliding])
-    threshold = float(np.quantile(p, 1.0 - recall, method="lower"))
-    return SelfCollisionNet(**{**net.__dict__, "threshold": threshold})
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--arm", default="fr3", help=f"the arm whose network to train, within its default limit set: a "
@@ -163,6 +120,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="", help="weights file (default: the arm file's derived.self_collision; "
                     "shared/data/self_collision.npz for the FR3, shared/data/ur5_self_collision.npz for the UR5; for "
                     "an arm file that names none, <arm>_self_collision.npz beside it)")
+    ap.add_argument("--trainer", choices=("torch", "numpy"), default="torch", help="torch (the shipped networks; "
+                    "needs the train extra) or numpy (harness.arm_setup.collision_net.train_numpy: Adam on "
+                    "mini-batches of 1024, the same network and file); default torch")
     ap.add_argument("--quick", action="store_true", help="20000 samples, 3 epochs, written to /tmp (smoke test)")
     args = ap.parse_args(argv)
     args.arm_file = ""
@@ -188,20 +148,27 @@ def main(argv=None) -> int:
     except ModelError as exc:
         ap.error(f"--arm {args.arm}: {exc}")
     lim = arm.limits
-    with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker,
-                                      initargs=(args.arm, args.arm_file)) as pool:
-        qu, du, qb, db = sample_sets(pool, lim, args.samples, args.seed, "train")
-        tu, tdu, tb, tdb = sample_sets(pool, lim, args.test_samples, args.seed + 1000, "held-out")
+    with Labeller((args.arm, args.arm_file), args.workers, _progress) as label:
+        qu, du, qb, db = sample_sets(label, lim.lower_rad, lim.upper_rad, args.samples, args.seed, "train")
+        tu, tdu, tb, tdb = sample_sets(label, lim.lower_rad, lim.upper_rad, args.test_samples, args.seed + 1000,
+                                       "held-out")
     q = np.concatenate([qu, qb])
     d = np.concatenate([du, db])
     rng = np.random.default_rng(args.seed)
     order = rng.permutation(len(q))
     n_val = len(q) // 10
     val, fit = order[:n_val], order[n_val:]
-    net = train(q[fit], d[fit] < 0.0, args.hidden, args.epochs, args.seed, lim)
+    if args.trainer == "torch":
+        net = train(q[fit], d[fit] < 0.0, args.hidden, args.epochs, args.seed, lim)
+        import torch
+
+        trainer = {"torch": torch.__version__}
+    else:
+        settings = NetSettings(hidden=args.hidden, epochs=args.epochs, batch=1024, seed=args.seed)
+        net = train_numpy(q[fit], d[fit] < 0.0, lim.lower_rad, lim.upper_rad, settings)
+        trainer = {}
     val_uniform = val[val < len(qu)]  # the threshold is set on the uniform part, the distribution measured below
     net = calibrate(net, q[val_uniform], d[val_uniform] < 0.0, args.recall)
-    import torch
 
     result = {
         "held_out_uniform": metrics(net, tu, tdu),
@@ -210,13 +177,12 @@ def main(argv=None) -> int:
         "threshold": round(net.threshold, 6),
         "hidden": args.hidden, "epochs": args.epochs, "train_samples": int(len(fit)), "seed": args.seed,
         "recall_target": args.recall, "arm": args.arm, "joints": list(arm.joints),
-        "label": "colliding when the exact signed distance between two checked collision shapes (meshes as their "
-                 "convex hulls) < 0 (Pinocchio + coal)",
+        "label": LABEL, "trainer": args.trainer,
         "checked": {"shape_pairs": checker.shape_pairs, "link_pairs": [f"{a}/{b}" for a, b in checker.link_pairs]},
         "below_floor_uniform": {"fraction": round(below_floor_fraction(arm, tu), 4), "counted": False,
                                 "note": "a link beyond the first joint below z = 0 (held-out uniform set); no "
                                         "floor in the model, so not a label"},
-        "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
+        "versions": {"python": platform.python_version(), **trainer, "numpy": np.__version__},
         "command": " ".join(["python", "scripts/train_self_collision.py",
                              *(argv if argv is not None else sys.argv[1:])]),
         "seconds": round(time.time() - t0, 1),
