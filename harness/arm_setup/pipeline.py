@@ -272,6 +272,7 @@ def _outside(spheres: list, points: np.ndarray) -> float:
 def step_spheres(ctx: Context) -> dict:
     """Step 4: the plant file (moving links), the base file, the mesh file (the plant file unless --mesh-spheres)."""
     from harness.sphere_fit.meshes import collision_parts, primitive_meshes
+    from shared.arm_base import frame_index
     from shared.link_spheres import arm_file_spec, load_link_spheres
 
     af, st = ctx.af, ctx.settings.spheres
@@ -284,7 +285,7 @@ def step_spheres(ctx: Context) -> dict:
         plant = collision_parts(spec, include_base=True, primitives=True)
 
     def moving(name: str) -> bool:
-        return model.frames[model.getFrameId(name)].parentJoint != 0
+        return model.frames[frame_index(model, name)].parentJoint != 0
 
     outputs, figures = {}, {}
     files = [(PLANT_SPHERES, {n: p for n, p in plant.items() if moving(n)}, True),
@@ -429,12 +430,17 @@ def setup_arm(source: str | Path, out: str | Path, settings: Settings | None = N
         ctx.steps[name] = {"inputs": inputs, "outputs": rec.pop("outputs", {}), **rec, "status": "done",
                            "seconds": seconds}
         log(f"[{index}/{len(runs)}] {name}: {rec['summary']} ({seconds} s)")
+        # recorded at once, with the previous run's records of the steps still to come: a later step that fails
+        # leaves this one current for the next run
+        partial = {**ctx.previous.get("steps", {}), **ctx.steps}
+        (out / REPORT_JSON).write_text(json.dumps({"arm_file": str(source), "out": str(out), "version": VERSION,
+                                                   "steps": partial, "complete": False}, indent=1) + "\n")
     outputs = {k: v for rec in ctx.steps.values() for k, v in rec.get("outputs", {}).items()}
     arm_path = write_arm_file(ctx, ctx.steps["start pose"]["start_q"], outputs)
     from shared.arm_file import arm_notes, load_arm_file
 
     written = load_arm_file(arm_path)
-    report = {"arm_file": str(source), "out": str(out), "version": VERSION, "steps": ctx.steps,
+    report = {"arm_file": str(source), "out": str(out), "version": VERSION, "steps": ctx.steps, "complete": True,
               "arm": str(arm_path), "notes": arm_notes(written), "try": try_commands(arm_path, written),
               "seconds": round(time.monotonic() - t_all, 1)}
     (out / REPORT_JSON).write_text(json.dumps(report, indent=1) + "\n")

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from shared.arm_base import frame_index
+
 from .meshes import (Mesh, arm_spec, collision_parts, hull_planes, inside_parts, mesh_volume, primitive_parts,
                      surface_random)
 from .fit import box_of, distances, monte_carlo
@@ -167,7 +169,7 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
     data = model.createData()
     parts = collision_parts(arm, include_base=True)
     prims = primitive_parts(arm)
-    base = [name for name in parts if model.frames[model.getFrameId(name)].parentJoint == 0]
+    base = [name for name in parts if model.frames[frame_index(model, name)].parentJoint == 0]
     rng = np.random.default_rng(seed)
     local_surf = {name: _primitive_surface(shapes, 4000, rng) for name, shapes in prims.items()}
     mesh_out, prim_beyond, prim_p99 = [], [], []
@@ -178,10 +180,10 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
         pin.updateFramePlacements(model, data)
 
         def world(name, p):
-            m = data.oMf[model.getFrameId(name)]
+            m = data.oMf[frame_index(model, name)]
             return p @ np.asarray(m.rotation).T + np.asarray(m.translation)
 
-        shapes = [(k, np.asarray(data.oMf[model.getFrameId(n)].rotation) @ rot, world(n, c[None])[0], size)
+        shapes = [(k, np.asarray(data.oMf[frame_index(model, n)].rotation) @ rot, world(n, c[None])[0], size)
                   for n, sh in prims.items() for k, rot, c, size in sh]
         verts = np.concatenate([world(n, m.vertices) for n in spheres for m in parts[n]])
         mesh_out.append(max(0.0, float(_primitive_distance(shapes, verts).max())))

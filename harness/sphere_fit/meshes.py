@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from shared.arm_base import frame_index
 from shared.errors import ModelError
 from shared.link_spheres import ARMS, ArmSpec
 
@@ -112,7 +113,7 @@ def primitive_meshes(arm: str | ArmSpec, include_base: bool = False) -> dict[str
     model = arm_spec(arm).model()
     out: dict[str, list[Mesh]] = {}
     for name, shapes in primitive_parts(arm).items():
-        if model.frames[model.getFrameId(name)].parentJoint == 0 and not include_base:
+        if model.frames[frame_index(model, name)].parentJoint == 0 and not include_base:
             continue
         for kind, rot, centre, size in shapes:
             if kind == "hull":  # a convex polyhedron (a mesh geom's hull, a box): exactly the shape
