@@ -112,6 +112,13 @@ def run_python_ok(code: str, timeout_s: float = 900) -> None:
 # tests start real processes (solver, robot, scripts), ``cuda`` for the cases on a CUDA device (skipped without one).
 # ``python -m pytest -q -m "not slow"`` is the development subset (README); CI runs everything.
 SLOW_TESTS = frozenset({
+    # simppi-arm on the xArm 7 (tiny settings): the module's fixture, 12-16 s alone, 45 s on a loaded machine;
+    # the second-run test 20-46 s
+    "test_arm_setup.py::test_every_step_runs_and_the_outputs_load_through_arm",
+    "test_arm_setup.py::test_the_network_file_is_what_the_solver_loads",
+    "test_arm_setup.py::test_the_numpy_trainer_clears_the_bar_on_exact_labels_and_an_untrained_network_does_not",
+    "test_arm_setup.py::test_the_spheres_cover_every_mesh_vertex_where_pinocchio_places_it",
+    "test_arm_setup.py::test_a_second_run_skips_every_step_and_force_redoes_them",
     "test_auth.py::test_attackers_after_a_solver_restart",
     "test_auth.py::test_attackers_while_the_robot_pauses",
     "test_bench_wire.py::test_bench_wire_prints_and_writes_every_row",

@@ -290,3 +290,24 @@ def test_the_output_folder_is_never_the_package(tmp_path):
     with pytest.raises(StepFailed, match="not inside the installed package"):
         setup_arm(XARM7, ROOT / "shared" / "data" / "mine", TINY, log=lambda line: None)
     assert not (ROOT / "shared" / "data" / "mine").exists()
+
+
+def test_cylinders_and_a_frame_named_twice_are_handled():
+    """The Z1's collision shapes are cylinders (each becomes the closed prism that contains it) and meshes; its
+    gripperStator names a link and a joint, and the link's frame is the one taken."""
+    import pinocchio as pin
+
+    from harness.sphere_fit.meshes import check_closed, collision_parts, primitive_meshes
+    from shared.arm_base import frame_index
+    from shared.link_spheres import arm_file_spec
+
+    spec = arm_file_spec(load_arm_file(ROOT / "docs" / "arm_files" / "z1.toml"))
+    hulls: list[str] = []
+    parts = collision_parts(spec, include_base=True, hulls=hulls)
+    assert hulls == ["gripperStator_0"] and len(parts["link02"]) == 3
+    for meshes in parts.values():
+        for m in meshes:
+            check_closed(m, "part")
+    model = spec.model()
+    assert model.frames[frame_index(model, "gripperStator")].type == pin.FrameType.BODY
+    assert set(primitive_meshes(spec, include_base=True)) == set(parts)
