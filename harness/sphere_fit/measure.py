@@ -6,13 +6,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.link_spheres import ARMS
-from .meshes import Mesh, collision_parts, hull_planes, inside_parts, mesh_volume, primitive_parts, surface_random
+from shared.arm_base import frame_index
+
+from .meshes import (Mesh, arm_spec, collision_parts, hull_planes, inside_parts, mesh_volume, primitive_parts,
+                     surface_random)
 from .fit import box_of, distances, monte_carlo
 
 
 def measure(parts: list[Mesh], spheres: np.ndarray, rng: np.random.Generator, mc_samples: int,
-            surface_samples: int) -> dict:
+            surface_samples: int, protrusion_samples: int = 20000) -> dict:
     """The shipped coverage record of one link (fresh random samples from ``rng``)."""
     centres, radii = spheres[:, :3], spheres[:, 3]
 
@@ -31,7 +33,7 @@ def measure(parts: list[Mesh], spheres: np.ndarray, rng: np.random.Generator, mc
         mc = monte_carlo(parts, lo, hi, mc_samples, rng)
         mesh_vol = float(np.count_nonzero(mc.inside) * mc.sample_volume_m3)
         mesh_method = f"Monte Carlo, {mc_samples} uniform samples in the parts' bounding box"
-    protrusion = _protrusion(parts, centres, radii, rng, 20000)
+    protrusion = _protrusion(parts, centres, radii, rng, protrusion_samples)
     mc = monte_carlo(parts, *box_of(centres, radii), mc_samples, rng)
     union, excess, uncovered = mc.volumes(centres, radii)
     box = mc.sample_volume_m3 * mc_samples
@@ -163,11 +165,11 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
     reach beyond the spheres (and the base link's mesh, which has no spheres), and the volumes."""
     import pinocchio as pin
 
-    model = ARMS[arm].model()
+    model = arm_spec(arm).model()
     data = model.createData()
     parts = collision_parts(arm, include_base=True)
     prims = primitive_parts(arm)
-    base = [name for name in parts if model.frames[model.getFrameId(name)].parentJoint == 0]
+    base = [name for name in parts if model.frames[frame_index(model, name)].parentJoint == 0]
     rng = np.random.default_rng(seed)
     local_surf = {name: _primitive_surface(shapes, 4000, rng) for name, shapes in prims.items()}
     mesh_out, prim_beyond, prim_p99 = [], [], []
@@ -178,10 +180,10 @@ def compare_primitives(arm: str, spheres: dict[str, np.ndarray], configurations:
         pin.updateFramePlacements(model, data)
 
         def world(name, p):
-            m = data.oMf[model.getFrameId(name)]
+            m = data.oMf[frame_index(model, name)]
             return p @ np.asarray(m.rotation).T + np.asarray(m.translation)
 
-        shapes = [(k, np.asarray(data.oMf[model.getFrameId(n)].rotation) @ rot, world(n, c[None])[0], size)
+        shapes = [(k, np.asarray(data.oMf[frame_index(model, n)].rotation) @ rot, world(n, c[None])[0], size)
                   for n, sh in prims.items() for k, rot, c, size in sh]
         verts = np.concatenate([world(n, m.vertices) for n in spheres for m in parts[n]])
         mesh_out.append(max(0.0, float(_primitive_distance(shapes, verts).max())))
