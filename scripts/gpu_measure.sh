@@ -176,17 +176,21 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           --set "robot.scheme=\"$sc\"" --json "$out/scheme_$sc.json" "$@" 2>&1 | tee "$out/scheme_$sc.txt" \
           | grep -E "^robot :|^ticks :|^rtt by hop|^0 |answers at"
       done ;;
-    unixab)  # one host: the solver link over tcp:// and over unix:// (Unix sockets, shared.unix_link), alternated over
-      # two rounds: the realtime loopback on CUDA (UNIXAB_S s each, Fig. 11's goal), then the tick against the stub
-      for r in 1 2; do
-        for tr in tcp unix; do
-          ep="tcp://127.0.0.1:*"; [ $tr = unix ] && ep="unix:///tmp/simppi-ab.sock"
-          timeout 150 $py scripts/loopback_sim.py --mode realtime --duration "${UNIXAB_S:-30}" --device cuda \
-            --endpoint "$ep" --verbose --json "$out/ab_${tr}_$r.json" "$@" 2>&1 | tee "$out/ab_${tr}_$r.txt" \
-            | grep -E "^robot :|^ticks :|^rtt by hop|^solver:|answers at|reached"
-        done
+    unixab)  # one host: the solver link over tcp:// and over unix:// (Unix sockets, shared.unix_link), the realtime
+      # loopback on CUDA (UNIXAB_S s each, Fig. 11's goal) in the order of UNIXAB_RUNS (tcp, unix, unix_spin: with
+      # server.poll_spin_us = 1000 and robot.wait_spin_us = 300, unix_spin_wait: that with robot.scheme = "wait"),
+      # then the tick against the stub over both
+      for run in ${UNIXAB_RUNS:-tcp unix unix_spin unix_spin_wait tcp unix_spin}; do
+        ep="tcp://127.0.0.1:*"; sets=()
+        case $run in unix*) ep="unix:///tmp/simppi-ab.sock" ;; esac
+        case $run in *spin*) sets+=(--set server.poll_spin_us=1000.0 --set robot.wait_spin_us=300.0) ;; esac
+        case $run in *wait) sets+=(--set 'robot.scheme="wait"') ;; esac
+        n=1; while [ -e "$out/ab_${run}_$n.json" ]; do n=$((n + 1)); done
+        timeout 150 $py scripts/loopback_sim.py --mode realtime --duration "${UNIXAB_S:-30}" --device cuda \
+          --endpoint "$ep" --verbose --json "$out/ab_${run}_$n.json" "${sets[@]}" "$@" 2>&1 \
+          | tee "$out/ab_${run}_$n.txt" | grep -E "^robot :|^ticks :|^rtt by hop|^solver:|answers at"
       done
-      for tr in tcp unix; do
+      for tr in ${UNIXAB_TICK:-tcp unix}; do
         ep="tcp://127.0.0.1:*"; [ $tr = unix ] && ep="unix:///tmp/simppi-tick.sock"
         timeout 120 $py scripts/bench_tick.py --duration "${TICK_S:-30}" --endpoint "$ep" \
           --json "$out/tick_$tr.json" 2>&1 | tee "$out/tick_$tr.txt" | tail -11
