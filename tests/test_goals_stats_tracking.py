@@ -9,7 +9,7 @@ from robot_side.tracking import ConvergenceTracker, FrameKinematics, final_entry
 from shared.errors import ConfigError
 from shared.geometry import rotation_angle, rotation_from_quat_wxyz
 from shared.goals import Goal, GoalSchedule, load_goals
-from shared.stats import LatencyStats, RunLength
+from shared.stats import EffectiveSampleStats, LatencyStats, LogHistogram, RunLength
 
 
 def test_goal_file_round_trip(tmp_path):
@@ -87,6 +87,42 @@ def test_latency_record_never_grows_memory():
         stats.record_us(v % 5000)
     assert stats.pending < 4096 and stats.count == 1_000_000
     assert stats.summary()["p50"] == pytest.approx(2500, rel=1e-3)
+
+
+def _ess_reference(values) -> dict:
+    """EffectiveSampleStats as it was, one value at a time (a histogram update per value)."""
+    hist, none, low, below = LogHistogram(EffectiveSampleStats._MAX), 0, float("inf"), 0
+    for ess in values:
+        if not ess >= 1.0:
+            none += 1
+            continue
+        low = min(low, ess)
+        below += ess < 1.5
+        hist.add(np.array([min(EffectiveSampleStats._MAX, int(round(ess * 1000)))]))
+    n = hist.total
+    pct = (lambda p: float(hist.percentile(p)) / 1000 if n else 0.0)
+    return {"count": n, "p5": pct(5), "p50": pct(50), "min": round(low, 3) if n else 0.0,
+            "below_1_5": round(below / n, 4) if n else 0.0, "none_finite": none}
+
+
+@pytest.mark.parametrize("n", [0, 1, 777, 4096, 10_001])
+def test_effective_sample_stats_buffered_equal_one_at_a_time(rng, n):
+    """The buffered ESS statistics equal the one-value-at-a-time ones on random values with NaN, 0, values below
+    1.5, halves of a thousandth (rounded to even) and values past the histogram's top, folded or not."""
+    v = np.exp(rng.uniform(-1.0, 12.0, n))
+    if n:
+        picks = rng.integers(0, n, size=max(1, n // 20))
+        v[picks[0::4]] = np.nan
+        v[picks[1::4]] = 0.0
+        v[picks[2::4]] = 1.0 + rng.uniform(0, 0.5, len(picks[2::4]))
+        v[picks[3::4]] = np.round(rng.uniform(1, 100, len(picks[3::4])) * 1000) / 1000 + 0.0005
+        v[0] = 1e9
+    stats = EffectiveSampleStats()
+    for x in v:
+        stats.record(float(x))
+    assert stats.summary() == _ess_reference(v)
+    stats.record(2.0)  # after a summary, recording goes on
+    assert stats.summary() == _ess_reference([*v, 2.0])
 
 
 def test_run_length_counts_the_longest_run():
