@@ -119,8 +119,9 @@ def drive_loopback_realtime(cfg, model, schedule, duration_s: float, start_q,
                             overrides: tuple[str, ...] = ()):
     """The goals in realtime (wall clock, 1 kHz) through the two real processes of the loopback simulation
     (harness.loopback: simppi-solver and simppi-robot over ZeroMQ on localhost, or over ``server.endpoint`` where
-    that is a unix:// path), the goals as a --goals file; the solver runs on ``server.device``. Returns the robot's trace with the run's summary (RTT, deadline misses,
-    brakes) as ``.summary``. ``on_tick`` is not called (the robot runs in its own process)."""
+    that is a unix:// path), the goals as a --goals file; the solver runs on ``server.device``. Returns the robot's
+    trace with the run's summary (RTT, deadline misses, brakes) as ``.summary``. ``on_tick`` is not called (the
+    robot runs in its own process)."""
     import tempfile
 
     from harness.loopback import LoopbackOptions, run_loopback

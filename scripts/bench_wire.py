@@ -116,9 +116,9 @@ def serve(endpoint: str, spin_us: float, profile: str | None, auth: str, keys: s
 
 def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str | None = None,
                 auth: str = "none") -> dict[str, np.ndarray]:
-    """Serve a StubPlanner in a child process over ``transport`` ("tcp", "ipc" or "unix") with ``auth`` (server.auth) and
-    send it ``states`` states, one at a time; each command's in-server overhead and round trip minus the solve
-    [us]."""
+    """Serve a StubPlanner in a child process over ``transport`` ("tcp", "ipc" or "unix") with ``auth``
+    (server.auth) and send it ``states`` states, one at a time; each command's in-server overhead and round trip
+    minus the solve [us]."""
     import zmq
 
     from shared.keystore import KeyStore
@@ -134,7 +134,8 @@ def server_rows(transport: str, states: int, spin_us: float = 0.0, profile: str 
         ctx = zmq.Context()
         sock = ctx.socket(zmq.DEALER)
         try:
-            if auth == "curve" and transport != "unix":  # the robot's pair of the run's store, listed there; the solver's made by the child
+            # the robot's pair of the run's store, listed there; the solver's made by the child (unix: no keys)
+            if auth == "curve" and transport != "unix":
                 store = KeyStore(keys)
                 robot = store.pair("robot")
                 sock.curve_secretkey, sock.curve_publickey = robot.secret, robot.public

@@ -26,7 +26,7 @@ import zmq
 from shared.config import Config
 from shared.geometry import rotation_from_quat_wxyz
 from shared.handshake import count_handshake_failures
-from shared.protocol import CommandMsg, StateMsg, Status, encode_command
+from shared.protocol import CommandMsg, StateMsg, Status, encode_command_fields
 from shared.stats import LatencyStats
 from solver_side.fleet import FleetPlanner
 from solver_side.server import HOLD_WINDOW, MAX_CLIENTS, Session, SolverServer
@@ -180,34 +180,34 @@ class FleetServer(SolverServer):
         solve_us = (time.perf_counter_ns() - t0) / 1e3  # the batch's, staging included (as answer() times it)
         t_reply = time.perf_counter_ns()
         results = []
-        for slot, sess, state, t_recv in todo:
+        over = solve_us > self.cfg.server.budget_us
+        for slot, sess, state, t_recv in todo:  # each reply encoded from its fields (no CommandMsg: ~8 us a robot)
             result = fleet.action(slot)
-            st = status[slot]
-            if solve_us > self.cfg.server.budget_us:
-                st |= Status.OVER_BUDGET
-            if not result.finite:
-                st |= Status.NO_FINITE_SAMPLE
-            cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=time.monotonic_ns(),
-                             solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(st),
-                             run=state.run, solver_run=self.solver_run, ess=result.ess)
+            st = status[slot] | (Status.OVER_BUDGET if over else 0) | (0 if result.finite else Status.NO_FINITE_SAMPLE)
+            t_send = time.monotonic_ns()
             self.solves += 1
-            self._reply(sess.identity, encode_command(cmd), state.seq)
-            results.append((slot, cmd, result))
+            self._reply(sess.identity, encode_command_fields(state.seq, result.ddq, t_recv, t_send, solve_us,
+                                                             result.horizon_s, result.dt2_s, int(st), state.run,
+                                                             self.solver_run, result.ess), state.seq)
+            results.append((slot, state, t_recv, t_send, int(st), result))
         reply_ns = time.perf_counter_ns() - t_reply
         self.read_us.record_us(read_ns / 1e3)
         self.reply_us.record_us(reply_ns / 1e3)
         self.solve_us.record_us(solve_us)
         self.batch_sizes[len(todo)] += 1
-        for slot, cmd, result in results:
+        for slot, state, t_recv, t_send, st, result in results:
             s = self.slots[slot]
             s.solves += 1
             s.solve_us.record_us(solve_us)
             self.ess.record(result.ess)
-            self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
+            self.over_budget += over
             if self._dump is not None and self.solves % self._dump_every == 0:
+                cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv, t_send_ns=t_send, solve_us=solve_us,
+                                 horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=st, run=state.run,
+                                 solver_run=self.solver_run, ess=result.ess)
                 self._write_fleet_dump(slot, cmd, result)
             if prev[slot] >= 0 and not status[slot] & Status.WARM_START_RESET:
-                s.holds[s.hold_n % HOLD_WINDOW] = cmd.seq - prev[slot]
+                s.holds[s.hold_n % HOLD_WINDOW] = state.seq - prev[slot]
                 s.hold_n += 1
                 if not s.hold_n % HOLD_WINDOW:
                     self._adapt_slot_fine_step(slot)

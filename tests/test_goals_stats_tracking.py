@@ -100,7 +100,10 @@ def _ess_reference(values) -> dict:
         below += ess < 1.5
         hist.add(np.array([min(EffectiveSampleStats._MAX, int(round(ess * 1000)))]))
     n = hist.total
-    pct = (lambda p: float(hist.percentile(p)) / 1000 if n else 0.0)
+
+    def pct(p: float) -> float:
+        return float(hist.percentile(p)) / 1000 if n else 0.0
+
     return {"count": n, "p5": pct(5), "p50": pct(50), "min": round(low, 3) if n else 0.0,
             "below_1_5": round(below / n, 4) if n else 0.0, "none_finite": none}
 
