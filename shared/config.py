@@ -52,12 +52,12 @@ AUTH_MODES = ("curve", "none")
 # The defaults are simppi's ("setting B" of BENCHMARKS.md, picked by scripts/bench_goals.py on random 6-D goals):
 # the goal-time joint target with informed samples and their guide, eq. 25's lambda relative to the cost spread,
 # a horizon of at most 1.05 s and w_ori = 50. These overrides restore the paper's own settings (lambda = 1, purely
-# random samples, dt2 up to 0.25 s, w_ori = 10, samples not bounded by the robot's stop bound), for the
-# comparisons that need them: `--set` each, or load_config(overrides=[*PAPER_SETTINGS, ...]).
+# random samples, dt2 up to 0.25 s, w_ori = 10, samples not bounded by the robot's stop bound, no self-distance
+# term), for the comparisons that need them: `--set` each, or load_config(overrides=[*PAPER_SETTINGS, ...]).
 PAPER_SETTINGS: tuple[str, ...] = (
     'mppi.temperature_mode="fixed"', 'mppi.goal_ik="off"', 'mppi.informed="off"', "mppi.informed_guide_w=0.0",
     "mppi.informed_guide_fade=0.0", "horizon.dt2_max_s=0.25", "cost.tracking.w_ori=10.0", "mppi.slow_step_factor=1.0",
-    "mppi.stop_bound=false",
+    "mppi.stop_bound=false", "cost.self_distance.enabled=false",
 )
 
 
@@ -557,6 +557,28 @@ class CollisionCost:
 
 
 @dataclass(frozen=True)
+class SelfDistanceCost:
+    """The robot's self-distance brake kept a last resort (not in the paper; solver_side/kernels/self_distance.py,
+    docs/cost_terms.md): at every strided predicted state the solver takes the configuration where the arm would
+    come to rest if it braked there (the robot's prediction, robot_side/self_guard.py, from the same [safety] and
+    [brake] settings) and, over the sphere pairs the robot's guard checks, adds
+
+        weight ((m - d) / extra_margin_m)^2 per pair of clearance d < m,  m = safety.self_margin_m + extra_margin_m
+
+    (weight at the robot's margin, growing beyond). An arm without link spheres (planar2) has no such term."""
+
+    enabled: bool = True
+    weight: float = 100.0  # the cost of one pair at the robot's margin (d = safety.self_margin_m)
+    extra_margin_m: float = 0.005  # [m] the hinge starts this far outside the robot's margin (stricter than it)
+
+    def __post_init__(self) -> None:
+        s = "cost.self_distance"
+        _check_bool(s, "enabled", self.enabled)
+        _check_number(s, "weight", self.weight, 0.0)
+        _check_number(s, "extra_margin_m", self.extra_margin_m, 0.0, 0.5, lo_open=True)
+
+
+@dataclass(frozen=True)
 class CostConfig:
     """All cost terms. ``fine_stride``: the self-collision (eq. 34), manipulability (eq. 35) and obstacle collision
     terms, which change little within the 1 ms steps, are evaluated at every fine_stride-th step of the dt1 segment
@@ -573,6 +595,7 @@ class CostConfig:
     manipulability: ManipulabilityCost = field(default_factory=ManipulabilityCost)
     centering: CenteringCost = field(default_factory=CenteringCost)
     collision: CollisionCost = field(default_factory=CollisionCost)
+    self_distance: SelfDistanceCost = field(default_factory=SelfDistanceCost)
 
     def __post_init__(self) -> None:
         _check_number("cost", "fine_stride", self.fine_stride, 1, 1000, integer=True)

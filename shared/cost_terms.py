@@ -32,6 +32,9 @@ COST_TERMS: tuple[CostTerm, ...] = (
     # the joint-space pull toward the informed IK target or the goal-time q* (informed_guide_w, informed_guide_fade)
     CostTerm("guide", 7, "not in the paper", "mppi"),
     CostTerm("collision", 8, "not in the paper (obstacles, docs/collision.md)", "cost.collision"),
+    # the robot's self-distance brake kept a last resort: the clearance at the predicted rest (docs/cost_terms.md)
+    CostTerm("self_distance", 9, "not in the paper (the robot's self-distance brake, docs/safety.md)",
+             "cost.self_distance"),
 )
 
 

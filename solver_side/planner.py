@@ -46,7 +46,7 @@ from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RE
                                         RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
 from solver_side.kernels.self_collision import MAX_DOF
 from solver_side.methods import Stage, sampling_method
-from solver_side.reference import goal_ik_seeds, strided_weights
+from solver_side.reference import goal_ik_seeds, self_distance_spheres, strided_weights
 from solver_side.staging import Staging
 
 SAMPLING_BLOCK = 256  # threads per block of the sampling kernels on CUDA
@@ -301,10 +301,15 @@ class Planner:
             # weight, the stage's rows), a lane per obstacle; "auto" = on CUDA only (docs/collision.md)
             par = cfg.cost.collision.parallel
             evaluated = np.flatnonzero(strided_weights(cfg) > 0)
+            # the self-distance term (cost.self_distance; not in the paper): the robot's guard's spheres and pairs
+            self.self_spheres = sd = self_distance_spheres(cfg)  # (the reference's form)
+            if sd is not None and int(sd.frame.max()) > self.dof:
+                raise ConfigError("cost.self_distance.enabled", True, f"false for a {self.dof}-joint chain (the "
+                                  f"{cfg.model.robot} spheres ride on joints up to {int(sd.frame.max())})")
             self._collision = ks.collision.make_collision_params(
                 cfg, self.spheres, self.world_device, self._step_time, device,
                 parallel=par == "on" or (par == "auto" and device != "cpu"), samples=self.samples,
-                evaluated=evaluated)
+                evaluated=evaluated, self_spheres=ks.self_distance.SelfPairs(*sd, chain) if sd is not None else None)
         self.collision_parallel = bool(self._collision.parallel)  # False also when the term is off or has no spheres
         self.collision_steps = len(evaluated)  # K_eval: the stage's rows per sample
         self.collision_lanes = COLLISION_LANES

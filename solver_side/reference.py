@@ -8,6 +8,7 @@ in docs/paper_readings.md.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -355,6 +356,56 @@ def collision_cost(chain: KinematicChain, spheres, world, theta: np.ndarray, t: 
     return total
 
 
+@functools.cache
+def _self_guard_spheres(model_cfg, safety, brake):
+    from robot_side.self_guard import SelfClearance
+    from shared.arm import build_arm
+
+    guard = SelfClearance(model_cfg.robot, build_arm(model_cfg), safety.self_margin_m, safety.guard_decel,
+                          safety.guard_lag_s, brake.kd, safety.ddq_max)
+    return SelfSpheres(guard.joint.copy(), guard.centre.copy(), guard.radius.copy(), guard.pairs.copy())
+
+
+class SelfSpheres(NamedTuple):
+    """The spheres and pairs of the robot's self-distance brake (robot_side/self_guard.SelfClearance)."""
+
+    frame: np.ndarray  # (S,) each sphere's Pinocchio joint (0: the fixed base)
+    centre: np.ndarray  # (S, 3) [m] in that joint's frame
+    radius: np.ndarray  # (S,) [m]
+    pairs: np.ndarray  # (P, 2) the sphere pairs the guard checks
+
+
+def self_distance_spheres(cfg: Config) -> SelfSpheres | None:
+    """The self-distance term's spheres and pairs: the robot's own self-distance brake's (built from the same model
+    and [safety] section, so that the solver keeps clear of exactly the pairs the robot checks); read once per
+    process and setting. None when cost.self_distance is off or the arm has no link spheres (planar2)."""
+    from shared.link_spheres import ARMS
+
+    if not cfg.cost.self_distance.enabled or cfg.model.robot not in ARMS:
+        return None
+    return _self_guard_spheres(cfg.model, cfg.safety, cfg.brake)
+
+
+def self_distance_cost(chain: KinematicChain, spheres: SelfSpheres, theta: np.ndarray, dtheta: np.ndarray,
+                       cfg: Config) -> np.ndarray:
+    """The self-distance term of each predicted state (...) (kernels/self_distance.py; not in the paper): at the
+    rest configuration q + dq (T_lag + 1 / k_d) + dq |dq| / (2 a) clipped to the limits, the sum over the robot's
+    sphere pairs of weight ((m - d) / e)^2 for d < m, m = safety.self_margin_m + e, e = extra_margin_m."""
+    c, s = cfg.cost.self_distance, cfg.safety
+    rest = theta + dtheta * (s.guard_lag_s + 1.0 / cfg.brake.kd) + dtheta * np.abs(dtheta) * (0.5 / s.guard_decel)
+    rest = np.clip(rest, chain.lower_rad, chain.upper_rad)
+    rots, origins = joint_frames(chain, rest)  # (..., nj, 3, 3), (..., nj, 3)
+    eye = np.broadcast_to(np.eye(3), rots.shape[:-3] + (1, 3, 3))
+    rots = np.concatenate([eye, rots], axis=-3)  # frame 0: the base
+    origins = np.concatenate([np.zeros(origins.shape[:-2] + (1, 3)), origins], axis=-2)
+    f = np.asarray(spheres.frame)
+    world = np.einsum("...sab,sb->...sa", rots[..., f, :, :], spheres.centre) + origins[..., f, :]
+    a, b = spheres.pairs[:, 0], spheres.pairs[:, 1]
+    d = np.linalg.norm(world[..., a, :] - world[..., b, :], axis=-1) - spheres.radius[a] - spheres.radius[b]
+    x = np.maximum(s.self_margin_m + c.extra_margin_m - d, 0.0) / c.extra_margin_m
+    return (c.weight * x * x).sum(axis=-1)
+
+
 def strided_weights(cfg: Config) -> np.ndarray:
     """(K,) how many steps the self-collision and manipulability values at each step stand for (CostConfig)."""
     k1, stride = cfg.mppi.fine_steps, cfg.cost.fine_stride
@@ -398,14 +449,16 @@ def goal_along_velocity(goal_pos: np.ndarray, goal_rot: np.ndarray, goal_vel: np
 def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, goal_pos: np.ndarray,
           goal_rot: np.ndarray, u: np.ndarray, du: np.ndarray, net: SelfCollisionNet | None = None,
           guide: np.ndarray | None = None, world=None, spheres=None,
-          goal_vel: np.ndarray | None = None) -> ReferenceResult:
+          goal_vel: np.ndarray | None = None, self_spheres: SelfSpheres | None | str = "auto") -> ReferenceResult:
     """One solve given the sampled offsets ``du`` (N, M) and, when the self-collision term is on, the network:
     paper Algorithm 2 for ``mppi.method = "single_instance"`` (M = nj), Algorithm 1 for "conventional" (M = K nj)
     and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start. ``guide``: the goal-time
     target q* (mppi.goal_ik = "on"; solved when the goal changed, so not a function of this state). The obstacle
     collision term needs the world (shared.world.WorldArrays) and the arm's link spheres
     (shared.link_spheres.JointSpheres); without either it is 0. ``goal_vel`` (6): a moving goal's velocity; each
-    step's tracking cost takes the goal along it (goal_along_velocity); e_cur, the informed IK and q* the goal now."""
+    step's tracking cost takes the goal along it (goal_along_velocity); e_cur, the informed IK and q* the goal now.
+    ``self_spheres``: the self-distance term's spheres and pairs ("auto": the robot's, self_distance_spheres; None:
+    no such term)."""
     m = cfg.mppi
     rot0, pos0 = forward_kinematics(chain, q0)
     e_pos0, e_ori0 = pose_errors(rot0, pos0, goal_rot, goal_pos)
@@ -438,6 +491,12 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     if cfg.cost.collision.enabled and world is not None and spheres is not None and world.count > 0:
         on = stride_w[0] > 0  # evaluated on the strided steps only, as the expensive terms
         obstacles[:, on] = collision_cost(chain, spheres, world, theta[:, on], t[on], cfg)
+    self_distance = np.zeros(e_pos.shape)
+    if self_spheres == "auto":
+        self_spheres = self_distance_spheres(cfg)
+    if cfg.cost.self_distance.enabled and self_spheres is not None:
+        on = stride_w[0] > 0  # on the strided steps, as the other expensive terms
+        self_distance[:, on] = self_distance_cost(chain, self_spheres, theta[:, on], dtheta[:, on], cfg)
     terms = np.stack(cost_terms.in_order({  # (N, K, T) in the table's order
         "tracking": tracking,  # eq. 28 (or eq. 43, or eq. 41-42)
         "damping": damping_cost(dtheta, e_cur, cfg, damping_reference(chain, cfg, q0, goal_vel)),  # eq. 29
@@ -448,6 +507,7 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
         "centering": centering_cost(theta, chain, cfg),  # eq. 36-37
         "guide": guide_term,  # not in the paper
         "collision": stride_w * obstacles,  # not in the paper (obstacles)
+        "self_distance": stride_w * self_distance,  # not in the paper (the robot's self-distance brake)
     }), axis=-1)  # their sum is c_{n,t_k} of eq. 12 (plus the guide and the obstacles, not in the paper)
     discount = m.discount ** np.arange(1, m.steps + 1)  # gamma^k, k = 1..K
     term_costs = (terms * discount[None, :, None]).sum(axis=1)  # (N, T)

@@ -31,6 +31,7 @@ from shared.robot_model import KinematicChain, _rotation_z_to
 from .dtypes import mat33, np_scalar, scalar, vec3, vec4
 from .kinematics import ONE, ZERO, Chain, link_position, link_rotation
 from .self_collision import vec8
+from .self_distance import SelfDistanceParams, SelfPairs, make_self_distance_params
 
 SPHERE = wp.constant(0)  # shared.world.KINDS
 BOX = wp.constant(1)
@@ -65,6 +66,9 @@ class CollisionParams:
     parallel: int
     evaluated: wp.array(dtype=int)  # (K_eval,) the steps k with strided_weight > 0, ascending (the stage's rows)
     stage_cost: wp.array2d(dtype=scalar)  # (N, K): the stage's collision sum of state (n, k), k in evaluated
+    # the self-distance term's spheres and pairs (self_distance.py): the robot's, constant for a run; here so that
+    # every cost kernel (and the fleet's, robot_collision_params) carries them
+    selfd: SelfDistanceParams
 
 
 class ArmSpheres:
@@ -103,11 +107,13 @@ class ArmSpheres:
 
 def make_collision_params(cfg: Config, spheres: ArmSpheres | None, world, step_time: wp.array,
                           device, parallel: bool = False, samples: int = 1,
-                          evaluated: np.ndarray | None = None) -> CollisionParams:
+                          evaluated: np.ndarray | None = None,
+                          self_spheres: SelfPairs | None = None) -> CollisionParams:
     """The kernels' collision settings: ``spheres`` (None: the arm has none, the term stays 0), ``world`` the
     planner's WorldDevice and ``step_time`` its (K,) step times, both referenced. ``parallel``: the term comes from
     the collision stage (cost.collision.parallel resolved), whose rows are the ``evaluated`` steps (the k with
-    strided_weight > 0) of ``samples`` rollouts; its (samples, K) buffer is allocated here."""
+    strided_weight > 0) of ``samples`` rollouts; its (samples, K) buffer is allocated here. ``self_spheres``: the
+    robot's self-distance spheres and pairs (None: no self-distance term)."""
     c = cfg.cost.collision
     p = CollisionParams()
     p.on = int(c.enabled and spheres is not None and spheres.count > 0)
@@ -133,6 +139,7 @@ def make_collision_params(cfg: Config, spheres: ArmSpheres | None, world, step_t
     p.count, p.kind, p.position = world.count, world.kind, world.position
     p.quaternion, p.size, p.velocity = world.quaternion, world.size, world.velocity
     p.step_time = step_time
+    p.selfd = make_self_distance_params(cfg, self_spheres, device)
     return p
 
 

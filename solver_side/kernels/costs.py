@@ -29,6 +29,7 @@ TERM_MANIPULABILITY = wp.constant(cost_terms.term_index("manipulability"))
 TERM_CENTERING = wp.constant(cost_terms.term_index("centering"))
 TERM_GUIDE = wp.constant(cost_terms.term_index("guide"))  # toward the informed / goal-time target (not in the paper)
 TERM_COLLISION = wp.constant(cost_terms.term_index("collision"))  # obstacles (kernels/collision.py)
+TERM_SELF_DISTANCE = wp.constant(cost_terms.term_index("self_distance"))  # kernels/self_distance.py
 N_TERMS = len(cost_terms.COST_TERMS)
 
 

@@ -19,8 +19,8 @@ import warp as wp
 
 from .collision import CollisionParams, collision_time, inline_collision_time, joint_collision_cost
 from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS,
-                   TERM_LIMIT_VEL, TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_TRACKING, CostParams,
-                   centering_term, damping_cost, damping_deviation, discount_factor, goal_lookahead, guide_weight,
+                   TERM_LIMIT_VEL, TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_SELF_DISTANCE, TERM_TRACKING,
+                   CostParams, centering_term, damping_cost, damping_deviation, discount_factor, goal_lookahead, guide_weight,
                    limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost, strided_weight,
                    terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
@@ -29,6 +29,7 @@ from .layout import RESULT_E_CUR, goal_moving, goal_position_at, goal_rotation_a
 from .manipulability import jacobian_sums_add, jacobian_sums_zero, manipulability
 from .robots import RobotArrays
 from .self_collision import NetParams, collision_logit, rollout_collision_logit, vec8
+from .self_distance import self_distance_cost
 from .update import UpdateParams, control_partials, finish_sample, vec_terms
 
 
@@ -78,6 +79,8 @@ def step_terms(chain: Chain, p: CostParams, col: CollisionParams, theta: vec8, d
             out[TERM_SELF_COLLISION] = g * stride_w * self_collision_cost(logit_margin, p)  # eq. 34
         if p.manipulability_on != 0:
             out[TERM_MANIPULABILITY] = g * stride_w * manipulability_cost(manipulability(sums, pos), p)  # eq. 35
+        if col.selfd.on != 0:  # the robot's self-distance at the predicted rest (not in the paper; self_distance.py)
+            out[TERM_SELF_DISTANCE] = g * stride_w * self_distance_cost(chain, col.selfd, theta, dtheta)
     if p.centering_on != 0:
         out[TERM_CENTERING] = g * p.w_cen * centering  # eq. 36-37
     if t_col >= ZERO:

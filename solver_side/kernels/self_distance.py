@@ -1,0 +1,239 @@
+"""The self-distance cost (not in the paper): the solver keeps the arm clear of the robot's self-distance brake
+(robot_side/self_guard.py), so that with an honest solver that brake stays a last resort.
+
+The robot brakes when the clearance between its link spheres, taken where the arm would come to rest if it braked
+now, falls below safety.self_margin_m. This term asks the same question of every strided predicted state
+(theta, dtheta) of a rollout, with the robot's own numbers: per joint
+
+    q_rest = theta + dtheta (T_lag + 1 / k_d) + dtheta |dtheta| / (2 a)          clipped to the joint limits
+
+(a = safety.guard_decel, T_lag = safety.guard_lag_s, k_d = brake.kd), the spheres placed there, and over the
+robot's sphere pairs (the links that can meet: SelfClearance.pairs, so the two sides check the same pairs) it adds
+
+    weight ((m - d) / e)^2 for each pair of clearance d = |c_a - c_b| - r_a - r_b < m,  m = self_margin_m + e
+
+with e = cost.self_distance.extra_margin_m: 0 beyond m, ``weight`` at the robot's margin, growing inside it. The
+state's sum enters eq. 18 like eq. 34's term, discounted and on the same stride (costs.strided_weight).
+
+The pairs are grouped by the two frames their spheres ride on (frame 0 the fixed base, frame j + 1 the chain's
+joint j); a group is skipped when the spheres around all of each frame's spheres are more than m apart, which
+costs exactly 0 (no pair of the group can be closer than those spheres). The NumPy twin is
+solver_side.reference.self_distance_cost.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from shared.errors import ModelError
+from shared.robot_model import KinematicChain, _rotation_z_to
+from .dtypes import mat33, np_scalar, scalar, vec3
+from .kinematics import ZERO, Chain, link_position, link_rotation
+from .self_collision import MAX_DOF, vec8
+
+FRAME_SIZE = 12  # a frame's rotation (9, row-major) and origin (3)
+vec_frames = wp.types.vector(length=(MAX_DOF + 1) * FRAME_SIZE, dtype=scalar)  # frames 0 (base) .. dof
+
+
+@wp.struct
+class SelfDistanceParams:
+    """The robot's spheres and pairs (constant for a run) and the term's settings."""
+
+    on: int  # 1: cost.self_distance.enabled and the arm has link spheres
+    weight: scalar
+    margin: scalar  # m = safety.self_margin_m + extra_margin_m [m]
+    extra: scalar  # e = extra_margin_m [m]
+    stop_s: scalar  # T_lag + 1 / k_d [s]
+    inv_2a: scalar  # 1 / (2 guard_decel) [s^2/rad]
+    frame: wp.array(dtype=int)  # (S,) the frame sphere s rides on: 0 the base, j + 1 the chain's joint j
+    centre: wp.array(dtype=vec3)  # (S,) [m] in that frame (the z-aligned chain of kinematics.py)
+    radius: wp.array(dtype=scalar)  # (S,) [m]
+    bound_centre: wp.array(dtype=vec3)  # (dof + 1,) a sphere holding all of a frame's spheres, in that frame [m]
+    bound_radius: wp.array(dtype=scalar)  # (dof + 1,) [m]
+    group_start: wp.array(dtype=int)  # (G + 1,): group g holds pairs group_start[g] .. group_start[g + 1] - 1
+    group_a: wp.array(dtype=int)  # (G,) the lower frame of group g's pairs
+    group_b: wp.array(dtype=int)  # (G,) the higher frame
+    pair_a: wp.array(dtype=int)  # (P,) the sphere on group_a's frame
+    pair_b: wp.array(dtype=int)  # (P,) the sphere on group_b's frame
+
+
+class SelfPairs:
+    """The robot's self-distance spheres and pairs as the kernel holds them (host arrays, float64).
+
+    Args:
+        frame: (S,) each sphere's Pinocchio joint (0: the fixed base), as robot_side.self_guard.SelfClearance.joint.
+        centre: (S, 3) [m] in that joint's frame (Pinocchio's); radius: (S,) [m].
+        pairs: (P, 2) the sphere pairs the robot's guard checks (SelfClearance.pairs).
+        chain: the solver's chain (whose joint frames the kernel turns onto z: the centres are turned with them).
+    """
+
+    def __init__(self, frame, centre, radius, pairs, chain: KinematicChain) -> None:
+        frame = np.asarray(frame, dtype=np.int64)
+        dof = chain.dof
+        if frame.size and (frame.min() < 0 or frame.max() > dof):
+            raise ModelError(f"self-distance spheres on joints {sorted(set(frame.tolist()))}: expected 0 (the base) "
+                             f"..{dof} of the solver's chain")
+        self.frame = frame
+        centre = np.asarray(centre, dtype=float).reshape(-1, 3)
+        self.centre = np.array([c if f == 0 else _rotation_z_to(chain.axis[f - 1]).T @ c
+                                for f, c in zip(frame, centre, strict=True)]).reshape(-1, 3)
+        self.radius = np.asarray(radius, dtype=float)
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        a, b = pairs[:, 0], pairs[:, 1]
+        swap = frame[a] > frame[b]
+        a, b = np.where(swap, b, a), np.where(swap, a, b)  # pair_a on the lower frame
+        order = np.lexsort((b, a, frame[b], frame[a]))
+        self.pair_a, self.pair_b = a[order], b[order]
+        keys = np.stack([frame[self.pair_a], frame[self.pair_b]], axis=1)
+        first = np.ones(len(keys), dtype=bool)
+        first[1:] = np.any(keys[1:] != keys[:-1], axis=1)
+        starts = np.flatnonzero(first)
+        self.group_start = np.append(starts, len(keys)).astype(np.int32)
+        self.group_a, self.group_b = keys[starts, 0].astype(np.int32), keys[starts, 1].astype(np.int32)
+        self.bound_centre = np.zeros((dof + 1, 3))
+        self.bound_radius = np.zeros(dof + 1)
+        for f in range(dof + 1):
+            mine = frame == f
+            if np.any(mine):
+                c = 0.5 * (self.centre[mine].min(axis=0) + self.centre[mine].max(axis=0))
+                self.bound_centre[f] = c
+                self.bound_radius[f] = float(np.max(np.linalg.norm(self.centre[mine] - c, axis=1) + self.radius[mine]))
+
+    @property
+    def pairs(self) -> int:
+        return len(self.pair_a)
+
+
+def make_self_distance_params(cfg, spheres: SelfPairs | None, device) -> SelfDistanceParams:
+    """The kernel's settings (``spheres`` None: the arm has none or the term is off; the term stays 0)."""
+    c, s = cfg.cost.self_distance, cfg.safety
+    p = SelfDistanceParams()
+    p.on = int(c.enabled and spheres is not None and spheres.pairs > 0)
+    p.weight = c.weight
+    p.extra = c.extra_margin_m
+    p.margin = s.self_margin_m + c.extra_margin_m
+    p.stop_s = s.guard_lag_s + 1.0 / cfg.brake.kd
+    p.inv_2a = 0.5 / s.guard_decel
+    on = spheres is not None and spheres.pairs > 0
+
+    def arr(values, fallback, dtype):
+        host = np.asarray(values if on else fallback)
+        if dtype is vec3:
+            host = host.astype(np_scalar)
+        return wp.array(host, dtype=dtype, device=device)
+
+    p.frame = arr(spheres.frame.astype(np.int32) if on else None, np.zeros(1, dtype=np.int32), int)
+    p.centre = arr(spheres.centre if on else None, np.zeros((1, 3)), vec3)
+    p.radius = arr(spheres.radius if on else None, np.zeros(1), scalar)
+    p.bound_centre = arr(spheres.bound_centre if on else None, np.zeros((1, 3)), vec3)
+    p.bound_radius = arr(spheres.bound_radius if on else None, np.zeros(1), scalar)
+    p.group_start = arr(spheres.group_start if on else None, np.zeros(1, dtype=np.int32), int)
+    p.group_a = arr(spheres.group_a if on else None, np.zeros(1, dtype=np.int32), int)
+    p.group_b = arr(spheres.group_b if on else None, np.zeros(1, dtype=np.int32), int)
+    p.pair_a = arr(spheres.pair_a.astype(np.int32) if on else None, np.zeros(1, dtype=np.int32), int)
+    p.pair_b = arr(spheres.pair_b.astype(np.int32) if on else None, np.zeros(1, dtype=np.int32), int)
+    return p
+
+
+@wp.func
+def frame_rotation(frames: vec_frames, f: int) -> mat33:
+    o = f * FRAME_SIZE
+    return mat33(frames[o], frames[o + 1], frames[o + 2], frames[o + 3], frames[o + 4], frames[o + 5],
+                 frames[o + 6], frames[o + 7], frames[o + 8])
+
+
+@wp.func
+def frame_origin(frames: vec_frames, f: int) -> vec3:
+    o = f * FRAME_SIZE + 9
+    return vec3(frames[o], frames[o + 1], frames[o + 2])
+
+
+@wp.func
+def place(frames: vec_frames, f: int, c: vec3) -> vec3:
+    """A point given in frame f, in the world."""
+    return frame_origin(frames, f) + frame_rotation(frames, f) * c
+
+
+@wp.func
+def rest_angle(theta: scalar, dtheta: scalar, lower: scalar, upper: scalar, sd: SelfDistanceParams) -> scalar:
+    """One joint's q_rest (module docstring): where it stops if the robot brakes from (theta, dtheta)."""
+    return wp.clamp(theta + dtheta * sd.stop_s + dtheta * wp.abs(dtheta) * sd.inv_2a, lower, upper)
+
+
+@wp.func
+def rest_frames(chain: Chain, sd: SelfDistanceParams, theta: vec8, dtheta: vec8) -> vec_frames:
+    """Frames 0 (the base: the identity) .. dof at the rest configuration of (theta, dtheta)."""
+    frames = vec_frames()
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
+    for f in range(chain.dof + 1):
+        if f > 0:
+            j = f - 1
+            pos = link_position(rot, pos, chain, j)
+            rot = link_rotation(rot, chain, j, rest_angle(theta[j], dtheta[j], chain.lower[j], chain.upper[j], sd))
+        o = f * FRAME_SIZE
+        for a in range(3):
+            for b in range(3):
+                frames[o + 3 * a + b] = rot[a, b]
+            frames[o + 9 + a] = pos[a]
+    return frames
+
+
+@wp.func
+def self_pair_cost(d: scalar, sd: SelfDistanceParams) -> scalar:
+    """weight ((m - d) / e)^2 where d < m, else 0."""
+    if d >= sd.margin:
+        return ZERO
+    x = (sd.margin - d) / sd.extra
+    return sd.weight * x * x
+
+
+@wp.func
+def self_distance_cost(chain: Chain, sd: SelfDistanceParams, theta: vec8, dtheta: vec8) -> scalar:
+    """The self-distance term of one predicted state (module docstring), undiscounted and unstrided."""
+    total = ZERO
+    if sd.on == 0:
+        return total
+    frames = rest_frames(chain, sd, theta, dtheta)
+    for g in range(sd.group_a.shape[0]):
+        fa = sd.group_a[g]
+        fb = sd.group_b[g]
+        gap = wp.length(place(frames, fa, sd.bound_centre[fa]) - place(frames, fb, sd.bound_centre[fb]))
+        if gap - sd.bound_radius[fa] - sd.bound_radius[fb] < sd.margin:  # else every pair of the group costs 0
+            rot_a = frame_rotation(frames, fa)
+            pos_a = frame_origin(frames, fa)
+            rot_b = frame_rotation(frames, fb)
+            pos_b = frame_origin(frames, fb)
+            for i in range(sd.group_start[g], sd.group_start[g + 1]):
+                a = sd.pair_a[i]
+                b = sd.pair_b[i]
+                d = wp.length((pos_a + rot_a * sd.centre[a]) - (pos_b + rot_b * sd.centre[b])) - sd.radius[a] \
+                    - sd.radius[b]
+                total += self_pair_cost(d, sd)
+    return total
+
+
+@wp.kernel(enable_backward=False)  # no gradients: smaller, faster builds
+def self_distance_kernel(chain: Chain, sd: SelfDistanceParams, theta: wp.array2d(dtype=scalar),
+                         dtheta: wp.array2d(dtype=scalar), out: wp.array(dtype=scalar)):
+    """self_distance_cost of row i's state (tests and diagnostics)."""
+    i = wp.tid()
+    t = vec8()
+    dt = vec8()
+    for j in range(chain.dof):
+        t[j] = theta[i, j]
+        dt[j] = dtheta[i, j]
+    out[i] = self_distance_cost(chain, sd, t, dt)
+
+
+def self_distance_costs(chain: Chain, sd: SelfDistanceParams, theta: np.ndarray, dtheta: np.ndarray,
+                        device) -> np.ndarray:
+    """Run self_distance_kernel on host rows (n, dof); float64 out, whatever the set."""
+    theta = np.atleast_2d(np.asarray(theta, dtype=np_scalar))
+    dtheta = np.atleast_2d(np.asarray(dtheta, dtype=np_scalar))
+    out = wp.zeros(theta.shape[0], dtype=scalar, device=device)
+    wp.launch(self_distance_kernel, dim=theta.shape[0], inputs=[chain, sd, wp.array(theta, dtype=scalar, device=device),
+                                                                wp.array(dtheta, dtype=scalar, device=device), out],
+              device=device)
+    return out.numpy().astype(np.float64)
