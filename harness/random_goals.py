@@ -7,7 +7,9 @@ Each goal is the controlled frame's pose (forward kinematics) of a random config
 arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="ur5"'`` for the UR5; ``--arm FILE``
 for an arm file's) and kept only if
 it is free of self-collision by the exact check (shared.self_collision.CollisionChecker, clearance >= --clearance),
-well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and clear of the base (the frame at
+at least --self-clearance clear by the robot's own self-distance spheres (robot_side/self_guard.py; by default
+where the solver's self-distance term begins: a goal inside the robot's self-distance margin is one its brake
+would not let the arm settle at), well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and clear of the base (the frame at
 least --min-radius from the base's z axis and --min-height above the floor). Any orientation: the goal's rotation is
 whatever q gives. The goals are held --hold s each, one after the other, in one lockstep closed loop from the arm's
 start pose (robot.start_q: the FR3 ready pose by default): each goal starts from wherever the arm was when the
@@ -17,7 +19,9 @@ Printed (and in --json): the fraction of goals reached (settled: in the 1 mm / 0
 hold and without a break for at least robot_side.tracking.DWELL_S = 0.5 s before it, docs/glossary.md), the median
 and p90 time to the band (the start of that stay) of the reached goals, the final
 position and orientation errors, joint-limit violations (ticks with some joint beyond its FR3 limit), self-contact
-ticks (MuJoCo contacts between links that should not touch), and the effective sample size of eq. 25's weights.
+ticks (MuJoCo contacts between links that should not touch), the robot's self-distance brakes (count, ticks and
+the smallest clearance at a predicted rest; per goal that clearance recomputed from the trace), and the effective
+sample size of eq. 25's weights.
 
 The loop is driven through one function, :func:`drive`: by default the robot loop's own tick (control law,
 safety envelope, joint guard, torque-rate limit, watchdog) over an in-process link to the planner
@@ -64,12 +68,19 @@ class GoalResult(NamedTuple):
     # the final stay in the band, up to the hold's last tick [s] (None: out of the band at the end); a goal with one
     # shorter than DWELL_S is in the band but not settled, not reached (results written before it: None)
     settled_for_s: float | None = None
+    # the smallest self-clearance at the predicted rest over the goal's ticks [m] (the robot's self-distance brake's
+    # check, robot_side/self_guard.py, recomputed from the trace; None: an arm without link spheres, or older results)
+    min_self_clearance_m: float | None = None
 
 
 def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: float = 0.05,
                clearance_m: float = 0.0, min_radius_m: float = 0.2, min_height_m: float = 0.1,
-               max_tries: int = 100_000) -> list[Goal]:
-    """``count`` goals as described in the module docstring, from ``np.random.default_rng(seed)``."""
+               max_tries: int = 100_000, self_guard=None, self_clearance_m: float = 0.0) -> list[Goal]:
+    """``count`` goals as described in the module docstring, from ``np.random.default_rng(seed)``. With
+    ``self_guard`` (robot_side.self_guard.SelfClearance) a goal's q must also be at least ``self_clearance_m``
+    clear by the robot's self-distance spheres (a goal the robot's self-distance brake would not let the arm come
+    to rest at is not reachable by an honest solver). One draw per try either way: a goal left out leaves the
+    others as they were, and the next draw takes its place at the end."""
     from shared.self_collision import CollisionChecker
 
     rng = np.random.default_rng(seed)
@@ -86,6 +97,8 @@ def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: flo
             continue
         distance = checker.distance(q)
         if distance <= clearance_m:
+            continue
+        if self_guard is not None and self_guard.clearance(q) < self_clearance_m:
             continue
         goals.append(Goal(q, pos.copy(), rot.copy(), mani, distance))
     raise RuntimeError(f"only {len(goals)} of {count} goals found in {max_tries} draws")
@@ -170,9 +183,12 @@ def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, pr
     return DRIVERS[driver](cfg, model, schedule, hold_s * len(goals), start_q, on_tick=on_tick, **driver_options)
 
 
-def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float) -> list[GoalResult]:
+def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float,
+          self_guard=None) -> list[GoalResult]:
     """Per goal: reached (settled, DWELL_S), time to band, final errors, joint-limit excess and ticks, self-contact
-    ticks, the final stay in the band."""
+    ticks, the final stay in the band, and with ``self_guard`` (robot_side.self_guard.SelfClearance, the robot's)
+    the smallest self-clearance at the predicted rest over its ticks (as the robot's brake checks it after each
+    tick: one tick under the command in use, or none while braking, then the brake)."""
     n = int(round(hold_s / period_s))
     t = np.arange(n) * period_s  # a hold's tick times from its start
     lo, hi = model.limits.lower_rad, model.limits.upper_rad
@@ -188,11 +204,48 @@ def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: 
                               final_ori_err_rad=float(trace.ori_err[s][-1]),
                               max_joint_excess_rad=float(excess.max()), limit_ticks=int((excess > 0).sum()),
                               contact_ticks=int((trace.contacts[s] > 0).sum()),
-                              settled_for_s=None if entered is None else float(t[-1] - entered)))
+                              settled_for_s=None if entered is None else float(t[-1] - entered),
+                              min_self_clearance_m=None if self_guard is None else
+                              rest_clearance_min(self_guard, trace, s, period_s)))
     return out
 
 
-def summarise(results: list[GoalResult], ess: np.ndarray | None) -> dict:
+def rest_clearance_min(guard, trace, ticks: slice, period_s: float) -> float:
+    """The smallest of guard.at_rest over the trace's ``ticks`` [m] (score's docstring)."""
+    ddq = trace.ddq if hasattr(trace, "ddq") else trace.ddq_ref  # the in-process Trace's name, or the --trace's
+    q, dq, ddq = (np.ascontiguousarray(a[ticks], dtype=np.float64) for a in (trace.q, trace.dq, ddq))
+    braking = np.asarray(trace.braking[ticks]).reshape(len(q), -1)[:, 0].astype(bool)
+    best = np.inf
+    for k in range(len(q)):
+        d = guard.at_rest(q[k], dq[k], None if braking[k] else ddq[k], period_s)
+        best = min(best, d)
+    return float(best)
+
+
+def self_guard_of(cfg, model):
+    """The robot's self-distance check for ``cfg`` (robot_side.self_guard.SelfClearance, whether or not
+    safety.self_brake is on), or None for an arm without link spheres."""
+    from robot_side.self_guard import SelfClearance
+    from shared.link_spheres import ARMS
+
+    if cfg.model.robot not in ARMS:
+        return None
+    s = cfg.safety
+    return SelfClearance(cfg.model.robot, model, s.self_margin_m, s.guard_decel, s.guard_lag_s, cfg.brake.kd,
+                         s.ddq_max)
+
+
+def self_brakes(robot: dict) -> dict:
+    """The robot's self-distance brake counters of one run (RobotLoop's summary): brakes, ticks braking, the
+    smallest clearance at a predicted rest [m] (None: no check ran)."""
+    return {"self_brakes": int(robot.get("self_brakes", 0)), "self_brake_ticks": int(robot.get("self_brake_ticks", 0)),
+            "min_self_clearance_m": robot.get("min_self_clearance_m")}
+
+
+def summarise(results: list[GoalResult], ess: np.ndarray | None, robot: dict | list[dict] | None = None) -> dict:
+    """The run's (or several runs') numbers from its per-goal results; ``robot``: the robot's summary (RobotLoop's;
+    a list: several runs'), whose self-distance brakes are added (self_brakes: their counts summed, the smallest
+    clearance). Without it the smallest predicted clearance is the goals' (GoalResult.min_self_clearance_m)."""
     times = np.array([r.time_to_band_s for r in results if r.reached])
     pos = np.array([r.final_pos_err_m for r in results])
     ori = np.array([r.final_ori_err_rad for r in results])
@@ -209,10 +262,31 @@ def summarise(results: list[GoalResult], ess: np.ndarray | None) -> dict:
         "max_joint_excess_rad": float(max(r.max_joint_excess_rad for r in results)),
         "self_contact_ticks": int(sum(r.contact_ticks for r in results)),
     }
+    per_goal = [r.min_self_clearance_m for r in results if r.min_self_clearance_m is not None]
+    if robot is not None:
+        runs = [self_brakes(x) for x in (robot if isinstance(robot, list) else [robot])]
+        known = [x["min_self_clearance_m"] for x in runs if x["min_self_clearance_m"] is not None]
+        s["self_brakes"] = sum(x["self_brakes"] for x in runs)
+        s["self_brake_ticks"] = sum(x["self_brake_ticks"] for x in runs)
+        s["min_self_clearance_m"] = min(known) if known else None
+    elif per_goal:
+        s["min_self_clearance_m"] = min(per_goal)
     if ess is not None and len(ess):
         s["ess"] = {"p5": float(np.percentile(ess, 5)), "p50": float(np.percentile(ess, 50)),
                     "below_1_5": float(np.mean(ess < 1.5))}
     return s
+
+
+def goal_self_clearance(cfg) -> float:
+    """How clear of itself (by the robot's self-distance spheres) a drawn goal's q must be by default [m]: where the
+    solver's self-distance term begins (safety.self_margin_m + cost.self_distance.extra_margin_m), whether or not
+    the term is on, so that a run with it and one without draw the same goals."""
+    return cfg.safety.self_margin_m + cfg.cost.self_distance.extra_margin_m
+
+
+def mm(d: float | None) -> str:
+    """A clearance [m] as printed: "12.345 mm", or "n/a"."""
+    return "n/a" if d is None else f"{d * 1e3:.3f} mm"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -232,6 +306,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-manipulability", type=float, default=0.05)
     p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
                    "q must exceed this [m] (default 0: collision-free)")
+    p.add_argument("--self-clearance", type=float, default=None, metavar="M", help="the goal's q must be at "
+                   "least this clear by the robot's self-distance spheres [m] (default: safety.self_margin_m + "
+                   "cost.self_distance.extra_margin_m, where the solver's self-distance term begins; 0: no check)")
     p.add_argument("--min-radius", type=float, default=0.2, help="flange distance from the base's z axis [m]")
     p.add_argument("--min-height", type=float, default=0.1, help="flange height above the floor [m]")
     p.add_argument("--json", help="write the summary, the per-goal results and the settings here")
@@ -250,17 +327,19 @@ def main(argv: list[str] | None = None) -> int:
 
     say_arm_notes(cfg)
     model = build_arm(cfg.model)
+    guard = self_guard_of(cfg, model)
+    self_clearance = goal_self_clearance(cfg) if args.self_clearance is None else args.self_clearance
     goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
-                       args.min_height)
+                       args.min_height, self_guard=guard, self_clearance_m=self_clearance)
     start_q = np.asarray(cfg.robot.start_q)
     t0 = time.monotonic()
     options = {"config": args.config, "overrides": tuple(args.set)} if args.driver == "realtime" else {}
     trace = drive(args.driver, cfg, model, goals, args.hold, start_q, progress=not args.quiet, **options)
     wall = time.monotonic() - t0
-    results = score(trace, model, goals, args.hold, cfg.robot.period_s)
+    results = score(trace, model, goals, args.hold, cfg.robot.period_s, self_guard=guard)
     if args.trace:
         np.savez_compressed(args.trace, **trace._asdict())
-    summary = summarise(results, getattr(trace, "ess", None))
+    summary = summarise(results, getattr(trace, "ess", None), robot=trace.summary["robot"])
     r = trace.summary["robot"]  # the robot's brakes and envelope: an honest solver on reachable goals should cause
     # none, and the guards (robot_side/safety.py) should stay a last resort
     summary["brakes"] = {"watchdog": r["brake_events"], "contact": r["contact_brakes"], "self": r["self_brakes"],
@@ -285,8 +364,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{summary['final_pos_err_m']['median'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['median']:.4f} rad, "
           f"max {summary['final_pos_err_m']['max'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['max']:.4f} rad; "
           f"joint-limit violation ticks {summary['joint_limit_violation_ticks']}, self-contact ticks "
-          f"{summary['self_contact_ticks']}, self brakes {summary['brakes']['self']} (smallest predicted clearance "
-          f"{summary['brakes']['min_self_clearance_m']} m)" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
+          f"{summary['self_contact_ticks']}, self brakes {summary['self_brakes']} ({summary['self_brake_ticks']} "
+          f"ticks; smallest predicted clearance {mm(summary['min_self_clearance_m'])})" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
                                                f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
           + f" ({wall:.0f} s wall)")
     print(f"  envelope: joint guard {envelope['guard_ticks']} ticks, velocity guard "
@@ -304,6 +383,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"{ages['max']} ticks; read -> torque out p50 {ph['torque']['p50']:.0f} / p99 "
                   f"{ph['torque']['p99']:.0f} / max {ph['torque']['max']:.0f} us; tick work p50 "
                   f"{ph['work']['p50']:.0f} / p99 {ph['work']['p99']:.0f} / max {ph['work']['max']:.0f} us")
+    near = [(i, r.min_self_clearance_m) for i, r in enumerate(results) if r.min_self_clearance_m is not None
+            and r.min_self_clearance_m < cfg.safety.self_margin_m + cfg.cost.self_distance.extra_margin_m]
+    if guard is not None:
+        print(f"  self-distance: goals closer than {mm(goal_self_clearance(cfg))} at a predicted rest: "
+              + (", ".join(f"goal {i} {mm(d)}" for i, d in near) if near else "none")
+              + f" (goals drawn at least {mm(self_clearance)} clear)")
     for i, r in enumerate(results):
         if not r.reached:
             print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad"

@@ -81,6 +81,9 @@ def test_a_tiny_run_writes_its_json(tmp_path):
     assert data["config"]["mppi"]["samples"] == 16
     assert 1.0 <= data["summary"]["ess"]["p5"] <= data["summary"]["ess"]["p50"] <= 16
     assert "bench_goals: " in proc.stdout and "reached" in proc.stdout
+    assert data["summary"]["self_brakes"] == 0 and data["summary"]["self_brake_ticks"] == 0  # the FR3 has the brake
+    assert data["summary"]["min_self_clearance_m"] > 0 and "self-distance: goals closer than" in proc.stdout
+    assert all(g["min_self_clearance_m"] >= data["summary"]["min_self_clearance_m"] - 1e-6 for g in data["goals"])
 
 
 def test_the_realtime_driver_runs_both_processes_and_reports_the_round_trip(tmp_path):
@@ -115,3 +118,83 @@ def test_a_lockstep_run_reports_no_realtime_block(tmp_path):
                           timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "realtime" not in json.loads(out.read_text())["summary"] and "realtime:" not in proc.stdout
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    """The UR5 (its model, configuration and the robot's self-distance check)."""
+    from shared.arm import build_arm
+    from shared.config import load_config
+
+    cfg = load_config(overrides=['model.robot="ur5"'])
+    model = build_arm(cfg.model)
+    return SimpleNamespace(cfg=cfg, model=model, guard=bench_goals.self_guard_of(cfg, model))
+
+
+def test_goals_are_clear_of_the_robots_self_margin(ur5):
+    """With the robot's self-distance check, every goal's q is at least the margin clear by its spheres; without
+    it the UR5's seed 0 has goals inside (forearm against ee_link); the goals kept are the others' draws, in order."""
+    margin = bench_goals.goal_self_clearance(ur5.cfg)
+    assert margin == pytest.approx(ur5.cfg.safety.self_margin_m + ur5.cfg.cost.self_distance.extra_margin_m)
+    plain = bench_goals.make_goals(ur5.model, 40, seed=0)
+    kept = bench_goals.make_goals(ur5.model, 40, seed=0, self_guard=ur5.guard, self_clearance_m=margin)
+    inside = [g for g in plain if ur5.guard.clearance(g.q) < margin]
+    assert len(inside) >= 2 and all(ur5.guard.clearance(g.q) >= margin for g in kept)
+    left = [g for g in plain if ur5.guard.clearance(g.q) >= margin]
+    assert all(np.array_equal(a.q, b.q) for a, b in zip(left, kept, strict=False))
+
+
+def test_score_and_summary_carry_the_self_brakes(ur5):
+    """Per goal the smallest clearance at the predicted rest over its ticks (the robot's check, while braking
+    without the command); per run the robot's self brakes and ticks, and its smallest clearance; pooled, the
+    counts summed and the smallest taken."""
+    goals = bench_goals.make_goals(ur5.model, 2, seed=0)
+    near = bench_goals.make_goals(ur5.model, 40, seed=0)[39].q  # about 6 mm clear of itself
+    n = 200
+    q = np.concatenate([np.tile(goals[0].q, (n, 1)), np.tile(near, (n, 1))])
+    dq = np.zeros_like(q)
+    dq[n + 50, 3] = 0.5  # one tick moving toward itself, under a command folding it further
+    ddq = np.zeros_like(q)
+    ddq[n + 50, 3] = 5.0
+    braking = np.zeros(2 * n, dtype=bool)
+    trace = SimpleNamespace(q=q, dq=dq, ddq=ddq, braking=braking, pos_err=np.ones(2 * n), ori_err=np.ones(2 * n),
+                            contacts=np.zeros(2 * n))
+    r = bench_goals.score(trace, ur5.model, goals, hold_s=0.2, period_s=0.001, self_guard=ur5.guard)
+    assert r[0].min_self_clearance_m == pytest.approx(ur5.guard.clearance(goals[0].q))
+    folding = ur5.guard.at_rest(near, dq[n + 50], ddq[n + 50], 0.001)
+    assert folding < ur5.guard.clearance(near) and r[1].min_self_clearance_m == pytest.approx(folding)
+    braking[n + 50] = True  # braking: the check takes no command
+    again = bench_goals.score(trace, ur5.model, goals, hold_s=0.2, period_s=0.001, self_guard=ur5.guard)
+    assert again[1].min_self_clearance_m == pytest.approx(ur5.guard.at_rest(near, dq[n + 50]))
+    s = bench_goals.summarise(r, None)
+    assert s["min_self_clearance_m"] == pytest.approx(folding) and "self_brakes" not in s
+    robot = {"self_brakes": 3, "self_brake_ticks": 40, "min_self_clearance_m": 0.0093}
+    s = bench_goals.summarise(r, None, robot=robot)
+    assert (s["self_brakes"], s["self_brake_ticks"], s["min_self_clearance_m"]) == (3, 40, 0.0093)
+    s = bench_goals.summarise(r, None, robot=[robot, {"self_brakes": 0, "self_brake_ticks": 0,
+                                                      "min_self_clearance_m": 0.02}])
+    assert (s["self_brakes"], s["self_brake_ticks"], s["min_self_clearance_m"]) == (3, 40, 0.0093)
+
+
+def test_the_goals_table_carries_the_self_brakes():
+    """The goals experiment's rows (per run and pooled) have the self brakes, their ticks and the smallest
+    predicted clearance [mm]; the targets' verdict counts a self brake as a miss."""
+    from harness.experiments import goals as goals_experiment
+
+    def run(seed, brakes, ticks, clearance):
+        goal = {"reached": True, "time_to_band_s": 1.0, "final_pos_err_m": 1e-4, "final_ori_err_rad": 1e-3,
+                "max_joint_excess_rad": 0.0, "limit_ticks": 0, "contact_ticks": 0, "settled_for_s": 1.0,
+                "min_self_clearance_m": clearance}
+        results = [bench_goals.GoalResult(**goal)]
+        robot = {"self_brakes": brakes, "self_brake_ticks": ticks, "min_self_clearance_m": clearance}
+        return {"arm": "ur5", "seed": seed, "hold_s": 5.0, "wall_s": 1.0, "device": "cpu", "solve_ms": 1.0,
+                "summary": bench_goals.summarise(results, None, robot=robot), "goals": [goal]}
+
+    res = goals_experiment.goals_result([run(0, 2, 31, 0.0097), run(1, 0, 0, 0.021)], 1, 5.0, [], "test")
+    col = res["columns"].index
+    rows = {row[1]: row for row in res["rows"]}
+    assert [rows[0][col(c)] for c in ("self brakes", "self-brake ticks", "min. predicted self clearance [mm]")] \
+        == ["2", "31", "9.7"]
+    assert [rows["all"][col(c)] for c in ("self brakes", "self-brake ticks")] == ["2", "31"]
+    assert rows["all"][col("min. predicted self clearance [mm]")] == "9.7"
+    assert "MISSED: 2 self-distance brakes (31 ticks; target 0)" in res["summary"]

@@ -38,19 +38,20 @@ def goals_run(arm: str, seed: int, count: int, hold_s: float, device: str, overr
     robot_loop driver, score, summarise): ``count`` goals of ``seed`` held ``hold_s`` each, the arm's defaults
     and ``overrides``, the planner on ``device``. Runs in a worker process (Runner.parallel)."""
     import solver_side  # noqa: F401  (quiet warp)
-    from harness.random_goals import drive, make_goals, score, summarise
+    from harness.random_goals import drive, goal_self_clearance, make_goals, score, self_guard_of, summarise
 
     from shared.arm import build_arm
 
     cfg = load_config(overrides=[f'model.robot="{arm}"', f'server.device="{device}"', *overrides])
     model = build_arm(cfg.model)
-    goals = make_goals(model, count, seed)
+    guard = self_guard_of(cfg, model)
+    goals = make_goals(model, count, seed, self_guard=guard, self_clearance_m=goal_self_clearance(cfg))
     t0 = time.perf_counter()
     trace = drive("robot_loop", cfg, model, goals, hold_s, np.asarray(cfg.robot.start_q), progress=False)
     wall = time.perf_counter() - t0
-    results = score(trace, model, goals, hold_s, cfg.robot.period_s)
+    results = score(trace, model, goals, hold_s, cfg.robot.period_s, self_guard=guard)
     return {"arm": arm, "seed": seed, "hold_s": hold_s, "wall_s": wall, "device": device,
-            "summary": summarise(results, trace.ess), "solve_ms": solve_ms(trace),
+            "summary": summarise(results, trace.ess, robot=trace.summary["robot"]), "solve_ms": solve_ms(trace),
             "envelope": envelope_line(f"{arm} seed {seed}", trace),
             "ess": np.asarray(trace.ess, dtype=np.float32),  # for the pooled row; not kept in the JSON
             "goals": [{"position": g.position.tolist(), "q": g.q.tolist(), **res._asdict()}
@@ -63,7 +64,9 @@ def goals_pooled(runs: list[dict]) -> dict:
 
     results = [GoalResult(**{k: g[k] for k in GoalResult._fields if k in g}) for run in runs for g in run["goals"]]
     every = all("ess" in run for run in runs)  # runs read back from a result JSON have no per-solve ESS
-    return summarise(results, np.concatenate([run["ess"] for run in runs]) if every else None)
+    # the runs' self-distance brakes (each run's summary; runs from before they were kept have none)
+    robot = [run["summary"] for run in runs] if all("self_brakes" in run["summary"] for run in runs) else None
+    return summarise(results, np.concatenate([run["ess"] for run in runs]) if every else None, robot=robot)
 
 
 def goals_summary(pooled: dict[str, dict], hold_s: float) -> str:
@@ -94,6 +97,9 @@ def goals_summary(pooled: dict[str, dict], hold_s: float) -> str:
         v, c = s["joint_limit_violation_ticks"], s["self_contact_ticks"]
         checks.append((v == 0, f"{v} joint-limit violation ticks (target 0)"))
         checks.append((c == 0, f"{c} self-contact ticks (target 0)"))
+        if "self_brakes" in s:  # the robot's self-distance brake a last resort (none from an honest solver)
+            b = s["self_brakes"]
+            checks.append((b == 0, f"{b} self-distance brakes ({s['self_brake_ticks']} ticks; target 0)"))
         missed = [text for ok, text in checks if not ok]
         verdict = "met" if not missed else f"missed ({len(missed)} of {len(checks)} checks)"
         out.append(f"{arm.upper()} against simppi's target: {verdict}; "
@@ -121,8 +127,8 @@ def goals(r: Runner, sz: Sizes) -> dict:
 
 GOALS_COLUMNS = ["arm", "seed", "goals M", "reached", "time to band, median [s]", "time to band, p90 [s]",
                  "final pos. error, median [mm]", "final pos. error, worst [mm]", "final ori. error, median [rad]",
-                 "final ori. error, worst [rad]", "joint-limit violation ticks", "self-contact ticks", "ESS p5",
-                 "ESS p50", "mean solve [ms]"]
+                 "final ori. error, worst [rad]", "joint-limit violation ticks", "self-contact ticks", "self brakes",
+                 "self-brake ticks", "min. predicted self clearance [mm]", "ESS p5", "ESS p50", "mean solve [ms]"]
 
 
 def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str], how: str) -> dict:
@@ -136,7 +142,9 @@ def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str]
         t, pos, ori, ess = s["time_to_band_s"], s["final_pos_err_m"], s["final_ori_err_rad"], s.get("ess", {})
         return [arm, seed, s["goals"], s["reached"], fmt(t["median"]), fmt(t["p90"]), fmt(pos["median"] * 1e3),
                 fmt(pos["max"] * 1e3), fmt(ori["median"]), fmt(ori["max"]), s["joint_limit_violation_ticks"],
-                s["self_contact_ticks"], fmt(ess.get("p5")), fmt(ess.get("p50")), fmt(solve)]
+                s["self_contact_ticks"], fmt(s.get("self_brakes")), fmt(s.get("self_brake_ticks")),
+                fmt(None if s.get("min_self_clearance_m") is None else s["min_self_clearance_m"] * 1e3),
+                fmt(ess.get("p5")), fmt(ess.get("p50")), fmt(solve)]
 
     rows, pooled = [], {}
     for arm in names:
@@ -158,12 +166,18 @@ def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str]
                   f"first from the arm's start pose (robot.start_q); each arm's defaults"
                   + (f" and {overrides}" if overrides else "") + ".",
                   "A goal is the controlled frame's pose at a random q drawn uniformly inside the arm's joint limits, "
-                  "kept if free of self-collision by the exact check, well-conditioned (manipulability >= 0.05) and "
+                  "kept if free of self-collision by the exact check and by the robot's self-distance spheres at "
+                  "least safety.self_margin_m + cost.self_distance.extra_margin_m clear, well-conditioned "
+                  "(manipulability >= 0.05) and "
                   "clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any orientation. Reached "
                   f"(settled): inside the 1 mm / 0.01 rad band at the end of its hold and without a break for at "
                   f"least {DWELL_S:g} s before; time to band (the start of that stay) over the reached goals; final "
                   "errors at the end of each hold; joint-limit violation ticks: some joint "
-                  "beyond its limit; self-contact ticks: MuJoCo contacts between links that should not touch; ESS: "
+                  "beyond its limit; self-contact ticks: MuJoCo contacts between links that should not touch; self "
+                  "brakes, self-brake ticks: the robot's self-distance brake (robot_side/self_guard.py) fired, and "
+                  "the ticks it held the arm; min. predicted self clearance: the smallest clearance between the "
+                  "arm's link spheres where it would come to rest if it braked (the brake's check; it brakes below "
+                  "safety.self_margin_m); ESS: "
                   "(sum w)^2 / sum w^2 of eq. 25's weights, per solve. Rows 'all': every seed of the arm together "
                   "(what the targets are judged on).",
                   how],
