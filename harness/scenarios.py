@@ -16,7 +16,8 @@ plots the run. In lockstep (the default) the planner runs in the same process be
   Pass: manipulability >= 0.02 at every tick; back within 1 mm / 0.01 rad.
 * ``self_collision`` (Fig. 8): a goal pose only self-colliding configurations reach. Pass: MuJoCo reports no
   contact between the robot's links at any tick; the final distance to the goal is reported. The robot's
-  self-distance brake is off here (``safety.self_brake=false``): the scenario tests eq. 34's term alone.
+  self-distance brake and the solver's self-distance term are off here (``safety.self_brake=false``,
+  ``cost.self_distance.enabled=false``): the scenario tests eq. 34's term alone.
 * ``local_minimum`` (Fig. 12): four positions, 6 s each, with the dynamic horizon. Pass: all four converge. The
   same goals are also run with a fixed dt2 = 0.02 s and reported.
 
@@ -638,9 +639,11 @@ SCENARIOS: dict[str, Scenario] = {
     "workspace_boundary": Scenario("workspace_boundary", "Fig. 7", _boundary_goals, 12.0, _boundary_check,
                                    _boundary_plot),
     # eq. 34's term is what this scenario tests: the robot's self-distance brake (safety.self_brake) would hold its
-    # contact line by itself, so with the term off it would not fail and with it on a pass would not be the term's
+    # contact line by itself, so with the term off it would not fail and with it on a pass would not be the term's;
+    # so would the solver's self-distance term (cost.self_distance, the brake's spheres: not in the paper)
     "self_collision": Scenario("self_collision", "Fig. 8", _collision_goals, 8.0, _collision_check,
-                               _collision_plot, overrides=["safety.self_brake=false"]),
+                               _collision_plot, overrides=["safety.self_brake=false",
+                                                           "cost.self_distance.enabled=false"]),
     "local_minimum": Scenario("local_minimum", "Fig. 12", _local_min_goals, 24.0, _local_min_check,
                               _local_min_plot,
                               comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"])),
@@ -840,7 +843,8 @@ ARM_SCENARIOS: dict[str, dict[str, Scenario]] = {
                                   comparison=("fixed dt2 = 0.02 s", ['horizon.mode="fixed"',
                                                                       "horizon.fixed_dt2_s=0.02"])),
         "self_collision": Scenario("self_collision", "Fig. 8, UR5", _ur5_collision_goals, 8.0, _ur5_collision_check,
-                                   _ur5_collision_plot, overrides=["safety.self_brake=false"]),  # as the FR3's
+                                   _ur5_collision_plot, overrides=["safety.self_brake=false",  # as the FR3's
+                                                                   "cost.self_distance.enabled=false"]),
         "obstacle_crossing": Scenario("obstacle_crossing", "not in the paper, UR5", _ur5_hold_start_goals, 6.0,
                                       _ur5_cross_check,
                                       _obstacle_plot(UR5_CROSS_SCENE, "obstacle_crossing (UR5): a sphere crosses at "

@@ -165,7 +165,7 @@ def test_score_and_summary_carry_the_self_brakes(ur5):
     assert folding < ur5.guard.clearance(near) and r[1].min_self_clearance_m == pytest.approx(folding)
     braking[n + 50] = True  # braking: the check takes no command
     again = bench_goals.score(trace, ur5.model, goals, hold_s=0.2, period_s=0.001, self_guard=ur5.guard)
-    assert again[1].min_self_clearance_m == pytest.approx(ur5.guard.at_rest(near, dq[n + 50]))
+    assert again[1].min_self_clearance_m == pytest.approx(ur5.guard.at_rest(near, dq[n + 50], None, 0.001))
     s = bench_goals.summarise(r, None)
     assert s["min_self_clearance_m"] == pytest.approx(folding) and "self_brakes" not in s
     robot = {"self_brakes": 3, "self_brake_ticks": 40, "min_self_clearance_m": 0.0093}

@@ -50,7 +50,12 @@ def solve_every_term(chain, rng, overrides):
     """One float64 CPU solve with every term exercised, and the reference on the same samples."""
     planner = Planner(load_config(overrides=[*EVERY_TERM, *overrides]), chain, "cpu")
     _, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
-    q = colliding_configurations(NET, chain, rng, 1)[0]  # so that eq. 34 acts, whatever the horizon
+    # so that eq. 34 acts, whatever the horizon, and the self-distance term too (the robot's spheres inside its
+    # margin at the rest of the measured state: the network's colliding set also holds pairs the guard leaves out)
+    cfg = load_config(overrides=EVERY_TERM)
+    candidates = colliding_configurations(NET, chain, rng, 64)
+    near = ref.self_distance_cost(chain, ref.self_distance_spheres(cfg), candidates, np.tile(dq, (64, 1)), cfg)
+    q = candidates[int(np.argmax(near > 0.0))]
     planner.set_world(world_near_arm(chain, arm_spheres(Config()), q, rng, 4), rev=1)  # (also with the term off)
     planner.set_warm_start(u)
     planner.solve(q, dq, goal_pos, goal_rot)
@@ -137,7 +142,7 @@ def test_a_row_without_kernel_stops_the_kernels_import():
             "import solver_side.kernels.costs\n")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0
-    assert "RuntimeError: cost term 'friction' (slot 9, shared/cost_terms.py) has no kernel: declare " \
+    assert f"RuntimeError: cost term 'friction' (slot {EXTRA.index}, shared/cost_terms.py) has no kernel: declare " \
            "TERM_FRICTION in solver_side/kernels/costs.py" in proc.stderr, proc.stderr[-2000:]
 
 
