@@ -120,6 +120,19 @@ def float32_manipulability_atol(cfg) -> float:
     return c.w / c.reference * F32_MANIPULABILITY_ABS * float(steps.sum())
 
 
+F32_PAIR_ROUNDING = 1e-6  # [m] a sphere pair's distance in float32 (rest angles and FK of ~1 m; 4x its ~2.5e-7)
+
+
+def float32_self_distance_atol(cfg, pairs: int, term: np.ndarray) -> np.ndarray:
+    """The self-distance term T = sum_k gamma^k s_k sum_p w x_p^2 (x_p = (m - d_p) / e, per sample) in float32: a
+    pair's rounding d moves its cost by 2 w x_p d / e <= 2 (d / e) sqrt(w c_p), over P pairs and the discounted,
+    strided steps (D = sum_k gamma^k s_k) at most 2 (d / e) sqrt(w P D T) (Cauchy-Schwarz), plus 1e-6 T of the
+    sum's own rounding. The hinge's 1 / e makes the term the most sensitive one to float32 (e = 5 mm)."""
+    c = cfg.cost.self_distance
+    d = float((cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1) * ref.strided_weights(cfg)).sum())
+    return 2 * F32_PAIR_ROUNDING / c.extra_margin_m * np.sqrt(c.weight * pairs * d * term) + 1e-6 * term
+
+
 def check_solve(planner, cfg, result, expect, u, du):
     """A solve against the reference: float64 to the tight tolerances below; float32 by assert_float32_close on
     the per-term totals (the manipulability term to float32_manipulability_atol), the reduction (eq. 18, eq. 24)
@@ -147,13 +160,18 @@ def check_solve(planner, cfg, result, expect, u, du):
     else:
         assert planner._costs.dtype == wp.float32 and planner._terms.dtype == wp.float32
         mani, guide = ref.TERM_NAMES.index("manipulability"), ref.TERM_NAMES.index("guide")
-        others = [i for i in range(len(ref.TERM_NAMES)) if i not in (mani, guide)]
+        selfd = ref.TERM_NAMES.index("self_distance")
+        others = [i for i in range(len(ref.TERM_NAMES)) if i not in (mani, guide, selfd)]
         scale = np.where(np.isfinite(expect.costs), expect.costs, 1.0)
         assert_float32_close(terms[:, others], expect.term_costs[:, others], scale, float32_cost_floor(cfg),
                              "per-term totals")
         finite = np.isfinite(expect.costs)
         np.testing.assert_array_less(np.abs(terms[finite, mani] - expect.term_costs[finite, mani]),
                                      float32_manipulability_atol(cfg) + 1e-6 * scale[finite])
+        pairs = 0 if planner.self_spheres is None else len(planner.self_spheres.pairs)
+        sd = expect.term_costs[finite, selfd]
+        np.testing.assert_array_less(np.abs(terms[finite, selfd] - sd),
+                                     float32_self_distance_atol(cfg, pairs, sd) + 1e-9, err_msg="self_distance")
         g = expect.term_costs[finite, guide]
         # the guide's fade w e^2 / (e^2 + f^2) carries e_cur's own float32 error (checked below) into every
         # sample: relative 2 f^2 / (e^2 + f^2) * |de| / e

@@ -147,7 +147,7 @@ def test_a_network_of_another_arm_is_refused_by_field():
 def test_self_collision_cost_changes_a_ur5_solve():
     """The elbow folding at 1 rad/s towards a goal only the folded, colliding pose reaches: with eq. 34 on, most
     samples pay the penalty and the solve brakes the elbow; with it off, none does and it folds on. goal_ik off,
-    so that only the rollout cost differs."""
+    so that only the rollout cost differs, and the self-distance term off (it brakes that fold too)."""
     arm = UR5()
     goal_rot, goal_pos = ref.forward_kinematics(arm.kinematic_chain(), FOLDED_Q)
     q = np.array([0.0, -math.pi / 2, math.pi - 1.5, 0.0, 0.0, 0.0])
@@ -155,7 +155,8 @@ def test_self_collision_cost_changes_a_ur5_solve():
     term = ref.TERM_NAMES.index("self_collision")
     elbow, hit = {}, {}
     for on in (True, False):
-        planner = ur5_planner('mppi.goal_ik="off"', f"cost.self_collision.enabled={str(on).lower()}")
+        planner = ur5_planner('mppi.goal_ik="off"', f"cost.self_collision.enabled={str(on).lower()}",
+                              "cost.self_distance.enabled=false")
         elbow[on] = planner.solve(q, dq, goal_pos, goal_rot).ddq[2]
         hit[on] = float(np.mean(planner.last_costs()[2][:, term] > 0.0))
     assert hit[True] > 0.3 and hit[False] == 0.0

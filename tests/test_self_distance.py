@@ -121,3 +121,26 @@ def test_without_the_term_the_same_solve_meets_the_brake():
     predicted rest falls inside its margin and it brakes (forearm against ee_link). About 1 s of lockstep."""
     robot, _ = _fold_run(False, 1.0)
     assert robot["self_brakes"] >= 1 and robot["min_self_clearance_m"] < load_config().safety.self_margin_m
+
+
+def test_the_term_brakes_a_fold_into_itself():
+    """One UR5 solve, the elbow folding at 1 rad/s toward a goal only the folded, self-colliding pose reaches
+    (tests/test_self_collision_ur5.py's), eq. 34 off: with the term on most samples pay it and u* brakes the elbow;
+    with it off none does and the elbow folds on."""
+    import math
+
+    from tests.test_self_collision_ur5 import FOLDED_Q, ur5_planner
+
+    cfg = load_config(overrides=['model.robot="ur5"'])
+    goal_rot, goal_pos = ref.forward_kinematics(build_arm(cfg.model).kinematic_chain(), FOLDED_Q)
+    q = np.array([0.0, -math.pi / 2, math.pi - 1.5, 0.0, 0.0, 0.0])
+    dq = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    term = ref.TERM_NAMES.index("self_distance")
+    elbow, hit = {}, {}
+    for on in (True, False):
+        planner = ur5_planner('mppi.goal_ik="off"', "cost.self_collision.enabled=false",
+                              f"cost.self_distance.enabled={str(on).lower()}")
+        elbow[on] = planner.solve(q, dq, goal_pos, goal_rot).ddq[2]
+        hit[on] = float(np.mean(planner.last_costs()[2][:, term] > 0.0))
+    assert hit[True] > 0.5 and hit[False] == 0.0
+    assert elbow[True] < 0.0 < elbow[False]
