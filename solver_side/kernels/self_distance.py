@@ -28,12 +28,13 @@ import warp as wp
 
 from shared.errors import ModelError
 from shared.robot_model import KinematicChain, _rotation_z_to
-from .dtypes import mat33, np_scalar, scalar, vec3
+from .dtypes import np_scalar, scalar, vec3
 from .kinematics import ZERO, Chain, link_position, link_rotation
 from .self_collision import MAX_DOF, vec8
 
-FRAME_SIZE = 12  # a frame's rotation (9, row-major) and origin (3)
-vec_frames = wp.types.vector(length=(MAX_DOF + 1) * FRAME_SIZE, dtype=scalar)  # frames 0 (base) .. dof
+MAX_SPHERES = 64  # spheres of one arm the kernel places per state (the FR3 has 44, the UR5 30)
+vec_centres = wp.types.vector(length=MAX_SPHERES * 3, dtype=scalar)  # the spheres' world centres at one state
+vec_bounds = wp.types.vector(length=(MAX_DOF + 1) * 3, dtype=scalar)  # each frame's bounding centre, in the world
 
 
 @wp.struct
@@ -46,8 +47,8 @@ class SelfDistanceParams:
     extra: scalar  # e = extra_margin_m [m]
     stop_s: scalar  # T_lag + 1 / k_d [s]
     inv_2a: scalar  # 1 / (2 guard_decel) [s^2/rad]
-    frame: wp.array(dtype=int)  # (S,) the frame sphere s rides on: 0 the base, j + 1 the chain's joint j
-    centre: wp.array(dtype=vec3)  # (S,) [m] in that frame (the z-aligned chain of kinematics.py)
+    frame_start: wp.array(dtype=int)  # (dof + 2,): frame f holds spheres frame_start[f] .. frame_start[f + 1] - 1
+    centre: wp.array(dtype=vec3)  # (S,) [m] in its frame (the z-aligned chain of kinematics.py), sorted by frame
     radius: wp.array(dtype=scalar)  # (S,) [m]
     bound_centre: wp.array(dtype=vec3)  # (dof + 1,) a sphere holding all of a frame's spheres, in that frame [m]
     bound_radius: wp.array(dtype=scalar)  # (dof + 1,) [m]
@@ -74,12 +75,19 @@ class SelfPairs:
         if frame.size and (frame.min() < 0 or frame.max() > dof):
             raise ModelError(f"self-distance spheres on joints {sorted(set(frame.tolist()))}: expected 0 (the base) "
                              f"..{dof} of the solver's chain")
+        if len(frame) > MAX_SPHERES:
+            raise ModelError(f"{len(frame)} self-distance spheres: the kernel places at most {MAX_SPHERES}")
+        order = np.argsort(frame, kind="stable")  # kernel sphere i is the given sphere order[i]
+        position = np.empty_like(order)
+        position[order] = np.arange(len(order))
+        frame = frame[order]
         self.frame = frame
-        centre = np.asarray(centre, dtype=float).reshape(-1, 3)
+        self.frame_start = np.searchsorted(frame, np.arange(dof + 2)).astype(np.int32)
+        centre = np.asarray(centre, dtype=float).reshape(-1, 3)[order]
         self.centre = np.array([c if f == 0 else _rotation_z_to(chain.axis[f - 1]).T @ c
                                 for f, c in zip(frame, centre, strict=True)]).reshape(-1, 3)
-        self.radius = np.asarray(radius, dtype=float)
-        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        self.radius = np.asarray(radius, dtype=float)[order]
+        pairs = position[np.asarray(pairs, dtype=np.int64).reshape(-1, 2)]
         a, b = pairs[:, 0], pairs[:, 1]
         swap = frame[a] > frame[b]
         a, b = np.where(swap, b, a), np.where(swap, a, b)  # pair_a on the lower frame
@@ -123,7 +131,7 @@ def make_self_distance_params(cfg, spheres: SelfPairs | None, device) -> SelfDis
             host = host.astype(np_scalar)
         return wp.array(host, dtype=dtype, device=device)
 
-    p.frame = arr(spheres.frame.astype(np.int32) if on else None, np.zeros(1, dtype=np.int32), int)
+    p.frame_start = arr(spheres.frame_start if on else None, np.zeros(1, dtype=np.int32), int)
     p.centre = arr(spheres.centre if on else None, np.zeros((1, 3)), vec3)
     p.radius = arr(spheres.radius if on else None, np.zeros(1), scalar)
     p.bound_centre = arr(spheres.bound_centre if on else None, np.zeros((1, 3)), vec3)
@@ -137,56 +145,18 @@ def make_self_distance_params(cfg, spheres: SelfPairs | None, device) -> SelfDis
 
 
 @wp.func
-def frame_rotation(frames: vec_frames, f: int) -> mat33:
-    o = f * FRAME_SIZE
-    return mat33(frames[o], frames[o + 1], frames[o + 2], frames[o + 3], frames[o + 4], frames[o + 5],
-                 frames[o + 6], frames[o + 7], frames[o + 8])
-
-
-@wp.func
-def frame_origin(frames: vec_frames, f: int) -> vec3:
-    o = f * FRAME_SIZE + 9
-    return vec3(frames[o], frames[o + 1], frames[o + 2])
-
-
-@wp.func
-def place(frames: vec_frames, f: int, c: vec3) -> vec3:
-    """A point given in frame f, in the world."""
-    return frame_origin(frames, f) + frame_rotation(frames, f) * c
-
-
-@wp.func
-def rest_angle(theta: scalar, dtheta: scalar, lower: scalar, upper: scalar, sd: SelfDistanceParams) -> scalar:
+def rest_angle(theta: scalar, dtheta: scalar, lower: scalar, upper: scalar, stop_s: scalar, inv_2a: scalar) -> scalar:
     """One joint's q_rest (module docstring): where it stops if the robot brakes from (theta, dtheta)."""
-    return wp.clamp(theta + dtheta * sd.stop_s + dtheta * wp.abs(dtheta) * sd.inv_2a, lower, upper)
+    return wp.clamp(theta + dtheta * stop_s + dtheta * wp.abs(dtheta) * inv_2a, lower, upper)
 
 
 @wp.func
-def rest_frames(chain: Chain, sd: SelfDistanceParams, theta: vec8, dtheta: vec8) -> vec_frames:
-    """Frames 0 (the base: the identity) .. dof at the rest configuration of (theta, dtheta)."""
-    frames = vec_frames()
-    rot = wp.identity(n=3, dtype=scalar)
-    pos = vec3(ZERO, ZERO, ZERO)
-    for f in range(chain.dof + 1):
-        if f > 0:
-            j = f - 1
-            pos = link_position(rot, pos, chain, j)
-            rot = link_rotation(rot, chain, j, rest_angle(theta[j], dtheta[j], chain.lower[j], chain.upper[j], sd))
-        o = f * FRAME_SIZE
-        for a in range(3):
-            for b in range(3):
-                frames[o + 3 * a + b] = rot[a, b]
-            frames[o + 9 + a] = pos[a]
-    return frames
-
-
-@wp.func
-def self_pair_cost(d: scalar, sd: SelfDistanceParams) -> scalar:
+def self_pair_cost(d: scalar, margin: scalar, extra: scalar, weight: scalar) -> scalar:
     """weight ((m - d) / e)^2 where d < m, else 0."""
-    if d >= sd.margin:
+    if d >= margin:
         return ZERO
-    x = (sd.margin - d) / sd.extra
-    return sd.weight * x * x
+    x = (margin - d) / extra
+    return weight * x * x
 
 
 @wp.func
@@ -195,22 +165,61 @@ def self_distance_cost(chain: Chain, sd: SelfDistanceParams, theta: vec8, dtheta
     total = ZERO
     if sd.on == 0:
         return total
-    frames = rest_frames(chain, sd, theta, dtheta)
+    # the spheres' world centres at the rest configuration (frame 0, the base, is the world), and each frame's
+    # bounding centre
+    centres = vec_centres()
+    bounds = vec_bounds()
+    stop_s = sd.stop_s
+    inv_2a = sd.inv_2a
+    margin = sd.margin
+    weight = sd.weight
+    extra = sd.extra
+    rot = wp.identity(n=3, dtype=scalar)
+    pos = vec3(ZERO, ZERO, ZERO)
+    for f in range(chain.dof + 1):
+        if f > 0:
+            j = f - 1
+            pos = link_position(rot, pos, chain, j)
+            rot = link_rotation(rot, chain, j, rest_angle(theta[j], dtheta[j], chain.lower[j], chain.upper[j],
+                                                          stop_s, inv_2a))
+        if sd.frame_start[f] < sd.frame_start[f + 1]:
+            c = pos + rot * sd.bound_centre[f]
+            for r in range(3):
+                bounds[3 * f + r] = c[r]
+            for i in range(sd.frame_start[f], sd.frame_start[f + 1]):
+                c = pos + rot * sd.centre[i]
+                for r in range(3):
+                    centres[3 * i + r] = c[r]
     for g in range(sd.group_a.shape[0]):
         fa = sd.group_a[g]
         fb = sd.group_b[g]
-        gap = wp.length(place(frames, fa, sd.bound_centre[fa]) - place(frames, fb, sd.bound_centre[fb]))
-        if gap - sd.bound_radius[fa] - sd.bound_radius[fb] < sd.margin:  # else every pair of the group costs 0
-            rot_a = frame_rotation(frames, fa)
-            pos_a = frame_origin(frames, fa)
-            rot_b = frame_rotation(frames, fb)
-            pos_b = frame_origin(frames, fb)
+        gx = bounds[3 * fa] - bounds[3 * fb]
+        gy = bounds[3 * fa + 1] - bounds[3 * fb + 1]
+        gz = bounds[3 * fa + 2] - bounds[3 * fb + 2]
+        near = margin + sd.bound_radius[fa] + sd.bound_radius[fb]
+        if gx * gx + gy * gy + gz * gz < near * near:  # else every pair of the group costs 0
+            # a group's pairs come sorted by their sphere on fa: one check of that sphere against fb's bounding
+            # sphere skips all its pairs at once (each costs 0)
+            skip = int(0)
+            last = int(-1)
             for i in range(sd.group_start[g], sd.group_start[g + 1]):
                 a = sd.pair_a[i]
-                b = sd.pair_b[i]
-                d = wp.length((pos_a + rot_a * sd.centre[a]) - (pos_b + rot_b * sd.centre[b])) - sd.radius[a] \
-                    - sd.radius[b]
-                total += self_pair_cost(d, sd)
+                if a != last:
+                    last = a
+                    ex = centres[3 * a] - bounds[3 * fb]
+                    ey = centres[3 * a + 1] - bounds[3 * fb + 1]
+                    ez = centres[3 * a + 2] - bounds[3 * fb + 2]
+                    far = margin + sd.radius[a] + sd.bound_radius[fb]
+                    skip = int(ex * ex + ey * ey + ez * ez >= far * far)
+                if skip == 0:
+                    b = sd.pair_b[i]
+                    dx = centres[3 * a] - centres[3 * b]
+                    dy = centres[3 * a + 1] - centres[3 * b + 1]
+                    dz = centres[3 * a + 2] - centres[3 * b + 2]
+                    reach = margin + sd.radius[a] + sd.radius[b]
+                    dd = dx * dx + dy * dy + dz * dz
+                    if dd < reach * reach:  # else d >= m: 0
+                        total += self_pair_cost(wp.sqrt(dd) - sd.radius[a] - sd.radius[b], margin, extra, weight)
     return total
 
 
