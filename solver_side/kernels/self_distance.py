@@ -75,10 +75,13 @@ class SelfPairs:
         if frame.size and (frame.min() < 0 or frame.max() > dof):
             raise ModelError(f"self-distance spheres on joints {sorted(set(frame.tolist()))}: expected 0 (the base) "
                              f"..{dof} of the solver's chain")
-        if len(frame) > MAX_SPHERES:
-            raise ModelError(f"{len(frame)} self-distance spheres: the kernel places at most {MAX_SPHERES}")
-        order = np.argsort(frame, kind="stable")  # kernel sphere i is the given sphere order[i]
-        position = np.empty_like(order)
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        used = np.zeros(len(frame), dtype=bool)
+        used[pairs.ravel()] = True  # a sphere in no pair is not placed (the FR3's links 3 and 4: 8 of 44)
+        order = np.flatnonzero(used)[np.argsort(frame[used], kind="stable")]  # kernel sphere i: given order[i]
+        if len(order) > MAX_SPHERES:
+            raise ModelError(f"{len(order)} self-distance spheres: the kernel places at most {MAX_SPHERES}")
+        position = np.full(len(frame), -1)
         position[order] = np.arange(len(order))
         frame = frame[order]
         self.frame = frame
@@ -87,7 +90,7 @@ class SelfPairs:
         self.centre = np.array([c if f == 0 else _rotation_z_to(chain.axis[f - 1]).T @ c
                                 for f, c in zip(frame, centre, strict=True)]).reshape(-1, 3)
         self.radius = np.asarray(radius, dtype=float)[order]
-        pairs = position[np.asarray(pairs, dtype=np.int64).reshape(-1, 2)]
+        pairs = position[pairs]
         a, b = pairs[:, 0], pairs[:, 1]
         swap = frame[a] > frame[b]
         a, b = np.where(swap, b, a), np.where(swap, a, b)  # pair_a on the lower frame
