@@ -15,10 +15,12 @@ robot's sphere pairs (the links that can meet: SelfClearance.pairs, so the two s
 with e = cost.self_distance.extra_margin_m: 0 beyond m, ``weight`` at the robot's margin, growing inside it. The
 state's sum enters eq. 18 like eq. 34's term, discounted and on the same stride (costs.strided_weight).
 
-The pairs are grouped by the two frames their spheres ride on (frame 0 the fixed base, frame j + 1 the chain's
-joint j); a group is skipped when the spheres around all of each frame's spheres are more than m apart, which
-costs exactly 0 (no pair of the group can be closer than those spheres). The NumPy twin is
-solver_side.reference.self_distance_cost.
+Per state: one walk of the chain at q_rest placing the spheres that are in some pair (frame 0 the fixed base,
+frame j + 1 the chain's joint j) and each frame's bounding sphere; then the pairs, grouped by the two frames their
+spheres ride on. What is skipped costs exactly 0 (no pair can be closer than the bounding spheres): a group whose
+two bounding spheres are more than m apart; within a group, a sphere more than m from the other frame's bounding
+sphere, with all its pairs; a pair whose squared distance is beyond (m + r_a + r_b)^2 (no square root). The NumPy
+twin is solver_side.reference.self_distance_cost (every pair, nothing skipped).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from .dtypes import np_scalar, scalar, vec3
 from .kinematics import ZERO, Chain, link_position, link_rotation
 from .self_collision import MAX_DOF, vec8
 
-MAX_SPHERES = 64  # spheres of one arm the kernel places per state (the FR3 has 44, the UR5 30)
+MAX_SPHERES = 64  # spheres the kernel places per state (those in some pair: the FR3 36 of its 44, the UR5 30)
 vec_centres = wp.types.vector(length=MAX_SPHERES * 3, dtype=scalar)  # the spheres' world centres at one state
 vec_bounds = wp.types.vector(length=(MAX_DOF + 1) * 3, dtype=scalar)  # each frame's bounding centre, in the world
 
