@@ -330,7 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     guard = self_guard_of(cfg, model)
     self_clearance = goal_self_clearance(cfg) if args.self_clearance is None else args.self_clearance
     goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
-                       args.min_height, self_guard=guard, self_clearance_m=self_clearance)
+                       args.min_height, self_guard=guard if self_clearance > 0 else None,  # 0: no check
+                       self_clearance_m=self_clearance)
     start_q = np.asarray(cfg.robot.start_q)
     t0 = time.monotonic()
     options = {"config": args.config, "overrides": tuple(args.set)} if args.driver == "realtime" else {}
@@ -388,7 +389,8 @@ def main(argv: list[str] | None = None) -> int:
     if guard is not None:
         print(f"  self-distance: goals closer than {mm(goal_self_clearance(cfg))} at a predicted rest: "
               + (", ".join(f"goal {i} {mm(d)}" for i, d in near) if near else "none")
-              + f" (goals drawn at least {mm(self_clearance)} clear)")
+              + (f" (goals drawn at least {mm(self_clearance)} clear)" if self_clearance > 0 else
+                 " (goals drawn without that check)"))
     for i, r in enumerate(results):
         if not r.reached:
             print(f"  goal {i}: not reached, final {r.final_pos_err_m * 1e3:.3f} mm / {r.final_ori_err_rad:.4f} rad"
