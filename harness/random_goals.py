@@ -7,9 +7,10 @@ Each goal is the controlled frame's pose (forward kinematics) of a random config
 arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="ur5"'`` for the UR5; ``--arm FILE``
 for an arm file's) and kept only if
 it is free of self-collision by the exact check (shared.self_collision.CollisionChecker, clearance >= --clearance),
-at least --self-clearance clear by the robot's own self-distance spheres (robot_side/self_guard.py; by default
-where the solver's self-distance term begins: a goal inside the robot's self-distance margin is one its brake
-would not let the arm settle at), well-conditioned (manipulability sqrt(det(J J^T)) >= --min-manipulability at q) and clear of the base (the frame at
+at least --self-clearance clear by the robot's own self-distance spheres (robot_side/self_guard.py; default 0, no
+such check; 'auto': where the solver's self-distance term begins, since a goal inside the robot's self-distance
+margin is one its brake would not let the arm settle at), well-conditioned (manipulability sqrt(det(J J^T)) >=
+--min-manipulability at q) and clear of the base (the frame at
 least --min-radius from the base's z axis and --min-height above the floor). Any orientation: the goal's rotation is
 whatever q gives. The goals are held --hold s each, one after the other, in one lockstep closed loop from the arm's
 start pose (robot.start_q: the FR3 ready pose by default): each goal starts from wherever the arm was when the
@@ -280,9 +281,11 @@ def summarise(results: list[GoalResult], ess: np.ndarray | None, robot: dict | l
 
 
 def goal_self_clearance(cfg) -> float:
-    """How clear of itself (by the robot's self-distance spheres) a drawn goal's q must be by default [m]: where the
-    solver's self-distance term begins (safety.self_margin_m + cost.self_distance.extra_margin_m), whether or not
-    the term is on, so that a run with it and one without draw the same goals."""
+    """How clear of itself (by the robot's self-distance spheres) a drawn goal's q must be with ``--self-clearance
+    auto`` [m]: where the solver's self-distance term begins (safety.self_margin_m +
+    cost.self_distance.extra_margin_m), whether or not the term is on, so that a run with it and one without draw the
+    same goals. By default (and on the results page) goals are drawn as before, with no such check, until the pages
+    are rerun with it."""
     return cfg.safety.self_margin_m + cfg.cost.self_distance.extra_margin_m
 
 
@@ -308,9 +311,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-manipulability", type=float, default=0.05)
     p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
                    "q must exceed this [m] (default 0: collision-free)")
-    p.add_argument("--self-clearance", type=float, default=None, metavar="M", help="the goal's q must be at "
-                   "least this clear by the robot's self-distance spheres [m] (default: safety.self_margin_m + "
-                   "cost.self_distance.extra_margin_m, where the solver's self-distance term begins; 0: no check)")
+    p.add_argument("--self-clearance", default="0", metavar="M", help="the goal's q must be at least this clear "
+                   "by the robot's self-distance spheres [m], or 'auto': safety.self_margin_m + "
+                   "cost.self_distance.extra_margin_m, where the solver's self-distance term begins (default 0: no "
+                   "check, the goals drawn as before)")
     p.add_argument("--min-radius", type=float, default=0.2, help="flange distance from the base's z axis [m]")
     p.add_argument("--min-height", type=float, default=0.1, help="flange height above the floor [m]")
     p.add_argument("--json", help="write the summary, the per-goal results and the settings here")
@@ -330,7 +334,13 @@ def main(argv: list[str] | None = None) -> int:
     say_arm_notes(cfg)
     model = build_arm(cfg.model)
     guard = self_guard_of(cfg, model)
-    self_clearance = goal_self_clearance(cfg) if args.self_clearance is None else args.self_clearance
+    if args.self_clearance == "auto":
+        self_clearance = goal_self_clearance(cfg)
+    else:
+        try:
+            self_clearance = float(args.self_clearance)
+        except ValueError:
+            p.error(f"--self-clearance {args.self_clearance!r}: expected a distance in metres or 'auto'")
     goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
                        args.min_height, self_guard=guard if self_clearance > 0 else None,  # 0: no check
                        self_clearance_m=self_clearance)
@@ -368,8 +378,8 @@ def main(argv: list[str] | None = None) -> int:
           f"max {summary['final_pos_err_m']['max'] * 1e3:.3f} mm / {summary['final_ori_err_rad']['max']:.4f} rad; "
           f"joint-limit violation ticks {summary['joint_limit_violation_ticks']}, self-contact ticks "
           f"{summary['self_contact_ticks']}, self brakes {summary['self_brakes']} ({summary['self_brake_ticks']} "
-          f"ticks; smallest predicted clearance {mm(summary['min_self_clearance_m'])})" + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 "
-                                               f"{summary['ess']['p50']:.2f}" if "ess" in summary else "")
+          f"ticks; smallest predicted clearance {mm(summary['min_self_clearance_m'])})"
+          + (f"; ESS p5 {summary['ess']['p5']:.2f} p50 {summary['ess']['p50']:.2f}" if "ess" in summary else "")
           + f" ({wall:.0f} s wall)")
     print(f"  envelope: joint guard {envelope['guard_ticks']} ticks, velocity guard "
           f"{envelope['velocity_guard_ticks']}, acceleration clamp {envelope['accel_clamps']}, torque-rate limit "

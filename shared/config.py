@@ -565,9 +565,13 @@ class SelfDistanceCost:
 
         weight ((m - d) / extra_margin_m)^2 per pair of clearance d < m,  m = safety.self_margin_m + extra_margin_m
 
-    (weight at the robot's margin, growing beyond). An arm without link spheres (planar2) has no such term."""
+    (weight at the robot's margin, growing beyond). An arm without link spheres (planar2) has no such term.
 
-    enabled: bool = True
+    Off by default until the results pages' random goals have been rerun with it on a GPU host (on dev it took ten
+    UR5 goals from 10 to 9 of 10 reached and cost about 20 % more solve time; BENCHMARKS.md, "The self-distance
+    term"): ``cost.self_distance.enabled = true`` turns it on."""
+
+    enabled: bool = False
     weight: float = 100.0  # the cost of one pair at the robot's margin (d = safety.self_margin_m)
     extra_margin_m: float = 0.005  # [m] the hinge starts this far outside the robot's margin (stricter than it)
 

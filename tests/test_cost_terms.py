@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # goal_ik off: its q* is scored with the self-collision network, so switching cost.self_collision off would move
 # q*, and with it the guide and the informed samples (by design); the guide then pulls to the per-solve IK target
 EVERY_TERM = ["cost.damping.b3=100.0", 'mppi.informed="on"', "mppi.informed_guide_w=0.5", "mppi.samples=32",
-              'mppi.precision="float64"', 'mppi.goal_ik="off"']
+              'mppi.precision="float64"', 'mppi.goal_ik="off"', "cost.self_distance.enabled=true"]
 NET = SelfCollisionNet.load()
 EXTRA = cost_terms.CostTerm("friction", cost_terms.N_TERMS, "not in the paper", "cost.damping")
 

@@ -17,9 +17,11 @@ from shared.errors import ConfigError
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 
+ON = "cost.self_distance.enabled=true"  # off by default (shared/config.py says until when)
+
 
 def _setup(arm: str, precision: str, overrides=()):
-    cfg = load_config(overrides=[f'model.robot="{arm}"', *overrides])
+    cfg = load_config(overrides=[f'model.robot="{arm}"', ON, *overrides])
     model = build_arm(cfg.model)
     chain = model.kinematic_chain()
     ks = kernel_set(precision)
@@ -83,8 +85,9 @@ def test_config_refused_and_paper_settings():
         with pytest.raises(ConfigError, match="cost.self_distance"):
             load_config(overrides=[bad])
     assert not load_config(overrides=PAPER_SETTINGS).cost.self_distance.enabled
+    assert not load_config().cost.self_distance.enabled and load_config(overrides=[ON]).cost.self_distance.enabled
     assert ref.self_distance_spheres(load_config(overrides=PAPER_SETTINGS)) is None
-    assert ref.self_distance_spheres(load_config(overrides=['model.robot="planar2"'])) is None
+    assert ref.self_distance_spheres(load_config(overrides=['model.robot="planar2"', ON])) is None
 
 
 def _fold_run(enabled: bool, hold_s: float):
@@ -95,7 +98,7 @@ def _fold_run(enabled: bool, hold_s: float):
 
     from harness.random_goals import drive, make_goals, score
 
-    base = load_config(overrides=['model.robot="ur5"'])
+    base = load_config(overrides=['model.robot="ur5"', ON])
     model = build_arm(base.model)
     goal = make_goals(model, 32, seed=2)[31]
     start = goal.q.copy()
@@ -131,7 +134,7 @@ def test_the_term_brakes_a_fold_into_itself():
 
     from tests.test_self_collision_ur5 import FOLDED_Q, ur5_planner
 
-    cfg = load_config(overrides=['model.robot="ur5"'])
+    cfg = load_config(overrides=['model.robot="ur5"', ON])
     goal_rot, goal_pos = ref.forward_kinematics(build_arm(cfg.model).kinematic_chain(), FOLDED_Q)
     q = np.array([0.0, -math.pi / 2, math.pi - 1.5, 0.0, 0.0, 0.0])
     dq = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
