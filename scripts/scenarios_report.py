@@ -21,24 +21,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from harness.scenarios import OWN_TERM_OFF, SCENARIOS, own_term_off, run_scenario  # noqa: E402
+from harness.scenarios import SCENARIOS, own_term_off, run_scenario  # noqa: E402
 from robot_side.tracking import DWELL_S  # noqa: E402
 
 NAMES = ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"]
-CRITERIA = {
-    "joint_limit_yaw": "no joint ever outside its limit; no joint closer to its limit than twice the joint guard's "
-                       "margin (the guard alone stops a joint at its margin); final yaw error <= 0.05 rad",
-    "workspace_boundary": f"manipulability >= 0.02 at every tick; back within 1 mm / 0.01 rad (settled: for >= "
-                          f"{DWELL_S:g} s up to the goal's end)",
-    "self_collision": "MuJoCo reports zero contacts between the robot's links at every tick",
-    "local_minimum": f"with the dynamic horizon all four goals converge (1 mm / 0.01 rad, settled: for >= "
-                     f"{DWELL_S:g} s up to the goal's end)",
-}
 
 
 def section(name: str, result: dict, image: str) -> str:
     sc, s = SCENARIOS[name], result["summary"]
-    lines = [f"## `{name}` ({sc.figure})", "", f"Pass criteria: {CRITERIA[name]}.", "",
+    lines = [f"## `{name}` ({sc.figure})", "", f"Pass criteria: {sc.criteria}.", "",
              f"Result: **{'PASS' if result['passed'] else 'FAIL'}** ({result['mode']}, {s['duration_s']:.0f} s "
              f"simulated, solver on {s['solver']['device']}).", "", "| check | result | detail |", "|---|---|---|"]
     for c in result["checks"]:
@@ -145,7 +136,7 @@ def main(argv=None) -> int:
             result = run_scenario(name, "lockstep", args.device, plot=str(image))
         parts.append(section(name, result, f"img/{name}.png"))
     off = {}
-    for name in OWN_TERM_OFF:
+    for name in (n for n in NAMES if own_term_off(n)):
         path = Path(args.source) / f"{name}_term_off.json" if args.source else None
         if path is not None and path.exists():
             off[name] = json.loads(path.read_text())

@@ -24,3 +24,14 @@ def rotation_angle(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
     """Angle [rad] of the rotation R_a^T R_b, in [0, pi]."""
     cos = (np.trace(rot_a.T @ rot_b) - 1.0) / 2.0
     return math.acos(min(1.0, max(-1.0, float(cos))))
+
+
+def quat_wxyz_from_rotation(rot, out: np.ndarray | None = None) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (3, 3) or its 9 entries, row-major (MuJoCo's mju_mat2Quat).
+    ``out``: a float64 array of 4 to write into (no allocation, for per-tick callers), returned."""
+    import mujoco
+
+    if out is None:
+        out = np.zeros(4)
+    mujoco.mju_mat2Quat(out, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))
+    return out

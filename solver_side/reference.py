@@ -601,6 +601,27 @@ def _clamp_into_limits(chain: KinematicChain, q: np.ndarray, margin: float) -> n
     return np.where(lo < hi, np.clip(q, lo, hi), q)
 
 
+def dls_ik(chain: KinematicChain, q: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray, iterations: int,
+           damping: float, max_step: float, limit_margin: float) -> np.ndarray:
+    """The damped least-squares IK of kernels/goal_ik.py from the start configurations q (..., nj) to the pose
+    (goal_pos (..., 3) or (3,), goal_rot (3, 3)): ``iterations`` steps q += J^T (J J^T + mu^2 I)^-1 e_6d (mu =
+    ``damping``), the largest joint entry of each step scaled down to ``max_step``, q projected into the limits
+    less ``limit_margin`` (first too). Returns the final q (..., nj). The goal-time target (:func:`goal_ik`) and
+    the scenarios' nearest-safe-pose search (harness.scenarios) both run it."""
+    q = _clamp_into_limits(chain, q, limit_margin)
+    eye = np.eye(6)
+    for _ in range(iterations):
+        rot, tip, axes, origins = forward_kinematics_with_joints(chain, q)
+        e = np.concatenate([goal_pos - tip, rotation_vectors(goal_rot @ rot.swapaxes(-1, -2))], axis=-1)
+        jac = jacobian(axes, origins, tip)  # (..., 6, nj)
+        y = np.linalg.solve(jac @ jac.swapaxes(-1, -2) + damping ** 2 * eye, e[..., None])
+        step = (jac.swapaxes(-1, -2) @ y)[..., 0]
+        biggest = np.abs(step).max(axis=-1, keepdims=True)
+        step = step * np.where(biggest > max_step, max_step / np.maximum(biggest, 1e-300), 1.0)
+        q = _clamp_into_limits(chain, q + step, limit_margin)
+    return q
+
+
 def goal_ik(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray,
             net: SelfCollisionNet | None = None, seeds: np.ndarray | None = None) -> GoalIkResult:
     """The multi-start damped least-squares IK of kernels/goal_ik.py and its choice of q* (the score in that
@@ -608,18 +629,8 @@ def goal_ik(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos: np.nda
     m = cfg.mppi
     seeds = goal_ik_seeds(chain, cfg) if seeds is None else np.array(seeds, dtype=np.float64)
     seeds[0] = q0
-    q = _clamp_into_limits(chain, seeds, m.goal_ik_limit_margin_rad)
-    eye = np.eye(6)
-    for _ in range(m.goal_ik_iterations):
-        rot, tip, axes, origins = forward_kinematics_with_joints(chain, q)
-        e = np.concatenate([goal_pos - tip, rotation_vectors(goal_rot @ rot.swapaxes(-1, -2))], axis=-1)
-        jac = jacobian(axes, origins, tip)  # (R, 6, nj)
-        y = np.linalg.solve(jac @ jac.swapaxes(-1, -2) + m.goal_ik_damping ** 2 * eye, e[..., None])
-        step = (jac.swapaxes(-1, -2) @ y)[..., 0]
-        biggest = np.abs(step).max(axis=-1, keepdims=True)
-        step = step * np.where(biggest > m.goal_ik_max_step_rad, m.goal_ik_max_step_rad / np.maximum(biggest, 1e-300),
-                               1.0)
-        q = _clamp_into_limits(chain, q + step, m.goal_ik_limit_margin_rad)
+    q = dls_ik(chain, seeds, goal_pos, goal_rot, m.goal_ik_iterations, m.goal_ik_damping, m.goal_ik_max_step_rad,
+               m.goal_ik_limit_margin_rad)
     rot, tip, axes, origins = forward_kinematics_with_joints(chain, q)
     pos_err = np.linalg.norm(goal_pos - tip, axis=-1)
     rot_err = np.linalg.norm(rotation_vectors(goal_rot @ rot.swapaxes(-1, -2)), axis=-1)

@@ -1,4 +1,4 @@
-"""The obstacle scenarios (issue 15; harness/scenarios.py): each passes with the collision cost on, and fails with
+"""The obstacle scenarios (harness/scenes/fr3/obstacle_*.toml): each passes with the collision cost on, and fails with
 it off (``cost.collision.enabled=false``), on a contact or clearance check, so each tests that term.
 
 They run with the defaults (the goal-time joint target's "setting B"); shorter durations than ``simppi-scenario``
@@ -78,12 +78,13 @@ def test_clearance_against_pinocchio(rng):
 def test_scene_file_round_trip(name, tmp_path):
     """--mode realtime hands the scene to simppi-robot as a TOML file (robot.scene): read back by the robot's own
     loader it is the world the lockstep run builds, obstacle for obstacle."""
-    from harness.scenarios import _scene_world, _write_scene
+    from harness.scenarios import write_scene
+    from harness.scenarios.geometry import scene_world
     from shared.world import load_scene
 
     scene = SCENARIOS[name].scene
-    _write_scene(scene, tmp_path / "scene.toml")
-    assert load_scene(tmp_path / "scene.toml") == _scene_world(scene).obstacles()
+    write_scene(scene, tmp_path / "scene.toml")
+    assert load_scene(tmp_path / "scene.toml") == scene_world(scene).obstacles()
     assert len(scene) == (16 if name == "obstacle_field" else 1)
 
 
@@ -91,11 +92,13 @@ def test_nearest_safe_distance():
     """The nearest-safe-pose search of obstacle_goal_inside: a goal clear of every obstacle is its own nearest safe
     pose (d_safe = 0); a goal inside a sphere is not, and the pose found keeps the orientation, lies d_safe from
     the goal and keeps the asked clearance; asking for the margin moves it no closer than asking for contact only."""
-    from harness.scenarios import INSIDE_GOAL, INSIDE_SCENE, _inside_goal, nearest_safe_distance
+    from harness.scenarios import nearest_safe_distance
     from shared.robot_model import READY_Q, RobotModel
     from solver_side import reference as ref
 
-    quat = _inside_goal()[1]
+    sc = SCENARIOS["obstacle_goal_inside"]
+    INSIDE_SCENE, INSIDE_GOAL, quat = sc.scene, sc.goals[0]["position"], sc.goals[0]["quaternion"]
+    assert INSIDE_SCENE[0]["position"] == INSIDE_GOAL  # the sphere centred on the goal
     far = [dict(INSIDE_SCENE[0], position=[-0.5, -0.5, 1.5])]
     d_free, _ = nearest_safe_distance(far, INSIDE_GOAL, quat, READY_Q, restarts=0)
     assert d_free < 1e-3  # the IK residual: within 1 mm of the goal itself

@@ -1,4 +1,4 @@
-"""The scenarios that apply on the UR5 (issue 14; harness/scenarios.py, ARM_SCENARIOS): ``--set model.robot="ur5"``
+"""The scenarios that apply on the UR5 (harness/scenes/ur5/*.toml, ARM_SCENARIOS): ``--set model.robot="ur5"``
 runs a scenario's UR5 variant. Each constraint scenario passes with its own cost term on and fails with it off:
 the four obstacle scenarios on their contact and clearance lines (``cost.collision.enabled=false``), self_collision
 on its self-contact and exact link distance lines (``cost.self_collision.enabled=false``); local_minimum (a
@@ -122,8 +122,8 @@ def test_ur5_clearance_against_pinocchio(rng):
         expected = float(np.min(np.linalg.norm(c - (p + v * t), axis=1) - radius - r))
         scene = [{"id": 3, "kind": "sphere", "radius": radius, "position": list(p), "velocity": list(v)}]
         assert obstacle_clearance(scene, np.array([t]), q[None], "ur5")[0, 0] == pytest.approx(expected, abs=1e-9)
-    from harness.scenarios import UR5_BOX_SCENE, UR5_BOX_YAW
-
+    box = scenario_for("obstacle_box", "ur5")
+    UR5_BOX_SCENE, UR5_BOX_YAW = box.scene, box.goal_specs[0]["turn_about_z_rad"]
     q0 = np.asarray(START_Q)
     q1 = q0 + np.eye(6)[0] * UR5_BOX_YAW  # the shoulder pan alone reaches the goal
     assert obstacle_clearance(UR5_BOX_SCENE, np.zeros(2), np.stack([q0, q1]), "ur5").min() > 0.05
@@ -133,12 +133,13 @@ def test_ur5_clearance_against_pinocchio(rng):
 @pytest.mark.parametrize("name", sorted(UR5_OBSTACLE_RUNS))
 def test_ur5_scene_file_round_trip(name, tmp_path):
     """--mode realtime hands each UR5 scene to simppi-robot as a TOML file: read back it is the lockstep world."""
-    from harness.scenarios import _scene_world, _write_scene
+    from harness.scenarios import write_scene
+    from harness.scenarios.geometry import scene_world
     from shared.world import load_scene
 
     scene = ARM_SCENARIOS["ur5"][name].scene
-    _write_scene(scene, tmp_path / "scene.toml")
-    assert load_scene(tmp_path / "scene.toml") == _scene_world(scene).obstacles()
+    write_scene(scene, tmp_path / "scene.toml")
+    assert load_scene(tmp_path / "scene.toml") == scene_world(scene).obstacles()
     assert len(scene) == (16 if name == "obstacle_field" else 1)
 
 
@@ -146,7 +147,10 @@ def test_ur5_scenes_leave_start_and_goal_clear():
     """The UR5 scenes' obstacles are where the scenarios say: the field's 16 leave the start pose and the goal's
     pan-only pose clear of the link spheres (the goal outside the collision cost's margin), the crossing sphere
     starts clear of the start pose and, where it would be at its crossing time, overlaps the held start pose."""
-    from harness.scenarios import UR5_BOX_YAW, UR5_CROSS_AT_S, UR5_CROSS_SCENE, UR5_FIELD_SCENE
+    cross = scenario_for("obstacle_crossing", "ur5")
+    UR5_BOX_YAW = scenario_for("obstacle_box", "ur5").goal_specs[0]["turn_about_z_rad"]
+    UR5_CROSS_AT_S, UR5_CROSS_SCENE = cross.obstacle_specs[0]["at_s"], cross.scene
+    UR5_FIELD_SCENE = scenario_for("obstacle_field", "ur5").scene
     from shared.config import load_config
     from shared.ur5 import START_Q
 
@@ -164,20 +168,21 @@ def test_ur5_nearest_safe_distance_uses_the_ur5():
     pose found is a UR5 configuration (6 joints) that the UR5's forward kinematics puts d_safe from the goal with the
     goal's orientation, its link spheres the asked clearance from the sphere and the UR5's network calling it free;
     a goal clear of every obstacle is its own nearest safe pose."""
-    from harness.scenarios import UR5_INSIDE_GOAL, UR5_INSIDE_SCENE, _arm_chain, _ur5_inside_goal, \
-        nearest_safe_distance
+    from harness.scenarios import nearest_safe_distance
+    from harness.scenarios.geometry import arm_chain
     from shared.self_collision import SelfCollisionNet, weights_path
     from shared.ur5 import START_Q
     from solver_side import reference as ref
 
-    quat = _ur5_inside_goal()[1]
+    sc = scenario_for("obstacle_goal_inside", "ur5")
+    UR5_INSIDE_SCENE, UR5_INSIDE_GOAL, quat = sc.scene, sc.goals[0]["position"], sc.goals[0]["quaternion"]
     far = [dict(UR5_INSIDE_SCENE[0], position=[-0.5, -0.5, 1.5])]
     d_free, _ = nearest_safe_distance(far, UR5_INSIDE_GOAL, quat, START_Q, restarts=0, robot="ur5")
     assert d_free < 1e-3
     d, q = nearest_safe_distance(UR5_INSIDE_SCENE, UR5_INSIDE_GOAL, quat, START_Q, restarts=0, clearance_m=0.05,
                                  robot="ur5")
     assert q.shape == (6,) and UR5_INSIDE_SCENE[0]["radius"] < d < np.inf
-    rot, tip = ref.forward_kinematics(_arm_chain("ur5"), q)
+    rot, tip = ref.forward_kinematics(arm_chain("ur5"), q)
     assert np.linalg.norm(tip - np.asarray(UR5_INSIDE_GOAL)) == pytest.approx(d, abs=1e-12)
     assert np.linalg.norm(ref.rotation_vector(ref.quat_wxyz_matrix(np.asarray(quat)) @ rot.T)) < 0.01
     assert obstacle_clearance(UR5_INSIDE_SCENE, np.zeros(1), q[None], "ur5").min() >= 0.05

@@ -15,7 +15,7 @@ from .sizes import DOWN_ROT, Sizes
 
 def _fig15_targets() -> list[tuple[str, tuple[float, float, float], np.ndarray]]:
     yaw90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    # (kind, position, rotation); the infeasible ones are those of harness/scenarios.py (Fig. 7, Fig. 8), the
+    # (kind, position, rotation); the infeasible ones are those of harness/scenes/fr3 (Fig. 7, Fig. 8), the
     # Fig. 8 pose turned 90 deg about the base z axis (joint 1 turns with it: self-colliding too), and a point
     # 0.2 m above the arm's reach (the flange can rise to about 1.2 m)
     return [("reachable", (0.5, 0.0, 0.5), DOWN_ROT), ("out of reach", (1.15, 0.0, 0.5), DOWN_ROT),

@@ -1,0 +1,3 @@
+from harness.scenarios.runner import entry
+
+entry()
