@@ -27,7 +27,7 @@ from shared.config import Config
 from shared.protocol import CommandMsg, RejectCounter, StateMsg, Status, new_run_id
 from shared.stats import EffectiveSampleStats, LatencyStats
 from solver_side.planner import Planner, PlanResult
-from solver_side.server import answer
+from solver_side.server import answer, warm_start_reset
 
 
 class Solve(NamedTuple):
@@ -65,11 +65,11 @@ class InProcessLink:
         self._queue.clear()
 
     def _status(self, state: StateMsg) -> int:
-        """The solver's session and warm-start rule (solver_side/server.py, SolverServer._warm_start)."""
+        """The solver's session and warm-start rule (solver_side.server.warm_start_reset)."""
         new_session = state.run != self._run
         if new_session:
             self.sessions += 1
-        reset = new_session or state.seq - self._last_seq > self.cfg.mppi.warm_start_max_gap
+        reset = warm_start_reset(self.cfg.mppi.warm_start_max_gap, new_session, state.seq, self._last_seq)
         self._run, self._last_seq = state.run, state.seq
         if reset:
             self.planner.reset()

@@ -27,14 +27,14 @@ from __future__ import annotations
 import logging
 import os
 
-import mujoco
 import numpy as np
 import zmq
 
 from shared.endpoints import bind
 from shared.goal_protocol import GOAL_TYPES, MAX_GOAL_BYTES, REQUEST_TYPES, GoalReject, encode_reply, parse_request
+from shared.geometry import quat_wxyz_from_rotation
 from shared.goals import Goal, GoalSchedule
-from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor, refusal_hints
+from shared.handshake import HandshakeMonitor, ZapHandler, refusal_hints
 from shared.keystore import ServerCurve, goal_endpoint_curve, warn_plain
 from shared.arm_clearance import ArmClearance
 from shared.world import World, WorldReject
@@ -75,7 +75,6 @@ class GoalServer:
         self.core = core
         self.beyond_reach = 0  # live goals accepted beyond the arm's reach bound
         self.curve_refused: dict[str, int] = {}  # (first: close() reads the monitor into it on a failed start)
-        self._curve_hints: dict[str, str] = {}  # by kind, what to do about a refusal (set once CURVE is on)
         self._own_ctx = context is None and curve is not None  # a ZAP handler of its own: its own context
         self._ctx = zmq.Context() if self._own_ctx else (context or zmq.Context.instance())
         self.auth = None
@@ -84,7 +83,8 @@ class GoalServer:
         self.sock.setsockopt(zmq.MAXMSGSIZE, MAX_WIRE_BYTES)
         self.sock.setsockopt(zmq.RCVHWM, 64)
         self.sock.setsockopt(zmq.SNDHWM, 64)
-        self._monitor = handshake_monitor(self.sock)
+        # by kind, what to do about a refusal: the hints are set once CURVE is on
+        self._handshakes = HandshakeMonitor(self.sock, self.curve_refused)
         try:
             if curve is not None:
                 self._setup_curve(curve)
@@ -97,7 +97,8 @@ class GoalServer:
         # (after the bind: a start that fails says one thing) an empty list only comes from the store: a goal client
         # of this host lists its key on its first use
         if curve is not None:
-            self._curve_hints = refusal_hints(curve.authorized, "goal_client", "robot.goal_auth, simppi-goal --auth")
+            self._handshakes.hints = refusal_hints(curve.authorized, "goal_client",
+                                                   "robot.goal_auth, simppi-goal --auth")
             if not any(f.endswith(".key") for f in os.listdir(curve.authorized)):  # normal on a first run
                 log.info("live goals: no goal client key listed in %s yet (simppi-goal or simppi-world on this host "
                          "lists its own on first use; a client refused for want of one is warned of, with the "
@@ -140,14 +141,14 @@ class GoalServer:
         ``pose()`` -> (rot, pos) of the controlled frame (called at most once, when a reply needs it)."""
         self._polls += 1
         if self._polls % MONITOR_EVERY == 0:
-            self._read_monitor()
+            self._handshakes.read()
         cached = []
 
         def pose_once():
             if not cached:
                 rot, pos = pose()
                 self._rot9[:] = rot.reshape(9)
-                mujoco.mju_mat2Quat(self._quat, self._rot9)
+                quat_wxyz_from_rotation(self._rot9, self._quat)
                 cached.append(pos)
             return cached[0]
 
@@ -251,12 +252,8 @@ class GoalServer:
         """WorldReject ``inside_arm`` for an obstacle placed into the arm at this tick's configuration."""
         self.clearance.check(ob, self.arm_q(), at="the arm's configuration of this tick")
 
-    def _read_monitor(self) -> None:
-        if self._monitor is not None:
-            count_handshake_failures(self._monitor, self.curve_refused, self._curve_hints)
-
     def summary(self) -> dict:
-        self._read_monitor()
+        self._handshakes.read()
         s = self.schedule
         last = [{"id": i, "t_s": g.t_s, "position": list(g.position), "quaternion": list(g.quaternion)}
                 for i, g in s.kept().items() if i >= s.n_fixed]
@@ -268,14 +265,7 @@ class GoalServer:
                 "world": self.world.summary() if self.world is not None else None}
 
     def close(self) -> None:
-        if self._monitor is not None:
-            self._read_monitor()
-            try:
-                self.sock.disable_monitor()
-            except zmq.ZMQError:
-                pass
-            self._monitor.close(0)
-            self._monitor = None
+        self._handshakes.stop(read_last=True)
         self.sock.close(0)
         if self.auth is not None:
             self.auth.stop()

@@ -16,7 +16,7 @@ from typing import Callable, NamedTuple, Protocol
 
 import zmq
 
-from shared.handshake import count_handshake_failures, handshake_monitor
+from shared.handshake import HandshakeMonitor
 from shared.protocol import DOF, CommandMsg, CurveKeys, Reject, RejectCounter, StateMsg, decode, encode_state
 from shared.protocol import encode_state_fields
 
@@ -71,8 +71,9 @@ class SolverLink:
         self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # a peer sending more is disconnected by ZeroMQ
         # CURVE: failed handshakes with the solver (its refusal of this robot's key), read while waiting for the first
         # answer only (refusals), then closed (stop_monitor): nothing of it is on the tick
-        self._monitor = handshake_monitor(self.socket) if curve is not None else None
         self.handshake_refusals: dict[str, int] = {}
+        self._handshakes = HandshakeMonitor(self.socket, self.handshake_refusals, warn=False) \
+            if curve is not None else None
         self.socket.connect(endpoint)
         self.fd = self.socket.getsockopt(zmq.FD)
         self.max_bytes = max_bytes
@@ -84,20 +85,14 @@ class SolverLink:
     def refusals(self) -> dict[str, int]:
         """The failed CURVE handshakes with the solver so far, by kind (shared.handshake: "auth" when the solver does
         not list this robot's key). Never blocks."""
-        if self._monitor is not None:
-            count_handshake_failures(self._monitor, self.handshake_refusals, warn=False)
+        if self._handshakes is not None:
+            self._handshakes.read()
         return self.handshake_refusals
 
     def stop_monitor(self) -> None:
         """Stop watching the handshakes (served: the start-up wait is over)."""
-        if self._monitor is None:
-            return
-        try:
-            self.socket.disable_monitor()
-        except zmq.ZMQError:
-            pass
-        self._monitor.close(linger=0)
-        self._monitor = None
+        if self._handshakes is not None:
+            self._handshakes.stop()
 
     def close(self) -> None:
         self.stop_monitor()

@@ -55,6 +55,38 @@ def count_handshake_failures(monitor: zmq.Socket, counts: dict[str, int], hints:
     return n
 
 
+class HandshakeMonitor:
+    """A socket's failed handshakes (CURVE refusals), counted by kind into ``counts`` as they are read: the solver's
+    (its clients refused, with ``hints``) and a robot's (its own refusal by the solver, ``warn=False``) alike.
+    :meth:`read` never blocks; :meth:`stop` ends the watch (after what is pending when ``read_last``)."""
+
+    def __init__(self, socket: zmq.Socket, counts: dict[str, int], hints: dict[str, str] | None = None,
+                 warn: bool = True) -> None:
+        self.socket = socket
+        self.counts = counts
+        self.hints = hints or {}
+        self.warn = warn
+        self.monitor: zmq.Socket | None = handshake_monitor(socket)
+
+    def read(self) -> dict[str, int]:
+        """The counts, after reading the pending events (none once stopped)."""
+        if self.monitor is not None:
+            count_handshake_failures(self.monitor, self.counts, self.hints, self.warn)
+        return self.counts
+
+    def stop(self, read_last: bool = False) -> None:
+        if self.monitor is None:
+            return
+        if read_last:
+            self.read()
+        try:
+            self.socket.disable_monitor()
+        except zmq.ZMQError:
+            pass
+        self.monitor.close(linger=0)
+        self.monitor = None
+
+
 def refusal_hints(location: str, role: str, auth_setting: str) -> dict[str, str]:
     """What to do about a refused handshake, by kind, for a server that accepts the ``role`` keys in ``location``
     (shared.keystore's roles: "robot" for the solver, "goal_client" for the live-goal endpoint)."""

@@ -25,11 +25,10 @@ import zmq
 
 from shared.config import Config
 from shared.geometry import rotation_from_quat_wxyz
-from shared.handshake import count_handshake_failures
 from shared.protocol import CommandMsg, StateMsg, Status, encode_command
 from shared.stats import LatencyStats
 from solver_side.fleet import FleetPlanner
-from solver_side.server import HOLD_WINDOW, MAX_CLIENTS, Session, SolverServer
+from solver_side.server import HOLD_WINDOW, MAX_CLIENTS, Session, SolverServer, warm_start_reset
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +135,8 @@ class FleetServer(SolverServer):
                 sess.retired_runs.append(sess.run)
             self.sessions += 1
             log.info("robot slot %d: serving robot run %x (session %d)", slot, state.run, self.sessions)
-        reset = new_run or state.seq - sess.last_seq > self.cfg.mppi.warm_start_max_gap or s.session is not sess
+        reset = warm_start_reset(self.cfg.mppi.warm_start_max_gap, new_run, state.seq, sess.last_seq,
+                                 s.session is not sess)
         sess.run, sess.last_seq = state.run, state.seq
         sess.served += 1
         s.session = sess
@@ -150,17 +150,7 @@ class FleetServer(SolverServer):
     def serve_once(self, timeout_ms: int = 100) -> bool:
         """Wait up to ``timeout_ms`` for states; solve the newest of every robot heard as one batch and answer each.
         True if any was solved."""
-        next_due = self._flush_delayed()
-        if next_due >= 0:
-            timeout_ms = min(timeout_ms, next_due)
-        if self._monitor is not None:
-            count_handshake_failures(self._monitor, self.curve_refused)
-        if self._spin_ns and not self._ready():
-            end = time.perf_counter_ns() + self._spin_ns
-            while time.perf_counter_ns() < end and not self._ready():
-                pass
-        if not self._poller.poll(timeout_ms):
-            self._flush_delayed()
+        if not self._wait(timeout_ms):
             return False
         t_wake = time.perf_counter_ns()
         todo = self._assign(self._read_batch())

@@ -50,7 +50,7 @@ import zmq
 from shared.config import Config
 from shared.endpoints import bind
 from shared.geometry import rotation_from_quat_wxyz
-from shared.handshake import ZapHandler, count_handshake_failures, handshake_monitor, refusal_hints
+from shared.handshake import HandshakeMonitor, ZapHandler, refusal_hints
 from shared.keystore import solver_curve, warn_plain
 from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
                              new_run_id)
@@ -86,6 +86,14 @@ def answer(planner: Planner, state: StateMsg, t_recv_ns: int, status: int, budge
     return cmd, result, solve_us
 
 
+def warm_start_reset(max_gap: int, new_run: bool, seq: int, last_seq: int, handed_over: bool = False) -> bool:
+    """The solver's warm-start rule: a state resets the warm start when it starts a new robot run, when its seq
+    jumped by more than ``max_gap`` (mppi.warm_start_max_gap) past the last one served in its run, or when the
+    planner last served another session (``handed_over``). The server, the fleet server (per robot slot) and
+    harness's in-process link all apply it."""
+    return new_run or seq - last_seq > max_gap or handed_over
+
+
 @dataclass
 class Session:
     """One client's session: its current robot run and what was served of it."""
@@ -113,8 +121,8 @@ class SolverServer:
         self.socket.setsockopt(zmq.RCVHWM, 1024)
         self.socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024)  # beyond this ZeroMQ drops the peer; below, we count
         self.curve_refused: dict[str, int] = {}  # failed handshakes by kind (CURVE refusals)
-        self._curve_hints: dict[str, str] = {}  # by kind, what to do about a refusal (set once CURVE is on)
-        self._monitor = handshake_monitor(self.socket)
+        # by kind, what to do about a refusal: the hints are set once CURVE is on (_setup_curve)
+        self._handshakes = HandshakeMonitor(self.socket, self.curve_refused)
         try:
             self.auth = self._setup_curve(cfg)
             bind(self.socket, cfg.server.endpoint, "server.endpoint")
@@ -185,15 +193,7 @@ class SolverServer:
             self.auth.stop()
 
     def _close_monitor(self) -> None:
-        if self._monitor is None:
-            return
-        count_handshake_failures(self._monitor, self.curve_refused, self._curve_hints)
-        try:
-            self.socket.disable_monitor()
-        except zmq.ZMQError:
-            pass
-        self._monitor.close(linger=0)
-        self._monitor = None
+        self._handshakes.stop(read_last=True)
 
     def _setup_curve(self, cfg: Config):
         """Make the socket a CURVE server that accepts only the listed robot keys (shared.keystore: the key store by
@@ -213,7 +213,7 @@ class SolverServer:
         if self.auth is None:
             return
         listed = sorted(f for f in os.listdir(self.auth.location) if f.endswith(".key"))
-        self._curve_hints = refusal_hints(self.auth.location, "robot", "server.auth, robot.auth")
+        self._handshakes.hints = refusal_hints(self.auth.location, "robot", "server.auth, robot.auth")
         if listed:
             log.info("CURVE on: %d authorised robot key(s) in %s", len(listed), self.auth.location)
         else:  # only from the store, and normal on a first run: a robot of this host lists its key when it starts;
@@ -382,7 +382,8 @@ class SolverServer:
                 sess.retired_runs.append(sess.run)
             self.sessions += 1
             log.info("serving robot run %x (session %d)", state.run, self.sessions)
-        reset = new_run or state.seq - sess.last_seq > self.cfg.mppi.warm_start_max_gap or self._served is not sess
+        reset = warm_start_reset(self.cfg.mppi.warm_start_max_gap, new_run, state.seq, sess.last_seq,
+                                 self._served is not sess)
         sess.run, sess.last_seq = state.run, state.seq
         sess.served += 1
         self._served = sess
@@ -431,19 +432,26 @@ class SolverServer:
             self._send(identity, payload, -1)
         return -1 if not self._delayed else max(0, (self._delayed[0][0] - now) // 1_000_000)
 
-    def serve_once(self, timeout_ms: int = 100) -> bool:
-        """Wait up to ``timeout_ms`` for states; solve and answer the newest. True if one was solved."""
+    def _wait(self, timeout_ms: int) -> bool:
+        """A turn's wait, up to ``timeout_ms`` (less when a delayed reply falls due first): the delayed replies
+        now due sent, the handshake refusals read, a busy-poll of server.poll_spin_us, then the poll. True when a
+        message is there to read. The single server's turn and the fleet server's begin with it."""
         next_due = self._flush_delayed()
         if next_due >= 0:
             timeout_ms = min(timeout_ms, next_due)
-        if self._monitor is not None:
-            count_handshake_failures(self._monitor, self.curve_refused, self._curve_hints)
+        self._handshakes.read()
         if self._spin_ns and not self._ready():  # server.poll_spin_us: busy-poll first
             end = time.perf_counter_ns() + self._spin_ns
             while time.perf_counter_ns() < end and not self._ready():
                 pass
         if not self._poller.poll(timeout_ms):
             self._flush_delayed()
+            return False
+        return True
+
+    def serve_once(self, timeout_ms: int = 100) -> bool:
+        """Wait up to ``timeout_ms`` for states; solve and answer the newest. True if one was solved."""
+        if not self._wait(timeout_ms):
             return False
         t_wake = time.perf_counter_ns()
         got = self._pick(self._read_batch())

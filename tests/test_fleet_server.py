@@ -300,3 +300,38 @@ def test_curve_robots_each_get_a_slot_of_their_own_key(chain, tmp_path, rng):
     finally:
         srv.close()
         srv.context.destroy(linger=0)
+
+
+def test_the_fleet_server_waits_as_the_single_server_does(tmp_path, chain, caplog):
+    """The fleet server's turn begins with the single server's wait (SolverServer._wait): a client it refuses in
+    the CURVE handshake is counted, and the first refusal of a kind is a WARNING with what to run (the single
+    server's hint), not a bare count."""
+    import logging
+
+    from shared.protocol import load_public_key
+
+    store = tmp_path / "keys"
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f'server.keys_dir="{store}"',
+                                 'mppi.precision="float64"', "mppi.samples=16"])
+    caplog.set_level(logging.WARNING)
+    ctx = zmq.Context()
+    srv = FleetServer(cfg, FleetPlanner(cfg, chain, ROBOTS, "cpu"), context=ctx)
+    stranger = ctx.socket(zmq.DEALER)  # a key of its own, listed nowhere
+    try:
+        public, secret = zmq.curve_keypair()
+        stranger.setsockopt(zmq.LINGER, 0)
+        stranger.curve_secretkey, stranger.curve_publickey = secret, public
+        stranger.curve_serverkey = load_public_key(str(store / "solver.key"), "test")
+        stranger.connect(endpoint)
+        stranger.send(encode_state(robot_state(0, 0, np.random.default_rng(0))))
+        end = time.monotonic() + 10.0
+        while not srv.curve_refused.get("auth") and time.monotonic() < end:
+            srv.serve_once(50)
+        assert srv.curve_refused.get("auth") and srv.solves == 0
+        warned = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+        assert any(f"its key is not listed in {store / 'robots'}" in w for w in warned), warned
+    finally:
+        stranger.close()
+        srv.close()
+        ctx.destroy(linger=0)
