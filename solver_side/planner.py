@@ -43,7 +43,8 @@ from shared.stop_bound import StopBound, solver_bound
 from shared.world import ROW, W_MAX, WorldArrays
 from solver_side.kernels import kernel_set
 from solver_side.kernels.layout import (RESULT_DT2, RESULT_E_CUR, RESULT_ESS, RESULT_FINITE, RESULT_HORIZON,
-                                        RESULT_LAMBDA, RESULT_MIN_COST, result_size, state_size)
+                                        RESULT_LAMBDA, RESULT_MIN_COST, goal_velocity_slice, result_size,
+                                        state_size)
 from solver_side.kernels.self_collision import MAX_DOF
 from solver_side.methods import Stage, sampling_method
 from solver_side.reference import goal_ik_seeds, strided_weights
@@ -235,9 +236,8 @@ class Planner:
             hidden = self._net_params.b1.shape[0]
             self._net_shared = wp.zeros((2, hidden), dtype=scalar)
             self._net_per_sample = wp.zeros((self.samples, hidden), dtype=scalar)
-            self._horizon_params = ks.horizon.make_horizon_params(cfg)
             # eq. 29's dtheta_goal (cost.damping.about_goal): written by the horizon kernels, read by the cost's
-            self._horizon_params.damping_ref = self._cost_params.damping_ref
+            self._horizon_params = ks.horizon.make_horizon_params(cfg, self._cost_params.damping_ref)
             self._update_params = ks.update.UpdateParams()
             self._update_params.temperature = m.temperature if m.temperature_mode == "fixed" else \
                 m.temperature_relative
@@ -352,10 +352,11 @@ class Planner:
         v[d:2 * d] = dq
         v[2 * d:2 * d + 3] = goal_pos
         v[2 * d + 3:2 * d + 12] = np.asarray(goal_rot).reshape(9)
-        v[2 * d + 12:] = 0.0 if goal_vel is None else goal_vel
+        vel = goal_velocity_slice(d)
+        v[vel] = 0.0 if goal_vel is None else goal_vel
         # a moving goal (as the kernels see it after the cast: layout.goal_moving) gets no q*, and the kernels
         # leave its guide and informed rows out, unless mppi.moving_goal_guide
-        moving = bool(np.any(v[2 * d + 12:] != 0.0))
+        moving = bool(np.any(v[vel] != 0.0))
         if self._goal_ik and (not moving or self.cfg.mppi.moving_goal_guide) and self._goal_changed(goal_pos,
                                                                                                     goal_rot):
             self._ik_goal = (np.array(goal_pos, dtype=np.float64), np.array(goal_rot, dtype=np.float64))

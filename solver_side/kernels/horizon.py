@@ -27,10 +27,12 @@ class HorizonParams:
     ori_weight: scalar  # gamma of eq. 26
     damping_about_goal: int  # cost.damping.enabled and about_goal: write dtheta_goal into damping_ref
     damping_mu: scalar  # cost.damping.mu
-    damping_ref: wp.array(dtype=scalar)  # (MAX_DOF,) shared with CostParams.damping_ref (the planner sets both)
+    damping_ref: wp.array(dtype=scalar)  # (MAX_DOF,) CostParams.damping_ref itself (make_horizon_params)
 
 
-def make_horizon_params(cfg: Config) -> HorizonParams:
+def make_horizon_params(cfg: Config, damping_ref: wp.array | None = None) -> HorizonParams:
+    """The horizon kernels' parameters; ``damping_ref``: the array the cost reads eq. 29's dtheta_goal from
+    (CostParams.damping_ref, the planner's one), else a fresh one (a kernel run alone)."""
     h, m = cfg.horizon, cfg.mppi
     p = HorizonParams()
     p.fixed = int(h.mode == "fixed")
@@ -45,7 +47,7 @@ def make_horizon_params(cfg: Config) -> HorizonParams:
     d = cfg.cost.damping
     p.damping_about_goal = int(d.enabled and d.about_goal)
     p.damping_mu = d.mu
-    p.damping_ref = wp.zeros(DAMPING_REF_SIZE, dtype=scalar)
+    p.damping_ref = wp.zeros(DAMPING_REF_SIZE, dtype=scalar) if damping_ref is None else damping_ref
     return p
 
 

@@ -24,8 +24,17 @@ RESULT_LAMBDA = wp.constant(6)  # the temperature eq. 25 used (mppi.temperature_
 RESULT_EXTRA = wp.constant(7)
 
 
+GOAL_VEL_AT = 12  # the goal velocity's offset past q and dq (goal position 3 + rotation 9), as the funcs below read it
+
+
 def state_size(dof: int) -> int:
     return 2 * dof + STATE_EXTRA
+
+
+def goal_velocity_slice(dof: int) -> slice:
+    """Where the host writes the goal velocity in the state (goal_linear_velocity, goal_angular_velocity and
+    goal_moving read it there)."""
+    return slice(2 * dof + GOAL_VEL_AT, state_size(dof))
 
 
 def result_size(dof: int) -> int:
