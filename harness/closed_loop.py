@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, NamedTuple
 
-import mujoco
 import numpy as np
 import pinocchio as pin
 
@@ -24,17 +23,12 @@ from harness.inprocess_link import InProcessLink
 from robot_side.loop import RobotLoop
 from robot_side.plants.mujoco_plant import MujocoPlant
 from shared.config import Config
+from shared.geometry import quat_wxyz_from_rotation
 from shared.goals import Goal, GoalSchedule
 from shared.world import W_MAX, World
 from solver_side.planner import Planner
 
 GoalFn = Callable[[float], tuple[np.ndarray, np.ndarray]]  # t [s] -> (goal position [m], goal rotation matrix)
-
-
-def _quat_wxyz(rot: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))
-    return q
 
 
 def reference_velocity(goal_at: GoalFn, t_s: float, h: float = 1e-4) -> np.ndarray:
@@ -60,7 +54,8 @@ class StreamedReference:
         self.goal_at = goal_at
         self.send_velocity = send_velocity
         pos, rot = goal_at(0.0)
-        self.schedule = GoalSchedule([Goal(0.0, tuple(np.asarray(pos, dtype=float)), tuple(_quat_wxyz(rot)))])
+        quat = tuple(quat_wxyz_from_rotation(rot))
+        self.schedule = GoalSchedule([Goal(0.0, tuple(np.asarray(pos, dtype=float)), quat)])
         self.on_change = lambda index: None  # RobotLoop sets it
         self.live_index = 0
         self.positions: list[np.ndarray] = []
@@ -69,7 +64,7 @@ class StreamedReference:
         pos, rot = self.goal_at(t_s)
         pos = np.asarray(pos, dtype=np.float64)
         vel = reference_velocity(self.goal_at, t_s) if self.send_velocity else None
-        self.schedule.move(0, Goal(t_s, tuple(pos), tuple(_quat_wxyz(rot))), vel)
+        self.schedule.move(0, Goal(t_s, tuple(pos), tuple(quat_wxyz_from_rotation(rot))), vel)
         self.on_change(0)
         if tick >= len(self.positions):
             self.positions.append(pos.copy())

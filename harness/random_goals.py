@@ -154,10 +154,10 @@ def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, pr
     """Hold each goal ``hold_s`` in turn, in one run; returns the driver's trace."""
     from shared.goals import Goal as ScheduledGoal
     from shared.goals import GoalSchedule
-    from shared.robot_model import _rot_to_quat_wxyz
+    from shared.geometry import quat_wxyz_from_rotation
 
     schedule = GoalSchedule([ScheduledGoal(i * hold_s, tuple(float(v) for v in g.position),
-                                           tuple(float(v) for v in _rot_to_quat_wxyz(g.rotation)))
+                                           tuple(float(v) for v in quat_wxyz_from_rotation(g.rotation)))
                              for i, g in enumerate(goals)])
     ticks_per_goal = int(round(hold_s / cfg.robot.period_s))
     t0 = time.monotonic()

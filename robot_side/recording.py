@@ -48,6 +48,7 @@ from robot_side import tick_record
 from robot_side.arm_scene import WORLD_FRAME
 from robot_side.tick_record import Field, TickLayout
 from shared.errors import SimppiError
+from shared.geometry import quat_wxyz_from_rotation
 from shared.world import COL_ID, COL_KIND, COL_POS, COL_QUAT, COL_SIZE, COL_VEL, KINDS, ROW, W_MAX, World
 
 SCHEMA_VERSION = 5  # 2: the solver's ESS; 3: arm-obstacle contacts, the world revision, /simppi/world;
@@ -304,7 +305,6 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
     solver; the ring absorbs the delay (rows are dropped, and counted, only when it falls a whole ring behind)."""
     import os
 
-    import mujoco
     from mcap.writer import CompressionType, Writer
 
     try:
@@ -367,7 +367,7 @@ def _writer_main(path: str, shm_name: str, capacity: int, t0_ns: int, metadata: 
                     w.add_message(tick_ch, log_time=t_ns, publish_time=t_ns, sequence=tail,
                                   data=json.dumps(encode(row)).encode())
                     if ee and tail % pose_every == 0:
-                        mujoco.mju_mat2Quat(quat, row[col["rot"]])
+                        quat_wxyz_from_rotation(row[col["rot"]], quat)
                         w.add_message(ee_ch, log_time=t_ns, publish_time=t_ns, sequence=tail, data=json.dumps(
                             _pose(t_ns, row[col["pos"]], quat)).encode())
                     if arm_channels is not None and tail % pose_every == 0:

@@ -19,13 +19,13 @@ import json
 import logging
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from harness.closed_loop import run_in_process
 from robot_side.tracking import FrameKinematics
 from shared.arm_clearance import ArmClearance
 from shared.config import load_config
+from shared.geometry import quat_wxyz_from_rotation
 from shared.goals import Goal, GoalSchedule
 from shared.robot_model import READY_Q, RobotModel
 from shared.world import World, obstacle
@@ -51,8 +51,7 @@ def main() -> None:
     clearance = ArmClearance("fr3")
     centres, _ = clearance.spheres_at(READY_Q)
     rot, pos = FrameKinematics(model).pose(np.array(READY_Q))
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot).reshape(9))
+    quat = quat_wxyz_from_rotation(rot)
     goal = GoalSchedule([Goal(0.0, tuple(pos), tuple(quat))])
     rows, totals = [], {m: {"limit_ticks": 0, "max_speed": 0.0, "runs_exceeded": 0} for m in MODES}
     done = 0

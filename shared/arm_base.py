@@ -162,15 +162,6 @@ def chain_from_pinocchio(model, frame: str, limits: JointLimits) -> KinematicCha
     )
 
 
-def _rot_to_quat_wxyz(rot: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix."""
-    import mujoco
-
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))
-    return quat
-
-
 def per_joint(value, n: int, name: str) -> tuple[float, ...]:
     """A joint-dynamics value as ``n`` floats: one number for every joint, or a sequence of ``n``."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):

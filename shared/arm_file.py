@@ -54,9 +54,10 @@ from typing import Any
 
 import numpy as np
 
-from shared.arm_base import (ArmBase, JointLimits, _robot_data_file, _rot_to_quat_wxyz, add_torque_motors,
+from shared.arm_base import (ArmBase, JointLimits, _robot_data_file, add_torque_motors,
                              frame_index)
 from shared.errors import ConfigError, ModelError
+from shared.geometry import quat_wxyz_from_rotation
 
 ERD = "example-robot-data:"  # the prefix of a URDF (or SRDF) installed with example-robot-data
 KEYS = ("name", "urdf", "frame", "joints", "lock", "srdf", "ignore_pairs", "package_dirs", "start_q", "limits",
@@ -841,7 +842,7 @@ class UrdfArm(ArmBase):
         site = spec.body(body).add_site()
         site.name = "controlled_frame"
         site.pos = pose.translation.tolist()
-        site.quat = _rot_to_quat_wxyz(pose.rotation).tolist()
+        site.quat = quat_wxyz_from_rotation(pose.rotation).tolist()
         return spec
 
     def mujoco_model(self, **joint_dynamics):

@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING, Iterable
 import numpy as np
 
 from shared.errors import ModelError
-from shared.robot_model import ArmBase, JointLimits, _rot_to_quat_wxyz, add_torque_motors
+from shared.geometry import quat_wxyz_from_rotation
+from shared.robot_model import ArmBase, JointLimits, add_torque_motors
 
 if TYPE_CHECKING:
     from shared.config import Config
@@ -186,11 +187,5 @@ class PlanarArm(ArmBase):
         site = spec.body(FRAME).add_site()
         site.name = "controlled_frame"
         site.pos = [0.0, 0.0, 0.0]
-        site.quat = _rot_to_quat_wxyz(np.eye(3)).tolist()
+        site.quat = quat_wxyz_from_rotation(np.eye(3)).tolist()
         return spec
-
-def build_model(cfg: Config):
-    """The arm of ``cfg.model`` (shared.arm.build_arm): a RobotModel (FR3), a PlanarArm, ..."""
-    from shared.arm import build_arm
-
-    return build_arm(cfg.model)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from shared.arm_base import (_AXES, ArmBase, JointLimits, KinematicChain, _robot_data_file,  # noqa: F401
-                             _rot_to_quat_wxyz, _rotation_z_to, add_torque_motors, chain_from_pinocchio)
+                             _rotation_z_to, add_torque_motors, chain_from_pinocchio)
 from shared.arm_file import ArmFile, UrdfArm, ignored_pairs, load_arm_file, urdf_text
 from shared.arm_file import joint_limits as _file_limits
 

@@ -249,11 +249,11 @@ def test_closed_loop_reaches_a_goal_the_others_do_not(model):
     from harness.closed_loop import run_closed_loop
     from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M
     from shared.goals import Goal, GoalSchedule
-    from shared.robot_model import _rot_to_quat_wxyz
+    from shared.geometry import quat_wxyz_from_rotation
 
     rot, pos = ref.forward_kinematics(model.kinematic_chain(), np.array(GOAL_Q))
     schedule = GoalSchedule([Goal(0.0, tuple(float(v) for v in pos),
-                                  tuple(float(v) for v in _rot_to_quat_wxyz(rot)))])
+                                  tuple(float(v) for v in quat_wxyz_from_rotation(rot)))])
     final = {}
     for name, cfg in (("on", load_config()), ("off", load_config(overrides=['mppi.goal_ik="off"'])),
                       ("paper", load_config(overrides=PAPER_SETTINGS))):
