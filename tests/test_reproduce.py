@@ -250,3 +250,23 @@ def test_merge_goals_joins_seed_runs_and_refuses_mismatches(tmp_path, capsys):
     page = (out / "results.md").read_text()
     assert "goals --seeds 0 + python scripts/reproduce.py --quick goals --seeds 1" in page
     assert (out / "img" / "results_goals.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_fig10_summary_finds_the_partner_row_by_its_run_not_its_label():
+    """The Fig. 10 verdicts are judged on the defaults' rows; a missed one is set against the row of the same
+    duration and discount with eq. 29 off, found by its run (Fig10Case), whatever the labels say; rows without the
+    goal's velocity are not judged."""
+    from harness.experiments.fig10 import Fig10Case, fig10_summary
+
+    def row(label, pos, ori, speed):
+        return [label, repr(pos), "-", repr(ori), "-", "-", "-", "-", "-", repr(pos / 2), repr(speed), "0.1"]
+
+    rows = [row("first", 0.004, 0.0001, 0.5), row("second", 0.0009, 0.0001, 0.05), row("third", 0.0002, 0.0001, 0.7),
+            row("fourth", 0.1, 0.1, 0.9)]
+    cases = [Fig10Case(0.99, 3.0, True, True), Fig10Case(0.85, 3.0, True, False), Fig10Case(0.99, 3.0, True, False),
+             Fig10Case(0.99, 3.0, False, False)]
+    text = fig10_summary(rows, cases)
+    assert "on the defaults: first: missed (4 mm against 0.5" in text
+    assert "null-space joint speed 0.5 rad/s against 0.7 with eq. 29 off (0.2 mm there)" in text  # the 0.99 row
+    assert "For comparison, with eq. 29 off: second: missed" in text and "third: met" in text
+    assert "fourth" not in text

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from harness.closed_loop import null_space_speed
@@ -17,34 +19,41 @@ from .sizes import DOWN_ROT, FIG11_GOAL, Sizes
 FIG10_TARGETS = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005)}  # issue 12: [m], [rad]
 
 
-def fig10_summary(rows: list[list[str]]) -> str:
+class Fig10Case(NamedTuple):
+    """One row's run: its discount, the reference's duration, whether the goal's velocity was sent, whether it is
+    the defaults' row (eq. 29 about the goal) or one with eq. 29 off."""
+
+    gamma: float
+    duration_s: float
+    moving: bool
+    defaults: bool
+
+
+def fig10_summary(rows: list[list[str]], cases: list[Fig10Case]) -> str:
     """Issue 12's Fig. 10 targets (average position / orientation error over the reference), judged on the rows of
     the defaults (the other rows with the goal's velocity for comparison): met or missed, by how much, and for a
-    miss where its error comes from (the last quarter's share, the null-space speed against eq. 29 off)."""
-    by_label = {row[0]: row for row in rows}
+    miss where its error comes from (the last quarter's share, the null-space speed against eq. 29 off: the row of
+    the same duration and discount with eq. 29 off, found by its case). ``cases[i]`` is ``rows[i]``'s run."""
     verdicts, others = [], []
-    for row in rows:
-        label = row[0]
-        if "without velocity" in label or not label.split(" s reference")[0].replace(".", "").isdigit():
+    for row, case in zip(rows, cases, strict=True):
+        if not case.moving or case.duration_s not in FIG10_TARGETS:
             continue
-        dur = float(label.split(" s reference")[0])
-        if dur not in FIG10_TARGETS:
-            continue
+        label, dur = row[0], case.duration_s
         tp, to = FIG10_TARGETS[dur]
         pos, ori = float(row[1]), float(row[3])
         verdict = "met" if pos <= tp and ori <= to else "missed"
         text = (f"{label}: {verdict} ({pos * 1e3:.4g} mm against {tp * 1e3:g}, {ori * 1e3:.4g} mrad against "
                 f"{to * 1e3:g}; {max(pos / tp, ori / to):.3g} x the target at most)")
-        if "defaults" in label and verdict == "missed" and len(row) > 11 and row[9] != "-":
+        if case.defaults and verdict == "missed" and len(row) > 11 and row[9] != "-":
             quarter = float(row[9])
             text += (f". Where: the last quarter of the reference, where it slows to rest, averages "
                      f"{quarter * 1e3:.4g} mm, {quarter / 4 / pos * 100:.3g} % of the run's mean")
-            gamma = label.split("gamma = ")[1].split(",")[0]
-            off = by_label.get(f"{dur:g} s reference, gamma = {gamma}, damping off")
+            off = next((r for r, c in zip(rows, cases, strict=True)
+                        if c == case._replace(defaults=False)), None)
             if off is not None and len(off) > 11:
                 text += (f"; null-space joint speed {float(row[10]):.3g} rad/s against {float(off[10]):.3g} with "
                          f"eq. 29 off ({float(off[1]) * 1e3:.4g} mm there)")
-        (verdicts if "defaults" in label else others).append(text)
+        (verdicts if case.defaults else others).append(text)
     head = ("simppi's targets (average position / orientation error <= 1.0 / 2, 0.5 / 1, 0.2 / 0.5 mm / mrad "
             "for the 2 / 3 / 6 s references)")
     if not verdicts and not others:
@@ -64,9 +73,9 @@ def fig10(r: Runner, sz: Sizes) -> dict:
     rows, traces = [], {}
     default_gamma = fr3().mppi.discount
     # (gamma, duration, the goal's velocity sent, the defaults); the defaults' rows decide the targets
-    cases = [(g, d, True, False) for g in sz.extra["discounts"] for d in sz.extra["durations"]]
-    cases += [(default_gamma, d, True, True) for d in sz.extra["durations"]]
-    cases += [(g, d, False, False) for g in sz.extra["discounts"] for d in sz.extra.get("static_goal", ())]
+    cases = [Fig10Case(g, d, True, False) for g in sz.extra["discounts"] for d in sz.extra["durations"]]
+    cases += [Fig10Case(default_gamma, d, True, True) for d in sz.extra["durations"]]
+    cases += [Fig10Case(g, d, False, False) for g in sz.extra["discounts"] for d in sz.extra.get("static_goal", ())]
     for gamma, dur, moving, defaults in cases:
         ref = CubicPoseReference(pos0.copy(), rot0.copy(), FIG11_GOAL, DOWN_ROT, dur)
         if defaults:  # eq. 29 on, about the goal's velocity
@@ -92,7 +101,7 @@ def fig10(r: Runner, sz: Sizes) -> dict:
                     "max pos. error [m]", "max ori. error [rad]", "pos. error at the end [m]",
                     "ori. error at the end [rad]", "avg. pos. error, last quarter [m]",
                     "mean null-space joint speed [rad/s]", "largest joint travel [rad]"],
-        "rows": rows, "traces": traces, "summary": fig10_summary(rows),
+        "rows": rows, "traces": traces, "summary": fig10_summary(rows, cases),
         "setup": ["FR3 from the ready pose along the reference (harness/reference_trajectory.py: position cubic "
                   "in time, rotation along the geodesic with the same cubic scaling, zero velocity at both ends) "
                   "to [0.65, 0.1, 0.65], (0, 1, 0, 0); the rotation to turn is 0.785 rad.",
