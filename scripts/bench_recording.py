@@ -72,8 +72,7 @@ def loop_share(ticks: int, sinks: str) -> dict:
                 if k % 1000 == 999:  # the writer gets the time it has at 1 kHz: 1000 rows a second at most
                     time.sleep(max(0.0, block + 1.0 - time.monotonic()) if record else 0.05)
                     block = time.monotonic()
-            st = stats.summary()
-            out[name] = {"p50_us": st["p50"], "p99_us": st["p99"], "max_us": st["max"], "mean_us": st["mean"]}
+            out[name] = stats.summary_us()
         out["dropped"] = rec.close({}).dropped if rec is not None else 0
     link.close()
     return out

@@ -47,15 +47,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from shared.config import load_config  # noqa: E402
-from shared.geometry import rotation_from_quat_wxyz  # noqa: E402
-from shared.goals import FIG11_POSITION, FIG11_QUATERNION  # noqa: E402
-from shared.robot_model import READY_Q, RobotModel  # noqa: E402
-from shared.stats import LatencyStats  # noqa: E402
-from solver_side.planner import Planner, resolve_device  # noqa: E402
+from shared.config import load_config
+from shared.geometry import rotation_from_quat_wxyz
+from shared.goals import FIG11_POSITION, FIG11_QUATERNION
+from shared.robot_model import READY_Q, RobotModel
+from shared.stats import LatencyStats
+from solver_side.planner import Planner, resolve_device
 
 METHODS = {
     "ours": [],
@@ -141,7 +138,6 @@ def time_solves(planner: Planner, problem: Problem, solves: int, warmup: int) ->
         planner.solve(problem.qs[i % 64], problem.dqs[i % 64], problem.goal_pos, problem.goal_rot)
         stats.record_us((time.perf_counter_ns() - t0) / 1e3)
     wall = time.perf_counter() - t_all
-    s = stats.summary()
     replay = LatencyStats()  # optimize() alone: the graph replay (or the launches) and the wait, no host staging
     for i in range(min(solves, 2000)):
         problem.stage(planner, i)
@@ -149,7 +145,7 @@ def time_solves(planner: Planner, problem: Problem, solves: int, warmup: int) ->
         planner.optimize()
         replay.record_us((time.perf_counter_ns() - t0) / 1e3)
     r = replay.summary()
-    return {"solves": solves, "p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"], "mean_us": s["mean"],
+    return {"solves": solves, **stats.summary_us(),
             "solves_per_s": round(solves / wall, 1), "optimize_p50_us": r["p50"], "optimize_p99_us": r["p99"]}
 
 
@@ -166,12 +162,7 @@ def time_interleaved(planners: dict[str, Planner], problem: Problem, solves: int
             t0 = time.perf_counter_ns()
             planner.solve(problem.qs[i % 64], problem.dqs[i % 64], problem.goal_pos, problem.goal_rot)
             stats[name].record_us((time.perf_counter_ns() - t0) / 1e3)
-    out = {}
-    for name, st in stats.items():
-        s = st.summary()
-        out[name] = {"solves": solves, "p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"],
-                     "mean_us": s["mean"]}
-    return out
+    return {name: {"solves": solves, **st.summary_us()} for name, st in stats.items()}
 
 
 def obstacle_world(count: int, seed: int = 0) -> tuple[np.ndarray, dict]:
@@ -288,8 +279,8 @@ def time_batched(device: str, model: RobotModel, problem: Problem, precisions: l
             fleet = FleetPlanner(cfg, chain, m, device, net=single.net, spheres=single.joint_spheres)
             stats = time_fleet(fleet, single, problem, args.solves, args.warmup)
             b, q = stats["batched"].summary(), stats["sequential"].summary()
-            rows[str(m)] = r = {"robots": m, "batches": args.solves, "p50_us": b["p50"], "p99_us": b["p99"],
-                                "max_us": b["max"], "mean_us": b["mean"], "per_robot_p50_us": round(b["p50"] / m, 1),
+            rows[str(m)] = r = {"robots": m, "batches": args.solves, **stats["batched"].summary_us(),
+                                "per_robot_p50_us": round(b["p50"] / m, 1),
                                 "sequential_p50_us": q["p50"], "sequential_p99_us": q["p99"],
                                 "ratio_p50_to_sequential": round(b["p50"] / q["p50"], 3),
                                 "graph": fleet.uses_graph, "stages": [st.name for st in fleet.stages()]}

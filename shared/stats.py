@@ -120,6 +120,12 @@ class LatencyStats:
         return {"count": self.count, "p50": self.percentile_us(50), "p99": self.percentile_us(99),
                 "max": round(self._max_us, 1), "mean": round(self._hist.mean(), 1)}
 
+    def summary_us(self) -> dict[str, float]:
+        """:meth:`summary`'s percentiles, max and mean under the keys the benchmarks write: {"p50_us", "p99_us",
+        "max_us", "mean_us"}."""
+        s = self.summary()
+        return {f"{k}_us": s[k] for k in ("p50", "p99", "max", "mean")}
+
 
 class RunLength:
     """Counts events and the longest run of consecutive ones (e.g. deadline misses)."""

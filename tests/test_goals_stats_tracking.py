@@ -164,3 +164,16 @@ def test_pose_errors_distance_and_angle(model, rng):
     pos_err, ori_err = pose_errors(rot, pos, rot @ turn, pos + np.array([0.003, 0.0, 0.004]))
     assert pos_err == pytest.approx(0.005) and ori_err == pytest.approx(0.3)
     assert rotation_angle(np.eye(3), np.eye(3)) == 0.0
+
+
+def test_latency_summary_us_is_the_summary_under_the_benchmarks_keys():
+    """LatencyStats.summary_us: the benchmarks' {"p50_us", "p99_us", "max_us", "mean_us"}, the values summary()
+    gives (one place for the dict the benchmark scripts wrote by hand three times)."""
+    from shared.stats import LatencyStats
+
+    st = LatencyStats()
+    for v in (120.0, 80.0, 100.0, 950.5):
+        st.record_us(v)
+    s, us = st.summary(), st.summary_us()
+    assert us == {"p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"], "mean_us": s["mean"]}
+    assert us["max_us"] == 950.5 and us["p50_us"] < us["p99_us"]
