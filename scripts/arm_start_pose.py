@@ -15,12 +15,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from shared.arm_file import load_arm_file, search_start_pose  # noqa: E402
-from shared.errors import SimppiError  # noqa: E402
+from shared.arm_file import load_arm_file, search_start_pose
+from shared.errors import SimppiError
 
 
 def main(argv=None) -> int:

@@ -22,10 +22,8 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from harness.fleet_loopback import FleetOptions, format_fleet, run_fleet_loopback  # noqa: E402
-from harness.loopback import LoopbackOptions, format_summary, run_loopback, short_summary  # noqa: E402
+from harness.fleet_loopback import FleetOptions, format_fleet, run_fleet_loopback
+from harness.loopback import LoopbackOptions, format_summary, run_loopback, short_summary
 
 
 def parse_args(argv=None) -> argparse.Namespace:
