@@ -136,6 +136,7 @@ SLOW_TESTS = frozenset({
     "test_live_goals.py::test_goal_changed_mid_motion_is_in_effect_within_2_ticks",
     "test_reproduce.py::test_merge_goals_joins_seed_runs_and_refuses_mismatches",
     "test_reproduce.py::test_quick_writes_every_experiment",
+    "test_scenario_files.py::test_a_scene_file_runs_by_its_path",
     "test_scenarios.py::test_scenario_fails_with_its_own_cost_term_off",
     "test_scenarios.py::test_scenario_passes_in_lockstep",
     "test_scenarios.py::test_the_comparison_run_is_reported",
