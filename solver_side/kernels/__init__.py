@@ -18,7 +18,8 @@ from types import ModuleType, SimpleNamespace
 PRECISION = "float64"  # of this package; read by .dtypes
 PRECISIONS = ("float32", "float64")
 MODULES = ("dtypes", "layout", "robots", "kinematics", "costs", "horizon", "manipulability", "self_collision",
-           "self_distance", "collision", "sampling", "rollout", "collision_stage", "update", "informed", "goal_ik", "stop_bound")
+           "self_distance", "collision", "sampling", "rollout", "collision_stage", "update", "informed", "goal_ik",
+           "stop_bound")
 
 
 def kernel_set(precision: str) -> SimpleNamespace:
