@@ -21,8 +21,8 @@ from .collision import CollisionParams, collision_time, inline_collision_time, j
 from .costs import (N_TERMS, TERM_CENTERING, TERM_COLLISION, TERM_DAMPING, TERM_GUIDE, TERM_LIMIT_POS,
                    TERM_LIMIT_VEL, TERM_MANIPULABILITY, TERM_SELF_COLLISION, TERM_SELF_DISTANCE, TERM_TRACKING,
                    CostParams, centering_term, damping_cost, damping_deviation, discount_factor, goal_lookahead,
-                   guide_weight, limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost, strided_weight,
-                   terminal_cost, tracking_cost)
+                   guide_weight, limit_position_cost, limit_velocity_cost, manipulability_cost, self_collision_cost,
+                   strided_weight, terminal_cost, tracking_cost)
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ZERO, Chain, joint_axis, link_position, link_rotation
 from .layout import RESULT_E_CUR, goal_moving, goal_position_at, goal_rotation_at, measured_dq, measured_q
