@@ -133,6 +133,14 @@ def float32_self_distance_atol(cfg, pairs: int, term: np.ndarray) -> np.ndarray:
     return 2 * F32_PAIR_ROUNDING / c.extra_margin_m * np.sqrt(c.weight * pairs * d * term) + 1e-6 * term
 
 
+def temperature_rtol(compensated: np.ndarray) -> float:
+    """float64 tolerance of eq. 25's lambda: with mppi.temperature_mode = "relative" it is kappa (mean S~ - min S~),
+    a difference that loses the costs' relative rounding (COST_RTOL) times max |S~| / spread; 1e-9 at least."""
+    finite = compensated[np.isfinite(compensated)]
+    spread = finite.mean() - finite.min() if len(finite) else 0.0
+    return max(1e-9, 10 * COST_RTOL * float(np.abs(finite).max()) / spread) if spread > 0 else 1e-9
+
+
 def check_solve(planner, cfg, result, expect, u, du):
     """A solve against the reference: float64 to the tight tolerances below; float32 by assert_float32_close on
     the per-term totals (the manipulability term to float32_manipulability_atol), the reduction (eq. 18, eq. 24)
@@ -156,7 +164,7 @@ def check_solve(planner, cfg, result, expect, u, du):
         assert result.dt2_s == pytest.approx(expect.dt2_s, rel=1e-9)
         assert result.horizon_s == pytest.approx(expect.horizon_s, rel=1e-9)
         assert result.ess == pytest.approx(expect.ess, rel=1e-9)
-        assert result.temperature == pytest.approx(expect.temperature, rel=1e-9)
+        assert result.temperature == pytest.approx(expect.temperature, rel=temperature_rtol(expect.compensated))
     else:
         assert planner._costs.dtype == wp.float32 and planner._terms.dtype == wp.float32
         mani, guide = ref.TERM_NAMES.index("manipulability"), ref.TERM_NAMES.index("guide")
