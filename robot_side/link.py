@@ -24,7 +24,7 @@ from shared.protocol import encode_state_fields
 
 # pyzmq's option and flag names are enums whose ``&`` and wrapping run in Python (about 2 us a use here): the
 # tick's path uses their plain integers
-_EVENTS, _POLLIN, _RCVMORE, _NOBLOCK = int(zmq.EVENTS), int(zmq.POLLIN), int(zmq.RCVMORE), int(zmq.NOBLOCK)
+_EVENTS, _RCVMORE, _NOBLOCK = int(zmq.EVENTS), int(zmq.RCVMORE), int(zmq.NOBLOCK)
 
 
 class Collected(NamedTuple):

@@ -28,6 +28,7 @@ import select
 import socket
 import stat
 import struct
+import time
 
 import zmq
 
@@ -40,6 +41,7 @@ _NOWAIT = socket.MSG_DONTWAIT
 _SEND_FLAGS = socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL
 _BACKLOG = 64  # connections not yet accepted
 _BUFFER = 1 << 18  # bytes of each connection's socket buffers (several hundred messages)
+RETRY_NS = 10_000_000  # the robot tries to reach an absent solver at most every 10 ms
 
 
 def is_unix(endpoint: str) -> bool:
@@ -233,9 +235,9 @@ class UnixClientSocket:
         self.max_bytes = max_bytes
         self.open_to_all = open_to_all
         self._sock: socket.socket | None = None
-        self.connects = 0
         self.foreign_uid_refused = 0
         self._bufsize = max_bytes + 1
+        self._next_try_ns = 0  # while no solver listens: no connect attempt before this (time.monotonic_ns)
         self._connect()
 
     def _connect(self) -> bool:
@@ -251,7 +253,6 @@ class UnixClientSocket:
             return False
         s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _BUFFER)
         self._sock = s
-        self.connects += 1
         return True
 
     def _lost(self) -> None:
@@ -259,14 +260,17 @@ class UnixClientSocket:
             self._sock.close()
             self._sock = None
 
-    @property
-    def connected(self) -> bool:
-        return self._sock is not None
-
     def send(self, data: bytes, flags: int = 0) -> None:
-        """One message to the solver: zmq.Again when it is not there (yet, or any more) or its queue is full."""
-        if self._sock is None and not self._connect():
-            raise zmq.Again()
+        """One message to the solver: zmq.Again when it is not there (yet, or any more) or its queue is full. While
+        no solver listens, a new connection (a socket and two system calls) is tried at most every RETRY_NS, not on
+        every tick."""
+        if self._sock is None:
+            now = time.monotonic_ns()
+            if now < self._next_try_ns:
+                raise zmq.Again()
+            if not self._connect():
+                self._next_try_ns = now + RETRY_NS
+                raise zmq.Again()
         try:
             self._sock.send(data, _SEND_FLAGS)
         except BlockingIOError:
