@@ -567,11 +567,10 @@ class SelfDistanceCost:
 
     (weight at the robot's margin, growing beyond). An arm without link spheres (planar2) has no such term.
 
-    Off by default until the results pages' random goals have been rerun with it on a GPU host (on dev it took ten
-    UR5 goals from 10 to 9 of 10 reached and cost about 20 % more solve time; BENCHMARKS.md, "The self-distance
-    term"): ``cost.self_distance.enabled = true`` turns it on."""
+    On by default (off in PAPER_SETTINGS: the paper has no such term); ``cost.self_distance.enabled = false`` turns
+    it off. BENCHMARKS.md, "The self-distance term", has what it costs and what it changes."""
 
-    enabled: bool = False
+    enabled: bool = True
     weight: float = 100.0  # the cost of one pair at the robot's margin (d = safety.self_margin_m)
     extra_margin_m: float = 0.005  # [m] the hinge starts this far outside the robot's margin (stricter than it)
 

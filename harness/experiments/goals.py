@@ -38,14 +38,15 @@ def goals_run(arm: str, seed: int, count: int, hold_s: float, device: str, overr
     robot_loop driver, score, summarise): ``count`` goals of ``seed`` held ``hold_s`` each, the arm's defaults
     and ``overrides``, the planner on ``device``. Runs in a worker process (Runner.parallel)."""
     import solver_side  # noqa: F401  (quiet warp)
-    from harness.random_goals import drive, make_goals, score, self_guard_of, summarise
+    from harness.random_goals import drive, goal_self_clearance, make_goals, score, self_guard_of, summarise
 
     from shared.arm import build_arm
 
     cfg = load_config(overrides=[f'model.robot="{arm}"', f'server.device="{device}"', *overrides])
     model = build_arm(cfg.model)
     guard = self_guard_of(cfg, model)
-    goals = make_goals(model, count, seed)  # drawn as before (bench_goals --self-clearance 0): no sphere check
+    # drawn as bench_goals draws them (--self-clearance auto): a goal's q clear of the robot's self-distance brake
+    goals = make_goals(model, count, seed, self_guard=guard, self_clearance_m=goal_self_clearance(cfg))
     t0 = time.perf_counter()
     trace = drive("robot_loop", cfg, model, goals, hold_s, np.asarray(cfg.robot.start_q), progress=False)
     wall = time.perf_counter() - t0
