@@ -24,7 +24,7 @@ from typing import Callable, NamedTuple
 
 from robot_side.link import Collected
 from shared.config import Config
-from shared.protocol import CommandMsg, RejectCounter, StateMsg, Status, new_run_id
+from shared.protocol import ST_OK, ST_OVER_BUDGET, ST_WARM_START_RESET, CommandMsg, RejectCounter, StateMsg, new_run_id
 from shared.stats import EffectiveSampleStats, LatencyStats
 from solver_side.planner import Planner, PlanResult
 from solver_side.server import answer, warm_start_reset
@@ -74,8 +74,8 @@ class InProcessLink:
         if reset:
             self.planner.reset()
             self.warm_start_resets += 1
-            return Status.WARM_START_RESET
-        return Status.OK
+            return ST_WARM_START_RESET
+        return ST_OK
 
     def send(self, state: StateMsg) -> bool:
         """Solve ``state`` now and queue its command; False (counted) once closed."""
@@ -87,7 +87,7 @@ class InProcessLink:
                                        self.solver_run)
         self.solve_us.record_us(solve_us)
         self.ess.record(result.ess)
-        self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
+        self.over_budget += bool(cmd.status & ST_OVER_BUDGET)
         self.solves.append(Solve(state.seq, solve_us, result._replace(ddq=result.ddq.copy())))
         self._queue.append(cmd)
         if self.on_solve is not None:

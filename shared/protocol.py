@@ -91,6 +91,13 @@ class Status(enum.IntFlag):
     WARM_START_RESET = 4  # the warm start was reset before this solve (new robot session or a gap)
 
 
+# The flags as plain ints for the solver's per-state path: an IntFlag's | and & build enum members (about 1 us a
+# state on dev in the server's turn, cProfile of scripts/bench_wire.py); the wire carries the int either way.
+ST_OK, ST_NO_FINITE_SAMPLE, ST_OVER_BUDGET, ST_WARM_START_RESET = (int(Status.OK), int(Status.NO_FINITE_SAMPLE),
+                                                                   int(Status.OVER_BUDGET),
+                                                                   int(Status.WARM_START_RESET))
+
+
 class Reject(enum.Enum):
     """Why a received message was rejected."""
 

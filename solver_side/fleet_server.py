@@ -25,7 +25,8 @@ import zmq
 
 from shared.config import Config
 from shared.geometry import rotation_from_quat_wxyz
-from shared.protocol import CommandMsg, StateMsg, Status, encode_command_fields
+from shared.protocol import (ST_NO_FINITE_SAMPLE, ST_OK, ST_OVER_BUDGET, ST_WARM_START_RESET, CommandMsg, StateMsg,
+                             encode_command_fields)
 from shared.stats import LatencyStats
 from solver_side.fleet import FleetPlanner
 from solver_side.server import HOLD_WINDOW, MAX_CLIENTS, Session, SolverServer, warm_start_reset
@@ -144,8 +145,8 @@ class FleetServer(SolverServer):
             self.fleet.reset(slot)
             self.warm_start_resets += 1
             s.warm_start_resets += 1
-            return Status.WARM_START_RESET
-        return Status.OK
+            return ST_WARM_START_RESET
+        return ST_OK
 
     def serve_once(self, timeout_ms: int = 100) -> bool:
         """Wait up to ``timeout_ms`` for states; solve the newest of every robot heard as one batch and answer each.
@@ -173,7 +174,7 @@ class FleetServer(SolverServer):
         over = solve_us > self.cfg.server.budget_us
         for slot, sess, state, t_recv in todo:  # each reply encoded from its fields (no CommandMsg: ~8 us a robot)
             result = fleet.action(slot)
-            st = status[slot] | (Status.OVER_BUDGET if over else 0) | (0 if result.finite else Status.NO_FINITE_SAMPLE)
+            st = status[slot] | (ST_OVER_BUDGET if over else 0) | (0 if result.finite else ST_NO_FINITE_SAMPLE)
             t_send = time.monotonic_ns()
             self.solves += 1
             self._reply(sess.identity, encode_command_fields(state.seq, result.ddq, t_recv, t_send, solve_us,
@@ -196,7 +197,7 @@ class FleetServer(SolverServer):
                                  horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=st, run=state.run,
                                  solver_run=self.solver_run, ess=result.ess)
                 self._write_fleet_dump(slot, cmd, result)
-            if prev[slot] >= 0 and not status[slot] & Status.WARM_START_RESET:
+            if prev[slot] >= 0 and not status[slot] & ST_WARM_START_RESET:
                 s.holds[s.hold_n % HOLD_WINDOW] = state.seq - prev[slot]
                 s.hold_n += 1
                 if not s.hold_n % HOLD_WINDOW:

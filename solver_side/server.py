@@ -52,8 +52,8 @@ from shared.endpoints import bind
 from shared.geometry import rotation_from_quat_wxyz
 from shared.handshake import HandshakeMonitor, ZapHandler, refusal_hints
 from shared.keystore import solver_curve, warn_plain
-from shared.protocol import (CommandMsg, Reject, RejectCounter, StateMsg, Status, decode, encode_command,
-                             new_run_id)
+from shared.protocol import (ST_NO_FINITE_SAMPLE, ST_OK, ST_OVER_BUDGET, ST_WARM_START_RESET, CommandMsg, Reject,
+                             RejectCounter, StateMsg, decode, encode_command, new_run_id)
 from shared.stats import EffectiveSampleStats, LatencyStats
 from shared.unix_link import UnixServerSocket, is_unix
 from shared.world import WORLD_MAX_BYTES
@@ -79,9 +79,9 @@ def answer(planner: Planner, state: StateMsg, t_recv_ns: int, status: int, budge
                            state.goal_vel)
     solve_us = (time.perf_counter_ns() - t0) / 1e3
     if solve_us > budget_us:
-        status |= Status.OVER_BUDGET
+        status |= ST_OVER_BUDGET
     if not result.finite:
-        status |= Status.NO_FINITE_SAMPLE
+        status |= ST_NO_FINITE_SAMPLE
     cmd = CommandMsg(seq=state.seq, ddq=result.ddq, t_recv_ns=t_recv_ns, t_send_ns=time.monotonic_ns(),
                      solve_us=solve_us, horizon_s=result.horizon_s, dt2_s=result.dt2_s, status=int(status),
                      run=state.run, solver_run=solver_run, ess=result.ess)
@@ -420,8 +420,8 @@ class SolverServer:
         if reset:
             self.planner.reset()
             self.warm_start_resets += 1
-            return Status.WARM_START_RESET
-        return Status.OK
+            return ST_WARM_START_RESET
+        return ST_OK
 
     def _send(self, identity: bytes, payload: bytes, seq: int) -> None:
         try:
@@ -502,10 +502,10 @@ class SolverServer:
         self.reply_us.record_us(reply_ns / 1e3)
         self.solve_us.record_us(solve_us)
         self.ess.record(result.ess)
-        self.over_budget += bool(cmd.status & Status.OVER_BUDGET)
+        self.over_budget += bool(cmd.status & ST_OVER_BUDGET)
         if self._dump is not None and self.solves % self._dump_every == 0:
             self._write_dump(cmd, result)
-        if prev_seq >= 0 and not status & Status.WARM_START_RESET:
+        if prev_seq >= 0 and not status & ST_WARM_START_RESET:
             self._holds[self._hold_n % HOLD_WINDOW] = state.seq - prev_seq
             self._hold_n += 1
             if not self._hold_n % HOLD_WINDOW:
