@@ -91,8 +91,8 @@ class Status(enum.IntFlag):
     WARM_START_RESET = 4  # the warm start was reset before this solve (new robot session or a gap)
 
 
-# The flags as plain ints for the solver's per-state path: an IntFlag's | and & build enum members (about 1 us a
-# state on dev in the server's turn, cProfile of scripts/bench_wire.py); the wire carries the int either way.
+# The flags as plain ints for the solver's per-state path: an IntFlag's | and & build enum members (a turn's four
+# flag operations: 3.2 us as IntFlag, 0.12 us as ints; timeit on dev, busy); the wire carries the int either way.
 ST_OK, ST_NO_FINITE_SAMPLE, ST_OVER_BUDGET, ST_WARM_START_RESET = (int(Status.OK), int(Status.NO_FINITE_SAMPLE),
                                                                    int(Status.OVER_BUDGET),
                                                                    int(Status.WARM_START_RESET))
