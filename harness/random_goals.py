@@ -5,16 +5,17 @@
 
 Each goal is the controlled frame's pose (forward kinematics) of a random configuration q drawn uniformly inside the
 arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="ur5"'`` for the UR5; ``--arm FILE``
-for an arm file's) and kept only if
-it is free of self-collision by the exact check (shared.self_collision.CollisionChecker, clearance >= --clearance),
-at least --self-clearance clear by the robot's own self-distance spheres (robot_side/self_guard.py; default 'auto':
+for an arm file's) and kept only if it is free of self-collision by the exact check
+(shared.self_collision.CollisionChecker, clearance >= --clearance), clear of the joint limits where the arm has no
+other way to the pose (--limit-margin; 'auto', the default: :func:`goal_limit_margins`, 0 for the shipped arms), at
+least --self-clearance clear by the robot's own self-distance spheres (robot_side/self_guard.py; default 'auto':
 where the solver's self-distance term begins, since a goal inside the robot's self-distance margin is one its brake
 would not let the arm settle at; 0: no such check), well-conditioned (manipulability sqrt(det(J J^T)) >=
---min-manipulability at q) and clear of the base (the frame at
-least --min-radius from the base's z axis and --min-height above the floor). Any orientation: the goal's rotation is
-whatever q gives. The goals are held --hold s each, one after the other, in one lockstep closed loop from the arm's
-start pose (robot.start_q: the FR3 ready pose by default): each goal starts from wherever the arm was when the
-previous one ended.
+--min-manipulability at q; 'auto', the default: :func:`goal_min_manipulability`, 0.05 for the shipped arms) and
+clear of the base (the frame at least --min-radius from the base's z axis and --min-height above the floor). Any
+orientation: the goal's rotation is whatever q gives. The goals are held --hold s each, one after the other, in one
+lockstep closed loop from the arm's start pose (robot.start_q: the FR3 ready pose by default): each goal starts from
+wherever the arm was when the previous one ended.
 
 Printed (and in --json): the fraction of goals reached (settled: in the 1 mm / 0.01 rad band at the end of their
 hold and without a break for at least robot_side.tracking.DWELL_S = 0.5 s before it, docs/glossary.md), the median
@@ -74,25 +75,55 @@ class GoalResult(NamedTuple):
     min_self_clearance_m: float | None = None
 
 
+# The goals' manipulability floor over eq. 35's reference (cost.manipulability.reference): the FR3's 0.05 over its
+# 0.03, so that the term is 0 at every goal and about it, for an arm whose reference simppi-arm scaled too
+GOAL_MANIPULABILITY_OVER_REFERENCE = 0.05 / 0.03
+
+
+def goal_min_manipulability(cfg) -> float:
+    """``--min-manipulability auto``: cost.manipulability.reference x 0.05 / 0.03, exactly 0.05 for the shipped
+    arms' reference (0.03), and on the same scale for an arm whose reference simppi-arm derived (the arm's own
+    manipulability, docs/arms.md): a goal below eq. 35's reference is one the term pulls the arm away from."""
+    return cfg.cost.manipulability.reference * GOAL_MANIPULABILITY_OVER_REFERENCE
+
+
+def goal_limit_margins(cfg, model) -> np.ndarray:
+    """``--limit-margin auto``, per joint [rad]: eq. 32's margin (cost.limits.margin_rad) on every joint whose range
+    is under a full turn, for an arm of at most 6 joints; 0 elsewhere. Such an arm reaches a pose by a few
+    isolated configurations, so a goal whose joint lies within the margin is one the limit cost holds the arm off
+    (the Z1's wrist roll, docs/arms.md: 0.015 rad from its limit, stopped 4.5 mm / 0.023 rad short); a redundant
+    arm (the FR3) has its self-motion, and a joint of a full turn or more (the UR5's) the same pose at q +- 2 pi.
+    For the shipped arms it is 0 on every joint: their goals are drawn as before."""
+    lo, hi = model.limits.lower_rad, model.limits.upper_rad
+    if model.dof > 6:
+        return np.zeros(model.dof)
+    return np.where(hi - lo < 2.0 * math.pi, cfg.cost.limits.margin_rad, 0.0)
+
+
 def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: float = 0.05,
                clearance_m: float = 0.0, min_radius_m: float = 0.2, min_height_m: float = 0.1,
-               max_tries: int = 100_000, self_guard=None, self_clearance_m: float = 0.0) -> list[Goal]:
+               max_tries: int = 100_000, self_guard=None, self_clearance_m: float = 0.0,
+               limit_margin_rad=0.0) -> list[Goal]:
     """``count`` goals as described in the module docstring, from ``np.random.default_rng(seed)``. With
     ``self_guard`` (robot_side.self_guard.SelfClearance) a goal's q must also be at least ``self_clearance_m``
     clear by the robot's self-distance spheres (a goal the robot's self-distance brake would not let the arm come
-    to rest at is not reachable by an honest solver). One draw per try either way: a goal left out leaves the
-    others as they were, and the next draw takes its place at the end."""
+    to rest at is not reachable by an honest solver). ``limit_margin_rad`` (one value or one per joint): a goal's
+    q at least this far inside every limit (goal_limit_margins). One draw per try either way: a goal left out
+    leaves the others as they were, and the next draw takes its place at the end."""
     from shared.self_collision import CollisionChecker
 
     rng = np.random.default_rng(seed)
     kin = FrameKinematics(model)
     checker = CollisionChecker(model)
     lo, hi = model.limits.lower_rad, model.limits.upper_rad
+    margin = np.broadcast_to(np.asarray(limit_margin_rad, dtype=np.float64), lo.shape)
     goals: list[Goal] = []
     for _ in range(max_tries):
         if len(goals) == count:
             return goals
         q = rng.uniform(lo, hi)
+        if np.any(q - lo < margin) or np.any(hi - q < margin):
+            continue
         rot, pos, mani = kin.pose_and_manipulability(q)
         if mani < min_manipulability or math.hypot(pos[0], pos[1]) < min_radius_m or pos[2] < min_height_m:
             continue
@@ -308,7 +339,12 @@ def main(argv: list[str] | None = None) -> int:
                    "robot_loop (lockstep, the robot tick over an in-process link to the planner; default) or "
                    "realtime (the two processes over ZeroMQ on localhost, wall clock, the solver on "
                    "server.device, e.g. --set 'server.device=\"cuda:0\"')")
-    p.add_argument("--min-manipulability", type=float, default=0.05)
+    p.add_argument("--min-manipulability", default="auto", metavar="M", help="the goal's sqrt(det(J J^T)) at "
+                   "least this, or 'auto' (default): cost.manipulability.reference x 0.05 / 0.03 (0.05 for the "
+                   "shipped arms; an arm simppi-arm derived has its own reference)")
+    p.add_argument("--limit-margin", default="auto", metavar="RAD", help="the goal's q at least this far inside "
+                   "every joint limit [rad], or 'auto' (default): cost.limits.margin_rad on the joints of less than "
+                   "a turn of an arm of at most 6 joints, else 0 (0 for the shipped arms)")
     p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
                    "q must exceed this [m] (default 0: collision-free)")
     p.add_argument("--self-clearance", default="auto", metavar="M", help="the goal's q must be at least this "
@@ -340,9 +376,18 @@ def main(argv: list[str] | None = None) -> int:
             self_clearance = float(args.self_clearance)
         except ValueError:
             p.error(f"--self-clearance {args.self_clearance!r}: expected a distance in metres or 'auto'")
-    goals = make_goals(model, args.goals, args.seed, args.min_manipulability, args.clearance, args.min_radius,
+    try:
+        min_mani = goal_min_manipulability(cfg) if args.min_manipulability == "auto" else float(
+            args.min_manipulability)
+    except ValueError:
+        p.error(f"--min-manipulability {args.min_manipulability!r}: expected a number or 'auto'")
+    try:
+        limit_margin = goal_limit_margins(cfg, model) if args.limit_margin == "auto" else float(args.limit_margin)
+    except ValueError:
+        p.error(f"--limit-margin {args.limit_margin!r}: expected an angle in radians or 'auto'")
+    goals = make_goals(model, args.goals, args.seed, min_mani, args.clearance, args.min_radius,
                        args.min_height, self_guard=guard if self_clearance > 0 else None,  # 0: no check
-                       self_clearance_m=self_clearance)
+                       self_clearance_m=self_clearance, limit_margin_rad=limit_margin)
     start_q = np.asarray(cfg.robot.start_q)
     t0 = time.monotonic()
     options = {"config": args.config, "overrides": tuple(args.set)} if args.driver == "realtime" else {}
@@ -410,7 +455,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({
             "summary": summary, "seed": args.seed, "hold_s": args.hold, "driver": args.driver, "set": args.set,
-            "config_file": args.config,
+            "config_file": args.config, "min_manipulability": min_mani,
+            "limit_margin_rad": np.broadcast_to(limit_margin, (model.dof,)).tolist(),
             "wall_s": wall, "machine": platform.node(), "processor": platform.processor(),
             "goals": [{"q": g.q.tolist(), "position": g.position.tolist(), "rotation": g.rotation.tolist(),
                        "manipulability": g.manipulability, "clearance_m": g.clearance_m, **r._asdict()}

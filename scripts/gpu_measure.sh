@@ -23,6 +23,8 @@
 # pagestart / pagewait (docs/results.md and docs/scenarios.md regenerated on CUDA, detached; .whl/mpl.tar.xz carried).
 # unixab (the solver link over tcp:// and unix://, realtime loopback and the tick, alternated; RT10_UNIX=1 runs rt10 over unix://).
 # fleetbench (bench_solver --batched M = 1..32), fleetloop (the fleet loopback for FLEET_M robots, FLEET_S s realtime on CUDA).
+# arms4start / arms4wait (issue 27 item 4: simppi-arm, random goals M = ARMS_M seeds 0-2 and the obstacle scene on the
+# Z1 and the xArm 7 of docs/arm_files, on CUDA, detached).
 # pinab (the realtime loop plain and with the robot pinned to a core, PIN_FIFO=1 under SCHED_FIFO, alternated).
 # SKIP_TESTS=1 leaves out the tests that fusion and obstacles run first (after a testsp phase).
 set -uo pipefail
@@ -187,6 +189,41 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       echo "page rc $(cat "$HOME/goals/page.rc" 2>/dev/null), off runs done: $(ls "$HOME"/goals/off_*.json 2>/dev/null | wc -l)"
       tail -25 "$HOME/goals/page.txt"; grep -h "bench_goals:" "$HOME"/goals/off_*.txt
       mkdir -p "$out" && cp -r "$HOME/goals/." "$out/" 2>/dev/null ;;
+    arms4start)  # issue 27 item 4: the two arms simppi does not ship (docs/arms.md), detached (setsid): simppi-arm for
+      # each (both at once, into $HOME/arms/NAME; a folder already there has its current steps skipped, seconds),
+      # then random reachable goals on
+      # both, seeds 0-2 (ARMS_M goals each, 5 s holds, lockstep, solver on CUDA, all six at once), then each arm's
+      # obstacle scene (docs/arm_files/scenes) with the collision cost on and off
+      mkdir -p "$HOME/arms4" && rm -f "$HOME/arms4"/*
+      py="$py" ARMS_M="${ARMS_M:-50}" setsid nohup bash -c '
+        d=$HOME/arms4; pids=()
+        for a in z1 xarm7; do
+          { t0=$SECONDS; $py scripts/simppi_arm.py docs/arm_files/$a.toml --out "$HOME/arms/$a" --workers 4
+            echo "simppi-arm $a: exit $?, $((SECONDS - t0)) s wall"; } > $d/arm_$a.txt 2>&1 & pids+=($!)
+        done
+        for p in "${pids[@]}"; do wait $p; done
+        pids=()
+        for a in z1 xarm7; do for s in 0 1 2; do
+          timeout 3000 $py scripts/bench_goals.py --arm "$HOME/arms/$a/arm.toml" --goals $ARMS_M --hold 5 --seed $s \
+            --quiet --set "server.device=\"cuda:0\"" --json $d/goals_${a}_$s.json > $d/goals_${a}_$s.txt 2>&1 &
+          pids+=($!)
+        done; done
+        for p in "${pids[@]}"; do wait $p; done
+        for a in z1 xarm7; do
+          $py -m harness.scenarios docs/arm_files/scenes/${a}_obstacle_box.toml --arm "$HOME/arms/$a/arm.toml" \
+            --device cuda --json $d/scene_$a.json > $d/scene_$a.txt 2>&1
+          $py -m harness.scenarios docs/arm_files/scenes/${a}_obstacle_box.toml --arm "$HOME/arms/$a/arm.toml" \
+            --device cuda --set cost.collision.enabled=false --json $d/scene_${a}_off.json > $d/scene_${a}_off.txt 2>&1
+        done
+        touch $d/done' > "$HOME/arms4/driver.txt" 2>&1 < /dev/null &
+      echo "arms4 started (pid $!)" ;;
+    arms4wait)  # the next call after arms4start (again until it says done): wait (up to ARMS4_WAIT s), then results
+      for _ in $(seq "${ARMS4_WAIT:-590}"); do [ -e "$HOME/arms4/done" ] && break; sleep 1; done
+      cp "$HOME"/arms4/* "$out/" 2>/dev/null
+      for a in z1 xarm7; do cp "$HOME/arms/$a/report.txt" "$out/report_$a.txt" 2>/dev/null; done
+      [ -e "$HOME/arms4/done" ] && echo "arms4 done" || echo "arms4 still running"
+      grep -h "s wall$" "$out"/arm_*.txt 2>/dev/null; grep -H "bench_goals:" "$out"/goals_*.txt
+      grep -H "^RESULT" "$out"/scene_*.txt ;;
     tick)  # the robot's own work: the product's loop against harness.stub_solver, this code then the baseline's
       d=${TICK_S:-60}
       timeout $((d + 90)) $py scripts/bench_tick.py --duration "$d" --json "$out/tick.json" 2>&1 | tee "$out/tick.txt" \

@@ -15,7 +15,10 @@ Four steps, each with a progress line, then a report (DIR/report.json, DIR/repor
    (derived.link_spheres_plant, also derived.link_spheres unless ``--mesh-spheres`` fits the meshes themselves) and
    the fixed base (derived.base_spheres_plant).
 
-DIR then holds arm.toml (the arm file with start_q and its [derived] paths filled in, paths relative to DIR),
+Then eq. 35's scale (:func:`manipulability_reference`): cost.manipulability.reference and mppi.goal_ik_mani_ref
+(the FR3's 0.03 and 0.05) set to the arm's own manipulability at the quantile where the FR3 has 0.03, in the
+written file's [config] (unless the arm file sets them). DIR then holds arm.toml (the arm file with start_q, its
+[derived] paths and that [config] filled in, paths relative to DIR),
 self_collision.npz, the spheres' JSON files and the report. A step whose inputs (a hash of the arm's URDF text,
 meshes and pairs, and the step's settings) and outputs (their hashes) are those the report recorded is skipped;
 ``--force`` redoes every step. A failed step ends the command with one line naming the step and what to fix
@@ -323,6 +326,43 @@ def step_spheres(ctx: Context) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# eq. 35's scale
+
+# The fraction of uniform configurations within the FR3's limits whose manipulability sqrt(det(J J^T)) is below
+# eq. 35's reference 0.03 (cost.manipulability.reference, chosen for the FR3): 0.452 of 4000 (seed 0; the UR5's
+# 0.03 is its 0.69 quantile). The measure scales with the arm (a 6-row J: as length^3 and with its geometry): the
+# Z1's 0.99 quantile is 0.034, so at 0.03 the term pulls at 96 % of its poses and held 2 of 3 random goals 4-5 mm
+# short of them (docs/arms.md, "The Z1"). An arm simppi-arm derives gets the reference at this quantile of its own.
+MANIPULABILITY_QUANTILE = 0.45
+MANIPULABILITY_SAMPLES = 2000
+
+
+def manipulability_reference(arm, samples: int = MANIPULABILITY_SAMPLES, seed: int = 0,
+                             quantile: float = MANIPULABILITY_QUANTILE) -> float:
+    """Eq. 35's reference for ``arm`` (an Arm): the ``quantile`` of sqrt(det(J J^T)) of its controlled frame over
+    ``samples`` configurations uniform within its limits (``np.random.default_rng(seed)``), to 3 significant
+    digits. For the FR3 it gives 0.03 to within its sampling (tests/test_arm_setup.py)."""
+    from robot_side.tracking import FrameKinematics
+
+    kin = FrameKinematics(arm)
+    rng = np.random.default_rng(seed)
+    qs = rng.uniform(arm.limits.lower_rad, arm.limits.upper_rad, size=(samples, arm.dof))
+    mani = np.array([kin.pose_and_manipulability(q)[2] for q in qs])
+    return float(f"{np.quantile(mani, quantile):.3g}")
+
+
+def scale_config(af, reference: float) -> tuple[tuple[str, float], ...]:
+    """The [config] entries of eq. 35's scale (the arm file's own [config] keys win): the term's reference and the
+    goal-time IK's manipulability reference, in the FR3's ratio (0.05 / 0.03)."""
+    from harness.random_goals import GOAL_MANIPULABILITY_OVER_REFERENCE
+
+    own = {k for k, _ in af.config}
+    entries = (("cost.manipulability.reference", reference),
+               ("mppi.goal_ik_mani_ref", float(f"{reference * GOAL_MANIPULABILITY_OVER_REFERENCE:.3g}")))
+    return tuple((k, v) for k, v in entries if k not in own)
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # the arm file written, the commands to try it
 
 
@@ -334,8 +374,9 @@ def _relative(text: str, af, out: Path) -> str:
     return os.path.relpath(af.path(text), out)
 
 
-def write_arm_file(ctx: Context, start_q, outputs: dict) -> Path:
-    """DIR/arm.toml: the arm file with start_q and [derived] filled in, its own paths made relative to DIR."""
+def write_arm_file(ctx: Context, start_q, outputs: dict, config: tuple = ()) -> Path:
+    """DIR/arm.toml: the arm file with start_q, [derived] and the ``config`` entries (scale_config) filled in, its
+    own paths made relative to DIR."""
     from shared.arm_file import arm_file_toml, load_arm_file
 
     af = ctx.af
@@ -349,8 +390,9 @@ def write_arm_file(ctx: Context, start_q, outputs: dict) -> Path:
     new = dataclasses.replace(
         af, urdf=_relative(af.urdf, af, ctx.out), srdf=_relative(af.srdf, af, ctx.out) if af.srdf else "",
         package_dirs=tuple(_relative(d, af, ctx.out) for d in af.package_dirs), start_q=tuple(start_q),
-        derived=tuple(derived.items()))
-    text = (f"# written by simppi-arm from {ctx.source} (docs/arms.md): start_q and [derived] are derived; "
+        derived=tuple(derived.items()), config=(*af.config, *config))
+    text = (f"# written by simppi-arm from {ctx.source} (docs/arms.md): start_q, [derived] and eq. 35's scale in "
+            f"[config] are derived; "
             f"paths are relative to this file\n" + arm_file_toml(new))
     path = ctx.out / ARM_FILE
     if not path.is_file() or path.read_text() != text:
@@ -361,27 +403,28 @@ def write_arm_file(ctx: Context, start_q, outputs: dict) -> Path:
 
 def try_commands(arm_path: Path, af) -> list[str]:
     """The commands that run the derived arm: a lockstep loopback to a reachable goal, random reachable goals."""
-    from harness.random_goals import make_goals
-    from robot_side.tracking import FrameKinematics
+    from types import SimpleNamespace
+
+    from harness.random_goals import goal_limit_margins, goal_min_manipulability, make_goals
     from shared.arm_file import UrdfArm
+    from shared.config import LimitCost, ManipulabilityCost
 
     arm = UrdfArm(arm_file=af)
-    kin = FrameKinematics(arm)
-    rng = np.random.default_rng(0)
-    qs = rng.uniform(arm.limits.lower_rad, arm.limits.upper_rad, size=(2000, arm.dof))
-    mani = np.array([kin.pose_and_manipulability(q)[2] for q in qs])
-    bench_min = 0.05  # simppi-bench-goals' default
-    if np.mean(mani >= bench_min) < 0.05:  # the FR3's scale is too strict for this arm
-        bench_min = float(f"{np.median(mani):.2g}")
-    goal = make_goals(arm, 1, 0, min_manipulability=bench_min, clearance_m=0.01)[0]
+    config = dict(af.config)
+    # simppi-bench-goals' draw (--min-manipulability and --limit-margin auto) with the written file's configuration
+    cfg = SimpleNamespace(cost=SimpleNamespace(
+        manipulability=SimpleNamespace(reference=config.get("cost.manipulability.reference",
+                                                            ManipulabilityCost.reference)),
+        limits=SimpleNamespace(margin_rad=config.get("cost.limits.margin_rad", LimitCost.margin_rad))))
+    goal = make_goals(arm, 1, 0, min_manipulability=goal_min_manipulability(cfg), clearance_m=0.01,
+                      limit_margin_rad=goal_limit_margins(cfg, arm))[0]
     import pinocchio as pin
 
     quat = pin.Quaternion(goal.rotation)
     numbers = [*goal.position, quat.w, quat.x, quat.y, quat.z]
-    flag = "" if bench_min == 0.05 else f" --min-manipulability {bench_min}"
     return [f"python scripts/loopback_sim.py --mode lockstep --duration 3 --device cpu --arm {arm_path} "
             f"--goal {' '.join(f'{v:.4f}' for v in numbers)}",
-            f"simppi-bench-goals --arm {arm_path} --goals 5 --hold 3 --seed 0{flag}"]
+            f"simppi-bench-goals --arm {arm_path} --goals 5 --hold 5 --seed 0"]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -436,12 +479,21 @@ def setup_arm(source: str | Path, out: str | Path, settings: Settings | None = N
         (out / REPORT_JSON).write_text(json.dumps({"arm_file": str(source), "out": str(out), "version": VERSION,
                                                    "steps": partial, "complete": False}, indent=1) + "\n")
     outputs = {k: v for rec in ctx.steps.values() for k, v in rec.get("outputs", {}).items()}
-    arm_path = write_arm_file(ctx, ctx.steps["start pose"]["start_q"], outputs)
+    from shared.arm_file import UrdfArm
+
+    t0 = time.monotonic()
+    reference = manipulability_reference(UrdfArm(arm_file=ctx.af))
+    scale = scale_config(ctx.af, reference)
+    log(f"eq. 35's scale: manipulability at the {MANIPULABILITY_QUANTILE} quantile {reference} (the FR3's 0.03)"
+        + (f"; [config] {', '.join(f'{k} = {v}' for k, v in scale)}" if scale else "; the arm file sets its own")
+        + f" ({time.monotonic() - t0:.1f} s)")
+    arm_path = write_arm_file(ctx, ctx.steps["start pose"]["start_q"], outputs, scale)
     from shared.arm_file import arm_notes, load_arm_file
 
     written = load_arm_file(arm_path)
     report = {"arm_file": str(source), "out": str(out), "version": VERSION, "steps": ctx.steps, "complete": True,
               "arm": str(arm_path), "notes": arm_notes(written), "try": try_commands(arm_path, written),
+              "manipulability": {"quantile": MANIPULABILITY_QUANTILE, "reference": reference, "config": dict(scale)},
               "seconds": round(time.monotonic() - t_all, 1)}
     (out / REPORT_JSON).write_text(json.dumps(report, indent=1) + "\n")
     (out / REPORT_TXT).write_text(report_text(report))
@@ -453,6 +505,10 @@ def report_text(report: dict) -> str:
     for i, (name, rec) in enumerate(report["steps"].items(), start=1):
         took = f"{rec['seconds']} s" + (" when done" if rec["status"] != "done" else "")
         lines.append(f"{i}. {name} [{rec['status']}, {took}]: {rec['summary']}")
+    m = report.get("manipulability")
+    if m:
+        lines += ["", f"eq. 35's scale: manipulability {m['reference']} at the {m['quantile']} quantile (the FR3's "
+                  "0.03)" + "".join(f"; {k} = {v}" for k, v in m["config"].items())]
     lines += ["", f"arm file: {report['arm']}"]
     lines += [f"note: {n}" for n in report["notes"]]
     lines += ["", "try it:"] + [f"  {c}" for c in report["try"]]

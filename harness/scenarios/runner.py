@@ -159,12 +159,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="auto", help="solver device (default auto)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="configuration override for both sides (repeatable)")
+    p.add_argument("--arm", metavar="FILE", help="an arm file (TOML, docs/arms.md; e.g. the arm.toml simppi-arm "
+                   "wrote): the arm the scenario runs on (model.arm; default model.robot's, the FR3); a scene file "
+                   "then gives the scene for that arm (docs/arm_files/scenes/)")
     p.add_argument("--json", metavar="PATH", help="write the summary, the checks and the pass/fail result")
     p.add_argument("--plot", metavar="PATH", help="write a PNG plot of the run (needs matplotlib)")
     p.add_argument("--keep-trace", metavar="DIR", help="keep the robot's per-tick traces (.npz) in DIR")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default the scenario's own)")
     p.add_argument("--no-comparison", action="store_true", help="skip the reported second run (local_minimum)")
     args = p.parse_args(argv)
+    if args.arm:  # as an override, so that a realtime run's two processes read the same file
+        args.overrides.append(f"model.arm={json.dumps(str(Path(args.arm).expanduser().resolve()))}")
     if args.plot:
         plots.pyplot()  # fail before running when matplotlib is missing
     if args.duration is not None and not args.duration > 0:
