@@ -311,3 +311,41 @@ def test_cylinders_and_a_frame_named_twice_are_handled():
     model = spec.model()
     assert model.frames[frame_index(model, "gripperStator")].type == pin.FrameType.BODY
     assert set(primitive_meshes(spec, include_base=True)) == set(parts)
+
+
+def test_eq35s_reference_is_the_arms_own_manipulability_scale(derived):
+    """The written arm file sets cost.manipulability.reference to the arm's manipulability at the quantile where
+    the FR3 has its 0.03 (and mppi.goal_ik_mani_ref in the FR3's ratio); the same rule gives the FR3 its 0.03 to
+    within sampling, and the Z1 (a small arm: 0.03 is above its 0.95 quantile) a reference several times smaller."""
+    from harness.arm_setup.pipeline import MANIPULABILITY_QUANTILE, manipulability_reference
+    from harness.random_goals import goal_min_manipulability
+    from shared.config import load_config
+    from shared.robot_model import RobotModel
+
+    out, report, lines = derived
+    xarm = UrdfArm(arm_file=load_arm_file(XARM7))
+    reference = manipulability_reference(xarm)
+    cfg = load_config(overrides=[f'model.arm="{out / "arm.toml"}"'])
+    assert cfg.cost.manipulability.reference == reference == report["manipulability"]["reference"]
+    assert cfg.mppi.goal_ik_mani_ref == pytest.approx(reference * 0.05 / 0.03, rel=1e-2)
+    assert goal_min_manipulability(cfg) == pytest.approx(reference * 0.05 / 0.03)
+    assert any(line.startswith("eq. 35's scale") for line in lines)
+    assert manipulability_reference(RobotModel()) == pytest.approx(0.03, rel=0.1)
+    z1 = manipulability_reference(UrdfArm(arm_file=load_arm_file(ROOT / "docs" / "arm_files" / "z1.toml")))
+    assert z1 < 0.3 * 0.03 and 0 < MANIPULABILITY_QUANTILE < 1
+
+
+def test_simppi_scenario_runs_a_scene_file_on_the_derived_arm(derived, tmp_path):
+    """``simppi-scenario SCENE --arm DIR/arm.toml`` runs docs/arm_files/scenes' xArm 7 scene on the arm of that file
+    (20 ms of it here): its goal is that arm's start pose turned, its clearance the derived spheres'."""
+    from harness.scenarios.runner import main as scenario_main
+
+    out, _, _ = derived
+    scene = ROOT / "docs" / "arm_files" / "scenes" / "xarm7_obstacle_box.toml"
+    result = tmp_path / "r.json"
+    scenario_main([str(scene), "--arm", str(out / "arm.toml"), "--device", "cpu", "--duration", "0.02", "--json",
+                   str(result)])
+    r = json.loads(result.read_text())
+    assert r["scenario"] == "xarm7_obstacle_box" and r["summary"]["robot"]["ticks"] == 20
+    clearance = next(c for c in r["checks"] if c["name"].startswith("link spheres clear"))
+    assert clearance["passed"], clearance

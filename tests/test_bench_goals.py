@@ -198,3 +198,46 @@ def test_the_goals_table_carries_the_self_brakes():
     assert [rows["all"][col(c)] for c in ("self brakes", "self-brake ticks")] == ["2", "31"]
     assert rows["all"][col("min. predicted self clearance [mm]")] == "9.7"
     assert "MISSED: 2 self-distance brakes (31 ticks; target 0)" in res["summary"]
+
+
+def test_the_shipped_arms_draw_their_goals_as_before():
+    """--min-manipulability and --limit-margin 'auto' are exactly 0.05 and 0 for the FR3 and the UR5: their goals
+    are the ones drawn with the old fixed defaults."""
+    from shared.arm import build_arm
+    from shared.config import load_config
+
+    for robot in ("fr3", "ur5"):
+        cfg = load_config(overrides=[f'model.robot="{robot}"'])
+        model = build_arm(cfg.model)
+        assert bench_goals.goal_min_manipulability(cfg) == 0.05
+        assert not np.any(bench_goals.goal_limit_margins(cfg, model))
+        auto = bench_goals.make_goals(model, 8, seed=1, min_manipulability=bench_goals.goal_min_manipulability(cfg),
+                                      limit_margin_rad=bench_goals.goal_limit_margins(cfg, model))
+        fixed = bench_goals.make_goals(model, 8, seed=1)
+        assert all(np.array_equal(a.q, b.q) for a, b in zip(auto, fixed, strict=True))
+
+
+def test_a_six_joint_arm_of_short_ranges_keeps_its_goals_off_eq32s_margin():
+    """The Z1 (6 joints, each under a turn; docs/arm_files/z1.toml): 'auto' keeps every goal's q at least
+    cost.limits.margin_rad inside every limit, on eq. 35's scale of the arm; without the margin the same seed draws
+    goals inside it (one the limit cost holds the arm off, docs/arms.md)."""
+    from shared.arm import arms, SHIPPED, build_arm
+    from shared.config import load_config
+
+    try:
+        cfg = load_config(overrides=[f'model.arm="{ROOT / "docs" / "arm_files" / "z1.toml"}"',
+                                     "cost.manipulability.reference=0.006"])
+        model = build_arm(cfg.model)
+        margin = bench_goals.goal_limit_margins(cfg, model)
+        assert np.all(margin == cfg.cost.limits.margin_rad) and cfg.cost.limits.margin_rad > 0
+        lo, hi = model.limits.lower_rad, model.limits.upper_rad
+        mani = bench_goals.goal_min_manipulability(cfg)
+        assert mani == pytest.approx(0.01)
+        kept = bench_goals.make_goals(model, 40, seed=0, min_manipulability=mani, limit_margin_rad=margin)
+        assert all(np.all(g.q - lo >= margin) and np.all(hi - g.q >= margin) and g.manipulability >= mani
+                   for g in kept)
+        plain = bench_goals.make_goals(model, 40, seed=0, min_manipulability=mani)
+        assert any(np.any(g.q - lo < margin) or np.any(hi - g.q < margin) for g in plain)
+    finally:
+        for name in [n for n in arms if n not in SHIPPED]:
+            del arms[name]
