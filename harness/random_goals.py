@@ -385,9 +385,14 @@ def main(argv: list[str] | None = None) -> int:
         limit_margin = goal_limit_margins(cfg, model) if args.limit_margin == "auto" else float(args.limit_margin)
     except ValueError:
         p.error(f"--limit-margin {args.limit_margin!r}: expected an angle in radians or 'auto'")
-    goals = make_goals(model, args.goals, args.seed, min_mani, args.clearance, args.min_radius,
-                       args.min_height, self_guard=guard if self_clearance > 0 else None,  # 0: no check
-                       self_clearance_m=self_clearance, limit_margin_rad=limit_margin)
+    try:
+        goals = make_goals(model, args.goals, args.seed, min_mani, args.clearance, args.min_radius,
+                           args.min_height, self_guard=guard if self_clearance > 0 else None,  # 0: no check
+                           self_clearance_m=self_clearance, limit_margin_rad=limit_margin)
+    except RuntimeError as exc:
+        p.error(f"{exc} with --min-manipulability {min_mani:.4g}: an arm file without eq. 35's scale has the FR3's "
+                "(cost.manipulability.reference 0.03); derive its own with simppi-arm (docs/arms.md), or lower "
+                "--min-manipulability")
     start_q = np.asarray(cfg.robot.start_q)
     t0 = time.monotonic()
     options = {"config": args.config, "overrides": tuple(args.set)} if args.driver == "realtime" else {}
