@@ -193,9 +193,10 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       # each (both at once, into $HOME/arms/NAME; a folder already there has its current steps skipped, seconds),
       # then random reachable goals on
       # both, seeds 0-2 (ARMS_M goals each, 5 s holds, lockstep, solver on CUDA, all six at once), then each arm's
-      # obstacle scene (docs/arm_files/scenes) with the collision cost on and off
+      # obstacle scene (docs/arm_files/scenes) with the collision cost on and off; ARMS_SET: one more --set for the
+      # goals (e.g. ARMS_SET=cost.self_distance.enabled=false: docs/arms.md, the xArm 7's goal 4)
       mkdir -p "$HOME/arms4" && rm -f "$HOME/arms4"/*
-      py="$py" ARMS_M="${ARMS_M:-50}" setsid nohup bash -c '
+      py="$py" ARMS_M="${ARMS_M:-50}" ARMS_SET="${ARMS_SET:-}" setsid nohup bash -c '
         d=$HOME/arms4; pids=()
         for a in z1 xarm7; do
           { t0=$SECONDS; $py scripts/simppi_arm.py docs/arm_files/$a.toml --out "$HOME/arms/$a" --workers 4
@@ -205,7 +206,8 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         pids=()
         for a in z1 xarm7; do for s in 0 1 2; do
           timeout 3000 $py scripts/bench_goals.py --arm "$HOME/arms/$a/arm.toml" --goals $ARMS_M --hold 5 --seed $s \
-            --quiet --set "server.device=\"cuda:0\"" --json $d/goals_${a}_$s.json > $d/goals_${a}_$s.txt 2>&1 &
+            --quiet --set "server.device=\"cuda:0\"" ${ARMS_SET:+--set "$ARMS_SET"} --json $d/goals_${a}_$s.json \
+            > $d/goals_${a}_$s.txt 2>&1 &
           pids+=($!)
         done; done
         for p in "${pids[@]}"; do wait $p; done
