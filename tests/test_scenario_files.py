@@ -120,3 +120,25 @@ def test_a_scene_file_runs_by_its_path(tmp_path):
     goal = result["summary"]["goals"][0]
     np.testing.assert_allclose(goal["position"], start_pose("fr3")[1] + [0.0, 0.0, -0.01], atol=1e-12)
     assert (tmp_path / "nudge.png").stat().st_size > 0
+
+
+def test_the_scenes_of_the_arms_simppi_does_not_ship_load_for_their_arm_files():
+    """docs/arm_files/scenes/ARM_obstacle_box.toml loads for docs/arm_files/ARM.toml's arm: its goal is that arm's
+    start pose turned about the base (joint 1 alone), its box on that arc, half way, at the frame's height."""
+    from pathlib import Path
+
+    from shared.arm import SHIPPED, arms
+    from shared.config import load_config
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "arm_files"
+    try:
+        for name, turn in (("z1", -math.pi / 2), ("xarm7", -math.pi / 3)):
+            cfg = load_config(overrides=[f'model.arm="{docs / (name + ".toml")}"'])
+            sc = load_scene_file(docs / "scenes" / f"{name}_obstacle_box.toml", cfg.model.robot)
+            assert sc.name == f"{name}_obstacle_box" and len(sc.goals) == 1 and len(sc.scene) == 1
+            rot0, pos0 = start_pose(cfg.model.robot, None)
+            np.testing.assert_allclose(sc.goals[0]["position"], rot_z(turn) @ pos0, atol=1e-12)
+            np.testing.assert_allclose(sc.scene[0]["position"], rot_z(turn / 2) @ pos0, atol=1e-4)
+    finally:
+        for n in [n for n in arms if n not in SHIPPED]:
+            del arms[n]
