@@ -331,8 +331,8 @@ def step_spheres(ctx: Context) -> dict:
 # The fraction of uniform configurations within the FR3's limits whose manipulability sqrt(det(J J^T)) is below
 # eq. 35's reference 0.03 (cost.manipulability.reference, chosen for the FR3): 0.452 of 4000 (seed 0; the UR5's
 # 0.03 is its 0.69 quantile). The measure scales with the arm (a 6-row J: as length^3 and with its geometry): the
-# Z1's 0.99 quantile is 0.034, so at 0.03 the term pulls at 96 % of its poses and held 2 of 3 random goals 4-5 mm
-# short of them (docs/arms.md, "The Z1"). An arm simppi-arm derives gets the reference at this quantile of its own.
+# Z1's 0.99 quantile is 0.034, so at 0.03 the term pulls at 96 % of its poses, and it held one of 3 random goals
+# 5.3 mm short (docs/arms.md, "The Z1"). An arm simppi-arm derives gets the reference at this quantile of its own.
 MANIPULABILITY_QUANTILE = 0.45
 MANIPULABILITY_SAMPLES = 2000
 
