@@ -168,10 +168,13 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       # detached so that they outlive the call; matplotlib from .whl/mpl.tar.xz (carried), kept in $HOME/mpl
       [ -f .whl/mpl.tar.xz ] && mkdir -p "$HOME/mpl" && tar -xJf .whl/mpl.tar.xz -C "$HOME/mpl"
       rm -rf "$HOME/goals" && mkdir -p "$HOME/goals"
-      PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
-        d=$HOME/goals
-        '"$py"' scripts/reproduce.py --no-progress goals --device cuda --jobs 6 --out $d/page > $d/page.txt 2>&1
-        echo $? > $d/page.rc' > /dev/null 2>&1 < /dev/null &
+      # GOALS_PAGE=0: the off runs alone (beside pagestart, whose reproduce.py runs the goals section itself)
+      if [ "${GOALS_PAGE:-1}" != 0 ]; then
+        PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
+          d=$HOME/goals
+          '"$py"' scripts/reproduce.py --no-progress goals --device cuda --jobs 6 --out $d/page > $d/page.txt 2>&1
+          echo $? > $d/page.rc' > /dev/null 2>&1 < /dev/null &
+      else echo skipped > "$HOME/goals/page.rc"; fi
       for arm in fr3 ur5; do
         for seed in 0 1 2; do
           setsid nohup $py scripts/bench_goals.py --goals ${GOALS_M:-50} --hold 5 --seed $seed --quiet \
