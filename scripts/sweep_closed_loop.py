@@ -5,7 +5,7 @@ MuJoCo plant, no sockets, lockstep.
 
 Each configuration (a list of ``section.field=value`` overrides) runs on the same cases; for each case it reports
 the time to enter the 1 mm / 0.01 rad band for good, and the worst steady-state errors and u* jitter of the last
-second. This is how the defaults in shared/config.py were chosen (BENCHMARKS.md).
+second. This is how the defaults in shared/config/ were chosen (BENCHMARKS.md).
 
     python scripts/sweep_closed_loop.py --config '[]' --config '["mppi.samples=512"]' --workers 2
 """

@@ -56,7 +56,7 @@ import numpy as np
 
 from shared.arm_base import (ArmBase, JointLimits, _robot_data_file, add_torque_motors,
                              frame_index)
-from shared.errors import ConfigError, ModelError
+from shared.errors import ConfigError, ModelError, known_keys
 from shared.geometry import quat_wxyz_from_rotation
 
 ERD = "example-robot-data:"  # the prefix of a URDF (or SRDF) installed with example-robot-data
@@ -181,8 +181,6 @@ def parse_arm_file(data: dict[str, Any], base_dir: Path, source: str = "<arm fil
 
     unknown = [k for k in data if k not in KEYS]
     if unknown:
-        from shared.config import known_keys  # here: shared.config imports this module's users
-
         raise bad(unknown[0], data[unknown[0]], known_keys(unknown[0], KEYS))
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name.isidentifier():

@@ -5,6 +5,9 @@ Every error says what was wrong and what would be valid, and carries its evidenc
 
 from __future__ import annotations
 
+import difflib
+from typing import Iterable
+
 
 class SimppiError(Exception):
     """Base class of every error simppi raises on purpose."""
@@ -28,3 +31,15 @@ class ConfigError(SimppiError, ValueError):
 
 class ModelError(SimppiError):
     """The robot model could not be built (missing data file, unknown frame, ...)."""
+
+
+def known_keys(name: str, names: Iterable[str], prefix: str = "") -> str:
+    """What a misspelt key ``name`` should have been: the nearest known names (difflib's ratio >= 0.6, at most
+    three, dotted under ``prefix``), or every known name when none is near."""
+    names = sorted(names)
+    near = difflib.get_close_matches(name, names, n=3, cutoff=0.6)
+    where = f" of [{prefix}]" if prefix else ""
+    if near:
+        return f"a known key{where}: did you mean {' or '.join(f'{prefix}.{n}' if prefix else n for n in near)}?"
+    return f"a known key{where}: one of {names}"
+

@@ -1,0 +1,42 @@
+"""All parameters of simppi in one validated configuration: frozen dataclasses, a TOML file, flag overrides.
+
+One file configures both sides; each side reads the tables it owns. A value is validated where it is defined
+(``__post_init__``), and a bad one raises :class:`~shared.errors.ConfigError` naming the dotted field and what
+would be valid, before anything moves. One module per owner:
+
+    shared/config/model.py    [model]            both sides: the arm, its controlled frame and limit set
+    shared/config/mppi.py     [mppi] [horizon]   solver: samples, steps, noise, temperature (Algorithm 2, eq. 24-27)
+    shared/config/cost.py     [cost.*]           solver: tracking eq. 28, damping eq. 29, limits eq. 31-33,
+                                                 self-collision eq. 34, manipulability eq. 35, centering eq. 36-37,
+                                                 obstacles and self-distance (not in the paper)
+    shared/config/server.py   [server]           solver process: endpoint, device, budget, CURVE keys, faults
+    shared/config/robot.py    [robot] [law]      robot process: loop, deadlines, watchdog, keys; eq. 39-40
+    shared/config/safety.py   [brake] [safety]   robot: braking, the envelope; [plant] [franka]: what it drives
+    shared/config/whole.py    Config             the tables together and the checks that span them
+    shared/config/loader.py   load_config        defaults, a TOML file, overrides; the presets
+    shared/config/checks.py                      the validation helpers
+
+Overrides are ``section.field=value`` strings, the value in TOML syntax (``mppi.samples=256``,
+``mppi.sigma=[1,1,1,1,2,2,2]``, ``law.form="integrated_reference"``).
+"""
+
+from shared.config.checks import AUTH_MODES, AUTO_OFF_ON, IPC_PATH_MAX, NJ, check_vector
+from shared.config.cost import (CenteringCost, CollisionCost, CostConfig, DampingCost, LimitCost, ManipulabilityCost,
+                                SelfCollisionCost, SelfDistanceCost, TrackingCost)
+from shared.config.loader import PAPER_SETTINGS, load_config, parse_override, read_toml
+from shared.config.model import ModelConfig
+from shared.config.mppi import FUSIONS, PRECISIONS, SAMPLING_METHODS, SPLINE_KNOTS, HorizonConfig, MPPIConfig
+from shared.config.robot import SCHEMES, LawConfig, RobotConfig, check_law_stability
+from shared.config.safety import BrakeConfig, FrankaConfig, PlantConfig, SafetyConfig
+from shared.config.server import ServerConfig
+from shared.config.whole import Config
+from shared.errors import ConfigError, known_keys
+
+__all__ = [
+    "AUTH_MODES", "AUTO_OFF_ON", "FUSIONS", "IPC_PATH_MAX", "NJ", "PAPER_SETTINGS", "PRECISIONS", "SAMPLING_METHODS",
+    "SCHEMES", "SPLINE_KNOTS", "BrakeConfig", "CenteringCost", "CollisionCost", "Config", "ConfigError", "CostConfig",
+    "DampingCost", "FrankaConfig", "HorizonConfig", "LawConfig", "LimitCost", "ManipulabilityCost", "ModelConfig",
+    "MPPIConfig", "PlantConfig", "RobotConfig", "SafetyConfig", "SelfCollisionCost", "SelfDistanceCost",
+    "ServerConfig", "TrackingCost", "check_law_stability", "check_vector", "known_keys", "load_config",
+    "parse_override", "read_toml",
+]
