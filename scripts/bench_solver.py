@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.config import load_config
+from shared.config import STORM_LIKE, load_config
 from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION
 from shared.robot_model import READY_Q, RobotModel
@@ -58,8 +58,7 @@ METHODS = {
     "ours": [],
     "conventional": ['mppi.method="conventional"'],
     "spline": ['mppi.method="spline"', 'horizon.mode="fixed"'],
-    "storm_like": ['mppi.method="conventional"', "mppi.samples=500", "mppi.steps=30", "mppi.coarse_steps=30",
-                   'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"'],
+    "storm_like": list(STORM_LIKE),  # shared/presets/storm_like.toml
 }
 # The paper's numbers (ms per solve): section IV-B.1 (real FR3, RTX 2070 Super), IV-C (simulation, RTX 3080),
 # IV-D.1 (STORM, simulation); Table I for the stages.

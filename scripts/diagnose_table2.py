@@ -29,7 +29,8 @@ import numpy as np
 from harness.closed_loop import first_time_below_for_good, run_closed_loop
 from harness.ideal_plant import IdealPlant
 from harness.experiments.planar_rest import goal_q
-from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config
+from shared.planar_arm import TABLE2_GOAL, PlanarArm
+from shared.config import planar_config
 
 
 def realised_accel(t: np.ndarray, q: np.ndarray, dq: np.ndarray, dt: float) -> np.ndarray:

@@ -16,7 +16,8 @@ from shared.errors import ConfigError, SimppiError
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration file (see shared/config/, docs/configuration.md)")
+    parser.add_argument("--config", metavar="FILE",
+                        help="TOML configuration file (docs/configuration.md; presets: shared/presets/)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="override one configuration value, TOML syntax (repeatable), e.g. mppi.samples=256")
     parser.add_argument("--arm", metavar="FILE", help="an arm file (TOML, docs/arms.md): the arm both sides drive "

@@ -4,6 +4,8 @@
     simppi-config show --config my.toml --set mppi.samples=256
     simppi-config show --set 'model.robot="ur5"' --section mppi    # one table: the UR5's own defaults included
     simppi-config show --config my.toml > effective.toml     # loading effective.toml gives the same configuration
+    simppi-config presets                                    # the shipped presets (shared/presets/*.toml) and files
+    simppi-config show --config "$(simppi-config presets --path paper)"   # the paper's settings, in full
 
 What it prints is the configuration the solver and robot commands would build from the same ``--config`` and
 ``--set`` (shared.config.load_config: defaults, then the file, then the overrides, the chosen arm's own defaults
@@ -19,7 +21,7 @@ import dataclasses
 import sys
 from typing import Any
 
-from shared.config import Config, known_keys, load_config
+from shared.config import Config, known_keys, load_config, preset_names, preset_path
 from shared.errors import ConfigError
 
 
@@ -92,11 +94,28 @@ def parser() -> argparse.ArgumentParser:
     show.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                       help="override one configuration value, TOML syntax (repeatable), e.g. mppi.samples=256")
     show.add_argument("--section", metavar="TABLE", help="print only this table (e.g. mppi, cost.tracking)")
+    presets = sub.add_parser("presets", help="list the shipped presets: name, file, what it is (the file's first "
+                                             "comment line); each file loads with --config")
+    presets.add_argument("--path", metavar="NAME", help="print only the file of preset NAME")
     return p
+
+
+def presets_text() -> str:
+    """One line per shipped preset: its name, its file, and its file's first comment line."""
+    lines = []
+    for name in preset_names():
+        path = preset_path(name)
+        first = next((line.lstrip("# ").strip() for line in path.read_text().splitlines() if line.startswith("#")),
+                     "")
+        lines.append(f"{name:<12} {path}\n    {first}")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.command == "presets":
+        sys.stdout.write(f"{preset_path(args.path)}\n" if args.path is not None else presets_text())
+        return 0
     cfg = load_config(args.config, args.overrides)
     sys.stdout.write(config_toml(cfg, args.section))
     return 0

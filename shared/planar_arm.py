@@ -7,7 +7,8 @@ L2 = 0.4 m, 1 kg. Gravity acts along -z, so it exerts no joint torque. Forward k
     x = L1 cos q1 + L2 cos(q1 + q2),   y = L1 sin q1 + L2 sin(q1 + q2),   z = 0.
 
 :class:`PlanarArm` is an :class:`shared.arm.Arm` (registered as "planar2" in ``shared.arm.arms``), so the same
-MujocoPlant, ControlLaw and FrameKinematics drive it. :func:`planar_config` is a complete configuration for it.
+MujocoPlant, ControlLaw and FrameKinematics drive it. ``shared.config.planar_config()`` is a complete configuration
+for it (Table II's, the preset shared/presets/planar.toml).
 """
 
 from __future__ import annotations
@@ -16,16 +17,12 @@ import functools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Iterable
 
 import numpy as np
 
 from shared.errors import ModelError
 from shared.geometry import quat_wxyz_from_rotation
 from shared.robot_model import ArmBase, JointLimits, add_torque_motors
-
-if TYPE_CHECKING:
-    from shared.config import Config
 
 LINK_LENGTHS_M = (0.5, 0.4)
 LINK_MASSES_KG = (2.0, 1.0)
@@ -43,41 +40,12 @@ PLANT_DAMPING_NM_S_RAD = 0.003
 START_Q = (0.0, math.pi / 2)  # tip at (0.5, 0.4, 0)
 TABLE2_GOAL = (0.35, 0.55, 0.0)  # 0.21 m from the start, inside the annulus 0.1 m < r < 0.9 m
 
-# Table II's setup: N = 5000, K = 50, P = 2, eq. 41-42 with Q1 = 100, Q2 = 10000, R = 1 (as "section.field=value"
-# overrides: every other cost term off, no discount). The paper gives no time step, rate, sigma or clamp for the
-# arm; ours: the loop and the prediction steps at 10 ms (100 Hz; a 0.5 s horizon: with 1 ms steps the 50 ms
-# horizon makes R = 1 outweigh the tracking cost and the arm oscillates), sigma = 1 rad/s^2; law.kv is left
-# unset, so the configuration takes 1 / robot.period_s = 100 (eq. 40 as written).
-PLANAR_PERIOD_S = 0.01
-PLANAR_DEFAULTS: tuple[str, ...] = (
-    'model.robot="planar2"', f'model.frame="{FRAME}"',
-    "mppi.samples=5000", "mppi.steps=50", "mppi.coarse_steps=0", "mppi.discount=1.0",
-    f"mppi.dt1_s={PLANAR_PERIOD_S!r}", f"robot.period_s={PLANAR_PERIOD_S!r}",
-    f"robot.watchdog_ms={5e3 * PLANAR_PERIOD_S!r}",  # 5 ticks, as the FR3's 5 ms
-    "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]", "mppi.ddq_max=20.0",
-    # the paper's Table II method: lambda = 1, purely random samples (the FR3's goal-time target is 6-D)
-    'mppi.temperature_mode="fixed"', 'mppi.goal_ik="off"', 'mppi.informed="off"',
-    'horizon.mode="fixed"', f"horizon.fixed_dt2_s={PLANAR_PERIOD_S!r}",
-    'cost.tracking.form="eq41"', "cost.tracking.w_pos=100.0", "cost.tracking.w_terminal=10000.0",
-    "cost.damping.enabled=false", "cost.limits.enabled=false", "cost.self_collision.enabled=false",
-    "cost.manipulability.enabled=false", "cost.centering.enabled=false",
-    f"robot.start_q=[{START_Q[0]!r}, {START_Q[1]!r}]",
-)
-
-
 # What model.robot = "planar2" alone brings (shared.arm.ArmDescription.config_defaults): per-joint vectors of its two
-# joints (PLANAR_DEFAULTS's), its start pose, no self-collision term (the network is the FR3's).
+# joints (shared/presets/planar.toml's), its start pose, no self-collision term (the network is the FR3's).
 ARM_DEFAULTS: tuple[str, ...] = (
     "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]",
     f"robot.start_q=[{START_Q[0]!r}, {START_Q[1]!r}]", "cost.self_collision.enabled=false",
 )
-
-
-def planar_config(overrides: Iterable[str] = ()) -> Config:
-    """The planar arm's configuration: PLANAR_DEFAULTS, then ``overrides`` (``section.field=value``)."""
-    from shared.config import load_config
-
-    return load_config(overrides=[*PLANAR_DEFAULTS, *overrides])
 
 
 def joint_limits(limit_set: str = LIMIT_SET) -> JointLimits:

@@ -8,7 +8,7 @@ import pytest
 from shared.arm import Arm, ArmDescription, arm_description, arms, build_arm
 from shared.config import Config, ModelConfig, load_config
 from shared.errors import ConfigError, ModelError
-from shared.planar_arm import planar_config
+from shared.config import planar_config
 
 ARM_NAMES = tuple(arms)
 

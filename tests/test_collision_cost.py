@@ -215,7 +215,7 @@ def test_solver_loads_the_plant_covering_spheres():
     other = arm_spheres(load_config(overrides=[f'cost.collision.spheres="{spheres_path("fr3")}"']))
     assert len(other.radius) == load_link_spheres("fr3").count != len(js.radius)
     assert arm_spheres(load_config(overrides=["cost.collision.enabled=false"])) is None
-    from shared.planar_arm import planar_config
+    from shared.config import planar_config
 
     assert arm_spheres(planar_config()) is None
 

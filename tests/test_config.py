@@ -6,7 +6,8 @@ import dataclasses
 
 import pytest
 
-from shared.config import PAPER_SETTINGS, Config, load_config, parse_override
+from shared.config import (PAPER_SETTINGS, PLANAR_DEFAULTS, STORM_LIKE, Config, load_config, parse_override,
+                           preset, preset_names, preset_path)
 from shared.errors import ConfigError
 
 
@@ -29,6 +30,35 @@ def test_paper_settings_restore_the_papers_method():
     assert (cfg.mppi.goal_ik, cfg.mppi.informed, cfg.mppi.temperature_mode) == ("off", "off", "fixed")
     assert (cfg.mppi.temperature, cfg.horizon.dt2_max_s, cfg.cost.tracking.w_ori) == (1.0, 0.25, 10.0)
     assert cfg.mppi.informed_guide_w == 0.0
+
+
+@pytest.mark.parametrize("name", ["paper", "storm_like", "planar"])
+def test_a_preset_file_loads_as_its_overrides(name):
+    """Each shipped preset (shared/presets/NAME.toml) loaded as a --config file gives the configuration its overrides
+    give, and that configuration holds each value the file sets."""
+    from_file = load_config(preset_path(name))
+    assert from_file == load_config(overrides=preset(name))
+    assert name in preset_names()
+    flat = dataclasses.asdict(from_file)
+    for text in preset(name):
+        key, value = parse_override(text)
+        *tables, leaf = key.split(".")
+        got = flat
+        for part in tables:
+            got = got[part]
+        assert got[leaf] == (tuple(value) if isinstance(value, list) else value), key
+
+
+def test_the_named_presets_are_their_files():
+    """PAPER_SETTINGS, STORM_LIKE and PLANAR_DEFAULTS are the presets' files; an unknown preset names the shipped
+    ones."""
+    assert (PAPER_SETTINGS, STORM_LIKE, PLANAR_DEFAULTS) == (preset("paper"), preset("storm_like"), preset("planar"))
+    cfg = load_config(overrides=STORM_LIKE)
+    assert (cfg.mppi.method, cfg.mppi.samples, cfg.mppi.steps, cfg.horizon.fixed_dt2_s, cfg.cost.tracking.form) == \
+        ("conventional", 500, 30, 0.02, "eq43")
+    with pytest.raises(ConfigError) as err:
+        preset("storm")
+    assert err.value.field == "preset" and "storm_like" in err.value.valid
 
 
 @pytest.mark.parametrize("overrides, expect", [

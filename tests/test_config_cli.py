@@ -103,6 +103,25 @@ def test_the_command_prints_the_effective_configuration(tmp_path):
     assert load_config(out) == load_config(src, ["mppi.samples=32"])
 
 
+def test_the_command_lists_the_presets_and_their_files(tmp_path):
+    """simppi-config presets: one entry per shipped preset with its file; --path NAME prints the file, which
+    ``show --config`` loads to the preset's configuration; an unknown name is refused in one line, exit 2."""
+    from shared.config import preset, preset_names
+
+    got = run_cli("presets")
+    assert got.returncode == 0, got.stderr
+    for name in preset_names():
+        assert f"{name} " in got.stdout
+    path = run_cli("presets", "--path", "paper")
+    assert path.returncode == 0 and path.stdout.strip().endswith("shared/presets/paper.toml")
+    shown = run_cli("show", "--config", path.stdout.strip())
+    out = tmp_path / "paper.toml"
+    out.write_text(shown.stdout)
+    assert load_config(out) == load_config(overrides=preset("paper"))
+    bad = run_cli("presets", "--path", "storm")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "storm_like" in bad.stderr
+
+
 def test_the_command_refuses_a_misspelt_key_in_one_line():
     """A misspelt override: exit 2, one line naming the key and the nearest name, nothing on stdout."""
     got = run_cli("show", "--set", "mppi.sampels=32")

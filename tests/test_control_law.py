@@ -89,7 +89,8 @@ def test_brake_brings_the_arm_to_rest_and_holds(model, form):
 
 
 def _arm_and_config(name):
-    from shared.planar_arm import PlanarArm, planar_config
+    from shared.planar_arm import PlanarArm
+    from shared.config import planar_config
 
     if name == "planar2":
         return PlanarArm(), planar_config()
@@ -100,7 +101,7 @@ def _arm_and_config(name):
 
 def test_kv_defaults_to_one_over_the_period():
     """law.kv unset is 1 / robot.period_s (eq. 40 as written needs kv * period = 1); a given kv is kept."""
-    from shared.planar_arm import planar_config
+    from shared.config import planar_config
 
     assert load_config().law.kv == 1000.0
     assert planar_config().law.kv * planar_config().robot.period_s == pytest.approx(1.0, abs=1e-12)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.config import load_config
+from shared.config import STORM_LIKE, load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices, planner_guide, run_python_ok
@@ -19,8 +19,7 @@ METHODS = {
     "single_instance": [],
     "conventional": ['mppi.method="conventional"'],
     "spline": ['mppi.method="spline"', 'horizon.mode="fixed"'],
-    "storm_like": ['mppi.method="conventional"', "mppi.samples=50", "mppi.steps=30", "mppi.coarse_steps=30",
-                   'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"'],
+    "storm_like": [*STORM_LIKE, "mppi.samples=50"],
     "informed": ['mppi.informed="on"', "mppi.informed_guide_w=0.5"],
     "relative_temperature": ['mppi.temperature_mode="relative"', "mppi.steps=20", "mppi.coarse_steps=5"],
 }

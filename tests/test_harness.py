@@ -162,7 +162,8 @@ def test_in_process_link_keeps_the_solver_session_rules():
 @pytest.mark.parametrize("arm", ["planar2"])
 def test_planar_arm_runs_through_the_loop(arm):
     """The 2-joint arm's states and commands go through RobotLoop in memory (the wire stays 7 joints)."""
-    from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config
+    from shared.planar_arm import TABLE2_GOAL, PlanarArm
+    from shared.config import planar_config
     from shared.protocol import StateMsg, decode, encode_state
 
     cfg = planar_config(["mppi.samples=32", "mppi.steps=10"])

@@ -8,8 +8,8 @@ import pinocchio as pin
 import pytest
 
 from shared.errors import ConfigError, ModelError
-from shared.planar_arm import (LINK_LENGTHS_M, START_Q, TABLE2_GOAL, PlanarArm,
-                               forward_kinematics_xy, planar_config)
+from shared.planar_arm import LINK_LENGTHS_M, START_Q, TABLE2_GOAL, PlanarArm, forward_kinematics_xy
+from shared.config import planar_config
 from solver_side import reference as ref
 from solver_side.kernels.kinematics import forward_kinematics, make_chain
 from solver_side.planner import Planner
@@ -130,7 +130,7 @@ def test_solver_and_robot_processes_refuse_the_planar_arm():
     import argparse
 
     from shared.cli import build_config
-    from shared.planar_arm import PLANAR_DEFAULTS
+    from shared.config import PLANAR_DEFAULTS
 
     args = argparse.Namespace(config=None, overrides=list(PLANAR_DEFAULTS))
     with pytest.raises(ConfigError) as err:

@@ -262,7 +262,8 @@ def test_a_signal_added_to_the_table_reaches_the_trace_the_recording_and_the_rep
     from robot_side.loop import RobotLoop
     from robot_side.plants.mujoco_plant import MujocoPlant
     from shared.goals import Goal, GoalSchedule
-    from shared.planar_arm import TABLE2_GOAL, PlanarArm, planar_config
+    from shared.planar_arm import TABLE2_GOAL, PlanarArm
+    from shared.config import planar_config
     from solver_side.planner import Planner
 
     monkeypatch.setattr(tick_record, "FIELDS", tick_record.FIELDS + (

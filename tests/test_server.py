@@ -279,7 +279,7 @@ def test_server_and_link_reject_messages_of_another_arm(endpoint):
     """Over real sockets, a solver configured for the planar arm rejects an FR3 state (counted, unanswered), and a
     link of the planar arm rejects a 7-joint command: each as wrong_dof."""
     from shared.arm import build_arm
-    from shared.planar_arm import planar_config
+    from shared.config import planar_config
 
     cfg = planar_config([f'server.endpoint="{endpoint}"', PLAIN])
     srv = SolverServer(cfg, Planner(cfg, build_arm(cfg.model).kinematic_chain(), "cpu"), context=zmq.Context())

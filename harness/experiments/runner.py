@@ -20,7 +20,7 @@ import numpy as np
 from harness.closed_loop import Trace, first_time_below_for_good, run_closed_loop
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, final_entry, settled
 from shared.config import load_config
-from shared.planar_arm import planar_config
+from shared.config import planar_config
 
 
 def envelope_line(label: str, trace) -> str:

@@ -8,6 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from shared.config import STORM_LIKE
 from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION
 
@@ -21,12 +22,15 @@ FIG11_GOAL = np.asarray(FIG11_POSITION)
 FIG11_DEADLINE_S = 2.0  # issue 12's Fig. 11 target: e_cur < 1e-3 within this
 
 
-STORM_DEFAULT = ['mppi.method="conventional"', "mppi.samples=500", "mppi.steps=30", "mppi.coarse_steps=30",
-                 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"']
+# shared/presets/storm_like.toml: Algorithm 1, N = 500, K = 30 of 0.02 s, eq. 43
+STORM_DEFAULT = list(STORM_LIKE)
 
 
-STORM_OURS = ['mppi.method="conventional"', "mppi.samples=128", "mppi.steps=64", "mppi.coarse_steps=64",
-              'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"']
+STORM_OURS = [*STORM_LIKE, "mppi.samples=128", "mppi.steps=64", "mppi.coarse_steps=64"]  # at the paper's N and K
+
+
+# Fig. 15: STORM's sizes with the paper's own tracking cost eq. 28 (the preset without its cost.tracking.form)
+STORM_EQ28 = [s for s in STORM_LIKE if not s.startswith("cost.tracking.form=")]
 
 
 class Sizes(NamedTuple):
@@ -45,7 +49,7 @@ FULL = {
     "fig11": Sizes((), 10.0, {}),
     "fig13": Sizes((), 6.0, {}),
     "table3": Sizes((), 10.0, {"storm_default": STORM_DEFAULT, "storm_ours": STORM_OURS}),
-    "fig15": Sizes((), 45.0, {"every_s": 5.0, "storm": STORM_DEFAULT[:-1]}),
+    "fig15": Sizes((), 45.0, {"every_s": 5.0, "storm": STORM_EQ28}),
     "goals": Sizes((), 5.0, {"goals": 50, "seeds": (0, 1, 2)}),  # duration_s: each goal's hold
 }
 
@@ -65,7 +69,7 @@ QUICK = {
                                                 "mppi.coarse_steps=6"],
                                "storm_ours": [*STORM_OURS, "mppi.samples=16", "mppi.steps=8", "mppi.coarse_steps=8"],
                                "ours": list(_SMALL)}),
-    "fig15": Sizes(_SMALL, 0.9, {"every_s": 0.1, "storm": [*STORM_DEFAULT[:-1], "mppi.samples=16", "mppi.steps=6",
+    "fig15": Sizes(_SMALL, 0.9, {"every_s": 0.1, "storm": [*STORM_EQ28, "mppi.samples=16", "mppi.steps=6",
                                                           "mppi.coarse_steps=6"]}),
     "goals": Sizes(_SMALL, 1.0, {"goals": 2, "seeds": (0,)}),
 }

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from harness.closed_loop import first_time_below_for_good
-from shared.planar_arm import PlanarArm, TABLE2_GOAL, planar_config
+from shared.planar_arm import PlanarArm, TABLE2_GOAL
+from shared.config import planar_config
 from .planar_rest import goal_q, rest_equilibrium
 from .plots import plot_errors
 from .runner import Runner, constant, downsample, fmt, solve_ms

@@ -13,7 +13,8 @@ would be valid, before anything moves. One module per owner:
     shared/config/robot.py    [robot] [law]      robot process: loop, deadlines, watchdog, keys; eq. 39-40
     shared/config/safety.py   [brake] [safety]   robot: braking, the envelope; [plant] [franka]: what it drives
     shared/config/whole.py    Config             the tables together and the checks that span them
-    shared/config/loader.py   load_config        defaults, a TOML file, overrides; the presets
+    shared/config/loader.py   load_config        defaults, a TOML file, overrides
+    shared/config/presets.py  PAPER_SETTINGS ... the presets, shared/presets/*.toml, as overrides
     shared/config/checks.py                      the validation helpers
 
 Overrides are ``section.field=value`` strings, the value in TOML syntax (``mppi.samples=256``,
@@ -23,9 +24,11 @@ Overrides are ``section.field=value`` strings, the value in TOML syntax (``mppi.
 from shared.config.checks import AUTH_MODES, AUTO_OFF_ON, IPC_PATH_MAX, NJ, check_vector
 from shared.config.cost import (CenteringCost, CollisionCost, CostConfig, DampingCost, LimitCost, ManipulabilityCost,
                                 SelfCollisionCost, SelfDistanceCost, TrackingCost)
-from shared.config.loader import PAPER_SETTINGS, load_config, parse_override, read_toml
+from shared.config.loader import load_config, parse_override, read_toml
 from shared.config.model import ModelConfig
 from shared.config.mppi import FUSIONS, PRECISIONS, SAMPLING_METHODS, SPLINE_KNOTS, HorizonConfig, MPPIConfig
+from shared.config.presets import (PAPER_SETTINGS, PLANAR_DEFAULTS, PRESETS_DIR, STORM_LIKE, planar_config,
+                                   preset, preset_names, preset_path)
 from shared.config.robot import SCHEMES, LawConfig, RobotConfig, check_law_stability
 from shared.config.safety import BrakeConfig, FrankaConfig, PlantConfig, SafetyConfig
 from shared.config.server import ServerConfig
@@ -33,10 +36,11 @@ from shared.config.whole import Config
 from shared.errors import ConfigError, known_keys
 
 __all__ = [
-    "AUTH_MODES", "AUTO_OFF_ON", "FUSIONS", "IPC_PATH_MAX", "NJ", "PAPER_SETTINGS", "PRECISIONS", "SAMPLING_METHODS",
+    "AUTH_MODES", "AUTO_OFF_ON", "FUSIONS", "IPC_PATH_MAX", "NJ", "PAPER_SETTINGS", "PLANAR_DEFAULTS",
+    "PRECISIONS", "PRESETS_DIR", "STORM_LIKE", "SAMPLING_METHODS",
     "SCHEMES", "SPLINE_KNOTS", "BrakeConfig", "CenteringCost", "CollisionCost", "Config", "ConfigError", "CostConfig",
     "DampingCost", "FrankaConfig", "HorizonConfig", "LawConfig", "LimitCost", "ManipulabilityCost", "ModelConfig",
     "MPPIConfig", "PlantConfig", "RobotConfig", "SafetyConfig", "SelfCollisionCost", "SelfDistanceCost",
     "ServerConfig", "TrackingCost", "check_law_stability", "check_vector", "known_keys", "load_config",
-    "parse_override", "read_toml",
+    "parse_override", "planar_config", "preset", "preset_names", "preset_path", "read_toml",
 ]

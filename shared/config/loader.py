@@ -127,14 +127,3 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = (),
     except TypeError as exc:  # a wrongly typed table somewhere
         raise ConfigError("config", data, f"tables and values of the documented layout ({exc})") from exc
 
-
-# The defaults are simppi's ("setting B" of BENCHMARKS.md, picked by scripts/bench_goals.py on random 6-D goals):
-# the goal-time joint target with informed samples and their guide, eq. 25's lambda relative to the cost spread,
-# a horizon of at most 1.05 s and w_ori = 50. These overrides restore the paper's own settings (lambda = 1, purely
-# random samples, dt2 up to 0.25 s, w_ori = 10, samples not bounded by the robot's stop bound, no self-distance
-# term), for the comparisons that need them: `--set` each, or load_config(overrides=[*PAPER_SETTINGS, ...]).
-PAPER_SETTINGS: tuple[str, ...] = (
-    'mppi.temperature_mode="fixed"', 'mppi.goal_ik="off"', 'mppi.informed="off"', "mppi.informed_guide_w=0.0",
-    "mppi.informed_guide_fade=0.0", "horizon.dt2_max_s=0.25", "cost.tracking.w_ori=10.0", "mppi.slow_step_factor=1.0",
-    "mppi.stop_bound=false", "cost.self_distance.enabled=false",
-)
