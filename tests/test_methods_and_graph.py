@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.config import load_config
+from shared.config import STORM_LIKE, load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices, planner_guide, run_python_ok
@@ -19,8 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 METHOD_CONFIGS = [
     ['mppi.method="conventional"'],
-    ['mppi.method="conventional"', "mppi.samples=50", "mppi.steps=30", "mppi.coarse_steps=30",
-     'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"', "cost.fine_stride=4"],
+    [*STORM_LIKE, "mppi.samples=50", "cost.fine_stride=4"],
     ['mppi.method="spline"'],
     ['mppi.method="spline"', 'horizon.mode="fixed"', "mppi.temperature=0.2", "mppi.exploration=3.0",
      "cost.manipulability.reference=1.0"],

@@ -50,7 +50,6 @@ class LaunchRecorder:
 
 def test_every_configurable_method_is_a_plugin():
     """Each mppi.method has its module's method, named after it; an unknown name is refused, naming the valid."""
-    assert set(METHODS) == set(SAMPLING_METHODS)
     for name in SAMPLING_METHODS:
         assert sampling_method(name).name == name
     with pytest.raises(KeyError, match="expected one of"):

@@ -23,7 +23,7 @@ Overrides are ``section.field=value`` strings, the value in TOML syntax (``mppi.
 
 from shared.config.checks import AUTH_MODES, AUTO_OFF_ON, IPC_PATH_MAX, NJ, check_vector
 from shared.config.cost import (CenteringCost, CollisionCost, CostConfig, DampingCost, LimitCost, ManipulabilityCost,
-                                SelfCollisionCost, SelfDistanceCost, TrackingCost)
+                                SelfCollisionCost, SelfDistanceCost, TRACKING_FORMS, TrackingCost)
 from shared.config.loader import load_config, parse_override, read_toml
 from shared.config.model import ModelConfig
 from shared.config.mppi import FUSIONS, PRECISIONS, SAMPLING_METHODS, SPLINE_KNOTS, HorizonConfig, MPPIConfig
@@ -36,11 +36,11 @@ from shared.config.whole import Config
 from shared.errors import ConfigError, known_keys
 
 __all__ = [
-    "AUTH_MODES", "AUTO_OFF_ON", "FUSIONS", "IPC_PATH_MAX", "NJ", "PAPER_SETTINGS", "PLANAR_DEFAULTS",
-    "PRECISIONS", "PRESETS_DIR", "STORM_LIKE", "SAMPLING_METHODS",
-    "SCHEMES", "SPLINE_KNOTS", "BrakeConfig", "CenteringCost", "CollisionCost", "Config", "ConfigError", "CostConfig",
-    "DampingCost", "FrankaConfig", "HorizonConfig", "LawConfig", "LimitCost", "ManipulabilityCost", "ModelConfig",
-    "MPPIConfig", "PlantConfig", "RobotConfig", "SafetyConfig", "SelfCollisionCost", "SelfDistanceCost",
-    "ServerConfig", "TrackingCost", "check_law_stability", "check_vector", "known_keys", "load_config",
-    "parse_override", "planar_config", "preset", "preset_names", "preset_path", "read_toml",
+    "AUTH_MODES", "AUTO_OFF_ON", "FUSIONS", "IPC_PATH_MAX", "NJ", "PAPER_SETTINGS", "PLANAR_DEFAULTS", "PRECISIONS",
+    "PRESETS_DIR", "SAMPLING_METHODS", "SCHEMES", "SPLINE_KNOTS", "STORM_LIKE", "TRACKING_FORMS", "BrakeConfig",
+    "CenteringCost", "CollisionCost", "Config", "ConfigError", "CostConfig", "DampingCost", "FrankaConfig",
+    "HorizonConfig", "LawConfig", "LimitCost", "MPPIConfig", "ManipulabilityCost", "ModelConfig", "PlantConfig",
+    "RobotConfig", "SafetyConfig", "SelfCollisionCost", "SelfDistanceCost", "ServerConfig", "TrackingCost",
+    "check_law_stability", "check_vector", "known_keys", "load_config", "parse_override", "planar_config", "preset",
+    "preset_names", "preset_path", "read_toml"
 ]

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from shared.config.checks import AUTO_OFF_ON, _check_bool, _check_choice, _check_number
 from shared.errors import ConfigError
 
+# cost.tracking.form (TrackingCost); the solver's CostParams.tracking_form is the index in this order
+TRACKING_FORMS = ("eq28", "eq43", "eq41")
 
 @dataclass(frozen=True)
 class TrackingCost:
@@ -34,7 +36,7 @@ class TrackingCost:
         s = "cost.tracking"
         _check_number(s, "lookahead_s", self.lookahead_s, 0.0, 10.0)
         _check_bool(s, "enabled", self.enabled)
-        _check_choice(s, "form", self.form, ("eq28", "eq43", "eq41"))
+        _check_choice(s, "form", self.form, TRACKING_FORMS)
         for name in ("w_pos", "w_ori", "rho_goal", "w_terminal"):
             _check_number(s, name, getattr(self, name), 0.0)
         _check_number(s, "b1_m", self.b1_m, 0.0)

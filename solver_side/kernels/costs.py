@@ -11,7 +11,7 @@ from __future__ import annotations
 import warp as wp
 
 from shared import cost_terms
-from shared.config import Config
+from shared.config import TRACKING_FORMS, Config  # TRACKING_FORMS: CostParams.tracking_form's order
 from .dtypes import mat33, scalar, vec3
 from .kinematics import HALF, ONE, ZERO
 from .self_collision import MAX_DOF
@@ -51,7 +51,6 @@ def check_term_slots(namespace: dict, table: tuple) -> None:
 
 
 check_term_slots(globals(), cost_terms.COST_TERMS)
-TRACKING_FORMS = ("eq28", "eq43", "eq41")  # cost.tracking.form, in CostParams.tracking_form's order
 
 
 @wp.struct

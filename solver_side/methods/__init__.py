@@ -4,12 +4,16 @@ them once (``Planner.stages``)."""
 
 from __future__ import annotations
 
+from shared.config import SAMPLING_METHODS
+
 from .base import SamplingMethod, Stage, TrajectoryMethod
 from .conventional import Conventional
 from .single_instance import SingleInstance
 from .spline import Spline
 
-METHODS: dict[str, SamplingMethod] = {m.name: m for m in (SingleInstance(), Conventional(), Spline())}
+# mppi.method's names are the config's (shared.config.SAMPLING_METHODS); each has its plug-in, by the plug-in's name
+_PLUGINS = {m.name: m for m in (SingleInstance(), Conventional(), Spline())}
+METHODS: dict[str, SamplingMethod] = {name: _PLUGINS[name] for name in SAMPLING_METHODS}
 
 
 def sampling_method(name: str) -> SamplingMethod:
