@@ -32,6 +32,24 @@ def test_paper_settings_restore_the_papers_method():
     assert cfg.mppi.informed_guide_w == 0.0
 
 
+@pytest.mark.parametrize("sets, field, other", [
+    (["mppi.dt1_s=0.002"], "mppi.dt1_s", "robot.period_s = 0.001"),
+    (["robot.period_s=0.002"], "mppi.dt1_s", "robot.period_s = 0.002"),
+    (["mppi.ddq_max=12.0"], "mppi.ddq_max", "safety.ddq_max = 10.0"),
+    (["safety.ddq_max=9.0"], "mppi.ddq_max", "safety.ddq_max = 9.0"),
+])
+def test_fields_that_mean_one_thing_are_checked_together(sets, field, other):
+    """The solver's first step is the robot's tick (mppi.dt1_s = robot.period_s) and its u* clamp stays within the
+    robot's (mppi.ddq_max <= safety.ddq_max): one without the other is refused in one line naming both; together
+    they load."""
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=sets)
+    assert err.value.field == field and other in err.value.valid and "\n" not in str(err.value)
+    assert load_config(overrides=["mppi.dt1_s=0.002", "robot.period_s=0.002"]).mppi.dt1_s == 0.002
+    assert load_config(overrides=["mppi.ddq_max=12.0", "safety.ddq_max=12.0"]).mppi.ddq_max == 12.0
+    assert load_config(overrides=["mppi.ddq_max=5.0"]).mppi.ddq_max == 5.0  # a stricter planner
+
+
 @pytest.mark.parametrize("name", ["paper", "storm_like", "planar"])
 def test_a_preset_file_loads_as_its_overrides(name):
     """Each shipped preset (shared/presets/NAME.toml) loaded as a --config file gives the configuration its overrides

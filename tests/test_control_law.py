@@ -105,8 +105,8 @@ def test_kv_defaults_to_one_over_the_period():
 
     assert load_config().law.kv == 1000.0
     assert planar_config().law.kv * planar_config().robot.period_s == pytest.approx(1.0, abs=1e-12)
-    assert load_config(overrides=["robot.period_s=0.002"]).law.kv == 500.0
-    assert load_config(overrides=["robot.period_s=0.002", "law.kv=20.0"]).law.kv == 20.0
+    assert load_config(overrides=["robot.period_s=0.002", "mppi.dt1_s=0.002"]).law.kv == 500.0
+    assert load_config(overrides=["robot.period_s=0.002", "mppi.dt1_s=0.002", "law.kv=20.0"]).law.kv == 20.0
     from robot_side.control_law import ControlLaw as Law
     from shared.config import BrakeConfig, LawConfig
     from shared.robot_model import RobotModel

@@ -163,7 +163,8 @@ def test_solve_with_the_target_matches_reference(device, fade, chain, rng):
     """The whole solve with goal_ik on (informed landings on q*, the guide toward q* with its fade) against
     reference.solve given q*; the guide's total sits in its own slot and is w(e_cur) sum_k gamma^k |theta_k - q*|^2."""
     cfg = load_config(overrides=[*GUIDED, f"mppi.informed_guide_fade={fade}", "mppi.goal_ik_restarts=32",
-                                 "mppi.goal_ik_iterations=60", "mppi.ddq_max=1000.0", 'mppi.precision="float64"'])
+                                 "mppi.goal_ik_iterations=60", "mppi.ddq_max=1000.0", "safety.ddq_max=1000.0",
+                                 'mppi.precision="float64"'])
     planner = Planner(cfg, chain, device)
     guide = ref.TERM_NAMES.index("guide")
     for _ in range(3):

@@ -30,7 +30,7 @@ def informed_rows(planner: Planner, cfg, u: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("guide", [0.0, 3.0])
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_informed_rows_match_reference(precision, guide, chain, rng):
-    cfg = load_config(overrides=[*ON, f'mppi.precision="{precision}"', "mppi.ddq_max=1000.0",
+    cfg = load_config(overrides=[*ON, f'mppi.precision="{precision}"', "mppi.ddq_max=1000.0", "safety.ddq_max=1000.0",
                                  f"mppi.informed_guide_w={guide}"])
     planner = Planner(cfg, chain, "cpu")
     for _ in range(6):
@@ -79,7 +79,9 @@ def test_landing_reaches_a_nearby_goal_and_braking_stops(chain, rng):
     for mode, expect_good in (("on", True), ("off", False)):
         cfg = load_config(overrides=[f'mppi.informed="{mode}"', "mppi.informed_fractions=[1.0]",
                                      "mppi.informed_damping=0.001", 'mppi.goal_ik="off"',  # the per-solve IK
-                                     "mppi.ddq_max=1000.0"])  # unclamped on the short horizon near the goal
+                                     # unclamped on the short horizon near the goal (no stop bound either: its
+                                     # speed cap falls by ddq_max x stop_bound_lag_s / 2)
+                                     "mppi.ddq_max=1000.0", "safety.ddq_max=1000.0", "mppi.stop_bound=false"])
         planner = Planner(cfg, chain, "cpu")
         r = planner.solve(q, np.zeros(chain.dof), goal_pos, goal_rot)
         land = planner.last_samples()[2]  # a fresh planner: u = 0

@@ -399,7 +399,7 @@ def test_set_fine_step_plans_as_a_planner_built_with_that_step(chain, rng, devic
     captured again), on fresh random states; and back."""
     sets = ['mppi.precision="float64"', "mppi.samples=16", "mppi.steps=16", "mppi.coarse_steps=4"]
     cfg = load_config(overrides=sets)
-    built = Planner(load_config(overrides=[*sets, "mppi.dt1_s=0.002"]), chain, device)
+    built = Planner(load_config(overrides=[*sets, "mppi.dt1_s=0.002", "robot.period_s=0.002"]), chain, device)
     switched = Planner(cfg, chain, device)
     plain = Planner(cfg, chain, device)
     if device == "cpu":

@@ -20,7 +20,7 @@ class MPPIConfig:
     samples: int = 128  # N rollouts, one of them the zero offset (section IV-B)
     steps: int = 64  # K prediction steps in all
     coarse_steps: int = 10  # K2 steps of dt2 at the end; the first K1 = K - K2 use dt1 (section IV-B: 54 + 10)
-    dt1_s: float = 0.001  # step of the first segment [s], the robot's control period
+    dt1_s: float = 0.001  # step of the first segment [s], the robot's control period: = robot.period_s (Config)
     # A solver slower than the robot's tick (realtime: the robot holds each answer for several ticks) plans with
     # fine steps of slow_step_factor x dt1_s instead (not in the paper): with 1 ms steps its shortest horizon
     # (64 ms) is a few answers long, and the arm, arriving fast, circles the goal (docs/realtime.md, "A solver slower
@@ -45,7 +45,7 @@ class MPPIConfig:
     # Diagonal of the control-cost matrix R of eq. 24 [1/(rad/s^2)^2].
     control_cost: tuple[float, ...] = (0.01,) * NJ
     discount: float = 0.99  # gamma of the per-step discount gamma^k (section IV-B)
-    ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, docs/fr3.md)
+    ddq_max: float = 10.0  # |u*| clamp per joint [rad/s^2] (FR3 ddq_max, docs/fr3.md); at most safety.ddq_max
     # Plan within the robot's stop bound (not in the paper; shared/stop_bound.py, docs/paper_readings.md): every
     # sample's first acceleration is projected onto the joint guard's box (robot_side/safety.py) at the measured
     # state, made stricter by stop_bound_margin_rad of position margin and stop_bound_lag_s of reaction time, so

@@ -20,7 +20,7 @@ class RobotConfig:
     # Where the robot takes live goals (shared.goal_protocol), e.g. "tcp://*:5560"; "" = off.
     goal_endpoint: str = ""
     mode: str = "realtime"  # "realtime" (wall clock) or "lockstep" (sim time advances when the command arrives)
-    period_s: float = 0.001  # control period [s]
+    period_s: float = 0.001  # control period [s]; the solver's mppi.dt1_s is the same (Config checks)
     deadline_us: float = 700.0  # a tick waits this long after its start for its command [us]
     # Watchdog: brake when no valid new command (on time or late) came for this long [ms] of loop time (ticks of
     # period_s: wall time in realtime, simulated time in lockstep). 5 ms suits a solver that answers within the

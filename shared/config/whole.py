@@ -42,6 +42,7 @@ class Config:
             if len(value) != dof:
                 raise ConfigError(f"{section}.{name}", value, f"a list of {dof} finite numbers, one per joint of "
                                   f"model.robot = {self.model.robot!r}")
+        self._check_shared_meanings()
         own = None
         for name in ("damping", "armature", "frictionloss"):  # unset: the arm's own, stated in the configuration
             if getattr(self.plant, name) is None:
@@ -51,6 +52,19 @@ class Config:
             object.__setattr__(self, "law", dataclasses.replace(self.law, kv=1.0 / self.robot.period_s))
         self._check_start_q()
         check_law_stability(self.law, self.robot.period_s)
+
+    def _check_shared_meanings(self) -> None:
+        """Fields of two owners that describe one thing, checked together: the control period (the solver's first
+        segment steps by the robot's tick, eq. 16's dt1: mppi.dt1_s = robot.period_s) and the acceleration bound (the
+        robot's envelope clamps every reference acceleration to safety.ddq_max, so a u* clamp above it would score
+        motions the robot cuts: mppi.ddq_max <= safety.ddq_max; a lower one is a stricter planner)."""
+        if self.mppi.dt1_s != self.robot.period_s:
+            raise ConfigError("mppi.dt1_s", self.mppi.dt1_s, f"robot.period_s = {self.robot.period_s!r}, the control "
+                              "period the first segment steps by (set both; mppi.slow_step_factor plans with "
+                              "longer fine steps)")
+        if self.mppi.ddq_max > self.safety.ddq_max:
+            raise ConfigError("mppi.ddq_max", self.mppi.ddq_max, f"at most safety.ddq_max = {self.safety.ddq_max!r}, "
+                              "the robot's clamp of every reference acceleration (raise both)")
 
     def _check_start_q(self) -> None:
         """robot.start_q inside the model's joint limits: a start outside them would be a violation from tick 0."""
