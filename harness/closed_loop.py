@@ -96,7 +96,7 @@ def run_in_process(cfg: Config, model, goals: GoalSchedule | GoalFn, duration_s:
                    on_tick: Callable[[int], None] | None = None, send_velocity: bool = True,
                    world: World | None = None, plant=None) -> InProcessRun:
     """Run RobotLoop in lockstep for ``duration_s`` of simulated time from ``cfg.robot.start_q`` over an in-process
-    link; ``model`` is a RobotModel or a PlanarArm; ``on_tick(seq)`` after every solve; a reference (a function of
+    link; ``model`` is a FR3 or a PlanarArm; ``on_tick(seq)`` after every solve; a reference (a function of
     time) streams with its velocity unless ``send_velocity`` is False (StreamedReference). ``world``: the obstacles
     (shared.world.World; the robot owns their time, as simppi-robot --scene does); given, the MuJoCo plant gets its
     W_MAX mocap slots, so arm-obstacle contacts are physical and counted (``obstacle_contact_ticks``). ``plant``:

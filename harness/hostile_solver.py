@@ -39,7 +39,7 @@ def self_colliding_q(arm: str, seed: int = 0, tries: int = 20000) -> np.ndarray:
     """The first configuration inside ``arm``'s limits (uniform, seeded) in which MuJoCo's model of the arm has two
     links in contact."""
     from robot_side.plants.mujoco_plant import MujocoPlant
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
 
     cfg = load_config(overrides=[f'model.robot="{arm}"'])
@@ -99,7 +99,7 @@ def run_robot_against(policy: str, arm: str, duration_s: float, workdir, overrid
     import subprocess
     from pathlib import Path
 
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
 
     workdir = Path(workdir)
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--accel", type=float, default=1000.0, help="the magnitude of every answer [rad/s^2]")
     p.add_argument("--seed", type=int, default=0, help="for 'self': the seed of the search for a colliding pose")
     a = p.parse_args(argv)
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
 
     model = build_arm(load_config(overrides=[f'model.robot="{a.arm}"']).model)

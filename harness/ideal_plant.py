@@ -17,7 +17,7 @@ from robot_side.plants.base import PlantState
 
 
 class IdealPlant:
-    """The robot model (RobotModel or PlanarArm) stepped by its own Pinocchio dynamics, ``period_s`` per apply."""
+    """The robot model (FR3 or PlanarArm) stepped by its own Pinocchio dynamics, ``period_s`` per apply."""
 
     def __init__(self, model, period_s: float) -> None:
         self.model = model.pinocchio_model()

@@ -45,9 +45,9 @@ import numpy as np
 
 from robot_side.tracking import (DWELL_S, ORI_BAND_RAD, POS_BAND_M, FrameKinematics, final_entry,
                                  settled)
-from shared.arm import build_arm
+from shared.arms import build_arm
 from shared.config import load_config
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 
 
 class Goal(NamedTuple):
@@ -74,7 +74,7 @@ class GoalResult(NamedTuple):
     min_self_clearance_m: float | None = None
 
 
-def make_goals(model: RobotModel, count: int, seed: int, min_manipulability: float = 0.05,
+def make_goals(model: FR3, count: int, seed: int, min_manipulability: float = 0.05,
                clearance_m: float = 0.0, min_radius_m: float = 0.2, min_height_m: float = 0.1,
                max_tries: int = 100_000, self_guard=None, self_clearance_m: float = 0.0) -> list[Goal]:
     """``count`` goals as described in the module docstring, from ``np.random.default_rng(seed)``. With
@@ -186,7 +186,7 @@ def drive(driver: str, cfg, model, goals: list[Goal], hold_s: float, start_q, pr
     return DRIVERS[driver](cfg, model, schedule, hold_s * len(goals), start_q, on_tick=on_tick, **driver_options)
 
 
-def score(trace, model: RobotModel, goals: list[Goal], hold_s: float, period_s: float,
+def score(trace, model: FR3, goals: list[Goal], hold_s: float, period_s: float,
           self_guard=None) -> list[GoalResult]:
     """Per goal: reached (settled, DWELL_S), time to band, final errors, joint-limit excess and ticks, self-contact
     ticks, the final stay in the band, and with ``self_guard`` (robot_side.self_guard.SelfClearance, the robot's)

@@ -63,7 +63,7 @@ def use_offscreen_backend() -> str | None:
 
 
 class ArmPicture:
-    """Draws the arm ``robot`` (a shared.arm name) offscreen, ``width`` x ``height`` pixels, from a fixed camera
+    """Draws the arm ``robot`` (a shared.arms name) offscreen, ``width`` x ``height`` pixels, from a fixed camera
     looking at ``lookat`` [m] from ``distance`` [m], ``azimuth`` and ``elevation`` [deg]."""
 
     def __init__(self, robot: str = "fr3", limits: str = "", width: int = 480, height: int = 360,
@@ -71,7 +71,7 @@ class ArmPicture:
                  elevation: float = -18.0) -> None:
         import mujoco
 
-        from shared.arm import arm_description
+        from shared.arms import arm_description
 
         arm = arm_description(robot).model(limit_set=limits)
         spec = arm.mujoco_spec()
@@ -146,9 +146,9 @@ class ArmPicture:
 
 def recorded_arm(metadata: dict) -> str:
     """The arm a recording's metadata names ("robot"; the FR3 if none), registered from its arm file ("arm_file",
-    a user's arm: shared.arm.register_arm_file) when the recording names one."""
+    a user's arm: shared.arms.register_arm_file) when the recording names one."""
     if metadata.get("arm_file"):
-        from shared.arm import register_arm_file
+        from shared.arms import register_arm_file
 
         return register_arm_file(metadata["arm_file"]).name
     return metadata.get("robot", "fr3")

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from shared.arm import arm_description
+from shared.arms import arm_description
 
 WORLD_FRAME = "world"  # the root of the recording's frames: the plant's world (the arm's base sits at its origin)
 _PACKAGE = "package://example-robot-data/robots/"
@@ -54,7 +54,7 @@ def display_urdf(robot: str, urdf: str) -> str:
     the URDF the arm file names (the model's URDF drops them) put back on their links, and every mesh named by a
     file:// URI. An arm without an arm file (the planar arm) keeps its collision shapes only (Foxglove draws those
     when a link has no visual); a visual mesh that does not resolve keeps its name."""
-    from shared.arm_file import resolve_mesh
+    from shared.arms.arm_file import resolve_mesh
 
     root = ET.fromstring(urdf)
     for mj in root.findall("mujoco"):
@@ -76,10 +76,10 @@ def display_urdf(robot: str, urdf: str) -> str:
 
 
 class ArmScene:
-    """The arm ``robot`` (a shared.arm name) with limit set ``limits``: its description and its link transforms.
+    """The arm ``robot`` (a shared.arms name) with limit set ``limits``: its description and its link transforms.
 
     Args:
-        robot: "fr3", "ur5" (any arm of shared.arm.arms).
+        robot: "fr3", "ur5" (any arm of shared.arms.arms).
         limits: its limit set ("" = the default; it changes the URDF's <limit> values only).
     """
 

@@ -304,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     from robot_side.link import open_link
     from shared.unix_link import is_unix
     from robot_side.loop import RobotLoop, SolverTimeout
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.world import World, load_scene
 
     from shared.arm_clearance import ArmClearance

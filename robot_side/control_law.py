@@ -20,13 +20,13 @@ import pinocchio as pin
 
 from robot_side.envelope_kernels import law_accel
 from shared.config import BrakeConfig, LawConfig
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 
 
 class Dynamics:
     """M(q) and h(q, dq) of the robot model (Pinocchio ``crba`` and ``nonLinearEffects``)."""
 
-    def __init__(self, model: RobotModel) -> None:
+    def __init__(self, model: FR3) -> None:
         self.model = model.pinocchio_model()
         self.data = self.model.createData()
         self._mass = np.zeros((self.model.nv, self.model.nv))
@@ -54,7 +54,7 @@ class Dynamics:
 class ControlLaw:
     """Eq. 39-40 plus the brake, for one control period ``dt_s``."""
 
-    def __init__(self, model: RobotModel, law: LawConfig, brake: BrakeConfig, dt_s: float) -> None:
+    def __init__(self, model: FR3, law: LawConfig, brake: BrakeConfig, dt_s: float) -> None:
         self.law = law
         self.brake = brake
         self.dt = dt_s

@@ -58,7 +58,7 @@ from shared.errors import SimppiError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import GoalSchedule
 from shared.protocol import CommandMsg, StateMsg, new_run_id
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from shared.stats import LatencyStats, RunLength
 from shared.world import COL_ID, World
 
@@ -113,7 +113,7 @@ class RobotLoop:
     """The 1 kHz loop over one plant and one solver link (robot_side.link.Link: the ZeroMQ SolverLink, or the
     harness's in-process link to a planner)."""
 
-    def __init__(self, cfg: Config, model: RobotModel, plant: Plant, link: Link,
+    def __init__(self, cfg: Config, model: FR3, plant: Plant, link: Link,
                  schedule: GoalSchedule, trace: bool = False, recorder=None, view=None,
                  goal_server=None, world: World | None = None) -> None:
         self.cfg = cfg

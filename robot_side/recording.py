@@ -186,7 +186,7 @@ class _ArmChannels:
         from robot_side.arm_scene import ArmScene, foxglove_schema
 
         if arm.get("arm_file"):  # a user's arm: this process registers it from the same file
-            from shared.arm import register_arm_file
+            from shared.arms import register_arm_file
 
             register_arm_file(arm["arm_file"])
         self.scene = ArmScene(arm["robot"], arm.get("limits", ""))
@@ -439,7 +439,7 @@ class Recorder:
         pose_every: write the end-effector pose every this many ticks (the 3D view needs less than 1 kHz).
         world_capacity: world snapshots the ring holds (each 3 + W_MAX x 15 float64, 7.7 KB; 256: 2 MB).
         layout: the rows' robot_side.tick_record.TickLayout; given here, the recorder opens at once.
-        arm: the arm's name in shared.arm (``model.robot``): the writer adds /robot_description, /tf and
+        arm: the arm's name in shared.arms (``model.robot``): the writer adds /robot_description, /tf and
             /joint_states (every ``pose_every`` ticks) for Foxglove's 3D panel; None: none of them.
         limits: the arm's limit set (``model.limits``; "" = its default), for the URDF's limits.
         arm_file: the arm file of a user's arm (``model.arm``), which the writer process registers too.
@@ -476,7 +476,7 @@ class Recorder:
             raise RecordingError(f"the recording {self.path} needs a scalar t_s field in the tick layout (each "
                                  "message's time)")
         if self.arm is not None:  # the writer's /tf and /joint_states take the arm's joints from the row
-            from shared.arm import arm_description
+            from shared.arms import arm_description
 
             dof = arm_description(self.arm["robot"]).dof
             if dof != layout.dof:

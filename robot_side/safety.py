@@ -60,7 +60,7 @@ import numpy as np
 from robot_side import envelope_kernels as kernels
 from robot_side.control_law import Dynamics
 from shared.config import SafetyConfig
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from shared.stop_bound import guard_parameters, torque_capability  # noqa: F401  (re-exported)
 
 
@@ -89,7 +89,7 @@ def limit_step(last: np.ndarray, target: np.ndarray, rate: float) -> tuple[np.nd
     return target, False
 
 
-def reach_bound(model: RobotModel) -> tuple[np.ndarray, float]:
+def reach_bound(model: FR3) -> tuple[np.ndarray, float]:
     """(shoulder position [m], an upper bound of the controlled frame's distance from it [m]): the second joint's
     origin, and the sum of the link offsets from there to the frame (every joint after it only turns them). A goal
     farther than that from the shoulder cannot be reached in any configuration. About 0.986 m for the FR3 flange."""
@@ -109,14 +109,14 @@ def reach_bound(model: RobotModel) -> tuple[np.ndarray, float]:
     return shoulder, reach
 
 
-def base_core(arm_name: str, model: RobotModel) -> np.ndarray | None:
+def base_core(arm_name: str, model: FR3) -> np.ndarray | None:
     """The first link's spheres (shared/link_spheres.py) as (n, 3) rows (distance of the centre from the base's z
     axis, its height, the radius) [m], at q = 0; None for an arm without spheres. The first joint turns that link
     about the base's z axis, so a point is inside it at every angle of joint 1 when it is inside one of its spheres
     turned half a turn away (:func:`unreachable_reason`)."""
     import pinocchio as pin
 
-    from shared.arm_base import frame_index
+    from shared.arms.base import frame_index
     from shared.link_spheres import ARMS, load_link_spheres, world_spheres
 
     if arm_name not in ARMS:
@@ -164,7 +164,7 @@ class SafetyEnvelope:
     module docstring, operation for operation, so the results are bit-for-bit those of the plain formulas
     (tests/test_safety.py checks this against a direct transcription on random and hostile inputs)."""
 
-    def __init__(self, model: RobotModel, cfg: SafetyConfig, dt_s: float, dynamics: Dynamics | None = None) -> None:
+    def __init__(self, model: FR3, cfg: SafetyConfig, dt_s: float, dynamics: Dynamics | None = None) -> None:
         lim = model.limits
         n = model.dof
         self.cfg = cfg

@@ -28,7 +28,7 @@ k_d = 20 / s: 5 mrad at 0.1 rad/s), which matters most for a slow arm close to i
 joint inside its limits, so the rest configuration is clipped to them.
 
 One check is one compiled call (:func:`rest_clearance`): q_rest, the forward kinematics of the chain read from the
-Pinocchio model (shared.robot_model.chain_from_pinocchio: the solver's chain; the placements are Pinocchio's, the
+Pinocchio model (shared.arms.base.chain_from_pinocchio: the solver's chain; the placements are Pinocchio's, the
 product is taken here because reading Pinocchio's own results back, one binding call per joint, costs about 20 us a
 check against the 1 kHz tick's ~150 us), the spheres placed and the smallest pair clearance; nothing is allocated.
 tests/test_self_guard.py checks the placement against Pinocchio and the clearance against NumPy. robot_side/loop.py
@@ -64,7 +64,7 @@ def rest_configuration(q, dq, u, follow_s, stop_s, inv_2a, a_max, lower, upper, 
 
 @njit(cache=True)
 def chain_frames(q, rot, pos, axis, frames):
-    """Forward kinematics of a serial chain of revolute joints (shared.robot_model.KinematicChain, read from the
+    """Forward kinematics of a serial chain of revolute joints (shared.arms.base.KinematicChain, read from the
     Pinocchio model): frames[j + 1] = frames[j] * (rot[j], pos[j]) * Rot(axis[j], q[j]), Rodrigues' formula
     R = I + sin(q) K + (1 - cos(q)) K^2 for the unit axis' cross-product matrix K; frames (nj + 1, 3, 4) as
     [R | p], frames[0] the base (the identity)."""
@@ -139,7 +139,7 @@ class SelfClearance:
 
     Args:
         arm: the arm's name (shared.link_spheres.ARMS: the FR3 and the UR5 ship spheres).
-        arm_model: the arm (shared.arm): its Pinocchio model (whose frames name the links), the kinematic chain
+        arm_model: the arm (shared.arms): its Pinocchio model (whose frames name the links), the kinematic chain
             read from it, its joint limits [rad] and the link pairs it declares never in contact (its SRDF's).
         margin_m: safety.self_margin_m [m]: the pairs never this clear are left out (module docstring).
         decel, lag_s: safety.guard_decel [rad/s^2], safety.guard_lag_s [s]; kd: brake.kd [1/s];
@@ -189,7 +189,7 @@ class SelfClearance:
 
     @classmethod
     def from_config(cls, cfg, arm_model) -> SelfClearance | None:
-        """The guard of ``cfg.model.robot`` (``arm_model``: its shared.arm model), or None: switched off
+        """The guard of ``cfg.model.robot`` (``arm_model``: its shared.arms model), or None: switched off
         (safety.self_brake = false) or an arm without link spheres (said once in the log)."""
         from shared.link_spheres import ARMS
 

@@ -18,7 +18,7 @@ import pinocchio as pin
 
 from robot_side import envelope_kernels as kernels
 from shared.geometry import rotation_angle
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 
 POS_BAND_M = 1e-3  # the band: position error below this [m] ...
 ORI_BAND_RAD = 0.01  # ... and orientation error below this [rad]
@@ -44,7 +44,7 @@ def final_entry(t_s: np.ndarray, inside: np.ndarray) -> float | None:
 class FrameKinematics:
     """Pose of the controlled frame from Pinocchio (the robot side's own model)."""
 
-    def __init__(self, model: RobotModel) -> None:
+    def __init__(self, model: FR3) -> None:
         self.model = model.pinocchio_model()
         self.data = self.model.createData()
         self.frame_id = model.frame_id()

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Search a start pose for an arm file: inside the limits with a margin, collision-free by exact distances, the
 controlled frame clear of the base and the floor, and the best conditioned of the samples (the largest smallest
-singular value of the frame's Jacobian): shared.arm_file.search_start_pose. Prints the ``start_q = [...]`` line
+singular value of the frame's Jacobian): shared.arms.start_pose.search_start_pose. Prints the ``start_q = [...]`` line
 to put in the file, and the pose's figures.
 
     python scripts/arm_start_pose.py docs/arm_files/z1.toml
@@ -16,7 +16,8 @@ import argparse
 import sys
 import time
 
-from shared.arm_file import load_arm_file, search_start_pose
+from shared.arms.arm_file import load_arm_file
+from shared.arms.start_pose import search_start_pose
 from shared.errors import SimppiError
 
 

@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from shared.protocol import StateMsg, decode, encode_state  # noqa: E402
-from shared.robot_model import READY_Q  # noqa: E402
+from shared.arms.fr3 import READY_Q  # noqa: E402
 
 
 def _state(seq: int, run: int) -> bytes:

@@ -27,7 +27,7 @@ from shared.arm_clearance import ArmClearance
 from shared.config import load_config
 from shared.geometry import quat_wxyz_from_rotation
 from shared.goals import Goal, GoalSchedule
-from shared.robot_model import READY_Q, RobotModel
+from shared.arms.fr3 import READY_Q, FR3
 from shared.world import World, obstacle
 
 LINKS = ("panda_link3", "panda_link4", "panda_link5", "panda_link6", "panda_link7", "panda_hand")
@@ -46,7 +46,7 @@ def main() -> None:
     p.add_argument("--json", help="write every run's numbers here")
     args = p.parse_args()
     logging.disable(logging.WARNING)  # one contact warning per run
-    model = RobotModel()
+    model = FR3()
     rng = np.random.default_rng(args.seed)
     clearance = ArmClearance("fr3")
     centres, _ = clearance.spheres_at(READY_Q)

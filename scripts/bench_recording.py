@@ -35,7 +35,7 @@ from robot_side.recording import Recorder
 from robot_side.tick_record import TickLayout
 from shared.config import load_config
 from shared.goals import Goal, GoalSchedule
-from shared.robot_model import READY_Q, RobotModel
+from shared.arms.fr3 import READY_Q, FR3
 from shared.stats import LatencyStats
 
 
@@ -48,7 +48,7 @@ def loop_share(ticks: int, sinks: str) -> dict:
     row skips the copy and would make a push look cheaper."""
     trace, record = SINKS[sinks]
     cfg = load_config()
-    model = RobotModel()
+    model = FR3()
     plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s)
     link = SolverLink("tcp://127.0.0.1:9", cfg.server.max_message_bytes)  # never used
     schedule = GoalSchedule([Goal(0.0, (0.65, 0.1, 0.65), (0.0, 1.0, 0.0, 0.0))])

@@ -50,7 +50,7 @@ import numpy as np
 from shared.config import STORM_LIKE, load_config
 from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION
-from shared.robot_model import READY_Q, RobotModel
+from shared.arms.fr3 import READY_Q, FR3
 from shared.stats import LatencyStats
 from solver_side.planner import Planner, resolve_device
 
@@ -120,7 +120,7 @@ class Problem:
         planner.set_state(self.qs[i % 64], self.dqs[i % 64], self.goal_pos, self.goal_rot)
 
 
-def make_planner(device: str, overrides: list[str], model: RobotModel, precision: str = "auto"
+def make_planner(device: str, overrides: list[str], model: FR3, precision: str = "auto"
                  ) -> tuple[Planner, object]:
     cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
     return Planner(cfg, model.kinematic_chain(), device), cfg
@@ -175,7 +175,7 @@ def obstacle_world(count: int, seed: int = 0) -> tuple[np.ndarray, dict]:
     from solver_side.planner import arm_spheres
 
     cfg = load_config()
-    chain = RobotModel().kinematic_chain()
+    chain = FR3().kinematic_chain()
     spheres = arm_spheres(cfg)
     centres = ref.arm_sphere_centres(chain, spheres, np.asarray(READY_Q))
     rng = np.random.default_rng(seed)
@@ -205,7 +205,7 @@ def obstacle_world(count: int, seed: int = 0) -> tuple[np.ndarray, dict]:
                   "arm_spheres": len(spheres.radius), "seed": seed}
 
 
-def time_obstacles(device: str, model: RobotModel, problem: Problem, precisions: list[str], args) -> dict:
+def time_obstacles(device: str, model: FR3, problem: Problem, precisions: list[str], args) -> dict:
     """``--obstacles`` (and ``--collision-ab``): ours with each world, every (setting, count) planner interleaved
     solve by solve; each count's ratio to the setting's first count and, with several settings, to the first
     setting at the same count; then each planner's stage breakdown with its world. Returns the JSON's
@@ -257,7 +257,7 @@ def time_obstacles(device: str, model: RobotModel, problem: Problem, precisions:
     return result
 
 
-def time_batched(device: str, model: RobotModel, problem: Problem, precisions: list[str], args) -> dict:
+def time_batched(device: str, model: FR3, problem: Problem, precisions: list[str], args) -> dict:
     """``--batched``: for each M, the wall time of one batched solve of M robots (FleetPlanner: every robot's
     set_state, one optimize for all, every robot's action), each robot on its own state of the problem's; and of M
     single solves one after another (one Planner, the same states), interleaved batch by batch. Returns
@@ -438,7 +438,7 @@ def main(argv=None) -> int:
           f"{info['platform']}")
     print(f"versions: python {info['python']}, " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()))
     print(f"command : {info['command']}\n")
-    model = RobotModel()
+    model = FR3()
     problem = Problem()
     from solver_side.planner import resolve_precision
 

@@ -38,7 +38,7 @@ def run(duration_s: float, overrides: list[str], profile: str | None, endpoint: 
     from robot_side.link import open_link
     from robot_side.loop import RobotLoop
     from robot_side.plants.mujoco_plant import MujocoPlant
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
     from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule
 

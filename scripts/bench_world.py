@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.protocol import StateMsg, decode, encode_state
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from shared.world import KINDS, W_MAX, World, obstacle
 
 
@@ -83,10 +83,10 @@ def main() -> int:
     out["revision_scheme_unchanged_tick_bytes"] = out["message"][0]["bytes"]
 
     from shared.config import load_config
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
     cfg = load_config()
-    model = RobotModel()
+    model = FR3()
     try:
         from solver_side.planner import Planner
 

@@ -1,7 +1,7 @@
 """Why Table II's planar arm settles where it does: one closed-loop run per variant, with the numbers that separate
 a plant / law mismatch from the sampling's own noise floor.
 
-Each variant is the planar arm's configuration (shared.planar_arm.PLANAR_DEFAULTS) with extra ``section.field=value``
+Each variant is the planar arm's configuration (shared.config.PLANAR_DEFAULTS) with extra ``section.field=value``
 overrides, run through the robot loop's own tick (harness.closed_loop), on either plant:
 
 - ``mujoco``: the MuJoCo plant of every experiment (robot_side.plants.mujoco_plant, cfg.plant's joint dynamics);
@@ -29,7 +29,7 @@ import numpy as np
 from harness.closed_loop import first_time_below_for_good, run_closed_loop
 from harness.ideal_plant import IdealPlant
 from harness.experiments.planar_rest import goal_q
-from shared.planar_arm import TABLE2_GOAL, PlanarArm
+from shared.arms.planar import TABLE2_GOAL, PlanarArm
 from shared.config import planar_config
 
 

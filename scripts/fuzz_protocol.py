@@ -149,7 +149,7 @@ def fuzz_solver_socket(count: int, rng: np.random.Generator, batch: int = 200) -
     import zmq
 
     from shared.config import load_config
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
     from solver_side.planner import Planner
     from solver_side.server import SolverServer
 
@@ -157,7 +157,7 @@ def fuzz_solver_socket(count: int, rng: np.random.Generator, batch: int = 200) -
     # every message decoded: the per-client share (server.client_decodes) would drop most of a burst unread
     cfg = load_config(overrides=['server.endpoint="tcp://127.0.0.1:*"', 'server.auth="none"', "server.read_budget=256",
                                  "server.client_decodes=256"])
-    server = SolverServer(cfg, Planner(cfg, RobotModel().kinematic_chain(), "cpu"), context=ctx)
+    server = SolverServer(cfg, Planner(cfg, FR3().kinematic_chain(), "cpu"), context=ctx)
     stop = threading.Event()
     crash: list[BaseException] = []
 

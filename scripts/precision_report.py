@@ -20,7 +20,7 @@ import sys
 import numpy as np
 
 from shared.config import load_config
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from solver_side.planner import Planner, resolve_device
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=5)
     args = p.parse_args(argv)
     device = resolve_device(args.device)
-    chain = RobotModel().kinematic_chain()
+    chain = FR3().kinematic_chain()
     print(f"device {device}; {len(CONFIGS + METHOD_CONFIGS)} configurations x {args.solves} solves; seed {args.seed}")
     for precision in ("float32", "float64"):
         rng = np.random.default_rng(args.seed)

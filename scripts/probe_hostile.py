@@ -13,13 +13,13 @@ import sys
 import tempfile
 
 from harness.hostile_solver import POLICIES, run_robot_against
-from shared.arm import process_arms
+from shared.arms import process_arms
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arms", nargs="+", default=list(process_arms()),
-                   help="arms to probe (default every shipped arm the two processes run: shared.arm.process_arms)")
+                   help="arms to probe (default every shipped arm the two processes run: shared.arms.process_arms)")
     p.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
     p.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
     p.add_argument("--set", dest="overrides", action="append", default=[], help="the robot's config overrides")

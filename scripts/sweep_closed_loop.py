@@ -28,10 +28,10 @@ def run_case(overrides: list[str], goal_pos, seed: int, duration_s: float) -> di
     from harness.closed_loop import run_in_process
     from shared.config import load_config
     from shared.goals import Goal, GoalSchedule
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
     cfg = load_config(overrides=[*overrides, f"mppi.seed={seed}"])
-    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    model = FR3(frame=cfg.model.frame, limit_set=cfg.model.limits)
     goal = Goal(0.0, goal_pos, (0.0, 1.0, 0.0, 0.0))
     run = run_in_process(cfg, model, GoalSchedule([goal]), duration_s, device="cpu")
     tr, s = run.loop.trace, run.summary

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.arm_setup.collision_net import LABEL, Labeller, NetSettings, calibrate, metrics, sample_sets, train_numpy
-from shared.arm import arms, register_arm_file
+from shared.arms import arms, register_arm_file
 from shared.errors import ModelError, SimppiError
 from shared.self_collision import CollisionChecker, SelfCollisionNet, weights_path
 

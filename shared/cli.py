@@ -29,8 +29,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_config(args: argparse.Namespace, values: dict[str, Any]) -> Config:
-    """The configuration of a solver or robot process: an arm of shared.arm.arms that runs as two processes."""
-    from shared.arm import arms
+    """The configuration of a solver or robot process: an arm of shared.arms.arms that runs as two processes."""
+    from shared.arms import arms
 
     if getattr(args, "arm", None):
         values = {**values, "model.arm": args.arm}
@@ -44,9 +44,9 @@ def build_config(args: argparse.Namespace, values: dict[str, Any]) -> Config:
 
 
 def say_arm_notes(cfg: Config) -> list[str]:
-    """Say at start, on stderr, what the configured arm lacks (shared.arm.ArmDescription.notes: the cost terms and
+    """Say at start, on stderr, what the configured arm lacks (shared.arms.ArmDescription.notes: the cost terms and
     checks that are off for it, plant dynamics that are defaults); the lines said."""
-    from shared.arm import arms
+    from shared.arms import arms
 
     lines = arms[cfg.model.robot].notes()
     for line in lines:

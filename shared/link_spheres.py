@@ -23,7 +23,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from shared.arm_base import frame_index
+from shared.arms.base import frame_index
 from shared.errors import ModelError
 
 FRAME_CONVENTION = "centres in the link's own frame as Pinocchio names it (the URDF link frame)"
@@ -62,10 +62,11 @@ class ArmSpec:
 
 
 def arm_file_spec(af, build: Callable[[], object] | None = None) -> ArmSpec:
-    """The fit's view of the arm file ``af`` (a shared.arm_file.ArmFile), registered or not: its arm built by
-    ``build`` (default shared.arm_file.UrdfArm of the file), the URDF its spheres are fitted to (derived.
+    """The fit's view of the arm file ``af`` (a shared.arms.arm_file.ArmFile), registered or not: its arm built by
+    ``build`` (default shared.arms.urdf_arm.UrdfArm of the file), the URDF its spheres are fitted to (derived.
     spheres_fit_urdf, else its URDF) and, where its collision shapes are meshes, its MuJoCo plant."""
-    from shared.arm_file import UrdfArm, _erd_root
+    from shared.arms.arm_file import _erd_root
+    from shared.arms.urdf_arm import UrdfArm
 
     if build is None:
         def build():
@@ -87,19 +88,19 @@ def arm_file_spec(af, build: Callable[[], object] | None = None) -> ArmSpec:
 
 def _spec(name: str) -> ArmSpec:
     """The fit's and the loader's view of the registered arm ``name`` (its arm file's derived data)."""
-    from shared.arm import arms
+    from shared.arms import arms
 
     desc = arms[name]
     return arm_file_spec(desc.arm_file, lambda: desc.model())
 
 
 class _SphereArms(Mapping):
-    """The arms of the registry (shared.arm.arms) whose arm file names link spheres (derived.link_spheres or
+    """The arms of the registry (shared.arms.arms) whose arm file names link spheres (derived.link_spheres or
     derived.link_spheres_plant), as ArmSpec; an arm registered later from its file is here too. "planar2"
-    (shared/planar_arm.py) has none: its rods move in one plane with nothing to hit."""
+    (shared/arms/planar.py) has none: its rods move in one plane with nothing to hit."""
 
     def _names(self) -> list[str]:
-        from shared.arm import arms
+        from shared.arms import arms
 
         return [n for n, d in arms.items() if d.arm_file is not None
                 and (d.derived_path("link_spheres") or d.derived_path("link_spheres_plant"))]
@@ -122,7 +123,7 @@ ARMS: Mapping[str, ArmSpec] = _SphereArms()
 def _derived(arm: str, field: str) -> Path:
     if arm not in ARMS:
         raise ModelError(f"unknown arm {arm!r}: expected one of {sorted(ARMS)} (arms with link spheres)")
-    from shared.arm import arms
+    from shared.arms import arms
 
     path = arms[arm].derived_path(field)
     if path is None:

@@ -40,7 +40,7 @@ Version 2 added the run ids (version 1 had none); version 3 added ``ess``; versi
 ``world_rev``; version 5 the state's ``goal_vel``; version 6 carries every float vector as raw float64 ``bin``
 (they were msgpack float lists). Both messages carry the one PROTOCOL_VERSION. Run ids are integers in [0, 2^63).
 
-``dof`` is the joint count of the configured arm (``model.robot``, shared.arm: 7 for the FR3); both sides decode
+``dof`` is the joint count of the configured arm (``model.robot``, shared.arms: 7 for the FR3); both sides decode
 with theirs, so a message of another arm (a different number of joints) is rejected as ``wrong_dof``.
 
 Every received message goes through :func:`decode`, which never raises: a bad message comes back as a

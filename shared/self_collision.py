@@ -1,4 +1,4 @@
-"""The self-collision model of the paper's section III-D.3 (eq. 34) for any arm of ``shared.arm.arms`` that has
+"""The self-collision model of the paper's section III-D.3 (eq. 34) for any arm of ``shared.arms.arms`` that has
 collision shapes: exact labels and the learned classifier.
 
 * :class:`CollisionChecker` labels a configuration by exact signed distances between the arm's link collision
@@ -20,20 +20,20 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import ModelError
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 WEIGHTS_PATH = DATA_DIR / "self_collision.npz"  # the FR3's (the first arm's file kept its name)
 
 
 def weights_path(arm: str = "fr3") -> Path:
-    """The weights file of arm ``arm`` (a name of ``shared.arm.arms``): its arm file's derived.self_collision, else
+    """The weights file of arm ``arm`` (a name of ``shared.arms.arms``): its arm file's derived.self_collision, else
     ``shared/data/<arm>_self_collision.npz`` (where ``scripts/train_self_collision.py`` writes by default); whether
     it exists is load's check."""
     if not isinstance(arm, str) or not arm or not arm.isidentifier():
         raise ModelError(f"invalid arm name {arm!r} for a self-collision weights file: expected a name of "
-                         "shared.arm.arms")
-    from shared.arm import arms
+                         "shared.arms.arms")
+    from shared.arms import arms
 
     declared = arms[arm].derived_path("self_collision") if arm in arms else None
     return declared or (WEIGHTS_PATH if arm == "fr3" else DATA_DIR / f"{arm}_self_collision.npz")
@@ -54,7 +54,7 @@ class CollisionChecker:
         import pinocchio as pin
 
         self._pin = pin
-        self.model = model or RobotModel()
+        self.model = model or FR3()
         self.pm = self.model.pinocchio_model()
         self.pd = self.pm.createData()
         self.gm = pin.buildGeomFromUrdfString(self.pm, self.model.urdf, pin.GeometryType.COLLISION)

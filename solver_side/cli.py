@@ -7,7 +7,7 @@ import signal
 import sys
 import time
 
-from shared.arm import build_arm
+from shared.arms import build_arm
 from shared.cli import EXIT_DATA_LOST, add_common_arguments, build_config, run_main, setup_logging, write_json
 from shared.errors import ConfigError
 

@@ -27,7 +27,7 @@ import warp as wp
 from shared.config import Config
 from shared.errors import ConfigError
 from shared.link_spheres import JointSpheres
-from shared.robot_model import KinematicChain
+from shared.arms.base import KinematicChain
 from shared.self_collision import SelfCollisionNet
 from solver_side.methods import Stage
 from solver_side.planner import SAMPLING_BLOCK, PlanResult, Planner

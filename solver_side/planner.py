@@ -37,7 +37,7 @@ from shared.cost_terms import TERM_NAMES
 from shared.errors import ConfigError
 from shared.link_spheres import ARMS as SPHERE_ARMS
 from shared.link_spheres import JointSpheres, joint_frame_spheres, load_link_spheres, plant_spheres_path
-from shared.robot_model import KinematicChain
+from shared.arms.base import KinematicChain
 from shared.self_collision import SelfCollisionNet, weights_path
 from shared.stop_bound import StopBound, solver_bound
 from shared.world import ROW, W_MAX, WorldArrays
@@ -108,7 +108,7 @@ def arm_spheres(cfg: Config) -> JointSpheres | None:
 
 @functools.cache
 def _arm_stop_bound(model_cfg, safety, mppi, period_s: float) -> StopBound:
-    from shared.arm import build_arm
+    from shared.arms import build_arm
 
     return solver_bound(build_arm(model_cfg), safety, mppi, period_s)
 
@@ -182,7 +182,7 @@ class Planner:
 
     Args:
         cfg: the configuration (sections mppi, horizon, cost).
-        chain: the robot's kinematic chain (``RobotModel.kinematic_chain()``).
+        chain: the robot's kinematic chain (``FR3.kinematic_chain()``).
         device: a Warp device name ("cpu", "cuda:0", ...), already resolved.
         net: the self-collision network; by default :func:`arm_network` (``cost.self_collision.network``, or the
             arm's shipped file) when that term is enabled.

@@ -15,7 +15,7 @@ import numpy as np
 
 from shared import cost_terms
 from shared.config import Config
-from shared.robot_model import KinematicChain
+from shared.arms.base import KinematicChain
 from shared.self_collision import SelfCollisionNet
 
 # The per-term totals' order: the table of terms, as the kernels (shared/cost_terms.py).
@@ -359,7 +359,7 @@ def collision_cost(chain: KinematicChain, spheres, world, theta: np.ndarray, t: 
 @functools.cache
 def _self_guard_spheres(model_cfg, safety, brake):
     from robot_side.self_guard import SelfClearance
-    from shared.arm import build_arm
+    from shared.arms import build_arm
 
     guard = SelfClearance(model_cfg.robot, build_arm(model_cfg), safety.self_margin_m, safety.guard_decel,
                           safety.guard_lag_s, brake.kd, safety.ddq_max)

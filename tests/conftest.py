@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from shared.keystore import KEYS_ENV, KeyStore
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 
 
 # Kernel-vs-reference tolerances (float64 on the CPU: the two agree to about 1e-13 relative). Tight enough that
@@ -40,8 +40,8 @@ def session_key_store(tmp_path_factory) -> str:
 
 
 @pytest.fixture(scope="session")
-def model() -> RobotModel:
-    return RobotModel()
+def model() -> FR3:
+    return FR3()
 
 
 @pytest.fixture(scope="session")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.arm import Arm, ArmDescription, arm_description, arms, build_arm
+from shared.arms import Arm, ArmDescription, arm_description, arms, build_arm
 from shared.config import Config, ModelConfig, load_config
 from shared.errors import ConfigError, ModelError
 from shared.config import planar_config
@@ -54,7 +54,7 @@ def test_ignored_pairs_are_excluded_in_mujoco(name):
 
 def test_fr3_ignores_the_srdf_pairs():
     """The FR3's ignored pairs are panda.srdf's (not empty: its MuJoCo model excludes them)."""
-    from shared.robot_model import disabled_collision_pairs
+    from shared.arms.fr3 import disabled_collision_pairs
 
     pairs = arms["fr3"].model().ignored_collision_pairs()
     assert pairs == disabled_collision_pairs() and len(pairs) > 0

@@ -1,6 +1,6 @@
-"""Arm files (shared/arm_file.py): the shipped FR3 and UR5 files round-trip and build what the Python modules built;
-a user's file over an example-robot-data URDF loads on both sides; a bad file is refused, naming the field, before
-anything is built or moves."""
+"""Arm files (shared/arms/arm_file.py): the shipped FR3 and UR5 files round-trip and build what the Python modules
+built; a user's file over an example-robot-data URDF loads on both sides; a bad file is refused, naming the field,
+before anything is built or moves."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.arm import ARMS_DIR, SHIPPED, arms, process_arms, register_arm_file
-from shared.arm_file import (ArmFileError, UrdfArm, arm_file_toml, arm_notes, check_arm, load_arm_file,
-                             parse_arm_file, plant_dynamics)
+from shared.arms import ARMS_DIR, SHIPPED, arms, process_arms, register_arm_file
+from shared.arms.arm_file import ArmFileError, arm_file_toml, arm_notes, load_arm_file, parse_arm_file, plant_dynamics
+from shared.arms.urdf_arm import UrdfArm, check_arm
 from shared.config import load_config
 from shared.errors import ConfigError, ModelError
 
@@ -47,7 +47,7 @@ def z1_file(tmp_path: Path, name: str = "z1", **changes) -> Path:
 def z1_urdf_copy(tmp_path: Path, edit) -> str:
     """The Z1's URDF copied into tmp_path (its package:// meshes still resolve through package_dirs) after
     ``edit(text) -> text``; the path."""
-    from shared.arm_file import resolve_path
+    from shared.arms.arm_file import resolve_path
 
     src = resolve_path(Z1_URDF, tmp_path, "test", "urdf")
     out = tmp_path / "z1_edited.urdf"
@@ -56,7 +56,7 @@ def z1_urdf_copy(tmp_path: Path, edit) -> str:
 
 
 def erd_share() -> str:
-    from shared.arm_file import _erd_root, resolve_path
+    from shared.arms.arm_file import _erd_root, resolve_path
 
     return str(_erd_root(resolve_path(Z1_URDF, Path("."), "test", "urdf")))
 
@@ -316,7 +316,7 @@ def test_the_start_pose_search_finds_a_clear_well_conditioned_pose(tmp_path):
     random poses inside the limits; written into the file, it loads."""
     import pinocchio as pin
 
-    from shared.arm_file import search_start_pose
+    from shared.arms.start_pose import search_start_pose
     from shared.self_collision import CollisionChecker
 
     path = z1_file(tmp_path, start_q=None)

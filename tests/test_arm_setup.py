@@ -17,8 +17,9 @@ from harness.arm_setup.cli import main
 from harness.arm_setup.pipeline import (BASE_SPHERES, NETWORK, PLANT_SPHERES, REPORT_JSON, Settings, StartSettings,
                                         StepFailed, setup_arm)
 from harness.sphere_fit.cli import FitSettings
-from shared.arm import SHIPPED, arms
-from shared.arm_file import UrdfArm, load_arm_file
+from shared.arms import SHIPPED, arms
+from shared.arms.arm_file import load_arm_file
+from shared.arms.urdf_arm import UrdfArm
 from shared.self_collision import CollisionChecker, SelfCollisionNet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,7 +66,7 @@ def test_every_step_runs_and_the_outputs_load_through_arm(derived):
     """The four steps run; DIR/arm.toml names the derived files, and model.arm = DIR/arm.toml loads the network
     (eq. 34's term on), the plant spheres (the obstacle cost) and the base spheres (the self-distance brake)."""
     from robot_side.self_guard import SelfClearance
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
     from solver_side.planner import arm_network, arm_spheres
 
@@ -298,7 +299,7 @@ def test_cylinders_and_a_frame_named_twice_are_handled():
     import pinocchio as pin
 
     from harness.sphere_fit.meshes import check_closed, collision_parts, primitive_meshes
-    from shared.arm_base import frame_index
+    from shared.arms.base import frame_index
     from shared.link_spheres import arm_file_spec
 
     spec = arm_file_spec(load_arm_file(ROOT / "docs" / "arm_files" / "z1.toml"))

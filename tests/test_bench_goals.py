@@ -123,7 +123,7 @@ def test_a_lockstep_run_reports_no_realtime_block(tmp_path):
 @pytest.fixture(scope="module")
 def ur5():
     """The UR5 (its model, configuration and the robot's self-distance check)."""
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
 
     cfg = load_config(overrides=['model.robot="ur5"'])

@@ -10,7 +10,7 @@ from harness.closed_loop import first_time_below_for_good, run_closed_loop
 from harness.reference_trajectory import CubicPoseReference
 from shared.errors import ConfigError
 from shared.geometry import rotation_angle
-from shared.planar_arm import TABLE2_GOAL, PlanarArm, forward_kinematics_xy
+from shared.arms.planar import TABLE2_GOAL, PlanarArm, forward_kinematics_xy
 from shared.config import planar_config
 
 

@@ -16,7 +16,7 @@ import warp as wp
 from shared.config import PAPER_SETTINGS, load_config
 from shared.errors import ConfigError
 from shared.link_spheres import load_link_spheres, plant_spheres_path, world_spheres
-from shared.robot_model import READY_Q, RobotModel
+from shared.arms.fr3 import READY_Q, FR3
 from shared.world import ROW, W_MAX, check_rows
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
@@ -193,7 +193,7 @@ def _empty_world(ks, device):
 def test_reference_sphere_centres_agree_with_pinocchio(chain):
     """The reference places each link sphere through the solver's chain (joint frames) where Pinocchio's frame
     placements put it (shared.link_spheres.world_spheres), at random q, to 1e-12 m."""
-    model = RobotModel().pinocchio_model()
+    model = FR3().pinocchio_model()
     shipped = load_link_spheres("fr3", path=plant_spheres_path("fr3"), model=model)
     js = arm_spheres(load_config())
     assert len(js.radius) == shipped.count
@@ -724,10 +724,10 @@ def test_collision_term_with_several_lanes_per_block():
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
         "from shared.config import load_config\n"
-        "from shared.robot_model import RobotModel\n"
+        "from shared.arms.fr3 import FR3\n"
         "from solver_side.planner import Planner\n"
         "from tests.test_collision_cost import check_collision_term, solve_with_world, world_near_arm, COLLISION\n"
-        "chain = RobotModel().kinematic_chain()\n"
+        "chain = FR3().kinematic_chain()\n"
         "rng = np.random.default_rng(21)\n"
         "runs = [('single_instance', 'full', 'float64'), ('single_instance', 'on', 'float64'),\n"
         "        ('single_instance', 'off', 'float64'), ('conventional', 'on', 'float64'),\n"
@@ -759,11 +759,11 @@ def test_parallel_stage_with_several_lanes_per_block():
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
         "from shared.config import load_config\n"
-        "from shared.robot_model import RobotModel\n"
+        "from shared.arms.fr3 import FR3\n"
         "from solver_side.planner import Planner\n"
         "from tests.test_collision_cost import (ALL_METHODS, check_collision_term, crowded_world,\n"
         "                                       same_solve_both_paths, solve_with_world)\n"
-        "chain = RobotModel().kinematic_chain()\n"
+        "chain = FR3().kinematic_chain()\n"
         "rng = np.random.default_rng(23)\n"
         "small = ['mppi.samples=24', 'mppi.steps=40', 'mppi.coarse_steps=8']\n"
         "for method, lanes in (('single_instance', None), ('single_instance', 8), ('conventional', 64),\n"

@@ -9,7 +9,7 @@ import pytest
 from robot_side.control_law import ControlLaw
 from robot_side.plants.mujoco_plant import MujocoPlant
 from shared.config import load_config
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 
 
 def law_and_plant(model, overrides=(), damping=0.0):
@@ -89,14 +89,14 @@ def test_brake_brings_the_arm_to_rest_and_holds(model, form):
 
 
 def _arm_and_config(name):
-    from shared.planar_arm import PlanarArm
+    from shared.arms.planar import PlanarArm
     from shared.config import planar_config
 
     if name == "planar2":
         return PlanarArm(), planar_config()
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    return RobotModel(), load_config()
+    return FR3(), load_config()
 
 
 def test_kv_defaults_to_one_over_the_period():
@@ -109,9 +109,9 @@ def test_kv_defaults_to_one_over_the_period():
     assert load_config(overrides=["robot.period_s=0.002", "mppi.dt1_s=0.002", "law.kv=20.0"]).law.kv == 20.0
     from robot_side.control_law import ControlLaw as Law
     from shared.config import BrakeConfig, LawConfig
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    assert Law(RobotModel(), LawConfig(), BrakeConfig(), 0.004).kv == 250.0
+    assert Law(FR3(), LawConfig(), BrakeConfig(), 0.004).kv == 250.0
 
 
 @pytest.mark.parametrize("arm_name", ["fr3", "planar2"])

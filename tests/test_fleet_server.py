@@ -20,7 +20,7 @@ from shared.config import load_config
 from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.protocol import StateMsg, Status, encode_state
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from solver_side.fleet import FleetPlanner
 from solver_side.fleet_server import FleetServer
 from solver_side.planner import Planner

@@ -16,7 +16,7 @@ from robot_side.plants import franka_sim
 from robot_side.plants.franka import FrankaError, FrankaPlant, TorqueCommand, import_pylibfranka
 from shared.config import load_config
 from shared.errors import ConfigError, SimppiError
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from tests.test_e2e import ROOT, env
 
 

@@ -29,7 +29,7 @@ from shared.goal_protocol import REQUEST_TYPES, decode_reply, encode_request
 from shared.goals import Goal, GoalSchedule
 from shared.keystore import ServerCurve
 from shared.protocol import encode_state, generate_key_pair, load_public_key, load_secret_key
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
 from tests.conftest import PLAIN, free_tcp_port

@@ -16,7 +16,7 @@ from harness.loopback import LoopbackOptions, run_loopback, short_summary
 from shared.config import load_config
 from shared.goals import GoalSchedule, fig11_goal
 from shared.protocol import Status
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from solver_side.planner import Planner
 from tests.test_e2e import ROOT, env
 
@@ -73,7 +73,7 @@ def test_in_process_run_equals_the_socket_lockstep_loopback(tmp_path):
     with np.load(trace_path) as f:
         socket_trace = {k: f[k] for k in f.files}
     cfg = load_config(overrides=SMALL)
-    run = run_in_process(cfg, RobotModel(), GoalSchedule([fig11_goal()]), duration)
+    run = run_in_process(cfg, FR3(), GoalSchedule([fig11_goal()]), duration)
     ours = run.loop.trace
     assert len(ours["q"]) == len(socket_trace["q"]) == 300
     for key in ("q", "dq", "ddq_ref", "tau", "pos_err", "ori_err", "dt2_s", "horizon_s"):
@@ -107,7 +107,7 @@ def _tau_d(model, trace):
 def test_closed_loop_runs_the_robots_torque_rate_limit():
     """run_closed_loop goes through the robot's envelope: the torque (gravity excluded) changes by at most
     safety.torque_rate_nm (here 0.05 Nm) per tick and the limit was hit; with the limit lifted it is exceeded."""
-    model = RobotModel()
+    model = FR3()
     goal = (np.asarray(fig11_goal().position), pin.Quaternion(*fig11_goal().quaternion).toRotationMatrix())
     limited = run_closed_loop(load_config(overrides=[*SMALL, "safety.torque_rate_nm=0.05"]), model,
                               lambda t: goal, 0.1)
@@ -122,7 +122,7 @@ def test_closed_loop_runs_the_robots_torque_rate_limit():
 def test_streamed_reference_moves_the_goal_every_tick():
     """A goal function is streamed into the loop: each tick's state carries that tick's goal (the trace's goal
     position and the errors follow it)."""
-    model = RobotModel()
+    model = FR3()
     rot = pin.Quaternion(*fig11_goal().quaternion).toRotationMatrix()
     p0 = np.array([0.5, 0.0, 0.5])
     tr = run_closed_loop(load_config(overrides=SMALL), model, lambda t: (p0 + [0.0, t, 0.0], rot), 0.05)
@@ -137,7 +137,7 @@ def test_in_process_link_keeps_the_solver_session_rules():
     from shared.protocol import StateMsg
 
     cfg = load_config(overrides=SMALL)
-    link = InProcessLink(cfg, Planner(cfg, RobotModel().kinematic_chain(), "cpu"))
+    link = InProcessLink(cfg, Planner(cfg, FR3().kinematic_chain(), "cpu"))
     g = fig11_goal()
     q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
@@ -162,7 +162,7 @@ def test_in_process_link_keeps_the_solver_session_rules():
 @pytest.mark.parametrize("arm", ["planar2"])
 def test_planar_arm_runs_through_the_loop(arm):
     """The 2-joint arm's states and commands go through RobotLoop in memory (the wire stays 7 joints)."""
-    from shared.planar_arm import TABLE2_GOAL, PlanarArm
+    from shared.arms.planar import TABLE2_GOAL, PlanarArm
     from shared.config import planar_config
     from shared.protocol import StateMsg, decode, encode_state
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from harness.hostile_solver import POLICIES, make_policy, run_robot_against, self_colliding_q
-from shared.arm import build_arm, process_arms
+from shared.arms import build_arm, process_arms
 from shared.config import load_config
 from tests.test_e2e import env
 

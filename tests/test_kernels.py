@@ -16,7 +16,7 @@ import warp as wp
 
 from shared.config import load_config
 from shared.geometry import rotation_from_quat_wxyz
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, warp_devices, planner_guide

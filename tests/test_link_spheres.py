@@ -18,7 +18,8 @@ from harness import sphere_fit as fit
 from shared.errors import ModelError
 from shared.link_spheres import (FRAME_CONVENTION, LinkSpheresError, joint_frame_spheres, load_link_spheres,
                                  parse_link_spheres, spheres_path, world_spheres)
-from shared.robot_model import RobotModel, _robot_data_file
+from shared.arms.fr3 import FR3
+from shared.arms.base import robot_data_file
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,7 +29,7 @@ SURFACE_TOL_M = 1e-3  # random surface points: the fit covers a 2 mm grid of the
 
 @pytest.fixture(scope="module")
 def model():
-    return RobotModel().pinocchio_model()
+    return FR3().pinocchio_model()
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +37,7 @@ def geometry(model):
     """panda.urdf's collision geometry (the FR3's meshes) on the FR3 model, read here without the fit script."""
     import pinocchio as pin
 
-    urdf = _robot_data_file("urdf/panda.urdf")
+    urdf = robot_data_file("urdf/panda.urdf")
     return pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=[str(urdf.parents[4])])
 
 
@@ -272,7 +273,7 @@ def test_fit_geometry_against_references():
         assert 0.1 < ref.mean() < 0.9
         np.testing.assert_array_equal(fit.inside_mesh(mesh, pts), ref)
     # links 1-7 have their link frame at their joint: the vertices are the STL file's (binary STL, merged)
-    raw = np.frombuffer(_robot_data_file("meshes/collision/link3.stl").read_bytes()[84:],
+    raw = np.frombuffer(robot_data_file("meshes/collision/link3.stl").read_bytes()[84:],
                         dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]))
     stl = np.unique(raw["v"].reshape(-1, 3).astype(np.float64), axis=0)
     np.testing.assert_allclose(np.unique(parts["panda_link3"][0].vertices, axis=0), stl, atol=1e-7)

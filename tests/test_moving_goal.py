@@ -22,7 +22,7 @@ from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule
 from shared.protocol import GOAL_VEL_MAX_ANGULAR, GOAL_VEL_MAX_LINEAR, Reject, StateMsg, decode, encode_state
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices, planner_guide

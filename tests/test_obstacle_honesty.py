@@ -25,7 +25,7 @@ from robot_side.goal_client import GoalClient
 from shared.arm_clearance import ArmClearance, signed_distances
 from shared.config import load_config
 from shared.goals import Goal, GoalSchedule
-from shared.robot_model import READY_Q, RobotModel
+from shared.arms.fr3 import READY_Q, FR3
 from shared.world import COL_VEL, KINDS, MAX_SPEED_M_S, World, WorldReject, obstacle
 from tests.conftest import free_tcp_port
 from tests.test_e2e import ROOT, env
@@ -45,7 +45,7 @@ def _ready_goal() -> tuple[list[float], list[float]]:
     """The flange pose at the ready pose (the start): a goal that keeps the arm where it starts."""
     from robot_side.tracking import FrameKinematics
 
-    rot, pos = FrameKinematics(RobotModel()).pose(np.array(READY_Q))
+    rot, pos = FrameKinematics(FR3()).pose(np.array(READY_Q))
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot).reshape(9))
     return pos.tolist(), quat.tolist()
@@ -90,7 +90,7 @@ def test_signed_distances_and_spheres_are_the_collision_costs(clearance, rng):
         np.testing.assert_allclose(signed_distances(centres, radii, ob), expect, rtol=0, atol=1e-12)
     model = clearance.model
     spheres = load_link_spheres("fr3", path=plant_spheres_path("fr3"), model=model)
-    lim = RobotModel().limits
+    lim = FR3().limits
     for q in rng.uniform(lim.lower_rad, lim.upper_rad, (4, 7)):
         expect, r = world_spheres(spheres, model, model.createData(), q)
         got, got_r = clearance.spheres_at(q)
@@ -165,7 +165,7 @@ def test_without_the_check_an_obstacle_inside_the_arm_is_taken_and_touches_it(cl
     assert "panda_link4 sphere 0" in refused["detail"] and "safety.obstacle_margin_m" in refused["detail"]
     assert "overlapping" in refused["detail"]
     assert taken["ok"] and changed.count == 1
-    plant = MujocoPlant(RobotModel(), load_config().plant, 0.001, obstacle_slots=4)
+    plant = MujocoPlant(FR3(), load_config().plant, 0.001, obstacle_slots=4)
     plant.reset(np.array(READY_Q))
     plant.set_world(changed)
     mujoco.mj_forward(plant.model, plant.data)
@@ -226,7 +226,7 @@ def test_live_refusals_and_a_sweep_into_the_arm_over_a_real_robot_and_solver(cle
     assert r["contact_brakes"] == 1 and r["brake_events"] == 0 and r["resumes"] == 1
     assert w["stopped_at_contact"] == 1 and w["rev"] == 4 and summary["joint_limit_violations"] == 0
     trace = np.load(tmp_path / "trace.npz")
-    lim = RobotModel().limits
+    lim = FR3().limits
     assert np.max(np.abs(trace["dq"]) / lim.dq_max_rad_s) <= 1.0
     touched = np.flatnonzero(trace["obstacle_contacts"] > 0)
     first, last = int(touched[0]), int(touched[-1])
@@ -275,7 +275,7 @@ def _sweep(clearance, overrides: list[str]) -> tuple[dict, dict, int]:
     from harness.closed_loop import run_in_process
 
     pos, quat = _ready_goal()
-    model = RobotModel()
+    model = FR3()
     start = _link4(clearance) + 0.3 * OUT
     world = World([obstacle(_sphere(2, start, velocity=-SWEEP_SPEED * OUT))])
     cfg = load_config(overrides=[*FAST, *overrides])
@@ -326,7 +326,7 @@ def test_a_plant_without_contact_information_keeps_working():
     from robot_side.plants import franka_sim
     from robot_side.plants.franka import FrankaPlant
 
-    model, cfg = RobotModel(), load_config(overrides=FAST)
+    model, cfg = FR3(), load_config(overrides=FAST)
     plant = FrankaPlant(model, dataclasses.replace(cfg.franka, robot_ip="simulated"), cfg.safety.torque_rate_nm,
                         api=franka_sim)
     pos, quat = _ready_goal()

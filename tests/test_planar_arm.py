@@ -8,7 +8,7 @@ import pinocchio as pin
 import pytest
 
 from shared.errors import ConfigError, ModelError
-from shared.planar_arm import LINK_LENGTHS_M, START_Q, TABLE2_GOAL, PlanarArm, forward_kinematics_xy
+from shared.arms.planar import LINK_LENGTHS_M, START_Q, TABLE2_GOAL, PlanarArm, forward_kinematics_xy
 from shared.config import planar_config
 from solver_side import reference as ref
 from solver_side.kernels.kinematics import forward_kinematics, make_chain
@@ -76,7 +76,7 @@ def test_planar_config_and_per_joint_vectors():
     """planar_config is valid for 2 joints; a 7-entry vector for the planar arm names the field and the robot."""
     cfg = planar_config()
     assert cfg.model.dof == 2 and cfg.mppi.sigma == (1.0, 1.0) and cfg.cost.tracking.form == "eq41"
-    from shared.arm import build_arm
+    from shared.arms import build_arm
 
     assert isinstance(build_arm(cfg.model), PlanarArm)
     with pytest.raises(ConfigError) as err:

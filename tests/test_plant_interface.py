@@ -9,7 +9,7 @@ from robot_side.plants import franka_sim
 from robot_side.plants.base import ContactPlant, PacedPlant, Plant, StoppablePlant, WorldPlant
 from robot_side.plants.franka import FrankaPlant
 from robot_side.plants.mujoco_plant import MujocoPlant
-from shared.arm import arms
+from shared.arms import arms
 from shared.config import load_config
 
 

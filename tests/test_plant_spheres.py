@@ -11,23 +11,23 @@ import pytest
 from harness import sphere_fit as fit
 
 from shared.link_spheres import load_link_spheres, plant_spheres_path, spheres_path
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from tests.test_link_spheres import SURFACE_TOL_M, TOL_M, _outside, _per_link, _random_q, _world_points
 
 
 
 @pytest.fixture(scope="module")
 def model():
-    return RobotModel().pinocchio_model()
+    return FR3().pinocchio_model()
 
 
 @pytest.fixture(scope="module")
 def geometry(model):
     import pinocchio as pin
 
-    from shared.robot_model import _robot_data_file
+    from shared.arms.base import robot_data_file
 
-    urdf = _robot_data_file("urdf/panda.urdf")
+    urdf = robot_data_file("urdf/panda.urdf")
     return pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=[str(urdf.parents[4])])
 
 
@@ -37,12 +37,12 @@ def plant_spheres(model):
 
 
 def plant_geom_points(q, per_geom, seed):
-    """Per body of the MuJoCo plant (RobotModel().mujoco_model(), the geoms its contacts use), random points on
+    """Per body of the MuJoCo plant (FR3().mujoco_model(), the geoms its contacts use), random points on
     each of its geoms' surfaces in the world at joint angles q, placed by MuJoCo's own kinematics. The fixed base
     (panda_link0) is left out: no sphere can move it away from an obstacle."""
     import mujoco
 
-    m = RobotModel().mujoco_model()
+    m = FR3().mujoco_model()
     d = mujoco.MjData(m)
     d.qpos[:] = q
     mujoco.mj_kinematics(m, d)

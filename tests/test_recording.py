@@ -262,7 +262,7 @@ def test_a_signal_added_to_the_table_reaches_the_trace_the_recording_and_the_rep
     from robot_side.loop import RobotLoop
     from robot_side.plants.mujoco_plant import MujocoPlant
     from shared.goals import Goal, GoalSchedule
-    from shared.planar_arm import TABLE2_GOAL, PlanarArm
+    from shared.arms.planar import TABLE2_GOAL, PlanarArm
     from shared.config import planar_config
     from solver_side.planner import Planner
 
@@ -377,9 +377,9 @@ def test_without_a_sink_the_row_is_not_written():
     from robot_side.plants.mujoco_plant import MujocoPlant
     from shared.config import load_config
     from shared.goals import GoalSchedule, fig11_goal
-    from shared.robot_model import READY_Q, RobotModel
+    from shared.arms.fr3 import READY_Q, FR3
 
-    cfg, model = load_config(), RobotModel()
+    cfg, model = load_config(), FR3()
     link = SolverLink("tcp://127.0.0.1:9", cfg.server.max_message_bytes)  # never used
     try:
         loops = [RobotLoop(cfg, model, MujocoPlant(model, cfg.plant, cfg.robot.period_s), link,

@@ -18,7 +18,7 @@ import pytest
 from robot_side.arm_scene import WORLD_FRAME, ArmScene
 from robot_side.recording import Recorder, read_recording
 from robot_side.tick_record import TickLayout
-from shared.arm import arm_description, process_arms
+from shared.arms import arm_description, process_arms
 
 ROOT = Path(__file__).resolve().parents[1]
 START = {"fr3": (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785), "ur5": (0.0, -1.2, 1.3, -1.6, -1.57, 0.0)}

@@ -13,7 +13,7 @@ import pytest
 from harness import experiments
 from harness.experiments import cli, runner
 from harness.experiments import goals as goals_experiment
-from shared.arm import process_arms
+from shared.arms import process_arms
 from shared.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +44,7 @@ def test_quick_writes_every_experiment(tmp_path):
     quick = experiments.QUICK["goals"]
     m, seeds = quick.extra["goals"], quick.extra["seeds"]
     assert [(row[0], row[1]) for row in goals["rows"]] == [(arm, s) for arm in process_arms() for s in seeds]
-    assert goals_experiment.goals_arms() == list(process_arms())  # every shipped arm the processes run (shared.arm)
+    assert goals_experiment.goals_arms() == list(process_arms())  # every shipped arm the processes run (shared.arms)
     col = goals["columns"].index
     for row in goals["rows"]:
         assert row[col("goals M")] == m and 0 <= row[col("reached")] <= m

@@ -8,13 +8,13 @@ import pinocchio as pin
 import pytest
 
 from shared.errors import ModelError
-from shared.robot_model import ARM_JOINTS, READY_Q, RobotModel, joint_limits
+from shared.arms.fr3 import ARM_JOINTS, READY_Q, FR3, joint_limits
 from solver_side.kernels import kernel_set
 from solver_side.kernels.kinematics import forward_kinematics, make_chain
 from tests.conftest import PRECISIONS, warp_devices
 
 
-def random_configurations(model: RobotModel, rng, n: int) -> np.ndarray:
+def random_configurations(model: FR3, rng, n: int) -> np.ndarray:
     lim = model.limits
     return rng.uniform(lim.lower_rad, lim.upper_rad, size=(n, model.dof))
 
@@ -26,7 +26,7 @@ def rotation_angle_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arcsin(np.clip(d, 0.0, 1.0))
 
 
-def pinocchio_poses(model: RobotModel, qs: np.ndarray):
+def pinocchio_poses(model: FR3, qs: np.ndarray):
     pm = model.pinocchio_model()
     pd = pm.createData()
     fid = model.frame_id()
@@ -38,7 +38,7 @@ def pinocchio_poses(model: RobotModel, qs: np.ndarray):
     return np.array(rots), np.array(poss)
 
 
-def mujoco_poses(model: RobotModel, qs: np.ndarray):
+def mujoco_poses(model: FR3, qs: np.ndarray):
     m = model.mujoco_model()
     d = mujoco.MjData(m)
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "controlled_frame")
@@ -57,7 +57,7 @@ def mujoco_poses(model: RobotModel, qs: np.ndarray):
 def test_flange_pose_agrees_across_mujoco_pinocchio_and_warp(frame, device, precision, rng):
     """On 1000 random configurations within limits the frame pose agrees to 1e-6 m and 1e-6 rad, Warp's FK in
     either precision (float32 on dev: 3.7e-7 rad at most)."""
-    model = RobotModel(frame=frame)
+    model = FR3(frame=frame)
     qs = random_configurations(model, rng, 1000)
     r_pin, p_pin = pinocchio_poses(model, qs)
     r_mj, p_mj = mujoco_poses(model, qs)
@@ -81,7 +81,7 @@ def test_flange_is_0107_m_past_joint_7(model, rng):
 
 def test_mass_matrix_mujoco_equals_pinocchio_without_armature(rng):
     """MuJoCo's M(q) minus its armature equals Pinocchio's M(q) to 1e-6, with a non-zero plant armature."""
-    model = RobotModel()
+    model = FR3()
     m = model.mujoco_model(armature=0.1)
     d = mujoco.MjData(m)
     pm = model.pinocchio_model()
@@ -158,12 +158,12 @@ def test_ready_pose_is_collision_free(model):
 def test_unknown_frame_names_the_valid_ones():
     """A bad frame name fails with the list of frames."""
     with pytest.raises(ModelError, match="panda_link8"):
-        RobotModel(frame="no_such_frame")
+        FR3(frame="no_such_frame")
 
 
 def test_wide_limit_set_is_selectable():
     """limit_set='fr3_wide' gives the robot system >= 5.9.0 limits."""
-    lim = RobotModel(limit_set="fr3_wide").limits
+    lim = FR3(limit_set="fr3_wide").limits
     assert lim.upper_rad[0] == 2.9007 and lim.lower_rad[5] == 0.4398
 
 

@@ -19,11 +19,11 @@ from robot_side.link import SolverLink
 from robot_side.loop import RobotLoop
 from robot_side.plants.mujoco_plant import MujocoPlant
 from robot_side.safety import SafetyEnvelope
-from shared.arm import process_arms
+from shared.arms import process_arms
 from shared.config import load_config
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule
 from shared.protocol import CommandMsg, decode, encode_command
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from tests.conftest import free_tcp_port
 
 
@@ -368,7 +368,7 @@ def test_a_goal_below_the_base_plane_or_inside_the_first_link_is_flagged_a_reach
     flagged (no false alarm for a goal the arm can reach)."""
     from robot_side.safety import base_core, reach_bound, unreachable_reason
     from robot_side.tracking import FrameKinematics
-    from shared.arm import arms
+    from shared.arms import arms
     from shared.self_collision import CollisionChecker
 
     m = arms[arm].model()

@@ -36,7 +36,7 @@ def test_goal_recipes_make_the_poses_they_name():
     turn_about_z_rad turns the whole pose, which is where joint 1 alone takes the start pose; through / at_s put
     the obstacle where velocity * at_s before the point."""
     from robot_side.tracking import FrameKinematics
-    from shared.arm import arm_description
+    from shared.arms import arm_description
 
     rot0, pos0 = start_pose("fr3")
     yaw = scenario_for("joint_limit_yaw", "fr3")

@@ -53,12 +53,12 @@ def test_clearance_against_pinocchio(rng):
     equals the smallest |c - p| - R - r over the link spheres placed by Pinocchio's own frame placements, for a
     sphere obstacle at fresh random q and positions; a moving one is where p + v t puts it."""
     from shared.link_spheres import ARMS, load_link_spheres, plant_spheres_path, world_spheres
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
     model = ARMS["fr3"].model()
     spheres = load_link_spheres("fr3", path=plant_spheres_path("fr3"), model=model)
     data = model.createData()
-    lim = RobotModel().limits
+    lim = FR3().limits
     qs = rng.uniform(lim.lower_rad, lim.upper_rad, (5, 7))
     for q in qs:
         p, v, radius, t = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.3, 0.3, 3), rng.uniform(0.02, 0.2), 1.7
@@ -93,7 +93,7 @@ def test_nearest_safe_distance():
     pose (d_safe = 0); a goal inside a sphere is not, and the pose found keeps the orientation, lies d_safe from
     the goal and keeps the asked clearance; asking for the margin moves it no closer than asking for contact only."""
     from harness.scenarios import nearest_safe_distance
-    from shared.robot_model import READY_Q, RobotModel
+    from shared.arms.fr3 import READY_Q, FR3
     from solver_side import reference as ref
 
     sc = SCENARIOS["obstacle_goal_inside"]
@@ -105,7 +105,7 @@ def test_nearest_safe_distance():
     d0, _ = nearest_safe_distance(INSIDE_SCENE, INSIDE_GOAL, quat, READY_Q, restarts=0)
     d_margin, q = nearest_safe_distance(INSIDE_SCENE, INSIDE_GOAL, quat, READY_Q, restarts=0, clearance_m=0.05)
     assert INSIDE_SCENE[0]["radius"] < d0 <= d_margin < np.inf
-    rot, tip = ref.forward_kinematics(RobotModel().kinematic_chain(), q)
+    rot, tip = ref.forward_kinematics(FR3().kinematic_chain(), q)
     assert np.linalg.norm(tip - np.asarray(INSIDE_GOAL)) == pytest.approx(d_margin, abs=1e-12)
     assert np.linalg.norm(ref.rotation_vector(ref.quat_wxyz_matrix(np.asarray(quat)) @ rot.T)) < 0.01
     assert obstacle_clearance(INSIDE_SCENE, np.zeros(1), q[None]).min() >= 0.05

@@ -110,7 +110,7 @@ def test_ur5_clearance_against_pinocchio(rng):
     and positions, moving; the UR5 box scene's straight joint line from the start to the goal's pan-only pose runs
     into the box."""
     from shared.link_spheres import ARMS, load_link_spheres, plant_spheres_path, world_spheres
-    from shared.ur5 import START_Q, UR5 as UR5Arm
+    from shared.arms.ur5 import START_Q, UR5 as UR5Arm
 
     model = ARMS["ur5"].model()
     spheres = load_link_spheres("ur5", path=plant_spheres_path("ur5"), model=model)
@@ -152,7 +152,7 @@ def test_ur5_scenes_leave_start_and_goal_clear():
     UR5_CROSS_AT_S, UR5_CROSS_SCENE = cross.obstacle_specs[0]["at_s"], cross.scene
     UR5_FIELD_SCENE = scenario_for("obstacle_field", "ur5").scene
     from shared.config import load_config
-    from shared.ur5 import START_Q
+    from shared.arms.ur5 import START_Q
 
     margin = load_config(overrides=UR5).cost.collision.margin_m
     q0 = np.asarray(START_Q)
@@ -171,7 +171,7 @@ def test_ur5_nearest_safe_distance_uses_the_ur5():
     from harness.scenarios import nearest_safe_distance
     from harness.scenarios.geometry import arm_chain
     from shared.self_collision import SelfCollisionNet, weights_path
-    from shared.ur5 import START_Q
+    from shared.arms.ur5 import START_Q
     from solver_side import reference as ref
 
     sc = scenario_for("obstacle_goal_inside", "ur5")

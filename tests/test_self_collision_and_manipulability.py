@@ -132,7 +132,7 @@ def test_reference_jacobian_matches_pinocchio_and_finite_differences(model, chai
 def test_singular_configuration_has_zero_manipulability(chain):
     """With the arm stretched straight up (joints 2, 4, 6 aligned... as far as limits allow) the manipulability is
     far below that of the ready pose, and a 2-joint chain has none at all."""
-    from shared.robot_model import READY_Q
+    from shared.arms.fr3 import READY_Q
 
     stretched = np.array([0.0, 0.0, 0.0, -0.1518, 0.0, 0.5445, 0.0])
     m = manipulability_of(make_chain(chain, "cpu"), np.array([READY_Q, stretched]), "cpu")

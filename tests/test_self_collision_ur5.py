@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from shared.arm import build_arm
+from shared.arms import build_arm
 from shared.config import load_config
 from shared.errors import ConfigError, ModelError
 from shared.self_collision import WEIGHTS_PATH, CollisionChecker, SelfCollisionNet, weights_path
-from shared.ur5 import JOINTS, START_Q, UR5
+from shared.arms.ur5 import JOINTS, START_Q, UR5
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from solver_side.planner import Planner

@@ -11,7 +11,7 @@ import warp as wp
 
 import solver_side  # noqa: F401  (quiet warp)
 from robot_side.self_guard import SelfClearance
-from shared.arm import build_arm
+from shared.arms import build_arm
 from shared.config import PAPER_SETTINGS, load_config
 from shared.errors import ConfigError
 from solver_side import reference as ref

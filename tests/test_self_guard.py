@@ -11,7 +11,7 @@ import pytest
 
 from harness.hostile_solver import self_colliding_q
 from robot_side.self_guard import SelfClearance
-from shared.arm import build_arm, process_arms
+from shared.arms import build_arm, process_arms
 from shared.config import load_config
 from shared.link_spheres import base_spheres_path, load_link_spheres, plant_spheres_path, world_spheres
 
@@ -171,7 +171,7 @@ def test_every_check_is_compiled_before_the_loop_starts():
 
     from tests.test_e2e import ROOT, env
 
-    code = ("from robot_side import self_guard as g; from shared.arm import build_arm; "
+    code = ("from robot_side import self_guard as g; from shared.arms import build_arm; "
             "from shared.config import load_config; cfg = load_config(); "
             "g.SelfClearance.from_config(cfg, build_arm(cfg.model)); "
             "print(len(g.rest_clearance.signatures), len(g.pair_clearance.signatures))")

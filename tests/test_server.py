@@ -13,7 +13,7 @@ from robot_side.link import SolverLink
 from shared.config import load_config
 from shared.errors import ConfigError
 from shared.protocol import CommandMsg, StateMsg, Status, decode, encode_command, encode_state
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from shared.world import WORLD_MAX_BYTES
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
@@ -278,7 +278,7 @@ def test_spin_settings_are_checked():
 def test_server_and_link_reject_messages_of_another_arm(endpoint):
     """Over real sockets, a solver configured for the planar arm rejects an FR3 state (counted, unanswered), and a
     link of the planar arm rejects a 7-joint command: each as wrong_dof."""
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import planar_config
 
     cfg = planar_config([f'server.endpoint="{endpoint}"', PLAIN])

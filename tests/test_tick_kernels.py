@@ -10,8 +10,8 @@ import pytest
 from robot_side import envelope_kernels as kernels
 from robot_side.tracking import FrameKinematics, pose_errors
 from shared.geometry import rotation_from_quat_wxyz
-from shared.robot_model import RobotModel
-from shared.ur5 import UR5
+from shared.arms.fr3 import FR3
+from shared.arms.ur5 import UR5
 
 
 def random_rotation(rng) -> np.ndarray:
@@ -53,7 +53,7 @@ def test_manipulability_matches_numpy_on_random_jacobians(rng):
     assert 0.0 <= kernels.manipulability(rank5) < 1e-6
 
 
-@pytest.mark.parametrize("arm", [RobotModel, UR5])
+@pytest.mark.parametrize("arm", [FR3, UR5])
 def test_frame_tracking_matches_numpy_and_pinocchio(arm, rng):
     """FrameKinematics.track (one Pinocchio pass + the compiled call) against Pinocchio's own placement and
     Jacobian with NumPy's formulas, on random configurations (some outside the limits) and random goals, including

@@ -9,10 +9,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from shared.arm import arms, build_arm
+from shared.arms import arms, build_arm
 from shared.config import load_config
 from shared.errors import ConfigError, ModelError
-from shared.ur5 import JOINTS, START_Q, UR5, joint_limits
+from shared.arms.ur5 import JOINTS, START_Q, UR5, joint_limits
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from tests.conftest import PRECISIONS, warp_devices

@@ -10,7 +10,7 @@ import pytest
 
 from shared.config import load_config
 from shared.goals import Goal, GoalSchedule
-from shared.ur5 import START_Q, UR5
+from shared.arms.ur5 import START_Q, UR5
 from shared.world import ROW, W_MAX, World, obstacle
 from solver_side import reference as ref
 from solver_side.planner import Planner

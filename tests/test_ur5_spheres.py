@@ -14,7 +14,7 @@ import warp as wp
 from harness import sphere_fit as fit
 from shared.config import load_config
 from shared.link_spheres import ARMS, joint_frame_spheres, load_link_spheres, plant_spheres_path, spheres_path
-from shared.ur5 import UR5, ur5_urdf
+from shared.arms.ur5 import UR5, ur5_urdf
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from solver_side.planner import arm_spheres
@@ -33,8 +33,8 @@ def model():
 
 @pytest.fixture(scope="module")
 def geometry(model):
-    """ur5_robot.urdf's collision geometry on the UR5 model, read here from shared.ur5's URDF text (its meshes named
-    by their installed paths), not through the fit script's ArmSpec."""
+    """ur5_robot.urdf's collision geometry on the UR5 model, read here from shared.arms.ur5's URDF text (its meshes
+    named by their installed paths), not through the fit script's ArmSpec."""
     import pinocchio as pin
 
     return pin.buildGeomFromUrdfString(model, ur5_urdf(), pin.GeometryType.COLLISION)

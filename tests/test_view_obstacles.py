@@ -17,7 +17,7 @@ import pytest
 
 from robot_side.cli import make_plant, parser
 from robot_side.plants.mujoco_plant import OBSTACLE_RGBA
-from shared.arm import build_arm
+from shared.arms import build_arm
 from shared.config import load_config
 from shared.world import World, obstacle
 

@@ -22,7 +22,7 @@ from shared.config import load_config
 from shared.errors import ConfigError
 from shared.goal_protocol import GoalReject, decode_reply, encode_request, parse_request
 from shared.goals import Goal, GoalSchedule
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from shared.world import (BOX, CAPSULE, COL_ID, COL_POS, COL_QUAT, COL_SIZE, COL_VEL, KINDS, MAX_POSITION_M, ROW,
                           SPHERE, W_MAX, Obstacle, World, WorldArrays, WorldReject, check_rows, load_scene, obstacle)
 from tests.conftest import PLAIN, free_tcp_port
@@ -506,9 +506,9 @@ def test_solver_server_gives_the_planner_the_world_it_received(chain, rng):
 @pytest.fixture(scope="module")
 def plant():
     from robot_side.plants.mujoco_plant import MujocoPlant
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    return MujocoPlant(RobotModel(), load_config().plant, 0.001, obstacle_slots=W_MAX)
+    return MujocoPlant(FR3(), load_config().plant, 0.001, obstacle_slots=W_MAX)
 
 
 def _body_pos(plant, name: str) -> np.ndarray:
@@ -556,9 +556,9 @@ def test_obstacle_on_the_arm_gives_contacts_and_one_away_none(plant):
 def test_without_mj_setconst_a_grown_obstacle_is_missed(monkeypatch):
     """The check above fails with the plant's mj_setConst switched off: MuJoCo culls the grown geom."""
     from robot_side.plants import mujoco_plant
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    p = mujoco_plant.MujocoPlant(RobotModel(), load_config().plant, 0.001, obstacle_slots=4)
+    p = mujoco_plant.MujocoPlant(FR3(), load_config().plant, 0.001, obstacle_slots=4)
     p.reset(np.array(READY_Q))
     link4 = _body_pos(p, "panda_link4")
     world = World([obstacle({"id": 1, "kind": "box", "position": (link4 + [0.25, 0.0, 0.0]).tolist(),
@@ -572,9 +572,9 @@ def test_without_mj_setconst_a_grown_obstacle_is_missed(monkeypatch):
 def test_mj_setconst_leaves_the_arm_as_compiled(plant):
     """Reconfiguring obstacle slots changes no model field of the arm (masses, inertias, joints, its geoms)."""
     from robot_side.plants.mujoco_plant import MujocoPlant
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    fresh = MujocoPlant(RobotModel(), load_config().plant, 0.001, obstacle_slots=W_MAX).model
+    fresh = MujocoPlant(FR3(), load_config().plant, 0.001, obstacle_slots=W_MAX).model
     g0 = plant.first_obstacle_geom
     world = World([obstacle({"id": i, "kind": KINDS[i % 3], "position": [0.1 * i, 0.5, 0.5],
                              **({"half_extents": [0.2, 0.1, 0.1]} if i % 3 == 1 else {"radius": 0.2}),
@@ -594,9 +594,9 @@ def test_obstacle_slots_leave_the_arms_motion_bit_identical(rng):
     """With 64 slots and an obstacle away from the arm, 500 steps under random torques give exactly the arm motion of
     the plant without slots."""
     from robot_side.plants.mujoco_plant import MujocoPlant
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    model, cfg = RobotModel(), load_config()
+    model, cfg = FR3(), load_config()
     bare, slotted = MujocoPlant(model, cfg.plant), MujocoPlant(model, cfg.plant, obstacle_slots=W_MAX)
     bare.reset(np.array(READY_Q))
     slotted.reset(np.array(READY_Q))
@@ -618,12 +618,12 @@ def _loop_run(world: World | None, ticks: int, slots: int = W_MAX, overrides: tu
     from harness.inprocess_link import InProcessLink
     from robot_side.loop import RobotLoop
     from robot_side.plants.mujoco_plant import MujocoPlant
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
     from solver_side.planner import Planner
 
     cfg = load_config(overrides=["robot.mode=\"lockstep\"", "mppi.samples=16", "mppi.steps=8", "mppi.coarse_steps=2",
                                  *overrides])
-    model = RobotModel()
+    model = FR3()
     plant = MujocoPlant(model, cfg.plant, cfg.robot.period_s, obstacle_slots=slots)
     planner = Planner(cfg, model.kinematic_chain(), "cpu")
     link = InProcessLink(cfg, planner)
@@ -644,9 +644,9 @@ def test_the_loop_counts_arm_obstacle_contact_ticks_and_the_solver_sees_the_worl
     motion: plant.stop_obstacles_on_contact off, tests/test_obstacle_honesty.py has it on). Away: no contact tick.
     Without obstacle slots in the plant (the feature off) the same run counts none."""
     from robot_side.plants.mujoco_plant import MujocoPlant
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    probe = MujocoPlant(RobotModel(), load_config().plant)
+    probe = MujocoPlant(FR3(), load_config().plant)
     probe.reset(np.array(READY_Q))
     link4 = _body_pos(probe, "panda_link4")
     near = obstacle({"id": 3, "kind": "sphere", "position": link4.tolist(), "radius": 0.08,

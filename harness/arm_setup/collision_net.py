@@ -58,13 +58,14 @@ _checker: CollisionChecker | None = None
 
 
 def build_arm(ref):
-    """The arm of ``ref``: a shared.arm_file.ArmFile (built as it is, registered or not) or (name, arm file path)
+    """The arm of ``ref``: a shared.arms.arm_file.ArmFile (built as it is, registered or not) or (name, arm file path)
     of the registry (the path registered first where given)."""
-    from shared.arm_file import ArmFile, UrdfArm
+    from shared.arms.arm_file import ArmFile
+    from shared.arms.urdf_arm import UrdfArm
 
     if isinstance(ref, ArmFile):
         return UrdfArm(arm_file=ref)
-    from shared.arm import arms, register_arm_file
+    from shared.arms import arms, register_arm_file
 
     name, path = ref
     if path:

@@ -2,12 +2,12 @@
 
 Four steps, each with a progress line, then a report (DIR/report.json, DIR/report.txt) and the commands to try it:
 
-1. **check**: the arm file read and checked (shared.arm_file.load_arm_file: a serial chain, limits, inertials,
+1. **check**: the arm file read and checked (shared.arms.arm_file.load_arm_file: a serial chain, limits, inertials,
    meshes MuJoCo reads), every backend built (check_arm: Pinocchio, the solver's chain, the MuJoCo plant), the
    collision shapes read by coal (a mesh that is not closed is noted: step 4 fits its convex hull);
 2. **start pose**: the file's start_q checked (inside the limits, collision-free by the exact self-distance), or,
-   without one (or with ``--search-start``), searched (shared.arm_file.search_start_pose: inside the limits with a
-   margin, collision-free, clear of the base and the floor, the best conditioned);
+   without one (or with ``--search-start``), searched (shared.arms.start_pose.search_start_pose: inside the limits
+   with a margin, collision-free, clear of the base and the floor, the best conditioned);
 3. **self-collision network** (eq. 34): trained in NumPy (harness.arm_setup.collision_net), its held-out recall
    and accuracy printed; written in shared.self_collision.SelfCollisionNet's format;
 4. **link spheres**: fitted (harness.sphere_fit) to what the MuJoCo plant collides of each link (a mesh as its
@@ -86,7 +86,7 @@ def model_hash(af) -> str:
     """A hash of everything the derived data depend on: the URDF text the backends are built from (the file's URDF,
     locked joints, limits, inertials, mesh paths), every mesh file's bytes, the ignored pairs, the URDF the spheres
     are fitted to."""
-    from shared.arm_file import ignored_pairs, urdf_text
+    from shared.arms.arm_file import ignored_pairs, urdf_text
 
     h = hashlib.sha256()
     text = urdf_text(af, af.limit_sets[0])
@@ -144,13 +144,14 @@ def _read_report(out: Path) -> dict:
 def step_check(ctx: Context) -> dict:
     """Step 1: the arm file and its URDF, every backend built; the collision shapes coal reads."""
     from harness.sphere_fit.meshes import collision_parts
-    from shared.arm import SHIPPED
-    from shared.arm_file import check_arm, load_arm_file, plant_dynamics
+    from shared.arms import SHIPPED
+    from shared.arms.arm_file import load_arm_file, plant_dynamics
+    from shared.arms.urdf_arm import check_arm
     from shared.link_spheres import arm_file_spec
 
     af = load_arm_file(ctx.source, need_start=False)
     if af.name in SHIPPED:
-        from shared.arm_file import ArmFileError
+        from shared.arms.arm_file import ArmFileError
 
         raise ArmFileError(af.source, "name", af.name, f"a name no shipped arm has (not one of {list(SHIPPED)}): "
                            "set name = \"...\" in the arm file")
@@ -174,7 +175,8 @@ def step_start_pose(ctx: Context) -> dict:
     """Step 2: the file's start pose checked, or a start pose searched."""
     import pinocchio as pin
 
-    from shared.arm_file import UrdfArm, search_start_pose
+    from shared.arms.start_pose import search_start_pose
+    from shared.arms.urdf_arm import UrdfArm
     from shared.errors import ModelError
     from shared.self_collision import CollisionChecker
 
@@ -272,7 +274,7 @@ def _outside(spheres: list, points: np.ndarray) -> float:
 def step_spheres(ctx: Context) -> dict:
     """Step 4: the plant file (moving links), the base file, the mesh file (the plant file unless --mesh-spheres)."""
     from harness.sphere_fit.meshes import collision_parts, primitive_meshes
-    from shared.arm_base import frame_index
+    from shared.arms.base import frame_index
     from shared.link_spheres import arm_file_spec, load_link_spheres
 
     af, st = ctx.af, ctx.settings.spheres
@@ -327,7 +329,7 @@ def step_spheres(ctx: Context) -> dict:
 
 
 def _relative(text: str, af, out: Path) -> str:
-    from shared.arm_file import ERD
+    from shared.arms.arm_file import ERD
 
     if text.startswith(ERD):
         return text
@@ -336,7 +338,7 @@ def _relative(text: str, af, out: Path) -> str:
 
 def write_arm_file(ctx: Context, start_q, outputs: dict) -> Path:
     """DIR/arm.toml: the arm file with start_q and [derived] filled in, its own paths made relative to DIR."""
-    from shared.arm_file import arm_file_toml, load_arm_file
+    from shared.arms.arm_file import arm_file_toml, load_arm_file
 
     af = ctx.af
     derived = {"self_collision": NETWORK, "link_spheres_plant": PLANT_SPHERES,
@@ -363,7 +365,7 @@ def try_commands(arm_path: Path, af) -> list[str]:
     """The commands that run the derived arm: a lockstep loopback to a reachable goal, random reachable goals."""
     from harness.random_goals import make_goals
     from robot_side.tracking import FrameKinematics
-    from shared.arm_file import UrdfArm
+    from shared.arms.urdf_arm import UrdfArm
 
     arm = UrdfArm(arm_file=af)
     kin = FrameKinematics(arm)
@@ -437,7 +439,7 @@ def setup_arm(source: str | Path, out: str | Path, settings: Settings | None = N
                                                    "steps": partial, "complete": False}, indent=1) + "\n")
     outputs = {k: v for rec in ctx.steps.values() for k, v in rec.get("outputs", {}).items()}
     arm_path = write_arm_file(ctx, ctx.steps["start pose"]["start_q"], outputs)
-    from shared.arm_file import arm_notes, load_arm_file
+    from shared.arms.arm_file import arm_notes, load_arm_file
 
     written = load_arm_file(arm_path)
     report = {"arm_file": str(source), "out": str(out), "version": VERSION, "steps": ctx.steps, "complete": True,

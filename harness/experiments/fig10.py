@@ -10,7 +10,7 @@ import numpy as np
 from harness.closed_loop import null_space_speed
 from harness.reference_trajectory import CubicPoseReference
 from robot_side.tracking import FrameKinematics
-from shared.robot_model import READY_Q, RobotModel
+from shared.arms.fr3 import READY_Q, FR3
 from .plots import plot_pos_ori
 from .runner import Runner, downsample, fmt, fr3
 from .sizes import DOWN_ROT, FIG11_GOAL, Sizes
@@ -67,7 +67,7 @@ def fig10(r: Runner, sz: Sizes) -> dict:
     off and the defaults (gamma = 0.99, eq. 29 about the goal's velocity); the goal of each solve is the reference
     now with its velocity (cost.tracking.lookahead_s), and for comparison the reference now alone (static_goal
     durations: no velocity, each tick's goal a point at rest; eq. 29 off)."""
-    model = RobotModel()
+    model = FR3()
     rot0, pos0 = FrameKinematics(model).pose(np.asarray(READY_Q))
     paper = {2.0: (0.001, 0.002), 3.0: (0.0005, 0.001), 6.0: (0.0002, 0.0005)}
     rows, traces = [], {}

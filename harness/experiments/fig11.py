@@ -7,7 +7,7 @@ import numpy as np
 
 from robot_side.tracking import FrameKinematics
 from shared.config import PAPER_SETTINGS
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from .plots import plot_errors
 from .runner import Runner, band_time, constant, downsample, e_cur_time, fmt, fr3
 from .sizes import DOWN_ROT, FIG11_DEADLINE_S, FIG11_GOAL, Sizes
@@ -38,7 +38,7 @@ def fig11_summary(rows: list[list[str]]) -> str:
 
 def fig11(r: Runner, sz: Sizes) -> dict:
     """Fig. 11: dt2 = 0.02 s fixed, dynamic (eq. 27), 0.25 s fixed, over 10 s."""
-    model = RobotModel()
+    model = FR3()
     cases = (("dt2 = 0.02 s", ['horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02"], "1.816"),
              ("dynamic (eq. 27)", [], "2.712"),
              ("dynamic (eq. 27), the paper's settings", list(PAPER_SETTINGS), "2.712"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from .plots import plot_grid
 from .runner import Runner, band_time, constant, downsample, e_cur_time, fmt, fr3
 from .sizes import DOWN_ROT, FIG11_GOAL, Sizes
@@ -13,7 +13,7 @@ from .sizes import DOWN_ROT, FIG11_GOAL, Sizes
 
 def fig13(r: Runner, sz: Sizes) -> dict:
     """Fig. 13: eB1 in {0.6, 0.8, 1.0} x eB2 in {0.0125, 0.1, 0.4}: convergence (e_cur < 0.001)."""
-    model = RobotModel()
+    model = FR3()
     rows, traces = [], {}
     for eb1 in (0.6, 0.8, 1.0):
         for eb2 in (0.0125, 0.1, 0.4):

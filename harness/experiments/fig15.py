@@ -7,7 +7,7 @@ import numpy as np
 
 from harness.closed_loop import Trace
 from shared.goals import FIG11_POSITION
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from .plots import plot_fig15
 from .runner import Runner, band_time, fmt, fr3
 from .sizes import DOWN_ROT, Sizes
@@ -36,7 +36,7 @@ def _fig15_segment(tr: Trace, i: int, per: int, period_s: float) -> dict:
 
 def fig15(r: Runner, sz: Sizes) -> dict:
     """Fig. 15: nine targets switched every 5 s, four unreachable or self-colliding; ours and STORM-like."""
-    model = RobotModel()
+    model = FR3()
     every = sz.extra["every_s"]
     targets = _fig15_targets()
 

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from shared.config import PAPER_SETTINGS
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from .plots import plot_errors
 from .runner import Runner, band_time, constant, downsample, e_cur_time, fmt, fr3, solve_ms
 from .sizes import DOWN_ROT, FIG11_GOAL, Sizes
@@ -12,7 +12,7 @@ from .sizes import DOWN_ROT, FIG11_GOAL, Sizes
 
 def fig9(r: Runner, sz: Sizes) -> dict:
     """Fig. 9: single-instance vs spline sampling with the same fixed horizon (dt2 = dt1 = 1 ms)."""
-    model = RobotModel()
+    model = FR3()
     rows, traces, times = [], {}, {}
     paper = {"single_instance": ("1.63", "0.255"), "spline": ("(plot only)", "0.372")}
     for method, label in (("single_instance", "Proposed (single-instance)"), ("spline", "Spline (2 knots)")):

@@ -27,8 +27,8 @@ GOALS_TARGETS = {"fr3": {"issue": 12, "fraction": 0.98, "median_s": 2.5},
 
 def goals_arms() -> list[str]:
     """The arms the goals experiment runs: every shipped arm the solver and robot processes run
-    (shared.arm.process_arms)."""
-    from shared.arm import process_arms
+    (shared.arms.process_arms)."""
+    from shared.arms import process_arms
 
     return list(process_arms())
 
@@ -40,7 +40,7 @@ def goals_run(arm: str, seed: int, count: int, hold_s: float, device: str, overr
     import solver_side  # noqa: F401  (quiet warp)
     from harness.random_goals import drive, make_goals, score, self_guard_of, summarise
 
-    from shared.arm import build_arm
+    from shared.arms import build_arm
 
     cfg = load_config(overrides=[f'model.robot="{arm}"', f'server.device="{device}"', *overrides])
     model = build_arm(cfg.model)

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.planar_arm import TABLE2_GOAL
+from shared.arms.planar import TABLE2_GOAL
 
 
 def goal_q() -> np.ndarray:
     """The elbow-up (q2 > 0, as the start) joint angles of TABLE2_GOAL, closed form."""
-    from shared.planar_arm import LINK_LENGTHS_M
+    from shared.arms.planar import LINK_LENGTHS_M
 
     l1, l2 = LINK_LENGTHS_M
     x, y = TABLE2_GOAL[0], TABLE2_GOAL[1]
@@ -28,7 +28,7 @@ def eq25_mean_at_rest(cfg, q: np.ndarray, sigma: float, grid: int = 201) -> np.n
     grid of +-6 prior (or weight) widths. With a linear map from x to the tip the weights are Gaussian about the
     minimiser and the mean is the minimiser; the curvature of the forward kinematics skews them, and the mean is
     not where S is smallest."""
-    from shared.planar_arm import forward_kinematics_xy
+    from shared.arms.planar import forward_kinematics_xy
 
     m, c = cfg.mppi, cfg.cost.tracking
     t = m.dt1_s * np.arange(1, m.steps + 1)
@@ -45,7 +45,7 @@ def eq25_mean_at_rest(cfg, q: np.ndarray, sigma: float, grid: int = 201) -> np.n
 def rest_equilibrium(cfg, sigma: float, iterations: int = 4) -> np.ndarray:
     """The rest state at which eq25_mean_at_rest is zero (Newton from the goal's joint angles): where a noiseless
     eq. 25 would hold the arm. Returns the tip's offset from the goal (x, y) [m]."""
-    from shared.planar_arm import forward_kinematics_xy
+    from shared.arms.planar import forward_kinematics_xy
 
     q = goal_q()
     for _ in range(iterations):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from harness.closed_loop import first_time_below_for_good
-from shared.planar_arm import PlanarArm, TABLE2_GOAL
+from shared.arms.planar import PlanarArm, TABLE2_GOAL
 from shared.config import planar_config
 from .planar_rest import goal_q, rest_equilibrium
 from .plots import plot_errors
@@ -63,7 +63,7 @@ def table2(r: Runner, sz: Sizes) -> dict:
                     "paper avg. error [m]", "mean solve [ms]"],
         "rows": rows, "traces": traces,
         "summary": summary,
-        "setup": [f"2-DoF planar arm (shared/planar_arm.py: rods 0.5 m / 2 kg and 0.4 m / 1 kg, MuJoCo plant, "
+        "setup": [f"2-DoF planar arm (shared/arms/planar.py: rods 0.5 m / 2 kg and 0.4 m / 1 kg, MuJoCo plant, "
                   f"Pinocchio dynamics), from q = (0, pi/2) (tip (0.5, 0.4)) to the tip goal {TABLE2_GOAL[:2]}.",
                   f"N = {n}, K = {k}, P = 2; cost eq. 41-42 (cost.tracking.form = \"eq41\": Q1 = 100 per step, "
                   "Q2 = 10000 at the last step, R = 1 as mppi.control_cost through eq. 24), lambda = 1, no "

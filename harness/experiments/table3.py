@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from .plots import plot_pos_ori
 from .runner import Runner, band_time, constant, downsample, fmt, fr3, solve_ms
 from .sizes import DOWN_ROT, FIG11_GOAL, Sizes
@@ -23,7 +23,7 @@ def table3_summary(rows: list[list[str]]) -> str:
 
 def table3(r: Runner, sz: Sizes) -> dict:
     """Table III: STORM-like configurations against ours, all with STORM's cost eq. 43: L2 pose error at 10 s."""
-    model = RobotModel()
+    model = FR3()
     ours = ['cost.tracking.form="eq43"', *sz.extra.get("ours", [])]
     cases = (("STORM-like, default (N 500, K 30)", sz.extra["storm_default"], 105_000, 0.380, 4.62),
              ("STORM-like (N 128, K 64)", sz.extra["storm_ours"], 57_344, 0.744, 4.61),

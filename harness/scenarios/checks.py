@@ -68,7 +68,7 @@ def run_checks(run: Run) -> list[Check]:
 
 
 def _limit_margin(run: Run) -> float:
-    from shared.arm import build_arm
+    from shared.arms import build_arm
 
     lim = build_arm(run.cfg.model).limits
     q = run.trace["q"]

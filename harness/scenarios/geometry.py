@@ -30,7 +30,7 @@ def scene_world(scene: list[dict]):
 
 
 def arm_chain(robot: str):
-    from shared.arm import arm_description
+    from shared.arms import arm_description
 
     return arm_description(robot).model().kinematic_chain()
 
@@ -77,7 +77,7 @@ def straight_line_clearance(scene: list[dict], q0, q1, points: int = 50, robot: 
 
 def min_link_distances(trace: dict, every: int, robot: str) -> tuple[np.ndarray, np.ndarray]:
     """(t, the smallest exact distance between the links of arm ``robot``) at every ``every``-th tick."""
-    from shared.arm import arm_description
+    from shared.arms import arm_description
     from shared.self_collision import CollisionChecker
 
     checker = CollisionChecker(arm_description(robot).model())
@@ -142,7 +142,7 @@ def position_guard_ticks(trace: dict, cfg: Config) -> int:
     position bound (robot_side.safety.SafetyEnvelope.reference, its stopping-speed term without the speed cap)
     replayed on the trace's state and command. Braking ticks are left out (the guard then bounds the brake)."""
     from robot_side.safety import SafetyEnvelope
-    from shared.arm import build_arm
+    from shared.arms import build_arm
 
     env = SafetyEnvelope(build_arm(cfg.model), cfg.safety, cfg.robot.period_s)
     a_max, dt = cfg.safety.ddq_max, cfg.robot.period_s
@@ -167,7 +167,7 @@ def rot_z(angle: float) -> np.ndarray:
 def start_pose(robot: str, start_q=None) -> tuple[np.ndarray, np.ndarray]:
     """(rotation, position) of arm ``robot``'s frame at ``start_q`` (None: the arm's start configuration)."""
     from robot_side.tracking import FrameKinematics
-    from shared.arm import arm_description
+    from shared.arms import arm_description
 
     arm = arm_description(robot)
     return FrameKinematics(arm.model()).pose(np.asarray(arm.start_q if start_q is None else start_q))

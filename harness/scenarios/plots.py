@@ -63,7 +63,7 @@ def _save(fig, path: str, title: str) -> None:
 @kind
 def plot_yaw(run: Run, path: str, title: str, other, joints: list[int] = (0, 1, 6)) -> None:
     """The flange's yaw, commanded and measured, and joints ``joints`` (0-based) against their limits."""
-    from shared.arm import build_arm
+    from shared.arms import build_arm
 
     plt = pyplot()
     lim = build_arm(run.cfg.model).limits

@@ -19,7 +19,7 @@ from harness.scenarios import checks as ck
 from harness.scenarios import plots
 from harness.scenarios.geometry import scene_world
 from harness.scenarios.scene import Scenario, all_names, scenario_for
-from shared.arm import build_arm
+from shared.arms import build_arm
 from shared.config import load_config
 from shared.goals import Goal, GoalSchedule
 

@@ -177,7 +177,7 @@ def load_scene_file(path: str | Path, robot: str) -> Scenario:
         raise _err(p, "duration_s", duration, "a number of seconds > 0")
     start_q = None
     if "start_q" in raw:
-        from shared.arm import arm_description
+        from shared.arms import arm_description
 
         start_q = tuple(_vector(p, "start_q", raw["start_q"], arm_description(robot).dof))
     goal_specs = list(raw["goal"])

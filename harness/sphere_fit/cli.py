@@ -3,8 +3,8 @@ describe a robot to a collision cost), and ship them with their measured coverag
 
 Geometry: the URDF collision geometry of the arm's links as Pinocchio loads it (coal meshes; for the FR3,
 example-robot-data's ``panda.urdf``: one STL mesh per link, four boxes per finger, on the Pinocchio model of
-``shared.robot_model``; for the UR5 (``--arm ur5``), ``ur5_robot.urdf``: one STL mesh per link and ee_link's 1 cm
-box, on ``shared.ur5``'s model), with the same kinematics and link frames as the arm's model
+``shared.arms.fr3``; for the UR5 (``--arm ur5``), ``ur5_robot.urdf``: one STL mesh per link and ee_link's 1 cm
+box, on ``shared.arms.ur5``'s model), with the same kinematics and link frames as the arm's model
 (``shared.link_spheres.ARMS``). Every coordinate below is in the link's own frame.
 
 Per link, for k = 1 .. --max-spheres spheres:
@@ -37,7 +37,7 @@ mesh (protrusion). See docs/link_spheres.md.
 
 With --cover-primitives each link's parts are its mesh and what the MuJoCo plant collides of it: for the FR3 the
 primitive collision shapes of panda_collision.urdf (spheres and cylinders), each as a closed polyhedron that
-contains it (circumscribed); for the UR5 the geoms of its compiled plant (shared.ur5.UR5().mujoco_model()), where a
+contains it (circumscribed); for the UR5 the geoms of its compiled plant (shared.arms.ur5.UR5().mujoco_model()), where a
 mesh collides as its convex hull (read from MuJoCo's own mesh_graph) and the box as itself. So the spheres cover the
 union; the record adds random points on the exact shapes' surfaces and how far the worst lies outside the spheres.
 """

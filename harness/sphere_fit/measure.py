@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.arm_base import frame_index
+from shared.arms.base import frame_index
 
 from .meshes import (Mesh, arm_spec, collision_parts, hull_planes, inside_parts, mesh_volume, primitive_parts,
                      surface_random)

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from shared.arm_base import frame_index
+from shared.arms.base import frame_index
 from shared.errors import ModelError
 from shared.link_spheres import ARMS, ArmSpec
 
@@ -345,9 +345,9 @@ def primitive_parts(arm: str | ArmSpec) -> dict[str, list[tuple[str, np.ndarray,
     if arm_spec(arm).plant is not None:
         return _plant_geoms(arm)
     model = arm_spec(arm).model()
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
-    gm = pin.buildGeomFromUrdfString(model, RobotModel().urdf, pin.GeometryType.COLLISION)
+    gm = pin.buildGeomFromUrdfString(model, FR3().urdf, pin.GeometryType.COLLISION)
     out: dict[str, list] = {}
     for g in gm.geometryObjects:
         frame = model.frames[g.parentFrame]

@@ -20,7 +20,7 @@ class PlantState(NamedTuple):
 class Plant(Protocol):
     """One control tick = ``read()`` then ``apply(tau)``; a simulated plant advances one period in ``apply``.
 
-    What robot_side.loop.RobotLoop uses of every plant; ``dof`` is the arm's (shared.arm.Arm.dof: the loop's
+    What robot_side.loop.RobotLoop uses of every plant; ``dof`` is the arm's (shared.arms.Arm.dof: the loop's
     vectors, the recording's and the trace's widths follow it). The optional capabilities below
     (:class:`PacedPlant`, :class:`WorldPlant`, :class:`ContactPlant`, :class:`StoppablePlant`) are looked up once,
     at the loop's construction."""

@@ -36,7 +36,7 @@ from robot_side.plants.base import PlantState
 from robot_side.safety import limit_step
 from shared.config import FrankaConfig
 from shared.errors import SimppiError
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 
 log = logging.getLogger("simppi.franka")
 
@@ -119,7 +119,7 @@ class FrankaPlant:
 
     paced = True  # read() waits for the robot's tick: the loop does not schedule ticks itself
 
-    def __init__(self, model: RobotModel, cfg: FrankaConfig, rate_nm: float, read_only: bool = False,
+    def __init__(self, model: FR3, cfg: FrankaConfig, rate_nm: float, read_only: bool = False,
                  api=None) -> None:
         if not cfg.robot_ip:
             from shared.errors import ConfigError

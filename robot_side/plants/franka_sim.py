@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from shared.config import load_config
-from shared.robot_model import READY_Q, RobotModel
+from shared.arms.fr3 import READY_Q, FR3
 
 RATE_TOLERANCE_NM = 1.0 + 1e-9
 
@@ -61,7 +61,7 @@ class Robot:
 
     def __init__(self, ip: str, realtime=RealtimeConfig.kEnforce, start_q=READY_Q) -> None:
         self.ip = ip
-        self.model_info = RobotModel()
+        self.model_info = FR3()
         cfg = load_config()
         self.model = self.model_info.mujoco_model(damping=cfg.plant.damping, armature=cfg.plant.armature,
                                                   frictionloss=cfg.plant.frictionloss)

@@ -1,4 +1,4 @@
-"""The simulated FR3: the MuJoCo model of :mod:`shared.robot_model`, stepped once per control period, with the world's
+"""The simulated FR3: the MuJoCo model of :mod:`shared.arms.fr3`, stepped once per control period, with the world's
 obstacles as mocap bodies (``obstacle_slots`` > 0), so that the arm's contacts with them are physical and counted.
 
 Obstacles (shared.world). MuJoCo bodies must exist when the model is compiled, so the plant compiles
@@ -29,7 +29,7 @@ import numpy as np
 from robot_side.plants.base import PlantState
 from shared.config import PlantConfig
 from shared.errors import ConfigError
-from shared.robot_model import RobotModel
+from shared.arms.fr3 import FR3
 from shared.world import COL_KIND, COL_POS, COL_QUAT, COL_SIZE, KINDS, W_MAX, World
 
 PARK_Z_M = -100.0  # unused slots wait here, 1 m apart
@@ -50,7 +50,7 @@ class MujocoPlant:
     """MuJoCo FR3 with torque motors; ``apply`` steps the simulation by ``period_s``. ``obstacle_slots``: mocap
     bodies for the world's obstacles (0: none; at most W_MAX)."""
 
-    def __init__(self, model: RobotModel, plant: PlantConfig, period_s: float = 0.001,
+    def __init__(self, model: FR3, plant: PlantConfig, period_s: float = 0.001,
                  obstacle_slots: int = 0) -> None:
         if not 0 <= obstacle_slots <= W_MAX:
             raise ConfigError("obstacle_slots", obstacle_slots, f"0 to {W_MAX} (W_MAX)")

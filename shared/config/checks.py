@@ -9,12 +9,12 @@ from __future__ import annotations
 import math
 from typing import Any, Iterable
 
-from shared.arm_file import MAX_JOINTS  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
+from shared.arms.arm_file import MAX_JOINTS  # the kernels' limit (solver_side.kernels.self_collision.MAX_DOF)
 from shared.errors import ConfigError
 
 NJ = 7  # joints of the FR3
 # Every per-joint vector (mppi.sigma, mppi.sigma_long, mppi.control_cost, robot.start_q, plant.damping as a list)
-# must have one entry per joint of the chosen robot (shared.arm.arms[model.robot].dof).
+# must have one entry per joint of the chosen robot (shared.arms.arms[model.robot].dof).
 AUTO_OFF_ON = ("auto", "off", "on")
 # server.auth, robot.auth, robot.goal_auth: "curve" (the default: ZeroMQ CURVE with the key store's keys, made on
 # first use, or the curve_* key files when set; shared.keystore) or "none" (plain ZeroMQ, asked for by name, warned)

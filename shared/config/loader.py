@@ -8,7 +8,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Iterable, get_type_hints
 
-from shared.arm import arms, register_arm_file
+from shared.arms import arms, register_arm_file
 from shared.config.whole import Config
 from shared.errors import ConfigError, known_keys
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from shared.arm import arms, register_arm_file
+from shared.arms import arms, register_arm_file
 from shared.config.checks import _check_choice
 from shared.errors import ConfigError
 
@@ -14,11 +14,11 @@ from shared.errors import ConfigError
 class ModelConfig:
     """The robot model both sides use."""
 
-    # an arm of shared.arm.arms: "fr3" and "ur5" (the shipped arm files shared/arms/fr3.toml, ur5.toml),
-    # "planar2" (the 2-DoF planar arm of the paper's Table II, shared/planar_arm.py;
-    # shared.planar_arm.planar_config gives a complete configuration for it), or the name of model.arm's file
+    # an arm of shared.arms.arms: "fr3" and "ur5" (the shipped arm files shared/arms/fr3.toml, ur5.toml),
+    # "planar2" (the 2-DoF planar arm of the paper's Table II, shared/arms/planar.py;
+    # shared.config.planar_config gives a complete configuration for it), or the name of model.arm's file
     robot: str = "fr3"
-    # an arm file (TOML, shared/arm_file.py, docs/arms.md): read, checked and registered under its name, which
+    # an arm file (TOML, shared/arms/arm_file.py, docs/arms.md): read, checked and registered under its name, which
     # model.robot then is; "" = none (model.robot names a shipped arm)
     arm: str = ""
     # controlled frame; "" = the arm's default (the FR3's flange panda_link8, docs/paper_readings.md)

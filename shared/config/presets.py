@@ -4,7 +4,7 @@ file), and the same as ``section.field=value`` overrides for code that adds its 
 
     paper.toml       the paper's own method (lambda = 1, purely random samples, dt2 up to 0.25 s, w_ori = 10)
     storm_like.toml  STORM's defaults as the paper compares with them (Algorithm 1, N = 500, K = 30 of 0.02 s, eq. 43)
-    planar.toml      the 2-DoF planar arm of Table II (shared/planar_arm.py)
+    planar.toml      the 2-DoF planar arm of Table II (shared/arms/planar.py)
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from shared.config.checks import (_check_auth, _check_bool, _check_choice, _check_endpoint, _check_key_pair,
                                   _check_number, _check_vector)
 from shared.errors import ConfigError
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 
 SCHEMES = ("auto", "wait", "pipelined", "latest")  # robot.scheme
 

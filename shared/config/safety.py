@@ -89,7 +89,7 @@ class PlantConfig:
     """Joint dynamics of the simulated plant (not of the controller's model), and how its obstacles meet the arm."""
 
     # Each one number for every joint or a list of one per joint; unset (the default): the arm's own, which Config
-    # fills in (its arm file's [plant], else its URDF's <dynamics>, else 0: shared.arm_file.plant_dynamics; the
+    # fills in (its arm file's [plant], else its URDF's <dynamics>, else 0: shared.arms.arm_file.plant_dynamics; the
     # FR3's damping is its URDF's 0.003, franka_description's)
     damping: float | tuple[float, ...] | None = None  # [Nm s/rad]
     armature: float | tuple[float, ...] | None = None  # [kg m^2]

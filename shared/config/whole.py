@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from shared.arm import arms
+from shared.arms import arms
 from shared.config.cost import CostConfig
 from shared.config.model import ModelConfig
 from shared.config.mppi import HorizonConfig, MPPIConfig

@@ -27,7 +27,7 @@ import warp as wp
 
 from shared.config import Config
 from shared.errors import ModelError
-from shared.robot_model import KinematicChain, _rotation_z_to
+from shared.arms.base import KinematicChain, _rotation_z_to
 from .dtypes import mat33, np_scalar, scalar, vec3, vec4
 from .kinematics import ONE, ZERO, Chain, link_position, link_rotation
 from .self_collision import vec8

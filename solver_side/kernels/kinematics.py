@@ -1,6 +1,6 @@
 """Forward kinematics of a serial revolute chain, as Warp functions (in the kernel set's scalar type).
 
-The chain's numbers come from :meth:`shared.robot_model.RobotModel.kinematic_chain` (read from Pinocchio).
+The chain's numbers come from :meth:`shared.arms.fr3.FR3.kinematic_chain` (read from Pinocchio).
 T_base_tip(q) = prod_j [placement_j * Rot(axis_j, q_j)] * tip.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from shared.robot_model import KinematicChain
+from shared.arms.base import KinematicChain
 from .dtypes import mat33, np_scalar, scalar, vec3
 
 
@@ -20,7 +20,7 @@ HALF = wp.constant(scalar(0.5))
 
 @wp.struct
 class Chain:
-    """Device copy of a :class:`~shared.robot_model.KinematicChain`."""
+    """Device copy of a :class:`~shared.arms.base.KinematicChain`."""
 
     placement_rot: wp.array(dtype=mat33)
     placement_pos: wp.array(dtype=vec3)

@@ -29,7 +29,7 @@ import numpy as np
 import warp as wp
 
 from shared.errors import ModelError
-from shared.robot_model import KinematicChain, _rotation_z_to
+from shared.arms.base import KinematicChain, _rotation_z_to
 from .dtypes import np_scalar, scalar, vec3
 from .kinematics import ZERO, Chain, link_position, link_rotation
 from .self_collision import MAX_DOF, vec8

@@ -10,7 +10,7 @@ wrist 3's axis); ``ee_link`` (x out of the flange) is the other frame past the l
 are those ``ur_description/srdf/ur5.srdf`` disables (the self-collision check, shared.self_collision, also leaves
 out adjacent links).
 
-:class:`UR5` is a :class:`shared.arm.Arm` (registered as "ur5" in ``shared.arm.arms``).
+:class:`UR5` is a :class:`shared.arms.Arm` (registered as "ur5" in ``shared.arms.arms``).
 """
 
 from __future__ import annotations
@@ -19,11 +19,12 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shared.arm_base import JointLimits
-from shared.arm_file import ArmFile, UrdfArm, ignored_pairs, load_arm_file, urdf_text
-from shared.arm_file import joint_limits as _file_limits
+from shared.arms.arm_file import ArmFile, ignored_pairs, load_arm_file, urdf_text
+from shared.arms.arm_file import joint_limits as _file_limits
+from shared.arms.base import JointLimits
+from shared.arms.urdf_arm import UrdfArm
 
-ARM_FILE = Path(__file__).resolve().parent / "arms" / "ur5.toml"
+ARM_FILE = Path(__file__).resolve().parent / "ur5.toml"
 UR5_FILE: ArmFile = load_arm_file(ARM_FILE)
 DESCRIPTION = "ur_description"
 JOINTS: tuple[str, ...] = UR5_FILE.joints

@@ -38,8 +38,8 @@ The file (docs/arms.md is the recipe; ``shared/arms/fr3.toml`` and ``shared/arms
 :func:`load_arm_file` reads and checks a file without Pinocchio or MuJoCo (the URDF is parsed as XML: a serial
 chain from the base to the frame, every other movable joint locked, limits for every joint, meshes MuJoCo can
 read, a start pose inside the limits); anything wrong is one :class:`ArmFileError` naming the field and what is
-valid. :class:`UrdfArm` builds the backends from it (shared.arm.Arm). :func:`arm_file_toml` writes an
-:class:`ArmFile` back as TOML (loading that gives the same ArmFile).
+valid. :class:`shared.arms.urdf_arm.UrdfArm` builds the backends from it (shared.arms.Arm). :func:`arm_file_toml`
+writes an :class:`ArmFile` back as TOML (loading that gives the same ArmFile).
 """
 
 from __future__ import annotations
@@ -54,10 +54,8 @@ from typing import Any
 
 import numpy as np
 
-from shared.arm_base import (ArmBase, JointLimits, _robot_data_file, add_torque_motors,
-                             frame_index)
+from shared.arms.base import JointLimits, robot_data_file
 from shared.errors import ConfigError, ModelError, known_keys
-from shared.geometry import quat_wxyz_from_rotation
 
 ERD = "example-robot-data:"  # the prefix of a URDF (or SRDF) installed with example-robot-data
 KEYS = ("name", "urdf", "frame", "joints", "lock", "srdf", "ignore_pairs", "package_dirs", "start_q", "limits",
@@ -143,7 +141,7 @@ def resolve_path(text: str, base_dir: Path, source: str, field_name: str) -> Pat
             raise ArmFileError(source, field_name, text, f"{ERD}DESCRIPTION/PATH, e.g. "
                                f"{ERD}ur_description/urdf/ur5_robot.urdf")
         try:
-            return _robot_data_file(rest, description)
+            return robot_data_file(rest, description)
         except ModelError as exc:
             raise ArmFileError(source, field_name, text, f"a file installed with example-robot-data ({exc})") from None
     path = Path(text).expanduser()
@@ -732,186 +730,11 @@ def urdf_text(af: ArmFile, limit_set: str) -> str:
 
 
 @functools.cache
-def _pinocchio_model(af: ArmFile, limit_set: str):
-    import pinocchio as pin
-
-    try:
-        model = pin.buildModelFromXML(urdf_text(af, limit_set))
-    except (RuntimeError, ValueError) as exc:
-        raise ModelError(f"arm file {af.source}: Pinocchio cannot build the URDF {af.urdf}: {exc}") from None
-    if tuple(model.names[1:]) != af.joints:
-        raise ModelError(f"arm file {af.source}: expected the joints {af.joints}, Pinocchio built "
-                         f"{tuple(model.names[1:])}")
-    return model
-
-
-@functools.cache
 def ignored_pairs(af: ArmFile) -> tuple[tuple[str, str], ...]:
     srdf = () if not af.srdf else _srdf_pairs(resolve_path(af.srdf, Path(af.base_dir), af.source, "srdf"),
                                               af.source)
     return (*srdf, *af.ignore_pairs)
 
 
-@dataclass(frozen=True)
-class UrdfArm(ArmBase):
-    """The arm of an arm file with a chosen controlled frame ("" = the file's) and limit set ("" = the first);
-    a :class:`shared.arm.Arm`."""
-
-    frame: str = ""
-    limit_set: str = ""
-    arm_file: ArmFile | None = field(default=None, kw_only=True)
-
-    def __post_init__(self) -> None:
-        af = self.arm_file
-        if af is None:
-            raise ModelError("UrdfArm needs arm_file (an ArmFile: shared.arm_file.load_arm_file)")
-        object.__setattr__(self, "frame", self.frame or af.frame)
-        object.__setattr__(self, "limit_set", self.limit_set or af.limit_sets[0])
-        joint_limits(af, self.limit_set)  # validates the name
-        model = self.pinocchio_model()
-        past = sorted({f.name for f in model.frames if f.parentJoint == model.njoints - 1})
-        if not model.existFrame(self.frame):
-            raise ModelError(f"unknown frame {self.frame!r} of arm {af.name!r}: expected one past its last joint, "
-                             f"one of {past}")
-        if model.frames[frame_index(model, self.frame)].parentJoint != model.njoints - 1:
-            raise ModelError(f"frame {self.frame!r} of arm {af.name!r} is not past the last joint: expected one of "
-                             f"{past}")
-
-    @property
-    def name(self) -> str:
-        return self.arm_file.name
-
-    @property
-    def urdf(self) -> str:
-        return urdf_text(self.arm_file, self.limit_set)
-
-    @property
-    def joints(self) -> tuple[str, ...]:
-        return self.arm_file.joints
-
-    @property
-    def limits(self) -> JointLimits:
-        return joint_limits(self.arm_file, self.limit_set)
-
-    def ignored_collision_pairs(self) -> tuple[tuple[str, str], ...]:
-        """The SRDF's disabled pairs and the file's ignore_pairs."""
-        return ignored_pairs(self.arm_file)
-
-    def pinocchio_model(self):
-        """The Pinocchio model (nq = dof) used for M(q) and h(q, dq)."""
-        return _pinocchio_model(self.arm_file, self.limit_set)
-
-    def plant_dynamics(self) -> dict[str, tuple[float, ...]]:
-        """The plant's per-joint damping, armature, frictionloss (:func:`plant_dynamics`)."""
-        return {k: v for k, (v, _) in plant_dynamics(self.arm_file).items()}
-
-    def mujoco_spec(self, damping=None, armature=None, frictionloss=None):
-        """A ``mujoco.MjSpec`` of the plant: one torque motor per joint limited to the effort limits, timestep 1 ms,
-        gravity, implicit-fast integration, the collision shapes with the ignored pairs excluded, and a site
-        ``controlled_frame`` on the controlled frame. Joint dynamics (damping [Nm s/rad], armature [kg m^2],
-        frictionloss [Nm]; one number or one per joint) are the plant's, not the controller's; None takes the
-        arm's (:func:`plant_dynamics`)."""
-        import mujoco
-
-        own = self.plant_dynamics()
-        try:
-            spec = mujoco.MjSpec.from_string(self.urdf)
-        except ValueError as exc:
-            raise ModelError(f"arm file {self.arm_file.source}: MuJoCo cannot read the URDF "
-                             f"{self.arm_file.urdf}: {exc}") from None
-        spec.modelname = self.name
-        add_torque_motors(spec, self.joints, self.limits.tau_max_nm, own["damping"] if damping is None else damping,
-                          own["armature"] if armature is None else armature,
-                          own["frictionloss"] if frictionloss is None else frictionloss)
-        for a, b in self.ignored_collision_pairs():
-            spec.add_exclude(bodyname1=a, bodyname2=b)
-        # The site sits on the body of the frame's name where MuJoCo kept it (fusestatic = false keeps the links of
-        # fixed joints), else on the body of the frame's parent joint (its child link) at the frame's placement.
-        model = self.pinocchio_model()
-        placement = model.frames[self.frame_id()]
-        if spec.body(self.frame) is not None:
-            import pinocchio as pin
-
-            body, pose = self.frame, pin.SE3.Identity()
-        else:
-            joint = model.names[placement.parentJoint]
-            body = ET.fromstring(self.urdf).find(f"joint[@name='{joint}']/child").get("link")
-            pose = placement.placement
-        site = spec.body(body).add_site()
-        site.name = "controlled_frame"
-        site.pos = pose.translation.tolist()
-        site.quat = quat_wxyz_from_rotation(pose.rotation).tolist()
-        return spec
-
-    def mujoco_model(self, **joint_dynamics):
-        """The compiled MuJoCo model (see ``mujoco_spec``); a mesh MuJoCo cannot load is a ModelError."""
-        spec = self.mujoco_spec(**joint_dynamics)
-        try:
-            return spec.compile()
-        except ValueError as exc:
-            raise ModelError(f"arm file {self.arm_file.source}: MuJoCo cannot build the plant of "
-                             f"{self.arm_file.urdf}: {exc}") from None
-
-
-def search_start_pose(af: ArmFile, samples: int = 2000, seed: int = 0, margin: float = 0.1,
-                      min_clearance_m: float = 0.01, min_radius_m: float = 0.2, min_height_m: float = 0.1,
-                      decimals: int = 3) -> tuple[tuple[float, ...], dict[str, float]]:
-    """A start pose for ``af``: of ``samples`` configurations drawn uniformly (seed ``seed``) inside the default
-    limits shrunk by ``margin`` of each joint's range at either end (a joint of more than a turn: within +-pi),
-    rounded to ``decimals``, those collision-free by the exact self-distance (shared.self_collision
-    .CollisionChecker, >= ``min_clearance_m``) with the controlled frame ``min_radius_m`` from the base's z axis and
-    ``min_height_m`` above the floor, the best conditioned: the largest smallest singular value of the frame's
-    6 x dof Jacobian (far from every singularity). Returns the pose and its figures; ModelError if none qualifies."""
-    import pinocchio as pin
-
-    from shared.self_collision import CollisionChecker
-
-    arm = UrdfArm(arm_file=af)
-    lim = arm.limits
-    lo, hi = lim.lower_rad.copy(), lim.upper_rad.copy()
-    wide = hi - lo > 2 * math.pi
-    lo[wide], hi[wide] = np.maximum(lo[wide], -math.pi), np.minimum(hi[wide], math.pi)
-    span = hi - lo
-    lo, hi = lo + margin * span, hi - margin * span
-    qs = np.round(np.random.default_rng(seed).uniform(lo, hi, size=(samples, arm.dof)), decimals)
-    qs = np.clip(qs, lo, hi)
-    pm = arm.pinocchio_model()
-    data, fid = pm.createData(), arm.frame_id()
-    scored = []
-    for q in qs:
-        pin.computeJointJacobians(pm, data, q)
-        pin.framesForwardKinematics(pm, data, q)
-        p = data.oMf[fid].translation
-        if p[2] < min_height_m or math.hypot(p[0], p[1]) < min_radius_m:
-            continue
-        jac = pin.getFrameJacobian(pm, data, fid, pin.LOCAL_WORLD_ALIGNED)
-        scored.append((float(np.linalg.svd(jac, compute_uv=False)[-1]), q))
-    scored.sort(key=lambda s: -s[0])
-    try:
-        checker = CollisionChecker(arm)
-    except ModelError:
-        checker = None  # no pair of collision shapes: nothing to collide
-    for sigma, q in scored:
-        clearance = checker.distance(q) if checker is not None else math.inf
-        if clearance >= min_clearance_m:
-            pin.framesForwardKinematics(pm, data, q)
-            p = data.oMf[fid].translation
-            return tuple(float(v) for v in q), {"sigma_min": sigma, "clearance_m": float(clearance),
-                                                "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
-                                                "candidates": len(scored), "samples": samples}
-    raise ModelError(f"arm file {af.source}: no start pose among {samples} samples (seed {seed}) is collision-free "
-                     f"by {min_clearance_m} m with the frame {min_radius_m} m from the base axis and {min_height_m} m "
-                     "above the floor: try more samples or smaller bounds")
-
-
-def check_arm(af: ArmFile) -> UrdfArm:
-    """Build every backend of ``af`` once (Pinocchio, the solver's chain, the MuJoCo plant): the arm, or a
-    ModelError naming what does not load."""
-    arm = UrdfArm(arm_file=af)
-    arm.kinematic_chain()
-    arm.mujoco_model()
-    return arm
-
-
-__all__ = ["ArmFile", "ArmFileError", "UrdfArm", "arm_file_toml", "arm_notes", "check_arm", "config_defaults",
-           "joint_limits", "load_arm_file", "parse_arm_file", "plant_dynamics", "urdf_text"]
+__all__ = ["ArmFile", "ArmFileError", "arm_file_toml", "arm_notes", "config_defaults", "ignored_pairs", "joint_limits",
+           "load_arm_file", "parse_arm_file", "plant_dynamics", "urdf_text"]

@@ -1,7 +1,7 @@
 """What every arm is built from, whatever describes it: the limits and kinematic-chain types, the base class of a
-built arm (shared.arm.Arm), the solver's chain read from a Pinocchio model, and the MuJoCo plant's motors.
+built arm (shared.arms.Arm), the solver's chain read from a Pinocchio model, and the MuJoCo plant's motors.
 
-Light at import (no Pinocchio, no MuJoCo): shared.config and shared.arm import it.
+Light at import (no Pinocchio, no MuJoCo): shared.config and shared.arms import it.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 import importlib.metadata
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -27,7 +27,7 @@ class JointLimits(NamedTuple):
 
 
 @functools.cache
-def _robot_data_file(name: str, description: str = "panda_description") -> Path:
+def robot_data_file(name: str, description: str = "panda_description") -> Path:
     """Path of an installed example-robot-data file under ``description`` (found, not guessed)."""
     try:
         files = importlib.metadata.files("example-robot-data") or []
@@ -106,8 +106,49 @@ def frame_index(model, name: str) -> int:
     return matches[0] if matches else model.getFrameId(name)
 
 
+@runtime_checkable
+class Arm(Protocol):
+    """An arm built for one controlled frame and limit set (shared.arms.fr3.FR3 and its kin)."""
+
+    frame: str  # the controlled frame (a Pinocchio frame past the last joint)
+
+    @property
+    def dof(self) -> int:
+        """Actuated joints."""
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """Names of the actuated joints, base to tip (the order of q everywhere)."""
+
+    @property
+    def urdf(self) -> str:
+        """The URDF text all three backends are built from."""
+
+    @property
+    def limits(self) -> JointLimits:
+        """Per-joint position, velocity and torque limits (each of length dof)."""
+
+    def pinocchio_model(self) -> Any:
+        """The Pinocchio model (nq = dof) of the robot side's dynamics."""
+
+    def frame_id(self) -> int:
+        """Pinocchio's id of the controlled frame."""
+
+    def kinematic_chain(self) -> KinematicChain:
+        """The solver's chain, read from the Pinocchio model."""
+
+    def mujoco_spec(self, damping: Any = None, armature: Any = None, frictionloss: Any = None) -> Any:
+        """A ``mujoco.MjSpec`` of the plant: dof torque motors, a site ``controlled_frame``, ignored pairs excluded."""
+
+    def mujoco_model(self, **joint_dynamics: float) -> Any:
+        """The compiled MuJoCo model."""
+
+    def ignored_collision_pairs(self) -> tuple[tuple[str, str], ...]:
+        """Link pairs whose contact is never checked (adjacent links, or pairs that cannot touch)."""
+
+
 class ArmBase:
-    """What every arm (shared.arm.Arm) derives alike from its joints, limits, Pinocchio model and MuJoCo spec: the
+    """What every arm (shared.arms.Arm) derives alike from its joints, limits, Pinocchio model and MuJoCo spec: the
     joint count, the controlled frame's id, the solver's kinematic chain and the compiled plant model. A subclass
     gives ``frame``, ``joints``, ``limits``, ``urdf``, ``pinocchio_model()``, ``mujoco_spec()`` and
     ``ignored_collision_pairs()``."""

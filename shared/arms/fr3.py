@@ -8,7 +8,7 @@ file holds with their source. The fingers are locked (fixed joints, closed), so 
 
 The solver never retypes kinematics: :func:`kinematic_chain` reads joint placements and axes from the Pinocchio
 model built here. The pieces every arm shares (JointLimits, KinematicChain, ArmBase, chain_from_pinocchio,
-add_torque_motors) live in shared.arm_base and are named here too.
+add_torque_motors) live in shared.arms.base.
 """
 
 from __future__ import annotations
@@ -16,29 +16,29 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shared.arm_base import (_AXES, ArmBase, JointLimits, KinematicChain, _robot_data_file,  # noqa: F401
-                             _rotation_z_to, add_torque_motors, chain_from_pinocchio)
-from shared.arm_file import ArmFile, UrdfArm, ignored_pairs, load_arm_file, urdf_text
-from shared.arm_file import joint_limits as _file_limits
+from shared.arms.arm_file import ArmFile, ignored_pairs, load_arm_file, urdf_text
+from shared.arms.arm_file import joint_limits as _file_limits
+from shared.arms.base import JointLimits
+from shared.arms.urdf_arm import UrdfArm
 
-ARM_FILE = Path(__file__).resolve().parent / "arms" / "fr3.toml"
-FR3: ArmFile = load_arm_file(ARM_FILE)
+ARM_FILE = Path(__file__).resolve().parent / "fr3.toml"
+FR3_FILE: ArmFile = load_arm_file(ARM_FILE)
 
-ARM_JOINTS: tuple[str, ...] = FR3.joints
-FINGER_JOINTS: tuple[str, ...] = FR3.lock
-DEFAULT_FRAME = FR3.frame  # the flange, 0.107 m past joint 7
-READY_Q: tuple[float, ...] = FR3.start_q  # the FR3 "ready" pose [rad]
-LIMIT_SETS = FR3.limit_sets  # "fr3": robot system < 5.9.0 (the default); "fr3_wide": >= 5.9.0
+ARM_JOINTS: tuple[str, ...] = FR3_FILE.joints
+FINGER_JOINTS: tuple[str, ...] = FR3_FILE.lock
+DEFAULT_FRAME = FR3_FILE.frame  # the flange, 0.107 m past joint 7
+READY_Q: tuple[float, ...] = FR3_FILE.start_q  # the FR3 "ready" pose [rad]
+LIMIT_SETS = FR3_FILE.limit_sets  # "fr3": robot system < 5.9.0 (the default); "fr3_wide": >= 5.9.0
 
 
 def joint_limits(limit_set: str = "fr3") -> JointLimits:
     """The FR3 joint limits of ``limit_set`` ("fr3": robot system < 5.9.0, "fr3_wide": >= 5.9.0)."""
-    return _file_limits(FR3, limit_set)
+    return _file_limits(FR3_FILE, limit_set)
 
 
 def disabled_collision_pairs() -> tuple[tuple[str, str], ...]:
     """The link pairs that ``panda.srdf`` disables (adjacent or never in contact)."""
-    return ignored_pairs(FR3)
+    return ignored_pairs(FR3_FILE)
 
 
 def fr3_urdf(limit_set: str = "fr3") -> str:
@@ -47,11 +47,11 @@ def fr3_urdf(limit_set: str = "fr3") -> str:
     It also carries the ``<mujoco><compiler .../></mujoco>`` element MuJoCo needs to keep fixed links such as
     ``panda_link8`` (docs/fr3.md).
     """
-    return urdf_text(FR3, limit_set)
+    return urdf_text(FR3_FILE, limit_set)
 
 
 @dataclass(frozen=True)
-class RobotModel(UrdfArm):
+class FR3(UrdfArm):
     """The FR3 with a chosen controlled frame; builds each backend's model from the same URDF text.
 
     Args:
@@ -64,4 +64,4 @@ class RobotModel(UrdfArm):
 
     frame: str = DEFAULT_FRAME
     limit_set: str = "fr3"
-    arm_file: ArmFile = field(default=FR3, kw_only=True)
+    arm_file: ArmFile = field(default=FR3_FILE, kw_only=True)

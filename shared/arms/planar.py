@@ -6,7 +6,7 @@ L2 = 0.4 m, 1 kg. Gravity acts along -z, so it exerts no joint torque. Forward k
 
     x = L1 cos q1 + L2 cos(q1 + q2),   y = L1 sin q1 + L2 sin(q1 + q2),   z = 0.
 
-:class:`PlanarArm` is an :class:`shared.arm.Arm` (registered as "planar2" in ``shared.arm.arms``), so the same
+:class:`PlanarArm` is an :class:`shared.arms.Arm` (registered as "planar2" in ``shared.arms.arms``), so the same
 MujocoPlant, ControlLaw and FrameKinematics drive it. ``shared.config.planar_config()`` is a complete configuration
 for it (Table II's, the preset shared/presets/planar.toml).
 """
@@ -22,7 +22,7 @@ import numpy as np
 
 from shared.errors import ModelError
 from shared.geometry import quat_wxyz_from_rotation
-from shared.robot_model import ArmBase, JointLimits, add_torque_motors
+from shared.arms.base import ArmBase, JointLimits, add_torque_motors
 
 LINK_LENGTHS_M = (0.5, 0.4)
 LINK_MASSES_KG = (2.0, 1.0)
@@ -40,7 +40,7 @@ PLANT_DAMPING_NM_S_RAD = 0.003
 START_Q = (0.0, math.pi / 2)  # tip at (0.5, 0.4, 0)
 TABLE2_GOAL = (0.35, 0.55, 0.0)  # 0.21 m from the start, inside the annulus 0.1 m < r < 0.9 m
 
-# What model.robot = "planar2" alone brings (shared.arm.ArmDescription.config_defaults): per-joint vectors of its two
+# What model.robot = "planar2" alone brings (shared.arms.ArmDescription.config_defaults): per-joint vectors of its two
 # joints (shared/presets/planar.toml's), its start pose, no self-collision term (the network is the FR3's).
 ARM_DEFAULTS: tuple[str, ...] = (
     "mppi.sigma=[1.0, 1.0]", "mppi.sigma_long=[1.0, 1.0]", "mppi.control_cost=[1.0, 1.0]",
@@ -113,7 +113,7 @@ def _pinocchio_model():
 
 @dataclass(frozen=True)
 class PlanarArm(ArmBase):
-    """The 2-DoF planar arm; ``frame`` must be "tip" (kept for the same constructor as RobotModel)."""
+    """The 2-DoF planar arm; ``frame`` must be "tip" (kept for the same constructor as FR3)."""
 
     frame: str = FRAME
 

@@ -1,10 +1,10 @@
 """One interface for every arm simppi drives, and the registry ``arms`` of those it knows by name.
 
-An arm is a URDF plus a small description: an arm file (shared.arm_file: a TOML file naming the URDF, the
+An arm is a URDF plus a small description: an arm file (shared.arms.arm_file: a TOML file naming the URDF, the
 controlled frame, the joints to lock, the limits where the URDF has none, the start pose, the plant's joint
 dynamics, the derived data). The shipped ones are ``shared/arms/*.toml`` (the FR3, the UR5), registered by their
 names; ``model.arm = FILE`` (``--arm FILE``) registers the user's. The registry holds each as an
-:class:`ArmDescription` (the planar arm of Table II is described in Python, shared/planar_arm.py). Built for one
+:class:`ArmDescription` (the planar arm of Table II is described in Python, shared/arms/planar.py). Built for one
 controlled frame and limit set, it is an :class:`Arm`: what both sides use of it (the joint count and limits, the
 Pinocchio model for M(q) and h(q, dq), the solver's kinematic chain, the MuJoCo plant's model and the link pairs
 whose contact is ignored). The number of joints of everything else (configuration vectors, the wire, the
@@ -18,55 +18,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Callable
 
-from shared.arm_base import JointLimits, KinematicChain
-from shared.arm_file import ArmFile, ArmFileError, arm_notes, config_defaults, load_arm_file
-from shared.arm_file import joint_limits as file_limits
+from shared.arms.arm_file import (ArmFile, ArmFileError, arm_notes, config_defaults, load_arm_file,
+                                  plant_dynamics)
+from shared.arms.arm_file import joint_limits as file_limits
+from shared.arms.base import Arm, JointLimits
 from shared.errors import ModelError
 
-ARMS_DIR = Path(__file__).resolve().parent / "arms"  # the shipped arm files
-
-
-@runtime_checkable
-class Arm(Protocol):
-    """An arm built for one controlled frame and limit set (shared.robot_model.RobotModel and its kin)."""
-
-    frame: str  # the controlled frame (a Pinocchio frame past the last joint)
-
-    @property
-    def dof(self) -> int:
-        """Actuated joints."""
-
-    @property
-    def joints(self) -> tuple[str, ...]:
-        """Names of the actuated joints, base to tip (the order of q everywhere)."""
-
-    @property
-    def urdf(self) -> str:
-        """The URDF text all three backends are built from."""
-
-    @property
-    def limits(self) -> JointLimits:
-        """Per-joint position, velocity and torque limits (each of length dof)."""
-
-    def pinocchio_model(self) -> Any:
-        """The Pinocchio model (nq = dof) of the robot side's dynamics."""
-
-    def frame_id(self) -> int:
-        """Pinocchio's id of the controlled frame."""
-
-    def kinematic_chain(self) -> KinematicChain:
-        """The solver's chain, read from the Pinocchio model."""
-
-    def mujoco_spec(self, damping: Any = None, armature: Any = None, frictionloss: Any = None) -> Any:
-        """A ``mujoco.MjSpec`` of the plant: dof torque motors, a site ``controlled_frame``, ignored pairs excluded."""
-
-    def mujoco_model(self, **joint_dynamics: float) -> Any:
-        """The compiled MuJoCo model."""
-
-    def ignored_collision_pairs(self) -> tuple[tuple[str, str], ...]:
-        """Link pairs whose contact is never checked (adjacent links, or pairs that cannot touch)."""
+ARMS_DIR = Path(__file__).resolve().parent  # the shipped arm files, shared/arms/*.toml
 
 
 @dataclass(frozen=True)
@@ -84,7 +44,7 @@ class ArmDescription:
         build: (frame, limit set) -> the Arm.
         config_defaults: ``section.field=value`` overrides that load_config applies under the user's when
             ``model.robot`` is this arm (its per-joint vectors, start pose, the cost terms it has no model for).
-        config_values: the same as (dotted key, value) pairs (an arm file's: shared.arm_file.config_defaults).
+        config_values: the same as (dotted key, value) pairs (an arm file's: shared.arms.arm_file.config_defaults).
         processes: whether the solver and robot processes run it (the planar arm's Table II goals are positions
             in its plane, which the CLIs' 6-D goals do not express: it runs in one process).
         arm_file: the arm file it was read from (None: described in Python).
@@ -105,11 +65,9 @@ class ArmDescription:
     plant_values: tuple[tuple[str, float], ...] = ()
 
     def plant_dynamics(self) -> dict[str, tuple[float, ...]]:
-        """The plant's own per-joint damping, armature, frictionloss (an arm file's: shared.arm_file.plant_dynamics;
-        a Python arm's plant_values, one number per field)."""
+        """The plant's own per-joint damping, armature, frictionloss (an arm file's:
+        shared.arms.arm_file.plant_dynamics; a Python arm's plant_values, one number per field)."""
         if self.arm_file is not None:
-            from shared.arm_file import plant_dynamics
-
             return {k: v for k, (v, _) in plant_dynamics(self.arm_file).items()}
         given = dict(self.plant_values)
         return {k: (float(given.get(k, 0.0)),) * self.dof for k in ("damping", "armature", "frictionloss")}
@@ -134,11 +92,11 @@ class ArmDescription:
         return self.build(frame or self.frame, self._limit_set(limit_set))
 
     def derived_path(self, name: str) -> Path | None:
-        """The derived file ``name`` (shared.arm_file.DERIVED_FIELDS) its arm file names, or None."""
+        """The derived file ``name`` (shared.arms.arm_file.DERIVED_FIELDS) its arm file names, or None."""
         return None if self.arm_file is None else self.arm_file.derived_path(name)
 
     def notes(self) -> list[str]:
-        """What this arm lacks, in words (shared.arm_file.arm_notes); both sides say them at start."""
+        """What this arm lacks, in words (shared.arms.arm_file.arm_notes); both sides say them at start."""
         return [] if self.arm_file is None else arm_notes(self.arm_file)
 
     def _limit_set(self, limit_set: str) -> str:
@@ -151,9 +109,9 @@ class ArmDescription:
 
 
 def describe_arm_file(af: ArmFile, arm_class: Callable[..., Arm] | None = None) -> ArmDescription:
-    """The description of an arm file; its arms are ``arm_class`` (default shared.arm_file.UrdfArm)."""
+    """The description of an arm file; its arms are ``arm_class`` (default shared.arms.urdf_arm.UrdfArm)."""
     if arm_class is None:
-        from shared.arm_file import UrdfArm as arm_class
+        from shared.arms.urdf_arm import UrdfArm as arm_class
     return ArmDescription(
         name=af.name, joints=af.joints, frame=af.frame, start_q=af.start_q, limit_sets=af.limit_sets,
         fixed_joints=af.lock, joint_limits=lambda limit_set: file_limits(af, limit_set),
@@ -164,18 +122,18 @@ def describe_arm_file(af: ArmFile, arm_class: Callable[..., Arm] | None = None) 
 def _shipped_class(name: str) -> Callable[..., Arm] | None:
     """The Python class of a shipped arm (its module keeps the names other code imports), else None."""
     if name == "fr3":
-        from shared.robot_model import RobotModel
+        from shared.arms.fr3 import FR3
 
-        return RobotModel
+        return FR3
     if name == "ur5":
-        from shared.ur5 import UR5
+        from shared.arms.ur5 import UR5
 
         return UR5
     return None
 
 
 def _planar2() -> ArmDescription:
-    from shared import planar_arm as planar
+    from shared.arms import planar
 
     return ArmDescription(
         name="planar2", joints=planar.JOINTS, frame=planar.FRAME, start_q=planar.START_Q,
