@@ -110,8 +110,9 @@ def test_the_command_lists_the_presets_and_their_files(tmp_path):
 
     got = run_cli("presets")
     assert got.returncode == 0, got.stderr
-    for name in preset_names():
-        assert f"{name} " in got.stdout
+    entries = [line.split() for line in got.stdout.splitlines() if not line.startswith(" ")]
+    assert [e[0] for e in entries] == list(preset_names()) and len(preset_names()) == 3
+    assert all(e[1].endswith(f"shared/presets/{e[0]}.toml") for e in entries)
     path = run_cli("presets", "--path", "paper")
     assert path.returncode == 0 and path.stdout.strip().endswith("shared/presets/paper.toml")
     shown = run_cli("show", "--config", path.stdout.strip())
