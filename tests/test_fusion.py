@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.config import load_config
+from shared.config import STORM_LIKE, load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices, planner_guide, run_python_ok
@@ -19,8 +19,7 @@ METHODS = {
     "single_instance": [],
     "conventional": ['mppi.method="conventional"'],
     "spline": ['mppi.method="spline"', 'horizon.mode="fixed"'],
-    "storm_like": ['mppi.method="conventional"', "mppi.samples=50", "mppi.steps=30", "mppi.coarse_steps=30",
-                   'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"'],
+    "storm_like": [*STORM_LIKE, "mppi.samples=50"],
     "informed": ['mppi.informed="on"', "mppi.informed_guide_w=0.5"],
     "relative_temperature": ['mppi.temperature_mode="relative"', "mppi.steps=20", "mppi.coarse_steps=5"],
 }
@@ -162,10 +161,10 @@ def test_fused_and_unfused_reductions_with_several_lanes_per_block():
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
         "from shared.config import load_config\n"
-        "from shared.robot_model import RobotModel\n"
+        "from shared.arms.fr3 import FR3\n"
         "from tests.test_methods_and_graph import check_against_reference\n"
         "from solver_side.planner import Planner\n"
-        "chain = RobotModel().kinematic_chain()\n"
+        "chain = FR3().kinematic_chain()\n"
         "runs = [('single_instance', 'full', 'float64'), ('single_instance', 'on', 'float64'),\n"
         "        ('single_instance', 'off', 'float64'), ('conventional', 'on', 'float64'),\n"
         "        ('single_instance', 'full', 'float32')]\n"

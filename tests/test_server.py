@@ -13,7 +13,7 @@ from robot_side.link import SolverLink
 from shared.config import load_config
 from shared.errors import ConfigError
 from shared.protocol import CommandMsg, StateMsg, Status, decode, encode_command, encode_state
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from shared.world import WORLD_MAX_BYTES
 from solver_side.planner import Planner
 from solver_side.server import SolverServer
@@ -278,8 +278,8 @@ def test_spin_settings_are_checked():
 def test_server_and_link_reject_messages_of_another_arm(endpoint):
     """Over real sockets, a solver configured for the planar arm rejects an FR3 state (counted, unanswered), and a
     link of the planar arm rejects a 7-joint command: each as wrong_dof."""
-    from shared.arm import build_arm
-    from shared.planar_arm import planar_config
+    from shared.arms import build_arm
+    from shared.config import planar_config
 
     cfg = planar_config([f'server.endpoint="{endpoint}"', PLAIN])
     srv = SolverServer(cfg, Planner(cfg, build_arm(cfg.model).kinematic_chain(), "cpu"), context=zmq.Context())
@@ -399,7 +399,7 @@ def test_set_fine_step_plans_as_a_planner_built_with_that_step(chain, rng, devic
     captured again), on fresh random states; and back."""
     sets = ['mppi.precision="float64"', "mppi.samples=16", "mppi.steps=16", "mppi.coarse_steps=4"]
     cfg = load_config(overrides=sets)
-    built = Planner(load_config(overrides=[*sets, "mppi.dt1_s=0.002"]), chain, device)
+    built = Planner(load_config(overrides=[*sets, "mppi.dt1_s=0.002", "robot.period_s=0.002"]), chain, device)
     switched = Planner(cfg, chain, device)
     plain = Planner(cfg, chain, device)
     if device == "cpu":
