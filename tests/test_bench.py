@@ -38,7 +38,8 @@ def test_bench_solver_writes_every_section(tmp_path):
 def check_precision(data, precision):
     methods = {r["method"]: r for r in data["methods"] if r["precision"] == precision}
     assert set(methods) == {"ours", "conventional", "spline", "storm_like"}
-    assert methods["ours"]["ratio_p50"] == 1.0
+    for name, r in methods.items():  # each method's p50 over ours', as printed (two decimals)
+        assert r["ratio_p50"] == round(r["p50_us"] / methods["ours"]["p50_us"], 2), name
     assert (methods["ours"]["sampled"], methods["conventional"]["sampled"], methods["spline"]["sampled"]) == \
         (7, 64 * 7, 2 * 7)
     assert (methods["storm_like"]["samples"], methods["storm_like"]["steps"]) == (500, 30)

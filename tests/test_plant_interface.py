@@ -29,7 +29,8 @@ def test_the_mujoco_plant_of_each_arm_is_a_plant_of_its_dof(name):
     assert q.shape == dq.shape == (arm.dof,) and not dq.any()
     plant.apply(np.zeros(arm.dof))
     assert plant.read().t_s == pytest.approx(t_s + cfg.robot.period_s)
-    assert isinstance(plant.summary(), dict)
+    # built without a world (no robot.scene): no obstacle slots, nothing staged, nothing overflowed
+    assert plant.summary() == {"obstacle_slots": 0, "world_const_updates": 0, "world_overflow": 0}
 
 
 def test_the_franka_adapter_is_a_paced_stoppable_plant():

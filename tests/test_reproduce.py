@@ -48,7 +48,10 @@ def test_quick_writes_every_experiment(tmp_path):
     col = goals["columns"].index
     for row in goals["rows"]:
         assert row[col("goals M")] == m and 0 <= row[col("reached")] <= m
-        assert row[col("joint-limit violation ticks")] >= 0 and row[col("self-contact ticks")] >= 0
+        run = next(r for r in goals["runs"] if (r["arm"], r["seed"]) == (row[0], row[1]))
+        # the row's counts are its run's goals' (bench_goals.score per goal, summed)
+        assert row[col("joint-limit violation ticks")] == sum(g["limit_ticks"] for g in run["goals"])
+        assert row[col("self-contact ticks")] == sum(g["contact_ticks"] for g in run["goals"])
         samples = load_config(overrides=[f'model.robot="{row[0]}"', *quick.overrides]).mppi.samples
         assert 0 < float(row[col("ESS p5")]) <= float(row[col("ESS p50")]) <= samples  # ESS <= N
     for run in goals["runs"]:  # the per-goal results bench_goals.score gave, one per goal held the quick hold
