@@ -12,7 +12,8 @@ joints (the joint between them keeps their spheres at a fixed overlap: what MuJo
 a link pair the arm's SRDF disables (``Arm.ignored_collision_pairs``; the MuJoCo plant excludes the same pairs),
 and of a link pair whose clearance stays below the margin at every one of SAMPLES seeded random configurations
 inside the joint limits (links whose spheres overlap by construction: the pair would brake everywhere and tells
-nothing).
+nothing). The spheres, the pairs and the forward kinematics that places them are shared/self_spheres.py's, which
+the solver's self-distance term reads too (cost.self_distance), so that both sides check the same pairs.
 
 **Predictive**: the clearance is taken at the configuration where the arm comes to rest if it follows the
 acceleration u for T [s] and then brakes. Per joint, with v = dq + u T:
@@ -42,12 +43,9 @@ import logging
 import numpy as np
 from numba import njit
 
-from shared.errors import ModelError
+from shared.self_spheres import arm_self_spheres, chain_frames, pair_clearance
 
 log = logging.getLogger(__name__)
-
-SAMPLES = 512  # seeded random configurations that find the pairs never clear of the margin
-SEED = 0
 
 
 @njit(cache=True)
@@ -63,52 +61,6 @@ def rest_configuration(q, dq, u, follow_s, stop_s, inv_2a, a_max, lower, upper, 
 
 
 @njit(cache=True)
-def chain_frames(q, rot, pos, axis, frames):
-    """Forward kinematics of a serial chain of revolute joints (shared.robot_model.KinematicChain, read from the
-    Pinocchio model): frames[j + 1] = frames[j] * (rot[j], pos[j]) * Rot(axis[j], q[j]), Rodrigues' formula
-    R = I + sin(q) K + (1 - cos(q)) K^2 for the unit axis' cross-product matrix K; frames (nj + 1, 3, 4) as
-    [R | p], frames[0] the base (the identity)."""
-    for j in range(q.shape[0]):
-        x, y, z = axis[j, 0], axis[j, 1], axis[j, 2]
-        s, c = np.sin(q[j]), np.cos(q[j])
-        t = 1.0 - c
-        r00, r01, r02 = c + t * x * x, t * x * y - s * z, t * x * z + s * y
-        r10, r11, r12 = t * x * y + s * z, c + t * y * y, t * y * z - s * x
-        r20, r21, r22 = t * x * z - s * y, t * y * z + s * x, c + t * z * z
-        parent, child = frames[j], frames[j + 1]
-        for i in range(3):
-            a0 = parent[i, 0] * rot[j, 0, 0] + parent[i, 1] * rot[j, 1, 0] + parent[i, 2] * rot[j, 2, 0]
-            a1 = parent[i, 0] * rot[j, 0, 1] + parent[i, 1] * rot[j, 1, 1] + parent[i, 2] * rot[j, 2, 1]
-            a2 = parent[i, 0] * rot[j, 0, 2] + parent[i, 1] * rot[j, 1, 2] + parent[i, 2] * rot[j, 2, 2]
-            child[i, 3] = parent[i, 0] * pos[j, 0] + parent[i, 1] * pos[j, 1] + parent[i, 2] * pos[j, 2] + parent[i, 3]
-            child[i, 0] = a0 * r00 + a1 * r10 + a2 * r20
-            child[i, 1] = a0 * r01 + a1 * r11 + a2 * r21
-            child[i, 2] = a0 * r02 + a1 * r12 + a2 * r22
-
-
-@njit(cache=True)
-def pair_clearance(frames, joint, centre, radius, pair_a, pair_b, world):
-    """(the smallest |c_a - c_b| - r_a - r_b over the pairs [m], its pair's index): each sphere placed by its
-    joint's frame (frames[joint]; centre in that joint's frame) into ``world``."""
-    for s in range(joint.shape[0]):
-        f = frames[joint[s]]
-        for k in range(3):
-            world[s, k] = f[k, 0] * centre[s, 0] + f[k, 1] * centre[s, 1] + f[k, 2] * centre[s, 2] + f[k, 3]
-    best = np.inf
-    arg = -1
-    for p in range(pair_a.shape[0]):
-        a, b = pair_a[p], pair_b[p]
-        dx = world[a, 0] - world[b, 0]
-        dy = world[a, 1] - world[b, 1]
-        dz = world[a, 2] - world[b, 2]
-        d = np.sqrt(dx * dx + dy * dy + dz * dz) - radius[a] - radius[b]
-        if d < best:
-            best = d
-            arg = p
-    return best, arg
-
-
-@njit(cache=True)
 def rest_clearance(q, dq, u, follow_s, stop_s, inv_2a, a_max, lower, upper, q_rest, rot, pos, axis, frames, joint,
                    centre, radius, pair_a, pair_b, world):
     """One check in one call: q_rest (:func:`rest_configuration`, into ``q_rest``), the joint frames there
@@ -116,22 +68,6 @@ def rest_clearance(q, dq, u, follow_s, stop_s, inv_2a, a_max, lower, upper, q_re
     rest_configuration(q, dq, u, follow_s, stop_s, inv_2a, a_max, lower, upper, q_rest)
     chain_frames(q_rest, rot, pos, axis, frames)
     return pair_clearance(frames, joint, centre, radius, pair_a, pair_b, world)
-
-
-def candidate_pairs(link: tuple[str, ...], joint: np.ndarray, parents, ignored) -> list[tuple[int, int]]:
-    """The sphere pairs (i < j) whose links can move against each other: not one link, not one joint (a rigid body),
-    not adjacent joints, not a link pair in ``ignored`` (the SRDF's)."""
-    ignored = {frozenset(p) for p in ignored}
-    out = []
-    for i in range(len(link)):
-        for j in range(i + 1, len(link)):
-            ji, jj = int(joint[i]), int(joint[j])
-            if link[i] == link[j] or ji == jj or parents[ji] == jj or parents[jj] == ji:
-                continue
-            if frozenset((link[i], link[j])) in ignored:
-                continue
-            out.append((i, j))
-    return out
 
 
 class SelfClearance:
@@ -148,22 +84,13 @@ class SelfClearance:
 
     def __init__(self, arm: str, arm_model, margin_m: float, decel: float, lag_s: float, kd: float,
                  a_max: float) -> None:
-        from shared.link_spheres import (ARMS, base_spheres_path, joint_frame_spheres, load_link_spheres,
-                                         plant_spheres_path)
-
-        if arm not in ARMS:
-            raise ModelError(f"unknown arm {arm!r}: expected one of {sorted(ARMS)} (arms with link spheres)")
-        model = arm_model.pinocchio_model()
-        parents = list(model.parents)
-        if parents != [0, *range(model.njoints - 1)]:
-            raise ModelError(f"the {arm} model is not a serial chain (joint parents {parents})")
+        made = arm_self_spheres(arm, arm_model, margin_m)  # the spheres and the pairs that can meet
+        if made.left_out:
+            log.info("self-distance brake: link pairs never %g m clear, left out: %s", float(margin_m), made.left_out)
         self.margin_m = float(margin_m)
-        parts = [joint_frame_spheres(load_link_spheres(arm, path=p, model=model), model)
-                 for p in (base_spheres_path(arm), plant_spheres_path(arm))]
-        self.link = tuple(name for js in parts for name in js.link)
-        self.joint = np.concatenate([js.joint for js in parts])  # Pinocchio joint of each sphere (0: the base)
-        self.centre = np.ascontiguousarray(np.concatenate([js.centre for js in parts]))  # in that joint's frame [m]
-        self.radius = np.ascontiguousarray(np.concatenate([js.radius for js in parts]))  # [m]
+        self.link = made.link
+        self.joint, self.centre, self.radius, self.pairs = made.spheres  # (0: the base), in that joint's frame [m]
+        model = arm_model.pinocchio_model()
         chain = arm_model.kinematic_chain()
         self._rot, self._pos = chain.placement_rot, chain.placement_pos_m
         self._axis = np.ascontiguousarray(chain.axis)
@@ -177,10 +104,6 @@ class SelfClearance:
         self._zeros = np.zeros(model.nv)
         self.nearest = -1  # the pair of the last check's smallest clearance (index into pairs)
         self._none = np.zeros(0, dtype=np.int64)  # no pairs: spheres_at only places the spheres
-        pairs = candidate_pairs(self.link, self.joint, parents, arm_model.ignored_collision_pairs())
-        if not pairs:
-            raise ModelError(f"the {arm} spheres have no pair of links that can meet")
-        self.pairs = self._clear_somewhere(np.array(pairs, dtype=np.int64))
         self._pa = np.ascontiguousarray(self.pairs[:, 0])
         self._pb = np.ascontiguousarray(self.pairs[:, 1])
         # compiled (or loaded from numba's cache) here, before anything moves: on a machine with a cold cache the
@@ -235,23 +158,3 @@ class SelfClearance:
         """The links of pair ``index`` (e.g. :attr:`nearest`)."""
         a, b = self.pairs[index]
         return self.link[a], self.link[b]
-
-    def _clear_somewhere(self, pairs: np.ndarray) -> np.ndarray:
-        """The pairs of links whose clearance (the smallest over their sphere pairs) reaches the margin at some of
-        SAMPLES seeded random configurations inside the limits (at start)."""
-        names = sorted({(self.link[a], self.link[b]) for a, b in pairs})
-        group = np.array([names.index((self.link[a], self.link[b])) for a, b in pairs])
-        rng = np.random.default_rng(SEED)
-        best = np.full(len(names), -np.inf)
-        r = self.radius
-        for _ in range(SAMPLES):
-            world = self.spheres_at(rng.uniform(self.lower, self.upper))
-            d = np.linalg.norm(world[pairs[:, 0]] - world[pairs[:, 1]], axis=1) - r[pairs[:, 0]] - r[pairs[:, 1]]
-            per_link = np.full(len(names), np.inf)
-            np.minimum.at(per_link, group, d)
-            np.maximum(best, per_link, out=best)
-        never = best < self.margin_m
-        if never.any():
-            log.info("self-distance brake: link pairs never %g m clear, left out: %s", self.margin_m,
-                     [names[i] for i in np.flatnonzero(never)])
-        return pairs[~never[group]]

@@ -8,7 +8,6 @@ in docs/paper_readings.md.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -17,6 +16,7 @@ from shared import cost_terms
 from shared.config import Config
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
+from shared.self_spheres import SelfSpheres, self_distance_spheres  # noqa: F401  (the robot's pairs, re-exported)
 
 # The per-term totals' order: the table of terms, as the kernels (shared/cost_terms.py).
 TERM_NAMES = cost_terms.TERM_NAMES
@@ -354,36 +354,6 @@ def collision_cost(chain: KinematicChain, spheres, world, theta: np.ndarray, t: 
                               world.quaternion[o], world.size[o])
         total += collision_pair_cost(d, cfg).sum(axis=-1)
     return total
-
-
-@functools.cache
-def _self_guard_spheres(model_cfg, safety, brake):
-    from robot_side.self_guard import SelfClearance
-    from shared.arm import build_arm
-
-    guard = SelfClearance(model_cfg.robot, build_arm(model_cfg), safety.self_margin_m, safety.guard_decel,
-                          safety.guard_lag_s, brake.kd, safety.ddq_max)
-    return SelfSpheres(guard.joint.copy(), guard.centre.copy(), guard.radius.copy(), guard.pairs.copy())
-
-
-class SelfSpheres(NamedTuple):
-    """The spheres and pairs of the robot's self-distance brake (robot_side/self_guard.SelfClearance)."""
-
-    frame: np.ndarray  # (S,) each sphere's Pinocchio joint (0: the fixed base)
-    centre: np.ndarray  # (S, 3) [m] in that joint's frame
-    radius: np.ndarray  # (S,) [m]
-    pairs: np.ndarray  # (P, 2) the sphere pairs the guard checks
-
-
-def self_distance_spheres(cfg: Config) -> SelfSpheres | None:
-    """The self-distance term's spheres and pairs: the robot's own self-distance brake's (built from the same model
-    and [safety] section, so that the solver keeps clear of exactly the pairs the robot checks); read once per
-    process and setting. None when cost.self_distance is off or the arm has no link spheres (planar2)."""
-    from shared.link_spheres import ARMS
-
-    if not cfg.cost.self_distance.enabled or cfg.model.robot not in ARMS:
-        return None
-    return _self_guard_spheres(cfg.model, cfg.safety, cfg.brake)
 
 
 def self_distance_cost(chain: KinematicChain, spheres: SelfSpheres, theta: np.ndarray, dtheta: np.ndarray,
