@@ -52,7 +52,8 @@ from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION
 from shared.robot_model import READY_Q, RobotModel
 from shared.stats import LatencyStats
-from solver_side.planner import Planner, resolve_device
+from solver_side.device import resolve_device
+from solver_side.planner import Planner
 
 METHODS = {
     "ours": [],
@@ -173,7 +174,7 @@ def obstacle_world(count: int, seed: int = 0) -> tuple[np.ndarray, dict]:
     pose)."""
     from shared.world import ROW, check_rows
     from solver_side import reference as ref
-    from solver_side.planner import arm_spheres
+    from solver_side.arm_inputs import arm_spheres
 
     cfg = load_config()
     chain = RobotModel().kinematic_chain()
@@ -441,7 +442,7 @@ def main(argv=None) -> int:
     print(f"command : {info['command']}\n")
     model = RobotModel()
     problem = Problem()
-    from solver_side.planner import resolve_precision
+    from solver_side.device import resolve_precision
 
     precisions = list(dict.fromkeys(resolve_precision(x, device) for x in args.precision))
     out = {"machine": info, "precisions": precisions, "methods": [], "stages": {x: {} for x in precisions},

@@ -23,7 +23,8 @@ from shared.config import load_config
 from shared.robot_model import RobotModel
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
-from solver_side.planner import Planner, resolve_device
+from solver_side.device import resolve_device
+from solver_side.planner import Planner
 from tests.test_kernels import CONFIGS, random_problem
 from tests.test_methods_and_graph import METHOD_CONFIGS
 

@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     from shared.goals import fig11_goal
     from solver_side.fleet import FleetPlanner
     from solver_side.fleet_server import FleetServer
-    from solver_side.planner import Planner, resolve_device
+    from solver_side.device import resolve_device
+    from solver_side.planner import Planner
     from solver_side.server import SolverServer
 
     device = resolve_device(cfg.server.device)

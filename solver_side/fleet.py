@@ -29,8 +29,9 @@ from shared.errors import ConfigError
 from shared.link_spheres import JointSpheres
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
+from solver_side.buffers import SAMPLING_BLOCK, SolveBuffers
 from solver_side.methods import Stage
-from solver_side.planner import SAMPLING_BLOCK, PlanResult, Planner
+from solver_side.planner import PlanResult, Planner
 
 MAX_ROBOTS = 64  # robots one batched solve serves (server.robots): the session table holds as many clients
 
@@ -70,7 +71,8 @@ class FleetPlanner:
         self.uses_graph = p.uses_graph
         self.collision_parallel = p.collision_parallel
         with wp.ScopedDevice(device):
-            self._robots = wp.array([self._robot_arrays(q) for q in self.planners], dtype=ks.robots.RobotArrays)
+            self._robots = wp.array([self._robot_arrays(q.buffers) for q in self.planners],
+                                    dtype=ks.robots.RobotArrays)
             self._hps = wp.empty(robots, dtype=ks.horizon.HorizonParams)
             self._sps = wp.empty(robots, dtype=ks.sampling.SampleParams)
             # which robots this solve serves: the host's view, copied in with the states where the device cannot
@@ -84,16 +86,15 @@ class FleetPlanner:
         self._graph = None
         self.solves = 0  # batched solves run
 
-    def _robot_arrays(self, q: Planner):
+    def _robot_arrays(self, q: SolveBuffers):
         a = self.kernels.robots.RobotArrays()
-        a.state, a.seed, a.step_time, a.result, a.result_host = q._state, q._seed, q._step_time, q._result, \
-            q._result_host
-        a.du, a.u, a.u_star, a.guide = q._du, q._u, q._u_star, q._guide
-        a.net_shared, a.net_per_sample = q._net_shared, q._net_per_sample
-        a.terms, a.term_totals, a.costs, a.compensated, a.weights = q._terms, q._term_totals, q._costs, \
-            q._compensated, q._weights
-        a.damping_ref = q._cost_params.damping_ref
-        w = q._collision
+        a.state, a.seed, a.step_time, a.result, a.result_host = q.state, q.seed, q.step_time, q.result, q.result_host
+        a.du, a.u, a.u_star, a.guide = q.du, q.u, q.u_star, q.guide
+        a.net_shared, a.net_per_sample = q.net_shared, q.net_per_sample
+        a.terms, a.term_totals, a.costs, a.compensated, a.weights = q.terms, q.term_totals, q.costs, q.compensated, \
+            q.weights
+        a.damping_ref = q.cost_params.damping_ref
+        w = q.collision
         a.world_count, a.world_kind, a.world_position, a.world_quaternion, a.world_size, a.world_velocity = \
             w.count, w.kind, w.position, w.quaternion, w.size, w.velocity
         a.stage_cost = w.stage_cost
@@ -101,16 +102,16 @@ class FleetPlanner:
 
     def _refresh_params(self) -> None:
         """The robots' horizon and sampling parameters (values: dt1 changes per robot) into their device rows."""
-        for dst, name in ((self._hps, "_horizon_params"), (self._sps, "_sample_params")):
-            src = wp.array([getattr(q, name) for q in self.planners], dtype=dst.dtype, device=self.device)
+        for dst, name in ((self._hps, "horizon_params"), (self._sps, "sample_params")):
+            src = wp.array([getattr(q.buffers, name) for q in self.planners], dtype=dst.dtype, device=self.device)
             wp.copy(dst, src)
 
     def _build_stages(self) -> tuple[Stage, ...]:
         """The batched solve, as Planner.stages groups a single one: (copy in), horizon + sampling, (informed rows),
         cost (with its preactivation), (collision, before the cost), update into each robot's host buffer."""
-        p, ks, dev, r = self.planners[0], self.kernels, self.device, self.robots
+        p, ks, dev, r = self.planners[0].buffers, self.kernels, self.device, self.robots
         stages = []
-        staged = [q._staging for q in self.planners if q._staging.separate]
+        staged = [q.buffers.staging for q in self.planners if q.buffers.staging.separate]
         if staged or self._active is not self._active_host:
             def copy_in():
                 for s in staged:
@@ -119,43 +120,43 @@ class FleetPlanner:
                     wp.copy(self._active, self._active_host)
 
             stages.append(Stage("copy in", copy_in, ()))
-        blocks = p._sampling_blocks
+        blocks = p.sampling_blocks
 
         def horizon_sampling():  # eq. 26-27 and the samples, every robot's
             wp.launch_tiled(ks.sampling.horizon_sampling_batch_kernel, dim=[r, blocks],
-                            inputs=[p._chain, self._hps, self._robots, self._active, p._sigma, p._sigma_long,
+                            inputs=[p.chain, self._hps, self._robots, self._active, p.sigma, p.sigma_long,
                                     self._sps, blocks], block_dim=SAMPLING_BLOCK, device=dev)
-            if p._informed:
+            if p.informed:
                 wp.launch(ks.informed.informed_batch_kernel, dim=r,
-                          inputs=[p._chain, p._informed_params, self._robots, self._active, p._informed_fractions],
+                          inputs=[p.chain, p.informed_params, self._robots, self._active, p.informed_fractions],
                           device=dev)
-            if p.stop_bound is not None:  # every robot's samples into the stop bound (kernels/stop_bound.py)
+            if p.stop_bound_on:  # every robot's samples into the stop bound (kernels/stop_bound.py)
                 wp.launch(ks.stop_bound.stop_bound_batch_kernel, dim=(r, self.samples, p.dof),
-                          inputs=[p._stop_bound_params, self._robots, self._active], device=dev, block_dim=256)
+                          inputs=[p.stop_bound_params, self._robots, self._active], device=dev, block_dim=256)
 
-        informed = (ks.informed.informed_batch_kernel.key,) if p._informed else ()
-        bounded = (ks.stop_bound.stop_bound_batch_kernel.key,) if p.stop_bound is not None else ()
+        informed = (ks.informed.informed_batch_kernel.key,) if p.informed else ()
+        bounded = (ks.stop_bound.stop_bound_batch_kernel.key,) if p.stop_bound_on else ()
         stages.append(Stage("horizon + sampling", horizon_sampling,
                             (ks.sampling.horizon_sampling_batch_kernel.key, *informed, *bounded)))
         if self.collision_parallel:
             def collision():
                 wp.launch_tiled(ks.collision_stage.collision_stage_batch_kernel, dim=[r, self.samples,
                                                                                       p.collision_steps],
-                                inputs=[p._chain, p._collision, self._robots, self._active],
+                                inputs=[p.chain, p.collision, self._robots, self._active],
                                 block_dim=p.collision_lanes, device=dev)
 
             stages.append(Stage("collision", collision, (ks.collision_stage.collision_stage_batch_kernel.key,)))
-        pre = p.net is not None and not p.per_state_net
-        lanes = p._rollout_lanes()
+        pre = p.net_on and not p.per_state_net
+        lanes = p.rollout_lanes
 
         def cost():
             if pre:
                 wp.launch(ks.self_collision.rollout_preactivation_batch_kernel,
-                          dim=(r, self.samples, p._net_per_sample.shape[1]),
-                          inputs=[p._net_params, self._robots, self._active], device=dev, block_dim=256)
+                          dim=(r, self.samples, p.net_per_sample.shape[1]),
+                          inputs=[p.net_params, self._robots, self._active], device=dev, block_dim=256)
             wp.launch_tiled(ks.rollout.rollout_reduce_batch_kernel, dim=[r, self.samples],
-                            inputs=[p._chain, p._cost_params, p._net_params, p._collision, self._robots,
-                                    self._active, int(p.per_state_net), p._control_cost, p._update_params],
+                            inputs=[p.chain, p.cost_params, p.net_params, p.collision, self._robots,
+                                    self._active, int(p.per_state_net), p.control_cost, p.update_params],
                             block_dim=lanes, device=dev)
 
         first = (ks.self_collision.rollout_preactivation_batch_kernel.key,) if pre else ()
@@ -163,15 +164,15 @@ class FleetPlanner:
 
         def update():
             wp.launch_tiled(ks.update.update_host_batch_kernel, dim=[r, p.control_len],
-                            inputs=[self._robots, self._active, p._update_params], block_dim=p._block_dim,
+                            inputs=[self._robots, self._active, p.update_params], block_dim=p.block_dim,
                             device=dev)
 
         stages.append(Stage("update", update, (ks.update.update_host_batch_kernel.key,)))
-        direct = [q._result_direct for q in self.planners]
+        direct = [q.buffers.result_direct for q in self.planners]
         if not all(direct):  # a device that cannot write the host's buffer: one copy out per robot
             def copy_out():
                 for q in self.planners:
-                    q._copy_out()
+                    copy_out(q.buffers)
 
             stages.append(Stage("copy out", copy_out, ()))
         return tuple(stages)
@@ -227,7 +228,7 @@ class FleetPlanner:
             view[r] = 1
         for r in robots:
             q = self.planners[r]
-            if q._ik_pending:
+            if q.goal_ik.pending:
                 q.solve_goal_ik()
         if self._graph is not None:
             wp.capture_launch(self._graph)

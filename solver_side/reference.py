@@ -17,6 +17,7 @@ from shared.config import Config
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
 from shared.self_spheres import SelfSpheres, self_distance_spheres  # noqa: F401  (the robot's pairs, re-exported)
+from solver_side.goal_target import goal_ik_seeds  # the restarts' start configurations: an input, as the kernel's
 
 # The per-term totals' order: the table of terms, as the kernels (shared/cost_terms.py).
 TERM_NAMES = cost_terms.TERM_NAMES
@@ -604,17 +605,6 @@ class GoalIkResult(NamedTuple):
     target: np.ndarray  # (nj,) q*
     path_hits: int  # network-colliding points on the straight joint line q0 -> q*
     candidates: int  # restarts that converged and are free by the network
-
-
-def goal_ik_seeds(chain: KinematicChain, cfg: Config) -> np.ndarray:
-    """(R, nj) start configurations of the restarts: row 0 is replaced by the measured q; rows 1.. uniform inside
-    the limits less goal_ik_limit_margin_rad, from np.random.default_rng(goal_ik_seed) (the same every goal)."""
-    m = cfg.mppi
-    lo, hi = chain.lower_rad + m.goal_ik_limit_margin_rad, chain.upper_rad - m.goal_ik_limit_margin_rad
-    lo, hi = np.where(lo < hi, lo, chain.lower_rad), np.where(lo < hi, hi, chain.upper_rad)
-    seeds = np.random.default_rng(m.goal_ik_seed).uniform(lo, hi, (m.goal_ik_restarts, chain.dof))
-    seeds[0] = 0.0
-    return seeds
 
 
 def rotation_vectors(r: np.ndarray) -> np.ndarray:

@@ -129,7 +129,7 @@ def test_a_user_arm_loads_on_both_sides_and_says_what_it_lacks(tmp_path, capsys)
     assert build_config(args, {}).model.robot == "z1"
     err = capsys.readouterr().err
     assert "eq. 34's term is off" in err and "obstacle cost is off" in err and "self-distance brake is off" in err
-    from solver_side.planner import arm_spheres
+    from solver_side.arm_inputs import arm_spheres
 
     assert arm_spheres(cfg) is None  # no spheres: the term is off (and was said to be)
     with pytest.raises(ConfigError, match="model.robot"):

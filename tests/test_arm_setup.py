@@ -67,7 +67,7 @@ def test_every_step_runs_and_the_outputs_load_through_arm(derived):
     from robot_side.self_guard import SelfClearance
     from shared.arm import build_arm
     from shared.config import load_config
-    from solver_side.planner import arm_network, arm_spheres
+    from solver_side.arm_inputs import arm_network, arm_spheres
 
     out, report, lines = derived
     assert [rec["status"] for rec in report["steps"].values()] == ["done"] * 4

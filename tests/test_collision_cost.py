@@ -20,7 +20,8 @@ from shared.robot_model import READY_Q, RobotModel
 from shared.world import ROW, W_MAX, check_rows
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
-from solver_side.planner import Planner, arm_spheres
+from solver_side.arm_inputs import arm_spheres
+from solver_side.planner import Planner
 from tests.conftest import (COST_RTOL, PRECISIONS, TERM_ATOL, U_ATOL, WEIGHT_ATOL, planner_guide, run_python_ok,
                             warp_devices)
 from tests.test_kernels import F32_OUTLIERS, random_problem
@@ -180,7 +181,7 @@ def test_pair_cost_by_hand(precision):
 
 
 def _empty_world(ks, device):
-    from solver_side.planner import WorldDevice
+    from solver_side.staging import WorldDevice
 
     vec3, vec4 = ks.dtypes.vec3, ks.dtypes.vec4
     return WorldDevice(wp.zeros(1, dtype=wp.int32, device=device), wp.zeros(W_MAX, dtype=wp.int32, device=device),
@@ -379,11 +380,11 @@ def test_moving_obstacle_is_predicted_at_p_plus_vt(device, chain, rng):
         planner.set_world(np.array(rows).reshape(-1, ROW), 1)
         planner.reset()
         planner.solve(q, dq, goal_pos, goal_rot)
-        return planner._terms.numpy()[:, :, COLLISION].copy()
+        return planner.buffers.terms.numpy()[:, :, COLLISION].copy()
 
     moving = per_step([row(1, 0, start, (0.1, 0, 0), velocity=v)])
     assert np.all(per_step([row(1, 0, start, (0.1, 0, 0))]) == 0.0)
-    t = planner._step_time.numpy()
+    t = planner.buffers.step_time.numpy()
     evaluated = np.flatnonzero(ref.strided_weights(cfg) > 0)
     hit = [k for k in evaluated if moving[0, k] > 0]
     assert len(hit) >= 3 and moving[0, 0] == 0.0
@@ -402,7 +403,7 @@ def test_empty_world_costs_exactly_nothing(device, precision, parallel, chain, r
     plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f'mppi.precision="{precision}"',
                                                 f'cost.collision.parallel="{parallel}"']),
                          chain, device) for on in ("true", "false")}
-    assert plans["true"]._collision.on == 1 and plans["false"]._collision.on == 0
+    assert plans["true"].buffers.collision.on == 1 and plans["false"].buffers.collision.on == 0
     q, dq = rng.uniform(chain.lower_rad, chain.upper_rad), rng.normal(0.0, 0.3, chain.dof)
     rows = world_near_arm(chain, plans["true"].joint_spheres, q, rng, 8)
     for i, world in enumerate([np.zeros((0, ROW)), np.zeros((0, ROW)), rows, np.zeros((0, ROW))]):
@@ -412,7 +413,7 @@ def test_empty_world_costs_exactly_nothing(device, precision, parallel, chain, r
             p.set_world(world, i)
             p.set_warm_start(u)
             res = p.solve(q, dq, np.array([0.5, 0.0, 0.5]), DOWN)
-            out[name] = (res, p.last_costs(), p.last_samples(), p._terms.numpy())
+            out[name] = (res, p.last_costs(), p.last_samples(), p.buffers.terms.numpy())
         stages = [s.name for s in plans["true"].stages()]
         assert ("collision" in stages) == (parallel == "on" and len(world) > 0)
         if len(world):  # with obstacles the term acts, and only where it is on
@@ -438,7 +439,7 @@ def test_fused_solve_with_a_world_is_bit_equal_to_unfused_on_the_cpu(precision, 
         for f, p in plans.items():
             p.set_world(rows, 1)
             res = p.solve(q, dq, np.array([0.4, 0.2, 0.6]), DOWN)
-            out[f] = (res.ddq, *p.last_costs(), p._terms.numpy())
+            out[f] = (res.ddq, *p.last_costs(), p.buffers.terms.numpy())
         assert np.any(out["on"][3][..., COLLISION] > 0)  # (N, K, terms)
         for a, b in zip(out["on"], out["off"], strict=True):
             np.testing.assert_array_equal(a, b)
@@ -477,7 +478,7 @@ def reference_steps(planner, chain, cfg, solved):
 
 
 def kernel_steps(planner):
-    return planner._terms.numpy()[:, :, COLLISION].astype(np.float64)
+    return planner.buffers.terms.numpy()[:, :, COLLISION].astype(np.float64)
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -585,15 +586,15 @@ def test_count_changing_between_solves(device, graph, method, chain, rng):
     for i, count in enumerate((0, 5, 0, 16, 0, 5)):
         solved = solve_with_world(planner, chain, cfg, rng, rows[:count], q)
         if i == 0:
-            assert set(planner._graphs) == ({False, True} if graph == "on" else set())
-            graphs = dict(planner._graphs)
+            assert set(planner.graphs) == ({False, True} if graph == "on" else set())
+            graphs = dict(planner.graphs)
         assert planner.world.count == count
         assert ("collision" in [s.name for s in planner.stages()]) == (count > 0)
         got, want = kernel_steps(planner), reference_steps(planner, chain, cfg, solved)
         np.testing.assert_allclose(got, want, rtol=COST_RTOL, atol=TERM_ATOL)
         assert (np.count_nonzero(got) > 0) == (count > 0), count
         check_rest_of_solve(planner, solved)
-    assert planner._graphs == graphs  # replayed, never captured again
+    assert planner.graphs == graphs  # replayed, never captured again
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -738,7 +739,7 @@ def test_collision_term_with_several_lanes_per_block():
         "                                 'mppi.rollout_block_dim=32', 'mppi.samples=40', 'mppi.steps=40',\n"
         "                                 'mppi.coarse_steps=8'])\n"
         "    planner = Planner(cfg, chain, 'cpu')\n"
-        "    assert planner._rollout_lanes() == 64\n"
+        "    assert planner.buffers.rollout_lanes == 64\n"
         "    for _ in range(2):\n"
         "        q = rng.uniform(chain.lower_rad, chain.upper_rad)\n"
         "        solved = solve_with_world(planner, chain, cfg, rng, world_near_arm(chain, planner.joint_spheres, q,\n"

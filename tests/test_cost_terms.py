@@ -16,7 +16,8 @@ from shared import cost_terms
 from shared.config import Config, CostConfig, load_config
 from solver_side import reference as ref
 from solver_side.kernels import PRECISIONS, kernel_set
-from solver_side.planner import Planner, arm_spheres
+from solver_side.arm_inputs import arm_spheres
+from solver_side.planner import Planner
 from tests.test_collision_cost import world_near_arm
 from shared.self_collision import SelfCollisionNet
 from tests.conftest import planner_guide

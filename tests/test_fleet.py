@@ -49,8 +49,8 @@ def assert_same_planner(a: Planner, b: Planner) -> None:
     np.testing.assert_array_equal(a.last_samples(), b.last_samples())
     for x, y in zip(a.last_costs(), b.last_costs(), strict=True):
         np.testing.assert_array_equal(x, y)
-    np.testing.assert_array_equal(a._seed.numpy(), b._seed.numpy())
-    np.testing.assert_array_equal(a._guide.numpy(), b._guide.numpy())
+    np.testing.assert_array_equal(a.buffers.seed.numpy(), b.buffers.seed.numpy())
+    np.testing.assert_array_equal(a.buffers.guide.numpy(), b.buffers.guide.numpy())
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -125,7 +125,8 @@ def test_robot_left_out_keeps_everything(chain, rng):
         fleet.set_state(r, *random_state(chain, rng), *random_goal(rng))
     fleet.optimize([0, 1, 2])
     kept = fleet.planners[2]
-    before = (kept.warm_start, kept.last_samples(), kept.last_costs(), kept._seed.numpy().copy(), fleet.action(2))
+    before = (kept.warm_start, kept.last_samples(), kept.last_costs(), kept.buffers.seed.numpy().copy(),
+              fleet.action(2))
     others = [fleet.action(r) for r in (0, 1)]
     for _ in range(3):
         for r in (0, 1):
@@ -136,7 +137,7 @@ def test_robot_left_out_keeps_everything(chain, rng):
     np.testing.assert_array_equal(kept.last_samples(), before[1])
     for x, y in zip(kept.last_costs(), before[2], strict=True):
         np.testing.assert_array_equal(x, y)
-    np.testing.assert_array_equal(kept._seed.numpy(), before[3])
+    np.testing.assert_array_equal(kept.buffers.seed.numpy(), before[3])
     assert_same_answer(fleet.action(2), before[4])
     assert all(not np.array_equal(fleet.action(r).ddq, o.ddq) for r, o in zip((0, 1), others, strict=True))
 

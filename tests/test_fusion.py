@@ -35,7 +35,7 @@ def outputs(planner, result):
     """Everything a solve leaves behind, as host arrays: the result's fields, du, costs, weights, warm start."""
     return {"result": np.array([*result.ddq, *result[1:]], dtype=float), "du": planner.last_samples(),
             **dict(zip(("costs", "compensated", "term_totals", "weights"), planner.last_costs(), strict=True)),
-            "terms": planner._terms.numpy(), "step_time": planner._step_time.numpy(),
+            "terms": planner.buffers.terms.numpy(), "step_time": planner.buffers.step_time.numpy(),
             "u_star": planner.last_u_star(), "warm_start": planner.warm_start}
 
 
@@ -142,7 +142,7 @@ def test_fused_graph_replay_equals_fused_plain_launches(device, precision, metho
         np.testing.assert_array_equal(out["on"].ddq, out["off"].ddq)
         assert out["on"][1:] == out["off"][1:]
         seen.append(out["on"].e_cur)
-    assert plans["on"]._graph is not None and len(set(seen)) == len(seen)
+    assert plans["on"].graphs.get(False) is not None and len(set(seen)) == len(seen)
 
 
 def test_bad_fusion_names_the_field():
@@ -175,7 +175,7 @@ def test_fused_and_unfused_reductions_with_several_lanes_per_block():
         "                                 'mppi.rollout_block_dim=32',\n"
         "                                 'mppi.samples=100', 'mppi.steps=40', 'mppi.coarse_steps=8'])\n"
         "    planner = Planner(cfg, chain, 'cpu')\n"
-        "    assert planner._rollout_lanes() == 64\n"
+        "    assert planner.buffers.rollout_lanes == 64\n"
         "    check_against_reference(planner, cfg, chain, np.random.default_rng(11), 2)\n"
         "    first = planner.last_samples()\n"
         "    check_against_reference(planner, cfg, chain, np.random.default_rng(12), 1)\n"

@@ -52,7 +52,8 @@ def test_informed_rows_match_reference(precision, guide, chain, rng):
         else:  # compared as the displacement each acceleration makes by its time (braking: t_K; landing: f t_K)
             t = result.horizon_s * np.array([1.0, *cfg.mppi.informed_fractions])[:, None]
             np.testing.assert_allclose(0.5 * t * t * a, 0.5 * t * t * expect, atol=F32_IK_ATOL)
-        np.testing.assert_allclose(planner._guide.numpy(), ref.informed_target(chain, cfg, q, goal_pos, goal_rot),
+        np.testing.assert_allclose(planner.buffers.guide.numpy(),
+                                   ref.informed_target(chain, cfg, q, goal_pos, goal_rot),
                                    atol=1e-8 if precision == "float64" else F32_IK_ATOL)
 
 

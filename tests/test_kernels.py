@@ -166,7 +166,7 @@ def check_solve(planner, cfg, result, expect, u, du):
         assert result.ess == pytest.approx(expect.ess, rel=1e-9)
         assert result.temperature == pytest.approx(expect.temperature, rel=temperature_rtol(expect.compensated))
     else:
-        assert planner._costs.dtype == wp.float32 and planner._terms.dtype == wp.float32
+        assert planner.buffers.costs.dtype == wp.float32 and planner.buffers.terms.dtype == wp.float32
         mani, guide = ref.TERM_NAMES.index("manipulability"), ref.TERM_NAMES.index("guide")
         selfd = ref.TERM_NAMES.index("self_distance")
         others = [i for i in range(len(ref.TERM_NAMES)) if i not in (mani, guide, selfd)]
@@ -332,7 +332,7 @@ def test_precision_picks_one_kernel_set_of_one_source(chain):
     """mppi.precision builds the same kernel source as two Warp modules; "auto" is float64 on the CPU and float32
     on CUDA; every device array of a planner has its precision's type, and the host side gets float64."""
     from solver_side.kernels import kernel_set
-    from solver_side.planner import resolve_precision
+    from solver_side.device import resolve_precision
 
     assert (resolve_precision("auto", "cpu"), resolve_precision("auto", "cuda:0")) == ("float64", "float32")
     assert resolve_precision("float32", "cpu") == "float32"
@@ -345,7 +345,8 @@ def test_precision_picks_one_kernel_set_of_one_source(chain):
         kernel_set("float16")
     for precision, dtype in (("auto", wp.float64), ("float64", wp.float64), ("float32", wp.float32)):
         planner = Planner(load_config(overrides=[f'mppi.precision="{precision}"']), chain, "cpu")
-        arrays = [v for v in vars(planner).values() if isinstance(v, wp.array) and v.dtype != wp.int32]
+        arrays = [v for o in (planner.buffers, planner.goal_ik) for v in vars(o).values()
+                  if isinstance(v, wp.array) and v.dtype != wp.int32]
         assert len(arrays) > 10 and all(a.dtype == dtype for a in arrays), precision
         assert planner.solve(READY_Q, np.zeros(7), np.array([0.5, 0.0, 0.5]), np.eye(3)).ddq.dtype == np.float64
         assert planner.last_samples().dtype == np.float64

@@ -75,7 +75,7 @@ def test_trajectory_kernels_match_reference(device, precision, method, chain, rn
     result = planner.action()
     t = ref.step_times(result.dt2_s, cfg)
     theta, dtheta = ref.predicted_trajectory(method, q, dq, u[None, :] + planner.last_samples(), t)
-    for got, expect in ((planner._theta.numpy(), theta), (planner._dtheta.numpy(), dtheta)):
+    for got, expect in ((planner.buffers.theta.numpy(), theta), (planner.buffers.dtheta.numpy(), dtheta)):
         if precision == "float64":
             np.testing.assert_allclose(got, expect, rtol=1e-9, atol=1e-9)
         else:  # roundings at the largest magnitude: K of them stepping step by step, a handful in closed form
@@ -122,7 +122,7 @@ def test_graph_replay_equals_plain_launches(device, precision, method, chain, rn
         np.testing.assert_array_equal(out["on"].ddq, out["off"].ddq)
         assert out["on"].dt2_s == out["off"].dt2_s
         np.testing.assert_array_equal(plans["on"].last_samples(), plans["off"].last_samples())
-    assert plans["on"]._graph is not None
+    assert plans["on"].graphs.get(False) is not None
 
 
 @pytest.mark.parametrize("device", DEVICES)

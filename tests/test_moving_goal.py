@@ -182,7 +182,7 @@ def test_damping_reference_is_the_damped_pseudo_inverse_of_the_goal_velocity(dev
                     planner.reset()
                     planner.set_warm_start(u)
                     planner.solve(q, dq, goal_pos, goal_rot, v)
-                    got = planner._cost_params.damping_ref.numpy()
+                    got = planner.buffers.cost_params.damping_ref.numpy()
                     totals[name, label] = planner.last_costs()[2][:, damping]
                     expect = want if (name, label) == ("about", "moving") else np.zeros(chain.dof)
                     np.testing.assert_allclose(got[:chain.dof], expect, **tol)

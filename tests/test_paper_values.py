@@ -157,12 +157,12 @@ def test_eq16_elapsed_time_over_both_step_sizes_by_hand(device, chain):
     u[0] = 2.0
     planner.set_warm_start(u)
     planner.solve(q0, dq0, np.array([0.5, 0.0, 0.5]), np.eye(3))
-    np.testing.assert_allclose(planner._step_time.numpy(), [0.001, 0.002, 0.003, 0.004, 0.104, 0.204],
+    np.testing.assert_allclose(planner.buffers.step_time.numpy(), [0.001, 0.002, 0.003, 0.004, 0.104, 0.204],
                                rtol=1e-12)
     # (0.1 + 0.5 t + t^2)^2 at those t: 0.100501^2, 0.101004^2, 0.101509^2, 0.102016^2, 0.162816^2, 0.243616^2
     expect = np.array([0.010100451001, 0.010201808016, 0.010304077081, 0.010407264256, 0.026509049856,
                        0.059348755456])
-    terms = planner._terms.numpy()[0, :, TERM_CENTERING]
+    terms = planner.buffers.terms.numpy()[0, :, TERM_CENTERING]
     np.testing.assert_allclose(terms, expect, rtol=1e-10)
 
 

@@ -68,10 +68,10 @@ def test_method_declares_control_steps_buffers_and_warm_start(method, chain):
     assert m.control_steps(cfg.mppi) == cfg.mppi.control_steps
     assert planner.control_len == m.control_steps(cfg.mppi) * chain.dof
     trajectories = isinstance(m, TrajectoryMethod)
-    assert (planner._theta is not None) == trajectories == bool(m.buffers(16, cfg.mppi.steps, chain.dof))
+    assert (planner.buffers.theta is not None) == trajectories == bool(m.buffers(16, cfg.mppi.steps, chain.dof))
     if trajectories:
-        assert planner._theta.shape == planner._dtheta.shape == (16, cfg.mppi.steps, chain.dof)
-    assert planner._update_params.in_place == int(not m.shift_warm_start)
+        assert planner.buffers.theta.shape == planner.buffers.dtheta.shape == (16, cfg.mppi.steps, chain.dof)
+    assert planner.buffers.update_params.in_place == int(not m.shift_warm_start)
     assert m.shift_warm_start == (method == "conventional")
 
 

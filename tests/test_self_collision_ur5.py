@@ -127,7 +127,7 @@ def test_planner_loads_the_ur5_network_and_predicts_with_it():
     assert planner.cfg.cost.self_collision.enabled and planner.net.metrics["arm"] == "ur5"
     qs = np.array([FOLDED_Q, START_Q])
     sc = planner.kernels.self_collision
-    p = sc.collision_probability(planner._net_params, qs, "cpu")
+    p = sc.collision_probability(planner.buffers.net_params, qs, "cpu")
     np.testing.assert_allclose(p, planner.net.probability(qs), atol=1e-5)
     assert p[0] >= planner.net.threshold > p[1]
 

@@ -8,7 +8,8 @@ import warp as wp
 
 from shared.config import load_config
 from shared.world import W_MAX
-from solver_side.planner import Planner, WorldDevice
+from solver_side.planner import Planner
+from solver_side.staging import WorldDevice
 from solver_side.staging import ALIGN, Staging
 from tests.conftest import warp_devices
 from tests.test_kernels import random_problem
@@ -73,7 +74,7 @@ def test_a_planner_copies_state_and_world_in_with_one_copy(device, chain, rng, m
     fusions = ["off"] if device == "cpu" else ["off", "on"]
     for fusion in fusions:
         p = Planner(load_config(overrides=[f'mppi.fusion="{fusion}"', 'mppi.graph="off"']), chain, device)
-        assert all(a.ptr >= p._staging.device_buffer.ptr for a in p.world_device)
+        assert all(a.ptr >= p.buffers.staging.device_buffer.ptr for a in p.world_device)
         assert isinstance(p.world_device, WorldDevice) and p.world_device.kind.shape == (W_MAX,)
         q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
         p.set_state(q, dq, goal_pos, goal_rot)
@@ -91,11 +92,11 @@ def test_a_planner_copies_state_and_world_in_with_one_copy(device, chain, rng, m
         monkeypatch.undo()
         assert counter.calls == 1, fusion
         d = p.dof
-        np.testing.assert_allclose(p._state.numpy()[:d], q, rtol=1e-6)
+        np.testing.assert_allclose(p.buffers.state.numpy()[:d], q, rtol=1e-6)
         assert p.world_device.count.numpy()[0] == 1
         np.testing.assert_allclose(p.world_device.position.numpy()[0], (0.5, -0.2, 0.3), rtol=1e-6)
 
 
 def test_fused_on_the_cpu_has_no_copy_in_and_one_allocation(chain):
     p = Planner(load_config(overrides=['mppi.fusion="on"']), chain, "cpu")
-    assert not p._staging.separate and "copy in" not in [s.name for s in p.stages()]
+    assert not p.buffers.staging.separate and "copy in" not in [s.name for s in p.stages()]

@@ -12,6 +12,7 @@ from shared.config import load_config
 from shared.stop_bound import guard_parameters, solver_bound
 from solver_side import reference as ref
 from solver_side.planner import Planner
+from solver_side.stages import bound_samples
 from tests.conftest import PRECISIONS, warp_devices
 
 DEVICES = warp_devices()
@@ -42,13 +43,13 @@ def test_projection_matches_reference(device, precision, method, chain, rng):
         u = rng.normal(0.0, 6.0, m)
         du = rng.normal(0.0, 8.0, (cfg.mppi.samples, m))
         planner.set_state(q, dq, np.array([0.4, 0.0, 0.5]), np.eye(3))
-        planner._staging.copy_in()
+        planner.buffers.staging.copy_in()
         planner.set_warm_start(u)
-        planner._du.assign(du.astype(planner._np_scalar))
-        planner._bound_samples()
+        planner.buffers.du.assign(du.astype(planner.kernels.dtypes.np_scalar))
+        bound_samples(planner.buffers)
         got = planner.last_samples()
         # the twin on the values the kernel saw (float32: the inputs rounded as the kernel holds them)
-        cast = lambda x: np.asarray(x, dtype=planner._np_scalar).astype(np.float64)  # noqa: E731
+        cast = lambda x: np.asarray(x, dtype=planner.kernels.dtypes.np_scalar).astype(np.float64)  # noqa: E731
         expect = ref.project_first_step(bound, cast(q), cast(dq), cast(u), cast(du))
         np.testing.assert_array_equal(got[:, chain.dof:], cast(du)[:, chain.dof:])
         # float32: (v - dq) / dt carries v's and dq's rounding (~2e-7 of a few rad/s) over dt = 1 ms

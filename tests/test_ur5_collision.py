@@ -35,7 +35,7 @@ def test_ur5_collision_term_matches_reference(precision, chain, rng):
     cfg = load_config(overrides=[*UR5_CFG, f'mppi.precision="{precision}"', "mppi.samples=64",
                                  "cost.manipulability.enabled=false"])
     planner = Planner(cfg, chain, "cpu")
-    assert planner.spheres is not None and planner._collision.on == 1
+    assert planner.spheres is not None and planner.buffers.collision.on == 1
     active = 0
     for _ in range(3):
         q = rng.uniform(chain.lower_rad, chain.upper_rad)

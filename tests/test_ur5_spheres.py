@@ -17,7 +17,7 @@ from shared.link_spheres import ARMS, joint_frame_spheres, load_link_spheres, pl
 from shared.ur5 import UR5, ur5_urdf
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
-from solver_side.planner import arm_spheres
+from solver_side.arm_inputs import arm_spheres
 from tests.conftest import PRECISIONS
 from tests.test_collision_cost import _empty_world
 from tests.test_link_spheres import SURFACE_TOL_M, TOL_M, _outside, _per_link, _random_q, _world_points

@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     device = args.device
     if device == "cuda" and not args.render_only:
         from shared.errors import ConfigError
-        from solver_side.planner import resolve_device
+        from solver_side.device import resolve_device
 
         try:
             device = resolve_device("cuda")

@@ -70,7 +70,7 @@ def _run_in_process(sc: Scenario, device: str, overrides: list[str], trace_path:
     """The scenario through RobotLoop's tick over the in-process link (lockstep); the trace is saved as the robot
     saves it (``simppi-robot --trace``)."""
     from harness.closed_loop import run_in_process
-    from solver_side.planner import resolve_device
+    from solver_side.device import resolve_device
 
     cfg = load_config(overrides=overrides)
     model = build_arm(cfg.model)

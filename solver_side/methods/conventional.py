@@ -9,7 +9,7 @@ from .base import TrajectoryMethod
 
 if TYPE_CHECKING:
     from shared.config import MPPIConfig
-    from solver_side.planner import Planner
+    from solver_side.buffers import SolveBuffers
 
 
 class Conventional(TrajectoryMethod):
@@ -19,8 +19,8 @@ class Conventional(TrajectoryMethod):
     def control_steps(self, m: MPPIConfig) -> int:
         return m.steps
 
-    def trajectory_kernel(self, p: Planner):
-        return p.kernels.rollout.integrate_sequence_kernel
+    def trajectory_kernel(self, b: SolveBuffers):
+        return b.kernels.rollout.integrate_sequence_kernel
 
-    def trajectory_dim(self, p: Planner) -> tuple[int, ...]:
-        return (p.samples, p.dof)
+    def trajectory_dim(self, b: SolveBuffers) -> tuple[int, ...]:
+        return (b.samples, b.dof)

@@ -7,11 +7,18 @@ from typing import TYPE_CHECKING
 
 import warp as wp
 
-from .base import SamplingMethod, Stage
+from .base import SamplingMethod, Stage, reduce
 
 if TYPE_CHECKING:
     from shared.config import MPPIConfig
-    from solver_side.planner import Planner
+    from solver_side.buffers import SolveBuffers
+
+
+def preactivation(b: SolveBuffers) -> None:
+    """The network's first layer along single-instance rollouts (self_collision.rollout_preactivation_kernel)."""
+    wp.launch(b.kernels.self_collision.rollout_preactivation_kernel, dim=(b.samples, b.net_per_sample.shape[1]),
+              inputs=[b.net_params, b.state, b.u, b.du, b.net_shared, b.net_per_sample], device=b.device,
+              block_dim=256)
 
 
 class SingleInstance(SamplingMethod):
@@ -20,55 +27,55 @@ class SingleInstance(SamplingMethod):
     def control_steps(self, m: MPPIConfig) -> int:
         return 1
 
-    def cost(self, p: Planner) -> Stage:
-        """The network's preactivation (unless ``p.per_state_net``), then ``rollout_reduce_kernel`` (fused) or
+    def cost(self, b: SolveBuffers) -> Stage:
+        """The network's preactivation (unless ``b.per_state_net``), then ``rollout_reduce_kernel`` (fused) or
         ``rollout_kernel`` and the reduction."""
-        ks, dev, n = p.kernels, p.device, p.samples
-        pre = p.net is not None and not p.per_state_net
+        ks, dev, n = b.kernels, b.device, b.samples
+        pre = b.net_on and not b.per_state_net
         first = (ks.self_collision.rollout_preactivation_kernel.key,) if pre else ()
-        if p.fused:
-            kernel, lanes = ks.rollout.rollout_reduce_kernel, p._rollout_lanes()
+        if b.fused:
+            kernel = ks.rollout.rollout_reduce_kernel
 
             def issue():
                 if pre:
-                    p._preactivation()
+                    preactivation(b)
                 wp.launch_tiled(kernel, dim=[n],
-                                inputs=[p._chain, p._cost_params, p._net_params, p._collision, p._state, p._u, p._du,
-                                        p._step_time, p._result, p._net_shared, p._net_per_sample, p._guide,
-                                        int(p.per_state_net), p._control_cost, p._update_params, p._terms,
-                                        p._term_totals, p._costs, p._compensated], block_dim=lanes, device=dev)
+                                inputs=[b.chain, b.cost_params, b.net_params, b.collision, b.state, b.u, b.du,
+                                        b.step_time, b.result, b.net_shared, b.net_per_sample, b.guide,
+                                        int(b.per_state_net), b.control_cost, b.update_params, b.terms,
+                                        b.term_totals, b.costs, b.compensated], block_dim=b.rollout_lanes, device=dev)
 
             return Stage("cost", issue, (*first, kernel.key))
         kernel = ks.rollout.rollout_kernel
 
         def issue_unfused():
             if pre:
-                p._preactivation()
-            wp.launch(kernel, dim=(n, p.steps),
-                      inputs=[p._chain, p._cost_params, p._net_params, p._collision, p._state, p._u, p._du,
-                              p._step_time, p._result, p._net_shared, p._net_per_sample, p._guide, p._terms],
-                      device=dev, block_dim=p.cfg.mppi.rollout_block_dim)
-            p._reduce()
+                preactivation(b)
+            wp.launch(kernel, dim=(n, b.steps),
+                      inputs=[b.chain, b.cost_params, b.net_params, b.collision, b.state, b.u, b.du, b.step_time,
+                              b.result, b.net_shared, b.net_per_sample, b.guide, b.terms],
+                      device=dev, block_dim=b.rollout_block_dim)
+            reduce(b)
 
         return Stage("cost", issue_unfused, (*first, kernel.key, ks.update.reduce_kernel.key))
 
-    def collision(self, p: Planner) -> Stage:
+    def collision(self, b: SolveBuffers) -> Stage:
         """``collision_stage_kernel``: each block predicts its state by eq. 16 itself, as the cost kernel does."""
-        kernel = p.kernels.collision_stage.collision_stage_kernel
+        kernel = b.kernels.collision_stage.collision_stage_kernel
 
         def issue():
-            wp.launch_tiled(kernel, dim=[p.samples, p.collision_steps],
-                            inputs=[p._chain, p._collision, p._state, p._u, p._du], block_dim=p.collision_lanes,
-                            device=p.device)
+            wp.launch_tiled(kernel, dim=[b.samples, b.collision_steps],
+                            inputs=[b.chain, b.collision, b.state, b.u, b.du], block_dim=b.collision_lanes,
+                            device=b.device)
 
         return Stage("collision", issue, (kernel.key,))
 
-    def trajectory_alone(self, p: Planner) -> Stage:
+    def trajectory_alone(self, b: SolveBuffers) -> Stage:
         """Eq. 16 written out per (n, k, j) (``single_instance_trajectory_kernel``), which the solve never runs."""
-        kernel = p.kernels.rollout.single_instance_trajectory_kernel
+        kernel = b.kernels.rollout.single_instance_trajectory_kernel
 
         def issue():
-            wp.launch(kernel, dim=(p.samples, p.steps, p.dof),
-                      inputs=[p._state, p._u, p._du, p._step_time, p._theta, p._dtheta], device=p.device)
+            wp.launch(kernel, dim=(b.samples, b.steps, b.dof),
+                      inputs=[b.state, b.u, b.du, b.step_time, b.theta, b.dtheta], device=b.device)
 
         return Stage("state update (eq. 16 alone)", issue, (kernel.key,))

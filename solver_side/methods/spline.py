@@ -10,7 +10,7 @@ from .base import TrajectoryMethod
 
 if TYPE_CHECKING:
     from shared.config import MPPIConfig
-    from solver_side.planner import Planner
+    from solver_side.buffers import SolveBuffers
 
 
 class Spline(TrajectoryMethod):
@@ -19,8 +19,8 @@ class Spline(TrajectoryMethod):
     def control_steps(self, m: MPPIConfig) -> int:
         return SPLINE_KNOTS
 
-    def trajectory_kernel(self, p: Planner):
-        return p.kernels.rollout.spline_trajectory_kernel
+    def trajectory_kernel(self, b: SolveBuffers):
+        return b.kernels.rollout.spline_trajectory_kernel
 
-    def trajectory_dim(self, p: Planner) -> tuple[int, ...]:
-        return (p.samples, p.steps, p.dof)
+    def trajectory_dim(self, b: SolveBuffers) -> tuple[int, ...]:
+        return (b.samples, b.steps, b.dof)
