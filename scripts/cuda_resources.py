@@ -21,9 +21,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-# block sizes each module's kernels are launched with (solver_side/planner.py, config defaults)
+# block sizes each module's kernels are launched with (solver_side/buffers.py, config defaults)
 BLOCKS = {"horizon": [256], "sampling": [256], "self_collision": [256], "collision": [256], "informed": [256],
-          "rollout": [64, 256], "collision_stage": [32],  # planner.COLLISION_LANES
+          "rollout": [64, 256], "collision_stage": [32],  # buffers.COLLISION_LANES
           "update": [128]}
 ENTRY = re.compile(r"Compiling entry function '(\w+?)_[0-9a-f]+_cuda_kernel_forward'")
 USED = re.compile(r"Used (\d+) registers(.*)")

@@ -110,7 +110,7 @@ def make_collision_params(cfg: Config, spheres: ArmSpheres | None, world, step_t
                           evaluated: np.ndarray | None = None,
                           self_spheres: SelfPairs | None = None) -> CollisionParams:
     """The kernels' collision settings: ``spheres`` (None: the arm has none, the term stays 0), ``world`` the
-    planner's WorldDevice and ``step_time`` its (K,) step times, both referenced. ``parallel``: the term comes from
+    solve's WorldDevice and ``step_time`` its (K,) step times, both referenced. ``parallel``: the term comes from
     the collision stage (cost.collision.parallel resolved), whose rows are the ``evaluated`` steps (the k with
     strided_weight > 0) of ``samples`` rollouts; its (samples, K) buffer is allocated here. ``self_spheres``: the
     robot's self-distance spheres and pairs (None: no self-distance term)."""

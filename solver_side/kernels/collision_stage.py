@@ -2,7 +2,7 @@
 one block per (sample, evaluated step), its lanes splitting the world's obstacles, each lane walking the chain for
 its own; a tile reduction sums the lanes into CollisionParams.stage_cost, which the cost kernels (rollout.py) read
 instead of computing the term themselves. A module of its own: it is built for its own block width
-(planner.COLLISION_LANES), and a small module builds fast.
+(buffers.COLLISION_LANES), and a small module builds fast.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ now, falls below safety.self_margin_m. This term asks the same question of every
     q_rest = theta + dtheta (T_lag + 1 / k_d) + dtheta |dtheta| / (2 a)          clipped to the joint limits
 
 (a = safety.guard_decel, T_lag = safety.guard_lag_s, k_d = brake.kd), the spheres placed there, and over the
-robot's sphere pairs (the links that can meet: SelfClearance.pairs, so the two sides check the same pairs) it adds
+robot's sphere pairs (the links that can meet: shared/self_spheres.py, so the two sides check the same pairs) it adds
 
     weight ((m - d) / e)^2 for each pair of clearance d = |c_a - c_b| - r_a - r_b < m,  m = self_margin_m + e
 
@@ -65,9 +65,9 @@ class SelfPairs:
     """The robot's self-distance spheres and pairs as the kernel holds them (host arrays, float64).
 
     Args:
-        frame: (S,) each sphere's Pinocchio joint (0: the fixed base), as robot_side.self_guard.SelfClearance.joint.
+        frame: (S,) each sphere's Pinocchio joint (0: the fixed base), as shared.self_spheres.SelfSpheres.frame.
         centre: (S, 3) [m] in that joint's frame (Pinocchio's); radius: (S,) [m].
-        pairs: (P, 2) the sphere pairs the robot's guard checks (SelfClearance.pairs).
+        pairs: (P, 2) the sphere pairs the robot's guard checks (shared.self_spheres: SelfClearance.pairs).
         chain: the solver's chain (whose joint frames the kernel turns onto z: the centres are turned with them).
     """
 

@@ -1,6 +1,6 @@
 """The sampling methods as plug-ins, one module each (as MuJoCo MPC's planners share one interface): each declares
-its control steps, its buffers and its stages (:class:`SamplingMethod`); the planner builds its stage list from
-them once (``Planner.stages``)."""
+its control steps and its buffers and builds its own stages on the solve's buffers (:class:`SamplingMethod`,
+solver_side/buffers.SolveBuffers); solver_side/stages.py puts them into the stage list once (``Planner.stages``)."""
 
 from __future__ import annotations
 
