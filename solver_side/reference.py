@@ -16,7 +16,7 @@ from shared import cost_terms
 from shared.config import Config
 from shared.robot_model import KinematicChain
 from shared.self_collision import SelfCollisionNet
-from shared.self_spheres import SelfSpheres, self_distance_spheres  # noqa: F401  (the robot's pairs, re-exported)
+from shared.self_spheres import SelfSpheres, self_distance_spheres  # the robot brake's spheres and pairs
 from solver_side.goal_target import goal_ik_seeds  # the restarts' start configurations: an input, as the kernel's
 
 # The per-term totals' order: the table of terms, as the kernels (shared/cost_terms.py).
