@@ -30,7 +30,7 @@ def _pinocchio_model(af: ArmFile, limit_set: str):
 @dataclass(frozen=True)
 class UrdfArm(ArmBase):
     """The arm of an arm file with a chosen controlled frame ("" = the file's) and limit set ("" = the first);
-    a :class:`shared.arm.Arm`."""
+    a :class:`shared.arms.base.Arm`."""
 
     frame: str = ""
     limit_set: str = ""
@@ -39,7 +39,7 @@ class UrdfArm(ArmBase):
     def __post_init__(self) -> None:
         af = self.arm_file
         if af is None:
-            raise ModelError("UrdfArm needs arm_file (an ArmFile: shared.arm_file.load_arm_file)")
+            raise ModelError("UrdfArm needs arm_file (an ArmFile: shared.arms.arm_file.load_arm_file)")
         object.__setattr__(self, "frame", self.frame or af.frame)
         object.__setattr__(self, "limit_set", self.limit_set or af.limit_sets[0])
         joint_limits(af, self.limit_set)  # validates the name
