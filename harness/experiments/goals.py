@@ -167,8 +167,11 @@ def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str]
                   f"first from the arm's start pose (robot.start_q); each arm's defaults"
                   + (f" and {overrides}" if overrides else "") + ".",
                   "A goal is the controlled frame's pose at a random q drawn uniformly inside the arm's joint limits, "
-                  "kept if free of self-collision by the exact check, well-conditioned (manipulability >= 0.05) and "
-                  "clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any orientation. Reached "
+                  "kept if free of self-collision by the exact check, at least safety.self_margin_m + "
+                  "cost.self_distance.extra_margin_m clear by the robot's self-distance spheres (where the solver's "
+                  "self-distance term begins: bench_goals --self-clearance auto), well-conditioned (manipulability "
+                  ">= 0.05) and clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any "
+                  "orientation. Reached "
                   f"(settled): inside the 1 mm / 0.01 rad band at the end of its hold and without a break for at "
                   f"least {DWELL_S:g} s before; time to band (the start of that stay) over the reached goals; final "
                   "errors at the end of each hold; joint-limit violation ticks: some joint "
