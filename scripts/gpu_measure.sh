@@ -43,7 +43,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       groups=("tests/test_fusion.py"
               "tests/test_kernels.py tests/test_paper_values.py tests/test_robot_model.py tests/test_self_collision_and_manipulability.py"
               "tests/test_collision_cost.py tests/test_goal_ik.py tests/test_planar_arm.py tests/test_ur5.py"
-              "tests/test_methods_and_graph.py tests/test_moving_goal.py tests/test_fleet.py tests/test_stop_bound.py")
+              "tests/test_methods_and_graph.py tests/test_moving_goal.py tests/test_fleet.py tests/test_stop_bound.py tests/test_staging.py tests/test_self_distance.py tests/test_server.py")
       pids=(); i=0
       for g in "${groups[@]}"; do
         # shellcheck disable=SC2086
