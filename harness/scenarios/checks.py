@@ -26,6 +26,7 @@ class Check(NamedTuple):
     name: str
     passed: bool | None  # None: reported, not a pass criterion
     detail: str
+    kind: str = ""  # the scene's [[check]] kind that made it (set by run_checks)
 
 
 class Run(NamedTuple):
@@ -63,7 +64,7 @@ def run_checks(run: Run) -> list[Check]:
     out: list[Check] = []
     for spec in run.scenario.checks:
         got = CHECKS[spec["kind"]](run, **check_params(spec, spec["kind"]))
-        out += got if isinstance(got, list) else [got]
+        out += [c._replace(kind=spec["kind"]) for c in (got if isinstance(got, list) else [got])]
     return out
 
 
