@@ -20,7 +20,8 @@ def _summary(duration_s: float, obstacle_ticks: int = 0, self_ticks: int = 0, jl
     return {"duration_s": duration_s, "obstacle_contact_ticks": obstacle_ticks, "max_obstacle_contacts": min(
         obstacle_ticks, 2), "contact_ticks": self_ticks, "max_contacts": min(self_ticks, 3),
         "joint_limit_violations": jlv, "min_manipulability": 0.05 - 0.001 * duration_s, "aborted": None,
-        "robot": {"brake_events": 0}, "solver": {"device": "cpu", "over_budget": 0}, "goals": []}
+        "robot": {"brake_events": 0, "contact_brakes": 0, "self_brakes": 2 * jlv}, "solver": {"device": "cpu"},
+        "goals": []}
 
 
 def fake_result(job: report.Job, passed: bool, duration_s: float | None = None) -> dict:
@@ -96,7 +97,8 @@ def test_a_failing_run_shows_fail_and_is_counted():
     assert ("With the own term on, 3 of 4 runs pass (failed: `obstacle_field` (on)); with it off, 3 of 4 fail "
             "(passed: `obstacle_box` (off)).") in text
     assert "Joint-limit violations (ticks): `obstacle_crossing` (off): 81, " in text
-    assert "Brake events: none in any run." in text
+    assert ("Brake events: none in any run. Contact brakes: none in any run. Self-collision brakes: "
+            "`obstacle_crossing` (off): 162, ") in text
 
 
 def test_shortened_runs_say_so():

@@ -246,7 +246,8 @@ def findings(results: dict[str, dict]) -> list[str]:
     counts = [("joint-limit violations (ticks)", lambda s: s["joint_limit_violations"]),
               ("ticks with self-contact", lambda s: s["contact_ticks"]),
               ("brake events", lambda s: s["robot"]["brake_events"]),
-              ("solves over the solver's time budget", lambda s: s["solver"].get("over_budget", 0))]
+              ("contact brakes", lambda s: s["robot"].get("contact_brakes", 0)),
+              ("self-collision brakes", lambda s: s["robot"].get("self_brakes", 0))]
     for what, get in counts:
         hits = [f"{label[k]}: {get(r['summary'])}" for k, r in results.items() if get(r["summary"])]
         out.append(f"{what[0].upper()}{what[1:]}: {'none in any run' if not hits else _runs(hits)}.")
@@ -258,8 +259,8 @@ def _how(results: dict[str, dict], command: str) -> list[str]:
     devices = sorted({r["summary"]["solver"]["device"] for r in results.values()})
     where = " and ".join(sorted({r.get("measured", "(not recorded)") for r in results.values()}))
     return [f"Measured on {where}. Each run: `{command}` (lockstep, solver on {', '.join(devices)}, the defaults of "
-            f"`model.robot = \"{r0['robot']}\"`); wall time: the run's own (`run_scenario`, kernels compiled "
-            f"before), {' or '.join(str(n) for n in sorted({r.get('at_once', 1) for r in results.values()}))} "
+            f"`model.robot = \"{r0['robot']}\"`); wall time: the run's own (`run_scenario` in its "
+            f"process), {' or '.join(str(n) for n in sorted({r.get('at_once', 1) for r in results.values()}))} "
             "run(s) at once (`--jobs`)."]
 
 
@@ -299,7 +300,7 @@ def obstacles_section(results: dict[str, dict], generated_by: str) -> str:
     scenes = [arm_scenes("fr3")[n] for n in OBSTACLE_NAMES]
     lines = ["## Obstacles (not in the paper)", "", OBSTACLES_INTRO, "", *scene_table(scenes), "", generated_by, "",
              *_how(results, "simppi-scenario NAME --device DEVICE [--set cost.collision.enabled=false]"), "",
-             *runs_table(results, "cost.collision"), "", *findings(results), ""]
+             *runs_table(results, "cost.collision"), "", " ".join(findings(results)), ""]
     return "\n".join(lines)
 
 
@@ -307,5 +308,5 @@ def ur5_section(results: dict[str, dict], generated_by: str) -> str:
     scenes = [arm_scenes("ur5")[n] for n in UR5_NAMES]
     lines = ["## The UR5 (`--set model.robot=\"ur5\"`)", "", UR5_INTRO, "", *scene_table(scenes), "", generated_by,
              "", *_how(results, "simppi-scenario NAME --device DEVICE --set 'model.robot=\"ur5\"' [--set OVERRIDE]"),
-             "", *runs_table(results, "own term"), "", *findings(results), _manipulability(results), ""]
+             "", *runs_table(results, "own term"), "", " ".join([*findings(results), _manipulability(results)]), ""]
     return "\n".join(lines)
