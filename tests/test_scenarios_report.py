@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from harness.scenarios import page, report
 
@@ -126,22 +127,22 @@ def test_ur5_section_self_contacts_and_scenes():
 
 
 def test_assemble_replaces_carries_and_drops():
-    """A regenerated part replaces its block, the others are carried, a kept block with a generated part's heading
-    is dropped, the other kept blocks stay."""
+    """A regenerated part takes its kept (hand-written) block's place, the others are carried where they are, a
+    part the page lacks goes after the parts before it; unknown parts are refused by name."""
     old = ("<!-- generated: constraints -->\n# Constraint scenarios\nold constraints\n<!-- /generated: constraints "
            "-->\n<!-- kept -->\n## Obstacles (not in the paper)\nhand-written\n<!-- /kept -->\n<!-- kept -->\n"
+           "## What the collision cost costs a solve\ntimings\n<!-- /kept -->\n<!-- kept -->\n"
            "## Adding a scenario\nhow\n<!-- /kept -->\n")
     new = page.assemble(old, {"obstacles": "## Obstacles (not in the paper)\nfrom runs\n"})
     assert "old constraints" in new and "from runs" in new and "how" in new
     assert "hand-written" not in new
-    assert new.index("old constraints") < new.index("from runs") < new.index("how")
+    assert new.index("old constraints") < new.index("from runs") < new.index("timings") < new.index("how")
     assert page.assemble(new, {}) == new
-    try:
+    both = page.assemble(new, {"ur5": "## The UR5\nur5 runs\n", "constraints": "# C\nnew constraints\n"})
+    assert "old constraints" not in both and "from runs" in both
+    assert both.index("new constraints") < both.index("from runs") < both.index("ur5 runs") < both.index("timings")
+    with pytest.raises(ValueError, match="'obstacle'.*constraints"):
         page.assemble(old, {"obstacle": "x"})
-    except ValueError as exc:
-        assert "'obstacle'" in str(exc) and "constraints" in str(exc)
-    else:
-        raise AssertionError("an unknown part was accepted")
 
 
 def test_script_writes_the_sections_from_stored_results(tmp_path):

@@ -14,8 +14,6 @@ from robot_side.tracking import DWELL_S
 
 NAMES = ["joint_limit_yaw", "workspace_boundary", "self_collision", "local_minimum"]
 PARTS = ("constraints", "obstacles", "ur5")  # the generated parts, in page order
-KEPT = re.compile(r"<!-- kept -->\n(.*?)<!-- /kept -->\n?", re.S)
-GENERATED = re.compile(r"<!-- generated: (\w+) -->\n(.*?)<!-- /generated: \1 -->\n?", re.S)
 
 
 def section(name: str, result: dict, image: str) -> str:
@@ -95,20 +93,34 @@ def _heading(block: str) -> str | None:
     return m.group(1).strip() if m else None
 
 
+BLOCK = re.compile(r"<!-- (?:generated: (\w+)|kept) -->\n(.*?)<!-- /(?:generated: \1|kept) -->\n?", re.S)
+
+
+def _generated(part: str, body: str) -> str:
+    return f"<!-- generated: {part} -->\n{body.rstrip()}\n<!-- /generated: {part} -->\n"
+
+
 def assemble(old: str, new: dict[str, str]) -> str:
-    """The page: the generated parts in PARTS order (those in ``new`` replaced, the rest as in ``old``; a part in
-    neither is left out), then the kept blocks of ``old`` but any whose first ``##`` heading is a generated part's
-    (a hand-written section the generator now writes)."""
+    """The page ``old`` with the generated parts in ``new`` written in: each in place of its own block, or of the
+    kept (hand-written) block with its first ``##`` heading (the section the generator now writes), or, where the
+    page has neither, after the generated parts before it in PARTS order. Other blocks stay as they are."""
     unknown = set(new) - set(PARTS)
     if unknown:
         raise ValueError(f"unknown section {sorted(unknown)[0]!r}: expected one of {list(PARTS)}")
-    blocks = {m.group(1): m.group(2) for m in GENERATED.finditer(old)}
-    parts = {p: (new[p] if p in new else blocks.get(p)) for p in PARTS}
-    headings = {_heading(b) for b in parts.values() if b}
-    out = [f"<!-- generated: {p} -->\n{b.rstrip()}\n<!-- /generated: {p} -->\n" for p, b in parts.items() if b]
-    out += [f"<!-- kept -->\n{m.group(1).rstrip()}\n<!-- /kept -->\n" for m in KEPT.finditer(old)
-            if _heading(m.group(1)) not in headings]
-    return "\n".join(out)
+    by_heading = {_heading(body): part for part, body in new.items()}
+    out: list[tuple[str | None, str]] = []  # (generated part or None, text)
+    for m in BLOCK.finditer(old):
+        part, body = m.group(1), m.group(2)
+        if part is None and _heading(body) in by_heading:
+            part = by_heading[_heading(body)]
+        if part is None:
+            out.append((None, f"<!-- kept -->\n{body.rstrip()}\n<!-- /kept -->\n"))
+        elif all(p != part for p, _ in out):
+            out.append((part, _generated(part, new.get(part, body))))
+    for part in (p for p in PARTS if p in new and all(q != p for q, _ in out)):
+        before = [i for i, (q, _) in enumerate(out) if q in PARTS[:PARTS.index(part)]]
+        out.insert(before[-1] + 1 if before else 0, (part, _generated(part, new[part])))
+    return "\n".join(text for _, text in out)
 
 
 def constraints_part(source: Path | None, device: str, docs: Path, variant: tuple[str, str] | None,
