@@ -72,13 +72,13 @@ def main(argv=None) -> int:
             print(f"running {len(jobs)} scenario runs, {args.jobs} at once, results in {folder}", flush=True)
             results = report.run_jobs(jobs, args.device, folder, args.jobs, args.duration,
                                       say=lambda s: print(s, flush=True))
-        shortened = f" with --duration {args.duration:g} (shortened runs)" if args.duration else ""
+        command = (f"python scripts/scenarios_report.py --only {','.join(only)} --device {args.device} --jobs "
+                   f"{args.jobs}" + (f" --duration {args.duration:g}" if args.duration else ""))
+        how = ("from stored results (`--from DIR`)" if source else f"by `{command}`" + (
+            " (shortened runs: a check of the generation, not a result)" if args.duration else ""))
         write = {"obstacles": report.obstacles_section, "ur5": report.ur5_section}
         for part in runs:
             mine = {j.key: results[j.key] for j in report.jobs_for(part)}
-            how = ("from stored results (`--from DIR`)" if source else
-                   f"`python scripts/scenarios_report.py --only {part} --device {args.device} --jobs {args.jobs}"
-                   f"{shortened}`")
             new[part] = write[part](mine, f"Generated {how} on {machine}.")
     path = out / "scenarios.md"
     path.write_text(page.assemble(path.read_text() if path.exists() else "", new))
