@@ -246,7 +246,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           > $d/reproduce.txt 2>&1; echo $? > $d/reproduce.rc' > /dev/null 2>&1 < /dev/null &
       PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
         d=$HOME/page
-        '"$py"' scripts/scenarios_report.py --device cuda --out $d/docs > $d/scenarios.txt 2>&1; echo $? > $d/scenarios.rc
+        '"$py"' scripts/scenarios_report.py --device cuda --jobs ${SCEN_JOBS:-6} --save $d/scen-runs --out $d/docs > $d/scenarios.txt 2>&1; echo $? > $d/scenarios.rc
         ' > /dev/null 2>&1 < /dev/null &
       echo "page started" ;;
     pagewait)  # the next call after pagestart: wait for both (up to PAGE_WAIT s), then the pages and their data
@@ -256,7 +256,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       tail -12 "$HOME/page/reproduce.txt"; tail -5 "$HOME/page/scenarios.txt"
       mkdir -p "$out/docs" && cp -r "$HOME/page/docs/results.md" "$HOME/page/docs/scenarios.md" \
         "$HOME/page/docs/results_data" "$HOME/page/docs/img" "$out/docs/" 2>/dev/null
-      cp "$HOME/page/"*.txt "$out/" 2>/dev/null ;;
+      cp "$HOME/page/"*.txt "$out/" 2>/dev/null; cp -r "$HOME/page/scen-runs" "$out/" 2>/dev/null ;;
     pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own (PIN_FIFO=1: under
       # SCHED_FIFO) with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
       # the other cores through taskset), PIN_S s of random goals each (5 s each), alternated twice
