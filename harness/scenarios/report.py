@@ -277,8 +277,8 @@ OBSTACLES_INTRO = (
 
 UR5_INTRO = (
     "`simppi-scenario NAME --set 'model.robot=\"ur5\"'` runs NAME's UR5 scene (`harness/scenes/ur5/NAME.toml`): the "
-    "same check kinds, on poses in the UR5's workspace, from its start pose (`shared.arms.ur5.START_Q`), with the UR5's "
-    "MuJoCo plant, its link spheres (`shared/data/ur5_link_spheres_plant.json`, docs/link_spheres.md), its exact "
+    "same check kinds, on poses in the UR5's workspace, from its start pose (`shared.arms.ur5.START_Q`), with the "
+    "UR5's MuJoCo plant, its link spheres (`shared/data/ur5_link_spheres_plant.json`, docs/link_spheres.md), its exact "
     "collision shapes (`shared.self_collision.CollisionChecker` on the UR5: the convex hulls MuJoCo collides) and "
     "`model.robot = \"ur5\"`'s own defaults, eq. 34's term on with the UR5's network "
     "(`shared/data/ur5_self_collision.npz`, docs/self_collision.md). Each constraint scene runs with its own term on "
