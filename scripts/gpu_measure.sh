@@ -45,7 +45,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       groups=("tests/test_fusion.py"
               "tests/test_kernels.py tests/test_paper_values.py tests/test_robot_model.py tests/test_self_collision_and_manipulability.py"
               "tests/test_collision_cost.py tests/test_goal_ik.py tests/test_planar_arm.py tests/test_ur5.py"
-              "tests/test_methods_and_graph.py tests/test_moving_goal.py tests/test_fleet.py tests/test_stop_bound.py")
+              "tests/test_methods_and_graph.py tests/test_moving_goal.py tests/test_fleet.py tests/test_stop_bound.py tests/test_staging.py tests/test_self_distance.py tests/test_server.py")
       pids=(); i=0
       for g in "${groups[@]}"; do
         # shellcheck disable=SC2086
@@ -170,10 +170,13 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       # detached so that they outlive the call; matplotlib from .whl/mpl.tar.xz (carried), kept in $HOME/mpl
       [ -f .whl/mpl.tar.xz ] && mkdir -p "$HOME/mpl" && tar -xJf .whl/mpl.tar.xz -C "$HOME/mpl"
       rm -rf "$HOME/goals" && mkdir -p "$HOME/goals"
-      PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
-        d=$HOME/goals
-        '"$py"' scripts/reproduce.py --no-progress goals --device cuda --jobs 6 --out $d/page > $d/page.txt 2>&1
-        echo $? > $d/page.rc' > /dev/null 2>&1 < /dev/null &
+      # GOALS_PAGE=0: the off runs alone (beside pagestart, whose reproduce.py runs the goals section itself)
+      if [ "${GOALS_PAGE:-1}" != 0 ]; then
+        PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
+          d=$HOME/goals
+          '"$py"' scripts/reproduce.py --no-progress goals --device cuda --jobs 6 --out $d/page > $d/page.txt 2>&1
+          echo $? > $d/page.rc' > /dev/null 2>&1 < /dev/null &
+      else echo skipped > "$HOME/goals/page.rc"; fi
       for arm in fr3 ur5; do
         for seed in 0 1 2; do
           setsid nohup $py scripts/bench_goals.py --goals ${GOALS_M:-50} --hold 5 --seed $seed --quiet \
@@ -282,7 +285,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
           > $d/reproduce.txt 2>&1; echo $? > $d/reproduce.rc' > /dev/null 2>&1 < /dev/null &
       PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
         d=$HOME/page
-        '"$py"' scripts/scenarios_report.py --device cuda --out $d/docs > $d/scenarios.txt 2>&1; echo $? > $d/scenarios.rc
+        '"$py"' scripts/scenarios_report.py --device cuda --jobs ${SCEN_JOBS:-6} --save $d/scen-runs --out $d/docs > $d/scenarios.txt 2>&1; echo $? > $d/scenarios.rc
         ' > /dev/null 2>&1 < /dev/null &
       echo "page started" ;;
     pagewait)  # the next call after pagestart: wait for both (up to PAGE_WAIT s), then the pages and their data
@@ -292,7 +295,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       tail -12 "$HOME/page/reproduce.txt"; tail -5 "$HOME/page/scenarios.txt"
       mkdir -p "$out/docs" && cp -r "$HOME/page/docs/results.md" "$HOME/page/docs/scenarios.md" \
         "$HOME/page/docs/results_data" "$HOME/page/docs/img" "$out/docs/" 2>/dev/null
-      cp "$HOME/page/"*.txt "$out/" 2>/dev/null ;;
+      cp "$HOME/page/"*.txt "$out/" 2>/dev/null; cp -r "$HOME/page/scen-runs" "$out/" 2>/dev/null ;;
     pinab)  # issue 23: the realtime loop on CUDA as it is, and with the robot on a core of its own (PIN_FIFO=1: under
       # SCHED_FIFO) with its memory locked (robot.cpu_affinity / realtime_priority / lock_memory; the solver and the driver on
       # the other cores through taskset), PIN_S s of random goals each (5 s each), alternated twice

@@ -5,7 +5,7 @@ MuJoCo plant, no sockets, lockstep.
 
 Each configuration (a list of ``section.field=value`` overrides) runs on the same cases; for each case it reports
 the time to enter the 1 mm / 0.01 rad band for good, and the worst steady-state errors and u* jitter of the last
-second. This is how the defaults in shared/config.py were chosen (BENCHMARKS.md).
+second. This is how the defaults in shared/config/ were chosen (BENCHMARKS.md).
 
     python scripts/sweep_closed_loop.py --config '[]' --config '["mppi.samples=512"]' --workers 2
 """
@@ -28,10 +28,10 @@ def run_case(overrides: list[str], goal_pos, seed: int, duration_s: float) -> di
     from harness.closed_loop import run_in_process
     from shared.config import load_config
     from shared.goals import Goal, GoalSchedule
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
     cfg = load_config(overrides=[*overrides, f"mppi.seed={seed}"])
-    model = RobotModel(frame=cfg.model.frame, limit_set=cfg.model.limits)
+    model = FR3(frame=cfg.model.frame, limit_set=cfg.model.limits)
     goal = Goal(0.0, goal_pos, (0.0, 1.0, 0.0, 0.0))
     run = run_in_process(cfg, model, GoalSchedule([goal]), duration_s, device="cpu")
     tr, s = run.loop.trace, run.summary

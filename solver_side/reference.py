@@ -8,15 +8,16 @@ in docs/paper_readings.md.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import numpy as np
 
 from shared import cost_terms
 from shared.config import Config
-from shared.robot_model import KinematicChain
+from shared.arms.base import KinematicChain
 from shared.self_collision import SelfCollisionNet
+from shared.self_spheres import SelfSpheres, self_distance_spheres  # the robot brake's spheres and pairs
+from solver_side.goal_target import goal_ik_seeds  # the restarts' start configurations: an input, as the kernel's
 
 # The per-term totals' order: the table of terms, as the kernels (shared/cost_terms.py).
 TERM_NAMES = cost_terms.TERM_NAMES
@@ -356,36 +357,6 @@ def collision_cost(chain: KinematicChain, spheres, world, theta: np.ndarray, t: 
     return total
 
 
-@functools.cache
-def _self_guard_spheres(model_cfg, safety, brake):
-    from robot_side.self_guard import SelfClearance
-    from shared.arm import build_arm
-
-    guard = SelfClearance(model_cfg.robot, build_arm(model_cfg), safety.self_margin_m, safety.guard_decel,
-                          safety.guard_lag_s, brake.kd, safety.ddq_max)
-    return SelfSpheres(guard.joint.copy(), guard.centre.copy(), guard.radius.copy(), guard.pairs.copy())
-
-
-class SelfSpheres(NamedTuple):
-    """The spheres and pairs of the robot's self-distance brake (robot_side/self_guard.SelfClearance)."""
-
-    frame: np.ndarray  # (S,) each sphere's Pinocchio joint (0: the fixed base)
-    centre: np.ndarray  # (S, 3) [m] in that joint's frame
-    radius: np.ndarray  # (S,) [m]
-    pairs: np.ndarray  # (P, 2) the sphere pairs the guard checks
-
-
-def self_distance_spheres(cfg: Config) -> SelfSpheres | None:
-    """The self-distance term's spheres and pairs: the robot's own self-distance brake's (built from the same model
-    and [safety] section, so that the solver keeps clear of exactly the pairs the robot checks); read once per
-    process and setting. None when cost.self_distance is off or the arm has no link spheres (planar2)."""
-    from shared.link_spheres import ARMS
-
-    if not cfg.cost.self_distance.enabled or cfg.model.robot not in ARMS:
-        return None
-    return _self_guard_spheres(cfg.model, cfg.safety, cfg.brake)
-
-
 def self_distance_cost(chain: KinematicChain, spheres: SelfSpheres, theta: np.ndarray, dtheta: np.ndarray,
                        cfg: Config) -> np.ndarray:
     """The self-distance term of each predicted state (...) (kernels/self_distance.py; not in the paper): at the
@@ -634,17 +605,6 @@ class GoalIkResult(NamedTuple):
     target: np.ndarray  # (nj,) q*
     path_hits: int  # network-colliding points on the straight joint line q0 -> q*
     candidates: int  # restarts that converged and are free by the network
-
-
-def goal_ik_seeds(chain: KinematicChain, cfg: Config) -> np.ndarray:
-    """(R, nj) start configurations of the restarts: row 0 is replaced by the measured q; rows 1.. uniform inside
-    the limits less goal_ik_limit_margin_rad, from np.random.default_rng(goal_ik_seed) (the same every goal)."""
-    m = cfg.mppi
-    lo, hi = chain.lower_rad + m.goal_ik_limit_margin_rad, chain.upper_rad - m.goal_ik_limit_margin_rad
-    lo, hi = np.where(lo < hi, lo, chain.lower_rad), np.where(lo < hi, hi, chain.upper_rad)
-    seeds = np.random.default_rng(m.goal_ik_seed).uniform(lo, hi, (m.goal_ik_restarts, chain.dof))
-    seeds[0] = 0.0
-    return seeds
 
 
 def rotation_vectors(r: np.ndarray) -> np.ndarray:

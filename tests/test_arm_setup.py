@@ -17,8 +17,9 @@ from harness.arm_setup.cli import main
 from harness.arm_setup.pipeline import (BASE_SPHERES, NETWORK, PLANT_SPHERES, REPORT_JSON, Settings, StartSettings,
                                         StepFailed, setup_arm)
 from harness.sphere_fit.cli import FitSettings
-from shared.arm import SHIPPED, arms
-from shared.arm_file import UrdfArm, load_arm_file
+from shared.arms import SHIPPED, arms
+from shared.arms.arm_file import load_arm_file
+from shared.arms.urdf_arm import UrdfArm
 from shared.self_collision import CollisionChecker, SelfCollisionNet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,9 +66,9 @@ def test_every_step_runs_and_the_outputs_load_through_arm(derived):
     """The four steps run; DIR/arm.toml names the derived files, and model.arm = DIR/arm.toml loads the network
     (eq. 34's term on), the plant spheres (the obstacle cost) and the base spheres (the self-distance brake)."""
     from robot_side.self_guard import SelfClearance
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
-    from solver_side.planner import arm_network, arm_spheres
+    from solver_side.arm_inputs import arm_network, arm_spheres
 
     out, report, lines = derived
     assert [rec["status"] for rec in report["steps"].values()] == ["done"] * 4
@@ -298,7 +299,7 @@ def test_cylinders_and_a_frame_named_twice_are_handled():
     import pinocchio as pin
 
     from harness.sphere_fit.meshes import check_closed, collision_parts, primitive_meshes
-    from shared.arm_base import frame_index
+    from shared.arms.base import frame_index
     from shared.link_spheres import arm_file_spec
 
     spec = arm_file_spec(load_arm_file(ROOT / "docs" / "arm_files" / "z1.toml"))
@@ -320,7 +321,7 @@ def test_eq35s_reference_is_the_arms_own_manipulability_scale(derived):
     from harness.arm_setup.pipeline import MANIPULABILITY_QUANTILE, manipulability_reference
     from harness.random_goals import goal_min_manipulability
     from shared.config import load_config
-    from shared.robot_model import RobotModel
+    from shared.arms.fr3 import FR3
 
     out, report, lines = derived
     xarm = UrdfArm(arm_file=load_arm_file(XARM7))
@@ -330,7 +331,7 @@ def test_eq35s_reference_is_the_arms_own_manipulability_scale(derived):
     assert cfg.mppi.goal_ik_mani_ref == pytest.approx(reference * 0.05 / 0.03, rel=1e-2)
     assert goal_min_manipulability(cfg) == pytest.approx(reference * 0.05 / 0.03)
     assert any(line.startswith("eq. 35's scale") for line in lines)
-    assert manipulability_reference(RobotModel()) == pytest.approx(0.03, rel=0.1)
+    assert manipulability_reference(FR3()) == pytest.approx(0.03, rel=0.1)
     z1 = manipulability_reference(UrdfArm(arm_file=load_arm_file(ROOT / "docs" / "arm_files" / "z1.toml")))
     assert z1 < 0.3 * 0.03 and 0 < MANIPULABILITY_QUANTILE < 1
 

@@ -123,7 +123,7 @@ def test_a_lockstep_run_reports_no_realtime_block(tmp_path):
 @pytest.fixture(scope="module")
 def ur5():
     """The UR5 (its model, configuration and the robot's self-distance check)."""
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
 
     cfg = load_config(overrides=['model.robot="ur5"'])
@@ -203,7 +203,7 @@ def test_the_goals_table_carries_the_self_brakes():
 def test_the_shipped_arms_draw_their_goals_as_before():
     """--min-manipulability and --limit-margin 'auto' are exactly 0.05 and 0 for the FR3 and the UR5: their goals
     are the ones drawn with the old fixed defaults."""
-    from shared.arm import build_arm
+    from shared.arms import build_arm
     from shared.config import load_config
 
     for robot in ("fr3", "ur5"):
@@ -221,7 +221,7 @@ def test_a_six_joint_arm_of_short_ranges_keeps_its_goals_off_eq32s_margin():
     """The Z1 (6 joints, each under a turn; docs/arm_files/z1.toml): 'auto' keeps every goal's q at least
     cost.limits.margin_rad inside every limit, on eq. 35's scale of the arm; without the margin the same seed draws
     goals inside it (one the limit cost holds the arm off, docs/arms.md)."""
-    from shared.arm import arms, SHIPPED, build_arm
+    from shared.arms import SHIPPED, arms, build_arm
     from shared.config import load_config
 
     try:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.config import load_config
+from shared.config import STORM_LIKE, load_config
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices, planner_guide, run_python_ok
@@ -19,8 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 METHOD_CONFIGS = [
     ['mppi.method="conventional"'],
-    ['mppi.method="conventional"', "mppi.samples=50", "mppi.steps=30", "mppi.coarse_steps=30",
-     'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.02", 'cost.tracking.form="eq43"', "cost.fine_stride=4"],
+    [*STORM_LIKE, "mppi.samples=50", "cost.fine_stride=4"],
     ['mppi.method="spline"'],
     ['mppi.method="spline"', 'horizon.mode="fixed"', "mppi.temperature=0.2", "mppi.exploration=3.0",
      "cost.manipulability.reference=1.0"],
@@ -75,7 +74,7 @@ def test_trajectory_kernels_match_reference(device, precision, method, chain, rn
     result = planner.action()
     t = ref.step_times(result.dt2_s, cfg)
     theta, dtheta = ref.predicted_trajectory(method, q, dq, u[None, :] + planner.last_samples(), t)
-    for got, expect in ((planner._theta.numpy(), theta), (planner._dtheta.numpy(), dtheta)):
+    for got, expect in ((planner.buffers.theta.numpy(), theta), (planner.buffers.dtheta.numpy(), dtheta)):
         if precision == "float64":
             np.testing.assert_allclose(got, expect, rtol=1e-9, atol=1e-9)
         else:  # roundings at the largest magnitude: K of them stepping step by step, a handful in closed form
@@ -122,7 +121,7 @@ def test_graph_replay_equals_plain_launches(device, precision, method, chain, rn
         np.testing.assert_array_equal(out["on"].ddq, out["off"].ddq)
         assert out["on"].dt2_s == out["off"].dt2_s
         np.testing.assert_array_equal(plans["on"].last_samples(), plans["off"].last_samples())
-    assert plans["on"]._graph is not None
+    assert plans["on"].graphs.get(False) is not None
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -144,10 +143,10 @@ def test_reductions_with_several_lanes_per_block():
         "import warp as wp; wp.config.enable_cpu_blocks = True\n"
         "import numpy as np\n"
         "from shared.config import load_config\n"
-        "from shared.robot_model import RobotModel\n"
+        "from shared.arms.fr3 import FR3\n"
         "from tests.test_methods_and_graph import check_against_reference\n"
         "from solver_side.planner import Planner\n"
-        "chain = RobotModel().kinematic_chain()\n"
+        "chain = FR3().kinematic_chain()\n"
         "for method, block, precision in (('single_instance', 32, 'float64'), ('conventional', 64, 'float64'),\n"
         "                                 ('spline', 8, 'float64'), ('single_instance', 32, 'float32')):\n"
         "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.block_dim={block}',\n"

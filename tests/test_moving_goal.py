@@ -22,7 +22,7 @@ from shared.errors import ConfigError
 from shared.geometry import rotation_from_quat_wxyz
 from shared.goals import FIG11_POSITION, FIG11_QUATERNION, Goal, GoalSchedule
 from shared.protocol import GOAL_VEL_MAX_ANGULAR, GOAL_VEL_MAX_LINEAR, Reject, StateMsg, decode, encode_state
-from shared.robot_model import READY_Q
+from shared.arms.fr3 import READY_Q
 from solver_side import reference as ref
 from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices, planner_guide
@@ -182,7 +182,7 @@ def test_damping_reference_is_the_damped_pseudo_inverse_of_the_goal_velocity(dev
                     planner.reset()
                     planner.set_warm_start(u)
                     planner.solve(q, dq, goal_pos, goal_rot, v)
-                    got = planner._cost_params.damping_ref.numpy()
+                    got = planner.buffers.cost_params.damping_ref.numpy()
                     totals[name, label] = planner.last_costs()[2][:, damping]
                     expect = want if (name, label) == ("about", "moving") else np.zeros(chain.dof)
                     np.testing.assert_allclose(got[:chain.dof], expect, **tol)

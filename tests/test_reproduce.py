@@ -13,7 +13,7 @@ import pytest
 from harness import experiments
 from harness.experiments import cli, runner
 from harness.experiments import goals as goals_experiment
-from shared.arm import process_arms
+from shared.arms import process_arms
 from shared.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,11 +44,14 @@ def test_quick_writes_every_experiment(tmp_path):
     quick = experiments.QUICK["goals"]
     m, seeds = quick.extra["goals"], quick.extra["seeds"]
     assert [(row[0], row[1]) for row in goals["rows"]] == [(arm, s) for arm in process_arms() for s in seeds]
-    assert goals_experiment.goals_arms() == list(process_arms())  # every shipped arm the processes run (shared.arm)
+    assert goals_experiment.goals_arms() == list(process_arms())  # every shipped arm the processes run (shared.arms)
     col = goals["columns"].index
     for row in goals["rows"]:
         assert row[col("goals M")] == m and 0 <= row[col("reached")] <= m
-        assert row[col("joint-limit violation ticks")] >= 0 and row[col("self-contact ticks")] >= 0
+        run = next(r for r in goals["runs"] if (r["arm"], r["seed"]) == (row[0], row[1]))
+        # the row's counts are its run's goals' (bench_goals.score per goal, summed)
+        assert row[col("joint-limit violation ticks")] == sum(g["limit_ticks"] for g in run["goals"])
+        assert row[col("self-contact ticks")] == sum(g["contact_ticks"] for g in run["goals"])
         samples = load_config(overrides=[f'model.robot="{row[0]}"', *quick.overrides]).mppi.samples
         assert 0 < float(row[col("ESS p5")]) <= float(row[col("ESS p50")]) <= samples  # ESS <= N
     for run in goals["runs"]:  # the per-goal results bench_goals.score gave, one per goal held the quick hold

@@ -36,7 +36,7 @@ def test_goal_recipes_make_the_poses_they_name():
     turn_about_z_rad turns the whole pose, which is where joint 1 alone takes the start pose; through / at_s put
     the obstacle where velocity * at_s before the point."""
     from robot_side.tracking import FrameKinematics
-    from shared.arm import arm_description
+    from shared.arms import arm_description
 
     rot0, pos0 = start_pose("fr3")
     yaw = scenario_for("joint_limit_yaw", "fr3")
@@ -127,7 +127,7 @@ def test_the_scenes_of_the_arms_simppi_does_not_ship_load_for_their_arm_files():
     start pose turned about the base (joint 1 alone), its box on that arc, half way, at the frame's height."""
     from pathlib import Path
 
-    from shared.arm import SHIPPED, arms
+    from shared.arms import SHIPPED, arms
     from shared.config import load_config
 
     docs = Path(__file__).resolve().parents[1] / "docs" / "arm_files"

@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from shared.arm import build_arm
+from shared.arms import build_arm
 from shared.config import load_config
 from shared.errors import ConfigError, ModelError
 from shared.self_collision import WEIGHTS_PATH, CollisionChecker, SelfCollisionNet, weights_path
-from shared.ur5 import JOINTS, START_Q, UR5
+from shared.arms.ur5 import JOINTS, START_Q, UR5
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 from solver_side.planner import Planner
@@ -127,7 +127,7 @@ def test_planner_loads_the_ur5_network_and_predicts_with_it():
     assert planner.cfg.cost.self_collision.enabled and planner.net.metrics["arm"] == "ur5"
     qs = np.array([FOLDED_Q, START_Q])
     sc = planner.kernels.self_collision
-    p = sc.collision_probability(planner._net_params, qs, "cpu")
+    p = sc.collision_probability(planner.buffers.net_params, qs, "cpu")
     np.testing.assert_allclose(p, planner.net.probability(qs), atol=1e-5)
     assert p[0] >= planner.net.threshold > p[1]
 
