@@ -708,7 +708,7 @@ class RobotLoop:
         else:
             self.scheme = "latest"
             # slowest probe x 4, or ten typical answers (a loaded host stalls), or twice the first answer's solve and
-            # a round trip: a new goal's first solve finds its goal-time target too (mppi.goal_ik), as the first
+            # a round trip: a new goal's first solve finds its goal-time target too (mppi.goal_ik.mode), as the first
             # answer's did, and that gap must not brake
             sized = max(4.0 * worst, 10.0 * p50, 2.0 * (self._first_solve_ms + p50))
             self.watchdog_ms = float(min(rc.watchdog_max_ms, max(rc.watchdog_ms, np.ceil(10.0 * sized) / 10.0)))
@@ -761,7 +761,8 @@ class RobotLoop:
             self._finish(time.monotonic_ns())
             return self.summary()
         self._adopt(first)
-        self._first_solve_ms = first.solve_us / 1e3  # the first goal's: its goal-time target included (mppi.goal_ik)
+        # the first goal's: its goal-time target included (mppi.goal_ik.mode)
+        self._first_solve_ms = first.solve_us / 1e3
         if realtime and rc.scheme == "auto":
             self._probe(q, dq)
             if self._stop:

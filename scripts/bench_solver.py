@@ -12,18 +12,18 @@ For each: wall time of one solve (state in, the kernels, result out; one graph r
 solves after ``--warmup``, p50 / p99 / max, and its ratio to ours; the stage breakdown of the paper's Table I
 (device time per stage from CUDA events on a GPU, wall time per stage on the CPU); then a sweep over N and K with
 the N at which one solve of ours crosses 1 ms. ``--precision float32 float64`` runs everything in both kernel
-precisions (mppi.precision), side by side in one run. ``--fusion-ab off on full`` times ours with each of those
-mppi.fusion settings ("off": one kernel per stage), interleaved solve by solve. ``--obstacles 0 4 16 64`` times ours
-with worlds of that many obstacles (the collision cost, kernels/collision.py; random obstacles next to the arm, fixed
-seed), interleaved solve by solve, with each count's ratio to the first and each count's stage breakdown;
-``--collision-ab off on`` does that for each cost.collision.parallel setting ("off": the term inside the cost
-kernels; "on": its own "collision" stage), all interleaved. ``--batched 1 2 4 8 16 32`` times the batched solve of
-that many robots (solver_side/fleet.py: one launch per stage for all of them, each robot its own state), next to
-that many single solves one after another. Prints tables; ``--json PATH`` writes everything.
+precisions (mppi.kernels.precision), side by side in one run. ``--fusion-ab off on full`` times ours with each of
+those mppi.kernels.fusion settings ("off": one kernel per stage), interleaved solve by solve. ``--obstacles 0 4 16
+64`` times ours with worlds of that many obstacles (the collision cost, kernels/collision.py; random obstacles
+next to the arm, fixed seed), interleaved solve by solve, with each count's ratio to the first and each count's
+stage breakdown; ``--collision-ab off on`` does that for each cost.collision.parallel setting ("off": the term
+inside the cost kernels; "on": its own "collision" stage), all interleaved. ``--batched 1 2 4 8 16 32`` times the
+batched solve of that many robots (solver_side/fleet.py: one launch per stage for all of them, each robot its own
+state), next to that many single solves one after another. Prints tables; ``--json PATH`` writes everything.
 
-With mppi.fusion on (the default), Table I has fewer stages: "horizon + sampling" is one kernel, "cost" includes
-eq. 18 and eq. 24's per-sample reduction, "update" writes the result into the host's buffer (no "copy out"), and
-on the CPU the state is staged where the kernels read it (no "copy in" either).
+With mppi.kernels.fusion on (the default), Table I has fewer stages: "horizon + sampling" is one kernel, "cost"
+includes eq. 18 and eq. 24's per-sample reduction, "update" writes the result into the host's buffer (no "copy
+out"), and on the CPU the state is staged where the kernels read it (no "copy in" either).
 
     python scripts/bench_solver.py --device cuda --precision float32 float64 --json bench.json
     python scripts/bench_solver.py --device cpu --solves 500 --no-sweep
@@ -123,7 +123,7 @@ class Problem:
 
 def make_planner(device: str, overrides: list[str], model: FR3, precision: str = "auto"
                  ) -> tuple[Planner, object]:
-    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=[*overrides, f'mppi.kernels.precision="{precision}"'])
     return Planner(cfg, model.kinematic_chain(), device), cfg
 
 
@@ -272,7 +272,7 @@ def time_batched(device: str, model: FR3, problem: Problem, precisions: list[str
     chain = model.kinematic_chain()
     out = {}
     for precision in precisions:
-        cfg = load_config(overrides=[*METHODS["ours"], *args.overrides, f'mppi.precision="{precision}"'])
+        cfg = load_config(overrides=[*METHODS["ours"], *args.overrides, f'mppi.kernels.precision="{precision}"'])
         single = Planner(cfg, chain, device)
         rows = {}
         for m in counts:
@@ -404,7 +404,8 @@ def main(argv=None) -> int:
                    help="kernel precision(s), each run in turn and shown side by side (default auto: float32 on "
                         "CUDA, float64 on the CPU)")
     p.add_argument("--fusion-ab", nargs="+", default=[], choices=["auto", "off", "on", "full"], metavar="FUSION",
-                   help="also time ours with each of these mppi.fusion settings (at least two), interleaved solve by "
+                   help="also time ours with each of these mppi.kernels.fusion settings (at least two), interleaved "
+                        "solve by "
                         "solve (e.g. off on full)")
     p.add_argument("--obstacles", nargs="+", type=int, default=[], metavar="COUNT",
                    help="also time ours with worlds of these many obstacles (0..64; random, next to the arm, fixed "
@@ -416,7 +417,7 @@ def main(argv=None) -> int:
                    help="also time the batched solve of M robots (1..64) for each M, e.g. 1 2 4 8 16 32, next to M "
                         "single solves one after another")
     p.add_argument("--set", dest="overrides", action="append", default=[],
-                   help="configuration override applied to every method, e.g. mppi.graph=\"off\"")
+                   help="configuration override applied to every method, e.g. mppi.kernels.graph=\"off\"")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     args = p.parse_args(argv)
     for name in ("solves", "warmup", "stage_solves", "sweep_solves"):
@@ -454,7 +455,7 @@ def main(argv=None) -> int:
             planner, cfg = make_planner(device, [*METHODS[name], *args.overrides], model, precision)
             r = time_solves(planner, problem, args.solves, args.warmup)
             r.update(method=name, precision=planner.precision, samples=cfg.mppi.samples, steps=cfg.mppi.steps,
-                     sampled=planner.control_len, graph=planner.uses_graph, fusion=cfg.mppi.fusion,
+                     sampled=planner.control_len, graph=planner.uses_graph, fusion=cfg.mppi.kernels.fusion,
                      stages=[stage.name for stage in planner.stages()], paper_ms=PAPER_MS[name])
             out["methods"].append(r)
             out["stages"][precision][name] = stage_breakdown(planner, problem, args.stage_solves)
@@ -483,11 +484,13 @@ def main(argv=None) -> int:
 
     if args.fusion_ab and "ours" in args.methods:
         fusions = list(dict.fromkeys(args.fusion_ab))
-        print(f"\n== ours, mppi.fusion {' / '.join(fusions)}, interleaved solve by solve ({args.solves} solves each "
+        print(f"\n== ours, mppi.kernels.fusion {' / '.join(fusions)}, interleaved solve by solve "
+              f"({args.solves} solves each "
               f"after {args.warmup}) ==")
         out["fusion_ab"] = {}
         for precision in precisions:
-            planners = {f: make_planner(device, [*METHODS["ours"], *args.overrides, f'mppi.fusion="{f}"'], model,
+            planners = {f: make_planner(device, [*METHODS["ours"], *args.overrides, f'mppi.kernels.fusion="{f}"'],
+                                        model,
                                         precision)[0] for f in fusions}
             res = time_interleaved(planners, problem, args.solves, args.warmup)
             del planners
@@ -506,7 +509,8 @@ def main(argv=None) -> int:
 
     print("\n== stage breakdown (paper Table I), mean us per solve, plain launches ==")
     print("   (" + ("device time from CUDA events" if device != "cpu" else "wall time per stage") + "; with "
-          "mppi.fusion on, 'horizon + sampling' is one kernel, 'cost' includes eq. 18/24's per-sample reduction, "
+          "mppi.kernels.fusion on, 'horizon + sampling' is one kernel, 'cost' includes eq. 18/24's per-sample "
+          "reduction, "
           "'update' writes the host's result (no copy out), and on the CPU there is no copy in)")
     for name in args.methods:
         for precision in precisions:

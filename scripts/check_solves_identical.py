@@ -33,16 +33,18 @@ def cases() -> dict[str, list[str]]:
             for precision in ("float32", "float64"):
                 for world in ("none", "inline", "stage"):
                     name = f"{method}/{fusion}/{precision}/{world}"
-                    o = [*SMALL, f'mppi.method="{method}"', f'mppi.fusion="{fusion}"', f'mppi.precision="{precision}"']
+                    o = [*SMALL, f'mppi.method="{method}"', f'mppi.kernels.fusion="{fusion}"',
+                         f'mppi.kernels.precision="{precision}"']
                     if world == "stage":
                         o.append('cost.collision.parallel="on"')
                     out[name] = o
-    out["single_instance/on/float64/inline/self_distance"] = [*SMALL, 'mppi.precision="float64"',
+    out["single_instance/on/float64/inline/self_distance"] = [*SMALL, 'mppi.kernels.precision="float64"',
                                                              "cost.self_distance.enabled=true"]
-    out["single_instance/on/float64/none/no_self_distance"] = [*SMALL, 'mppi.precision="float64"',
+    out["single_instance/on/float64/none/no_self_distance"] = [*SMALL, 'mppi.kernels.precision="float64"',
                                                               "cost.self_distance.enabled=false"]
-    out["single_instance/off/float32/inline/no_goal_ik"] = [*SMALL, 'mppi.fusion="off"', 'mppi.precision="float32"',
-                                                           'mppi.goal_ik="off"', 'mppi.informed="off"']
+    out["single_instance/off/float32/inline/no_goal_ik"] = [*SMALL, 'mppi.kernels.fusion="off"',
+                                                           'mppi.kernels.precision="float32"',
+                                                           'mppi.goal_ik.mode="off"', 'mppi.informed.mode="off"']
     return out
 
 
@@ -107,7 +109,8 @@ def run(path: str) -> None:
         print(name, flush=True)
     for fused in ("on", "full"):
         rng = np.random.default_rng(7)
-        fleet = FleetPlanner(load_config(overrides=[*SMALL, f'mppi.fusion="{fused}"', 'mppi.precision="float64"',
+        fleet = FleetPlanner(load_config(overrides=[*SMALL, f'mppi.kernels.fusion="{fused}"',
+                                                    'mppi.kernels.precision="float64"',
                                                     'cost.collision.parallel="on"']), chain, 3, "cpu")
         for i in range(SOLVES):
             states = {}

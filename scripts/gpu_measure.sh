@@ -5,7 +5,7 @@
 # stages, N x K sweep), ncu (Nsight Compute on plain launches of ours), loop (realtime loopback 60 s on CUDA),
 # record (--record's effect on the realtime loop's deadlines), goals (scripts/bench_goals.py, seeds 0-2, both
 # precisions, in parallel; GOALS_M goals each, default 50), fusion (tests/test_fusion.py on CUDA, then ours with
-# mppi.fusion off / on / full interleaved solve by solve, both precisions, and the stage table), goals_rt
+# mppi.kernels.fusion off / on / full interleaved solve by solve, both precisions, and the stage table), goals_rt
 # (bench_goals --driver realtime on CUDA, seeds GOALS_SEEDS one after the other, then the same in lockstep), flood
 # and goalflood (issue 13's two floods, with the host's spare cores), sweep (lockstep bench_goals on CUDA for every
 # line "label --set ..." of SWEEP_FILE x SWEEP_SEEDS, all at once), obstacles (the collision cost's CUDA tests, then
@@ -83,7 +83,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
     ncu)
       timeout 200 ncu --target-processes all -k 'regex:rollout|reduce|update|sample|horizon|preact' --launch-skip 60 \
         --launch-count 12 $py scripts/bench_solver.py --device cuda --methods ours --solves 20 --warmup 10 \
-        --stage-solves 5 --no-sweep --set 'mppi.graph="off"' "$@" > "$out/ncu.txt" 2>&1
+        --stage-solves 5 --no-sweep --set 'mppi.kernels.graph="off"' "$@" > "$out/ncu.txt" 2>&1
       grep -E '^\s+[a-z_]+_kernel|Duration|Registers Per|Achieved Occupancy|Block Size|Grid Size|Theoretical Occ' \
         "$out/ncu.txt" | head -120 ;;
     loop)
@@ -108,7 +108,7 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       [ -n "${GOALS_CONFIG:-}" ] && conf=(--config "$GOALS_CONFIG")
       for prec in ${GOALS_PRECISIONS:-float32 float64}; do for seed in ${GOALS_SEEDS:-0 1 2}; do
         timeout ${GOALS_TIMEOUT:-280} $py scripts/bench_goals.py --goals ${GOALS_M:-50} --hold 5 --seed $seed \
-          "${conf[@]}" --set 'server.device="cuda:0"' --set "mppi.precision=\"$prec\"" \
+          "${conf[@]}" --set 'server.device="cuda:0"' --set "mppi.kernels.precision=\"$prec\"" \
           --json "$out/goals_${prec}_$seed.json" > "$out/goals_${prec}_$seed.txt" 2>&1 & pids+=($!)
       done; done
       for p in "${pids[@]}"; do wait $p; done

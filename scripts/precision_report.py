@@ -34,14 +34,14 @@ def solve_errors(chain, device: str, precision: str, solves: int, rng: np.random
     others = [i for i in range(len(ref.TERM_NAMES)) if i != mani]
     medians, p95s, worst, du_star = [], [], 0.0, 0.0
     for overrides in CONFIGS + METHOD_CONFIGS:
-        cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
+        cfg = load_config(overrides=[*overrides, f'mppi.kernels.precision="{precision}"'])
         planner = Planner(cfg, chain, device)
         for _ in range(solves):
             q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng, inside_limits=rng.random() < 0.7)
             u = rng.normal(0.0, 1.0, planner.control_len)
             planner.set_warm_start(u)
             planner.solve(q, dq, goal_pos, goal_rot)
-            target = planner.goal_target()  # the goal-time q* (mppi.goal_ik, on by default) the twin takes as given
+            target = planner.goal_target()  # the goal-time q* (mppi.goal_ik.mode, on by default), given to the twin
             expect = ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, planner.last_samples(), planner.net,
                                guide=None if target is None else target.q)
             _, _, terms, _ = planner.last_costs()

@@ -29,8 +29,8 @@ COST_TERMS: tuple[CostTerm, ...] = (
     CostTerm("self_collision", 4, "eq. 34", "cost.self_collision"),
     CostTerm("manipulability", 5, "eq. 35", "cost.manipulability"),
     CostTerm("centering", 6, "eq. 36-37", "cost.centering"),
-    # the joint-space pull toward the informed IK target or the goal-time q* (informed_guide_w, informed_guide_fade)
-    CostTerm("guide", 7, "not in the paper", "mppi"),
+    # the joint-space pull toward the informed IK target or the goal-time q* (mppi.informed.guide_w, guide_fade)
+    CostTerm("guide", 7, "not in the paper", "mppi.informed"),
     CostTerm("collision", 8, "not in the paper (obstacles, docs/collision.md)", "cost.collision"),
     # the robot's self-distance brake kept a last resort: the clearance at the predicted rest (docs/cost_terms.md)
     CostTerm("self_distance", 9, "not in the paper (the robot's self-distance brake, docs/safety.md)",

@@ -37,7 +37,7 @@ def evaluated_steps(cfg: Config) -> np.ndarray:
 
 def rollout_lanes(steps: int, rollout_block_dim: int) -> int:
     """Lanes of a fused rollout + reduction block (one sample): one per step, as a power of two, at least
-    mppi.rollout_block_dim; at most MAX_ROLLOUT_LANES unless rollout_block_dim asks for more (beyond, the lanes
+    mppi.kernels.rollout_block_dim; at most MAX_ROLLOUT_LANES unless rollout_block_dim asks for more (beyond, the lanes
     stride over the steps)."""
     per_step = min(MAX_ROLLOUT_LANES, 1 << max(0, steps - 1).bit_length())
     return max(rollout_block_dim, per_step)
@@ -55,7 +55,7 @@ class SolveBuffers:
         control_len: M, accelerations sampled per rollout (the method's control steps x dof).
         trajectories: the method's own buffers, name -> shape (``SamplingMethod.buffers``: theta, dtheta).
         in_place: u* overwrites the warm start (else the method shifts it after the update).
-        fused: mppi.fusion is not "off"; per_state_net: mppi.fusion = "full".
+        fused: mppi.kernels.fusion is not "off"; per_state_net: mppi.kernels.fusion = "full".
     """
 
     def __init__(self, cfg: Config, chain: KinematicChain, device: str, ks, arm: ArmInputs, control_len: int,
@@ -65,11 +65,11 @@ class SolveBuffers:
         self.dof, self.samples, self.steps, self.control_len = chain.dof, m.samples, m.steps, control_len
         self.fused, self.per_state_net = fused, per_state_net
         self.net_on = arm.net is not None  # the self-collision network's terms (its preactivation unless per state)
-        self.informed = m.informed == "on"  # rows 1.. of du: braking and landing (kernels/informed.py)
+        self.informed = m.informed.mode == "on"  # rows 1.. of du: braking and landing (kernels/informed.py)
         self.stop_bound_on = arm.stop_bound is not None  # the samples' first step into the robot's stop bound
-        self.block_dim = m.block_dim  # threads per block of the update and the reduction
-        self.rollout_block_dim = m.rollout_block_dim  # ... of the unfused rollout and the state updates
-        self.rollout_lanes = rollout_lanes(m.steps, m.rollout_block_dim)  # ... of the fused rollout
+        self.block_dim = m.kernels.block_dim  # threads per block of the update and the reduction
+        self.rollout_block_dim = m.kernels.rollout_block_dim  # ... of the unfused rollout and the state updates
+        self.rollout_lanes = rollout_lanes(m.steps, m.kernels.rollout_block_dim)  # ... of the fused rollout
         # blocks of horizon_sampling_kernel: one on a CPU without Warp's CPU blocks (its one lane computes the
         # horizon once and draws every offset), else enough for one offset per lane
         one_lane = device == "cpu" and not getattr(wp.config, "enable_cpu_blocks", False)
@@ -98,7 +98,7 @@ class SolveBuffers:
             self.informed_params = ks.informed.make_informed_params(cfg)
             self.stop_bound_params = ks.stop_bound.make_stop_bound_params(arm.stop_bound, device)
             self.guide = wp.zeros(dof, dtype=scalar)  # the informed IK target, or q* (kernels/informed.py, goal_ik)
-            self.informed_fractions = wp.array(np.asarray(m.informed_fractions), dtype=scalar)
+            self.informed_fractions = wp.array(np.asarray(m.informed.fractions), dtype=scalar)
             self.control_cost = wp.array(np.asarray(m.control_cost), dtype=scalar)
             self.seed = wp.array(np.array([m.seed, 0], dtype=np.int32), dtype=wp.int32)  # the sampler's seed, counter
             self.result = wp.zeros(result_size(dof), dtype=scalar)

@@ -1,4 +1,4 @@
-"""The solver's device and precision, resolved once at setup (server.device, mppi.precision)."""
+"""The solver's device and precision, resolved once at setup (server.device, mppi.kernels.precision)."""
 
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ def resolve_device(name: str) -> str:
 
 
 def resolve_precision(name: str, device: str) -> str:
-    """mppi.precision for a resolved device: 'auto' -> float32 on CUDA, float64 on the CPU (docs/configuration.md,
-    says why); 'float32' and 'float64' as given."""
+    """mppi.kernels.precision for a resolved device: 'auto' -> float32 on CUDA, float64 on the CPU
+    (docs/configuration.md, says why); 'float32' and 'float64' as given."""
     if name == "auto":
         return "float64" if device == "cpu" else "float32"
     return name

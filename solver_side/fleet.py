@@ -13,8 +13,8 @@ device, read by every batched kernel), so their warm start and sampler counter s
 did not arrive this tick is neither delayed nor changed by the others' solve. The mask, like everything else that
 changes per solve, is in device arrays, so with graphs on the batched solve is captured once and replayed.
 
-Supported: ``mppi.method = "single_instance"`` with ``mppi.fusion`` on, full or auto (the solver's defaults); the
-baselines and the unfused stages are single-robot only (a ConfigError says so).
+Supported: ``mppi.method = "single_instance"`` with ``mppi.kernels.fusion`` on, full or auto (the solver's defaults);
+the baselines and the unfused stages are single-robot only (a ConfigError says so).
 """
 
 from __future__ import annotations
@@ -55,8 +55,9 @@ class FleetPlanner:
         if m.method != "single_instance":
             raise ConfigError("mppi.method", m.method, "'single_instance' when server.robots > 1 (the batched "
                               "solve has single-instance sampling only)")
-        if m.fusion == "off":
-            raise ConfigError("mppi.fusion", m.fusion, "'auto', 'on' or 'full' when server.robots > 1 (the batched "
+        if m.kernels.fusion == "off":
+            raise ConfigError("mppi.kernels.fusion", m.kernels.fusion, "'auto', 'on' or 'full' when server.robots > 1 "
+                              "(the batched "
                               "solve runs the fused stages only)")
         self.cfg = cfg
         self.device = device

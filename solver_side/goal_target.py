@@ -1,4 +1,4 @@
-"""The goal-time joint target q* of the current goal (mppi.goal_ik; kernels/goal_ik.py), solved into the solve's
+"""The goal-time joint target q* of the current goal (mppi.goal_ik.mode; kernels/goal_ik.py), solved into the solve's
 guide target once per goal: restarts x iterations of damped least squares, the best restart chosen by the kernels.
 
 A goal change seen when the state is staged (:meth:`GoalIk.note_goal`) is solved at the next optimize, as plain
@@ -17,7 +17,7 @@ from solver_side.buffers import SolveBuffers
 
 
 class GoalTarget(NamedTuple):
-    """The goal-time joint target q* of the current goal (mppi.goal_ik) and how it was chosen."""
+    """The goal-time joint target q* of the current goal (mppi.goal_ik.mode) and how it was chosen."""
 
     q: np.ndarray  # (dof,) q* [rad]
     best: int  # the chosen restart
@@ -32,25 +32,26 @@ class GoalTarget(NamedTuple):
 
 def goal_ik_seeds(chain: KinematicChain, cfg: Config) -> np.ndarray:
     """(R, nj) start configurations of the restarts: row 0 is replaced by the measured q; rows 1.. uniform inside
-    the limits less goal_ik_limit_margin_rad, from np.random.default_rng(goal_ik_seed) (the same every goal)."""
+    the limits less mppi.goal_ik.limit_margin_rad, from np.random.default_rng(mppi.goal_ik.seed) (the same
+    every goal)."""
     m = cfg.mppi
-    lo, hi = chain.lower_rad + m.goal_ik_limit_margin_rad, chain.upper_rad - m.goal_ik_limit_margin_rad
+    lo, hi = chain.lower_rad + m.goal_ik.limit_margin_rad, chain.upper_rad - m.goal_ik.limit_margin_rad
     lo, hi = np.where(lo < hi, lo, chain.lower_rad), np.where(lo < hi, hi, chain.upper_rad)
-    seeds = np.random.default_rng(m.goal_ik_seed).uniform(lo, hi, (m.goal_ik_restarts, chain.dof))
+    seeds = np.random.default_rng(m.goal_ik.seed).uniform(lo, hi, (m.goal_ik.restarts, chain.dof))
     seeds[0] = 0.0
     return seeds
 
 
 class GoalIk:
     """q* for one planner: its restarts' device arrays, the goal it was solved for, and the solve into
-    ``buffers.guide``. ``on``: mppi.goal_ik = "on" (off: one restart's arrays, never solved)."""
+    ``buffers.guide``. ``on``: mppi.goal_ik.mode = "on" (off: one restart's arrays, never solved)."""
 
     def __init__(self, cfg: Config, chain: KinematicChain, buffers: SolveBuffers) -> None:
         m, ks, dof = cfg.mppi, buffers.kernels, chain.dof
         self.cfg, self.buffers = cfg, buffers
-        self.on = m.goal_ik == "on"
+        self.on = m.goal_ik.mode == "on"
         scalar = ks.dtypes.scalar
-        restarts = m.goal_ik_restarts if self.on else 1
+        restarts = m.goal_ik.restarts if self.on else 1
         with wp.ScopedDevice(buffers.device):
             self.params = ks.goal_ik.make_goal_ik_params(cfg)
             self.seeds = wp.array(goal_ik_seeds(chain, cfg) if self.on else np.zeros((1, dof)), dtype=scalar)
@@ -69,14 +70,14 @@ class GoalIk:
 
     def note_goal(self, goal_pos, goal_rot, moving: bool) -> None:
         """The staged state's goal: pending when it changed (a moving goal gets no q*, unless
-        mppi.moving_goal_guide)."""
-        if self.on and (not moving or self.cfg.mppi.moving_goal_guide) and self._changed(goal_pos, goal_rot):
+        mppi.goal_ik.moving_goal_guide)."""
+        if self.on and (not moving or self.cfg.mppi.goal_ik.moving_goal_guide) and self._changed(goal_pos, goal_rot):
             self._goal = (np.array(goal_pos, dtype=np.float64), np.array(goal_rot, dtype=np.float64))
             self.pending = True
 
     def _changed(self, goal_pos, goal_rot) -> bool:
-        """A new goal for q*: none solved yet, or moved by more than goal_ik_replan_m / turned by more than
-        goal_ik_replan_rad since."""
+        """A new goal for q*: none solved yet, or moved by more than mppi.goal_ik.replan_m / turned by more
+        than mppi.goal_ik.replan_rad since."""
         if self._goal is None:
             return True
         pos, rot = self._goal
@@ -85,7 +86,7 @@ class GoalIk:
             return False
         m = self.cfg.mppi
         cos = np.clip(0.5 * (np.trace(rot.T @ goal_rot) - 1.0), -1.0, 1.0)
-        return bool(np.linalg.norm(goal_pos - pos) > m.goal_ik_replan_m or np.arccos(cos) > m.goal_ik_replan_rad)
+        return bool(np.linalg.norm(goal_pos - pos) > m.goal_ik.replan_m or np.arccos(cos) > m.goal_ik.replan_rad)
 
     def solve(self) -> None:
         """q* for the staged state's goal from its measured q into the guide target (two plain launches)."""

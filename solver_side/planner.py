@@ -7,24 +7,24 @@ buffers (solver_side/buffers.py), put into the stage list once (solver_side/stag
 
 Around the planner: solver_side/device.py resolves the device and precision, solver_side/arm_inputs.py loads the
 arm's network, spheres and stop bound, solver_side/staging.py stages the state and the world, and
-solver_side/goal_target.py solves the goal-time target q* (mppi.goal_ik).
+solver_side/goal_target.py solves the goal-time target q* (mppi.goal_ik.mode).
 
 Everything that changes per solve (state, goal, dt2, warm start, the sampler's seed and counter) lives in device
 arrays, so one solve is a fixed sequence of operations: on CUDA it is captured once into a graph and each solve is
-one replay (a pinned host-to-device copy, the kernels, and with ``mppi.fusion = "off"`` a device-to-host copy);
-nothing is allocated after the first solve. The CPU runs the same operations as plain launches (``mppi.graph``).
+one replay (a pinned host-to-device copy, the kernels, and with ``mppi.kernels.fusion = "off"`` a device-to-host copy);
+nothing is allocated after the first solve. The CPU runs the same operations as plain launches (``mppi.kernels.graph``).
 With ``cost.collision.parallel`` on (CUDA's default) there are two such sequences, with and without the
 "collision" stage, and two graphs: a solve whose world holds no obstacle runs the one without.
 
-``mppi.fusion`` picks the kernels of a solve (:meth:`Planner.stages`, built by solver_side/stages.py): "off", one
-kernel per stage of the paper's Table I (horizon, sampling, rollout, reduce, update) and a copy each way; "on",
+``mppi.kernels.fusion`` picks the kernels of a solve (:meth:`Planner.stages`, built by solver_side/stages.py): "off",
+one kernel per stage of the paper's Table I (horizon, sampling, rollout, reduce, update) and a copy each way; "on",
 horizon + sampling is one kernel, the rollout reduces its own samples (eq. 18, 24), the update kernel writes the
 result straight into the host's pinned buffer, and on the CPU the state buffer is the kernels' own (no copy in);
 "full", also the self-collision network evaluated per predicted state instead of after a preactivation kernel;
 "auto", "on" on every device (on an H100 the fused solve took 0.841-0.853 of the unfused one's p50 in float32:
 BENCHMARKS.md).
 
-``mppi.precision`` picks the kernel set (float32 or float64, the same kernel source: solver_side.kernels) at
+``mppi.kernels.precision`` picks the kernel set (float32 or float64, the same kernel source: solver_side.kernels) at
 construction; every device array has that set's scalar type. The host side stays float64: the state is converted
 once when staged into the host buffer, the result once when read (``action``), and the diagnostic copies return
 float64 arrays.
@@ -96,13 +96,13 @@ class Planner:
         self.method = m.method
         self.sampling_method = method = sampling_method(m.method)  # its control steps, buffers and stages
         self.control_len = method.control_steps(m) * self.dof  # M accelerations sampled per rollout
-        self.uses_graph = m.graph == "on" or (m.graph == "auto" and device != "cpu")
+        self.uses_graph = m.kernels.graph == "on" or (m.kernels.graph == "auto" and device != "cpu")
         # "auto" = "on" on every device: on an H100 the fused solve took 0.853 of the unfused one's p50 (float32),
         # "full" 1.147 (BENCHMARKS.md, GPU section); tests/test_fusion.py runs every fused kernel on both devices
-        self.fused = m.fusion in ("on", "full", "auto")
+        self.fused = m.kernels.fusion in ("on", "full", "auto")
         # the network's first layer per predicted state (no preactivation kernel): fusion "full" only
-        self.per_state_net = m.fusion == "full"
-        self.precision = resolve_precision(m.precision, device)
+        self.per_state_net = m.kernels.fusion == "full"
+        self.precision = resolve_precision(m.kernels.precision, device)
         self.kernels = kernel_set(self.precision)  # every kernel and device type of the solve, one precision
         self._np_scalar = self.kernels.dtypes.np_scalar
         for name in ("sigma", "sigma_long", "control_cost"):
@@ -124,7 +124,7 @@ class Planner:
         self.collision_parallel = b.collision_parallel  # False also when the term is off or has no spheres
         self.collision_steps = b.collision_steps  # K_eval: the collision stage's rows per sample
         self.collision_lanes = b.collision_lanes
-        self.goal_ik = GoalIk(cfg, chain, b)  # q* (mppi.goal_ik), solved into b.guide per goal
+        self.goal_ik = GoalIk(cfg, chain, b)  # q* (mppi.goal_ik.mode), solved into b.guide per goal
         self.staged = StagedInputs(b.staging, self.dof)  # what set_state and set_world write
         self._result_view = b.result_host.numpy()
         # what every solve issues, in order (stages): without and, where the collision stage exists, with it; a solve
@@ -140,7 +140,7 @@ class Planner:
         that a new session draws the same samples whatever ran before it (e.g. the start-up warm-up solve)."""
         self.buffers.u.zero_()
         self.buffers.seed.assign(np.array([self.cfg.mppi.seed, 0], dtype=np.int32))
-        self.goal_ik.reset()  # a new session solves q* again from its own first state (mppi.goal_ik)
+        self.goal_ik.reset()  # a new session solves q* again from its own first state (mppi.goal_ik.mode)
 
     def set_state(self, q: np.ndarray, dq: np.ndarray, goal_pos: np.ndarray, goal_rot: np.ndarray,
                   goal_vel: np.ndarray | None = None) -> None:
@@ -149,7 +149,7 @@ class Planner:
         the cost takes each prediction step's goal (cost.tracking.lookahead_s)."""
         moving = self.staged.set_state(q, dq, goal_pos, goal_rot, goal_vel)
         # a moving goal gets no q*, and the kernels leave its guide and informed rows out, unless
-        # mppi.moving_goal_guide
+        # mppi.goal_ik.moving_goal_guide
         self.goal_ik.note_goal(goal_pos, goal_rot, moving)
 
     def solve_goal_ik(self) -> None:
@@ -306,7 +306,7 @@ class Planner:
         return tuple(a.numpy().astype(np.float64) for a in (b.costs, b.compensated, b.term_totals, b.weights))
 
     def goal_target(self) -> GoalTarget | None:
-        """The goal-time target q* and how it was chosen (mppi.goal_ik; None when off)."""
+        """The goal-time target q* and how it was chosen (mppi.goal_ik.mode; None when off)."""
         return self.goal_ik.target()
 
     def goal_ik_restarts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -388,14 +388,14 @@ def strided_weights(cfg: Config) -> np.ndarray:
 def guide_weight(cfg: Config, e_cur: float, goal_vel: np.ndarray | None = None) -> float:
     """The guide term's weight at the measured e_cur (kernels/costs.py guide_weight): w_guide e^2 / (e^2 + fade^2),
     w_guide without a fade, 0 when neither the informed samples nor the goal-time target is on, and 0 for a moving
-    goal (``goal_vel`` not zero) unless mppi.moving_goal_guide."""
+    goal (``goal_vel`` not zero) unless mppi.goal_ik.moving_goal_guide."""
     m = cfg.mppi
-    w = m.informed_guide_w if "on" in (m.informed, m.goal_ik) else 0.0
-    if goal_vel is not None and np.any(np.asarray(goal_vel) != 0.0) and not m.moving_goal_guide:
+    w = m.informed.guide_w if "on" in (m.informed.mode, m.goal_ik.mode) else 0.0
+    if goal_vel is not None and np.any(np.asarray(goal_vel) != 0.0) and not m.goal_ik.moving_goal_guide:
         w = 0.0
-    if m.informed_guide_fade <= 0.0:
+    if m.informed.guide_fade <= 0.0:
         return w
-    return w * e_cur * e_cur / (e_cur * e_cur + m.informed_guide_fade ** 2)
+    return w * e_cur * e_cur / (e_cur * e_cur + m.informed.guide_fade ** 2)
 
 
 def goal_along_velocity(goal_pos: np.ndarray, goal_rot: np.ndarray, goal_vel: np.ndarray | None, t: np.ndarray,
@@ -424,7 +424,7 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     """One solve given the sampled offsets ``du`` (N, M) and, when the self-collision term is on, the network:
     paper Algorithm 2 for ``mppi.method = "single_instance"`` (M = nj), Algorithm 1 for "conventional" (M = K nj)
     and the two-knot spline for "spline" (M = 2 nj). ``u`` (M,) is the warm start. ``guide``: the goal-time
-    target q* (mppi.goal_ik = "on"; solved when the goal changed, so not a function of this state). The obstacle
+    target q* (mppi.goal_ik.mode = "on"; solved when the goal changed, so not a function of this state). The obstacle
     collision term needs the world (shared.world.WorldArrays) and the arm's link spheres
     (shared.link_spheres.JointSpheres); without either it is 0. ``goal_vel`` (6): a moving goal's velocity; each
     step's tracking cost takes the goal along it (goal_along_velocity); e_cur, the informed IK and q* the goal now.
@@ -451,9 +451,9 @@ def solve(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray, g
     w_guide = guide_weight(cfg, e_cur, goal_vel)
     guide_term = np.zeros(e_pos.shape)
     if w_guide > 0.0:  # the joint-space pull toward the informed IK target or the goal-time q* (not in the paper)
-        if m.goal_ik == "on" and guide is None:
-            raise ValueError("mppi.goal_ik is on: pass the goal-time target q* as guide")
-        target = guide if m.goal_ik == "on" else informed_target(chain, cfg, q0, goal_pos, goal_rot)
+        if m.goal_ik.mode == "on" and guide is None:
+            raise ValueError("mppi.goal_ik.mode is on: pass the goal-time target q* as guide")
+        target = guide if m.goal_ik.mode == "on" else informed_target(chain, cfg, q0, goal_pos, goal_rot)
         guide_term = w_guide * ((theta - target) ** 2).sum(axis=-1)
     lim_pos, lim_vel = limit_costs(theta, dtheta, chain, cfg)
     mani = manipulability(axes, origins, pos) if cfg.cost.manipulability.enabled else np.zeros(e_pos.shape)
@@ -563,13 +563,13 @@ def dls_step(chain: KinematicChain, q: np.ndarray, goal_pos: np.ndarray, goal_ro
 
 def informed_target(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos: np.ndarray,
                     goal_rot: np.ndarray) -> np.ndarray:
-    """q_IK: informed_iterations damped least-squares steps from q0, each projected into the limits less
-    informed_limit_margin_rad."""
+    """q_IK: mppi.informed.iterations damped least-squares steps from q0, each projected into the limits less
+    mppi.informed.limit_margin_rad."""
     m = cfg.mppi
     q = np.asarray(q0, dtype=np.float64).copy()
-    lo, hi = chain.lower_rad + m.informed_limit_margin_rad, chain.upper_rad - m.informed_limit_margin_rad
-    for _ in range(m.informed_iterations):
-        q = q + dls_step(chain, q, goal_pos, goal_rot, m.informed_damping)
+    lo, hi = chain.lower_rad + m.informed.limit_margin_rad, chain.upper_rad - m.informed.limit_margin_rad
+    for _ in range(m.informed.iterations):
+        q = q + dls_step(chain, q, goal_pos, goal_rot, m.informed.damping)
         q = np.where(lo < hi, np.clip(q, lo, hi), q)
     return q
 
@@ -577,23 +577,23 @@ def informed_target(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos
 def informed_accelerations(chain: KinematicChain, cfg: Config, q0: np.ndarray, dq0: np.ndarray,
                            goal_pos: np.ndarray, goal_rot: np.ndarray, horizon_s: float,
                            target: np.ndarray | None = None) -> np.ndarray:
-    """The informed samples' constant accelerations (mppi.informed), (1 + len(informed_fractions), nj): braking
-    -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K on d = q_IK - q0,
-    q_IK after informed_iterations projected damped least-squares steps, or ``target`` (the goal-time q* with
-    mppi.goal_ik = "on"); each clamped to +-ddq_max."""
+    """The informed samples' constant accelerations (mppi.informed.mode), (1 + len(mppi.informed.fractions), nj):
+    braking -dq0 / t_K, then for each fraction f the landing a = 2 (d - t dq0) / t^2 at t = f t_K on d = q_IK - q0,
+    q_IK after mppi.informed.iterations projected damped least-squares steps, or ``target`` (the goal-time q* with
+    mppi.goal_ik.mode = "on"); each clamped to +-ddq_max."""
     m = cfg.mppi
-    if m.goal_ik == "on" and target is None:
-        raise ValueError("mppi.goal_ik is on: pass the goal-time target q* as target")
-    q_ik = target if m.goal_ik == "on" else informed_target(chain, cfg, q0, goal_pos, goal_rot)
+    if m.goal_ik.mode == "on" and target is None:
+        raise ValueError("mppi.goal_ik.mode is on: pass the goal-time target q* as target")
+    q_ik = target if m.goal_ik.mode == "on" else informed_target(chain, cfg, q0, goal_pos, goal_rot)
     d = q_ik - q0
     rows = [-dq0 / horizon_s]
-    for f in m.informed_fractions:
+    for f in m.informed.fractions:
         t = f * horizon_s
         rows.append(2.0 * (d - t * dq0) / (t * t))
     return np.clip(np.array(rows), -m.ddq_max, m.ddq_max)
 
 
-# -- the goal-time joint target q* (mppi.goal_ik; kernels/goal_ik.py) ---------------------------------------------
+# -- the goal-time joint target q* (mppi.goal_ik.mode; kernels/goal_ik.py) ---------------------------------------------
 
 class GoalIkResult(NamedTuple):
     q: np.ndarray  # (R, nj) every restart's final configuration
@@ -649,27 +649,27 @@ def goal_ik(chain: KinematicChain, cfg: Config, q0: np.ndarray, goal_pos: np.nda
     m = cfg.mppi
     seeds = goal_ik_seeds(chain, cfg) if seeds is None else np.array(seeds, dtype=np.float64)
     seeds[0] = q0
-    q = dls_ik(chain, seeds, goal_pos, goal_rot, m.goal_ik_iterations, m.goal_ik_damping, m.goal_ik_max_step_rad,
-               m.goal_ik_limit_margin_rad)
+    q = dls_ik(chain, seeds, goal_pos, goal_rot, m.goal_ik.iterations, m.goal_ik.damping, m.goal_ik.max_step_rad,
+               m.goal_ik.limit_margin_rad)
     rot, tip, axes, origins = forward_kinematics_with_joints(chain, q)
     pos_err = np.linalg.norm(goal_pos - tip, axis=-1)
     rot_err = np.linalg.norm(rotation_vectors(goal_rot @ rot.swapaxes(-1, -2)), axis=-1)
 
     use_net = cfg.cost.self_collision.enabled and net is not None
-    candidate = (pos_err < m.goal_ik_tol_m) & (rot_err < m.goal_ik_tol_rad)
+    candidate = (pos_err < m.goal_ik.tol_m) & (rot_err < m.goal_ik.tol_rad)
     if use_net:
         candidate &= ~net.colliding(q)
     d = (q - q0) / chain.dq_max_rad_s
     margin = np.minimum(q - chain.lower_rad, chain.upper_rad - q)
-    short = np.maximum(0.0, 1.0 - margin / m.goal_ik_margin_ref_rad)
-    score = ((d * d).sum(axis=-1) + m.goal_ik_w_margin * (short * short).sum(axis=-1)
-             + m.goal_ik_w_mani * np.maximum(0.0, 1.0 - manipulability(axes, origins, tip) / m.goal_ik_mani_ref))
+    short = np.maximum(0.0, 1.0 - margin / m.goal_ik.margin_ref_rad)
+    score = ((d * d).sum(axis=-1) + m.goal_ik.w_margin * (short * short).sum(axis=-1)
+             + m.goal_ik.w_mani * np.maximum(0.0, 1.0 - manipulability(axes, origins, tip) / m.goal_ik.mani_ref))
     hits = np.zeros(len(q), dtype=int)
     if use_net:
-        f = np.arange(1, m.goal_ik_path_points + 1) / m.goal_ik_path_points
+        f = np.arange(1, m.goal_ik.path_points + 1) / m.goal_ik.path_points
         line = q0 + f[None, :, None] * (q - q0)[:, None, :]  # (R, P, nj)
         hits = net.colliding(line.reshape(-1, chain.dof)).reshape(len(q), -1).sum(axis=-1)
-        score = score + m.goal_ik_w_path * hits / m.goal_ik_path_points
+        score = score + m.goal_ik.w_path * hits / m.goal_ik.path_points
     scores = np.where(candidate, score, 1e30)
     if candidate.any():
         best, converged = int(np.argmin(scores)), True

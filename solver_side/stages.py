@@ -1,6 +1,6 @@
 """The stage list of one solve, built once from a planner's buffers and its sampling method (:func:`build_stages`).
 
-mppi.fusion "off": copy in, horizon, sampling, (state update), (collision), cost, update, copy out; the sampling
+mppi.kernels.fusion "off": copy in, horizon, sampling, (state update), (collision), cost, update, copy out; the sampling
 stage also runs the informed rows and the stop bound's projection (mppi.stop_bound). Fused: (copy in, on CUDA),
 "horizon + sampling", (state update), (collision), cost (its kernels also reduce each sample: eq. 18, 24), update
 (which writes the host's result buffer). The state update, the collision stage and the cost are the sampling
@@ -16,7 +16,7 @@ from solver_side.methods.base import SamplingMethod, Stage
 
 
 def informed_samples(b: SolveBuffers) -> None:
-    """Rows 1.. of du: braking and landing accelerations (kernels/informed.py), where mppi.informed is on."""
+    """Rows 1.. of du: braking and landing accelerations (kernels/informed.py), where mppi.informed.mode is on."""
     if b.informed:
         wp.launch(b.kernels.informed.informed_kernel, dim=1,
                   inputs=[b.chain, b.informed_params, b.state, b.u, b.result, b.informed_fractions, b.du, b.guide],

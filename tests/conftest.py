@@ -68,7 +68,7 @@ def present_warp_devices() -> list[str]:
     return [d for d in warp_devices() if isinstance(d, str)]
 
 
-PRECISIONS = ["float64", "float32"]  # mppi.precision values the kernel tests build and check
+PRECISIONS = ["float64", "float32"]  # mppi.kernels.precision values the kernel tests build and check
 
 
 @pytest.fixture
@@ -86,7 +86,7 @@ def free_tcp_port() -> int:
 
 
 def planner_guide(planner) -> np.ndarray | None:
-    """The goal-time target q* the planner solved for its last goal (mppi.goal_ik, on by default), which the
+    """The goal-time target q* the planner solved for its last goal (mppi.goal_ik.mode, on by default), which the
     NumPy twin takes as given (reference.solve's ``guide``); None when goal_ik is off."""
     target = planner.goal_target()
     return None if target is None else target.q

@@ -46,8 +46,8 @@ def check_precision(data, precision):
     for name, r in methods.items():
         assert r["solves"] == 3 and 0 < r["p50_us"] <= r["p99_us"] <= r["max_us"] * 1.001 + 1, name
         grouped = data["stages"][precision][name]["grouped"]
-        # mppi.fusion "auto" on the CPU: horizon + sampling in one kernel, the state staged where the kernels read
-        # it and the result written by the update kernel (no copies)
+        # mppi.kernels.fusion "auto" on the CPU: horizon + sampling in one kernel, the state staged where the kernels
+        # read it and the result written by the update kernel (no copies)
         assert r["fusion"] == "auto" and r["stages"][0] == "horizon + sampling", name
         assert {"horizon + sampling (eq. 26-27, one kernel)", "cost", "update (eq. 25)"} <= set(grouped), name
         assert not {"copies", "horizon (eq. 26-27)", "sampling"} & set(grouped), name

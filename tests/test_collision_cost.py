@@ -333,8 +333,8 @@ def test_collision_term_matches_reference(device, precision, method, fusion, cha
     (check_rest_of_solve, float64)."""
     if method == "conventional" and fusion == "full":
         pytest.skip("fusion 'full' differs from 'on' only for single-instance sampling")
-    cfg = load_config(overrides=[*METHOD_OVERRIDES[method], f'mppi.fusion="{fusion}"',
-                                 f'mppi.precision="{precision}"', "mppi.samples=64"])
+    cfg = load_config(overrides=[*METHOD_OVERRIDES[method], f'mppi.kernels.fusion="{fusion}"',
+                                 f'mppi.kernels.precision="{precision}"', "mppi.samples=64"])
     planner = Planner(cfg, chain, device)
     active = 0
     for _ in range(3):
@@ -352,7 +352,7 @@ def test_collision_term_matches_reference(device, precision, method, fusion, cha
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_collision_term_with_a_full_world(device, precision, chain, rng):
     """W_MAX = 64 obstacles around the arm: the term matches the reference."""
-    cfg = load_config(overrides=[f'mppi.precision="{precision}"', "mppi.samples=32"])
+    cfg = load_config(overrides=[f'mppi.kernels.precision="{precision}"', "mppi.samples=32"])
     planner = Planner(cfg, chain, device)
     q = rng.uniform(chain.lower_rad, chain.upper_rad)
     rows = world_near_arm(chain, planner.joint_spheres, q, rng, W_MAX)
@@ -367,7 +367,8 @@ def test_moving_obstacle_is_predicted_at_p_plus_vt(device, chain, rng):
     (each step's own prediction), for every evaluated step; the obstacle starts clear of the arm's margin and
     only its predicted motion brings it in, so the term is 0 with v = 0."""
     cfg = load_config(overrides=["mppi.samples=8", 'horizon.mode="fixed"', "horizon.fixed_dt2_s=0.05",
-                                 'mppi.precision="float64"'])  # on CUDA too: p + v t_k and p' differ by rounding
+                                 # on CUDA too: p + v t_k and p' differ by rounding
+                                 'mppi.kernels.precision="float64"'])
     planner = Planner(cfg, chain, device)
     q, dq = np.asarray(READY_Q), np.zeros(chain.dof)
     centres = ref.arm_sphere_centres(chain, planner.joint_spheres, q)
@@ -400,7 +401,7 @@ def test_empty_world_costs_exactly_nothing(device, precision, parallel, chain, r
     """With no obstacles the collision term is exactly 0 and every solve is bit-equal to the same solve with
     cost.collision.enabled = false; a world that is later emptied again costs nothing again (either path of
     cost.collision.parallel)."""
-    plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f'mppi.precision="{precision}"',
+    plans = {on: Planner(load_config(overrides=[f"cost.collision.enabled={on}", f'mppi.kernels.precision="{precision}"',
                                                 f'cost.collision.parallel="{parallel}"']),
                          chain, device) for on in ("true", "false")}
     assert plans["true"].buffers.collision.on == 1 and plans["false"].buffers.collision.on == 0
@@ -430,8 +431,8 @@ def test_empty_world_costs_exactly_nothing(device, precision, parallel, chain, r
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_fused_solve_with_a_world_is_bit_equal_to_unfused_on_the_cpu(precision, chain, rng):
     """With obstacles, fusion "on" and "off" still give bit-equal costs, terms and u* on the CPU."""
-    plans = {f: Planner(load_config(overrides=[f'mppi.fusion="{f}"', f'mppi.precision="{precision}"']), chain,
-                        "cpu") for f in ("off", "on")}
+    plans = {f: Planner(load_config(overrides=[f'mppi.kernels.fusion="{f}"', f'mppi.kernels.precision="{precision}"']),
+                        chain, "cpu") for f in ("off", "on")}
     for _ in range(3):
         q, dq = rng.uniform(chain.lower_rad, chain.upper_rad), rng.normal(0.0, 0.3, chain.dof)
         rows = world_near_arm(chain, plans["on"].joint_spheres, q, rng, int(rng.integers(1, 10)))
@@ -490,7 +491,7 @@ def test_both_paths_match_reference_per_step(device, parallel, method, chain, rn
     states and worlds (every kind, moving, contacts on two joints or more, near pairs on more), for each sampling
     method; the collision stage is in the solve exactly when the path is "on"."""
     cfg = load_config(overrides=[*ALL_METHODS[method], f'cost.collision.parallel="{parallel}"',
-                                 'mppi.precision="float64"', "mppi.samples=48"])
+                                 'mppi.kernels.precision="float64"', "mppi.samples=48"])
     planner = Planner(cfg, chain, device)
     assert planner.collision_parallel == (parallel == "on")
     evaluated = ref.strided_weights(cfg) > 0
@@ -512,7 +513,7 @@ def test_parallel_stage_float32_matches_reference(device, method, chain, rng):
     """float32, the collision stage: the per-sample collision totals match the twin within the float32 bound of
     check_collision_term."""
     cfg = load_config(overrides=[*METHOD_OVERRIDES[method], 'cost.collision.parallel="on"',
-                                 'mppi.precision="float32"', "mppi.samples=64"])
+                                 'mppi.kernels.precision="float32"', "mppi.samples=64"])
     planner = Planner(cfg, chain, device)
     for _ in range(2):
         q = rng.uniform(chain.lower_rad, chain.upper_rad)
@@ -557,8 +558,9 @@ def test_parallel_path_equals_inline_path(device, method, fusion, chain, rng):
     crowded world)."""
     if method != "single_instance" and fusion == "full":
         pytest.skip("fusion 'full' differs from 'on' only for single-instance sampling")
-    _, out = same_solve_both_paths(chain, device, [*ALL_METHODS[method], f'mppi.fusion="{fusion}"',
-                                                   'mppi.precision="float64"', "mppi.samples=40"], rng, [1, 8, 16])
+    _, out = same_solve_both_paths(chain, device, [*ALL_METHODS[method], f'mppi.kernels.fusion="{fusion}"',
+                                                   'mppi.kernels.precision="float64"', "mppi.samples=40"], rng,
+                                   [1, 8, 16])
     for count, solve, names in out:
         (on_steps, on_costs, on_u), (off_steps, off_costs, off_u) = solve["on"], solve["off"]
         assert "collision" in names and np.count_nonzero(off_steps) > 0, count
@@ -578,8 +580,9 @@ def test_count_changing_between_solves(device, graph, method, chain, rng):
     graphs on (one per stage list, both captured after the first solve, then replayed) and off: every solve's
     per-step terms match the twin (float64), a solve without obstacles has no collision stage and a zero term,
     and one with obstacles has the stage."""
-    cfg = load_config(overrides=[*METHOD_OVERRIDES[method], 'cost.collision.parallel="on"', f'mppi.graph="{graph}"',
-                                 'mppi.precision="float64"', "mppi.samples=32"])
+    cfg = load_config(overrides=[*METHOD_OVERRIDES[method], 'cost.collision.parallel="on"',
+                                 f'mppi.kernels.graph="{graph}"',
+                                 'mppi.kernels.precision="float64"', "mppi.samples=32"])
     planner = Planner(cfg, chain, device)
     q = rng.uniform(chain.lower_rad, chain.upper_rad)
     rows, _, _ = crowded_world(chain, planner.joint_spheres, q, rng, 15)
@@ -607,9 +610,9 @@ def test_no_obstacles_no_collision_work(device, method, chain, rng, monkeypatch)
     from tests.test_sampling_methods import LaunchRecorder
 
     plans = {par: Planner(load_config(overrides=[*ALL_METHODS[method], f'cost.collision.parallel="{par}"',
-                                                 'mppi.graph="off"']), chain, device) for par in PARALLEL}
+                                                 'mppi.kernels.graph="off"']), chain, device) for par in PARALLEL}
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
-    for p in plans.values():  # the first solve of a goal also solves its q* (mppi.goal_ik): not timed here
+    for p in plans.values():  # the first solve of a goal also solves its q* (mppi.goal_ik.mode): not timed here
         p.solve(q, dq, goal_pos, goal_rot)
     recorder = LaunchRecorder(monkeypatch)
     launched = {}
@@ -734,9 +737,9 @@ def test_collision_term_with_several_lanes_per_block():
         "        ('single_instance', 'off', 'float64'), ('conventional', 'on', 'float64'),\n"
         "        ('single_instance', 'full', 'float32')]\n"
         "for method, fusion, precision in runs:\n"
-        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.fusion=\"{fusion}\"',\n"
-        "                                 f'mppi.precision=\"{precision}\"', 'mppi.block_dim=32',\n"
-        "                                 'mppi.rollout_block_dim=32', 'mppi.samples=40', 'mppi.steps=40',\n"
+        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.kernels.fusion=\"{fusion}\"',\n"
+        "                                 f'mppi.kernels.precision=\"{precision}\"', 'mppi.kernels.block_dim=32',\n"
+        "                                 'mppi.kernels.rollout_block_dim=32', 'mppi.samples=40', 'mppi.steps=40',\n"
         "                                 'mppi.coarse_steps=8'])\n"
         "    planner = Planner(cfg, chain, 'cpu')\n"
         "    assert planner.buffers.rollout_lanes == 64\n"
@@ -769,7 +772,8 @@ def test_parallel_stage_with_several_lanes_per_block():
         "small = ['mppi.samples=24', 'mppi.steps=40', 'mppi.coarse_steps=8']\n"
         "for method, lanes in (('single_instance', None), ('single_instance', 8), ('conventional', 64),\n"
         "                      ('spline', 8)):\n"
-        "    plans, out = same_solve_both_paths(chain, 'cpu', [*ALL_METHODS[method], 'mppi.precision=\"float64\"',\n"
+        "    plans, out = same_solve_both_paths(chain, 'cpu', [*ALL_METHODS[method],\n"
+        "                                       'mppi.kernels.precision=\"float64\"',\n"
         "                                       *small], rng, [0, 5, 0, 16], collision_lanes=lanes)\n"
         "    assert plans['on'].collision_lanes == (lanes or 32) and plans['on'].collision_parallel\n"
         "    split = 0\n"
@@ -781,7 +785,8 @@ def test_parallel_stage_with_several_lanes_per_block():
         "        np.testing.assert_allclose(on_costs, off_costs, rtol=1e-12)\n"
         "        split += int(not np.array_equal(on_steps, off_steps))\n"
         "    assert split > 0  # the lanes really split the obstacles: the sums' order differs from inline\n"
-        "cfg = load_config(overrides=['cost.collision.parallel=\"on\"', 'mppi.precision=\"float32\"', *small])\n"
+        "cfg = load_config(overrides=['cost.collision.parallel=\"on\"', 'mppi.kernels.precision=\"float32\"',\n"
+        "                             *small])\n"
         "planner = Planner(cfg, chain, 'cpu')\n"
         "q = rng.uniform(chain.lower_rad, chain.upper_rad)\n"
         "rows, _, _ = crowded_world(chain, planner.joint_spheres, q, rng, 12)\n"

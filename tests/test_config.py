@@ -6,8 +6,10 @@ import dataclasses
 
 import pytest
 
-from shared.config import (PAPER_SETTINGS, PLANAR_DEFAULTS, STORM_LIKE, Config, load_config, parse_override,
-                           preset, preset_names, preset_path)
+from shared.config import (MOVED_KEYS, PAPER_SETTINGS, PLANAR_DEFAULTS, STORM_LIKE, Config, GoalIKConfig,
+                           InformedConfig, KernelsConfig, load_config, parse_override, preset, preset_names,
+                           preset_path)
+from shared.config.presets import toml_value
 from shared.errors import ConfigError
 
 
@@ -20,16 +22,16 @@ def test_defaults_follow_the_paper_where_it_gives_values():
     assert cfg.mppi.dt1_s == 0.001 and 0.001 <= cfg.horizon.dt2_max_s <= 0.25
     assert (cfg.horizon.e_b1, cfg.horizon.e_b2) == (0.6, 0.0125)
     assert cfg.mppi.discount == 0.99 and cfg.mppi.temperature == 1.0
-    assert (cfg.mppi.goal_ik, cfg.mppi.informed, cfg.mppi.temperature_mode) == ("on", "on", "relative")
+    assert (cfg.mppi.goal_ik.mode, cfg.mppi.informed.mode, cfg.mppi.temperature_mode) == ("on", "on", "relative")
     assert (cfg.horizon.dt2_max_s, cfg.cost.tracking.w_ori) == (0.1, 50.0)
 
 
 def test_paper_settings_restore_the_papers_method():
     """PAPER_SETTINGS: lambda = 1 fixed, purely random samples, dt2 up to 0.25 s, w_ori = 10, no guide."""
     cfg = load_config(overrides=PAPER_SETTINGS)
-    assert (cfg.mppi.goal_ik, cfg.mppi.informed, cfg.mppi.temperature_mode) == ("off", "off", "fixed")
+    assert (cfg.mppi.goal_ik.mode, cfg.mppi.informed.mode, cfg.mppi.temperature_mode) == ("off", "off", "fixed")
     assert (cfg.mppi.temperature, cfg.horizon.dt2_max_s, cfg.cost.tracking.w_ori) == (1.0, 0.25, 10.0)
-    assert cfg.mppi.informed_guide_w == 0.0
+    assert cfg.mppi.informed.guide_w == 0.0
 
 
 @pytest.mark.parametrize("sets, field, other", [
@@ -89,10 +91,10 @@ def test_the_named_presets_are_their_files():
 def test_auto_goal_target_and_informed_samples_apply_to_single_instance_only(overrides, expect):
     """goal_ik / informed "auto" resolve to "on" only where they can run; explicit "on" elsewhere is an error."""
     cfg = load_config(overrides=overrides)
-    assert (cfg.mppi.goal_ik, cfg.mppi.informed) == (expect, expect)
+    assert (cfg.mppi.goal_ik.mode, cfg.mppi.informed.mode) == (expect, expect)
     if expect == "off" and overrides[0].startswith("mppi.method"):
-        with pytest.raises(ConfigError, match="mppi.informed"):
-            load_config(overrides=[*overrides, 'mppi.informed="on"'])
+        with pytest.raises(ConfigError, match="mppi.informed.mode"):
+            load_config(overrides=[*overrides, 'mppi.informed.mode="on"'])
 
 
 def test_file_then_overrides_then_flags(tmp_path):
@@ -139,17 +141,82 @@ def test_file_then_overrides_then_flags(tmp_path):
     ("safety.self_margin_m=0.6", "safety.self_margin_m"),
     ("safety.self_margin_m=nan", "safety.self_margin_m"),
     ("plant.stop_obstacles_on_contact=\"yes\"", "plant.stop_obstacles_on_contact"),
-    ("mppi.precision=\"float16\"", "mppi.precision"),
-    ("mppi.precision=64", "mppi.precision"),
+    ("mppi.kernels.precision=\"float16\"", "mppi.kernels.precision"),
+    ("mppi.kernels.precision=64", "mppi.kernels.precision"),
     ("mppi.no_such_field=1", "mppi.no_such_field"),
     ("nosection.x=1", "nosection"),
+    ("mppi.informed.mode=\"yes\"", "mppi.informed.mode"),
+    ("mppi.informed.fractions=[0.5, 0]", "mppi.informed.fractions"),
+    ("mppi.informed.iterations=0", "mppi.informed.iterations"),
+    ("mppi.informed.guide_w=-1", "mppi.informed.guide_w"),
+    ("mppi.goal_ik.mode=1", "mppi.goal_ik.mode"),
+    ("mppi.goal_ik.moving_goal_guide=1", "mppi.goal_ik.moving_goal_guide"),
+    ("mppi.goal_ik.restarts=0", "mppi.goal_ik.restarts"),
+    ("mppi.goal_ik.tol_m=0", "mppi.goal_ik.tol_m"),
+    ("mppi.goal_ik.seed=-1", "mppi.goal_ik.seed"),
+    ("mppi.goal_ik.no_such_field=1", "mppi.goal_ik.no_such_field"),
+    ("mppi.kernels.graph=\"sometimes\"", "mppi.kernels.graph"),
+    ("mppi.kernels.fusion=\"partial\"", "mppi.kernels.fusion"),
+    ("mppi.kernels.block_dim=48", "mppi.kernels.block_dim"),
+    ("mppi.kernels.rollout_block_dim=16", "mppi.kernels.rollout_block_dim"),
 ])
 def test_bad_value_names_field_and_valid_range(override, field):
-    """Each invalid value raises ConfigError naming the dotted field and what would be valid."""
+    """Each invalid value raises ConfigError naming the dotted field and what would be valid (a sub-table's field
+    by its full path: mppi.goal_ik.restarts)."""
     with pytest.raises(ConfigError) as err:
         load_config(overrides=[override])
     assert err.value.field == field
     assert "expected" in str(err.value) and field in str(err.value)
+
+
+@pytest.mark.parametrize("old, new", sorted(MOVED_KEYS.items()))
+def test_a_flat_mppi_key_of_before_the_sub_tables_names_its_new_key(old, new, tmp_path):
+    """Every [mppi] key that moved into a sub-table is refused, by --set and in a file, with one line that names the
+    new key ("mppi.goal_ik_restarts is now mppi.goal_ik.restarts"); the new key takes the same value."""
+    value = getattr(getattr(load_config().mppi, new.split(".")[0]), new.split(".")[1])
+    text = toml_value(value)
+    path = tmp_path / "old.toml"
+    path.write_text(f"[mppi]\n{old} = {text}\n")
+    for load in (lambda: load_config(overrides=[f"mppi.{old}={text}"]), lambda: load_config(path)):
+        with pytest.raises(ConfigError) as err:
+            load()
+        assert err.value.field == f"mppi.{old}" and f"mppi.{old} is now mppi.{new}" in str(err.value)
+        assert "\n" not in str(err.value)
+    assert load_config(overrides=[f"mppi.{new}={text}"]) == load_config()
+
+
+def test_the_moved_keys_are_exactly_the_sub_tables_fields():
+    """MOVED_KEYS (what the loader refuses and the results pages read old records by) maps onto every field of
+    [mppi.informed], [mppi.goal_ik] and [mppi.kernels] once, and no old key is a field of [mppi] any more."""
+    fields = {f"{name}.{f.name}" for name, cls in (("informed", InformedConfig), ("goal_ik", GoalIKConfig),
+                                                   ("kernels", KernelsConfig)) for f in dataclasses.fields(cls)}
+    assert sorted(MOVED_KEYS.values()) == sorted(fields)
+    mppi_fields = {f.name for f in dataclasses.fields(Config().mppi)}
+    assert not (set(MOVED_KEYS) - {"informed", "goal_ik"}) & mppi_fields
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (['mppi.informed.mode="on"', "mppi.samples=5"], "mppi.samples"),  # the zero, braking, 3 landing and 1 random row
+    (['mppi.goal_ik.mode="on"', 'mppi.method="spline"'], "mppi.goal_ik.mode"),
+    (['mppi.informed.mode="on"', 'mppi.method="conventional"'], "mppi.informed.mode"),
+])
+def test_the_checks_across_mppi_and_its_sub_tables(overrides, field):
+    """[mppi] checks its sub-tables' modes against its method and samples, naming the sub-table's field."""
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=overrides)
+    assert err.value.field == field
+
+
+def test_sub_tables_as_toml_tables_and_dotted_keys(tmp_path):
+    """[mppi.goal_ik] as its own table, or goal_ik.restarts = ... under [mppi] (TOML's dotted keys), load alike;
+    "auto" modes resolve in [mppi] (on for single_instance), an explicit mode stays as given."""
+    table, dotted = tmp_path / "table.toml", tmp_path / "dotted.toml"
+    table.write_text('[mppi]\nsamples = 64\n\n[mppi.goal_ik]\nrestarts = 8\n\n[mppi.informed]\nmode = "off"\n'
+                     '\n[mppi.kernels]\nblock_dim = 64\n')
+    dotted.write_text('[mppi]\nsamples = 64\ngoal_ik.restarts = 8\ninformed.mode = "off"\nkernels.block_dim = 64\n')
+    a, b = load_config(table), load_config(dotted)
+    assert a == b and a.mppi.goal_ik.restarts == 8 and a.mppi.kernels.block_dim == 64
+    assert (a.mppi.goal_ik.mode, a.mppi.informed.mode) == ("on", "off")
 
 
 def test_override_syntax():

@@ -28,8 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # every term non-zero: damping at any e_cur (b3 above any eq. 26 error), the informed guide on, obstacles by the arm
 # goal_ik off: its q* is scored with the self-collision network, so switching cost.self_collision off would move
 # q*, and with it the guide and the informed samples (by design); the guide then pulls to the per-solve IK target
-EVERY_TERM = ["cost.damping.b3=100.0", 'mppi.informed="on"', "mppi.informed_guide_w=0.5", "mppi.samples=32",
-              'mppi.precision="float64"', 'mppi.goal_ik="off"', "cost.self_distance.enabled=true"]
+EVERY_TERM = ["cost.damping.b3=100.0", 'mppi.informed.mode="on"', "mppi.informed.guide_w=0.5", "mppi.samples=32",
+              'mppi.kernels.precision="float64"', 'mppi.goal_ik.mode="off"', "cost.self_distance.enabled=true"]
 NET = SelfCollisionNet.load()
 EXTRA = cost_terms.CostTerm("friction", cost_terms.N_TERMS, "not in the paper", "cost.damping")
 
@@ -42,9 +42,9 @@ def section(cfg: Config, path: str):
 
 
 def switch_off(term: cost_terms.CostTerm) -> str:
-    """The override that turns the term off: its section's ``enabled``, or the guide's weight (mppi has no switch
-    of its own for it)."""
-    return f"{term.section}.enabled=false" if term.section.startswith("cost.") else "mppi.informed_guide_w=0.0"
+    """The override that turns the term off: its section's ``enabled``, or the guide's weight (mppi.informed has no
+    switch of its own for it)."""
+    return f"{term.section}.enabled=false" if term.section.startswith("cost.") else "mppi.informed.guide_w=0.0"
 
 
 def solve_every_term(chain, rng, overrides):
@@ -94,8 +94,8 @@ def test_kernel_constants_and_reference_follow_the_table(precision):
 
 
 def test_config_sections_agree_with_the_table():
-    """Every row's section exists in the config (a cost section with its ``enabled`` switch, or mppi for the guide's
-    weight), and every cost section of the config is some row's."""
+    """Every row's section exists in the config (a cost section with its ``enabled`` switch, or mppi.informed for the
+    guide's weight), and every cost section of the config is some row's."""
     cfg = Config()
     for term in cost_terms.COST_TERMS:
         obj = section(cfg, term.section)
@@ -103,7 +103,7 @@ def test_config_sections_agree_with_the_table():
         if term.section.startswith("cost."):
             assert isinstance(obj.enabled, bool), term
         else:
-            assert term.section == "mppi" and hasattr(obj, "informed_guide_w"), term
+            assert term.section == "mppi.informed" and hasattr(obj, "guide_w"), term
     sections = {f"cost.{f.name}" for f in dataclasses.fields(CostConfig)
                 if dataclasses.is_dataclass(getattr(cfg.cost, f.name))}
     assert sections == {t.section for t in cost_terms.COST_TERMS if t.section.startswith("cost.")}
@@ -150,7 +150,7 @@ def test_a_row_without_kernel_stops_the_kernels_import():
 def test_a_row_without_twin_stops_the_reference(chain, rng, monkeypatch):
     """A row added to the table with no NumPy twin: reference.solve raises, naming the term."""
     # (no network or goal-time target to pass)
-    cfg = load_config(overrides=["cost.self_collision.enabled=false", 'mppi.goal_ik="off"'])
+    cfg = load_config(overrides=["cost.self_collision.enabled=false", 'mppi.goal_ik.mode="off"'])
     q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
     du = rng.normal(0.0, 1.0, (8, chain.dof))
     assert ref.solve(chain, cfg, q, dq, goal_pos, goal_rot, u, du).term_costs.shape == (8, cost_terms.N_TERMS)

@@ -22,7 +22,7 @@ DEVICES = warp_devices()
 NO_WORLD = np.zeros((0, ROW))
 # the solver's defaults (the collision term inline on the CPU), the collision stage of CUDA's defaults, the fused
 # network per state, and graphs on
-VARIANTS = [[], ['cost.collision.parallel="on"'], ['mppi.fusion="full"', 'mppi.graph="on"']]
+VARIANTS = [[], ['cost.collision.parallel="on"'], ['mppi.kernels.fusion="full"', 'mppi.kernels.graph="on"']]
 
 
 def random_state(chain, rng):
@@ -60,7 +60,7 @@ def test_batched_solve_equals_single_solves_bit_for_bit(device, overrides, chain
     subset of them in each batched solve; every answer and everything each robot's solve leaves behind equal
     those of three single-robot planners fed the same states (float64; on CUDA to float32 tolerance is the issue's
     target, checked here bit for bit as well: the batched kernels add no operation)."""
-    cfg = load_config(overrides=[*overrides, 'mppi.precision="float64"'])
+    cfg = load_config(overrides=[*overrides, 'mppi.kernels.precision="float64"'])
     robots = 3
     fleet = FleetPlanner(cfg, chain, robots, device)
     singles = [Planner(cfg, chain, device) for _ in range(robots)]
@@ -96,7 +96,7 @@ def test_batched_solve_equals_single_solves_bit_for_bit(device, overrides, chain
 def test_batched_solve_matches_reference(device, chain, rng):
     """Each robot's batched solve against the NumPy reference (reference.solve, with its own world and q*):
     the per-sample costs, per-term totals, weights, u*, e_cur, dt2, ESS (test_kernels.check_solve)."""
-    cfg = load_config(overrides=['cost.collision.parallel="on"', 'mppi.precision="float64"'])
+    cfg = load_config(overrides=['cost.collision.parallel="on"', 'mppi.kernels.precision="float64"'])
     fleet = FleetPlanner(cfg, chain, 2, device)
     for _ in range(3):
         states = {}
@@ -119,7 +119,7 @@ def test_batched_solve_matches_reference(device, chain, rng):
 def test_robot_left_out_keeps_everything(chain, rng):
     """A robot not named in a batched solve (its state did not arrive) is not solved: its warm start, samples,
     costs, sampler counter and result stay exactly as its last solve left them, while the others are solved."""
-    cfg = load_config(overrides=['mppi.precision="float64"'])
+    cfg = load_config(overrides=['mppi.kernels.precision="float64"'])
     fleet = FleetPlanner(cfg, chain, 3, "cpu")
     for r in range(3):
         fleet.set_state(r, *random_state(chain, rng), *random_goal(rng))
@@ -145,7 +145,7 @@ def test_robot_left_out_keeps_everything(chain, rng):
 def test_bad_state_of_one_robot_changes_no_other_answer(chain, rng):
     """A robot far outside its joint limits, at absurd speed, with a goal out of reach (no finite sample) in the
     same batch as another: the other's answer is the one it gets solved alone, bit for bit."""
-    cfg = load_config(overrides=['mppi.precision="float64"'])
+    cfg = load_config(overrides=['mppi.kernels.precision="float64"'])
     alone, shared = FleetPlanner(cfg, chain, 2, "cpu"), FleetPlanner(cfg, chain, 2, "cpu")
     bad_q = chain.upper_rad + 50.0
     bad = (bad_q, np.full(chain.dof, 1e6), np.array([50.0, -50.0, 50.0]), np.eye(3))
@@ -165,7 +165,7 @@ def test_bad_state_of_one_robot_changes_no_other_answer(chain, rng):
 def test_fine_step_is_per_robot(chain, rng):
     """mppi.slow_step_factor's fine step set for one robot changes its solve only (as a single planner's
     set_fine_step does), without a new capture."""
-    cfg = load_config(overrides=['mppi.precision="float64"'])
+    cfg = load_config(overrides=['mppi.kernels.precision="float64"'])
     fleet = FleetPlanner(cfg, chain, 2, "cpu")
     single = [Planner(cfg, chain, "cpu") for _ in range(2)]
     fleet.set_fine_step(1, 2 * cfg.mppi.dt1_s)
@@ -189,8 +189,8 @@ def test_batched_settings_name_the_field(chain):
             FleetPlanner(cfg, chain, robots, "cpu")
     with pytest.raises(ConfigError, match="mppi.method.*single_instance"):
         FleetPlanner(load_config(overrides=['mppi.method="spline"']), chain, 2, "cpu")
-    with pytest.raises(ConfigError, match="mppi.fusion"):
-        FleetPlanner(load_config(overrides=['mppi.fusion="off"']), chain, 2, "cpu")
+    with pytest.raises(ConfigError, match="mppi.kernels.fusion"):
+        FleetPlanner(load_config(overrides=['mppi.kernels.fusion="off"']), chain, 2, "cpu")
     fleet = FleetPlanner(cfg, chain, 2, "cpu")
     with pytest.raises(IndexError, match="robot 2"):
         fleet.optimize([2])

@@ -36,7 +36,7 @@ def endpoint():
 
 
 def make_cfg(endpoint, *more):
-    return load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, 'mppi.precision="float64"',
+    return load_config(overrides=[f'server.endpoint="{endpoint}"', PLAIN, 'mppi.kernels.precision="float64"',
                                   "mppi.slow_step_factor=1.0", *more])
 
 
@@ -275,7 +275,7 @@ def test_curve_robots_each_get_a_slot_of_their_own_key(chain, tmp_path, rng):
     for name in ("robot1", "robot2"):
         (tmp_path / "robots" / f"{name}.key").write_text((tmp_path / f"{name}.key").read_text())
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
-    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', 'mppi.precision="float64"',
+    cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', 'mppi.kernels.precision="float64"',
                                  f'server.curve_secret_key="{tmp_path / "solver.key_secret"}"',
                                  f'server.curve_authorized_keys="{tmp_path / "robots"}"'])
     srv = FleetServer(cfg, FleetPlanner(cfg, chain, ROBOTS, "cpu"), context=zmq.Context())
@@ -313,7 +313,7 @@ def test_the_fleet_server_waits_as_the_single_server_does(tmp_path, chain, caplo
     store = tmp_path / "keys"
     endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
     cfg = load_config(overrides=[f'server.endpoint="{endpoint}"', f'server.keys_dir="{store}"',
-                                 'mppi.precision="float64"', "mppi.samples=16"])
+                                 'mppi.kernels.precision="float64"', "mppi.samples=16"])
     caplog.set_level(logging.WARNING)
     ctx = zmq.Context()
     srv = FleetServer(cfg, FleetPlanner(cfg, chain, ROBOTS, "cpu"), context=ctx)

@@ -1,4 +1,5 @@
-"""mppi.fusion: the fused solve (horizon + sampling in one kernel, rollout + eq. 18/24's reduction in one kernel, the
+"""mppi.kernels.fusion: the fused solve (horizon + sampling in one kernel, rollout + eq. 18/24's reduction in one
+kernel, the
 update kernel writing the host's result, the network per predicted state) against the unfused one and against
 the NumPy reference, for every method and both precisions."""
 
@@ -20,14 +21,15 @@ METHODS = {
     "conventional": ['mppi.method="conventional"'],
     "spline": ['mppi.method="spline"', 'horizon.mode="fixed"'],
     "storm_like": [*STORM_LIKE, "mppi.samples=50"],
-    "informed": ['mppi.informed="on"', "mppi.informed_guide_w=0.5"],
+    "informed": ['mppi.informed.mode="on"', "mppi.informed.guide_w=0.5"],
     "relative_temperature": ['mppi.temperature_mode="relative"', "mppi.steps=20", "mppi.coarse_steps=5"],
 }
 
 
 def planners(chain, device, overrides, precision, fusions):
-    return {f: Planner(load_config(overrides=[*overrides, f'mppi.fusion="{f}"', f'mppi.precision="{precision}"']),
-                       chain, device) for f in fusions}
+    return {f: Planner(load_config(overrides=[*overrides, f'mppi.kernels.fusion="{f}"',
+                                              f'mppi.kernels.precision="{precision}"']), chain, device)
+            for f in fusions}
 
 
 def outputs(planner, result):
@@ -65,7 +67,7 @@ def test_fused_and_unfused_solves_match_reference(device, precision, method, fus
     weights, u*, e_cur, dt2, t_K, ESS); "auto", the default, is what test_kernels and test_methods_and_graph run."""
     # without the informed guide term: it pulls to the kernel's own IK target, the reference to its own (float64)
     # one, which float32 misses by more than the cost tolerances (tests/test_informed.py checks the term itself)
-    overrides = [o for o in METHODS[method] if not o.startswith("mppi.informed_guide_w")]
+    overrides = [o for o in METHODS[method] if not o.startswith("mppi.informed.guide_w")]
     planner = planners(chain, device, overrides, precision, (fusion,))[fusion]
     cfg = planner.cfg
     for _ in range(3):
@@ -131,8 +133,9 @@ def test_fusion_launches_fewer_kernels_and_copies(device, method, chain):
 def test_fused_graph_replay_equals_fused_plain_launches(device, precision, method, chain, rng):
     """The fused solve as one replayed graph and as plain launches: bit-equal results, the host's result buffer
     (written by the update kernel, not copied) refreshed by every replay."""
-    plans = {g: Planner(load_config(overrides=[*METHODS[method], 'mppi.fusion="full"', f'mppi.graph="{g}"',
-                                               f'mppi.precision="{precision}"']), chain, device)
+    plans = {g: Planner(load_config(overrides=[*METHODS[method], 'mppi.kernels.fusion="full"',
+                                               f'mppi.kernels.graph="{g}"', f'mppi.kernels.precision="{precision}"']),
+                        chain, device)
              for g in ("off", "on")}
     seen = []
     for _ in range(4):
@@ -147,8 +150,8 @@ def test_fused_graph_replay_equals_fused_plain_launches(device, precision, metho
 def test_bad_fusion_names_the_field():
     from shared.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="mppi.fusion"):
-        load_config(overrides=['mppi.fusion="yes"'])
+    with pytest.raises(ConfigError, match="mppi.kernels.fusion"):
+        load_config(overrides=['mppi.kernels.fusion="yes"'])
 
 
 def test_fused_and_unfused_reductions_with_several_lanes_per_block():
@@ -169,9 +172,9 @@ def test_fused_and_unfused_reductions_with_several_lanes_per_block():
         "        ('single_instance', 'off', 'float64'), ('conventional', 'on', 'float64'),\n"
         "        ('single_instance', 'full', 'float32')]\n"
         "for method, fusion, precision in runs:\n"
-        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.fusion=\"{fusion}\"',\n"
-        "                                 f'mppi.precision=\"{precision}\"', 'mppi.block_dim=32',\n"
-        "                                 'mppi.rollout_block_dim=32',\n"
+        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.kernels.fusion=\"{fusion}\"',\n"
+        "                                 f'mppi.kernels.precision=\"{precision}\"', 'mppi.kernels.block_dim=32',\n"
+        "                                 'mppi.kernels.rollout_block_dim=32',\n"
         "                                 'mppi.samples=100', 'mppi.steps=40', 'mppi.coarse_steps=8'])\n"
         "    planner = Planner(cfg, chain, 'cpu')\n"
         "    assert planner.buffers.rollout_lanes == 64\n"

@@ -1,4 +1,4 @@
-"""The goal-time joint target q* (mppi.goal_ik, solver_side/kernels/goal_ik.py) against its NumPy twin
+"""The goal-time joint target q* (mppi.goal_ik.mode, solver_side/kernels/goal_ik.py) against its NumPy twin
 (reference.goal_ik) on fresh random inputs, its life cycle in the planner (solved once per goal, kept until the goal
 changes), its use by the informed landings and the guide term (its own accounting slot, its fade), and a closed
 loop on a goal that the same settings without it do not reach."""
@@ -19,8 +19,8 @@ from solver_side.planner import Planner
 from tests.conftest import PRECISIONS, warp_devices
 from tests.test_kernels import check_solve
 
-ON = ['mppi.goal_ik="on"']
-GUIDED = [*ON, 'mppi.informed="on"', "mppi.informed_guide_w=7.0", "mppi.informed_guide_fade=0.05"]
+ON = ['mppi.goal_ik.mode="on"']
+GUIDED = [*ON, 'mppi.informed.mode="on"', "mppi.informed.guide_w=7.0", "mppi.informed.guide_fade=0.05"]
 
 
 NET = SelfCollisionNet.load()
@@ -48,7 +48,7 @@ def test_kernel_matches_reference(device, precision, chain, rng):
     """Every restart's final q and errors, the scores, the choice and q* against reference.goal_ik: float64 to
     rounding; float32 by what the choice means (q* converged, within the tolerances, free by the network, the
     same restart where the two scores are not within float32 rounding of each other)."""
-    cfg = load_config(overrides=[*ON, f'mppi.precision="{precision}"', "mppi.goal_ik_restarts=64"])
+    cfg = load_config(overrides=[*ON, f'mppi.kernels.precision="{precision}"', "mppi.goal_ik.restarts=64"])
     planner = Planner(cfg, chain, device)
     for _ in range(4):
         goal_pos, goal_rot, _ = reachable_goal(chain, rng)
@@ -74,19 +74,19 @@ def test_kernel_matches_reference(device, precision, chain, rng):
         else:
             assert got.converged
             rot, pos = ref.forward_kinematics(chain, got.q)
-            assert np.linalg.norm(pos - goal_pos) < cfg.mppi.goal_ik_tol_m + 1e-5
-            assert np.linalg.norm(ref.rotation_vector(goal_rot @ rot.T)) < cfg.mppi.goal_ik_tol_rad + 1e-4
+            assert np.linalg.norm(pos - goal_pos) < cfg.mppi.goal_ik.tol_m + 1e-5
+            assert np.linalg.norm(ref.rotation_vector(goal_rot @ rot.T)) < cfg.mppi.goal_ik.tol_rad + 1e-4
             assert not planner.net.colliding(got.q)
             if np.sort(expect.scores)[1] - expect.scores[expect.best] > 1e-3:  # a clear winner in float64
                 assert got.best == expect.best
         rounding = 1e-9 if precision == "float64" else 1e-6  # the clamp in the kernel's precision
-        lo = chain.lower_rad + cfg.mppi.goal_ik_limit_margin_rad - rounding
-        hi = chain.upper_rad - cfg.mppi.goal_ik_limit_margin_rad + rounding
+        lo = chain.lower_rad + cfg.mppi.goal_ik.limit_margin_rad - rounding
+        hi = chain.upper_rad - cfg.mppi.goal_ik.limit_margin_rad + rounding
         assert ((q_all >= lo) & (q_all <= hi)).all()  # every iterate is projected into the limits less the margin
 
 
 def test_unreachable_goal_falls_back_to_the_smallest_error(chain, rng):
-    cfg = load_config(overrides=[*ON, "mppi.goal_ik_restarts=16", "mppi.goal_ik_iterations=40"])
+    cfg = load_config(overrides=[*ON, "mppi.goal_ik.restarts=16", "mppi.goal_ik.iterations=40"])
     planner = Planner(cfg, chain, "cpu")
     q0 = rng.uniform(chain.lower_rad, chain.upper_rad)
     goal_pos, goal_rot = np.array([1.5, 0.0, 0.5]), np.eye(3)  # beyond the arm's reach
@@ -99,13 +99,13 @@ def test_unreachable_goal_falls_back_to_the_smallest_error(chain, rng):
 
 def test_score_prefers_near_limit_free_well_conditioned_targets(chain, rng):
     """The score as documented: each weight raises exactly its own part (checked on the reference's candidates)."""
-    base = [*ON, "mppi.goal_ik_restarts=64"]
+    base = [*ON, "mppi.goal_ik.restarts=64"]
     net = NET
     for _ in range(10):  # a goal with at least two converged, collision-free candidates (nearly every draw)
         goal_pos, goal_rot, _ = reachable_goal(chain, rng)
         q0 = rng.uniform(chain.lower_rad, chain.upper_rad)
-        plain = ref.goal_ik(chain, load_config(overrides=[*base, "mppi.goal_ik_w_margin=0.0",
-                                                          "mppi.goal_ik_w_mani=0.0", "mppi.goal_ik_w_path=0.0"]),
+        plain = ref.goal_ik(chain, load_config(overrides=[*base, "mppi.goal_ik.w_margin=0.0",
+                                                          "mppi.goal_ik.w_mani=0.0", "mppi.goal_ik.w_path=0.0"]),
                             q0, goal_pos, goal_rot, net)
         cand = plain.scores < 1e29
         if cand.sum() >= 2:
@@ -114,8 +114,8 @@ def test_score_prefers_near_limit_free_well_conditioned_targets(chain, rng):
     distance = (((plain.q - q0) / chain.dq_max_rad_s) ** 2).sum(axis=1)
     np.testing.assert_allclose(plain.scores[cand], distance[cand], rtol=1e-12)
     assert plain.best == int(np.flatnonzero(cand)[np.argmin(distance[cand])])
-    margin = ref.goal_ik(chain, load_config(overrides=[*base, "mppi.goal_ik_w_margin=2.0", "mppi.goal_ik_w_mani=0.0",
-                                                       "mppi.goal_ik_w_path=0.0"]), q0, goal_pos, goal_rot, net)
+    margin = ref.goal_ik(chain, load_config(overrides=[*base, "mppi.goal_ik.w_margin=2.0", "mppi.goal_ik.w_mani=0.0",
+                                                       "mppi.goal_ik.w_path=0.0"]), q0, goal_pos, goal_rot, net)
     m = np.minimum(plain.q - chain.lower_rad, chain.upper_rad - plain.q)
     short = np.maximum(0.0, 1.0 - m / 0.3)
     np.testing.assert_allclose(margin.scores[cand], distance[cand] + 2.0 * (short ** 2).sum(axis=1)[cand],
@@ -124,7 +124,7 @@ def test_score_prefers_near_limit_free_well_conditioned_targets(chain, rng):
 
 def test_target_is_kept_for_a_goal_and_solved_again_on_a_change(chain, rng):
     """While the goal stays, q* stays (the arm's motion does not move it); a goal change re-solves it from the
-    state of that solve; a change below goal_ik_replan_m / _rad does not; reset forgets it."""
+    state of that solve; a change below mppi.goal_ik.replan_m / _rad does not; reset forgets it."""
     cfg = load_config(overrides=GUIDED)
     planner = Planner(cfg, chain, "cpu")
     goal_pos, goal_rot, _ = reachable_goal(chain, rng)
@@ -139,7 +139,7 @@ def test_target_is_kept_for_a_goal_and_solved_again_on_a_change(chain, rng):
         now = planner.goal_target()
         assert now.solves == 1
         np.testing.assert_array_equal(now.q, first.q)
-    small = goal_pos + np.array([0.0005, 0.0, 0.0])  # below goal_ik_replan_m = 1 mm
+    small = goal_pos + np.array([0.0005, 0.0, 0.0])  # below mppi.goal_ik.replan_m = 1 mm
     planner.solve(q0, np.zeros(chain.dof), small, goal_rot)
     assert planner.goal_target().solves == 1
     new_pos, new_rot, _ = reachable_goal(chain, rng)
@@ -162,9 +162,9 @@ def test_target_is_kept_for_a_goal_and_solved_again_on_a_change(chain, rng):
 def test_solve_with_the_target_matches_reference(device, fade, chain, rng):
     """The whole solve with goal_ik on (informed landings on q*, the guide toward q* with its fade) against
     reference.solve given q*; the guide's total sits in its own slot and is w(e_cur) sum_k gamma^k |theta_k - q*|^2."""
-    cfg = load_config(overrides=[*GUIDED, f"mppi.informed_guide_fade={fade}", "mppi.goal_ik_restarts=32",
-                                 "mppi.goal_ik_iterations=60", "mppi.ddq_max=1000.0", "safety.ddq_max=1000.0",
-                                 'mppi.precision="float64"'])
+    cfg = load_config(overrides=[*GUIDED, f"mppi.informed.guide_fade={fade}", "mppi.goal_ik.restarts=32",
+                                 "mppi.goal_ik.iterations=60", "mppi.ddq_max=1000.0", "safety.ddq_max=1000.0",
+                                 'mppi.kernels.precision="float64"'])
     planner = Planner(cfg, chain, device)
     guide = ref.TERM_NAMES.index("guide")
     for _ in range(3):
@@ -199,7 +199,7 @@ def test_solve_with_the_target_matches_reference(device, fade, chain, rng):
 
 def test_off_leaves_no_guide_and_no_target(chain, rng):
     # a guide weight without informed samples or goal_ik (both on by default)
-    cfg = load_config(overrides=["mppi.informed_guide_w=7.0", 'mppi.goal_ik="off"', 'mppi.informed="off"'])
+    cfg = load_config(overrides=["mppi.informed.guide_w=7.0", 'mppi.goal_ik.mode="off"', 'mppi.informed.mode="off"'])
     planner = Planner(cfg, chain, "cpu")
     goal_pos, goal_rot, _ = reachable_goal(chain, rng)
     planner.solve(rng.uniform(chain.lower_rad, chain.upper_rad), np.zeros(chain.dof), goal_pos, goal_rot)
@@ -208,13 +208,13 @@ def test_off_leaves_no_guide_and_no_target(chain, rng):
 
 
 @pytest.mark.parametrize("override, field", [
-    ('mppi.goal_ik="yes"', "mppi.goal_ik"),
-    ("mppi.goal_ik_restarts=0", "mppi.goal_ik_restarts"),
-    ("mppi.goal_ik_iterations=0", "mppi.goal_ik_iterations"),
-    ("mppi.goal_ik_tol_m=0.0", "mppi.goal_ik_tol_m"),
-    ("mppi.goal_ik_max_step_rad=-1.0", "mppi.goal_ik_max_step_rad"),
-    ("mppi.goal_ik_path_points=0", "mppi.goal_ik_path_points"),
-    ("mppi.informed_guide_fade=-0.1", "mppi.informed_guide_fade"),
+    ('mppi.goal_ik.mode="yes"', "mppi.goal_ik.mode"),
+    ("mppi.goal_ik.restarts=0", "mppi.goal_ik.restarts"),
+    ("mppi.goal_ik.iterations=0", "mppi.goal_ik.iterations"),
+    ("mppi.goal_ik.tol_m=0.0", "mppi.goal_ik.tol_m"),
+    ("mppi.goal_ik.max_step_rad=-1.0", "mppi.goal_ik.max_step_rad"),
+    ("mppi.goal_ik.path_points=0", "mppi.goal_ik.path_points"),
+    ("mppi.informed.guide_fade=-0.1", "mppi.informed.guide_fade"),
 ])
 def test_bad_settings_are_rejected(override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
@@ -246,7 +246,7 @@ START_Q = (0.128, 1.247, 1.095, -1.3337, 1.2029, 2.3267, 2.6123)
 def test_closed_loop_reaches_a_goal_the_others_do_not(model):
     """Through the robot loop's own tick (lockstep, MuJoCo), 3 s from rest at START_Q toward the flange pose of
     GOAL_Q: with q* (the defaults) the arm is in the 1 mm / 0.01 rad band, without self-contact; the same settings
-    with mppi.goal_ik off, and the paper's settings (PAPER_SETTINGS), end more than 0.1 m away."""
+    with mppi.goal_ik.mode off, and the paper's settings (PAPER_SETTINGS), end more than 0.1 m away."""
     from harness.closed_loop import run_closed_loop
     from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M
     from shared.goals import Goal, GoalSchedule
@@ -256,7 +256,7 @@ def test_closed_loop_reaches_a_goal_the_others_do_not(model):
     schedule = GoalSchedule([Goal(0.0, tuple(float(v) for v in pos),
                                   tuple(float(v) for v in quat_wxyz_from_rotation(rot)))])
     final = {}
-    for name, cfg in (("on", load_config()), ("off", load_config(overrides=['mppi.goal_ik="off"'])),
+    for name, cfg in (("on", load_config()), ("off", load_config(overrides=['mppi.goal_ik.mode="off"'])),
                       ("paper", load_config(overrides=PAPER_SETTINGS))):
         trace = run_closed_loop(cfg, model, schedule, 3.0, np.array(START_Q))
         final[name] = (float(trace.pos_err[-1]), float(trace.ori_err[-1]), int((trace.contacts > 0).sum()))

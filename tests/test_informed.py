@@ -1,4 +1,4 @@
-"""The informed samples (mppi.informed, solver_side/kernels/informed.py) against their NumPy twin
+"""The informed samples (mppi.informed.mode, solver_side/kernels/informed.py) against their NumPy twin
 (reference.informed_accelerations), in both precisions, and what they mean: a landing on a nearby goal moves the
 flange onto it; with the option off the rows are random."""
 
@@ -17,21 +17,22 @@ from tests.test_kernels import check_solve, random_problem
 
 # informed samples landing on the per-solve IK target: the goal-time target q* (on by default) off; the stop bound
 # off, which projects the rows after this kernel wrote them (tests/test_stop_bound.py checks that projection)
-ON = ['mppi.informed="on"', "mppi.informed_fractions=[0.5,1.0,2.0]", 'mppi.goal_ik="off"', "mppi.stop_bound=false"]
+ON = ['mppi.informed.mode="on"', "mppi.informed.fractions=[0.5,1.0,2.0]", 'mppi.goal_ik.mode="off"',
+      "mppi.stop_bound=false"]
 F32_IK_ATOL = 1e-2  # float32: the IK target after 8 iterated damped solves (goals may be unreachable) [rad]
 
 
 def informed_rows(planner: Planner, cfg, u: np.ndarray) -> np.ndarray:
     """The accelerations the informed rollouts held in the last solve (du + u, u that solve's warm start)."""
-    n = 1 + len(cfg.mppi.informed_fractions)
+    n = 1 + len(cfg.mppi.informed.fractions)
     return planner.last_samples()[1:1 + n] + u[None, :]
 
 
 @pytest.mark.parametrize("guide", [0.0, 3.0])
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_informed_rows_match_reference(precision, guide, chain, rng):
-    cfg = load_config(overrides=[*ON, f'mppi.precision="{precision}"', "mppi.ddq_max=1000.0", "safety.ddq_max=1000.0",
-                                 f"mppi.informed_guide_w={guide}"])
+    cfg = load_config(overrides=[*ON, f'mppi.kernels.precision="{precision}"', "mppi.ddq_max=1000.0",
+                                 "safety.ddq_max=1000.0", f"mppi.informed.guide_w={guide}"])
     planner = Planner(cfg, chain, "cpu")
     for _ in range(6):
         q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
@@ -50,7 +51,7 @@ def test_informed_rows_match_reference(precision, guide, chain, rng):
                                                                 guide=planner_guide(planner)),
                         u, du)  # the informed rows are costed and averaged like any sample
         else:  # compared as the displacement each acceleration makes by its time (braking: t_K; landing: f t_K)
-            t = result.horizon_s * np.array([1.0, *cfg.mppi.informed_fractions])[:, None]
+            t = result.horizon_s * np.array([1.0, *cfg.mppi.informed.fractions])[:, None]
             np.testing.assert_allclose(0.5 * t * t * a, 0.5 * t * t * expect, atol=F32_IK_ATOL)
         np.testing.assert_allclose(planner.buffers.guide.numpy(),
                                    ref.informed_target(chain, cfg, q, goal_pos, goal_rot),
@@ -78,8 +79,8 @@ def test_landing_reaches_a_nearby_goal_and_braking_stops(chain, rng):
     goal_pos = pos0 + np.array([0.02, -0.01, 0.01])
     goal_rot = rotation_from_quat_wxyz(np.array([1.0, 0.02, -0.015, 0.01])) @ rot0
     for mode, expect_good in (("on", True), ("off", False)):
-        cfg = load_config(overrides=[f'mppi.informed="{mode}"', "mppi.informed_fractions=[1.0]",
-                                     "mppi.informed_damping=0.001", 'mppi.goal_ik="off"',  # the per-solve IK
+        cfg = load_config(overrides=[f'mppi.informed.mode="{mode}"', "mppi.informed.fractions=[1.0]",
+                                     "mppi.informed.damping=0.001", 'mppi.goal_ik.mode="off"',  # the per-solve IK
                                      # unclamped on the short horizon near the goal (no stop bound either: its
                                      # speed cap falls by ddq_max x stop_bound_lag_s / 2)
                                      "mppi.ddq_max=1000.0", "safety.ddq_max=1000.0", "mppi.stop_bound=false"])
@@ -108,24 +109,24 @@ def test_rotation_vector_matches_angle_axis(rng):
 
 
 def test_bad_settings_are_rejected():
-    with pytest.raises(ConfigError, match="mppi.informed"):
-        load_config(overrides=['mppi.informed="yes"'])
-    with pytest.raises(ConfigError, match="mppi.informed"):
-        load_config(overrides=['mppi.informed="on"', 'mppi.method="conventional"'])
+    with pytest.raises(ConfigError, match="mppi.informed.mode"):
+        load_config(overrides=['mppi.informed.mode="yes"'])
+    with pytest.raises(ConfigError, match="mppi.informed.mode"):
+        load_config(overrides=['mppi.informed.mode="on"', 'mppi.method="conventional"'])
     with pytest.raises(ConfigError, match="mppi.samples"):
-        load_config(overrides=['mppi.informed="on"', "mppi.samples=5"])
-    with pytest.raises(ConfigError, match="mppi.informed_fractions"):
-        load_config(overrides=["mppi.informed_fractions=[0.0]"])
+        load_config(overrides=['mppi.informed.mode="on"', "mppi.samples=5"])
+    with pytest.raises(ConfigError, match="mppi.informed.fractions"):
+        load_config(overrides=["mppi.informed.fractions=[0.0]"])
 
 
 def test_guide_term_adds_the_joint_space_pull(chain, rng):
-    """With informed_guide_w the guide term's totals are w * sum_k gamma^k |theta_k - q_IK|^2, in their own slot
+    """With mppi.informed.guide_w the guide term's totals are w * sum_k gamma^k |theta_k - q_IK|^2, in their own slot
     ("guide" in term_breakdown); the other terms do not change; at 0 the slot stays 0."""
     q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
     totals = {}
     guide = ref.TERM_NAMES.index("guide")
     for w in (0.0, 2.0):
-        cfg = load_config(overrides=[*ON, f"mppi.informed_guide_w={w}", "mppi.informed_guide_fade=0.0"])
+        cfg = load_config(overrides=[*ON, f"mppi.informed.guide_w={w}", "mppi.informed.guide_fade=0.0"])
         planner = Planner(cfg, chain, "cpu")
         planner.set_warm_start(u)
         r = planner.solve(q, dq, goal_pos, goal_rot)

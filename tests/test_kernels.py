@@ -1,5 +1,5 @@
 """Every Warp kernel against its NumPy twin (solver_side.reference) on fresh random inputs, on every device, in
-both precisions (mppi.precision).
+both precisions (mppi.kernels.precision).
 
 The float32 and float64 kernels are one source (solver_side.kernels), so the float64 runs check the kernels' logic
 at tight tolerances; the float32 runs check that float32 carries it, against the same float64 reference, with
@@ -107,10 +107,10 @@ F32_ANGLE_ROUNDING = 2.4e-7  # half an ulp of float32 at 4 rad: a predicted join
 def float32_guide_atol(cfg, guide: np.ndarray) -> np.ndarray:
     """The guide term G = w_eff sum_k gamma^k |theta_k - q*|^2 (per sample) in float32: each angle's rounding d
     moves it by up to 2 w_eff sum_k gamma^k |theta_k - q*| d sqrt(dof) <= 2 d sqrt(dof D w_eff G) (Cauchy-Schwarz,
-    D = sum_k gamma^k, w_eff <= informed_guide_w), plus 1e-6 G of the sum's own rounding."""
+    D = sum_k gamma^k, w_eff <= mppi.informed.guide_w), plus 1e-6 G of the sum's own rounding."""
     d = float((cfg.mppi.discount ** np.arange(1, cfg.mppi.steps + 1)).sum())
     dof = len(cfg.mppi.sigma)
-    return 2 * F32_ANGLE_ROUNDING * np.sqrt(dof * d * cfg.mppi.informed_guide_w * guide) + 1e-6 * guide
+    return 2 * F32_ANGLE_ROUNDING * np.sqrt(dof * d * cfg.mppi.informed.guide_w * guide) + 1e-6 * guide
 
 
 def float32_manipulability_atol(cfg) -> float:
@@ -183,7 +183,7 @@ def check_solve(planner, cfg, result, expect, u, du):
         g = expect.term_costs[finite, guide]
         # the guide's fade w e^2 / (e^2 + f^2) carries e_cur's own float32 error (checked below) into every
         # sample: relative 2 f^2 / (e^2 + f^2) * |de| / e
-        e, f = max(expect.e_cur, 1e-12), cfg.mppi.informed_guide_fade
+        e, f = max(expect.e_cur, 1e-12), cfg.mppi.informed.guide_fade
         fade_rel = 2 * f * f / (e * e + f * f) * abs(result.e_cur - expect.e_cur) / e
         np.testing.assert_array_less(np.abs(terms[finite, guide] - g),
                                      float32_guide_atol(cfg, g) + 2 * fade_rel * g + 1e-12)
@@ -211,7 +211,7 @@ def check_solve(planner, cfg, result, expect, u, du):
 def test_solve_matches_reference(device, precision, overrides, chain, rng):
     """Per-sample costs, per-term totals, weights and u* against the reference (check_solve), for random states
     and goals; the result's u* is the warm start of the next solve."""
-    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=[*overrides, f'mppi.kernels.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     assert planner.precision == precision
     for _ in range(5):
@@ -230,7 +230,7 @@ def test_solve_matches_reference(device, precision, overrides, chain, rng):
 @pytest.mark.parametrize("mode", ["dynamic", "fixed"])
 def test_dynamic_horizon_matches_reference_across_e_cur(device, precision, mode, chain, rng):
     """e_cur (eq. 26), dt2 (eq. 27), t_K and the sampled sigma match the reference from far to at the goal."""
-    cfg = load_config(overrides=[f'horizon.mode="{mode}"', f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=[f'horizon.mode="{mode}"', f'mppi.kernels.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     seen_middle = False
     for scale in np.geomspace(1e-4, 1.0, 12):
@@ -254,14 +254,14 @@ def test_sampler_statistics(device, precision, chain, rng):
     landing fraction) have zero mean and the horizon's sigma per joint. The sampler alone: the stop bound's
     projection (tests/test_stop_bound.py) would move samples of a random state near a limit (sample 0 by 10 rad/s^2
     on CUDA once)."""
-    cfg = load_config(overrides=["mppi.samples=4096", f'mppi.precision="{precision}"', "mppi.stop_bound=false"])
+    cfg = load_config(overrides=["mppi.samples=4096", f'mppi.kernels.precision="{precision}"', "mppi.stop_bound=false"])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     result = planner.solve(q, dq, goal_pos, goal_rot)
     du = planner.last_samples()
     np.testing.assert_array_equal(du[0], 0.0)
     sigma = ref.sample_sigma(result.horizon_s, cfg)
-    first = 2 + len(cfg.mppi.informed_fractions) if cfg.mppi.informed == "on" else 1
+    first = 2 + len(cfg.mppi.informed.fractions) if cfg.mppi.informed.mode == "on" else 1
     rand = du[first:]
     n = rand.shape[0]
     assert np.all(np.abs(rand.mean(axis=0)) < 5 * sigma / math.sqrt(n))
@@ -288,7 +288,7 @@ def test_each_solve_draws_new_samples_and_a_seed_replays(device, chain, rng):
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_no_finite_sample_keeps_the_warm_start(device, precision, chain):
     """With a non-finite cost everywhere (a NaN state), u* is the warm start and the result says so."""
-    cfg = load_config(overrides=[f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=[f'mppi.kernels.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     u = np.full(chain.dof, 0.5)
     planner.set_warm_start(u)
@@ -304,7 +304,7 @@ def test_update_clamps_to_ddq_max(device, precision, chain, rng):
     """u* never leaves [-ddq_max, ddq_max] (ddq_max as the kernels' scalar type holds it: 0.2 in float32 is
     0.2000000030). The stop bound off: it keeps every sample inside +-ddq_max already (tests/test_stop_bound.py), so
     the clamp would have nothing to clamp."""
-    cfg = load_config(overrides=["mppi.ddq_max=0.2", f'mppi.precision="{precision}"', "mppi.stop_bound=false"])
+    cfg = load_config(overrides=["mppi.ddq_max=0.2", f'mppi.kernels.precision="{precision}"', "mppi.stop_bound=false"])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     planner.set_warm_start(np.full(chain.dof, 5.0))
@@ -329,8 +329,8 @@ def test_reset_zeroes_the_warm_start_and_rewinds_the_samples(device, chain, rng)
 
 
 def test_precision_picks_one_kernel_set_of_one_source(chain):
-    """mppi.precision builds the same kernel source as two Warp modules; "auto" is float64 on the CPU and float32
-    on CUDA; every device array of a planner has its precision's type, and the host side gets float64."""
+    """mppi.kernels.precision builds the same kernel source as two Warp modules; "auto" is float64 on the CPU and
+    float32 on CUDA; every device array of a planner has its precision's type, and the host side gets float64."""
     from solver_side.kernels import kernel_set
     from solver_side.device import resolve_precision
 
@@ -344,7 +344,7 @@ def test_precision_picks_one_kernel_set_of_one_source(chain):
     with pytest.raises(ValueError, match="float16"):
         kernel_set("float16")
     for precision, dtype in (("auto", wp.float64), ("float64", wp.float64), ("float32", wp.float32)):
-        planner = Planner(load_config(overrides=[f'mppi.precision="{precision}"']), chain, "cpu")
+        planner = Planner(load_config(overrides=[f'mppi.kernels.precision="{precision}"']), chain, "cpu")
         arrays = [v for o in (planner.buffers, planner.goal_ik) for v in vars(o).values()
                   if isinstance(v, wp.array) and v.dtype != wp.int32]
         assert len(arrays) > 10 and all(a.dtype == dtype for a in arrays), precision

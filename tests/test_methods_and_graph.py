@@ -50,7 +50,7 @@ def check_against_reference(planner, cfg, chain, rng, solves=4):
 @pytest.mark.parametrize("overrides", METHOD_CONFIGS)
 def test_methods_match_reference(device, precision, overrides, chain, rng):
     """Per-sample costs and per-term totals, weights, u* (test_kernels.check_solve) and the next warm start."""
-    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=[*overrides, f'mppi.kernels.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     assert planner.control_len == cfg.mppi.control_steps * chain.dof
     check_against_reference(planner, cfg, chain, rng)
@@ -62,7 +62,7 @@ def test_methods_match_reference(device, precision, overrides, chain, rng):
 def test_trajectory_kernels_match_reference(device, precision, method, chain, rng):
     """The state-update stage alone: eq. 16, the step-by-step integration, and the spline's closed form against
     the reference's quadrature, to 1e-9 (float64) or to float32's roundings at the largest value."""
-    cfg = load_config(overrides=[f'mppi.method="{method}"', "mppi.samples=16", f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=[f'mppi.method="{method}"', "mppi.samples=16", f'mppi.kernels.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     u = rng.normal(0.0, 1.0, planner.control_len)
@@ -107,8 +107,8 @@ def test_spline_reference_is_exact_on_a_constant_and_a_ramp():
 def test_graph_replay_equals_plain_launches(device, precision, method, chain, rng):
     """A sequence of solves (with a reset in the middle) gives bit-equal results as one replayed graph per solve
     and as plain launches: every per-tick input really is read from device memory at replay."""
-    plans = {g: Planner(load_config(overrides=[f'mppi.method="{method}"', f'mppi.graph="{g}"',
-                                               f'mppi.precision="{precision}"']), chain, device)
+    plans = {g: Planner(load_config(overrides=[f'mppi.method="{method}"', f'mppi.kernels.graph="{g}"',
+                                               f'mppi.kernels.precision="{precision}"']), chain, device)
              for g in ("off", "on")}
     assert all(p.precision == precision for p in plans.values())
     assert plans["on"].uses_graph and not plans["off"].uses_graph
@@ -128,7 +128,7 @@ def test_graph_replay_equals_plain_launches(device, precision, method, chain, rn
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_graph_solve_matches_reference(device, precision, chain, rng):
     """The replayed graph (not only its first, plain solve) against the reference."""
-    cfg = load_config(overrides=['mppi.graph="on"', f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=['mppi.kernels.graph="on"', f'mppi.kernels.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
     planner.solve(q, dq, goal_pos, goal_rot)  # the plain first solve, then the capture
@@ -149,8 +149,8 @@ def test_reductions_with_several_lanes_per_block():
         "chain = FR3().kinematic_chain()\n"
         "for method, block, precision in (('single_instance', 32, 'float64'), ('conventional', 64, 'float64'),\n"
         "                                 ('spline', 8, 'float64'), ('single_instance', 32, 'float32')):\n"
-        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.block_dim={block}',\n"
-        "                                 f'mppi.precision=\"{precision}\"',\n"
+        "    cfg = load_config(overrides=[f'mppi.method=\"{method}\"', f'mppi.kernels.block_dim={block}',\n"
+        "                                 f'mppi.kernels.precision=\"{precision}\"',\n"
         "                                 'mppi.samples=100', 'mppi.steps=40', 'mppi.coarse_steps=8'])\n"
         "    check_against_reference(Planner(cfg, chain, 'cpu'), cfg, chain, np.random.default_rng(7), 2)\n"
         "print('ok')\n")
@@ -162,7 +162,7 @@ def test_bad_method_names_the_field():
 
     with pytest.raises(ConfigError, match="mppi.method"):
         load_config(overrides=['mppi.method="halton"'])
-    with pytest.raises(ConfigError, match="mppi.block_dim"):
-        load_config(overrides=["mppi.block_dim=100"])
+    with pytest.raises(ConfigError, match="mppi.kernels.block_dim"):
+        load_config(overrides=["mppi.kernels.block_dim=100"])
     with pytest.raises(ConfigError, match="cost.tracking.form"):
         load_config(overrides=['cost.tracking.form="l2"'])

@@ -65,11 +65,12 @@ MOVING_CONFIGS = [
     ['cost.tracking.form="eq43"', "cost.tracking.lookahead_s=0.1"],
     ['mppi.method="conventional"', "mppi.samples=40", "mppi.steps=20", "mppi.coarse_steps=5"],
     ['mppi.method="spline"', "cost.tracking.lookahead_s=1.0"],
-    ["mppi.moving_goal_guide=true"],  # the goal-time target's guide and informed rows on a moving goal too
+    ["mppi.goal_ik.moving_goal_guide=true"],  # the goal-time target's guide and informed rows on a moving goal too
     # eq. 29 acting on every state (b3 above any e_cur): about the goal's velocity (the default), and about 0
     ["cost.damping.b3=100.0", "cost.damping.rho_v=3.0"],
-    ["cost.damping.b3=100.0", 'mppi.fusion="off"'],  # dtheta_goal from horizon_kernel (fused: the sampling kernel)
-    ["cost.damping.b3=100.0", 'mppi.fusion="full"', "cost.damping.mu=0.001"],
+    # dtheta_goal from horizon_kernel (fused: the sampling kernel)
+    ["cost.damping.b3=100.0", 'mppi.kernels.fusion="off"'],
+    ["cost.damping.b3=100.0", 'mppi.kernels.fusion="full"', "cost.damping.mu=0.001"],
     ["cost.damping.b3=100.0", "cost.damping.about_goal=false", "mppi.discount=0.9"],
     ["cost.damping.b3=100.0", "cost.damping.mu=0.5", 'mppi.method="conventional"', "mppi.samples=40",
      "mppi.steps=20", "mppi.coarse_steps=5"],
@@ -88,7 +89,7 @@ def test_moving_goal_solve_matches_reference(device, precision, overrides, chain
     if precision == "float32" and "cost.damping.b3=100.0" in overrides and \
             "cost.damping.about_goal=false" not in overrides:
         pytest.skip("float32's dtheta_goal: see the docstring")
-    cfg = load_config(overrides=[*overrides, f'mppi.precision="{precision}"'])
+    cfg = load_config(overrides=[*overrides, f'mppi.kernels.precision="{precision}"'])
     planner = Planner(cfg, chain, device)
     for _ in range(4):
         q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng, inside_limits=rng.random() < 0.7)
@@ -111,8 +112,8 @@ def test_goal_velocity_changes_the_tracking_cost_only_with_lookahead(device, cha
     totals = {}
     for lookahead in (0.25, 0.0):
         # moving_goal_guide: the guide and the informed rows as for a goal at rest, so only the lookahead differs
-        cfg = load_config(overrides=[f"cost.tracking.lookahead_s={lookahead}", 'mppi.precision="float64"',
-                                     "mppi.moving_goal_guide=true", "cost.damping.about_goal=false"])
+        cfg = load_config(overrides=[f"cost.tracking.lookahead_s={lookahead}", 'mppi.kernels.precision="float64"',
+                                     "mppi.goal_ik.moving_goal_guide=true", "cost.damping.about_goal=false"])
         planner = Planner(cfg, chain, device)
         for name, v in (("rest", None), ("zero", np.zeros(6)), ("moving", vel)):
             planner.reset()
@@ -129,15 +130,15 @@ def test_goal_velocity_changes_the_tracking_cost_only_with_lookahead(device, cha
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_a_moving_goal_gets_no_goal_time_target_guide_or_informed_rows(device, chain, rng):
-    """mppi.moving_goal_guide = false (default): for a moving goal no q* is solved, the guide slot is 0 and rows
+    """mppi.goal_ik.moving_goal_guide = false (default): for a moving goal no q* is solved, the guide slot is 0 and rows
     1.. of du are the sampler's random rows (bit-equal to a planner without informed samples, same seed); at rest
     again q* is solved. With it true, the same moving goal gets q*, a guide and informed rows."""
     q, dq, goal_pos, goal_rot, u = random_problem(chain, rng)
     vel = random_goal_velocity(rng)
     guide = ref.TERM_NAMES.index("guide")
-    plans = {name: Planner(load_config(overrides=[*extra, 'mppi.precision="float64"']), chain, device)
-             for name, extra in (("default", []), ("random", ['mppi.informed="off"', 'mppi.goal_ik="off"']),
-                                 ("guided", ["mppi.moving_goal_guide=true"]))}
+    plans = {name: Planner(load_config(overrides=[*extra, 'mppi.kernels.precision="float64"']), chain, device)
+             for name, extra in (("default", []), ("random", ['mppi.informed.mode="off"', 'mppi.goal_ik.mode="off"']),
+                                 ("guided", ["mppi.goal_ik.moving_goal_guide=true"]))}
     for p in plans.values():
         p.set_warm_start(u)
         p.solve(q, dq, goal_pos, goal_rot, vel)
@@ -162,8 +163,8 @@ def test_damping_reference_is_the_damped_pseudo_inverse_of_the_goal_velocity(dev
     damping = ref.TERM_NAMES.index("damping")
     for mu in (0.05, 0.3):
         planners = {name: Planner(load_config(overrides=[*extra, f"cost.damping.mu={mu}", "cost.damping.b3=100.0",
-                                                         f'mppi.precision="{precision}"', "mppi.samples=32",
-                                                         'mppi.informed="off"', 'mppi.goal_ik="off"']),
+                                                         f'mppi.kernels.precision="{precision}"', "mppi.samples=32",
+                                                         'mppi.informed.mode="off"', 'mppi.goal_ik.mode="off"']),
                                   chain, device)
                     for name, extra in (("about", []), ("off", ["cost.damping.about_goal=false"]),
                                         ("disabled", ["cost.damping.enabled=false"]))}

@@ -148,7 +148,7 @@ def test_eq16_elapsed_time_over_both_step_sizes_by_hand(device, chain):
     the centering term (eq. 36, w_cen = 1, no discount) with every other joint held at its centre."""
     cfg = load_config(overrides=["mppi.steps=6", "mppi.coarse_steps=2", 'horizon.mode="fixed"',
                                  "horizon.fixed_dt2_s=0.1", "mppi.discount=1.0", "cost.centering.w=1.0",
-                                 "cost.self_collision.enabled=false", 'mppi.precision="float64"'])
+                                 "cost.self_collision.enabled=false", 'mppi.kernels.precision="float64"'])
     planner = Planner(cfg, chain, device)  # float64 on CUDA too (its "auto" is float32): the times are exact here
     centre = 0.5 * (chain.lower_rad + chain.upper_rad)
     q0, dq0, u = centre.copy(), np.zeros(7), np.zeros(7)

@@ -94,7 +94,8 @@ def test_planar_config_and_per_joint_vectors():
 def test_eq41_solve_matches_reference(device, method, arm, rng):
     """The planar solve with eq. 41-42 (costs, weights, u*) matches the NumPy reference on the same samples (in
     float64 on every device: these tolerances are float64's; test_kernels checks float32)."""
-    cfg = planar_config([f'mppi.method="{method}"', "mppi.samples=64", "mppi.steps=12", 'mppi.precision="float64"'])
+    cfg = planar_config([f'mppi.method="{method}"', "mppi.samples=64", "mppi.steps=12",
+                         'mppi.kernels.precision="float64"'])
     chain = arm.kinematic_chain()
     planner = Planner(cfg, chain, device)
     for _ in range(3):
@@ -115,7 +116,7 @@ def test_eq41_solve_matches_reference(device, method, arm, rng):
 def test_eq42_terminal_cost_is_the_last_step_only(device, arm, rng):
     """With Q1 = 0 and Q2 = 1 each sample's cost is ||x_K - x_ref||^2 of its eq. 16 rollout (closed-form FK)."""
     cfg = planar_config(["mppi.samples=32", "mppi.steps=8", "cost.tracking.w_pos=0.0",
-                         "cost.tracking.w_terminal=1.0", 'mppi.precision="float64"'])
+                         "cost.tracking.w_terminal=1.0", 'mppi.kernels.precision="float64"'])
     planner = Planner(cfg, arm.kinematic_chain(), device)
     q, dq, goal = np.array(START_Q), rng.normal(0.0, 0.5, 2), np.asarray(TABLE2_GOAL)
     planner.solve(q, dq, goal, np.eye(3))

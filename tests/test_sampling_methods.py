@@ -15,7 +15,7 @@ from tests.test_kernels import random_problem
 
 CASES = {
     "single_instance": [],
-    "single_instance_informed": ['mppi.informed="on"', "mppi.informed_guide_w=0.5"],
+    "single_instance_informed": ['mppi.informed.mode="on"', "mppi.informed.guide_w=0.5"],
     "single_instance_no_network": ["cost.self_collision.enabled=false"],
     "conventional": ['mppi.method="conventional"'],
     "spline": ['mppi.method="spline"', 'horizon.mode="fixed"'],
@@ -23,8 +23,8 @@ CASES = {
 
 
 def planner_for(chain, case, fusion):
-    cfg = load_config(overrides=[*CASES[case], f'mppi.fusion="{fusion}"', "mppi.samples=16", 'mppi.graph="off"',
-                                 'mppi.precision="float64"'])
+    cfg = load_config(overrides=[*CASES[case], f'mppi.kernels.fusion="{fusion}"', "mppi.samples=16",
+                                 'mppi.kernels.graph="off"', 'mppi.kernels.precision="float64"'])
     return Planner(cfg, chain, "cpu")
 
 

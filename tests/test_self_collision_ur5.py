@@ -155,7 +155,7 @@ def test_self_collision_cost_changes_a_ur5_solve():
     term = ref.TERM_NAMES.index("self_collision")
     elbow, hit = {}, {}
     for on in (True, False):
-        planner = ur5_planner('mppi.goal_ik="off"', f"cost.self_collision.enabled={str(on).lower()}",
+        planner = ur5_planner('mppi.goal_ik.mode="off"', f"cost.self_collision.enabled={str(on).lower()}",
                               "cost.self_distance.enabled=false")
         elbow[on] = planner.solve(q, dq, goal_pos, goal_rot).ddq[2]
         hit[on] = float(np.mean(planner.last_costs()[2][:, term] > 0.0))
@@ -170,7 +170,8 @@ def test_ur5_solve_matches_reference_where_the_network_collides(device, precisio
     """From starts the network calls colliding, where eq. 34 acts on many samples and steps, a UR5 solve (the
     network's first layer along the rollouts with fusion "auto" on the CPU; per predicted state with "full")
     matches the NumPy reference term by term (tests/test_kernels.py's check_solve)."""
-    cfg = load_config(overrides=['model.robot="ur5"', f'mppi.precision="{precision}"', f'mppi.fusion="{fusion}"'])
+    cfg = load_config(overrides=['model.robot="ur5"', f'mppi.kernels.precision="{precision}"',
+                                 f'mppi.kernels.fusion="{fusion}"'])
     chain = arm.kinematic_chain()
     planner = Planner(cfg, chain, device)
     assert planner.per_state_net == (fusion == "full")
@@ -193,10 +194,10 @@ def test_ur5_solve_matches_reference_where_the_network_collides(device, precisio
 
 
 def test_ur5_goal_ik_scores_its_targets_with_the_ur5_network(net, arm, rng):
-    """The goal-time target q* (mppi.goal_ik, on by default), whose score and path check use eq. 34's network, equals
-    reference.goal_ik with the UR5's network (float64): the same choice, candidates and network hits on the path,
+    """The goal-time target q* (mppi.goal_ik.mode, on by default), whose score and path check use eq. 34's network,
+    equals reference.goal_ik with the UR5's network (float64): the same choice, candidates and network hits on the path,
     and a q* the network calls free; the network changes some restart's score (without it the scores differ)."""
-    cfg = load_config(overrides=['model.robot="ur5"', 'mppi.precision="float64"', "mppi.goal_ik_restarts=32"])
+    cfg = load_config(overrides=['model.robot="ur5"', 'mppi.kernels.precision="float64"', "mppi.goal_ik.restarts=32"])
     chain = arm.kinematic_chain()
     planner = Planner(cfg, chain, "cpu")
     acted = False

@@ -142,7 +142,7 @@ def test_the_term_brakes_a_fold_into_itself():
     term = ref.TERM_NAMES.index("self_distance")
     elbow, hit = {}, {}
     for on in (True, False):
-        planner = ur5_planner('mppi.goal_ik="off"', "cost.self_collision.enabled=false",
+        planner = ur5_planner('mppi.goal_ik.mode="off"', "cost.self_collision.enabled=false",
                               f"cost.self_distance.enabled={str(on).lower()}")
         elbow[on] = planner.solve(q, dq, goal_pos, goal_rot).ddq[2]
         hit[on] = float(np.mean(planner.last_costs()[2][:, term] > 0.0))

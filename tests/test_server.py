@@ -397,7 +397,7 @@ def test_set_fine_step_plans_as_a_planner_built_with_that_step(chain, rng, devic
     """Planner.set_fine_step(d): the next solves equal (CPU: to the last bit) those of a planner built with
     mppi.dt1_s = d (eq. 16's and eq. 27's dt1 and the sampling's horizons all follow; on CUDA the captured graph is
     captured again), on fresh random states; and back."""
-    sets = ['mppi.precision="float64"', "mppi.samples=16", "mppi.steps=16", "mppi.coarse_steps=4"]
+    sets = ['mppi.kernels.precision="float64"', "mppi.samples=16", "mppi.steps=16", "mppi.coarse_steps=4"]
     cfg = load_config(overrides=sets)
     built = Planner(load_config(overrides=[*sets, "mppi.dt1_s=0.002", "robot.period_s=0.002"]), chain, device)
     switched = Planner(cfg, chain, device)

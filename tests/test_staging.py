@@ -73,7 +73,8 @@ def test_a_planner_copies_state_and_world_in_with_one_copy(device, chain, rng, m
     (the state the device holds after the copy is the one staged, the world's count and first row too)."""
     fusions = ["off"] if device == "cpu" else ["off", "on"]
     for fusion in fusions:
-        p = Planner(load_config(overrides=[f'mppi.fusion="{fusion}"', 'mppi.graph="off"']), chain, device)
+        p = Planner(load_config(overrides=[f'mppi.kernels.fusion="{fusion}"', 'mppi.kernels.graph="off"']), chain,
+                    device)
         assert all(a.ptr >= p.buffers.staging.device_buffer.ptr for a in p.world_device)
         assert isinstance(p.world_device, WorldDevice) and p.world_device.kind.shape == (W_MAX,)
         q, dq, goal_pos, goal_rot, _ = random_problem(chain, rng)
@@ -98,5 +99,5 @@ def test_a_planner_copies_state_and_world_in_with_one_copy(device, chain, rng, m
 
 
 def test_fused_on_the_cpu_has_no_copy_in_and_one_allocation(chain):
-    p = Planner(load_config(overrides=['mppi.fusion="on"']), chain, "cpu")
+    p = Planner(load_config(overrides=['mppi.kernels.fusion="on"']), chain, "cpu")
     assert not p.buffers.staging.separate and "copy in" not in [s.name for s in p.stages()]

@@ -32,7 +32,7 @@ def near_limit_state(chain, rng):
 def test_projection_matches_reference(device, precision, method, chain, rng):
     """stop_bound_kernel against reference.project_first_step on random states, warm starts and offsets: only the
     first control step changes, and a sample already inside the box keeps its offset bit for bit."""
-    cfg = load_config(overrides=[f'mppi.precision="{precision}"', f'mppi.method="{method}"',
+    cfg = load_config(overrides=[f'mppi.kernels.precision="{precision}"', f'mppi.method="{method}"',
                                  "mppi.samples=64", "mppi.steps=16", "mppi.coarse_steps=4"])
     planner = Planner(cfg, chain, device)
     bound = planner.stop_bound

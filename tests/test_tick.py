@@ -148,8 +148,8 @@ def test_auto_probe_picks_wait_for_a_fast_solver_and_sizes_latest_for_a_slow_one
     assert "scheme latest" in capsys.readouterr().out
     # the probe's states came before tick 0: the loop's first state is seq 17
     assert min(k for k in slow.states if k > 16) == 17
-    # a first answer whose solve took 20 ms (its goal's target, mppi.goal_ik, as every new goal's first solve) sizes
-    # the watchdog past a goal change's gap: 2 x (20 ms + the median round trip)
+    # a first answer whose solve took 20 ms (its goal's target, mppi.goal_ik.mode, as every new goal's first solve)
+    # sizes the watchdog past a goal change's gap: 2 x (20 ms + the median round trip)
     ik = DelayedLink(0, sleep_s=0.003, first_solve_us=20000.0)
     loop, s = run_loop(model, ik, duration_s=0.1)
     r, p = s["robot"], s["robot"]["probe"]

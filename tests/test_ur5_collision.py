@@ -32,7 +32,7 @@ def test_ur5_collision_term_matches_reference(precision, chain, rng):
     kernels' collision totals per sample match the NumPy twin's, and (float64) the whole solve does. The
     manipulability term (eq. 35) is off here: on random UR5 states it differed from the twin by up to 2.4e-9 of
     its value (SIMPPI_TEST_SEED=1664788961, dev), above the whole-solve check's 1e-10; that is not this term's."""
-    cfg = load_config(overrides=[*UR5_CFG, f'mppi.precision="{precision}"', "mppi.samples=64",
+    cfg = load_config(overrides=[*UR5_CFG, f'mppi.kernels.precision="{precision}"', "mppi.samples=64",
                                  "cost.manipulability.enabled=false"])
     planner = Planner(cfg, chain, "cpu")
     assert planner.spheres is not None and planner.buffers.collision.on == 1

@@ -112,7 +112,7 @@ def fig10(r: Runner, sz: Sizes) -> dict:
                   "without velocity' send the reference point alone (the goal of every step is where the "
                   "reference is now), as before goal_vel existed: the arm then trails the reference.",
                   "With the defaults a moving goal gets no goal-time target, guide term or informed samples "
-                  "(mppi.moving_goal_guide = false): those rows are random samples while the reference moves.",
+                  "(mppi.goal_ik.moving_goal_guide = false): those rows are random samples while the reference moves.",
                   "Rows 'defaults': simppi's defaults (N = 128, K = 64, dynamic horizon, gamma = 0.99), with "
                   "eq. 29's damping about the goal's velocity (cost.damping.about_goal, not in the paper: it damps "
                   "dtheta - J^+ goal_vel, the joint velocity beyond the damped minimum-norm one that carries the "

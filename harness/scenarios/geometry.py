@@ -19,7 +19,7 @@ from shared.config import Config
 
 SAFE_SEARCH_STEP_M = 0.01  # radial step of the nearest-safe-pose search
 SAFE_SEARCH_MAX_M = 0.35
-SAFE_SEARCH_IK_STEP_RAD = 0.1  # the search's largest IK step (the goal-time target's is mppi.goal_ik_max_step_rad)
+SAFE_SEARCH_IK_STEP_RAD = 0.1  # the search's largest IK step (the goal-time target's is mppi.goal_ik.max_step_rad)
 
 
 def scene_world(scene: list[dict]):
@@ -94,8 +94,8 @@ def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m
     (POS_BAND_M, ORI_BAND_RAD) of goal + s u, whose link spheres are clear of every obstacle of ``scene``
     (clearance >= clearance_m at t = 0) and which the arm's self-collision network calls free. Searched on the 26
     directions u of a 3 x 3 x 3 grid and s = 0, step_m, ..., max_m, each target by the goal-time target's damped
-    least-squares IK (solver_side.reference.dls_ik: mppi.goal_ik_iterations, goal_ik_damping and
-    goal_ik_limit_margin_rad of ``cfg``, default configuration if None; steps of at most ``ik_step_rad``) from
+    least-squares IK (solver_side.reference.dls_ik: mppi.goal_ik.iterations, damping and
+    limit_margin_rad of ``cfg``, default configuration if None; steps of at most ``ik_step_rad``) from
     ``starts`` and ``restarts`` fixed random configurations, with the chain and the network of ``robot``.
     (inf, None) if none is found."""
     from shared.config import load_config
@@ -112,12 +112,12 @@ def nearest_safe_distance(scene: list[dict], goal_pos, goal_quat, starts, step_m
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     radii = np.arange(0.0, max_m + 1e-9, step_m)
     targets = (goal_pos + radii[:, None, None] * dirs[None, :, :]).reshape(-1, 3)  # (T, 3)
-    margin = m.goal_ik_limit_margin_rad
+    margin = m.goal_ik.limit_margin_rad
     lo, hi = chain.lower_rad + margin, chain.upper_rad - margin
     seeds = np.vstack([np.atleast_2d(np.asarray(starts, dtype=np.float64)),
                        np.random.default_rng(seed).uniform(lo, hi, (restarts, chain.dof))])
     q0 = np.repeat(seeds[None], len(targets), axis=0)  # (T, S, dof)
-    q = ref.dls_ik(chain, q0, targets[:, None, :], goal_rot, m.goal_ik_iterations, m.goal_ik_damping, ik_step_rad,
+    q = ref.dls_ik(chain, q0, targets[:, None, :], goal_rot, m.goal_ik.iterations, m.goal_ik.damping, ik_step_rad,
                    margin)
     rot, tip, _, _ = ref.forward_kinematics_with_joints(chain, q)
     ok = (np.linalg.norm(targets[:, None, :] - tip, axis=-1) < POS_BAND_M) & (

@@ -5,7 +5,8 @@ One file configures both sides; each side reads the tables it owns. A value is v
 would be valid, before anything moves. One module per owner:
 
     shared/config/model.py    [model]            both sides: the arm, its controlled frame and limit set
-    shared/config/mppi.py     [mppi] [horizon]   solver: samples, steps, noise, temperature (Algorithm 2, eq. 24-27)
+    shared/config/mppi.py     [mppi] [horizon]   solver: samples, steps, noise, temperature (Algorithm 2, eq. 24-27);
+                                                 [mppi.informed] [mppi.goal_ik] [mppi.kernels] its sub-tables
     shared/config/cost.py     [cost.*]           solver: tracking eq. 28, damping eq. 29, limits eq. 31-33,
                                                  self-collision eq. 34, manipulability eq. 35, centering eq. 36-37,
                                                  obstacles and self-distance (not in the paper)
@@ -26,7 +27,8 @@ from shared.config.cost import (CenteringCost, CollisionCost, CostConfig, Dampin
                                 SelfCollisionCost, SelfDistanceCost, TRACKING_FORMS, TrackingCost)
 from shared.config.loader import load_config, parse_override, read_toml
 from shared.config.model import ModelConfig
-from shared.config.mppi import FUSIONS, PRECISIONS, SAMPLING_METHODS, SPLINE_KNOTS, HorizonConfig, MPPIConfig
+from shared.config.mppi import (FUSIONS, MOVED_KEYS, PRECISIONS, SAMPLING_METHODS, SPLINE_KNOTS, GoalIKConfig,
+                                HorizonConfig, InformedConfig, KernelsConfig, MPPIConfig)
 from shared.config.presets import (PAPER_SETTINGS, PLANAR_DEFAULTS, PRESETS_DIR, STORM_LIKE, planar_config,
                                    preset, preset_names, preset_path)
 from shared.config.robot import SCHEMES, LawConfig, RobotConfig, check_law_stability
@@ -36,11 +38,11 @@ from shared.config.whole import Config
 from shared.errors import ConfigError, known_keys
 
 __all__ = [
-    "AUTH_MODES", "AUTO_OFF_ON", "FUSIONS", "IPC_PATH_MAX", "NJ", "PAPER_SETTINGS", "PLANAR_DEFAULTS", "PRECISIONS",
-    "PRESETS_DIR", "SAMPLING_METHODS", "SCHEMES", "SPLINE_KNOTS", "STORM_LIKE", "TRACKING_FORMS", "BrakeConfig",
-    "CenteringCost", "CollisionCost", "Config", "ConfigError", "CostConfig", "DampingCost", "FrankaConfig",
-    "HorizonConfig", "LawConfig", "LimitCost", "MPPIConfig", "ManipulabilityCost", "ModelConfig", "PlantConfig",
-    "RobotConfig", "SafetyConfig", "SelfCollisionCost", "SelfDistanceCost", "ServerConfig", "TrackingCost",
-    "check_law_stability", "check_vector", "known_keys", "load_config", "parse_override", "planar_config", "preset",
-    "preset_names", "preset_path", "read_toml"
+    "AUTH_MODES", "AUTO_OFF_ON", "FUSIONS", "IPC_PATH_MAX", "MOVED_KEYS", "NJ", "PAPER_SETTINGS", "PLANAR_DEFAULTS",
+    "PRECISIONS", "PRESETS_DIR", "SAMPLING_METHODS", "SCHEMES", "SPLINE_KNOTS", "STORM_LIKE", "TRACKING_FORMS",
+    "BrakeConfig", "CenteringCost", "CollisionCost", "Config", "ConfigError", "CostConfig", "DampingCost",
+    "FrankaConfig", "GoalIKConfig", "HorizonConfig", "InformedConfig", "KernelsConfig", "LawConfig", "LimitCost",
+    "MPPIConfig", "ManipulabilityCost", "ModelConfig", "PlantConfig", "RobotConfig", "SafetyConfig",
+    "SelfCollisionCost", "SelfDistanceCost", "ServerConfig", "TrackingCost", "check_law_stability", "check_vector",
+    "known_keys", "load_config", "parse_override", "planar_config", "preset", "preset_names", "preset_path", "read_toml"
 ]

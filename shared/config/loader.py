@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Iterable, get_type_hints
 
 from shared.arms import arms, register_arm_file
+from shared.config.mppi import MOVED_KEYS
 from shared.config.whole import Config
 from shared.errors import ConfigError, known_keys
 
@@ -19,6 +20,11 @@ def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
         raise ConfigError(prefix or "config", data, "a table")
     hints = get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
+    if prefix == "mppi":  # a key of the flat [mppi] of before its sub-tables: name where it went
+        for key, value in data.items():
+            if key in MOVED_KEYS and not (key in names and isinstance(value, dict)):
+                raise ConfigError(f"mppi.{key}", value, f"mppi.{MOVED_KEYS[key]} (mppi.{key} is now "
+                                  f"mppi.{MOVED_KEYS[key]})")
     unknown = sorted(set(data) - names)
     if unknown:
         key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]

@@ -1,5 +1,5 @@
 """Warp kernels of the single-instance MPPI solve; the same kernels run on ``cpu`` and ``cuda``, built for float32
-or float64 from the same source (``mppi.precision``).
+or float64 from the same source (``mppi.kernels.precision``).
 
 Every kernel module is written against the types of :mod:`solver_side.kernels.dtypes` (``scalar``, ``vec3``,
 ``mat33``, and the vectors and structs built from them; never ``wp.float64``, ``wp.vec3d`` and the like, which

@@ -84,7 +84,7 @@ class CostParams:
     w_cen: scalar
     w_guide: scalar  # weight of the joint-space guide term (0: off; kernels/informed.py, kernels/goal_ik.py)
     guide_fade: scalar  # e_cur scale of its fade (0: no fade; guide_weight)
-    guide_moving: int  # 1: the guide acts on a moving goal too (mppi.moving_goal_guide); 0: only on one at rest
+    guide_moving: int  # 1: the guide acts on a moving goal too (mppi.goal_ik.moving_goal_guide); 0: only on one at rest
     discount: scalar
     fine_steps: int  # K1
     steps: int  # K
@@ -119,9 +119,9 @@ def make_cost_params(cfg: Config) -> CostParams:
     p.mani_reference = c.manipulability.reference
     p.centering_on = int(c.centering.enabled)
     p.w_cen = c.centering.w
-    p.w_guide = cfg.mppi.informed_guide_w if "on" in (cfg.mppi.informed, cfg.mppi.goal_ik) else 0.0
-    p.guide_fade = cfg.mppi.informed_guide_fade
-    p.guide_moving = int(cfg.mppi.moving_goal_guide)
+    p.w_guide = cfg.mppi.informed.guide_w if "on" in (cfg.mppi.informed.mode, cfg.mppi.goal_ik.mode) else 0.0
+    p.guide_fade = cfg.mppi.informed.guide_fade
+    p.guide_moving = int(cfg.mppi.goal_ik.moving_goal_guide)
     p.discount = cfg.mppi.discount
     p.fine_steps = cfg.mppi.fine_steps
     p.steps = cfg.mppi.steps
@@ -132,7 +132,7 @@ def make_cost_params(cfg: Config) -> CostParams:
 @wp.func
 def guide_weight(p: CostParams, e_cur: scalar) -> scalar:
     """Weight of the guide term w_guide |theta - q_target|^2 for the measured e_cur (eq. 26): w_guide
-    e^2 / (e^2 + fade^2), or w_guide with guide_fade = 0 (mppi.informed_guide_fade)."""
+    e^2 / (e^2 + fade^2), or w_guide with guide_fade = 0 (mppi.informed.guide_fade)."""
     if p.guide_fade <= ZERO:
         return p.w_guide
     return p.w_guide * e_cur * e_cur / (e_cur * e_cur + p.guide_fade * p.guide_fade)

@@ -1,8 +1,8 @@
-"""The goal-time joint target q* (mppi.goal_ik; a choice of simppi, not in the paper): solved once per goal.
+"""The goal-time joint target q* (mppi.goal_ik.mode; a choice of simppi, not in the paper): solved once per goal.
 
 When the goal changes, a multi-start damped least-squares IK runs for it, one thread per restart
 (``goal_ik_kernel``): restart 0 starts from the measured q, the others from fixed configurations drawn uniformly
-inside the limits less the margin (the planner draws them once, from ``mppi.goal_ik_seed``, so a lockstep run stays
+inside the limits less the margin (the planner draws them once, from ``mppi.goal_ik.seed``, so a lockstep run stays
 deterministic). Each iteration is the damped least-squares step of kernels/informed.py,
 q += J^T (J J^T + mu^2 I)^-1 e_6d (e_6d = goal position - position, and the rotation vector of R_goal R^T), its
 largest joint entry scaled down to ``max_step``, then projected into the limits less ``limit_margin``.
@@ -66,18 +66,18 @@ class GoalIkParams:
 def make_goal_ik_params(cfg: Config) -> GoalIkParams:
     m = cfg.mppi
     p = GoalIkParams()
-    p.damping = m.goal_ik_damping
-    p.iterations = m.goal_ik_iterations
-    p.max_step = m.goal_ik_max_step_rad
-    p.limit_margin = m.goal_ik_limit_margin_rad
-    p.tol_pos = m.goal_ik_tol_m
-    p.tol_rot = m.goal_ik_tol_rad
-    p.w_margin = m.goal_ik_w_margin
-    p.margin_ref = m.goal_ik_margin_ref_rad
-    p.w_mani = m.goal_ik_w_mani
-    p.mani_ref = m.goal_ik_mani_ref
-    p.w_path = m.goal_ik_w_path
-    p.path_points = m.goal_ik_path_points
+    p.damping = m.goal_ik.damping
+    p.iterations = m.goal_ik.iterations
+    p.max_step = m.goal_ik.max_step_rad
+    p.limit_margin = m.goal_ik.limit_margin_rad
+    p.tol_pos = m.goal_ik.tol_m
+    p.tol_rot = m.goal_ik.tol_rad
+    p.w_margin = m.goal_ik.w_margin
+    p.margin_ref = m.goal_ik.margin_ref_rad
+    p.w_mani = m.goal_ik.w_mani
+    p.mani_ref = m.goal_ik.mani_ref
+    p.w_path = m.goal_ik.w_path
+    p.path_points = m.goal_ik.path_points
     p.use_net = int(cfg.cost.self_collision.enabled)
     return p
 

@@ -128,7 +128,7 @@ def store_step_times(p: HorizonParams, dt2: scalar, step_time: wp.array(dtype=sc
 def horizon_kernel(chain: Chain, p: HorizonParams, state: wp.array(dtype=scalar),
                    step_time: wp.array(dtype=scalar), result: wp.array(dtype=scalar)):
     """One thread: FK of the measured state, e_cur (eq. 26), dt2 (eq. 27), t_k = elapsed time of step k.
-    (mppi.fusion = "off"; otherwise sampling.horizon_sampling_kernel does this in the sampling kernel.)"""
+    (mppi.kernels.fusion = "off"; otherwise sampling.horizon_sampling_kernel does this in the sampling kernel.)"""
     e_cur = measured_e_cur(chain, p, state)
     dt2 = dynamic_dt2(e_cur, p)
     t = store_step_times(p, dt2, step_time)

@@ -9,7 +9,7 @@ predicted cost (the same eq. 16 rollout and eq. 18 cost as every sample) is lowe
   least-squares steps q += J^T (J J^T + mu^2 I)^-1 e_6d (J the flange Jacobian at q; e_6d = goal position -
   position, and the rotation vector of R_goal R^T, world axes), each projected into the joint limits less
   ``limit_margin``. One step is the linearised task-space PD; more steps correct the linearisation, which over a
-  rotation of a radian or more misses the goal by centimetres. With ``mppi.goal_ik = "on"`` q_IK is instead the
+  rotation of a radian or more misses the goal by centimetres. With ``mppi.goal_ik.mode = "on"`` q_IK is instead the
   goal-time target q* (kernels/goal_ik.py), solved once per goal and read from ``guide``.
 
 Each acceleration is clamped to +-ddq_max and stored as du = a - u (u the warm start), so the rollout holds a.
@@ -38,18 +38,18 @@ class InformedParams:
     ddq_max: scalar  # clamp of each informed acceleration
     iterations: int  # damped least-squares IK steps
     limit_margin: scalar  # the IK target is kept this far inside the joint limits [rad]
-    fixed_target: int  # 1: land on the goal-time q* already in ``guide`` (mppi.goal_ik), no per-solve IK
-    moving: int  # 1: also for a moving goal (mppi.moving_goal_guide); 0: a moving goal's rows stay random
+    fixed_target: int  # 1: land on the goal-time q* already in ``guide`` (mppi.goal_ik.mode), no per-solve IK
+    moving: int  # 1: also for a moving goal (mppi.goal_ik.moving_goal_guide); 0: a moving goal's rows stay random
 
 
 def make_informed_params(cfg: Config) -> InformedParams:
     p = InformedParams()
-    p.damping = cfg.mppi.informed_damping
+    p.damping = cfg.mppi.informed.damping
     p.ddq_max = cfg.mppi.ddq_max
-    p.iterations = cfg.mppi.informed_iterations
-    p.limit_margin = cfg.mppi.informed_limit_margin_rad
-    p.fixed_target = int(cfg.mppi.goal_ik == "on")
-    p.moving = int(cfg.mppi.moving_goal_guide)
+    p.iterations = cfg.mppi.informed.iterations
+    p.limit_margin = cfg.mppi.informed.limit_margin_rad
+    p.fixed_target = int(cfg.mppi.goal_ik.mode == "on")
+    p.moving = int(cfg.mppi.goal_ik.moving_goal_guide)
     return p
 
 
@@ -161,9 +161,9 @@ def informed_rows(chain: Chain, p: InformedParams, state: wp.array(dtype=scalar)
                   result: wp.array(dtype=scalar), fractions: wp.array(dtype=scalar),
                   du: wp.array2d(dtype=scalar), guide: wp.array(dtype=scalar)):
     """One thread: du[1] = braking - u, du[1 + i] = landing at fractions[i] * t_K - u (module docstring);
-    guide = the IK target q_IK (read by the rollout's guide term, mppi.informed_guide_w); with p.fixed_target the
+    guide = the IK target q_IK (read by the rollout's guide term, mppi.informed.guide_w); with p.fixed_target the
     target is read from guide (the goal-time q*) instead. A moving goal leaves du untouched (random samples)
-    unless p.moving (mppi.moving_goal_guide)."""
+    unless p.moving (mppi.goal_ik.moving_goal_guide)."""
     dof = chain.dof
     if p.moving == 0 and goal_moving(state, dof) != 0:
         return

@@ -78,7 +78,8 @@ def goal_angular_velocity(state: wp.array(dtype=scalar), dof: int) -> vec3:
 
 @wp.func
 def goal_moving(state: wp.array(dtype=scalar), dof: int) -> int:
-    """1 if the goal moves (some entry of its velocity goal_vel is not zero), else 0 (mppi.moving_goal_guide)."""
+    """1 if the goal moves (some entry of its velocity goal_vel is not zero), else 0
+    (mppi.goal_ik.moving_goal_guide)."""
     moving = int(0)
     for i in range(6):
         if state[2 * dof + 12 + i] != scalar(0.0):

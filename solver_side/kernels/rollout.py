@@ -7,7 +7,7 @@ in how they predict the joint trajectory:
 - conventional MPPI (Algorithm 1) and spline sampling: a trajectory kernel writes (theta, dtheta) per step first
   (``integrate_sequence_kernel``, ``spline_trajectory_kernel``), then ``rollout_trajectory_kernel`` costs it.
 
-With mppi.fusion on, ``rollout_reduce_kernel`` and ``rollout_trajectory_reduce_kernel`` replace the last two and
+With mppi.kernels.fusion on, ``rollout_reduce_kernel`` and ``rollout_trajectory_reduce_kernel`` replace the last two and
 update.reduce_kernel: one block per sample, whose lanes cost its steps (strided), keep their own per-term sums and
 finish the sample's eq. 18 and eq. 24 in one tile reduction (update.finish_sample), so the per-step terms are no
 longer read back by another kernel (they are still stored, for diagnostics).
@@ -121,12 +121,12 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
     t_k is eq. 16: theta = theta_0 + t_k dtheta_0 + t_k^2/2 a_n, dtheta = dtheta_0 + t_k a_n.
 
     The self-collision logit comes from rollout_preactivation_kernel's terms, or with ``per_state_net`` from the
-    network evaluated on theta (no preactivation kernel: mppi.fusion, self_collision.py says what each costs).
+    network evaluated on theta (no preactivation kernel: mppi.kernels.fusion, self_collision.py says what each costs).
 
-    With p.w_guide > 0 (mppi.informed_guide_w, not in the paper) the guide term is
+    With p.w_guide > 0 (mppi.informed.guide_w, not in the paper) the guide term is
     gamma^k w(e_cur) |theta - q_target|^2, q_target = guide: the informed kernel's IK target of this solve, or the
-    goal-time q* (mppi.goal_ik, kernels/goal_ik.py); w(e_cur) = costs.guide_weight; 0 for a moving goal unless
-    mppi.moving_goal_guide.
+    goal-time q* (mppi.goal_ik.mode, kernels/goal_ik.py); w(e_cur) = costs.guide_weight; 0 for a moving goal unless
+    mppi.goal_ik.moving_goal_guide.
     """
     dof = chain.dof
     t = step_time[k]
@@ -144,7 +144,7 @@ def single_instance_step(chain: Chain, p: CostParams, net: NetParams, col: Colli
     tau = goal_lookahead(p, t)  # a moving goal, taken where it will be at this step (cost.tracking.lookahead_s)
     v = step_terms(chain, p, col, theta, dtheta, goal_position_at(state, dof, tau), goal_rotation_at(state, dof, tau),
                    e_cur, n, k, stride_w, margin)
-    if p.w_guide > ZERO and (p.guide_moving != 0 or goal_moving(state, dof) == 0):  # mppi.moving_goal_guide
+    if p.w_guide > ZERO and (p.guide_moving != 0 or goal_moving(state, dof) == 0):  # mppi.goal_ik.moving_goal_guide
         dist = ZERO
         for j in range(dof):
             dist += (theta[j] - guide[j]) * (theta[j] - guide[j])

@@ -2,7 +2,7 @@
 control step (conventional, spline knots); sample 0 is zero.
 
 Two kernels draw the same numbers: ``sample_offsets`` reads this solve's horizon t_K from the result that
-horizon.horizon_kernel wrote (mppi.fusion = "off"); ``horizon_sampling_kernel`` computes eq. 26-27 itself and
+horizon.horizon_kernel wrote (mppi.kernels.fusion = "off"); ``horizon_sampling_kernel`` computes eq. 26-27 itself and
 then samples, one kernel where there were two (the only thing the samples need from the horizon is t_K, which sets
 sigma; every thread computes it, which costs a GPU no time and a one-lane CPU block one FK).
 """

@@ -4,7 +4,7 @@ The kernels are block reductions (``wp.launch_tiled``): on CUDA the lanes of a b
 them with tile reductions; on the CPU a block has one lane, which then loops over everything. The control being
 optimised is a flat vector of M = control_steps * dof accelerations (M = dof for single-instance sampling).
 
-``reduce_kernel`` sums the per-step terms that a rollout kernel stored (mppi.fusion = "off"); with fusion the
+``reduce_kernel`` sums the per-step terms that a rollout kernel stored (mppi.kernels.fusion = "off"); with fusion the
 rollout kernels sum their own steps and finish each sample with :func:`finish_sample` (rollout.py).
 ``update_host_kernel`` is ``update_kernel`` that also writes the whole result into the host's buffer (pinned on
 CUDA), so that no copy follows it.
