@@ -82,6 +82,18 @@ def test_a_result_under_other_defaults_is_marked_stale(tmp_path):
     assert "were not recorded" in sections[titles["fig10"]]
 
 
+def test_a_default_recorded_under_its_old_key_is_compared_under_its_new_one():
+    """A result recorded before [mppi]'s sub-tables ("fr3:mppi.goal_ik_restarts") is checked against today's
+    "fr3:mppi.goal_ik.restarts": stale when that value differs, not when it agrees, and named by its new key."""
+    now = runner.defaults_snapshot()
+    assert runner.current_key("ur5:mppi.informed") == "ur5:mppi.informed.mode"
+    assert runner.current_key("fr3:mppi.samples") == "fr3:mppi.samples"
+    same = {"fr3:mppi.goal_ik_restarts": now["fr3:mppi.goal_ik.restarts"], "fr3:mppi.fusion": now[
+        "fr3:mppi.kernels.fusion"]}
+    assert runner.stale_fields(same) == []
+    assert runner.stale_fields(dict(same, **{"fr3:mppi.goal_ik_restarts": "1"})) == ["fr3:mppi.goal_ik.restarts"]
+
+
 def test_unknown_experiment_fails_before_running(capsys):
     """A misspelt experiment name exits with status 2 and lists the valid ones."""
     assert cli.main(["fig99", "--out", "/nonexistent"]) == 2

@@ -19,7 +19,7 @@ import numpy as np
 
 from harness.closed_loop import Trace, first_time_below_for_good, run_closed_loop
 from robot_side.tracking import ORI_BAND_RAD, POS_BAND_M, final_entry, settled
-from shared.config import load_config
+from shared.config import MOVED_KEYS, load_config
 from shared.config import planar_config
 
 
@@ -150,11 +150,23 @@ def defaults_snapshot() -> dict[str, str]:
 
 
 def stale_fields(recorded) -> list[str] | None:
-    """The default values that changed since a result was measured ([] if none; None if it recorded none)."""
+    """The default values that changed since a result was measured ([] if none; None if it recorded none). A key
+    recorded under its old name ([mppi]'s flat keys before its sub-tables, shared.config.mppi.MOVED_KEYS) is
+    compared under its new one."""
     if not isinstance(recorded, dict):
         return None
     now = defaults_snapshot()
-    return [k for k, v in recorded.items() if k in now and now[k] != v]
+    return [k for k, v in ((current_key(k), v) for k, v in recorded.items()) if k in now and now[k] != v]
+
+
+def current_key(key: str) -> str:
+    """A recorded "arm:section.field" key as it is named today ("fr3:mppi.goal_ik_restarts" ->
+    "fr3:mppi.goal_ik.restarts")."""
+    arm, sep, dotted = key.rpartition(":")
+    section, _, name = dotted.partition(".")
+    if section == "mppi" and name in MOVED_KEYS:
+        return f"{arm}{sep}mppi.{MOVED_KEYS[name]}"
+    return key
 
 
 def constant(pos, rot) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
