@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from shared.config import (MOVED_KEYS, PAPER_SETTINGS, PLANAR_DEFAULTS, STORM_LIKE, Config, GoalIKConfig,
-                           InformedConfig, KernelsConfig, load_config, parse_override, preset, preset_names,
+                           InformedConfig, KernelsConfig, MPPIConfig, load_config, parse_override, preset, preset_names,
                            preset_path)
 from shared.config.presets import toml_value
 from shared.errors import ConfigError
@@ -205,6 +205,15 @@ def test_the_checks_across_mppi_and_its_sub_tables(overrides, field):
     with pytest.raises(ConfigError) as err:
         load_config(overrides=overrides)
     assert err.value.field == field
+
+
+@pytest.mark.parametrize("name", ["informed", "goal_ik", "kernels"])
+def test_a_sub_table_built_in_code_must_be_its_dataclass(name):
+    """MPPIConfig(informed="on") (the flat form, in Python) is a ConfigError naming mppi.informed, not an
+    AttributeError from deep inside the checks."""
+    with pytest.raises(ConfigError) as err:
+        MPPIConfig(**{name: "on"})
+    assert err.value.field == f"mppi.{name}" and f"[mppi.{name}] table" in err.value.valid
 
 
 def test_sub_tables_as_toml_tables_and_dotted_keys(tmp_path):
