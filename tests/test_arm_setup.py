@@ -316,7 +316,7 @@ def test_cylinders_and_a_frame_named_twice_are_handled():
 
 def test_eq35s_reference_is_the_arms_own_manipulability_scale(derived):
     """The written arm file sets cost.manipulability.reference to the arm's manipulability at the quantile where
-    the FR3 has its 0.03 (and mppi.goal_ik_mani_ref in the FR3's ratio); the same rule gives the FR3 its 0.03 to
+    the FR3 has its 0.03 (and mppi.goal_ik.mani_ref in the FR3's ratio); the same rule gives the FR3 its 0.03 to
     within sampling, and the Z1 (a small arm: 0.03 is above its 0.95 quantile) a reference several times smaller."""
     from harness.arm_setup.pipeline import MANIPULABILITY_QUANTILE, manipulability_reference
     from harness.random_goals import goal_min_manipulability
@@ -328,7 +328,7 @@ def test_eq35s_reference_is_the_arms_own_manipulability_scale(derived):
     reference = manipulability_reference(xarm)
     cfg = load_config(overrides=[f'model.arm="{out / "arm.toml"}"'])
     assert cfg.cost.manipulability.reference == reference == report["manipulability"]["reference"]
-    assert cfg.mppi.goal_ik_mani_ref == pytest.approx(reference * 0.05 / 0.03, rel=1e-2)
+    assert cfg.mppi.goal_ik.mani_ref == pytest.approx(reference * 0.05 / 0.03, rel=1e-2)
     assert goal_min_manipulability(cfg) == pytest.approx(reference * 0.05 / 0.03)
     assert any(line.startswith("eq. 35's scale") for line in lines)
     assert manipulability_reference(FR3()) == pytest.approx(0.03, rel=0.1)

@@ -15,7 +15,7 @@ Four steps, each with a progress line, then a report (DIR/report.json, DIR/repor
    (derived.link_spheres_plant, also derived.link_spheres unless ``--mesh-spheres`` fits the meshes themselves) and
    the fixed base (derived.base_spheres_plant).
 
-Then eq. 35's scale (:func:`manipulability_reference`): cost.manipulability.reference and mppi.goal_ik_mani_ref
+Then eq. 35's scale (:func:`manipulability_reference`): cost.manipulability.reference and mppi.goal_ik.mani_ref
 (the FR3's 0.03 and 0.05) set to the arm's own manipulability at the quantile where the FR3 has 0.03, in the
 written file's [config] (unless the arm file sets them). DIR then holds arm.toml (the arm file with start_q, its
 [derived] paths and that [config] filled in, paths relative to DIR),
@@ -360,7 +360,7 @@ def scale_config(af, reference: float) -> tuple[tuple[str, float], ...]:
 
     own = {k for k, _ in af.config}
     entries = (("cost.manipulability.reference", reference),
-               ("mppi.goal_ik_mani_ref", float(f"{reference * GOAL_MANIPULABILITY_OVER_REFERENCE:.3g}")))
+               ("mppi.goal_ik.mani_ref", float(f"{reference * GOAL_MANIPULABILITY_OVER_REFERENCE:.3g}")))
     return tuple((k, v) for k, v in entries if k not in own)
 
 
