@@ -8,9 +8,9 @@ arm's joint limits (``model.robot``: the FR3 by default; ``--set 'model.robot="u
 for an arm file's) and kept only if it is free of self-collision by the exact check
 (shared.self_collision.CollisionChecker, clearance >= --clearance), clear of the joint limits where the arm has no
 other way to the pose (--limit-margin; 'auto', the default: :func:`goal_limit_margins`, 0 for the shipped arms), at
-least --self-clearance clear by the robot's own self-distance spheres (robot_side/self_guard.py; default 'auto':
-where the solver's self-distance term begins, since a goal inside the robot's self-distance margin is one its brake
-would not let the arm settle at; 0: no such check), well-conditioned (manipulability sqrt(det(J J^T)) >=
+least --self-clearance clear by the robot's own self-distance spheres (robot_side/self_guard.py; default 0, no such
+check; 'auto': where the solver's self-distance term begins, since a goal inside the robot's self-distance margin is
+one its brake would not let the arm settle at), well-conditioned (manipulability sqrt(det(J J^T)) >=
 --min-manipulability at q; 'auto', the default: :func:`goal_min_manipulability`, 0.05 for the shipped arms) and
 clear of the base (the frame at least --min-radius from the base's z axis and --min-height above the floor). Any
 orientation: the goal's rotation is whatever q gives. The goals are held --hold s each, one after the other, in one
@@ -347,9 +347,10 @@ def main(argv: list[str] | None = None) -> int:
                    "a turn of an arm of at most 6 joints, else 0 (0 for the shipped arms)")
     p.add_argument("--clearance", type=float, default=0.0, help="exact self-collision distance at the goal's "
                    "q must exceed this [m] (default 0: collision-free)")
-    p.add_argument("--self-clearance", default="auto", metavar="M", help="the goal's q must be at least this "
-                   "clear by the robot's self-distance spheres [m], or 'auto' (the default): safety.self_margin_m + "
-                   "cost.self_distance.extra_margin_m, where the solver's self-distance term begins; 0: no check")
+    p.add_argument("--self-clearance", default="0", metavar="M", help="the goal's q must be at least this clear "
+                   "by the robot's self-distance spheres [m], or 'auto': safety.self_margin_m + "
+                   "cost.self_distance.extra_margin_m, where the solver's self-distance term begins (default 0: no "
+                   "check, the goals drawn as before)")
     p.add_argument("--min-radius", type=float, default=0.2, help="flange distance from the base's z axis [m]")
     p.add_argument("--min-height", type=float, default=0.1, help="flange height above the floor [m]")
     p.add_argument("--json", help="write the summary, the per-goal results and the settings here")

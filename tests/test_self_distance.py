@@ -17,7 +17,7 @@ from shared.errors import ConfigError
 from solver_side import reference as ref
 from solver_side.kernels import kernel_set
 
-ON = "cost.self_distance.enabled=true"  # the default (stated, so that these tests say what they test)
+ON = "cost.self_distance.enabled=true"  # off by default (shared/config/cost.py says why)
 
 
 def _setup(arm: str, precision: str, overrides=()):
@@ -85,8 +85,7 @@ def test_config_refused_and_paper_settings():
         with pytest.raises(ConfigError, match="cost.self_distance"):
             load_config(overrides=[bad])
     assert not load_config(overrides=PAPER_SETTINGS).cost.self_distance.enabled
-    assert load_config().cost.self_distance.enabled  # on by default
-    assert not load_config(overrides=["cost.self_distance.enabled=false"]).cost.self_distance.enabled
+    assert not load_config().cost.self_distance.enabled and load_config(overrides=[ON]).cost.self_distance.enabled
     assert ref.self_distance_spheres(load_config(overrides=PAPER_SETTINGS)) is None
     assert ref.self_distance_spheres(load_config(overrides=['model.robot="planar2"', ON])) is None
 

@@ -38,15 +38,14 @@ def goals_run(arm: str, seed: int, count: int, hold_s: float, device: str, overr
     robot_loop driver, score, summarise): ``count`` goals of ``seed`` held ``hold_s`` each, the arm's defaults
     and ``overrides``, the planner on ``device``. Runs in a worker process (Runner.parallel)."""
     import solver_side  # noqa: F401  (quiet warp)
-    from harness.random_goals import drive, goal_self_clearance, make_goals, score, self_guard_of, summarise
+    from harness.random_goals import drive, make_goals, score, self_guard_of, summarise
 
     from shared.arms import build_arm
 
     cfg = load_config(overrides=[f'model.robot="{arm}"', f'server.device="{device}"', *overrides])
     model = build_arm(cfg.model)
     guard = self_guard_of(cfg, model)
-    # drawn as bench_goals draws them (--self-clearance auto): a goal's q clear of the robot's self-distance brake
-    goals = make_goals(model, count, seed, self_guard=guard, self_clearance_m=goal_self_clearance(cfg))
+    goals = make_goals(model, count, seed)  # drawn as before (bench_goals --self-clearance 0): no sphere check
     t0 = time.perf_counter()
     trace = drive("robot_loop", cfg, model, goals, hold_s, np.asarray(cfg.robot.start_q), progress=False)
     wall = time.perf_counter() - t0
@@ -167,11 +166,8 @@ def goals_result(runs: list[dict], count: int, hold: float, overrides: list[str]
                   f"first from the arm's start pose (robot.start_q); each arm's defaults"
                   + (f" and {overrides}" if overrides else "") + ".",
                   "A goal is the controlled frame's pose at a random q drawn uniformly inside the arm's joint limits, "
-                  "kept if free of self-collision by the exact check, at least safety.self_margin_m + "
-                  "cost.self_distance.extra_margin_m clear by the robot's self-distance spheres (where the solver's "
-                  "self-distance term begins: bench_goals --self-clearance auto), well-conditioned (manipulability "
-                  ">= 0.05) and clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any "
-                  "orientation. Reached "
+                  "kept if free of self-collision by the exact check, well-conditioned (manipulability >= 0.05) and "
+                  "clear of the base (>= 0.2 m from its z axis, >= 0.1 m above the floor); any orientation. Reached "
                   f"(settled): inside the 1 mm / 0.01 rad band at the end of its hold and without a break for at "
                   f"least {DWELL_S:g} s before; time to band (the start of that stay) over the reached goals; final "
                   "errors at the end of each hold; joint-limit violation ticks: some joint "

@@ -178,10 +178,13 @@ class SelfDistanceCost:
 
     (weight at the robot's margin, growing beyond). An arm without link spheres (planar2) has no such term.
 
-    On by default (off in PAPER_SETTINGS: the paper has no such term); ``cost.self_distance.enabled = false`` turns
-    it off. BENCHMARKS.md, "The self-distance term", has what it costs and what it changes."""
+    Off by default (and in PAPER_SETTINGS): with it on, motions come slower (dev, lockstep: tests/test_goal_ik.py's
+    FR3 goal reached in about 3.1 s instead of under 3 s; ten UR5 goals from 10 to 9 of 10 reached), one xArm 7 random
+    goal of ten is missed (the goal-time IK's q* sits inside its hinge), and its CPU solve costs about 20 % more; the
+    results pages' random goals have not been rerun with it on a GPU host (BENCHMARKS.md, "The self-distance term").
+    ``cost.self_distance.enabled = true`` turns it on."""
 
-    enabled: bool = True
+    enabled: bool = False
     weight: float = 100.0  # the cost of one pair at the robot's margin (d = safety.self_margin_m)
     extra_margin_m: float = 0.005  # [m] the hinge starts this far outside the robot's margin (stricter than it)
 
