@@ -71,13 +71,14 @@ def test_a_result_under_other_defaults_is_marked_stale(tmp_path):
             "columns": ["a"], "rows": [[1]]}
     older = {k: v for k, v in now.items() if k != "fr3:mppi.seed"}  # as if mppi.seed were added since
     changed = dict(now, **{"fr3:horizon.dt2_max_s": "0.25"})
-    for name, defaults in (("table2", older), ("fig9", changed), ("fig10", None)):
+    for name, defaults in (("table2", older), ("fig9", changed), ("fig10", None),
+                           ("fig11", dict(now, **{"planar2:horizon.dt2_max_s": "0.25"}))):  # not an arm it ran
         res = dict(base, defaults=defaults) if defaults is not None else dict(base)
         (tmp_path / "results_data" / f"{name}.json").write_text(json.dumps(res))
     page = experiments.render(tmp_path)
     sections = {title: page.split(f"## {title}")[1].split("## ")[0] for title, _ in experiments.EXPERIMENTS.values()}
     titles = {name: title for name, (title, _) in experiments.EXPERIMENTS.items()}
-    assert "Stale" not in sections[titles["table2"]]
+    assert "Stale" not in sections[titles["table2"]] and "Stale" not in sections[titles["fig11"]]
     assert "**Stale** (defaults changed since: `fr3:horizon.dt2_max_s`)" in sections[titles["fig9"]]
     assert "were not recorded" in sections[titles["fig10"]]
 

@@ -29,6 +29,18 @@ EXPERIMENTS: dict[str, tuple[str, Callable]] = {  # name -> (its section's title
 assert list(EXPERIMENTS) == list(TITLES), "every titled experiment has its function, in the page's order"
 
 
+def experiment_arms(name: str) -> tuple[str, ...]:
+    """The arms whose defaults an experiment runs under (a result is stale only where one of theirs changed):
+    Table II the planar arm, the random goals every arm the processes run, the rest the FR3."""
+    if name == "table2":
+        return ("planar2",)
+    if name == "goals":
+        from .goals import goals_arms
+
+        return tuple(goals_arms())
+    return ("fr3",)
+
+
 def render(out: Path) -> str:
     """docs/results.md from every result JSON under OUT/results_data."""
     lines = ["# Reproducing the paper's experiments", "",
@@ -59,7 +71,7 @@ def render(out: Path) -> str:
             lines += [f"Not run yet: `python scripts/reproduce.py {name}`.", ""]
             continue
         res = json.loads(path.read_text())
-        changed = stale_fields(res.get("defaults"))
+        changed = stale_fields(res.get("defaults"), experiment_arms(name))
         if changed is None or changed:
             what = ("the defaults it ran under were not recorded" if changed is None else
                     "defaults changed since: " + ", ".join(f"`{k}`" for k in changed[:8]) +

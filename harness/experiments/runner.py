@@ -149,14 +149,15 @@ def defaults_snapshot() -> dict[str, str]:
     return out
 
 
-def stale_fields(recorded) -> list[str] | None:
-    """The default values that changed since a result was measured ([] if none; None if it recorded none). A key
-    recorded under its old name ([mppi]'s flat keys before its sub-tables, shared.config.mppi.MOVED_KEYS) is
-    compared under its new one."""
+def stale_fields(recorded, arms: tuple[str, ...] | None = None) -> list[str] | None:
+    """The default values that changed since a result was measured ([] if none; None if it recorded none), of the
+    ``arms`` it ran ("fr3", "planar2", "ur5"; None: every arm's). A key recorded under its old name ([mppi]'s flat
+    keys before its sub-tables, shared.config.mppi.MOVED_KEYS) is compared under its new one."""
     if not isinstance(recorded, dict):
         return None
     now = defaults_snapshot()
-    return [k for k, v in ((current_key(k), v) for k, v in recorded.items()) if k in now and now[k] != v]
+    return [k for k, v in ((current_key(k), v) for k, v in recorded.items())
+            if k in now and now[k] != v and (arms is None or k.partition(":")[0] in arms)]
 
 
 def current_key(key: str) -> str:
