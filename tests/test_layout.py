@@ -1,7 +1,7 @@
 """The solver side's floors, read from the source (ast): solver_side imports nothing of robot_side or harness, no
 solver module imports the NumPy twin the tests check the kernels against (solver_side/reference.py), and the
-solver_side modules import each other without a cycle (counting imports inside functions and under
-TYPE_CHECKING). Each scan is shown to find what it looks for in a small package written for it."""
+project's modules import each other without a cycle (counting imports inside functions and under TYPE_CHECKING).
+Each scan is shown to find what it looks for in a small package written for it."""
 
 from __future__ import annotations
 
@@ -81,6 +81,17 @@ def test_solver_side_has_no_import_cycle():
     """No two solver_side modules import each other, directly or around a circle."""
     graph = import_graph(ROOT / "solver_side")
     assert len(graph) > 20
+    assert cycles(graph) == []
+
+
+def test_no_import_cycle_anywhere():
+    """No circle of imports among all the project's modules (shared, robot_side, solver_side, harness together),
+    a package's __init__ and its submodules included."""
+    files = [f for pkg in ("shared", "robot_side", "solver_side", "harness")
+             for f in sorted((ROOT / pkg).rglob("*.py"))]
+    known = {module_name(f, ROOT) for f in files}
+    graph = {module_name(f, ROOT): {m for m in imports_of(f, ROOT, known) if m in known} for f in files}
+    assert len(graph) > 100
     assert cycles(graph) == []
 
 

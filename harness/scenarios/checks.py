@@ -14,7 +14,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from harness.loopback import stay
-from harness.scenarios import geometry as geo
+import harness.scenarios.geometry as geo
 from robot_side.tracking import DWELL_S, ORI_BAND_RAD, POS_BAND_M
 from shared.config import Config
 from shared.errors import ConfigError

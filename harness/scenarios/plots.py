@@ -10,7 +10,7 @@ from typing import Callable
 
 import numpy as np
 
-from harness.scenarios import geometry as geo
+import harness.scenarios.geometry as geo
 from harness.scenarios.checks import Run
 from shared.errors import ConfigError
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from harness.loopback import LoopbackOptions, format_summary, run_loopback
-from harness.scenarios import checks as ck
-from harness.scenarios import plots
+import harness.scenarios.checks as ck
+import harness.scenarios.plots as plots
 from harness.scenarios.geometry import scene_world
 from harness.scenarios.scene import Scenario, all_names, scenario_for
 from shared.arms import build_arm
@@ -148,7 +148,7 @@ class _NameOrFile(argparse.Action):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from harness.scenarios import __doc__ as doc
+    doc = sys.modules["harness.scenarios"].__doc__  # the package's docstring (it is imported: runner is its module)
 
     p = argparse.ArgumentParser(prog="simppi-scenario", description=doc,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

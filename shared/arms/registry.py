@@ -133,7 +133,7 @@ def _shipped_class(name: str) -> Callable[..., Arm] | None:
 
 
 def _planar2() -> ArmDescription:
-    from shared.arms import planar
+    import shared.arms.planar as planar
 
     return ArmDescription(
         name="planar2", joints=planar.JOINTS, frame=planar.FRAME, start_q=planar.START_Q,
