@@ -185,3 +185,20 @@ def test_run_checks_names_each_lines_kind():
     trace = {"q": np.zeros((2, 7))}
     got = ck.run_checks(ck.Run(summary, trace, load_config(), sc))
     assert [(c.kind, c.passed) for c in got] == [("no_obstacle_contact", False), ("joint_limits", True)]
+
+
+def test_a_goal_never_active_in_a_shortened_run_is_said_so():
+    """A run shortened with --duration ends before a later goal's time: the tracker has no final error for it, and
+    every goal check says it never became active (fails where it is a pass line) instead of raising."""
+    from types import SimpleNamespace
+
+    from harness.scenarios import checks as ck
+
+    g = {"position": [0.3, 0.1, 0.59], "converged": False, "convergence_time_s": None, "final_pos_err_m": None,
+         "final_ori_err_rad": None, "settled_for_s": None}
+    run = SimpleNamespace(summary={"goals": [dict(g, final_pos_err_m=0.6, final_ori_err_rad=0.5), g]})
+    for got in (ck.check_goal_back(run, 1), ck.check_goal_reached(run, 1), ck.check_final_error(run, 1),
+                ck.check_final_distance(run, 1), ck.check_final_orientation_error(run, 1),
+                ck.check_each_goal_converges(run)[1]):
+        assert got.detail.endswith(ck.NEVER_ACTIVE) and got.passed in (None, False), got
+    assert ck.check_final_error(run, 0).detail == "600.000 mm / 0.5000 rad"

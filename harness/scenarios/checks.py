@@ -159,24 +159,35 @@ def check_final_link_distance(run: Run, every: int = 1) -> Check:
 
 # -- goals -----------------------------------------------------------------------------------------------------------
 
+NEVER_ACTIVE = "never active (the run ended before its time)"
+
+
+def final_errors(g: dict, digits: int = 3, prefix: str = "") -> str:
+    """A goal's final errors as the check lines print them (after ``prefix``), or that it never became active (a
+    run shortened with --duration ends before a later goal's time: the tracker has no error for it)."""
+    if g["final_pos_err_m"] is None:
+        return NEVER_ACTIVE
+    return f"{prefix}{g['final_pos_err_m'] * 1e3:.{digits}f} mm / {g['final_ori_err_rad']:.4f} rad"
+
+
 @kind
 def check_final_distance(run: Run, goal: int = 0, from_start: bool = False) -> Check:
     """Reported: the final distance to goal ``goal`` (and with ``from_start`` the position error at the start)."""
     g = run.summary["goals"][goal]
     start = f" (from {float(run.trace['pos_err'][0]) * 1e3:.1f} mm at the start)" if from_start else ""
-    return Check("final distance to the goal", None,
-                 f"{g['final_pos_err_m'] * 1e3:.1f} mm / {g['final_ori_err_rad']:.4f} rad{start}")
+    return Check("final distance to the goal", None, final_errors(g, 1) + start)
 
 
 @kind
 def check_final_error(run: Run, goal: int = 0) -> Check:
     g = run.summary["goals"][goal]
-    return Check("final error", None, f"{g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
+    return Check("final error", None, final_errors(g))
 
 
 @kind
 def check_final_orientation_error(run: Run, goal: int = 0) -> Check:
-    return Check("final orientation error", None, f"{run.summary['goals'][goal]['final_ori_err_rad']:.4f} rad")
+    err = run.summary["goals"][goal]["final_ori_err_rad"]
+    return Check("final orientation error", None, NEVER_ACTIVE if err is None else f"{err:.4f} rad")
 
 
 @kind
@@ -185,7 +196,7 @@ def check_goal_reached(run: Run, goal: int = 0) -> Check:
     g = run.summary["goals"][goal]
     return Check(f"goal reached ({BAND}, settled {DWELL_S:g} s)", g["converged"],
                  (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not reached" + stay(g))
-                 + f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad")
+                 + ", " + final_errors(g, prefix="final "))
 
 
 @kind
@@ -193,8 +204,8 @@ def check_goal_back(run: Run, goal: int = 1) -> Check:
     """Back at goal ``goal`` (a later one, after one the arm was not meant to reach): settled in the band."""
     g = run.summary["goals"][goal]
     return Check(f"back within {BAND} (settled {DWELL_S:g} s)", g["converged"],
-                 f"final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
-                 + (f", in {g['convergence_time_s']:.3f} s" if g["converged"] else stay(g)))
+                 final_errors(g, prefix="final ") + (f", in {g['convergence_time_s']:.3f} s" if g["converged"] else
+                                                     stay(g)))
 
 
 @kind
@@ -209,8 +220,7 @@ def check_each_goal_converges(run: Run) -> list[Check]:
     """Every goal converges (settled in the band), one line each."""
     return [Check(f"goal {i + 1} {tuple(g['position'])} converges (settled {DWELL_S:g} s)", g["converged"],
                   (f"in {g['convergence_time_s']:.3f} s" if g["converged"] else "not converged" + stay(g))
-                  + (f", final {g['final_pos_err_m'] * 1e3:.3f} mm / {g['final_ori_err_rad']:.4f} rad"
-                     if g["final_pos_err_m"] is not None else ", never active (the run ended before its time)"))
+                  + ", " + final_errors(g, prefix="final "))
             for i, g in enumerate(run.summary["goals"])]
 
 
@@ -309,6 +319,8 @@ def check_nearest_safe_pose(run: Run, goal: int = 0, step_m: float = geo.SAFE_SE
     The arm is at the nearest safe pose when it stopped within one search step of d_safe: it neither went in nor
     stopped short (with the contact, clearance and at-rest lines: clear and stopped)."""
     trace, g, target = run.trace, run.summary["goals"][goal], run.scenario.goals[goal]
+    if g["final_pos_err_m"] is None:
+        return Check("nearest safe pose: final position error <= d_safe + one search step", False, NEVER_ACTIVE)
     margin = run.cfg.cost.collision.margin_m
     d_safe, _ = geo.nearest_safe_distance(run.scenario.scene, target["position"], target["quaternion"],
                                           [trace["q"][0], trace["q"][-1]], step_m=step_m, restarts=0,

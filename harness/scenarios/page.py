@@ -34,7 +34,8 @@ def section(name: str, result: dict, image: str) -> str:
         word = ("yes" if g["converged"] else f"in band ({g['settled_for_s']:.3f} s)"
                 if g.get("settled_for_s") is not None else "no")
         lines.append(f"| {i} | {', '.join('%.3f' % v for v in g['position'])} | {word} | {t} | "
-                     f"{g['final_pos_err_m'] * 1e3:.3f} | {g['final_ori_err_rad']:.4f} |")
+                     + ("- | - |" if g["final_pos_err_m"] is None else
+                        f"{g['final_pos_err_m'] * 1e3:.3f} | {g['final_ori_err_rad']:.4f} |"))
     sf = s["robot"]["safety"]
     lines += ["", f"Joint-limit violations (ticks): {s['joint_limit_violations']}; minimum manipulability "
               f"{s['min_manipulability']:.4f}; ticks with self-contact: {s['contact_ticks']}. The robot's envelope "
