@@ -12,7 +12,7 @@
 # ours with 0 / 4 / 16 / 64 obstacles, cost.collision.parallel off (inline) and on (the "collision" stage), all
 # interleaved solve by solve, both precisions, with each one's stage breakdown), or several separated by commas.
 # goalspage (reproduce.py goals on CUDA, both arms; docs/results.md's section); goalsstart / goalswait (the same detached,
-# with the same goals under GOALSOFF_SET beside it).
+# with the same goals under GOALS_SIDE_SET beside it).
 # tick (the robot tick against a solver stub, TICK_S s; then the same with the baseline code in .base/ when carried),
 # solverab (ours, this code and the baseline's in .base/ alternated twice, both precisions, with Table I),
 # schemes (realtime loopback on CUDA with robot.scheme wait / pipelined / latest, SCHEME_S s each), rt10start (the
@@ -166,11 +166,12 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
         SWEEP_FILE=/tmp/arms.txt SWEEP_M=50 SWEEP_TIMEOUT=${GOALS_TIMEOUT:-400} bash "$0" sweep "$out"
       fi ;;
     goalsstart)  # docs/results.md's goals section on CUDA (reproduce.py goals, both arms, seeds 0-2, six workers),
-      # and beside it the same goals with GOALSOFF_SET (default: the solver's self-distance term off) through bench_goals,
+      # and beside it the same goals with GOALS_SIDE_SET (default: the solver's self-distance term on; it is off by
+      # default) through bench_goals,
       # detached so that they outlive the call; matplotlib from .whl/mpl.tar.xz (carried), kept in $HOME/mpl
       [ -f .whl/mpl.tar.xz ] && mkdir -p "$HOME/mpl" && tar -xJf .whl/mpl.tar.xz -C "$HOME/mpl"
       rm -rf "$HOME/goals" && mkdir -p "$HOME/goals"
-      # GOALS_PAGE=0: the off runs alone (beside pagestart, whose reproduce.py runs the goals section itself)
+      # GOALS_PAGE=0: the side runs alone (beside pagestart, whose reproduce.py runs the goals section itself)
       if [ "${GOALS_PAGE:-1}" != 0 ]; then
         PYTHONPATH=${PYTHONPATH:-}:$HOME/mpl setsid nohup bash -c '
           d=$HOME/goals
@@ -180,17 +181,17 @@ mujoco.__version__, "pin", pinocchio.__version__, "numpy", numpy.__version__, "p
       for arm in fr3 ur5; do
         for seed in 0 1 2; do
           setsid nohup $py scripts/bench_goals.py --goals ${GOALS_M:-50} --hold 5 --seed $seed --quiet \
-            --set "model.robot=\"$arm\"" --set 'server.device="cuda:0"' --set "${GOALSOFF_SET:-cost.self_distance.enabled=false}" \
-            --json "$HOME/goals/off_${arm}_$seed.json" > "$HOME/goals/off_${arm}_$seed.txt" 2>&1 < /dev/null &
+            --set "model.robot=\"$arm\"" --set 'server.device="cuda:0"' --set "${GOALS_SIDE_SET:-cost.self_distance.enabled=true}" \
+            --json "$HOME/goals/side_${arm}_$seed.json" > "$HOME/goals/side_${arm}_$seed.txt" 2>&1 < /dev/null &
         done
       done
       echo "goals started" ;;
     goalswait)  # the next call after goalsstart: wait for all (up to GOALS_WAIT s), then the page, its data and the runs
       for _ in $(seq "${GOALS_WAIT:-580}"); do
-        n=$(ls "$HOME"/goals/off_*.json 2>/dev/null | wc -l)
+        n=$(ls "$HOME"/goals/side_*.json 2>/dev/null | wc -l)
         [ -s "$HOME/goals/page.rc" ] && [ "$n" -ge 6 ] && break; sleep 1; done
-      echo "page rc $(cat "$HOME/goals/page.rc" 2>/dev/null), off runs done: $(ls "$HOME"/goals/off_*.json 2>/dev/null | wc -l)"
-      tail -25 "$HOME/goals/page.txt"; grep -h "bench_goals:" "$HOME"/goals/off_*.txt
+      echo "page rc $(cat "$HOME/goals/page.rc" 2>/dev/null), side runs done: $(ls "$HOME"/goals/side_*.json 2>/dev/null | wc -l)"
+      tail -25 "$HOME/goals/page.txt"; grep -h "bench_goals:" "$HOME"/goals/side_*.txt
       mkdir -p "$out" && cp -r "$HOME/goals/." "$out/" 2>/dev/null ;;
     arms4start)  # issue 27 item 4: the two arms simppi does not ship (docs/arms.md), detached (setsid): simppi-arm for
       # each (both at once, into $HOME/arms/NAME; a folder already there has its current steps skipped, seconds),
